@@ -2,7 +2,8 @@
 
 Per-sample inputs are packed (`render.RaySamples`); per-ray inputs are (R,) or (R, C).
 Distances handed to the regularisers (distortion, sky) are in the field's normalised units
-(metres divided by the box's longest side), as the weights were tuned in instant-NGP's unit cube.
+(metres divided by the box's longest side), as the weights were tuned in instant-NGP's unit cube;
+depth supervision compares metres with metres.
 """
 from __future__ import annotations
 

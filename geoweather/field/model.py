@@ -155,13 +155,21 @@ class RadianceField(nn.Module):
             return self.embedding.weight.mean(0, keepdim=True).expand(n, -1)
         return self.embedding(image)
 
+    def view_code(self, dirs: torch.Tensor) -> torch.Tensor:
+        """View-direction encoding of unit dirs (N, 3) -> (N, SH_DIM): per ray, not per sample."""
+        return sh_encode(dirs)
+
     def forward(self, x: torch.Tensor, dirs: torch.Tensor, image: torch.Tensor | None = None) -> FieldSamples:
         """The field at world points x (N, 3) seen along unit dirs (N, 3) in image ids (N,) int64."""
+        return self.query(x, self.view_code(dirs), self.embed(image, x.shape[0], x.device))
+
+    def query(self, x: torch.Tensor, view: torch.Tensor, emb: torch.Tensor) -> FieldSamples:
+        """The field at x (N, 3) given the view code (N, SH_DIM) and image embedding (N, E)
+        (gathered from per-ray values: every sample of a ray shares them)."""
         geo, app = self._codes(x)
         sigma = self._sigma(geo)
         h = torch.relu(self.appearance_net(app))
-        emb = self.embed(image, x.shape[0], x.device)
-        rgb = torch.sigmoid(self.color_net(torch.cat([h, sh_encode(dirs), emb], dim=-1)))
+        rgb = torch.sigmoid(self.color_net(torch.cat([h, view, emb], dim=-1)))
         n = self.normal_net(h)
         normals = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         return FieldSamples(sigma, rgb, self.semantic_net(h), normals)
@@ -204,8 +212,11 @@ class OccupancyConfig:
     """Cells along the box's longest axis; the others get as many as keep cells near-cubic."""
     threshold: float = 0.01
     """A cell whose density would make a step of one cell this opaque counts as occupied."""
-    decay: float = 0.95
-    """Each update keeps max(decay * old, new) per cell."""
+    decay: float = 0.6
+    """Each measurement of a cell keeps max(decay * old, new). instant-NGP's 0.95 suits tens of
+    thousands of steps; a run of a few thousand measures each cell only tens of times, so stale
+    density from the start must fade faster. Thin structures a jittered sample misses are kept by
+    `observe` (the training samples' own densities)."""
 
     def __post_init__(self) -> None:
         if self.max_resolution < 2:
@@ -238,7 +249,9 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("aabb", aabb)
         self.register_buffer("density", torch.full(res, -1.0))  # -1: never measured
         self.register_buffer("mask", torch.ones(res, dtype=torch.bool))
-
+        self.register_buffer("visible", torch.ones(res, dtype=torch.bool))  # False: carved for good
+        self.register_buffer("pinned", torch.zeros(res, dtype=torch.bool))  # True: occupied for good
+        self.threshold_value = float("inf")  # density threshold of the last update
     @property
     def resolution(self) -> tuple[int, int, int]:
         return tuple(self.mask.shape)
@@ -265,19 +278,20 @@ class OccupancyGrid(nn.Module):
 
     @torch.no_grad()
     def update(self, density_fn, *, n_cells: int | None = None, generator: torch.Generator | None = None) -> None:
-        """Re-measure density at a jittered point in `n_cells` random cells (all when None).
+        """Re-measure density at a jittered point in `n_cells` random visible cells (all when None).
 
         density_fn: world points (N, 3) -> (N,) density per metre. Threshold: a cell is occupied
         when one step of its size would be at least `threshold` opaque, i.e.
         sigma > -ln(1 - threshold) / cell_diagonal, or above the mean of measured cells if lower.
         """
         res = self.resolution
-        total = res[0] * res[1] * res[2]
         dev = self.density.device
-        if n_cells is None or n_cells >= total:
-            cells = torch.arange(total, device=dev)
+        # Only cells still visible can change; carved ones are never measured again.
+        live = torch.nonzero(self.visible.view(-1))[:, 0]
+        if n_cells is None or n_cells >= len(live):
+            cells = live
         else:
-            cells = torch.randint(0, total, (n_cells,), generator=generator, device=dev)
+            cells = live[torch.randint(0, len(live), (n_cells,), generator=generator, device=dev)]
         k = cells % res[2]
         j = (cells // res[2]) % res[1]
         i = cells // (res[1] * res[2])
@@ -291,12 +305,55 @@ class OccupancyGrid(nn.Module):
         measured = flat[flat >= 0]
         step_threshold = -np.log1p(-self.config.threshold) / float(self.cell_size.norm())
         thr = min(step_threshold, float(measured.mean())) if len(measured) else step_threshold
-        # Cells never measured stay occupied: they may hold anything.
-        self.mask.copy_(((self.density > thr) | (self.density < 0)))
+        self.threshold_value = thr
+        # Cells never measured stay occupied (they may hold anything); carved cells stay empty,
+        # pinned ones (known surface) occupied.
+        self.mask.copy_((((self.density > thr) | (self.density < 0)) & self.visible) | self.pinned)
+
+    @torch.no_grad()
+    def observe(self, x: torch.Tensor, sigma: torch.Tensor) -> None:
+        """Raise cells to the densities sigma (N,) seen at world points x (N, 3) during training.
+
+        Only ever raises a cell (and marks it occupied if above the threshold of the last update):
+        a pole thinner than a cell, hit by training rays, stays occupied between the sparse
+        jittered measurements of `update`.
+        """
+        idx = self.cell_index(x)
+        ok = idx >= 0
+        flat = self.density.view(-1)
+        flat.scatter_reduce_(0, idx[ok], sigma[ok].float(), reduce="amax")
+        hot = idx[ok][sigma[ok] > self.threshold_value]
+        self.mask.view(-1)[hot[self.visible.view(-1)[hot]]] = True
+
+    @torch.no_grad()
+    def seed_from_points(self, x: torch.Tensor, *, dilate: int = 1, pin: bool = True) -> None:
+        """Start from known surface points x (N, 3) (e.g. back-projected depth): cells within
+        `dilate` cells of a point are occupied, every other cell is measured as empty.
+
+        With `pin` the seeded cells stay occupied for good: a surface is a thin shell of density
+        that a jittered sample in its cell mostly misses, so `update` would close such cells now
+        and then, and a closed cell gets no training samples to reopen it (holes in the road at
+        grazing angles, measured on the street). Without, they fade unless the field puts density
+        there. Any other visible cell can still open later.
+        """
+        idx = self.cell_index(x)
+        hit = torch.zeros(self.resolution, dtype=torch.float32, device=self.mask.device).view(-1)
+        hit[idx[idx >= 0]] = 1.0
+        hit = hit.view(1, 1, *self.resolution)
+        if dilate > 0:
+            hit = torch.nn.functional.max_pool3d(hit, 2 * dilate + 1, stride=1, padding=dilate)
+        occ = hit[0, 0] > 0
+        seed = 10.0 * -np.log1p(-self.config.threshold) / float(self.cell_size.norm())
+        self.density.copy_(torch.where(occ, torch.full_like(self.density, seed), torch.zeros_like(self.density)))
+        self.mask.copy_(occ & self.visible)
+        if pin:
+            self.pinned.copy_(occ & self.visible)
 
     @torch.no_grad()
     def carve(self, keep: torch.Tensor) -> None:
-        """Mark cells outside `keep` (nx, ny, nz) bool (e.g. seen by no training camera) empty."""
+        """Mark cells outside `keep` (nx, ny, nz) bool (e.g. seen by no training camera) empty
+        for good: later updates never re-open them."""
+        self.visible &= keep
         self.density[~keep] = 0.0
         self.mask &= keep
 

@@ -12,8 +12,9 @@ Quadrature (Max 1995; NeRF Eq. 3): with delta_i = t1_i - t0_i and alpha_i = 1 - 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 # A ray parallel to a slab of the box never crosses it; 1/0 is handled as +-inf by this floor.
@@ -138,14 +139,31 @@ def composite_reference(sigma: torch.Tensor, samples: RaySamples, t_far: torch.T
 class MarchConfig:
     """Where along a ray the field is sampled (instant-NGP's cone-angle stepping)."""
 
-    step_min_m: float = 0.02
-    """Smallest step, near the camera."""
-    cone_angle: float = 1.0 / 256
-    """Steps grow as t * cone_angle past step_min_m / cone_angle (about one pixel's footprint)."""
-    near_m: float = 0.05
-    """No sample closer than this to the camera."""
+    step_min_m: float | None = None
+    """Smallest step, near the camera; None: the box's longest side / 2048 (`resolve_march`)."""
+    cone_angle: float | None = None
+    """Steps grow as t * cone_angle past step_min_m / cone_angle; None: 1 / focal length in
+    pixels of the training cameras, one pixel's footprint (`resolve_march`)."""
+    near_m: float | None = None
+    """No sample closer than this to the camera; None: half the nearest training depth when the
+    data has depth (free space right at a camera is seen by no other view, and a held-out camera
+    there would see whatever the field put in it), else 0.05 m."""
     max_samples: int = 1024
     """Candidate steps per ray before empty-space skipping; the far end is cut beyond it."""
+
+
+def resolve_march(config: MarchConfig, aabb, focal_px: float | None = None, nearest_m: float | None = None) -> MarchConfig:
+    """`config` with None fields filled: step_min_m = the box's longest side / 2048, cone_angle
+    = 1 / focal_px (1/256 when no focal length is known), near_m = nearest_m / 2 (0.05 m when
+    not known)."""
+    ext = np.asarray(aabb, dtype=np.float64).reshape(2, 3)
+    if config.near_m is None:
+        config = replace(config, near_m=0.5 * nearest_m if nearest_m else 0.05)
+    if config.step_min_m is None:
+        config = replace(config, step_min_m=float((ext[1] - ext[0]).max()) / 2048)
+    if config.cone_angle is None:
+        config = replace(config, cone_angle=1.0 / focal_px if focal_px else 1.0 / 256)
+    return config
 
 
 def march(
@@ -154,15 +172,33 @@ def march(
     aabb: torch.Tensor,
     config: MarchConfig,
     *,
-    occupied=None,
+    occupancy=None,
     jitter: bool = False,
     generator: torch.Generator | None = None,
+    reference: bool = False,
 ) -> tuple[RaySamples, torch.Tensor]:
-    """Samples of rays (R, 3) inside `aabb`, skipping what `occupied(points) -> bool` rejects.
+    """Samples of rays (R, 3) inside `aabb`, skipping cells `occupancy` (an OccupancyGrid) marks empty.
 
     Steps are dt = step_min until t = step_min / cone_angle, then dt = t * cone_angle (constant
     in log t), each ray starting where it enters the box; `jitter` shifts a ray's steps by a
     uniform fraction of the first one (stratified). -> samples, t_far (R,) the box exit.
+    On CPU a numba kernel walks the steps (`_march_kernels`); `reference=True`, or another
+    device, uses the plain torch version, which builds every candidate step of every ray.
+    """
+    config = resolve_march(config, aabb.cpu().numpy())  # fields left None get their defaults
+    R = origins.shape[0]
+    u = torch.rand(R, generator=generator, device=origins.device) if jitter else torch.zeros(R, device=origins.device)
+    if origins.device.type == "cpu" and not reference and R:
+        from ._march_kernels import march_numba
+
+        return march_numba(origins, dirs, aabb, config, occupancy, u)
+    return march_reference(origins, dirs, aabb, config, occupancy, u)
+
+
+def march_reference(origins, dirs, aabb, config: MarchConfig, occupancy, u: torch.Tensor) -> tuple[RaySamples, torch.Tensor]:
+    """`march` in plain torch: all (R, max_samples) candidates, then the occupied ones.
+
+    u: (R,) jitter in [0, 1) as a fraction of step_min.
     """
     R = origins.shape[0]
     dev = origins.device
@@ -172,9 +208,7 @@ def march(
     dt0, c = config.step_min_m, config.cone_angle
     t_switch = dt0 / c
     k = torch.arange(config.max_samples + 1, device=dev, dtype=torch.float32)[None, :]
-    start = t_near[:, None]
-    if jitter:
-        start = start + torch.rand(R, 1, generator=generator, device=dev) * dt0
+    start = (t_near + u * dt0)[:, None]
     # Linear part: t = start + k dt0 while t < t_switch; then geometric with ratio (1 + c).
     n_lin = torch.clamp(torch.ceil((t_switch - start) / dt0), min=0)  # steps before the switch
     t_lin = start + k * dt0
@@ -186,6 +220,6 @@ def march(
     valid = hit[:, None] & (t0 < t_far[:, None])
     ray = torch.arange(R, device=dev)[:, None].expand_as(t0)
     samples = RaySamples(ray[valid], t0[valid], t1[valid], R)
-    if occupied is not None and len(samples):
-        samples = samples.take(occupied(samples.points(origins, dirs)))
+    if occupancy is not None and len(samples):
+        samples = samples.take(occupancy.occupied(samples.points(origins, dirs)))
     return samples, torch.where(hit, t_far, t_near)

@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import torch
 
-SH_DEGREE = 4
-SH_DIM = (SH_DEGREE + 1) ** 2  # 25 for degree 4
+SH_DEGREE = 3
+"""Bands l = 0..3, 16 functions: instant-NGP's view encoding ("degree 4" in tiny-cuda-nn counts bands)."""
+SH_DIM = (SH_DEGREE + 1) ** 2
 
 
-def sh_encode(d: torch.Tensor) -> torch.Tensor:
-    """Real SH basis Y_lm of degree l <= 4 at unit directions. d: (N, 3). -> (N, 25)."""
+def sh_encode(d: torch.Tensor, degree: int = SH_DEGREE) -> torch.Tensor:
+    """Real SH basis Y_lm, l <= degree (at most 4), at unit directions. d: (N, 3) -> (N, (degree+1)^2)."""
+    if not 0 <= degree <= 4:
+        raise ValueError(f"sh_encode: degree must be in 0..4, got {degree}")
     x, y, z = d.unbind(-1)
     xx, yy, zz = x * x, y * y, z * z
     xy, yz, xz = x * y, y * z, x * z
@@ -44,4 +47,4 @@ def sh_encode(d: torch.Tensor) -> torch.Tensor:
         1.7701307697799304 * xz * (-xx + 3.0 * yy),
         0.62583573544917614 * (xx * (xx - 3.0 * yy) - yy * (3.0 * xx - yy)),
     ]
-    return torch.stack(out, dim=-1)
+    return torch.stack(out[: (degree + 1) ** 2], dim=-1)

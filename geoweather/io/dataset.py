@@ -44,8 +44,9 @@ class PosedImages:
     """N posed images with optional per-pixel depth, semantics and masks.
 
     images[i]: (H_i, W_i, 3) float32 linear RGB; depths[i]: (H_i, W_i) float32 z-depth in metres,
-    NaN where unknown; semantics[i]: (H_i, W_i) int16 class ids, -1 unlabelled; masks[i]: (H_i, W_i)
+    +inf for sky, NaN where unknown; semantics[i]: (H_i, W_i) int16 class ids, -1 unlabelled; masks[i]: (H_i, W_i)
     bool, True = use the pixel. Each optional tuple is None when the dataset has none of it.
+    Depth is +inf where nothing is there (sky).
     """
 
     cameras: tuple[Camera, ...]
@@ -97,7 +98,8 @@ def read_rgb_linear(path: str | Path) -> np.ndarray:
 
 
 def read_depth(path: Path, *, scale: float) -> np.ndarray:
-    """z-depth in metres (H, W) float32, NaN where unknown (0 or non-finite in the file)."""
+    """z-depth in metres (H, W) float32: +inf where the file says sky (inf), NaN where unknown
+    (0, negative or NaN in the file)."""
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such depth file")
@@ -109,7 +111,7 @@ def read_depth(path: Path, *, scale: float) -> np.ndarray:
         d = _imread(path, what="depth image").astype(np.float32) * scale
     if d.ndim == 3:
         d = d[..., 0]
-    return np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
+    return np.where(np.isposinf(d) | (np.isfinite(d) & (d > 0)), d, np.nan).astype(np.float32)
 
 
 def read_semantics(path: Path) -> np.ndarray:

@@ -19,7 +19,9 @@ from geoweather.rays import RayCaster
 SUN = np.array([0.4, 0.3, 0.866]) / np.linalg.norm([0.4, 0.3, 0.866])
 BOX_MIN, BOX_MAX = np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])
 GROUND_HALF = 2.0
-AABB = np.array([[-GROUND_HALF, -GROUND_HALF, -0.1], [GROUND_HALF, GROUND_HALF, 1.5]])
+# The box reaches 1 m below the ground: a half-transparent ground would then render too deep, so
+# depth and colour cannot be explained by the background showing through it.
+AABB = np.array([[-GROUND_HALF, -GROUND_HALF, -1.0], [GROUND_HALF, GROUND_HALF, 1.5]])
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,7 @@ def sky_colour(dirs: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Views:
     rgb: np.ndarray  # (N, H, W, 3) linear
-    depth: np.ndarray  # (N, H, W) z-depth, NaN on sky
+    depth: np.ndarray  # (N, H, W) z-depth, inf on sky
     labels: np.ndarray  # (N, H, W) int
 
 
@@ -83,7 +85,7 @@ def render_views(scene: BoxScene, cameras: list[Camera]) -> Views:
         f = np.where(hit, hits.face, 0)
         shade = 0.35 + 0.65 * np.clip(normals[f] @ SUN, 0.0, 1.0)
         rgb = np.where(hit[:, None], scene.albedo[f] * shade[:, None], sky_colour(d))
-        z = np.where(hit, hits.t * (d @ cam.forward), np.nan)
+        z = np.where(hit, hits.t * (d @ cam.forward), np.inf)  # sky: inf, as `geoweather gen` writes
         lab = np.where(hit, scene.labels[f], LABELS["sky"])
         rgbs.append(rgb.reshape(cam.height, cam.width, 3))
         depths.append(z.reshape(cam.height, cam.width))

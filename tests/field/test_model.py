@@ -36,10 +36,10 @@ def _fibonacci_sphere(n):
 def test_sh_basis_is_orthonormal_on_the_sphere():
     # Quadrature on 20k Fibonacci points: int Y_i Y_j dOmega = delta_ij.
     d = _fibonacci_sphere(20000)
-    Y = sh_encode(d)
-    assert Y.shape == (20000, SH_DIM)
+    Y = sh_encode(d, degree=4)
+    assert Y.shape == (20000, 25) and sh_encode(d).shape == (20000, SH_DIM)
     gram = Y.T @ Y * (4 * math.pi / len(d))
-    torch.testing.assert_close(gram, torch.eye(SH_DIM, dtype=torch.float64), atol=2e-3, rtol=0)
+    torch.testing.assert_close(gram, torch.eye(25, dtype=torch.float64), atol=2e-3, rtol=0)
 
 
 def test_field_outputs_ranges():

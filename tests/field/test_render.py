@@ -1,11 +1,12 @@
 """Volume rendering on packed samples: against the per-ray reference and analytic slabs."""
 import math
 
-import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from geoweather.field.model import OccupancyConfig, OccupancyGrid
 from geoweather.field.render import (
     MarchConfig,
     RaySamples,
@@ -77,12 +78,13 @@ def test_ray_box_slab_distances():
     assert t_far[2] <= t_near[2]  # parallel to the y slab, outside it: a miss
 
 
-def test_march_covers_the_box_contiguously_and_sorted():
+@pytest.mark.parametrize("reference", [True, False], ids=["reference", "numba"])
+def test_march_covers_the_box_contiguously_and_sorted(reference):
     g = torch.Generator().manual_seed(0)
     o = torch.tensor([[-4.0, 0.3, 0.7]]).repeat(64, 1)
     d = torch.nn.functional.normalize(torch.randn(64, 3, generator=g) * 0.2 + torch.tensor([1.0, 0, 0]), dim=-1)
     cfg = MarchConfig(step_min_m=0.01, cone_angle=1 / 64, max_samples=2048)
-    s, t_far = march(o, d, AABB, cfg, jitter=True, generator=g)
+    s, t_far = march(o, d, AABB, cfg, jitter=True, generator=g, reference=reference)
     t_near, t_far_box = ray_box(o, d, AABB)
     for r in range(64):
         sel = s.ray == r
@@ -99,12 +101,41 @@ def test_march_covers_the_box_contiguously_and_sorted():
     assert torch.all(s.ray[1:] >= s.ray[:-1])
 
 
-def test_march_skips_unoccupied_space():
+def _half_occupied_grid():
+    # Cells with x > 1 m occupied (x spans -1..3 m in 16 cells: the upper half).
+    grid = OccupancyGrid(AABB.numpy(), OccupancyConfig(max_resolution=16))
+    grid.mask[:] = False
+    grid.mask[8:] = True
+    return grid
+
+
+@pytest.mark.parametrize("reference", [True, False], ids=["reference", "numba"])
+def test_march_skips_unoccupied_space(reference):
     o = torch.tensor([[-4.0, 0.0, 0.5]])
     d = torch.tensor([[1.0, 0.0, 0.0]])
     cfg = MarchConfig(step_min_m=0.05, cone_angle=1 / 1000)
-    s, _ = march(o, d, AABB, cfg, occupied=lambda p: p[:, 0] > 1.0)
-    mids = s.mid
-    assert len(s) > 0 and (o[0, 0] + mids > 1.0).all()
-    full, _ = march(o, d, AABB, cfg)
-    np.testing.assert_allclose(len(s), (full.mid + o[0, 0] > 1.0).sum().item())
+    s, _ = march(o, d, AABB, cfg, occupancy=_half_occupied_grid(), reference=reference)
+    assert len(s) > 0 and (o[0, 0] + s.mid > 1.0).all()
+    full, _ = march(o, d, AABB, cfg, reference=reference)
+    assert len(s) == (full.mid + o[0, 0] > 1.0).sum().item()
+
+
+def test_numba_march_matches_reference():
+    g = torch.Generator().manual_seed(5)
+    n = 300
+    o = torch.rand(n, 3, generator=g) * torch.tensor([8.0, 8.0, 3.0]) - torch.tensor([3.0, 4.0, 0.5])
+    d = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+    grid = OccupancyGrid(AABB.numpy(), OccupancyConfig(max_resolution=16))
+    grid.mask[:] = torch.rand(grid.mask.shape, generator=g) < 0.4
+    cfg = MarchConfig(step_min_m=0.01, cone_angle=1 / 100, max_samples=512)
+    fast, tf_fast = march(o, d, AABB, cfg, occupancy=grid, jitter=True, generator=torch.Generator().manual_seed(1))
+    ref, tf_ref = march(o, d, AABB, cfg, occupancy=grid, jitter=True, generator=torch.Generator().manual_seed(1),
+                        reference=True)
+    torch.testing.assert_close(tf_fast, tf_ref)
+    assert len(ref) > 1000
+    # Same steps; a midpoint within float32 rounding of a cell face may fall either side.
+    assert abs(len(fast) - len(ref)) <= 0.001 * len(ref)
+    if len(fast) == len(ref):
+        assert torch.equal(fast.ray, ref.ray)
+        torch.testing.assert_close(fast.t0, ref.t0, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fast.t1, ref.t1, rtol=1e-5, atol=1e-5)

@@ -1,0 +1,104 @@
+"""numba ray marching on CPU: the steps of `render.march_reference`, without the candidate arrays.
+
+Each ray walks its own step ladder (linear, then geometric) and keeps the steps whose midpoint
+lies in an occupied cell, in two passes (count, then fill) so the output is packed and sorted.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+from .render import RaySamples, ray_box
+
+
+@njit(inline="always")
+def _edge(k, start, n_lin, t_lin_end, dt0, growth):
+    if k <= n_lin:
+        return start + np.float32(k) * dt0
+    return t_lin_end * np.float32(math.pow(growth, np.float32(k - n_lin)))
+
+
+@njit(inline="always")
+def _cell(o, d, tm, lo, hi, res, a):
+    # As OccupancyGrid.cell_index, in float32: floor((x - lo) / (hi - lo) * res).
+    u = (o[a] + d[a] * tm - lo[a]) / (hi[a] - lo[a])
+    return np.int64(math.floor(u * np.float32(res[a])))
+
+
+@njit(inline="always")
+def _occupied(o, d, tm, lo, hi, res, mask):
+    ix = _cell(o, d, tm, lo, hi, res, 0)
+    iy = _cell(o, d, tm, lo, hi, res, 1)
+    iz = _cell(o, d, tm, lo, hi, res, 2)
+    if ix < 0 or iy < 0 or iz < 0 or ix >= res[0] or iy >= res[1] or iz >= res[2]:
+        return False
+    return mask[ix, iy, iz]
+
+
+@njit(parallel=True, cache=True)
+def _march(origins, dirs, t_near, t_far, starts, n_lins, lo, hi, res, mask, use_mask, dt0, growth, max_samples,
+           counts, out_t0, out_t1, fill):
+    R = origins.shape[0]
+    for r in prange(R):
+        if t_far[r] <= t_near[r]:
+            if not fill:
+                counts[r] = 0
+            continue
+        o = origins[r]
+        d = dirs[r]
+        start = starts[r]
+        n_lin = n_lins[r]
+        t_lin_end = start + np.float32(n_lin) * dt0
+        n = 0
+        base = counts[r] if fill else 0
+        t0 = _edge(0, start, n_lin, t_lin_end, dt0, growth)
+        for k in range(max_samples):
+            if t0 >= t_far[r]:
+                break
+            t1 = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)
+            if t1 > t_far[r]:
+                t1 = t_far[r]
+            tm = np.float32(0.5) * (t0 + t1)
+            if not use_mask or _occupied(o, d, tm, lo, hi, res, mask):
+                if fill:
+                    out_t0[base + n] = t0
+                    out_t1[base + n] = t1
+                n += 1
+            t0 = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)
+        if not fill:
+            counts[r] = n
+
+
+def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor) -> tuple[RaySamples, torch.Tensor]:
+    """Same samples as `march_reference` (up to float32 rounding at cell faces), CPU only."""
+    t_near, t_far = ray_box(origins, dirs, aabb)
+    t_near = torch.maximum(t_near, torch.full_like(t_near, config.near_m))
+    hit = t_far > t_near
+    dt0 = np.float32(config.step_min_m)
+    start = t_near + u * float(dt0)
+    t_switch = config.step_min_m / config.cone_angle
+    n_lin = torch.clamp(torch.ceil((t_switch - start) / float(dt0)), min=0).to(torch.int64)
+    o = origins.detach().contiguous().numpy()
+    d = dirs.detach().contiguous().numpy()
+    lo, hi = aabb[0].numpy().astype(np.float32), aabb[1].numpy().astype(np.float32)
+    if occupancy is not None:
+        mask = occupancy.mask.numpy()
+        glo, ghi = occupancy.aabb[0].numpy(), occupancy.aabb[1].numpy()
+        res = np.array(occupancy.resolution, np.int64)
+    else:
+        mask, glo, ghi, res = np.ones((1, 1, 1), np.bool_), lo, hi, np.ones(3, np.int64)
+    R = len(o)
+    args = (o, d, t_near.numpy(), t_far.numpy(), start.numpy(), n_lin.numpy(), glo, ghi, res, mask,
+            occupancy is not None, dt0, np.float32(1.0 + config.cone_angle), int(config.max_samples))
+    counts = np.zeros(R, np.int64)
+    _march(*args, counts, np.zeros(0, np.float32), np.zeros(0, np.float32), False)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    M = int(counts.sum())
+    t0, t1 = np.empty(M, np.float32), np.empty(M, np.float32)
+    _march(*args, offsets, t0, t1, True)
+    ray = torch.from_numpy(np.repeat(np.arange(R, dtype=np.int64), counts))
+    samples = RaySamples(ray, torch.from_numpy(t0), torch.from_numpy(t1), R)
+    return samples, torch.where(hit, t_far, t_near)

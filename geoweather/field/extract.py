@@ -1,0 +1,332 @@
+"""Geometry out of a trained field: density on a grid -> marching cubes -> a labelled mesh.
+
+Steps (each a function): `density_grid` samples density at voxel centres (only in cells the
+occupancy grid keeps; the rest are empty by construction), `marching_cubes_mesh` runs
+scikit-image at an iso-level of density, `remove_floaters` keeps connected components above an
+area, `decimate` brings the mesh under a triangle budget (Open3D's quadric decimation),
+`label_faces` reads the semantic head at each face, and `surface_points` samples a point cloud
+with normals, colours and labels. `extract_mesh` runs them in order.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..config import ConfigError, check_positive
+from ..conventions import LABELS
+from .pipeline import FieldBundle
+
+SKY = LABELS["sky"]
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    """How a field becomes a mesh."""
+
+    max_resolution: int = 512
+    """Voxels along the box's longest side (voxels are cubes)."""
+    level_per_m: float | None = None
+    """Iso-level of density; None: the median density where training rays' transmittance
+    crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
+    (a one-voxel slab half opaque) without cameras."""
+    min_component_area_m2: float = 0.5
+    """Connected components smaller than this are floaters and are removed."""
+    max_faces: int = 300_000
+    """Triangle budget after decimation."""
+    n_points: int = 200_000
+    """Points in the surface point cloud."""
+    drop_sky_faces: bool = True
+    """Faces the semantic head calls sky are floaters in the sky: remove them."""
+
+    def __post_init__(self) -> None:
+        if int(self.max_resolution) < 8:
+            raise ConfigError("extract.max_resolution: must be >= 8")
+        if self.level_per_m is not None:
+            check_positive("extract.level_per_m", self.level_per_m)
+        check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
+        if int(self.max_faces) < 4:
+            raise ConfigError("extract.max_faces: must be >= 4")
+
+
+@dataclass(frozen=True)
+class DensityGrid:
+    values: np.ndarray  # (nx, ny, nz) float32 density per metre at voxel centres
+    origin: np.ndarray  # (3,) world position of voxel (0, 0, 0)'s centre
+    voxel_m: float
+
+
+@dataclass(frozen=True)
+class LabelledMesh:
+    vertices: np.ndarray  # (V, 3) float32 world metres
+    faces: np.ndarray  # (F, 3) int64, winding gives normals toward free space
+    face_labels: np.ndarray  # (F,) uint8, conventions.LABELS
+
+
+@dataclass(frozen=True)
+class SurfacePoints:
+    points: np.ndarray  # (N, 3) float32
+    normals: np.ndarray  # (N, 3) float32 unit, toward free space
+    colors: np.ndarray  # (N, 3) float32 linear RGB, the field seen head-on
+    labels: np.ndarray  # (N,) uint8
+
+
+@torch.no_grad()
+def density_grid(density, aabb, *, max_resolution: int, occupied=None, device=None, chunk: int = 1 << 18) -> DensityGrid:
+    """Density at the centres of cubic voxels over the box `aabb` (2, 3).
+
+    density: world points (N, 3) -> (N,) per metre; occupied: points -> (N,) bool, where False
+    means known empty (density 0 there without asking the field), e.g. the occupancy grid.
+    """
+    lo, hi = (np.asarray(a, np.float64) for a in np.asarray(aabb, np.float64).reshape(2, 3))
+    voxel = float((hi - lo).max()) / max_resolution
+    shape = tuple(int(max(2, math.ceil((hi[a] - lo[a]) / voxel))) for a in range(3))
+    origin = lo + 0.5 * voxel
+    axes = [torch.arange(n, dtype=torch.float32, device=device) * voxel + float(origin[a]) for a, n in enumerate(shape)]
+    out = torch.zeros(shape, dtype=torch.float32)
+    for i in range(shape[0]):  # one slab of x at a time bounds memory
+        pts = torch.stack(torch.meshgrid(axes[0][i : i + 1], axes[1], axes[2], indexing="ij"), -1).reshape(-1, 3)
+        vals = torch.zeros(len(pts), device=device)
+        idx = torch.nonzero(occupied(pts))[:, 0] if occupied is not None else torch.arange(len(pts), device=device)
+        for s in range(0, len(idx), chunk):
+            vals[idx[s : s + chunk]] = density(pts[idx[s : s + chunk]])
+        out[i] = vals.reshape(shape[1], shape[2]).cpu()
+    return DensityGrid(out.numpy(), origin, voxel)
+
+
+def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Iso-surface of density at `level` -> vertices (V, 3) float32 world, faces (F, 3) int64.
+
+    Faces are wound so that their normals point toward lower density (free space), as the scene
+    convention wants outward normals. No crossing of the level gives an empty mesh.
+    """
+    from skimage.measure import marching_cubes
+
+    v = grid.values
+    if not (v.min() < level < v.max()):
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64)
+    verts, faces, normals, _ = marching_cubes(v, level=level, spacing=(grid.voxel_m,) * 3, gradient_direction="descent")
+    verts = verts + grid.origin
+    faces = faces.astype(np.int64)
+    # skimage's winding is not documented against its normals: orient faces to agree with them.
+    tri = verts[faces]
+    wn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    vn = normals[faces].sum(1)
+    flip = np.einsum("ij,ij->i", wn, vn) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return verts.astype(np.float32), faces
+
+
+def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area_m2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected components (sharing an edge) whose area is at least `min_area_m2`."""
+    import trimesh
+
+    if len(faces) == 0:
+        return vertices, faces
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
+    area = np.bincount(comp, weights=mesh.area_faces)
+    keep = area[comp] >= min_area_m2
+    return _compact(vertices, faces[keep])
+
+
+def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    used, inv = np.unique(faces.reshape(-1), return_inverse=True)
+    return vertices[used], inv.reshape(-1, 3).astype(np.int64)
+
+
+def visible_faces(vertices: np.ndarray, faces: np.ndarray, cameras, *, margin_m: float) -> np.ndarray:
+    """(F,) bool: faces some camera has in frame, sees from the front, and sees unoccluded.
+
+    Marching cubes over a field whose empty cells read as zero density closes every solid with
+    extra sheets where the occupied shell ends, and the untrained inside of a solid can cross the
+    level again: those sheets face into the solid, or lie behind the visible surface, so no view
+    sees them. Occlusion: the segment from the camera to the face centroid, stopped `margin_m`
+    short (the face's own neighbours are no occluders), hits nothing. (Keeping only faces some
+    pixel ray hits first was measured to drop distant faces smaller than a pixel's footprint.)
+    """
+    from ..rays import RayCaster
+
+    keep = np.zeros(len(faces), bool)
+    if len(faces) == 0:
+        return keep
+    caster = RayCaster(vertices, faces)
+    tri = vertices[faces].astype(np.float64)
+    c = tri.mean(1)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    for cam in cameras:
+        todo = np.flatnonzero(~keep)
+        uv, z = cam.project(c[todo])
+        o = cam.origin
+        front = np.einsum("ij,ij->i", n[todo], o - c[todo]) > 0
+        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        cand = todo[front & inside]
+        if len(cand) == 0:
+            continue
+        v = c[cand] - o
+        dist = np.linalg.norm(v, axis=1)
+        dirs = (v / dist[:, None]).astype(np.float32)
+        blocked = caster.occluded(o.astype(np.float32), dirs, tmax=np.maximum(dist - margin_m, 0.0).astype(np.float32))
+        keep[cand[~blocked]] = True
+    return keep
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation (Open3D) down to at most `max_faces` triangles; small meshes pass through."""
+    if len(faces) <= max_faces:
+        return vertices, faces
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices.astype(np.float64)), o3d.utility.Vector3iVector(faces.astype(np.int32)))
+    m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
+    m.remove_degenerate_triangles()
+    m.remove_unreferenced_vertices()
+    return np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int64)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = vertices[faces].astype(np.float64)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0).astype(np.float32)
+
+
+@torch.no_grad()
+def label_faces(field, vertices: np.ndarray, faces: np.ndarray, *, inset_m: float, chunk: int = 1 << 17) -> np.ndarray:
+    """argmax of the semantic head at each face centroid, moved `inset_m` inside the surface.
+
+    field: a RadianceField (called as field(points, dirs) -> FieldSamples; `field.aabb` is on the
+    device to use); the same for `surface_points`.
+    """
+    if len(faces) == 0:
+        return np.zeros(0, np.uint8)
+    c = vertices[faces].mean(1) - inset_m * face_normals(vertices, faces)
+    return _query(field, c, -face_normals(vertices, faces), chunk, lambda s: s.logits.argmax(-1).to(torch.uint8)).numpy()
+
+
+def _query(field, points, dirs, chunk, pick):
+    dev = field.aabb.device
+    outs = []
+    for s in range(0, len(points), chunk):
+        p = torch.from_numpy(np.ascontiguousarray(points[s : s + chunk], np.float32)).to(dev)
+        d = torch.from_numpy(np.ascontiguousarray(dirs[s : s + chunk], np.float32)).to(dev)
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        outs.append(pick(field(p, d)).cpu())
+    return torch.cat(outs)
+
+
+@torch.no_grad()
+def surface_points(
+    field, mesh: LabelledMesh, n: int, *, inset_m: float, seed: int = 0
+) -> SurfacePoints:
+    """n points on the mesh (area-uniform), normals of their faces, colour of the field seen
+    head-on (view direction -normal, mean image embedding), labels of their faces."""
+    if len(mesh.faces) == 0 or n == 0:
+        z = np.zeros((0, 3), np.float32)
+        return SurfacePoints(z, z, z, np.zeros(0, np.uint8))
+    rng = np.random.default_rng(seed)
+    tri = mesh.vertices[mesh.faces].astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(area), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], -1)
+    pts = np.einsum("nk,nkd->nd", bary, tri[f]).astype(np.float32)
+    nrm = face_normals(mesh.vertices, mesh.faces)[f]
+    rgb = _query(field, pts - inset_m * nrm, -nrm, 1 << 17, lambda q: q.rgb).numpy()
+    return SurfacePoints(pts, nrm, rgb.astype(np.float32), mesh.face_labels[f])
+
+
+@torch.no_grad()
+def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, seed: int = 0) -> float | None:
+    """Median density at the sample where each ray's transmittance first drops below 1/2, over
+    random pixels of `cameras`; None when no ray gets that opaque."""
+    from .pipeline import camera_rays, render_rays
+
+    rng = np.random.default_rng(seed)
+    per = max(1, n_rays // max(len(cameras), 1))
+    os_, ds_ = [], []
+    for cam in cameras:
+        o, d, _ = camera_rays(cam, bundle.aabb.device)
+        pick = torch.from_numpy(rng.choice(len(d), size=min(per, len(d)), replace=False)).to(bundle.aabb.device)
+        os_.append(o[pick])
+        ds_.append(d[pick])
+    r = render_rays(bundle, torch.cat(os_), torch.cat(ds_))
+    if r.values is None:
+        return None
+    below = r.comp.transmittance * torch.exp(-r.values.sigma * r.samples.delta) < 0.5  # after the sample
+    if not below.any():
+        return None
+    ray = r.samples.ray[below]
+    first = torch.ones_like(ray, dtype=torch.bool)
+    first[1:] = ray[1:] != ray[:-1]  # samples are sorted by ray: the first crossing of each
+    return float(r.values.sigma[below][first].median())
+
+
+def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None) -> tuple[LabelledMesh, dict]:
+    """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
+
+    cameras: the training views; when given, they calibrate the iso-level (`level_from_renders`)
+    and faces none of them sees are removed (`visible_faces`).
+    """
+    grid = density_grid(
+        bundle.field.density,
+        bundle.aabb.cpu().numpy(),
+        max_resolution=config.max_resolution,
+        occupied=bundle.occupancy.occupied,
+        device=bundle.aabb.device,
+    )
+    level = config.level_per_m
+    if level is None and cameras is not None:
+        level = level_from_renders(bundle, cameras)
+    if level is None:
+        level = math.log(2.0) / grid.voxel_m
+    v, f = marching_cubes_mesh(grid, level)
+    stats = {"voxel_m": grid.voxel_m, "level_per_m": level, "grid": list(grid.values.shape), "faces_mc": len(f)}
+    if cameras is not None and len(f):
+        v, f = _compact(v, f[visible_faces(v, f, cameras, margin_m=grid.voxel_m)])
+        stats["faces_visible"] = len(f)
+    v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+    stats["faces_clean"] = len(f)
+    inset = 0.5 * grid.voxel_m
+    if config.drop_sky_faces and len(f):
+        labels = label_faces(bundle.field, v, f, inset_m=inset)
+        v, f = _compact(v, f[labels != SKY])
+        v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+        stats["faces_no_sky"] = len(f)
+    v, f = decimate(v, f, max_faces=config.max_faces)
+    stats["faces"] = len(f)
+    labels = label_faces(bundle.field, v, f, inset_m=inset)
+    return LabelledMesh(v, f, labels), stats
+
+
+def labelled_ply_bytes(mesh: LabelledMesh) -> bytes:
+    """Binary PLY with a uchar `label` per face (the layout `geoweather gen` writes its mesh in)."""
+    v = mesh.vertices.astype("<f4")
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(mesh.faces)}\nproperty list uchar int vertex_indices\nproperty uchar label\nend_header\n"
+    ).encode()
+    rec = np.zeros(len(mesh.faces), dtype=[("n", "u1"), ("idx", "<i4", (3,)), ("label", "u1")])
+    rec["n"], rec["idx"], rec["label"] = 3, mesh.faces, mesh.face_labels
+    return header + v.tobytes() + rec.tobytes()
+
+
+def points_ply_bytes(points: SurfacePoints) -> bytes:
+    """Binary PLY of the point cloud: position, normal, sRGB uchar colour, label."""
+    from ..conventions import to_uint8_srgb
+
+    n = len(points.points)
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property float nx\nproperty float ny\nproperty float nz\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar label\nend_header\n"
+    ).encode()
+    rec = np.zeros(n, dtype=[("p", "<f4", (3,)), ("n", "<f4", (3,)), ("c", "u1", (3,)), ("label", "u1")])
+    rec["p"], rec["n"], rec["label"] = points.points, points.normals, points.labels
+    rec["c"] = to_uint8_srgb(points.colors.reshape(-1, 1, 3)).reshape(-1, 3) if n else rec["c"]
+    return header + rec.tobytes()

@@ -1,0 +1,165 @@
+"""A trained field rendered along rays: march, query, composite (what training and scenes share).
+
+`FieldBundle` holds the three trained parts (field, background, occupancy grid) and how to
+march; `render_rays` turns rays into colour, depth and opacity, and `camera_rays` turns a
+`Camera` into the torch rays it uses.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..cameras import Camera
+from .model import Background, FieldSamples, OccupancyGrid, RadianceField
+from .render import Composite, MarchConfig, RaySamples, accumulate, composite, march
+
+
+@dataclass
+class FieldBundle:
+    """A field with what it needs to be rendered. Holds state; rendering is `render_rays`."""
+
+    field: RadianceField
+    background: Background
+    occupancy: OccupancyGrid
+    march: MarchConfig
+
+    @property
+    def aabb(self) -> torch.Tensor:
+        return self.field.aabb
+
+    @property
+    def scale(self) -> float:
+        """Longest side of the box, metres: the unit of the regularisers' distances."""
+        return float((self.field.aabb[1] - self.field.aabb[0]).max())
+
+    def to(self, device) -> "FieldBundle":
+        self.field.to(device)
+        self.background.to(device)
+        self.occupancy.to(device)
+        return self
+
+
+@dataclass(frozen=True)
+class RayRender:
+    """One volume render of R rays (M samples)."""
+
+    rgb: torch.Tensor  # (R, 3) linear, background composited
+    depth: torch.Tensor  # (R,) metres; background at the box exit
+    opacity: torch.Tensor  # (R,)
+    samples: RaySamples
+    comp: Composite
+    points: torch.Tensor  # (M, 3) world sample positions
+    values: FieldSamples | None  # the field at the samples (None when there are none)
+
+
+def render_rays(
+    bundle: FieldBundle,
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    *,
+    image: torch.Tensor | None = None,
+    jitter: bool = False,
+    generator: torch.Generator | None = None,
+    early_stop: float = 1e-4,
+) -> RayRender:
+    """Render rays (R, 3) through the bundle's field; `image` (R,) int64 picks embeddings.
+
+    Two passes when `early_stop` > 0: densities alone (no gradient) find where each ray's
+    transmittance has dropped below `early_stop`, and only the samples before that are queried in
+    full (instant-NGP stops marching there; here the cut is exact up to that transmittance).
+    """
+    samples, t_far = march(
+        origins, dirs, bundle.aabb, bundle.march, occupancy=bundle.occupancy, jitter=jitter, generator=generator
+    )
+    if early_stop > 0 and len(samples):
+        with torch.no_grad():
+            pts = samples.points(origins, dirs)
+            sigma = bundle.field.density(pts)
+            trans = composite(sigma, samples, t_far).transmittance
+        samples = samples.take(trans > early_stop)
+    R = origins.shape[0]
+    if len(samples) == 0:
+        zero = torch.zeros(R, device=origins.device)
+        comp = Composite(zero[:0], zero[:0], zero, t_far)
+        bg = bundle.background(dirs)
+        return RayRender(bg, t_far, zero, samples, comp, origins[:0], None)
+    pts = samples.points(origins, dirs)
+    f = bundle.field
+    values = f.query(pts, f.view_code(dirs)[samples.ray], f.embed(image, R, origins.device)[samples.ray])
+    if bundle.field.training:
+        bundle.occupancy.observe(pts.detach(), values.sigma.detach())
+    comp = composite(values.sigma, samples, t_far)
+    rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * bundle.background(dirs)
+    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values)
+
+
+def camera_rays(camera: Camera, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rays through every pixel, row-major: origins (H*W, 3), unit dirs (H*W, 3), and the
+    cosine to the optical axis (H*W,), which turns z-depth into ray distance (t = z / cos)."""
+    o, d = camera.rays()
+    d = d.reshape(-1, 3)
+    cos = d @ camera.forward.astype(np.float32)
+    origins = torch.from_numpy(np.broadcast_to(o, d.shape).copy())
+    return origins.to(device), torch.from_numpy(d).to(device), torch.from_numpy(cos.astype(np.float32)).to(device)
+
+
+@torch.no_grad()
+def render_camera(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, image: int | None = None) -> dict[str, np.ndarray]:
+    """A whole image: {'rgb': (H, W, 3) linear, 'depth': (H, W) ray distance, 'opacity': (H, W)}."""
+    dev = bundle.aabb.device
+    o, d, _ = camera_rays(camera, dev)
+    img = None if image is None else torch.full((len(d),), image, dtype=torch.long, device=dev)
+    rgb, depth, acc = [], [], []
+    for s in range(0, len(d), chunk):
+        r = render_rays(bundle, o[s : s + chunk], d[s : s + chunk], image=None if img is None else img[s : s + chunk])
+        rgb.append(r.rgb)
+        depth.append(r.depth)
+        acc.append(r.opacity)
+    H, W = camera.height, camera.width
+    return {
+        "rgb": torch.cat(rgb).reshape(H, W, 3).cpu().numpy(),
+        "depth": torch.cat(depth).reshape(H, W).cpu().numpy(),
+        "opacity": torch.cat(acc).reshape(H, W).cpu().numpy(),
+    }
+
+
+def render_band(
+    bundle: FieldBundle,
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    t_hit: torch.Tensor,
+    *,
+    half_width_m: float,
+    n_samples: int,
+    image: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Volume render only [t_hit - w, t_hit + w] of each ray: the narrow band around a surface hit.
+
+    origins, dirs: (N, 3); t_hit: (N,) distance of the mesh hit (Embree). n_samples equal
+    intervals cover the band (clipped at the origin). The band's weights are normalised: the
+    surface's colour is what the band renders, whatever opacity the field left outside it; a band
+    the field left nearly empty (opacity < 1e-3) falls back to the colour at the hit point.
+    -> rgb (N, 3) linear, band opacity (N,) before normalisation.
+    """
+    N = origins.shape[0]
+    dev = origins.device
+    k = torch.arange(n_samples + 1, device=dev, dtype=torch.float32)
+    lo = (t_hit - half_width_m).clamp_min(0.0)
+    hi = t_hit + half_width_m
+    edges = lo[:, None] + (hi - lo)[:, None] * (k / n_samples)[None, :]  # (N, S + 1)
+    ray = torch.arange(N, device=dev).repeat_interleave(n_samples)
+    samples = RaySamples(ray, edges[:, :-1].reshape(-1), edges[:, 1:].reshape(-1), N)
+    f = bundle.field
+    view = f.view_code(dirs)
+    emb = f.embed(image, N, dev)
+    pts = samples.points(origins, dirs)
+    values = f.query(pts, view[ray], emb[ray])
+    comp = composite(values.sigma, samples, hi)
+    rgb = accumulate(comp.weights, values.rgb, samples)
+    acc = comp.opacity
+    at_hit = f.query(origins + dirs * t_hit[:, None], view, emb).rgb
+    empty = acc < 1e-3
+    rgb = torch.where(empty[:, None], at_hit, rgb / acc.clamp_min(1e-3)[:, None])
+    return rgb, acc

@@ -1,0 +1,131 @@
+"""Extraction against analytic shapes: a sphere's area and radius, floaters, budget, labels."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from geoweather.conventions import LABELS
+from geoweather.field.extract import (
+    LabelledMesh,
+    decimate,
+    density_grid,
+    face_normals,
+    label_faces,
+    marching_cubes_mesh,
+    remove_floaters,
+    surface_points,
+)
+from geoweather.field.model import FieldSamples
+
+AABB = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+R0 = 0.6
+
+
+def ball(centre=(0.0, 0.0, 0.0), radius=R0, width=0.01):
+    c = torch.tensor(centre)
+
+    def density(x):
+        # 200/m inside, 0 outside, a smooth step of ~width at the surface.
+        return 200.0 * torch.sigmoid((radius - (x - c).norm(dim=-1)) / width)
+
+    return density
+
+
+def _sphere_mesh(res=64, density=None):
+    grid = density_grid(density or ball(), AABB, max_resolution=res)
+    return grid, marching_cubes_mesh(grid, 100.0)  # the level at the sigmoid's midpoint: |x| = R0
+
+
+def test_marching_cubes_recovers_a_sphere():
+    grid, (v, f) = _sphere_mesh()
+    assert grid.voxel_m == pytest.approx(2 / 64)
+    r = np.linalg.norm(v, axis=1)
+    # Vertices lie on the iso-surface up to the linear interpolation of a sigmoid along voxel
+    # edges: measured within 0.06 voxel at 64 voxels (0.14 at 32).
+    assert np.abs(r - R0).max() < 0.1 * grid.voxel_m
+    tri = v[f].astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    truth = 4 * math.pi * R0**2
+    # Measured +0.05% at 64 voxels (+0.5% at 32): facets tilt against the sphere as much as they
+    # cut inside it.
+    assert abs(area / truth - 1) < 0.005
+
+
+def test_marching_cubes_normals_point_to_free_space():
+    _, (v, f) = _sphere_mesh()
+    n = face_normals(v, f)
+    c = v[f].mean(1)
+    assert (np.einsum("ij,ij->i", n, c / np.linalg.norm(c, axis=1, keepdims=True)) > 0.9).all()
+
+
+def test_no_crossing_gives_an_empty_mesh():
+    grid = density_grid(lambda x: torch.zeros(len(x)), AABB, max_resolution=16)
+    v, f = marching_cubes_mesh(grid, 1.0)
+    assert v.shape == (0, 3) and f.shape == (0, 3)
+
+
+def test_occupied_cells_only_are_queried():
+    asked = []
+
+    def density(x):
+        asked.append(len(x))
+        return ball()(x)
+
+    grid = density_grid(density, AABB, max_resolution=16, occupied=lambda x: x[:, 0] > 0)
+    assert sum(asked) == 16**3 // 2
+    assert (grid.values[:8] == 0).all() and grid.values[8:].max() > 100
+
+
+def test_floaters_are_removed_and_the_body_kept():
+    def two(x):
+        return ball()(x) + ball(centre=(0.85, 0.85, 0.85), radius=0.06)(x)
+
+    _, (v, f) = _sphere_mesh(density=two)
+    v2, f2 = remove_floaters(v, f, min_area_m2=0.2)  # the small ball's area is 0.045 m^2
+    assert 0 < len(f2) < len(f)
+    assert np.linalg.norm(v2, axis=1).max() < R0 + 0.05
+
+
+def test_decimation_respects_the_budget_and_the_shape():
+    _, (v, f) = _sphere_mesh()
+    v2, f2 = decimate(v, f, max_faces=2000)
+    assert len(f2) <= 2000
+    assert np.abs(np.linalg.norm(v2, axis=1) - R0).max() < 0.02
+    same_v, same_f = decimate(v, f, max_faces=len(f))
+    assert same_f is f
+
+
+class HalfSpaceLabels(torch.nn.Module):
+    """A test double of a field's semantic head: 'building' above z = 0, 'road' below; colour = position."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("aabb", torch.tensor(AABB, dtype=torch.float32))
+
+    def forward(self, x, d):
+        logits = torch.zeros(len(x), len(LABELS))
+        logits[:, LABELS["building"]] = x[:, 2]
+        logits[:, LABELS["road"]] = -x[:, 2]
+        return FieldSamples(torch.zeros(len(x)), x.clamp(0, 1), logits, -d)
+
+
+def test_face_labels_follow_the_semantic_head():
+    _, (v, f) = _sphere_mesh()
+    labels = label_faces(HalfSpaceLabels(), v, f, inset_m=0.01)
+    cz = v[f].mean(1)[:, 2]
+    far = np.abs(cz) > 0.05
+    np.testing.assert_array_equal(labels[far], np.where(cz[far] > 0, LABELS["building"], LABELS["road"]))
+
+
+def test_surface_points_lie_on_the_mesh_with_its_normals():
+    _, (v, f) = _sphere_mesh()
+    mesh = LabelledMesh(v, f, np.full(len(f), LABELS["building"], np.uint8))
+    pts = surface_points(HalfSpaceLabels(), mesh, 5000, inset_m=0.0, seed=0)
+    assert pts.points.shape == (5000, 3)
+    assert np.abs(np.linalg.norm(pts.points, axis=1) - R0).max() < 0.01
+    radial = pts.points / np.linalg.norm(pts.points, axis=1, keepdims=True)
+    assert (np.einsum("ij,ij->i", pts.normals, radial) > 0.9).all()
+    np.testing.assert_allclose(pts.colors, np.clip(pts.points, 0, 1), atol=1e-6)
+    # Area-uniform: the upper half holds half the points (binomial sd ~ 0.7%).
+    assert abs((pts.points[:, 2] > 0).mean() - 0.5) < 0.03
