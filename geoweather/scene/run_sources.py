@@ -11,6 +11,7 @@ from typing import Callable
 from ..config import ConfigError
 
 LOADERS: dict[str, Callable] = {}
+LOADERS["field.json"] = lambda path, *, backend="auto": __import__("geoweather.scene.field_scene", fromlist=["_"]).load_field_scene(path, backend=backend)  # noqa: E501 - `geoweather reconstruct` runs, loaded lazily (torch)
 
 
 def load_run(path: Path, *, backend: str = "auto"):

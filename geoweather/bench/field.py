@@ -1,0 +1,217 @@
+"""Bench entries of the radiance field: the hash encoding's paths, narrow-band shading against full
+volume rendering, and (given a trained street run) held-out PSNR against training time, the
+extracted mesh's Chamfer-L1 and plane tilt.
+
+A run to measure: `geoweather gen STREET --views 56 --resolution 160x120`, then
+`geoweather reconstruct STREET --out RUN --minutes 15`, then
+`GEOWEATHER_FIELD_RUN=RUN geoweather bench --only field-recon field-band`.
+Without GEOWEATHER_FIELD_RUN, `field-band` trains a small run of synthetic:box_under_roof first.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .registry import BenchContext, BenchResult, entry, median_time
+
+RUN_ENV = "GEOWEATHER_FIELD_RUN"
+
+
+@entry("field-encoding")
+def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
+    """Forward + backward of the hash encoding (the CPU preset's grid) on random points."""
+    from ..field.encoding import _encode_numba, _encode_torch, grid_layout, hash_encode_reference
+    from ..field.train import PRESETS
+
+    spec = PRESETS["cpu"].model.grid
+    layout = grid_layout(spec)
+    g = torch.Generator().manual_seed(0)
+    n = 16384 if ctx.quick else 262144
+    x = torch.rand(n, 3, generator=g)
+    table = (torch.rand(layout.n_rows, spec.n_features, generator=g) - 0.5).requires_grad_()
+    g_out = torch.randn(n, layout.out_dim, generator=g)
+
+    def run(fn):
+        table.grad = None
+        out = fn(x, table, layout)
+        out.backward(g_out)
+        return out.detach(), table.grad.clone()
+
+    # The reference is slow (seconds at full size): one timed run after one warm-up.
+    ref_t, (ref_out, ref_grad) = median_time(lambda: run(hash_encode_reference), 1, warmup=1)
+    rows = [BenchResult("field-encoding/reference", ref_t, 0.0, "max |value - reference|", "itself",
+                        {"points": n, "levels": spec.n_levels, "features": spec.n_features, "log2_T": spec.log2_table_size})]
+    for name, fn in (("numba", _encode_numba), ("torch-vectorised", _encode_torch)):
+        t, (out, grad) = median_time(lambda: run(fn), max(1, ctx.repeats // 2))
+        rows.append(BenchResult(f"field-encoding/{name}", t, float((out - ref_out).abs().max()), "max |value - reference|",
+                                "plain torch per-level loop", {"points": n, "max_grad_err": float((grad - ref_grad).abs().max()),
+                                                                "speedup": ref_t / t}))
+    return rows
+
+
+# --- a run to measure ------------------------------------------------------------------------------
+def _quick_run(ctx: BenchContext) -> Path:
+    """A small trained run of synthetic:box_under_roof (cached in the temp folder per session)."""
+    from ..api import write_synthetic_dataset
+    from ..field.cli import cmd_reconstruct
+
+    root = Path(tempfile.gettempdir()) / f"geoweather-bench-field-{os.getuid()}-{'q' if ctx.quick else 'f'}"
+    run = root / "run"
+    if (run / "mesh.ply").exists():
+        return run
+    w, h = (32, 24) if ctx.quick else (64, 48)
+    ds = write_synthetic_dataset(root / "data", scene="synthetic:box_under_roof", n_views=24, width=w, height=h,
+                                 overwrite=True, progress=False)
+    import argparse
+
+    args = argparse.Namespace(dataset=str(ds), out=str(run), preset="tiny", steps=40 if ctx.quick else 400, minutes=None,
+                              seed=0, device=None, overwrite=True, extract_only=False, mesh_resolution=128,
+                              max_faces=100_000, quiet=True)
+    cmd_reconstruct(args)
+    return run
+
+
+def _run_for(ctx: BenchContext) -> tuple[Path, bool]:
+    env = os.environ.get(RUN_ENV)
+    return (Path(env), True) if env else (_quick_run(ctx), False)
+
+
+@entry("field-band")
+def bench_band(ctx: BenchContext) -> list[BenchResult]:
+    """Narrow-band shading of mesh hits against a full volume render with many samples per ray."""
+    from ..field.pipeline import render_band, render_rays
+    from ..field.render import MarchConfig
+    from ..scene.field_scene import load_field_scene
+
+    run, given = _run_for(ctx)
+    scene = load_field_scene(run)
+    bundle = scene.appearance.bundle
+    w, h = (160, 90) if ctx.quick else (320, 180)
+    cam = scene.default_cameras(3, width=w, height=h)[1]
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    hits = scene.caster.intersect(o, d)
+    idx = np.flatnonzero(hits.hit)
+    rng = np.random.default_rng(0)
+    sub = np.sort(rng.choice(idx, size=min(len(idx), 1024 if ctx.quick else 4096), replace=False))
+    ot = torch.from_numpy(np.broadcast_to(o, d.shape)[sub].copy())
+    dt = torch.from_numpy(d[sub].copy())
+    th = torch.from_numpy(hits.t[sub].copy())
+    # Reference: the whole ray, no empty-space skipping, steps of 1/16 of the trained minimum.
+    fine = MarchConfig(step_min_m=bundle.march.step_min_m / 16, cone_angle=bundle.march.cone_angle / 16, max_samples=1 << 15)
+    ref_bundle = type(bundle)(bundle.field, bundle.background, bundle.occupancy, fine)
+
+    def full():
+        with torch.no_grad():
+            out = []
+            for s in range(0, len(ot), 512):
+                r = render_rays(ref_bundle, ot[s : s + 512], dt[s : s + 512])
+                out.append(r.rgb)
+            return torch.cat(out)
+
+    # Time the reference once (it is slow); shading times are for the same rays.
+    t0 = time.perf_counter()
+    ref = full()
+    t_ref = time.perf_counter() - t0
+    rows = [BenchResult("field-band/full-volume", t_ref, 0.0, "rgb RMSE (linear)", "itself",
+                        {"rays": len(sub), "samples_per_ray": "~%d" % int(np.mean(_ref_samples(ref_bundle, ot[:64], dt[:64])))})]
+    scale = float((bundle.aabb[1] - bundle.aabb[0]).max())
+    half = max(2.0 * bundle.march.step_min_m * 8, scale / 512)
+    for n in (2, 4, 8, 16, 32):
+        def band():
+            with torch.no_grad():
+                return render_band(bundle, ot, dt, th, half_width_m=half, n_samples=n)[0]
+
+        t, rgb = median_time(band, max(1, ctx.repeats // 2))
+        err = float(torch.sqrt(((rgb - ref) ** 2).mean()))
+        rows.append(BenchResult(f"field-band/band_{n}", t, err, "rgb RMSE (linear)", "full volume render, fine steps",
+                                {"rays": len(sub), "half_width_m": round(half, 3), "speedup": t_ref / t,
+                                 "run": "given" if given else "box_under_roof (tiny)"}))
+    rows.append(_foggy_frame(scene, ctx))
+    return rows
+
+
+def _ref_samples(bundle, o, d):
+    from ..field.render import march
+
+    s, _ = march(o, d, bundle.aabb, bundle.march)
+    return torch.bincount(s.ray, minlength=len(o)).float().numpy()
+
+
+def _foggy_frame(scene, ctx) -> BenchResult:
+    """A field-shaded frame in fog at 320x180 (160x90 quick): frames per second."""
+    from ..api import prepare
+    from ..render.compositor import render_frame
+    from ..weather import Fog
+
+    w, h = (160, 90) if ctx.quick else (320, 180)
+    cam = scene.default_cameras(3, width=w, height=h)[1]
+    tracer, _ = prepare(scene, [Fog(visibility_m=80.0)], [cam], seed=0)
+    t, _ = median_time(lambda: render_frame(tracer, cam), max(1, ctx.repeats // 2))
+    return BenchResult(f"field-band/fog_frame_{w}x{h}", t, None, "", "", {"fps": 1.0 / t, "faces": scene.n_faces})
+
+
+@entry("field-recon")
+def bench_recon(ctx: BenchContext) -> list[BenchResult]:
+    """Held-out PSNR against training time, Chamfer-L1 and road-plane tilt of a given street run."""
+    from ..conventions import LABELS
+    from ..field import metrics
+    from ..field.train import read_run_info
+    from ..rays import RayCaster
+    from ..scene.sources import mesh_scene
+
+    env = os.environ.get(RUN_ENV)
+    if not env:
+        return [BenchResult("field-recon/skipped", 0.0, None, "", "", {"why": f"set {RUN_ENV} to a reconstruct run"})]
+    run = Path(env)
+    info = read_run_info(run)
+    rows = []
+    curve = {}
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        h = json.loads(line)
+        if "psnr_heldout" in h:
+            curve[f"{h['train_s'] / 60:.1f}min"] = round(h["psnr_heldout"], 2)
+    last = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()][-1]
+    rows.append(BenchResult("field-recon/psnr_heldout", last["train_s"], last.get("psnr_heldout"), "dB, sRGB, held-out views",
+                            "dataset images", {"steps": last["step"], "psnr_vs_minutes": curve}))
+    gt_path = Path(info["dataset"]) / "mesh.ply"
+    if not gt_path.exists():
+        rows.append(BenchResult("field-recon/chamfer", 0.0, None, "", "", {"why": f"{gt_path} missing"}))
+        return rows
+    gt = mesh_scene(gt_path)
+    rec = mesh_scene(run / "mesh.ply")
+    from ..cameras import Camera
+
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    rng = np.random.default_rng(0)
+    n = 50_000 if ctx.quick else 300_000
+    t0 = time.perf_counter()
+    gt_pts, _ = metrics.sample_surface(gt.vertices, gt.faces, n, rng)
+    seen = metrics.visible_points(gt_pts.astype(np.float32), RayCaster(gt.vertices, gt.faces), cams)
+    rec_pts, _ = metrics.sample_surface(rec.vertices, rec.faces, n, rng)
+    lo, hi = np.asarray(info["aabb"])
+    inside = ((gt_pts >= lo) & (gt_pts <= hi)).all(1)
+    c_seen = metrics.chamfer(rec_pts, gt_pts[seen & inside])
+    c_all = metrics.chamfer(rec_pts, gt_pts)
+    t_c = time.perf_counter() - t0
+    rows.append(BenchResult("field-recon/chamfer_seen", t_c, c_seen.l1, "Chamfer-L1 (m) vs GT surface seen by a training view",
+                            "dataset mesh.ply", {"accuracy_m": c_seen.accuracy, "completeness_m": c_seen.completeness,
+                                                 "median_acc_m": c_seen.accuracy_median, "median_comp_m": c_seen.completeness_median,
+                                                 "gt_seen_fraction": float(seen.mean())}))
+    rows.append(BenchResult("field-recon/chamfer_all", t_c, c_all.l1, "Chamfer-L1 (m) vs the whole GT mesh", "dataset mesh.ply",
+                            {"accuracy_m": c_all.accuracy, "completeness_m": c_all.completeness}))
+    road = LABELS["road"]
+    gt_road = gt.vertices[gt.faces[gt.face_labels == road].reshape(-1)]
+    rec_road = rec.vertices[rec.faces[rec.face_labels == road].reshape(-1)]
+    if len(rec_road) >= 3:
+        n_gt, _ = metrics.fit_plane(gt_road)
+        n_rec, _ = metrics.fit_plane(rec_road)
+        rows.append(BenchResult("field-recon/road_plane", 0.0, metrics.angle_deg(n_gt, n_rec), "degrees between plane normals",
+                                "plane fit to GT road faces", {"rec_road_faces": int((rec.face_labels == road).sum())}))
+    return rows

@@ -1,0 +1,94 @@
+"""A reconstruct run as a Scene: mesh for rays, the field's narrow band for colour, weather on top."""
+import numpy as np
+import pytest
+import torch
+
+import geoweather as gw
+from geoweather.config import ConfigError
+from geoweather.conventions import LABELS
+from geoweather.field.pipeline import render_band, render_rays
+from geoweather.field.render import MarchConfig
+from geoweather.render.tracer import Tracer
+from geoweather.scene.field_scene import BandConfig, FieldAppearance, load_field_scene
+
+
+@pytest.fixture(scope="module")
+def scene(box_run):
+    return gw.load_scene(str(box_run[0]))
+
+
+def test_load_scene_gives_the_extracted_mesh_and_field_appearance(scene, box_run):
+    assert isinstance(scene.appearance, FieldAppearance)
+    assert scene.n_faces > 100
+    lo, hi = scene.bounds
+    # The box (1 m cube on the ground) and the ground are there, within a couple of voxels.
+    assert lo[2] < 0.05 and 0.9 < hi[2] < 1.1
+    assert {"building", "road"} <= scene.labels_present()
+    # The box's side at x = 0.5, seen along a view direction from 3 m out: 2.5 m (the field's
+    # rendered depth there measured 2.58 after 250 steps; the mesh sits at its iso-level).
+    side = scene.caster.intersect(np.array([3.0, 0.0, 0.5], np.float32), np.array([[-1.0, 0.0, 0.0]], np.float32))
+    assert side.hit[0] and abs(float(side.t[0]) - 2.5) < 0.15
+    assert len(scene.default_cameras(3, width=16, height=12)) == 3
+
+
+def _hits(scene, width=32, height=24):
+    cam = scene.default_cameras(4, width=width, height=height)[1]
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    return cam, o, d, scene.caster.intersect(o, d)
+
+
+def test_band_shading_converges_to_full_volume_rendering(scene):
+    cam, o, d, hits = _hits(scene)
+    idx = np.flatnonzero(hits.hit)
+    b = scene.appearance.bundle
+    ot = torch.from_numpy(np.broadcast_to(o, d.shape)[idx].copy())
+    dt = torch.from_numpy(d[idx].copy())
+    th = torch.from_numpy(hits.t[idx].copy())
+    # The reference: the whole ray in steps of 2 mm.
+    fine = type(b)(b.field, b.background, b.occupancy, MarchConfig(step_min_m=0.002, cone_angle=1 / 2048, max_samples=8192))
+    with torch.no_grad():
+        full = render_rays(fine, ot, dt)
+        err = {n: ((render_band(b, ot, dt, th, half_width_m=0.25, n_samples=n)[0] - full.rgb) ** 2).mean(-1) for n in (2, 16)}
+    # Where the field is opaque and its depth agrees with the mesh hit (17% of the hits after 250
+    # steps: the rest is a soft field or a silhouette, where the band and the full ray see
+    # different things), the band converges: RMSE measured 0.0103 at 2 samples, 0.0045 at 16.
+    agree = (full.opacity > 0.99) & ((full.depth - th).abs() < 0.2)
+    assert agree.sum() > 10
+    rmse = {n: float(e[agree].mean().sqrt()) for n, e in err.items()}
+    assert rmse[16] < 0.008 < rmse[2]
+
+
+def test_shade_returns_finite_colour_and_casts_nothing_for_misses(scene):
+    cam, o, d, hits = _hits(scene)
+    rgb = scene.appearance.shade(None, o, d, hits)
+    assert rgb.shape == (len(d), 3) and np.isfinite(rgb).all()
+    assert (rgb[~hits.hit] == 0).all() and hits.hit.any() and (~hits.hit).any()
+    alb = scene.appearance.albedo(hits)
+    assert np.isfinite(alb).all() and ((alb >= 0) & (alb <= 1)).all()
+
+
+def test_fog_works_on_a_field_scene_unchanged(scene):
+    cam = scene.default_cameras(3, width=32, height=24)[1]
+    clear = gw.simulate(scene, weather=[], cameras=[cam], resolution=(32, 24), n_frames=1)[0]
+    foggy = gw.simulate(scene, weather=[gw.Fog(visibility_m=3.0)], cameras=[cam], resolution=(32, 24), n_frames=1)[0]
+    hit = np.isfinite(clear.depth)
+    assert hit.any() and np.isfinite(foggy.rgb).all()
+    # Fog pulls far pixels toward its colour: the frames differ where there is geometry.
+    assert np.abs(foggy.rgb[hit] - clear.rgb[hit]).mean() > 0.01
+    assert (clear.labels[hit] != LABELS["sky"]).all()
+
+
+def test_band_config_is_validated():
+    with pytest.raises(ConfigError, match="band.n_samples"):
+        BandConfig(n_samples=0)
+
+
+def test_run_without_mesh_is_a_one_line_error(box_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    (run / "mesh.ply").unlink()
+    with pytest.raises(ConfigError, match="mesh.ply: no extracted mesh"):
+        load_field_scene(run)

@@ -1,0 +1,90 @@
+"""Training on the 32x24 box: it learns, it resumes exactly, its checkpoints survive a full disk."""
+import errno
+import json
+import os
+from dataclasses import replace
+
+import pytest
+import torch
+
+from geoweather.field import checkpoint as ckpt_mod
+from geoweather.field.checkpoint import CheckpointError, load_checkpoint
+from geoweather.field.pipeline import render_rays
+from geoweather.field.train import load_run, train
+from tests.field.conftest import BOX_CONFIG as BOX
+
+PSNR_FLOOR_DB = 23.0  # measured 25.1 dB on the held-out views after 250 steps (16 s)
+
+
+def test_tiny_run_beats_a_stated_psnr(box_run):
+    _, result = box_run
+    assert result.step == BOX.steps
+    # Held-out views (every 6th of the ring): sRGB PSNR of the whole frame, sky included.
+    assert result.psnr_heldout > PSNR_FLOOR_DB
+
+
+def test_run_folder_holds_what_it_says(box_run):
+    out, result = box_run
+    info = json.loads((out / "field.json").read_text())
+    assert info["heldout"] == [0, 6, 12, 18] and len(info["train"]) == 20
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["step"] == BOX.steps
+    bundle, _, ck = load_run(out)
+    assert ck["step"] == BOX.steps
+    # Rendered depth onto the box's sides, along the views' own directions (horizontal, from 3 m
+    # out): 2.5 m. Measured 2.58 and 2.60 after 250 steps: the surface is still a soft shell.
+    o = torch.tensor([[3.0, 0.0, 0.5], [0.0, -3.0, 0.5]])
+    d = torch.tensor([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    with torch.no_grad():
+        r = render_rays(bundle, o, d)
+    torch.testing.assert_close(r.depth, torch.tensor([2.5, 2.5]), atol=0.15, rtol=0)
+    assert (r.opacity > 0.95).all()
+
+
+def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(box, tmp_path):
+    cfg = replace(BOX, steps=40, eval_every=1000, checkpoint_every=10)
+    straight = tmp_path / "straight"
+    train(box, straight, cfg, progress=False)
+    cut = tmp_path / "cut"
+    first = train(box, cut, cfg, progress=False, until_step=24)
+    assert first.step == 24 and load_checkpoint(cut / "checkpoint.pt")["step"] == 24
+    second = train(box, cut, cfg, progress=False)
+    assert second.step == 40
+    steps = [json.loads(l)["step"] for l in (cut / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [10, 20, 30, 40]  # logged once each: the resumed run did not start over
+    a, b = load_checkpoint(straight / "checkpoint.pt"), load_checkpoint(cut / "checkpoint.pt")
+    for k in a["field"]:
+        torch.testing.assert_close(a["field"][k], b["field"][k], rtol=1e-5, atol=1e-6, msg=k)
+
+
+def test_a_full_disk_keeps_the_last_good_checkpoint(box, tmp_path, monkeypatch):
+    cfg = replace(BOX, steps=20, eval_every=1000, checkpoint_every=10)
+    out = tmp_path / "run"
+    train(box, out, cfg, progress=False, until_step=10)
+    good = (out / "checkpoint.pt").read_bytes()
+
+    real_write = ckpt_mod.atomic_write_bytes
+
+    def write_on_a_full_disk(path, data):
+        # The temporary file gets written, then the disk is full when it is flushed to disk.
+        def full(fd):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        with monkeypatch.context() as m:
+            m.setattr("geoweather.io.atomic.os.fsync", full)
+            real_write(path, data)
+
+    monkeypatch.setattr(ckpt_mod, "atomic_write_bytes", write_on_a_full_disk)
+    with pytest.raises(CheckpointError, match=r"checkpoint.pt: could not write checkpoint \(No space left on device\)"):
+        train(box, out, cfg, progress=False)
+    monkeypatch.undo()
+    assert (out / "checkpoint.pt").read_bytes() == good
+    assert not [p for p in out.iterdir() if p.name.endswith(".partial")]
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 10
+
+
+def test_a_damaged_checkpoint_is_a_one_line_error(tmp_path):
+    p = tmp_path / "checkpoint.pt"
+    p.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="unreadable checkpoint"):
+        load_checkpoint(p)
