@@ -4,15 +4,22 @@ Importing this package registers every built-in weather in `WEATHERS` (name -> c
 """
 from .base import WEATHERS, ExtraGeometry, FrameContext, Medium, ParticleLayer, WeatherConfig, WeatherLayer, register
 from .fog import Fog, Smog
+from .flood import Flood
+from .rain import Rain, Snowfall
+from .snow import Snow
 
 __all__ = [
     "WEATHERS",
     "ExtraGeometry",
+    "Flood",
     "Fog",
     "FrameContext",
     "Medium",
     "ParticleLayer",
+    "Rain",
     "Smog",
+    "Snowfall",
+    "Snow",
     "WeatherConfig",
     "WeatherLayer",
     "register",

@@ -1,0 +1,172 @@
+"""Numba kernels of `weather.water`: the per-pixel optics of a water surface seen from the air
+and the screen-space lookup, fused per ray (float32, all cores). Their plain references are the
+numpy functions they replace, which the tests compare them with: `optics.fresnel_dielectric`,
+`optics.reflect` + `optics.fold_above`, `optics.lobe_frame`, `optics.refract`, and
+`water._screen_lookup_numpy`."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def surface_from_above(d, n, up, ior, reflectance, theta, parity, out_r, out_mirror, out_side, out_refr):
+    """For M surface points seen along d (M, 3) with normals n (M, 3): Fresnel R (ClimateNeRF
+    supp. Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of
+    normal `up`, the sigma point `parity` (M,) in 0..3 at angle theta around it (t1, -t1, t2,
+    -t2 of `optics.lobe_frame`, folded), and the refracted direction (air -> water)."""
+    c_t = np.float32(np.cos(theta))
+    s_t = np.float32(np.sin(theta))
+    for i in nb.prange(d.shape[0]):
+        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        dn = dx * nx + dy * ny + dz * nz
+        cos_i = max(-dn, np.float32(0.0))  # the back of a wave facet at grazing: R = 1
+        if reflectance >= 0.0:
+            out_r[i] = reflectance
+        else:
+            eta = ior
+            cos2_t = (eta * eta - 1.0 + cos_i * cos_i) / (eta * eta)  # > 0: no TIR from the air
+            cos_t = np.sqrt(max(cos2_t, 0.0))
+            den_s = cos_i + eta * cos_t
+            den_p = eta * cos_i + cos_t
+            rs = (cos_i - eta * cos_t) / den_s if den_s > 0 else 0.0
+            rp = (eta * cos_i - cos_t) / den_p if den_p > 0 else 0.0
+            out_r[i] = min(max(0.5 * (rs * rs + rp * rp), 0.0), 1.0)
+        # mirror, folded above the plane
+        mx, my, mz = dx - 2 * dn * nx, dy - 2 * dn * ny, dz - 2 * dn * nz
+        mu = mx * up[0] + my * up[1] + mz * up[2]
+        if mu < 0:
+            mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
+        out_mirror[i, 0], out_mirror[i, 1], out_mirror[i, 2] = mx, my, mz
+        # lobe frame: t1 = normalize(up x m), t2 = m x t1
+        ax = up[1] * mz - up[2] * my
+        ay = up[2] * mx - up[0] * mz
+        az = up[0] * my - up[1] * mx
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+        if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
+            if abs(up[0]) < 0.9:
+                ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
+            else:
+                ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
+            norm = np.sqrt(ax * ax + ay * ay + az * az)
+        ax, ay, az = ax / norm, ay / norm, az / norm
+        if parity[i] >= 2:  # t2 = m x t1
+            ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
+        sgn = np.float32(1.0) if parity[i] % 2 == 0 else np.float32(-1.0)
+        sx = c_t * mx + s_t * sgn * ax
+        sy = c_t * my + s_t * sgn * ay
+        sz = c_t * mz + s_t * sgn * az
+        su = sx * up[0] + sy * up[1] + sz * up[2]
+        if su < 0:
+            sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
+        out_side[i, 0], out_side[i, 1], out_side[i, 2] = sx, sy, sz
+        # Snell refraction into the water (the normal faces the ray: cos_i >= 0)
+        eta_r = 1.0 / ior
+        cos2_t = 1.0 - eta_r * eta_r * (1.0 - cos_i * cos_i)
+        cos_t = np.sqrt(max(cos2_t, 0.0))
+        k = eta_r * cos_i - cos_t
+        tx, ty, tz = eta_r * dx + k * nx, eta_r * dy + k * ny, eta_r * dz + k * nz
+        tn = np.sqrt(tx * tx + ty * ty + tz * tz)
+        out_refr[i, 0], out_refr[i, 1], out_refr[i, 2] = tx / tn, ty / tn, tz / tn
+
+
+@nb.njit(parallel=True, cache=True)
+def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, height,
+                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix):
+    """`water._screen_lookup_numpy` per ray: project each hit into the camera, take its pixel,
+    accept it when that pixel's primary hit is the same point (within `footprints` of the pixel
+    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way."""
+    for i in nb.prange(points.shape[0]):
+        out_ok[i] = False
+        out_pix[i] = 0
+        if not hit[i]:
+            continue
+        vx = points[i, 0] - origin[0]
+        vy = points[i, 1] - origin[1]
+        vz = points[i, 2] - origin[2]
+        x = vx * rot[0, 0] + vy * rot[1, 0] + vz * rot[2, 0]
+        y = vx * rot[0, 1] + vy * rot[1, 1] + vz * rot[2, 1]
+        z = vx * rot[0, 2] + vy * rot[1, 2] + vz * rot[2, 2]
+        if not z > 0:
+            continue
+        col = np.floor(fx * x / z + cx)
+        row = np.floor(fy * y / z + cy)
+        if col < 0 or col >= width or row < 0 or row >= height:
+            continue
+        p = int(row) * width + int(col)
+        out_pix[i] = p
+        if not scr_hit[p]:
+            continue
+        dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+        cos = abs(vx * normals[i, 0] + vy * normals[i, 1] + vz * normals[i, 2]) / max(dist, 1e-9)
+        footprint = z / fx * min(1.0 / max(cos, 1e-9), max_stretch)
+        gx = scr_points[p, 0] - points[i, 0]
+        gy = scr_points[p, 1] - points[i, 1]
+        gz = scr_points[p, 2] - points[i, 2]
+        if np.sqrt(gx * gx + gy * gy + gz * gz) > footprints * footprint:
+            continue
+        same = abs(scr_normals[p, 0] * normals[i, 0] + scr_normals[p, 1] * normals[i, 1] + scr_normals[p, 2] * normals[i, 2])
+        out_ok[i] = same >= min_cos
+
+
+@nb.njit(parallel=True, cache=True)
+def aa_scores(lum, water, normals, on_surface, gain, out):
+    """`water_aa.aa_scores_numpy` per pixel: lum (h, w) clipped luminance, water (h, w) bool,
+    normals (h, w, 3), on_surface (h, w) bool -> out (h, w): max over the 4 neighbours of the
+    luminance step and gain x the normal step (between two surface pixels), on or next to water."""
+    h, w = lum.shape
+    for r in nb.prange(h):
+        for c in range(w):
+            near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \
+                or (c > 0 and water[r, c - 1]) or (c < w - 1 and water[r, c + 1])
+            if not near:
+                out[r, c] = 0.0
+                continue
+            best = 0.0
+            for k in range(4):
+                rr = r + (-1 if k == 0 else 1 if k == 1 else 0)
+                cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
+                if rr < 0 or rr >= h or cc < 0 or cc >= w:
+                    continue
+                best = max(best, abs(lum[r, c] - lum[rr, cc]))
+                if on_surface[r, c] and on_surface[rr, cc]:
+                    dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
+                             abs(normals[r, c, 2] - normals[rr, cc, 2]))
+                    best = max(best, gain * dn)
+            out[r, c] = best
+
+
+@nb.njit(cache=True)
+def interleave_sources(block, parity, out_src):
+    """`water._interleave_sources_numpy`: for M rays in 2 x 2 blocks (block (M,) int64 ids,
+    dense after subtracting their minimum; parity (M,) in 0..3, one ray per (block, parity)),
+    out_src (M, 4) int64: which ray traced each side point of this ray's block (-1: none).
+    Sequential: the table is a scatter, and the whole pass is a few ms."""
+    m = block.shape[0]
+    if m == 0:
+        return
+    lo = block.min()
+    hi = block.max()
+    table = np.full((hi - lo + 1, 4), -1, np.int64)
+    for i in range(m):
+        table[block[i] - lo, parity[i]] = i
+    for i in range(m):
+        b = block[i] - lo
+        for q in range(4):
+            out_src[i, q] = table[b, q]
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def interleave_combine(centre, own, src, missing, w0, w1, out):
+    """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 side
+    points), a side point from own[src] where src >= 0, else missing[-1 - src]. The same
+    arithmetic as numpy: the 4 sides summed in float32 in order, the weights in float64."""
+    for i in nb.prange(centre.shape[0]):
+        for ch in range(3):
+            acc = np.float32(0.0)
+            for q in range(4):
+                s = src[i, q]
+                acc += own[s, ch] if s >= 0 else missing[-1 - s, ch]
+            out[i, ch] = np.float32(w0 * np.float64(centre[i, ch]) + w1 * np.float64(acc))
