@@ -58,16 +58,15 @@ def _march(origins, dirs, t_near, t_far, starts, n_lins, lo, hi, res, mask, use_
         for k in range(max_samples):
             if t0 >= t_far[r]:
                 break
-            t1 = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)
-            if t1 > t_far[r]:
-                t1 = t_far[r]
+            t_next = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)  # one pow per step
+            t1 = min(t_next, t_far[r])
             tm = np.float32(0.5) * (t0 + t1)
             if not use_mask or _occupied(o, d, tm, lo, hi, res, mask):
                 if fill:
                     out_t0[base + n] = t0
                     out_t1[base + n] = t1
                 n += 1
-            t0 = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)
+            t0 = t_next
         if not fill:
             counts[r] = n
 

@@ -44,6 +44,11 @@ class FieldConfig:
     """Semantic classes, ids of `conventions.LABELS`."""
     density_bias: float = -1.0
     """Added to the density MLP's output before exp: an untrained field starts nearly empty."""
+    cubic_cells: bool = True
+    """Map the box into the hash grid's unit cube by its longest side, so every level's cells are
+    cubes (instant-NGP's cubic box). False stretches each axis to [0, 1]: on a flat box, such as a
+    street 115 m long and 17 m high, cells become 6.6 times finer in height than along the
+    street, and a facade fills 6.6 times more of the finest levels' hashed entries."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.geometry_features < self.grid.n_features:
@@ -126,8 +131,9 @@ class RadianceField(nn.Module):
 
     # --- coordinates ----------------------------------------------------------------------
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """World points (N, 3) -> the field's unit cube (N, 3)."""
-        return (x - self.aabb[0]) / (self.aabb[1] - self.aabb[0])
+        """World points (N, 3) -> the field's unit cube (N, 3) (`FieldConfig.cubic_cells`)."""
+        ext = self.aabb[1] - self.aabb[0]
+        return (x - self.aabb[0]) / (ext.max() if self.config.cubic_cells else ext)
 
     def _codes(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         feats = self.grid(self.normalize(x))

@@ -49,9 +49,11 @@ class TrainConfig:
     lr: float = 1e-2
     """Adam learning rate at step 0 (instant-NGP's)."""
     lr_final: float = 1e-3
-    """Learning rate at the last step; exponential decay in between."""
+    """Learning rate at the end of the schedule; exponential decay in between (`learning_rate`)."""
     max_minutes: float | None = None
-    """Stop after this much training time (evaluation and checkpoints excluded)."""
+    """Stop after this much training time (evaluation and checkpoints excluded). The schedule then
+    ends at whichever comes first, the last step or the time: the rate decays with the larger
+    fraction done, so a timed run anneals fully instead of stopping at a high rate."""
     holdout_every: int = 7
     """Without a split in the dataset, every k-th image is held out for evaluation."""
     eval_every: int = 250
@@ -272,6 +274,19 @@ def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.nda
     return -10.0 * math.log10(max(se / n, 1e-20))
 
 
+def schedule_fraction(config: TrainConfig, step: int, train_s: float) -> float:
+    """How much of the schedule is done, in [0, 1]: steps, or training time when it runs out first."""
+    frac = step / max(config.steps, 1)
+    if config.max_minutes is not None:
+        frac = max(frac, train_s / (60.0 * config.max_minutes))
+    return min(frac, 1.0)
+
+
+def learning_rate(config: TrainConfig, step: int, train_s: float) -> float:
+    """lr * (lr_final / lr) ** fraction done: exponential decay over the steps or the time budget."""
+    return config.lr * (config.lr_final / config.lr) ** schedule_fraction(config, step, train_s)
+
+
 # --- the run ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrainResult:
@@ -299,7 +314,7 @@ def load_run(run: str | Path, *, device: str = "auto") -> tuple[FieldBundle, dic
     """The trained bundle of a run folder -> (bundle, run info from field.json, checkpoint)."""
     run = Path(run)
     info = read_run_info(run)
-    config = config_from_dict(TrainConfig, info["config"], where=str(run / RUN_MARKER))
+    config = run_config(info, run)
     dev = pick_device(device)
     ckpt = load_checkpoint(run / CHECKPOINT_NAME, map_location=dev)
     bundle = build_bundle(config, np.asarray(info["aabb"]), info["n_train"])
@@ -310,6 +325,19 @@ def load_run(run: str | Path, *, device: str = "auto") -> tuple[FieldBundle, dic
     for m in (bundle.field, bundle.background, bundle.occupancy):
         m.eval()
     return bundle, info, ckpt
+
+
+def run_config(info: dict, run: Path) -> TrainConfig:
+    """The TrainConfig a run was trained with (field.json's "config").
+
+    Runs written before `FieldConfig.cubic_cells` existed stretched each axis of the box to the
+    unit cube: a stored model config without the key means False, so those fields decode as
+    they were trained."""
+    d = json.loads(json.dumps(info["config"]))
+    model = d.get("model")
+    if isinstance(model, dict) and "cubic_cells" not in model:
+        model["cubic_cells"] = False
+    return config_from_dict(TrainConfig, d, where=str(Path(run) / RUN_MARKER))
 
 
 def read_run_info(run: Path) -> dict:
@@ -422,7 +450,7 @@ def train(
     resuming = resume and ckpt_path.exists()
     if resuming:
         info = read_run_info(out)
-        config = config_from_dict(TrainConfig, info["config"], where=str(out / RUN_MARKER))
+        config = run_config(info, out)
     if steps is not None:
         config = replace(config, steps=int(steps))
     dev = pick_device(config.device)
@@ -478,7 +506,6 @@ def train(
             carve_unseen(bundle.occupancy, train_cams)
     held_cams = [ds.cameras[i] for i in held_idx]
     held_imgs = [ds.images[i] for i in held_idx]
-    decay = (config.lr_final / config.lr) ** (1.0 / max(config.steps, 1))
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
@@ -499,7 +526,7 @@ def train(
             if step % config.occupancy_every == 0 and step > 0:
                 bundle.occupancy.update(bundle.field.density, n_cells=config.occupancy_cells, generator=gen)
             for g in opt.param_groups:
-                g["lr"] = config.lr * decay**step
+                g["lr"] = learning_rate(config, step, train_s)
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
             loss, terms = batch_loss(bundle, bank.batch(idx), config, gen)
             opt.zero_grad(set_to_none=True)
@@ -507,7 +534,7 @@ def train(
             opt.step()
             step += 1
             train_s += time.perf_counter() - t0
-            row = {"step": step, "train_s": round(train_s, 3), "loss": float(loss.detach()), **terms,
+            row = {"step": step, "train_s": round(train_s, 3), "lr": opt.param_groups[0]["lr"], "loss": float(loss.detach()), **terms,
                    "occupied": float(bundle.occupancy.mask.float().mean())}
             final = step >= config.steps or (config.max_minutes is not None and train_s >= 60.0 * config.max_minutes)
             if held_cams and (step % config.eval_every == 0 or final):

@@ -11,7 +11,16 @@ from typing import Callable
 from ..config import ConfigError
 
 LOADERS: dict[str, Callable] = {}
-LOADERS["field.json"] = lambda path, *, backend="auto": __import__("geoweather.scene.field_scene", fromlist=["_"]).load_field_scene(path, backend=backend)  # noqa: E501 - `geoweather reconstruct` runs, loaded lazily (torch)
+
+
+def _field_run(path: Path, *, backend: str = "auto"):
+    """A `geoweather reconstruct` run (imported here, lazily: it needs torch)."""
+    from .field_scene import load_field_scene
+
+    return load_field_scene(path, backend=backend)
+
+
+LOADERS["field.json"] = _field_run
 
 
 def load_run(path: Path, *, backend: str = "auto"):

@@ -83,12 +83,12 @@ def test_density_normals_match_finite_differences():
     # Points off the lattice planes of every level (there the derivative is one-sided).
     x = torch.tensor([[0.13, -0.27, 0.41], [-0.47, 0.33, 0.72], [0.61, 0.2, 0.15]])
     n = f.density_normals(x)
-    h = 1e-3
+    h = 1e-4  # below the points' distance to every level's lattice planes (there it is one-sided)
     grad = torch.stack(
         [(f.density(x + h * e) - f.density(x - h * e)) / (2 * h) for e in torch.eye(3)], dim=-1
     )
     fd = -grad / grad.norm(dim=-1, keepdim=True)
-    torch.testing.assert_close(n, fd, atol=2e-2, rtol=0)
+    torch.testing.assert_close(n, fd, atol=2e-3, rtol=0)
 
 
 def test_config_rejects_all_geometry_features():

@@ -88,3 +88,28 @@ def test_a_damaged_checkpoint_is_a_one_line_error(tmp_path):
     p.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="unreadable checkpoint"):
         load_checkpoint(p)
+
+
+def test_learning_rate_anneals_over_steps_or_the_time_budget_whichever_ends_first():
+    from geoweather.field.train import PRESETS, learning_rate
+
+    cfg = replace(PRESETS["tiny"], steps=1000, lr=1e-2, lr_final=1e-4, max_minutes=1.0)
+    assert learning_rate(cfg, 0, 0.0) == pytest.approx(1e-2)
+    assert learning_rate(cfg, 500, 0.0) == pytest.approx(1e-3)  # half the steps: the geometric mean
+    assert learning_rate(cfg, 100, 30.0) == pytest.approx(1e-3)  # half the minute, fewer steps
+    assert learning_rate(cfg, 10, 600.0) == pytest.approx(1e-4)  # past the budget: no lower than final
+    untimed = replace(cfg, max_minutes=None)
+    assert learning_rate(untimed, 500, 1e6) == pytest.approx(1e-3)  # time does not count without a budget
+
+
+def test_a_run_stored_before_cubic_cells_decodes_with_stretched_axes(box_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "old"
+    shutil.copytree(box_run[0], run)
+    info = json.loads((run / "field.json").read_text())
+    assert info["config"]["model"]["cubic_cells"] is True  # new runs store the key
+    del info["config"]["model"]["cubic_cells"]
+    (run / "field.json").write_text(json.dumps(info))
+    bundle, _, _ = load_run(run)
+    assert bundle.field.config.cubic_cells is False
