@@ -28,6 +28,10 @@ OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 """Right-multiply a camera-to-world matrix by this to switch between OpenCV and OpenGL axes."""
 PIXEL_CENTER = 0.5
 
+PARTICLE_NEAR_M = 0.2
+"""Particles (Gaussians) nearer than this to the camera, along its axis, are not drawn: the EWA
+projection's linearisation blows up at the camera (3DGS uses 0.2 as well)."""
+
 # --- semantic classes -------------------------------------------------------------------------
 LABELS: dict[str, int] = {
     "sky": 0,

@@ -7,7 +7,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..cameras import Camera
-from ..weather.base import FrameContext, WeatherLayer
+from ..weather.base import FrameContext, ParticleLayer, ParticleSplats, WeatherLayer
 from .frame import Frame, FrameBuffers
 from .tracer import Tracer
 
@@ -68,6 +68,8 @@ def render_frame(
             continue
         with _timed(timings, f"particles:{layer.name}"):
             part = layer.particles(ctx, buf)
+            if isinstance(part, ParticleSplats):
+                part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
             if part is not None:
                 composite_particles(tracer, buf, part)
     with _timed(timings, "resolve"):
@@ -79,7 +81,21 @@ def _overrides(layer: WeatherLayer, hook: str) -> bool:
     return getattr(type(layer), hook) is not getattr(WeatherLayer, hook)
 
 
-def composite_particles(tracer: Tracer, buf: FrameBuffers, part) -> None:
+def rasterize_splats(splats: ParticleSplats, camera: Camera, scene_depth: np.ndarray) -> ParticleLayer:
+    """A weather's particle Gaussians as a layer in `camera`, depth-tested against scene_depth
+    (H, W) ray distances (inf: sky) by the tile rasterizer (`render.gaussians`, numba)."""
+    from .gaussians import Gaussians, rasterize
+
+    h, w = scene_depth.shape
+    if len(splats) == 0:  # zero particles (or none in view): an empty layer
+        z0 = np.zeros((h, w), np.float32)
+        return ParticleLayer(np.zeros((h, w, 3), np.float32), z0, z0 + np.inf)
+    g = Gaussians.from_numpy(splats.positions, splats.scales, splats.quats, splats.opacity, splats.color)
+    img = rasterize(g, camera, scene_depth=scene_depth, backend="numba")
+    return ParticleLayer(img.color.numpy(), img.alpha.numpy(), img.depth.numpy())
+
+
+def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) -> None:
     """Over-composite a premultiplied particle layer; media attenuate it at its own depth."""
     color = part.color.reshape(-1, 3)
     alpha = part.alpha.reshape(-1).astype(np.float32)

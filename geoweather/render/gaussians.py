@@ -35,7 +35,7 @@ import torch
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
-from ..conventions import PIXEL_CENTER
+from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
 
 TILE_PX = 16
 """Tiles are 16x16 pixels, as in 3DGS: small enough that a tile's depth list is short."""
@@ -108,9 +108,9 @@ class RasterSettings:
     dilation_px2: float = 0.3
     """Variance (pixels^2) added to every projected covariance: 3DGS's low-pass filter, so a
     Gaussian thinner than a pixel still covers about one pixel instead of aliasing away."""
-    near_m: float = 0.2
+    near_m: float = PARTICLE_NEAR_M
     """Gaussians whose mean is nearer than this (camera z, metres) are dropped: the EWA
-    linearisation blows up at the camera (3DGS uses 0.2 as well)."""
+    linearisation blows up at the camera (`conventions.PARTICLE_NEAR_M`)."""
     alpha_max: float = 0.99
     """Per-Gaussian alpha clamp (3DGS), so that 1 - alpha never reaches 0."""
     t_min: float = 1e-4

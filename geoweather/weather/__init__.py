@@ -2,7 +2,7 @@
 
 Importing this package registers every built-in weather in `WEATHERS` (name -> config class).
 """
-from .base import WEATHERS, ExtraGeometry, FrameContext, Medium, ParticleLayer, WeatherConfig, WeatherLayer, register
+from .base import WEATHERS, ExtraGeometry, FrameContext, Medium, ParticleLayer, ParticleSplats, WeatherConfig, WeatherLayer, register
 from .fog import Fog, Smog
 from .flood import Flood
 from .rain import Rain, Snowfall
@@ -16,6 +16,7 @@ __all__ = [
     "FrameContext",
     "Medium",
     "ParticleLayer",
+    "ParticleSplats",
     "Rain",
     "Smog",
     "Snowfall",

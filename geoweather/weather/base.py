@@ -10,7 +10,9 @@ every frame through these hooks, in this order (DESIGN.md, "Data flow of one fra
 3. `apply_interface()` replace what primary rays see where they cross an interface (water);
                        it traces and shades secondary rays through `ctx.tracer`.
 4. `medium`            a participating medium applied to every path segment (fog, smog).
-5. `particles()`       a depth-tested particle layer composited over the frame (rain, snow).
+5. `particles()`       particles as 3D Gaussians (`ParticleSplats`), which render/ rasterizes
+                       depth-tested against the frame and composites over it (rain, snow); or
+                       an already rasterized `ParticleLayer`.
 
 Every hook has a no-op default; a layer overrides what it needs. A layer holds the state its
 `prepare` built (a water plane, a snow mesh); frames never mutate it.
@@ -57,6 +59,24 @@ class ParticleLayer:
     depth: np.ndarray
 
 
+@dataclass(frozen=True)
+class ParticleSplats:
+    """N particles as anisotropic 3D Gaussians in world metres, for render/ to rasterize.
+
+    positions (N, 3) centres; scales (N, 3) standard deviations along the Gaussian's own axes;
+    quats (N, 4) w-x-y-z rotations of those axes; opacity (N,) peak alpha; color (N, 3) linear.
+    Particles nearer the camera than `PARTICLE_NEAR_M` are the rasterizer's to drop."""
+
+    positions: np.ndarray
+    scales: np.ndarray
+    quats: np.ndarray
+    opacity: np.ndarray
+    color: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
 class Medium:
     """A participating medium: `attenuate` maps radiance arriving over each segment to what
     reaches the segment's start. origins (N, 3), dirs (N, 3) unit, dist (N,) metres (inf: sky)."""
@@ -83,7 +103,7 @@ class WeatherLayer:
     def apply_interface(self, ctx: "FrameContext", buf: "FrameBuffers") -> None:
         return None
 
-    def particles(self, ctx: "FrameContext", buf: "FrameBuffers") -> ParticleLayer | None:
+    def particles(self, ctx: "FrameContext", buf: "FrameBuffers") -> "ParticleSplats | ParticleLayer | None":
         return None
 
     def describe(self) -> dict[str, Any]:

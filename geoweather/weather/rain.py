@@ -39,7 +39,8 @@ from ..physics.particles import (
     snow_population,
     streak_shapes,
 )
-from .base import ParticleLayer, WeatherConfig, WeatherLayer, register
+from ..conventions import PARTICLE_NEAR_M
+from .base import ParticleSplats, WeatherConfig, WeatherLayer, register
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3
 from .wet import PUDDLE_MIN_DEPTH_M, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
 
@@ -62,36 +63,28 @@ RAIN_LOOK = ParticleLook((0.7, 0.7, 0.8), 0.13, 1.0 / 60.0)
 SNOW_LOOK = ParticleLook((0.9, 0.9, 0.95), 0.2, 1.0 / 60.0)
 
 
-def render_particles(pop: Population, t: float, camera, scene_depth: np.ndarray, *, box: SpawnBox, look: ParticleLook,
-                     fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0)) -> tuple[ParticleLayer, dict]:
-    """The particles of `pop` at time t as a depth-tested layer in `camera`.
+def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: ParticleLook,
+                    fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0)) -> tuple[ParticleSplats, dict]:
+    """The particles of `pop` at time t that `camera` can see, as streak Gaussians.
 
-    scene_depth: (H, W) distance along the ray to the scene (inf: sky). Particles behind the
-    camera's near plane are dropped before anything else, then those the fall map shelters.
-    -> (layer, counts of particles {"total", "in_front", "sheltered"}).
+    Particles behind the camera's near plane are dropped before anything else, then those the
+    fall map shelters; streaks are stretched by the velocity relative to the camera.
+    -> (splats, counts of particles {"total", "in_front", "sheltered"}).
     """
-    from ..render.gaussians import Gaussians, RasterSettings, rasterize
-
     state = particle_state(pop, t, box)
     w2c = np.linalg.inv(camera.c2w)
     z = dot3(state.positions, w2c[2, :3]) + w2c[2, 3]
-    keep = np.flatnonzero(z > RasterSettings().near_m)
+    keep = np.flatnonzero(z > PARTICLE_NEAR_M)
     n_front = len(keep)
     if fall_map is not None and len(keep):
         keep = keep[~fall_map.sheltered(state.positions[keep], tol_m=PARTICLE_TOL_M)]
     counts = {"total": len(pop), "in_front": n_front, "sheltered": n_front - len(keep)}
-    h, w = camera.height, camera.width
-    if len(keep) == 0:
-        # zero particles (or none in view): an empty layer
-        z0 = np.zeros((h, w), np.float32)
-        return ParticleLayer(np.zeros((h, w, 3), np.float32), z0, z0 + np.inf), counts
     v_rel = state.velocities[keep] - np.asarray(camera_velocity, dtype=np.float64)
     shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=pop.diameter_mm[keep] * 5e-4)
     n = len(keep)
-    g = Gaussians.from_numpy(state.positions[keep], shapes.scales, shapes.quats, np.full(n, look.opacity),
-                             np.broadcast_to(np.asarray(look.color, np.float32), (n, 3)))
-    img = rasterize(g, camera, scene_depth=scene_depth, backend="numba")
-    return ParticleLayer(img.color.numpy(), img.alpha.numpy(), img.depth.numpy()), counts
+    splats = ParticleSplats(state.positions[keep], shapes.scales, shapes.quats, np.full(n, look.opacity, np.float32),
+                            np.broadcast_to(np.asarray(look.color, np.float32), (n, 3)))
+    return splats, counts
 
 
 def _check_count(where: str, count) -> int | None:
@@ -254,13 +247,12 @@ class FallingLayer(WeatherLayer):
         return camera_box(camera.origin, camera.forward, size_m=self.box_m, ahead_m=self.box_ahead_m,
                           lift_m=self.box_m[2] / 4, up=self.up)
 
-    def particles(self, ctx, buf) -> ParticleLayer | None:
+    def particles(self, ctx, buf) -> ParticleSplats | None:
         if len(self.pop) == 0:
             return None  # zero particles change nothing
-        depth = buf.depth.reshape(buf.h, buf.w)
-        layer, _ = render_particles(self.pop, ctx.t, ctx.camera, depth, box=self.box_for(ctx.camera),
-                                    look=self.look, fall_map=self.fall_map, camera_velocity=ctx.camera_velocity)
-        return layer
+        splats, _ = particle_splats(self.pop, ctx.t, ctx.camera, box=self.box_for(ctx.camera), look=self.look,
+                                    fall_map=self.fall_map, camera_velocity=ctx.camera_velocity)
+        return splats
 
     def describe(self) -> dict:
         return {"particles": len(self.pop), "box_m": list(self.box_m),

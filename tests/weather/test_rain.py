@@ -12,7 +12,8 @@ from geoweather.physics.particles import SpawnBox, particle_state, rain_populati
 from geoweather.render.compositor import render_frame
 from geoweather.scene.sources import load_scene
 from geoweather.weather.wet import MIN_GLOSS, schlick_fresnel, wet_albedo_ratio
-from geoweather.weather.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, render_particles
+from geoweather.render.compositor import rasterize_splats
+from geoweather.weather.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, particle_splats
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +29,12 @@ def plane():
 
 def _cam(eye, target, w=48, h=32):
     return Camera.look_at(eye, target, width=w, height=h, fov_y_deg=70.0)
+
+
+def render_particles(pop, t, cam, scene_depth, **kw):
+    """What the compositor does with a falling layer's splats: rasterize them depth-tested."""
+    splats, counts = particle_splats(pop, t, cam, **kw)
+    return rasterize_splats(splats, cam, scene_depth), counts
 
 
 # --- shelter ------------------------------------------------------------------------------------
