@@ -40,8 +40,11 @@ class _RecordingTracer:
         self.calls.append(("occluded", np.array(np.broadcast_to(origins, np.shape(dirs))), np.array(dirs)))
         return self._t.caster.occluded(origins, dirs, tmax=tmax)
 
-    def shade_hits(self, origins, dirs, hits):
-        return type(self._t).shade_hits(self, origins, dirs, hits)
+    def shade_hits(self, origins, dirs, hits, **kw):
+        return type(self._t).shade_hits(self, origins, dirs, hits, **kw)
+
+    def _shade_hits(self, origins, dirs, hits):
+        return type(self._t)._shade_hits(self, origins, dirs, hits)
 
     def radiance(self, origins, dirs, *, tmax=np.inf):
         return type(self._t).radiance(self, origins, dirs, tmax=tmax)

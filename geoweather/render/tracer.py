@@ -61,7 +61,19 @@ class Tracer:
 
     # --- shading ----------------------------------------------------------------------------
     def sky(self, dirs: np.ndarray) -> np.ndarray:
-        return self.scene.sky.radiance(dirs, self.scene.up)
+        """Sky radiance (N, 3) float32 along unit dirs (N, 3): `Sky.radiance` as a numba kernel."""
+        from ..scene._shade_kernels import sky_constants, sky_radiance
+
+        dirs = np.ascontiguousarray(dirs, np.float32)
+        out = np.empty((len(dirs), 3), np.float32)
+        sky_radiance(dirs, *sky_constants(self.scene.sky, self.scene.up), out)
+        return out
+
+    @property
+    def fused_shading(self) -> bool:
+        """One appearance shades every hit and nothing changes it after (no extra geometry, no
+        surface layers): its fused kernels then answer misses with the sky and skip known rays."""
+        return not self.extras and not self.surface_layers and getattr(self.scene.appearance, "fused_sky", False)
 
     def _owners(self, face: np.ndarray) -> np.ndarray:
         """0 for scene faces, k + 1 for faces of extra geometry k."""
@@ -88,11 +100,31 @@ class Tracer:
                 out[sel] = g.albedo(local) if g.albedo is not None else 1.0
         return out
 
-    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
+    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits, *,
+                   known: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """Radiance leaving each hit toward its ray's origin, sky where it missed; no media.
 
-        origins, dirs: (N, 3) float32 (origins may be a broadcast view). -> (N, 3) float32.
+        origins, dirs: (N, 3) float32 (origins may be a broadcast view). known (N,) bool: rays
+        whose radiance `out` (N, 3) float32 already holds (a secondary ray reusing the frame's
+        shading): left as they are, not shaded. -> (N, 3) float32 (`out` when given).
         """
+        if known is not None and out is None:
+            raise ValueError("Tracer.shade_hits: known rays need the out array that holds them")
+        if self.fused_shading:  # one fused pass: no gathers of hits, no scatter of the sky
+            return self.scene.appearance.shade_sky(self, dirs, hits, out=out, known=known)
+        if known is not None:  # the general path on the rays not known
+            rest = np.flatnonzero(~known)
+            if len(rest):
+                out[rest] = self.shade_hits(origins[rest], dirs[rest], hits.take(rest))
+            return out
+        rgb = self._shade_hits(origins, dirs, hits)
+        if out is None:
+            return rgb
+        out[:] = rgb
+        return out
+
+    def _shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
+        """`shade_hits` through each owner's `shade` and the surface layers (the general path)."""
         hit = hits.hit
         if not hit.any():  # all sky (an empty scene, or looking up): no surface work at all
             return self.sky(dirs)

@@ -43,33 +43,41 @@ class MeshAppearance:
         return self.face_albedo[np.maximum(hits.face, 0)]
 
     def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
-        if self.fused and self.shadows and len(self.face_albedo):
-            return self._shade_fused(tracer, dirs, hits)
+        if self.fused_sky:
+            return self.shade_sky(tracer, dirs, hits)
         n = facing(hits.normal, dirs)
         return lambert(tracer, hits.point, n, self.albedo(hits), shadows=self.shadows)
 
-    def _shade_fused(self, tracer, dirs, hits: Hits) -> np.ndarray:
-        """`lambert` in two fused passes around the Embree shadow rays (same arithmetic)."""
-        from ._shade_kernels import _OFFSET, lambert_finish, lambert_prep
+    @property
+    def fused_sky(self) -> bool:
+        """Whether `shade_sky` (the fused kernels) serves this appearance."""
+        return self.fused and self.shadows and len(self.face_albedo) > 0
+
+    def shade_sky(self, tracer, dirs, hits: Hits, *, out: np.ndarray | None = None,
+                  known: np.ndarray | None = None) -> np.ndarray:
+        """`lambert` in two fused passes around the Embree shadow rays (same arithmetic), with
+        the sky (`Sky.radiance`) where a ray missed, and rays marked `known` (N,) bool left as
+        `out` (N, 3) float32 holds them (radiance the caller already has). -> out."""
+        from ._shade_kernels import _OFFSET, lambert_finish, lambert_prep, sky_constants
 
         sky = tracer.scene.sky
         n = len(hits)
         f32 = np.float32
-        n_f = np.empty((n, 3), f32)
+        out = np.empty((n, 3), f32) if out is None else out
         cos = np.empty(n, f32)
-        rgb = np.empty((n, 3), f32)
         org = np.empty((n, 3), f32)
         sky_avg = (0.5 * (np.asarray(sky.zenith, f32) + np.asarray(sky.horizon, f32))).astype(f32)
-        lambert_prep(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, self.face_albedo,
-                     sky.sun.dir, np.asarray(tracer.scene.up, f32), sky_avg, np.asarray(sky.ground, f32), _OFFSET,
-                     n_f, cos, rgb, org)
+        known = np.zeros(0, np.bool_) if known is None else np.ascontiguousarray(known, np.bool_)
+        lambert_prep(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, known, self.face_albedo,
+                     sky.sun.dir, sky_avg, np.asarray(sky.ground, f32), _OFFSET, *sky_constants(sky, tracer.scene.up),
+                     cos, out, org)
         vis = np.zeros(n, f32)
         idx = np.flatnonzero(cos > 0)  # only surfaces facing the sun cast shadow rays
         if len(idx):
             ldir = np.broadcast_to(sky.sun.dir, (len(idx), 3))
             vis[idx] = ~tracer.occluded(org[idx], ldir)
-        lambert_finish(rgb, hits.face, self.face_albedo, cos, vis, np.asarray(sky.sun.irradiance, f32))
-        return rgb
+        lambert_finish(out, hits.face, self.face_albedo, cos, vis, np.asarray(sky.sun.irradiance, f32))
+        return out
 
 
 def lambert(tracer, points: np.ndarray, normals: np.ndarray, albedo: np.ndarray, *, shadows: bool = True) -> np.ndarray:

@@ -74,10 +74,13 @@ def surface_from_above(d, n, up, ior, reflectance, theta, parity, out_r, out_mir
 
 @nb.njit(parallel=True, cache=True)
 def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, height,
-                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix):
+                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix,
+                  scr_rgb, out_rgb):
     """`water._screen_lookup_numpy` per ray: project each hit into the camera, take its pixel,
     accept it when that pixel's primary hit is the same point (within `footprints` of the pixel
-    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way."""
+    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way. With
+    out_rgb (N, 3) (0 rows: not wanted), an accepted ray's out_rgb is its pixel's scr_rgb."""
+    want_rgb = out_rgb.shape[0] > 0
     for i in nb.prange(points.shape[0]):
         out_ok[i] = False
         out_pix[i] = 0
@@ -109,6 +112,9 @@ def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, heig
             continue
         same = abs(scr_normals[p, 0] * normals[i, 0] + scr_normals[p, 1] * normals[i, 1] + scr_normals[p, 2] * normals[i, 2])
         out_ok[i] = same >= min_cos
+        if want_rgb and out_ok[i]:
+            for k in range(3):
+                out_rgb[i, k] = scr_rgb[p, k]
 
 
 @nb.njit(parallel=True, cache=True)

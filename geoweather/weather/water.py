@@ -295,11 +295,8 @@ def radiance_along(tracer, origins: np.ndarray, dirs: np.ndarray, *, screen: Scr
         return tracer.radiance(origins, dirs)[0]
     h = tracer.intersect(origins, dirs)
     lit = np.empty((len(dirs), 3), np.float32)
-    ok, pix = _screen_lookup(screen, h)
-    lit[ok] = screen.rgb[pix[ok]]
-    rest = np.flatnonzero(~ok)
-    if len(rest):
-        lit[rest] = tracer.shade_hits(origins[rest], dirs[rest], h.take(rest))
+    ok, _ = _screen_lookup(screen, h, out=lit)
+    lit = tracer.shade_hits(origins, dirs, h, known=ok, out=lit)
     return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
 
 
@@ -396,22 +393,21 @@ def refracted_radiance(tracer, surface: WaterSurface, points: np.ndarray, dirs: 
     td = optics.refract(dirs, normals, surface.optics.ior)[0] if refracted is None else refracted
     o = spawn_ray(points, normals, td)
     h = tracer.intersect(o, td)
-    lit = np.empty((len(td), 3), np.float32)
-    reused = np.zeros(len(td), bool)
-    if screen is not None:
-        reused, pix = _screen_lookup(screen, h)
-        lit[reused] = screen.rgb[pix[reused]]
-    rest = np.flatnonzero(~reused)
-    if len(rest):
-        lit[rest] = tracer.shade_hits(o[rest], td[rest], h.take(rest))
+    if screen is None:
+        lit = tracer.shade_hits(o, td, h)
+    else:
+        lit = np.empty((len(td), 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, td, h, known=reused, out=lit)
     # under water the air's media do not apply: the water's own attenuation (Eq. 16) does
     return attenuate_in_water(lit, h.t, surface.optics)
 
 
-def _screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]:
+def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which hits the camera sees directly (its nearest pixel's primary hit is the same point,
     within REUSE_FOOTPRINTS of that pixel's footprint, on a surface facing the same way)
-    -> (ok (M,) bool, pixel (M,) int). The fused kernel; `_screen_lookup_numpy` is its reference."""
+    -> (ok (M,) bool, pixel (M,) int). out (M, 3) float32: also write each ok hit's pixel
+    radiance (screen.rgb) there. The fused kernel; `_screen_lookup_numpy` is its reference."""
     from ._water_kernels import screen_lookup
 
     cam = screen.camera
@@ -419,10 +415,12 @@ def _screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray
     ok = np.empty(m, np.bool_)
     pix = np.empty(m, np.int64)
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    none = np.zeros((0, 3), np.float32)
     screen_lookup(f32(h.point), f32(h.normal), np.ascontiguousarray(h.hit), f32(cam.c2w[:3, :3]), f32(cam.origin),
                   float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy), int(cam.width), int(cam.height),
                   f32(screen.points), f32(screen.normals), np.ascontiguousarray(screen.hit),
-                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix)
+                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix,
+                  none if out is None else f32(screen.rgb), none if out is None else out)
     return ok, pix
 
 
