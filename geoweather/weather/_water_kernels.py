@@ -8,6 +8,82 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
+from ..physics._wave_kernels import CHUNK, FASTMATH, crossing
+from ..physics.waves import PARALLEL_DN
+
+
+@nb.njit(parallel=True, cache=True, fastmath=FASTMATH)
+def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase, h0_shared, t, steps, a, scan,
+                    out_cand, out_s, out_above, out_meets, out_normal, out_point):
+    """Every ray against the water surface in one pass: `water.water_candidates` (the slab
+    |height| <= a in front of the scene hit, or an origin inside or below it), the plane frame
+    (`WaterSurface.to_plane`, float64), the crossing (`physics._wave_kernels.crossing`), the
+    normal there (`waves.normals_from_gradient`, float32) and the crossing point o + s d
+    (float32; the origin where the surface is not met before the scene hit).
+
+    origins (1, 3) (one shared centre) or (N, 3) float32, dirs (N, 3) float32, hit_t (N,) scene
+    hit distances; p0 (3,) the plane's origin and e1, e2, nrm (3,) its frame, float64; h0_shared
+    (1,): the height under a shared origin (0 rows: computed per ray). Rays that are no
+    candidates get cand False, s inf, above True (they start above the slab), meets False."""
+    n = dirs.shape[0]
+    m = amp.shape[0]
+    o_step = 1 if origins.shape[0] > 1 else 0
+    shared_h0 = h0_shared.shape[0] > 0
+    amp32, kx, ky = amp.astype(np.float32), k[:, 0].astype(np.float32), k[:, 1].astype(np.float32)
+    n32 = nrm.astype(np.float32)
+    e1_32, e2_32 = e1.astype(np.float32), e2.astype(np.float32)
+    for c in nb.prange((n + CHUNK - 1) // CHUNK):
+        al = np.empty(m, np.float32)
+        be = np.empty(m, np.float32)
+        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            j = i * o_step
+            rx = np.float64(origins[j, 0]) - p0[0]
+            ry = np.float64(origins[j, 1]) - p0[1]
+            rz = np.float64(origins[j, 2]) - p0[2]
+            ox = rx * e1[0] + ry * e1[1] + rz * e1[2]
+            oy = rx * e2[0] + ry * e2[1] + rz * e2[2]
+            oh = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
+            d0, d1, d2 = np.float64(dirs[i, 0]), np.float64(dirs[i, 1]), np.float64(dirs[i, 2])
+            dh = d0 * nrm[0] + d1 * nrm[1] + d2 * nrm[2]
+            # cheap test first: at or below the highest crest (may be under water), or the slab's
+            # top face in front of the scene hit
+            cand = oh <= a or (dh < -PARALLEL_DN and (oh - a) / -dh < hit_t[i])
+            out_cand[i] = cand
+            out_meets[i] = False
+            for q in range(3):
+                out_point[i, q] = origins[j, q]
+                out_normal[i, q] = 0.0
+            if not cand:
+                out_s[i] = np.inf
+                out_above[i] = True
+                continue
+            dx = d0 * e1[0] + d1 * e1[1] + d2 * e1[2]
+            dy = d0 * e2[0] + d1 * e2[1] + d2 * e2[2]
+            if shared_h0:
+                h0 = h0_shared[0]
+            else:
+                h0 = 0.0
+                for q in range(m):
+                    h0 += amp[q] * np.sin(k[q, 0] * ox + k[q, 1] * oy - omega[q] * t + phase[q])
+            s, above, gx, gy = crossing(k, kx, ky, amp32, omega, phase, ox, oy, oh, h0, dx, dy, dh, t, steps, a, scan,
+                                        al, be)
+            out_s[i] = s
+            out_above[i] = above
+            if a == 0.0:  # calm water: the plane's normal everywhere
+                vx, vy, vz = n32[0], n32[1], n32[2]
+            else:  # n - h_x e1 - h_y e2, normalised
+                gx32, gy32 = np.float32(gx), np.float32(gy)
+                vx = (-gx32 * e1_32[0] - gy32 * e2_32[0]) + n32[0]
+                vy = (-gx32 * e1_32[1] - gy32 * e2_32[1]) + n32[1]
+                vz = (-gx32 * e1_32[2] - gy32 * e2_32[2]) + n32[2]
+                norm = np.sqrt(vx * vx + vy * vy + vz * vz)
+                vx, vy, vz = vx / norm, vy / norm, vz / norm
+            out_normal[i, 0], out_normal[i, 1], out_normal[i, 2] = vx, vy, vz
+            if s < hit_t[i]:  # the surface lies in front of the scene hit
+                out_meets[i] = True
+                s32 = np.float32(s)
+                for q in range(3):
+                    out_point[i, q] = origins[j, q] + dirs[i, q] * s32
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)

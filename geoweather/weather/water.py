@@ -100,6 +100,74 @@ class WaterSurface:
             return s, above, np.broadcast_to(n.astype(np.float32), (len(s), 3)).copy()
         return s, above, waves.normals_from_gradient(grad, e1, e2, n)
 
+    def cross(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Every ray against the surface in one fused kernel (`_water_kernels.water_crossings`):
+        which may meet it before its scene hit at distances hit_t (N,), where it crosses, the
+        normal and the point there. origins (N, 3) (a broadcast view: one shared centre) or (3,),
+        dirs (N, 3) unit. `cross_numpy` is its reference."""
+        from ._water_kernels import water_crossings
+
+        n = len(dirs)
+        org = np.asarray(origins, np.float32).reshape(-1, 3)
+        if org.shape[0] > 1 and org.strides[0] == 0:  # one shared origin (a camera): once
+            org = org[:1]
+        org = np.ascontiguousarray(org)
+        f = self.field
+        a = float(f.max_height)
+        e1, e2, nrm = (np.ascontiguousarray(v, np.float64) for v in self.frame)
+        p0 = np.ascontiguousarray(self.level_plane.origin, np.float64)
+        h0 = np.zeros(0)
+        if org.shape[0] == 1 and a > 0:  # the height under a shared origin, once
+            r = org[0].astype(np.float64) - p0
+            h0 = waves.height(f, np.array([[r @ e1, r @ e2]]), t)
+        out = WaterCrossings(np.empty(n, np.bool_), np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_),
+                             np.empty((n, 3), np.float32), np.empty((n, 3), np.float32))
+        f64 = lambda x: np.ascontiguousarray(x, np.float64)  # noqa: E731
+        water_crossings(org, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(hit_t, np.float32), p0, e1, e2,
+                        nrm, f64(f.k.reshape(-1, 2)), f64(f.amplitude), f64(f.omega), f64(f.phase), h0, float(t),
+                        int(waves.NEWTON_STEPS), a, float(waves.scan_step(f)) if a > 0 else 1.0,
+                        out.cand, out.s, out.in_air, out.meets, out.normal, out.point)
+        return out
+
+    def cross_numpy(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Plain reference of `cross`: `water_candidates`, then `to_plane`, `waves.intersect_numpy`
+        and `waves.normals_from_gradient` on the candidates."""
+        n = len(dirs)
+        ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), (n, 3))
+        cand = water_candidates(self, ob, dirs, hit_t)
+        out = WaterCrossings(cand, np.full(n, np.inf), np.ones(n, bool), np.zeros(n, bool),
+                             np.zeros((n, 3), np.float32), np.array(ob, np.float32))
+        idx = np.flatnonzero(cand)
+        if len(idx) == 0:
+            return out
+        oxy, oh, dxy, dh = self.to_plane(ob[idx], dirs[idx])
+        s, above = waves.intersect_numpy(self.field, oxy, oh, dxy, dh, t)
+        e1, e2, nrm = self.frame
+        grad = waves.height_and_gradient(self.field, oxy + np.where(np.isfinite(s), s, 0.0)[:, None] * dxy, t)[1]
+        meets = s < np.asarray(hit_t, np.float64)[idx]
+        out.s[idx], out.in_air[idx], out.meets[idx] = s, above, meets
+        out.normal[idx] = np.where(np.isfinite(s)[:, None], waves.normals_from_gradient(grad, e1, e2, nrm), 0.0)
+        out.point[idx] = ob[idx] + dirs[idx] * np.where(meets, s, 0.0)[:, None].astype(np.float32)
+        return out
+
+
+@dataclass(frozen=True)
+class WaterCrossings:
+    """Where N rays meet the water (`WaterSurface.cross`). cand (N,) bool: the ray may meet the
+    surface before its scene hit or starts at or below the highest crest (no other ray is
+    looked at further); s (N,) float64 distance to the first crossing (inf: none); in_air (N,)
+    bool: the ray starts above the surface (True for non-candidates, above the slab); meets (N,)
+    bool: the crossing lies in front of the scene hit; normal (N, 3) float32 unit surface normal
+    toward the air at the crossing (0 where no crossing); point (N, 3) float32 the crossing
+    point where it meets, else the ray's origin."""
+
+    cand: np.ndarray
+    s: np.ndarray
+    in_air: np.ndarray
+    meets: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+
 
 @dataclass(frozen=True)
 class Interleave:
@@ -218,56 +286,46 @@ def trace_through_water(tracer, surface: WaterSurface, origins: np.ndarray, dirs
     surf = np.zeros(n, bool)
     through = np.zeros(n, bool)
     normals = np.zeros((n, 3), np.float32)
-    cand = np.flatnonzero(water_candidates(surface, origins, dirs, hits.t))
-    shaded = np.zeros(n, bool)  # rays whose out_rgb is final or needs no scene shading
-    if len(cand):
-        ob = np.broadcast_to(origins, dirs.shape)
-        # keep one shared origin a broadcast view (no per-ray copy of the camera centre)
-        o = ob[: len(cand)] if ob.strides[0] == 0 else np.ascontiguousarray(ob[cand], np.float32)
-        d = np.ascontiguousarray(dirs[cand], np.float32)
-        s, in_air, nrm_all = surface.crossings(o, d, t)
-        ht = hits.t[cand].astype(np.float64)
-        meets = s < ht  # the surface lies in front of the scene hit
-        p = (o + d * np.where(meets, s, 0.0)[:, None].astype(np.float32)).astype(np.float32)
-        wet = surface.is_wet(p) & meets
-        # The origin's own cell decides whether a submerged origin is in standing water (basin mode).
-        under = ~in_air & surface.is_wet(o)
+    dirs = np.ascontiguousarray(dirs, np.float32)
+    x = surface.cross(origins, dirs, hits.t, t)
+    # where water stands at the crossing (always, in plane mode)
+    wet = x.meets if surface.wet is None else x.meets & surface.is_wet(x.point)
 
-        # --- rays from the air that meet the surface -----------------------------------------
-        a = np.flatnonzero(in_air & wet)
-        if len(a):
-            ia = cand[a]
-            nrm = nrm_all[a]
-            il = None if interleave is None else interleave.take(ia)
-            out_rgb[ia] = shade_from_above(tracer, surface, p[a], d[a], nrm, interleave=il, screen=screen)
-            surf[ia] = through[ia] = shaded[ia] = True
-            depth[ia] = s[a]
-            media[ia] = s[a]
-            normals[ia] = nrm
-    if rgb is None:  # shade the scene hits the water does not replace
-        rest = np.flatnonzero(~shaded)
-        if len(rest):
-            ob = np.broadcast_to(origins, dirs.shape)
-            out_rgb[rest] = tracer.shade_hits(ob[rest], dirs[rest], hits.take(rest))
-    if len(cand):
-        # --- rays that start under the water -------------------------------------------------
-        b = np.flatnonzero(under)
-        if len(b):
-            ib = cand[b]
-            opt = surface.optics
-            sb = wet[b]  # these reach the surface from below before the scene
-            seg = np.where(sb, s[b], ht[b])  # length of the underwater camera segment
-            lit = out_rgb[ib]
-            bs = np.flatnonzero(sb)
-            if len(bs):
-                nrm = nrm_all[b[bs]]
-                lit[bs] = shade_from_below(tracer, surface, p[b[bs]], d[b[bs]], nrm)
-                normals[ib[bs]] = nrm
-            out_rgb[ib] = attenuate_in_water(lit, seg, opt)
-            surf[ib] = sb
-            through[ib] = True
-            depth[ib] = np.where(sb, s[b], depth[ib])
-            media[ib] = 0.0  # under water the water's attenuation replaces the air's media
+    # --- rays from the air that meet the surface ---------------------------------------------
+    ia = np.flatnonzero(x.in_air & wet)
+    if len(ia):
+        nrm = x.normal[ia]
+        il = None if interleave is None else interleave.take(ia)
+        out_rgb[ia] = shade_from_above(tracer, surface, x.point[ia], dirs[ia], nrm, interleave=il, screen=screen)
+        surf[ia] = through[ia] = True
+        depth[ia] = x.s[ia]
+        media[ia] = x.s[ia]
+        normals[ia] = nrm
+    ob = np.broadcast_to(origins, dirs.shape)
+    if rgb is None:  # shade the scene hits the water does not replace (the water's are known)
+        out_rgb = tracer.shade_hits(ob, dirs, hits, known=surf, out=out_rgb)
+
+    # --- rays that start under the water -----------------------------------------------------
+    # (the origin's own cell decides whether a submerged origin is in standing water, basin mode)
+    under = ~x.in_air
+    if surface.wet is not None and under.any():
+        under &= surface.is_wet(np.ascontiguousarray(ob, np.float32))
+    ib = np.flatnonzero(under)
+    if len(ib):
+        opt = surface.optics
+        sb = wet[ib]  # these reach the surface from below before the scene
+        seg = np.where(sb, x.s[ib], hits.t[ib].astype(np.float64))  # length of the underwater camera segment
+        lit = out_rgb[ib]
+        bs = np.flatnonzero(sb)
+        if len(bs):
+            nrm = x.normal[ib[bs]]
+            lit[bs] = shade_from_below(tracer, surface, x.point[ib[bs]], dirs[ib[bs]], nrm)
+            normals[ib[bs]] = nrm
+        out_rgb[ib] = attenuate_in_water(lit, seg, opt)
+        surf[ib] = sb
+        through[ib] = True
+        depth[ib] = np.where(sb, x.s[ib], depth[ib])
+        media[ib] = 0.0  # under water the water's attenuation replaces the air's media
     return WaterResult(out_rgb, surf, depth, through, media, normals)
 
 

@@ -141,3 +141,18 @@ def test_ray_moving_away_from_the_surface_has_no_crossing():
     f = waves.make_wave_field(SPEC, seed=0)
     s, _ = waves.intersect(f, np.zeros((2, 2)), np.array([1.0, -1.0]), np.zeros((2, 2)), np.array([0.5, -0.5]), 0.0)
     assert np.isinf(s).all()
+
+
+def test_polynomial_sincos_matches_numpy_to_float32_rounding():
+    from geoweather.physics._wave_kernels import sincos32_array
+
+    # phases along rays: up to hundreds of radians, both signs, and the quadrant boundaries
+    x = np.concatenate([np.linspace(-600.0, 600.0, 400_001), np.arange(-64, 65) * (np.pi / 4)]).astype(np.float32)
+    s = np.empty_like(x)
+    c = np.empty_like(x)
+    sincos32_array(x, s, c)
+    x64 = x.astype(np.float64)  # the float32 argument, exactly
+    # np.sin of float32 (libm sinf) is within ~1 ulp of 1; the polynomial within ~1.5 ulp
+    assert np.abs(s - np.sin(x64)).max() < 2e-7
+    assert np.abs(c - np.cos(x64)).max() < 2e-7
+    assert np.abs(s - np.sin(x)).max() < 3e-7

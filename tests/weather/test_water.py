@@ -113,3 +113,47 @@ def test_interleave_kernels_match_numpy(subset):
     _, w = optics.sigma_point_rule(1000.0)
     fast = W._interleave_combine(centre, own, src, missing, w)
     np.testing.assert_array_equal(fast, W._interleave_combine_numpy(centre, own, src, missing, w))
+
+
+@pytest.mark.parametrize("calm", [False, True], ids=["waves", "calm"])
+@pytest.mark.parametrize("shared_origin", [True, False], ids=["camera", "per_ray_origins"])
+def test_fused_crossings_match_the_numpy_reference(surface, calm, shared_origin):
+    import dataclasses
+
+    from geoweather.physics import waves
+
+    if calm:
+        surface = dataclasses.replace(surface, field=waves.make_wave_field(waves.WaveSpec(amplitude_m=0.0), seed=0))
+    rng = np.random.default_rng(3)
+    n = 6000
+    level = surface.level_plane.offset
+    d = unit(rng.normal(size=(n, 3)) * [1, 1, 0.4])
+    d[:20, 2] = 0.0  # parallel to the water (never crosses), from above, inside the slab and below
+    d[:20] = unit(d[:20])
+    if shared_origin:
+        o = np.broadcast_to(np.array([0.5, -1.0, level + 1.5], np.float32), (n, 3))
+    else:  # origins above, inside the wave slab and under the water (a submerged camera)
+        o = (rng.uniform(-5, 5, size=(n, 3)) * [1, 1, 0.3] + [0, 0, level]).astype(np.float32)
+        o[:20, 2] = level + np.linspace(-0.5, 0.5, 20)
+    hit_t = np.where(rng.random(n) < 0.3, np.inf, rng.uniform(0.5, 40, n)).astype(np.float32)
+    fast = surface.cross(o, d, hit_t, 0.3)
+    ref = surface.cross_numpy(o, d, hit_t, 0.3)
+    # the candidate test in float64 (kernel) and float32 (reference): the same rays but at the slab's edge
+    assert (fast.cand == ref.cand).mean() > 0.999
+    both = fast.cand & ref.cand
+    np.testing.assert_array_equal(fast.in_air[both], ref.in_air[both])
+    np.testing.assert_array_equal(fast.in_air[~fast.cand], True)
+    fin = both & np.isfinite(ref.s)
+    np.testing.assert_array_equal(np.isfinite(fast.s[both]), np.isfinite(ref.s[both]))
+    assert fin.sum() > 500
+    np.testing.assert_allclose(fast.s[fin], ref.s[fin], atol=1e-4)  # float32 phases, 1e-6 m residual
+    assert (fast.meets[both] == ref.meets[both]).mean() > 0.999  # a crossing at the scene hit may flip
+    m = fast.meets & ref.meets
+    # (the normal comes from float32 phases along the ray: ~1e-4 within 100 m, coarser beyond)
+    near = m & (ref.s < 100.0)
+    np.testing.assert_allclose(fast.normal[near], ref.normal[near], atol=1e-4)
+    np.testing.assert_allclose(fast.normal[m], ref.normal[m], atol=2e-3)
+    np.testing.assert_allclose(fast.point[m], ref.point[m], atol=2e-4)
+    rest = ~fast.meets & ~ref.meets
+    np.testing.assert_array_equal(fast.point[rest], np.broadcast_to(o, (n, 3))[rest])
+    assert not fast.meets[:20][np.abs(d[:20, 2]) == 0].any()  # parallel rays never cross
