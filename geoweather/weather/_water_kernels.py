@@ -86,66 +86,146 @@ def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase,
                     out_point[i, q] = origins[j, q] + dirs[i, q] * s32
 
 
+@nb.njit(cache=True, inline="always")
+def _from_above(dx, dy, dz, nx, ny, nz, up, ior, reflectance, c_t, s_t, par):
+    """One surface point seen along d with normal n (toward the air): Fresnel R (ClimateNeRF supp.
+    Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of normal
+    `up`, the sigma point `par` in 0..3 at angle theta (cos c_t, sin s_t) around it (t1, -t1, t2,
+    -t2 of `optics.lobe_frame`, folded) and the refracted direction (air -> water)
+    -> (R, mx, my, mz, sx, sy, sz, tx, ty, tz)."""
+    dn = dx * nx + dy * ny + dz * nz
+    cos_i = max(-dn, np.float32(0.0))  # the back of a wave facet at grazing: R = 1
+    if reflectance >= 0.0:
+        r = reflectance
+    else:
+        eta = ior
+        cos2_t = (eta * eta - 1.0 + cos_i * cos_i) / (eta * eta)  # > 0: no TIR from the air
+        cos_t = np.sqrt(max(cos2_t, 0.0))
+        den_s = cos_i + eta * cos_t
+        den_p = eta * cos_i + cos_t
+        rs = (cos_i - eta * cos_t) / den_s if den_s > 0 else 0.0
+        rp = (eta * cos_i - cos_t) / den_p if den_p > 0 else 0.0
+        r = min(max(0.5 * (rs * rs + rp * rp), 0.0), 1.0)
+    # mirror, folded above the plane
+    mx, my, mz = dx - 2 * dn * nx, dy - 2 * dn * ny, dz - 2 * dn * nz
+    mu = mx * up[0] + my * up[1] + mz * up[2]
+    if mu < 0:
+        mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
+    # lobe frame: t1 = normalize(up x m), t2 = m x t1
+    ax = up[1] * mz - up[2] * my
+    ay = up[2] * mx - up[0] * mz
+    az = up[0] * my - up[1] * mx
+    norm = np.sqrt(ax * ax + ay * ay + az * az)
+    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
+        if abs(up[0]) < 0.9:
+            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
+        else:
+            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / norm, ay / norm, az / norm
+    if par >= 2:  # t2 = m x t1
+        ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
+    sgn = np.float32(1.0) if par % 2 == 0 else np.float32(-1.0)
+    sx = c_t * mx + s_t * sgn * ax
+    sy = c_t * my + s_t * sgn * ay
+    sz = c_t * mz + s_t * sgn * az
+    su = sx * up[0] + sy * up[1] + sz * up[2]
+    if su < 0:
+        sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
+    # Snell refraction into the water (the normal faces the ray: cos_i >= 0)
+    eta_r = 1.0 / ior
+    cos2_t = 1.0 - eta_r * eta_r * (1.0 - cos_i * cos_i)
+    cos_t = np.sqrt(max(cos2_t, 0.0))
+    k = eta_r * cos_i - cos_t
+    tx, ty, tz = eta_r * dx + k * nx, eta_r * dy + k * ny, eta_r * dz + k * nz
+    tn = np.sqrt(tx * tx + ty * ty + tz * tz)
+    return r, mx, my, mz, sx, sy, sz, tx / tn, ty / tn, tz / tn
+
+
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def surface_from_above(d, n, up, ior, reflectance, theta, parity, out_r, out_mirror, out_side, out_refr):
-    """For M surface points seen along d (M, 3) with normals n (M, 3): Fresnel R (ClimateNeRF
-    supp. Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of
-    normal `up`, the sigma point `parity` (M,) in 0..3 at angle theta around it (t1, -t1, t2,
-    -t2 of `optics.lobe_frame`, folded), and the refracted direction (air -> water)."""
+    """`_from_above` for M surface points seen along d (M, 3) with normals n (M, 3) and sigma
+    point parities (M,) -> out_r (M,), out_mirror, out_side, out_refr (M, 3)."""
     c_t = np.float32(np.cos(theta))
     s_t = np.float32(np.sin(theta))
     for i in nb.prange(d.shape[0]):
-        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
-        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
-        dn = dx * nx + dy * ny + dz * nz
-        cos_i = max(-dn, np.float32(0.0))  # the back of a wave facet at grazing: R = 1
-        if reflectance >= 0.0:
-            out_r[i] = reflectance
-        else:
-            eta = ior
-            cos2_t = (eta * eta - 1.0 + cos_i * cos_i) / (eta * eta)  # > 0: no TIR from the air
-            cos_t = np.sqrt(max(cos2_t, 0.0))
-            den_s = cos_i + eta * cos_t
-            den_p = eta * cos_i + cos_t
-            rs = (cos_i - eta * cos_t) / den_s if den_s > 0 else 0.0
-            rp = (eta * cos_i - cos_t) / den_p if den_p > 0 else 0.0
-            out_r[i] = min(max(0.5 * (rs * rs + rp * rp), 0.0), 1.0)
-        # mirror, folded above the plane
-        mx, my, mz = dx - 2 * dn * nx, dy - 2 * dn * ny, dz - 2 * dn * nz
-        mu = mx * up[0] + my * up[1] + mz * up[2]
-        if mu < 0:
-            mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
+        r, mx, my, mz, sx, sy, sz, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], n[i, 0], n[i, 1], n[i, 2],
+                                                            up, ior, reflectance, c_t, s_t, parity[i])
+        out_r[i] = r
         out_mirror[i, 0], out_mirror[i, 1], out_mirror[i, 2] = mx, my, mz
-        # lobe frame: t1 = normalize(up x m), t2 = m x t1
-        ax = up[1] * mz - up[2] * my
-        ay = up[2] * mx - up[0] * mz
-        az = up[0] * my - up[1] * mx
-        norm = np.sqrt(ax * ax + ay * ay + az * az)
-        if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
-            if abs(up[0]) < 0.9:
-                ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
-            else:
-                ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
-            norm = np.sqrt(ax * ax + ay * ay + az * az)
-        ax, ay, az = ax / norm, ay / norm, az / norm
-        if parity[i] >= 2:  # t2 = m x t1
-            ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
-        sgn = np.float32(1.0) if parity[i] % 2 == 0 else np.float32(-1.0)
-        sx = c_t * mx + s_t * sgn * ax
-        sy = c_t * my + s_t * sgn * ay
-        sz = c_t * mz + s_t * sgn * az
-        su = sx * up[0] + sy * up[1] + sz * up[2]
-        if su < 0:
-            sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
         out_side[i, 0], out_side[i, 1], out_side[i, 2] = sx, sy, sz
-        # Snell refraction into the water (the normal faces the ray: cos_i >= 0)
-        eta_r = 1.0 / ior
-        cos2_t = 1.0 - eta_r * eta_r * (1.0 - cos_i * cos_i)
-        cos_t = np.sqrt(max(cos2_t, 0.0))
-        k = eta_r * cos_i - cos_t
-        tx, ty, tz = eta_r * dx + k * nx, eta_r * dy + k * ny, eta_r * dz + k * nz
-        tn = np.sqrt(tx * tx + ty * ty + tz * tz)
-        out_refr[i, 0], out_refr[i, 1], out_refr[i, 2] = tx / tn, ty / tn, tz / tn
+        out_refr[i, 0], out_refr[i, 1], out_refr[i, 2] = tx, ty, tz
+
+
+@nb.njit(cache=True, inline="always")
+def _spawn(p, nx, ny, nz, dx, dy, dz, offset, out, row):
+    """`rays.spawn_ray` of one ray into out[row]: off the surface point p along the normal, to
+    the side the ray leaves to, by offset x max(|p|_inf, 1)."""
+    a = max(max(abs(p[0]), abs(p[1])), abs(p[2]))
+    scale = max(a, np.float32(1.0)) * offset
+    side = np.float32(-1.0) if nx * dx + ny * dy + nz * dz < 0 else np.float32(1.0)
+    out[row, 0] = p[0] + nx * (side * scale)
+    out[row, 1] = p[1] + ny * (side * scale)
+    out[row, 2] = p[2] + nz * (side * scale)
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def rays_from_above(points, d, n, up, ior, reflectance, theta, parity, n_side, with_refr, offset,
+                    out_r, out_o, out_d):
+    """The secondary rays of M surface points seen from the air, written where Embree reads
+    them: rows [0, M) the mirror rays, [M, 2M) (n_side 1) each point's own side sigma point
+    (`parity`), then (with_refr) M refracted rays; origins spawned off the surface
+    (`rays.spawn_ray`): out_o, out_d ((1 + n_side + with_refr) M, 3). out_r (M,) Fresnel R."""
+    m = d.shape[0]
+    c_t = np.float32(np.cos(theta))
+    s_t = np.float32(np.sin(theta))
+    r_row = (1 + n_side) * m
+    for i in nb.prange(m):
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        r, mx, my, mz, sx, sy, sz, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], nx, ny, nz,
+                                                            up, ior, reflectance, c_t, s_t, parity[i])
+        out_r[i] = r
+        out_d[i, 0], out_d[i, 1], out_d[i, 2] = mx, my, mz
+        # the lobe's rays all leave on the air side: they share the mirror ray's origin
+        _spawn(points[i], nx, ny, nz, mx, my, mz, offset, out_o, i)
+        if n_side:
+            out_d[m + i, 0], out_d[m + i, 1], out_d[m + i, 2] = sx, sy, sz
+            for q in range(3):
+                out_o[m + i, q] = out_o[i, q]
+        if with_refr:
+            out_d[r_row + i, 0], out_d[r_row + i, 1], out_d[r_row + i, 2] = tx, ty, tz
+            _spawn(points[i], nx, ny, nz, tx, ty, tz, offset, out_o, r_row + i)
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, beta, color, out):
+    """R L_reflected + (1 - R) L_refracted per surface point (M,), from the radiance `lit` of
+    the rays `rays_from_above` wrote: L_reflected the mirror ray's (n_side 0) or the sigma-point
+    sum w0 L_centre + w1 sum_q L_side(q) (Eq. 14; src (M, 4) as in `interleave_combine`, with
+    side q at row M + src, or missing[-1 - src]); L_refracted the refracted ray's radiance
+    attenuated over its underwater length refr_t (M,) (Eq. 16; t_c = exp(-beta D), 0 for an
+    infinite path). The same arithmetic as the numpy path: float32 sums, float64 weights."""
+    m = r.shape[0]
+    r_row = (1 + n_side) * m
+    for i in nb.prange(m):
+        ri = r[i]
+        tc = np.float32(0.0)
+        if with_refr and np.isfinite(refr_t[i]):
+            tc = np.float32(np.exp(-beta * np.float64(refr_t[i])))
+        for ch in range(3):
+            if n_side:
+                acc = np.float32(0.0)
+                for q in range(4):
+                    s = src[i, q]
+                    acc += lit[m + s, ch] if s >= 0 else missing[-1 - s, ch]
+                refl = np.float32(w0 * np.float64(lit[i, ch]) + w1 * np.float64(acc))
+            else:
+                refl = lit[i, ch]
+            v = ri * refl
+            if with_refr:
+                under = lit[r_row + i, ch] * tc + color[ch] * (np.float32(1.0) - tc)
+                v += (np.float32(1.0) - ri) * under
+            out[i, ch] = v
 
 
 @nb.njit(parallel=True, cache=True)

@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..conventions import LABELS
+from ..conventions import LABELS, RAY_OFFSET_FACTOR
 from ..geometry.planes import Plane
 from ..physics import optics, waves
 from ..rays import Hits, spawn_ray
@@ -380,25 +380,25 @@ def reflected_radiance(tracer, surface: WaterSurface, points: np.ndarray, normal
         return np.einsum("mkc,k->mc", rgb.reshape(m, 5, 3), w.astype(np.float32)).astype(np.float32)
     # Interleaved: the centre and this ray's own side point, then the block-mates' side points.
     par = np.asarray(interleave.parity, np.int64)
-    rows = np.arange(m)
-    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
-
-    def side_dir(r, i):
-        """Sigma point 1 + i (t1, -t1, t2, -t2 of the lobe frame) of the lobes at rows r."""
-        t1, t2 = optics.lobe_frame(mirror[r], up)
-        tang = np.where((i < 2)[:, None], t1, t2) * np.where(i % 2 == 0, 1, -1).astype(np.float32)[:, None]
-        return optics.fold_above(c * mirror[r] + sn * tang, up)
-
-    own_dir = side_dir(rows, par) if own_side is None else own_side
+    own_dir = _side_dirs(mirror, par, theta, up) if own_side is None else own_side
     rgb = radiance_along(tracer, np.concatenate([origin, origin]), np.concatenate([mirror, own_dir]), screen=screen)
     centre, own = rgb[:m], rgb[m:]
     src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
     mi, si = np.nonzero(src < 0)  # a block-mate is missing (edge of the water): trace it here
     missing = np.zeros((0, 3), np.float32)
     if len(mi):
-        missing = radiance_along(tracer, origin[mi], side_dir(mi, si), screen=screen)
+        missing = radiance_along(tracer, origin[mi], _side_dirs(mirror[mi], si, theta, up), screen=screen)
         src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
     return _interleave_combine(centre, own, src, missing, w)
+
+
+def _side_dirs(mirror: np.ndarray, side: np.ndarray, theta: float, up: np.ndarray) -> np.ndarray:
+    """Sigma point 1 + side (M,) in 0..3 (t1, -t1, t2, -t2 of the lobe frame, at angle theta,
+    folded above the water) of the lobes centred on mirror (M, 3). -> (M, 3) float32."""
+    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
+    t1, t2 = optics.lobe_frame(mirror, up)
+    tang = np.where((side < 2)[:, None], t1, t2) * np.where(side % 2 == 0, 1, -1).astype(np.float32)[:, None]
+    return optics.fold_above(c * mirror + sn * tang, up)
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
@@ -540,9 +540,16 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
 
 
 def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
-                     *, interleave: Interleave | None = None, screen: ScreenCache | None = None) -> np.ndarray:
+                     *, interleave: Interleave | None = None, screen: ScreenCache | None = None,
+                     fused: bool = True) -> np.ndarray:
     """Radiance toward the viewer at surface points seen from the air: R L_reflected +
-    (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3)."""
+    (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3).
+    fused: the mirror lobe or interleaved sigma points go through `_shade_from_above_fused`
+    (one Embree batch, fused kernels); False, or 5 sigma points per pixel: the plain path here,
+    which is its reference."""
+    theta, _ = optics.sigma_point_rule(surface.optics.lobe_sharpness)
+    if fused and (interleave is not None or theta == 0.0):
+        return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
     parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
     R, mirror, side, td = surface_optics(surface, dirs, normals, parity)
     out = R[:, None] * reflected_radiance(tracer, surface, points, normals, mirror, interleave=interleave,
@@ -554,6 +561,55 @@ def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np
         under = refracted_radiance(tracer, surface, points[need], dirs[need], normals[need], screen=screen, refracted=td[need])
         out[need] += (1.0 - R[need])[:, None] * under
     return out.astype(np.float32, copy=False)
+
+
+def _shade_from_above_fused(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+                            *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
+    """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved sigma points: the
+    mirror, own side point and refracted rays of every point written by one kernel
+    (`rays_from_above`, origins spawned there), traced, screen-looked-up and shaded as one
+    batch (one shadow-ray batch), fog on the reflected segments, and the sigma-point sum,
+    Fresnel mix and underwater attenuation in one kernel (`combine_from_above`)."""
+    from ._water_kernels import combine_from_above, rays_from_above
+
+    opt = surface.optics
+    up = np.asarray(surface.level_plane.normal, np.float32)
+    theta, w = optics.sigma_point_rule(opt.lobe_sharpness)
+    m = len(dirs)
+    n_side = int(theta > 0.0)  # a sharp lobe is one mirror ray; else interleaved: its own side point
+    with_refr = opt.reflectance is None or opt.reflectance < 1.0  # forced R = 1 casts no refraction rays
+    rows = (1 + n_side + int(with_refr)) * m
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    R = np.empty(m, np.float32)
+    o = np.empty((rows, 3), np.float32)
+    d = np.empty((rows, 3), np.float32)
+    parity = np.zeros(m, np.int64) if interleave is None else np.ascontiguousarray(interleave.parity, np.int64)
+    rays_from_above(f32(points), f32(dirs), f32(normals), up, np.float32(opt.ior),
+                    np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta), parity,
+                    n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
+    h = tracer.intersect(o, d)
+    if screen is None:
+        lit = tracer.shade_hits(o, d, h)
+    else:
+        lit = np.empty((rows, 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, d, h, known=reused, out=lit)
+    kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
+    if tracer.media:
+        lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
+    src = np.zeros((0, 4), np.int64)
+    missing = np.zeros((0, 3), np.float32)
+    if n_side:
+        src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
+        mi, si = np.nonzero(src < 0)  # a block-mate is missing (edge of the water): trace it here
+        if len(mi):
+            missing = radiance_along(tracer, o[mi], _side_dirs(d[mi], si, theta, up), screen=screen)
+            src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
+    out = np.empty((m, 3), np.float32)
+    refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
+    combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),
+                       float(w[0]), float(w[1]), float(opt.beta_c_per_m), f32(opt.color), out)
+    return out
 
 
 def shade_from_below(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> np.ndarray:

@@ -235,6 +235,40 @@ def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(y
     assert e_inter < 1.2 * e_full
 
 
+@pytest.mark.parametrize("lobe,reflectance,reuse,fog", [
+    (300.0, None, True, False), (300.0, None, False, True), (300.0, 0.3, True, True),
+    (300.0, 1.0, False, False), (float("inf"), None, True, False), (float("inf"), 1.0, False, True)],
+    ids=["interleaved", "interleaved_exact_shading_fog", "forced_R_fog", "forced_mirror_R1", "sharp_lobe", "sharp_mirror_fog"])
+def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance, reuse, fog):
+    """The fused path (one batch of mirror, side and refracted rays, fused kernels) against the
+    plain one (separate reflection and refraction, numpy glue): the same rays, the same value."""
+    from geoweather.weather.water import Interleave, ScreenCache, shade_from_above
+
+    scene = scene_of(yard)
+    cam = camera(w=64, h=48)
+    weathers = [gw.Flood(level_m=LEVEL, wave_amplitude_m=0.01, lobe_sharpness=lobe, reflectance=reflectance)]
+    weathers += [gw.Fog(visibility_m=30.0)] if fog else []
+    layers = [w.prepare(scene, [cam]) for w in weathers]
+    surface = layers[0].surface
+    tracer = Tracer(scene, layers)
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    hits = tracer.intersect(o, d)
+    screen = None
+    if reuse:
+        rgb = tracer.shade_hits(np.broadcast_to(o, d.shape), d, hits)
+        screen = ScreenCache(cam, rgb, hits.point, hits.normal, hits.hit)
+    x = surface.cross(o, d, hits.t, 0.2)
+    idx = np.flatnonzero(x.in_air & x.meets)
+    assert len(idx) > 500
+    il = Interleave.image(cam.height, cam.width).take(idx)
+    kw = dict(interleave=il, screen=screen)
+    fast = shade_from_above(tracer, surface, x.point[idx], d[idx], x.normal[idx], fused=True, **kw)
+    plain = shade_from_above(tracer, surface, x.point[idx], d[idx], x.normal[idx], fused=False, **kw)
+    assert fast.dtype == np.float32 and np.isfinite(fast).all()
+    np.testing.assert_allclose(fast, plain, rtol=1e-5, atol=1e-6)
+
+
 def test_interleave_blocks_never_span_two_pixels():
     from geoweather.weather.water import Interleave
 
