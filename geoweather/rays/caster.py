@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import EMBREE_DTYPE
-from .kernels import finish_hits
+from .kernels import finish_hits, pack_rays
 
 BACKENDS = ("open3d", "embreex", "numpy")
 
@@ -38,10 +38,12 @@ class Hits:
 
 
 def _as_rays(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    dirs = np.ascontiguousarray(dirs, dtype=EMBREE_DTYPE).reshape(-1, 3)
-    origins = np.asarray(origins, dtype=EMBREE_DTYPE)
-    origins = np.ascontiguousarray(np.broadcast_to(origins.reshape(-1, 3), dirs.shape))
-    return origins, dirs
+    """(N, 3) float32 views of origins and dirs: a shared row (a camera centre, the sun's
+    direction) stays a broadcast view; backends that need contiguous rays make them."""
+    dirs = np.asarray(dirs, dtype=EMBREE_DTYPE).reshape(-1, 3)
+    origins = np.asarray(origins, dtype=EMBREE_DTYPE).reshape(-1, 3)
+    n = max(len(dirs), len(origins))
+    return np.broadcast_to(origins, (n, 3)), np.broadcast_to(dirs, (n, 3))
 
 
 class RayCaster:
@@ -125,7 +127,9 @@ class _Open3DBackend:
             self.scene.test_occlusions(o3c.Tensor(np.zeros((1, 6), np.float32)))
 
     def _rays(self, origins, dirs):
-        return self._o3c.Tensor(np.concatenate([origins, dirs], axis=1))
+        # one parallel pass into Open3D's (N, 6) layout, shared without a copy (the array lives
+        # until the query returns)
+        return self._o3c.Tensor.from_numpy(pack_rays(origins, dirs))
 
     def intersect(self, origins, dirs):
         r = self.scene.cast_rays(self._rays(origins, dirs))
@@ -164,13 +168,14 @@ class _EmbreexBackend:
             TriangleMesh(self.scene, vertices[faces])
 
     def intersect(self, origins, dirs):
-        r = self.scene.run(origins, dirs, output=1)
+        r = self.scene.run(np.ascontiguousarray(origins), np.ascontiguousarray(dirs), output=1)
         t = r["tfar"].astype(np.float32)
         t[r["geomID"] < 0] = np.inf  # embreex leaves tfar at its initial value on a miss
         return t, r["primID"], np.stack([r["u"], r["v"]], axis=1)
 
     def occluded(self, origins, dirs, tmax):
         dists = np.where(np.isfinite(tmax), tmax, np.float32(3.0e38)).astype(np.float32)
+        origins, dirs = np.ascontiguousarray(origins), np.ascontiguousarray(dirs)
         r = self.scene.run(origins, dirs, dists=dists, query="OCCLUDED")
         return np.asarray(r) >= 0
 

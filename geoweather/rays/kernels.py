@@ -66,3 +66,36 @@ def finish_hits(t, prim, tmax, origins, dirs, face_normals):
         np.ascontiguousarray(origins, np.float32), dirs, face_normals, t_out, face, normal, point,
     )
     return t_out, face, normal, point
+
+
+def pack_rays_numpy(origins, dirs):
+    """(N, 6) float32 rows (origin, direction), Open3D's ray layout; origins and dirs (N, 3) or
+    (1, 3) (one shared row, broadcast). The reference of `pack_rays`."""
+    n = max(len(origins), len(dirs))
+    return np.concatenate([np.broadcast_to(origins, (n, 3)), np.broadcast_to(dirs, (n, 3))], axis=1).astype(np.float32)
+
+
+@numba.njit(parallel=True, cache=True)
+def _pack_rays_nb(origins, dirs, out):
+    o_step = 1 if origins.shape[0] > 1 else 0
+    d_step = 1 if dirs.shape[0] > 1 else 0
+    for i in numba.prange(out.shape[0]):
+        for k in range(3):
+            out[i, k] = origins[i * o_step, k]
+            out[i, 3 + k] = dirs[i * d_step, k]
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 C-contiguous, or (1, 3) where `a` repeats one row (a broadcast view)."""
+    a = np.asarray(a, np.float32).reshape(-1, 3)
+    if a.shape[0] > 1 and a.strides[0] == 0:
+        a = a[:1]
+    return np.ascontiguousarray(a)
+
+
+def pack_rays(origins, dirs):
+    """As `pack_rays_numpy`, in one parallel pass (no broadcast row materialised first)."""
+    o, d = _rows(origins), _rows(dirs)
+    out = np.empty((max(len(o), len(d)), 6), np.float32)
+    _pack_rays_nb(o, d, out)
+    return out

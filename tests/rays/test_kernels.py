@@ -19,3 +19,17 @@ def test_numba_hits_kernel_matches_numpy_reference(rng):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
         assert (a[1][np.isinf(a[0])] == -1).all()
+
+
+def test_ray_packing_kernel_matches_numpy_reference(rng):
+    from geoweather.rays.kernels import pack_rays, pack_rays_numpy
+
+    n = 3000
+    o = rng.normal(size=(n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    shared_o = np.broadcast_to(o[0], (n, 3))  # a camera centre
+    shared_d = np.broadcast_to(d[0], (n, 3))  # the sun's direction for shadow rays
+    for a, b in [(o, d), (shared_o, d), (o, shared_d), (o[:1], d), (o[:, :].astype(np.float64), d)]:
+        got = pack_rays(a, b)
+        assert got.dtype == np.float32 and got.flags.c_contiguous and got.shape == (n, 6)
+        np.testing.assert_array_equal(got, pack_rays_numpy(np.asarray(a, np.float32), b))
