@@ -61,16 +61,25 @@ def sincos32_array(x, out_s, out_c):
 
 
 @nb.njit(cache=True, inline="always", fastmath=FASTMATH)
-def crossing(k, kx, ky, amp, omega, phase, ox, oy, oh, h0, dx, dy, dh, t, steps, a, scan, al, be):
-    """waves.intersect_numpy for one ray (o: (ox, oy, oh), d: (dx, dy, dh) in the plane frame;
-    h0 the height under its origin) -> (s, from_above, dh/dx, dh/dy at the crossing); al, be
-    (K,) float32 scratch. Precision boundary: each component's phase at the origin, k.o - omega
-    t + phi, is formed in float64 and reduced mod 2 pi, then the sines along the ray (phase + s
-    k.d) are float32 (`sincos32`; the height error, ~amplitude x 1e-5 for rays 100 m long,
-    stays below NEWTON_TOL_M)."""
-    m = amp.shape[0]
+def phases_at(k, omega, phase, ox, oy, t, al):
+    """al (K,) float32 <- each component's phase k.o - omega t + phi at plane point (ox, oy),
+    formed in float64 and reduced to [0, 2 pi) (the precision boundary of `crossing`)."""
     two_pi = 2.0 * np.pi
     inv_two_pi = 1.0 / two_pi
+    for j in range(omega.shape[0]):
+        x0 = k[j, 0] * ox + k[j, 1] * oy - omega[j] * t + phase[j]
+        al[j] = x0 - two_pi * np.floor(x0 * inv_two_pi)
+
+
+@nb.njit(cache=True, inline="always", fastmath=FASTMATH)
+def crossing(k, kx, ky, amp, oh, h0, dx, dy, dh, steps, a, scan, al, be):
+    """waves.intersect_numpy for one ray (height oh over the plane, d: (dx, dy, dh) in the plane
+    frame; h0 the height under its origin; al (K,) its components' phases at the origin,
+    `phases_at`) -> (s, from_above, dh/dx, dh/dy at the crossing); be (K,) float32 scratch.
+    Precision boundary: the phases at the origin are float64 reduced mod 2 pi, the sines along
+    the ray (phase + s k.d) float32 (`sincos32`; the height error, ~amplitude x 1e-5 for rays
+    100 m long, stays below NEWTON_TOL_M)."""
+    m = amp.shape[0]
     # the surface under the origin (h0) decides which side the ray starts on
     above = oh >= h0
     # parallel to the plane, or moving away from the surface: no crossing
@@ -82,8 +91,6 @@ def crossing(k, kx, ky, amp, omega, phase, ox, oy, oh, h0, dx, dy, dh, t, steps,
     if a == 0.0:  # calm water: closed form
         return -oh / dh, above, 0.0, 0.0
     for j in range(m):
-        x0 = k[j, 0] * ox + k[j, 1] * oy - omega[j] * t + phase[j]
-        al[j] = x0 - two_pi * np.floor(x0 * inv_two_pi)  # phase at the origin, in [0, 2 pi)
         be[j] = k[j, 0] * dx + k[j, 1] * dy  # phase per metre along the ray
     s_top = (a - oh) / dh
     s_bot = (-a - oh) / dh
@@ -158,8 +165,9 @@ def isect(k, amp, omega, phase, oxy, oh, h0, dxy, dh, t, steps, a, scan, out_s, 
         al = np.empty(m, np.float32)
         be = np.empty(m, np.float32)
         for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            s, above, gx, gy = crossing(k, kx, ky, amp32, omega, phase, oxy[i, 0], oxy[i, 1], oh[i], h0[i],
-                                        dxy[i, 0], dxy[i, 1], dh[i], t, steps, a, scan, al, be)
+            phases_at(k, omega, phase, oxy[i, 0], oxy[i, 1], t, al)
+            s, above, gx, gy = crossing(k, kx, ky, amp32, oh[i], h0[i], dxy[i, 0], dxy[i, 1], dh[i], steps, a, scan,
+                                        al, be)
             out_s[i] = s
             out_above[i] = above
             out_grad[i, 0] = gx

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
-from ..physics._wave_kernels import CHUNK, FASTMATH, crossing
+from ..physics._wave_kernels import CHUNK, FASTMATH, crossing, phases_at
 from ..physics.waves import PARALLEL_DN
 
 
@@ -32,6 +32,13 @@ def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase,
     amp32, kx, ky = amp.astype(np.float32), k[:, 0].astype(np.float32), k[:, 1].astype(np.float32)
     n32 = nrm.astype(np.float32)
     e1_32, e2_32 = e1.astype(np.float32), e2.astype(np.float32)
+    al_shared = np.empty(m, np.float32)  # a shared origin's phases: once, not per ray
+    if o_step == 0:
+        rx = np.float64(origins[0, 0]) - p0[0]
+        ry = np.float64(origins[0, 1]) - p0[1]
+        rz = np.float64(origins[0, 2]) - p0[2]
+        phases_at(k, omega, phase, rx * e1[0] + ry * e1[1] + rz * e1[2], rx * e2[0] + ry * e2[1] + rz * e2[2], t,
+                  al_shared)
     for c in nb.prange((n + CHUNK - 1) // CHUNK):
         al = np.empty(m, np.float32)
         be = np.empty(m, np.float32)
@@ -65,8 +72,10 @@ def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase,
                 h0 = 0.0
                 for q in range(m):
                     h0 += amp[q] * np.sin(k[q, 0] * ox + k[q, 1] * oy - omega[q] * t + phase[q])
-            s, above, gx, gy = crossing(k, kx, ky, amp32, omega, phase, ox, oy, oh, h0, dx, dy, dh, t, steps, a, scan,
-                                        al, be)
+            if o_step:
+                phases_at(k, omega, phase, ox, oy, t, al)
+            s, above, gx, gy = crossing(k, kx, ky, amp32, oh, h0, dx, dy, dh, steps, a, scan,
+                                        al if o_step else al_shared, be)
             out_s[i] = s
             out_above[i] = above
             if a == 0.0:  # calm water: the plane's normal everywhere
@@ -273,12 +282,22 @@ def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, heig
                 out_rgb[i, k] = scr_rgb[p, k]
 
 
+@nb.njit(cache=True, inline="always")
+def _lum(rgb, r, c, wts):
+    """Clipped luminance of pixel (r, c): the frame as it will be displayed."""
+    acc = np.float32(0.0)
+    for k in range(3):
+        acc += min(max(rgb[r, c, k], np.float32(0.0)), np.float32(1.0)) * wts[k]
+    return acc
+
+
 @nb.njit(parallel=True, cache=True)
-def aa_scores(lum, water, normals, on_surface, gain, out):
-    """`water_aa.aa_scores_numpy` per pixel: lum (h, w) clipped luminance, water (h, w) bool,
-    normals (h, w, 3), on_surface (h, w) bool -> out (h, w): max over the 4 neighbours of the
-    luminance step and gain x the normal step (between two surface pixels), on or next to water."""
-    h, w = lum.shape
+def aa_scores(rgb, water, normals, wts, gain, out):
+    """`water_aa.aa_scores_numpy` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
+    (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
+    neighbours of the clipped-luminance step and gain x the normal step (between two surface
+    pixels), on or next to water; 0 elsewhere (no luminance computed there)."""
+    h, w = water.shape
     for r in nb.prange(h):
         for c in range(w):
             near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \
@@ -286,14 +305,17 @@ def aa_scores(lum, water, normals, on_surface, gain, out):
             if not near:
                 out[r, c] = 0.0
                 continue
+            lc = _lum(rgb, r, c, wts)
+            on_c = normals[r, c, 0] != 0 or normals[r, c, 1] != 0 or normals[r, c, 2] != 0
             best = 0.0
             for k in range(4):
                 rr = r + (-1 if k == 0 else 1 if k == 1 else 0)
                 cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
                 if rr < 0 or rr >= h or cc < 0 or cc >= w:
                     continue
-                best = max(best, abs(lum[r, c] - lum[rr, cc]))
-                if on_surface[r, c] and on_surface[rr, cc]:
+                best = max(best, abs(lc - _lum(rgb, rr, cc, wts)))
+                on_n = normals[rr, cc, 0] != 0 or normals[rr, cc, 1] != 0 or normals[rr, cc, 2] != 0
+                if on_c and on_n:
                     dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
                              abs(normals[r, c, 2] - normals[rr, cc, 2]))
                     best = max(best, gain * dn)

@@ -52,13 +52,12 @@ def dilate4(mask: np.ndarray) -> np.ndarray:
 
 
 def aa_scores(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """`aa_scores_numpy` as a fused numba kernel (the same score)."""
+    """`aa_scores_numpy` as a fused numba kernel (the same score; luminance only near water)."""
     from ._water_kernels import aa_scores as kernel
 
-    lum = np.ascontiguousarray(np.clip(rgb, 0.0, 1.0) @ LUMINANCE, np.float32)
-    nrm = np.ascontiguousarray(normals, np.float32)
-    out = np.empty(lum.shape, np.float32)
-    kernel(lum, np.ascontiguousarray(water), nrm, np.any(nrm != 0, axis=2), np.float32(NORMAL_GAIN), out)
+    out = np.empty(water.shape, np.float32)
+    kernel(np.ascontiguousarray(rgb, np.float32), np.ascontiguousarray(water), np.ascontiguousarray(normals, np.float32),
+           LUMINANCE, np.float32(NORMAL_GAIN), out)
     return out
 
 
