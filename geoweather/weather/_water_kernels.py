@@ -354,3 +354,34 @@ def interleave_combine(centre, own, src, missing, w0, w1, out):
                 s = src[i, q]
                 acc += own[s, ch] if s >= 0 else missing[-1 - s, ch]
             out[i, ch] = np.float32(w0 * np.float64(centre[i, ch]) + w1 * np.float64(acc))
+
+
+@nb.njit(parallel=True, cache=True)
+def gather_surface_rays(idx, point, dirs, normal, block, parity, out_p, out_d, out_n, out_block, out_parity):
+    """Rows idx (M,) of the crossings' point and normal and of the rays' dirs (N, 3) float32, and
+    of the interleave's block and parity (N,) int64 (0 rows: none), in one pass."""
+    has_il = block.shape[0] > 0
+    for j in nb.prange(idx.shape[0]):
+        i = idx[j]
+        for q in range(3):
+            out_p[j, q] = point[i, q]
+            out_d[j, q] = dirs[i, q]
+            out_n[j, q] = normal[i, q]
+        if has_il:
+            out_block[j] = block[i]
+            out_parity[j] = parity[i]
+
+
+@nb.njit(parallel=True, cache=True)
+def scatter_surface_rays(idx, rgb, s, normal, out_rgb, out_surface, out_through, out_depth, out_media, out_normals):
+    """The water surface's radiance rgb (M, 3), distance s (N,) and normal (N, 3) into rows idx
+    (M,) of the per-ray buffers (surface, through: True; depth and media: s), in one pass."""
+    for j in nb.prange(idx.shape[0]):
+        i = idx[j]
+        out_surface[i] = True
+        out_through[i] = True
+        out_depth[i] = np.float32(s[i])
+        out_media[i] = np.float32(s[i])
+        for q in range(3):
+            out_rgb[i, q] = rgb[j, q]
+            out_normals[i, q] = normal[i, q]

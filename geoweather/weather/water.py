@@ -294,13 +294,18 @@ def trace_through_water(tracer, surface: WaterSurface, origins: np.ndarray, dirs
     # --- rays from the air that meet the surface ---------------------------------------------
     ia = np.flatnonzero(x.in_air & wet)
     if len(ia):
-        nrm = x.normal[ia]
-        il = None if interleave is None else interleave.take(ia)
-        out_rgb[ia] = shade_from_above(tracer, surface, x.point[ia], dirs[ia], nrm, interleave=il, screen=screen)
-        surf[ia] = through[ia] = True
-        depth[ia] = x.s[ia]
-        media[ia] = x.s[ia]
-        normals[ia] = nrm
+        from ._water_kernels import gather_surface_rays, scatter_surface_rays
+
+        m = len(ia)
+        p, d, nrm = (np.empty((m, 3), np.float32) for _ in range(3))
+        blk, par = np.empty(m, np.int64), np.empty(m, np.int64)
+        none = np.zeros(0, np.int64)
+        gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
+                            none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
+        il = None if interleave is None else Interleave(blk, par)
+        lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
+        scatter_surface_rays(ia, np.ascontiguousarray(lit, np.float32), x.s, x.normal, out_rgb, surf, through, depth, media,
+                             normals)
     ob = np.broadcast_to(origins, dirs.shape)
     if rgb is None:  # shade the scene hits the water does not replace (the water's are known)
         out_rgb = tracer.shade_hits(ob, dirs, hits, known=surf, out=out_rgb)
