@@ -183,18 +183,75 @@ def bench_antialiasing(ctx: BenchContext) -> list[BenchResult]:
     return out
 
 
+def _embree_only(caster, calls, repeats: int) -> float | None:
+    """Median time of the backend's own queries on the recorded batches, packed beforehand: what
+    Embree itself takes, without geoweather's packing and hit bookkeeping (Open3D only). -> s."""
+    impl = caster._impl
+    if not hasattr(impl, "scene") or not hasattr(impl.scene, "cast_rays"):
+        return None
+    from ..rays.kernels import pack_rays
+
+    packed = [(kind, impl._o3c.Tensor(pack_rays(o, d))) for kind, o, d in calls]
+    total = 0.0
+    for kind, rays in packed:
+        fn = impl.scene.cast_rays if kind == "intersect" else impl.scene.test_occlusions
+        total += median_time(lambda: fn(rays), repeats)[0]
+    return total
+
+
+def interface_against_floor(tracer, cam, *, repeats: int, t: float = 0.0) -> dict:
+    """The water interface of one frame against the Embree floor of the rays it casts.
+
+    The frame is rendered once through a recording tracer; every ray batch the interface casts
+    (from its first secondary intersect on: reflected, refracted, their shadow rays, the
+    anti-aliasing's sub-pixel rays and theirs) is kept. Then, interleaved `repeats` times: the
+    frame again (its `interface:flood` stage) and the kept batches re-cast by the bare caster
+    (geoweather's RayCaster: packing, Embree, hit bookkeeping), so both see the same load.
+    -> medians in ms, their ratio, the ray count and Embree's own time on the same batches."""
+    from ..render.compositor import render_frame
+
+    rec = _RecordingTracer(tracer)
+    render_frame(rec, cam, t=t)
+    first = next((i for i, c in enumerate(rec.calls) if i > 0 and c[0] == "intersect"), len(rec.calls))
+    calls = rec.calls[first:]
+    caster = tracer.caster
+
+    def floor():
+        t0 = time.perf_counter()
+        for kind, o, d in calls:
+            (caster.intersect if kind == "intersect" else caster.occluded)(o, d)
+        return time.perf_counter() - t0
+
+    render_frame(tracer, cam, t=t)
+    floor()  # warm
+    t_if, t_floor = [], []
+    for _ in range(max(1, repeats)):
+        t_if.append(render_frame(tracer, cam, t=t).timings["interface:flood"])
+        t_floor.append(floor())
+    interface, fl = float(np.median(t_if)), float(np.median(t_floor))
+    only = _embree_only(caster, calls, max(1, repeats // 2))
+    out = {"interface_ms": interface * 1e3, "embree_floor_ms": fl * 1e3, "over_floor": interface / fl if fl > 0 else None,
+           "rays": int(sum(len(c[2]) for c in calls)), "batches": len(calls)}
+    if only is not None:
+        out["embree_only_ms"] = only * 1e3
+    return out
+
+
 @entry("flood")
 def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
     """The demo street flooded at 640x360: frame rate and stages of the default Flood, of the
     exact path (5 sigma rays at every pixel, every secondary hit shaded) it is measured against,
     and with fog; the Embree floor of every ray each frame casts (primary, shadow, reflected,
-    refracted, their shadows), and the same frame with no weather, all in one run."""
+    refracted, their shadows), and the same frame with no weather, all in one run. Rows
+    flood/interface/*: the water interface's time against the Embree floor of its own rays,
+    measured interleaved (`interface_against_floor`)."""
     from ..render.compositor import render_frame
     from ..render.tracer import Tracer
     from ..weather import Fog
 
     scene = ctx.street
     cams = ctx.demo_cameras(8)
+    res = f"{ctx.width}x{ctx.height}"
     frame_cams = cams[2:3] if ctx.quick else cams[::2]
     repeats = 1 if ctx.quick else max(2, ctx.repeats // 2)
     variants = [("default", [_flood()])]
@@ -204,7 +261,7 @@ def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
     bare = Tracer(scene, [])
     t_bare, _ = median_time(lambda: [render_frame(bare, c) for c in frame_cams], repeats)
     t_bare /= len(frame_cams)
-    out, ref_frame = [], None
+    out, ref_frame, interface_rows = [], None, []
     for name, weathers in variants:
         t0 = time.perf_counter()
         layers = [w.prepare(scene, cams) for w in weathers]
@@ -227,34 +284,43 @@ def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
             "fps": 1.0 / per_frame,
             "no_weather_frame_ms": t_bare * 1e3,
             "stages_ms": {k: v * 1e3 for k, v in stages.items()},
-            "water_interface_ms": f2.timings["interface:flood"] * 1e3,
             "prepare_s": t_prep,
         }
-        if not ctx.quick:  # the Embree floor: every recorded ray batch re-cast by the bare caster
+        if not ctx.quick:  # the Embree floor of the whole frame: every recorded ray batch re-cast by the bare caster
             rec = _RecordingTracer(tracer)
             render_frame(rec, cams[2], t=0.0)
-            first_interface = next((i for i, c in enumerate(rec.calls) if i > 0 and c[0] == "intersect"), len(rec.calls))
             floor_all, rays_all = _embree_floor(tracer.caster, rec.calls, repeats)
-            floor_water, rays_water = _embree_floor(tracer.caster, rec.calls[first_interface:], repeats)
             extra.update({
                 "embree_floor_ms": floor_all * 1e3,
                 "frame_over_floor": float(sum(f2.timings.values())) / floor_all,
-                "water_rays_embree_floor_ms": floor_water * 1e3,
-                "water_interface_over_floor": f2.timings["interface:flood"] / floor_water,
-                "rays": {"all": rays_all, "water_stage": rays_water, "water_pixels": int((f2.labels == LABELS["water"]).sum())},
+                "rays": {"all": rays_all, "water_pixels": int((f2.labels == LABELS["water"]).sum())},
             })
-        out.append(BenchResult(f"flood/frame/{name}_640x360", per_frame, None, "", "", extra))
+        out.append(BenchResult(f"flood/frame/{name}_{res}", per_frame, None, "", "", extra))
         out[-1].extra["_frame"] = f2
+        iv = interface_against_floor(tracer, cams[2], repeats=max(3, ctx.repeats) if not ctx.quick else 1)
+        interface_rows.append(BenchResult(
+            f"flood/interface/{name}_{res}", iv["interface_ms"] / 1e3, None, "", "",
+            {**{k: v for k, v in iv.items() if k != "interface_ms"}, "load_avg_1min": _load_avg()}))
     # The default's approximations (interleaved sigma points, reused shading, its AA) against
     # the exact path, on the same frame.
     for r in out:
         f2 = r.extra.pop("_frame")
-        if ref_frame is not None and r.name.startswith("flood/frame/default_640"):
+        if ref_frame is not None and r.name.startswith(f"flood/frame/default_{res}"):
             water = ref_frame.labels == LABELS["water"]
             r.error = float(np.abs(f2.rgb - ref_frame.rgb)[water].mean())
             r.error_metric = "mean |rgb - exact| on water pixels"
             r.reference = "exact_shading (same frame)"
-    return out
+    return out + interface_rows
+
+
+def _load_avg() -> float | None:
+    """The 1-minute load average (timings on a shared machine are read against it)."""
+    import os
+
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 @entry("flood")
