@@ -91,11 +91,22 @@ def lambert_prep(face, normal, dirs, points, known, face_albedo, sun, sky_avg, g
 
 
 @numba.njit(parallel=True, cache=True)
-def lambert_finish(base, face, face_albedo, cos, vis, irradiance):
-    """base += albedo x irradiance x max(n.l, 0) x visibility, in place."""
-    for i in numba.prange(base.shape[0]):
-        c = cos[i] * vis[i]
-        if c > 0:
-            f = face[i] if face[i] >= 0 else 0
-            for k in range(3):
-                base[i, k] += face_albedo[f, k] * (irradiance[k] * c)
+def shadow_origins(idx, org, out):
+    """out (K, 3) <- org[idx]: the shadow rays' origins of the K rays facing the sun."""
+    for j in numba.prange(idx.shape[0]):
+        for k in range(3):
+            out[j, k] = org[idx[j], k]
+
+
+@numba.njit(parallel=True, cache=True)
+def lambert_finish(base, face, face_albedo, cos, idx, occluded, irradiance):
+    """base += albedo x irradiance x n.l at the rays idx (K,) that faced the sun and whose
+    shadow ray was not occluded (K,) bool, in place (every other ray gets no sun)."""
+    for j in numba.prange(idx.shape[0]):
+        if occluded[j]:
+            continue
+        i = idx[j]
+        c = cos[i]
+        f = face[i]
+        for k in range(3):
+            base[i, k] += face_albedo[f, k] * (irradiance[k] * c)

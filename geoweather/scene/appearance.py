@@ -58,7 +58,7 @@ class MeshAppearance:
         """`lambert` in two fused passes around the Embree shadow rays (same arithmetic), with
         the sky (`Sky.radiance`) where a ray missed, and rays marked `known` (N,) bool left as
         `out` (N, 3) float32 holds them (radiance the caller already has). -> out."""
-        from ._shade_kernels import _OFFSET, lambert_finish, lambert_prep, sky_constants
+        from ._shade_kernels import _OFFSET, lambert_finish, lambert_prep, shadow_origins, sky_constants
 
         sky = tracer.scene.sky
         n = len(hits)
@@ -71,12 +71,13 @@ class MeshAppearance:
         lambert_prep(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, known, self.face_albedo,
                      sky.sun.dir, sky_avg, np.asarray(sky.ground, f32), _OFFSET, *sky_constants(sky, tracer.scene.up),
                      cos, out, org)
-        vis = np.zeros(n, f32)
         idx = np.flatnonzero(cos > 0)  # only surfaces facing the sun cast shadow rays
         if len(idx):
-            ldir = np.broadcast_to(sky.sun.dir, (len(idx), 3))
-            vis[idx] = ~tracer.occluded(org[idx], ldir)
-        lambert_finish(out, hits.face, self.face_albedo, cos, vis, np.asarray(sky.sun.irradiance, f32))
+            o_sh = np.empty((len(idx), 3), f32)
+            shadow_origins(idx, org, o_sh)
+            occ = tracer.occluded(o_sh, np.broadcast_to(sky.sun.dir, (len(idx), 3)))
+            lambert_finish(out, hits.face, self.face_albedo, cos, idx, np.ascontiguousarray(occ, np.bool_),
+                           np.asarray(sky.sun.irradiance, f32))
         return out
 
 
