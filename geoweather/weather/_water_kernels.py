@@ -342,6 +342,28 @@ def interleave_sources(block, parity, out_src):
             out_src[i, q] = table[b, q]
 
 
+@nb.njit(cache=True)
+def interleave_missing(src):
+    """np.nonzero(src < 0) of an (M, 4) source table: the (row, side) pairs no block-mate traced,
+    in row-major order. Sequential, two passes (count, fill): no (M, 4) bool temporary."""
+    m = src.shape[0]
+    count = 0
+    for i in range(m):
+        for q in range(4):
+            if src[i, q] < 0:
+                count += 1
+    rows = np.empty(count, np.int64)
+    sides = np.empty(count, np.int64)
+    j = 0
+    for i in range(m):
+        for q in range(4):
+            if src[i, q] < 0:
+                rows[j] = i
+                sides[j] = q
+                j += 1
+    return rows, sides
+
+
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def interleave_combine(centre, own, src, missing, w0, w1, out):
     """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 side

@@ -389,7 +389,7 @@ def reflected_radiance(tracer, surface: WaterSurface, points: np.ndarray, normal
     rgb = radiance_along(tracer, np.concatenate([origin, origin]), np.concatenate([mirror, own_dir]), screen=screen)
     centre, own = rgb[:m], rgb[m:]
     src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
-    mi, si = np.nonzero(src < 0)  # a block-mate is missing (edge of the water): trace it here
+    mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
     missing = np.zeros((0, 3), np.float32)
     if len(mi):
         missing = radiance_along(tracer, origin[mi], _side_dirs(mirror[mi], si, theta, up), screen=screen)
@@ -414,6 +414,14 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
     src = np.empty((len(interleave.block), 4), np.int64)
     interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
     return src
+
+
+def _interleave_missing(src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero(src < 0) of the (M, 4) table of `_interleave_sources` (its reference), as a
+    numba pass: (rows, sides) (J,) int64 of the side points no block-mate traced."""
+    from ._water_kernels import interleave_missing
+
+    return interleave_missing(np.ascontiguousarray(src, np.int64))
 
 
 def _interleave_sources_numpy(interleave: Interleave) -> np.ndarray:
@@ -606,7 +614,7 @@ def _shade_from_above_fused(tracer, surface: WaterSurface, points: np.ndarray, d
     missing = np.zeros((0, 3), np.float32)
     if n_side:
         src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
-        mi, si = np.nonzero(src < 0)  # a block-mate is missing (edge of the water): trace it here
+        mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
         if len(mi):
             missing = radiance_along(tracer, o[mi], _side_dirs(d[mi], si, theta, up), screen=screen)
             src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0

@@ -108,6 +108,8 @@ def test_interleave_kernels_match_numpy(subset):
     centre, own = rng.random((m, 3), dtype=np.float32), rng.random((m, 3), dtype=np.float32)
     mi, si = np.nonzero(src < 0)
     assert subset == "image" or len(mi) > 0
+    for a, b in zip(W._interleave_missing(src), (mi, si)):
+        np.testing.assert_array_equal(a, b)
     missing = rng.random((len(mi), 3), dtype=np.float32)
     src[mi, si] = -1 - np.arange(len(mi))
     _, w = optics.sigma_point_rule(1000.0)
