@@ -19,6 +19,13 @@ Two measured economies, each with the exact path beside it (`geoweather bench --
 its error against Monte Carlo over the lobe equals the full rule's), and `ScreenCache` lets a
 secondary ray that lands on a point the camera sees directly take the frame's own shading of
 that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
+
+The default path is fused (measured against the Embree floor of its rays in `geoweather bench
+--only flood`, rows flood/interface/*): one kernel crosses every primary ray with the surface
+(`WaterSurface.cross`; `cross_numpy` its reference), one writes each surface point's mirror,
+own-side and refracted rays where Embree reads them, they are traced and shaded as one batch
+(the tracer's fused shading answers misses with the sky and skips screen-reused rays), and one
+kernel combines them (`_shade_from_above_fused`; `shade_from_above(fused=False)` its reference).
 """
 from __future__ import annotations
 
