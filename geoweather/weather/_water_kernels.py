@@ -8,76 +8,244 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
+from ..physics._wave_kernels import CHUNK, FASTMATH, crossing, phases_at
+from ..physics.waves import PARALLEL_DN
+
+
+@nb.njit(parallel=True, cache=True, fastmath=FASTMATH)
+def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase, h0_shared, t, steps, a, scan,
+                    out_cand, out_s, out_above, out_meets, out_normal, out_point):
+    """Every ray against the water surface in one pass: `water.water_candidates` (the slab
+    |height| <= a in front of the scene hit, or an origin inside or below it), the plane frame
+    (`WaterSurface.to_plane`, float64), the crossing (`physics._wave_kernels.crossing`), the
+    normal there (`waves.normals_from_gradient`, float32) and the crossing point o + s d
+    (float32; the origin where the surface is not met before the scene hit).
+
+    origins (1, 3) (one shared centre) or (N, 3) float32, dirs (N, 3) float32, hit_t (N,) scene
+    hit distances; p0 (3,) the plane's origin and e1, e2, nrm (3,) its frame, float64; h0_shared
+    (1,): the height under a shared origin (0 rows: computed per ray). Rays that are no
+    candidates get cand False, s inf, above True (they start above the slab), meets False."""
+    n = dirs.shape[0]
+    m = amp.shape[0]
+    o_step = 1 if origins.shape[0] > 1 else 0
+    shared_h0 = h0_shared.shape[0] > 0
+    amp32, kx, ky = amp.astype(np.float32), k[:, 0].astype(np.float32), k[:, 1].astype(np.float32)
+    n32 = nrm.astype(np.float32)
+    e1_32, e2_32 = e1.astype(np.float32), e2.astype(np.float32)
+    al_shared = np.empty(m, np.float32)  # a shared origin's phases: once, not per ray
+    if o_step == 0:
+        rx = np.float64(origins[0, 0]) - p0[0]
+        ry = np.float64(origins[0, 1]) - p0[1]
+        rz = np.float64(origins[0, 2]) - p0[2]
+        phases_at(k, omega, phase, rx * e1[0] + ry * e1[1] + rz * e1[2], rx * e2[0] + ry * e2[1] + rz * e2[2], t,
+                  al_shared)
+    for c in nb.prange((n + CHUNK - 1) // CHUNK):
+        al = np.empty(m, np.float32)
+        be = np.empty(m, np.float32)
+        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            j = i * o_step
+            rx = np.float64(origins[j, 0]) - p0[0]
+            ry = np.float64(origins[j, 1]) - p0[1]
+            rz = np.float64(origins[j, 2]) - p0[2]
+            ox = rx * e1[0] + ry * e1[1] + rz * e1[2]
+            oy = rx * e2[0] + ry * e2[1] + rz * e2[2]
+            oh = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
+            d0, d1, d2 = np.float64(dirs[i, 0]), np.float64(dirs[i, 1]), np.float64(dirs[i, 2])
+            dh = d0 * nrm[0] + d1 * nrm[1] + d2 * nrm[2]
+            # cheap test first: at or below the highest crest (may be under water), or the slab's
+            # top face in front of the scene hit
+            cand = oh <= a or (dh < -PARALLEL_DN and (oh - a) / -dh < hit_t[i])
+            out_cand[i] = cand
+            out_meets[i] = False
+            for q in range(3):
+                out_point[i, q] = origins[j, q]
+                out_normal[i, q] = 0.0
+            if not cand:
+                out_s[i] = np.inf
+                out_above[i] = True
+                continue
+            dx = d0 * e1[0] + d1 * e1[1] + d2 * e1[2]
+            dy = d0 * e2[0] + d1 * e2[1] + d2 * e2[2]
+            if shared_h0:
+                h0 = h0_shared[0]
+            else:
+                h0 = 0.0
+                for q in range(m):
+                    h0 += amp[q] * np.sin(k[q, 0] * ox + k[q, 1] * oy - omega[q] * t + phase[q])
+            if o_step:
+                phases_at(k, omega, phase, ox, oy, t, al)
+            s, above, gx, gy = crossing(k, kx, ky, amp32, oh, h0, dx, dy, dh, steps, a, scan,
+                                        al if o_step else al_shared, be)
+            out_s[i] = s
+            out_above[i] = above
+            if a == 0.0:  # calm water: the plane's normal everywhere
+                vx, vy, vz = n32[0], n32[1], n32[2]
+            else:  # n - h_x e1 - h_y e2, normalised
+                gx32, gy32 = np.float32(gx), np.float32(gy)
+                vx = (-gx32 * e1_32[0] - gy32 * e2_32[0]) + n32[0]
+                vy = (-gx32 * e1_32[1] - gy32 * e2_32[1]) + n32[1]
+                vz = (-gx32 * e1_32[2] - gy32 * e2_32[2]) + n32[2]
+                norm = np.sqrt(vx * vx + vy * vy + vz * vz)
+                vx, vy, vz = vx / norm, vy / norm, vz / norm
+            out_normal[i, 0], out_normal[i, 1], out_normal[i, 2] = vx, vy, vz
+            if s < hit_t[i]:  # the surface lies in front of the scene hit
+                out_meets[i] = True
+                s32 = np.float32(s)
+                for q in range(3):
+                    out_point[i, q] = origins[j, q] + dirs[i, q] * s32
+
+
+@nb.njit(cache=True, inline="always")
+def _from_above(dx, dy, dz, nx, ny, nz, up, ior, reflectance, c_t, s_t, par):
+    """One surface point seen along d with normal n (toward the air): Fresnel R (ClimateNeRF supp.
+    Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of normal
+    `up`, the sigma point `par` in 0..3 at angle theta (cos c_t, sin s_t) around it (t1, -t1, t2,
+    -t2 of `optics.lobe_frame`, folded) and the refracted direction (air -> water)
+    -> (R, mx, my, mz, sx, sy, sz, tx, ty, tz)."""
+    dn = dx * nx + dy * ny + dz * nz
+    cos_i = max(-dn, np.float32(0.0))  # the back of a wave facet at grazing: R = 1
+    if reflectance >= 0.0:
+        r = reflectance
+    else:
+        eta = ior
+        cos2_t = (eta * eta - 1.0 + cos_i * cos_i) / (eta * eta)  # > 0: no TIR from the air
+        cos_t = np.sqrt(max(cos2_t, 0.0))
+        den_s = cos_i + eta * cos_t
+        den_p = eta * cos_i + cos_t
+        rs = (cos_i - eta * cos_t) / den_s if den_s > 0 else 0.0
+        rp = (eta * cos_i - cos_t) / den_p if den_p > 0 else 0.0
+        r = min(max(0.5 * (rs * rs + rp * rp), 0.0), 1.0)
+    # mirror, folded above the plane
+    mx, my, mz = dx - 2 * dn * nx, dy - 2 * dn * ny, dz - 2 * dn * nz
+    mu = mx * up[0] + my * up[1] + mz * up[2]
+    if mu < 0:
+        mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
+    # lobe frame: t1 = normalize(up x m), t2 = m x t1
+    ax = up[1] * mz - up[2] * my
+    ay = up[2] * mx - up[0] * mz
+    az = up[0] * my - up[1] * mx
+    norm = np.sqrt(ax * ax + ay * ay + az * az)
+    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
+        if abs(up[0]) < 0.9:
+            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
+        else:
+            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / norm, ay / norm, az / norm
+    if par >= 2:  # t2 = m x t1
+        ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
+    sgn = np.float32(1.0) if par % 2 == 0 else np.float32(-1.0)
+    sx = c_t * mx + s_t * sgn * ax
+    sy = c_t * my + s_t * sgn * ay
+    sz = c_t * mz + s_t * sgn * az
+    su = sx * up[0] + sy * up[1] + sz * up[2]
+    if su < 0:
+        sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
+    # Snell refraction into the water (the normal faces the ray: cos_i >= 0)
+    eta_r = 1.0 / ior
+    cos2_t = 1.0 - eta_r * eta_r * (1.0 - cos_i * cos_i)
+    cos_t = np.sqrt(max(cos2_t, 0.0))
+    k = eta_r * cos_i - cos_t
+    tx, ty, tz = eta_r * dx + k * nx, eta_r * dy + k * ny, eta_r * dz + k * nz
+    tn = np.sqrt(tx * tx + ty * ty + tz * tz)
+    return r, mx, my, mz, sx, sy, sz, tx / tn, ty / tn, tz / tn
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def surface_from_above(d, n, up, ior, reflectance, theta, parity, out_r, out_mirror, out_side, out_refr):
-    """For M surface points seen along d (M, 3) with normals n (M, 3): Fresnel R (ClimateNeRF
-    supp. Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of
-    normal `up`, the sigma point `parity` (M,) in 0..3 at angle theta around it (t1, -t1, t2,
-    -t2 of `optics.lobe_frame`, folded), and the refracted direction (air -> water)."""
+    """`_from_above` for M surface points seen along d (M, 3) with normals n (M, 3) and sigma
+    point parities (M,) -> out_r (M,), out_mirror, out_side, out_refr (M, 3)."""
     c_t = np.float32(np.cos(theta))
     s_t = np.float32(np.sin(theta))
     for i in nb.prange(d.shape[0]):
-        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
-        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
-        dn = dx * nx + dy * ny + dz * nz
-        cos_i = max(-dn, np.float32(0.0))  # the back of a wave facet at grazing: R = 1
-        if reflectance >= 0.0:
-            out_r[i] = reflectance
-        else:
-            eta = ior
-            cos2_t = (eta * eta - 1.0 + cos_i * cos_i) / (eta * eta)  # > 0: no TIR from the air
-            cos_t = np.sqrt(max(cos2_t, 0.0))
-            den_s = cos_i + eta * cos_t
-            den_p = eta * cos_i + cos_t
-            rs = (cos_i - eta * cos_t) / den_s if den_s > 0 else 0.0
-            rp = (eta * cos_i - cos_t) / den_p if den_p > 0 else 0.0
-            out_r[i] = min(max(0.5 * (rs * rs + rp * rp), 0.0), 1.0)
-        # mirror, folded above the plane
-        mx, my, mz = dx - 2 * dn * nx, dy - 2 * dn * ny, dz - 2 * dn * nz
-        mu = mx * up[0] + my * up[1] + mz * up[2]
-        if mu < 0:
-            mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
+        r, mx, my, mz, sx, sy, sz, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], n[i, 0], n[i, 1], n[i, 2],
+                                                            up, ior, reflectance, c_t, s_t, parity[i])
+        out_r[i] = r
         out_mirror[i, 0], out_mirror[i, 1], out_mirror[i, 2] = mx, my, mz
-        # lobe frame: t1 = normalize(up x m), t2 = m x t1
-        ax = up[1] * mz - up[2] * my
-        ay = up[2] * mx - up[0] * mz
-        az = up[0] * my - up[1] * mx
-        norm = np.sqrt(ax * ax + ay * ay + az * az)
-        if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
-            if abs(up[0]) < 0.9:
-                ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
-            else:
-                ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
-            norm = np.sqrt(ax * ax + ay * ay + az * az)
-        ax, ay, az = ax / norm, ay / norm, az / norm
-        if parity[i] >= 2:  # t2 = m x t1
-            ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
-        sgn = np.float32(1.0) if parity[i] % 2 == 0 else np.float32(-1.0)
-        sx = c_t * mx + s_t * sgn * ax
-        sy = c_t * my + s_t * sgn * ay
-        sz = c_t * mz + s_t * sgn * az
-        su = sx * up[0] + sy * up[1] + sz * up[2]
-        if su < 0:
-            sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
         out_side[i, 0], out_side[i, 1], out_side[i, 2] = sx, sy, sz
-        # Snell refraction into the water (the normal faces the ray: cos_i >= 0)
-        eta_r = 1.0 / ior
-        cos2_t = 1.0 - eta_r * eta_r * (1.0 - cos_i * cos_i)
-        cos_t = np.sqrt(max(cos2_t, 0.0))
-        k = eta_r * cos_i - cos_t
-        tx, ty, tz = eta_r * dx + k * nx, eta_r * dy + k * ny, eta_r * dz + k * nz
-        tn = np.sqrt(tx * tx + ty * ty + tz * tz)
-        out_refr[i, 0], out_refr[i, 1], out_refr[i, 2] = tx / tn, ty / tn, tz / tn
+        out_refr[i, 0], out_refr[i, 1], out_refr[i, 2] = tx, ty, tz
+
+
+@nb.njit(cache=True, inline="always")
+def _spawn(p, nx, ny, nz, dx, dy, dz, offset, out, row):
+    """`rays.spawn_ray` of one ray into out[row]: off the surface point p along the normal, to
+    the side the ray leaves to, by offset x max(|p|_inf, 1)."""
+    a = max(max(abs(p[0]), abs(p[1])), abs(p[2]))
+    scale = max(a, np.float32(1.0)) * offset
+    side = np.float32(-1.0) if nx * dx + ny * dy + nz * dz < 0 else np.float32(1.0)
+    out[row, 0] = p[0] + nx * (side * scale)
+    out[row, 1] = p[1] + ny * (side * scale)
+    out[row, 2] = p[2] + nz * (side * scale)
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def rays_from_above(points, d, n, up, ior, reflectance, theta, parity, n_side, with_refr, offset,
+                    out_r, out_o, out_d):
+    """The secondary rays of M surface points seen from the air, written where Embree reads
+    them: rows [0, M) the mirror rays, [M, 2M) (n_side 1) each point's own side sigma point
+    (`parity`), then (with_refr) M refracted rays; origins spawned off the surface
+    (`rays.spawn_ray`): out_o, out_d ((1 + n_side + with_refr) M, 3). out_r (M,) Fresnel R."""
+    m = d.shape[0]
+    c_t = np.float32(np.cos(theta))
+    s_t = np.float32(np.sin(theta))
+    r_row = (1 + n_side) * m
+    for i in nb.prange(m):
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        r, mx, my, mz, sx, sy, sz, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], nx, ny, nz,
+                                                            up, ior, reflectance, c_t, s_t, parity[i])
+        out_r[i] = r
+        out_d[i, 0], out_d[i, 1], out_d[i, 2] = mx, my, mz
+        # the lobe's rays all leave on the air side: they share the mirror ray's origin
+        _spawn(points[i], nx, ny, nz, mx, my, mz, offset, out_o, i)
+        if n_side:
+            out_d[m + i, 0], out_d[m + i, 1], out_d[m + i, 2] = sx, sy, sz
+            for q in range(3):
+                out_o[m + i, q] = out_o[i, q]
+        if with_refr:
+            out_d[r_row + i, 0], out_d[r_row + i, 1], out_d[r_row + i, 2] = tx, ty, tz
+            _spawn(points[i], nx, ny, nz, tx, ty, tz, offset, out_o, r_row + i)
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, beta, color, out):
+    """R L_reflected + (1 - R) L_refracted per surface point (M,), from the radiance `lit` of
+    the rays `rays_from_above` wrote: L_reflected the mirror ray's (n_side 0) or the sigma-point
+    sum w0 L_centre + w1 sum_q L_side(q) (Eq. 14; src (M, 4) as in `interleave_combine`, with
+    side q at row M + src, or missing[-1 - src]); L_refracted the refracted ray's radiance
+    attenuated over its underwater length refr_t (M,) (Eq. 16; t_c = exp(-beta D), 0 for an
+    infinite path). The same arithmetic as the numpy path: float32 sums, float64 weights."""
+    m = r.shape[0]
+    r_row = (1 + n_side) * m
+    for i in nb.prange(m):
+        ri = r[i]
+        tc = np.float32(0.0)
+        if with_refr and np.isfinite(refr_t[i]):
+            tc = np.float32(np.exp(-beta * np.float64(refr_t[i])))
+        for ch in range(3):
+            if n_side:
+                acc = np.float32(0.0)
+                for q in range(4):
+                    s = src[i, q]
+                    acc += lit[m + s, ch] if s >= 0 else missing[-1 - s, ch]
+                refl = np.float32(w0 * np.float64(lit[i, ch]) + w1 * np.float64(acc))
+            else:
+                refl = lit[i, ch]
+            v = ri * refl
+            if with_refr:
+                under = lit[r_row + i, ch] * tc + color[ch] * (np.float32(1.0) - tc)
+                v += (np.float32(1.0) - ri) * under
+            out[i, ch] = v
 
 
 @nb.njit(parallel=True, cache=True)
 def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, height,
-                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix):
+                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix,
+                  scr_rgb, out_rgb):
     """`water._screen_lookup_numpy` per ray: project each hit into the camera, take its pixel,
     accept it when that pixel's primary hit is the same point (within `footprints` of the pixel
-    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way."""
+    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way. With
+    out_rgb (N, 3) (0 rows: not wanted), an accepted ray's out_rgb is its pixel's scr_rgb."""
+    want_rgb = out_rgb.shape[0] > 0
     for i in nb.prange(points.shape[0]):
         out_ok[i] = False
         out_pix[i] = 0
@@ -109,14 +277,27 @@ def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, heig
             continue
         same = abs(scr_normals[p, 0] * normals[i, 0] + scr_normals[p, 1] * normals[i, 1] + scr_normals[p, 2] * normals[i, 2])
         out_ok[i] = same >= min_cos
+        if want_rgb and out_ok[i]:
+            for k in range(3):
+                out_rgb[i, k] = scr_rgb[p, k]
+
+
+@nb.njit(cache=True, inline="always")
+def _lum(rgb, r, c, wts):
+    """Clipped luminance of pixel (r, c): the frame as it will be displayed."""
+    acc = np.float32(0.0)
+    for k in range(3):
+        acc += min(max(rgb[r, c, k], np.float32(0.0)), np.float32(1.0)) * wts[k]
+    return acc
 
 
 @nb.njit(parallel=True, cache=True)
-def aa_scores(lum, water, normals, on_surface, gain, out):
-    """`water_aa.aa_scores_numpy` per pixel: lum (h, w) clipped luminance, water (h, w) bool,
-    normals (h, w, 3), on_surface (h, w) bool -> out (h, w): max over the 4 neighbours of the
-    luminance step and gain x the normal step (between two surface pixels), on or next to water."""
-    h, w = lum.shape
+def aa_scores(rgb, water, normals, wts, gain, out):
+    """`water_aa.aa_scores_numpy` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
+    (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
+    neighbours of the clipped-luminance step and gain x the normal step (between two surface
+    pixels), on or next to water; 0 elsewhere (no luminance computed there)."""
+    h, w = water.shape
     for r in nb.prange(h):
         for c in range(w):
             near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \
@@ -124,14 +305,17 @@ def aa_scores(lum, water, normals, on_surface, gain, out):
             if not near:
                 out[r, c] = 0.0
                 continue
+            lc = _lum(rgb, r, c, wts)
+            on_c = normals[r, c, 0] != 0 or normals[r, c, 1] != 0 or normals[r, c, 2] != 0
             best = 0.0
             for k in range(4):
                 rr = r + (-1 if k == 0 else 1 if k == 1 else 0)
                 cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
                 if rr < 0 or rr >= h or cc < 0 or cc >= w:
                     continue
-                best = max(best, abs(lum[r, c] - lum[rr, cc]))
-                if on_surface[r, c] and on_surface[rr, cc]:
+                best = max(best, abs(lc - _lum(rgb, rr, cc, wts)))
+                on_n = normals[rr, cc, 0] != 0 or normals[rr, cc, 1] != 0 or normals[rr, cc, 2] != 0
+                if on_c and on_n:
                     dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
                              abs(normals[r, c, 2] - normals[rr, cc, 2]))
                     best = max(best, gain * dn)
@@ -158,6 +342,28 @@ def interleave_sources(block, parity, out_src):
             out_src[i, q] = table[b, q]
 
 
+@nb.njit(cache=True)
+def interleave_missing(src):
+    """np.nonzero(src < 0) of an (M, 4) source table: the (row, side) pairs no block-mate traced,
+    in row-major order. Sequential, two passes (count, fill): no (M, 4) bool temporary."""
+    m = src.shape[0]
+    count = 0
+    for i in range(m):
+        for q in range(4):
+            if src[i, q] < 0:
+                count += 1
+    rows = np.empty(count, np.int64)
+    sides = np.empty(count, np.int64)
+    j = 0
+    for i in range(m):
+        for q in range(4):
+            if src[i, q] < 0:
+                rows[j] = i
+                sides[j] = q
+                j += 1
+    return rows, sides
+
+
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def interleave_combine(centre, own, src, missing, w0, w1, out):
     """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 side
@@ -170,3 +376,34 @@ def interleave_combine(centre, own, src, missing, w0, w1, out):
                 s = src[i, q]
                 acc += own[s, ch] if s >= 0 else missing[-1 - s, ch]
             out[i, ch] = np.float32(w0 * np.float64(centre[i, ch]) + w1 * np.float64(acc))
+
+
+@nb.njit(parallel=True, cache=True)
+def gather_surface_rays(idx, point, dirs, normal, block, parity, out_p, out_d, out_n, out_block, out_parity):
+    """Rows idx (M,) of the crossings' point and normal and of the rays' dirs (N, 3) float32, and
+    of the interleave's block and parity (N,) int64 (0 rows: none), in one pass."""
+    has_il = block.shape[0] > 0
+    for j in nb.prange(idx.shape[0]):
+        i = idx[j]
+        for q in range(3):
+            out_p[j, q] = point[i, q]
+            out_d[j, q] = dirs[i, q]
+            out_n[j, q] = normal[i, q]
+        if has_il:
+            out_block[j] = block[i]
+            out_parity[j] = parity[i]
+
+
+@nb.njit(parallel=True, cache=True)
+def scatter_surface_rays(idx, rgb, s, normal, out_rgb, out_surface, out_through, out_depth, out_media, out_normals):
+    """The water surface's radiance rgb (M, 3), distance s (N,) and normal (N, 3) into rows idx
+    (M,) of the per-ray buffers (surface, through: True; depth and media: s), in one pass."""
+    for j in nb.prange(idx.shape[0]):
+        i = idx[j]
+        out_surface[i] = True
+        out_through[i] = True
+        out_depth[i] = np.float32(s[i])
+        out_media[i] = np.float32(s[i])
+        for q in range(3):
+            out_rgb[i, q] = rgb[j, q]
+            out_normals[i, q] = normal[i, q]

@@ -19,6 +19,13 @@ Two measured economies, each with the exact path beside it (`geoweather bench --
 its error against Monte Carlo over the lobe equals the full rule's), and `ScreenCache` lets a
 secondary ray that lands on a point the camera sees directly take the frame's own shading of
 that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
+
+The default path is fused (measured against the Embree floor of its rays in `geoweather bench
+--only flood`, rows flood/interface/*): one kernel crosses every primary ray with the surface
+(`WaterSurface.cross`; `cross_numpy` its reference), one writes each surface point's mirror,
+own-side and refracted rays where Embree reads them, they are traced and shaded as one batch
+(the tracer's fused shading answers misses with the sky and skips screen-reused rays), and one
+kernel combines them (`_shade_from_above_fused`; `shade_from_above(fused=False)` its reference).
 """
 from __future__ import annotations
 
@@ -27,7 +34,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..conventions import LABELS
+from ..conventions import LABELS, RAY_OFFSET_FACTOR
 from ..geometry.planes import Plane
 from ..physics import optics, waves
 from ..rays import Hits, spawn_ray
@@ -99,6 +106,74 @@ class WaterSurface:
         if self.field.max_height == 0.0:  # calm water: the plane's normal everywhere
             return s, above, np.broadcast_to(n.astype(np.float32), (len(s), 3)).copy()
         return s, above, waves.normals_from_gradient(grad, e1, e2, n)
+
+    def cross(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Every ray against the surface in one fused kernel (`_water_kernels.water_crossings`):
+        which may meet it before its scene hit at distances hit_t (N,), where it crosses, the
+        normal and the point there. origins (N, 3) (a broadcast view: one shared centre) or (3,),
+        dirs (N, 3) unit. `cross_numpy` is its reference."""
+        from ._water_kernels import water_crossings
+
+        n = len(dirs)
+        org = np.asarray(origins, np.float32).reshape(-1, 3)
+        if org.shape[0] > 1 and org.strides[0] == 0:  # one shared origin (a camera): once
+            org = org[:1]
+        org = np.ascontiguousarray(org)
+        f = self.field
+        a = float(f.max_height)
+        e1, e2, nrm = (np.ascontiguousarray(v, np.float64) for v in self.frame)
+        p0 = np.ascontiguousarray(self.level_plane.origin, np.float64)
+        h0 = np.zeros(0)
+        if org.shape[0] == 1 and a > 0:  # the height under a shared origin, once
+            r = org[0].astype(np.float64) - p0
+            h0 = waves.height(f, np.array([[r @ e1, r @ e2]]), t)
+        out = WaterCrossings(np.empty(n, np.bool_), np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_),
+                             np.empty((n, 3), np.float32), np.empty((n, 3), np.float32))
+        f64 = lambda x: np.ascontiguousarray(x, np.float64)  # noqa: E731
+        water_crossings(org, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(hit_t, np.float32), p0, e1, e2,
+                        nrm, f64(f.k.reshape(-1, 2)), f64(f.amplitude), f64(f.omega), f64(f.phase), h0, float(t),
+                        int(waves.NEWTON_STEPS), a, float(waves.scan_step(f)) if a > 0 else 1.0,
+                        out.cand, out.s, out.in_air, out.meets, out.normal, out.point)
+        return out
+
+    def cross_numpy(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Plain reference of `cross`: `water_candidates`, then `to_plane`, `waves.intersect_numpy`
+        and `waves.normals_from_gradient` on the candidates."""
+        n = len(dirs)
+        ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), (n, 3))
+        cand = water_candidates(self, ob, dirs, hit_t)
+        out = WaterCrossings(cand, np.full(n, np.inf), np.ones(n, bool), np.zeros(n, bool),
+                             np.zeros((n, 3), np.float32), np.array(ob, np.float32))
+        idx = np.flatnonzero(cand)
+        if len(idx) == 0:
+            return out
+        oxy, oh, dxy, dh = self.to_plane(ob[idx], dirs[idx])
+        s, above = waves.intersect_numpy(self.field, oxy, oh, dxy, dh, t)
+        e1, e2, nrm = self.frame
+        grad = waves.height_and_gradient(self.field, oxy + np.where(np.isfinite(s), s, 0.0)[:, None] * dxy, t)[1]
+        meets = s < np.asarray(hit_t, np.float64)[idx]
+        out.s[idx], out.in_air[idx], out.meets[idx] = s, above, meets
+        out.normal[idx] = np.where(np.isfinite(s)[:, None], waves.normals_from_gradient(grad, e1, e2, nrm), 0.0)
+        out.point[idx] = ob[idx] + dirs[idx] * np.where(meets, s, 0.0)[:, None].astype(np.float32)
+        return out
+
+
+@dataclass(frozen=True)
+class WaterCrossings:
+    """Where N rays meet the water (`WaterSurface.cross`). cand (N,) bool: the ray may meet the
+    surface before its scene hit or starts at or below the highest crest (no other ray is
+    looked at further); s (N,) float64 distance to the first crossing (inf: none); in_air (N,)
+    bool: the ray starts above the surface (True for non-candidates, above the slab); meets (N,)
+    bool: the crossing lies in front of the scene hit; normal (N, 3) float32 unit surface normal
+    toward the air at the crossing (0 where no crossing); point (N, 3) float32 the crossing
+    point where it meets, else the ray's origin."""
+
+    cand: np.ndarray
+    s: np.ndarray
+    in_air: np.ndarray
+    meets: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -218,56 +293,51 @@ def trace_through_water(tracer, surface: WaterSurface, origins: np.ndarray, dirs
     surf = np.zeros(n, bool)
     through = np.zeros(n, bool)
     normals = np.zeros((n, 3), np.float32)
-    cand = np.flatnonzero(water_candidates(surface, origins, dirs, hits.t))
-    shaded = np.zeros(n, bool)  # rays whose out_rgb is final or needs no scene shading
-    if len(cand):
-        ob = np.broadcast_to(origins, dirs.shape)
-        # keep one shared origin a broadcast view (no per-ray copy of the camera centre)
-        o = ob[: len(cand)] if ob.strides[0] == 0 else np.ascontiguousarray(ob[cand], np.float32)
-        d = np.ascontiguousarray(dirs[cand], np.float32)
-        s, in_air, nrm_all = surface.crossings(o, d, t)
-        ht = hits.t[cand].astype(np.float64)
-        meets = s < ht  # the surface lies in front of the scene hit
-        p = (o + d * np.where(meets, s, 0.0)[:, None].astype(np.float32)).astype(np.float32)
-        wet = surface.is_wet(p) & meets
-        # The origin's own cell decides whether a submerged origin is in standing water (basin mode).
-        under = ~in_air & surface.is_wet(o)
+    dirs = np.ascontiguousarray(dirs, np.float32)
+    x = surface.cross(origins, dirs, hits.t, t)
+    # where water stands at the crossing (always, in plane mode)
+    wet = x.meets if surface.wet is None else x.meets & surface.is_wet(x.point)
 
-        # --- rays from the air that meet the surface -----------------------------------------
-        a = np.flatnonzero(in_air & wet)
-        if len(a):
-            ia = cand[a]
-            nrm = nrm_all[a]
-            il = None if interleave is None else interleave.take(ia)
-            out_rgb[ia] = shade_from_above(tracer, surface, p[a], d[a], nrm, interleave=il, screen=screen)
-            surf[ia] = through[ia] = shaded[ia] = True
-            depth[ia] = s[a]
-            media[ia] = s[a]
-            normals[ia] = nrm
-    if rgb is None:  # shade the scene hits the water does not replace
-        rest = np.flatnonzero(~shaded)
-        if len(rest):
-            ob = np.broadcast_to(origins, dirs.shape)
-            out_rgb[rest] = tracer.shade_hits(ob[rest], dirs[rest], hits.take(rest))
-    if len(cand):
-        # --- rays that start under the water -------------------------------------------------
-        b = np.flatnonzero(under)
-        if len(b):
-            ib = cand[b]
-            opt = surface.optics
-            sb = wet[b]  # these reach the surface from below before the scene
-            seg = np.where(sb, s[b], ht[b])  # length of the underwater camera segment
-            lit = out_rgb[ib]
-            bs = np.flatnonzero(sb)
-            if len(bs):
-                nrm = nrm_all[b[bs]]
-                lit[bs] = shade_from_below(tracer, surface, p[b[bs]], d[b[bs]], nrm)
-                normals[ib[bs]] = nrm
-            out_rgb[ib] = attenuate_in_water(lit, seg, opt)
-            surf[ib] = sb
-            through[ib] = True
-            depth[ib] = np.where(sb, s[b], depth[ib])
-            media[ib] = 0.0  # under water the water's attenuation replaces the air's media
+    # --- rays from the air that meet the surface ---------------------------------------------
+    ia = np.flatnonzero(x.in_air & wet)
+    if len(ia):
+        from ._water_kernels import gather_surface_rays, scatter_surface_rays
+
+        m = len(ia)
+        p, d, nrm = (np.empty((m, 3), np.float32) for _ in range(3))
+        blk, par = np.empty(m, np.int64), np.empty(m, np.int64)
+        none = np.zeros(0, np.int64)
+        gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
+                            none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
+        il = None if interleave is None else Interleave(blk, par)
+        lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
+        scatter_surface_rays(ia, np.ascontiguousarray(lit, np.float32), x.s, x.normal, out_rgb, surf, through, depth, media,
+                             normals)
+    ob = np.broadcast_to(origins, dirs.shape)
+    if rgb is None:  # shade the scene hits the water does not replace (the water's are known)
+        out_rgb = tracer.shade_hits(ob, dirs, hits, known=surf, out=out_rgb)
+
+    # --- rays that start under the water -----------------------------------------------------
+    # (the origin's own cell decides whether a submerged origin is in standing water, basin mode)
+    under = ~x.in_air
+    if surface.wet is not None and under.any():
+        under &= surface.is_wet(np.ascontiguousarray(ob, np.float32))
+    ib = np.flatnonzero(under)
+    if len(ib):
+        opt = surface.optics
+        sb = wet[ib]  # these reach the surface from below before the scene
+        seg = np.where(sb, x.s[ib], hits.t[ib].astype(np.float64))  # length of the underwater camera segment
+        lit = out_rgb[ib]
+        bs = np.flatnonzero(sb)
+        if len(bs):
+            nrm = x.normal[ib[bs]]
+            lit[bs] = shade_from_below(tracer, surface, x.point[ib[bs]], dirs[ib[bs]], nrm)
+            normals[ib[bs]] = nrm
+        out_rgb[ib] = attenuate_in_water(lit, seg, opt)
+        surf[ib] = sb
+        through[ib] = True
+        depth[ib] = np.where(sb, x.s[ib], depth[ib])
+        media[ib] = 0.0  # under water the water's attenuation replaces the air's media
     return WaterResult(out_rgb, surf, depth, through, media, normals)
 
 
@@ -295,11 +365,8 @@ def radiance_along(tracer, origins: np.ndarray, dirs: np.ndarray, *, screen: Scr
         return tracer.radiance(origins, dirs)[0]
     h = tracer.intersect(origins, dirs)
     lit = np.empty((len(dirs), 3), np.float32)
-    ok, pix = _screen_lookup(screen, h)
-    lit[ok] = screen.rgb[pix[ok]]
-    rest = np.flatnonzero(~ok)
-    if len(rest):
-        lit[rest] = tracer.shade_hits(origins[rest], dirs[rest], h.take(rest))
+    ok, _ = _screen_lookup(screen, h, out=lit)
+    lit = tracer.shade_hits(origins, dirs, h, known=ok, out=lit)
     return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
 
 
@@ -325,25 +392,25 @@ def reflected_radiance(tracer, surface: WaterSurface, points: np.ndarray, normal
         return np.einsum("mkc,k->mc", rgb.reshape(m, 5, 3), w.astype(np.float32)).astype(np.float32)
     # Interleaved: the centre and this ray's own side point, then the block-mates' side points.
     par = np.asarray(interleave.parity, np.int64)
-    rows = np.arange(m)
-    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
-
-    def side_dir(r, i):
-        """Sigma point 1 + i (t1, -t1, t2, -t2 of the lobe frame) of the lobes at rows r."""
-        t1, t2 = optics.lobe_frame(mirror[r], up)
-        tang = np.where((i < 2)[:, None], t1, t2) * np.where(i % 2 == 0, 1, -1).astype(np.float32)[:, None]
-        return optics.fold_above(c * mirror[r] + sn * tang, up)
-
-    own_dir = side_dir(rows, par) if own_side is None else own_side
+    own_dir = _side_dirs(mirror, par, theta, up) if own_side is None else own_side
     rgb = radiance_along(tracer, np.concatenate([origin, origin]), np.concatenate([mirror, own_dir]), screen=screen)
     centre, own = rgb[:m], rgb[m:]
     src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
-    mi, si = np.nonzero(src < 0)  # a block-mate is missing (edge of the water): trace it here
+    mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
     missing = np.zeros((0, 3), np.float32)
     if len(mi):
-        missing = radiance_along(tracer, origin[mi], side_dir(mi, si), screen=screen)
+        missing = radiance_along(tracer, origin[mi], _side_dirs(mirror[mi], si, theta, up), screen=screen)
         src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
     return _interleave_combine(centre, own, src, missing, w)
+
+
+def _side_dirs(mirror: np.ndarray, side: np.ndarray, theta: float, up: np.ndarray) -> np.ndarray:
+    """Sigma point 1 + side (M,) in 0..3 (t1, -t1, t2, -t2 of the lobe frame, at angle theta,
+    folded above the water) of the lobes centred on mirror (M, 3). -> (M, 3) float32."""
+    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
+    t1, t2 = optics.lobe_frame(mirror, up)
+    tang = np.where((side < 2)[:, None], t1, t2) * np.where(side % 2 == 0, 1, -1).astype(np.float32)[:, None]
+    return optics.fold_above(c * mirror + sn * tang, up)
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
@@ -354,6 +421,14 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
     src = np.empty((len(interleave.block), 4), np.int64)
     interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
     return src
+
+
+def _interleave_missing(src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero(src < 0) of the (M, 4) table of `_interleave_sources` (its reference), as a
+    numba pass: (rows, sides) (J,) int64 of the side points no block-mate traced."""
+    from ._water_kernels import interleave_missing
+
+    return interleave_missing(np.ascontiguousarray(src, np.int64))
 
 
 def _interleave_sources_numpy(interleave: Interleave) -> np.ndarray:
@@ -396,22 +471,21 @@ def refracted_radiance(tracer, surface: WaterSurface, points: np.ndarray, dirs: 
     td = optics.refract(dirs, normals, surface.optics.ior)[0] if refracted is None else refracted
     o = spawn_ray(points, normals, td)
     h = tracer.intersect(o, td)
-    lit = np.empty((len(td), 3), np.float32)
-    reused = np.zeros(len(td), bool)
-    if screen is not None:
-        reused, pix = _screen_lookup(screen, h)
-        lit[reused] = screen.rgb[pix[reused]]
-    rest = np.flatnonzero(~reused)
-    if len(rest):
-        lit[rest] = tracer.shade_hits(o[rest], td[rest], h.take(rest))
+    if screen is None:
+        lit = tracer.shade_hits(o, td, h)
+    else:
+        lit = np.empty((len(td), 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, td, h, known=reused, out=lit)
     # under water the air's media do not apply: the water's own attenuation (Eq. 16) does
     return attenuate_in_water(lit, h.t, surface.optics)
 
 
-def _screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]:
+def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which hits the camera sees directly (its nearest pixel's primary hit is the same point,
     within REUSE_FOOTPRINTS of that pixel's footprint, on a surface facing the same way)
-    -> (ok (M,) bool, pixel (M,) int). The fused kernel; `_screen_lookup_numpy` is its reference."""
+    -> (ok (M,) bool, pixel (M,) int). out (M, 3) float32: also write each ok hit's pixel
+    radiance (screen.rgb) there. The fused kernel; `_screen_lookup_numpy` is its reference."""
     from ._water_kernels import screen_lookup
 
     cam = screen.camera
@@ -419,10 +493,12 @@ def _screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray
     ok = np.empty(m, np.bool_)
     pix = np.empty(m, np.int64)
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    none = np.zeros((0, 3), np.float32)
     screen_lookup(f32(h.point), f32(h.normal), np.ascontiguousarray(h.hit), f32(cam.c2w[:3, :3]), f32(cam.origin),
                   float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy), int(cam.width), int(cam.height),
                   f32(screen.points), f32(screen.normals), np.ascontiguousarray(screen.hit),
-                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix)
+                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix,
+                  none if out is None else f32(screen.rgb), none if out is None else out)
     return ok, pix
 
 
@@ -484,9 +560,16 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
 
 
 def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
-                     *, interleave: Interleave | None = None, screen: ScreenCache | None = None) -> np.ndarray:
+                     *, interleave: Interleave | None = None, screen: ScreenCache | None = None,
+                     fused: bool = True) -> np.ndarray:
     """Radiance toward the viewer at surface points seen from the air: R L_reflected +
-    (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3)."""
+    (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3).
+    fused: the mirror lobe or interleaved sigma points go through `_shade_from_above_fused`
+    (one Embree batch, fused kernels); False, or 5 sigma points per pixel: the plain path here,
+    which is its reference."""
+    theta, _ = optics.sigma_point_rule(surface.optics.lobe_sharpness)
+    if fused and (interleave is not None or theta == 0.0):
+        return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
     parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
     R, mirror, side, td = surface_optics(surface, dirs, normals, parity)
     out = R[:, None] * reflected_radiance(tracer, surface, points, normals, mirror, interleave=interleave,
@@ -498,6 +581,55 @@ def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np
         under = refracted_radiance(tracer, surface, points[need], dirs[need], normals[need], screen=screen, refracted=td[need])
         out[need] += (1.0 - R[need])[:, None] * under
     return out.astype(np.float32, copy=False)
+
+
+def _shade_from_above_fused(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+                            *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
+    """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved sigma points: the
+    mirror, own side point and refracted rays of every point written by one kernel
+    (`rays_from_above`, origins spawned there), traced, screen-looked-up and shaded as one
+    batch (one shadow-ray batch), fog on the reflected segments, and the sigma-point sum,
+    Fresnel mix and underwater attenuation in one kernel (`combine_from_above`)."""
+    from ._water_kernels import combine_from_above, rays_from_above
+
+    opt = surface.optics
+    up = np.asarray(surface.level_plane.normal, np.float32)
+    theta, w = optics.sigma_point_rule(opt.lobe_sharpness)
+    m = len(dirs)
+    n_side = int(theta > 0.0)  # a sharp lobe is one mirror ray; else interleaved: its own side point
+    with_refr = opt.reflectance is None or opt.reflectance < 1.0  # forced R = 1 casts no refraction rays
+    rows = (1 + n_side + int(with_refr)) * m
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    R = np.empty(m, np.float32)
+    o = np.empty((rows, 3), np.float32)
+    d = np.empty((rows, 3), np.float32)
+    parity = np.zeros(m, np.int64) if interleave is None else np.ascontiguousarray(interleave.parity, np.int64)
+    rays_from_above(f32(points), f32(dirs), f32(normals), up, np.float32(opt.ior),
+                    np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta), parity,
+                    n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
+    h = tracer.intersect(o, d)
+    if screen is None:
+        lit = tracer.shade_hits(o, d, h)
+    else:
+        lit = np.empty((rows, 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, d, h, known=reused, out=lit)
+    kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
+    if tracer.media:
+        lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
+    src = np.zeros((0, 4), np.int64)
+    missing = np.zeros((0, 3), np.float32)
+    if n_side:
+        src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
+        mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
+        if len(mi):
+            missing = radiance_along(tracer, o[mi], _side_dirs(d[mi], si, theta, up), screen=screen)
+            src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
+    out = np.empty((m, 3), np.float32)
+    refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
+    combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),
+                       float(w[0]), float(w[1]), float(opt.beta_c_per_m), f32(opt.color), out)
+    return out
 
 
 def shade_from_below(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> np.ndarray:
