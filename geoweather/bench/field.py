@@ -121,18 +121,24 @@ def bench_band(ctx: BenchContext) -> list[BenchResult]:
     t_ref = time.perf_counter() - t0
     rows = [BenchResult("field-band/full-volume", t_ref, 0.0, "rgb RMSE (linear)", "itself",
                         {"rays": len(sub), "samples_per_ray": "~%d" % int(np.mean(_ref_samples(ref_bundle, ot[:64], dt[:64])))})]
-    scale = float((bundle.aabb[1] - bundle.aabb[0]).max())
-    half = max(2.0 * bundle.march.step_min_m * 8, scale / 512)
-    for n in (2, 4, 8, 16, 32):
+    # The band the scene shades with (two extraction voxels), over sample counts; then its width.
+    half = scene.appearance.band.half_width_m
+    run_kind = "given" if given else "box_under_roof (tiny)"
+
+    def band_row(name, half_m, n):
         def band():
             with torch.no_grad():
-                return render_band(bundle, ot, dt, th, half_width_m=half, n_samples=n)[0]
+                return render_band(bundle, ot, dt, th, half_width_m=half_m, n_samples=n)[0]
 
         t, rgb = median_time(band, max(1, ctx.repeats // 2))
         err = float(torch.sqrt(((rgb - ref) ** 2).mean()))
-        rows.append(BenchResult(f"field-band/band_{n}", t, err, "rgb RMSE (linear)", "full volume render, fine steps",
-                                {"rays": len(sub), "half_width_m": round(half, 3), "speedup": t_ref / t,
-                                 "run": "given" if given else "box_under_roof (tiny)"}))
+        return BenchResult(name, t, err, "rgb RMSE (linear)", "full volume render, fine steps",
+                           {"rays": len(sub), "half_width_m": round(half_m, 3), "samples": n, "speedup": t_ref / t,
+                            "run": run_kind})
+
+    default_n = scene.appearance.band.n_samples
+    rows += [band_row(f"field-band/band_{n}", half, n) for n in (2, 4, 8, 16, 32)]
+    rows += [band_row(f"field-band/width_x{k:g}_{default_n}", half * k, default_n) for k in (0.5, 2.0, 4.0)]
     rows.append(_foggy_frame(scene, ctx))
     return rows
 

@@ -180,6 +180,13 @@ class RadianceField(nn.Module):
         normals = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         return FieldSamples(sigma, rgb, self.semantic_net(h), normals)
 
+    def query_color(self, x: torch.Tensor, view: torch.Tensor, emb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Density (N,) and colour (N, 3) only: `query` without the semantic and normal heads
+        (what shading needs)."""
+        geo, app = self._codes(x)
+        h = torch.relu(self.appearance_net(app))
+        return self._sigma(geo), torch.sigmoid(self.color_net(torch.cat([h, view, emb], dim=-1)))
+
     def density_normals(self, x: torch.Tensor) -> torch.Tensor:
         """-grad sigma / |grad sigma| at world points x (N, 3) -> (N, 3), detached.
 

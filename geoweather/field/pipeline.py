@@ -140,7 +140,8 @@ def render_band(
     origins, dirs: (N, 3); t_hit: (N,) distance of the mesh hit (Embree). n_samples equal
     intervals cover the band (clipped at the origin). The band's weights are normalised: the
     surface's colour is what the band renders, whatever opacity the field left outside it; a band
-    the field left nearly empty (opacity < 1e-3) falls back to the colour at the hit point.
+    the field left nearly empty (opacity < 1e-3) falls back to the colour at the hit point. Only
+    samples in occupied cells query the field, and only density and colour (`query_color`).
     -> rgb (N, 3) linear, band opacity (N,) before normalisation.
     """
     N = origins.shape[0]
@@ -155,11 +156,18 @@ def render_band(
     view = f.view_code(dirs)
     emb = f.embed(image, N, dev)
     pts = samples.points(origins, dirs)
-    values = f.query(pts, view[ray], emb[ray])
-    comp = composite(values.sigma, samples, hi)
-    rgb = accumulate(comp.weights, values.rgb, samples)
+    # Samples in cells the occupancy grid knows empty have zero density: not queried, as in
+    # render_rays' march (their colour has zero weight).
+    live = torch.nonzero(bundle.occupancy.occupied(pts))[:, 0]
+    sigma = torch.zeros(len(pts), device=dev)
+    color = torch.zeros(len(pts), 3, device=dev)
+    if len(live):
+        sigma[live], color[live] = f.query_color(pts[live], view[ray[live]], emb[ray[live]])
+    comp = composite(sigma, samples, hi)
+    rgb = accumulate(comp.weights, color, samples)
     acc = comp.opacity
-    at_hit = f.query(origins + dirs * t_hit[:, None], view, emb).rgb
-    empty = acc < 1e-3
-    rgb = torch.where(empty[:, None], at_hit, rgb / acc.clamp_min(1e-3)[:, None])
+    rgb = rgb / acc.clamp_min(1e-3)[:, None]
+    empty = torch.nonzero(acc < 1e-3)[:, 0]  # only these need the colour at the hit point
+    if len(empty):
+        rgb[empty] = f.query_color(origins[empty] + dirs[empty] * t_hit[empty, None], view[empty], emb[empty])[1]
     return rgb, acc

@@ -95,7 +95,7 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(),
+    "cpu": TrainConfig(eval_views=8),  # the street holds out 8 views: a consistent PSNR curve
     "gpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_levels=16, n_features=4, log2_table_size=21, max_resolution=4096)),
         occupancy=OccupancyConfig(max_resolution=512),

@@ -7,7 +7,7 @@ Weathers see an ordinary Scene: fog, flood, snow and rain work on it unchanged.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,15 +24,19 @@ MESH_NAME = "mesh.ply"
 class BandConfig:
     """The narrow band a hit is shaded from."""
 
-    half_width_m: float = 0.25
-    """Half the band's length along the ray, metres, around the mesh hit."""
+    half_width_m: float | None = None
+    """Half the band's length along the ray, metres, around the mesh hit. None: two voxels of the
+    run's extraction (`extract.json`), 0.25 m without one. The mesh lies within about a voxel of
+    the field's surface (marching cubes on a voxel grid of a soft density), so a band narrower
+    than that shades some hits from the wrong side of the surface."""
     n_samples: int = 8
     """Volume-rendering samples in the band."""
     chunk: int = 1 << 15
     """Rays per field query (bounds memory)."""
 
     def __post_init__(self) -> None:
-        check_positive("band.half_width_m", self.half_width_m)
+        if self.half_width_m is not None:
+            check_positive("band.half_width_m", self.half_width_m)
         if int(self.n_samples) < 1:
             raise ConfigError(f"band.n_samples: must be >= 1, got {self.n_samples}")
 
@@ -46,6 +50,8 @@ class FieldAppearance:
     """
 
     def __init__(self, bundle, band: BandConfig = BandConfig()):
+        if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
+            band = replace(band, half_width_m=0.25)
         self.bundle = bundle
         self.band = band
 
@@ -104,6 +110,8 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         raise ConfigError(f"{mesh_path}: mesh has no per-face label")
     labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
     cams = _dataset_cameras(info)
+    if band.half_width_m is None:
+        band = replace(band, half_width_m=_default_half_width(path))
 
     def camera_path(n, width, height):
         if not cams:
@@ -122,6 +130,17 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         camera_path=camera_path,
         backend=backend,
     )
+
+
+def _default_half_width(run: Path) -> float:
+    """Two voxels of the run's extraction (extract.json's voxel_m); 0.25 m when it has none."""
+    import json
+
+    try:
+        voxel = float(json.loads((run / "extract.json").read_text())["voxel_m"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.25
+    return 2.0 * voxel if np.isfinite(voxel) and voxel > 0 else 0.25
 
 
 def _dataset_cameras(info: dict) -> list:

@@ -98,6 +98,15 @@ def test_every_weather_works_on_a_field_scene_unchanged(scene, weather):
     assert np.abs(frame.rgb - clear.rgb).mean() > 1e-3
 
 
+def test_the_band_spans_two_extraction_voxels_unless_given(scene, box_run):
+    import json
+
+    voxel = json.loads((box_run[0] / "extract.json").read_text())["voxel_m"]
+    assert scene.appearance.band.half_width_m == pytest.approx(2 * voxel)
+    given = load_field_scene(box_run[0], band=BandConfig(half_width_m=0.1))
+    assert given.appearance.band.half_width_m == 0.1
+
+
 def test_band_config_is_validated():
     with pytest.raises(ConfigError, match="band.n_samples"):
         BandConfig(n_samples=0)
