@@ -99,6 +99,13 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
     """Over-composite a premultiplied particle layer; media attenuate it at its own depth."""
     color = part.color.reshape(-1, 3)
     alpha = part.alpha.reshape(-1).astype(np.float32)
+    if not tracer.media:
+        # Whole-frame arithmetic (no gathers): where alpha is 0 the premultiplied colour is 0
+        # too, so those pixels come out unchanged, exactly.
+        buf.rgb *= 1.0 - alpha[:, None]
+        buf.rgb += color
+        np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
+        return
     sel = np.flatnonzero(alpha > 0)
     if len(sel) == 0:
         return
