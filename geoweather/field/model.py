@@ -135,13 +135,14 @@ class RadianceField(nn.Module):
         ext = self.aabb[1] - self.aabb[0]
         return (x - self.aabb[0]) / (ext.max() if self.config.cubic_cells else ext)
 
-    def _codes(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        feats = self.grid(self.normalize(x))
+    def _split(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encoded features (N, L*F) -> geometry code (N, L*F_geo), appearance code (N, L*F_app)."""
         F, Fg = self.config.grid.n_features, self.config.geometry_features
-        feats = feats.reshape(x.shape[0], self.config.grid.n_levels, F)
-        geo = feats[..., :Fg].reshape(x.shape[0], -1)
-        app = feats[..., Fg:].reshape(x.shape[0], -1)
-        return geo, app
+        feats = feats.reshape(feats.shape[0], self.config.grid.n_levels, F)
+        return feats[..., :Fg].reshape(feats.shape[0], -1), feats[..., Fg:].reshape(feats.shape[0], -1)
+
+    def _codes(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._split(self.grid(self.normalize(x)))
 
     def _sigma(self, geo: torch.Tensor) -> torch.Tensor:
         raw = self.density_net(geo)[:, 0] + self.config.density_bias
@@ -175,7 +176,7 @@ class RadianceField(nn.Module):
         geo, app = self._codes(x)
         sigma = self._sigma(geo)
         h = torch.relu(self.appearance_net(app))
-        rgb = torch.sigmoid(self.color_net(torch.cat([h, view, emb], dim=-1)))
+        rgb = self._color(h, view, emb)
         n = self.normal_net(h)
         normals = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         return FieldSamples(sigma, rgb, self.semantic_net(h), normals)
@@ -184,8 +185,10 @@ class RadianceField(nn.Module):
         """Density (N,) and colour (N, 3) only: `query` without the semantic and normal heads
         (what shading needs)."""
         geo, app = self._codes(x)
-        h = torch.relu(self.appearance_net(app))
-        return self._sigma(geo), torch.sigmoid(self.color_net(torch.cat([h, view, emb], dim=-1)))
+        return self._sigma(geo), self._color(torch.relu(self.appearance_net(app)), view, emb)
+
+    def _color(self, h: torch.Tensor, view: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.color_net(torch.cat([h, view, emb], dim=-1)))
 
     def density_normals(self, x: torch.Tensor) -> torch.Tensor:
         """-grad sigma / |grad sigma| at world points x (N, 3) -> (N, 3), detached.
@@ -195,9 +198,7 @@ class RadianceField(nn.Module):
         """
         with torch.enable_grad():
             xx = x.detach().requires_grad_(True)
-            feats = self.grid.forward_detached(self.normalize(xx))
-            F, Fg = self.config.grid.n_features, self.config.geometry_features
-            geo = feats.reshape(x.shape[0], self.config.grid.n_levels, F)[..., :Fg].reshape(x.shape[0], -1)
+            geo, _ = self._split(self.grid.forward_detached(self.normalize(xx)))
             (grad,) = torch.autograd.grad(self._sigma(geo).sum(), xx)
         n = -grad
         return (n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)).detach()

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cameras import Camera
-from ..config import ConfigError
+from ..config import ConfigError, check_finite
 from ..conventions import OPENCV_TO_OPENGL, srgb_to_linear
 from . import colmap
 
@@ -149,13 +149,7 @@ def _intrinsic(frame: dict, meta: dict, key: str, where: str, default=None):
     v = frame.get(key, meta.get(key, default))
     if v is None:
         raise ConfigError(f"{where}: missing intrinsic {key!r}")
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where}: intrinsic {key!r} is not a number: {v!r}") from None
-    if not np.isfinite(v):
-        raise ConfigError(f"{where}: intrinsic {key!r} is not finite")
-    return v
+    return check_finite(f"{where}: intrinsic {key!r}", v)
 
 
 def _pose_opencv(matrix, where: str) -> np.ndarray:

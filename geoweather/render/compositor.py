@@ -69,6 +69,8 @@ def render_frame(
         with _timed(timings, f"particles:{layer.name}"):
             part = layer.particles(ctx, buf)
             if isinstance(part, ParticleSplats):
+                if len(part) == 0:  # none in view: nothing to draw
+                    continue
                 part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
             if part is not None:
                 composite_particles(tracer, buf, part)
@@ -99,6 +101,8 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
     """Over-composite a premultiplied particle layer; media attenuate it at its own depth."""
     color = part.color.reshape(-1, 3)
     alpha = part.alpha.reshape(-1).astype(np.float32)
+    if not alpha.any():
+        return
     if not tracer.media:
         # Whole-frame arithmetic (no gathers): where alpha is 0 the premultiplied colour is 0
         # too, so those pixels come out unchanged, exactly.
@@ -106,18 +110,13 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
         buf.rgb += color
         np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
         return
+    # With a medium: a particle's radiance fogs like a surface at its depth, T c_p + (1 - T) a
+    # c_fog. Attenuate the un-premultiplied colour where particles are, then re-premultiply.
     sel = np.flatnonzero(alpha > 0)
-    if len(sel) == 0:
-        return
-    c = color[sel]
-    if tracer.media:
-        # A particle's radiance fogs like a surface at its depth: T c_p + (1 - T) a c_fog.
-        # Attenuate the un-premultiplied colour, then re-premultiply.
-        a = alpha[sel, None]
-        un = np.divide(c, a, out=np.zeros_like(c), where=a > 0)
-        d = part.depth.reshape(-1)[sel]
-        un = tracer.attenuate(un, buf.origins[sel], buf.dirs[sel], d)
-        c = un * a
+    a = alpha[sel, None]
+    un = np.divide(color[sel], a, out=np.zeros_like(color[sel]), where=a > 0)
+    un = tracer.attenuate(un, buf.origins[sel], buf.dirs[sel], part.depth.reshape(-1)[sel])
+    c = un * a
     buf.rgb[sel] = buf.rgb[sel] * (1.0 - alpha[sel, None]) + c
     buf.mask("particles")[sel] = np.maximum(buf.mask("particles")[sel], alpha[sel])
 
