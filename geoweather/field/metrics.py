@@ -47,6 +47,30 @@ def chamfer(recon_points: np.ndarray, true_points: np.ndarray) -> Chamfer:
     return Chamfer(float(d_acc.mean()), float(d_comp.mean()), float(np.median(d_acc)), float(np.median(d_comp)))
 
 
+def _distance_to(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    if len(faces) == 0:
+        return np.full(len(points), np.inf)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.uint32))
+    return scene.compute_distance(np.ascontiguousarray(points, np.float32)).numpy().astype(np.float64)
+
+
+def chamfer_to_surfaces(recon: tuple[np.ndarray, np.ndarray], recon_points: np.ndarray,
+                        truth: tuple[np.ndarray, np.ndarray], true_points: np.ndarray) -> Chamfer:
+    """Chamfer between surfaces: accuracy is the distance from points sampled on the reconstruction
+    to the true mesh's triangles, completeness from points on the truth to the reconstruction's.
+
+    recon, truth: (vertices, faces). Nearest-neighbour distances between two point samplings
+    (`chamfer`) do not vanish for equal surfaces: at 300k points over the street (~20 per m^2) their
+    floor was ~0.11 m each way, twice the 5 cm being measured; distances to triangles have none.
+    """
+    d_acc = _distance_to(*truth, recon_points) if len(recon_points) else np.full(1, np.inf)  # nothing reconstructed
+    d_comp = _distance_to(*recon, true_points)
+    return Chamfer(float(d_acc.mean()), float(d_comp.mean()), float(np.median(d_acc)), float(np.median(d_comp)))
+
+
 def visible_points(points: np.ndarray, caster, cameras, *, tol_m: float = 0.02) -> np.ndarray:
     """(N,) bool: a point on the mesh of `caster` that some camera sees (in frame, unoccluded).
 

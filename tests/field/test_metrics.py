@@ -54,3 +54,19 @@ def test_points_behind_a_wall_are_not_visible():
     cam = Camera.look_at([-2.5, 0.0, 1.0], [2.0, 0.0, 0.0], width=64, height=48, fov_y_deg=90)
     pts = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], np.float32)  # before / behind the wall
     assert metrics.visible_points(pts, RayCaster(v, f), [cam]).tolist() == [True, False]
+
+
+def test_chamfer_to_surfaces_has_no_sampling_floor():
+    """Equal surfaces are 0 apart, a plane shifted by 5 cm is 5 cm apart; the point-to-point
+    distances of two samplings of the same square do not vanish (their floor is the spacing)."""
+    rng = np.random.default_rng(0)
+    a, b = _square(), _square(z=0.05)
+    pa, _ = metrics.sample_surface(*a, 2000, rng)
+    pb, _ = metrics.sample_surface(*b, 2000, rng)
+    same = metrics.chamfer_to_surfaces(a, pa, a, metrics.sample_surface(*a, 2000, rng)[0])
+    assert same.l1 < 1e-6
+    shifted = metrics.chamfer_to_surfaces(a, pa, b, pb)
+    assert shifted.accuracy == pytest.approx(0.05, abs=1e-5) and shifted.completeness == pytest.approx(0.05, abs=1e-5)
+    assert metrics.chamfer(pa, metrics.sample_surface(*a, 2000, rng)[0]).l1 > 0.005  # ~0.5 / sqrt(500 per m^2)
+    empty = metrics.chamfer_to_surfaces((np.zeros((0, 3)), np.zeros((0, 3), np.int64)), np.zeros((0, 3)), a, pa)
+    assert empty.completeness == math.inf
