@@ -46,7 +46,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..cameras import Camera
 
     bundle, info, _ = load_run(out)
-    ecfg = ExtractConfig(max_resolution=args.mesh_resolution, max_faces=args.max_faces)
+    ecfg = ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces)
     cameras = [Camera(**info["cameras"][i]) for i in info["train"]] if "cameras" in info else None
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras)
     if len(mesh.faces) == 0:
@@ -70,6 +70,8 @@ def add_parser(sub) -> None:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")
     p.add_argument("--extract-only", action="store_true", help="only (re-)extract the mesh of a trained run")
+    p.add_argument("--extract-method", choices=["tsdf", "density"], default="tsdf",
+                   help="tsdf: fuse the depth the field renders at the training views (default); density: an iso-level")
     p.add_argument("--mesh-resolution", type=int, default=512, help="voxels along the box's longest side")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,11 +1,18 @@
-"""Geometry out of a trained field: density on a grid -> marching cubes -> a labelled mesh.
+"""Geometry out of a trained field: a surface on a grid -> marching cubes -> a labelled mesh.
 
-Steps (each a function): `density_grid` samples density at voxel centres (only in cells the
-occupancy grid keeps; the rest are empty by construction), `marching_cubes_mesh` runs
-scikit-image at an iso-level of density, `remove_floaters` keeps connected components above an
-area, `decimate` brings the mesh under a triangle budget (Open3D's quadric decimation),
-`label_faces` reads the semantic head at each face, and `surface_points` samples a point cloud
-with normals, colours and labels. `extract_mesh` runs them in order.
+Two ways to the surface (`ExtractConfig.method`):
+- 'tsdf' (default): the field's depth (where transmittance crosses 1/2) rendered at the training
+  views, fused into a truncated signed distance grid (`tsdf.py`) whose zero level is meshed;
+- 'density': `density_grid` samples density at voxel centres (only in cells the occupancy grid
+  keeps; the rest are empty by construction) and `marching_cubes_mesh` runs scikit-image at an
+  iso-level of density. It needs no cameras, but where the field is opaque without reaching the
+  level at a voxel centre (a shell thinner than a voxel, a smear of low density) it leaves holes:
+  on the street 14.5% of one training view's opaque pixels saw through the mesh to a surface
+  more than 0.5 m further, against 3.8% with 'tsdf'.
+Then `remove_floaters` keeps connected components above an area, `decimate` brings the mesh
+under a triangle budget (Open3D's quadric decimation), `label_faces` reads the semantic head at
+each face, and `surface_points` samples a point cloud with normals, colours and labels.
+`extract_mesh` runs them in order.
 """
 from __future__ import annotations
 
@@ -26,10 +33,15 @@ SKY = LABELS["sky"]
 class ExtractConfig:
     """How a field becomes a mesh."""
 
+    method: str = "tsdf"
+    """'tsdf' (fused rendered depth; needs the training cameras) or 'density' (an iso-level)."""
     max_resolution: int = 512
     """Voxels along the box's longest side (voxels are cubes)."""
+    trunc_voxels: float = 3.0
+    """'tsdf': the truncation distance, in voxels. Measured on the street at 0.22 m voxels: 1.5
+    voxels opened holes (a surface needs observations behind it too), 3 had the fewest."""
     level_per_m: float | None = None
-    """Iso-level of density; None: the median density where training rays' transmittance
+    """'density': the iso-level of density; None: the median density where training rays' transmittance
     crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
     (a one-voxel slab half opaque) without cameras."""
     min_component_area_m2: float = 0.5
@@ -42,6 +54,9 @@ class ExtractConfig:
     """Faces the semantic head calls sky are floaters in the sky: remove them."""
 
     def __post_init__(self) -> None:
+        if self.method not in ("tsdf", "density"):
+            raise ConfigError(f"extract.method: 'tsdf' or 'density', got {self.method!r}")
+        check_positive("extract.trunc_voxels", self.trunc_voxels)
         if int(self.max_resolution) < 8:
             raise ConfigError("extract.max_resolution: must be >= 8")
         if self.level_per_m is not None:
@@ -243,7 +258,7 @@ def surface_points(
 def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, seed: int = 0) -> float | None:
     """Median density at the sample where each ray's transmittance first drops below 1/2, over
     random pixels of `cameras`; None when no ray gets that opaque."""
-    from .pipeline import camera_rays, render_rays
+    from .pipeline import camera_rays, first_opaque, render_rays
 
     rng = np.random.default_rng(seed)
     per = max(1, n_rays // max(len(cameras), 1))
@@ -254,23 +269,30 @@ def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, see
         os_.append(o[pick])
         ds_.append(d[pick])
     r = render_rays(bundle, torch.cat(os_), torch.cat(ds_))
-    if r.values is None:
-        return None
-    below = r.comp.transmittance * torch.exp(-r.values.sigma * r.samples.delta) < 0.5  # after the sample
-    if not below.any():
-        return None
-    ray = r.samples.ray[below]
-    first = torch.ones_like(ray, dtype=torch.bool)
-    first[1:] = ray[1:] != ray[:-1]  # samples are sorted by ray: the first crossing of each
-    return float(r.values.sigma[below][first].median())
+    i = first_opaque(r, 0.5)
+    return float(r.values.sigma[i].median()) if len(i) else None
 
 
-def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None) -> tuple[LabelledMesh, dict]:
-    """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
+@torch.no_grad()
+def rendered_depths(bundle: FieldBundle, cameras) -> list[np.ndarray]:
+    """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
+    inf where the field never gets that opaque (sky), for each camera."""
+    from .pipeline import camera_rays, render_camera
 
-    cameras: the training views; when given, they calibrate the iso-level (`level_from_renders`)
-    and faces none of them sees are removed (`visible_faces`).
-    """
+    was_training = bundle.field.training
+    bundle.field.eval()  # no occupancy observations
+    try:
+        out = []
+        for cam in cameras:
+            _, _, cos = camera_rays(cam)
+            t = render_camera(bundle, cam)["median_depth"]
+            out.append(t * cos.numpy().reshape(t.shape))
+        return out
+    finally:
+        bundle.field.train(was_training)
+
+
+def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tuple[np.ndarray, np.ndarray, dict]:
     grid = density_grid(
         bundle.field.density,
         bundle.aabb.cpu().numpy(),
@@ -284,13 +306,41 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if level is None:
         level = math.log(2.0) / grid.voxel_m
     v, f = marching_cubes_mesh(grid, level)
-    stats = {"voxel_m": grid.voxel_m, "level_per_m": level, "grid": list(grid.values.shape), "faces_mc": len(f)}
+    stats = {"method": "density", "voxel_m": grid.voxel_m, "level_per_m": level, "grid": list(grid.values.shape), "faces_mc": len(f)}
     if cameras is not None and len(f):
         v, f = _compact(v, f[visible_faces(v, f, cameras, margin_m=grid.voxel_m)])
         stats["faces_visible"] = len(f)
+    return v, f, stats
+
+
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tuple[np.ndarray, np.ndarray, dict]:
+    from .tsdf import fuse_depths, tsdf_mesh
+
+    if not cameras:
+        raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
+    aabb = bundle.aabb.cpu().numpy()
+    voxel = float((aabb[1] - aabb[0]).max()) / config.max_resolution
+    grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cameras, rendered_depths(bundle, cameras))
+    v, f = tsdf_mesh(grid)
+    # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
+    # (the occlusion ray grazes the surface's own relief) and tripled the holes.
+    stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
+             "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
+    return v, f, stats
+
+
+def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None) -> tuple[LabelledMesh, dict]:
+    """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
+
+    cameras: the training views. 'tsdf' fuses the depth rendered at them; 'density' uses them, when
+    given, to calibrate the iso-level (`level_from_renders`) and to remove the faces none of them
+    sees (`visible_faces`).
+    """
+    surface = _tsdf_surface if config.method == "tsdf" else _density_surface
+    v, f, stats = surface(bundle, config, cameras)
     v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
     stats["faces_clean"] = len(f)
-    inset = 0.5 * grid.voxel_m
+    inset = 0.5 * stats["voxel_m"]
     if config.drop_sky_faces and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])

@@ -95,6 +95,33 @@ def render_rays(
     return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values)
 
 
+def first_opaque(r: RayRender, level: float = 0.5) -> torch.Tensor:
+    """Index (K,) of each ray's first sample after which its transmittance is below `level`
+    (rays that never get that opaque have none); in ray order, as the samples are."""
+    if r.values is None:
+        return torch.zeros(0, dtype=torch.long, device=r.opacity.device)
+    below = torch.nonzero(r.comp.transmittance * torch.exp(-r.values.sigma * r.samples.delta) < level)[:, 0]
+    ray = r.samples.ray[below]
+    first = torch.ones_like(ray, dtype=torch.bool)
+    first[1:] = ray[1:] != ray[:-1]  # samples are sorted by ray
+    return below[first]
+
+
+def median_depth(r: RayRender) -> torch.Tensor:
+    """(R,) distance along each ray where its transmittance crosses 1/2 (inf where it never does):
+    where the field is opaque, unlike the expected depth, which blends a foreground edge with
+    what lies behind it. Exact within the sample (density is constant over it)."""
+    out = torch.full_like(r.opacity, float("inf"))
+    i = first_opaque(r, 0.5)
+    if len(i):
+        s = r.samples
+        T, sigma = r.comp.transmittance[i], r.values.sigma[i]
+        # T exp(-sigma (t - t0)) = 1/2  ->  t = t0 + ln(2 T) / sigma
+        t = s.t0[i] + torch.log((2.0 * T).clamp_min(1.0)) / sigma.clamp_min(1e-12)
+        out[s.ray[i]] = torch.minimum(t, s.t1[i])
+    return out
+
+
 def camera_rays(camera: Camera, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Rays through every pixel, row-major: origins (H*W, 3), unit dirs (H*W, 3), and the
     cosine to the optical axis (H*W,), which turns z-depth into ray distance (t = z / cos)."""
@@ -107,21 +134,24 @@ def camera_rays(camera: Camera, device=None) -> tuple[torch.Tensor, torch.Tensor
 
 @torch.no_grad()
 def render_camera(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, image: int | None = None) -> dict[str, np.ndarray]:
-    """A whole image: {'rgb': (H, W, 3) linear, 'depth': (H, W) ray distance, 'opacity': (H, W)}."""
+    """A whole image: {'rgb': (H, W, 3) linear, 'depth': (H, W) expected ray distance, 'opacity':
+    (H, W), 'median_depth': (H, W) ray distance where transmittance crosses 1/2, inf where never}."""
     dev = bundle.aabb.device
     o, d, _ = camera_rays(camera, dev)
     img = None if image is None else torch.full((len(d),), image, dtype=torch.long, device=dev)
-    rgb, depth, acc = [], [], []
+    rgb, depth, acc, med = [], [], [], []
     for s in range(0, len(d), chunk):
         r = render_rays(bundle, o[s : s + chunk], d[s : s + chunk], image=None if img is None else img[s : s + chunk])
         rgb.append(r.rgb)
         depth.append(r.depth)
         acc.append(r.opacity)
+        med.append(median_depth(r))
     H, W = camera.height, camera.width
     return {
         "rgb": torch.cat(rgb).reshape(H, W, 3).cpu().numpy(),
         "depth": torch.cat(depth).reshape(H, W).cpu().numpy(),
         "opacity": torch.cat(acc).reshape(H, W).cpu().numpy(),
+        "median_depth": torch.cat(med).reshape(H, W).cpu().numpy(),
     }
 
 
@@ -134,14 +164,17 @@ def render_band(
     half_width_m: float,
     n_samples: int,
     image: torch.Tensor | None = None,
+    fallback_opacity: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Volume render only [t_hit - w, t_hit + w] of each ray: the narrow band around a surface hit.
 
     origins, dirs: (N, 3); t_hit: (N,) distance of the mesh hit (Embree). n_samples equal
     intervals cover the band (clipped at the origin). The band's weights are normalised: the
-    surface's colour is what the band renders, whatever opacity the field left outside it; a band
-    the field left nearly empty (opacity < 1e-3) falls back to the colour at the hit point. Only
+    surface's colour is what the band renders, whatever opacity the field left outside it. Only
     samples in occupied cells query the field, and only density and colour (`query_color`).
+    A ray whose band opacity is below `fallback_opacity` has its hit off the field's surface (the
+    mesh has a sheet where the field has none): it is volume-rendered whole (`render_rays`). Below
+    that, a band the field left nearly empty (opacity < 1e-3) takes the colour at the hit point.
     -> rgb (N, 3) linear, band opacity (N,) before normalisation.
     """
     N = origins.shape[0]
@@ -167,6 +200,11 @@ def render_band(
     rgb = accumulate(comp.weights, color, samples)
     acc = comp.opacity
     rgb = rgb / acc.clamp_min(1e-3)[:, None]
+    if fallback_opacity > 0:
+        redo = torch.nonzero(acc < fallback_opacity)[:, 0]
+        if len(redo):
+            rgb[redo] = render_rays(bundle, origins[redo], dirs[redo], image=None if image is None else image[redo]).rgb
+        return rgb, acc
     empty = torch.nonzero(acc < 1e-3)[:, 0]  # only these need the colour at the hit point
     if len(empty):
         rgb[empty] = f.query_color(origins[empty] + dirs[empty] * t_hit[empty, None], view[empty], emb[empty])[1]

@@ -31,6 +31,11 @@ class BandConfig:
     than that shades some hits from the wrong side of the surface."""
     n_samples: int = 8
     """Volume-rendering samples in the band."""
+    fallback_opacity: float = 0.5
+    """A hit whose band the field leaves more transparent than this lies off the field's surface
+    (a sheet depth fusion left in front of it, seen from a view unlike the training views): that
+    ray is volume-rendered whole instead. 0: never (the colour at the hit point where the band is
+    empty)."""
     chunk: int = 1 << 15
     """Rays per field query (bounds memory)."""
 
@@ -39,6 +44,8 @@ class BandConfig:
             check_positive("band.half_width_m", self.half_width_m)
         if int(self.n_samples) < 1:
             raise ConfigError(f"band.n_samples: must be >= 1, got {self.n_samples}")
+        if not 0.0 <= self.fallback_opacity <= 1.0:
+            raise ConfigError(f"band.fallback_opacity: must be in [0, 1], got {self.fallback_opacity}")
 
 
 class FieldAppearance:
@@ -74,6 +81,7 @@ class FieldAppearance:
                 torch.from_numpy(hits.t[sel].astype(np.float32)).to(dev),
                 half_width_m=self.band.half_width_m,
                 n_samples=self.band.n_samples,
+                fallback_opacity=self.band.fallback_opacity,
             )
             out[sel] = rgb.cpu().numpy()
         return out

@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 import trimesh
 
 from geoweather.cli import main
@@ -19,6 +20,31 @@ def test_reconstruct_run_folder_contents(box_run):
     # 250 steps (the tiny grid's finest cell is 3 cm; the field is still soft).
     gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
     assert metrics.chamfer(pts, gt).l1 < 0.12
+
+
+def test_both_extraction_methods_find_the_box(box_run, tmp_path):
+    """--extract-method density (an iso-level) and the default tsdf (fused rendered depth) both
+    give the box and ground; tsdf needs the training cameras."""
+    import shutil
+
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.train import load_run
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    assert main(["reconstruct", "unused", "--out", str(run), "--extract-only", "--extract-method", "density",
+                 "--mesh-resolution", "96", "--quiet"]) == 0
+    assert json.loads((run / "extract.json").read_text())["method"] == "density"
+    assert json.loads((box_run[0] / "extract.json").read_text())["method"] == "tsdf"
+    gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
+    for r in (run, box_run[0]):
+        mesh = trimesh.load(r / "mesh.ply", process=False)
+        pts, _ = metrics.sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 100_000, np.random.default_rng(1))
+        assert metrics.chamfer(pts, gt).l1 < 0.12
+    bundle, _, _ = load_run(box_run[0])
+    with pytest.raises(ConfigError, match="extract.method"):
+        extract_mesh(bundle, ExtractConfig(method="tsdf", max_resolution=32), cameras=None)
 
 
 def test_missing_dataset_is_a_one_line_error(tmp_path, capsys):

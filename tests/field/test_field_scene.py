@@ -25,7 +25,7 @@ def test_load_scene_gives_the_extracted_mesh_and_field_appearance(scene, box_run
     assert lo[2] < 0.05 and 0.9 < hi[2] < 1.1
     assert {"building", "road"} <= scene.labels_present()
     # The box's side at x = 0.5, seen along a view direction from 3 m out: 2.5 m (the field's
-    # rendered depth there measured 2.58 after 250 steps; the mesh sits at its iso-level).
+    # rendered depth there measured 2.58 after 250 steps; the mesh is fused from that depth).
     side = scene.caster.intersect(np.array([3.0, 0.0, 0.5], np.float32), np.array([[-1.0, 0.0, 0.0]], np.float32))
     assert side.hit[0] and abs(float(side.t[0]) - 2.5) < 0.15
     assert len(scene.default_cameras(3, width=16, height=12)) == 3
@@ -50,17 +50,28 @@ def test_band_shading_converges_to_full_volume_rendering(scene):
     with torch.no_grad():
         full = render_rays(fine, ot, dt)
         err = {n: ((render_band(b, ot, dt, th, half_width_m=0.25, n_samples=n)[0] - full.rgb) ** 2).mean(-1) for n in (2, 4, 16, 64)}
-    # Where the field is opaque and its depth agrees with the mesh hit (19% of the hits after 250
-    # steps: the rest is a soft field or a silhouette, where the band and the full ray see
-    # different things), the band converges as its samples grow: RMSE measured 0.027 at 2
-    # samples, 0.018 at 4, 0.0131 at 16, 0.0130 at 64. What remains at 64 is the band's model
-    # (only the band's share of the ray, renormalised), not its quadrature.
+    # Where the field is opaque and its depth agrees with the mesh hit, the band converges as its
+    # samples grow: RMSE measured 0.015 at 2 samples, 0.0079 at 4, 0.00081 at 16, 0.00070 at 64.
+    # The mesh is fused from the field's rendered depth, so that is 94% of the hits (19% when it
+    # was marching cubes at an iso-level of this soft 250-step field).
     agree = (full.opacity > 0.99) & ((full.depth - th).abs() < 0.2)
-    assert agree.sum() > 10
+    assert agree.float().mean() > 0.7
     rmse = {n: float(e[agree].mean().sqrt()) for n, e in err.items()}
-    assert rmse[2] > rmse[4] > rmse[16] and rmse[16] < 0.6 * rmse[2]
-    assert abs(rmse[64] - rmse[16]) < 0.1 * rmse[16]  # converged by 16 samples
-    assert rmse[16] < 0.02
+    assert rmse[2] > rmse[4] > rmse[16] and rmse[16] < 0.3 * rmse[2]
+    assert abs(rmse[64] - rmse[16]) < 0.002  # converged by 16 samples
+    assert rmse[16] < 0.005
+
+
+def test_a_hit_off_the_fields_surface_is_volume_rendered_whole(scene):
+    """A mesh sheet 1 m in front of the box's side, where the field is empty: the band there is
+    transparent, so the ray is rendered whole and gets the colour the field itself shows."""
+    b = scene.appearance.bundle
+    o, d = torch.tensor([[3.0, 0.0, 0.5]]), torch.tensor([[-1.0, 0.0, 0.0]])
+    with torch.no_grad():
+        full = render_rays(b, o, d)
+        rgb, acc = render_band(b, o, d, torch.tensor([1.5]), half_width_m=0.25, n_samples=8, fallback_opacity=0.5)
+    assert float(full.opacity[0]) > 0.9 and float(acc[0]) < 0.5
+    torch.testing.assert_close(rgb, full.rgb)
 
 
 def test_shade_returns_finite_colour_and_casts_nothing_for_misses(scene):
@@ -110,6 +121,8 @@ def test_the_band_spans_two_extraction_voxels_unless_given(scene, box_run):
 def test_band_config_is_validated():
     with pytest.raises(ConfigError, match="band.n_samples"):
         BandConfig(n_samples=0)
+    with pytest.raises(ConfigError, match="band.fallback_opacity"):
+        BandConfig(fallback_opacity=1.5)
 
 
 def test_run_without_mesh_is_a_one_line_error(box_run, tmp_path):

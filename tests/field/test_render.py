@@ -139,3 +139,23 @@ def test_numba_march_matches_reference():
         assert torch.equal(fast.ray, ref.ray)
         torch.testing.assert_close(fast.t0, ref.t0, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(fast.t1, ref.t1, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("sigma", [0.3, 2.0, 1e4])
+def test_median_depth_is_where_transmittance_crosses_a_half(sigma):
+    """One homogeneous slab from t = 1 to 3: T(t) = exp(-sigma (t - 1)) crosses 1/2 at
+    1 + ln 2 / sigma, or never (a thin slab); a huge density puts it at the slab's front."""
+    from geoweather.field.model import FieldSamples
+    from geoweather.field.pipeline import RayRender, median_depth
+
+    edges = torch.tensor([1.0, 2.0, 3.0])
+    s = RaySamples(torch.zeros(2, dtype=torch.long), edges[:-1], edges[1:], 1)
+    sig = torch.full((2,), sigma)
+    c = composite(sig, s, torch.tensor([10.0]))
+    values = FieldSamples(sig, None, None, None)
+    r = RayRender(None, c.depth, c.opacity, s, c, None, values)
+    t = float(median_depth(r)[0])
+    if 1 - math.exp(-2 * sigma) < 0.5:
+        assert t == math.inf
+    else:
+        assert t == pytest.approx(1.0 + math.log(2.0) / sigma, rel=1e-5)

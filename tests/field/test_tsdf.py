@@ -1,0 +1,105 @@
+"""Depth fusion against exact depth maps of known shapes: where the zero level lies, and edge cases."""
+import numpy as np
+import pytest
+
+from geoweather.cameras import Camera
+from geoweather.field.tsdf import empty_grid, fuse_depths, integrate_numba, integrate_reference, tsdf_mesh
+from geoweather.rays import RayCaster
+from tests.field.synthetic import box_scene
+
+GROUND = RayCaster(np.array([[-20, -20, 0], [20, -20, 0], [20, 20, 0], [-20, 20, 0]], np.float32),
+                   np.array([[0, 1, 2], [0, 2, 3]], np.int64))
+AABB = np.array([[-1.5, -1.5, -0.5], [1.5, 1.5, 1.5]])
+
+
+def zdepth(caster: RayCaster, cam: Camera) -> np.ndarray:
+    """Exact z-depth (H, W) of a mesh at pixel centres; inf where nothing is hit."""
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    h = caster.intersect(o, d)
+    return (h.t * (d @ cam.forward)).reshape(cam.height, cam.width).astype(np.float64)
+
+
+def ring(n, *, radius=3.0, height=2.0, width=48, h=36):
+    return [Camera.look_at([radius * np.cos(a), radius * np.sin(a), height], [0, 0, 0.3], width=width, height=h, fov_y_deg=60.0)
+            for a in np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.2]
+
+
+def test_kernel_matches_reference_by_value():
+    box = box_scene()
+    caster = RayCaster(box.vertices, box.faces)
+    cams = ring(3)
+    a, b = empty_grid(AABB, 0.1, 0.3), empty_grid(AABB, 0.1, 0.3)
+    for cam in cams:
+        z = zdepth(caster, cam)
+        integrate_numba(a, cam, z)
+        integrate_reference(b, cam, z)
+    assert (a.weight > 0).sum() > 1000
+    np.testing.assert_array_equal(a.weight, b.weight)
+    np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+
+
+@pytest.mark.parametrize("elevation_deg", [90.0, 45.0, 12.0])
+def test_plane_lies_at_its_depth_from_normal_to_grazing_incidence(elevation_deg):
+    """The zero level of a plane seen head-on, obliquely and at grazing incidence sits on it."""
+    e = np.radians(elevation_deg)
+    eye = np.array([-6.0 * np.cos(e), 0.0, 6.0 * np.sin(e)])
+    cam = Camera.look_at(eye, [0, 0, 0], width=64, height=48, fov_y_deg=40.0,
+                         up=(1, 0, 0) if elevation_deg == 90.0 else (0, 0, 1))
+    grid = fuse_depths(AABB, 0.05, 0.15, [cam], [zdepth(GROUND, cam)])
+    v, f = tsdf_mesh(grid)
+    assert len(f) > 100
+    assert np.abs(v[:, 2]).max() < 0.01  # sub-voxel: the distance is interpolated, not snapped
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (n[:, 2] > 0).all()  # wound toward free space (up)
+
+
+def test_box_on_ground_lies_on_the_truth_but_at_its_edges():
+    """Fused from views all round, the box and ground come out on the truth (the depth read
+    bilinearly: at the nearest pixel the median was 7 mm, against 1 mm), and within the
+    truncation distance at the box's edges, which projective distances round off."""
+    import open3d as o3d
+
+    box = box_scene()
+    caster = RayCaster(box.vertices, box.faces)
+    cams = ring(12)
+    grid = fuse_depths(AABB, 0.05, 0.15, cams, [zdepth(caster, c) for c in cams])
+    v, f = tsdf_mesh(grid)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(box.vertices.astype(np.float32), box.faces.astype(np.uint32))
+    d = scene.compute_distance(v.astype(np.float32)).numpy()
+    assert np.median(d) < 0.004 and np.percentile(d, 99) < 0.15  # measured 0.0011 and 0.079
+
+
+def test_all_sky_gives_an_empty_mesh():
+    cam = Camera.look_at([0, 0, 1], [0, 0, 5], width=16, height=12, fov_y_deg=40.0, up=(0, 1, 0))
+    grid = fuse_depths(AABB, 0.1, 0.3, [cam], [np.full((12, 16), np.inf)])
+    assert grid.weight.sum() == 0
+    v, f = tsdf_mesh(grid)
+    assert v.shape == (0, 3) and f.shape == (0, 3)
+
+
+def test_unknown_depth_is_not_fused():
+    cam = Camera.look_at([0, 0, 3], [0, 0, 0], width=16, height=12, fov_y_deg=40.0, up=(1, 0, 0))
+    z = zdepth(GROUND, cam)
+    z[:, :8] = np.nan
+    z[:, 8:10] = 0.0
+    a = fuse_depths(AABB, 0.1, 0.3, [cam], [z])
+    b = fuse_depths(AABB, 0.1, 0.3, [cam], [np.where(np.arange(16) < 10, np.inf, z)])
+    np.testing.assert_array_equal(a.weight, b.weight)
+
+
+def test_voxels_behind_the_camera_are_untouched():
+    """A camera inside the grid looking down: nothing above it (behind its image plane) is fused."""
+    cam = Camera.look_at([0, 0, 1.0], [0, 0, 0], width=32, height=24, fov_y_deg=90.0, up=(1, 0, 0))
+    grid = fuse_depths(AABB, 0.1, 0.3, [cam], [zdepth(GROUND, cam)])
+    z = grid.origin[2] + np.arange(grid.values.shape[2]) * grid.voxel_m
+    assert grid.weight[:, :, z >= 1.0].sum() == 0
+    assert grid.weight[:, :, np.abs(z) < 0.3].sum() > 0
+
+
+def test_depth_of_the_wrong_shape_is_an_error():
+    cam = Camera.look_at([0, 0, 3], [0, 0, 0], width=16, height=12, fov_y_deg=40.0, up=(1, 0, 0))
+    with pytest.raises(ValueError, match="16x12"):
+        fuse_depths(AABB, 0.1, 0.3, [cam], [np.ones((16, 12))])
