@@ -37,13 +37,21 @@ class LossWeights:
     """lambda_O, opacity entropy (Eq. 9)."""
     depth: float = 0.0
     """Depth supervision (Eq. 10-11); used only where the dataset has depth."""
+    sightline: float = 0.0
+    """Line of sight (after Rematas et al., Urban Radiance Fields, 2022): 1 - the weight a ray
+    with given depth puts within `sightline_eps_m` of it. The expected-depth loss alone is met by
+    weight spread evenly around the surface; this one asks for the surface to be thin and there.
+    Metric depth only (with `depth_align` it compares with the aligned depth)."""
+    sightline_eps_m: float = 0.1
+    """Half-width of the band around the given depth where weight costs nothing."""
     depth_align: bool = True
     """Align the given depth to the rendered one by least-squares scale and shift (Eq. 11), as
     for monocular depth; turn off for metric depth."""
 
     def __post_init__(self) -> None:
-        for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth"):
+        for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth", "sightline"):
             check_positive(f"losses.{name}", getattr(self, name), allow_zero=True)
+        check_positive("losses.sightline_eps_m", self.sightline_eps_m)
 
 
 def color_mse(rgb: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -163,3 +171,21 @@ def depth_loss(depth: torch.Tensor, given: torch.Tensor, *, align: bool) -> torc
         s, t = align_scale_shift(g, d.detach())
         g = s * g + t
     return torch.mean((d - g) ** 2)
+
+
+def sightline_loss(weights: torch.Tensor, samples: RaySamples, given: torch.Tensor, eps_m: float) -> torch.Tensor:
+    """Mean over rays with given depth D of 1 - sum_i w_i |[t0_i, t1_i] n [D - eps, D + eps]| / delta_i:
+    what of the ray is not stopped within eps of its depth (weight in front of or behind the band,
+    and transmittance left past it). Zero exactly when the ray is opaque within the band.
+
+    weights: (M,); given: (R,) ray distance, NaN, inf or <= 0 where unknown (sky is the sky loss's).
+    """
+    valid = torch.isfinite(given) & (given > 0)
+    if not valid.any():
+        return weights.sum() * 0.0
+    d = given[samples.ray]
+    inside = (torch.minimum(samples.t1, d + eps_m) - torch.maximum(samples.t0, d - eps_m)).clamp_min(0.0)
+    frac = (inside / samples.delta.clamp_min(1e-12)).clamp(0.0, 1.0)
+    frac = torch.where(valid[samples.ray], frac, torch.zeros_like(frac))
+    stopped = segment_sum(weights * frac, samples.ray, samples.n_rays)
+    return (1.0 - stopped[valid]).mean()

@@ -18,6 +18,7 @@ from geoweather.field.losses import (
     opacity_entropy,
     render_semantics,
     semantic_ce,
+    sightline_loss,
     sky_loss,
 )
 from geoweather.field.render import RaySamples, composite
@@ -145,3 +146,26 @@ def test_depth_loss_aligned_is_zero_for_affine_depth_and_skips_unknown():
     given_ = torch.tensor([1.0, 1.5, 2.5, float("nan")])  # half the depth, last unknown
     assert float(depth_loss(d, given_, align=True)) == pytest.approx(0.0, abs=1e-10)
     assert float(depth_loss(d, given_, align=False)) == pytest.approx((1 + 1.5**2 + 2.5**2) / 3)
+
+
+def test_sightline_is_what_the_band_around_the_depth_does_not_stop():
+    s = _one_ray([0.0, 1.0, 1.8, 2.2, 3.0])
+    w = torch.tensor([0.1, 0.2, 0.6, 0.1])
+    # Depth 2.0, band [1.9, 2.1]: the third interval [1.8, 2.2] is half inside; the others outside.
+    expected = 0.1 + 0.2 + 0.6 * 0.5 + 0.1
+    assert float(sightline_loss(w, s, torch.tensor([2.0]), 0.1)) == pytest.approx(expected)
+    # All weight inside a wide band: zero; half of it stopped nowhere: a half.
+    assert float(sightline_loss(w, s, torch.tensor([1.5]), 5.0)) == pytest.approx(0.0, abs=1e-7)
+    assert float(sightline_loss(0.5 * w, s, torch.tensor([1.5]), 5.0)) == pytest.approx(0.5)
+    # A ray without depth (sky, unknown) is not counted.
+    for unknown in (float("nan"), float("inf"), 0.0):
+        assert float(sightline_loss(w, s, torch.tensor([unknown]), 0.1)) == 0.0
+
+
+def test_sightline_gradient_moves_weight_into_the_band():
+    s = _one_ray([0.0, 1.0, 2.0, 3.0])
+    sigma = torch.tensor([0.5, 0.5, 0.5], requires_grad=True)
+    c = composite(sigma, s, torch.tensor([10.0]))
+    sightline_loss(c.weights, s, torch.tensor([2.5]), 0.5).backward()
+    g = sigma.grad
+    assert g[0] > 0 and g[1] > 0 and g[2] < 0  # less density in front, more in the band
