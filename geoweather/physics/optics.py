@@ -114,6 +114,15 @@ def fresnel_dielectric(cos_i: np.ndarray, eta: float | np.ndarray) -> np.ndarray
     return 0.5 * (rs + rp)
 
 
+def schlick_fresnel(cos_theta: np.ndarray, f0: float) -> np.ndarray:
+    """Schlick's approximation of unpolarised Fresnel reflectance, f0 + (1 - f0)(1 - cos)^5, with
+    cos_theta clamped into [0, 1]; f0 is the reflectance at normal incidence, ((n - 1)/(n + 1))^2.
+    Within 0.01 of `fresnel_dielectric` for water seen from air up to ~70 degrees; used where a
+    rough film's lobe is approximate anyway (wet streets)."""
+    c = np.clip(cos_theta, 0.0, 1.0)
+    return f0 + (1.0 - f0) * (1.0 - c) ** 5
+
+
 def fresnel_sin_tan(theta_i: np.ndarray, eta: float) -> np.ndarray:
     """Reference: ClimateNeRF supp. Eq. 15 literally, R = 1/2 [sin^2(ti - tt)/sin^2(ti + tt) +
     tan^2(ti - tt)/tan^2(ti + tt)], for 0 < theta_i < pi/2 away from the critical angle (it is

@@ -14,6 +14,7 @@ from ..jit import numba
 import numpy as np
 
 from ..conventions import GROUND_LABELS, LABELS
+from ..physics.optics import schlick_fresnel
 from ..rays import spawn_ray
 from .shelter import dot3, plane_basis
 
@@ -115,10 +116,9 @@ def build_puddle_map(caster, face_labels: np.ndarray, bounds: np.ndarray, *, up:
 
 
 # --- optics of a wet surface ------------------------------------------------------------------
-def schlick_fresnel(cos_theta: np.ndarray, f0: float = WATER_F0) -> np.ndarray:
-    """Schlick's approximation of unpolarised Fresnel reflectance, cos_theta in [0, 1]."""
-    c = np.clip(cos_theta, 0.0, 1.0)
-    return f0 + (1.0 - f0) * (1.0 - c) ** 5
+def water_schlick(cos_theta: np.ndarray) -> np.ndarray:
+    """Schlick reflectance of a water film (`physics.optics.schlick_fresnel` at water's f0)."""
+    return schlick_fresnel(cos_theta, WATER_F0)
 
 
 # Hemispherically averaged Fresnel reflectance of a water surface, for diffuse light from
@@ -186,7 +186,7 @@ def wet_weights_reference(normals: np.ndarray, dirs: np.ndarray, points: np.ndar
     mirror = np.where((pool > 0)[:, None], up[None, :], nf)
     cos_i = -np.einsum("ij,ij->i", dirs, mirror)
     r = dirs + 2.0 * cos_i[:, None] * mirror
-    gloss = np.maximum(film * WET_FILM_GLOSS, pool) * schlick_fresnel(cos_i)
+    gloss = np.maximum(film * WET_FILM_GLOSS, pool) * water_schlick(cos_i)
     # only rays arriving from above are reflected, and only upward: a reflected ray then hits
     # surfaces that face down, which are never reflected again (recursion depth <= 1)
     go = (wet > 0) & (dot3(dirs, up) < 0) & (dot3(r, up) > 1e-3) & (gloss > MIN_GLOSS)

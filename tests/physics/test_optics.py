@@ -201,3 +201,12 @@ def test_lobe_frame_straight_up_has_a_frame():
     t1, t2 = optics.lobe_frame(np.float32([[0, 0, 1]]), np.array([0, 0, 1.0]))
     assert np.isfinite(t1).all() and np.isfinite(t2).all()
     assert np.linalg.norm(t1) == pytest.approx(1) and abs(t1[0] @ t2[0]) < 1e-6
+
+
+def test_schlick_is_within_a_hundredth_of_fresnel_for_water_up_to_70_degrees():
+    from geoweather.physics.optics import schlick_fresnel
+
+    f0 = ((1.333 - 1) / (1.333 + 1)) ** 2
+    cos = np.cos(np.radians(np.arange(0.0, 70.5, 0.5)))
+    assert np.abs(schlick_fresnel(cos, f0) - optics.fresnel_dielectric(cos, 1.333)).max() < 0.01
+    assert schlick_fresnel(np.array([1.0, 0.0, -0.5, 1.5]), f0) == pytest.approx([f0, 1.0, 1.0, f0])

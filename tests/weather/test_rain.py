@@ -11,7 +11,7 @@ from geoweather.config import ConfigError, config_from_mapping
 from geoweather.physics.particles import SpawnBox, particle_state, rain_population
 from geoweather.render.compositor import render_frame
 from geoweather.scene.sources import load_scene
-from geoweather.weather.wet import MIN_GLOSS, schlick_fresnel, wet_albedo_ratio
+from geoweather.weather.wet import MIN_GLOSS, water_schlick, wet_albedo_ratio
 from geoweather.render.compositor import rasterize_splats
 from geoweather.weather.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, particle_splats
 
@@ -73,7 +73,7 @@ def test_wet_plane_darkens_by_the_film_ratio_seen_from_above(plane):
     # wet colour is the dry one scaled by 1 - w + w * ratio(albedo) exactly
     cam = _cam([0.3, 0.2, 3.0], [0.3, 0.2, 0.0], 16, 12)
     rain = Rain(count=0, wetness=0.8, puddles=0.0)
-    assert 0.8 * 0.35 * schlick_fresnel(np.array(0.8)) < MIN_GLOSS
+    assert 0.8 * 0.35 * water_schlick(np.array(0.8)) < MIN_GLOSS
     tracer, o, d, hits = _shade(plane, [rain], cam)
     dry = plane.appearance.shade(tracer, o, d, hits)
     wet = tracer.shade_hits(o, d, hits)
@@ -90,7 +90,7 @@ def test_wet_plane_reflects_the_sky_at_grazing_incidence(plane):
     dark = dry * wet_albedo_ratio(plane.appearance.albedo(hits))[sel]
     dd = d[sel].astype(np.float64)
     r = dd * np.array([1.0, 1.0, -1.0])  # mirror in the horizontal plane
-    g = 0.35 * schlick_fresnel(-dd[:, 2])[:, None]
+    g = 0.35 * water_schlick(-dd[:, 2])[:, None]
     expect = np.where(g > MIN_GLOSS, dark * (1 - g) + g * tracer.sky(r.astype(np.float32)), dark)
     assert (g > MIN_GLOSS).mean() > 0.5
     # darkening on every path; the reflection on the frame's primary rays

@@ -9,7 +9,7 @@ from geoweather.weather.rain import Rain
 from geoweather.weather.wet import (
     MIN_GLOSS,
     depression_depth,
-    schlick_fresnel,
+    water_schlick,
     wet_albedo_ratio,
     shared_reflections,
     wet_weights,
@@ -27,8 +27,8 @@ def test_wet_albedo_ratio_reference_values():
 
 
 def test_schlick_at_normal_and_grazing_incidence():
-    assert schlick_fresnel(np.array(1.0)) == pytest.approx(((1.333 - 1) / (1.333 + 1)) ** 2)
-    assert schlick_fresnel(np.array(0.0)) == pytest.approx(1.0)
+    assert water_schlick(np.array(1.0)) == pytest.approx(((1.333 - 1) / (1.333 + 1)) ** 2)
+    assert water_schlick(np.array(0.0)) == pytest.approx(1.0)
 
 
 def test_depression_depth_of_a_bowl_a_slope_and_a_hole():
