@@ -125,20 +125,23 @@ def bench_band(ctx: BenchContext) -> list[BenchResult]:
     half = scene.appearance.band.half_width_m
     run_kind = "given" if given else "box_under_roof (tiny)"
 
-    def band_row(name, half_m, n):
+    def band_row(name, half_m, n, fallback=0.0):
         def band():
             with torch.no_grad():
-                return render_band(bundle, ot, dt, th, half_width_m=half_m, n_samples=n)[0]
+                return render_band(bundle, ot, dt, th, half_width_m=half_m, n_samples=n, fallback_opacity=fallback)
 
-        t, rgb = median_time(band, max(1, ctx.repeats // 2))
+        t, (rgb, acc) = median_time(band, max(1, ctx.repeats // 2))
         err = float(torch.sqrt(((rgb - ref) ** 2).mean()))
         return BenchResult(name, t, err, "rgb RMSE (linear)", "full volume render, fine steps",
                            {"rays": len(sub), "half_width_m": round(half_m, 3), "samples": n, "speedup": t_ref / t,
+                            "fallback_opacity": fallback, "rays_rendered_whole": float((acc < fallback).float().mean()),
                             "run": run_kind})
 
     default_n = scene.appearance.band.n_samples
     rows += [band_row(f"field-band/band_{n}", half, n) for n in (2, 4, 8, 16, 32)]
     rows += [band_row(f"field-band/width_x{k:g}_{default_n}", half * k, default_n) for k in (0.5, 2.0, 4.0)]
+    # What the scene shades with: the default band, and whole rays where it is transparent.
+    rows.append(band_row(f"field-band/band_{default_n}_fallback", half, default_n, scene.appearance.band.fallback_opacity))
     rows.append(_foggy_frame(scene, ctx))
     return rows
 
@@ -161,6 +164,50 @@ def _foggy_frame(scene, ctx) -> BenchResult:
     tracer, _ = prepare(scene, [Fog(visibility_m=80.0)], [cam], seed=0)
     t, _ = median_time(lambda: render_frame(tracer, cam), max(1, ctx.repeats // 2))
     return BenchResult(f"field-band/fog_frame_{w}x{h}", t, None, "", "", {"fps": 1.0 / t, "faces": scene.n_faces})
+
+
+def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchResult]:
+    """What a field-shaded frame shows, against the field itself: on two training and two held-out
+    views, the share of pixels where the field is opaque but the mesh hit lies > 0.5 m behind its
+    depth (a hole: the band then shades another surface), and the PSNR against the image of the
+    mesh+band frame next to the field's full volume render."""
+    from .. import api
+    from ..conventions import linear_to_srgb
+    from ..field import metrics
+    from ..field.pipeline import render_camera
+    from ..field.train import load_run
+    from ..io.dataset import load_dataset
+    from ..rays import RayCaster
+    from ..scene.field_scene import load_field_scene
+
+    ds = load_dataset(info["dataset"])
+    bundle, _, _ = load_run(run)
+    scene = load_field_scene(run)
+    caster = RayCaster(scene.vertices, scene.faces)
+    views = {"train": info["train"][-1:] if ctx.quick else [info["train"][0], info["train"][-1]],
+             "heldout": info["heldout"][:1] if ctx.quick else info["heldout"][:2]}
+    rows = []
+    for split, idx in views.items():
+        holes, p_vol, p_band = [], [], []
+        for i in idx:
+            cam = ds.cameras[i]
+            vol = render_camera(bundle, cam)
+            o, d = cam.rays()
+            hit = caster.intersect(o, d.reshape(-1, 3)).t
+            solid = np.isfinite(vol["median_depth"].reshape(-1))
+            holes.append(float((hit[solid] > vol["median_depth"].reshape(-1)[solid] + 0.5).mean()) if solid.any() else 0.0)
+            frame = api.simulate(scene, weather=[], cameras=[cam], resolution=(cam.width, cam.height), n_frames=1)[0]
+            truth = linear_to_srgb(ds.images[i])
+            p_vol.append(metrics.psnr(linear_to_srgb(vol["rgb"]), truth))
+            p_band.append(metrics.psnr(linear_to_srgb(frame.rgb), truth))
+        rows.append(BenchResult(f"field-recon/mesh_holes_{split}", 0.0, float(np.mean(holes)),
+                                "share of opaque pixels whose mesh hit is > 0.5 m behind the field's depth", "field's median depth",
+                                {"views": idx, "per_view": [round(h, 4) for h in holes]}))
+        rows.append(BenchResult(f"field-recon/mesh_band_psnr_{split}", 0.0, float(np.mean(p_band)),
+                                "dB, mesh+band frame (no weather) vs the image", "dataset images",
+                                {"views": idx, "per_view": [round(p, 2) for p in p_band],
+                                 "volume_psnr": float(np.mean(p_vol)), "volume_per_view": [round(p, 2) for p in p_vol]}))
+    return rows
 
 
 @entry("field-recon")
@@ -203,15 +250,18 @@ def bench_recon(ctx: BenchContext) -> list[BenchResult]:
     rec_pts, _ = metrics.sample_surface(rec.vertices, rec.faces, n, rng)
     lo, hi = np.asarray(info["aabb"])
     inside = ((gt_pts >= lo) & (gt_pts <= hi)).all(1)
-    c_seen = metrics.chamfer(rec_pts, gt_pts[seen & inside])
-    c_all = metrics.chamfer(rec_pts, gt_pts)
+    c_seen = metrics.chamfer_to_surfaces((rec.vertices, rec.faces), rec_pts, (gt.vertices, gt.faces), gt_pts[seen & inside])
+    c_all = metrics.chamfer_to_surfaces((rec.vertices, rec.faces), rec_pts, (gt.vertices, gt.faces), gt_pts)
+    c_pts = metrics.chamfer(rec_pts, gt_pts[seen & inside])
     t_c = time.perf_counter() - t0
-    rows.append(BenchResult("field-recon/chamfer_seen", t_c, c_seen.l1, "Chamfer-L1 (m) vs GT surface seen by a training view",
+    rows.append(BenchResult("field-recon/chamfer_seen", t_c, c_seen.l1, "Chamfer-L1 (m), point to triangle, vs GT surface seen by a training view",
                             "dataset mesh.ply", {"accuracy_m": c_seen.accuracy, "completeness_m": c_seen.completeness,
                                                  "median_acc_m": c_seen.accuracy_median, "median_comp_m": c_seen.completeness_median,
-                                                 "gt_seen_fraction": float(seen.mean())}))
-    rows.append(BenchResult("field-recon/chamfer_all", t_c, c_all.l1, "Chamfer-L1 (m) vs the whole GT mesh", "dataset mesh.ply",
-                            {"accuracy_m": c_all.accuracy, "completeness_m": c_all.completeness}))
+                                                 "gt_seen_fraction": float(seen.mean()),
+                                                 "point_to_point_l1_m": c_pts.l1, "points": n}))
+    rows.append(BenchResult("field-recon/chamfer_all", t_c, c_all.l1, "Chamfer-L1 (m), point to triangle, vs the whole GT mesh",
+                            "dataset mesh.ply", {"accuracy_m": c_all.accuracy, "completeness_m": c_all.completeness}))
+    rows += _mesh_against_field(run, info, ctx)
     road = LABELS["road"]
     gt_road = gt.vertices[gt.faces[gt.face_labels == road].reshape(-1)]
     rec_road = rec.vertices[rec.faces[rec.face_labels == road].reshape(-1)]

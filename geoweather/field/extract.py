@@ -7,8 +7,9 @@ Two ways to the surface (`ExtractConfig.method`):
   keeps; the rest are empty by construction) and `marching_cubes_mesh` runs scikit-image at an
   iso-level of density. It needs no cameras, but where the field is opaque without reaching the
   level at a voxel centre (a shell thinner than a voxel, a smear of low density) it leaves holes:
-  on the street 14.5% of one training view's opaque pixels saw through the mesh to a surface
-  more than 0.5 m further, against 3.8% with 'tsdf'.
+  on the street (the same 15-minute field, `bench field-recon`), training views 1 and 55 saw
+  through the mesh to a surface more than 0.5 m behind the field's depth on 8.7% and 20% of
+  their opaque pixels, against 2.8% and 5.6% with 'tsdf'.
 Then `remove_floaters` keeps connected components above an area, `decimate` brings the mesh
 under a triangle budget (Open3D's quadric decimation), `label_faces` reads the semantic head at
 each face, and `surface_points` samples a point cloud with normals, colours and labels.
@@ -38,8 +39,9 @@ class ExtractConfig:
     max_resolution: int = 512
     """Voxels along the box's longest side (voxels are cubes)."""
     trunc_voxels: float = 3.0
-    """'tsdf': the truncation distance, in voxels. Measured on the street at 0.22 m voxels: 1.5
-    voxels opened holes (a surface needs observations behind it too), 3 had the fewest."""
+    """'tsdf': the truncation distance, in voxels. Measured on the street at 0.22 m voxels (share
+    of a training view's pixels whose mesh hit is > 0.5 m behind the truth): 1.5 voxels opened
+    holes (a surface needs observations behind it too), 2 left 5.5%, 3 left 3.7%."""
     level_per_m: float | None = None
     """'density': the iso-level of density; None: the median density where training rays' transmittance
     crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
