@@ -50,7 +50,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     cameras = [Camera(**info["cameras"][i]) for i in info["train"]] if "cameras" in info else None
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras)
     if len(mesh.faces) == 0:
-        raise ConfigError(f"{out}: the field has no surface at the extraction level (train longer?)")
+        raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; train longer?)")
     atomic_write_bytes(out / "mesh.ply", labelled_ply_bytes(mesh))
     pts = surface_points(bundle.field, mesh, ecfg.n_points, inset_m=0.5 * stats["voxel_m"])
     atomic_write_bytes(out / "points.ply", points_ply_bytes(pts))

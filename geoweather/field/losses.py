@@ -176,7 +176,8 @@ def depth_loss(depth: torch.Tensor, given: torch.Tensor, *, align: bool) -> torc
 def sightline_loss(weights: torch.Tensor, samples: RaySamples, given: torch.Tensor, eps_m: float) -> torch.Tensor:
     """Mean over rays with given depth D of 1 - sum_i w_i |[t0_i, t1_i] n [D - eps, D + eps]| / delta_i:
     what of the ray is not stopped within eps of its depth (weight in front of or behind the band,
-    and transmittance left past it). Zero exactly when the ray is opaque within the band.
+    and transmittance left past it). Zero when the ray is opaque within the band and its weighted
+    samples lie inside it (a sample straddling the band's edge counts by the part inside).
 
     weights: (M,); given: (R,) ray distance, NaN, inf or <= 0 where unknown (sky is the sky loss's).
     """

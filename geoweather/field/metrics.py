@@ -67,7 +67,7 @@ def chamfer_to_surfaces(recon: tuple[np.ndarray, np.ndarray], recon_points: np.n
     floor was ~0.11 m each way, twice the 5 cm being measured; distances to triangles have none.
     """
     d_acc = _distance_to(*truth, recon_points) if len(recon_points) else np.full(1, np.inf)  # nothing reconstructed
-    d_comp = _distance_to(*recon, true_points)
+    d_comp = _distance_to(*recon, true_points) if len(true_points) else np.zeros(1)  # nothing to complete
     return Chamfer(float(d_acc.mean()), float(d_comp.mean()), float(np.median(d_acc)), float(np.median(d_comp)))
 
 

@@ -200,12 +200,11 @@ def render_band(
     rgb = accumulate(comp.weights, color, samples)
     acc = comp.opacity
     rgb = rgb / acc.clamp_min(1e-3)[:, None]
-    if fallback_opacity > 0:
-        redo = torch.nonzero(acc < fallback_opacity)[:, 0]
-        if len(redo):
-            rgb[redo] = render_rays(bundle, origins[redo], dirs[redo], image=None if image is None else image[redo]).rgb
-        return rgb, acc
-    empty = torch.nonzero(acc < 1e-3)[:, 0]  # only these need the colour at the hit point
+    whole = acc < fallback_opacity
+    redo = torch.nonzero(whole)[:, 0]
+    if len(redo):
+        rgb[redo] = render_rays(bundle, origins[redo], dirs[redo], image=None if image is None else image[redo]).rgb
+    empty = torch.nonzero((acc < 1e-3) & ~whole)[:, 0]  # only these need the colour at the hit point
     if len(empty):
         rgb[empty] = f.query_color(origins[empty] + dirs[empty] * t_hit[empty, None], view[empty], emb[empty])[1]
     return rgb, acc

@@ -260,7 +260,7 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
             ok = torch.isfinite(given) & (given > 0)
             if ok.any():
                 sc, sh = L.align_scale_shift(given[ok], r.depth[ok].detach())
-                given = sc * given + sh
+                given = torch.where(ok, sc * given + sh, torch.full_like(given, float("nan")))  # unknown stays unknown
         terms["sightline"] = L.sightline_loss(r.comp.weights, r.samples, given, w.sightline_eps_m)
     total = sum(getattr(w, k) * v for k, v in terms.items())
     log = {k: float(v.detach()) for k, v in terms.items()}

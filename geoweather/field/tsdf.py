@@ -36,12 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..conventions import PIXEL_CENTER
 from ..jit import numba
 
 EDGE = 0.1
 """Relative spread of the four pixels' depths above which the nearest pixel is read instead."""
 MIN_COSINE = 0.1
-"""Incidence cosines are clamped to at least this (84 degrees from the normal)."""
+"""Incidence factors are clamped to at least this (about 84 degrees from the normal)."""
 
 
 @dataclass
@@ -61,9 +62,10 @@ def empty_grid(aabb, voxel_m: float, trunc_m: float) -> TsdfGrid:
 
 @numba.njit(inline="always")
 def _depth_at(depth, u, v, edge):
-    """z-depth at continuous pixel coordinates (u, v) (pixel centres at +0.5); NaN outside."""
+    """z-depth at continuous pixel coordinates (u, v) (pixel centres at +PIXEL_CENTER): bilinear
+    where the four pixels are finite and agree within `edge`, else the nearest pixel's."""
     H, W = depth.shape
-    uf, vf = u - 0.5, v - 0.5
+    uf, vf = u - PIXEL_CENTER, v - PIXEL_CENTER
     u0 = min(max(int(math.floor(uf)), 0), W - 2) if W > 1 else 0
     v0 = min(max(int(math.floor(vf)), 0), H - 2) if H > 1 else 0
     if W > 1 and H > 1:
@@ -71,7 +73,9 @@ def _depth_at(depth, u, v, edge):
         d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
         hi = max(max(d00, d01), max(d10, d11))
         lo = min(min(d00, d01), min(d10, d11))
-        if math.isfinite(hi) and lo > 0 and hi - lo <= edge * lo:
+        # Each corner tested: numba's max/min drop a NaN in their second argument.
+        finite = math.isfinite(d00) and math.isfinite(d01) and math.isfinite(d10) and math.isfinite(d11)
+        if finite and lo > 0 and hi - lo <= edge * lo:
             a = min(max(uf - u0, 0.0), 1.0)
             b = min(max(vf - v0, 0.0), 1.0)
             return (d00 * (1 - a) + d01 * a) * (1 - b) + (d10 * (1 - a) + d11 * a) * b
@@ -170,7 +174,7 @@ def integrate_reference(grid: TsdfGrid, camera, depth: np.ndarray, *, edge: floa
     idx, u, v, zc = np.flatnonzero(ok), u[ok], v[ok], zc[ok]
     d = np.full(len(idx), np.nan)
     if W > 1 and H > 1:
-        uf, vf = u - 0.5, v - 0.5
+        uf, vf = u - PIXEL_CENTER, v - PIXEL_CENTER
         u0 = np.clip(np.floor(uf).astype(np.int64), 0, W - 2)
         v0 = np.clip(np.floor(vf).astype(np.int64), 0, H - 2)
         q = np.stack([depth[v0, u0], depth[v0, u0 + 1], depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]], -1)
@@ -245,7 +249,7 @@ def tsdf_mesh(grid: TsdfGrid, *, fill_voxels: int = 0) -> tuple[np.ndarray, np.n
     verts, faces, _, _ = marching_cubes(vals, level=0.0, spacing=(grid.voxel_m,) * 3)
     faces = faces.astype(np.int64)
     cube = np.floor(verts[faces].mean(1) / grid.voxel_m).astype(np.int64)  # each face lies in one cube
-    cube = np.clip(cube, 0, np.array(vals.shape) - 1)
+    cube = np.clip(cube, 0, np.array(vals.shape) - 2)
     keep = cubes[cube[:, 0], cube[:, 1], cube[:, 2]]
     faces, cube = faces[keep], cube[keep]
     if len(faces) == 0:
@@ -254,7 +258,7 @@ def tsdf_mesh(grid: TsdfGrid, *, fill_voxels: int = 0) -> tuple[np.ndarray, np.n
     # normal must point up the distance, to free space.
     tri = verts[faces]
     wn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    grad = _cube_gradient(vals, cube)
+    grad = _trilinear_gradient(vals, cube, tri.mean(1) / grid.voxel_m - cube)
     flip = np.einsum("ij,ij->i", wn, grad) < 0
     faces[flip] = faces[flip][:, ::-1]
     used, inv = np.unique(faces.reshape(-1), return_inverse=True)
@@ -264,6 +268,8 @@ def tsdf_mesh(grid: TsdfGrid, *, fill_voxels: int = 0) -> tuple[np.ndarray, np.n
 def _extend(vals: np.ndarray, known: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Grow the known voxels by `steps` layers: each new voxel takes the mean of its known
     6-neighbours (so the distance's sign carries on past the band's edge instead of flipping)."""
+    if steps <= 0:
+        return vals, known
     vals, known = vals.copy(), known.copy()
     for _ in range(steps):
         total = np.zeros(vals.shape, np.float32)
@@ -284,13 +290,21 @@ def _extend(vals: np.ndarray, known: np.ndarray, steps: int) -> tuple[np.ndarray
     return vals, known
 
 
-def _cube_gradient(vals: np.ndarray, cube: np.ndarray) -> np.ndarray:
-    """Gradient (N, 3) of the trilinear interpolant at the centre of each cube (N, 3) of the grid."""
+def _trilinear_gradient(vals: np.ndarray, cube: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Gradient (N, 3) of the trilinear interpolant of each cube (N, 3) of the grid at local
+    coordinates (N, 3) in [0, 1]^3 (a face's centroid: a cube holding two sheets, as a thin wall
+    does, has opposite gradients at them and none at its centre)."""
     i, j, k = cube[:, 0], cube[:, 1], cube[:, 2]
-    c = {(a, b, d): vals[i + a, j + b, k + d] for a in (0, 1) for b in (0, 1) for d in (0, 1)}
+    x, y, z = (np.clip(local[:, a], 0.0, 1.0) for a in range(3))
     g = np.zeros((len(cube), 3))
-    for (a, b, d), v in c.items():
-        g[:, 0] += v * (1 if a else -1)
-        g[:, 1] += v * (1 if b else -1)
-        g[:, 2] += v * (1 if d else -1)
-    return g / 4.0
+    for a in (0, 1):
+        wx, sx = (x if a else 1 - x), (1.0 if a else -1.0)
+        for b in (0, 1):
+            wy, sy = (y if b else 1 - y), (1.0 if b else -1.0)
+            for d in (0, 1):
+                wz, sz = (z if d else 1 - z), (1.0 if d else -1.0)
+                v = vals[i + a, j + b, k + d]
+                g[:, 0] += v * sx * wy * wz
+                g[:, 1] += v * wx * sy * wz
+                g[:, 2] += v * wx * wy * sz
+    return g

@@ -141,21 +141,22 @@ def test_numba_march_matches_reference():
         torch.testing.assert_close(fast.t1, ref.t1, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("sigma", [0.3, 2.0, 1e4])
+@pytest.mark.parametrize("sigma", [0.3, 0.5, 2.0, 1e4])
 def test_median_depth_is_where_transmittance_crosses_a_half(sigma):
-    """One homogeneous slab from t = 1 to 3: T(t) = exp(-sigma (t - 1)) crosses 1/2 at
-    1 + ln 2 / sigma, or never (a thin slab); a huge density puts it at the slab's front."""
+    """Homogeneous slabs from t = 1 to 3 in two samples: T(t) = exp(-sigma (t - 1)) crosses 1/2 at
+    1 + ln 2 / sigma (in the second sample for sigma = 0.5, where T < 1 before it), or never (a
+    thin slab); a huge density puts it at the slab's front. A second ray, empty, has none."""
     from geoweather.field.model import FieldSamples
     from geoweather.field.pipeline import RayRender, median_depth
 
     edges = torch.tensor([1.0, 2.0, 3.0])
-    s = RaySamples(torch.zeros(2, dtype=torch.long), edges[:-1], edges[1:], 1)
+    s = RaySamples(torch.tensor([1, 1]), edges[:-1], edges[1:], 2)
     sig = torch.full((2,), sigma)
-    c = composite(sig, s, torch.tensor([10.0]))
-    values = FieldSamples(sig, None, None, None)
-    r = RayRender(None, c.depth, c.opacity, s, c, None, values)
-    t = float(median_depth(r)[0])
+    c = composite(sig, s, torch.tensor([10.0, 10.0]))
+    r = RayRender(None, c.depth, c.opacity, s, c, None, FieldSamples(sig, None, None, None))
+    t = median_depth(r)
+    assert float(t[0]) == math.inf
     if 1 - math.exp(-2 * sigma) < 0.5:
-        assert t == math.inf
+        assert float(t[1]) == math.inf
     else:
-        assert t == pytest.approx(1.0 + math.log(2.0) / sigma, rel=1e-5)
+        assert float(t[1]) == pytest.approx(1.0 + math.log(2.0) / sigma, rel=1e-5)

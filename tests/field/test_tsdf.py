@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from geoweather.cameras import Camera
-from geoweather.field.tsdf import empty_grid, fuse_depths, integrate_numba, integrate_reference, tsdf_mesh
+from geoweather.field.tsdf import empty_grid, fuse_depths, incidence_cosine, integrate_numba, integrate_reference, tsdf_mesh
 from geoweather.rays import RayCaster
 from tests.field.synthetic import box_scene
 
@@ -25,18 +25,48 @@ def ring(n, *, radius=3.0, height=2.0, width=48, h=36):
             for a in np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.2]
 
 
-def test_kernel_matches_reference_by_value():
+@pytest.mark.parametrize("carve", [False, True])
+def test_kernel_matches_reference_by_value(carve):
+    """Numba kernel against the numpy reference: sky (inf), unknown depth (NaN) on every side of
+    valid pixels (each corner of the bilinear read), incidence factors, with and without carving."""
     box = box_scene()
     caster = RayCaster(box.vertices, box.faces)
     cams = ring(3)
     a, b = empty_grid(AABB, 0.1, 0.3), empty_grid(AABB, 0.1, 0.3)
-    for cam in cams:
+    for n, cam in enumerate(cams):
         z = zdepth(caster, cam)
-        integrate_numba(a, cam, z)
-        integrate_reference(b, cam, z)
+        if n == 1:
+            z[:, 30:] = np.nan  # NaN right of valid pixels
+            z[20:, :] = np.nan  # and below them
+        cos = incidence_cosine(cam, z)
+        integrate_numba(a, cam, z, cosine=cos, carve=carve)
+        integrate_reference(b, cam, z, cosine=cos, carve=carve)
     assert (a.weight > 0).sum() > 1000
     np.testing.assert_array_equal(a.weight, b.weight)
     np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+
+
+def test_faces_are_wound_up_the_distance_even_in_cubes_with_two_sheets():
+    """Random distances on a small grid make many cubes hold two sheets (opposite corners below
+    zero), where the gradient at the cube's centre says nothing: each face must still face up the
+    trilinear distance at its own centroid."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    from geoweather.field.tsdf import TsdfGrid
+
+    rng = np.random.default_rng(3)
+    vals = rng.uniform(-1, 1, (7, 7, 7)).astype(np.float32)
+    grid = TsdfGrid(vals, np.ones_like(vals), np.zeros(3), 1.0, 1.0)
+    v, f = tsdf_mesh(grid)
+    assert len(f) > 200
+    tri = v[f].astype(np.float64)
+    c = tri.mean(1)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lerp = RegularGridInterpolator([np.arange(7.0)] * 3, vals.astype(np.float64))
+    eps = 1e-3
+    up = lerp(np.clip(c + eps * n, 0, 6)) - lerp(np.clip(c - eps * n, 0, 6))
+    assert (up > 0).mean() > 0.97  # the rest: faces whose centroid sits where two sheets nearly meet
 
 
 @pytest.mark.parametrize("elevation_deg", [90.0, 45.0, 12.0])
