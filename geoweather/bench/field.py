@@ -175,15 +175,12 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
     from ..conventions import linear_to_srgb
     from ..field import metrics
     from ..field.pipeline import render_camera
-    from ..field.train import load_run
     from ..io.dataset import load_dataset
-    from ..rays import RayCaster
     from ..scene.field_scene import load_field_scene
 
     ds = load_dataset(info["dataset"])
-    bundle, _, _ = load_run(run)
     scene = load_field_scene(run)
-    caster = RayCaster(scene.vertices, scene.faces)
+    bundle = scene.appearance.bundle
     views = {"train": info["train"][-1:] if ctx.quick else [info["train"][0], info["train"][-1]],
              "heldout": info["heldout"][:1] if ctx.quick else info["heldout"][:2]}
     rows = []
@@ -193,7 +190,7 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
             cam = ds.cameras[i]
             vol = render_camera(bundle, cam)
             o, d = cam.rays()
-            hit = caster.intersect(o, d.reshape(-1, 3)).t
+            hit = scene.caster.intersect(o, d.reshape(-1, 3)).t
             solid = np.isfinite(vol["median_depth"].reshape(-1))
             holes.append(float((hit[solid] > vol["median_depth"].reshape(-1)[solid] + 0.5).mean()) if solid.any() else 0.0)
             frame = api.simulate(scene, weather=[], cameras=[cam], resolution=(cam.width, cam.height), n_frames=1)[0]
