@@ -40,7 +40,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         changes["device"] = args.device
     config = replace(config, **changes)
     if not args.extract_only:
-        result = train(args.dataset, out, config, steps=args.steps, progress=not args.quiet)
+        from ..io.dataset import load_dataset, parse_downscale
+
+        dataset = load_dataset(args.dataset, downscale=parse_downscale(args.downscale))
+        result = train(dataset, out, config, steps=args.steps, progress=not args.quiet)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
         print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min; held-out PSNR {psnr}")
     from ..cameras import Camera
@@ -66,6 +69,8 @@ def add_parser(sub) -> None:
     p.add_argument("--preset", default="cpu", help="cpu (default, 2 cores), gpu (larger), tiny (tests)")
     p.add_argument("--steps", type=int, help="optimiser steps [default: the preset's]")
     p.add_argument("--minutes", type=float, help="stop after this much training time")
+    p.add_argument("--downscale", default="auto", metavar="N|auto",
+                   help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

@@ -19,7 +19,7 @@ import torch
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive
-from ..conventions import LABELS, linear_to_srgb
+from ..conventions import LABELS, PIXEL_CENTER, linear_to_srgb
 from ..io.atomic import atomic_write_text
 from ..io.dataset import PosedImages, load_dataset
 from . import losses as L
@@ -182,38 +182,91 @@ def nearest_depth(ds: PosedImages, images: list[int]) -> float | None:
 
 
 @dataclass(frozen=True)
-class RayBank:
-    """Every training pixel as a ray, on the training device."""
+class RayBatch:
+    """Rays of one batch, on the training device."""
 
-    origins: torch.Tensor  # (P, 3)
-    dirs: torch.Tensor  # (P, 3)
-    rgb: torch.Tensor  # (P, 3) linear
-    image: torch.Tensor  # (P,) int64, index into the training images (embedding id)
-    labels: torch.Tensor | None  # (P,) int64, -1 unlabelled
-    depth: torch.Tensor | None  # (P,) ray distance, NaN unknown
+    origins: torch.Tensor  # (B, 3)
+    dirs: torch.Tensor  # (B, 3) unit
+    rgb: torch.Tensor  # (B, 3) linear
+    image: torch.Tensor  # (B,) int64, index into the training images (embedding id)
+    labels: torch.Tensor | None  # (B,) int64, -1 unlabelled
+    depth: torch.Tensor | None  # (B,) ray distance, NaN unknown
+
+
+class RayBank:
+    """Every training pixel, held compactly on the training device; rays are made per batch.
+
+    Pixels are stored as the dataset's sRGB codes (uint8: 3 bytes a pixel, not the 12 of linear
+    float32 plus 24 of a precomputed ray) and linearised through a lookup table per batch; a ray is
+    rebuilt from its image's intrinsics and pose (as `camera_rays`: pixel centres at +0.5, unit
+    directions). 50 photos of 1080x1920 take 0.31 GB here instead of 5.4 GB.
+    """
+
+    def __init__(self, ds: PosedImages, images: list[int], device):
+        from ..io.images import srgb_lut
+
+        codes = [ds.images.codes[i] for i in images]
+        levels = 65536 if any(c.dtype == np.uint16 for c in codes) else 256
+        self.lut = torch.from_numpy(srgb_lut(levels)).to(device)
+        keep = [None if ds.masks is None else ds.masks[i].reshape(-1) for i in images]
+        cams = [ds.cameras[i] for i in images]
+        counts = [c.width * c.height if k is None else int(k.sum()) for c, k in zip(cams, keep)]
+        self.offsets = torch.tensor(np.cumsum([0] + counts), dtype=torch.long, device=device)
+        cat = lambda arrs: torch.from_numpy(np.concatenate(arrs)).to(device)  # noqa: E731
+        # 16-bit codes are held as int32 (torch indexes no uint16); 8-bit ones among them scaled by 257.
+        wide = lambda c: c.astype(np.int32) * (257 if c.dtype == np.uint8 else 1)  # noqa: E731
+        self.codes = cat([(c if levels == 256 else wide(c)).reshape(-1, 3)[slice(None) if k is None else k]
+                          for c, k in zip(codes, keep)])
+        # Flat pixel index inside its image, only needed where masks drop pixels.
+        self.pixel = None if ds.masks is None else cat([np.flatnonzero(k).astype(np.int32) for k in keep])
+        self.intrinsics = torch.tensor([[c.fx, c.fy, c.cx, c.cy, c.width] for c in cams], dtype=torch.float64, device=device)
+        self.rotation = torch.tensor(np.stack([c.c2w[:3, :3] for c in cams]), dtype=torch.float64, device=device)
+        self.centre = torch.tensor(np.stack([c.c2w[:3, 3] for c in cams]), dtype=torch.float32, device=device)
+        self.labels = None if ds.semantics is None else cat([
+            (s.reshape(-1) if k is None else s.reshape(-1)[k]).astype(np.int16) for s, k in zip((ds.semantics[i] for i in images), keep)])
+        self.depth = None
+        if ds.depths is not None:  # ray distance = z-depth / cos(angle to the optical axis)
+            parts = []
+            for i, cam, k in zip(images, cams, keep):
+                _, _, cos = camera_rays(cam)
+                t = ds.depths[i].reshape(-1) / cos.numpy()
+                parts.append(t if k is None else t[k])
+            self.depth = cat(parts).float()
 
     def __len__(self) -> int:
-        return self.rgb.shape[0]
+        return int(self.offsets[-1])
 
-    def batch(self, idx: torch.Tensor) -> "RayBank":
-        return RayBank(*(None if t is None else t[idx] for t in (self.origins, self.dirs, self.rgb, self.image, self.labels, self.depth)))
+    def _rays(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        img = torch.searchsorted(self.offsets, idx, right=True) - 1
+        pix = idx - self.offsets[img] if self.pixel is None else self.pixel[idx].long()
+        k = self.intrinsics[img]
+        w = k[:, 4].long()
+        u, v = (pix % w).double() + PIXEL_CENTER, (pix // w).double() + PIXEL_CENTER
+        d = torch.stack([(u - k[:, 2]) / k[:, 0], (v - k[:, 3]) / k[:, 1], torch.ones_like(u)], -1)
+        d = d / d.norm(dim=-1, keepdim=True)
+        dirs = torch.einsum("nij,nj->ni", self.rotation[img], d).float()
+        return self.centre[img], dirs, img
+
+    def batch(self, idx: torch.Tensor) -> RayBatch:
+        """The rays of pixels `idx` (B,) int64, colours in linear light."""
+        origins, dirs, img = self._rays(idx)
+        rgb = self.lut[self.codes[idx].long()]
+        return RayBatch(origins, dirs, rgb, img, None if self.labels is None else self.labels[idx].long(),
+                        None if self.depth is None else self.depth[idx])
+
+    @property
+    def origins(self) -> torch.Tensor:
+        """(P, 3) every pixel's ray origin (materialised: for the occupancy seeding of small datasets)."""
+        return self._rays(torch.arange(len(self), device=self.offsets.device))[0]
+
+    @property
+    def dirs(self) -> torch.Tensor:
+        """(P, 3) every pixel's unit ray direction (materialised, as `origins`)."""
+        return self._rays(torch.arange(len(self), device=self.offsets.device))[1]
 
 
 def ray_bank(ds: PosedImages, images: list[int], device) -> RayBank:
-    parts = {k: [] for k in ("o", "d", "rgb", "img", "lab", "depth")}
-    for j, i in enumerate(images):
-        o, d, cos = camera_rays(ds.cameras[i])
-        keep = torch.ones(len(d), dtype=torch.bool) if ds.masks is None else torch.from_numpy(ds.masks[i].reshape(-1))
-        parts["o"].append(o[keep])
-        parts["d"].append(d[keep])
-        parts["rgb"].append(torch.from_numpy(ds.images[i].reshape(-1, 3))[keep])
-        parts["img"].append(torch.full((int(keep.sum()),), j, dtype=torch.long))
-        if ds.semantics is not None:
-            parts["lab"].append(torch.from_numpy(ds.semantics[i].reshape(-1).astype(np.int64))[keep])
-        if ds.depths is not None:
-            parts["depth"].append((torch.from_numpy(ds.depths[i].reshape(-1)) / cos)[keep])
-    cat = {k: torch.cat(v).to(device) if v else None for k, v in parts.items()}
-    return RayBank(cat["o"], cat["d"], cat["rgb"], cat["img"], cat["lab"], cat["depth"])
+    return RayBank(ds, images, device)
 
 
 # --- one step ----------------------------------------------------------------------------------
@@ -493,7 +546,8 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
         info = {
             "kind": "geoweather field run",
-            "dataset": str(Path(dataset).resolve()) if not isinstance(dataset, PosedImages) else "",
+            "dataset": str(Path(dataset if ds.source is None else ds.source).resolve()) if not isinstance(dataset, PosedImages) or ds.source else "",
+            "downscale": ds.downscale,
             "cameras": [c.to_dict() for c in ds.cameras],
             "aabb": np.asarray(aabb).tolist(),
             "train": train_idx,

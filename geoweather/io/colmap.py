@@ -3,8 +3,11 @@
 COLMAP stores world-to-camera poses (qvec = (w, x, y, z), tvec) whose camera axes are already
 OpenCV's (x right, y down, z forward), and pixel coordinates whose origin is the upper-left
 corner of the upper-left pixel, so pixel centres sit at +0.5 as in `conventions`. The camera-to-
-world matrix is the inverse of [R | t]; nothing else changes. Only undistorted pinhole models are
-accepted (run COLMAP's `image_undistorter` first): a model with non-zero distortion is an error.
+world matrix is the inverse of [R | t]; nothing else changes. Distorted models are returned with
+their `undistort.Distortion` (undistorted at load by `io.dataset`): SIMPLE_RADIAL, RADIAL, OPENCV and
+FULL_OPENCV are OpenCV's (rational) lens model, OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE and
+RADIAL_FISHEYE OpenCV's fisheye (colmap/src/colmap/sensor/models.h has the same equations). FOV and
+THIN_PRISM_FISHEYE are refused with a line naming the cameras file.
 
 Format: https://colmap.github.io/format.html (text) and colmap/src/colmap/scene/reconstruction_io.cc
 (binary, little-endian).
@@ -19,6 +22,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..config import ConfigError
+from .undistort import Distortion
 
 # model id -> (name, number of parameters), as in colmap/src/colmap/sensor/models.h
 CAMERA_MODELS: dict[int, tuple[str, int]] = {
@@ -35,15 +39,18 @@ CAMERA_MODELS: dict[int, tuple[str, int]] = {
     10: ("THIN_PRISM_FISHEYE", 12),
 }
 MODEL_IDS = {name: i for i, (name, _) in CAMERA_MODELS.items()}
-# Models that are a pinhole once their distortion parameters are zero: name -> (fx, fy, cx, cy)
-# as indices into params (fy = fx for the single-focal models).
-_PINHOLE_LIKE = {
-    "SIMPLE_PINHOLE": (0, 0, 1, 2),
-    "PINHOLE": (0, 1, 2, 3),
-    "SIMPLE_RADIAL": (0, 0, 1, 2),
-    "RADIAL": (0, 0, 1, 2),
-    "OPENCV": (0, 1, 2, 3),
-    "FULL_OPENCV": (0, 1, 2, 3),
+# Supported models: name -> ((fx, fy, cx, cy) as indices into params (fy = fx for the single-focal
+# models), OpenCV lens model, and where each of its coefficients comes from (index or 0.0)).
+_MODELS = {
+    "SIMPLE_PINHOLE": ((0, 0, 1, 2), None, ()),
+    "PINHOLE": ((0, 1, 2, 3), None, ()),
+    "SIMPLE_RADIAL": ((0, 0, 1, 2), "OPENCV", (3,)),
+    "RADIAL": ((0, 0, 1, 2), "OPENCV", (3, 4)),
+    "OPENCV": ((0, 1, 2, 3), "OPENCV", (4, 5, 6, 7)),  # k1 k2 p1 p2
+    "FULL_OPENCV": ((0, 1, 2, 3), "OPENCV", (4, 5, 6, 7, 8, 9, 10, 11)),  # k1 k2 p1 p2 k3 k4 k5 k6
+    "OPENCV_FISHEYE": ((0, 1, 2, 3), "OPENCV_FISHEYE", (4, 5, 6, 7)),
+    "SIMPLE_RADIAL_FISHEYE": ((0, 0, 1, 2), "OPENCV_FISHEYE", (3,)),
+    "RADIAL_FISHEYE": ((0, 0, 1, 2), "OPENCV_FISHEYE", (3, 4)),
 }
 
 
@@ -104,11 +111,18 @@ def rotmat_to_qvec(R: np.ndarray) -> np.ndarray:
 
 
 # --- reading -----------------------------------------------------------------------------------
-def _data_lines(path: Path):
+def _read_text(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_bytes().decode("utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        line = path.read_bytes()[: e.start].count(b"\n") + 1
+        raise ConfigError(f"{path}:{line}: not UTF-8 text (byte {e.start}); is it a COLMAP text model?") from None
+
+
+def _data_lines(path: Path):
+    text = _read_text(path)
     for n, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if s and not s.startswith("#"):
@@ -135,10 +149,7 @@ def read_cameras_text(path: str | Path) -> dict[int, ColmapCamera]:
 def read_images_text(path: str | Path) -> dict[int, ColmapImage]:
     """images.txt: two lines per image; the second (2D points) may be empty and is skipped."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+    lines = _read_text(path).splitlines()
     out = {}
     n = 0
     while n < len(lines):
@@ -184,7 +195,10 @@ class _Reader:
         end = self.data.find(b"\x00", self.pos)
         if end < 0:
             raise ConfigError(f"{self.path}: unterminated image name at byte {self.pos}")
-        s = self.data[self.pos : end].decode("utf-8")
+        try:
+            s = self.data[self.pos : end].decode("utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(f"{self.path}: image name at byte {self.pos} is not UTF-8") from None
         self.pos = end + 1
         return s
 
@@ -225,17 +239,22 @@ def find_model(root: str | Path) -> tuple[Path, str] | None:
     return None
 
 
-def colmap_to_camera(cam: ColmapCamera, img: ColmapImage, *, where: str) -> Camera:
-    """An OpenCV-axes `Camera` (c2w = inverse of the world-to-camera [R | t])."""
-    if cam.model not in _PINHOLE_LIKE:
-        raise ConfigError(f"{where}: camera model {cam.model} is not a pinhole; undistort the images first")
-    ifx, ify, icx, icy = _PINHOLE_LIKE[cam.model]
-    distortion = cam.params[max(_PINHOLE_LIKE[cam.model]) + 1 :]
-    if any(abs(k) > 0 for k in distortion):
+def colmap_to_camera(cam: ColmapCamera, img: ColmapImage, *, where: str, cameras_file: str = "cameras") -> tuple[Camera, Distortion | None]:
+    """An OpenCV-axes `Camera` (c2w = inverse of the world-to-camera [R | t]) with the distorted
+    intrinsics, and its lens distortion (None for a pinhole). `where` names the images file,
+    `cameras_file` the cameras file."""
+    if cam.model not in _MODELS:
         raise ConfigError(
-            f"{where}: camera {cam.camera_id} ({cam.model}) has non-zero distortion "
-            f"{list(distortion)}; undistort the images first (colmap image_undistorter)"
-        )
+            f"{cameras_file}: camera {cam.camera_id} uses COLMAP's {cam.model} model, which geoweather cannot "
+            f"undistort (supported: {', '.join(_MODELS)}); run colmap image_undistorter and use its output")
+    (ifx, ify, icx, icy), lens, coeffs = _MODELS[cam.model]
+    p = cam.params
+    if not np.isfinite(p).all():
+        raise ConfigError(f"{cameras_file}: camera {cam.camera_id} has non-finite parameters {list(p)}")
+    distortion = None
+    if lens is not None:
+        d = Distortion(lens, tuple(p[k] for k in coeffs))
+        distortion = None if d.is_identity else d
     q, t = np.asarray(img.qvec, np.float64), np.asarray(img.tvec, np.float64)
     if not (np.isfinite(q).all() and np.isfinite(t).all()):
         raise ConfigError(f"{where}: image {img.name!r} has a non-finite pose")
@@ -244,11 +263,11 @@ def colmap_to_camera(cam: ColmapCamera, img: ColmapImage, *, where: str) -> Came
     w2c = np.eye(4)
     w2c[:3, :3] = qvec_to_rotmat(q)
     w2c[:3, 3] = t
-    p = cam.params
     try:
-        return Camera(p[ifx], p[ify], p[icx], p[icy], cam.width, cam.height, np.linalg.inv(w2c))
+        camera = Camera(p[ifx], p[ify], p[icx], p[icy], cam.width, cam.height, np.linalg.inv(w2c))
     except ConfigError as e:
-        raise ConfigError(f"{where}: image {img.name!r}: {e}") from None
+        raise ConfigError(f"{cameras_file}: camera {cam.camera_id} (image {img.name!r}): {e}") from None
+    return camera, distortion
 
 
 @dataclass(frozen=True)
@@ -257,6 +276,8 @@ class ColmapModel:
 
     names: tuple[str, ...]
     cameras: tuple[Camera, ...]
+    """Distorted intrinsics as the model states them; see `distortions`."""
+    distortions: tuple[Distortion | None, ...] = ()
 
 
 def read_model(root: str | Path) -> ColmapModel:
@@ -269,16 +290,18 @@ def read_model(root: str | Path) -> ColmapModel:
         cams, imgs = read_cameras_binary(d / "cameras.bin"), read_images_binary(d / "images.bin")
     else:
         cams, imgs = read_cameras_text(d / "cameras.txt"), read_images_text(d / "images.txt")
-    where = str(d / f"images.{ext}")
+    where, cameras_file = str(d / f"images.{ext}"), str(d / f"cameras.{ext}")
     if not imgs:
         raise ConfigError(f"{where}: no registered images")
-    names, cameras = [], []
+    names, cameras, distortions = [], [], []
     for img in sorted(imgs.values(), key=lambda i: i.name):
         if img.camera_id not in cams:
-            raise ConfigError(f"{where}: image {img.name!r} refers to unknown camera {img.camera_id}")
+            raise ConfigError(f"{where}: image {img.name!r} refers to camera {img.camera_id}, which {cameras_file} does not have")
         names.append(img.name)
-        cameras.append(colmap_to_camera(cams[img.camera_id], img, where=where))
-    return ColmapModel(tuple(names), tuple(cameras))
+        cam, dist = colmap_to_camera(cams[img.camera_id], img, where=where, cameras_file=cameras_file)
+        cameras.append(cam)
+        distortions.append(dist)
+    return ColmapModel(tuple(names), tuple(cameras), tuple(distortions))
 
 
 # --- writing (exports and test fixtures) ------------------------------------------------------------

@@ -1,56 +1,50 @@
-"""Posed-image datasets: nerfstudio `transforms.json` or a COLMAP model beside an image folder.
+"""Posed-image datasets: a transforms.json (nerfstudio or instant-ngp) or a COLMAP model.
 
-Images are decoded from sRGB to linear float32 at load; nerfstudio poses (OpenGL camera axes)
-are turned into OpenCV axes by right-multiplying with `OPENCV_TO_OPENGL`. Every bad input fails
-with one line naming the file: a missing or unreadable image, an image whose size disagrees with
-the intrinsics, a non-finite or degenerate pose, an empty dataset.
-
-transforms.json keys read (nerfstudio's, https://docs.nerf.studio/quickstart/data_conventions.html):
-  fl_x, fl_y, cx, cy, w, h           intrinsics, top level or per frame (per frame wins)
-  camera_model, k1..k4, p1, p2       only undistorted pinholes (non-zero distortion is an error)
-  frames[].file_path                 image, relative to the json's folder
-  frames[].transform_matrix          camera-to-world, OpenGL axes (x right, y up, z back)
-  frames[].depth_file_path           optional z-depth: .npy in metres, or 16-bit PNG scaled by
-  depth_unit_scale_factor            (top level, default 1e-3: millimetres)
-  frames[].mask_path                 optional, non-zero = use the pixel
-  frames[].semantics_file_path       optional (geoweather's key, as `geoweather gen` writes it; also
-                                     read as semantics_path): class ids of conventions.LABELS as a
-                                     single-channel PNG or .npy; 255 / negative = unlabelled
-  train_filenames, val_filenames, test_filenames   optional split, by file_path
-  aabb                               optional (geoweather's key) [[xmin, ymin, zmin], [xmax, ...]]
+The file formats are read by `io.transforms` and `io.colmap`; this module loads what they name:
+images (held as 8/16-bit sRGB codes, linear float32 on access: `io.images.LinearImages`), optional
+depth, semantics and masks, and undistorts distorted cameras once (`io.undistort`), all with one
+line naming the file for every bad input. Frames whose image file is missing are skipped with one
+warning line that counts them (instant-ngp's published captures list frames they do not ship).
+`downscale=N` (or "auto": the longest side <= AUTO_LONGEST_SIDE px) shrinks images and intrinsics
+together; undistorted and downscaled images are cached (`io.undistort.cached_png`).
 """
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
+import math
+import sys
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..cameras import Camera
-from ..config import ConfigError, check_finite
-from ..conventions import OPENCV_TO_OPENGL, srgb_to_linear
+from ..config import ConfigError
+from ..conventions import LABELS
 from . import colmap
+from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
+from .transforms import FrameEntry, parse_transforms
+from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
 
-# A rotation whose columns are off orthonormal by more than this is a degenerate pose (a scaled
-# or sheared matrix would bend every ray).
-ORTHONORMAL_TOL = 1e-3
 # Class id meaning "no label" in semantics images (uint8 PNGs cannot store -1).
 UNLABELLED_PNG = 255
+AUTO_LONGEST_SIDE = 1600
+"""downscale="auto": the smallest power of two that brings the longest side to this (nerfstudio's)."""
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".JPG", ".PNG")
 
 
 @dataclass(frozen=True)
 class PosedImages:
     """N posed images with optional per-pixel depth, semantics and masks.
 
-    images[i]: (H_i, W_i, 3) float32 linear RGB; depths[i]: (H_i, W_i) float32 z-depth in metres,
-    +inf for sky, NaN where unknown; semantics[i]: (H_i, W_i) int16 class ids, -1 unlabelled; masks[i]: (H_i, W_i)
-    bool, True = use the pixel. Each optional tuple is None when the dataset has none of it.
-    Depth is +inf where nothing is there (sky).
+    images[i]: (H_i, W_i, 3) float32 linear RGB, made on access from the stored sRGB codes
+    (`images.codes[i]`: (H_i, W_i, 3) uint8, uint16 for 16-bit files); depths[i]: (H_i, W_i)
+    float32 z-depth in metres, +inf for sky, NaN where unknown; semantics[i]: (H_i, W_i) int16 class
+    ids, -1 unlabelled; masks[i]: (H_i, W_i) bool, True = use the pixel. Each optional tuple is None
+    when the dataset has none of it. Cameras are pinholes: distortion was removed at load.
     """
 
     cameras: tuple[Camera, ...]
-    images: tuple[np.ndarray, ...]
+    images: LinearImages
     paths: tuple[Path, ...]
     depths: tuple[np.ndarray, ...] | None = None
     semantics: tuple[np.ndarray, ...] | None = None
@@ -58,43 +52,51 @@ class PosedImages:
     split: dict[str, tuple[int, ...]] = field(default_factory=dict)
     """Named subsets ('train', 'val', 'test') of image indices, when the dataset names them."""
     aabb: np.ndarray | None = None
-    """(2, 3) world box of the scene, when the dataset gives one."""
+    """(2, 3) world box of the scene, when the dataset gives one (instant-ngp: its aabb_scale)."""
+    file_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    """(4, 4) similarity from the file's coordinates to the frame of `cameras` and `aabb`:
+    instant-ngp's `scale * p + offset`, identity otherwise (`io.transforms`)."""
+    source: Path | None = None
+    """The dataset file or folder it was loaded from."""
+    skipped: tuple[str, ...] = ()
+    """file_path of every listed frame whose image file does not exist."""
+    downscale: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.images, LinearImages):
+            object.__setattr__(self, "images", LinearImages(_as_codes(im) for im in self.images))
 
     def __len__(self) -> int:
         return len(self.cameras)
 
 
-# --- image files ---------------------------------------------------------------------------------
-def _imread(path: Path, *, what: str, flags=None) -> np.ndarray:
-    import cv2
+def _as_codes(img: np.ndarray) -> np.ndarray:
+    """Linear float images given directly (tests, synthetic data) are stored as 16-bit codes."""
+    from ..conventions import linear_to_srgb
 
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such {what}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if flags is None else flags)
-    if img is None:
-        raise ConfigError(f"{path}: unreadable {what}")
-    return img
+    if img.dtype in (np.uint8, np.uint16):
+        return img
+    return np.round(np.clip(linear_to_srgb(np.asarray(img, np.float32)), 0, 1) * 65535).astype(np.uint16)
+
+
+# --- image files ---------------------------------------------------------------------------------
+def _imread(path: Path, *, what: str) -> np.ndarray:
+    return decode_file(path, what=what)
 
 
 def read_rgb_linear(path: str | Path) -> np.ndarray:
     """An 8- or 16-bit sRGB image file -> (H, W, 3) float32 linear RGB (alpha dropped)."""
-    import cv2
+    from .images import read_rgb
 
-    path = Path(path)
-    img = _imread(path, what="image")
-    if img.dtype == np.uint8:
-        scale = 255.0
-    elif img.dtype == np.uint16:
-        scale = 65535.0
-    else:
-        raise ConfigError(f"{path}: unsupported image type {img.dtype} (8- or 16-bit expected)")
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=-1)
-    elif img.shape[2] == 4:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    else:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    return srgb_to_linear(img.astype(np.float32) / scale)
+    return read_rgb(path)
+
+
+def _check_map(arr: np.ndarray, path: Path, what: str) -> np.ndarray:
+    if arr.ndim == 3 and arr.shape[2] >= 1:
+        arr = arr[..., 0]
+    if arr.ndim != 2:
+        raise ConfigError(f"{path}: {what} must be a 2-D (H, W) map, got shape {arr.shape}")
+    return arr
 
 
 def read_depth(path: Path, *, scale: float) -> np.ndarray:
@@ -104,35 +106,42 @@ def read_depth(path: Path, *, scale: float) -> np.ndarray:
         if not path.is_file():
             raise ConfigError(f"{path}: no such depth file")
         try:
-            d = np.load(path).astype(np.float32)
+            d = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
             raise ConfigError(f"{path}: unreadable depth file ({e})") from None
+        if not np.issubdtype(d.dtype, np.number) or np.issubdtype(d.dtype, np.complexfloating):
+            raise ConfigError(f"{path}: depth must be real numbers, got dtype {d.dtype}")
+        d = d.astype(np.float32)
     else:
         d = _imread(path, what="depth image").astype(np.float32) * scale
-    if d.ndim == 3:
-        d = d[..., 0]
+    d = _check_map(d, path, "depth")
     return np.where(np.isposinf(d) | (np.isfinite(d) & (d > 0)), d, np.nan).astype(np.float32)
 
 
 def read_semantics(path: Path) -> np.ndarray:
-    """Class ids (H, W) int16, -1 where unlabelled."""
+    """Class ids (H, W) int16, -1 where unlabelled; ids beyond conventions.LABELS are refused."""
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such semantics file")
-        s = np.load(path)
+        try:
+            s = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path}: unreadable semantics file ({e})") from None
+        if not np.issubdtype(s.dtype, np.integer):
+            raise ConfigError(f"{path}: semantics must be integer class ids, got dtype {s.dtype}")
+        s = _check_map(s, path, "semantics").astype(np.int64)
     else:
-        s = _imread(path, what="semantics image")
-        if s.ndim == 3:
-            s = s[..., 0]
-        s = np.where(s == UNLABELLED_PNG, -1, s.astype(np.int32))
+        s = _check_map(_imread(path, what="semantics image"), path, "semantics").astype(np.int64)
+        s = np.where(s == UNLABELLED_PNG, -1, s)
+    n = max(LABELS.values()) + 1
+    if s.size and s.max() >= n:
+        raise ConfigError(f"{path}: class id {int(s.max())} is beyond the label table (0..{n - 1}, "
+                          f"conventions.LABELS; {UNLABELLED_PNG} or negative = unlabelled)")
     return np.where(s < 0, -1, s).astype(np.int16)
 
 
 def read_mask(path: Path) -> np.ndarray:
-    m = _imread(path, what="mask")
-    if m.ndim == 3:
-        m = m[..., 0]
-    return m > 0
+    return _check_map(_imread(path, what="mask"), path, "mask") > 0
 
 
 def _check_size(arr: np.ndarray, camera: Camera, path: Path, what: str) -> None:
@@ -141,140 +150,258 @@ def _check_size(arr: np.ndarray, camera: Camera, path: Path, what: str) -> None:
         raise ConfigError(f"{path}: {what} is {w}x{h} but the intrinsics say {camera.width}x{camera.height}")
 
 
-# --- nerfstudio ------------------------------------------------------------------------------------
-_DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
+# --- undistortion and downscaling -------------------------------------------------------------------
+def downscale_factor(downscale: int | str, width: int, height: int) -> int:
+    """An integer factor >= 1: `downscale` itself, or for "auto" the smallest power of two that
+    brings max(width, height) to AUTO_LONGEST_SIDE or less."""
+    if downscale == "auto":
+        return 2 ** max(0, math.ceil(math.log2(max(width, height) / AUTO_LONGEST_SIDE)))
+    if isinstance(downscale, bool) or not isinstance(downscale, (int, np.integer)) or downscale < 1:
+        raise ConfigError(f"downscale: a whole number >= 1 or 'auto', got {downscale!r}")
+    return int(downscale)
 
 
-def _intrinsic(frame: dict, meta: dict, key: str, where: str, default=None):
-    v = frame.get(key, meta.get(key, default))
-    if v is None:
-        raise ConfigError(f"{where}: missing intrinsic {key!r}")
-    return check_finite(f"{where}: intrinsic {key!r}", v)
-
-
-def _pose_opencv(matrix, where: str) -> np.ndarray:
+def parse_downscale(text: str | int) -> int | str:
+    """A --downscale value: 'auto' or a whole number >= 1."""
+    if isinstance(text, int) or text == "auto":
+        return downscale_factor(text, 1, 1) if isinstance(text, int) else text
     try:
-        m = np.asarray(matrix, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where}: transform_matrix is not a matrix of numbers") from None
-    if m.shape == (3, 4):
-        m = np.vstack([m, [0, 0, 0, 1]])
-    if m.shape != (4, 4):
-        raise ConfigError(f"{where}: transform_matrix must be 4x4, got shape {m.shape}")
-    if not np.isfinite(m).all():
-        raise ConfigError(f"{where}: non-finite pose in transform_matrix")
-    R = m[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > ORTHONORMAL_TOL or np.linalg.det(R) < 0:
-        raise ConfigError(f"{where}: degenerate pose (rotation not orthonormal or mirrored)")
-    return m @ OPENCV_TO_OPENGL
+        n = int(text)
+    except ValueError:
+        raise ConfigError(f"--downscale: a whole number >= 1 or 'auto', got {text!r}") from None
+    if n < 1:
+        raise ConfigError(f"--downscale: a whole number >= 1 or 'auto', got {text!r}")
+    return n
 
 
-def load_transforms(path: str | Path) -> PosedImages:
-    """Load a nerfstudio transforms.json (or the folder holding one)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "transforms.json"
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{path}: unreadable transforms.json ({e})") from None
-    frames = meta.get("frames")
-    if not isinstance(frames, list) or not frames:
-        raise ConfigError(f"{path}: empty dataset (no frames)")
-    root = path.parent
-    depth_scale = float(meta.get("depth_unit_scale_factor", 1e-3))
-    cams, imgs, paths, depths, sems, masks = [], [], [], [], [], []
-    for n, fr in enumerate(frames):
-        where = f"{path} frame {n}"
-        if "file_path" not in fr or "transform_matrix" not in fr:
-            raise ConfigError(f"{where}: needs file_path and transform_matrix")
-        for k in _DISTORTION_KEYS:
-            if abs(float(fr.get(k, meta.get(k, 0.0)))) > 0:
-                raise ConfigError(f"{where}: non-zero distortion {k}; undistort the images first")
-        img_path = root / fr["file_path"]
-        rgb = read_rgb_linear(img_path)
-        H, W = rgb.shape[:2]
-        w = int(_intrinsic(fr, meta, "w", where, default=W))
-        h = int(_intrinsic(fr, meta, "h", where, default=H))
-        fx = _intrinsic(fr, meta, "fl_x", where)
-        fy = _intrinsic(fr, meta, "fl_y", where, default=fx)
-        cx = _intrinsic(fr, meta, "cx", where, default=w / 2)
-        cy = _intrinsic(fr, meta, "cy", where, default=h / 2)
+def _resize(img: np.ndarray, size: tuple[int, int], *, nearest: bool) -> np.ndarray:
+    import cv2
+
+    if (img.shape[1], img.shape[0]) == size:
+        return img
+    if img.dtype == bool:
+        return cv2.resize(img.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+
+def _remap_nearest(undist, arr: np.ndarray) -> np.ndarray:
+    import cv2
+
+    src = arr.astype(np.uint8) if arr.dtype == bool else arr
+    out = cv2.remap(src, undist.map_x, undist.map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    return out > 0 if arr.dtype == bool else out
+
+
+class _Geometry:
+    """How one frame's pixels go from its file to the dataset: downscaling and undistortion.
+
+    A photo whose size the factor divides (2, 4 or 8) is shrunk first, a JPEG by libjpeg as it
+    decodes (`read_srgb_codes(reduce=)`), and undistorted at the small size with the shrunk
+    intrinsics (the lens coefficients act on normalised coordinates, unchanged); otherwise it is
+    undistorted whole and then shrunk by area averaging. Either way the camera describes the
+    image it comes with."""
+
+    def __init__(self, camera: Camera, distortion: Distortion | None, factor: int):
+        self.factor = factor
+        self.source = camera
+        self.pre = factor if (factor in JPEG_REDUCTIONS and camera.width % factor == 0 and camera.height % factor == 0) else 1
+        shot = camera.resized(camera.width // self.pre, camera.height // self.pre) if self.pre > 1 else camera
+        self.undist = None if distortion is None else undistorter(shot, distortion)
+        pinhole = shot if self.undist is None else self.undist.camera(camera.c2w)
+        post = factor // self.pre
+        self.size = (max(1, round(pinhole.width / post)), max(1, round(pinhole.height / post)))
+        self.camera = pinhole.resized(*self.size) if post > 1 else pinhole
+        self.params = {"K": [camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height],
+                       "distortion": None if distortion is None else distortion.key(), "size": list(self.size),
+                       "pre": self.pre}
+
+    @property
+    def identity(self) -> bool:
+        return self.undist is None and self.factor == 1
+
+    def read(self, path: Path) -> np.ndarray:
+        """The photo's codes at the size the undistortion works at; a file whose size disagrees
+        with the intrinsics is refused."""
+        if self.pre > 1:
+            size = jpeg_size(path)
+            if size is not None and size != (self.source.width, self.source.height):
+                raise ConfigError(f"{path}: image is {size[0]}x{size[1]} but the intrinsics say "
+                                  f"{self.source.width}x{self.source.height}")
+        raw = read_srgb_codes(path, reduce=self.pre)
+        h, w = raw.shape[:2]
+        if (w * self.pre, h * self.pre) != (self.source.width, self.source.height):
+            raise ConfigError(f"{path}: image is {w * self.pre}x{h * self.pre} but the intrinsics say "
+                              f"{self.source.width}x{self.source.height}")
+        return raw
+
+    def image(self, codes: np.ndarray) -> np.ndarray:
+        if self.undist is not None:
+            codes = self.undist.apply(codes)
+        return _resize(codes, self.size, nearest=False)
+
+    def per_pixel(self, arr: np.ndarray) -> np.ndarray:
+        """Depth, labels, masks (given at the photo's full size): nearest samples, never a blend
+        across an edge."""
+        if self.pre > 1:
+            arr = _resize(arr, (arr.shape[1] // self.pre, arr.shape[0] // self.pre), nearest=True)
+        if self.undist is not None:
+            arr = _remap_nearest(self.undist, arr)
+        return _resize(arr, self.size, nearest=True)
+
+
+# --- transforms.json --------------------------------------------------------------------------------
+def _image_file(root: Path, file_path: str) -> Path | None:
+    p = root / file_path
+    if p.is_file():
+        return p
+    if not p.suffix:  # instant-ngp's synthetic scenes name frames without an extension
+        for ext in _IMAGE_SUFFIXES:
+            if p.with_suffix(ext).is_file():
+                return p.with_suffix(ext)
+    return None
+
+
+def _warn(message: str) -> None:
+    print(f"geoweather: warning: {message}", file=sys.stderr, flush=True)
+
+
+def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
+    """Load a transforms.json (or the folder holding one), nerfstudio or instant-ngp dialect.
+
+    downscale: a whole factor or "auto"; cache: where undistorted / downscaled images go (default:
+    beside the dataset if writable, else `io.undistort.cache_dir()`)."""
+    t = parse_transforms(path)
+    root = t.path.parent
+    frames: list[tuple[FrameEntry, Path]] = []
+    missing: list[str] = []
+    for f in t.frames:
+        where = f"{t.path}: frames[{f.index}]"
+        if f.file_path is None:
+            raise ConfigError(f"{where}.file_path missing")
+        img_path = _image_file(root, f.file_path)
+        if img_path is None:
+            missing.append(f.file_path)
+        else:
+            frames.append((f, img_path))
+    if not frames:
+        raise ConfigError(f"{t.path}: none of the {len(t.frames)} frames' images exists (first: {root / missing[0]}); "
+                          "the images must sit where file_path says, relative to transforms.json")
+    if missing:
+        _warn(f"{t.path}: {len(missing)} of {len(t.frames)} frames have no image and are skipped "
+              f"(e.g. {missing[0]})")
+    cache_at = cache if cache is not None else cache_root(root)
+    cams, codes, paths, depths, sems, masks = [], [], [], [], [], []
+    factor = None
+    for n, (f, img_path) in enumerate(frames):
+        where = f"{t.path}: frames[{f.index}]"
+        src = None
+        if f.width is None or f.height is None:
+            src = read_srgb_codes(img_path)
         try:
-            cam = Camera(fx, fy, cx, cy, w, h, _pose_opencv(fr["transform_matrix"], where))
+            cam = f.camera(None if src is None else src.shape[1], None if src is None else src.shape[0])
         except ConfigError as e:
-            if str(e).startswith(where):
-                raise
-            raise ConfigError(f"{where}: {e}") from None
-        _check_size(rgb, cam, img_path, "image")
-        cams.append(cam)
-        imgs.append(rgb)
+            msg = str(e)
+            raise ConfigError(msg if msg.startswith(str(t.path)) else f"{where}: {msg.removeprefix(f'frames[{f.index}]').lstrip(': .')}") from None
+        if factor is None:
+            factor = downscale_factor(downscale, cam.width, cam.height)
+        geo = _Geometry(cam, f.distortion, factor)
+
+        def make(img_path=img_path, cam=cam, src=src, geo=geo):
+            if src is not None and geo.pre == 1:
+                _check_size(src, cam, img_path, "image")
+                return geo.image(src)
+            return geo.image(geo.read(img_path))
+
+        if geo.identity:
+            rgb = make()
+        else:
+            rgb = cached_png(cache_at, cache_key(img_path, geo.params), make)
+        cams.append(geo.camera)
+        codes.append(rgb)
         paths.append(img_path)
-        if "semantics_path" in fr and "semantics_file_path" not in fr:
-            fr = {**fr, "semantics_file_path": fr["semantics_path"]}
         for key, reader, out, what in (
-            ("depth_file_path", lambda p: read_depth(p, scale=depth_scale), depths, "depth"),
-            ("semantics_file_path", read_semantics, sems, "semantics"),
-            ("mask_path", read_mask, masks, "mask"),
+            (f.depth_path, lambda p: read_depth(p, scale=t.depth_scale), depths, "depth"),
+            (f.semantics_path, read_semantics, sems, "semantics"),
+            (f.mask_path, read_mask, masks, "mask"),
         ):
-            if key in fr:
-                p = root / fr[key]
+            name = {"depth": "depth_file_path", "semantics": "semantics_file_path", "mask": "mask_path"}[what]
+            if key is not None:
+                if n and not out:
+                    raise ConfigError(f"{where}: has {name} though earlier frames do not")
+                p = root / key
                 arr = reader(p)
                 _check_size(arr, cam, p, what)
-                out.append(arr)
+                out.append(geo.per_pixel(arr))
             elif out:
-                raise ConfigError(f"{where}: has no {key} though earlier frames do")
-        for out, key in ((depths, "depth_file_path"), (sems, "semantics_file_path"), (masks, "mask_path")):
-            if out and len(out) != n + 1:
-                raise ConfigError(f"{where}: has {key} though earlier frames do not")
+                raise ConfigError(f"{where}: has no {name} though earlier frames do")
+    _check_distinct_poses(cams, t.path)
+    index = {f.file_path: i for i, (f, _) in enumerate(frames)}
+    listed = {f.file_path for f in t.frames}
     split = {}
-    index = {fr["file_path"]: i for i, fr in enumerate(frames)}
     for name in ("train", "val", "test"):
-        names = meta.get(f"{name}_filenames")
-        if names is not None:
-            try:
-                split[name] = tuple(index[f] for f in names)
-            except KeyError as e:
-                raise ConfigError(f"{path}: {name}_filenames names {e.args[0]!r}, which is no frame") from None
-    aabb = None
-    if "aabb" in meta:
-        aabb = np.asarray(meta["aabb"], dtype=np.float64)
-        if aabb.shape != (2, 3) or not np.isfinite(aabb).all() or not (aabb[1] > aabb[0]).all():
-            raise ConfigError(f"{path}: aabb must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max")
+        names = t.doc.get(f"{name}_filenames")
+        if names is None:
+            continue
+        if not isinstance(names, list) or not all(isinstance(v, str) for v in names):
+            raise ConfigError(f"{t.path}: {name}_filenames must be a list of file paths")
+        for v in names:
+            if v not in listed:
+                raise ConfigError(f"{t.path}: {name}_filenames names {v!r}, which is no frame")
+        split[name] = tuple(index[v] for v in names if v in index)
     return PosedImages(
-        tuple(cams),
-        tuple(imgs),
-        tuple(paths),
-        tuple(depths) or None,
-        tuple(sems) or None,
-        tuple(masks) or None,
-        split,
-        aabb,
+        tuple(cams), LinearImages(codes), tuple(paths),
+        tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,
+        split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1,
     )
 
 
+def _check_distinct_poses(cams: list[Camera], where) -> None:
+    """Two or more cameras all at one pose see nothing in depth: nothing to reconstruct."""
+    if len(cams) < 2:
+        return
+    ref = cams[0].c2w
+    if all(np.allclose(c.c2w, ref, atol=1e-9) for c in cams[1:]):
+        raise ConfigError(f"{where}: all {len(cams)} camera poses are identical; a reconstruction needs views "
+                          "from different positions")
+
+
 # --- COLMAP ----------------------------------------------------------------------------------------
-def load_colmap(root: str | Path, *, images: str = "images") -> PosedImages:
-    """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images."""
+def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
+    """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
+    distorted camera models are undistorted as for transforms.json."""
     root = Path(root)
     model = colmap.read_model(root)
-    imgs, paths = [], []
-    for name, cam in zip(model.names, model.cameras):
-        p = root / images / name
-        rgb = read_rgb_linear(p)
-        _check_size(rgb, cam, p, "image")
-        imgs.append(rgb)
+    present = [k for k, name in enumerate(model.names) if (root / images / name).is_file()]
+    if not present:
+        raise ConfigError(f"{root / images}: none of the model's {len(model.names)} images exists "
+                          f"(first: {model.names[0]}); COLMAP's images go in {root / images}")
+    missing = [model.names[k] for k in range(len(model.names)) if k not in set(present)]
+    if missing:
+        _warn(f"{root / images}: {len(missing)} of {len(model.names)} registered images are missing and skipped (e.g. {missing[0]})")
+    cache_at = cache if cache is not None else cache_root(root)
+    cams, codes, paths = [], [], []
+    factor = None
+    for k in present:
+        cam, dist, p = model.cameras[k], model.distortions[k], root / images / model.names[k]
+        if factor is None:
+            factor = downscale_factor(downscale, cam.width, cam.height)
+        geo = _Geometry(cam, dist, factor)
+
+        def make(p=p, geo=geo):
+            return geo.image(geo.read(p))
+
+        codes.append(make() if geo.identity else cached_png(cache_at, cache_key(p, geo.params), make))
+        cams.append(geo.camera)
         paths.append(p)
-    return PosedImages(model.cameras, tuple(imgs), tuple(paths))
+    _check_distinct_poses(cams, root)
+    return PosedImages(tuple(cams), LinearImages(codes), tuple(paths), source=root, skipped=tuple(missing), downscale=factor or 1)
 
 
-def load_dataset(path: str | Path) -> PosedImages:
+def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
     """transforms.json (a file or a folder holding one) or a COLMAP folder."""
     path = Path(path)
     if path.is_file() or (path / "transforms.json").is_file():
-        return load_transforms(path)
+        return replace(load_transforms(path, downscale=downscale, cache=cache), source=path)
     if path.is_dir() and colmap.find_model(path) is not None:
-        return load_colmap(path)
+        return load_colmap(path, downscale=downscale, cache=cache)
     raise ConfigError(f"{path}: no dataset (neither transforms.json nor a COLMAP model)")

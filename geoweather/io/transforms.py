@@ -1,7 +1,38 @@
-"""nerfstudio `transforms.json`: cameras in OpenGL axes on disk, OpenCV axes in memory."""
+"""transforms.json, nerfstudio's and instant-ngp's: the one reader and the one writer.
+
+Cameras are OpenGL axes on disk (x right, y up, z back) and OpenCV axes in memory. Both dialects
+share the keys (https://docs.nerf.studio/quickstart/data_conventions.html,
+instant-ngp docs/nerf_dataset_tips.md):
+  fl_x, fl_y, cx, cy, w, h           intrinsics, top level or per frame (per frame wins); fl_x / fl_y
+                                     may instead come from camera_angle_x / camera_angle_y (radians)
+  camera_model                       PINHOLE, OPENCV or OPENCV_FISHEYE (nerfstudio); instant-ngp
+                                     says `is_fisheye: true` for the latter
+  k1, k2, k3, k4, p1, p2             distortion: OPENCV reads k1, k2, k3, p1, p2 (k4, nerfstudio's
+                                     r^8 term, is not OpenCV's model and is refused when non-zero);
+                                     OPENCV_FISHEYE reads k1 .. k4
+  frames[].file_path                 image, relative to the json's folder (instant-ngp also finds
+                                     it with .png / .jpg appended)
+  frames[].transform_matrix          camera-to-world, OpenGL axes; must be rigid (see RIGID_TOL)
+  frames[].depth_file_path           (instant-ngp: depth_path) z-depth, .npy metres or 16-bit PNG
+  depth_unit_scale_factor            (instant-ngp: integer_depth_scale) PNG code -> metres
+  frames[].mask_path, frames[].semantics_file_path (or semantics_path)
+  train_filenames, val_filenames, test_filenames   split, by file_path
+  aabb                               geoweather's scene box [[xmin, ymin, zmin], [xmax, ...]]
+  aabb_scale, scale, offset          instant-ngp's scene box and normalisation (below)
+
+instant-ngp (the file has `aabb_scale`, `scale` or `offset` and no `camera_model`): its loader
+puts camera centres at `scale * p + offset` (defaults 0.33 and (0.5, 0.5, 0.5); nerf_loader.h,
+nerf_matrix_to_ngp) and its scene is the cube of side `aabb_scale` centred on (0.5, 0.5, 0.5) there.
+geoweather does the same: the cameras it returns are in that normalised frame, the box is that cube,
+and `Transforms.file_to_world` is the (4, 4) similarity from the file's coordinates to it (identity
+for nerfstudio files), so a later scene-frame transform can undo or compose it. instant-ngp's axis
+cycle (x, y, z <- y, z, x) is a relabelling for its renderer and is not applied.
+"""
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -11,8 +42,235 @@ from ..cameras import Camera
 from ..config import ConfigError, check_finite
 from ..conventions import OPENCV_TO_OPENGL
 from .atomic import atomic_write_text
+from .undistort import Distortion
 
+RIGID_TOL = 1e-3
+"""A pose's rotation block R must satisfy max |R^T R - I| <= RIGID_TOL and det R > 0: a scaled,
+sheared or mirrored matrix would bend or flip every ray. 1e-3 passes poses written in single
+precision (errors ~1e-6) and refuses any scale off by more than 0.05 %."""
+NGP_SCALE, NGP_OFFSET = 0.33, (0.5, 0.5, 0.5)
+"""instant-ngp's defaults when the file gives no `scale` / `offset` (nerf_loader.cpp)."""
 _INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
+
+
+@dataclass(frozen=True)
+class FrameEntry:
+    """One frame as the file states it: intrinsics (None where the file leaves them to the image),
+    camera-to-world in OpenCV axes in the returned world frame, distortion, and its files."""
+
+    index: int
+    fx: float | None
+    fy: float | None
+    cx: float | None
+    cy: float | None
+    width: int | None
+    height: int | None
+    c2w: np.ndarray  # (4, 4) float64
+    distortion: Distortion | None
+    file_path: str | None
+    depth_path: str | None
+    mask_path: str | None
+    semantics_path: str | None
+    raw: dict
+
+    def camera(self, width: int | None = None, height: int | None = None) -> Camera:
+        """The (distorted) camera; `width`/`height` (the image's) fill what the file leaves out."""
+        w = self.width if self.width is not None else width
+        h = self.height if self.height is not None else height
+        if w is None or h is None:
+            raise ConfigError(f"frames[{self.index}]: w and h missing (and no image to take them from)")
+        fx = self.fx if self.fx is not None else None
+        if fx is None:
+            raise ConfigError(f"frames[{self.index}].fl_x missing (and no global fl_x or camera_angle_x)")
+        fy = self.fy if self.fy is not None else fx
+        cx = self.cx if self.cx is not None else w / 2
+        cy = self.cy if self.cy is not None else h / 2
+        return Camera(fx, fy, cx, cy, w, h, self.c2w)
+
+
+@dataclass(frozen=True)
+class Transforms:
+    """A parsed transforms.json."""
+
+    path: Path
+    dialect: str  # "nerfstudio" | "instant-ngp"
+    frames: tuple[FrameEntry, ...]
+    doc: dict
+    file_to_world: np.ndarray
+    """(4, 4) similarity: file coordinates -> the frame `frames` are in (instant-ngp's scale and
+    offset; identity for nerfstudio)."""
+    aabb: np.ndarray | None  # (2, 3) in the world frame, from `aabb` or instant-ngp's `aabb_scale`
+    depth_scale: float
+
+
+def _number(where: str, value) -> float:
+    if isinstance(value, bool):
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    return check_finite(where, value)
+
+
+def _string(where: str, value) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where}: expected a file path (a non-empty string), got {value!r}")
+    return value
+
+
+def rigid_pose(matrix, where: str) -> np.ndarray:
+    """A camera-to-world matrix from a file -> (4, 4) float64, refused unless it is a rigid motion
+    (rotation within RIGID_TOL, translation, last row 0 0 0 1). `where` names the field."""
+    try:
+        m = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: not a matrix of numbers") from None
+    if m.shape == (3, 4):
+        m = np.vstack([m, [0, 0, 0, 1]])
+    if m.shape != (4, 4):
+        raise ConfigError(f"{where}: must be 4x4 (or 3x4), got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise ConfigError(f"{where}: non-finite pose (transform_matrix is not finite)")
+    if np.abs(m[3] - [0, 0, 0, 1]).max() > RIGID_TOL:
+        raise ConfigError(f"{where}: last row is {m[3].tolist()}, not [0, 0, 0, 1] (a projective matrix is no pose)")
+    R = m[:3, :3]
+    lengths = np.linalg.norm(R, axis=0)
+    det = np.linalg.det(R)
+    if lengths.min() < 1e-6 or abs(det) < 1e-9:
+        raise ConfigError(f"{where}: degenerate pose: degenerate rotation with a collapsed axis (column lengths {np.round(lengths, 4).tolist()})")
+    if np.abs(lengths - 1).max() > RIGID_TOL:
+        raise ConfigError(f"{where}: degenerate pose: the rotation is scaled (column lengths {np.round(lengths, 4).tolist()}, "
+                          f"tolerance {RIGID_TOL}); poses must be rigid")
+    if np.abs(R.T @ R - np.eye(3)).max() > RIGID_TOL:
+        cos = (R.T @ R)[np.triu_indices(3, 1)] / np.outer(lengths, lengths)[np.triu_indices(3, 1)]
+        worst = math.degrees(math.acos(float(np.clip(np.abs(cos).max(), -1, 1))))
+        raise ConfigError(f"{where}: degenerate pose: the rotation is sheared (axes {worst:.2f} deg apart, not 90; "
+                          f"tolerance {RIGID_TOL}); poses must be rigid")
+    if det < 0:
+        raise ConfigError(f"{where}: degenerate pose: the rotation is mirrored (determinant {det:.3f}); poses must be rigid")
+    return m
+
+
+def _distortion(fr: dict, doc: dict, where: str) -> Distortion | None:
+    def get(k):
+        return fr.get(k, doc.get(k))
+
+    model = get("camera_model")
+    fisheye = get("is_fisheye")
+    if fisheye is not None and not isinstance(fisheye, bool):
+        raise ConfigError(f"{where}.is_fisheye: expected true or false, got {fisheye!r}")
+    if model is None:
+        model = "OPENCV_FISHEYE" if fisheye else "OPENCV"
+    if not isinstance(model, str) or model not in ("PINHOLE", "SIMPLE_PINHOLE", "OPENCV", "OPENCV_FISHEYE"):
+        raise ConfigError(f"{where}.camera_model: one of PINHOLE, OPENCV, OPENCV_FISHEYE, got {model!r}")
+    k = {}
+    for name in ("k1", "k2", "k3", "k4", "p1", "p2"):
+        v = get(name)
+        k[name] = 0.0 if v is None else _number(f"{where}.{name}", v)
+    if model in ("PINHOLE", "SIMPLE_PINHOLE"):
+        if any(k.values()):
+            raise ConfigError(f"{where}: camera_model {model} with non-zero distortion {k}")
+        return None
+    if model == "OPENCV_FISHEYE":
+        if k["p1"] or k["p2"]:
+            raise ConfigError(f"{where}: OPENCV_FISHEYE has no tangential terms, got p1={k['p1']}, p2={k['p2']}")
+        d = Distortion("OPENCV_FISHEYE", (k["k1"], k["k2"], k["k3"], k["k4"]))
+    else:
+        if k["k4"]:
+            raise ConfigError(f"{where}.k4: {k['k4']} for an OPENCV camera (nerfstudio's r^8 term) is not "
+                              "OpenCV's lens model; undistort the images first")
+        d = Distortion("OPENCV", (k["k1"], k["k2"], k["p1"], k["p2"], k["k3"]))
+    return None if d.is_identity else d
+
+
+def _frame_path(fr: dict, keys, where: str) -> str | None:
+    for key in keys:
+        if key in fr:
+            return _string(f"{where}.{key}", fr[key])
+    return None
+
+
+def parse_transforms(path: str | Path) -> Transforms:
+    """Read and check a transforms.json (or the folder holding one). Every missing, mistyped,
+    non-finite or degenerate value is a ConfigError naming the file and the field."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "transforms.json"
+    try:
+        doc = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a transforms.json") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise ConfigError(f"{path}: malformed JSON ({str(e).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a JSON object with a 'frames' list, got a {type(doc).__name__}")
+    if not isinstance(doc.get("frames"), list):
+        raise ConfigError(f"{path}: expected an object with a 'frames' list")
+    if not doc["frames"]:
+        raise ConfigError(f"{path}: 'frames' is empty (empty dataset)")
+    ngp = "camera_model" not in doc and any(k in doc for k in ("aabb_scale", "scale", "offset"))
+    file_to_world = np.eye(4)
+    if ngp:
+        scale = _number(f"{path}: scale", doc.get("scale", NGP_SCALE))
+        if scale <= 0:
+            raise ConfigError(f"{path}: scale must be > 0, got {scale}")
+        offset = doc.get("offset", list(NGP_OFFSET))
+        if not isinstance(offset, list) or len(offset) != 3:
+            raise ConfigError(f"{path}: offset must be [x, y, z], got {offset!r}")
+        file_to_world[:3, :3] *= scale
+        file_to_world[:3, 3] = [_number(f"{path}: offset[{i}]", v) for i, v in enumerate(offset)]
+    frames = []
+    for i, fr in enumerate(doc["frames"]):
+        where = f"{path}: frames[{i}]"
+        if not isinstance(fr, dict):
+            raise ConfigError(f"{where} is not an object (got {type(fr).__name__} {fr!r:.40})")
+        vals: dict[str, float | None] = {}
+        for k in _INTRINSICS:
+            raw = fr.get(k, doc.get(k))
+            vals[k] = None if raw is None else _number(f"{where}.{k}", raw)
+        for k in ("w", "h"):
+            if vals[k] is not None and (vals[k] != int(vals[k]) or vals[k] < 1):
+                raise ConfigError(f"{where}.{k}: must be a positive whole number of pixels, got {vals[k]}")
+        for k, angle, size in (("fl_x", "camera_angle_x", "w"), ("fl_y", "camera_angle_y", "h")):
+            a = fr.get(angle, doc.get(angle))
+            if vals[k] is None and a is not None and vals[size] is not None:
+                a = _number(f"{where}.{angle}", a)
+                if not 0 < a < math.pi:
+                    raise ConfigError(f"{where}.{angle}: must be in (0, pi) radians, got {a}")
+                vals[k] = 0.5 * vals[size] / math.tan(0.5 * a)
+        if "transform_matrix" not in fr:
+            raise ConfigError(f"{where}.transform_matrix missing")
+        m = rigid_pose(fr["transform_matrix"], f"{where}.transform_matrix")
+        c2w = m @ OPENCV_TO_OPENGL
+        c2w[:3, 3] = file_to_world[:3, :3] @ c2w[:3, 3] + file_to_world[:3, 3]
+        frames.append(FrameEntry(
+            i, vals["fl_x"], vals["fl_y"], vals["cx"], vals["cy"],
+            None if vals["w"] is None else int(vals["w"]), None if vals["h"] is None else int(vals["h"]),
+            c2w, _distortion(fr, doc, where),
+            _frame_path(fr, ("file_path",), where), _frame_path(fr, ("depth_file_path", "depth_path"), where),
+            _frame_path(fr, ("mask_path",), where), _frame_path(fr, ("semantics_file_path", "semantics_path"), where),
+            fr,
+        ))
+    aabb = None
+    if "aabb" in doc:
+        try:
+            aabb = np.asarray(doc["aabb"], dtype=np.float64)
+        except (TypeError, ValueError):
+            aabb = np.zeros(0)
+        if aabb.shape != (2, 3) or not np.isfinite(aabb).all() or not (aabb[1] > aabb[0]).all():
+            raise ConfigError(f"{path}: aabb must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max")
+    elif ngp and "aabb_scale" in doc:
+        a = _number(f"{path}: aabb_scale", doc["aabb_scale"])
+        if a <= 0:
+            raise ConfigError(f"{path}: aabb_scale must be > 0, got {a}")
+        # testbed.cpp: m_aabb = BoundingBox(vec3(0.5)); inflate(0.5 * aabb_scale)
+        aabb = np.array([[0.5 - a / 2] * 3, [0.5 + a / 2] * 3])
+    depth_key = "depth_unit_scale_factor" if "depth_unit_scale_factor" in doc else "integer_depth_scale"
+    depth_scale = _number(f"{path}: {depth_key}", doc.get(depth_key, 1e-3))
+    if depth_scale <= 0:
+        raise ConfigError(f"{path}: {depth_key} must be > 0, got {depth_scale}")
+    return Transforms(path, "instant-ngp" if ngp else "nerfstudio", tuple(frames), doc, file_to_world, aabb, depth_scale)
 
 
 def camera_to_frame(cam: Camera) -> dict[str, Any]:
@@ -36,49 +294,20 @@ def write_transforms(path: str | Path, cameras: Sequence[Camera], frames_extra: 
 
 
 def read_transforms(path: str | Path) -> tuple[list[Camera], list[dict[str, Any]], dict[str, Any]]:
-    """Read a transforms.json -> (cameras with OpenCV axes, raw frame dicts, top-level dict).
+    """A camera file -> (cameras with OpenCV axes, raw frame dicts, top-level dict).
 
-    Intrinsics may be global or per frame; distortion is not modelled (a pinhole is assumed).
-    Any missing, non-finite or degenerate value is a ConfigError naming the file and the field.
+    Intrinsics come from the file alone (w and h included); distortion does not change the
+    cameras (a camera file is a path to render, not photos to undistort).
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "transforms.json"
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: malformed JSON ({e})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list):
-        raise ConfigError(f"{path}: expected an object with a 'frames' list")
-    if not doc["frames"]:
-        raise ConfigError(f"{path}: 'frames' is empty")
+    t = parse_transforms(path)
     cams = []
-    for i, fr in enumerate(doc["frames"]):
-        if not isinstance(fr, dict):
-            raise ConfigError(f"{path}: frames[{i}] is not an object")
-        vals = {}
-        for k in _INTRINSICS:
-            raw = fr.get(k, doc.get(k))
-            if raw is None:
-                raise ConfigError(f"{path}: frames[{i}].{k} missing (and no global {k})")
-            vals[k] = check_finite(f"{path}: frames[{i}].{k}", raw)
+    for f in t.frames:
+        where = f"{t.path}: frames[{f.index}]"
+        for k, v in (("fl_x", f.fx), ("w", f.width), ("h", f.height)):
+            if v is None:
+                raise ConfigError(f"{where}.{k} missing (and no global {k})")
         try:
-            m = np.asarray(fr["transform_matrix"], dtype=np.float64)
-        except KeyError:
-            raise ConfigError(f"{path}: frames[{i}].transform_matrix missing") from None
-        except (TypeError, ValueError):
-            raise ConfigError(f"{path}: frames[{i}].transform_matrix is not a numeric matrix") from None
-        if m.shape == (3, 4):
-            m = np.vstack([m, [0, 0, 0, 1]])
-        if m.shape != (4, 4):
-            raise ConfigError(f"{path}: frames[{i}].transform_matrix must be 4x4, got {m.shape}")
-        if not np.isfinite(m).all():
-            raise ConfigError(f"{path}: frames[{i}].transform_matrix is not finite")
-        try:
-            cam = Camera(vals["fl_x"], vals["fl_y"], vals["cx"], vals["cy"], int(vals["w"]), int(vals["h"]), m @ OPENCV_TO_OPENGL)
+            cams.append(f.camera())
         except ConfigError as e:
-            raise ConfigError(f"{path}: frames[{i}]: {e}") from None
-        cams.append(cam)
-    return cams, doc["frames"], doc
+            raise ConfigError(f"{where}: {e}") from None
+    return cams, list(t.doc["frames"]), t.doc

@@ -56,10 +56,44 @@ def test_images_text_reference_pose(tmp_path):
     np.testing.assert_allclose(cam.forward, [0, 0, 1], atol=1e-12)
 
 
-def test_distorted_colmap_camera_is_refused(tmp_path):
-    (tmp_path / "cameras.txt").write_text("1 OPENCV 40 30 50 50 20 15 0.1 0 0 0\n")
+@pytest.mark.parametrize("line, model, coeffs", [
+    ("SIMPLE_RADIAL 40 30 50 20 15 0.1", "OPENCV", (0.1, 0, 0, 0, 0, 0, 0, 0)),
+    ("RADIAL 40 30 50 20 15 0.1 -0.02", "OPENCV", (0.1, -0.02, 0, 0, 0, 0, 0, 0)),
+    ("OPENCV 40 30 50 51 20 15 0.1 -0.02 0.001 0.002", "OPENCV", (0.1, -0.02, 0.001, 0.002, 0, 0, 0, 0)),
+    ("FULL_OPENCV 40 30 50 51 20 15 0.1 -0.02 0.001 0.002 0.01 0.02 0.03 0.04", "OPENCV", (0.1, -0.02, 0.001, 0.002, 0.01, 0.02, 0.03, 0.04)),
+    ("OPENCV_FISHEYE 40 30 50 51 20 15 0.1 -0.02 0.01 0.001", "OPENCV_FISHEYE", (0.1, -0.02, 0.01, 0.001)),
+    ("SIMPLE_RADIAL_FISHEYE 40 30 50 20 15 0.1", "OPENCV_FISHEYE", (0.1, 0, 0, 0)),
+])
+def test_distorted_colmap_models_map_to_opencv(tmp_path, line, model, coeffs):
+    (tmp_path / "cameras.txt").write_text(f"1 {line}\n")
     (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 0 1 a.png\n\n")
-    with pytest.raises(ConfigError, match="non-zero distortion"):
+    m = colmap.read_model(tmp_path)
+    d = m.distortions[0]
+    assert d.model == model and d.coeffs == pytest.approx(coeffs)
+    assert m.cameras[0].fx == 50 and m.cameras[0].cx == 20
+
+
+def test_unsupported_colmap_model_names_the_cameras_file(tmp_path):
+    (tmp_path / "cameras.txt").write_text("3 FOV 40 30 50 50 20 15 0.9\n")
+    (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 0 3 a.png\n\n")
+    with pytest.raises(ConfigError, match="cameras.txt: camera 3 uses COLMAP's FOV model") as e:
+        colmap.read_model(tmp_path)
+    assert "images.txt" not in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bad_camera_is_reported_in_the_cameras_file(tmp_path):
+    (tmp_path / "cameras.txt").write_text("2 PINHOLE 40 30 -5 50 20 15\n")
+    (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 0 2 a.png\n\n")
+    with pytest.raises(ConfigError, match=r"cameras.txt: camera 2 \(image 'a.png'\).*focal length"):
+        colmap.read_model(tmp_path)
+
+
+@pytest.mark.parametrize("name", ["cameras.txt", "images.txt"])
+def test_colmap_text_with_invalid_utf8(tmp_path, name):
+    (tmp_path / "cameras.txt").write_text("1 PINHOLE 40 30 50 50 20 15\n")
+    (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 0 1 a.png\n\n")
+    (tmp_path / name).write_bytes(b"# ok\n" + b"1 1 0 0 0 0 0 0 1 \xff\xfe.png\n\n")
+    with pytest.raises(ConfigError, match=name + r":2: not UTF-8 text"):
         colmap.read_model(tmp_path)
 
 

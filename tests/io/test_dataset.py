@@ -53,11 +53,25 @@ def _expect_error(tmp_path, meta, match):
     return str(e.value)
 
 
-def test_missing_image_names_the_file(box_dir, tmp_path):
-    ds, meta = _copy(box_dir, tmp_path)
-    (ds / "images" / "003.png").unlink()
-    msg = _expect_error(tmp_path, meta, "no such image")
-    assert "003.png" in msg
+def test_missing_images_are_skipped_with_one_warning_line(box_dir, tmp_path, capsys):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for name in ("003.png", "004.png"):
+        (ds_dir / "images" / name).unlink()
+    for fr in meta["frames"]:
+        fr.pop("depth_file_path"), fr.pop("semantics_file_path")
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    ds = load_transforms(ds_dir)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 of 6 frames have no image" in err[0]
+    assert len(ds) == 4 and ds.skipped == ("images/003.png", "images/004.png")
+    # The split follows the frames that remain: test was (0,), train (1..5) minus the two skipped.
+    assert ds.split["test"] == (0,) and ds.split["train"] == (1, 2, 3)
+
+
+def test_no_image_at_all(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    shutil.rmtree(ds_dir / "images")
+    assert "none of the 6 frames' images exists" in _expect_error(tmp_path, meta, "none of the")
 
 
 def test_unreadable_image_names_the_file(box_dir, tmp_path):
@@ -75,7 +89,7 @@ def test_image_size_disagreeing_with_intrinsics(box_dir, tmp_path):
 def test_non_finite_pose(box_dir, tmp_path):
     _, meta = _copy(box_dir, tmp_path)
     meta["frames"][4]["transform_matrix"][0][3] = float("nan")
-    assert "frame 4" in _expect_error(tmp_path, meta, "non-finite pose")
+    assert "frames[4].transform_matrix" in _expect_error(tmp_path, meta, "non-finite pose")
 
 
 def test_degenerate_pose(box_dir, tmp_path):
@@ -83,7 +97,7 @@ def test_degenerate_pose(box_dir, tmp_path):
     m = np.array(meta["frames"][1]["transform_matrix"])
     m[:3, 1] = 0.0  # a collapsed axis
     meta["frames"][1]["transform_matrix"] = m.tolist()
-    assert "frame 1" in _expect_error(tmp_path, meta, "degenerate pose")
+    assert "frames[1].transform_matrix" in _expect_error(tmp_path, meta, "degenerate pose")
 
 
 def test_empty_dataset(box_dir, tmp_path):
@@ -92,16 +106,16 @@ def test_empty_dataset(box_dir, tmp_path):
     assert "transforms.json" in _expect_error(tmp_path, meta, "empty dataset")
 
 
-def test_distorted_camera_is_refused(box_dir, tmp_path):
+def test_nerfstudio_k4_is_refused(box_dir, tmp_path):
     _, meta = _copy(box_dir, tmp_path)
-    meta["k1"] = 0.1
-    _expect_error(tmp_path, meta, "distortion k1")
+    meta["k4"] = 0.01
+    _expect_error(tmp_path, meta, r"frames\[0\]\.k4: .* not OpenCV's lens model")
 
 
 def test_optional_channel_missing_on_one_frame(box_dir, tmp_path):
     _, meta = _copy(box_dir, tmp_path)
     del meta["frames"][2]["depth_file_path"]
-    assert "frame 2" in _expect_error(tmp_path, meta, "no depth_file_path")
+    assert "frames[2]" in _expect_error(tmp_path, meta, "no depth_file_path")
 
 
 def test_no_dataset_at_all(tmp_path):

@@ -1,0 +1,142 @@
+"""Dataset files that are not what they claim: one ConfigError line naming the file and field."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from geoweather.config import ConfigError
+from geoweather.io.dataset import load_dataset
+from geoweather.io.transforms import RIGID_TOL
+
+W, H = 16, 12
+EYE = np.eye(4).tolist()
+MOVED = (np.eye(4) + np.eye(4, k=3)).tolist()  # moved by 1 along x
+
+
+def _dataset(tmp_path, frames=None, **top):
+    (tmp_path / "images").mkdir(exist_ok=True)
+    img = np.zeros((H, W, 3), np.uint8)
+    img[:, :, 1] = np.arange(W, dtype=np.uint8)[None] * 10
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(tmp_path / "images" / name), img)
+    doc = {"fl_x": 20.0, "fl_y": 20.0, "cx": 8.0, "cy": 6.0, "w": W, "h": H,
+           "frames": frames if frames is not None else [{"file_path": "images/a.png", "transform_matrix": EYE},
+                                                         {"file_path": "images/b.png", "transform_matrix": MOVED}], **top}
+    (tmp_path / "transforms.json").write_text(json.dumps(doc))
+    return tmp_path
+
+
+def _one_line(path, match, *, capfd=None):
+    with pytest.raises(ConfigError, match=match) as e:
+        load_dataset(path)
+    msg = str(e.value)
+    assert "\n" not in msg
+    if capfd is not None:
+        assert capfd.readouterr().err == ""  # nothing printed above the error (libjpeg's line)
+    return msg
+
+
+def test_good_fixture_loads(tmp_path):
+    ds = load_dataset(_dataset(tmp_path))
+    assert len(ds) == 2 and ds.images.codes[0].dtype == np.uint8
+
+
+def test_transforms_json_that_is_a_list(tmp_path):
+    (tmp_path / "transforms.json").write_text("[1, 2, 3]")
+    assert "transforms.json" in _one_line(tmp_path, "expected a JSON object with a 'frames' list, got a list")
+
+
+def test_frames_of_ints(tmp_path):
+    _one_line(_dataset(tmp_path, frames=[1, 2]), r"transforms.json: frames\[0\] is not an object")
+
+
+def test_file_path_that_is_a_number(tmp_path):
+    _one_line(_dataset(tmp_path, frames=[{"file_path": 7, "transform_matrix": EYE}]),
+              r"frames\[0\]\.file_path: expected a file path")
+
+
+def test_distortion_that_is_not_a_number(tmp_path):
+    _one_line(_dataset(tmp_path, k1="abc"), r"frames\[0\]\.k1: expected a number, got 'abc'")
+
+
+def test_depth_map_that_is_1d(tmp_path):
+    d = _dataset(tmp_path)
+    np.save(d / "d.npy", np.ones(W * H, np.float32))
+    doc = json.loads((d / "transforms.json").read_text())
+    for fr in doc["frames"]:
+        fr["depth_file_path"] = "d.npy"
+    (d / "transforms.json").write_text(json.dumps(doc))
+    _one_line(d, r"d.npy: depth must be a 2-D \(H, W\) map, got shape \(192,\)")
+
+
+def test_semantics_beyond_the_label_table(tmp_path):
+    d = _dataset(tmp_path)
+    cv2.imwrite(str(d / "s.png"), np.full((H, W), 42, np.uint8))
+    doc = json.loads((d / "transforms.json").read_text())
+    for fr in doc["frames"]:
+        fr["semantics_file_path"] = "s.png"
+    (d / "transforms.json").write_text(json.dumps(doc))
+    _one_line(d, r"s.png: class id 42 is beyond the label table")
+
+
+@pytest.mark.parametrize("name, linear, what", [
+    ("scaled", np.diag([2.0, 2.0, 2.0]), "scaled"),
+    ("scaled-by-a-little-more-than-the-tolerance", np.diag([1.0, 1.0 + 3 * RIGID_TOL, 1.0]), "scaled"),
+    ("sheared", np.array([[1.0, 0.3, 0.0], [0.0, 0.954, 0.0], [0.0, 0.0, 1.0]]), "sheared"),
+    ("mirrored", np.diag([1.0, 1.0, -1.0]), "mirrored"),
+])
+def test_pose_that_is_not_rigid_names_the_frame(tmp_path, name, linear, what):
+    m = np.array(MOVED)
+    m[:3, :3] = linear
+    msg = _one_line(_dataset(tmp_path, frames=[{"file_path": "images/a.png", "transform_matrix": EYE},
+                                               {"file_path": "images/b.png", "transform_matrix": m.tolist()}]),
+                    r"frames\[1\]\.transform_matrix: degenerate pose: the rotation is " + what)
+    if what != "mirrored":
+        assert f"tolerance {RIGID_TOL}" in msg
+
+
+def test_pose_within_the_tolerance_is_accepted(tmp_path):
+    m = np.array(MOVED)
+    m[:3, :3] *= 1 + 0.2 * RIGID_TOL  # single-precision files are off by ~1e-6
+    ds = load_dataset(_dataset(tmp_path, frames=[{"file_path": "images/a.png", "transform_matrix": EYE},
+                                                 {"file_path": "images/b.png", "transform_matrix": m.tolist()}]))
+    assert len(ds) == 2
+
+
+def test_all_poses_identical(tmp_path):
+    _one_line(_dataset(tmp_path, frames=[{"file_path": "images/a.png", "transform_matrix": EYE},
+                                         {"file_path": "images/b.png", "transform_matrix": EYE}]),
+              "all 2 camera poses are identical")
+
+
+def test_no_image_at_all(tmp_path):
+    d = _dataset(tmp_path)
+    for p in (d / "images").iterdir():
+        p.unlink()
+    _one_line(d, "none of the 2 frames' images exists")
+
+
+def test_corrupt_jpeg_is_one_line_without_libjpegs_own(tmp_path, capfd):
+    d = _dataset(tmp_path)
+    ok, enc = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    data = bytearray(enc.tobytes())
+    data[len(data) // 2 : len(data) // 2 + 50] = bytes(50)  # zeroed mid-scan: OpenCV still returns a picture
+    (d / "images" / "b.jpg").write_bytes(bytes(data))
+    doc = json.loads((d / "transforms.json").read_text())
+    doc["frames"][1]["file_path"] = "images/b.jpg"
+    (d / "transforms.json").write_text(json.dumps(doc))
+    capfd.readouterr()
+    msg = _one_line(d, r"b.jpg: damaged JPEG image \(libjpeg: ", capfd=capfd)
+    assert "Corrupt JPEG data" in msg
+
+
+def test_truncated_jpeg(tmp_path, capfd):
+    d = _dataset(tmp_path)
+    ok, enc = cv2.imencode(".jpg", np.zeros((H, W, 3), np.uint8))
+    (d / "images" / "b.jpg").write_bytes(enc.tobytes()[: len(enc) // 2])
+    doc = json.loads((d / "transforms.json").read_text())
+    doc["frames"][1]["file_path"] = "images/b.jpg"
+    (d / "transforms.json").write_text(json.dumps(doc))
+    capfd.readouterr()
+    _one_line(d, r"b.jpg: (unreadable|damaged JPEG) image", capfd=capfd)
