@@ -57,3 +57,47 @@ def test_malformed_files_name_file_and_field(tmp_path, doc, match):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         read_transforms(tmp_path / "nope.json")
+
+
+def test_instant_ngp_scale_offset_and_aabb_scale_as_its_loader_reads_them(tmp_path):
+    """instant-ngp puts centres at scale * p + offset (nerf_matrix_to_ngp) and its box is the
+    aabb_scale cube centred on 0.5 there; the file's own frame is kept as file_to_world."""
+    from geoweather.io.transforms import parse_transforms
+
+    m = np.eye(4)
+    m[:3, 3] = [2.0, -4.0, 1.0]
+    doc = {"camera_angle_x": 1.0, "w": 20, "h": 10, "aabb_scale": 8, "scale": 0.5, "offset": [0.5, 0.25, 1.0],
+           "frames": [{"file_path": "images/0001", "transform_matrix": m.tolist()}]}
+    (tmp_path / "transforms.json").write_text(json.dumps(doc))
+    t = parse_transforms(tmp_path)
+    assert t.dialect == "instant-ngp"
+    np.testing.assert_allclose(t.frames[0].c2w[:3, 3], [1.5, -1.75, 1.5])
+    np.testing.assert_allclose(t.frames[0].c2w[:3, :3], np.diag([1.0, -1.0, -1.0]))  # OpenGL -> OpenCV only
+    np.testing.assert_allclose(t.file_to_world @ [2.0, -4.0, 1.0, 1.0], [1.5, -1.75, 1.5, 1.0])
+    np.testing.assert_allclose(t.aabb, [[-3.5] * 3, [4.5] * 3])
+    assert t.frames[0].camera().fx == pytest.approx(10 / np.tan(0.5))
+
+
+def test_instant_ngp_defaults_and_nerfstudio_identity(tmp_path):
+    from geoweather.io.transforms import parse_transforms
+
+    frame = {"file_path": "a.png", "transform_matrix": np.eye(4).tolist()}
+    (tmp_path / "transforms.json").write_text(json.dumps({"fl_x": 5, "w": 4, "h": 4, "aabb_scale": 1, "frames": [frame]}))
+    np.testing.assert_allclose(parse_transforms(tmp_path).file_to_world[:3, 3], [0.5, 0.5, 0.5])
+    np.testing.assert_allclose(parse_transforms(tmp_path).file_to_world[0, 0], 0.33)
+    (tmp_path / "transforms.json").write_text(json.dumps({"camera_model": "OPENCV", "fl_x": 5, "w": 4, "h": 4, "frames": [frame]}))
+    t = parse_transforms(tmp_path)
+    assert t.dialect == "nerfstudio" and t.aabb is None
+    np.testing.assert_array_equal(t.file_to_world, np.eye(4))
+
+
+def test_per_frame_intrinsics_and_fisheye_flag(tmp_path):
+    from geoweather.io.transforms import parse_transforms
+
+    frames = [{"file_path": "a.png", "fl_x": 7, "k1": 0.1, "transform_matrix": np.eye(4).tolist()},
+              {"file_path": "b.png", "fl_x": 9, "is_fisheye": True, "k1": 0.2, "transform_matrix": np.eye(4).tolist()}]
+    (tmp_path / "transforms.json").write_text(json.dumps({"fl_x": 5, "w": 4, "h": 4, "k2": 0.01, "frames": frames}))
+    a, b = parse_transforms(tmp_path).frames
+    assert (a.fx, b.fx) == (7, 9)
+    assert a.distortion.model == "OPENCV" and a.distortion.coeffs[:2] == (0.1, 0.01)
+    assert b.distortion.model == "OPENCV_FISHEYE" and b.distortion.coeffs[:2] == (0.2, 0.01)
