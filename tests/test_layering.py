@@ -24,7 +24,7 @@ def _runtime_imports(tree: ast.AST):
 def test_weathers_and_leaves_never_import_render():
     offenders = []
     for pkg in BELOW_RENDER:
-        for path in sorted((ROOT / pkg).glob("*.py")):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
             for name in _runtime_imports(ast.parse(path.read_text())):
                 if name.startswith("..render") or name.startswith("geoweather.render"):
                     offenders.append(f"{path.relative_to(ROOT)}: {name}")

@@ -42,7 +42,7 @@ import numpy as np
 
 from geoweather.config import ConfigError
 from geoweather.physics.media import KOSCHMIEDER
-from geoweather.weather.fog import FogLayer
+from geoweather.weather.media.fog import FogLayer
 
 KINDS = ("mesh", "points")
 

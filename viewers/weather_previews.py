@@ -29,11 +29,11 @@ from geoweather.geometry.planes import Plane
 from geoweather.physics import waves
 from geoweather.physics.particles import Population, particle_state, rain_population
 from geoweather.physics.snow_shading import snow_albedo
-from geoweather.weather.flood import FloodLayer
-from geoweather.weather.rain import FallingLayer, RainLayer, _mean_fall_dir
-from geoweather.weather.shelter import PARTICLE_TOL_M
-from geoweather.weather.snow import MAX_DEPTH_PER_RADIUS, SnowLayer
-from geoweather.weather.water import WaterSurface
+from geoweather.weather.flood.flood import FloodLayer
+from geoweather.weather.precipitation.rain import FallingLayer, RainLayer, _mean_fall_dir
+from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
+from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS, SnowLayer
+from geoweather.weather.flood.water import WaterSurface
 
 from .preview import CONTROL_ADAPTERS, ITEM_ADAPTERS, Control, PreviewContext, PreviewItem, bind_context
 

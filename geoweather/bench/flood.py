@@ -63,7 +63,7 @@ def _embree_floor(caster, calls, repeats: int) -> tuple[float, int]:
 
 def _water_points(scene, cam, surface, t: float):
     """Surface points, normals and mirror directions of a camera's water pixels."""
-    from ..weather.water import water_candidates
+    from ..weather.flood.water import water_candidates
 
     o, d = cam.rays()
     d = d.reshape(-1, 3)
@@ -86,7 +86,7 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
     interleaved over 2x2 pixels), and Monte Carlo with a few ray counts, against Monte Carlo with
     thousands of rays over the same SG lobe, on a random subset of the demo frame's water pixels."""
     from ..render.tracer import Tracer
-    from ..weather.water import Interleave, reflected_radiance
+    from ..weather.flood.water import Interleave, reflected_radiance
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]

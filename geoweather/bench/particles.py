@@ -11,8 +11,8 @@ from .registry import BenchContext, BenchResult, entry, median_time
 def _rain_gaussians(ctx: BenchContext, n: int, cam, *, t: float = 0.5):
     """n rain streaks (Rain's defaults) in the camera's spawn box, as the rain layer makes them."""
     from ..physics.particles import camera_box, particle_state, rain_population, streak_shapes
-    from ..render.gaussians import Gaussians
-    from ..weather.rain import RAIN_LOOK, Rain
+    from ..raster.gaussians import Gaussians
+    from ..weather.precipitation.rain import RAIN_LOOK, Rain
 
     r = Rain(count=n)
     pop = rain_population(0, n, rate_mm_h=r.rate_mm_h, d_min_mm=r.min_drop_mm)
@@ -33,7 +33,7 @@ def _window(cam, x0: int, y0: int, size: int):
 @entry("particles")
 def bench_rasterizer(ctx: BenchContext) -> list[BenchResult]:
     """Rasterizer time against streak count at 640x360, error against the exact sum in a window."""
-    from ..render.gaussians import RasterSettings, rasterize, rasterize_reference
+    from ..raster.gaussians import RasterSettings, rasterize, rasterize_reference
 
     cam = ctx.demo_cameras(8)[2]
     o, d = cam.rays()
@@ -66,8 +66,8 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
     """The fall map (one lookup a particle) against Embree rays along each particle's own fall
     direction: time per frame's worth of particles and the fraction judged differently."""
     from ..physics.particles import camera_box, particle_state
-    from ..weather.rain import Rain
-    from ..weather.shelter import PARTICLE_TOL_M, sheltered_reference
+    from ..weather.precipitation.rain import Rain
+    from ..weather.precipitation.shelter import PARTICLE_TOL_M, sheltered_reference
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]
@@ -92,7 +92,7 @@ def bench_rain_frame(ctx: BenchContext) -> list[BenchResult]:
     """Frame rate of the demo street at 640x360: clear, in rain (defaults), in snowfall."""
     from ..api import prepare
     from ..render.compositor import render_frame
-    from ..weather.rain import Rain, Snowfall
+    from ..weather.precipitation.rain import Rain, Snowfall
 
     scene = ctx.street
     cams = ctx.demo_cameras(8)[::2]
@@ -122,7 +122,7 @@ def bench_wet_reflections(ctx: BenchContext) -> list[BenchResult]:
     """Shared reflection rays on wet films (block x block) against one ray per glossy pixel."""
     from ..api import prepare
     from ..render.compositor import render_frame
-    from ..weather.rain import Rain
+    from ..weather.precipitation.rain import Rain
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]

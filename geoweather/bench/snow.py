@@ -79,7 +79,7 @@ def _street_points(ctx: BenchContext, n: int, rng: np.random.Generator):
 @entry("snow")
 def bench_snow_visibility(ctx: BenchContext) -> list[BenchResult]:
     """V_g from k jittered occlusion rays against VIS_REFERENCE_RAYS rays per point."""
-    from ..weather.snow_cover import fall_visibility
+    from ..weather.snow.snow_cover import fall_visibility
 
     rng = np.random.default_rng(2)
     smp = _street_points(ctx, 3000 if ctx.quick else 20000, rng)

@@ -316,7 +316,7 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tup
 
 
 def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tuple[np.ndarray, np.ndarray, dict]:
-    from .tsdf import fuse_depths, tsdf_mesh
+    from ..geometry.tsdf import fuse_depths, tsdf_mesh
 
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")

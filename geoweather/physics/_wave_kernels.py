@@ -1,7 +1,7 @@
 """Numba kernels of `physics.waves` (compiled on first use, cached on disk): the same algorithm
 per ray as their plain numpy references `waves.intersect_numpy` and `waves.height_and_gradient`,
 without (N, K) temporaries, on all cores. `crossing` (one ray) is shared with the water's fused
-crossing kernel (`weather/_water_kernels.py`)."""
+crossing kernel (`weather/flood/_water_kernels.py`)."""
 from __future__ import annotations
 
 import numpy as np

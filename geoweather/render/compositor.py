@@ -85,8 +85,8 @@ def _overrides(layer: WeatherLayer, hook: str) -> bool:
 
 def rasterize_splats(splats: ParticleSplats, camera: Camera, scene_depth: np.ndarray) -> ParticleLayer:
     """A weather's particle Gaussians as a layer in `camera`, depth-tested against scene_depth
-    (H, W) ray distances (inf: sky) by the tile rasterizer (`render.gaussians`, numba)."""
-    from .gaussians import Gaussians, rasterize
+    (H, W) ray distances (inf: sky) by the tile rasterizer (`raster.gaussians`, numba)."""
+    from ..raster.gaussians import Gaussians, rasterize
 
     h, w = scene_depth.shape
     if len(splats) == 0:  # zero particles (or none in view): an empty layer

@@ -1,11 +1,14 @@
 """Weathers: each a frozen config whose `prepare` returns a per-frame `WeatherLayer`.
 
+One room (sub-package) per weather: `flood/`, `snow/`, `precipitation/` (rain, snowfall),
+`media/` (fog, smog).
+
 Importing this package registers every built-in weather in `WEATHERS` (name -> config class).
 """
 from .base import WEATHERS, ExtraGeometry, FrameContext, Medium, ParticleLayer, ParticleSplats, WeatherConfig, WeatherLayer, register
-from .fog import Fog, Smog
+from .media import Fog, Smog
 from .flood import Flood
-from .rain import Rain, Snowfall
+from .precipitation import Rain, Snowfall
 from .snow import Snow
 
 __all__ = [

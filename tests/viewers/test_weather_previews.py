@@ -9,7 +9,7 @@ import pytest
 
 import geoweather as gw
 import geoweather.geometry.basin as basin_mod
-import geoweather.weather.flood as flood_mod
+import geoweather.weather.flood.flood as flood_mod
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
 from geoweather.conventions import linear_to_srgb
@@ -17,8 +17,8 @@ from geoweather.physics import waves
 from geoweather.physics.particles import particle_state
 from geoweather.render.compositor import render_frame
 from geoweather.render.tracer import Tracer
-from geoweather.weather.shelter import PARTICLE_TOL_M
-from geoweather.weather.snow import MAX_DEPTH_PER_RADIUS
+from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
+from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS
 from viewers import weather_previews as wp
 from viewers.app import Viewer, ViewOptions
 from viewers.preview import PreviewContext, context_of, has_preview, preview_controls, preview_items

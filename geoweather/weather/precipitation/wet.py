@@ -10,12 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..jit import numba
+from ...jit import numba
 import numpy as np
 
-from ..conventions import GROUND_LABELS, LABELS
-from ..physics.optics import schlick_fresnel
-from ..rays import spawn_ray
+from ...conventions import GROUND_LABELS, LABELS
+from ...physics.optics import schlick_fresnel
+from ...rays import spawn_ray
 from .shelter import dot3, plane_basis
 
 

@@ -7,7 +7,7 @@ from data_gen import MeshBuilder
 from geoweather.scene import Scene
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.physics import optics
-from geoweather.weather import water as W
+from geoweather.weather.flood import water as W
 
 
 def unit(v):
@@ -74,7 +74,7 @@ def test_screen_lookup_kernel_matches_numpy():
 
 
 def test_aa_score_kernel_matches_numpy():
-    from geoweather.weather import water_aa
+    from geoweather.weather.flood import water_aa
 
     rng = np.random.default_rng(2)
     h, w = 37, 53
@@ -85,7 +85,7 @@ def test_aa_score_kernel_matches_numpy():
 
 
 def test_aa_picks_the_highest_contrast_pixels_within_budget():
-    from geoweather.weather import water_aa
+    from geoweather.weather.flood import water_aa
 
     score = np.zeros((10, 10), np.float32)
     score[2, 3], score[5, 5], score[7, 1] = 0.5, 0.2, 0.005  # the last is below MIN_CONTRAST

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from geoweather.scene.sources import load_scene
-from geoweather.weather.shelter import build_fall_map, sheltered_reference
+from geoweather.weather.precipitation.shelter import build_fall_map, sheltered_reference
 
 
 @pytest.fixture(scope="module")

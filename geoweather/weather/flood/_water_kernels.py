@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
-from ..physics._wave_kernels import CHUNK, FASTMATH, crossing, phases_at
-from ..physics.waves import PARALLEL_DN
+from ...jit import numba as nb  # configured once for the package (the workqueue threading layer)
+from ...physics._wave_kernels import CHUNK, FASTMATH, crossing, phases_at
+from ...physics.waves import PARALLEL_DN
 
 
 @nb.njit(parallel=True, cache=True, fastmath=FASTMATH)

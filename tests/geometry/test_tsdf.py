@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from geoweather.cameras import Camera
-from geoweather.field.tsdf import empty_grid, fuse_depths, incidence_cosine, integrate_numba, integrate_reference, tsdf_mesh
+from geoweather.geometry.tsdf import empty_grid, fuse_depths, incidence_cosine, integrate_numba, integrate_reference, tsdf_mesh
 from geoweather.rays import RayCaster
 from tests.field.synthetic import box_scene
 
@@ -52,7 +52,7 @@ def test_faces_are_wound_up_the_distance_even_in_cubes_with_two_sheets():
     trilinear distance at its own centroid."""
     from scipy.interpolate import RegularGridInterpolator
 
-    from geoweather.field.tsdf import TsdfGrid
+    from geoweather.geometry.tsdf import TsdfGrid
 
     rng = np.random.default_rng(3)
     vals = rng.uniform(-1, 1, (7, 7, 7)).astype(np.float32)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from geoweather.scene.sources import load_scene
-from geoweather.weather.rain import Rain
-from geoweather.weather.wet import (
+from geoweather.weather.precipitation.rain import Rain
+from geoweather.weather.precipitation.wet import (
     MIN_GLOSS,
     depression_depth,
     water_schlick,

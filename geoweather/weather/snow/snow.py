@@ -30,14 +30,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
-from ..conventions import LABELS
-from ..geometry.sampling import RADIUS_PER_CELL, W_MIN
-from ..physics.color_transfer import PRESETS, LabStats, transfer
-from ..physics.metaballs import SLOPE_SHARPNESS, flat_layer_field, slope_weight
-from ..physics.snow_shading import greyscale, snow_radiance, snow_albedo
-from ..rays import Hits, spawn_ray
-from .base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
+from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
+from ...conventions import LABELS
+from ...geometry.sampling import RADIUS_PER_CELL, W_MIN
+from ...physics.color_transfer import PRESETS, LabStats, transfer
+from ...physics.metaballs import SLOPE_SHARPNESS, flat_layer_field, slope_weight
+from ...physics.snow_shading import greyscale, snow_radiance, snow_albedo
+from ...rays import Hits, spawn_ray
+from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
 from .snow_cover import SnowCover, build_cover, fall_direction, sky_tint
 
 SNOW = LABELS["snow"]
@@ -165,14 +165,14 @@ def style_stats(style: str) -> LabStats:
     """A preset name or the path of a style image (sRGB file) -> its l-alpha-beta statistics."""
     if style in PRESETS:
         return PRESETS[style]
-    from ..io.images import read_rgb
+    from ...io.images import read_rgb
 
     return LabStats.of(read_rgb(style))
 
 
 def scene_stats(scene, rng: np.random.Generator) -> LabStats:
     """Area-weighted albedo statistics of the scene's surfaces (the transfer's source)."""
-    from ..geometry.sampling import face_areas, sample_faces
+    from ...geometry.sampling import face_areas, sample_faces
 
     dens = STYLE_SAMPLES / max(float(face_areas(scene.vertices, scene.faces).sum()), 1e-9)
     smp = sample_faces(scene.vertices, scene.faces, scene.caster.face_normals, dens, rng=rng, min_per_face=0)
@@ -322,8 +322,8 @@ class SnowLayer(WeatherLayer):
         """Write the cover mesh (vertex colours: sRGB of the baked radiance) as .ply or .glb."""
         import trimesh
 
-        from ..conventions import to_uint8_srgb
-        from ..io.atomic import atomic_write_bytes
+        from ...conventions import to_uint8_srgb
+        from ...io.atomic import atomic_write_bytes
 
         path = Path(path)
         if self.cover is None or len(self.cover.faces) == 0:

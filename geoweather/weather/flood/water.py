@@ -34,10 +34,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..conventions import LABELS, RAY_OFFSET_FACTOR
-from ..geometry.planes import Plane
-from ..physics import optics, waves
-from ..rays import Hits, spawn_ray
+from ...conventions import LABELS, RAY_OFFSET_FACTOR
+from ...geometry.planes import Plane
+from ...physics import optics, waves
+from ...rays import Hits, spawn_ray
 
 WATER = LABELS["water"]
 

@@ -15,7 +15,7 @@ from geoweather.render.compositor import render_frame
 from geoweather.render.tracer import Tracer
 from geoweather.scene import MeshAppearance, Scene
 from geoweather.scene.sources import load_scene
-from geoweather.weather.snow_cover import fall_direction, shade_points
+from geoweather.weather.snow.snow_cover import fall_direction, shade_points
 
 SNOW = LABELS["snow"]
 DOWN = np.float32([0, 0, -1])
@@ -312,7 +312,7 @@ def test_style_image_sets_the_restyle_target(tmp_path):
     import cv2
 
     from geoweather.physics.color_transfer import LabStats
-    from geoweather.weather.snow import style_stats
+    from geoweather.weather.snow.snow import style_stats
 
     img = np.zeros((8, 8, 3), np.uint8)
     img[:, :4] = (200, 120, 40)  # BGR: a blue-ish half and a grey half

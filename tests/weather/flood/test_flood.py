@@ -14,7 +14,7 @@ from geoweather.render.tracer import Tracer
 from geoweather.rays import spawn_ray
 from geoweather.scene import Scene, Sky, Sun
 from geoweather.scene.appearance import MeshAppearance
-from geoweather.weather.water import attenuate_in_water
+from geoweather.weather.flood.water import attenuate_in_water
 
 WATER = LABELS["water"]
 LEVEL = 0.4
@@ -202,7 +202,7 @@ def test_reusing_the_frames_shading_matches_shading_every_secondary_hit(yard, re
 def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(yard):
     """Reflected radiance of every water pixel: 5 sigma points beat one mirror ray against a
     Monte Carlo reference over the same lobe, and sharing them over 2x2 pixels costs ~nothing."""
-    from geoweather.weather.water import Interleave, reflected_radiance
+    from geoweather.weather.flood.water import Interleave, reflected_radiance
 
     scene = scene_of(yard)
     cam = camera(w=64, h=48)
@@ -242,7 +242,7 @@ def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(y
 def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance, reuse, fog):
     """The fused path (one batch of mirror, side and refracted rays, fused kernels) against the
     plain one (separate reflection and refraction, numpy glue): the same rays, the same value."""
-    from geoweather.weather.water import Interleave, ScreenCache, shade_from_above
+    from geoweather.weather.flood.water import Interleave, ScreenCache, shade_from_above
 
     scene = scene_of(yard)
     cam = camera(w=64, h=48)
@@ -270,7 +270,7 @@ def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance
 
 
 def test_interleave_blocks_never_span_two_pixels():
-    from geoweather.weather.water import Interleave
+    from geoweather.weather.flood.water import Interleave
 
     il = Interleave.subpixels(5, 3)
     pix = np.arange(5 * 9) // 9

@@ -8,7 +8,7 @@ import torch
 
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
-from geoweather.render.gaussians import (
+from geoweather.raster.gaussians import (
     Gaussians,
     RasterSettings,
     pixel_ray_norms,
@@ -96,7 +96,7 @@ def test_fast_matches_reference_tight_inside_bounded_at_silhouettes(backend):
 
 
 def test_numba_projection_equals_torch():
-    from geoweather.render.gaussians import _project_numba, footprint_extents
+    from geoweather.raster.gaussians import _project_numba, footprint_extents
 
     g = random_gaussians(200, seed=11)
     t = lambda a: torch.tensor(a, dtype=torch.float32)
@@ -204,7 +204,7 @@ def test_ewa_covariance_matches_projected_samples():
     g = random_gaussians(1, seed=5, dtype=torch.float64)
     g = Gaussians(g.means, g.scales * 0.05, g.quats, g.opacities, g.colors)
     p = project(g, CAM, settings=RasterSettings(dilation_px2=0.0))
-    from geoweather.render.gaussians import quats_to_rotmats
+    from geoweather.raster.gaussians import quats_to_rotmats
 
     rot = quats_to_rotmats(g.quats)[0].numpy()
     rng = np.random.default_rng(0)

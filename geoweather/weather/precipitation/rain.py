@@ -28,8 +28,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ..physics.particles import (
+from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
+from ...physics.particles import (
     Population,
     SpawnBox,
     camera_box,
@@ -39,8 +39,8 @@ from ..physics.particles import (
     snow_population,
     streak_shapes,
 )
-from ..conventions import PARTICLE_NEAR_M
-from .base import ParticleSplats, WeatherConfig, WeatherLayer, register
+from ...conventions import PARTICLE_NEAR_M
+from ..base import ParticleSplats, WeatherConfig, WeatherLayer, register
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3
 from .wet import PUDDLE_MIN_DEPTH_M, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
 

@@ -19,17 +19,17 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from ..geometry.frusta import finest_pixel_angle, spheres_in_frusta
-from ..geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, nest_radii, nested_voxel_sampling
-from ..geometry.sparse_mc import sparse_marching_cubes
-from ..physics.metaball_grid import MetaballGrid
-from ..physics.metaballs import flat_layer_field, gradient_normals, slope_weight, tau_for_depth
-from ..physics.snow_shading import greyscale, snow_radiance
-from ..rays import Hits, spawn_ray
+from ...geometry.frusta import finest_pixel_angle, spheres_in_frusta
+from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, nest_radii, nested_voxel_sampling
+from ...geometry.sparse_mc import sparse_marching_cubes
+from ...physics.metaball_grid import MetaballGrid
+from ...physics.metaballs import flat_layer_field, gradient_normals, slope_weight, tau_for_depth
+from ...physics.snow_shading import greyscale, snow_radiance
+from ...rays import Hits, spawn_ray
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..cameras import Camera
-    from ..scene import Scene
+    from ...cameras import Camera
+    from ...scene import Scene
     from .snow import Snow
 
 BLOCK_PER_RADIUS = 4.0

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ConfigError
+from ...config import ConfigError
 
 SHELTER_CELL_M = 0.1
 """Fall-map resolution: a shelter's edge is placed within half a cell (5 cm)."""

@@ -11,9 +11,9 @@ from geoweather.config import ConfigError, config_from_mapping
 from geoweather.physics.particles import SpawnBox, particle_state, rain_population
 from geoweather.render.compositor import render_frame
 from geoweather.scene.sources import load_scene
-from geoweather.weather.wet import MIN_GLOSS, water_schlick, wet_albedo_ratio
+from geoweather.weather.precipitation.wet import MIN_GLOSS, water_schlick, wet_albedo_ratio
 from geoweather.render.compositor import rasterize_splats
-from geoweather.weather.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, particle_splats
+from geoweather.weather.precipitation.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, particle_splats
 
 
 @pytest.fixture(scope="module")

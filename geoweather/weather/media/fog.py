@@ -13,14 +13,14 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_finite, check_positive, set_frozen
-from ..physics.media import (
+from ...config import ConfigError, check_color, check_finite, check_positive, set_frozen
+from ...physics.media import (
     fog_blend,
     optical_depth_exponential,
     optical_depth_homogeneous,
     sigma_from_visibility,
 )
-from .base import Medium, WeatherConfig, WeatherLayer, register
+from ..base import Medium, WeatherConfig, WeatherLayer, register
 
 SMOG_COLOR = (0.58, 0.52, 0.42)
 """ClimateNeRF's smog: a brownish-grey haze, denser than fog (its supp. §1.4 colours the medium)."""

@@ -16,11 +16,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
-from ..geometry.basin import flood_fill, ground_height_map
-from ..geometry.planes import Plane, fit_ground_plane
-from ..physics.waves import WaveSpec, make_wave_field
-from .base import WeatherConfig, WeatherLayer, register
+from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
+from ...geometry.basin import flood_fill, ground_height_map
+from ...geometry.planes import Plane, fit_ground_plane
+from ...physics.waves import WaveSpec, make_wave_field
+from ..base import WeatherConfig, WeatherLayer, register
 from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, trace_through_water
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
 
