@@ -297,11 +297,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
         src = None
         if f.width is None or f.height is None:
             src = read_srgb_codes(img_path)
-        try:
-            cam = f.camera(None if src is None else src.shape[1], None if src is None else src.shape[0])
-        except ConfigError as e:
-            msg = str(e)
-            raise ConfigError(msg if msg.startswith(str(t.path)) else f"{where}: {msg.removeprefix(f'frames[{f.index}]').lstrip(': .')}") from None
+        cam = f.camera(None if src is None else src.shape[1], None if src is None else src.shape[0])
         if factor is None:
             factor = downscale_factor(downscale, cam.width, cam.height)
         geo = _Geometry(cam, f.distortion, factor)

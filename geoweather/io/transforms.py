@@ -72,20 +72,25 @@ class FrameEntry:
     mask_path: str | None
     semantics_path: str | None
     raw: dict
+    where: str
+    """'<file>: frames[i]', the prefix of every message about this frame."""
 
     def camera(self, width: int | None = None, height: int | None = None) -> Camera:
         """The (distorted) camera; `width`/`height` (the image's) fill what the file leaves out."""
         w = self.width if self.width is not None else width
         h = self.height if self.height is not None else height
-        if w is None or h is None:
-            raise ConfigError(f"frames[{self.index}]: w and h missing (and no image to take them from)")
-        fx = self.fx if self.fx is not None else None
-        if fx is None:
-            raise ConfigError(f"frames[{self.index}].fl_x missing (and no global fl_x or camera_angle_x)")
-        fy = self.fy if self.fy is not None else fx
+        if self.fx is None:
+            raise ConfigError(f"{self.where}.fl_x missing (and no global fl_x or camera_angle_x)")
+        for k, v in (("w", w), ("h", h)):
+            if v is None:
+                raise ConfigError(f"{self.where}.{k} missing (and no global {k})")
+        fy = self.fy if self.fy is not None else self.fx
         cx = self.cx if self.cx is not None else w / 2
         cy = self.cy if self.cy is not None else h / 2
-        return Camera(fx, fy, cx, cy, w, h, self.c2w)
+        try:
+            return Camera(self.fx, fy, cx, cy, w, h, self.c2w)
+        except ConfigError as e:
+            raise ConfigError(f"{self.where}: {e}") from None
 
 
 @dataclass(frozen=True)
@@ -250,7 +255,7 @@ def parse_transforms(path: str | Path) -> Transforms:
             c2w, _distortion(fr, doc, where),
             _frame_path(fr, ("file_path",), where), _frame_path(fr, ("depth_file_path", "depth_path"), where),
             _frame_path(fr, ("mask_path",), where), _frame_path(fr, ("semantics_file_path", "semantics_path"), where),
-            fr,
+            fr, where,
         ))
     aabb = None
     if "aabb" in doc:
@@ -300,14 +305,4 @@ def read_transforms(path: str | Path) -> tuple[list[Camera], list[dict[str, Any]
     cameras (a camera file is a path to render, not photos to undistort).
     """
     t = parse_transforms(path)
-    cams = []
-    for f in t.frames:
-        where = f"{t.path}: frames[{f.index}]"
-        for k, v in (("fl_x", f.fx), ("w", f.width), ("h", f.height)):
-            if v is None:
-                raise ConfigError(f"{where}.{k} missing (and no global {k})")
-        try:
-            cams.append(f.camera())
-        except ConfigError as e:
-            raise ConfigError(f"{where}: {e}") from None
-    return cams, list(t.doc["frames"]), t.doc
+    return [f.camera() for f in t.frames], list(t.doc["frames"]), t.doc
