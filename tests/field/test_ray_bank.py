@@ -47,3 +47,16 @@ def test_bank_holds_three_bytes_a_pixel():
     ds = _dataset(masks=False, depth=False)
     bank = ray_bank(ds, [0, 1], "cpu")
     assert bank.codes.dtype == torch.uint8 and bank.codes.numel() * bank.codes.element_size() == 3 * len(bank)
+
+
+def test_linear_float_images_are_held_as_16_bit_codes():
+    """PosedImages built from linear float images (synthetic data) keeps them to 16-bit sRGB
+    precision, and the bank reads the same values."""
+    rng = np.random.default_rng(5)
+    cam = Camera(11.0, 12.5, 5.2, 3.9, 10, 6, np.eye(4))
+    lin = rng.random((6, 10, 3)).astype(np.float32)
+    ds = PosedImages((cam,), (lin,), (None,))
+    assert ds.images.codes[0].dtype == np.uint16
+    np.testing.assert_allclose(ds.images[0], lin, atol=1e-4)
+    b = ray_bank(ds, [0], "cpu").batch(torch.arange(60))
+    torch.testing.assert_close(b.rgb, torch.from_numpy(ds.images[0].reshape(-1, 3)), atol=0, rtol=0)
