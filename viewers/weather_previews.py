@@ -30,7 +30,8 @@ from geoweather.physics import waves
 from geoweather.physics.particles import Population, particle_state, rain_population
 from geoweather.physics.snow_shading import snow_albedo
 from geoweather.weather.flood.flood import FloodLayer
-from geoweather.weather.precipitation.rain import FallingLayer, RainLayer, _mean_fall_dir
+from geoweather.weather.precipitation import mean_fall_dir
+from geoweather.weather.precipitation.rain import FallingLayer, RainLayer
 from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
 from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS, SnowLayer
 from geoweather.weather.flood.water import WaterSurface
@@ -318,7 +319,7 @@ def with_population(layer: FallingLayer, pop: Population, **attrs) -> FallingLay
     map) — or None where the new population's mean fall direction differs, so the fall map,
     which is made along it, would not be the one a new layer gets."""
     fm = layer.fall_map
-    if fm is not None and not np.array_equal(_mean_fall_dir(pop, layer.up), fm.fall_dir):
+    if fm is not None and not np.array_equal(mean_fall_dir(pop, layer.up), fm.fall_dir):
         return None
     new = copy.copy(layer)  # a new layer; the old one is not touched
     new.pop = pop

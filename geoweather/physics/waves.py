@@ -230,13 +230,13 @@ def intersect_reference(field: WaveField, o_xy, o_h, d_xy, d_h, t: float, *, s_m
     return out
 
 
-# --- the fused kernels (numba, in _wave_kernels): same arithmetic per ray, no (N, K) temporaries --
+# --- the fused kernels (numba, in wave_kernels): same arithmetic per ray, no (N, K) temporaries --
 def intersect(field: WaveField, o_xy: np.ndarray, o_h: np.ndarray, d_xy: np.ndarray, d_h: np.ndarray,
               t: float, *, steps: int = NEWTON_STEPS, with_gradient: bool = False):
     """`intersect_numpy` as one fused numba kernel over the rays (both cores): same arguments and
     results, to float32 rounding of the phases along the ray (the kernel's precision boundary).
     with_gradient: also return dh/dxy (N, 2) at each crossing (0 where none), for the normals."""
-    from ._wave_kernels import isect
+    from .wave_kernels import isect
 
     n = len(o_h)
     s = np.empty(n)
@@ -258,7 +258,7 @@ def intersect(field: WaveField, o_xy: np.ndarray, o_h: np.ndarray, d_xy: np.ndar
 
 def height_and_gradient_fast(field: WaveField, xy: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """`height_and_gradient` as a fused numba kernel (the numpy version is its reference)."""
-    from ._wave_kernels import hgrad
+    from .wave_kernels import hgrad
 
     xy = np.ascontiguousarray(np.reshape(xy, (-1, 2)), np.float64)
     h = np.empty(len(xy))

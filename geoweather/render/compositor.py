@@ -7,7 +7,8 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..cameras import Camera
-from ..weather.base import FrameContext, ParticleLayer, ParticleSplats, WeatherLayer
+from ..contracts import FrameContext, ParticleLayer, ParticleSplats
+from ..weather.base import WeatherLayer
 from .frame import Frame, FrameBuffers
 from .tracer import Tracer
 

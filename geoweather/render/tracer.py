@@ -12,12 +12,17 @@ import numpy as np
 from ..conventions import LABELS
 from ..rays import Hits, RayCaster
 from ..scene import Scene
-from ..weather.base import ExtraGeometry, WeatherLayer
+from ..contracts import ExtraGeometry
+from ..weather.base import WeatherLayer
 
 SKY = LABELS["sky"]
 
 
 class Tracer:
+    """The frame's ray questions (`contracts.RayQueries`): the scene mesh plus every weather's
+    geometry in one Embree caster, each hit shaded by its owner and the surface layers, and the
+    media on every segment."""
+
     def __init__(self, scene: Scene, layers: Sequence[WeatherLayer] = ()):
         self.scene = scene
         self.layers = list(layers)
@@ -61,19 +66,15 @@ class Tracer:
 
     # --- shading ----------------------------------------------------------------------------
     def sky(self, dirs: np.ndarray) -> np.ndarray:
-        """Sky radiance (N, 3) float32 along unit dirs (N, 3): `Sky.radiance` as a numba kernel."""
-        from ..scene._shade_kernels import sky_constants, sky_radiance
-
-        dirs = np.ascontiguousarray(dirs, np.float32)
-        out = np.empty((len(dirs), 3), np.float32)
-        sky_radiance(dirs, *sky_constants(self.scene.sky, self.scene.up), out)
-        return out
+        """Sky radiance (N, 3) float32 along unit dirs (N, 3): the sky's own kernel
+        (`Sky.radiance_fast`; `Sky.radiance` is its numpy reference)."""
+        return self.scene.sky.radiance_fast(dirs, self.scene.up)
 
     @property
     def fused_shading(self) -> bool:
         """One appearance shades every hit and nothing changes it after (no extra geometry, no
         surface layers): its fused kernels then answer misses with the sky and skip known rays."""
-        return not self.extras and not self.surface_layers and getattr(self.scene.appearance, "fused_sky", False)
+        return not self.extras and not self.surface_layers and self.scene.appearance.fused_sky
 
     def _owners(self, face: np.ndarray) -> np.ndarray:
         """0 for scene faces, k + 1 for faces of extra geometry k."""

@@ -1,24 +1,19 @@
 """Scene appearance models: what colour a surface hit has, before any weather.
 
-An appearance has `shade(tracer, origins, dirs, hits) -> (N, 3)` linear radiance toward each
+An appearance (`contracts.Appearance`) has `shade(tracer, origins, dirs, hits) -> (N, 3)` linear radiance toward each
 ray's origin and `albedo(hits) -> (N, 3)` for weathers that need the surface colour. `hits` may
 include misses (face -1): return finite values there (the tracer replaces them with sky) and
 cast no secondary rays for them.
 """
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 
+from ..contracts import Appearance, RayQueries
 from ..physics.vec import dot, dot_rows
 from ..rays import Hits, spawn_ray
 
-
-class Appearance(Protocol):
-    def shade(self, tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray: ...
-
-    def albedo(self, hits: Hits) -> np.ndarray: ...
+__all__ = ["Appearance", "MeshAppearance", "facing", "lambert"]
 
 
 def facing(normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -42,7 +37,7 @@ class MeshAppearance:
     def albedo(self, hits: Hits) -> np.ndarray:
         return self.face_albedo[np.maximum(hits.face, 0)]
 
-    def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
+    def shade(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
         if self.fused_sky:
             return self.shade_sky(tracer, dirs, hits)
         n = facing(hits.normal, dirs)
@@ -53,7 +48,7 @@ class MeshAppearance:
         """Whether `shade_sky` (the fused kernels) serves this appearance."""
         return self.fused and self.shadows and len(self.face_albedo) > 0
 
-    def shade_sky(self, tracer, dirs, hits: Hits, *, out: np.ndarray | None = None,
+    def shade_sky(self, tracer: RayQueries, dirs: np.ndarray, hits: Hits, *, out: np.ndarray | None = None,
                   known: np.ndarray | None = None) -> np.ndarray:
         """`lambert` in two fused passes around the Embree shadow rays (same arithmetic), with
         the sky (`Sky.radiance`) where a ray missed, and rays marked `known` (N,) bool left as
@@ -81,7 +76,7 @@ class MeshAppearance:
         return out
 
 
-def lambert(tracer, points: np.ndarray, normals: np.ndarray, albedo: np.ndarray, *, shadows: bool = True) -> np.ndarray:
+def lambert(tracer: RayQueries, points: np.ndarray, normals: np.ndarray, albedo: np.ndarray, *, shadows: bool = True) -> np.ndarray:
     """albedo x (sun x n.l x visibility + sky ambient). points, normals (facing), albedo: (N, 3)."""
     sky = tracer.scene.sky
     up = tracer.scene.up

@@ -8,6 +8,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..cameras import Camera
+from ..contracts import Appearance
 from ..conventions import LABELS, WORLD_UP
 from ..rays import RayCaster
 from .sky import Sky
@@ -26,7 +27,7 @@ class Scene:
     vertices: np.ndarray
     faces: np.ndarray
     face_labels: np.ndarray
-    appearance: object
+    appearance: Appearance
     sky: Sky = field(default_factory=Sky)
     up: np.ndarray = field(default_factory=lambda: WORLD_UP.copy())
     camera_path: Callable[..., Sequence[Camera]] | None = None

@@ -60,6 +60,17 @@ class Sky:
         sun_rgb = np.asarray(self.sun.irradiance, np.float32)
         return (out + (disk * 8.0 + glow)[:, None] * sun_rgb * (e > 0)[:, None]).astype(np.float32)
 
+    def radiance_fast(self, dirs: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """`radiance` through the sky's numba kernel (`_shade_kernels.sky_radiance`; the same
+        arithmetic, within float32 rounding of `radiance`, its reference): dirs (N, 3) unit,
+        up (3,) -> (N, 3) float32. What the renderer uses."""
+        from ._shade_kernels import sky_constants, sky_radiance
+
+        dirs = np.ascontiguousarray(dirs, np.float32)
+        out = np.empty((len(dirs), 3), np.float32)
+        sky_radiance(dirs, *sky_constants(self, up), out)
+        return out
+
     def ambient(self, normals: np.ndarray, up: np.ndarray) -> np.ndarray:
         """Hemispherical ambient irradiance (/pi) for unit normals (N, 3) -> (N, 3).
 

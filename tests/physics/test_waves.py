@@ -144,7 +144,7 @@ def test_ray_moving_away_from_the_surface_has_no_crossing():
 
 
 def test_polynomial_sincos_matches_numpy_to_float32_rounding():
-    from geoweather.physics._wave_kernels import sincos32_array
+    from geoweather.physics.wave_kernels import sincos32_array
 
     # phases along rays: up to hundreds of radians, both signs, and the quadrant boundaries
     x = np.concatenate([np.linspace(-600.0, 600.0, 400_001), np.arange(-64, 65) * (np.pi / 4)]).astype(np.float32)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...jit import numba as nb  # configured once for the package (the workqueue threading layer)
-from ...physics._wave_kernels import CHUNK, FASTMATH, crossing, phases_at
+from ...physics.wave_kernels import CHUNK, FASTMATH, crossing, phases_at
 from ...physics.waves import PARALLEL_DN
 
 
@@ -17,7 +17,7 @@ def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase,
                     out_cand, out_s, out_above, out_meets, out_normal, out_point):
     """Every ray against the water surface in one pass: `water.water_candidates` (the slab
     |height| <= a in front of the scene hit, or an origin inside or below it), the plane frame
-    (`WaterSurface.to_plane`, float64), the crossing (`physics._wave_kernels.crossing`), the
+    (`WaterSurface.to_plane`, float64), the crossing (`physics.wave_kernels.crossing`), the
     normal there (`waves.normals_from_gradient`, float32) and the crossing point o + s d
     (float32; the origin where the surface is not met before the scene hit).
 

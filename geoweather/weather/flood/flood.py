@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Sequence
 
 import numpy as np
 
@@ -20,6 +20,8 @@ from ...config import ConfigError, check_color, check_finite, check_positive, ch
 from ...geometry.basin import flood_fill, ground_height_map
 from ...geometry.planes import Plane, fit_ground_plane
 from ...physics.waves import WaveSpec, make_wave_field
+from ...cameras import Camera
+from ...contracts import SceneView
 from ..base import WeatherConfig, WeatherLayer, register
 from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, trace_through_water
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
@@ -110,7 +112,7 @@ class Flood(WeatherConfig):
         if self.reflectance is not None:
             check_range("flood.reflectance", self.reflectance, 0.0, 1.0)
 
-    def prepare(self, scene, cameras, *, seed: int = 0) -> "FloodLayer":
+    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         up = np.asarray(scene.up, np.float64)
         fit = None
         if self.ground_plane is not None:

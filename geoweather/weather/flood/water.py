@@ -31,13 +31,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ...contracts import RayQueries
 from ...conventions import LABELS, RAY_OFFSET_FACTOR
 from ...geometry.planes import Plane
 from ...physics import optics, waves
 from ...rays import Hits, spawn_ray
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ...cameras import Camera
+    from ...geometry.basin import HeightMap
 
 WATER = LABELS["water"]
 
@@ -64,7 +70,7 @@ class WaterSurface:
     field: waves.WaveField
     optics: WaterOptics
     wet: np.ndarray | None = None
-    wet_map: object | None = None  # the HeightMap `wet` is indexed by
+    wet_map: "HeightMap | None" = None  # the HeightMap `wet` is indexed by
     wet_outside: bool = False  # whether water stands outside the map (a flood from the border)
 
     @property
@@ -226,7 +232,7 @@ class ScreenCache:
     rgb (H*W, 3) primary radiance before interfaces and media; points (H*W, 3) primary hit
     points; normals (H*W, 3) their geometric normals; hit (H*W,) bool."""
 
-    camera: object
+    camera: "Camera"
     rgb: np.ndarray
     points: np.ndarray
     normals: np.ndarray
@@ -276,7 +282,7 @@ def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarra
     return starts_low | (s_top < hit_t)
 
 
-def trace_through_water(tracer, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
+def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
                         rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
                         screen: ScreenCache | None = None) -> WaterResult:
     """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
@@ -357,7 +363,7 @@ def _reflectance(opt: WaterOptics, cos_i: np.ndarray) -> np.ndarray:
     return optics.fresnel_dielectric(cos_i, opt.ior).astype(np.float32)
 
 
-def radiance_along(tracer, origins: np.ndarray, dirs: np.ndarray, *, screen: ScreenCache | None = None) -> np.ndarray:
+def radiance_along(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, *, screen: ScreenCache | None = None) -> np.ndarray:
     """`tracer.radiance` (trace, shade like a primary hit, sky where it misses, media on the
     segment), with the shading of hits the camera sees directly taken from the frame (`screen`).
     origins, dirs (N, 3) -> (N, 3)."""
@@ -370,7 +376,7 @@ def radiance_along(tracer, origins: np.ndarray, dirs: np.ndarray, *, screen: Scr
     return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
 
 
-def reflected_radiance(tracer, surface: WaterSurface, points: np.ndarray, normals: np.ndarray,
+def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, normals: np.ndarray,
                        mirror: np.ndarray, *, interleave: Interleave | None = None,
                        screen: ScreenCache | None = None, own_side: np.ndarray | None = None) -> np.ndarray:
     """The SG lobe around the mirror directions (M, 3), integrated with its sigma points (ClimateNeRF
@@ -462,7 +468,7 @@ def _interleave_combine_numpy(centre, own, src, missing, w) -> np.ndarray:
     return (w[0] * centre + w[1] * (side[:, 0] + side[:, 1] + side[:, 2] + side[:, 3])).astype(np.float32)
 
 
-def refracted_radiance(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
                        *, screen: ScreenCache | None = None, refracted: np.ndarray | None = None) -> np.ndarray:
     """What the refracted rays see under the water: the scene at the refracted hit blended with
     the water colour over the underwater length D (Eq. 16). From the air there is no TIR.
@@ -559,7 +565,7 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
     return R, mirror, side, td
 
 
-def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
                      *, interleave: Interleave | None = None, screen: ScreenCache | None = None,
                      fused: bool = True) -> np.ndarray:
     """Radiance toward the viewer at surface points seen from the air: R L_reflected +
@@ -583,7 +589,7 @@ def shade_from_above(tracer, surface: WaterSurface, points: np.ndarray, dirs: np
     return out.astype(np.float32, copy=False)
 
 
-def _shade_from_above_fused(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
                             *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
     """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved sigma points: the
     mirror, own side point and refracted rays of every point written by one kernel
@@ -632,7 +638,7 @@ def _shade_from_above_fused(tracer, surface: WaterSurface, points: np.ndarray, d
     return out
 
 
-def shade_from_below(tracer, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def shade_from_below(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Radiance toward a submerged viewer at surface points seen from below: the mirror of the
     underwater scene (attenuated over its path) and, inside Snell's window, the air beyond
     (total internal reflection outside it: R = 1). One ray each way. -> (M, 3)."""

@@ -9,7 +9,7 @@ meteorological visibility of 3.912 / 0.02 ~ 196 m). Visibility V (meteorological
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Sequence
 
 import numpy as np
 
@@ -20,6 +20,8 @@ from ...physics.media import (
     optical_depth_homogeneous,
     sigma_from_visibility,
 )
+from ...cameras import Camera
+from ...contracts import SceneView
 from ..base import Medium, WeatherConfig, WeatherLayer, register
 
 SMOG_COLOR = (0.58, 0.52, 0.42)
@@ -71,7 +73,7 @@ class Fog(WeatherConfig):
         """ClimateNeRF's smog: a coloured, denser medium."""
         return cls(visibility_m=visibility_m, color=kw.pop("color", SMOG_COLOR), **kw)
 
-    def prepare(self, scene, cameras, *, seed: int = 0) -> "FogLayer":
+    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FogLayer":
         return FogLayer(self)
 
 

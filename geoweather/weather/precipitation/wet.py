@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from ...jit import numba
 import numpy as np
 
+from ...contracts import RayQueries
 from ...conventions import GROUND_LABELS, LABELS
 from ...physics.optics import schlick_fresnel
 from ...rays import spawn_ray
@@ -311,7 +312,7 @@ def shared_reflections(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray
     return glossy, np.where(same, rep, glossy)
 
 
-def trace_reflections(tracer, dirs: np.ndarray, points: np.ndarray, ww: WetWeights, source: np.ndarray) -> np.ndarray:
+def trace_reflections(tracer: RayQueries, dirs: np.ndarray, points: np.ndarray, ww: WetWeights, source: np.ndarray) -> np.ndarray:
     """Radiance (M, 3) arriving along the mirror reflection at each `source` pixel, each
     distinct source traced once. dirs, points: (N, 3) of all pixels."""
     trace, inverse = np.unique(source, return_inverse=True)

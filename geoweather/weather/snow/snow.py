@@ -26,7 +26,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -37,6 +37,8 @@ from ...physics.color_transfer import PRESETS, LabStats, transfer
 from ...physics.metaballs import SLOPE_SHARPNESS, flat_layer_field, slope_weight
 from ...physics.snow_shading import greyscale, snow_radiance, snow_albedo
 from ...rays import Hits, spawn_ray
+from ...cameras import Camera
+from ...contracts import RayQueries, SceneView
 from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
 from .snow_cover import SnowCover, build_cover, fall_direction, sky_tint
 
@@ -132,7 +134,7 @@ class Snow(WeatherConfig):
             raise ConfigError(f"snow.export_mesh: must end in .ply or .glb, got {self.export_mesh!r}")
         check_finite("snow.depth_m", self.depth_m)
 
-    def prepare(self, scene, cameras, *, seed: int = 0) -> "SnowLayer":
+    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "SnowLayer":
         return SnowLayer(self, scene, list(cameras), seed=seed)
 
 
@@ -154,7 +156,7 @@ class Restyle:
         """(N, 3) -> (N, 3) float32: the plain path (also the per-face table's)."""
         return ((self.albedo(albedo) + RATIO_EPS) / (albedo + RATIO_EPS)).astype(np.float32)
 
-    def ratio(self, tracer, hits: Hits, sel: np.ndarray) -> np.ndarray:
+    def ratio(self, tracer: RayQueries, hits: Hits, sel: np.ndarray) -> np.ndarray:
         """Ratio (K, 3) at hits[sel] (hits on the scene's own faces)."""
         if self.face_ratio is not None:
             return self.face_ratio[hits.face[sel]]
@@ -231,7 +233,7 @@ class SnowLayer(WeatherLayer):
             return []
         return [ExtraGeometry("snow", self.cover.vertices, self.cover.faces, SNOW, self.shade_cover, self.cover_albedo)]
 
-    def shade_cover(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
+    def shade_cover(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
         """Baked Eq. 19 / 22 radiance, interpolated across each triangle. hits.face: local."""
         return _interpolate_corners(self.corner_radiance, hits)
 
@@ -239,7 +241,7 @@ class SnowLayer(WeatherLayer):
         c = _interpolate(self.cover.vertex_grey[:, None], self.cover.faces, hits)[:, 0]
         return snow_albedo(c, self.config.c0)[:, None] * np.asarray(self.config.color, np.float32)
 
-    def shade_surface(self, tracer, origins, dirs, hits, labels, rgb):
+    def shade_surface(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray, rgb: np.ndarray) -> np.ndarray:
         if self.cover is None:
             return rgb
         sel = self._scene_hits(hits, labels)
@@ -288,7 +290,7 @@ class SnowLayer(WeatherLayer):
             return sel
         return sel[~region.contains(hits.point[sel])]
 
-    def far_coverage(self, tracer, hits: Hits) -> np.ndarray:
+    def far_coverage(self, tracer: RayQueries, hits: Hits) -> np.ndarray:
         """Painted snow coverage alpha (N,) of scene hits beyond the cover's region: the cover's
         weight (slope x fall visibility, one ray along the fall direction) ramped above w_cover.
         hits: candidates (`_paint_candidates`)."""
@@ -298,7 +300,7 @@ class SnowLayer(WeatherLayer):
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
-    def far_snow(self, tracer, hits: Hits) -> tuple[np.ndarray, np.ndarray | None]:
+    def far_snow(self, tracer: RayQueries, hits: Hits) -> tuple[np.ndarray, np.ndarray | None]:
         """(alpha (N,), radiance (K, 3) of the painted snow where alpha > 0, or None)."""
         alpha = self.far_coverage(tracer, hits)
         k = np.flatnonzero(alpha > 0)

@@ -29,7 +29,7 @@ from ...rays import Hits, spawn_ray
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...cameras import Camera
-    from ...scene import Scene
+    from ...contracts import Intersector, SceneView
     from .snow import Snow
 
 BLOCK_PER_RADIUS = 4.0
@@ -124,7 +124,7 @@ def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-def fall_visibility(caster, points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
+def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
                     rng: np.random.Generator, progress=None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene.
@@ -147,7 +147,7 @@ def fall_visibility(caster, points: np.ndarray, normals: np.ndarray, sky_dir: np
     return vis
 
 
-def sun_visibility(caster, points: np.ndarray, normals: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+def sun_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
     """V_s: 1 where a ray toward the sun escapes, else 0. -> (N,) float32."""
     out = np.zeros(len(points), np.float32)
     for s in range(0, len(points), RAY_CHUNK):
@@ -165,7 +165,7 @@ def sky_tint(sky, normals: np.ndarray, up: np.ndarray) -> np.ndarray:
     return (amb / max(ref, 1e-6)).astype(np.float32)
 
 
-def ball_greyscale(scene: "Scene", balls: Metaballs, albedo_fn=None) -> np.ndarray:
+def ball_greyscale(scene: "SceneView", balls: Metaballs, albedo_fn=None) -> np.ndarray:
     """Greyscale c of Eq. 19 of the surface under each ball (the scene's albedo at its sample,
     through albedo_fn(hits, albedo) when given, e.g. the winter restyle). -> (M,) float32."""
     if len(balls) == 0:
@@ -177,7 +177,7 @@ def ball_greyscale(scene: "Scene", balls: Metaballs, albedo_fn=None) -> np.ndarr
     return greyscale(alb)
 
 
-def shade_points(grid: MetaballGrid, caster, points: np.ndarray, cfg: "Snow", scene: "Scene") -> tuple[np.ndarray, ...]:
+def shade_points(grid: MetaballGrid, caster: "Intersector", points: np.ndarray, cfg: "Snow", scene: "SceneView") -> tuple[np.ndarray, ...]:
     """Eq. 19 / 22 at arbitrary points on the cover, straight from the field and Embree: the
     reference the baked per-vertex shading is measured against.
 
@@ -201,7 +201,7 @@ def cover_far_m(cfg: "Snow", cameras: Sequence["Camera"]) -> float:
     return float(cfg.depth_m / (px * FAR_PIXELS)) if np.isfinite(px) else np.inf
 
 
-def build_cover(scene: "Scene", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None) -> SnowCover:
+def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None) -> SnowCover:
     """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s."""
     from tqdm import tqdm
 

@@ -1,7 +1,8 @@
 """Numba kernels of `physics.waves` (compiled on first use, cached on disk): the same algorithm
 per ray as their plain numpy references `waves.intersect_numpy` and `waves.height_and_gradient`,
 without (N, K) temporaries, on all cores. `crossing` (one ray) is shared with the water's fused
-crossing kernel (`weather/flood/_water_kernels.py`)."""
+crossing kernel (`weather/flood/_water_kernels.py`), so this module is public: other
+kernels inline `crossing`, `phases_at` and the `FASTMATH` flags."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,0 +1,255 @@
+"""Plain types and protocols shared by the weathers and the renderer; neither owns them.
+
+`weather/` and `render/` both import this module and never each other's internals for a type:
+a weather hook is typed against `RayQueries` (what it may ask of the frame's tracer) and
+`FrameBuffers` / `FrameContext` (what it may read and edit of the frame), and `prepare` against
+`SceneView` (what it may read of a scene), so no lower floor names an upper one, not even in a
+type hint. `render.tracer.Tracer` is the one `RayQueries`; `scene.Scene` is the one `SceneView`;
+`scene.appearance.MeshAppearance` and `scene.field_scene.FieldAppearance` are `Appearance`s.
+
+Everything here is a frozen dataclass of arrays or a `typing.Protocol`: no behaviour beyond a
+few accessors, no imports of geoweather above `rays` and `cameras` (and those for types only).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .cameras import Camera
+    from .rays import Hits
+
+
+# --- what a weather may ask of the rays --------------------------------------------------------
+class Medium:
+    """A participating medium: `attenuate` maps radiance arriving over each segment to what
+    reaches the segment's start. origins (N, 3), dirs (N, 3) unit, dist (N,) metres (inf: sky)."""
+
+    def optical_depth(self, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def attenuate(self, radiance: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Intersector(Protocol):
+    """Closest-hit and occlusion queries over a mesh (`rays.RayCaster`, or a tracer)."""
+
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> "Hits":
+        """origins (N, 3) or (3,), dirs (N, 3) unit float32 -> closest hits."""
+        ...
+
+    def occluded(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> np.ndarray:
+        """-> (N,) bool: whether anything lies along each ray before tmax."""
+        ...
+
+
+class SunModel(Protocol):
+    @property
+    def dir(self) -> np.ndarray:
+        """(3,) float32 unit vector toward the sun."""
+        ...
+
+    irradiance: tuple[float, float, float]
+    angular_radius_deg: float
+
+
+class SkyModel(Protocol):
+    """The sky a scene is lit by (`scene.sky.Sky`)."""
+
+    zenith: tuple[float, float, float]
+    horizon: tuple[float, float, float]
+    ground: tuple[float, float, float]
+    sun: SunModel
+
+    def radiance(self, dirs: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """Sky radiance (N, 3) float32 along unit dirs (N, 3): the numpy reference."""
+        ...
+
+    def radiance_fast(self, dirs: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """`radiance` through the sky's own numba kernel (within float32 rounding of it)."""
+        ...
+
+    def ambient(self, normals: np.ndarray, up: np.ndarray) -> np.ndarray:
+        ...
+
+
+class Appearance(Protocol):
+    """What colour a surface hit has, before any weather.
+
+    `shade(tracer, origins, dirs, hits) -> (N, 3)` linear radiance toward each ray's origin and
+    `albedo(hits) -> (N, 3)` the surface colour. `hits` may include misses (face -1): return
+    finite values there (the tracer replaces them with sky) and cast no secondary rays for them.
+    `fused_sky`: whether the appearance is also a `FusedAppearance` whose `shade_sky` serves
+    every ray; False: the tracer shades through `shade` and fills misses with the sky itself.
+    """
+
+    @property
+    def fused_sky(self) -> bool: ...
+
+    def shade(self, tracer: "RayQueries", origins: np.ndarray, dirs: np.ndarray, hits: "Hits") -> np.ndarray: ...
+
+    def albedo(self, hits: "Hits") -> np.ndarray: ...
+
+
+class FusedAppearance(Appearance, Protocol):
+    """An appearance with one fused pass (`scene.appearance.MeshAppearance`): `shade_sky` shades
+    every hit, answers misses with the sky and leaves rays marked `known` (N,) bool as `out`
+    (N, 3) float32 holds them. The tracer calls it only when `fused_sky` is True."""
+
+    def shade_sky(self, tracer: "RayQueries", dirs: np.ndarray, hits: "Hits", *, out: np.ndarray | None = None,
+                  known: np.ndarray | None = None) -> np.ndarray: ...
+
+
+class SceneView(Protocol):
+    """What a weather and the renderer read of a scene (`scene.Scene` builds it).
+
+    vertices (V, 3) float32 metres; faces (F, 3) int64; face_labels (F,) uint8; bounds (2, 3);
+    up (3,) unit; caster answers ray queries over the scene mesh alone."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_labels: np.ndarray
+    appearance: Appearance
+    sky: SkyModel
+    up: np.ndarray
+    backend: str
+
+    @property
+    def n_faces(self) -> int: ...
+
+    @property
+    def bounds(self) -> np.ndarray: ...
+
+    @property
+    def caster(self) -> Intersector: ...
+
+
+class RayQueries(Intersector, Protocol):
+    """The ray questions a weather may ask of the frame: the scene plus every weather's
+    geometry, surface layers and media (`render.tracer.Tracer`).
+
+    intersect / occluded: Embree over the weathered scene; shade_hits: radiance leaving each hit
+    toward its ray's origin (sky where it missed), no media; attenuate: radiance after every
+    medium along segments; radiance: trace, shade and attenuate (the secondary-ray workhorse).
+    """
+
+    scene: SceneView
+    media: list[Medium]
+
+    def labels_of(self, hits: "Hits") -> np.ndarray: ...
+
+    def sky(self, dirs: np.ndarray) -> np.ndarray: ...
+
+    def albedo(self, hits: "Hits") -> np.ndarray: ...
+
+    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: "Hits", *,
+                   known: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray: ...
+
+    def attenuate(self, rgb: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
+
+    def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> tuple[np.ndarray, "Hits"]: ...
+
+
+# --- what a weather hands the renderer -----------------------------------------------------------
+@dataclass(frozen=True)
+class ExtraGeometry:
+    """A mesh a weather adds to the scene for ray queries.
+
+    vertices (V, 3) float32, faces (F, 3) int; label: class id of all its faces; shade(tracer,
+    origins, dirs, hits) -> (N, 3) radiance for hits on these faces (hits.face is local to this
+    geometry), and albedo(hits) -> (N, 3).
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    label: int
+    shade: Callable[..., np.ndarray]
+    albedo: Callable[..., np.ndarray] | None = None
+
+
+@dataclass(frozen=True)
+class ParticleLayer:
+    """Premultiplied colour (H, W, 3), alpha (H, W) and depth along the ray (H, W) of particles
+    at the frame's (supersampled) resolution; already depth-tested against the scene."""
+
+    color: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True)
+class ParticleSplats:
+    """N particles as anisotropic 3D Gaussians in world metres, for render/ to rasterize.
+
+    positions (N, 3) centres; scales (N, 3) standard deviations along the Gaussian's own axes;
+    quats (N, 4) w-x-y-z rotations of those axes; opacity (N,) peak alpha; color (N, 3) linear.
+    Particles nearer the camera than `PARTICLE_NEAR_M` are the rasterizer's to drop."""
+
+    positions: np.ndarray
+    scales: np.ndarray
+    quats: np.ndarray
+    opacity: np.ndarray
+    color: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
+# --- the frame a hook reads and edits --------------------------------------------------------------
+@dataclass
+class FrameBuffers:
+    """Flat per-ray buffers of the primary rays at the supersampled resolution (h, w).
+
+    origins: (N, 3) float32 (a broadcast view when all rays share the camera centre); dirs:
+    (N, 3) float32 unit; hits: closest hits on the (weathered) scene; rgb: (N, 3) radiance at
+    the first surface/interface, before camera-segment media; depth: (N,) distance to what the
+    pixel shows; labels: (N,) uint8; media_dist: (N,) length of the camera segment that the
+    scene's media apply to (defaults to depth; an interface may shorten it, e.g. under water);
+    masks: name -> (N,) float32 coverage.
+    """
+
+    h: int
+    w: int
+    origins: np.ndarray
+    dirs: np.ndarray
+    hits: "Hits"
+    rgb: np.ndarray
+    depth: np.ndarray
+    labels: np.ndarray
+    media_dist: np.ndarray
+    masks: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.h * self.w
+
+    def mask(self, name: str) -> np.ndarray:
+        """The named coverage mask, created (zeros) on first use."""
+        if name not in self.masks:
+            self.masks[name] = np.zeros(self.n, np.float32)
+        return self.masks[name]
+
+
+@dataclass(frozen=True)
+class FrameContext:
+    """What a hook may ask about the frame being rendered."""
+
+    tracer: RayQueries
+    camera: "Camera"  # at the supersampled resolution of `buf`
+    t: float
+    seed: int
+    frame_index: int
+    camera_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """World velocity of the camera centre, m/s (motion blur of streaks relative to the camera);
+    part of the frame's inputs, like the camera itself (simulate derives it from the path)."""
+
+
+__all__ = [
+    "Appearance", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "Intersector", "Medium", "ParticleLayer",
+    "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SunModel",
+]
