@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from geoweather.cameras import Camera
+from geoweather.cameras import Camera, orbit_path  # the orbit lives with the cameras (geoweather uses it)
 
 
 def drive_path(n: int, *, width: int, height: int, x_start: float = -40.0, x_end: float = 30.0,
@@ -17,18 +17,6 @@ def drive_path(n: int, *, width: int, height: int, x_start: float = -40.0, x_end
         eye = np.array([x, y, eye_height_m])
         target = eye + np.array([10.0, 0.25 * np.sin(np.pi * s), -1.2])
         cams.append(Camera.look_at(eye, target, width=width, height=height, fov_y_deg=fov_y_deg))
-    return cams
-
-
-def orbit_path(n: int, *, width: int, height: int, centre=(0.0, 0.0, 2.0), radius_m: float = 32.0,
-               height_m: float = 14.0, fov_y_deg: float = 50.0) -> list[Camera]:
-    """Cameras on a circle around `centre`, looking at it."""
-    c = np.asarray(centre, float)
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / max(n, 1) - np.pi / 2
-        eye = c + np.array([radius_m * np.cos(a), radius_m * np.sin(a), height_m])
-        cams.append(Camera.look_at(eye, c, width=width, height=height, fov_y_deg=fov_y_deg))
     return cams
 
 

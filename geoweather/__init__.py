@@ -11,7 +11,8 @@ import os as _os
 # for the cores (measured: 40x slower small products under load). A user's own setting wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from .api import simulate, write_synthetic_dataset
+from .api import simulate
+from .gen import write_synthetic_dataset
 from .cameras import Camera
 from .config import ConfigError
 from .conventions import LABELS

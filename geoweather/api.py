@@ -1,4 +1,6 @@
-"""`simulate()`: orchestration only — prepare each weather once, render frames, write the run."""
+"""`simulate()`: orchestration only — prepare each weather once, render frames, write the run.
+
+Writing a synthetic dataset (`geoweather gen`) lives in `gen.py`; file formats in `io/`."""
 from __future__ import annotations
 
 import dataclasses
@@ -23,7 +25,7 @@ def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
     return {"type": w.name, **dataclasses.asdict(w)}
 
 
-def _check_resolution(resolution) -> tuple[int, int]:
+def check_resolution(resolution) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in resolution)
     except (TypeError, ValueError):
@@ -73,7 +75,7 @@ def simulate(
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
     t_start = time.perf_counter()
-    width, height = _check_resolution(resolution)
+    width, height = check_resolution(resolution)
     if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
         raise ConfigError(f"fps: must be a finite number > 0, got {fps!r}")
     if not np.isfinite(t0):
@@ -204,100 +206,3 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
-
-
-def write_synthetic_dataset(
-    out: str | Path,
-    *,
-    scene: Scene | str = "synthetic:street",
-    n_views: int = 56,
-    width: int = 160,
-    height: int = 120,
-    overwrite: bool = False,
-    progress: bool = True,
-) -> Path:
-    """Render a scene with no weather into a nerfstudio dataset (the ground truth for training).
-
-    Layout: transforms.json (OpenGL axes), images/NNNNN.png (sRGB), depth/NNNNN.npy (float32
-    z-depth in metres, inf for sky — nerfstudio's depth convention, not the ray distance),
-    semantics/NNNNN.png (uint8 class ids, `gw.LABELS`), mesh.ply (the ground-truth mesh with a
-    per-face `label`). Views: an orbit at two heights plus a drive along the street.
-    """
-    import json
-    import shutil
-
-    from .conventions import LABELS, to_uint8_srgb
-    from .io.atomic import atomic_save_npy, atomic_save_png, atomic_write_bytes
-    from .io.transforms import write_transforms
-
-    out = Path(out)
-    if out.exists():
-        if not overwrite:
-            raise ConfigError(f"{out}: exists (use --overwrite to replace it)")
-        if not (out / "transforms.json").exists() and any(out.iterdir()):
-            raise ConfigError(f"{out}: exists and is not a dataset folder; refusing to replace it")
-        shutil.rmtree(out)
-    if int(n_views) < 1:
-        raise ConfigError(f"views: must be >= 1, got {n_views}")
-    width, height = _check_resolution((width, height))
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    cameras = dataset_cameras(scene, int(n_views), width=width, height=height)
-    tracer = Tracer(scene, [])
-    tmp = out.with_name(out.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    extra = []
-    it = range(len(cameras))
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="gen", unit="view", leave=False)
-    for i in it:
-        cam = cameras[i]
-        f = render_frame(tracer, cam, supersample=2)
-        _, d = cam.rays()
-        z = f.depth * np.einsum("hwk,k->hw", d, cam.forward.astype(np.float32))
-        name = f"{i:05d}"
-        atomic_save_png(tmp / "images" / f"{name}.png", to_uint8_srgb(f.rgb))
-        atomic_save_npy(tmp / "depth" / f"{name}.npy", z.astype(np.float32))
-        atomic_save_png(tmp / "semantics" / f"{name}.png", f.labels)
-        extra.append({"file_path": f"images/{name}.png", "depth_file_path": f"depth/{name}.npy",
-                      "semantics_file_path": f"semantics/{name}.png"})
-    write_transforms(tmp / "transforms.json", cameras, extra, meta={
-        "geoweather": {"scene": scene.name, "depth": "z-depth in metres, inf for sky", "labels": LABELS,
-                       "axes": "transform_matrix in OpenGL axes (nerfstudio)"}})
-    atomic_write_bytes(tmp / "mesh.ply", _labelled_ply(scene))
-    atomic_write_bytes(tmp / "scene.json", json.dumps({"scene": scene.name, "faces": scene.n_faces}).encode())
-    tmp.rename(out)  # the dataset appears complete or not at all
-    return out
-
-
-def dataset_cameras(scene: Scene, n: int, *, width: int, height: int) -> list[Camera]:
-    """Views for a dataset: two orbits (high, low) and the scene's default path, interleaved."""
-    from data_gen import orbit_path
-
-    lo, hi = scene.bounds
-    centre = (0.5 * (lo + hi)) * [1, 1, 0] + [0, 0, 1.5]
-    radius = max(float(np.linalg.norm((hi - lo)[:2])) * 0.25, 4.0)
-    n_drive = n // 3
-    n_orbit = n - n_drive
-    high = orbit_path((n_orbit + 1) // 2, width=width, height=height, centre=centre, radius_m=radius, height_m=radius * 0.5)
-    low = orbit_path(n_orbit // 2, width=width, height=height, centre=centre, radius_m=radius * 0.6, height_m=radius * 0.2)
-    drive = scene.default_cameras(n_drive, width=width, height=height) if n_drive else []
-    cams = high + low + drive
-    order = np.argsort(np.arange(len(cams)) % 7, kind="stable")  # spread the kinds through the list
-    return [cams[i] for i in order]
-
-
-def _labelled_ply(scene: Scene) -> bytes:
-    """Binary PLY of the scene mesh with a uchar `label` per face."""
-    v = scene.vertices.astype("<f4")
-    f = scene.faces.astype("<i4")
-    header = (
-        "ply\nformat binary_little_endian 1.0\n"
-        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
-        f"element face {len(f)}\nproperty list uchar int vertex_indices\nproperty uchar label\nend_header\n"
-    ).encode()
-    rec = np.zeros(len(f), dtype=[("n", "u1"), ("idx", "<i4", (3,)), ("label", "u1")])
-    rec["n"], rec["idx"], rec["label"] = 3, f, scene.face_labels
-    return header + v.tobytes() + rec.tobytes()

@@ -156,3 +156,15 @@ class Camera:
             "height": self.height,
             "c2w": self.c2w.tolist(),
         }
+
+
+def orbit_path(n: int, *, width: int, height: int, centre=(0.0, 0.0, 2.0), radius_m: float = 32.0,
+               height_m: float = 14.0, fov_y_deg: float = 50.0) -> list[Camera]:
+    """Cameras on a circle around `centre`, looking at it."""
+    c = np.asarray(centre, float)
+    cams = []
+    for i in range(n):
+        a = 2 * np.pi * i / max(n, 1) - np.pi / 2
+        eye = c + np.array([radius_m * np.cos(a), radius_m * np.sin(a), height_m])
+        cams.append(Camera.look_at(eye, c, width=width, height=height, fov_y_deg=fov_y_deg))
+    return cams

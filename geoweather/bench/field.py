@@ -58,7 +58,7 @@ def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
 # --- a run to measure ------------------------------------------------------------------------------
 def _quick_run(ctx: BenchContext) -> Path:
     """A small trained run of synthetic:box_under_roof (cached in the temp folder per session)."""
-    from ..api import write_synthetic_dataset
+    from ..gen import write_synthetic_dataset
     from ..field.cli import cmd_reconstruct
 
     root = Path(tempfile.gettempdir()) / f"geoweather-bench-field-{os.getuid()}-{'q' if ctx.quick else 'f'}"

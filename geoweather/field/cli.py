@@ -17,7 +17,9 @@ from ..config import ConfigError
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..io.atomic import atomic_write_bytes, atomic_write_text
-    from .extract import ExtractConfig, extract_mesh, labelled_ply_bytes, points_ply_bytes, surface_points
+    from ..conventions import to_uint8_srgb
+    from ..io.ply import labelled_mesh_bytes, labelled_points_bytes
+    from .extract import ExtractConfig, extract_mesh, surface_points
     from .train import PRESETS, RUN_MARKER, load_run, train
 
     out = Path(args.out)
@@ -51,9 +53,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras)
     if len(mesh.faces) == 0:
         raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; train longer?)")
-    atomic_write_bytes(out / "mesh.ply", labelled_ply_bytes(mesh))
+    atomic_write_bytes(out / "mesh.ply", labelled_mesh_bytes(mesh.vertices, mesh.faces, mesh.face_labels))
     pts = surface_points(bundle.field, mesh, ecfg.n_points, inset_m=0.5 * stats["voxel_m"])
-    atomic_write_bytes(out / "points.ply", points_ply_bytes(pts))
+    srgb8 = to_uint8_srgb(pts.colors.reshape(-1, 1, 3)).reshape(-1, 3)
+    atomic_write_bytes(out / "points.ply", labelled_points_bytes(pts.points, pts.normals, srgb8, pts.labels))
     atomic_write_text(out / "extract.json", json.dumps(stats, indent=1))
     print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points)")
     return 0

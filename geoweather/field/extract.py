@@ -220,10 +220,13 @@ def label_faces(field, vertices: np.ndarray, faces: np.ndarray, *, inset_m: floa
     if len(faces) == 0:
         return np.zeros(0, np.uint8)
     c = vertices[faces].mean(1) - inset_m * face_normals(vertices, faces)
-    return _query(field, c, -face_normals(vertices, faces), chunk, lambda s: s.logits.argmax(-1).to(torch.uint8)).numpy()
+    return query_field(field, c, -face_normals(vertices, faces), chunk, lambda s: s.logits.argmax(-1).to(torch.uint8)).numpy()
 
 
-def _query(field, points, dirs, chunk, pick):
+def query_field(field, points: np.ndarray, dirs: np.ndarray, chunk: int, pick) -> torch.Tensor:
+    """`pick(field(points, dirs))` in chunks of `chunk` rays on the field's device -> a CPU tensor.
+
+    points, dirs: (N, 3) float32 (dirs normalised here); pick maps the field's output to what is kept."""
     dev = field.aabb.device
     outs = []
     for s in range(0, len(points), chunk):
@@ -252,7 +255,7 @@ def surface_points(
     bary = np.stack([1 - s, s * (1 - r2), s * r2], -1)
     pts = np.einsum("nk,nkd->nd", bary, tri[f]).astype(np.float32)
     nrm = face_normals(mesh.vertices, mesh.faces)[f]
-    rgb = _query(field, pts - inset_m * nrm, -nrm, 1 << 17, lambda q: q.rgb).numpy()
+    rgb = query_field(field, pts - inset_m * nrm, -nrm, 1 << 17, lambda q: q.rgb).numpy()
     return SurfacePoints(pts, nrm, rgb.astype(np.float32), mesh.face_labels[f])
 
 
@@ -352,33 +355,3 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     stats["faces"] = len(f)
     labels = label_faces(bundle.field, v, f, inset_m=inset)
     return LabelledMesh(v, f, labels), stats
-
-
-def labelled_ply_bytes(mesh: LabelledMesh) -> bytes:
-    """Binary PLY with a uchar `label` per face (the layout `geoweather gen` writes its mesh in)."""
-    v = mesh.vertices.astype("<f4")
-    header = (
-        "ply\nformat binary_little_endian 1.0\n"
-        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
-        f"element face {len(mesh.faces)}\nproperty list uchar int vertex_indices\nproperty uchar label\nend_header\n"
-    ).encode()
-    rec = np.zeros(len(mesh.faces), dtype=[("n", "u1"), ("idx", "<i4", (3,)), ("label", "u1")])
-    rec["n"], rec["idx"], rec["label"] = 3, mesh.faces, mesh.face_labels
-    return header + v.tobytes() + rec.tobytes()
-
-
-def points_ply_bytes(points: SurfacePoints) -> bytes:
-    """Binary PLY of the point cloud: position, normal, sRGB uchar colour, label."""
-    from ..conventions import to_uint8_srgb
-
-    n = len(points.points)
-    header = (
-        "ply\nformat binary_little_endian 1.0\n"
-        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property float nx\nproperty float ny\nproperty float nz\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar label\nend_header\n"
-    ).encode()
-    rec = np.zeros(n, dtype=[("p", "<f4", (3,)), ("n", "<f4", (3,)), ("c", "u1", (3,)), ("label", "u1")])
-    rec["p"], rec["n"], rec["label"] = points.points, points.normals, points.labels
-    rec["c"] = to_uint8_srgb(points.colors.reshape(-1, 1, 3)).reshape(-1, 3) if n else rec["c"]
-    return header + rec.tobytes()

@@ -56,6 +56,9 @@ class FieldAppearance:
     closest thing it has to a surface colour.
     """
 
+    fused_sky = False
+    """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
+
     def __init__(self, bundle, band: BandConfig = BandConfig()):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
@@ -88,20 +91,19 @@ class FieldAppearance:
 
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
-        from ..field.extract import _query
+        from ..field.extract import query_field
 
         out = np.zeros((len(hits), 3), np.float32)
         idx = np.flatnonzero(hits.hit)
         if len(idx):
             n = hits.normal[idx]
-            out[idx] = _query(self.bundle.field, hits.point[idx], -n, self.band.chunk, lambda q: q.rgb).numpy()
+            out[idx] = query_field(self.bundle.field, hits.point[idx], -n, self.band.chunk, lambda q: q.rgb).numpy()
         return out
 
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig()) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply)."""
-    import trimesh
-
+    from ..io.ply import read_mesh
     from ..field.train import load_run
 
     path = Path(path)
@@ -109,14 +111,10 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     mesh_path = path / MESH_NAME
     if not mesh_path.is_file():
         raise ConfigError(f"{mesh_path}: no extracted mesh; run `geoweather reconstruct` to the end (or --extract-only)")
-    try:
-        mesh = trimesh.load(mesh_path, force="mesh", process=False)
-    except Exception as e:  # trimesh raises many types for malformed files
-        raise ConfigError(f"{mesh_path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    face_attrs = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
-    if face_attrs is None or "label" not in face_attrs.dtype.names:
+    mesh = read_mesh(mesh_path)
+    if mesh.face_labels is None:
         raise ConfigError(f"{mesh_path}: mesh has no per-face label")
-    labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
+    labels = mesh.face_labels
     cams = _dataset_cameras(info)
     if band.half_width_m is None:
         band = replace(band, half_width_m=_default_half_width(path))

@@ -1,4 +1,8 @@
-"""`load_scene(source)`: a Scene from a built-in synthetic name, a mesh file, or a run folder."""
+"""`load_scene(source)`: a Scene from a built-in synthetic name, a mesh file, a dataset or a run folder.
+
+The built-in sources register here, in the order their sniffers are asked (`scene.registry`
+documents how another module adds one): synthetic, splat (the 3D Gaussian slot), point cloud,
+mesh, capture (a posed-image dataset), run."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,6 +13,7 @@ import numpy as np
 from ..config import ConfigError
 from ..conventions import LABELS, srgb_to_linear
 from .appearance import MeshAppearance
+from .registry import SOURCES, Spec, register_source
 from .scene import Scene
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
@@ -16,26 +21,21 @@ SYNTHETIC = ("street", "plane", "box_under_roof", "empty")
 
 
 def load_scene(source: str | Path, *, backend: str = "auto") -> Scene:
-    """Build a Scene.
+    """Build a Scene through the first registered source (`scene.registry`) that claims it.
 
     source: "synthetic:street" (options as a query: "synthetic:street?seed=1&detail=2"),
     "synthetic:plane", "synthetic:box_under_roof", "synthetic:empty"; a mesh file (face or
-    vertex colours, optional per-face "label" attribute in PLY); or a reconstruction run folder.
+    vertex colours, optional per-face "label" attribute in PLY); a posed-image dataset folder
+    (transforms.json, with its mesh.ply); or a reconstruction run folder.
     """
     s = str(source)
-    if s.startswith("synthetic:"):
-        return synthetic_scene(s[len("synthetic:"):], backend=backend)
+    for src in SOURCES:
+        spec = Spec(s)
+        if src.sniff(spec):
+            return src.load(spec, backend=backend)
     path = Path(s)
     if not path.exists():
         raise ConfigError(f"{path}: no such scene (a mesh file, a run folder, or synthetic:{'|'.join(SYNTHETIC)})")
-    if path.is_file() and path.suffix.lower() in MESH_SUFFIXES:
-        return mesh_scene(path, backend=backend)
-    if path.is_dir() and (path / "transforms.json").exists():
-        return dataset_scene(path, backend=backend)
-    if path.is_dir():
-        from . import run_sources  # scene sources that other packages register (field runs)
-
-        return run_sources.load_run(path, backend=backend)
     raise ConfigError(f"{path}: not a mesh ({', '.join(MESH_SUFFIXES)}) or a run folder")
 
 
@@ -80,24 +80,15 @@ def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
 
 
 def mesh_scene(path: Path, *, backend: str = "auto") -> Scene:
-    import trimesh
+    from ..io.ply import read_mesh
 
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as e:  # trimesh raises many types for malformed files
-        raise ConfigError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+    mesh = read_mesh(path, colors=True)
+    if len(mesh.faces) == 0:
         raise ConfigError(f"{path}: no triangles in mesh")
     if not np.isfinite(mesh.vertices).all():
         raise ConfigError(f"{path}: non-finite vertex coordinates")
-    try:
-        fc = np.asarray(mesh.visual.face_colors)[:, :3] / 255.0
-    except Exception:  # no colour information: a neutral grey
-        fc = np.full((len(mesh.faces), 3), 0.7)
-    labels = np.full(len(mesh.faces), LABELS["building"], np.uint8)
-    face_attrs = getattr(mesh, "metadata", {}).get("_ply_raw", {}).get("face", {}).get("data")
-    if face_attrs is not None and "label" in getattr(face_attrs, "dtype", np.dtype([])).names:
-        labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
+    fc = mesh.face_colors if mesh.face_colors is not None else np.full((len(mesh.faces), 3), 0.7)  # no colour: grey
+    labels = mesh.face_labels if mesh.face_labels is not None else np.full(len(mesh.faces), LABELS["building"], np.uint8)
     return Scene(
         name=str(path),
         vertices=mesh.vertices,
@@ -126,3 +117,47 @@ def dataset_scene(path: Path, *, backend: str = "auto") -> Scene:
 
     scene.camera_path = camera_path
     return scene
+
+
+# --- the built-in sources, in sniffing order ------------------------------------------------------
+def _is_splat(spec: Spec) -> bool:
+    """A 3D Gaussian splat .ply (the INRIA layout): per-vertex DC colour, opacity, scale, rotation."""
+    return spec.ply_has("vertex", "f_dc_0", "opacity", "scale_0", "rot_0")
+
+
+def _no_splat_source(spec: Spec, *, backend: str = "auto") -> Scene:
+    raise ConfigError(f"{spec.text}: a 3D Gaussian splat; no splat scene source is registered yet "
+                      "(scene.registry's 'splat' slot)")
+
+
+def _is_point_cloud(spec: Spec) -> bool:
+    """A PLY of points only (no face element), e.g. a reconstruct run's points.ply."""
+    h = spec.ply_header
+    return h is not None and "vertex" in h and "face" not in h
+
+
+def _point_cloud(spec: Spec, *, backend: str = "auto") -> Scene:
+    raise ConfigError(f"{spec.text}: a point cloud without faces; geoweather renders a mesh "
+                      "(give the run's mesh.ply, or mesh the points first)")
+
+
+register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"),
+                load=lambda spec, *, backend="auto": synthetic_scene(spec.text[len("synthetic:"):], backend=backend),
+                describe="synthetic:" + "|".join(SYNTHETIC))
+register_source("splat", sniff=_is_splat, load=_no_splat_source, describe="a 3D Gaussian splat .ply")
+register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describe="a point-cloud .ply")
+register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
+                load=lambda spec, *, backend="auto": mesh_scene(spec.path, backend=backend),
+                describe="a mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
+register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
+                load=lambda spec, *, backend="auto": dataset_scene(spec.path, backend=backend),
+                describe="a posed-image dataset (transforms.json and mesh.ply)")
+
+
+def _run(spec: Spec, *, backend: str = "auto") -> Scene:
+    from . import run_sources  # run folders by marker file (field runs); lazily: torch
+
+    return run_sources.load_run(spec.path, backend=backend)
+
+
+register_source("run", sniff=lambda spec: spec.is_dir, load=_run, describe="a run folder")

@@ -1,0 +1,120 @@
+"""Labelled PLY: the one reader and the one writer of geoweather's meshes and point clouds.
+
+Layout written (binary little-endian): a mesh is `vertex` (float x, y, z) and `face` (uchar-int
+list `vertex_indices`, uchar `label` — the class id of `conventions.LABELS`); a point cloud is
+`vertex` with float x, y, z, nx, ny, nz, uchar red, green, blue (sRGB) and uchar label. `geoweather
+gen` writes a dataset's ground-truth mesh this way and `geoweather reconstruct` its mesh.ply and
+points.ply. `read_mesh` reads any mesh trimesh reads (PLY, OBJ, glTF, OFF, STL) and picks up the
+per-face `label` of a PLY that has one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError
+
+_PLY_HEADER = "ply\nformat binary_little_endian 1.0\n"
+
+
+def labelled_mesh_bytes(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray) -> bytes:
+    """Binary PLY of a triangle mesh with a uchar `label` per face.
+
+    vertices (V, 3) float (written float32), faces (F, 3) int (written int32), face_labels (F,) uint8."""
+    v = np.asarray(vertices).astype("<f4")
+    header = (
+        _PLY_HEADER
+        + f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nproperty uchar label\nend_header\n"
+    ).encode()
+    rec = np.zeros(len(faces), dtype=[("n", "u1"), ("idx", "<i4", (3,)), ("label", "u1")])
+    rec["n"], rec["idx"], rec["label"] = 3, faces, face_labels
+    return header + v.tobytes() + rec.tobytes()
+
+
+def labelled_points_bytes(points: np.ndarray, normals: np.ndarray, colors_srgb8: np.ndarray, labels: np.ndarray) -> bytes:
+    """Binary PLY of a point cloud: points (N, 3), unit normals (N, 3), sRGB colours (N, 3)
+    uint8 and labels (N,) uint8."""
+    n = len(points)
+    header = (
+        _PLY_HEADER
+        + f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property float nx\nproperty float ny\nproperty float nz\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar label\nend_header\n"
+    ).encode()
+    rec = np.zeros(n, dtype=[("p", "<f4", (3,)), ("n", "<f4", (3,)), ("c", "u1", (3,)), ("label", "u1")])
+    rec["p"], rec["n"], rec["label"] = points, normals, labels
+    if n:
+        rec["c"] = colors_srgb8
+    return header + rec.tobytes()
+
+
+@dataclass(frozen=True)
+class MeshFile:
+    """A mesh as read from a file.
+
+    vertices (V, 3) and faces (F, 3) as the file holds them (trimesh's float64 / int64);
+    face_labels (F,) uint8 where the file is a PLY with a per-face `label`, else None;
+    face_colors (F, 3) float64 sRGB in [0, 1] where asked for and the mesh has colours, else None."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_labels: np.ndarray | None
+    face_colors: np.ndarray | None
+
+
+def read_mesh(path: str | Path, *, colors: bool = False) -> MeshFile:
+    """Read a mesh file (one clear ConfigError line when it cannot be read).
+
+    colors: also read per-face colours (vertex colours are averaged onto faces by trimesh)."""
+    import trimesh
+
+    path = Path(path)
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for malformed files
+        raise ConfigError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ConfigError(f"{path}: no triangles in mesh")
+    labels = None
+    face_attrs = getattr(mesh, "metadata", {}).get("_ply_raw", {}).get("face", {}).get("data")
+    if face_attrs is not None and "label" in (getattr(face_attrs, "dtype", np.dtype([])).names or ()):
+        labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
+    fc = None
+    if colors:
+        try:
+            fc = np.asarray(mesh.visual.face_colors)[:, :3] / 255.0
+        except Exception:  # no colour information
+            fc = None
+    return MeshFile(vertices=mesh.vertices, faces=mesh.faces, face_labels=labels, face_colors=fc)
+
+
+_HEADER_MAX_BYTES = 1 << 16
+"""A PLY header longer than this is not one geoweather writes or reads (3DGS headers are ~2 kB)."""
+
+
+def read_ply_header(path: str | Path) -> dict[str, list[str]] | None:
+    """element name -> its property names, in file order, from a PLY's header; None when the
+    file does not start with the PLY magic or its header does not end within 64 kB (not a PLY).
+    Reads only the header: cheap enough for a scene source's sniffer."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_HEADER_MAX_BYTES)
+    except OSError:
+        return None
+    if not head.startswith(b"ply\n") and not head.startswith(b"ply\r\n"):
+        return None
+    end = head.find(b"end_header")
+    if end < 0:
+        return None
+    elements: dict[str, list[str]] = {}
+    current: list[str] | None = None
+    for line in head[:end].decode("ascii", "replace").splitlines():
+        words = line.split()
+        if len(words) >= 2 and words[0] == "element":
+            current = elements.setdefault(words[1], [])
+        elif len(words) >= 3 and words[0] == "property" and current is not None:
+            current.append(words[-1])
+    return elements

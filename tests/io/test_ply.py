@@ -1,0 +1,50 @@
+"""io.ply: the one labelled-PLY writer and reader (meshes and point clouds), and the header sniff."""
+import numpy as np
+
+from geoweather.io.ply import labelled_mesh_bytes, labelled_points_bytes, read_mesh, read_ply_header
+
+
+def _tetra():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int64)
+    return v, f, np.array([3, 4, 5, 250], np.uint8)
+
+
+def test_a_labelled_mesh_reads_back_exactly(tmp_path):
+    v, f, lab = _tetra()
+    p = tmp_path / "m.ply"
+    p.write_bytes(labelled_mesh_bytes(v, f, lab))
+    m = read_mesh(p)
+    assert np.array_equal(np.asarray(m.vertices, np.float32), v)
+    assert np.array_equal(m.faces, f)
+    assert m.face_labels.dtype == np.uint8 and np.array_equal(m.face_labels, lab)
+    assert read_ply_header(p) == {"vertex": ["x", "y", "z"], "face": ["vertex_indices", "label"]}
+
+
+def test_a_mesh_without_labels_has_none(tmp_path):
+    import trimesh
+
+    v, f, _ = _tetra()
+    p = tmp_path / "plain.ply"
+    trimesh.Trimesh(v, f, process=False).export(p)
+    assert read_mesh(p).face_labels is None
+
+
+def test_points_header_and_zero_points(tmp_path):
+    p = tmp_path / "pts.ply"
+    p.write_bytes(labelled_points_bytes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.uint8)))
+    assert read_ply_header(p) == {"vertex": ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "label"]}
+    q = tmp_path / "pts2.ply"
+    pts = np.array([[1, 2, 3]], np.float32)
+    q.write_bytes(labelled_points_bytes(pts, [[0, 0, 1]], np.array([[10, 20, 30]], np.uint8), np.array([7], np.uint8)))
+    rec = np.frombuffer(q.read_bytes().split(b"end_header\n", 1)[1],
+                        dtype=[("p", "<f4", (3,)), ("n", "<f4", (3,)), ("c", "u1", (3,)), ("label", "u1")])
+    assert rec["p"].tolist() == [[1, 2, 3]] and rec["c"].tolist() == [[10, 20, 30]] and rec["label"].tolist() == [7]
+
+
+def test_not_a_ply_has_no_header(tmp_path):
+    (tmp_path / "x.ply").write_bytes(b"solid cube\n")
+    (tmp_path / "y.ply").write_bytes(b"ply\nformat ascii 1.0\n" + b"comment x\n" * 10000)  # no end_header in 64 kB
+    assert read_ply_header(tmp_path / "x.ply") is None
+    assert read_ply_header(tmp_path / "y.ply") is None
+    assert read_ply_header(tmp_path / "missing.ply") is None
