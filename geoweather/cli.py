@@ -20,13 +20,11 @@ from typing import Any, Sequence
 
 from .config import ConfigError, config_from_mapping, field_docs, load_toml
 
-# Modules that add subcommands: each has add_parser(subparsers) -> None; the parser it adds sets
-# `func` (args -> exit code). One line per module; later features append theirs.
-SUBCOMMAND_MODULES = [
-    "geoweather.bench.cli",
-    "viewers.cli",
-    "geoweather.field.cli",
-]
+# Subcommands beyond demo/simulate/gen register as entry points in the group below
+# (pyproject.toml, [project.entry-points."geoweather.commands"]): NAME = "module:add_parser", where
+# add_parser(subparsers) -> None adds a parser that sets `func` (args -> exit code). geoweather
+# itself names none of them, so a package above it (the viewer) plugs in without a reverse import.
+COMMAND_GROUP = "geoweather.commands"
 
 DEMO_OUT = "renders/demo"
 RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video")
@@ -185,7 +183,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_gen(args: argparse.Namespace) -> int:
-    from .api import write_synthetic_dataset
+    from .gen import write_synthetic_dataset
 
     w, h = _parse_resolution(args.resolution)
     write_synthetic_dataset(args.out, scene=args.scene, n_views=args.views, width=w, height=h,
@@ -218,9 +216,40 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_gen)
 
-    for mod in SUBCOMMAND_MODULES:
-        importlib.import_module(mod).add_parser(sub)
+    for name, target in registered_commands().items():
+        module, _, func = target.partition(":")
+        try:
+            add = getattr(importlib.import_module(module), func or "add_parser")
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"entry point {COMMAND_GROUP}:{name} = {target!r} cannot be loaded ({e})") from None
+        add(sub)
     return p
+
+
+def registered_commands() -> dict[str, str]:
+    """Subcommand name -> "module:function", from the installed distributions' entry points in
+    `COMMAND_GROUP`, then (the fallback registry, so a checkout that was never pip-installed, or
+    was installed before a command was added, still has every command) the same table in the
+    pyproject.toml beside this package, which wins where both name a command."""
+    from importlib import metadata
+
+    found: dict[str, str] = {}
+    try:
+        for ep in metadata.entry_points(group=COMMAND_GROUP):
+            found[ep.name] = ep.value
+    except Exception:  # a broken distribution's metadata must not take the command line down
+        pass
+    found.update(_checkout_commands(Path(__file__).resolve().parents[1] / "pyproject.toml"))
+    return found
+
+
+def _checkout_commands(pyproject: Path) -> dict[str, str]:
+    """The `[project.entry-points."geoweather.commands"]` table of a checkout's pyproject.toml
+    ({} when there is none, e.g. an installed wheel)."""
+    if not pyproject.is_file():
+        return {}
+    table = load_toml(pyproject).get("project", {}).get("entry-points", {}).get(COMMAND_GROUP, {})
+    return {str(k): str(v) for k, v in table.items()}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

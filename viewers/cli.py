@@ -4,7 +4,7 @@
     geoweather view renders/demo                      a finished run: its scene, weather, cameras
     geoweather view synthetic:street --fog --camera-index 12 --screenshot fog.png
 
-Registered by one line in geoweather/cli.py's SUBCOMMAND_MODULES. This module is imported
+Registered as the `view` entry point of the "geoweather.commands" group in pyproject.toml. This module is imported
 whenever the `geoweather` parser is built, so it imports neither pyvista nor VTK: the viewer
 (viewers.app) is imported inside the command.
 """

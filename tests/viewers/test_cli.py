@@ -76,17 +76,38 @@ def test_a_simulate_run_folder_views_with_its_scene_weather_and_cameras(tmp_path
     assert cv2.imread(str(out)).shape == (24, 64, 3)
 
 
-def test_geoweather_source_never_imports_viewers():
+def test_geoweather_source_never_names_viewers():
+    """Not by import, and not by a module name in a string either (the old SUBCOMMAND_MODULES
+    list loaded "viewers.cli" by import_module): the viewer registers itself as an entry point."""
     offenders = []
     for path in (ROOT / "geoweather").rglob("*.py"):
         text = path.read_text()
-        if "import viewers" in text or "from viewers" in text:
+        if "import viewers" in text or "from viewers" in text or "viewers." in text:
             offenders.append(str(path))
         for node in ast.walk(ast.parse(text)):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                 [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
             offenders += [f"{path}: {n}" for n in names if n == "viewers" or n.startswith("viewers.")]
     assert offenders == []
+
+
+def test_the_view_subcommand_comes_from_the_entry_point_table():
+    from geoweather.cli import COMMAND_GROUP, _checkout_commands, build_parser, registered_commands
+
+    table = _checkout_commands(ROOT / "pyproject.toml")
+    assert table == {"bench": "geoweather.bench.cli:add_parser", "view": "viewers.cli:add_parser",
+                     "reconstruct": "geoweather.field.cli:add_parser"}
+    assert registered_commands()["view"] == "viewers.cli:add_parser" and COMMAND_GROUP == "geoweather.commands"
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == ["demo", "simulate", "gen", "bench", "view", "reconstruct"]
+
+
+def test_a_checkout_without_a_pyproject_registers_no_extra_commands(tmp_path):
+    from geoweather.cli import _checkout_commands
+
+    assert _checkout_commands(tmp_path / "pyproject.toml") == {}
+    (tmp_path / "pyproject.toml").write_text('[project.entry-points."geoweather.commands"]\nhail = "hail.cli:add_parser"\n')
+    assert _checkout_commands(tmp_path / "pyproject.toml") == {"hail": "hail.cli:add_parser"}
 
 
 def test_geoweather_and_its_parser_load_no_viewer_and_no_vtk():
