@@ -30,10 +30,47 @@ def render_frame(
     camera_velocity=(0.0, 0.0, 0.0),
 ) -> Frame:
     """Render one frame: a pure function of (scene + weathers in `tracer`, camera, t, seed, and
-    the camera's velocity in m/s, which only motion blur reads)."""
+    the camera's velocity in m/s, which only motion blur reads).
+
+    Supersampled by s, colour and masks are the box filter of the s x s sub-samples; depth and
+    labels are those of the ray through the pixel centre. For odd s that is sub-sample s // 2;
+    for even s no sub-sample is centred (the middle ones are 1/(2s) px off on both axes), so the
+    centre rays are traced as a frame of their own (primary hits and interfaces, no particles or
+    media, which change neither depth nor labels) at about 1/s^2 of the supersampled cost."""
     timings: dict[str, float] = {}
     s = int(supersample)
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
+    fctx = dict(t=float(t), seed=int(seed), frame_index=frame_index,
+                camera_velocity=tuple(float(v) for v in camera_velocity))
+    buf, ctx = _trace(tracer, cam, timings, **fctx)
+    if tracer.media:
+        with _timed(timings, "media"):
+            buf.rgb = tracer.attenuate(buf.rgb, buf.origins, buf.dirs, buf.media_dist)
+    for layer in tracer.layers:
+        if not _overrides(layer, "particles"):
+            continue
+        with _timed(timings, f"particles:{layer.name}"):
+            part = layer.particles(ctx, buf)
+            if isinstance(part, ParticleSplats):
+                if len(part) == 0:  # none in view: nothing to draw
+                    continue
+                part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
+            if part is not None:
+                composite_particles(tracer, buf, part)
+    centre = None
+    if s > 1 and s % 2 == 0:
+        # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
+        with _timed(timings, "centre_rays"):
+            centre, _ = _trace(tracer, camera, {}, **fctx)
+    with _timed(timings, "resolve"):
+        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
+    return frame
+
+
+def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,
+           camera_velocity: tuple) -> tuple[FrameBuffers, FrameContext]:
+    """Primary rays of `cam`, shaded, then every layer's interface: the frame's buffers before
+    media and particles."""
     with _timed(timings, "rays"):
         origin, dirs = cam.rays()
         dirs = dirs.reshape(-1, 3)
@@ -54,29 +91,13 @@ def render_frame(
         labels=labels,
         media_dist=hits.t.copy(),  # its own array: an interface may edit it in place
     )
-    ctx = FrameContext(tracer=tracer, camera=cam, t=float(t), seed=int(seed), frame_index=frame_index,
-                       camera_velocity=tuple(float(v) for v in camera_velocity))
+    ctx = FrameContext(tracer=tracer, camera=cam, t=t, seed=seed, frame_index=frame_index,
+                       camera_velocity=camera_velocity)
     for layer in tracer.layers:
         if _overrides(layer, "apply_interface"):
             with _timed(timings, f"interface:{layer.name}"):
                 layer.apply_interface(ctx, buf)
-    if tracer.media:
-        with _timed(timings, "media"):
-            buf.rgb = tracer.attenuate(buf.rgb, origins, dirs, buf.media_dist)
-    for layer in tracer.layers:
-        if not _overrides(layer, "particles"):
-            continue
-        with _timed(timings, f"particles:{layer.name}"):
-            part = layer.particles(ctx, buf)
-            if isinstance(part, ParticleSplats):
-                if len(part) == 0:  # none in view: nothing to draw
-                    continue
-                part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
-            if part is not None:
-                composite_particles(tracer, buf, part)
-    with _timed(timings, "resolve"):
-        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t))
-    return frame
+    return buf, ctx
 
 
 def _overrides(layer: WeatherLayer, hook: str) -> bool:
@@ -121,8 +142,10 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
     buf.mask("particles")[sel] = np.maximum(buf.mask("particles")[sel], alpha[sel])
 
 
-def resolve(buf: FrameBuffers, s: int, *, timings: dict, index: int, t: float) -> Frame:
-    """Box-filter the supersampled buffers down by s; depth and labels from the centre sample."""
+def resolve(buf: FrameBuffers, s: int, *, timings: dict, index: int, t: float,
+            centre: FrameBuffers | None = None) -> Frame:
+    """Box-filter the supersampled buffers down by s; depth and labels of the pixel centre: from
+    `centre` (the centre rays' own buffers, needed for even s) or the middle sub-sample (odd s)."""
     h, w = buf.h // s, buf.w // s
     rgb = buf.rgb.reshape(buf.h, buf.w, 3)
     depth = buf.depth.reshape(buf.h, buf.w)
@@ -130,9 +153,15 @@ def resolve(buf: FrameBuffers, s: int, *, timings: dict, index: int, t: float) -
     masks = {k: v.reshape(buf.h, buf.w) for k, v in buf.masks.items()}
     if s > 1:
         rgb = rgb.reshape(h, s, w, s, 3).mean(axis=(1, 3))
-        c = s // 2
-        depth = depth[c::s, c::s]
-        labels = labels[c::s, c::s]
+        if centre is not None:
+            depth = centre.depth.reshape(h, w)
+            labels = centre.labels.reshape(h, w)
+        elif s % 2 == 1:
+            c = s // 2  # sub-sample (s - 1) / 2 of each pixel is its centre for odd s
+            depth = depth[c::s, c::s]
+            labels = labels[c::s, c::s]
+        else:
+            raise ValueError(f"resolve: supersample {s} is even; the centre rays' buffers are needed")
         masks = {k: v.reshape(h, s, w, s).mean(axis=(1, 3)) for k, v in masks.items()}
     return Frame(
         rgb=np.ascontiguousarray(rgb, dtype=np.float32),

@@ -13,11 +13,29 @@ def _tracer(scene, weather=()):
     return Tracer(scene, [w.prepare(scene, []) for w in weather])
 
 
-def test_sky_pixel_in_homogeneous_fog_is_exactly_the_fog_colour(plane_scene):
+def test_sky_pixel_in_homogeneous_fog_is_the_sky_seen_through_the_layer(plane_scene):
+    """Above the horizon a ray leaves the fog at its top (200 m above the base by default):
+    L = T L_sky + (1 - T) c, T = exp(-sigma (top - o_z) / d_z), the closed form."""
     cam = Camera.look_at([0, 0, 1], [100, 0, 80], width=16, height=12)  # every ray above the horizon
-    f = render_frame(_tracer(plane_scene, [Fog(density_per_m=0.05, color=(0.3, 0.6, 0.9))]), cam)
+    fog = Fog(density_per_m=0.05, color=(0.3, 0.6, 0.9))
+    clear = render_frame(_tracer(plane_scene), cam)
+    f = render_frame(_tracer(plane_scene, [fog]), cam)
     assert (f.labels == LABELS["sky"]).all() and np.isinf(f.depth).all()
-    np.testing.assert_allclose(f.rgb, np.broadcast_to([0.3, 0.6, 0.9], f.rgb.shape), atol=1e-6)
+    _, d = cam.rays()
+    T = np.exp(-0.05 * (fog.top_m - 1.0) / d[..., 2])[..., None]
+    np.testing.assert_allclose(f.rgb, clear.rgb * T + np.array([0.3, 0.6, 0.9]) * (1 - T), rtol=1e-5, atol=1e-6)
+
+
+def test_sky_is_continuous_as_fog_density_goes_to_zero(plane_scene):
+    """Near the horizon too: clear beyond 5 km, a vanishing density leaves the sky unchanged
+    (an infinite medium paints it the fog colour at 1e-12 /m or a visibility of 1e30 m)."""
+    cam = Camera.look_at([0, 0, 1], [100, 0, 1.5], width=16, height=12, fov_y_deg=10)  # grazing the horizon
+    clear = render_frame(_tracer(plane_scene), cam)
+    for fog, tol in ((Fog(density_per_m=1e-12), 1e-7), (Fog(visibility_m=1e30), 1e-7), (Fog(visibility_m=1e6), 0.02)):
+        f = render_frame(_tracer(plane_scene, [fog]), cam)
+        sky = f.labels == LABELS["sky"]
+        assert sky.any()
+        assert np.abs(f.rgb - clear.rgb)[sky].max() <= tol, fog
 
 
 def test_ground_pixel_matches_closed_form_lambert_with_fog(plane_scene):
@@ -88,3 +106,27 @@ def test_frame_is_a_pure_function_of_its_inputs(street):
     b = render_frame(tr, cam, t=1.0, seed=3)
     np.testing.assert_array_equal(a.rgb, b.rgb)
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+@pytest.mark.parametrize("s", [2, 3, 4])
+def test_supersampled_depth_is_the_pixel_centre_ray_closed_form(plane_scene, s):
+    """Depth of a supersampled frame is the pixel-centre ray's distance to the ground plane,
+    z = 0 seen from 5 m at a slant (h / -d_z), for even s as for odd: no 1/(2s) px shift."""
+    cam = Camera.look_at([0, 0, 5], [3, 0.001, 0], width=12, height=8, fov_y_deg=40)  # all on the 20 m plane
+    f = render_frame(_tracer(plane_scene), cam, supersample=s)
+    _, d = cam.rays()
+    expected = np.where(d[..., 2] < 0, 5.0 / np.maximum(-d[..., 2], 1e-30), np.inf)
+    np.testing.assert_allclose(f.depth, expected, rtol=2e-5)
+
+
+def test_even_supersampling_labels_and_depth_match_the_unsupersampled_frame(street):
+    """At s = 2 (what `gen` writes datasets with) labels and depth are those of the plain frame,
+    label edges included; colour is still the box filter of the 2 x 2 sub-samples."""
+    cam = street.default_cameras(3, width=40, height=24)[1]
+    tr = _tracer(street)
+    one = render_frame(tr, cam)
+    two = render_frame(tr, cam, supersample=2)
+    np.testing.assert_array_equal(two.labels, one.labels)
+    np.testing.assert_array_equal(two.depth, one.depth)
+    big = render_frame(tr, cam.resized(80, 48))
+    np.testing.assert_allclose(two.rgb, big.rgb.reshape(24, 2, 40, 2, 3).mean((1, 3)), rtol=1e-5, atol=1e-6)
