@@ -35,6 +35,38 @@ def optical_depth_homogeneous(sigma: float, dist: np.ndarray) -> np.ndarray:
     return sigma * dist
 
 
+def layer_length(top_m: float, origin_z: np.ndarray, dir_z: np.ndarray, dist: np.ndarray,
+                 far_m: float = np.inf) -> np.ndarray:
+    """Length of the part of each ray segment [0, min(dist, far_m)] that lies below the height
+    `top_m` (the layer {z < top}). origin_z, dir_z, dist: (N,), dist may be inf; far_m may be
+    inf too (an unbounded layer: a horizontal ray inside it then has infinite length).
+
+    Rays that start inside go up to the top (dz > 0) or stay inside (dz <= 0); rays that start
+    above enter at t = (top - oz) / dz when going down, and never otherwise."""
+    oz = np.asarray(origin_z, dtype=np.float64)
+    dz = np.asarray(dir_z, dtype=np.float64)
+    s = np.minimum(np.asarray(dist, dtype=np.float64), float(far_m))
+    inside = oz < top_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_top = (top_m - oz) / dz  # where the ray crosses the top (either way); nan/inf when dz = 0
+    up = dz > 0
+    down = dz < 0
+    # inside: up -> min(s, t_top); level or down -> s.   above: down -> max(s - t_top, 0); else 0.
+    length_in = np.where(up, np.minimum(s, np.where(up, t_top, 0.0)), s)
+    length_above = np.where(down, np.maximum(s - np.where(down, t_top, 0.0), 0.0), 0.0)
+    return np.where(inside, length_in, length_above)
+
+
+def optical_depth_layer(sigma: float, top_m: float, origin_z: np.ndarray, dir_z: np.ndarray, dist: np.ndarray,
+                        far_m: float = np.inf) -> np.ndarray:
+    """tau of a homogeneous layer of extinction sigma [1/m] below z = top_m, clear beyond the
+    distance far_m along each ray: sigma * `layer_length`. sigma == 0 gives exactly 0 (no 0 * inf)."""
+    length = layer_length(top_m, origin_z, dir_z, dist, far_m)
+    if sigma == 0.0:
+        return np.zeros_like(length)
+    return sigma * length
+
+
 def _one_minus_exp_over_x(x: np.ndarray) -> np.ndarray:
     """(1 - exp(-x)) / x, stable at x -> 0 (-> 1) and for large |x| (no 0/0, no inf/inf)."""
     x = np.asarray(x, dtype=np.float64)

@@ -5,6 +5,12 @@ WeatherCity's default density 0.2 is per unit of its normalised scenes; with s m
 unit it is sigma = 0.2 / s per metre (a street normalised at s ~ 10 m/unit gives 0.02 /m, a
 meteorological visibility of 3.912 / 0.02 ~ 196 m). Visibility V (meteorological optical range,
 2 % contrast) is the more intuitive control: sigma = 3.912 / V.
+
+Extent. Fog is a layer, not all space: homogeneous fog fills z < `top_m` (default 200 m above
+the base height, a deep radiation-fog layer) and every fog is clear beyond `clear_beyond_m` along
+each ray (default 5 km). The sky is seen through that extent, so it keeps its colour as the
+density goes to 0 (at visibility 1e6 m a horizontal ray keeps 98 % of the sky) instead of
+turning to the fog colour at any density, as an infinite medium does.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ from ..config import ConfigError, check_color, check_finite, check_positive, set
 from ..physics.media import (
     fog_blend,
     optical_depth_exponential,
-    optical_depth_homogeneous,
+    optical_depth_layer,
     sigma_from_visibility,
 )
 from .base import Medium, WeatherConfig, WeatherLayer, register
@@ -25,6 +31,8 @@ from .base import Medium, WeatherConfig, WeatherLayer, register
 SMOG_COLOR = (0.58, 0.52, 0.42)
 """ClimateNeRF's smog: a brownish-grey haze, denser than fog (its supp. §1.4 colours the medium)."""
 SMOG_VISIBILITY_M = 60.0
+DEFAULT_LAYER_DEPTH_M = 200.0
+"""Default depth of a homogeneous fog layer above its base height (radiation fog: ~100-300 m)."""
 
 
 @register
@@ -44,6 +52,11 @@ class Fog(WeatherConfig):
     """Scale height H: sigma(z) = sigma0 exp(-(z - base) / H). None: homogeneous."""
     base_height_m: float = 0.0
     """Height (world z, metres) at which the density equals `density_per_m`."""
+    top_m: float | None = None
+    """Homogeneous fog: world z of the layer's top, clear air above. None: base_height_m + 200 m."""
+    clear_beyond_m: float = 5000.0
+    """Distance along a ray past which the air is clear (inf: unbounded, the sky is fog-coloured
+    at any density)."""
 
     def __post_init__(self) -> None:
         if self.visibility_m is not None and self.density_per_m is not None:
@@ -58,6 +71,14 @@ class Fog(WeatherConfig):
         if self.height_falloff_m is not None:
             check_positive("fog.height_falloff_m", self.height_falloff_m)
         check_finite("fog.base_height_m", self.base_height_m)
+        if self.top_m is None:
+            set_frozen(self, "top_m", float(self.base_height_m) + DEFAULT_LAYER_DEPTH_M)
+        check_finite("fog.top_m", self.top_m)
+        if float(self.top_m) <= float(self.base_height_m) and self.height_falloff_m is None:
+            raise ConfigError(f"fog.top_m: must be above base_height_m ({self.base_height_m}), got {self.top_m}")
+        far = self.clear_beyond_m
+        if isinstance(far, bool) or not isinstance(far, (int, float)) or not far > 0:  # nan fails > 0
+            raise ConfigError(f"fog.clear_beyond_m: expected a number > 0 (inf: unbounded), got {far!r}")
 
     @property
     def sigma(self) -> float:
@@ -97,11 +118,13 @@ class FogMedium(Medium):
 
     def optical_depth(self, origins, dirs, dist):
         c = self.config
-        if c.height_falloff_m is None:
-            return optical_depth_homogeneous(self.sigma, dist)
         origins = np.broadcast_to(origins, np.shape(dirs))
+        if c.height_falloff_m is None:
+            return optical_depth_layer(self.sigma, float(c.top_m), origins[:, 2], dirs[:, 2], dist, float(c.clear_beyond_m))
+        # Clear beyond clear_beyond_m: the exponential fog's segment ends there.
+        seg = np.minimum(np.asarray(dist, np.float64), float(c.clear_beyond_m))
         return optical_depth_exponential(
-            self.sigma, c.height_falloff_m, c.base_height_m, origins[:, 2], dirs[:, 2], dist
+            self.sigma, c.height_falloff_m, c.base_height_m, origins[:, 2], dirs[:, 2], seg
         )
 
     def attenuate(self, radiance, origins, dirs, dist):

@@ -81,3 +81,28 @@ def test_fog_blend_limits():
     c = np.array([0.8, 0.8, 0.85])
     np.testing.assert_allclose(fog_blend(rgb, np.array([0.0]), c), rgb)
     np.testing.assert_allclose(fog_blend(rgb, np.array([np.inf]), c), c[None], rtol=1e-6)
+
+
+def test_layer_length_closed_forms():
+    """Inside going up: to the top; inside level or down: the whole (capped) segment; above
+    going down: from where it enters; above going up or level: nothing."""
+    from geoweather.physics.media import layer_length
+
+    oz = np.array([1.0, 1.0, 1.0, 1.0, 300.0, 300.0, 300.0, 300.0])
+    dz = np.array([0.5, 0.0, -0.5, 0.5, -0.5, 0.5, 0.0, -1.0])
+    s = np.array([np.inf, np.inf, 10.0, 100.0, np.inf, np.inf, np.inf, 50.0])
+    got = layer_length(200.0, oz, dz, s, far_m=5000.0)
+    np.testing.assert_allclose(got, [398.0, 5000.0, 10.0, 100.0, 5000.0 - 200.0, 0.0, 0.0, 0.0])
+
+
+def test_layer_optical_depth_is_additive_along_a_ray():
+    """Beer-Lambert through the layer: T(0, a + b) = T(0, a) T(a, a + b) for rays crossing the top."""
+    from geoweather.physics.media import optical_depth_layer
+
+    rng = np.random.default_rng(5)
+    oz = rng.uniform(-5, 400, 500)
+    dz = rng.uniform(-1, 1, 500)
+    a, b = rng.uniform(0, 600, (2, 500))
+    whole = optical_depth_layer(0.02, 200.0, oz, dz, a + b)
+    split = optical_depth_layer(0.02, 200.0, oz, dz, a) + optical_depth_layer(0.02, 200.0, oz + a * dz, dz, b)
+    np.testing.assert_allclose(whole, split, rtol=1e-9, atol=1e-9)
