@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import EMBREE_DTYPE
+from ..conventions import EMBREE_DTYPE, RAY_OFFSET_FACTOR
 from .kernels import finish_hits, pack_rays
 
 BACKENDS = ("open3d", "embreex", "numpy")
@@ -89,7 +89,36 @@ class RayCaster:
         t, prim, bary = self._impl.intersect(o if not shared else np.broadcast_to(o, dirs.shape), dirs)
         tmax_arr = np.asarray(tmax, dtype=np.float32).reshape(-1)
         t, face, normal, point = finish_hits(t, prim, tmax_arr, o, dirs, self.face_normals)
-        return Hits(t, face, bary.astype(np.float32, copy=False), normal, point)
+        hits = Hits(t, face, bary.astype(np.float32, copy=False), normal, point)
+        return self._past_own_surface(o, dirs, hits, tmax_arr)
+
+    def _past_own_surface(self, o: np.ndarray, dirs: np.ndarray, hits: Hits, tmax: np.ndarray) -> Hits:
+        """Hard case: an origin lying on a surface (a camera placed exactly on the road, z = 0).
+        Embree reports that surface at t ~ 0 for every direction, the sky-bound rays too. A hit
+        closer than the spawn offset (`spawn_ray`'s, scaled to the origin's coordinates) that the
+        ray leaves through its front side (d . n > 0) is the origin's own surface: the ray is
+        cast again from the origin offset along that normal, as a secondary ray would be. Rays
+        that enter the surface (d . n <= 0) keep their hit at ~0: the camera is in the surface."""
+        scale = np.maximum(np.abs(o).max(axis=1), 1.0) * np.float32(RAY_OFFSET_FACTOR)  # (1,) or (N,)
+        near = hits.t <= (scale if len(scale) > 1 else scale[0])
+        if not near.any():
+            return hits
+        idx = np.flatnonzero(near)
+        leaving = np.einsum("ij,ij->i", hits.normal[idx], dirs[idx]) > 0
+        idx = idx[leaving]
+        if len(idx) == 0:
+            return hits
+        from .spawn import spawn_ray
+
+        ob = o[idx] if len(o) > 1 else np.broadcast_to(o, (len(idx), 3))
+        o2 = spawn_ray(ob, hits.normal[idx], dirs[idx])
+        tm = tmax[idx] if len(tmax) > 1 else tmax
+        t2, prim2, bary2 = self._impl.intersect(np.ascontiguousarray(o2), np.ascontiguousarray(dirs[idx]))
+        t2, f2, n2, p2 = finish_hits(t2, prim2, np.ascontiguousarray(tm, np.float32), o2, np.ascontiguousarray(dirs[idx]),
+                                     self.face_normals)
+        out = Hits(hits.t.copy(), hits.face.copy(), hits.bary.copy(), hits.normal.copy(), hits.point.copy())
+        out.t[idx], out.face[idx], out.bary[idx], out.normal[idx], out.point[idx] = t2, f2, bary2, n2, p2
+        return out
 
     def occluded(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> np.ndarray:
         """Whether anything lies on each ray within (0, tmax). -> (N,) bool."""

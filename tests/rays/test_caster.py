@@ -119,3 +119,37 @@ def test_spawned_ray_never_rehits_its_own_surface(direction, x, y):
         return  # tangent rays: both sides are legitimate
     o = spawn_ray(p, n, d)
     assert not rc.occluded(o, d)[0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_origin_exactly_on_a_surface_sees_past_it_when_leaving_its_front(backend):
+    """Hard case: the camera at z = 0 on the road. Rays leaving the road's front side (up) see
+    what is above (here: nothing, or a roof at 3 m), rays into it (down) hit it at 0, and
+    rays from a camera on the edge shared by two triangles (the diagonal) leave too."""
+    v, f = _plane(z=0.0)
+    roof_v = np.array([[2, -1, 3], [4, -1, 3], [4, 1, 3], [2, 1, 3]], np.float32)
+    rc = RayCaster(np.vstack([v, roof_v]), np.vstack([f, np.array([[4, 6, 5], [4, 7, 6]])]), backend=backend)
+    for o in ([0.3, 0.2, 0.0], [1.0, 1.0, 0.0]):  # inside a triangle; on the shared diagonal
+        up = np.array([[0.0, 0.0, 1.0], [-0.6, 0.0, 0.8], [1.0, 0.0, 1e-3], [0.8, 0.0, 0.6]], np.float32)
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        h = rc.intersect(np.array(o, np.float32), up)
+        roof_t = (3.0 - o[2]) / up[3, 2]
+        assert not h.hit[:3].any(), (o, h.t)
+        if 2 <= o[0] + roof_t * up[3, 0] <= 4:
+            np.testing.assert_allclose(h.t[3], roof_t, rtol=1e-5)
+        if backend != "numpy":  # Embree counts t = 0 (the numpy reference wants t > 0: a miss)
+            down = rc.intersect(np.array(o, np.float32), np.array([[0.0, 0.6, -0.8]], np.float32))
+            assert down.hit[0] and down.t[0] <= 1e-5
+
+
+def test_camera_on_the_road_sees_the_sky_above_the_horizon(plane_scene):
+    from geoweather.cameras import Camera
+    from geoweather.conventions import LABELS
+    from geoweather.render.compositor import render_frame
+    from geoweather.render.tracer import Tracer
+
+    cam = Camera.look_at([0, 0, 0], [10, 0, 0], width=16, height=12, fov_y_deg=60)
+    f = render_frame(Tracer(plane_scene, []), cam)
+    _, d = cam.rays()
+    up = d[..., 2] > 1e-4
+    assert up.any() and (f.labels[up] == LABELS["sky"]).all() and np.isinf(f.depth[up]).all()
