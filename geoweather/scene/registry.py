@@ -23,7 +23,7 @@ The built-in order (scene.sources): synthetic, splat, point cloud, mesh, capture
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Callable

@@ -21,6 +21,7 @@ import numpy as np
 
 from ...config import ConfigError, check_color, check_finite, check_positive, set_frozen
 from ...physics.media import (
+    KOSCHMIEDER,
     fog_blend,
     optical_depth_exponential,
     optical_depth_layer,
@@ -142,4 +143,4 @@ class FogLayer(WeatherLayer):
         self.medium = FogMedium(config)
 
     def describe(self):
-        return {"sigma_per_m": self.medium.sigma, "visibility_m": 3.912 / self.medium.sigma if self.medium.sigma else None}
+        return {"sigma_per_m": self.medium.sigma, "visibility_m": KOSCHMIEDER / self.medium.sigma if self.medium.sigma else None}
