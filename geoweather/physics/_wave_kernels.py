@@ -8,7 +8,7 @@ import numpy as np
 
 from ..jit import numba as nb  # configured once for the package (the workqueue threading layer)
 
-from .waves import MAX_SCAN, NEWTON_TOL_M, PARALLEL_DN  # waves imports this module lazily: no cycle
+from .waves import GRAZING_NEWTON_STEPS, MAX_MARCH, MAX_SCAN, NEWTON_TOL_M, PARALLEL_DN  # waves imports this module lazily: no cycle
 
 
 @nb.njit(cache=True, inline="always")
@@ -97,25 +97,55 @@ def crossing(k, kx, ky, amp, oh, h0, dx, dy, dh, steps, a, scan, al, be):
     lo = max(s_top if above else s_bot, 0.0)
     hi = s_bot if above else s_top
     sign = 1.0 if above else -1.0
-    # scan for the first sign change at a quarter wavelength; the last sample would be the
-    # slab's far face, where the residual is <= 0 by construction
-    n_scan = min(max(np.ceil((hi - lo) / scan), 1.0), float(MAX_SCAN))
-    n_scan_i = int(n_scan)
-    step = (hi - lo) / n_scan
-    a_ = lo
-    lo0 = lo
-    for q in range(1, n_scan_i):
-        b = lo0 + q * step
-        bf = np.float32(b)
-        hh = np.float32(0.0)
+    if hi - lo > MAX_SCAN * scan:
+        # Grazing incidence: the uniform scan would need more than MAX_SCAN samples. March with
+        # safe steps instead (`waves.safe_step`), bounded below by (hi - lo) / MAX_MARCH.
+        c2 = 0.0
         for j in range(m):
-            sn, _ = sincos32(al[j] + bf * be[j])
-            hh += amp[j] * sn
-        if sign * (oh + b * dh - hh) <= 0:
-            hi = b
-            break
-        a_ = b
-    lo = a_  # the last sample with a positive residual
+            c2 += amp[j] * be[j] * be[j]
+        dmin = (hi - lo) / MAX_MARCH
+        x = lo
+        a_ = lo
+        for _ in range(MAX_MARCH + 1):
+            xf = np.float32(x)
+            hh = np.float32(0.0)
+            gd = np.float32(0.0)
+            for j in range(m):
+                sn, cs = sincos32(al[j] + xf * be[j])
+                hh += amp[j] * sn
+                gd += amp[j] * cs * be[j]
+            g = sign * (oh + x * dh - hh)
+            if g <= 0:
+                hi = x
+                break
+            a_ = x
+            q = sign * (dh - gd)
+            # c2 = 0: the waves are constant along the ray, the residual linear: one crossing
+            x = x + (max((q + np.sqrt(q * q + 2.0 * c2 * g)) / c2, dmin) if c2 > 0.0 else hi - lo)
+            if x >= hi:
+                break
+        lo = a_
+        steps = max(steps, GRAZING_NEWTON_STEPS)
+    else:
+        # scan for the first sign change at a quarter wavelength; the last sample would be the
+        # slab's far face, where the residual is <= 0 by construction
+        n_scan = min(max(np.ceil((hi - lo) / scan), 1.0), float(MAX_SCAN))
+        n_scan_i = int(n_scan)
+        step = (hi - lo) / n_scan
+        a_ = lo
+        lo0 = lo
+        for q in range(1, n_scan_i):
+            b = lo0 + q * step
+            bf = np.float32(b)
+            hh = np.float32(0.0)
+            for j in range(m):
+                sn, _ = sincos32(al[j] + bf * be[j])
+                hh += amp[j] * sn
+            if sign * (oh + b * dh - hh) <= 0:
+                hi = b
+                break
+            a_ = b
+        lo = a_  # the last sample with a positive residual
     x = min(max(-oh / dh, lo), hi)  # start at the mean-plane crossing if it is in the bracket
     gx = np.float32(0.0)
     gy = np.float32(0.0)

@@ -114,9 +114,19 @@ def normals_from_gradient(grad: np.ndarray, e1: np.ndarray, e2: np.ndarray, n: n
 # crosses the mean plane (its height stays constant), so it is given no crossing.
 PARALLEL_DN = 1e-9
 NEWTON_STEPS = 6
-# At most this many scan samples per ray over its slab (grazing rays far away: beyond it the
-# first crossing may be missed for a later one, where a pixel covers many waves anyway).
+# At most this many uniform scan samples per ray over its slab; a ray whose slab needs more
+# (grazing incidence) is marched with safe steps instead (`safe_step`).
 MAX_SCAN = 32
+# The safe-step march takes steps of at least slab / MAX_MARCH (so at most MAX_MARCH of them). The
+# bound on what it can miss: a step of length delta from a sample with residual >= 0 to one with
+# residual > 0 can only skip a dip of the ray below the surface shallower than C delta^2 / 8
+# (|g''| <= C = sum_j a_j (k_j . d)^2). 5 cm waves at 0.8 /m (|k| up to 7.6 rad/m, C <= 2.9 /m)
+# seen at slope 0.001 (a 100 m slab, delta = 2.4 cm): dips shallower than 0.2 mm. At 1024 steps
+# a 2 mm dip was missed for a crossing 2 m later.
+MAX_MARCH = 4096
+# Newton/bisection iterations for marched rays: their bracket can be metres long and the residual's
+# slope small, so the default NEWTON_STEPS may stop short (each stops at NEWTON_TOL_M anyway).
+GRAZING_NEWTON_STEPS = 40
 # Newton stops once the residual is below this (metres): below the float32 resolution of a hit
 # point tens of metres away (~4e-6 m at 50 m).
 NEWTON_TOL_M = 1e-6
@@ -162,9 +172,16 @@ def intersect_numpy(field: WaveField, o_xy: np.ndarray, o_h: np.ndarray, d_xy: n
     def resid(x):
         return sign * (oh + x * dh - height(field, oxy + x[:, None] * dxy, t))
 
+    # Grazing rays (the uniform scan would need more than MAX_SCAN samples): the safe-step march,
+    # ray by ray (it is rare, and this is the reference).
+    grazing = hi - lo > MAX_SCAN * scan_step(field)
+    n_steps = np.where(grazing, max(int(steps), GRAZING_NEWTON_STEPS), int(steps))
+    lo_g, hi_g = lo.copy(), hi.copy()
+    for i in np.flatnonzero(grazing):
+        lo_g[i], hi_g[i] = _march_safe(field, oxy[i], oh[i], dxy[i], dh[i], sign[i], lo[i], hi[i], t)
     # Scan for the first sign change: samples closer than a quarter wavelength cannot step over
     # a whole crest, so the bracket holds the first crossing.
-    n_scan = np.clip(np.ceil((hi - lo) / scan_step(field)), 1, MAX_SCAN).astype(np.int64)
+    n_scan = np.where(grazing, 1, np.clip(np.ceil((hi - lo) / scan_step(field)), 1, MAX_SCAN)).astype(np.int64)
     step = (hi - lo) / n_scan
     found = np.zeros(len(idx), bool)
     a_ = lo.copy()
@@ -181,9 +198,11 @@ def intersect_numpy(field: WaveField, o_xy: np.ndarray, o_h: np.ndarray, d_xy: n
         found |= hit
         a_ = np.where(live & ~hit, b, a_)
     lo = a_  # the last sample with a positive residual
+    lo, hi = np.where(grazing, lo_g, lo), np.where(grazing, hi_g, hi)
     x = np.clip(-oh / dh, lo, hi)  # start at the mean-plane crossing if it is in the bracket
     done = np.zeros(len(idx), bool)
-    for _ in range(int(steps)):
+    for it in range(int(n_steps.max(initial=0))):
+        done |= it >= n_steps
         hh, grad = height_and_gradient(field, oxy + x[:, None] * dxy, t)
         g = sign * (oh + x * dh - hh)
         dg = sign * (dh - np.einsum("ij,ij->i", grad, dxy))
@@ -196,6 +215,34 @@ def intersect_numpy(field: WaveField, o_xy: np.ndarray, o_h: np.ndarray, d_xy: n
         x = np.where(done, x, np.where(ok, newton, 0.5 * (lo + hi)))
     s[idx] = x
     return s, from_above
+
+
+def safe_step(g: float, q: float, c2: float) -> float:
+    """How far a ray can go from a sample with residual g >= 0 and slope q before the residual
+    can reach 0, given |g''| <= c2: the first root of the lower bound g + q x - c2 x^2 / 2."""
+    return (q + np.sqrt(q * q + 2.0 * c2 * g)) / c2
+
+
+def _march_safe(field: WaveField, oxy, oh: float, dxy, dh: float, sign: float, lo: float, hi: float,
+                t: float) -> tuple[float, float]:
+    """The grazing-incidence march of one ray over its slab [lo, hi]: steps of `safe_step`, at
+    least (hi - lo) / MAX_MARCH. -> the bracket (last sample with residual > 0, first <= 0)."""
+    be = field.k @ np.asarray(dxy, np.float64)  # phase per metre along the ray, (K,)
+    c2 = float(np.sum(field.amplitude * be * be))
+    dmin = (hi - lo) / MAX_MARCH
+    x, last = lo, lo
+    for _ in range(MAX_MARCH + 1):
+        hh, grad = height_and_gradient(field, (oxy + x * dxy)[None], t)
+        g = sign * (oh + x * dh - hh[0])
+        if g <= 0:
+            return last, x
+        last = x
+        q = sign * (dh - float(grad[0] @ dxy))
+        # c2 = 0: the waves are constant along the ray, the residual linear: one crossing
+        x = x + (max(safe_step(g, q, c2), dmin) if c2 > 0 else hi - lo)
+        if x >= hi:
+            break
+    return last, hi
 
 
 def scan_step(field: WaveField) -> float:

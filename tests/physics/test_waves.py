@@ -156,3 +156,29 @@ def test_polynomial_sincos_matches_numpy_to_float32_rounding():
     assert np.abs(s - np.sin(x64)).max() < 2e-7
     assert np.abs(c - np.cos(x64)).max() < 2e-7
     assert np.abs(s - np.sin(x)).max() < 3e-7
+
+
+def _grazing_rays(n, rng):
+    """Rays above the 5 cm slab at slopes 0.0005..0.003: slabs 30..500 m long along the ray."""
+    oxy = rng.uniform(-10, 10, (n, 2))
+    oh = rng.uniform(0.06, 0.3, n)
+    dh = -rng.uniform(5e-4, 3e-3, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    dxy = np.sqrt(1 - dh**2)[:, None] * np.stack([np.cos(phi), np.sin(phi)], 1)
+    return oxy, oh, dxy, dh
+
+
+def test_grazing_rays_find_the_first_crossing_within_a_centimetre():
+    """Hard case: grazing incidence. Amplitude 0.05 m, slopes < 0.003: the first crossing lies
+    anywhere in a slab tens to hundreds of metres long; both the fused kernel and its numpy
+    reference find it within 1 cm of a float64 dense march + bisection over the whole slab."""
+    f = waves.make_wave_field(SPEC, seed=5)
+    oxy, oh, dxy, dh = _grazing_rays(24, np.random.default_rng(7))
+    ref = np.array([waves.intersect_reference(f, oxy[i:i + 1], oh[i:i + 1], dxy[i:i + 1], dh[i:i + 1], 0.4,
+                                              s_max=(oh[i] + 0.06) / -dh[i], n_march=int((oh[i] + 0.06) / -dh[i] / 0.004))[0]
+                    for i in range(len(oh))])
+    assert np.isfinite(ref).all()
+    s_fast, _ = waves.intersect(f, oxy, oh, dxy, dh, 0.4)
+    s_np, _ = waves.intersect_numpy(f, oxy, oh, dxy, dh, 0.4)
+    np.testing.assert_allclose(s_np, ref, atol=0.01)
+    np.testing.assert_allclose(s_fast, ref, atol=0.01)
