@@ -140,3 +140,17 @@ def test_truncated_jpeg(tmp_path, capfd):
     (d / "transforms.json").write_text(json.dumps(doc))
     capfd.readouterr()
     _one_line(d, r"b.jpg: (unreadable|damaged JPEG) image", capfd=capfd)
+
+
+@pytest.mark.parametrize("text", ["0", "-2", "half", "1.5"])
+def test_downscale_that_is_not_a_whole_factor(text):
+    from geoweather.io.dataset import parse_downscale
+
+    with pytest.raises(ConfigError, match="--downscale: a whole number >= 1 or 'auto'"):
+        parse_downscale(text)
+
+
+def test_downscaled_dataset_has_matching_cameras(tmp_path):
+    ds = load_dataset(_dataset(tmp_path), downscale=2, cache=tmp_path / "cache")
+    assert ds.downscale == 2 and ds.images.codes[0].shape == (6, 8, 3)
+    assert (ds.cameras[0].fx, ds.cameras[0].cx, ds.cameras[0].width) == (10.0, 4.0, 8)
