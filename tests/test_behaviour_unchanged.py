@@ -7,6 +7,10 @@ first frame (the street's drive, fog at 80 m) and one frame per weather, and all
 on synthetic:street at 96x54, supersample 1 (the default), seed 7, t = 0.5 s. A moved module, a
 contract, a registry or a restructured kernel must leave every one of these frames unchanged; a
 change that is meant to alter what a frame shows records new references in its own commit.
+
+Re-recorded once, on d13ccba (main's other branches, none of issue 15's changes), after the
+finite-extent fog (492a8b7) moved 1063 values of the "all" frame by at most 2.4e-7; the issue-15
+tree merged with those branches renders all nine frames bit-identical to that recording.
 """
 from __future__ import annotations
 
