@@ -32,7 +32,7 @@ def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
     spec = PRESETS["cpu"].model.grid
     layout = grid_layout(spec)
     g = torch.Generator().manual_seed(0)
-    n = 16384 if ctx.quick else 262144
+    n = 4096 if ctx.quick else 262144
     x = torch.rand(n, 3, generator=g)
     table = (torch.rand(layout.n_rows, spec.n_features, generator=g) - 0.5).requires_grad_()
     g_out = torch.randn(n, layout.out_dim, generator=g)
@@ -68,11 +68,16 @@ def _quick_run(ctx: BenchContext) -> Path:
     w, h = (32, 24) if ctx.quick else (64, 48)
     ds = write_synthetic_dataset(root / "data", scene="synthetic:box_under_roof", n_views=24, width=w, height=h,
                                  overwrite=True, progress=False)
+    # The command's own parser fills every option it has (a new flag cannot break the bench).
     import argparse
 
-    args = argparse.Namespace(dataset=str(ds), out=str(run), preset="tiny", steps=40 if ctx.quick else 400, minutes=None,
-                              seed=0, device=None, overwrite=True, extract_only=False, mesh_resolution=128,
-                              max_faces=100_000, quiet=True)
+    from ..field.cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="geoweather")
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["reconstruct", str(ds), "--out", str(run), "--preset", "tiny", "--steps",
+                              "40" if ctx.quick else "400", "--seed", "0", "--overwrite", "--mesh-resolution", "128",
+                              "--max-faces", "100000", "--quiet"])
     cmd_reconstruct(args)
     return run
 

@@ -121,8 +121,14 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
 
     def row(name, t, val, rays, pixels):
         e = np.abs(val - ref).mean(axis=1)
+        # Relative RMSE of the reflected radiance (the issue-16 target: <= 5 %), and the share of
+        # water pixels more than 5 % off.
+        lum_ref = ref.mean(axis=1)
+        rel_px = np.sqrt(((val - ref) ** 2).mean(axis=1)) / np.maximum(lum_ref, 1e-6)
+        rel = float(np.sqrt(((val - ref) ** 2).mean()) / max(float(np.sqrt((ref ** 2).mean())), 1e-12))
         return BenchResult(f"flood/reflection/{name}", t, float(e.mean()), "mean |L - L_ref| (linear RGB)",
                            f"Monte Carlo, {n_ref} rays/pixel", {"pixels": pixels, "rays_per_pixel": rays,
+                           "rel_rmse": rel, "pixels_over_5pct": float((rel_px > 0.05).mean()),
                            "pixel_error_after_fresnel": float((Rs * e).mean()), "us_per_pixel": t / pixels * 1e6})
 
     out = []
@@ -150,7 +156,7 @@ def bench_antialiasing(ctx: BenchContext) -> list[BenchResult]:
     from ..render.tracer import Tracer
 
     scene = ctx.street
-    w, h = (64, 36) if ctx.quick else (240, 135)
+    w, h = (32, 18) if ctx.quick else (240, 135)
     cam = ctx.demo_cameras(8)[2].resized(w, h)
     flood = dict(level_m=0.4, wave_amplitude_m=0.02, wave_frequency_per_m=1.5)
 

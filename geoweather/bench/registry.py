@@ -8,6 +8,9 @@ from typing import Any, Callable
 import numpy as np
 
 
+QUICK_SCENE = "synthetic:street?detail=0.25"
+
+
 @dataclass
 class BenchResult:
     """One row: `time_s` (median of repeats) of `name`, its `error` against `reference`."""
@@ -22,18 +25,26 @@ class BenchResult:
 
 @dataclass
 class BenchContext:
-    """Shared by entries: `quick` shrinks sizes (for tests), `repeats` for medians."""
+    """Shared by entries: `quick` shrinks sizes to a smoke run (a small scene, tiny frames, one
+    repeat: every code path runs, no figure means anything), `repeats` for medians."""
 
     quick: bool = False
     repeats: int = 5
     width: int = 640
     height: int = 360
+    scene_source: str = "synthetic:street"
+
+    @classmethod
+    def smoke(cls, repeats: int = 1) -> "BenchContext":
+        """The --quick context: the box under its roof at 64x36, one repeat."""
+        return cls(quick=True, repeats=min(repeats, 1), width=64, height=36, scene_source=QUICK_SCENE)
 
     @cached_property
     def street(self):
+        """The bench's scene (the built-in street; the small QUICK_SCENE in a smoke run)."""
         from ..scene.sources import load_scene
 
-        scene = load_scene("synthetic:street")
+        scene = load_scene(self.scene_source)
         scene.caster  # noqa: B018 - build once, outside any timing
         return scene
 

@@ -86,7 +86,9 @@ def bench_snow_visibility(ctx: BenchContext) -> list[BenchResult]:
     caster = ctx.street.caster
     sky = np.array([0, 0, 1.0])
     cone = np.radians(5.0)
+    t0 = time.perf_counter()
     ref = fall_visibility(caster, smp.points, smp.normals, sky, k=VIS_REFERENCE_RAYS, cone_rad=cone, rng=np.random.default_rng(9))
+    t_ref = time.perf_counter() - t0
     partial = (ref > 0.02) & (ref < 0.98)
     out = []
     for k in (1, 2, 4, 8, 16, 32, 64):
@@ -97,7 +99,7 @@ def bench_snow_visibility(ctx: BenchContext) -> list[BenchResult]:
                                f"{VIS_REFERENCE_RAYS} rays per point", {
                                    "points": len(ref), "us_per_point": t / len(ref) * 1e6, "max_err": float(err.max()),
                                    "mean_err_partial": float(err[partial].mean()) if partial.any() else 0.0,
-                                   "partial_points": int(partial.sum())}))
+                                   "partial_points": int(partial.sum()), "reference_s": t_ref}))
     return out
 
 

@@ -21,3 +21,117 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
     assert row.time_s > 0 and row.extra["embree_floor_ms"] > 0 and row.extra["rays"] > 0
     assert row.extra["over_floor"] == row.time_s * 1e3 / row.extra["embree_floor_ms"]
     assert "over_floor" in format_table(list(rows.values()))
+
+
+# --- the plumbing: failures kept apart, JSON lines as rows arrive, the report from a recording ---
+def _fake_entries():
+    from geoweather.bench.registry import BenchResult
+
+    def ok_a(ctx):
+        return [BenchResult("alpha/fast", 0.001, 0.1, "err", "ref", {"note": 1}),
+                BenchResult("alpha/slow", 0.01, 0.01, "err", "ref", {})]
+
+    def boom(ctx):
+        raise RuntimeError("this group is broken")
+
+    def ok_b(ctx):
+        return [BenchResult("beta/only", 0.002, None, "", "", {"stages_ms": {"primary": 1.0, "shade": 0.5}, "embree_floor_ms": 1.2})]
+
+    return [("alpha", ok_a), ("broken", boom), ("beta", ok_b)]
+
+
+def test_a_group_that_raises_is_its_error_row_and_the_others_are_kept(tmp_path):
+    from geoweather.bench.cli import JsonLinesWriter, iter_bench, read_results
+
+    path = tmp_path / "bench.json"
+    w = JsonLinesWriter(path)
+    seen = []
+    for group, rows in iter_bench(quick=True, repeats=1, entries=_fake_entries()):
+        w.add(rows)
+        seen.append(group)
+        # written as rows arrive: the file on disk already holds every row so far, and parses
+        on_disk, summary = read_results(path)
+        assert len(on_disk) == sum(1 for _ in w.lines) and summary == {}
+    assert seen == ["alpha", "broken", "beta"]
+    w.close({"groups": {"alpha": "ok", "broken": "error", "beta": "ok"}})
+    rows, summary = read_results(path)
+    names = [r.name for r in rows]
+    assert names == ["alpha/fast", "alpha/slow", "broken/error", "beta/only"]
+    err = rows[2]
+    assert "RuntimeError: this group is broken" in err.extra["failed"] and "boom" in err.extra["traceback"]
+    assert summary["groups"]["broken"] == "error"
+    assert len(path.read_text().splitlines()) == 5  # one object per row, then the summary
+
+
+def test_cli_keeps_rows_of_other_groups_and_exits_nonzero_when_one_fails(tmp_path, monkeypatch, capsys):
+    import argparse
+
+    from geoweather.bench import cli
+
+    monkeypatch.setattr(cli, "ENTRIES", _fake_entries())
+    monkeypatch.setattr(cli, "load_entries", lambda: None)
+    path = tmp_path / "b.json"
+    args = argparse.Namespace(from_json=None, report=str(tmp_path / "rep"), json=str(path), only=None, quick=True,
+                              repeats=1, run_log=None)
+    assert cli.cmd_bench(args) == 1
+    rows, summary = cli.read_results(path)
+    assert {r.name for r in rows} == {"alpha/fast", "alpha/slow", "broken/error", "beta/only"}
+    assert summary["groups"] == {"alpha": "ok", "broken": "error", "beta": "ok"} and summary["commit"] is not None
+    assert "group broken failed" in capsys.readouterr().out
+    page = (tmp_path / "rep" / "report.md").read_text()
+    assert "broken/error" in page and "RuntimeError" in page
+
+
+def test_the_report_renders_from_a_recorded_json_without_measuring(tmp_path):
+    """A recording of real rows (families with defaults, frames with stages and floors, a PSNR
+    curve) re-renders into report.md + PNGs that name the default and the reference's cost."""
+    import argparse
+    import json
+
+    from geoweather.bench import cli
+    from geoweather.bench.registry import BenchResult
+
+    rows = [BenchResult(f"snow/visibility_k{k}", 0.01 * k, 0.3 / k ** 0.4, "mean |V_k - V_ref|", "512 rays",
+                        {"reference_s": 0.6}) for k in (1, 2, 4, 8, 16, 32, 64)]
+    rows += [BenchResult("flood/reflection/mirror_1ray", 0.01, 0.2, "m", "mc", {"rel_rmse": 0.2}),
+             BenchResult("flood/reflection/sigma_5rays", 0.05, 0.1, "m", "mc", {"rel_rmse": 0.1}),
+             BenchResult("flood/reflection/sigma_5rays_interleaved_2x2", 0.02, 0.11, "m", "mc", {"rel_rmse": 0.11}),
+             BenchResult("flood/reflection/reference_mc_4096rays", 40.0, None, "", "", {}),
+             BenchResult("flood/frame/default_640x360", 0.25, None, "", "", {"stages_ms": {"primary": 50.0, "interface:flood": 150.0},
+                                                                            "embree_floor_ms": 120.0, "frame_over_floor": 2.08}),
+             BenchResult("field-recon/psnr_heldout", 600.0, 24.0, "dB", "images", {"psnr_vs_minutes": {"1.0min": 18.0, "5.0min": 22.5, "10.0min": 24.0}})]
+    rec = tmp_path / "bench.json"
+    rec.write_text("".join(json.dumps(cli.row_to_dict(r)) + "\n" for r in rows)
+                   + json.dumps({"summary": {"machine": {"cpu_count": 2, "load_avg_1_5_15": [3.0, 2.0, 1.0]},
+                                             "versions": {"numpy": "x"}, "commit": "abc123", "groups": {"snow": "ok"}}}) + "\n")
+    out = tmp_path / "report"
+    args = argparse.Namespace(from_json=str(rec), report=str(out), json=None, only=None, quick=False, repeats=1, run_log=None)
+    assert cli.cmd_bench(args) == 0
+    page = (out / "report.md").read_text()
+    for png in ("family_snow-visibility.png", "family_reflection.png", "frames.png", "field_psnr.png"):
+        assert (out / png).stat().st_size > 5000 and f"({png})" in page
+    assert "abc123" in page and "load average" in page
+    assert "**visibility_k8** (default)" in page and "Reference cost: 600 ms" in page
+    # the default (k = 8) sits on the curve: the page says where, with the neighbours' trade
+    assert "Default: " in page and "elasticity" in page
+
+
+def test_knee_verdict_names_a_dominated_default():
+    from geoweather.bench.report import knee_verdict
+
+    pts = [("cheap", 1.0, 0.1), ("default", 2.0, 0.2), ("dear", 4.0, 0.05)]
+    assert knee_verdict(pts, "default").startswith("off its curve: cheap")
+    pts = [("a", 1.0, 1.0), ("b", 2.0, 0.25), ("c", 4.0, 0.2)]  # a->b: x4 less error for x2 time; b->c: little
+    assert knee_verdict(pts, "b").startswith("at the knee")
+    assert knee_verdict(pts, "a").startswith("before the knee")
+    assert knee_verdict(pts, "c").startswith("past the knee")
+
+
+def test_quick_bench_of_a_real_group_finishes_and_records(tmp_path):
+    from geoweather.bench.cli import JsonLinesWriter, iter_bench, read_results
+
+    w = JsonLinesWriter(tmp_path / "q.json")
+    for _, rows in iter_bench(only=["fog"], quick=True, repeats=1):
+        w.add(rows)
+    rows, _ = read_results(tmp_path / "q.json")
+    assert {r.name for r in rows} >= {"fog/analytic", "fog/quadrature_8"} and not any(r.name.endswith("/error") for r in rows)
