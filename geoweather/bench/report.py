@@ -61,7 +61,7 @@ def current_defaults() -> dict[str, str]:
     except Exception:  # noqa: BLE001
         pass
     try:
-        from ..render.gaussians import RasterSettings
+        from ..raster.gaussians import RasterSettings
 
         out["raster"] = f"k{RasterSettings().sigma_cutoff:g}"
     except Exception:  # noqa: BLE001

@@ -15,18 +15,21 @@ turning to the fog colour at any density, as an infinite medium does.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Sequence
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_finite, check_positive, set_frozen
-from ..physics.media import (
+from ...config import ConfigError, check_color, check_finite, check_positive, set_frozen
+from ...physics.media import (
+    KOSCHMIEDER,
     fog_blend,
     optical_depth_exponential,
     optical_depth_layer,
     sigma_from_visibility,
 )
-from .base import Medium, WeatherConfig, WeatherLayer, register
+from ...cameras import Camera
+from ...contracts import SceneView
+from ..base import Medium, WeatherConfig, WeatherLayer, register
 
 SMOG_COLOR = (0.58, 0.52, 0.42)
 """ClimateNeRF's smog: a brownish-grey haze, denser than fog (its supp. §1.4 colours the medium)."""
@@ -92,7 +95,7 @@ class Fog(WeatherConfig):
         """ClimateNeRF's smog: a coloured, denser medium."""
         return cls(visibility_m=visibility_m, color=kw.pop("color", SMOG_COLOR), **kw)
 
-    def prepare(self, scene, cameras, *, seed: int = 0) -> "FogLayer":
+    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FogLayer":
         return FogLayer(self)
 
 
@@ -140,4 +143,4 @@ class FogLayer(WeatherLayer):
         self.medium = FogMedium(config)
 
     def describe(self):
-        return {"sigma_per_m": self.medium.sigma, "visibility_m": 3.912 / self.medium.sigma if self.medium.sigma else None}
+        return {"sigma_per_m": self.medium.sigma, "visibility_m": KOSCHMIEDER / self.medium.sigma if self.medium.sigma else None}
