@@ -166,6 +166,8 @@ def simulate(
                 "video_s": video_s,
                 "total_s": time.perf_counter() - t_start,
             },
+            "scene_frame": {**scene.frame.to_dict(),
+                            "cameras_source_frame": [scene.frame.c2w_to_source(c.c2w).tolist() for c in cameras]},
             "rendered": {
                 "frames": len(cameras),
                 "scene_faces": scene.n_faces,

@@ -29,7 +29,8 @@ SUBCOMMAND_MODULES = [
 ]
 
 DEMO_OUT = "renders/demo"
-RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video")
+RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video",
+            "up", "metres_per_unit")
 
 
 def _weathers() -> dict[str, type]:
@@ -84,7 +85,11 @@ def _parse_resolution(s: str) -> tuple[int, int]:
 
 def add_run_flags(p: argparse.ArgumentParser, *, defaults: dict[str, Any]) -> None:
     p.add_argument("--scene", help=f"synthetic:street, a mesh file, or a run folder [default: {defaults['scene']}]")
-    p.add_argument("--cameras", help="camera path: 'default' (the scene's own), 'orbit', or a transforms.json [default: default]")
+    p.add_argument("--cameras", help="camera path: 'default' (the scene's own), 'orbit', or a transforms.json (in the "
+                   "scene file's own frame, brought into the scene frame with it) [default: default]")
+    p.add_argument("--up", help="the scene file's up direction: auto (estimated), +x/-x/+y/-y/+z/-z, or x,y,z [default: auto]")
+    p.add_argument("--metres-per-unit", dest="metres_per_unit", type=float,
+                   help="the scene file's unit in metres [default: estimated, and the estimate stated]")
     p.add_argument("--resolution", help=f"WIDTHxHEIGHT [default: {defaults['resolution'][0]}x{defaults['resolution'][1]}]")
     p.add_argument("--frames", type=int, help=f"number of frames along the scene's camera path [default: {defaults['frames']}]")
     p.add_argument("--fps", type=float, help=f"frames per second of scene time and video [default: {defaults['fps']}]")
@@ -133,7 +138,7 @@ def _scene_and_cameras(settings: dict[str, Any]):
     from .scene.scene import orbit_cameras
     from .scene.sources import load_scene
 
-    scene = load_scene(settings["scene"])
+    scene = load_scene(settings["scene"], up=settings.get("up") or "auto", metres_per_unit=settings.get("metres_per_unit"))
     spec = str(settings.get("cameras") or "default")
     w, h = (int(x) for x in settings["resolution"])
     n = int(settings["frames"])
@@ -145,8 +150,10 @@ def _scene_and_cameras(settings: dict[str, Any]):
         return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up)
     from .io.transforms import read_transforms
 
+    from .scene.scene import camera_to_scene
+
     cams, _, _ = read_transforms(spec)
-    return scene, cams[:n]
+    return scene, [camera_to_scene(c, scene.frame) for c in cams[:n]]
 
 
 DEMO_DEFAULTS = {"scene": "synthetic:street", "resolution": (640, 360), "frames": 60, "fps": 24.0, "out": DEMO_OUT}

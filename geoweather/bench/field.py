@@ -90,7 +90,7 @@ def bench_band(ctx: BenchContext) -> list[BenchResult]:
     from ..scene.field_scene import load_field_scene
 
     run, given = _run_for(ctx)
-    scene = load_field_scene(run)
+    scene = load_field_scene(run, scene_frame=False)  # the field and its mesh in one frame
     bundle = scene.appearance.bundle
     w, h = (160, 90) if ctx.quick else (320, 180)
     cam = scene.default_cameras(3, width=w, height=h)[1]
@@ -179,7 +179,7 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
     from ..scene.field_scene import load_field_scene
 
     ds = load_dataset(info["dataset"])
-    scene = load_field_scene(run)
+    scene = load_field_scene(run, scene_frame=False)  # the field and its mesh in one frame
     bundle = scene.appearance.bundle
     views = {"train": info["train"][-1:] if ctx.quick else [info["train"][0], info["train"][-1]],
              "heldout": info["heldout"][:1] if ctx.quick else info["heldout"][:2]}

@@ -99,3 +99,54 @@ def lambert(tracer, points: np.ndarray, normals: np.ndarray, albedo: np.ndarray,
             vis[lit] = 1.0
     direct = (np.maximum(cos, 0) * vis)[:, None] * np.asarray(sky.sun.irradiance, np.float32)
     return (albedo * (direct + sky.ambient(normals, up))).astype(np.float32)
+
+
+class TexturedAppearance(MeshAppearance):
+    """MeshAppearance whose albedo is a texture: each hit's UV is its face's vertex UVs mixed by
+    the hit's barycentrics, and the texture is looked up bilinearly there (wrapping, as glTF's
+    default sampler and OBJ viewers do). Shading is `lambert` on that albedo (the fused kernels
+    read one albedo per face, so they do not serve textures).
+
+    face_uv: (F, 3, 2) float32 UVs of each face's corners (v = 0 at the image's bottom row);
+    texture: (H, W, 3) float32 linear RGB; face_albedo: (F, 3) per-face colour for weathers that
+    ask per face (snow's restyle statistics) — default: the texture at each face's centroid UV.
+    """
+
+    def __init__(self, face_uv: np.ndarray, texture: np.ndarray, *, face_albedo: np.ndarray | None = None,
+                 shadows: bool = True):
+        self.face_uv = np.ascontiguousarray(face_uv, dtype=np.float32).reshape(-1, 3, 2)
+        self.texture = np.ascontiguousarray(texture, dtype=np.float32)
+        if face_albedo is None:
+            face_albedo = sample_bilinear(self.texture, self.face_uv.mean(1))
+        super().__init__(face_albedo, shadows=shadows, fused=False)
+
+    @property
+    def fused_sky(self) -> bool:
+        return False
+
+    def albedo(self, hits: Hits) -> np.ndarray:
+        f = np.maximum(hits.face, 0)
+        if len(self.face_uv) == 0:
+            return np.zeros((len(f), 3), np.float32)
+        uv = self.face_uv[f]
+        b = np.asarray(hits.bary, np.float32)
+        # Embree's barycentrics: point = (1 - u - v) p0 + u p1 + v p2.
+        w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], 1).astype(np.float32)
+        return sample_bilinear(self.texture, np.einsum("nk,nkc->nc", w, uv))
+
+
+def sample_bilinear(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of texture (H, W, 3) at uv (N, 2) (u right, v up, both wrapping at 1)
+    -> (N, 3) float32. Texel centres sit at ((i + 0.5) / W, 1 - (j + 0.5) / H)."""
+    h, w = texture.shape[:2]
+    uv = np.asarray(uv, np.float64)
+    x = np.mod(uv[:, 0], 1.0) * w - 0.5
+    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    x1, y1 = np.mod(x0 + 1, w), np.mod(y0 + 1, h)
+    x0, y0 = np.mod(x0, w), np.mod(y0, h)
+    t = texture
+    out = (t[y0, x0] * (1 - fx) * (1 - fy) + t[y0, x1] * fx * (1 - fy) + t[y1, x0] * (1 - fx) * fy + t[y1, x1] * fx * fy)
+    return out.astype(np.float32)

@@ -3,7 +3,9 @@
 Embree answers every ray question against the mesh the field was extracted into (`mesh.ply` of
 the run, with its semantic labels); the colour of a hit is the field's, from a short volume render
 in a narrow band around the hit (`field.pipeline.render_band`) instead of marching the whole ray.
-Weathers see an ordinary Scene: fog, flood, snow and rain work on it unchanged.
+Weathers see an ordinary Scene: fog, flood, snow and rain work on it unchanged. The run's mesh
+and cameras are brought into the scene frame (`Scene.frame`); the field stays in the run's own
+coordinates, and `FieldAppearance` takes each ray back into them.
 """
 from __future__ import annotations
 
@@ -14,8 +16,9 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, check_positive
-from ..rays import Hits
-from .scene import Scene
+from ..geometry.scene_frame import Estimate, SceneFrame
+from ..rays import Hits, RayCaster
+from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
 
 MESH_NAME = "mesh.ply"
 
@@ -56,11 +59,23 @@ class FieldAppearance:
     closest thing it has to a surface colour.
     """
 
-    def __init__(self, bundle, band: BandConfig = BandConfig()):
+    def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         self.bundle = bundle
         self.band = band
+        self.frame = SceneFrame() if frame is None else frame
+        """The scene frame of the run: rays arrive in it and are taken back to the field's frame
+        (the band's half width is in the field's units, like the extraction voxel it comes from)."""
+
+    def _to_field(self, origins: np.ndarray, dirs: np.ndarray, t: np.ndarray | None = None):
+        """Scene-frame rays -> the field's frame: origins (N, 3), unit dirs (N, 3), distances (N,)."""
+        fr = self.frame
+        if fr.is_identity:
+            return origins, dirs, t
+        o = fr.points_to_source(np.asarray(origins, np.float64).reshape(-1, 3)).astype(np.float32)
+        d = fr.dirs_to_source(dirs).astype(np.float32)
+        return o, d, None if t is None else (np.asarray(t, np.float64) / fr.scale).astype(np.float32)
 
     @torch.no_grad()
     def shade(self, tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
@@ -71,19 +86,20 @@ class FieldAppearance:
         if len(idx) == 0:
             return out
         o = np.broadcast_to(np.asarray(origins, np.float32), np.asarray(dirs).shape)
+        o, dirs, t_hit = self._to_field(o[idx], np.asarray(dirs, np.float32)[idx], hits.t[idx])
         dev = self.bundle.aabb.device
         for s in range(0, len(idx), self.band.chunk):
-            sel = idx[s : s + self.band.chunk]
+            sel = slice(s, s + self.band.chunk)
             rgb, _ = render_band(
                 self.bundle,
-                torch.from_numpy(np.ascontiguousarray(o[sel])).to(dev),
+                torch.from_numpy(np.ascontiguousarray(o[sel], np.float32)).to(dev),
                 torch.from_numpy(np.ascontiguousarray(dirs[sel], np.float32)).to(dev),
-                torch.from_numpy(hits.t[sel].astype(np.float32)).to(dev),
+                torch.from_numpy(np.ascontiguousarray(t_hit[sel], np.float32)).to(dev),
                 half_width_m=self.band.half_width_m,
                 n_samples=self.band.n_samples,
                 fallback_opacity=self.band.fallback_opacity,
             )
-            out[sel] = rgb.cpu().numpy()
+            out[idx[sel]] = rgb.cpu().numpy()
         return out
 
     @torch.no_grad()
@@ -93,13 +109,17 @@ class FieldAppearance:
         out = np.zeros((len(hits), 3), np.float32)
         idx = np.flatnonzero(hits.hit)
         if len(idx):
-            n = hits.normal[idx]
-            out[idx] = _query(self.bundle.field, hits.point[idx], -n, self.band.chunk, lambda q: q.rgb).numpy()
+            p, n, _ = self._to_field(hits.point[idx], hits.normal[idx])
+            out[idx] = _query(self.bundle.field, p, -n, self.band.chunk, lambda q: q.rgb).numpy()
         return out
 
 
-def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig()) -> Scene:
-    """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply)."""
+def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
+                     metres_per_unit: float | None = None, scene_frame: bool = True) -> Scene:
+    """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
+    frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
+    `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
+    coordinates (for measurements that compare the mesh with the field in its frame)."""
     import trimesh
 
     from ..field.train import load_run
@@ -117,27 +137,58 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     if face_attrs is None or "label" not in face_attrs.dtype.names:
         raise ConfigError(f"{mesh_path}: mesh has no per-face label")
     labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
-    cams = _dataset_cameras(info)
+    src_cams = _dataset_cameras(info)
     if band.half_width_m is None:
         band = replace(band, half_width_m=_default_half_width(path))
+    frame = _run_frame(path, mesh, labels, src_cams, info, up=up, metres_per_unit=metres_per_unit,
+                       backend=backend) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
+    cams = [camera_to_scene(c, frame) for c in src_cams]
+    vertices = frame.points_to_scene(np.asarray(mesh.vertices, np.float64)).astype(np.float32)
 
     def camera_path(n, width, height):
         if not cams:
             from .scene import orbit_cameras
 
-            return orbit_cameras(np.asarray(info["aabb"]), n, width=width, height=height)
+            return orbit_cameras(np.stack([vertices.min(0), vertices.max(0)]), n, width=width, height=height)
         idx = np.linspace(0, len(cams) - 1, n).round().astype(int)
         return [cams[i].resized(width, height) for i in idx]
 
     return Scene(
         name=str(path),
-        vertices=np.asarray(mesh.vertices, np.float32),
+        vertices=vertices,
         faces=np.asarray(mesh.faces, np.int64),
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band),
+        appearance=FieldAppearance(bundle, band, frame),
         camera_path=camera_path,
         backend=backend,
+        frame=frame,
     )
+
+
+_AS_IS = Estimate("source", 1.0, "the run's own coordinates, as asked (scene_frame=False)")
+
+
+def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_per_unit, backend) -> SceneFrame:
+    """The run's scene frame: up from its cameras and the floor below them, scale from its
+    dataset's metric depth against the extracted mesh where the dataset has depth."""
+    v = np.asarray(mesh.vertices, np.float32)
+    caster = RayCaster(v, np.asarray(mesh.faces, np.int64), backend=backend) if cams else None
+    depth_scale = None
+    if metres_per_unit is None and caster is not None and info.get("dataset"):
+        from .sources import dataset_depth_views
+
+        ds = Path(info["dataset"])
+        try:
+            from ..io.transforms import read_transforms
+
+            ds_cams, frames, doc = read_transforms(ds / "transforms.json")
+            views = dataset_depth_views(ds, ds_cams, frames, doc) if len(ds_cams) == len(cams) else []
+        except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
+            views = []
+        depth_scale = depth_scale_of(caster, views) if views else None
+    return source_frame(v, mesh.faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
+                        metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,
+                        caster=caster)
 
 
 def _default_half_width(run: Path) -> float:

@@ -1,16 +1,24 @@
-"""`Scene`: geometry (mesh + face labels), appearance, sky and sun, and which way is up."""
+"""`Scene`: geometry (mesh + face labels), appearance, sky and sun, which way is up, and the
+similarity transform (`SceneFrame`) that brought its source into the scene frame."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Callable, Sequence
 
+import sys
+
 import numpy as np
 
 from ..cameras import Camera
-from ..conventions import LABELS, WORLD_UP
+from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
+from ..geometry.scene_frame import SceneFrame, estimate_scene_frame, sample_surface
 from ..rays import RayCaster
 from .sky import Sky
+
+# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
+# a floor holding 5% of the area, few enough to take ~0.1 s.
+FRAME_SAMPLES = 20000
 
 
 @dataclass(eq=False)
@@ -19,7 +27,8 @@ class Scene:
 
     vertices: (V, 3) float32 metres; faces: (F, 3) int64; face_labels: (F,) uint8 class ids
     (`gw.LABELS`); appearance shades hits on the mesh; camera_path(n, width, height) gives a
-    default camera path.
+    default camera path. Everything is in the scene frame (+Z up, metres, ground at z = 0);
+    `frame` maps the source's own coordinates into it and records how it was obtained.
     """
 
     name: str
@@ -31,6 +40,7 @@ class Scene:
     up: np.ndarray = field(default_factory=lambda: WORLD_UP.copy())
     camera_path: Callable[..., Sequence[Camera]] | None = None
     backend: str = "auto"
+    frame: SceneFrame = field(default_factory=SceneFrame)
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32).reshape(-1, 3)
@@ -85,3 +95,77 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
         eye = centre + radius * np.array([np.cos(a), np.sin(a), 0.45])
         cams.append(Camera.look_at(eye, centre, width=width, height=height, up=up))
     return cams
+
+
+def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray | None = None, *,
+                 cameras_c2w: np.ndarray | None = None, up="auto", metres_per_unit: float | None = None,
+                 depth_scale=None, where: str = "scene", backend: str = "auto", seed: int = 0,
+                 caster: RayCaster | None = None, report: bool = True) -> SceneFrame:
+    """The SceneFrame of a mesh source in its own coordinates (`geometry.scene_frame`).
+
+    vertices (V, 3), faces (F, 3); face_labels (F,) uint8 where the file has labels (their
+    ground classes pick the floor), else None; cameras_c2w (M, 4, 4) OpenCV; caster: ray queries
+    over this mesh in these coordinates (built here when there are cameras and none is given).
+    Prints one line per estimated part to stderr (report=True), so an assumption is never silent.
+    """
+    rng = np.random.default_rng([int(seed), 0x5CE4E])
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    pts, fid = sample_surface(v, f, FRAME_SAMPLES, rng) if len(f) else (np.zeros((0, 3)), np.zeros(0, np.int64))
+    normals = ground = None
+    if len(pts):
+        tri = v[f[fid]]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        if face_labels is not None:
+            ground = np.isin(np.asarray(face_labels)[fid], [LABELS[k] for k in GROUND_LABELS])
+    if cameras_c2w is not None and len(cameras_c2w) and caster is None and len(f):
+        caster = RayCaster(np.asarray(v, np.float32), f, backend=backend)
+    frame = estimate_scene_frame(pts, normals, cameras_c2w=cameras_c2w, ground_mask=ground, caster=caster, up=up,
+                                 metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=where, seed=seed)
+    if report:
+        for line in frame.summary():
+            print(f"{where}: {line}", file=sys.stderr)
+    return frame
+
+
+def camera_to_scene(cam: Camera, frame: SceneFrame) -> Camera:
+    """A source camera in the scene frame (same intrinsics)."""
+    from dataclasses import replace
+
+    return cam if frame.is_identity else replace(cam, c2w=frame.c2w_to_scene(cam.c2w))
+
+
+# Pixels per view the metric-scale estimate compares.
+DEPTH_PIXELS = 500
+# ... where the depth changes by less than this fraction per pixel: a depth map sampled a fraction
+# of a pixel off the pixel centre (a supersampled render keeps one sub-sample) is then still
+# within a fraction of a percent of the centre's depth, while grazing surfaces would bias it.
+DEPTH_SMOOTH_PER_PX = 0.01
+
+
+def depth_scale_of(caster: RayCaster, views, *, seed: int = 0):
+    """Metres per unit from metric depth: views [(camera in the source frame, z-depth in metres
+    (H, W))]; the same pixels' z-depth in the source's units comes from `caster` (the source's
+    mesh) -> `scene_frame.scale_from_depth`'s (scale, Estimate), or None without enough pixels."""
+    from ..geometry.scene_frame import scale_from_depth
+
+    rng = np.random.default_rng([int(seed), 0xDE9])
+    metric, units = [], []
+    for cam, depth in views:
+        valid = np.isfinite(depth) & (depth > 0)
+        filled = np.where(valid, depth, 0.0)
+        gy, gx = np.gradient(filled) if min(depth.shape) > 1 else (np.zeros_like(filled), np.zeros_like(filled))
+        smooth = valid & (np.maximum(np.abs(gx), np.abs(gy)) <= DEPTH_SMOOTH_PER_PX * np.where(valid, depth, 1.0))
+        ok = np.flatnonzero((smooth if smooth.sum() >= 20 else valid).ravel())
+        if len(ok) == 0:
+            continue
+        pix = rng.choice(ok, size=min(DEPTH_PIXELS, len(ok)), replace=False)
+        py, px = np.divmod(pix, cam.width)
+        d = cam.pixel_dirs(px + 0.5, py + 0.5).reshape(-1, 3).astype(np.float32)
+        hits = caster.intersect(np.asarray(cam.origin, np.float32), d)
+        units.append(hits.t * (d @ cam.forward.astype(np.float32)))
+        metric.append(depth.ravel()[pix])
+    if not metric:
+        return None
+    return scale_from_depth(np.concatenate(metric), np.concatenate(units))

@@ -1,0 +1,537 @@
+"""The scene frame: which way is up, where the ground is, and how many metres a unit is.
+
+Every source is brought into the scene frame (DESIGN.md: +Z up, metres, ground at z = 0) by one
+similarity transform x_scene = s R x_source + t, estimated here from what the source has:
+
+- up: from camera poses (the mean of their up vectors, nerfstudio's `orientation_method=up`),
+  refined by the dominant support plane below the cameras (Open3D RANSAC on surface points); from
+  the mesh alone where there are no cameras (the largest plane that supports the rest of the
+  scene and whose normal is consistent with the other large planes being walls or parallel to
+  it). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
+  floor (the fox: a head on a wall): the cameras' up is kept and the ground is the scene's
+  lowest surface.
+- scale: given, or from metric depth, or from the cameras' height above the floor below them
+  (ASSUMED_EYE_HEIGHT_M), or from their distance to what they look at where there is no floor
+  (ASSUMED_OBJECT_DISTANCE_M); a mesh with neither is taken to be in metres. Each assumption is
+  stated in the estimate.
+
+Each part carries a method name and a confidence in [0, 1]. Functions take plain arrays (points,
+normals, camera-to-world matrices with OpenCV axes, in the source's own frame); a `caster` is any
+object with `intersect(origins, dirs) -> hits` (t, normal, hit), built over the source's mesh.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import ConfigError
+from .planes import Plane, fit_plane_lstsq
+
+# An estimated up within this angle of one of the file's axes is that axis: meshes written by
+# tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
+SNAP_DEG = 1.0
+# A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
+SUPPORT_MAX_TILT_DEG = 30.0
+# Surface points with normals within this angle of up count as candidate floor.
+FLOOR_NORMAL_DEG = 30.0
+# The final up is the mean normal of the support plane's inliers within this angle of its normal.
+REFINE_NORMAL_DEG = 15.0
+# A support plane holds at least this share of all surface samples (else it is a ledge).
+SUPPORT_MIN_SHARE = 0.05
+# ... and lies below at least this share of the cameras.
+SUPPORT_BELOW_CAMERAS = 0.9
+# RANSAC inlier distance, as a fraction of the candidate points' extent (the unit is unknown).
+RANSAC_REL_DISTANCE = 0.003
+RANSAC_ITERATIONS = 500
+# Planes the mesh-only estimate extracts, and the angle within which two are parallel/perpendicular.
+MESH_PLANES = 6
+AXIS_TOL_DEG = 10.0
+# The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
+LOWEST_PERCENTILE = 0.5
+ASSUMED_EYE_HEIGHT_M = 1.6
+"""Camera height above the floor assumed for handheld and street captures, metres."""
+ASSUMED_OBJECT_DISTANCE_M = 1.0
+"""Camera-to-subject distance assumed for a handheld capture of an object with no floor in view."""
+# Poses this close count as identical: centres (relative to their norm) and orientations.
+SAME_POSITION_REL = 1e-6
+SAME_ROTATION_DEG = 0.05
+# Centres this close to a line (second singular value over the first) count as collinear.
+COLLINEAR_REL = 1e-3
+
+AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One part of the frame and how it was obtained: method, confidence in [0, 1], and a note
+    (the assumption it rests on, or what it fell back from)."""
+
+    method: str
+    confidence: float
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """x_scene = scale * rotation @ x_source + translation (a similarity transform).
+
+    rotation: (3, 3) float64, proper; scale: metres per source unit; translation: (3,) metres.
+    up_source: (3,) the up direction in the source's frame; ground_source: the ground plane in
+    the source's frame (z = 0 in the scene frame); up, ground, scale_est: how each was obtained.
+    """
+
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    scale: float = 1.0
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    up_source: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    ground_source: Plane = field(default_factory=lambda: Plane(np.array([0.0, 0.0, 1.0]), 0.0))
+    up: Estimate = Estimate("scene frame", 1.0)
+    ground: Estimate = Estimate("scene frame", 1.0)
+    scale_est: Estimate = Estimate("scene frame", 1.0)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(4, 4) float64 scene-from-source."""
+        m = np.eye(4)
+        m[:3, :3] = self.scale * np.asarray(self.rotation)
+        m[:3, 3] = self.translation
+        return m
+
+    @property
+    def inverse_matrix(self) -> np.ndarray:
+        """(4, 4) float64 source-from-scene."""
+        m = np.eye(4)
+        m[:3, :3] = np.asarray(self.rotation).T / self.scale
+        m[:3, 3] = -m[:3, :3] @ np.asarray(self.translation)
+        return m
+
+    @property
+    def is_identity(self) -> bool:
+        return bool(np.allclose(self.matrix, np.eye(4), atol=1e-12))
+
+    def points_to_scene(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) source points -> (N, 3) float64 scene points."""
+        return self.scale * (np.asarray(p, np.float64) @ np.asarray(self.rotation).T) + self.translation
+
+    def points_to_source(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) scene points -> (N, 3) float64 source points."""
+        return ((np.asarray(p, np.float64) - self.translation) / self.scale) @ np.asarray(self.rotation)
+
+    def dirs_to_source(self, d: np.ndarray) -> np.ndarray:
+        """(N, 3) scene directions -> (N, 3) float64 source directions (lengths kept)."""
+        return np.asarray(d, np.float64) @ np.asarray(self.rotation)
+
+    def c2w_to_scene(self, c2w: np.ndarray) -> np.ndarray:
+        """(..., 4, 4) source camera-to-world -> scene camera-to-world (rotation kept orthonormal)."""
+        c = np.array(c2w, np.float64)
+        c[..., :3, :3] = np.asarray(self.rotation) @ c[..., :3, :3]
+        c[..., :3, 3] = self.points_to_scene(c[..., :3, 3].reshape(-1, 3)).reshape(c[..., :3, 3].shape)
+        return c
+
+    def c2w_to_source(self, c2w: np.ndarray) -> np.ndarray:
+        """(..., 4, 4) scene camera-to-world -> source camera-to-world."""
+        c = np.array(c2w, np.float64)
+        c[..., :3, :3] = np.asarray(self.rotation).T @ c[..., :3, :3]
+        c[..., :3, 3] = self.points_to_source(c[..., :3, 3].reshape(-1, 3)).reshape(c[..., :3, 3].shape)
+        return c
+
+    def to_dict(self) -> dict:
+        """What the manifest records: the transform and how each part was obtained."""
+        up = np.asarray(self.up_source, np.float64)
+        return {
+            "scene_from_source": self.matrix.tolist(),
+            "source_from_scene": self.inverse_matrix.tolist(),
+            "up": {"source_frame": up.tolist(), "angle_to_file_axes_deg": angles_to_axes(up),
+                   "method": self.up.method, "confidence": round(float(self.up.confidence), 4), "note": self.up.note},
+            "ground": {"source_normal": self.ground_source.normal.tolist(), "source_offset": self.ground_source.offset,
+                       "scene_z_m": 0.0, "method": self.ground.method, "confidence": round(float(self.ground.confidence), 4),
+                       "note": self.ground.note},
+            "scale": {"metres_per_unit": float(self.scale), "method": self.scale_est.method,
+                      "confidence": round(float(self.scale_est.confidence), 4), "note": self.scale_est.note},
+        }
+
+    def summary(self) -> list[str]:
+        """One line per part, for the command line."""
+        a = angles_to_axes(self.up_source)
+        nearest = min(a, key=a.get)
+        lines = [f"scene frame: up = {np.round(self.up_source, 4).tolist()} in the file ({a[nearest]:.1f} deg from its "
+                 f"{nearest}), by {self.up.method} (confidence {self.up.confidence:.2f})",
+                 f"scene frame: ground (z = 0) by {self.ground.method} (confidence {self.ground.confidence:.2f})"
+                 + (f": {self.ground.note}" if self.ground.note else ""),
+                 f"scene frame: 1 unit = {self.scale:.4g} m by {self.scale_est.method} (confidence "
+                 f"{self.scale_est.confidence:.2f})" + (f": {self.scale_est.note}" if self.scale_est.note else "")]
+        return lines
+
+
+def angles_to_axes(up) -> dict[str, float]:
+    """Angle in degrees from up (3,) to each of the file's signed axes."""
+    u = np.asarray(up, np.float64)
+    u = u / np.linalg.norm(u)
+    return {k: round(float(np.degrees(np.arccos(np.clip(u @ np.asarray(v, float), -1, 1)))), 4) for k, v in AXES.items()}
+
+
+def parse_up(up) -> np.ndarray | None:
+    """"auto" -> None; "+z", "-y", ... or (x, y, z) or "x,y,z" -> (3,) float64 unit. ConfigError otherwise."""
+    if up is None or (isinstance(up, str) and up.strip().lower() == "auto"):
+        return None
+    if isinstance(up, str):
+        s = up.strip().lower()
+        if s in AXES:
+            return np.asarray(AXES[s], np.float64)
+        if s in ("x", "y", "z"):
+            return np.asarray(AXES["+" + s], np.float64)
+        try:
+            up = [float(x) for x in s.split(",")]
+        except ValueError:
+            raise ConfigError(f"up: expected auto, +x/-x/+y/-y/+z/-z or x,y,z, got {up!r}") from None
+    try:
+        v = np.asarray(up, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"up: expected auto, an axis such as +z, or (x, y, z), got {up!r}") from None
+    if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
+        raise ConfigError(f"up: expected a finite non-zero (x, y, z), got {up!r}")
+    return v / np.linalg.norm(v)
+
+
+def rotation_to_z(up: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit up (3,) to +Z (Rodrigues; a half turn about x for -Z)."""
+    u = np.asarray(up, np.float64) / np.linalg.norm(up)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(u @ z)
+    if c < -1 + 1e-12:  # antiparallel: any half turn about an axis perpendicular to z
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(u, z)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
+
+
+def snap_to_axis(up: np.ndarray, *, max_deg: float = SNAP_DEG) -> tuple[np.ndarray, str | None]:
+    """The file axis within max_deg of up, if any -> (up, axis name or None)."""
+    a = angles_to_axes(up)
+    k = min(a, key=a.get)
+    if a[k] <= max_deg:
+        return np.asarray(AXES[k], np.float64), k
+    return np.asarray(up, np.float64) / np.linalg.norm(up), None
+
+
+# --- up from cameras ---------------------------------------------------------------------------
+def camera_ups(c2w: np.ndarray) -> np.ndarray:
+    """(M, 4, 4) camera-to-world, OpenCV axes (y down) -> (M, 3) unit up vectors."""
+    return -np.asarray(c2w, np.float64)[:, :3, 1]
+
+
+def check_cameras_fix_up(c2w: np.ndarray, *, where: str) -> None:
+    """ConfigError when the poses cannot tell which way is up: none, all identical, or moving
+    along a line with one orientation (the up of that one orientation is only the camera's roll)."""
+    c2w = np.asarray(c2w, np.float64)
+    hint = "give the up direction (up= in Python, --up on the command line, e.g. +z)"
+    if len(c2w) == 0:
+        raise ConfigError(f"{where}: no camera poses to estimate up from; {hint}")
+    rot = c2w[:, :3, :3]
+    # Angle of each orientation to the first: trace(R0^T Ri) = 1 + 2 cos(theta).
+    tr = np.einsum("ij,nij->n", rot[0], rot)
+    ang = np.degrees(np.arccos(np.clip((tr - 1) / 2, -1, 1)))
+    one_orientation = bool(ang.max() <= SAME_ROTATION_DEG)
+    c = c2w[:, :3, 3]
+    spread = np.linalg.svd(c - c.mean(0), compute_uv=False) if len(c) > 1 else np.zeros(3)
+    scale = max(float(np.abs(c).max()), 1e-12)
+    if one_orientation and spread[0] <= SAME_POSITION_REL * scale:
+        raise ConfigError(f"{where}: all {len(c2w)} camera poses are identical, so they do not tell which way is up; {hint}")
+    if one_orientation and spread[1] <= COLLINEAR_REL * spread[0]:
+        raise ConfigError(f"{where}: the {len(c2w)} cameras lie on a line with one orientation, so they do not tell "
+                          f"which way is up; {hint}")
+
+
+def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndarray, Estimate]:
+    """nerfstudio's orientation_method=up: the mean of the cameras' up vectors -> (up (3,), how).
+    Confidence: the mean resultant length of the unit ups (1 when they all agree)."""
+    check_cameras_fix_up(c2w, where=where)
+    m = camera_ups(c2w).mean(0)
+    r = float(np.linalg.norm(m))
+    if r < 1e-3:
+        raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
+    return m / r, Estimate("camera_up_mean", r)
+
+
+# --- planes ------------------------------------------------------------------------------------
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n points uniform by area on a mesh -> (points (n, 3) float64, their face ids (n,) int64).
+    A mesh of zero area gives none."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = area.sum()
+    if len(tri) == 0 or not total > 0:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    f = rng.choice(len(tri), size=int(n), p=area / total)
+    u, v = rng.random((2, int(n)))
+    flip = u + v > 1  # fold the unit square onto the triangle: uniform barycentrics
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[f]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]), f.astype(np.int64)
+
+
+def extent(points: np.ndarray) -> float:
+    """Diagonal of the 1st-99th percentile box of (N, 3) points (floaters aside)."""
+    lo, hi = np.percentile(points, [1, 99], axis=0)
+    return float(np.linalg.norm(hi - lo)) or 1.0
+
+
+def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple[Plane, np.ndarray]:
+    """Dominant plane of (N >= 3, 3) points (Open3D segment_plane) -> (plane, inlier mask)."""
+    import open3d as o3d
+
+    p = np.asarray(points, np.float64)
+    o3d.utility.random.seed(int(seed))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    model, _ = pc.segment_plane(distance_threshold=float(distance), ransac_n=3, num_iterations=RANSAC_ITERATIONS)
+    plane = Plane(np.asarray(model[:3]), -float(model[3]))
+    return plane, np.abs(plane.signed_distance(p)) <= distance
+
+
+def refine_plane(points: np.ndarray, normals: np.ndarray | None, plane: Plane, distance: float,
+                 orient: np.ndarray) -> tuple[Plane, np.ndarray]:
+    """Least squares on the inliers with a shrinking distance (two levels such as a road and its
+    sidewalk, merged by the first RANSAC pass, come apart), the normal then the mean of the
+    inliers' own normals near it where they are known. -> (plane oriented to `orient`, inliers)."""
+    p = np.asarray(points, np.float64)
+    inl = np.abs(plane.signed_distance(p)) <= distance
+    for d in (distance, distance / 2, distance / 4):
+        cur = np.abs(plane.signed_distance(p)) <= d
+        if cur.sum() < 10:
+            break
+        inl = cur
+        plane = fit_plane_lstsq(p[inl], up=orient)
+    n = plane.normal
+    if normals is not None:
+        nn = np.asarray(normals, np.float64)[inl]
+        nn = nn * np.sign(nn @ n)[:, None]  # two-sided normals
+        near = nn @ n >= np.cos(np.radians(REFINE_NORMAL_DEG))
+        if near.sum() >= 10:
+            n = nn[near].mean(0)
+            n /= np.linalg.norm(n)
+    if n @ orient < 0:
+        n = -n
+    return Plane.from_point_normal(p[inl].mean(0), n), inl
+
+
+def support_plane(points: np.ndarray, normals: np.ndarray | None, up0: np.ndarray, *,
+                  cameras: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
+                  seed: int = 0) -> tuple[Plane, float] | None:
+    """The dominant floor below the cameras, near up0 (3,) -> (plane toward up0, share of all
+    points on it), or None where there is none (a wall is not a floor).
+
+    Candidates: ground-labelled points where there are enough, else points whose normal is
+    within FLOOR_NORMAL_DEG of up0 and, with cameras (M, 3), below their median height."""
+    p = np.asarray(points, np.float64)
+    up0 = np.asarray(up0, np.float64)
+    if len(p) < 30:
+        return None
+    cand = np.zeros(len(p), bool)
+    if ground_mask is not None and np.count_nonzero(ground_mask) >= 30:
+        cand = np.asarray(ground_mask, bool)
+    else:
+        cand[:] = True
+        if normals is not None:
+            cand &= np.abs(np.asarray(normals, np.float64) @ up0) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+        if cameras is not None and len(cameras):
+            cand &= p @ up0 < float(np.median(np.asarray(cameras) @ up0))
+    if cand.sum() < 30:
+        return None
+    dist = RANSAC_REL_DISTANCE * extent(p)
+    plane, _ = ransac_plane(p[cand], dist, seed=seed)
+    if plane.normal @ up0 < 0:
+        plane = Plane(-plane.normal, -plane.offset)
+    if plane.angle_to(up0) > SUPPORT_MAX_TILT_DEG:
+        return None  # the dominant candidate plane is a wall
+    plane, _ = refine_plane(p[cand], None if normals is None else np.asarray(normals)[cand], plane, dist, up0)
+    share = float(np.mean(np.abs(plane.signed_distance(p)) <= dist))
+    if share < SUPPORT_MIN_SHARE or plane.angle_to(up0) > SUPPORT_MAX_TILT_DEG:
+        return None
+    if cameras is not None and len(cameras) and np.mean(plane.signed_distance(cameras) > 0) < SUPPORT_BELOW_CAMERAS:
+        return None  # not below the cameras: a table top seen from below, a ledge
+    return plane, share
+
+
+def up_from_planes(points: np.ndarray, normals: np.ndarray | None, *, seed: int = 0) -> tuple[np.ndarray, Estimate]:
+    """Up from a mesh alone: of its largest planes (sequential RANSAC), the largest that supports
+    the rest of the scene (almost nothing lies below it) and whose normal is parallel or
+    perpendicular to every other large plane (they are walls, or floors at other heights).
+    Its sign puts the scene above it. Confidence: its share of the valid planes' points, scaled
+    down when no plane passes both tests."""
+    p = np.asarray(points, np.float64)
+    dist = RANSAC_REL_DISTANCE * extent(p)
+    left = np.ones(len(p), bool)
+    planes = []
+    for k in range(MESH_PLANES):
+        if left.sum() < max(30, 0.02 * len(p)):
+            break
+        idx = np.flatnonzero(left)
+        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
+        if inl.sum() < max(30, 0.02 * len(p)):
+            break
+        planes.append((pl, int(inl.sum())))
+        left[idx[inl]] = False
+    if not planes:
+        raise ConfigError("scene: no planes found to estimate up from; give the up direction (--up)")
+    cos_tol, sin_tol = np.cos(np.radians(AXIS_TOL_DEG)), np.sin(np.radians(AXIS_TOL_DEG))
+    valid = []
+    for i, (pl, n_in) in enumerate(planes):
+        h = pl.signed_distance(p)
+        below_pos, below_neg = np.mean(h < -dist), np.mean(h > dist)
+        n = pl.normal if below_pos <= below_neg else -pl.normal
+        if abs(below_pos - below_neg) <= 0.01 and normals is not None:
+            # Nothing to either side (a lone plane): its faces' winding says which side is up.
+            on = np.abs(h) <= dist
+            n = pl.normal if float(np.sum(np.asarray(normals)[on] @ pl.normal)) >= 0 else -pl.normal
+        below = min(below_pos, below_neg)
+        consistent = all(abs(pl.normal @ q.normal) >= cos_tol or abs(pl.normal @ q.normal) <= sin_tol
+                         for j, (q, m) in enumerate(planes) if j != i and m >= 0.25 * n_in)
+        valid.append((below <= 0.05 and consistent, n_in, n))
+    ok = [v for v in valid if v[0]]
+    pool = ok or valid
+    best = max(pool, key=lambda v: v[1])
+    conf = best[1] / sum(v[1] for v in pool)
+    note = "" if ok else "no plane both supports the scene and squares with its walls"
+    return best[2], Estimate("mesh_planes", conf * (1.0 if ok else 0.3), note)
+
+
+# --- scale -------------------------------------------------------------------------------------
+def scale_from_depth(metric: np.ndarray, units: np.ndarray) -> tuple[float, Estimate] | None:
+    """metres per unit from matching depths (N,): metric (the dataset's, metres) and units (the
+    same pixels' depth in the source's units). Median ratio; confidence 1 - its relative MAD."""
+    m, u = np.asarray(metric, np.float64), np.asarray(units, np.float64)
+    ok = np.isfinite(m) & np.isfinite(u) & (m > 0) & (u > 0)
+    if ok.sum() < 20:
+        return None
+    r = m[ok] / u[ok]
+    med = float(np.median(r))
+    mad = float(np.median(np.abs(r - med))) / med
+    return med, Estimate("metric_depth", max(0.0, 1.0 - mad), f"median of {int(ok.sum())} depth ratios")
+
+
+def heights_below(cameras: np.ndarray, up: np.ndarray, caster) -> np.ndarray:
+    """Distance from each camera centre (M, 3) straight down (along -up) to the first surface
+    that faces up (a floor) -> (M,) float64, NaN where there is none."""
+    up = np.asarray(up, np.float64)
+    d = np.broadcast_to(-up, (len(cameras), 3)).astype(np.float32)
+    hits = caster.intersect(np.asarray(cameras, np.float32), d)
+    t = np.asarray(hits.t, np.float64)
+    floor = np.abs(np.asarray(hits.normal, np.float64) @ up) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+    return np.where(hits.hit & floor, t, np.nan)
+
+
+def object_distance(c2w: np.ndarray, caster=None) -> float:
+    """Median distance from the cameras to what they look at: along each optical axis to the
+    surface (with a caster), else to the point nearest all optical axes (least squares)."""
+    c2w = np.asarray(c2w, np.float64)
+    o, f = c2w[:, :3, 3], c2w[:, :3, 2]
+    if caster is not None:
+        t = np.asarray(caster.intersect(o.astype(np.float32), f.astype(np.float32)).t, np.float64)
+        t = t[np.isfinite(t)]
+        if len(t) >= max(1, len(o) // 4):
+            return float(np.median(t))
+    a = np.eye(3)[None] - f[:, :, None] * f[:, None, :]  # projectors orthogonal to each axis
+    x = np.linalg.lstsq(a.sum(0), np.einsum("nij,nj->i", a, o), rcond=None)[0]
+    return float(np.median(np.linalg.norm(o - x, axis=1)))
+
+
+# --- the whole frame ---------------------------------------------------------------------------
+def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
+                         cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
+                         caster=None, up="auto", metres_per_unit: float | None = None,
+                         depth_scale: tuple[float, Estimate] | None = None, where: str = "scene",
+                         seed: int = 0) -> SceneFrame:
+    """The SceneFrame of a source (see the module docstring).
+
+    points: (N, 3) surface samples in the source's frame (uniform by area), normals: (N, 3) their
+    unit normals, or None; cameras_c2w: (M, 4, 4) OpenCV camera-to-world, or None; ground_mask:
+    (N,) bool, the samples on ground-labelled faces; caster: ray queries over the source's mesh
+    (for the camera heights); up: "auto" or a direction (`parse_up`); metres_per_unit: given, or
+    None to estimate; depth_scale: the metric-depth estimate where the dataset has one.
+    """
+    given_up = parse_up(up)
+    pts = None if points is None or len(points) == 0 else np.asarray(points, np.float64)
+    cams = None if cameras_c2w is None or len(cameras_c2w) == 0 else np.asarray(cameras_c2w, np.float64)
+    centres = None if cams is None else cams[:, :3, 3]
+    if metres_per_unit is not None and not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
+        raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
+
+    # up
+    support = None
+    if given_up is not None:
+        up_vec, up_est = given_up, Estimate("given", 1.0)
+        if pts is not None:
+            support = support_plane(pts, normals, up_vec, cameras=centres, ground_mask=ground_mask, seed=seed)
+    elif cams is not None:
+        up0, up_est = up_from_cameras(cams, where=where)
+        up_vec = up0
+        if pts is not None:
+            support = support_plane(pts, normals, up0, cameras=centres, ground_mask=ground_mask, seed=seed)
+        if support is not None:
+            up_vec = support[0].normal
+            tilt = support[0].angle_to(up0)
+            up_est = Estimate("camera_up_mean+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
+                              f"the floor below the cameras, {tilt:.1f} deg from their mean up")
+        elif pts is not None:
+            up_est = Estimate("camera_up_mean", up_est.confidence,
+                              "no floor below the cameras (the dominant plane is a wall or there is none)")
+    elif pts is not None:
+        up_vec, up_est = up_from_planes(pts, normals, seed=seed)
+        support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)
+        if support is not None:
+            up_vec = support[0].normal
+    else:
+        raise ConfigError(f"{where}: neither geometry nor cameras to estimate up from; give the up direction (--up)")
+    if given_up is None:
+        snapped, axis = snap_to_axis(up_vec)
+        if axis is not None:
+            up_est = Estimate(up_est.method, up_est.confidence,
+                              (up_est.note + "; " if up_est.note else "") + f"snapped to the file's {axis} (within {SNAP_DEG:g} deg)")
+            up_vec = snapped
+    rot = rotation_to_z(up_vec)
+
+    # ground (z = 0)
+    floor_h = None
+    if support is not None and cams is not None and caster is not None:
+        h = heights_below(centres, up_vec, caster)
+        if np.isfinite(h).sum() >= max(1, len(h) // 4):
+            floor_h = h
+    if support is not None:
+        on = np.abs(support[0].signed_distance(pts)) <= RANSAC_REL_DISTANCE * extent(pts) / 4
+        offset = float(np.median(pts[on] @ up_vec)) if on.any() else float(support[0].offset)
+        ground_est = Estimate("support_plane", float(min(1.0, support[1] / 0.2)),
+                              "the dominant floor" + (" below the cameras" if cams is not None else " at the bottom of the scene"))
+    elif pts is not None:
+        offset = float(np.percentile(pts @ up_vec, LOWEST_PERCENTILE))
+        ground_est = Estimate("lowest_surface", 0.5, "no ground in the scene: z = 0 is its lowest surface "
+                              f"({LOWEST_PERCENTILE:g}th percentile of its heights); water levels are relative to it")
+    else:
+        offset = 0.0
+        ground_est = Estimate("none", 0.0, "no geometry: z = 0 is the file's origin")
+    ground = Plane(up_vec, offset)
+
+    # scale
+    if metres_per_unit is not None:
+        s, scale_est = float(metres_per_unit), Estimate("given", 1.0)
+    elif depth_scale is not None:
+        s, scale_est = depth_scale
+    elif floor_h is not None:
+        hs = floor_h[np.isfinite(floor_h)]
+        med = float(np.median(hs))
+        s = ASSUMED_EYE_HEIGHT_M / med
+        spread = float(np.median(np.abs(hs - med))) / med
+        scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread),
+                             f"assumed: the cameras are {ASSUMED_EYE_HEIGHT_M:g} m above the floor (a handheld or street "
+                             f"capture); they are {med:.4g} units above it")
+    elif cams is not None:
+        dist = object_distance(cams, caster)
+        s = ASSUMED_OBJECT_DISTANCE_M / dist
+        scale_est = Estimate("object_distance", 0.25,
+                             f"assumed: no floor below the cameras, so they are taken to be {ASSUMED_OBJECT_DISTANCE_M:g} m "
+                             f"from what they look at (a handheld capture of an object); they are {dist:.4g} units from it")
+    else:
+        s, scale_est = 1.0, Estimate("assumed_metres", 0.0, "no cameras and no metric depth: the file's unit is taken as a metre")
+
+    translation = np.array([0.0, 0.0, -s * offset])
+    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est)

@@ -1,0 +1,217 @@
+"""Scene-frame estimation: up, ground and scale from cameras and surfaces, on the street turned
+and scaled at random, on the fox's real poses (a head on a wall: no floor), and degenerate poses."""
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from geoweather.config import ConfigError
+from geoweather.geometry.scene_frame import (
+    ASSUMED_EYE_HEIGHT_M,
+    SceneFrame,
+    angles_to_axes,
+    estimate_scene_frame,
+    parse_up,
+    rotation_to_z,
+    sample_surface,
+    up_from_cameras,
+)
+from geoweather.rays import RayCaster
+
+FOX = Path("/work/shared/realdata/fox/transforms.json")
+
+
+@lru_cache(maxsize=1)
+def street():
+    import data_gen
+
+    mesh = data_gen.build_street(data_gen.StreetSpec(seed=0, detail=0.5))
+    cams = np.array([c.c2w for c in data_gen.drive_path(12, width=32, height=24, eye_height_m=ASSUMED_EYE_HEIGHT_M)])
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), cams
+
+
+def rotation_from(q) -> np.ndarray:
+    """A rotation matrix from a non-zero quaternion (w, x, y, z), normalised."""
+    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def moved(rot, s, vertices, c2w):
+    """The street's mesh and cameras under x -> s R x."""
+    v = s * vertices @ rot.T
+    c = c2w.copy()
+    c[:, :3, :3] = rot @ c2w[:, :3, :3]
+    c[:, :3, 3] = s * c2w[:, :3, 3] @ rot.T
+    return v, c
+
+
+def surface(vertices, faces, n=20000):
+    pts, fid = sample_surface(vertices, faces, n, np.random.default_rng(0))
+    tri = vertices[faces[fid]]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return pts, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+quaternions = st.tuples(*[st.floats(-1, 1) for _ in range(4)]).filter(lambda q: np.linalg.norm(q) > 0.1)
+
+
+@settings(max_examples=5, derandomize=True, deadline=None)
+@given(q=quaternions, log_s=st.floats(-1, 1))
+def test_street_turned_and_scaled_at_random_gives_back_up_scale_and_ground(q, log_s):
+    vertices, faces, c2w = street()
+    rot, s = rotation_from(q), 10.0 ** log_s
+    v, c = moved(rot, s, vertices, c2w)
+    pts, nrm = surface(v, faces)
+    caster = RayCaster(v.astype(np.float32), faces)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+    assert fr.up.method == "camera_up_mean+support_plane" and fr.scale_est.method == "camera_height"
+    # The drive's cameras are at the assumed eye height above the road: the scale comes back.
+    assert abs(fr.scale * s - 1.0) < 0.1
+    # The road (z = 0 in the street) is at z = 0 again, within a centimetre.
+    road = fr.points_to_scene(s * np.array([[0.0, -2.2, 0.0]]) @ rot.T)
+    assert abs(road[0, 2]) < 0.01
+    # Cameras come back at their height above the road, and the source frame round-trips.
+    np.testing.assert_allclose(fr.c2w_to_scene(c)[:, 2, 3], fr.scale * s * ASSUMED_EYE_HEIGHT_M, atol=0.01)
+    np.testing.assert_allclose(fr.c2w_to_source(fr.c2w_to_scene(c)), c, atol=1e-9 * max(1.0, s * 50))
+
+
+@settings(max_examples=4, derandomize=True, deadline=None)
+@given(q=quaternions, log_s=st.floats(-1, 1))
+def test_street_mesh_alone_gives_back_up_from_its_planes(q, log_s):
+    """No cameras: the road is the largest plane that supports the rest and squares with the
+    facades; the unit stays unknown (taken as a metre, and said so)."""
+    vertices, faces, _ = street()
+    rot, s = rotation_from(q), 10.0 ** log_s
+    v = s * vertices @ rot.T
+    pts, nrm = surface(v, faces)
+    fr = estimate_scene_frame(pts, nrm)
+    assert angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+    assert fr.up.method == "mesh_planes" and fr.scale_est.method == "assumed_metres" and fr.scale == 1.0
+
+
+def test_metres_per_unit_and_up_given_are_used_as_given():
+    vertices, faces, c2w = street()
+    pts, nrm = surface(vertices, faces)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c2w, up="-y", metres_per_unit=0.5)
+    np.testing.assert_array_equal(fr.up_source, [0, -1, 0])
+    assert fr.scale == 0.5 and fr.up.method == "given" and fr.scale_est.method == "given"
+    np.testing.assert_allclose(rotation_to_z(fr.up_source) @ [0, -1, 0], [0, 0, 1], atol=1e-12)
+
+
+def test_identical_poses_are_one_clear_line():
+    _, _, c2w = street()
+    same = np.repeat(c2w[:1], 5, axis=0)
+    with pytest.raises(ConfigError, match=r"all 5 camera poses are identical.*--up") as e:
+        up_from_cameras(same, where="poses.json")
+    assert "\n" not in str(e.value) and str(e.value).startswith("poses.json:")
+
+
+def test_cameras_on_a_line_with_one_orientation_are_one_clear_line():
+    _, _, c2w = street()
+    line = np.repeat(c2w[:1], 6, axis=0)
+    line[:, 0, 3] += np.arange(6) * 2.0  # a pure translation along x
+    with pytest.raises(ConfigError, match=r"lie on a line with one orientation.*--up") as e:
+        estimate_scene_frame(None, cameras_c2w=line, where="poses.json")
+    assert "\n" not in str(e.value)
+    # Turning while moving along the line fixes up again (the mean of different rolls).
+    turned = line.copy()
+    turned[1, :3, :3] = rotation_from((np.cos(0.1), 0, 0, np.sin(0.1))) @ line[1, :3, :3]
+    up, est = up_from_cameras(turned)
+    assert angle_deg(up, [0, 0, 1]) < 10 and est.method == "camera_up_mean"
+
+
+def test_parse_up_accepts_axes_and_vectors_and_names_a_bad_value():
+    assert parse_up("auto") is None and parse_up(None) is None
+    np.testing.assert_array_equal(parse_up("+Z"), [0, 0, 1])
+    np.testing.assert_array_equal(parse_up("-y"), [0, -1, 0])
+    np.testing.assert_allclose(parse_up((0, 3, 4)), [0, 0.6, 0.8])
+    np.testing.assert_allclose(parse_up("1,0,0"), [1, 0, 0])
+    for bad in ("up", (0, 0, 0), (1, 2), "nan,0,1"):
+        with pytest.raises(ConfigError, match="up:"):
+            parse_up(bad)
+
+
+def test_rotation_to_z_of_hard_cases():
+    for up in ([0, 0, 1], [0, 0, -1], [1e-9, 0, -1], [0, 1, 0]):
+        r = rotation_to_z(np.asarray(up, float) / np.linalg.norm(up))
+        np.testing.assert_allclose(r @ (np.asarray(up) / np.linalg.norm(up)), [0, 0, 1], atol=1e-7)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_frame_round_trips_and_records_how():
+    fr = SceneFrame(rotation_to_z(np.array([0.0, 1.0, 0.0])), 2.5, np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
+    p = np.random.default_rng(0).normal(size=(10, 3))
+    np.testing.assert_allclose(fr.points_to_source(fr.points_to_scene(p)), p, atol=1e-12)
+    np.testing.assert_allclose(fr.inverse_matrix @ fr.matrix, np.eye(4), atol=1e-12)
+    d = fr.to_dict()
+    assert d["up"]["angle_to_file_axes_deg"]["+y"] == 0.0 and d["scale"]["metres_per_unit"] == 2.5
+    json.dumps(d)  # the manifest can hold it
+    assert angles_to_axes([1, 1, 0])["+x"] == pytest.approx(45.0)
+
+
+# --- the fox: real poses, a head on a vertical wall, no floor ----------------------------------
+def fox_c2w() -> np.ndarray:
+    from geoweather.conventions import OPENCV_TO_OPENGL
+
+    doc = json.loads(FOX.read_text())
+    return np.array([np.asarray(f["transform_matrix"], float) @ OPENCV_TO_OPENGL for f in doc["frames"]])
+
+
+def fox_wall(c2w: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """A wall behind what the fox's cameras look at, facing them, and a small ledge (a plaque's
+    top, 3 % of the area) sticking out of it: the wall is the dominant plane, and vertical."""
+    o, f = c2w[:, :3, 3], c2w[:, :3, 2]
+    a = np.eye(3)[None] - f[:, :, None] * f[:, None, :]
+    target = np.linalg.lstsq(a.sum(0), np.einsum("nij,nj->i", a, o), rcond=None)[0]
+    up = -c2w[:, :3, 1].mean(0)
+    up /= np.linalg.norm(up)
+    toward = (o - target).mean(0)
+    toward -= (toward @ up) * up
+    toward /= np.linalg.norm(toward)
+    side = np.cross(up, toward)
+    d = float(np.median(np.linalg.norm(o - target, axis=1)))
+    centre = target - 0.2 * d * toward
+    uv = rng.uniform(-d, d, size=(19400, 2))
+    wall = centre + uv[:, :1] * side + uv[:, 1:] * up
+    lu = rng.uniform(0, 1, size=(600, 2))
+    ledge = centre + (lu[:, :1] - 0.5) * 0.4 * d * side + lu[:, 1:] * 0.1 * d * toward - 0.3 * d * up
+    pts = np.concatenate([wall, ledge])
+    nrm = np.concatenate([np.broadcast_to(toward, wall.shape), np.broadcast_to(up, ledge.shape)])
+    return pts, nrm
+
+
+@pytest.mark.skipif(not FOX.exists(), reason="the fox capture is not mounted")
+def test_fox_up_comes_from_its_cameras_not_from_its_wall():
+    c2w = fox_c2w()
+    # instant-ngp aligned the fox with the same mean-up rule: the estimate finds its +z.
+    up, est = up_from_cameras(c2w)
+    assert angle_deg(up, [0, 0, 1]) < 0.01 and est.confidence > 0.9
+    rng = np.random.default_rng(0)
+    rot = rotation_from((0.3, -0.5, 0.7, 0.2))
+    c = c2w.copy()
+    c[:, :3, :3] = rot @ c2w[:, :3, :3]
+    c[:, :3, 3] = 0.37 * c2w[:, :3, 3] @ rot.T
+    pts, nrm = fox_wall(c, rng)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c)
+    # The largest plane is the wall, 90 degrees from up: it is not taken for the floor.
+    assert angle_deg(fr.up_source, rot @ [0, 0, 1]) < 0.01
+    assert fr.up.method == "camera_up_mean" and "wall" in fr.up.note
+    assert fr.ground.method == "lowest_surface" and "relative to it" in fr.ground.note
+    assert fr.scale_est.method == "object_distance" and "assumed" in fr.scale_est.note
+    z = fr.points_to_scene(pts)[:, 2]
+    assert abs(np.percentile(z, 0.5)) < 1e-9  # z = 0 at the lowest surface
+    # The mesh-only rule on the same wall would be 90 degrees off: that is why cameras come first.
+    alone = estimate_scene_frame(pts, nrm)
+    assert angle_deg(alone.up_source, rot @ [0, 0, 1]) > 80
