@@ -136,6 +136,11 @@ class Snow(WeatherConfig):
         return SnowLayer(self, scene, list(cameras), seed=seed)
 
 
+def source_frame_path(path: Path) -> Path:
+    """Where an exported mesh's copy in the source's own frame goes: NAME.source_frame.EXT."""
+    return path.with_name(f"{path.stem}.source_frame{path.suffix}")
+
+
 class Restyle:
     """The winter restyle of one scene: albedo a -> T(a) (Reinhard toward the style), applied to
     lit radiance as the ratio (T(a) + eps) / (a + eps). Per-face table for mesh appearances."""
@@ -319,7 +324,9 @@ class SnowLayer(WeatherLayer):
 
     # --- outputs ----------------------------------------------------------------------------
     def export_mesh(self, path: str | Path) -> Path:
-        """Write the cover mesh (vertex colours: sRGB of the baked radiance) as .ply or .glb."""
+        """Write the cover mesh (vertex colours: sRGB of the baked radiance) as .ply or .glb, in
+        the scene frame; where the scene came from a file in another frame, also in that file's
+        own coordinates beside it (`NAME.source_frame.ply`), to lay over the original."""
         import trimesh
 
         from ..conventions import to_uint8_srgb
@@ -332,6 +339,12 @@ class SnowLayer(WeatherLayer):
         mesh = trimesh.Trimesh(self.cover.vertices, self.cover.faces, vertex_normals=self.cover.vertex_normals,
                                vertex_colors=np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1), process=False)
         atomic_write_bytes(path, mesh.export(file_type=path.suffix.lower().lstrip(".")))
+        frame = getattr(self.scene, "frame", None)
+        if frame is not None and not frame.is_identity:
+            src = mesh.copy()
+            src.vertices = frame.points_to_source(self.cover.vertices)
+            src.vertex_normals = frame.dirs_to_source(self.cover.vertex_normals)
+            atomic_write_bytes(source_frame_path(path), src.export(file_type=path.suffix.lower().lstrip(".")))
         return path
 
     def describe(self) -> dict[str, Any]:
