@@ -59,6 +59,9 @@ class FieldAppearance:
     closest thing it has to a surface colour.
     """
 
+    fused_sky = False
+    """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
+
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
@@ -104,13 +107,13 @@ class FieldAppearance:
 
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
-        from ..field.extract import _query
+        from ..field.extract import query_field
 
         out = np.zeros((len(hits), 3), np.float32)
         idx = np.flatnonzero(hits.hit)
         if len(idx):
             p, n, _ = self._to_field(hits.point[idx], hits.normal[idx])
-            out[idx] = _query(self.bundle.field, p, -n, self.band.chunk, lambda q: q.rgb).numpy()
+            out[idx] = query_field(self.bundle.field, p, -n, self.band.chunk, lambda q: q.rgb).numpy()
         return out
 
 
@@ -120,8 +123,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
     coordinates (for measurements that compare the mesh with the field in its frame)."""
-    import trimesh
-
+    from ..io.ply import read_mesh
     from ..field.train import load_run
 
     path = Path(path)
@@ -129,14 +131,10 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     mesh_path = path / MESH_NAME
     if not mesh_path.is_file():
         raise ConfigError(f"{mesh_path}: no extracted mesh; run `geoweather reconstruct` to the end (or --extract-only)")
-    try:
-        mesh = trimesh.load(mesh_path, force="mesh", process=False)
-    except Exception as e:  # trimesh raises many types for malformed files
-        raise ConfigError(f"{mesh_path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    face_attrs = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
-    if face_attrs is None or "label" not in face_attrs.dtype.names:
+    mesh = read_mesh(mesh_path)
+    if mesh.face_labels is None:
         raise ConfigError(f"{mesh_path}: mesh has no per-face label")
-    labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
+    labels = mesh.face_labels
     src_cams = _dataset_cameras(info)
     if band.half_width_m is None:
         band = replace(band, half_width_m=_default_half_width(path))

@@ -11,6 +11,7 @@ import sys
 import numpy as np
 
 from ..cameras import Camera
+from ..contracts import Appearance
 from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
 from ..geometry.scene_frame import SceneFrame, estimate_scene_frame, sample_surface
 from ..rays import RayCaster
@@ -35,7 +36,7 @@ class Scene:
     vertices: np.ndarray
     faces: np.ndarray
     face_labels: np.ndarray
-    appearance: object
+    appearance: Appearance
     sky: Sky = field(default_factory=Sky)
     up: np.ndarray = field(default_factory=lambda: WORLD_UP.copy())
     camera_path: Callable[..., Sequence[Camera]] | None = None

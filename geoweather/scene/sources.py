@@ -1,4 +1,8 @@
-"""`load_scene(source)`: a Scene from a built-in synthetic name, a mesh file, or a run folder.
+"""`load_scene(source)`: a Scene from a built-in synthetic name, a mesh file, a dataset or a run folder.
+
+The built-in sources register here, in the order their sniffers are asked (`scene.registry`
+documents how another module adds one): synthetic, splat (the 3D Gaussian slot), point cloud,
+mesh, capture (a posed-image dataset), run.
 
 Every source is brought into the scene frame (+Z up, metres, ground at z = 0) by one similarity
 transform (`Scene.frame`, estimated by `scene.scene.source_frame` unless `up` and
@@ -14,8 +18,9 @@ import numpy as np
 from ..config import ConfigError
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import Estimate, SceneFrame, parse_up
-from .appearance import MeshAppearance, TexturedAppearance
 from ..rays import RayCaster
+from .appearance import MeshAppearance, TexturedAppearance
+from .registry import SOURCES, Spec, register_source
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
@@ -23,42 +28,45 @@ SYNTHETIC = ("street", "plane", "box_under_roof", "empty")
 
 
 def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
-    """Build a Scene, in the scene frame.
+    """Build a Scene, in the scene frame, through the first registered source (`scene.registry`)
+    that claims it.
 
     source: "synthetic:street" (options as a query: "synthetic:street?seed=1&detail=2"),
-    "synthetic:plane", "synthetic:box_under_roof", "synthetic:empty"; a mesh file (texture,
-    face or vertex colours, optional per-face "label" attribute in PLY); a posed dataset with a
-    mesh.ply; or a reconstruction run folder.
-    up: "auto" (estimated), "+z", "-y", ... or (x, y, z), the up direction in the file's axes;
-    metres_per_unit: the file's unit in metres, None to estimate it. Both are recorded with how
-    they were obtained in `Scene.frame`.
+    "synthetic:plane", "synthetic:box_under_roof", "synthetic:empty"; a mesh file (texture, face
+    or vertex colours, optional per-face "label" attribute in PLY); a posed-image dataset folder
+    (transforms.json, with its mesh.ply); or a reconstruction run folder.
+    up: "auto" (estimated), "+z", "-y", ... or (x, y, z): the up direction in the file's axes;
+    metres_per_unit: the file's unit in metres, None to estimate it. Both are recorded, with how
+    they were obtained, in `Scene.frame`. A source's loader gets them as keywords only when they
+    are not the defaults (its own estimate runs otherwise).
     """
     s = str(source)
-    parse_up(up)  # a bad value is an error before anything is read
-    if metres_per_unit is not None:
-        try:
-            metres_per_unit = float(metres_per_unit)
-        except (TypeError, ValueError):
-            raise ConfigError(f"metres_per_unit: expected a number, got {metres_per_unit!r}") from None
-        if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
-            raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
-    if s.startswith("synthetic:"):
-        if parse_up(up) is not None or metres_per_unit is not None:
-            raise ConfigError(f"{s}: synthetic scenes are built in the scene frame; up and metres_per_unit apply to files")
-        return synthetic_scene(s[len("synthetic:"):], backend=backend)
+    frame_opts = frame_options(up, metres_per_unit)
+    for src in SOURCES:
+        spec = Spec(s)
+        if src.sniff(spec):
+            return src.load(spec, backend=backend, **frame_opts)
     path = Path(s)
-    frame_opts = {"up": up, "metres_per_unit": metres_per_unit}
     if not path.exists():
         raise ConfigError(f"{path}: no such scene (a mesh file, a run folder, or synthetic:{'|'.join(SYNTHETIC)})")
-    if path.is_file() and path.suffix.lower() in MESH_SUFFIXES:
-        return mesh_scene(path, backend=backend, **frame_opts)
-    if path.is_dir() and (path / "transforms.json").exists():
-        return dataset_scene(path, backend=backend, **frame_opts)
-    if path.is_dir():
-        from . import run_sources  # scene sources that other packages register (field runs)
-
-        return run_sources.load_run(path, backend=backend, **frame_opts)
     raise ConfigError(f"{path}: not a mesh ({', '.join(MESH_SUFFIXES)}) or a run folder")
+
+
+def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
+    """The scene-frame keywords for a source's loader: {} for the defaults (estimate both), else
+    the checked values (a bad one is an error before anything is read)."""
+    opts: dict = {}
+    if parse_up(up) is not None:
+        opts["up"] = up
+    if metres_per_unit is not None:
+        try:
+            mpu = float(metres_per_unit)
+        except (TypeError, ValueError):
+            raise ConfigError(f"metres_per_unit: expected a number, got {metres_per_unit!r}") from None
+        if not (np.isfinite(mpu) and mpu > 0):
+            raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
+        opts["metres_per_unit"] = mpu
+    return opts
 
 
 def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
@@ -106,13 +114,25 @@ _BUILT = Estimate("synthetic", 1.0, "built in the scene frame")
 SYNTHETIC_FRAME = SceneFrame(up=_BUILT, ground=_BUILT, scale_est=_BUILT)
 
 
+def _synthetic(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+    if frame_opts:
+        raise ConfigError(f"{spec.text}: synthetic scenes are built in the scene frame; up and metres_per_unit apply to files")
+    return synthetic_scene(spec.text[len("synthetic:"):], backend=backend)
+
+
 def mesh_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None,
                cameras: list | None = None, depth_views: list | None = None) -> Scene:
     """A Scene from a mesh file, brought into the scene frame; `cameras` (source frame, OpenCV)
     and `depth_views` [(camera, metric z-depth (H, W))] where the mesh comes with a dataset."""
-    mesh = read_mesh(path)
-    labels = ply_face_labels(mesh)
-    appearance = mesh_appearance(mesh, path)
+    from ..io.ply import read_mesh
+
+    mesh = read_mesh(path, colors=True, textures=True)
+    if len(mesh.faces) == 0:
+        raise ConfigError(f"{path}: no triangles in mesh")
+    if not np.isfinite(mesh.vertices).all():
+        raise ConfigError(f"{path}: non-finite vertex coordinates")
+    labels = mesh.face_labels
+    appearance = mesh_appearance(mesh)
     c2w = None if not cameras else np.array([c.c2w for c in cameras])
     caster = RayCaster(np.asarray(mesh.vertices, np.float32), mesh.faces, backend=backend) if cameras else None
     depth_scale = depth_scale_of(caster, depth_views) if depth_views else None
@@ -129,122 +149,13 @@ def mesh_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_unit:
     )
 
 
-def read_mesh(path: Path):
-    """A trimesh.Trimesh with triangles and finite vertices, or one ConfigError line saying what
-    the file is instead (a point cloud, a 3D Gaussian splat) or what it lacks (a texture file)."""
-    import trimesh
-
-    missing = missing_texture(path)
-    if missing is not None:
-        raise ConfigError(f"{path}: texture file {missing} not found; put it where the file names it, or remove the reference")
-    if path.suffix.lower() == ".ply":
-        kind = ply_kind(path)
-        if kind is not None:
-            raise ConfigError(f"{path}: {kind}, not a triangle mesh")
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as e:  # trimesh raises many types for malformed files
-        raise ConfigError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ConfigError(f"{path}: no triangles in mesh")
-    if not np.isfinite(mesh.vertices).all():
-        raise ConfigError(f"{path}: non-finite vertex coordinates")
-    return mesh
-
-
-# Vertex properties of a 3D Gaussian splat .ply (the INRIA 3DGS layout).
-_SPLAT_PROPERTIES = {"f_dc_0", "opacity", "scale_0", "rot_0"}
-
-
-def ply_kind(path: Path) -> str | None:
-    """What a .ply without faces is, from its header: "a 3D Gaussian splat (N Gaussians) ..." or
-    "a point cloud (N points) ...", or None when it has faces (or is not readable as PLY)."""
-    counts, props = read_ply_header(path)
-    if counts is None or counts.get("face", 0) > 0:
-        return None
-    n = counts.get("vertex", 0)
-    props = props.get("vertex", set())
-    if _SPLAT_PROPERTIES <= props:
-        return (f"a 3D Gaussian splat ({n} Gaussians, no faces); load splat scenes as splats (not supported as "
-                "a mesh)")
-    return f"a point cloud ({n} points, no faces); reconstruct a surface from it first (e.g. Poisson in Open3D)"
-
-
-def read_ply_header(path: Path) -> tuple[dict | None, dict]:
-    """A PLY header's element counts and property names -> ({element: count}, {element: {names}}),
-    (None, {}) when the file does not start like a PLY. Reads the header only (a splat is large)."""
-    counts: dict[str, int] = {}
-    props: dict[str, set] = {}
-    try:
-        with open(path, "rb") as fh:
-            if fh.readline().strip() != b"ply":
-                return None, {}
-            cur = None
-            for _ in range(10000):
-                words = fh.readline().decode("ascii", "replace").split()
-                if not words:
-                    continue
-                if words[0] == "end_header":
-                    return counts, props
-                if words[0] == "element" and len(words) >= 3:
-                    cur = words[1]
-                    counts[cur] = int(words[2])
-                    props[cur] = set()
-                elif words[0] == "property" and cur is not None:
-                    props[cur].add(words[-1])
-    except (OSError, ValueError):
-        pass
-    return None, {}
-
-
-def missing_texture(path: Path) -> str | None:
-    """The first texture an .obj's material library or a .gltf names that does not exist, else None."""
-    import json
-    import re
-
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".obj":
-            for lib in re.findall(r"^mtllib\s+(.+?)\s*$", path.read_text(errors="replace"), re.M):
-                mtl = path.parent / lib
-                if not mtl.exists():
-                    return str(mtl)
-                for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), re.M):
-                    if not (mtl.parent / tex).exists():
-                        return f"{mtl.parent / tex} (named by {mtl.name})"
-        elif suffix == ".gltf":
-            doc = json.loads(path.read_text())
-            for img in doc.get("images", []):
-                uri = img.get("uri", "")
-                if uri and not uri.startswith("data:") and not (path.parent / uri).exists():
-                    return str(path.parent / uri)
-    except (OSError, ValueError):
-        return None  # unreadable: trimesh says what is wrong with it
-    return None
-
-
-def ply_face_labels(mesh) -> np.ndarray | None:
-    """(F,) uint8 per-face `label` of a PLY, or None."""
-    face_attrs = getattr(mesh, "metadata", {}).get("_ply_raw", {}).get("face", {}).get("data")
-    if face_attrs is not None and "label" in (getattr(face_attrs, "dtype", np.dtype([])).names or ()):
-        return np.asarray(face_attrs["label"], np.uint8).reshape(-1)
-    return None
-
-
-def mesh_appearance(mesh, path: Path):
-    """TexturedAppearance where the mesh has UVs and a texture image, else face colours (vertex
-    colours averaged per face by trimesh), else a neutral grey."""
-    visual = mesh.visual
-    uv = getattr(visual, "uv", None)
-    mat = getattr(visual, "material", None)
-    image = None if mat is None else (getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None))
-    if uv is not None and image is not None and len(uv) == len(mesh.vertices):
-        tex = np.asarray(image.convert("RGB"), np.float32) / 255.0
-        return TexturedAppearance(np.asarray(uv, np.float32)[np.asarray(mesh.faces)], srgb_to_linear(tex))
-    try:
-        fc = np.asarray(visual.face_colors)[:, :3] / 255.0
-    except Exception:  # no colour information: a neutral grey
-        fc = np.full((len(mesh.faces), 3), 0.7)
+def mesh_appearance(mesh) -> MeshAppearance:
+    """TexturedAppearance where the mesh has UVs and a texture image, else its face colours
+    (vertex colours averaged per face), else a neutral grey. mesh: an `io.ply.MeshFile`."""
+    if mesh.uv is not None and mesh.texture is not None:
+        tex = srgb_to_linear(np.asarray(mesh.texture, np.float32) / 255.0)
+        return TexturedAppearance(np.asarray(mesh.uv, np.float32)[np.asarray(mesh.faces)], tex)
+    fc = mesh.face_colors if mesh.face_colors is not None else np.full((len(mesh.faces), 3), 0.7)  # no colour: grey
     return MeshAppearance(srgb_to_linear(fc))
 
 
@@ -290,3 +201,46 @@ def dataset_depth_views(path: Path, cams: list, frames: list[dict], doc: dict) -
         cam = cams[i] if d.shape == (cams[i].height, cams[i].width) else cams[i].resized(d.shape[1], d.shape[0])
         views.append((cam, d))
     return views
+
+
+# --- the built-in sources, in sniffing order ------------------------------------------------------
+def _is_splat(spec: Spec) -> bool:
+    """A 3D Gaussian splat .ply (the INRIA layout): per-vertex DC colour, opacity, scale, rotation."""
+    return spec.ply_has("vertex", "f_dc_0", "opacity", "scale_0", "rot_0")
+
+
+def _no_splat_source(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+    raise ConfigError(f"{spec.text}: a 3D Gaussian splat; no splat scene source is registered yet "
+                      "(scene.registry's 'splat' slot)")
+
+
+def _is_point_cloud(spec: Spec) -> bool:
+    """A PLY of points only (no face element), e.g. a reconstruct run's points.ply."""
+    h = spec.ply_header
+    return h is not None and "vertex" in h and "face" not in h
+
+
+def _point_cloud(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+    raise ConfigError(f"{spec.text}: a point cloud without faces; geoweather renders a mesh "
+                      "(give the run's mesh.ply, or mesh the points first)")
+
+
+register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"), load=_synthetic,
+                describe="synthetic:" + "|".join(SYNTHETIC))
+register_source("splat", sniff=_is_splat, load=_no_splat_source, describe="a 3D Gaussian splat .ply")
+register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describe="a point-cloud .ply")
+register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
+                load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
+                describe="a mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
+register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
+                load=lambda spec, *, backend="auto", **frame_opts: dataset_scene(spec.path, backend=backend, **frame_opts),
+                describe="a posed-image dataset (transforms.json and mesh.ply)")
+
+
+def _run(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+    from . import run_sources  # run folders by marker file (field runs); lazily: torch
+
+    return run_sources.load_run(spec.path, backend=backend, **frame_opts)
+
+
+register_source("run", sniff=lambda spec: spec.is_dir, load=_run, describe="a run folder")

@@ -181,7 +181,7 @@ def write_points_ply(path, props):
 
 def test_point_cloud_ply_is_recognised_by_its_header(tmp_path):
     p = write_points_ply(tmp_path / "pts.ply", ["x", "y", "z", "nx", "ny", "nz"])
-    with pytest.raises(ConfigError, match=r"pts.ply: a point cloud \(5 points, no faces\).*not a triangle mesh"):
+    with pytest.raises(ConfigError, match=r"pts.ply: a point cloud without faces"):
         gw.load_scene(p)
 
 
@@ -189,7 +189,7 @@ def test_gaussian_splat_ply_is_recognised_by_its_header(tmp_path):
     props = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
              "rot_0", "rot_1", "rot_2", "rot_3"]
     p = write_points_ply(tmp_path / "splat.ply", props)
-    with pytest.raises(ConfigError, match=r"splat.ply: a 3D Gaussian splat \(5 Gaussians, no faces\)"):
+    with pytest.raises(ConfigError, match=r"splat.ply: a 3D Gaussian splat"):
         gw.load_scene(p)
 
 
