@@ -2,7 +2,12 @@
 
 The built-in sources register here, in the order their sniffers are asked (`scene.registry`
 documents how another module adds one): synthetic, splat (the 3D Gaussian slot), point cloud,
-mesh, capture (a posed-image dataset), run."""
+mesh, capture (a posed-image dataset), run.
+
+Every source is brought into the scene frame (+Z up, metres, ground at z = 0) by one similarity
+transform (`Scene.frame`, estimated by `scene.scene.source_frame` unless `up` and
+`metres_per_unit` are given); the synthetic scenes are built in it.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,31 +17,56 @@ import numpy as np
 
 from ..config import ConfigError
 from ..conventions import LABELS, srgb_to_linear
-from .appearance import MeshAppearance
+from ..geometry.scene_frame import Estimate, SceneFrame, parse_up
+from ..rays import RayCaster
+from .appearance import MeshAppearance, TexturedAppearance
 from .registry import SOURCES, Spec, register_source
-from .scene import Scene
+from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
 SYNTHETIC = ("street", "plane", "box_under_roof", "empty")
 
 
-def load_scene(source: str | Path, *, backend: str = "auto") -> Scene:
-    """Build a Scene through the first registered source (`scene.registry`) that claims it.
+def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
+    """Build a Scene, in the scene frame, through the first registered source (`scene.registry`)
+    that claims it.
 
     source: "synthetic:street" (options as a query: "synthetic:street?seed=1&detail=2"),
-    "synthetic:plane", "synthetic:box_under_roof", "synthetic:empty"; a mesh file (face or
-    vertex colours, optional per-face "label" attribute in PLY); a posed-image dataset folder
+    "synthetic:plane", "synthetic:box_under_roof", "synthetic:empty"; a mesh file (texture, face
+    or vertex colours, optional per-face "label" attribute in PLY); a posed-image dataset folder
     (transforms.json, with its mesh.ply); or a reconstruction run folder.
+    up: "auto" (estimated), "+z", "-y", ... or (x, y, z): the up direction in the file's axes;
+    metres_per_unit: the file's unit in metres, None to estimate it. Both are recorded, with how
+    they were obtained, in `Scene.frame`. A source's loader gets them as keywords only when they
+    are not the defaults (its own estimate runs otherwise).
     """
     s = str(source)
+    frame_opts = frame_options(up, metres_per_unit)
     for src in SOURCES:
         spec = Spec(s)
         if src.sniff(spec):
-            return src.load(spec, backend=backend)
+            return src.load(spec, backend=backend, **frame_opts)
     path = Path(s)
     if not path.exists():
         raise ConfigError(f"{path}: no such scene (a mesh file, a run folder, or synthetic:{'|'.join(SYNTHETIC)})")
     raise ConfigError(f"{path}: not a mesh ({', '.join(MESH_SUFFIXES)}) or a run folder")
+
+
+def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
+    """The scene-frame keywords for a source's loader: {} for the defaults (estimate both), else
+    the checked values (a bad one is an error before anything is read)."""
+    opts: dict = {}
+    if parse_up(up) is not None:
+        opts["up"] = up
+    if metres_per_unit is not None:
+        try:
+            mpu = float(metres_per_unit)
+        except (TypeError, ValueError):
+            raise ConfigError(f"metres_per_unit: expected a number, got {metres_per_unit!r}") from None
+        if not (np.isfinite(mpu) and mpu > 0):
+            raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
+        opts["metres_per_unit"] = mpu
+    return opts
 
 
 def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
@@ -76,47 +106,101 @@ def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
         appearance=MeshAppearance(mesh.face_albedo),
         camera_path=path,
         backend=backend,
+        frame=SYNTHETIC_FRAME,
     )
 
 
-def mesh_scene(path: Path, *, backend: str = "auto") -> Scene:
+_BUILT = Estimate("synthetic", 1.0, "built in the scene frame")
+SYNTHETIC_FRAME = SceneFrame(up=_BUILT, ground=_BUILT, scale_est=_BUILT)
+
+
+def _synthetic(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+    if frame_opts:
+        raise ConfigError(f"{spec.text}: synthetic scenes are built in the scene frame; up and metres_per_unit apply to files")
+    return synthetic_scene(spec.text[len("synthetic:"):], backend=backend)
+
+
+def mesh_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None,
+               cameras: list | None = None, depth_views: list | None = None) -> Scene:
+    """A Scene from a mesh file, brought into the scene frame; `cameras` (source frame, OpenCV)
+    and `depth_views` [(camera, metric z-depth (H, W))] where the mesh comes with a dataset."""
     from ..io.ply import read_mesh
 
-    mesh = read_mesh(path, colors=True)
+    mesh = read_mesh(path, colors=True, textures=True)
     if len(mesh.faces) == 0:
         raise ConfigError(f"{path}: no triangles in mesh")
     if not np.isfinite(mesh.vertices).all():
         raise ConfigError(f"{path}: non-finite vertex coordinates")
-    fc = mesh.face_colors if mesh.face_colors is not None else np.full((len(mesh.faces), 3), 0.7)  # no colour: grey
-    labels = mesh.face_labels if mesh.face_labels is not None else np.full(len(mesh.faces), LABELS["building"], np.uint8)
+    labels = mesh.face_labels
+    appearance = mesh_appearance(mesh)
+    c2w = None if not cameras else np.array([c.c2w for c in cameras])
+    caster = RayCaster(np.asarray(mesh.vertices, np.float32), mesh.faces, backend=backend) if cameras else None
+    depth_scale = depth_scale_of(caster, depth_views) if depth_views else None
+    frame = source_frame(mesh.vertices, mesh.faces, labels, cameras_c2w=c2w, up=up, metres_per_unit=metres_per_unit,
+                         depth_scale=depth_scale, where=str(path), backend=backend, caster=caster)
     return Scene(
         name=str(path),
-        vertices=mesh.vertices,
+        vertices=frame.points_to_scene(mesh.vertices),
         faces=mesh.faces,
-        face_labels=labels,
-        appearance=MeshAppearance(srgb_to_linear(fc)),
+        face_labels=np.full(len(mesh.faces), LABELS["building"], np.uint8) if labels is None else labels,
+        appearance=appearance,
         backend=backend,
+        frame=frame,
     )
 
 
-def dataset_scene(path: Path, *, backend: str = "auto") -> Scene:
+def mesh_appearance(mesh) -> MeshAppearance:
+    """TexturedAppearance where the mesh has UVs and a texture image, else its face colours
+    (vertex colours averaged per face), else a neutral grey. mesh: an `io.ply.MeshFile`."""
+    if mesh.uv is not None and mesh.texture is not None:
+        tex = srgb_to_linear(np.asarray(mesh.texture, np.float32) / 255.0)
+        return TexturedAppearance(np.asarray(mesh.uv, np.float32)[np.asarray(mesh.faces)], tex)
+    fc = mesh.face_colors if mesh.face_colors is not None else np.full((len(mesh.faces), 3), 0.7)  # no colour: grey
+    return MeshAppearance(srgb_to_linear(fc))
+
+
+def dataset_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
     """A posed-image dataset: its cameras are the path; its geometry is its mesh.ply if it has
-    one (a `geoweather gen` dataset carries its ground truth), else it must be reconstructed."""
+    one (a `geoweather gen` dataset carries its ground truth), else it must be reconstructed.
+    Its cameras (and its metric depth, where it has some) estimate the scene frame."""
     from ..io.transforms import read_transforms
 
-    cams, _, _ = read_transforms(path / "transforms.json")  # validates: one-line errors
+    cams, frames, doc = read_transforms(path / "transforms.json")  # validates: one-line errors
     mesh = path / "mesh.ply"
     if not mesh.exists():
         raise ConfigError(f"{path}: a dataset without a mesh; reconstruct it first (geoweather reconstruct {path} --out RUN)")
-    scene = mesh_scene(mesh, backend=backend)
+    views = [] if metres_per_unit is not None else dataset_depth_views(path, cams, frames, doc)
+    scene = mesh_scene(mesh, backend=backend, up=up, metres_per_unit=metres_per_unit, cameras=cams, depth_views=views)
     scene.name = str(path)
+    scene_cams = [camera_to_scene(c, scene.frame) for c in cams]
 
     def camera_path(n, width, height):
-        idx = np.linspace(0, len(cams) - 1, n).round().astype(int)
-        return [cams[i].resized(width, height) for i in idx]
+        idx = np.linspace(0, len(scene_cams) - 1, n).round().astype(int)
+        return [scene_cams[i].resized(width, height) for i in idx]
 
     scene.camera_path = camera_path
     return scene
+
+
+# Views whose depth the metric-scale estimate compares with the mesh (spread over the dataset).
+DEPTH_VIEWS = 6
+
+
+def dataset_depth_views(path: Path, cams: list, frames: list[dict], doc: dict) -> list:
+    """Up to DEPTH_VIEWS (camera, z-depth in metres (H, W)) pairs of a dataset with depth files."""
+    from ..io.dataset import read_depth
+
+    idx = [i for i, fr in enumerate(frames) if fr.get("depth_file_path")]
+    if not idx:
+        return []
+    scale = float(doc.get("depth_unit_scale_factor", 1e-3))
+    pick = [idx[int(k)] for k in np.unique(np.linspace(0, len(idx) - 1, min(DEPTH_VIEWS, len(idx))).round())]
+    views = []
+    for i in pick:
+        d = read_depth(path / frames[i]["depth_file_path"], scale=scale)
+        cam = cams[i] if d.shape == (cams[i].height, cams[i].width) else cams[i].resized(d.shape[1], d.shape[0])
+        views.append((cam, d))
+    return views
 
 
 # --- the built-in sources, in sniffing order ------------------------------------------------------
@@ -125,7 +209,7 @@ def _is_splat(spec: Spec) -> bool:
     return spec.ply_has("vertex", "f_dc_0", "opacity", "scale_0", "rot_0")
 
 
-def _no_splat_source(spec: Spec, *, backend: str = "auto") -> Scene:
+def _no_splat_source(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
     raise ConfigError(f"{spec.text}: a 3D Gaussian splat; no splat scene source is registered yet "
                       "(scene.registry's 'splat' slot)")
 
@@ -136,28 +220,27 @@ def _is_point_cloud(spec: Spec) -> bool:
     return h is not None and "vertex" in h and "face" not in h
 
 
-def _point_cloud(spec: Spec, *, backend: str = "auto") -> Scene:
+def _point_cloud(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
     raise ConfigError(f"{spec.text}: a point cloud without faces; geoweather renders a mesh "
                       "(give the run's mesh.ply, or mesh the points first)")
 
 
-register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"),
-                load=lambda spec, *, backend="auto": synthetic_scene(spec.text[len("synthetic:"):], backend=backend),
+register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"), load=_synthetic,
                 describe="synthetic:" + "|".join(SYNTHETIC))
 register_source("splat", sniff=_is_splat, load=_no_splat_source, describe="a 3D Gaussian splat .ply")
 register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describe="a point-cloud .ply")
 register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
-                load=lambda spec, *, backend="auto": mesh_scene(spec.path, backend=backend),
+                load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
                 describe="a mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
 register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
-                load=lambda spec, *, backend="auto": dataset_scene(spec.path, backend=backend),
+                load=lambda spec, *, backend="auto", **frame_opts: dataset_scene(spec.path, backend=backend, **frame_opts),
                 describe="a posed-image dataset (transforms.json and mesh.ply)")
 
 
-def _run(spec: Spec, *, backend: str = "auto") -> Scene:
+def _run(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
     from . import run_sources  # run folders by marker file (field runs); lazily: torch
 
-    return run_sources.load_run(spec.path, backend=backend)
+    return run_sources.load_run(spec.path, backend=backend, **frame_opts)
 
 
 register_source("run", sniff=lambda spec: spec.is_dir, load=_run, describe="a run folder")
