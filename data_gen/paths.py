@@ -1,35 +1,58 @@
-"""Camera paths over the synthetic scenes: drive-forward and orbit (OpenCV-axes cameras)."""
+"""Camera paths over the synthetic scenes, in physical time: a drive at a stated speed and an
+orbit at a stated angular speed (OpenCV-axes cameras, `geoweather.cameras.CameraPath`).
+
+`drive_camera_path` / `orbit_camera_path` are functions of t in seconds; `drive_path(n)` and
+`orbit_path(n)` spread n cameras over the whole path (datasets, overviews), as they always did.
+"""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
-from geoweather.cameras import Camera
+from geoweather.cameras import Camera, CameraPath
+from geoweather.cameras import orbit_camera_path as _orbit
+
+DRIVE_SPEED_M_S = 10.0
+"""The street's drive: 10 m/s (36 km/h, a car in town); 70 m of street take 7 s."""
+ORBIT_SPEED_DEG_S = 10.0
+"""Orbits turn at 10 degrees a second (a full turn in 36 s): 5.6 m/s on a 32 m circle."""
 
 
-def drive_path(n: int, *, width: int, height: int, x_start: float = -40.0, x_end: float = 30.0,
-               lane_y: float = -2.2, eye_height_m: float = 1.6, fov_y_deg: float = 55.0) -> list[Camera]:
-    """A car-mounted camera driving along +X in the right lane, with a slight weave."""
-    cams = []
-    for i in range(n):
-        s = i / max(n - 1, 1)
-        x = x_start + (x_end - x_start) * s
-        y = lane_y + 0.15 * np.sin(2 * np.pi * s)
-        eye = np.array([x, y, eye_height_m])
-        target = eye + np.array([10.0, 0.25 * np.sin(np.pi * s), -1.2])
-        cams.append(Camera.look_at(eye, target, width=width, height=height, fov_y_deg=fov_y_deg))
-    return cams
+def drive_camera_path(*, speed_m_s: float = DRIVE_SPEED_M_S, x_start: float = -40.0, x_end: float = 30.0,
+                      lane_y: float = -2.2, eye_height_m: float = 1.6, fov_y_deg: float = 55.0) -> CameraPath:
+    """A car-mounted camera driving along +X in the right lane at `speed_m_s`, with a slight
+    weave (one period over x_start..x_end). Past x_end it drives on."""
+    v = float(speed_m_s)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"drive: speed_m_s must be > 0, got {speed_m_s!r}")
+    length = x_end - x_start
+
+    def eye_target(t: float):
+        s = v * t / length  # fraction of the street driven
+        eye = np.array([x_start + length * s, lane_y + 0.15 * np.sin(2 * np.pi * s), eye_height_m])
+        return eye, eye + np.array([10.0, 0.25 * np.sin(np.pi * s), -1.2])
+
+    return CameraPath(eye_target, span_s=length / v, periodic=False, fov_y_deg=fov_y_deg,
+                      info={"kind": "drive", "speed_m_s": v, "length_m": float(length)})
 
 
-def orbit_path(n: int, *, width: int, height: int, centre=(0.0, 0.0, 2.0), radius_m: float = 32.0,
-               height_m: float = 14.0, fov_y_deg: float = 50.0) -> list[Camera]:
-    """Cameras on a circle around `centre`, looking at it."""
-    c = np.asarray(centre, float)
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / max(n, 1) - np.pi / 2
-        eye = c + np.array([radius_m * np.cos(a), radius_m * np.sin(a), height_m])
-        cams.append(Camera.look_at(eye, c, width=width, height=height, fov_y_deg=fov_y_deg))
-    return cams
+def orbit_camera_path(*, centre=(0.0, 0.0, 2.0), radius_m: float = 32.0, height_m: float = 14.0,
+                      fov_y_deg: float = 50.0, angular_speed_deg_s: float = ORBIT_SPEED_DEG_S) -> CameraPath:
+    """A circle around `centre`, looking at it, starting at -90 degrees (south of it)."""
+    return _orbit(centre, radius_m=radius_m, height_m=height_m, angular_speed_deg_s=angular_speed_deg_s,
+                  start_angle_rad=-np.pi / 2, fov_y_deg=fov_y_deg)
+
+
+def drive_path(n: int, *, width: int, height: int, **kw) -> list[Camera]:
+    """n cameras spread over the whole drive, both ends included (`drive_camera_path`)."""
+    return drive_camera_path(**kw).spread(n, width=width, height=height)
+
+
+def orbit_path(n: int, *, width: int, height: int, **kw) -> list[Camera]:
+    """n cameras spread over one full orbit (`orbit_camera_path`)."""
+    return orbit_camera_path(**kw).spread(n, width=width, height=height)
 
 
 PATHS = {"drive": drive_path, "orbit": orbit_path}
+CAMERA_PATHS = {"drive": drive_camera_path, "orbit": orbit_camera_path}

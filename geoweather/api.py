@@ -2,14 +2,17 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import platform
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from .cameras import Camera
+from .cameras import Camera, CameraPath
 from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
@@ -65,10 +68,15 @@ def simulate(
     video: bool = True,
     progress: bool = True,
     keep_frames: bool = True,
+    camera_velocity=None,
 ) -> list[Frame]:
     """Render `scene` under `weather` along `cameras` (default: the scene's path, n_frames).
 
-    Frame i is at time t0 + i / fps and is a pure function of (scene, weather, camera, t, seed).
+    Frame i is at time t0 + i / fps (or at its camera's own `time_s`, which a path's cameras
+    carry) and is a pure function of (scene, weather, camera, t, seed). The camera's velocity
+    (motion blur of rain and snow) is its path's derivative where the camera came from a path;
+    for a list without it, from the cameras' timestamps; `camera_velocity` (3,) m/s, or one per
+    camera, overrides both (`camera_motion`).
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
@@ -87,13 +95,17 @@ def simulate(
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     load_s = time.perf_counter() - t_load
+    cameras_from_path = cameras is None
     if cameras is None:
         if int(n_frames) < 1:
             raise ConfigError(f"n_frames: must be >= 1, got {n_frames!r}")
-        cameras = scene.default_cameras(int(n_frames), width=width, height=height)
+        cameras = scene.default_cameras(int(n_frames), width=width, height=height, fps=fps, t0=t0)
     cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
     if not cameras:
         raise ConfigError("cameras: empty camera list")
+    motion = camera_motion(cameras, fps=fps, t0=t0, camera_velocity=camera_velocity)
+    if motion.warning:
+        print(f"geoweather: warning: {motion.warning}", file=sys.stderr)
 
     config = {
         "scene": scene.name,
@@ -105,6 +117,7 @@ def simulate(
         "seed": int(seed),
         "supersample": int(supersample),
         "cameras": [c.to_dict() for c in cameras],
+        "camera_velocity": None if camera_velocity is None else np.asarray(camera_velocity, float).tolist(),
     }
     run = None
     if out is not None:
@@ -116,7 +129,6 @@ def simulate(
     bvh_s = time.perf_counter() - t_load - load_s
     tracer, prep_timings = prepare(scene, weather, cameras, seed=int(seed))
 
-    velocities = camera_velocities(cameras, fps)
     frames: list[Frame] = []
     stage_times: dict[str, list[float]] = {}
     write_s = 0.0
@@ -134,8 +146,8 @@ def simulate(
         for i in it:
             if run is not None and resume and run.has_frame(i):
                 continue
-            frame = render_frame(tracer, cameras[i], t=t0 + i / fps, seed=int(seed), supersample=int(supersample),
-                                 frame_index=i, camera_velocity=velocities[i])
+            frame = render_frame(tracer, cameras[i], t=motion.times[i], seed=int(seed), supersample=int(supersample),
+                                 frame_index=i, camera_velocity=motion.velocities[i])
             for k, v in frame.timings.items():
                 stage_times.setdefault(k, []).append(v)
             stage_times.setdefault("frame", []).append(sum(frame.timings.values()))
@@ -168,6 +180,7 @@ def simulate(
             },
             "rendered": {
                 "frames": len(cameras),
+                "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
                 "scene_faces": scene.n_faces,
                 "caster_backend": scene.caster.backend,
                 "weather": {layer.name: layer.describe() for layer in tracer.layers},
@@ -178,14 +191,85 @@ def simulate(
     return frames
 
 
-def camera_velocities(cameras: Sequence[Camera], fps: float) -> list[tuple[float, float, float]]:
-    """Velocity of each camera centre along the path, m/s: central differences at `fps`
-    (one-sided at the ends; zero for a single camera)."""
-    c = np.array([cam.origin for cam in cameras])
+MAX_PLAUSIBLE_SPEED_M_S = 70.0
+"""Consecutive cameras whose timestamps imply more than this (252 km/h) are almost surely
+picked from a path without its time (a sparse list at the video's fps): simulate warns."""
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """When each frame is and how its camera moves. times (N,) seconds; velocities (N,) of
+    (3,) m/s; sources (N,) where each velocity came from: "override", "path" (the derivative of
+    the path the camera was sampled from) or "timestamps" (differences of the list's camera
+    centres over their times; zero for a single camera); warning: one line, or None."""
+
+    times: list[float]
+    velocities: list[tuple[float, float, float]]
+    sources: list[str]
+    warning: str | None = None
+
+    def describe(self, path=None) -> dict:
+        """What the manifest records: the sources, the speeds, the path it came from."""
+        speeds = [math.sqrt(sum(x * x for x in v)) for v in self.velocities]
+        return {"velocity_source": sorted(set(self.sources)), "max_speed_m_s": max(speeds, default=0.0),
+                "mean_speed_m_s": float(np.mean(speeds)) if speeds else 0.0,
+                "t_first_s": self.times[0] if self.times else None, "t_last_s": self.times[-1] if self.times else None,
+                "path": path.to_dict() if hasattr(path, "to_dict") else None, "warning": self.warning}
+
+
+def camera_motion(cameras: Sequence[Camera], *, fps: float = 24.0, t0: float = 0.0, camera_velocity=None) -> CameraMotion:
+    """Each camera's time and velocity: `time_s` where the camera carries it, else t0 + i / fps;
+    velocity `camera_velocity` when given ((3,) for all, or (N, 3)), else the camera's own
+    `velocity_m_s` (its path's derivative), else central differences of the camera centres over
+    their times (one-sided at the ends, zero for a single camera)."""
+    n = len(cameras)
+    times = [float(c.time_s) if c.time_s is not None else float(t0 + i / fps) for i, c in enumerate(cameras)]
+    if camera_velocity is not None:
+        v = np.asarray(camera_velocity, dtype=np.float64)
+        if v.shape == (3,):
+            v = np.broadcast_to(v, (n, 3))
+        if v.shape != (n, 3) or not np.isfinite(v).all():
+            raise ConfigError(f"camera_velocity: expected 3 finite numbers (m/s) or one triple per camera ({n}), "
+                              f"got shape {v.shape}")
+        return CameraMotion(times, [tuple(float(x) for x in row) for row in v], ["override"] * n)
+    diff = _timestamp_velocities(cameras, times)
+    vel, src = [], []
+    for i, c in enumerate(cameras):
+        if c.velocity_m_s is not None:
+            vel.append(tuple(c.velocity_m_s))
+            src.append("path")
+        else:
+            vel.append(diff[i])
+            src.append("timestamps")
+    warning = None
+    if n >= 2 and "timestamps" in src:
+        c = np.array([cam.origin for cam in cameras])
+        dt = np.diff(np.asarray(times))
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            implied = np.where(dt > 0, step / np.where(dt > 0, dt, 1.0), np.where(step > 0, np.inf, 0.0))
+        k = int(np.argmax(implied))
+        if implied[k] > MAX_PLAUSIBLE_SPEED_M_S:
+            warning = (f"cameras {k} and {k + 1} are {step[k]:.2f} m apart {dt[k]:.4g} s apart: {implied[k]:.0f} m/s "
+                       f"of motion blur; give cameras from a path, their time_s, fps, or camera_velocity=")
+    return CameraMotion(times, vel, src, warning)
+
+
+def _timestamp_velocities(cameras: Sequence[Camera], times: list[float]) -> list[tuple[float, float, float]]:
+    c = np.array([cam.origin for cam in cameras], dtype=np.float64).reshape(-1, 3)
     if len(c) < 2:
         return [(0.0, 0.0, 0.0)] * len(c)
-    v = np.gradient(c, axis=0) * fps
+    t = np.asarray(times, dtype=np.float64)
+    if np.any(np.diff(t) <= 0):
+        raise ConfigError("cameras: their times must increase along the list (time_s, or t0 + i / fps)")
+    v = np.gradient(c, t, axis=0)
     return [tuple(float(x) for x in row) for row in v]
+
+
+def camera_velocities(cameras: Sequence[Camera], fps: float, *, t0: float = 0.0) -> list[tuple[float, float, float]]:
+    """Velocity of each camera centre, m/s (`camera_motion`): its path's derivative where it
+    carries one, else central differences over the timestamps at `fps`."""
+    return camera_motion(cameras, fps=fps, t0=t0).velocities
 
 
 def _timed_write(run, i: int, frame: Frame) -> float:
@@ -283,7 +367,9 @@ def dataset_cameras(scene: Scene, n: int, *, width: int, height: int) -> list[Ca
     n_orbit = n - n_drive
     high = orbit_path((n_orbit + 1) // 2, width=width, height=height, centre=centre, radius_m=radius, height_m=radius * 0.5)
     low = orbit_path(n_orbit // 2, width=width, height=height, centre=centre, radius_m=radius * 0.6, height_m=radius * 0.2)
-    drive = scene.default_cameras(n_drive, width=width, height=height) if n_drive else []
+    path = scene.path()  # spread over the whole default path (a drive end to end), not n frames of it
+    spread = path.spread if isinstance(path, CameraPath) else (lambda n, width, height: list(path(n, width, height)))
+    drive = spread(n_drive, width=width, height=height) if n_drive else []
     cams = high + low + drive
     order = np.argsort(np.arange(len(cams)) % 7, kind="stable")  # spread the kinds through the list
     return [cams[i] for i in order]

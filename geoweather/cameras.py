@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 
@@ -37,6 +39,11 @@ class Camera:
     width: int
     height: int
     c2w: np.ndarray
+    time_s: float | None = None
+    """When this camera is on its path, seconds (a `CameraPath` sample); None: not known."""
+    velocity_m_s: tuple[float, float, float] | None = None
+    """World velocity of the camera centre, m/s (its path's derivative at `time_s`); None: not
+    known (simulate then differentiates the list by its timestamps)."""
 
     def __post_init__(self) -> None:
         c2w = np.asarray(self.c2w, dtype=np.float64)
@@ -57,6 +64,16 @@ class Camera:
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ConfigError(f"camera: size must be positive, got {self.width}x{self.height}")
         object.__setattr__(self, "c2w", c2w)
+        if self.time_s is not None:
+            t = float(self.time_s)
+            if not math.isfinite(t):
+                raise ConfigError(f"camera.time_s: must be finite, got {self.time_s!r}")
+            object.__setattr__(self, "time_s", t)
+        if self.velocity_m_s is not None:
+            v = tuple(float(x) for x in np.asarray(self.velocity_m_s, dtype=np.float64).reshape(-1))
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ConfigError(f"camera.velocity_m_s: expected 3 finite numbers, got {self.velocity_m_s!r}")
+            object.__setattr__(self, "velocity_m_s", v)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
 
@@ -71,6 +88,8 @@ class Camera:
         height: int,
         fov_y_deg: float = 60.0,
         up=WORLD_UP,
+        time_s: float | None = None,
+        velocity_m_s=None,
     ) -> "Camera":
         """A camera at `eye` looking at `target` with vertical field of view `fov_y_deg`."""
         eye = np.asarray(eye, dtype=np.float64)
@@ -88,7 +107,7 @@ class Camera:
         c2w = np.eye(4)
         c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, down, forward, eye
         f = 0.5 * height / np.tan(np.radians(fov_y_deg) / 2)
-        return cls(f, f, width / 2, height / 2, width, height, c2w)
+        return cls(f, f, width / 2, height / 2, width, height, c2w, time_s, velocity_m_s)
 
     def resized(self, width: int, height: int) -> "Camera":
         """The same camera at another resolution (intrinsics scaled, same field of view)."""
@@ -147,7 +166,7 @@ class Camera:
         return uv, z
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "fx": self.fx,
             "fy": self.fy,
             "cx": self.cx,
@@ -156,3 +175,94 @@ class Camera:
             "height": self.height,
             "c2w": self.c2w.tolist(),
         }
+        if self.time_s is not None:
+            d["time_s"] = self.time_s
+        if self.velocity_m_s is not None:
+            d["velocity_m_s"] = list(self.velocity_m_s)
+        return d
+
+
+# --- camera paths in physical time -------------------------------------------------------------
+PATH_DERIVATIVE_DT_S = 1e-4
+"""Step of the central difference that gives a path's velocity: the paths are smooth on the
+scale of seconds, so the truncation error (dt^2 times the third derivative) is far below a
+micrometre per second."""
+
+
+@dataclass(frozen=True)
+class CameraPath:
+    """A camera path as a function of time in seconds, with physical speed.
+
+    eye_target(t) -> (eye (3,), target (3,)) world metres. Sampling it at t = t0 + i / fps
+    gives the frame at a given t the same camera whatever the number of frames. A camera from
+    the path carries its time and its velocity (the derivative of the eye), so a frame
+    rendered alone moves exactly as it does inside its sequence.
+
+    span_s: the time the path takes to cover what it shows (an orbit's period, a drive's
+    length over its speed); `spread(n)` samples that span evenly (datasets, overviews).
+    periodic: the path repeats after span_s (an orbit). info: what the manifest records
+    (kind, speed and its unit).
+    """
+
+    eye_target: Callable[[float], tuple[np.ndarray, np.ndarray]]
+    span_s: float
+    periodic: bool = False
+    fov_y_deg: float = 60.0
+    up: tuple[float, float, float] = tuple(float(x) for x in WORLD_UP)
+    info: dict = field(default_factory=dict)
+
+    def velocity(self, t: float) -> np.ndarray:
+        """(3,) float64 m/s: the eye's derivative at t (central difference)."""
+        h = PATH_DERIVATIVE_DT_S
+        e1, _ = self.eye_target(t + h)
+        e0, _ = self.eye_target(t - h)
+        return (np.asarray(e1, np.float64) - np.asarray(e0, np.float64)) / (2 * h)
+
+    def camera(self, t: float, *, width: int, height: int) -> Camera:
+        """The camera at time t (seconds), carrying t and its velocity."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise ConfigError(f"camera path: time must be finite, got {t!r}")
+        eye, target = self.eye_target(t)
+        return Camera.look_at(eye, target, width=width, height=height, fov_y_deg=self.fov_y_deg,
+                              up=np.asarray(self.up, np.float64), time_s=t, velocity_m_s=self.velocity(t))
+
+    def sample(self, n: int, *, fps: float, t0: float = 0.0, width: int, height: int) -> list[Camera]:
+        """n cameras at t = t0 + i / fps: n frames cover n / fps seconds."""
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ConfigError(f"fps: must be a finite number > 0, got {fps!r}")
+        return [self.camera(t0 + i / fps, width=width, height=height) for i in range(int(n))]
+
+    def spread(self, n: int, *, width: int, height: int) -> list[Camera]:
+        """n cameras spread evenly over the path's span (a periodic path: one period, the
+        first camera not repeated; an open path: both ends included)."""
+        n = int(n)
+        if self.periodic:
+            ts = [self.span_s * i / max(n, 1) for i in range(n)]
+        else:
+            ts = [self.span_s * i / max(n - 1, 1) for i in range(n)]
+        return [self.camera(t, width=width, height=height) for t in ts]
+
+    def to_dict(self) -> dict:
+        return {**self.info, "span_s": self.span_s, "periodic": self.periodic, "fov_y_deg": self.fov_y_deg}
+
+
+def orbit_camera_path(centre, *, radius_m: float, height_m: float, angular_speed_deg_s: float,
+                      start_angle_rad: float = 0.0, fov_y_deg: float = 60.0, up=WORLD_UP) -> CameraPath:
+    """A circle of `radius_m` around `centre` (3,), `height_m` above it, looking at it, at
+    `angular_speed_deg_s` counter-clockwise seen from above: a tangential speed omega r."""
+    c = np.asarray(centre, np.float64)
+    w = float(angular_speed_deg_s)
+    if not (math.isfinite(w) and w > 0):
+        raise ConfigError(f"orbit: angular_speed_deg_s must be > 0, got {angular_speed_deg_s!r}")
+    omega = math.radians(w)
+
+    def eye_target(t: float):
+        a = omega * t + start_angle_rad
+        return c + np.array([radius_m * math.cos(a), radius_m * math.sin(a), height_m]), c
+
+    return CameraPath(eye_target, span_s=360.0 / w, periodic=True, fov_y_deg=fov_y_deg,
+                      up=tuple(float(x) for x in up),
+                      info={"kind": "orbit", "angular_speed_deg_s": w, "radius_m": float(radius_m),
+                            "speed_m_s": omega * float(radius_m)})
+

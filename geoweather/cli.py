@@ -142,7 +142,8 @@ def _scene_and_cameras(settings: dict[str, Any]):
     if spec == "default":
         return scene, None
     if spec == "orbit":
-        return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up)
+        return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up, fps=float(settings["fps"]),
+                                    t0=float(settings.get("t0") or 0.0))
     from .io.transforms import read_transforms
 
     cams, _, _ = read_transforms(spec)

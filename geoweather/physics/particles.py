@@ -262,3 +262,105 @@ def streak_shapes(velocity_rel: np.ndarray, *, exposure_s: float, radius_m: np.n
     q = np.stack([1.0 + u[:, 2], -u[:, 1], u[:, 0], np.zeros(len(u))], axis=1)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return StreakShapes(scales, q)
+
+
+# --- energy-conserving motion blur ------------------------------------------------------------------
+STREAK_DILATION_PX2 = 0.3
+"""The rasterizer's low-pass variance in pixels^2 (`RasterSettings.dilation_px2`, 3DGS's 0.3):
+a sub-pixel drop's footprint is this wide whether it moves or not, so it enters the footprint
+area that the opacity is normalised by."""
+
+
+def footprint_quad(positions: np.ndarray, displacement: np.ndarray, radius_m: np.ndarray, *, w2c: np.ndarray,
+                   fx: float, fy: float, dilation_px2: float = STREAK_DILATION_PX2) -> tuple[np.ndarray, np.ndarray]:
+    """The projected footprint of a particle of std-dev r smeared along `displacement` (metres
+    over the exposure), through the pinhole Jacobian at its centre (EWA, as the rasterizer).
+
+    Sigma' = r^2 M M^T + s I + w w^T, M = J W (2 x 3), w = M d / sqrt(12) (a uniform segment of
+    length |d| has variance |d|^2 / 12). With B = r^2 M M^T + s I, det Sigma' = det B (1 + w^T
+    B^-1 w). positions, displacement: (N, 3) world; radius_m (N,). -> (det B (N,), q (N,) =
+    w^T B^-1 w); particles behind the camera get det B = 1, q = 0 (they are never drawn).
+    """
+    p = np.asarray(positions, np.float64)
+    rot, tr = w2c[:3, :3], w2c[:3, 3]
+    pc = p @ rot.T + tr
+    z = np.where(pc[:, 2] > 1e-6, pc[:, 2], 1.0)  # behind the camera: any safe z
+    x, y = pc[:, 0], pc[:, 1]
+    dc = np.asarray(displacement, np.float64) @ rot.T  # camera-space displacement
+    # M d for the camera-space vector: J applied to it
+    wx = fx * (dc[:, 0] / z - x * dc[:, 2] / (z * z)) / math.sqrt(12.0)
+    wy = fy * (dc[:, 1] / z - y * dc[:, 2] / (z * z)) / math.sqrt(12.0)
+    # M M^T = J J^T (W is a rotation): rows j0 = (fx/z, 0, -fx x/z^2), j1 = (0, fy/z, -fy y/z^2)
+    r2 = np.asarray(radius_m, np.float64) ** 2
+    a = r2 * (fx / z) ** 2 * (1.0 + (x / z) ** 2) + dilation_px2
+    b = r2 * (fx / z) * (fy / z) * (x / z) * (y / z)
+    c = r2 * (fy / z) ** 2 * (1.0 + (y / z) ** 2) + dilation_px2
+    det = a * c - b * b
+    q = (c * wx * wx - 2.0 * b * wx * wy + a * wy * wy) / det
+    behind = pc[:, 2] <= 1e-6
+    return np.where(behind, 1.0, det), np.where(behind, 0.0, q)
+
+
+def streak_energy_scale(positions: np.ndarray, velocity_ref: np.ndarray, velocity_rel: np.ndarray,
+                        radius_m: np.ndarray, *, exposure_s: float, w2c: np.ndarray, fx: float, fy: float,
+                        dilation_px2: float = STREAK_DILATION_PX2) -> np.ndarray:
+    """Opacity factor that keeps a streak's energy when the camera moves (Garg & Nayar, "Vision
+    and Rain", IJCV 2007, Sec. 4: a streak's brightness at a pixel is the fraction of the
+    exposure the drop spends on it, so it falls as the streak gets longer).
+
+    A Gaussian of peak alpha o and footprint Sigma' integrates to o 2 pi sqrt(det Sigma') over
+    the image; keeping that equal to the reference streak's (the same particle seen by a still
+    camera, `velocity_ref`) gives o_rel = o sqrt(det Sigma'_ref / det Sigma'_rel), evaluated in
+    screen space: a particle moving along the view ray is not stretched and not dimmed, a
+    sub-pixel one is dimmed only past the rasterizer's one-pixel dilation. -> (N,) float64 > 0.
+    """
+    e = check_positive("exposure_s", exposure_s, allow_zero=True)
+    vref = np.asarray(velocity_ref, np.float64).reshape(-1, 3)
+    vrel = np.asarray(velocity_rel, np.float64).reshape(-1, 3)
+    r = np.broadcast_to(np.asarray(radius_m, np.float64), (len(vrel),))
+    det_b, q_ref = footprint_quad(positions, vref * e, r, w2c=w2c, fx=fx, fy=fy, dilation_px2=dilation_px2)
+    _, q_rel = footprint_quad(positions, vrel * e, r, w2c=w2c, fx=fx, fy=fy, dilation_px2=dilation_px2)
+    return np.sqrt((1.0 + q_ref) / (1.0 + q_rel))
+
+
+# --- rain as a medium -----------------------------------------------------------------------------
+RAIN_EXTINCTION_EFFICIENCY = 2.0
+"""Extinction efficiency Q_ext of drops much larger than the wavelength (the extinction
+paradox: geometric shadow plus diffraction, van de Hulst 1957, Sec. 8.22)."""
+
+
+def rain_extinction_per_m(rate_mm_h: float, *, d_min_mm: float = 0.0, d_max_mm: float = DROP_D_MAX_MM) -> float:
+    """Extinction coefficient of rain, 1/m, in visible light, from the Marshall-Palmer sizes:
+
+        sigma = integral over D of Q_ext pi (D/2)^2 N0 exp(-Lambda D) dD
+              = (pi/2) N0 [-exp(-Lambda D) (D^2/Lambda + 2 D/Lambda^2 + 2/Lambda^3)] from d_min to d_max
+
+    (D in metres, N0 = 8e6 m^-4); over all sizes it is pi N0 / Lambda^3 = 3.65e-4 R^0.63 /m,
+    a visibility 3.912 / sigma of 3.9 km at 5 mm/h and 0.91 km at 50 mm/h. The widely used
+    empirical attenuation of rain in free-space optics, 1.076 R^0.67 dB/km (Carbonneau 1998,
+    in Kim & Korevaar, Proc. SPIE 4214, 2001), is 2.48e-4 R^0.67 /m: this closed form is
+    1.26-1.38x that between 5 and 50 mm/h (a test holds both). Rate 0: no rain, 0."""
+    if check_positive("rate_mm_h", rate_mm_h, allow_zero=True) == 0.0:
+        return 0.0
+    lam = marshall_palmer_slope(rate_mm_h) * 1e3  # 1/m
+    n0 = MP_N0_PER_M3_MM * 1e3  # m^-4
+
+    def antiderivative(d_m: float) -> float:
+        if math.isinf(d_m):
+            return 0.0
+        return -math.exp(-lam * d_m) * (d_m * d_m / lam + 2.0 * d_m / lam**2 + 2.0 / lam**3)
+
+    integral = antiderivative(d_max_mm * 1e-3) - antiderivative(d_min_mm * 1e-3)
+    return RAIN_EXTINCTION_EFFICIENCY * math.pi / 4.0 * n0 * integral
+
+
+def rain_number_flux(rate_mm_h: float, *, d_min_mm: float, d_max_mm: float = DROP_D_MAX_MM, steps: int = 256) -> float:
+    """Drops of diameter in [d_min, d_max] reaching a square metre of ground per second,
+    integral of N(D) v(D) dD (Marshall-Palmer sizes, Atlas et al. fall speeds), by the
+    midpoint rule on `steps` cells (the integrand is smooth: 256 cells are exact to 1e-5)."""
+    if check_positive("rate_mm_h", rate_mm_h, allow_zero=True) == 0.0 or d_max_mm <= d_min_mm:
+        return 0.0
+    lam = marshall_palmer_slope(rate_mm_h)
+    h = (d_max_mm - d_min_mm) / steps
+    d = d_min_mm + h * (np.arange(steps) + 0.5)
+    return float((MP_N0_PER_M3_MM * np.exp(-lam * d) * rain_terminal_velocity(d)).sum() * h)

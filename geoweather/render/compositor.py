@@ -27,10 +27,13 @@ def render_frame(
     seed: int = 0,
     supersample: int = 1,
     frame_index: int = 0,
-    camera_velocity=(0.0, 0.0, 0.0),
+    camera_velocity=None,
 ) -> Frame:
     """Render one frame: a pure function of (scene + weathers in `tracer`, camera, t, seed, and
-    the camera's velocity in m/s, which only motion blur reads)."""
+    the camera's velocity in m/s, which only motion blur reads: None takes the camera's own,
+    `camera.velocity_m_s`, which a path's cameras carry, else zero)."""
+    if camera_velocity is None:
+        camera_velocity = camera.velocity_m_s if camera.velocity_m_s is not None else (0.0, 0.0, 0.0)
     timings: dict[str, float] = {}
     s = int(supersample)
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera

@@ -7,7 +7,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..cameras import Camera
+from ..cameras import Camera, CameraPath, orbit_camera_path
 from ..conventions import LABELS, WORLD_UP
 from ..rays import RayCaster
 from .sky import Sky
@@ -18,8 +18,9 @@ class Scene:
     """A scene every weather asks questions of.
 
     vertices: (V, 3) float32 metres; faces: (F, 3) int64; face_labels: (F,) uint8 class ids
-    (`gw.LABELS`); appearance shades hits on the mesh; camera_path(n, width, height) gives a
-    default camera path.
+    (`gw.LABELS`); appearance shades hits on the mesh; camera_path: the default path, a
+    `CameraPath` in physical time, or a camera list's sampler camera_path(n, width, height)
+    (a capture's own cameras, with no time).
     """
 
     name: str
@@ -29,7 +30,7 @@ class Scene:
     appearance: object
     sky: Sky = field(default_factory=Sky)
     up: np.ndarray = field(default_factory=lambda: WORLD_UP.copy())
-    camera_path: Callable[..., Sequence[Camera]] | None = None
+    camera_path: CameraPath | Callable[..., Sequence[Camera]] | None = None
     backend: str = "auto"
 
     def __post_init__(self) -> None:
@@ -63,15 +64,26 @@ class Scene:
         names = {v: k for k, v in LABELS.items()}
         return {names[int(i)] for i in np.unique(self.face_labels) if int(i) in names}
 
-    def default_cameras(self, n: int = 30, *, width: int = 640, height: int = 360) -> list[Camera]:
-        """The scene's default camera path, n cameras at the given resolution."""
-        if self.camera_path is not None:
-            return list(self.camera_path(n, width, height))
-        return orbit_cameras(self.bounds, n, width=width, height=height, up=self.up)
+    def default_cameras(self, n: int = 30, *, width: int = 640, height: int = 360, fps: float = 24.0,
+                        t0: float = 0.0) -> list[Camera]:
+        """n cameras of the scene's default path at t = t0 + i / fps (a capture's camera list,
+        which has no time: n of its cameras, spread over it)."""
+        path = self.path()
+        if isinstance(path, CameraPath):
+            return path.sample(n, fps=fps, t0=t0, width=width, height=height)
+        return list(path(n, width, height))
+
+    def path(self) -> CameraPath | Callable[..., Sequence[Camera]]:
+        """The default camera path: the scene's own, else an orbit of its bounds."""
+        return self.camera_path if self.camera_path is not None else orbit_camera_path_of(self.bounds, up=self.up)
 
 
-def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WORLD_UP) -> list[Camera]:
-    """n cameras on a circle around the bounds' centre, looking at it from ~25 degrees up.
+ORBIT_SPEED_DEG_S = 10.0
+"""A scene's default orbit turns at 10 degrees a second (a full turn in 36 s)."""
+
+
+def orbit_camera_path_of(bounds: np.ndarray, *, up=WORLD_UP, angular_speed_deg_s: float = ORBIT_SPEED_DEG_S) -> CameraPath:
+    """A circle around the bounds' centre, looking at it from ~25 degrees up, in time.
 
     The radius frames the central part of the bounds (a third of the horizontal diagonal), so
     a large, flat scene such as the street is seen from inside its extent, not as a speck."""
@@ -79,9 +91,15 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
     centre = 0.5 * (lo + hi)
     centre[2] = lo[2] + 0.2 * (hi[2] - lo[2])
     radius = max(float(np.linalg.norm((hi - lo)[:2])) / 3.0, 1.0)
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / max(n, 1)
-        eye = centre + radius * np.array([np.cos(a), np.sin(a), 0.45])
-        cams.append(Camera.look_at(eye, centre, width=width, height=height, up=up))
-    return cams
+    return orbit_camera_path(centre, radius_m=radius, height_m=0.45 * radius, angular_speed_deg_s=angular_speed_deg_s,
+                             up=up)
+
+
+def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WORLD_UP,
+                  fps: float | None = None, t0: float = 0.0) -> list[Camera]:
+    """n cameras of `orbit_camera_path_of(bounds)`: at t = t0 + i / fps, or (fps None) spread
+    over one full turn."""
+    path = orbit_camera_path_of(bounds, up=up)
+    if fps is None:
+        return path.spread(n, width=width, height=height)
+    return path.sample(n, fps=fps, t0=t0, width=width, height=height)

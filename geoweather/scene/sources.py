@@ -57,16 +57,12 @@ def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
         if not (np.isfinite(detail) and detail > 0):
             raise ConfigError(f"scene: detail must be > 0, got {detail}")
         mesh = data_gen.build_street(data_gen.StreetSpec(seed=seed, detail=detail))
-
-        def path(n, width, height):
-            return data_gen.drive_path(n, width=width, height=height)
+        path = data_gen.drive_camera_path()  # 10 m/s
     else:
         if opts:
             raise ConfigError(f"scene: synthetic:{name} takes no options")
         mesh = data_gen.HARD_CASES[name]()
-
-        def path(n, width, height):
-            return data_gen.orbit_path(n, width=width, height=height, centre=(0, 0, 0.5), radius_m=8.0, height_m=4.0)
+        path = data_gen.orbit_camera_path(centre=(0, 0, 0.5), radius_m=8.0, height_m=4.0)
 
     return Scene(
         name=f"synthetic:{spec}",

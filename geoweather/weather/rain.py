@@ -1,4 +1,5 @@
-"""Rain and falling snow: particles as depth-tested Gaussians, shelter, wet streets, puddles.
+"""Rain and falling snow: particles as depth-tested Gaussians, rain as a medium, splashes and
+ripples, shelter, wet streets, puddles.
 
 WeatherCity (supp. §1.1) renders rain and snow as Gaussian primitives; geoweather gives them
 physical units. Its defaults, in its scene units, and ours in metres:
@@ -6,11 +7,34 @@ physical units. Its defaults, in its scene units, and ours in metres:
 | | WeatherCity | geoweather |
 |---|---|---|
 | rain count | 40,000 | from the rate: Marshall-Palmer drops >= `min_drop_mm` in the spawn box (5 mm/h -> ~47,000), or `count` |
-| rain colour, opacity | (0.7, 0.7, 0.8), 0.13 | the same |
+| rain colour | (0.7, 0.7, 0.8) | `look="environment"`: the radiance of what the drop sees (below); `look="fixed"` (`Rain.weathercity()`): WeatherCity's |
+| rain opacity | 0.13 | 0.13 at the streak a still camera sees; scaled to keep each drop's energy when the camera moves (below) |
 | rain scale | (0.0025, 0.0025, 0.075) | across: the drop radius D/2 (0.75-3 mm); along: sqrt((D/2)^2 + L^2/12), L = speed x exposure (a 2 mm drop at 6.5 m/s over 1/60 s: 31 mm, aspect ~30:1 as WeatherCity's) |
 | snow count | 16,000 (60,000 in its code) | 16,000 |
-| snow colour, opacity | (0.9, 0.9, 0.95), 0.2 | the same |
+| snow colour, opacity | (0.9, 0.9, 0.95), 0.2 | albedo 0.9 lit by the sun (Lambert-sphere phase) and the sky; `look="fixed"`: WeatherCity's; 0.2 |
 | snow scale | (0.0064, 0.004, 0.004) | across: flake radius (1.5-4 mm); along: motion blur at ~1 m/s over 1/60 s (~5 mm) |
+
+Motion blur conserves energy (Garg & Nayar, "Vision and Rain", IJCV 2007): a streak's alpha
+falls as it gets longer, so a drop contributes the same to the frame whatever the camera's
+speed (`physics.particles.streak_energy_scale`, in screen space). Overlapping streaks saturate
+(alpha composites as 1 - prod(1 - a) < sum a): fainter, longer streaks overlap more but
+saturate less; `tests/weather/test_rain_motion.py` measures both.
+
+What a drop looks like (Garg & Nayar, "Photometric model of a rain drop", 2003/2004): a drop
+is a wide-angle lens that refracts light from a ~165 degree cone of the environment around the
+view direction toward the camera, so it is brighter than the background behind it, which
+covers only the drop's own small solid angle. The drop's colour is the mean radiance of that
+cone (`ENV_DIRS` directions per frame, traced through the scene and the sky) plus its ~6 %
+external reflection of the whole environment.
+
+Rain as a medium: extinction from the rain rate (`physics.particles.rain_extinction_per_m`,
+Marshall-Palmer sizes, cross-checked against the empirical 1.076 R^0.67 dB/km), applied like
+fog to every path segment and to the particles at their depth: 50 mm/h has a visibility of
+~0.9 km.
+
+Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
+(a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
+expanding rings tilt the puddles' mirror normal.
 
 Shelter (`shelter.py`): a particle below the first surface along its fall line is not drawn;
 the first surface comes from a `FallMap` made once per scene in `prepare`, along the mean fall
@@ -23,26 +47,32 @@ puddles fill the ground's depressions and mirror sharply.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from ..config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
+from ..physics.media import fog_blend
 from ..physics.particles import (
     Population,
     SpawnBox,
     camera_box,
     marshall_palmer_density,
     particle_state,
+    rain_extinction_per_m,
+    rain_number_flux,
     rain_population,
     snow_population,
+    streak_energy_scale,
     streak_shapes,
 )
+from ..physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
 from ..conventions import PARTICLE_NEAR_M
-from .base import ParticleSplats, WeatherConfig, WeatherLayer, register
-from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3
-from .wet import PUDDLE_MIN_DEPTH_M, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
+from .base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
+from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
 
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
@@ -52,7 +82,8 @@ population alone is >200 MB, so larger counts are refused with a clear message."
 # --- particle rendering (a pure function of the population, t, camera and scene depth) --------
 @dataclass(frozen=True)
 class ParticleLook:
-    """How one kind of particle looks: linear RGB `color`, peak `opacity`, exposure time."""
+    """How one kind of particle looks: linear RGB `color`, peak `opacity` of the streak a still
+    camera sees, exposure time."""
 
     color: tuple[float, float, float]
     opacity: float
@@ -60,15 +91,23 @@ class ParticleLook:
 
 
 RAIN_LOOK = ParticleLook((0.7, 0.7, 0.8), 0.13, 1.0 / 60.0)
+"""WeatherCity's rain (its `look="fixed"` preset, `Rain.weathercity()`)."""
 SNOW_LOOK = ParticleLook((0.9, 0.9, 0.95), 0.2, 1.0 / 60.0)
+LOOKS = ("environment", "fixed")
+SNOW_LOOKS = ("lit", "fixed")
 
 
 def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: ParticleLook,
-                    fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0)) -> tuple[ParticleSplats, dict]:
+                    fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0),
+                    color: np.ndarray | None = None) -> tuple[ParticleSplats, dict]:
     """The particles of `pop` at time t that `camera` can see, as streak Gaussians.
 
     Particles behind the camera's near plane are dropped before anything else, then those the
-    fall map shelters; streaks are stretched by the velocity relative to the camera.
+    fall map shelters; streaks are stretched by the velocity relative to the camera and their
+    opacity scaled so each keeps the energy of the streak a still camera sees
+    (`streak_energy_scale`; a camera moving with the drops makes them shorter and denser, up to
+    alpha 1). color: (3,) or (N, 3) for the drawn particles (default `look.color`), or a
+    callable (positions (K, 3)) -> (K, 3).
     -> (splats, counts of particles {"total", "in_front", "sheltered"}).
     """
     state = particle_state(pop, t, box)
@@ -79,12 +118,206 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     if fall_map is not None and len(keep):
         keep = keep[~fall_map.sheltered(state.positions[keep], tol_m=PARTICLE_TOL_M)]
     counts = {"total": len(pop), "in_front": n_front, "sheltered": n_front - len(keep)}
-    v_rel = state.velocities[keep] - np.asarray(camera_velocity, dtype=np.float64)
-    shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=pop.diameter_mm[keep] * 5e-4)
-    n = len(keep)
-    splats = ParticleSplats(state.positions[keep], shapes.scales, shapes.quats, np.full(n, look.opacity, np.float32),
-                            np.broadcast_to(np.asarray(look.color, np.float32), (n, 3)))
+    pos = state.positions[keep]
+    v_world = state.velocities[keep]
+    radius = pop.diameter_mm[keep] * 5e-4
+    splats = moving_splats(pos, v_world, radius, camera, w2c=w2c, look=look, camera_velocity=camera_velocity,
+                           color=color(pos) if callable(color) else color)
     return splats, counts
+
+
+def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,
+                  look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
+    """Particles at pos (N, 3) moving at v_world (N, 3) m/s as energy-conserving streaks seen
+    from `camera` moving at camera_velocity (3,). opacity: (N,) peak alpha for a still camera
+    (default look.opacity); color (3,) or (N, 3) (default look.color)."""
+    n = len(pos)
+    v_rel = v_world - np.asarray(camera_velocity, dtype=np.float64)
+    shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=radius_m)
+    base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    scale = streak_energy_scale(pos, v_world, v_rel, radius_m, exposure_s=look.exposure_s, w2c=w2c,
+                                fx=float(camera.fx), fy=float(camera.fy))
+    # a streak shorter than the still camera's (a camera moving with the drops) is denser, but
+    # alpha cannot pass 1: the energy it would need beyond that is lost (saturation)
+    alpha = np.minimum(base * scale, 1.0).astype(np.float32)
+    col = np.asarray(look.color if color is None else color, np.float32)
+    return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)
+
+
+def _concat_splats(parts: list[ParticleSplats]) -> ParticleSplats:
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        z = np.zeros((0, 3))
+        return ParticleSplats(z, z, np.zeros((0, 4)), np.zeros(0, np.float32), np.zeros((0, 3), np.float32))
+    if len(parts) == 1:
+        return parts[0]
+    cat = lambda name: np.concatenate([np.asarray(getattr(p, name)) for p in parts])
+    return ParticleSplats(cat("positions"), cat("scales"), cat("quats"), cat("opacity"), cat("color"))
+
+
+# --- what a drop and a flake look like -----------------------------------------------------------
+DROP_FOV_DEG = 165.0
+"""A drop refracts light toward the camera from a cone this wide about the view direction
+(Garg & Nayar 2004, "Photometric model of a rain drop", Sec. 3: the drop's field of view)."""
+DROP_REFLECTANCE = 0.06
+"""Share of a drop's radiance from its external specular reflection (water's Fresnel averaged
+over the sphere, ~0.06; Garg & Nayar: refraction dominates, reflection ~5-6 %)."""
+ENV_DIRS = 24
+"""Directions traced per frame for the drops' environment (12 for the reflection part)."""
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """n quasi-uniform unit vectors on the sphere (a Fibonacci lattice), deterministic."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+def _cone_dirs(axis: np.ndarray, half_angle_deg: float, n: int) -> np.ndarray:
+    """n directions uniform in solid angle within a cone about unit `axis` (Fibonacci)."""
+    i = np.arange(n) + 0.5
+    cos_max = math.cos(math.radians(half_angle_deg))
+    z = 1.0 - (1.0 - cos_max) * i / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+    e1, e2 = plane_basis(np.asarray(axis, np.float64))
+    return local[:, :1] * e1 + local[:, 1:2] * e2 + local[:, 2:] * axis
+
+
+def drop_radiance(tracer, camera, *, n_dirs: int = ENV_DIRS) -> np.ndarray:
+    """Radiance (3,) float32 of a rain drop seen by `camera`: the mean of the environment over
+    the drop's 165-degree cone about the view direction (sky and scene through the tracer,
+    media included), plus its external reflection of the whole sphere of directions. Traced
+    from the camera's centre: drops are within metres of it, the scene tens of metres away."""
+    fwd = np.asarray(camera.forward, np.float64)
+    d_refr = _cone_dirs(fwd, DROP_FOV_DEG / 2, n_dirs)
+    d_refl = _fibonacci_sphere(max(n_dirs // 2, 4))
+    dirs = np.concatenate([d_refr, d_refl]).astype(np.float32)
+    origin = np.asarray(camera.origin, np.float32)
+    rgb, _ = tracer.radiance(origin, dirs)
+    refr = rgb[: len(d_refr)].mean(0)
+    refl = rgb[len(d_refr):].mean(0)
+    return ((1.0 - DROP_REFLECTANCE) * refr + DROP_REFLECTANCE * refl).astype(np.float32)
+
+
+SNOW_ALBEDO = 0.9
+"""Single-flake albedo (fresh snow reflects ~90 % of visible light)."""
+
+
+def flake_radiance(positions: np.ndarray, eye: np.ndarray, sky, up: np.ndarray, *, albedo: float = SNOW_ALBEDO) -> np.ndarray:
+    """Radiance (N, 3) float32 of snow flakes at positions (N, 3) seen from `eye`, lit by the
+    sun and the sky (the scene's `lambert` convention: albedo x (irradiance x cos + ambient)).
+
+    A flake is a small Lambertian sphere: its mean radiance over the visible disc is the
+    geometric albedo 2/3 x albedo times the Lambert phase law Phi(a) = (sin a + (pi - a) cos a)
+    / pi at the phase angle a between the sun and the eye (Russell 1916; Phi(0) = 1 sunlit from
+    behind the camera, Phi(pi) = 0 against the sun); ambient is the sky and ground light over the
+    sphere's normals (the mean of `Sky.ambient` over them: half sky, half ground). No shadowing
+    of the sun by the scene (a flake in a building's shadow is lit as in the open)."""
+    p = np.asarray(positions, np.float64)
+    to_eye = np.asarray(eye, np.float64)[None, :] - p
+    to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-9)
+    sun = np.asarray(sky.sun.dir, np.float64)
+    a = np.arccos(np.clip(to_eye @ sun, -1.0, 1.0))
+    phase = (np.sin(a) + (math.pi - a) * np.cos(a)) / math.pi
+    sky_avg = 0.5 * (np.asarray(sky.zenith) + np.asarray(sky.horizon))
+    ambient = 0.5 * sky_avg + 0.5 * np.asarray(sky.ground)
+    sun_up = float(sun @ np.asarray(up, np.float64)) > 0  # a sun below the horizon lights nothing
+    direct = (2.0 / 3.0) * phase[:, None] * np.asarray(sky.sun.irradiance)[None, :] * sun_up
+    return (albedo * (direct + ambient[None, :])).astype(np.float32)
+
+
+# --- rain as a medium ------------------------------------------------------------------------------
+class RainMedium(Medium):
+    """Homogeneous extinction of the rain's drops (Beer-Lambert, as fog), in-scattering the
+    environment's mean radiance."""
+
+    def __init__(self, sigma_per_m: float, color):
+        self.sigma = float(sigma_per_m)
+        self.color = np.asarray(color, np.float32)
+
+    def optical_depth(self, origins, dirs, dist):
+        d = np.asarray(dist, np.float64)
+        return np.zeros_like(d) if self.sigma == 0 else self.sigma * d
+
+    def attenuate(self, radiance, origins, dirs, dist):
+        if self.sigma == 0.0:
+            return radiance
+        return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)
+
+
+def environment_mean(sky, up, *, n: int = 64) -> np.ndarray:
+    """Mean sky-model radiance (3,) over the sphere (sky above, ground below): the light a
+    medium of big, forward-scattering drops scatters toward the camera."""
+    return sky.radiance(_fibonacci_sphere(n).astype(np.float32), np.asarray(up, np.float32)).mean(0).astype(np.float32)
+
+
+# --- splashes ---------------------------------------------------------------------------------------
+SPLASH_LIFE_S = 0.05
+"""A splash's crown and droplets last ~50 ms (high-speed imaging of drops on a wet street)."""
+SPLASH_MIN_DROP_MM = 1.5
+"""Splashes of smaller drops are too small to see; they are not drawn."""
+MAX_SPLASH_SITES = 60_000
+"""Bound on splashes alive at once (a 50 mm/h downpour over the 14 x 14 m box is ~19,000)."""
+SPLASH_DROPLETS = 2
+"""Droplets thrown up by each splash, beside its crown."""
+
+
+def splash_splats(seed: int, t: float, camera, *, n_sites: int, box: SpawnBox, fall_map: FallMap,
+                  look: ParticleLook, camera_velocity, color, w2c: np.ndarray) -> ParticleSplats:
+    """The splashes alive at t in the box's footprint: a flat crown spreading at ~0.3 m/s and
+    two droplets thrown up at 0.5-1.3 m/s (ballistic), each fading over its life, at the first
+    surface along the fall line (the fall map). Deterministic in (seed, t) (`splash_events`)."""
+    fm = fall_map
+    lo = np.array([np.asarray(box.lo) @ fm.e1, np.asarray(box.lo) @ fm.e2])
+    size = np.array([box.size[0], box.size[1]], np.float64)  # world-axis box: e1, e2 are x, y for +Z up
+    ev = splash_events(seed, t, n_sites=n_sites, lo=lo, size=size, life_s=SPLASH_LIFE_S, n_uniforms=3 * SPLASH_DROPLETS)
+    # the first surface under each site along the fall line, from the map's top plane
+    i = np.floor((ev.uv[:, 1] - fm.origin[1]) / fm.cell_m).astype(np.int64)
+    j = np.floor((ev.uv[:, 0] - fm.origin[0]) / fm.cell_m).astype(np.int64)
+    ny, nx = fm.dist.shape
+    on = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
+    dist = np.full(len(i), np.inf)
+    dist[on] = fm.dist[i[on], j[on]]
+    ok = np.flatnonzero(np.isfinite(dist))
+    if len(ok) == 0:
+        return _concat_splats([])
+    uv, age, u, dist = ev.uv[ok], ev.age[ok], ev.u[ok], dist[ok]
+    up = fm.up
+    ground = uv[:, :1] * fm.e1 + uv[:, 1:] * fm.e2 + fm.top * up + dist[:, None] * fm.fall_dir
+    fade = 1.0 - age / SPLASH_LIFE_S
+    # the crown: a flat ring of water (a disc Gaussian) spreading from the drop's size
+    rc = 1.5e-3 + 0.3 * age
+    m = len(ok)
+    crown_scales = np.stack([rc, rc, 0.35 * rc], 1)
+    q_up = _quat_z_to(up)
+    crown = ParticleSplats(ground + (0.5 * crown_scales[:, 2:]) * up, crown_scales, np.broadcast_to(q_up, (m, 4)),
+                           (0.35 * fade).astype(np.float32), np.broadcast_to(np.asarray(color, np.float32), (m, 3)))
+    # droplets: thrown up and out, falling back under gravity
+    parts = [crown]
+    for k in range(SPLASH_DROPLETS):
+        az = 2 * math.pi * u[:, 3 * k]
+        v_out = 0.3 + 0.7 * u[:, 3 * k + 1]
+        v_up = 0.5 + 0.8 * u[:, 3 * k + 2]
+        v0 = v_out[:, None] * (np.cos(az)[:, None] * fm.e1 + np.sin(az)[:, None] * fm.e2) + v_up[:, None] * up
+        pos = ground + v0 * age[:, None] - 0.5 * GRAVITY_M_S2 * (age**2)[:, None] * up + 1e-3 * up
+        vel = v0 - GRAVITY_M_S2 * age[:, None] * up
+        parts.append(moving_splats(pos, vel, np.full(m, 0.6e-3), camera, w2c=w2c, look=look,
+                                   camera_velocity=camera_velocity, color=color, opacity=0.5 * fade))
+    return _concat_splats(parts)
+
+
+def _quat_z_to(axis: np.ndarray) -> np.ndarray:
+    """wxyz quaternion turning local z onto unit `axis` (shortest arc; identity for +z)."""
+    a = np.asarray(axis, np.float64)
+    a = a / np.linalg.norm(a)
+    if a[2] < -0.999999:  # antipodal: half a turn about x
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    q = np.array([1.0 + a[2], -a[1], a[0], 0.0])
+    return q / np.linalg.norm(q)
 
 
 def _check_count(where: str, count) -> int | None:
@@ -118,7 +351,8 @@ def _mean_fall_dir(pop: Population, up: np.ndarray) -> np.ndarray:
 @register
 @dataclass(frozen=True)
 class Rain(WeatherConfig):
-    """Falling rain as streaks, wet streets and puddles."""
+    """Falling rain as energy-conserving streaks lit by their environment, a medium, splashes
+    and ripples; wet streets and puddles. `Rain.weathercity()`: WeatherCity's fixed look."""
 
     name: ClassVar[str] = "rain"
 
@@ -141,17 +375,37 @@ class Rain(WeatherConfig):
     min_drop_mm: float = 1.5
     """Smallest drawn drop diameter, mm: smaller drops are sub-pixel streaks beyond a metre or
     two and read as haze (add gw.Fog for it), so they are not particles."""
+    look: str = "environment"
+    """"environment": a drop's colour is the radiance of the 165-degree cone of scene and sky
+    it refracts (Garg & Nayar), traced per frame; "fixed": `color` (WeatherCity's look)."""
     color: tuple[float, float, float] = RAIN_LOOK.color
-    """Linear RGB of a streak (WeatherCity's)."""
+    """Linear RGB of a streak with look="fixed" (WeatherCity's)."""
     opacity: float = RAIN_LOOK.opacity
-    """Peak opacity of a streak (WeatherCity's)."""
+    """Peak opacity of a streak as a still camera sees it (WeatherCity's); a moving camera's
+    longer streaks are fainter by the same energy."""
+    medium: bool = True
+    """Extinction by the drops (Marshall-Palmer, `rain_extinction_per_m`) on every path, like fog."""
+    splashes: bool = True
+    """Splashes where drops land (the fall map), at the rain's impact rate."""
+    ripples: bool = True
+    """Expanding rings on puddles, at the rain's impact rate."""
     box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
     """Size of the spawn box that follows the camera, metres (x, y, up)."""
     box_ahead_m: float = 6.0
     """How far the box's centre sits in front of the camera, metres."""
 
+    @classmethod
+    def weathercity(cls, **kw) -> "Rain":
+        """WeatherCity's rain: fixed colour (0.7, 0.7, 0.8) and opacity 0.13, no medium,
+        splashes or ripples (its supp. §1.1)."""
+        kw = {"look": "fixed", "color": RAIN_LOOK.color, "opacity": RAIN_LOOK.opacity, "medium": False,
+              "splashes": False, "ripples": False, **kw}
+        return cls(**kw)
+
     def __post_init__(self) -> None:
         rate = check_positive("rain.rate_mm_h", self.rate_mm_h, allow_zero=True)
+        if self.look not in LOOKS:
+            raise ConfigError(f"rain.look: one of {', '.join(LOOKS)}, got {self.look!r}")
         set_frozen(self, "wind", check_vector("rain.wind", self.wind, 3))
         check_positive("rain.exposure_s", self.exposure_s, allow_zero=True)
         check_range("rain.wetness", self.wetness, 0.0, 1.0)
@@ -175,12 +429,17 @@ class Rain(WeatherConfig):
     def n_drops(self) -> int:
         if self.count is not None:
             return int(self.count)
+        return self.n_drops_from_rate
+
+    @property
+    def n_drops_from_rate(self) -> int:
+        """Marshall-Palmer drops >= min_drop_mm in box_m at rate_mm_h."""
         return int(round(marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * np.prod(self.box_m)))
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
         pop = rain_population(seed, self.n_drops, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)
-        return RainLayer(self, scene, pop)
+        return RainLayer(self, scene, pop, seed=seed)
 
 
 @register
@@ -200,8 +459,11 @@ class Snowfall(WeatherConfig):
     """Mean fall speed of the flakes, m/s (aggregates fall at about 1 m/s)."""
     exposure_s: float = SNOW_LOOK.exposure_s
     """Camera exposure in seconds (motion blur of a flake)."""
+    look: str = "lit"
+    """"lit": flakes of albedo 0.9 lit by the scene's sun (Lambert-sphere phase) and sky;
+    "fixed": `color` (WeatherCity's)."""
     color: tuple[float, float, float] = SNOW_LOOK.color
-    """Linear RGB of a flake (WeatherCity's)."""
+    """Linear RGB of a flake with look="fixed" (WeatherCity's)."""
     opacity: float = SNOW_LOOK.opacity
     """Peak opacity of a flake (WeatherCity's)."""
     box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
@@ -211,6 +473,8 @@ class Snowfall(WeatherConfig):
 
     def __post_init__(self) -> None:
         _check_count("snowfall.count", self.count)
+        if self.look not in SNOW_LOOKS:
+            raise ConfigError(f"snowfall.look: one of {', '.join(SNOW_LOOKS)}, got {self.look!r}")
         set_frozen(self, "wind", check_vector("snowfall.wind", self.wind, 3))
         check_positive("snowfall.turbulence", self.turbulence, allow_zero=True)
         check_positive("snowfall.fall_speed_m_s", self.fall_speed_m_s)
@@ -224,15 +488,18 @@ class Snowfall(WeatherConfig):
         pop = snow_population(seed, self.count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
-        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m)
+        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m, lit=self.look == "lit")
 
 
 # --- layers ------------------------------------------------------------------------------------
 class FallingLayer(WeatherLayer):
     """Falling particles over the frame, sheltered by the scene. Built by `prepare`."""
 
-    def __init__(self, name: str, scene, pop: Population, look: ParticleLook, box_m, box_ahead_m: float):
+    def __init__(self, name: str, scene, pop: Population, look: ParticleLook, box_m, box_ahead_m: float, *,
+                 lit: bool = False):
         self.name = name
+        self.lit = lit
+        """Flakes lit by the sun and sky (`flake_radiance`) instead of `look.color`."""
         self.pop = pop
         self.look = look
         self.box_m = box_m
@@ -250,31 +517,86 @@ class FallingLayer(WeatherLayer):
     def particles(self, ctx, buf) -> ParticleSplats | None:
         if len(self.pop) == 0:
             return None  # zero particles change nothing
+        color = None
+        if self.lit:
+            sky, eye = ctx.tracer.scene.sky, ctx.camera.origin
+            color = lambda pos: flake_radiance(pos, eye, sky, self.up)  # noqa: E731
         splats, _ = particle_splats(self.pop, ctx.t, ctx.camera, box=self.box_for(ctx.camera), look=self.look,
-                                    fall_map=self.fall_map, camera_velocity=ctx.camera_velocity)
+                                    fall_map=self.fall_map, camera_velocity=ctx.camera_velocity, color=color)
         return splats
 
     def describe(self) -> dict:
         return {"particles": len(self.pop), "box_m": list(self.box_m),
-                "fall_dir": None if self.fall_map is None else self.fall_map.fall_dir.tolist()}
+                "fall_dir": None if self.fall_map is None else self.fall_map.fall_dir.tolist(),
+                "look": "lit by sun and sky" if self.lit else {"color": list(self.look.color)},
+                "opacity_still": self.look.opacity, "exposure_s": self.look.exposure_s,
+                "motion_blur": "energy-conserving (Garg & Nayar 2007), screen space"}
 
 
 class RainLayer(FallingLayer):
     """Rain: streaks, plus wet, glossy upward-facing surfaces and puddles."""
 
-    def __init__(self, config: Rain, scene, pop: Population):
+    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0):
         look = ParticleLook(config.color, config.opacity, config.exposure_s)
         super().__init__(config.name, scene, pop, look, config.box_m, config.box_ahead_m)
         self.config = config
         self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, scene.bounds, up=self.up, fill=config.puddles)
                            if scene.n_faces and config.puddles > 0 else None)
+        raining = len(pop) > 0
+        self.medium = (RainMedium(rain_extinction_per_m(config.rate_mm_h), environment_mean(scene.sky, self.up))
+                       if config.medium and raining else None)
+        # splashes: sites alive at once = impact rate over the box's footprint x a splash's life
+        flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM)) if raining else 0.0
+        if config.count is not None and raining:  # a given count scales the rain's density
+            flux *= len(pop) / max(config.n_drops_from_rate, 1)
+        self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
+                             if config.splashes and self.fall_map is not None else 0)
+        self.ripple_field = ripples_for_rate(flux) if config.ripples and self.puddle_map is not None else None
+        self.seed = int(seed)
 
     def describe(self) -> dict:
         d = super().describe()
+        if self.config.look == "environment":
+            d["look"] = f"environment radiance ({DROP_FOV_DEG:g}-degree cone, {ENV_DIRS} directions a frame)"
         if self.puddle_map is not None:
             wet = self.puddle_map.depth > PUDDLE_MIN_DEPTH_M
             d["puddle_area_m2"] = float(wet.sum() * self.puddle_map.cell_m**2)
+        d["medium"] = None if self.medium is None else {
+            "sigma_per_m": self.medium.sigma, "visibility_m": 3.912 / self.medium.sigma if self.medium.sigma else None,
+            "relation": "Marshall-Palmer, Q_ext = 2: sigma = pi N0 / Lambda^3 (truncated at 6 mm)",
+            "color": self.medium.color.tolist()}
+        d["splash_sites"] = self.splash_sites
+        d["splash_life_s"] = SPLASH_LIFE_S
+        d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
+                                                              "cell_m": self.ripple_field.cell_m}
         return d
+
+    def particles(self, ctx, buf) -> ParticleSplats | None:
+        if len(self.pop) == 0:
+            return None  # zero particles change nothing
+        cam = ctx.camera
+        color = drop_radiance(ctx.tracer, cam) if self.config.look == "environment" else None
+        box = self.box_for(cam)
+        drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
+                                   camera_velocity=ctx.camera_velocity, color=color)
+        if not self.splash_sites:
+            return drops
+        splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
+                               look=self.look, camera_velocity=ctx.camera_velocity,
+                               color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
+        return _concat_splats([drops, splash])
+
+    def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
+        """The puddles' mirror normal tilted by the rain's ripple rings at time t."""
+        sel = np.flatnonzero(ww.puddle)
+        e1, e2 = plane_basis(self.up)
+        p = points[sel].astype(np.float64)
+        g = ripple_slopes(np.stack([p @ e1, p @ e2], 1), t, self.seed, self.ripple_field)
+        n = self.up[None, :] - g[:, :1] * e1[None, :] - g[:, 1:] * e2[None, :]
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        mirror = ww.mirror_normal.copy()
+        mirror[sel] = n
+        return WetWeights(ww.wet, ww.gloss, mirror, ww.puddle)
 
     def _weights(self, hits, dirs, labels):
         return wet_weights(hits.normal, dirs, hits.point, hits.hit, labels, up=self.up, wetness=self.config.wetness,
@@ -302,6 +624,8 @@ class RainLayer(FallingLayer):
         if self.config.wetness == 0 and self.puddle_map is None:
             return
         ww = self._weights(buf.hits, buf.dirs, buf.labels)
+        if self.ripple_field is not None and ww.puddle.any():
+            ww = self._rippled(ww, buf.hits.point, ctx.t)
         glossy, source = shared_reflections(ww.gloss, ww.puddle, buf.labels, buf.depth, ww.mirror_normal,
                                             h=buf.h, w=buf.w, block=self.config.reflection_block_px)
         if len(glossy) == 0:

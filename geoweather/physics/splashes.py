@@ -1,0 +1,147 @@
+"""Rain meeting surfaces: splashes where drops land and ripples on standing water, as pure
+functions of (seed, t) over counter-based random numbers (`particles.uniforms`): a frame
+rendered alone shows the same splashes and ripples as inside its sequence.
+
+Splash sites. A site is busy for one lifetime at a time: site i has a phase phi_i in [0, life),
+and its epoch j = floor((t - phi_i) / life) picks where its current splash lands (uniforms
+keyed by (i, j)). n sites over an area A give n / life splashes a second, so n = flux * A * life
+(`rain_number_flux`) matches the rain. Positions tile the plane with the period of the area
+(like the falling particles), so an area that follows the camera selects one period of them.
+
+Ripples. The water is cut into square cells; each cell holds `slots` ripple sites that start a
+ring every `life` seconds at a position keyed by (cell, slot, epoch). A ring of radius c * age
+is a damped wavelet of height h(s) = A exp(-(s/w)^2) sin(k s), s = distance - c * age; the
+water's normal is tilted by -grad h. A ring stays within its cell's neighbours (c * life <=
+cell), so each point sums the 3 x 3 cells around it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .particles import uniforms
+
+_EPOCH_OFFSET = 1 << 31
+"""Epochs (negative for t < 0) are shifted to non-negative counters."""
+_SITE_BITS = 24
+"""A counter is epoch << 24 | site: up to 16.7 M sites."""
+GRAVITY_M_S2 = 9.81
+
+
+def _epoch_keys(site: np.ndarray, epoch: np.ndarray) -> np.ndarray:
+    return ((epoch.astype(np.int64) + _EPOCH_OFFSET).astype(np.uint64) << np.uint64(_SITE_BITS)) | site.astype(np.uint64)
+
+
+@dataclass(frozen=True)
+class SplashEvents:
+    """The splashes alive at time t. uv: (M, 2) plane coordinates, metres, in [lo, lo + size);
+    age: (M,) seconds in [0, life); u: (M, k) further uniforms per splash (its droplets)."""
+
+    uv: np.ndarray
+    age: np.ndarray
+    u: np.ndarray
+
+
+def splash_events(seed: int, t: float, *, n_sites: int, lo, size, life_s: float, n_uniforms: int) -> SplashEvents:
+    """Every site's current splash at time t (each site always has one: busy one lifetime at a
+    time). lo, size: (2,) the area's corner and size in plane coordinates."""
+    if n_sites <= 0:
+        return SplashEvents(np.zeros((0, 2)), np.zeros(0), np.zeros((0, n_uniforms)))
+    if n_sites >= 1 << _SITE_BITS:
+        raise ValueError(f"splash sites: {n_sites} exceed {1 << _SITE_BITS}")
+    site = np.arange(n_sites)
+    phase = uniforms(seed, site, 1, stream="splash-phase")[:, 0] * life_s
+    epoch = np.floor((t - phase) / life_s)
+    age = t - phase - epoch * life_s
+    u = uniforms(seed, _epoch_keys(site, epoch), 2 + n_uniforms, stream="splash")
+    lo = np.asarray(lo, np.float64)
+    size = np.asarray(size, np.float64)
+    uv = lo + np.mod(u[:, :2] * size - lo, size)
+    return SplashEvents(uv, np.clip(age, 0.0, life_s), u[:, 2:])
+
+
+@dataclass(frozen=True)
+class RippleField:
+    """Ripples on standing water, rings of `wavelength_m` expanding at `speed_m_s` for
+    `life_s`; `slots` rings per `cell_m` cell at once; `slope` the peak slope of a fresh ring."""
+
+    cell_m: float = 0.15
+    life_s: float = 0.6
+    speed_m_s: float = 0.25
+    wavelength_m: float = 0.02
+    slope: float = 0.12
+    slots: int = 1
+
+    def __post_init__(self) -> None:
+        if self.speed_m_s * self.life_s > self.cell_m:
+            raise ValueError("ripples: a ring must stay within its neighbour cells (speed * life <= cell)")
+
+
+def ripples_for_rate(flux_per_m2_s: float, *, max_slots: int = 4) -> RippleField | None:
+    """A ripple field whose rings start at the rain's impact rate (up to `max_slots` per cell:
+    past that the water is a chop of overlapping rings and more add nothing visible).
+    flux: drops a square metre a second; 0: no ripples (None)."""
+    if not flux_per_m2_s > 0:
+        return None
+    base = RippleField()
+    per_cell = flux_per_m2_s * base.cell_m**2 * base.life_s
+    return RippleField(slots=int(min(max(1, math.ceil(per_cell)), max_slots)))
+
+
+def _pack(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    """An exact, sortable int64 key of a cell (|index| < 2^31)."""
+    return (cx.astype(np.int64) << 32) + (cy.astype(np.int64) + (1 << 31))
+
+
+def _unpack(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # key = cx 2^32 + (cy + 2^31) with the low part in [0, 2^32): an arithmetic shift and a mask
+    return key >> 32, (key & 0xFFFFFFFF) - (1 << 31)
+
+
+def _cell_id(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    return ((cx & 0xFFF) << 12) | (cy & 0xFFF)  # cells repeat every 4096 cells (614 m at 15 cm)
+
+
+def ripple_slopes(uv: np.ndarray, t: float, seed: int, field: RippleField) -> np.ndarray:
+    """Gradient of the ripple height at plane points uv (N, 2), metres -> (N, 2) float64 (the
+    water's normal becomes normalize(up - g_1 e1 - g_2 e2)). Each ring's centre and age are
+    drawn once per cell the points touch, then gathered."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    grad = np.zeros_like(uv)
+    if len(uv) == 0:
+        return grad
+    c = np.floor(uv / field.cell_m).astype(np.int64)
+    k = 2 * math.pi / field.wavelength_m
+    w = field.wavelength_m
+    amp = field.slope / k
+    offsets = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    # the cells any point reads, once each
+    base = np.unique(_pack(c[:, 0], c[:, 1]))  # the points' own cells, then their neighbours
+    bx, by = _unpack(base)
+    packed = np.unique(np.concatenate([_pack(bx + o[0], by + o[1]) for o in offsets]))
+    cells = np.stack(_unpack(packed), 1)
+    ids = packed
+    sites = (_cell_id(cells[:, 0], cells[:, 1])[:, None] * field.slots + np.arange(field.slots)[None, :]).reshape(-1)
+    phase = uniforms(seed, sites, 1, stream="ripple-phase")[:, 0] * field.life_s
+    epoch = np.floor((t - phase) / field.life_s)
+    age = (t - phase - epoch * field.life_s).reshape(-1, field.slots)
+    u = uniforms(seed, _epoch_keys(sites, epoch), 2, stream="ripple").reshape(-1, field.slots, 2)
+    centres = (cells[:, None, :] + u) * field.cell_m  # (C, slots, 2)
+    radius = field.speed_m_s * age
+    fade = (1.0 - age / field.life_s) ** 2
+    for o in offsets:
+        j = np.searchsorted(ids, _pack(c[:, 0] + o[0], c[:, 1] + o[1]))
+        for slot in range(field.slots):
+            d = uv - centres[j, slot]
+            rho = np.sqrt((d * d).sum(1))
+            sd = rho - radius[j, slot]
+            near = (np.abs(sd) < 3 * w) & (rho > 1e-9)
+            if not near.any():
+                continue
+            n = np.flatnonzero(near)
+            sn = sd[n]
+            dh = amp * np.exp(-(sn / w) ** 2) * (k * np.cos(k * sn) - 2 * sn / (w * w) * np.sin(k * sn)) * fade[j[n], slot]
+            grad[n] += (dh / rho[n])[:, None] * d[n]
+    return grad

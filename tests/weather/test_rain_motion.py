@@ -1,0 +1,325 @@
+"""Rain and snowfall under a moving camera: energy-conserving motion blur, camera paths in
+physical time, velocities and determinism, what a drop and a flake look like, rain as a
+medium, splashes and ripples."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+import geoweather as gw
+from geoweather.api import camera_motion, prepare
+from geoweather.cameras import Camera
+from geoweather.config import ConfigError
+from geoweather.physics.particles import (
+    MP_N0_PER_M3_MM,
+    STREAK_DILATION_PX2,
+    footprint_quad,
+    marshall_palmer_slope,
+    rain_extinction_per_m,
+    rain_number_flux,
+    rain_terminal_velocity,
+    streak_energy_scale,
+    streak_shapes,
+)
+from geoweather.physics.splashes import RippleField, ripple_slopes, splash_events
+from geoweather.render.compositor import render_frame
+from geoweather.render.gaussians import Gaussians, RasterSettings, rasterize_reference
+from geoweather.scene.sources import load_scene
+from geoweather.weather.rain import (
+    DROP_REFLECTANCE,
+    SNOW_ALBEDO,
+    Rain,
+    Snowfall,
+    _cone_dirs,
+    _fibonacci_sphere,
+    drop_radiance,
+    flake_radiance,
+)
+
+
+@pytest.fixture(scope="module")
+def street():
+    return load_scene("synthetic:street")
+
+
+@pytest.fixture(scope="module")
+def roof():
+    return load_scene("synthetic:box_under_roof")
+
+
+# --- energy -------------------------------------------------------------------------------------
+def test_the_energy_scale_is_the_rasterized_integral_ratio():
+    # one faint drop (no saturation) 2 m ahead, still and moving sideways at 8 m/s: the scaled
+    # streak integrates to the same sum of alpha over the image as the still one, exactly
+    # (the reference rasterizer: every pixel, no cut-off), up to the image's discretisation
+    cam = Camera.look_at([0, 0, 0], [0, 0, 2], width=96, height=64, fov_y_deg=60, up=(0, -1, 0))
+    pos = np.array([[0.0, 0.0, 2.0]])
+    r = np.array([1e-3])
+    v_ref = np.array([[0.0, -6.5, 0.0]])
+    e = 1 / 60
+    sums = []
+    for v_rel in (v_ref, v_ref - np.array([[8.0, 0.0, 0.0]])):
+        sh = streak_shapes(v_rel, exposure_s=e, radius_m=r)
+        o = 0.01 * streak_energy_scale(pos, v_ref, v_rel, r, exposure_s=e, w2c=cam.w2c, fx=cam.fx, fy=cam.fy)
+        g = Gaussians.from_numpy(pos, sh.scales, sh.quats, o, np.ones((1, 3)))
+        sums.append(float(rasterize_reference(g, cam, settings=RasterSettings(dilation_px2=STREAK_DILATION_PX2)).alpha.sum()))
+    assert sums[1] == pytest.approx(sums[0], rel=0.02)
+    # and both are the closed form o 2 pi sqrt(det Sigma') of the still streak
+    det_b, q = footprint_quad(pos, v_ref * e, r, w2c=cam.w2c, fx=cam.fx, fy=cam.fy)
+    assert sums[0] == pytest.approx(0.01 * 2 * math.pi * math.sqrt(det_b[0] * (1 + q[0])), rel=0.02)
+
+
+def test_a_drop_moving_along_the_view_ray_is_neither_stretched_nor_dimmed():
+    cam = Camera.look_at([0, 0, 0], [5, 0, 0], width=64, height=48)
+    pos = np.array([[5.0, 0.0, 0.0]])
+    scale = streak_energy_scale(pos, np.zeros((1, 3)), np.array([[-30.0, 0.0, 0.0]]), 1e-3, exposure_s=1 / 60,
+                                w2c=cam.w2c, fx=cam.fx, fy=cam.fy)
+    assert scale[0] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_a_sub_pixel_drop_is_dimmed_only_past_the_dilation():
+    # a far drop whose streak is well under a pixel keeps nearly all its opacity
+    cam = Camera.look_at([0, 0, 0], [0, 30, 0], width=64, height=48)
+    pos = np.array([[0.0, 30.0, 0.0]])
+    s = streak_energy_scale(pos, np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), 1e-3, exposure_s=1 / 60,
+                            w2c=cam.w2c, fx=cam.fx, fy=cam.fy)
+    assert 0.99 < s[0] < 1.0
+
+
+def _energy(scene, cfg, speeds, *, w=128, h=72):
+    cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
+    fwd = np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s)
+    tr, _ = prepare(scene, [cfg], [cam])
+    clear = render_frame(prepare(scene, [], [cam])[0], cam, t=1.0).rgb
+    out = []
+    for v in speeds:
+        f = render_frame(tr, cam, t=1.0, camera_velocity=tuple(v * fwd))
+        out.append((float(f.masks["particles"].mean()), float(np.abs(f.rgb - clear).mean())))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("cfg", [Rain(medium=False), Rain.weathercity(), Snowfall()], ids=["rain", "weathercity", "snowfall"])
+def test_particle_energy_is_the_same_at_camera_speeds_0_to_70_m_s(street, cfg):
+    # masks["particles"] and mean |weather - clear| at 0, 10, 30, 70 m/s along the drive:
+    # within 20 % of the still camera's (before: the mask went 0.105 -> 0.66 at 73 m/s).
+    # Measured (128x72): rain mask +0 / +2 / +7 %: saturation falls as the streaks get fainter.
+    e = _energy(street, cfg, (0.0, 10.0, 30.0, 70.0))
+    assert e[0, 0] > 0.02
+    np.testing.assert_allclose(e[1:, 0], e[0, 0], rtol=0.2)
+    np.testing.assert_allclose(e[1:, 1], e[0, 1], rtol=0.2)
+
+
+# --- camera paths in physical time ----------------------------------------------------------------
+def test_the_frame_at_one_second_is_the_same_camera_for_24_and_240_frames(street):
+    a = street.default_cameras(24, width=64, height=36, fps=12.0)[12]
+    b = street.default_cameras(240, width=64, height=36, fps=120.0)[120]
+    assert a.time_s == b.time_s == 1.0
+    np.testing.assert_allclose(a.c2w, b.c2w, atol=1e-12)
+    assert a.velocity_m_s == pytest.approx(b.velocity_m_s)
+    # the street's drive at its stated 10 m/s (the weave adds a little sideways motion)
+    assert np.linalg.norm(a.velocity_m_s) == pytest.approx(10.0, rel=0.01)
+    # and n frames cover n / fps seconds: 24 frames at 24 fps drive 9.6 m, not the whole street
+    cams = street.default_cameras(24, width=64, height=36)
+    assert cams[-1].origin[0] - cams[0].origin[0] == pytest.approx(10.0 * 23 / 24, rel=1e-6)
+
+
+def test_an_orbit_turns_at_its_stated_angular_speed(roof):
+    cams = roof.default_cameras(2, width=32, height=24, fps=1.0)  # 8 m radius, 10 deg/s
+    a0, a1 = (math.atan2(c.origin[1], c.origin[0]) for c in cams)
+    assert math.degrees(a1 - a0) == pytest.approx(10.0, rel=1e-9)
+    assert np.linalg.norm(cams[0].velocity_m_s) == pytest.approx(8.0 * math.radians(10.0), rel=1e-6)
+
+
+def test_velocity_comes_from_timestamps_per_camera_time_or_an_override():
+    cams = [Camera.look_at([2.0 * i, 0, 1.5], [2.0 * i + 10, 0, 1.5], width=8, height=6) for i in range(3)]
+    np.testing.assert_allclose(camera_motion(cams, fps=5.0).velocities, [[10.0, 0, 0]] * 3)
+    timed = [Camera.look_at(c.origin, c.origin + [10, 0, 0], width=8, height=6, time_s=t)
+             for c, t in zip(cams, (0.0, 0.5, 1.5))]
+    m = camera_motion(timed, fps=99.0)
+    assert m.times == [0.0, 0.5, 1.5] and m.sources == ["timestamps"] * 3
+    np.testing.assert_allclose(np.array(m.velocities)[[0, 2], 0], [4.0, 2.0])
+    o = camera_motion(cams, fps=5.0, camera_velocity=(0.0, 1.0, 0.0))
+    assert o.velocities == [(0.0, 1.0, 0.0)] * 3 and o.sources == ["override"] * 3
+    assert camera_motion(cams[:1], fps=5.0).velocities == [(0.0, 0.0, 0.0)]
+    with pytest.raises(ConfigError, match="camera_velocity"):
+        camera_motion(cams, camera_velocity=(1.0, 2.0))
+
+
+def test_cameras_implying_more_than_70_m_s_warn_in_one_line(street, capsys):
+    cams = street.path().spread(3, width=16, height=9)  # 35 m apart, at 24 fps: 840 m/s
+    cams = [Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, c.c2w) for c in cams]  # no time, no velocity
+    m = camera_motion(cams, fps=24.0)
+    assert m.warning is not None and "m/s" in m.warning and "\n" not in m.warning
+    gw.simulate(street, [], cams, resolution=(16, 9), progress=False)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "warning" in err[0]
+    assert camera_motion(street.default_cameras(3, width=16, height=9), fps=24.0).warning is None
+
+
+def test_the_manifest_states_times_velocities_and_the_path(street, tmp_path):
+    import json
+
+    gw.simulate(street, [], n_frames=2, resolution=(16, 9), out=tmp_path / "run", video=False, progress=False)
+    man = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    motion = man["rendered"]["camera_motion"]
+    assert motion["velocity_source"] == ["path"] and motion["path"]["kind"] == "drive"
+    assert motion["path"]["speed_m_s"] == 10.0 and motion["max_speed_m_s"] == pytest.approx(10.0, rel=0.01)
+    cams = man["config"]["cameras"]
+    assert cams[1]["time_s"] == pytest.approx(1 / 24) and len(cams[1]["velocity_m_s"]) == 3
+
+
+# --- determinism -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("weather", [Rain(rate_mm_h=20.0), Snowfall(count=4000)], ids=["rain", "snowfall"])
+def test_a_frame_rendered_alone_equals_the_same_frame_in_its_sequence(street, weather):
+    # the default path's cameras carry their time and velocity: simulate([cams[2]]) is frame 2
+    kw = dict(resolution=(64, 36), progress=False, seed=4)
+    seq = gw.simulate(street, [weather], n_frames=4, **kw)
+    cams = street.default_cameras(4, width=64, height=36)
+    alone = gw.simulate(street, [weather], cameras=[cams[2]], **kw)[0]
+    np.testing.assert_array_equal(alone.rgb, seq[2].rgb)
+    assert alone.t == seq[2].t
+    assert seq[2].masks["particles"].mean() > 0.01
+    assert not np.array_equal(seq[1].rgb, seq[2].rgb)
+
+
+# --- what a drop and a flake look like -----------------------------------------------------------------
+def test_a_drop_in_an_empty_scene_shows_the_sky_of_its_cone():
+    scene = load_scene("synthetic:empty")
+    cam = Camera.look_at([0, 0, 1.5], [10, 0, 1.0], width=16, height=12)
+    tr, _ = prepare(scene, [], [cam])
+    fwd = cam.forward
+    refr = scene.sky.radiance(_cone_dirs(fwd, 82.5, 24).astype(np.float32), scene.up).mean(0)
+    refl = scene.sky.radiance(_fibonacci_sphere(12).astype(np.float32), scene.up).mean(0)
+    np.testing.assert_allclose(drop_radiance(tr, cam), (1 - DROP_REFLECTANCE) * refr + DROP_REFLECTANCE * refl, rtol=1e-5)
+
+
+def test_a_drop_is_brighter_than_the_street_behind_it(street):
+    cam = street.default_cameras(1, width=64, height=36, t0=1.0)[0]
+    tr, _ = prepare(street, [], [cam])
+    f = render_frame(tr, cam)
+    lum = lambda c: c @ np.array([0.2126, 0.7152, 0.0722])
+    ground = f.labels == gw.LABELS["road"]
+    assert ground.mean() > 0.2
+    assert lum(drop_radiance(tr, cam)) > 1.2 * lum(f.rgb[ground]).mean()
+
+
+def test_a_flake_against_the_sun_takes_only_sky_light():
+    sky = gw.load_scene("synthetic:empty").sky
+    sun = np.asarray(sky.sun.dir, np.float64)
+    up = np.array([0.0, 0.0, 1.0])
+    amb = 0.5 * (0.5 * (np.asarray(sky.zenith) + np.asarray(sky.horizon))) + 0.5 * np.asarray(sky.ground)
+    p = np.zeros((2, 3))
+    eyes = (10 * sun, -10 * sun)  # sun behind the camera (full phase), then in front (new)
+    full = flake_radiance(p[:1], eyes[0], sky, up)[0]
+    new = flake_radiance(p[:1], eyes[1], sky, up)[0]
+    np.testing.assert_allclose(full, SNOW_ALBEDO * (2 / 3 * np.asarray(sky.sun.irradiance) + amb), rtol=1e-5)
+    np.testing.assert_allclose(new, SNOW_ALBEDO * amb, rtol=1e-5, atol=1e-7)
+
+
+# --- rain as a medium --------------------------------------------------------------------------------
+@pytest.mark.parametrize("rate", [0.5, 5.0, 20.0, 50.0, 150.0])
+def test_rain_extinction_is_the_integral_of_the_drops_cross_sections(rate):
+    lam = marshall_palmer_slope(rate)  # 1/mm
+    # sigma = int Q pi (D/2)^2 N(D) dD with D in mm: N in m^-3 mm^-1, area in m^2
+    ref, _ = quad(lambda d: 2.0 * math.pi * (d * 5e-4) ** 2 * MP_N0_PER_M3_MM * math.exp(-lam * d), 0.0, 6.0)
+    assert rain_extinction_per_m(rate) == pytest.approx(ref, rel=1e-9)
+    part, _ = quad(lambda d: 2.0 * math.pi * (d * 5e-4) ** 2 * MP_N0_PER_M3_MM * math.exp(-lam * d), 1.5, 6.0)
+    assert rain_extinction_per_m(rate, d_min_mm=1.5) == pytest.approx(part, rel=1e-9)
+
+
+def test_rain_extinction_against_the_empirical_relation_and_visibility():
+    for rate in (5.0, 20.0, 50.0):
+        empirical = 1.076 * rate**0.67 / (10 * math.log10(math.e)) / 1000  # dB/km -> 1/m
+        assert 1.2 < rain_extinction_per_m(rate) / empirical < 1.4
+    assert 3.912 / rain_extinction_per_m(50.0) == pytest.approx(914, rel=0.01)  # a downpour: 0.9 km
+    assert rain_extinction_per_m(0.0) == 0.0
+
+
+def test_the_rain_medium_is_beer_lambert_in_the_frame(street):
+    cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
+    rain = Rain(rate_mm_h=50.0, splashes=False, ripples=False, wetness=0.0, puddles=0.0, count=0)
+    # count 0: no falling rain, no medium; the medium alone, as a layer, on the same frame
+    layer = Rain(rate_mm_h=50.0).prepare(street, [cam])
+    tr, _ = prepare(street, [rain], [cam])
+    clear = render_frame(tr, cam)
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    dist = clear.depth.reshape(-1)
+    out = layer.medium.attenuate(clear.rgb.reshape(-1, 3), np.broadcast_to(o, d.shape), d, dist)
+    t = np.exp(-layer.medium.sigma * np.minimum(dist, 1e30))[:, None]
+    np.testing.assert_allclose(out, clear.rgb.reshape(-1, 3) * t + layer.medium.color * (1 - t), rtol=1e-5, atol=1e-6)
+    assert layer.medium.sigma == pytest.approx(rain_extinction_per_m(50.0))
+    assert rain.prepare(street, [cam]).medium is None
+
+
+# --- splashes and ripples -------------------------------------------------------------------------------
+def test_splashes_are_a_pure_function_of_seed_and_time():
+    kw = dict(n_sites=500, lo=(-3.0, 2.0), size=(14.0, 14.0), life_s=0.05, n_uniforms=4)
+    a = splash_events(7, 1.234, **kw)
+    splash_events(7, 0.5, **kw)  # another time in between changes nothing
+    b = splash_events(7, 1.234, **kw)
+    np.testing.assert_array_equal(a.uv, b.uv)
+    np.testing.assert_array_equal(a.age, b.age)
+    assert (a.age >= 0).all() and (a.age < 0.05).all()
+    assert (a.uv >= [-3.0, 2.0]).all() and (a.uv < [11.0, 16.0]).all()
+    c = splash_events(7, 1.234 + 0.05, **kw)  # one lifetime later every site has moved on
+    assert not np.isclose(a.uv, c.uv).all(axis=1).any()
+    assert not np.array_equal(splash_events(8, 1.234, **kw).uv, a.uv)
+
+
+def test_splash_sites_follow_the_impact_rate(street):
+    layer = Rain(rate_mm_h=5.0).prepare(street, [])
+    flux = rain_number_flux(5.0, d_min_mm=1.5)
+    ref, _ = quad(lambda d: MP_N0_PER_M3_MM * math.exp(-marshall_palmer_slope(5.0) * d) * rain_terminal_velocity(d), 1.5, 6.0)
+    assert flux == pytest.approx(ref, rel=1e-4)
+    assert layer.splash_sites == round(flux * 14 * 14 * 0.05)
+
+
+def test_splashes_land_on_surfaces_the_rain_reaches(roof):
+    layer = Rain(rate_mm_h=20.0).prepare(roof, [], seed=1)
+    cam = Camera.look_at([0.0, -6.0, 3.0], [0.0, 0.0, 0.0], width=32, height=24)
+    from geoweather.weather.rain import splash_splats
+
+    s = splash_splats(1, 0.7, cam, n_sites=layer.splash_sites, box=layer.box_for(cam), fall_map=layer.fall_map,
+                      look=layer.look, camera_velocity=(0, 0, 0), color=(1, 1, 1), w2c=cam.w2c)
+    crowns = s.positions[: len(s.positions) // 3]
+    assert len(crowns) > 100
+    # nothing splashes under the 4.4 m roof (its top is at 2.7 m): crowns are on the roof or outside
+    under = (np.abs(crowns[:, :2]).max(1) < 2.0) & (crowns[:, 2] < 2.5)
+    assert not under.any()
+    assert (np.abs(crowns[:, 2] - 2.7) < 0.02).sum() > 0  # some land on the roof
+
+
+def test_ripples_are_pointwise_and_vanish_where_no_ring_is():
+    f = RippleField(slots=2)
+    uv = np.random.default_rng(0).uniform(-1, 1, (3000, 2))
+    g = ripple_slopes(uv, 0.9, 3, f)
+    np.testing.assert_array_equal(ripple_slopes(uv[:100], 0.9, 3, f), g[:100])
+    assert 0.2 < (np.abs(g).sum(1) > 1e-3).mean() < 0.9  # rings cover part of the water
+    assert np.abs(g).max() < 9 * f.slots * f.slope * 1.5
+
+
+def test_ripples_change_only_the_puddles(street):
+    from data_gen.street import DIP_CENTRE
+
+    eye = np.array([DIP_CENTRE[0] - 6.0, DIP_CENTRE[1], 1.6])
+    cam = Camera.look_at(eye, [DIP_CENTRE[0], DIP_CENTRE[1], 0.0], width=96, height=54)
+    kw = dict(rate_mm_h=20.0, count=500, medium=False, splashes=False)
+    calm = render_frame(prepare(street, [Rain(ripples=False, **kw)], [cam])[0], cam, t=0.4)
+    tr, _ = prepare(street, [Rain(ripples=True, **kw)], [cam])
+    rippled = render_frame(tr, cam, t=0.4)
+    changed = np.abs(rippled.rgb - calm.rgb).max(-1).reshape(-1) > 1e-6
+    puddle = tr.layers[0]._weights(*_primary(tr, cam)).puddle
+    assert puddle.mean() > 0.05
+    assert changed[puddle].mean() > 0.1  # rings cover part of the puddle
+    assert not changed[~puddle].any()
+
+
+def _primary(tr, cam):
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    hits = tr.intersect(o, d)
+    return hits, d, tr.labels_of(hits)
