@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cameras import Camera, CameraPath
+from .cameras import Camera
 from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
@@ -367,9 +367,7 @@ def dataset_cameras(scene: Scene, n: int, *, width: int, height: int) -> list[Ca
     n_orbit = n - n_drive
     high = orbit_path((n_orbit + 1) // 2, width=width, height=height, centre=centre, radius_m=radius, height_m=radius * 0.5)
     low = orbit_path(n_orbit // 2, width=width, height=height, centre=centre, radius_m=radius * 0.6, height_m=radius * 0.2)
-    path = scene.path()  # spread over the whole default path (a drive end to end), not n frames of it
-    spread = path.spread if isinstance(path, CameraPath) else (lambda n, width, height: list(path(n, width, height)))
-    drive = spread(n_drive, width=width, height=height) if n_drive else []
+    drive = scene.overview_cameras(n_drive, width=width, height=height) if n_drive else []  # the whole path
     cams = high + low + drive
     order = np.argsort(np.arange(len(cams)) % 7, kind="stable")  # spread the kinds through the list
     return [cams[i] for i in order]

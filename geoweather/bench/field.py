@@ -93,7 +93,7 @@ def bench_band(ctx: BenchContext) -> list[BenchResult]:
     scene = load_field_scene(run)
     bundle = scene.appearance.bundle
     w, h = (160, 90) if ctx.quick else (320, 180)
-    cam = scene.default_cameras(3, width=w, height=h)[1]
+    cam = scene.overview_cameras(3, width=w, height=h)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     hits = scene.caster.intersect(o, d)
@@ -160,7 +160,7 @@ def _foggy_frame(scene, ctx) -> BenchResult:
     from ..weather import Fog
 
     w, h = (160, 90) if ctx.quick else (320, 180)
-    cam = scene.default_cameras(3, width=w, height=h)[1]
+    cam = scene.overview_cameras(3, width=w, height=h)[1]
     tracer, _ = prepare(scene, [Fog(visibility_m=80.0)], [cam], seed=0)
     t, _ = median_time(lambda: render_frame(tracer, cam), max(1, ctx.repeats // 2))
     return BenchResult(f"field-band/fog_frame_{w}x{h}", t, None, "", "", {"fps": 1.0 / t, "faces": scene.n_faces})

@@ -89,7 +89,9 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
 
 @entry("rain")
 def bench_rain_frame(ctx: BenchContext) -> list[BenchResult]:
-    """Frame rate of the demo street at 640x360: clear, in rain (defaults), in snowfall."""
+    """Frame rate of the demo street at 640x360 along its 10 m/s drive: clear, in rain (defaults:
+    environment-lit streaks, splashes, ripples and the rain medium) at 5 and 50 mm/h, in
+    WeatherCity's fixed look, in snowfall."""
     from ..api import prepare
     from ..render.compositor import render_frame
     from ..weather.rain import Rain, Snowfall
@@ -99,14 +101,15 @@ def bench_rain_frame(ctx: BenchContext) -> list[BenchResult]:
     if ctx.quick:
         cams = cams[:2]
     out = []
-    for name, weather in (("clear", []), ("rain", [Rain()]), ("snowfall", [Snowfall()])):
+    for name, weather in (("clear", []), ("rain", [Rain()]), ("rain50", [Rain(rate_mm_h=50.0)]),
+                          ("rain_weathercity", [Rain.weathercity()]), ("snowfall", [Snowfall()])):
         tracer, _ = prepare(scene, weather, cams)
         frames = []
 
         def run():
             frames.clear()
             for i, c in enumerate(cams):
-                frames.append(render_frame(tracer, c, t=0.5 + i / 24, frame_index=i))
+                frames.append(render_frame(tracer, c, t=c.time_s, frame_index=i))
 
         t, _ = median_time(run, max(2, ctx.repeats // 2))
         per_frame = t / len(cams)
@@ -139,4 +142,32 @@ def bench_wet_reflections(ctx: BenchContext) -> list[BenchResult]:
         out.append(BenchResult(f"rain/wet_reflections/block{block}", f.timings.get("interface:rain", 0.0),
                                float(err.mean()), "mean |rgb - per-pixel rays|", "one reflection ray per glossy pixel",
                                {"p99_abs_err": float(np.percentile(err, 99)), "frame_ms": t * 1e3}))
+    return out
+
+
+@entry("rain")
+def bench_motion_energy(ctx: BenchContext) -> list[BenchResult]:
+    """Energy of rain and snow streaks against camera speed (Garg & Nayar): mean of
+    masks["particles"] and mean |weather - clear| at 0, 10, 30, 70 m/s along the drive, relative
+    to the still camera's (target: within 20 %)."""
+    from ..api import prepare
+    from ..render.compositor import render_frame
+    from ..weather.rain import Rain, Snowfall
+
+    scene = ctx.street
+    w, h = (160, 90) if ctx.quick else (640, 360)
+    cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
+    fwd = np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s)
+    clear = render_frame(prepare(scene, [], [cam])[0], cam, t=1.0).rgb
+    out = []
+    for name, weather in (("rain", Rain()), ("rain_weathercity", Rain.weathercity()), ("snowfall", Snowfall())):
+        tracer, _ = prepare(scene, [weather], [cam])
+        base = None
+        for v in (0.0, 10.0, 30.0, 70.0):
+            t, f = median_time(lambda: render_frame(tracer, cam, t=1.0, camera_velocity=tuple(v * fwd)), 1)
+            m, d = float(f.masks["particles"].mean()), float(np.abs(f.rgb - clear).mean())
+            base = base or (m, d)
+            out.append(BenchResult(f"rain/motion_energy/{name}/{v:g}mps", t, abs(m / base[0] - 1.0),
+                                   "|mask mean / still - 1|", "the still camera's streaks",
+                                   {"mask_mean": m, "mean_abs_diff": d, "diff_rel_still": d / base[1]}))
     return out

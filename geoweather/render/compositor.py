@@ -113,8 +113,23 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
         buf.rgb += color
         np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
         return
-    # With a medium: a particle's radiance fogs like a surface at its depth, T c_p + (1 - T) a
-    # c_fog. Attenuate the un-premultiplied colour where particles are, then re-premultiply.
+    # With a medium: a particle's radiance fogs like a surface at its depth, a (T c_p + (1 - T)
+    # c_fog). Media are affine in the radiance (Beer-Lambert with in-scattering, M(L) = T L + S,
+    # and so is any chain of them), so M(C) - (1 - a) M(0) = T C + a S over the whole frame with
+    # premultiplied C: no gathers (`composite_particles_reference` gathers and un-premultiplies).
+    depth = part.depth.reshape(-1)
+    fogged = tracer.attenuate(color, buf.origins, buf.dirs, depth)
+    in_scatter = tracer.attenuate(np.zeros_like(color), buf.origins, buf.dirs, depth)
+    buf.rgb *= 1.0 - alpha[:, None]
+    buf.rgb += fogged - (1.0 - alpha[:, None]) * in_scatter
+    np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
+
+
+def composite_particles_reference(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) -> None:
+    """`composite_particles` with a medium, by its definition: attenuate the un-premultiplied
+    colour at the particles' depth where there are particles, then re-premultiply."""
+    color = part.color.reshape(-1, 3)
+    alpha = part.alpha.reshape(-1).astype(np.float32)
     sel = np.flatnonzero(alpha > 0)
     a = alpha[sel, None]
     un = np.divide(color[sel], a, out=np.zeros_like(color[sel]), where=a > 0)

@@ -73,6 +73,14 @@ class Scene:
             return path.sample(n, fps=fps, t0=t0, width=width, height=height)
         return list(path(n, width, height))
 
+    def overview_cameras(self, n: int, *, width: int = 640, height: int = 360) -> list[Camera]:
+        """n cameras spread over the whole default path (a drive end to end, one full orbit, a
+        capture's list): views for datasets, tests and overviews, not frames of a video."""
+        path = self.path()
+        if isinstance(path, CameraPath):
+            return path.spread(n, width=width, height=height)
+        return list(path(n, width, height))
+
     def path(self) -> CameraPath | Callable[..., Sequence[Camera]]:
         """The default camera path: the scene's own, else an orbit of its bounds."""
         return self.camera_path if self.camera_path is not None else orbit_camera_path_of(self.bounds, up=self.up)

@@ -118,12 +118,34 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     if fall_map is not None and len(keep):
         keep = keep[~fall_map.sheltered(state.positions[keep], tol_m=PARTICLE_TOL_M)]
     counts = {"total": len(pop), "in_front": n_front, "sheltered": n_front - len(keep)}
+    keep = keep[_in_view(state.positions[keep], state.velocities[keep], camera, w2c, look.exposure_s,
+                         camera_velocity)]
+    counts["in_view"] = len(keep)
     pos = state.positions[keep]
     v_world = state.velocities[keep]
     radius = pop.diameter_mm[keep] * 5e-4
     splats = moving_splats(pos, v_world, radius, camera, w2c=w2c, look=look, camera_velocity=camera_velocity,
                            color=color(pos) if callable(color) else color)
     return splats, counts
+
+
+VIEW_MARGIN_PX = 4.0
+"""Beyond its streak's own extent, a particle this far outside the image is still kept (its
+cut-off footprint with the one-pixel dilation reaches ~2 px)."""
+
+
+def _in_view(pos: np.ndarray, vel: np.ndarray, camera, w2c: np.ndarray, exposure_s: float, camera_velocity) -> np.ndarray:
+    """(N,) bool: the particle's streak may touch the image. Conservative: the centre must lie
+    within the image widened by the streak's screen half-length bound (|J| <= f/z (1 + |x/z| +
+    |y/z|) per metre of motion) and `VIEW_MARGIN_PX`; particles outside are never projected."""
+    pc = pos @ w2c[:3, :3].T + w2c[:3, 3]
+    z = np.maximum(pc[:, 2], PARTICLE_NEAR_M)
+    xz, yz = pc[:, 0] / z, pc[:, 1] / z
+    u = camera.fx * xz + camera.cx
+    v = camera.fy * yz + camera.cy
+    speed = np.linalg.norm(vel - np.asarray(camera_velocity, np.float64), axis=1)
+    reach = (0.5 * speed * exposure_s + 0.02) * max(camera.fx, camera.fy) / z * (1.0 + np.abs(xz) + np.abs(yz)) + VIEW_MARGIN_PX
+    return (u > -reach) & (u < camera.width + reach) & (v > -reach) & (v < camera.height + reach)
 
 
 def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,

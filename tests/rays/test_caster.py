@@ -49,7 +49,7 @@ def test_ray_sphere_hit_matches_closed_form(backend, rng):
 
 def test_embree_backends_agree_with_numpy_reference(street, rng):
     sc = street
-    cam = sc.default_cameras(3, width=40, height=24)[1]
+    cam = sc.overview_cameras(3, width=40, height=24)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     ref = RayCaster(sc.vertices, sc.faces, backend="numpy").intersect(o, d)

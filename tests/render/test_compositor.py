@@ -81,10 +81,10 @@ def test_supersampling_is_the_mean_of_sub_samples(plane_scene):
 
 
 def test_frame_is_a_pure_function_of_its_inputs(street):
-    cam = street.default_cameras(3, width=24, height=16)[2]
+    cam = street.overview_cameras(3, width=24, height=16)[2]
     tr = _tracer(street, [Fog(visibility_m=50)])
     a = render_frame(tr, cam, t=1.0, seed=3)
-    render_frame(tr, street.default_cameras(3, width=24, height=16)[0])
+    render_frame(tr, street.overview_cameras(3, width=24, height=16)[0])
     b = render_frame(tr, cam, t=1.0, seed=3)
     np.testing.assert_array_equal(a.rgb, b.rgb)
     np.testing.assert_array_equal(a.labels, b.labels)

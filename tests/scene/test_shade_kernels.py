@@ -7,7 +7,7 @@ from geoweather.scene import MeshAppearance
 
 
 def test_fused_mesh_shading_matches_numpy_lambert(street):
-    cam = street.default_cameras(3, width=64, height=36)[1]
+    cam = street.overview_cameras(3, width=64, height=36)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     tr = Tracer(street)
@@ -39,7 +39,7 @@ def test_sky_kernel_matches_numpy_sky_radiance(street, rng):
 
 
 def test_fused_shading_answers_misses_with_the_sky_and_leaves_known_rays(street, rng):
-    cam = street.default_cameras(3, width=64, height=36)[1]
+    cam = street.overview_cameras(3, width=64, height=36)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     tr = Tracer(street)
@@ -65,7 +65,7 @@ def test_fused_shading_answers_misses_with_the_sky_and_leaves_known_rays(street,
 
 
 def test_shade_hits_with_known_rays_agrees_between_the_fused_and_general_paths(street, rng):
-    cam = street.default_cameras(3, width=48, height=27)[2]
+    cam = street.overview_cameras(3, width=48, height=27)[2]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     ob = np.broadcast_to(o, d.shape)

@@ -323,3 +323,32 @@ def _primary(tr, cam):
     d = d.reshape(-1, 3)
     hits = tr.intersect(o, d)
     return hits, d, tr.labels_of(hits)
+
+
+@pytest.mark.parametrize("fog", [gw.Fog(visibility_m=40.0), gw.Fog(visibility_m=30.0, height_falloff_m=3.0)],
+                         ids=["homogeneous", "height-falloff"])
+def test_particles_in_a_medium_composite_as_the_reference(street, fog):
+    # the whole-frame affine form M(C) - (1 - a) M(0) against un-premultiply, attenuate, gather
+    from geoweather.render.compositor import composite_particles, composite_particles_reference, rasterize_splats
+    from geoweather.render.frame import FrameBuffers
+
+    cam = street.default_cameras(1, width=64, height=36, t0=1.0)[0]
+    tr, _ = prepare(street, [Rain(rate_mm_h=20.0, medium=True), fog], [cam])
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    hits = tr.intersect(o, d)
+    rgb = tr.shade_hits(np.broadcast_to(o, d.shape), d, hits)
+    layer = tr.layers[0]
+    from geoweather.weather.base import FrameContext
+
+    ctx = FrameContext(tracer=tr, camera=cam, t=1.0, seed=0, frame_index=0, camera_velocity=cam.velocity_m_s)
+    bufs = []
+    for _ in range(2):
+        bufs.append(FrameBuffers(h=cam.height, w=cam.width, origins=np.broadcast_to(o, d.shape), dirs=d, hits=hits,
+                                 rgb=rgb.copy(), depth=hits.t.copy(), labels=tr.labels_of(hits), media_dist=hits.t.copy()))
+    part = rasterize_splats(layer.particles(ctx, bufs[0]), cam, hits.t.reshape(cam.height, cam.width))
+    composite_particles(tr, bufs[0], part)
+    composite_particles_reference(tr, bufs[1], part)
+    assert (part.alpha > 0).mean() > 0.1
+    np.testing.assert_allclose(bufs[0].rgb, bufs[1].rgb, atol=2e-6)
+    np.testing.assert_array_equal(bufs[0].mask("particles"), bufs[1].mask("particles"))

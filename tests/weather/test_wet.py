@@ -49,7 +49,7 @@ def test_depression_depth_of_a_bowl_a_slope_and_a_hole():
 def test_numba_wet_weights_equal_the_numpy_reference(scene_name):
     scene = load_scene(scene_name)
     layer = Rain(count=0, wetness=0.7, puddles=0.6, wind=(0.0, 0.0, 0.0)).prepare(scene, [], seed=0)
-    cam = scene.default_cameras(4, width=96, height=54)[1]
+    cam = scene.overview_cameras(4, width=96, height=54)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     hits = scene.caster.intersect(o, d)
