@@ -266,3 +266,15 @@ def orbit_camera_path(centre, *, radius_m: float, height_m: float, angular_speed
                       info={"kind": "orbit", "angular_speed_deg_s": w, "radius_m": float(radius_m),
                             "speed_m_s": omega * float(radius_m)})
 
+
+
+ORBIT_START_RAD = -math.pi / 2
+"""`orbit_path` starts south of the centre (at -90 degrees), as it always has."""
+
+
+def orbit_path(n: int, *, width: int, height: int, centre=(0.0, 0.0, 2.0), radius_m: float = 32.0,
+               height_m: float = 14.0, fov_y_deg: float = 50.0) -> list[Camera]:
+    """n cameras spread over one full circle around `centre`, looking at it
+    (`orbit_camera_path(...).spread(n)`: a dataset's views, not frames in time)."""
+    return orbit_camera_path(centre, radius_m=radius_m, height_m=height_m, angular_speed_deg_s=10.0,
+                             start_angle_rad=ORBIT_START_RAD, fov_y_deg=fov_y_deg).spread(n, width=width, height=height)

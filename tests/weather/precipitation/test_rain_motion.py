@@ -26,9 +26,9 @@ from geoweather.physics.particles import (
 )
 from geoweather.physics.splashes import RippleField, ripple_slopes, splash_events
 from geoweather.render.compositor import render_frame
-from geoweather.render.gaussians import Gaussians, RasterSettings, rasterize_reference
+from geoweather.raster.gaussians import Gaussians, RasterSettings, rasterize_reference
 from geoweather.scene.sources import load_scene
-from geoweather.weather.rain import (
+from geoweather.weather.precipitation.rain import (
     DROP_REFLECTANCE,
     SNOW_ALBEDO,
     Rain,
@@ -281,7 +281,7 @@ def test_splash_sites_follow_the_impact_rate(street):
 def test_splashes_land_on_surfaces_the_rain_reaches(roof):
     layer = Rain(rate_mm_h=20.0).prepare(roof, [], seed=1)
     cam = Camera.look_at([0.0, -6.0, 3.0], [0.0, 0.0, 0.0], width=32, height=24)
-    from geoweather.weather.rain import splash_splats
+    from geoweather.weather.precipitation.rain import splash_splats
 
     s = splash_splats(1, 0.7, cam, n_sites=layer.splash_sites, box=layer.box_for(cam), fall_map=layer.fall_map,
                       look=layer.look, camera_velocity=(0, 0, 0), color=(1, 1, 1), w2c=cam.w2c)

@@ -53,9 +53,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ..physics.media import fog_blend
-from ..physics.particles import (
+from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
+from ...physics.media import fog_blend
+from ...physics.particles import (
     Population,
     SpawnBox,
     camera_box,
@@ -68,9 +68,9 @@ from ..physics.particles import (
     streak_energy_scale,
     streak_shapes,
 )
-from ..physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
-from ..conventions import PARTICLE_NEAR_M
-from .base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
+from ...conventions import PARTICLE_NEAR_M
+from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
 
