@@ -57,21 +57,33 @@ class MeshFile:
 
     vertices (V, 3) and faces (F, 3) as the file holds them (trimesh's float64 / int64);
     face_labels (F,) uint8 where the file is a PLY with a per-face `label`, else None;
-    face_colors (F, 3) float64 sRGB in [0, 1] where asked for and the mesh has colours, else None."""
+    face_colors (F, 3) float64 sRGB in [0, 1] where asked for and the mesh has colours, else None;
+    uv (V, 2) float64 texture coordinates (v = 0 at the image's bottom row) and texture
+    (H, W, 3) uint8 sRGB, where asked for and the mesh has a texture image (OBJ's map_Kd, glTF's
+    baseColorTexture), else None."""
 
     vertices: np.ndarray
     faces: np.ndarray
     face_labels: np.ndarray | None
     face_colors: np.ndarray | None
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
 
 
-def read_mesh(path: str | Path, *, colors: bool = False) -> MeshFile:
+def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False) -> MeshFile:
     """Read a mesh file (one clear ConfigError line when it cannot be read).
 
-    colors: also read per-face colours (vertex colours are averaged onto faces by trimesh)."""
+    colors: also read per-face colours (vertex colours are averaged onto faces by trimesh);
+    textures: also read UVs and the texture image (a texture the file names but that is missing
+    is a ConfigError naming it)."""
     import trimesh
 
     path = Path(path)
+    if textures:
+        missing = missing_texture(path)
+        if missing is not None:
+            raise ConfigError(f"{path}: texture file {missing} not found; put it where the file names it, "
+                              "or remove the reference")
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for malformed files
@@ -88,7 +100,43 @@ def read_mesh(path: str | Path, *, colors: bool = False) -> MeshFile:
             fc = np.asarray(mesh.visual.face_colors)[:, :3] / 255.0
         except Exception:  # no colour information
             fc = None
-    return MeshFile(vertices=mesh.vertices, faces=mesh.faces, face_labels=labels, face_colors=fc)
+    uv = tex = None
+    if textures:
+        uv = getattr(mesh.visual, "uv", None)
+        mat = getattr(mesh.visual, "material", None)
+        image = None if mat is None else (getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None))
+        if uv is not None and image is not None and len(uv) == len(mesh.vertices):
+            uv, tex = np.asarray(uv, np.float64), np.asarray(image.convert("RGB"), np.uint8)
+        else:
+            uv = None
+    return MeshFile(vertices=mesh.vertices, faces=mesh.faces, face_labels=labels, face_colors=fc, uv=uv, texture=tex)
+
+
+def missing_texture(path: Path) -> str | None:
+    """The first texture an .obj's material library or a .gltf names that does not exist, else None."""
+    import json
+    import re
+
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".obj":
+            for lib in re.findall(r"^mtllib\s+(.+?)\s*$", path.read_text(errors="replace"), re.M):
+                mtl = path.parent / lib
+                if not mtl.exists():
+                    return str(mtl)
+                for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), re.M):
+                    if not (mtl.parent / tex).exists():
+                        return f"{mtl.parent / tex} (named by {mtl.name})"
+        elif suffix == ".gltf":
+            doc = json.loads(path.read_text())
+            for img in doc.get("images", []):
+                uri = img.get("uri", "")
+                if uri and not uri.startswith("data:") and not (path.parent / uri).exists():
+                    return str(path.parent / uri)
+    except (OSError, ValueError):
+        return None  # unreadable: trimesh says what is wrong with it
+    return None
+
 
 
 _HEADER_MAX_BYTES = 1 << 16

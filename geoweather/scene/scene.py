@@ -1,17 +1,25 @@
-"""`Scene`: geometry (mesh + face labels), appearance, sky and sun, and which way is up."""
+"""`Scene`: geometry (mesh + face labels), appearance, sky and sun, which way is up, and the
+similarity transform (`SceneFrame`) that brought its source into the scene frame."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Callable, Sequence
 
+import sys
+
 import numpy as np
 
-from ..cameras import Camera
+from ..cameras import Camera, CameraPath, orbit_camera_path
 from ..contracts import Appearance
-from ..conventions import LABELS, WORLD_UP
+from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
+from ..geometry.scene_frame import SceneFrame, estimate_scene_frame, sample_surface
 from ..rays import RayCaster
 from .sky import Sky
+
+# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
+# a floor holding 5% of the area, few enough to take ~0.1 s.
+FRAME_SAMPLES = 20000
 
 
 @dataclass(eq=False)
@@ -19,8 +27,11 @@ class Scene:
     """A scene every weather asks questions of.
 
     vertices: (V, 3) float32 metres; faces: (F, 3) int64; face_labels: (F,) uint8 class ids
-    (`gw.LABELS`); appearance shades hits on the mesh; camera_path(n, width, height) gives a
-    default camera path.
+    (`gw.LABELS`); appearance shades hits on the mesh; camera_path: the default path, a
+    `CameraPath` in physical time, or a camera list's sampler camera_path(n, width, height)
+    (a capture's own cameras, with no time). Everything is in the scene frame (+Z up, metres,
+    ground at z = 0); `frame` maps the source's own coordinates into it and records how it was
+    obtained.
     """
 
     name: str
@@ -30,8 +41,9 @@ class Scene:
     appearance: Appearance
     sky: Sky = field(default_factory=Sky)
     up: np.ndarray = field(default_factory=lambda: WORLD_UP.copy())
-    camera_path: Callable[..., Sequence[Camera]] | None = None
+    camera_path: CameraPath | Callable[..., Sequence[Camera]] | None = None
     backend: str = "auto"
+    frame: SceneFrame = field(default_factory=SceneFrame)
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32).reshape(-1, 3)
@@ -64,15 +76,34 @@ class Scene:
         names = {v: k for k, v in LABELS.items()}
         return {names[int(i)] for i in np.unique(self.face_labels) if int(i) in names}
 
-    def default_cameras(self, n: int = 30, *, width: int = 640, height: int = 360) -> list[Camera]:
-        """The scene's default camera path, n cameras at the given resolution."""
-        if self.camera_path is not None:
-            return list(self.camera_path(n, width, height))
-        return orbit_cameras(self.bounds, n, width=width, height=height, up=self.up)
+    def default_cameras(self, n: int = 30, *, width: int = 640, height: int = 360, fps: float = 24.0,
+                        t0: float = 0.0) -> list[Camera]:
+        """n cameras of the scene's default path at t = t0 + i / fps (a capture's camera list,
+        which has no time: n of its cameras, spread over it)."""
+        path = self.path()
+        if isinstance(path, CameraPath):
+            return path.sample(n, fps=fps, t0=t0, width=width, height=height)
+        return list(path(n, width, height))
+
+    def overview_cameras(self, n: int, *, width: int = 640, height: int = 360) -> list[Camera]:
+        """n cameras spread over the whole default path (a drive end to end, one full orbit, a
+        capture's list): views for datasets, tests and overviews, not frames of a video."""
+        path = self.path()
+        if isinstance(path, CameraPath):
+            return path.spread(n, width=width, height=height)
+        return list(path(n, width, height))
+
+    def path(self) -> CameraPath | Callable[..., Sequence[Camera]]:
+        """The default camera path: the scene's own, else an orbit of its bounds."""
+        return self.camera_path if self.camera_path is not None else orbit_camera_path_of(self.bounds, up=self.up)
 
 
-def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WORLD_UP) -> list[Camera]:
-    """n cameras on a circle around the bounds' centre, looking at it from ~25 degrees up.
+ORBIT_SPEED_DEG_S = 10.0
+"""A scene's default orbit turns at 10 degrees a second (a full turn in 36 s)."""
+
+
+def orbit_camera_path_of(bounds: np.ndarray, *, up=WORLD_UP, angular_speed_deg_s: float = ORBIT_SPEED_DEG_S) -> CameraPath:
+    """A circle around the bounds' centre, looking at it from ~25 degrees up, in time.
 
     The radius frames the central part of the bounds (a third of the horizontal diagonal), so
     a large, flat scene such as the street is seen from inside its extent, not as a speck."""
@@ -80,9 +111,89 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
     centre = 0.5 * (lo + hi)
     centre[2] = lo[2] + 0.2 * (hi[2] - lo[2])
     radius = max(float(np.linalg.norm((hi - lo)[:2])) / 3.0, 1.0)
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / max(n, 1)
-        eye = centre + radius * np.array([np.cos(a), np.sin(a), 0.45])
-        cams.append(Camera.look_at(eye, centre, width=width, height=height, up=up))
-    return cams
+    return orbit_camera_path(centre, radius_m=radius, height_m=0.45 * radius, angular_speed_deg_s=angular_speed_deg_s,
+                             up=up)
+
+
+def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WORLD_UP,
+                  fps: float | None = None, t0: float = 0.0) -> list[Camera]:
+    """n cameras of `orbit_camera_path_of(bounds)`: at t = t0 + i / fps, or (fps None) spread
+    over one full turn."""
+    path = orbit_camera_path_of(bounds, up=up)
+    if fps is None:
+        return path.spread(n, width=width, height=height)
+    return path.sample(n, fps=fps, t0=t0, width=width, height=height)
+
+
+def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray | None = None, *,
+                 cameras_c2w: np.ndarray | None = None, up="auto", metres_per_unit: float | None = None,
+                 depth_scale=None, where: str = "scene", backend: str = "auto", seed: int = 0,
+                 caster: RayCaster | None = None, report: bool = True) -> SceneFrame:
+    """The SceneFrame of a mesh source in its own coordinates (`geometry.scene_frame`).
+
+    vertices (V, 3), faces (F, 3); face_labels (F,) uint8 where the file has labels (their
+    ground classes pick the floor), else None; cameras_c2w (M, 4, 4) OpenCV; caster: ray queries
+    over this mesh in these coordinates (built here when there are cameras and none is given).
+    Prints one line per estimated part to stderr (report=True), so an assumption is never silent.
+    """
+    rng = np.random.default_rng([int(seed), 0x5CE4E])
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    pts, fid = sample_surface(v, f, FRAME_SAMPLES, rng) if len(f) else (np.zeros((0, 3)), np.zeros(0, np.int64))
+    normals = ground = None
+    if len(pts):
+        tri = v[f[fid]]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        if face_labels is not None:
+            ground = np.isin(np.asarray(face_labels)[fid], [LABELS[k] for k in GROUND_LABELS])
+    if cameras_c2w is not None and len(cameras_c2w) and caster is None and len(f):
+        caster = RayCaster(np.asarray(v, np.float32), f, backend=backend)
+    frame = estimate_scene_frame(pts, normals, cameras_c2w=cameras_c2w, ground_mask=ground, caster=caster, up=up,
+                                 metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=where, seed=seed)
+    if report:
+        for line in frame.summary():
+            print(f"{where}: {line}", file=sys.stderr)
+    return frame
+
+
+def camera_to_scene(cam: Camera, frame: SceneFrame) -> Camera:
+    """A source camera in the scene frame (same intrinsics)."""
+    from dataclasses import replace
+
+    return cam if frame.is_identity else replace(cam, c2w=frame.c2w_to_scene(cam.c2w))
+
+
+# Pixels per view the metric-scale estimate compares.
+DEPTH_PIXELS = 500
+# ... where the depth changes by less than this fraction per pixel: a depth map sampled a fraction
+# of a pixel off the pixel centre (a supersampled render keeps one sub-sample) is then still
+# within a fraction of a percent of the centre's depth, while grazing surfaces would bias it.
+DEPTH_SMOOTH_PER_PX = 0.01
+
+
+def depth_scale_of(caster: RayCaster, views, *, seed: int = 0):
+    """Metres per unit from metric depth: views [(camera in the source frame, z-depth in metres
+    (H, W))]; the same pixels' z-depth in the source's units comes from `caster` (the source's
+    mesh) -> `scene_frame.scale_from_depth`'s (scale, Estimate), or None without enough pixels."""
+    from ..geometry.scene_frame import scale_from_depth
+
+    rng = np.random.default_rng([int(seed), 0xDE9])
+    metric, units = [], []
+    for cam, depth in views:
+        valid = np.isfinite(depth) & (depth > 0)
+        filled = np.where(valid, depth, 0.0)
+        gy, gx = np.gradient(filled) if min(depth.shape) > 1 else (np.zeros_like(filled), np.zeros_like(filled))
+        smooth = valid & (np.maximum(np.abs(gx), np.abs(gy)) <= DEPTH_SMOOTH_PER_PX * np.where(valid, depth, 1.0))
+        ok = np.flatnonzero((smooth if smooth.sum() >= 20 else valid).ravel())
+        if len(ok) == 0:
+            continue
+        pix = rng.choice(ok, size=min(DEPTH_PIXELS, len(ok)), replace=False)
+        py, px = np.divmod(pix, cam.width)
+        d = cam.pixel_dirs(px + 0.5, py + 0.5).reshape(-1, 3).astype(np.float32)
+        hits = caster.intersect(np.asarray(cam.origin, np.float32), d)
+        units.append(hits.t * (d @ cam.forward.astype(np.float32)))
+        metric.append(depth.ravel()[pix])
+    if not metric:
+        return None
+    return scale_from_depth(np.concatenate(metric), np.concatenate(units))
