@@ -23,10 +23,11 @@ from ...physics.waves import WaveSpec, make_wave_field
 from ...cameras import Camera
 from ...contracts import SceneView
 from ..base import WeatherConfig, WeatherLayer, register
-from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, trace_through_water
+from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, plane_extent, trace_through_water
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
 
 MODES = ("plane", "basin")
+FAR_FIELDS = ("scene", "infinite")
 
 
 @register
@@ -59,7 +60,10 @@ class Flood(WeatherConfig):
     aa_samples: int = 4
     """Extra samples per refined pixel, per side (k x k)."""
     mode: str = "plane"
-    """"plane": an infinite water plane; "basin": only ground below the level connected to the sources."""
+    """"plane": a water plane over the scene's ground; "basin": only ground below the level connected to the sources."""
+    far_field: str = "scene"
+    """Where the water ends: "scene": at the scene's ground extent (its bounding box on the water
+    plane; beyond it rays see what lies past the scene, e.g. sky); "infinite": the plane reaches the horizon."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
@@ -98,6 +102,8 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.aa_samples: must be an integer in 1..8, got {self.aa_samples!r}")
         if self.mode not in MODES:
             raise ConfigError(f"flood.mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.far_field not in FAR_FIELDS:
+            raise ConfigError(f"flood.far_field: must be one of {', '.join(FAR_FIELDS)}, got {self.far_field!r}")
         if self.sources_xy is not None:
             src = check_vector("flood.sources_xy", self.sources_xy, len(tuple(self.sources_xy)))
             if len(src) == 0 or len(src) % 2:
@@ -152,8 +158,11 @@ class Flood(WeatherConfig):
             # Grown by one cell so that the shoreline comes from the geometry (the depth test
             # against the rising ground), not from the map's cell edges.
             wet = ndimage.binary_dilation(wet)
+        extent = None
+        if self.far_field == "scene":  # the scene's bounding box, seen on the water plane
+            extent = plane_extent(level_plane, scene.bounds)
         surface = WaterSurface(level_plane, field, opt, wet=wet, wet_map=wet_map,
-                               wet_outside=self.mode == "basin" and self.sources_xy is None)
+                               wet_outside=self.mode == "basin" and self.sources_xy is None, extent=extent)
         return FloodLayer(self, surface, ground=ground, fit=fit)
 
 

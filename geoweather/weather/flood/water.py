@@ -72,6 +72,7 @@ class WaterSurface:
     wet: np.ndarray | None = None
     wet_map: "HeightMap | None" = None  # the HeightMap `wet` is indexed by
     wet_outside: bool = False  # whether water stands outside the map (a flood from the border)
+    extent: np.ndarray | None = None  # (2, 2) plane-coordinate min/max corners where water may stand; None: unbounded
 
     @property
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -96,12 +97,25 @@ class WaterSurface:
         _, grad = waves.height_and_gradient_fast(self.field, np.stack([p @ e1, p @ e2], 1), t)
         return waves.normals_from_gradient(grad, e1, e2, n)
 
+    @property
+    def bounded(self) -> bool:
+        """Whether water stands only in places (a basin's wet cells, or the scene's extent)."""
+        return self.wet is not None or self.extent is not None
+
     def is_wet(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: whether water stands at these surface points (always, in plane mode)."""
+        """(N,) bool: whether water stands at these surface points: inside the extent (if any)
+        and, in basin mode, on a wet cell (or outside the map for a flood from the border)."""
+        n = len(points)
+        out = np.ones(n, bool)
+        if self.extent is not None and n:
+            e1, e2, _ = self.frame
+            rel = np.asarray(points, np.float64) - self.level_plane.origin
+            xy = np.stack([rel @ e1, rel @ e2], 1)
+            out &= ((xy >= self.extent[0]) & (xy <= self.extent[1])).all(1)
         if self.wet is None:
-            return np.ones(len(points), bool)
+            return out
         i, j, inside = self.wet_map.cell_of(self.wet_map.plane_coords(points))
-        return np.where(inside, self.wet[i, j], self.wet_outside)
+        return out & np.where(inside, self.wet[i, j], self.wet_outside)
 
     def crossings(self, origins: np.ndarray, dirs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (N,) to where each ray crosses the surface (inf: none), (N,) whether each
@@ -265,6 +279,17 @@ class WaterResult:
     normals: np.ndarray  # (N, 3) surface normal where `surface`, else 0
 
 
+def plane_extent(plane: Plane, bounds: np.ndarray) -> np.ndarray:
+    """The (2, 3) box `bounds` (min, max corners) on `plane`: min/max (2, 2) of its 8 corners'
+    coordinates along the plane's frame (e1, e2), relative to the plane's origin."""
+    e1, e2 = plane.frame()
+    lo, hi = np.asarray(bounds, np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rel = corners - plane.origin
+    xy = np.stack([rel @ e1, rel @ e2], 1)
+    return np.stack([xy.min(0), xy.max(0)])
+
+
 def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray) -> np.ndarray:
     """Cheap test before any water work: (N,) bool of rays that may meet the water before their
     scene hit, or start in it. The slab |height - level| <= max wave height bounds the surface."""
@@ -301,8 +326,8 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     normals = np.zeros((n, 3), np.float32)
     dirs = np.ascontiguousarray(dirs, np.float32)
     x = surface.cross(origins, dirs, hits.t, t)
-    # where water stands at the crossing (always, in plane mode)
-    wet = x.meets if surface.wet is None else x.meets & surface.is_wet(x.point)
+    # where water stands at the crossing (inside the scene's extent; on wet cells, basin mode)
+    wet = x.meets & surface.is_wet(x.point) if surface.bounded else x.meets
 
     # --- rays from the air that meet the surface ---------------------------------------------
     ia = np.flatnonzero(x.in_air & wet)
@@ -326,7 +351,7 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     # --- rays that start under the water -----------------------------------------------------
     # (the origin's own cell decides whether a submerged origin is in standing water, basin mode)
     under = ~x.in_air
-    if surface.wet is not None and under.any():
+    if surface.bounded and under.any():
         under &= surface.is_wet(np.ascontiguousarray(ob, np.float32))
     ib = np.flatnonzero(under)
     if len(ib):

@@ -445,3 +445,29 @@ def test_toml_table_and_cli_flags_build_the_same_flood(capsys):
     rc = cli_main(["simulate", "--flood-level-m", "nan", "--out", "/nonexistent/never"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "flood.level_m" in err and "\n" not in err
+
+
+def test_water_ends_at_the_scene_ground_extent_unless_asked_to_reach_the_horizon(yard):
+    """Hard case: a flood below the ground (level -1 m under the 24 m yard). Over the yard its
+    surface is hidden under the ground; beyond the yard's edge an infinite plane still showed
+    water up to the horizon. By default (far_field "scene") water stands only inside the scene's
+    extent on the plane: no water pixel; "infinite" keeps the old far field, water at the horizon."""
+    sc = scene_of(yard)
+    cam = gw.Camera.look_at((0.0, 0.0, 2.0), (-100.0, 0.0, 1.0), width=48, height=32, fov_y_deg=40)  # away from the boxes
+    low = dict(level_m=-1.0, wave_amplitude_m=0.0, aa_budget=0.0)
+    bounded = render(sc, [gw.Flood(**low)], cam)
+    infinite = render(sc, [gw.Flood(**low, far_field="infinite")], cam)
+    assert (bounded.labels == WATER).sum() == 0
+    assert (infinite.labels == WATER).sum() > 0
+    # inside the extent the water is unchanged: a flood above the ground shows the same water
+    up = dict(level_m=LEVEL, wave_amplitude_m=0.0, aa_budget=0.0)
+    near = gw.Camera.look_at((-8.0, -3.0, 2.5), (2.0, 1.0, LEVEL), width=48, height=32, fov_y_deg=30)
+    a, b = render(sc, [gw.Flood(**up)], near), render(sc, [gw.Flood(**up, far_field="infinite")], near)
+    inner = interior(a.labels == WATER)  # (2x2 interleaved sigma points: away from its edge)
+    assert inner.sum() > 100
+    np.testing.assert_array_equal(a.rgb[inner], b.rgb[inner])
+
+
+def test_far_field_is_checked():
+    with pytest.raises(ConfigError, match="flood.far_field"):
+        gw.Flood(far_field="everywhere")
