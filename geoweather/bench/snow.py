@@ -118,7 +118,7 @@ def bench_snow_cover_vs_reference(ctx: BenchContext) -> list[BenchResult]:
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     rng = np.random.default_rng(4)
-    sub = np.sort(rng.choice(len(d), size=4000 if ctx.quick else 40000, replace=False))
+    sub = np.sort(rng.choice(len(d), size=min(len(d), 4000 if ctx.quick else 40000), replace=False))
     ds = np.ascontiguousarray(d[sub])
     scale = len(d) / len(sub)  # timings below are per full 640x360 frame
     t_scene, hs = median_time(lambda: scene.caster.intersect(o, ds), ctx.repeats)
