@@ -85,7 +85,7 @@ def bench_demo_frame(ctx: BenchContext) -> list[BenchResult]:
     sd = np.ascontiguousarray(np.broadcast_to(scene.sky.sun.dir, so.shape))
     t_shadow, _ = median_time(lambda: impl.occluded(so, sd, np.full(len(so), np.inf, np.float32)), ctx.repeats)
     floor = t_prim + t_shadow
-    return [BenchResult("frame/demo_fog_640x360", per_frame, None, "", "Embree floor (primary + shadow rays)", {
+    return [BenchResult(f"frame/demo_fog_{ctx.width}x{ctx.height}", per_frame, None, "", "Embree floor (primary + shadow rays)", {
         "fps": 1.0 / per_frame,
         "stages_ms": {k: v * 1e3 for k, v in stages.items()},
         "embree_floor_ms": floor * 1e3,

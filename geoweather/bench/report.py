@@ -251,7 +251,7 @@ def _plot_frames(rows: list[BenchResult], path: Path) -> list[BenchResult]:
     ax.set_yticklabels([r.name for r in frames], fontsize=8)
     ax.invert_yaxis()
     ax.set_xlabel("ms per frame (stages, medians); black tick: Embree floor of the frame's rays")
-    ax.legend(fontsize=7, ncol=4, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the bars, not over them
     ax.grid(True, axis="x", alpha=0.25)
     fig.tight_layout()
     fig.savefig(path)
