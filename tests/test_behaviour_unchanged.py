@@ -10,6 +10,7 @@ change that is meant to alter what a frame shows records new references in its o
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -51,7 +52,10 @@ def render_case(scene, name: str):
     import geoweather as gw
 
     index, t, seed, weather = _cases()[name]
-    cams = scene.default_cameras(PATH_FRAMES, width=WIDTH, height=HEIGHT)
+    # the drive's cameras spread over the whole street, as default_cameras gave them before the
+    # paths had time (issue 14): without their time and velocity, so the frame is at t and still
+    cams = [dataclasses.replace(c, time_s=None, velocity_m_s=None)
+            for c in scene.overview_cameras(PATH_FRAMES, width=WIDTH, height=HEIGHT)]
     (frame,) = gw.simulate(scene, weather, [cams[index]], resolution=(WIDTH, HEIGHT), t0=t, seed=seed,
                            progress=False)
     return frame
