@@ -94,7 +94,7 @@ def bench_rain_frame(ctx: BenchContext) -> list[BenchResult]:
     WeatherCity's fixed look, in snowfall."""
     from ..api import prepare
     from ..render.compositor import render_frame
-    from ..weather.precipitation.rain import Rain, Snowfall
+    from ..weather.precipitation import Rain, Snowfall
 
     scene = ctx.street
     cams = ctx.demo_cameras(8)[::2]

@@ -13,7 +13,8 @@ from geoweather.render.compositor import render_frame
 from geoweather.scene.sources import load_scene
 from geoweather.weather.precipitation.wet import MIN_GLOSS, water_schlick, wet_albedo_ratio
 from geoweather.render.compositor import rasterize_splats
-from geoweather.weather.precipitation.rain import MAX_PARTICLES, RAIN_LOOK, Rain, Snowfall, particle_splats
+from geoweather.weather.precipitation.rain import MAX_PARTICLES, RAIN_LOOK, Rain, particle_splats
+from geoweather.weather.precipitation.snowfall import Snowfall
 
 
 @pytest.fixture(scope="module")

@@ -24,6 +24,7 @@ from geoweather.physics.particles import (
     streak_energy_scale,
     streak_shapes,
 )
+from geoweather.weather.precipitation.snowfall import Snowfall
 from geoweather.physics.splashes import RippleField, ripple_slopes, splash_events
 from geoweather.render.compositor import render_frame
 from geoweather.raster.gaussians import Gaussians, RasterSettings, rasterize_reference
@@ -32,7 +33,6 @@ from geoweather.weather.precipitation.rain import (
     DROP_REFLECTANCE,
     SNOW_ALBEDO,
     Rain,
-    Snowfall,
     _cone_dirs,
     _fibonacci_sphere,
     drop_radiance,

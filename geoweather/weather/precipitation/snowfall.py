@@ -1,0 +1,65 @@
+"""Falling snow: flakes as energy-conserving streak Gaussians lit by the sun and the sky,
+sheltered by the scene (the falling-particle machinery is the rain's, `rain.FallingLayer`).
+
+WeatherCity's snowfall (supp. §1.1): 16,000 flakes of colour (0.9, 0.9, 0.95), opacity 0.2;
+geoweather's flakes are 3-8 mm at ~1 m/s with a sway, lit as small Lambertian spheres
+(`rain.flake_radiance`), WeatherCity's fixed colour with look="fixed".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
+from ...physics.particles import snow_population
+from ..base import WeatherConfig, register
+from .rain import SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count
+
+
+@register
+@dataclass(frozen=True)
+class Snowfall(WeatherConfig):
+    """Falling snow flakes (combine with gw.Snow for snow cover)."""
+
+    name: ClassVar[str] = "snowfall"
+
+    count: int = 16_000
+    """Flakes in the spawn box (WeatherCity's 16,000)."""
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Wind velocity, m/s, world axes."""
+    turbulence: float = 0.3
+    """Sway of each flake about its drift, metres (a sum of slow sinusoids)."""
+    fall_speed_m_s: float = 1.0
+    """Mean fall speed of the flakes, m/s (aggregates fall at about 1 m/s)."""
+    exposure_s: float = SNOW_LOOK.exposure_s
+    """Camera exposure in seconds (motion blur of a flake)."""
+    look: str = "lit"
+    """"lit": flakes of albedo 0.9 lit by the scene's sun (Lambert-sphere phase) and sky;
+    "fixed": `color` (WeatherCity's)."""
+    color: tuple[float, float, float] = SNOW_LOOK.color
+    """Linear RGB of a flake with look="fixed" (WeatherCity's)."""
+    opacity: float = SNOW_LOOK.opacity
+    """Peak opacity of a flake (WeatherCity's)."""
+    box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
+    """Size of the spawn box that follows the camera, metres (x, y, up)."""
+    box_ahead_m: float = 6.0
+    """How far the box's centre sits in front of the camera, metres."""
+
+    def __post_init__(self) -> None:
+        _check_count("snowfall.count", self.count)
+        if self.look not in SNOW_LOOKS:
+            raise ConfigError(f"snowfall.look: one of {', '.join(SNOW_LOOKS)}, got {self.look!r}")
+        set_frozen(self, "wind", check_vector("snowfall.wind", self.wind, 3))
+        check_positive("snowfall.turbulence", self.turbulence, allow_zero=True)
+        check_positive("snowfall.fall_speed_m_s", self.fall_speed_m_s)
+        check_positive("snowfall.exposure_s", self.exposure_s, allow_zero=True)
+        set_frozen(self, "color", check_color("snowfall.color", self.color))
+        check_range("snowfall.opacity", self.opacity, 0.0, 1.0)
+        set_frozen(self, "box_m", _check_box("snowfall.box_m", self.box_m))
+        check_positive("snowfall.box_ahead_m", self.box_ahead_m, allow_zero=True)
+
+    def prepare(self, scene, cameras, *, seed: int = 0) -> "FallingLayer":
+        pop = snow_population(seed, self.count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
+                              turbulence_m=self.turbulence, up=scene.up)
+        look = ParticleLook(self.color, self.opacity, self.exposure_s)
+        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m, lit=self.look == "lit")
