@@ -11,9 +11,12 @@ change that is meant to alter what a frame shows records new references in its o
 Re-recorded once, on d13ccba (main's other branches, none of issue 15's changes), after the
 finite-extent fog (492a8b7) moved 1063 values of the "all" frame by at most 2.4e-7; the issue-15
 tree merged with those branches renders all nine frames bit-identical to that recording.
+Issue 14 re-recorded "rain", "snowfall" and "all" on purpose (energy-conserving streaks, lit drops
+and flakes, the rain medium, splashes, ripples); the other six stay bit-identical.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -55,7 +58,10 @@ def render_case(scene, name: str):
     import geoweather as gw
 
     index, t, seed, weather = _cases()[name]
-    cams = scene.default_cameras(PATH_FRAMES, width=WIDTH, height=HEIGHT)
+    # the drive's cameras spread over the whole street, as default_cameras gave them before the
+    # paths had time (issue 14): without their time and velocity, so the frame is at t and still
+    cams = [dataclasses.replace(c, time_s=None, velocity_m_s=None)
+            for c in scene.overview_cameras(PATH_FRAMES, width=WIDTH, height=HEIGHT)]
     (frame,) = gw.simulate(scene, weather, [cams[index]], resolution=(WIDTH, HEIGHT), t0=t, seed=seed,
                            progress=False)
     return frame
