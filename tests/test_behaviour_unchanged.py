@@ -11,6 +11,10 @@ change that is meant to alter what a frame shows records new references in its o
 Re-recorded once, on d13ccba (main's other branches, none of issue 15's changes), after the
 finite-extent fog (492a8b7) moved 1063 values of the "all" frame by at most 2.4e-7; the issue-15
 tree merged with those branches renders all nine frames bit-identical to that recording.
+Then the rain branch (merge 7322647: rain's motion in time) changed the rgb of rain, snowfall and
+all (depth and labels unchanged); those three were re-pinned on the merged tree, where the other
+six still matched. The cameras are written out (`_recorded_camera`) since the street's default
+path was respaced by another branch.
 """
 from __future__ import annotations
 
@@ -19,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from geoweather.cameras import Camera
 
 REF = Path(__file__).resolve().parent / "data" / "frames_before_issue15.npz"
 WIDTH, HEIGHT = 96, 54
@@ -55,10 +61,19 @@ def render_case(scene, name: str):
     import geoweather as gw
 
     index, t, seed, weather = _cases()[name]
-    cams = scene.default_cameras(PATH_FRAMES, width=WIDTH, height=HEIGHT)
-    (frame,) = gw.simulate(scene, weather, [cams[index]], resolution=(WIDTH, HEIGHT), t0=t, seed=seed,
+    (frame,) = gw.simulate(scene, weather, [_recorded_camera(index)], resolution=(WIDTH, HEIGHT), t0=t, seed=seed,
                            progress=False)
     return frame
+
+
+def _recorded_camera(index: int):
+    """Camera `index` of the street's 60-frame drive as it was when the frames were recorded
+    (data_gen.drive_path at 42764d0), written out here so that a later change of the scene's
+    default path does not move the pinned frames."""
+    s = index / (PATH_FRAMES - 1)
+    eye = np.array([-40.0 + 70.0 * s, -2.2 + 0.15 * np.sin(2 * np.pi * s), 1.6])
+    target = eye + np.array([10.0, 0.25 * np.sin(np.pi * s), -1.2])
+    return Camera.look_at(eye, target, width=WIDTH, height=HEIGHT, fov_y_deg=55.0)
 
 
 @pytest.fixture(scope="module")
