@@ -247,8 +247,10 @@ def registered_commands() -> dict[str, str]:
             found[ep.name] = ep.value
     except Exception:  # a broken distribution's metadata must not take the command line down
         pass
-    found.update(_checkout_commands(Path(__file__).resolve().parents[1] / "pyproject.toml"))
-    return found
+    local = _checkout_commands(Path(__file__).resolve().parents[1] / "pyproject.toml")
+    # The checkout's table first, in its order (so --help lists commands as pyproject.toml does
+    # whatever order the installed metadata keeps), then commands only other distributions add.
+    return {**local, **{k: v for k, v in found.items() if k not in local}}
 
 
 def _checkout_commands(pyproject: Path) -> dict[str, str]:
