@@ -14,7 +14,10 @@ tree merged with those branches renders all nine frames bit-identical to that re
 Then the rain branch (merge 7322647: rain's motion in time) changed the rgb of rain, snowfall and
 all (depth and labels unchanged); those three were re-pinned on the merged tree, where the other
 six still matched. The cameras are written out (`_recorded_camera`) since the street's default
-path was respaced by another branch.
+path was respaced by another branch. After main's issue-18 fixes (flood grazing crossings, basin
+extent) and its own re-recording with the respaced path, all nine were re-pinned on the merged tree
+with the written-out cameras (the frames now pin main's behaviour; issue 15's restructuring was
+checked bit-identical at each step before).
 """
 from __future__ import annotations
 
