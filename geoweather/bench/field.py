@@ -55,6 +55,37 @@ def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
     return rows
 
 
+@entry("field-carve")
+def bench_carve(ctx: BenchContext) -> list[BenchResult]:
+    """Occupancy carving of the CPU preset's grid over a cubic box seen by 50 cameras (a capture's
+    setup): the block kernel, and the every-cell reference on a coarser grid (by value)."""
+    from ..cameras import Camera
+    from ..field.carve import seen_cells, seen_cells_reference
+    from ..field.model import occupancy_resolution
+    from ..field.train import PRESETS
+
+    aabb = np.array([[-4.0, -4.0, -2.0], [4.0, 4.0, 6.0]])
+    rng = np.random.default_rng(0)
+    cams = []
+    for i in range(50):  # a hemisphere of views of the centre, 1080 x 1920 phone frames
+        a, e = 2 * np.pi * i / 50, rng.uniform(-0.2, 0.8)
+        eye = 3.0 * np.array([np.cos(a) * np.cos(e), np.sin(a) * np.cos(e), np.sin(e)]) + [0, 0, 1.0]
+        cams.append(Camera.look_at(eye, rng.normal(0, 0.3, 3) + [0, 0, 1.0], width=1080, height=1920, fov_y_deg=70.0))
+    occ = PRESETS["cpu"].occupancy
+    res = occupancy_resolution(aabb, occ.max_resolution, occ.max_cells)
+    seen_cells(aabb, (8, 8, 8), cams[:1])  # compile
+    t, seen = median_time(lambda: seen_cells(aabb, res, cams), max(1, ctx.repeats // 2))
+    coarse = (48, 48, 48) if ctx.quick else (96, 96, 96)
+    t_ref, ref = median_time(lambda: seen_cells_reference(aabb, coarse, cams), 1, warmup=0)
+    t_blk, blk = median_time(lambda: seen_cells(aabb, coarse, cams), 1, warmup=0)
+    return [
+        BenchResult("field-carve/blocks", t, None, "", "", {"grid": list(res), "cameras": len(cams), "seen": float(seen.mean())}),
+        BenchResult("field-carve/blocks_vs_reference", t_blk, int((blk != ref).sum()), "cells decided otherwise",
+                    "every cell against every camera (numpy)", {"grid": list(coarse), "reference_s": t_ref,
+                                                                "reference_s_at_full_grid_est": t_ref * np.prod(res) / np.prod(coarse)}),
+    ]
+
+
 # --- a run to measure ------------------------------------------------------------------------------
 def _quick_run(ctx: BenchContext) -> Path:
     """A small trained run of synthetic:box_under_roof (cached in the temp folder per session)."""
@@ -72,7 +103,7 @@ def _quick_run(ctx: BenchContext) -> Path:
 
     args = argparse.Namespace(dataset=str(ds), out=str(run), preset="tiny", steps=40 if ctx.quick else 400, minutes=None,
                               seed=0, device=None, overwrite=True, extract_only=False, mesh_resolution=128,
-                              max_faces=100_000, quiet=True)
+                              max_faces=100_000, quiet=True, resume=False)
     cmd_reconstruct(args)
     return run
 
@@ -228,8 +259,12 @@ def bench_recon(ctx: BenchContext) -> list[BenchResult]:
         if "psnr_heldout" in h:
             curve[f"{h['train_s'] / 60:.1f}min"] = round(h["psnr_heldout"], 2)
     last = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()][-1]
+    phases = {}
+    if (run / "reconstruct.json").exists():  # the last session's setup / training / evaluation / extraction seconds
+        rep = json.loads((run / "reconstruct.json").read_text())
+        phases = {k: rep.get(k) for k in ("setup_s", "train_s", "eval_s", "extract_s", "budget_minutes")}
     rows.append(BenchResult("field-recon/psnr_heldout", last["train_s"], last.get("psnr_heldout"), "dB, sRGB, held-out views",
-                            "dataset images", {"steps": last["step"], "psnr_vs_minutes": curve}))
+                            "dataset images", {"steps": last["step"], "psnr_vs_minutes": curve, **phases}))
     gt_path = Path(info["dataset"]) / "mesh.ply"
     if not gt_path.exists():
         rows.append(BenchResult("field-recon/chamfer", 0.0, None, "", "", {"why": f"{gt_path} missing"}))

@@ -55,12 +55,12 @@ def save_checkpoint(path: str | Path, state: dict) -> None:
     path = Path(path)
     buf = io.BytesIO()
     torch.save({"format": FORMAT_VERSION, **state}, buf)
+    had_one = path.is_file()
     try:
         atomic_write_bytes(path, buf.getvalue())
     except OSError as e:
-        raise CheckpointError(
-            f"{path}: could not write checkpoint ({e.strerror or e}); the previous one is kept"
-        ) from None
+        kept = "the previous one is kept" if had_one else "there was none before"
+        raise CheckpointError(f"{path}: could not write checkpoint ({e.strerror or e}); {kept}") from None
 
 
 def load_checkpoint(path: str | Path, *, map_location="cpu") -> dict:

@@ -15,47 +15,95 @@ from pathlib import Path
 from ..config import ConfigError
 
 
-def cmd_reconstruct(args: argparse.Namespace) -> int:
-    from ..io.atomic import atomic_write_bytes, atomic_write_text
-    from .extract import ExtractConfig, extract_mesh, labelled_ply_bytes, points_ply_bytes, surface_points
-    from .train import PRESETS, RUN_MARKER, load_run, train
+def _check_args(args: argparse.Namespace, out: Path):
+    """Every flag checked before any work (one line each); -> the extraction config."""
+    import math
 
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        if args.overwrite:
-            if not (out / RUN_MARKER).exists():
-                raise ConfigError(f"{out}: exists and is not a reconstruct run; refusing to replace it")
-            shutil.rmtree(out)
-        elif not (out / RUN_MARKER).exists():
-            raise ConfigError(f"{out}: exists and is not a reconstruct run (use another --out)")
+    from .extract import ExtractConfig
+    from .train import PRESETS
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
     if args.preset not in PRESETS:
         raise ConfigError(f"--preset: one of {', '.join(PRESETS)}, got {args.preset!r}")
+    if args.minutes is not None and not (math.isfinite(args.minutes) and args.minutes > 0):
+        raise ConfigError(f"--minutes: must be a positive number of minutes, got {args.minutes}")
+    if args.steps is not None and args.steps < 1:
+        raise ConfigError(f"--steps: must be >= 1, got {args.steps}")
+    args.resume = getattr(args, "resume", False)  # a Namespace built by hand (the bench) may lack it
+    if args.resume and args.overwrite:
+        raise ConfigError("--resume and --overwrite: choose one")
+    return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces)
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    import time
+
+    from ..io.atomic import atomic_write_bytes, atomic_write_text
+    from .checkpoint import CHECKPOINT_NAME
+    from .extract import extract_mesh, labelled_ply_bytes, points_ply_bytes, surface_points
+    from .train import PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config, train
+
+    out = Path(args.out)
+    ecfg = _check_args(args, out)
+    is_run = (out / RUN_MARKER).exists()
+    if out.exists() and any(out.iterdir()):
+        if args.overwrite:
+            if not is_run:
+                raise ConfigError(f"{out}: exists and is not a reconstruct run; refusing to replace it")
+            shutil.rmtree(out)
+            is_run = False
+        elif not is_run:
+            raise ConfigError(f"{out}: exists and is not a reconstruct run (use another --out)")
+    has_checkpoint = is_run and (out / CHECKPOINT_NAME).exists()
+    if args.resume and not has_checkpoint and not args.extract_only:
+        raise ConfigError(f"{out}: no run to resume (no {CHECKPOINT_NAME}); leave out --resume to start one")
+    if has_checkpoint and not args.resume and not args.extract_only and args.minutes is not None:
+        stored = run_config(read_run_info(out), out).max_minutes
+        if stored is None or abs(stored - args.minutes) > 1e-9:
+            had = "no time budget" if stored is None else f"a budget of {stored:g} min"
+            raise ConfigError(f"{out}: holds a run with {had}; --resume --minutes {args.minutes:g} trains it "
+                              f"{args.minutes:g} minutes more, --overwrite starts over")
     config = PRESETS[args.preset]
     changes = {}
     if args.minutes is not None:
         changes["max_minutes"] = float(args.minutes)
+        if args.steps is None:
+            changes["steps"] = None  # the budget decides how many
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     if args.device is not None:
         changes["device"] = args.device
     config = replace(config, **changes)
+    log = None if args.quiet else print
+    report = {}
     if not args.extract_only:
-        result = train(args.dataset, out, config, steps=args.steps, progress=not args.quiet)
+        result = train(args.dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
+                       extend_minutes=args.minutes if args.resume else None)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
-        print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min; held-out PSNR {psnr}")
+        print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min (setup {result.setup_seconds:.1f} s, "
+              f"held-out evaluation {result.eval_seconds:.1f} s); held-out PSNR {psnr}")
+        require_trained(out, result.step, run_config(read_run_info(out), out), dataset=args.dataset)
+        report = json.loads((out / REPORT_NAME).read_text())
     from ..cameras import Camera
 
-    bundle, info, _ = load_run(out)
-    ecfg = ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces)
+    t0 = time.perf_counter()
+    bundle, info, ckpt = load_run(out)
+    require_trained(out, int(ckpt["step"]), run_config(info, out), dataset=args.dataset)
     cameras = [Camera(**info["cameras"][i]) for i in info["train"]] if "cameras" in info else None
-    mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras)
+    mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet)
     if len(mesh.faces) == 0:
-        raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; train longer?)")
+        raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; "
+                          f"train longer with --resume --minutes M)")
     atomic_write_bytes(out / "mesh.ply", labelled_ply_bytes(mesh))
     pts = surface_points(bundle.field, mesh, ecfg.n_points, inset_m=0.5 * stats["voxel_m"])
     atomic_write_bytes(out / "points.ply", points_ply_bytes(pts))
+    stats["seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_text(out / "extract.json", json.dumps(stats, indent=1))
-    print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points)")
+    if report:
+        report["extract_s"] = stats["seconds"]
+        atomic_write_text(out / REPORT_NAME, json.dumps(report, indent=1))
+    print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points); extraction {stats['seconds']:.1f} s")
     return 0
 
 
@@ -65,7 +113,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
     p.add_argument("--preset", default="cpu", help="cpu (default, 2 cores), gpu (larger), tiny (tests)")
     p.add_argument("--steps", type=int, help="optimiser steps [default: the preset's]")
-    p.add_argument("--minutes", type=float, help="stop after this much training time")
+    p.add_argument("--minutes", type=float,
+                   help="the training budget in minutes (setup, evaluation and extraction are timed apart); "
+                        "with --resume: this many minutes more")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out (with --minutes: extend its budget)")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

@@ -28,6 +28,9 @@ from ..conventions import LABELS
 from .pipeline import FieldBundle
 
 SKY = LABELS["sky"]
+MAX_RESOLUTION = 2048
+"""Voxels along the box's longest side at most: a cubic box at 2048 is 8.6e9 voxels (the TSDF keeps
+8 bytes of each, 69 GB), beyond any machine this runs on; a flat box such as the street's fits."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,10 @@ class ExtractConfig:
     """Connected components smaller than this are floaters and are removed."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
+    depth_pixels: int = 1 << 21
+    """'tsdf': pixels of rendered depth over all training views (2.1M); views with more in all are
+    rendered at a lower resolution (same field of view), which bounds the extraction's time: 42
+    views of 1080 x 1920 are rendered at 167 x 297 (the street's 56 of 160 x 120 are not changed)."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -59,13 +66,15 @@ class ExtractConfig:
         if self.method not in ("tsdf", "density"):
             raise ConfigError(f"extract.method: 'tsdf' or 'density', got {self.method!r}")
         check_positive("extract.trunc_voxels", self.trunc_voxels)
-        if int(self.max_resolution) < 8:
-            raise ConfigError("extract.max_resolution: must be >= 8")
+        if not 8 <= int(self.max_resolution) <= MAX_RESOLUTION:
+            raise ConfigError(f"extract.max_resolution (--mesh-resolution): must be in [8, {MAX_RESOLUTION}], got {self.max_resolution}")
+        if int(self.depth_pixels) < 1:
+            raise ConfigError(f"extract.depth_pixels: must be >= 1, got {self.depth_pixels}")
         if self.level_per_m is not None:
             check_positive("extract.level_per_m", self.level_per_m)
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
         if int(self.max_faces) < 4:
-            raise ConfigError("extract.max_faces: must be >= 4")
+            raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
 
 
 @dataclass(frozen=True)
@@ -276,25 +285,36 @@ def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, see
 
 
 @torch.no_grad()
-def rendered_depths(bundle: FieldBundle, cameras) -> list[np.ndarray]:
+def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
     """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
-    inf where the field never gets that opaque (sky), for each camera."""
+    inf where the field never gets that opaque (sky), for each camera, one at a time (a
+    generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view."""
     from .pipeline import camera_rays, render_camera
 
     was_training = bundle.field.training
     bundle.field.eval()  # no occupancy observations
     try:
-        out = []
         for cam in cameras:
             _, _, cos = camera_rays(cam)
             t = render_camera(bundle, cam)["median_depth"]
-            out.append(t * cos.numpy().reshape(t.shape))
-        return out
+            yield t * cos.numpy().reshape(t.shape)
+            if progress is not None:
+                progress.update(1)
     finally:
         bundle.field.train(was_training)
 
 
-def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tuple[np.ndarray, np.ndarray, dict]:
+def depth_cameras(cameras, max_pixels: int) -> list:
+    """`cameras` at one common downscale (same field of view) so that their pixels total at most
+    `max_pixels`; unchanged when they already do."""
+    total = sum(c.width * c.height for c in cameras)
+    if total <= max_pixels:
+        return list(cameras)
+    s = math.sqrt(max_pixels / total)
+    return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
+
+
+def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     grid = density_grid(
         bundle.field.density,
         bundle.aabb.cpu().numpy(),
@@ -315,23 +335,28 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tup
     return v, f, stats
 
 
-def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras) -> tuple[np.ndarray, np.ndarray, dict]:
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    from tqdm import tqdm
+
     from .tsdf import fuse_depths, tsdf_mesh
 
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
     voxel = float((aabb[1] - aabb[0]).max()) / config.max_resolution
-    grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cameras, rendered_depths(bundle, cameras))
+    cams = depth_cameras(cameras, config.depth_pixels)
+    with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
+        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cams, rendered_depths(bundle, cams, progress=bar))
     v, f = tsdf_mesh(grid)
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
+             "depth_size": [cams[0].width, cams[0].height],
              "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
     return v, f, stats
 
 
-def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None) -> tuple[LabelledMesh, dict]:
+def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False) -> tuple[LabelledMesh, dict]:
     """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
 
     cameras: the training views. 'tsdf' fuses the depth rendered at them; 'density' uses them, when
@@ -339,7 +364,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     sees (`visible_faces`).
     """
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
-    v, f, stats = surface(bundle, config, cameras)
+    v, f, stats = surface(bundle, config, cameras, progress)
     v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
     stats["faces_clean"] = len(f)
     inset = 0.5 * stats["voxel_m"]

@@ -224,6 +224,11 @@ class OccupancyConfig:
 
     max_resolution: int = 128
     """Cells along the box's longest axis; the others get as many as keep cells near-cubic."""
+    max_cells: int = 1 << 24
+    """Cells in all (16.8M, 256^3): a box near a cube at `max_resolution` 512 would have 134M, and
+    every occupancy update, the grid's memory (5 bytes a cell) and its carving scale with them; such
+    a box gets coarser cubic cells instead. A long flat box (the street: 512 x 76 x 77) keeps
+    `max_resolution`."""
     threshold: float = 0.01
     """A cell whose density would make a step of one cell this opaque counts as occupied."""
     decay: float = 0.6
@@ -235,17 +240,31 @@ class OccupancyConfig:
     def __post_init__(self) -> None:
         if self.max_resolution < 2:
             raise ConfigError("occupancy.max_resolution: must be >= 2")
+        if self.max_cells < 8:
+            raise ConfigError("occupancy.max_cells: must be >= 8")
         if not 0 < self.threshold < 1:
             raise ConfigError("occupancy.threshold: must be in (0, 1)")
         if not 0 <= self.decay <= 1:
             raise ConfigError("occupancy.decay: must be in [0, 1]")
 
 
-def occupancy_resolution(aabb: np.ndarray, max_resolution: int) -> tuple[int, int, int]:
-    """Cells per axis (nx, ny, nz) for `aabb` (2, 3), the longest axis getting `max_resolution`."""
+def occupancy_resolution(aabb: np.ndarray, max_resolution: int, max_cells: int | None = None) -> tuple[int, int, int]:
+    """Cells per axis (nx, ny, nz) for `aabb` (2, 3), the longest axis getting `max_resolution`,
+    or fewer (cells still near-cubic) where that would make more than `max_cells` cells."""
     ext = np.asarray(aabb, np.float64)[1] - np.asarray(aabb, np.float64)[0]
-    res = np.maximum(np.ceil(ext / ext.max() * max_resolution), 2).astype(int)
-    return tuple(int(r) for r in res)
+
+    def cells(n):
+        return np.maximum(np.ceil(ext / ext.max() * n), 2).astype(int)
+
+    n = int(max_resolution)
+    if max_cells is not None and np.prod(cells(n).astype(np.float64)) > max_cells:
+        # The largest n whose grid fits (the cell count grows with n, so bisect).
+        lo, hi = 2, n
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            lo, hi = (mid, hi) if np.prod(cells(mid).astype(np.float64)) <= max_cells else (lo, mid - 1)
+        n = lo
+    return tuple(int(r) for r in cells(n))
 
 
 class OccupancyGrid(nn.Module):
@@ -258,7 +277,7 @@ class OccupancyGrid(nn.Module):
     def __init__(self, aabb: np.ndarray, config: OccupancyConfig = OccupancyConfig()):
         super().__init__()
         self.config = config
-        res = occupancy_resolution(aabb, config.max_resolution)
+        res = occupancy_resolution(aabb, config.max_resolution, config.max_cells)
         aabb = torch.tensor(np.asarray(aabb, np.float64).reshape(2, 3), dtype=torch.float32)
         self.register_buffer("aabb", aabb)
         self.register_buffer("density", torch.full(res, -1.0))  # -1: never measured
@@ -269,6 +288,49 @@ class OccupancyGrid(nn.Module):
     @property
     def resolution(self) -> tuple[int, int, int]:
         return tuple(self.mask.shape)
+
+    # --- compact state (checkpoints) -----------------------------------------------------------
+    def compact_state(self) -> dict:
+        """The grid's state in a few MB: the three masks as bits, and the density only where it is
+        not 0 or can still change (carved cells are 0 but for what `observe` raised), zlib-compressed
+        (unmeasured cells are all -1). `load_compact_state` restores it exactly; a 309 x 512 x 392
+        grid in full was 434 MB of a step-0 checkpoint."""
+        import zlib
+
+        dens = self.density.cpu().numpy()
+        where = self.visible.cpu().numpy() | (dens != 0)
+        def bits(a: np.ndarray) -> bytes:
+            return zlib.compress(np.packbits(a.reshape(-1)).tobytes(), 1)
+
+        state = {k: bits(getattr(self, k).cpu().numpy()) for k in ("mask", "visible", "pinned")}
+        state["density_where"] = bits(where)
+        return {"compact": 1, "resolution": list(self.resolution), "aabb": self.aabb.cpu(), **state,
+                "density": zlib.compress(dens[where].astype(np.float32).tobytes(), 1), "threshold_value": self.threshold_value}
+
+    @torch.no_grad()
+    def load_compact_state(self, state: dict) -> None:
+        """Inverse of `compact_state`; a full `state_dict` (checkpoints written before) loads too."""
+        import zlib
+
+        if "compact" not in state:
+            self.load_state_dict(state)
+            return
+        if tuple(state["resolution"]) != self.resolution:
+            raise ValueError(f"occupancy grid {tuple(state['resolution'])} in the checkpoint, {self.resolution} expected")
+        n = int(np.prod(self.resolution))
+        dev = self.mask.device
+
+        def bits(key):
+            packed = np.frombuffer(zlib.decompress(state[key]), np.uint8)
+            return np.unpackbits(packed, count=n).astype(bool).reshape(self.resolution)
+
+        for k in ("mask", "visible", "pinned"):
+            getattr(self, k).copy_(torch.from_numpy(bits(k)).to(dev))
+        dens = np.zeros(self.resolution, np.float32)
+        dens[bits("density_where")] = np.frombuffer(zlib.decompress(state["density"]), np.float32)
+        self.density.copy_(torch.from_numpy(dens).to(dev))
+        self.aabb.copy_(state["aabb"].to(dev))
+        self.threshold_value = float(state["threshold_value"])
 
     @property
     def cell_size(self) -> torch.Tensor:

@@ -13,6 +13,7 @@ import torch
 
 from ..cameras import Camera
 from .model import Background, FieldSamples, OccupancyGrid, RadianceField
+from .outer import OuterField
 from .render import Composite, MarchConfig, RaySamples, accumulate, composite, march
 
 
@@ -24,6 +25,8 @@ class FieldBundle:
     background: Background
     occupancy: OccupancyGrid
     march: MarchConfig
+    outer: OuterField | None = None
+    """The contracted shell beyond the box (`outer.py`); None: the background takes all of it."""
 
     @property
     def aabb(self) -> torch.Tensor:
@@ -38,7 +41,20 @@ class FieldBundle:
         self.field.to(device)
         self.background.to(device)
         self.occupancy.to(device)
+        if self.outer is not None:
+            self.outer.to(device)
         return self
+
+    def beyond(self, origins: torch.Tensor, dirs: torch.Tensor, t_far: torch.Tensor, *, jitter: bool = False,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """(R, 3) linear colour of what rays (R, 3) see past the box exit t_far (R,): the outer
+        shell over the direction-only background, or the background alone."""
+        sky = self.background(dirs)
+        if self.outer is None or self.outer.config.n_samples == 0:
+            return sky
+        from .outer import render_outer
+
+        return render_outer(self.outer, origins, dirs, self.field.view_code(dirs), t_far, sky, jitter=jitter, generator=generator)[0]
 
 
 @dataclass(frozen=True)
@@ -83,7 +99,7 @@ def render_rays(
     if len(samples) == 0:
         zero = torch.zeros(R, device=origins.device)
         comp = Composite(zero[:0], zero[:0], zero, t_far)
-        bg = bundle.background(dirs)
+        bg = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
         return RayRender(bg, t_far, zero, samples, comp, origins[:0], None)
     pts = samples.points(origins, dirs)
     f = bundle.field
@@ -91,7 +107,8 @@ def render_rays(
     if bundle.field.training:
         bundle.occupancy.observe(pts.detach(), values.sigma.detach())
     comp = composite(values.sigma, samples, t_far)
-    rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * bundle.background(dirs)
+    beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
+    rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
     return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values)
 
 

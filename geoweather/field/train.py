@@ -4,7 +4,9 @@
   field.json        what the run is (marker of a field run; box, config, split)
   checkpoint.pt     the latest state, written atomically every `checkpoint_every` steps
   metrics.jsonl     one line per log step: step, training seconds, loss terms, held-out PSNR
-A progress bar shows the loss and the latest held-out PSNR. `cuda` is used when present.
+  reconstruct.json  setup / training / evaluation (/ extraction) seconds and held-out PSNR against time
+Setup (with the occupancy carving, `carve.py`), training (its bar's ETA from the time budget) and
+the final held-out evaluation (`evaluate.py`) each have a progress bar. `cuda` is used when present.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from . import losses as L
 from .checkpoint import CHECKPOINT_NAME, CheckpointError, config_from_dict, config_to_dict, load_checkpoint, save_checkpoint
 from .encoding import HashGridSpec
 from .model import Background, FieldConfig, OccupancyConfig, OccupancyGrid, RadianceField
+from .outer import OuterConfig, OuterField
 from .pipeline import FieldBundle, camera_rays, render_camera, render_rays
 from .render import MarchConfig, resolve_march
 
@@ -41,26 +44,43 @@ class TrainConfig:
     """The field's encoding and heads."""
     occupancy: OccupancyConfig = field(default_factory=lambda: OccupancyConfig(max_resolution=512))
     march: MarchConfig = field(default_factory=MarchConfig)
+    outer: OuterConfig = field(default_factory=OuterConfig)
+    """The contracted shell beyond the box (backgrounds at any distance); n_samples=0: off."""
     losses: L.LossWeights = field(default_factory=lambda: L.LossWeights(depth=1e-2, depth_align=False, sightline=1e-2))
     """The paper's weights; depth (metric, squared metres) and the line of sight on, used where the
     dataset has depth. The line of sight at 1e-2, 400 steps on the street, same seed: held-out PSNR
     21.99 against 21.91 dB, Chamfer-L1 of the extracted mesh 0.250 against 0.262 m."""
-    steps: int = 3000
-    """Optimiser steps (the learning rate decays over them)."""
+    steps: int | None = 3000
+    """Optimiser steps (the learning rate decays over them); None: as many as `max_minutes` allows
+    (`reconstruct --minutes` without --steps)."""
     rays_per_batch: int = 4096
     lr: float = 1e-2
     """Adam learning rate at step 0 (instant-NGP's)."""
     lr_final: float = 1e-3
     """Learning rate at the end of the schedule; exponential decay in between (`learning_rate`)."""
     max_minutes: float | None = None
-    """Stop after this much training time (evaluation and checkpoints excluded). The schedule then
-    ends at whichever comes first, the last step or the time: the rate decays with the larger
-    fraction done, so a timed run anneals fully instead of stopping at a high rate."""
+    """The training budget: stop after this much time spent in training steps (setup, held-out
+    evaluation and checkpoints are timed apart). The schedule then ends at whichever comes first,
+    the last step or the time: the rate decays with the larger fraction done, so a timed run
+    anneals fully instead of stopping at a high rate."""
+    min_steps: int = 200
+    """A run with fewer steps than this has a field too raw to extract a mesh from: `reconstruct`
+    stops with a message and keeps the checkpoint (`require_trained`)."""
     holdout_every: int = 7
     """Without a split in the dataset, every k-th image is held out for evaluation."""
     eval_every: int = 250
-    eval_views: int = 2
-    """Held-out views rendered at each evaluation (in turn); all of them at the end."""
+    """Steps between held-out evaluations of a run without a time budget."""
+    eval_points: int = 16
+    """Held-out evaluations spread evenly over a time budget (PSNR against time)."""
+    eval_rays: int = 8192
+    """Pixels of an evaluation during training: a fixed random subset of the held-out views' pixels
+    (the same every time, so the curve compares like with like)."""
+    final_eval_rays: int = 1 << 17
+    """Pixels of the final evaluation (all of them when the held-out views have fewer), fewer
+    where the measured render rate would take it past `eval_share` of the budget."""
+    eval_share: float = 0.05
+    """Evaluations during training are skipped while they have taken more than this share of the
+    training time; the final one is sized to this share of the budget: 10 % at most in all."""
     checkpoint_every: int = 500
     occupancy_every: int = 16
     occupancy_cells: int = 1 << 17
@@ -82,10 +102,16 @@ class TrainConfig:
     """'auto' (cuda when present), 'cpu' or 'cuda'."""
 
     def __post_init__(self) -> None:
-        for name in ("steps", "rays_per_batch", "holdout_every", "eval_every", "eval_views", "checkpoint_every",
-                     "occupancy_every", "occupancy_cells"):
+        for name in ("rays_per_batch", "holdout_every", "eval_every", "eval_points", "eval_rays", "final_eval_rays",
+                     "checkpoint_every", "occupancy_every", "occupancy_cells", "min_steps"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"train.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.steps is None and self.max_minutes is None:
+            raise ConfigError("train.steps: None (no step limit) needs a time budget (max_minutes)")
+        if self.steps is not None and int(self.steps) < 1:
+            raise ConfigError(f"train.steps: must be >= 1, got {self.steps}")
+        if not 0 < self.eval_share <= 0.5:
+            raise ConfigError(f"train.eval_share: must be in (0, 0.5], got {self.eval_share}")
         check_positive("train.lr", self.lr)
         check_positive("train.lr_final", self.lr_final)
         if self.max_minutes is not None:
@@ -97,7 +123,7 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(eval_views=8),  # the street holds out 8 views: a consistent PSNR curve
+    "cpu": TrainConfig(),
     "gpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_levels=16, n_features=4, log2_table_size=21, max_resolution=4096)),
         occupancy=OccupancyConfig(max_resolution=512),
@@ -116,7 +142,10 @@ PRESETS: dict[str, TrainConfig] = {
         ),
         occupancy=OccupancyConfig(max_resolution=32),
         march=MarchConfig(step_min_m=0.02, cone_angle=1 / 128),
+        outer=OuterConfig(n_samples=8, grid=HashGridSpec(n_levels=4, n_features=2, log2_table_size=12, base_resolution=4,
+                                                          max_resolution=32), hidden=16),
         steps=300,
+        min_steps=20,
         rays_per_batch=1024,
         eval_every=100,
         checkpoint_every=100,
@@ -284,17 +313,34 @@ def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.nda
     return -10.0 * math.log10(max(se / n, 1e-20))
 
 
-def schedule_fraction(config: TrainConfig, step: int, train_s: float) -> float:
-    """How much of the schedule is done, in [0, 1]: steps, or training time when it runs out first."""
-    frac = step / max(config.steps, 1)
+@dataclass(frozen=True)
+class Schedule:
+    """Where the current learning-rate decay starts: step 0 at `lr` for a new run; where a resumed
+    run stood when `--resume --minutes M` extended its budget (from the rate it had then, so the
+    extension carries on annealing instead of jumping back to the first rate)."""
+
+    step: int = 0
+    train_s: float = 0.0
+    lr: float | None = None
+    """None: the config's `lr`."""
+
+
+def schedule_fraction(config: TrainConfig, step: int, train_s: float, schedule: Schedule = Schedule()) -> float:
+    """How much of the schedule is done, in [0, 1]: steps, or training time when it runs out first
+    (both counted from where `schedule` starts)."""
+    frac = 0.0
+    if config.steps is not None:
+        frac = (step - schedule.step) / max(config.steps - schedule.step, 1)
     if config.max_minutes is not None:
-        frac = max(frac, train_s / (60.0 * config.max_minutes))
-    return min(frac, 1.0)
+        frac = max(frac, (train_s - schedule.train_s) / max(60.0 * config.max_minutes - schedule.train_s, 1e-9))
+    return min(max(frac, 0.0), 1.0)
 
 
-def learning_rate(config: TrainConfig, step: int, train_s: float) -> float:
-    """lr * (lr_final / lr) ** fraction done: exponential decay over the steps or the time budget."""
-    return config.lr * (config.lr_final / config.lr) ** schedule_fraction(config, step, train_s)
+def learning_rate(config: TrainConfig, step: int, train_s: float, schedule: Schedule = Schedule()) -> float:
+    """lr0 * (lr_final / lr0) ** fraction done: exponential decay over the steps or the time budget,
+    lr0 the rate where the schedule starts (`config.lr` for a new run)."""
+    lr0 = config.lr if schedule.lr is None else schedule.lr
+    return lr0 * (config.lr_final / lr0) ** schedule_fraction(config, step, train_s, schedule)
 
 
 # --- the run ---------------------------------------------------------------------------------------
@@ -302,8 +348,31 @@ def learning_rate(config: TrainConfig, step: int, train_s: float) -> float:
 class TrainResult:
     step: int
     train_seconds: float
+    """Time in training steps, this run's and the sessions' before it (the budget's clock)."""
     psnr_heldout: float | None
     history: list[dict]
+    setup_seconds: float = 0.0
+    """This session's setup: dataset, box, rays, occupancy carving."""
+    eval_seconds: float = 0.0
+    """This session's held-out evaluations, the final one included."""
+    budget_minutes: float | None = None
+    """The training budget the run ended with (None: steps only)."""
+    finished: bool = False
+    """The schedule's end was reached (last step or budget), not an interruption (`until_step`)."""
+
+
+class UndertrainedError(ConfigError):
+    """A run has too few steps to extract from: one line saying how to continue it."""
+
+
+def require_trained(out: str | Path, step: int, config: TrainConfig, *, dataset: str = "DATASET") -> None:
+    """Refuse to go on from a field that did not train (`TrainConfig.min_steps`)."""
+    if step < config.min_steps:
+        raise UndertrainedError(
+            f"{out}: trained only {step} steps (at least {config.min_steps} are needed before a mesh is extracted); "
+            f"nothing extracted, the checkpoint is kept: continue with "
+            f"`geoweather reconstruct {dataset} --out {out} --resume --minutes M`"
+        )
 
 
 def build_bundle(config: TrainConfig, aabb: np.ndarray, n_images: int) -> FieldBundle:
@@ -312,12 +381,30 @@ def build_bundle(config: TrainConfig, aabb: np.ndarray, n_images: int) -> FieldB
         Background(seed=config.seed + 1),
         OccupancyGrid(aabb, config.occupancy),
         resolve_march(config.march, aabb),
+        OuterField(config.outer, aabb, seed=config.seed + 2) if config.outer.n_samples > 0 else None,
     )
 
 
+def trainable(bundle: FieldBundle) -> list[torch.nn.Parameter]:
+    """The parameters the optimiser moves, in a fixed order (the optimiser state follows it)."""
+    mods = [bundle.field, bundle.background] + ([bundle.outer] if bundle.outer is not None else [])
+    return [p for m in mods for p in m.parameters()]
+
+
 def bundle_state(bundle: FieldBundle) -> dict:
-    return {"field": bundle.field.state_dict(), "background": bundle.background.state_dict(),
-            "occupancy": bundle.occupancy.state_dict()}
+    state = {"field": bundle.field.state_dict(), "background": bundle.background.state_dict(),
+             "occupancy": bundle.occupancy.compact_state()}
+    if bundle.outer is not None:
+        state["outer"] = bundle.outer.state_dict()
+    return state
+
+
+def load_bundle_state(bundle: FieldBundle, ckpt: dict) -> None:
+    bundle.field.load_state_dict(ckpt["field"])
+    bundle.background.load_state_dict(ckpt["background"])
+    bundle.occupancy.load_compact_state(ckpt["occupancy"])
+    if bundle.outer is not None:
+        bundle.outer.load_state_dict(ckpt["outer"])
 
 
 def load_run(run: str | Path, *, device: str = "auto") -> tuple[FieldBundle, dict, dict]:
@@ -327,23 +414,23 @@ def load_run(run: str | Path, *, device: str = "auto") -> tuple[FieldBundle, dic
     config = run_config(info, run)
     dev = pick_device(device)
     ckpt = load_checkpoint(run / CHECKPOINT_NAME, map_location=dev)
-    bundle = build_bundle(config, np.asarray(info["aabb"]), info["n_train"])
-    bundle.field.load_state_dict(ckpt["field"])
-    bundle.background.load_state_dict(ckpt["background"])
-    bundle.occupancy.load_state_dict(ckpt["occupancy"])
-    bundle.to(dev)
+    bundle = build_bundle(config, np.asarray(info["aabb"]), info["n_train"]).to(dev)
+    load_bundle_state(bundle, ckpt)
     for m in (bundle.field, bundle.background, bundle.occupancy):
         m.eval()
     return bundle, info, ckpt
 
 
 def run_config(info: dict, run: Path) -> TrainConfig:
-    """The TrainConfig a run was trained with (field.json's "config").
+    """The TrainConfig a run was trained with (field.json's "config"). Runs stored before the
+    outer shell existed decode without one (`outer.n_samples` 0), as they were trained.
 
     Runs written before `FieldConfig.cubic_cells` existed stretched each axis of the box to the
     unit cube: a stored model config without the key means False, so those fields decode as
     they were trained."""
     d = json.loads(json.dumps(info["config"]))
+    d.pop("eval_views", None)  # runs before the subsampled evaluation; no effect on the field
+    d.setdefault("outer", {"n_samples": 0})  # runs before the outer shell had none
     model = d.get("model")
     if isinstance(model, dict) and "cubic_cells" not in model:
         model["cubic_cells"] = False
@@ -360,80 +447,35 @@ def read_run_info(run: Path) -> dict:
         raise ConfigError(f"{p}: unreadable ({e})") from None
 
 
-def carve_unseen(occupancy: OccupancyGrid, cameras: list[Camera]) -> None:
-    """Cells whose centre no training camera sees (outside every frustum) are empty for good.
-
-    A cell counts as seen if any part of it could be: its centre is tested against frusta widened
-    by the cell's half-diagonal projected at its depth.
-    """
-    res = occupancy.resolution
-    lo, hi = occupancy.aabb[0].cpu(), occupancy.aabb[1].cpu()
-    half = 0.5 * float(((hi - lo) / torch.tensor(res)).norm())
-    ijk = torch.stack(torch.meshgrid(*[torch.arange(r) for r in res], indexing="ij"), -1).reshape(-1, 3).float()
-    centres = lo + (ijk + 0.5) / torch.tensor(res, dtype=torch.float32) * (hi - lo)
-    seen = torch.zeros(len(centres), dtype=torch.bool)
-    for cam in cameras:
-        w2c = torch.from_numpy(cam.w2c).float()
-        p = centres @ w2c[:3, :3].T + w2c[:3, 3]
-        z = p[:, 2]
-        zc = z.clamp_min(1e-6)
-        pad = half * cam.fx / zc
-        u = cam.fx * p[:, 0] / zc + cam.cx
-        v = cam.fy * p[:, 1] / zc + cam.cy
-        seen |= (z > -half) & (u > -pad) & (u < cam.width + pad) & (v > -pad) & (v < cam.height + pad)
-    occupancy.carve(seen.reshape(res).to(occupancy.mask.device))
+def warm_up(bundle: FieldBundle, bank: RayBank, config: TrainConfig, n_rays: int = 256) -> None:
+    """One forward and backward pass on a few rays, thrown away, so that the kernels' compilation
+    (numba, first calls into torch: tens of seconds on a loaded machine) is setup, not the first
+    step of the budget. Evaluation mode, so the occupancy grid is not touched; its own generator,
+    so the run's random stream is the same as without it; gradients discarded."""
+    was_training = bundle.field.training
+    bundle.field.eval()
+    try:
+        g = torch.Generator(device=bank.rgb.device).manual_seed(12345)
+        idx = torch.randint(0, len(bank), (min(n_rays, len(bank)),), generator=g, device=bank.rgb.device)
+        loss, _ = batch_loss(bundle, bank.batch(idx), config, g)
+        loss.backward()
+        with torch.no_grad():
+            render_rays(bundle, bank.origins[idx], bank.dirs[idx])  # the evaluation's path too
+    finally:
+        for p in trainable(bundle):
+            p.grad = None
+        bundle.field.train(was_training)
 
 
-def carve_with_depth(occupancy: OccupancyGrid, cameras: list[Camera], depths: list[np.ndarray]) -> None:
-    """Space carving: a cell whose centre a camera sees clearly in front of its depth is empty.
+def _bar(progress: bool, **kw):
+    from tqdm import tqdm
 
-    depths: z-depth maps (H, W), NaN unknown, inf sky. The map is min-filtered over 3x3 pixels and a
-    cell must lie more than its diagonal in front of it: thin things a pixel half covers, and
-    cells a surface passes through, are kept. Cells holding back-projected depth points (the mask
-    `seed_from_points` left) are never carved. Carving is for good (`OccupancyGrid.carve`).
-    """
-    import cv2
-
-    res = occupancy.resolution
-    lo, hi = occupancy.aabb[0].cpu(), occupancy.aabb[1].cpu()
-    diag = float(((hi - lo) / torch.tensor(res)).norm())
-    cand = torch.nonzero(occupancy.visible.cpu().reshape(-1))[:, 0]
-    ijk = torch.stack(torch.unravel_index(cand, res), -1).float()
-    centres = lo + (ijk + 0.5) / torch.tensor(res, dtype=torch.float32) * (hi - lo)
-    free = torch.zeros(len(cand), dtype=torch.bool)
-    for cam, depth in zip(cameras, depths):
-        known = np.where(np.isnan(depth), -np.inf, depth).astype(np.float32)  # unknown: never carve
-        near = torch.from_numpy(cv2.erode(known, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE))
-        w2c = torch.from_numpy(cam.w2c).float()
-        p = centres @ w2c[:3, :3].T + w2c[:3, 3]
-        z = p[:, 2]
-        u = cam.fx * p[:, 0] / z + cam.cx
-        v = cam.fy * p[:, 1] / z + cam.cy
-        inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        sel = torch.nonzero(inside)[:, 0]
-        d = near[v[sel].long().clamp(0, cam.height - 1), u[sel].long().clamp(0, cam.width - 1)]
-        free[sel[z[sel] + diag < d]] = True
-    keep = torch.ones(res, dtype=torch.bool).reshape(-1)
-    keep[cand[free]] = False
-    # Cells holding depth points stay, whatever a view says.
-    keep = keep.reshape(res) | occupancy.mask.cpu()
-    occupancy.carve(keep.to(occupancy.mask.device))
+    return tqdm(disable=not progress, dynamic_ncols=True, leave=True, **kw)
 
 
-def seed_occupancy(occupancy: OccupancyGrid, bank: RayBank, cameras: list[Camera], depths: list[np.ndarray]) -> None:
-    """Occupancy from depth: cells holding back-projected depth points are occupied, the rest
-    measured empty. When every training pixel has a depth (or is sky), every visible surface
-    left a point, so only cells within one cell of a point can ever be occupied (the rest are
-    carved for good: inside buildings is never sampled); with gaps in the depth, only what depth
-    proves empty is carved (`carve_with_depth`)."""
-    ok = torch.isfinite(bank.depth)
-    occupancy.seed_from_points(bank.origins[ok] + bank.dirs[ok] * bank.depth[ok, None], dilate=0)
-    if not torch.isnan(bank.depth).any():
-        shell = torch.nn.functional.max_pool3d(occupancy.mask.float()[None, None], 3, stride=1, padding=1)[0, 0] > 0
-        occupancy.carve(shell)
-    else:
-        carve_unseen(occupancy, cameras)
-        carve_with_depth(occupancy, cameras, depths)
+def _say(log, msg: str) -> None:
+    if log is not None:
+        log(msg)
 
 
 def train(
@@ -445,13 +487,22 @@ def train(
     progress: bool = True,
     steps: int | None = None,
     until_step: int | None = None,
+    extend_minutes: float | None = None,
+    log=None,
 ) -> TrainResult:
     """Train (or resume) the field of `dataset` into run folder `out`.
 
-    `steps` overrides the config's schedule length; `until_step` stops (with a checkpoint) at that
-    step of the schedule, as an interruption would, so that a later call resumes from there.
+    Three phases, each timed and with its progress bar: setup (dataset, box, rays, occupancy
+    carving), training (the budget: `config.max_minutes` of time in steps, the bar's ETA from
+    it), the final held-out evaluation. `steps` overrides the config's schedule length;
+    `until_step` stops (with a checkpoint) at that step of the schedule, as an interruption would,
+    so that a later call resumes from there. `extend_minutes`, on a resumed run, gives it that much
+    more training time than it has had (the learning rate anneals on from where it stood). `log`:
+    a callable for one-line messages (held-out PSNR against time, the extended budget), or None.
+    The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
-    from tqdm import tqdm
+    from .carve import carve_unseen, seed_occupancy
+    from .evaluate import heldout_rays, psnr
 
     t_setup = time.perf_counter()
     out = Path(out)
@@ -475,20 +526,32 @@ def train(
         aabb = scene_box(ds, train_idx)
         focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train_idx]))
         config = replace(config, march=resolve_march(config.march, aabb, focal, nearest_depth(ds, train_idx)))
+    ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
+    step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
+    schedule = Schedule(**ckpt["schedule"]) if ckpt and "schedule" in ckpt else Schedule()
+    if extend_minutes is not None:
+        check_positive("--minutes", extend_minutes)
+        if resuming:
+            lr_now = learning_rate(config, step, train_s, schedule)
+            old = config.max_minutes
+            config = replace(config, max_minutes=train_s / 60.0 + float(extend_minutes), steps=None)
+            schedule = Schedule(step=step, train_s=train_s, lr=lr_now)
+            was = "no time budget" if old is None else f"a budget of {old:.1f} min"
+            _say(log, f"resuming {out} at step {step} after {train_s / 60:.1f} min of training ({was}): "
+                      f"budget extended by {float(extend_minutes):g} min to {config.max_minutes:.1f} min")
+        else:
+            config = replace(config, max_minutes=float(extend_minutes))
+    elif resuming:
+        _say(log, f"resuming {out} at step {step} after {train_s / 60:.1f} min of training")
     bundle = build_bundle(config, aabb, len(train_idx)).to(dev)
-    params = list(bundle.field.parameters()) + list(bundle.background.parameters())
+    params = trainable(bundle)
     # fused: one kernel over each tensor instead of a dozen passes over the 13M-entry hash table.
     opt = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     gen = torch.Generator(device=dev).manual_seed(config.seed)
-    step, train_s, history = 0, 0.0, []
-    if resuming:
-        ckpt = load_checkpoint(ckpt_path, map_location=dev)
-        bundle.field.load_state_dict(ckpt["field"])
-        bundle.background.load_state_dict(ckpt["background"])
-        bundle.occupancy.load_state_dict(ckpt["occupancy"])
+    if ckpt:
+        load_bundle_state(bundle, ckpt)
         opt.load_state_dict(ckpt["optimizer"])
         gen.set_state(ckpt["generator"])
-        step, train_s, history = ckpt["step"], ckpt["train_seconds"], ckpt["history"]
     else:
         out.mkdir(parents=True, exist_ok=True)
         info = {
@@ -502,7 +565,7 @@ def train(
             "config": config_to_dict(config),
             "labels": LABELS,
         }
-    info["config"] = config_to_dict(config)  # `steps` may have been extended
+    info["config"] = config_to_dict(config)  # `steps` or the budget may have changed
     try:
         atomic_write_text(out / RUN_MARKER, json.dumps(info, indent=1))
     except OSError as e:
@@ -510,64 +573,135 @@ def train(
     bank = ray_bank(ds, train_idx, dev)
     if not resuming:
         train_cams = [ds.cameras[i] for i in train_idx]
-        if bank.depth is not None and config.seed_occupancy_from_depth:
-            seed_occupancy(bundle.occupancy, bank, train_cams, [ds.depths[i] for i in train_idx])
-        else:
-            carve_unseen(bundle.occupancy, train_cams)
+        with _bar(progress, total=len(train_cams), desc="setup: carving", unit="view") as bar:
+            if bank.depth is not None and config.seed_occupancy_from_depth:
+                seed_occupancy(bundle.occupancy, bank, train_cams, [ds.depths[i] for i in train_idx], progress=bar)
+            else:
+                carve_unseen(bundle.occupancy, train_cams, progress=bar)
+            bar.update(bar.total - bar.n)
     held_cams = [ds.cameras[i] for i in held_idx]
     held_imgs = [ds.images[i] for i in held_idx]
+    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed)
+    eval_rays = final_rays.head(config.eval_rays)
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
-                                    "step": step, "train_seconds": train_s, "history": history})
+                                    "step": step, "train_seconds": train_s, "history": history,
+                                    "schedule": {"step": schedule.step, "train_s": schedule.train_s, "lr": schedule.lr}})
 
-    # Setup (loading, rays, carving) counts as training time: it is part of getting the field.
-    train_s += time.perf_counter() - t_setup
+    warm_up(bundle, bank, config)
+    setup_s = time.perf_counter() - t_setup
+    _say(log, f"setup {setup_s:.1f} s: {len(train_idx)} training views, {len(bank)} rays, occupancy grid "
+              f"{'x'.join(map(str, bundle.occupancy.resolution))} ({float(bundle.occupancy.visible.float().mean()):.0%} seen)")
+    budget_s = None if config.max_minutes is None else 60.0 * config.max_minutes
     last_psnr = next((h["psnr_heldout"] for h in reversed(history) if "psnr_heldout" in h), None)
-    bar = tqdm(total=config.steps, initial=step, desc="reconstruct", unit="step", disable=not progress, dynamic_ncols=True)
-    eval_turn = 0
     log_path = out / "metrics.jsonl"
+    eval_s = 0.0
+    eval_every_s = None if budget_s is None else budget_s / config.eval_points
+    next_eval_s = None if eval_every_s is None else (math.floor(train_s / eval_every_s) + 1) * eval_every_s
+
+    def out_of_budget() -> bool:
+        return budget_s is not None and train_s >= budget_s
+
+    def schedule_done() -> bool:
+        return (config.steps is not None and step >= config.steps) or out_of_budget()
+
+    def evaluate(rays, bar=None) -> float:
+        nonlocal eval_s
+        t = time.perf_counter()
+        value = psnr(bundle, rays, progress=bar)
+        eval_s += time.perf_counter() - t
+        return value
+
+    def log_row(row: dict) -> None:
+        history.append(row)
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    final_row = None
+    if budget_s is not None:
+        bar = _bar(progress, total=round(budget_s), initial=min(round(train_s), round(budget_s)), desc="train", unit="s",
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}{postfix}]")
+    else:
+        bar = _bar(progress, total=config.steps, initial=step, desc="train", unit="step")
     try:
-        last_step = config.steps if until_step is None else min(config.steps, int(until_step))
-        while step < last_step:
-            if config.max_minutes is not None and train_s >= 60.0 * config.max_minutes:
-                break
+        while not schedule_done() and (until_step is None or step < until_step):
             t0 = time.perf_counter()
             if step % config.occupancy_every == 0 and step > 0:
                 bundle.occupancy.update(bundle.field.density, n_cells=config.occupancy_cells, generator=gen)
             for g in opt.param_groups:
-                g["lr"] = learning_rate(config, step, train_s)
+                g["lr"] = learning_rate(config, step, train_s, schedule)
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
             loss, terms = batch_loss(bundle, bank.batch(idx), config, gen)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             step += 1
-            train_s += time.perf_counter() - t0
+            dt = time.perf_counter() - t0
+            train_s += dt
             row = {"step": step, "train_s": round(train_s, 3), "lr": opt.param_groups[0]["lr"], "loss": float(loss.detach()), **terms,
                    "occupied": float(bundle.occupancy.mask.float().mean())}
-            final = step >= config.steps or (config.max_minutes is not None and train_s >= 60.0 * config.max_minutes)
-            if held_cams and (step % config.eval_every == 0 or final):
-                if final:
-                    views = range(len(held_cams))
-                else:
-                    views = [(eval_turn + k) % len(held_cams) for k in range(min(config.eval_views, len(held_cams)))]
-                    eval_turn += config.eval_views
-                last_psnr = heldout_psnr(bundle, [held_cams[v] for v in views], [held_imgs[v] for v in views])
+            if budget_s is None:
+                due = step % config.eval_every == 0
+            else:
+                due = train_s >= next_eval_s
+                while next_eval_s <= train_s:
+                    next_eval_s += eval_every_s
+            # Evaluations during training stay under eval_share of the training time (the first
+            # one always runs); the final one comes after the loop.
+            if len(eval_rays) and due and not schedule_done() and (eval_s <= config.eval_share * train_s or last_psnr is None):
+                last_psnr = evaluate(eval_rays)
                 row["psnr_heldout"] = last_psnr
-                row["heldout_views"] = len(views)
-            if step % 10 == 0 or "psnr_heldout" in row:
-                history.append(row)
-                with open(log_path, "a") as f:
-                    f.write(json.dumps(row) + "\n")
-            bar.update(1)
-            bar.set_postfix(loss=f"{row['loss']:.4f}", psnr="-" if last_psnr is None else f"{last_psnr:.2f}", refresh=False)
+                row["heldout_rays"] = len(eval_rays)
+                if progress:
+                    bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({len(eval_rays)} px)")
+            if schedule_done():
+                final_row = row  # logged after the final evaluation, with its PSNR
+            elif step % 10 == 0 or "psnr_heldout" in row:
+                log_row(row)
+            bar.update(min(dt, max(budget_s - bar.n, 0)) if budget_s is not None else 1)
+            bar.set_postfix(step=step, loss=f"{row['loss']:.4f}", psnr="-" if last_psnr is None else f"{last_psnr:.2f}", refresh=False)
             if step % config.checkpoint_every == 0:
                 save()
-        save()
     finally:
         bar.close()
-    return TrainResult(step, train_s, last_psnr, history)
+    finished = schedule_done()
+    already = bool(history) and history[-1].get("final") and history[-1]["step"] == step  # a finished run run again
+    if finished and len(final_rays) and not already:
+        # The final evaluation: as many of the drawn pixels as keep it within eval_share of the
+        # budget at the render rate measured so far.
+        n = len(final_rays)
+        rate = len(eval_rays) * sum(1 for h in history if "psnr_heldout" in h) / eval_s if eval_s > 0 else None
+        if budget_s is not None and rate:
+            n = int(min(n, max(len(eval_rays), rate * config.eval_share * budget_s)))
+        rays = final_rays.head(n)
+        with _bar(progress, total=len(rays), desc="evaluate", unit="px") as ebar:
+            last_psnr = evaluate(rays, ebar)
+        final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
+                     "psnr_heldout": last_psnr, "heldout_rays": len(rays), "final": True}
+        _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({len(rays)} px, final)")
+    if final_row is not None:
+        log_row(final_row)
+    save()
+    result = TrainResult(step, train_s, last_psnr, history, setup_s, eval_s, config.max_minutes, finished)
+    write_report(out, result)
+    return result
 
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "load_run", "train"]
+REPORT_NAME = "reconstruct.json"
+
+
+def write_report(out: Path, result: TrainResult, **extra) -> dict:
+    """`reconstruct.json`: this session's setup, evaluation (and, from the CLI, extraction)
+    seconds, the run's training seconds and budget, and its held-out PSNR against training time
+    (what the bench reads)."""
+    curve = [{"train_s": h["train_s"], "step": h["step"], "psnr_heldout": h["psnr_heldout"], "rays": h.get("heldout_rays")}
+             for h in result.history if "psnr_heldout" in h]
+    report = {"setup_s": round(result.setup_seconds, 3), "train_s": round(result.train_seconds, 3),
+              "eval_s": round(result.eval_seconds, 3), "budget_minutes": result.budget_minutes, "steps": result.step,
+              "finished": result.finished, "psnr_heldout": result.psnr_heldout, "psnr_curve": curve, **extra}
+    atomic_write_text(Path(out) / REPORT_NAME, json.dumps(report, indent=1))
+    return report
+
+
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "UndertrainedError", "load_run", "require_trained", "train", "write_report"]

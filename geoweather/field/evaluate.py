@@ -1,0 +1,93 @@
+"""Held-out PSNR of a field on a fixed random subset of the held-out views' pixels.
+
+Rendering every held-out pixel at every evaluation took 4-6 minutes a time on a real capture
+(8 views of 1080 x 1920). The mean squared error over n pixels drawn uniformly from all of them is
+an unbiased estimate of the whole views' (its standard error falls as 1 / sqrt(n)); drawing them
+once, with the run's seed, makes every evaluation of a run score the same pixels, so the PSNR
+curve against time compares like with like. `psnr` renders them in chunks with an optional
+progress bar.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..conventions import linear_to_srgb
+from .pipeline import FieldBundle, render_rays
+
+
+@dataclass(frozen=True)
+class HeldoutRays:
+    """N held-out pixels as rays, with the sRGB colour the image has there."""
+
+    origins: torch.Tensor  # (N, 3) float32
+    dirs: torch.Tensor  # (N, 3) float32 unit
+    target_srgb: np.ndarray  # (N, 3) float64 in [0, 1]
+
+    def __len__(self) -> int:
+        return len(self.target_srgb)
+
+    def head(self, n: int) -> "HeldoutRays":
+        """The first n rays (the subset is in random order: still a uniform draw)."""
+        return HeldoutRays(self.origins[:n], self.dirs[:n], self.target_srgb[:n])
+
+
+def image_srgb(image: np.ndarray) -> np.ndarray:
+    """An image as a dataset holds it -> (H, W, 3) float64 sRGB in [0, 1]: uint8 is sRGB already
+    (/ 255), float images are linear RGB (encoded)."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float64) / 255.0
+    return linear_to_srgb(np.asarray(image, np.float32)).astype(np.float64)
+
+
+def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
+    """n pixels drawn without replacement from all pixels of `cameras`' `images` (all of them when
+    there are fewer), in random order."""
+    sizes = [c.width * c.height for c in cameras]
+    total = int(sum(sizes))
+    rng = np.random.default_rng(seed)
+    pick = rng.permutation(total)[: min(int(n), total)] if total else np.zeros(0, np.int64)
+    starts = np.cumsum([0] + sizes)
+    view = np.searchsorted(starts, pick, side="right") - 1
+    o = np.zeros((len(pick), 3), np.float32)
+    d = np.zeros((len(pick), 3), np.float32)
+    t = np.zeros((len(pick), 3), np.float64)
+    for v, (cam, img) in enumerate(zip(cameras, images)):
+        sel = np.flatnonzero(view == v)
+        if len(sel) == 0:
+            continue
+        local = pick[sel] - starts[v]
+        origin, dirs = cam.rays()
+        o[sel] = origin
+        d[sel] = dirs.reshape(-1, 3)[local]
+        t[sel] = image_srgb(img).reshape(-1, 3)[local]
+    return HeldoutRays(torch.from_numpy(o), torch.from_numpy(d), t)
+
+
+@torch.no_grad()
+def psnr(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress=None) -> float:
+    """PSNR (dB) of the field's sRGB render against the targets (mean image embedding).
+
+    progress: an optional tqdm-like bar advanced by the rays rendered."""
+    if len(rays) == 0:
+        return float("nan")
+    dev = bundle.aabb.device
+    was_training = bundle.field.training
+    bundle.field.eval()  # no occupancy observations from evaluation renders
+    se = 0.0
+    try:
+        for s in range(0, len(rays), chunk):
+            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev))
+            got = linear_to_srgb(r.rgb.cpu().numpy()).astype(np.float64)
+            se += float(((got - rays.target_srgb[s : s + chunk]) ** 2).sum())
+            if progress is not None:
+                progress.update(min(chunk, len(rays) - s))
+    finally:
+        bundle.field.train(was_training)
+    return -10.0 * math.log10(max(se / (3 * len(rays)), 1e-20))
+
+
+__all__ = ["HeldoutRays", "heldout_rays", "image_srgb", "psnr"]

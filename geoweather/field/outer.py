@@ -1,0 +1,136 @@
+"""What lies beyond the field's box, at any distance: a contracted outer shell (Mip-NeRF 360).
+
+A real capture's box (from its cameras, or the dataset's) rarely holds everything the photos
+show: the far wall, trees, buildings across the street, the sky. Colour from the direction alone
+(`model.Background`) cannot place them at a distance, so what the views see of them disagrees
+between views and the field pays for it inside the box (floaters, blur), and held-out PSNR drops.
+
+Space outside the box is contracted into a shell (Mip-NeRF 360, Barron et al. 2022, Eq. 10, with
+the L-infinity norm as MERF and Zip-NeRF use, so the box itself is the unit ball):
+    x_n = (x - centre) / half_extent,  contract(x_n) = x_n                     if |x_n|_inf <= 1
+                                                    (2 - 1 / |x_n|_inf) x_n / |x_n|_inf  otherwise,
+which maps all of space into |.|_inf < 2, continuously, the box onto itself. A small hash grid over
+the contracted cube holds the outer shell's density and colour; each ray takes `n_samples`
+samples from where it leaves the box out to `far_factor` box sizes, evenly spaced in disparity
+(1 / t, so that the far samples are as dense in the contracted shell as the near ones). What the
+shell leaves transparent gets the direction-only background colour: the sky, learned without any
+semantic label. Depth, opacity and every mesh stay the inner field's: the shell is appearance
+for rays that leave the box, never geometry.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..config import ConfigError, check_positive
+from .encoding import HashGrid, HashGridSpec
+from .sh import SH_DIM
+
+
+@dataclass(frozen=True)
+class OuterConfig:
+    """The outer shell beyond the box (module docstring)."""
+
+    n_samples: int = 16
+    """Samples per ray between the box's exit and `far_factor` box sizes; 0 turns the shell off
+    (the direction-only background then takes everything past the box, as runs before it did)."""
+    far_factor: float = 1000.0
+    """The last sample ends this many times the box's longest side along the ray."""
+    grid: HashGridSpec = field(default_factory=lambda: HashGridSpec(n_levels=8, n_features=2, log2_table_size=16,
+                                                                     base_resolution=8, max_resolution=256))
+    hidden: int = 32
+    density_bias: float = -2.0
+    """Added before exp: the shell starts nearly empty (the background shows through)."""
+
+    def __post_init__(self) -> None:
+        if int(self.n_samples) != self.n_samples or self.n_samples < 0:
+            raise ConfigError(f"outer.n_samples: must be an integer >= 0, got {self.n_samples!r}")
+        check_positive("outer.far_factor", self.far_factor)
+        if self.far_factor <= 1.0:
+            raise ConfigError(f"outer.far_factor: must be > 1 (box sizes), got {self.far_factor}")
+        if int(self.hidden) < 1:
+            raise ConfigError("outer.hidden: must be >= 1")
+
+
+def contract(x: torch.Tensor) -> torch.Tensor:
+    """Mip-NeRF 360's contraction with the L-infinity norm: (N, 3) -> (N, 3), identity where
+    |x|_inf <= 1, into |.|_inf < 2 outside, continuous (at |x|_inf = 1 both branches give x)."""
+    n = x.abs().amax(-1, keepdim=True)
+    safe = n.clamp_min(1.0)  # the outer branch only where n > 1; no division by a small norm
+    return torch.where(n <= 1.0, x, (2.0 - 1.0 / safe) * (x / safe))
+
+
+def _init(module: nn.Module, generator: torch.Generator) -> None:
+    with torch.no_grad():
+        for m in module.modules():
+            if isinstance(m, nn.Linear):
+                bound = 1.0 / np.sqrt(m.in_features)
+                m.weight.uniform_(-bound, bound, generator=generator)
+                m.bias.uniform_(-bound, bound, generator=generator)
+
+
+class OuterField(nn.Module):
+    """Density (per metre) and colour of the contracted space around a box `aabb` (2, 3)."""
+
+    def __init__(self, config: OuterConfig, aabb: np.ndarray, *, seed: int = 0):
+        super().__init__()
+        aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+        self.config = config
+        g = torch.Generator().manual_seed(seed)
+        self.register_buffer("centre", torch.tensor(0.5 * (aabb[0] + aabb[1]), dtype=torch.float32))
+        self.register_buffer("half_extent", torch.tensor(0.5 * (aabb[1] - aabb[0]), dtype=torch.float32))
+        self.grid = HashGrid(config.grid, generator=g)
+        n_feat = config.grid.n_levels * config.grid.n_features
+        self.trunk = nn.Sequential(nn.Linear(n_feat, config.hidden), nn.ReLU(inplace=True), nn.Linear(config.hidden, 16))
+        self.color = nn.Sequential(nn.Linear(15 + SH_DIM, config.hidden), nn.ReLU(inplace=True), nn.Linear(config.hidden, 3))
+        _init(self, g)
+
+    def unit(self, x: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> the grid's unit cube: contracted box coordinates / 4 + 1/2."""
+        return contract((x - self.centre) / self.half_extent) * 0.25 + 0.5
+
+    def forward(self, x: torch.Tensor, view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x: (N, 3) world points; view: (N, SH_DIM) view code -> sigma (N,) per metre, rgb (N, 3)."""
+        from .model import MAX_LOG_DENSITY, _TruncExp
+
+        h = self.trunk(self.grid(self.unit(x).clamp(0.0, 1.0)))
+        sigma = _TruncExp.apply((h[:, 0] + self.config.density_bias).clamp(max=MAX_LOG_DENSITY))
+        rgb = torch.sigmoid(self.color(torch.cat([torch.relu(h[:, 1:]), view], -1)))
+        return sigma, rgb
+
+    def sample_t(self, t_start: torch.Tensor, *, jitter: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Interval edges (R, K + 1) from t_start (R,) to the far end, even in 1 / t, and the sample
+        distances (R, K) inside them (the disparity midpoints, or `jitter` (R, K) in [0, 1) of
+        each interval's disparity)."""
+        K = int(self.config.n_samples)
+        far = float(self.config.far_factor) * 2.0 * float(self.half_extent.max())
+        start = t_start.clamp_min(1e-6)[:, None]
+        s0, s1 = 1.0 / start, 1.0 / torch.maximum(start * 1.0001, torch.full_like(start, far))
+        k = torch.arange(K + 1, device=t_start.device, dtype=torch.float32)[None, :] / K
+        edges = 1.0 / (s0 + (s1 - s0) * k)
+        frac = 0.5 if jitter is None else jitter
+        mid = 1.0 / (s0 + (s1 - s0) * (k[:, :-1] + frac / K))
+        return edges, mid
+
+
+def render_outer(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
+                 sky: torch.Tensor, *, jitter: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Colour (R, 3) of what rays see past `t_start` (R,): the shell composited over `sky` (R, 3),
+    and the shell's opacity (R,). origins, dirs: (R, 3); view: (R, SH_DIM)."""
+    R, K = origins.shape[0], int(outer.config.n_samples)
+    u = torch.rand(R, K, generator=generator, device=origins.device) if jitter else None
+    edges, mid = outer.sample_t(t_start, jitter=u)
+    pts = origins[:, None, :] + dirs[:, None, :] * mid[..., None]
+    sigma, rgb = outer(pts.reshape(-1, 3), view[:, None, :].expand(R, K, view.shape[-1]).reshape(-1, view.shape[-1]))
+    tau = sigma.reshape(R, K) * (edges[:, 1:] - edges[:, :-1])
+    # T_k = exp(-sum_{j<k} tau_j), w_k = T_k (1 - exp(-tau_k)) (NeRF Eq. 3), then the sky behind.
+    trans = torch.exp(-(torch.cumsum(tau, 1) - tau))
+    w = trans * (1.0 - torch.exp(-tau))
+    opacity = w.sum(1)
+    return (w[..., None] * rgb.reshape(R, K, 3)).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
+
+
+__all__ = ["OuterConfig", "OuterField", "contract", "render_outer"]

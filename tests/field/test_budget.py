@@ -1,0 +1,136 @@
+"""The training budget: a run too short to extract from is refused with its checkpoint kept, a
+resumed run's budget is extended when asked, checkpoints are small at step 0, flags are checked
+before any training, held-out evaluation on a subset of pixels is the whole views' when it has
+them all."""
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from geoweather.cli import main
+from geoweather.field.checkpoint import load_checkpoint
+from geoweather.field.train import PRESETS, train
+from tests.field.conftest import BOX_CONFIG as BOX
+
+
+def test_too_few_steps_extracts_nothing_and_keeps_the_checkpoint(box_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--steps", "5", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "trained only 5 steps" in err and "--resume --minutes" in err and "\n" not in err
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 5
+    assert not (out / "mesh.ply").exists() and not (out / "points.ply").exists()
+    # --extract-only on it is refused the same way.
+    assert main(["reconstruct", str(box_dir), "--out", str(out), "--extract-only", "--quiet"]) == 2
+    assert "trained only 5 steps" in capsys.readouterr().err
+    assert not (out / "mesh.ply").exists()
+
+
+def test_resume_with_minutes_extends_the_budget_and_says_so(box, tmp_path):
+    cfg = replace(BOX, steps=None, max_minutes=0.01, eval_every=1000, checkpoint_every=1000)
+    out = tmp_path / "run"
+    first = train(box, out, cfg, progress=False)
+    assert first.finished and first.train_seconds >= 0.6 and first.budget_minutes == pytest.approx(0.01)
+    said = []
+    second = train(box, out, cfg, progress=False, extend_minutes=0.01, log=said.append)
+    assert any("budget extended by 0.01 min" in s for s in said)
+    assert second.budget_minutes == pytest.approx(first.train_seconds / 60 + 0.01)
+    assert second.step > first.step
+    assert second.train_seconds >= first.train_seconds + 0.6
+    # The learning rate carries on from where the first budget left it (annealed), not from lr.
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["schedule"]["step"] == first.step
+    assert ck["schedule"]["lr"] == pytest.approx(cfg.lr_final, rel=0.05)
+    report = json.loads((out / "reconstruct.json").read_text())
+    assert report["budget_minutes"] == pytest.approx(second.budget_minutes)
+    assert [p["step"] for p in report["psnr_curve"]][-1] == second.step
+
+
+def test_a_changed_budget_without_resume_is_refused(box_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--steps", "3", "--quiet"]) == 2
+    capsys.readouterr()
+    assert main(["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--minutes", "5", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--resume --minutes 5" in err and "\n" not in err.strip()
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
+
+
+def test_resume_without_a_run_is_refused(box_dir, tmp_path, capsys):
+    assert main(["reconstruct", str(box_dir), "--out", str(tmp_path / "r"), "--resume", "--minutes", "1", "--quiet"]) == 2
+    assert "no run to resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag, value", [("--mesh-resolution", "0"), ("--max-faces", "0"), ("--minutes", "0"),
+                                         ("--minutes", "nan"), ("--steps", "0"), ("--mesh-resolution", "100000")])
+def test_bad_flags_are_refused_before_training(box_dir, tmp_path, capsys, flag, value):
+    out = tmp_path / "run"
+    assert main(["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", flag, value, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert flag in err and "\n" not in err
+    assert not out.exists()  # nothing trained, nothing written
+
+
+def test_an_out_that_is_a_file_is_refused(box_dir, tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("mine")
+    assert main(["reconstruct", str(box_dir), "--out", str(f), "--quiet"]) == 2
+    assert "not a folder" in capsys.readouterr().err and f.read_text() == "mine"
+
+
+def test_checkpoint_at_step_0_is_small(box, tmp_path):
+    """A fine occupancy grid (128 x 128 x 80 = 1.3M cells, 9.2 MB as full tensors) costs a few
+    tens of kB in the checkpoint; the rest is the field itself."""
+    from geoweather.field.model import OccupancyConfig
+
+    cfg = replace(BOX, occupancy=OccupancyConfig(max_resolution=128))
+    out = tmp_path / "run"
+    train(box, out, cfg, progress=False, until_step=0)
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["step"] == 0
+    params = sum(v.numel() * v.element_size() for k in ("field", "background", "outer") for v in ck[k].values())
+    size = (out / "checkpoint.pt").stat().st_size
+    cells = int(np.prod(ck["occupancy"]["resolution"]))
+    assert cells > 1e6
+    assert size < params + 0.1 * cells  # the grid: at most 0.1 byte a cell (7 bytes as full tensors)
+
+
+def test_subsampled_evaluation_with_every_pixel_is_the_whole_views(box_run, box):
+    from geoweather.field.evaluate import heldout_rays, psnr
+    from geoweather.field.train import heldout_psnr, load_run
+
+    bundle, info, _ = load_run(box_run[0])
+    cams = [box.cameras[i] for i in info["heldout"]]
+    imgs = [box.images[i] for i in info["heldout"]]
+    whole = heldout_psnr(bundle, cams, imgs)
+    rays = heldout_rays(cams, imgs, 10**9, seed=3)
+    assert len(rays) == sum(c.width * c.height for c in cams)
+    assert psnr(bundle, rays) == pytest.approx(whole, abs=1e-6)
+    # A quarter of the pixels estimates it within a few tenths of a dB.
+    assert psnr(bundle, rays.head(len(rays) // 4)) == pytest.approx(whole, abs=0.5)
+
+
+def test_a_full_disk_at_the_first_checkpoint_does_not_claim_one_was_kept(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from geoweather.field import checkpoint as ckpt_mod
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(ckpt_mod, "atomic_write_bytes", full)
+    with pytest.raises(ckpt_mod.CheckpointError, match="there was none before"):
+        ckpt_mod.save_checkpoint(tmp_path / "checkpoint.pt", {"step": 0})
+    (tmp_path / "checkpoint.pt").write_bytes(b"old")
+    with pytest.raises(ckpt_mod.CheckpointError, match="the previous one is kept"):
+        ckpt_mod.save_checkpoint(tmp_path / "checkpoint.pt", {"step": 0})
+
+
+def test_timed_run_needs_no_step_count():
+    from geoweather.config import ConfigError
+
+    replace(PRESETS["cpu"], steps=None, max_minutes=1.0)
+    with pytest.raises(ConfigError, match="train.steps"):
+        replace(PRESETS["cpu"], steps=None)
