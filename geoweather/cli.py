@@ -20,16 +20,15 @@ from typing import Any, Sequence
 
 from .config import ConfigError, config_from_mapping, field_docs, load_toml
 
-# Modules that add subcommands: each has add_parser(subparsers) -> None; the parser it adds sets
-# `func` (args -> exit code). One line per module; later features append theirs.
-SUBCOMMAND_MODULES = [
-    "geoweather.bench.cli",
-    "viewers.cli",
-    "geoweather.field.cli",
-]
+# Subcommands beyond demo/simulate/gen register as entry points in the group below
+# (pyproject.toml, [project.entry-points."geoweather.commands"]): NAME = "module:add_parser", where
+# add_parser(subparsers) -> None adds a parser that sets `func` (args -> exit code). geoweather
+# itself names none of them, so a package above it (the viewer) plugs in without a reverse import.
+COMMAND_GROUP = "geoweather.commands"
 
 DEMO_OUT = "renders/demo"
-RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video")
+RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video",
+            "up", "metres_per_unit")
 
 
 def _weathers() -> dict[str, type]:
@@ -84,7 +83,11 @@ def _parse_resolution(s: str) -> tuple[int, int]:
 
 def add_run_flags(p: argparse.ArgumentParser, *, defaults: dict[str, Any]) -> None:
     p.add_argument("--scene", help=f"synthetic:street, a mesh file, or a run folder [default: {defaults['scene']}]")
-    p.add_argument("--cameras", help="camera path: 'default' (the scene's own), 'orbit', or a transforms.json [default: default]")
+    p.add_argument("--cameras", help="camera path: 'default' (the scene's own), 'orbit', or a transforms.json (in the "
+                   "scene file's own frame, brought into the scene frame with it) [default: default]")
+    p.add_argument("--up", help="the scene file's up direction: auto (estimated), +x/-x/+y/-y/+z/-z, or x,y,z [default: auto]")
+    p.add_argument("--metres-per-unit", dest="metres_per_unit", type=float,
+                   help="the scene file's unit in metres [default: estimated, and the estimate stated]")
     p.add_argument("--resolution", help=f"WIDTHxHEIGHT [default: {defaults['resolution'][0]}x{defaults['resolution'][1]}]")
     p.add_argument("--frames", type=int, help=f"number of frames along the scene's camera path [default: {defaults['frames']}]")
     p.add_argument("--fps", type=float, help=f"frames per second of scene time and video [default: {defaults['fps']}]")
@@ -133,7 +136,7 @@ def _scene_and_cameras(settings: dict[str, Any]):
     from .scene.scene import orbit_cameras
     from .scene.sources import load_scene
 
-    scene = load_scene(settings["scene"])
+    scene = load_scene(settings["scene"], up=settings.get("up") or "auto", metres_per_unit=settings.get("metres_per_unit"))
     spec = str(settings.get("cameras") or "default")
     w, h = (int(x) for x in settings["resolution"])
     n = int(settings["frames"])
@@ -142,11 +145,14 @@ def _scene_and_cameras(settings: dict[str, Any]):
     if spec == "default":
         return scene, None
     if spec == "orbit":
-        return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up)
+        return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up, fps=float(settings["fps"]),
+                                    t0=float(settings.get("t0") or 0.0))
     from .io.transforms import read_transforms
 
+    from .scene.scene import camera_to_scene
+
     cams, _, _ = read_transforms(spec)
-    return scene, cams[:n]
+    return scene, [camera_to_scene(c, scene.frame) for c in cams[:n]]
 
 
 DEMO_DEFAULTS = {"scene": "synthetic:street", "resolution": (640, 360), "frames": 60, "fps": 24.0, "out": DEMO_OUT}
@@ -185,7 +191,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_gen(args: argparse.Namespace) -> int:
-    from .api import write_synthetic_dataset
+    from .gen import write_synthetic_dataset
 
     w, h = _parse_resolution(args.resolution)
     write_synthetic_dataset(args.out, scene=args.scene, n_views=args.views, width=w, height=h,
@@ -218,9 +224,40 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_gen)
 
-    for mod in SUBCOMMAND_MODULES:
-        importlib.import_module(mod).add_parser(sub)
+    for name, target in registered_commands().items():
+        module, _, func = target.partition(":")
+        try:
+            add = getattr(importlib.import_module(module), func or "add_parser")
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"entry point {COMMAND_GROUP}:{name} = {target!r} cannot be loaded ({e})") from None
+        add(sub)
     return p
+
+
+def registered_commands() -> dict[str, str]:
+    """Subcommand name -> "module:function", from the installed distributions' entry points in
+    `COMMAND_GROUP`, then (the fallback registry, so a checkout that was never pip-installed, or
+    was installed before a command was added, still has every command) the same table in the
+    pyproject.toml beside this package, which wins where both name a command."""
+    from importlib import metadata
+
+    found: dict[str, str] = {}
+    try:
+        for ep in metadata.entry_points(group=COMMAND_GROUP):
+            found[ep.name] = ep.value
+    except Exception:  # a broken distribution's metadata must not take the command line down
+        pass
+    found.update(_checkout_commands(Path(__file__).resolve().parents[1] / "pyproject.toml"))
+    return found
+
+
+def _checkout_commands(pyproject: Path) -> dict[str, str]:
+    """The `[project.entry-points."geoweather.commands"]` table of a checkout's pyproject.toml
+    ({} when there is none, e.g. an installed wheel)."""
+    if not pyproject.is_file():
+        return {}
+    table = load_toml(pyproject).get("project", {}).get("entry-points", {}).get(COMMAND_GROUP, {})
+    return {str(k): str(v) for k, v in table.items()}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

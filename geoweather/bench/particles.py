@@ -11,8 +11,8 @@ from .registry import BenchContext, BenchResult, entry, median_time
 def _rain_gaussians(ctx: BenchContext, n: int, cam, *, t: float = 0.5):
     """n rain streaks (Rain's defaults) in the camera's spawn box, as the rain layer makes them."""
     from ..physics.particles import camera_box, particle_state, rain_population, streak_shapes
-    from ..render.gaussians import Gaussians
-    from ..weather.rain import RAIN_LOOK, Rain
+    from ..raster.gaussians import Gaussians
+    from ..weather.precipitation.rain import RAIN_LOOK, Rain
 
     r = Rain(count=n)
     pop = rain_population(0, n, rate_mm_h=r.rate_mm_h, d_min_mm=r.min_drop_mm)
@@ -33,7 +33,7 @@ def _window(cam, x0: int, y0: int, size: int):
 @entry("particles")
 def bench_rasterizer(ctx: BenchContext) -> list[BenchResult]:
     """Rasterizer time against streak count at 640x360, error against the exact sum in a window."""
-    from ..render.gaussians import RasterSettings, rasterize, rasterize_reference
+    from ..raster.gaussians import RasterSettings, rasterize, rasterize_reference
 
     cam = ctx.demo_cameras(8)[2]
     o, d = cam.rays()
@@ -66,8 +66,8 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
     """The fall map (one lookup a particle) against Embree rays along each particle's own fall
     direction: time per frame's worth of particles and the fraction judged differently."""
     from ..physics.particles import camera_box, particle_state
-    from ..weather.rain import Rain
-    from ..weather.shelter import PARTICLE_TOL_M, sheltered_reference
+    from ..weather.precipitation.rain import Rain
+    from ..weather.precipitation.shelter import PARTICLE_TOL_M, sheltered_reference
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]
@@ -89,24 +89,27 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
 
 @entry("rain")
 def bench_rain_frame(ctx: BenchContext) -> list[BenchResult]:
-    """Frame rate of the demo street at 640x360: clear, in rain (defaults), in snowfall."""
+    """Frame rate of the demo street at 640x360 along its 10 m/s drive: clear, in rain (defaults:
+    environment-lit streaks, splashes, ripples and the rain medium) at 5 and 50 mm/h, in
+    WeatherCity's fixed look, in snowfall."""
     from ..api import prepare
     from ..render.compositor import render_frame
-    from ..weather.rain import Rain, Snowfall
+    from ..weather.precipitation.rain import Rain, Snowfall
 
     scene = ctx.street
     cams = ctx.demo_cameras(8)[::2]
     if ctx.quick:
         cams = cams[:2]
     out = []
-    for name, weather in (("clear", []), ("rain", [Rain()]), ("snowfall", [Snowfall()])):
+    for name, weather in (("clear", []), ("rain", [Rain()]), ("rain50", [Rain(rate_mm_h=50.0)]),
+                          ("rain_weathercity", [Rain.weathercity()]), ("snowfall", [Snowfall()])):
         tracer, _ = prepare(scene, weather, cams)
         frames = []
 
         def run():
             frames.clear()
             for i, c in enumerate(cams):
-                frames.append(render_frame(tracer, c, t=0.5 + i / 24, frame_index=i))
+                frames.append(render_frame(tracer, c, t=c.time_s, frame_index=i))
 
         t, _ = median_time(run, max(2, ctx.repeats // 2))
         per_frame = t / len(cams)
@@ -122,7 +125,7 @@ def bench_wet_reflections(ctx: BenchContext) -> list[BenchResult]:
     """Shared reflection rays on wet films (block x block) against one ray per glossy pixel."""
     from ..api import prepare
     from ..render.compositor import render_frame
-    from ..weather.rain import Rain
+    from ..weather.precipitation.rain import Rain
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]
@@ -139,4 +142,32 @@ def bench_wet_reflections(ctx: BenchContext) -> list[BenchResult]:
         out.append(BenchResult(f"rain/wet_reflections/block{block}", f.timings.get("interface:rain", 0.0),
                                float(err.mean()), "mean |rgb - per-pixel rays|", "one reflection ray per glossy pixel",
                                {"p99_abs_err": float(np.percentile(err, 99)), "frame_ms": t * 1e3}))
+    return out
+
+
+@entry("rain")
+def bench_motion_energy(ctx: BenchContext) -> list[BenchResult]:
+    """Energy of rain and snow streaks against camera speed (Garg & Nayar): mean of
+    masks["particles"] and mean |weather - clear| at 0, 10, 30, 70 m/s along the drive, relative
+    to the still camera's (target: within 20 %)."""
+    from ..api import prepare
+    from ..render.compositor import render_frame
+    from ..weather.precipitation import Rain, Snowfall
+
+    scene = ctx.street
+    w, h = (160, 90) if ctx.quick else (640, 360)
+    cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
+    fwd = np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s)
+    clear = render_frame(prepare(scene, [], [cam])[0], cam, t=1.0).rgb
+    out = []
+    for name, weather in (("rain", Rain()), ("rain_weathercity", Rain.weathercity()), ("snowfall", Snowfall())):
+        tracer, _ = prepare(scene, [weather], [cam])
+        base = None
+        for v in (0.0, 10.0, 30.0, 70.0):
+            t, f = median_time(lambda: render_frame(tracer, cam, t=1.0, camera_velocity=tuple(v * fwd)), 1)
+            m, d = float(f.masks["particles"].mean()), float(np.abs(f.rgb - clear).mean())
+            base = base or (m, d)
+            out.append(BenchResult(f"rain/motion_energy/{name}/{v:g}mps", t, abs(m / base[0] - 1.0),
+                                   "|mask mean / still - 1|", "the still camera's streaks",
+                                   {"mask_mean": m, "mean_abs_diff": d, "diff_rel_still": d / base[1]}))
     return out

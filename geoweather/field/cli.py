@@ -39,9 +39,11 @@ def _check_args(args: argparse.Namespace, out: Path):
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     import time
 
+    from ..conventions import to_uint8_srgb
     from ..io.atomic import atomic_write_bytes, atomic_write_text
+    from ..io.ply import labelled_mesh_bytes, labelled_points_bytes
     from .checkpoint import CHECKPOINT_NAME
-    from .extract import extract_mesh, labelled_ply_bytes, points_ply_bytes, surface_points
+    from .extract import extract_mesh, surface_points
     from .train import PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config, train
 
     out = Path(args.out)
@@ -78,8 +80,12 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     log = None if args.quiet else print
     report = {}
     if not args.extract_only:
-        result = train(args.dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
-                       extend_minutes=args.minutes if args.resume else None)
+        from ..io.dataset import load_dataset, parse_downscale
+
+        t_load = time.perf_counter()
+        dataset = load_dataset(args.dataset, downscale=parse_downscale(args.downscale))
+        result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
+                       extend_minutes=args.minutes if args.resume else None, setup_started=t_load)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
         print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min (setup {result.setup_seconds:.1f} s, "
               f"held-out evaluation {result.eval_seconds:.1f} s); held-out PSNR {psnr}")
@@ -95,9 +101,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if len(mesh.faces) == 0:
         raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; "
                           f"train longer with --resume --minutes M)")
-    atomic_write_bytes(out / "mesh.ply", labelled_ply_bytes(mesh))
+    atomic_write_bytes(out / "mesh.ply", labelled_mesh_bytes(mesh.vertices, mesh.faces, mesh.face_labels))
     pts = surface_points(bundle.field, mesh, ecfg.n_points, inset_m=0.5 * stats["voxel_m"])
-    atomic_write_bytes(out / "points.ply", points_ply_bytes(pts))
+    srgb8 = to_uint8_srgb(pts.colors.reshape(-1, 1, 3)).reshape(-1, 3)
+    atomic_write_bytes(out / "points.ply", labelled_points_bytes(pts.points, pts.normals, srgb8, pts.labels))
     stats["seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_text(out / "extract.json", json.dumps(stats, indent=1))
     if report:
@@ -117,6 +124,8 @@ def add_parser(sub) -> None:
                    help="the training budget in minutes (setup, evaluation and extraction are timed apart); "
                         "with --resume: this many minutes more")
     p.add_argument("--resume", action="store_true", help="continue the run in --out (with --minutes: extend its budget)")
+    p.add_argument("--downscale", default="auto", metavar="N|auto",
+                   help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

@@ -36,10 +36,10 @@ class HeldoutRays:
 
 
 def image_srgb(image: np.ndarray) -> np.ndarray:
-    """An image as a dataset holds it -> (H, W, 3) float64 sRGB in [0, 1]: uint8 is sRGB already
-    (/ 255), float images are linear RGB (encoded)."""
-    if image.dtype == np.uint8:
-        return image.astype(np.float64) / 255.0
+    """An image as a dataset holds it -> (H, W, 3) float64 sRGB in [0, 1]: 8- and 16-bit codes are
+    sRGB already (/ 255, / 65535), float images are linear RGB (encoded)."""
+    if image.dtype in (np.uint8, np.uint16):
+        return image.astype(np.float64) / float(np.iinfo(image.dtype).max)
     return linear_to_srgb(np.asarray(image, np.float32)).astype(np.float64)
 
 

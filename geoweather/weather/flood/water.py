@@ -1,0 +1,661 @@
+"""Light through a water surface: where rays meet it, and what they see there.
+
+`WaterSurface` is the prepared surface (a plane, waves on it, and in basin mode the map of where
+water stands). `trace_through_water` is the per-ray pipeline the flood layer runs on primary rays
+(and on the extra sub-pixel rays of adaptive anti-aliasing):
+
+* a ray from the air meeting the surface before the scene sees R L_reflected + (1 - R) L_refracted
+  (Fresnel, ClimateNeRF supp. Eq. 15); the reflection integrates the SG lobe (Eq. 13) with its 5
+  sigma-point rays (Eq. 14), each traced and shaded like a primary ray with fog on its segment;
+  the refraction blends the refracted ray's scene colour with the water colour by
+  t_c = exp(-beta_c D) over its underwater length D (Eq. 16);
+* a ray starting under the water (a submerged camera) is attenuated the same way over its
+  underwater length, and where it meets the surface from below it sees the mirror of the
+  underwater scene and, inside Snell's window, the refracted air (total internal reflection
+  beyond the critical angle).
+
+Two measured economies, each with the exact path beside it (`geoweather bench --only flood`):
+`Interleave` shares the 4 side sigma points between 2 x 2 neighbouring pixels (2 rays per pixel;
+its error against Monte Carlo over the lobe equals the full rule's), and `ScreenCache` lets a
+secondary ray that lands on a point the camera sees directly take the frame's own shading of
+that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
+
+The default path is fused (measured against the Embree floor of its rays in `geoweather bench
+--only flood`, rows flood/interface/*): one kernel crosses every primary ray with the surface
+(`WaterSurface.cross`; `cross_numpy` its reference), one writes each surface point's mirror,
+own-side and refracted rays where Embree reads them, they are traced and shaded as one batch
+(the tracer's fused shading answers misses with the sky and skips screen-reused rays), and one
+kernel combines them (`_shade_from_above_fused`; `shade_from_above(fused=False)` its reference).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ...contracts import RayQueries
+from ...conventions import LABELS, RAY_OFFSET_FACTOR
+from ...geometry.planes import Plane
+from ...physics import optics, waves
+from ...rays import Hits, spawn_ray
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ...cameras import Camera
+    from ...geometry.basin import HeightMap
+
+WATER = LABELS["water"]
+
+
+@dataclass(frozen=True)
+class WaterOptics:
+    """The surface's optical controls: linear RGB `color` of the water body, extinction
+    `beta_c_per_m` (Eq. 16), index of refraction, SG `lobe_sharpness` (inf: a mirror) and
+    `reflectance` (None: exact Fresnel; a number forces R)."""
+
+    color: np.ndarray
+    beta_c_per_m: float
+    ior: float
+    lobe_sharpness: float
+    reflectance: float | None = None
+
+
+@dataclass(frozen=True)
+class WaterSurface:
+    """Water at height `level_plane` (the mean surface, normal toward the air) with `field`'s
+    waves on it; `wet` (a HeightMap-shaped bool grid, basin mode) limits where it stands."""
+
+    level_plane: Plane
+    field: waves.WaveField
+    optics: WaterOptics
+    wet: np.ndarray | None = None
+    wet_map: "HeightMap | None" = None  # the HeightMap `wet` is indexed by
+    wet_outside: bool = False  # whether water stands outside the map (a flood from the border)
+
+    @property
+    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        e1, e2 = self.level_plane.frame()
+        return e1, e2, self.level_plane.normal
+
+    def to_plane(self, points: np.ndarray, dirs: np.ndarray):
+        """World points (N, 3) and dirs (N, 3) -> plane coords xy (N, 2), height (N,), dir xy (N, 2), dir height (N,)."""
+        frame = np.stack(self.frame)  # rows e1, e2, n
+        pts = np.asarray(points)
+        if pts.ndim == 2 and pts.strides[0] == 0:  # one shared origin (a camera): once
+            p = np.broadcast_to((pts[0].astype(np.float64) - self.level_plane.origin) @ frame.T, pts.shape)
+        else:
+            p = np.einsum("ij,kj->ik", np.asarray(pts, np.float64) - self.level_plane.origin, frame)
+        d = np.einsum("ij,kj->ik", np.asarray(dirs, np.float64), frame)
+        return p[:, :2], p[:, 2], d[:, :2], d[:, 2]
+
+    def normals_at(self, points: np.ndarray, t: float) -> np.ndarray:
+        """Unit surface normals (N, 3) float32 toward the air at surface points (N, 3)."""
+        e1, e2, n = self.frame
+        p = np.asarray(points, np.float64) - self.level_plane.origin
+        _, grad = waves.height_and_gradient_fast(self.field, np.stack([p @ e1, p @ e2], 1), t)
+        return waves.normals_from_gradient(grad, e1, e2, n)
+
+    def is_wet(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: whether water stands at these surface points (always, in plane mode)."""
+        if self.wet is None:
+            return np.ones(len(points), bool)
+        i, j, inside = self.wet_map.cell_of(self.wet_map.plane_coords(points))
+        return np.where(inside, self.wet[i, j], self.wet_outside)
+
+    def crossings(self, origins: np.ndarray, dirs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance (N,) to where each ray crosses the surface (inf: none), (N,) whether each
+        ray starts above it (in the air), and the unit surface normals (N, 3) there."""
+        oxy, oh, dxy, dh = self.to_plane(origins, dirs)
+        s, above, grad = waves.intersect(self.field, oxy, oh, dxy, dh, t, with_gradient=True)
+        e1, e2, n = self.frame
+        if self.field.max_height == 0.0:  # calm water: the plane's normal everywhere
+            return s, above, np.broadcast_to(n.astype(np.float32), (len(s), 3)).copy()
+        return s, above, waves.normals_from_gradient(grad, e1, e2, n)
+
+    def cross(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Every ray against the surface in one fused kernel (`_water_kernels.water_crossings`):
+        which may meet it before its scene hit at distances hit_t (N,), where it crosses, the
+        normal and the point there. origins (N, 3) (a broadcast view: one shared centre) or (3,),
+        dirs (N, 3) unit. `cross_numpy` is its reference."""
+        from ._water_kernels import water_crossings
+
+        n = len(dirs)
+        org = np.asarray(origins, np.float32).reshape(-1, 3)
+        if org.shape[0] > 1 and org.strides[0] == 0:  # one shared origin (a camera): once
+            org = org[:1]
+        org = np.ascontiguousarray(org)
+        f = self.field
+        a = float(f.max_height)
+        e1, e2, nrm = (np.ascontiguousarray(v, np.float64) for v in self.frame)
+        p0 = np.ascontiguousarray(self.level_plane.origin, np.float64)
+        h0 = np.zeros(0)
+        if org.shape[0] == 1 and a > 0:  # the height under a shared origin, once
+            r = org[0].astype(np.float64) - p0
+            h0 = waves.height(f, np.array([[r @ e1, r @ e2]]), t)
+        out = WaterCrossings(np.empty(n, np.bool_), np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_),
+                             np.empty((n, 3), np.float32), np.empty((n, 3), np.float32))
+        f64 = lambda x: np.ascontiguousarray(x, np.float64)  # noqa: E731
+        water_crossings(org, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(hit_t, np.float32), p0, e1, e2,
+                        nrm, f64(f.k.reshape(-1, 2)), f64(f.amplitude), f64(f.omega), f64(f.phase), h0, float(t),
+                        int(waves.NEWTON_STEPS), a, float(waves.scan_step(f)) if a > 0 else 1.0,
+                        out.cand, out.s, out.in_air, out.meets, out.normal, out.point)
+        return out
+
+    def cross_numpy(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
+        """Plain reference of `cross`: `water_candidates`, then `to_plane`, `waves.intersect_numpy`
+        and `waves.normals_from_gradient` on the candidates."""
+        n = len(dirs)
+        ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), (n, 3))
+        cand = water_candidates(self, ob, dirs, hit_t)
+        out = WaterCrossings(cand, np.full(n, np.inf), np.ones(n, bool), np.zeros(n, bool),
+                             np.zeros((n, 3), np.float32), np.array(ob, np.float32))
+        idx = np.flatnonzero(cand)
+        if len(idx) == 0:
+            return out
+        oxy, oh, dxy, dh = self.to_plane(ob[idx], dirs[idx])
+        s, above = waves.intersect_numpy(self.field, oxy, oh, dxy, dh, t)
+        e1, e2, nrm = self.frame
+        grad = waves.height_and_gradient(self.field, oxy + np.where(np.isfinite(s), s, 0.0)[:, None] * dxy, t)[1]
+        meets = s < np.asarray(hit_t, np.float64)[idx]
+        out.s[idx], out.in_air[idx], out.meets[idx] = s, above, meets
+        out.normal[idx] = np.where(np.isfinite(s)[:, None], waves.normals_from_gradient(grad, e1, e2, nrm), 0.0)
+        out.point[idx] = ob[idx] + dirs[idx] * np.where(meets, s, 0.0)[:, None].astype(np.float32)
+        return out
+
+
+@dataclass(frozen=True)
+class WaterCrossings:
+    """Where N rays meet the water (`WaterSurface.cross`). cand (N,) bool: the ray may meet the
+    surface before its scene hit or starts at or below the highest crest (no other ray is
+    looked at further); s (N,) float64 distance to the first crossing (inf: none); in_air (N,)
+    bool: the ray starts above the surface (True for non-candidates, above the slab); meets (N,)
+    bool: the crossing lies in front of the scene hit; normal (N, 3) float32 unit surface normal
+    toward the air at the crossing (0 where no crossing); point (N, 3) float32 the crossing
+    point where it meets, else the ray's origin."""
+
+    cand: np.ndarray
+    s: np.ndarray
+    in_air: np.ndarray
+    meets: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+
+
+@dataclass(frozen=True)
+class Interleave:
+    """Interleaved sigma points (Keller & Heidrich's interleaved sampling): rays are grouped in
+    2 x 2 blocks (block (N,) int64 ids); each ray traces the lobe centre and the one side point
+    its `parity` (N,) in 0..3 names, and takes the other three from its block-mates, which
+    traced them from a surface point one pixel away. A block-mate missing (the water's edge)
+    means the ray traces that side point itself. 2 rays per pixel instead of 5."""
+
+    block: np.ndarray
+    parity: np.ndarray
+
+    def take(self, idx: np.ndarray) -> "Interleave":
+        return Interleave(self.block[idx], self.parity[idx])
+
+    @classmethod
+    def image(cls, h: int, w: int) -> "Interleave":
+        """2 x 2 pixel blocks of an h x w image (row-major rays)."""
+        return cls(*_image_blocks(int(h), int(w)))
+
+    @classmethod
+    def subpixels(cls, n_pixels: int, k: int) -> "Interleave":
+        """2 x 2 blocks inside each pixel's k x k sub-sample grid (never across pixels)."""
+        kb = (k + 1) // 2
+        j = np.arange(n_pixels * k * k)
+        pix, q = np.divmod(j, k * k)
+        r, c = np.divmod(q, k)
+        return cls(pix * kb * kb + (r // 2) * kb + c // 2, (r % 2) * 2 + c % 2)
+
+
+@lru_cache(maxsize=4)
+def _image_blocks(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Block ids and parities of an h x w image's 2 x 2 blocks, cached (read-only): a camera path
+    keeps its resolution."""
+    r, c = np.divmod(np.arange(h * w), w)
+    block, parity = (r // 2) * ((w + 1) // 2) + c // 2, (r % 2) * 2 + c % 2
+    block.flags.writeable = False
+    parity.flags.writeable = False
+    return block, parity
+
+
+@dataclass(frozen=True)
+class ScreenCache:
+    """The frame's own primary hits, for secondary rays to reuse (screen-space reuse of shading,
+    not of geometry: every ray is still traced with Embree): a reflected or refracted ray that
+    lands on a point the camera sees directly takes that pixel's radiance instead of shading
+    the point again. Exact for view-independent appearance (the mesh's Lambertian shading) up
+    to the pixel grid; other hits are shaded. camera: at the buffers' resolution;
+    rgb (H*W, 3) primary radiance before interfaces and media; points (H*W, 3) primary hit
+    points; normals (H*W, 3) their geometric normals; hit (H*W,) bool."""
+
+    camera: "Camera"
+    rgb: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    hit: np.ndarray
+
+
+# A reused pixel's hit point must lie within this many of its footprints of the secondary hit,
+REUSE_FOOTPRINTS = 1.0
+# on a surface facing the same way (not across an edge of the mesh: |cos| between the normals).
+REUSE_MIN_NORMAL_COS = 0.999
+# Footprints of surfaces seen at grazing angles stretch by 1/cos, up to this factor.
+MAX_FOOTPRINT_STRETCH = 10.0
+
+
+@dataclass
+class WaterResult:
+    """Per-ray outcome of `trace_through_water` for N rays.
+
+    rgb (N, 3) radiance at the camera end of the first segment after the water (before camera
+    media); surface (N,) bool: the ray shows the water surface (label, depth); depth (N,);
+    through (N,) bool: the ray's light passed through water (mask); media_dist (N,): the length
+    of the ray's first segment in air (0 when it starts under water).
+    """
+
+    rgb: np.ndarray
+    surface: np.ndarray
+    depth: np.ndarray
+    through: np.ndarray
+    media_dist: np.ndarray
+    normals: np.ndarray  # (N, 3) surface normal where `surface`, else 0
+
+
+def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray) -> np.ndarray:
+    """Cheap test before any water work: (N,) bool of rays that may meet the water before their
+    scene hit, or start in it. The slab |height - level| <= max wave height bounds the surface."""
+    n = surface.level_plane.normal.astype(np.float32)
+    off = np.float32(surface.level_plane.offset)
+    if origins.ndim == 2 and origins.strides[0] == 0:  # one shared origin (a broadcast view)
+        oh = np.float32(origins[0] @ n - off)
+    else:
+        oh = np.einsum("ij,j->i", origins, n) - off
+    dh = np.einsum("ij,j->i", dirs, n)
+    a = np.float32(surface.field.max_height)
+    starts_low = oh <= a  # at or below the highest crest: may be under water
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_top = np.where(dh < -waves.PARALLEL_DN, (oh - a) / -dh, np.inf)
+    return starts_low | (s_top < hit_t)
+
+
+def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
+                        rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
+                        screen: ScreenCache | None = None) -> WaterResult:
+    """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
+
+    origins (N, 3) (may be a broadcast view), dirs (N, 3) unit. Rays the water does not touch
+    keep their rgb and hit depth. rgb None: the rays' scene hits are shaded here, only where the
+    pixel needs them (not under a water surface seen from the air). interleave: share sigma
+    points between neighbouring rays; screen: reuse the frame's shading for refraction.
+    """
+    n = len(dirs)
+    out_rgb = np.zeros((n, 3), np.float32) if rgb is None else np.array(rgb, np.float32, copy=True)
+    depth = hits.t.astype(np.float32, copy=True)
+    media = hits.t.astype(np.float32, copy=True)
+    surf = np.zeros(n, bool)
+    through = np.zeros(n, bool)
+    normals = np.zeros((n, 3), np.float32)
+    dirs = np.ascontiguousarray(dirs, np.float32)
+    x = surface.cross(origins, dirs, hits.t, t)
+    # where water stands at the crossing (always, in plane mode)
+    wet = x.meets if surface.wet is None else x.meets & surface.is_wet(x.point)
+
+    # --- rays from the air that meet the surface ---------------------------------------------
+    ia = np.flatnonzero(x.in_air & wet)
+    if len(ia):
+        from ._water_kernels import gather_surface_rays, scatter_surface_rays
+
+        m = len(ia)
+        p, d, nrm = (np.empty((m, 3), np.float32) for _ in range(3))
+        blk, par = np.empty(m, np.int64), np.empty(m, np.int64)
+        none = np.zeros(0, np.int64)
+        gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
+                            none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
+        il = None if interleave is None else Interleave(blk, par)
+        lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
+        scatter_surface_rays(ia, np.ascontiguousarray(lit, np.float32), x.s, x.normal, out_rgb, surf, through, depth, media,
+                             normals)
+    ob = np.broadcast_to(origins, dirs.shape)
+    if rgb is None:  # shade the scene hits the water does not replace (the water's are known)
+        out_rgb = tracer.shade_hits(ob, dirs, hits, known=surf, out=out_rgb)
+
+    # --- rays that start under the water -----------------------------------------------------
+    # (the origin's own cell decides whether a submerged origin is in standing water, basin mode)
+    under = ~x.in_air
+    if surface.wet is not None and under.any():
+        under &= surface.is_wet(np.ascontiguousarray(ob, np.float32))
+    ib = np.flatnonzero(under)
+    if len(ib):
+        opt = surface.optics
+        sb = wet[ib]  # these reach the surface from below before the scene
+        seg = np.where(sb, x.s[ib], hits.t[ib].astype(np.float64))  # length of the underwater camera segment
+        lit = out_rgb[ib]
+        bs = np.flatnonzero(sb)
+        if len(bs):
+            nrm = x.normal[ib[bs]]
+            lit[bs] = shade_from_below(tracer, surface, x.point[ib[bs]], dirs[ib[bs]], nrm)
+            normals[ib[bs]] = nrm
+        out_rgb[ib] = attenuate_in_water(lit, seg, opt)
+        surf[ib] = sb
+        through[ib] = True
+        depth[ib] = np.where(sb, x.s[ib], depth[ib])
+        media[ib] = 0.0  # under water the water's attenuation replaces the air's media
+    return WaterResult(out_rgb, surf, depth, through, media, normals)
+
+
+def attenuate_in_water(radiance: np.ndarray, dist: np.ndarray, opt: WaterOptics) -> np.ndarray:
+    """L t_c + c (1 - t_c), t_c = exp(-beta_c D) (ClimateNeRF supp. Eq. 16). radiance (N, 3),
+    dist (N,) metres; an infinite path (a ray leaving the scene under water) sees only the water
+    colour, even in perfectly clear water (no 0 * inf)."""
+    dist = np.asarray(dist, np.float64)
+    fin = np.isfinite(dist)
+    tc = np.where(fin, np.exp(-opt.beta_c_per_m * np.where(fin, dist, 0.0)), 0.0).astype(np.float32)[:, None]
+    return (radiance * tc + opt.color * (1.0 - tc)).astype(np.float32)
+
+
+def _reflectance(opt: WaterOptics, cos_i: np.ndarray) -> np.ndarray:
+    if opt.reflectance is not None:
+        return np.full(len(cos_i), opt.reflectance, np.float32)
+    return optics.fresnel_dielectric(cos_i, opt.ior).astype(np.float32)
+
+
+def radiance_along(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, *, screen: ScreenCache | None = None) -> np.ndarray:
+    """`tracer.radiance` (trace, shade like a primary hit, sky where it misses, media on the
+    segment), with the shading of hits the camera sees directly taken from the frame (`screen`).
+    origins, dirs (N, 3) -> (N, 3)."""
+    if screen is None:
+        return tracer.radiance(origins, dirs)[0]
+    h = tracer.intersect(origins, dirs)
+    lit = np.empty((len(dirs), 3), np.float32)
+    ok, _ = _screen_lookup(screen, h, out=lit)
+    lit = tracer.shade_hits(origins, dirs, h, known=ok, out=lit)
+    return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
+
+
+def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, normals: np.ndarray,
+                       mirror: np.ndarray, *, interleave: Interleave | None = None,
+                       screen: ScreenCache | None = None, own_side: np.ndarray | None = None) -> np.ndarray:
+    """The SG lobe around the mirror directions (M, 3), integrated with its sigma points (ClimateNeRF
+    supp. Eqs. 13-14): each traced and shaded like a primary hit, sky where it misses, media on
+    its segment (`radiance_along`). points, normals (M, 3). Interleaved: own_side (M, 3) may
+    give each ray's own side point (from `surface_optics`). -> (M, 3)."""
+    m = len(points)
+    up = surface.level_plane.normal
+    lam = surface.optics.lobe_sharpness
+    # All of a point's lobe rays leave on the air side (they are folded above the plane), so
+    # they share the origin spawned for the mirror direction.
+    origin = spawn_ray(points, normals, mirror)
+    theta, w = optics.sigma_point_rule(lam)
+    if theta == 0.0:  # a perfectly sharp lobe is one mirror ray
+        return radiance_along(tracer, origin, mirror, screen=screen)
+    if interleave is None:
+        dirs, w = optics.sigma_point_dirs(mirror, lam, up)
+        rgb = radiance_along(tracer, np.repeat(origin, 5, axis=0), dirs.reshape(-1, 3), screen=screen)
+        return np.einsum("mkc,k->mc", rgb.reshape(m, 5, 3), w.astype(np.float32)).astype(np.float32)
+    # Interleaved: the centre and this ray's own side point, then the block-mates' side points.
+    par = np.asarray(interleave.parity, np.int64)
+    own_dir = _side_dirs(mirror, par, theta, up) if own_side is None else own_side
+    rgb = radiance_along(tracer, np.concatenate([origin, origin]), np.concatenate([mirror, own_dir]), screen=screen)
+    centre, own = rgb[:m], rgb[m:]
+    src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
+    mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
+    missing = np.zeros((0, 3), np.float32)
+    if len(mi):
+        missing = radiance_along(tracer, origin[mi], _side_dirs(mirror[mi], si, theta, up), screen=screen)
+        src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
+    return _interleave_combine(centre, own, src, missing, w)
+
+
+def _side_dirs(mirror: np.ndarray, side: np.ndarray, theta: float, up: np.ndarray) -> np.ndarray:
+    """Sigma point 1 + side (M,) in 0..3 (t1, -t1, t2, -t2 of the lobe frame, at angle theta,
+    folded above the water) of the lobes centred on mirror (M, 3). -> (M, 3) float32."""
+    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
+    t1, t2 = optics.lobe_frame(mirror, up)
+    tang = np.where((side < 2)[:, None], t1, t2) * np.where(side % 2 == 0, 1, -1).astype(np.float32)[:, None]
+    return optics.fold_above(c * mirror + sn * tang, up)
+
+
+def _interleave_sources(interleave: Interleave) -> np.ndarray:
+    """(M, 4) int64: which ray of `interleave` traced side point 0..3 of each ray's block (-1:
+    no block-mate has that parity). The kernel; `_interleave_sources_numpy` is its reference."""
+    from ._water_kernels import interleave_sources
+
+    src = np.empty((len(interleave.block), 4), np.int64)
+    interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
+    return src
+
+
+def _interleave_missing(src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero(src < 0) of the (M, 4) table of `_interleave_sources` (its reference), as a
+    numba pass: (rows, sides) (J,) int64 of the side points no block-mate traced."""
+    from ._water_kernels import interleave_missing
+
+    return interleave_missing(np.ascontiguousarray(src, np.int64))
+
+
+def _interleave_sources_numpy(interleave: Interleave) -> np.ndarray:
+    """Plain numpy reference of `_interleave_sources`."""
+    blk = np.asarray(interleave.block, np.int64)
+    if len(blk) == 0:
+        return np.empty((0, 4), np.int64)
+    blk = blk - blk.min()  # block ids are dense (pixel // 2 lattices): index a table directly
+    table = np.full((blk.max() + 1, 4), -1, np.int64)
+    table[blk, np.asarray(interleave.parity, np.int64)] = np.arange(len(blk))
+    return table[blk]
+
+
+def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, missing: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The sigma-point sum w0 L_centre + w1 sum_q L_side(q) (Eq. 14) of interleaved rays: centre,
+    own (M, 3) float32 radiance of each ray's centre and own side point; src (M, 4): the ray
+    whose own side point is side q (>= 0), or -1 - j for row j of missing (J, 3); w (5,) the
+    sigma weights. The fused kernel; `_interleave_combine_numpy` is its reference. -> (M, 3)."""
+    from ._water_kernels import interleave_combine
+
+    out = np.empty((len(centre), 3), np.float32)
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    interleave_combine(f32(centre), f32(own), np.ascontiguousarray(src, np.int64), f32(missing).reshape(-1, 3),
+                       float(w[0]), float(w[1]), out)
+    return out
+
+
+def _interleave_combine_numpy(centre, own, src, missing, w) -> np.ndarray:
+    """Plain numpy reference of `_interleave_combine`."""
+    side = np.where((src >= 0)[..., None], own[np.maximum(src, 0)], missing[np.maximum(-1 - src, 0)] if len(missing) else 0.0)
+    return (w[0] * centre + w[1] * (side[:, 0] + side[:, 1] + side[:, 2] + side[:, 3])).astype(np.float32)
+
+
+def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+                       *, screen: ScreenCache | None = None, refracted: np.ndarray | None = None) -> np.ndarray:
+    """What the refracted rays see under the water: the scene at the refracted hit blended with
+    the water colour over the underwater length D (Eq. 16). From the air there is no TIR.
+    screen: reuse the frame's shading of points the camera sees directly; refracted: the
+    refracted directions (M, 3) if already known. -> (M, 3)."""
+    td = optics.refract(dirs, normals, surface.optics.ior)[0] if refracted is None else refracted
+    o = spawn_ray(points, normals, td)
+    h = tracer.intersect(o, td)
+    if screen is None:
+        lit = tracer.shade_hits(o, td, h)
+    else:
+        lit = np.empty((len(td), 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, td, h, known=reused, out=lit)
+    # under water the air's media do not apply: the water's own attenuation (Eq. 16) does
+    return attenuate_in_water(lit, h.t, surface.optics)
+
+
+def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Which hits the camera sees directly (its nearest pixel's primary hit is the same point,
+    within REUSE_FOOTPRINTS of that pixel's footprint, on a surface facing the same way)
+    -> (ok (M,) bool, pixel (M,) int). out (M, 3) float32: also write each ok hit's pixel
+    radiance (screen.rgb) there. The fused kernel; `_screen_lookup_numpy` is its reference."""
+    from ._water_kernels import screen_lookup
+
+    cam = screen.camera
+    m = len(h)
+    ok = np.empty(m, np.bool_)
+    pix = np.empty(m, np.int64)
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    none = np.zeros((0, 3), np.float32)
+    screen_lookup(f32(h.point), f32(h.normal), np.ascontiguousarray(h.hit), f32(cam.c2w[:3, :3]), f32(cam.origin),
+                  float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy), int(cam.width), int(cam.height),
+                  f32(screen.points), f32(screen.normals), np.ascontiguousarray(screen.hit),
+                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix,
+                  none if out is None else f32(screen.rgb), none if out is None else out)
+    return ok, pix
+
+
+def _screen_lookup_numpy(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]:
+    """Plain numpy reference of `_screen_lookup` (pixel index 0 where not ok, outside the frame)."""
+    cam = screen.camera
+    # Project into the camera (pinhole, OpenCV axes), in float32: camera-space x, y, z.
+    view = h.point - cam.origin.astype(np.float32)
+    pc = np.einsum("ij,jk->ik", view, cam.c2w[:3, :3].astype(np.float32))
+    z = pc[:, 2]
+    zs = np.where(z > 0, z, 1.0)
+    col = np.floor(cam.fx * pc[:, 0] / zs + cam.cx)
+    row = np.floor(cam.fy * pc[:, 1] / zs + cam.cy)
+    inside = h.hit & (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    pix = np.where(inside, row * cam.width + col, 0).astype(np.int64)
+    dist = np.sqrt(np.einsum("ij,ij->i", view, view))
+    cos = np.abs(np.einsum("ij,ij->i", view, h.normal)) / np.maximum(dist, 1e-9)
+    footprint = z / cam.fx * np.minimum(1.0 / np.maximum(cos, 1e-9), MAX_FOOTPRINT_STRETCH)
+    gv = screen.points[pix] - h.point
+    gap = np.sqrt(np.einsum("ij,ij->i", gv, gv))
+    same_side = np.abs(np.einsum("ij,ij->i", screen.normals[pix], h.normal)) >= REUSE_MIN_NORMAL_COS
+    ok = inside & screen.hit[pix] & (gap <= REUSE_FOOTPRINTS * footprint) & same_side
+    return ok, np.where(inside, pix, 0)
+
+
+def surface_optics_numpy(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
+    """Per surface point seen from the air: Fresnel R (M,), the mirror direction folded above the
+    water (M, 3), the sigma point `parity` names (M, 3) and the refracted direction (M, 3).
+    The plain reference of `surface_optics` (the fused kernel)."""
+    opt = surface.optics
+    up = surface.level_plane.normal
+    # A ray meeting the back of a wave facet (possible only at grazing incidence, where the
+    # surface folds over relative to the ray) is treated as grazing: cos_i = 0, R = 1.
+    cos_i = np.maximum(-np.einsum("ij,ij->i", dirs, normals), 0.0)
+    R = _reflectance(opt, cos_i)
+    mirror = optics.fold_above(optics.reflect(dirs, normals), up)
+    theta, _ = optics.sigma_point_rule(opt.lobe_sharpness)
+    t1, t2 = optics.lobe_frame(mirror, up)
+    tang = np.stack([t1, -t1, t2, -t2], axis=1)[np.arange(len(dirs)), np.asarray(parity, np.int64)]
+    side = optics.fold_above((np.cos(theta) * mirror + np.sin(theta) * tang).astype(np.float32), up)
+    td, _ = optics.refract(dirs, normals, opt.ior)
+    return R, mirror, side, td
+
+
+def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
+    """`surface_optics_numpy` as one fused numba kernel (float32; the same formulas)."""
+    from ._water_kernels import surface_from_above
+
+    opt = surface.optics
+    m = len(dirs)
+    theta, _ = optics.sigma_point_rule(opt.lobe_sharpness)
+    R = np.empty(m, np.float32)
+    mirror, side, td = (np.empty((m, 3), np.float32) for _ in range(3))
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    surface_from_above(f32(dirs), f32(normals), f32(surface.level_plane.normal), np.float32(opt.ior),
+                       np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta),
+                       np.ascontiguousarray(parity, np.int64), R, mirror, side, td)
+    return R, mirror, side, td
+
+
+def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+                     *, interleave: Interleave | None = None, screen: ScreenCache | None = None,
+                     fused: bool = True) -> np.ndarray:
+    """Radiance toward the viewer at surface points seen from the air: R L_reflected +
+    (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3).
+    fused: the mirror lobe or interleaved sigma points go through `_shade_from_above_fused`
+    (one Embree batch, fused kernels); False, or 5 sigma points per pixel: the plain path here,
+    which is its reference."""
+    theta, _ = optics.sigma_point_rule(surface.optics.lobe_sharpness)
+    if fused and (interleave is not None or theta == 0.0):
+        return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
+    parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
+    R, mirror, side, td = surface_optics(surface, dirs, normals, parity)
+    out = R[:, None] * reflected_radiance(tracer, surface, points, normals, mirror, interleave=interleave,
+                                          screen=screen, own_side=side)
+    need = np.flatnonzero(R < 1.0)  # forced R = 1 (a mirror) casts no refraction rays
+    if len(need) == len(R):
+        out += (1.0 - R)[:, None] * refracted_radiance(tracer, surface, points, dirs, normals, screen=screen, refracted=td)
+    elif len(need):
+        under = refracted_radiance(tracer, surface, points[need], dirs[need], normals[need], screen=screen, refracted=td[need])
+        out[need] += (1.0 - R[need])[:, None] * under
+    return out.astype(np.float32, copy=False)
+
+
+def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+                            *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
+    """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved sigma points: the
+    mirror, own side point and refracted rays of every point written by one kernel
+    (`rays_from_above`, origins spawned there), traced, screen-looked-up and shaded as one
+    batch (one shadow-ray batch), fog on the reflected segments, and the sigma-point sum,
+    Fresnel mix and underwater attenuation in one kernel (`combine_from_above`)."""
+    from ._water_kernels import combine_from_above, rays_from_above
+
+    opt = surface.optics
+    up = np.asarray(surface.level_plane.normal, np.float32)
+    theta, w = optics.sigma_point_rule(opt.lobe_sharpness)
+    m = len(dirs)
+    n_side = int(theta > 0.0)  # a sharp lobe is one mirror ray; else interleaved: its own side point
+    with_refr = opt.reflectance is None or opt.reflectance < 1.0  # forced R = 1 casts no refraction rays
+    rows = (1 + n_side + int(with_refr)) * m
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    R = np.empty(m, np.float32)
+    o = np.empty((rows, 3), np.float32)
+    d = np.empty((rows, 3), np.float32)
+    parity = np.zeros(m, np.int64) if interleave is None else np.ascontiguousarray(interleave.parity, np.int64)
+    rays_from_above(f32(points), f32(dirs), f32(normals), up, np.float32(opt.ior),
+                    np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta), parity,
+                    n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
+    h = tracer.intersect(o, d)
+    if screen is None:
+        lit = tracer.shade_hits(o, d, h)
+    else:
+        lit = np.empty((rows, 3), np.float32)
+        reused, _ = _screen_lookup(screen, h, out=lit)
+        lit = tracer.shade_hits(o, d, h, known=reused, out=lit)
+    kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
+    if tracer.media:
+        lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
+    src = np.zeros((0, 4), np.int64)
+    missing = np.zeros((0, 3), np.float32)
+    if n_side:
+        src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
+        mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
+        if len(mi):
+            missing = radiance_along(tracer, o[mi], _side_dirs(d[mi], si, theta, up), screen=screen)
+            src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
+    out = np.empty((m, 3), np.float32)
+    refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
+    combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),
+                       float(w[0]), float(w[1]), float(opt.beta_c_per_m), f32(opt.color), out)
+    return out
+
+
+def shade_from_below(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Radiance toward a submerged viewer at surface points seen from below: the mirror of the
+    underwater scene (attenuated over its path) and, inside Snell's window, the air beyond
+    (total internal reflection outside it: R = 1). One ray each way. -> (M, 3)."""
+    opt = surface.optics
+    n_up = surface.level_plane.normal
+    cos_i = -np.einsum("ij,ij->i", dirs, normals)  # < 0: the ray arrives from the water side
+    R = _reflectance(opt, np.minimum(cos_i, 0.0))
+    r = optics.reflect(dirs, normals)
+    # A mirror direction still going up (a steep facet) is folded back below the mean plane.
+    dn = r @ n_up.astype(np.float32)
+    r[dn > 0] -= 2.0 * dn[dn > 0, None] * n_up.astype(np.float32)
+    o = spawn_ray(points, normals, r)
+    h = tracer.intersect(o, r)
+    out = R[:, None] * attenuate_in_water(tracer.shade_hits(o, r, h), h.t, opt)
+    td, tir = optics.refract(dirs, normals, 1.0 / opt.ior)
+    go = np.flatnonzero(~tir & (R < 1.0))
+    if len(go):
+        rgb, _ = tracer.radiance(spawn_ray(points[go], normals[go], td[go]), td[go])
+        out[go] += (1.0 - R[go])[:, None] * rgb
+    return out.astype(np.float32)
