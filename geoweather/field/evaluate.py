@@ -67,27 +67,43 @@ def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
     return HeldoutRays(torch.from_numpy(o), torch.from_numpy(d), t)
 
 
-@torch.no_grad()
-def psnr(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress=None) -> float:
-    """PSNR (dB) of the field's sRGB render against the targets (mean image embedding).
+def psnr(bundle: FieldBundle, rays: HeldoutRays, **kw) -> float:
+    """PSNR (dB) of the field on `rays` (`score`'s first value)."""
+    return score(bundle, rays, **kw)[0]
 
-    progress: an optional tqdm-like bar advanced by the rays rendered."""
+
+@torch.no_grad()
+def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress=None,
+          max_seconds: float | None = None) -> tuple[float, int]:
+    """PSNR (dB) of the field's sRGB render against the targets (mean image embedding), and how
+    many of the rays it was measured on.
+
+    progress: an optional tqdm-like bar advanced by the rays rendered. max_seconds: stop after the
+    chunk that passes this time (the first chunk always renders); the rays are in random order, so
+    the ones rendered are still a uniform draw. A trained field can render 1000x slower than the
+    nearly empty one whose speed sized the evaluation: this is what bounds it."""
+    import time
+
     if len(rays) == 0:
-        return float("nan")
+        return float("nan"), 0
     dev = bundle.aabb.device
     was_training = bundle.field.training
     bundle.field.eval()  # no occupancy observations from evaluation renders
-    se = 0.0
+    se, n = 0.0, 0
+    t0 = time.perf_counter()
     try:
         for s in range(0, len(rays), chunk):
             r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev))
             got = linear_to_srgb(r.rgb.cpu().numpy()).astype(np.float64)
             se += float(((got - rays.target_srgb[s : s + chunk]) ** 2).sum())
+            n += len(got)
             if progress is not None:
-                progress.update(min(chunk, len(rays) - s))
+                progress.update(len(got))
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                break
     finally:
         bundle.field.train(was_training)
-    return -10.0 * math.log10(max(se / (3 * len(rays)), 1e-20))
+    return -10.0 * math.log10(max(se / (3 * n), 1e-20)), n
 
 
-__all__ = ["HeldoutRays", "heldout_rays", "image_srgb", "psnr"]
+__all__ = ["HeldoutRays", "heldout_rays", "image_srgb", "psnr", "score"]

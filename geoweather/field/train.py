@@ -560,7 +560,7 @@ def train(
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
     from .carve import carve_unseen, seed_occupancy
-    from .evaluate import heldout_rays, psnr
+    from .evaluate import heldout_rays, score
 
     t_setup = time.perf_counter() if setup_started is None else setup_started
     out = Path(out)
@@ -666,10 +666,12 @@ def train(
     def schedule_done() -> bool:
         return (config.steps is not None and step >= config.steps) or out_of_budget()
 
-    def evaluate(rays, bar=None) -> float:
+    evaluated = [0]  # rays of the last evaluation (it may stop early, `score`)
+
+    def evaluate(rays, bar=None, max_seconds=None) -> float:
         nonlocal eval_s
         t = time.perf_counter()
-        value = psnr(bundle, rays, progress=bar)
+        value, evaluated[0] = score(bundle, rays, progress=bar, max_seconds=max_seconds)
         eval_s += time.perf_counter() - t
         return value
 
@@ -710,11 +712,11 @@ def train(
             # Evaluations during training stay under eval_share of the training time (the first
             # one always runs); the final one comes after the loop.
             if len(eval_rays) and due and not schedule_done() and (eval_s <= config.eval_share * train_s or last_psnr is None):
-                last_psnr = evaluate(eval_rays)
+                last_psnr = evaluate(eval_rays, max_seconds=None if budget_s is None else config.eval_share * budget_s / config.eval_points)
                 row["psnr_heldout"] = last_psnr
-                row["heldout_rays"] = len(eval_rays)
+                row["heldout_rays"] = evaluated[0]
                 if progress:
-                    bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({len(eval_rays)} px)")
+                    bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px)")
             if schedule_done():
                 final_row = row  # logged after the final evaluation, with its PSNR
             elif step % 10 == 0 or "psnr_heldout" in row:
@@ -731,15 +733,15 @@ def train(
         # The final evaluation: as many of the drawn pixels as keep it within eval_share of the
         # budget at the render rate measured so far.
         n = len(final_rays)
-        rate = len(eval_rays) * sum(1 for h in history if "psnr_heldout" in h) / eval_s if eval_s > 0 else None
+        rate = sum(h.get("heldout_rays", 0) for h in history if "psnr_heldout" in h) / eval_s if eval_s > 0 else None
         if budget_s is not None and rate:
             n = int(min(n, max(len(eval_rays), rate * config.eval_share * budget_s)))
         rays = final_rays.head(n)
         with _bar(progress, total=len(rays), desc="evaluate", unit="px") as ebar:
-            last_psnr = evaluate(rays, ebar)
+            last_psnr = evaluate(rays, ebar, max_seconds=None if budget_s is None else config.eval_share * budget_s)
         final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
-                     "psnr_heldout": last_psnr, "heldout_rays": len(rays), "final": True}
-        _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({len(rays)} px, final)")
+                     "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True}
+        _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px, final)")
     if final_row is not None:
         log_row(final_row)
     save()

@@ -134,3 +134,19 @@ def test_timed_run_needs_no_step_count():
     replace(PRESETS["cpu"], steps=None, max_minutes=1.0)
     with pytest.raises(ConfigError, match="train.steps"):
         replace(PRESETS["cpu"], steps=None)
+
+
+def test_an_evaluation_past_its_time_stops_after_the_chunk_that_passed_it():
+    import torch
+
+    from geoweather.field.evaluate import HeldoutRays, score
+    from geoweather.field.train import build_bundle
+
+    bundle = build_bundle(PRESETS["tiny"], np.array([[-1.0, -1, -1], [1, 1, 1]]), n_images=1)
+    g = torch.Generator().manual_seed(0)
+    d = torch.randn(1000, 3, generator=g)
+    rays = HeldoutRays(torch.zeros(1000, 3), d / d.norm(dim=-1, keepdim=True), np.full((1000, 3), 0.5))
+    _, n = score(bundle, rays, chunk=100, max_seconds=0.0)
+    assert n == 100
+    whole, n = score(bundle, rays, chunk=100)
+    assert n == 1000 and np.isfinite(whole)
