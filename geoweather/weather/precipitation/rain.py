@@ -54,7 +54,7 @@ from typing import ClassVar
 import numpy as np
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ...physics.media import fog_blend
+from ...physics.media import KOSCHMIEDER, fog_blend, optical_depth_layer
 from ...physics.particles import (
     Population,
     SpawnBox,
@@ -252,17 +252,31 @@ def flake_radiance(positions: np.ndarray, eye: np.ndarray, sky, up: np.ndarray, 
 
 
 # --- rain as a medium ------------------------------------------------------------------------------
-class RainMedium(Medium):
-    """Homogeneous extinction of the rain's drops (Beer-Lambert, as fog), in-scattering the
-    environment's mean radiance."""
+RAIN_CLOUD_BASE_M = 1500.0
+"""Rain fills the air below its cloud base (nimbostratus bases lie ~0.5-2 km up): a ray to the
+sky leaves the rain there, so the sky is seen through ~1.5 km of rain, not painted over."""
+RAIN_CLEAR_BEYOND_M = 5000.0
+"""... and a level ray leaves the shower beyond 5 km, as fog's default `clear_beyond_m`."""
 
-    def __init__(self, sigma_per_m: float, color):
+
+class RainMedium(Medium):
+    """Homogeneous extinction of the rain's drops (Beer-Lambert, as fog) in the layer below the
+    cloud base, clear beyond `far_m` along a ray, in-scattering the environment's mean radiance.
+    As the rate goes to 0 the frame goes continuously to the clear one, sky included."""
+
+    def __init__(self, sigma_per_m: float, color, *, top_m: float = RAIN_CLOUD_BASE_M,
+                 far_m: float = RAIN_CLEAR_BEYOND_M):
         self.sigma = float(sigma_per_m)
         self.color = np.asarray(color, np.float32)
+        self.top_m = float(top_m)
+        self.far_m = float(far_m)
 
     def optical_depth(self, origins, dirs, dist):
+        o = np.asarray(origins, np.float64).reshape(-1, 3)
+        v = np.asarray(dirs, np.float64).reshape(-1, 3)
         d = np.asarray(dist, np.float64)
-        return np.zeros_like(d) if self.sigma == 0 else self.sigma * d
+        oz = np.broadcast_to(o[:, 2], d.shape) if o.shape[0] == 1 else o[:, 2]
+        return optical_depth_layer(self.sigma, self.top_m, oz, v[:, 2], d, self.far_m)
 
     def attenuate(self, radiance, origins, dirs, dist):
         if self.sigma == 0.0:
@@ -534,8 +548,9 @@ class RainLayer(FallingLayer):
             wet = self.puddle_map.depth > PUDDLE_MIN_DEPTH_M
             d["puddle_area_m2"] = float(wet.sum() * self.puddle_map.cell_m**2)
         d["medium"] = None if self.medium is None else {
-            "sigma_per_m": self.medium.sigma, "visibility_m": 3.912 / self.medium.sigma if self.medium.sigma else None,
+            "sigma_per_m": self.medium.sigma, "visibility_m": KOSCHMIEDER / self.medium.sigma if self.medium.sigma else None,
             "relation": "Marshall-Palmer, Q_ext = 2: sigma = pi N0 / Lambda^3 (truncated at 6 mm)",
+            "cloud_base_m": self.medium.top_m, "clear_beyond_m": self.medium.far_m,
             "color": self.medium.color.tolist()}
         d["splash_sites"] = self.splash_sites
         d["splash_life_s"] = SPLASH_LIFE_S

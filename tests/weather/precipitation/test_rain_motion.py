@@ -33,6 +33,7 @@ from geoweather.weather.precipitation.rain import (
     DROP_REFLECTANCE,
     SNOW_ALBEDO,
     Rain,
+    RainMedium,
     _cone_dirs,
     _fibonacci_sphere,
     drop_radiance,
@@ -248,11 +249,36 @@ def test_the_rain_medium_is_beer_lambert_in_the_frame(street):
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     dist = clear.depth.reshape(-1)
-    out = layer.medium.attenuate(clear.rgb.reshape(-1, 3), np.broadcast_to(o, d.shape), d, dist)
-    t = np.exp(-layer.medium.sigma * np.minimum(dist, 1e30))[:, None]
-    np.testing.assert_allclose(out, clear.rgb.reshape(-1, 3) * t + layer.medium.color * (1 - t), rtol=1e-5, atol=1e-6)
-    assert layer.medium.sigma == pytest.approx(rain_extinction_per_m(50.0))
+    med = layer.medium
+    out = med.attenuate(clear.rgb.reshape(-1, 3), np.broadcast_to(o, d.shape), d, dist)
+    # closed form of the layer: the segment ends at the hit, at far_m, or where it crosses the
+    # cloud base going up (the camera is inside the rain, far below the base)
+    oz = float(np.asarray(o).reshape(-1, 3)[0, 2])
+    assert oz < med.top_m
+    with np.errstate(divide="ignore"):
+        to_base = np.where(d[:, 2] > 0, (med.top_m - oz) / d[:, 2], np.inf)
+    length = np.minimum(np.minimum(dist, med.far_m), to_base)
+    t = np.exp(-med.sigma * length)[:, None]
+    np.testing.assert_allclose(out, clear.rgb.reshape(-1, 3) * t + med.color * (1 - t), rtol=1e-5, atol=1e-6)
+    sky = ~np.isfinite(dist)
+    # the sky is seen through a finite length of rain (at 50 mm/h the horizon is grey: 5 km at a
+    # visibility of ~0.9 km), not through an infinite one
+    assert sky.any() and (length[sky] <= med.far_m).all()
+    assert med.sigma == pytest.approx(rain_extinction_per_m(50.0))
     assert rain.prepare(street, [cam]).medium is None
+
+
+def test_sky_is_continuous_as_the_rain_rate_goes_to_zero(street):
+    cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
+    medium = RainMedium(rain_extinction_per_m(1e-6), np.array([0.2, 0.2, 0.2], np.float32))
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    sky_rgb = np.full((len(d), 3), 0.6, np.float32)
+    out = medium.attenuate(sky_rgb, np.broadcast_to(o, d.shape), d, np.full(len(d), np.inf))
+    # the change is bounded by the optical depth of the longest segment (far_m): no jump at 0
+    bound = -np.expm1(-medium.sigma * medium.far_m) * (0.6 - 0.2) + 1e-7
+    assert medium.sigma * medium.far_m < 1e-3
+    assert np.abs(out - sky_rgb).max() <= bound
 
 
 # --- splashes and ripples -------------------------------------------------------------------------------
