@@ -107,7 +107,8 @@ class SceneView(Protocol):
     """What a weather and the renderer read of a scene (`scene.Scene` builds it).
 
     vertices (V, 3) float32 metres; faces (F, 3) int64; face_labels (F,) uint8; bounds (2, 3);
-    up (3,) unit; caster answers ray queries over the scene mesh alone."""
+    up (3,) unit; caster answers ray queries over the scene mesh alone; ground_reference: what
+    z = 0 is ("floor", or "lowest_surface" where the scene has no ground below its cameras)."""
 
     name: str
     vertices: np.ndarray
@@ -123,6 +124,9 @@ class SceneView(Protocol):
 
     @property
     def bounds(self) -> np.ndarray: ...
+
+    @property
+    def ground_reference(self) -> str: ...
 
     @property
     def caster(self) -> Intersector: ...

@@ -67,6 +67,12 @@ class Scene:
         return np.stack([self.vertices.min(0), self.vertices.max(0)])
 
     @property
+    def ground_reference(self) -> str:
+        """What z = 0 is: "floor" (a fitted or built ground), or "lowest_surface" where the scene
+        has no ground below its cameras (a flood's level is then relative to that surface)."""
+        return "lowest_surface" if self.frame.ground.method == "lowest_surface" else "floor"
+
+    @property
     def n_faces(self) -> int:
         return len(self.faces)
 

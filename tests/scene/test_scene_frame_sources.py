@@ -12,7 +12,7 @@ from geoweather.io.transforms import write_transforms
 from geoweather.render.compositor import render_frame
 from geoweather.render.tracer import Tracer
 from geoweather.scene.appearance import TexturedAppearance, sample_bilinear
-from tests.geometry.test_scene_frame import angle_deg, rotation_from
+from tests.geometry.test_scene_frame import FOX, angle_deg, fox_c2w, fox_wall, rotation_from
 
 RES = (64, 36)
 N_CAMS = 3
@@ -203,3 +203,36 @@ def test_a_y_up_mesh_is_stood_upright(tmp_path, street):
     np.testing.assert_allclose(scene.frame.up_source, [0, 1, 0], atol=1e-12)  # snapped to the file's +y
     assert "snapped to the file's +y" in scene.frame.up.note and scene.frame.scale_est.method == "assumed_metres"
     np.testing.assert_allclose(np.sort(scene.vertices[:, 2])[[0, -1]], np.sort(street.vertices[:, 2])[[0, -1]], atol=1e-4)
+
+
+# --- the fox's poses around a head on a wall: no floor -------------------------------------------
+@pytest.mark.skipif(not FOX.exists(), reason="the fox capture is not mounted")
+def test_fox_poses_on_a_wall_flood_from_the_lowest_surface_and_say_so(tmp_path):
+    """The fox's real poses (turned), a wall behind what they look at and a head on it: up comes
+    from the cameras (the wall is the largest plane), z = 0 is the lowest surface, and the flood
+    stands level there and says where its level is measured from."""
+    import trimesh
+
+    c2w = fox_c2w()
+    rot = rotation_from((0.3, -0.5, 0.7, 0.2))
+    c = c2w.copy()
+    c[:, :3, :3] = rot @ c2w[:, :3, :3]
+    c[:, :3, 3] = 0.37 * c2w[:, :3, 3] @ rot.T
+    pts, _ = fox_wall(c, np.random.default_rng(0))
+    up = rot @ [0, 0, 1]
+    lo, hi = pts.min(0), pts.max(0)
+    wall = trimesh.convex.convex_hull(pts[:19400])  # the wall's sheet as a (flat) hull
+    head = trimesh.creation.box(extents=[0.3 * np.linalg.norm(hi - lo) / 4] * 3)
+    head.apply_translation(pts[:19400].mean(0))  # half in the wall, half out: a head on it
+    mesh = trimesh.util.concatenate([wall, head])
+    write_labelled_ply(tmp_path / "mesh.ply", mesh.vertices, mesh.faces, np.full(len(mesh.faces), 3, np.uint8))
+    write_transforms(tmp_path / "transforms.json", [Camera(1375.5, 1374.5, 554.6, 965.3, 1080, 1920, m) for m in c])
+    scene = gw.load_scene(tmp_path)
+    assert angle_deg(scene.frame.up_source, up) < 0.01 and scene.frame.up.method == "camera_up_mean"
+    assert scene.ground_reference == "lowest_surface"
+    assert abs(np.percentile(scene.vertices[:, 2], 0.5)) < 0.02 * (scene.bounds[1, 2] - scene.bounds[0, 2])
+    layer = gw.Flood(level_m=0.2).prepare(scene, scene.default_cameras(2, width=16, height=28))
+    d = layer.describe()
+    assert d["ground_from"] == "scene frame: z = 0 is the scene's lowest surface"
+    np.testing.assert_allclose(d["ground_normal"], [0, 0, 1])  # level in the world: perpendicular to up
+    assert d["water_level_offset_m"] == pytest.approx(0.2)

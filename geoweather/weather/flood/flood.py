@@ -121,6 +121,10 @@ class Flood(WeatherConfig):
                 raise ConfigError("flood.ground_plane: the normal is horizontal; a vertical plane holds no water")
             if ground.normal @ up < 0:  # orient toward the sky
                 ground = Plane(-ground.normal, -ground.offset)
+        elif getattr(scene, "ground_reference", "floor") != "floor":
+            # No ground below the cameras (a head on a wall): the level is relative to what the
+            # scene has, z = 0 of its scene frame (its lowest surface), and describe() says so.
+            ground = Plane(up, 0.0)
         else:
             fit = fit_ground_plane(scene.vertices, scene.faces, scene.face_labels, up=up, seed=seed,
                                    where="flood.ground_plane", scene_name=scene.name)
@@ -154,18 +158,22 @@ class Flood(WeatherConfig):
             wet = ndimage.binary_dilation(wet)
         surface = WaterSurface(level_plane, field, opt, wet=wet, wet_map=wet_map,
                                wet_outside=self.mode == "basin" and self.sources_xy is None)
-        return FloodLayer(self, surface, ground=ground, fit=fit)
+        return FloodLayer(self, surface, ground=ground, fit=fit,
+                          ground_from=None if fit is not None or self.ground_plane is not None
+                          else f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}")
 
 
 class FloodLayer(WeatherLayer):
     """A prepared flood: the water surface and where it stands; frames never mutate it."""
 
-    def __init__(self, config: Flood, surface: WaterSurface, *, ground: Plane, fit=None):
+    def __init__(self, config: Flood, surface: WaterSurface, *, ground: Plane, fit=None, ground_from: str | None = None):
         self.config = config
         self.name = config.name
         self.surface = surface
         self.ground = ground
         self.fit = fit
+        self.ground_from = ground_from
+        """Where the ground came from when neither fitted nor given (the scene frame's z = 0)."""
 
     def apply_interface(self, ctx, buf) -> None:
         """Replace what primary rays see where they meet the water (or start under it)."""
@@ -220,7 +228,7 @@ class FloodLayer(WeatherLayer):
             "mode": self.config.mode,
             "ground_normal": [float(x) for x in self.ground.normal],
             "ground_offset_m": float(self.ground.offset),
-            "ground_from": "config" if self.fit is None else f"ransac:{self.fit.method}",
+            "ground_from": self.ground_from or ("config" if self.fit is None else f"ransac:{self.fit.method}"),
             "water_level_offset_m": float(s.level_plane.offset),
             "wave_components": int(len(s.field.amplitude)),
             "max_wave_height_m": s.field.max_height,
