@@ -198,6 +198,11 @@ def test_fox_up_comes_from_its_cameras_not_from_its_wall():
     # instant-ngp aligned the fox with the same mean-up rule: the estimate finds its +z.
     up, est = up_from_cameras(c2w)
     assert angle_deg(up, [0, 0, 1]) < 0.01 and est.confidence > 0.9
+    # The same through the project's reader (instant-ngp's scale and offset applied: no rotation).
+    from geoweather.io.transforms import read_transforms
+
+    cams, _, _ = read_transforms(FOX)
+    assert angle_deg(up_from_cameras(np.array([k.c2w for k in cams]))[0], [0, 0, 1]) < 0.01
     rng = np.random.default_rng(0)
     rot = rotation_from((0.3, -0.5, 0.7, 0.2))
     c = c2w.copy()
