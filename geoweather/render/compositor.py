@@ -28,16 +28,19 @@ def render_frame(
     seed: int = 0,
     supersample: int = 1,
     frame_index: int = 0,
-    camera_velocity=(0.0, 0.0, 0.0),
+    camera_velocity=None,
 ) -> Frame:
     """Render one frame: a pure function of (scene + weathers in `tracer`, camera, t, seed, and
-    the camera's velocity in m/s, which only motion blur reads).
+    the camera's velocity in m/s, which only motion blur reads: None takes the camera's own,
+    `camera.velocity_m_s`, which a path's cameras carry, else zero).
 
     Supersampled by s, colour and masks are the box filter of the s x s sub-samples; depth and
     labels are those of the ray through the pixel centre. For odd s that is sub-sample s // 2;
     for even s no sub-sample is centred (the middle ones are 1/(2s) px off on both axes), so the
     centre rays are traced as a frame of their own (primary hits and interfaces, no particles or
     media, which change neither depth nor labels) at about 1/s^2 of the supersampled cost."""
+    if camera_velocity is None:
+        camera_velocity = camera.velocity_m_s if camera.velocity_m_s is not None else (0.0, 0.0, 0.0)
     timings: dict[str, float] = {}
     s = int(supersample)
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
@@ -132,8 +135,23 @@ def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) 
         buf.rgb += color
         np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
         return
-    # With a medium: a particle's radiance fogs like a surface at its depth, T c_p + (1 - T) a
-    # c_fog. Attenuate the un-premultiplied colour where particles are, then re-premultiply.
+    # With a medium: a particle's radiance fogs like a surface at its depth, a (T c_p + (1 - T)
+    # c_fog). Media are affine in the radiance (Beer-Lambert with in-scattering, M(L) = T L + S,
+    # and so is any chain of them), so M(C) - (1 - a) M(0) = T C + a S over the whole frame with
+    # premultiplied C: no gathers (`composite_particles_reference` gathers and un-premultiplies).
+    depth = part.depth.reshape(-1)
+    fogged = tracer.attenuate(color, buf.origins, buf.dirs, depth)
+    in_scatter = tracer.attenuate(np.zeros_like(color), buf.origins, buf.dirs, depth)
+    buf.rgb *= 1.0 - alpha[:, None]
+    buf.rgb += fogged - (1.0 - alpha[:, None]) * in_scatter
+    np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
+
+
+def composite_particles_reference(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) -> None:
+    """`composite_particles` with a medium, by its definition: attenuate the un-premultiplied
+    colour at the particles' depth where there are particles, then re-premultiply."""
+    color = part.color.reshape(-1, 3)
+    alpha = part.alpha.reshape(-1).astype(np.float32)
     sel = np.flatnonzero(alpha > 0)
     a = alpha[sel, None]
     un = np.divide(color[sel], a, out=np.zeros_like(color[sel]), where=a > 0)
