@@ -1,0 +1,1 @@
+"""Gaussian projection and rasterization (scene splats and weather particles alike)."""

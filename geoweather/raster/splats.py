@@ -1,0 +1,530 @@
+"""Scene Gaussians (a 3DGS splat) rasterized as their trainer renders them, on the CPU.
+
+The image model is 3DGS's forward pass (Kerbl et al. 2023, and its CUDA rasterizer):
+  colour   c_i = max(0, SH_i(d_i) + 0.5), d_i the unit direction camera -> mean (raster/sh.py),
+           with d_i taken into the frame the SH was fitted in (`SplatModel.sh_rotation`)
+  EWA      Sigma'_i = J W Sigma_i W^T J^T + 0.3 I, J at the mean with x/z and y/z clamped to
+           1.3 tan(fov/2) (3DGS: Gaussians far off-screen do not blow up)
+  alpha    a_i(p) = min(0.99, o_i exp(-1/2 d^T Sigma'^-1 d)), skipped if a_i < 1/255
+  order    front to back in camera z (one global sort of the visible means)
+  stop     a pixel stops before the Gaussian that would take T below 1e-4 (0.9999 saturation)
+  C(p) = sum_i c_i a_i T_i, alpha(p) = 1 - T, expected depth sum_i z_i a_i T_i / alpha,
+  median depth the z of the Gaussian that takes T across 1/2.
+Depths come out as distance along each pixel's ray (metres), inf where nothing is there.
+
+Two paths compute it:
+* `rasterize_splats` -- numba: fused projection + SH, one argsort of float32 z, counting-sort
+  tile binning (16x16 tiles), a `parallel=True` kernel over tiles that visits, per Gaussian, only
+  the rows and spans of its footprint. The footprint is where a_i >= 1/255 (Mahalanobis radius
+  sqrt(2 ln(255 o_i))), so nothing the alpha cut-off keeps is left out: the fast path equals the
+  reference up to float rounding.
+* `rasterize_splats_reference` -- numpy: every Gaussian at every pixel, no tiles; with
+  `cutoffs=False` also without the 1/255 cut and the saturation stop: the exact per-pixel sum.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..cameras import Camera
+from ..config import ConfigError, check_positive, check_range
+from ..conventions import PIXEL_CENTER
+from ..jit import numba
+from .sh import sh_color_one, sh_to_color
+
+TILE_PX = 16
+SPAN_SLACK_PX = 1e-3
+"""Row spans of a footprint are widened by this many pixels so that the per-pixel test, not the
+rounding of the span's ends, decides which pixels a Gaussian covers."""
+
+
+# --- inputs and outputs -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SplatModel:
+    """N scene Gaussians, numpy float32, in the scene frame.
+
+    means: (N, 3) metres; scales: (N, 3) standard deviations, metres; quats: (N, 4) unit w x y z
+    (local -> scene); opacities: (N,) in (0, 1); sh: (N, K, 3), K in 1, 4, 9, 16.
+    sh_rotation: (3, 3) float64 taking a scene-frame direction into the frame the SH was fitted
+    in (the source's; identity when they agree).
+    """
+
+    means: np.ndarray
+    scales: np.ndarray
+    quats: np.ndarray
+    opacities: np.ndarray
+    sh: np.ndarray
+    sh_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        n = len(self.means)
+        f32 = lambda a: np.ascontiguousarray(a, np.float32)
+        for name in ("means", "scales", "quats", "opacities", "sh"):
+            object.__setattr__(self, name, f32(getattr(self, name)))
+        object.__setattr__(self, "sh_rotation", np.asarray(self.sh_rotation, np.float64).reshape(3, 3))
+        k = self.sh.shape[1] if self.sh.ndim == 3 else -1
+        shapes = {"means": (n, 3), "scales": (n, 3), "quats": (n, 4), "opacities": (n,), "sh": (n, k, 3)}
+        for name, shape in shapes.items():
+            if getattr(self, name).shape != shape or k not in (1, 4, 9, 16):
+                raise ConfigError(f"SplatModel.{name}: expected shape {shape} (K in 1, 4, 9, 16), "
+                                  f"got {getattr(self, name).shape}")
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    @classmethod
+    def from_data(cls, data, transform: np.ndarray | None = None) -> "SplatModel":
+        """From an `io.splat.SplatData` (the file's parameters), activated, and taken into the
+        scene frame by the similarity `transform` (4, 4): x_scene = s R x_file + t."""
+        means = data.means.astype(np.float64)
+        scales = data.scales.astype(np.float64)
+        quats = data.unit_quats.astype(np.float64)
+        rot = np.eye(3)
+        if transform is not None:
+            m = np.asarray(transform, np.float64)
+            s = float(np.cbrt(np.linalg.det(m[:3, :3])))
+            if not s > 0:
+                raise ConfigError("splat transform: not a similarity with positive scale")
+            rot = m[:3, :3] / s
+            means = means @ m[:3, :3].T + m[:3, 3]
+            scales = scales * s
+            quats = quat_multiply(rotmat_to_quat(rot)[None], quats)
+        return cls(means, scales, quats, data.opacities, data.sh, rot.T)
+
+
+@dataclass(frozen=True)
+class SplatSettings:
+    """The 3DGS image model's constants (defaults are the trainer's)."""
+
+    dilation_px2: float = 0.3
+    """Low-pass variance added to every footprint (pixels^2); trained splats expect it."""
+    alpha_min: float = 1.0 / 255.0
+    """A Gaussian's alpha below this at a pixel is skipped there."""
+    alpha_max: float = 0.99
+    """Per-Gaussian alpha clamp."""
+    t_min: float = 1e-4
+    """A pixel stops before the Gaussian that would take its transmittance below this."""
+    near_m: float = 0.2
+    """Gaussians with camera z nearer than this are culled (3DGS's 0.2)."""
+    fov_clamp: float = 1.3
+    """J is evaluated with x/z and y/z clamped to this times tan(fov/2), as 3DGS does."""
+
+    def __post_init__(self) -> None:
+        check_positive("SplatSettings.dilation_px2", self.dilation_px2, allow_zero=True)
+        check_range("SplatSettings.alpha_min", self.alpha_min, 1e-9, 0.5)
+        check_range("SplatSettings.alpha_max", self.alpha_max, 0.5, 0.999999)
+        check_range("SplatSettings.t_min", self.t_min, 0.0, 0.5)
+        check_positive("SplatSettings.near_m", self.near_m)
+        check_positive("SplatSettings.fov_clamp", self.fov_clamp)
+
+
+@dataclass(frozen=True)
+class SplatImage:
+    """rgb: (H, W, 3) float32 composite premultiplied by alpha, in the trainer's colour space
+    (display-referred sRGB for an INRIA splat); alpha: (H, W); depth: (H, W) alpha-normalised
+    expected distance along the ray, metres; median_depth: (H, W) where T crosses 1/2; both inf
+    where there is nothing (alpha 0, or T never below 1/2)."""
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+    median_depth: np.ndarray
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a b of w x y z quaternions (N, 4) (broadcasting)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> (4,) w x y z (Shepperd's method, the largest pivot)."""
+    r = np.asarray(r, np.float64)
+    tr = np.trace(r)
+    cands = [tr, r[0, 0], r[1, 1], r[2, 2]]
+    i = int(np.argmax(cands))
+    if i == 0:
+        w = math.sqrt(1 + tr) / 2
+        q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)]
+    else:
+        j, k = (i % 3) + 1, ((i + 1) % 3) + 1
+        a, b, c = i - 1, j - 1, k - 1
+        s = math.sqrt(1 + r[a, a] - r[b, b] - r[c, c]) * 2
+        q = [0.0] * 4
+        q[0] = (r[c, b] - r[b, c]) / s
+        q[i] = s / 4
+        q[j] = (r[b, a] + r[a, b]) / s
+        q[k] = (r[c, a] + r[a, c]) / s
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def quats_to_rotmats(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit w x y z -> (N, 3, 3)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, np.float64), -1, 0)
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
+
+
+# --- projection -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SplatProjection:
+    """Screen-space Gaussians (numpy): means2d (N, 2) px; cov2d (N, 3) xx xy yy px^2 (dilated);
+    conics (N, 3) its inverse; z (N,) camera z; colors (N, 3); cut2 (N,) squared Mahalanobis
+    radius where alpha reaches alpha_min; valid (N,) in front of the near plane, with a
+    footprint and an opacity above alpha_min."""
+
+    means2d: np.ndarray
+    cov2d: np.ndarray
+    conics: np.ndarray
+    z: np.ndarray
+    colors: np.ndarray
+    cut2: np.ndarray
+    valid: np.ndarray
+
+
+def _camera_args(camera: Camera, settings: SplatSettings):
+    w2c = np.ascontiguousarray(camera.w2c[:3], np.float64)
+    lim_x = settings.fov_clamp * 0.5 * camera.width / camera.fx
+    lim_y = settings.fov_clamp * 0.5 * camera.height / camera.fy
+    return w2c, np.asarray(camera.c2w[:3, 3], np.float64), lim_x, lim_y
+
+
+def project_splats_reference(model: SplatModel, camera: Camera, settings: SplatSettings = SplatSettings()) -> SplatProjection:
+    """The projection in numpy float64 (the definition the kernel is tested against)."""
+    w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
+    p = model.means.astype(np.float64) @ w2c[:, :3].T + w2c[:, 3]
+    x, y, z = p.T
+    valid = z > settings.near_m
+    zs = np.where(valid, z, 1.0)
+    fx, fy = camera.fx, camera.fy
+    means2d = np.stack([fx * x / zs + camera.cx, fy * y / zs + camera.cy], -1)
+    tx = zs * np.clip(x / zs, -lim_x, lim_x)
+    ty = zs * np.clip(y / zs, -lim_y, lim_y)
+    jac = np.zeros((len(z), 2, 3))
+    jac[:, 0, 0] = fx / zs
+    jac[:, 0, 2] = -fx * tx / zs**2
+    jac[:, 1, 1] = fy / zs
+    jac[:, 1, 2] = -fy * ty / zs**2
+    m = quats_to_rotmats(model.quats) * model.scales.astype(np.float64)[:, None, :]
+    t = jac @ w2c[:, :3] @ m
+    cov = t @ t.transpose(0, 2, 1)
+    sxx = cov[:, 0, 0] + settings.dilation_px2
+    sxy = cov[:, 0, 1]
+    syy = cov[:, 1, 1] + settings.dilation_px2
+    det = sxx * syy - sxy * sxy
+    op = model.opacities.astype(np.float64)
+    valid &= (det > 0) & (op >= settings.alpha_min)
+    det = np.where(valid, det, 1.0)
+    conics = np.stack([syy / det, -sxy / det, sxx / det], -1)
+    dirs = model.means.astype(np.float64) - campos
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-30)
+    colors = sh_to_color(model.sh, dirs @ model.sh_rotation.T)
+    cut2 = 2.0 * np.log(np.maximum(op, 1e-30) / settings.alpha_min)
+    return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, valid)
+
+
+@numba.njit(parallel=True, fastmath=False, cache=True)
+def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, cx, cy, lim_x, lim_y,
+                    dilation, near, alpha_min, width, height):
+    """`project_splats_reference` per Gaussian, fused with the SH colour and the tile rectangle
+    (float64 inside). Off-image or culled Gaussians get on = False."""
+    n = means.shape[0]
+    k = sh.shape[1]
+    means2d = np.zeros((n, 2), np.float32)
+    conics = np.zeros((n, 3), np.float32)
+    ext = np.zeros((n, 2), np.float32)
+    zs = np.zeros(n, np.float32)
+    colors = np.zeros((n, 3), np.float32)
+    cut2 = np.zeros(n, np.float32)
+    rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
+    on = np.zeros(n, np.bool_)
+    for i in numba.prange(n):
+        px = means[i, 0] * 1.0
+        py = means[i, 1] * 1.0
+        pz = means[i, 2] * 1.0
+        x = w2c[0, 0] * px + w2c[0, 1] * py + w2c[0, 2] * pz + w2c[0, 3]
+        y = w2c[1, 0] * px + w2c[1, 1] * py + w2c[1, 2] * pz + w2c[1, 3]
+        z = w2c[2, 0] * px + w2c[2, 1] * py + w2c[2, 2] * pz + w2c[2, 3]
+        zs[i] = z
+        o = opac[i] * 1.0
+        if not z > near or not o >= alpha_min:
+            continue  # behind the near plane, or never visible through the alpha cut
+        mx = fx * x / z + cx
+        my = fy * y / z + cy
+        qw, qx, qy, qz = quats[i, 0] * 1.0, quats[i, 1] * 1.0, quats[i, 2] * 1.0, quats[i, 3] * 1.0
+        r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+        tx = z * min(lim_x, max(-lim_x, x / z))
+        ty = z * min(lim_y, max(-lim_y, y / z))
+        j00 = fx / z
+        j02 = -fx * tx / (z * z)
+        j11 = fy / z
+        j12 = -fy * ty / (z * z)
+        sxx = dilation
+        sxy = 0.0
+        syy = dilation
+        for c in range(3):  # T = J W R S, column c; the footprint is T T^T
+            if c == 0:
+                rc0, rc1, rc2 = r00, r10, r20
+            elif c == 1:
+                rc0, rc1, rc2 = r01, r11, r21
+            else:
+                rc0, rc1, rc2 = r02, r12, r22
+            wr0 = w2c[0, 0] * rc0 + w2c[0, 1] * rc1 + w2c[0, 2] * rc2
+            wr1 = w2c[1, 0] * rc0 + w2c[1, 1] * rc1 + w2c[1, 2] * rc2
+            wr2 = w2c[2, 0] * rc0 + w2c[2, 1] * rc1 + w2c[2, 2] * rc2
+            sc = scales[i, c] * 1.0
+            t0 = (j00 * wr0 + j02 * wr2) * sc
+            t1 = (j11 * wr1 + j12 * wr2) * sc
+            sxx += t0 * t0
+            sxy += t0 * t1
+            syy += t1 * t1
+        det = sxx * syy - sxy * sxy
+        if not det > 0:
+            continue  # degenerate footprint (zero scales, no dilation)
+        c2 = 2.0 * math.log(o / alpha_min)
+        ex = math.sqrt(c2 * sxx)
+        ey = math.sqrt(c2 * syy)
+        bx0 = math.ceil(mx - ex - 0.5)
+        bx1 = math.floor(mx + ex - 0.5)
+        by0 = math.ceil(my - ey - 0.5)
+        by1 = math.floor(my + ey - 0.5)
+        if bx1 < 0 or by1 < 0 or bx0 > width - 1 or by0 > height - 1 or bx0 > bx1 or by0 > by1:
+            continue  # footprint off the image
+        on[i] = True
+        means2d[i, 0] = mx
+        means2d[i, 1] = my
+        conics[i, 0] = syy / det
+        conics[i, 1] = -sxy / det
+        conics[i, 2] = sxx / det
+        ext[i, 0] = ex
+        ext[i, 1] = ey
+        cut2[i] = c2
+        rect[i, 0] = int(max(bx0, 0)) // 16
+        rect[i, 1] = int(max(by0, 0)) // 16
+        rect[i, 2] = int(min(bx1, width - 1)) // 16
+        rect[i, 3] = int(min(by1, height - 1)) // 16
+        dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
+        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dn > 0:
+            dx, dy, dz = dx / dn, dy / dn, dz / dn
+        sx_ = shrot[0, 0] * dx + shrot[0, 1] * dy + shrot[0, 2] * dz
+        sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
+        sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
+        sh_color_one(sh, i, k, sx_, sy_, sz_, colors, i)
+    return means2d, conics, ext, zs, colors, cut2, rect, on
+
+
+# --- binning ----------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _bin_kernel(order, rect, tiles_x, n_tiles):
+    """Counting sort of (tile, Gaussian) pairs; `order` is nearest first, so every tile's list
+    comes out depth-ordered. -> offsets (tiles + 1,), ids (pairs,) int32."""
+    counts = np.zeros(n_tiles + 1, np.int64)
+    m = len(order)
+    r = np.empty((m, 4), np.int32)  # the rectangles in depth order: read sequentially twice
+    for i in range(m):
+        r[i] = rect[order[i]]
+    for i in range(m):
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                counts[ty * tiles_x + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    ids = np.empty(offsets[-1], np.int32)
+    for i in range(m):
+        g = order[i]
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                kk = ty * tiles_x + tx
+                ids[fill[kk]] = g
+                fill[kk] += 1
+    return offsets, ids
+
+
+# --- compositing ------------------------------------------------------------------------------------
+_HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
+
+
+@numba.njit(parallel=True, fastmath=False, cache=True)
+def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, cut2, alpha_min, alpha_max,
+                      t_min, tiles_x, tile_order, rgb, trans, zsum, zmed):
+    """Front-to-back 3DGS compositing, one tile per task, Gaussian-outer over each footprint's
+    row spans. Pixels that saturate are marked by trans < 0 (their T is kept in -trans)."""
+    height, width = trans.shape
+    n_tiles = offsets.shape[0] - 1
+    for kk in numba.prange(n_tiles):
+        k = tile_order[kk]
+        x0 = (k % tiles_x) * 16
+        y0 = (k // tiles_x) * 16
+        x1 = min(x0 + 16, width) - 1
+        y1 = min(y0 + 16, height) - 1
+        n_px = (x1 - x0 + 1) * (y1 - y0 + 1)
+        n_done = 0
+        row_left = np.full(16, x1 - x0 + 1, np.int64)  # pixels of each row not yet saturated
+        for j in range(offsets[k], offsets[k + 1]):
+            if n_done == n_px:
+                break  # the whole tile has saturated
+            g = ids[j]
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            ca = conics[g, 0]
+            cb = conics[g, 1]
+            cc = conics[g, 2]
+            c2 = cut2[g]
+            og = opac[g]
+            zg = z[g]
+            bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
+            bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
+            by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
+            by1 = min(y1, int(math.floor(my + ext[g, 1] - 0.5)))
+            for yy in range(by0, by1 + 1):
+                if row_left[yy - y0] == 0:
+                    continue  # a saturated row of the tile: nothing to add
+                dy = np.float32(yy) + _HALF - my
+                # the footprint's span on this row: a dx^2 + 2 b dy dx + c dy^2 <= cut2
+                disc = (cb * dy) * (cb * dy) - ca * (cc * dy * dy - c2)
+                if disc < 0.0:
+                    continue
+                root = math.sqrt(disc)
+                sx0 = max(bx0, int(math.ceil(mx + (-cb * dy - root) / ca - 0.5 - SPAN_SLACK_PX)))
+                sx1 = min(bx1, int(math.floor(mx + (-cb * dy + root) / ca - 0.5 + SPAN_SLACK_PX)))
+                bdy = _TWO * cb * dy
+                cdy2 = cc * dy * dy
+                for xx in range(sx0, sx1 + 1):
+                    t = trans[yy, xx]
+                    if t < 0:
+                        continue  # saturated
+                    dx = np.float32(xx) + _HALF - mx
+                    m2 = (ca * dx + bdy) * dx + cdy2
+                    a = min(alpha_max, og * math.exp(-_HALF * m2))
+                    if a < alpha_min:
+                        continue
+                    t_next = t * (_ONE - a)
+                    if t_next < t_min:
+                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
+                        n_done += 1
+                        row_left[yy - y0] -= 1
+                        continue
+                    w = a * t
+                    rgb[yy, xx, 0] += w * colors[g, 0]
+                    rgb[yy, xx, 1] += w * colors[g, 1]
+                    rgb[yy, xx, 2] += w * colors[g, 2]
+                    zsum[yy, xx] += w * zg
+                    if t > _HALF and t_next <= _HALF:
+                        zmed[yy, xx] = zg
+                    trans[yy, xx] = t_next
+
+
+@numba.njit(parallel=True, cache=True)
+def _finish_kernel(trans, zsum, zmed, norms):
+    h, w = trans.shape
+    alpha = np.empty((h, w), np.float32)
+    depth = np.empty((h, w), np.float32)
+    med = np.empty((h, w), np.float32)
+    for y in numba.prange(h):
+        for x in range(w):
+            a = 1.0 - abs(trans[y, x])
+            alpha[y, x] = a
+            depth[y, x] = zsum[y, x] / a * norms[y, x] if a > 0 else np.inf
+            med[y, x] = zmed[y, x] * norms[y, x]
+    return alpha, depth, med
+
+
+def _tile_order(n_tiles: int, n_threads: int) -> np.ndarray:
+    """Tiles strided by the thread count, so each thread's contiguous share of prange is spread
+    over the whole image (a splat's work is not uniform over the frame)."""
+    return np.concatenate([np.arange(i, n_tiles, n_threads) for i in range(max(1, n_threads))]).astype(np.int64)
+
+
+def ray_norms(camera: Camera) -> np.ndarray:
+    """(H, W) float32 |((u - cx)/fx, (v - cy)/fy, 1)|: distance along the ray = z * this."""
+    u = (np.arange(camera.width) + PIXEL_CENTER - camera.cx) / camera.fx
+    v = (np.arange(camera.height) + PIXEL_CENTER - camera.cy) / camera.fy
+    return np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
+
+
+def rasterize_splats(model: SplatModel, camera: Camera, *, settings: SplatSettings = SplatSettings(),
+                     timings: dict | None = None) -> SplatImage:
+    """The fast path (numba). timings: optional dict that receives per-stage seconds."""
+    import time
+
+    h, w = camera.height, camera.width
+    tiles_x, tiles_y = -(-w // TILE_PX), -(-h // TILE_PX)
+    rgb = np.zeros((h, w, 3), np.float32)
+    trans = np.ones((h, w), np.float32)
+    zsum = np.zeros((h, w), np.float32)
+    zmed = np.full((h, w), np.inf, np.float32)
+    tm = {} if timings is None else timings
+    t0 = time.perf_counter()
+    if len(model):  # zero Gaussians: an empty image
+        w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
+        means2d, conics, ext, z, colors, cut2, rect, on = _project_kernel(
+            model.means, model.scales, model.quats, model.opacities, model.sh, w2c, campos,
+            np.ascontiguousarray(model.sh_rotation), float(camera.fx), float(camera.fy), float(camera.cx),
+            float(camera.cy), lim_x, lim_y, float(settings.dilation_px2), float(settings.near_m),
+            float(settings.alpha_min), w, h)
+        t1 = time.perf_counter()
+        vis = np.flatnonzero(on)
+        order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
+        t2 = time.perf_counter()
+        offsets, ids = _bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
+        t3 = time.perf_counter()
+        _composite_kernel(offsets, ids, means2d, conics, ext, z, model.opacities, colors, cut2,
+                          np.float32(settings.alpha_min), np.float32(settings.alpha_max), np.float32(settings.t_min),
+                          tiles_x, _tile_order(tiles_x * tiles_y, numba.get_num_threads()), rgb, trans, zsum, zmed)
+        t4 = time.perf_counter()
+        tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
+    alpha, depth, med = _finish_kernel(trans, zsum, zmed, ray_norms(camera))
+    return SplatImage(rgb, alpha, depth, med)
+
+
+def rasterize_splats_reference(model: SplatModel, camera: Camera, *, settings: SplatSettings = SplatSettings(),
+                               cutoffs: bool = True, chunk_px: int = 4096) -> SplatImage:
+    """Every Gaussian at every pixel (numpy float64). cutoffs=True applies the 3DGS rules the
+    fast path applies (alpha < alpha_min skipped, the t_min stop); cutoffs=False is the exact
+    sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only."""
+    h, w = camera.height, camera.width
+    proj = project_splats_reference(model, camera, settings)
+    idx = np.flatnonzero(proj.valid)
+    idx = idx[np.argsort(proj.z[idx], kind="stable")]
+    mu, con, z = proj.means2d[idx], proj.conics[idx], proj.z[idx]
+    op, col = model.opacities[idx].astype(np.float64), proj.colors[idx].astype(np.float64)
+    ys, xs = np.mgrid[0:h, 0:w]
+    pix = np.stack([xs.ravel(), ys.ravel()], -1) + PIXEL_CENTER
+    rgb = np.zeros((h * w, 3))
+    alpha = np.zeros(h * w)
+    zs = np.zeros(h * w)
+    zmed = np.full(h * w, np.inf)
+    for s in range(0, h * w, chunk_px):
+        d = pix[s : s + chunk_px, None, :] - mu[None]  # (p, N, 2)
+        m2 = con[:, 0] * d[..., 0] ** 2 + 2 * con[:, 1] * d[..., 0] * d[..., 1] + con[:, 2] * d[..., 1] ** 2
+        a = np.minimum(settings.alpha_max, op * np.exp(-0.5 * m2))
+        if cutoffs:
+            a = np.where(a < settings.alpha_min, 0.0, a)
+        t_after = np.cumprod(1.0 - a, axis=1)
+        t_before = np.concatenate([np.ones((len(a), 1)), t_after[:, :-1]], 1)
+        wgt = a * t_before
+        if cutoffs:  # stop before the first Gaussian that takes T below t_min
+            wgt = np.where(t_after >= settings.t_min, wgt, 0.0)
+            stopped = np.cumsum(t_after < settings.t_min, axis=1) > 0
+            wgt = np.where(stopped, 0.0, wgt)
+            t_after = np.where(stopped, np.inf, t_after)
+        rgb[s : s + chunk_px] = wgt @ col
+        alpha[s : s + chunk_px] = wgt.sum(1)
+        zs[s : s + chunk_px] = wgt @ z
+        cross = (t_before > 0.5) & (t_after <= 0.5)
+        first = cross.argmax(1)
+        has = cross.any(1)
+        zmed[s : s + chunk_px] = np.where(has, z[first] if len(z) else np.inf, np.inf)
+    norms = ray_norms(camera).ravel().astype(np.float64)
+    depth = np.where(alpha > 0, zs / np.where(alpha > 0, alpha, 1) * norms, np.inf)
+    return SplatImage(rgb.reshape(h, w, 3).astype(np.float32), alpha.reshape(h, w).astype(np.float32),
+                      depth.reshape(h, w).astype(np.float32), (zmed * norms).reshape(h, w).astype(np.float32))

@@ -1,0 +1,187 @@
+"""Scene-splat rasterizer: SH against the closed form, a footprint against its analytic
+projection, the numba path against the numpy reference by value, the 3DGS rules' hard cases."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from geoweather.cameras import Camera
+from geoweather.io.splat import SplatData
+from geoweather.raster.sh import sh_basis, sh_to_color
+from geoweather.raster.splats import (
+    SplatModel,
+    SplatSettings,
+    quat_multiply,
+    rasterize_splats,
+    rasterize_splats_reference,
+    rotmat_to_quat,
+)
+
+CAM = Camera.look_at([0.0, -4.0, 0.0], [0.0, 0.0, 0.0], width=40, height=30, fov_y_deg=60.0)
+"""Looks along +Y: camera x = world +X, camera y = world -Z, camera z = world +Y."""
+
+
+def random_model(n=200, degree=3, seed=0) -> SplatModel:
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return SplatModel(rng.uniform(-1.2, 1.2, (n, 3)), np.exp(rng.uniform(-3.5, -1.2, (n, 3))), q,
+                      rng.uniform(0.02, 1.0, n), 0.4 * rng.normal(size=(n, (degree + 1) ** 2, 3)))
+
+
+# --- SH -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_sh_basis_is_the_real_sh_closed_form(degree):
+    """3DGS's basis = real SH from the complex Y_l^m (Condon-Shortley phase, scipy):
+    sqrt2 Im Y_l^|m| for m < 0, Y_l^0, sqrt2 Re Y_l^m for m > 0, ordered m = -l..l."""
+    from scipy.special import sph_harm_y
+
+    rng = np.random.default_rng(degree)
+    d = rng.normal(size=(64, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    theta, phi = np.arccos(d[:, 2]), np.arctan2(d[:, 1], d[:, 0])
+    want = []
+    for l in range(degree + 1):
+        for m in range(-l, l + 1):
+            y = sph_harm_y(l, abs(m), theta, phi)
+            want.append(np.sqrt(2) * y.imag if m < 0 else (y.real if m == 0 else np.sqrt(2) * y.real))
+    np.testing.assert_allclose(sh_basis(d, degree), np.stack(want, 1), atol=1e-12)
+
+
+def test_sh_colour_grazing_and_clamped():
+    """Degree 0 is view-independent; a colour below 0 is clamped at 0 (3DGS)."""
+    sh = np.zeros((2, 16, 3), np.float32)
+    sh[0, 0] = [1.0, -4.0, 0.0]
+    d = np.array([[1.0, 0, 0], [0, 0, 1.0]])
+    c = sh_to_color(sh, d)
+    np.testing.assert_allclose(c[0], [0.5 + 0.28209479, 0.0, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(c[1], [0.5, 0.5, 0.5])
+
+
+def test_kernel_sh_equals_reference_colours():
+    """The colour the numba projection evaluates (one Gaussian filling the view) matches sh_to_color."""
+    m = random_model(n=1, degree=3, seed=5)
+    m = dataclasses.replace(m, means=np.array([[0.1, 0.0, -0.05]], np.float32), scales=np.full((1, 3), 3.0, np.float32),
+                            opacities=np.array([0.5], np.float32))
+    img = rasterize_splats(m, CAM)
+    d = m.means[0] - CAM.c2w[:3, 3]
+    want = sh_to_color(m.sh, (d / np.linalg.norm(d))[None])[0]
+    np.testing.assert_allclose(img.rgb[15, 20] / img.alpha[15, 20], want, rtol=1e-5)
+
+
+# --- footprint ------------------------------------------------------------------------------------
+def test_single_gaussian_footprint_is_its_analytic_projection():
+    """A flat disc facing the camera at depth z, off-axis and turned by 30 degrees in its plane,
+    projects exactly to N(mu, (f/z)^2 R diag(a^2, b^2) R^T + 0.3 I) (no depth extent, so the
+    Jacobian's off-axis term vanishes): alpha(p) = o exp(-1/2 d^T S^-1 d) at every pixel centre."""
+    z, x0, y0, a, b, o, ang = 4.0, 0.3, -0.2, 0.15, 0.06, 0.8, np.deg2rad(30)
+    # in-plane rotation about the disc's normal (local z = world +Y, the view axis)
+    rz = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+    to_world = np.stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]], 1).astype(float)  # local x, y, z in world
+    r = to_world @ rz
+    m = SplatModel([[x0, 0.0, y0]], [[a, b, 1e-7]], rotmat_to_quat(r)[None], [o], np.zeros((1, 1, 3)))
+    cam = Camera.look_at([0.0, -z, 0.0], [0.0, 0.0, 0.0], width=48, height=36)
+    img = rasterize_splats(m, cam, settings=SplatSettings(alpha_min=1e-9))
+    f = cam.fx
+    mu = np.array([f * x0 / z + cam.cx, f * (-y0) / z + cam.cy])  # camera y = world -Z
+    # the disc's local x is world X = camera x, its local y world -Z = camera y: in the image its
+    # axes are the in-plane rotation's columns
+    ax_img = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    cov = (f / z) ** 2 * ax_img @ np.diag([a * a, b * b]) @ ax_img.T + 0.3 * np.eye(2)
+    ys, xs = np.mgrid[0:36, 0:48] + 0.5
+    d = np.stack([xs - mu[0], ys - mu[1]], -1)
+    m2 = np.einsum("hwi,ij,hwj->hw", d, np.linalg.inv(cov), d)
+    want = o * np.exp(-0.5 * m2)
+    np.testing.assert_allclose(img.alpha, want, atol=2e-6)
+    # the depth is the disc's own plane: distance along each ray to y = 0
+    hit = want > 1e-3
+    norms = np.sqrt(1 + ((xs - cam.cx) / f) ** 2 + ((ys - cam.cy) / f) ** 2)
+    np.testing.assert_allclose(img.depth[hit], (z * norms)[hit], rtol=5e-5)  # float32 sums
+
+
+# --- fast path against the reference --------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1])
+def test_numba_equals_reference_by_value(seed):
+    m = random_model(n=300, degree=3, seed=seed)
+    cam = Camera.look_at([0.5 * seed, -4.0, 1.0], [0.0, 0.0, 0.0], width=36, height=28, fov_y_deg=70)
+    a = rasterize_splats(m, cam)
+    b = rasterize_splats_reference(m, cam)
+    np.testing.assert_allclose(a.rgb, b.rgb, atol=2e-5)
+    np.testing.assert_allclose(a.alpha, b.alpha, atol=2e-5)
+    for name in ("depth", "median_depth"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert (np.isfinite(x) == np.isfinite(y)).all(), name
+        np.testing.assert_allclose(x[np.isfinite(y)], y[np.isfinite(y)], rtol=2e-5, err_msg=name)
+
+
+def test_cutoffs_against_the_exact_sum_are_small():
+    """The 1/255 cut and the 0.9999 stop change a pixel by at most a few 1/255 against the exact
+    per-pixel sum on a random scene (the error the benchmark reports at 1M Gaussians)."""
+    m = random_model(n=300, degree=1, seed=3)
+    a = rasterize_splats(m, CAM)
+    e = rasterize_splats_reference(m, CAM, cutoffs=False)
+    err = np.abs(a.rgb - e.rgb).max()
+    assert 0 < err < 0.03
+
+
+# --- hard cases -----------------------------------------------------------------------------------
+def test_zero_gaussians_give_an_empty_image():
+    m = SplatModel(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 1, 3)))
+    img = rasterize_splats(m, CAM)
+    assert not img.alpha.any() and not img.rgb.any() and np.isinf(img.depth).all() and np.isinf(img.median_depth).all()
+
+
+def test_behind_camera_and_below_alpha_cut_are_invisible():
+    m = SplatModel([[0, -5.0, 0], [0, 0, 0]], [[0.5] * 3, [0.5] * 3], [[1, 0, 0, 0]] * 2, [0.9, 0.5 / 255],
+                   np.zeros((2, 1, 3)))
+    img = rasterize_splats(m, CAM)
+    assert not img.alpha.any()
+
+
+def test_saturation_stops_before_the_gaussian_that_crosses_1e4():
+    """Ten wide layers of alpha 0.95: T = 5e-2, 2.5e-3, 1.25e-4, then the fourth would give
+    6.25e-6 < 1e-4: it and all behind are skipped (3DGS), so T ends at 1.25e-4."""
+    n = 10
+    m = SplatModel([[0, float(i) * 0.1, 0] for i in range(n)], [[5.0, 1e-3, 5.0]] * n, [[1, 0, 0, 0]] * n,
+                   [0.95] * n, np.zeros((n, 1, 3)))
+    img = rasterize_splats(m, CAM)
+    t = 1.0 - img.alpha[15, 20].astype(np.float64)
+    assert abs(t - 0.05**3) < 2e-6
+    assert abs(img.median_depth[15, 20] - 4.0 * np.sqrt(1 + ((20.5 - CAM.cx) / CAM.fx) ** 2 + ((15.5 - CAM.cy) / CAM.fy) ** 2)) < 1e-4
+
+
+def test_similarity_transform_renders_the_same_image():
+    """A model taken into another frame by x' = s R x + t, seen by the camera moved the same
+    way, renders the same colours (SH evaluated in the file's frame) with depths times s."""
+    m0 = random_model(n=150, degree=3, seed=7)
+    data = SplatData(m0.means, m0.sh, np.log(m0.opacities / (1 - m0.opacities)), np.log(m0.scales), m0.quats)
+    ang = 0.7
+    r = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]]) @ \
+        np.array([[1, 0, 0], [0, np.cos(0.4), -np.sin(0.4)], [0, np.sin(0.4), np.cos(0.4)]])
+    s, t = 2.5, np.array([1.0, -3.0, 0.5])
+    tf = np.eye(4)
+    tf[:3, :3] = s * r
+    tf[:3, 3] = t
+    a = rasterize_splats(SplatModel.from_data(data), CAM)
+    c2w = CAM.c2w.copy()
+    c2w[:3, :3] = r @ c2w[:3, :3]
+    c2w[:3, 3] = s * r @ c2w[:3, 3] + t
+    cam2 = dataclasses.replace(CAM, c2w=c2w)
+    b = rasterize_splats(SplatModel.from_data(data, tf), cam2, settings=SplatSettings(near_m=0.2 * s))
+    np.testing.assert_allclose(b.rgb, a.rgb, atol=3e-5)
+    fin = np.isfinite(a.depth)
+    np.testing.assert_allclose(b.depth[fin], s * a.depth[fin], rtol=1e-4)
+
+
+def test_quaternion_helpers_round_trip():
+    rng = np.random.default_rng(0)
+    from geoweather.raster.splats import quats_to_rotmats
+
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    r = quats_to_rotmats(q)
+    back = np.stack([rotmat_to_quat(x) for x in r])
+    assert np.allclose(np.abs((back * q).sum(1)), 1, atol=1e-10)
+    np.testing.assert_allclose(quats_to_rotmats(quat_multiply(q[:1], q[1:2]))[0], r[0] @ r[1], atol=1e-12)
