@@ -372,3 +372,52 @@ def write_splat(path: str | Path, data: SplatData, *, float16: bool = False, ove
     header += "".join(f"property {ptype} {p}\n" for p in names) + "end_header\n"
     atomic_write_bytes(path, header.encode("ascii") + body.tobytes())
 
+
+
+# --- INRIA's cameras.json (written beside the point cloud by the 3DGS trainer) ----------------------
+def read_inria_cameras(path: str | Path) -> list:
+    """The training cameras of a 3DGS output folder: a JSON list of {width, height, position
+    (camera centre), rotation (3x3 camera-to-world, COLMAP/OpenCV axes), fx, fy}, principal
+    point at the image centre (INRIA's `camera_to_JSON`). -> list of `Camera`."""
+    import json
+
+    from ..cameras import Camera
+
+    path = Path(path)
+    try:
+        items = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: cannot read cameras ({type(e).__name__}: {e})") from None
+    if not isinstance(items, list) or not items:
+        raise ConfigError(f"{path}: expected a non-empty JSON list of cameras")
+    cams = []
+    for i, c in enumerate(items):
+        try:
+            w, h = int(c["width"]), int(c["height"])
+            rot = np.asarray(c["rotation"], np.float64).reshape(3, 3)
+            pos = np.asarray(c["position"], np.float64).reshape(3)
+            fx, fy = float(c["fx"]), float(c["fy"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ConfigError(f"{path}: camera {i}: missing or malformed field ({type(e).__name__}: {e})") from None
+        c2w = np.eye(4)
+        c2w[:3, :3] = rot
+        c2w[:3, 3] = pos
+        try:
+            cams.append(Camera(fx=fx, fy=fy, cx=w / 2.0, cy=h / 2.0, width=w, height=h, c2w=c2w))
+        except ConfigError as e:
+            raise ConfigError(f"{path}: camera {i}: {e}") from None
+    return cams
+
+
+def write_inria_cameras(path: str | Path, cameras) -> None:
+    """Write cameras (principal point at the image centre) as INRIA's cameras.json, atomically."""
+    import json
+
+    items = []
+    for i, c in enumerate(cameras):
+        if abs(c.cx - c.width / 2.0) > 1e-6 or abs(c.cy - c.height / 2.0) > 1e-6:
+            raise ConfigError(f"camera {i}: cameras.json has no principal point; it must be the image centre")
+        items.append({"id": i, "img_name": f"{i:05d}", "width": c.width, "height": c.height,
+                      "position": c.c2w[:3, 3].tolist(), "rotation": c.c2w[:3, :3].tolist(),
+                      "fy": float(c.fy), "fx": float(c.fx)})
+    atomic_write_bytes(Path(path), json.dumps(items).encode())

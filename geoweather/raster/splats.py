@@ -8,8 +8,13 @@ The image model is 3DGS's forward pass (Kerbl et al. 2023, and its CUDA rasteriz
   alpha    a_i(p) = min(0.99, o_i exp(-1/2 d^T Sigma'^-1 d)), skipped if a_i < 1/255
   order    front to back in camera z (one global sort of the visible means)
   stop     a pixel stops before the Gaussian that would take T below 1e-4 (0.9999 saturation)
-  C(p) = sum_i c_i a_i T_i, alpha(p) = 1 - T, expected depth sum_i z_i a_i T_i / alpha,
-  median depth the z of the Gaussian that takes T across 1/2.
+  C(p) = sum_i c_i a_i T_i, alpha(p) = 1 - T, expected depth sum_i z_i(p) a_i T_i / alpha,
+  median depth z_i(p) of the Gaussian that takes T across 1/2, where z_i(p) is the Gaussian's
+  depth at the pixel: where its density peaks along the pixel's ray, linearised over its
+  footprint (a plane per Gaussian, as RaDe-GS renders depth; for a flat disc, its own plane),
+  clamped to 3 of its largest standard deviations around its mean's z. The mean's z alone (3DGS)
+  is off by up to the footprint's radius times the surface's slope: on box_under_roof's splat it
+  put the fused mesh ~7 cm off the true surfaces (median), see tests/scene.
 Depths come out as distance along each pixel's ray (metres), inf where nothing is there.
 
 Two paths compute it:
@@ -176,7 +181,8 @@ def quats_to_rotmats(q: np.ndarray) -> np.ndarray:
 class SplatProjection:
     """Screen-space Gaussians (numpy): means2d (N, 2) px; cov2d (N, 3) xx xy yy px^2 (dilated);
     conics (N, 3) its inverse; z (N,) camera z; colors (N, 3); cut2 (N,) squared Mahalanobis
-    radius where alpha reaches alpha_min; valid (N,) in front of the near plane, with a
+    radius where alpha reaches alpha_min; zplane (N, 3) the Gaussian's depth plane dz/du, dz/dv and
+    the half-range it is clamped to around z; valid (N,) in front of the near plane, with a
     footprint and an opacity above alpha_min."""
 
     means2d: np.ndarray
@@ -185,6 +191,7 @@ class SplatProjection:
     z: np.ndarray
     colors: np.ndarray
     cut2: np.ndarray
+    zplane: np.ndarray
     valid: np.ndarray
 
 
@@ -226,7 +233,16 @@ def project_splats_reference(model: SplatModel, camera: Camera, settings: SplatS
     dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-30)
     colors = sh_to_color(model.sh, dirs @ model.sh_rotation.T)
     cut2 = 2.0 * np.log(np.maximum(op, 1e-30) / settings.alpha_min)
-    return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, valid)
+    # the depth plane (see `_project_kernel`): b = Sigma_cam^-1 mu, grad_r z = -z b / (r0 . b)
+    wr = w2c[:, :3] @ quats_to_rotmats(model.quats)  # (N, 3, 3) local -> camera
+    mu_local = np.einsum("nji,nj->ni", wr, p) / np.maximum(model.scales.astype(np.float64), 1e-12) ** 2
+    b = np.einsum("nij,nj->ni", wr, mu_local)
+    rb = (b * p).sum(1) / zs
+    ok = rb > 0
+    rbs = np.where(ok, rb, 1.0)
+    zplane = np.stack([np.where(ok, -zs * b[:, 0] / rbs / fx, 0.0), np.where(ok, -zs * b[:, 1] / rbs / fy, 0.0),
+                       3.0 * np.maximum(model.scales.astype(np.float64), 1e-12).max(1)], -1)
+    return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, zplane, valid)
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
@@ -242,6 +258,7 @@ def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, 
     zs = np.zeros(n, np.float32)
     colors = np.zeros((n, 3), np.float32)
     cut2 = np.zeros(n, np.float32)
+    zplane = np.zeros((n, 3), np.float32)  # dz/du, dz/dv, clamp half-range: the depth plane
     rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
     on = np.zeros(n, np.bool_)
     for i in numba.prange(n):
@@ -307,6 +324,35 @@ def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, 
         ext[i, 0] = ex
         ext[i, 1] = ey
         cut2[i] = c2
+        # The Gaussian's depth at a pixel: where its density peaks along the pixel's ray,
+        # t*(r) = r.b / r^T A r with A = Sigma_cam^-1, b = A mu (r = (x, y, 1)), linearised at the
+        # mean: grad_r z = -z b / (r0.b) (a flat disc: exactly its plane's slope at the mean).
+        # Its mean's z alone is off by up to its radius times the surface's slope.
+        l0 = 0.0
+        l1 = 0.0
+        l2 = 0.0
+        smax = 0.0
+        for c in range(3):  # mu in the Gaussian's local frame: (W R)^T mu_cam, over s^2
+            if c == 0:
+                rc0, rc1, rc2 = r00, r10, r20
+            elif c == 1:
+                rc0, rc1, rc2 = r01, r11, r21
+            else:
+                rc0, rc1, rc2 = r02, r12, r22
+            wr0 = w2c[0, 0] * rc0 + w2c[0, 1] * rc1 + w2c[0, 2] * rc2
+            wr1 = w2c[1, 0] * rc0 + w2c[1, 1] * rc1 + w2c[1, 2] * rc2
+            wr2 = w2c[2, 0] * rc0 + w2c[2, 1] * rc1 + w2c[2, 2] * rc2
+            sc = max(scales[i, c] * 1.0, 1e-12)
+            smax = max(smax, sc)
+            bl = (wr0 * x + wr1 * y + wr2 * z) / (sc * sc)
+            l0 += wr0 * bl
+            l1 += wr1 * bl
+            l2 += wr2 * bl
+        rb = (x * l0 + y * l1 + z * l2) / z  # r0 . b, r0 = mu / z
+        if rb > 0:
+            zplane[i, 0] = -z * l0 / rb / fx
+            zplane[i, 1] = -z * l1 / rb / fy
+        zplane[i, 2] = 3.0 * smax  # an edge-on disc's plane is steep: keep z within its extent
         rect[i, 0] = int(max(bx0, 0)) // 16
         rect[i, 1] = int(max(by0, 0)) // 16
         rect[i, 2] = int(min(bx1, width - 1)) // 16
@@ -319,7 +365,7 @@ def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, 
         sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
         sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
         sh_color_one(sh, i, k, sx_, sy_, sz_, colors, i)
-    return means2d, conics, ext, zs, colors, cut2, rect, on
+    return means2d, conics, ext, zs, colors, cut2, zplane, rect, on
 
 
 # --- binning ----------------------------------------------------------------------------------------
@@ -354,8 +400,8 @@ _HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, cut2, alpha_min, alpha_max,
-                      t_min, tiles_x, tile_order, rgb, trans, zsum, zmed):
+def _composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, alpha_min, alpha_max,
+                      t_min, tiles_x, tile_order, scene_z, rgb, trans, zsum, zmed):
     """Front-to-back 3DGS compositing, one tile per task, Gaussian-outer over each footprint's
     row spans. Pixels that saturate are marked by trans < 0 (their T is kept in -trans)."""
     height, width = trans.shape
@@ -381,6 +427,9 @@ def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, cut2,
             c2 = cut2[g]
             og = opac[g]
             zg = z[g]
+            gu = zplane[g, 0]
+            gv = zplane[g, 1]
+            zr = zplane[g, 2]
             bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
             bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
             by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
@@ -402,6 +451,8 @@ def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, cut2,
                     t = trans[yy, xx]
                     if t < 0:
                         continue  # saturated
+                    if zg >= scene_z[yy, xx]:
+                        continue  # depth test: something in the scene (snow cover) is in front
                     dx = np.float32(xx) + _HALF - mx
                     m2 = (ca * dx + bdy) * dx + cdy2
                     a = min(alpha_max, og * math.exp(-_HALF * m2))
@@ -414,12 +465,13 @@ def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, cut2,
                         row_left[yy - y0] -= 1
                         continue
                     w = a * t
+                    zp = min(zg + zr, max(zg - zr, zg + gu * dx + gv * dy))
                     rgb[yy, xx, 0] += w * colors[g, 0]
                     rgb[yy, xx, 1] += w * colors[g, 1]
                     rgb[yy, xx, 2] += w * colors[g, 2]
-                    zsum[yy, xx] += w * zg
+                    zsum[yy, xx] += w * zp
                     if t > _HALF and t_next <= _HALF:
-                        zmed[yy, xx] = zg
+                        zmed[yy, xx] = zp
                     trans[yy, xx] = t_next
 
 
@@ -451,9 +503,21 @@ def ray_norms(camera: Camera) -> np.ndarray:
     return np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
 
 
-def rasterize_splats(model: SplatModel, camera: Camera, *, settings: SplatSettings = SplatSettings(),
-                     timings: dict | None = None) -> SplatImage:
-    """The fast path (numba). timings: optional dict that receives per-stage seconds."""
+def _scene_z(scene_depth, camera: Camera) -> np.ndarray:
+    """(H, W) ray distances (inf: nothing) -> camera z, float32; None -> all inf."""
+    if scene_depth is None:
+        return np.full((camera.height, camera.width), np.inf, np.float32)
+    d = np.asarray(scene_depth, np.float32)
+    if d.shape != (camera.height, camera.width) or np.isnan(d).any():
+        raise ConfigError(f"scene_depth: expected ({camera.height}, {camera.width}) ray distances without NaN, got {d.shape}")
+    return (d / ray_norms(camera)).astype(np.float32)
+
+
+def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
+                     settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> SplatImage:
+    """The fast path (numba). scene_depth: optional (H, W) distance along each pixel's ray to
+    something opaque in front of the splat (inf where nothing): Gaussians whose camera z is not
+    in front of it are skipped there. timings: optional dict that receives per-stage seconds."""
     import time
 
     h, w = camera.height, camera.width
@@ -466,7 +530,7 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, settings: SplatSettin
     t0 = time.perf_counter()
     if len(model):  # zero Gaussians: an empty image
         w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
-        means2d, conics, ext, z, colors, cut2, rect, on = _project_kernel(
+        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(
             model.means, model.scales, model.quats, model.opacities, model.sh, w2c, campos,
             np.ascontiguousarray(model.sh_rotation), float(camera.fx), float(camera.fy), float(camera.cx),
             float(camera.cy), lim_x, lim_y, float(settings.dilation_px2), float(settings.near_m),
@@ -477,17 +541,19 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, settings: SplatSettin
         t2 = time.perf_counter()
         offsets, ids = _bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
         t3 = time.perf_counter()
-        _composite_kernel(offsets, ids, means2d, conics, ext, z, model.opacities, colors, cut2,
+        _composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, model.opacities, colors, cut2,
                           np.float32(settings.alpha_min), np.float32(settings.alpha_max), np.float32(settings.t_min),
-                          tiles_x, _tile_order(tiles_x * tiles_y, numba.get_num_threads()), rgb, trans, zsum, zmed)
+                          tiles_x, _tile_order(tiles_x * tiles_y, numba.get_num_threads()), _scene_z(scene_depth, camera),
+                          rgb, trans, zsum, zmed)
         t4 = time.perf_counter()
         tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
     alpha, depth, med = _finish_kernel(trans, zsum, zmed, ray_norms(camera))
     return SplatImage(rgb, alpha, depth, med)
 
 
-def rasterize_splats_reference(model: SplatModel, camera: Camera, *, settings: SplatSettings = SplatSettings(),
-                               cutoffs: bool = True, chunk_px: int = 4096) -> SplatImage:
+def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
+                               settings: SplatSettings = SplatSettings(), cutoffs: bool = True,
+                               chunk_px: int = 4096) -> SplatImage:
     """Every Gaussian at every pixel (numpy float64). cutoffs=True applies the 3DGS rules the
     fast path applies (alpha < alpha_min skipped, the t_min stop); cutoffs=False is the exact
     sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only."""
@@ -495,10 +561,11 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, settings: S
     proj = project_splats_reference(model, camera, settings)
     idx = np.flatnonzero(proj.valid)
     idx = idx[np.argsort(proj.z[idx], kind="stable")]
-    mu, con, z = proj.means2d[idx], proj.conics[idx], proj.z[idx]
+    mu, con, z, zpl = proj.means2d[idx], proj.conics[idx], proj.z[idx], proj.zplane[idx]
     op, col = model.opacities[idx].astype(np.float64), proj.colors[idx].astype(np.float64)
     ys, xs = np.mgrid[0:h, 0:w]
     pix = np.stack([xs.ravel(), ys.ravel()], -1) + PIXEL_CENTER
+    sz = _scene_z(scene_depth, camera).ravel().astype(np.float64)
     rgb = np.zeros((h * w, 3))
     alpha = np.zeros(h * w)
     zs = np.zeros(h * w)
@@ -509,6 +576,7 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, settings: S
         a = np.minimum(settings.alpha_max, op * np.exp(-0.5 * m2))
         if cutoffs:
             a = np.where(a < settings.alpha_min, 0.0, a)
+        a = np.where(z[None, :] < sz[s : s + chunk_px, None], a, 0.0)  # the depth test
         t_after = np.cumprod(1.0 - a, axis=1)
         t_before = np.concatenate([np.ones((len(a), 1)), t_after[:, :-1]], 1)
         wgt = a * t_before
@@ -517,13 +585,14 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, settings: S
             stopped = np.cumsum(t_after < settings.t_min, axis=1) > 0
             wgt = np.where(stopped, 0.0, wgt)
             t_after = np.where(stopped, np.inf, t_after)
+        zp = np.clip(z + zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1], z - zpl[:, 2], z + zpl[:, 2])  # (p, N)
         rgb[s : s + chunk_px] = wgt @ col
         alpha[s : s + chunk_px] = wgt.sum(1)
-        zs[s : s + chunk_px] = wgt @ z
+        zs[s : s + chunk_px] = (wgt * zp).sum(1)
         cross = (t_before > 0.5) & (t_after <= 0.5)
         first = cross.argmax(1)
         has = cross.any(1)
-        zmed[s : s + chunk_px] = np.where(has, z[first] if len(z) else np.inf, np.inf)
+        zmed[s : s + chunk_px] = np.where(has, zp[np.arange(len(zp)), first] if len(z) else np.inf, np.inf)
     norms = ray_norms(camera).ravel().astype(np.float64)
     depth = np.where(alpha > 0, zs / np.where(alpha > 0, alpha, 1) * norms, np.inf)
     return SplatImage(rgb.reshape(h, w, 3).astype(np.float32), alpha.reshape(h, w).astype(np.float32),

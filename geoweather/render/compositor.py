@@ -41,8 +41,7 @@ def render_frame(
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
     with _timed(timings, "shade"):
-        rgb = tracer.shade_hits(origins, dirs, hits)
-        labels = tracer.labels_of(hits)
+        rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
     buf = FrameBuffers(
         h=cam.height,
         w=cam.width,
@@ -50,9 +49,9 @@ def render_frame(
         dirs=dirs,
         hits=hits,
         rgb=rgb,
-        depth=hits.t.copy(),
+        depth=depth,
         labels=labels,
-        media_dist=hits.t.copy(),  # its own array: an interface may edit it in place
+        media_dist=depth.copy(),  # its own array: an interface may edit it in place
     )
     ctx = FrameContext(tracer=tracer, camera=cam, t=float(t), seed=int(seed), frame_index=frame_index,
                        camera_velocity=tuple(float(v) for v in camera_velocity))

@@ -28,6 +28,13 @@ def load_scene(source: str | Path, *, backend: str = "auto") -> Scene:
     path = Path(s)
     if not path.exists():
         raise ConfigError(f"{path}: no such scene (a mesh file, a run folder, or synthetic:{'|'.join(SYNTHETIC)})")
+    if path.is_file() and path.suffix.lower() == ".ply":
+        from ..io.splat import sniff_ply
+
+        if sniff_ply(path).startswith("splat"):  # the header decides, not the suffix
+            from .splat_scene import load_splat_scene
+
+            return load_splat_scene(path, backend=backend)
     if path.is_file() and path.suffix.lower() in MESH_SUFFIXES:
         return mesh_scene(path, backend=backend)
     if path.is_dir() and (path / "transforms.json").exists():

@@ -1,0 +1,352 @@
+"""A Scene from a 3D Gaussian Splat: the Gaussians colour the frame, a fused mesh answers rays.
+
+* Primary pixels are the splat rasterized as its trainer renders it (`raster.splats`, 3DGS's
+  forward pass), composited over the sky, with weather geometry (snow cover) depth-tested
+  against the Gaussians: a Gaussian behind the snow's hit at a pixel is skipped there. The
+  frame's depth is the splat's median depth (where T crosses 1/2), so fog, particles and the
+  water's screen reuse see the splat's own surface.
+* Embree needs triangles: the splat's median depth, rendered at many views (the training
+  cameras of INRIA's `cameras.json` beside the .ply, else two rings of views around the
+  Gaussians), is fused into a TSDF and its zero level extracted by marching cubes (the field's
+  fusion, `tsdf`). Every ray question of a weather (fall-direction visibility, shelter, water
+  reflection and refraction depth, shadows) is asked of that mesh.
+* Secondary rays (reflections, refraction, anti-aliasing sub-rays) are coloured by colours
+  baked onto the mesh's vertices from the same splat renders (linear radiance: the capture's
+  lighting is in them, so neither sun nor sky light them again, as for a field scene).
+
+The scene frame: a splat has no metric scale and no fixed up. `splat_frame` is the hook for the
+scene-frame estimation of real captures; until that lands it applies only what is given (up,
+metres per unit) or read from the training cameras (up = minus their mean image-down axis).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cameras import Camera
+from ..config import ConfigError, check_positive
+from ..conventions import LABELS, WORLD_UP, srgb_to_linear
+from ..rays import Hits
+from .scene import Scene
+
+SKY = LABELS["sky"]
+CAMERAS_JSON = "cameras.json"
+OPAQUE = 0.5
+"""A pixel (or view sample) whose splat alpha reaches this is the splat's surface."""
+
+
+@dataclass(frozen=True)
+class SplatSceneConfig:
+    """How a splat becomes a Scene."""
+
+    fusion_views: int = 32
+    """Views around the scene when the splat has no `cameras.json`."""
+    fusion_width: int = 192
+    """Width of each fused depth render, pixels (height from the view's aspect)."""
+    max_resolution: int = 128
+    """TSDF voxels along the longest side of the fused box (when voxel_m is None)."""
+    voxel_m: float | None = None
+    """TSDF voxel edge in scene metres; None: from max_resolution."""
+    trunc_voxels: float = 3.0
+    """TSDF truncation, voxels."""
+    bounds_quantile: float = 0.01
+    """The fused box spans these quantiles of the Gaussians' means (floaters far out are left
+    out), padded by 5%."""
+    up: tuple[float, float, float] | None = None
+    """The source's up direction, when known; None: from the cameras, else the source's +Z."""
+    metres_per_unit: float | None = None
+    """Scale of the source, when known; None: 1 (the frame estimation hook, `splat_frame`)."""
+
+    def __post_init__(self) -> None:
+        for name in ("fusion_views", "fusion_width", "max_resolution"):
+            if int(getattr(self, name)) < 2:
+                raise ConfigError(f"splat.{name}: must be >= 2, got {getattr(self, name)}")
+        if self.voxel_m is not None:
+            check_positive("splat.voxel_m", self.voxel_m)
+        check_positive("splat.trunc_voxels", self.trunc_voxels)
+        if self.metres_per_unit is not None:
+            check_positive("splat.metres_per_unit", self.metres_per_unit)
+
+
+@dataclass(frozen=True)
+class PrimaryView:
+    """What a camera's primary rays see, row-major (N = H W): rgb (N, 3) linear radiance,
+    depth (N,) distance along the ray (inf: nothing), labels (N,) uint8."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    labels: np.ndarray
+
+
+class SplatAppearance:
+    """The Appearance protocol over a splat and its fused mesh.
+
+    model: `raster.splats.SplatModel` in the scene frame; vertex_colors (V, 3) float32 linear
+    radiance baked from the splat onto the fused mesh's vertices; faces (F, 3) int64.
+    """
+
+    def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None):
+        from ..raster.splats import SplatSettings
+
+        self.model = model
+        self.frame = dict(frame or {})
+        """How the source came into the scene frame (transform, up, scale, fusion record)."""
+        self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
+        self.faces = np.ascontiguousarray(faces, np.int64)
+        self.settings = SplatSettings() if settings is None else settings
+
+    def albedo(self, hits: Hits) -> np.ndarray:
+        """The baked colour at each hit (barycentric in its face); the splat's colour is what
+        it has for a surface colour. Misses: zeros."""
+        out = np.zeros((len(hits), 3), np.float32)
+        idx = np.flatnonzero(hits.hit & (hits.face < len(self.faces)))
+        if len(idx):
+            f = self.faces[hits.face[idx]]
+            u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
+            c = self.vertex_colors
+            out[idx] = (1 - u - v) * c[f[:, 0]] + u * c[f[:, 1]] + v * c[f[:, 2]]
+        return out
+
+    def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
+        """Secondary rays: the baked radiance (no sun or sky relighting: it is in the colours)."""
+        return self.albedo(hits)
+
+    def render(self, camera: Camera, *, scene_depth: np.ndarray | None = None):
+        """The splat alone in `camera` -> `raster.splats.SplatImage`."""
+        from ..raster.splats import rasterize_splats
+
+        return rasterize_splats(self.model, camera, scene_depth=scene_depth, settings=self.settings)
+
+    def shade_primary(self, tracer, camera: Camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> PrimaryView:
+        """The frame's primary pixels from the rasterizer (see the module docstring).
+
+        hits: the primary rays' hits on the tracer's mesh (scene + weather geometry), row-major
+        over camera's pixels. Weather geometry in front of the splat occludes it (depth test);
+        surface layers (wetness, snow on faces) change the splat's colour where the ray's hit is
+        the scene's own mesh."""
+        n_scene = tracer.scene.n_faces
+        hit = hits.hit
+        extra = hit & (hits.face >= n_scene)
+        h, w = camera.height, camera.width
+        sd = np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w) if extra.any() else None
+        img = self.render(camera, scene_depth=sd)
+        a = img.alpha.reshape(-1)
+        # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
+        # (exact where the splat is opaque, which is where it is seen).
+        un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
+        rgb = srgb_to_linear(np.clip(un, 0.0, 1.0)) * a[:, None]
+        bg = np.empty((len(a), 3), np.float32)
+        ex = np.flatnonzero(extra)
+        rest = np.flatnonzero(~extra)
+        if len(ex):
+            bg[ex] = tracer.shade_hits(origins[ex], dirs[ex], hits.take(ex))
+        if len(rest):
+            bg[rest] = tracer.sky(dirs[rest])
+        rgb += (1.0 - a[:, None]) * bg
+        labels = tracer.labels_of(hits)
+        surf = np.flatnonzero(hit & ~extra)
+        if tracer.surface_layers and len(surf):
+            sub = hits.take(surf)
+            part = rgb[surf]
+            for layer in tracer.surface_layers:
+                part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
+            rgb[surf] = part
+        med = img.median_depth.reshape(-1)
+        depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, img.depth.reshape(-1))).astype(np.float32)
+        # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
+        labels = np.where(~extra & (a < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
+        return PrimaryView(rgb.astype(np.float32), depth, labels)
+
+
+# --- the scene frame --------------------------------------------------------------------------------
+def splat_frame(means: np.ndarray, cameras: list[Camera], config: SplatSceneConfig) -> tuple[np.ndarray, dict]:
+    """The similarity (4, 4) source -> scene frame, and how each part was obtained.
+
+    Hook for the scene-frame estimation of real captures (up and scale): until it lands, up is
+    the given one, else minus the training cameras' mean image-down axis (people hold cameras
+    level), else the source's +Z; scale is the given metres per unit, else 1; the translation
+    puts the median of the means at the origin horizontally and the 2% quantile of height at 0."""
+    how = {}
+    if config.up is not None:
+        up = np.asarray(config.up, np.float64)
+        how["up"] = "given"
+    elif cameras:
+        up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
+        how["up"] = "cameras (minus mean image-down axis)"
+    else:
+        up = np.asarray(WORLD_UP, np.float64)
+        how["up"] = "source +Z (no cameras, none given; the scene-frame estimation hook is not wired yet)"
+    n = np.linalg.norm(up)
+    if not n > 0:
+        raise ConfigError("splat.up: zero vector")
+    up = up / n
+    s = float(config.metres_per_unit) if config.metres_per_unit is not None else 1.0
+    how["scale"] = "given" if config.metres_per_unit is not None else "1 (unknown; no estimation wired yet)"
+    rot = _rotation_to_z(up)
+    p = means.astype(np.float64) @ rot.T * s
+    t = -np.array([np.median(p[:, 0]), np.median(p[:, 1]), np.quantile(p[:, 2], 0.02)]) if len(p) else np.zeros(3)
+    m = np.eye(4)
+    m[:3, :3] = s * rot
+    m[:3, 3] = t
+    how["up_source"] = up.tolist()
+    how["metres_per_unit"] = s
+    return m, how
+
+
+def _rotation_to_z(up: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit `up` to +Z (Rodrigues); antiparallel: about X."""
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(up, z)
+    c = float(up @ z)
+    if c < -1 + 1e-12:  # up is -Z: half a turn about X
+        return np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def transform_camera(cam: Camera, m: np.ndarray) -> Camera:
+    """A source-frame camera in the scene frame of the similarity m (4, 4)."""
+    import dataclasses
+
+    s = float(np.cbrt(np.linalg.det(m[:3, :3])))
+    c2w = cam.c2w.copy()
+    c2w[:3, :3] = (m[:3, :3] / s) @ c2w[:3, :3]
+    c2w[:3, 3] = m[:3, :3] @ c2w[:3, 3] + m[:3, 3]
+    return dataclasses.replace(cam, c2w=c2w)
+
+
+# --- fused mesh -------------------------------------------------------------------------------------
+def fusion_box(model, quantile: float) -> np.ndarray:
+    """(2, 3) box over the [q, 1 - q] quantiles of the means, padded by 5% (at least 1 cm)."""
+    if len(model) == 0:
+        raise ConfigError("splat: no Gaussians")
+    lo = np.quantile(model.means, quantile, axis=0)
+    hi = np.quantile(model.means, 1 - quantile, axis=0)
+    pad = np.maximum(0.05 * (hi - lo), 0.01)
+    return np.stack([lo - pad, hi + pad])
+
+
+def views_around(box: np.ndarray, n: int, *, width: int, height: int) -> list[Camera]:
+    """n views on two rings around the box's centre, looking at it: 2/3 of them from 20 degrees
+    up, the rest from 50, at 0.8 of the box's horizontal half-diagonal beyond it."""
+    lo, hi = np.asarray(box, np.float64)
+    centre = 0.5 * (lo + hi)
+    r = 0.5 * float(np.linalg.norm((hi - lo)[:2])) * 1.8 + 1e-3
+    cams = []
+    n1 = max(1, (2 * n) // 3)
+    for i in range(n):
+        ring, k, m = (0, i, n1) if i < n1 else (1, i - n1, n - n1)
+        elev = np.radians(20 if ring == 0 else 50)
+        a = 2 * np.pi * (k + 0.5 * ring) / max(m, 1)
+        eye = centre + r * np.array([np.cos(a) * np.cos(elev), np.sin(a) * np.cos(elev), np.sin(elev)])
+        cams.append(Camera.look_at(eye, centre, width=width, height=height, fov_y_deg=50.0))
+    return cams
+
+
+@dataclass(frozen=True)
+class FusedSplatMesh:
+    """vertices (V, 3) float32, faces (F, 3) int64, vertex_colors (V, 3) linear, and the fusion's
+    record: voxel_m, views, seen share of vertices."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_colors: np.ndarray
+    stats: dict
+
+
+def fuse_splat_mesh(model, cameras: list[Camera], box: np.ndarray, *, voxel_m: float, trunc_m: float,
+                    settings=None) -> FusedSplatMesh:
+    """The splat's median depth at `cameras`, fused into a TSDF over `box`, marching cubes, and
+    vertex colours baked from the same renders."""
+    from ..field.tsdf import fuse_depths, tsdf_mesh
+    from ..raster.splats import SplatSettings, rasterize_splats, ray_norms
+
+    settings = SplatSettings() if settings is None else settings
+    renders = [rasterize_splats(model, cam, settings=settings) for cam in cameras]
+    zdepths = [np.where(np.isfinite(r.median_depth), r.median_depth / ray_norms(c), np.inf).astype(np.float32)
+               for r, c in zip(renders, cameras)]
+    grid = fuse_depths(box, voxel_m, trunc_m, cameras, zdepths)
+    v, f = tsdf_mesh(grid)
+    colors, seen = bake_vertex_colors(v, cameras, renders, zdepths, tol_m=2.0 * voxel_m)
+    stats = {"voxel_m": float(voxel_m), "trunc_m": float(trunc_m), "views": len(cameras),
+             "grid": list(grid.values.shape), "faces": int(len(f)), "vertices_seen": float(seen)}
+    return FusedSplatMesh(v, f, colors, stats)
+
+
+def bake_vertex_colors(vertices: np.ndarray, cameras: list[Camera], renders, zdepths, *, tol_m: float):
+    """Mean linear colour of each vertex over the views whose splat render sees it (opaque
+    there, its z within tol_m of the rendered median z). Unseen vertices take the mean seen
+    colour. -> ((V, 3) float32, share of vertices seen)."""
+    v = np.asarray(vertices, np.float64)
+    acc = np.zeros((len(v), 3))
+    cnt = np.zeros(len(v))
+    for cam, img, zd in zip(cameras, renders, zdepths):
+        w2c = cam.w2c
+        p = v @ w2c[:3, :3].T + w2c[:3, 3]
+        z = p[:, 2]
+        ok = z > 1e-6
+        u = np.where(ok, cam.fx * p[:, 0] / np.where(ok, z, 1) + cam.cx, -1)
+        vv = np.where(ok, cam.fy * p[:, 1] / np.where(ok, z, 1) + cam.cy, -1)
+        px, py = np.floor(u).astype(np.int64), np.floor(vv).astype(np.int64)
+        ok &= (px >= 0) & (py >= 0) & (px < cam.width) & (py < cam.height)
+        idx = np.flatnonzero(ok)
+        a = img.alpha[py[idx], px[idx]]
+        vis = (a >= OPAQUE) & (np.abs(zd[py[idx], px[idx]] - z[idx]) <= tol_m)
+        idx, a = idx[vis], a[vis]
+        c = img.rgb[py[idx], px[idx]] / a[:, None]
+        acc[idx] += srgb_to_linear(np.clip(c, 0, 1))
+        cnt[idx] += 1
+    seen = cnt > 0
+    out = np.empty((len(v), 3), np.float32)
+    mean = acc[seen].sum(0) / cnt[seen].sum() if seen.any() else np.full(3, 0.5)
+    out[seen] = acc[seen] / cnt[seen, None]
+    out[~seen] = mean
+    return out, (float(seen.mean()) if len(v) else 0.0)
+
+
+# --- loading ----------------------------------------------------------------------------------------
+def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSceneConfig = SplatSceneConfig()) -> Scene:
+    """The Scene of a 3DGS .ply (either layout; `io.splat`), with `cameras.json` beside it if any."""
+    from ..io.splat import read_inria_cameras, read_splat
+    from ..raster.splats import SplatModel
+
+    path = Path(path)
+    data = read_splat(path)
+    if len(data) == 0:
+        raise ConfigError(f"{path}: a splat with no Gaussians")
+    cam_file = path.parent / CAMERAS_JSON
+    src_cams = read_inria_cameras(cam_file) if cam_file.is_file() else []
+    m, how = splat_frame(data.means, src_cams, config)
+    model = SplatModel.from_data(data, m)
+    cams = [transform_camera(c, m) for c in src_cams]
+    box = fusion_box(model, config.bounds_quantile)
+    voxel = config.voxel_m or float((box[1] - box[0]).max()) / config.max_resolution
+    if cams:
+        fusion = [c.resized(config.fusion_width, max(2, round(config.fusion_width * c.height / c.width))) for c in cams]
+    else:
+        fusion = views_around(box, config.fusion_views, width=config.fusion_width,
+                              height=max(2, round(config.fusion_width * 0.75)))
+    fused = fuse_splat_mesh(model, fusion, box, voxel_m=voxel, trunc_m=config.trunc_voxels * voxel)
+    if len(fused.faces) == 0:
+        raise ConfigError(f"{path}: the splat's fused depth gave no surface (no opaque Gaussians seen by the views)")
+
+    def camera_path(n, width, height):
+        if cams:
+            idx = np.linspace(0, len(cams) - 1, n).round().astype(int)
+            return [cams[i].resized(width, height) for i in idx]
+        return views_around(box, n, width=width, height=height)
+
+    scene = Scene(
+        name=str(path),
+        vertices=fused.vertices,
+        faces=fused.faces,
+        face_labels=np.full(len(fused.faces), LABELS["building"], np.uint8),
+        appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
+            "transform": m.tolist(), **how, "fusion": fused.stats,
+            "fusion_cameras": CAMERAS_JSON if cams else "views around"}),
+        camera_path=camera_path,
+        backend=backend,
+    )
+    return scene

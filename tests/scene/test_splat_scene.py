@@ -1,0 +1,113 @@
+"""A 3DGS splat as a Scene: loaded by header, primary pixels from the rasterizer, a fused mesh
+for the ray questions, every weather on it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import data_gen
+import geoweather as gw
+from data_gen.splats import mesh_splats
+from geoweather.api import prepare
+from geoweather.conventions import srgb_to_linear
+from geoweather.io.splat import SplatData, write_inria_cameras, write_splat
+from geoweather.render.compositor import render_frame
+from geoweather.scene.splat_scene import SplatAppearance, SplatSceneConfig, load_splat_scene
+
+W, H = 48, 36
+
+
+def _cams(n, w=W, h=H):
+    return data_gen.orbit_path(n, width=w, height=h, centre=(0, 0, 0.5), radius_m=7.0, height_m=3.5)
+
+
+@pytest.fixture(scope="module")
+def box_splat(tmp_path_factory):
+    """box_under_roof as 40k flat Gaussians in albedo colours, with 12 training views."""
+    d = tmp_path_factory.mktemp("splat")
+    mesh = data_gen.box_under_roof()
+    s = mesh_splats(mesh, 40_000, rng=np.random.default_rng(0))
+    write_splat(d / "point_cloud.ply", SplatData(**s.file_fields()))
+    write_inria_cameras(d / "cameras.json", _cams(12, 128, 96))
+    return d / "point_cloud.ply", mesh
+
+
+@pytest.fixture(scope="module")
+def scene(box_splat):
+    return load_splat_scene(box_splat[0], config=SplatSceneConfig(fusion_width=128, voxel_m=0.06))
+
+
+def test_load_scene_picks_the_splat_loader_by_header(box_splat, tmp_path):
+    import trimesh
+
+    trimesh.creation.box().export(tmp_path / "mesh.ply")
+    assert not isinstance(gw.load_scene(tmp_path / "mesh.ply").appearance, SplatAppearance)
+    scene = load_splat_scene(box_splat[0], config=SplatSceneConfig(fusion_width=64, max_resolution=48))
+    assert isinstance(scene.appearance, SplatAppearance) and scene.n_faces > 0
+    assert scene.appearance.frame["fusion_cameras"] == "cameras.json"
+
+
+def test_fused_mesh_matches_the_true_mesh(scene, box_splat):
+    """Chamfer-L1 (point to triangle) of the fused mesh to box_under_roof: both ways within a
+    voxel (0.06 m) on average."""
+    from geoweather.field.metrics import chamfer_to_surfaces
+    from geoweather.geometry.planes import sample_faces
+
+    mesh = box_splat[1]
+    rng = np.random.default_rng(1)
+    rp = sample_faces(scene.vertices, scene.faces, 50_000, rng)
+    tp = sample_faces(mesh.vertices, mesh.faces, 50_000, rng)
+    ch = chamfer_to_surfaces((scene.vertices, scene.faces), rp, (mesh.vertices, mesh.faces), tp)
+    assert ch.accuracy < 0.06 and ch.completeness < 0.06, ch
+
+
+def test_clear_frame_is_the_rasterized_splat_over_the_sky(scene):
+    """No weather: the frame is srgb_to_linear(the splat's colour) over the sky, its depth the
+    splat's median depth."""
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    tracer, _ = prepare(scene, [], [cam])
+    fr = render_frame(tracer, cam)
+    img = scene.appearance.render(cam)
+    a = img.alpha[..., None]
+    un = np.where(a > 0, img.rgb / np.maximum(a, 1e-30), 0)
+    _, dirs = cam.rays()
+    want = srgb_to_linear(np.clip(un, 0, 1)) * a + (1 - a) * tracer.sky(dirs.reshape(-1, 3)).reshape(H, W, 3)
+    np.testing.assert_allclose(fr.rgb, want, atol=1e-5)
+    fin = np.isfinite(img.median_depth)
+    np.testing.assert_array_equal(fr.depth[fin], img.median_depth[fin])
+
+
+def test_fog_uses_the_splats_depth(scene):
+    """Homogeneous fog: L' = T L + (1 - T) c with T = exp(-sigma d), d the splat's depth."""
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    clear = render_frame(prepare(scene, [], [cam])[0], cam)
+    fog = gw.Fog(visibility_m=20.0)
+    fr = render_frame(prepare(scene, [fog], [cam])[0], cam)
+    fin = np.isfinite(clear.depth)
+    t = np.exp(-(3.912 / 20.0) * clear.depth[fin])[:, None]
+    want = clear.rgb[fin] * t + np.asarray(fog.color, np.float32) * (1 - t)
+    np.testing.assert_allclose(fr.rgb[fin], want, atol=2e-5)
+
+
+@pytest.mark.parametrize("weather", [
+    [gw.Flood(level_m=0.3)],
+    [gw.Snow(depth_m=0.1)],
+    [gw.Rain(count=2000)],
+    [gw.Snow(depth_m=0.1), gw.Snowfall(count=2000), gw.Fog(visibility_m=60)],
+], ids=["flood", "snow", "rain", "snow+snowfall+fog"])
+def test_every_weather_renders_on_a_splat_scene(scene, weather):
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    clear = render_frame(prepare(scene, [], [cam])[0], cam)
+    fr = render_frame(prepare(scene, weather, [cam], seed=0)[0], cam, t=0.5)
+    assert np.isfinite(fr.rgb).all() and fr.rgb.min() >= 0
+    assert np.abs(fr.rgb - clear.rgb).mean() > 1e-3  # the weather changed the frame
+    name = type(weather[0]).__name__
+    if name == "Flood":
+        water = fr.masks["water"] > 0
+        assert water.mean() > 0.1  # the ground around the box is under 0.3 m of water
+        assert (fr.labels[water] == gw.LABELS["water"]).mean() > 0.9
+    if name == "Snow":
+        ground = (clear.labels == gw.LABELS["building"]) & (fr.masks.get("snow", np.zeros_like(clear.depth)) > 0.5)
+        # snow cover (its geometry depth-tested in front of the Gaussians) brightens the ground
+        assert ground.mean() > 0.05
+        assert fr.rgb[ground].mean() > clear.rgb[ground].mean() + 0.05
