@@ -16,6 +16,7 @@ ENTRY_MODULES = [
     "geoweather.bench.snow",
     "geoweather.bench.flood",
     "geoweather.bench.field",
+    "geoweather.bench.splats",
 ]
 
 

@@ -321,32 +321,38 @@ def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSc
     m, how = splat_frame(data.means, src_cams, config)
     model = SplatModel.from_data(data, m)
     cams = [transform_camera(c, m) for c in src_cams]
+    return splat_scene(model, cams, name=str(path), config=config, backend=backend,
+                       frame={"transform": m.tolist(), **how})
+
+
+def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneConfig = SplatSceneConfig(),
+                backend: str = "auto", frame: dict | None = None) -> Scene:
+    """A Scene from a `SplatModel` in the scene frame and its training cameras (may be empty:
+    views around the Gaussians are fused instead)."""
     box = fusion_box(model, config.bounds_quantile)
     voxel = config.voxel_m or float((box[1] - box[0]).max()) / config.max_resolution
-    if cams:
-        fusion = [c.resized(config.fusion_width, max(2, round(config.fusion_width * c.height / c.width))) for c in cams]
+    if cameras:
+        fusion = [c.resized(config.fusion_width, max(2, round(config.fusion_width * c.height / c.width))) for c in cameras]
     else:
         fusion = views_around(box, config.fusion_views, width=config.fusion_width,
                               height=max(2, round(config.fusion_width * 0.75)))
     fused = fuse_splat_mesh(model, fusion, box, voxel_m=voxel, trunc_m=config.trunc_voxels * voxel)
     if len(fused.faces) == 0:
-        raise ConfigError(f"{path}: the splat's fused depth gave no surface (no opaque Gaussians seen by the views)")
+        raise ConfigError(f"{name}: the splat's fused depth gave no surface (no opaque Gaussians seen by the views)")
 
     def camera_path(n, width, height):
-        if cams:
-            idx = np.linspace(0, len(cams) - 1, n).round().astype(int)
-            return [cams[i].resized(width, height) for i in idx]
+        if cameras:
+            idx = np.linspace(0, len(cameras) - 1, n).round().astype(int)
+            return [cameras[i].resized(width, height) for i in idx]
         return views_around(box, n, width=width, height=height)
 
-    scene = Scene(
-        name=str(path),
+    return Scene(
+        name=name,
         vertices=fused.vertices,
         faces=fused.faces,
         face_labels=np.full(len(fused.faces), LABELS["building"], np.uint8),
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
-            "transform": m.tolist(), **how, "fusion": fused.stats,
-            "fusion_cameras": CAMERAS_JSON if cams else "views around"}),
+            **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"}),
         camera_path=camera_path,
         backend=backend,
     )
-    return scene

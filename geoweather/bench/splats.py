@@ -1,0 +1,231 @@
+"""Bench entries for 3DGS scenes: the scene-splat rasterizer at 1M Gaussians against the exact
+per-pixel sum, the street as splats (fused mesh against the true mesh, holes against the splat's
+own depth), and every weather on a splat scene against the street-as-mesh frames.
+
+    geoweather bench --only splat            # all rows (minutes on 2 cores)
+    geoweather bench --only splat --quick    # small sizes
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .registry import BenchContext, BenchResult, entry, median_time
+
+CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
+"""A corner of the street for the Chamfer row: facades, a tree, sidewalk and road (10 x 12 m)."""
+
+
+def lit_street_splats(ctx: BenchContext, n: int, *, face_ids=None, seed: int = 0):
+    """n flat Gaussians on the street's faces, coloured with the street-as-mesh's own shading
+    at each point (sun, sky, shadows: what a splat trained on its frames would hold)."""
+    import data_gen
+    from data_gen.splats import sample_surface, splats_at
+
+    from ..io.splat import SplatData
+    from ..render.tracer import Tracer
+
+    scene = ctx.street
+    mesh = data_gen.build_street(data_gen.StreetSpec())
+    rng = np.random.default_rng(seed)
+    face, pts, nrm, spacing = sample_surface(mesh, n, rng=rng, face_ids=face_ids)
+    tracer = Tracer(scene, [])
+    # the lit colour of each point: a ray from just off the surface back onto it (Lambert: any
+    # view gives the same radiance; the street's faces are two-sided in its shading)
+    o = (pts + 0.05 * nrm).astype(np.float32)
+    d = (-nrm).astype(np.float32)
+    hits = tracer.intersect(o, d)
+    colors = tracer.shade_hits(o, d, hits)
+    miss = ~hits.hit
+    colors[miss] = mesh.face_albedo[face[miss]]
+    s = splats_at(pts, nrm, face, colors, spacing, rng=rng)
+    return SplatData(**s.file_fields()), mesh, spacing
+
+
+def _window(cam, x0: int, y0: int, size: int):
+    return dataclasses.replace(cam, cx=cam.cx - x0, cy=cam.cy - y0, width=size, height=size)
+
+
+def _exact_window(model, wcam, *, cutoffs: bool):
+    """The reference in a small window: only the Gaussians within 6 sigma of it (beyond, a
+    Gaussian adds < exp(-18) of its opacity), every one at every pixel."""
+    from ..raster.splats import SplatModel, SplatSettings, project_splats_reference, rasterize_splats_reference
+
+    proj = project_splats_reference(model, wcam, SplatSettings())
+    ex = 6.0 * np.sqrt(np.stack([proj.cov2d[:, 0], proj.cov2d[:, 2]], -1))
+    lo, hi = proj.means2d - ex, proj.means2d + ex
+    near = proj.valid & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= wcam.width) & (lo[:, 1] <= wcam.height)
+    idx = np.flatnonzero(near)
+    sub = SplatModel(model.means[idx], model.scales[idx], model.quats[idx], model.opacities[idx], model.sh[idx],
+                     model.sh_rotation)
+    return rasterize_splats_reference(sub, wcam, cutoffs=cutoffs, chunk_px=64), len(idx)
+
+
+@entry("splat")
+def bench_splat_rasterizer(ctx: BenchContext) -> list[BenchResult]:
+    """1M scene Gaussians (the street as splats) at 640x360 on the demo drive: time per frame,
+    stages, error against the exact per-pixel sum (no 1/255 cut, no 0.9999 stop) and against
+    the 3DGS rules evaluated at every pixel (the fast path's own definition) in a window."""
+    from ..raster.splats import SplatModel, rasterize_splats
+
+    n = 100_000 if ctx.quick else 1_000_000
+    data, _, _ = lit_street_splats(ctx, n)
+    model = SplatModel.from_data(data)
+    out = []
+    cams = ctx.demo_cameras(8)
+    for ci in (1, 5):
+        cam = cams[ci]
+        stages: dict = {}
+        t, img = median_time(lambda: rasterize_splats(model, cam, timings=stages), max(3, ctx.repeats // 2))
+        win = 16 if ctx.quick else 24
+        x0, y0 = cam.width // 2 + 40, cam.height // 2 - win  # facade and road near the horizon
+        wcam = _window(cam, x0, y0, win)
+        exact, n_near = _exact_window(model, wcam, cutoffs=False)
+        rules, _ = _exact_window(model, wcam, cutoffs=True)
+        crop = img.rgb[y0 : y0 + win, x0 : x0 + win]
+        err = np.abs(crop - exact.rgb)
+        out.append(BenchResult(
+            f"splat/rasterize/{n}/view{ci}", t, float(err.max()), "max |rgb - exact| (premultiplied, display)",
+            f"exact per-pixel sum over the {n_near} Gaussians within 6 sigma of a {win}x{win} window", {
+                "gaussians": n, "mean_abs_err_exact": float(err.mean()),
+                "max_abs_err_3dgs_rules": float(np.abs(crop - rules.rgb).max()),
+                "alpha_mean": float(img.alpha.mean()),
+                "stages_ms": {k: round(v * 1e3, 1) for k, v in stages.items() if isinstance(v, float)},
+                "pairs": stages.get("pairs"), "visible": stages.get("visible")}))
+    return out
+
+
+def _crop_mesh(mesh, box):
+    """The true mesh clipped to the box (trimesh's slice_faces_plane, six planes, no caps)."""
+    from trimesh.intersections import slice_faces_plane
+
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    for axis in range(3):
+        for sign, val in ((1.0, box[0][axis]), (-1.0, box[1][axis])):
+            n = np.zeros(3)
+            n[axis] = sign
+            o = np.zeros(3)
+            o[axis] = val
+            v, f = slice_faces_plane(v, f, n, o)[:2]
+    return np.asarray(v, np.float32), np.asarray(f, np.int64)
+
+
+def crop_views(box, *, width: int, height: int, heights=(1.6, 4.0), n_dir: int = 8):
+    """Views from a grid on the crop's open side (the road, y near its max), at two heights,
+    in n_dir directions tilted 15 degrees down."""
+    from ..cameras import Camera
+
+    lo, hi = np.asarray(box, np.float64)
+    cams = []
+    for x in np.linspace(lo[0] + 1.5, hi[0] - 1.5, 3):
+        for y in (hi[1] - 1.0, hi[1] - 4.0):
+            for h in heights:
+                eye = np.array([x, y, h])
+                for k in range(n_dir):
+                    a = 2 * np.pi * k / n_dir
+                    tgt = eye + np.array([np.cos(a), np.sin(a), -np.tan(np.radians(15))])
+                    cams.append(Camera.look_at(eye, tgt, width=width, height=height, fov_y_deg=70))
+    return cams
+
+
+def holes_share(scene, model, cams) -> float:
+    """Share of pixels where the splat is opaque (alpha >= 1/2) but the fused mesh has a hole:
+    the mesh ray misses, or hits more than 0.25 m beyond the splat's median depth."""
+    from ..raster.splats import rasterize_splats
+
+    opaque, holes = 0, 0
+    for cam in cams:
+        img = rasterize_splats(model, cam)
+        o, d = cam.rays()
+        t = scene.caster.intersect(o, d.reshape(-1, 3)).t.reshape(cam.height, cam.width)
+        op = img.alpha >= 0.5
+        opaque += int(op.sum())
+        holes += int((op & ~(t <= img.median_depth + 0.25)).sum())
+    return holes / max(opaque, 1)
+
+
+@entry("splat")
+def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
+    """The street as splats in a 10 x 12 m corner: the fused mesh's Chamfer-L1 (point to
+    triangle) to the true mesh clipped to the same box, and the share of held-out pixels where
+    the mesh has a hole where the splat is opaque."""
+    import time
+
+    from ..field.metrics import chamfer_to_surfaces
+    from ..geometry.planes import sample_faces
+    from ..raster.splats import SplatModel
+    from ..scene.splat_scene import SplatSceneConfig, splat_scene
+
+    import data_gen
+
+    mesh = data_gen.build_street(data_gen.StreetSpec())
+    c = mesh.vertices[mesh.faces].mean(1)
+    inside = np.flatnonzero(np.all((c >= CROP[0]) & (c <= CROP[1]), axis=1))
+    n = 100_000 if ctx.quick else 600_000
+    data, _, spacing = lit_street_splats(ctx, n, face_ids=inside)
+    model = SplatModel.from_data(data)
+    out = []
+    for voxel in ((0.08,) if ctx.quick else (0.08, 0.04)):
+        t0 = time.perf_counter()
+        cams = crop_views(CROP, width=160 if ctx.quick else 256, height=120 if ctx.quick else 192)
+        scene = splat_scene(model, cams, name="street-splat-crop", config=SplatSceneConfig(voxel_m=voxel))
+        t = time.perf_counter() - t0
+        tv, tf = _crop_mesh(mesh, CROP)
+        rng = np.random.default_rng(0)
+        ch = chamfer_to_surfaces((scene.vertices, scene.faces), sample_faces(scene.vertices, scene.faces, 200_000, rng),
+                                 (tv, tf), sample_faces(tv, tf, 200_000, rng))
+        held = crop_views(CROP, width=96, height=72, heights=(2.5,), n_dir=5)
+        out.append(BenchResult(
+            f"splat/street_crop/fused/voxel{voxel:g}", t, float(ch.l1), "Chamfer-L1 (m), point to triangle",
+            "the true street mesh clipped to the crop", {
+                "accuracy_m": ch.accuracy, "completeness_m": ch.completeness,
+                "accuracy_median_m": ch.accuracy_median, "completeness_median_m": ch.completeness_median,
+                "holes_share": holes_share(scene, model, held), "gaussians": n, "spacing_m": spacing,
+                "faces": scene.n_faces, **scene.appearance.frame["fusion"]}))
+    return out
+
+
+def _psnr(a, b) -> float:
+    mse = float(np.mean((np.clip(a, 0, 1) - np.clip(b, 0, 1)) ** 2))
+    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
+
+
+@entry("splat")
+def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
+    """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
+    frame time, and PSNR against the same weather on the street-as-mesh."""
+    from ..api import prepare
+    from ..raster.splats import SplatModel
+    from ..render.compositor import render_frame
+    from ..scene.splat_scene import SplatSceneConfig, splat_scene
+    from ..weather import Flood, Fog, Rain, Snow, Snowfall
+
+    n = 100_000 if ctx.quick else 1_000_000
+    data, _, _ = lit_street_splats(ctx, n)
+    model = SplatModel.from_data(data)
+    drive = ctx.street.default_cameras(24, width=ctx.width, height=ctx.height)
+    scene = splat_scene(model, drive, name="street-splat", config=SplatSceneConfig(max_resolution=384, fusion_width=256))
+    cams = ctx.demo_cameras(8)[1::3]
+    if ctx.quick:
+        cams = cams[:1]
+    out = []
+    for name, weather in (("clear", []), ("fog", [Fog(visibility_m=80)]), ("flood", [Flood(level_m=0.4)]),
+                          ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()])):
+        tracer, _ = prepare(scene, weather, cams, seed=0)
+        mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
+        frames = []
+
+        def run():
+            frames.clear()
+            frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
+
+        t, _ = median_time(run, max(2, ctx.repeats // 2))
+        ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
+        psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
+        stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
+        out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
+                               "the same weather on the street's own mesh", {
+                                   "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
+                                   "faces": scene.n_faces}))
+    return out
