@@ -7,8 +7,6 @@ own depth), and every weather on a splat scene against the street-as-mesh frames
 """
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from .registry import BenchContext, BenchResult, entry, median_time
@@ -43,23 +41,20 @@ def lit_street_splats(ctx: BenchContext, n: int, *, face_ids=None, seed: int = 0
     return SplatData(**s.file_fields()), mesh, spacing
 
 
-def _window(cam, x0: int, y0: int, size: int):
-    return dataclasses.replace(cam, cx=cam.cx - x0, cy=cam.cy - y0, width=size, height=size)
-
-
-def _exact_window(model, wcam, *, cutoffs: bool):
-    """The reference in a small window: only the Gaussians within 6 sigma of it (beyond, a
-    Gaussian adds < exp(-18) of its opacity), every one at every pixel."""
+def _exact_window(model, cam, window, *, cutoffs: bool):
+    """The reference in a small window of cam's image: only the Gaussians within 6 sigma of it
+    (beyond, a Gaussian adds < exp(-18) of its opacity), every one at every pixel."""
     from ..raster.splats import SplatModel, SplatSettings, project_splats_reference, rasterize_splats_reference
 
-    proj = project_splats_reference(model, wcam, SplatSettings())
+    x0, y0, w, h = window
+    proj = project_splats_reference(model, cam, SplatSettings())
     ex = 6.0 * np.sqrt(np.stack([proj.cov2d[:, 0], proj.cov2d[:, 2]], -1))
     lo, hi = proj.means2d - ex, proj.means2d + ex
-    near = proj.valid & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= wcam.width) & (lo[:, 1] <= wcam.height)
+    near = proj.valid & (hi[:, 0] >= x0) & (hi[:, 1] >= y0) & (lo[:, 0] <= x0 + w) & (lo[:, 1] <= y0 + h)
     idx = np.flatnonzero(near)
     sub = SplatModel(model.means[idx], model.scales[idx], model.quats[idx], model.opacities[idx], model.sh[idx],
                      model.sh_rotation)
-    return rasterize_splats_reference(sub, wcam, cutoffs=cutoffs, chunk_px=64), len(idx)
+    return rasterize_splats_reference(sub, cam, cutoffs=cutoffs, window=window, chunk_px=64), len(idx)
 
 
 @entry("splat")
@@ -80,9 +75,8 @@ def bench_splat_rasterizer(ctx: BenchContext) -> list[BenchResult]:
         t, img = median_time(lambda: rasterize_splats(model, cam, timings=stages), max(3, ctx.repeats // 2))
         win = 16 if ctx.quick else 24
         x0, y0 = cam.width // 2 + 40, cam.height // 2 - win  # facade and road near the horizon
-        wcam = _window(cam, x0, y0, win)
-        exact, n_near = _exact_window(model, wcam, cutoffs=False)
-        rules, _ = _exact_window(model, wcam, cutoffs=True)
+        exact, n_near = _exact_window(model, cam, (x0, y0, win, win), cutoffs=False)
+        rules, _ = _exact_window(model, cam, (x0, y0, win, win), cutoffs=True)
         crop = img.rgb[y0 : y0 + win, x0 : x0 + win]
         err = np.abs(crop - exact.rgb)
         out.append(BenchResult(

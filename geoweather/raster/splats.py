@@ -553,19 +553,21 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
 
 def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
                                settings: SplatSettings = SplatSettings(), cutoffs: bool = True,
-                               chunk_px: int = 4096) -> SplatImage:
+                               window: tuple[int, int, int, int] | None = None, chunk_px: int = 4096) -> SplatImage:
     """Every Gaussian at every pixel (numpy float64). cutoffs=True applies the 3DGS rules the
     fast path applies (alpha < alpha_min skipped, the t_min stop); cutoffs=False is the exact
-    sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only."""
-    h, w = camera.height, camera.width
+    sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only. window (x0, y0, w, h):
+    only those pixels of the camera's image (the image model, fov clamp included, is the full
+    camera's) -> a SplatImage of the window's size."""
+    x0, y0, w, h = (0, 0, camera.width, camera.height) if window is None else window
     proj = project_splats_reference(model, camera, settings)
     idx = np.flatnonzero(proj.valid)
     idx = idx[np.argsort(proj.z[idx], kind="stable")]
     mu, con, z, zpl = proj.means2d[idx], proj.conics[idx], proj.z[idx], proj.zplane[idx]
     op, col = model.opacities[idx].astype(np.float64), proj.colors[idx].astype(np.float64)
-    ys, xs = np.mgrid[0:h, 0:w]
+    ys, xs = np.mgrid[y0 : y0 + h, x0 : x0 + w]
     pix = np.stack([xs.ravel(), ys.ravel()], -1) + PIXEL_CENTER
-    sz = _scene_z(scene_depth, camera).ravel().astype(np.float64)
+    sz = _scene_z(scene_depth, camera)[y0 : y0 + h, x0 : x0 + w].ravel().astype(np.float64)
     rgb = np.zeros((h * w, 3))
     alpha = np.zeros(h * w)
     zs = np.zeros(h * w)
@@ -593,7 +595,7 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
         first = cross.argmax(1)
         has = cross.any(1)
         zmed[s : s + chunk_px] = np.where(has, zp[np.arange(len(zp)), first] if len(z) else np.inf, np.inf)
-    norms = ray_norms(camera).ravel().astype(np.float64)
+    norms = ray_norms(camera)[y0 : y0 + h, x0 : x0 + w].ravel().astype(np.float64)
     depth = np.where(alpha > 0, zs / np.where(alpha > 0, alpha, 1) * norms, np.inf)
     return SplatImage(rgb.reshape(h, w, 3).astype(np.float32), alpha.reshape(h, w).astype(np.float32),
                       depth.reshape(h, w).astype(np.float32), (zmed * norms).reshape(h, w).astype(np.float32))

@@ -185,3 +185,16 @@ def test_quaternion_helpers_round_trip():
     back = np.stack([rotmat_to_quat(x) for x in r])
     assert np.allclose(np.abs((back * q).sum(1)), 1, atol=1e-10)
     np.testing.assert_allclose(quats_to_rotmats(quat_multiply(q[:1], q[1:2]))[0], r[0] @ r[1], atol=1e-12)
+
+
+def test_reference_window_and_depth_test_match_the_fast_path():
+    """A window of the reference equals that crop of the fast image (same fov clamp), and the
+    depth test against a scene depth agrees between the two."""
+    m = random_model(n=200, degree=2, seed=4)
+    depth = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    depth[:, :20] = 3.9  # a wall in front of the middle of the cloud on the left half
+    a = rasterize_splats(m, CAM, scene_depth=depth)
+    b = rasterize_splats_reference(m, CAM, scene_depth=depth, window=(10, 5, 20, 12))
+    np.testing.assert_allclose(a.rgb[5:17, 10:30], b.rgb, atol=2e-5)
+    np.testing.assert_allclose(a.alpha[5:17, 10:30], b.alpha, atol=2e-5)
+    assert a.alpha[:, :20].mean() < rasterize_splats(m, CAM).alpha[:, :20].mean()
