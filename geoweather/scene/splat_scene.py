@@ -87,10 +87,17 @@ class SplatAppearance:
     radiance baked from the splat onto the fused mesh's vertices; faces (F, 3) int64.
     """
 
-    def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None):
+    def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
+                 occlusion_tol_m: float = 0.0):
         from ..raster.splats import SplatSettings
 
         self.model = model
+        self.occlusion_tol_m = float(occlusion_tol_m)
+        """Weather geometry hides the Gaussians behind its hit minus this: the geometry sits on
+        the fused mesh, which is within about a voxel of the splat's surface either way, so snow
+        on it would otherwise let the Gaussians of the surface it covers show through where the
+        mesh lies below them (measured on the street as splats at 0.31 m voxels: patches of bare
+        road in a 10 cm cover). 1.5 fusion voxels by default (`splat_scene`)."""
         self.frame = dict(frame or {})
         """How the source came into the scene frame (transform, up, scale, fusion record)."""
         self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
@@ -130,7 +137,8 @@ class SplatAppearance:
         hit = hits.hit
         extra = hit & (hits.face >= n_scene)
         h, w = camera.height, camera.width
-        sd = np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w) if extra.any() else None
+        sd = (np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf).astype(np.float32).reshape(h, w)
+              if extra.any() else None)
         img = self.render(camera, scene_depth=sd)
         a = img.alpha.reshape(-1)
         # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
@@ -352,7 +360,8 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
         faces=fused.faces,
         face_labels=np.full(len(fused.faces), LABELS["building"], np.uint8),
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
-            **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"}),
+            **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
+            occlusion_tol_m=1.5 * voxel),
         camera_path=camera_path,
         backend=backend,
     )
