@@ -69,8 +69,9 @@ class PlyHeader:
         return next((e for e in self.elements if e.name == name), None)
 
 
-def read_ply_header(path: str | Path) -> PlyHeader:
-    """Parse a PLY header (any elements, list properties noted as 'list')."""
+def read_ply_layout(path: str | Path) -> PlyHeader:
+    """Parse a PLY header with types and counts (`io.ply.read_ply_header` lists names only; a
+    splat needs each property's type, `half` included, and each element's count to read the data)."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
@@ -116,7 +117,7 @@ def read_ply_header(path: str | Path) -> PlyHeader:
 def sniff_ply(path: str | Path) -> str:
     """What a .ply holds, from its header: "splat" (INRIA 3DGS), "splat-compressed"
     (SuperSplat/PlayCanvas), "mesh" (has faces) or "points" (vertices only)."""
-    hdr = read_ply_header(path)
+    hdr = read_ply_layout(path)
     vertex = hdr.element("vertex")
     if hdr.element("chunk") is not None and vertex is not None and "packed_position" in vertex.names:
         return "splat-compressed"
@@ -184,7 +185,7 @@ def read_splat(path: str | Path) -> SplatData:
     and the field: missing properties, NaN or infinite values, zero-norm quaternions, an SH
     count that is no degree, data shorter or longer than the header's count."""
     path = Path(path)
-    hdr = read_ply_header(path)
+    hdr = read_ply_layout(path)
     kind = sniff_ply(path)
     if kind not in ("splat", "splat-compressed"):
         raise ConfigError(f"{path}: not a 3DGS splat (a {kind} PLY: its vertices lack opacity/scale_0/rot_0)")

@@ -81,11 +81,15 @@ class PrimaryView:
 
 
 class SplatAppearance:
-    """The Appearance protocol over a splat and its fused mesh.
+    """The Appearance protocol (`contracts.Appearance`) over a splat and its fused mesh, plus
+    `shade_primary`, which `render.tracer.Tracer.shade_primary` asks for a camera's primary
+    rays (an appearance without it is shaded hit by hit, as before).
 
     model: `raster.splats.SplatModel` in the scene frame; vertex_colors (V, 3) float32 linear
     radiance baked from the splat onto the fused mesh's vertices; faces (F, 3) int64.
     """
+
+    fused_sky = False  # shaded through `shade`; the tracer fills misses with the sky
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0):
@@ -268,7 +272,7 @@ def fuse_splat_mesh(model, cameras: list[Camera], box: np.ndarray, *, voxel_m: f
                     settings=None) -> FusedSplatMesh:
     """The splat's median depth at `cameras`, fused into a TSDF over `box`, marching cubes, and
     vertex colours baked from the same renders."""
-    from ..field.tsdf import fuse_depths, tsdf_mesh
+    from ..geometry.tsdf import fuse_depths, tsdf_mesh
     from ..raster.splats import SplatSettings, rasterize_splats, ray_norms
 
     settings = SplatSettings() if settings is None else settings

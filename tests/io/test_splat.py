@@ -46,9 +46,9 @@ def test_f_rest_is_channel_major_as_inria():
     d = random_splat(n=3, degree=1)
     with tempfile.TemporaryDirectory() as t:
         write_splat(Path(t) / "s.ply", d)
-        from geoweather.io.splat import _read_elements, read_ply_header
+        from geoweather.io.splat import _read_elements, read_ply_layout
 
-        v = _read_elements(Path(t) / "s.ply", read_ply_header(Path(t) / "s.ply"))["vertex"]
+        v = _read_elements(Path(t) / "s.ply", read_ply_layout(Path(t) / "s.ply"))["vertex"]
     np.testing.assert_array_equal(v["f_rest_3"], d.sh[:, 1, 1])  # K = 3: channel 1, coefficient 1
     np.testing.assert_array_equal(v["f_rest_2"], d.sh[:, 3, 0])
 
