@@ -42,7 +42,7 @@ def test_load_scene_picks_the_splat_loader_by_header(box_splat, tmp_path):
 
     trimesh.creation.box().export(tmp_path / "mesh.ply")
     assert not isinstance(gw.load_scene(tmp_path / "mesh.ply").appearance, SplatAppearance)
-    scene = load_splat_scene(box_splat[0], config=SplatSceneConfig(fusion_width=64, max_resolution=48))
+    scene = gw.load_scene(box_splat[0])  # scene.registry's splat source, sniffed by header
     assert isinstance(scene.appearance, SplatAppearance) and scene.n_faces > 0
     assert scene.appearance.frame["fusion_cameras"] == "cameras.json"
 
