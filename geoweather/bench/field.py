@@ -32,7 +32,7 @@ def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
     spec = PRESETS["cpu"].model.grid
     layout = grid_layout(spec)
     g = torch.Generator().manual_seed(0)
-    n = 16384 if ctx.quick else 262144
+    n = 4096 if ctx.quick else 262144
     x = torch.rand(n, 3, generator=g)
     table = (torch.rand(layout.n_rows, spec.n_features, generator=g) - 0.5).requires_grad_()
     g_out = torch.randn(n, layout.out_dim, generator=g)
@@ -68,11 +68,16 @@ def _quick_run(ctx: BenchContext) -> Path:
     w, h = (32, 24) if ctx.quick else (64, 48)
     ds = write_synthetic_dataset(root / "data", scene="synthetic:box_under_roof", n_views=24, width=w, height=h,
                                  overwrite=True, progress=False)
+    # The command's own parser fills every option it has (a new flag cannot break the bench).
     import argparse
 
-    args = argparse.Namespace(dataset=str(ds), out=str(run), preset="tiny", steps=40 if ctx.quick else 400, minutes=None,
-                              seed=0, device=None, overwrite=True, extract_only=False, mesh_resolution=128,
-                              max_faces=100_000, quiet=True)
+    from ..field.cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="geoweather")
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["reconstruct", str(ds), "--out", str(run), "--preset", "tiny", "--steps",
+                              "40" if ctx.quick else "400", "--seed", "0", "--overwrite", "--mesh-resolution", "128",
+                              "--max-faces", "100000", "--quiet"])
     cmd_reconstruct(args)
     return run
 
@@ -90,10 +95,10 @@ def bench_band(ctx: BenchContext) -> list[BenchResult]:
     from ..scene.field_scene import load_field_scene
 
     run, given = _run_for(ctx)
-    scene = load_field_scene(run)
+    scene = load_field_scene(run, scene_frame=False)  # the field and its mesh in one frame
     bundle = scene.appearance.bundle
     w, h = (160, 90) if ctx.quick else (320, 180)
-    cam = scene.default_cameras(3, width=w, height=h)[1]
+    cam = scene.overview_cameras(3, width=w, height=h)[1]
     o, d = cam.rays()
     d = d.reshape(-1, 3)
     hits = scene.caster.intersect(o, d)
@@ -160,7 +165,7 @@ def _foggy_frame(scene, ctx) -> BenchResult:
     from ..weather import Fog
 
     w, h = (160, 90) if ctx.quick else (320, 180)
-    cam = scene.default_cameras(3, width=w, height=h)[1]
+    cam = scene.overview_cameras(3, width=w, height=h)[1]
     tracer, _ = prepare(scene, [Fog(visibility_m=80.0)], [cam], seed=0)
     t, _ = median_time(lambda: render_frame(tracer, cam), max(1, ctx.repeats // 2))
     return BenchResult(f"field-band/fog_frame_{w}x{h}", t, None, "", "", {"fps": 1.0 / t, "faces": scene.n_faces})
@@ -179,7 +184,7 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
     from ..scene.field_scene import load_field_scene
 
     ds = load_dataset(info["dataset"])
-    scene = load_field_scene(run)
+    scene = load_field_scene(run, scene_frame=False)  # the field and its mesh in one frame
     bundle = scene.appearance.bundle
     views = {"train": info["train"][-1:] if ctx.quick else [info["train"][0], info["train"][-1]],
              "heldout": info["heldout"][:1] if ctx.quick else info["heldout"][:2]}

@@ -15,7 +15,9 @@ this way; a package above geoweather may add its own):
 
 `sniff(spec) -> bool` must be cheap (a suffix, a marker file, a PLY header: never the whole
 file) and must not raise for specs that are not its own; `load(spec, *, backend) -> Scene` may
-raise ConfigError with one line naming the file. Registering a name that exists replaces that
+raise ConfigError with one line naming the file. A load gets `up=` and `metres_per_unit=` as
+keywords too when the caller gave them (the scene frame, `load_scene`); a source in the file's
+own coordinates brings itself into the scene frame (`scene.scene.source_frame`). Registering a name that exists replaces that
 source in place (same position in the order), so a placeholder slot is filled without
 reordering; `before=NAME` puts a new source ahead of an existing one.
 
@@ -79,7 +81,7 @@ class Spec:
 class Source:
     name: str
     sniff: Callable[[Spec], bool]
-    load: Callable[..., object]  # load(spec: Spec, *, backend: str) -> Scene
+    load: Callable[..., object]  # load(spec: Spec, *, backend: str[, up, metres_per_unit]) -> Scene
     describe: str = ""
     """What the source reads, for the error that lists what a spec may be."""
 
