@@ -201,13 +201,23 @@ def dataset_depth_views(path: Path, cams: list, frames: list[dict], doc: dict) -
 
 # --- the built-in sources, in sniffing order ------------------------------------------------------
 def _is_splat(spec: Spec) -> bool:
-    """A 3D Gaussian splat .ply (the INRIA layout): per-vertex DC colour, opacity, scale, rotation."""
-    return spec.ply_has("vertex", "f_dc_0", "opacity", "scale_0", "rot_0")
+    """A 3D Gaussian splat .ply: INRIA's layout (per-vertex DC colour, opacity, scale, rotation)
+    or SuperSplat's compressed one (a chunk element and packed vertices); the header decides."""
+    h = spec.ply_header
+    if h is None:
+        return False
+    return spec.ply_has("vertex", "f_dc_0", "opacity", "scale_0", "rot_0") or (
+        "chunk" in h and spec.ply_has("vertex", "packed_position"))
 
 
-def _no_splat_source(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
-    raise ConfigError(f"{spec.text}: a 3D Gaussian splat; no splat scene source is registered yet "
-                      "(scene.registry's 'splat' slot)")
+def _splat(spec: Spec, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
+    """The splat source. up / metres_per_unit as given (the splat's frame estimation is not
+    wired to `source_frame` yet: `scene.splat_scene.splat_frame` is its hook)."""
+    from .splat_scene import SplatSceneConfig, load_splat_scene
+
+    given_up = None if isinstance(up, str) else tuple(float(x) for x in up)
+    return load_splat_scene(spec.path, backend=backend,
+                            config=SplatSceneConfig(up=given_up, metres_per_unit=metres_per_unit))
 
 
 def _is_point_cloud(spec: Spec) -> bool:
@@ -223,7 +233,7 @@ def _point_cloud(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
 
 register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"), load=_synthetic,
                 describe="synthetic:" + "|".join(SYNTHETIC))
-register_source("splat", sniff=_is_splat, load=_no_splat_source, describe="a 3D Gaussian splat .ply")
+register_source("splat", sniff=_is_splat, load=_splat, describe="a 3D Gaussian splat .ply (INRIA or compressed)")
 register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describe="a point-cloud .ply")
 register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
                 load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
