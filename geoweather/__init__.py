@@ -16,6 +16,7 @@ from .cameras import Camera
 from .config import ConfigError
 from .conventions import LABELS
 from .render.frame import Frame
+from .run_config import RunConfig
 from .scene import Scene, Sky, Sun
 from .scene.sources import load_scene
 from .weather import WEATHERS, Fog, Smog
@@ -26,6 +27,6 @@ from .weather import Snow
 __version__ = "0.1.0"
 
 __all__ = [
-    "LABELS", "WEATHERS", "Camera", "ConfigError", "Flood", "Fog", "Frame", "Rain", "Scene", "Sky", "Smog", "Snow", "Snowfall", "Sun",
+    "LABELS", "WEATHERS", "Camera", "ConfigError", "Flood", "Fog", "Frame", "Rain", "RunConfig", "Scene", "Sky", "Smog", "Snow", "Snowfall", "Sun",
     "load_scene", "simulate", "write_synthetic_dataset",
 ]

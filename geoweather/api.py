@@ -14,6 +14,7 @@ from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
 from .render.tracer import Tracer
+from .run_config import MAX_FRAMES, RunConfig
 from .scene import Scene
 from .scene.sources import load_scene
 from .weather.base import WeatherConfig
@@ -23,14 +24,9 @@ def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
     return {"type": w.name, **dataclasses.asdict(w)}
 
 
-def _check_resolution(resolution) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in resolution)
-    except (TypeError, ValueError):
-        raise ConfigError(f"resolution: expected (width, height), got {resolution!r}") from None
-    if w <= 0 or h <= 0 or w * h > 8192 * 8192:
-        raise ConfigError(f"resolution: must be positive and at most 8192x8192, got {w}x{h}")
-    return w, h
+def _check_resolution(resolution, *, supersample: int = 1) -> tuple[int, int]:
+    """(width, height) checked as a run's resolution is (types, >= 1, the frame fits in memory)."""
+    return RunConfig(resolution=resolution, supersample=supersample).resolution
 
 
 def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Camera], *, seed: int = 0) -> tuple[Tracer, dict[str, float]]:
@@ -48,52 +44,78 @@ def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Ca
     return tracer, timings
 
 
+_LEGACY_KEYWORDS = {"n_frames": "frames"}
+"""simulate's keyword for a RunConfig field of another name."""
+
+
 def simulate(
-    scene: Scene | str,
-    weather: Sequence[WeatherConfig] = (),
+    scene: Scene | str | RunConfig | None = None,
+    weather: Sequence[WeatherConfig] | WeatherConfig = (),
     cameras: Sequence[Camera] | None = None,
     *,
-    resolution: tuple[int, int] = (640, 360),
-    n_frames: int = 30,
-    fps: float = 24.0,
-    t0: float = 0.0,
-    seed: int = 0,
-    supersample: int = 1,
-    out: str | Path | None = None,
-    overwrite: bool = False,
-    resume: bool = False,
-    video: bool = True,
-    progress: bool = True,
-    keep_frames: bool = True,
+    run: RunConfig | None = None,
+    **settings: Any,
 ) -> list[Frame]:
-    """Render `scene` under `weather` along `cameras` (default: the scene's path, n_frames).
+    """Render `scene` under `weather` along `cameras` (default: the scene's path of `frames`).
+
+    The run is described by one `RunConfig` (`run=`, or `scene` itself), or by its fields as
+    keywords on top of it: resolution=(640, 360), n_frames (or frames)=30, fps=24.0, t0=0.0,
+    seed=0, supersample=1, out=None, overwrite=False, resume=False, video=True, progress=True,
+    keep_frames=True. Each is checked against its type ("frames: expected an integer, got 2.5").
 
     Frame i is at time t0 + i / fps and is a pure function of (scene, weather, camera, t, seed).
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
-    t_start = time.perf_counter()
-    width, height = _check_resolution(resolution)
-    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
-        raise ConfigError(f"fps: must be a finite number > 0, got {fps!r}")
-    if not np.isfinite(t0):
-        raise ConfigError(f"t0: must be finite, got {t0!r}")
-    if int(supersample) < 1 or int(supersample) > 8:
-        raise ConfigError(f"supersample: must be in 1..8, got {supersample!r}")
+    if isinstance(scene, RunConfig):
+        run, scene = scene, None
+    run = run if run is not None else RunConfig()
+    if not isinstance(run, RunConfig):
+        raise ConfigError(f"run: expected a gw.RunConfig, got {type(run).__name__}")
+    changes = {_LEGACY_KEYWORDS.get(k, k): v for k, v in settings.items()}
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    for k in changes:
+        if k not in names:
+            raise TypeError(f"simulate() got an unexpected keyword argument {k!r}")
     if isinstance(weather, WeatherConfig):
         weather = [weather]
+    if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
+        raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
     weather = list(weather)
+    if weather:
+        changes["weather"] = tuple(weather)
+    if isinstance(scene, (str, Path)):
+        changes["scene"] = str(scene)
+    run = run.replace(**changes) if changes else run
+    return run_simulation(run, scene=scene if isinstance(scene, Scene) else None, cameras=cameras)
+
+
+def run_simulation(run: RunConfig, *, scene: Scene | None = None, cameras: Sequence[Camera] | None = None) -> list[Frame]:
+    """Render the run `run` describes (its scene unless `scene` is given, its camera spec
+    unless `cameras` are given)."""
+    t_start = time.perf_counter()
+    width, height = run.resolution
+    fps, t0, seed, supersample = run.fps, run.t0, run.seed, run.supersample
+    weather = list(run.weather)
+    if run.out is not None:
+        from .io.outputs import check_output_location
+
+        check_output_location(run.out, need_bytes=run.output_bytes())
     t_load = time.perf_counter()
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
+    if scene is None:
+        scene = load_scene(run.scene)
     load_s = time.perf_counter() - t_load
     if cameras is None:
-        if int(n_frames) < 1:
-            raise ConfigError(f"n_frames: must be >= 1, got {n_frames!r}")
-        cameras = scene.default_cameras(int(n_frames), width=width, height=height)
-    cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
+        cameras = camera_path(scene, run)
+    cameras = list(cameras)
     if not cameras:
         raise ConfigError("cameras: empty camera list")
+    for i, c in enumerate(cameras):
+        if not isinstance(c, Camera):
+            raise ConfigError(f"cameras[{i}]: expected a gw.Camera, got {type(c).__name__}")
+    if len(cameras) > MAX_FRAMES:
+        raise ConfigError(f"cameras: {len(cameras)} cameras, over the limit of {MAX_FRAMES} frames per run")
+    cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
 
     config = {
         "scene": scene.name,
@@ -106,11 +128,22 @@ def simulate(
         "supersample": int(supersample),
         "cameras": [c.to_dict() for c in cameras],
     }
-    run = None
-    if out is not None:
+    folder = None
+    if run.out is not None:
         from .io.outputs import RunFolder
 
-        run = RunFolder(out, config, overwrite=overwrite, resume=resume)
+        folder = RunFolder(run.out, config, overwrite=run.overwrite, resume=run.resume)
+    try:
+        return _render_run(run, scene, weather, cameras, config, folder, t_start=t_start, load_s=load_s, t_load=t_load)
+    finally:
+        if folder is not None:
+            folder.close()
+
+
+def _render_run(run: RunConfig, scene: Scene, weather: list, cameras: list, config: dict, folder, *,
+                t_start: float, load_s: float, t_load: float) -> list[Frame]:
+    fps, t0, seed, supersample = run.fps, run.t0, run.seed, run.supersample
+    resume = run.resume
 
     scene.caster  # build the BVH now, so its time is reported on its own  # noqa: B018
     bvh_s = time.perf_counter() - t_load - load_s
@@ -121,7 +154,7 @@ def simulate(
     stage_times: dict[str, list[float]] = {}
     write_s = 0.0
     it = range(len(cameras))
-    if progress:
+    if run.progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc="render", unit="frame", leave=False)
@@ -132,26 +165,26 @@ def simulate(
     pending: list = []
     with ThreadPoolExecutor(max_workers=1) as pool:
         for i in it:
-            if run is not None and resume and run.has_frame(i):
+            if folder is not None and resume and folder.has_frame(i):
                 continue
             frame = render_frame(tracer, cameras[i], t=t0 + i / fps, seed=int(seed), supersample=int(supersample),
                                  frame_index=i, camera_velocity=velocities[i])
             for k, v in frame.timings.items():
                 stage_times.setdefault(k, []).append(v)
             stage_times.setdefault("frame", []).append(sum(frame.timings.values()))
-            if run is not None:
-                pending.append(pool.submit(_timed_write, run, i, frame))
+            if folder is not None:
+                pending.append(pool.submit(_timed_write, folder, i, frame))
                 while len(pending) > 2:
                     write_s += pending.pop(0).result()
-            if keep_frames:
+            if run.keep_frames:
                 frames.append(frame)
         for fut in pending:  # surface any write error here, before the manifest is written
             write_s += fut.result()
 
-    if run is not None:
+    if folder is not None:
         tv = time.perf_counter()
-        if video:
-            run.write_video(len(cameras), fps)
+        if run.video:
+            folder.write_video(len(cameras), fps)
         video_s = time.perf_counter() - tv
         manifest = {
             "config": config,
@@ -171,11 +204,28 @@ def simulate(
                 "scene_faces": scene.n_faces,
                 "caster_backend": scene.caster.backend,
                 "weather": {layer.name: layer.describe() for layer in tracer.layers},
-                "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if video else []),
+                "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if run.video else []),
             },
         }
-        run.finish(manifest)
+        folder.finish(manifest)
     return frames
+
+
+def camera_path(scene: Scene, run: RunConfig) -> list[Camera]:
+    """The cameras `run.cameras` names: the scene's own path, an orbit, or a transforms.json
+    (its first `run.frames` views), at the run's resolution."""
+    w, h = run.resolution
+    spec = run.cameras
+    if spec == "default":
+        return list(scene.default_cameras(run.frames, width=w, height=h))
+    if spec == "orbit":
+        from .scene.scene import orbit_cameras
+
+        return list(orbit_cameras(scene.bounds, run.frames, width=w, height=h, up=scene.up))
+    from .io.transforms import read_transforms
+
+    cams, _, _ = read_transforms(spec)
+    return list(cams[: run.frames])
 
 
 def camera_velocities(cameras: Sequence[Camera], fps: float) -> list[tuple[float, float, float]]:
@@ -231,15 +281,21 @@ def write_synthetic_dataset(
     from .io.transforms import write_transforms
 
     out = Path(out)
+    from .io.outputs import check_writable_location
+
+    check_writable_location(out)
     if out.exists():
         if not overwrite:
             raise ConfigError(f"{out}: exists (use --overwrite to replace it)")
         if not (out / "transforms.json").exists() and any(out.iterdir()):
             raise ConfigError(f"{out}: exists and is not a dataset folder; refusing to replace it")
-        shutil.rmtree(out)
-    if int(n_views) < 1:
-        raise ConfigError(f"views: must be >= 1, got {n_views}")
-    width, height = _check_resolution((width, height))
+    from .config import check_type
+
+    n_views = check_type("views", int, n_views)
+    if not 1 <= n_views <= MAX_VIEWS:
+        raise ConfigError(f"views: must be in 1..{MAX_VIEWS} (a dataset is trained on in memory), got {n_views}")
+    width, height = _check_resolution((width, height), supersample=2)
+    check_writable_location(out.parent if out.parent != out else out, need_bytes=n_views * (width * height * 8 + 4096))
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     cameras = dataset_cameras(scene, int(n_views), width=width, height=height)
@@ -268,8 +324,14 @@ def write_synthetic_dataset(
                        "axes": "transform_matrix in OpenGL axes (nerfstudio)"}})
     atomic_write_bytes(tmp / "mesh.ply", _labelled_ply(scene))
     atomic_write_bytes(tmp / "scene.json", json.dumps({"scene": scene.name, "faces": scene.n_faces}).encode())
+    if out.exists():  # --overwrite of a dataset folder (checked above): replaced once the new one is whole
+        shutil.rmtree(out)
     tmp.rename(out)  # the dataset appears complete or not at all
     return out
+
+
+MAX_VIEWS = 20_000
+"""Views of one synthetic dataset: reconstruct holds every image in memory (20k at 160x120 is ~4.6 GB of rays)."""
 
 
 def dataset_cameras(scene: Scene, n: int, *, width: int, height: int) -> list[Camera]:

@@ -12,13 +12,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 import importlib
 import os
+import re
 import sys
+import typing
 from pathlib import Path
 from typing import Any, Sequence
 
-from .config import ConfigError, config_from_mapping, field_docs, load_toml
+from .config import MEMORY_ENV, ConfigError, config_from_mapping, field_docs, load_config_file, parse_text, parse_value
+from .run_config import RunConfig
 
 # Modules that add subcommands: each has add_parser(subparsers) -> None; the parser it adds sets
 # `func` (args -> exit code). One line per module; later features append theirs.
@@ -29,7 +33,9 @@ SUBCOMMAND_MODULES = [
 ]
 
 DEMO_OUT = "renders/demo"
-RUN_KEYS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out", "overwrite", "resume", "video")
+RUN_FLAG_FIELDS = ("scene", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out")
+"""RunConfig fields given as `--FIELD VALUE`; overwrite, resume, video (--no-video) and
+progress (--quiet) are switches; weather comes from the weather flags, keep_frames is off."""
 
 
 def _weathers() -> dict[str, type]:
@@ -56,21 +62,28 @@ def add_weather_flags(p: argparse.ArgumentParser) -> None:
 
 
 def weathers_from(args: argparse.Namespace, toml_weather: dict[str, dict]) -> list:
-    """Weather configs from TOML tables (in file order) and flags (flags win)."""
+    """Weather configs from TOML tables (in file order; values must have their field's type)
+    and flags (strings parsed as the field's type; flags win)."""
     reg = _weathers()
-    specs: dict[str, dict[str, Any]] = {k: dict(v) for k, v in toml_weather.items()}
+    specs: dict[str, dict[str, Any]] = {}
+    for name, table in toml_weather.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{name}: expected a table of keys, got {table!r}")
+        specs[name] = dict(table)
     for name in reg:
         if getattr(args, name, False):
             specs.setdefault(name, {})
     for key, val in vars(args).items():
         if key.startswith("w__") and val is not None:
             _, name, field = key.split("__", 2)
-            specs.setdefault(name, {})[field] = val
+            cls = reg[name]
+            hint = typing.get_type_hints(cls)[field]
+            specs.setdefault(name, {})[field] = parse_text(f"{name}.{field}", hint, val) if isinstance(val, str) else val
     out = []
     for name, fields in specs.items():
         if name not in reg:
             raise ConfigError(f"weather: unknown weather {name!r} (known: {', '.join(reg)})")
-        out.append(config_from_mapping(reg[name], fields, where=name))
+        out.append(config_from_mapping(reg[name], fields, where=name, strict=True))
     return out
 
 
@@ -82,93 +95,72 @@ def _parse_resolution(s: str) -> tuple[int, int]:
         raise ConfigError(f"--resolution: expected WIDTHxHEIGHT, got {s!r}") from None
 
 
-def add_run_flags(p: argparse.ArgumentParser, *, defaults: dict[str, Any]) -> None:
-    p.add_argument("--scene", help=f"synthetic:street, a mesh file, or a run folder [default: {defaults['scene']}]")
-    p.add_argument("--cameras", help="camera path: 'default' (the scene's own), 'orbit', or a transforms.json [default: default]")
-    p.add_argument("--resolution", help=f"WIDTHxHEIGHT [default: {defaults['resolution'][0]}x{defaults['resolution'][1]}]")
-    p.add_argument("--frames", type=int, help=f"number of frames along the scene's camera path [default: {defaults['frames']}]")
-    p.add_argument("--fps", type=float, help=f"frames per second of scene time and video [default: {defaults['fps']}]")
-    p.add_argument("--t0", type=float, help="scene time of the first frame, seconds [default: 0]")
-    p.add_argument("--seed", type=int, help="seed of every random choice [default: 0]")
-    p.add_argument("--supersample", type=int, help="s x s samples per pixel [default: 1]")
-    p.add_argument("--out", help=f"run folder [default: {defaults.get('out')}]")
-    p.add_argument("--overwrite", action="store_true", default=None, help="replace an existing run folder")
-    p.add_argument("--resume", action="store_true", default=None, help="continue an interrupted run")
+def add_run_flags(p: argparse.ArgumentParser, *, defaults: RunConfig) -> None:
+    """`--FIELD VALUE` for the RunConfig fields of RUN_FLAG_FIELDS (help from its field docs),
+    and the switches; every value is parsed and checked as RunConfig's field, not by argparse."""
+    docs = field_docs(RunConfig)
+    for name in RUN_FLAG_FIELDS:
+        d = getattr(defaults, name)
+        shown = f"{d[0]}x{d[1]}" if name == "resolution" else d
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, metavar="WxH" if name == "resolution" else "V",
+                       help=f"{docs.get(name, '')} [default: {shown}]")
+    p.add_argument("--overwrite", action="store_true", default=None, help=docs["overwrite"])
+    p.add_argument("--resume", action="store_true", default=None, help=docs["resume"])
     p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip video.mp4")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def run_settings(args: argparse.Namespace, toml_run: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
-    s = dict(defaults)
-    for k, v in toml_run.items():
-        if k not in RUN_KEYS:
-            raise ConfigError(f"config: unknown key {k!r} (known: {', '.join(RUN_KEYS)}, or a weather table)")
-        s[k] = v
-    for k in RUN_KEYS:
-        v = getattr(args, k, None)
+def run_config_from(args: argparse.Namespace, toml_run: dict[str, Any], defaults: RunConfig, *, where: str = "config") -> RunConfig:
+    """The run: `defaults`, then the config file's top-level keys (typed: `frames = "ten"` and
+    `overwrite = "false"` are errors), then the flags (text parsed as each field's type)."""
+    run = RunConfig.from_mapping(toml_run, where=where, strict=True, base=defaults) if toml_run else defaults
+    hints = typing.get_type_hints(RunConfig)
+    changes: dict[str, Any] = {}
+    for name in RUN_FLAG_FIELDS:
+        v = getattr(args, name, None)
+        if v is None:
+            continue
+        flag = f"--{name.replace('_', '-')}"
+        changes[name] = _parse_resolution(v) if name == "resolution" else parse_value(flag, hints[name], v)
+    for name in ("overwrite", "resume", "video"):
+        v = getattr(args, name, None)
         if v is not None:
-            s[k] = _parse_resolution(v) if k == "resolution" else v
-    return s
+            changes[name] = bool(v)
+    if getattr(args, "quiet", False):
+        changes["progress"] = False
+    return run.replace(keep_frames=False, **changes)
 
 
-def _simulate(settings: dict[str, Any], weather: list, *, quiet: bool) -> int:
-    from .api import simulate
+def _simulate(run: RunConfig) -> int:
+    from .api import run_simulation
 
-    if not settings.get("out"):
+    if not run.out:
         raise ConfigError("out: give a run folder (--out DIR or out = \"...\" in the config file)")
-    scene, cameras = _scene_and_cameras(settings)
-    simulate(
-        scene, weather, cameras,
-        resolution=tuple(settings["resolution"]), n_frames=int(settings["frames"]), fps=float(settings["fps"]),
-        t0=float(settings.get("t0", 0.0)), seed=int(settings.get("seed", 0)), supersample=int(settings.get("supersample", 1)),
-        out=settings["out"], overwrite=bool(settings.get("overwrite")), resume=bool(settings.get("resume")),
-        video=bool(settings.get("video", True)), progress=not quiet,
-    )
-    print(f"wrote {settings['out']}")
+    run_simulation(run)
+    print(f"wrote {run.out}")
     return 0
 
 
-def _scene_and_cameras(settings: dict[str, Any]):
-    """The scene and, unless it is the scene's own path, the cameras the settings name."""
-    from .scene.scene import orbit_cameras
-    from .scene.sources import load_scene
-
-    scene = load_scene(settings["scene"])
-    spec = str(settings.get("cameras") or "default")
-    w, h = (int(x) for x in settings["resolution"])
-    n = int(settings["frames"])
-    if n < 1:
-        raise ConfigError(f"frames: must be >= 1, got {n}")
-    if spec == "default":
-        return scene, None
-    if spec == "orbit":
-        return scene, orbit_cameras(scene.bounds, n, width=w, height=h, up=scene.up)
-    from .io.transforms import read_transforms
-
-    cams, _, _ = read_transforms(spec)
-    return scene, cams[:n]
-
-
-DEMO_DEFAULTS = {"scene": "synthetic:street", "resolution": (640, 360), "frames": 60, "fps": 24.0, "out": DEMO_OUT}
+DEMO_DEFAULTS = RunConfig(scene="synthetic:street", resolution=(640, 360), frames=60, fps=24.0, out=DEMO_OUT)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    settings = run_settings(args, {}, DEMO_DEFAULTS)
+    run = run_config_from(args, {}, DEMO_DEFAULTS, where="flags")
     weather = weathers_from(args, {})
     if not weather:
         from .weather import Fog
 
         weather = [Fog(visibility_m=80.0)]
-    if args.out is None and Path(settings["out"]).exists() and args.overwrite is None and args.resume is None:
-        settings["overwrite"] = True  # the demo's own default folder is a scratch area
-    return _simulate(settings, weather, quiet=args.quiet)
+    if args.out is None and Path(run.out).exists() and args.overwrite is None and args.resume is None:
+        run = run.replace(overwrite=True)  # the demo's own default folder is a scratch area
+    return _simulate(run.replace(weather=tuple(weather)))
 
 
-SIM_DEFAULTS = {"scene": "synthetic:street", "resolution": (640, 360), "frames": 30, "fps": 24.0, "out": None}
+SIM_DEFAULTS = RunConfig(scene="synthetic:street", resolution=(640, 360), frames=30, fps=24.0, out=None)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    toml: dict[str, Any] = load_toml(args.config) if args.config else {}
+    toml: dict[str, Any] = load_config_file(args.config) if args.config else {}
     reg = _weathers()
     toml_weather = {k: v for k, v in toml.items() if isinstance(v, dict)}
     for k in toml_weather:
@@ -177,11 +169,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     toml_run = {k: v for k, v in toml.items() if not isinstance(v, dict)}
     where = str(args.config) if args.config else "flags"
     try:
-        settings = run_settings(args, toml_run, SIM_DEFAULTS)
+        run = run_config_from(args, toml_run, SIM_DEFAULTS, where=where)
         weather = weathers_from(args, toml_weather)
     except ConfigError as e:
-        raise ConfigError(f"{where}: {e}") from None
-    return _simulate(settings, weather, quiet=args.quiet)
+        raise ConfigError(f"{where}: {e}" if not str(e).startswith(where) else str(e)) from None
+    return _simulate(run.replace(weather=tuple(weather)))
 
 
 def cmd_gen(args: argparse.Namespace) -> int:
@@ -195,7 +187,7 @@ def cmd_gen(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="geoweather", description="Render a 3D scene under physically grounded weather.")
+    p = _Parser(prog="geoweather", description="Render a 3D scene under physically grounded weather.")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="render the built-in street in fog (60 frames, video) to renders/demo")
@@ -223,18 +215,58 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one ConfigError line (exit 2), like every bad input."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise ConfigError(f"{self.prog}: {message}")
+
+
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """`--flood-level-m -1e6` -> `--flood-level-m=-1e6`: argparse reads a value that starts
+    with '-' as a flag unless it looks like a plain negative integer or decimal."""
+    out: list[str] = []
+    for tok in argv:
+        prev = out[-1] if out else ""
+        if _NUMBER.match(tok) and prev.startswith("--") and "=" not in prev and prev != "--":
+            out[-1] = f"{prev}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = join_negative_values(sys.argv[1:] if argv is None else list(argv))
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except ConfigError as e:
-        print(f"geoweather: error: {e}", file=sys.stderr)
+        print(f"geoweather: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("geoweather: interrupted (an unfinished run folder resumes with --resume)", file=sys.stderr)
         return 130
+    except OSError as e:
+        # The disk filled, the folder became read-only, a device failed: nothing written is
+        # damaged (every file is atomic), so the run resumes once the cause is gone.
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        full = " (disk full)" if e.errno == errno.ENOSPC else ""
+        print(f"geoweather: error: {where}{e.strerror or _one_line(e)}{full}; "
+              "an unfinished run folder resumes with --resume", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print("geoweather: error: out of memory; lower the resolution, frames or the weather's sizes "
+              f"(or set ${MEMORY_ENV})", file=sys.stderr)
+        return 1
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,12 +9,32 @@ from pathlib import Path
 import numpy as np
 
 
+def _read_umask() -> int:
+    """The process's umask, without changing it (os.umask can only be read by setting it, which
+    races with threads): Linux states it in /proc/self/status; elsewhere set-and-restore once."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+FILE_MODE = 0o666 & ~_read_umask()
+"""Mode of every file geoweather writes: what open() would give (mkstemp's own is 0600)."""
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), FILE_MODE)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
+from ..config import typed
+
 if TYPE_CHECKING:  # pragma: no cover
     from ..cameras import Camera
     from ..rays import Hits
@@ -139,7 +141,10 @@ WEATHERS: dict[str, type] = {}
 
 
 def register(cls: type) -> type:
+    """Add a weather config to the registry; its fields get the one typed check of
+    `config.typed` (bool is no number, NaN no value, lists of the declared length)."""
     if not cls.name:
         raise TypeError(f"{cls.__name__} has no name")
+    typed(cls)
     WEATHERS[cls.name] = cls
     return cls

@@ -33,6 +33,8 @@ class Flood(WeatherConfig):
     """A flood: water at level_m above the scene's ground, with waves, Fresnel reflection and refraction."""
 
     name: ClassVar[str] = "flood"
+    infinite_ok: ClassVar[frozenset] = frozenset({"lobe_sharpness"})
+    """Fields that may be inf: a perfectly sharp reflection lobe is a mirror."""
 
     level_m: float = 0.4
     """Height of the mean water surface above the ground plane, metres (negative: below it)."""
