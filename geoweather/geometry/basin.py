@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import check_fits
 from ..conventions import GROUND_LABELS, LABELS
 from ..rays import RayCaster, spawn_ray
 from .planes import Plane
@@ -22,6 +23,9 @@ from .planes import Plane
 MAX_PEEL_LAYERS = 6
 # A surface counts as facing up (ground-like) in unlabelled scenes above this n.up.
 UPWARD_COS = 0.5
+# Memory per cell of the height map while it is sampled: two coordinates, an origin, a height,
+# the ray's hit record (t, face, normal, point) — 96 bytes, rounded up from what the arrays hold.
+BYTES_PER_CELL = 96
 # Heights of cells where no ground was found (off the mesh, holes): open to the water.
 NO_GROUND = -np.inf
 
@@ -54,7 +58,7 @@ class HeightMap:
 
 
 def ground_height_map(caster: RayCaster, face_labels: np.ndarray, plane: Plane, bounds: np.ndarray, *,
-                      cell_m: float = 0.25) -> HeightMap:
+                      cell_m: float = 0.25, where: str = "flood.basin_cell_m") -> HeightMap:
     """Sample the ground's height above `plane` with one downward ray per cell centre.
 
     caster: Embree over the scene mesh; face_labels (F,) of its faces; bounds (2, 3) the scene's
@@ -67,8 +71,12 @@ def ground_height_map(caster: RayCaster, face_labels: np.ndarray, plane: Plane, 
     rel = corners - plane.origin
     cx, cy, ch = rel @ e1, rel @ e2, rel @ n
     x0, y0 = float(cx.min()), float(cy.min())
-    nx = max(int(np.ceil((cx.max() - x0) / cell_m)), 1)
-    ny = max(int(np.ceil((cy.max() - y0) / cell_m)), 1)
+    # The map's size is known before anything is allocated: refuse one that cannot fit.
+    fx, fy = float(np.ceil((cx.max() - x0) / cell_m)), float(np.ceil((cy.max() - y0) / cell_m))
+    check_fits(where, max(fx, 1.0) * max(fy, 1.0) * BYTES_PER_CELL,
+               f"a ground height map of {fx:.3g} x {fy:.3g} cells of {cell_m:g} m", hint="raise the cell size")
+    nx = max(int(fx), 1)
+    ny = max(int(fy), 1)
     xs = x0 + (np.arange(nx) + 0.5) * cell_m
     ys = y0 + (np.arange(ny) + 0.5) * cell_m
     X, Y = np.meshgrid(xs, ys, indexing="ij")

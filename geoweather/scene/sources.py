@@ -90,6 +90,11 @@ def mesh_scene(path: Path, *, backend: str = "auto") -> Scene:
         raise ConfigError(f"{path}: no triangles in mesh")
     if not np.isfinite(mesh.vertices).all():
         raise ConfigError(f"{path}: non-finite vertex coordinates")
+    faces = np.asarray(mesh.faces)
+    if faces.min() < 0 or faces.max() >= len(mesh.vertices):
+        bad = int(np.flatnonzero((faces < 0).any(1) | (faces >= len(mesh.vertices)).any(1))[0])
+        raise ConfigError(f"{path}: face {bad} indexes vertex {faces[bad].tolist()} of {len(mesh.vertices)} vertices "
+                          "(negative or out of range)")
     try:
         fc = np.asarray(mesh.visual.face_colors)[:, :3] / 255.0
     except Exception:  # no colour information: a neutral grey

@@ -25,6 +25,9 @@ from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, tr
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
 
 MODES = ("plane", "basin")
+MAX_WAVE_FREQUENCY_PER_M = 100.0
+"""Wavelengths of water waves are >= ~1 cm (capillary ripples; shorter ones are damped by
+viscosity within a period): 100 /m bounds the dominant wave's spatial frequency."""
 
 
 @register
@@ -77,7 +80,7 @@ class Flood(WeatherConfig):
         check_finite("flood.level_m", self.level_m)
         set_frozen(self, "color", check_color("flood.color", self.color))
         check_positive("flood.beta_c_per_m", self.beta_c_per_m, allow_zero=True)
-        check_positive("flood.wave_frequency_per_m", self.wave_frequency_per_m, allow_zero=True)
+        check_range("flood.wave_frequency_per_m", self.wave_frequency_per_m, 0.0, MAX_WAVE_FREQUENCY_PER_M)
         check_positive("flood.wave_amplitude_m", self.wave_amplitude_m, allow_zero=True)
         wind = np.asarray(check_vector("flood.wind_dir", self.wind_dir, 2))
         if not np.linalg.norm(wind) > 0:

@@ -240,7 +240,8 @@ class FallingLayer(WeatherLayer):
         self.up = np.asarray(scene.up, np.float64)
         # the fall map is also what decides which surfaces get wet, so it is made even for
         # zero particles; an empty scene shelters nothing
-        self.fall_map = (build_fall_map(scene.caster, scene.bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up))
+        self.fall_map = (build_fall_map(scene.caster, scene.bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up),
+                                        where=name)
                          if scene.n_faces else None)
 
     def box_for(self, camera) -> SpawnBox:

@@ -11,9 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, check_fits
 
 SHELTER_CELL_M = 0.1
+MAP_BYTES_PER_CELL = 128
+"""Memory per cell of a fall or puddle map while it is cast: cell indices, centres, an origin,
+the hit record — rounded up from the arrays it holds."""
 """Fall-map resolution: a shelter's edge is placed within half a cell (5 cm)."""
 SHELTER_TOL_M = 0.05
 """A point within this of the first surface along its fall line counts as on it (exposed):
@@ -77,7 +80,8 @@ class FallMap:
         return s > first + tol_m
 
 
-def build_fall_map(caster, bounds: np.ndarray, *, up: np.ndarray, fall_dir: np.ndarray, cell_m: float = SHELTER_CELL_M) -> FallMap:
+def build_fall_map(caster, bounds: np.ndarray, *, up: np.ndarray, fall_dir: np.ndarray, cell_m: float = SHELTER_CELL_M,
+                   where: str = "rain") -> FallMap:
     """Cast one ray per cell along `fall_dir` from a plane above `bounds` (2, 3)."""
     up = np.asarray(up, dtype=np.float64)
     d = np.asarray(fall_dir, dtype=np.float64)
@@ -92,7 +96,11 @@ def build_fall_map(caster, bounds: np.ndarray, *, up: np.ndarray, fall_dir: np.n
     q = corners - s[:, None] * d[None, :]
     uv = np.concatenate([np.stack([corners @ e1, corners @ e2], 1), np.stack([q @ e1, q @ e2], 1)])
     lo = uv.min(0) - cell_m
-    n = np.ceil((uv.max(0) + cell_m - lo) / cell_m).astype(int)
+    nf = np.ceil((uv.max(0) + cell_m - lo) / cell_m)
+    check_fits(where, float(nf[0]) * float(nf[1]) * MAP_BYTES_PER_CELL,
+               f"the shelter map of the scene ({nf[0]:.3g} x {nf[1]:.3g} cells of {cell_m:g} m)",
+               hint="the scene is too wide for falling particles' shelter; crop the mesh")
+    n = nf.astype(int)
     jj, ii = np.meshgrid(np.arange(n[0]), np.arange(n[1]))
     cu = lo[0] + (jj.ravel() + 0.5) * cell_m
     cv = lo[1] + (ii.ravel() + 0.5) * cell_m

@@ -23,6 +23,7 @@ inside the ray caster, gets for free.
 """
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,6 +131,15 @@ class Snow(WeatherConfig):
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None and Path(self.export_mesh).suffix.lower() not in (".ply", ".glb"):
             raise ConfigError(f"snow.export_mesh: must end in .ply or .glb, got {self.export_mesh!r}")
+        if self.export_mesh is not None:  # checked now, not after the cover has been built
+            target = Path(self.export_mesh)
+            parent = target.parent if str(target.parent) else Path(".")
+            if not parent.is_dir():
+                raise ConfigError(f"snow.export_mesh: the folder {str(parent)!r} does not exist")
+            if target.is_dir():
+                raise ConfigError(f"snow.export_mesh: {self.export_mesh!r} is a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ConfigError(f"snow.export_mesh: the folder {str(parent)!r} is not writable")
         check_finite("snow.depth_m", self.depth_m)
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "SnowLayer":

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
+from ..config import check_fits
 from ..geometry.frusta import finest_pixel_angle, spheres_in_frusta
 from ..geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, nest_radii, nested_voxel_sampling
 from ..geometry.sparse_mc import sparse_marching_cubes
@@ -34,6 +35,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 BLOCK_PER_RADIUS = 4.0
 """Region and marching-cubes blocks are 4 R_0 on a side (2 m for 0.5 m balls)."""
+REGION_BYTES_PER_BLOCK = 64
+"""Memory per block of the cover region while it is built (index, centre, masks)."""
+BYTES_PER_BALL = 256
+"""Memory per metaball candidate through sampling, visibility and the ball grid, rounded up."""
 FAR_PIXELS = 1.0
 """The cover is built out to where its depth spans this many pixels; beyond, snow is painted."""
 CELL_PIXELS = 4.0
@@ -67,7 +72,11 @@ class CoverRegion:
     def build(cls, bounds: np.ndarray, block_m: float, cameras: Sequence["Camera"], far_m: float) -> "CoverRegion":
         lo = np.asarray(bounds[0], np.float64) - block_m
         hi = np.asarray(bounds[1], np.float64) + block_m
-        dims = np.maximum(np.ceil((hi - lo) / block_m).astype(np.int64), 1)
+        nf = np.maximum(np.ceil((hi - lo) / block_m), 1)
+        check_fits("snow.metaball_size_m", float(np.prod(nf)) * REGION_BYTES_PER_BLOCK,
+                   f"the cover region ({nf[0]:.3g} x {nf[1]:.3g} x {nf[2]:.3g} blocks of {block_m:g} m)",
+                   hint="raise metaball_size_m")
+        dims = nf.astype(np.int64)
         ijk = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3)
         centres = lo + (ijk + 0.5) * block_m
         if cameras:
@@ -240,6 +249,13 @@ def build_cover(scene: "Scene", cameras: Sequence["Camera"], cfg: "Snow", *, see
         return out
 
     keep = (lambda p: region.contains(p, dilated=True)) if region is not None else None
+    if len(face_ids):  # metaballs on open ground are ~1 per (R_0 / RADIUS_PER_CELL)^2 of area in view
+        tri = scene.vertices[scene.faces[face_ids]].astype(np.float64)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        if keep is not None:
+            area = area * keep(tri.mean(1))
+        check_fits("snow.metaball_size_m", float(area.sum()) / (s0 * s0) * BYTES_PER_BALL,
+                   f"{float(area.sum()) / (s0 * s0):.3g} metaballs of {r0:g} m", hint="raise metaball_size_m")
     balls, nstats = nested_voxel_sampling(scene.vertices, scene.faces, caster.face_normals, radii=radii, up=up,
                                           weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep)
     bar.close()

@@ -16,7 +16,8 @@ import numpy as np
 from ..conventions import GROUND_LABELS, LABELS
 from ..physics.optics import schlick_fresnel
 from ..rays import spawn_ray
-from .shelter import dot3, plane_basis
+from ..config import check_fits
+from .shelter import MAP_BYTES_PER_CELL, dot3, plane_basis
 
 
 PUDDLE_CELL_M = 0.2
@@ -88,7 +89,11 @@ def build_puddle_map(caster, face_labels: np.ndarray, bounds: np.ndarray, *, up:
     corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]], np.float64)
     uv = np.stack([corners @ e1, corners @ e2], 1)
     lo = uv.min(0)
-    n = np.maximum(np.ceil((uv.max(0) - lo) / cell_m).astype(int), 1)
+    nf = np.maximum(np.ceil((uv.max(0) - lo) / cell_m), 1)
+    check_fits("rain.puddles", float(nf[0]) * float(nf[1]) * MAP_BYTES_PER_CELL,
+               f"the puddle map of the scene ({nf[0]:.3g} x {nf[1]:.3g} cells of {cell_m:g} m)",
+               hint="crop the mesh, or set puddles = 0")
+    n = nf.astype(int)
     jj, ii = np.meshgrid(np.arange(n[0]), np.arange(n[1]))
     cu = lo[0] + (jj.ravel() + 0.5) * cell_m
     cv = lo[1] + (ii.ravel() + 0.5) * cell_m
