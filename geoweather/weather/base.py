@@ -108,6 +108,11 @@ class WeatherLayer:
     def particles(self, ctx: "FrameContext", buf: "FrameBuffers") -> "ParticleSplats | ParticleLayer | None":
         return None
 
+    def submerged(self, points: np.ndarray, t: float) -> np.ndarray | None:
+        """(N,) bool: which world points (N, 3) lie inside this layer's water at time t (falling
+        particles there are not drawn); None: the layer holds no water."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         """What the manifest records about this prepared layer (sizes, fitted values)."""
         return {}

@@ -19,7 +19,7 @@ import numpy as np
 from ..config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
 from ..geometry.basin import flood_fill, ground_height_map
 from ..geometry.planes import Plane, fit_ground_plane
-from ..physics.waves import WaveSpec, make_wave_field
+from ..physics.waves import WaveSpec, height, make_wave_field
 from .base import WeatherConfig, WeatherLayer, register
 from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, trace_through_water
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
@@ -216,6 +216,15 @@ class FloodLayer(WeatherLayer):
         buf.rgb[idx] = out.reshape(-1, kk, 3).mean(axis=1)
         buf.media_dist[idx] = 0.0
         buf.mask("water")[idx] = sub.through.reshape(-1, kk).mean(axis=1)
+
+    def submerged(self, points: np.ndarray, t: float) -> np.ndarray:
+        """(N,) bool: points below the wavy surface at time t, where water stands."""
+        s = self.surface
+        e1, e2, n = s.frame
+        p = np.asarray(points, np.float64).reshape(-1, 3) - s.level_plane.origin
+        h = p @ n
+        crest = height(s.field, np.stack([p @ e1, p @ e2], 1), t) if s.field.max_height > 0 else 0.0
+        return (h < crest) & s.is_wet(points)
 
     def describe(self) -> dict:
         s = self.surface

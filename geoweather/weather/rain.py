@@ -87,6 +87,23 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     return splats, counts
 
 
+def drop_submerged(splats: ParticleSplats, layers, t: float) -> ParticleSplats:
+    """The splats that are not under any layer's water at time t: rain and snow do not fall
+    through a flood (a camera under the water sees none around it)."""
+    if len(splats) == 0:
+        return splats
+    under = np.zeros(len(splats), bool)
+    for layer in layers:
+        m = layer.submerged(splats.positions, t)
+        if m is not None:
+            under |= m
+    if not under.any():
+        return splats
+    keep = np.flatnonzero(~under)
+    return ParticleSplats(splats.positions[keep], splats.scales[keep], splats.quats[keep], splats.opacity[keep],
+                          splats.color[keep])
+
+
 def _check_count(where: str, count) -> int | None:
     if count is None:
         return None
@@ -253,7 +270,7 @@ class FallingLayer(WeatherLayer):
             return None  # zero particles change nothing
         splats, _ = particle_splats(self.pop, ctx.t, ctx.camera, box=self.box_for(ctx.camera), look=self.look,
                                     fall_map=self.fall_map, camera_velocity=ctx.camera_velocity)
-        return splats
+        return drop_submerged(splats, ctx.tracer.layers, ctx.t)
 
     def describe(self) -> dict:
         return {"particles": len(self.pop), "box_m": list(self.box_m),
