@@ -19,7 +19,8 @@ def test_simulate_from_flags_writes_a_run(tmp_path, capsys):
     assert rc == 0
     m = json.loads((out / "manifest.json").read_text())
     assert m["config"]["weather"] == [{"type": "fog", "visibility_m": 40.0, "density_per_m": None,
-                                       "color": [0.8, 0.8, 0.85], "height_falloff_m": None, "base_height_m": 0.0}]
+                                       "color": [0.8, 0.8, 0.85], "height_falloff_m": None, "base_height_m": 0.0,
+                                       "top_m": 200.0, "clear_beyond_m": 5000.0}]
 
 
 def test_simulate_from_toml(tmp_path):

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ConfigError, check_fits
+from ...config import ConfigError, check_fits
 
 SHELTER_CELL_M = 0.1
 MAP_BYTES_PER_CELL = 128
