@@ -6,6 +6,7 @@ through the `check_*` helpers below, so that bad input fails with one line namin
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import sys
@@ -389,7 +390,13 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings (the string literal under each field) of a dataclass, for --help."""
+    """Attribute docstrings (the string literal under each field) of a dataclass, for --help
+    (parsed once per class: the parser is built for every command, and parsing source is slow)."""
+    return dict(_field_docs(cls))
+
+
+@functools.lru_cache(maxsize=None)
+def _field_docs(cls: type) -> dict[str, str]:
     import ast
     import inspect
 
