@@ -96,3 +96,78 @@ def test_cameras_from_orbit_and_from_a_transforms_json(tmp_path):
                  "--resolution", "16x10", "--out", str(tmp_path / "t"), "--quiet"]) == 0
     m = json.loads((tmp_path / "t" / "manifest.json").read_text())
     assert m["config"]["cameras"][0]["width"] == 16  # resized to the run's resolution
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"\xff\xfe\x00garbage", "not UTF-8"),
+    ("scene = 'caf\xe9'\n".encode("latin-1"), "not UTF-8"),
+    (b"a = " + b"[" * 5000 + b"]" * 5000 + b"\n", "nested deeper"),
+    (b'out = "x"\noverwrite = "false"\n', "overwrite: expected true or false"),
+    (b'out = "x"\nframes = 2.5\n', "frames: expected an integer"),
+    (b'out = "x"\n[fog]\nvisibility_m = true\n', "fog.visibility_m: expected a number"),
+])
+def test_config_files_that_are_not_what_they_claim_are_one_line(tmp_path, capsys, content, needle):
+    cfg = tmp_path / "c.toml"
+    cfg.write_bytes(content)
+    assert main(["simulate", str(cfg), "--quiet"]) == 2
+    err = _err_line(capsys)
+    assert needle in err and str(cfg) in err
+
+
+def test_a_folder_given_as_the_config_file_is_one_line(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path)]) == 2
+    assert "is a folder, not a config file" in _err_line(capsys)
+
+
+@pytest.mark.parametrize("faces, needle", [([[0, 1, 7]], "face 0 indexes vertex [0, 1, 7]"), ([[0, 1, -2]], "negative or out of range")])
+def test_a_mesh_with_bad_face_indices_is_one_line(tmp_path, capsys, faces, needle):
+    import numpy as np
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "<f4")
+    f = np.array(faces, "<i4")
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+            f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    rec = np.zeros(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    rec["n"], rec["i"] = 3, f
+    (tmp_path / "m.ply").write_bytes(head + v.tobytes() + rec.tobytes())
+    assert main(["simulate", "--scene", str(tmp_path / "m.ply"), "--resolution", "8x6", "--frames", "1",
+                 "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = _err_line(capsys)
+    assert needle in err or "index" in err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--frames", "1000000000"], "frames: must be in 1..100000"),
+    (["--seed", "-1"], "seed: must be an integer in 0..4294967295"),
+    (["--resolution", "8192x8192"], "needs ~"),
+    (["--flood", "--flood-mode", "basin", "--flood-basin-cell-m", "1e-4"], "flood.basin_cell_m: a ground height map"),
+    (["--snow-metaball-size-m", "1e-4", "--snow-depth-m", "5e-5"], "snow.metaball_size_m: the cover region"),
+    (["--flood-wave-frequency-per-m", "1e9"], "flood.wave_frequency_per_m: must be in [0.0, 100.0]"),
+    (["--snow", "--snow-export-mesh", "/no/such/folder/cover.ply"], "snow.export_mesh: the folder"),
+])
+def test_sizes_that_cannot_fit_are_refused_with_the_number(tmp_path, capsys, args, needle):
+    out = tmp_path / "r"
+    rc = main(["simulate", "--scene", "synthetic:plane", "--resolution", "16x10", "--frames", "1", "--out", str(out), "--quiet", *args])
+    assert rc == 2
+    assert needle in _err_line(capsys)
+
+
+def test_gen_refuses_a_view_count_it_cannot_hold(tmp_path, capsys):
+    assert main(["gen", str(tmp_path / "ds"), "--views", "1000000000", "--quiet"]) == 2
+    assert "views: must be in 1..20000" in _err_line(capsys)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_an_os_error_mid_run_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import geoweather.io.outputs as outputs
+
+    def full(path, image):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(outputs, "atomic_save_png", full)
+    rc = main(["simulate", "--scene", "synthetic:plane", "--resolution", "8x6", "--frames", "1", "--out", str(tmp_path / "r"), "--quiet"])
+    assert rc == 1
+    err = _err_line(capsys)
+    assert "No space left on device (disk full)" in err and "--resume" in err

@@ -79,3 +79,115 @@ def test_manifest_is_standard_json_even_with_infinite_values(tmp_path):
     out = tmp_path / "run"
     gw.simulate(gw.load_scene("synthetic:plane"), [gw.Fog(visibility_m=30)], resolution=(8, 6), n_frames=1, out=out, progress=False)
     json.loads((out / "manifest.json").read_text(), parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+
+
+# --- a run folder says it is one; overwrite deletes only geoweather's own files ---------------
+def test_marker_is_written_first_and_a_foreign_folder_with_frames_is_refused(tmp_path):
+    from geoweather.io.outputs import MARKER
+
+    out = tmp_path / "run"
+    _run(out)
+    assert json.loads((out / MARKER).read_text()) == {"geoweather": "run", "format": 1}
+    photos = tmp_path / "photos"
+    (photos / "frames").mkdir(parents=True)
+    (photos / "frames" / "00000.png").write_bytes(b"my holiday")
+    for kw in ({}, {"overwrite": True}, {"resume": True}):
+        with pytest.raises(ConfigError, match="not a geoweather run folder"):
+            _run(photos, **kw)
+    assert (photos / "frames" / "00000.png").read_bytes() == b"my holiday"
+
+
+def test_overwrite_deletes_only_what_geoweather_made(tmp_path):
+    out = tmp_path / "run"
+    _run(out)
+    (out / "frames" / "holiday.jpg").write_bytes(b"mine")
+    (out / "notes.txt").write_text("mine too")
+    _run(out, overwrite=True)
+    assert (out / "frames" / "holiday.jpg").read_bytes() == b"mine" and (out / "notes.txt").read_text() == "mine too"
+    assert len(list((out / "frames").glob("*.png"))) == 3 and (out / "manifest.json").exists()
+
+
+def test_a_run_folder_is_locked_while_it_renders(tmp_path):
+    from geoweather.io.outputs import RunFolder
+
+    out = tmp_path / "run"
+    held = RunFolder(out, {"a": 1})
+    try:
+        with pytest.raises(ConfigError, match="another geoweather process"):
+            RunFolder(out, {"a": 2}, overwrite=True)
+        assert (out / "progress.json").exists()  # the racing overwrite deleted nothing
+    finally:
+        held.close()
+    RunFolder(out, {"a": 2}, overwrite=True).close()
+
+
+def test_a_video_killed_mid_encoding_does_not_block_resume(tmp_path):
+    from geoweather.io.outputs import VIDEO_TMP, fingerprint
+
+    out = tmp_path / "run"
+    _run(out)
+    m = json.loads((out / "manifest.json").read_text())
+    (out / "manifest.json").unlink()
+    (out / "video.mp4").unlink()
+    (out / "progress.json").write_text(json.dumps({"fingerprint": fingerprint(m["config"])}))
+    (out / VIDEO_TMP).write_bytes(b"half a video")  # what kill -9 during encoding leaves
+    (out / "frames" / ".00001.png.abc.partial").write_bytes(b"half a frame")
+    assert _run(out, resume=True) == []  # every frame was there
+    assert (out / "video.mp4").stat().st_size > 0 and not [p for p in out.rglob("*") if "partial" in p.name]
+
+
+@pytest.mark.parametrize("where", ["/proc/geoweather-run", "FILE/sub"])
+def test_output_location_is_checked_before_any_work(tmp_path, where):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    out = where.replace("FILE", str(f))
+    with pytest.raises(ConfigError, match="virtual file system|is a file, not a folder"):
+        _run(out)
+
+
+def test_a_full_disk_is_one_error_and_the_run_resumes(tmp_path, monkeypatch):
+    import errno
+
+    import geoweather.io.outputs as outputs
+
+    out = tmp_path / "run"
+    real = outputs.atomic_save_png
+    calls = []
+
+    def full(path, image):
+        calls.append(path)
+        if "frames" in str(path) and path.name == "00001.png":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, image)
+
+    monkeypatch.setattr(outputs, "atomic_save_png", full)
+    with pytest.raises(OSError, match="No space left"):
+        _run(out)
+    assert (out / "frames" / "00000.png").exists() and not (out / "manifest.json").exists()
+    monkeypatch.setattr(outputs, "atomic_save_png", real)
+    frames = _run(out, resume=True)
+    assert 1 in [f.index for f in frames] and (out / "manifest.json").exists()  # frame 2 may have been written
+    assert len(list((out / "frames").glob("*.png"))) == 3
+
+
+def test_a_read_only_location_is_refused_before_work(tmp_path, monkeypatch):
+    import os
+
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p).startswith(str(tmp_path)) else real(p, mode))
+    with pytest.raises(ConfigError, match="not writable"):
+        _run(tmp_path / "run")
+
+
+def test_files_are_written_with_the_umask_mode(tmp_path):
+    import os
+
+    from geoweather.io.atomic import FILE_MODE
+
+    out = tmp_path / "run"
+    _run(out)
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert FILE_MODE == 0o666 & ~umask
+    for p in (out / "frames" / "00000.png", out / "depth" / "00000.npy", out / "manifest.json"):
+        assert p.stat().st_mode & 0o777 == FILE_MODE, p

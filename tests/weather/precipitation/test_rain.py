@@ -227,3 +227,31 @@ def test_population_does_not_depend_on_the_scene_or_camera(roof, plane):
     box = SpawnBox((0, 0, 0), (5, 5, 5))
     np.testing.assert_array_equal(particle_state(a, 1.0, box).positions, particle_state(b, 1.0, box).positions)
     assert not np.array_equal(rain_population(6, 100, rate_mm_h=5.0).home, a.home)
+
+
+def test_no_rain_is_drawn_under_the_flood_water():
+    """A camera under the water sees no rain around it: particles below the surface are dropped."""
+    from geoweather.contracts import ParticleSplats
+    from geoweather.weather.precipitation.rain import drop_submerged
+
+    scene = load_scene("synthetic:plane")
+    cfg = gw.Flood(level_m=1.0, ground_plane=(0.0, 0.0, 1.0, 0.0), wave_amplitude_m=0.0)
+    flood = cfg.prepare(scene, [])
+    pts = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 1.5], [3.0, 2.0, 0.999]])
+    np.testing.assert_array_equal(flood.submerged(pts, 0.0), [True, False, True])
+    n = len(pts)
+    splats = ParticleSplats(pts.astype(np.float32), np.ones((n, 3), np.float32), np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
+                            np.ones(n, np.float32), np.ones((n, 3), np.float32))
+    kept = drop_submerged(splats, [flood], 0.0)
+    np.testing.assert_array_equal(kept.positions, pts[1:2].astype(np.float32))
+    cam = Camera.look_at([0, -4, 0.5], [0, 0, 0.5], width=24, height=16)  # under the water
+    tracer, _ = prepare(scene, [gw.Rain(count=4000, rate_mm_h=20.0, wetness=0.0, puddles=0.0), cfg], [cam])
+    from geoweather.contracts import FrameContext
+
+    ctx = FrameContext(tracer=tracer, camera=cam, t=0.0, seed=0, frame_index=0)
+    drawn = tracer.layers[0].particles(ctx, None)
+    everything = drop_submerged(drawn, [], 0.0)
+    assert len(drawn) > 0 and (drawn.positions[:, 2] >= 1.0).all()  # those above the surface stay
+    no_flood, _ = prepare(scene, [gw.Rain(count=4000, rate_mm_h=20.0, wetness=0.0, puddles=0.0)], [cam])
+    dry = FrameContext(tracer=no_flood, camera=cam, t=0.0, seed=0, frame_index=0)
+    assert (no_flood.layers[0].particles(dry, None).positions[:, 2] < 1.0).any() and len(everything) == len(drawn)
