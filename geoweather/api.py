@@ -4,8 +4,11 @@ Writing a synthetic dataset (`geoweather gen`) lives in `gen.py`; file formats i
 from __future__ import annotations
 
 import dataclasses
+import math
 import platform
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -46,69 +49,64 @@ def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Ca
     return tracer, timings
 
 
-_LEGACY_KEYWORDS = {"n_frames": "frames"}
-"""simulate's keyword for a RunConfig field of another name."""
-
-
 def simulate(
-    scene: Scene | str | RunConfig | None = None,
-    weather: Sequence[WeatherConfig] | WeatherConfig = (),
+    scene: Scene | str | RunConfig,
+    weather: Sequence[WeatherConfig] = (),
     cameras: Sequence[Camera] | None = None,
     *,
-    run: RunConfig | None = None,
-    **settings: Any,
+    resolution: tuple[int, int] = (640, 360),
+    n_frames: int = 30,
+    fps: float = 24.0,
+    t0: float = 0.0,
+    seed: int = 0,
+    supersample: int = 1,
+    out: str | Path | None = None,
+    overwrite: bool = False,
+    resume: bool = False,
+    video: bool = True,
+    progress: bool = True,
+    keep_frames: bool = True,
+    camera_velocity=None,
 ) -> list[Frame]:
-    """Render `scene` under `weather` along `cameras` (default: the scene's path of `frames`).
+    """Render `scene` under `weather` along `cameras` (default: the scene's path, n_frames).
 
-    The run is described by one `RunConfig` (`run=`, or `scene` itself), or by its fields as
-    keywords on top of it: resolution=(640, 360), n_frames (or frames)=30, fps=24.0, t0=0.0,
-    seed=0, supersample=1, out=None, overwrite=False, resume=False, video=True, progress=True,
-    keep_frames=True. Each is checked against its type ("frames: expected an integer, got 2.5").
-
-    Frame i is at time t0 + i / fps and is a pure function of (scene, weather, camera, t, seed).
+    Frame i is at time t0 + i / fps (or at its camera's own `time_s`, which a path's cameras
+    carry) and is a pure function of (scene, weather, camera, t, seed). The camera's velocity
+    (motion blur of rain and snow) is its path's derivative where the camera came from a path;
+    for a list without it, from the cameras' timestamps; `camera_velocity` (3,) m/s, or one per
+    camera, overrides both (`camera_motion`).
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
-    if isinstance(scene, RunConfig):
-        run, scene = scene, None
-    run = run if run is not None else RunConfig()
-    if not isinstance(run, RunConfig):
-        raise ConfigError(f"run: expected a gw.RunConfig, got {type(run).__name__}")
-    changes = {_LEGACY_KEYWORDS.get(k, k): v for k, v in settings.items()}
-    names = {f.name for f in dataclasses.fields(RunConfig)}
-    for k in changes:
-        if k not in names:
-            raise TypeError(f"simulate() got an unexpected keyword argument {k!r}")
-    if isinstance(weather, WeatherConfig):
-        weather = [weather]
-    if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
-        raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
-    weather = list(weather)
-    if weather:
-        changes["weather"] = tuple(weather)
-    if isinstance(scene, (str, Path)):
-        changes["scene"] = str(scene)
-    run = run.replace(**changes) if changes else run
-    return run_simulation(run, scene=scene if isinstance(scene, Scene) else None, cameras=cameras)
-
-
-def run_simulation(run: RunConfig, *, scene: Scene | None = None, cameras: Sequence[Camera] | None = None) -> list[Frame]:
-    """Render the run `run` describes (its scene unless `scene` is given, its camera spec
-    unless `cameras` are given)."""
     t_start = time.perf_counter()
-    width, height = run.resolution
-    fps, t0, seed, supersample = run.fps, run.t0, run.seed, run.supersample
-    weather = list(run.weather)
-    if run.out is not None:
+    if isinstance(scene, RunConfig):  # simulate(run): the run describes itself
+        rc = scene
+        scene, weather = rc.scene, list(weather) or list(rc.weather)
+    else:
+        if isinstance(weather, WeatherConfig):
+            weather = [weather]
+        if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
+            raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
+        weather = list(weather)
+        # The one typed check of every run setting ("frames: expected an integer, got 2.5").
+        rc = RunConfig(scene=scene.name if isinstance(scene, Scene) else scene, weather=tuple(weather),
+                       resolution=resolution, frames=n_frames, fps=fps, t0=t0, seed=seed, supersample=supersample,
+                       out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
+                       keep_frames=keep_frames)
+    (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
+    out, overwrite, resume, video, progress, keep_frames = rc.out, rc.overwrite, rc.resume, rc.video, rc.progress, rc.keep_frames
+    if out is not None:
         from .io.outputs import check_output_location
 
-        check_output_location(run.out, need_bytes=run.output_bytes())
+        check_output_location(out, need_bytes=0 if resume else rc.output_bytes())
     t_load = time.perf_counter()
-    if scene is None:
-        scene = load_scene(run.scene)
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene, up=rc.up, metres_per_unit=rc.metres_per_unit) if (rc.up != "auto" or rc.metres_per_unit) \
+            else load_scene(scene)
     load_s = time.perf_counter() - t_load
+    cameras_from_path = cameras is None
     if cameras is None:
-        cameras = camera_path(scene, run)
+        cameras = camera_path(scene, rc)
     cameras = list(cameras)
     if not cameras:
         raise ConfigError("cameras: empty camera list")
@@ -118,6 +116,9 @@ def run_simulation(run: RunConfig, *, scene: Scene | None = None, cameras: Seque
     if len(cameras) > MAX_FRAMES:
         raise ConfigError(f"cameras: {len(cameras)} cameras, over the limit of {MAX_FRAMES} frames per run")
     cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
+    motion = camera_motion(cameras, fps=fps, t0=t0, camera_velocity=camera_velocity)
+    if motion.warning:
+        print(f"geoweather: warning: {motion.warning}", file=sys.stderr)
 
     config = {
         "scene": scene.name,
@@ -129,34 +130,35 @@ def run_simulation(run: RunConfig, *, scene: Scene | None = None, cameras: Seque
         "seed": int(seed),
         "supersample": int(supersample),
         "cameras": [c.to_dict() for c in cameras],
+        "camera_velocity": None if camera_velocity is None else np.asarray(camera_velocity, float).tolist(),
     }
-    folder = None
-    if run.out is not None:
+    run = None
+    if out is not None:
         from .io.outputs import RunFolder
 
-        folder = RunFolder(run.out, config, overwrite=run.overwrite, resume=run.resume)
+        run = RunFolder(out, config, overwrite=overwrite, resume=resume)
     try:
-        return _render_run(run, scene, weather, cameras, config, folder, t_start=t_start, load_s=load_s, t_load=t_load)
+        return _render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,
+                       t_start=t_start, t_load=t_load, load_s=load_s)
     finally:
-        if folder is not None:
-            folder.close()
+        if run is not None:
+            run.close()
 
 
-def _render_run(run: RunConfig, scene: Scene, weather: list, cameras: list, config: dict, folder, *,
-                t_start: float, load_s: float, t_load: float) -> list[Frame]:
-    fps, t0, seed, supersample = run.fps, run.t0, run.seed, run.supersample
-    resume = run.resume
+def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, cameras_from_path: bool,
+            t_start: float, t_load: float, load_s: float) -> list[Frame]:
+    fps, seed, supersample = rc.fps, rc.seed, rc.supersample
+    resume, video, progress, keep_frames = rc.resume, rc.video, rc.progress, rc.keep_frames
 
     scene.caster  # build the BVH now, so its time is reported on its own  # noqa: B018
     bvh_s = time.perf_counter() - t_load - load_s
     tracer, prep_timings = prepare(scene, weather, cameras, seed=int(seed))
 
-    velocities = camera_velocities(cameras, fps)
     frames: list[Frame] = []
     stage_times: dict[str, list[float]] = {}
     write_s = 0.0
     it = range(len(cameras))
-    if run.progress:
+    if progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc="render", unit="frame", leave=False)
@@ -167,26 +169,26 @@ def _render_run(run: RunConfig, scene: Scene, weather: list, cameras: list, conf
     pending: list = []
     with ThreadPoolExecutor(max_workers=1) as pool:
         for i in it:
-            if folder is not None and resume and folder.has_frame(i):
+            if run is not None and resume and run.has_frame(i):
                 continue
-            frame = render_frame(tracer, cameras[i], t=t0 + i / fps, seed=int(seed), supersample=int(supersample),
-                                 frame_index=i, camera_velocity=velocities[i])
+            frame = render_frame(tracer, cameras[i], t=motion.times[i], seed=int(seed), supersample=int(supersample),
+                                 frame_index=i, camera_velocity=motion.velocities[i])
             for k, v in frame.timings.items():
                 stage_times.setdefault(k, []).append(v)
             stage_times.setdefault("frame", []).append(sum(frame.timings.values()))
-            if folder is not None:
-                pending.append(pool.submit(_timed_write, folder, i, frame))
+            if run is not None:
+                pending.append(pool.submit(_timed_write, run, i, frame))
                 while len(pending) > 2:
                     write_s += pending.pop(0).result()
-            if run.keep_frames:
+            if keep_frames:
                 frames.append(frame)
         for fut in pending:  # surface any write error here, before the manifest is written
             write_s += fut.result()
 
-    if folder is not None:
+    if run is not None:
         tv = time.perf_counter()
-        if run.video:
-            folder.write_video(len(cameras), fps)
+        if video:
+            run.write_video(len(cameras), fps)
         video_s = time.perf_counter() - tv
         manifest = {
             "config": config,
@@ -201,16 +203,24 @@ def _render_run(run: RunConfig, scene: Scene, weather: list, cameras: list, conf
                 "video_s": video_s,
                 "total_s": time.perf_counter() - t_start,
             },
+            "scene_frame": {**scene.frame.to_dict(),
+                            "cameras_source_frame": [scene.frame.c2w_to_source(c.c2w).tolist() for c in cameras]},
             "rendered": {
                 "frames": len(cameras),
+                "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
                 "scene_faces": scene.n_faces,
                 "caster_backend": scene.caster.backend,
                 "weather": {layer.name: layer.describe() for layer in tracer.layers},
-                "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if run.video else []),
+                "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if video else []),
             },
         }
-        folder.finish(manifest)
+        run.finish(manifest)
     return frames
+
+
+def run_simulation(run: RunConfig) -> list[Frame]:
+    """The run `run` describes, its scene and camera spec included (what the CLI runs)."""
+    return simulate(run)
 
 
 def camera_path(scene: Scene, run: RunConfig) -> list[Camera]:
@@ -219,25 +229,97 @@ def camera_path(scene: Scene, run: RunConfig) -> list[Camera]:
     w, h = run.resolution
     spec = run.cameras
     if spec == "default":
-        return list(scene.default_cameras(run.frames, width=w, height=h))
+        return list(scene.default_cameras(run.frames, width=w, height=h, fps=run.fps, t0=run.t0))
     if spec == "orbit":
         from .scene.scene import orbit_cameras
 
-        return list(orbit_cameras(scene.bounds, run.frames, width=w, height=h, up=scene.up))
+        return list(orbit_cameras(scene.bounds, run.frames, width=w, height=h, up=scene.up, fps=run.fps, t0=run.t0))
     from .io.transforms import read_transforms
+    from .scene.scene import camera_to_scene
 
     cams, _, _ = read_transforms(spec)
-    return list(cams[: run.frames])
+    return [camera_to_scene(c, scene.frame) for c in cams[: run.frames]]
 
 
-def camera_velocities(cameras: Sequence[Camera], fps: float) -> list[tuple[float, float, float]]:
-    """Velocity of each camera centre along the path, m/s: central differences at `fps`
-    (one-sided at the ends; zero for a single camera)."""
-    c = np.array([cam.origin for cam in cameras])
+MAX_PLAUSIBLE_SPEED_M_S = 70.0
+"""Consecutive cameras whose timestamps imply more than this (252 km/h) are almost surely
+picked from a path without its time (a sparse list at the video's fps): simulate warns."""
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """When each frame is and how its camera moves. times (N,) seconds; velocities (N,) of
+    (3,) m/s; sources (N,) where each velocity came from: "override", "path" (the derivative of
+    the path the camera was sampled from) or "timestamps" (differences of the list's camera
+    centres over their times; zero for a single camera); warning: one line, or None."""
+
+    times: list[float]
+    velocities: list[tuple[float, float, float]]
+    sources: list[str]
+    warning: str | None = None
+
+    def describe(self, path=None) -> dict:
+        """What the manifest records: the sources, the speeds, the path it came from."""
+        speeds = [math.sqrt(sum(x * x for x in v)) for v in self.velocities]
+        return {"velocity_source": sorted(set(self.sources)), "max_speed_m_s": max(speeds, default=0.0),
+                "mean_speed_m_s": float(np.mean(speeds)) if speeds else 0.0,
+                "t_first_s": self.times[0] if self.times else None, "t_last_s": self.times[-1] if self.times else None,
+                "path": path.to_dict() if hasattr(path, "to_dict") else None, "warning": self.warning}
+
+
+def camera_motion(cameras: Sequence[Camera], *, fps: float = 24.0, t0: float = 0.0, camera_velocity=None) -> CameraMotion:
+    """Each camera's time and velocity: `time_s` where the camera carries it, else t0 + i / fps;
+    velocity `camera_velocity` when given ((3,) for all, or (N, 3)), else the camera's own
+    `velocity_m_s` (its path's derivative), else central differences of the camera centres over
+    their times (one-sided at the ends, zero for a single camera)."""
+    n = len(cameras)
+    times = [float(c.time_s) if c.time_s is not None else float(t0 + i / fps) for i, c in enumerate(cameras)]
+    if camera_velocity is not None:
+        v = np.asarray(camera_velocity, dtype=np.float64)
+        if v.shape == (3,):
+            v = np.broadcast_to(v, (n, 3))
+        if v.shape != (n, 3) or not np.isfinite(v).all():
+            raise ConfigError(f"camera_velocity: expected 3 finite numbers (m/s) or one triple per camera ({n}), "
+                              f"got shape {v.shape}")
+        return CameraMotion(times, [tuple(float(x) for x in row) for row in v], ["override"] * n)
+    diff = _timestamp_velocities(cameras, times)
+    vel, src = [], []
+    for i, c in enumerate(cameras):
+        if c.velocity_m_s is not None:
+            vel.append(tuple(c.velocity_m_s))
+            src.append("path")
+        else:
+            vel.append(diff[i])
+            src.append("timestamps")
+    warning = None
+    if n >= 2 and "timestamps" in src:
+        c = np.array([cam.origin for cam in cameras])
+        dt = np.diff(np.asarray(times))
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            implied = np.where(dt > 0, step / np.where(dt > 0, dt, 1.0), np.where(step > 0, np.inf, 0.0))
+        k = int(np.argmax(implied))
+        if implied[k] > MAX_PLAUSIBLE_SPEED_M_S:
+            warning = (f"cameras {k} and {k + 1} are {step[k]:.2f} m apart {dt[k]:.4g} s apart: {implied[k]:.0f} m/s "
+                       f"of motion blur; give cameras from a path, their time_s, fps, or camera_velocity=")
+    return CameraMotion(times, vel, src, warning)
+
+
+def _timestamp_velocities(cameras: Sequence[Camera], times: list[float]) -> list[tuple[float, float, float]]:
+    c = np.array([cam.origin for cam in cameras], dtype=np.float64).reshape(-1, 3)
     if len(c) < 2:
         return [(0.0, 0.0, 0.0)] * len(c)
-    v = np.gradient(c, axis=0) * fps
+    t = np.asarray(times, dtype=np.float64)
+    if np.any(np.diff(t) <= 0):
+        raise ConfigError("cameras: their times must increase along the list (time_s, or t0 + i / fps)")
+    v = np.gradient(c, t, axis=0)
     return [tuple(float(x) for x in row) for row in v]
+
+
+def camera_velocities(cameras: Sequence[Camera], fps: float, *, t0: float = 0.0) -> list[tuple[float, float, float]]:
+    """Velocity of each camera centre, m/s (`camera_motion`): its path's derivative where it
+    carries one, else central differences over the timestamps at `fps`."""
+    return camera_motion(cameras, fps=fps, t0=t0).velocities
 
 
 def _timed_write(run, i: int, frame: Frame) -> float:

@@ -35,6 +35,10 @@ class RunConfig:
 
     scene: str = "synthetic:street"
     """synthetic:street (or plane, box_under_roof, empty), a mesh file, a dataset or a reconstruct run folder."""
+    up: str = "auto"
+    """The scene file's up direction: auto (estimated), +x/-x/+y/-y/+z/-z, or x,y,z."""
+    metres_per_unit: float | None = None
+    """The scene file's unit in metres; None: estimated (and the estimate stated)."""
     cameras: str = "default"
     """Camera path: default (the scene's own), orbit, or a transforms.json."""
     weather: tuple[WeatherConfig, ...] = ()
@@ -85,6 +89,8 @@ class RunConfig:
             raise ConfigError("overwrite, resume: give one of them (overwrite starts over, resume continues)")
         if not self.cameras.strip():
             raise ConfigError("cameras: empty; give default, orbit or a transforms.json")
+        if self.metres_per_unit is not None and not self.metres_per_unit > 0:
+            raise ConfigError(f"metres_per_unit: must be > 0, got {self.metres_per_unit}")
         if self.out is not None and not self.out.strip():
             raise ConfigError("out: empty path; give a run folder")
 
