@@ -19,6 +19,7 @@ from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
 from .render.tracer import Tracer
+from .run_config import MAX_FRAMES, RunConfig
 from .scene import Scene
 from .scene.sources import load_scene
 from .weather.base import WeatherConfig
@@ -28,14 +29,9 @@ def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
     return {"type": w.name, **dataclasses.asdict(w)}
 
 
-def check_resolution(resolution) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in resolution)
-    except (TypeError, ValueError):
-        raise ConfigError(f"resolution: expected (width, height), got {resolution!r}") from None
-    if w <= 0 or h <= 0 or w * h > 8192 * 8192:
-        raise ConfigError(f"resolution: must be positive and at most 8192x8192, got {w}x{h}")
-    return w, h
+def check_resolution(resolution, *, supersample: int = 1) -> tuple[int, int]:
+    """(width, height) checked as a run's resolution is (types, >= 1, the frame fits in memory)."""
+    return RunConfig(resolution=resolution, supersample=supersample).resolution
 
 
 def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Camera], *, seed: int = 0) -> tuple[Tracer, dict[str, float]]:
@@ -54,7 +50,7 @@ def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Ca
 
 
 def simulate(
-    scene: Scene | str,
+    scene: Scene | str | RunConfig,
     weather: Sequence[WeatherConfig] = (),
     cameras: Sequence[Camera] | None = None,
     *,
@@ -83,28 +79,43 @@ def simulate(
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
     t_start = time.perf_counter()
-    width, height = check_resolution(resolution)
-    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
-        raise ConfigError(f"fps: must be a finite number > 0, got {fps!r}")
-    if not np.isfinite(t0):
-        raise ConfigError(f"t0: must be finite, got {t0!r}")
-    if int(supersample) < 1 or int(supersample) > 8:
-        raise ConfigError(f"supersample: must be in 1..8, got {supersample!r}")
-    if isinstance(weather, WeatherConfig):
-        weather = [weather]
-    weather = list(weather)
+    if isinstance(scene, RunConfig):  # simulate(run): the run describes itself
+        rc = scene
+        scene, weather = rc.scene, list(weather) or list(rc.weather)
+    else:
+        if isinstance(weather, WeatherConfig):
+            weather = [weather]
+        if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
+            raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
+        weather = list(weather)
+        # The one typed check of every run setting ("frames: expected an integer, got 2.5").
+        rc = RunConfig(scene=scene.name if isinstance(scene, Scene) else scene, weather=tuple(weather),
+                       resolution=resolution, frames=n_frames, fps=fps, t0=t0, seed=seed, supersample=supersample,
+                       out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
+                       keep_frames=keep_frames)
+    (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
+    out, overwrite, resume, video, progress, keep_frames = rc.out, rc.overwrite, rc.resume, rc.video, rc.progress, rc.keep_frames
+    if out is not None:
+        from .io.outputs import check_output_location
+
+        check_output_location(out, need_bytes=0 if resume else rc.output_bytes())
     t_load = time.perf_counter()
     if not isinstance(scene, Scene):
-        scene = load_scene(scene)
+        scene = load_scene(scene, up=rc.up, metres_per_unit=rc.metres_per_unit) if (rc.up != "auto" or rc.metres_per_unit) \
+            else load_scene(scene)
     load_s = time.perf_counter() - t_load
     cameras_from_path = cameras is None
     if cameras is None:
-        if int(n_frames) < 1:
-            raise ConfigError(f"n_frames: must be >= 1, got {n_frames!r}")
-        cameras = scene.default_cameras(int(n_frames), width=width, height=height, fps=fps, t0=t0)
-    cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
+        cameras = camera_path(scene, rc)
+    cameras = list(cameras)
     if not cameras:
         raise ConfigError("cameras: empty camera list")
+    for i, c in enumerate(cameras):
+        if not isinstance(c, Camera):
+            raise ConfigError(f"cameras[{i}]: expected a gw.Camera, got {type(c).__name__}")
+    if len(cameras) > MAX_FRAMES:
+        raise ConfigError(f"cameras: {len(cameras)} cameras, over the limit of {MAX_FRAMES} frames per run")
+    cameras = [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cameras]
     motion = camera_motion(cameras, fps=fps, t0=t0, camera_velocity=camera_velocity)
     if motion.warning:
         print(f"geoweather: warning: {motion.warning}", file=sys.stderr)
@@ -126,6 +137,18 @@ def simulate(
         from .io.outputs import RunFolder
 
         run = RunFolder(out, config, overwrite=overwrite, resume=resume)
+    try:
+        return _render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,
+                       t_start=t_start, t_load=t_load, load_s=load_s)
+    finally:
+        if run is not None:
+            run.close()
+
+
+def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, cameras_from_path: bool,
+            t_start: float, t_load: float, load_s: float) -> list[Frame]:
+    fps, seed, supersample = rc.fps, rc.seed, rc.supersample
+    resume, video, progress, keep_frames = rc.resume, rc.video, rc.progress, rc.keep_frames
 
     scene.caster  # build the BVH now, so its time is reported on its own  # noqa: B018
     bvh_s = time.perf_counter() - t_load - load_s
@@ -193,6 +216,29 @@ def simulate(
         }
         run.finish(manifest)
     return frames
+
+
+def run_simulation(run: RunConfig) -> list[Frame]:
+    """The run `run` describes, its scene and camera spec included (what the CLI runs)."""
+    return simulate(run)
+
+
+def camera_path(scene: Scene, run: RunConfig) -> list[Camera]:
+    """The cameras `run.cameras` names: the scene's own path, an orbit, or a transforms.json
+    (its first `run.frames` views), at the run's resolution."""
+    w, h = run.resolution
+    spec = run.cameras
+    if spec == "default":
+        return list(scene.default_cameras(run.frames, width=w, height=h, fps=run.fps, t0=run.t0))
+    if spec == "orbit":
+        from .scene.scene import orbit_cameras
+
+        return list(orbit_cameras(scene.bounds, run.frames, width=w, height=h, up=scene.up, fps=run.fps, t0=run.t0))
+    from .io.transforms import read_transforms
+    from .scene.scene import camera_to_scene
+
+    cams, _, _ = read_transforms(spec)
+    return [camera_to_scene(c, scene.frame) for c in cams[: run.frames]]
 
 
 MAX_PLAUSIBLE_SPEED_M_S = 70.0

@@ -19,6 +19,10 @@ from .scene import Scene
 from .scene.sources import load_scene
 
 
+MAX_VIEWS = 20_000
+"""Views of one synthetic dataset: reconstruct holds every view's rays and pixels in memory."""
+
+
 def write_synthetic_dataset(
     out: str | Path,
     *,
@@ -44,16 +48,21 @@ def write_synthetic_dataset(
     from .io.ply import labelled_mesh_bytes
     from .io.transforms import write_transforms
 
+    from .config import check_type
+    from .io.outputs import check_writable_location
+
     out = Path(out)
+    check_writable_location(out)
     if out.exists():
         if not overwrite:
             raise ConfigError(f"{out}: exists (use --overwrite to replace it)")
         if not (out / "transforms.json").exists() and any(out.iterdir()):
             raise ConfigError(f"{out}: exists and is not a dataset folder; refusing to replace it")
-        shutil.rmtree(out)
-    if int(n_views) < 1:
-        raise ConfigError(f"views: must be >= 1, got {n_views}")
-    width, height = check_resolution((width, height))
+    n_views = check_type("views", int, n_views)
+    if not 1 <= n_views <= MAX_VIEWS:
+        raise ConfigError(f"views: must be in 1..{MAX_VIEWS} (reconstruct holds every view in memory), got {n_views}")
+    width, height = check_resolution((width, height), supersample=2)
+    check_writable_location(out.parent, need_bytes=n_views * (width * height * 8 + 4096))
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     cameras = dataset_cameras(scene, int(n_views), width=width, height=height)
@@ -82,6 +91,8 @@ def write_synthetic_dataset(
                        "axes": "transform_matrix in OpenGL axes (nerfstudio)"}})
     atomic_write_bytes(tmp / "mesh.ply", labelled_mesh_bytes(scene.vertices, scene.faces, scene.face_labels))
     atomic_write_bytes(tmp / "scene.json", json.dumps({"scene": scene.name, "faces": scene.n_faces}).encode())
+    if out.exists():  # --overwrite of a dataset folder (checked above): replaced once the new one is whole
+        shutil.rmtree(out)
     tmp.rename(out)  # the dataset appears complete or not at all
     return out
 

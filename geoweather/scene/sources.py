@@ -127,6 +127,11 @@ def mesh_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_unit:
         raise ConfigError(f"{path}: no triangles in mesh")
     if not np.isfinite(mesh.vertices).all():
         raise ConfigError(f"{path}: non-finite vertex coordinates")
+    faces = np.asarray(mesh.faces)
+    if faces.min() < 0 or faces.max() >= len(mesh.vertices):
+        bad = int(np.flatnonzero((faces < 0).any(1) | (faces >= len(mesh.vertices)).any(1))[0])
+        raise ConfigError(f"{path}: face {bad} indexes vertex {faces[bad].tolist()} of {len(mesh.vertices)} vertices "
+                          "(negative or out of range)")
     labels = mesh.face_labels
     appearance = mesh_appearance(mesh)
     c2w = None if not cameras else np.array([c.c2w for c in cameras])

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Sequence
 
 import numpy as np
 
+from ..config import typed
 from ..contracts import ExtraGeometry, FrameBuffers, FrameContext, Medium, ParticleLayer, ParticleSplats, RayQueries, SceneView
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -52,6 +53,11 @@ class WeatherLayer:
     def particles(self, ctx: FrameContext, buf: FrameBuffers) -> ParticleSplats | ParticleLayer | None:
         return None
 
+    def submerged(self, points: np.ndarray, t: float) -> np.ndarray | None:
+        """(N,) bool: which world points (N, 3) lie inside this layer's water at time t (falling
+        particles there are not drawn); None: the layer holds no water."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         """What the manifest records about this prepared layer (sizes, fitted values)."""
         return {}
@@ -71,8 +77,11 @@ WEATHERS: dict[str, type] = {}
 
 
 def register(cls: type) -> type:
+    """Add a weather config to the registry; its fields get the one typed check of
+    `config.typed` (bool is no number, NaN no value, lists of the declared length)."""
     if not cls.name:
         raise TypeError(f"{cls.__name__} has no name")
+    typed(cls)
     WEATHERS[cls.name] = cls
     return cls
 

@@ -19,7 +19,7 @@ import numpy as np
 from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
 from ...geometry.basin import flood_fill, ground_height_map
 from ...geometry.planes import Plane, fit_ground_plane
-from ...physics.waves import WaveSpec, make_wave_field
+from ...physics.waves import WaveSpec, height, make_wave_field
 from ...cameras import Camera
 from ...contracts import SceneView
 from ..base import WeatherConfig, WeatherLayer, register
@@ -28,6 +28,9 @@ from .water_aa import aa_scores, select_pixels, subpixel_offsets
 
 MODES = ("plane", "basin")
 FAR_FIELDS = ("scene", "infinite")
+MAX_WAVE_FREQUENCY_PER_M = 100.0
+"""Wavelengths of water waves are >= ~1 cm (capillary ripples; shorter ones are damped by
+viscosity within a period): 100 /m bounds the dominant wave's spatial frequency."""
 
 
 @register
@@ -36,6 +39,8 @@ class Flood(WeatherConfig):
     """A flood: water at level_m above the scene's ground, with waves, Fresnel reflection and refraction."""
 
     name: ClassVar[str] = "flood"
+    infinite_ok: ClassVar[frozenset] = frozenset({"lobe_sharpness"})
+    """Fields that may be inf: a perfectly sharp reflection lobe is a mirror."""
 
     level_m: float = 0.4
     """Height of the mean water surface above the ground plane, metres (negative: below it)."""
@@ -81,7 +86,7 @@ class Flood(WeatherConfig):
         check_finite("flood.level_m", self.level_m)
         set_frozen(self, "color", check_color("flood.color", self.color))
         check_positive("flood.beta_c_per_m", self.beta_c_per_m, allow_zero=True)
-        check_positive("flood.wave_frequency_per_m", self.wave_frequency_per_m, allow_zero=True)
+        check_range("flood.wave_frequency_per_m", self.wave_frequency_per_m, 0.0, MAX_WAVE_FREQUENCY_PER_M)
         check_positive("flood.wave_amplitude_m", self.wave_amplitude_m, allow_zero=True)
         wind = np.asarray(check_vector("flood.wind_dir", self.wind_dir, 2))
         if not np.linalg.norm(wind) > 0:
@@ -230,6 +235,15 @@ class FloodLayer(WeatherLayer):
         buf.rgb[idx] = out.reshape(-1, kk, 3).mean(axis=1)
         buf.media_dist[idx] = 0.0
         buf.mask("water")[idx] = sub.through.reshape(-1, kk).mean(axis=1)
+
+    def submerged(self, points: np.ndarray, t: float) -> np.ndarray:
+        """(N,) bool: points below the wavy surface at time t, where water stands."""
+        s = self.surface
+        e1, e2, n = s.frame
+        p = np.asarray(points, np.float64).reshape(-1, 3) - s.level_plane.origin
+        h = p @ n
+        crest = height(s.field, np.stack([p @ e1, p @ e2], 1), t) if s.field.max_height > 0 else 0.0
+        return (h < crest) & s.is_wet(points)
 
     def describe(self) -> dict:
         s = self.surface

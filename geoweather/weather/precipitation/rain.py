@@ -355,6 +355,23 @@ def _quat_z_to(axis: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def drop_submerged(splats: ParticleSplats, layers, t: float) -> ParticleSplats:
+    """The splats that are not under any layer's water at time t: rain and snow do not fall
+    through a flood (a camera under the water sees none around it)."""
+    if len(splats) == 0:
+        return splats
+    under = np.zeros(len(splats), bool)
+    for layer in layers:
+        m = layer.submerged(splats.positions, t)
+        if m is not None:
+            under |= m
+    if not under.any():
+        return splats
+    keep = np.flatnonzero(~under)
+    return ParticleSplats(splats.positions[keep], splats.scales[keep], splats.quats[keep], splats.opacity[keep],
+                          splats.color[keep])
+
+
 def _check_count(where: str, count) -> int | None:
     if count is None:
         return None
@@ -493,7 +510,8 @@ class FallingLayer(WeatherLayer):
         self.up = np.asarray(scene.up, np.float64)
         # the fall map is also what decides which surfaces get wet, so it is made even for
         # zero particles; an empty scene shelters nothing
-        self.fall_map = (build_fall_map(scene.caster, scene.bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up))
+        self.fall_map = (build_fall_map(scene.caster, scene.bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up),
+                                        where=name)
                          if scene.n_faces else None)
 
     def box_for(self, camera) -> SpawnBox:
@@ -509,7 +527,7 @@ class FallingLayer(WeatherLayer):
             color = lambda pos: flake_radiance(pos, eye, sky, self.up)  # noqa: E731
         splats, _ = particle_splats(self.pop, ctx.t, ctx.camera, box=self.box_for(ctx.camera), look=self.look,
                                     fall_map=self.fall_map, camera_velocity=ctx.camera_velocity, color=color)
-        return splats
+        return drop_submerged(splats, ctx.tracer.layers, ctx.t)
 
     def describe(self) -> dict:
         return {"particles": len(self.pop), "box_m": list(self.box_m),
@@ -566,12 +584,13 @@ class RainLayer(FallingLayer):
         box = self.box_for(cam)
         drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
                                    camera_velocity=ctx.camera_velocity, color=color)
+        drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
         if not self.splash_sites:
             return drops
         splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
                                look=self.look, camera_velocity=ctx.camera_velocity,
                                color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
-        return _concat_splats([drops, splash])
+        return _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
 
     def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
         """The puddles' mirror normal tilted by the rain's ripple rings at time t."""
