@@ -268,6 +268,8 @@ def orbit_camera_path(centre, *, radius_m: float, height_m: float, angular_speed
 
 
 
+ORBIT_SPEED_DEG_S = 10.0
+"""Orbits turn at 10 degrees a second (a full turn in 36 s): 5.6 m/s on a 32 m circle."""
 ORBIT_START_RAD = -math.pi / 2
 """`orbit_path` starts south of the centre (at -90 degrees), as it always has."""
 
@@ -276,5 +278,5 @@ def orbit_path(n: int, *, width: int, height: int, centre=(0.0, 0.0, 2.0), radiu
                height_m: float = 14.0, fov_y_deg: float = 50.0) -> list[Camera]:
     """n cameras spread over one full circle around `centre`, looking at it
     (`orbit_camera_path(...).spread(n)`: a dataset's views, not frames in time)."""
-    return orbit_camera_path(centre, radius_m=radius_m, height_m=height_m, angular_speed_deg_s=10.0,
+    return orbit_camera_path(centre, radius_m=radius_m, height_m=height_m, angular_speed_deg_s=ORBIT_SPEED_DEG_S,
                              start_angle_rad=ORBIT_START_RAD, fov_y_deg=fov_y_deg).spread(n, width=width, height=height)

@@ -167,7 +167,10 @@ def bench_motion_energy(ctx: BenchContext) -> list[BenchResult]:
             t, f = median_time(lambda: render_frame(tracer, cam, t=1.0, camera_velocity=tuple(v * fwd)), 1)
             m, d = float(f.masks["particles"].mean()), float(np.abs(f.rgb - clear).mean())
             base = base or (m, d)
-            out.append(BenchResult(f"rain/motion_energy/{name}/{v:g}mps", t, abs(m / base[0] - 1.0),
+            # a still camera with no visible streak (mask 0) has no ratio to speak of: no error then
+            err = abs(m / base[0] - 1.0) if base[0] > 0 else None
+            out.append(BenchResult(f"rain/motion_energy/{name}/{v:g}mps", t, err,
                                    "|mask mean / still - 1|", "the still camera's streaks",
-                                   {"mask_mean": m, "mean_abs_diff": d, "diff_rel_still": d / base[1]}))
+                                   {"mask_mean": m, "mean_abs_diff": d,
+                                    "diff_rel_still": d / base[1] if base[1] > 0 else None}))
     return out

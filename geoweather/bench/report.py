@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..config import ConfigError
 from .registry import BenchResult
 
 
@@ -266,8 +267,17 @@ def psnr_curve(rows: list[BenchResult], run_log: str | None) -> tuple[list[float
         p = Path(run_log)
         p = p / "metrics.jsonl" if p.is_dir() else p
         xs, ys = [], []
-        for line in p.read_text().splitlines():
-            h = json.loads(line)
+        try:
+            text = p.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ConfigError(f"{p}: cannot read the run log ({e})") from None
+        for n, line in enumerate(text.splitlines(), 1):
+            try:
+                h = json.loads(line)
+            except json.JSONDecodeError:
+                raise ConfigError(f"{p}:{n}: not a JSON line") from None
+            if not isinstance(h, dict):
+                continue
             if "psnr_heldout" in h and "train_s" in h:
                 xs.append(h["train_s"] / 60)
                 ys.append(h["psnr_heldout"])
@@ -320,12 +330,10 @@ def write_report(rows: list[BenchResult], summary: dict, out: Path, *, run_log: 
               f"- took {summary.get('took_s', 0):.0f} s" if summary.get("took_s") else "- (re-rendered from a recorded JSON)",
               ""]
     if summary.get("groups"):
-        failed = {g: s for g, s in summary["groups"].items() if s != "ok"}
         lines.append("Groups: " + ", ".join(f"{g} ({s})" for g, s in summary["groups"].items()) + ".")
         for r in rows:
             if r.name.endswith("/error"):
                 lines.append(f"\n**{r.name}**: `{r.extra.get('failed', '?')}`")
-        lines.append("" if failed else "")
     lines += ["", "## Time against error", ""]
     for fam in families(defaults):
         png = out / f"family_{fam.key}.png"
@@ -333,7 +341,7 @@ def write_report(rows: list[BenchResult], summary: dict, out: Path, *, run_log: 
         if res is None:
             continue
         metric, members, t_ref = res
-        pts = [(r.name if fam.key != "raster" else r.name, r.time_s, _err(r)) for r in members]
+        pts = [(r.name, r.time_s, _err(r)) for r in members]
         if fam.key == "raster":  # one curve per count: the verdict on the count with a cut-off sweep
             counts = {}
             for r in members:

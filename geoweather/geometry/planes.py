@@ -170,7 +170,10 @@ def ground_faces(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
     h, a = height[flat], area[flat]
     bins = np.floor((h - h.min()) / FALLBACK_BIN_M).astype(np.int64)
     share = np.bincount(bins, weights=a) / a.sum()
-    lowest = int(np.flatnonzero(share >= FALLBACK_MIN_SHARE)[0])
+    enough = np.flatnonzero(share >= FALLBACK_MIN_SHARE)
+    # No band holds that share when the flat area is spread over many bands (a scene in large
+    # units, or terraced): the band holding the most of it is then the ground.
+    lowest = int(enough[0]) if len(enough) else int(np.argmax(share))
     band = (bins >= lowest - 1) & (bins <= lowest + 1)
     return np.flatnonzero(flat)[band], "lowest_horizontal"
 

@@ -97,8 +97,13 @@ def decode_file(path: Path, *, what: str = "image", reduce: int = 1) -> np.ndarr
     if data.size == 0:
         raise ConfigError(f"{path}: unreadable {what} (empty file)")
     if _is_jpeg(data):
+        # IMREAD_REDUCED_* apply the EXIF orientation tag and IMREAD_UNCHANGED does not: ignore it
+        # in both, so an image is the same picture (and the size its header and camera state) at any
+        # reduction
         flags = {1: cv2.IMREAD_UNCHANGED, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
                  8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+        if reduce != 1:
+            flags |= cv2.IMREAD_IGNORE_ORIENTATION
         img, log = _decode_capturing_stderr(data, flags)
         lines = [line for line in log.splitlines() if line.strip()]
         damage = next((line for line in lines if any(k in line for k in _LIBJPEG_DAMAGE)), None)

@@ -92,8 +92,10 @@ def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False)
         raise ConfigError(f"{path}: no triangles in mesh")
     labels = None
     face_attrs = getattr(mesh, "metadata", {}).get("_ply_raw", {}).get("face", {}).get("data")
-    if face_attrs is not None and "label" in (getattr(face_attrs, "dtype", np.dtype([])).names or ()):
+    if face_attrs is not None and "label" in _field_names(face_attrs):
         labels = np.asarray(face_attrs["label"], np.uint8).reshape(-1)
+        if len(labels) != len(mesh.faces):  # polygons (quads ...) triangulated by trimesh
+            labels = _labels_per_triangle(labels, face_attrs, np.asarray(mesh.faces), path)
     fc = None
     if colors:
         try:
@@ -166,3 +168,33 @@ def read_ply_header(path: str | Path) -> dict[str, list[str]] | None:
         elif len(words) >= 3 and words[0] == "property" and current is not None:
             current.append(words[-1])
     return elements
+
+
+def _labels_per_triangle(labels: np.ndarray, face_attrs, triangles: np.ndarray, path: Path) -> np.ndarray:
+    """Face labels (P,) of a PLY's polygons -> labels (F,) of the triangles trimesh made of them.
+
+    trimesh (`geometry.triangulate_quads`) emits the triangles first, then each quad's (0, 1, 2)
+    halves, then its (2, 3, 0) halves, then fans of larger polygons, polygon by polygon; the
+    result is checked (every triangle's corners are corners of its polygon) rather than trusted."""
+    names = _field_names(face_attrs)
+    key = next((k for k in ("vertex_indices", "vertex_index") if k in names), None)
+    if key is None:
+        raise ConfigError(f"{path}: {len(labels)} face labels for {len(triangles)} triangles")
+    polys = [np.asarray(p, np.int64).reshape(-1) for p in face_attrs[key]]
+    sizes = np.array([len(p) for p in polys], np.int64)
+    if len(polys) != len(labels) or (sizes < 3).any() or int((sizes - 2).sum()) != len(triangles):
+        raise ConfigError(f"{path}: {len(labels)} face labels for {len(triangles)} triangles")
+    tri, quad, big = (np.flatnonzero(sizes == 3), np.flatnonzero(sizes == 4), np.flatnonzero(sizes > 4))
+    owner = np.concatenate([tri, quad, quad, np.repeat(big, sizes[big] - 2)])
+    for t, p in zip(triangles, owner):
+        if not np.isin(t, polys[p]).all():
+            raise ConfigError(f"{path}: cannot match the triangles of polygon face {p} to its label")
+    return labels[owner]
+
+
+def _field_names(attrs) -> tuple[str, ...]:
+    """Property names of a PLY element as trimesh keeps it: a structured array (triangles only)
+    or a dict of arrays (ragged polygon lists)."""
+    if isinstance(attrs, dict):
+        return tuple(attrs)
+    return getattr(getattr(attrs, "dtype", None), "names", None) or ()

@@ -188,7 +188,10 @@ def cache_root(dataset_root: Path) -> Path:
 
 def cache_key(source: Path, params: dict) -> str:
     """Content of the source file plus every parameter that shapes the result."""
-    h = hashlib.sha1(source.read_bytes())
+    try:
+        h = hashlib.sha1(source.read_bytes())
+    except OSError as e:
+        raise ConfigError(f"{source}: cannot read image ({e.strerror or e})") from None
     h.update(json.dumps({"v": CACHE_VERSION, **params}, sort_keys=True).encode())
     return h.hexdigest()[:24]
 

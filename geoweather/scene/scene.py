@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from ..cameras import Camera, CameraPath, orbit_camera_path
+from ..cameras import Camera, CameraPath, orbit_camera_path, ORBIT_SPEED_DEG_S
 from ..contracts import Appearance
 from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
 from ..geometry.scene_frame import SceneFrame, estimate_scene_frame, sample_surface
@@ -104,7 +104,6 @@ class Scene:
         return self.camera_path if self.camera_path is not None else orbit_camera_path_of(self.bounds, up=self.up)
 
 
-ORBIT_SPEED_DEG_S = 10.0
 """A scene's default orbit turns at 10 degrees a second (a full turn in 36 s)."""
 
 
@@ -164,10 +163,16 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
 
 
 def camera_to_scene(cam: Camera, frame: SceneFrame) -> Camera:
-    """A source camera in the scene frame (same intrinsics)."""
+    """A source camera in the scene frame (same intrinsics; a velocity in source units per second
+    becomes metres per second in the scene frame, as the pose does)."""
     from dataclasses import replace
 
-    return cam if frame.is_identity else replace(cam, c2w=frame.c2w_to_scene(cam.c2w))
+    if frame.is_identity:
+        return cam
+    v = cam.velocity_m_s
+    if v is not None:
+        v = tuple(float(x) for x in frame.scale * (np.asarray(frame.rotation, np.float64) @ np.asarray(v, np.float64)))
+    return replace(cam, c2w=frame.c2w_to_scene(cam.c2w), velocity_m_s=v)
 
 
 # Pixels per view the metric-scale estimate compares.

@@ -87,3 +87,18 @@ def test_scene_with_no_ground_is_a_one_line_config_error(mesh):
 def test_plane_with_zero_normal_is_rejected():
     with pytest.raises(ValueError):
         Plane(np.zeros(3), 1.0)
+
+
+def test_flat_area_spread_over_many_bands_takes_the_band_with_the_most():
+    # twelve horizontal tiles 1 m apart in height (a scene in large units, or terraces), the one
+    # at 5 m a little wider: no 0.5 m band holds 10 % of the flat area (the widest 9.8 %), so the
+    # fallback takes the band that holds the most (it raised IndexError)
+    b = MeshBuilder()
+    for k in range(12):
+        side = 1.1 if k == 5 else 1.0
+        b.add_quad((3.0 * k, 0, float(k)), (side, 0, 0), (0, side, 0), "building", (0.5, 0.5, 0.5))
+    m = b.build()
+    idx, method = ground_faces(m.vertices, m.faces, m.face_labels, (0, 0, 1))
+    assert method == "lowest_horizontal"
+    heights = m.vertices[m.faces[idx]][..., 2]
+    assert 5.0 in heights and np.all(np.abs(heights - 5.0) <= 1.0 + 1e-9)

@@ -48,3 +48,43 @@ def test_not_a_ply_has_no_header(tmp_path):
     assert read_ply_header(tmp_path / "x.ply") is None
     assert read_ply_header(tmp_path / "y.ply") is None
     assert read_ply_header(tmp_path / "missing.ply") is None
+
+
+QUAD_PLY = """ply
+format ascii 1.0
+element vertex 6
+property float x
+property float y
+property float z
+element face {n}
+property list uchar int vertex_indices
+property uchar label
+end_header
+0 0 0
+1 0 0
+1 1 0
+0 1 0
+2 0 0
+2 1 0
+{faces}
+"""
+
+
+def test_labelled_polygons_give_each_triangle_its_polygons_label(tmp_path):
+    # a quad (label 5), a triangle (7) and a second quad (9): trimesh triangulates the quads
+    path = tmp_path / "quads.ply"
+    path.write_text(QUAD_PLY.format(n=3, faces="4 0 1 2 3 5\n3 1 4 5 7\n4 1 4 5 2 9"))
+    mesh = read_mesh(path)
+    assert len(mesh.faces) == 5
+    polys = {5: {0, 1, 2, 3}, 7: {1, 4, 5}, 9: {1, 4, 5, 2}}
+    for tri, label in zip(mesh.faces.tolist(), mesh.face_labels.tolist()):
+        assert set(tri) <= polys[label]
+    assert sorted(mesh.face_labels.tolist()) == [5, 5, 7, 9, 9]
+
+
+def test_all_quad_mesh_labels_follow_both_halves(tmp_path):
+    path = tmp_path / "quads.ply"
+    path.write_text(QUAD_PLY.format(n=2, faces="4 0 1 2 3 5\n4 1 4 5 2 9"))
+    mesh = read_mesh(path)
+    for tri, label in zip(mesh.faces.tolist(), mesh.face_labels.tolist()):
+        assert set(tri) <= {5: {0, 1, 2, 3}, 9: {1, 4, 5, 2}}[label]
