@@ -75,7 +75,9 @@ def test_fresnel_is_symmetric_under_swapping_sides(theta, eta):
     cos_t = np.sqrt(1 - sin_t**2)
     from_air = optics.fresnel_dielectric(np.array([cos_i]), eta)[0]
     from_water = optics.fresnel_dielectric(np.array([-cos_t]), eta)[0]
-    assert from_water == pytest.approx(from_air, abs=1e-12)
+    # 1e-10, not 1e-12: near grazing (theta -> 90 deg, found by hypothesis at 1.5703125) cos_t from
+    # sqrt(1 - sin_t^2) and the inverted side's own square root round differently in float64
+    assert from_water == pytest.approx(from_air, abs=1e-10)
 
 
 @DERANDOMIZED

@@ -189,7 +189,9 @@ def test_gaussian_splat_ply_is_recognised_by_its_header(tmp_path):
     props = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
              "rot_0", "rot_1", "rot_2", "rot_3"]
     p = write_points_ply(tmp_path / "splat.ply", props)
-    with pytest.raises(ConfigError, match=r"splat.ply: a 3D Gaussian splat"):
+    # routed to the 3DGS reader by its header (not "no triangles in mesh"): its all-zero
+    # quaternions are that reader's one-line error
+    with pytest.raises(ConfigError, match=r"splat.ply: rot_0\.\.3: zero-norm quaternion"):
         gw.load_scene(p)
 
 

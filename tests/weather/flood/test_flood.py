@@ -302,7 +302,9 @@ def test_level_above_every_camera_renders_the_underwater_view(yard):
     color, beta = (0.05, 0.2, 0.25), 0.3
     fog = gw.Fog(visibility_m=20.0)
     dry = render(scene, [], cam)
-    under = render(scene, [gw.Flood(level_m=50.0, color=color, beta_c_per_m=beta, aa_budget=0.0), fog], cam)
+    # far_field "infinite": the surface 50 m up is met far beyond the yard's extent, where the
+    # default ("scene") has no water surface to see
+    under = render(scene, [gw.Flood(level_m=50.0, color=color, beta_c_per_m=beta, aa_budget=0.0, far_field="infinite"), fog], cam)
     assert np.isfinite(under.rgb).all()
     np.testing.assert_array_equal(under.masks["water"], 1.0)
     seen = np.isfinite(dry.depth) & (under.labels != WATER)
