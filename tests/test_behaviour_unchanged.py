@@ -18,6 +18,8 @@ path was respaced by another branch. After main's issue-18 fixes (flood grazing 
 extent) and its own re-recording with the respaced path, all nine were re-pinned on the merged tree
 with the written-out cameras (the frames now pin main's behaviour; issue 15's restructuring was
 checked bit-identical at each step before).
+Then "rain" and "all" were re-recorded when the rain medium got a cloud base and a far limit
+(the sky had been painted the medium colour); the other seven stayed bit-identical.
 """
 from __future__ import annotations
 
