@@ -74,7 +74,11 @@ def bench_splat_rasterizer(ctx: BenchContext) -> list[BenchResult]:
         stages: dict = {}
         t, img = median_time(lambda: rasterize_splats(model, cam, timings=stages), max(3, ctx.repeats // 2))
         win = 16 if ctx.quick else 24
-        x0, y0 = cam.width // 2 + 40, cam.height // 2 - win  # facade and road near the horizon
+        # facade and road near the horizon (40 px right of centre at 640 wide), inside the image
+        # at any size (--quick renders 64x36)
+        x0 = max(min(cam.width // 2 + cam.width // 16, cam.width - win), 0)
+        y0 = max(cam.height // 2 - win, 0)
+        win = min(win, cam.width - x0, cam.height - y0)
         exact, n_near = _exact_window(model, cam, (x0, y0, win, win), cutoffs=False)
         rules, _ = _exact_window(model, cam, (x0, y0, win, win), cutoffs=True)
         crop = img.rgb[y0 : y0 + win, x0 : x0 + win]
