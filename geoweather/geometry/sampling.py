@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from ..config import check_fits
 from ..jit import numba
 
 njit = numba.njit
@@ -86,8 +87,14 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
+# Bytes one surface sample holds while `sample_faces` builds it (face id, index and offsets in
+# int64, the R2 point, barycentrics, point and normal in float64): refused beyond the budget.
+BYTES_PER_SAMPLE = 160
+
+
 def sample_faces(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarray, density_per_m2: float, *,
-                 rng: np.random.Generator, face_ids: np.ndarray | None = None, min_per_face: int = 1) -> SurfaceSamples:
+                 rng: np.random.Generator, face_ids: np.ndarray | None = None, min_per_face: int = 1,
+                 where: str = "surface sampling") -> SurfaceSamples:
     """Stratified area-weighted samples on the faces `face_ids` (default all).
 
     Each face gets n_f = max(min_per_face, stochastic_round(area_f * density)) points from a
@@ -102,6 +109,10 @@ def sample_faces(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarr
     if len(ids) == 0:
         return empty_samples()
     expect = area * density_per_m2
+    # a scene in large units (a splat or capture taken as metres) can ask for billions of samples
+    check_fits(where, (float(expect.sum()) + len(ids) * min_per_face) * BYTES_PER_SAMPLE,
+               f"{float(expect.sum()):.3g} surface samples ({float(area.sum()):.3g} m^2 at {density_per_m2:.3g} /m^2)",
+               hint="give the scene's scale (metres_per_unit) or a larger size")
     n = np.floor(expect + rng.random(len(ids))).astype(np.int64)
     n = np.maximum(n, min_per_face)
     ids, area, n = ids[n > 0], area[n > 0], n[n > 0]
@@ -192,7 +203,7 @@ def _plane_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def nested_voxel_sampling(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarray, *, radii: np.ndarray,
                           up: np.ndarray, weight_fn: Callable[[SurfaceSamples], np.ndarray], rng: np.random.Generator,
                           face_ids: np.ndarray | None = None, keep_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                          samples_per_cell: float = SAMPLES_PER_CELL) -> tuple[Metaballs, NestStats]:
+                          samples_per_cell: float = SAMPLES_PER_CELL, where: str = "surface sampling") -> tuple[Metaballs, NestStats]:
     """Place metaballs on the surfaces of (vertices, faces), nest by nest (module docstring).
 
     radii: (N_n,) decreasing ball radii; up (3,) unit; weight_fn(samples) -> (N,) snow weight in
@@ -209,7 +220,8 @@ def nested_voxel_sampling(vertices: np.ndarray, faces: np.ndarray, face_normals:
     for k, radius in enumerate(np.asarray(radii, np.float64)):
         s = radius / RADIUS_PER_CELL
         last = k == len(radii) - 1
-        smp = sample_faces(vertices, faces, face_normals, samples_per_cell / (s * s), rng=rng, face_ids=todo_faces)
+        smp = sample_faces(vertices, faces, face_normals, samples_per_cell / (s * s), rng=rng, face_ids=todo_faces,
+                           where=where)
         stats.radius_m.append(float(radius))
         stats.samples.append(len(smp))
         p = smp.points.astype(np.float64)

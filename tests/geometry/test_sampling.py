@@ -121,3 +121,18 @@ def test_walls_and_ceilings_get_no_metaballs():
     b.add_quad((0, 0, 3), (0, 4, 0), (4, 0, 0), "building", (0.5, 0.5, 0.5))  # ceiling, normal -z
     balls, stats = _place(b.build())
     assert len(balls) == 0 and stats.balls[0] == 0
+
+
+def test_samples_that_cannot_fit_are_refused_before_allocating(monkeypatch):
+    """A 1 km square at 1000 samples/m^2 (a scene in large units taken as metres) would be 1e9
+    samples: one line naming the setting, with the estimate, instead of a MemoryError."""
+    from geoweather.config import ConfigError
+    from geoweather.geometry.sampling import sample_faces
+
+    monkeypatch.setenv("GEOWEATHER_MEMORY_GB", "1")
+    v = np.array([[0, 0, 0], [1000, 0, 0], [1000, 1000, 0], [0, 1000, 0]], np.float64)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    n = np.tile([[0.0, 0.0, 1.0]], (2, 1))
+    with pytest.raises(ConfigError, match=r"^snow\.metaball_size_m: 1e\+09 surface samples .* needs ~"):
+        sample_faces(v, f, n, 1000.0, rng=np.random.default_rng(0), where="snow.metaball_size_m")
+    assert len(sample_faces(v, f, n, 1e-3, rng=np.random.default_rng(0)).points) > 0  # a sane density still samples

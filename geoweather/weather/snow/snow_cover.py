@@ -257,7 +257,8 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
         check_fits("snow.metaball_size_m", float(area.sum()) / (s0 * s0) * BYTES_PER_BALL,
                    f"{float(area.sum()) / (s0 * s0):.3g} metaballs of {r0:g} m", hint="raise metaball_size_m")
     balls, nstats = nested_voxel_sampling(scene.vertices, scene.faces, caster.face_normals, radii=radii, up=up,
-                                          weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep)
+                                          weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep,
+                                          where="snow.metaball_size_m")
     bar.close()
     timings["metaballs_s"] = time.perf_counter() - t1
     grey = ball_greyscale(scene, balls, albedo_fn)
