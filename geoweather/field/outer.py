@@ -27,6 +27,7 @@ from torch import nn
 
 from ..config import ConfigError, check_positive
 from .encoding import HashGrid, HashGridSpec
+from .model import _init_linears
 from .sh import SH_DIM
 
 
@@ -63,15 +64,6 @@ def contract(x: torch.Tensor) -> torch.Tensor:
     return torch.where(n <= 1.0, x, (2.0 - 1.0 / safe) * (x / safe))
 
 
-def _init(module: nn.Module, generator: torch.Generator) -> None:
-    with torch.no_grad():
-        for m in module.modules():
-            if isinstance(m, nn.Linear):
-                bound = 1.0 / np.sqrt(m.in_features)
-                m.weight.uniform_(-bound, bound, generator=generator)
-                m.bias.uniform_(-bound, bound, generator=generator)
-
-
 class OuterField(nn.Module):
     """Density (per metre) and colour of the contracted space around a box `aabb` (2, 3)."""
 
@@ -86,7 +78,7 @@ class OuterField(nn.Module):
         n_feat = config.grid.n_levels * config.grid.n_features
         self.trunk = nn.Sequential(nn.Linear(n_feat, config.hidden), nn.ReLU(inplace=True), nn.Linear(config.hidden, 16))
         self.color = nn.Sequential(nn.Linear(15 + SH_DIM, config.hidden), nn.ReLU(inplace=True), nn.Linear(config.hidden, 3))
-        _init(self, g)
+        _init_linears(self, g)
 
     def unit(self, x: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> the grid's unit cube: contracted box coordinates / 4 + 1/2."""
