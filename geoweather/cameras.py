@@ -11,6 +11,7 @@ import numpy as np
 
 from .config import ConfigError
 from .conventions import PIXEL_CENTER, WORLD_UP
+from .jit import numba
 
 
 @lru_cache(maxsize=8)
@@ -26,6 +27,16 @@ def _camera_dirs(fx, fy, cx, cy, width, height, s) -> np.ndarray:
     d = d.astype(np.float32)
     d.flags.writeable = False
     return d
+
+
+@numba.njit(parallel=True, cache=True)
+def _rotate_rows(d_cam, rot, out):
+    """out[n] = rot @ d_cam[n] for (N, 3) float32 rows, accumulated in float32 in the order
+    einsum("nj,kj->nk") sums (j = 0, 1, 2): the same values as the numpy form, on every core."""
+    for n in numba.prange(d_cam.shape[0]):
+        x, y, z = d_cam[n, 0], d_cam[n, 1], d_cam[n, 2]
+        for k in range(3):
+            out[n, k] = x * rot[k, 0] + y * rot[k, 1] + z * rot[k, 2]
 
 
 @dataclass(frozen=True)
@@ -152,8 +163,17 @@ class Camera:
         """
         s = int(supersample)
         d_cam = _camera_dirs(self.fx, self.fy, self.cx, self.cy, self.width, self.height, s)
-        # einsum, not @: a (N, 3) x (3, 3) BLAS call threads badly on a loaded 2-core machine
-        dirs = np.einsum("nj,kj->nk", d_cam, self.c2w[:3, :3].astype(np.float32))  # unit: a rotation
+        # A parallel kernel, not @ (a (N, 3) x (3, 3) BLAS call threads badly on a loaded 2-core
+        # machine) nor einsum (one core; ~10 % of the fog demo frame): `rays_numpy` is its reference.
+        dirs = np.empty_like(d_cam)
+        _rotate_rows(d_cam, np.ascontiguousarray(self.c2w[:3, :3], np.float32), dirs)  # unit: a rotation
+        return self.origin.astype(np.float32), dirs.reshape(self.height * s, self.width * s, 3)
+
+    def rays_numpy(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """`rays` by numpy's einsum: the reference of its kernel."""
+        s = int(supersample)
+        d_cam = _camera_dirs(self.fx, self.fy, self.cx, self.cy, self.width, self.height, s)
+        dirs = np.einsum("nj,kj->nk", d_cam, self.c2w[:3, :3].astype(np.float32))
         return self.origin.astype(np.float32), dirs.reshape(self.height * s, self.width * s, 3)
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -56,3 +56,17 @@ def test_degenerate_or_non_finite_pose_is_an_error(bad):
 def test_non_positive_focal_is_an_error():
     with pytest.raises(ConfigError, match="camera.fx"):
         Camera(0, 50, 16, 12, 32, 24, np.eye(4))
+
+
+@pytest.mark.parametrize("s", [1, 2, 3])
+def test_rays_kernel_matches_numpy_einsum_bit_for_bit(s):
+    """The parallel rotation of the cached camera-space rays gives einsum's float32 values."""
+    c2w = np.eye(4)
+    ang = 0.7
+    c2w[:3, :3] = [[np.cos(ang), 0, np.sin(ang)], [0.1, 1, 0], [-np.sin(ang), 0, np.cos(ang)]]
+    c2w[:3, :3] /= np.linalg.norm(c2w[:3, :3], axis=0)
+    c2w[:3, 3] = [1.0, -2.0, 1.5]
+    cam = Camera(fx=50.0, fy=50.0, cx=16.0, cy=9.0, width=32, height=18, c2w=c2w)
+    (o1, d1), (o2, d2) = cam.rays(s), cam.rays_numpy(s)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(d1, d2)
