@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import EMBREE_DTYPE, RAY_OFFSET_FACTOR
-from .kernels import finish_hits, pack_rays
+from .kernels import finish_hits, near_origin, pack_rays
 
 BACKENDS = ("open3d", "embreex", "numpy")
 
@@ -99,8 +99,7 @@ class RayCaster:
         ray leaves through its front side (d . n > 0) is the origin's own surface: the ray is
         cast again from the origin offset along that normal, as a secondary ray would be. Rays
         that enter the surface (d . n <= 0) keep their hit at ~0: the camera is in the surface."""
-        scale = np.maximum(np.abs(o).max(axis=1), 1.0) * np.float32(RAY_OFFSET_FACTOR)  # (1,) or (N,)
-        near = hits.t <= (scale if len(scale) > 1 else scale[0])
+        near = near_origin(o, hits.t, RAY_OFFSET_FACTOR)  # one pass: secondary rays have an origin each
         if not near.any():
             return hits
         idx = np.flatnonzero(near)

@@ -99,3 +99,27 @@ def pack_rays(origins, dirs):
     out = np.empty((max(len(o), len(d)), 6), np.float32)
     _pack_rays_nb(o, d, out)
     return out
+
+
+def near_origin_numpy(origins, t, factor):
+    """(N,) bool: hits closer than the spawn offset of their origin, t <= max(max |o|, 1) x
+    factor (float32; origins (N, 3) or (1, 3) shared). The reference of `near_origin`."""
+    scale = np.maximum(np.abs(origins).max(axis=1), 1.0) * np.float32(factor)
+    return t <= (scale if len(scale) > 1 else scale[0])
+
+
+@numba.njit(parallel=True, cache=True)
+def _near_origin_nb(origins, t, factor, out):
+    o_step = 1 if origins.shape[0] > 1 else 0
+    for i in numba.prange(t.shape[0]):
+        j = i * o_step
+        a = max(max(abs(origins[j, 0]), abs(origins[j, 1])), abs(origins[j, 2]))
+        out[i] = t[i] <= max(a, np.float32(1.0)) * factor
+
+
+def near_origin(origins, t, factor):
+    """As `near_origin_numpy`, in one parallel pass (no (N, 3) temporaries)."""
+    out = np.empty(len(t), np.bool_)
+    _near_origin_nb(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(t, np.float32),
+                    np.float32(factor), out)
+    return out

@@ -33,3 +33,19 @@ def test_ray_packing_kernel_matches_numpy_reference(rng):
         got = pack_rays(a, b)
         assert got.dtype == np.float32 and got.flags.c_contiguous and got.shape == (n, 6)
         np.testing.assert_array_equal(got, pack_rays_numpy(np.asarray(a, np.float32), b))
+
+
+def test_near_origin_kernel_matches_numpy_shared_and_per_ray_origins():
+    from geoweather.conventions import RAY_OFFSET_FACTOR
+    from geoweather.rays.kernels import near_origin, near_origin_numpy
+
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-3000, 3000, (500, 3)).astype(np.float32)
+    o[:50] = rng.uniform(-0.5, 0.5, (50, 3))  # |o| < 1: the offset's floor of 1 m applies
+    t = (rng.random(500) * 4e-3).astype(np.float32)
+    t[::7] = np.inf  # misses
+    for origins in (o, o[:1]):
+        np.testing.assert_array_equal(near_origin(origins, t, RAY_OFFSET_FACTOR),
+                                      near_origin_numpy(origins, t, RAY_OFFSET_FACTOR))
+    assert near_origin(o, t, RAY_OFFSET_FACTOR).any() and not near_origin(o, t, RAY_OFFSET_FACTOR).all()
+    assert near_origin(np.zeros((1, 3), np.float32), np.zeros(0, np.float32), RAY_OFFSET_FACTOR).shape == (0,)

@@ -326,8 +326,13 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     normals = np.zeros((n, 3), np.float32)
     dirs = np.ascontiguousarray(dirs, np.float32)
     x = surface.cross(origins, dirs, hits.t, t)
-    # where water stands at the crossing (inside the scene's extent; on wet cells, basin mode)
-    wet = x.meets & surface.is_wet(x.point) if surface.bounded else x.meets
+    # where water stands at the crossing (inside the scene's extent; on wet cells, basin mode),
+    # asked only of the rays that meet the surface (most rays of a frame do not)
+    wet = x.meets
+    if surface.bounded:
+        wet = x.meets.copy()
+        im = np.flatnonzero(wet)
+        wet[im] = surface.is_wet(x.point[im])
 
     # --- rays from the air that meet the surface ---------------------------------------------
     ia = np.flatnonzero(x.in_air & wet)
@@ -352,7 +357,8 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     # (the origin's own cell decides whether a submerged origin is in standing water, basin mode)
     under = ~x.in_air
     if surface.bounded and under.any():
-        under &= surface.is_wet(np.ascontiguousarray(ob, np.float32))
+        iu = np.flatnonzero(under)
+        under[iu] = surface.is_wet(np.ascontiguousarray(ob[iu], np.float32))
     ib = np.flatnonzero(under)
     if len(ib):
         opt = surface.optics
