@@ -20,6 +20,11 @@ with the written-out cameras (the frames now pin main's behaviour; issue 15's re
 checked bit-identical at each step before).
 Then "rain" and "all" were re-recorded when the rain medium got a cloud base and a far limit
 (the sky had been painted the medium colour); the other seven stayed bit-identical.
+Then "flood", "flood_basin" and "all" were re-recorded when the flood's default reflection lobe
+quadrature became the stratified 17-point rule (issue 16: ClimateNeRF's 5 sigma points were 11 %
+relative RMSE off a converged Monte Carlo of the lobe, the new default 4.3 %). With
+`gw.Flood.climatenerf()` those three frames were checked bit-identical to the old recording
+first; the other six stayed bit-identical (the fog and camera kernels change no value).
 """
 from __future__ import annotations
 

@@ -82,9 +82,12 @@ def _water_points(scene, cam, surface, t: float):
 
 @entry("flood")
 def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
-    """The reflected radiance of water pixels: 1 mirror ray, 5 sigma points (at every pixel, and
-    interleaved over 2x2 pixels), and Monte Carlo with a few ray counts, against Monte Carlo with
-    thousands of rays over the same SG lobe, on a random subset of the demo frame's water pixels."""
+    """The reflected radiance of water pixels: 1 mirror ray, ClimateNeRF's 5 sigma points and the
+    stratified lobe rule at 5-25 points (each at every pixel, and interleaved over 2x2 pixels:
+    1 + (points - 1) / 4 rays a pixel), and Monte Carlo with a few ray counts, against Monte Carlo
+    with thousands of rays over the same SG lobe, on a random subset of the demo frame's water
+    pixels. The knob is `Flood.lobe_points` (and `lobe_rule`); the row marked default is the
+    Flood's default."""
     from ..render.tracer import Tracer
     from ..weather.flood.water import Interleave, reflected_radiance
 
@@ -132,15 +135,29 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
                            "pixel_error_after_fresnel": float((Rs * e).mean()), "us_per_pixel": t / pixels * 1e6})
 
     out = []
-    mirror_surface = dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, lobe_sharpness=float("inf")))
+
+    def with_rule(**kw):
+        return dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, **kw))
+
     il = Interleave.image(cam.height, cam.width).take(idx)
-    for name, fn, rays in [
-        ("mirror_1ray", lambda: reflected_radiance(tracer, mirror_surface, p, n, mirror), 1),
-        ("sigma_5rays", lambda: reflected_radiance(tracer, surface, p, n, mirror), 5),
-        ("sigma_5rays_interleaved_2x2", lambda: reflected_radiance(tracer, surface, p, n, mirror, interleave=il), 2),
-    ]:
-        t, val = median_time(fn, max(1, ctx.repeats // 2))
+    default = _flood()
+    rules = [("mirror_1ray", with_rule(lobe_sharpness=float("inf")), False),
+             ("climatenerf_5pts", with_rule(lobe_rule="climatenerf", lobe_points=5), False),
+             ("climatenerf_5pts_interleaved_2x2", with_rule(lobe_rule="climatenerf", lobe_points=5), True)]
+    for k in (5, 9, 13, 17, 25):
+        if ctx.quick and k not in (5, default.lobe_points):
+            continue
+        srf = with_rule(lobe_rule="stratified", lobe_points=k)
+        rules += [(f"stratified_{k}pts", srf, False), (f"stratified_{k}pts_interleaved_2x2", srf, True)]
+    for name, srf, inter in rules:
+        rule = srf.optics.rule
+        rays = (1 + rule.per_parity) if inter else rule.n_points
+        t, val = median_time(lambda: reflected_radiance(tracer, srf, p, n, mirror, interleave=il if inter else None),
+                             max(1, ctx.repeats // 2))
         out.append(row(name, t, val[sub], rays, len(p)))
+        out[-1].extra["lobe_points"] = rule.n_points
+        out[-1].extra["default"] = (inter == default.sigma_interleave and srf.optics.lobe_rule == default.lobe_rule
+                                    and rule.n_points == default.lobe_points)
     for k in (5, 16) if ctx.quick else (5, 16, 64):
         t, val = median_time(lambda: monte_carlo(k, 7), max(1, ctx.repeats // 2))
         out.append(row(f"monte_carlo_{k}rays", t, val, k, len(sub)))

@@ -8,6 +8,8 @@ Arrays are float32 (N, 3) unless stated; every function is pure and vectorised.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 # Below this |cos| the direction is treated as tangent to the surface (grazing incidence).
@@ -220,6 +222,107 @@ def sigma_point_dirs(mu: np.ndarray, sharpness: float, plane_normal: np.ndarray)
     # mu, t1, t2 are orthonormal, so cos(theta) mu +- sin(theta) t is unit without normalising.
     d = np.stack([mu, c * mu + s * t1, c * mu - s * t1, c * mu + s * t2, c * mu - s * t2], axis=1)
     return fold_above(d, plane_normal), w
+
+
+LOBE_RULES = ("stratified", "climatenerf")
+"""How the glossy lobe is integrated: "stratified", equal-mass strata of the lobe (the default,
+`lobe_rule`); "climatenerf", its 5 sigma points (`sigma_point_rule`, ClimateNeRF supp. Eq. 14)."""
+_GOLDEN_ANGLE = float(np.pi * (3.0 - np.sqrt(5.0)))
+
+
+@dataclass(frozen=True)
+class LobeRule:
+    """A quadrature of the SG lobe in its frame (mu, t1, t2 of `lobe_frame`): the centre with
+    weight `w0`, then 4 groups of P side points, group q traced by the ray of parity q of a 2 x 2
+    interleave (`weather.flood.water.Interleave`), each with weight `w1`. side (4, P, 3) float64:
+    a point's direction is side[q, j] . (mu, t1, t2), folded above the water; w0 + 4 P w1 = 1.
+    P = 0: a mirror (the centre alone)."""
+
+    w0: float
+    w1: float
+    side: np.ndarray
+
+    @property
+    def per_parity(self) -> int:
+        """P: side points each interleaved ray traces."""
+        return int(self.side.shape[1])
+
+    @property
+    def n_points(self) -> int:
+        return 1 + 4 * self.per_parity
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(1 + 4P,) weights in `lobe_rule_dirs`' order: centre, then group 0's P, group 1's P..."""
+        return np.concatenate([[self.w0], np.full(4 * self.per_parity, self.w1)])
+
+
+def _sg_u_quantile(q: np.ndarray, sharpness: float) -> np.ndarray:
+    """Inverse CDF of u = 1 - cos(angle to the centre) under the normalised SG lobe (`sg_moments`)."""
+    return -np.log1p(q * np.expm1(-2.0 * sharpness)) / sharpness
+
+
+def lobe_rule(sharpness: float, *, points: int = 17, rule: str = "stratified") -> LobeRule:
+    """The quadrature of an SG lobe of `sharpness` with `points` = 1 + 4P directions.
+
+    "stratified" (fitted to the lobe itself, not to a scene): the lobe's mass is cut into
+    `points` strata of equal mass by u = 1 - cos (its inverse CDF), one point per stratum at the
+    stratum's middle quantile, (i + 0.5) / points, turned by the golden angle from the previous
+    one (a Fibonacci spiral over the lobe), all with weight 1 / points; the innermost sits on the
+    centre. Against 2048-ray Monte Carlo of the same lobe on the street's water (2 views, 1500
+    pixels each, lambda = 1000): relative RMSE 0.086-0.105 at 5 points, 0.054-0.060 at 9,
+    0.045-0.047 at 13, 0.036-0.041 at 17 (ClimateNeRF's 5 sigma points: 0.114-0.123); at lambda =
+    100 13 points give 0.073-0.076, at 10000 0.027. Interleaved over 2 x 2 pixels (each pixel
+    traces the centre and one group) the street's demo view gives 0.043 at 17 points, 0.051 at 13
+    (`geoweather bench --only flood`, rows flood/reflection/*). "climatenerf": the 5 sigma points of `sigma_point_rule` (points must be 5).
+    A mirror (sharpness inf, or >= MIRROR_SHARPNESS) is the centre alone under either rule."""
+    if rule not in LOBE_RULES:
+        raise ValueError(f"lobe_rule: unknown rule {rule!r} (one of {', '.join(LOBE_RULES)})")
+    k = int(points)
+    if k < 1 or (k - 1) % 4:
+        raise ValueError(f"lobe_rule: points must be 1 + 4P (1, 5, 9, 13, ...), got {points!r}")
+    if rule == "climatenerf" and k != 5:
+        raise ValueError(f"lobe_rule: the climatenerf rule has 5 points, got {points!r}")
+    if not np.isfinite(sharpness) or sharpness >= MIRROR_SHARPNESS or k == 1:
+        return LobeRule(1.0, 0.0, np.zeros((4, 0, 3)))
+    if rule == "climatenerf":
+        theta, w = sigma_point_rule(sharpness)
+        c, sn = np.cos(theta), np.sin(theta)
+        side = np.array([[[c, sn, 0.0]], [[c, -sn, 0.0]], [[c, 0.0, sn]], [[c, 0.0, -sn]]])
+        return LobeRule(float(w[0]), float(w[1]), side)
+    p = (k - 1) // 4
+    i = np.arange(1, k)
+    u = _sg_u_quantile((i + 0.5) / k, float(sharpness))
+    ct = np.clip(1.0 - u, -1.0, 1.0)
+    st = np.sqrt(np.maximum(1.0 - ct * ct, 0.0))
+    phi = i * _GOLDEN_ANGLE
+    pts = np.stack([ct, st * np.cos(phi), st * np.sin(phi)], 1)  # (4P, 3), point i - 1
+    # point i goes to parity (i - 1) % 4: each interleaved ray traces every 4th stratum, so each
+    # sees the whole range of the lobe's radii
+    side = np.stack([pts[q::4] for q in range(4)])
+    return LobeRule(1.0 / k, 1.0 / k, side)
+
+
+def lobe_rule_dirs(mu: np.ndarray, rule: LobeRule, plane_normal: np.ndarray) -> np.ndarray:
+    """The directions of `rule` for lobes centred on unit mu (N, 3): (N, 1 + 4P, 3) float32, in
+    the order of `rule.weights`, folded above the water plane."""
+    mu = np.asarray(mu, np.float32)
+    if rule.per_parity == 0:
+        return fold_above(mu[:, None, :].copy(), plane_normal)
+    t1, t2 = lobe_frame(mu, plane_normal)
+    c = rule.side.reshape(-1, 3).astype(np.float32)  # (4P, 3)
+    d = c[None, :, 0:1] * mu[:, None] + c[None, :, 1:2] * t1[:, None] + c[None, :, 2:3] * t2[:, None]
+    return fold_above(np.concatenate([mu[:, None], d], 1).astype(np.float32), plane_normal)
+
+
+def lobe_side_dirs(mu: np.ndarray, parity: np.ndarray, rule: LobeRule, plane_normal: np.ndarray) -> np.ndarray:
+    """The P side points that parity (M,) in 0..3 traces of the lobes centred on mu (M, 3):
+    (M, P, 3) float32, folded above the water."""
+    mu = np.asarray(mu, np.float32)
+    t1, t2 = lobe_frame(mu, plane_normal)
+    c = rule.side.astype(np.float32)[np.asarray(parity, np.int64)]  # (M, P, 3)
+    d = c[..., 0:1] * mu[:, None] + c[..., 1:2] * t1[:, None] + c[..., 2:3] * t2[:, None]
+    return fold_above(d.astype(np.float32), plane_normal)
 
 
 def sample_sg(mu: np.ndarray, sharpness: float, n: int, rng: np.random.Generator, plane_normal: np.ndarray) -> np.ndarray:

@@ -212,3 +212,37 @@ def test_schlick_is_within_a_hundredth_of_fresnel_for_water_up_to_70_degrees():
     cos = np.cos(np.radians(np.arange(0.0, 70.5, 0.5)))
     assert np.abs(schlick_fresnel(cos, f0) - optics.fresnel_dielectric(cos, 1.333)).max() < 0.01
     assert schlick_fresnel(np.array([1.0, 0.0, -0.5, 1.5]), f0) == pytest.approx([f0, 1.0, 1.0, f0])
+
+
+def test_lobe_rule_climatenerf_preset_is_the_5_sigma_points():
+    mu = optics.normalize(np.array([[1.0, 0.2, 0.3], [0.0, 0.0, 1.0]], np.float32))  # one along up
+    up = np.array([0.0, 0.0, 1.0])
+    rule = optics.lobe_rule(300.0, points=5, rule="climatenerf")
+    d, w = optics.sigma_point_dirs(mu, 300.0, up)
+    np.testing.assert_allclose(optics.lobe_rule_dirs(mu, rule, up), d, atol=1e-6)
+    np.testing.assert_allclose(rule.weights, w)
+
+
+@pytest.mark.parametrize("lam", [30.0, 1000.0, 1e5])
+@pytest.mark.parametrize("points", [5, 17, 65])
+def test_stratified_lobe_rule_integrates_the_lobe_moments(lam, points):
+    """Equal-mass strata of u = 1 - cos: weights sum to 1, and the rule's mean of u converges to
+    the lobe's E[u] (`sg_moments`) as points grow (midpoint rule of the inverse CDF)."""
+    rule = optics.lobe_rule(lam, points=points)
+    assert rule.n_points == points and rule.weights.sum() == pytest.approx(1.0)
+    mu = np.array([[0.0, 0.6, 0.8]], np.float32)
+    d = optics.lobe_rule_dirs(mu, rule, np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0, atol=1e-6)
+    u = 1.0 - rule.side[..., 0].ravel()  # the side points' own cosines (before any folding)
+    m1 = (rule.weights[1:] * u).sum()
+    assert m1 == pytest.approx(optics.sg_moments(lam)[0], rel=0.5 / np.sqrt(points))
+
+
+def test_lobe_rule_of_a_mirror_is_the_centre_alone_and_bad_counts_are_refused():
+    for lam in (np.inf, 1e13):
+        rule = optics.lobe_rule(lam)
+        assert rule.n_points == 1 and rule.weights.tolist() == [1.0]
+    with pytest.raises(ValueError, match="1 \\+ 4P"):
+        optics.lobe_rule(100.0, points=6)
+    with pytest.raises(ValueError, match="climatenerf rule has 5"):
+        optics.lobe_rule(100.0, points=9, rule="climatenerf")

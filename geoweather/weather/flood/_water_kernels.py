@@ -178,29 +178,69 @@ def _spawn(p, nx, ny, nz, dx, dy, dz, offset, out, row):
     out[row, 2] = p[2] + nz * (side * scale)
 
 
+@nb.njit(cache=True, inline="always")
+def _lobe_point(mx, my, mz, up, a, b, c):
+    """The direction a mu + b t1 + c t2 of the lobe around the (folded) mirror m, in the frame of
+    `optics.lobe_frame` (t1 = normalize(up x m), t2 = m x t1; the world x or y axis crossed in
+    when m lies along up), folded above the plane of normal up -> (x, y, z)."""
+    ax = up[1] * mz - up[2] * my
+    ay = up[2] * mx - up[0] * mz
+    az = up[0] * my - up[1] * mx
+    norm = np.sqrt(ax * ax + ay * ay + az * az)
+    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
+        if abs(up[0]) < 0.9:
+            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
+        else:
+            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / norm, ay / norm, az / norm
+    bx, by, bz = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
+    sx = a * mx + b * ax + c * bx
+    sy = a * my + b * ay + c * by
+    sz = a * mz + b * az + c * bz
+    su = sx * up[0] + sy * up[1] + sz * up[2]
+    if su < 0:
+        sx, sy, sz = sx - 2 * su * up[0], sy - 2 * su * up[1], sz - 2 * su * up[2]
+    return sx, sy, sz
+
+
 @nb.njit(parallel=True, cache=True, fastmath=False)
-def rays_from_above(points, d, n, up, ior, reflectance, theta, parity, n_side, with_refr, offset,
+def lobe_side_points(mirror, up, side, parity, out):
+    """out (M, P, 3) <- the P side points of group parity[i] (side (4, P, 3) float32, the lobe
+    rule's coefficients) around the folded mirror directions (M, 3) (`_lobe_point`)."""
+    for i in nb.prange(mirror.shape[0]):
+        q = parity[i]
+        for j in range(side.shape[1]):
+            out[i, j, 0], out[i, j, 1], out[i, j, 2] = _lobe_point(mirror[i, 0], mirror[i, 1], mirror[i, 2], up,
+                                                                   side[q, j, 0], side[q, j, 1], side[q, j, 2])
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def rays_from_above(points, d, n, up, ior, reflectance, side, parity, n_side, with_refr, offset,
                     out_r, out_o, out_d):
     """The secondary rays of M surface points seen from the air, written where Embree reads
-    them: rows [0, M) the mirror rays, [M, 2M) (n_side 1) each point's own side sigma point
-    (`parity`), then (with_refr) M refracted rays; origins spawned off the surface
-    (`rays.spawn_ray`): out_o, out_d ((1 + n_side + with_refr) M, 3). out_r (M,) Fresnel R."""
+    them: rows [0, M) the mirror rays, then for j < n_side rows [(1 + j) M, (2 + j) M) each
+    point's own side point j of its `parity` (side (4, n_side, 3) float32: `optics.LobeRule.side`,
+    the lobe-frame coefficients), then (with_refr) M refracted rays; origins spawned off the
+    surface (`rays.spawn_ray`): out_o, out_d ((1 + n_side + with_refr) M, 3). out_r (M,) Fresnel R."""
     m = d.shape[0]
-    c_t = np.float32(np.cos(theta))
-    s_t = np.float32(np.sin(theta))
     r_row = (1 + n_side) * m
+    one, zero = np.float32(1.0), np.float32(0.0)
     for i in nb.prange(m):
         nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
-        r, mx, my, mz, sx, sy, sz, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], nx, ny, nz,
-                                                            up, ior, reflectance, c_t, s_t, parity[i])
+        r, mx, my, mz, _, _, _, tx, ty, tz = _from_above(d[i, 0], d[i, 1], d[i, 2], nx, ny, nz,
+                                                         up, ior, reflectance, one, zero, 0)
         out_r[i] = r
         out_d[i, 0], out_d[i, 1], out_d[i, 2] = mx, my, mz
         # the lobe's rays all leave on the air side: they share the mirror ray's origin
         _spawn(points[i], nx, ny, nz, mx, my, mz, offset, out_o, i)
-        if n_side:
-            out_d[m + i, 0], out_d[m + i, 1], out_d[m + i, 2] = sx, sy, sz
-            for q in range(3):
-                out_o[m + i, q] = out_o[i, q]
+        q = parity[i]
+        for j in range(n_side):
+            row = (1 + j) * m + i
+            out_d[row, 0], out_d[row, 1], out_d[row, 2] = _lobe_point(mx, my, mz, up, side[q, j, 0], side[q, j, 1],
+                                                                       side[q, j, 2])
+            for k in range(3):
+                out_o[row, k] = out_o[i, k]
         if with_refr:
             out_d[r_row + i, 0], out_d[r_row + i, 1], out_d[r_row + i, 2] = tx, ty, tz
             _spawn(points[i], nx, ny, nz, tx, ty, tz, offset, out_o, r_row + i)
@@ -209,9 +249,10 @@ def rays_from_above(points, d, n, up, ior, reflectance, theta, parity, n_side, w
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, beta, color, out):
     """R L_reflected + (1 - R) L_refracted per surface point (M,), from the radiance `lit` of
-    the rays `rays_from_above` wrote: L_reflected the mirror ray's (n_side 0) or the sigma-point
-    sum w0 L_centre + w1 sum_q L_side(q) (Eq. 14; src (M, 4) as in `interleave_combine`, with
-    side q at row M + src, or missing[-1 - src]); L_refracted the refracted ray's radiance
+    the rays `rays_from_above` wrote: L_reflected the mirror ray's (n_side 0) or the lobe sum
+    w0 L_centre + w1 sum_q sum_j L_side(q, j) (ClimateNeRF supp. Eq. 14 generalised to
+    `optics.LobeRule`; src (M, 4) as in `interleave_combine`: side point j of group q at row
+    (1 + j) M + src, or missing[(-1 - src) n_side + j]); L_refracted the refracted ray's radiance
     attenuated over its underwater length refr_t (M,) (Eq. 16; t_c = exp(-beta D), 0 for an
     infinite path). The same arithmetic as the numpy path: float32 sums, float64 weights."""
     m = r.shape[0]
@@ -226,7 +267,8 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
                 acc = np.float32(0.0)
                 for q in range(4):
                     s = src[i, q]
-                    acc += lit[m + s, ch] if s >= 0 else missing[-1 - s, ch]
+                    for j in range(n_side):
+                        acc += lit[(1 + j) * m + s, ch] if s >= 0 else missing[(-1 - s) * n_side + j, ch]
                 refl = np.float32(w0 * np.float64(lit[i, ch]) + w1 * np.float64(acc))
             else:
                 refl = lit[i, ch]
@@ -365,16 +407,19 @@ def interleave_missing(src):
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
-def interleave_combine(centre, own, src, missing, w0, w1, out):
-    """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 side
-    points), a side point from own[src] where src >= 0, else missing[-1 - src]. The same
-    arithmetic as numpy: the 4 sides summed in float32 in order, the weights in float64."""
-    for i in nb.prange(centre.shape[0]):
+def interleave_combine(centre, own, src, missing, n_side, w0, w1, out):
+    """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 groups' side
+    points), side point j of group q from own[j M + src] where src >= 0, else
+    missing[(-1 - src) n_side + j] (own (n_side M, 3), M = len(centre)). The same arithmetic as
+    numpy: the side points summed in float32 in order, the weights in float64."""
+    m = centre.shape[0]
+    for i in nb.prange(m):
         for ch in range(3):
             acc = np.float32(0.0)
             for q in range(4):
                 s = src[i, q]
-                acc += own[s, ch] if s >= 0 else missing[-1 - s, ch]
+                for j in range(n_side):
+                    acc += own[j * m + s, ch] if s >= 0 else missing[(-1 - s) * n_side + j, ch]
             out[i, ch] = np.float32(w0 * np.float64(centre[i, ch]) + w1 * np.float64(acc))
 
 

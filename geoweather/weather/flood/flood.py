@@ -19,6 +19,7 @@ import numpy as np
 from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
 from ...geometry.basin import flood_fill, ground_height_map
 from ...geometry.planes import Plane, fit_ground_plane
+from ...physics.optics import LOBE_RULES
 from ...physics.waves import WaveSpec, height, make_wave_field
 from ...cameras import Camera
 from ...contracts import SceneView
@@ -58,6 +59,16 @@ class Flood(WeatherConfig):
     """Number of directional wave components."""
     lobe_sharpness: float = 1000.0
     """Sharpness lambda of the spherical-Gaussian reflection lobe (Eq. 13); inf: a perfect mirror."""
+    lobe_points: int = 17
+    """Directions that integrate the reflection lobe: 1 + 4P (1: the mirror ray alone, 5, 9, 13, ...).
+    17 is the fewest that meet 5 % relative RMSE against Monte Carlo of the lobe (issue 16's
+    target) interleaved over 2 x 2 pixels, where it costs 1 + (17 - 1) / 4 = 5 reflection rays a
+    water pixel, as many as ClimateNeRF's 5 sigma points traced at every pixel: 4.3 % (13 points,
+    4 rays: 5.1 %; 9, 3 rays: 6.1 %; ClimateNeRF's 5: 11 %). `geoweather bench --only flood`,
+    rows flood/reflection/*."""
+    lobe_rule: str = "stratified"
+    """How the lobe points are placed (`physics.optics.lobe_rule`): "stratified", equal-mass strata
+    of the lobe on a spiral; "climatenerf", ClimateNeRF's 5 sigma points (lobe_points = 5)."""
     ior: float = 1.33
     """Index of refraction of the water."""
     aa_budget: float = 0.005
@@ -101,6 +112,13 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.lobe_sharpness: expected a number, got {self.lobe_sharpness!r}") from None
         if math.isnan(lam) or lam <= 0:  # inf is allowed: a perfectly sharp lobe, a mirror
             raise ConfigError(f"flood.lobe_sharpness: must be > 0 (inf: a mirror), got {self.lobe_sharpness!r}")
+        if self.lobe_rule not in LOBE_RULES:
+            raise ConfigError(f"flood.lobe_rule: must be one of {', '.join(LOBE_RULES)}, got {self.lobe_rule!r}")
+        k = self.lobe_points
+        if isinstance(k, bool) or int(k) != k or not 1 <= int(k) <= 257 or (int(k) - 1) % 4:
+            raise ConfigError(f"flood.lobe_points: must be 1 + 4P (1, 5, 9, 13, ... up to 257), got {k!r}")
+        if self.lobe_rule == "climatenerf" and int(k) != 5:
+            raise ConfigError(f"flood.lobe_points: the climatenerf rule has 5 points, got {k!r}")
         check_range("flood.ior", self.ior, 1.0, 3.0)
         check_range("flood.aa_budget", self.aa_budget, 0.0, 1.0)
         if int(self.aa_samples) != self.aa_samples or not 1 <= int(self.aa_samples) <= 8:
@@ -122,6 +140,11 @@ class Flood(WeatherConfig):
         check_positive("flood.basin_cell_m", self.basin_cell_m)
         if self.reflectance is not None:
             check_range("flood.reflectance", self.reflectance, 0.0, 1.0)
+
+    @classmethod
+    def climatenerf(cls, **kw) -> "Flood":
+        """ClimateNeRF's glossy reflection: its 5 sigma points (supp. Eq. 14) for the lobe."""
+        return cls(lobe_rule="climatenerf", lobe_points=5, **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         up = np.asarray(scene.up, np.float64)
@@ -148,7 +171,8 @@ class Flood(WeatherConfig):
             wind = np.array([1.0, 0.0])
         field = make_wave_field(WaveSpec(self.wave_frequency_per_m, self.wave_amplitude_m, tuple(wind), int(self.n_waves)), seed=seed)
         opt = WaterOptics(np.asarray(self.color, np.float32), float(self.beta_c_per_m), float(self.ior),
-                          float(self.lobe_sharpness), None if self.reflectance is None else float(self.reflectance))
+                          float(self.lobe_sharpness), None if self.reflectance is None else float(self.reflectance),
+                          int(self.lobe_points), self.lobe_rule)
         wet = wet_map = None
         if self.mode == "basin":
             from scipy import ndimage

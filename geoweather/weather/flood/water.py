@@ -51,14 +51,22 @@ WATER = LABELS["water"]
 @dataclass(frozen=True)
 class WaterOptics:
     """The surface's optical controls: linear RGB `color` of the water body, extinction
-    `beta_c_per_m` (Eq. 16), index of refraction, SG `lobe_sharpness` (inf: a mirror) and
-    `reflectance` (None: exact Fresnel; a number forces R)."""
+    `beta_c_per_m` (Eq. 16), index of refraction, SG `lobe_sharpness` (inf: a mirror),
+    `reflectance` (None: exact Fresnel; a number forces R), and the lobe's quadrature:
+    `lobe_points` directions by `lobe_rule` (`optics.lobe_rule`)."""
 
     color: np.ndarray
     beta_c_per_m: float
     ior: float
     lobe_sharpness: float
     reflectance: float | None = None
+    lobe_points: int = 17
+    lobe_rule: str = "stratified"
+
+    @property
+    def rule(self) -> optics.LobeRule:
+        """The quadrature of the reflection lobe (`optics.lobe_rule`)."""
+        return optics.lobe_rule(self.lobe_sharpness, points=self.lobe_points, rule=self.lobe_rule)
 
 
 @dataclass(frozen=True)
@@ -412,42 +420,42 @@ def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
                        screen: ScreenCache | None = None, own_side: np.ndarray | None = None) -> np.ndarray:
     """The SG lobe around the mirror directions (M, 3), integrated with its sigma points (ClimateNeRF
     supp. Eqs. 13-14): each traced and shaded like a primary hit, sky where it misses, media on
-    its segment (`radiance_along`). points, normals (M, 3). Interleaved: own_side (M, 3) may
-    give each ray's own side point (from `surface_optics`). -> (M, 3)."""
+    its segment (`radiance_along`). points, normals (M, 3). Interleaved: own_side (M, P, 3) may
+    give each ray's own side points (from `surface_optics`). -> (M, 3)."""
     m = len(points)
     up = surface.level_plane.normal
-    lam = surface.optics.lobe_sharpness
+    rule = surface.optics.rule
     # All of a point's lobe rays leave on the air side (they are folded above the plane), so
     # they share the origin spawned for the mirror direction.
     origin = spawn_ray(points, normals, mirror)
-    theta, w = optics.sigma_point_rule(lam)
-    if theta == 0.0:  # a perfectly sharp lobe is one mirror ray
+    p = rule.per_parity
+    if p == 0:  # a perfectly sharp lobe is one mirror ray
         return radiance_along(tracer, origin, mirror, screen=screen)
     if interleave is None:
-        dirs, w = optics.sigma_point_dirs(mirror, lam, up)
-        rgb = radiance_along(tracer, np.repeat(origin, 5, axis=0), dirs.reshape(-1, 3), screen=screen)
-        return np.einsum("mkc,k->mc", rgb.reshape(m, 5, 3), w.astype(np.float32)).astype(np.float32)
-    # Interleaved: the centre and this ray's own side point, then the block-mates' side points.
+        dirs = optics.lobe_rule_dirs(mirror, rule, up)
+        k = dirs.shape[1]
+        rgb = radiance_along(tracer, np.repeat(origin, k, axis=0), dirs.reshape(-1, 3), screen=screen)
+        return np.einsum("mkc,k->mc", rgb.reshape(m, k, 3), rule.weights.astype(np.float32)).astype(np.float32)
+    # Interleaved: the centre and this ray's own side points, then the block-mates' side points.
     par = np.asarray(interleave.parity, np.int64)
-    own_dir = _side_dirs(mirror, par, theta, up) if own_side is None else own_side
-    rgb = radiance_along(tracer, np.concatenate([origin, origin]), np.concatenate([mirror, own_dir]), screen=screen)
+    own_dir = _side_dirs(mirror, par, rule, up) if own_side is None else own_side  # (M, P, 3)
+    own_rows = np.ascontiguousarray(own_dir.transpose(1, 0, 2)).reshape(-1, 3)  # row j M + i: point j of ray i
+    rgb = radiance_along(tracer, np.concatenate([origin] * (1 + p)), np.concatenate([mirror, own_rows]), screen=screen)
     centre, own = rgb[:m], rgb[m:]
-    src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
+    src = _interleave_sources(interleave)  # (M, 4): which ray traced each side group of this ray's block
     mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
     missing = np.zeros((0, 3), np.float32)
     if len(mi):
-        missing = radiance_along(tracer, origin[mi], _side_dirs(mirror[mi], si, theta, up), screen=screen)
+        md = _side_dirs(mirror[mi], si, rule, up).reshape(-1, 3)  # row j' P + j: point j of missing group j'
+        missing = radiance_along(tracer, np.repeat(origin[mi], p, axis=0), md, screen=screen)
         src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
-    return _interleave_combine(centre, own, src, missing, w)
+    return _interleave_combine(centre, own, src, missing, rule)
 
 
-def _side_dirs(mirror: np.ndarray, side: np.ndarray, theta: float, up: np.ndarray) -> np.ndarray:
-    """Sigma point 1 + side (M,) in 0..3 (t1, -t1, t2, -t2 of the lobe frame, at angle theta,
-    folded above the water) of the lobes centred on mirror (M, 3). -> (M, 3) float32."""
-    c, sn = np.float32(np.cos(theta)), np.float32(np.sin(theta))
-    t1, t2 = optics.lobe_frame(mirror, up)
-    tang = np.where((side < 2)[:, None], t1, t2) * np.where(side % 2 == 0, 1, -1).astype(np.float32)[:, None]
-    return optics.fold_above(c * mirror + sn * tang, up)
+def _side_dirs(mirror: np.ndarray, parity: np.ndarray, rule: optics.LobeRule, up: np.ndarray) -> np.ndarray:
+    """The P side points of group `parity` (M,) in 0..3 of `rule` (`optics.lobe_side_dirs`) of
+    the lobes centred on mirror (M, 3). -> (M, P, 3) float32."""
+    return optics.lobe_side_dirs(mirror, parity, rule, up)
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
@@ -479,24 +487,33 @@ def _interleave_sources_numpy(interleave: Interleave) -> np.ndarray:
     return table[blk]
 
 
-def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, missing: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """The sigma-point sum w0 L_centre + w1 sum_q L_side(q) (Eq. 14) of interleaved rays: centre,
-    own (M, 3) float32 radiance of each ray's centre and own side point; src (M, 4): the ray
-    whose own side point is side q (>= 0), or -1 - j for row j of missing (J, 3); w (5,) the
-    sigma weights. The fused kernel; `_interleave_combine_numpy` is its reference. -> (M, 3)."""
+def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, missing: np.ndarray,
+                        rule: optics.LobeRule) -> np.ndarray:
+    """The lobe sum w0 L_centre + w1 sum_q sum_j L_side(q, j) (Eq. 14, `optics.LobeRule`) of
+    interleaved rays: centre (M, 3) float32 radiance of each ray's centre, own (P M, 3) of its own
+    side points (row j M + i: point j of ray i); src (M, 4): the ray whose own side group is
+    group q (>= 0), or -1 - j' for group j' of missing (P J, 3) (row j' P + j). The fused
+    kernel; `_interleave_combine_numpy` is its reference. -> (M, 3)."""
     from ._water_kernels import interleave_combine
 
     out = np.empty((len(centre), 3), np.float32)
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
     interleave_combine(f32(centre), f32(own), np.ascontiguousarray(src, np.int64), f32(missing).reshape(-1, 3),
-                       float(w[0]), float(w[1]), out)
+                       int(rule.per_parity), float(rule.w0), float(rule.w1), out)
     return out
 
 
-def _interleave_combine_numpy(centre, own, src, missing, w) -> np.ndarray:
+def _interleave_combine_numpy(centre, own, src, missing, rule: optics.LobeRule) -> np.ndarray:
     """Plain numpy reference of `_interleave_combine`."""
-    side = np.where((src >= 0)[..., None], own[np.maximum(src, 0)], missing[np.maximum(-1 - src, 0)] if len(missing) else 0.0)
-    return (w[0] * centre + w[1] * (side[:, 0] + side[:, 1] + side[:, 2] + side[:, 3])).astype(np.float32)
+    m, p = len(centre), rule.per_parity
+    acc = np.zeros((m, 3), np.float32)
+    for q in range(4):  # in the kernel's order: group by group, point by point, float32 sums
+        s = src[:, q]
+        for j in range(p):
+            mine = own[j * m + np.maximum(s, 0)]
+            other = missing[np.maximum(-1 - s, 0) * p + j] if len(missing) else 0.0
+            acc = acc + np.where((s >= 0)[:, None], mine, other).astype(np.float32)
+    return (rule.w0 * centre.astype(np.float64) + rule.w1 * acc.astype(np.float64)).astype(np.float32)
 
 
 def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
@@ -563,8 +580,8 @@ def _screen_lookup_numpy(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.n
 
 def surface_optics_numpy(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
     """Per surface point seen from the air: Fresnel R (M,), the mirror direction folded above the
-    water (M, 3), the sigma point `parity` names (M, 3) and the refracted direction (M, 3).
-    The plain reference of `surface_optics` (the fused kernel)."""
+    water (M, 3), the side points of the lobe rule's group `parity` (M, P, 3) and the refracted
+    direction (M, 3). The plain reference of `surface_optics` (the fused kernel)."""
     opt = surface.optics
     up = surface.level_plane.normal
     # A ray meeting the back of a wave facet (possible only at grazing incidence, where the
@@ -572,27 +589,31 @@ def surface_optics_numpy(surface: WaterSurface, dirs: np.ndarray, normals: np.nd
     cos_i = np.maximum(-np.einsum("ij,ij->i", dirs, normals), 0.0)
     R = _reflectance(opt, cos_i)
     mirror = optics.fold_above(optics.reflect(dirs, normals), up)
-    theta, _ = optics.sigma_point_rule(opt.lobe_sharpness)
     t1, t2 = optics.lobe_frame(mirror, up)
-    tang = np.stack([t1, -t1, t2, -t2], axis=1)[np.arange(len(dirs)), np.asarray(parity, np.int64)]
-    side = optics.fold_above((np.cos(theta) * mirror + np.sin(theta) * tang).astype(np.float32), up)
+    c = opt.rule.side[np.asarray(parity, np.int64)]  # (M, P, 3) lobe-frame coefficients
+    side = optics.fold_above((c[..., 0:1] * mirror[:, None] + c[..., 1:2] * t1[:, None]
+                              + c[..., 2:3] * t2[:, None]).astype(np.float32), up)
     td, _ = optics.refract(dirs, normals, opt.ior)
     return R, mirror, side, td
 
 
 def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
-    """`surface_optics_numpy` as one fused numba kernel (float32; the same formulas)."""
-    from ._water_kernels import surface_from_above
+    """`surface_optics_numpy` as fused numba kernels (float32; the same formulas): R, mirror and
+    refraction by `surface_from_above`, the side points by `rays_from_above`'s `_lobe_point`."""
+    from ._water_kernels import lobe_side_points, surface_from_above
 
     opt = surface.optics
     m = len(dirs)
-    theta, _ = optics.sigma_point_rule(opt.lobe_sharpness)
     R = np.empty(m, np.float32)
-    mirror, side, td = (np.empty((m, 3), np.float32) for _ in range(3))
+    mirror, centre, td = (np.empty((m, 3), np.float32) for _ in range(3))
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
-    surface_from_above(f32(dirs), f32(normals), f32(surface.level_plane.normal), np.float32(opt.ior),
-                       np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta),
-                       np.ascontiguousarray(parity, np.int64), R, mirror, side, td)
+    up = f32(surface.level_plane.normal)
+    parity = np.ascontiguousarray(parity, np.int64)
+    surface_from_above(f32(dirs), f32(normals), up, np.float32(opt.ior),
+                       np.float32(-1.0 if opt.reflectance is None else opt.reflectance), 0.0,
+                       parity, R, mirror, centre, td)
+    side = np.empty((m, opt.rule.per_parity, 3), np.float32)
+    lobe_side_points(mirror, up, f32(opt.rule.side), parity, side)
     return R, mirror, side, td
 
 
@@ -601,11 +622,10 @@ def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
                      fused: bool = True) -> np.ndarray:
     """Radiance toward the viewer at surface points seen from the air: R L_reflected +
     (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3).
-    fused: the mirror lobe or interleaved sigma points go through `_shade_from_above_fused`
-    (one Embree batch, fused kernels); False, or 5 sigma points per pixel: the plain path here,
-    which is its reference."""
-    theta, _ = optics.sigma_point_rule(surface.optics.lobe_sharpness)
-    if fused and (interleave is not None or theta == 0.0):
+    fused: the mirror lobe or interleaved lobe points go through `_shade_from_above_fused`
+    (one Embree batch, fused kernels); False, or every lobe point at every pixel: the plain path
+    here, which is its reference."""
+    if fused and (interleave is not None or surface.optics.rule.per_parity == 0):
         return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
     parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
     R, mirror, side, td = surface_optics(surface, dirs, normals, parity)
@@ -622,8 +642,8 @@ def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
 
 def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
                             *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
-    """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved sigma points: the
-    mirror, own side point and refracted rays of every point written by one kernel
+    """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved lobe points: the
+    mirror, own side points and refracted rays of every point written by one kernel
     (`rays_from_above`, origins spawned there), traced, screen-looked-up and shaded as one
     batch (one shadow-ray batch), fog on the reflected segments, and the sigma-point sum,
     Fresnel mix and underwater attenuation in one kernel (`combine_from_above`)."""
@@ -631,9 +651,9 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
 
     opt = surface.optics
     up = np.asarray(surface.level_plane.normal, np.float32)
-    theta, w = optics.sigma_point_rule(opt.lobe_sharpness)
+    rule = opt.rule
     m = len(dirs)
-    n_side = int(theta > 0.0)  # a sharp lobe is one mirror ray; else interleaved: its own side point
+    n_side = rule.per_parity  # a sharp lobe is one mirror ray; else interleaved: its own side points
     with_refr = opt.reflectance is None or opt.reflectance < 1.0  # forced R = 1 casts no refraction rays
     rows = (1 + n_side + int(with_refr)) * m
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
@@ -642,8 +662,8 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
     d = np.empty((rows, 3), np.float32)
     parity = np.zeros(m, np.int64) if interleave is None else np.ascontiguousarray(interleave.parity, np.int64)
     rays_from_above(f32(points), f32(dirs), f32(normals), up, np.float32(opt.ior),
-                    np.float32(-1.0 if opt.reflectance is None else opt.reflectance), float(theta), parity,
-                    n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
+                    np.float32(-1.0 if opt.reflectance is None else opt.reflectance),
+                    np.ascontiguousarray(rule.side, np.float32).reshape(4, n_side, 3), parity, n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
     h = tracer.intersect(o, d)
     if screen is None:
         lit = tracer.shade_hits(o, d, h)
@@ -660,12 +680,13 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
         src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
         mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
         if len(mi):
-            missing = radiance_along(tracer, o[mi], _side_dirs(d[mi], si, theta, up), screen=screen)
+            md = _side_dirs(d[mi], si, rule, up).reshape(-1, 3)  # row j' P + j: point j of missing group j'
+            missing = radiance_along(tracer, np.repeat(o[mi], n_side, axis=0), md, screen=screen)
             src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
     out = np.empty((m, 3), np.float32)
     refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
     combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),
-                       float(w[0]), float(w[1]), float(opt.beta_c_per_m), f32(opt.color), out)
+                       float(rule.w0), float(rule.w1), float(opt.beta_c_per_m), f32(opt.color), out)
     return out
 
 

@@ -200,8 +200,9 @@ def test_reusing_the_frames_shading_matches_shading_every_secondary_hit(yard, re
 
 
 def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(yard):
-    """Reflected radiance of every water pixel: 5 sigma points beat one mirror ray against a
-    Monte Carlo reference over the same lobe, and sharing them over 2x2 pixels costs ~nothing."""
+    """Reflected radiance of every water pixel against a Monte Carlo reference over the same lobe:
+    ClimateNeRF's 5 sigma points beat one mirror ray, and sharing them over 2x2 pixels costs
+    ~nothing; the default stratified rule beats them at every pixel and interleaved."""
     from geoweather.weather.flood.water import Interleave, reflected_radiance
 
     scene = scene_of(yard)
@@ -228,11 +229,21 @@ def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(y
 
     sharp = dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, lobe_sharpness=float("inf")))
     err = lambda x: np.abs(x - ref).mean()  # noqa: E731
+    il = Interleave.image(cam.height, cam.width).take(idx)
+    cn5 = dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, lobe_rule="climatenerf", lobe_points=5))
     e_mirror = err(reflected_radiance(tracer, sharp, p, n, mirror))
-    e_full = err(reflected_radiance(tracer, surface, p, n, mirror))
-    e_inter = err(reflected_radiance(tracer, surface, p, n, mirror, interleave=Interleave.image(cam.height, cam.width).take(idx)))
-    assert e_full < 0.7 * e_mirror
-    assert e_inter < 1.2 * e_full
+    e_cn5 = err(reflected_radiance(tracer, cn5, p, n, mirror))
+    e_cn5_inter = err(reflected_radiance(tracer, cn5, p, n, mirror, interleave=il))
+    e_full = err(reflected_radiance(tracer, surface, p, n, mirror))  # the default: 17 stratified points
+    e_inter = err(reflected_radiance(tracer, surface, p, n, mirror, interleave=il))
+    assert e_cn5 < 0.7 * e_mirror
+    assert e_cn5_inter < 1.2 * e_cn5  # ClimateNeRF's centre (weight 1/2) is each pixel's own ray
+    assert e_full < 0.6 * e_cn5
+    # Interleaved, shared points come from surface points a pixel away: at 64 x 48 a pixel is ten
+    # times the demo's and that dominates both rules' error (measured 0.0125 and 0.0127 here,
+    # against 0.0035 for the stratified rule at every pixel); at 640 x 360 the stratified rule
+    # interleaved is 2.6x better than ClimateNeRF's (`geoweather bench --only flood`).
+    assert e_inter < 1.1 * e_cn5_inter
 
 
 @pytest.mark.parametrize("lobe,reflectance,reuse,fog", [
@@ -473,3 +484,16 @@ def test_water_ends_at_the_scene_ground_extent_unless_asked_to_reach_the_horizon
 def test_far_field_is_checked():
     with pytest.raises(ConfigError, match="flood.far_field"):
         gw.Flood(far_field="everywhere")
+
+
+@pytest.mark.parametrize("kw,field", [(dict(lobe_points=6), "flood.lobe_points"), (dict(lobe_points=0), "flood.lobe_points"),
+                                      (dict(lobe_points=True), "flood.lobe_points"), (dict(lobe_rule="gauss"), "flood.lobe_rule"),
+                                      (dict(lobe_rule="climatenerf", lobe_points=9), "flood.lobe_points")])
+def test_bad_lobe_quadrature_names_the_field(kw, field):
+    with pytest.raises(ConfigError, match=field):
+        gw.Flood(**kw)
+
+
+def test_climatenerf_preset_keeps_its_5_sigma_points():
+    f = gw.Flood.climatenerf(level_m=0.3)
+    assert (f.lobe_rule, f.lobe_points, f.level_m) == ("climatenerf", 5, 0.3)

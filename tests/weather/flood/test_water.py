@@ -105,16 +105,17 @@ def test_interleave_kernels_match_numpy(subset):
     src = W._interleave_sources(il)
     np.testing.assert_array_equal(src, W._interleave_sources_numpy(il))
     m = len(il.block)
-    centre, own = rng.random((m, 3), dtype=np.float32), rng.random((m, 3), dtype=np.float32)
     mi, si = np.nonzero(src < 0)
     assert subset == "image" or len(mi) > 0
     for a, b in zip(W._interleave_missing(src), (mi, si)):
         np.testing.assert_array_equal(a, b)
-    missing = rng.random((len(mi), 3), dtype=np.float32)
     src[mi, si] = -1 - np.arange(len(mi))
-    _, w = optics.sigma_point_rule(1000.0)
-    fast = W._interleave_combine(centre, own, src, missing, w)
-    np.testing.assert_array_equal(fast, W._interleave_combine_numpy(centre, own, src, missing, w))
+    for rule in (optics.lobe_rule(1000.0, points=5, rule="climatenerf"), optics.lobe_rule(1000.0, points=13)):
+        p = rule.per_parity
+        centre, own = rng.random((m, 3), dtype=np.float32), rng.random((p * m, 3), dtype=np.float32)
+        missing = rng.random((p * len(mi), 3), dtype=np.float32)
+        fast = W._interleave_combine(centre, own, src, missing, rule)
+        np.testing.assert_array_equal(fast, W._interleave_combine_numpy(centre, own, src, missing, rule))
 
 
 @pytest.mark.parametrize("calm", [False, True], ids=["waves", "calm"])
