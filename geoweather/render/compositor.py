@@ -37,8 +37,9 @@ def render_frame(
     Supersampled by s, colour and masks are the box filter of the s x s sub-samples; depth and
     labels are those of the ray through the pixel centre. For odd s that is sub-sample s // 2;
     for even s no sub-sample is centred (the middle ones are 1/(2s) px off on both axes), so the
-    centre rays are traced as a frame of their own (primary hits and interfaces, no particles or
-    media, which change neither depth nor labels) at about 1/s^2 of the supersampled cost."""
+    centre rays are traced as a frame of their own for depth and labels alone: primary hits, no
+    shading, and each interface's `interface_depth_labels` (no particles or media, which change
+    neither), a fraction of 1/s^2 of the supersampled cost."""
     if camera_velocity is None:
         camera_velocity = camera.velocity_m_s if camera.velocity_m_s is not None else (0.0, 0.0, 0.0)
     timings: dict[str, float] = {}
@@ -65,16 +66,18 @@ def render_frame(
     if s > 1 and s % 2 == 0:
         # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
         with _timed(timings, "centre_rays"):
-            centre, _ = _trace(tracer, camera, {}, **fctx)
+            centre, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
     with _timed(timings, "resolve"):
         frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
     return frame
 
 
 def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,
-           camera_velocity: tuple) -> tuple[FrameBuffers, FrameContext]:
+           camera_velocity: tuple, depth_labels_only: bool = False) -> tuple[FrameBuffers, FrameContext]:
     """Primary rays of `cam`, shaded, then every layer's interface: the frame's buffers before
-    media and particles."""
+    media and particles. depth_labels_only: buffers whose depth and labels are the frame's and
+    whose colour is not (zeros where no interface wrote any): no shading, no shadow rays, and the
+    interfaces' `interface_depth_labels`."""
     with _timed(timings, "rays"):
         origin, dirs = cam.rays()
         dirs = dirs.reshape(-1, 3)
@@ -82,7 +85,11 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
     with _timed(timings, "shade"):
-        rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
+        if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
+            # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
+            rgb, depth, labels = np.zeros((len(dirs), 3), np.float32), hits.t.copy(), tracer.labels_of(hits)
+        else:  # a splat's own primary view gives its depth and labels with its colour
+            rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
     buf = FrameBuffers(
         h=cam.height,
         w=cam.width,
@@ -99,7 +106,10 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
     for layer in tracer.layers:
         if _overrides(layer, "apply_interface"):
             with _timed(timings, f"interface:{layer.name}"):
-                layer.apply_interface(ctx, buf)
+                if depth_labels_only:
+                    layer.interface_depth_labels(ctx, buf)
+                else:
+                    layer.apply_interface(ctx, buf)
     return buf, ctx
 
 

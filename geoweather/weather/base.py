@@ -50,6 +50,13 @@ class WeatherLayer:
     def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> None:
         return None
 
+    def interface_depth_labels(self, ctx: FrameContext, buf: FrameBuffers) -> None:
+        """What `apply_interface` does to buf.depth and buf.labels, alone (the colour may be left
+        as it is): the renderer asks it for the centre rays of even supersampling, which give a
+        pixel's depth and label only. The default runs `apply_interface`, which is exact; a
+        weather whose interface colour is costly (the flood's reflections) overrides it."""
+        self.apply_interface(ctx, buf)
+
     def particles(self, ctx: FrameContext, buf: FrameBuffers) -> ParticleSplats | ParticleLayer | None:
         return None
 

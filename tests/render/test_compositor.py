@@ -130,3 +130,24 @@ def test_even_supersampling_labels_and_depth_match_the_unsupersampled_frame(stre
     np.testing.assert_array_equal(two.depth, one.depth)
     big = render_frame(tr, cam.resized(80, 48))
     np.testing.assert_allclose(two.rgb, big.rgb.reshape(24, 2, 40, 2, 3).mean((1, 3)), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("camera_z", [1.6, 0.2], ids=["above_water", "submerged_camera"])
+def test_even_supersampling_centre_rays_skip_shading_and_keep_depth_and_labels(street, camera_z):
+    """The centre rays of even s are traced for depth and labels alone (no shading, the flood's
+    `interface_depth_labels` instead of its reflections): the same depth and labels as the plain
+    frame of a flooded, snowy street, from above the water and from a camera under it."""
+    import dataclasses
+
+    from geoweather.weather import Flood, Snow
+
+    cam = street.default_cameras(3, width=40, height=24)[1]
+    c2w = cam.c2w.copy()
+    c2w[2, 3] = camera_z
+    cam = dataclasses.replace(cam, c2w=c2w)
+    tr = Tracer(street, [w.prepare(street, [cam]) for w in (Snow(depth_m=0.05), Flood(level_m=0.4, aa_budget=0.0))])
+    one = render_frame(tr, cam)
+    two = render_frame(tr, cam, supersample=2)
+    assert (one.labels == LABELS["water"]).any()
+    np.testing.assert_array_equal(two.labels, one.labels)
+    np.testing.assert_array_equal(two.depth, one.depth)

@@ -230,6 +230,17 @@ class FloodLayer(WeatherLayer):
         buf.mask("water")[res.through] = 1.0
         self._antialias(ctx, buf, res, screen)
 
+    def interface_depth_labels(self, ctx, buf) -> None:
+        """`apply_interface`'s depth, labels and water mask without its colour: where primary
+        rays show the water surface (`water.surface_depth`), no reflected or refracted ray."""
+        from .water import surface_depth
+
+        surf, s = surface_depth(self.surface, buf.origins, buf.dirs, buf.hits.t, ctx.t)
+        if not surf.any():  # no water in view
+            return
+        buf.depth = np.where(surf, s, buf.depth).astype(np.float32)
+        buf.labels = np.where(surf, np.uint8(WATER), buf.labels).astype(np.uint8)
+
     def _antialias(self, ctx, buf, res, screen) -> None:
         """Re-render the pixels that need it with k x k sub-pixel rays (the whole pipeline: scene
         hit, shading, water, camera media), averaged into the pixel; their media are applied here,

@@ -386,6 +386,29 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     return WaterResult(out_rgb, surf, depth, through, media, normals)
 
 
+def surface_depth(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray,
+                  t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which of N rays show the water surface, and where: `trace_through_water`'s `surface` and
+    `depth` there, from the crossings alone (no secondary rays). origins (N, 3) (a broadcast
+    view) or (3,), dirs (N, 3) unit, hit_t (N,) scene hit distances. -> (surface (N,) bool,
+    distance (N,) float64 to the crossing, inf where none)."""
+    dirs = np.ascontiguousarray(dirs, np.float32)
+    x = surface.cross(origins, dirs, hit_t, t)
+    wet = x.meets
+    if surface.bounded:
+        wet = x.meets.copy()
+        im = np.flatnonzero(wet)
+        wet[im] = surface.is_wet(x.point[im])
+    shows = wet & x.in_air
+    under = ~x.in_air  # a submerged origin sees the surface from below where it meets it
+    if surface.bounded and under.any():
+        ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), dirs.shape)
+        iu = np.flatnonzero(under)
+        under[iu] = surface.is_wet(np.ascontiguousarray(ob[iu], np.float32))
+    shows |= wet & under
+    return shows, np.where(shows, x.s, np.inf)
+
+
 def attenuate_in_water(radiance: np.ndarray, dist: np.ndarray, opt: WaterOptics) -> np.ndarray:
     """L t_c + c (1 - t_c), t_c = exp(-beta_c D) (ClimateNeRF supp. Eq. 16). radiance (N, 3),
     dist (N,) metres; an infinite path (a ray leaving the scene under water) sees only the water
