@@ -160,9 +160,11 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
                                     and rule.n_points == default.lobe_points)
     for k in (5, 16) if ctx.quick else (5, 16, 64):
         t, val = median_time(lambda: monte_carlo(k, 7), max(1, ctx.repeats // 2))
-        out.append(row(f"monte_carlo_{k}rays", t, val, k, len(sub)))
-    out.append(BenchResult(f"flood/reflection/reference_mc_{n_ref}rays", t_ref, None, "", "",
-                           {"pixels": len(sub), "rays_per_pixel": n_ref, "mean_fresnel_R": float(Rs.mean())}))
+        # timed on the subset: scaled to all water pixels, as the quadrature rows are timed
+        out.append(row(f"monte_carlo_{k}rays", t * len(p) / len(sub), val, k, len(p)))
+        out[-1].extra["timed_pixels"] = len(sub)
+    out.append(BenchResult(f"flood/reflection/reference_mc_{n_ref}rays", t_ref * len(p) / len(sub), None, "", "",
+                           {"pixels": len(p), "timed_pixels": len(sub), "rays_per_pixel": n_ref, "mean_fresnel_R": float(Rs.mean())}))
     return out
 
 

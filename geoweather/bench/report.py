@@ -44,8 +44,8 @@ def current_defaults() -> dict[str, str]:
         from ..weather import Flood
 
         fl = Flood()
-        out["reflection"] = ("flood/reflection/sigma_5rays_interleaved_2x2" if fl.sigma_interleave
-                             else "flood/reflection/sigma_5rays")
+        rule = "climatenerf_5pts" if fl.lobe_rule == "climatenerf" else f"stratified_{fl.lobe_points}pts"
+        out["reflection"] = f"flood/reflection/{rule}" + ("_interleaved_2x2" if fl.sigma_interleave else "")
         out["aa"] = f"flood/aa/adaptive_budget{fl.aa_budget:g}_k{fl.aa_samples}"
     except Exception:  # noqa: BLE001 - a report still renders without the defaults it cannot read
         pass
@@ -72,27 +72,60 @@ def current_defaults() -> dict[str, str]:
     return out
 
 
+KNEE_REVIEW = {
+    "reflection": (
+        "Knee review (issue 16; loaded 2-core figures, demo view, 2000 water pixels against 4096 rays): relative "
+        "RMSE by reflection rays a water pixel, interleaved: 2 rays (5 stratified points) 9.4 %, 3 (9) 6.1 %, "
+        "4 (13) 5.1 %, 5 (17) 4.3 %, 7 (25) 3.5 %; ClimateNeRF's 5 sigma points 11.2 % at 2 rays, 11.2 % at "
+        "5. The old default (the 5 sigma points, interleaved) was off its curve: the stratified 5-point rule "
+        "costs the same and is more accurate. The curve bends at 9-13 points; the default is 17, the fewest "
+        "that meet issue 16's 5 % target, at the ray count ClimateNeRF's 5 points cost traced at every pixel. "
+        "Monte Carlo rows are timed on the 2000-pixel subset and scaled to all water pixels."),
+    "aa": (
+        "Knee review: the default budget 0.005 (k = 4) is before the knee by the elasticity rule (0.02 and the "
+        "uniform 2 x 2 frame buy error at better than Monte Carlo's rate in the loaded run), but those steps are "
+        "within the timing noise of a loaded machine (budget 0.005 timed faster than no anti-aliasing at all) "
+        "and uniform 2 x 2 costs 4x the frame's rays: the default stays; re-judge on the lead's quiet run."),
+    "snow-visibility": (
+        "Knee review: the error falls as Monte Carlo's (elasticity ~0.5 at every step: 1/sqrt(k) for k x the "
+        "rays), so the curve has no knee; k = 8 stays, set by the snow prepare budget (issue 16: <= 3 s) with a "
+        "mean |V_8 - V_512| of 0.005 (visibility in [0, 1])."),
+    "snow-cover": ("Knee review: the marching-cubes cover is the knee: ~100x faster than sphere tracing for an "
+                   "error of 0.5 % of the pixels."),
+    "field-band": "Knee review: not re-judged in this session (the field groups were not run).",
+    "raster": (
+        "Knee review: k = 3 sigma is on the curve but before the knee by the elasticity rule (k = 4 takes ~27 % "
+        "more raster time for ~30x less error), and it stays: its max error (0.004 of linear premultiplied colour at "
+        "40k streaks) is about one 8-bit step in the mid-tones, and the rain frame (>= 5 fps target, not met) "
+        "would pay for the wider footprint."),
+    "fog": "Knee review: the closed form is the fastest row and exact up to the reference's own quadrature error.",
+}
+"""Each family's default judged against its measured curve (issue 16): why it sits where it does."""
+
+
 def families(defaults: dict[str, str]) -> list[Family]:
     return [
         Family("reflection", "Glossy water reflection (SG lobe)", "flood/reflection/", defaults.get("reflection"),
                reference_row="flood/reflection/reference_mc_", exclude=("flood/reflection/reference_mc_",),
                why="Quadrature of the SG lobe against a converged Monte Carlo of the same lobe; relative RMSE "
-                   "of reflected radiance. Interleaving shares the 4 side points over 2x2 pixels (2 rays a pixel)."),
+                   "of reflected radiance. ClimateNeRF's 5 sigma points, and the stratified rule (equal-mass "
+                   "strata of the lobe on a spiral) at 5-25 points; interleaving shares the side points over 2x2 "
+                   "pixels (1 + (points - 1) / 4 rays a pixel). " + KNEE_REVIEW["reflection"]),
         Family("aa", "Anti-aliasing of the water", "flood/aa/", defaults.get("aa"), reference_row="flood/aa/reference_8x8",
                exclude=("flood/aa/reference_8x8",),
-               why="Adaptive supersampling of water pixels (budget, k sub-rays) and uniform s x s against an 8x8 frame."),
+               why="Adaptive supersampling of water pixels (budget, k sub-rays) and uniform s x s against an 8x8 frame. " + KNEE_REVIEW["aa"]),
         Family("snow-visibility", "Snow: fall visibility from k rays", "snow/visibility_k", defaults.get("snow-visibility"),
-               reference_key="reference_s", why="Jittered occlusion rays per surface point against 512 rays."),
+               reference_key="reference_s", why="Jittered occlusion rays per surface point against 512 rays. " + KNEE_REVIEW["snow-visibility"]),
         Family("snow-cover", "Snow cover surface", "snow/cover_", defaults.get("snow-cover"),
                reference_row="snow/cover_dense_reference", exclude=("snow/cover_dense_reference",),
-               why="Marching-cubes cover (Embree) and sphere tracing against dense marching of the same density."),
+               why="Marching-cubes cover (Embree) and sphere tracing against dense marching of the same density. " + KNEE_REVIEW["snow-cover"]),
         Family("field-band", "Field: narrow band around the mesh hit", "field-band/band_", defaults.get("field-band"),
                reference_row="field-band/full-volume",
-               why="Samples in the band (two extraction voxels wide) against full volume rendering, fine steps."),
+               why="Samples in the band (two extraction voxels wide) against full volume rendering, fine steps. " + KNEE_REVIEW["field-band"]),
         Family("raster", "Particles: Gaussian cut-off", "particles/rasterize/", defaults.get("raster"),
-               why="Rasterizer footprint cut-off (k sigma) and streak count against the exact per-pixel sum."),
+               why="Rasterizer footprint cut-off (k sigma) and streak count against the exact per-pixel sum. " + KNEE_REVIEW["raster"]),
         Family("fog", "Fog optical depth", "fog/", defaults.get("fog"),
-               why="Closed-form optical depth against midpoint quadrature of the same medium."),
+               why="Closed-form optical depth against midpoint quadrature of the same medium. " + KNEE_REVIEW["fog"]),
     ]
 
 
