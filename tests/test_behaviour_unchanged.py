@@ -24,7 +24,7 @@ Then "flood", "flood_basin" and "all" were re-recorded when the flood's default 
 quadrature became the stratified 17-point rule (issue 16: ClimateNeRF's 5 sigma points were 11 %
 relative RMSE off a converged Monte Carlo of the lobe, the new default 4.3 %). With
 `gw.Flood.climatenerf()` those three frames were checked bit-identical to the old recording
-first; the other six stayed bit-identical (the fog and camera kernels change no value).
+first; the other six stayed bit-identical (the camera-ray kernel changes no value).
 """
 from __future__ import annotations
 
