@@ -145,6 +145,16 @@ def cone_directions(axis: np.ndarray, half_angle_rad: float, k: int, phase: np.n
     n = len(phase)
     if k == 1 or half_angle_rad == 0:
         return np.broadcast_to(axis.astype(np.float32), (n, k, 3)).copy()
+    e1, e2, cos_t, sin_t = cone_frame(axis, half_angle_rad, k)
+    j = np.arange(k)
+    phi = j[None, :] * (np.pi * (3.0 - np.sqrt(5.0))) + np.asarray(phase, np.float64)[:, None]
+    d = (cos_t[None, :, None] * axis + (sin_t * np.cos(phi))[..., None] * e1 + (sin_t * np.sin(phi))[..., None] * e2)
+    return d.astype(np.float32)
+
+
+def cone_frame(axis: np.ndarray, half_angle_rad: float, k: int) -> tuple[np.ndarray, ...]:
+    """`cone_directions`' frame and strata: e1, e2 (3,) float64 perpendicular to the unit axis,
+    and the k stratified cos / sin (k,) of the polar angle."""
     helper = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1)
@@ -152,9 +162,7 @@ def cone_directions(axis: np.ndarray, half_angle_rad: float, k: int, phase: np.n
     j = np.arange(k)
     cos_t = 1.0 - (j + 0.5) / k * (1.0 - np.cos(half_angle_rad))
     sin_t = np.sqrt(np.clip(1.0 - cos_t**2, 0, 1))
-    phi = j[None, :] * (np.pi * (3.0 - np.sqrt(5.0))) + np.asarray(phase, np.float64)[:, None]
-    d = (cos_t[None, :, None] * axis + (sin_t * np.cos(phi))[..., None] * e1 + (sin_t * np.sin(phi))[..., None] * e2)
-    return d.astype(np.float32)
+    return e1, e2, cos_t, sin_t
 
 
 # --- nested voxel sampling ---------------------------------------------------------------------

@@ -21,11 +21,12 @@ import numpy as np
 
 from ...config import check_fits
 from ...geometry.frusta import finest_pixel_angle, spheres_in_frusta
-from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, nest_radii, nested_voxel_sampling
+from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, cone_frame, nest_radii, nested_voxel_sampling
 from ...geometry.sparse_mc import sparse_marching_cubes
 from ...physics.metaball_grid import MetaballGrid
 from ...physics.metaballs import flat_layer_field, gradient_normals, slope_weight, tau_for_depth
 from ...physics.snow_shading import greyscale, snow_radiance
+from ...conventions import RAY_OFFSET_FACTOR
 from ...rays import Hits, spawn_ray
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -146,14 +147,44 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     step = max(1, RAY_CHUNK // k)
     for s in range(0, n, step):
         e = min(n, s + step)
-        d = cone_directions(sky_dir, cone_rad, k, phase[s:e]).reshape(-1, 3)
-        p = np.repeat(points[s:e], k, axis=0)
-        nn = np.repeat(normals[s:e], k, axis=0)
-        occ = caster.occluded(spawn_ray(p, nn, d), d)
+        o, d = cone_rays(points[s:e], normals[s:e], sky_dir, cone_rad, k, phase[s:e])
+        occ = caster.occluded(o, d)
         vis[s:e] = 1.0 - occ.reshape(-1, k).mean(axis=1)
         if progress is not None:
             progress.update(e - s)
     return vis
+
+
+def cone_rays(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_angle_rad: float, k: int,
+              phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The k `geometry.sampling.cone_directions` of each point's phase as rays leaving the points
+    (origins as `rays.spawn_ray` offsets them), in one parallel pass: no (N k, 3) temporaries
+    but the outputs (the numpy steps took ~10 % of the street's snow prepare). points, normals
+    (N, 3) float32; phase (N,). -> (origins, dirs) (N k, 3) float32, point i's rays at rows
+    i k .. i k + k - 1. `cone_rays_numpy` is its reference."""
+    from ._snow_kernels import cone_rays_kernel
+
+    axis = np.asarray(axis, np.float64)
+    axis = axis / np.linalg.norm(axis)
+    n = len(phase)
+    o = np.empty((n * k, 3), np.float32)
+    d = np.empty((n * k, 3), np.float32)
+    if n == 0:
+        return o, d
+    on_axis = k == 1 or half_angle_rad == 0
+    e1, e2, cos_t, sin_t = (np.zeros(3), np.zeros(3), np.ones(k), np.zeros(k)) if on_axis else cone_frame(axis, half_angle_rad, k)
+    cone_rays_kernel(np.ascontiguousarray(points, np.float32), np.ascontiguousarray(normals, np.float32), axis, e1, e2,
+                     cos_t, sin_t, np.ascontiguousarray(phase, np.float64), float(np.pi * (3.0 - np.sqrt(5.0))),
+                     np.float32(RAY_OFFSET_FACTOR), bool(on_axis), o, d)
+    return o, d
+
+
+def cone_rays_numpy(points, normals, axis, half_angle_rad, k, phase) -> tuple[np.ndarray, np.ndarray]:
+    """`cone_rays` by its definition: `cone_directions`, each point repeated k times, `spawn_ray`."""
+    d = cone_directions(axis, half_angle_rad, k, phase).reshape(-1, 3)
+    p = np.repeat(np.asarray(points, np.float32), k, axis=0)
+    nn = np.repeat(np.asarray(normals, np.float32), k, axis=0)
+    return spawn_ray(p, nn, d), d
 
 
 def sun_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:

@@ -325,3 +325,23 @@ def test_style_image_sets_the_restyle_target(tmp_path):
     want = LabStats.of(read_rgb(path))
     np.testing.assert_allclose(got.mean, want.mean) and np.testing.assert_allclose(got.std, want.std)
     Snow(style=str(path))  # accepted as a config value
+
+
+@pytest.mark.parametrize("k,half_angle_deg", [(8, 15.0), (1, 15.0), (4, 0.0)], ids=["cone", "one_ray", "zero_angle"])
+def test_visibility_ray_kernel_matches_cone_directions_and_spawn_ray(k, half_angle_deg):
+    """The fused fall-visibility rays against their numpy definition (`cone_directions`, repeat,
+    `spawn_ray`): points far from the origin (the offset scales with |p|), normals facing both
+    ways, a ray exactly along the axis."""
+    from geoweather.weather.snow.snow_cover import cone_rays, cone_rays_numpy
+
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-300, 300, (200, 3)).astype(np.float32)
+    n = rng.normal(size=(200, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    axis = np.array([0.1, -0.2, 1.0])
+    phase = rng.uniform(0, 2 * np.pi, 200)
+    (o1, d1), (o2, d2) = cone_rays(p, n, axis, np.radians(half_angle_deg), k, phase), \
+        cone_rays_numpy(p, n, axis, np.radians(half_angle_deg), k, phase)
+    np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-7 * 300)
+    assert cone_rays(p[:0], n[:0], axis, 0.2, k, phase[:0])[0].shape == (0, 3)
