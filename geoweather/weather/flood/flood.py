@@ -89,7 +89,8 @@ class Flood(WeatherConfig):
     reflectance: float | None = None
     """Force the Fresnel reflectance R to this value in [0, 1] (1: a mirror); None: exact Fresnel."""
     sigma_interleave: bool = True
-    """Share sigma points between 2x2 neighbouring pixels: 2 reflection rays per pixel, not 5 (False: all 5 everywhere)."""
+    """Share the lobe's side points between 2x2 neighbouring pixels: 1 + (lobe_points - 1) / 4 reflection rays
+    a pixel (5 at the default 17), not lobe_points (False: every point at every pixel)."""
     reuse_frame_shading: bool = True
     """Reflected and refracted rays that hit points the camera sees take the frame's shading of them (False: shade every hit)."""
 
