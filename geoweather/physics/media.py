@@ -6,7 +6,11 @@ whose in-scattered radiance is a constant colour c (WeatherCity's fog, its Eq. 1
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ..jit import numba
 
 KOSCHMIEDER = float(-np.log(0.02))
 """3.912: the meteorological optical range V (2 % contrast threshold) has sigma = 3.912 / V."""
@@ -15,6 +19,8 @@ KOSCHMIEDER = float(-np.log(0.02))
 _EXP_LIMIT = 700.0
 # Below this |x| the series form of (1 - exp(-x)) / x is used (horizontal rays).
 _SERIES_EPS = 1e-6
+# Optical depths past ~104 give T below float32's smallest subnormal: clipped before the cast.
+_TAU_OPAQUE = 104.0
 
 
 def sigma_from_visibility(visibility_m: float) -> float:
@@ -122,7 +128,48 @@ def optical_depth_exponential(
 
 def fog_blend(radiance: np.ndarray, tau: np.ndarray, color: np.ndarray) -> np.ndarray:
     """L' = T L + (1 - T) c. radiance: (N, 3); tau: (N,); color: (3,). -> (N, 3) float32."""
-    # Optical depths past ~104 give T below float32's smallest subnormal: clip before the cast.
-    t = np.exp(-np.minimum(np.asarray(tau), 104.0)).astype(np.float32)[:, None]
+    t = np.exp(-np.minimum(np.asarray(tau), _TAU_OPAQUE)).astype(np.float32)[:, None]
     c = np.asarray(color, dtype=np.float32)
     return (radiance * t + c * (1.0 - t)).astype(np.float32)
+
+
+# --- the fast path of a homogeneous layer (fog without falloff, the rain's medium) ------------------
+
+@numba.njit(parallel=True, cache=True)
+def _layer_blend_kernel(radiance, oz, oz_stride, dz, dist, sigma, top_m, far_m, color, out):
+    """`fog_blend(radiance, optical_depth_layer(...), color)` per ray, fused: float64 length and
+    optical depth as `layer_length`, float32 blend as `fog_blend`. oz_stride 0: one origin."""
+    n = radiance.shape[0]
+    for i in numba.prange(n):
+        z0 = oz[i * oz_stride]
+        d = dz[i]
+        s = min(dist[i], far_m)
+        if z0 < top_m:  # inside the layer: up to the top when rising, else the whole segment
+            length = min(s, (top_m - z0) / d) if d > 0 else s
+        else:  # above it: only a descending ray enters, at t_top
+            length = max(s - (top_m - z0) / d, 0.0) if d < 0 else 0.0
+        t = np.float32(math.exp(-min(sigma * length, _TAU_OPAQUE)))
+        u = np.float32(1.0) - t
+        for c in range(3):
+            out[i, c] = radiance[i, c] * t + color[c] * u
+
+
+def layer_blend(radiance: np.ndarray, sigma: float, top_m: float, origin_z: np.ndarray, dir_z: np.ndarray,
+                dist: np.ndarray, color: np.ndarray, far_m: float = np.inf) -> np.ndarray:
+    """Radiance (N, 3) float32 after a homogeneous layer of extinction sigma > 0 [1/m] below
+    z = top_m, clear beyond far_m along each ray, in-scattering `color` (3,): one parallel pass,
+    the same as `fog_blend(radiance, optical_depth_layer(...), color)` (its reference; within
+    float32 rounding, test_layer_blend_equals_reference). origin_z: (N,) or (1,) (one origin);
+    dir_z, dist: (N,), dist may be inf."""
+    rad = np.ascontiguousarray(radiance, dtype=np.float32).reshape(-1, 3)
+    if sigma == 0.0:  # zero density: nothing changes, even along rays to infinity (no 0 * inf)
+        return rad.copy()
+    oz = np.ascontiguousarray(origin_z, dtype=np.float64).reshape(-1)
+    n = rad.shape[0]
+    if oz.shape[0] not in (1, n):
+        raise ValueError(f"layer_blend: origin_z has {oz.shape[0]} entries for {n} rays")
+    out = np.empty_like(rad)
+    _layer_blend_kernel(rad, oz, 0 if oz.shape[0] == 1 else 1, np.ascontiguousarray(dir_z, dtype=np.float64),
+                        np.ascontiguousarray(dist, dtype=np.float64), float(sigma), float(top_m), float(far_m),
+                        np.ascontiguousarray(color, dtype=np.float32), out)
+    return out

@@ -6,6 +6,8 @@ from hypothesis import strategies as st
 from geoweather.physics.media import (
     KOSCHMIEDER,
     fog_blend,
+    layer_blend,
+    optical_depth_layer,
     optical_depth_exponential,
     optical_depth_homogeneous,
     sigma_from_visibility,
@@ -106,3 +108,44 @@ def test_layer_optical_depth_is_additive_along_a_ray():
     whole = optical_depth_layer(0.02, 200.0, oz, dz, a + b)
     split = optical_depth_layer(0.02, 200.0, oz, dz, a) + optical_depth_layer(0.02, 200.0, oz + a * dz, dz, b)
     np.testing.assert_allclose(whole, split, rtol=1e-9, atol=1e-9)
+
+
+def _layer_rays(n=4000, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[:50, 2] = 0.0  # level rays: they never reach the top
+    dist = rng.exponential(300.0, n)
+    dist[::7] = np.inf  # rays to the sky
+    oz = rng.uniform(-5.0, 3000.0, n)  # origins below and above the layer
+    return rng.random((n, 3), dtype=np.float32), oz, d[:, 2], dist
+
+
+@pytest.mark.parametrize("far_m", [np.inf, 5000.0])
+@pytest.mark.parametrize("sigma", [2e-3, 5.0])
+def test_layer_blend_equals_reference(far_m, sigma):
+    rad, oz, dz, dist = _layer_rays()
+    color = np.array([0.5, 0.6, 0.7], np.float32)
+    ref = fog_blend(rad, optical_depth_layer(sigma, 1500.0, oz, dz, dist, far_m), color)
+    np.testing.assert_allclose(layer_blend(rad, sigma, 1500.0, oz, dz, dist, color, far_m), ref, rtol=0, atol=1e-6)
+    # one origin for every ray (a camera's primary rays) is the same as that origin repeated
+    one = layer_blend(rad, sigma, 1500.0, oz[:1], dz, dist, color, far_m)
+    ref1 = fog_blend(rad, optical_depth_layer(sigma, 1500.0, np.full_like(oz, oz[0]), dz, dist, far_m), color)
+    np.testing.assert_allclose(one, ref1, rtol=0, atol=1e-6)
+
+
+def test_layer_blend_zero_density_is_exactly_transparent_even_to_infinity():
+    rad, oz, dz, dist = _layer_rays(200)
+    np.testing.assert_array_equal(layer_blend(rad, 0.0, 1500.0, oz, dz, dist, np.ones(3)), rad)
+
+
+def test_layer_blend_opaque_layer_is_the_medium_colour():
+    rad, _, _, _ = _layer_rays(10)
+    out = layer_blend(rad, 1e6, 1500.0, np.zeros(1), np.zeros(10), np.full(10, np.inf), np.array([0.2, 0.3, 0.4]))
+    np.testing.assert_allclose(out, np.broadcast_to([0.2, 0.3, 0.4], (10, 3)), atol=1e-7)
+    assert np.isfinite(out).all()
+
+
+def test_layer_blend_refuses_origins_that_do_not_match_the_rays():
+    with pytest.raises(ValueError, match="origin_z"):
+        layer_blend(np.zeros((4, 3)), 1.0, 10.0, np.zeros(3), np.zeros(4), np.ones(4), np.ones(3))

@@ -23,6 +23,7 @@ from ...config import ConfigError, check_color, check_finite, check_positive, se
 from ...physics.media import (
     KOSCHMIEDER,
     fog_blend,
+    layer_blend,
     optical_depth_exponential,
     optical_depth_layer,
     sigma_from_visibility,
@@ -131,6 +132,18 @@ class FogMedium(Medium):
         )
 
     def attenuate(self, radiance, origins, dirs, dist):
+        if self.sigma == 0.0:
+            return radiance
+        c = self.config
+        if c.height_falloff_m is None:  # a homogeneous layer: the fused kernel
+            o = np.asarray(origins).reshape(-1, 3)
+            oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]  # one broadcast origin is passed as one
+            return layer_blend(radiance, self.sigma, float(c.top_m), oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist,
+                               self.color, float(c.clear_beyond_m))
+        return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)
+
+    def attenuate_reference(self, radiance, origins, dirs, dist):
+        """`attenuate` in numpy (`fog_blend` of `optical_depth`): its definition."""
         if self.sigma == 0.0:
             return radiance
         return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)

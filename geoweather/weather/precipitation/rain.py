@@ -54,7 +54,7 @@ from typing import ClassVar
 import numpy as np
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ...physics.media import KOSCHMIEDER, fog_blend, optical_depth_layer
+from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, optical_depth_layer
 from ...physics.particles import (
     Population,
     SpawnBox,
@@ -279,6 +279,16 @@ class RainMedium(Medium):
         return optical_depth_layer(self.sigma, self.top_m, oz, v[:, 2], d, self.far_m)
 
     def attenuate(self, radiance, origins, dirs, dist):
+        if self.sigma == 0.0:
+            return radiance
+        o = np.asarray(origins).reshape(-1, 3)
+        # one origin broadcast over the rays (a camera's primary rays) is passed as one
+        oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]
+        return layer_blend(radiance, self.sigma, self.top_m, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist,
+                           self.color, self.far_m)
+
+    def attenuate_reference(self, radiance, origins, dirs, dist):
+        """`attenuate` in numpy (`fog_blend` of `optical_depth`): its definition."""
         if self.sigma == 0.0:
             return radiance
         return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)

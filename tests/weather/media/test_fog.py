@@ -1,9 +1,12 @@
 import math
 
+import numpy as np
+
 import pytest
 
 from geoweather.config import ConfigError
 from geoweather.weather import WEATHERS, Fog, Smog
+from geoweather.weather.media.fog import FogMedium
 
 
 def test_visibility_sets_extinction_by_koschmieder():
@@ -41,3 +44,16 @@ def test_smog_preset_is_coloured_and_denser_than_default_fog():
 
 def test_registry_knows_fog_and_smog():
     assert WEATHERS["fog"] is Fog and WEATHERS["smog"] is Smog
+
+
+@pytest.mark.parametrize("kw", [{}, {"height_falloff_m": 20.0}])
+def test_fog_attenuate_equals_its_numpy_definition(kw):
+    medium = FogMedium(Fog(visibility_m=80.0, **kw))
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    dist = np.where(np.arange(500) % 4 == 0, np.inf, rng.exponential(60.0, 500))
+    rgb = rng.random((500, 3), dtype=np.float32)
+    for origins in (np.broadcast_to(np.array([0.0, 0.0, 1.6], np.float32), d.shape), rng.uniform(0, 40, (500, 3))):
+        np.testing.assert_allclose(medium.attenuate(rgb, origins, d, dist),
+                                   medium.attenuate_reference(rgb, origins, d, dist), rtol=0, atol=1e-6)

@@ -268,6 +268,18 @@ def test_the_rain_medium_is_beer_lambert_in_the_frame(street):
     assert rain.prepare(street, [cam]).medium is None
 
 
+def test_the_rain_medium_kernel_equals_its_numpy_definition(street):
+    cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
+    med = Rain(rate_mm_h=50.0).prepare(street, [cam]).medium
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    rgb = np.random.default_rng(1).random((len(d), 3), dtype=np.float32)
+    dist = np.where(np.arange(len(d)) % 5 == 0, np.inf, 3.0 + np.arange(len(d)) % 97)
+    for origins in (np.broadcast_to(o, d.shape), np.asarray(o, np.float32) + np.zeros_like(d)):  # one origin; one a ray
+        np.testing.assert_allclose(med.attenuate(rgb, origins, d, dist), med.attenuate_reference(rgb, origins, d, dist),
+                                   rtol=0, atol=1e-6)
+
+
 def test_sky_is_continuous_as_the_rain_rate_goes_to_zero(street):
     cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
     medium = RainMedium(rain_extinction_per_m(1e-6), np.array([0.2, 0.2, 0.2], np.float32))
