@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import ConfigError, check_finite, check_positive, check_vector
+from ..jit import numba
 from ..conventions import WORLD_UP
 
 # --- counter-based randomness ----------------------------------------------------------------
@@ -216,7 +217,38 @@ def particle_state(pop: Population, t: float, box: SpawnBox) -> ParticleState:
 
     position = home * size + drift t + sum_k a_k sin(w_k t + phi_k), taken modulo the box: a
     periodic field, so the result depends on the box only through which period it selects.
+    One numba pass (`particle_state_reference` is the numpy definition, within 1e-9 m).
     """
+    t = check_finite("t", t)
+    n = len(pop)
+    pos = np.empty((n, 3))
+    vel = np.empty((n, 3))
+    _state_kernel(pop.home, pop.drift, pop.turb_amp, pop.turb_omega, pop.turb_phase, float(t),
+                  np.asarray(box.lo, np.float64), np.asarray(box.size, np.float64),
+                  bool(pop.turb_amp.any()), pos, vel)
+    return ParticleState(pos, vel)
+
+
+@numba.njit(parallel=True, cache=True)
+def _state_kernel(home, drift, amp, omega, phase, t, lo, size, sway, pos, vel):
+    n, k_terms = omega.shape
+    for i in numba.prange(n):
+        for c in range(3):
+            p = home[i, c] * size[c] + drift[i, c] * t
+            v = drift[i, c]
+            if sway:  # rain has no sway: no sines
+                for k in range(k_terms):
+                    arg = omega[i, k] * t + phase[i, k, c]
+                    p += amp[i, k, c] * math.sin(arg)
+                    v += amp[i, k, c] * omega[i, k] * math.cos(arg)
+            # the periodic field: p - lo taken modulo the box size (Python's sign convention,
+            # as np.mod: the result lies in [0, size))
+            pos[i, c] = lo[c] + (p - lo[c]) % size[c]
+            vel[i, c] = v
+
+
+def particle_state_reference(pop: Population, t: float, box: SpawnBox) -> ParticleState:
+    """`particle_state` in numpy: its definition."""
     t = check_finite("t", t)
     size = np.asarray(box.size, dtype=np.float64)
     lo = np.asarray(box.lo, dtype=np.float64)
@@ -321,6 +353,69 @@ def streak_energy_scale(positions: np.ndarray, velocity_ref: np.ndarray, velocit
     det_b, q_ref = footprint_quad(positions, vref * e, r, w2c=w2c, fx=fx, fy=fy, dilation_px2=dilation_px2)
     _, q_rel = footprint_quad(positions, vrel * e, r, w2c=w2c, fx=fx, fy=fy, dilation_px2=dilation_px2)
     return np.sqrt((1.0 + q_ref) / (1.0 + q_rel))
+
+
+@numba.njit(cache=True)
+def _footprint_q(px, py, pz, d0, d1, d2, r2, w2c, fx, fy, dilation):
+    """`footprint_quad` of one particle: w^T B^-1 w (0 behind the camera)."""
+    x = w2c[0, 0] * px + w2c[0, 1] * py + w2c[0, 2] * pz + w2c[0, 3]
+    y = w2c[1, 0] * px + w2c[1, 1] * py + w2c[1, 2] * pz + w2c[1, 3]
+    z = w2c[2, 0] * px + w2c[2, 1] * py + w2c[2, 2] * pz + w2c[2, 3]
+    if z <= 1e-6:
+        return 0.0
+    dcx = w2c[0, 0] * d0 + w2c[0, 1] * d1 + w2c[0, 2] * d2
+    dcy = w2c[1, 0] * d0 + w2c[1, 1] * d1 + w2c[1, 2] * d2
+    dcz = w2c[2, 0] * d0 + w2c[2, 1] * d1 + w2c[2, 2] * d2
+    wx = fx * (dcx / z - x * dcz / (z * z)) / math.sqrt(12.0)
+    wy = fy * (dcy / z - y * dcz / (z * z)) / math.sqrt(12.0)
+    a = r2 * (fx / z) ** 2 * (1.0 + (x / z) ** 2) + dilation
+    b = r2 * (fx / z) * (fy / z) * (x / z) * (y / z)
+    c = r2 * (fy / z) ** 2 * (1.0 + (y / z) ** 2) + dilation
+    return (c * wx * wx - 2.0 * b * wx * wy + a * wy * wy) / (a * c - b * b)
+
+
+@numba.njit(parallel=True, cache=True)
+def _streak_kernel(pos, v_world, cam_v, radius, base, exposure_s, w2c, fx, fy, dilation, scales, quats, alpha):
+    for i in numba.prange(pos.shape[0]):
+        vx, vy, vz = v_world[i, 0] - cam_v[0], v_world[i, 1] - cam_v[1], v_world[i, 2] - cam_v[2]
+        r = radius[i]
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        length = speed * exposure_s
+        scales[i, 0] = r
+        scales[i, 1] = r
+        scales[i, 2] = math.sqrt(r * r + length * length / 12.0)
+        ux, uy, uz = 0.0, 0.0, 1.0
+        if speed > 0:
+            ux, uy, uz = vx / speed, vy / speed, vz / speed
+        if uz < 0:  # align with +-v so that u_z >= 0 (see `streak_shapes`)
+            ux, uy, uz = -ux, -uy, -uz
+        qn = math.sqrt((1.0 + uz) ** 2 + uy * uy + ux * ux)
+        quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3] = (1.0 + uz) / qn, -uy / qn, ux / qn, 0.0
+        r2 = r * r
+        e = exposure_s
+        q_ref = _footprint_q(pos[i, 0], pos[i, 1], pos[i, 2], v_world[i, 0] * e, v_world[i, 1] * e,
+                             v_world[i, 2] * e, r2, w2c, fx, fy, dilation)
+        q_rel = _footprint_q(pos[i, 0], pos[i, 1], pos[i, 2], vx * e, vy * e, vz * e, r2, w2c, fx, fy, dilation)
+        alpha[i] = min(base[i] * math.sqrt((1.0 + q_ref) / (1.0 + q_rel)), 1.0)
+
+
+def energy_streaks(positions: np.ndarray, v_world: np.ndarray, camera_velocity, radius_m: np.ndarray,
+                   opacity: np.ndarray, *, exposure_s: float, w2c: np.ndarray, fx: float, fy: float,
+                   dilation_px2: float = STREAK_DILATION_PX2) -> tuple[StreakShapes, np.ndarray]:
+    """`streak_shapes` of the velocity relative to the camera and the peak alpha
+    min(opacity x `streak_energy_scale`, 1) of N particles, in one numba pass (those two are
+    its definition, test_energy_streaks_equal_their_definition). positions, v_world: (N, 3)
+    world, m, m/s; camera_velocity (3,); radius_m, opacity (N,) (opacity: a still camera's).
+    -> (shapes, alpha (N,) float32)."""
+    e = check_positive("exposure_s", exposure_s, allow_zero=True)
+    p = np.ascontiguousarray(positions, np.float64).reshape(-1, 3)
+    n = len(p)
+    scales, quats, alpha = np.empty((n, 3)), np.empty((n, 4)), np.empty(n)
+    _streak_kernel(p, np.ascontiguousarray(v_world, np.float64).reshape(-1, 3), np.asarray(camera_velocity, np.float64),
+                   np.ascontiguousarray(np.broadcast_to(radius_m, (n,)), np.float64),
+                   np.ascontiguousarray(np.broadcast_to(opacity, (n,)), np.float64), e,
+                   np.ascontiguousarray(w2c, np.float64), float(fx), float(fy), float(dilation_px2), scales, quats, alpha)
+    return StreakShapes(scales, quats), alpha.astype(np.float32)
 
 
 # --- rain as a medium -----------------------------------------------------------------------------

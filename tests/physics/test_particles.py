@@ -15,13 +15,16 @@ from geoweather.physics.particles import (
     MP_N0_PER_M3_MM,
     SpawnBox,
     camera_box,
+    energy_streaks,
     marshall_palmer_density,
     marshall_palmer_slope,
     particle_state,
+    particle_state_reference,
     rain_population,
     rain_terminal_velocity,
     sample_drop_diameters,
     snow_population,
+    streak_energy_scale,
     streak_shapes,
     uniforms,
 )
@@ -143,6 +146,40 @@ def test_zero_particles():
     assert s.positions.shape == (0, 3) and s.velocities.shape == (0, 3)
     shapes = streak_shapes(s.velocities, exposure_s=0.01, radius_m=0.001)
     assert shapes.scales.shape == (0, 3) and shapes.quats.shape == (0, 4)
+    fused, alpha = energy_streaks(s.positions, s.velocities, np.zeros(3), np.zeros(0), np.zeros(0), exposure_s=0.01,
+                                  w2c=np.eye(4), fx=100.0, fy=100.0)
+    assert fused.scales.shape == (0, 3) and alpha.shape == (0,)
+
+
+@pytest.mark.parametrize("t", [0.0, 1.37, -3.0, 1234.5])
+@pytest.mark.parametrize("kind", ["rain", "snow"])
+def test_particle_state_kernel_equals_its_numpy_definition(kind, t):
+    pop = (rain_population(3, 3000, rate_mm_h=5.0, wind=(1.5, 0.0, 0.0)) if kind == "rain"
+           else snow_population(3, 3000, wind=(0.5, 0.2, 0.0)))
+    a, b = particle_state(pop, t, BOX), particle_state_reference(pop, t, BOX)
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.velocities, b.velocities, rtol=0, atol=1e-12)
+    lo, hi = np.asarray(BOX.lo), np.asarray(BOX.lo) + np.asarray(BOX.size)
+    assert (a.positions >= lo).all() and (a.positions < hi).all()
+
+
+@pytest.mark.parametrize("cam_v", [(0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (70.0, 5.0, 0.0), (0.0, 0.0, -6.5)])
+def test_energy_streaks_equal_their_definition(cam_v):
+    """The fused kernel against streak_shapes and min(opacity x streak_energy_scale, 1),
+    particles behind the camera and a camera moving with the drops (alpha clipped at 1) included."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform([-4, -4, -2], [4, 4, 12], (2000, 3))  # camera at the origin looking +z: some behind it
+    vel = np.array([0.0, 0.0, -6.5]) + rng.normal(0, 0.5, (2000, 3))
+    radius = rng.uniform(0.5e-3, 3e-3, 2000)
+    opacity = rng.uniform(0.05, 0.9, 2000)
+    w2c = np.eye(4)
+    shapes, alpha = energy_streaks(pos, vel, cam_v, radius, opacity, exposure_s=1 / 60, w2c=w2c, fx=300.0, fy=300.0)
+    v_rel = vel - np.asarray(cam_v)
+    ref = streak_shapes(v_rel, exposure_s=1 / 60, radius_m=radius)
+    scale = streak_energy_scale(pos, vel, v_rel, radius, exposure_s=1 / 60, w2c=w2c, fx=300.0, fy=300.0)
+    np.testing.assert_allclose(shapes.scales, ref.scales, rtol=1e-12)
+    np.testing.assert_allclose(shapes.quats, ref.quats, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(alpha, np.minimum(opacity * scale, 1.0).astype(np.float32), rtol=1e-6)
 
 
 # --- drop sizes and fall speeds ----------------------------------------------------------------

@@ -59,6 +59,7 @@ from ...physics.particles import (
     Population,
     SpawnBox,
     camera_box,
+    energy_streaks,
     marshall_palmer_density,
     particle_state,
     rain_extinction_per_m,
@@ -70,6 +71,7 @@ from ...physics.particles import (
 from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
 
@@ -102,13 +104,38 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     """The particles of `pop` at time t that `camera` can see, as streak Gaussians.
 
     Particles behind the camera's near plane are dropped before anything else, then those the
-    fall map shelters; streaks are stretched by the velocity relative to the camera and their
-    opacity scaled so each keeps the energy of the streak a still camera sees
-    (`streak_energy_scale`; a camera moving with the drops makes them shorter and denser, up to
-    alpha 1). color: (3,) or (N, 3) for the drawn particles (default `look.color`), or a
-    callable (positions (K, 3)) -> (K, 3).
-    -> (splats, counts of particles {"total", "in_front", "sheltered"}).
+    fall map shelters, then those whose streak cannot touch the image (`_in_view`), all in one
+    numba pass (`particle_splats_reference` is the numpy definition); streaks are stretched by
+    the velocity relative to the camera and their opacity scaled so each keeps the energy of
+    the streak a still camera sees (`streak_energy_scale`; a camera moving with the drops makes
+    them shorter and denser, up to alpha 1). color: (3,) or (N, 3) for the drawn particles
+    (default `look.color`), or a callable (positions (K, 3)) -> (K, 3).
+    -> (splats, counts of particles {"total", "in_front", "sheltered", "in_view"}).
     """
+    state = particle_state(pop, t, box)
+    w2c = np.linalg.inv(camera.c2w)
+    flags = np.empty(len(pop), np.uint8)
+    fm = fall_map
+    none2, v0 = np.zeros((0, 0), np.float32), np.zeros(3)
+    visibility_kernel(
+        state.positions, state.velocities, w2c, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+        int(camera.width), int(camera.height), PARTICLE_NEAR_M, float(look.exposure_s),
+        np.asarray(camera_velocity, np.float64), VIEW_REACH_M, VIEW_MARGIN_PX,
+        none2 if fm is None else fm.dist, np.zeros(2) if fm is None else np.asarray(fm.origin, np.float64),
+        1.0 if fm is None else float(fm.cell_m), 0.0 if fm is None else float(fm.top),
+        *((v0, v0, v0, v0) if fm is None else (np.asarray(a, np.float64) for a in (fm.fall_dir, fm.up, fm.e1, fm.e2))),
+        float(PARTICLE_TOL_M), flags)
+    n_of = np.bincount(flags, minlength=4)
+    counts = {"total": len(pop), "in_front": int(len(pop) - n_of[BEHIND]), "sheltered": int(n_of[SHELTERED]),
+              "in_view": int(n_of[DRAWN])}
+    keep = np.flatnonzero(flags == DRAWN)
+    return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
+
+
+def particle_splats_reference(pop: Population, t: float, camera, *, box: SpawnBox, look: ParticleLook,
+                              fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0),
+                              color: np.ndarray | None = None) -> tuple[ParticleSplats, dict]:
+    """`particle_splats` in numpy, step by step: its definition."""
     state = particle_state(pop, t, box)
     w2c = np.linalg.inv(camera.c2w)
     z = dot3(state.positions, w2c[2, :3]) + w2c[2, 3]
@@ -120,17 +147,22 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     keep = keep[_in_view(state.positions[keep], state.velocities[keep], camera, w2c, look.exposure_s,
                          camera_velocity)]
     counts["in_view"] = len(keep)
+    return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
+
+
+def _streaks(state, pop: Population, keep: np.ndarray, camera, w2c: np.ndarray, look: ParticleLook, camera_velocity,
+             color) -> ParticleSplats:
     pos = state.positions[keep]
-    v_world = state.velocities[keep]
     radius = pop.diameter_mm[keep] * 5e-4
-    splats = moving_splats(pos, v_world, radius, camera, w2c=w2c, look=look, camera_velocity=camera_velocity,
-                           color=color(pos) if callable(color) else color)
-    return splats, counts
+    return moving_splats(pos, state.velocities[keep], radius, camera, w2c=w2c, look=look,
+                         camera_velocity=camera_velocity, color=color(pos) if callable(color) else color)
 
 
 VIEW_MARGIN_PX = 4.0
 """Beyond its streak's own extent, a particle this far outside the image is still kept (its
 cut-off footprint with the one-pixel dilation reaches ~2 px)."""
+VIEW_REACH_M = 0.02
+"""... and its own size, metres, is bounded by this (a 6 mm drop's 3-sigma footprint is 9 mm)."""
 
 
 def _in_view(pos: np.ndarray, vel: np.ndarray, camera, w2c: np.ndarray, exposure_s: float, camera_velocity) -> np.ndarray:
@@ -143,7 +175,7 @@ def _in_view(pos: np.ndarray, vel: np.ndarray, camera, w2c: np.ndarray, exposure
     u = camera.fx * xz + camera.cx
     v = camera.fy * yz + camera.cy
     speed = np.linalg.norm(vel - np.asarray(camera_velocity, np.float64), axis=1)
-    reach = (0.5 * speed * exposure_s + 0.02) * max(camera.fx, camera.fy) / z * (1.0 + np.abs(xz) + np.abs(yz)) + VIEW_MARGIN_PX
+    reach = (0.5 * speed * exposure_s + VIEW_REACH_M) * max(camera.fx, camera.fy) / z * (1.0 + np.abs(xz) + np.abs(yz)) + VIEW_MARGIN_PX
     return (u > -reach) & (u < camera.width + reach) & (v > -reach) & (v < camera.height + reach)
 
 
@@ -151,15 +183,27 @@ def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, ca
                   look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
     """Particles at pos (N, 3) moving at v_world (N, 3) m/s as energy-conserving streaks seen
     from `camera` moving at camera_velocity (3,). opacity: (N,) peak alpha for a still camera
-    (default look.opacity); color (3,) or (N, 3) (default look.color)."""
+    (default look.opacity); color (3,) or (N, 3) (default look.color). One numba pass
+    (`energy_streaks`); `moving_splats_reference` is its numpy definition."""
+    n = len(pos)
+    base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    # a streak shorter than the still camera's (a camera moving with the drops) is denser, but
+    # alpha cannot pass 1: the energy it would need beyond that is lost (saturation)
+    shapes, alpha = energy_streaks(pos, v_world, camera_velocity, radius_m, base, exposure_s=look.exposure_s, w2c=w2c,
+                                   fx=float(camera.fx), fy=float(camera.fy))
+    col = np.asarray(look.color if color is None else color, np.float32)
+    return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)
+
+
+def moving_splats_reference(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,
+                            look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
+    """`moving_splats` from `streak_shapes` and `streak_energy_scale` in numpy: its definition."""
     n = len(pos)
     v_rel = v_world - np.asarray(camera_velocity, dtype=np.float64)
     shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=radius_m)
     base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
     scale = streak_energy_scale(pos, v_world, v_rel, radius_m, exposure_s=look.exposure_s, w2c=w2c,
                                 fx=float(camera.fx), fy=float(camera.fy))
-    # a streak shorter than the still camera's (a camera moving with the drops) is denser, but
-    # alpha cannot pass 1: the energy it would need beyond that is lost (saturation)
     alpha = np.minimum(base * scale, 1.0).astype(np.float32)
     col = np.asarray(look.color if color is None else color, np.float32)
     return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)

@@ -1,7 +1,6 @@
 import math
 
 import numpy as np
-
 import pytest
 
 from geoweather.config import ConfigError

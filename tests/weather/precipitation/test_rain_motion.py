@@ -38,6 +38,8 @@ from geoweather.weather.precipitation.rain import (
     _fibonacci_sphere,
     drop_radiance,
     flake_radiance,
+    particle_splats,
+    particle_splats_reference,
 )
 
 
@@ -266,6 +268,28 @@ def test_the_rain_medium_is_beer_lambert_in_the_frame(street):
     assert sky.any() and (length[sky] <= med.far_m).all()
     assert med.sigma == pytest.approx(rain_extinction_per_m(50.0))
     assert rain.prepare(street, [cam]).medium is None
+
+
+@pytest.mark.parametrize("weather", [Rain(), Snowfall()])
+def test_particle_splats_equal_their_numpy_definition(street, weather):
+    """The one-pass culling (near plane, shelter, view) and the fused streaks against the numpy
+    steps, for a still and a fast camera."""
+    cams = street.default_cameras(3, width=160, height=90, t0=1.0)
+    layer = weather.prepare(street, cams)
+    for cam in cams:
+        for v in ((0.0, 0.0, 0.0), tuple(3.0 * np.asarray(cam.velocity_m_s))):
+            kw = dict(box=layer.box_for(cam), look=layer.look, fall_map=layer.fall_map, camera_velocity=v)
+            a, ca = particle_splats(layer.pop, cam.time_s, cam, **kw)
+            b, cb = particle_splats_reference(layer.pop, cam.time_s, cam, **kw)
+            assert ca == cb and ca["sheltered"] > 0 and 0 < ca["in_view"] < ca["in_front"]
+            np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.opacity, b.opacity, rtol=1e-6)
+            np.testing.assert_allclose(a.scales, b.scales, rtol=1e-9)
+    # no fall map (an empty scene): nothing is sheltered
+    kw["fall_map"] = None
+    (a, ca), (b, cb) = (f(layer.pop, cam.time_s, cam, **kw) for f in (particle_splats, particle_splats_reference))
+    assert ca == cb and ca["sheltered"] == 0
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
 
 
 def test_the_rain_medium_kernel_equals_its_numpy_definition(street):
