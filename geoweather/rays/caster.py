@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import EMBREE_DTYPE, RAY_OFFSET_FACTOR
-from .kernels import finish_hits, pack_rays
+from .kernels import finish_hits, pack_rays, take_hits
 
 BACKENDS = ("open3d", "embreex", "numpy")
 
@@ -34,6 +34,17 @@ class Hits:
         return self.t.shape[0]
 
     def take(self, idx: np.ndarray) -> "Hits":
+        """The hits at idx: a bool mask (N,) or integer ids (K,) (a copy, as numpy indexing)."""
+        a = np.asarray(idx)
+        if a.dtype == np.bool_ and a.shape == self.t.shape:
+            a = np.flatnonzero(a)
+        if a.ndim == 1 and a.dtype.kind in "iu" and self.bary.ndim == 2 and self.bary.shape[1:] == (2,) \
+                and self.normal.shape[1:] == (3,) and self.point.shape[1:] == (3,):
+            return Hits(*take_hits(a.astype(np.int64, copy=False), self.t, self.face, self.bary, self.normal, self.point))
+        return self.take_reference(idx)
+
+    def take_reference(self, idx: np.ndarray) -> "Hits":
+        """`take` by numpy indexing: its definition."""
         return Hits(self.t[idx], self.face[idx], self.bary[idx], self.normal[idx], self.point[idx])
 
 

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from geoweather.rays.kernels import finish_hits, finish_hits_numpy
 
@@ -33,3 +34,32 @@ def test_ray_packing_kernel_matches_numpy_reference(rng):
         got = pack_rays(a, b)
         assert got.dtype == np.float32 and got.flags.c_contiguous and got.shape == (n, 6)
         np.testing.assert_array_equal(got, pack_rays_numpy(np.asarray(a, np.float32), b))
+
+
+def _hits(rng, n):
+    from geoweather.rays import Hits
+
+    return Hits(rng.random(n, dtype=np.float32), rng.integers(-1, 1000, n), rng.random((n, 2), dtype=np.float32),
+                rng.random((n, 3), dtype=np.float32), rng.random((n, 3), dtype=np.float32))
+
+
+def test_hits_take_kernel_matches_numpy_indexing(rng):
+    h = _hits(rng, 3000)
+    for idx in (np.flatnonzero(rng.random(3000) < 0.5), rng.random(3000) < 0.3, np.array([-1, 0, 5, 5]),
+                np.arange(3000)[::3].astype(np.int32), slice(10, 20)):
+        a, b = h.take(idx), h.take_reference(idx)
+        for f in ("t", "face", "bary", "normal", "point"):
+            assert getattr(a, f).dtype == getattr(b, f).dtype
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_hits_take_of_nothing_is_empty(rng):
+    a = _hits(rng, 10).take(np.zeros(0, np.int64))
+    assert len(a) == 0 and a.normal.shape == (0, 3) and a.bary.shape == (0, 2)
+
+
+def test_hits_take_out_of_range_raises_as_numpy(rng):
+    h = _hits(rng, 10)
+    for bad in (np.array([10]), np.array([-11])):
+        with pytest.raises(IndexError):
+            h.take(bad)

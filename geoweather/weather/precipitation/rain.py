@@ -73,7 +73,7 @@ from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
-from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
+from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
@@ -671,10 +671,7 @@ class RainLayer(FallingLayer):
         sel = np.flatnonzero(ww.wet > 0)
         if len(sel) == 0:
             return rgb
-        out = rgb.copy()
-        w = ww.wet[sel, None]
-        out[sel] = rgb[sel] * (1.0 - w + w * wet_albedo_ratio(tracer.albedo(hits.take(sel))))
-        return out
+        return wet_darkened(rgb, sel, ww.wet, tracer.albedo(hits.take(sel)))
 
     def apply_interface(self, ctx, buf) -> None:
         """The mirror reflection of wet films and puddles, for the frame's primary rays (where

@@ -142,6 +142,28 @@ def wet_albedo_ratio(albedo: np.ndarray) -> np.ndarray:
     return np.float32((1.0 - _R_EXT) * (1.0 - _R_INT)) / (np.float32(1.0) - a * np.float32(_R_INT))
 
 
+@numba.njit(parallel=True, cache=True)
+def _darken_kernel(rgb, sel, wet, albedo, k_num, r_int, out):
+    one, zero = np.float32(1.0), np.float32(0.0)
+    for k in numba.prange(sel.shape[0]):
+        i = sel[k]
+        w = wet[i]
+        for c in range(3):
+            a = min(max(albedo[k, c], zero), one)
+            out[i, c] = rgb[i, c] * (one - w + w * (k_num / (one - a * r_int)))
+
+
+def wet_darkened(rgb: np.ndarray, sel: np.ndarray, wet: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+    """rgb (N, 3) float32 with rows sel (K,) darkened by their film: rgb (1 - w + w a_wet / a),
+    w = wet[sel], a = albedo (K, 3) (`wet_albedo_ratio`); one pass, in float32 as its numpy
+    form `rgb[sel] * (1 - w + w * wet_albedo_ratio(albedo))`. -> a new (N, 3) array."""
+    out = np.array(rgb, dtype=np.float32, copy=True)
+    _darken_kernel(np.ascontiguousarray(rgb, np.float32), np.ascontiguousarray(sel, np.int64),
+                   np.ascontiguousarray(wet, np.float32), np.ascontiguousarray(albedo, np.float32),
+                   np.float32((1.0 - _R_EXT) * (1.0 - _R_INT)), np.float32(_R_INT), out)
+    return out
+
+
 # --- where and how wet: per-ray weights -------------------------------------------------------
 @dataclass(frozen=True)
 class WetWeights:
@@ -320,7 +342,12 @@ def shared_reflections(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray
 def trace_reflections(tracer: RayQueries, dirs: np.ndarray, points: np.ndarray, ww: WetWeights, source: np.ndarray) -> np.ndarray:
     """Radiance (M, 3) arriving along the mirror reflection at each `source` pixel, each
     distinct source traced once. dirs, points: (N, 3) of all pixels."""
-    trace, inverse = np.unique(source, return_inverse=True)
+    # the distinct sources, ascending, and each glossy pixel's index among them: np.unique by a
+    # mark over the frame's pixels (no sort; source ids are pixel ids < len(dirs))
+    mark = np.zeros(len(dirs), np.bool_)
+    mark[source] = True
+    trace = np.flatnonzero(mark)
+    inverse = (np.cumsum(mark) - 1)[source]
     d = dirs[trace]
     nn = ww.mirror_normal[trace]
     r = (d + 2.0 * (-np.einsum("ij,ij->i", d, nn))[:, None] * nn).astype(np.float32)

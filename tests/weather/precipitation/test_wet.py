@@ -11,10 +11,26 @@ from geoweather.weather.precipitation.wet import (
     depression_depth,
     water_schlick,
     wet_albedo_ratio,
+    wet_darkened,
     shared_reflections,
     wet_weights,
     wet_weights_reference,
 )
+
+
+def test_wet_darkening_kernel_equals_its_numpy_form():
+    rng = np.random.default_rng(0)
+    rgb = rng.random((2000, 3), dtype=np.float32)
+    wet = rng.random(2000, dtype=np.float32)
+    sel = np.flatnonzero(wet > 0.3)
+    albedo = rng.uniform(-0.1, 1.1, (len(sel), 3)).astype(np.float32)  # out of [0, 1]: clipped as the ratio clips
+    ref = rgb.copy()
+    w = wet[sel, None]
+    ref[sel] = rgb[sel] * (1.0 - w + w * wet_albedo_ratio(albedo))
+    out = wet_darkened(rgb, sel, wet, albedo)
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=0)
+    np.testing.assert_array_equal(np.delete(out, sel, 0), np.delete(rgb, sel, 0))  # dry rows untouched
+    np.testing.assert_array_equal(wet_darkened(rgb, sel[:0], wet, albedo[:0]), rgb)  # nothing wet: unchanged
 
 
 def test_wet_albedo_ratio_reference_values():
