@@ -174,3 +174,39 @@ def bench_motion_energy(ctx: BenchContext) -> list[BenchResult]:
                                    {"mask_mean": m, "mean_abs_diff": d,
                                     "diff_rel_still": d / base[1] if base[1] > 0 else None}))
     return out
+
+
+@entry("rain")
+def bench_motion_pieces(ctx: BenchContext) -> list[BenchResult]:
+    """Streaks cut into pieces along a motion toward the camera (`streak_pieces`): the particle
+    mask's change from the still camera's at 70 m/s against `depth_step`, with its frame time;
+    1e9 is one centred Gaussian a streak (no cut), 0.025 the converged reference."""
+    import dataclasses
+
+    from ..api import prepare
+    from ..render.compositor import render_frame
+    from ..weather.precipitation import Rain, Snowfall
+
+    scene = ctx.street
+    w, h = (160, 90) if ctx.quick else (640, 360)
+    cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
+    fast = tuple(70.0 * np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s))
+    out = []
+    for name, weather in (("rain", Rain(medium=False)), ("snowfall", Snowfall())):
+        tracer, _ = prepare(scene, [weather], [cam])
+        layer = tracer.layers[0]
+        look = layer.look
+        still = float(render_frame(tracer, cam, t=1.0, camera_velocity=(0.0, 0.0, 0.0)).masks["particles"].mean())
+        rel = {}
+        steps = (1e9, 0.1, 0.025) if ctx.quick else (1e9, 0.2, 0.1, 0.05, 0.025)
+        for step in steps:
+            layer.look = dataclasses.replace(look, depth_step=step)
+            t, f = median_time(lambda: render_frame(tracer, cam, t=1.0, camera_velocity=fast), 1)
+            rel[step] = (t, float(f.masks["particles"].mean()) / still - 1.0)
+        layer.look = look
+        ref = rel[0.025][1]
+        for step, (t, r) in rel.items():
+            out.append(BenchResult(f"rain/motion_pieces/{name}/step{step:g}", t, abs(r - ref),
+                                   "|mask change at 70 m/s - reference's|", "depth_step 0.025",
+                                   {"mask_rel_still": r, "still_mask": still}))
+    return out

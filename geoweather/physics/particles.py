@@ -375,12 +375,13 @@ def _footprint_q(px, py, pz, d0, d1, d2, r2, w2c, fx, fy, dilation):
 
 
 @numba.njit(parallel=True, cache=True)
-def _streak_kernel(pos, v_world, cam_v, radius, base, exposure_s, w2c, fx, fy, dilation, scales, quats, alpha):
+def _streak_kernel(pos, v_world, cam_v, radius, base, frac, exposure_s, w2c, fx, fy, dilation, scales, quats, alpha):
     for i in numba.prange(pos.shape[0]):
+        f = frac[i]
         vx, vy, vz = v_world[i, 0] - cam_v[0], v_world[i, 1] - cam_v[1], v_world[i, 2] - cam_v[2]
         r = radius[i]
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        length = speed * exposure_s
+        length = speed * exposure_s * f
         scales[i, 0] = r
         scales[i, 1] = r
         scales[i, 2] = math.sqrt(r * r + length * length / 12.0)
@@ -395,17 +396,21 @@ def _streak_kernel(pos, v_world, cam_v, radius, base, exposure_s, w2c, fx, fy, d
         e = exposure_s
         q_ref = _footprint_q(pos[i, 0], pos[i, 1], pos[i, 2], v_world[i, 0] * e, v_world[i, 1] * e,
                              v_world[i, 2] * e, r2, w2c, fx, fy, dilation)
-        q_rel = _footprint_q(pos[i, 0], pos[i, 1], pos[i, 2], vx * e, vy * e, vz * e, r2, w2c, fx, fy, dilation)
-        alpha[i] = min(base[i] * math.sqrt((1.0 + q_ref) / (1.0 + q_rel)), 1.0)
+        ef = e * f
+        q_rel = _footprint_q(pos[i, 0], pos[i, 1], pos[i, 2], vx * ef, vy * ef, vz * ef, r2, w2c, fx, fy, dilation)
+        alpha[i] = min(base[i] * f * math.sqrt((1.0 + q_ref) / (1.0 + q_rel)), 1.0)
 
 
 def energy_streaks(positions: np.ndarray, v_world: np.ndarray, camera_velocity, radius_m: np.ndarray,
                    opacity: np.ndarray, *, exposure_s: float, w2c: np.ndarray, fx: float, fy: float,
-                   dilation_px2: float = STREAK_DILATION_PX2) -> tuple[StreakShapes, np.ndarray]:
+                   dilation_px2: float = STREAK_DILATION_PX2, fraction: np.ndarray | None = None) -> tuple[StreakShapes, np.ndarray]:
     """`streak_shapes` of the velocity relative to the camera and the peak alpha
     min(opacity x `streak_energy_scale`, 1) of N particles, in one numba pass (those two are
     its definition, test_energy_streaks_equal_their_definition). positions, v_world: (N, 3)
     world, m, m/s; camera_velocity (3,); radius_m, opacity (N,) (opacity: a still camera's).
+    fraction (N,) in (0, 1] (default 1): each streak is that fraction of the exposure (a
+    piece of a longer one, `streak_pieces`): its length and its share of the energy scale by it,
+    the still camera's reference streak stays the whole exposure's.
     -> (shapes, alpha (N,) float32)."""
     e = check_positive("exposure_s", exposure_s, allow_zero=True)
     p = np.ascontiguousarray(positions, np.float64).reshape(-1, 3)
@@ -413,9 +418,62 @@ def energy_streaks(positions: np.ndarray, v_world: np.ndarray, camera_velocity, 
     scales, quats, alpha = np.empty((n, 3)), np.empty((n, 4)), np.empty(n)
     _streak_kernel(p, np.ascontiguousarray(v_world, np.float64).reshape(-1, 3), np.asarray(camera_velocity, np.float64),
                    np.ascontiguousarray(np.broadcast_to(radius_m, (n,)), np.float64),
-                   np.ascontiguousarray(np.broadcast_to(opacity, (n,)), np.float64), e,
+                   np.ascontiguousarray(np.broadcast_to(opacity, (n,)), np.float64),
+                   np.ones(n) if fraction is None else np.ascontiguousarray(np.broadcast_to(fraction, (n,)), np.float64), e,
                    np.ascontiguousarray(w2c, np.float64), float(fx), float(fy), float(dilation_px2), scales, quats, alpha)
     return StreakShapes(scales, quats), alpha.astype(np.float32)
+
+
+MOTION_DEPTH_STEP = 0.1
+"""A streak is one Gaussian only while the particle's camera depth changes over it by at most
+this fraction of the depth: the pinhole projection is linear along a motion at constant depth
+and not along one toward the camera, where the straight, centred Gaussian of the Jacobian at
+the mean puts the energy in the wrong place (a drop 1 m ahead of a car at 70 m/s moves 1.2 m in
+1/60 s). Longer ones are cut into pieces along the motion (`streak_pieces`); 0.025 is the
+converged reference (`geoweather bench --only rain`, rows rain/motion_pieces/*)."""
+MOTION_MAX_PIECES = 16
+"""Most pieces a streak is cut into (a drop within ~0.6 m of a camera at 70 m/s needs more; it
+lies at the near plane, where the projection is not drawn anyway)."""
+
+
+@dataclass(frozen=True)
+class StreakPieces:
+    """M pieces of N streaks: parent (M,) int64 index of the streak each comes from; positions
+    (M, 3) world, the piece's centre at its time in the exposure; fraction (M,) of the exposure."""
+
+    parent: np.ndarray
+    positions: np.ndarray
+    fraction: np.ndarray
+
+
+def streak_pieces(positions: np.ndarray, velocity_rel: np.ndarray, *, exposure_s: float, w2c: np.ndarray,
+                  near_m: float, depth_step: float = MOTION_DEPTH_STEP, max_pieces: int = MOTION_MAX_PIECES) -> StreakPieces:
+    """Cut each streak into k = ceil(|dz| / (depth_step z)) pieces (1 <= k <= max_pieces) of
+    equal time, dz the change of camera depth z over the exposure (velocity_rel (N, 3) m/s
+    relative to the camera): piece j is the particle at time ((j + 1/2) / k - 1/2) x exposure_s
+    from the middle of it. The image of the whole exposure is the mean of the images of its
+    instants, so as depth_step -> 0 the pieces converge to the particle's exact perspective
+    trajectory. Pieces at or behind the near plane (the particle has passed the camera, or not
+    yet come in front of it) are dropped. positions (N, 3) world, at mid-exposure."""
+    check_positive("depth_step", depth_step)
+    p = np.asarray(positions, np.float64).reshape(-1, 3)
+    v = np.asarray(velocity_rel, np.float64).reshape(-1, 3)
+    n = len(p)
+    z = p @ w2c[2, :3] + w2c[2, 3]
+    dz = np.abs(v @ w2c[2, :3]) * exposure_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(z > 0, np.ceil(dz / (depth_step * np.where(z > 0, z, 1.0))), 1.0)
+    k = np.clip(k, 1, int(max_pieces)).astype(np.int64)
+    if n == 0 or (k == 1).all():  # every streak is one piece: the particles as they are
+        return StreakPieces(np.arange(n), p, np.ones(n))
+    parent = np.repeat(np.arange(n), k)
+    start = np.cumsum(k) - k
+    j = np.arange(len(parent)) - start[parent]
+    kk = k[parent].astype(np.float64)
+    tau = ((j + 0.5) / kk - 0.5) * exposure_s
+    pos = p[parent] + v[parent] * tau[:, None]
+    front = np.flatnonzero(pos @ w2c[2, :3] + w2c[2, 3] > near_m)
+    return StreakPieces(parent[front], pos[front], (1.0 / kk)[front])
 
 
 # --- rain as a medium -----------------------------------------------------------------------------

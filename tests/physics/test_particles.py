@@ -25,6 +25,7 @@ from geoweather.physics.particles import (
     sample_drop_diameters,
     snow_population,
     streak_energy_scale,
+    streak_pieces,
     streak_shapes,
     uniforms,
 )
@@ -250,3 +251,43 @@ def test_streak_falling_straight_down_and_at_rest():
     s = streak_shapes(np.array([[0.0, 0.0, -7.0], [0.0, 0.0, 0.0]]), exposure_s=0.02, radius_m=0.002)
     np.testing.assert_allclose(s.quats, [[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
     np.testing.assert_allclose(s.scales[1], [0.002] * 3)  # at rest: the particle itself
+
+
+# --- streaks cut into pieces along a motion toward the camera --------------------------------------
+def test_a_motion_at_constant_depth_is_one_piece():
+    """The pinhole projection is linear along a motion at constant depth: no cut."""
+    pos = np.array([[0.3, -0.2, 2.0], [1.0, 0.5, 0.5]])
+    v = np.array([[5.0, 3.0, 0.0], [-40.0, 10.0, 0.0]])
+    pc = streak_pieces(pos, v, exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2)
+    np.testing.assert_array_equal(pc.parent, [0, 1])
+    np.testing.assert_array_equal(pc.positions, pos)
+    np.testing.assert_array_equal(pc.fraction, [1.0, 1.0])
+
+
+def test_pieces_split_the_exposure_evenly_along_the_relative_motion():
+    pos = np.array([[0.0, 0.0, 5.0]])
+    v = np.array([[0.0, 0.0, -60.0]])  # 1 m toward the camera over 1/60 s: 20 % of its depth
+    pc = streak_pieces(pos, v, exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2, depth_step=0.05)
+    assert len(pc.parent) == 4 and (pc.parent == 0).all()
+    np.testing.assert_allclose(pc.fraction.sum(), 1.0)
+    np.testing.assert_allclose(pc.positions[:, 2], [5.375, 5.125, 4.875, 4.625])  # mid-times of the quarters
+    assert pc.positions[:, 2].mean() == pytest.approx(5.0)
+
+
+def test_pieces_behind_the_near_plane_are_dropped():
+    """A drop 0.5 m ahead of a camera at 70 m/s passes it during the exposure: the pieces after
+    it has passed (and any at the near plane) are not drawn; the ones before keep their share."""
+    pc = streak_pieces(np.array([[0.0, 0.0, 0.5]]), np.array([[0.0, 0.0, -70.0]]), exposure_s=1 / 60, w2c=np.eye(4),
+                       near_m=0.2)
+    assert 0 < len(pc.parent) < 16 and (pc.positions[:, 2] > 0.2).all()
+    assert pc.fraction.sum() < 1.0 and (pc.fraction == 1 / 16).all()  # capped at MOTION_MAX_PIECES
+
+
+def test_zero_streaks_have_no_pieces():
+    pc = streak_pieces(np.zeros((0, 3)), np.zeros((0, 3)), exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2)
+    assert pc.positions.shape == (0, 3) and len(pc.parent) == 0
+
+
+def test_a_bad_depth_step_is_refused():
+    with pytest.raises(ConfigError, match="depth_step"):
+        streak_pieces(np.zeros((1, 3)), np.zeros((1, 3)), exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2, depth_step=0.0)

@@ -18,7 +18,12 @@ Motion blur conserves energy (Garg & Nayar, "Vision and Rain", IJCV 2007): a str
 falls as it gets longer, so a drop contributes the same to the frame whatever the camera's
 speed (`physics.particles.streak_energy_scale`, in screen space). Overlapping streaks saturate
 (alpha composites as 1 - prod(1 - a) < sum a): fainter, longer streaks overlap more but
-saturate less; `tests/weather/test_rain_motion.py` measures both.
+saturate less; `tests/weather/test_rain_motion.py` measures both. A streak whose depth changes
+by more than `MOTION_DEPTH_STEP` of itself over the exposure (a drop or flake ahead of a fast
+car) is cut into pieces of equal time (`physics.particles.streak_pieces`): one straight
+Gaussian centred on the particle misplaces a motion toward the camera and, summed over the
+particles, put up to 86 % more flake energy into a 640x360 frame at 70 m/s; cut, the particle
+mask and mean |rain - clear| stay within ~1.5 % of the still camera's at 10-70 m/s.
 
 What a drop looks like (Garg & Nayar, "Photometric model of a rain drop", 2003/2004): a drop
 is a wide-angle lens that refracts light from a ~165 degree cone of the environment around the
@@ -56,6 +61,7 @@ import numpy as np
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, optical_depth_layer
 from ...physics.particles import (
+    MOTION_DEPTH_STEP,
     Population,
     SpawnBox,
     camera_box,
@@ -66,6 +72,7 @@ from ...physics.particles import (
     rain_number_flux,
     rain_population,
     streak_energy_scale,
+    streak_pieces,
     streak_shapes,
 )
 from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
@@ -84,11 +91,13 @@ population alone is >200 MB, so larger counts are refused with a clear message."
 @dataclass(frozen=True)
 class ParticleLook:
     """How one kind of particle looks: linear RGB `color`, peak `opacity` of the streak a still
-    camera sees, exposure time."""
+    camera sees, exposure time, and the largest relative change of depth over one piece of a
+    streak (`physics.particles.MOTION_DEPTH_STEP`)."""
 
     color: tuple[float, float, float]
     opacity: float
     exposure_s: float
+    depth_step: float = MOTION_DEPTH_STEP
 
 
 RAIN_LOOK = ParticleLook((0.7, 0.7, 0.8), 0.13, 1.0 / 60.0)
@@ -183,30 +192,44 @@ def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, ca
                   look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
     """Particles at pos (N, 3) moving at v_world (N, 3) m/s as energy-conserving streaks seen
     from `camera` moving at camera_velocity (3,). opacity: (N,) peak alpha for a still camera
-    (default look.opacity); color (3,) or (N, 3) (default look.color). One numba pass
-    (`energy_streaks`); `moving_splats_reference` is its numpy definition."""
-    n = len(pos)
-    base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    (default look.opacity); color (3,) or (N, 3) (default look.color). A streak whose depth
+    changes much over the exposure is cut into pieces (`streak_pieces`, `look.depth_step`); the
+    Gaussians come from one numba pass (`energy_streaks`); `moving_splats_reference` is its
+    numpy definition."""
+    base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, np.float64)
+    pc = streak_pieces(pos, v_rel, exposure_s=look.exposure_s, w2c=w2c, near_m=PARTICLE_NEAR_M,
+                       depth_step=look.depth_step)
+    i = pc.parent
     # a streak shorter than the still camera's (a camera moving with the drops) is denser, but
     # alpha cannot pass 1: the energy it would need beyond that is lost (saturation)
-    shapes, alpha = energy_streaks(pos, v_world, camera_velocity, radius_m, base, exposure_s=look.exposure_s, w2c=w2c,
-                                   fx=float(camera.fx), fy=float(camera.fy))
+    shapes, alpha = energy_streaks(pc.positions, np.asarray(v_world, np.float64)[i], camera_velocity,
+                                   np.broadcast_to(radius_m, (len(pos),))[i], base[i], exposure_s=look.exposure_s,
+                                   w2c=w2c, fx=float(camera.fx), fy=float(camera.fy), fraction=pc.fraction)
+    return ParticleSplats(pc.positions, shapes.scales, shapes.quats, alpha, _piece_colors(look, color, i))
+
+
+def _piece_colors(look: ParticleLook, color, parent: np.ndarray) -> np.ndarray:
     col = np.asarray(look.color if color is None else color, np.float32)
-    return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)
+    return np.broadcast_to(col, (len(parent), 3)) if col.ndim == 1 else col[parent]
 
 
 def moving_splats_reference(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,
                             look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
-    """`moving_splats` from `streak_shapes` and `streak_energy_scale` in numpy: its definition."""
-    n = len(pos)
-    v_rel = v_world - np.asarray(camera_velocity, dtype=np.float64)
-    shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=radius_m)
-    base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
-    scale = streak_energy_scale(pos, v_world, v_rel, radius_m, exposure_s=look.exposure_s, w2c=w2c,
-                                fx=float(camera.fx), fy=float(camera.fy))
-    alpha = np.minimum(base * scale, 1.0).astype(np.float32)
-    col = np.asarray(look.color if color is None else color, np.float32)
-    return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)
+    """`moving_splats` from `streak_pieces`, `streak_shapes` and `streak_energy_scale` in
+    numpy: its definition. A piece of fraction f of the exposure is a streak of f times the
+    relative motion with f times the energy of the still camera's streak of the particle there."""
+    base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, dtype=np.float64)
+    pc = streak_pieces(pos, v_rel, exposure_s=look.exposure_s, w2c=w2c, near_m=PARTICLE_NEAR_M,
+                       depth_step=look.depth_step)
+    i, f = pc.parent, pc.fraction
+    radius = np.broadcast_to(radius_m, (len(pos),))[i]
+    shapes = streak_shapes(v_rel[i] * f[:, None], exposure_s=look.exposure_s, radius_m=radius)
+    scale = streak_energy_scale(pc.positions, np.asarray(v_world, np.float64)[i], v_rel[i] * f[:, None], radius,
+                                exposure_s=look.exposure_s, w2c=w2c, fx=float(camera.fx), fy=float(camera.fy))
+    alpha = np.minimum(base[i] * f * scale, 1.0).astype(np.float32)
+    return ParticleSplats(pc.positions, shapes.scales, shapes.quats, alpha, _piece_colors(look, color, i))
 
 
 def _concat_splats(parts: list[ParticleSplats]) -> ParticleSplats:

@@ -3,6 +3,7 @@ physical time, velocities and determinism, what a drop and a flake look like, ra
 medium, splashes and ripples."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ from geoweather.physics.particles import (
     STREAK_DILATION_PX2,
     footprint_quad,
     marshall_palmer_slope,
+    particle_state,
     rain_extinction_per_m,
     rain_number_flux,
     rain_terminal_velocity,
@@ -38,6 +40,8 @@ from geoweather.weather.precipitation.rain import (
     _fibonacci_sphere,
     drop_radiance,
     flake_radiance,
+    moving_splats,
+    moving_splats_reference,
     particle_splats,
     particle_splats_reference,
 )
@@ -92,10 +96,13 @@ def test_a_sub_pixel_drop_is_dimmed_only_past_the_dilation():
     assert 0.99 < s[0] < 1.0
 
 
-def _energy(scene, cfg, speeds, *, w=128, h=72):
+def _energy(scene, cfg, speeds, *, w=320, h=180, depth_step=None):
     cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
     fwd = np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s)
     tr, _ = prepare(scene, [cfg], [cam])
+    if depth_step is not None:
+        layer = tr.layers[0]
+        layer.look = dataclasses.replace(layer.look, depth_step=depth_step)
     clear = render_frame(prepare(scene, [], [cam])[0], cam, t=1.0).rgb
     out = []
     for v in speeds:
@@ -107,12 +114,23 @@ def _energy(scene, cfg, speeds, *, w=128, h=72):
 @pytest.mark.parametrize("cfg", [Rain(medium=False), Rain.weathercity(), Snowfall()], ids=["rain", "weathercity", "snowfall"])
 def test_particle_energy_is_the_same_at_camera_speeds_0_to_70_m_s(street, cfg):
     # masks["particles"] and mean |weather - clear| at 0, 10, 30, 70 m/s along the drive:
-    # within 20 % of the still camera's (before: the mask went 0.105 -> 0.66 at 73 m/s).
-    # Measured (128x72): rain mask +0 / +2 / +7 %: saturation falls as the streaks get fainter.
+    # the issue's target is 20 % of the still camera's (before: the mask went 0.105 -> 0.66 at
+    # 73 m/s). Measured (320x180, streaks cut into pieces): mask within 0.7 %, |diff| within
+    # 3.6 %; with single centred streaks the mask was +22 / +24 / +26 % at 70 m/s
+    # (test_single_centred_streaks_gain_energy_toward_the_camera).
     e = _energy(street, cfg, (0.0, 10.0, 30.0, 70.0))
     assert e[0, 0] > 0.02
-    np.testing.assert_allclose(e[1:, 0], e[0, 0], rtol=0.2)
-    np.testing.assert_allclose(e[1:, 1], e[0, 1], rtol=0.2)
+    np.testing.assert_allclose(e[1:, 0], e[0, 0], rtol=0.05)
+    np.testing.assert_allclose(e[1:, 1], e[0, 1], rtol=0.05)
+
+
+def test_single_centred_streaks_gain_energy_toward_the_camera(street):
+    """Why streaks are cut (`streak_pieces`): one Gaussian centred on the particle and straight
+    along the Jacobian at its mean misplaces a motion toward the camera; at 70 m/s snowfall's
+    mask grows by a quarter at 320x180 (by 86 % at 640x360). A hard case of its own, so that the
+    pieces' test above cannot pass for a reason other than the cut."""
+    e = _energy(street, Snowfall(), (0.0, 70.0), depth_step=1e9)
+    assert e[1, 0] > 1.2 * e[0, 0] and e[1, 1] > 1.2 * e[0, 1]
 
 
 # --- camera paths in physical time ----------------------------------------------------------------
@@ -290,6 +308,24 @@ def test_particle_splats_equal_their_numpy_definition(street, weather):
     (a, ca), (b, cb) = (f(layer.pop, cam.time_s, cam, **kw) for f in (particle_splats, particle_splats_reference))
     assert ca == cb and ca["sheltered"] == 0
     np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("speed", [0.0, 30.0, 70.0])
+def test_moving_splats_pieces_equal_their_numpy_definition(street, speed):
+    cam = street.default_cameras(1, width=160, height=90, t0=1.0)[0]
+    layer = Snowfall().prepare(street, [cam])
+    st = particle_state(layer.pop, 1.0, layer.box_for(cam))
+    w2c = np.linalg.inv(cam.c2w)
+    cv = tuple(speed * np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s))
+    colors = np.random.default_rng(0).random((len(layer.pop), 3)).astype(np.float32)
+    kw = dict(w2c=w2c, look=layer.look, camera_velocity=cv, color=colors)
+    a = moving_splats(st.positions, st.velocities, layer.pop.diameter_mm * 5e-4, cam, **kw)
+    b = moving_splats_reference(st.positions, st.velocities, layer.pop.diameter_mm * 5e-4, cam, **kw)
+    assert (len(a) > len(layer.pop)) == (speed > 0)  # a moving camera cuts the nearest flakes' streaks
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_allclose(a.scales, b.scales, rtol=1e-9)
+    np.testing.assert_allclose(a.opacity, b.opacity, rtol=1e-6)
 
 
 def test_the_rain_medium_kernel_equals_its_numpy_definition(street):
