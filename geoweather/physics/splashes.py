@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .particles import uniforms
+from ..jit import numba
+from .particles import _stream_key, uniforms
 
 _EPOCH_OFFSET = 1 << 31
 """Epochs (negative for t < 0) are shifted to non-negative counters."""
@@ -104,10 +105,140 @@ def _cell_id(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
     return ((cx & 0xFFF) << 12) | (cy & 0xFFF)  # cells repeat every 4096 cells (614 m at 15 cm)
 
 
-def ripple_slopes(uv: np.ndarray, t: float, seed: int, field: RippleField) -> np.ndarray:
+RIPPLE_MIN_RESPONSE = 1e-3
+"""Rings seen through a pixel footprint that leaves less than this of their slope are not
+evaluated (`ripple_filter`): they are below what the pixel can show."""
+
+
+def ripple_filter(footprint_m: np.ndarray | None, field: RippleField) -> np.ndarray | None:
+    """How much of a ring's slope a pixel of footprint `footprint_m` (N,) metres on the water
+    shows: the pixel's box filter (variance footprint^2 / 12) as a Gaussian, at the rings'
+    wavenumber k = 2 pi / wavelength: exp(-(k sigma)^2 / 2). A 2 cm ring keeps 66 % through a
+    1 cm footprint, 19 % through 2 cm, 0.1 % through 4 cm: finer rings than the pixel would
+    alias into noise, as a real lens averages them away. None: no filter (1)."""
+    if footprint_m is None:
+        return None
+    k = 2 * math.pi / field.wavelength_m
+    return np.exp(-0.5 * k * k * np.asarray(footprint_m, np.float64) ** 2 / 12.0)
+
+
+def ripple_slopes(uv: np.ndarray, t: float, seed: int, field: RippleField,
+                  footprint_m: np.ndarray | None = None) -> np.ndarray:
     """Gradient of the ripple height at plane points uv (N, 2), metres -> (N, 2) float64 (the
-    water's normal becomes normalize(up - g_1 e1 - g_2 e2)). Each ring's centre and age are
-    drawn once per cell the points touch, then gathered."""
+    water's normal becomes normalize(up - g_1 e1 - g_2 e2)), seen through pixels of footprint
+    footprint_m (N,) metres (`ripple_filter`; None: points, unfiltered). One parallel numba
+    pass, each point drawing the rings of its 3 x 3 cells from the counter-based numbers itself
+    (a flood's water fills half a frame); `ripple_slopes_reference` is the numpy definition."""
+    uv = np.ascontiguousarray(uv, np.float64).reshape(-1, 2)
+    out = np.zeros_like(uv)
+    gain = ripple_filter(footprint_m, field)
+    if len(uv):
+        _ripple_kernel(uv, np.ones(len(uv)) if gain is None else np.ascontiguousarray(gain, np.float64), float(t),
+                       _stream_key(seed, "ripple-phase"), _stream_key(seed, "ripple"), float(field.cell_m),
+                       float(field.life_s), float(field.speed_m_s), float(field.wavelength_m), float(field.slope),
+                       int(field.slots), RIPPLE_MIN_RESPONSE, out)
+    return out
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+
+
+@numba.njit(cache=True)
+def _uniform(key, counter):
+    """`particles.uniforms` of one counter (SplitMix64's output function, keyed)."""
+    z = key + (counter + np.uint64(1)) * _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    z = z ^ (z >> np.uint64(31))
+    return float(z >> np.uint64(11)) * (1.0 / 2.0**53)
+
+
+@numba.njit(cache=True)
+def _ring(key_phase, key_ring, cx, cy, slot, slots, t, life, cell_m):
+    """Centre (x, y) and age of the current ring of (cell, slot) at time t."""
+    cid = ((cx & 0xFFF) << 12) | (cy & 0xFFF)  # `_cell_id`
+    site = np.uint64(cid * slots + slot)
+    phase = _uniform(key_phase, site) * life
+    epoch = math.floor((t - phase) / life)
+    age = t - phase - epoch * life
+    ek = (np.uint64(np.int64(epoch) + _EPOCH_OFFSET) << np.uint64(_SITE_BITS)) | site  # `_epoch_keys`
+    ux = _uniform(key_ring, ek * np.uint64(2))
+    uy = _uniform(key_ring, ek * np.uint64(2) + np.uint64(1))
+    return (cx + ux) * cell_m, (cy + uy) * cell_m, age
+
+
+@numba.njit(parallel=True, cache=True)
+def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slope, slots, min_gain, out):
+    k = 2 * math.pi / w
+    amp = slope / k
+    n = uv.shape[0]
+    # the rings of every cell the shown points read, once each, in a table over their cells'
+    # bounding box (points finer than their pixel read none)
+    lo_x, lo_y, hi_x, hi_y = np.int64(2**62), np.int64(2**62), -np.int64(2**62), -np.int64(2**62)
+    shown = 0
+    for i in range(n):
+        if gain[i] >= min_gain:
+            cx, cy = np.int64(math.floor(uv[i, 0] / cell_m)), np.int64(math.floor(uv[i, 1] / cell_m))
+            lo_x, lo_y, hi_x, hi_y = min(lo_x, cx - 1), min(lo_y, cy - 1), max(hi_x, cx + 1), max(hi_y, cy + 1)
+            shown += 1
+    if shown == 0:
+        return
+    nx, ny = hi_x - lo_x + 1, hi_y - lo_y + 1
+    table = nx * ny <= 4 * 9 * shown  # else the points are sparse over a wide box: draw per point
+    rings = np.empty((ny if table else 0, nx if table else 0, slots, 3))
+    if table:
+        for jy in numba.prange(ny):
+            for jx in range(nx):
+                for slot in range(slots):
+                    x0, y0, a = _ring(key_phase, key_ring, lo_x + jx, lo_y + jy, slot, slots, t, life, cell_m)
+                    rings[jy, jx, slot, 0], rings[jy, jx, slot, 1], rings[jy, jx, slot, 2] = x0, y0, a
+    for i in numba.prange(n):
+        if gain[i] < min_gain:
+            continue  # finer than the pixel: nothing it can show
+        x, y = uv[i, 0], uv[i, 1]
+        cx0 = np.int64(math.floor(x / cell_m))
+        cy0 = np.int64(math.floor(y / cell_m))
+        gx, gy = 0.0, 0.0
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cx, cy = cx0 + dx, cy0 + dy
+                for slot in range(slots):
+                    if table:
+                        r = rings[cy - lo_y, cx - lo_x, slot]
+                        x0, y0, age = r[0], r[1], r[2]
+                    else:
+                        x0, y0, age = _ring(key_phase, key_ring, cx, cy, slot, slots, t, life, cell_m)
+                    ddx = x - x0
+                    ddy = y - y0
+                    r2 = ddx * ddx + ddy * ddy
+                    outer = speed * age + 3 * w
+                    if r2 >= outer * outer:
+                        continue  # outside the ring's band (the common case): no square root
+                    rho = math.sqrt(r2)
+                    sd = rho - speed * age
+                    if abs(sd) < 3 * w and rho > 1e-9:
+                        fade = (1.0 - age / life) ** 2
+                        dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * fade
+                        gx += dh / rho * ddx
+                        gy += dh / rho * ddy
+        out[i, 0] = gx * gain[i]
+        out[i, 1] = gy * gain[i]
+
+
+def ripple_slopes_reference(uv: np.ndarray, t: float, seed: int, field: RippleField,
+                            footprint_m: np.ndarray | None = None) -> np.ndarray:
+    """`ripple_slopes` in numpy: each ring's centre and age drawn once per cell the points
+    touch, then gathered, then filtered by the footprint. Its definition."""
+    grad = _ripple_slopes_points(uv, t, seed, field)
+    gain = ripple_filter(footprint_m, field)
+    if gain is None:
+        return grad
+    return grad * np.where(gain < RIPPLE_MIN_RESPONSE, 0.0, gain)[:, None]
+
+
+def _ripple_slopes_points(uv: np.ndarray, t: float, seed: int, field: RippleField) -> np.ndarray:
     uv = np.asarray(uv, np.float64).reshape(-1, 2)
     grad = np.zeros_like(uv)
     if len(uv) == 0:

@@ -58,6 +58,13 @@ class WeatherLayer:
         particles there are not drawn); None: the layer holds no water."""
         return None
 
+    def water_ripples(self, points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:
+        """(N, 3) float64 world gradient of the height of the ripples this layer raises on open
+        water (another layer's: the flood's) at surface points (N, 3) at time t, tangent to the
+        ground (the water's normal tilts by it), as pixels of footprint footprint_m (N,) metres
+        on the water show them; None: this layer raises none."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         """What the manifest records about this prepared layer (sizes, fitted values)."""
         return {}

@@ -177,6 +177,11 @@ class Flood(WeatherConfig):
                           else f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}")
 
 
+def _pixel_rad(camera) -> float:
+    """The angle one pixel subtends at the image centre, radians."""
+    return 1.0 / float(max(camera.fx, camera.fy))
+
+
 class FloodLayer(WeatherLayer):
     """A prepared flood: the water surface and where it stands; frames never mutate it."""
 
@@ -194,8 +199,10 @@ class FloodLayer(WeatherLayer):
         cfg = self.config
         screen = ScreenCache(ctx.camera, buf.rgb, buf.hits.point, buf.hits.normal, buf.hits.hit) if cfg.reuse_frame_shading else None
         il = Interleave.image(buf.h, buf.w) if cfg.sigma_interleave else None
+        ripples = self._ripples(ctx.tracer.layers)
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
-                                  interleave=il, screen=screen)
+                                  interleave=il, screen=screen, ripples=ripples,
+                                  pixel_rad=_pixel_rad(ctx.camera))
         if not res.through.any():  # no water in view: nothing more to do
             return
         buf.rgb = res.rgb
@@ -204,9 +211,23 @@ class FloodLayer(WeatherLayer):
         # A new array: buf.media_dist may share memory with buf.hits.t.
         buf.media_dist = res.media_dist
         buf.mask("water")[res.through] = 1.0
-        self._antialias(ctx, buf, res, screen)
+        self._antialias(ctx, buf, res, screen, ripples)
 
-    def _antialias(self, ctx, buf, res, screen) -> None:
+    def _ripples(self, layers):
+        """The ripples the frame's other layers raise on this water (rain's rings), summed:
+        callable (points (M, 3), t) -> (M, 3) height gradient, or None when none does."""
+        others = [layer for layer in layers if layer is not self
+                  and type(layer).water_ripples is not WeatherLayer.water_ripples]
+        if not others:
+            return None
+
+        def ripples(points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:
+            grads = [g for g in (layer.water_ripples(points, t, footprint_m) for layer in others) if g is not None]
+            return sum(grads[1:], grads[0]) if grads else None
+
+        return ripples
+
+    def _antialias(self, ctx, buf, res, screen, ripples=None) -> None:
         """Re-render the pixels that need it with k x k sub-pixel rays (the whole pipeline: scene
         hit, shading, water, camera media), averaged into the pixel; their media are applied here,
         so their media_dist becomes 0."""
@@ -229,7 +250,8 @@ class FloodLayer(WeatherLayer):
         ob = np.broadcast_to(o, d.shape)
         hits = tracer.intersect(o, d)
         il = Interleave.subpixels(len(idx), k) if self.config.sigma_interleave else None
-        sub = trace_through_water(tracer, self.surface, ob, d, hits, None, ctx.t, interleave=il, screen=screen)
+        sub = trace_through_water(tracer, self.surface, ob, d, hits, None, ctx.t, interleave=il, screen=screen,
+                                  ripples=ripples, pixel_rad=_pixel_rad(cam) / k)  # a sub-pixel's footprint
         out = tracer.attenuate(sub.rgb, ob, d, sub.media_dist) if tracer.media else sub.rgb
         kk = k * k
         buf.rgb[idx] = out.reshape(-1, kk, 3).mean(axis=1)

@@ -309,13 +309,16 @@ def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarra
 
 def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
                         rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
-                        screen: ScreenCache | None = None) -> WaterResult:
+                        screen: ScreenCache | None = None, ripples=None, pixel_rad: float = 0.0) -> WaterResult:
     """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
 
     origins (N, 3) (may be a broadcast view), dirs (N, 3) unit. Rays the water does not touch
     keep their rgb and hit depth. rgb None: the rays' scene hits are shaded here, only where the
     pixel needs them (not under a water surface seen from the air). interleave: share sigma
     points between neighbouring rays; screen: reuse the frame's shading for refraction.
+    ripples: callable (points (M, 3), t, footprint_m (M,)) -> (M, 3) world height gradient or
+    None (another weather's rings, `WeatherLayer.water_ripples`), asked only at the crossings
+    seen from the air, with the footprint on the water of a ray's pixel of pixel_rad radians.
     """
     n = len(dirs)
     out_rgb = np.zeros((n, 3), np.float32) if rgb is None else np.array(rgb, np.float32, copy=True)
@@ -341,6 +344,8 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
                             none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
         il = None if interleave is None else Interleave(blk, par)
+        if ripples is not None:
+            nrm = rippled_normals(nrm, ripples(p, t, pixel_footprint(x.s[ia], d, nrm, pixel_rad)))
         lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
         scatter_surface_rays(ia, np.ascontiguousarray(lit, np.float32), x.s, x.normal, out_rgb, surf, through, depth, media,
                              normals)
@@ -370,6 +375,33 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         depth[ib] = np.where(sb, x.s[ib], depth[ib])
         media[ib] = 0.0  # under water the water's attenuation replaces the air's media
     return WaterResult(out_rgb, surf, depth, through, media, normals)
+
+
+FOOTPRINT_MIN_COS = 0.05
+"""A pixel's footprint on the water grows as 1 / sqrt(cos) of the incidence (the geometric
+mean of its two axes); at grazing incidence it is bounded at this cosine (~87 degrees)."""
+
+
+def pixel_footprint(dist: np.ndarray, dirs: np.ndarray, normals: np.ndarray, pixel_rad: float) -> np.ndarray:
+    """Footprint (M,) metres of a pixel subtending pixel_rad radians on the water at distance
+    dist (M,) along unit dirs (M, 3), the surface normals (M, 3): the geometric mean of its
+    across (dist x pixel_rad) and along (that / cos) axes."""
+    cos = np.abs(np.einsum("ij,ij->i", np.asarray(dirs, np.float64), np.asarray(normals, np.float64)))
+    return np.asarray(dist, np.float64) * pixel_rad / np.sqrt(np.maximum(cos, FOOTPRINT_MIN_COS))
+
+
+def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
+    """Unit normals (M, 3) float32 of the waves tilted by a ripple height's world gradient grad
+    (M, 3) (tangent to the water): n' = normalize(n - grad), the normal of the surface h_waves +
+    h_ripples to first order in the ripples' slope (a ring's peak slope is ~0.1). None: as is."""
+    if grad is None:
+        return normals
+    g = np.asarray(grad, np.float64)
+    rows = np.flatnonzero(g.any(axis=1))  # no ring there (or finer than the pixel): as is, bit for bit
+    out = np.array(normals, np.float32, copy=True)
+    n = out[rows].astype(np.float64) - g[rows]
+    out[rows] = n / np.linalg.norm(n, axis=1, keepdims=True)
+    return out
 
 
 def attenuate_in_water(radiance: np.ndarray, dist: np.ndarray, opt: WaterOptics) -> np.ndarray:

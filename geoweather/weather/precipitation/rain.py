@@ -632,7 +632,8 @@ class RainLayer(FallingLayer):
             flux *= len(pop) / max(config.n_drops_from_rate, 1)
         self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
-        self.ripple_field = ripples_for_rate(flux) if config.ripples and self.puddle_map is not None else None
+        # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
+        self.ripple_field = ripples_for_rate(flux) if config.ripples else None
         self.seed = int(seed)
 
     def describe(self) -> dict:
@@ -650,7 +651,8 @@ class RainLayer(FallingLayer):
         d["splash_sites"] = self.splash_sites
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
-                                                              "cell_m": self.ripple_field.cell_m}
+                                                              "cell_m": self.ripple_field.cell_m,
+                                                              "on": "puddles and open water (a flood)"}
         return d
 
     def particles(self, ctx, buf) -> ParticleSplats | None:
@@ -668,6 +670,26 @@ class RainLayer(FallingLayer):
                                look=self.look, camera_velocity=ctx.camera_velocity,
                                color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
         return _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
+
+    def water_ripples(self, points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:
+        """The rain's ripple rings on open water (a flood) at surface points (N, 3), time t, as
+        the world gradient (N, 3) of their height seen through pixels of footprint_m (N,): the
+        puddles' rings (`ripple_slopes`, same seed and rate), zero where the fall map shelters
+        the water (under a roof, a bridge)."""
+        if self.ripple_field is None:
+            return None
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        grad = np.zeros_like(p)
+        if len(p) == 0:
+            return grad
+        open_ = np.ones(len(p), bool) if self.fall_map is None else ~self.fall_map.sheltered(p)
+        sel = np.flatnonzero(open_)
+        if len(sel):
+            e1, e2 = plane_basis(self.up)
+            g = ripple_slopes(np.stack([p[sel] @ e1, p[sel] @ e2], 1), t, self.seed, self.ripple_field,
+                              np.asarray(footprint_m, np.float64).reshape(-1)[sel])
+            grad[sel] = g[:, :1] * e1[None, :] + g[:, 1:] * e2[None, :]
+        return grad
 
     def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
         """The puddles' mirror normal tilted by the rain's ripple rings at time t."""

@@ -27,7 +27,7 @@ from geoweather.physics.particles import (
     streak_shapes,
 )
 from geoweather.weather.precipitation.snowfall import Snowfall
-from geoweather.physics.splashes import RippleField, ripple_slopes, splash_events
+from geoweather.physics.splashes import RippleField, ripple_filter, ripple_slopes, ripple_slopes_reference, splash_events
 from geoweather.render.compositor import render_frame
 from geoweather.raster.gaussians import Gaussians, RasterSettings, rasterize_reference
 from geoweather.scene.sources import load_scene
@@ -398,6 +398,67 @@ def test_ripples_are_pointwise_and_vanish_where_no_ring_is():
     np.testing.assert_array_equal(ripple_slopes(uv[:100], 0.9, 3, f), g[:100])
     assert 0.2 < (np.abs(g).sum(1) > 1e-3).mean() < 0.9  # rings cover part of the water
     assert np.abs(g).max() < 9 * f.slots * f.slope * 1.5
+
+
+@pytest.mark.parametrize("slots", [1, 4])
+@pytest.mark.parametrize("t", [0.0, 0.9, -2.7, 1e4])
+def test_ripple_kernel_equals_its_numpy_definition(slots, t):
+    rng = np.random.default_rng(1)
+    f = RippleField(slots=slots)
+    for uv, footprint in ((rng.uniform(-2, 2, (2000, 2)), None),  # dense: the rings' table
+                          (rng.uniform(-2, 2, (2000, 2)), rng.uniform(0.0, 0.05, 2000)),  # filtered
+                          (rng.uniform(-500, 500, (40, 2)), None)):  # sparse over a wide box: per point
+        np.testing.assert_allclose(ripple_slopes(uv, t, 3, f, footprint), ripple_slopes_reference(uv, t, 3, f, footprint),
+                                   rtol=0, atol=1e-12)
+
+
+def test_rings_finer_than_the_pixel_are_filtered_out():
+    f = RippleField()
+    gain = ripple_filter(np.array([0.0, 0.01, 0.02, 0.04, 1.0]), f)
+    np.testing.assert_allclose(gain[:4], np.exp(-0.5 * (2 * np.pi / f.wavelength_m) ** 2 * np.array([0, 1, 4, 16]) * 1e-4 / 12))
+    uv = np.random.default_rng(0).uniform(-1, 1, (500, 2))
+    assert not ripple_slopes(uv, 0.9, 3, f, np.full(500, 0.05)).any()  # 5 cm pixels show no 2 cm rings
+    np.testing.assert_array_equal(ripple_slopes(uv, 0.9, 3, f, np.zeros(500)), ripple_slopes(uv, 0.9, 3, f))
+
+
+def _flood_view(street, w=240, h=135):
+    from data_gen.street import DIP_CENTRE
+
+    # looking down at the water 2 m ahead: the 2 cm rings are resolved (filtered out beyond ~5 m)
+    eye = np.array([DIP_CENTRE[0] - 2.0, DIP_CENTRE[1], 1.6])
+    return Camera.look_at(eye, [DIP_CENTRE[0], DIP_CENTRE[1], 0.0], width=w, height=h)
+
+
+def test_rain_ripples_the_flood_water_and_only_it(street):
+    """Rain and a flood together: rings from the drops tilt the water's normal where the water
+    is in view (its reflections wobble), nowhere else; a pure function of (seed, t)."""
+    cam = _flood_view(street)
+    kw = dict(rate_mm_h=20.0, count=300, medium=False, splashes=False, puddles=0.0, wetness=0.0)
+    flood = gw.Flood(level_m=0.3)
+    calm = render_frame(prepare(street, [flood, Rain(ripples=False, **kw)], [cam])[0], cam, t=0.4)
+    tr, _ = prepare(street, [flood, Rain(ripples=True, **kw)], [cam])
+    rippled = render_frame(tr, cam, t=0.4)
+    water = calm.masks["water"].reshape(-1) > 0
+    changed = np.abs(rippled.rgb - calm.rgb).max(-1).reshape(-1) > 1e-4
+    assert water.mean() > 0.5
+    assert changed[water].mean() > 0.03  # rings cover part of the near water (measured 7.6 %)
+    assert not changed[~water].any()
+    np.testing.assert_array_equal(render_frame(tr, cam, t=0.4).rgb, rippled.rgb)
+    assert np.abs(render_frame(tr, cam, t=0.55).rgb - rippled.rgb)[water.reshape(cam.height, cam.width)].max() > 1e-3
+
+
+def test_sheltered_flood_water_gets_no_rings(roof):
+    """Water under a roof: the fall map says the rain does not reach it, so no rings there."""
+    layer = Rain(rate_mm_h=20.0).prepare(roof, [])
+    xs = np.linspace(roof.bounds[0, 0], roof.bounds[1, 0], 60)
+    ys = np.linspace(roof.bounds[0, 1], roof.bounds[1, 1], 60)
+    grid = np.array([[x, y, 0.05] for x in xs for y in ys])
+    sheltered = layer.fall_map.sheltered(grid)
+    assert sheltered.any() and (~sheltered).any()
+    g = layer.water_ripples(grid, 0.9, np.zeros(len(grid)))
+    assert not g[sheltered].any() and np.abs(g[~sheltered]).max() > 0
+    assert np.abs(g[:, 2]).max() < 1e-12  # tangent to the ground
+    assert Rain(rate_mm_h=20.0, ripples=False).prepare(roof, []).water_ripples(grid, 0.9, np.zeros(len(grid))) is None
 
 
 def test_ripples_change_only_the_puddles(street):
