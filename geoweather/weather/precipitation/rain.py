@@ -39,7 +39,9 @@ fog to every path segment and to the particles at their depth: 50 mm/h has a vis
 
 Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
 (a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
-expanding rings tilt the puddles' mirror normal.
+expanding rings tilt the puddles' mirror normal, and a flood's water normal where the rain
+reaches it (`RainLayer.water_ripples`, which the flood asks of the frame's other layers), seen
+through each pixel's footprint (rings finer than it are filtered out, `ripple_filter`).
 
 Shelter (`shelter.py`): a particle below the first surface along its fall line is not drawn;
 the first surface comes from a `FallMap` made once per scene in `prepare`, along the mean fall
