@@ -15,13 +15,17 @@ from geoweather.physics.particles import (
     MP_N0_PER_M3_MM,
     SpawnBox,
     camera_box,
+    energy_streaks,
     marshall_palmer_density,
     marshall_palmer_slope,
     particle_state,
+    particle_state_reference,
     rain_population,
     rain_terminal_velocity,
     sample_drop_diameters,
     snow_population,
+    streak_energy_scale,
+    streak_pieces,
     streak_shapes,
     uniforms,
 )
@@ -143,6 +147,40 @@ def test_zero_particles():
     assert s.positions.shape == (0, 3) and s.velocities.shape == (0, 3)
     shapes = streak_shapes(s.velocities, exposure_s=0.01, radius_m=0.001)
     assert shapes.scales.shape == (0, 3) and shapes.quats.shape == (0, 4)
+    fused, alpha = energy_streaks(s.positions, s.velocities, np.zeros(3), np.zeros(0), np.zeros(0), exposure_s=0.01,
+                                  w2c=np.eye(4), fx=100.0, fy=100.0)
+    assert fused.scales.shape == (0, 3) and alpha.shape == (0,)
+
+
+@pytest.mark.parametrize("t", [0.0, 1.37, -3.0, 1234.5])
+@pytest.mark.parametrize("kind", ["rain", "snow"])
+def test_particle_state_kernel_equals_its_numpy_definition(kind, t):
+    pop = (rain_population(3, 3000, rate_mm_h=5.0, wind=(1.5, 0.0, 0.0)) if kind == "rain"
+           else snow_population(3, 3000, wind=(0.5, 0.2, 0.0)))
+    a, b = particle_state(pop, t, BOX), particle_state_reference(pop, t, BOX)
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.velocities, b.velocities, rtol=0, atol=1e-12)
+    lo, hi = np.asarray(BOX.lo), np.asarray(BOX.lo) + np.asarray(BOX.size)
+    assert (a.positions >= lo).all() and (a.positions < hi).all()
+
+
+@pytest.mark.parametrize("cam_v", [(0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (70.0, 5.0, 0.0), (0.0, 0.0, -6.5)])
+def test_energy_streaks_equal_their_definition(cam_v):
+    """The fused kernel against streak_shapes and min(opacity x streak_energy_scale, 1),
+    particles behind the camera and a camera moving with the drops (alpha clipped at 1) included."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform([-4, -4, -2], [4, 4, 12], (2000, 3))  # camera at the origin looking +z: some behind it
+    vel = np.array([0.0, 0.0, -6.5]) + rng.normal(0, 0.5, (2000, 3))
+    radius = rng.uniform(0.5e-3, 3e-3, 2000)
+    opacity = rng.uniform(0.05, 0.9, 2000)
+    w2c = np.eye(4)
+    shapes, alpha = energy_streaks(pos, vel, cam_v, radius, opacity, exposure_s=1 / 60, w2c=w2c, fx=300.0, fy=300.0)
+    v_rel = vel - np.asarray(cam_v)
+    ref = streak_shapes(v_rel, exposure_s=1 / 60, radius_m=radius)
+    scale = streak_energy_scale(pos, vel, v_rel, radius, exposure_s=1 / 60, w2c=w2c, fx=300.0, fy=300.0)
+    np.testing.assert_allclose(shapes.scales, ref.scales, rtol=1e-12)
+    np.testing.assert_allclose(shapes.quats, ref.quats, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(alpha, np.minimum(opacity * scale, 1.0).astype(np.float32), rtol=1e-6)
 
 
 # --- drop sizes and fall speeds ----------------------------------------------------------------
@@ -213,3 +251,43 @@ def test_streak_falling_straight_down_and_at_rest():
     s = streak_shapes(np.array([[0.0, 0.0, -7.0], [0.0, 0.0, 0.0]]), exposure_s=0.02, radius_m=0.002)
     np.testing.assert_allclose(s.quats, [[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
     np.testing.assert_allclose(s.scales[1], [0.002] * 3)  # at rest: the particle itself
+
+
+# --- streaks cut into pieces along a motion toward the camera --------------------------------------
+def test_a_motion_at_constant_depth_is_one_piece():
+    """The pinhole projection is linear along a motion at constant depth: no cut."""
+    pos = np.array([[0.3, -0.2, 2.0], [1.0, 0.5, 0.5]])
+    v = np.array([[5.0, 3.0, 0.0], [-40.0, 10.0, 0.0]])
+    pc = streak_pieces(pos, v, exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2)
+    np.testing.assert_array_equal(pc.parent, [0, 1])
+    np.testing.assert_array_equal(pc.positions, pos)
+    np.testing.assert_array_equal(pc.fraction, [1.0, 1.0])
+
+
+def test_pieces_split_the_exposure_evenly_along_the_relative_motion():
+    pos = np.array([[0.0, 0.0, 5.0]])
+    v = np.array([[0.0, 0.0, -60.0]])  # 1 m toward the camera over 1/60 s: 20 % of its depth
+    pc = streak_pieces(pos, v, exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2, depth_step=0.05)
+    assert len(pc.parent) == 4 and (pc.parent == 0).all()
+    np.testing.assert_allclose(pc.fraction.sum(), 1.0)
+    np.testing.assert_allclose(pc.positions[:, 2], [5.375, 5.125, 4.875, 4.625])  # mid-times of the quarters
+    assert pc.positions[:, 2].mean() == pytest.approx(5.0)
+
+
+def test_pieces_behind_the_near_plane_are_dropped():
+    """A drop 0.5 m ahead of a camera at 70 m/s passes it during the exposure: the pieces after
+    it has passed (and any at the near plane) are not drawn; the ones before keep their share."""
+    pc = streak_pieces(np.array([[0.0, 0.0, 0.5]]), np.array([[0.0, 0.0, -70.0]]), exposure_s=1 / 60, w2c=np.eye(4),
+                       near_m=0.2)
+    assert 0 < len(pc.parent) < 16 and (pc.positions[:, 2] > 0.2).all()
+    assert pc.fraction.sum() < 1.0 and (pc.fraction == 1 / 16).all()  # capped at MOTION_MAX_PIECES
+
+
+def test_zero_streaks_have_no_pieces():
+    pc = streak_pieces(np.zeros((0, 3)), np.zeros((0, 3)), exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2)
+    assert pc.positions.shape == (0, 3) and len(pc.parent) == 0
+
+
+def test_a_bad_depth_step_is_refused():
+    with pytest.raises(ConfigError, match="depth_step"):
+        streak_pieces(np.zeros((1, 3)), np.zeros((1, 3)), exposure_s=1 / 60, w2c=np.eye(4), near_m=0.2, depth_step=0.0)

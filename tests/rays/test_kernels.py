@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from geoweather.rays.kernels import finish_hits, finish_hits_numpy
 
@@ -49,3 +50,32 @@ def test_near_origin_kernel_matches_numpy_shared_and_per_ray_origins():
                                       near_origin_numpy(origins, t, RAY_OFFSET_FACTOR))
     assert near_origin(o, t, RAY_OFFSET_FACTOR).any() and not near_origin(o, t, RAY_OFFSET_FACTOR).all()
     assert near_origin(np.zeros((1, 3), np.float32), np.zeros(0, np.float32), RAY_OFFSET_FACTOR).shape == (0,)
+
+
+def _hits(rng, n):
+    from geoweather.rays import Hits
+
+    return Hits(rng.random(n, dtype=np.float32), rng.integers(-1, 1000, n), rng.random((n, 2), dtype=np.float32),
+                rng.random((n, 3), dtype=np.float32), rng.random((n, 3), dtype=np.float32))
+
+
+def test_hits_take_kernel_matches_numpy_indexing(rng):
+    h = _hits(rng, 3000)
+    for idx in (np.flatnonzero(rng.random(3000) < 0.5), rng.random(3000) < 0.3, np.array([-1, 0, 5, 5]),
+                np.arange(3000)[::3].astype(np.int32), slice(10, 20)):
+        a, b = h.take(idx), h.take_reference(idx)
+        for f in ("t", "face", "bary", "normal", "point"):
+            assert getattr(a, f).dtype == getattr(b, f).dtype
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_hits_take_of_nothing_is_empty(rng):
+    a = _hits(rng, 10).take(np.zeros(0, np.int64))
+    assert len(a) == 0 and a.normal.shape == (0, 3) and a.bary.shape == (0, 2)
+
+
+def test_hits_take_out_of_range_raises_as_numpy(rng):
+    h = _hits(rng, 10)
+    for bad in (np.array([10]), np.array([-11])):
+        with pytest.raises(IndexError):
+            h.take(bad)

@@ -18,7 +18,12 @@ Motion blur conserves energy (Garg & Nayar, "Vision and Rain", IJCV 2007): a str
 falls as it gets longer, so a drop contributes the same to the frame whatever the camera's
 speed (`physics.particles.streak_energy_scale`, in screen space). Overlapping streaks saturate
 (alpha composites as 1 - prod(1 - a) < sum a): fainter, longer streaks overlap more but
-saturate less; `tests/weather/test_rain_motion.py` measures both.
+saturate less; `tests/weather/test_rain_motion.py` measures both. A streak whose depth changes
+by more than `MOTION_DEPTH_STEP` of itself over the exposure (a drop or flake ahead of a fast
+car) is cut into pieces of equal time (`physics.particles.streak_pieces`): one straight
+Gaussian centred on the particle misplaces a motion toward the camera and, summed over the
+particles, put up to 86 % more flake energy into a 640x360 frame at 70 m/s; cut, the particle
+mask and mean |rain - clear| stay within ~1.5 % of the still camera's at 10-70 m/s.
 
 What a drop looks like (Garg & Nayar, "Photometric model of a rain drop", 2003/2004): a drop
 is a wide-angle lens that refracts light from a ~165 degree cone of the environment around the
@@ -34,7 +39,9 @@ fog to every path segment and to the particles at their depth: 50 mm/h has a vis
 
 Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
 (a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
-expanding rings tilt the puddles' mirror normal.
+expanding rings tilt the puddles' mirror normal, and a flood's water normal where the rain
+reaches it (`RainLayer.water_ripples`, which the flood asks of the frame's other layers), seen
+through each pixel's footprint (rings finer than it are filtered out, `ripple_filter`).
 
 Shelter (`shelter.py`): a particle below the first surface along its fall line is not drawn;
 the first surface comes from a `FallMap` made once per scene in `prepare`, along the mean fall
@@ -54,24 +61,28 @@ from typing import ClassVar
 import numpy as np
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ...physics.media import KOSCHMIEDER, fog_blend, optical_depth_layer
+from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, optical_depth_layer
 from ...physics.particles import (
+    MOTION_DEPTH_STEP,
     Population,
     SpawnBox,
     camera_box,
+    energy_streaks,
     marshall_palmer_density,
     particle_state,
     rain_extinction_per_m,
     rain_number_flux,
     rain_population,
     streak_energy_scale,
+    streak_pieces,
     streak_shapes,
 )
 from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
-from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_albedo_ratio, wet_weights
+from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
@@ -82,11 +93,13 @@ population alone is >200 MB, so larger counts are refused with a clear message."
 @dataclass(frozen=True)
 class ParticleLook:
     """How one kind of particle looks: linear RGB `color`, peak `opacity` of the streak a still
-    camera sees, exposure time."""
+    camera sees, exposure time, and the largest relative change of depth over one piece of a
+    streak (`physics.particles.MOTION_DEPTH_STEP`)."""
 
     color: tuple[float, float, float]
     opacity: float
     exposure_s: float
+    depth_step: float = MOTION_DEPTH_STEP
 
 
 RAIN_LOOK = ParticleLook((0.7, 0.7, 0.8), 0.13, 1.0 / 60.0)
@@ -102,13 +115,38 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     """The particles of `pop` at time t that `camera` can see, as streak Gaussians.
 
     Particles behind the camera's near plane are dropped before anything else, then those the
-    fall map shelters; streaks are stretched by the velocity relative to the camera and their
-    opacity scaled so each keeps the energy of the streak a still camera sees
-    (`streak_energy_scale`; a camera moving with the drops makes them shorter and denser, up to
-    alpha 1). color: (3,) or (N, 3) for the drawn particles (default `look.color`), or a
-    callable (positions (K, 3)) -> (K, 3).
-    -> (splats, counts of particles {"total", "in_front", "sheltered"}).
+    fall map shelters, then those whose streak cannot touch the image (`_in_view`), all in one
+    numba pass (`particle_splats_reference` is the numpy definition); streaks are stretched by
+    the velocity relative to the camera and their opacity scaled so each keeps the energy of
+    the streak a still camera sees (`streak_energy_scale`; a camera moving with the drops makes
+    them shorter and denser, up to alpha 1). color: (3,) or (N, 3) for the drawn particles
+    (default `look.color`), or a callable (positions (K, 3)) -> (K, 3).
+    -> (splats, counts of particles {"total", "in_front", "sheltered", "in_view"}).
     """
+    state = particle_state(pop, t, box)
+    w2c = np.linalg.inv(camera.c2w)
+    flags = np.empty(len(pop), np.uint8)
+    fm = fall_map
+    none2, v0 = np.zeros((0, 0), np.float32), np.zeros(3)
+    visibility_kernel(
+        state.positions, state.velocities, w2c, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+        int(camera.width), int(camera.height), PARTICLE_NEAR_M, float(look.exposure_s),
+        np.asarray(camera_velocity, np.float64), VIEW_REACH_M, VIEW_MARGIN_PX,
+        none2 if fm is None else fm.dist, np.zeros(2) if fm is None else np.asarray(fm.origin, np.float64),
+        1.0 if fm is None else float(fm.cell_m), 0.0 if fm is None else float(fm.top),
+        *((v0, v0, v0, v0) if fm is None else (np.asarray(a, np.float64) for a in (fm.fall_dir, fm.up, fm.e1, fm.e2))),
+        float(PARTICLE_TOL_M), flags)
+    n_of = np.bincount(flags, minlength=4)
+    counts = {"total": len(pop), "in_front": int(len(pop) - n_of[BEHIND]), "sheltered": int(n_of[SHELTERED]),
+              "in_view": int(n_of[DRAWN])}
+    keep = np.flatnonzero(flags == DRAWN)
+    return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
+
+
+def particle_splats_reference(pop: Population, t: float, camera, *, box: SpawnBox, look: ParticleLook,
+                              fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0),
+                              color: np.ndarray | None = None) -> tuple[ParticleSplats, dict]:
+    """`particle_splats` in numpy, step by step: its definition."""
     state = particle_state(pop, t, box)
     w2c = np.linalg.inv(camera.c2w)
     z = dot3(state.positions, w2c[2, :3]) + w2c[2, 3]
@@ -120,17 +158,22 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     keep = keep[_in_view(state.positions[keep], state.velocities[keep], camera, w2c, look.exposure_s,
                          camera_velocity)]
     counts["in_view"] = len(keep)
+    return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
+
+
+def _streaks(state, pop: Population, keep: np.ndarray, camera, w2c: np.ndarray, look: ParticleLook, camera_velocity,
+             color) -> ParticleSplats:
     pos = state.positions[keep]
-    v_world = state.velocities[keep]
     radius = pop.diameter_mm[keep] * 5e-4
-    splats = moving_splats(pos, v_world, radius, camera, w2c=w2c, look=look, camera_velocity=camera_velocity,
-                           color=color(pos) if callable(color) else color)
-    return splats, counts
+    return moving_splats(pos, state.velocities[keep], radius, camera, w2c=w2c, look=look,
+                         camera_velocity=camera_velocity, color=color(pos) if callable(color) else color)
 
 
 VIEW_MARGIN_PX = 4.0
 """Beyond its streak's own extent, a particle this far outside the image is still kept (its
 cut-off footprint with the one-pixel dilation reaches ~2 px)."""
+VIEW_REACH_M = 0.02
+"""... and its own size, metres, is bounded by this (a 6 mm drop's 3-sigma footprint is 9 mm)."""
 
 
 def _in_view(pos: np.ndarray, vel: np.ndarray, camera, w2c: np.ndarray, exposure_s: float, camera_velocity) -> np.ndarray:
@@ -143,7 +186,7 @@ def _in_view(pos: np.ndarray, vel: np.ndarray, camera, w2c: np.ndarray, exposure
     u = camera.fx * xz + camera.cx
     v = camera.fy * yz + camera.cy
     speed = np.linalg.norm(vel - np.asarray(camera_velocity, np.float64), axis=1)
-    reach = (0.5 * speed * exposure_s + 0.02) * max(camera.fx, camera.fy) / z * (1.0 + np.abs(xz) + np.abs(yz)) + VIEW_MARGIN_PX
+    reach = (0.5 * speed * exposure_s + VIEW_REACH_M) * max(camera.fx, camera.fy) / z * (1.0 + np.abs(xz) + np.abs(yz)) + VIEW_MARGIN_PX
     return (u > -reach) & (u < camera.width + reach) & (v > -reach) & (v < camera.height + reach)
 
 
@@ -151,18 +194,44 @@ def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, ca
                   look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
     """Particles at pos (N, 3) moving at v_world (N, 3) m/s as energy-conserving streaks seen
     from `camera` moving at camera_velocity (3,). opacity: (N,) peak alpha for a still camera
-    (default look.opacity); color (3,) or (N, 3) (default look.color)."""
-    n = len(pos)
-    v_rel = v_world - np.asarray(camera_velocity, dtype=np.float64)
-    shapes = streak_shapes(v_rel, exposure_s=look.exposure_s, radius_m=radius_m)
-    base = np.full(n, look.opacity) if opacity is None else np.asarray(opacity, np.float64)
-    scale = streak_energy_scale(pos, v_world, v_rel, radius_m, exposure_s=look.exposure_s, w2c=w2c,
-                                fx=float(camera.fx), fy=float(camera.fy))
+    (default look.opacity); color (3,) or (N, 3) (default look.color). A streak whose depth
+    changes much over the exposure is cut into pieces (`streak_pieces`, `look.depth_step`); the
+    Gaussians come from one numba pass (`energy_streaks`); `moving_splats_reference` is its
+    numpy definition."""
+    base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, np.float64)
+    pc = streak_pieces(pos, v_rel, exposure_s=look.exposure_s, w2c=w2c, near_m=PARTICLE_NEAR_M,
+                       depth_step=look.depth_step)
+    i = pc.parent
     # a streak shorter than the still camera's (a camera moving with the drops) is denser, but
     # alpha cannot pass 1: the energy it would need beyond that is lost (saturation)
-    alpha = np.minimum(base * scale, 1.0).astype(np.float32)
+    shapes, alpha = energy_streaks(pc.positions, np.asarray(v_world, np.float64)[i], camera_velocity,
+                                   np.broadcast_to(radius_m, (len(pos),))[i], base[i], exposure_s=look.exposure_s,
+                                   w2c=w2c, fx=float(camera.fx), fy=float(camera.fy), fraction=pc.fraction)
+    return ParticleSplats(pc.positions, shapes.scales, shapes.quats, alpha, _piece_colors(look, color, i))
+
+
+def _piece_colors(look: ParticleLook, color, parent: np.ndarray) -> np.ndarray:
     col = np.asarray(look.color if color is None else color, np.float32)
-    return ParticleSplats(pos, shapes.scales, shapes.quats, alpha, np.broadcast_to(col, (n, 3)) if col.ndim == 1 else col)
+    return np.broadcast_to(col, (len(parent), 3)) if col.ndim == 1 else col[parent]
+
+
+def moving_splats_reference(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,
+                            look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
+    """`moving_splats` from `streak_pieces`, `streak_shapes` and `streak_energy_scale` in
+    numpy: its definition. A piece of fraction f of the exposure is a streak of f times the
+    relative motion with f times the energy of the still camera's streak of the particle there."""
+    base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
+    v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, dtype=np.float64)
+    pc = streak_pieces(pos, v_rel, exposure_s=look.exposure_s, w2c=w2c, near_m=PARTICLE_NEAR_M,
+                       depth_step=look.depth_step)
+    i, f = pc.parent, pc.fraction
+    radius = np.broadcast_to(radius_m, (len(pos),))[i]
+    shapes = streak_shapes(v_rel[i] * f[:, None], exposure_s=look.exposure_s, radius_m=radius)
+    scale = streak_energy_scale(pc.positions, np.asarray(v_world, np.float64)[i], v_rel[i] * f[:, None], radius,
+                                exposure_s=look.exposure_s, w2c=w2c, fx=float(camera.fx), fy=float(camera.fy))
+    alpha = np.minimum(base[i] * f * scale, 1.0).astype(np.float32)
+    return ParticleSplats(pc.positions, shapes.scales, shapes.quats, alpha, _piece_colors(look, color, i))
 
 
 def _concat_splats(parts: list[ParticleSplats]) -> ParticleSplats:
@@ -279,6 +348,16 @@ class RainMedium(Medium):
         return optical_depth_layer(self.sigma, self.top_m, oz, v[:, 2], d, self.far_m)
 
     def attenuate(self, radiance, origins, dirs, dist):
+        if self.sigma == 0.0:
+            return radiance
+        o = np.asarray(origins).reshape(-1, 3)
+        # one origin broadcast over the rays (a camera's primary rays) is passed as one
+        oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]
+        return layer_blend(radiance, self.sigma, self.top_m, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist,
+                           self.color, self.far_m)
+
+    def attenuate_reference(self, radiance, origins, dirs, dist):
+        """`attenuate` in numpy (`fog_blend` of `optical_depth`): its definition."""
         if self.sigma == 0.0:
             return radiance
         return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)
@@ -555,7 +634,8 @@ class RainLayer(FallingLayer):
             flux *= len(pop) / max(config.n_drops_from_rate, 1)
         self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
-        self.ripple_field = ripples_for_rate(flux) if config.ripples and self.puddle_map is not None else None
+        # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
+        self.ripple_field = ripples_for_rate(flux) if config.ripples else None
         self.seed = int(seed)
 
     def describe(self) -> dict:
@@ -573,7 +653,8 @@ class RainLayer(FallingLayer):
         d["splash_sites"] = self.splash_sites
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
-                                                              "cell_m": self.ripple_field.cell_m}
+                                                              "cell_m": self.ripple_field.cell_m,
+                                                              "on": "puddles and open water (a flood)"}
         return d
 
     def particles(self, ctx, buf) -> ParticleSplats | None:
@@ -591,6 +672,26 @@ class RainLayer(FallingLayer):
                                look=self.look, camera_velocity=ctx.camera_velocity,
                                color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
         return _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
+
+    def water_ripples(self, points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:
+        """The rain's ripple rings on open water (a flood) at surface points (N, 3), time t, as
+        the world gradient (N, 3) of their height seen through pixels of footprint_m (N,): the
+        puddles' rings (`ripple_slopes`, same seed and rate), zero where the fall map shelters
+        the water (under a roof, a bridge)."""
+        if self.ripple_field is None:
+            return None
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        grad = np.zeros_like(p)
+        if len(p) == 0:
+            return grad
+        open_ = np.ones(len(p), bool) if self.fall_map is None else ~self.fall_map.sheltered(p)
+        sel = np.flatnonzero(open_)
+        if len(sel):
+            e1, e2 = plane_basis(self.up)
+            g = ripple_slopes(np.stack([p[sel] @ e1, p[sel] @ e2], 1), t, self.seed, self.ripple_field,
+                              np.asarray(footprint_m, np.float64).reshape(-1)[sel])
+            grad[sel] = g[:, :1] * e1[None, :] + g[:, 1:] * e2[None, :]
+        return grad
 
     def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
         """The puddles' mirror normal tilted by the rain's ripple rings at time t."""
@@ -617,10 +718,7 @@ class RainLayer(FallingLayer):
         sel = np.flatnonzero(ww.wet > 0)
         if len(sel) == 0:
             return rgb
-        out = rgb.copy()
-        w = ww.wet[sel, None]
-        out[sel] = rgb[sel] * (1.0 - w + w * wet_albedo_ratio(tracer.albedo(hits.take(sel))))
-        return out
+        return wet_darkened(rgb, sel, ww.wet, tracer.albedo(hits.take(sel)))
 
     def apply_interface(self, ctx, buf) -> None:
         """The mirror reflection of wet films and puddles, for the frame's primary rays (where

@@ -3,6 +3,7 @@ physical time, velocities and determinism, what a drop and a flake look like, ra
 medium, splashes and ripples."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ from geoweather.physics.particles import (
     STREAK_DILATION_PX2,
     footprint_quad,
     marshall_palmer_slope,
+    particle_state,
     rain_extinction_per_m,
     rain_number_flux,
     rain_terminal_velocity,
@@ -25,7 +27,7 @@ from geoweather.physics.particles import (
     streak_shapes,
 )
 from geoweather.weather.precipitation.snowfall import Snowfall
-from geoweather.physics.splashes import RippleField, ripple_slopes, splash_events
+from geoweather.physics.splashes import RippleField, ripple_filter, ripple_slopes, ripple_slopes_reference, splash_events
 from geoweather.render.compositor import render_frame
 from geoweather.raster.gaussians import Gaussians, RasterSettings, rasterize_reference
 from geoweather.scene.sources import load_scene
@@ -38,6 +40,10 @@ from geoweather.weather.precipitation.rain import (
     _fibonacci_sphere,
     drop_radiance,
     flake_radiance,
+    moving_splats,
+    moving_splats_reference,
+    particle_splats,
+    particle_splats_reference,
 )
 
 
@@ -90,10 +96,13 @@ def test_a_sub_pixel_drop_is_dimmed_only_past_the_dilation():
     assert 0.99 < s[0] < 1.0
 
 
-def _energy(scene, cfg, speeds, *, w=128, h=72):
+def _energy(scene, cfg, speeds, *, w=320, h=180, depth_step=None):
     cam = scene.default_cameras(1, width=w, height=h, t0=1.0)[0]
     fwd = np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s)
     tr, _ = prepare(scene, [cfg], [cam])
+    if depth_step is not None:
+        layer = tr.layers[0]
+        layer.look = dataclasses.replace(layer.look, depth_step=depth_step)
     clear = render_frame(prepare(scene, [], [cam])[0], cam, t=1.0).rgb
     out = []
     for v in speeds:
@@ -105,12 +114,23 @@ def _energy(scene, cfg, speeds, *, w=128, h=72):
 @pytest.mark.parametrize("cfg", [Rain(medium=False), Rain.weathercity(), Snowfall()], ids=["rain", "weathercity", "snowfall"])
 def test_particle_energy_is_the_same_at_camera_speeds_0_to_70_m_s(street, cfg):
     # masks["particles"] and mean |weather - clear| at 0, 10, 30, 70 m/s along the drive:
-    # within 20 % of the still camera's (before: the mask went 0.105 -> 0.66 at 73 m/s).
-    # Measured (128x72): rain mask +0 / +2 / +7 %: saturation falls as the streaks get fainter.
+    # the issue's target is 20 % of the still camera's (before: the mask went 0.105 -> 0.66 at
+    # 73 m/s). Measured (320x180, streaks cut into pieces): mask within 0.7 %, |diff| within
+    # 3.6 %; with single centred streaks the mask was +22 / +24 / +26 % at 70 m/s
+    # (test_single_centred_streaks_gain_energy_toward_the_camera).
     e = _energy(street, cfg, (0.0, 10.0, 30.0, 70.0))
     assert e[0, 0] > 0.02
-    np.testing.assert_allclose(e[1:, 0], e[0, 0], rtol=0.2)
-    np.testing.assert_allclose(e[1:, 1], e[0, 1], rtol=0.2)
+    np.testing.assert_allclose(e[1:, 0], e[0, 0], rtol=0.05)
+    np.testing.assert_allclose(e[1:, 1], e[0, 1], rtol=0.05)
+
+
+def test_single_centred_streaks_gain_energy_toward_the_camera(street):
+    """Why streaks are cut (`streak_pieces`): one Gaussian centred on the particle and straight
+    along the Jacobian at its mean misplaces a motion toward the camera; at 70 m/s snowfall's
+    mask grows by a quarter at 320x180 (by 86 % at 640x360). A hard case of its own, so that the
+    pieces' test above cannot pass for a reason other than the cut."""
+    e = _energy(street, Snowfall(), (0.0, 70.0), depth_step=1e9)
+    assert e[1, 0] > 1.2 * e[0, 0] and e[1, 1] > 1.2 * e[0, 1]
 
 
 # --- camera paths in physical time ----------------------------------------------------------------
@@ -268,6 +288,58 @@ def test_the_rain_medium_is_beer_lambert_in_the_frame(street):
     assert rain.prepare(street, [cam]).medium is None
 
 
+@pytest.mark.parametrize("weather", [Rain(), Snowfall()])
+def test_particle_splats_equal_their_numpy_definition(street, weather):
+    """The one-pass culling (near plane, shelter, view) and the fused streaks against the numpy
+    steps, for a still and a fast camera."""
+    cams = street.default_cameras(3, width=160, height=90, t0=1.0)
+    layer = weather.prepare(street, cams)
+    for cam in cams:
+        for v in ((0.0, 0.0, 0.0), tuple(3.0 * np.asarray(cam.velocity_m_s))):
+            kw = dict(box=layer.box_for(cam), look=layer.look, fall_map=layer.fall_map, camera_velocity=v)
+            a, ca = particle_splats(layer.pop, cam.time_s, cam, **kw)
+            b, cb = particle_splats_reference(layer.pop, cam.time_s, cam, **kw)
+            assert ca == cb and ca["sheltered"] > 0 and 0 < ca["in_view"] < ca["in_front"]
+            np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.opacity, b.opacity, rtol=1e-6)
+            np.testing.assert_allclose(a.scales, b.scales, rtol=1e-9)
+    # no fall map (an empty scene): nothing is sheltered
+    kw["fall_map"] = None
+    (a, ca), (b, cb) = (f(layer.pop, cam.time_s, cam, **kw) for f in (particle_splats, particle_splats_reference))
+    assert ca == cb and ca["sheltered"] == 0
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("speed", [0.0, 30.0, 70.0])
+def test_moving_splats_pieces_equal_their_numpy_definition(street, speed):
+    cam = street.default_cameras(1, width=160, height=90, t0=1.0)[0]
+    layer = Snowfall().prepare(street, [cam])
+    st = particle_state(layer.pop, 1.0, layer.box_for(cam))
+    w2c = np.linalg.inv(cam.c2w)
+    cv = tuple(speed * np.asarray(cam.velocity_m_s) / np.linalg.norm(cam.velocity_m_s))
+    colors = np.random.default_rng(0).random((len(layer.pop), 3)).astype(np.float32)
+    kw = dict(w2c=w2c, look=layer.look, camera_velocity=cv, color=colors)
+    a = moving_splats(st.positions, st.velocities, layer.pop.diameter_mm * 5e-4, cam, **kw)
+    b = moving_splats_reference(st.positions, st.velocities, layer.pop.diameter_mm * 5e-4, cam, **kw)
+    assert (len(a) > len(layer.pop)) == (speed > 0)  # a moving camera cuts the nearest flakes' streaks
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_allclose(a.scales, b.scales, rtol=1e-9)
+    np.testing.assert_allclose(a.opacity, b.opacity, rtol=1e-6)
+
+
+def test_the_rain_medium_kernel_equals_its_numpy_definition(street):
+    cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
+    med = Rain(rate_mm_h=50.0).prepare(street, [cam]).medium
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    rgb = np.random.default_rng(1).random((len(d), 3), dtype=np.float32)
+    dist = np.where(np.arange(len(d)) % 5 == 0, np.inf, 3.0 + np.arange(len(d)) % 97)
+    for origins in (np.broadcast_to(o, d.shape), np.asarray(o, np.float32) + np.zeros_like(d)):  # one origin; one a ray
+        np.testing.assert_allclose(med.attenuate(rgb, origins, d, dist), med.attenuate_reference(rgb, origins, d, dist),
+                                   rtol=0, atol=1e-6)
+
+
 def test_sky_is_continuous_as_the_rain_rate_goes_to_zero(street):
     cam = street.default_cameras(1, width=48, height=27, t0=1.0)[0]
     medium = RainMedium(rain_extinction_per_m(1e-6), np.array([0.2, 0.2, 0.2], np.float32))
@@ -326,6 +398,67 @@ def test_ripples_are_pointwise_and_vanish_where_no_ring_is():
     np.testing.assert_array_equal(ripple_slopes(uv[:100], 0.9, 3, f), g[:100])
     assert 0.2 < (np.abs(g).sum(1) > 1e-3).mean() < 0.9  # rings cover part of the water
     assert np.abs(g).max() < 9 * f.slots * f.slope * 1.5
+
+
+@pytest.mark.parametrize("slots", [1, 4])
+@pytest.mark.parametrize("t", [0.0, 0.9, -2.7, 1e4])
+def test_ripple_kernel_equals_its_numpy_definition(slots, t):
+    rng = np.random.default_rng(1)
+    f = RippleField(slots=slots)
+    for uv, footprint in ((rng.uniform(-2, 2, (2000, 2)), None),  # dense: the rings' table
+                          (rng.uniform(-2, 2, (2000, 2)), rng.uniform(0.0, 0.05, 2000)),  # filtered
+                          (rng.uniform(-500, 500, (40, 2)), None)):  # sparse over a wide box: per point
+        np.testing.assert_allclose(ripple_slopes(uv, t, 3, f, footprint), ripple_slopes_reference(uv, t, 3, f, footprint),
+                                   rtol=0, atol=1e-12)
+
+
+def test_rings_finer_than_the_pixel_are_filtered_out():
+    f = RippleField()
+    gain = ripple_filter(np.array([0.0, 0.01, 0.02, 0.04, 1.0]), f)
+    np.testing.assert_allclose(gain[:4], np.exp(-0.5 * (2 * np.pi / f.wavelength_m) ** 2 * np.array([0, 1, 4, 16]) * 1e-4 / 12))
+    uv = np.random.default_rng(0).uniform(-1, 1, (500, 2))
+    assert not ripple_slopes(uv, 0.9, 3, f, np.full(500, 0.05)).any()  # 5 cm pixels show no 2 cm rings
+    np.testing.assert_array_equal(ripple_slopes(uv, 0.9, 3, f, np.zeros(500)), ripple_slopes(uv, 0.9, 3, f))
+
+
+def _flood_view(street, w=240, h=135):
+    from data_gen.street import DIP_CENTRE
+
+    # looking down at the water 2 m ahead: the 2 cm rings are resolved (filtered out beyond ~5 m)
+    eye = np.array([DIP_CENTRE[0] - 2.0, DIP_CENTRE[1], 1.6])
+    return Camera.look_at(eye, [DIP_CENTRE[0], DIP_CENTRE[1], 0.0], width=w, height=h)
+
+
+def test_rain_ripples_the_flood_water_and_only_it(street):
+    """Rain and a flood together: rings from the drops tilt the water's normal where the water
+    is in view (its reflections wobble), nowhere else; a pure function of (seed, t)."""
+    cam = _flood_view(street)
+    kw = dict(rate_mm_h=20.0, count=300, medium=False, splashes=False, puddles=0.0, wetness=0.0)
+    flood = gw.Flood(level_m=0.3)
+    calm = render_frame(prepare(street, [flood, Rain(ripples=False, **kw)], [cam])[0], cam, t=0.4)
+    tr, _ = prepare(street, [flood, Rain(ripples=True, **kw)], [cam])
+    rippled = render_frame(tr, cam, t=0.4)
+    water = calm.masks["water"].reshape(-1) > 0
+    changed = np.abs(rippled.rgb - calm.rgb).max(-1).reshape(-1) > 1e-4
+    assert water.mean() > 0.5
+    assert changed[water].mean() > 0.03  # rings cover part of the near water (measured 7.6 %)
+    assert not changed[~water].any()
+    np.testing.assert_array_equal(render_frame(tr, cam, t=0.4).rgb, rippled.rgb)
+    assert np.abs(render_frame(tr, cam, t=0.55).rgb - rippled.rgb)[water.reshape(cam.height, cam.width)].max() > 1e-3
+
+
+def test_sheltered_flood_water_gets_no_rings(roof):
+    """Water under a roof: the fall map says the rain does not reach it, so no rings there."""
+    layer = Rain(rate_mm_h=20.0).prepare(roof, [])
+    xs = np.linspace(roof.bounds[0, 0], roof.bounds[1, 0], 60)
+    ys = np.linspace(roof.bounds[0, 1], roof.bounds[1, 1], 60)
+    grid = np.array([[x, y, 0.05] for x in xs for y in ys])
+    sheltered = layer.fall_map.sheltered(grid)
+    assert sheltered.any() and (~sheltered).any()
+    g = layer.water_ripples(grid, 0.9, np.zeros(len(grid)))
+    assert not g[sheltered].any() and np.abs(g[~sheltered]).max() > 0
+    assert np.abs(g[:, 2]).max() < 1e-12  # tangent to the ground
+    assert Rain(rate_mm_h=20.0, ripples=False).prepare(roof, []).water_ripples(grid, 0.9, np.zeros(len(grid))) is None
 
 
 def test_ripples_change_only_the_puddles(street):
