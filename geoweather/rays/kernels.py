@@ -122,6 +122,7 @@ def near_origin(origins, t, factor):
     out = np.empty(len(t), np.bool_)
     _near_origin_nb(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(t, np.float32),
                     np.float32(factor), out)
+    return out
 
 
 @numba.njit(parallel=True, cache=True)
