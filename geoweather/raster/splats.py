@@ -12,7 +12,7 @@ The image model is 3DGS's forward pass (Kerbl et al. 2023, and its CUDA rasteriz
   median depth z_i(p) of the Gaussian that takes T across 1/2, where z_i(p) is the Gaussian's
   depth at the pixel: where its density peaks along the pixel's ray, linearised over its
   footprint (a plane per Gaussian, as RaDe-GS renders depth; for a flat disc, its own plane),
-  clamped to 3 of its largest standard deviations around its mean's z. The mean's z alone (3DGS)
+  clamped to its footprint (`MAX_DEPTH_SLOPE`). The mean's z alone (3DGS)
   is off by up to the footprint's radius times the surface's slope: on box_under_roof's splat it
   put the fused mesh ~7 cm off the true surfaces (median), see tests/scene.
 Depths come out as distance along each pixel's ray (metres), inf where nothing is there.
@@ -41,6 +41,19 @@ from .sh import sh_color_one, sh_to_color
 
 TILE_PX = 16
 SPAN_SLACK_PX = 1e-3
+PLANE_MIN_DEN = 0.05
+"""A Gaussian's plane met at 1 / this of its mean's z or farther (or behind the camera) gives the
+far end of its depth clamp instead."""
+MAX_DEPTH_SLOPE = 11.4
+"""A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
+taken at most this times z / f (a surface seen at 85 degrees from its normal: tan 85 = 11.4;
+steeper planes are edge-on discs, not surfaces), and is clamped there, plus 3 of its largest
+standard deviations around its mean's z. Clamped to those 3 standard deviations alone, a
+Gaussian smaller than a pixel, which the 0.3 px^2 dilation spreads over ~1.6 px, lost its plane
+beyond its own extent, and the nearest discs of each footprint won the front-to-back order with
+their means' z: the street's corner as 600k Gaussians (1.7 cm discs) at 160x120 had 37% of
+opaque pixels' median depth > 5 cm in front of the true surface, and its fused mesh sat 7 cm
+off (median; bench splat)."""
 """Row spans of a footprint are widened by this many pixels so that the per-pixel test, not the
 rounding of the span's ends, decides which pixels a Gaussian covers."""
 
@@ -233,15 +246,19 @@ def project_splats_reference(model: SplatModel, camera: Camera, settings: SplatS
     dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-30)
     colors = sh_to_color(model.sh, dirs @ model.sh_rotation.T)
     cut2 = 2.0 * np.log(np.maximum(op, 1e-30) / settings.alpha_min)
-    # the depth plane (see `_project_kernel`): b = Sigma_cam^-1 mu, grad_r z = -z b / (r0 . b)
+    # the depth plane (see `_project_kernel`): b = n (n . mu), grad_r z = -z b / (r0 . b), n the
+    # shortest axis in camera coordinates (the first of equal ones)
     wr = w2c[:, :3] @ quats_to_rotmats(model.quats)  # (N, 3, 3) local -> camera
-    mu_local = np.einsum("nji,nj->ni", wr, p) / np.maximum(model.scales.astype(np.float64), 1e-12) ** 2
-    b = np.einsum("nij,nj->ni", wr, mu_local)
+    shortest = np.argmin(np.maximum(model.scales.astype(np.float64), 1e-12), axis=1)
+    nrm = wr[np.arange(len(wr)), :, shortest]
+    b = nrm * (nrm * p).sum(1, keepdims=True)
     rb = (b * p).sum(1) / zs
     ok = rb > 0
     rbs = np.where(ok, rb, 1.0)
-    zplane = np.stack([np.where(ok, -zs * b[:, 0] / rbs / fx, 0.0), np.where(ok, -zs * b[:, 1] / rbs / fy, 0.0),
-                       3.0 * np.maximum(model.scales.astype(np.float64), 1e-12).max(1)], -1)
+    gu, gv = np.where(ok, -zs * b[:, 0] / rbs / fx, 0.0), np.where(ok, -zs * b[:, 1] / rbs / fy, 0.0)
+    slope = np.minimum(np.hypot(gu, gv), MAX_DEPTH_SLOPE * zs * (1.0 / fx + 1.0 / fy) * 0.5)
+    reach = np.sqrt(np.maximum(cut2, 0.0) * np.maximum(sxx, syy))  # the footprint's half-extent, px
+    zplane = np.stack([gu, gv, 3.0 * np.maximum(model.scales.astype(np.float64), 1e-12).max(1) + reach * slope], -1)
     return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, zplane, valid)
 
 
@@ -324,35 +341,49 @@ def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, 
         ext[i, 0] = ex
         ext[i, 1] = ey
         cut2[i] = c2
-        # The Gaussian's depth at a pixel: where its density peaks along the pixel's ray,
-        # t*(r) = r.b / r^T A r with A = Sigma_cam^-1, b = A mu (r = (x, y, 1)), linearised at the
-        # mean: grad_r z = -z b / (r0.b) (a flat disc: exactly its plane's slope at the mean).
-        # Its mean's z alone is off by up to its radius times the surface's slope.
+        # The Gaussian's depth at a pixel: where the pixel's ray meets the plane through its mean
+        # normal to its shortest axis n (a surface Gaussian is a disc: its own plane; PGSR's
+        # planar depth), z(r) = (n.mu) / (n.r) for r = (x, y, 1), linearised at the mean:
+        # grad_r z = -z b / (r0.b) with b = n (n.mu). Its mean's z alone is off by up to its
+        # radius times the surface's slope; the peak of its density along the ray (RaDe-GS,
+        # b = Sigma_cam^-1 mu) is pulled toward the mean's z at grazing incidence, where the
+        # ray's path across the disc is long: on a ground of 1 cm x 1 mm discs seen at 83 degrees
+        # from its normal that was 4% short (test_subpixel_discs_on_a_grazing_ground_...).
         l0 = 0.0
         l1 = 0.0
         l2 = 0.0
         smax = 0.0
-        for c in range(3):  # mu in the Gaussian's local frame: (W R)^T mu_cam, over s^2
+        smin = 1e300
+        for c in range(3):  # the shortest axis in camera coordinates, W R e_c
             if c == 0:
                 rc0, rc1, rc2 = r00, r10, r20
             elif c == 1:
                 rc0, rc1, rc2 = r01, r11, r21
             else:
                 rc0, rc1, rc2 = r02, r12, r22
-            wr0 = w2c[0, 0] * rc0 + w2c[0, 1] * rc1 + w2c[0, 2] * rc2
-            wr1 = w2c[1, 0] * rc0 + w2c[1, 1] * rc1 + w2c[1, 2] * rc2
-            wr2 = w2c[2, 0] * rc0 + w2c[2, 1] * rc1 + w2c[2, 2] * rc2
             sc = max(scales[i, c] * 1.0, 1e-12)
             smax = max(smax, sc)
-            bl = (wr0 * x + wr1 * y + wr2 * z) / (sc * sc)
-            l0 += wr0 * bl
-            l1 += wr1 * bl
-            l2 += wr2 * bl
+            if sc < smin:
+                smin = sc
+                l0 = w2c[0, 0] * rc0 + w2c[0, 1] * rc1 + w2c[0, 2] * rc2
+                l1 = w2c[1, 0] * rc0 + w2c[1, 1] * rc1 + w2c[1, 2] * rc2
+                l2 = w2c[2, 0] * rc0 + w2c[2, 1] * rc1 + w2c[2, 2] * rc2
+        nm = l0 * x + l1 * y + l2 * z  # n . mu
+        l0 *= nm
+        l1 *= nm
+        l2 *= nm
         rb = (x * l0 + y * l1 + z * l2) / z  # r0 . b, r0 = mu / z
+        gu = 0.0
+        gv = 0.0
         if rb > 0:
-            zplane[i, 0] = -z * l0 / rb / fx
-            zplane[i, 1] = -z * l1 / rb / fy
-        zplane[i, 2] = 3.0 * smax  # an edge-on disc's plane is steep: keep z within its extent
+            gu = -z * l0 / rb / fx
+            gv = -z * l1 / rb / fy
+            zplane[i, 0] = gu
+            zplane[i, 1] = gv
+        # the plane over the whole footprint, its slope capped (an edge-on disc's plane is
+        # steep), plus the disc's own extent (`MAX_DEPTH_SLOPE`)
+        zplane[i, 2] = 3.0 * smax + max(ex, ey) * min(math.sqrt(gu * gu + gv * gv),
+                                                      MAX_DEPTH_SLOPE * z * (1.0 / fx + 1.0 / fy) * 0.5)
         rect[i, 0] = int(max(bx0, 0)) // 16
         rect[i, 1] = int(max(by0, 0)) // 16
         rect[i, 2] = int(min(bx1, width - 1)) // 16
@@ -397,6 +428,7 @@ def _bin_kernel(order, rect, tiles_x, n_tiles):
 
 # --- compositing ------------------------------------------------------------------------------------
 _HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
+_PLANE_MIN_DEN = np.float32(PLANE_MIN_DEN)
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
@@ -465,7 +497,11 @@ def _composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, color
                         row_left[yy - y0] -= 1
                         continue
                     w = a * t
-                    zp = min(zg + zr, max(zg - zr, zg + gu * dx + gv * dy))
+                    # the plane exactly: z / (1 - grad.d / z) (its linearisation is short by
+                    # (grad.d / z)^2 of z, which at grazing incidence is not small); a ray that
+                    # meets the plane far behind, or never, takes the far clamp
+                    den = _ONE - (gu * dx + gv * dy) / zg
+                    zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
                     rgb[yy, xx, 0] += w * colors[g, 0]
                     rgb[yy, xx, 1] += w * colors[g, 1]
                     rgb[yy, xx, 2] += w * colors[g, 2]
@@ -587,7 +623,10 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
             stopped = np.cumsum(t_after < settings.t_min, axis=1) > 0
             wgt = np.where(stopped, 0.0, wgt)
             t_after = np.where(stopped, np.inf, t_after)
-        zp = np.clip(z + zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1], z - zpl[:, 2], z + zpl[:, 2])  # (p, N)
+        den = 1.0 - (zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1]) / z  # the plane exactly (see the kernel)
+        far = z + zpl[:, 2]
+        with np.errstate(divide="ignore"):
+            zp = np.where(den > PLANE_MIN_DEN, np.clip(z / np.where(den > PLANE_MIN_DEN, den, 1.0), z - zpl[:, 2], far), far)  # (p, N)
         rgb[s : s + chunk_px] = wgt @ col
         alpha[s : s + chunk_px] = wgt.sum(1)
         zs[s : s + chunk_px] = (wgt * zp).sum(1)

@@ -198,3 +198,36 @@ def test_reference_window_and_depth_test_match_the_fast_path():
     np.testing.assert_allclose(a.rgb[5:17, 10:30], b.rgb, atol=2e-5)
     np.testing.assert_allclose(a.alpha[5:17, 10:30], b.alpha, atol=2e-5)
     assert a.alpha[:, :20].mean() < rasterize_splats(m, CAM).alpha[:, :20].mean()
+
+
+def _grazing_ground(n: int, seed: int = 0):
+    """n flat discs (sigma 1 cm, a tenth of a pixel at 10 m) on the plane z = 0 over 12 x 30 m,
+    and a camera 1.6 m up looking along +Y 6 degrees down: the ground at 8-30 m is seen at
+    75-87 degrees from its normal."""
+    rng = np.random.default_rng(seed)
+    means = np.stack([rng.uniform(-6, 6, n), rng.uniform(0, 30, n), np.zeros(n)], 1)
+    spin = rng.uniform(0, np.pi, n)
+    quats = np.stack([np.cos(spin), np.zeros(n), np.zeros(n), np.sin(spin)], 1)  # about z: discs stay in the plane
+    scales = np.stack([np.full(n, 0.01), np.full(n, 0.01), np.full(n, 0.001)], 1)
+    sh = np.full((n, 1, 3), 0.5)
+    cam = Camera.look_at([0.0, -1.0, 1.6], [0.0, 9.0, 0.55], width=80, height=40, fov_y_deg=30.0)
+    return SplatModel(means, scales, quats, np.full(n, 0.95), sh), cam
+
+
+def test_subpixel_discs_on_a_grazing_ground_give_its_depth():
+    """Discs far smaller than a pixel, dilated to ~1.6 px, on a ground seen 70-85 degrees from
+    its normal: each pixel's median depth is the ground's along its ray (within 0.5%). Before:
+    with the depth plane clamped to the disc's own extent (3 sigma) the nearest discs of each
+    dilated footprint won with their means' depth (4-16% short); with the peak of the density
+    along the ray instead of the disc's plane, 0.2-3% short; with the plane linearised, up to 1%."""
+    model, cam = _grazing_ground(150_000)
+    img = rasterize_splats(model, cam)
+    o, d = cam.rays()
+    d = d.reshape(cam.height, cam.width, 3)
+    t_true = np.where(d[..., 2] < 0, -o[2] / np.minimum(d[..., 2], -1e-12), np.inf)
+    ok = (img.alpha >= 0.5) & (t_true < 18.0)  # 85 degrees (MAX_DEPTH_SLOPE caps steeper planes)
+    assert ok.mean() > 0.3
+    rel = img.median_depth[ok] / t_true[ok] - 1.0
+    assert np.abs(np.median(rel)) < 0.001 and np.percentile(np.abs(rel), 99) < 0.005, np.percentile(rel, [1, 50, 99])
+    exp_rel = img.depth[ok] / t_true[ok] - 1.0  # the expected depth too: every disc's plane is the ground
+    assert np.percentile(np.abs(exp_rel), 99) < 0.005, np.percentile(exp_rel, [1, 50, 99])
