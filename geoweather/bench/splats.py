@@ -95,7 +95,7 @@ def bench_splat_rasterizer(ctx: BenchContext) -> list[BenchResult]:
 
 
 def _crop_mesh(mesh, box):
-    """The true mesh clipped to the box (trimesh's slice_faces_plane, six planes, no caps)."""
+    """A mesh (vertices, faces) clipped to the box (trimesh's slice_faces_plane, six planes, no caps)."""
     from trimesh.intersections import slice_faces_plane
 
     v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
@@ -109,12 +109,18 @@ def _crop_mesh(mesh, box):
     return np.asarray(v, np.float32), np.asarray(f, np.int64)
 
 
-def crop_views(box, *, width: int, height: int, heights=(1.6, 4.0), n_dir: int = 8):
+def crop_views(box, *, width: int, height: int, heights=(1.6, 4.0), n_dir: int = 8,
+               aerial_heights=(12.0, 18.0)):
     """Views from a grid on the crop's open side (the road, y near its max), at two heights,
-    in n_dir directions tilted 15 degrees down."""
+    in n_dir directions tilted 15 degrees down; then a high pass (a drone's, at
+    `aerial_heights`, 2 m out over the road) looking down at the crop from three points per
+    position, so that roofs are seen: street-level views alone saw 72% of the crop's true
+    surface (nothing above 9 m), with the high pass 91% (the rest is ground under buildings,
+    which no view can see)."""
     from ..cameras import Camera
 
     lo, hi = np.asarray(box, np.float64)
+    centre = 0.5 * (lo + hi)
     cams = []
     for x in np.linspace(lo[0] + 1.5, hi[0] - 1.5, 3):
         for y in (hi[1] - 1.0, hi[1] - 4.0):
@@ -124,6 +130,11 @@ def crop_views(box, *, width: int, height: int, heights=(1.6, 4.0), n_dir: int =
                     a = 2 * np.pi * k / n_dir
                     tgt = eye + np.array([np.cos(a), np.sin(a), -np.tan(np.radians(15))])
                     cams.append(Camera.look_at(eye, tgt, width=width, height=height, fov_y_deg=70))
+        for h in aerial_heights:
+            eye = np.array([x, hi[1] + 2.0, h])
+            for dx in (-3.0, 0.0, 3.0):
+                tgt = np.array([x + dx, centre[1] - 2.0, 3.0])
+                cams.append(Camera.look_at(eye, tgt, width=width, height=height, fov_y_deg=70))
     return cams
 
 
@@ -146,13 +157,21 @@ def holes_share(scene, model, cams) -> float:
 @entry("splat")
 def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
     """The street as splats in a 10 x 12 m corner: the fused mesh's Chamfer-L1 (point to
-    triangle) to the true mesh clipped to the same box, and the share of held-out pixels where
-    the mesh has a hole where the splat is opaque."""
+    triangle) to the true mesh, both clipped to the same box, and the share of held-out pixels
+    where the mesh has a hole where the splat is opaque.
+
+    The target row (`chamfer_seen`) measures completeness on the true surface a fusion view
+    sees, as the field's `field-recon/chamfer_seen` does (and DTU's observation masks): the
+    splat has Gaussians on every face in the box, ground under the buildings included, which no
+    view can see and no fusion can mesh. `chamfer_all` keeps the whole clipped truth.
+    (Session 4's 0.258 m was that: a completeness of 0.49 m from surfaces no fusion view saw,
+    28% of the truth, and accuracy counted over fused surface outside the clipped box.)"""
     import time
 
-    from ..field.metrics import chamfer_to_surfaces
+    from ..field.metrics import chamfer_to_surfaces, visible_points
     from ..geometry.planes import sample_faces
     from ..raster.splats import SplatModel
+    from ..rays import RayCaster
     from ..scene.splat_scene import SplatSceneConfig, splat_scene
 
     import data_gen
@@ -163,24 +182,36 @@ def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
     n = 100_000 if ctx.quick else 600_000
     data, _, spacing = lit_street_splats(ctx, n, face_ids=inside)
     model = SplatModel.from_data(data)
+    tv, tf = _crop_mesh(mesh, CROP)
+    true_caster = RayCaster(mesh.vertices.astype(np.float32), mesh.faces)
     out = []
     for voxel in ((0.08,) if ctx.quick else (0.08, 0.04)):
         t0 = time.perf_counter()
         cams = crop_views(CROP, width=160 if ctx.quick else 256, height=120 if ctx.quick else 192)
         scene = splat_scene(model, cams, name="street-splat-crop", config=SplatSceneConfig(voxel_m=voxel))
         t = time.perf_counter() - t0
-        tv, tf = _crop_mesh(mesh, CROP)
+        rv, rf = _crop_mesh(scene, CROP)
         rng = np.random.default_rng(0)
-        ch = chamfer_to_surfaces((scene.vertices, scene.faces), sample_faces(scene.vertices, scene.faces, 200_000, rng),
-                                 (tv, tf), sample_faces(tv, tf, 200_000, rng))
-        held = crop_views(CROP, width=96, height=72, heights=(2.5,), n_dir=5)
+        rec_pts = sample_faces(rv, rf, 200_000, rng)
+        true_pts = sample_faces(tv, tf, 200_000, rng)
+        # occluders outside the box count: the full true mesh decides what a view sees
+        seen = visible_points(true_pts.astype(np.float32), true_caster, cams)
+        c_seen = chamfer_to_surfaces((rv, rf), rec_pts, (tv, tf), true_pts[seen])
+        c_all = chamfer_to_surfaces((rv, rf), rec_pts, (tv, tf), true_pts)
+        held = crop_views(CROP, width=96, height=72, heights=(2.5,), n_dir=5, aerial_heights=())
+        common = {"gaussians": n, "spacing_m": spacing, "faces": scene.n_faces, **scene.appearance.frame["fusion"]}
         out.append(BenchResult(
-            f"splat/street_crop/fused/voxel{voxel:g}", t, float(ch.l1), "Chamfer-L1 (m), point to triangle",
+            f"splat/street_crop/chamfer_seen/voxel{voxel:g}", t, float(c_seen.l1),
+            "Chamfer-L1 (m), point to triangle, vs the true surface a fusion view sees",
             "the true street mesh clipped to the crop", {
-                "accuracy_m": ch.accuracy, "completeness_m": ch.completeness,
-                "accuracy_median_m": ch.accuracy_median, "completeness_median_m": ch.completeness_median,
-                "holes_share": holes_share(scene, model, held), "gaussians": n, "spacing_m": spacing,
-                "faces": scene.n_faces, **scene.appearance.frame["fusion"]}))
+                "accuracy_m": c_seen.accuracy, "completeness_m": c_seen.completeness,
+                "accuracy_median_m": c_seen.accuracy_median, "completeness_median_m": c_seen.completeness_median,
+                "true_seen_fraction": float(seen.mean()), "holes_share": holes_share(scene, model, held), **common}))
+        out.append(BenchResult(
+            f"splat/street_crop/chamfer_all/voxel{voxel:g}", t, float(c_all.l1),
+            "Chamfer-L1 (m), point to triangle, vs the whole clipped true mesh",
+            "the true street mesh clipped to the crop", {
+                "accuracy_m": c_all.accuracy, "completeness_m": c_all.completeness, **common}))
     return out
 
 
