@@ -12,8 +12,9 @@ similarity transform x_scene = s R x_source + t, estimated here from what the so
   lowest surface.
 - scale: given, or from metric depth, or from the cameras' height above the floor below them
   (ASSUMED_EYE_HEIGHT_M), or from their distance to what they look at where there is no floor
-  (ASSUMED_OBJECT_DISTANCE_M); a mesh with neither is taken to be in metres. Each assumption is
-  stated in the estimate.
+  (ASSUMED_OBJECT_DISTANCE_M); a mesh with neither is taken to be in metres, a source whose unit
+  is known to mean nothing (a splat without cameras) to be ASSUMED_SCENE_EXTENT_M across. Each
+  assumption is stated in the estimate.
 
 Each part carries a method name and a confidence in [0, 1]. Functions take plain arrays (points,
 normals, camera-to-world matrices with OpenCV axes, in the source's own frame); a `caster` is any
@@ -53,6 +54,11 @@ ASSUMED_EYE_HEIGHT_M = 1.6
 """Camera height above the floor assumed for handheld and street captures, metres."""
 ASSUMED_OBJECT_DISTANCE_M = 1.0
 """Camera-to-subject distance assumed for a handheld capture of an object with no floor in view."""
+ASSUMED_SCENE_EXTENT_M = 20.0
+"""Extent (diagonal of the 1st-99th percentile box of its surface) assumed for a source whose unit
+means nothing and which has no cameras: a 3D Gaussian splat's .ply alone (its unit is its SfM
+run's, arbitrary). 20 m: a street corner, a garden, a courtyard (the scenes splats are trained on);
+stated as an assumption with low confidence, overridden by metres_per_unit."""
 # Poses this close count as identical: centres (relative to their norm) and orientations.
 SAME_POSITION_REL = 1e-6
 SAME_ROTATION_DEG = 0.05
@@ -441,14 +447,16 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
                          caster=None, up="auto", metres_per_unit: float | None = None,
                          depth_scale: tuple[float, Estimate] | None = None, where: str = "scene",
-                         seed: int = 0) -> SceneFrame:
+                         unitless: bool = False, seed: int = 0) -> SceneFrame:
     """The SceneFrame of a source (see the module docstring).
 
     points: (N, 3) surface samples in the source's frame (uniform by area), normals: (N, 3) their
     unit normals, or None; cameras_c2w: (M, 4, 4) OpenCV camera-to-world, or None; ground_mask:
     (N,) bool, the samples on ground-labelled faces; caster: ray queries over the source's mesh
     (for the camera heights); up: "auto" or a direction (`parse_up`); metres_per_unit: given, or
-    None to estimate; depth_scale: the metric-depth estimate where the dataset has one.
+    None to estimate; depth_scale: the metric-depth estimate where the dataset has one;
+    unitless: the source's unit means nothing (a 3DGS .ply: its SfM run's), so with no cameras
+    and no metric depth its extent is taken as ASSUMED_SCENE_EXTENT_M instead of its unit as a metre.
     """
     given_up = parse_up(up)
     pts = None if points is None or len(points) == 0 else np.asarray(points, np.float64)
@@ -492,11 +500,20 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     rot = rotation_to_z(up_vec)
 
     # ground (z = 0)
-    floor_h = None
-    if support is not None and cams is not None and caster is not None:
-        h = heights_below(centres, up_vec, caster)
+    floor_h, floor_from = None, "the floor straight below them"
+    if support is not None and cams is not None:
+        h = heights_below(centres, up_vec, caster) if caster is not None else np.full(len(centres), np.nan)
         if np.isfinite(h).sum() >= max(1, len(h) // 4):
             floor_h = h
+        else:
+            # No surface straight below most cameras (a capture rarely sees the ground under its
+            # own feet; a mesh fused from its views has none there): their height above the
+            # support plane, which lies below them by construction.
+            floor_h = np.asarray(support[0].signed_distance(centres), np.float64)
+            floor_h = np.where(floor_h > 0, floor_h, np.nan)
+            floor_from = "the support plane (no surface straight below them)"
+            if not np.isfinite(floor_h).any():
+                floor_h = None
     if support is not None:
         on = np.abs(support[0].signed_distance(pts)) <= RANSAC_REL_DISTANCE * extent(pts) / 4
         offset = float(np.median(pts[on] @ up_vec)) if on.any() else float(support[0].offset)
@@ -523,13 +540,20 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         spread = float(np.median(np.abs(hs - med))) / med
         scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread),
                              f"assumed: the cameras are {ASSUMED_EYE_HEIGHT_M:g} m above the floor (a handheld or street "
-                             f"capture); they are {med:.4g} units above it")
+                             f"capture); they are {med:.4g} units above {floor_from}")
     elif cams is not None:
         dist = object_distance(cams, caster)
         s = ASSUMED_OBJECT_DISTANCE_M / dist
         scale_est = Estimate("object_distance", 0.25,
                              f"assumed: no floor below the cameras, so they are taken to be {ASSUMED_OBJECT_DISTANCE_M:g} m "
                              f"from what they look at (a handheld capture of an object); they are {dist:.4g} units from it")
+    elif unitless and pts is not None:
+        size = extent(pts)
+        s = ASSUMED_SCENE_EXTENT_M / size
+        scale_est = Estimate("assumed_extent", 0.1,
+                             f"assumed: no cameras and no metric depth, and the file's unit means nothing, so the scene is "
+                             f"taken to be {ASSUMED_SCENE_EXTENT_M:g} m across (it is {size:.4g} units); give "
+                             "metres_per_unit (--metres-per-unit) if you know it")
     else:
         s, scale_est = 1.0, Estimate("assumed_metres", 0.0, "no cameras and no metric depth: the file's unit is taken as a metre")
 

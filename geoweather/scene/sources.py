@@ -216,13 +216,12 @@ def _is_splat(spec: Spec) -> bool:
 
 
 def _splat(spec: Spec, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
-    """The splat source. up / metres_per_unit as given (the splat's frame estimation is not
-    wired to `source_frame` yet: `scene.splat_scene.splat_frame` is its hook)."""
+    """The splat source, brought into the scene frame by `scene.splat_scene.splat_frame` (up and
+    metres_per_unit estimated, or as given)."""
     from .splat_scene import SplatSceneConfig, load_splat_scene
 
-    given_up = None if isinstance(up, str) else tuple(float(x) for x in up)
-    return load_splat_scene(spec.path, backend=backend,
-                            config=SplatSceneConfig(up=given_up, metres_per_unit=metres_per_unit))
+    up = up if isinstance(up, str) else tuple(float(x) for x in np.asarray(up, np.float64).reshape(-1))
+    return load_splat_scene(spec.path, backend=backend, config=SplatSceneConfig(up=up, metres_per_unit=metres_per_unit))
 
 
 def _is_point_cloud(spec: Spec) -> bool:

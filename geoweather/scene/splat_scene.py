@@ -14,9 +14,13 @@
   baked onto the mesh's vertices from the same splat renders (linear radiance: the capture's
   lighting is in them, so neither sun nor sky light them again, as for a field scene).
 
-The scene frame: a splat has no metric scale and no fixed up. `splat_frame` is the hook for the
-scene-frame estimation of real captures; until that lands it applies only what is given (up,
-metres per unit) or read from the training cameras (up = minus their mean image-down axis).
+The scene frame: a splat has no metric scale and no fixed up. `splat_frame` estimates both as
+for any other source (`geometry.scene_frame`, through `scene.source_frame`), from a coarse mesh
+fused in the file's own frame: up from the training cameras (their mean up, refined by the floor
+below them) or, without cameras, from the fused mesh's planes; ground at the floor (else the
+lowest surface); metres per unit from the cameras' height above that floor (1.6 m eye height),
+else their distance to what they look at, else (a .ply alone) an assumed scene size. `up=` and
+`metres_per_unit=` override, as for every source.
 """
 from __future__ import annotations
 
@@ -27,9 +31,10 @@ import numpy as np
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive
-from ..conventions import LABELS, WORLD_UP, srgb_to_linear
+from ..conventions import LABELS, srgb_to_linear
+from ..geometry.scene_frame import SceneFrame, parse_up
 from ..rays import Hits
-from .scene import Scene
+from .scene import Scene, camera_to_scene, source_frame
 
 SKY = LABELS["sky"]
 CAMERAS_JSON = "cameras.json"
@@ -54,13 +59,20 @@ class SplatSceneConfig:
     bounds_quantile: float = 0.01
     """The fused box spans these quantiles of the Gaussians' means (floaters far out are left
     out), padded by 5%."""
-    up: tuple[float, float, float] | None = None
-    """The source's up direction, when known; None: from the cameras, else the source's +Z."""
+    up: str | tuple[float, float, float] = "auto"
+    """The source's up direction (`geometry.scene_frame.parse_up`: "+z", (x, y, z), ...), when
+    known; "auto": estimated (`splat_frame`)."""
     metres_per_unit: float | None = None
-    """Scale of the source, when known; None: 1 (the frame estimation hook, `splat_frame`)."""
+    """Scale of the source, when known; None: estimated (`splat_frame`)."""
+    frame_resolution: int = 64
+    """TSDF voxels along the longest side of the coarse mesh the scene frame is estimated from
+    (fused in the file's frame, before the scene's own fusion)."""
+    frame_views: int = 16
+    """Views of that coarse fusion (the training cameras, evenly picked, when there are more)."""
 
     def __post_init__(self) -> None:
-        for name in ("fusion_views", "fusion_width", "max_resolution"):
+        parse_up(self.up)  # one line naming `up` if it is not a direction
+        for name in ("fusion_views", "fusion_width", "max_resolution", "frame_resolution", "frame_views"):
             if int(getattr(self, name)) < 2:
                 raise ConfigError(f"splat.{name}: must be >= 2, got {getattr(self, name)}")
         if self.voxel_m is not None:
@@ -173,60 +185,40 @@ class SplatAppearance:
 
 
 # --- the scene frame --------------------------------------------------------------------------------
-def splat_frame(means: np.ndarray, cameras: list[Camera], config: SplatSceneConfig) -> tuple[np.ndarray, dict]:
-    """The similarity (4, 4) source -> scene frame, and how each part was obtained.
+FRAME_FUSION_WIDTH = 128
+"""Width of each depth render of the coarse fusion the scene frame is estimated from, pixels."""
 
-    Hook for the scene-frame estimation of real captures (up and scale): until it lands, up is
-    the given one, else minus the training cameras' mean image-down axis (people hold cameras
-    level), else the source's +Z; scale is the given metres per unit, else 1; the translation
-    puts the median of the means at the origin horizontally and the 2% quantile of height at 0."""
-    how = {}
-    if config.up is not None:
-        up = np.asarray(config.up, np.float64)
-        how["up"] = "given"
-    elif cameras:
-        up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
-        how["up"] = "cameras (minus mean image-down axis)"
+
+def splat_frame(model, cameras: list[Camera], config: SplatSceneConfig, *, where: str = "splat",
+                backend: str = "auto") -> SceneFrame:
+    """The SceneFrame of a splat in its file's frame (`model`: a `SplatModel` with no transform;
+    `cameras`: its training cameras in the same frame, may be empty).
+
+    The Gaussians' median depth at up to `config.frame_views` views (the cameras, else two rings
+    around the Gaussians' box) is fused into a coarse TSDF (`frame_resolution` voxels across, so
+    the unknown unit does not matter) and `scene.source_frame` estimates up, ground and scale
+    from that mesh and the cameras, exactly as for a mesh with cameras. A .ply alone has no
+    metric cue at all: its size is assumed (`geometry.scene_frame.ASSUMED_SCENE_EXTENT_M`) and
+    said so on stderr; `config.up` / `config.metres_per_unit` override."""
+    box = fusion_box(model, config.bounds_quantile)
+    voxel = float((box[1] - box[0]).max()) / config.frame_resolution
+    if cameras:
+        pick = np.unique(np.linspace(0, len(cameras) - 1, min(len(cameras), config.frame_views)).round().astype(int))
+        views = [_fusion_size(cameras[i], FRAME_FUSION_WIDTH) for i in pick]
     else:
-        up = np.asarray(WORLD_UP, np.float64)
-        how["up"] = "source +Z (no cameras, none given; the scene-frame estimation hook is not wired yet)"
-    n = np.linalg.norm(up)
-    if not n > 0:
-        raise ConfigError("splat.up: zero vector")
-    up = up / n
-    s = float(config.metres_per_unit) if config.metres_per_unit is not None else 1.0
-    how["scale"] = "given" if config.metres_per_unit is not None else "1 (unknown; no estimation wired yet)"
-    rot = _rotation_to_z(up)
-    p = means.astype(np.float64) @ rot.T * s
-    t = -np.array([np.median(p[:, 0]), np.median(p[:, 1]), np.quantile(p[:, 2], 0.02)]) if len(p) else np.zeros(3)
-    m = np.eye(4)
-    m[:3, :3] = s * rot
-    m[:3, 3] = t
-    how["up_source"] = up.tolist()
-    how["metres_per_unit"] = s
-    return m, how
+        views = views_around(box, config.frame_views, width=FRAME_FUSION_WIDTH, height=round(0.75 * FRAME_FUSION_WIDTH))
+    fused = fuse_splat_mesh(model, views, box, voxel_m=voxel, trunc_m=config.trunc_voxels * voxel, bake=False)
+    if len(fused.faces) == 0:
+        raise ConfigError(f"{where}: the splat's fused depth gave no surface to estimate the scene frame from "
+                          "(no opaque Gaussians seen by the views)")
+    c2w = np.array([c.c2w for c in cameras]) if cameras else None
+    return source_frame(fused.vertices, fused.faces, None, cameras_c2w=c2w, up=config.up,
+                        metres_per_unit=config.metres_per_unit, where=where, backend=backend, unitless=True)
 
 
-def _rotation_to_z(up: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit `up` to +Z (Rodrigues); antiparallel: about X."""
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(up, z)
-    c = float(up @ z)
-    if c < -1 + 1e-12:  # up is -Z: half a turn about X
-        return np.diag([1.0, -1.0, -1.0])
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def transform_camera(cam: Camera, m: np.ndarray) -> Camera:
-    """A source-frame camera in the scene frame of the similarity m (4, 4)."""
-    import dataclasses
-
-    s = float(np.cbrt(np.linalg.det(m[:3, :3])))
-    c2w = cam.c2w.copy()
-    c2w[:3, :3] = (m[:3, :3] / s) @ c2w[:3, :3]
-    c2w[:3, 3] = m[:3, :3] @ c2w[:3, 3] + m[:3, 3]
-    return dataclasses.replace(cam, c2w=c2w)
+def _fusion_size(cam: Camera, width: int) -> Camera:
+    """cam resized to `width` pixels across, its aspect kept (at least 2 x 2)."""
+    return cam.resized(width, max(2, round(width * cam.height / cam.width)))
 
 
 # --- fused mesh -------------------------------------------------------------------------------------
@@ -269,9 +261,9 @@ class FusedSplatMesh:
 
 
 def fuse_splat_mesh(model, cameras: list[Camera], box: np.ndarray, *, voxel_m: float, trunc_m: float,
-                    settings=None) -> FusedSplatMesh:
+                    settings=None, bake: bool = True) -> FusedSplatMesh:
     """The splat's median depth at `cameras`, fused into a TSDF over `box`, marching cubes, and
-    vertex colours baked from the same renders."""
+    vertex colours baked from the same renders (bake=False: a neutral grey, for geometry only)."""
     from ..geometry.tsdf import fuse_depths, tsdf_mesh
     from ..raster.splats import SplatSettings, rasterize_splats, ray_norms
 
@@ -281,7 +273,10 @@ def fuse_splat_mesh(model, cameras: list[Camera], box: np.ndarray, *, voxel_m: f
                for r, c in zip(renders, cameras)]
     grid = fuse_depths(box, voxel_m, trunc_m, cameras, zdepths)
     v, f = tsdf_mesh(grid)
-    colors, seen = bake_vertex_colors(v, cameras, renders, zdepths, tol_m=2.0 * voxel_m)
+    if bake:
+        colors, seen = bake_vertex_colors(v, cameras, renders, zdepths, tol_m=2.0 * voxel_m)
+    else:
+        colors, seen = np.full((len(v), 3), 0.5, np.float32), 0.0
     stats = {"voxel_m": float(voxel_m), "trunc_m": float(trunc_m), "views": len(cameras),
              "grid": list(grid.values.shape), "faces": int(len(f)), "vertices_seen": float(seen)}
     return FusedSplatMesh(v, f, colors, stats)
@@ -320,7 +315,8 @@ def bake_vertex_colors(vertices: np.ndarray, cameras: list[Camera], renders, zde
 
 # --- loading ----------------------------------------------------------------------------------------
 def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSceneConfig = SplatSceneConfig()) -> Scene:
-    """The Scene of a 3DGS .ply (either layout; `io.splat`), with `cameras.json` beside it if any."""
+    """The Scene of a 3DGS .ply (either layout; `io.splat`), with `cameras.json` beside it if any,
+    brought into the scene frame (`splat_frame`: estimated, or as `config` gives it)."""
     from ..io.splat import read_inria_cameras, read_splat
     from ..raster.splats import SplatModel
 
@@ -330,11 +326,13 @@ def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSc
         raise ConfigError(f"{path}: a splat with no Gaussians")
     cam_file = path.parent / CAMERAS_JSON
     src_cams = read_inria_cameras(cam_file) if cam_file.is_file() else []
-    m, how = splat_frame(data.means, src_cams, config)
-    model = SplatModel.from_data(data, m)
-    cams = [transform_camera(c, m) for c in src_cams]
-    return splat_scene(model, cams, name=str(path), config=config, backend=backend,
-                       frame={"transform": m.tolist(), **how})
+    frame = splat_frame(SplatModel.from_data(data), src_cams, config, where=str(path), backend=backend)
+    model = SplatModel.from_data(data, frame.matrix)
+    cams = [camera_to_scene(c, frame) for c in src_cams]
+    scene = splat_scene(model, cams, name=str(path), config=config, backend=backend,
+                        frame={"transform": frame.matrix.tolist(), "scene_frame": frame.to_dict()})
+    scene.frame = frame
+    return scene
 
 
 def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneConfig = SplatSceneConfig(),
@@ -344,7 +342,7 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
     box = fusion_box(model, config.bounds_quantile)
     voxel = config.voxel_m or float((box[1] - box[0]).max()) / config.max_resolution
     if cameras:
-        fusion = [c.resized(config.fusion_width, max(2, round(config.fusion_width * c.height / c.width))) for c in cameras]
+        fusion = [_fusion_size(c, config.fusion_width) for c in cameras]
     else:
         fusion = views_around(box, config.fusion_views, width=config.fusion_width,
                               height=max(2, round(config.fusion_width * 0.75)))

@@ -34,7 +34,8 @@ def box_splat(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def scene(box_splat):
-    return load_splat_scene(box_splat[0], config=SplatSceneConfig(fusion_width=128, voxel_m=0.06))
+    # the file is in metres, +Z up: said, so the fused mesh compares with the true one as it is
+    return load_splat_scene(box_splat[0], config=SplatSceneConfig(fusion_width=128, voxel_m=0.06, up="+z", metres_per_unit=1.0))
 
 
 def test_load_scene_picks_the_splat_loader_by_header(box_splat, tmp_path):
@@ -111,3 +112,81 @@ def test_every_weather_renders_on_a_splat_scene(scene, weather):
         # snow cover (its geometry depth-tested in front of the Gaussians) brightens the ground
         assert ground.mean() > 0.05
         assert fr.rgb[ground].mean() > clear.rgb[ground].mean() + 0.05
+
+
+# --- the scene frame of a splat (up, ground, metres per unit) ----------------------------------------
+def _turned(data: SplatData, rot: np.ndarray, units_per_m: float, shift: np.ndarray) -> SplatData:
+    """The splat as a file in another frame: x_file = units_per_m R x + shift."""
+    from geoweather.raster.splats import quat_multiply, rotmat_to_quat
+
+    q = quat_multiply(rotmat_to_quat(rot)[None], data.unit_quats.astype(np.float64))
+    return SplatData(means=(units_per_m * data.means.astype(np.float64) @ rot.T + shift).astype(np.float32), sh=data.sh,
+                     opacity_logit=data.opacity_logit, log_scales=(data.log_scales + np.log(units_per_m)).astype(np.float32),
+                     quats=q.astype(np.float32), normals=data.normals)
+
+
+def _turned_camera(cam, rot, units_per_m, shift):
+    import dataclasses
+
+    c2w = cam.c2w.copy()
+    c2w[:3, :3] = rot @ c2w[:3, :3]
+    c2w[:3, 3] = units_per_m * rot @ c2w[:3, 3] + shift
+    return dataclasses.replace(cam, c2w=c2w)
+
+
+@pytest.fixture(scope="module")
+def box_data():
+    s = mesh_splats(data_gen.box_under_roof(), 15_000, rng=np.random.default_rng(3))
+    return SplatData(**s.file_fields())
+
+
+FAST = dict(fusion_width=96, max_resolution=64, frame_views=12)
+
+
+def test_turned_scaled_splat_with_cameras_comes_back_level_and_metric(box_data, tmp_path):
+    """The box splat turned by a random rotation, in units of 1/7 m, with training cameras at
+    a 1.6 m eye height (a walk around it): up within 0.5 degrees, metres per unit within 3%, the
+    ground at z = 0 within 5 cm, all from the cameras and the Gaussians (no hand flags)."""
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.random(random_state=5).as_matrix()
+    k, shift = 7.0, np.array([3.0, -2.0, 11.0])
+    cams = [_turned_camera(c, rot, k, shift) for c in
+            data_gen.orbit_path(12, width=128, height=96, centre=(0, 0, 0.5), radius_m=4.5, height_m=1.1)]
+    write_splat(tmp_path / "point_cloud.ply", _turned(box_data, rot, k, shift))
+    write_inria_cameras(tmp_path / "cameras.json", cams)
+    scene = gw.load_scene(tmp_path / "point_cloud.ply")
+    fr = scene.frame
+    assert np.degrees(np.arccos(np.clip(fr.up_source @ (rot @ [0, 0, 1]), -1, 1))) < 0.5
+    assert fr.scale == pytest.approx(1 / k, rel=0.03) and fr.scale_est.method == "camera_height"
+    ground = fr.points_to_scene(_turned(box_data, rot, k, shift).means[np.abs(box_data.means[:, 2]) < 1e-6])
+    assert abs(np.median(ground[:, 2])) < 0.05
+    # the manifest's record says how
+    assert scene.appearance.frame["scene_frame"]["scale"]["method"] == "camera_height"
+
+
+def test_splat_without_cameras_is_stood_on_its_planes_and_assumed_20_m_across(box_data, tmp_path, capsys):
+    """A .ply alone (no cameras.json) has no metric cue: up from the fused mesh's planes, and
+    its size assumed (ASSUMED_SCENE_EXTENT_M), said on stderr; not its unit taken as a metre."""
+    from geoweather.geometry.scene_frame import ASSUMED_SCENE_EXTENT_M
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_euler("x", -90, degrees=True).as_matrix()  # +Z up -> +Y up, as many exporters write
+    write_splat(tmp_path / "point_cloud.ply", _turned(box_data, rot, 300.0, np.zeros(3)))
+    scene = load_splat_scene(tmp_path / "point_cloud.ply", config=SplatSceneConfig(**FAST))
+    fr = scene.frame
+    assert np.degrees(np.arccos(np.clip(fr.up_source @ (rot @ [0, 0, 1]), -1, 1))) < 1.0
+    assert fr.scale_est.method == "assumed_extent" and fr.scale_est.confidence <= 0.1
+    size = np.linalg.norm(np.subtract(*np.percentile(scene.vertices, [99, 1], axis=0)))
+    assert size == pytest.approx(ASSUMED_SCENE_EXTENT_M, rel=0.15)
+    assert "taken to be 20 m across" in capsys.readouterr().err
+
+
+def test_splat_up_and_metres_per_unit_given_are_used_as_given(box_data, tmp_path):
+    rot = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # x_file = R x: up is the file's +y
+    write_splat(tmp_path / "point_cloud.ply", _turned(box_data, rot, 4.0, np.zeros(3)))
+    scene = gw.load_scene(tmp_path / "point_cloud.ply", up="+y", metres_per_unit=0.25)
+    assert scene.frame.up.method == "given" and scene.frame.scale == 0.25
+    np.testing.assert_allclose(scene.frame.up_source, [0, 1, 0])
+    with pytest.raises(gw.ConfigError, match="up"):
+        SplatSceneConfig(up="sideways")
