@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import Camera
+from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import SceneFrame, parse_up
@@ -178,7 +178,12 @@ class SplatAppearance:
                 part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
             rgb[surf] = part
         med = img.median_depth.reshape(-1)
-        depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, img.depth.reshape(-1))).astype(np.float32)
+        # The splat's median depth where it is opaque; where it is not (alpha < 1/2: the pixel is
+        # mostly what lies behind it), the weather geometry's hit, else nothing (the sky), as its
+        # label says. The expected depth of a faint wisp there put fog on the whole pixel at the
+        # wisp's distance: on the real capture, a sky-coloured outline of every translucent
+        # Gaussian in the fogged sky.
+        depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, np.inf)).astype(np.float32)
         # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
         labels = np.where(~extra & (a < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
         return PrimaryView(rgb.astype(np.float32), depth, labels)
@@ -247,6 +252,20 @@ def views_around(box: np.ndarray, n: int, *, width: int, height: int) -> list[Ca
         eye = centre + r * np.array([np.cos(a) * np.cos(elev), np.sin(a) * np.cos(elev), np.sin(elev)])
         cams.append(Camera.look_at(eye, centre, width=width, height=height, fov_y_deg=50.0))
     return cams
+
+
+def orbit_around(box: np.ndarray) -> CameraPath:
+    """The default path of a splat without training cameras: the lower ring of `views_around`
+    (20 degrees up, 0.9 of the box's horizontal diagonal out) as an orbit in time at the
+    project's orbit speed (`cameras.ORBIT_SPEED_DEG_S`), so frames have a physical camera speed
+    (the views themselves, as a list, were 34 m apart at 1/24 s on the real capture: 814 m/s of
+    motion blur on rain)."""
+    lo, hi = np.asarray(box, np.float64)
+    centre = 0.5 * (lo + hi)
+    r = 0.5 * float(np.linalg.norm((hi - lo)[:2])) * 1.8 + 1e-3
+    elev = np.radians(20)
+    return orbit_camera_path(centre, radius_m=r * np.cos(elev), height_m=r * np.sin(elev),
+                             angular_speed_deg_s=ORBIT_SPEED_DEG_S, fov_y_deg=50.0)
 
 
 @dataclass(frozen=True)
@@ -350,11 +369,9 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
     if len(fused.faces) == 0:
         raise ConfigError(f"{name}: the splat's fused depth gave no surface (no opaque Gaussians seen by the views)")
 
-    def camera_path(n, width, height):
-        if cameras:
-            idx = np.linspace(0, len(cameras) - 1, n).round().astype(int)
-            return [cameras[i].resized(width, height) for i in idx]
-        return views_around(box, n, width=width, height=height)
+    def camera_path(n, width, height):  # a capture's camera list: n of them, spread over it
+        idx = np.linspace(0, len(cameras) - 1, n).round().astype(int)
+        return [cameras[i].resized(width, height) for i in idx]
 
     return Scene(
         name=name,
@@ -364,6 +381,6 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
             **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
             occlusion_tol_m=1.5 * voxel),
-        camera_path=camera_path,
+        camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

@@ -180,6 +180,15 @@ def test_splat_without_cameras_is_stood_on_its_planes_and_assumed_20_m_across(bo
     size = np.linalg.norm(np.subtract(*np.percentile(scene.vertices, [99, 1], axis=0)))
     assert size == pytest.approx(ASSUMED_SCENE_EXTENT_M, rel=0.15)
     assert "taken to be 20 m across" in capsys.readouterr().err
+    # no training cameras: the default path is an orbit in physical time, not a list of views
+    # (two of which, 1/24 s apart, gave rain hundreds of m/s of motion blur)
+    from geoweather.cameras import CameraPath
+
+    path = scene.path()
+    assert isinstance(path, CameraPath)
+    a, b = scene.default_cameras(2, width=W, height=H, fps=24.0)
+    step = np.linalg.norm(b.origin - a.origin) * 24.0
+    assert step == pytest.approx(path.info["speed_m_s"], rel=0.01) and step < 10.0
 
 
 def test_splat_up_and_metres_per_unit_given_are_used_as_given(box_data, tmp_path):
@@ -190,3 +199,15 @@ def test_splat_up_and_metres_per_unit_given_are_used_as_given(box_data, tmp_path
     np.testing.assert_allclose(scene.frame.up_source, [0, 1, 0])
     with pytest.raises(gw.ConfigError, match="up"):
         SplatSceneConfig(up="sideways")
+
+
+def test_translucent_splat_pixels_have_the_depth_of_what_is_behind(scene):
+    """Where the splat's alpha stays below 1/2 (its edges), the pixel is mostly sky: its depth is
+    inf (as its label is sky), so fog treats it as the sky instead of fogging the whole pixel at
+    a faint Gaussian's expected depth."""
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    fr = render_frame(prepare(scene, [], [cam])[0], cam)
+    a = scene.appearance.render(cam).alpha
+    faint = (a > 0.01) & (a < 0.5) & (fr.labels == gw.LABELS["sky"])
+    assert faint.sum() >= 5
+    assert np.isinf(fr.depth[faint]).all()
