@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoweather.conventions import linear_to_srgb
+from geoweather.physics.vec import frame_quats
 
 from .meshbuild import LabelledMesh
 
@@ -37,27 +38,6 @@ class MeshSplats:
     def file_fields(self) -> dict:
         """The arrays `io.splat.SplatData(**...)` takes."""
         return {k: getattr(self, k) for k in ("means", "sh", "opacity_logit", "log_scales", "quats", "normals")}
-
-
-def _frame_quats(normals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """w x y z quaternions whose local z axis is each unit normal (N, 3), spun randomly about it."""
-    n = normals.astype(np.float64)
-    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t1 = np.cross(n, a)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(n, t1)
-    phi = rng.uniform(0, 2 * np.pi, len(n))[:, None]
-    u = np.cos(phi) * t1 + np.sin(phi) * t2
-    v = np.cross(n, u)
-    r = np.stack([u, v, n], axis=2)  # columns: local x, y, z in the world
-    w = np.sqrt(np.maximum(0.0, 1 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2])) / 2
-    x = np.sqrt(np.maximum(0.0, 1 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2])) / 2
-    y = np.sqrt(np.maximum(0.0, 1 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2])) / 2
-    z = np.sqrt(np.maximum(0.0, 1 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2])) / 2
-    x = np.copysign(x, r[:, 2, 1] - r[:, 1, 2])
-    y = np.copysign(y, r[:, 0, 2] - r[:, 2, 0])
-    z = np.copysign(z, r[:, 1, 0] - r[:, 0, 1])
-    return np.stack([w, x, y, z], 1)
 
 
 def mesh_splats(mesh: LabelledMesh, n: int, *, rng: np.random.Generator, colors: np.ndarray | None = None,
@@ -106,5 +86,5 @@ def splats_at(points, normals, face, colors, spacing: float, *, rng: np.random.G
     sh = ((srgb - 0.5) / SH_C0)[:, None, :]
     logit = np.full(n, np.log(opacity / (1 - opacity)))
     return MeshSplats(np.asarray(points, np.float32), sh.astype(np.float32), logit.astype(np.float32),
-                      log_scales.astype(np.float32), _frame_quats(normals, rng).astype(np.float32),
+                      log_scales.astype(np.float32), frame_quats(normals, rng.uniform(0, 2 * np.pi, n)).astype(np.float32),
                       np.asarray(normals, np.float32), np.asarray(face, np.int64))

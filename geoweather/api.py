@@ -67,6 +67,7 @@ def simulate(
     progress: bool = True,
     keep_frames: bool = True,
     camera_velocity=None,
+    export_splat: str | Path | None = None,
 ) -> list[Frame]:
     """Render `scene` under `weather` along `cameras` (default: the scene's path, n_frames).
 
@@ -76,6 +77,7 @@ def simulate(
     for a list without it, from the cameras' timestamps; `camera_velocity` (3,) m/s, or one per
     camera, overrides both (`camera_motion`).
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
+    With `export_splat` (a splat scene), the weathered scene is also written there as a 3DGS .ply.
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
     t_start = time.perf_counter()
@@ -92,7 +94,7 @@ def simulate(
         rc = RunConfig(scene=scene.name if isinstance(scene, Scene) else scene, weather=tuple(weather),
                        resolution=resolution, frames=n_frames, fps=fps, t0=t0, seed=seed, supersample=supersample,
                        out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
-                       keep_frames=keep_frames)
+                       keep_frames=keep_frames, export_splat=None if export_splat is None else str(export_splat))
     (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
     out, overwrite, resume, video, progress, keep_frames = rc.out, rc.overwrite, rc.resume, rc.video, rc.progress, rc.keep_frames
     if out is not None:
@@ -153,6 +155,13 @@ def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, came
     scene.caster  # build the BVH now, so its time is reported on its own  # noqa: B018
     bvh_s = time.perf_counter() - t_load - load_s
     tracer, prep_timings = prepare(scene, weather, cameras, seed=int(seed))
+    exported = None
+    if rc.export_splat is not None:  # the weathered scene as a 3DGS .ply, before the frames
+        from .render.export_splat import export_weathered_splat
+
+        te = time.perf_counter()
+        exported = export_weathered_splat(tracer, rc.export_splat, seed=int(seed))
+        prep_timings["export_splat"] = time.perf_counter() - te
 
     frames: list[Frame] = []
     stage_times: dict[str, list[float]] = {}
@@ -212,6 +221,7 @@ def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, came
                 "caster_backend": scene.caster.backend,
                 "weather": {layer.name: layer.describe() for layer in tracer.layers},
                 "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if video else []),
+                **({"export_splat": exported} if exported is not None else {}),
             },
         }
         run.finish(manifest)

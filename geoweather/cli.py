@@ -31,7 +31,8 @@ from .run_config import RunConfig
 COMMAND_GROUP = "geoweather.commands"
 
 DEMO_OUT = "renders/demo"
-RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out")
+RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out",
+                   "export_splat")
 """RunConfig fields given as `--FIELD VALUE`; overwrite, resume, video (--no-video) and
 progress (--quiet) are switches; weather comes from the weather flags, keep_frames is off."""
 

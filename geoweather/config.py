@@ -450,6 +450,24 @@ def format_bytes(n: float) -> str:
     return f"{n:.3g} EB"  # pragma: no cover
 
 
+def check_export_path(where: str, path: str, suffixes: tuple[str, ...]) -> None:
+    """A file an option asks to be written: checked when the option is given, not after the work
+    that makes it (the suffix, the folder exists and is writable, the path is not a folder)."""
+    import os
+    from pathlib import Path
+
+    target = Path(path)
+    if target.suffix.lower() not in suffixes:
+        raise ConfigError(f"{where}: must end in {' or '.join(suffixes)}, got {path!r}")
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"{where}: the folder {str(parent)!r} does not exist")
+    if target.is_dir():
+        raise ConfigError(f"{where}: {path!r} is a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{where}: the folder {str(parent)!r} is not writable")
+
+
 def check_fits(where: str, n_bytes: float, what: str, *, hint: str = "") -> None:
     """Refuse, before allocating, work whose estimated memory `n_bytes` exceeds the budget:
     "where: <what> needs ~X, over the limit of Y (...)". Estimates may be inf (they overflow)."""

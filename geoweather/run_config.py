@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar, Mapping
 
-from .config import ConfigError, check_fits, config_from_mapping, format_bytes, typed
+from .config import ConfigError, check_export_path, check_fits, config_from_mapping, format_bytes, typed
 from .weather.base import WeatherConfig
 
 FRAME_BYTES_PER_SAMPLE = 400
@@ -63,6 +63,8 @@ class RunConfig:
     """Continue an interrupted run in `out` with only its missing frames."""
     video: bool = True
     """Encode video.mp4 from the frames."""
+    export_splat: str | None = None
+    """Also write the weathered scene as a 3DGS .ply here (a splat scene: its Gaussians in its file's frame, plus the snow cover and the water as Gaussians)."""
     keep_frames: bool = True
     """Return every frame's arrays (the command line does not: memory stays flat)."""
     progress: bool = True
@@ -93,6 +95,8 @@ class RunConfig:
             raise ConfigError(f"metres_per_unit: must be > 0, got {self.metres_per_unit}")
         if self.out is not None and not self.out.strip():
             raise ConfigError("out: empty path; give a run folder")
+        if self.export_splat is not None:
+            check_export_path("export_splat", self.export_splat, (".ply",))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], *, where: str, strict: bool = True, base: "RunConfig | None" = None) -> "RunConfig":

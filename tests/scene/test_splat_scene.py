@@ -192,7 +192,7 @@ def test_splat_without_cameras_is_stood_on_its_planes_and_assumed_20_m_across(bo
 
 
 def test_splat_up_and_metres_per_unit_given_are_used_as_given(box_data, tmp_path):
-    rot = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # x_file = R x: up is the file's +y
+    rot = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # x_file = R x: up (R e_z) is the file's +y
     write_splat(tmp_path / "point_cloud.ply", _turned(box_data, rot, 4.0, np.zeros(3)))
     scene = gw.load_scene(tmp_path / "point_cloud.ply", up="+y", metres_per_unit=0.25)
     assert scene.frame.up.method == "given" and scene.frame.scale == 0.25

@@ -23,7 +23,6 @@ inside the ray caster, gets for free.
 """
 from __future__ import annotations
 
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,8 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
+from ...config import (ConfigError, check_color, check_export_path, check_finite, check_positive, check_range, check_vector,
+                      set_frozen)
 from ...conventions import LABELS
 from ...geometry.sampling import RADIUS_PER_CELL, W_MIN
 from ...physics.color_transfer import PRESETS, LabStats, transfer
@@ -131,17 +131,8 @@ class Snow(WeatherConfig):
         check_range("snow.visibility_cone_deg", self.visibility_cone_deg, 0.0, 45.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
-        if self.export_mesh is not None and Path(self.export_mesh).suffix.lower() not in (".ply", ".glb"):
-            raise ConfigError(f"snow.export_mesh: must end in .ply or .glb, got {self.export_mesh!r}")
         if self.export_mesh is not None:  # checked now, not after the cover has been built
-            target = Path(self.export_mesh)
-            parent = target.parent if str(target.parent) else Path(".")
-            if not parent.is_dir():
-                raise ConfigError(f"snow.export_mesh: the folder {str(parent)!r} does not exist")
-            if target.is_dir():
-                raise ConfigError(f"snow.export_mesh: {self.export_mesh!r} is a folder")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise ConfigError(f"snow.export_mesh: the folder {str(parent)!r} is not writable")
+            check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
         check_finite("snow.depth_m", self.depth_m)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "SnowLayer":
