@@ -220,3 +220,30 @@ def test_fox_up_comes_from_its_cameras_not_from_its_wall():
     # The mesh-only rule on the same wall would be 90 degrees off: that is why cameras come first.
     alone = estimate_scene_frame(pts, nrm)
     assert angle_deg(alone.up_source, rot @ [0, 0, 1]) > 80
+
+
+def test_camera_height_above_the_support_plane_when_nothing_lies_straight_below():
+    """The street with its road under the cameras cut away (a mesh fused from the cameras' own
+    views has nothing under their feet): the height comes from the support plane the ground
+    estimate found, so the scale is still the eye height's, not the object-distance guess."""
+    v, f, c2w = street()
+    rot, s = rotation_from((0.9, 0.2, -0.1, 0.3)), 0.25
+    vm, cm = moved(rot, s, v, c2w)
+
+    far_away = np.array([[1e6, 1e6, 1e6], [1e6 + 1, 1e6, 1e6], [1e6, 1e6 + 1, 1e6]], np.float32)
+    nothing_below = RayCaster(far_away, np.array([[0, 1, 2]]))  # every ray down misses
+    pts, nrm = surface(vm, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=cm, caster=nothing_below)
+    assert fr.scale_est.method == "camera_height" and "support plane" in fr.scale_est.note
+    assert fr.scale == pytest.approx(1 / s, rel=0.02)
+
+
+def test_a_unitless_source_without_cameras_is_assumed_its_size_not_metres():
+    from geoweather.geometry.scene_frame import ASSUMED_SCENE_EXTENT_M, extent
+
+    v, f, _ = street()
+    pts, nrm = surface(v * 40.0, f)
+    fr = estimate_scene_frame(pts, nrm, unitless=True)
+    assert fr.scale_est.method == "assumed_extent" and fr.scale_est.confidence <= 0.1
+    assert extent(fr.points_to_scene(pts)) == pytest.approx(ASSUMED_SCENE_EXTENT_M, rel=1e-6)
+    assert estimate_scene_frame(pts, nrm).scale_est.method == "assumed_metres"  # a mesh: its unit is a metre
