@@ -236,6 +236,16 @@ class OccupancyConfig:
     thousands of steps; a run of a few thousand measures each cell only tens of times, so stale
     density from the start must fade faster. Thin structures a jittered sample misses are kept by
     `observe` (the training samples' own densities)."""
+    coarse_block: int = 4
+    """Cells per side of the coarse level: every `update` measures each coarse block that holds a
+    visible cell at one jittered point (all of them: a 64^3 sweep costs what 2^18 samples do), and
+    a block whose density estimate (that point's EMA, and its cells' own measurements) is below
+    the threshold closes all its cells. A capture without depth starts with every seen cell
+    occupied, and the fine cells alone take thousands of steps to be measured once (the fox:
+    10M of them, 2^17 per update). 1: no coarse level."""
+    observe_decay: float = 0.97
+    """The same per training step that samples a cell (`observe`): 0.97^16 ~ 0.6, one update's
+    decay over the default 16 steps between updates; 1 keeps the largest density ever seen."""
 
     def __post_init__(self) -> None:
         if self.max_resolution < 2:
@@ -246,6 +256,10 @@ class OccupancyConfig:
             raise ConfigError("occupancy.threshold: must be in (0, 1)")
         if not 0 <= self.decay <= 1:
             raise ConfigError("occupancy.decay: must be in [0, 1]")
+        if int(self.coarse_block) < 1:
+            raise ConfigError(f"occupancy.coarse_block: must be >= 1, got {self.coarse_block}")
+        if not 0 <= self.observe_decay <= 1:
+            raise ConfigError("occupancy.observe_decay: must be in [0, 1]")
 
 
 def occupancy_resolution(aabb: np.ndarray, max_resolution: int, max_cells: int | None = None) -> tuple[int, int, int]:
@@ -284,6 +298,8 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("mask", torch.ones(res, dtype=torch.bool))
         self.register_buffer("visible", torch.ones(res, dtype=torch.bool))  # False: carved for good
         self.register_buffer("pinned", torch.zeros(res, dtype=torch.bool))  # True: occupied for good
+        B = int(config.coarse_block)
+        self.register_buffer("coarse_density", torch.full(tuple(-(-r // B) for r in res), -1.0))  # -1: never measured
         self.threshold_value = float("inf")  # density threshold of the last update
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -304,6 +320,7 @@ class OccupancyGrid(nn.Module):
 
         state = {k: bits(getattr(self, k).cpu().numpy()) for k in ("mask", "visible", "pinned")}
         state["density_where"] = bits(where)
+        state["coarse_density"] = zlib.compress(self.coarse_density.cpu().numpy().astype(np.float32).tobytes(), 1)
         return {"compact": 1, "resolution": list(self.resolution), "aabb": self.aabb.cpu(), **state,
                 "density": zlib.compress(dens[where].astype(np.float32).tobytes(), 1), "threshold_value": self.threshold_value}
 
@@ -313,7 +330,8 @@ class OccupancyGrid(nn.Module):
         import zlib
 
         if "compact" not in state:
-            self.load_state_dict(state)
+            # Checkpoints from before the coarse level: its blocks start unmeasured.
+            self.load_state_dict({"coarse_density": torch.full_like(self.coarse_density, -1.0), **state})
             return
         if tuple(state["resolution"]) != self.resolution:
             raise ValueError(f"occupancy grid {tuple(state['resolution'])} in the checkpoint, {self.resolution} expected")
@@ -329,6 +347,11 @@ class OccupancyGrid(nn.Module):
         dens = np.zeros(self.resolution, np.float32)
         dens[bits("density_where")] = np.frombuffer(zlib.decompress(state["density"]), np.float32)
         self.density.copy_(torch.from_numpy(dens).to(dev))
+        if "coarse_density" in state:
+            coarse = np.frombuffer(zlib.decompress(state["coarse_density"]), np.float32).reshape(self.coarse_density.shape)
+            self.coarse_density.copy_(torch.from_numpy(coarse.copy()).to(dev))
+        else:
+            self.coarse_density.fill_(-1.0)
         self.aabb.copy_(state["aabb"].to(dev))
         self.threshold_value = float(state["threshold_value"])
 
@@ -354,11 +377,14 @@ class OccupancyGrid(nn.Module):
 
     @torch.no_grad()
     def update(self, density_fn, *, n_cells: int | None = None, generator: torch.Generator | None = None) -> None:
-        """Re-measure density at a jittered point in `n_cells` random visible cells (all when None).
+        """Re-measure density at a jittered point in `n_cells` random visible cells (all when None),
+        and in every coarse block holding a visible cell (`OccupancyConfig.coarse_block`).
 
         density_fn: world points (N, 3) -> (N,) density per metre. Threshold: a cell is occupied
         when one step of its size would be at least `threshold` opaque, i.e.
-        sigma > -ln(1 - threshold) / cell_diagonal, or above the mean of measured cells if lower.
+        sigma > -ln(1 - threshold) / cell_diagonal, or above the mean of measured visible cells if
+        lower. A cell is closed too when its coarse block's estimate (the block's jittered point's EMA,
+        and the largest measurement of its cells) is below the threshold.
         """
         res = self.resolution
         dev = self.density.device
@@ -368,37 +394,74 @@ class OccupancyGrid(nn.Module):
             cells = live
         else:
             cells = live[torch.randint(0, len(live), (n_cells,), generator=generator, device=dev)]
-        k = cells % res[2]
-        j = (cells // res[2]) % res[1]
-        i = cells // (res[1] * res[2])
-        jitter = torch.rand(len(cells), 3, generator=generator, device=dev)
-        u = (torch.stack([i, j, k], -1).float() + jitter) / torch.tensor(res, dtype=torch.float32, device=dev)
-        x = self.aabb[0] + u * (self.aabb[1] - self.aabb[0])
-        sigma = torch.cat([density_fn(c) for c in x.split(1 << 16)]) if len(x) else x[:, 0]
         flat = self.density.view(-1)
-        old = flat[cells]
-        flat[cells] = torch.where(old < 0, sigma, torch.maximum(old * self.config.decay, sigma))
-        measured = flat[flat >= 0]
+        flat[cells] = self._measure(density_fn, cells, res, 1, flat[cells], generator)
+        B = int(self.config.coarse_block)
+        if B > 1:
+            blocks = torch.nonzero(self._pool(self.visible.float()).view(-1) > 0)[:, 0]
+            cflat = self.coarse_density.view(-1)
+            cflat[blocks] = self._measure(density_fn, blocks, self.coarse_density.shape, B, cflat[blocks], generator)
+        # The mean over visible cells: carved ones hold 0 for good and, 37% of the fox's grid,
+        # pulled the mean to ~0 so that every measured cell stayed above it.
+        measured = flat[(flat >= 0) & self.visible.view(-1)]
         step_threshold = -np.log1p(-self.config.threshold) / float(self.cell_size.norm())
         thr = min(step_threshold, float(measured.mean())) if len(measured) else step_threshold
         self.threshold_value = thr
         # Cells never measured stay occupied (they may hold anything); carved cells stay empty,
         # pinned ones (known surface) occupied.
-        self.mask.copy_((((self.density > thr) | (self.density < 0)) & self.visible) | self.pinned)
+        occ = ((self.density > thr) | (self.density < 0)) & self.visible
+        if B > 1:
+            # A block is open while never measured, or where its point or any of its cells is dense.
+            block = (self.coarse_density > thr) | (self.coarse_density < 0) | (self._pool(self.density) > thr)
+            occ &= block.repeat_interleave(B, 0).repeat_interleave(B, 1).repeat_interleave(B, 2)[: res[0], : res[1], : res[2]]
+        self.mask.copy_(occ | self.pinned)
+
+    def _pool(self, grid: torch.Tensor) -> torch.Tensor:
+        """The largest value of each coarse block of `grid` (nx, ny, nz) -> the coarse shape."""
+        B = int(self.config.coarse_block)
+        return torch.nn.functional.max_pool3d(grid[None, None], B, stride=B, ceil_mode=True)[0, 0]
+
+    def _measure(self, density_fn, cells, res, block: int, old: torch.Tensor, generator) -> torch.Tensor:
+        """The new estimate of flat `cells` (K,) of a grid of `res` cells of `block` fine cells a
+        side: density at a jittered point of each (inside the box), folded into `old` (K,) as
+        max(decay * old, new) (a never-measured cell, -1, takes the new value)."""
+        dev = self.density.device
+        k = cells % res[2]
+        j = (cells // res[2]) % res[1]
+        i = cells // (res[1] * res[2])
+        jitter = torch.rand(len(cells), 3, generator=generator, device=dev)
+        fine = torch.tensor(self.resolution, dtype=torch.float32, device=dev)
+        u = (torch.stack([i, j, k], -1).float() + jitter) * block / fine
+        if block > 1:
+            u = u.clamp(max=1.0 - 1e-6)  # blocks at the far faces reach past the box
+        x = self.aabb[0] + u * (self.aabb[1] - self.aabb[0])
+        sigma = torch.cat([density_fn(c) for c in x.split(1 << 16)]) if len(x) else x[:, 0]
+        return torch.where(old < 0, sigma, torch.maximum(old * self.config.decay, sigma))
 
     @torch.no_grad()
     def observe(self, x: torch.Tensor, sigma: torch.Tensor) -> None:
-        """Raise cells to the densities sigma (N,) seen at world points x (N, 3) during training.
+        """Fold the densities sigma (N,) seen at world points x (N, 3) during a training step into
+        the cells they fall in: each cell the step sampled keeps max(observe_decay * old, the
+        step's largest density there) (a never-measured cell takes that largest density).
 
-        Only ever raises a cell (and marks it occupied if above the threshold of the last update):
-        a pole thinner than a cell, hit by training rays, stays occupied between the sparse
-        jittered measurements of `update`.
+        The training samples are measurements too, free and exactly where the rays go: a capture
+        without depth starts with every seen cell occupied, and `update`'s few random cells a
+        step would take thousands of steps to measure each cell once (the fox: 2^17 of 10M cells
+        every 16 steps), while every cell a training ray crosses is measured by it. Only
+        `update` closes cells; a cell raised above the last update's threshold is opened at once,
+        so a pole thinner than a cell, hit by training rays, stays occupied between updates.
         """
         idx = self.cell_index(x)
         ok = idx >= 0
+        idx, sigma = idx[ok], sigma[ok].float()
+        if not len(idx):
+            return
+        cells, inv = torch.unique(idx, return_inverse=True)
+        top = torch.full((len(cells),), -1.0, device=sigma.device).scatter_reduce_(0, inv, sigma, reduce="amax")
         flat = self.density.view(-1)
-        flat.scatter_reduce_(0, idx[ok], sigma[ok].float(), reduce="amax")
-        hot = idx[ok][sigma[ok] > self.threshold_value]
+        old = flat[cells]
+        flat[cells] = torch.where(old < 0, top, torch.maximum(old * self.config.observe_decay, top))
+        hot = cells[top > self.threshold_value]
         self.mask.view(-1)[hot[self.visible.view(-1)[hot]]] = True
 
     @torch.no_grad()

@@ -125,3 +125,61 @@ def test_occupancy_update_marks_a_ball():
     grid.update(lambda p: torch.zeros(len(p)))
     assert grid.mask[dist < 0.4 - half_diag].all()
     assert float(grid.density.max()) == pytest.approx(90.0)
+
+
+def test_training_samples_measure_their_cells_with_decay():
+    # observe folds each step's largest density per cell into the estimate with observe_decay,
+    # so cells the training rays find empty close at the next update without being drawn by it.
+    grid = OccupancyGrid(AABB, OccupancyConfig(max_resolution=8, observe_decay=0.5, coarse_block=1))
+    x = torch.tensor([[0.0, 0.0, 0.5], [0.01, 0.0, 0.5], [0.9, 0.9, 0.9]])
+    a, _, c = grid.cell_index(x).tolist()
+    grid.observe(x, torch.tensor([40.0, 80.0, 3.0]))
+    assert float(grid.density.view(-1)[a]) == 80.0  # never measured: the step's largest
+    assert float(grid.density.view(-1)[c]) == 3.0
+    grid.observe(x[:1], torch.tensor([1.0]))
+    assert float(grid.density.view(-1)[a]) == 40.0  # max(0.5 * 80, 1)
+    unseen = torch.ones(grid.resolution, dtype=torch.bool).view(-1)
+    unseen[[a, c]] = False
+    for _ in range(20):
+        grid.observe(x[:1], torch.zeros(1))
+    grid.update(lambda p: torch.zeros(len(p)), n_cells=1, generator=torch.Generator().manual_seed(0))
+    assert not grid.mask.view(-1)[a]  # decayed below the threshold: closed
+    assert grid.mask.view(-1)[unseen & (grid.density.view(-1) < 0)].all()  # never measured: still occupied
+    # Points outside the box and an empty step change nothing.
+    before = grid.density.clone()
+    grid.observe(torch.tensor([[9.0, 9.0, 9.0]]), torch.tensor([1e6]))
+    grid.observe(torch.zeros(0, 3), torch.zeros(0))
+    assert torch.equal(before, grid.density)
+    with pytest.raises(ConfigError, match="observe_decay"):
+        OccupancyConfig(observe_decay=1.5)
+
+
+def test_coarse_blocks_close_empty_space_the_fine_cells_never_measured():
+    # One update with no fine cell measured: the coarse sweep alone closes every block away from
+    # the ball (density 100 inside radius 0.3 around (0, 0, 0.5)); blocks holding the ball stay.
+    grid = OccupancyGrid(AABB, OccupancyConfig(max_resolution=64, coarse_block=4, threshold=0.01))
+
+    def ball(p):
+        return 100.0 * ((p - torch.tensor([0.0, 0.0, 0.5])).norm(dim=-1) < 0.3).float()
+
+    # The fine cells first see a few measurements (so the threshold is set), then the sweep.
+    grid.update(ball, n_cells=1, generator=torch.Generator().manual_seed(0))
+    res = torch.tensor(grid.resolution)
+    ijk = torch.stack(torch.meshgrid(*[torch.arange(r) for r in grid.resolution], indexing="ij"), -1)
+    centres = grid.aabb[0] + (ijk + 0.5) / res * (grid.aabb[1] - grid.aabb[0])
+    dist = (centres - torch.tensor([0.0, 0.0, 0.5])).norm(dim=-1)
+    block_diag = float(4 * grid.cell_size.norm())
+    assert not grid.mask[dist > 0.3 + block_diag].any()  # whole blocks outside: closed unmeasured
+    assert grid.mask[dist < 0.3 - block_diag].all()  # whole blocks inside: open
+    assert float(grid.mask.float().mean()) < 0.2
+    # A fine cell measured dense keeps its block open even if the block's point missed.
+    far = torch.tensor([[0.9, 0.9, 0.9]])
+    grid.observe(far, torch.tensor([1e4]))
+    grid.update(ball, n_cells=1, generator=torch.Generator().manual_seed(1))
+    assert grid.occupied(far).item()
+    # Round trip of the state, coarse level included.
+    again = OccupancyGrid(AABB, OccupancyConfig(max_resolution=64, coarse_block=4, threshold=0.01))
+    again.load_compact_state(grid.compact_state())
+    assert torch.equal(again.coarse_density, grid.coarse_density) and torch.equal(again.mask, grid.mask)
+    with pytest.raises(ConfigError, match="coarse_block"):
+        OccupancyConfig(coarse_block=0)
