@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from .render import RaySamples, ray_box
+from .render import RaySamples, leading_rays_within, ray_box
 
 
 @njit(inline="always")
@@ -71,8 +71,10 @@ def _march(origins, dirs, t_near, t_far, starts, n_lins, lo, hi, res, mask, use_
             counts[r] = n
 
 
-def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor) -> tuple[RaySamples, torch.Tensor]:
-    """Same samples as `march_reference` (up to float32 rounding at cell faces), CPU only."""
+def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_budget: int | None = None) -> tuple[RaySamples, torch.Tensor]:
+    """Same samples as `march_reference` (up to float32 rounding at cell faces), CPU only; with
+    `sample_budget`, those of the leading rays that fit (`render.rays_within_budget`), the others
+    counted but not filled."""
     t_near, t_far = ray_box(origins, dirs, aabb)
     t_near = torch.maximum(t_near, torch.full_like(t_near, config.near_m))
     hit = t_far > t_near
@@ -94,10 +96,16 @@ def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor) -> tupl
             occupancy is not None, dt0, np.float32(1.0 + config.cone_angle), int(config.max_samples))
     counts = np.zeros(R, np.int64)
     _march(*args, counts, np.zeros(0, np.float32), np.zeros(0, np.float32), False)
+    t_end = torch.where(hit, t_far, t_near)
+    if sample_budget is not None:
+        K = leading_rays_within(torch.from_numpy(counts), sample_budget)
+        if K < R:
+            args = tuple(a[:K] if i < 6 else a for i, a in enumerate(args))  # the per-ray arrays
+            R, counts, t_end = K, counts[:K], t_end[:K]
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     M = int(counts.sum())
     t0, t1 = np.empty(M, np.float32), np.empty(M, np.float32)
     _march(*args, offsets, t0, t1, True)
     ray = torch.from_numpy(np.repeat(np.arange(R, dtype=np.int64), counts))
     samples = RaySamples(ray, torch.from_numpy(t0), torch.from_numpy(t1), R)
-    return samples, torch.where(hit, t_far, t_near)
+    return samples, t_end

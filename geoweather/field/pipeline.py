@@ -68,6 +68,13 @@ class RayRender:
     comp: Composite
     points: torch.Tensor  # (M, 3) world sample positions
     values: FieldSamples | None  # the field at the samples (None when there are none)
+    marched: int = 0
+    """Samples the march gave (within the budget), before the early-termination cut."""
+
+    @property
+    def n_rays(self) -> int:
+        """Rays rendered: the first n_rays of those given (fewer under a sample budget)."""
+        return self.rgb.shape[0]
 
 
 def render_rays(
@@ -79,16 +86,26 @@ def render_rays(
     jitter: bool = False,
     generator: torch.Generator | None = None,
     early_stop: float = 1e-4,
+    sample_budget: int | None = None,
 ) -> RayRender:
     """Render rays (R, 3) through the bundle's field; `image` (R,) int64 picks embeddings.
+
+    `sample_budget`: at most this many marched samples in all; only the leading rays that fit are
+    rendered (`rays_within_budget`), so the result may hold fewer rays than were given: its
+    `n_rays` says how many (the first ones, in order). None: every ray.
 
     Two passes when `early_stop` > 0: densities alone (no gradient) find where each ray's
     transmittance has dropped below `early_stop`, and only the samples before that are queried in
     full (instant-NGP stops marching there; here the cut is exact up to that transmittance).
     """
     samples, t_far = march(
-        origins, dirs, bundle.aabb, bundle.march, occupancy=bundle.occupancy, jitter=jitter, generator=generator
+        origins, dirs, bundle.aabb, bundle.march, occupancy=bundle.occupancy, jitter=jitter, generator=generator,
+        sample_budget=sample_budget,
     )
+    k = samples.n_rays  # fewer than given under the sample budget: the leading ones
+    if k < origins.shape[0]:
+        origins, dirs, image = origins[:k], dirs[:k], None if image is None else image[:k]
+    marched = len(samples)
     if early_stop > 0 and len(samples):
         with torch.no_grad():
             pts = samples.points(origins, dirs)
@@ -100,7 +117,7 @@ def render_rays(
         zero = torch.zeros(R, device=origins.device)
         comp = Composite(zero[:0], zero[:0], zero, t_far)
         bg = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
-        return RayRender(bg, t_far, zero, samples, comp, origins[:0], None)
+        return RayRender(bg, t_far, zero, samples, comp, origins[:0], None, marched)
     pts = samples.points(origins, dirs)
     f = bundle.field
     values = f.query(pts, f.view_code(dirs)[samples.ray], f.embed(image, R, origins.device)[samples.ray])
@@ -109,7 +126,7 @@ def render_rays(
     comp = composite(values.sigma, samples, t_far)
     beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
     rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
-    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values)
+    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched)
 
 
 def first_opaque(r: RayRender, level: float = 0.5) -> torch.Tensor:

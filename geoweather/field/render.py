@@ -49,6 +49,41 @@ class RaySamples:
         """The subset `keep` (M,) bool; order is preserved so the result stays sorted."""
         return RaySamples(self.ray[keep], self.t0[keep], self.t1[keep], self.n_rays)
 
+    def head(self, n_rays: int) -> "RaySamples":
+        """The samples of the first `n_rays` rays (a prefix: samples are sorted by ray)."""
+        m = int(torch.searchsorted(self.ray, torch.tensor(n_rays, dtype=self.ray.dtype, device=self.ray.device)))
+        return RaySamples(self.ray[:m], self.t0[:m], self.t1[:m], int(n_rays))
+
+
+def rays_within_budget(samples: RaySamples, budget: int) -> int:
+    """How many leading rays keep the sample count within `budget`: the largest K with
+    sum_{r < K} n_r <= budget, at least 1 (a single ray longer than the budget is kept whole), and
+    every ray when they fit. instant-NGP's constant-samples batches: while the occupancy grid is
+    still full a batch trains on fewer rays instead of paying for all of their samples. The rays of
+    a batch are drawn in random order, so the kept ones are still a uniform draw."""
+    return leading_rays_within(torch.bincount(samples.ray, minlength=samples.n_rays), budget)
+
+
+def leading_rays_within(counts: torch.Tensor, budget: int) -> int:
+    """`rays_within_budget` from the per-ray sample counts (R,)."""
+    if budget < 1:
+        raise ValueError(f"sample budget must be >= 1, got {budget}")
+    if int(counts.sum()) <= budget:
+        return len(counts)
+    k = int(torch.searchsorted(torch.cumsum(counts, 0), torch.tensor(budget, dtype=counts.dtype), right=True))
+    return max(k, 1)
+
+
+def rays_within_budget_reference(samples: RaySamples, budget: int) -> int:
+    """`rays_within_budget` one ray at a time."""
+    total, k = 0, 0
+    for r in range(samples.n_rays):
+        total += int((samples.ray == r).sum())
+        if total > budget:
+            break
+        k += 1
+    return max(k, 1) if samples.n_rays else 0
+
 
 @dataclass(frozen=True)
 class Composite:
@@ -176,8 +211,12 @@ def march(
     jitter: bool = False,
     generator: torch.Generator | None = None,
     reference: bool = False,
+    sample_budget: int | None = None,
 ) -> tuple[RaySamples, torch.Tensor]:
     """Samples of rays (R, 3) inside `aabb`, skipping cells `occupancy` (an OccupancyGrid) marks empty.
+
+    sample_budget: only the leading rays whose samples fit (`rays_within_budget`) are returned:
+    the samples' `n_rays` and t_far's length say how many. The numba path fills only those.
 
     Steps are dt = step_min until t = step_min / cone_angle, then dt = t * cone_angle (constant
     in log t), each ray starting where it enters the box; `jitter` shifts a ray's steps by a
@@ -191,8 +230,12 @@ def march(
     if origins.device.type == "cpu" and not reference and R:
         from ._march_kernels import march_numba
 
-        return march_numba(origins, dirs, aabb, config, occupancy, u)
-    return march_reference(origins, dirs, aabb, config, occupancy, u)
+        return march_numba(origins, dirs, aabb, config, occupancy, u, sample_budget)
+    samples, t_far = march_reference(origins, dirs, aabb, config, occupancy, u)
+    if sample_budget is not None:
+        k = rays_within_budget(samples, sample_budget)
+        samples, t_far = samples.head(k), t_far[:k]
+    return samples, t_far
 
 
 def march_reference(origins, dirs, aabb, config: MarchConfig, occupancy, u: torch.Tensor) -> tuple[RaySamples, torch.Tensor]:

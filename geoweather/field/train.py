@@ -54,6 +54,12 @@ class TrainConfig:
     """Optimiser steps (the learning rate decays over them); None: as many as `max_minutes` allows
     (`reconstruct --minutes` without --steps)."""
     rays_per_batch: int = 4096
+    samples_per_batch: int | None = None
+    """Most marched samples a step may evaluate; a batch whose rays would take more trains on its
+    leading rays that fit (`render.rays_within_budget`, instant-NGP's constant-samples batches).
+    While the occupancy grid is still mostly occupied (a capture without depth starts with every
+    seen cell occupied: 1024 samples a ray on the fox) a step then costs what a step on an emptied
+    grid costs, instead of hundreds of times more. None: no limit (every ray of the batch)."""
     lr: float = 1e-2
     """Adam learning rate at step 0 (instant-NGP's)."""
     lr_final: float = 1e-3
@@ -86,15 +92,21 @@ class TrainConfig:
     occupancy_cells: int = 1 << 17
     """Cells re-measured per occupancy update (random, jittered)."""
     normal_rays: int = 512
-    """Rays of each batch whose samples get the normal loss (it needs d sigma / dx)."""
+    """Rays of each batch whose samples get the normal loss (it needs d sigma / dx); a batch cut
+    by `samples_per_batch` gives it the same share of its rays."""
     seed_occupancy_from_depth: bool = True
     """With depth in the dataset, start the occupancy grid from the back-projected depth (plus one
     cell around it) and carve for good the cells seen in front of it (`carve_with_depth`),
     instead of all-occupied: the first steps then skip empty space already."""
-    early_stop: float = 0.0
-    """Samples behind this transmittance are not queried (`render_rays`); 0: no density pre-pass.
-    With depth-carved occupancy it removed 2% of the samples on the street for a third more
-    encoding work, so it is off by default."""
+    early_stop: float = 1e-4
+    """Transmittance behind which samples are not queried in full (`render_rays`' density
+    pre-pass, instant-NGP's early ray termination); 0: never."""
+    early_stop_share: float = 0.35
+    """The pre-pass costs about a third of a full query of every marched sample (density alone,
+    no gradient), so it runs on a step only when the step before found at least this share of its
+    samples behind `early_stop` (measured from its own transmittance: free). On the street with
+    depth-carved occupancy 2% are, so it stays off; a capture without depth starts with the space
+    behind its surfaces occupied, where most samples of a ray lie. 0: always, above 1: never."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0
@@ -102,6 +114,8 @@ class TrainConfig:
     """'auto' (cuda when present), 'cpu' or 'cuda'."""
 
     def __post_init__(self) -> None:
+        if self.samples_per_batch is not None and int(self.samples_per_batch) < 1:
+            raise ConfigError(f"train.samples_per_batch: must be >= 1 or None, got {self.samples_per_batch}")
         for name in ("rays_per_batch", "holdout_every", "eval_every", "eval_points", "eval_rays", "final_eval_rays",
                      "checkpoint_every", "occupancy_every", "occupancy_cells", "min_steps"):
             if int(getattr(self, name)) < 1:
@@ -123,12 +137,13 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(),
+    "cpu": TrainConfig(samples_per_batch=1 << 17),
     "gpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_levels=16, n_features=4, log2_table_size=21, max_resolution=4096)),
         occupancy=OccupancyConfig(max_resolution=512),
         steps=20000,
         rays_per_batch=16384,
+        samples_per_batch=1 << 20,
         eval_every=1000,
         checkpoint_every=2000,
         occupancy_cells=1 << 20,
@@ -153,6 +168,15 @@ PRESETS: dict[str, TrainConfig] = {
         normal_rays=128,
     ),
 }
+
+
+def occupancy_due(step: int, every: int) -> bool:
+    """Whether the occupancy grid is updated before `step`: every `every` steps, and sooner at
+    the start (steps 1, 2, 4, 8, ... below `every`), where the grid is still full and every step
+    pays for it."""
+    if step <= 0:
+        return False
+    return step % every == 0 or (step < every and step & (step - 1) == 0)
 
 
 def pick_device(name: str) -> torch.device:
@@ -220,6 +244,13 @@ class RayBatch:
     image: torch.Tensor  # (B,) int64, index into the training images (embedding id)
     labels: torch.Tensor | None  # (B,) int64, -1 unlabelled
     depth: torch.Tensor | None  # (B,) ray distance, NaN unknown
+
+    def head(self, n: int) -> "RayBatch":
+        """The first n rays (all of them when n >= B)."""
+        if n >= self.origins.shape[0]:
+            return self
+        cut = lambda t: None if t is None else t[:n]  # noqa: E731
+        return RayBatch(*(cut(getattr(self, f)) for f in ("origins", "dirs", "rgb", "image", "labels", "depth")))
 
 
 class RayBank:
@@ -305,11 +336,17 @@ def srgb_encode(x: torch.Tensor) -> torch.Tensor:
     return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.clamp_min(0.0031308) ** (1 / 2.4) - 0.055)
 
 
-def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generator: torch.Generator) -> tuple[torch.Tensor, dict]:
-    """The weighted sum of the losses on one batch of rays, and each term (floats) for the log."""
+def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generator: torch.Generator, *,
+               prepass: bool = False) -> tuple[torch.Tensor, dict]:
+    """The weighted sum of the losses on one batch of rays, and each term (floats) for the log.
+
+    prepass: cut the samples behind transmittance `config.early_stop` first (`render_rays`).
+    The log's "behind" is the share of marched samples behind it (what decides the next step's
+    pre-pass, `TrainConfig.early_stop_share`)."""
     w = config.losses
     r = render_rays(bundle, batch.origins, batch.dirs, image=batch.image, jitter=True, generator=generator,
-                    early_stop=config.early_stop)
+                    early_stop=config.early_stop if prepass else 0.0, sample_budget=config.samples_per_batch)
+    batch = batch.head(r.n_rays)  # the rays the sample budget kept
     if config.color_space == "srgb":
         color = L.color_mse(srgb_encode(r.rgb), srgb_encode(batch.rgb))
     else:
@@ -321,7 +358,8 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
         prob = L.render_semantics(r.comp.weights, r.values.logits, r.samples, SKY)
         terms["semantic"] = L.semantic_ce(prob, batch.labels)
     if w.normal and has_samples:
-        k = min(config.normal_rays, r.samples.n_rays)
+        # The same share of the rays under a sample budget (it costs a second encoding of them).
+        k = min(config.normal_rays, r.samples.n_rays, math.ceil(config.normal_rays * r.n_rays / config.rays_per_batch))
         sel = r.samples.ray < k
         if sel.any():
             sub = r.samples.take(sel)
@@ -347,6 +385,13 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
     total = sum(getattr(w, k) * v for k, v in terms.items())
     log = {k: float(v.detach()) for k, v in terms.items()}
     log["samples_per_ray"] = len(r.samples) / max(r.samples.n_rays, 1)
+    log["rays"] = r.n_rays
+    if r.marched > len(r.samples):
+        log["behind"] = 1.0 - len(r.samples) / r.marched
+    elif config.early_stop > 0 and len(r.samples):
+        log["behind"] = float((r.comp.transmittance.detach() <= config.early_stop).float().mean())
+    else:
+        log["behind"] = 0.0
     return total, log
 
 
@@ -586,6 +631,7 @@ def train(
         config = replace(config, march=resolve_march(config.march, aabb, focal, nearest_depth(ds, train_idx)))
     ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
+    prepass = bool(ckpt.get("prepass", False)) if ckpt else False  # the next step's early-termination pre-pass
     schedule = Schedule(**ckpt["schedule"]) if ckpt and "schedule" in ckpt else Schedule()
     if extend_minutes is not None:
         check_positive("--minutes", extend_minutes)
@@ -646,7 +692,7 @@ def train(
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
-                                    "step": step, "train_seconds": train_s, "history": history,
+                                    "step": step, "train_seconds": train_s, "history": history, "prepass": prepass,
                                     "schedule": {"step": schedule.step, "train_s": schedule.train_s, "lr": schedule.lr}})
 
     warm_up(bundle, bank, config)
@@ -689,12 +735,13 @@ def train(
     try:
         while not schedule_done() and (until_step is None or step < until_step):
             t0 = time.perf_counter()
-            if step % config.occupancy_every == 0 and step > 0:
+            if occupancy_due(step, config.occupancy_every):
                 bundle.occupancy.update(bundle.field.density, n_cells=config.occupancy_cells, generator=gen)
             for g in opt.param_groups:
                 g["lr"] = learning_rate(config, step, train_s, schedule)
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
-            loss, terms = batch_loss(bundle, bank.batch(idx), config, gen)
+            loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass)
+            prepass = config.early_stop > 0 and terms["behind"] >= config.early_stop_share
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -14,6 +14,8 @@ from geoweather.field.render import (
     composite_reference,
     march,
     ray_box,
+    rays_within_budget,
+    rays_within_budget_reference,
     segment_exclusive_cumsum,
 )
 
@@ -160,3 +162,45 @@ def test_median_depth_is_where_transmittance_crosses_a_half(sigma):
         assert float(t[1]) == math.inf
     else:
         assert float(t[1]) == pytest.approx(1.0 + math.log(2.0) / sigma, rel=1e-5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 60), st.integers(0, 10_000))
+def test_sample_budget_keeps_the_longest_prefix_of_rays_that_fits(n_rays, budget, seed):
+    s, _, _ = _random_samples(n_rays, seed)
+    k = rays_within_budget(s, budget)
+    assert k == rays_within_budget_reference(s, budget)
+    head = s.head(k)
+    assert head.n_rays == k and torch.equal(head.ray, s.ray[s.ray < k]) and torch.equal(head.t0, s.t0[s.ray < k])
+    if k < n_rays:  # cut: the next ray would not fit, unless even the first alone does not
+        assert len(head) <= budget or k == 1
+        assert len(s.head(k + 1)) > budget
+
+
+def test_sample_budget_hard_cases():
+    s, _, _ = _random_samples(7, 3)
+    assert rays_within_budget(s, len(s)) == 7  # exactly fits: every ray
+    one = RaySamples(torch.zeros(50, dtype=torch.long), torch.arange(50.0), torch.arange(1.0, 51.0), 3)
+    assert rays_within_budget(one, 10) == 1  # a first ray longer than the budget is kept whole
+    empty = RaySamples(torch.zeros(0, dtype=torch.long), torch.zeros(0), torch.zeros(0), 0)
+    assert rays_within_budget(empty, 5) == 0 and len(empty.head(0)) == 0
+    with pytest.raises(ValueError, match="budget"):
+        rays_within_budget(s, 0)
+
+
+@pytest.mark.parametrize("budget", [1, 700, 5000, 10**9])
+def test_numba_march_under_a_sample_budget_matches_the_reference(budget):
+    # The numba path fills only the leading rays that fit; the reference marches all and cuts.
+    g = torch.Generator().manual_seed(2)
+    n = 200
+    o = torch.rand(n, 3, generator=g) * torch.tensor([8.0, 8.0, 3.0]) - torch.tensor([3.0, 4.0, 0.5])
+    d = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+    cfg = MarchConfig(step_min_m=0.02, cone_angle=1 / 100, max_samples=256)
+    fast, tf_fast = march(o, d, AABB, cfg, sample_budget=budget)
+    ref, tf_ref = march(o, d, AABB, cfg, sample_budget=budget, reference=True)
+    whole, _ = march(o, d, AABB, cfg, reference=True)
+    assert fast.n_rays == ref.n_rays == len(tf_fast) == rays_within_budget(whole, budget)
+    assert len(fast) <= budget or fast.n_rays == 1
+    assert torch.equal(fast.ray, ref.ray)
+    torch.testing.assert_close(fast.t0, ref.t0, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(tf_fast, tf_ref)
