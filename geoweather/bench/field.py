@@ -308,3 +308,88 @@ def bench_recon(ctx: BenchContext) -> list[BenchResult]:
         rows.append(BenchResult("field-recon/road_plane", 0.0, metrics.angle_deg(n_gt, n_rec), "degrees between plane normals",
                                 "plane fit to GT road faces", {"rec_road_faces": int((rec.face_labels == road).sum())}))
     return rows
+
+
+CAPTURE_ENV = "GEOWEATHER_CAPTURE"
+
+
+@entry("field-capture")
+def bench_capture(ctx: BenchContext) -> list[BenchResult]:
+    """Training steps on a real capture without depth (GEOWEATHER_CAPTURE: a transforms.json
+    folder, e.g. the fox): seconds per step, samples per ray and rays per step, occupied share of
+    the grid, with the occupancy scheme of the cpu preset (coarse level, training samples as
+    measurements, sample budget, early-termination pre-pass) and without it, interleaved in one
+    process from the same start."""
+    from dataclasses import replace
+
+    from ..field.train import PRESETS
+    from ..io.dataset import load_dataset
+
+    path = os.environ.get(CAPTURE_ENV)
+    if not path:
+        return [BenchResult("field-capture/skipped", 0.0, None, "", "", {"why": f"set {CAPTURE_ENV} to a capture folder"})]
+    ds = load_dataset(path, downscale="auto")
+    cpu = PRESETS["cpu"]
+    schemes = {
+        "preset": cpu,
+        # Before: no coarse level, observations only raise cells, every ray's samples, no pre-pass.
+        "without": replace(cpu, occupancy=replace(cpu.occupancy, coarse_block=1, observe_decay=1.0), samples_per_batch=None,
+                           early_stop=0.0),
+    }
+    n = 4 if ctx.quick else 48
+    runs = {k: _CaptureSteps(ds, cfg) for k, cfg in schemes.items()}
+    rows = []
+    for step in range(n):
+        for k, r in runs.items():
+            if k == "without" and step >= (2 if ctx.quick else 6):
+                continue  # hundreds of seconds a step: a few measure it
+            r.step()
+    for k, r in runs.items():
+        rows.append(BenchResult(f"field-capture/{k}", float(np.median(r.times[1:] or r.times)), None, "", "",
+                                {"steps": len(r.times), "samples_per_ray_last": r.log[-1]["samples_per_ray"],
+                                 "rays_last": r.log[-1]["rays"], "occupied_last": r.occupied[-1],
+                                 "seconds_per_step": [round(t, 2) for t in r.times],
+                                 "samples_per_ray": [round(h["samples_per_ray"], 1) for h in r.log],
+                                 "grid": list(r.bundle.occupancy.resolution), "capture": path}))
+    return rows
+
+
+class _CaptureSteps:
+    """Training steps of the cpu loop (occupancy updates, budget, pre-pass) on a dataset, one at a time."""
+
+    def __init__(self, ds, config):
+        from dataclasses import replace
+
+        from ..field.carve import carve_unseen
+        from ..field.render import resolve_march
+        from ..field.train import build_bundle, ray_bank, scene_box, split_indices, trainable, warm_up
+
+        train_idx, _ = split_indices(ds, config.holdout_every)
+        aabb = scene_box(ds, train_idx)
+        focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train_idx]))
+        self.config = replace(config, march=resolve_march(config.march, aabb, focal, None))
+        self.bundle = build_bundle(self.config, aabb, len(train_idx))
+        carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
+        self.bank = ray_bank(ds, train_idx, "cpu")
+        self.opt = torch.optim.Adam(trainable(self.bundle), lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        self.gen = torch.Generator().manual_seed(config.seed)
+        warm_up(self.bundle, self.bank, self.config)
+        self.n, self.prepass, self.times, self.log, self.occupied = 0, False, [], [], []
+
+    def step(self) -> None:
+        from ..field.train import batch_loss, occupancy_due
+
+        c, t0 = self.config, time.perf_counter()
+        if occupancy_due(self.n, c.occupancy_every):
+            self.bundle.occupancy.update(self.bundle.field.density, n_cells=c.occupancy_cells, generator=self.gen)
+        idx = torch.randint(0, len(self.bank), (c.rays_per_batch,), generator=self.gen)
+        loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass)
+        self.prepass = c.early_stop > 0 and terms["behind"] >= c.early_stop_share
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.n += 1
+        self.times.append(time.perf_counter() - t0)
+        self.log.append(terms)
+        self.occupied.append(float(self.bundle.occupancy.mask.float().mean()))
+
