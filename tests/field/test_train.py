@@ -116,3 +116,32 @@ def test_a_run_stored_before_cubic_cells_decodes_with_stretched_axes(box_run, tm
     (run / "field.json").write_text(json.dumps(info))
     bundle, _, _ = load_run(run)
     assert bundle.field.config.cubic_cells is False
+
+
+def test_occupancy_updates_come_sooner_at_the_start():
+    from geoweather.field.train import occupancy_due
+
+    assert [s for s in range(70) if occupancy_due(s, 16)] == [1, 2, 4, 8, 16, 32, 48, 64]
+    assert [s for s in range(5) if occupancy_due(s, 1)] == [1, 2, 3, 4]
+    assert not occupancy_due(0, 16)
+
+
+def test_a_sample_budget_trains_on_the_leading_rays_and_says_how_many(box):
+    # An untrained field's grid is full: a budget of 2000 samples keeps only a few of 256 rays.
+    import numpy as np
+
+    from geoweather.field.train import PRESETS, batch_loss, build_bundle, ray_bank, scene_box, split_indices
+
+    cfg = replace(PRESETS["tiny"], samples_per_batch=2000)
+    train_idx, _ = split_indices(box, cfg.holdout_every)
+    bundle = build_bundle(cfg, scene_box(box, train_idx), len(train_idx))
+    bank = ray_bank(box, train_idx, "cpu")
+    batch = bank.batch(torch.arange(0, len(bank), len(bank) // 256)[:256])
+    g = torch.Generator().manual_seed(0)
+    loss, terms = batch_loss(bundle, batch, cfg, g)
+    assert 1 <= terms["rays"] < 256 and terms["rays"] * terms["samples_per_ray"] <= 2000
+    assert np.isfinite(float(loss))
+    _, whole = batch_loss(bundle, batch, replace(cfg, samples_per_batch=None), g)
+    assert whole["rays"] == 256
+    with pytest.raises(Exception, match="samples_per_batch"):
+        replace(cfg, samples_per_batch=0)
