@@ -73,7 +73,7 @@ def psnr(bundle: FieldBundle, rays: HeldoutRays, **kw) -> float:
 
 
 @torch.no_grad()
-def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress=None,
+def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_samples: int = 1 << 18, progress=None,
           max_seconds: float | None = None) -> tuple[float, int]:
     """PSNR (dB) of the field's sRGB render against the targets (mean image embedding), and how
     many of the rays it was measured on.
@@ -81,7 +81,10 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress
     progress: an optional tqdm-like bar advanced by the rays rendered. max_seconds: stop after the
     chunk that passes this time (the first chunk always renders); the rays are in random order, so
     the ones rendered are still a uniform draw. A trained field can render 1000x slower than the
-    nearly empty one whose speed sized the evaluation: this is what bounds it."""
+    nearly empty one whose speed sized the evaluation: this is what bounds it. A chunk holds at
+    most `chunk` rays and `chunk_samples` marched samples (the leading rays that fit,
+    `render.rays_within_budget`), so that the time is checked often on a full occupancy grid too:
+    the fox's one chunk of 8192 rays at 1024 samples each took 5 minutes loaded."""
     import time
 
     if len(rays) == 0:
@@ -92,11 +95,14 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, progress
     se, n = 0.0, 0
     t0 = time.perf_counter()
     try:
-        for s in range(0, len(rays), chunk):
-            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev))
+        s = 0
+        while s < len(rays):
+            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev),
+                            sample_budget=chunk_samples)
             got = linear_to_srgb(r.rgb.cpu().numpy()).astype(np.float64)
-            se += float(((got - rays.target_srgb[s : s + chunk]) ** 2).sum())
+            se += float(((got - rays.target_srgb[s : s + len(got)]) ** 2).sum())
             n += len(got)
+            s += len(got)
             if progress is not None:
                 progress.update(len(got))
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:

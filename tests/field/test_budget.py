@@ -153,3 +153,22 @@ def test_an_evaluation_past_its_time_stops_after_the_chunk_that_passed_it():
     assert n == 100
     whole, n = score(bundle, rays, chunk=100)
     assert n == 1000 and np.isfinite(whole)
+
+
+def test_an_evaluation_chunk_holds_at_most_its_sample_budget():
+    # On a full occupancy grid a chunk of rays is cut to the samples it may hold, so the time
+    # check comes after fewer rays; with no time limit every ray is still measured, same PSNR.
+    import torch
+
+    from geoweather.field.evaluate import HeldoutRays, score
+    from geoweather.field.train import build_bundle
+
+    bundle = build_bundle(PRESETS["tiny"], np.array([[-1.0, -1, -1], [1, 1, 1]]), n_images=1)
+    g = torch.Generator().manual_seed(0)
+    d = torch.randn(300, 3, generator=g)
+    rays = HeldoutRays(torch.zeros(300, 3), d / d.norm(dim=-1, keepdim=True), np.full((300, 3), 0.5))
+    whole, n = score(bundle, rays, chunk=100)
+    cut, n_cut = score(bundle, rays, chunk=100, chunk_samples=500)
+    assert n == n_cut == 300 and cut == pytest.approx(whole, abs=1e-6)  # float32 sums over other batch sizes
+    _, n_first = score(bundle, rays, chunk=100, chunk_samples=500, max_seconds=0.0)
+    assert 1 <= n_first < 100
