@@ -22,9 +22,6 @@ def test_reconstruct_run_folder_contents(box_run):
     assert metrics.chamfer(pts, gt).l1 < 0.12
 
 
-@pytest.mark.xfail(strict=True, reason="regressed with issue 12's reconstruction changes (on the recon branch "
-                   "itself): a mesh's completeness to the box's ground truth is 0.32 m (accuracy 0.035 m), "
-                   "the Chamfer-L1 0.178 > 0.12; not bisected yet")
 def test_both_extraction_methods_find_the_box(box_run, tmp_path):
     """--extract-method density (an iso-level) and the default tsdf (fused rendered depth) both
     give the box and ground; tsdf needs the training cameras."""

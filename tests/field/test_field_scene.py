@@ -45,9 +45,6 @@ def field_frame_scene(box_run):
     return load_field_scene(box_run[0], scene_frame=False)
 
 
-@pytest.mark.xfail(strict=True, reason="regressed with issue 12's reconstruction changes (fails on the recon "
-                   "branch too): the fused mesh agrees with the field's own depth on 18% of the hits, not "
-                   "> 70% (see test_both_extraction_methods_find_the_box); not bisected yet")
 def test_band_shading_converges_to_full_volume_rendering(field_frame_scene):
     scene = field_frame_scene
     cam, o, d, hits = _hits(scene)
