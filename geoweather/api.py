@@ -4,6 +4,7 @@ Writing a synthetic dataset (`geoweather gen`) lives in `gen.py`; file formats i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import platform
 import sys
@@ -18,7 +19,7 @@ from .cameras import Camera
 from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
-from .render.tracer import Tracer
+from .render.prepare import prepare  # noqa: F401 - gw.api.prepare, as callers have always found it
 from .run_config import MAX_FRAMES, RunConfig
 from .scene import Scene
 from .scene.sources import load_scene
@@ -32,21 +33,6 @@ def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
 def check_resolution(resolution, *, supersample: int = 1) -> tuple[int, int]:
     """(width, height) checked as a run's resolution is (types, >= 1, the frame fits in memory)."""
     return RunConfig(resolution=resolution, supersample=supersample).resolution
-
-
-def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Camera], *, seed: int = 0) -> tuple[Tracer, dict[str, float]]:
-    """Prepare every weather once for the scene and camera path -> (tracer, prepare timings)."""
-    layers, timings = [], {}
-    for w in weather:
-        if not isinstance(w, WeatherConfig):
-            raise ConfigError(f"weather: expected a weather config such as gw.Fog(...), got {type(w).__name__}")
-        t0 = time.perf_counter()
-        layers.append(w.prepare(scene, cameras, seed=seed))
-        timings[f"prepare:{w.name}"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    tracer = Tracer(scene, layers)
-    timings["prepare:tracer"] = time.perf_counter() - t0
-    return tracer, timings
 
 
 def simulate(
@@ -67,6 +53,11 @@ def simulate(
     progress: bool = True,
     keep_frames: bool = True,
     camera_velocity=None,
+    workers: int | str | None = None,
+    ray: str | None = None,
+    ray_output: str = "auto",
+    pool=None,
+    loaded_scene: Scene | None = None,
 ) -> list[Frame]:
     """Render `scene` under `weather` along `cameras` (default: the scene's path, n_frames).
 
@@ -76,12 +67,17 @@ def simulate(
     for a list without it, from the cameras' timestamps; `camera_velocity` (3,) m/s, or one per
     camera, overrides both (`camera_motion`).
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
+    `workers` N or "auto" renders on N local processes (`distribute/`); `ray` on Ray ("local",
+    "auto" or a cluster address), its frames written by the workers or sent back (`ray_output`);
+    either way the frames are those of the serial run, bit for bit. `pool`: an engine started by
+    `distribute.start_backend`, reused across runs (a sweep) and left open; `loaded_scene`: the
+    Scene that `simulate(run)`'s run.scene names, loaded already (a sweep's cells share it).
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
     t_start = time.perf_counter()
     if isinstance(scene, RunConfig):  # simulate(run): the run describes itself
         rc = scene
-        scene, weather = rc.scene, list(weather) or list(rc.weather)
+        scene, weather = loaded_scene or rc.scene, list(weather) or list(rc.weather)
     else:
         if isinstance(weather, WeatherConfig):
             weather = [weather]
@@ -92,13 +88,27 @@ def simulate(
         rc = RunConfig(scene=scene.name if isinstance(scene, Scene) else scene, weather=tuple(weather),
                        resolution=resolution, frames=n_frames, fps=fps, t0=t0, seed=seed, supersample=supersample,
                        out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
-                       keep_frames=keep_frames)
-    (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
-    out, overwrite, resume, video, progress, keep_frames = rc.out, rc.overwrite, rc.resume, rc.video, rc.progress, rc.keep_frames
-    if out is not None:
+                       keep_frames=keep_frames, workers=workers, ray=ray, ray_output=ray_output)
+    if rc.out is not None:
         from .io.outputs import check_output_location
 
-        check_output_location(out, need_bytes=0 if resume else rc.output_bytes())
+        check_output_location(rc.out, need_bytes=0 if rc.resume else rc.output_bytes())
+    own_pool = pool is None
+    if own_pool:
+        from .distribute import start_backend
+
+        # Started before the scene loads: the workers' start-up (imports) overlaps the load.
+        pool = start_backend(rc.workers, ray=rc.ray, ray_output=rc.ray_output)
+    try:
+        return _simulate(scene, weather, cameras, rc, pool, camera_velocity=camera_velocity, t_start=t_start)
+    finally:
+        if own_pool and pool is not None:
+            pool.close()
+
+
+def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, t_start: float) -> list[Frame]:
+    (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
+    out, overwrite, resume = rc.out, rc.overwrite, rc.resume
     t_load = time.perf_counter()
     if not isinstance(scene, Scene):
         scene = load_scene(scene, up=rc.up, metres_per_unit=rc.metres_per_unit) if (rc.up != "auto" or rc.metres_per_unit) \
@@ -138,8 +148,9 @@ def simulate(
 
         run = RunFolder(out, config, overwrite=overwrite, resume=resume)
     try:
-        return _render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,
-                       t_start=t_start, t_load=t_load, load_s=load_s)
+        render = _render if pool is None else functools.partial(_render_distributed, pool=pool)
+        return render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,
+                      t_start=t_start, t_load=t_load, load_s=load_s)
     finally:
         if run is not None:
             run.close()
@@ -147,8 +158,10 @@ def simulate(
 
 def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, cameras_from_path: bool,
             t_start: float, t_load: float, load_s: float) -> list[Frame]:
-    fps, seed, supersample = rc.fps, rc.seed, rc.supersample
-    resume, video, progress, keep_frames = rc.resume, rc.video, rc.progress, rc.keep_frames
+    from .distribute.job import MemoryTrace
+
+    seed, supersample = rc.seed, rc.supersample
+    resume, progress, keep_frames = rc.resume, rc.progress, rc.keep_frames
 
     scene.caster  # build the BVH now, so its time is reported on its own  # noqa: B018
     bvh_s = time.perf_counter() - t_load - load_s
@@ -157,6 +170,7 @@ def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, came
     frames: list[Frame] = []
     stage_times: dict[str, list[float]] = {}
     write_s = 0.0
+    memory = MemoryTrace()
     it = range(len(cameras))
     if progress:
         from tqdm import tqdm
@@ -167,55 +181,181 @@ def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, came
     from concurrent.futures import ThreadPoolExecutor
 
     pending: list = []
+    done, done_at = 0, []
+    t_render = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:
         for i in it:
             if run is not None and resume and run.has_frame(i):
                 continue
             frame = render_frame(tracer, cameras[i], t=motion.times[i], seed=int(seed), supersample=int(supersample),
                                  frame_index=i, camera_velocity=motion.velocities[i])
-            for k, v in frame.timings.items():
-                stage_times.setdefault(k, []).append(v)
-            stage_times.setdefault("frame", []).append(sum(frame.timings.values()))
+            _add_stage_times(stage_times, frame.timings)
             if run is not None:
                 pending.append(pool.submit(_timed_write, run, i, frame))
                 while len(pending) > 2:
                     write_s += pending.pop(0).result()
             if keep_frames:
                 frames.append(frame)
+            done += 1
+            done_at.append(time.perf_counter())
+            memory.note(done)
         for fut in pending:  # surface any write error here, before the manifest is written
             write_s += fut.result()
+    render_s = time.perf_counter() - t_render
 
     if run is not None:
-        tv = time.perf_counter()
-        if video:
-            run.write_video(len(cameras), fps)
-        video_s = time.perf_counter() - tv
-        manifest = {
-            "config": config,
-            "seed": int(seed),
-            "versions": package_versions(),
-            "timings": {
-                "load_scene_s": load_s,
-                "build_bvh_s": bvh_s,
-                **{f"{k}_s": v for k, v in prep_timings.items()},
-                "per_frame_median_s": {k: float(np.median(v)) for k, v in stage_times.items()},
-                "write_frames_s": write_s,
-                "video_s": video_s,
-                "total_s": time.perf_counter() - t_start,
-            },
-            "scene_frame": {**scene.frame.to_dict(),
-                            "cameras_source_frame": [scene.frame.c2w_to_source(c.c2w).tolist() for c in cameras]},
-            "rendered": {
-                "frames": len(cameras),
-                "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
-                "scene_faces": scene.n_faces,
-                "caster_backend": scene.caster.backend,
-                "weather": {layer.name: layer.describe() for layer in tracer.layers},
-                "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if video else []),
-            },
-        }
-        run.finish(manifest)
+        _finish_run(run, scene, cameras, config, motion, rc, cameras_from_path=cameras_from_path, t_start=t_start,
+                    timings={"load_scene_s": load_s, "build_bvh_s": bvh_s,
+                             **{f"{k}_s": v for k, v in prep_timings.items()},
+                             "per_frame_median_s": {k: float(np.median(v)) for k, v in stage_times.items()},
+                             "render_s": render_s, "steady_fps": steady_fps(done_at), "write_frames_s": write_s},
+                    caster_backend=scene.caster.backend,
+                    weather_described={layer.name: layer.describe() for layer in tracer.layers},
+                    distribution={"engine": "serial", "frames_rendered": done},
+                    memory={"driver_rss_mb": memory.as_dict()})
     return frames
+
+
+STEADY_SPAN = (0.1, 0.9)
+"""The share of a run's frames whose completion times give its steady rate (start-up and the
+last stragglers excluded)."""
+
+
+def steady_fps(done_at: Sequence[float]) -> float | None:
+    """Frames per second between the 10 % and 90 % completion marks of a run (perf_counter
+    times at which each frame finished, in order); None under 10 frames."""
+    n = len(done_at)
+    if n < 10:
+        return None
+    a, b = int(STEADY_SPAN[0] * (n - 1)), int(STEADY_SPAN[1] * (n - 1))
+    span = done_at[b] - done_at[a]
+    return (b - a) / span if span > 0 else None
+
+
+def _add_stage_times(stage_times: dict[str, list[float]], timings: dict[str, float]) -> None:
+    for k, v in timings.items():
+        stage_times.setdefault(k, []).append(v)
+    stage_times.setdefault("frame", []).append(sum(timings.values()))
+
+
+def _finish_run(run, scene, cameras, config, motion, rc: RunConfig, *, cameras_from_path: bool, t_start: float,
+                timings: dict, caster_backend: str, weather_described: dict, distribution: dict, memory: dict) -> None:
+    """The end of a run: the video from the frames on disk, then the manifest, last."""
+    tv = time.perf_counter()
+    if rc.video:
+        run.write_video(len(cameras), rc.fps)
+    video_s = time.perf_counter() - tv
+    manifest = {
+        "config": config,
+        "seed": int(rc.seed),
+        "versions": package_versions(),
+        "timings": {**timings, "video_s": video_s, "total_s": time.perf_counter() - t_start},
+        "scene_frame": {**scene.frame.to_dict(),
+                        "cameras_source_frame": [scene.frame.c2w_to_source(c.c2w).tolist() for c in cameras]},
+        "rendered": {
+            "frames": len(cameras),
+            "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
+            "scene_faces": scene.n_faces,
+            "caster_backend": caster_backend,
+            "weather": weather_described,
+            "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if rc.video else []),
+            "distribution": distribution,
+            "memory": memory,
+        },
+    }
+    run.finish(manifest)
+
+
+def _render_distributed(scene, weather, cameras, config, run, motion, rc: RunConfig, *, cameras_from_path: bool,
+                        t_start: float, t_load: float, load_s: float, pool) -> list[Frame]:
+    """The frames of `_render`, rendered by `pool`'s workers (`distribute/`): the driver ships
+    the job, hands out the frame indices not yet on disk, writes what workers send back, and
+    writes the video and manifest last, as the serial run does."""
+    from .distribute import PREPARE_ON, FrameJob, dumps_job
+    from .distribute.job import MemoryTrace
+
+    prepare_on = getattr(pool, "prepare_on", None) or PREPARE_ON
+    prep_timings: dict[str, float] = {}
+    bvh_s = 0.0
+    layers = None
+    describe = None
+    if prepare_on == "driver":
+        scene.caster  # noqa: B018 - the preparation's ray queries need it
+        bvh_s = time.perf_counter() - t_load - load_s
+        tracer, prep_timings = prepare(scene, weather, cameras, seed=int(rc.seed))
+        layers = tracer.layers
+        describe = {layer.name: layer.describe() for layer in layers}
+        del tracer  # the driver keeps no second copy of the weather while the workers render
+    t_ship = time.perf_counter()
+    job = FrameJob(scene=scene, weather=tuple(weather), cameras=list(cameras), times=list(motion.times),
+                   velocities=list(motion.velocities), seed=int(rc.seed), supersample=int(rc.supersample), layers=layers,
+                   out=str(run.path) if run is not None else None, fingerprint=run.fp if run is not None else None,
+                   return_frames=rc.keep_frames)
+    job_bytes = dumps_job(job)
+    job_size = len(job_bytes)
+    del job, layers
+    pickle_s = time.perf_counter() - t_ship
+    todo = [i for i in range(len(cameras)) if not (run is not None and rc.resume and run.has_frame(i))]
+
+    frames: dict[int, Frame] = {}
+    stage_times: dict[str, list[float]] = {}
+    write_s = 0.0
+    memory = MemoryTrace()
+    worker_memory: dict[int, MemoryTrace] = {}
+    worker_frames: dict[int, int] = {}
+    bar = None
+    if rc.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"render ({pool.size} workers)", unit="frame", leave=False)
+    setups: list = []
+
+    def on_result(res) -> None:
+        nonlocal write_s
+        if res.files is not None:  # frames sent back: the driver writes them
+            from .io.outputs import write_frame_files
+
+            tw = time.perf_counter()
+            write_frame_files(run.path, res.files)
+            write_s += time.perf_counter() - tw
+        write_s += res.write_s
+        _add_stage_times(stage_times, res.timings)
+        if res.frame is not None and rc.keep_frames:
+            frames[res.index] = res.frame
+        memory.note(len(stage_times.get("frame", ())))
+        n = worker_frames[res.pid] = worker_frames.get(res.pid, 0) + 1
+        worker_memory.setdefault(res.pid, MemoryTrace()).note(n, res.rss_bytes)
+        done_at.append(time.perf_counter())
+        if bar is not None:
+            bar.update(1)
+
+    done_at: list[float] = []
+    try:
+        ran = pool.run(job_bytes, todo, on_result, on_setup=setups.append)
+    finally:
+        if bar is not None:
+            bar.close()
+    del job_bytes
+    if run is not None:
+        if describe is None:
+            describe = setups[0].describe if setups else {}
+        start = [w.get("start_s") for w in ran.workers if w.get("start_s") is not None]
+        setup = [w.get("setup_s") for w in ran.workers if w.get("setup_s") is not None]
+        distribution = {**pool.describe(), "prepare_on": prepare_on, "frames_rendered": ran.frames,
+                        "job_mb": round(job_size / 2**20, 2), "workers": ran.workers}
+        _finish_run(run, scene, cameras, config, motion, rc, cameras_from_path=cameras_from_path, t_start=t_start,
+                    timings={"load_scene_s": load_s, "build_bvh_s": bvh_s,
+                             **{f"{k}_s": v for k, v in prep_timings.items()},
+                             "pickle_job_s": pickle_s,
+                             "worker_start_s_max": max(start, default=None),
+                             "worker_setup_s_max": max(setup, default=None),
+                             "per_frame_median_s": {k: float(np.median(v)) for k, v in stage_times.items()},
+                             "render_s": ran.render_s, "steady_fps": steady_fps(done_at), "write_frames_s": write_s},
+                    caster_backend=setups[0].caster_backend if setups else "",
+                    weather_described=describe, distribution=distribution,
+                    memory={"driver_rss_mb": memory.as_dict(),
+                            "worker_rss_mb": {str(pid): t.as_dict() for pid, t in worker_memory.items()}})
+    return [frames[i] for i in sorted(frames)]
 
 
 def run_simulation(run: RunConfig) -> list[Frame]:

@@ -31,9 +31,13 @@ from .run_config import RunConfig
 COMMAND_GROUP = "geoweather.commands"
 
 DEMO_OUT = "renders/demo"
-RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out")
+RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out",
+                   "workers", "ray_output")
 """RunConfig fields given as `--FIELD VALUE`; overwrite, resume, video (--no-video) and
-progress (--quiet) are switches; weather comes from the weather flags, keep_frames is off."""
+progress (--quiet) are switches, `--ray [ADDRESS]` a switch with an optional value; weather
+comes from the weather flags, keep_frames is off."""
+RAY_LOCAL = "local"
+"""`--ray` alone: start a Ray on this machine."""
 
 
 def _weathers() -> dict[str, type]:
@@ -102,6 +106,9 @@ def add_run_flags(p: argparse.ArgumentParser, *, defaults: RunConfig) -> None:
         shown = f"{d[0]}x{d[1]}" if name == "resolution" else d
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, metavar="WxH" if name == "resolution" else "V",
                        help=f"{docs.get(name, '')} [default: {shown}]")
+    p.add_argument("--ray", nargs="?", const=RAY_LOCAL, default=None, metavar="ADDRESS",
+                   help="render on Ray: --ray alone starts one on this machine; --ray auto joins the cluster "
+                        "`ray start` or RAY_ADDRESS names; --ray HOST:PORT that cluster (pip install 'geoweather[ray]')")
     p.add_argument("--overwrite", action="store_true", default=None, help=docs["overwrite"])
     p.add_argument("--resume", action="store_true", default=None, help=docs["resume"])
     p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip video.mp4")
@@ -124,6 +131,11 @@ def run_config_from(args: argparse.Namespace, toml_run: dict[str, Any], defaults
         v = getattr(args, name, None)
         if v is not None:
             changes[name] = bool(v)
+    ray = getattr(args, "ray", None)
+    if ray is not None:
+        if ray != RAY_LOCAL and Path(ray).is_file():  # `--ray config.toml`: the file was taken as the address
+            raise ConfigError(f"--ray: {ray!r} is a file, not a Ray address; give the config first or --ray=ADDRESS")
+        changes["ray"] = ray
     if getattr(args, "quiet", False):
         changes["progress"] = False
     return run.replace(keep_frames=False, **changes)

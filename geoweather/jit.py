@@ -18,3 +18,34 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
 
 __all__ = ["numba"]
+
+
+# --- thread budgets ------------------------------------------------------------------------------
+# A process renders with numba's threads, torch's intra-op threads and Embree's (TBB, inside
+# Open3D). One process uses every core; several workers on one machine (`distribute/`) each get
+# a share, set here once at the worker's start, so that N workers on N cores do not run N x N
+# threads. 0 means "each library's own default" (every core).
+_EMBREE_THREADS = 0
+
+
+def limit_threads(n: int) -> None:
+    """Give this process n threads in each pool: numba's, torch's and Embree's (Open3D's
+    RaycastingScene takes `nthreads` per call; `embree_threads()` is what the ray caster passes).
+    BLAS is single-threaded already (geoweather's __init__ sets OPENBLAS_NUM_THREADS=1)."""
+    global _EMBREE_THREADS
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"limit_threads: n must be >= 1, got {n}")
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency; the limit is still kept for the rest
+        torch = None
+    if torch is not None:
+        torch.set_num_threads(n)
+    _EMBREE_THREADS = n
+
+
+def embree_threads() -> int:
+    """Threads for an Embree build or query: the limit of `limit_threads`, 0 (automatic) if none."""
+    return _EMBREE_THREADS

@@ -24,6 +24,9 @@ MAX_SUPERSAMPLE = 8
 MAX_SEED = 2**32 - 1
 """numpy's seed sequences take any non-negative integer; 32 bits keep `seed + offset` exact."""
 CAMERA_SPECS = ("default", "orbit")
+MAX_WORKERS = 4096
+"""Worker processes or Ray actors of one run (each holds the scene and its prepared weather)."""
+RAY_OUTPUTS = ("auto", "shared", "driver")
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,12 @@ class RunConfig:
     """Return every frame's arrays (the command line does not: memory stays flat)."""
     progress: bool = True
     """Show a progress bar."""
+    workers: int | str | None = None
+    """Worker processes rendering the frames: N, or auto (one per core; each gets cores / N threads); None: 1 (this process), or auto with ray."""
+    ray: str | None = None
+    """Render on Ray: local (start one on this machine), auto (the cluster `ray start` or RAY_ADDRESS names) or an address HOST:PORT; None: no Ray."""
+    ray_output: str = "auto"
+    """With ray, where frames go: shared (workers write into out), driver (sent back, written here), auto (shared where every worker sees out)."""
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -93,6 +102,18 @@ class RunConfig:
             raise ConfigError(f"metres_per_unit: must be > 0, got {self.metres_per_unit}")
         if self.out is not None and not self.out.strip():
             raise ConfigError("out: empty path; give a run folder")
+        if self.workers is None:
+            pass
+        elif isinstance(self.workers, str):
+            if self.workers.strip().lower() != "auto":
+                raise ConfigError(f"workers: expected a number of processes or auto, got {self.workers!r}")
+            object.__setattr__(self, "workers", "auto")
+        elif not 1 <= self.workers <= MAX_WORKERS:
+            raise ConfigError(f"workers: must be in 1..{MAX_WORKERS} or auto, got {self.workers}")
+        if self.ray is not None and not self.ray.strip():
+            raise ConfigError("ray: empty; give local, auto or a cluster address HOST:PORT")
+        if self.ray_output not in RAY_OUTPUTS:
+            raise ConfigError(f"ray_output: one of {', '.join(RAY_OUTPUTS)}, got {self.ray_output!r}")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], *, where: str, strict: bool = True, base: "RunConfig | None" = None) -> "RunConfig":

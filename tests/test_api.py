@@ -9,3 +9,25 @@ def test_camera_velocity_is_the_path_derivative():
     v = camera_velocities(cams, fps=12.0)
     np.testing.assert_allclose(v, [[24.0, 0, 0]] * 4)  # 2 m per frame at 12 frames/s
     assert camera_velocities(cams[:1], fps=12.0) == [(0.0, 0.0, 0.0)]
+
+
+def test_steady_fps_reads_the_middle_of_the_run():
+    from geoweather.api import steady_fps
+
+    # a slow start (4 s for the first frame), then 10 frames/s
+    times = [4.0 + 0.1 * i for i in range(100)]
+    assert abs(steady_fps(times) - 10.0) < 1e-9
+    assert steady_fps(times[:9]) is None
+
+
+def test_a_run_records_its_memory_and_engine(tmp_path):
+    import json
+
+    import geoweather as gw
+
+    gw.simulate("synthetic:plane", [gw.Fog(visibility_m=30)], resolution=(8, 6), n_frames=12, out=tmp_path / "r",
+                progress=False, video=False, keep_frames=False)
+    rendered = json.loads((tmp_path / "r" / "manifest.json").read_text())["rendered"]
+    assert rendered["distribution"] == {"engine": "serial", "frames_rendered": 12}
+    mem = rendered["memory"]["driver_rss_mb"]
+    assert set(mem) == {"after_1", "after_10", "end", "peak_sampled"} and mem["end"] > 0

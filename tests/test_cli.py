@@ -163,10 +163,13 @@ def test_an_os_error_mid_run_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
 
     import geoweather.io.outputs as outputs
 
-    def full(path, image):
-        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+    def full(path, data):
+        if path.suffix == ".png":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, data)
 
-    monkeypatch.setattr(outputs, "atomic_save_png", full)
+    real = outputs.atomic_write_bytes
+    monkeypatch.setattr(outputs, "atomic_write_bytes", full)
     rc = main(["simulate", "--scene", "synthetic:plane", "--resolution", "8x6", "--frames", "1", "--out", str(tmp_path / "r"), "--quiet"])
     assert rc == 1
     err = _err_line(capsys)

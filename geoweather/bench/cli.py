@@ -28,6 +28,7 @@ ENTRY_MODULES = [
     "geoweather.bench.flood",
     "geoweather.bench.field",
     "geoweather.bench.splats",
+    "geoweather.bench.scale",
 ]
 
 

@@ -52,18 +52,28 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def atomic_save_npy(path: Path, array: np.ndarray) -> None:
+def npy_bytes(array: np.ndarray) -> bytes:
+    """`array` as the bytes of a .npy file."""
     buf = io.BytesIO()
     np.save(buf, array)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
 
 
-def atomic_save_png(path: Path, image: np.ndarray) -> None:
-    """image: (H, W) or (H, W, 3) uint8 (RGB) or uint16."""
+def png_bytes(image: np.ndarray, *, where: str = "PNG") -> bytes:
+    """image: (H, W) or (H, W, 3) uint8 (RGB) or uint16 -> the bytes of a PNG file."""
     import cv2
 
     img = image[..., ::-1] if image.ndim == 3 else image  # OpenCV wants BGR
     ok, enc = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, enc.tobytes())
+        raise OSError(f"{where}: PNG encoding failed")
+    return enc.tobytes()
+
+
+def atomic_save_npy(path: Path, array: np.ndarray) -> None:
+    atomic_write_bytes(path, npy_bytes(array))
+
+
+def atomic_save_png(path: Path, image: np.ndarray) -> None:
+    """image: (H, W) or (H, W, 3) uint8 (RGB) or uint16."""
+    atomic_write_bytes(path, png_bytes(image, where=str(path)))

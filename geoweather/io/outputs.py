@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import ConfigError, format_bytes
 from ..conventions import LABEL_COLORS, to_uint8_srgb
-from .atomic import atomic_save_npy, atomic_save_png, atomic_write_text
+from .atomic import atomic_write_bytes, atomic_write_text, npy_bytes, png_bytes
 
 MARKER = ".geoweather-run"
 """First file of every run folder: {"geoweather": "run"}. Its absence makes a folder foreign."""
@@ -253,12 +253,7 @@ class RunFolder:
 
     def write_frame(self, i: int, frame) -> None:
         """frame: a `Frame` (rgb, depth, labels, masks); io does not import render."""
-        name = f"{i:05d}"
-        atomic_save_npy(self.path / "depth" / f"{name}.npy", frame.depth)
-        atomic_save_png(self.path / "labels" / f"{name}.png", frame.labels)
-        for k, m in frame.masks.items():
-            atomic_save_png(self.path / "masks" / k / f"{name}.png", (np.clip(m, 0, 1) * 255 + 0.5).astype(np.uint8))
-        atomic_save_png(self.frame_path(i), to_uint8_srgb(frame.rgb))
+        write_frame_files(self.path, encode_frame(i, frame))
 
     def read_frame_image(self, i: int) -> np.ndarray:
         import cv2
@@ -308,6 +303,32 @@ class RunFolder:
     def finish(self, manifest: dict[str, Any]) -> None:
         atomic_write_text(self.path / MANIFEST, json.dumps(strict_json(manifest), indent=1, default=_json_default, allow_nan=False))
         (self.path / PROGRESS).unlink(missing_ok=True)
+
+
+# --- one frame's files, apart from the folder's lock: workers write them (distribute/) ---------------
+def encode_frame(i: int, frame) -> list[tuple[str, bytes]]:
+    """Frame i's files as (path relative to the run folder, bytes), in the order they are to be
+    written: depth, labels, masks, and the frame's PNG last (`RunFolder.has_frame` looks for it).
+    frame: a `Frame` (rgb, depth, labels, masks). Encoding is deterministic: the same frame
+    encodes to the same bytes in any process."""
+    name = f"{i:05d}"
+    files = [(f"depth/{name}.npy", npy_bytes(frame.depth)), (f"labels/{name}.png", png_bytes(frame.labels))]
+    for k, m in frame.masks.items():
+        files.append((f"masks/{k}/{name}.png", png_bytes((np.clip(m, 0, 1) * 255 + 0.5).astype(np.uint8))))
+    files.append((f"frames/{name}.png", png_bytes(to_uint8_srgb(frame.rgb))))
+    return files
+
+
+def write_frame_files(root: str | Path, files: list[tuple[str, bytes]]) -> None:
+    """Write `encode_frame`'s files under the run folder `root`, each atomically, in order.
+
+    Any process may call it for a folder whose `RunFolder` another process holds (a worker
+    writing for its driver): every file is whole or absent, and a frame counts once its PNG,
+    written last, exists, so a worker killed mid-frame leaves that frame missing, never torn.
+    Its temporary files are removed by the next `RunFolder` on the folder."""
+    root = Path(root)
+    for rel, data in files:
+        atomic_write_bytes(root / rel, data)
 
 
 def strict_json(o: Any) -> Any:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import EMBREE_DTYPE, RAY_OFFSET_FACTOR
+from ..jit import embree_threads
 from .kernels import finish_hits, pack_rays
 
 BACKENDS = ("open3d", "embreex", "numpy")
@@ -73,6 +74,11 @@ class RayCaster:
             raise ValueError(f"RayCaster: unknown backend {backend!r} (one of {BACKENDS})")
         self.backend = backend
         self._impl = _BACKEND_CLASSES[backend](self.vertices, self.faces)
+
+    def __reduce__(self):
+        # Embree's BVH cannot be pickled: a caster travels (to a worker process) as its mesh and
+        # backend, and is built again where it is unpickled.
+        return (_rebuild_caster, (self.vertices, self.faces, self.backend))
 
     @property
     def n_faces(self) -> int:
@@ -140,6 +146,10 @@ def _misses(n: int) -> Hits:
     )
 
 
+def _rebuild_caster(vertices: np.ndarray, faces: np.ndarray, backend: str) -> "RayCaster":
+    return RayCaster(vertices, faces, backend=backend)
+
+
 class _Open3DBackend:
     """Open3D's RaycastingScene: Embree with both cores."""
 
@@ -148,12 +158,14 @@ class _Open3DBackend:
         import open3d.core as o3c
 
         self._o3c = o3c
-        self.scene = o3d.t.geometry.RaycastingScene()
+        # nthreads: the process's thread budget (`jit.limit_threads`; 0 = every core), for the
+        # BVH build here and for every query below.
+        self.scene = o3d.t.geometry.RaycastingScene(nthreads=embree_threads())
         if len(faces):
             self.scene.add_triangles(o3c.Tensor(vertices), o3c.Tensor(faces.astype(np.uint32)))
             # Open3D builds its BVH lazily, on the first query: build it now, so that its cost
             # lands in preparation and not in the first frame.
-            self.scene.test_occlusions(o3c.Tensor(np.zeros((1, 6), np.float32)))
+            self.scene.test_occlusions(o3c.Tensor(np.zeros((1, 6), np.float32)), nthreads=embree_threads())
 
     def _rays(self, origins, dirs):
         # one parallel pass into Open3D's (N, 6) layout, shared without a copy (the array lives
@@ -161,7 +173,7 @@ class _Open3DBackend:
         return self._o3c.Tensor.from_numpy(pack_rays(origins, dirs))
 
     def intersect(self, origins, dirs):
-        r = self.scene.cast_rays(self._rays(origins, dirs))
+        r = self.scene.cast_rays(self._rays(origins, dirs), nthreads=embree_threads())
         # Open3D marks a miss with t = inf (and an invalid id): finish_hits reads t.
         return r["t_hit"].numpy(), r["primitive_ids"].numpy(), r["primitive_uvs"].numpy()
 
@@ -169,18 +181,18 @@ class _Open3DBackend:
         # test_occlusions takes one tfar: split rays by distinct tmax only when they differ.
         if np.all(tmax == tmax[0]):
             tfar = float(tmax[0]) if np.isfinite(tmax[0]) else float("inf")
-            return self.scene.test_occlusions(self._rays(origins, dirs), tfar=tfar).numpy().astype(bool)
+            return self.scene.test_occlusions(self._rays(origins, dirs), tfar=tfar, nthreads=embree_threads()).numpy().astype(bool)
         # Per-ray tmax: scale each direction by its tmax so that tfar = 1 means "up to tmax".
         finite = np.isfinite(tmax)
         out = np.zeros(len(tmax), dtype=bool)
         if (~finite).any():
             out[~finite] = self.scene.test_occlusions(
-                self._rays(origins[~finite], dirs[~finite]), tfar=float("inf")
+                self._rays(origins[~finite], dirs[~finite]), tfar=float("inf"), nthreads=embree_threads()
             ).numpy()
         if finite.any():
             scaled = dirs[finite] * tmax[finite, None]
             out[finite] = self.scene.test_occlusions(
-                self._rays(origins[finite], scaled.astype(np.float32)), tfar=1.0
+                self._rays(origins[finite], scaled.astype(np.float32)), tfar=1.0, nthreads=embree_threads()
             ).numpy()
         return out
 

@@ -151,20 +151,20 @@ def test_a_full_disk_is_one_error_and_the_run_resumes(tmp_path, monkeypatch):
     import geoweather.io.outputs as outputs
 
     out = tmp_path / "run"
-    real = outputs.atomic_save_png
+    real = outputs.atomic_write_bytes
     calls = []
 
-    def full(path, image):
+    def full(path, data):
         calls.append(path)
         if "frames" in str(path) and path.name == "00001.png":
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        real(path, image)
+        real(path, data)
 
-    monkeypatch.setattr(outputs, "atomic_save_png", full)
+    monkeypatch.setattr(outputs, "atomic_write_bytes", full)
     with pytest.raises(OSError, match="No space left"):
         _run(out)
     assert (out / "frames" / "00000.png").exists() and not (out / "manifest.json").exists()
-    monkeypatch.setattr(outputs, "atomic_save_png", real)
+    monkeypatch.setattr(outputs, "atomic_write_bytes", real)
     frames = _run(out, resume=True)
     assert 1 in [f.index for f in frames] and (out / "manifest.json").exists()  # frame 2 may have been written
     assert len(list((out / "frames").glob("*.png"))) == 3

@@ -96,10 +96,10 @@ def test_the_view_subcommand_comes_from_the_entry_point_table():
 
     table = _checkout_commands(ROOT / "pyproject.toml")
     assert table == {"bench": "geoweather.bench.cli:add_parser", "view": "viewers.cli:add_parser",
-                     "reconstruct": "geoweather.field.cli:add_parser"}
+                     "reconstruct": "geoweather.field.cli:add_parser", "sweep": "geoweather.sweep:add_parser"}
     assert registered_commands()["view"] == "viewers.cli:add_parser" and COMMAND_GROUP == "geoweather.commands"
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert list(sub.choices) == ["demo", "simulate", "gen", "bench", "view", "reconstruct"]
+    assert list(sub.choices) == ["demo", "simulate", "gen", "bench", "view", "reconstruct", "sweep"]
 
 
 def test_a_checkout_without_a_pyproject_registers_no_extra_commands(tmp_path):
