@@ -137,3 +137,38 @@ def bench_hits_kernel(ctx: BenchContext) -> list[BenchResult]:
         BenchResult("rays/hits_kernel/numba", t_nb, err, "max abs difference", "numpy reference", {"speedup": t_np / t_nb}),
         BenchResult("rays/hits_kernel/numpy", t_np, 0.0, "", "(the reference)", {}),
     ]
+
+
+@entry("frame")
+def bench_weather_frames(ctx: BenchContext) -> list[BenchResult]:
+    """Issue 16's other frame targets along the demo drive: fog at twice the bench size
+    (1280x720 in a full run) and all four weathers in one frame (flood + snow + fog + rain), with
+    the weathers' prepare time beside the per-frame time."""
+    from ..render.compositor import render_frame
+    from ..render.prepare import prepare
+    from ..weather import Flood, Fog, Rain, Snow
+
+    scene = ctx.street
+    cams = ctx.demo_cameras(8)[::2]
+    if ctx.quick:
+        cams = cams[:2]
+    out = []
+    for name, weather, size in (
+            ("fog", [Fog(visibility_m=80)], (2 * ctx.width, 2 * ctx.height)),
+            ("flood_snow_fog_rain", [Flood(), Snow(), Fog(visibility_m=80), Rain()], (ctx.width, ctx.height))):
+        views = [c.resized(*size) for c in cams]
+        tracer, prep = prepare(scene, weather, views)
+        frames = []
+
+        def run():
+            frames.clear()
+            for i, c in enumerate(views):
+                frames.append(render_frame(tracer, c, t=c.time_s, frame_index=i))
+
+        t, _ = median_time(run, max(2, ctx.repeats // 2))
+        per_frame = t / len(views)
+        stages = {k: float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3 for k in frames[0].timings}
+        out.append(BenchResult(f"frame/{name}_{size[0]}x{size[1]}", per_frame, None, "", "", {
+            "fps": 1.0 / per_frame, "prepare_s": {k: round(v, 2) for k, v in prep.items()},
+            "stages_ms": {k: round(v, 1) for k, v in stages.items()}}))
+    return out
