@@ -208,9 +208,10 @@ def bench_worker_start(ctx: BenchContext) -> list[BenchResult]:
                 dist, t = m["rendered"]["distribution"], m["timings"]
                 prep = sum(v for k, v in t.items() if k.startswith("prepare:"))
                 out.append(BenchResult(f"scale/start/{name}/prepare_on_{prepare_on}", wall, None, "", "", {
-                    "worker_start_s": [round(w["start_s"], 2) for w in dist["workers"]],
+                    "worker_start_s": [round(w["start_s"], 2) for w in dist["workers"] if w.get("start_s") is not None],
                     "worker_import_s": [round(w["import_s"], 2) for w in dist["workers"] if w.get("import_s") is not None],
-                    "worker_setup_s": [round(w["setup_s"], 2) for w in dist["workers"]],
+                    # a worker that got no frame before the others finished them never set up: None
+                    "worker_setup_s": [round(w["setup_s"], 2) for w in dist["workers"] if w.get("setup_s") is not None],
                     "driver_prepare_s": prep, "driver_bvh_s": t["build_bvh_s"], "load_scene_s": t["load_scene_s"],
                     "pickle_job_s": t["pickle_job_s"], "job_mb": dist["job_mb"], "load_avg": load}))
     finally:
