@@ -33,6 +33,12 @@ class Medium:
     def attenuate(self, radiance: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    def breaks(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(N, k) distances along each ray where this medium's extinction changes abruptly (a
+        layer's top, a clear-beyond distance), for compositing it with other media
+        (`physics.media.composite_media`); inf where none. The medium also needs `color`."""
+        return np.zeros((len(dirs), 0))
+
 
 class Intersector(Protocol):
     """Closest-hit and occlusion queries over a mesh (`rays.RayCaster`, or a tracer)."""

@@ -25,6 +25,10 @@ quadrature became the stratified 17-point rule (issue 16: ClimateNeRF's 5 sigma 
 relative RMSE off a converged Monte Carlo of the lobe, the new default 4.3 %). With
 `gw.Flood.climatenerf()` those three frames were checked bit-identical to the old recording
 first; the other six stayed bit-identical (the camera-ray kernel changes no value).
+Then "all" was re-recorded when media sharing the air (its fog and its rain's medium) began to be
+composited together interval by interval (`physics.media.composite_media`) instead of one after
+the other, which had painted the rain's far 1.5 km over the fog (max |diff| 0.033); the other
+eight stayed bit-identical (one medium still goes through its own attenuate).
 """
 from __future__ import annotations
 

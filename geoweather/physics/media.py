@@ -63,6 +63,61 @@ def layer_length(top_m: float, origin_z: np.ndarray, dir_z: np.ndarray, dist: np
     return np.where(inside, length_in, length_above)
 
 
+def layer_breaks(top_m: float, origin_z: np.ndarray, dir_z: np.ndarray, far_m: float = np.inf) -> np.ndarray:
+    """(N, 2) distances along each ray where a homogeneous layer's extinction can change: its
+    crossing of z = top_m (inf where the ray never crosses it) and far_m. Between them, and
+    before and after, the layer's extinction is constant along the ray."""
+    oz = np.asarray(origin_z, dtype=np.float64)
+    dz = np.asarray(dir_z, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_top = (top_m - oz) / dz
+    t_top = np.where(np.isfinite(t_top) & (t_top > 0), t_top, np.inf)
+    return np.stack([t_top, np.full_like(t_top, float(far_m))], axis=1)
+
+
+def composite_media(media, radiance: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Radiance (N, 3) float32 after several media that share the same air (fog and rain), each
+    with its own in-scatter colour. Applying one medium after another would put the whole of the
+    first behind the whole of the second (a sky seen through 80 m of fog and 1.5 km of rain came
+    out rain-grey, the fog's part of the ray painted over by the rain's far part). Instead the ray
+    is cut at every medium's `breaks` (where its extinction changes), and the intervals are
+    composited from far to near, each with its total optical depth sum_i tau_i and the colour
+    sum_i tau_i c_i / sum_i tau_i: exact where every medium is homogeneous between its breaks
+    (layers), the tau-weighted colour where one is not (height-falloff fog)."""
+    n = len(dirs)
+    o = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), (n, 3))
+    v = np.asarray(dirs, np.float64).reshape(-1, 3)
+    d = np.asarray(dist, np.float64).reshape(-1)
+    cuts = [m.breaks(o, v) for m in media if hasattr(m, "breaks")]
+    b = np.concatenate([np.zeros((n, 1))] + cuts + [d[:, None]], axis=1)
+    b = np.sort(np.minimum(b, d[:, None]), axis=1)  # breaks past the segment's end fall on it
+    k = b.shape[1]
+    with np.errstate(invalid="ignore"):
+        widths = np.diff(b, axis=1)  # inf - inf (two breaks at a sky ray's end) is nan: not > 0
+    taus = []
+    for m in media:
+        at = np.stack([np.asarray(m.optical_depth(o, v, b[:, j]), np.float64) for j in range(k)], axis=1)
+        with np.errstate(invalid="ignore"):
+            step = np.diff(at, axis=1)  # (N, k - 1) per interval; inf - inf (two ends at inf) is nothing
+        taus.append(np.where(widths > 0, np.nan_to_num(step, nan=0.0, posinf=np.inf), 0.0))
+    colors = [np.asarray(m.color, np.float64).reshape(3) for m in media]
+    out = np.asarray(radiance, np.float64).copy()
+    for j in range(k - 2, -1, -1):  # far to near
+        tot = sum(t[:, j] for t in taus)
+        hit = tot > 0
+        if not hit.any():
+            continue
+        tj = tot[hit]
+        col = sum(t[hit, j, None] * c for t, c in zip(taus, colors)) / np.where(np.isfinite(tj), tj, 1.0)[:, None]
+        inf = ~np.isfinite(tj)
+        if inf.any():  # an infinite interval: the colour of the media infinite there
+            col[inf] = sum(np.isinf(t[hit, j])[inf, None] * c for t, c in zip(taus, colors)) / \
+                sum(np.isinf(t[hit, j])[inf] for t in taus)[:, None]
+        trans = np.exp(-tj)[:, None]
+        out[hit] = out[hit] * trans + col * (1.0 - trans)
+    return out.astype(np.float32)
+
+
 def optical_depth_layer(sigma: float, top_m: float, origin_z: np.ndarray, dir_z: np.ndarray, dist: np.ndarray,
                         far_m: float = np.inf) -> np.ndarray:
     """tau of a homogeneous layer of extinction sigma [1/m] below z = top_m, clear beyond the

@@ -166,10 +166,15 @@ class Tracer:
         return rgb
 
     def attenuate(self, rgb: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """Radiance after every medium along the segments (origins, dirs, dist)."""
-        for medium in self.media:
-            rgb = medium.attenuate(rgb, origins, dirs, dist)
-        return rgb
+        """Radiance after every medium along the segments (origins, dirs, dist): one medium by its
+        own (fused) `attenuate`; several sharing the air composited together, interval by
+        interval (`physics.media.composite_media`), in whatever order the weathers were given."""
+        media = [m for m in self.media if getattr(m, "sigma", None) != 0.0]
+        if len(media) <= 1:
+            return media[0].attenuate(rgb, origins, dirs, dist) if media else rgb
+        from ..physics.media import composite_media
+
+        return composite_media(media, rgb, origins, dirs, dist)
 
     def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax=np.inf) -> tuple[np.ndarray, Hits]:
         """Trace, shade and attenuate: what arrives at each origin along each ray.

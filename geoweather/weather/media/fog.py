@@ -24,6 +24,7 @@ from ...physics.media import (
     KOSCHMIEDER,
     fog_blend,
     layer_blend,
+    layer_breaks,
     optical_depth_exponential,
     optical_depth_layer,
     sigma_from_visibility,
@@ -130,6 +131,13 @@ class FogMedium(Medium):
         return optical_depth_exponential(
             self.sigma, c.height_falloff_m, c.base_height_m, origins[:, 2], dirs[:, 2], seg
         )
+
+    def breaks(self, origins, dirs):
+        c = self.config
+        oz = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), np.shape(dirs))[:, 2]
+        if c.height_falloff_m is None:
+            return layer_breaks(float(c.top_m), oz, np.asarray(dirs)[:, 2], float(c.clear_beyond_m))
+        return np.full((len(oz), 1), float(c.clear_beyond_m))
 
     def attenuate(self, radiance, origins, dirs, dist):
         if self.sigma == 0.0:

@@ -61,7 +61,7 @@ from typing import ClassVar
 import numpy as np
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
-from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, optical_depth_layer
+from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, layer_breaks, optical_depth_layer
 from ...physics.particles import (
     MOTION_DEPTH_STEP,
     Population,
@@ -346,6 +346,10 @@ class RainMedium(Medium):
         d = np.asarray(dist, np.float64)
         oz = np.broadcast_to(o[:, 2], d.shape) if o.shape[0] == 1 else o[:, 2]
         return optical_depth_layer(self.sigma, self.top_m, oz, v[:, 2], d, self.far_m)
+
+    def breaks(self, origins, dirs):
+        oz = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), np.shape(dirs))[:, 2]
+        return layer_breaks(self.top_m, oz, np.asarray(dirs)[:, 2], self.far_m)
 
     def attenuate(self, radiance, origins, dirs, dist):
         if self.sigma == 0.0:
