@@ -228,3 +228,67 @@ def layer_blend(radiance: np.ndarray, sigma: float, top_m: float, origin_z: np.n
                         np.ascontiguousarray(dist, dtype=np.float64), float(sigma), float(top_m), float(far_m),
                         np.ascontiguousarray(color, dtype=np.float32), out)
     return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _composite_layers_nb(radiance, oz, dz, dist, sigma, top, far, color, scratch, out):
+    n, m = radiance.shape[0], sigma.shape[0]
+    o_step = 1 if oz.shape[0] > 1 else 0
+    for i in numba.prange(n):
+        z0, vz, end = oz[i * o_step], dz[i], dist[i]
+        b = scratch[i]  # (2 + 2m,) this ray's breaks: no allocation in the loop
+        b[0], b[1] = 0.0, end
+        k = 2
+        for q in range(m):
+            t_top = (top[q] - z0) / vz if vz != 0.0 else np.inf
+            b[k] = min(t_top, end) if t_top > 0.0 else end
+            b[k + 1] = min(far[q], end)
+            k += 2
+        b.sort()
+        L0, L1, L2 = float(radiance[i, 0]), float(radiance[i, 1]), float(radiance[i, 2])
+        for j in range(k - 2, -1, -1):  # far to near
+            a, c = b[j], b[j + 1]
+            if not c > a:
+                continue
+            mid = a + 1.0 if c == np.inf else 0.5 * (a + c)
+            tot, c0, c1, c2, n_inf, i0, i1, i2 = 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0
+            for q in range(m):
+                if sigma[q] > 0.0 and mid < far[q] and z0 + mid * vz < top[q]:
+                    if c == np.inf:
+                        n_inf += 1
+                        i0 += color[q, 0]
+                        i1 += color[q, 1]
+                        i2 += color[q, 2]
+                    else:
+                        tau = sigma[q] * (c - a)
+                        tot += tau
+                        c0 += tau * color[q, 0]
+                        c1 += tau * color[q, 1]
+                        c2 += tau * color[q, 2]
+            if n_inf > 0:  # an infinite interval: the colour of the media there, nothing behind
+                L0, L1, L2 = i0 / n_inf, i1 / n_inf, i2 / n_inf
+            elif tot > 0.0:
+                t = math.exp(-tot)
+                u = (1.0 - t) / tot
+                L0, L1, L2 = L0 * t + c0 * u, L1 * t + c1 * u, L2 * t + c2 * u
+        out[i, 0], out[i, 1], out[i, 2] = L0, L1, L2
+
+
+def composite_layers(radiance: np.ndarray, origin_z: np.ndarray, dir_z: np.ndarray, dist: np.ndarray,
+                     layers) -> np.ndarray:
+    """`composite_media` for media that are all homogeneous layers, in one parallel pass (it is
+    their reference). layers: (sigma, top_m, far_m, color (3,)) per medium; origin_z (N,) or
+    (1,) shared, dir_z (N,), dist (N,) (inf: sky) -> (N, 3) float32."""
+    rgb = np.ascontiguousarray(radiance, np.float32).reshape(-1, 3)
+    out = np.empty_like(rgb)
+    if len(rgb) == 0:
+        return out
+    sig = np.array([float(s) for s, _, _, _ in layers], np.float64)
+    top = np.array([float(t) for _, t, _, _ in layers], np.float64)
+    far = np.array([float(f) for _, _, f, _ in layers], np.float64)
+    col = np.array([np.asarray(c, np.float64).reshape(3) for _, _, _, c in layers], np.float64).reshape(-1, 3)
+    _composite_layers_nb(rgb, np.ascontiguousarray(origin_z, np.float64).reshape(-1),
+                         np.ascontiguousarray(dir_z, np.float64).reshape(-1),
+                         np.ascontiguousarray(dist, np.float64).reshape(-1), sig, top, far, col,
+                         np.empty((len(rgb), 2 + 2 * len(sig))), out)
+    return out

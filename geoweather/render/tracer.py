@@ -172,8 +172,13 @@ class Tracer:
         media = [m for m in self.media if getattr(m, "sigma", None) != 0.0]
         if len(media) <= 1:
             return media[0].attenuate(rgb, origins, dirs, dist) if media else rgb
-        from ..physics.media import composite_media
+        from ..physics.media import composite_layers, composite_media
 
+        layers = [m.layer() if hasattr(m, "layer") else None for m in media]
+        if all(x is not None for x in layers):  # every one a homogeneous layer: the fused kernel
+            o = np.asarray(origins).reshape(-1, 3)
+            oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]  # one broadcast origin is passed as one
+            return composite_layers(rgb, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
         return composite_media(media, rgb, origins, dirs, dist)
 
     def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax=np.inf) -> tuple[np.ndarray, Hits]:

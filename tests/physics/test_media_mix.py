@@ -96,3 +96,24 @@ def test_huge_densities_together_give_their_density_weighted_colour():
     o, d = np.array([[0, 0, 1.5]]), np.array([[0, 1, 0]], np.float32)
     got = composite_media([thick_fog, thick_rain], np.ones((1, 3), np.float32), o, d, np.array([np.inf]))[0]
     np.testing.assert_allclose(got, 0.5 * (thick_fog.color + np.array([0, 0, 1.0])), atol=1e-5)
+
+
+def test_layers_kernel_equals_the_numpy_composite_shared_and_per_ray_origins():
+    from geoweather.physics.media import composite_layers
+
+    fog, rain = _media()
+    rng = np.random.default_rng(4)
+    n = 4000
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[:20, 2] = 0.0  # level rays: parallel to both layers' tops
+    dist = np.where(rng.random(n) < 0.3, np.inf, rng.random(n) * 300)
+    dist[:5] = 0.0
+    rgb = rng.random((n, 3)).astype(np.float32)
+    shared = np.broadcast_to(np.array([0, 0, 1.5]), (n, 3))
+    per_ray = np.column_stack([np.zeros((n, 2)), rng.uniform(0, 2000, n)])  # some above the fog, some above the rain
+    for o in (shared, per_ray):
+        oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]
+        np.testing.assert_allclose(composite_layers(rgb, oz, d[:, 2], dist, [fog.layer(), rain.layer()]),
+                                   composite_media([fog, rain], rgb, o, d, dist), atol=1e-6)
+    assert composite_layers(rgb[:0], shared[:1, 2], d[:0, 2], dist[:0], [fog.layer()]).shape == (0, 3)

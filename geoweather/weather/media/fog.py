@@ -132,6 +132,11 @@ class FogMedium(Medium):
             self.sigma, c.height_falloff_m, c.base_height_m, origins[:, 2], dirs[:, 2], seg
         )
 
+    def layer(self):
+        """(sigma, top_m, far_m, color) where the fog is a homogeneous layer, else None."""
+        c = self.config
+        return None if c.height_falloff_m is not None else (self.sigma, float(c.top_m), float(c.clear_beyond_m), self.color)
+
     def breaks(self, origins, dirs):
         c = self.config
         oz = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), np.shape(dirs))[:, 2]

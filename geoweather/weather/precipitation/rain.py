@@ -347,6 +347,10 @@ class RainMedium(Medium):
         oz = np.broadcast_to(o[:, 2], d.shape) if o.shape[0] == 1 else o[:, 2]
         return optical_depth_layer(self.sigma, self.top_m, oz, v[:, 2], d, self.far_m)
 
+    def layer(self):
+        """(sigma, top_m, far_m, color): the rain's medium is a homogeneous layer."""
+        return (self.sigma, self.top_m, self.far_m, self.color)
+
     def breaks(self, origins, dirs):
         oz = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), np.shape(dirs))[:, 2]
         return layer_breaks(self.top_m, oz, np.asarray(dirs)[:, 2], self.far_m)
