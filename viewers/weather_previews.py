@@ -24,11 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoweather.config import ConfigError
-from geoweather.geometry.basin import HeightMap, flood_fill
+from geoweather.geometry.basin import HeightMap
 from geoweather.geometry.planes import Plane
 from geoweather.physics import waves
 from geoweather.physics.particles import Population, particle_state, rain_population
 from geoweather.physics.snow_shading import snow_albedo
+from geoweather.weather.flood import stages as flood_stages
 from geoweather.weather.flood.flood import FloodLayer
 from geoweather.weather.precipitation import mean_fall_dir
 from geoweather.weather.precipitation.rain import FallingLayer, RainLayer
@@ -195,47 +196,23 @@ def flood_items(layer: FloodLayer, t: float, context: PreviewContext | None) -> 
     return items
 
 
-def wave_field_for(config, level_plane: Plane, *, seed: int) -> waves.WaveField:
-    """The wave field `Flood.prepare` draws for `config` on `level_plane` (the wind projected
-    into the plane's frame), without the rest of prepare."""
-    e1, e2 = level_plane.frame()
-    w3 = np.array([config.wind_dir[0], config.wind_dir[1], 0.0])
-    wind = np.array([w3 @ e1, w3 @ e2])
-    if np.linalg.norm(wind) < 1e-9:  # wind along the plane normal (a tilted plane): any direction
-        wind = np.array([1.0, 0.0])
-    spec = waves.WaveSpec(config.wave_frequency_per_m, config.wave_amplitude_m, tuple(wind), int(config.n_waves))
-    return waves.make_wave_field(spec, seed=seed)
-
-
-def basin_wet(wet_map: HeightMap, config) -> np.ndarray:
-    """Where `Flood.prepare` lets water stand for `config`, from an already sampled height map:
-    the flood fill from the sources (or the border), grown by one cell. -> (nx, ny) bool."""
-    from scipy import ndimage
-
-    sources = None
-    if config.sources_xy is not None:  # inside the map: prepare checked them
-        xy = np.asarray(config.sources_xy, np.float64).reshape(-1, 2)
-        i, j, _ = wet_map.cell_of(wet_map.plane_coords(np.concatenate([xy, np.zeros((len(xy), 1))], 1)))
-        sources = np.stack([i, j], 1)
-    return ndimage.binary_dilation(flood_fill(wet_map.heights, config.level_m, sources=sources))
-
-
 def flood_with(layer: FloodLayer, *, seed: int, level_m: float | None = None,
                wave_amplitude_m: float | None = None) -> FloodLayer:
     """A new FloodLayer with another level and/or wave amplitude, reusing the old one's fitted
     ground (and fit record) and, in basin mode, its height map: the level is the ground shifted
-    along its normal; the wave field is drawn again only if the amplitude changes."""
+    along its normal; the wave field is drawn again only if the amplitude changes. The stages are
+`Flood.prepare`'s own (`weather.flood.stages`): the viewer never re-implements them."""
     cfg = layer.config
     changes = {k: float(v) for k, v in (("level_m", level_m), ("wave_amplitude_m", wave_amplitude_m)) if v is not None}
     new_cfg = dataclasses.replace(cfg, **changes)
     s = layer.surface
     level_plane = layer.ground.shifted(new_cfg.level_m)
-    field = s.field if new_cfg.wave_amplitude_m == cfg.wave_amplitude_m else wave_field_for(new_cfg, level_plane, seed=seed)
+    field = s.field if new_cfg.wave_amplitude_m == cfg.wave_amplitude_m else flood_stages.wave_field(new_cfg, level_plane, seed=seed)
     wet = s.wet
     if s.wet is not None and new_cfg.level_m != cfg.level_m:
-        wet = basin_wet(s.wet_map, new_cfg)
+        wet = flood_stages.basin_wet(s.wet_map, new_cfg.level_m, flood_stages.basin_sources(new_cfg.sources_xy, s.wet_map))
     surface = dataclasses.replace(s, level_plane=level_plane, field=field, wet=wet)
-    return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit)
+    return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit, ground_from=layer.ground_from)
 
 
 def _range(lo: float, hi: float, value: float) -> tuple[float, float]:

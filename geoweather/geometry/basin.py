@@ -1,6 +1,7 @@
 """Where water can stand: a 2D height map of the ground over a plane, and the flood fill of it.
 
-The height map is sampled with downward Embree rays, one per cell, that pass through what is not
+The height map (`HeightMap`) is sampled by the flood's `weather.flood.stages.basin_height_map`
+(geometry casts no rays) with downward Embree rays, one per cell, that pass through what is not
 ground (roofs, bridges, cars, trees: water flows under them) until they reach a ground-labelled
 face; a scene without ground labels takes the first upward-facing surface. The flood fill then
 keeps the cells below the water level connected (4-neighbour: water does not leak through a
@@ -16,7 +17,6 @@ import numpy as np
 
 from ..config import check_fits
 from ..conventions import GROUND_LABELS, LABELS
-from ..rays import RayCaster, spawn_ray
 from .planes import Plane
 
 # How many non-ground layers (roof, deck, car, canopy) a downward ray may pass through.
@@ -55,54 +55,6 @@ class HeightMap:
         e1, e2 = self.plane.frame()
         p = np.asarray(points, np.float64) - self.plane.origin
         return np.stack([p @ e1, p @ e2], axis=1)
-
-
-def ground_height_map(caster: RayCaster, face_labels: np.ndarray, plane: Plane, bounds: np.ndarray, *,
-                      cell_m: float = 0.25, where: str = "flood.basin_cell_m") -> HeightMap:
-    """Sample the ground's height above `plane` with one downward ray per cell centre.
-
-    caster: Embree over the scene mesh; face_labels (F,) of its faces; bounds (2, 3) the scene's
-    box. Rays start above the highest corner and travel along -plane.normal.
-    """
-    e1, e2 = plane.frame()
-    n = plane.normal
-    lo, hi = np.asarray(bounds, np.float64)
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    rel = corners - plane.origin
-    cx, cy, ch = rel @ e1, rel @ e2, rel @ n
-    x0, y0 = float(cx.min()), float(cy.min())
-    # The map's size is known before anything is allocated: refuse one that cannot fit.
-    fx, fy = float(np.ceil((cx.max() - x0) / cell_m)), float(np.ceil((cy.max() - y0) / cell_m))
-    check_fits(where, max(fx, 1.0) * max(fy, 1.0) * BYTES_PER_CELL,
-               f"a ground height map of {fx:.3g} x {fy:.3g} cells of {cell_m:g} m", hint="raise the cell size")
-    nx = max(int(fx), 1)
-    ny = max(int(fy), 1)
-    xs = x0 + (np.arange(nx) + 0.5) * cell_m
-    ys = y0 + (np.arange(ny) + 0.5) * cell_m
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    top = float(ch.max()) + 1.0
-    origins = (plane.origin + X.reshape(-1, 1) * e1 + Y.reshape(-1, 1) * e2 + top * n).astype(np.float32)
-    down = np.broadcast_to((-n).astype(np.float32), origins.shape)
-    heights = np.full(nx * ny, NO_GROUND)
-    ground_ids = np.array([LABELS[k] for k in GROUND_LABELS])
-    labelled = bool(np.isin(face_labels, ground_ids).any())
-    alive = np.arange(nx * ny)
-    o = origins
-    for _ in range(MAX_PEEL_LAYERS):
-        hits = caster.intersect(o, down[: len(o)])
-        hit = hits.hit
-        if labelled:
-            is_ground = hit & np.isin(face_labels[np.maximum(hits.face, 0)], ground_ids)
-        else:
-            is_ground = hit & (hits.normal @ n.astype(np.float32) > UPWARD_COS)
-        done = is_ground
-        heights[alive[done]] = plane.signed_distance(hits.point[done])
-        go_on = hit & ~is_ground  # a roof, a deck, a car: continue below it
-        if not go_on.any():
-            break
-        alive = alive[go_on]
-        o = spawn_ray(hits.point[go_on], hits.normal[go_on], down[: int(go_on.sum())])
-    return HeightMap(plane, x0, y0, float(cell_m), heights.reshape(nx, ny))
 
 
 def flood_fill(heights: np.ndarray, level: float, *, sources: np.ndarray | None = None) -> np.ndarray:

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 import geoweather as gw
-import geoweather.geometry.basin as basin_mod
-import geoweather.weather.flood.flood as flood_mod
+import geoweather.weather.flood.stages as stages_mod
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
 from geoweather.conventions import linear_to_srgb
@@ -138,8 +137,8 @@ def test_the_level_slider_moves_the_water_by_exactly_delta_without_refitting(roo
         def no_refit(*a, **k):
             raise AssertionError("the level slider must not fit the ground again")
 
-        monkeypatch.setattr(flood_mod, "fit_ground_plane", no_refit)
-        monkeypatch.setattr(flood_mod, "ground_height_map", no_refit)
+        monkeypatch.setattr(stages_mod, "fit_ground_plane", no_refit)
+        monkeypatch.setattr(stages_mod, "basin_height_map", no_refit)
         # nor evaluate the waves again: the same field at the same t is a translation
         monkeypatch.setattr(waves, "height", lambda *a, **k: pytest.fail("waves evaluated again for a level change"))
         delta = 0.75
@@ -186,8 +185,7 @@ def test_a_rebuilt_flood_is_the_flood_prepare_would_make(roof, cams, mode):
 def test_basin_level_changes_the_wet_cells_from_the_stored_height_map(roof, cams, monkeypatch):
     layer = gw.Flood(mode="basin", level_m=0.3, sources_xy=(4.0, 4.0)).prepare(roof, cams, seed=SEED)
     c = controls(layer, roof, cams)
-    monkeypatch.setattr(basin_mod, "ground_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
-    monkeypatch.setattr(flood_mod, "ground_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
+    monkeypatch.setattr(stages_mod, "basin_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
     assert not c["level_m"].rebuild(-0.1).surface.wet.any()
     assert c["level_m"].rebuild(0.5).surface.wet.all()
 

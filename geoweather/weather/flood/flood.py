@@ -17,14 +17,14 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
-from ...geometry.basin import flood_fill, ground_height_map
-from ...geometry.planes import Plane, fit_ground_plane
+from ...geometry.planes import Plane
 from ...physics.optics import LOBE_RULES
-from ...physics.waves import WaveSpec, height, make_wave_field
+from ...physics.waves import height
 from ...cameras import Camera
 from ...contracts import SceneView
 from ..base import WeatherConfig, WeatherLayer, register
-from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, plane_extent, trace_through_water
+from . import stages
+from .water import WATER, Interleave, ScreenCache, WaterSurface, trace_through_water
 from .water_aa import aa_scores, select_pixels, subpixel_offsets
 
 MODES = ("plane", "basin")
@@ -148,58 +148,16 @@ class Flood(WeatherConfig):
         return cls(lobe_rule="climatenerf", lobe_points=5, **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
-        up = np.asarray(scene.up, np.float64)
-        fit = None
-        if self.ground_plane is not None:
-            ground = Plane(np.asarray(self.ground_plane[:3]), self.ground_plane[3])
-            if abs(ground.normal @ up) < 1e-3:
-                raise ConfigError("flood.ground_plane: the normal is horizontal; a vertical plane holds no water")
-            if ground.normal @ up < 0:  # orient toward the sky
-                ground = Plane(-ground.normal, -ground.offset)
-        elif getattr(scene, "ground_reference", "floor") != "floor":
-            # No ground below the cameras (a head on a wall): the level is relative to what the
-            # scene has, z = 0 of its scene frame (its lowest surface), and describe() says so.
-            ground = Plane(up, 0.0)
-        else:
-            fit = fit_ground_plane(scene.vertices, scene.faces, scene.face_labels, up=up, seed=seed,
-                                   where="flood.ground_plane", scene_name=scene.name)
-            ground = fit.plane
+        """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
+        ground, fit, ground_from = stages.ground_plane(self, scene, seed=seed)
         level_plane = ground.shifted(self.level_m)
-        e1, e2 = level_plane.frame()
-        w3 = np.array([self.wind_dir[0], self.wind_dir[1], 0.0])
-        wind = np.array([w3 @ e1, w3 @ e2])
-        if np.linalg.norm(wind) < 1e-9:  # wind along the plane normal (a tilted plane): any direction
-            wind = np.array([1.0, 0.0])
-        field = make_wave_field(WaveSpec(self.wave_frequency_per_m, self.wave_amplitude_m, tuple(wind), int(self.n_waves)), seed=seed)
-        opt = WaterOptics(np.asarray(self.color, np.float32), float(self.beta_c_per_m), float(self.ior),
-                          float(self.lobe_sharpness), None if self.reflectance is None else float(self.reflectance),
-                          int(self.lobe_points), self.lobe_rule)
+        field = stages.wave_field(self, level_plane, seed=seed)
         wet = wet_map = None
         if self.mode == "basin":
-            from scipy import ndimage
-
-            wet_map = ground_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
-            sources = None
-            if self.sources_xy is not None:
-                xy = np.asarray(self.sources_xy, np.float64).reshape(-1, 2)
-                pts = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
-                i, j, inside = wet_map.cell_of(wet_map.plane_coords(pts))
-                if not inside.all():
-                    x, y = xy[int(np.flatnonzero(~inside)[0])]
-                    raise ConfigError(f"flood.sources_xy: ({x:g}, {y:g}) lies outside the scene's ground map")
-                sources = np.stack([i, j], 1)
-            wet = flood_fill(wet_map.heights, self.level_m, sources=sources)
-            # Grown by one cell so that the shoreline comes from the geometry (the depth test
-            # against the rising ground), not from the map's cell edges.
-            wet = ndimage.binary_dilation(wet)
-        extent = None
-        if self.far_field == "scene":  # the scene's bounding box, seen on the water plane
-            extent = plane_extent(level_plane, scene.bounds)
-        surface = WaterSurface(level_plane, field, opt, wet=wet, wet_map=wet_map,
-                               wet_outside=self.mode == "basin" and self.sources_xy is None, extent=extent)
-        return FloodLayer(self, surface, ground=ground, fit=fit,
-                          ground_from=None if fit is not None or self.ground_plane is not None
-                          else f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}")
+            wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
+            wet = stages.basin_wet(wet_map, self.level_m, stages.basin_sources(self.sources_xy, wet_map))
+        surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map)
+        return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
 
 
 def _pixel_rad(camera) -> float:

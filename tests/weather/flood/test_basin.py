@@ -1,10 +1,12 @@
-"""Where water stands: the ground height map and its flood fill."""
+"""Where water stands: the ground height map (the flood's `basin_height_map` stage) and its flood
+fill (`geometry.basin`)."""
 import numpy as np
 import pytest
 
 from data_gen import MeshBuilder
-from geoweather.geometry.basin import NO_GROUND, flood_fill, flood_fill_reference, ground_height_map
+from geoweather.geometry.basin import NO_GROUND, flood_fill, flood_fill_reference
 from geoweather.geometry.planes import Plane
+from geoweather.weather.flood.stages import basin_height_map
 from geoweather.rays import RayCaster
 
 
@@ -28,7 +30,7 @@ def bowl_with_plateau():
 def hmap():
     m = bowl_with_plateau()
     caster = RayCaster(m.vertices, m.faces)
-    return ground_height_map(caster, m.face_labels, Plane(np.array([0, 0, 1.0]), 0.0), np.stack([m.vertices.min(0), m.vertices.max(0)]), cell_m=0.25)
+    return basin_height_map(caster, m.face_labels, Plane(np.array([0, 0, 1.0]), 0.0), np.stack([m.vertices.min(0), m.vertices.max(0)]), cell_m=0.25)
 
 
 def at(hm, x, y):

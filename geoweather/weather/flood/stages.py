@@ -1,0 +1,158 @@
+"""`Flood.prepare` as pure stages, each a function of its inputs only, each testable alone.
+
+    ground_plane      the scene's ground: given, the scene frame's z = 0, or fitted (RANSAC)
+    wind_in_plane     the config's world wind (x, y), projected into the level plane's (e1, e2)
+    wave_field        the seeded wave field on the level plane
+    water_optics      the config's optics as the kernels read them
+    basin_height_map  basin mode: the ground's height over the plane, one downward ray a cell
+    basin_sources     basin mode: the cells the water comes from (None: the map's border)
+    basin_wet         basin mode: where water stands, the flood fill grown by one cell
+    water_surface     the surface the frame's water kernels trace
+
+The viewer's level and amplitude sliders call `wave_field` and `basin_wet` on the layer's stored
+ground and height map (`viewers.weather_previews.flood_with`), so what they show is what
+`prepare` would make.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ...config import ConfigError, check_fits
+from ...contracts import Intersector, SceneView
+from ...conventions import GROUND_LABELS, LABELS
+from ...geometry.basin import BYTES_PER_CELL, MAX_PEEL_LAYERS, NO_GROUND, UPWARD_COS, HeightMap, flood_fill
+from ...geometry.planes import Plane, PlaneFit, fit_ground_plane
+from ...physics.waves import WaveField, WaveSpec, make_wave_field
+from ...rays import spawn_ray
+from .water import WaterOptics, WaterSurface, plane_extent
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .flood import Flood
+
+
+def ground_plane(cfg: "Flood", scene: SceneView, *, seed: int) -> tuple[Plane, PlaneFit | None, str | None]:
+    """The ground the water level is measured from -> (plane oriented toward the sky, the RANSAC
+    fit or None, where it came from when neither fitted nor given)."""
+    up = np.asarray(scene.up, np.float64)
+    if cfg.ground_plane is not None:
+        ground = Plane(np.asarray(cfg.ground_plane[:3]), cfg.ground_plane[3])
+        if abs(ground.normal @ up) < 1e-3:
+            raise ConfigError("flood.ground_plane: the normal is horizontal; a vertical plane holds no water")
+        if ground.normal @ up < 0:  # orient toward the sky
+            ground = Plane(-ground.normal, -ground.offset)
+        return ground, None, None
+    if getattr(scene, "ground_reference", "floor") != "floor":
+        # No ground below the cameras (a head on a wall): the level is relative to what the
+        # scene has, z = 0 of its scene frame (its lowest surface), and describe() says so.
+        return Plane(up, 0.0), None, f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}"
+    fit = fit_ground_plane(scene.vertices, scene.faces, scene.face_labels, up=up, seed=seed,
+                           where="flood.ground_plane", scene_name=scene.name)
+    return fit.plane, fit, None
+
+
+def wind_in_plane(wind_dir: tuple[float, ...], level_plane: Plane) -> np.ndarray:
+    """World wind (x, y) -> (2,) its direction in the plane's (e1, e2) frame; (1, 0) where the
+    wind is along the plane's normal (a tilted plane): any direction serves."""
+    e1, e2 = level_plane.frame()
+    w3 = np.array([wind_dir[0], wind_dir[1], 0.0])
+    wind = np.array([w3 @ e1, w3 @ e2])
+    if np.linalg.norm(wind) < 1e-9:
+        wind = np.array([1.0, 0.0])
+    return wind
+
+
+def wave_field(cfg: "Flood", level_plane: Plane, *, seed: int) -> WaveField:
+    """The seeded wave field the config draws on `level_plane`."""
+    wind = wind_in_plane(cfg.wind_dir, level_plane)
+    spec = WaveSpec(cfg.wave_frequency_per_m, cfg.wave_amplitude_m, tuple(wind), int(cfg.n_waves))
+    return make_wave_field(spec, seed=seed)
+
+
+def water_optics(cfg: "Flood") -> WaterOptics:
+    return WaterOptics(np.asarray(cfg.color, np.float32), float(cfg.beta_c_per_m), float(cfg.ior),
+                       float(cfg.lobe_sharpness), None if cfg.reflectance is None else float(cfg.reflectance),
+                       int(cfg.lobe_points), cfg.lobe_rule)
+
+
+def basin_height_map(caster: Intersector, face_labels: np.ndarray, plane: Plane, bounds: np.ndarray, *,
+                     cell_m: float = 0.25, where: str = "flood.basin_cell_m") -> HeightMap:
+    """Sample the ground's height above `plane` with one downward ray per cell centre.
+
+    The rays pass through what is not ground (roofs, bridges, cars, trees: water flows under them,
+    up to `geometry.basin.MAX_PEEL_LAYERS` layers) until they reach a ground-labelled face; a scene
+    without ground labels takes the first upward-facing surface. caster: Embree over the scene
+    mesh; face_labels (F,) of its faces; bounds (2, 3) the scene's box. Rays start above the
+    highest corner and travel along -plane.normal.
+    """
+    e1, e2 = plane.frame()
+    n = plane.normal
+    lo, hi = np.asarray(bounds, np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rel = corners - plane.origin
+    cx, cy, ch = rel @ e1, rel @ e2, rel @ n
+    x0, y0 = float(cx.min()), float(cy.min())
+    # The map's size is known before anything is allocated: refuse one that cannot fit.
+    fx, fy = float(np.ceil((cx.max() - x0) / cell_m)), float(np.ceil((cy.max() - y0) / cell_m))
+    check_fits(where, max(fx, 1.0) * max(fy, 1.0) * BYTES_PER_CELL,
+               f"a ground height map of {fx:.3g} x {fy:.3g} cells of {cell_m:g} m", hint="raise the cell size")
+    nx = max(int(fx), 1)
+    ny = max(int(fy), 1)
+    xs = x0 + (np.arange(nx) + 0.5) * cell_m
+    ys = y0 + (np.arange(ny) + 0.5) * cell_m
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    top = float(ch.max()) + 1.0
+    origins = (plane.origin + X.reshape(-1, 1) * e1 + Y.reshape(-1, 1) * e2 + top * n).astype(np.float32)
+    down = np.broadcast_to((-n).astype(np.float32), origins.shape)
+    heights = np.full(nx * ny, NO_GROUND)
+    ground_ids = np.array([LABELS[k] for k in GROUND_LABELS])
+    labelled = bool(np.isin(face_labels, ground_ids).any())
+    alive = np.arange(nx * ny)
+    o = origins
+    for _ in range(MAX_PEEL_LAYERS):
+        hits = caster.intersect(o, down[: len(o)])
+        hit = hits.hit
+        if labelled:
+            is_ground = hit & np.isin(face_labels[np.maximum(hits.face, 0)], ground_ids)
+        else:
+            is_ground = hit & (hits.normal @ n.astype(np.float32) > UPWARD_COS)
+        done = is_ground
+        heights[alive[done]] = plane.signed_distance(hits.point[done])
+        go_on = hit & ~is_ground  # a roof, a deck, a car: continue below it
+        if not go_on.any():
+            break
+        alive = alive[go_on]
+        o = spawn_ray(hits.point[go_on], hits.normal[go_on], down[: int(go_on.sum())])
+    return HeightMap(plane, x0, y0, float(cell_m), heights.reshape(nx, ny))
+
+
+def basin_sources(sources_xy: tuple[float, ...] | None, wet_map: HeightMap) -> np.ndarray | None:
+    """World (x, y) source points x1,y1,x2,y2,... -> (K, 2) cells of the map; None: the border."""
+    if sources_xy is None:
+        return None
+    xy = np.asarray(sources_xy, np.float64).reshape(-1, 2)
+    pts = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
+    i, j, inside = wet_map.cell_of(wet_map.plane_coords(pts))
+    if not inside.all():
+        x, y = xy[int(np.flatnonzero(~inside)[0])]
+        raise ConfigError(f"flood.sources_xy: ({x:g}, {y:g}) lies outside the scene's ground map")
+    return np.stack([i, j], 1)
+
+
+def basin_wet(wet_map: HeightMap, level_m: float, sources: np.ndarray | None) -> np.ndarray:
+    """Where water stands: the cells below `level_m` connected to `sources` (None: the border),
+    grown by one cell so that the shoreline comes from the geometry (the depth test against the
+    rising ground), not from the map's cell edges. -> (nx, ny) bool."""
+    from scipy import ndimage
+
+    return ndimage.binary_dilation(flood_fill(wet_map.heights, level_m, sources=sources))
+
+
+def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np.ndarray, *,
+                  wet: np.ndarray | None = None, wet_map: HeightMap | None = None) -> WaterSurface:
+    """The traced surface: the level plane with its waves and optics, where water stands (basin
+    mode: `wet` on `wet_map`), ending at the scene's box seen on the plane (far_field "scene")."""
+    extent = plane_extent(level_plane, bounds) if cfg.far_field == "scene" else None
+    return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,
+                        wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent)
