@@ -8,18 +8,59 @@ type hint. `render.tracer.Tracer` is the one `RayQueries`; `scene.Scene` is the 
 `scene.appearance.MeshAppearance` and `scene.field_scene.FieldAppearance` are `Appearance`s.
 
 Everything here is a frozen dataclass of arrays or a `typing.Protocol`: no behaviour beyond a
-few accessors, no imports of geoweather above `rays` and `cameras` (and those for types only).
+few accessors, and no import of geoweather at all (a leaf, as DESIGN.md draws it): the ray
+queries' results and the camera are the protocols `HitsView` and `CameraView`, which
+`rays.Hits` and `cameras.Camera` satisfy.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .cameras import Camera
-    from .rays import Hits
+
+# --- what the rays and the camera are, as far as a weather reads them -----------------------------
+class HitsView(Protocol):
+    """Closest hits of N rays (`rays.Hits`): misses have t = inf, face = -1, normal = 0.
+
+    t (N,) float32; face (N,) int64; bary (N, 2) float32; normal (N, 3) float32 unit geometric
+    normal; point (N, 3) float32; hit (N,) bool; take(idx) the hits at a mask or ids (a copy)."""
+
+    t: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray: ...
+
+    def __len__(self) -> int: ...
+
+    def take(self, idx: np.ndarray) -> "HitsView": ...
+
+
+class CameraView(Protocol):
+    """A pinhole camera (`cameras.Camera`): OpenCV axes, camera-to-world c2w (4, 4), pixel centres
+    at +0.5. rays() -> origin (3,) float32 and unit dirs (H, W, 3) float32; pixel_dirs(px, py)
+    -> (N, 3) unit dirs through pixel coordinates px, py (N,)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def origin(self) -> np.ndarray: ...
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def pixel_dirs(self, px: np.ndarray, py: np.ndarray) -> np.ndarray: ...
+
+    def resized(self, width: int, height: int) -> "CameraView": ...
 
 
 # --- what a weather may ask of the rays --------------------------------------------------------
@@ -43,7 +84,7 @@ class Medium:
 class Intersector(Protocol):
     """Closest-hit and occlusion queries over a mesh (`rays.RayCaster`, or a tracer)."""
 
-    def intersect(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> "Hits":
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> HitsView:
         """origins (N, 3) or (3,), dirs (N, 3) unit float32 -> closest hits."""
         ...
 
@@ -95,9 +136,9 @@ class Appearance(Protocol):
     @property
     def fused_sky(self) -> bool: ...
 
-    def shade(self, tracer: "RayQueries", origins: np.ndarray, dirs: np.ndarray, hits: "Hits") -> np.ndarray: ...
+    def shade(self, tracer: "RayQueries", origins: np.ndarray, dirs: np.ndarray, hits: HitsView) -> np.ndarray: ...
 
-    def albedo(self, hits: "Hits") -> np.ndarray: ...
+    def albedo(self, hits: HitsView) -> np.ndarray: ...
 
 
 class FusedAppearance(Appearance, Protocol):
@@ -105,7 +146,7 @@ class FusedAppearance(Appearance, Protocol):
     every hit, answers misses with the sky and leaves rays marked `known` (N,) bool as `out`
     (N, 3) float32 holds them. The tracer calls it only when `fused_sky` is True."""
 
-    def shade_sky(self, tracer: "RayQueries", dirs: np.ndarray, hits: "Hits", *, out: np.ndarray | None = None,
+    def shade_sky(self, tracer: "RayQueries", dirs: np.ndarray, hits: HitsView, *, out: np.ndarray | None = None,
                   known: np.ndarray | None = None) -> np.ndarray: ...
 
 
@@ -150,18 +191,18 @@ class RayQueries(Intersector, Protocol):
     scene: SceneView
     media: list[Medium]
 
-    def labels_of(self, hits: "Hits") -> np.ndarray: ...
+    def labels_of(self, hits: HitsView) -> np.ndarray: ...
 
     def sky(self, dirs: np.ndarray) -> np.ndarray: ...
 
-    def albedo(self, hits: "Hits") -> np.ndarray: ...
+    def albedo(self, hits: HitsView) -> np.ndarray: ...
 
-    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: "Hits", *,
+    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: HitsView, *,
                    known: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray: ...
 
     def attenuate(self, rgb: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
 
-    def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> tuple[np.ndarray, "Hits"]: ...
+    def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> tuple[np.ndarray, HitsView]: ...
 
 
 # --- what a weather hands the renderer -----------------------------------------------------------
@@ -227,7 +268,7 @@ class FrameBuffers:
     w: int
     origins: np.ndarray
     dirs: np.ndarray
-    hits: "Hits"
+    hits: HitsView
     rgb: np.ndarray
     depth: np.ndarray
     labels: np.ndarray
@@ -250,7 +291,7 @@ class FrameContext:
     """What a hook may ask about the frame being rendered."""
 
     tracer: RayQueries
-    camera: "Camera"  # at the supersampled resolution of `buf`
+    camera: CameraView  # at the supersampled resolution of `buf`
     t: float
     seed: int
     frame_index: int
@@ -260,6 +301,6 @@ class FrameContext:
 
 
 __all__ = [
-    "Appearance", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "Intersector", "Medium", "ParticleLayer",
+    "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "ParticleLayer",
     "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SunModel",
 ]

@@ -23,6 +23,7 @@ both this package and render/; they are re-exported here for weathers' convenien
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Sequence
 
 import numpy as np
@@ -75,6 +76,11 @@ class WeatherLayer:
     def describe(self) -> dict[str, Any]:
         """What the manifest records about this prepared layer (sizes, fitted values)."""
         return {}
+
+    def exports(self) -> list[tuple[Path, bytes]]:
+        """Files this prepared layer's config asks for (the snow's cover mesh), encoded: [(path,
+        bytes)]. Weathers write no files (io/ owns that): `render.prepare` writes them atomically."""
+        return []
 
 
 class WeatherConfig:

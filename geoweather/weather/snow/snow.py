@@ -221,8 +221,6 @@ class SnowLayer(WeatherLayer):
             self._no_snow("no upward surface in view is open to the falling snow")
         # radiance at each triangle's corners (F, 3, 3): one gather per hit when shading
         self.corner_radiance = self.cover.vertex_radiance[self.cover.faces]
-        if config.export_mesh:
-            self.export_mesh(config.export_mesh)
 
     def _no_snow(self, why: str) -> None:
         self.note = f"no snow: {why}"
@@ -326,14 +324,18 @@ class SnowLayer(WeatherLayer):
         return alpha, rad
 
     # --- outputs ----------------------------------------------------------------------------
-    def export_mesh(self, path: str | Path) -> Path:
-        """Write the cover mesh (vertex colours: sRGB of the baked radiance) as .ply or .glb, in
+    def exports(self) -> list[tuple[Path, bytes]]:
+        """The cover mesh at `config.export_mesh`, if asked (`mesh_files`); render.prepare writes it."""
+        return self.mesh_files(self.config.export_mesh) if self.config.export_mesh else []
+
+    def mesh_files(self, path: str | Path) -> list[tuple[Path, bytes]]:
+        """The cover mesh (vertex colours: sRGB of the baked radiance) encoded as .ply or .glb, in
         the scene frame; where the scene came from a file in another frame, also in that file's
-        own coordinates beside it (`NAME.source_frame.ply`), to lay over the original."""
+        own coordinates beside it (`NAME.source_frame.ply`), to lay over the original.
+        -> [(path, bytes)], for the caller to write (`render.prepare.write_files`: atomically)."""
         import trimesh
 
         from ...conventions import to_uint8_srgb
-        from ...io.atomic import atomic_write_bytes
 
         path = Path(path)
         if self.cover is None or len(self.cover.faces) == 0:
@@ -341,14 +343,15 @@ class SnowLayer(WeatherLayer):
         rgb = to_uint8_srgb(self.cover.vertex_radiance[None])[0]
         mesh = trimesh.Trimesh(self.cover.vertices, self.cover.faces, vertex_normals=self.cover.vertex_normals,
                                vertex_colors=np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1), process=False)
-        atomic_write_bytes(path, mesh.export(file_type=path.suffix.lower().lstrip(".")))
+        kind = path.suffix.lower().lstrip(".")
+        out = [(path, mesh.export(file_type=kind))]
         frame = getattr(self.scene, "frame", None)
         if frame is not None and not frame.is_identity:
             src = mesh.copy()
             src.vertices = frame.points_to_source(self.cover.vertices)
             src.vertex_normals = frame.dirs_to_source(self.cover.vertex_normals)
-            atomic_write_bytes(source_frame_path(path), src.export(file_type=path.suffix.lower().lstrip(".")))
-        return path
+            out.append((source_frame_path(path), src.export(file_type=kind)))
+        return out
 
     def describe(self) -> dict[str, Any]:
         if self.cover is None:

@@ -12,6 +12,7 @@ from geoweather import ConfigError, Snow
 from geoweather.cameras import Camera
 from geoweather.conventions import LABELS
 from geoweather.render.compositor import render_frame
+from geoweather.render.prepare import prepare, write_files
 from geoweather.render.tracer import Tracer
 from geoweather.scene import MeshAppearance, Scene
 from geoweather.scene.sources import load_scene
@@ -290,11 +291,14 @@ def test_wind_tilts_the_fall_direction():
 def test_export_mesh_roundtrip(tmp_path):
     scene = _plane_scene()
     path = tmp_path / "cover.ply"
-    layer = Snow(far_m=20, export_mesh=str(path)).prepare(scene, PLANE_CAM, seed=0)
+    # the run's prepare writes what the config asks for (a weather writes no file itself)
+    tracer, _ = prepare(scene, [Snow(far_m=20, export_mesh=str(path))], PLANE_CAM, seed=0)
+    layer = tracer.layers[0]
     m = trimesh.load(path, process=False)
     assert len(m.faces) == len(layer.cover.faces)
-    glb = layer.export_mesh(tmp_path / "cover.glb")
-    assert glb.stat().st_size > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cover.ply"]  # no partial file left
+    [glb] = write_files(layer.mesh_files(tmp_path / "cover.glb"))
+    assert glb.stat().st_size > 0 and len(trimesh.load(glb, force="mesh", process=False).faces) == len(layer.cover.faces)
 
 
 @pytest.mark.parametrize("kw, field", [
