@@ -274,6 +274,10 @@ class FrameBuffers:
     labels: np.ndarray
     media_dist: np.ndarray
     masks: dict[str, np.ndarray] = field(default_factory=dict)
+    surface_rgb: np.ndarray | None = None
+    """(N, 3) the radiance the primary shading gave: the array `rgb` was before any interface
+    replaced it (an interface that edits `rgb` in place edits this too); secondary rays reuse it
+    (the flood's `ScreenCache`). None: `rgb` is it."""
 
     @property
     def n(self) -> int:
@@ -284,6 +288,32 @@ class FrameBuffers:
         if name not in self.masks:
             self.masks[name] = np.zeros(self.n, np.float32)
         return self.masks[name]
+
+
+@dataclass(frozen=True)
+class AARequest:
+    """What an interface asks the compositor's anti-aliasing stage to resample (returned by
+    `WeatherLayer.apply_interface`): score (N,) float32 per pixel of the frame's buffers (its
+    need for more samples; 0: none), of which the up to `budget` highest above `min_score` get a
+    regular k x k grid of sub-pixel rays, each traced through all of the frame's stages."""
+
+    score: np.ndarray
+    budget: int
+    k: int
+    min_score: float = 0.0
+
+
+@dataclass(frozen=True)
+class SubSamples:
+    """The buffers being rendered are the k x k sub-samples of some pixels of `parent` (the
+    compositor's anti-aliasing stage): pixels (M,) flat ids into `parent`; the buffers are an
+    image of h = k rows by w = M k columns, pixel p's k x k tile at columns p k .. p k + k - 1
+    (row-major: ray r (M k) + p k + c is sub-sample (r, c) of pixel p); each covers 1/k of a
+    pixel on each axis."""
+
+    pixels: np.ndarray
+    k: int
+    parent: FrameBuffers
 
 
 @dataclass(frozen=True)
@@ -298,9 +328,12 @@ class FrameContext:
     camera_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """World velocity of the camera centre, m/s (motion blur of streaks relative to the camera);
     part of the frame's inputs, like the camera itself (simulate derives it from the path)."""
+    subsamples: SubSamples | None = None
+    """Set when the buffers are the anti-aliasing stage's sub-samples of the frame's pixels;
+    None for the frame's own buffers."""
 
 
 __all__ = [
-    "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "ParticleLayer",
-    "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SunModel",
+    "AARequest", "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "ParticleLayer",
+    "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SubSamples", "SunModel",
 ]

@@ -230,7 +230,7 @@ def interface_against_floor(tracer, cam, *, repeats: int, t: float = 0.0) -> dic
     The frame is rendered once through a recording tracer; every ray batch the interface casts
     (from its first secondary intersect on: reflected, refracted, their shadow rays, the
     anti-aliasing's sub-pixel rays and theirs) is kept. Then, interleaved `repeats` times: the
-    frame again (its `interface:flood` stage) and the kept batches re-cast by the bare caster
+    frame again (its `interface:flood` and `aa` stages) and the kept batches re-cast by the bare caster
     (geoweather's RayCaster: packing, Embree, hit bookkeeping), so both see the same load.
     -> medians in ms, their ratio, the ray count and Embree's own time on the same batches."""
     from ..render.compositor import render_frame
@@ -251,7 +251,8 @@ def interface_against_floor(tracer, cam, *, repeats: int, t: float = 0.0) -> dic
     floor()  # warm
     t_if, t_floor = [], []
     for _ in range(max(1, repeats)):
-        t_if.append(render_frame(tracer, cam, t=t).timings["interface:flood"])
+        tim = render_frame(tracer, cam, t=t).timings
+        t_if.append(tim["interface:flood"] + tim.get("aa", 0.0))  # the water's AA is the compositor's stage
         t_floor.append(floor())
     interface, fl = float(np.median(t_if)), float(np.median(t_floor))
     only = _embree_only(caster, calls, max(1, repeats // 2))

@@ -7,8 +7,9 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..cameras import Camera
-from ..contracts import FrameContext, ParticleLayer, ParticleSplats
+from ..contracts import AARequest, FrameContext, ParticleLayer, ParticleSplats, SubSamples
 from ..weather.base import WeatherLayer
+from .antialias import from_tiles, requested_pixels, subpixel_offsets, to_tiles
 from .frame import Frame, FrameBuffers
 from .tracer import Tracer
 
@@ -47,7 +48,10 @@ def render_frame(
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
     fctx = dict(t=float(t), seed=int(seed), frame_index=frame_index,
                 camera_velocity=tuple(float(v) for v in camera_velocity))
-    buf, ctx = _trace(tracer, cam, timings, **fctx)
+    buf, ctx, requests = _trace(tracer, cam, timings, **fctx)
+    if requests:
+        with _timed(timings, "aa"):
+            antialias(tracer, cam, buf, requests, fctx)
     if tracer.media:
         with _timed(timings, "media"):
             buf.rgb = tracer.attenuate(buf.rgb, buf.origins, buf.dirs, buf.media_dist)
@@ -66,21 +70,29 @@ def render_frame(
     if s > 1 and s % 2 == 0:
         # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
         with _timed(timings, "centre_rays"):
-            centre, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
+            centre, _, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
     with _timed(timings, "resolve"):
         frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
     return frame
 
 
 def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,
-           camera_velocity: tuple, depth_labels_only: bool = False) -> tuple[FrameBuffers, FrameContext]:
+           camera_velocity: tuple, depth_labels_only: bool = False,
+           subsamples: SubSamples | None = None, dirs: np.ndarray | None = None,
+           ) -> tuple[FrameBuffers, FrameContext, list[AARequest]]:
     """Primary rays of `cam`, shaded, then every layer's interface: the frame's buffers before
-    media and particles. depth_labels_only: buffers whose depth and labels are the frame's and
-    whose colour is not (zeros where no interface wrote any): no shading, no shadow rays, and the
-    interfaces' `interface_depth_labels`."""
+    media and particles, and what the interfaces ask the anti-aliasing stage to resample.
+    depth_labels_only: buffers whose depth and labels are the frame's and whose colour is not
+    (zeros where no interface wrote any): no shading, no shadow rays, and the interfaces'
+    `interface_depth_labels`. subsamples: the anti-aliasing stage's sub-sample rays `dirs`
+    (from cam's centre, laid out as `SubSamples` says) instead of cam's pixel rays; shaded by
+    `shade_hits` (a splat's own primary view is of whole pixels)."""
     with _timed(timings, "rays"):
-        origin, dirs = cam.rays()
-        dirs = dirs.reshape(-1, 3)
+        if dirs is None:
+            origin, dirs = cam.rays()
+            dirs = dirs.reshape(-1, 3)
+        else:
+            origin = cam.origin.astype(np.float32)
         origins = np.broadcast_to(origin, dirs.shape)
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
@@ -88,11 +100,14 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
             # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
             rgb, depth, labels = np.zeros((len(dirs), 3), np.float32), hits.t.copy(), tracer.labels_of(hits)
+        elif subsamples is not None:
+            rgb, depth, labels = tracer.shade_hits(origins, dirs, hits), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
             rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
+    h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
-        h=cam.height,
-        w=cam.width,
+        h=h,
+        w=w,
         origins=origins,
         dirs=dirs,
         hits=hits,
@@ -100,17 +115,44 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         depth=depth,
         labels=labels,
         media_dist=depth.copy(),  # its own array: an interface may edit it in place
+        surface_rgb=rgb,
     )
     ctx = FrameContext(tracer=tracer, camera=cam, t=t, seed=seed, frame_index=frame_index,
-                       camera_velocity=camera_velocity)
+                       camera_velocity=camera_velocity, subsamples=subsamples)
+    requests = []
     for layer in tracer.layers:
         if _overrides(layer, "apply_interface"):
             with _timed(timings, f"interface:{layer.name}"):
                 if depth_labels_only:
                     layer.interface_depth_labels(ctx, buf)
                 else:
-                    layer.apply_interface(ctx, buf)
-    return buf, ctx
+                    req = layer.apply_interface(ctx, buf)
+                    if req is not None and subsamples is None:
+                        requests.append(req)
+    return buf, ctx, requests
+
+
+def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AARequest], fctx: dict) -> None:
+    """The anti-aliasing stage (`render.antialias`): the pixels the interfaces asked for, each
+    re-rendered from k x k sub-pixel rays through the frame's stages (scene hit, shading, every
+    layer's interface, the camera segment's media) and averaged into the pixel: its colour and
+    masks; its depth and label stay the pixel centre's. Media are applied here, so those
+    pixels' media_dist becomes 0."""
+    idx, k = requested_pixels(requests)
+    m = len(idx)
+    if m == 0:
+        return
+    rows, cols = np.divmod(idx, buf.w)
+    off = subpixel_offsets(k)
+    px = (cols[:, None] + off[None, :, 0]).reshape(-1)
+    py = (rows[:, None] + off[None, :, 1]).reshape(-1)
+    dirs = to_tiles(cam.pixel_dirs(px, py), m, k)
+    sub, _, _ = _trace(tracer, cam, {}, subsamples=SubSamples(idx, k, buf), dirs=dirs, **fctx)
+    rgb = tracer.attenuate(sub.rgb, sub.origins, sub.dirs, sub.media_dist) if tracer.media else sub.rgb
+    buf.rgb[idx] = from_tiles(rgb, m, k).mean(axis=1)
+    buf.media_dist[idx] = 0.0
+    for name in sorted(set(buf.masks) | set(sub.masks)):
+        buf.mask(name)[idx] = from_tiles(sub.mask(name), m, k).mean(axis=1)
 
 
 def _overrides(layer: WeatherLayer, hook: str) -> bool:

@@ -8,7 +8,10 @@ every frame through these hooks, in this order (DESIGN.md, "Data flow of one fra
 2. `shade_surface()`   change how surface hits look (wetness, snow on faces) — every path,
                        primary and secondary.
 3. `apply_interface()` replace what primary rays see where they cross an interface (water);
-                       it traces and shades secondary rays through `ctx.tracer`.
+                       it traces and shades secondary rays through `ctx.tracer`, and may return
+                       an `AARequest`: the pixels it wants resampled, which the compositor's
+                       anti-aliasing stage re-renders at k x k through every stage (with
+                       `ctx.subsamples` set: then the buffers are those sub-samples).
 4. `medium`            a participating medium applied to every path segment (fog, smog).
 5. `particles()`       particles as 3D Gaussians (`ParticleSplats`), which render/ rasterizes
                        depth-tested against the frame and composites over it (rain, snow); or
@@ -29,7 +32,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Sequence
 import numpy as np
 
 from ..config import typed
-from ..contracts import ExtraGeometry, FrameBuffers, FrameContext, Medium, ParticleLayer, ParticleSplats, RayQueries, SceneView
+from ..contracts import AARequest, ExtraGeometry, FrameBuffers, FrameContext, Medium, ParticleLayer, ParticleSplats, RayQueries, SceneView
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..cameras import Camera
@@ -48,7 +51,7 @@ class WeatherLayer:
     def shade_surface(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: "Hits", labels: np.ndarray, rgb: np.ndarray) -> np.ndarray:
         return rgb
 
-    def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> None:
+    def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> AARequest | None:
         return None
 
     def interface_depth_labels(self, ctx: FrameContext, buf: FrameBuffers) -> None:
@@ -107,6 +110,6 @@ def register(cls: type) -> type:
 
 
 __all__ = [
-    "WEATHERS", "ExtraGeometry", "FrameBuffers", "FrameContext", "Medium", "ParticleLayer", "ParticleSplats",
+    "WEATHERS", "AARequest", "ExtraGeometry", "FrameBuffers", "FrameContext", "Medium", "ParticleLayer", "ParticleSplats",
     "RayQueries", "SceneView", "WeatherConfig", "WeatherLayer", "register",
 ]

@@ -6,7 +6,8 @@ time-animated height field (`physics.waves`); primary rays meet it in closed for
 safeguarded Newton steps; reflection and refraction rays are Embree rays shaded like primary ones
 (`weather.water`). In basin mode the water stands only where the ground below the level is
 connected to a source or to the scene's border (`geometry.basin`). Adaptive anti-aliasing
-re-samples only the pixels on or next to water that need it (`weather.water_aa`).
+re-samples only the pixels on or next to water that need it: the interface scores them
+(`water_aa`) and the compositor's anti-aliasing stage re-renders them (`render.antialias`).
 """
 from __future__ import annotations
 
@@ -21,11 +22,11 @@ from ...geometry.planes import Plane
 from ...physics.optics import LOBE_RULES
 from ...physics.waves import height
 from ...cameras import Camera
-from ...contracts import SceneView
+from ...contracts import AARequest, FrameBuffers, FrameContext, SceneView
 from ..base import WeatherConfig, WeatherLayer, register
 from . import stages
 from .water import WATER, Interleave, ScreenCache, WaterSurface, trace_through_water
-from .water_aa import aa_scores, select_pixels, subpixel_offsets
+from .water_aa import MIN_CONTRAST, aa_scores
 
 MODES = ("plane", "basin")
 FAR_FIELDS = ("scene", "infinite")
@@ -177,24 +178,44 @@ class FloodLayer(WeatherLayer):
         self.ground_from = ground_from
         """Where the ground came from when neither fitted nor given (the scene frame's z = 0)."""
 
-    def apply_interface(self, ctx, buf) -> None:
-        """Replace what primary rays see where they meet the water (or start under it)."""
+    def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> AARequest | None:
+        """Replace what primary rays see where they meet the water (or start under it); -> the
+        water's anti-aliasing scores (`water_aa`), for the compositor's anti-aliasing stage to
+        resample (None: no water in view, no budget, or these are its sub-samples already)."""
         cfg = self.config
-        screen = ScreenCache(ctx.camera, buf.rgb, buf.hits.point, buf.hits.normal, buf.hits.hit) if cfg.reuse_frame_shading else None
-        il = Interleave.image(buf.h, buf.w) if cfg.sigma_interleave else None
-        ripples = self._ripples(ctx.tracer.layers)
+        sub = ctx.subsamples
+        frame = buf if sub is None else sub.parent  # the frame whose shading secondary rays reuse
+        screen = None
+        if cfg.reuse_frame_shading:
+            shaded = frame.rgb if frame.surface_rgb is None else frame.surface_rgb
+            screen = ScreenCache(ctx.camera, shaded, frame.hits.point, frame.hits.normal, frame.hits.hit)
+        il = None
+        if cfg.sigma_interleave:
+            il = Interleave.image(buf.h, buf.w) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k)
+        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
-                                  interleave=il, screen=screen, ripples=ripples,
-                                  pixel_rad=_pixel_rad(ctx.camera))
+                                  interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
+                                  pixel_rad=pixel_rad)
         if not res.through.any():  # no water in view: nothing more to do
-            return
+            return None
         buf.rgb = res.rgb
         buf.depth = np.where(res.surface, res.depth, buf.depth).astype(np.float32)
         buf.labels = np.where(res.surface, np.uint8(WATER), buf.labels).astype(np.uint8)
         # A new array: buf.media_dist may share memory with buf.hits.t.
         buf.media_dist = res.media_dist
         buf.mask("water")[res.through] = 1.0
-        self._antialias(ctx, buf, res, screen, ripples)
+        return self._aa_request(buf, res) if sub is None else None
+
+    def _aa_request(self, buf: FrameBuffers, res) -> AARequest | None:
+        """Pixels on or next to water whose contrast or normal change asks for k x k sub-samples,
+        up to aa_budget of the frame."""
+        k = int(self.config.aa_samples)
+        budget = int(self.config.aa_budget * buf.n)
+        if k <= 1 or budget == 0:
+            return None
+        h, w = buf.h, buf.w
+        score = aa_scores(buf.rgb.reshape(h, w, 3), res.through.reshape(h, w), res.normals.reshape(h, w, 3))
+        return AARequest(score.reshape(-1), budget, k, MIN_CONTRAST)
 
     def interface_depth_labels(self, ctx, buf) -> None:
         """`apply_interface`'s depth, labels and water mask without its colour: where primary
@@ -220,37 +241,6 @@ class FloodLayer(WeatherLayer):
             return sum(grads[1:], grads[0]) if grads else None
 
         return ripples
-
-    def _antialias(self, ctx, buf, res, screen, ripples=None) -> None:
-        """Re-render the pixels that need it with k x k sub-pixel rays (the whole pipeline: scene
-        hit, shading, water, camera media), averaged into the pixel; their media are applied here,
-        so their media_dist becomes 0."""
-        k = int(self.config.aa_samples)
-        budget = int(self.config.aa_budget * buf.n)
-        if k <= 1 or budget == 0:
-            return
-        h, w = buf.h, buf.w
-        score = aa_scores(buf.rgb.reshape(h, w, 3), res.through.reshape(h, w), res.normals.reshape(h, w, 3))
-        idx = select_pixels(score, budget)
-        if len(idx) == 0:
-            return
-        tracer, cam = ctx.tracer, ctx.camera
-        rows, cols = np.divmod(idx, w)
-        off = subpixel_offsets(k)
-        px = (cols[:, None] + off[None, :, 0]).reshape(-1)
-        py = (rows[:, None] + off[None, :, 1]).reshape(-1)
-        d = cam.pixel_dirs(px, py)
-        o = cam.origin.astype(np.float32)
-        ob = np.broadcast_to(o, d.shape)
-        hits = tracer.intersect(o, d)
-        il = Interleave.subpixels(len(idx), k) if self.config.sigma_interleave else None
-        sub = trace_through_water(tracer, self.surface, ob, d, hits, None, ctx.t, interleave=il, screen=screen,
-                                  ripples=ripples, pixel_rad=_pixel_rad(cam) / k)  # a sub-pixel's footprint
-        out = tracer.attenuate(sub.rgb, ob, d, sub.media_dist) if tracer.media else sub.rgb
-        kk = k * k
-        buf.rgb[idx] = out.reshape(-1, kk, 3).mean(axis=1)
-        buf.media_dist[idx] = 0.0
-        buf.mask("water")[idx] = sub.through.reshape(-1, kk).mean(axis=1)
 
     def submerged(self, points: np.ndarray, t: float) -> np.ndarray:
         """(N,) bool: points below the wavy surface at time t, where water stands."""

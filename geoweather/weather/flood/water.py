@@ -225,11 +225,11 @@ class Interleave:
 
     @classmethod
     def subpixels(cls, n_pixels: int, k: int) -> "Interleave":
-        """2 x 2 blocks inside each pixel's k x k sub-sample grid (never across pixels)."""
+        """2 x 2 blocks inside each pixel's k x k sub-sample grid (never across pixels), for the
+        anti-aliasing stage's layout (`contracts.SubSamples`: k rows of n_pixels k x k tiles)."""
         kb = (k + 1) // 2
-        j = np.arange(n_pixels * k * k)
-        pix, q = np.divmod(j, k * k)
-        r, c = np.divmod(q, k)
+        r, rest = np.divmod(np.arange(n_pixels * k * k), n_pixels * k)
+        pix, c = np.divmod(rest, k)
         return cls(pix * kb * kb + (r // 2) * kb + c // 2, (r % 2) * 2 + c % 2)
 
 

@@ -4,7 +4,9 @@ ClimateNeRF renders the whole frame 4x larger; water aliases only at its edge an
 normals change faster than the pixel grid (sun glints, the reflected skyline breaking up). The
 score of a pixel is its contrast with its 4 neighbours (clipped luminance, as the frame will be
 displayed) and the change of the surface normal across them, over pixels on or next to water;
-the highest-scoring pixels, up to a budget, get a regular k x k grid of sub-pixel rays.
+the highest-scoring pixels, up to a budget, get a regular k x k grid of sub-pixel rays: the
+flood's interface returns these scores as an `AARequest`, and the compositor's anti-aliasing
+stage (`render.antialias`) re-renders the pixels it picks through the whole frame.
 """
 from __future__ import annotations
 
@@ -70,20 +72,3 @@ def aa_scores_numpy(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> 
     on_surface = np.any(normals != 0, axis=2)
     score = np.maximum(score, NORMAL_GAIN * _neighbour_max_abs_diff(normals, on_surface))
     return np.where(dilate4(water), score, 0.0).astype(np.float32)
-
-
-def select_pixels(score: np.ndarray, budget: int, *, min_score: float = MIN_CONTRAST) -> np.ndarray:
-    """Flat indices of up to `budget` pixels with the highest score above min_score."""
-    flat = score.reshape(-1)
-    cand = np.flatnonzero(flat > min_score)
-    if len(cand) <= budget:
-        return cand
-    top = np.argpartition(flat[cand], len(cand) - budget)[len(cand) - budget:]
-    return np.sort(cand[top])
-
-
-def subpixel_offsets(k: int) -> np.ndarray:
-    """A regular k x k grid of sample positions inside a unit pixel, (k*k, 2) (x, y) in (0, 1)."""
-    u = (np.arange(k) + 0.5) / k
-    x, y = np.meshgrid(u, u)
-    return np.stack([x.ravel(), y.ravel()], 1)

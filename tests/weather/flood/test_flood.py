@@ -284,7 +284,7 @@ def test_interleave_blocks_never_span_two_pixels():
     from geoweather.weather.flood.water import Interleave
 
     il = Interleave.subpixels(5, 3)
-    pix = np.arange(5 * 9) // 9
+    pix = np.arange(5 * 9) % (5 * 3) // 3  # 3 rows of 5 tiles of 3 x 3 (`contracts.SubSamples`)
     for b in np.unique(il.block):
         assert len(np.unique(pix[il.block == b])) == 1
     img = Interleave.image(3, 5)

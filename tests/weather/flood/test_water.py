@@ -84,15 +84,6 @@ def test_aa_score_kernel_matches_numpy():
     np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), water_aa.aa_scores_numpy(rgb, water, normals), atol=1e-6)
 
 
-def test_aa_picks_the_highest_contrast_pixels_within_budget():
-    from geoweather.weather.flood import water_aa
-
-    score = np.zeros((10, 10), np.float32)
-    score[2, 3], score[5, 5], score[7, 1] = 0.5, 0.2, 0.005  # the last is below MIN_CONTRAST
-    np.testing.assert_array_equal(water_aa.select_pixels(score, 1), [23])
-    np.testing.assert_array_equal(water_aa.select_pixels(score, 5), [23, 55])
-
-
 @pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels"])
 def test_interleave_kernels_match_numpy(subset):
     rng = np.random.default_rng(3)
