@@ -5,6 +5,8 @@ numpy functions they replace, which the tests compare them with: `optics.fresnel
 `water._screen_lookup_numpy`."""
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
 from ...jit import numba as nb  # configured once for the package (the workqueue threading layer)
@@ -12,19 +14,52 @@ from ...physics.wave_kernels import CHUNK, FASTMATH, crossing, phases_at
 from ...physics.waves import PARALLEL_DN
 
 
+# --- the kernels' structured arguments (numba reads namedtuples of arrays and scalars as tuples:
+# unpacked on entry, the loops compile exactly as with separate arguments) -----------------------
+RayBatch = namedtuple("RayBatch", "origins dirs hit_t")
+"""origins (1, 3) (one shared centre) or (N, 3) float32, dirs (N, 3) float32 unit, hit_t (N,)
+float32 scene hit distances."""
+PlaneFrame = namedtuple("PlaneFrame", "p0 e1 e2 n")
+"""The mean water plane: its origin p0 and frame e1, e2, n (3,) float64."""
+WaveArrays = namedtuple("WaveArrays", "k amp omega phase")
+"""The wave field's components (`physics.waves.WaveField`): k (M, 2), amp, omega, phase (M,) float64."""
+CrossingSolve = namedtuple("CrossingSolve", "h0_shared t steps a scan")
+"""h0_shared (1,) float64: the height under a shared origin (0 rows: computed per ray); t the
+time [s]; steps Newton steps; a the highest crest [m]; scan the bracketing step [m]."""
+CrossingsOut = namedtuple("CrossingsOut", "cand s above meets normal point")
+"""Outputs (`water.WaterCrossings`): cand, above, meets (N,) bool, s (N,) float64, normal and
+point (N, 3) float32."""
+HitQuery = namedtuple("HitQuery", "points normals hit")
+"""Secondary hits to look up on screen: points, normals (M, 3) float32, hit (M,) bool."""
+Pinhole = namedtuple("Pinhole", "rot origin fx fy cx cy width height")
+"""The frame's camera: rot (3, 3) float32 camera-to-world rotation, origin (3,) float32,
+intrinsics fx, fy, cx, cy (float) and the size width, height (int)."""
+ScreenBuffers = namedtuple("ScreenBuffers", "points normals hit rgb")
+"""The frame's primary hits (`water.ScreenCache`): points, normals (H W, 3) float32, hit (H W,)
+bool, rgb (H W, 3) float32 (0 rows: radiance not wanted)."""
+ReuseTest = namedtuple("ReuseTest", "footprints max_stretch min_cos")
+"""When a pixel's hit is the same point (`water.REUSE_FOOTPRINTS`, `MAX_FOOTPRINT_STRETCH`,
+`REUSE_MIN_NORMAL_COS`)."""
+LookupOut = namedtuple("LookupOut", "ok pix rgb")
+"""Outputs: ok (M,) bool, pix (M,) int64, rgb (M, 3) float32 (0 rows: not wanted)."""
+
+
 @nb.njit(parallel=True, cache=True, fastmath=FASTMATH)
-def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase, h0_shared, t, steps, a, scan,
-                    out_cand, out_s, out_above, out_meets, out_normal, out_point):
+def water_crossings(rays, plane, wave, solve, out):
     """Every ray against the water surface in one pass: `water.water_candidates` (the slab
     |height| <= a in front of the scene hit, or an origin inside or below it), the plane frame
     (`WaterSurface.to_plane`, float64), the crossing (`physics.wave_kernels.crossing`), the
     normal there (`waves.normals_from_gradient`, float32) and the crossing point o + s d
     (float32; the origin where the surface is not met before the scene hit).
 
-    origins (1, 3) (one shared centre) or (N, 3) float32, dirs (N, 3) float32, hit_t (N,) scene
-    hit distances; p0 (3,) the plane's origin and e1, e2, nrm (3,) its frame, float64; h0_shared
-    (1,): the height under a shared origin (0 rows: computed per ray). Rays that are no
-    candidates get cand False, s inf, above True (they start above the slab), meets False."""
+    rays `RayBatch`, plane `PlaneFrame`, wave `WaveArrays`, solve `CrossingSolve`, out
+    `CrossingsOut`. Rays that are no candidates get cand False, s inf, above True (they start
+    above the slab), meets False."""
+    origins, dirs, hit_t = rays
+    p0, e1, e2, nrm = plane
+    k, amp, omega, phase = wave
+    h0_shared, t, steps, a, scan = solve
+    out_cand, out_s, out_above, out_meets, out_normal, out_point = out
     n = dirs.shape[0]
     m = amp.shape[0]
     o_step = 1 if origins.shape[0] > 1 else 0
@@ -96,6 +131,24 @@ def water_crossings(origins, dirs, hit_t, p0, e1, e2, nrm, k, amp, omega, phase,
 
 
 @nb.njit(cache=True, inline="always")
+def _lobe_t1(mx, my, mz, up):
+    """The lobe frame's first axis t1 = normalize(up x m) around the folded mirror m
+    (`optics.lobe_frame`); where m lies along up, any perpendicular: the world x (or, for an up
+    near x, y) axis crossed with m. -> (x, y, z); t2 = m x t1."""
+    ax = up[1] * mz - up[2] * my
+    ay = up[2] * mx - up[0] * mz
+    az = up[0] * my - up[1] * mx
+    norm = np.sqrt(ax * ax + ay * ay + az * az)
+    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
+        if abs(up[0]) < 0.9:
+            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
+        else:
+            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+    return ax / norm, ay / norm, az / norm
+
+
+@nb.njit(cache=True, inline="always")
 def _from_above(dx, dy, dz, nx, ny, nz, up, ior, reflectance, c_t, s_t, par):
     """One surface point seen along d with normal n (toward the air): Fresnel R (ClimateNeRF supp.
     Eq. 15; `reflectance` >= 0 forces it), the mirror direction folded above the plane of normal
@@ -121,17 +174,7 @@ def _from_above(dx, dy, dz, nx, ny, nz, up, ior, reflectance, c_t, s_t, par):
     if mu < 0:
         mx, my, mz = mx - 2 * mu * up[0], my - 2 * mu * up[1], mz - 2 * mu * up[2]
     # lobe frame: t1 = normalize(up x m), t2 = m x t1
-    ax = up[1] * mz - up[2] * my
-    ay = up[2] * mx - up[0] * mz
-    az = up[0] * my - up[1] * mx
-    norm = np.sqrt(ax * ax + ay * ay + az * az)
-    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
-        if abs(up[0]) < 0.9:
-            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
-        else:
-            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
-        norm = np.sqrt(ax * ax + ay * ay + az * az)
-    ax, ay, az = ax / norm, ay / norm, az / norm
+    ax, ay, az = _lobe_t1(mx, my, mz, up)
     if par >= 2:  # t2 = m x t1
         ax, ay, az = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
     sgn = np.float32(1.0) if par % 2 == 0 else np.float32(-1.0)
@@ -183,17 +226,7 @@ def _lobe_point(mx, my, mz, up, a, b, c):
     """The direction a mu + b t1 + c t2 of the lobe around the (folded) mirror m, in the frame of
     `optics.lobe_frame` (t1 = normalize(up x m), t2 = m x t1; the world x or y axis crossed in
     when m lies along up), folded above the plane of normal up -> (x, y, z)."""
-    ax = up[1] * mz - up[2] * my
-    ay = up[2] * mx - up[0] * mz
-    az = up[0] * my - up[1] * mx
-    norm = np.sqrt(ax * ax + ay * ay + az * az)
-    if norm <= 1e-6:  # mirror along up: any perpendicular (the world x axis crossed in)
-        if abs(up[0]) < 0.9:
-            ax, ay, az = np.float32(0.0), -mz, my  # (1, 0, 0) x m
-        else:
-            ax, ay, az = mz, np.float32(0.0), -mx  # (0, 1, 0) x m
-        norm = np.sqrt(ax * ax + ay * ay + az * az)
-    ax, ay, az = ax / norm, ay / norm, az / norm
+    ax, ay, az = _lobe_t1(mx, my, mz, up)
     bx, by, bz = my * az - mz * ay, mz * ax - mx * az, mx * ay - my * ax
     sx = a * mx + b * ax + c * bx
     sy = a * my + b * ay + c * by
@@ -280,13 +313,17 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
 
 
 @nb.njit(parallel=True, cache=True)
-def screen_lookup(points, normals, hit, rot, origin, fx, fy, cx, cy, width, height,
-                  scr_points, scr_normals, scr_hit, footprints, max_stretch, min_cos, out_ok, out_pix,
-                  scr_rgb, out_rgb):
-    """`water._screen_lookup_numpy` per ray: project each hit into the camera, take its pixel,
-    accept it when that pixel's primary hit is the same point (within `footprints` of the pixel
-    footprint, stretched by 1/cos up to max_stretch) on a surface facing the same way. With
-    out_rgb (N, 3) (0 rows: not wanted), an accepted ray's out_rgb is its pixel's scr_rgb."""
+def screen_lookup(query, cam, screen, test, out):
+    """`water._screen_lookup_numpy` per ray: project each hit (query `HitQuery`) into the camera
+    (`Pinhole`), take its pixel, accept it when that pixel's primary hit (screen `ScreenBuffers`)
+    is the same point (within `test.footprints` of the pixel footprint, stretched by 1/cos up to
+    max_stretch) on a surface facing the same way (`ReuseTest`). With out.rgb (N, 3) (0 rows: not
+    wanted), an accepted ray's out.rgb is its pixel's screen.rgb (out `LookupOut`)."""
+    points, normals, hit = query
+    rot, origin, fx, fy, cx, cy, width, height = cam
+    scr_points, scr_normals, scr_hit, scr_rgb = screen
+    footprints, max_stretch, min_cos = test
+    out_ok, out_pix, out_rgb = out
     want_rgb = out_rgb.shape[0] > 0
     for i in nb.prange(points.shape[0]):
         out_ok[i] = False

@@ -140,7 +140,7 @@ class WaterSurface:
         which may meet it before its scene hit at distances hit_t (N,), where it crosses, the
         normal and the point there. origins (N, 3) (a broadcast view: one shared centre) or (3,),
         dirs (N, 3) unit. `cross_numpy` is its reference."""
-        from ._water_kernels import water_crossings
+        from ._water_kernels import CrossingSolve, CrossingsOut, PlaneFrame, RayBatch, WaveArrays, water_crossings
 
         n = len(dirs)
         org = np.asarray(origins, np.float32).reshape(-1, 3)
@@ -158,10 +158,11 @@ class WaterSurface:
         out = WaterCrossings(np.empty(n, np.bool_), np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_),
                              np.empty((n, 3), np.float32), np.empty((n, 3), np.float32))
         f64 = lambda x: np.ascontiguousarray(x, np.float64)  # noqa: E731
-        water_crossings(org, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(hit_t, np.float32), p0, e1, e2,
-                        nrm, f64(f.k.reshape(-1, 2)), f64(f.amplitude), f64(f.omega), f64(f.phase), h0, float(t),
-                        int(waves.NEWTON_STEPS), a, float(waves.scan_step(f)) if a > 0 else 1.0,
-                        out.cand, out.s, out.in_air, out.meets, out.normal, out.point)
+        water_crossings(RayBatch(org, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(hit_t, np.float32)),
+                        PlaneFrame(p0, e1, e2, nrm),
+                        WaveArrays(f64(f.k.reshape(-1, 2)), f64(f.amplitude), f64(f.omega), f64(f.phase)),
+                        CrossingSolve(h0, float(t), int(waves.NEWTON_STEPS), a, float(waves.scan_step(f)) if a > 0 else 1.0),
+                        CrossingsOut(out.cand, out.s, out.in_air, out.meets, out.normal, out.point))
         return out
 
     def cross_numpy(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
@@ -595,7 +596,7 @@ def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = Non
     within REUSE_FOOTPRINTS of that pixel's footprint, on a surface facing the same way)
     -> (ok (M,) bool, pixel (M,) int). out (M, 3) float32: also write each ok hit's pixel
     radiance (screen.rgb) there. The fused kernel; `_screen_lookup_numpy` is its reference."""
-    from ._water_kernels import screen_lookup
+    from ._water_kernels import HitQuery, LookupOut, Pinhole, ReuseTest, ScreenBuffers, screen_lookup
 
     cam = screen.camera
     m = len(h)
@@ -603,11 +604,13 @@ def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = Non
     pix = np.empty(m, np.int64)
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
     none = np.zeros((0, 3), np.float32)
-    screen_lookup(f32(h.point), f32(h.normal), np.ascontiguousarray(h.hit), f32(cam.c2w[:3, :3]), f32(cam.origin),
-                  float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy), int(cam.width), int(cam.height),
-                  f32(screen.points), f32(screen.normals), np.ascontiguousarray(screen.hit),
-                  REUSE_FOOTPRINTS, MAX_FOOTPRINT_STRETCH, REUSE_MIN_NORMAL_COS, ok, pix,
-                  none if out is None else f32(screen.rgb), none if out is None else out)
+    screen_lookup(HitQuery(f32(h.point), f32(h.normal), np.ascontiguousarray(h.hit)),
+                  Pinhole(f32(cam.c2w[:3, :3]), f32(cam.origin), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy),
+                          int(cam.width), int(cam.height)),
+                  ScreenBuffers(f32(screen.points), f32(screen.normals), np.ascontiguousarray(screen.hit),
+                                none if out is None else f32(screen.rgb)),
+                  ReuseTest(float(REUSE_FOOTPRINTS), float(MAX_FOOTPRINT_STRETCH), float(REUSE_MIN_NORMAL_COS)),
+                  LookupOut(ok, pix, none if out is None else out))
     return ok, pix
 
 
