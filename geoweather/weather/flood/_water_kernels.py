@@ -2,7 +2,7 @@
 and the screen-space lookup, fused per ray (float32, all cores). Their plain references are the
 numpy functions they replace, which the tests compare them with: `optics.fresnel_dielectric`,
 `optics.reflect` + `optics.fold_above`, `optics.lobe_frame`, `optics.refract`, and
-`water._screen_lookup_numpy`."""
+`_reference.screen_lookup`."""
 from __future__ import annotations
 
 from collections import namedtuple
@@ -314,7 +314,7 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
 
 @nb.njit(parallel=True, cache=True)
 def screen_lookup(query, cam, screen, test, out):
-    """`water._screen_lookup_numpy` per ray: project each hit (query `HitQuery`) into the camera
+    """`_reference.screen_lookup` per ray: project each hit (query `HitQuery`) into the camera
     (`Pinhole`), take its pixel, accept it when that pixel's primary hit (screen `ScreenBuffers`)
     is the same point (within `test.footprints` of the pixel footprint, stretched by 1/cos up to
     max_stretch) on a surface facing the same way (`ReuseTest`). With out.rgb (N, 3) (0 rows: not
@@ -372,7 +372,7 @@ def _lum(rgb, r, c, wts):
 
 @nb.njit(parallel=True, cache=True)
 def aa_scores(rgb, water, normals, wts, gain, out):
-    """`water_aa.aa_scores_numpy` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
+    """`_reference.aa_scores` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
     (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
     neighbours of the clipped-luminance step and gain x the normal step (between two surface
     pixels), on or next to water; 0 elsewhere (no luminance computed there)."""
@@ -403,7 +403,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
 
 @nb.njit(cache=True)
 def interleave_sources(block, parity, out_src):
-    """`water._interleave_sources_numpy`: for M rays in 2 x 2 blocks (block (M,) int64 ids,
+    """`_reference.interleave_sources`: for M rays in 2 x 2 blocks (block (M,) int64 ids,
     dense after subtracting their minimum; parity (M,) in 0..3, one ray per (block, parity)),
     out_src (M, 4) int64: which ray traced each side point of this ray's block (-1: none).
     Sequential: the table is a scatter, and the whole pass is a few ms."""
@@ -445,7 +445,7 @@ def interleave_missing(src):
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def interleave_combine(centre, own, src, missing, n_side, w0, w1, out):
-    """`water._interleave_combine_numpy` per ray: out = w0 centre + w1 (sum of the 4 groups' side
+    """`_reference.interleave_combine` per ray: out = w0 centre + w1 (sum of the 4 groups' side
     points), side point j of group q from own[j M + src] where src >= 0, else
     missing[(-1 - src) n_side + j] (own (n_side M, 3), M = len(centre)). The same arithmetic as
     numpy: the side points summed in float32 in order, the weights in float64."""

@@ -22,7 +22,7 @@ that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
 
 The default path is fused (measured against the Embree floor of its rays in `geoweather bench
 --only flood`, rows flood/interface/*): one kernel crosses every primary ray with the surface
-(`WaterSurface.cross`; `cross_numpy` its reference), one writes each surface point's mirror,
+(`WaterSurface.cross`; `_reference.cross` its reference), one writes each surface point's mirror,
 own-side and refracted rays where Embree reads them, they are traced and shaded as one batch
 (the tracer's fused shading answers misses with the sky and skips screen-reused rays), and one
 kernel combines them (`_shade_from_above_fused`; `shade_from_above(fused=False)` its reference).
@@ -139,7 +139,7 @@ class WaterSurface:
         """Every ray against the surface in one fused kernel (`_water_kernels.water_crossings`):
         which may meet it before its scene hit at distances hit_t (N,), where it crosses, the
         normal and the point there. origins (N, 3) (a broadcast view: one shared centre) or (3,),
-        dirs (N, 3) unit. `cross_numpy` is its reference."""
+        dirs (N, 3) unit. `_reference.cross` is its reference."""
         from ._water_kernels import CrossingSolve, CrossingsOut, PlaneFrame, RayBatch, WaveArrays, water_crossings
 
         n = len(dirs)
@@ -165,26 +165,6 @@ class WaterSurface:
                         CrossingsOut(out.cand, out.s, out.in_air, out.meets, out.normal, out.point))
         return out
 
-    def cross_numpy(self, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> "WaterCrossings":
-        """Plain reference of `cross`: `water_candidates`, then `to_plane`, `waves.intersect_numpy`
-        and `waves.normals_from_gradient` on the candidates."""
-        n = len(dirs)
-        ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), (n, 3))
-        cand = water_candidates(self, ob, dirs, hit_t)
-        out = WaterCrossings(cand, np.full(n, np.inf), np.ones(n, bool), np.zeros(n, bool),
-                             np.zeros((n, 3), np.float32), np.array(ob, np.float32))
-        idx = np.flatnonzero(cand)
-        if len(idx) == 0:
-            return out
-        oxy, oh, dxy, dh = self.to_plane(ob[idx], dirs[idx])
-        s, above = waves.intersect_numpy(self.field, oxy, oh, dxy, dh, t)
-        e1, e2, nrm = self.frame
-        grad = waves.height_and_gradient(self.field, oxy + np.where(np.isfinite(s), s, 0.0)[:, None] * dxy, t)[1]
-        meets = s < np.asarray(hit_t, np.float64)[idx]
-        out.s[idx], out.in_air[idx], out.meets[idx] = s, above, meets
-        out.normal[idx] = np.where(np.isfinite(s)[:, None], waves.normals_from_gradient(grad, e1, e2, nrm), 0.0)
-        out.point[idx] = ob[idx] + dirs[idx] * np.where(meets, s, 0.0)[:, None].astype(np.float32)
-        return out
 
 
 @dataclass(frozen=True)
@@ -516,7 +496,7 @@ def _side_dirs(mirror: np.ndarray, parity: np.ndarray, rule: optics.LobeRule, up
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
     """(M, 4) int64: which ray of `interleave` traced side point 0..3 of each ray's block (-1:
-    no block-mate has that parity). The kernel; `_interleave_sources_numpy` is its reference."""
+    no block-mate has that parity). The kernel; `_reference.interleave_sources` is its reference."""
     from ._water_kernels import interleave_sources
 
     src = np.empty((len(interleave.block), 4), np.int64)
@@ -532,24 +512,13 @@ def _interleave_missing(src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return interleave_missing(np.ascontiguousarray(src, np.int64))
 
 
-def _interleave_sources_numpy(interleave: Interleave) -> np.ndarray:
-    """Plain numpy reference of `_interleave_sources`."""
-    blk = np.asarray(interleave.block, np.int64)
-    if len(blk) == 0:
-        return np.empty((0, 4), np.int64)
-    blk = blk - blk.min()  # block ids are dense (pixel // 2 lattices): index a table directly
-    table = np.full((blk.max() + 1, 4), -1, np.int64)
-    table[blk, np.asarray(interleave.parity, np.int64)] = np.arange(len(blk))
-    return table[blk]
-
-
 def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, missing: np.ndarray,
                         rule: optics.LobeRule) -> np.ndarray:
     """The lobe sum w0 L_centre + w1 sum_q sum_j L_side(q, j) (Eq. 14, `optics.LobeRule`) of
     interleaved rays: centre (M, 3) float32 radiance of each ray's centre, own (P M, 3) of its own
     side points (row j M + i: point j of ray i); src (M, 4): the ray whose own side group is
     group q (>= 0), or -1 - j' for group j' of missing (P J, 3) (row j' P + j). The fused
-    kernel; `_interleave_combine_numpy` is its reference. -> (M, 3)."""
+    kernel; `_reference.interleave_combine` is its reference. -> (M, 3)."""
     from ._water_kernels import interleave_combine
 
     out = np.empty((len(centre), 3), np.float32)
@@ -557,19 +526,6 @@ def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, mi
     interleave_combine(f32(centre), f32(own), np.ascontiguousarray(src, np.int64), f32(missing).reshape(-1, 3),
                        int(rule.per_parity), float(rule.w0), float(rule.w1), out)
     return out
-
-
-def _interleave_combine_numpy(centre, own, src, missing, rule: optics.LobeRule) -> np.ndarray:
-    """Plain numpy reference of `_interleave_combine`."""
-    m, p = len(centre), rule.per_parity
-    acc = np.zeros((m, 3), np.float32)
-    for q in range(4):  # in the kernel's order: group by group, point by point, float32 sums
-        s = src[:, q]
-        for j in range(p):
-            mine = own[j * m + np.maximum(s, 0)]
-            other = missing[np.maximum(-1 - s, 0) * p + j] if len(missing) else 0.0
-            acc = acc + np.where((s >= 0)[:, None], mine, other).astype(np.float32)
-    return (rule.w0 * centre.astype(np.float64) + rule.w1 * acc.astype(np.float64)).astype(np.float32)
 
 
 def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
@@ -595,7 +551,7 @@ def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = Non
     """Which hits the camera sees directly (its nearest pixel's primary hit is the same point,
     within REUSE_FOOTPRINTS of that pixel's footprint, on a surface facing the same way)
     -> (ok (M,) bool, pixel (M,) int). out (M, 3) float32: also write each ok hit's pixel
-    radiance (screen.rgb) there. The fused kernel; `_screen_lookup_numpy` is its reference."""
+    radiance (screen.rgb) there. The fused kernel; `_reference.screen_lookup` is its reference."""
     from ._water_kernels import HitQuery, LookupOut, Pinhole, ReuseTest, ScreenBuffers, screen_lookup
 
     cam = screen.camera
@@ -614,49 +570,8 @@ def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = Non
     return ok, pix
 
 
-def _screen_lookup_numpy(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]:
-    """Plain numpy reference of `_screen_lookup` (pixel index 0 where not ok, outside the frame)."""
-    cam = screen.camera
-    # Project into the camera (pinhole, OpenCV axes), in float32: camera-space x, y, z.
-    view = h.point - cam.origin.astype(np.float32)
-    pc = np.einsum("ij,jk->ik", view, cam.c2w[:3, :3].astype(np.float32))
-    z = pc[:, 2]
-    zs = np.where(z > 0, z, 1.0)
-    col = np.floor(cam.fx * pc[:, 0] / zs + cam.cx)
-    row = np.floor(cam.fy * pc[:, 1] / zs + cam.cy)
-    inside = h.hit & (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-    pix = np.where(inside, row * cam.width + col, 0).astype(np.int64)
-    dist = np.sqrt(np.einsum("ij,ij->i", view, view))
-    cos = np.abs(np.einsum("ij,ij->i", view, h.normal)) / np.maximum(dist, 1e-9)
-    footprint = z / cam.fx * np.minimum(1.0 / np.maximum(cos, 1e-9), MAX_FOOTPRINT_STRETCH)
-    gv = screen.points[pix] - h.point
-    gap = np.sqrt(np.einsum("ij,ij->i", gv, gv))
-    same_side = np.abs(np.einsum("ij,ij->i", screen.normals[pix], h.normal)) >= REUSE_MIN_NORMAL_COS
-    ok = inside & screen.hit[pix] & (gap <= REUSE_FOOTPRINTS * footprint) & same_side
-    return ok, np.where(inside, pix, 0)
-
-
-def surface_optics_numpy(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
-    """Per surface point seen from the air: Fresnel R (M,), the mirror direction folded above the
-    water (M, 3), the side points of the lobe rule's group `parity` (M, P, 3) and the refracted
-    direction (M, 3). The plain reference of `surface_optics` (the fused kernel)."""
-    opt = surface.optics
-    up = surface.level_plane.normal
-    # A ray meeting the back of a wave facet (possible only at grazing incidence, where the
-    # surface folds over relative to the ray) is treated as grazing: cos_i = 0, R = 1.
-    cos_i = np.maximum(-np.einsum("ij,ij->i", dirs, normals), 0.0)
-    R = _reflectance(opt, cos_i)
-    mirror = optics.fold_above(optics.reflect(dirs, normals), up)
-    t1, t2 = optics.lobe_frame(mirror, up)
-    c = opt.rule.side[np.asarray(parity, np.int64)]  # (M, P, 3) lobe-frame coefficients
-    side = optics.fold_above((c[..., 0:1] * mirror[:, None] + c[..., 1:2] * t1[:, None]
-                              + c[..., 2:3] * t2[:, None]).astype(np.float32), up)
-    td, _ = optics.refract(dirs, normals, opt.ior)
-    return R, mirror, side, td
-
-
 def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
-    """`surface_optics_numpy` as fused numba kernels (float32; the same formulas): R, mirror and
+    """`_reference.surface_optics` as fused numba kernels (float32; the same formulas): R, mirror and
     refraction by `surface_from_above`, the side points by `rays_from_above`'s `_lobe_point`."""
     from ._water_kernels import lobe_side_points, surface_from_above
 

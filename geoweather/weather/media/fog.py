@@ -155,12 +155,6 @@ class FogMedium(Medium):
                                self.color, float(c.clear_beyond_m))
         return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)
 
-    def attenuate_reference(self, radiance, origins, dirs, dist):
-        """`attenuate` in numpy (`fog_blend` of `optical_depth`): its definition."""
-        if self.sigma == 0.0:
-            return radiance
-        return fog_blend(radiance, self.optical_depth(origins, dirs, dist), self.color)
-
 
 class FogLayer(WeatherLayer):
     def __init__(self, config: Fog):

@@ -1,5 +1,5 @@
 """Numba kernel of the snow room: the fall-visibility rays (`snow_cover.cone_rays`; its plain
-reference `snow_cover.cone_rays_numpy` is `geometry.sampling.cone_directions`, `np.repeat` and
+reference `_reference.cone_rays` is `geometry.sampling.cone_directions`, `np.repeat` and
 `rays.spawn_ray`)."""
 from __future__ import annotations
 

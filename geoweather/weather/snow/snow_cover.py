@@ -21,7 +21,7 @@ import numpy as np
 
 from ...config import check_fits
 from ...geometry.frusta import finest_pixel_angle, spheres_in_frusta
-from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_directions, cone_frame, nest_radii, nested_voxel_sampling
+from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_frame, nest_radii, nested_voxel_sampling
 from ...geometry.sparse_mc import sparse_marching_cubes
 from ...physics.metaball_grid import MetaballGrid
 from ...physics.metaballs import flat_layer_field, gradient_normals, slope_weight, tau_for_depth
@@ -161,7 +161,7 @@ def cone_rays(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_an
     (origins as `rays.spawn_ray` offsets them), in one parallel pass: no (N k, 3) temporaries
     but the outputs (the numpy steps took ~10 % of the street's snow prepare). points, normals
     (N, 3) float32; phase (N,). -> (origins, dirs) (N k, 3) float32, point i's rays at rows
-    i k .. i k + k - 1. `cone_rays_numpy` is its reference."""
+    i k .. i k + k - 1. `_reference.cone_rays` is its reference."""
     from ._snow_kernels import cone_rays_kernel
 
     axis = np.asarray(axis, np.float64)
@@ -177,14 +177,6 @@ def cone_rays(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_an
                      cos_t, sin_t, np.ascontiguousarray(phase, np.float64), float(np.pi * (3.0 - np.sqrt(5.0))),
                      np.float32(RAY_OFFSET_FACTOR), bool(on_axis), o, d)
     return o, d
-
-
-def cone_rays_numpy(points, normals, axis, half_angle_rad, k, phase) -> tuple[np.ndarray, np.ndarray]:
-    """`cone_rays` by its definition: `cone_directions`, each point repeated k times, `spawn_ray`."""
-    d = cone_directions(axis, half_angle_rad, k, phase).reshape(-1, 3)
-    p = np.repeat(np.asarray(points, np.float32), k, axis=0)
-    nn = np.repeat(np.asarray(normals, np.float32), k, axis=0)
-    return spawn_ray(p, nn, d), d
 
 
 def sun_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ from data_gen import MeshBuilder
 from geoweather.scene import Scene
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.physics import optics
+from geoweather.weather.flood import _reference as R
 from geoweather.weather.flood import water as W
 
 
@@ -37,7 +38,7 @@ def test_surface_optics_kernel_matches_numpy(surface, reflectance):
     nrm[:3] = [[0, 0, 1], [0, 0, 1], [0.0, 0.6, 0.8]]
     par = rng.integers(0, 4, n)
     front = np.einsum("ij,ij->i", d, nrm) < 0  # the back of a facet refracts nothing (R = 1)
-    ref = W.surface_optics_numpy(surface, d, nrm, par)
+    ref = R.surface_optics(surface, d, nrm, par)
     fast = W.surface_optics(surface, d, nrm, par)
     np.testing.assert_allclose(fast[0], ref[0], atol=2e-6)
     for a, b in zip(fast[1:3], ref[1:3]):
@@ -62,7 +63,7 @@ def test_screen_lookup_kernel_matches_numpy():
     sd = unit(rng.normal(size=(4000, 3)))
     h = scene.caster.intersect(so, sd)
     ok1, pix1 = W._screen_lookup(screen, h)
-    ok0, pix0 = W._screen_lookup_numpy(screen, h)
+    ok0, pix0 = R.screen_lookup(screen, h)
     assert ok0.sum() > 100
     assert np.mean(ok1 != ok0) < 1e-3  # float32 rounding at the acceptance thresholds
     np.testing.assert_array_equal(pix1[ok1 & ok0], pix0[ok1 & ok0])
@@ -81,7 +82,7 @@ def test_aa_score_kernel_matches_numpy():
     rgb = rng.uniform(0, 1.3, (h, w, 3)).astype(np.float32)
     water = rng.random((h, w)) < 0.3
     normals = np.where(water[..., None], unit(rng.normal(size=(h, w, 3)) * [0.1, 0.1, 1] + [0, 0, 2]), 0).astype(np.float32)
-    np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), water_aa.aa_scores_numpy(rgb, water, normals), atol=1e-6)
+    np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), R.aa_scores(rgb, water, normals), atol=1e-6)
 
 
 @pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels"])
@@ -94,7 +95,7 @@ def test_interleave_kernels_match_numpy(subset):
         if subset == "water_edge":  # a ragged subset of the image: many block-mates missing
             il = il.take(np.sort(rng.choice(37 * 51, 900, replace=False)))
     src = W._interleave_sources(il)
-    np.testing.assert_array_equal(src, W._interleave_sources_numpy(il))
+    np.testing.assert_array_equal(src, R.interleave_sources(il))
     m = len(il.block)
     mi, si = np.nonzero(src < 0)
     assert subset == "image" or len(mi) > 0
@@ -106,7 +107,7 @@ def test_interleave_kernels_match_numpy(subset):
         centre, own = rng.random((m, 3), dtype=np.float32), rng.random((p * m, 3), dtype=np.float32)
         missing = rng.random((p * len(mi), 3), dtype=np.float32)
         fast = W._interleave_combine(centre, own, src, missing, rule)
-        np.testing.assert_array_equal(fast, W._interleave_combine_numpy(centre, own, src, missing, rule))
+        np.testing.assert_array_equal(fast, R.interleave_combine(centre, own, src, missing, rule))
 
 
 @pytest.mark.parametrize("calm", [False, True], ids=["waves", "calm"])
@@ -131,7 +132,7 @@ def test_fused_crossings_match_the_numpy_reference(surface, calm, shared_origin)
         o[:20, 2] = level + np.linspace(-0.5, 0.5, 20)
     hit_t = np.where(rng.random(n) < 0.3, np.inf, rng.uniform(0.5, 40, n)).astype(np.float32)
     fast = surface.cross(o, d, hit_t, 0.3)
-    ref = surface.cross_numpy(o, d, hit_t, 0.3)
+    ref = R.cross(surface, o, d, hit_t, 0.3)
     # the candidate test in float64 (kernel) and float32 (reference): the same rays but at the slab's edge
     assert (fast.cand == ref.cand).mean() > 0.999
     both = fast.cand & ref.cand

@@ -5,6 +5,7 @@ import pytest
 
 from geoweather.config import ConfigError
 from geoweather.weather import WEATHERS, Fog, Smog
+from geoweather.weather.media._reference import fog_attenuate
 from geoweather.weather.media.fog import FogMedium
 
 
@@ -55,4 +56,4 @@ def test_fog_attenuate_equals_its_numpy_definition(kw):
     rgb = rng.random((500, 3), dtype=np.float32)
     for origins in (np.broadcast_to(np.array([0.0, 0.0, 1.6], np.float32), d.shape), rng.uniform(0, 40, (500, 3))):
         np.testing.assert_allclose(medium.attenuate(rgb, origins, d, dist),
-                                   medium.attenuate_reference(rgb, origins, d, dist), rtol=0, atol=1e-6)
+                                   fog_attenuate(medium, rgb, origins, d, dist), rtol=0, atol=1e-6)

@@ -336,7 +336,8 @@ def test_visibility_ray_kernel_matches_cone_directions_and_spawn_ray(k, half_ang
     """The fused fall-visibility rays against their numpy definition (`cone_directions`, repeat,
     `spawn_ray`): points far from the origin (the offset scales with |p|), normals facing both
     ways, a ray exactly along the axis."""
-    from geoweather.weather.snow.snow_cover import cone_rays, cone_rays_numpy
+    from geoweather.weather.snow._reference import cone_rays as cone_rays_numpy
+    from geoweather.weather.snow.snow_cover import cone_rays
 
     rng = np.random.default_rng(4)
     p = rng.uniform(-300, 300, (200, 3)).astype(np.float32)

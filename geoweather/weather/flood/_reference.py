@@ -1,0 +1,148 @@
+"""The flood room's numpy twins: each fused kernel's plain definition, which the tests compare
+it with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
+
+| twin | the fast path it defines |
+|---|---|
+| `cross` | `WaterSurface.cross` (`_water_kernels.water_crossings`) |
+| `surface_optics` | `water.surface_optics` (`surface_from_above`, `lobe_side_points`) |
+| `screen_lookup` | `water._screen_lookup` (`_water_kernels.screen_lookup`) |
+| `interleave_sources`, `interleave_combine` | `water._interleave_sources`, `water._interleave_combine` |
+| `aa_scores` | `water_aa.aa_scores` (`_water_kernels.aa_scores`) |
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...contracts import HitsView as Hits
+from ...physics import optics, waves
+from .water import (MAX_FOOTPRINT_STRETCH, REUSE_FOOTPRINTS, REUSE_MIN_NORMAL_COS, Interleave, ScreenCache, WaterCrossings,
+                    WaterSurface, _reflectance, water_candidates)
+from .water_aa import LUMINANCE, NORMAL_GAIN
+
+
+def cross(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hit_t: np.ndarray, t: float) -> WaterCrossings:
+    """Plain reference of `WaterSurface.cross`: `water_candidates`, then `to_plane`, `waves.intersect_numpy`
+    and `waves.normals_from_gradient` on the candidates."""
+    n = len(dirs)
+    ob = np.broadcast_to(np.asarray(origins, np.float32).reshape(-1, 3), (n, 3))
+    cand = water_candidates(surface, ob, dirs, hit_t)
+    out = WaterCrossings(cand, np.full(n, np.inf), np.ones(n, bool), np.zeros(n, bool),
+                         np.zeros((n, 3), np.float32), np.array(ob, np.float32))
+    idx = np.flatnonzero(cand)
+    if len(idx) == 0:
+        return out
+    oxy, oh, dxy, dh = surface.to_plane(ob[idx], dirs[idx])
+    s, above = waves.intersect_numpy(surface.field, oxy, oh, dxy, dh, t)
+    e1, e2, nrm = surface.frame
+    grad = waves.height_and_gradient(surface.field, oxy + np.where(np.isfinite(s), s, 0.0)[:, None] * dxy, t)[1]
+    meets = s < np.asarray(hit_t, np.float64)[idx]
+    out.s[idx], out.in_air[idx], out.meets[idx] = s, above, meets
+    out.normal[idx] = np.where(np.isfinite(s)[:, None], waves.normals_from_gradient(grad, e1, e2, nrm), 0.0)
+    out.point[idx] = ob[idx] + dirs[idx] * np.where(meets, s, 0.0)[:, None].astype(np.float32)
+    return out
+
+
+def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
+    """Per surface point seen from the air: Fresnel R (M,), the mirror direction folded above the
+    water (M, 3), the side points of the lobe rule's group `parity` (M, P, 3) and the refracted
+    direction (M, 3). The plain reference of `water.surface_optics` (the fused kernels)."""
+    opt = surface.optics
+    up = surface.level_plane.normal
+    # A ray meeting the back of a wave facet (possible only at grazing incidence, where the
+    # surface folds over relative to the ray) is treated as grazing: cos_i = 0, R = 1.
+    cos_i = np.maximum(-np.einsum("ij,ij->i", dirs, normals), 0.0)
+    R = _reflectance(opt, cos_i)
+    mirror = optics.fold_above(optics.reflect(dirs, normals), up)
+    t1, t2 = optics.lobe_frame(mirror, up)
+    c = opt.rule.side[np.asarray(parity, np.int64)]  # (M, P, 3) lobe-frame coefficients
+    side = optics.fold_above((c[..., 0:1] * mirror[:, None] + c[..., 1:2] * t1[:, None]
+                              + c[..., 2:3] * t2[:, None]).astype(np.float32), up)
+    td, _ = optics.refract(dirs, normals, opt.ior)
+    return R, mirror, side, td
+
+
+def screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]:
+    """Plain numpy reference of `water._screen_lookup` (pixel index 0 where not ok, outside the frame)."""
+    cam = screen.camera
+    # Project into the camera (pinhole, OpenCV axes), in float32: camera-space x, y, z.
+    view = h.point - cam.origin.astype(np.float32)
+    pc = np.einsum("ij,jk->ik", view, cam.c2w[:3, :3].astype(np.float32))
+    z = pc[:, 2]
+    zs = np.where(z > 0, z, 1.0)
+    col = np.floor(cam.fx * pc[:, 0] / zs + cam.cx)
+    row = np.floor(cam.fy * pc[:, 1] / zs + cam.cy)
+    inside = h.hit & (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    pix = np.where(inside, row * cam.width + col, 0).astype(np.int64)
+    dist = np.sqrt(np.einsum("ij,ij->i", view, view))
+    cos = np.abs(np.einsum("ij,ij->i", view, h.normal)) / np.maximum(dist, 1e-9)
+    footprint = z / cam.fx * np.minimum(1.0 / np.maximum(cos, 1e-9), MAX_FOOTPRINT_STRETCH)
+    gv = screen.points[pix] - h.point
+    gap = np.sqrt(np.einsum("ij,ij->i", gv, gv))
+    same_side = np.abs(np.einsum("ij,ij->i", screen.normals[pix], h.normal)) >= REUSE_MIN_NORMAL_COS
+    ok = inside & screen.hit[pix] & (gap <= REUSE_FOOTPRINTS * footprint) & same_side
+    return ok, np.where(inside, pix, 0)
+
+
+def interleave_sources(interleave: Interleave) -> np.ndarray:
+    """Plain numpy reference of `water._interleave_sources`."""
+    blk = np.asarray(interleave.block, np.int64)
+    if len(blk) == 0:
+        return np.empty((0, 4), np.int64)
+    blk = blk - blk.min()  # block ids are dense (pixel // 2 lattices): index a table directly
+    table = np.full((blk.max() + 1, 4), -1, np.int64)
+    table[blk, np.asarray(interleave.parity, np.int64)] = np.arange(len(blk))
+    return table[blk]
+
+
+def interleave_combine(centre, own, src, missing, rule: optics.LobeRule) -> np.ndarray:
+    """Plain numpy reference of `water._interleave_combine`."""
+    m, p = len(centre), rule.per_parity
+    acc = np.zeros((m, 3), np.float32)
+    for q in range(4):  # in the kernel's order: group by group, point by point, float32 sums
+        s = src[:, q]
+        for j in range(p):
+            mine = own[j * m + np.maximum(s, 0)]
+            other = missing[np.maximum(-1 - s, 0) * p + j] if len(missing) else 0.0
+            acc = acc + np.where((s >= 0)[:, None], mine, other).astype(np.float32)
+    return (rule.w0 * centre.astype(np.float64) + rule.w1 * acc.astype(np.float64)).astype(np.float32)
+
+
+def _neighbour_max_abs_diff(x: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """max over the 4 neighbours of |x - x_nb| for (h, w) or (h, w, c) (max over c); with
+    `valid` (h, w) bool, only pairs of two valid pixels count."""
+    out = np.zeros(x.shape[:2], np.float32)
+    for axis in (0, 1):
+        diff = np.abs(np.diff(x, axis=axis))
+        if diff.ndim == 3:
+            diff = diff.max(axis=2)
+        if valid is not None:
+            both = valid[1:] & valid[:-1] if axis == 0 else valid[:, 1:] & valid[:, :-1]
+            diff = np.where(both, diff, 0.0)
+        if axis == 0:
+            out[1:] = np.maximum(out[1:], diff)
+            out[:-1] = np.maximum(out[:-1], diff)
+        else:
+            out[:, 1:] = np.maximum(out[:, 1:], diff)
+            out[:, :-1] = np.maximum(out[:, :-1], diff)
+    return out
+
+
+def dilate4(mask: np.ndarray) -> np.ndarray:
+    """A (h, w) bool mask grown by one pixel in the 4 directions."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
+
+
+def aa_scores(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """`water_aa.aa_scores` by its definition: the need for more samples per pixel. rgb (h, w, 3) linear; water (h, w) bool (light passed
+    through water); normals (h, w, 3) surface normals (0 off the surface; compared only between
+    two surface pixels). -> (h, w) float32, 0 away from water."""
+    lum = np.clip(rgb, 0.0, 1.0) @ LUMINANCE
+    score = _neighbour_max_abs_diff(lum)
+    on_surface = np.any(normals != 0, axis=2)
+    score = np.maximum(score, NORMAL_GAIN * _neighbour_max_abs_diff(normals, on_surface))
+    return np.where(dilate4(water), score, 0.0).astype(np.float32)

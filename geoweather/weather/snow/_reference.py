@@ -1,0 +1,21 @@
+"""The snow room's numpy twins: each fused kernel's plain definition, which the tests compare it
+with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
+
+| twin | the fast path it defines |
+|---|---|
+| `cone_rays` | `snow_cover.cone_rays` (`_snow_kernels.cone_rays_kernel`) |
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...geometry.sampling import cone_directions
+from ...rays import spawn_ray
+
+
+def cone_rays(points, normals, axis, half_angle_rad, k, phase) -> tuple[np.ndarray, np.ndarray]:
+    """`cone_rays` by its definition: `cone_directions`, each point repeated k times, `spawn_ray`."""
+    d = cone_directions(axis, half_angle_rad, k, phase).reshape(-1, 3)
+    p = np.repeat(np.asarray(points, np.float32), k, axis=0)
+    nn = np.repeat(np.asarray(normals, np.float32), k, axis=0)
+    return spawn_ray(p, nn, d), d
