@@ -18,22 +18,13 @@ import traceback
 from pathlib import Path
 from typing import Callable, Iterator
 
-from .registry import ENTRIES, BenchContext, BenchResult
-
-# One line per module of entries; later features append theirs.
-ENTRY_MODULES = [
-    "geoweather.bench.core",
-    "geoweather.bench.particles",
-    "geoweather.bench.snow",
-    "geoweather.bench.flood",
-    "geoweather.bench.field",
-    "geoweather.bench.splats",
-    "geoweather.bench.scale",
-]
+from .registry import ENTRIES, BenchContext, BenchResult, entry_modules
 
 
 def load_entries() -> None:
-    for mod in ENTRY_MODULES:
+    """Import every module of entries (`registry.entry_modules`: a weather room's are found by
+    its name), which registers them in ENTRIES."""
+    for mod in entry_modules():
         importlib.import_module(mod)
 
 

@@ -59,6 +59,34 @@ class BenchContext:
 
 ENTRIES: list[tuple[str, Callable[[BenchContext], list[BenchResult]]]] = []
 
+HARNESS_MODULES = ("geoweather.bench.core", "geoweather.bench.particles")
+"""Entries that belong to no weather room, run first: the rays and whole frames (core), and the
+particle rasterizer with rain (particles; rain's room is `precipitation`)."""
+LATE_MODULES = ("geoweather.bench.field", "geoweather.bench.splats", "geoweather.bench.scale")
+"""...and run after the rooms': the radiance field, splat scenes, distributed frames."""
+
+
+def room_modules() -> list[str]:
+    """The bench module of every weather room that has one, by the room's name: for each
+    sub-package ROOM of `geoweather.weather` (flood, snow, ...), `geoweather.bench.ROOM` if it
+    exists. A new weather's entries are found from its room's folder: no list to edit."""
+    import importlib.util
+    import pkgutil
+
+    from .. import weather
+
+    out = []
+    for m in sorted(pkgutil.iter_modules(weather.__path__), key=lambda m: m.name):
+        name = f"geoweather.bench.{m.name}"
+        if m.ispkg and importlib.util.find_spec(name) is not None:
+            out.append(name)
+    return out
+
+
+def entry_modules() -> list[str]:
+    """Every module of entries, in the order they run: the harness's, the rooms', the late ones."""
+    return [*HARNESS_MODULES, *room_modules(), *LATE_MODULES]
+
 
 def entry(group: str):
     """Register `fn(ctx) -> list[BenchResult]` under `group` (selectable with --only)."""
