@@ -5,7 +5,7 @@
 Each picture is the viewer's raster preview (left) beside geoweather's own frame of the same
 view (right). Every weather in `geoweather.WEATHERS` whose config builds with its defaults gets
 one, so a weather that lands later appears here, with whatever its layer's `preview(t)` (or its
-adapter in `viewers.weather_previews`) shows, without touching this script; a weather may bring
+adapter in its room's `viewers.previews.ROOM`) shows, without touching this script; a weather may bring
 companions into its picture (`COMPANIONS`: snow cover with falling snow). Also writes `index.md`
 listing the pictures. With --timings, prints milliseconds per slider update for every control
 of every weather.
@@ -111,7 +111,7 @@ def gallery(out: Path = DEFAULT_OUT, *, scene: str = SCENE, camera_index: int = 
         "Left: the viewer's raster preview (faces in their sunlit colours, weather preview items, media "
         "tint); right: geoweather's own frame of the same view, path camera "
         f"{camera_index} of {path_frames}. Made by `python -m viewers.gallery`.\n\n"
-        "Flood, snow, rain and falling snow are drawn by the adapters in `viewers/weather_previews.py`: "
+        "Flood, snow, rain and falling snow are drawn by the adapters in `viewers/previews/` (one module per weather room): "
         "the water as a mesh with the renderer's own wave heights at t (in basin mode only the cells the "
         "flood fill marks wet) above the fitted ground plane (orange, translucent); the snow cover mesh "
         "the renderer traces, in its albedo; drops and flakes as points where the renderer's particle "

@@ -20,7 +20,7 @@ Neither is required; a layer without them is rendered but not previewed. Any lay
 Adapters. geoweather never imports viewers, so its layers cannot build `PreviewItem`s or
 `Control`s themselves. For a layer without its own methods, `ITEM_ADAPTERS` (items) and
 `CONTROL_ADAPTERS` (controls), lists of (layer type, function) consulted in order, stand in:
-fog and smog here, flood, snow, rain and falling snow in `viewers.weather_previews`.
+fog and smog here, flood, snow, rain and falling snow in their rooms' `viewers.previews.ROOM`.
 
 Context. What a layer holds is not always enough to draw it: an infinite water plane needs the
 scene's bounds to become a finite mesh, and falling particles need the path camera whose spawn
@@ -177,7 +177,7 @@ ItemAdapter = Callable[[Any, float, "PreviewContext | None"], list]
 
 ITEM_ADAPTERS: list[tuple[type, ItemAdapter]] = []
 """(layer type, items(layer, t, context) -> [PreviewItem]) for layers without preview();
-filled by `viewers.weather_previews` (imported at the end of this module)."""
+filled by the rooms' `viewers.previews.ROOM` (loaded at the end of this module)."""
 
 
 def _item_adapter(layer: Any) -> ItemAdapter | None:
@@ -260,6 +260,13 @@ def preview_controls(layer: Any, *, scene, cameras: Sequence, seed: int) -> list
     return controls
 
 
-# The weather layers' adapters register themselves in ITEM_ADAPTERS and CONTROL_ADAPTERS. Last,
-# because they build PreviewItems and Controls from this module.
-from . import weather_previews  # noqa: E402,F401
+def slider_range(lo: float, hi: float, value: float) -> tuple[float, float]:
+    """A slider range that holds the layer's current value."""
+    return min(lo, value), max(hi, value)
+
+
+# The weather rooms' adapters (`viewers.previews.ROOM`) register themselves in ITEM_ADAPTERS and
+# CONTROL_ADAPTERS. Last, because they build PreviewItems and Controls from this module.
+from . import previews  # noqa: E402
+
+previews.load()

@@ -1,4 +1,4 @@
-"""The weather layers in the viewer (`viewers.weather_previews`): the water mesh is the renderer's
+"""The weather layers in the viewer (`viewers.previews.ROOM`, one module per weather room): the water mesh is the renderer's
 wave surface, the level slider translates it without a new ground fit, the snow item is the
 cover the renderer traces, rain and flakes are the renderer's particles at t, and a flood's
 water is drawn on the pixels where the renderer's frame has water."""
@@ -18,7 +18,7 @@ from geoweather.render.compositor import render_frame
 from geoweather.render.tracer import Tracer
 from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
 from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS
-from viewers import weather_previews as wp
+from viewers.previews import flood as wp
 from viewers.app import Viewer, ViewOptions
 from viewers.preview import PreviewContext, context_of, has_preview, preview_controls, preview_items
 
@@ -354,3 +354,16 @@ def test_the_gallery_pairs_snow_with_snowfall_and_shows_the_water():
         assert [c for c in v.controls(0)] == ["level_m", "wave_amplitude_m"]
     finally:
         v.close()
+
+
+# --- one preview module per room, found by the room's name -----------------------------------------
+def test_every_room_with_a_preview_module_is_loaded_by_name():
+    from viewers import previews
+
+    names = previews.room_modules()
+    assert names == ["viewers.previews.flood", "viewers.previews.precipitation", "viewers.previews.snow"]
+    import geoweather.weather.flood.flood as fl
+    from viewers.preview import ITEM_ADAPTERS
+
+    assert any(cls is fl.FloodLayer for cls, _ in ITEM_ADAPTERS)
+    assert len(ITEM_ADAPTERS) == len({cls for cls, _ in ITEM_ADAPTERS})  # each registered once

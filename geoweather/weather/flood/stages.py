@@ -10,8 +10,7 @@
     water_surface     the surface the frame's water kernels trace
 
 The viewer's level and amplitude sliders call `wave_field` and `basin_wet` on the layer's stored
-ground and height map (`viewers.weather_previews.flood_with`), so what they show is what
-`prepare` would make.
+ground and height map, so what they show is what `prepare` would make.
 """
 from __future__ import annotations
 

@@ -1,23 +1,8 @@
-"""Preview items and sliders for geoweather's weather layers, which cannot define them (geoweather
-never imports viewers): registered in `viewers.preview`'s ITEM_ADAPTERS and CONTROL_ADAPTERS.
-
-| layer | items at time t | controls |
-|---|---|---|
-| FloodLayer | "water": the surface as a mesh, heights from `physics.waves.height` (the wave function the renderer's ray kernel solves) at t; in basin mode only the cells the flood fill marks wet. "ground_plane": the fitted ground, a translucent quad | level_m, wave_amplitude_m |
-| SnowLayer | "snow": the cover mesh, the very `ExtraGeometry` the renderer traces, in the cover's albedo | depth_m |
-| RainLayer | "drops": the drops as points, `physics.particles.particle_state` in the spawn box of the path camera rendered at t, less those the fall map shelters | rate_mm_h |
-| FallingLayer (snowfall) | "flakes": the same, for flakes | count |
-
-What a slider recomputes is what it changes, and the heavy state of the layer it replaces is
-reused: a new level is the stored ground plane shifted (and, in basin mode, the stored height map
-flood-filled again), never a new RANSAC fit or height map; a new amplitude is a new wave field
-only; a new rain rate or flake count is a new population only, with the shelter and puddle maps
-of the old layer, unless the mean fall direction changes (wind), where the layer is made anew.
-The snow depth changes the whole cover (visibility, metaballs, marching cubes): a new `prepare`.
-"""
+"""The flood room's preview (`viewers.previews`): the water surface as a mesh with the renderer's
+own wave heights, the fitted ground plane, and the level and amplitude sliders, which rebuild the
+layer through the flood's own stages (`geoweather.weather.flood.stages`)."""
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -27,17 +12,11 @@ from geoweather.config import ConfigError
 from geoweather.geometry.basin import HeightMap
 from geoweather.geometry.planes import Plane
 from geoweather.physics import waves
-from geoweather.physics.particles import Population, particle_state, rain_population
-from geoweather.physics.snow_shading import snow_albedo
 from geoweather.weather.flood import stages as flood_stages
 from geoweather.weather.flood.flood import FloodLayer
-from geoweather.weather.precipitation import mean_fall_dir
-from geoweather.weather.precipitation.rain import FallingLayer, RainLayer
-from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
-from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS, SnowLayer
 from geoweather.weather.flood.water import WaterSurface
 
-from .preview import CONTROL_ADAPTERS, ITEM_ADAPTERS, Control, PreviewContext, PreviewItem, bind_context
+from ..preview import CONTROL_ADAPTERS, ITEM_ADAPTERS, Control, PreviewContext, PreviewItem, bind_context, slider_range
 
 WATER_COLOR = (0.03, 0.20, 0.42)
 """Linear RGB of the water mesh: a deep blue that neither the street, its sky nor snow has (the
@@ -58,13 +37,6 @@ LEVEL_RANGE_M = (-0.5, 3.0)
 """Slider range of the water level above the fitted ground: a little below it to a storm surge."""
 WAVE_AMPLITUDE_RANGE_M = (0.0, 0.3)
 """Highest crest: calm water to a rough, wind-driven surface in a street."""
-RAIN_RATE_RANGE_MM_H = (0.0, 25.0)
-"""Drizzle to heavy rain (at 25 mm/h, ~230,000 drops of >= 1.5 mm in the default spawn box)."""
-RAIN_RATE_MIN_WITH_COUNT_MM_H = 0.1
-"""With an explicit drop count the rate cannot be 0 (drops need one): the slider starts here."""
-PARTICLE_OPACITY = 0.6
-"""Points stand in for streaks and flakes far larger on screen than a Gaussian's peak opacity
-suggests; this keeps dense rain see-through in the raster view."""
 
 
 # --- flood ---------------------------------------------------------------------------------------
@@ -215,11 +187,6 @@ def flood_with(layer: FloodLayer, *, seed: int, level_m: float | None = None,
     return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit, ground_from=layer.ground_from)
 
 
-def _range(lo: float, hi: float, value: float) -> tuple[float, float]:
-    """A slider range that holds the layer's current value."""
-    return min(lo, value), max(hi, value)
-
-
 def flood_controls(layer: FloodLayer, *, scene, cameras, seed: int) -> list[Control]:
     cfg = layer.config
     ctx = PreviewContext(scene, tuple(cameras), seed)
@@ -230,124 +197,10 @@ def flood_controls(layer: FloodLayer, *, scene, cameras, seed: int) -> list[Cont
     def amplitude(v: float) -> FloodLayer:
         return bind_context(flood_with(layer, seed=seed, wave_amplitude_m=v), ctx)
 
-    return [Control("level_m", *_range(*LEVEL_RANGE_M, cfg.level_m), cfg.level_m, level),
-            Control("wave_amplitude_m", *_range(*WAVE_AMPLITUDE_RANGE_M, cfg.wave_amplitude_m), cfg.wave_amplitude_m,
+    return [Control("level_m", *slider_range(*LEVEL_RANGE_M, cfg.level_m), cfg.level_m, level),
+            Control("wave_amplitude_m", *slider_range(*WAVE_AMPLITUDE_RANGE_M, cfg.wave_amplitude_m), cfg.wave_amplitude_m,
                     amplitude)]
 
 
-# --- snow cover ----------------------------------------------------------------------------------
-def snow_items(layer: SnowLayer, t: float, context: PreviewContext | None) -> list[PreviewItem]:
-    """The cover mesh the renderer traces (none for no snow), in the cover's albedo at its
-    vertices (`SnowLayer.cover_albedo` there: Eq. 19's (c + c0) / (1 + c0) x color; the viewer
-    lights items itself, so the baked, sunlit radiance would be shaded twice)."""
-    geo = [g for g in layer.geometry() if g.name == "snow"]
-    if not geo:
-        return []
-    g = geo[0]
-    cfg = layer.config
-    rgb = snow_albedo(layer.cover.vertex_grey, cfg.c0)[:, None] * np.asarray(cfg.color, np.float32)
-    return [PreviewItem("snow", "mesh", g.vertices, g.faces, np.clip(rgb, 0.0, 1.0), 1.0)]
-
-
-def snow_controls(layer: SnowLayer, *, scene, cameras, seed: int) -> list[Control]:
-    """depth_m: a new cover is a new prepare (seconds on the street: visibility, marching cubes)."""
-    cfg = layer.config
-    hi = MAX_DEPTH_PER_RADIUS * cfg.metaball_size_m
-
-    def rebuild(v: float) -> SnowLayer:
-        return dataclasses.replace(cfg, depth_m=float(v)).prepare(scene, cameras, seed=seed)
-
-    return [Control("depth_m", 0.0, hi, cfg.depth_m, rebuild)]
-
-
-# --- falling rain and snow -----------------------------------------------------------------------
-def falling_points(layer: FallingLayer, t: float, context: PreviewContext | None) -> np.ndarray:
-    """(N, 3) float64: the particles the renderer draws at time t for the path camera rendered
-    at t (their spawn box follows it), less those the fall map shelters. Not cut at that camera's
-    near plane: the viewer looks from anywhere. No path camera: none."""
-    if context is None:
-        raise ConfigError(f"{layer.name}: particles fill a camera's spawn box; previewing them needs the camera "
-                          "path (pass context=PreviewContext(scene, cameras) or call preview_controls first)")
-    k = context.path_index(t)
-    if k is None or len(layer.pop) == 0:  # no camera to place the box, or zero particles
-        return np.zeros((0, 3))
-    p = particle_state(layer.pop, t, layer.box_for(context.cameras[k])).positions
-    if layer.fall_map is not None:
-        p = p[~layer.fall_map.sheltered(p, tol_m=PARTICLE_TOL_M)]
-    return p
-
-
-def falling_items(layer: FallingLayer, t: float, context: PreviewContext | None) -> list[PreviewItem]:
-    p = falling_points(layer, t, context)
-    if len(p) == 0:  # zero particles (or all sheltered): nothing to draw
-        return []
-    name = "drops" if isinstance(layer, RainLayer) else "flakes"
-    return [PreviewItem(name, "points", p, None, layer.look.color, PARTICLE_OPACITY)]
-
-
-def first_particles(pop: Population, n: int) -> Population:
-    """The first n particles of `pop`: exactly the population of n (each particle's constants are
-    a function of (seed, index) only, `physics.particles.uniforms`)."""
-    return Population(*(getattr(pop, f.name)[:n] for f in dataclasses.fields(Population)))
-
-
-def with_population(layer: FallingLayer, pop: Population, **attrs) -> FallingLayer | None:
-    """A copy of `layer` with another population (and attrs), sharing its fall map (and puddle
-    map) — or None where the new population's mean fall direction differs, so the fall map,
-    which is made along it, would not be the one a new layer gets."""
-    fm = layer.fall_map
-    if fm is not None and not np.array_equal(mean_fall_dir(pop, layer.up), fm.fall_dir):
-        return None
-    new = copy.copy(layer)  # a new layer; the old one is not touched
-    new.pop = pop
-    for k, v in attrs.items():
-        setattr(new, k, v)
-    return new
-
-
-def rain_controls(layer: RainLayer, *, scene, cameras, seed: int) -> list[Control]:
-    """rate_mm_h: new drop sizes, speeds and (unless `count` is set) number, drawn as `Rain.prepare`
-    draws them; the shelter and puddle maps are kept unless the fall direction changes (wind)."""
-    cfg = layer.config
-    ctx = PreviewContext(scene, tuple(cameras), seed)
-    lo = RAIN_RATE_MIN_WITH_COUNT_MM_H if cfg.count else RAIN_RATE_RANGE_MM_H[0]
-
-    def rebuild(v: float) -> RainLayer:
-        new_cfg = dataclasses.replace(cfg, rate_mm_h=float(v))
-        pop = rain_population(seed, new_cfg.n_drops, rate_mm_h=max(new_cfg.rate_mm_h, 1e-6), wind=new_cfg.wind,
-                              d_min_mm=new_cfg.min_drop_mm, up=scene.up)
-        new = with_population(layer, pop, config=new_cfg)
-        return bind_context(new if new is not None else new_cfg.prepare(scene, cameras, seed=seed), ctx)
-
-    return [Control("rate_mm_h", *_range(lo, RAIN_RATE_RANGE_MM_H[1], cfg.rate_mm_h), cfg.rate_mm_h, rebuild)]
-
-
-def snowfall_controls(layer: FallingLayer, *, scene, cameras, seed: int) -> list[Control]:
-    """count: the first `count` flakes of the prepared population (0 .. its size; more would need
-    the Snowfall config, which the layer does not keep)."""
-    n = len(layer.pop)
-    if n == 0:  # nothing to thin out
-        return []
-    ctx = PreviewContext(scene, tuple(cameras), seed)
-
-    def rebuild(v: float) -> FallingLayer:
-        pop = first_particles(layer.pop, int(round(v)))
-        new = with_population(layer, pop)
-        if new is None:  # the mean drift of fewer flakes points elsewhere: a new fall map
-            new = FallingLayer(layer.name, scene, pop, layer.look, layer.box_m, layer.box_ahead_m)
-        return bind_context(new, ctx)
-
-    return [Control("count", 0.0, float(n), float(n), rebuild)]
-
-
-ITEM_ADAPTERS.extend([
-    (FloodLayer, flood_items),
-    (SnowLayer, snow_items),
-    (FallingLayer, falling_items),  # rain too (RainLayer is one)
-])
-CONTROL_ADAPTERS.extend([
-    (FloodLayer, flood_controls),
-    (SnowLayer, snow_controls),
-    (RainLayer, rain_controls),  # before FallingLayer, which it is
-    (FallingLayer, snowfall_controls),
-])
+ITEM_ADAPTERS.append((FloodLayer, flood_items))
+CONTROL_ADAPTERS.append((FloodLayer, flood_controls))
