@@ -8,18 +8,59 @@ type hint. `render.tracer.Tracer` is the one `RayQueries`; `scene.Scene` is the 
 `scene.appearance.MeshAppearance` and `scene.field_scene.FieldAppearance` are `Appearance`s.
 
 Everything here is a frozen dataclass of arrays or a `typing.Protocol`: no behaviour beyond a
-few accessors, no imports of geoweather above `rays` and `cameras` (and those for types only).
+few accessors, and no import of geoweather at all (a leaf, as DESIGN.md draws it): the ray
+queries' results and the camera are the protocols `HitsView` and `CameraView`, which
+`rays.Hits` and `cameras.Camera` satisfy.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .cameras import Camera
-    from .rays import Hits
+
+# --- what the rays and the camera are, as far as a weather reads them -----------------------------
+class HitsView(Protocol):
+    """Closest hits of N rays (`rays.Hits`): misses have t = inf, face = -1, normal = 0.
+
+    t (N,) float32; face (N,) int64; bary (N, 2) float32; normal (N, 3) float32 unit geometric
+    normal; point (N, 3) float32; hit (N,) bool; take(idx) the hits at a mask or ids (a copy)."""
+
+    t: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray: ...
+
+    def __len__(self) -> int: ...
+
+    def take(self, idx: np.ndarray) -> "HitsView": ...
+
+
+class CameraView(Protocol):
+    """A pinhole camera (`cameras.Camera`): OpenCV axes, camera-to-world c2w (4, 4), pixel centres
+    at +0.5. rays() -> origin (3,) float32 and unit dirs (H, W, 3) float32; pixel_dirs(px, py)
+    -> (N, 3) unit dirs through pixel coordinates px, py (N,)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def origin(self) -> np.ndarray: ...
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def pixel_dirs(self, px: np.ndarray, py: np.ndarray) -> np.ndarray: ...
+
+    def resized(self, width: int, height: int) -> "CameraView": ...
 
 
 # --- what a weather may ask of the rays --------------------------------------------------------
@@ -43,7 +84,7 @@ class Medium:
 class Intersector(Protocol):
     """Closest-hit and occlusion queries over a mesh (`rays.RayCaster`, or a tracer)."""
 
-    def intersect(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> "Hits":
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> HitsView:
         """origins (N, 3) or (3,), dirs (N, 3) unit float32 -> closest hits."""
         ...
 
@@ -95,9 +136,9 @@ class Appearance(Protocol):
     @property
     def fused_sky(self) -> bool: ...
 
-    def shade(self, tracer: "RayQueries", origins: np.ndarray, dirs: np.ndarray, hits: "Hits") -> np.ndarray: ...
+    def shade(self, tracer: "RayQueries", origins: np.ndarray, dirs: np.ndarray, hits: HitsView) -> np.ndarray: ...
 
-    def albedo(self, hits: "Hits") -> np.ndarray: ...
+    def albedo(self, hits: HitsView) -> np.ndarray: ...
 
 
 class FusedAppearance(Appearance, Protocol):
@@ -105,7 +146,7 @@ class FusedAppearance(Appearance, Protocol):
     every hit, answers misses with the sky and leaves rays marked `known` (N,) bool as `out`
     (N, 3) float32 holds them. The tracer calls it only when `fused_sky` is True."""
 
-    def shade_sky(self, tracer: "RayQueries", dirs: np.ndarray, hits: "Hits", *, out: np.ndarray | None = None,
+    def shade_sky(self, tracer: "RayQueries", dirs: np.ndarray, hits: HitsView, *, out: np.ndarray | None = None,
                   known: np.ndarray | None = None) -> np.ndarray: ...
 
 
@@ -150,18 +191,18 @@ class RayQueries(Intersector, Protocol):
     scene: SceneView
     media: list[Medium]
 
-    def labels_of(self, hits: "Hits") -> np.ndarray: ...
+    def labels_of(self, hits: HitsView) -> np.ndarray: ...
 
     def sky(self, dirs: np.ndarray) -> np.ndarray: ...
 
-    def albedo(self, hits: "Hits") -> np.ndarray: ...
+    def albedo(self, hits: HitsView) -> np.ndarray: ...
 
-    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: "Hits", *,
+    def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: HitsView, *,
                    known: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray: ...
 
     def attenuate(self, rgb: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
 
-    def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> tuple[np.ndarray, "Hits"]: ...
+    def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax: float | np.ndarray = np.inf) -> tuple[np.ndarray, HitsView]: ...
 
 
 # --- what a weather hands the renderer -----------------------------------------------------------
@@ -227,12 +268,16 @@ class FrameBuffers:
     w: int
     origins: np.ndarray
     dirs: np.ndarray
-    hits: "Hits"
+    hits: HitsView
     rgb: np.ndarray
     depth: np.ndarray
     labels: np.ndarray
     media_dist: np.ndarray
     masks: dict[str, np.ndarray] = field(default_factory=dict)
+    surface_rgb: np.ndarray | None = None
+    """(N, 3) the radiance the primary shading gave: the array `rgb` was before any interface
+    replaced it (an interface that edits `rgb` in place edits this too); secondary rays reuse it
+    (the flood's `ScreenCache`). None: `rgb` is it."""
 
     @property
     def n(self) -> int:
@@ -246,20 +291,49 @@ class FrameBuffers:
 
 
 @dataclass(frozen=True)
+class AARequest:
+    """What an interface asks the compositor's anti-aliasing stage to resample (returned by
+    `WeatherLayer.apply_interface`): score (N,) float32 per pixel of the frame's buffers (its
+    need for more samples; 0: none), of which the up to `budget` highest above `min_score` get a
+    regular k x k grid of sub-pixel rays, each traced through all of the frame's stages."""
+
+    score: np.ndarray
+    budget: int
+    k: int
+    min_score: float = 0.0
+
+
+@dataclass(frozen=True)
+class SubSamples:
+    """The buffers being rendered are the k x k sub-samples of some pixels of `parent` (the
+    compositor's anti-aliasing stage): pixels (M,) flat ids into `parent`; the buffers are an
+    image of h = k rows by w = M k columns, pixel p's k x k tile at columns p k .. p k + k - 1
+    (row-major: ray r (M k) + p k + c is sub-sample (r, c) of pixel p); each covers 1/k of a
+    pixel on each axis."""
+
+    pixels: np.ndarray
+    k: int
+    parent: FrameBuffers
+
+
+@dataclass(frozen=True)
 class FrameContext:
     """What a hook may ask about the frame being rendered."""
 
     tracer: RayQueries
-    camera: "Camera"  # at the supersampled resolution of `buf`
+    camera: CameraView  # at the supersampled resolution of `buf`
     t: float
     seed: int
     frame_index: int
     camera_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """World velocity of the camera centre, m/s (motion blur of streaks relative to the camera);
     part of the frame's inputs, like the camera itself (simulate derives it from the path)."""
+    subsamples: SubSamples | None = None
+    """Set when the buffers are the anti-aliasing stage's sub-samples of the frame's pixels;
+    None for the frame's own buffers."""
 
 
 __all__ = [
-    "Appearance", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "Intersector", "Medium", "ParticleLayer",
-    "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SunModel",
+    "AARequest", "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "ParticleLayer",
+    "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SubSamples", "SunModel",
 ]

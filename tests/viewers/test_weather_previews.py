@@ -1,4 +1,4 @@
-"""The weather layers in the viewer (`viewers.weather_previews`): the water mesh is the renderer's
+"""The weather layers in the viewer (`viewers.previews.ROOM`, one module per weather room): the water mesh is the renderer's
 wave surface, the level slider translates it without a new ground fit, the snow item is the
 cover the renderer traces, rain and flakes are the renderer's particles at t, and a flood's
 water is drawn on the pixels where the renderer's frame has water."""
@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 import geoweather as gw
-import geoweather.geometry.basin as basin_mod
-import geoweather.weather.flood.flood as flood_mod
+import geoweather.weather.flood.stages as stages_mod
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
 from geoweather.conventions import linear_to_srgb
@@ -19,7 +18,7 @@ from geoweather.render.compositor import render_frame
 from geoweather.render.tracer import Tracer
 from geoweather.weather.precipitation.shelter import PARTICLE_TOL_M
 from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS
-from viewers import weather_previews as wp
+from viewers.previews import flood as wp
 from viewers.app import Viewer, ViewOptions
 from viewers.preview import PreviewContext, context_of, has_preview, preview_controls, preview_items
 
@@ -138,8 +137,8 @@ def test_the_level_slider_moves_the_water_by_exactly_delta_without_refitting(roo
         def no_refit(*a, **k):
             raise AssertionError("the level slider must not fit the ground again")
 
-        monkeypatch.setattr(flood_mod, "fit_ground_plane", no_refit)
-        monkeypatch.setattr(flood_mod, "ground_height_map", no_refit)
+        monkeypatch.setattr(stages_mod, "fit_ground_plane", no_refit)
+        monkeypatch.setattr(stages_mod, "basin_height_map", no_refit)
         # nor evaluate the waves again: the same field at the same t is a translation
         monkeypatch.setattr(waves, "height", lambda *a, **k: pytest.fail("waves evaluated again for a level change"))
         delta = 0.75
@@ -186,8 +185,7 @@ def test_a_rebuilt_flood_is_the_flood_prepare_would_make(roof, cams, mode):
 def test_basin_level_changes_the_wet_cells_from_the_stored_height_map(roof, cams, monkeypatch):
     layer = gw.Flood(mode="basin", level_m=0.3, sources_xy=(4.0, 4.0)).prepare(roof, cams, seed=SEED)
     c = controls(layer, roof, cams)
-    monkeypatch.setattr(basin_mod, "ground_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
-    monkeypatch.setattr(flood_mod, "ground_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
+    monkeypatch.setattr(stages_mod, "basin_height_map", lambda *a, **k: pytest.fail("height map sampled again"))
     assert not c["level_m"].rebuild(-0.1).surface.wet.any()
     assert c["level_m"].rebuild(0.5).surface.wet.all()
 
@@ -356,3 +354,16 @@ def test_the_gallery_pairs_snow_with_snowfall_and_shows_the_water():
         assert [c for c in v.controls(0)] == ["level_m", "wave_amplitude_m"]
     finally:
         v.close()
+
+
+# --- one preview module per room, found by the room's name -----------------------------------------
+def test_every_room_with_a_preview_module_is_loaded_by_name():
+    from viewers import previews
+
+    names = previews.room_modules()
+    assert names == ["viewers.previews.flood", "viewers.previews.precipitation", "viewers.previews.snow"]
+    import geoweather.weather.flood.flood as fl
+    from viewers.preview import ITEM_ADAPTERS
+
+    assert any(cls is fl.FloodLayer for cls, _ in ITEM_ADAPTERS)
+    assert len(ITEM_ADAPTERS) == len({cls for cls, _ in ITEM_ADAPTERS})  # each registered once

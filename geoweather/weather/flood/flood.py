@@ -6,7 +6,8 @@ time-animated height field (`physics.waves`); primary rays meet it in closed for
 safeguarded Newton steps; reflection and refraction rays are Embree rays shaded like primary ones
 (`weather.water`). In basin mode the water stands only where the ground below the level is
 connected to a source or to the scene's border (`geometry.basin`). Adaptive anti-aliasing
-re-samples only the pixels on or next to water that need it (`weather.water_aa`).
+re-samples only the pixels on or next to water that need it: the interface scores them
+(`water_aa`) and the compositor's anti-aliasing stage re-renders them (`render.antialias`).
 """
 from __future__ import annotations
 
@@ -17,15 +18,15 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
-from ...geometry.basin import flood_fill, ground_height_map
-from ...geometry.planes import Plane, fit_ground_plane
+from ...geometry.planes import Plane
 from ...physics.optics import LOBE_RULES
-from ...physics.waves import WaveSpec, height, make_wave_field
+from ...physics.waves import height
 from ...cameras import Camera
-from ...contracts import SceneView
+from ...contracts import AARequest, FrameBuffers, FrameContext, SceneView
 from ..base import WeatherConfig, WeatherLayer, register
-from .water import WATER, Interleave, ScreenCache, WaterOptics, WaterSurface, plane_extent, trace_through_water
-from .water_aa import aa_scores, select_pixels, subpixel_offsets
+from . import stages
+from .water import WATER, Interleave, ScreenCache, WaterSurface, trace_through_water
+from .water_aa import MIN_CONTRAST, aa_scores
 
 MODES = ("plane", "basin")
 FAR_FIELDS = ("scene", "infinite")
@@ -148,58 +149,16 @@ class Flood(WeatherConfig):
         return cls(lobe_rule="climatenerf", lobe_points=5, **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
-        up = np.asarray(scene.up, np.float64)
-        fit = None
-        if self.ground_plane is not None:
-            ground = Plane(np.asarray(self.ground_plane[:3]), self.ground_plane[3])
-            if abs(ground.normal @ up) < 1e-3:
-                raise ConfigError("flood.ground_plane: the normal is horizontal; a vertical plane holds no water")
-            if ground.normal @ up < 0:  # orient toward the sky
-                ground = Plane(-ground.normal, -ground.offset)
-        elif getattr(scene, "ground_reference", "floor") != "floor":
-            # No ground below the cameras (a head on a wall): the level is relative to what the
-            # scene has, z = 0 of its scene frame (its lowest surface), and describe() says so.
-            ground = Plane(up, 0.0)
-        else:
-            fit = fit_ground_plane(scene.vertices, scene.faces, scene.face_labels, up=up, seed=seed,
-                                   where="flood.ground_plane", scene_name=scene.name)
-            ground = fit.plane
+        """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
+        ground, fit, ground_from = stages.ground_plane(self, scene, seed=seed)
         level_plane = ground.shifted(self.level_m)
-        e1, e2 = level_plane.frame()
-        w3 = np.array([self.wind_dir[0], self.wind_dir[1], 0.0])
-        wind = np.array([w3 @ e1, w3 @ e2])
-        if np.linalg.norm(wind) < 1e-9:  # wind along the plane normal (a tilted plane): any direction
-            wind = np.array([1.0, 0.0])
-        field = make_wave_field(WaveSpec(self.wave_frequency_per_m, self.wave_amplitude_m, tuple(wind), int(self.n_waves)), seed=seed)
-        opt = WaterOptics(np.asarray(self.color, np.float32), float(self.beta_c_per_m), float(self.ior),
-                          float(self.lobe_sharpness), None if self.reflectance is None else float(self.reflectance),
-                          int(self.lobe_points), self.lobe_rule)
+        field = stages.wave_field(self, level_plane, seed=seed)
         wet = wet_map = None
         if self.mode == "basin":
-            from scipy import ndimage
-
-            wet_map = ground_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
-            sources = None
-            if self.sources_xy is not None:
-                xy = np.asarray(self.sources_xy, np.float64).reshape(-1, 2)
-                pts = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
-                i, j, inside = wet_map.cell_of(wet_map.plane_coords(pts))
-                if not inside.all():
-                    x, y = xy[int(np.flatnonzero(~inside)[0])]
-                    raise ConfigError(f"flood.sources_xy: ({x:g}, {y:g}) lies outside the scene's ground map")
-                sources = np.stack([i, j], 1)
-            wet = flood_fill(wet_map.heights, self.level_m, sources=sources)
-            # Grown by one cell so that the shoreline comes from the geometry (the depth test
-            # against the rising ground), not from the map's cell edges.
-            wet = ndimage.binary_dilation(wet)
-        extent = None
-        if self.far_field == "scene":  # the scene's bounding box, seen on the water plane
-            extent = plane_extent(level_plane, scene.bounds)
-        surface = WaterSurface(level_plane, field, opt, wet=wet, wet_map=wet_map,
-                               wet_outside=self.mode == "basin" and self.sources_xy is None, extent=extent)
-        return FloodLayer(self, surface, ground=ground, fit=fit,
-                          ground_from=None if fit is not None or self.ground_plane is not None
-                          else f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}")
+            wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
+            wet = stages.basin_wet(wet_map, self.level_m, stages.basin_sources(self.sources_xy, wet_map))
+        surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map)
+        return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
 
 
 def _pixel_rad(camera) -> float:
@@ -219,24 +178,44 @@ class FloodLayer(WeatherLayer):
         self.ground_from = ground_from
         """Where the ground came from when neither fitted nor given (the scene frame's z = 0)."""
 
-    def apply_interface(self, ctx, buf) -> None:
-        """Replace what primary rays see where they meet the water (or start under it)."""
+    def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> AARequest | None:
+        """Replace what primary rays see where they meet the water (or start under it); -> the
+        water's anti-aliasing scores (`water_aa`), for the compositor's anti-aliasing stage to
+        resample (None: no water in view, no budget, or these are its sub-samples already)."""
         cfg = self.config
-        screen = ScreenCache(ctx.camera, buf.rgb, buf.hits.point, buf.hits.normal, buf.hits.hit) if cfg.reuse_frame_shading else None
-        il = Interleave.image(buf.h, buf.w) if cfg.sigma_interleave else None
-        ripples = self._ripples(ctx.tracer.layers)
+        sub = ctx.subsamples
+        frame = buf if sub is None else sub.parent  # the frame whose shading secondary rays reuse
+        screen = None
+        if cfg.reuse_frame_shading:
+            shaded = frame.rgb if frame.surface_rgb is None else frame.surface_rgb
+            screen = ScreenCache(ctx.camera, shaded, frame.hits.point, frame.hits.normal, frame.hits.hit)
+        il = None
+        if cfg.sigma_interleave:
+            il = Interleave.image(buf.h, buf.w) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k)
+        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
-                                  interleave=il, screen=screen, ripples=ripples,
-                                  pixel_rad=_pixel_rad(ctx.camera))
+                                  interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
+                                  pixel_rad=pixel_rad)
         if not res.through.any():  # no water in view: nothing more to do
-            return
+            return None
         buf.rgb = res.rgb
         buf.depth = np.where(res.surface, res.depth, buf.depth).astype(np.float32)
         buf.labels = np.where(res.surface, np.uint8(WATER), buf.labels).astype(np.uint8)
         # A new array: buf.media_dist may share memory with buf.hits.t.
         buf.media_dist = res.media_dist
         buf.mask("water")[res.through] = 1.0
-        self._antialias(ctx, buf, res, screen, ripples)
+        return self._aa_request(buf, res) if sub is None else None
+
+    def _aa_request(self, buf: FrameBuffers, res) -> AARequest | None:
+        """Pixels on or next to water whose contrast or normal change asks for k x k sub-samples,
+        up to aa_budget of the frame."""
+        k = int(self.config.aa_samples)
+        budget = int(self.config.aa_budget * buf.n)
+        if k <= 1 or budget == 0:
+            return None
+        h, w = buf.h, buf.w
+        score = aa_scores(buf.rgb.reshape(h, w, 3), res.through.reshape(h, w), res.normals.reshape(h, w, 3))
+        return AARequest(score.reshape(-1), budget, k, MIN_CONTRAST)
 
     def interface_depth_labels(self, ctx, buf) -> None:
         """`apply_interface`'s depth, labels and water mask without its colour: where primary
@@ -262,37 +241,6 @@ class FloodLayer(WeatherLayer):
             return sum(grads[1:], grads[0]) if grads else None
 
         return ripples
-
-    def _antialias(self, ctx, buf, res, screen, ripples=None) -> None:
-        """Re-render the pixels that need it with k x k sub-pixel rays (the whole pipeline: scene
-        hit, shading, water, camera media), averaged into the pixel; their media are applied here,
-        so their media_dist becomes 0."""
-        k = int(self.config.aa_samples)
-        budget = int(self.config.aa_budget * buf.n)
-        if k <= 1 or budget == 0:
-            return
-        h, w = buf.h, buf.w
-        score = aa_scores(buf.rgb.reshape(h, w, 3), res.through.reshape(h, w), res.normals.reshape(h, w, 3))
-        idx = select_pixels(score, budget)
-        if len(idx) == 0:
-            return
-        tracer, cam = ctx.tracer, ctx.camera
-        rows, cols = np.divmod(idx, w)
-        off = subpixel_offsets(k)
-        px = (cols[:, None] + off[None, :, 0]).reshape(-1)
-        py = (rows[:, None] + off[None, :, 1]).reshape(-1)
-        d = cam.pixel_dirs(px, py)
-        o = cam.origin.astype(np.float32)
-        ob = np.broadcast_to(o, d.shape)
-        hits = tracer.intersect(o, d)
-        il = Interleave.subpixels(len(idx), k) if self.config.sigma_interleave else None
-        sub = trace_through_water(tracer, self.surface, ob, d, hits, None, ctx.t, interleave=il, screen=screen,
-                                  ripples=ripples, pixel_rad=_pixel_rad(cam) / k)  # a sub-pixel's footprint
-        out = tracer.attenuate(sub.rgb, ob, d, sub.media_dist) if tracer.media else sub.rgb
-        kk = k * k
-        buf.rgb[idx] = out.reshape(-1, kk, 3).mean(axis=1)
-        buf.media_dist[idx] = 0.0
-        buf.mask("water")[idx] = sub.through.reshape(-1, kk).mean(axis=1)
 
     def submerged(self, points: np.ndarray, t: float) -> np.ndarray:
         """(N,) bool: points below the wavy surface at time t, where water stands."""
