@@ -190,21 +190,26 @@ def fog_blend(radiance: np.ndarray, tau: np.ndarray, color: np.ndarray) -> np.nd
 
 # --- the fast path of a homogeneous layer (fog without falloff, the rain's medium) ------------------
 
+@numba.njit(cache=True)
+def _layer_tu(z0, d, dist, sigma, top_m, far_m):
+    """One ray's (T, 1 - T) float32 through a homogeneous layer: float64 length and optical
+    depth as `layer_length`, as `fog_blend` casts them."""
+    s = min(dist, far_m)
+    if z0 < top_m:  # inside the layer: up to the top when rising, else the whole segment
+        length = min(s, (top_m - z0) / d) if d > 0 else s
+    else:  # above it: only a descending ray enters, at t_top
+        length = max(s - (top_m - z0) / d, 0.0) if d < 0 else 0.0
+    t = np.float32(math.exp(-min(sigma * length, _TAU_OPAQUE)))
+    return t, np.float32(1.0) - t
+
+
 @numba.njit(parallel=True, cache=True)
 def _layer_blend_kernel(radiance, oz, oz_stride, dz, dist, sigma, top_m, far_m, color, out):
-    """`fog_blend(radiance, optical_depth_layer(...), color)` per ray, fused: float64 length and
-    optical depth as `layer_length`, float32 blend as `fog_blend`. oz_stride 0: one origin."""
+    """`fog_blend(radiance, optical_depth_layer(...), color)` per ray, fused (`_layer_tu`),
+    float32 blend as `fog_blend`. oz_stride 0: one origin."""
     n = radiance.shape[0]
     for i in numba.prange(n):
-        z0 = oz[i * oz_stride]
-        d = dz[i]
-        s = min(dist[i], far_m)
-        if z0 < top_m:  # inside the layer: up to the top when rising, else the whole segment
-            length = min(s, (top_m - z0) / d) if d > 0 else s
-        else:  # above it: only a descending ray enters, at t_top
-            length = max(s - (top_m - z0) / d, 0.0) if d < 0 else 0.0
-        t = np.float32(math.exp(-min(sigma * length, _TAU_OPAQUE)))
-        u = np.float32(1.0) - t
+        t, u = _layer_tu(oz[i * oz_stride], dz[i], dist[i], sigma, top_m, far_m)
         for c in range(3):
             out[i, c] = radiance[i, c] * t + color[c] * u
 
@@ -230,47 +235,54 @@ def layer_blend(radiance: np.ndarray, sigma: float, top_m: float, origin_z: np.n
     return out
 
 
+@numba.njit(cache=True)
+def _layers_ray(L0, L1, L2, z0, vz, end, sigma, top, far, color, b):
+    """One ray's radiance (L0, L1, L2) through homogeneous layers, far to near (the body of
+    `composite_layers`). b: (2 + 2m,) scratch for the ray's breaks. -> (L0, L1, L2) float64."""
+    m = sigma.shape[0]
+    b[0], b[1] = 0.0, end
+    k = 2
+    for q in range(m):
+        t_top = (top[q] - z0) / vz if vz != 0.0 else np.inf
+        b[k] = min(t_top, end) if t_top > 0.0 else end
+        b[k + 1] = min(far[q], end)
+        k += 2
+    b.sort()
+    for j in range(k - 2, -1, -1):  # far to near
+        a, c = b[j], b[j + 1]
+        if not c > a:
+            continue
+        mid = a + 1.0 if c == np.inf else 0.5 * (a + c)
+        tot, c0, c1, c2, n_inf, i0, i1, i2 = 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0
+        for q in range(m):
+            if sigma[q] > 0.0 and mid < far[q] and z0 + mid * vz < top[q]:
+                if c == np.inf:
+                    n_inf += 1
+                    i0 += color[q, 0]
+                    i1 += color[q, 1]
+                    i2 += color[q, 2]
+                else:
+                    tau = sigma[q] * (c - a)
+                    tot += tau
+                    c0 += tau * color[q, 0]
+                    c1 += tau * color[q, 1]
+                    c2 += tau * color[q, 2]
+        if n_inf > 0:  # an infinite interval: the colour of the media there, nothing behind
+            L0, L1, L2 = i0 / n_inf, i1 / n_inf, i2 / n_inf
+        elif tot > 0.0:
+            t = math.exp(-tot)
+            u = (1.0 - t) / tot
+            L0, L1, L2 = L0 * t + c0 * u, L1 * t + c1 * u, L2 * t + c2 * u
+    return L0, L1, L2
+
+
 @numba.njit(parallel=True, cache=True)
 def _composite_layers_nb(radiance, oz, dz, dist, sigma, top, far, color, scratch, out):
-    n, m = radiance.shape[0], sigma.shape[0]
+    n = radiance.shape[0]
     o_step = 1 if oz.shape[0] > 1 else 0
     for i in numba.prange(n):
-        z0, vz, end = oz[i * o_step], dz[i], dist[i]
-        b = scratch[i]  # (2 + 2m,) this ray's breaks: no allocation in the loop
-        b[0], b[1] = 0.0, end
-        k = 2
-        for q in range(m):
-            t_top = (top[q] - z0) / vz if vz != 0.0 else np.inf
-            b[k] = min(t_top, end) if t_top > 0.0 else end
-            b[k + 1] = min(far[q], end)
-            k += 2
-        b.sort()
-        L0, L1, L2 = float(radiance[i, 0]), float(radiance[i, 1]), float(radiance[i, 2])
-        for j in range(k - 2, -1, -1):  # far to near
-            a, c = b[j], b[j + 1]
-            if not c > a:
-                continue
-            mid = a + 1.0 if c == np.inf else 0.5 * (a + c)
-            tot, c0, c1, c2, n_inf, i0, i1, i2 = 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0
-            for q in range(m):
-                if sigma[q] > 0.0 and mid < far[q] and z0 + mid * vz < top[q]:
-                    if c == np.inf:
-                        n_inf += 1
-                        i0 += color[q, 0]
-                        i1 += color[q, 1]
-                        i2 += color[q, 2]
-                    else:
-                        tau = sigma[q] * (c - a)
-                        tot += tau
-                        c0 += tau * color[q, 0]
-                        c1 += tau * color[q, 1]
-                        c2 += tau * color[q, 2]
-            if n_inf > 0:  # an infinite interval: the colour of the media there, nothing behind
-                L0, L1, L2 = i0 / n_inf, i1 / n_inf, i2 / n_inf
-            elif tot > 0.0:
-                t = math.exp(-tot)
-                u = (1.0 - t) / tot
-                L0, L1, L2 = L0 * t + c0 * u, L1 * t + c1 * u, L2 * t + c2 * u
+        L0, L1, L2 = _layers_ray(float(radiance[i, 0]), float(radiance[i, 1]), float(radiance[i, 2]), oz[i * o_step],
+                                 dz[i], dist[i], sigma, top, far, color, scratch[i])
         out[i, 0], out[i, 1], out[i, 2] = L0, L1, L2
 
 
@@ -292,3 +304,77 @@ def composite_layers(radiance: np.ndarray, origin_z: np.ndarray, dir_z: np.ndarr
                          np.ascontiguousarray(dist, np.float64).reshape(-1), sig, top, far, col,
                          np.empty((len(rgb), 2 + 2 * len(sig))), out)
     return out
+
+
+# --- a premultiplied layer over the frame, each through the media at its own depth ---------------
+@numba.njit(parallel=True, cache=True)
+def _over_layer_kernel(rgb, color, alpha, oz, oz_stride, dz, dist, sigma, top_m, far_m, fog):
+    """`over_through_layers` for one layer, in place; pixels with alpha 0 are left as they are."""
+    n = rgb.shape[0]
+    one = np.float32(1.0)
+    for i in numba.prange(n):
+        a = alpha[i]
+        if not a > 0:
+            continue  # no particle here: rgb (1 - 0) + (M(0) - M(0)) is rgb exactly
+        t, u = _layer_tu(oz[i * oz_stride], dz[i], dist[i], sigma, top_m, far_m)
+        keep = one - a
+        for c in range(3):
+            s = fog[c] * u  # M(0): what the medium scatters in in front of the particle
+            rgb[i, c] = rgb[i, c] * keep + ((color[i, c] * t + s) - keep * s)
+
+
+@numba.njit(parallel=True, cache=True)
+def _over_layers_kernel(rgb, color, alpha, oz, dz, dist, sigma, top, far, fog, scratch):
+    """`over_through_layers` for several layers, in place: both M(C) and M(0) of a pixel in one
+    visit (`_layers_ray` twice over the same breaks), float32 as `composite_layers` returns them."""
+    n = rgb.shape[0]
+    o_step = 1 if oz.shape[0] > 1 else 0
+    one = np.float32(1.0)
+    for i in numba.prange(n):
+        a = alpha[i]
+        if not a > 0:
+            continue
+        z0 = oz[i * o_step]
+        f0, f1, f2 = _layers_ray(float(color[i, 0]), float(color[i, 1]), float(color[i, 2]), z0, dz[i], dist[i],
+                                 sigma, top, far, fog, scratch[numba.get_thread_id()])
+        s0, s1, s2 = _layers_ray(0.0, 0.0, 0.0, z0, dz[i], dist[i], sigma, top, far, fog, scratch[numba.get_thread_id()])
+        keep = one - a
+        rgb[i, 0] = rgb[i, 0] * keep + (np.float32(f0) - keep * np.float32(s0))
+        rgb[i, 1] = rgb[i, 1] * keep + (np.float32(f1) - keep * np.float32(s1))
+        rgb[i, 2] = rgb[i, 2] * keep + (np.float32(f2) - keep * np.float32(s2))
+
+
+def over_through_layers(rgb: np.ndarray, color: np.ndarray, alpha: np.ndarray, origin_z: np.ndarray,
+                        dir_z: np.ndarray, dist: np.ndarray, layers) -> None:
+    """Over-composite a premultiplied layer (color (N, 3), alpha (N,), at distance dist (N,)
+    along each ray) onto rgb (N, 3) float32, in place, each through the homogeneous layers
+    `layers` ((sigma, top_m, far_m, color) per medium, sigma > 0) at its own distance:
+    rgb (1 - a) + M_d(C) - (1 - a) M_d(0), M_d the media over [0, d] (affine in the radiance:
+    M(L) = T L + S, so this is T C + a S, a particle fogged like a surface at its depth). One
+    pass over the pixels with alpha > 0, bit for bit the two-call form
+    rgb (1 - a) + (M(C) - (1 - a) M(0)) of `layer_blend` (one layer) or `composite_layers`
+    (several); origin_z (N,) or (1,) (one origin), dir_z (N,)."""
+    n = len(rgb)
+    if rgb.dtype != np.float32 or not rgb.flags.c_contiguous or rgb.shape != (n, 3):
+        raise ValueError("over_through_layers: rgb must be a C-contiguous (N, 3) float32 array (it is written in place)")
+    if n == 0 or not layers:
+        if n and not layers:
+            raise ValueError("over_through_layers: no layers (composite without media directly)")
+        return
+    col = np.ascontiguousarray(color, np.float32).reshape(n, 3)
+    a = np.ascontiguousarray(alpha, np.float32).reshape(n)
+    oz = np.ascontiguousarray(origin_z, np.float64).reshape(-1)
+    if oz.shape[0] not in (1, n):
+        raise ValueError(f"over_through_layers: origin_z has {oz.shape[0]} entries for {n} rays")
+    dz = np.ascontiguousarray(dir_z, np.float64).reshape(n)
+    d = np.ascontiguousarray(dist, np.float64).reshape(n)
+    if len(layers) == 1:
+        sig, top, far, fog = layers[0]
+        _over_layer_kernel(rgb, col, a, oz, 0 if oz.shape[0] == 1 else 1, dz, d, float(sig), float(top), float(far),
+                           np.ascontiguousarray(fog, np.float32).reshape(3))
+        return
+    sig = np.array([float(x[0]) for x in layers], np.float64)
+    top = np.array([float(x[1]) for x in layers], np.float64)
+    far = np.array([float(x[2]) for x in layers], np.float64)
+    fog = np.array([np.asarray(x[3], np.float64).reshape(3) for x in layers], np.float64).reshape(-1, 3)
+    _over_layers_kernel(rgb, col, a, oz, dz, d, sig, top, far, fog, np.empty((numba.config.NUMBA_NUM_THREADS, 2 + 2 * len(sig))))

@@ -132,27 +132,13 @@ def rasterize_splats(splats: ParticleSplats, camera: Camera, scene_depth: np.nda
 
 
 def composite_particles(tracer: Tracer, buf: FrameBuffers, part: ParticleLayer) -> None:
-    """Over-composite a premultiplied particle layer; media attenuate it at its own depth."""
-    color = part.color.reshape(-1, 3)
+    """Over-composite a premultiplied particle layer; media fog it at its own depth, as a
+    surface there (`Tracer.attenuate_over`: one pass, no un-premultiplied colour;
+    `composite_particles_reference` gathers, un-premultiplies and re-premultiplies)."""
     alpha = part.alpha.reshape(-1).astype(np.float32)
     if not alpha.any():
         return
-    if not tracer.media:
-        # Whole-frame arithmetic (no gathers): where alpha is 0 the premultiplied colour is 0
-        # too, so those pixels come out unchanged, exactly.
-        buf.rgb *= 1.0 - alpha[:, None]
-        buf.rgb += color
-        np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
-        return
-    # With a medium: a particle's radiance fogs like a surface at its depth, a (T c_p + (1 - T)
-    # c_fog). Media are affine in the radiance (Beer-Lambert with in-scattering, M(L) = T L + S,
-    # and so is any chain of them), so M(C) - (1 - a) M(0) = T C + a S over the whole frame with
-    # premultiplied C: no gathers (`composite_particles_reference` gathers and un-premultiplies).
-    depth = part.depth.reshape(-1)
-    fogged = tracer.attenuate(color, buf.origins, buf.dirs, depth)
-    in_scatter = tracer.attenuate(np.zeros_like(color), buf.origins, buf.dirs, depth)
-    buf.rgb *= 1.0 - alpha[:, None]
-    buf.rgb += fogged - (1.0 - alpha[:, None]) * in_scatter
+    tracer.attenuate_over(buf.rgb, part.color.reshape(-1, 3), alpha, buf.origins, buf.dirs, part.depth.reshape(-1))
     np.maximum(buf.mask("particles"), alpha, out=buf.mask("particles"))
 
 

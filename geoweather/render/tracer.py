@@ -181,6 +181,36 @@ class Tracer:
             return composite_layers(rgb, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
         return composite_media(media, rgb, origins, dirs, dist)
 
+    def attenuate_over(self, rgb: np.ndarray, color: np.ndarray, alpha: np.ndarray, origins: np.ndarray,
+                       dirs: np.ndarray, dist: np.ndarray) -> None:
+        """Over-composite a premultiplied layer (color (N, 3), alpha (N,), at distance dist (N,)
+        along each ray, inf where alpha is 0) onto rgb (N, 3) float32 in place, fogged by every
+        medium in front of it like a surface there: rgb (1 - a) + M(C) - (1 - a) M(0), M
+        `attenuate` over [0, dist] (media are affine in the radiance, so this is T C + a S and
+        needs no un-premultiplied colour). Homogeneous layers: one fused pass over the pixels with
+        alpha > 0 (`physics.media.over_through_layers`, bit for bit the two `attenuate` calls);
+        other media: the two calls, on those pixels only."""
+        media = [m for m in self.media if getattr(m, "sigma", None) != 0.0]
+        if not media:  # nothing in the air: where alpha is 0 the premultiplied colour is 0, exactly
+            rgb *= 1.0 - alpha.reshape(-1, 1)
+            rgb += color
+            return
+        from ..physics.media import over_through_layers
+
+        layers = [m.layer() if hasattr(m, "layer") else None for m in media]
+        if all(x is not None for x in layers):
+            o = np.asarray(origins).reshape(-1, 3)
+            oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]  # one broadcast origin is passed as one
+            over_through_layers(rgb, color, alpha, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
+            return
+        sel = np.flatnonzero(alpha.reshape(-1) > 0)
+        o, d, dd = np.broadcast_to(origins, np.shape(dirs))[sel], np.asarray(dirs)[sel], np.asarray(dist).reshape(-1)[sel]
+        c = np.asarray(color, np.float32).reshape(-1, 3)[sel]
+        fogged = self.attenuate(c, o, d, dd)
+        in_scatter = self.attenuate(np.zeros_like(c), o, d, dd)
+        keep = 1.0 - alpha.reshape(-1)[sel, None]
+        rgb[sel] = rgb[sel] * keep + (fogged - keep * in_scatter)
+
     def radiance(self, origins: np.ndarray, dirs: np.ndarray, *, tmax=np.inf) -> tuple[np.ndarray, Hits]:
         """Trace, shade and attenuate: what arrives at each origin along each ray.
 
