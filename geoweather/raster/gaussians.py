@@ -3,6 +3,7 @@
 Three paths compute the same image model:
 
 * `rasterize(..., backend="numba")` -- the fast forward pass: tiles, cut-off, early termination,
+  through the tile kernel shared with the scene splats (`raster.tiles`, the particles' rules),
   a numba `parallel=True` kernel over 16x16 tiles. No gradients.
 * `rasterize(..., backend="torch")` -- the same tiled algorithm in vectorised torch, through
   autograd (3DGS training and appearance decoders use it). Device and dtype follow the inputs.
@@ -36,12 +37,8 @@ import torch
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
 from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
+from .tiles import TILE_PX, bin_kernel, composite_kernel, finish_kernel, tile_grid, tile_order
 
-TILE_PX = 16
-"""Tiles are 16x16 pixels, as in 3DGS: small enough that a tile's depth list is short."""
-SPAN_SLACK_PX = 1e-3
-"""The fast kernel visits, per row, only the span of the cut-off ellipse, widened by this so
-that float rounding of the span never drops a pixel the ellipse test would keep."""
 
 
 # --- inputs and outputs -------------------------------------------------------------------
@@ -274,26 +271,6 @@ def _tile_rects(means2d: np.ndarray, ext: np.ndarray, valid: np.ndarray, width: 
     return (px0 // TILE_PX).astype(np.int32), (px1 // TILE_PX).astype(np.int32), on
 
 
-@numba.njit(cache=True)
-def _bin_kernel(order, t0, t1, tiles_x, n_tiles):
-    counts = np.zeros(n_tiles + 1, np.int64)
-    for g in order:
-        for ty in range(t0[g, 1], t1[g, 1] + 1):
-            for tx in range(t0[g, 0], t1[g, 0] + 1):
-                counts[ty * tiles_x + tx + 1] += 1
-    offsets = np.cumsum(counts)
-    fill = offsets[:-1].copy()
-    ids = np.empty(offsets[-1], np.int32)
-    # Visiting Gaussians nearest first makes every tile's list depth-ordered (a counting sort).
-    for g in order:
-        for ty in range(t0[g, 1], t1[g, 1] + 1):
-            for tx in range(t0[g, 0], t1[g, 0] + 1):
-                k = ty * tiles_x + tx
-                ids[fill[k]] = g
-                fill[k] += 1
-    return offsets, ids
-
-
 def bin_tiles(means2d: np.ndarray, cov2d: np.ndarray, z: np.ndarray, valid: np.ndarray, camera: Camera,
               *, settings: RasterSettings = RasterSettings(), subset: np.ndarray | None = None) -> TileBins:
     """Assign projected Gaussians (numpy, float) to the tiles their cut-off box overlaps.
@@ -307,7 +284,7 @@ def bin_tiles(means2d: np.ndarray, cov2d: np.ndarray, z: np.ndarray, valid: np.n
     ids = np.arange(len(z)) if subset is None else np.asarray(subset)
     ids = ids[on[ids]]
     order = ids[np.argsort(z[ids], kind="stable")].astype(np.int64)
-    offsets, pair_ids = _bin_kernel(order, t0, t1, tiles_x, tiles_x * tiles_y)
+    offsets, pair_ids = bin_kernel(order, np.concatenate([t0, t1], 1), tiles_x, tiles_x * tiles_y)
     return TileBins(offsets, pair_ids, tiles_x, tiles_y)
 
 
@@ -331,89 +308,6 @@ def depth_chunks(z: np.ndarray, pair_counts: np.ndarray, max_pairs: int) -> list
 
 
 # --- fast forward pass (numba) --------------------------------------------------------------
-# float32 constants keep the per-pixel arithmetic in float32 (numba promotes to float64 on a
-# Python float literal): ~20% faster, within 3e-7 of float64 on the rain benchmark frame.
-_HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
-
-
-@numba.njit(parallel=True, fastmath=False, cache=True)
-def _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, scene_z, cut2,
-                      alpha_max, t_min, tiles_x, tile_order, color_acc, trans, z_acc, done):
-    """Front-to-back compositing of binned Gaussians, one tile per task, in place.
-
-    State per pixel (color_acc, trans, z_acc, done) carries across depth chunks, so rendering
-    in chunks equals rendering at once. Within a tile the loop is Gaussian-outer, pixel-inner
-    over the Gaussian's cut-off box only: each pixel still sees its Gaussians nearest first.
-    Tiles run in `tile_order` (see `_tile_order`): each thread's share is spread over the image.
-    """
-    height, width = trans.shape
-    n_tiles = offsets.shape[0] - 1
-    for kk in numba.prange(n_tiles):
-        k = tile_order[kk]
-        x0 = (k % tiles_x) * 16
-        y0 = (k // tiles_x) * 16
-        x1 = min(x0 + 16, width) - 1
-        y1 = min(y0 + 16, height) - 1
-        n_px = (x1 - x0 + 1) * (y1 - y0 + 1)
-        n_done = 0
-        for yy in range(y0, y1 + 1):
-            for xx in range(x0, x1 + 1):
-                if done[yy, xx]:
-                    n_done += 1
-        for j in range(offsets[k], offsets[k + 1]):
-            if n_done == n_px:
-                break  # every pixel of the tile has terminated
-            g = ids[j]
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ex = ext[g, 0]
-            ey = ext[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            zg = z[g]
-            og = opac[g]
-            bx0 = max(x0, int(math.ceil(mx - ex - 0.5)))
-            bx1 = min(x1, int(math.floor(mx + ex - 0.5)))
-            by0 = max(y0, int(math.ceil(my - ey - 0.5)))
-            by1 = min(y1, int(math.floor(my + ey - 0.5)))
-            for yy in range(by0, by1 + 1):
-                dy = np.float32(yy) + _HALF - my
-                bdy = cb * dy
-                cdy2 = cc * dy * dy
-                # the cut-off ellipse's span on this row: a dx^2 + 2 b dy dx + c dy^2 <= k^2
-                # (widened by SPAN_SLACK_PX so the m2 test below, not rounding, decides)
-                disc = (cb * dy) * (cb * dy) - ca * (cc * dy * dy - cut2)
-                if disc < 0.0:
-                    continue
-                root = math.sqrt(disc)
-                sx0 = max(bx0, int(math.ceil(mx + (-cb * dy - root) / ca - 0.5 - SPAN_SLACK_PX)))
-                sx1 = min(bx1, int(math.floor(mx + (-cb * dy + root) / ca - 0.5 + SPAN_SLACK_PX)))
-                for xx in range(sx0, sx1 + 1):
-                    if done[yy, xx]:
-                        continue
-                    # depth test: the scene is in front of this Gaussian here
-                    if zg >= scene_z[yy, xx]:
-                        continue
-                    dx = np.float32(xx) + _HALF - mx
-                    m2 = (ca * dx + _TWO * bdy) * dx + cdy2
-                    if m2 > cut2:
-                        continue
-                    a = min(alpha_max, og * math.exp(-_HALF * m2))
-                    t = trans[yy, xx]
-                    w = a * t
-                    color_acc[yy, xx, 0] += w * colors[g, 0]
-                    color_acc[yy, xx, 1] += w * colors[g, 1]
-                    color_acc[yy, xx, 2] += w * colors[g, 2]
-                    z_acc[yy, xx] += w * zg
-                    t = t * (_ONE - a)
-                    trans[yy, xx] = t
-                    if t < t_min:
-                        # early termination: everything behind can add at most t < t_min
-                        done[yy, xx] = True
-                        n_done += 1
-
-
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(means, scales, quats, w2c, fx, fy, cx, cy, dilation, near, k, width, height):
     """`project` + `footprint_extents` + `_tile_rects` per Gaussian, fused, float64 inside.
@@ -494,27 +388,6 @@ def _project_numba(gaussians: Gaussians, camera: Camera, settings: RasterSetting
                            float(settings.near_m), float(settings.sigma_cutoff), camera.width, camera.height)
 
 
-def _tile_order(n_tiles: int, n_threads: int) -> np.ndarray:
-    """Tiles strided by the thread count: prange hands each thread a contiguous block of this
-    order, i.e. every n-th tile, instead of a band of the image (rain over the sky puts ~7x the
-    work in the top half of a street view, measured)."""
-    return np.concatenate([np.arange(i, n_tiles, n_threads) for i in range(max(1, n_threads))]).astype(np.int64)
-
-
-@numba.njit(parallel=True, cache=True)
-def _finish_kernel(trans, z_acc, norms):
-    """alpha = 1 - T; depth = mean z of what was composited, as distance along the ray."""
-    h, w = trans.shape
-    alpha = np.empty((h, w), np.float32)
-    depth = np.empty((h, w), np.float32)
-    for y in numba.prange(h):
-        for x in range(w):
-            a = 1.0 - trans[y, x]
-            alpha[y, x] = a
-            depth[y, x] = z_acc[y, x] / a * norms[y, x] if a > 0 else np.inf
-    return alpha, depth
-
-
 def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
                      settings: RasterSettings) -> GaussianImage:
     means2d, cov2d, conics, z, ext, t0, t1, on = _project_numba(gaussians, camera, settings)
@@ -522,19 +395,24 @@ def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
     opac = f32(gaussians.opacities)
     colors = f32(gaussians.colors)
     h, w = camera.height, camera.width
-    tiles_x, tiles_y = -(-w // TILE_PX), -(-h // TILE_PX)
+    tiles_x, tiles_y = tile_grid(w, h)
     color_acc = np.zeros((h, w, 3), np.float32)
     trans = np.ones((h, w), np.float32)
     z_acc = np.zeros((h, w), np.float32)
-    done = np.zeros((h, w), np.bool_)
-    order = _tile_order(tiles_x * tiles_y, numba.get_num_threads())
+    z_med = np.full((h, w), np.inf, np.float32)
+    rect = np.concatenate([t0, t1], 1)
+    # the particles' rules in the shared tile kernel: the sigma_cutoff footprint tested per
+    # pixel, no alpha floor, stop after the Gaussian that saturates, the mean's z as depth
+    cut2 = np.full(len(z), np.float32(settings.sigma_cutoff**2), np.float32)
+    zplane = np.zeros((len(z), 3), np.float32)
+    order = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     for chunk in depth_chunks(z, _pair_counts(t0, t1, on), int(settings.max_pairs)):
         # chunks come nearest first, so binning them in order depth-sorts every tile's list
-        offsets, ids = _bin_kernel(chunk.astype(np.int64), t0, t1, tiles_x, tiles_x * tiles_y)
-        _composite_kernel(offsets, ids, means2d, conics, ext, z, opac, colors, scene_z,
-                          np.float32(settings.sigma_cutoff**2), np.float32(settings.alpha_max),
-                          np.float32(settings.t_min), tiles_x, order, color_acc, trans, z_acc, done)
-    alpha, depth = _finish_kernel(trans, z_acc, pixel_ray_norms(camera))
+        offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
+        composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, True, np.float32(0.0),
+                         np.float32(settings.alpha_max), np.float32(settings.t_min), False, tiles_x, order, scene_z,
+                         color_acc, trans, z_acc, z_med)
+    alpha, depth, _ = finish_kernel(trans, z_acc, z_med, pixel_ray_norms(camera))
     dev, dt = gaussians.means.device, gaussians.means.dtype
 
     def out(a: np.ndarray) -> torch.Tensor:

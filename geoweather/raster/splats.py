@@ -38,12 +38,8 @@ from ..config import ConfigError, check_positive, check_range
 from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
+from .tiles import PLANE_MIN_DEN, TILE_PX, bin_kernel, composite_kernel, finish_kernel, tile_order
 
-TILE_PX = 16
-SPAN_SLACK_PX = 1e-3
-PLANE_MIN_DEN = 0.05
-"""A Gaussian's plane met at 1 / this of its mean's z or farther (or behind the camera) gives the
-far end of its depth clamp instead."""
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
 taken at most this times z / f (a surface seen at 85 degrees from its normal: tan 85 = 11.4;
@@ -54,8 +50,6 @@ beyond its own extent, and the nearest discs of each footprint won the front-to-
 their means' z: the street's corner as 600k Gaussians (1.7 cm discs) at 160x120 had 37% of
 opaque pixels' median depth > 5 cm in front of the true surface, and its fused mesh sat 7 cm
 off (median; bench splat)."""
-"""Row spans of a footprint are widened by this many pixels so that the per-pixel test, not the
-rounding of the span's ends, decides which pixels a Gaussian covers."""
 
 
 # --- inputs and outputs -------------------------------------------------------------------------
@@ -399,139 +393,6 @@ def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, 
     return means2d, conics, ext, zs, colors, cut2, zplane, rect, on
 
 
-# --- binning ----------------------------------------------------------------------------------------
-@numba.njit(cache=True)
-def _bin_kernel(order, rect, tiles_x, n_tiles):
-    """Counting sort of (tile, Gaussian) pairs; `order` is nearest first, so every tile's list
-    comes out depth-ordered. -> offsets (tiles + 1,), ids (pairs,) int32."""
-    counts = np.zeros(n_tiles + 1, np.int64)
-    m = len(order)
-    r = np.empty((m, 4), np.int32)  # the rectangles in depth order: read sequentially twice
-    for i in range(m):
-        r[i] = rect[order[i]]
-    for i in range(m):
-        for ty in range(r[i, 1], r[i, 3] + 1):
-            for tx in range(r[i, 0], r[i, 2] + 1):
-                counts[ty * tiles_x + tx + 1] += 1
-    offsets = np.cumsum(counts)
-    fill = offsets[:-1].copy()
-    ids = np.empty(offsets[-1], np.int32)
-    for i in range(m):
-        g = order[i]
-        for ty in range(r[i, 1], r[i, 3] + 1):
-            for tx in range(r[i, 0], r[i, 2] + 1):
-                kk = ty * tiles_x + tx
-                ids[fill[kk]] = g
-                fill[kk] += 1
-    return offsets, ids
-
-
-# --- compositing ------------------------------------------------------------------------------------
-_HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
-_PLANE_MIN_DEN = np.float32(PLANE_MIN_DEN)
-
-
-@numba.njit(parallel=True, fastmath=False, cache=True)
-def _composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, alpha_min, alpha_max,
-                      t_min, tiles_x, tile_order, scene_z, rgb, trans, zsum, zmed):
-    """Front-to-back 3DGS compositing, one tile per task, Gaussian-outer over each footprint's
-    row spans. Pixels that saturate are marked by trans < 0 (their T is kept in -trans)."""
-    height, width = trans.shape
-    n_tiles = offsets.shape[0] - 1
-    for kk in numba.prange(n_tiles):
-        k = tile_order[kk]
-        x0 = (k % tiles_x) * 16
-        y0 = (k // tiles_x) * 16
-        x1 = min(x0 + 16, width) - 1
-        y1 = min(y0 + 16, height) - 1
-        n_px = (x1 - x0 + 1) * (y1 - y0 + 1)
-        n_done = 0
-        row_left = np.full(16, x1 - x0 + 1, np.int64)  # pixels of each row not yet saturated
-        for j in range(offsets[k], offsets[k + 1]):
-            if n_done == n_px:
-                break  # the whole tile has saturated
-            g = ids[j]
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            c2 = cut2[g]
-            og = opac[g]
-            zg = z[g]
-            gu = zplane[g, 0]
-            gv = zplane[g, 1]
-            zr = zplane[g, 2]
-            bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
-            bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
-            by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
-            by1 = min(y1, int(math.floor(my + ext[g, 1] - 0.5)))
-            for yy in range(by0, by1 + 1):
-                if row_left[yy - y0] == 0:
-                    continue  # a saturated row of the tile: nothing to add
-                dy = np.float32(yy) + _HALF - my
-                # the footprint's span on this row: a dx^2 + 2 b dy dx + c dy^2 <= cut2
-                disc = (cb * dy) * (cb * dy) - ca * (cc * dy * dy - c2)
-                if disc < 0.0:
-                    continue
-                root = math.sqrt(disc)
-                sx0 = max(bx0, int(math.ceil(mx + (-cb * dy - root) / ca - 0.5 - SPAN_SLACK_PX)))
-                sx1 = min(bx1, int(math.floor(mx + (-cb * dy + root) / ca - 0.5 + SPAN_SLACK_PX)))
-                bdy = _TWO * cb * dy
-                cdy2 = cc * dy * dy
-                for xx in range(sx0, sx1 + 1):
-                    t = trans[yy, xx]
-                    if t < 0:
-                        continue  # saturated
-                    if zg >= scene_z[yy, xx]:
-                        continue  # depth test: something in the scene (snow cover) is in front
-                    dx = np.float32(xx) + _HALF - mx
-                    m2 = (ca * dx + bdy) * dx + cdy2
-                    a = min(alpha_max, og * math.exp(-_HALF * m2))
-                    if a < alpha_min:
-                        continue
-                    t_next = t * (_ONE - a)
-                    if t_next < t_min:
-                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
-                        n_done += 1
-                        row_left[yy - y0] -= 1
-                        continue
-                    w = a * t
-                    # the plane exactly: z / (1 - grad.d / z) (its linearisation is short by
-                    # (grad.d / z)^2 of z, which at grazing incidence is not small); a ray that
-                    # meets the plane far behind, or never, takes the far clamp
-                    den = _ONE - (gu * dx + gv * dy) / zg
-                    zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
-                    rgb[yy, xx, 0] += w * colors[g, 0]
-                    rgb[yy, xx, 1] += w * colors[g, 1]
-                    rgb[yy, xx, 2] += w * colors[g, 2]
-                    zsum[yy, xx] += w * zp
-                    if t > _HALF and t_next <= _HALF:
-                        zmed[yy, xx] = zp
-                    trans[yy, xx] = t_next
-
-
-@numba.njit(parallel=True, cache=True)
-def _finish_kernel(trans, zsum, zmed, norms):
-    h, w = trans.shape
-    alpha = np.empty((h, w), np.float32)
-    depth = np.empty((h, w), np.float32)
-    med = np.empty((h, w), np.float32)
-    for y in numba.prange(h):
-        for x in range(w):
-            a = 1.0 - abs(trans[y, x])
-            alpha[y, x] = a
-            depth[y, x] = zsum[y, x] / a * norms[y, x] if a > 0 else np.inf
-            med[y, x] = zmed[y, x] * norms[y, x]
-    return alpha, depth, med
-
-
-def _tile_order(n_tiles: int, n_threads: int) -> np.ndarray:
-    """Tiles strided by the thread count, so each thread's contiguous share of prange is spread
-    over the whole image (a splat's work is not uniform over the frame)."""
-    return np.concatenate([np.arange(i, n_tiles, n_threads) for i in range(max(1, n_threads))]).astype(np.int64)
-
-
 def ray_norms(camera: Camera) -> np.ndarray:
     """(H, W) float32 |((u - cx)/fx, (v - cy)/fy, 1)|: distance along the ray = z * this."""
     u = (np.arange(camera.width) + PIXEL_CENTER - camera.cx) / camera.fx
@@ -575,15 +436,16 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
         vis = np.flatnonzero(on)
         order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
         t2 = time.perf_counter()
-        offsets, ids = _bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
+        offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
         t3 = time.perf_counter()
-        _composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, model.opacities, colors, cut2,
-                          np.float32(settings.alpha_min), np.float32(settings.alpha_max), np.float32(settings.t_min),
-                          tiles_x, _tile_order(tiles_x * tiles_y, numba.get_num_threads()), _scene_z(scene_depth, camera),
-                          rgb, trans, zsum, zmed)
+        # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
+        composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, model.opacities, colors, cut2, False,
+                         np.float32(settings.alpha_min), np.float32(settings.alpha_max), np.float32(settings.t_min),
+                         True, tiles_x, tile_order(tiles_x * tiles_y, numba.get_num_threads()),
+                         _scene_z(scene_depth, camera), rgb, trans, zsum, zmed)
         t4 = time.perf_counter()
         tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
-    alpha, depth, med = _finish_kernel(trans, zsum, zmed, ray_norms(camera))
+    alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
     return SplatImage(rgb, alpha, depth, med)
 
 

@@ -1,0 +1,198 @@
+"""The one tile kernel: depth-ordered binning and front-to-back compositing of projected
+Gaussians, for scene splats (`raster.splats`) and weather particles (`raster.gaussians`) alike.
+
+The two image models differ in three rules, which are parameters here, not two kernels:
+
+| rule | scene splats (3DGS's forward pass) | weather particles |
+|---|---|---|
+| footprint | where alpha reaches `alpha_min` = 1/255: cut2_i = 2 ln(255 o_i) | `sigma_cutoff` standard deviations: cut2 = k^2, tested per pixel (`cut_test`) |
+| stop | before the Gaussian that would take T below t_min (`stop_before`) | after it (what it skips adds < t_min) |
+| depth | a plane per Gaussian (`zplane`), expected and median | the mean's z (`zplane` = 0), expected |
+
+Per pixel: alpha_i = min(alpha_max, o_i exp(-m2 / 2)), m2 = a dx^2 + 2 b dx dy + c dy^2 at the
+pixel centre (+0.5), w_i = alpha_i T_i, C = sum w_i c_i, depth sum w_i z_i(p) / (1 - T).
+The state (rgb, trans, zsum, zmed) is carried across calls, so Gaussians rendered in depth
+chunks (nearest chunk first) equal rendered at once; a pixel that stopped has trans < 0 (its
+T kept in -trans).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..jit import numba
+
+TILE_PX = 16
+"""Tiles are 16x16 pixels, as in 3DGS: small enough that a tile's depth list is short."""
+SPAN_SLACK_PX = 1e-3
+"""Row spans of a footprint are widened by this many pixels so that the per-pixel test, not the
+rounding of the span's ends, decides which pixels a Gaussian covers."""
+PLANE_MIN_DEN = 0.05
+"""A Gaussian's plane met at 1 / this of its mean's z or farther (or behind the camera) gives the
+far end of its depth clamp instead."""
+
+# float32 constants keep the per-pixel arithmetic in float32 (numba promotes to float64 on a
+# Python float literal): ~20% faster, within 3e-7 of float64 on the rain benchmark frame.
+_HALF, _TWO, _ONE = np.float32(0.5), np.float32(2.0), np.float32(1.0)
+_PLANE_MIN_DEN = np.float32(PLANE_MIN_DEN)
+
+
+def tile_grid(width: int, height: int) -> tuple[int, int]:
+    """(tiles_x, tiles_y) covering a width x height image."""
+    return -(-width // TILE_PX), -(-height // TILE_PX)
+
+
+def tile_order(n_tiles: int, n_threads: int) -> np.ndarray:
+    """Tiles strided by the thread count: prange hands each thread a contiguous block of this
+    order, i.e. every n-th tile, instead of a band of the image (rain over the sky puts ~7x the
+    work in the top half of a street view, measured; a splat's work is not uniform either)."""
+    return np.concatenate([np.arange(i, n_tiles, n_threads) for i in range(max(1, n_threads))]).astype(np.int64)
+
+
+@numba.njit(cache=True)
+def bin_kernel(order, rect, tiles_x, n_tiles):
+    """Counting sort of (tile, Gaussian) pairs. order: (M,) ids nearest first, so every tile's
+    list comes out depth-ordered; rect: (N, 4) int32 inclusive tile x0, y0, x1, y1 per Gaussian.
+    -> offsets (tiles + 1,) int64, ids (pairs,) int32: tile k's Gaussians are
+    ids[offsets[k]:offsets[k + 1]]."""
+    counts = np.zeros(n_tiles + 1, np.int64)
+    m = len(order)
+    r = np.empty((m, 4), np.int32)  # the rectangles in depth order: read sequentially twice
+    for i in range(m):
+        r[i] = rect[order[i]]
+    for i in range(m):
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                counts[ty * tiles_x + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    ids = np.empty(offsets[-1], np.int32)
+    for i in range(m):
+        g = order[i]
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                kk = ty * tiles_x + tx
+                ids[fill[kk]] = g
+                fill[kk] += 1
+    return offsets, ids
+
+
+@numba.njit(parallel=True, fastmath=False, cache=True)
+def composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, cut_test, alpha_min,
+                     alpha_max, t_min, stop_before, tiles_x, order, scene_z, rgb, trans, zsum, zmed):
+    """Front-to-back compositing of binned Gaussians, one tile per task, in place; Gaussian-outer
+    over each footprint's row spans (each pixel still sees its Gaussians nearest first).
+
+    Per Gaussian (N,): means2d (N, 2), conics (N, 3), ext (N, 2) half-widths of the footprint's
+    box, z camera z, zplane (N, 3) depth plane dz/du, dz/dv and its clamp half-range (zeros: the
+    mean's z), opac, colors (N, 3), cut2 squared Mahalanobis radius of the footprint. Rules:
+    cut_test (skip pixels with m2 > cut2), alpha_min (skip alpha below it), stop_before (the
+    Gaussian that takes T below t_min is not added; else it is, and the pixel stops after it).
+    scene_z (H, W): camera z of the scene (a Gaussian at or behind it is skipped there). State
+    (H, W[, 3]) float32: rgb, trans (< 0: stopped), zsum, zmed (z where T crosses 1/2)."""
+    height, width = trans.shape
+    n_tiles = offsets.shape[0] - 1
+    for kk in numba.prange(n_tiles):
+        k = order[kk]
+        x0 = (k % tiles_x) * TILE_PX
+        y0 = (k // tiles_x) * TILE_PX
+        x1 = min(x0 + TILE_PX, width) - 1
+        y1 = min(y0 + TILE_PX, height) - 1
+        n_px = (x1 - x0 + 1) * (y1 - y0 + 1)
+        row_left = np.zeros(TILE_PX, np.int64)  # pixels of each row not yet stopped
+        n_done = 0
+        for yy in range(y0, y1 + 1):  # state carried from an earlier depth chunk
+            for xx in range(x0, x1 + 1):
+                if trans[yy, xx] < 0:
+                    n_done += 1
+                else:
+                    row_left[yy - y0] += 1
+        for j in range(offsets[k], offsets[k + 1]):
+            if n_done == n_px:
+                break  # every pixel of the tile has stopped
+            g = ids[j]
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            ca = conics[g, 0]
+            cb = conics[g, 1]
+            cc = conics[g, 2]
+            c2 = cut2[g]
+            og = opac[g]
+            zg = z[g]
+            gu = zplane[g, 0]
+            gv = zplane[g, 1]
+            zr = zplane[g, 2]
+            bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
+            bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
+            by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
+            by1 = min(y1, int(math.floor(my + ext[g, 1] - 0.5)))
+            for yy in range(by0, by1 + 1):
+                if row_left[yy - y0] == 0:
+                    continue  # a stopped row of the tile: nothing to add
+                dy = np.float32(yy) + _HALF - my
+                # the footprint's span on this row: a dx^2 + 2 b dy dx + c dy^2 <= cut2
+                disc = (cb * dy) * (cb * dy) - ca * (cc * dy * dy - c2)
+                if disc < 0.0:
+                    continue
+                root = math.sqrt(disc)
+                sx0 = max(bx0, int(math.ceil(mx + (-cb * dy - root) / ca - 0.5 - SPAN_SLACK_PX)))
+                sx1 = min(bx1, int(math.floor(mx + (-cb * dy + root) / ca - 0.5 + SPAN_SLACK_PX)))
+                bdy = _TWO * cb * dy
+                cdy2 = cc * dy * dy
+                for xx in range(sx0, sx1 + 1):
+                    t = trans[yy, xx]
+                    if t < 0:
+                        continue  # stopped
+                    if zg >= scene_z[yy, xx]:
+                        continue  # depth test: the scene is in front of this Gaussian here
+                    dx = np.float32(xx) + _HALF - mx
+                    m2 = (ca * dx + bdy) * dx + cdy2
+                    if cut_test and m2 > c2:
+                        continue
+                    a = min(alpha_max, og * math.exp(-_HALF * m2))
+                    if a < alpha_min:
+                        continue
+                    t_next = t * (_ONE - a)
+                    if stop_before and t_next < t_min:
+                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
+                        n_done += 1
+                        row_left[yy - y0] -= 1
+                        continue
+                    w = a * t
+                    # the plane exactly: z / (1 - grad.d / z) (its linearisation is short by
+                    # (grad.d / z)^2 of z, which at grazing incidence is not small); a ray that
+                    # meets the plane far behind, or never, takes the far clamp. zplane = 0
+                    # gives the mean's z exactly (den = 1)
+                    den = _ONE - (gu * dx + gv * dy) / zg
+                    zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
+                    rgb[yy, xx, 0] += w * colors[g, 0]
+                    rgb[yy, xx, 1] += w * colors[g, 1]
+                    rgb[yy, xx, 2] += w * colors[g, 2]
+                    zsum[yy, xx] += w * zp
+                    if t > _HALF and t_next <= _HALF:
+                        zmed[yy, xx] = zp
+                    if t_next < t_min:
+                        # stops after it: everything behind can add at most t_next < t_min
+                        trans[yy, xx] = -t_next
+                        n_done += 1
+                        row_left[yy - y0] -= 1
+                    else:
+                        trans[yy, xx] = t_next
+
+
+@numba.njit(parallel=True, cache=True)
+def finish_kernel(trans, zsum, zmed, norms):
+    """alpha = 1 - |T|; expected and median depth as distances along the ray (norms (H, W):
+    ray length per unit camera z); inf where nothing was composited."""
+    h, w = trans.shape
+    alpha = np.empty((h, w), np.float32)
+    depth = np.empty((h, w), np.float32)
+    med = np.empty((h, w), np.float32)
+    for y in numba.prange(h):
+        for x in range(w):
+            a = 1.0 - abs(trans[y, x])
+            alpha[y, x] = a
+            depth[y, x] = zsum[y, x] / a * norms[y, x] if a > 0 else np.inf
+            med[y, x] = zmed[y, x] * norms[y, x]
+    return alpha, depth, med
