@@ -210,3 +210,58 @@ def bench_motion_pieces(ctx: BenchContext) -> list[BenchResult]:
                                    "|mask change at 70 m/s - reference's|", "depth_step 0.025",
                                    {"mask_rel_still": r, "still_mask": still}))
     return out
+
+
+@entry("rain")
+def bench_merge_far(ctx: BenchContext) -> list[BenchResult]:
+    """Far drops merged into Gaussians of the same energy (`Rain.merge_far_m`), at 5 and 50 mm/h
+    along the drive: the frame's time and its particles stage against the particle layer's error
+    to the exact per-pixel sum over every drop (`rasterize_reference`, in a window above the
+    horizon), and the frame's mean |rgb - every drop drawn|. inf: nothing merged."""
+    from ..api import prepare
+    from ..contracts import FrameContext
+    from ..raster.gaussians import Gaussians, rasterize_reference
+    from ..render.compositor import rasterize_splats, render_frame
+    from ..weather.precipitation import Rain
+    from ..weather.precipitation.merge import merge_far
+
+    scene = ctx.street
+    cam = ctx.demo_cameras(8)[2]
+    o, d = cam.rays()
+    depth = scene.caster.intersect(o, d.reshape(-1, 3)).t.reshape(cam.height, cam.width).astype(np.float32)
+    win = 24 if ctx.quick else 48
+    x0, y0 = cam.width // 2 - win // 2, cam.height // 3
+    wcam = _window(cam, x0, y0, win)
+    rates = (5.0,) if ctx.quick else (5.0, 50.0)
+    out = []
+    for rate in rates:
+        base = None
+        for beyond in (np.inf, 12.0, 8.0, 5.0, 3.0):
+            tracer, _ = prepare(scene, [Rain(rate_mm_h=rate, merge_far_m=beyond)], [cam])
+            t, f = median_time(lambda: render_frame(tracer, cam, t=cam.time_s), max(2, ctx.repeats // 2))
+            layer = tracer.layers[0]
+            fctx = FrameContext(tracer=tracer, camera=cam, t=cam.time_s, seed=0, frame_index=0,
+                                camera_velocity=cam.velocity_m_s)
+            if base is None:  # every drop: the exact sum in the window, over the drops that can reach it
+                base = f
+                every = layer.particles(fctx, None)
+                p = np.asarray(every.positions) @ cam.w2c[:3, :3].T + cam.w2c[:3, 3]
+                z = np.maximum(p[:, 2], 1e-6)
+                u, v = cam.fx * p[:, 0] / z + cam.cx, cam.fy * p[:, 1] / z + cam.cy
+                reach = 0.1 * cam.fx / z + 4.0  # a streak's half-length bound (<= 0.1 m) and its footprint
+                near = np.flatnonzero((u > x0 - reach) & (u < x0 + win + reach) & (v > y0 - reach) & (v < y0 + win + reach))
+                g = Gaussians.from_numpy(*(np.asarray(getattr(every, k))[near] for k in
+                                           ("positions", "scales", "quats", "opacity", "color")))
+                exact = rasterize_reference(g, wcam, scene_depth=depth[y0 : y0 + win, x0 : x0 + win]).color.numpy()
+            drops, st = merge_far(layer.particles(fctx, None) if beyond == np.inf else every, cam, beyond_m=beyond)
+            part = rasterize_splats(drops, cam, depth)
+            err = float(np.abs(part.color[y0 : y0 + win, x0 : x0 + win] - exact).mean())
+            out.append(BenchResult(
+                f"rain/merge_far/{rate:g}mmh/beyond{beyond:g}", t, err,
+                "mean |particle colour - exact| (premultiplied, window)",
+                f"exact per-pixel sum over every drop, {win}x{win} window", {
+                    "fps": 1.0 / t, "particles_ms": f.timings.get("particles:rain", 0.0) * 1e3,
+                    "splats_in": st.n_in, "splats_out": st.n_out, "merged_groups": st.groups,
+                    "frame_mean_abs_diff_to_every_drop": float(np.abs(f.rgb - base.rgb).mean()),
+                    "particle_mask_rel_every_drop": float(f.masks["particles"].mean() / max(base.masks["particles"].mean(), 1e-12))}))
+    return out
