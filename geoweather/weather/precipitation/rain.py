@@ -37,6 +37,11 @@ Marshall-Palmer sizes, cross-checked against the empirical 1.076 R^0.67 dB/km), 
 fog to every path segment and to the particles at their depth: 50 mm/h has a visibility of
 ~0.9 km.
 
+Far drops (`merge.py`): heavy rain puts ~250,000 drops in view, nearly all sub-pixel beyond a
+few metres; past `Rain.merge_far_m` they are merged per screen cell and depth bin into
+moment-matched Gaussians of the same summed energy (by default only in heavy rain, > 100k drops
+in the box), measured against the exact sum over every drop in the bench rows rain/merge_far/*.
+
 Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
 (a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
 expanding rings tilt the puddles' mirror normal, and a flood's water normal where the rain
