@@ -39,8 +39,7 @@ fog to every path segment and to the particles at their depth: 50 mm/h has a vis
 
 Far drops (`merge.py`): heavy rain puts ~250,000 drops in view, nearly all sub-pixel beyond a
 few metres; past `Rain.merge_far_m` they are merged per screen cell and depth bin into
-moment-matched Gaussians of the same summed energy (by default only in heavy rain, > 100k drops
-in the box), measured against the exact sum over every drop in the bench rows rain/merge_far/*.
+moment-matched Gaussians of the same summed energy (a knob, off by default), measured against the exact sum over every drop in the bench rows rain/merge_far/*.
 
 Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
 (a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
@@ -90,12 +89,6 @@ from .merge import merge_far
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
-MERGE_AUTO_DROPS = 100_000
-"""Rain with more drops than this in its box (~12 mm/h with the defaults) merges its far drops
-by default (`Rain.merge_far_m`)."""
-MERGE_AUTO_M = 5.0
-"""... beyond this camera distance: a 2 mm drop there is 0.2 px across, its streak a few pixels
-(the bench rows rain/merge_far/*: at 50 mm/h, mean |rgb - every drop| 0.0036)."""
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
 population alone is >200 MB, so larger counts are refused with a clear message."""
@@ -545,12 +538,12 @@ class Rain(WeatherConfig):
     """Size of the spawn box that follows the camera, metres (x, y, up)."""
     box_ahead_m: float = 6.0
     """How far the box's centre sits in front of the camera, metres."""
-    merge_far_m: float | None = None
+    merge_far_m: float = math.inf
     """Drops and splashes farther than this from the camera (camera z, metres) are merged, per
     `merge_cell_px` screen cell and depth bin, into Gaussians of the same summed energy
-    (`merge.merge_far`: heavy rain's ~250,000 sub-pixel far drops in view become ~60 % as many).
-    None: `MERGE_AUTO_M` when the box holds more than `MERGE_AUTO_DROPS` drops (heavy rain),
-    else none; inf: none merged, every drop drawn (the exact sum, the reference of the bench
+    (`merge.merge_far`: at 50 mm/h, 5 m turns ~250,000 drops in view into ~160,000; ~10 % of
+    the frame's CPU, and a faint cell pattern in the far rain seen at 3x zoom, so it is not on
+    by default). inf: none merged, every drop drawn (the exact sum, the reference of the bench
     rows rain/merge_far/*)."""
     merge_cell_px: float = 6.0
     """Screen cell, pixels, within which far drops are merged (`merge_far_m`)."""
@@ -578,7 +571,7 @@ class Rain(WeatherConfig):
         check_range("rain.opacity", self.opacity, 0.0, 1.0)
         set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
         check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
-        if self.merge_far_m is not None and not self.merge_far_m > 0:
+        if not self.merge_far_m > 0:
             raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
         check_positive("rain.merge_cell_px", self.merge_cell_px)
         if _check_count("rain.count", self.count) is None:
@@ -670,9 +663,6 @@ class RainLayer(FallingLayer):
         # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
         self.ripple_field = ripples_for_rate(flux) if config.ripples else None
         self.seed = int(seed)
-        self.merge_far_m = (float(config.merge_far_m) if config.merge_far_m is not None
-                            else MERGE_AUTO_M if len(pop) > MERGE_AUTO_DROPS else math.inf)
-        """Where far drops start being merged (`Rain.merge_far_m`, resolved)."""
 
     def describe(self) -> dict:
         d = super().describe()
@@ -687,7 +677,7 @@ class RainLayer(FallingLayer):
             "cloud_base_m": self.medium.top_m, "clear_beyond_m": self.medium.far_m,
             "color": self.medium.color.tolist()}
         d["splash_sites"] = self.splash_sites
-        d["merge_far_m"] = None if self.merge_far_m == math.inf else self.merge_far_m
+        d["merge_far_m"] = None if self.config.merge_far_m == math.inf else self.config.merge_far_m
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
                                                               "cell_m": self.ripple_field.cell_m,
@@ -708,8 +698,8 @@ class RainLayer(FallingLayer):
                                    look=self.look, camera_velocity=ctx.camera_velocity,
                                    color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
             drops = _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
-        if self.merge_far_m < math.inf:
-            drops, _ = merge_far(drops, cam, beyond_m=self.merge_far_m, cell_px=self.config.merge_cell_px)
+        if self.config.merge_far_m < math.inf:
+            drops, _ = merge_far(drops, cam, beyond_m=self.config.merge_far_m, cell_px=self.config.merge_cell_px)
         return drops
 
     def water_ripples(self, points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:

@@ -97,10 +97,9 @@ def test_the_jacobi_eigensolver_against_lapack(case):
     np.testing.assert_allclose((vecs * vals[:, None, :]) @ vecs.transpose(0, 2, 1), cov, atol=1e-9 * max(1.0, np.abs(cov).max()))
 
 
-def test_merge_far_m_is_checked_and_heavy_rain_merges_by_default():
+def test_merge_far_m_is_checked_and_off_by_default():
     with pytest.raises(ConfigError, match="rain.merge_far_m"):
         gw.Rain(merge_far_m=0.0)
-    scene = gw.load_scene("synthetic:box_under_roof")
-    assert gw.Rain(rate_mm_h=50.0).prepare(scene, []).merge_far_m == 5.0
-    assert gw.Rain(rate_mm_h=5.0).prepare(scene, []).merge_far_m == math.inf
-    assert gw.Rain(rate_mm_h=50.0, merge_far_m=math.inf).prepare(scene, []).merge_far_m == math.inf
+    with pytest.raises(ConfigError, match="rain.merge_far_m"):
+        gw.Rain(merge_far_m=-3.0)
+    assert gw.Rain().merge_far_m == math.inf and gw.Rain(merge_far_m=5.0).merge_far_m == 5.0
