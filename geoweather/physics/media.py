@@ -236,9 +236,10 @@ def layer_blend(radiance: np.ndarray, sigma: float, top_m: float, origin_z: np.n
 
 
 @numba.njit(cache=True)
-def _layers_ray(L0, L1, L2, z0, vz, end, sigma, top, far, color, b):
-    """One ray's radiance (L0, L1, L2) through homogeneous layers, far to near (the body of
-    `composite_layers`). b: (2 + 2m,) scratch for the ray's breaks. -> (L0, L1, L2) float64."""
+def _layers_ray(L0, L1, L2, M0, M1, M2, z0, vz, end, sigma, top, far, color, b):
+    """Two radiances (L0, L1, L2) and (M0, M1, M2) at the end of one ray through homogeneous
+    layers, far to near (the body of `composite_layers`), over one sort of its breaks. b:
+    (2 + 2m,) scratch for them. -> (L0, L1, L2, M0, M1, M2) float64."""
     m = sigma.shape[0]
     b[0], b[1] = 0.0, end
     k = 2
@@ -269,11 +270,13 @@ def _layers_ray(L0, L1, L2, z0, vz, end, sigma, top, far, color, b):
                     c2 += tau * color[q, 2]
         if n_inf > 0:  # an infinite interval: the colour of the media there, nothing behind
             L0, L1, L2 = i0 / n_inf, i1 / n_inf, i2 / n_inf
+            M0, M1, M2 = L0, L1, L2
         elif tot > 0.0:
             t = math.exp(-tot)
             u = (1.0 - t) / tot
             L0, L1, L2 = L0 * t + c0 * u, L1 * t + c1 * u, L2 * t + c2 * u
-    return L0, L1, L2
+            M0, M1, M2 = M0 * t + c0 * u, M1 * t + c1 * u, M2 * t + c2 * u
+    return L0, L1, L2, M0, M1, M2
 
 
 @numba.njit(parallel=True, cache=True)
@@ -281,8 +284,8 @@ def _composite_layers_nb(radiance, oz, dz, dist, sigma, top, far, color, scratch
     n = radiance.shape[0]
     o_step = 1 if oz.shape[0] > 1 else 0
     for i in numba.prange(n):
-        L0, L1, L2 = _layers_ray(float(radiance[i, 0]), float(radiance[i, 1]), float(radiance[i, 2]), oz[i * o_step],
-                                 dz[i], dist[i], sigma, top, far, color, scratch[i])
+        L0, L1, L2, _, _, _ = _layers_ray(float(radiance[i, 0]), float(radiance[i, 1]), float(radiance[i, 2]), 0.0, 0.0,
+                                          0.0, oz[i * o_step], dz[i], dist[i], sigma, top, far, color, scratch[i])
         out[i, 0], out[i, 1], out[i, 2] = L0, L1, L2
 
 
@@ -325,8 +328,8 @@ def _over_layer_kernel(rgb, color, alpha, oz, oz_stride, dz, dist, sigma, top_m,
 
 @numba.njit(parallel=True, cache=True)
 def _over_layers_kernel(rgb, color, alpha, oz, dz, dist, sigma, top, far, fog, scratch):
-    """`over_through_layers` for several layers, in place: both M(C) and M(0) of a pixel in one
-    visit (`_layers_ray` twice over the same breaks), float32 as `composite_layers` returns them."""
+    """`over_through_layers` for several layers, in place: M(C) and M(0) of a pixel in one walk
+    over its breaks (`_layers_ray`), float32 as `composite_layers` returns them."""
     n = rgb.shape[0]
     o_step = 1 if oz.shape[0] > 1 else 0
     one = np.float32(1.0)
@@ -335,9 +338,8 @@ def _over_layers_kernel(rgb, color, alpha, oz, dz, dist, sigma, top, far, fog, s
         if not a > 0:
             continue
         z0 = oz[i * o_step]
-        f0, f1, f2 = _layers_ray(float(color[i, 0]), float(color[i, 1]), float(color[i, 2]), z0, dz[i], dist[i],
-                                 sigma, top, far, fog, scratch[numba.get_thread_id()])
-        s0, s1, s2 = _layers_ray(0.0, 0.0, 0.0, z0, dz[i], dist[i], sigma, top, far, fog, scratch[numba.get_thread_id()])
+        f0, f1, f2, s0, s1, s2 = _layers_ray(float(color[i, 0]), float(color[i, 1]), float(color[i, 2]), 0.0, 0.0, 0.0,
+                                             z0, dz[i], dist[i], sigma, top, far, fog, scratch[numba.get_thread_id()])
         keep = one - a
         rgb[i, 0] = rgb[i, 0] * keep + (np.float32(f0) - keep * np.float32(s0))
         rgb[i, 1] = rgb[i, 1] * keep + (np.float32(f1) - keep * np.float32(s1))
