@@ -314,9 +314,52 @@ SHARE_NORMAL_COS = 0.999
 """...and normals within ~2.5 degrees."""
 
 
+@numba.njit(parallel=True, cache=True)
+def _share_kernel(glossy, gloss, puddle, labels, depth, normals, w, block, rel, cos_min, source):
+    """source[j]: the corner pixel of glossy[j]'s block when both lie on one film, else itself
+    (float32 tests, as numpy evaluates `shared_reflections_reference`'s)."""
+    for j in numba.prange(len(glossy)):
+        i = glossy[j]
+        y = i // w
+        x = i - y * w
+        rep = (y - y % block) * w + (x - x % block)
+        same = False
+        if gloss[rep] > 0 and not puddle[i] and not puddle[rep] and labels[i] == labels[rep]:
+            d0 = depth[i]
+            if abs(d0 - depth[rep]) <= rel * d0:
+                dot = normals[i, 0] * normals[rep, 0] + normals[i, 1] * normals[rep, 1] + normals[i, 2] * normals[rep, 2]
+                same = dot > cos_min
+        source[j] = rep if same else i
+
+
 def shared_reflections(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray, depth: np.ndarray,
                        normals: np.ndarray, *, h: int, w: int, block: int) -> tuple[np.ndarray, np.ndarray]:
     """Which pixels trace a reflection ray, and whose ray each glossy pixel uses.
+
+    A rough film blurs its reflection over more than a pixel anyway, so within each block x
+    block group of pixels a film pixel on the same surface as the group's corner pixel reuses
+    the corner's ray (a box blur of the reflection at 1/block^2 of the rays). Puddles (sharp
+    mirrors), surface changes and glossy pixels whose corner is not glossy trace their own.
+    block = 1 is the reference: every glossy pixel traces. All inputs flat (h * w,): gloss
+    float32, puddle bool, labels uint8, depth float32, normals (h * w, 3) float32. One parallel
+    pass (`shared_reflections_reference` is its numpy definition, test_wet).
+    -> glossy (M,) pixel ids with gloss > 0, source (M,) the pixel id whose ray each one uses.
+    """
+    glossy = np.flatnonzero(gloss > 0)
+    if block <= 1 or len(glossy) == 0:
+        return glossy, glossy
+    source = np.empty_like(glossy)
+    _share_kernel(glossy, np.ascontiguousarray(gloss, np.float32), np.ascontiguousarray(puddle, np.bool_),
+                  np.ascontiguousarray(labels), np.ascontiguousarray(depth, np.float32),
+                  np.ascontiguousarray(normals, np.float32), int(w), int(block), np.float32(SHARE_DEPTH_REL),
+                  np.float32(SHARE_NORMAL_COS), source)
+    return glossy, source
+
+
+def shared_reflections_reference(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray, depth: np.ndarray,
+                       normals: np.ndarray, *, h: int, w: int, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """`shared_reflections` in numpy: its definition. Which pixels trace a reflection ray, and
+    whose ray each glossy pixel uses.
 
     A rough film blurs its reflection over more than a pixel anyway, so within each block x
     block group of pixels a film pixel on the same surface as the group's corner pixel reuses

@@ -123,3 +123,26 @@ def test_reflections_are_only_traced_for_rays_from_above():
     p = np.zeros((2, 3), np.float32)
     ww = wet_weights(n, d, p, np.array([True, True]), np.array([1, 1], np.uint8), up=np.array([0.0, 0, 1]), wetness=1.0)
     assert ww.gloss[0] > MIN_GLOSS and ww.gloss[1] == 0.0
+
+
+def test_shared_reflections_kernel_equals_its_numpy_definition():
+    from geoweather.weather.precipitation.wet import shared_reflections_reference
+
+    rng = np.random.default_rng(5)
+    h, w = 37, 53
+    n = h * w
+    gloss = np.where(rng.random(n) < 0.7, rng.random(n), 0.0).astype(np.float32)
+    puddle = rng.random(n) < 0.1
+    labels = rng.integers(0, 3, n).astype(np.uint8)
+    depth = np.where(rng.random(n) < 0.5, 10.0, rng.uniform(9.0, 11.0, n)).astype(np.float32)
+    normals = np.tile(np.float32([0, 0, 1]), (n, 1))
+    tilt = rng.random(n) < 0.3
+    normals[tilt] = rng.normal(size=(int(tilt.sum()), 3)) * 0.03 + [0, 0, 1]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = normals.astype(np.float32)
+    for block in (1, 2, 3):
+        g, s = shared_reflections(gloss, puddle, labels, depth, normals, h=h, w=w, block=block)
+        gr, sr = shared_reflections_reference(gloss, puddle, labels, depth, normals, h=h, w=w, block=block)
+        np.testing.assert_array_equal(g, gr)
+        np.testing.assert_array_equal(s, sr)
+        assert block == 1 or (s != g).any()  # some rays are shared
