@@ -37,6 +37,10 @@ Marshall-Palmer sizes, cross-checked against the empirical 1.076 R^0.67 dB/km), 
 fog to every path segment and to the particles at their depth: 50 mm/h has a visibility of
 ~0.9 km.
 
+Far drops (`merge.py`): heavy rain puts ~250,000 drops in view, nearly all sub-pixel beyond a
+few metres; past `Rain.merge_far_m` they are merged per screen cell and depth bin into
+moment-matched Gaussians of the same summed energy (a knob, off by default), measured against the exact sum over every drop in the bench rows rain/merge_far/*.
+
 Splashes (`physics.splashes`): where the fall map says drops land, small short-lived Gaussians
 (a crown and two droplets) at the rain's impact rate, deterministic in (seed, t). Ripples:
 expanding rings tilt the puddles' mirror normal, and a flood's water normal where the rain
@@ -81,6 +85,7 @@ from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, s
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
+from .merge import merge_far
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
@@ -494,6 +499,7 @@ class Rain(WeatherConfig):
     and ripples; wet streets and puddles. `Rain.weathercity()`: WeatherCity's fixed look."""
 
     name: ClassVar[str] = "rain"
+    infinite_ok: ClassVar[frozenset] = frozenset({"merge_far_m"})
 
     rate_mm_h: float = 5.0
     """Rain rate in mm/h: Marshall-Palmer drop sizes (so fall speeds and streaks) and, unless
@@ -532,6 +538,15 @@ class Rain(WeatherConfig):
     """Size of the spawn box that follows the camera, metres (x, y, up)."""
     box_ahead_m: float = 6.0
     """How far the box's centre sits in front of the camera, metres."""
+    merge_far_m: float = math.inf
+    """Drops and splashes farther than this from the camera (camera z, metres) are merged, per
+    `merge_cell_px` screen cell and depth bin, into Gaussians of the same summed energy
+    (`merge.merge_far`: at 50 mm/h, 5 m turns ~250,000 drops in view into ~160,000; ~10 % of
+    the frame's CPU, and a faint cell pattern in the far rain seen at 3x zoom, so it is not on
+    by default). inf: none merged, every drop drawn (the exact sum, the reference of the bench
+    rows rain/merge_far/*)."""
+    merge_cell_px: float = 6.0
+    """Screen cell, pixels, within which far drops are merged (`merge_far_m`)."""
 
     @classmethod
     def weathercity(cls, **kw) -> "Rain":
@@ -556,6 +571,9 @@ class Rain(WeatherConfig):
         check_range("rain.opacity", self.opacity, 0.0, 1.0)
         set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
         check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
+        if not self.merge_far_m > 0:
+            raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
+        check_positive("rain.merge_cell_px", self.merge_cell_px)
         if _check_count("rain.count", self.count) is None:
             n = marshall_palmer_density(rate, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * float(np.prod(self.box_m))
             if n > MAX_PARTICLES:
@@ -659,6 +677,7 @@ class RainLayer(FallingLayer):
             "cloud_base_m": self.medium.top_m, "clear_beyond_m": self.medium.far_m,
             "color": self.medium.color.tolist()}
         d["splash_sites"] = self.splash_sites
+        d["merge_far_m"] = None if self.config.merge_far_m == math.inf else self.config.merge_far_m
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
                                                               "cell_m": self.ripple_field.cell_m,
@@ -674,12 +693,14 @@ class RainLayer(FallingLayer):
         drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
                                    camera_velocity=ctx.camera_velocity, color=color)
         drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
-        if not self.splash_sites:
-            return drops
-        splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
-                               look=self.look, camera_velocity=ctx.camera_velocity,
-                               color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
-        return _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
+        if self.splash_sites:
+            splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
+                                   look=self.look, camera_velocity=ctx.camera_velocity,
+                                   color=self.look.color if color is None else color, w2c=np.linalg.inv(cam.c2w))
+            drops = _concat_splats([drops, drop_submerged(splash, ctx.tracer.layers, ctx.t)])
+        if self.config.merge_far_m < math.inf:
+            drops, _ = merge_far(drops, cam, beyond_m=self.config.merge_far_m, cell_px=self.config.merge_cell_px)
+        return drops
 
     def water_ripples(self, points: np.ndarray, t: float, footprint_m: np.ndarray) -> np.ndarray | None:
         """The rain's ripple rings on open water (a flood) at surface points (N, 3), time t, as
