@@ -52,6 +52,7 @@ class CameraView(Protocol):
     fy: float
     cx: float
     cy: float
+    c2w: np.ndarray
 
     @property
     def origin(self) -> np.ndarray: ...

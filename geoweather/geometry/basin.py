@@ -15,8 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import check_fits
-from ..conventions import GROUND_LABELS, LABELS
 from .planes import Plane
 
 # How many non-ground layers (roof, deck, car, canopy) a downward ray may pass through.

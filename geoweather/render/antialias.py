@@ -21,6 +21,8 @@ def select_pixels(score: np.ndarray, budget: int, *, min_score: float = 0.0) -> 
     """Flat indices (sorted) of up to `budget` pixels with the highest score above min_score."""
     flat = score.reshape(-1)
     cand = np.flatnonzero(flat > min_score)
+    if budget <= 0:
+        return cand[:0]
     if len(cand) <= budget:
         return cand
     top = np.argpartition(flat[cand], len(cand) - budget)[len(cand) - budget:]
@@ -38,10 +40,13 @@ def subpixel_offsets(k: int) -> np.ndarray:
 def requested_pixels(requests: Sequence[AARequest]) -> tuple[np.ndarray, int]:
     """The union of every request's pixels (sorted flat ids) and the k they are sampled at (the
     largest asked for: a pixel two layers ask for gets the finer grid). -> (ids (M,), k)."""
-    asked = [select_pixels(r.score, int(r.budget), min_score=r.min_score) for r in requests if r.k > 1 and r.budget > 0]
-    if not asked:
+    picked = [(select_pixels(r.score, int(r.budget), min_score=r.min_score), int(r.k))
+              for r in requests if r.k > 1 and r.budget > 0]
+    picked = [(ids, k) for ids, k in picked if len(ids)]  # a request that picked nothing sets no k
+    if not picked:
         return np.zeros(0, np.int64), 1
-    k = max(int(r.k) for r in requests if r.k > 1 and r.budget > 0)
+    k = max(k for _, k in picked)
+    asked = [ids for ids, _ in picked]
     return (asked[0] if len(asked) == 1 else np.unique(np.concatenate(asked))), k
 
 

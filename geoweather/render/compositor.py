@@ -101,7 +101,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
             # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
             rgb, depth, labels = np.zeros((len(dirs), 3), np.float32), hits.t.copy(), tracer.labels_of(hits)
         elif subsamples is not None:
-            rgb, depth, labels = tracer.shade_hits(origins, dirs, hits), hits.t.copy(), tracer.labels_of(hits)
+            rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
             rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
@@ -130,6 +130,19 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
                     if req is not None and subsamples is None:
                         requests.append(req)
     return buf, ctx, requests
+
+
+def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray:
+    """The sub-samples' scene radiance, shaded only where no layer's interface will replace it
+    whole (`WeatherLayer.replaced_rays`: the water surface seen from the air); zeros there."""
+    replaced = None
+    for layer in tracer.layers:
+        r = layer.replaced_rays(origins, dirs, hits, t)
+        if r is not None:
+            replaced = r if replaced is None else replaced | r
+    if replaced is None or not replaced.any():
+        return tracer.shade_hits(origins, dirs, hits)
+    return tracer.shade_hits(origins, dirs, hits, known=replaced, out=np.zeros((len(dirs), 3), np.float32))
 
 
 def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AARequest], fctx: dict) -> None:

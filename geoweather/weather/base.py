@@ -54,6 +54,13 @@ class WeatherLayer:
     def apply_interface(self, ctx: FrameContext, buf: FrameBuffers) -> AARequest | None:
         return None
 
+    def replaced_rays(self, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray | None:
+        """(N,) bool: primary rays whose scene colour this layer's interface replaces whole (the
+        water surface seen from the air: its colour is the reflection and the refracted ray's),
+        which the renderer then need not shade; None: it replaces none. Asked where shading is
+        not reused (the anti-aliasing stage's sub-samples)."""
+        return None
+
     def interface_depth_labels(self, ctx: FrameContext, buf: FrameBuffers) -> None:
         """What `apply_interface` does to buf.depth and buf.labels, alone (the colour may be left
         as it is): the renderer asks it for the centre rays of even supersampling, which give a

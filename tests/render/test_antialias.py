@@ -21,6 +21,19 @@ def test_zero_budget_or_one_sample_asks_for_nothing():
     assert len(none) == 0 and k == 1
 
 
+def test_select_pixels_with_no_budget_is_empty_not_an_error():
+    score = np.arange(10, dtype=np.float32)
+    assert len(select_pixels(score, 0)) == 0 and len(select_pixels(score, -3)) == 0
+
+
+def test_a_request_that_picks_no_pixel_sets_no_grid():
+    a = np.zeros(12, np.float32)
+    a[[1, 7]] = 1.0
+    idx, k = requested_pixels([AARequest(a, 5, 2), AARequest(np.zeros(12, np.float32), 5, 8)])
+    np.testing.assert_array_equal(idx, [1, 7])
+    assert k == 2  # the empty request's k = 8 would cost these pixels 16x the rays asked for
+
+
 def test_two_layers_asking_get_the_union_at_the_finer_grid():
     a = np.zeros(12, np.float32)
     b = np.zeros(12, np.float32)
@@ -107,3 +120,33 @@ def test_no_budget_is_no_stage(plane_scene):
     p = Painter(4, 0)
     f = render_frame(Tracer(plane_scene, [p]), cam)
     assert len(p.calls) == 1 and "aa" not in f.timings
+
+
+def test_subsamples_an_interface_replaces_whole_are_not_shaded():
+    # the water surface seen from the air: its colour is the reflection's and the refracted
+    # ray's, so the AA stage's sub-samples there cost no shading (and no shadow rays)
+    from types import SimpleNamespace
+
+    from geoweather.render.compositor import _shade_subsamples
+
+    n = 6
+    shaded = []
+
+    class Layer:
+        def replaced_rays(self, origins, dirs, hits, t):
+            return np.array([True, False, True, False, False, True])
+
+    def shade_hits(origins, dirs, hits, *, known=None, out=None):
+        todo = np.ones(n, bool) if known is None else ~known
+        shaded.append(np.flatnonzero(todo))
+        res = np.zeros((n, 3), np.float32) if out is None else out
+        res[todo] = 1.0
+        return res
+
+    tracer = SimpleNamespace(layers=[Layer()], shade_hits=shade_hits)
+    rgb = _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0)
+    np.testing.assert_array_equal(shaded[0], [1, 3, 4])
+    np.testing.assert_array_equal(rgb[:, 0], [0, 1, 0, 1, 1, 0])
+    tracer.layers = []  # no layer replaces anything: every ray is shaded
+    _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0)
+    np.testing.assert_array_equal(shaded[1], np.arange(n))

@@ -15,6 +15,7 @@ from geoweather.physics import waves
 from geoweather.weather.flood import stages as flood_stages
 from geoweather.weather.flood.flood import FloodLayer
 from geoweather.weather.flood.water import WaterSurface
+from geoweather.weather.flood.water import plane_extent as water_plane_extent
 
 from ..preview import CONTROL_ADAPTERS, ITEM_ADAPTERS, Control, PreviewContext, PreviewItem, bind_context, slider_range
 
@@ -50,13 +51,10 @@ class WaterGrid:
 
 
 def plane_extent(plane: Plane, bounds: np.ndarray) -> tuple[float, float, float, float]:
-    """(x0, x1, y0, y1): the footprint of the box `bounds` (2, 3) in `plane`'s (e1, e2) frame."""
-    e1, e2 = plane.frame()
-    lo, hi = np.asarray(bounds, np.float64)
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    rel = corners - plane.origin
-    u, v = rel @ e1, rel @ e2
-    return float(u.min()), float(u.max()), float(v.min()), float(v.max())
+    """(x0, x1, y0, y1): the footprint of the box `bounds` (2, 3) in `plane`'s (e1, e2) frame
+    (the flood's own `water.plane_extent`, as a tuple)."""
+    (x0, y0), (x1, y1) = water_plane_extent(plane, bounds)
+    return float(x0), float(x1), float(y0), float(y1)
 
 
 def quad_faces(nx: int, ny: int, cells: np.ndarray | None = None) -> np.ndarray:

@@ -217,6 +217,13 @@ class FloodLayer(WeatherLayer):
         score = aa_scores(buf.rgb.reshape(h, w, 3), res.through.reshape(h, w), res.normals.reshape(h, w, 3))
         return AARequest(score.reshape(-1), budget, k, MIN_CONTRAST)
 
+    def replaced_rays(self, origins, dirs, hits, t: float) -> np.ndarray:
+        """Rays from the air that meet the water before their scene hit (`water.surface_depth`):
+        trace_through_water replaces their colour whole."""
+        from .water import surface_depth
+
+        return surface_depth(self.surface, origins, dirs, hits.t, t)[0]
+
     def interface_depth_labels(self, ctx, buf) -> None:
         """`apply_interface`'s depth, labels and water mask without its colour: where primary
         rays show the water surface (`water.surface_depth`), no reflected or refracted ray."""

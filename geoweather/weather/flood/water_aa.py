@@ -1,4 +1,5 @@
-"""Adaptive anti-aliasing for water: pick the pixels that need more samples, place the samples.
+"""Adaptive anti-aliasing for water: which pixels need more samples (their scores); the
+compositor's anti-aliasing stage (`render.antialias`) picks them and places the samples.
 
 ClimateNeRF renders the whole frame 4x larger; water aliases only at its edge and where wave
 normals change faster than the pixel grid (sun glints, the reflected skyline breaking up). The

@@ -89,6 +89,14 @@ from .merge import merge_far
 from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
+def reflection_block(block: int, subsamples) -> int:
+    """The film's ray-sharing block for the buffers at hand: the configured one on the frame's
+    pixels; on the anti-aliasing stage's sub-samples (k x k tiles side by side, one per pixel,
+    `contracts.SubSamples`) the largest block that divides k, so a block never spans two
+    tiles (two pixels that may lie anywhere on screen)."""
+    return int(block) if subsamples is None else math.gcd(int(block), int(subsamples.k))
+
+
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
 population alone is >200 MB, so larger counts are refused with a clear message."""
@@ -759,8 +767,8 @@ class RainLayer(FallingLayer):
         ww = self._weights(buf.hits, buf.dirs, buf.labels)
         if self.ripple_field is not None and ww.puddle.any():
             ww = self._rippled(ww, buf.hits.point, ctx.t)
-        glossy, source = shared_reflections(ww.gloss, ww.puddle, buf.labels, buf.depth, ww.mirror_normal,
-                                            h=buf.h, w=buf.w, block=self.config.reflection_block_px)
+        glossy, source = shared_reflections(ww.gloss, ww.puddle, buf.labels, buf.depth, ww.mirror_normal, h=buf.h, w=buf.w,
+                                            block=reflection_block(self.config.reflection_block_px, ctx.subsamples))
         if len(glossy) == 0:
             return
         refl = trace_reflections(ctx.tracer, buf.dirs, buf.hits.point, ww, source)

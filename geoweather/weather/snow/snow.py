@@ -325,8 +325,11 @@ class SnowLayer(WeatherLayer):
 
     # --- outputs ----------------------------------------------------------------------------
     def exports(self) -> list[tuple[Path, bytes]]:
-        """The cover mesh at `config.export_mesh`, if asked (`mesh_files`); render.prepare writes it."""
-        return self.mesh_files(self.config.export_mesh) if self.config.export_mesh else []
+        """The cover mesh at `config.export_mesh`, if asked (`mesh_files`); render.prepare writes it.
+        No snow (depth 0, nothing the snow reaches): nothing to export, as before the exports moved."""
+        if not self.config.export_mesh or self.cover is None or len(self.cover.faces) == 0:
+            return []
+        return self.mesh_files(self.config.export_mesh)
 
     def mesh_files(self, path: str | Path) -> list[tuple[Path, bytes]]:
         """The cover mesh (vertex colours: sRGB of the baked radiance) encoded as .ply or .glb, in

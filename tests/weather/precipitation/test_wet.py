@@ -146,3 +146,26 @@ def test_shared_reflections_kernel_equals_its_numpy_definition():
         np.testing.assert_array_equal(g, gr)
         np.testing.assert_array_equal(s, sr)
         assert block == 1 or (s != g).any()  # some rays are shared
+
+
+@pytest.mark.parametrize("k, block", [(3, 2), (4, 8), (5, 2), (4, 2), (2, 2)])
+def test_shared_reflections_stay_inside_each_aa_subsample_tile(k, block):
+    # the AA stage's buffers are k x k tiles side by side, one per pixel (contracts.SubSamples);
+    # a film pixel may only reuse a ray of its own pixel's tile, whatever k and the block
+    from types import SimpleNamespace
+
+    from geoweather.weather.precipitation.rain import reflection_block
+
+    m = 3
+    h, w = k, m * k
+    n = h * w
+    gloss, puddle = np.full(n, 0.1, np.float32), np.zeros(n, bool)
+    labels, depth = np.ones(n, np.uint8), np.full(n, 10.0, np.float32)
+    normals = np.tile(np.float32([0, 0, 1]), (n, 1))
+    b = reflection_block(block, SimpleNamespace(k=k))
+    glossy, src = shared_reflections(gloss, puddle, labels, depth, normals, h=h, w=w, block=b)
+    tile = lambda i: (i % w) // k  # noqa: E731
+    assert all(tile(a) == tile(s) for a, s in zip(glossy.tolist(), src.tolist()))
+    assert reflection_block(block, None) == block
+    if k % block == 0:
+        assert b == block and (src != glossy).any()  # the block fits the tile: rays are still shared

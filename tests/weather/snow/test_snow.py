@@ -301,6 +301,13 @@ def test_export_mesh_roundtrip(tmp_path):
     assert glb.stat().st_size > 0 and len(trimesh.load(glb, force="mesh", process=False).faces) == len(layer.cover.faces)
 
 
+def test_export_mesh_of_no_snow_is_no_file_and_no_error(tmp_path):
+    scene = _plane_scene()
+    path = tmp_path / "cover.ply"
+    tracer, _ = prepare(scene, [Snow(depth_m=0.0, export_mesh=str(path))], PLANE_CAM, seed=0)
+    assert tracer.layers[0].exports() == [] and not path.exists()
+
+
 @pytest.mark.parametrize("kw, field", [
     ({"depth_m": -0.1}, "snow.depth_m"), ({"depth_m": 0.45}, "snow.depth_m"), ({"max_slope_deg": 95}, "snow.max_slope_deg"),
     ({"nests": 0}, "snow.nests"), ({"fall_dir": (0, 0, 1.0)}, "snow.fall_dir"), ({"style": "summer"}, "snow.style"),
