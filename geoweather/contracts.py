@@ -253,6 +253,21 @@ class ParticleSplats:
 
 
 # --- the frame a hook reads and edits --------------------------------------------------------------
+@dataclass(frozen=True)
+class FrontLayer:
+    """A translucent layer in front of what some pixels' rgb and depth show (a splat's faint
+    Gaussians over the sky): idx (K,) pixel ids; color (K, 3) its premultiplied linear radiance,
+    already inside those pixels' rgb (rgb = color + (1 - alpha) background); alpha (K,) in
+    (0, 1/2); depth (K,) its distance along the ray. The media stage fogs it at its own depth and
+    the background at the pixel's (`Tracer.attenuate_over`), instead of the whole pixel at the
+    background's distance, which turned faint Gaussians into fog."""
+
+    idx: np.ndarray
+    color: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+
+
 @dataclass
 class FrameBuffers:
     """Flat per-ray buffers of the primary rays at the supersampled resolution (h, w).
@@ -279,6 +294,9 @@ class FrameBuffers:
     """(N, 3) the radiance the primary shading gave: the array `rgb` was before any interface
     replaced it (an interface that edits `rgb` in place edits this too); secondary rays reuse it
     (the flood's `ScreenCache`). None: `rgb` is it."""
+    front: FrontLayer | None = None
+    """Pixels whose rgb holds a translucent layer in front of their depth (`FrontLayer`), as
+    the primary view gave them; None: none."""
 
     @property
     def n(self) -> int:

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..contracts import AARequest, FrameContext, ParticleLayer, ParticleSplats, SubSamples
+from ..conventions import LABELS
 from ..weather.base import WeatherLayer
 from .antialias import from_tiles, requested_pixels, subpixel_offsets, to_tiles
 from .frame import Frame, FrameBuffers
@@ -54,7 +55,7 @@ def render_frame(
             antialias(tracer, cam, buf, requests, fctx)
     if tracer.media:
         with _timed(timings, "media"):
-            buf.rgb = tracer.attenuate(buf.rgb, buf.origins, buf.dirs, buf.media_dist)
+            apply_media(tracer, buf)
     for layer in tracer.layers:
         if not _overrides(layer, "particles"):
             continue
@@ -96,6 +97,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         origins = np.broadcast_to(origin, dirs.shape)
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
+    front = None
     with _timed(timings, "shade"):
         if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
             # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
@@ -103,7 +105,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         elif subsamples is not None:
             rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
-            rgb, depth, labels = tracer.shade_primary(cam, origins, dirs, hits)
+            rgb, depth, labels, front = tracer.shade_primary(cam, origins, dirs, hits)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,
@@ -116,6 +118,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         labels=labels,
         media_dist=depth.copy(),  # its own array: an interface may edit it in place
         surface_rgb=rgb,
+        front=front,
     )
     ctx = FrameContext(tracer=tracer, camera=cam, t=t, seed=seed, frame_index=frame_index,
                        camera_velocity=camera_velocity, subsamples=subsamples)
@@ -166,6 +169,32 @@ def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AAR
     buf.media_dist[idx] = 0.0
     for name in sorted(set(buf.masks) | set(sub.masks)):
         buf.mask(name)[idx] = from_tiles(sub.mask(name), m, k).mean(axis=1)
+
+
+def apply_media(tracer: Tracer, buf: FrameBuffers) -> None:
+    """The camera segment's media over the frame: each pixel fogged at its media_dist; where the
+    primary view left a translucent front layer (`FrameBuffers.front`: a splat's faint Gaussians
+    over the sky) and nothing since changed the pixel (an interface, the AA stage), the
+    background alone at media_dist and the layer over it at its own depth, fogged there
+    (`Tracer.attenuate_over`)."""
+    f = buf.front
+    keep = None
+    if f is not None:
+        keep = (buf.media_dist[f.idx] == buf.depth[f.idx]) & (buf.labels[f.idx] == LABELS["sky"]) & (f.alpha < 1.0)
+        if not keep.any():
+            keep = None
+    if keep is None:
+        buf.rgb = tracer.attenuate(buf.rgb, buf.origins, buf.dirs, buf.media_dist)
+        return
+    idx, color, alpha, depth = f.idx[keep], f.color[keep], f.alpha[keep], f.depth[keep]
+    rgb = np.array(buf.rgb, np.float32, copy=True)
+    rgb[idx] = (rgb[idx] - color) / (1.0 - alpha)[:, None]  # the background behind the layer
+    rgb = tracer.attenuate(rgb, buf.origins, buf.dirs, buf.media_dist)
+    part = np.ascontiguousarray(rgb[idx])
+    o = np.broadcast_to(buf.origins, buf.dirs.shape)[idx]
+    tracer.attenuate_over(part, color, alpha, o, np.ascontiguousarray(buf.dirs[idx]), depth)
+    rgb[idx] = part
+    buf.rgb = rgb
 
 
 def _overrides(layer: WeatherLayer, hook: str) -> bool:

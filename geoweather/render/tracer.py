@@ -126,13 +126,14 @@ class Tracer:
 
     def shade_primary(self, camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits):
         """A camera's primary rays (row-major over its pixels): -> (rgb (N, 3), depth (N,),
-        labels (N,)). An appearance with its own primary view (a splat, rasterized) gives all
-        three; otherwise they are `shade_hits`, the hits' distances and their labels."""
+        labels (N,), front: `contracts.FrontLayer` or None). An appearance with its own primary
+        view (a splat, rasterized) gives all of them; otherwise they are `shade_hits`, the hits'
+        distances and their labels, and no front layer."""
         primary = getattr(self.scene.appearance, "shade_primary", None)
         if primary is None:
-            return self.shade_hits(origins, dirs, hits), hits.t.copy(), self.labels_of(hits)
+            return self.shade_hits(origins, dirs, hits), hits.t.copy(), self.labels_of(hits), None
         view = primary(self, camera, origins, dirs, hits)
-        return view.rgb, view.depth, view.labels
+        return view.rgb, view.depth, view.labels, getattr(view, "front", None)
 
     def _shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
         """`shade_hits` through each owner's `shade` and the surface layers (the general path)."""

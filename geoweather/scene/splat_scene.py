@@ -31,6 +31,7 @@ import numpy as np
 
 from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive
+from ..contracts import FrontLayer
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..rays import Hits
@@ -90,6 +91,8 @@ class PrimaryView:
     rgb: np.ndarray
     depth: np.ndarray
     labels: np.ndarray
+    front: FrontLayer | None = None
+    """The faint splat (0 < alpha < 1/2) in front of the pixels that show what lies behind it."""
 
 
 class SplatAppearance:
@@ -161,6 +164,7 @@ class SplatAppearance:
         # (exact where the splat is opaque, which is where it is seen).
         un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
         rgb = srgb_to_linear(np.clip(un, 0.0, 1.0)) * a[:, None]
+        rgb_splat = rgb.copy()
         bg = np.empty((len(a), 3), np.float32)
         ex = np.flatnonzero(extra)
         rest = np.flatnonzero(~extra)
@@ -186,7 +190,15 @@ class SplatAppearance:
         depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, np.inf)).astype(np.float32)
         # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
         labels = np.where(~extra & (a < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
-        return PrimaryView(rgb.astype(np.float32), depth, labels)
+        # ... and its faint splat is a front layer at the splat's expected depth: the media fog
+        # it there and the background at its own distance, so a wisp is not turned into fog
+        ed = img.depth.reshape(-1)
+        faint = np.flatnonzero((a > 0) & (a < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
+        front = None
+        if len(faint):
+            front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
+                               a[faint].astype(np.float32), ed[faint].astype(np.float32))
+        return PrimaryView(rgb.astype(np.float32), depth, labels, front)
 
 
 # --- the scene frame --------------------------------------------------------------------------------

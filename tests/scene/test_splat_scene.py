@@ -90,6 +90,30 @@ def test_fog_uses_the_splats_depth(scene):
     np.testing.assert_allclose(fr.rgb[fin], want, atol=2e-5)
 
 
+def test_fog_keeps_faint_gaussians_over_the_sky_at_their_own_depth(scene):
+    """A pixel mostly sky behind a faint splat (alpha < 1/2) is the sky fogged at its distance
+    with the splat over it fogged at the splat's depth: (1 - a) M(sky) + T C + a S, not the
+    whole pixel fogged as sky, which turned every translucent Gaussian into fog."""
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    fog = gw.Fog(visibility_m=20.0)
+    tracer = prepare(scene, [fog], [cam])[0]
+    fr = render_frame(tracer, cam)
+    o, dirs = cam.rays()
+    dirs = dirs.reshape(-1, 3)
+    origins = np.broadcast_to(o, dirs.shape)
+    rgb, _, labels, front = tracer.shade_primary(cam, origins, dirs, tracer.intersect(o, dirs))
+    assert front is not None and len(front.idx) > 0
+    i = front.idx[labels[front.idx] == gw.LABELS["sky"]]
+    f = np.isin(front.idx, i)
+    c, a, d = front.color[f], front.alpha[f], front.depth[f]
+    oi, di = np.ascontiguousarray(origins[i]), np.ascontiguousarray(dirs[i])
+    sky = tracer.attenuate(tracer.sky(di), oi, di, np.full(len(i), np.inf, np.float32))
+    want = (1 - a)[:, None] * sky + tracer.attenuate(c, oi, di, d) - (1 - a)[:, None] * tracer.attenuate(0 * c, oi, di, d)
+    np.testing.assert_allclose(fr.rgb.reshape(-1, 3)[i], want, atol=2e-5)
+    whole = tracer.attenuate(rgb[i], oi, di, np.full(len(i), np.inf, np.float32))  # the old rule
+    assert np.abs(whole - want).max() > 1e-2
+
+
 @pytest.mark.parametrize("weather", [
     [gw.Flood(level_m=0.3)],
     [gw.Snow(depth_m=0.1)],
