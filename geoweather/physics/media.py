@@ -370,6 +370,8 @@ def over_through_layers(rgb: np.ndarray, color: np.ndarray, alpha: np.ndarray, o
         raise ValueError(f"over_through_layers: origin_z has {oz.shape[0]} entries for {n} rays")
     dz = np.ascontiguousarray(dir_z, np.float64).reshape(n)
     d = np.ascontiguousarray(dist, np.float64).reshape(n)
+    if not all(float(x[0]) > 0 for x in layers):  # 0 inf is NaN in the kernels: clear air is no layer
+        raise ValueError("over_through_layers: every layer needs sigma > 0 (leave clear air out)")
     if len(layers) == 1:
         sig, top, far, fog = layers[0]
         _over_layer_kernel(rgb, col, a, oz, 0 if oz.shape[0] == 1 else 1, dz, d, float(sig), float(top), float(far),

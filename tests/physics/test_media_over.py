@@ -69,3 +69,12 @@ def test_zero_pixels_and_missing_layers():
                             np.ones(2), [])
     with pytest.raises(ValueError, match="float32"):
         over_through_layers(np.zeros((2, 3)), np.zeros((2, 3)), np.ones(2), np.zeros(1), np.zeros(2), np.ones(2), [FOG])
+
+
+def test_over_through_a_layer_of_clear_air_is_refused_not_nan():
+    from geoweather.physics.media import over_through_layers
+
+    rgb = np.zeros((2, 3), np.float32)
+    with pytest.raises(ValueError, match="sigma > 0"):
+        over_through_layers(rgb, np.ones((2, 3), np.float32), np.ones(2, np.float32), np.zeros(1), np.zeros(2),
+                            np.full(2, np.inf), [(0.0, np.inf, np.inf, np.ones(3))])

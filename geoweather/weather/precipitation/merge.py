@@ -3,7 +3,7 @@
 A drop beyond a few metres is far thinner than a pixel: its footprint on the image is the
 rasterizer's low-pass dilation plus its streak, and what it adds to the frame is its energy,
 the integral of its alpha over the image, E = o 2 pi sqrt(det Sigma') (Sigma' its projected,
-dilated covariance). Heavy rain puts ~400,000 of them through the rasterizer. `merge_far`
+dilated covariance). Heavy rain puts ~250,000 of them through the rasterizer. `merge_far`
 groups the drops beyond `beyond_m` by screen cell (`cell_px`) and depth bin (`depth_ratio`)
 and replaces each group of two or more by one Gaussian that matches the group's moments: mean
 and colour the energy-weighted means, covariance the energy-weighted sum of the members' own
@@ -49,15 +49,28 @@ class MergeStats:
 
 
 def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) proper rotations -> (N, 4) unit w x y z (each component from the diagonal, its
-    sign from the antisymmetric part; the inverse of `raster.splats.quats_to_rotmats`)."""
+    """(N, 3, 3) proper rotations -> (N, 4) unit w x y z (the inverse of
+    `raster.splats.quats_to_rotmats`), by Shepperd's method: the largest of 4w^2, 4x^2, 4y^2,
+    4z^2 from the trace and diagonal, the other three from the symmetric or antisymmetric
+    off-diagonal sums divided by it (stable at half turns, where w = 0 and the antisymmetric
+    part that signs each component in the textbook formula vanishes)."""
     r = np.asarray(r, np.float64)
     r00, r11, r22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    w = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + r00 + r11 + r22))
-    x = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 + r00 - r11 - r22)), r[:, 2, 1] - r[:, 1, 2])
-    y = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - r00 + r11 - r22)), r[:, 0, 2] - r[:, 2, 0])
-    z = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - r00 - r11 + r22)), r[:, 1, 0] - r[:, 0, 1])
-    q = np.stack([w, x, y, z], 1)
+    d = np.stack([1.0 + r00 + r11 + r22, 1.0 + r00 - r11 - r22, 1.0 - r00 + r11 - r22, 1.0 - r00 - r11 + r22], 1)
+    k = np.argmax(d, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(d[np.arange(len(r)), k], 1e-300))  # 4 |q_k|
+    a21, a02, a10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    s01, s02, s12 = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    q = np.empty((len(r), 4))
+    rows = [  # (w, x, y, z) times s, for each choice of the largest component
+        (s * s / 4, a21, a02, a10),
+        (a21, s * s / 4, s01, s02),
+        (a02, s01, s * s / 4, s12),
+        (a10, s02, s12, s * s / 4),
+    ]
+    for c, row in enumerate(rows):
+        m = k == c
+        q[m] = np.stack([v[m] for v in row], 1) / s[m, None]
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 

@@ -554,7 +554,10 @@ class Rain(WeatherConfig):
     by default). inf: none merged, every drop drawn (the exact sum, the reference of the bench
     rows rain/merge_far/*)."""
     merge_cell_px: float = 6.0
-    """Screen cell, pixels, within which far drops are merged (`merge_far_m`)."""
+    """Screen cell, pixels of the rendered (supersampled) image, within which far drops are
+    merged (`merge_far_m`): at supersample s a cell is 1/s of this in output pixels.
+    Merging happens before the depth test, so a cell straddling a near silhouette shares one
+    Gaussian between drops in front of and behind it (one more reason it is off by default)."""
 
     @classmethod
     def weathercity(cls, **kw) -> "Rain":
@@ -686,6 +689,7 @@ class RainLayer(FallingLayer):
             "color": self.medium.color.tolist()}
         d["splash_sites"] = self.splash_sites
         d["merge_far_m"] = None if self.config.merge_far_m == math.inf else self.config.merge_far_m
+        d["merge_cell_px"] = self.config.merge_cell_px
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
                                                               "cell_m": self.ripple_field.cell_m,
