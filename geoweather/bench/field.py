@@ -55,6 +55,41 @@ def bench_encoding(ctx: BenchContext) -> list[BenchResult]:
     return rows
 
 
+@entry("field-voxel")
+def bench_voxel(ctx: BenchContext) -> list[BenchResult]:
+    """Forward + backward of the voxel field's trilinear gather (the cpu preset's final grid, 12
+    features) on random points: the numba kernels against torch's gathers with autograd and
+    torch's grid_sample (the reference)."""
+    from ..field.voxel import VoxelConfig, gather, grid_shape, trilinear, trilinear_reference
+
+    cfg = VoxelConfig()
+    shape = grid_shape(np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), cfg.stages[-1])
+    V, C = int(np.prod(shape)), cfg.n_features
+    g = torch.Generator().manual_seed(0)
+    n = 4096 if ctx.quick else 262144
+    u = torch.rand(n, 3, generator=g) * (torch.tensor(shape, dtype=torch.float32) - 1)
+    grid = (torch.rand(V, C, generator=g) - 0.5).requires_grad_()
+    g_out = torch.randn(n, C, generator=g)
+    buf, touched = torch.zeros(V, C), torch.zeros(V, dtype=torch.bool)
+
+    def run(fn):
+        grid.grad = None
+        buf.zero_()
+        out = fn()
+        out.backward(g_out)
+        return out.detach(), (grid.grad if grid.grad is not None else buf).clone()
+
+    ref_t, (ref_out, ref_grad) = median_time(lambda: run(lambda: trilinear_reference(u, grid, shape)), 1, warmup=1)
+    rows = [BenchResult("field-voxel/grid_sample", ref_t, 0.0, "max |value - reference|", "itself",
+                        {"points": n, "grid": list(shape), "features": C})]
+    for name, fn in (("numba", lambda: gather(u, grid, shape, buf, touched)), ("torch-gather", lambda: trilinear(u, grid, shape))):
+        t, (out, grad) = median_time(lambda: run(fn), max(1, ctx.repeats // 2))
+        rows.append(BenchResult(f"field-voxel/{name}", t, float((out - ref_out).abs().max()), "max |value - reference|",
+                                "torch grid_sample", {"points": n, "max_grad_err": float((grad - ref_grad).abs().max()),
+                                                      "speedup": ref_t / t}))
+    return rows
+
+
 @entry("field-carve")
 def bench_carve(ctx: BenchContext) -> list[BenchResult]:
     """Occupancy carving of the CPU preset's grid over a cubic box seen by 50 cameras (a capture's
@@ -319,10 +354,11 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
     folder, e.g. the fox): seconds per step, samples per ray and rays per step, occupied share of
     the grid, with the occupancy scheme of the cpu preset (coarse level, training samples as
     measurements, sample budget, early-termination pre-pass) and without it, interleaved in one
-    process from the same start."""
+    process from the same start; and the voxel-grid field (`--model grid`) beside them: rays per
+    second of training steps (`rays_per_s`), same rays, same machine, steps interleaved."""
     from dataclasses import replace
 
-    from ..field.train import PRESETS
+    from ..field.train import PRESETS, with_model
     from ..io.dataset import load_dataset
 
     path = os.environ.get(CAPTURE_ENV)
@@ -335,6 +371,7 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
         # Before: no coarse level, observations only raise cells, every ray's samples, no pre-pass.
         "without": replace(cpu, occupancy=replace(cpu.occupancy, coarse_block=1, observe_decay=1.0), samples_per_batch=None,
                            early_stop=0.0),
+        "grid": with_model(cpu, "grid"),
     }
     n = 4 if ctx.quick else 48
     runs = {k: _CaptureSteps(ds, cfg) for k, cfg in schemes.items()}
@@ -345,8 +382,10 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
                 continue  # hundreds of seconds a step: a few measure it
             r.step()
     for k, r in runs.items():
+        rays = [h["rays"] / t for h, t in zip(r.log, r.times)]
         rows.append(BenchResult(f"field-capture/{k}", float(np.median(r.times[1:] or r.times)), None, "", "",
-                                {"steps": len(r.times), "samples_per_ray_last": r.log[-1]["samples_per_ray"],
+                                {"steps": len(r.times), "rays_per_s": round(float(np.median(rays[1:] or rays)), 1),
+                                 "color_mse_last": r.log[-1]["color"], "samples_per_ray_last": r.log[-1]["samples_per_ray"],
                                  "rays_last": r.log[-1]["rays"], "occupied_last": r.occupied[-1],
                                  "seconds_per_step": [round(t, 2) for t in r.times],
                                  "samples_per_ray": [round(h["samples_per_ray"], 1) for h in r.log],
@@ -362,7 +401,7 @@ class _CaptureSteps:
 
         from ..field.carve import carve_unseen
         from ..field.render import resolve_march
-        from ..field.train import build_bundle, ray_bank, scene_box, split_indices, trainable, warm_up
+        from ..field.train import build_bundle, make_optimizer, ray_bank, scene_box, split_indices, warm_up
 
         train_idx, _ = split_indices(ds, config.holdout_every)
         aabb = scene_box(ds, train_idx)
@@ -371,17 +410,17 @@ class _CaptureSteps:
         self.bundle = build_bundle(self.config, aabb, len(train_idx))
         carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
         self.bank = ray_bank(ds, train_idx, "cpu")
-        self.opt = torch.optim.Adam(trainable(self.bundle), lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        self.opt = make_optimizer(self.bundle, config)
         self.gen = torch.Generator().manual_seed(config.seed)
         warm_up(self.bundle, self.bank, self.config)
         self.n, self.prepass, self.times, self.log, self.occupied = 0, False, [], [], []
 
     def step(self) -> None:
-        from ..field.train import batch_loss, occupancy_due
+        from ..field.train import batch_loss, occupancy_due, update_occupancy, upsample_due
 
         c, t0 = self.config, time.perf_counter()
-        if occupancy_due(self.n, c.occupancy_every):
-            self.bundle.occupancy.update(self.bundle.field.density, n_cells=c.occupancy_cells, generator=self.gen)
+        if upsample_due(self.bundle, self.opt, self.n) or occupancy_due(self.n, c.occupancy_every):
+            update_occupancy(self.bundle, c, self.n, self.gen)
         idx = torch.randint(0, len(self.bank), (c.rays_per_batch,), generator=self.gen)
         loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass)
         self.prepass = c.early_stop > 0 and terms["behind"] >= c.early_stop_share

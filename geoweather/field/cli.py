@@ -44,7 +44,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..io.ply import labelled_mesh_bytes, labelled_points_bytes
     from .checkpoint import CHECKPOINT_NAME
     from .extract import extract_mesh, surface_points
-    from .train import PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config, train
+    from .train import PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config, train, with_model
 
     out = Path(args.out)
     ecfg = _check_args(args, out)
@@ -66,7 +66,11 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
             had = "no time budget" if stored is None else f"a budget of {stored:g} min"
             raise ConfigError(f"{out}: holds a run with {had}; --resume --minutes {args.minutes:g} trains it "
                               f"{args.minutes:g} minutes more, --overwrite starts over")
-    config = PRESETS[args.preset]
+    model = getattr(args, "model", None)
+    if has_checkpoint and model is not None and run_config(read_run_info(out), out).field_model != model:
+        raise ConfigError(f"{out}: holds a run of the {run_config(read_run_info(out), out).field_model!r} field; "
+                          f"--model {model} needs another --out (or --overwrite)")
+    config = PRESETS[args.preset] if model is None else with_model(PRESETS[args.preset], model)
     changes = {}
     if args.minutes is not None:
         changes["max_minutes"] = float(args.minutes)
@@ -89,13 +93,13 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
         print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min (setup {result.setup_seconds:.1f} s, "
               f"held-out evaluation {result.eval_seconds:.1f} s); held-out PSNR {psnr}")
-        require_trained(out, result.step, run_config(read_run_info(out), out), dataset=args.dataset)
+        require_trained(out, result.step, run_config(read_run_info(out), out), history=result.history, dataset=args.dataset)
         report = json.loads((out / REPORT_NAME).read_text())
     from ..cameras import Camera
 
     t0 = time.perf_counter()
     bundle, info, ckpt = load_run(out)
-    require_trained(out, int(ckpt["step"]), run_config(info, out), dataset=args.dataset)
+    require_trained(out, int(ckpt["step"]), run_config(info, out), history=ckpt.get("history", []), dataset=args.dataset)
     cameras = [Camera(**info["cameras"][i]) for i in info["train"]] if "cameras" in info else None
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet)
     if len(mesh.faces) == 0:
@@ -119,6 +123,8 @@ def add_parser(sub) -> None:
     p.add_argument("dataset", help="transforms.json (or its folder) or a COLMAP folder")
     p.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
     p.add_argument("--preset", default="cpu", help="cpu (default, 2 cores), gpu (larger), tiny (tests)")
+    p.add_argument("--model", choices=["hash", "grid"],
+                   help="the field: grid (explicit voxel grid, coarse to fine) or hash (hash grid + MLPs) [default: the preset's]")
     p.add_argument("--steps", type=int, help="optimiser steps [default: the preset's]")
     p.add_argument("--minutes", type=float,
                    help="the training budget in minutes (setup, evaluation and extraction are timed apart); "

@@ -439,6 +439,25 @@ class OccupancyGrid(nn.Module):
         return torch.where(old < 0, sigma, torch.maximum(old * self.config.decay, sigma))
 
     @torch.no_grad()
+    def set_bound(self, bound: torch.Tensor, threshold: float, keep: float = 0.0) -> None:
+        """Take an exact upper bound of the density in every cell (nx, ny, nz) per metre (an
+        explicit field's, `voxel.VoxelField.occupancy_bound`): a visible cell is occupied where the
+        bound exceeds `threshold`, or is among the densest `keep` share of the visible cells (ties
+        kept: a field that has raised nothing yet keeps every cell); carved cells stay empty,
+        pinned ones occupied."""
+        if tuple(bound.shape) != self.resolution:
+            raise ValueError(f"occupancy bound of shape {tuple(bound.shape)}, {self.resolution} expected")
+        bound = bound.to(self.density.device, torch.float32)
+        self.density.copy_(torch.where(self.visible, bound, torch.zeros_like(bound)))
+        self.threshold_value = float(threshold)
+        occ = bound > threshold
+        seen = bound[self.visible]
+        if keep > 0 and len(seen):
+            k = max(1, int(round(keep * len(seen))))
+            occ |= bound >= torch.topk(seen, k, sorted=False).values.min()
+        self.mask.copy_((occ & self.visible) | self.pinned)
+
+    @torch.no_grad()
     def observe(self, x: torch.Tensor, sigma: torch.Tensor) -> None:
         """Fold the densities sigma (N,) seen at world points x (N, 3) during a training step into
         the cells they fall in: each cell the step sampled keeps max(observe_decay * old, the

@@ -14,6 +14,7 @@ import torch
 from ..cameras import Camera
 from .model import Background, FieldSamples, OccupancyGrid, RadianceField
 from .outer import OuterField
+from .voxel import VoxelField
 from .render import Composite, MarchConfig, RaySamples, accumulate, composite, march
 
 
@@ -21,7 +22,7 @@ from .render import Composite, MarchConfig, RaySamples, accumulate, composite, m
 class FieldBundle:
     """A field with what it needs to be rendered. Holds state; rendering is `render_rays`."""
 
-    field: RadianceField
+    field: RadianceField | VoxelField
     background: Background
     occupancy: OccupancyGrid
     march: MarchConfig
@@ -106,6 +107,10 @@ def render_rays(
     if k < origins.shape[0]:
         origins, dirs, image = origins[:k], dirs[:k], None if image is None else image[:k]
     marched = len(samples)
+    f = bundle.field
+    thr = float(getattr(getattr(f, "config", None), "color_weight_threshold", -1.0)) if getattr(f, "exact_occupancy", False) else -1.0
+    if thr >= 0 and len(samples):
+        return _render_two_pass(bundle, origins, dirs, image, samples, t_far, thr, marched, jitter, generator)
     if early_stop > 0 and len(samples):
         with torch.no_grad():
             pts = samples.points(origins, dirs)
@@ -119,11 +124,29 @@ def render_rays(
         bg = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
         return RayRender(bg, t_far, zero, samples, comp, origins[:0], None, marched)
     pts = samples.points(origins, dirs)
-    f = bundle.field
     values = f.query(pts, f.view_code(dirs)[samples.ray], f.embed(image, R, origins.device)[samples.ray])
     if bundle.field.training:
         bundle.occupancy.observe(pts.detach(), values.sigma.detach())
     comp = composite(values.sigma, samples, t_far)
+    beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
+    rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
+    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched)
+
+
+def _render_two_pass(bundle, origins, dirs, image, samples, t_far, threshold, marched, jitter, generator) -> RayRender:
+    """`render_rays` for an explicit field (`voxel.VoxelField`): density at every sample (cheap:
+    one value a vertex), the composite, then colour, logits and normals only at the samples
+    whose weight is above `threshold` (their colour moves a pixel by less than that). The density
+    is the field's own (no early-termination pre-pass: the weights are exact) and the occupancy
+    grid comes from the grid itself, so no observations are folded in."""
+    f = bundle.field
+    R = origins.shape[0]
+    pts = samples.points(origins, dirs)
+    sigma = f.density(pts)
+    comp = composite(sigma, samples, t_far)
+    keep = torch.nonzero(comp.weights.detach() > threshold)[:, 0]
+    ray = samples.ray[keep]
+    values = f.query_subset(pts, sigma, keep, f.view_code(dirs)[ray], f.embed(image, R, origins.device)[ray])
     beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
     rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
     return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched)

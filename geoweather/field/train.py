@@ -31,6 +31,7 @@ from .model import Background, FieldConfig, OccupancyConfig, OccupancyGrid, Radi
 from .outer import OuterConfig, OuterField
 from .pipeline import FieldBundle, camera_rays, render_camera, render_rays
 from .render import MarchConfig, resolve_march
+from .voxel import GridAdam, VoxelConfig, VoxelField
 
 RUN_MARKER = "field.json"
 SKY = LABELS["sky"]
@@ -40,8 +41,15 @@ SKY = LABELS["sky"]
 class TrainConfig:
     """A training run. Sizes are for the 2-core CPU unless a preset says otherwise."""
 
+    field_model: str = "hash"
+    """'hash': the hash-grid field (`model.RadianceField`, `model`); 'grid': the explicit voxel
+    grid (`voxel.VoxelField`, `voxel`), optimised directly, coarse to fine."""
     model: FieldConfig = field(default_factory=lambda: FieldConfig(grid=HashGridSpec(n_features=4, log2_table_size=18)))
-    """The field's encoding and heads."""
+    """The hash field's encoding and heads."""
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    """The voxel-grid field (`field_model="grid"`); its occupancy grid has
+    `voxel.occupancy_resolution` cells along the longest axis (`occupancy.max_resolution` is the
+    hash field's)."""
     occupancy: OccupancyConfig = field(default_factory=lambda: OccupancyConfig(max_resolution=512))
     march: MarchConfig = field(default_factory=MarchConfig)
     outer: OuterConfig = field(default_factory=OuterConfig)
@@ -70,8 +78,12 @@ class TrainConfig:
     the last step or the time: the rate decays with the larger fraction done, so a timed run
     anneals fully instead of stopping at a high rate."""
     min_steps: int = 200
-    """A run with fewer steps than this has a field too raw to extract a mesh from: `reconstruct`
-    stops with a message and keeps the checkpoint (`require_trained`)."""
+    """Without held-out views, a run with fewer steps than this is too raw to extract a mesh from
+    (`require_trained`); with them, what was learnt decides (`min_gain_db`)."""
+    min_gain_db: float = 3.0
+    """A run is extracted only when its held-out PSNR is at least this much above the best
+    constant colour's (the held-out pixels' mean): the field has learnt more than the average
+    colour. The same test for every model, whatever a step means for it."""
     holdout_every: int = 7
     """Without a split in the dataset, every k-th image is held out for evaluation."""
     eval_every: int = 250
@@ -132,6 +144,9 @@ class TrainConfig:
             check_positive("train.max_minutes", self.max_minutes)
         if self.color_space not in ("srgb", "linear"):
             raise ConfigError(f"train.color_space: 'srgb' or 'linear', got {self.color_space!r}")
+        if self.field_model not in ("hash", "grid"):
+            raise ConfigError(f"train.field_model: 'hash' or 'grid', got {self.field_model!r}")
+        check_positive("train.min_gain_db", self.min_gain_db, allow_zero=True)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"train.device: 'auto', 'cpu' or 'cuda', got {self.device!r}")
 
@@ -168,6 +183,13 @@ PRESETS: dict[str, TrainConfig] = {
         normal_rays=128,
     ),
 }
+
+
+def with_model(config: TrainConfig, name: str) -> TrainConfig:
+    """`config` training the field `name` ('hash' or 'grid', `TrainConfig.field_model`)."""
+    if name not in ("hash", "grid"):
+        raise ConfigError(f"--model: 'hash' or 'grid', got {name!r}")
+    return replace(config, field_model=name)
 
 
 def occupancy_due(step: int, every: int) -> bool:
@@ -384,6 +406,9 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
         terms["sightline"] = L.sightline_loss(r.comp.weights, r.samples, given, w.sightline_eps_m)
     total = sum(getattr(w, k) * v for k, v in terms.items())
     log = {k: float(v.detach()) for k, v in terms.items()}
+    if isinstance(bundle.field, VoxelField) and bundle.field.training:
+        # The voxel grid's total variation, weighted inside; its gradient is applied at once.
+        log["tv"] = bundle.field.tv_add_grad(generator)
     log["samples_per_ray"] = len(r.samples) / max(r.samples.n_rays, 1)
     log["rays"] = r.n_rays
     if r.marched > len(r.samples):
@@ -463,24 +488,144 @@ class UndertrainedError(ConfigError):
     """A run has too few steps to extract from: one line saying how to continue it."""
 
 
-def require_trained(out: str | Path, step: int, config: TrainConfig, *, dataset: str = "DATASET") -> None:
-    """Refuse to go on from a field that did not train (`TrainConfig.min_steps`)."""
-    if step < config.min_steps:
+def constant_psnr(target_srgb: np.ndarray) -> float:
+    """PSNR (dB) of the best constant colour (the mean) against sRGB pixels (N, 3): what a field
+    that learnt nothing but the average colour scores."""
+    t = np.asarray(target_srgb, np.float64).reshape(-1, 3)
+    if not len(t):
+        return float("nan")
+    return -10.0 * math.log10(max(float(((t - t.mean(0)) ** 2).mean()), 1e-20))
+
+
+def learnt(history: list[dict]) -> tuple[float | None, float | None]:
+    """(held-out PSNR, the constant colour's PSNR on the same pixels) of the last evaluation in a
+    run's history that has both; (None, None) when there is none."""
+    for h in reversed(history):
+        if "psnr_heldout" in h and "psnr_constant" in h:
+            return float(h["psnr_heldout"]), float(h["psnr_constant"])
+    return None, None
+
+
+def require_trained(out: str | Path, step: int, config: TrainConfig, *, history: list[dict] = (),
+                    dataset: str = "DATASET") -> None:
+    """Refuse to go on from a field that has learnt too little to extract a mesh from: with a
+    held-out evaluation in `history`, its PSNR must be `config.min_gain_db` above the mean
+    colour's (`constant_psnr`); without one, at least `config.min_steps` steps. A field of 0
+    steps is always refused."""
+    again = (f"nothing extracted, the checkpoint is kept: continue with "
+             f"`geoweather reconstruct {dataset} --out {out} --resume --minutes M`")
+    psnr, base = learnt(list(history))
+    if step > 0 and psnr is not None and math.isfinite(base):
+        if psnr >= base + config.min_gain_db:
+            return
         raise UndertrainedError(
-            f"{out}: trained only {step} steps (at least {config.min_steps} are needed before a mesh is extracted); "
-            f"nothing extracted, the checkpoint is kept: continue with "
-            f"`geoweather reconstruct {dataset} --out {out} --resume --minutes M`"
-        )
+            f"{out}: trained only {step} steps: held-out PSNR {psnr:.2f} dB, less than {config.min_gain_db:g} dB above "
+            f"the mean colour's {base:.2f} dB (the field has learnt too little to extract a mesh from); {again}")
+    if step < max(config.min_steps, 1):
+        raise UndertrainedError(
+            f"{out}: trained only {step} steps (at least {config.min_steps} are needed before a mesh is extracted "
+            f"without a held-out evaluation); {again}")
 
 
 def build_bundle(config: TrainConfig, aabb: np.ndarray, n_images: int) -> FieldBundle:
-    return FieldBundle(
-        RadianceField(config.model, aabb, n_images, seed=config.seed),
+    if config.field_model == "grid":
+        field_ = VoxelField(config.voxel, aabb, n_images, seed=config.seed)
+        occupancy = replace(config.occupancy, max_resolution=config.voxel.occupancy_resolution)
+    else:
+        field_, occupancy = RadianceField(config.model, aabb, n_images, seed=config.seed), config.occupancy
+    bundle = FieldBundle(
+        field_,
         Background(seed=config.seed + 1),
-        OccupancyGrid(aabb, config.occupancy),
+        OccupancyGrid(aabb, occupancy),
         resolve_march(config.march, aabb),
         OuterField(config.outer, aabb, seed=config.seed + 2) if config.outer.n_samples > 0 else None,
     )
+    sync_march(bundle)
+    return bundle
+
+
+def sync_march(bundle: FieldBundle) -> None:
+    """A voxel field marches at `step_ratio` of its current voxel (it changes as the grid is
+    upsampled); the hash field keeps its configured step."""
+    f = bundle.field
+    if isinstance(f, VoxelField):
+        bundle.march = replace(bundle.march, step_min_m=f.config.step_ratio * f.voxel_m)
+
+
+class GridOptimizer:
+    """Adam for a voxel field's dense parameters (heads, embeddings, background, outer shell) and
+    lazy Adam (`voxel.GridAdam`: only the vertices a step touched move) for its grids.
+
+    The grids' rate is the run's times `voxel.grid_lr_scale` (the group's "lr_scale"). Their
+    moments start afresh after an upsample (new tensors) and on resume: a checkpoint holds the
+    dense part's state only (the grids' moments would triple a checkpoint of the final grid)."""
+
+    def __init__(self, bundle: FieldBundle, config: TrainConfig):
+        f = bundle.field
+        others = [bundle.background] + ([bundle.outer] if bundle.outer is not None else [])
+        dense = f.dense_parameters() + [p for m in others for p in m.parameters()]
+        self.dense = torch.optim.Adam(dense, lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        self.sparse = None
+        self.reset_grid(f)
+
+    def reset_grid(self, f: VoxelField) -> None:
+        lr = self.dense.param_groups[0]["lr"]
+        self.sparse = GridAdam(f, lr * f.config.grid_lr_scale)
+        self.sparse.param_groups[0]["lr_scale"] = f.config.grid_lr_scale
+
+    @property
+    def param_groups(self) -> list[dict]:
+        return self.dense.param_groups + self.sparse.param_groups
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        self.dense.zero_grad(set_to_none=set_to_none)
+        self.sparse.zero_grad(set_to_none=set_to_none)
+
+    def step(self) -> None:
+        self.dense.step()
+        self.sparse.step()
+
+    def state_dict(self) -> dict:
+        return {"dense": self.dense.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.dense.load_state_dict(state["dense"])
+
+
+def make_optimizer(bundle: FieldBundle, config: TrainConfig):
+    """The run's optimiser: fused Adam over every parameter (hash field), `GridOptimizer` (voxel)."""
+    if isinstance(bundle.field, VoxelField):
+        return GridOptimizer(bundle, config)
+    # fused: one kernel over each tensor instead of a dozen passes over the 13M-entry hash table.
+    return torch.optim.Adam(trainable(bundle), lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+
+
+def set_learning_rate(opt, lr: float) -> None:
+    for g in opt.param_groups:
+        g["lr"] = lr * g.get("lr_scale", 1.0)
+
+
+def update_occupancy(bundle: FieldBundle, config: TrainConfig, step: int, generator: torch.Generator) -> None:
+    """The occupancy update before `step`: the voxel field's exact bound (from
+    `voxel.prune_from_step` on), or the hash field's sampled measurement."""
+    f = bundle.field
+    if isinstance(f, VoxelField):
+        if step >= f.config.prune_from_step:
+            bundle.occupancy.set_bound(f.occupancy_bound(bundle.occupancy.resolution), f.prune_threshold(), f.config.prune_keep)
+    else:
+        bundle.occupancy.update(f.density, n_cells=config.occupancy_cells, generator=generator)
+
+
+def upsample_due(bundle: FieldBundle, opt, step: int) -> bool:
+    """Move a voxel field to the stage `step` asks for (`voxel.upsample_at`); True when it moved
+    (its optimiser's grid part, march step and occupancy are then brought along)."""
+    f = bundle.field
+    if not isinstance(f, VoxelField) or not f.upsample_to(f.stage_due(step)):
+        return False
+    if isinstance(opt, GridOptimizer):
+        opt.reset_grid(f)
+    sync_march(bundle)
+    return True
 
 
 def trainable(bundle: FieldBundle) -> list[torch.nn.Parameter]:
@@ -503,6 +648,7 @@ def load_bundle_state(bundle: FieldBundle, ckpt: dict) -> None:
     bundle.occupancy.load_compact_state(ckpt["occupancy"])
     if bundle.outer is not None:
         bundle.outer.load_state_dict(ckpt["outer"])
+    sync_march(bundle)  # a voxel field's grid may be at a later stage than when built
 
 
 def load_run(run: str | Path, *, device: str = "auto") -> tuple[FieldBundle, dict, dict]:
@@ -529,6 +675,7 @@ def run_config(info: dict, run: Path) -> TrainConfig:
     d = json.loads(json.dumps(info["config"]))
     d.pop("eval_views", None)  # runs before the subsampled evaluation; no effect on the field
     d.setdefault("outer", {"n_samples": 0})  # runs before the outer shell had none
+    d.setdefault("field_model", "hash")  # runs before the voxel field were all hash fields
     model = d.get("model")
     if isinstance(model, dict) and "cubic_cells" not in model:
         model["cubic_cells"] = False
@@ -648,12 +795,11 @@ def train(
     elif resuming:
         _say(log, f"resuming {out} at step {step} after {train_s / 60:.1f} min of training")
     bundle = build_bundle(config, aabb, len(train_idx)).to(dev)
-    params = trainable(bundle)
-    # fused: one kernel over each tensor instead of a dozen passes over the 13M-entry hash table.
-    opt = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     gen = torch.Generator(device=dev).manual_seed(config.seed)
     if ckpt:
-        load_bundle_state(bundle, ckpt)
+        load_bundle_state(bundle, ckpt)  # before the optimiser: a voxel grid is resized to its stage
+    opt = make_optimizer(bundle, config)
+    if ckpt:
         opt.load_state_dict(ckpt["optimizer"])
         gen.set_state(ckpt["generator"])
     else:
@@ -735,10 +881,13 @@ def train(
     try:
         while not schedule_done() and (until_step is None or step < until_step):
             t0 = time.perf_counter()
-            if occupancy_due(step, config.occupancy_every):
-                bundle.occupancy.update(bundle.field.density, n_cells=config.occupancy_cells, generator=gen)
-            for g in opt.param_groups:
-                g["lr"] = learning_rate(config, step, train_s, schedule)
+            if upsample_due(bundle, opt, step):
+                update_occupancy(bundle, config, step, gen)
+                if progress:
+                    bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  voxel grid -> {'x'.join(map(str, bundle.field.shape))}")
+            elif occupancy_due(step, config.occupancy_every):
+                update_occupancy(bundle, config, step, gen)
+            set_learning_rate(opt, learning_rate(config, step, train_s, schedule))
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
             loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass)
             prepass = config.early_stop > 0 and terms["behind"] >= config.early_stop_share
@@ -750,6 +899,8 @@ def train(
             train_s += dt
             row = {"step": step, "train_s": round(train_s, 3), "lr": opt.param_groups[0]["lr"], "loss": float(loss.detach()), **terms,
                    "occupied": float(bundle.occupancy.mask.float().mean())}
+            if isinstance(bundle.field, VoxelField):
+                row["grid"] = list(bundle.field.shape)
             if budget_s is None:
                 due = step % config.eval_every == 0
             else:
@@ -762,6 +913,7 @@ def train(
                 last_psnr = evaluate(eval_rays, max_seconds=None if budget_s is None else config.eval_share * budget_s / config.eval_points)
                 row["psnr_heldout"] = last_psnr
                 row["heldout_rays"] = evaluated[0]
+                row["psnr_constant"] = constant_psnr(eval_rays.target_srgb[: evaluated[0]])
                 if progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px)")
             if schedule_done():
@@ -787,7 +939,8 @@ def train(
         with _bar(progress, total=len(rays), desc="evaluate", unit="px") as ebar:
             last_psnr = evaluate(rays, ebar, max_seconds=None if budget_s is None else config.eval_share * budget_s)
         final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
-                     "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True}
+                     "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True,
+                     "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]])}
         _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px, final)")
     if final_row is not None:
         log_row(final_row)
@@ -804,7 +957,8 @@ def write_report(out: Path, result: TrainResult, **extra) -> dict:
     """`reconstruct.json`: this session's setup, evaluation (and, from the CLI, extraction)
     seconds, the run's training seconds and budget, and its held-out PSNR against training time
     (what the bench reads)."""
-    curve = [{"train_s": h["train_s"], "step": h["step"], "psnr_heldout": h["psnr_heldout"], "rays": h.get("heldout_rays")}
+    curve = [{"train_s": h["train_s"], "step": h["step"], "psnr_heldout": h["psnr_heldout"], "rays": h.get("heldout_rays"),
+              "psnr_constant": h.get("psnr_constant")}
              for h in result.history if "psnr_heldout" in h]
     report = {"setup_s": round(result.setup_seconds, 3), "train_s": round(result.train_seconds, 3),
               "eval_s": round(result.eval_seconds, 3), "budget_minutes": result.budget_minutes, "steps": result.step,
@@ -813,4 +967,5 @@ def write_report(out: Path, result: TrainResult, **extra) -> dict:
     return report
 
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "UndertrainedError", "load_run", "require_trained", "train", "write_report"]
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "UndertrainedError", "constant_psnr", "load_run", "require_trained", "train",
+           "with_model", "write_report"]
