@@ -185,10 +185,20 @@ PRESETS: dict[str, TrainConfig] = {
 }
 
 
+GRID_LR_FINAL = 0.3
+"""The voxel grid's schedule ends at this share of its first rate (the hash field's at 0.1): an
+explicit grid moves by the rate a step, and a loaded 8-minute fox run takes ~40 steps: with the
+10x decay the grids' rate was 0.017 by step 30 and the training colour MSE 0.054, against 0.036
+at a constant 0.1."""
+
+
 def with_model(config: TrainConfig, name: str) -> TrainConfig:
-    """`config` training the field `name` ('hash' or 'grid', `TrainConfig.field_model`)."""
+    """`config` training the field `name` ('hash' or 'grid', `TrainConfig.field_model`); the grid
+    with its own end of the learning-rate schedule (`GRID_LR_FINAL`)."""
     if name not in ("hash", "grid"):
         raise ConfigError(f"--model: 'hash' or 'grid', got {name!r}")
+    if name == "grid" and config.field_model != "grid":
+        config = replace(config, lr_final=config.lr * GRID_LR_FINAL)
     return replace(config, field_model=name)
 
 
