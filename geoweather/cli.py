@@ -46,13 +46,19 @@ def _weathers() -> dict[str, type]:
     return WEATHERS
 
 
+def _help(text: str) -> str:
+    """A help string as argparse wants it: its own `%` is a format directive there, so a field doc
+    that says "5 % relative RMSE" must reach it as "5 %% ..." (or --help itself is a traceback)."""
+    return text.replace("%", "%%")
+
+
 def _flag(name: str, field: str) -> str:
     return f"--{name}-{field.replace('_', '-')}"
 
 
 def add_weather_flags(p: argparse.ArgumentParser) -> None:
     for name, cls in _weathers().items():
-        g = p.add_argument_group(f"weather: {name}", (cls.__doc__ or "").strip().splitlines()[0])
+        g = p.add_argument_group(f"weather: {name}", _help((cls.__doc__ or "").strip().splitlines()[0]))
         g.add_argument(f"--{name}", action="store_true", help=f"enable {name} (with defaults for fields not given)")
         docs = field_docs(cls)
         for f in dataclasses.fields(cls):
@@ -60,7 +66,7 @@ def add_weather_flags(p: argparse.ArgumentParser) -> None:
                 continue
             default = f.default if f.default is not dataclasses.MISSING else "(computed)"
             g.add_argument(_flag(name, f.name), dest=f"w__{name}__{f.name}", metavar="V",
-                           help=f"{docs.get(f.name, '')} [default: {default}]")
+                           help=_help(f"{docs.get(f.name, '')} [default: {default}]"))
 
 
 def weathers_from(args: argparse.Namespace, toml_weather: dict[str, dict]) -> list:
@@ -105,12 +111,12 @@ def add_run_flags(p: argparse.ArgumentParser, *, defaults: RunConfig) -> None:
         d = getattr(defaults, name)
         shown = f"{d[0]}x{d[1]}" if name == "resolution" else d
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, metavar="WxH" if name == "resolution" else "V",
-                       help=f"{docs.get(name, '')} [default: {shown}]")
+                       help=_help(f"{docs.get(name, '')} [default: {shown}]"))
     p.add_argument("--ray", nargs="?", const=RAY_LOCAL, default=None, metavar="ADDRESS",
                    help="render on Ray: --ray alone starts one on this machine; --ray auto joins the cluster "
                         "`ray start` or RAY_ADDRESS names; --ray HOST:PORT that cluster (pip install 'geoweather[ray]')")
-    p.add_argument("--overwrite", action="store_true", default=None, help=docs["overwrite"])
-    p.add_argument("--resume", action="store_true", default=None, help=docs["resume"])
+    p.add_argument("--overwrite", action="store_true", default=None, help=_help(docs["overwrite"]))
+    p.add_argument("--resume", action="store_true", default=None, help=_help(docs["resume"]))
     p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip video.mp4")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

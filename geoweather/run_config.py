@@ -20,6 +20,10 @@ FRAME_BYTES_PER_SAMPLE = 400
 MAX_FRAMES = 100_000
 """Frames of one run (69 min at 24 fps): every camera is held and written to progress.json and
 the manifest (~0.5 KB each); a longer film is several runs with t0."""
+MIN_FPS, MAX_FPS = 1e-4, 1000.0
+"""Frame rates a run can have: frame i is at t0 + i / fps and the video's time base is 1 / fps,
+so a rate of 1e-320 (a denormal) makes every frame after the first infinitely late; 1e-4 is a
+frame every 2.8 hours of scene time, 1000 a high-speed camera's."""
 MAX_SUPERSAMPLE = 8
 MAX_SEED = 2**32 - 1
 """numpy's seed sequences take any non-negative integer; 32 bits keep `seed + offset` exact."""
@@ -92,8 +96,8 @@ class RunConfig:
         if not 1 <= self.frames <= MAX_FRAMES:
             raise ConfigError(f"frames: must be in 1..{MAX_FRAMES} (one run holds every camera; "
                               f"render a longer film as several runs with t0), got {self.frames}")
-        if not self.fps > 0:
-            raise ConfigError(f"fps: must be > 0, got {self.fps}")
+        if not MIN_FPS <= self.fps <= MAX_FPS:
+            raise ConfigError(f"fps: must be in [{MIN_FPS:g}, {MAX_FPS:g}] frames per second, got {self.fps:g}")
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed: must be an integer in 0..{MAX_SEED}, got {self.seed}")
         if self.overwrite and self.resume:

@@ -174,3 +174,12 @@ def test_an_os_error_mid_run_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
     assert rc == 1
     err = _err_line(capsys)
     assert "No space left on device (disk full)" in err and "--resume" in err
+
+
+@pytest.mark.parametrize("command", ["demo", "simulate", "gen", "bench", "view", "reconstruct", "sweep"])
+def test_help_of_every_subcommand_prints(command, capsys):
+    # a field doc with a bare "%" ("5 % relative RMSE") made argparse's --help itself a traceback
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0
+    assert "usage: geoweather" in capsys.readouterr().out

@@ -131,6 +131,8 @@ def test_every_field_is_typed_or_named_in_one_line(tmp_path_factory, captured, c
     ({"frames": MAX_FRAMES + 1}, "frames: must be in 1.."),
     ({"resolution": (8192, 8192)}, "resolution: a 8192x8192 frame at supersample 1 needs"),
     ({"supersample": 9}, "supersample: must be in 1..8"),
+    ({"fps": 1e-320}, "fps: must be in [0.0001, 1000]"),
+    ({"fps": 1e6}, "fps: must be in [0.0001, 1000]"),
 ])
 def test_run_config_names_the_field_and_the_type(kw, needle):
     with pytest.raises(ConfigError) as e:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -117,6 +118,8 @@ def cmd_view(args: argparse.Namespace) -> int:
             del os.environ["VTK_DEFAULT_OPENGL_WINDOW"]
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames: must be >= 1, got {args.frames}")
+    if args.time is not None and not math.isfinite(args.time):
+        raise ConfigError(f"--time: must be a finite number of seconds, got {args.time}")
     resolution = _size(args.resolution, "--resolution") if args.resolution else DEFAULT_RESOLUTION
     src = load_view_source(args.source, n_frames=args.frames or DEFAULT_PATH_FRAMES, resolution=resolution)
     weather = merged_weather(src.weather, weathers_from(args, {}))

@@ -171,6 +171,22 @@ def read_results(path: Path) -> tuple[list[BenchResult], dict]:
     return rows, summary
 
 
+def check_results_target(path: Path) -> None:
+    """Before any group runs: `--json PATH` can be written, and replaces only a bench's own results
+    (a file of the user's that is not bench JSON lines is never overwritten)."""
+    from ..config import ConfigError
+    from ..io.outputs import check_writable_location
+
+    if path.is_dir():
+        raise ConfigError(f"--json {path}: is a folder; give a file path")
+    check_writable_location(path.parent if str(path.parent) else Path("."))
+    if path.exists():
+        try:
+            read_results(path)
+        except ConfigError:
+            raise ConfigError(f"--json {path}: exists and is not a bench result file; refusing to replace it") from None
+
+
 def run_summary(groups: dict[str, str], took_s: float, *, quick: bool) -> dict:
     """Where and when the figures were measured: machine, load, versions, commit."""
     import os
@@ -211,6 +227,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise ConfigError("--from: needs --report DIR (it re-renders a recorded bench)")
         rows, summary = read_results(Path(args.from_json))
     else:
+        if args.json:
+            check_results_target(Path(args.json))
         t0 = time.perf_counter()
         writer = JsonLinesWriter(Path(args.json)) if args.json else None
         rows, groups = [], {}

@@ -1,3 +1,5 @@
+import pytest
+
 from geoweather.bench.cli import format_table, run_bench
 
 
@@ -135,3 +137,23 @@ def test_quick_bench_of_a_real_group_finishes_and_records(tmp_path):
         w.add(rows)
     rows, _ = read_results(tmp_path / "q.json")
     assert {r.name for r in rows} >= {"fog/analytic", "fog/quadrature_8"} and not any(r.name.endswith("/error") for r in rows)
+
+
+def test_bench_json_never_replaces_a_file_that_is_not_bench_results(tmp_path, monkeypatch):
+    import argparse
+
+    from geoweather.bench import cli
+    from geoweather.config import ConfigError
+
+    monkeypatch.setattr(cli, "ENTRIES", _fake_entries())
+    monkeypatch.setattr(cli, "load_entries", lambda: None)
+    mine = tmp_path / "mine.json"
+    mine.write_text('{"my": "own data"}\n')
+    args = argparse.Namespace(from_json=None, report=None, json=str(mine), only=None, quick=True, repeats=1, run_log=None)
+    with pytest.raises(ConfigError, match="exists and is not a bench result file"):
+        cli.cmd_bench(args)
+    assert mine.read_text() == '{"my": "own data"}\n'
+    ours = tmp_path / "b.json"  # a bench's own results are rewritten
+    cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
+    cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
+    assert cli.read_results(ours)[0]

@@ -48,6 +48,9 @@ def test_view_refuses_to_overwrite_and_bad_indices(tmp_path, capsys):
     assert main(args + ["--screenshot", str(tmp_path / "b.png"), "--camera-index", "5"]) == 2
     assert "--camera-index" in capsys.readouterr().err
     assert main(args + ["--screenshot", str(tmp_path / "c.png"), "--window-size", "0x3"]) == 2
+    capsys.readouterr()
+    assert main(args + ["--screenshot", str(tmp_path / "d.png"), "--time", "nan"]) == 2  # was a screenshot at t = nan
+    assert "--time: must be a finite" in capsys.readouterr().err and not (tmp_path / "d.png").exists()
 
 
 def test_interactive_view_without_a_display_is_a_one_line_error(monkeypatch, capsys):

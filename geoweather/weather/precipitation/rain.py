@@ -81,7 +81,7 @@ from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, s
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
-from .shelter import PARTICLE_TOL_M, FallMap, build_fall_map, dot3, plane_basis
+from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, dot3, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
 MAX_PARTICLES = 1_000_000
@@ -578,7 +578,7 @@ class Rain(WeatherConfig):
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
         pop = rain_population(seed, self.n_drops, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)
-        return RainLayer(self, scene, pop, seed=seed)
+        return RainLayer(self, scene, pop, seed=seed, cameras=cameras)
 
 
 # --- layers ------------------------------------------------------------------------------------
@@ -586,7 +586,7 @@ class FallingLayer(WeatherLayer):
     """Falling particles over the frame, sheltered by the scene. Built by `prepare`."""
 
     def __init__(self, name: str, scene, pop: Population, look: ParticleLook, box_m, box_ahead_m: float, *,
-                 lit: bool = False):
+                 lit: bool = False, cameras=()):
         self.name = name
         self.lit = lit
         """Flakes lit by the sun and sky (`flake_radiance`) instead of `look.color`."""
@@ -597,7 +597,10 @@ class FallingLayer(WeatherLayer):
         self.up = np.asarray(scene.up, np.float64)
         # the fall map is also what decides which surfaces get wet, so it is made even for
         # zero particles; an empty scene shelters nothing
-        self.fall_map = (build_fall_map(scene.caster, scene.bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up),
+        # maps over the cameras' neighbourhood only (a 1e6-m mesh's whole map would not fit)
+        self.map_bounds = camera_neighbourhood(scene.bounds, list(cameras), up=self.up,
+                                               reach_m=MAP_REACH_M + float(np.linalg.norm(box_m)) + abs(box_ahead_m))
+        self.fall_map = (build_fall_map(scene.caster, self.map_bounds, up=self.up, fall_dir=_mean_fall_dir(pop, self.up),
                                         where=name)
                          if scene.n_faces else None)
 
@@ -627,11 +630,11 @@ class FallingLayer(WeatherLayer):
 class RainLayer(FallingLayer):
     """Rain: streaks, plus wet, glossy upward-facing surfaces and puddles."""
 
-    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0):
+    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=()):
         look = ParticleLook(config.color, config.opacity, config.exposure_s)
-        super().__init__(config.name, scene, pop, look, config.box_m, config.box_ahead_m)
+        super().__init__(config.name, scene, pop, look, config.box_m, config.box_ahead_m, cameras=cameras)
         self.config = config
-        self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, scene.bounds, up=self.up, fill=config.puddles)
+        self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, self.map_bounds, up=self.up, fill=config.puddles)
                            if scene.n_faces and config.puddles > 0 else None)
         raining = len(pop) > 0
         self.medium = (RainMedium(rain_extinction_per_m(config.rate_mm_h), environment_mean(scene.sky, self.up))

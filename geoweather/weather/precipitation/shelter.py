@@ -25,6 +25,29 @@ PARTICLE_TOL_M = 0.0
 """Particles are not on a surface: no tolerance."""
 
 
+MAP_REACH_M = 100.0
+"""Fall and puddle maps cover the scene only this far (horizontally) from the cameras, plus the
+spawn box's reach: beyond it a surface counts as open to the rain (wet, no shelter, no puddle).
+There a 0.1 m cell subtends 1 mrad, under a pixel of a 640-px, 60-degree frame, so a shelter
+edge or a puddle could not be placed within a pixel anyway. The street (120 m long) lies inside
+it whole from any camera on it, so its maps are unchanged; a 1e6-m-wide mesh's whole map would
+need ~11 PB, its neighbourhood's ~0.8 GB."""
+
+
+def camera_neighbourhood(bounds: np.ndarray, cameras, *, up: np.ndarray, reach_m: float) -> np.ndarray:
+    """The scene's `bounds` (2, 3) cut, along the horizontal axes, to the cameras' eyes +- reach_m
+    (the vertical extent is kept: a tall occluder still shelters). No cameras: `bounds`."""
+    bounds = np.asarray(bounds, np.float64)
+    if not cameras:
+        return bounds
+    eyes = np.array([np.asarray(c.c2w, np.float64)[:3, 3] for c in cameras])
+    lo, hi = bounds[0].copy(), bounds[1].copy()
+    for a in np.flatnonzero(np.abs(np.asarray(up, np.float64)) < 0.5):  # horizontal axes
+        lo[a] = min(max(lo[a], eyes[:, a].min() - reach_m), hi[a])
+        hi[a] = max(min(hi[a], eyes[:, a].max() + reach_m), lo[a])
+    return np.stack([lo, hi])
+
+
 def dot3(p: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(N, 3) . (3,) -> (N,), by columns: numpy's matmul takes a BLAS path ~10x slower here."""
     return p[:, 0] * v[0] + p[:, 1] * v[1] + p[:, 2] * v[2]

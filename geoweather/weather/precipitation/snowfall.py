@@ -62,4 +62,4 @@ class Snowfall(WeatherConfig):
         pop = snow_population(seed, self.count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
-        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m, lit=self.look == "lit")
+        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m, lit=self.look == "lit", cameras=cameras)
