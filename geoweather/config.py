@@ -333,6 +333,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a config file (give a .toml file, or --scene {path})")
+    _check_regular_file(path)
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_CONFIG_BYTES + 1)
@@ -363,6 +364,21 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a table of keys at the top, got {type(data).__name__}")
     return data
+
+
+def _check_regular_file(path: Path) -> None:
+    """A config file is a regular file: a named FIFO with no writer would block the read forever,
+    a device (/dev/zero) never ends. A pipe from the shell (`<(cat run.toml)`, /dev/fd/N) is read."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return  # missing or unreadable: the open below says which
+    if stat.S_ISREG(mode) or (stat.S_ISFIFO(mode) and str(path).startswith(("/dev/fd/", "/proc/self/fd/"))):
+        return
+    kind = "a named pipe (FIFO)" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file"
+    raise ConfigError(f"{path}: is {kind}, not a config file (give a .toml file)")
 
 
 def _check_nesting(path: Path, text: str) -> None:

@@ -119,6 +119,17 @@ def test_a_folder_given_as_the_config_file_is_one_line(tmp_path, capsys):
     assert "is a folder, not a config file" in _err_line(capsys)
 
 
+def test_a_config_file_that_is_a_fifo_or_a_device_is_one_line_not_a_hang(tmp_path, capsys):
+    import os
+
+    fifo = tmp_path / "c.toml"
+    os.mkfifo(fifo)  # no writer: open() would block forever
+    assert main(["simulate", str(fifo)]) == 2
+    assert "named pipe (FIFO)" in _err_line(capsys)
+    assert main(["simulate", "/dev/zero"]) == 2
+    assert "is a device" in _err_line(capsys)
+
+
 @pytest.mark.parametrize("faces, needle", [([[0, 1, 7]], "face 0 indexes vertex [0, 1, 7]"), ([[0, 1, -2]], "negative or out of range")])
 def test_a_mesh_with_bad_face_indices_is_one_line(tmp_path, capsys, faces, needle):
     import numpy as np
