@@ -312,7 +312,9 @@ def _render_distributed(scene, weather, cameras, config, run, motion, rc: RunCon
     t_ship = time.perf_counter()
     job = FrameJob(scene=scene, weather=tuple(weather), cameras=list(cameras), times=list(motion.times),
                    velocities=list(motion.velocities), seed=int(rc.seed), supersample=int(rc.supersample), layers=layers,
-                   out=str(run.path) if run is not None else None, fingerprint=run.fp if run is not None else None,
+                   # absolute: workers do not share the driver's working folder (local ones run in the
+                   # package's, a Ray worker in its session's), and a relative `out` went there
+                   out=str(Path(run.path).resolve()) if run is not None else None, fingerprint=run.fp if run is not None else None,
                    return_frames=rc.keep_frames)
     job_bytes = dumps_job(job)
     job_size = len(job_bytes)

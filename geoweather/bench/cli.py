@@ -227,6 +227,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise ConfigError("--from: needs --report DIR (it re-renders a recorded bench)")
         rows, summary = read_results(Path(args.from_json))
     else:
+        if not args.repeats >= 1:
+            raise ConfigError(f"--repeats: must be >= 1 (timings are medians of the repeats), got {args.repeats}")
         if args.json:
             check_results_target(Path(args.json))
         t0 = time.perf_counter()

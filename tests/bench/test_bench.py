@@ -153,6 +153,8 @@ def test_bench_json_never_replaces_a_file_that_is_not_bench_results(tmp_path, mo
     with pytest.raises(ConfigError, match="exists and is not a bench result file"):
         cli.cmd_bench(args)
     assert mine.read_text() == '{"my": "own data"}\n'
+    with pytest.raises(ConfigError, match="--repeats: must be >= 1"):  # -1 ran every group with no timing
+        cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": None, "repeats": -1}))
     ours = tmp_path / "b.json"  # a bench's own results are rewritten
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))

@@ -131,3 +131,12 @@ def _children(pid: int, needle: str) -> list[int]:
         if ppid == pid and needle in cmdline:
             found.append(int(p.name))
     return sorted(found)
+
+
+def test_a_relative_out_is_the_users_folder_not_the_workers(serial_run, tmp_path, monkeypatch):
+    # workers run in the package's folder: frames of `--workers 2 --out o` went to <checkout>/o,
+    # and the user's o/ held a manifest and no frame (exit 0)
+    monkeypatch.chdir(tmp_path)
+    run("rel", workers=2)
+    assert_same_run(serial_run[0], tmp_path / "rel")
+    assert not (ROOT / "rel").exists()
