@@ -40,6 +40,10 @@ def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_p
     they were obtained, in `Scene.frame`. A source's loader gets them as keywords only when they
     are not the defaults (its own estimate runs otherwise).
     """
+    from ..rays.caster import BACKENDS
+
+    if backend != "auto" and backend not in BACKENDS:  # checked here: the caster is built at the first ray
+        raise ConfigError(f"backend: one of auto, {', '.join(BACKENDS)}, got {backend!r}")
     s = str(source)
     frame_opts = frame_options(up, metres_per_unit)
     for src in SOURCES:

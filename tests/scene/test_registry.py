@@ -75,3 +75,13 @@ def test_one_call_registers_a_source_and_a_name_replaces_in_place(monkeypatch, t
     assert [s.name for s in registry.SOURCES] == names
     with pytest.raises(KeyError):
         register_source("x", sniff=lambda spec: False, load=lambda spec, *, backend: plane, before="nope")
+
+
+def test_an_unknown_ray_backend_is_one_line_at_load_not_a_traceback_at_the_first_ray():
+    import pytest
+
+    from geoweather.config import ConfigError
+    from geoweather.scene.sources import load_scene
+
+    with pytest.raises(ConfigError, match="backend: one of auto, open3d"):
+        load_scene("synthetic:plane", backend="gpu9000")
