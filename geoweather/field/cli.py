@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,6 +35,25 @@ def _check_args(args: argparse.Namespace, out: Path):
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces)
 
 
+RUN_FILES = ("checkpoint.pt", "metrics.jsonl", "mesh.ply", "points.ply", "extract.json", "reconstruct.json")
+"""What a reconstruct run writes besides its marker (train.RUN_MARKER, removed last)."""
+
+
+def _remove_run_files(out: Path) -> None:
+    """--overwrite: delete only the run's own files (and their temporary `.NAME.*.partial`); a
+    file of the user's in the folder survives it (it went with the whole folder before)."""
+    import re
+
+    from .train import RUN_MARKER
+
+    own = set(RUN_FILES)
+    temp = re.compile(r"^\.(" + "|".join(re.escape(n) for n in (*RUN_FILES, RUN_MARKER)) + r")\..*\.partial$")
+    for q in out.iterdir():
+        if q.is_file() and (q.name in own or temp.match(q.name)):
+            q.unlink()
+    (out / RUN_MARKER).unlink(missing_ok=True)
+
+
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     import time
 
@@ -53,7 +71,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         if args.overwrite:
             if not is_run:
                 raise ConfigError(f"{out}: exists and is not a reconstruct run; refusing to replace it")
-            shutil.rmtree(out)
+            _remove_run_files(out)
             is_run = False
         elif not is_run:
             raise ConfigError(f"{out}: exists and is not a reconstruct run (use another --out)")
