@@ -150,6 +150,10 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
         from .io.outputs import RunFolder
 
         run = RunFolder(out, config, overwrite=overwrite, resume=resume)
+        if run.complete:
+            run.close()
+            print(f"{out}: the run is complete; nothing to resume", file=sys.stderr)
+            return []
     try:
         render = _render if pool is None else functools.partial(_render_distributed, pool=pool)
         return render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,

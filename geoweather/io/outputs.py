@@ -164,6 +164,8 @@ class RunFolder:
         self.path = Path(path)
         self.config = config
         self.fp = fingerprint(config)
+        self.complete = False
+        """True when `resume` found this very run finished: there is nothing to render or write."""
         self._lock_fd: int | None = None
         check_output_location(self.path)
         try:
@@ -205,8 +207,12 @@ class RunFolder:
             has_progress = (self.path / PROGRESS).is_file()
             if overwrite:
                 self._delete_own(own)
+            elif complete and resume and self._finished_with_this_config():
+                self.complete = True  # resume is idempotent: a kill after the last write left nothing to do
+                return
             elif complete:
-                raise ConfigError(f"{self.path}: a finished run exists (use --overwrite to replace it)")
+                other = " with another config" if resume else ""
+                raise ConfigError(f"{self.path}: a finished run{other} exists (use --overwrite to replace it)")
             elif has_progress:
                 old = _read_json(self.path / PROGRESS)
                 old = old.get("fingerprint") if isinstance(old, dict) else None
@@ -221,6 +227,10 @@ class RunFolder:
             atomic_write_text(self.path / PROGRESS, json.dumps(strict_json({"fingerprint": self.fp, "config": self.config}), indent=1, default=str))
         except OSError as e:
             raise _os_error(self.path, e) from None
+
+    def _finished_with_this_config(self) -> bool:
+        manifest = _read_json(self.path / MANIFEST)
+        return isinstance(manifest, dict) and fingerprint(manifest.get("config")) == self.fp
 
     def _delete_own(self, own: list[Path]) -> None:
         """Delete geoweather's own files (by name) and the folders they leave empty; nothing else."""

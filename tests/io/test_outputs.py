@@ -191,3 +191,22 @@ def test_files_are_written_with_the_umask_mode(tmp_path):
     assert FILE_MODE == 0o666 & ~umask
     for p in (out / "frames" / "00000.png", out / "depth" / "00000.npy", out / "manifest.json"):
         assert p.stat().st_mode & 0o777 == FILE_MODE, p
+
+
+def test_resume_of_a_finished_run_is_nothing_to_do_and_another_config_is_refused(tmp_path, capsys):
+    # a kill landing after the last write left a finished run: `--resume` again (a retry loop)
+    # refused it for ever ("a finished run exists"); it is done, and says so
+    import geoweather as gw
+    from geoweather.config import ConfigError
+
+    out = tmp_path / "run"
+    kw = dict(resolution=(16, 9), n_frames=2, out=out, progress=False, video=False)
+    gw.simulate("synthetic:plane", [gw.Fog(visibility_m=50)], **kw)
+    before = {p.name: p.read_bytes() for p in (out / "frames").iterdir()}
+    assert gw.simulate("synthetic:plane", [gw.Fog(visibility_m=50)], resume=True, **kw) == []
+    assert "the run is complete; nothing to resume" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in (out / "frames").iterdir()} == before
+    import pytest
+
+    with pytest.raises(ConfigError, match="a finished run with another config exists"):
+        gw.simulate("synthetic:plane", [gw.Fog(visibility_m=80)], resume=True, **kw)
