@@ -158,7 +158,15 @@ def downscale_factor(downscale: int | str, width: int, height: int) -> int:
         return 2 ** max(0, math.ceil(math.log2(max(width, height) / AUTO_LONGEST_SIDE)))
     if isinstance(downscale, bool) or not isinstance(downscale, (int, np.integer)) or downscale < 1:
         raise ConfigError(f"downscale: a whole number >= 1 or 'auto', got {downscale!r}")
+    if downscale > 1 and min(width, height) / downscale < MIN_DOWNSCALED_SIDE_PX:
+        most = max(1, min(width, height) // MIN_DOWNSCALED_SIDE_PX)
+        raise ConfigError(f"downscale: {downscale} shrinks the {width}x{height} images under {MIN_DOWNSCALED_SIDE_PX} px "
+                          f"a side; at most {most} here")
     return int(downscale)
+
+
+MIN_DOWNSCALED_SIDE_PX = 4
+"""A downscale that leaves images under 4 px a side (--downscale 1e9: 1 x 1) trains on nothing."""
 
 
 def parse_downscale(text: str | int) -> int | str:
