@@ -165,8 +165,8 @@ def downscale_factor(downscale: int | str, width: int, height: int) -> int:
     return int(downscale)
 
 
-MIN_DOWNSCALED_SIDE_PX = 4
-"""A downscale that leaves images under 4 px a side (--downscale 1e9: 1 x 1) trains on nothing."""
+MIN_DOWNSCALED_SIDE_PX = 2
+"""A downscale that leaves images under 2 px a side (--downscale 1e9: 1 x 1) trains on nothing."""
 
 
 def parse_downscale(text: str | int) -> int | str:

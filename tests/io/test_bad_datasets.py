@@ -159,6 +159,6 @@ def test_downscaled_dataset_has_matching_cameras(tmp_path):
 def test_a_downscale_that_leaves_images_of_a_few_pixels_is_refused_with_the_most_it_may_be():
     from geoweather.io.dataset import downscale_factor
 
-    with pytest.raises(ConfigError, match=r"downscale: 1000000000 shrinks the 48x32 images under 4 px a side; at most 8 here"):
+    with pytest.raises(ConfigError, match=r"downscale: 1000000000 shrinks the 48x32 images under 2 px a side; at most 16 here"):
         downscale_factor(10**9, 48, 32)  # trained on 1 x 1 images before
     assert downscale_factor(4, 48, 32) == 4 and downscale_factor(1, 4, 4) == 1
