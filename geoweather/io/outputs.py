@@ -38,8 +38,10 @@ _OWN_TOP = {MARKER, LOCK, MANIFEST, PROGRESS, VIDEO}
 _FRAME_DIRS = {"frames": ".png", "depth": ".npy", "labels": ".png", "labels_color": ".png"}
 _MASK_DIR = "masks"
 _NUMBERED = re.compile(r"^\d{5,}\.(png|npy)$")
-_TEMP = re.compile(r"^\..+\.partial(\.mp4)?$")
-"""Temporary files of atomic writes (`.NAME.XXXX.partial`) and of the video encoder."""
+_TEMP = re.compile(r"^\.(\d{5,}\.(png|npy)|" + "|".join(re.escape(n) for n in (MARKER, LOCK, MANIFEST, PROGRESS, VIDEO))
+                   + r")\.[^/]+\.partial$|^" + re.escape(VIDEO_TMP) + "$")
+"""Temporary files of geoweather's own atomic writes (`.NAME.XXXX.partial`, NAME one of its files)
+and of the video encoder; a user's `.notes.partial` is not one (it is never deleted)."""
 _VIRTUAL_ROOTS = ("/proc", "/sys", "/dev")
 
 
@@ -98,11 +100,13 @@ def is_run_folder(path: str | Path) -> bool:
     if (path / MARKER).is_file():
         return isinstance(_read_json(path / MARKER), dict) and _read_json(path / MARKER).get("geoweather") == "run"
     try:
-        _, _, foreign = _own_files(path)
+        own, temps, foreign = _own_files(path)
     except OSError:
         return False
     if foreign:
         return False
+    if not own and temps and all(q.name.startswith(f".{MARKER}.") for q in temps):
+        return True  # killed while writing its marker (the marker's temporary file is all there is)
     progress = _read_json(path / PROGRESS) if (path / PROGRESS).is_file() else None
     manifest = _read_json(path / MANIFEST) if (path / MANIFEST).is_file() else None
     return (isinstance(progress, dict) and "fingerprint" in progress) or \

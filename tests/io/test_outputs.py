@@ -210,3 +210,28 @@ def test_resume_of_a_finished_run_is_nothing_to_do_and_another_config_is_refused
 
     with pytest.raises(ConfigError, match="a finished run with another config exists"):
         gw.simulate("synthetic:plane", [gw.Fog(visibility_m=80)], resume=True, **kw)
+
+
+def test_a_run_killed_while_writing_its_marker_resumes(tmp_path):
+    # kill -9 in the first milliseconds left only the marker's temporary file; every later
+    # --resume (or a plain run) was refused: "exists and is not a geoweather run folder"
+    import geoweather as gw
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "..geoweather-run.x1y2z3.partial").write_text('{"geoweather": "run"')
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, resume=True, progress=False, video=False)
+    assert (out / "manifest.json").is_file() and not list(out.glob("*.partial"))
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / ".notes.partial").write_text("a user's")  # any other temporary-looking file is still foreign
+    import pytest
+
+    from geoweather.config import ConfigError
+
+    with pytest.raises(ConfigError, match="not a geoweather run folder"):
+        gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=other, progress=False, video=False)
+    (out / ".notes.partial").write_text("a user's")  # in a run folder: not taken for a killed write's leftover
+    (out / "frames" / ".00000.png.k9.partial").write_bytes(b"half a png")
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
+    assert (out / ".notes.partial").read_text() == "a user's" and not (out / "frames" / ".00000.png.k9.partial").exists()
