@@ -125,6 +125,28 @@ def check_output_location(path: str | Path, *, need_bytes: int = 0) -> None:
             raise ConfigError(f"{path}: cannot read the folder ({e.strerror or e})") from None
         if entries and not is_run_folder(path):
             raise ConfigError(f"{path}: exists and is not a geoweather run folder (no {MARKER}); refusing to write into it")
+        _probe_lock(path)
+
+
+def _probe_lock(path: Path) -> None:
+    """Fail fast, before the scene loads, when another process holds the run's lock (a racing
+    --overwrite waited for its whole scene load to be refused). RunFolder takes the lock itself."""
+    import fcntl
+
+    try:
+        fd = os.open(path / LOCK, os.O_RDONLY)
+    except OSError:
+        return  # no lock file: no writer (or unreadable: RunFolder says so)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        other = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        raise ConfigError(f"{path}: another geoweather process (pid {other}) is writing this run; "
+                          "wait for it or use another folder") from None
+    except OSError:
+        pass
+    finally:
+        os.close(fd)  # closing releases the probe's shared lock
 
 
 def check_writable_location(path: str | Path, *, need_bytes: int = 0) -> None:

@@ -235,3 +235,18 @@ def test_a_run_killed_while_writing_its_marker_resumes(tmp_path):
     (out / "frames" / ".00000.png.k9.partial").write_bytes(b"half a png")
     gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
     assert (out / ".notes.partial").read_text() == "a user's" and not (out / "frames" / ".00000.png.k9.partial").exists()
+
+
+def test_a_racing_overwrite_is_refused_before_its_scene_loads(tmp_path, monkeypatch):
+    import geoweather as gw
+    import geoweather.api as api
+    from geoweather.io.outputs import RunFolder
+
+    out = tmp_path / "run"
+    held = RunFolder(out, {"a": 1})  # a run rendering into `out`
+    monkeypatch.setattr(api, "load_scene", lambda *a, **k: pytest.fail("the scene was loaded before the lock was seen"))
+    try:
+        with pytest.raises(ConfigError, match="another geoweather process"):
+            gw.simulate("synthetic:street", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False)
+    finally:
+        held.close()
