@@ -96,6 +96,7 @@ def simulate(
         from .io.outputs import check_output_location
 
         check_output_location(rc.out, need_bytes=0 if rc.resume else rc.output_bytes())
+    check_export_targets(rc, weather)
     own_pool = pool is None
     if own_pool:
         from .distribute import start_backend
@@ -107,6 +108,28 @@ def simulate(
     finally:
         if own_pool and pool is not None:
             pool.close()
+
+
+def export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> list[tuple[str, str]]:
+    """(field, path) of every file a run writes outside its run folder: `export_splat` and each
+    weather's `*export*` path (snow's `export_mesh`)."""
+    out = [("export_splat", rc.export_splat)] if rc.export_splat else []
+    for w in weather:
+        for f in dataclasses.fields(w):
+            v = getattr(w, f.name)
+            if "export" in f.name and isinstance(v, str):
+                out.append((f"{w.name}.{f.name}", v))
+    return out
+
+
+def check_export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> None:
+    """A file outside the run folder is replaced only with overwrite (or resume, the same run
+    again): `--snow-export-mesh photos/m.ply` replaced the user's m.ply."""
+    if rc.overwrite or rc.resume:
+        return
+    for where, path in export_targets(rc, weather):
+        if Path(path).exists():
+            raise ConfigError(f"{where}: {path} exists (use --overwrite to replace it, or give another path)")
 
 
 def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, t_start: float) -> list[Frame]:

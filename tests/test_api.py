@@ -31,3 +31,20 @@ def test_a_run_records_its_memory_and_engine(tmp_path):
     assert rendered["distribution"] == {"engine": "serial", "frames_rendered": 12}
     mem = rendered["memory"]["driver_rss_mb"]
     assert set(mem) == {"after_1", "after_10", "end", "peak_sampled"} and mem["end"] > 0
+
+
+def test_an_export_path_outside_the_run_never_replaces_a_file_without_overwrite(tmp_path):
+    # `--snow-export-mesh photos/m.ply` replaced the user's m.ply (the run folder was protected, the export not)
+    import pytest
+
+    import geoweather as gw
+    from geoweather.config import ConfigError
+
+    mine = tmp_path / "m.ply"
+    mine.write_bytes(b"the user's own mesh")
+    snow = gw.Snow(depth_m=0.05, export_mesh=str(mine))
+    with pytest.raises(ConfigError, match=r"snow.export_mesh: .*m.ply exists \(use --overwrite"):
+        gw.simulate("synthetic:box_under_roof", [snow], resolution=(16, 9), n_frames=1, progress=False)
+    assert mine.read_bytes() == b"the user's own mesh"
+    with pytest.raises(ConfigError, match="export_splat: .*exists"):
+        gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, progress=False, export_splat=str(mine))
