@@ -476,6 +476,10 @@ def check_export_path(where: str, path: str, suffixes: tuple[str, ...]) -> None:
     if target.suffix.lower() not in suffixes:
         raise ConfigError(f"{where}: must end in {' or '.join(suffixes)}, got {path!r}")
     parent = target.parent if str(target.parent) else Path(".")
+    real = Path(os.path.realpath(parent))
+    for root in ("/proc", "/sys", "/dev"):  # writable to os.access (as root), yet no file can be made there
+        if real == Path(root) or Path(root) in real.parents:
+            raise ConfigError(f"{where}: {path!r} is under {root}, a virtual file system; give a path on a disk")
     if not parent.is_dir():
         raise ConfigError(f"{where}: the folder {str(parent)!r} does not exist")
     if target.is_dir():

@@ -155,6 +155,7 @@ def test_a_mesh_with_bad_face_indices_is_one_line(tmp_path, capsys, faces, needl
     (["--snow-metaball-size-m", "1e-4", "--snow-depth-m", "5e-5"], "snow.metaball_size_m: the cover region"),
     (["--flood-wave-frequency-per-m", "1e9"], "flood.wave_frequency_per_m: must be in [0.0, 100.0]"),
     (["--snow", "--snow-export-mesh", "/no/such/folder/cover.ply"], "snow.export_mesh: the folder"),
+    (["--snow", "--snow-export-mesh", "/proc/cover.ply"], "snow.export_mesh: '/proc/cover.ply' is under /proc, a virtual"),
 ])
 def test_sizes_that_cannot_fit_are_refused_with_the_number(tmp_path, capsys, args, needle):
     out = tmp_path / "r"
