@@ -98,7 +98,12 @@ def _size(s: str, flag: str) -> tuple[int, int]:
         raise ConfigError(f"{flag}: expected WIDTHxHEIGHT, got {s!r}") from None
     if w <= 0 or h <= 0:
         raise ConfigError(f"{flag}: must be positive, got {s!r}")
+    if max(w, h) > MAX_WINDOW_SIDE:  # 100000x100000 aborted VTK with std::bad_alloc
+        raise ConfigError(f"{flag}: at most {MAX_WINDOW_SIDE} pixels a side (the GPU's largest render target), got {s!r}")
     return w, h
+
+
+MAX_WINDOW_SIDE = 16384
 
 
 def _has_display() -> bool:

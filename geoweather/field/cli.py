@@ -29,6 +29,8 @@ def _check_args(args: argparse.Namespace, out: Path):
         raise ConfigError(f"--minutes: must be a positive number of minutes, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         raise ConfigError(f"--steps: must be >= 1, got {args.steps}")
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:  # torch and numpy raised ValueError tracebacks
+        raise ConfigError(f"--seed: must be in 0..{2**32 - 1}, got {args.seed}")
     args.resume = getattr(args, "resume", False)  # a Namespace built by hand (the bench) may lack it
     if args.resume and args.overwrite:
         raise ConfigError("--resume and --overwrite: choose one")

@@ -15,7 +15,7 @@ from urllib.parse import parse_qsl
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, check_fits
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import Estimate, SceneFrame, parse_up
 from ..rays import RayCaster
@@ -73,6 +73,13 @@ def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
     return opts
 
 
+STREET_FACES_AT_DETAIL_1 = 21_000
+"""Triangles of synthetic:street at detail 1 (20,976 measured); detail d gives ~d^2 as many."""
+BYTES_PER_SCENE_FACE = 512
+"""Peak memory per triangle while a scene is built: the builder's lists, vertices, faces, labels,
+albedo, normals and the BVH, rounded up."""
+
+
 def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
     import data_gen
 
@@ -90,6 +97,11 @@ def synthetic_scene(spec: str, *, backend: str = "auto") -> Scene:
             raise ConfigError(f"scene: unknown option {next(iter(opts))!r} for synthetic:street (seed, detail)")
         if not (np.isfinite(detail) and detail > 0):
             raise ConfigError(f"scene: detail must be > 0, got {detail}")
+        if not 0 <= seed <= 2**32 - 1:  # numpy's generator takes no negative seed (a ValueError traceback)
+            raise ConfigError(f"scene: seed must be in 0..{2**32 - 1}, got {seed}")
+        faces = STREET_FACES_AT_DETAIL_1 * max(detail, 0.1) ** 2  # tessellation counts scale with detail per axis
+        check_fits("scene", faces * BYTES_PER_SCENE_FACE, f"synthetic:street at detail {detail:g} (~{faces:.3g} triangles)",
+                   hint="lower detail")
         mesh = data_gen.build_street(data_gen.StreetSpec(seed=seed, detail=detail))
         path = data_gen.drive_camera_path()  # 10 m/s
     else:

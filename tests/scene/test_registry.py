@@ -85,3 +85,15 @@ def test_an_unknown_ray_backend_is_one_line_at_load_not_a_traceback_at_the_first
 
     with pytest.raises(ConfigError, match="backend: one of auto, open3d"):
         load_scene("synthetic:plane", backend="gpu9000")
+
+
+def test_a_synthetic_street_too_detailed_to_build_is_refused_with_the_estimate():
+    import pytest
+
+    from geoweather.config import ConfigError
+    from geoweather.scene.sources import load_scene
+
+    with pytest.raises(ConfigError, match=r"scene: synthetic:street at detail 1e\+09 \(~2.1e\+22 triangles\) needs ~"):
+        load_scene("synthetic:street?detail=1e9")  # was a MemoryError ("out of memory") in the builder
+    with pytest.raises(ConfigError, match="scene: seed must be in 0.."):
+        load_scene("synthetic:street?seed=-1")

@@ -48,6 +48,8 @@ def test_view_refuses_to_overwrite_and_bad_indices(tmp_path, capsys):
     assert main(args + ["--screenshot", str(tmp_path / "b.png"), "--camera-index", "5"]) == 2
     assert "--camera-index" in capsys.readouterr().err
     assert main(args + ["--screenshot", str(tmp_path / "c.png"), "--window-size", "0x3"]) == 2
+    assert main(args[:-3] + ["--screenshot", str(tmp_path / "c.png"), "--window-size", "100000x100000", "--no-frame"]) == 2
+    assert "at most 16384 pixels a side" in capsys.readouterr().err  # VTK aborted (std::bad_alloc) before
     capsys.readouterr()
     assert main(args + ["--screenshot", str(tmp_path / "d.png"), "--time", "nan"]) == 2  # was a screenshot at t = nan
     assert "--time: must be a finite" in capsys.readouterr().err and not (tmp_path / "d.png").exists()
