@@ -92,6 +92,8 @@ def simulate(
                        out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
                        keep_frames=keep_frames, export_splat=None if export_splat is None else str(export_splat),
                        workers=workers, ray=ray, ray_output=ray_output)
+    if cameras is not None:
+        check_rigid_cameras(cameras)
     if rc.out is not None:
         from .io.outputs import check_output_location
 
@@ -108,6 +110,22 @@ def simulate(
     finally:
         if own_pool and pool is not None:
             pool.close()
+
+
+def check_rigid_cameras(cameras) -> None:
+    """Cameras given in Python are held to what a dataset's poses are (io.transforms.RIGID_TOL):
+    a rotation scaled by 2, sheared or mirrored rendered as if it were fine."""
+    from .io.transforms import RIGID_TOL
+
+    for i, cam in enumerate(cameras):
+        c2w = getattr(cam, "c2w", None)
+        if c2w is None:
+            raise ConfigError(f"cameras[{i}]: expected a gw.Camera, got {type(cam).__name__}")
+        r = np.asarray(c2w, np.float64)[:3, :3]
+        err = float(np.abs(r.T @ r - np.eye(3)).max()) if np.isfinite(r).all() else np.inf
+        if not err <= RIGID_TOL or np.linalg.det(r) <= 0:
+            raise ConfigError(f"cameras[{i}]: the rotation is not rigid (max |R^T R - I| = {err:.3g}, det {np.linalg.det(r):.3g}; "
+                              f"tolerance {RIGID_TOL:g}, det > 0)")
 
 
 def export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> list[tuple[str, str]]:

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from geoweather.api import camera_velocities
 from geoweather.cameras import Camera
@@ -48,3 +49,16 @@ def test_an_export_path_outside_the_run_never_replaces_a_file_without_overwrite(
     assert mine.read_bytes() == b"the user's own mesh"
     with pytest.raises(ConfigError, match="export_splat: .*exists"):
         gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, progress=False, export_splat=str(mine))
+
+
+@pytest.mark.parametrize("scale", [np.diag([2.0, 2.0, 2.0]), np.diag([-1.0, 1.0, 1.0]), np.array([[1, 0.3, 0], [0, 1, 0], [0, 0, 1.0]])])
+def test_a_python_camera_that_is_not_rigid_is_refused_naming_it(scale):
+    import geoweather as gw
+    from geoweather.config import ConfigError
+
+    good = gw.Camera.look_at((0.0, -10.0, 2.0), (0.0, 0.0, 0.0), width=16, height=9)
+    c2w = good.c2w.copy()
+    c2w[:3, :3] = c2w[:3, :3] @ scale  # scaled by 2, mirrored, sheared: rendered as if fine before
+    bad = gw.Camera(c2w=c2w, fx=good.fx, fy=good.fy, cx=good.cx, cy=good.cy, width=16, height=9)
+    with pytest.raises(ConfigError, match=r"cameras\[1\]: the rotation is not rigid"):
+        gw.simulate("synthetic:plane", cameras=[good, bad], resolution=(16, 9), progress=False)

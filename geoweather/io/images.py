@@ -47,6 +47,8 @@ def _decode_capturing_stderr(data: np.ndarray, flags: int) -> tuple[np.ndarray |
         os.dup2(err.fileno(), 2)
         try:
             img = cv2.imdecode(data, flags)
+        except cv2.error:
+            img = None  # OpenCV's own refusal (a size over its limit): an unreadable image
         finally:
             os.dup2(saved, 2)
             os.close(saved)
@@ -112,7 +114,10 @@ def decode_file(path: Path, *, what: str = "image", reduce: int = 1) -> np.ndarr
         if damage is not None:
             raise ConfigError(f"{path}: damaged JPEG {what} (libjpeg: {damage.strip()})")
     else:
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        try:
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        except cv2.error as e:  # a header claiming 100000 x 100000 px trips OpenCV's size assertion
+            raise ConfigError(f"{path}: unreadable {what} (OpenCV: {str(e).strip().splitlines()[-1][:160]})") from None
     if img is None:
         raise ConfigError(f"{path}: unreadable {what}")
     return img

@@ -226,6 +226,10 @@ class RunFolder:
     def _claim(self, *, overwrite: bool, resume: bool) -> None:
         """Under the lock: drop what killed writers left half-done, then start, resume or replace."""
         try:
+            for d in (*_FRAME_DIRS, _MASK_DIR):  # a frames/ that links to the user's photos: writes went there
+                if (self.path / d).is_symlink():
+                    raise ConfigError(f"{self.path / d}: is a link (to {os.path.realpath(self.path / d)}); "
+                                      "geoweather writes only into folders of its own")
             own, temps, _ = _own_files(self.path)
             for q in temps:  # no one else writes here: these are from a killed process
                 q.unlink(missing_ok=True)

@@ -162,3 +162,19 @@ def test_a_downscale_that_leaves_images_of_a_few_pixels_is_refused_with_the_most
     with pytest.raises(ConfigError, match=r"downscale: 1000000000 shrinks the 48x32 images under 2 px a side; at most 16 here"):
         downscale_factor(10**9, 48, 32)  # trained on 1 x 1 images before
     assert downscale_factor(4, 48, 32) == 4 and downscale_factor(1, 4, 4) == 1
+
+
+def test_an_image_whose_header_claims_a_giant_size_is_one_line(tmp_path):
+    import struct
+    import zlib
+
+    from geoweather.io.images import decode_file
+
+    def chunk(t, d):
+        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d))
+
+    p = tmp_path / "big.png"  # IHDR says 100000 x 100000: OpenCV's size assertion was a cv2.error traceback
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0))
+                  + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
+    with pytest.raises(ConfigError, match="big.png: unreadable image"):
+        decode_file(p, what="image")

@@ -250,3 +250,21 @@ def test_a_racing_overwrite_is_refused_before_its_scene_loads(tmp_path, monkeypa
             gw.simulate("synthetic:street", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False)
     finally:
         held.close()
+
+
+def test_a_run_folder_whose_frames_folder_is_a_link_is_refused(tmp_path):
+    # o/frames linked to the user's photos/frames: --overwrite then wrote 00000.png over the user's
+    import geoweather as gw
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "00000.png").write_bytes(b"the user's photo")
+    out = tmp_path / "run"
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, progress=False, video=False)
+    import shutil
+
+    shutil.rmtree(out / "frames")
+    (out / "frames").symlink_to(photos)
+    with pytest.raises(ConfigError, match="frames: is a link"):
+        gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
+    assert (photos / "00000.png").read_bytes() == b"the user's photo"
