@@ -39,6 +39,28 @@ def import_ray():
     return ray
 
 
+PROBE_TIMEOUT_S = 5.0
+"""How long a HOST:PORT is given to accept a connection before --ray says it cannot be reached
+(Ray's own client retried an unreachable address for over two minutes)."""
+
+
+def probe_address(address: str) -> None:
+    """A cluster address HOST:PORT that cannot take a TCP connection within PROBE_TIMEOUT_S is one
+    line now. "auto" (or anything without a port) is left to Ray, which reads RAY_ADDRESS."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or address.startswith(("ray://", "auto")):
+        return
+    if not 1 <= int(port) <= 65535:
+        raise ConfigError(f"ray: port {port} of {address!r} is not in 1..65535")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT_S).close()
+    except (OSError, UnicodeError) as e:
+        raise ConfigError(f"ray: cannot reach the Ray cluster at {address!r} ({e.strerror or type(e).__name__}; "
+                          f"waited {PROBE_TIMEOUT_S:g} s)") from None
+
+
 class _FrameActor:
     """One Ray worker: its thread budget set at start, then a `job.FrameRenderer` per run
     (`load`), so a sweep's cells reuse the actors (and their imports)."""
@@ -88,6 +110,7 @@ class RayBackend:
                 if address == LOCAL:
                     ray.init(include_dashboard=False, logging_level="WARNING")
                 else:
+                    probe_address(address)
                     ray.init(address=address, logging_level="WARNING")
             except ConnectionError as e:
                 raise ConfigError(f"ray: cannot join the Ray cluster at {address!r} ({_first_line(e)})") from None
