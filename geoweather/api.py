@@ -92,10 +92,13 @@ def simulate(
                        out=out, overwrite=overwrite, resume=resume, video=video, progress=progress,
                        keep_frames=keep_frames, export_splat=None if export_splat is None else str(export_splat),
                        workers=workers, ray=ray, ray_output=ray_output)
+    if cameras is not None:
+        check_rigid_cameras(cameras)
     if rc.out is not None:
         from .io.outputs import check_output_location
 
         check_output_location(rc.out, need_bytes=0 if rc.resume else rc.output_bytes())
+    check_export_targets(rc, weather)
     own_pool = pool is None
     if own_pool:
         from .distribute import start_backend
@@ -107,6 +110,44 @@ def simulate(
     finally:
         if own_pool and pool is not None:
             pool.close()
+
+
+def check_rigid_cameras(cameras) -> None:
+    """Cameras given in Python are held to what a dataset's poses are (io.transforms.RIGID_TOL):
+    a rotation scaled by 2, sheared or mirrored rendered as if it were fine."""
+    from .io.transforms import RIGID_TOL
+
+    for i, cam in enumerate(cameras):
+        c2w = getattr(cam, "c2w", None)
+        if c2w is None:
+            raise ConfigError(f"cameras[{i}]: expected a gw.Camera, got {type(cam).__name__}")
+        r = np.asarray(c2w, np.float64)[:3, :3]
+        err = float(np.abs(r.T @ r - np.eye(3)).max()) if np.isfinite(r).all() else np.inf
+        if not err <= RIGID_TOL or np.linalg.det(r) <= 0:
+            raise ConfigError(f"cameras[{i}]: the rotation is not rigid (max |R^T R - I| = {err:.3g}, det {np.linalg.det(r):.3g}; "
+                              f"tolerance {RIGID_TOL:g}, det > 0)")
+
+
+def export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> list[tuple[str, str]]:
+    """(field, path) of every file a run writes outside its run folder: `export_splat` and each
+    weather's `*export*` path (snow's `export_mesh`)."""
+    out = [("export_splat", rc.export_splat)] if rc.export_splat else []
+    for w in weather:
+        for f in dataclasses.fields(w):
+            v = getattr(w, f.name)
+            if "export" in f.name and isinstance(v, str):
+                out.append((f"{w.name}.{f.name}", v))
+    return out
+
+
+def check_export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> None:
+    """A file outside the run folder is replaced only with overwrite (or resume, the same run
+    again): `--snow-export-mesh photos/m.ply` replaced the user's m.ply."""
+    if rc.overwrite or rc.resume:
+        return
+    for where, path in export_targets(rc, weather):
+        if Path(path).exists():
+            raise ConfigError(f"{where}: {path} exists (use --overwrite to replace it, or give another path)")
 
 
 def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, t_start: float) -> list[Frame]:
@@ -150,6 +191,10 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
         from .io.outputs import RunFolder
 
         run = RunFolder(out, config, overwrite=overwrite, resume=resume)
+        if run.complete:
+            run.close()
+            print(f"{out}: the run is complete; nothing to resume", file=sys.stderr)
+            return []
     try:
         render = _render if pool is None else functools.partial(_render_distributed, pool=pool)
         return render(scene, weather, cameras, config, run, motion, rc, cameras_from_path=cameras_from_path,
@@ -312,7 +357,9 @@ def _render_distributed(scene, weather, cameras, config, run, motion, rc: RunCon
     t_ship = time.perf_counter()
     job = FrameJob(scene=scene, weather=tuple(weather), cameras=list(cameras), times=list(motion.times),
                    velocities=list(motion.velocities), seed=int(rc.seed), supersample=int(rc.supersample), layers=layers,
-                   out=str(run.path) if run is not None else None, fingerprint=run.fp if run is not None else None,
+                   # absolute: workers do not share the driver's working folder (local ones run in the
+                   # package's, a Ray worker in its session's), and a relative `out` went there
+                   out=str(Path(run.path).resolve()) if run is not None else None, fingerprint=run.fp if run is not None else None,
                    return_frames=rc.keep_frames)
     job_bytes = dumps_job(job)
     job_size = len(job_bytes)

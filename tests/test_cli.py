@@ -119,6 +119,17 @@ def test_a_folder_given_as_the_config_file_is_one_line(tmp_path, capsys):
     assert "is a folder, not a config file" in _err_line(capsys)
 
 
+def test_a_config_file_that_is_a_fifo_or_a_device_is_one_line_not_a_hang(tmp_path, capsys):
+    import os
+
+    fifo = tmp_path / "c.toml"
+    os.mkfifo(fifo)  # no writer: open() would block forever
+    assert main(["simulate", str(fifo)]) == 2
+    assert "named pipe (FIFO)" in _err_line(capsys)
+    assert main(["simulate", "/dev/zero"]) == 2
+    assert "is a device" in _err_line(capsys)
+
+
 @pytest.mark.parametrize("faces, needle", [([[0, 1, 7]], "face 0 indexes vertex [0, 1, 7]"), ([[0, 1, -2]], "negative or out of range")])
 def test_a_mesh_with_bad_face_indices_is_one_line(tmp_path, capsys, faces, needle):
     import numpy as np
@@ -144,6 +155,7 @@ def test_a_mesh_with_bad_face_indices_is_one_line(tmp_path, capsys, faces, needl
     (["--snow-metaball-size-m", "1e-4", "--snow-depth-m", "5e-5"], "snow.metaball_size_m: the cover region"),
     (["--flood-wave-frequency-per-m", "1e9"], "flood.wave_frequency_per_m: must be in [0.0, 100.0]"),
     (["--snow", "--snow-export-mesh", "/no/such/folder/cover.ply"], "snow.export_mesh: the folder"),
+    (["--snow", "--snow-export-mesh", "/proc/cover.ply"], "snow.export_mesh: '/proc/cover.ply' is under /proc, a virtual"),
 ])
 def test_sizes_that_cannot_fit_are_refused_with_the_number(tmp_path, capsys, args, needle):
     out = tmp_path / "r"
@@ -174,3 +186,12 @@ def test_an_os_error_mid_run_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
     assert rc == 1
     err = _err_line(capsys)
     assert "No space left on device (disk full)" in err and "--resume" in err
+
+
+@pytest.mark.parametrize("command", ["demo", "simulate", "gen", "bench", "view", "reconstruct", "sweep"])
+def test_help_of_every_subcommand_prints(command, capsys):
+    # a field doc with a bare "%" ("5 % relative RMSE") made argparse's --help itself a traceback
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0
+    assert "usage: geoweather" in capsys.readouterr().out

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -97,7 +98,12 @@ def _size(s: str, flag: str) -> tuple[int, int]:
         raise ConfigError(f"{flag}: expected WIDTHxHEIGHT, got {s!r}") from None
     if w <= 0 or h <= 0:
         raise ConfigError(f"{flag}: must be positive, got {s!r}")
+    if max(w, h) > MAX_WINDOW_SIDE:  # 100000x100000 aborted VTK with std::bad_alloc
+        raise ConfigError(f"{flag}: at most {MAX_WINDOW_SIDE} pixels a side (the GPU's largest render target), got {s!r}")
     return w, h
+
+
+MAX_WINDOW_SIDE = 16384
 
 
 def _has_display() -> bool:
@@ -117,6 +123,8 @@ def cmd_view(args: argparse.Namespace) -> int:
             del os.environ["VTK_DEFAULT_OPENGL_WINDOW"]
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames: must be >= 1, got {args.frames}")
+    if args.time is not None and not math.isfinite(args.time):
+        raise ConfigError(f"--time: must be a finite number of seconds, got {args.time}")
     resolution = _size(args.resolution, "--resolution") if args.resolution else DEFAULT_RESOLUTION
     src = load_view_source(args.source, n_frames=args.frames or DEFAULT_PATH_FRAMES, resolution=resolution)
     weather = merged_weather(src.weather, weathers_from(args, {}))

@@ -38,8 +38,10 @@ _OWN_TOP = {MARKER, LOCK, MANIFEST, PROGRESS, VIDEO}
 _FRAME_DIRS = {"frames": ".png", "depth": ".npy", "labels": ".png", "labels_color": ".png"}
 _MASK_DIR = "masks"
 _NUMBERED = re.compile(r"^\d{5,}\.(png|npy)$")
-_TEMP = re.compile(r"^\..+\.partial(\.mp4)?$")
-"""Temporary files of atomic writes (`.NAME.XXXX.partial`) and of the video encoder."""
+_TEMP = re.compile(r"^\.(\d{5,}\.(png|npy)|" + "|".join(re.escape(n) for n in (MARKER, LOCK, MANIFEST, PROGRESS, VIDEO))
+                   + r")\.[^/]+\.partial$|^" + re.escape(VIDEO_TMP) + "$")
+"""Temporary files of geoweather's own atomic writes (`.NAME.XXXX.partial`, NAME one of its files)
+and of the video encoder; a user's `.notes.partial` is not one (it is never deleted)."""
 _VIRTUAL_ROOTS = ("/proc", "/sys", "/dev")
 
 
@@ -98,11 +100,13 @@ def is_run_folder(path: str | Path) -> bool:
     if (path / MARKER).is_file():
         return isinstance(_read_json(path / MARKER), dict) and _read_json(path / MARKER).get("geoweather") == "run"
     try:
-        _, _, foreign = _own_files(path)
+        own, temps, foreign = _own_files(path)
     except OSError:
         return False
     if foreign:
         return False
+    if not own and temps and all(q.name.startswith(f".{MARKER}.") for q in temps):
+        return True  # killed while writing its marker (the marker's temporary file is all there is)
     progress = _read_json(path / PROGRESS) if (path / PROGRESS).is_file() else None
     manifest = _read_json(path / MANIFEST) if (path / MANIFEST).is_file() else None
     return (isinstance(progress, dict) and "fingerprint" in progress) or \
@@ -121,6 +125,28 @@ def check_output_location(path: str | Path, *, need_bytes: int = 0) -> None:
             raise ConfigError(f"{path}: cannot read the folder ({e.strerror or e})") from None
         if entries and not is_run_folder(path):
             raise ConfigError(f"{path}: exists and is not a geoweather run folder (no {MARKER}); refusing to write into it")
+        _probe_lock(path)
+
+
+def _probe_lock(path: Path) -> None:
+    """Fail fast, before the scene loads, when another process holds the run's lock (a racing
+    --overwrite waited for its whole scene load to be refused). RunFolder takes the lock itself."""
+    import fcntl
+
+    try:
+        fd = os.open(path / LOCK, os.O_RDONLY)
+    except OSError:
+        return  # no lock file: no writer (or unreadable: RunFolder says so)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        other = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        raise ConfigError(f"{path}: another geoweather process (pid {other}) is writing this run; "
+                          "wait for it or use another folder") from None
+    except OSError:
+        pass
+    finally:
+        os.close(fd)  # closing releases the probe's shared lock
 
 
 def check_writable_location(path: str | Path, *, need_bytes: int = 0) -> None:
@@ -164,6 +190,8 @@ class RunFolder:
         self.path = Path(path)
         self.config = config
         self.fp = fingerprint(config)
+        self.complete = False
+        """True when `resume` found this very run finished: there is nothing to render or write."""
         self._lock_fd: int | None = None
         check_output_location(self.path)
         try:
@@ -198,6 +226,10 @@ class RunFolder:
     def _claim(self, *, overwrite: bool, resume: bool) -> None:
         """Under the lock: drop what killed writers left half-done, then start, resume or replace."""
         try:
+            for d in (*_FRAME_DIRS, _MASK_DIR):  # a frames/ that links to the user's photos: writes went there
+                if (self.path / d).is_symlink():
+                    raise ConfigError(f"{self.path / d}: is a link (to {os.path.realpath(self.path / d)}); "
+                                      "geoweather writes only into folders of its own")
             own, temps, _ = _own_files(self.path)
             for q in temps:  # no one else writes here: these are from a killed process
                 q.unlink(missing_ok=True)
@@ -205,8 +237,12 @@ class RunFolder:
             has_progress = (self.path / PROGRESS).is_file()
             if overwrite:
                 self._delete_own(own)
+            elif complete and resume and self._finished_with_this_config():
+                self.complete = True  # resume is idempotent: a kill after the last write left nothing to do
+                return
             elif complete:
-                raise ConfigError(f"{self.path}: a finished run exists (use --overwrite to replace it)")
+                other = " with another config" if resume else ""
+                raise ConfigError(f"{self.path}: a finished run{other} exists (use --overwrite to replace it)")
             elif has_progress:
                 old = _read_json(self.path / PROGRESS)
                 old = old.get("fingerprint") if isinstance(old, dict) else None
@@ -221,6 +257,10 @@ class RunFolder:
             atomic_write_text(self.path / PROGRESS, json.dumps(strict_json({"fingerprint": self.fp, "config": self.config}), indent=1, default=str))
         except OSError as e:
             raise _os_error(self.path, e) from None
+
+    def _finished_with_this_config(self) -> bool:
+        manifest = _read_json(self.path / MANIFEST)
+        return isinstance(manifest, dict) and fingerprint(manifest.get("config")) == self.fp
 
     def _delete_own(self, own: list[Path]) -> None:
         """Delete geoweather's own files (by name) and the folders they leave empty; nothing else."""

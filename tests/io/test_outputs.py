@@ -191,3 +191,80 @@ def test_files_are_written_with_the_umask_mode(tmp_path):
     assert FILE_MODE == 0o666 & ~umask
     for p in (out / "frames" / "00000.png", out / "depth" / "00000.npy", out / "manifest.json"):
         assert p.stat().st_mode & 0o777 == FILE_MODE, p
+
+
+def test_resume_of_a_finished_run_is_nothing_to_do_and_another_config_is_refused(tmp_path, capsys):
+    # a kill landing after the last write left a finished run: `--resume` again (a retry loop)
+    # refused it for ever ("a finished run exists"); it is done, and says so
+    import geoweather as gw
+    from geoweather.config import ConfigError
+
+    out = tmp_path / "run"
+    kw = dict(resolution=(16, 9), n_frames=2, out=out, progress=False, video=False)
+    gw.simulate("synthetic:plane", [gw.Fog(visibility_m=50)], **kw)
+    before = {p.name: p.read_bytes() for p in (out / "frames").iterdir()}
+    assert gw.simulate("synthetic:plane", [gw.Fog(visibility_m=50)], resume=True, **kw) == []
+    assert "the run is complete; nothing to resume" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in (out / "frames").iterdir()} == before
+    import pytest
+
+    with pytest.raises(ConfigError, match="a finished run with another config exists"):
+        gw.simulate("synthetic:plane", [gw.Fog(visibility_m=80)], resume=True, **kw)
+
+
+def test_a_run_killed_while_writing_its_marker_resumes(tmp_path):
+    # kill -9 in the first milliseconds left only the marker's temporary file; every later
+    # --resume (or a plain run) was refused: "exists and is not a geoweather run folder"
+    import geoweather as gw
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "..geoweather-run.x1y2z3.partial").write_text('{"geoweather": "run"')
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, resume=True, progress=False, video=False)
+    assert (out / "manifest.json").is_file() and not list(out.glob("*.partial"))
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / ".notes.partial").write_text("a user's")  # any other temporary-looking file is still foreign
+    import pytest
+
+    from geoweather.config import ConfigError
+
+    with pytest.raises(ConfigError, match="not a geoweather run folder"):
+        gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=other, progress=False, video=False)
+    (out / ".notes.partial").write_text("a user's")  # in a run folder: not taken for a killed write's leftover
+    (out / "frames" / ".00000.png.k9.partial").write_bytes(b"half a png")
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
+    assert (out / ".notes.partial").read_text() == "a user's" and not (out / "frames" / ".00000.png.k9.partial").exists()
+
+
+def test_a_racing_overwrite_is_refused_before_its_scene_loads(tmp_path, monkeypatch):
+    import geoweather as gw
+    import geoweather.api as api
+    from geoweather.io.outputs import RunFolder
+
+    out = tmp_path / "run"
+    held = RunFolder(out, {"a": 1})  # a run rendering into `out`
+    monkeypatch.setattr(api, "load_scene", lambda *a, **k: pytest.fail("the scene was loaded before the lock was seen"))
+    try:
+        with pytest.raises(ConfigError, match="another geoweather process"):
+            gw.simulate("synthetic:street", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False)
+    finally:
+        held.close()
+
+
+def test_a_run_folder_whose_frames_folder_is_a_link_is_refused(tmp_path):
+    # o/frames linked to the user's photos/frames: --overwrite then wrote 00000.png over the user's
+    import geoweather as gw
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "00000.png").write_bytes(b"the user's photo")
+    out = tmp_path / "run"
+    gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, progress=False, video=False)
+    import shutil
+
+    shutil.rmtree(out / "frames")
+    (out / "frames").symlink_to(photos)
+    with pytest.raises(ConfigError, match="frames: is a link"):
+        gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
+    assert (photos / "00000.png").read_bytes() == b"the user's photo"

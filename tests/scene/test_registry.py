@@ -75,3 +75,25 @@ def test_one_call_registers_a_source_and_a_name_replaces_in_place(monkeypatch, t
     assert [s.name for s in registry.SOURCES] == names
     with pytest.raises(KeyError):
         register_source("x", sniff=lambda spec: False, load=lambda spec, *, backend: plane, before="nope")
+
+
+def test_an_unknown_ray_backend_is_one_line_at_load_not_a_traceback_at_the_first_ray():
+    import pytest
+
+    from geoweather.config import ConfigError
+    from geoweather.scene.sources import load_scene
+
+    with pytest.raises(ConfigError, match="backend: one of auto, open3d"):
+        load_scene("synthetic:plane", backend="gpu9000")
+
+
+def test_a_synthetic_street_too_detailed_to_build_is_refused_with_the_estimate():
+    import pytest
+
+    from geoweather.config import ConfigError
+    from geoweather.scene.sources import load_scene
+
+    with pytest.raises(ConfigError, match=r"scene: synthetic:street at detail 1e\+09 \(~2.1e\+22 triangles\) needs ~"):
+        load_scene("synthetic:street?detail=1e9")  # was a MemoryError ("out of memory") in the builder
+    with pytest.raises(ConfigError, match="scene: seed must be in 0.."):
+        load_scene("synthetic:street?seed=-1")
