@@ -59,6 +59,10 @@ class FieldAppearance:
     closest thing it has to a surface colour.
     """
 
+    albedo_is_radiance = True
+    """`albedo` is the field's radiance queried at a mesh point, not a reflectance: a weather
+    that restyles colours (the snow's winter look) works on the shaded pixel instead."""
+
     fused_sky = False
     """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
 

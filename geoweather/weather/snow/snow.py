@@ -150,6 +150,11 @@ class Restyle:
 
     def __init__(self, scene, src: LabStats, dst: LabStats, strength: float):
         self.src, self.dst, self.strength = src, dst, float(strength)
+        # An appearance whose "albedo" is its radiance queried at the mesh point (a radiance
+        # field: at a noisy mesh that point may be empty space, one channel near 0) restyles
+        # what the pixel shows instead: the ratio of a near-black channel of a point nobody
+        # sees made green and red speckles (x10-x25 in one channel) on the real fox.
+        self.from_shading = bool(getattr(scene.appearance, "albedo_is_radiance", False))
         self.face_ratio = None
         fa = getattr(scene.appearance, "face_albedo", None)
         if fa is not None and len(fa) == scene.n_faces:
@@ -162,10 +167,13 @@ class Restyle:
         """(N, 3) -> (N, 3) float32: the plain path (also the per-face table's)."""
         return ((self.albedo(albedo) + RATIO_EPS) / (albedo + RATIO_EPS)).astype(np.float32)
 
-    def ratio(self, tracer: RayQueries, hits: Hits, sel: np.ndarray) -> np.ndarray:
-        """Ratio (K, 3) at hits[sel] (hits on the scene's own faces)."""
+    def ratio(self, tracer: RayQueries, hits: Hits, sel: np.ndarray, shaded: np.ndarray | None = None) -> np.ndarray:
+        """Ratio (K, 3) at hits[sel] (hits on the scene's own faces); shaded (K, 3): their
+        radiance as shaded, which a radiance appearance restyles (`from_shading`)."""
         if self.face_ratio is not None:
             return self.face_ratio[hits.face[sel]]
+        if self.from_shading and shaded is not None:
+            return self.ratio_of(np.clip(np.asarray(shaded, np.float32), 0.0, 1.0))
         return self.ratio_of(np.asarray(tracer.scene.appearance.albedo(hits.take(sel)), np.float32))
 
 
@@ -253,7 +261,7 @@ class SnowLayer(WeatherLayer):
             return rgb
         rgb = rgb.copy()
         if self.restyle is not None:
-            rgb[sel] *= self.restyle.ratio(tracer, hits, sel)
+            rgb[sel] *= self.restyle.ratio(tracer, hits, sel, rgb[sel])
         cand = self._paint_candidates(hits, sel)
         if len(cand):
             sub = hits.take(cand)

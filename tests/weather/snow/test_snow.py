@@ -357,3 +357,27 @@ def test_visibility_ray_kernel_matches_cone_directions_and_spawn_ray(k, half_ang
     np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-7)
     np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-7 * 300)
     assert cone_rays(p[:0], n[:0], axis, 0.2, k, phase[:0])[0].shape == (0, 3)
+
+
+def test_restyle_of_a_radiance_appearance_is_bounded_where_its_albedo_channel_is_near_zero():
+    # a field's "albedo" is its radiance at the mesh point: on a noisy mesh that point can be
+    # empty space with a channel ~0, and (T(a) + eps) / (a + eps) then multiplied the pixel's
+    # channel by tens (green and red speckles on the real fox); it restyles the pixel
+    from types import SimpleNamespace
+
+    from geoweather.weather.snow.snow import PRESETS, Restyle
+    from geoweather.physics.color_transfer import LabStats
+
+    src = LabStats.of(np.random.default_rng(0).uniform(0.05, 0.9, (500, 3)).astype(np.float32))
+    field_like = SimpleNamespace(appearance=SimpleNamespace(albedo_is_radiance=True), n_faces=0)
+    mesh_like = SimpleNamespace(appearance=SimpleNamespace(), n_faces=0)
+    shaded = np.array([[0.4, 0.35, 0.3], [0.2, 0.25, 0.2]], np.float32)
+    dark = np.array([[0.5, 1e-6, 0.4], [1e-6, 0.3, 1e-6]], np.float32)  # what albedo() returns
+    tracer = SimpleNamespace(scene=SimpleNamespace(appearance=SimpleNamespace(albedo=lambda h: dark)))
+    hits = SimpleNamespace(take=lambda sel: sel)
+    sel = np.arange(2)
+    r_field = Restyle(field_like, src, PRESETS["winter"], 0.5).ratio(tracer, hits, sel, shaded)
+    r_mesh = Restyle(mesh_like, src, PRESETS["winter"], 0.5).ratio(tracer, hits, sel, shaded)
+    assert r_mesh.max() > 10  # the albedo ratio of a near-black channel: what the field used to get
+    assert 0.2 < r_field.min() and r_field.max() < 3.0
+    np.testing.assert_allclose(shaded * r_field, Restyle(field_like, src, PRESETS["winter"], 0.5).albedo(shaded), atol=2e-3)
