@@ -67,7 +67,8 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
     direction: time per frame's worth of particles and the fraction judged differently."""
     from ..physics.particles import camera_box, particle_state
     from ..weather.precipitation.rain import Rain
-    from ..weather.precipitation.shelter import PARTICLE_TOL_M, sheltered_reference
+    from ..weather.precipitation import sheltered_reference
+    from ..weather.precipitation.shelter import PARTICLE_TOL_M
 
     scene = ctx.street
     cam = ctx.demo_cameras(8)[2]

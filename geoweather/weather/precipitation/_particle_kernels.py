@@ -1,4 +1,4 @@
-"""numba kernels of the falling particles; `rain.particle_splats_reference` defines them."""
+"""numba kernels of the falling particles; `_reference.particle_splats_reference` defines them."""
 from __future__ import annotations
 
 import math

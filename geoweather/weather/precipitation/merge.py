@@ -25,7 +25,6 @@ import numpy as np
 from ...contracts import ParticleSplats
 from ...physics.particles import STREAK_DILATION_PX2
 from ...jit import numba
-from ...raster.splats import quats_to_rotmats
 
 MAX_CELLS = 1 << 22
 """The fast path accumulates groups in a dense grid of cells (the image's, by depth bin); one
@@ -92,83 +91,6 @@ def screen_covariance(pc: np.ndarray, cov3: np.ndarray, rot_w2c: np.ndarray, fx:
 def _energy(cov2: np.ndarray, opacity: np.ndarray) -> np.ndarray:
     det = cov2[:, 0, 0] * cov2[:, 1, 1] - cov2[:, 0, 1] * cov2[:, 1, 0]
     return opacity * 2.0 * math.pi * np.sqrt(np.maximum(det, 0.0))
-
-
-def merge_far_reference(splats: ParticleSplats, camera, *, beyond_m: float, cell_px: float = 6.0, depth_ratio: float = 0.3,
-                        max_opacity: float = 0.5, dilation_px2: float = STREAK_DILATION_PX2) -> tuple[ParticleSplats, MergeStats]:
-    """`merge_far` in numpy, group by group (np.unique of the cell keys): its definition. Particles beyond `beyond_m` (camera z, metres) grouped by cell_px x cell_px screen cells
-    and depth bins of relative width depth_ratio, each group of two or more replaced by its
-    moment-matched Gaussian of the same energy (module docstring). Nearer particles, lone ones
-    and groups whose merged opacity would pass max_opacity are returned as they were.
-    beyond_m = inf: the input unchanged. -> (splats, MergeStats)."""
-    n = len(splats)
-    none = MergeStats(n, n, 0, 0, 0.0, 0.0)
-    if not beyond_m < math.inf or n < 2:
-        return splats, none  # nothing to merge: no knob, or no pair
-    if not (beyond_m > 0 and cell_px > 0 and depth_ratio > 0 and max_opacity > 0):
-        raise ValueError("merge_far: beyond_m, cell_px, depth_ratio and max_opacity must be > 0")
-    w2c = np.asarray(camera.w2c, np.float64)
-    rot, tr = w2c[:3, :3], w2c[:3, 3]
-    pos = np.asarray(splats.positions, np.float64)
-    pc_all = pos @ rot.T + tr
-    far = np.flatnonzero(pc_all[:, 2] > beyond_m)
-    z = pc_all[far, 2]
-    u = camera.fx * pc_all[far, 0] / z + camera.cx
-    v = camera.fy * pc_all[far, 1] / z + camera.cy
-    on = (u >= -cell_px) & (u < camera.width + cell_px) & (v >= -cell_px) & (v < camera.height + cell_px)
-    far, z, u, v = far[on], z[on], u[on], v[on]  # off-image particles are not merged
-    if len(far) < 2:
-        return splats, none
-    kx = np.floor(u / cell_px).astype(np.int64)
-    ky = np.floor(v / cell_px).astype(np.int64)
-    kz = np.floor(np.log(z / beyond_m) / math.log1p(depth_ratio)).astype(np.int64)
-    kx -= kx.min()
-    ky -= ky.min()
-    key = (kz * (ky.max() + 1) + ky) * (kx.max() + 1) + kx
-    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    multi = np.flatnonzero(count[inv] >= 2)
-    if len(multi) == 0:
-        return splats, none
-    idx = far[multi]
-    _, inv = np.unique(inv[multi], return_inverse=True)
-    g = int(inv.max()) + 1
-    # the members' own covariances and energies
-    scales = np.asarray(splats.scales, np.float64)[idx]
-    r = quats_to_rotmats(np.asarray(splats.quats, np.float64)[idx])
-    cov3 = (r * (scales**2)[:, None, :]) @ r.transpose(0, 2, 1)
-    op = np.asarray(splats.opacity, np.float64)[idx]
-    energy = _energy(screen_covariance(pc_all[idx], cov3, rot, camera.fx, camera.fy, dilation_px2), op)
-    e_sum = np.bincount(inv, energy, minlength=g)
-    wts = energy / np.maximum(e_sum[inv], 1e-300)
-    mu = np.stack([np.bincount(inv, wts * pos[idx, c], minlength=g) for c in range(3)], 1)
-    col = np.stack([np.bincount(inv, wts * np.asarray(splats.color, np.float64)[idx, c], minlength=g) for c in range(3)], 1)
-    d = pos[idx] - mu[inv]
-    second = (cov3 + d[:, :, None] * d[:, None, :]) * wts[:, None, None]
-    cov_m = np.stack([np.bincount(inv, second[:, i, j], minlength=g) for i in range(3) for j in range(3)], 1).reshape(g, 3, 3)
-    cov_m = 0.5 * (cov_m + cov_m.transpose(0, 2, 1))
-    pcm = mu @ rot.T + tr
-    area = _energy(screen_covariance(pcm, cov_m, rot, camera.fx, camera.fy, dilation_px2), np.ones(g))
-    op_m = e_sum / np.maximum(area, 1e-300)
-    ok = (op_m <= max_opacity) & (e_sum > 0)
-    if not ok.any():
-        return splats, none
-    vals, vecs = np.linalg.eigh(cov_m[ok])
-    vecs[np.linalg.det(vecs) < 0, :, 2] *= -1.0  # a proper rotation
-    merged_scales = np.sqrt(np.maximum(vals, MIN_SCALE_M**2))
-    # the merged Gaussian's energy with its floored scales (exact unless an axis was floored)
-    cov_ok = (vecs * (merged_scales**2)[:, None, :]) @ vecs.transpose(0, 2, 1)
-    area_ok = _energy(screen_covariance(pcm[ok], cov_ok, rot, camera.fx, camera.fy, dilation_px2), np.ones(int(ok.sum())))
-    op_ok = e_sum[ok] / area_ok
-    gone = np.zeros(n, bool)
-    gone[idx[ok[inv]]] = True
-    keep = np.flatnonzero(~gone)
-    cat = lambda a, b, dt: np.concatenate([np.asarray(a, dt)[keep], b.astype(dt)])  # noqa: E731
-    out = ParticleSplats(cat(splats.positions, mu[ok], np.float64), cat(splats.scales, merged_scales, np.float64),
-                         cat(splats.quats, rotmats_to_quats(vecs), np.float64), cat(splats.opacity, op_ok, np.float32),
-                         cat(splats.color, col[ok], np.float32))
-    stats = MergeStats(n, len(out), int(ok[inv].sum()), int(ok.sum()), float(energy[ok[inv]].sum()),
-                       float((op_ok * area_ok).sum()))
-    return out, stats
 
 
 # --- the fast path: keys and energies in one parallel pass, groups in a dense grid ---------------
@@ -316,7 +238,7 @@ def merge_far(splats: ParticleSplats, camera, *, beyond_m: float, cell_px: float
     and groups whose merged opacity would pass max_opacity are returned as they were, in their
     order; the merged Gaussians follow, by cell. beyond_m = inf: the input unchanged.
     One parallel numba pass for the members' keys, energies and moments, a dense grid for the
-    groups; `merge_far_reference` is its numpy definition. -> (splats, MergeStats)."""
+    groups; `_reference.merge_far_reference` is its numpy definition. -> (splats, MergeStats)."""
     n = len(splats)
     none = MergeStats(n, n, 0, 0, 0.0, 0.0)
     if not beyond_m < math.inf or n < 2:

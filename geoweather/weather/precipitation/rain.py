@@ -77,16 +77,14 @@ from ...physics.particles import (
     rain_extinction_per_m,
     rain_number_flux,
     rain_population,
-    streak_energy_scale,
     streak_pieces,
-    streak_shapes,
 )
 from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
 from .merge import merge_far
-from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, dot3, plane_basis
+from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
 
 def reflection_block(block: int, subsamples) -> int:
@@ -129,7 +127,7 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
 
     Particles behind the camera's near plane are dropped before anything else, then those the
     fall map shelters, then those whose streak cannot touch the image (`_in_view`), all in one
-    numba pass (`particle_splats_reference` is the numpy definition); streaks are stretched by
+    numba pass (`_reference.particle_splats_reference` is the numpy definition); streaks are stretched by
     the velocity relative to the camera and their opacity scaled so each keeps the energy of
     the streak a still camera sees (`streak_energy_scale`; a camera moving with the drops makes
     them shorter and denser, up to alpha 1). color: (3,) or (N, 3) for the drawn particles
@@ -153,24 +151,6 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     counts = {"total": len(pop), "in_front": int(len(pop) - n_of[BEHIND]), "sheltered": int(n_of[SHELTERED]),
               "in_view": int(n_of[DRAWN])}
     keep = np.flatnonzero(flags == DRAWN)
-    return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
-
-
-def particle_splats_reference(pop: Population, t: float, camera, *, box: SpawnBox, look: ParticleLook,
-                              fall_map: FallMap | None = None, camera_velocity=(0.0, 0.0, 0.0),
-                              color: np.ndarray | None = None) -> tuple[ParticleSplats, dict]:
-    """`particle_splats` in numpy, step by step: its definition."""
-    state = particle_state(pop, t, box)
-    w2c = np.linalg.inv(camera.c2w)
-    z = dot3(state.positions, w2c[2, :3]) + w2c[2, 3]
-    keep = np.flatnonzero(z > PARTICLE_NEAR_M)
-    n_front = len(keep)
-    if fall_map is not None and len(keep):
-        keep = keep[~fall_map.sheltered(state.positions[keep], tol_m=PARTICLE_TOL_M)]
-    counts = {"total": len(pop), "in_front": n_front, "sheltered": n_front - len(keep)}
-    keep = keep[_in_view(state.positions[keep], state.velocities[keep], camera, w2c, look.exposure_s,
-                         camera_velocity)]
-    counts["in_view"] = len(keep)
     return _streaks(state, pop, keep, camera, w2c, look, camera_velocity, color), counts
 
 
@@ -209,7 +189,7 @@ def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, ca
     from `camera` moving at camera_velocity (3,). opacity: (N,) peak alpha for a still camera
     (default look.opacity); color (3,) or (N, 3) (default look.color). A streak whose depth
     changes much over the exposure is cut into pieces (`streak_pieces`, `look.depth_step`); the
-    Gaussians come from one numba pass (`energy_streaks`); `moving_splats_reference` is its
+    Gaussians come from one numba pass (`energy_streaks`); `_reference.moving_splats_reference` is its
     numpy definition."""
     base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
     v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, np.float64)
@@ -227,24 +207,6 @@ def moving_splats(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, ca
 def _piece_colors(look: ParticleLook, color, parent: np.ndarray) -> np.ndarray:
     col = np.asarray(look.color if color is None else color, np.float32)
     return np.broadcast_to(col, (len(parent), 3)) if col.ndim == 1 else col[parent]
-
-
-def moving_splats_reference(pos: np.ndarray, v_world: np.ndarray, radius_m: np.ndarray, camera, *, w2c: np.ndarray,
-                            look: ParticleLook, camera_velocity, color=None, opacity=None) -> ParticleSplats:
-    """`moving_splats` from `streak_pieces`, `streak_shapes` and `streak_energy_scale` in
-    numpy: its definition. A piece of fraction f of the exposure is a streak of f times the
-    relative motion with f times the energy of the still camera's streak of the particle there."""
-    base = np.full(len(pos), look.opacity) if opacity is None else np.asarray(opacity, np.float64)
-    v_rel = np.asarray(v_world, np.float64) - np.asarray(camera_velocity, dtype=np.float64)
-    pc = streak_pieces(pos, v_rel, exposure_s=look.exposure_s, w2c=w2c, near_m=PARTICLE_NEAR_M,
-                       depth_step=look.depth_step)
-    i, f = pc.parent, pc.fraction
-    radius = np.broadcast_to(radius_m, (len(pos),))[i]
-    shapes = streak_shapes(v_rel[i] * f[:, None], exposure_s=look.exposure_s, radius_m=radius)
-    scale = streak_energy_scale(pc.positions, np.asarray(v_world, np.float64)[i], v_rel[i] * f[:, None], radius,
-                                exposure_s=look.exposure_s, w2c=w2c, fx=float(camera.fx), fy=float(camera.fy))
-    alpha = np.minimum(base[i] * f * scale, 1.0).astype(np.float32)
-    return ParticleSplats(pc.positions, shapes.scales, shapes.quats, alpha, _piece_colors(look, color, i))
 
 
 def _concat_splats(parts: list[ParticleSplats]) -> ParticleSplats:

@@ -2,7 +2,7 @@
 
 A `FallMap` casts one ray per cell along the (mean) fall direction from a plane above the scene;
 a point farther along its fall line than the first surface is sheltered: rain and snow do not
-reach it and it stays dry. `sheltered_reference` asks Embree per point along each point's own
+reach it and it stays dry. `_reference.sheltered_reference` asks Embree per point along each point's own
 direction and defines correct.
 """
 from __future__ import annotations
@@ -132,10 +132,3 @@ def build_fall_map(caster, bounds: np.ndarray, *, up: np.ndarray, fall_dir: np.n
     return FallMap(hits.t.reshape(n[1], n[0]).astype(np.float32), lo, float(cell_m), top, d, up, e1, e2)
 
 
-def sheltered_reference(caster, points: np.ndarray, fall_dirs: np.ndarray) -> np.ndarray:
-    """Exact shelter per point: does anything lie on the way the particle came from (against
-    its own fall direction, up to the scene's top)? points, fall_dirs: (N, 3). -> (N,) bool."""
-    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    back = -np.asarray(fall_dirs, dtype=np.float64).reshape(-1, 3)
-    back = (back / np.linalg.norm(back, axis=1, keepdims=True)).astype(np.float32)
-    return caster.occluded(p, back)

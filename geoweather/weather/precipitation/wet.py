@@ -120,7 +120,6 @@ def build_puddle_map(caster, face_labels: np.ndarray, bounds: np.ndarray, *, up:
     return PuddleMap(depth.astype(np.float32), lo, float(cell_m), e1, e2)
 
 
-
 # --- optics of a wet surface ------------------------------------------------------------------
 def water_schlick(cos_theta: np.ndarray) -> np.ndarray:
     """Schlick reflectance of a water film (`physics.optics.schlick_fresnel` at water's f0)."""
@@ -191,37 +190,6 @@ def _label_luts() -> tuple[np.ndarray, np.ndarray]:
     return wettable, ground
 
 
-def wet_weights_reference(normals: np.ndarray, dirs: np.ndarray, points: np.ndarray, hit: np.ndarray,
-                          labels: np.ndarray, *, up: np.ndarray, wetness: float, fall_map=None,
-                          puddle_map: PuddleMap | None = None) -> WetWeights:
-    """The plain numpy definition of `wet_weights`. normals, dirs, points: (N, 3) float32 (hit
-    normals from winding, either side); hit: (N,) bool; labels: (N,) uint8."""
-    n = len(dirs)
-    up = np.asarray(up, np.float64)
-    flip = np.where(np.einsum("ij,ij->i", normals, dirs) > 0, -1.0, 1.0)
-    nf = normals * flip[:, None]  # facing the viewer
-    n_up = dot3(nf, up)
-    wettable, ground_lut = _label_luts()
-    cand = hit & (n_up > WET_MIN_UP) & wettable[labels]
-    exposed = np.ones(n, bool) if fall_map is None else ~fall_map.sheltered(points)
-    # film: fades in between 60 and 45 degrees from up, only where the rain lands
-    film = np.where(cand & exposed, wetness * np.clip((n_up - WET_MIN_UP) / 0.2, 0.0, 1.0), 0.0)
-    pool = np.zeros(n)
-    if puddle_map is not None:
-        ground = cand & ground_lut[labels]
-        pool = np.where(ground, np.clip(puddle_map.depth_at(points) / PUDDLE_MIN_DEPTH_M - 1.0, 0.0, 1.0), 0.0)
-    wet = np.maximum(film, pool)
-    mirror = np.where((pool > 0)[:, None], up[None, :], nf)
-    cos_i = -np.einsum("ij,ij->i", dirs, mirror)
-    r = dirs + 2.0 * cos_i[:, None] * mirror
-    gloss = np.maximum(film * WET_FILM_GLOSS, pool) * water_schlick(cos_i)
-    # only rays arriving from above are reflected, and only upward: a reflected ray then hits
-    # surfaces that face down, which are never reflected again (recursion depth <= 1)
-    go = (wet > 0) & (dot3(dirs, up) < 0) & (dot3(r, up) > 1e-3) & (gloss > MIN_GLOSS)
-    return WetWeights(wet.astype(np.float32), np.where(go, gloss, 0.0).astype(np.float32), mirror.astype(np.float32),
-                      pool > 0)
-
-
 @numba.njit(parallel=True, cache=True)
 def _wet_kernel(normals, dirs, points, hit, labels, wettable, ground, up, wetness, film_gloss, min_gloss, min_up, f0,
                 fm_dist, fm_origin, fm_cell, fm_top, fm_dir, fm_e1, fm_e2, fm_tol,
@@ -282,7 +250,7 @@ def _wet_kernel(normals, dirs, points, hit, labels, wettable, ground, up, wetnes
 
 def wet_weights(normals: np.ndarray, dirs: np.ndarray, points: np.ndarray, hit: np.ndarray, labels: np.ndarray,
                 *, up: np.ndarray, wetness: float, fall_map=None, puddle_map: PuddleMap | None = None) -> WetWeights:
-    """How wet each hit is and how much it mirrors (numba, one pass; `wet_weights_reference`
+    """How wet each hit is and how much it mirrors (numba, one pass; `_reference.wet_weights_reference`
     defines it). Upward-facing hits the rain reaches (`fall_map`) get a film of `wetness`;
     ground in a `puddle_map` depression gets a puddle."""
     from .shelter import SHELTER_TOL_M
@@ -317,7 +285,7 @@ SHARE_NORMAL_COS = 0.999
 @numba.njit(parallel=True, cache=True)
 def _share_kernel(glossy, gloss, puddle, labels, depth, normals, w, block, rel, cos_min, source):
     """source[j]: the corner pixel of glossy[j]'s block when both lie on one film, else itself
-    (float32 tests, as numpy evaluates `shared_reflections_reference`'s)."""
+    (float32 tests, as numpy evaluates `_reference.shared_reflections_reference`'s)."""
     for j in numba.prange(len(glossy)):
         i = glossy[j]
         y = i // w
@@ -342,7 +310,7 @@ def shared_reflections(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray
     mirrors), surface changes and glossy pixels whose corner is not glossy trace their own.
     block = 1 is the reference: every glossy pixel traces. All inputs flat (h * w,): gloss
     float32, puddle bool, labels uint8, depth float32, normals (h * w, 3) float32. One parallel
-    pass (`shared_reflections_reference` is its numpy definition, test_wet).
+    pass (`_reference.shared_reflections_reference` is its numpy definition, test_wet).
     -> glossy (M,) pixel ids with gloss > 0, source (M,) the pixel id whose ray each one uses.
     """
     glossy = np.flatnonzero(gloss > 0)
@@ -354,32 +322,6 @@ def shared_reflections(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray
                   np.ascontiguousarray(normals, np.float32), int(w), int(block), np.float32(SHARE_DEPTH_REL),
                   np.float32(SHARE_NORMAL_COS), source)
     return glossy, source
-
-
-def shared_reflections_reference(gloss: np.ndarray, puddle: np.ndarray, labels: np.ndarray, depth: np.ndarray,
-                       normals: np.ndarray, *, h: int, w: int, block: int) -> tuple[np.ndarray, np.ndarray]:
-    """`shared_reflections` in numpy: its definition. Which pixels trace a reflection ray, and
-    whose ray each glossy pixel uses.
-
-    A rough film blurs its reflection over more than a pixel anyway, so within each block x
-    block group of pixels a film pixel on the same surface as the group's corner pixel reuses
-    the corner's ray (a box blur of the reflection at 1/block^2 of the rays). Puddles (sharp
-    mirrors), surface changes and glossy pixels whose corner is not glossy trace their own.
-    block = 1 is the reference: every glossy pixel traces. All inputs flat (h * w,).
-    -> glossy (M,) pixel ids with gloss > 0, source (M,) the pixel id whose ray each one uses.
-    """
-    glossy = np.flatnonzero(gloss > 0)
-    if block <= 1 or len(glossy) == 0:
-        return glossy, glossy
-    y, x = np.divmod(glossy, w)
-    rep = (y - y % block) * w + (x - x % block)
-    d0, d1 = depth[glossy], depth[rep]
-    same = (
-        (gloss[rep] > 0) & ~puddle[glossy] & ~puddle[rep] & (labels[glossy] == labels[rep])
-        & (np.abs(d0 - d1) <= SHARE_DEPTH_REL * d0)
-        & (np.einsum("ij,ij->i", normals[glossy], normals[rep]) > SHARE_NORMAL_COS)
-    )
-    return glossy, np.where(same, rep, glossy)
 
 
 def trace_reflections(tracer: RayQueries, dirs: np.ndarray, points: np.ndarray, ww: WetWeights, source: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ from geoweather.config import ConfigError
 from geoweather.contracts import ParticleSplats
 from geoweather.raster.splats import quats_to_rotmats
 from geoweather.render.compositor import rasterize_splats
-from geoweather.weather.precipitation.merge import _eigh3, merge_far, merge_far_reference, rotmats_to_quats
+from geoweather.weather.precipitation._reference import merge_far_reference
+from geoweather.weather.precipitation.merge import _eigh3, merge_far, rotmats_to_quats
 
 CAM = Camera.look_at(np.zeros(3), np.array([0.0, 1.0, 0.0]), width=96, height=64, fov_y_deg=50.0)
 

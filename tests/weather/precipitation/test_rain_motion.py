@@ -41,10 +41,9 @@ from geoweather.weather.precipitation.rain import (
     drop_radiance,
     flake_radiance,
     moving_splats,
-    moving_splats_reference,
     particle_splats,
-    particle_splats_reference,
 )
+from geoweather.weather.precipitation._reference import moving_splats_reference, particle_splats_reference
 
 
 @pytest.fixture(scope="module")

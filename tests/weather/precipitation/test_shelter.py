@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from geoweather.scene.sources import load_scene
-from geoweather.weather.precipitation.shelter import build_fall_map, sheltered_reference
+from geoweather.weather.precipitation._reference import sheltered_reference
+from geoweather.weather.precipitation.shelter import build_fall_map
 
 
 @pytest.fixture(scope="module")

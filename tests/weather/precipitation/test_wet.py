@@ -14,8 +14,8 @@ from geoweather.weather.precipitation.wet import (
     wet_darkened,
     shared_reflections,
     wet_weights,
-    wet_weights_reference,
 )
+from geoweather.weather.precipitation._reference import wet_weights_reference
 
 
 def test_wet_darkening_kernel_equals_its_numpy_form():
@@ -126,7 +126,7 @@ def test_reflections_are_only_traced_for_rays_from_above():
 
 
 def test_shared_reflections_kernel_equals_its_numpy_definition():
-    from geoweather.weather.precipitation.wet import shared_reflections_reference
+    from geoweather.weather.precipitation._reference import shared_reflections_reference
 
     rng = np.random.default_rng(5)
     h, w = 37, 53

@@ -10,7 +10,8 @@ import numpy as np
 from geoweather.cameras import Camera
 from geoweather.scene.sources import load_scene
 from geoweather.weather import Rain
-from geoweather.weather.precipitation.shelter import MAP_REACH_M, build_fall_map, camera_neighbourhood, sheltered_reference
+from geoweather.weather.precipitation._reference import sheltered_reference
+from geoweather.weather.precipitation.shelter import MAP_REACH_M, build_fall_map, camera_neighbourhood
 
 
 def _wide_scene(tmp_path, half_width_m: float):
