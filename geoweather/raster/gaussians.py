@@ -37,7 +37,8 @@ import torch
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
 from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
-from .tiles import TILE_PX, bin_kernel, composite_kernel, finish_kernel, tile_grid, tile_order
+from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileState, bin_kernel, composite_kernel, finish_kernel, tile_grid,
+                    tile_order)
 
 
 
@@ -409,9 +410,9 @@ def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
     for chunk in depth_chunks(z, _pair_counts(t0, t1, on), int(settings.max_pairs)):
         # chunks come nearest first, so binning them in order depth-sorts every tile's list
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
-        composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, True, np.float32(0.0),
-                         np.float32(settings.alpha_max), np.float32(settings.t_min), False, tiles_x, order, scene_z,
-                         color_acc, trans, z_acc, z_med)
+        composite_kernel(BinnedPairs(offsets, ids, order, tiles_x), Footprints(means2d, conics, ext, z, zplane, opac, colors, cut2),
+                         TileRules.particles(settings.alpha_max, settings.t_min), scene_z,
+                         TileState(color_acc, trans, z_acc, z_med))
     alpha, depth, _ = finish_kernel(trans, z_acc, z_med, pixel_ray_norms(camera))
     dev, dt = gaussians.means.device, gaussians.means.dtype
 

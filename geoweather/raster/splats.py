@@ -38,7 +38,8 @@ from ..config import ConfigError, check_positive, check_range
 from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
-from .tiles import PLANE_MIN_DEN, TILE_PX, bin_kernel, composite_kernel, finish_kernel, tile_order
+from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, TileRules, TileState, bin_kernel, composite_kernel, finish_kernel,
+                    tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -439,10 +440,10 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
         offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
         t3 = time.perf_counter()
         # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
-        composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, model.opacities, colors, cut2, False,
-                         np.float32(settings.alpha_min), np.float32(settings.alpha_max), np.float32(settings.t_min),
-                         True, tiles_x, tile_order(tiles_x * tiles_y, numba.get_num_threads()),
-                         _scene_z(scene_depth, camera), rgb, trans, zsum, zmed)
+        composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
+                         Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2),
+                         TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min),
+                         _scene_z(scene_depth, camera), TileState(rgb, trans, zsum, zmed))
         t4 = time.perf_counter()
         tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
     alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))

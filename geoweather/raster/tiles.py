@@ -1,7 +1,7 @@
 """The one tile kernel: depth-ordered binning and front-to-back compositing of projected
 Gaussians, for scene splats (`raster.splats`) and weather particles (`raster.gaussians`) alike.
 
-The two image models differ in three rules, which are parameters here, not two kernels:
+The two image models differ in these rules, which are parameters here (`TileRules`), not two kernels:
 
 | rule | scene splats (3DGS's forward pass) | weather particles |
 |---|---|---|
@@ -18,6 +18,7 @@ T kept in -trans).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -78,19 +79,48 @@ def bin_kernel(order, rect, tiles_x, n_tiles):
     return offsets, ids
 
 
-@numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(offsets, ids, means2d, conics, ext, z, zplane, opac, colors, cut2, cut_test, alpha_min,
-                     alpha_max, t_min, stop_before, tiles_x, order, scene_z, rgb, trans, zsum, zmed):
-    """Front-to-back compositing of binned Gaussians, one tile per task, in place; Gaussian-outer
-    over each footprint's row spans (each pixel still sees its Gaussians nearest first).
+# --- the compositing kernel's structured arguments (numba reads namedtuples as tuples) --------
+BinnedPairs = namedtuple("BinnedPairs", "offsets ids order tiles_x")
+"""The binned pairs: offsets (T + 1,) into ids (the Gaussians of each tile, nearest first),
+order (T,) the tiles in the order threads take them, tiles_x tiles per row."""
+Footprints = namedtuple("Footprints", "means2d conics ext z zplane opac colors cut2")
+"""Per Gaussian (N,): means2d (N, 2), conics (N, 3), ext (N, 2) half-widths of the footprint's
+box, z camera z, zplane (N, 3) depth plane dz/du, dz/dv and its clamp half-range (zeros: the
+mean's z), opac, colors (N, 3), cut2 squared Mahalanobis radius of the footprint."""
+TileState = namedtuple("TileState", "rgb trans zsum zmed")
+"""(H, W[, 3]) float32, written in place: rgb, trans (< 0: stopped), zsum, zmed (z where T
+crosses 1/2)."""
 
-    Per Gaussian (N,): means2d (N, 2), conics (N, 3), ext (N, 2) half-widths of the footprint's
-    box, z camera z, zplane (N, 3) depth plane dz/du, dz/dv and its clamp half-range (zeros: the
-    mean's z), opac, colors (N, 3), cut2 squared Mahalanobis radius of the footprint. Rules:
-    cut_test (skip pixels with m2 > cut2), alpha_min (skip alpha below it), stop_before (the
-    Gaussian that takes T below t_min is not added; else it is, and the pixel stops after it).
-    scene_z (H, W): camera z of the scene (a Gaussian at or behind it is skipped there). State
-    (H, W[, 3]) float32: rgb, trans (< 0: stopped), zsum, zmed (z where T crosses 1/2)."""
+
+class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop_before")):
+    """Where the two image models differ: cut_test (skip pixels with m2 > cut2), alpha_min (skip
+    alpha below it), alpha_max (clamp), t_min and stop_before (the Gaussian that takes T below
+    t_min is not added; else it is, and the pixel stops after it)."""
+
+    __slots__ = ()
+
+    @classmethod
+    def particles(cls, alpha_max: float, t_min: float) -> "TileRules":
+        """Weather particles: every pixel of the footprint box, no alpha floor, stop after."""
+        return cls(True, np.float32(0.0), np.float32(alpha_max), np.float32(t_min), False)
+
+    @classmethod
+    def splats(cls, alpha_min: float, alpha_max: float, t_min: float) -> "TileRules":
+        """3DGS scene splats (the INRIA rasterizer's rules): the 1/255 floor instead of a cut,
+        stop before the Gaussian that would saturate the pixel."""
+        return cls(False, np.float32(alpha_min), np.float32(alpha_max), np.float32(t_min), True)
+
+
+@numba.njit(parallel=True, fastmath=False, cache=True)
+def composite_kernel(bins, fp, rules, scene_z, state):
+    """Front-to-back compositing of binned Gaussians (`BinnedPairs`, `Footprints`), one tile per
+    task, into `TileState` in place; Gaussian-outer over each footprint's row spans (each pixel
+    still sees its Gaussians nearest first), by `TileRules`. scene_z (H, W): camera z of the
+    scene (a Gaussian at or behind it is skipped there)."""
+    offsets, ids, order, tiles_x = bins
+    means2d, conics, ext, z, zplane, opac, colors, cut2 = fp
+    cut_test, alpha_min, alpha_max, t_min, stop_before = rules
+    rgb, trans, zsum, zmed = state
     height, width = trans.shape
     n_tiles = offsets.shape[0] - 1
     for kk in numba.prange(n_tiles):
