@@ -112,6 +112,8 @@ def _has_display() -> bool:
 
 def cmd_view(args: argparse.Namespace) -> int:
     screenshot = Path(args.screenshot) if args.screenshot else None
+    if screenshot is not None and screenshot.suffix.lower() != ".png":
+        raise ConfigError(f"--screenshot: {screenshot}: the screenshot is a PNG; name it .png")
     if screenshot is not None and screenshot.exists() and not args.overwrite:
         raise ConfigError(f"{screenshot}: exists (use --overwrite to replace it)")
     if screenshot is None:

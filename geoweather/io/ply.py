@@ -84,6 +84,7 @@ def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False)
         if missing is not None:
             raise ConfigError(f"{path}: texture file {missing} not found; put it where the file names it, "
                               "or remove the reference")
+    check_ascii_ply_faces(path)
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for malformed files
@@ -143,6 +144,65 @@ def missing_texture(path: Path) -> str | None:
 
 _HEADER_MAX_BYTES = 1 << 16
 """A PLY header longer than this is not one geoweather writes or reads (3DGS headers are ~2 kB)."""
+
+
+def check_ascii_ply_faces(path: Path) -> None:
+    """An ASCII PLY's face lines must hold what the header declares: a list's count (>= 3 for a
+    face) and that many indices, then the face's other properties. trimesh reads "255 0 1 2" as a
+    triangle (it takes the first three indices); that file is refused, naming the face. Binary
+    PLYs and other formats are left to the reader."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_HEADER_MAX_BYTES)
+    except OSError:
+        return
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return
+    lines = head[:end].decode("ascii", "replace").splitlines()
+    if not any(ln.split()[:2] == ["format", "ascii"] for ln in lines if ln.strip()):
+        return
+    elements: list[tuple[str, int, list[bool]]] = []  # (name, count, is_list per property)
+    for ln in lines:
+        w = ln.split()
+        if len(w) >= 3 and w[0] == "element":
+            try:
+                elements.append((w[1], int(w[2]), []))
+            except ValueError:
+                raise ConfigError(f"{path}: element {w[1]}: count {w[2]!r} is not a whole number") from None
+        elif len(w) >= 3 and w[0] == "property" and elements:
+            elements[-1][2].append(w[1] == "list")
+    if not any(name == "face" for name, _, _ in elements):
+        return
+    with open(path, "rb") as f:
+        f.seek(end)
+        f.readline()  # the rest of the end_header line
+        for name, count, props in elements:
+            for k in range(count):
+                raw = f.readline()
+                if name != "face":
+                    continue
+                tokens = raw.split()
+                i = 0
+                for is_list in props:
+                    if i >= len(tokens):
+                        break
+                    if is_list:
+                        try:
+                            n = int(tokens[i])
+                        except ValueError:
+                            raise ConfigError(f"{path}: face {k}: vertex count {tokens[i].decode(errors='replace')!r} "
+                                              "is not a whole number") from None
+                        if n < 3:
+                            raise ConfigError(f"{path}: face {k}: {n} vertices (a face needs at least 3)")
+                        i += 1 + n
+                    else:
+                        i += 1
+                if i != len(tokens):
+                    raise ConfigError(f"{path}: face {k}: {len(tokens)} values on its line, the header's properties "
+                                      f"need {i} (a vertex count that does not match its indices?)")
+            if name == "face":
+                return
 
 
 def read_ply_header(path: str | Path) -> dict[str, list[str]] | None:

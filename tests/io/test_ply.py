@@ -1,6 +1,8 @@
 """io.ply: the one labelled-PLY writer and reader (meshes and point clouds), and the header sniff."""
 import numpy as np
+import pytest
 
+from geoweather.config import ConfigError
 from geoweather.io.ply import labelled_mesh_bytes, labelled_points_bytes, read_mesh, read_ply_header
 
 
@@ -88,3 +90,24 @@ def test_all_quad_mesh_labels_follow_both_halves(tmp_path):
     mesh = read_mesh(path)
     for tri, label in zip(mesh.faces.tolist(), mesh.face_labels.tolist()):
         assert set(tri) <= {5: {0, 1, 2, 3}, 9: {1, 4, 5, 2}}[label]
+
+
+def _ascii_ply(tmp_path, face_lines, extra_face_props=""):
+    path = tmp_path / "m.ply"
+    head = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            f"element face {len(face_lines)}\nproperty list uchar int vertex_indices\n{extra_face_props}end_header\n")
+    path.write_text(head + "0 0 0\n1 0 0\n0 1 0\n0 0 1\n" + "".join(f + "\n" for f in face_lines))
+    return path
+
+
+def test_ascii_ply_face_whose_count_does_not_match_its_indices_is_refused(tmp_path):
+    # trimesh reads "255 0 1 2" as the triangle (0, 1, 2): a wrong success
+    with pytest.raises(ConfigError, match=r"m\.ply: face 1: 4 values"):
+        read_mesh(_ascii_ply(tmp_path, ["3 0 1 2", "255 0 1 2"]))
+    with pytest.raises(ConfigError, match="face 0: 2 vertices"):
+        read_mesh(_ascii_ply(tmp_path, ["2 0 1"]))
+
+
+def test_ascii_ply_faces_with_labels_and_quads_still_read(tmp_path):
+    m = read_mesh(_ascii_ply(tmp_path, ["3 0 1 2 5", "4 0 1 2 3 6"], "property uchar label\n"))
+    assert len(m.faces) == 3 and m.face_labels.tolist().count(6) == 2

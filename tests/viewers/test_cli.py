@@ -53,6 +53,8 @@ def test_view_refuses_to_overwrite_and_bad_indices(tmp_path, capsys):
     capsys.readouterr()
     assert main(args + ["--screenshot", str(tmp_path / "d.png"), "--time", "nan"]) == 2  # was a screenshot at t = nan
     assert "--time: must be a finite" in capsys.readouterr().err and not (tmp_path / "d.png").exists()
+    assert main(args + ["--screenshot", str(tmp_path / "s.txt")]) == 2  # was a PNG named .txt
+    assert "name it .png" in capsys.readouterr().err and not (tmp_path / "s.txt").exists()
 
 
 def test_interactive_view_without_a_display_is_a_one_line_error(monkeypatch, capsys):
