@@ -101,6 +101,15 @@ def _mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, n_out))
 
 
+def image_embedding(embedding: torch.nn.Embedding | None, image: torch.Tensor | None, n: int, device) -> torch.Tensor:
+    """Per-image appearance codes (n, E) of a field's colour head: none (E = 0) without an
+    embedding; `image` None means the mean over training images (a novel view)."""
+    if embedding is None:
+        return torch.zeros(n, 0, device=device)
+    if image is None:
+        return embedding.weight.mean(0, keepdim=True).expand(n, -1)
+    return embedding(image)
+
 class RadianceField(nn.Module):
     """Density from the geometry code, colour / semantics / normals from the appearance code.
 
@@ -156,11 +165,7 @@ class RadianceField(nn.Module):
 
     def embed(self, image: torch.Tensor | None, n: int, device) -> torch.Tensor:
         """Per-image embedding (n, E); `image` None means the mean over training images."""
-        if self.embedding is None:
-            return torch.zeros(n, 0, device=device)
-        if image is None:
-            return self.embedding.weight.mean(0, keepdim=True).expand(n, -1)
-        return self.embedding(image)
+        return image_embedding(self.embedding, image, n, device)
 
     def view_code(self, dirs: torch.Tensor) -> torch.Tensor:
         """View-direction encoding of unit dirs (N, 3) -> (N, SH_DIM): per ray, not per sample."""

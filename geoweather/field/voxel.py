@@ -40,7 +40,7 @@ from torch import nn
 
 from ..config import ConfigError, check_positive
 from ..conventions import LABELS
-from .model import FieldSamples, _init_linears, _mlp
+from .model import FieldSamples, _init_linears, _mlp, image_embedding
 from .sh import SH_DIM, sh_encode
 
 
@@ -367,11 +367,8 @@ class VoxelField(nn.Module):
         return self._read("feature_grid", self.unit(x))
 
     def embed(self, image: torch.Tensor | None, n: int, device) -> torch.Tensor:
-        if self.embedding is None:
-            return torch.zeros(n, 0, device=device)
-        if image is None:
-            return self.embedding.weight.mean(0, keepdim=True).expand(n, -1)
-        return self.embedding(image)
+        """Per-image embedding (n, E); `image` None means the mean over training images."""
+        return image_embedding(self.embedding, image, n, device)
 
     def view_code(self, dirs: torch.Tensor) -> torch.Tensor:
         """Unit dirs (N, 3) -> the colour head's view code: SH of degree 3 (mlp) or `sh_degree` (sh)."""
