@@ -290,7 +290,6 @@ def lobe_rule(sharpness: float, *, points: int = 17, rule: str = "stratified") -
         c, sn = np.cos(theta), np.sin(theta)
         side = np.array([[[c, sn, 0.0]], [[c, -sn, 0.0]], [[c, 0.0, sn]], [[c, 0.0, -sn]]])
         return LobeRule(float(w[0]), float(w[1]), side)
-    p = (k - 1) // 4
     i = np.arange(1, k)
     u = _sg_u_quantile((i + 0.5) / k, float(sharpness))
     ct = np.clip(1.0 - u, -1.0, 1.0)

@@ -170,17 +170,19 @@ class Tracer:
         """Radiance after every medium along the segments (origins, dirs, dist): one medium by its
         own (fused) `attenuate`; several sharing the air composited together, interval by
         interval (`physics.media.composite_media`), in whatever order the weathers were given."""
-        media = [m for m in self.media if getattr(m, "sigma", None) != 0.0]
+        media = self._active_media()
         if len(media) <= 1:
             return media[0].attenuate(rgb, origins, dirs, dist) if media else rgb
         from ..physics.media import composite_layers, composite_media
 
-        layers = [m.layer() if hasattr(m, "layer") else None for m in media]
-        if all(x is not None for x in layers):  # every one a homogeneous layer: the fused kernel
-            o = np.asarray(origins).reshape(-1, 3)
-            oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]  # one broadcast origin is passed as one
-            return composite_layers(rgb, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
+        layers = _homogeneous_layers(media)
+        if layers is not None:  # every one a homogeneous layer: the fused kernel
+            return composite_layers(rgb, _origin_z(origins), np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
         return composite_media(media, rgb, origins, dirs, dist)
+
+    def _active_media(self) -> list:
+        """The media that change anything (a sigma of exactly 0 is clear air)."""
+        return [m for m in self.media if getattr(m, "sigma", None) != 0.0]
 
     def attenuate_over(self, rgb: np.ndarray, color: np.ndarray, alpha: np.ndarray, origins: np.ndarray,
                        dirs: np.ndarray, dist: np.ndarray) -> None:
@@ -191,18 +193,16 @@ class Tracer:
         needs no un-premultiplied colour). Homogeneous layers: one fused pass over the pixels with
         alpha > 0 (`physics.media.over_through_layers`, bit for bit the two `attenuate` calls);
         other media: the two calls, on those pixels only."""
-        media = [m for m in self.media if getattr(m, "sigma", None) != 0.0]
+        media = self._active_media()
         if not media:  # nothing in the air: where alpha is 0 the premultiplied colour is 0, exactly
             rgb *= 1.0 - alpha.reshape(-1, 1)
             rgb += color
             return
         from ..physics.media import over_through_layers
 
-        layers = [m.layer() if hasattr(m, "layer") else None for m in media]
-        if all(x is not None for x in layers):
-            o = np.asarray(origins).reshape(-1, 3)
-            oz = o[:1, 2] if o.strides[0] == 0 else o[:, 2]  # one broadcast origin is passed as one
-            over_through_layers(rgb, color, alpha, oz, np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
+        layers = _homogeneous_layers(media)
+        if layers is not None:
+            over_through_layers(rgb, color, alpha, _origin_z(origins), np.asarray(dirs).reshape(-1, 3)[:, 2], dist, layers)
             return
         sel = np.flatnonzero(alpha.reshape(-1) > 0)
         o, d, dd = np.broadcast_to(origins, np.shape(dirs))[sel], np.asarray(dirs)[sel], np.asarray(dist).reshape(-1)[sel]
@@ -220,3 +220,15 @@ class Tracer:
         hits = self.intersect(origins, dirs, tmax=tmax)
         rgb = self.shade_hits(np.broadcast_to(origins, dirs.shape), dirs, hits)
         return self.attenuate(rgb, np.broadcast_to(origins, dirs.shape), dirs, hits.t), hits
+
+
+def _homogeneous_layers(media: list) -> list | None:
+    """Each medium's homogeneous-layer parameters (`layer()`), or None when any is not one."""
+    layers = [m.layer() if hasattr(m, "layer") else None for m in media]
+    return layers if all(x is not None for x in layers) else None
+
+
+def _origin_z(origins: np.ndarray) -> np.ndarray:
+    """The rays' origin heights (N,), or (1,) for one origin broadcast to every ray."""
+    o = np.asarray(origins).reshape(-1, 3)
+    return o[:1, 2] if o.strides[0] == 0 else o[:, 2]
