@@ -93,6 +93,7 @@ def simulate(
                        keep_frames=keep_frames, export_splat=None if export_splat is None else str(export_splat),
                        workers=workers, ray=ray, ray_output=ray_output)
     if cameras is not None:
+        cameras = list(cameras)  # a generator would be used up by the check, then seen as no cameras
         check_rigid_cameras(cameras)
     if rc.out is not None:
         from .io.outputs import check_output_location

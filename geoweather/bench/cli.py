@@ -170,7 +170,7 @@ def check_results_target(path: Path) -> None:
 
     if path.is_dir():
         raise ConfigError(f"--json {path}: is a folder; give a file path")
-    check_writable_location(path.parent if str(path.parent) else Path("."))
+    check_writable_location(path.parent)
     if path.exists():
         try:
             read_results(path)

@@ -390,10 +390,12 @@ class VoxelField(nn.Module):
         return self.query(x, self.view_code(dirs), self.embed(image, x.shape[0], x.device))
 
     def query(self, x: torch.Tensor, view: torch.Tensor, emb: torch.Tensor) -> FieldSamples:
-        return self._samples(self.density(x), self.features(x), view, emb)
+        u = self.unit(x)  # once for both grids
+        return self._samples(self._activate(self._read("density_grid", u)[:, 0]), self._read("feature_grid", u), view, emb)
 
     def query_color(self, x: torch.Tensor, view: torch.Tensor, emb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.density(x), self._color(self.features(x), view, emb)
+        u = self.unit(x)
+        return self._activate(self._read("density_grid", u)[:, 0]), self._color(self._read("feature_grid", u), view, emb)
 
     def query_subset(self, x: torch.Tensor, sigma: torch.Tensor, keep: torch.Tensor, view: torch.Tensor,
                      emb: torch.Tensor) -> FieldSamples:
