@@ -83,8 +83,10 @@ def _water_points(scene, cam, surface, t: float):
 @entry("flood")
 def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
     """The reflected radiance of water pixels: 1 mirror ray, ClimateNeRF's 5 sigma points and the
-    stratified lobe rule at 5-25 points (each at every pixel, and interleaved over 2x2 pixels:
-    1 + (points - 1) / 4 rays a pixel), and Monte Carlo with a few ray counts, against Monte Carlo
+    stratified lobe rule at 5-33 points (each at every pixel, 1 x 1, and interleaved over 2 x 2
+    and, where 16 divides points - 1, 4 x 4 pixel blocks: 1 + (points - 1) / B^2 rays a pixel,
+    plus the traced groups of missing block-mates; `rays_per_pixel` counts the pixel's own),
+    and Monte Carlo with a few ray counts, against Monte Carlo
     with thousands of rays over the same SG lobe, on a random subset of the demo frame's water
     pixels. The knob is `Flood.lobe_points` (and `lobe_rule`); the row marked default is the
     Flood's default."""
@@ -139,25 +141,29 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
     def with_rule(**kw):
         return dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, **kw))
 
-    il = Interleave.image(cam.height, cam.width).take(idx)
+    ils = {b: Interleave.image(cam.height, cam.width, b).take(idx) for b in (2, 4)}
     default = _flood()
-    rules = [("mirror_1ray", with_rule(lobe_sharpness=float("inf")), False),
-             ("climatenerf_5pts", with_rule(lobe_rule="climatenerf", lobe_points=5), False),
-             ("climatenerf_5pts_interleaved_2x2", with_rule(lobe_rule="climatenerf", lobe_points=5), True)]
-    for k in (5, 9, 13, 17, 25):
+    # (name, surface, interleave block: None for every point at every pixel)
+    rules = [("mirror_1ray", with_rule(lobe_sharpness=float("inf")), None),
+             ("climatenerf_5pts", with_rule(lobe_rule="climatenerf", lobe_points=5), None),
+             ("climatenerf_5pts_interleaved_2x2", with_rule(lobe_rule="climatenerf", lobe_points=5), 2)]
+    for k in (5, 9, 13, 17, 25, 33):
         if ctx.quick and k not in (5, default.lobe_points):
             continue
         srf = with_rule(lobe_rule="stratified", lobe_points=k)
-        rules += [(f"stratified_{k}pts", srf, False), (f"stratified_{k}pts_interleaved_2x2", srf, True)]
-    for name, srf, inter in rules:
+        blocks = [b for b in ((None, 2) if k < 33 else ()) + (4,) if b is None or (k - 1) % (b * b) == 0]
+        rules += [(f"stratified_{k}pts" + ("" if b is None else f"_interleaved_{b}x{b}"), srf, b) for b in blocks]
+    for name, srf, block in rules:
         rule = srf.optics.rule
-        rays = (1 + rule.per_parity) if inter else rule.n_points
-        t, val = median_time(lambda: reflected_radiance(tracer, srf, p, n, mirror, interleave=il if inter else None),
+        il = None if block is None else ils[block]
+        rays = rule.n_points if il is None else 1 + rule.grouped(il.groups).per_parity
+        t, val = median_time(lambda: reflected_radiance(tracer, srf, p, n, mirror, interleave=il),
                              max(1, ctx.repeats // 2))
         out.append(row(name, t, val[sub], rays, len(p)))
         out[-1].extra["lobe_points"] = rule.n_points
-        out[-1].extra["default"] = (inter == default.sigma_interleave and srf.optics.lobe_rule == default.lobe_rule
-                                    and rule.n_points == default.lobe_points)
+        out[-1].extra["block"] = 1 if block is None else block
+        out[-1].extra["default"] = ((block or 1) == (default.lobe_block if default.sigma_interleave else 1)
+                                    and srf.optics.lobe_rule == default.lobe_rule and rule.n_points == default.lobe_points)
     for k in (5, 16) if ctx.quick else (5, 16, 64):
         t, val = median_time(lambda: monte_carlo(k, 7), max(1, ctx.repeats // 2))
         # timed on the subset: scaled to all water pixels, as the quadrature rows are timed

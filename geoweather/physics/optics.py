@@ -233,10 +233,11 @@ _GOLDEN_ANGLE = float(np.pi * (3.0 - np.sqrt(5.0)))
 @dataclass(frozen=True)
 class LobeRule:
     """A quadrature of the SG lobe in its frame (mu, t1, t2 of `lobe_frame`): the centre with
-    weight `w0`, then 4 groups of P side points, group q traced by the ray of parity q of a 2 x 2
-    interleave (`weather.flood.water.Interleave`), each with weight `w1`. side (4, P, 3) float64:
-    a point's direction is side[q, j] . (mu, t1, t2), folded above the water; w0 + 4 P w1 = 1.
-    P = 0: a mirror (the centre alone)."""
+    weight `w0`, then G groups of P side points, group q traced by the ray of parity q of a
+    B x B interleave (G = B^2, `weather.flood.water.Interleave`), each with weight `w1`. side
+    (G, P, 3) float64: a point's direction is side[q, j] . (mu, t1, t2), folded above the water;
+    w0 + G P w1 = 1. P = 0: a mirror (the centre alone). Side point i of the rule (0-based, in
+    the order it was built) is side[i % G, i // G]: `grouped` deals them out again."""
 
     w0: float
     w1: float
@@ -248,13 +249,29 @@ class LobeRule:
         return int(self.side.shape[1])
 
     @property
+    def groups(self) -> int:
+        """G: groups of side points (the parities of the interleave that shares them)."""
+        return int(self.side.shape[0])
+
+    @property
     def n_points(self) -> int:
-        return 1 + 4 * self.per_parity
+        return 1 + self.groups * self.per_parity
 
     @property
     def weights(self) -> np.ndarray:
-        """(1 + 4P,) weights in `lobe_rule_dirs`' order: centre, then group 0's P, group 1's P..."""
-        return np.concatenate([[self.w0], np.full(4 * self.per_parity, self.w1)])
+        """(1 + G P,) weights in `lobe_rule_dirs`' order: centre, then group 0's P, group 1's P..."""
+        return np.concatenate([[self.w0], np.full(self.groups * self.per_parity, self.w1)])
+
+    def grouped(self, groups: int) -> "LobeRule":
+        """The same points and weights dealt into `groups` groups (side point i to group
+        i % groups), for a sqrt(groups) x sqrt(groups) interleave; a mirror stays a mirror."""
+        g = int(groups)
+        if g == self.groups or self.per_parity == 0:
+            return self if self.per_parity else LobeRule(self.w0, self.w1, np.zeros((g, 0, 3)))
+        pts = self.side.transpose(1, 0, 2).reshape(-1, 3)  # point i = side[i % G, i // G]
+        if g < 1 or len(pts) % g:
+            raise ValueError(f"lobe_rule: {len(pts)} side points cannot be dealt into {g} equal groups")
+        return LobeRule(self.w0, self.w1, np.stack([pts[q::g] for q in range(g)]))
 
 
 def _sg_u_quantile(q: np.ndarray, sharpness: float) -> np.ndarray:
@@ -273,7 +290,8 @@ def lobe_rule(sharpness: float, *, points: int = 17, rule: str = "stratified") -
     pixels each, lambda = 1000): relative RMSE 0.086-0.105 at 5 points, 0.054-0.060 at 9,
     0.045-0.047 at 13, 0.036-0.041 at 17 (ClimateNeRF's 5 sigma points: 0.114-0.123); at lambda =
     100 13 points give 0.073-0.076, at 10000 0.027. Interleaved over 2 x 2 pixels (each pixel
-    traces the centre and one group) the street's demo view gives 0.043 at 17 points, 0.051 at 13
+    traces the centre and one group) the street's demo view gives 0.043 at 17 points, 0.051 at 13;
+    over 4 x 4 pixels (16 groups, `LobeRule.grouped`) 0.051 at 17, 0.043 at 33
     (`geoweather bench --only flood`, rows flood/reflection/*). "climatenerf": the 5 sigma points of `sigma_point_rule` (points must be 5).
     A mirror (sharpness inf, or >= MIRROR_SHARPNESS) is the centre alone under either rule."""
     if rule not in LOBE_RULES:
@@ -296,8 +314,9 @@ def lobe_rule(sharpness: float, *, points: int = 17, rule: str = "stratified") -
     st = np.sqrt(np.maximum(1.0 - ct * ct, 0.0))
     phi = i * _GOLDEN_ANGLE
     pts = np.stack([ct, st * np.cos(phi), st * np.sin(phi)], 1)  # (4P, 3), point i - 1
-    # point i goes to parity (i - 1) % 4: each interleaved ray traces every 4th stratum, so each
-    # sees the whole range of the lobe's radii
+    # point i goes to parity (i - 1) % 4: each ray of a 2 x 2 interleave traces every 4th
+    # stratum, so each sees the whole range of the lobe's radii (`LobeRule.grouped` deals them
+    # into other block sizes the same way)
     side = np.stack([pts[q::4] for q in range(4)])
     return LobeRule(1.0 / k, 1.0 / k, side)
 

@@ -6,7 +6,7 @@ it with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
 | `cross` | `WaterSurface.cross` (`_water_kernels.water_crossings`) |
 | `surface_optics` | `water.surface_optics` (`surface_from_above`, `lobe_side_points`) |
 | `screen_lookup` | `water._screen_lookup` (`_water_kernels.screen_lookup`) |
-| `interleave_sources`, `interleave_combine` | `water._interleave_sources`, `water._interleave_combine` |
+| `interleave_sources`, `interleave_fill_missing`, `interleave_combine` | `water._interleave_sources`, `water._interleave_fill_missing`, `water._interleave_combine` |
 | `aa_scores` | `water_aa.aa_scores` (`_water_kernels.aa_scores`) |
 """
 from __future__ import annotations
@@ -42,11 +42,14 @@ def cross(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hit_t: n
     return out
 
 
-def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
+def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray,
+                   rule: optics.LobeRule | None = None):
     """Per surface point seen from the air: Fresnel R (M,), the mirror direction folded above the
-    water (M, 3), the side points of the lobe rule's group `parity` (M, P, 3) and the refracted
-    direction (M, 3). The plain reference of `water.surface_optics` (the fused kernels)."""
+    water (M, 3), the side points of group `parity` of the lobe rule (None: the surface's)
+    (M, P, 3) and the refracted direction (M, 3). The plain reference of `water.surface_optics`
+    (the fused kernels)."""
     opt = surface.optics
+    rule = opt.rule if rule is None else rule
     up = surface.level_plane.normal
     # A ray meeting the back of a wave facet (possible only at grazing incidence, where the
     # surface folds over relative to the ray) is treated as grazing: cos_i = 0, R = 1.
@@ -54,7 +57,7 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
     R = _reflectance(opt, cos_i)
     mirror = optics.fold_above(optics.reflect(dirs, normals), up)
     t1, t2 = optics.lobe_frame(mirror, up)
-    c = opt.rule.side[np.asarray(parity, np.int64)]  # (M, P, 3) lobe-frame coefficients
+    c = rule.side[np.asarray(parity, np.int64)]  # (M, P, 3) lobe-frame coefficients
     side = optics.fold_above((c[..., 0:1] * mirror[:, None] + c[..., 1:2] * t1[:, None]
                               + c[..., 2:3] * t2[:, None]).astype(np.float32), up)
     td, _ = optics.refract(dirs, normals, opt.ior)
@@ -86,19 +89,37 @@ def screen_lookup(screen: ScreenCache, h: Hits) -> tuple[np.ndarray, np.ndarray]
 def interleave_sources(interleave: Interleave) -> np.ndarray:
     """Plain numpy reference of `water._interleave_sources`."""
     blk = np.asarray(interleave.block, np.int64)
+    g = interleave.groups
     if len(blk) == 0:
-        return np.empty((0, 4), np.int64)
-    blk = blk - blk.min()  # block ids are dense (pixel // 2 lattices): index a table directly
-    table = np.full((blk.max() + 1, 4), -1, np.int64)
+        return np.empty((0, g), np.int64)
+    blk = blk - blk.min()  # block ids are dense (pixel // B lattices): index a table directly
+    table = np.full((blk.max() + 1, g), -1, np.int64)
     table[blk, np.asarray(interleave.parity, np.int64)] = np.arange(len(blk))
     return table[blk]
+
+
+def interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plain reference of `water._interleave_fill_missing`, by its definition: block by block
+    (in order of each block's first ray), the groups no member traced, the k-th of them traced
+    by member k mod n (members in ray order). -> (rows, groups, the edited copy of src)."""
+    src = np.array(src, np.int64, copy=True)
+    blk = np.asarray(interleave.block, np.int64)
+    rows, groups = [], []
+    _, first = np.unique(blk, return_index=True)
+    for b in blk[np.sort(first)]:
+        members = np.flatnonzero(blk == b)
+        for k, q in enumerate(np.flatnonzero(src[members[0]] < 0)):
+            src[members, q] = -1 - len(rows)
+            rows.append(members[k % len(members)])
+            groups.append(q)
+    return np.asarray(rows, np.int64), np.asarray(groups, np.int64), src
 
 
 def interleave_combine(centre, own, src, missing, rule: optics.LobeRule) -> np.ndarray:
     """Plain numpy reference of `water._interleave_combine`."""
     m, p = len(centre), rule.per_parity
     acc = np.zeros((m, 3), np.float32)
-    for q in range(4):  # in the kernel's order: group by group, point by point, float32 sums
+    for q in range(src.shape[1]):  # in the kernel's order: group by group, point by point, float32 sums
         s = src[:, q]
         for j in range(p):
             mine = own[j * m + np.maximum(s, 0)]

@@ -239,7 +239,7 @@ def _lobe_point(mx, my, mz, up, a, b, c):
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def lobe_side_points(mirror, up, side, parity, out):
-    """out (M, P, 3) <- the P side points of group parity[i] (side (4, P, 3) float32, the lobe
+    """out (M, P, 3) <- the P side points of group parity[i] (side (G, P, 3) float32, the lobe
     rule's coefficients) around the folded mirror directions (M, 3) (`_lobe_point`)."""
     for i in nb.prange(mirror.shape[0]):
         q = parity[i]
@@ -253,7 +253,7 @@ def rays_from_above(points, d, n, up, ior, reflectance, side, parity, n_side, wi
                     out_r, out_o, out_d):
     """The secondary rays of M surface points seen from the air, written where Embree reads
     them: rows [0, M) the mirror rays, then for j < n_side rows [(1 + j) M, (2 + j) M) each
-    point's own side point j of its `parity` (side (4, n_side, 3) float32: `optics.LobeRule.side`,
+    point's own side point j of its `parity` (side (G, n_side, 3) float32: `optics.LobeRule.side`,
     the lobe-frame coefficients), then (with_refr) M refracted rays; origins spawned off the
     surface (`rays.spawn_ray`): out_o, out_d ((1 + n_side + with_refr) M, 3). out_r (M,) Fresnel R."""
     m = d.shape[0]
@@ -284,7 +284,7 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
     """R L_reflected + (1 - R) L_refracted per surface point (M,), from the radiance `lit` of
     the rays `rays_from_above` wrote: L_reflected the mirror ray's (n_side 0) or the lobe sum
     w0 L_centre + w1 sum_q sum_j L_side(q, j) (ClimateNeRF supp. Eq. 14 generalised to
-    `optics.LobeRule`; src (M, 4) as in `interleave_combine`: side point j of group q at row
+    `optics.LobeRule`; src (M, G) as in `interleave_combine`: side point j of group q at row
     (1 + j) M + src, or missing[(-1 - src) n_side + j]); L_refracted the refracted ray's radiance
     attenuated over its underwater length refr_t (M,) (Eq. 16; t_c = exp(-beta D), 0 for an
     infinite path). The same arithmetic as the numpy path: float32 sums, float64 weights."""
@@ -298,7 +298,7 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
         for ch in range(3):
             if n_side:
                 acc = np.float32(0.0)
-                for q in range(4):
+                for q in range(src.shape[1]):
                     s = src[i, q]
                     for j in range(n_side):
                         acc += lit[(1 + j) * m + s, ch] if s >= 0 else missing[(-1 - s) * n_side + j, ch]
@@ -403,57 +403,94 @@ def aa_scores(rgb, water, normals, wts, gain, out):
 
 @nb.njit(cache=True)
 def interleave_sources(block, parity, out_src):
-    """`_reference.interleave_sources`: for M rays in 2 x 2 blocks (block (M,) int64 ids,
-    dense after subtracting their minimum; parity (M,) in 0..3, one ray per (block, parity)),
-    out_src (M, 4) int64: which ray traced each side point of this ray's block (-1: none).
-    Sequential: the table is a scatter, and the whole pass is a few ms."""
+    """`_reference.interleave_sources`: for M rays in B x B blocks (block (M,) int64 ids,
+    dense after subtracting their minimum; parity (M,) in 0..G - 1, one ray per (block,
+    parity)), out_src (M, G) int64: which ray traced each side group of this ray's block (-1:
+    none). Sequential: the table is a scatter, and the whole pass is a few ms."""
     m = block.shape[0]
+    g = out_src.shape[1]
     if m == 0:
         return
     lo = block.min()
     hi = block.max()
-    table = np.full((hi - lo + 1, 4), -1, np.int64)
+    table = np.full((hi - lo + 1, g), -1, np.int64)
     for i in range(m):
         table[block[i] - lo, parity[i]] = i
     for i in range(m):
         b = block[i] - lo
-        for q in range(4):
+        for q in range(g):
             out_src[i, q] = table[b, q]
 
 
 @nb.njit(cache=True)
-def interleave_missing(src):
-    """np.nonzero(src < 0) of an (M, 4) source table: the (row, side) pairs no block-mate traced,
-    in row-major order. Sequential, two passes (count, fill): no (M, 4) bool temporary."""
-    m = src.shape[0]
-    count = 0
+def interleave_fill_missing(block, src):
+    """`_reference.interleave_fill_missing`: the side groups no ray of a block traced (src < 0
+    in the (M, G) table of `interleave_sources`) are traced once per block, by its members in
+    turn (the group's k-th missing one by member k mod n, in ray order): -> (rows, groups) (J,)
+    int64, the ray that traces each and the group, blocks in order of their first ray; every
+    member's src[., group] becomes -1 - j for the j-th of them. Sequential, two passes."""
+    m, g = src.shape
+    rows = np.empty(0, np.int64)
+    groups = np.empty(0, np.int64)
+    if m == 0:
+        return rows, groups
+    lo = block.min()
+    nb_ = block.max() - lo + 1
+    count = np.zeros(nb_ + 1, np.int64)
     for i in range(m):
-        for q in range(4):
-            if src[i, q] < 0:
-                count += 1
-    rows = np.empty(count, np.int64)
-    sides = np.empty(count, np.int64)
+        count[block[i] - lo + 1] += 1
+    start = np.cumsum(count)  # members of block b at start[b]:start[b + 1] of `members`
+    fill = start[:-1].copy()
+    members = np.empty(m, np.int64)
+    order = np.empty(nb_, np.int64)  # blocks by their first ray
+    seen = np.zeros(nb_, np.bool_)
+    n_order = 0
+    for i in range(m):
+        b = block[i] - lo
+        members[fill[b]] = i
+        fill[b] += 1
+        if not seen[b]:
+            seen[b] = True
+            order[n_order] = b
+            n_order += 1
+    total = 0
+    for o in range(n_order):
+        i0 = members[start[order[o]]]
+        for q in range(g):
+            if src[i0, q] < 0:
+                total += 1
+    rows = np.empty(total, np.int64)
+    groups = np.empty(total, np.int64)
     j = 0
-    for i in range(m):
-        for q in range(4):
-            if src[i, q] < 0:
-                rows[j] = i
-                sides[j] = q
-                j += 1
-    return rows, sides
+    for o in range(n_order):
+        b = order[o]
+        n = start[b + 1] - start[b]
+        i0 = members[start[b]]
+        k = 0
+        for q in range(g):
+            if src[i0, q] >= 0:
+                continue
+            rows[j] = members[start[b] + k % n]
+            groups[j] = q
+            k += 1
+            for e in range(start[b], start[b + 1]):
+                src[members[e], q] = -1 - j
+            j += 1
+    return rows, groups
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def interleave_combine(centre, own, src, missing, n_side, w0, w1, out):
-    """`_reference.interleave_combine` per ray: out = w0 centre + w1 (sum of the 4 groups' side
+    """`_reference.interleave_combine` per ray: out = w0 centre + w1 (sum of the G groups' side
     points), side point j of group q from own[j M + src] where src >= 0, else
-    missing[(-1 - src) n_side + j] (own (n_side M, 3), M = len(centre)). The same arithmetic as
-    numpy: the side points summed in float32 in order, the weights in float64."""
+    missing[(-1 - src) n_side + j] (own (n_side M, 3), M = len(centre); src (M, G)). The same
+    arithmetic as numpy: the side points summed in float32 in order, the weights in float64."""
     m = centre.shape[0]
+    g = src.shape[1]
     for i in nb.prange(m):
         for ch in range(3):
             acc = np.float32(0.0)
-            for q in range(4):
+            for q in range(g):
                 s = src[i, q]
                 for j in range(n_side):
                     acc += own[j * m + s, ch] if s >= 0 else missing[(-1 - s) * n_side + j, ch]

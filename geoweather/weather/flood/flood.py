@@ -60,13 +60,14 @@ class Flood(WeatherConfig):
     """Number of directional wave components."""
     lobe_sharpness: float = 1000.0
     """Sharpness lambda of the spherical-Gaussian reflection lobe (Eq. 13); inf: a perfect mirror."""
-    lobe_points: int = 17
+    lobe_points: int = 33
     """Directions that integrate the reflection lobe: 1 + 4P (1: the mirror ray alone, 5, 9, 13, ...).
-    17 is the fewest that meet 5 % relative RMSE against Monte Carlo of the lobe (issue 16's
-    target) interleaved over 2 x 2 pixels, where it costs 1 + (17 - 1) / 4 = 5 reflection rays a
-    water pixel, as many as ClimateNeRF's 5 sigma points traced at every pixel: 4.3 % (13 points,
-    4 rays: 5.1 %; 9, 3 rays: 6.1 %; ClimateNeRF's 5: 11 %). `geoweather bench --only flood`,
-    rows flood/reflection/*."""
+    33 over 4 x 4 pixel blocks (lobe_block) costs 1 + 32 / 16 = 3 reflection rays a water pixel
+    and meets issue 16's 5 % relative RMSE against Monte Carlo of the lobe: 4.34 %, as 17 points
+    over 2 x 2 blocks do at 5 rays (4.33 %); 17 over 4 x 4 (2 rays) is 5.11 %, 13 over 2 x 2 (4
+    rays) 5.14 %, 9 over 2 x 2 (3 rays) 6.1 %, ClimateNeRF's 5 at every pixel 11.2 %.
+    `geoweather bench --only flood`, rows flood/reflection/* (street demo view, 2000 pixels,
+    4096-ray reference, lambda = 1000)."""
     lobe_rule: str = "stratified"
     """How the lobe points are placed (`physics.optics.lobe_rule`): "stratified", equal-mass strata
     of the lobe on a spiral; "climatenerf", ClimateNeRF's 5 sigma points (lobe_points = 5)."""
@@ -90,8 +91,16 @@ class Flood(WeatherConfig):
     reflectance: float | None = None
     """Force the Fresnel reflectance R to this value in [0, 1] (1: a mirror); None: exact Fresnel."""
     sigma_interleave: bool = True
-    """Share the lobe's side points between 2x2 neighbouring pixels: 1 + (lobe_points - 1) / 4 reflection rays
-    a pixel (5 at the default 17), not lobe_points (False: every point at every pixel)."""
+    """Share the lobe's side points between the lobe_block x lobe_block pixels of a block: 1 +
+    (lobe_points - 1) / lobe_block^2 reflection rays a pixel (3 at the default 33 points over 4 x 4
+    blocks), not lobe_points (False: every point at every pixel)."""
+    lobe_block: int = 4
+    """The side B of the pixel blocks that share the lobe's side points (sigma_interleave): each
+    pixel of a B x B block traces (lobe_points - 1) / B^2 of them and borrows the rest from its
+    block-mates (groups whose pixel is not water are traced once for the block by a pixel that
+    is), so lobe_points - 1 must be a multiple of B^2; 1: none shared. Time against error at
+    17 points (rows flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays
+    4.33 %, 4 x 4 2 rays 5.11 %; the default 33 points over 4 x 4: 3 rays, 4.34 %."""
     reuse_frame_shading: bool = True
     """Reflected and refracted rays that hit points the camera sees take the frame's shading of them (False: shade every hit)."""
 
@@ -121,6 +130,14 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.lobe_points: must be 1 + 4P (1, 5, 9, 13, ... up to 257), got {k!r}")
         if self.lobe_rule == "climatenerf" and int(k) != 5:
             raise ConfigError(f"flood.lobe_points: the climatenerf rule has 5 points, got {k!r}")
+        b = self.lobe_block
+        if isinstance(b, bool) or int(b) != b or not 1 <= int(b) <= 8:
+            raise ConfigError(f"flood.lobe_block: must be an integer in 1..8, got {b!r}")
+        set_frozen(self, "lobe_block", int(b))
+        if int(k) > 1 and (int(k) - 1) % (int(b) ** 2):
+            raise ConfigError(f"flood.lobe_block: {b} x {b} blocks share lobe_points - 1 = {int(k) - 1} side points "
+                              f"only if that is a multiple of {int(b) ** 2}; lower lobe_block or use "
+                              f"lobe_points = 1 + {int(b) ** 2} n")
         check_range("flood.ior", self.ior, 1.0, 3.0)
         check_range("flood.aa_budget", self.aa_budget, 0.0, 1.0)
         if int(self.aa_samples) != self.aa_samples or not 1 <= int(self.aa_samples) <= 8:
@@ -146,7 +163,7 @@ class Flood(WeatherConfig):
     @classmethod
     def climatenerf(cls, **kw) -> "Flood":
         """ClimateNeRF's glossy reflection: its 5 sigma points (supp. Eq. 14) for the lobe."""
-        return cls(lobe_rule="climatenerf", lobe_points=5, **kw)
+        return cls(lobe_rule="climatenerf", lobe_points=5, lobe_block=2, **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
@@ -191,7 +208,8 @@ class FloodLayer(WeatherLayer):
             screen = ScreenCache(ctx.camera, shaded, frame.hits.point, frame.hits.normal, frame.hits.hit)
         il = None
         if cfg.sigma_interleave:
-            il = Interleave.image(buf.h, buf.w) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k)
+            b = cfg.lobe_block
+            il = Interleave.image(buf.h, buf.w, b) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k, b)
         pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),

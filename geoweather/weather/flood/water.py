@@ -15,8 +15,9 @@ water stands). `trace_through_water` is the per-ray pipeline the flood layer run
   beyond the critical angle).
 
 Two measured economies, each with the exact path beside it (`geoweather bench --only flood`):
-`Interleave` shares the 4 side sigma points between 2 x 2 neighbouring pixels (2 rays per pixel;
-its error against Monte Carlo over the lobe equals the full rule's), and `ScreenCache` lets a
+`Interleave` shares the lobe's side points between the pixels of B x B blocks (`Flood.lobe_block`;
+33 points over 4 x 4 pixels: 3 reflection rays a water pixel, 4.3 % relative RMSE against Monte
+Carlo over the lobe, as 17 points over 2 x 2 at 5 rays), and `ScreenCache` lets a
 secondary ray that lands on a point the camera sees directly take the frame's own shading of
 that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
 
@@ -187,39 +188,48 @@ class WaterCrossings:
 
 @dataclass(frozen=True)
 class Interleave:
-    """Interleaved sigma points (Keller & Heidrich's interleaved sampling): rays are grouped in
-    2 x 2 blocks (block (N,) int64 ids); each ray traces the lobe centre and the one side point
-    its `parity` (N,) in 0..3 names, and takes the other three from its block-mates, which
-    traced them from a surface point one pixel away. A block-mate missing (the water's edge)
-    means the ray traces that side point itself. 2 rays per pixel instead of 5."""
+    """Interleaved lobe points (Keller & Heidrich's interleaved sampling): rays are grouped in
+    B x B blocks (block (N,) int64 ids); each ray traces the lobe centre and the one group of
+    side points its `parity` (N,) in 0..B^2 - 1 names, and takes the other groups from its
+    block-mates, which traced them from surface points up to B - 1 pixels away. A group whose
+    ray is missing from the block (the water's edge, an occluder) is traced by one block-mate
+    that is there, for all of them (`_interleave_fill_missing`). 1 + (points - 1) / B^2 + 0..
+    reflection rays a pixel instead of `points`; `block_size` B = 1: no sharing."""
 
     block: np.ndarray
     parity: np.ndarray
+    block_size: int = 2
+
+    @property
+    def groups(self) -> int:
+        """B^2: the parities of a block, the groups the lobe's side points are dealt into."""
+        return int(self.block_size) ** 2
 
     def take(self, idx: np.ndarray) -> "Interleave":
-        return Interleave(self.block[idx], self.parity[idx])
+        return Interleave(self.block[idx], self.parity[idx], self.block_size)
 
     @classmethod
-    def image(cls, h: int, w: int) -> "Interleave":
-        """2 x 2 pixel blocks of an h x w image (row-major rays)."""
-        return cls(*_image_blocks(int(h), int(w)))
+    def image(cls, h: int, w: int, block_size: int = 2) -> "Interleave":
+        """B x B pixel blocks of an h x w image (row-major rays)."""
+        return cls(*_image_blocks(int(h), int(w), int(block_size)), int(block_size))
 
     @classmethod
-    def subpixels(cls, n_pixels: int, k: int) -> "Interleave":
-        """2 x 2 blocks inside each pixel's k x k sub-sample grid (never across pixels), for the
+    def subpixels(cls, n_pixels: int, k: int, block_size: int = 2) -> "Interleave":
+        """B x B blocks inside each pixel's k x k sub-sample grid (never across pixels), for the
         anti-aliasing stage's layout (`contracts.SubSamples`: k rows of n_pixels k x k tiles)."""
-        kb = (k + 1) // 2
+        b = int(block_size)
+        kb = (k + b - 1) // b
         r, rest = np.divmod(np.arange(n_pixels * k * k), n_pixels * k)
         pix, c = np.divmod(rest, k)
-        return cls(pix * kb * kb + (r // 2) * kb + c // 2, (r % 2) * 2 + c % 2)
+        return cls(pix * kb * kb + (r // b) * kb + c // b, (r % b) * b + c % b, b)
 
 
 @lru_cache(maxsize=4)
-def _image_blocks(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Block ids and parities of an h x w image's 2 x 2 blocks, cached (read-only): a camera path
-    keeps its resolution."""
+def _image_blocks(h: int, w: int, b: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Block ids and parities of an h x w image's b x b blocks, cached (read-only): a camera
+    path keeps its resolution."""
     r, c = np.divmod(np.arange(h * w), w)
-    block, parity = (r // 2) * ((w + 1) // 2) + c // 2, (r % 2) * 2 + c % 2
+    block, parity = (r // b) * ((w + b - 1) // b) + c // b, (r % b) * b + c % b
     block.flags.writeable = False
     parity.flags.writeable = False
     return block, parity
@@ -337,7 +347,7 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         none = np.zeros(0, np.int64)
         gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
                             none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
-        il = None if interleave is None else Interleave(blk, par)
+        il = None if interleave is None else Interleave(blk, par, interleave.block_size)
         if ripples is not None:
             nrm = rippled_normals(nrm, ripples(p, t, pixel_footprint(x.s[ia], d, nrm, pixel_rad)))
         lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
@@ -460,7 +470,7 @@ def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
     give each ray's own side points (from `surface_optics`). -> (M, 3)."""
     m = len(points)
     up = surface.level_plane.normal
-    rule = surface.optics.rule
+    rule = _lobe_rule(surface, interleave)
     # All of a point's lobe rays leave on the air side (they are folded above the plane), so
     # they share the origin spawned for the mirror direction.
     origin = spawn_ray(points, normals, mirror)
@@ -478,45 +488,56 @@ def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
     own_rows = np.ascontiguousarray(own_dir.transpose(1, 0, 2)).reshape(-1, 3)  # row j M + i: point j of ray i
     rgb = radiance_along(tracer, np.concatenate([origin] * (1 + p)), np.concatenate([mirror, own_rows]), screen=screen)
     centre, own = rgb[:m], rgb[m:]
-    src = _interleave_sources(interleave)  # (M, 4): which ray traced each side group of this ray's block
-    mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
+    src = _interleave_sources(interleave)  # (M, G): which ray traced each side group of this ray's block
+    mi, si = _interleave_fill_missing(interleave, src)  # groups no block-mate traced: one of them traces each
     missing = np.zeros((0, 3), np.float32)
     if len(mi):
         md = _side_dirs(mirror[mi], si, rule, up).reshape(-1, 3)  # row j' P + j: point j of missing group j'
         missing = radiance_along(tracer, np.repeat(origin[mi], p, axis=0), md, screen=screen)
-        src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
     return _interleave_combine(centre, own, src, missing, rule)
 
 
+def _lobe_rule(surface: WaterSurface, interleave: Interleave | None) -> optics.LobeRule:
+    """The surface's lobe rule, its side points dealt into the interleave's groups (B^2 for
+    B x B blocks); without an interleave, as built."""
+    rule = surface.optics.rule
+    return rule if interleave is None else rule.grouped(interleave.groups)
+
+
 def _side_dirs(mirror: np.ndarray, parity: np.ndarray, rule: optics.LobeRule, up: np.ndarray) -> np.ndarray:
-    """The P side points of group `parity` (M,) in 0..3 of `rule` (`optics.lobe_side_dirs`) of
+    """The P side points of group `parity` (M,) in 0..G - 1 of `rule` (`optics.lobe_side_dirs`) of
     the lobes centred on mirror (M, 3). -> (M, P, 3) float32."""
     return optics.lobe_side_dirs(mirror, parity, rule, up)
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
-    """(M, 4) int64: which ray of `interleave` traced side point 0..3 of each ray's block (-1:
+    """(M, G) int64: which ray of `interleave` traced side group 0..G - 1 of each ray's block (-1:
     no block-mate has that parity). The kernel; `_reference.interleave_sources` is its reference."""
     from ._water_kernels import interleave_sources
 
-    src = np.empty((len(interleave.block), 4), np.int64)
+    src = np.empty((len(interleave.block), interleave.groups), np.int64)
     interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
     return src
 
 
-def _interleave_missing(src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """np.nonzero(src < 0) of the (M, 4) table of `_interleave_sources` (its reference), as a
-    numba pass: (rows, sides) (J,) int64 of the side points no block-mate traced."""
-    from ._water_kernels import interleave_missing
+def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The side groups no ray of a block traced (src < 0 in the (M, G) table of
+    `_interleave_sources`, edited in place): each traced once for its block, by the block's rays
+    in turn -> (rows, groups) (J,) int64: the ray that traces the j-th and its group; every
+    member's src there becomes -1 - j. The kernel; `_reference.interleave_fill_missing` is its
+    reference."""
+    from ._water_kernels import interleave_fill_missing
 
-    return interleave_missing(np.ascontiguousarray(src, np.int64))
+    if not src.flags.c_contiguous or src.dtype != np.int64:
+        raise ValueError("_interleave_fill_missing: src must be a C-contiguous int64 table (it is edited in place)")
+    return interleave_fill_missing(np.ascontiguousarray(interleave.block, np.int64), src)
 
 
 def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, missing: np.ndarray,
                         rule: optics.LobeRule) -> np.ndarray:
     """The lobe sum w0 L_centre + w1 sum_q sum_j L_side(q, j) (Eq. 14, `optics.LobeRule`) of
     interleaved rays: centre (M, 3) float32 radiance of each ray's centre, own (P M, 3) of its own
-    side points (row j M + i: point j of ray i); src (M, 4): the ray whose own side group is
+    side points (row j M + i: point j of ray i); src (M, G): the ray whose own side group is
     group q (>= 0), or -1 - j' for group j' of missing (P J, 3) (row j' P + j). The fused
     kernel; `_reference.interleave_combine` is its reference. -> (M, 3)."""
     from ._water_kernels import interleave_combine
@@ -570,12 +591,15 @@ def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = Non
     return ok, pix
 
 
-def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray):
+def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray, parity: np.ndarray,
+                   rule: optics.LobeRule | None = None):
     """`_reference.surface_optics` as fused numba kernels (float32; the same formulas): R, mirror and
-    refraction by `surface_from_above`, the side points by `rays_from_above`'s `_lobe_point`."""
+    refraction by `surface_from_above`, the side points of group `parity` of `rule` (None: the
+    surface's, as built) by `rays_from_above`'s `_lobe_point`."""
     from ._water_kernels import lobe_side_points, surface_from_above
 
     opt = surface.optics
+    rule = opt.rule if rule is None else rule
     m = len(dirs)
     R = np.empty(m, np.float32)
     mirror, centre, td = (np.empty((m, 3), np.float32) for _ in range(3))
@@ -585,8 +609,8 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
     surface_from_above(f32(dirs), f32(normals), up, np.float32(opt.ior),
                        np.float32(-1.0 if opt.reflectance is None else opt.reflectance), 0.0,
                        parity, R, mirror, centre, td)
-    side = np.empty((m, opt.rule.per_parity, 3), np.float32)
-    lobe_side_points(mirror, up, f32(opt.rule.side), parity, side)
+    side = np.empty((m, rule.per_parity, 3), np.float32)
+    lobe_side_points(mirror, up, f32(rule.side), parity, side)
     return R, mirror, side, td
 
 
@@ -601,7 +625,7 @@ def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
     if fused and (interleave is not None or surface.optics.rule.per_parity == 0):
         return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
     parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
-    R, mirror, side, td = surface_optics(surface, dirs, normals, parity)
+    R, mirror, side, td = surface_optics(surface, dirs, normals, parity, _lobe_rule(surface, interleave))
     out = R[:, None] * reflected_radiance(tracer, surface, points, normals, mirror, interleave=interleave,
                                           screen=screen, own_side=side)
     need = np.flatnonzero(R < 1.0)  # forced R = 1 (a mirror) casts no refraction rays
@@ -624,7 +648,7 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
 
     opt = surface.optics
     up = np.asarray(surface.level_plane.normal, np.float32)
-    rule = opt.rule
+    rule = _lobe_rule(surface, interleave)
     m = len(dirs)
     n_side = rule.per_parity  # a sharp lobe is one mirror ray; else interleaved: its own side points
     with_refr = opt.reflectance is None or opt.reflectance < 1.0  # forced R = 1 casts no refraction rays
@@ -636,7 +660,7 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
     parity = np.zeros(m, np.int64) if interleave is None else np.ascontiguousarray(interleave.parity, np.int64)
     rays_from_above(f32(points), f32(dirs), f32(normals), up, np.float32(opt.ior),
                     np.float32(-1.0 if opt.reflectance is None else opt.reflectance),
-                    np.ascontiguousarray(rule.side, np.float32).reshape(4, n_side, 3), parity, n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
+                    np.ascontiguousarray(rule.side, np.float32).reshape(rule.groups, n_side, 3), parity, n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
     h = tracer.intersect(o, d)
     if screen is None:
         lit = tracer.shade_hits(o, d, h)
@@ -647,15 +671,14 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
     kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
     if tracer.media:
         lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
-    src = np.zeros((0, 4), np.int64)
+    src = np.zeros((0, rule.groups), np.int64)
     missing = np.zeros((0, 3), np.float32)
     if n_side:
-        src = _interleave_sources(interleave)  # (M, 4): which ray traced each side point of this ray's block
-        mi, si = _interleave_missing(src)  # a block-mate is missing (edge of the water): trace it here
+        src = _interleave_sources(interleave)  # (M, G): which ray traced each side group of this ray's block
+        mi, si = _interleave_fill_missing(interleave, src)  # groups no block-mate traced: one of them traces each
         if len(mi):
             md = _side_dirs(d[mi], si, rule, up).reshape(-1, 3)  # row j' P + j: point j of missing group j'
             missing = radiance_along(tracer, np.repeat(o[mi], n_side, axis=0), md, screen=screen)
-            src[mi, si] = -1 - np.arange(len(mi))  # traced here: the index into `missing`, encoded < 0
     out = np.empty((m, 3), np.float32)
     refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
     combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),

@@ -246,11 +246,13 @@ def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(y
     assert e_inter < 1.1 * e_cn5_inter
 
 
-@pytest.mark.parametrize("lobe,reflectance,reuse,fog", [
-    (300.0, None, True, False), (300.0, None, False, True), (300.0, 0.3, True, True),
-    (300.0, 1.0, False, False), (float("inf"), None, True, False), (float("inf"), 1.0, False, True)],
-    ids=["interleaved", "interleaved_exact_shading_fog", "forced_R_fog", "forced_mirror_R1", "sharp_lobe", "sharp_mirror_fog"])
-def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance, reuse, fog):
+@pytest.mark.parametrize("lobe,reflectance,reuse,fog,block", [
+    (300.0, None, True, False, 2), (300.0, None, False, True, 2), (300.0, 0.3, True, True, 2),
+    (300.0, 1.0, False, False, 2), (float("inf"), None, True, False, 2), (float("inf"), 1.0, False, True, 2),
+    (300.0, None, True, True, 4), (300.0, None, False, False, 1)],
+    ids=["interleaved", "interleaved_exact_shading_fog", "forced_R_fog", "forced_mirror_R1", "sharp_lobe", "sharp_mirror_fog",
+         "interleaved_4x4_fog", "blocks_1x1"])
+def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance, reuse, fog, block):
     """The fused path (one batch of mirror, side and refracted rays, fused kernels) against the
     plain one (separate reflection and refraction, numpy glue): the same rays, the same value."""
     from geoweather.weather.flood.water import Interleave, ScreenCache, shade_from_above
@@ -272,7 +274,7 @@ def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance
     x = surface.cross(o, d, hits.t, 0.2)
     idx = np.flatnonzero(x.in_air & x.meets)
     assert len(idx) > 500
-    il = Interleave.image(cam.height, cam.width).take(idx)
+    il = Interleave.image(cam.height, cam.width, block).take(idx)
     kw = dict(interleave=il, screen=screen)
     fast = shade_from_above(tracer, surface, x.point[idx], d[idx], x.normal[idx], fused=True, **kw)
     plain = shade_from_above(tracer, surface, x.point[idx], d[idx], x.normal[idx], fused=False, **kw)
@@ -283,12 +285,16 @@ def test_fused_shading_from_above_matches_the_plain_path(yard, lobe, reflectance
 def test_interleave_blocks_never_span_two_pixels():
     from geoweather.weather.flood.water import Interleave
 
-    il = Interleave.subpixels(5, 3)
-    pix = np.arange(5 * 9) % (5 * 3) // 3  # 3 rows of 5 tiles of 3 x 3 (`contracts.SubSamples`)
-    for b in np.unique(il.block):
-        assert len(np.unique(pix[il.block == b])) == 1
+    for block, k in ((2, 3), (4, 3), (4, 4), (4, 5)):
+        il = Interleave.subpixels(5, k, block)
+        pix = np.arange(5 * k * k) % (5 * k) // k  # k rows of 5 tiles of k x k (`contracts.SubSamples`)
+        for b in np.unique(il.block):
+            assert len(np.unique(pix[il.block == b])) == 1
+        assert il.parity.max() < block * block
     img = Interleave.image(3, 5)
     assert np.bincount(img.block).max() == 4 and set(img.parity) == {0, 1, 2, 3}
+    img = Interleave.image(9, 10, 4)
+    assert np.bincount(img.block).max() == 16 and set(img.parity) == set(range(16))
 
 
 def test_fresnel_mixes_reflection_and_refraction(yard):
@@ -488,10 +494,22 @@ def test_far_field_is_checked():
 
 @pytest.mark.parametrize("kw,field", [(dict(lobe_points=6), "flood.lobe_points"), (dict(lobe_points=0), "flood.lobe_points"),
                                       (dict(lobe_points=True), "flood.lobe_points"), (dict(lobe_rule="gauss"), "flood.lobe_rule"),
-                                      (dict(lobe_rule="climatenerf", lobe_points=9), "flood.lobe_points")])
+                                      (dict(lobe_rule="climatenerf", lobe_points=9), "flood.lobe_points"),
+                                      (dict(lobe_block=0), "flood.lobe_block"), (dict(lobe_block=2.5), "flood.lobe_block"),
+                                      (dict(lobe_block=True), "flood.lobe_block"),
+                                      (dict(lobe_points=13), "flood.lobe_block"),  # 12 side points over 4 x 4 pixels
+                                      (dict(lobe_points=17, lobe_block=3), "flood.lobe_block"),
+                                      (dict(lobe_rule="climatenerf", lobe_points=5, lobe_block=4), "flood.lobe_block")])
 def test_bad_lobe_quadrature_names_the_field(kw, field):
     with pytest.raises(ConfigError, match=field):
         gw.Flood(**kw)
+
+
+def test_lobe_block_takes_the_points_it_divides_and_a_mirror_at_any_block():
+    assert gw.Flood(lobe_points=13, lobe_block=2).lobe_block == 2
+    assert gw.Flood(lobe_points=17, lobe_block=4).lobe_block == 4
+    assert gw.Flood(lobe_points=1, lobe_block=4).lobe_block == 4  # a mirror shares nothing
+    assert gw.Flood(lobe_points=9, lobe_block=1).lobe_block == 1
 
 
 def test_climatenerf_preset_keeps_its_5_sigma_points():

@@ -85,29 +85,68 @@ def test_aa_score_kernel_matches_numpy():
     np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), R.aa_scores(rgb, water, normals), atol=1e-6)
 
 
+@pytest.mark.parametrize("block", [1, 2, 4], ids=["1x1", "2x2", "4x4"])
 @pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels"])
-def test_interleave_kernels_match_numpy(subset):
+def test_interleave_kernels_match_numpy(subset, block):
     rng = np.random.default_rng(3)
     if subset == "subpixels":
-        il = W.Interleave.subpixels(50, 3)  # odd k: blocks with missing mates inside each pixel
+        il = W.Interleave.subpixels(50, 3, block)  # k = 3: blocks with missing mates inside each pixel
     else:
-        il = W.Interleave.image(37, 51)
+        il = W.Interleave.image(37, 51, block)
         if subset == "water_edge":  # a ragged subset of the image: many block-mates missing
             il = il.take(np.sort(rng.choice(37 * 51, 900, replace=False)))
     src = W._interleave_sources(il)
     np.testing.assert_array_equal(src, R.interleave_sources(il))
+    assert src.shape == (len(il.block), block * block)
+    ref_rows, ref_groups, ref_src = R.interleave_fill_missing(il, src)
+    assert (len(ref_rows) == 0) == (block == 1)  # odd sizes, ragged subsets: blocks with mates missing
+    rows, groups = W._interleave_fill_missing(il, src)
+    np.testing.assert_array_equal(rows, ref_rows)
+    np.testing.assert_array_equal(groups, ref_groups)
+    np.testing.assert_array_equal(src, ref_src)
+    assert (src != -1 - len(rows)).all() and (src >= -len(rows)).all()  # every group has a source now
+    # each missing group is traced once per block, by a ray of that block
+    np.testing.assert_array_equal(np.asarray(il.block)[rows], np.asarray(il.block)[[np.nonzero(src == -1 - j)[0][0] for j in range(len(rows))]])
     m = len(il.block)
-    mi, si = np.nonzero(src < 0)
-    assert subset == "image" or len(mi) > 0
-    for a, b in zip(W._interleave_missing(src), (mi, si)):
-        np.testing.assert_array_equal(a, b)
-    src[mi, si] = -1 - np.arange(len(mi))
-    for rule in (optics.lobe_rule(1000.0, points=5, rule="climatenerf"), optics.lobe_rule(1000.0, points=13)):
+    rules = [optics.lobe_rule(1000.0, points=17).grouped(block * block)]
+    if block <= 2:
+        rules += [optics.lobe_rule(1000.0, points=5, rule="climatenerf").grouped(block * block),
+                  optics.lobe_rule(1000.0, points=13).grouped(block * block)]
+    for rule in rules:
         p = rule.per_parity
         centre, own = rng.random((m, 3), dtype=np.float32), rng.random((p * m, 3), dtype=np.float32)
-        missing = rng.random((p * len(mi), 3), dtype=np.float32)
+        missing = rng.random((p * len(rows), 3), dtype=np.float32)
         fast = W._interleave_combine(centre, own, src, missing, rule)
         np.testing.assert_array_equal(fast, R.interleave_combine(centre, own, src, missing, rule))
+
+
+def test_interleave_fill_missing_of_a_lone_pixel_traces_every_group_itself():
+    """A block with one ray present (a water pixel alone in its 4 x 4 block): it traces all 15
+    other groups itself, as the full rule would."""
+    il = W.Interleave.image(8, 8, 4).take(np.array([5]))
+    src = W._interleave_sources(il)
+    rows, groups = W._interleave_fill_missing(il, src)
+    assert list(rows) == [0] * 15 and sorted(groups) == sorted(set(range(16)) - {int(il.parity[0])})
+
+
+def test_interleave_fill_missing_of_no_rays():
+    il = W.Interleave.image(8, 8, 4).take(np.zeros(0, np.int64))
+    src = W._interleave_sources(il)
+    rows, groups = W._interleave_fill_missing(il, src)
+    assert src.shape == (0, 16) and len(rows) == 0 and len(groups) == 0
+
+
+def test_lobe_rule_grouped_keeps_its_points_and_weights():
+    rule = optics.lobe_rule(1000.0, points=17)
+    for g in (1, 4, 16):
+        r = rule.grouped(g)
+        assert r.groups == g and r.n_points == 17 and r.w0 == rule.w0 and r.w1 == rule.w1
+        np.testing.assert_array_equal(np.sort(r.side.reshape(-1, 3), axis=0), np.sort(rule.side.reshape(-1, 3), axis=0))
+        np.testing.assert_array_equal(r.grouped(4).side, rule.side)
+    with pytest.raises(ValueError, match="equal groups"):
+        optics.lobe_rule(1000.0, points=13).grouped(16)
+    mirror = optics.lobe_rule(float("inf")).grouped(16)
+    assert mirror.per_parity == 0 and mirror.groups == 16
 
 
 @pytest.mark.parametrize("calm", [False, True], ids=["waves", "calm"])
