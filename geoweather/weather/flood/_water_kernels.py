@@ -295,13 +295,26 @@ def combine_from_above(r, lit, refr_t, n_side, with_refr, src, missing, w0, w1, 
         tc = np.float32(0.0)
         if with_refr and np.isfinite(refr_t[i]):
             tc = np.float32(np.exp(-beta * np.float64(refr_t[i])))
+        # the side points' sums, each channel in the same order as one channel at a time, but
+        # each borrowed row read once (its 3 channels together: the rows are scattered)
+        a0, a1, a2 = np.float32(0.0), np.float32(0.0), np.float32(0.0)
+        if n_side:
+            for q in range(src.shape[1]):
+                s = src[i, q]
+                for j in range(n_side):
+                    if s >= 0:
+                        row = (1 + j) * m + s
+                        a0 += lit[row, 0]
+                        a1 += lit[row, 1]
+                        a2 += lit[row, 2]
+                    else:
+                        row = (-1 - s) * n_side + j
+                        a0 += missing[row, 0]
+                        a1 += missing[row, 1]
+                        a2 += missing[row, 2]
         for ch in range(3):
             if n_side:
-                acc = np.float32(0.0)
-                for q in range(src.shape[1]):
-                    s = src[i, q]
-                    for j in range(n_side):
-                        acc += lit[(1 + j) * m + s, ch] if s >= 0 else missing[(-1 - s) * n_side + j, ch]
+                acc = a0 if ch == 0 else (a1 if ch == 1 else a2)
                 refl = np.float32(w0 * np.float64(lit[i, ch]) + w1 * np.float64(acc))
             else:
                 refl = lit[i, ch]
@@ -526,3 +539,18 @@ def scatter_surface_rays(idx, rgb, s, normal, out_rgb, out_surface, out_through,
         for q in range(3):
             out_rgb[i, q] = rgb[j, q]
             out_normals[i, q] = normal[i, q]
+
+
+@nb.njit(parallel=True, cache=True)
+def inside_extent(rows, points, p0, e1, e2, lo, hi, out):
+    """out (J,) bool <- whether points[rows] (J of (N, 3) float32) lie inside the plane
+    rectangle lo..hi (2,) float64 in the plane's (e1, e2) coordinates around p0 (float64, the
+    arithmetic of `WaterSurface.is_wet`'s extent test), without gathering the points."""
+    for j in nb.prange(rows.shape[0]):
+        i = rows[j]
+        r0 = np.float64(points[i, 0]) - p0[0]
+        r1 = np.float64(points[i, 1]) - p0[1]
+        r2 = np.float64(points[i, 2]) - p0[2]
+        x = r0 * e1[0] + r1 * e1[1] + r2 * e1[2]
+        y = r0 * e2[0] + r1 * e2[1] + r2 * e2[2]
+        out[j] = x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]

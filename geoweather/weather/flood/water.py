@@ -126,6 +126,27 @@ class WaterSurface:
         i, j, inside = self.wet_map.cell_of(self.wet_map.plane_coords(points))
         return out & np.where(inside, self.wet[i, j], self.wet_outside)
 
+    def wet_rows(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """`is_wet(points[rows])` (J,) bool for rows (J,) of points (N, 3) float32: the extent
+        test in one kernel over the rows (`_water_kernels.inside_extent`, no gathered copy), the
+        basin map (if any) on the rows inside it."""
+        from ._water_kernels import inside_extent
+
+        rows = np.ascontiguousarray(rows, np.int64)
+        if self.extent is None or not len(rows):
+            return self.is_wet(points[rows])
+        e1, e2, _ = self.frame
+        out = np.empty(len(rows), np.bool_)
+        f64 = lambda x: np.ascontiguousarray(x, np.float64)  # noqa: E731
+        inside_extent(rows, np.ascontiguousarray(points, np.float32), f64(self.level_plane.origin), f64(e1), f64(e2),
+                      f64(self.extent[0]), f64(self.extent[1]), out)
+        if self.wet is None:
+            return out
+        k = np.flatnonzero(out)
+        i, j, on_map = self.wet_map.cell_of(self.wet_map.plane_coords(points[rows[k]]))
+        out[k] = np.where(on_map, self.wet[i, j], self.wet_outside)
+        return out
+
     def crossings(self, origins: np.ndarray, dirs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (N,) to where each ray crosses the surface (inf: none), (N,) whether each
         ray starts above it (in the air), and the unit surface normals (N, 3) there."""
@@ -334,7 +355,7 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     if surface.bounded:
         wet = x.meets.copy()
         im = np.flatnonzero(wet)
-        wet[im] = surface.is_wet(x.point[im])
+        wet[im] = surface.wet_rows(x.point, im)
 
     # --- rays from the air that meet the surface ---------------------------------------------
     ia = np.flatnonzero(x.in_air & wet)
@@ -394,7 +415,7 @@ def surface_depth(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, 
     if surface.bounded:
         wet = x.meets.copy()
         im = np.flatnonzero(wet)
-        wet[im] = surface.is_wet(x.point[im])
+        wet[im] = surface.wet_rows(x.point, im)
     shows = wet & x.in_air
     under = ~x.in_air  # a submerged origin sees the surface from below where it meets it
     if surface.bounded and under.any():

@@ -191,3 +191,27 @@ def test_fused_crossings_match_the_numpy_reference(surface, calm, shared_origin)
     rest = ~fast.meets & ~ref.meets
     np.testing.assert_array_equal(fast.point[rest], np.broadcast_to(o, (n, 3))[rest])
     assert not fast.meets[:20][np.abs(d[:20, 2]) == 0].any()  # parallel rays never cross
+
+
+@pytest.mark.parametrize("mode", ["extent", "basin", "unbounded"])
+def test_wet_rows_kernel_matches_is_wet(surface, mode):
+    """`WaterSurface.wet_rows` (the extent test over rows in one kernel) against `is_wet` on the
+    gathered rows, on points inside, outside and on the edge of the scene's extent."""
+    import dataclasses
+
+    srf = surface
+    if mode == "basin":  # a map over part of the extent: wet cells in a checkerboard
+        from geoweather.geometry.basin import HeightMap
+
+        wet_map = HeightMap(srf.level_plane, -4.0, -4.0, 1.0, np.zeros((8, 8)))
+        srf = dataclasses.replace(srf, wet=(np.add.outer(np.arange(8), np.arange(8)) % 2 == 0), wet_map=wet_map)
+    elif mode == "unbounded":
+        srf = dataclasses.replace(srf, extent=None)
+    rng = np.random.default_rng(4)
+    pts = np.concatenate([rng.uniform(-14, 14, (3000, 3)), [[10.0, 0.0, 0.4], [-10.0, -10.0, 0.4]]]).astype(np.float32)
+    rows = np.sort(rng.choice(len(pts), 2000, replace=False))
+    rows = np.concatenate([rows, [len(pts) - 2, len(pts) - 1]])
+    got = srf.wet_rows(pts, rows)
+    np.testing.assert_array_equal(got, srf.is_wet(pts[rows]))
+    assert mode == "unbounded" or (0 < got.sum() < len(rows))
+    assert srf.wet_rows(pts, np.zeros(0, np.int64)).shape == (0,)
