@@ -98,7 +98,8 @@ class Flood(WeatherConfig):
     """The side B of the pixel blocks that share the lobe's side points (sigma_interleave): each
     pixel of a B x B block traces (lobe_points - 1) / B^2 of them and borrows the rest from its
     block-mates (groups whose pixel is not water are traced once for the block by a pixel that
-    is), so lobe_points - 1 must be a multiple of B^2; 1: none shared. Time against error at
+    is), so lobe_points - 1 must be a multiple of B^2; 1: none shared. The most: a frame of
+    coarse pixels takes smaller blocks (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at
     17 points (rows flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays
     4.33 %, 4 x 4 2 rays 5.11 %; the default 33 points over 4 x 4: 3 rays, 4.34 %."""
     reuse_frame_shading: bool = True
@@ -178,6 +179,31 @@ class Flood(WeatherConfig):
         return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
 
 
+LOBE_BLOCK_MAX_SPREAD = 0.5
+"""The widest a block of pixels sharing the lobe's side points may be, in widths of the lobe
+(1 / sqrt(lambda), the SG lobe's angular spread): a pixel borrows side points traced up to
+B - 1 pixels away, which see the scene shifted by that angle. Measured against a 4096-ray Monte
+Carlo of the lobe (lambda = 1000, 33 points): on the street at 640 x 360 a 4 x 4 block spans
+0.34 lobe widths (rel. RMSE 4.1-4.3 %), at 96 x 54 a 2 x 2 block spans 1.1 widths (8.7 %,
+17 points) and 4 x 4 2.3 (14 %), where every point at every pixel is 3.8 %. Coarser pixels
+take smaller blocks (`lobe_block_for`), down to 1 x 1."""
+
+
+def lobe_block_for(cfg: "Flood", pixel_rad: float) -> int:
+    """The block side a frame whose pixels subtend pixel_rad radians uses: cfg.lobe_block, or the
+    largest smaller side that divides the lobe's side points and spans at most
+    LOBE_BLOCK_MAX_SPREAD lobe widths; a mirror (nothing shared) keeps cfg.lobe_block."""
+    b = int(cfg.lobe_block)
+    lam = float(cfg.lobe_sharpness)
+    sides = int(cfg.lobe_points) - 1
+    if sides == 0 or not math.isfinite(lam) or pixel_rad <= 0:
+        return b
+    width = 1.0 / math.sqrt(lam)
+    while b > 1 and (b * pixel_rad > LOBE_BLOCK_MAX_SPREAD * width or sides % (b * b)):
+        b -= 1
+    return b
+
+
 def _pixel_rad(camera) -> float:
     """The angle one pixel subtends at the image centre, radians."""
     return 1.0 / float(max(camera.fx, camera.fy))
@@ -206,11 +232,11 @@ class FloodLayer(WeatherLayer):
         if cfg.reuse_frame_shading:
             shaded = frame.rgb if frame.surface_rgb is None else frame.surface_rgb
             screen = ScreenCache(ctx.camera, shaded, frame.hits.point, frame.hits.normal, frame.hits.hit)
+        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         il = None
         if cfg.sigma_interleave:
-            b = cfg.lobe_block
+            b = lobe_block_for(cfg, pixel_rad)
             il = Interleave.image(buf.h, buf.w, b) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k, b)
-        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
                                   pixel_rad=pixel_rad)

@@ -515,3 +515,25 @@ def test_lobe_block_takes_the_points_it_divides_and_a_mirror_at_any_block():
 def test_climatenerf_preset_keeps_its_5_sigma_points():
     f = gw.Flood.climatenerf(level_m=0.3)
     assert (f.lobe_rule, f.lobe_points, f.level_m) == ("climatenerf", 5, 0.3)
+
+
+def test_lobe_block_shrinks_for_pixels_coarse_against_the_lobe():
+    """A block may span at most LOBE_BLOCK_MAX_SPREAD lobe widths (1 / sqrt(lambda)): the demo's
+    640 x 360 pixels keep 4 x 4, 320 x 180 takes 2 x 2, 96 x 54 1 x 1 (nothing shared), and a
+    mirror (no side points) keeps the configured block."""
+    from geoweather.weather.flood.flood import LOBE_BLOCK_MAX_SPREAD, lobe_block_for
+
+    f = gw.Flood()  # lambda 1000: a lobe width of 0.0316 rad
+    width = 1.0 / np.sqrt(f.lobe_sharpness)
+    assert lobe_block_for(f, 0.0029) == 4  # the street's 640 x 360 camera
+    assert lobe_block_for(f, 0.0058) == 2  # 320 x 180
+    assert lobe_block_for(f, 0.0193) == 1  # 96 x 54
+    for px in np.geomspace(1e-4, 0.1, 25):
+        b = lobe_block_for(f, px)
+        assert b == 1 or b * px <= LOBE_BLOCK_MAX_SPREAD * width
+        assert (f.lobe_points - 1) % (b * b) == 0
+    assert lobe_block_for(gw.Flood(lobe_sharpness=float("inf")), 0.05) == 4
+    assert lobe_block_for(gw.Flood(lobe_points=1), 0.05) == 4
+    assert lobe_block_for(gw.Flood(lobe_points=37, lobe_block=3), 0.0029) == 3  # 36 side points over 3 x 3
+    assert lobe_block_for(gw.Flood(lobe_points=37, lobe_block=3), 0.006) == 2  # 3 x 3 too wide; 36 over 2 x 2
+    assert lobe_block_for(f, 0.0) == 4  # no footprint known (degenerate): as configured
