@@ -45,7 +45,8 @@ def current_defaults() -> dict[str, str]:
 
         fl = Flood()
         rule = "climatenerf_5pts" if fl.lobe_rule == "climatenerf" else f"stratified_{fl.lobe_points}pts"
-        out["reflection"] = f"flood/reflection/{rule}" + ("_interleaved_2x2" if fl.sigma_interleave else "")
+        b = fl.lobe_block  # the bench's 640 x 360 demo view keeps the configured block (`flood.lobe_block_for`)
+        out["reflection"] = f"flood/reflection/{rule}" + (f"_interleaved_{b}x{b}" if fl.sigma_interleave and b > 1 else "")
         out["aa"] = f"flood/aa/adaptive_budget{fl.aa_budget:g}_k{fl.aa_samples}"
     except Exception:  # noqa: BLE001 - a report still renders without the defaults it cannot read
         pass
@@ -78,8 +79,9 @@ KNEE_REVIEW = {
         "RMSE by reflection rays a water pixel, interleaved: 2 rays (5 stratified points) 9.4 %, 3 (9) 6.1 %, "
         "4 (13) 5.1 %, 5 (17) 4.3 %, 7 (25) 3.5 %; ClimateNeRF's 5 sigma points 11.2 % at 2 rays, 11.2 % at "
         "5. The old default (the 5 sigma points, interleaved) was off its curve: the stratified 5-point rule "
-        "costs the same and is more accurate. The curve bends at 9-13 points; the default is 17, the fewest "
-        "that meet issue 16's 5 % target, at the ray count ClimateNeRF's 5 points cost traced at every pixel. "
+        "costs the same and is more accurate. Over 4 x 4 pixel blocks: 2 rays (17 points) 5.1 %, 3 rays (33) "
+        "4.3 %: the default, 33 points over 4 x 4, meets issue 16's 5 % target at 3 rays, where 2 x 2 blocks "
+        "needed 5 (17 points, 4.3 %) and 3 rays there were 6.1 %. "
         "Monte Carlo rows are timed on the 2000-pixel subset and scaled to all water pixels."),
     "aa": (
         "Knee review: the default budget 0.005 (k = 4) is before the knee by the elasticity rule (0.02 and the "
@@ -109,8 +111,8 @@ def families(defaults: dict[str, str]) -> list[Family]:
                reference_row="flood/reflection/reference_mc_", exclude=("flood/reflection/reference_mc_",),
                why="Quadrature of the SG lobe against a converged Monte Carlo of the same lobe; relative RMSE "
                    "of reflected radiance. ClimateNeRF's 5 sigma points, and the stratified rule (equal-mass "
-                   "strata of the lobe on a spiral) at 5-25 points; interleaving shares the side points over 2x2 "
-                   "pixels (1 + (points - 1) / 4 rays a pixel). " + KNEE_REVIEW["reflection"]),
+                   "strata of the lobe on a spiral) at 5-33 points; interleaving shares the side points over 2x2 "
+                   "or 4x4 pixels (1 + (points - 1) / B^2 rays a pixel). " + KNEE_REVIEW["reflection"]),
         Family("aa", "Anti-aliasing of the water", "flood/aa/", defaults.get("aa"), reference_row="flood/aa/reference_8x8",
                exclude=("flood/aa/reference_8x8",),
                why="Adaptive supersampling of water pixels (budget, k sub-rays) and uniform s x s against an 8x8 frame. " + KNEE_REVIEW["aa"]),
