@@ -29,13 +29,13 @@ Then "all" was re-recorded when media sharing the air (its fog and its rain's me
 composited together interval by interval (`physics.media.composite_media`) instead of one after
 the other, which had painted the rain's far 1.5 km over the fog (max |diff| 0.033); the other
 eight stayed bit-identical (one medium still goes through its own attenuate).
-Then "flood", "flood_basin" and "all" were re-recorded when the flood's glossy lobe became 33
-stratified points shared over pixel blocks of up to 4 x 4 (`Flood.lobe_block`), a block spanning
-at most half a lobe width (`flood.LOBE_BLOCK_MAX_SPREAD`): at these frames' 96 x 54 that is 1 x 1,
-every point at every pixel. Measured on the pinned camera's water (1500 pixels, relative RMSE of
-the reflected radiance against a 4096-ray Monte Carlo of the same lobe): 2.4 %, where the
-recording's 17 points over 2 x 2 pixels were 8.7 %; at 640 x 360 on the same view (4 x 4
-blocks, 3 reflection rays a pixel instead of 5) 4.1 % against 4.4 %. The other six stayed
+Then "flood", "flood_basin" and "all" were re-recorded when the flood's glossy lobe became shared
+over pixel windows of up to 4 x 4 (`Flood.lobe_block`), a window spanning at most half a lobe
+width (`flood.LOBE_BLOCK_MAX_SPREAD`): at these frames' 96 x 54 that is 1 x 1, all 17 points at
+every pixel. Measured on the pinned camera's water (1500 pixels, relative RMSE of the reflected
+radiance against a 4096-ray Monte Carlo of the same lobe): 3.8 %, where the recording's 17
+points over 2 x 2 pixels were 8.7 %; at 640 x 360 on the same view (4 x 4 windows, 2 reflection
+rays a pixel instead of 5) 4.5 % against 4.4 % (within issue 16's 5 %). The other six stayed
 bit-identical (the faster composite of several media changes no value).
 """
 from __future__ import annotations

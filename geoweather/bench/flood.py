@@ -85,7 +85,8 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
     """The reflected radiance of water pixels: 1 mirror ray, ClimateNeRF's 5 sigma points and the
     stratified lobe rule at 5-33 points (each at every pixel, 1 x 1, and interleaved over 2 x 2
     and, where 16 divides points - 1, 4 x 4 pixel blocks: 1 + (points - 1) / B^2 rays a pixel,
-    plus the traced groups of missing block-mates; `rays_per_pixel` counts the pixel's own),
+    plus the traced groups of missing sources; `rays_per_pixel` counts the pixel's own; the
+    sources in a sliding window around each pixel, the default, or in fixed blocks),
     and Monte Carlo with a few ray counts, against Monte Carlo
     with thousands of rays over the same SG lobe, on a random subset of the demo frame's water
     pixels. The knob is `Flood.lobe_points` (and `lobe_rule`); the row marked default is the
@@ -141,7 +142,7 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
     def with_rule(**kw):
         return dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, **kw))
 
-    ils = {b: Interleave.image(cam.height, cam.width, b).take(idx) for b in (2, 4)}
+    ils = {(b, win): Interleave.image(cam.height, cam.width, b, window=win).take(idx) for b in (2, 4) for win in (True, False)}
     default = _flood()
     # (name, surface, interleave block: None for every point at every pixel)
     rules = [("mirror_1ray", with_rule(lobe_sharpness=float("inf")), None),
@@ -153,16 +154,20 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
         srf = with_rule(lobe_rule="stratified", lobe_points=k)
         blocks = [b for b in ((None, 2) if k < 33 else ()) + (4,) if b is None or (k - 1) % (b * b) == 0]
         rules += [(f"stratified_{k}pts" + ("" if b is None else f"_interleaved_{b}x{b}"), srf, b) for b in blocks]
+        rules += [(f"stratified_{k}pts_interleaved_{b}x{b}_fixed_blocks", srf, -b) for b in blocks if b]
     for name, srf, block in rules:
         rule = srf.optics.rule
-        il = None if block is None else ils[block]
+        il = None if block is None else ils[(abs(block), block > 0)]  # < 0: fixed blocks, not windows
         rays = rule.n_points if il is None else 1 + rule.grouped(il.groups).per_parity
         t, val = median_time(lambda: reflected_radiance(tracer, srf, p, n, mirror, interleave=il),
                              max(1, ctx.repeats // 2))
         out.append(row(name, t, val[sub], rays, len(p)))
         out[-1].extra["lobe_points"] = rule.n_points
-        out[-1].extra["block"] = 1 if block is None else block
+        out[-1].extra["block"] = 1 if block is None else abs(block)
+        out[-1].extra["window"] = block is not None and block > 0
+        window = block is not None and block > 0
         out[-1].extra["default"] = ((block or 1) == (default.lobe_block if default.sigma_interleave else 1)
+                                    and (block is None or window == default.lobe_window)
                                     and srf.optics.lobe_rule == default.lobe_rule and rule.n_points == default.lobe_points)
     for k in (5, 16) if ctx.quick else (5, 16, 64):
         t, val = median_time(lambda: monte_carlo(k, 7), max(1, ctx.repeats // 2))

@@ -79,9 +79,10 @@ KNEE_REVIEW = {
         "RMSE by reflection rays a water pixel, interleaved: 2 rays (5 stratified points) 9.4 %, 3 (9) 6.1 %, "
         "4 (13) 5.1 %, 5 (17) 4.3 %, 7 (25) 3.5 %; ClimateNeRF's 5 sigma points 11.2 % at 2 rays, 11.2 % at "
         "5. The old default (the 5 sigma points, interleaved) was off its curve: the stratified 5-point rule "
-        "costs the same and is more accurate. Over 4 x 4 pixel blocks: 2 rays (17 points) 5.1 %, 3 rays (33) "
-        "4.3 %: the default, 33 points over 4 x 4, meets issue 16's 5 % target at 3 rays, where 2 x 2 blocks "
-        "needed 5 (17 points, 4.3 %) and 3 rays there were 6.1 %. "
+        "costs the same and is more accurate. Shared over 4 x 4 pixel windows: 2 rays (17 points) 4.7 %, 3 rays "
+        "(33) 3.7 % (fixed 4 x 4 blocks: 5.1 % and 4.3 %): the default, 17 points over 4 x 4 windows, meets "
+        "issue 16's 5 % target at 2 rays, where 2 x 2 needed 5 (4.3 %); 33 points buy 1 point of error for "
+        "one more ray. "
         "Monte Carlo rows are timed on the 2000-pixel subset and scaled to all water pixels."),
     "aa": (
         "Knee review: the default budget 0.005 (k = 4) is before the knee by the elasticity rule (0.02 and the "

@@ -6,7 +6,7 @@ it with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
 | `cross` | `WaterSurface.cross` (`_water_kernels.water_crossings`) |
 | `surface_optics` | `water.surface_optics` (`surface_from_above`, `lobe_side_points`) |
 | `screen_lookup` | `water._screen_lookup` (`_water_kernels.screen_lookup`) |
-| `interleave_sources`, `interleave_fill_missing`, `interleave_combine` | `water._interleave_sources`, `water._interleave_fill_missing`, `water._interleave_combine` |
+| `interleave_sources`, `interleave_window_sources`, `interleave_fill_missing`, `interleave_combine` | `water._interleave_sources`, `water._interleave_fill_missing`, `water._interleave_combine` |
 | `aa_scores` | `water_aa.aa_scores` (`_water_kernels.aa_scores`) |
 """
 from __future__ import annotations
@@ -98,18 +98,45 @@ def interleave_sources(interleave: Interleave) -> np.ndarray:
     return table[blk]
 
 
+def interleave_window_sources(interleave: Interleave) -> np.ndarray:
+    """Plain numpy reference of `water._interleave_sources` for an image interleave (sliding
+    windows, `_water_kernels.interleave_window_sources`), by its definition."""
+    b, h, w = interleave.block_size, interleave.height, interleave.width
+    pix = np.asarray(interleave.pixel, np.int64)
+    table = np.full(h * w, -1, np.int64)
+    table[pix] = np.arange(len(pix))
+    r, c = np.divmod(pix, w)
+    src = np.full((len(pix), b * b), -1, np.int64)
+    wrap = lambda d: np.where(d > b // 2, d - b, d)  # noqa: E731 - offsets -(b - 1) // 2 .. b // 2
+    other = lambda d: np.where(d > 0, d - b, d + b)  # noqa: E731 - the same parity b pixels the other way
+    for qr in range(b):
+        dr = wrap((qr - r) % b)
+        for qc in range(b):
+            dc = wrap((qc - c) % b)
+            for a, e in ((dr, dc), (other(dr), dc), (dr, other(dc)), (other(dr), other(dc))):
+                rr, cc = r + a, c + e
+                inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+                cand = np.where(inside, table[np.clip(rr, 0, h - 1) * w + np.clip(cc, 0, w - 1)], -1)
+                col = src[:, qr * b + qc]
+                src[:, qr * b + qc] = np.where(col < 0, cand, col)
+    return src
+
+
 def interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Plain reference of `water._interleave_fill_missing`, by its definition: block by block
-    (in order of each block's first ray), the groups no member traced, the k-th of them traced
-    by member k mod n (members in ray order). -> (rows, groups, the edited copy of src)."""
+    (in order of each block's first ray), the groups some member has no source for, the k-th of
+    them traced by member k mod n (members in ray order) for the members lacking it. -> (rows,
+    groups, the edited copy of src)."""
     src = np.array(src, np.int64, copy=True)
     blk = np.asarray(interleave.block, np.int64)
     rows, groups = [], []
     _, first = np.unique(blk, return_index=True)
     for b in blk[np.sort(first)]:
         members = np.flatnonzero(blk == b)
-        for k, q in enumerate(np.flatnonzero(src[members[0]] < 0)):
-            src[members, q] = -1 - len(rows)
+        lacking = (src[members] < 0).any(axis=0)
+        for k, q in enumerate(np.flatnonzero(lacking)):
+            sel = members[src[members, q] < 0]
+            src[sel, q] = -1 - len(rows)
             rows.append(members[k % len(members)])
             groups.append(q)
     return np.asarray(rows, np.int64), np.asarray(groups, np.int64), src

@@ -436,12 +436,50 @@ def interleave_sources(block, parity, out_src):
 
 
 @nb.njit(cache=True)
+def interleave_window_sources(pixel, height, width, b, out_src):
+    """`_reference.interleave_window_sources`: for M rays at pixels pixel (M,) int64 (row-major in
+    a height x width image, at most one ray a pixel) whose parity is (row % b) b + col % b,
+    out_src (M, b^2) int64: the ray that traces side group q = qr b + qc for each ray, the one at
+    the pixel of that parity in the b x b window around it (row offsets -(b - 1) // 2 .. b // 2,
+    the same for columns); where that pixel has no ray, the one of the same parity b pixels the
+    other way along the row offset, the column offset, then both; -1: none of them."""
+    m = pixel.shape[0]
+    table = np.full(height * width, -1, np.int64)
+    for i in range(m):
+        table[pixel[i]] = i
+    half = b // 2
+    for i in range(m):
+        r = pixel[i] // width
+        c = pixel[i] - r * width
+        for qr in range(b):
+            dr = (qr - r) % b
+            if dr > half:
+                dr -= b
+            adr = dr - b if dr > 0 else dr + b
+            for qc in range(b):
+                dc = (qc - c) % b
+                if dc > half:
+                    dc -= b
+                adc = dc - b if dc > 0 else dc + b
+                found = -1
+                for k in range(4):
+                    rr = r + (adr if k == 1 or k == 3 else dr)
+                    cc = c + (adc if k >= 2 else dc)
+                    if 0 <= rr < height and 0 <= cc < width:
+                        found = table[rr * width + cc]
+                        if found >= 0:
+                            break
+                out_src[i, qr * b + qc] = found
+
+
+@nb.njit(cache=True)
 def interleave_fill_missing(block, src):
-    """`_reference.interleave_fill_missing`: the side groups no ray of a block traced (src < 0
-    in the (M, G) table of `interleave_sources`) are traced once per block, by its members in
-    turn (the group's k-th missing one by member k mod n, in ray order): -> (rows, groups) (J,)
-    int64, the ray that traces each and the group, blocks in order of their first ray; every
-    member's src[., group] becomes -1 - j for the j-th of them. Sequential, two passes."""
+    """`_reference.interleave_fill_missing`: the side groups some ray of a block found no source
+    for (src < 0 in the (M, G) table of `interleave_sources` or `interleave_window_sources`) are
+    traced once per block and group, by the block's members in turn (the block's k-th such group
+    by member k mod n, in ray order): -> (rows, groups) (J,) int64, the ray that traces each and
+    the group, blocks in order of their first ray; each member lacking that group gets src =
+    -1 - j for the j-th of them. Sequential, two passes."""
     m, g = src.shape
     rows = np.empty(0, np.int64)
     groups = np.empty(0, np.int64)
@@ -468,26 +506,33 @@ def interleave_fill_missing(block, src):
             n_order += 1
     total = 0
     for o in range(n_order):
-        i0 = members[start[order[o]]]
+        b = order[o]
         for q in range(g):
-            if src[i0, q] < 0:
-                total += 1
+            for e in range(start[b], start[b + 1]):
+                if src[members[e], q] < 0:
+                    total += 1
+                    break
     rows = np.empty(total, np.int64)
     groups = np.empty(total, np.int64)
     j = 0
     for o in range(n_order):
         b = order[o]
         n = start[b + 1] - start[b]
-        i0 = members[start[b]]
         k = 0
         for q in range(g):
-            if src[i0, q] >= 0:
+            lacking = False
+            for e in range(start[b], start[b + 1]):
+                if src[members[e], q] < 0:
+                    lacking = True
+                    break
+            if not lacking:
                 continue
             rows[j] = members[start[b] + k % n]
             groups[j] = q
             k += 1
             for e in range(start[b], start[b + 1]):
-                src[members[e], q] = -1 - j
+                if src[members[e], q] < 0:
+                    src[members[e], q] = -1 - j
             j += 1
     return rows, groups
 

@@ -60,14 +60,14 @@ class Flood(WeatherConfig):
     """Number of directional wave components."""
     lobe_sharpness: float = 1000.0
     """Sharpness lambda of the spherical-Gaussian reflection lobe (Eq. 13); inf: a perfect mirror."""
-    lobe_points: int = 33
+    lobe_points: int = 17
     """Directions that integrate the reflection lobe: 1 + 4P (1: the mirror ray alone, 5, 9, 13, ...).
-    33 over 4 x 4 pixel blocks (lobe_block) costs 1 + 32 / 16 = 3 reflection rays a water pixel
-    and meets issue 16's 5 % relative RMSE against Monte Carlo of the lobe: 4.34 %, as 17 points
-    over 2 x 2 blocks do at 5 rays (4.33 %); 17 over 4 x 4 (2 rays) is 5.11 %, 13 over 2 x 2 (4
-    rays) 5.14 %, 9 over 2 x 2 (3 rays) 6.1 %, ClimateNeRF's 5 at every pixel 11.2 %.
-    `geoweather bench --only flood`, rows flood/reflection/* (street demo view, 2000 pixels,
-    4096-ray reference, lambda = 1000)."""
+    17 shared over 4 x 4 pixel windows (lobe_block, lobe_window) costs 1 + 16 / 16 = 2 reflection
+    rays a water pixel and meets issue 16's 5 % relative RMSE against Monte Carlo of the lobe:
+    4.74 % (over 2 x 2 windows, 5 rays: 4.26 %; 33 points over 4 x 4, 3 rays: 3.73 %; 9 over
+    2 x 2, 3 rays: 5.7 %; ClimateNeRF's 5 at every pixel 11.2 %). `geoweather bench --only
+    flood`, rows flood/reflection/* (street demo view, 2000 pixels, 4096-ray reference, lambda =
+    1000)."""
     lobe_rule: str = "stratified"
     """How the lobe points are placed (`physics.optics.lobe_rule`): "stratified", equal-mass strata
     of the lobe on a spiral; "climatenerf", ClimateNeRF's 5 sigma points (lobe_points = 5)."""
@@ -92,16 +92,21 @@ class Flood(WeatherConfig):
     """Force the Fresnel reflectance R to this value in [0, 1] (1: a mirror); None: exact Fresnel."""
     sigma_interleave: bool = True
     """Share the lobe's side points between the lobe_block x lobe_block pixels of a block: 1 +
-    (lobe_points - 1) / lobe_block^2 reflection rays a pixel (3 at the default 33 points over 4 x 4
+    (lobe_points - 1) / lobe_block^2 reflection rays a pixel (2 at the default 17 points over 4 x 4
     blocks), not lobe_points (False: every point at every pixel)."""
     lobe_block: int = 4
-    """The side B of the pixel blocks that share the lobe's side points (sigma_interleave): each
-    pixel of a B x B block traces (lobe_points - 1) / B^2 of them and borrows the rest from its
-    block-mates (groups whose pixel is not water are traced once for the block by a pixel that
-    is), so lobe_points - 1 must be a multiple of B^2; 1: none shared. The most: a frame of
-    coarse pixels takes smaller blocks (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at
-    17 points (rows flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays
-    4.33 %, 4 x 4 2 rays 5.11 %; the default 33 points over 4 x 4: 3 rays, 4.34 %."""
+    """The side B of the pixel windows that share the lobe's side points (sigma_interleave): each
+    pixel traces (lobe_points - 1) / B^2 of them and borrows the rest from the pixels around it
+    (groups with no water pixel near are traced once by a pixel of its block), so lobe_points - 1
+    must be a multiple of B^2; 1: none shared. The most: a frame of coarse pixels takes smaller
+    blocks (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at 17 points (rows
+    flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays 4.26 %, 4 x 4 2
+    rays 4.74 %."""
+    lobe_window: bool = True
+    """Each pixel borrows the side points from the pixels of each parity in the lobe_block x
+    lobe_block window centred on it (a sliding window: no block edges show, and the sources lie
+    nearer on average); False: from its fixed block (visible block edges in the reflections).
+    At 4 x 4, 17 points: rel. RMSE 4.74 % (fixed blocks 5.11 %); 33 points 3.73 % (4.34 %)."""
     reuse_frame_shading: bool = True
     """Reflected and refracted rays that hit points the camera sees take the frame's shading of them (False: shade every hit)."""
 
@@ -183,10 +188,10 @@ LOBE_BLOCK_MAX_SPREAD = 0.5
 """The widest a block of pixels sharing the lobe's side points may be, in widths of the lobe
 (1 / sqrt(lambda), the SG lobe's angular spread): a pixel borrows side points traced up to
 B - 1 pixels away, which see the scene shifted by that angle. Measured against a 4096-ray Monte
-Carlo of the lobe (lambda = 1000, 33 points): on the street at 640 x 360 a 4 x 4 block spans
-0.34 lobe widths (rel. RMSE 4.1-4.3 %), at 96 x 54 a 2 x 2 block spans 1.1 widths (8.7 %,
-17 points) and 4 x 4 2.3 (14 %), where every point at every pixel is 3.8 %. Coarser pixels
-take smaller blocks (`lobe_block_for`), down to 1 x 1."""
+Carlo of the lobe (lambda = 1000, 17 points): on the street at 640 x 360 a 4 x 4 block spans
+0.34 lobe widths (rel. RMSE 4.7 %), at 96 x 54 a 2 x 2 block spans 1.1 widths (8.7 %) and
+4 x 4 2.3 (14 %), where every point at every pixel is 3.8 %. Coarser pixels take smaller
+blocks (`lobe_block_for`), down to 1 x 1."""
 
 
 def lobe_block_for(cfg: "Flood", pixel_rad: float) -> int:
@@ -236,7 +241,8 @@ class FloodLayer(WeatherLayer):
         il = None
         if cfg.sigma_interleave:
             b = lobe_block_for(cfg, pixel_rad)
-            il = Interleave.image(buf.h, buf.w, b) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k, b)
+            il = (Interleave.image(buf.h, buf.w, b, window=cfg.lobe_window) if sub is None
+                  else Interleave.subpixels(len(sub.pixels), sub.k, b))
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
                                   pixel_rad=pixel_rad)

@@ -15,9 +15,9 @@ water stands). `trace_through_water` is the per-ray pipeline the flood layer run
   beyond the critical angle).
 
 Two measured economies, each with the exact path beside it (`geoweather bench --only flood`):
-`Interleave` shares the lobe's side points between the pixels of B x B blocks (`Flood.lobe_block`;
-33 points over 4 x 4 pixels: 3 reflection rays a water pixel, 4.3 % relative RMSE against Monte
-Carlo over the lobe, as 17 points over 2 x 2 at 5 rays), and `ScreenCache` lets a
+`Interleave` shares the lobe's side points between the pixels of B x B windows (`Flood.lobe_block`;
+17 points over 4 x 4 pixels: 2 reflection rays a water pixel, 4.7 % relative RMSE against Monte
+Carlo over the lobe; over 2 x 2, 5 rays, 4.3 %), and `ScreenCache` lets a
 secondary ray that lands on a point the camera sees directly take the frame's own shading of
 that point (exact for the mesh's Lambertian appearance, up to the pixel grid).
 
@@ -209,17 +209,24 @@ class WaterCrossings:
 
 @dataclass(frozen=True)
 class Interleave:
-    """Interleaved lobe points (Keller & Heidrich's interleaved sampling): rays are grouped in
-    B x B blocks (block (N,) int64 ids); each ray traces the lobe centre and the one group of
-    side points its `parity` (N,) in 0..B^2 - 1 names, and takes the other groups from its
-    block-mates, which traced them from surface points up to B - 1 pixels away. A group whose
-    ray is missing from the block (the water's edge, an occluder) is traced by one block-mate
-    that is there, for all of them (`_interleave_fill_missing`). 1 + (points - 1) / B^2 + 0..
-    reflection rays a pixel instead of `points`; `block_size` B = 1: no sharing."""
+    """Interleaved lobe points (Keller & Heidrich's interleaved sampling): each ray traces the
+    lobe centre and the one group of side points its `parity` (N,) in 0..B^2 - 1 names (the
+    parities tile the image in B x B blocks, block (N,) int64 ids), and takes the other groups
+    from rays nearby that traced them from their own surface points. Which rays: with `pixel`
+    (an image's rays: their row-major pixel in height x width), the ray of each parity in the
+    B x B window centred on the ray (`_water_kernels.interleave_window_sources`: a sliding
+    window, so no block edges show, and sources on average nearer than in a fixed block); else
+    (the anti-aliasing's sub-pixels) its block-mates. A group with no source nearby (the water's
+    edge, an occluder) is traced once for the block by one of its rays (`_interleave_fill_missing`).
+    1 + (points - 1) / B^2 reflection rays a pixel plus those, instead of `points`; `block_size`
+    B = 1: no sharing."""
 
     block: np.ndarray
     parity: np.ndarray
     block_size: int = 2
+    pixel: np.ndarray | None = None
+    height: int = 0
+    width: int = 0
 
     @property
     def groups(self) -> int:
@@ -227,12 +234,20 @@ class Interleave:
         return int(self.block_size) ** 2
 
     def take(self, idx: np.ndarray) -> "Interleave":
-        return Interleave(self.block[idx], self.parity[idx], self.block_size)
+        return self.gathered(idx, self.block[idx], self.parity[idx])
+
+    def gathered(self, idx: np.ndarray, block: np.ndarray, parity: np.ndarray) -> "Interleave":
+        """The interleave of rays idx, whose block and parity are already gathered."""
+        pixel = None if self.pixel is None else self.pixel[idx]
+        return Interleave(block, parity, self.block_size, pixel, self.height, self.width)
 
     @classmethod
-    def image(cls, h: int, w: int, block_size: int = 2) -> "Interleave":
-        """B x B pixel blocks of an h x w image (row-major rays)."""
-        return cls(*_image_blocks(int(h), int(w), int(block_size)), int(block_size))
+    def image(cls, h: int, w: int, block_size: int = 2, *, window: bool = True) -> "Interleave":
+        """B x B pixel blocks of an h x w image (row-major rays); window: each ray's sources in
+        the window around it (False: in its fixed block)."""
+        block, parity = _image_blocks(int(h), int(w), int(block_size))
+        pixel = _image_pixels(int(h) * int(w)) if window else None
+        return cls(block, parity, int(block_size), pixel, int(h), int(w))
 
     @classmethod
     def subpixels(cls, n_pixels: int, k: int, block_size: int = 2) -> "Interleave":
@@ -243,6 +258,14 @@ class Interleave:
         r, rest = np.divmod(np.arange(n_pixels * k * k), n_pixels * k)
         pix, c = np.divmod(rest, k)
         return cls(pix * kb * kb + (r // b) * kb + c // b, (r % b) * b + c % b, b)
+
+
+@lru_cache(maxsize=4)
+def _image_pixels(n: int) -> np.ndarray:
+    """0..n - 1 (read-only, cached): an image's rays are its pixels."""
+    pixel = np.arange(n, dtype=np.int64)
+    pixel.flags.writeable = False
+    return pixel
 
 
 @lru_cache(maxsize=4)
@@ -368,7 +391,7 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         none = np.zeros(0, np.int64)
         gather_surface_rays(ia, x.point, dirs, x.normal, none if interleave is None else np.ascontiguousarray(interleave.block, np.int64),
                             none if interleave is None else np.ascontiguousarray(interleave.parity, np.int64), p, d, nrm, blk, par)
-        il = None if interleave is None else Interleave(blk, par, interleave.block_size)
+        il = None if interleave is None else interleave.gathered(ia, blk, par)
         if ripples is not None:
             nrm = rippled_normals(nrm, ripples(p, t, pixel_footprint(x.s[ia], d, nrm, pixel_rad)))
         lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
@@ -532,20 +555,26 @@ def _side_dirs(mirror: np.ndarray, parity: np.ndarray, rule: optics.LobeRule, up
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
-    """(M, G) int64: which ray of `interleave` traced side group 0..G - 1 of each ray's block (-1:
-    no block-mate has that parity). The kernel; `_reference.interleave_sources` is its reference."""
-    from ._water_kernels import interleave_sources
+    """(M, G) int64: which ray of `interleave` traces side group 0..G - 1 for each ray (-1: none
+    nearby): in the window around it (an image's rays, `interleave.pixel`) or of its block. The
+    kernels; `_reference.interleave_window_sources` and `_reference.interleave_sources` their
+    references."""
+    from ._water_kernels import interleave_sources, interleave_window_sources
 
     src = np.empty((len(interleave.block), interleave.groups), np.int64)
+    if interleave.pixel is not None:
+        interleave_window_sources(np.ascontiguousarray(interleave.pixel, np.int64), int(interleave.height),
+                                  int(interleave.width), int(interleave.block_size), src)
+        return src
     interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
     return src
 
 
 def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The side groups no ray of a block traced (src < 0 in the (M, G) table of
+    """The side groups rays of a block found no source for (src < 0 in the (M, G) table of
     `_interleave_sources`, edited in place): each traced once for its block, by the block's rays
-    in turn -> (rows, groups) (J,) int64: the ray that traces the j-th and its group; every
-    member's src there becomes -1 - j. The kernel; `_reference.interleave_fill_missing` is its
+    in turn -> (rows, groups) (J,) int64: the ray that traces the j-th and its group; each
+    member lacking it gets src = -1 - j. The kernel; `_reference.interleave_fill_missing` is its
     reference."""
     from ._water_kernels import interleave_fill_missing
 

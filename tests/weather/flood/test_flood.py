@@ -229,7 +229,7 @@ def test_sigma_points_and_their_interleaving_against_monte_carlo_over_the_lobe(y
 
     sharp = dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, lobe_sharpness=float("inf")))
     err = lambda x: np.abs(x - ref).mean()  # noqa: E731
-    il = Interleave.image(cam.height, cam.width).take(idx)
+    il = Interleave.image(cam.height, cam.width, window=False).take(idx)  # fixed 2 x 2 blocks
     cn5 = dataclasses.replace(surface, optics=dataclasses.replace(surface.optics, lobe_rule="climatenerf", lobe_points=5))
     e_mirror = err(reflected_radiance(tracer, sharp, p, n, mirror))
     e_cn5 = err(reflected_radiance(tracer, cn5, p, n, mirror))

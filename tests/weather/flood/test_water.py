@@ -86,27 +86,31 @@ def test_aa_score_kernel_matches_numpy():
 
 
 @pytest.mark.parametrize("block", [1, 2, 4], ids=["1x1", "2x2", "4x4"])
-@pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels"])
+@pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels", "image_tiles", "water_edge_tiles"])
 def test_interleave_kernels_match_numpy(subset, block):
     rng = np.random.default_rng(3)
     if subset == "subpixels":
         il = W.Interleave.subpixels(50, 3, block)  # k = 3: blocks with missing mates inside each pixel
     else:
-        il = W.Interleave.image(37, 51, block)
-        if subset == "water_edge":  # a ragged subset of the image: many block-mates missing
+        il = W.Interleave.image(37, 51, block, window=not subset.endswith("_tiles"))
+        if subset.startswith("water_edge"):  # a ragged subset of the image: many sources missing
             il = il.take(np.sort(rng.choice(37 * 51, 900, replace=False)))
     src = W._interleave_sources(il)
-    np.testing.assert_array_equal(src, R.interleave_sources(il))
+    np.testing.assert_array_equal(src, R.interleave_sources(il) if il.pixel is None else R.interleave_window_sources(il))
     assert src.shape == (len(il.block), block * block)
+    assert (src[np.arange(len(src)), il.parity] == np.arange(len(src))).all()  # its own group: the ray itself
     ref_rows, ref_groups, ref_src = R.interleave_fill_missing(il, src)
-    assert (len(ref_rows) == 0) == (block == 1)  # odd sizes, ragged subsets: blocks with mates missing
+    # odd sizes, ragged subsets: sources missing (a whole image's windows always find one)
+    assert (len(ref_rows) == 0) == (block == 1 or subset == "image")
     rows, groups = W._interleave_fill_missing(il, src)
     np.testing.assert_array_equal(rows, ref_rows)
     np.testing.assert_array_equal(groups, ref_groups)
     np.testing.assert_array_equal(src, ref_src)
     assert (src != -1 - len(rows)).all() and (src >= -len(rows)).all()  # every group has a source now
-    # each missing group is traced once per block, by a ray of that block
-    np.testing.assert_array_equal(np.asarray(il.block)[rows], np.asarray(il.block)[[np.nonzero(src == -1 - j)[0][0] for j in range(len(rows))]])
+    # each missing group is traced once per block, by a ray of that block, for that block's rays
+    for j in range(len(rows)):
+        users = np.nonzero(src == -1 - j)[0]
+        assert len(users) and (np.asarray(il.block)[users] == il.block[rows[j]]).all()
     m = len(il.block)
     rules = [optics.lobe_rule(1000.0, points=17).grouped(block * block)]
     if block <= 2:
@@ -120,17 +124,18 @@ def test_interleave_kernels_match_numpy(subset, block):
         np.testing.assert_array_equal(fast, R.interleave_combine(centre, own, src, missing, rule))
 
 
-def test_interleave_fill_missing_of_a_lone_pixel_traces_every_group_itself():
-    """A block with one ray present (a water pixel alone in its 4 x 4 block): it traces all 15
-    other groups itself, as the full rule would."""
-    il = W.Interleave.image(8, 8, 4).take(np.array([5]))
+@pytest.mark.parametrize("window", [True, False], ids=["window", "tiles"])
+def test_interleave_fill_missing_of_a_lone_pixel_traces_every_group_itself(window):
+    """A ray with no other nearby (a water pixel alone in its 4 x 4 block and window): it traces
+    all 15 other groups itself, as the full rule would."""
+    il = W.Interleave.image(8, 8, 4, window=window).take(np.array([5]))
     src = W._interleave_sources(il)
     rows, groups = W._interleave_fill_missing(il, src)
     assert list(rows) == [0] * 15 and sorted(groups) == sorted(set(range(16)) - {int(il.parity[0])})
 
 
 def test_interleave_fill_missing_of_no_rays():
-    il = W.Interleave.image(8, 8, 4).take(np.zeros(0, np.int64))
+    il = W.Interleave.image(8, 8, 4).take(np.zeros(0, np.int64))  # a window over no rays
     src = W._interleave_sources(il)
     rows, groups = W._interleave_fill_missing(il, src)
     assert src.shape == (0, 16) and len(rows) == 0 and len(groups) == 0
@@ -215,3 +220,18 @@ def test_wet_rows_kernel_matches_is_wet(surface, mode):
     np.testing.assert_array_equal(got, srf.is_wet(pts[rows]))
     assert mode == "unbounded" or (0 < got.sum() < len(rows))
     assert srf.wet_rows(pts, np.zeros(0, np.int64)).shape == (0,)
+
+
+def test_interleave_window_takes_the_nearest_source_of_each_parity():
+    """In a full image each ray's sources lie within its centred 4 x 4 window (row and column
+    offsets -1..2), one of each parity; at the image's border the window reaches the other way."""
+    h, w = 9, 11
+    il = W.Interleave.image(h, w, 4)
+    src = W._interleave_sources(il)
+    r, c = np.divmod(np.arange(h * w), w)
+    sr, sc = np.divmod(src, w)
+    dr, dc = sr - r[:, None], sc - c[:, None]
+    assert (np.abs(dr) <= 3).all() and (np.abs(dc) <= 3).all()
+    inner = (r >= 1) & (r < h - 2) & (c >= 1) & (c < w - 2)
+    assert (dr[inner] >= -1).all() and (dr[inner] <= 2).all() and (dc[inner] >= -1).all() and (dc[inner] <= 2).all()
+    assert (il.parity[src] == np.arange(16)[None, :]).all()
