@@ -62,11 +62,12 @@ class Flood(WeatherConfig):
     """Sharpness lambda of the spherical-Gaussian reflection lobe (Eq. 13); inf: a perfect mirror."""
     lobe_points: int = 17
     """Directions that integrate the reflection lobe: 1 + 4P (1: the mirror ray alone, 5, 9, 13, ...).
-    17 is the fewest that meet 5 % relative RMSE against Monte Carlo of the lobe (issue 16's
-    target) interleaved over 2 x 2 pixels, where it costs 1 + (17 - 1) / 4 = 5 reflection rays a
-    water pixel, as many as ClimateNeRF's 5 sigma points traced at every pixel: 4.3 % (13 points,
-    4 rays: 5.1 %; 9, 3 rays: 6.1 %; ClimateNeRF's 5: 11 %). `geoweather bench --only flood`,
-    rows flood/reflection/*."""
+    17 shared over 4 x 4 pixel windows (lobe_block, lobe_window) costs 1 + 16 / 16 = 2 reflection
+    rays a water pixel and meets issue 16's 5 % relative RMSE against Monte Carlo of the lobe:
+    4.74 % (over 2 x 2 windows, 5 rays: 4.26 %; 33 points over 4 x 4, 3 rays: 3.73 %; 9 over
+    2 x 2, 3 rays: 5.7 %; ClimateNeRF's 5 at every pixel 11.2 %). `geoweather bench --only
+    flood`, rows flood/reflection/* (street demo view, 2000 pixels, 4096-ray reference, lambda =
+    1000)."""
     lobe_rule: str = "stratified"
     """How the lobe points are placed (`physics.optics.lobe_rule`): "stratified", equal-mass strata
     of the lobe on a spiral; "climatenerf", ClimateNeRF's 5 sigma points (lobe_points = 5)."""
@@ -90,8 +91,22 @@ class Flood(WeatherConfig):
     reflectance: float | None = None
     """Force the Fresnel reflectance R to this value in [0, 1] (1: a mirror); None: exact Fresnel."""
     sigma_interleave: bool = True
-    """Share the lobe's side points between 2x2 neighbouring pixels: 1 + (lobe_points - 1) / 4 reflection rays
-    a pixel (5 at the default 17), not lobe_points (False: every point at every pixel)."""
+    """Share the lobe's side points between the lobe_block x lobe_block pixels of a block: 1 +
+    (lobe_points - 1) / lobe_block^2 reflection rays a pixel (2 at the default 17 points over 4 x 4
+    blocks), not lobe_points (False: every point at every pixel)."""
+    lobe_block: int = 4
+    """The side B of the pixel windows that share the lobe's side points (sigma_interleave): each
+    pixel traces (lobe_points - 1) / B^2 of them and borrows the rest from the pixels around it
+    (groups with no water pixel near are traced once by a pixel of its block), so lobe_points - 1
+    must be a multiple of B^2; 1: none shared. The most: a frame of coarse pixels takes smaller
+    blocks (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at 17 points (rows
+    flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays 4.26 %, 4 x 4 2
+    rays 4.74 %."""
+    lobe_window: bool = True
+    """Each pixel borrows the side points from the pixels of each parity in the lobe_block x
+    lobe_block window centred on it (a sliding window: no block edges show, and the sources lie
+    nearer on average); False: from its fixed block (visible block edges in the reflections).
+    At 4 x 4, 17 points: rel. RMSE 4.74 % (fixed blocks 5.11 %); 33 points 3.73 % (4.34 %)."""
     reuse_frame_shading: bool = True
     """Reflected and refracted rays that hit points the camera sees take the frame's shading of them (False: shade every hit)."""
 
@@ -121,6 +136,14 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.lobe_points: must be 1 + 4P (1, 5, 9, 13, ... up to 257), got {k!r}")
         if self.lobe_rule == "climatenerf" and int(k) != 5:
             raise ConfigError(f"flood.lobe_points: the climatenerf rule has 5 points, got {k!r}")
+        b = self.lobe_block
+        if isinstance(b, bool) or int(b) != b or not 1 <= int(b) <= 8:
+            raise ConfigError(f"flood.lobe_block: must be an integer in 1..8, got {b!r}")
+        set_frozen(self, "lobe_block", int(b))
+        if int(k) > 1 and (int(k) - 1) % (int(b) ** 2):
+            raise ConfigError(f"flood.lobe_block: {b} x {b} blocks share lobe_points - 1 = {int(k) - 1} side points "
+                              f"only if that is a multiple of {int(b) ** 2}; lower lobe_block or use "
+                              f"lobe_points = 1 + {int(b) ** 2} n")
         check_range("flood.ior", self.ior, 1.0, 3.0)
         check_range("flood.aa_budget", self.aa_budget, 0.0, 1.0)
         if int(self.aa_samples) != self.aa_samples or not 1 <= int(self.aa_samples) <= 8:
@@ -146,7 +169,7 @@ class Flood(WeatherConfig):
     @classmethod
     def climatenerf(cls, **kw) -> "Flood":
         """ClimateNeRF's glossy reflection: its 5 sigma points (supp. Eq. 14) for the lobe."""
-        return cls(lobe_rule="climatenerf", lobe_points=5, **kw)
+        return cls(lobe_rule="climatenerf", lobe_points=5, lobe_block=2, **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
@@ -159,6 +182,31 @@ class Flood(WeatherConfig):
             wet = stages.basin_wet(wet_map, self.level_m, stages.basin_sources(self.sources_xy, wet_map))
         surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map)
         return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
+
+
+LOBE_BLOCK_MAX_SPREAD = 0.5
+"""The widest a block of pixels sharing the lobe's side points may be, in widths of the lobe
+(1 / sqrt(lambda), the SG lobe's angular spread): a pixel borrows side points traced up to
+B - 1 pixels away, which see the scene shifted by that angle. Measured against a 4096-ray Monte
+Carlo of the lobe (lambda = 1000, 17 points): on the street at 640 x 360 a 4 x 4 block spans
+0.34 lobe widths (rel. RMSE 4.7 %), at 96 x 54 a 2 x 2 block spans 1.1 widths (8.7 %) and
+4 x 4 2.3 (14 %), where every point at every pixel is 3.8 %. Coarser pixels take smaller
+blocks (`lobe_block_for`), down to 1 x 1."""
+
+
+def lobe_block_for(cfg: "Flood", pixel_rad: float) -> int:
+    """The block side a frame whose pixels subtend pixel_rad radians uses: cfg.lobe_block, or the
+    largest smaller side that divides the lobe's side points and spans at most
+    LOBE_BLOCK_MAX_SPREAD lobe widths; a mirror (nothing shared) keeps cfg.lobe_block."""
+    b = int(cfg.lobe_block)
+    lam = float(cfg.lobe_sharpness)
+    sides = int(cfg.lobe_points) - 1
+    if sides == 0 or not math.isfinite(lam) or pixel_rad <= 0:
+        return b
+    width = 1.0 / math.sqrt(lam)
+    while b > 1 and (b * pixel_rad > LOBE_BLOCK_MAX_SPREAD * width or sides % (b * b)):
+        b -= 1
+    return b
 
 
 def _pixel_rad(camera) -> float:
@@ -189,10 +237,12 @@ class FloodLayer(WeatherLayer):
         if cfg.reuse_frame_shading:
             shaded = frame.rgb if frame.surface_rgb is None else frame.surface_rgb
             screen = ScreenCache(ctx.camera, shaded, frame.hits.point, frame.hits.normal, frame.hits.hit)
+        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
         il = None
         if cfg.sigma_interleave:
-            il = Interleave.image(buf.h, buf.w) if sub is None else Interleave.subpixels(len(sub.pixels), sub.k)
-        pixel_rad = _pixel_rad(ctx.camera) / (1 if sub is None else sub.k)  # a sub-pixel's footprint
+            b = lobe_block_for(cfg, pixel_rad)
+            il = (Interleave.image(buf.h, buf.w, b, window=cfg.lobe_window) if sub is None
+                  else Interleave.subpixels(len(sub.pixels), sub.k, b))
         res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
                                   pixel_rad=pixel_rad)

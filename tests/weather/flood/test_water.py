@@ -85,29 +85,73 @@ def test_aa_score_kernel_matches_numpy():
     np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), R.aa_scores(rgb, water, normals), atol=1e-6)
 
 
-@pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels"])
-def test_interleave_kernels_match_numpy(subset):
+@pytest.mark.parametrize("block", [1, 2, 4], ids=["1x1", "2x2", "4x4"])
+@pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels", "image_tiles", "water_edge_tiles"])
+def test_interleave_kernels_match_numpy(subset, block):
     rng = np.random.default_rng(3)
     if subset == "subpixels":
-        il = W.Interleave.subpixels(50, 3)  # odd k: blocks with missing mates inside each pixel
+        il = W.Interleave.subpixels(50, 3, block)  # k = 3: blocks with missing mates inside each pixel
     else:
-        il = W.Interleave.image(37, 51)
-        if subset == "water_edge":  # a ragged subset of the image: many block-mates missing
+        il = W.Interleave.image(37, 51, block, window=not subset.endswith("_tiles"))
+        if subset.startswith("water_edge"):  # a ragged subset of the image: many sources missing
             il = il.take(np.sort(rng.choice(37 * 51, 900, replace=False)))
     src = W._interleave_sources(il)
-    np.testing.assert_array_equal(src, R.interleave_sources(il))
+    np.testing.assert_array_equal(src, R.interleave_sources(il) if il.pixel is None else R.interleave_window_sources(il))
+    assert src.shape == (len(il.block), block * block)
+    assert (src[np.arange(len(src)), il.parity] == np.arange(len(src))).all()  # its own group: the ray itself
+    ref_rows, ref_groups, ref_src = R.interleave_fill_missing(il, src)
+    # odd sizes, ragged subsets: sources missing (a whole image's windows always find one)
+    assert (len(ref_rows) == 0) == (block == 1 or subset == "image")
+    rows, groups = W._interleave_fill_missing(il, src)
+    np.testing.assert_array_equal(rows, ref_rows)
+    np.testing.assert_array_equal(groups, ref_groups)
+    np.testing.assert_array_equal(src, ref_src)
+    assert (src != -1 - len(rows)).all() and (src >= -len(rows)).all()  # every group has a source now
+    # each missing group is traced once per block, by a ray of that block, for that block's rays
+    for j in range(len(rows)):
+        users = np.nonzero(src == -1 - j)[0]
+        assert len(users) and (np.asarray(il.block)[users] == il.block[rows[j]]).all()
     m = len(il.block)
-    mi, si = np.nonzero(src < 0)
-    assert subset == "image" or len(mi) > 0
-    for a, b in zip(W._interleave_missing(src), (mi, si)):
-        np.testing.assert_array_equal(a, b)
-    src[mi, si] = -1 - np.arange(len(mi))
-    for rule in (optics.lobe_rule(1000.0, points=5, rule="climatenerf"), optics.lobe_rule(1000.0, points=13)):
+    rules = [optics.lobe_rule(1000.0, points=17).grouped(block * block)]
+    if block <= 2:
+        rules += [optics.lobe_rule(1000.0, points=5, rule="climatenerf").grouped(block * block),
+                  optics.lobe_rule(1000.0, points=13).grouped(block * block)]
+    for rule in rules:
         p = rule.per_parity
         centre, own = rng.random((m, 3), dtype=np.float32), rng.random((p * m, 3), dtype=np.float32)
-        missing = rng.random((p * len(mi), 3), dtype=np.float32)
+        missing = rng.random((p * len(rows), 3), dtype=np.float32)
         fast = W._interleave_combine(centre, own, src, missing, rule)
         np.testing.assert_array_equal(fast, R.interleave_combine(centre, own, src, missing, rule))
+
+
+@pytest.mark.parametrize("window", [True, False], ids=["window", "tiles"])
+def test_interleave_fill_missing_of_a_lone_pixel_traces_every_group_itself(window):
+    """A ray with no other nearby (a water pixel alone in its 4 x 4 block and window): it traces
+    all 15 other groups itself, as the full rule would."""
+    il = W.Interleave.image(8, 8, 4, window=window).take(np.array([5]))
+    src = W._interleave_sources(il)
+    rows, groups = W._interleave_fill_missing(il, src)
+    assert list(rows) == [0] * 15 and sorted(groups) == sorted(set(range(16)) - {int(il.parity[0])})
+
+
+def test_interleave_fill_missing_of_no_rays():
+    il = W.Interleave.image(8, 8, 4).take(np.zeros(0, np.int64))  # a window over no rays
+    src = W._interleave_sources(il)
+    rows, groups = W._interleave_fill_missing(il, src)
+    assert src.shape == (0, 16) and len(rows) == 0 and len(groups) == 0
+
+
+def test_lobe_rule_grouped_keeps_its_points_and_weights():
+    rule = optics.lobe_rule(1000.0, points=17)
+    for g in (1, 4, 16):
+        r = rule.grouped(g)
+        assert r.groups == g and r.n_points == 17 and r.w0 == rule.w0 and r.w1 == rule.w1
+        np.testing.assert_array_equal(np.sort(r.side.reshape(-1, 3), axis=0), np.sort(rule.side.reshape(-1, 3), axis=0))
+        np.testing.assert_array_equal(r.grouped(4).side, rule.side)
+    with pytest.raises(ValueError, match="equal groups"):
+        optics.lobe_rule(1000.0, points=13).grouped(16)
+    mirror = optics.lobe_rule(float("inf")).grouped(16)
+    assert mirror.per_parity == 0 and mirror.groups == 16
 
 
 @pytest.mark.parametrize("calm", [False, True], ids=["waves", "calm"])
@@ -152,3 +196,42 @@ def test_fused_crossings_match_the_numpy_reference(surface, calm, shared_origin)
     rest = ~fast.meets & ~ref.meets
     np.testing.assert_array_equal(fast.point[rest], np.broadcast_to(o, (n, 3))[rest])
     assert not fast.meets[:20][np.abs(d[:20, 2]) == 0].any()  # parallel rays never cross
+
+
+@pytest.mark.parametrize("mode", ["extent", "basin", "unbounded"])
+def test_wet_rows_kernel_matches_is_wet(surface, mode):
+    """`WaterSurface.wet_rows` (the extent test over rows in one kernel) against `is_wet` on the
+    gathered rows, on points inside, outside and on the edge of the scene's extent."""
+    import dataclasses
+
+    srf = surface
+    if mode == "basin":  # a map over part of the extent: wet cells in a checkerboard
+        from geoweather.geometry.basin import HeightMap
+
+        wet_map = HeightMap(srf.level_plane, -4.0, -4.0, 1.0, np.zeros((8, 8)))
+        srf = dataclasses.replace(srf, wet=(np.add.outer(np.arange(8), np.arange(8)) % 2 == 0), wet_map=wet_map)
+    elif mode == "unbounded":
+        srf = dataclasses.replace(srf, extent=None)
+    rng = np.random.default_rng(4)
+    pts = np.concatenate([rng.uniform(-14, 14, (3000, 3)), [[10.0, 0.0, 0.4], [-10.0, -10.0, 0.4]]]).astype(np.float32)
+    rows = np.sort(rng.choice(len(pts), 2000, replace=False))
+    rows = np.concatenate([rows, [len(pts) - 2, len(pts) - 1]])
+    got = srf.wet_rows(pts, rows)
+    np.testing.assert_array_equal(got, srf.is_wet(pts[rows]))
+    assert mode == "unbounded" or (0 < got.sum() < len(rows))
+    assert srf.wet_rows(pts, np.zeros(0, np.int64)).shape == (0,)
+
+
+def test_interleave_window_takes_the_nearest_source_of_each_parity():
+    """In a full image each ray's sources lie within its centred 4 x 4 window (row and column
+    offsets -1..2), one of each parity; at the image's border the window reaches the other way."""
+    h, w = 9, 11
+    il = W.Interleave.image(h, w, 4)
+    src = W._interleave_sources(il)
+    r, c = np.divmod(np.arange(h * w), w)
+    sr, sc = np.divmod(src, w)
+    dr, dc = sr - r[:, None], sc - c[:, None]
+    assert (np.abs(dr) <= 3).all() and (np.abs(dc) <= 3).all()
+    inner = (r >= 1) & (r < h - 2) & (c >= 1) & (c < w - 2)
+    assert (dr[inner] >= -1).all() and (dr[inner] <= 2).all() and (dc[inner] >= -1).all() and (dc[inner] <= 2).all()
+    assert (il.parity[src] == np.arange(16)[None, :]).all()
