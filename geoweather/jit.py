@@ -7,6 +7,13 @@ ACTIVE wait policy). On two cores shared with Embree's threads and other work th
 first parallel launch; an explicit NUMBA_THREADING_LAYER (or OMP_WAIT_POLICY=PASSIVE with omp)
 wins. workqueue does not allow two Python threads to run parallel kernels at once: geoweather
 runs its kernels on the rendering thread only (frame writing uses a second thread, no kernels).
+
+Structured kernel arguments: kernels take namedtuples of arrays and scalars (numba reads them as
+tuples) for their inputs, but their output arrays as separate arguments. numba 0.68.1 silently
+drops a parallel loop's writes into an array unpacked from a tuple argument (`a, b = out`, or
+`out.b[i] = ...`) when the write sits directly in the prange body (found moving
+`metaball_grid._evaluate` to structured arguments: side and attr came back all zero); reads
+through unpacked tuples are unaffected.
 """
 from __future__ import annotations
 

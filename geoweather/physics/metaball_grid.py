@@ -17,6 +17,7 @@ Three queries, all pure functions of the grid:
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,18 @@ from .metaballs import POLY6_LIPSCHITZ
 
 BISECTION_STEPS = 24  # step / 2^24: far below float32 resolution of any ray distance here
 _CELL_EPS = 1e-6  # relative nudge past a cell face so a skipped cell is left, not re-entered
+
+
+# --- the kernels' structured arguments (namedtuples of arrays and scalars, which numba reads as
+# tuples: unpacked on entry, the loops compile as with separate arguments) ----------------------
+GridIndex = namedtuple("GridIndex", "origin inv_cell cell dims keys start members")
+"""The hash grid: origin (3,), 1 / cell and cell (float), dims (3,) int64, the sorted occupied
+cell keys (C,), start (C + 1,) ranges into members (ball ids)."""
+Balls = namedtuple("Balls", "centres radii sigmas normals attr")
+"""The balls: centres (M, 3), radii, sigmas (M,), normals (M, 3), attr (M,), float64."""
+RayMarch = namedtuple("RayMarch", "o d tmax tau step sphere")
+"""`_march`'s rays and rule: o, d (N, 3), tmax (N,) float64, the threshold tau, the step and
+whether to sphere-trace."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +96,12 @@ class MetaballGrid:
     def n_balls(self) -> int:
         return len(self.radii)
 
+    def _index(self) -> GridIndex:
+        return GridIndex(self.origin, 1.0 / self.cell, self.cell, self.dims, self.keys, self.start, self.members)
+
+    def _balls(self) -> Balls:
+        return Balls(self.centres, self.radii, self.sigmas, self.normals, self.attr)
+
     def evaluate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """points (N, 3) -> field (N,), grad (N, 3), side (N,) metres, attr mean (N,); float64.
 
@@ -93,8 +112,7 @@ class MetaballGrid:
         f, s, a = np.zeros(n), np.zeros(n), np.zeros(n)
         g = np.zeros((n, 3))
         if n and self.n_balls:
-            _evaluate(p, self.origin, 1.0 / self.cell, self.dims, self.keys, self.start, self.members,
-                      self.centres, self.radii, self.sigmas, self.normals, self.attr, f, g, s, a)
+            _evaluate(p, self._index(), self._balls(), f, g, s, a)
         return f, g, s, a
 
     def march(self, origins: np.ndarray, dirs: np.ndarray, tmax: np.ndarray, tau: float, *, step: float, sphere: bool = False) -> np.ndarray:
@@ -108,8 +126,7 @@ class MetaballGrid:
         tm = np.ascontiguousarray(np.broadcast_to(np.asarray(tmax, np.float64), (len(d),)))
         out = np.full(len(d), np.inf)
         if len(d) and self.n_balls:
-            _march(o, d, tm, float(tau), float(step), bool(sphere), self.origin, 1.0 / self.cell, self.cell,
-                   self.dims, self.keys, self.start, self.members, self.centres, self.radii, self.sigmas, out)
+            _march(RayMarch(o, d, tm, float(tau), float(step), bool(sphere)), self._index(), self._balls(), out)
         return out
 
 
@@ -122,8 +139,9 @@ def _find(keys, key):
 
 
 @njit(cache=True, inline="always")
-def _cell_index(x, y, z, origin, inv_cell, dims, keys):
-    """Index into keys of the cell holding (x, y, z), -1 if no ball reaches it."""
+def _cell_index(x, y, z, index):
+    """Index into index.keys (`GridIndex`) of the cell holding (x, y, z), -1 if no ball reaches it."""
+    origin, inv_cell, dims, keys = index.origin, index.inv_cell, index.dims, index.keys
     ix = int(np.floor((x - origin[0]) * inv_cell))
     iy = int(np.floor((y - origin[1]) * inv_cell))
     iz = int(np.floor((z - origin[2]) * inv_cell))
@@ -133,10 +151,15 @@ def _cell_index(x, y, z, origin, inv_cell, dims, keys):
 
 
 @njit(parallel=True, cache=True)
-def _evaluate(p, origin, inv_cell, dims, keys, start, members, centres, radii, sigmas, normals, attr, f, g, s, a):
+def _evaluate(p, index, balls, f, g, s, a):
+    """`MetaballGrid.evaluate` of points p (N, 3) over `GridIndex` and `Balls` into field f (N,),
+    gradient g (N, 3), side s (N,) and attr mean a (N,), float64 (outputs stay separate
+    arguments: `jit`)."""
+    start, members = index.start, index.members
+    centres, radii, sigmas, normals, attr = balls
     for i in prange(p.shape[0]):
         x, y, z = p[i, 0], p[i, 1], p[i, 2]
-        k = _cell_index(x, y, z, origin, inv_cell, dims, keys)
+        k = _cell_index(x, y, z, index)
         if k < 0:
             continue
         fi = 0.0
@@ -173,7 +196,10 @@ def _evaluate(p, origin, inv_cell, dims, keys, start, members, centres, radii, s
 
 
 @njit(cache=True, inline="always")
-def _field_at(x, y, z, k, start, members, centres, radii, sigmas):
+def _field_at(x, y, z, k, index, balls):
+    """sigma_snow at (x, y, z) in the cell index.keys[k] (Eq. 17)."""
+    start, members = index.start, index.members
+    centres, radii, sigmas = balls.centres, balls.radii, balls.sigmas
     fi = 0.0
     for q in range(start[k], start[k + 1]):
         b = members[q]
@@ -195,7 +221,12 @@ def _cell_of(x, y, z, origin, inv_cell):
 
 
 @njit(parallel=True, cache=True)
-def _march(o, d, tmax, tau, step, sphere, origin, inv_cell, cell, dims, keys, start, members, centres, radii, sigmas, out):
+def _march(rays, index, balls, out):
+    """`MetaballGrid.march` of `RayMarch` over `GridIndex` and `Balls` into out (N,)."""
+    o, d, tmax, tau, step, sphere = rays
+    origin, inv_cell, cell = index.origin, index.inv_cell, index.cell
+    start, members = index.start, index.members
+    radii, sigmas = balls.radii, balls.sigmas
     for i in prange(o.shape[0]):
         t = 0.0
         tm = tmax[i]
@@ -221,7 +252,7 @@ def _march(o, d, tmax, tau, step, sphere, origin, inv_cell, cell, dims, keys, st
                     if te < t_exit:
                         t_exit = te
             t_exit = t + max(t_exit, 0.0) + _CELL_EPS * cell
-            k = _cell_index(x, y, z, origin, inv_cell, dims, keys)
+            k = _cell_index(x, y, z, index)
             if k < 0:
                 # No ball reaches this cell: the density is zero in all of it; skip it whole.
                 t_prev = t
@@ -233,7 +264,7 @@ def _march(o, d, tmax, tau, step, sphere, origin, inv_cell, cell, dims, keys, st
                 lip = 0.0
                 for q in range(start[k], start[k + 1]):
                     lip += POLY6_LIPSCHITZ * sigmas[members[q]] / radii[members[q]]
-            fi = _field_at(x, y, z, k, start, members, centres, radii, sigmas)
+            fi = _field_at(x, y, z, k, index, balls)
             if fi >= tau:
                 if not have_prev:
                     out[i] = t  # the ray starts inside the snow
@@ -245,8 +276,8 @@ def _march(o, d, tmax, tau, step, sphere, origin, inv_cell, cell, dims, keys, st
                     xm = o[i, 0] + mid * d[i, 0]
                     ym = o[i, 1] + mid * d[i, 1]
                     zm = o[i, 2] + mid * d[i, 2]
-                    km = _cell_index(xm, ym, zm, origin, inv_cell, dims, keys)
-                    fm = _field_at(xm, ym, zm, km, start, members, centres, radii, sigmas) if km >= 0 else 0.0
+                    km = _cell_index(xm, ym, zm, index)
+                    fm = _field_at(xm, ym, zm, km, index, balls) if km >= 0 else 0.0
                     if fm >= tau:
                         hi = mid
                     else:

@@ -11,6 +11,8 @@ frame` (the demo frame's shade stage) and `--only flood` (flood/interface).
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
 from ..conventions import RAY_OFFSET_FACTOR
@@ -19,19 +21,35 @@ from ..jit import numba
 _OFFSET = np.float32(RAY_OFFSET_FACTOR)
 
 
-def sky_constants(sky, up) -> tuple:
-    """The arguments of `_sky_one` for a `Sky` and the scene's up (3,): float32 colours and
-    directions, and the sun disk's cos(angular radius) as float64 (as `Sky.radiance` forms it)."""
+# --- the kernels' structured arguments (namedtuples of arrays and scalars, which numba reads as
+# tuples: unpacked on entry, the loops compile as with separate arguments) ----------------------
+SkyConstants = namedtuple("SkyConstants", "up zen hor gnd sun cos_r sun_rgb")
+"""A `Sky` as its kernels read it: the scene's up, the zenith, horizon and ground colours, the
+sun's direction (3,) float32, the sun disk's cos(angular radius) float64 and its irradiance
+(3,) float32."""
+ShadeHits = namedtuple("ShadeHits", "face normal dirs points known")
+"""The rays' hits: face (N,) int (< 0: a miss), normal, dirs, points (N, 3) float32, known (N,)
+bool (or 0 rows: none) for rays whose radiance the caller already has."""
+ShadeLight = namedtuple("ShadeLight", "face_albedo sun sky_avg ground offset")
+"""Lambert's light: face_albedo (F, 3), the sun's direction, the sky's mean and the ground's
+colour (3,) float32 (the hemispherical ambient), and the shadow rays' offset factor float32."""
+
+
+def sky_constants(sky, up) -> SkyConstants:
+    """`SkyConstants` for a `Sky` and the scene's up (3,): float32 colours and directions, and
+    the sun disk's cos(angular radius) as float64 (as `Sky.radiance` forms it)."""
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
     cos_r = float(np.cos(np.radians(sky.sun.angular_radius_deg)))
-    return (f32(up), f32(sky.zenith), f32(sky.horizon), f32(sky.ground), f32(sky.sun.dir), cos_r,
-            f32(sky.sun.irradiance))
+    return SkyConstants(f32(up), f32(sky.zenith), f32(sky.horizon), f32(sky.ground), f32(sky.sun.dir), cos_r,
+                        f32(sky.sun.irradiance))
 
 
 @numba.njit(cache=True, inline="always")
-def _sky_one(dx, dy, dz, up, zen, hor, gnd, sun, cos_r, sun_rgb, out, i):
-    """`Sky.radiance` of one unit direction into out[i]: the same float32 gradient and ground
-    blend, and the sun disk in float64 like numpy's promotion by the float64 cos_r."""
+def _sky_one(dx, dy, dz, sky, out, i):
+    """`Sky.radiance` of one unit direction into out[i] (sky: `SkyConstants`): the same float32
+    gradient and ground blend, and the sun disk in float64 like numpy's promotion by the float64
+    cos_r."""
+    up, zen, hor, gnd, sun, cos_r, sun_rgb = sky
     e = dx * up[0] + dy * up[1] + dz * up[2]  # sine of the elevation
     a = np.sqrt(min(max(e, np.float32(0.0)), np.float32(1.0)))
     below = min(max(-e * np.float32(8.0), np.float32(0.0)), np.float32(1.0))
@@ -52,25 +70,29 @@ def _sky_one(dx, dy, dz, up, zen, hor, gnd, sun, cos_r, sun_rgb, out, i):
 
 
 @numba.njit(parallel=True, cache=True)
-def sky_radiance(dirs, up, zen, hor, gnd, sun, cos_r, sun_rgb, out):
-    """`Sky.radiance` for unit dirs (N, 3) float32 -> out (N, 3) float32."""
+def sky_radiance(dirs, sky, out):
+    """`Sky.radiance` for unit dirs (N, 3) float32 and sky `SkyConstants` -> out (N, 3) float32."""
     for i in numba.prange(dirs.shape[0]):
-        _sky_one(dirs[i, 0], dirs[i, 1], dirs[i, 2], up, zen, hor, gnd, sun, cos_r, sun_rgb, out, i)
+        _sky_one(dirs[i, 0], dirs[i, 1], dirs[i, 2], sky, out, i)
 
 
 @numba.njit(parallel=True, cache=True)
-def lambert_prep(face, normal, dirs, points, known, face_albedo, sun, sky_avg, ground, offset,
-                 up, zen, hor, gnd, sky_sun, cos_r, sun_rgb, cos_out, base_out, org_out):
-    """Per ray: n.l (of the facing normal), albedo x ambient, and the shadow ray's origin
-    (spawn_ray); the sky for a miss (face < 0); nothing for a ray marked `known` (N,) bool (or
-    a 0-length array: none). Rays that need no shadow ray get cos_out = -1."""
+def lambert_prep(hits, light, sky, cos_out, base_out, org_out):
+    """Per ray (`ShadeHits`): n.l (of the facing normal), albedo x ambient (`ShadeLight`), and
+    the shadow ray's origin (spawn_ray); the sky (`SkyConstants`) for a miss (face < 0); nothing
+    for a ray marked `known`. Into cos_out (N,) (-1: no shadow ray), base_out (N, 3) and org_out
+    (N, 3), float32: outputs stay separate arguments (`jit`: numba 0.68 drops a parallel loop's
+    writes into arrays unpacked from a tuple)."""
+    face, normal, dirs, points, known = hits
+    face_albedo, sun, sky_avg, ground, offset = light
+    up = sky.up
     has_known = known.shape[0] > 0
     for i in numba.prange(face.shape[0]):
         if has_known and known[i]:  # the caller's radiance stands
             cos_out[i] = np.float32(-1.0)
             continue
         if face[i] < 0:  # a miss sees the sky, and casts no shadow ray
-            _sky_one(dirs[i, 0], dirs[i, 1], dirs[i, 2], up, zen, hor, gnd, sky_sun, cos_r, sun_rgb, base_out, i)
+            _sky_one(dirs[i, 0], dirs[i, 1], dirs[i, 2], sky, base_out, i)
             cos_out[i] = np.float32(-1.0)
             continue
         s = normal[i, 0] * dirs[i, 0] + normal[i, 1] * dirs[i, 1] + normal[i, 2] * dirs[i, 2]

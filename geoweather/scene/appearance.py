@@ -53,7 +53,8 @@ class MeshAppearance:
         """`lambert` in two fused passes around the Embree shadow rays (same arithmetic), with
         the sky (`Sky.radiance`) where a ray missed, and rays marked `known` (N,) bool left as
         `out` (N, 3) float32 holds them (radiance the caller already has). -> out."""
-        from ._shade_kernels import _OFFSET, lambert_finish, lambert_prep, shadow_origins, sky_constants
+        from ._shade_kernels import (_OFFSET, ShadeHits, ShadeLight, lambert_finish, lambert_prep,
+                                     shadow_origins, sky_constants)
 
         sky = tracer.scene.sky
         n = len(hits)
@@ -63,9 +64,9 @@ class MeshAppearance:
         org = np.empty((n, 3), f32)
         sky_avg = (0.5 * (np.asarray(sky.zenith, f32) + np.asarray(sky.horizon, f32))).astype(f32)
         known = np.zeros(0, np.bool_) if known is None else np.ascontiguousarray(known, np.bool_)
-        lambert_prep(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, known, self.face_albedo,
-                     sky.sun.dir, sky_avg, np.asarray(sky.ground, f32), _OFFSET, *sky_constants(sky, tracer.scene.up),
-                     cos, out, org)
+        lambert_prep(ShadeHits(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, known),
+                     ShadeLight(self.face_albedo, sky.sun.dir, sky_avg, np.asarray(sky.ground, f32), _OFFSET),
+                     sky_constants(sky, tracer.scene.up), cos, out, org)
         idx = np.flatnonzero(cos > 0)  # only surfaces facing the sun cast shadow rays
         if len(idx):
             o_sh = np.empty((len(idx), 3), f32)

@@ -68,7 +68,7 @@ class Sky:
 
         dirs = np.ascontiguousarray(dirs, np.float32)
         out = np.empty((len(dirs), 3), np.float32)
-        sky_radiance(dirs, *sky_constants(self, up), out)
+        sky_radiance(dirs, sky_constants(self, up), out)
         return out
 
     def ambient(self, normals: np.ndarray, up: np.ndarray) -> np.ndarray:

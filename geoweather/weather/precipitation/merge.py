@@ -18,6 +18,7 @@ reference); `geoweather bench --only rain` (rows rain/merge_far/*) gives time ag
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,13 +95,27 @@ def _energy(cov2: np.ndarray, opacity: np.ndarray) -> np.ndarray:
 
 
 # --- the fast path: keys and energies in one parallel pass, groups in a dense grid ---------------
+# --- the member kernel's structured arguments (namedtuples of arrays and scalars, which numba
+# reads as tuples: unpacked on entry, the loop compiles as with separate arguments) -------------
+SplatArrays = namedtuple("SplatArrays", "pos scales quats opac")
+"""The particles (`ParticleSplats`): positions, scales (N, 3), quats (N, 4) wxyz, opacity (N,), float64."""
+MergeView = namedtuple("MergeView", "w2c fx fy cx cy width height")
+"""The camera: w2c (3, 4) or (4, 4) float64, intrinsics fx, fy, cx, cy (float), width, height (int)."""
+MergeGrid = namedtuple("MergeGrid", "beyond cell log_step dil")
+"""How particles are grouped: beyond (camera z, m), the screen cell (px), log(1 + depth_ratio)
+the depth bin, and the footprint's dilation (px^2)."""
+
+
 @numba.njit(parallel=True, cache=True)
-def _member_kernel(pos, scales, quats, opac, w2c, fx, fy, cx, cy, width, height, beyond, cell, log_step, dil, keys,
-                   energy, mom):
-    """Per particle: cell key (kx, ky, kz), or kx = -1 << 62 when not beyond `beyond` or not
-    centred on the image (within a cell of it: off-image particles are not merged); its
-    energy; and its moments relative to the camera centre, mom (N, 9): p (3), cov3 + p p^T
-    (xx, xy, xz, yy, yz, zz), world axes."""
+def _member_kernel(splats, view, grid, keys, energy, mom):
+    """Per particle (`SplatArrays`) under `MergeView` and `MergeGrid`, into keys (N, 3) int64,
+    energy (N,) and mom (N, 9) float64 (outputs stay separate arguments: `jit`): cell key (kx, ky, kz), or kx = -1 << 62 when not beyond `beyond` or not centred on the image
+    (within a cell of it: off-image particles are not merged); its energy; and its moments
+    relative to the camera centre, mom (N, 9): p (3), cov3 + p p^T (xx, xy, xz, yy, yz, zz),
+    world axes."""
+    pos, scales, quats, opac = splats
+    w2c, fx, fy, cx, cy, width, height = view
+    beyond, cell, log_step, dil = grid
     n = pos.shape[0]
     ox = -(w2c[0, 0] * w2c[0, 3] + w2c[1, 0] * w2c[1, 3] + w2c[2, 0] * w2c[2, 3])
     oy = -(w2c[0, 1] * w2c[0, 3] + w2c[1, 1] * w2c[1, 3] + w2c[2, 1] * w2c[2, 3])
@@ -250,10 +265,11 @@ def merge_far(splats: ParticleSplats, camera, *, beyond_m: float, cell_px: float
     keys = np.empty((n, 3), np.int64)
     energy = np.zeros(n)
     mom = np.empty((n, 9))
-    _member_kernel(f64(splats.positions), f64(splats.scales), f64(splats.quats), f64(splats.opacity), w2c,
-                   float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy), int(camera.width),
-                   int(camera.height), float(beyond_m),
-                   float(cell_px), math.log1p(depth_ratio), float(dilation_px2), keys, energy, mom)
+    _member_kernel(SplatArrays(f64(splats.positions), f64(splats.scales), f64(splats.quats), f64(splats.opacity)),
+                   MergeView(w2c, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                             int(camera.width), int(camera.height)),
+                   MergeGrid(float(beyond_m), float(cell_px), math.log1p(depth_ratio), float(dilation_px2)),
+                   keys, energy, mom)
     far = np.flatnonzero(keys[:, 0] != -(1 << 62))
     if len(far) < 2:
         return splats, none

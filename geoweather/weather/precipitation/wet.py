@@ -8,6 +8,7 @@ height grid) and reflect like flat water.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 
 from ...jit import numba
@@ -190,10 +191,28 @@ def _label_luts() -> tuple[np.ndarray, np.ndarray]:
     return wettable, ground
 
 
+# --- the wet kernel's structured arguments (namedtuples of arrays and scalars, which numba reads
+# as tuples: unpacked on entry, the loop compiles as with separate arguments) --------------------
+WetHits = namedtuple("WetHits", "normals dirs points hit labels")
+"""The rays' hits: normals, dirs, points (N, 3) float32, hit (N,) bool, labels (N,) uint8."""
+WetRules = namedtuple("WetRules", "wettable ground up wetness film_gloss min_gloss min_up f0")
+"""What may hold water and how it mirrors: wettable, ground (256,) bool by class (`_label_luts`),
+up (3,) float64, and the scalars `wetness`, `WET_FILM_GLOSS`, `MIN_GLOSS`, `WET_MIN_UP`, `WATER_F0`."""
+FallGrid = namedtuple("FallGrid", "dist origin cell top fall_dir e1 e2 tol")
+"""`shelter.FallMap` as arrays (dist (0, 0): no shelter map, every film is exposed) and the
+shelter tolerance `SHELTER_TOL_M`."""
+PuddleGrid = namedtuple("PuddleGrid", "depth origin cell e1 e2 min_depth")
+"""`PuddleMap` as arrays (depth (0, 0): no puddles) and `PUDDLE_MIN_DEPTH_M`."""
+
+
 @numba.njit(parallel=True, cache=True)
-def _wet_kernel(normals, dirs, points, hit, labels, wettable, ground, up, wetness, film_gloss, min_gloss, min_up, f0,
-                fm_dist, fm_origin, fm_cell, fm_top, fm_dir, fm_e1, fm_e2, fm_tol,
-                pm_depth, pm_origin, pm_cell, pm_e1, pm_e2, pm_min_depth):
+def _wet_kernel(hits, rules, fall, pud):
+    """Per ray (`WetHits`): wet, gloss, mirror normal, puddle (`WetWeights`'s fields) under
+    `WetRules`, the rain's `FallGrid` and the `PuddleGrid`."""
+    normals, dirs, points, hit, labels = hits
+    wettable, ground, up, wetness, film_gloss, min_gloss, min_up, f0 = rules
+    fm_dist, fm_origin, fm_cell, fm_top, fm_dir, fm_e1, fm_e2, fm_tol = fall
+    pm_depth, pm_origin, pm_cell, pm_e1, pm_e2, pm_min_depth = pud
     n = dirs.shape[0]
     wet = np.zeros(n, np.float32)
     gloss = np.zeros(n, np.float32)
@@ -261,17 +280,19 @@ def wet_weights(normals: np.ndarray, dirs: np.ndarray, points: np.ndarray, hit: 
     v0 = np.zeros(3)
     fm = fall_map
     pm = puddle_map
-    w, g, m, pud = _wet_kernel(
-        f32(normals), f32(dirs), f32(points), np.ascontiguousarray(hit, dtype=np.bool_),
-        np.ascontiguousarray(labels, dtype=np.uint8), *_label_luts(), f64(up), float(wetness), WET_FILM_GLOSS,
-        MIN_GLOSS, WET_MIN_UP, WATER_F0,
-        none2 if fm is None else f32(fm.dist), np.zeros(2) if fm is None else f64(fm.origin),
-        1.0 if fm is None else float(fm.cell_m), 0.0 if fm is None else float(fm.top),
-        v0 if fm is None else f64(fm.fall_dir), v0 if fm is None else f64(fm.e1), v0 if fm is None else f64(fm.e2),
-        SHELTER_TOL_M,
-        none2 if pm is None else f32(pm.depth), np.zeros(2) if pm is None else f64(pm.origin),
-        1.0 if pm is None else float(pm.cell_m), v0 if pm is None else f64(pm.e1), v0 if pm is None else f64(pm.e2),
-        PUDDLE_MIN_DEPTH_M)
+    hits = WetHits(f32(normals), f32(dirs), f32(points), np.ascontiguousarray(hit, dtype=np.bool_),
+                   np.ascontiguousarray(labels, dtype=np.uint8))
+    rules = WetRules(*_label_luts(), f64(up), float(wetness), WET_FILM_GLOSS, MIN_GLOSS, WET_MIN_UP, WATER_F0)
+    if fm is None:
+        fall = FallGrid(none2, np.zeros(2), 1.0, 0.0, v0, v0, v0, SHELTER_TOL_M)
+    else:
+        fall = FallGrid(f32(fm.dist), f64(fm.origin), float(fm.cell_m), float(fm.top), f64(fm.fall_dir), f64(fm.e1),
+                        f64(fm.e2), SHELTER_TOL_M)
+    if pm is None:
+        puddles = PuddleGrid(none2, np.zeros(2), 1.0, v0, v0, PUDDLE_MIN_DEPTH_M)
+    else:
+        puddles = PuddleGrid(f32(pm.depth), f64(pm.origin), float(pm.cell_m), f64(pm.e1), f64(pm.e2), PUDDLE_MIN_DEPTH_M)
+    w, g, m, pud = _wet_kernel(hits, rules, fall, puddles)
     return WetWeights(w, g, m, pud)
 
 
