@@ -8,11 +8,14 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from ..cameras import Camera
 from ..config import ConfigError
 from ..io.atomic import atomic_write_bytes
+from ..io.images import read_rgb
 from ..scene import Scene
-from ..weather.base import WeatherConfig
+from ..weather.base import WeatherConfig, WeatherLayer
 from .tracer import Tracer
 
 
@@ -23,7 +26,7 @@ def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Ca
         if not isinstance(w, WeatherConfig):
             raise ConfigError(f"weather: expected a weather config such as gw.Fog(...), got {type(w).__name__}")
         t0 = time.perf_counter()
-        layer = w.prepare(scene, cameras, seed=seed)
+        layer = prepare_layer(w, scene, cameras, seed=seed)
         write_files(layer.exports())
         layers.append(layer)
         timings[f"prepare:{w.name}"] = time.perf_counter() - t0
@@ -31,6 +34,21 @@ def prepare(scene: Scene, weather: Sequence[WeatherConfig], cameras: Sequence[Ca
     tracer = Tracer(scene, layers)
     timings["prepare:tracer"] = time.perf_counter() - t0
     return tracer, timings
+
+
+def prepare_layer(w: WeatherConfig, scene: Scene, cameras: Sequence[Camera], *, seed: int = 0) -> WeatherLayer:
+    """One weather prepared, the image files its config reads (`WeatherConfig.images_read`)
+    decoded first and handed to its prepare (weathers read no files)."""
+    paths = w.images_read()
+    if paths:
+        return w.prepare(scene, cameras, seed=seed, images=read_images(paths))
+    return w.prepare(scene, cameras, seed=seed)
+
+
+def read_images(paths: Sequence[str]) -> dict[str, np.ndarray]:
+    """The image files a weather's config reads (`WeatherConfig.images_read`), decoded by io:
+    {path: (H, W, 3) linear float32}. A file that cannot be read is a ConfigError naming it."""
+    return {p: read_rgb(p) for p in paths}
 
 
 def write_files(files: Sequence[tuple[Path, bytes]]) -> list[Path]:

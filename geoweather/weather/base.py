@@ -98,6 +98,12 @@ class WeatherConfig:
 
     name: ClassVar[str] = ""
 
+    def images_read(self) -> tuple[str, ...]:
+        """Paths of the image files this config's `prepare` needs (the snow's style image).
+        Weathers read no files (io/ owns formats): `render.prepare` decodes each and passes
+        them as prepare(..., images={path: (H, W, 3) linear float32}). Default: none."""
+        return ()
+
     def prepare(self, scene: SceneView, cameras: Sequence["Camera"], *, seed: int = 0) -> WeatherLayer:
         raise NotImplementedError
 

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from geoweather.physics.snow_shading import snow_albedo
+from geoweather.render.prepare import prepare_layer
 from geoweather.weather.snow.snow import MAX_DEPTH_PER_RADIUS, SnowLayer
 
 from ..preview import CONTROL_ADAPTERS, ITEM_ADAPTERS, Control, PreviewContext, PreviewItem
@@ -30,7 +31,7 @@ def snow_controls(layer: SnowLayer, *, scene, cameras, seed: int) -> list[Contro
     hi = MAX_DEPTH_PER_RADIUS * cfg.metaball_size_m
 
     def rebuild(v: float) -> SnowLayer:
-        return dataclasses.replace(cfg, depth_m=float(v)).prepare(scene, cameras, seed=seed)
+        return prepare_layer(dataclasses.replace(cfg, depth_m=float(v)), scene, cameras, seed=seed)
 
     return [Control("depth_m", 0.0, hi, cfg.depth_m, rebuild)]
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -135,8 +135,15 @@ class Snow(WeatherConfig):
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
         check_finite("snow.depth_m", self.depth_m)
 
-    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "SnowLayer":
-        return SnowLayer(self, scene, list(cameras), seed=seed)
+    def images_read(self) -> tuple[str, ...]:
+        """The style image, when the restyle uses one (`render.prepare` decodes it)."""
+        return (self.style,) if self.style not in PRESETS and self.style_strength > 0 else ()
+
+    def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0,
+                images: Mapping[str, np.ndarray] | None = None) -> "SnowLayer":
+        """images: {path: (H, W, 3) linear float32} holding `images_read()` (`render.prepare`
+        passes them; prepared directly with a preset style, none are needed)."""
+        return SnowLayer(self, scene, list(cameras), seed=seed, images=images)
 
 
 def source_frame_path(path: Path) -> Path:
@@ -177,13 +184,15 @@ class Restyle:
         return self.ratio_of(np.asarray(tracer.scene.appearance.albedo(hits.take(sel)), np.float32))
 
 
-def style_stats(style: str) -> LabStats:
-    """A preset name or the path of a style image (sRGB file) -> its l-alpha-beta statistics."""
+def style_stats(style: str, images: Mapping[str, np.ndarray] | None = None) -> LabStats:
+    """A preset name, or the path of a style image decoded in images {path: (H, W, 3) linear
+    float32} (`Snow.images_read`; `render.prepare` decodes it) -> its l-alpha-beta statistics."""
     if style in PRESETS:
         return PRESETS[style]
-    from ...io.images import read_rgb
-
-    return LabStats.of(read_rgb(style))
+    if images is None or style not in images:
+        raise ConfigError(f"snow.style: the style image {style!r} is decoded by render.prepare (gw.prepare, "
+                          "simulate); preparing Snow directly, pass images={path: linear rgb}")
+    return LabStats.of(np.asarray(images[style], np.float32))
 
 
 def scene_stats(scene, rng: np.random.Generator) -> LabStats:
@@ -199,7 +208,7 @@ def scene_stats(scene, rng: np.random.Generator) -> LabStats:
 class SnowLayer(WeatherLayer):
     """A scene's prepared snow: the cover mesh and its baked shading, the restyle, the painting."""
 
-    def __init__(self, config: Snow, scene, cameras, *, seed: int = 0):
+    def __init__(self, config: Snow, scene, cameras, *, seed: int = 0, images: Mapping[str, np.ndarray] | None = None):
         self.config = config
         self.name = config.name
         self.scene = scene
@@ -214,7 +223,7 @@ class SnowLayer(WeatherLayer):
             return
         rng = np.random.default_rng([seed, 4, 1])
         if config.style_strength > 0:
-            self.restyle = Restyle(scene, scene_stats(scene, rng), style_stats(config.style), config.style_strength)
+            self.restyle = Restyle(scene, scene_stats(scene, rng), style_stats(config.style, images), config.style_strength)
         albedo_fn = (lambda hits, a: self.restyle.albedo(a)) if self.restyle is not None else None
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn)
         self.up = np.asarray(scene.up, np.float32)

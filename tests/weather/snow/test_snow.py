@@ -330,12 +330,73 @@ def test_style_image_sets_the_restyle_target(tmp_path):
     img[:, 4:] = (128, 128, 128)
     path = tmp_path / "style.png"
     cv2.imwrite(str(path), img)
-    got = style_stats(str(path))
     from geoweather.io.images import read_rgb
+    from geoweather.render.prepare import read_images
 
+    cfg = Snow(style=str(path))  # accepted as a config value
+    assert cfg.images_read() == (str(path),)  # decoded by render.prepare (io), not by the weather
+    got = style_stats(cfg.style, read_images(cfg.images_read()))
     want = LabStats.of(read_rgb(path))
-    np.testing.assert_allclose(got.mean, want.mean) and np.testing.assert_allclose(got.std, want.std)
-    Snow(style=str(path))  # accepted as a config value
+    np.testing.assert_allclose(got.mean, want.mean)
+    np.testing.assert_allclose(got.std, want.std)
+
+
+def test_style_image_not_decoded_fails_naming_the_field(tmp_path):
+    """Snow prepared directly (not through render.prepare) with an image style and no decoded
+    image: a ConfigError naming snow.style, not a file read inside the weather."""
+    import cv2
+
+    from geoweather.weather.snow.snow import style_stats
+
+    path = tmp_path / "style.png"
+    cv2.imwrite(str(path), np.full((4, 4, 3), 90, np.uint8))
+    with pytest.raises(ConfigError, match="snow.style"):
+        style_stats(str(path))
+    with pytest.raises(ConfigError, match="snow.style"):
+        style_stats(str(path), {"other.png": np.zeros((1, 1, 3), np.float32)})
+
+
+def test_preset_style_or_no_restyle_reads_no_image(tmp_path):
+    import cv2
+
+    path = tmp_path / "style.png"
+    cv2.imwrite(str(path), np.full((4, 4, 3), 90, np.uint8))
+    assert Snow().images_read() == ()
+    assert Snow(style=str(path), style_strength=0.0).images_read() == ()
+
+
+def test_prepare_layer_hands_the_decoded_images_to_prepare(tmp_path):
+    """render.prepare decodes what a config's images_read names and passes it as images=; a file
+    it cannot read is a ConfigError naming that file."""
+    import cv2
+
+    from geoweather.io.images import read_rgb
+    from geoweather.render.prepare import prepare_layer
+    from geoweather.weather.base import WeatherConfig, WeatherLayer
+
+    good = tmp_path / "a.png"
+    cv2.imwrite(str(good), np.full((3, 5, 3), (10, 200, 90), np.uint8))
+    seen = {}
+
+    class Reads(WeatherConfig):
+        name = "reads"
+
+        def __init__(self, paths):
+            self.paths = paths
+
+        def images_read(self):
+            return self.paths
+
+        def prepare(self, scene, cameras, *, seed=0, images=None):
+            seen.update(images)
+            return WeatherLayer()
+
+    prepare_layer(Reads((str(good),)), None, [])
+    np.testing.assert_array_equal(seen[str(good)], read_rgb(good))
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not an image")
+    with pytest.raises(ConfigError, match="broken.png"):
+        prepare_layer(Reads((str(bad),)), None, [])
 
 
 @pytest.mark.parametrize("k,half_angle_deg", [(8, 15.0), (1, 15.0), (4, 0.0)], ids=["cone", "one_ray", "zero_angle"])
