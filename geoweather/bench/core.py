@@ -48,9 +48,40 @@ def bench_rays(ctx: BenchContext) -> list[BenchResult]:
     return out
 
 
+def recorded_rays(tracer, cam, *, t: float = 0.0) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Every ray batch one frame of `cam` casts, as (kind, origins (N, 3), dirs (N, 3)), kind
+    "intersect" or "occluded" (contiguous copies, ready for the bare backend)."""
+    from ..render.compositor import render_frame
+    from .flood import _RecordingTracer
+
+    rec = _RecordingTracer(tracer)
+    render_frame(rec, cam, t=t)
+    return [(k, np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32)) for k, o, d in rec.calls]
+
+
+def embree_floor_s(caster, calls) -> float:
+    """Wall time of the bare backend (Embree, without geoweather's hit bookkeeping) answering
+    the recorded batches once: the floor of the rays a frame actually casts."""
+    import time
+
+    impl = caster._impl
+    inf = {len(d): np.full(len(d), np.inf, np.float32) for k, _, d in calls if k == "occluded"}
+    t0 = time.perf_counter()
+    for kind, o, d in calls:
+        if kind == "intersect":
+            impl.intersect(o, d)
+        else:
+            impl.occluded(o, d, inf[len(d)])
+    return time.perf_counter() - t0
+
+
 @entry("frame")
 def bench_demo_frame(ctx: BenchContext) -> list[BenchResult]:
-    """The demo frame (street, fog, 640x360) by stage, against the Embree floor of its rays."""
+    """The demo frame (street, fog, 640x360) by stage, against the Embree floor of its rays:
+    every batch the frames cast (recorded: primary and shadow rays, of the same four cameras),
+    re-cast by the bare backend, interleaved with the frames so both see the same load."""
+    import time
+
     from ..render.compositor import render_frame
     from ..render.tracer import Tracer
     from ..weather import Fog
@@ -58,39 +89,34 @@ def bench_demo_frame(ctx: BenchContext) -> list[BenchResult]:
     scene = ctx.street
     cams = ctx.demo_cameras(8)
     tracer = Tracer(scene, [Fog(visibility_m=80).prepare(scene, cams)])
+    frame_cams = cams[::2]
+    calls = [recorded_rays(tracer, c) for c in frame_cams]
     frames = []
 
     def run():
         frames.clear()
-        for c in cams[::2]:
+        t0 = time.perf_counter()
+        for c in frame_cams:
             frames.append(render_frame(tracer, c))
+        return time.perf_counter() - t0
 
-    t, _ = median_time(run, max(2, ctx.repeats // 2))
-    per_frame = t / len(frames)
+    run()  # warm
+    embree_floor_s(tracer.caster, [b for c in calls for b in c])
+    t_frames, t_floor = [], []
+    for _ in range(max(2, ctx.repeats // 2)):
+        t_frames.append(run())
+        t_floor.append(sum(embree_floor_s(tracer.caster, c) for c in calls))
+    per_frame = float(np.median(t_frames)) / len(frame_cams)
+    floor = float(np.median(t_floor)) / len(frame_cams)
     stages = {k: float(np.median([f.timings[k] for f in frames])) for k in frames[0].timings}
-    # The Embree floor: this frame's rays (primary + shadow) at the rates measured just now.
-    cam = cams[2]
-    o, d = cam.rays()
-    d = d.reshape(-1, 3)
-    # Raw Embree calls (the backend, without geoweather's bookkeeping) are the floor.
-    impl = scene.caster._impl
-    ob = np.ascontiguousarray(np.broadcast_to(o, d.shape))
-    t_prim, _ = median_time(lambda: impl.intersect(ob, d), ctx.repeats)
-    hits = scene.caster.intersect(o, d)
-    from ..scene.appearance import facing
-
-    nrm = facing(hits.normal, d)
-    lit = hits.hit & (np.einsum("ij,j->i", nrm, scene.sky.sun.dir) > 0)
-    so = spawn_ray(hits.point[lit], nrm[lit], np.broadcast_to(scene.sky.sun.dir, (int(lit.sum()), 3)))
-    sd = np.ascontiguousarray(np.broadcast_to(scene.sky.sun.dir, so.shape))
-    t_shadow, _ = median_time(lambda: impl.occluded(so, sd, np.full(len(so), np.inf, np.float32)), ctx.repeats)
-    floor = t_prim + t_shadow
+    per_kind = {k: int(sum(len(d) for c in calls for kind, _, d in c if kind == k)) // len(calls)
+                for k in ("intersect", "occluded")}
     return [BenchResult(f"frame/demo_fog_{ctx.width}x{ctx.height}", per_frame, None, "", "Embree floor (primary + shadow rays)", {
         "fps": 1.0 / per_frame,
         "stages_ms": {k: v * 1e3 for k, v in stages.items()},
         "embree_floor_ms": floor * 1e3,
         "frame_over_floor": per_frame / floor,
-        "rays": {"primary": len(d), "shadow": int(lit.sum())},
+        "rays": {"primary": per_kind["intersect"], "shadow": per_kind["occluded"], "cameras": len(frame_cams)},
     })]
 
 

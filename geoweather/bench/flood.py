@@ -46,6 +46,9 @@ class _RecordingTracer:
     def _shade_hits(self, origins, dirs, hits):
         return type(self._t)._shade_hits(self, origins, dirs, hits)
 
+    def shade_primary(self, camera, origins, dirs, hits):  # the primary hits' shadow rays are cast here
+        return type(self._t).shade_primary(self, camera, origins, dirs, hits)
+
     def radiance(self, origins, dirs, *, tmax=np.inf):
         return type(self._t).radiance(self, origins, dirs, tmax=tmax)
 
