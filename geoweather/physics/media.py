@@ -206,10 +206,11 @@ def _layer_tu(z0, d, dist, sigma, top_m, far_m):
 @numba.njit(parallel=True, cache=True)
 def _layer_blend_kernel(radiance, oz, oz_stride, dz, dist, sigma, top_m, far_m, color, out):
     """`fog_blend(radiance, optical_depth_layer(...), color)` per ray, fused (`_layer_tu`),
-    float32 blend as `fog_blend`. oz_stride 0: one origin."""
+    float32 blend as `fog_blend`. oz_stride 0: one origin. dz, dist: float32 or float64, any
+    stride (read as float64, exactly what converting them first gave)."""
     n = radiance.shape[0]
     for i in numba.prange(n):
-        t, u = _layer_tu(oz[i * oz_stride], dz[i], dist[i], sigma, top_m, far_m)
+        t, u = _layer_tu(oz[i * oz_stride], np.float64(dz[i]), np.float64(dist[i]), sigma, top_m, far_m)
         for c in range(3):
             out[i, c] = radiance[i, c] * t + color[c] * u
 
@@ -229,10 +230,16 @@ def layer_blend(radiance: np.ndarray, sigma: float, top_m: float, origin_z: np.n
     if oz.shape[0] not in (1, n):
         raise ValueError(f"layer_blend: origin_z has {oz.shape[0]} entries for {n} rays")
     out = np.empty_like(rad)
-    _layer_blend_kernel(rad, oz, 0 if oz.shape[0] == 1 else 1, np.ascontiguousarray(dir_z, dtype=np.float64),
-                        np.ascontiguousarray(dist, dtype=np.float64), float(sigma), float(top_m), float(far_m),
-                        np.ascontiguousarray(color, dtype=np.float32), out)
+    _layer_blend_kernel(rad, oz, 0 if oz.shape[0] == 1 else 1, _float_rows(dir_z), _float_rows(dist), float(sigma),
+                        float(top_m), float(far_m), np.ascontiguousarray(color, dtype=np.float32), out)
     return out
+
+
+def _float_rows(a) -> np.ndarray:
+    """(N,) float32 or float64 as given (a strided view stays one: the kernels read it as
+    float64), anything else as float64; no copy of a camera's dirs[:, 2] or its depths."""
+    a = np.asarray(a).reshape(-1)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
 
 
 @numba.njit(cache=True)

@@ -45,6 +45,8 @@ class Tracer:
             self.extra_starts = []
             self.caster = scene.caster
             self.face_labels = scene.face_labels
+        # face_labels with the sky appended: a miss's face -1 indexes it (`labels_of`, one gather)
+        self._labels_and_sky = np.append(np.asarray(self.face_labels, np.uint8), np.uint8(SKY))
         self.media = [layer.medium for layer in self.layers if layer.medium is not None]
         self.surface_layers = [
             layer for layer in self.layers if type(layer).shade_surface is not WeatherLayer.shade_surface
@@ -58,7 +60,12 @@ class Tracer:
         return self.caster.occluded(origins, dirs, tmax=tmax)
 
     def labels_of(self, hits: Hits) -> np.ndarray:
-        """(N,) uint8 class of each hit; sky for misses."""
+        """(N,) uint8 class of each hit; sky for misses (face -1, `Hits`: the appended sky entry;
+        an empty scene has only that). `labels_of_reference` is its definition."""
+        return self._labels_and_sky.take(hits.face)
+
+    def labels_of_reference(self, hits: Hits) -> np.ndarray:
+        """`labels_of` by masks: each hit's face label, sky where face < 0."""
         if len(self.face_labels) == 0:  # an empty scene: everything is sky
             return np.full(len(hits), SKY, np.uint8)
         lab = self.face_labels[np.where(hits.hit, hits.face, 0)]
