@@ -134,6 +134,19 @@ def test_layer_blend_equals_reference(far_m, sigma):
     np.testing.assert_allclose(one, ref1, rtol=0, atol=1e-6)
 
 
+def test_layer_blend_reads_float32_strided_rays_as_their_float64_copies():
+    """A camera's dirs[:, 2] (a float32 strided view) and float32 depths go in as they are:
+    bit for bit what converting them to contiguous float64 first gives."""
+    rad, oz, dz, dist = _layer_rays()
+    dirs = np.stack([np.zeros_like(dz), np.zeros_like(dz), dz], 1).astype(np.float32)
+    d32 = dist.astype(np.float32)
+    color = np.array([0.5, 0.6, 0.7], np.float32)
+    got = layer_blend(rad, 2e-3, 1500.0, oz[:1], dirs[:, 2], d32, color, 5000.0)
+    want = layer_blend(rad, 2e-3, 1500.0, oz[:1], np.ascontiguousarray(dirs[:, 2], np.float64),
+                       d32.astype(np.float64), color, 5000.0)
+    np.testing.assert_array_equal(got, want)
+
+
 def test_layer_blend_zero_density_is_exactly_transparent_even_to_infinity():
     rad, oz, dz, dist = _layer_rays(200)
     np.testing.assert_array_equal(layer_blend(rad, 0.0, 1500.0, oz, dz, dist, np.ones(3)), rad)

@@ -1,0 +1,67 @@
+"""The tracer's own answers, against their plain definitions."""
+import numpy as np
+
+from geoweather.contracts import ExtraGeometry
+from geoweather.conventions import LABELS
+from geoweather.render.tracer import Tracer
+from geoweather.rays import Hits
+from geoweather.weather.base import WeatherLayer
+
+
+class _Slab(WeatherLayer):
+    """A layer adding one labelled quad above the scene (extra geometry: labels past the scene's faces)."""
+
+    name = "slab"
+
+    def geometry(self):
+        v = np.array([[-5, -5, 3.0], [5, -5, 3.0], [5, 5, 3.0], [-5, 5, 3.0]], np.float32)
+        return [ExtraGeometry("slab", v, np.array([[0, 1, 2], [0, 2, 3]]), LABELS["water"],
+                              shade=lambda tracer, o, d, hits: np.ones((len(hits), 3), np.float32))]
+
+
+def _fan(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.array([0.3, -0.2, 1.5], np.float32), d
+
+
+def test_labels_of_is_its_reference_on_hits_and_misses(street):
+    tracer = Tracer(street, [])
+    o, d = _fan()
+    hits = tracer.intersect(o, d)
+    assert hits.hit.any() and (~hits.hit).any()  # both cases present
+    got = tracer.labels_of(hits)
+    np.testing.assert_array_equal(got, tracer.labels_of_reference(hits))
+    assert got.dtype == np.uint8 and (got[~hits.hit] == LABELS["sky"]).all()
+
+
+def test_labels_of_extra_geometry_is_its_reference(street):
+    tracer = Tracer(street, [_Slab()])
+    o, d = _fan(seed=1)
+    hits = tracer.intersect(o, d)
+    assert (hits.face >= street.n_faces).any()  # some rays end on the slab
+    np.testing.assert_array_equal(tracer.labels_of(hits), tracer.labels_of_reference(hits))
+
+
+def test_labels_of_no_rays_and_all_misses():
+    """Zero rays: an empty uint8 array; hits that all missed (face -1): sky everywhere."""
+    from geoweather.scene.sources import load_scene
+
+    tracer = Tracer(load_scene("synthetic:plane"), [])
+    none = Hits(np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, 2), np.float32),
+                np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
+    assert tracer.labels_of(none).shape == (0,) and tracer.labels_of(none).dtype == np.uint8
+    miss = Hits(np.full(5, np.inf, np.float32), np.full(5, -1, np.int64), np.zeros((5, 2), np.float32),
+                np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32))
+    np.testing.assert_array_equal(tracer.labels_of(miss), np.full(5, LABELS["sky"], np.uint8))
+
+
+def test_labels_of_an_empty_scene_is_all_sky():
+    from geoweather.scene.sources import load_scene
+
+    tracer = Tracer(load_scene("synthetic:empty"), [])
+    o, d = _fan(50)
+    hits = tracer.intersect(o, d)
+    np.testing.assert_array_equal(tracer.labels_of(hits), np.full(50, LABELS["sky"], np.uint8))
+    np.testing.assert_array_equal(tracer.labels_of(hits), tracer.labels_of_reference(hits))
