@@ -77,12 +77,13 @@ def sky_radiance(dirs, sky, out):
 
 
 @numba.njit(parallel=True, cache=True)
-def lambert_prep(hits, light, sky, cos_out, base_out):
-    """Per ray (`ShadeHits`): n.l (of the facing normal) and albedo x ambient (`ShadeLight`);
-    the sky (`SkyConstants`) for a miss (face < 0); nothing for a ray marked `known`. Into
-    cos_out (N,) (-1: no shadow ray) and base_out (N, 3), float32: outputs stay separate
-    arguments (`jit`: numba 0.68 drops a parallel loop's writes into arrays unpacked from a
-    tuple). The shadow rays' origins are `shadow_origins`', for the rays facing the sun only."""
+def lambert_prep(hits, light, sky, offset, cos_out, base_out, org_out):
+    """Per ray (`ShadeHits`): n.l (of the facing normal), albedo x ambient (`ShadeLight`), and
+    the shadow ray's origin (spawn_ray, offset factor `offset`); the sky (`SkyConstants`) for a
+    miss (face < 0); nothing for a ray marked `known`. Into cos_out (N,) (-1: no shadow ray),
+    base_out (N, 3) and org_out (N, 3), float32: outputs stay separate arguments (`jit`: numba
+    0.68 drops a parallel loop's writes into arrays unpacked from a tuple). (Computing the
+    origins in `shadow_origins` for the sun-facing rays only instead was measured no faster.)"""
     face, normal, dirs, points, known = hits
     face_albedo, sun, sky_avg, ground = light
     up = sky.up
@@ -104,25 +105,20 @@ def lambert_prep(hits, light, sky, cos_out, base_out):
         f = face[i]
         for k in range(3):
             base_out[i, k] = face_albedo[f, k] * (sky_avg[k] * w + ground[k] * (np.float32(1.0) - w))
+        a = max(max(abs(points[i, 0]), abs(points[i, 1])), abs(points[i, 2]))
+        scale = max(a, np.float32(1.0)) * offset
+        side = np.float32(-1.0) if c < 0 else np.float32(1.0)
+        org_out[i, 0] = points[i, 0] + nx * (side * scale)
+        org_out[i, 1] = points[i, 1] + ny * (side * scale)
+        org_out[i, 2] = points[i, 2] + nz * (side * scale)
 
 
 @numba.njit(parallel=True, cache=True)
-def shadow_origins(idx, hits, cos, offset, out):
-    """out (K, 3): the shadow rays' origins (`spawn_ray` off the facing normal, toward the sun's
-    side) of the K rays idx that face the sun (cos from `lambert_prep`), computed for those rays
-    only (no (N, 3) array of origins written for every ray and gathered)."""
-    face, normal, dirs, points, known = hits
+def shadow_origins(idx, org, out):
+    """out (K, 3) <- org[idx]: the shadow rays' origins of the K rays facing the sun."""
     for j in numba.prange(idx.shape[0]):
-        i = idx[j]
-        s = normal[i, 0] * dirs[i, 0] + normal[i, 1] * dirs[i, 1] + normal[i, 2] * dirs[i, 2]
-        flip = np.float32(-1.0) if s > 0 else np.float32(1.0)  # two-sided: face the ray
-        nx, ny, nz = normal[i, 0] * flip, normal[i, 1] * flip, normal[i, 2] * flip
-        a = max(max(abs(points[i, 0]), abs(points[i, 1])), abs(points[i, 2]))
-        scale = max(a, np.float32(1.0)) * offset
-        side = np.float32(-1.0) if cos[i] < 0 else np.float32(1.0)
-        out[j, 0] = points[i, 0] + nx * (side * scale)
-        out[j, 1] = points[i, 1] + ny * (side * scale)
-        out[j, 2] = points[i, 2] + nz * (side * scale)
+        for k in range(3):
+            out[j, k] = org[idx[j], k]
 
 
 @numba.njit(parallel=True, cache=True)

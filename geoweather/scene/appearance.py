@@ -61,15 +61,16 @@ class MeshAppearance:
         f32 = np.float32
         out = np.empty((n, 3), f32) if out is None else out
         cos = np.empty(n, f32)
+        org = np.empty((n, 3), f32)
         sky_avg = (0.5 * (np.asarray(sky.zenith, f32) + np.asarray(sky.horizon, f32))).astype(f32)
         known = np.zeros(0, np.bool_) if known is None else np.ascontiguousarray(known, np.bool_)
         rays = ShadeHits(hits.face, hits.normal, np.ascontiguousarray(dirs, f32), hits.point, known)
         lambert_prep(rays, ShadeLight(self.face_albedo, sky.sun.dir, sky_avg, np.asarray(sky.ground, f32)),
-                     sky_constants(sky, tracer.scene.up), cos, out)
+                     sky_constants(sky, tracer.scene.up), _OFFSET, cos, out, org)
         idx = np.flatnonzero(cos > 0)  # only surfaces facing the sun cast shadow rays
         if len(idx):
             o_sh = np.empty((len(idx), 3), f32)
-            shadow_origins(idx, rays, cos, _OFFSET, o_sh)
+            shadow_origins(idx, org, o_sh)
             occ = tracer.occluded(o_sh, np.broadcast_to(sky.sun.dir, (len(idx), 3)))
             lambert_finish(out, hits.face, self.face_albedo, cos, idx, np.ascontiguousarray(occ, np.bool_),
                            np.asarray(sky.sun.irradiance, f32))
