@@ -9,11 +9,22 @@ wins. workqueue does not allow two Python threads to run parallel kernels at onc
 runs its kernels on the rendering thread only (frame writing uses a second thread, no kernels).
 
 Structured kernel arguments: kernels take namedtuples of arrays and scalars (numba reads them as
-tuples) for their inputs, but their output arrays as separate arguments. numba 0.68.1 silently
-drops a parallel loop's writes into an array unpacked from a tuple argument (`a, b = out`, or
-`out.b[i] = ...`) when the write sits directly in the prange body (found moving
-`metaball_grid._evaluate` to structured arguments: side and attr came back all zero); reads
-through unpacked tuples are unaffected.
+tuples) for their inputs, and their output arrays as separate arguments. numba 0.68.1 can silently
+drop a parallel loop's writes into arrays unpacked from a tuple argument: found moving
+`metaball_grid._evaluate` to structured arguments (side and attr came back all zero), and in
+
+    @njit(parallel=True)
+    def k(p, out):
+        f, s = out
+        for i in prange(p.shape[0]):
+            f[i] = 1.0
+            s[i] = 2.0 * p[i]
+
+    k(np.arange(5.0), (np.zeros(5), np.zeros(5)))  # both arrays stay zero
+
+(the same body inside an inner `for` loop writes). Not every such kernel loses them (the flood's
+`screen_lookup` writes through its `LookupOut`, checked against its reference), which is what makes
+it dangerous: outputs as separate arguments leave no question. Reads through tuples are unaffected.
 """
 from __future__ import annotations
 
