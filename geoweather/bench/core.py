@@ -5,6 +5,7 @@ import numpy as np
 
 from ..physics.media import optical_depth_exponential
 from ..rays import RayCaster, spawn_ray
+from .floor import embree_floor_s, recorded_rays
 from .registry import BenchContext, BenchResult, entry, median_time
 
 
@@ -46,33 +47,6 @@ def bench_rays(ctx: BenchContext) -> list[BenchResult]:
         t_occ, _ = median_time(lambda: rc.occluded(oi, di, tmax=5.0), ctx.repeats)
         out.append(BenchResult(f"rays/{backend}/occlusion", t_occ, None, "", "", {"rays": len(di), "mrays_per_s": len(di) / t_occ / 1e6}))
     return out
-
-
-def recorded_rays(tracer, cam, *, t: float = 0.0) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """Every ray batch one frame of `cam` casts, as (kind, origins (N, 3), dirs (N, 3)), kind
-    "intersect" or "occluded" (contiguous copies, ready for the bare backend)."""
-    from ..render.compositor import render_frame
-    from .flood import _RecordingTracer
-
-    rec = _RecordingTracer(tracer)
-    render_frame(rec, cam, t=t)
-    return [(k, np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32)) for k, o, d in rec.calls]
-
-
-def embree_floor_s(caster, calls) -> float:
-    """Wall time of the bare backend (Embree, without geoweather's hit bookkeeping) answering
-    the recorded batches once: the floor of the rays a frame actually casts."""
-    import time
-
-    impl = caster._impl
-    inf = {len(d): np.full(len(d), np.inf, np.float32) for k, _, d in calls if k == "occluded"}
-    t0 = time.perf_counter()
-    for kind, o, d in calls:
-        if kind == "intersect":
-            impl.intersect(o, d)
-        else:
-            impl.occluded(o, d, inf[len(d)])
-    return time.perf_counter() - t0
 
 
 @entry("frame")

@@ -11,6 +11,7 @@ import numpy as np
 from ..conventions import LABELS
 from ..physics import optics
 from ..rays import spawn_ray
+from .floor import RecordingTracer, embree_floor_s, recorded_rays
 from .registry import BenchContext, BenchResult, entry, median_time
 
 LOBE_SHARPNESS = 1000.0  # the default Flood's lambda
@@ -20,48 +21,6 @@ def _flood(**kw):
     from ..weather import Flood
 
     return Flood(**kw)
-
-
-class _RecordingTracer:
-    """Wraps a Tracer: forwards everything, and keeps a copy of every ray batch it casts."""
-
-    def __init__(self, tracer):
-        self._t = tracer
-        self.calls: list[tuple[str, np.ndarray, np.ndarray]] = []
-
-    def __getattr__(self, name):
-        return getattr(self._t, name)
-
-    def intersect(self, origins, dirs, *, tmax=np.inf):
-        self.calls.append(("intersect", np.array(np.broadcast_to(origins, np.shape(dirs))), np.array(dirs)))
-        return self._t.caster.intersect(origins, dirs, tmax=tmax)
-
-    def occluded(self, origins, dirs, *, tmax=np.inf):
-        self.calls.append(("occluded", np.array(np.broadcast_to(origins, np.shape(dirs))), np.array(dirs)))
-        return self._t.caster.occluded(origins, dirs, tmax=tmax)
-
-    def shade_hits(self, origins, dirs, hits, **kw):
-        return type(self._t).shade_hits(self, origins, dirs, hits, **kw)
-
-    def _shade_hits(self, origins, dirs, hits):
-        return type(self._t)._shade_hits(self, origins, dirs, hits)
-
-    def shade_primary(self, camera, origins, dirs, hits):  # the primary hits' shadow rays are cast here
-        return type(self._t).shade_primary(self, camera, origins, dirs, hits)
-
-    def radiance(self, origins, dirs, *, tmax=np.inf):
-        return type(self._t).radiance(self, origins, dirs, tmax=tmax)
-
-
-def _embree_floor(caster, calls, repeats: int) -> tuple[float, int]:
-    """Median time of re-casting the recorded ray batches with the bare caster; -> (s, rays)."""
-    total, rays = 0.0, 0
-    for kind, o, d in calls:
-        fn = caster.intersect if kind == "intersect" else caster.occluded
-        t, _ = median_time(lambda: fn(o, d), repeats)
-        total += t
-        rays += len(d)
-    return total, rays
 
 
 def _water_points(scene, cam, surface, t: float):
@@ -230,7 +189,7 @@ def _embree_only(caster, calls, repeats: int) -> float | None:
         return None
     from ..rays.kernels import pack_rays
 
-    packed = [(kind, impl._o3c.Tensor(pack_rays(o, d))) for kind, o, d in calls]
+    packed = [(kind, impl._o3c.Tensor(pack_rays(o, d))) for kind, o, d, _ in calls]
     total = 0.0
     for kind, rays in packed:
         fn = impl.scene.cast_rays if kind == "intersect" else impl.scene.test_occlusions
@@ -249,7 +208,7 @@ def interface_against_floor(tracer, cam, *, repeats: int, t: float = 0.0) -> dic
     -> medians in ms, their ratio, the ray count and Embree's own time on the same batches."""
     from ..render.compositor import render_frame
 
-    rec = _RecordingTracer(tracer)
+    rec = RecordingTracer(tracer)
     render_frame(rec, cam, t=t)
     first = next((i for i, c in enumerate(rec.calls) if i > 0 and c[0] == "intersect"), len(rec.calls))
     calls = rec.calls[first:]
@@ -257,8 +216,8 @@ def interface_against_floor(tracer, cam, *, repeats: int, t: float = 0.0) -> dic
 
     def floor():
         t0 = time.perf_counter()
-        for kind, o, d in calls:
-            (caster.intersect if kind == "intersect" else caster.occluded)(o, d)
+        for kind, o, d, m in calls:
+            (caster.intersect if kind == "intersect" else caster.occluded)(o, d, tmax=m)
         return time.perf_counter() - t0
 
     render_frame(tracer, cam, t=t)
@@ -326,10 +285,10 @@ def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
             "stages_ms": {k: v * 1e3 for k, v in stages.items()},
             "prepare_s": t_prep,
         }
-        if not ctx.quick:  # the Embree floor of the whole frame: every recorded ray batch re-cast by the bare caster
-            rec = _RecordingTracer(tracer)
-            render_frame(rec, cams[2], t=0.0)
-            floor_all, rays_all = _embree_floor(tracer.caster, rec.calls, repeats)
+        if not ctx.quick:  # the whole frame's Embree floor: its recorded batches re-cast by the bare backend
+            calls = recorded_rays(tracer, cams[2])
+            floor_all = float(np.median([embree_floor_s(tracer.caster, calls) for _ in range(max(1, repeats))]))
+            rays_all = int(sum(len(c[2]) for c in calls))
             extra.update({
                 "embree_floor_ms": floor_all * 1e3,
                 "frame_over_floor": float(sum(f2.timings.values())) / floor_all,

@@ -27,7 +27,7 @@ both this package and render/; they are re-exported here for weathers' convenien
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -104,7 +104,10 @@ class WeatherConfig:
         them as prepare(..., images={path: (H, W, 3) linear float32}). Default: none."""
         return ()
 
-    def prepare(self, scene: SceneView, cameras: Sequence["Camera"], *, seed: int = 0) -> WeatherLayer:
+    def prepare(self, scene: SceneView, cameras: Sequence["Camera"], *, seed: int = 0,
+                images: Mapping[str, np.ndarray] | None = None) -> WeatherLayer:
+        """images: the decoded `images_read()` files, passed only when that is not empty (so a
+        weather that reads no files may leave the keyword out of its own signature)."""
         raise NotImplementedError
 
 

@@ -25,6 +25,29 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
     assert "over_floor" in format_table(list(rows.values()))
 
 
+def test_recorded_rays_are_the_frames_own_primary_and_shadow_batches():
+    """The floor re-casts what the frame cast: W x H primary rays, then one shadow ray for each
+    primary hit that faces the sun, each batch with the tmax it was cast with."""
+    import numpy as np
+
+    from geoweather.bench.floor import embree_floor_s, recorded_rays
+    from geoweather.bench.registry import BenchContext
+    from geoweather.render.tracer import Tracer
+
+    ctx = BenchContext(quick=True, repeats=1, width=48, height=27)
+    cam = ctx.demo_cameras(8)[2]
+    tracer = Tracer(ctx.street, [])
+    calls = recorded_rays(tracer, cam)
+    kinds = [k for k, *_ in calls]
+    assert kinds[0] == "intersect" and len(calls[0][2]) == 48 * 27
+    o, d = cam.rays()
+    hits = ctx.street.caster.intersect(o, d.reshape(-1, 3))
+    shadow = sum(len(c[2]) for c in calls if c[0] == "occluded")
+    assert 0 < shadow <= int(hits.hit.sum())
+    assert all(np.shape(m) in ((), (len(dd),)) for _, _, dd, m in calls)
+    assert embree_floor_s(tracer.caster, calls) > 0
+
+
 # --- the plumbing: failures kept apart, JSON lines as rows arrive, the report from a recording ---
 def _fake_entries():
     from geoweather.bench.registry import BenchResult

@@ -136,8 +136,9 @@ class Snow(WeatherConfig):
         check_finite("snow.depth_m", self.depth_m)
 
     def images_read(self) -> tuple[str, ...]:
-        """The style image, when the restyle uses one (`render.prepare` decodes it)."""
-        return (self.style,) if self.style not in PRESETS and self.style_strength > 0 else ()
+        """The style image, when the restyle uses one (`render.prepare` decodes it): not for
+        snow of no depth, which is never restyled."""
+        return (self.style,) if self.style not in PRESETS and self.style_strength > 0 and self.depth_m != 0 else ()
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0,
                 images: Mapping[str, np.ndarray] | None = None) -> "SnowLayer":

@@ -363,6 +363,17 @@ def test_preset_style_or_no_restyle_reads_no_image(tmp_path):
     cv2.imwrite(str(path), np.full((4, 4, 3), 90, np.uint8))
     assert Snow().images_read() == ()
     assert Snow(style=str(path), style_strength=0.0).images_read() == ()
+    assert Snow(style=str(path), depth_m=0.0).images_read() == ()  # no snow is never restyled
+
+
+def test_no_snow_with_an_unreadable_style_file_prepares(tmp_path, street):
+    """depth_m = 0 never restyles, so it neither opens nor needs its style file."""
+    from geoweather.render.prepare import prepare_layer
+
+    path = tmp_path / "broken.png"
+    path.write_bytes(b"not an image")
+    layer = prepare_layer(Snow(style=str(path), depth_m=0.0), street, [])
+    assert "no snow" in layer.note
 
 
 def test_prepare_layer_hands_the_decoded_images_to_prepare(tmp_path):
