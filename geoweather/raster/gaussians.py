@@ -37,8 +37,8 @@ import torch
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
 from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
-from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileState, bin_kernel, composite_kernel, finish_kernel, tile_grid,
-                    tile_order)
+from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileSet, TileState, bin_kernel, composite_kernel, empty_set,
+                    finish_kernel, no_layer, tile_grid, tile_order)
 
 
 
@@ -389,30 +389,37 @@ def _project_numba(gaussians: Gaussians, camera: Camera, settings: RasterSetting
                            float(settings.near_m), float(settings.sigma_cutoff), camera.width, camera.height)
 
 
-def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
-                     settings: RasterSettings) -> GaussianImage:
+def particle_footprints(gaussians: Gaussians, camera: Camera, settings: RasterSettings = RasterSettings()):
+    """The particles projected into the tile kernel's terms, by their rules: the sigma_cutoff
+    footprint (cut2 = k^2, tested per pixel), the mean's z as depth (zplane = 0). -> (Footprints,
+    rect (N, 4) int32 inclusive tile x0, y0, x1, y1, on (N,) bool: in front and touching the
+    image). Shared by the particles' own pass and the splat scene's one pass (`raster.splats`)."""
     means2d, cov2d, conics, z, ext, t0, t1, on = _project_numba(gaussians, camera, settings)
     f32 = lambda t: np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32)
-    opac = f32(gaussians.opacities)
-    colors = f32(gaussians.colors)
+    cut2 = np.full(len(z), np.float32(settings.sigma_cutoff**2), np.float32)
+    zplane = np.zeros((len(z), 3), np.float32)
+    fp = Footprints(means2d, conics, ext, z, zplane, f32(gaussians.opacities), f32(gaussians.colors), cut2)
+    return fp, np.concatenate([t0, t1], 1), on
+
+
+def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
+                     settings: RasterSettings) -> GaussianImage:
+    fp, rect, on = particle_footprints(gaussians, camera, settings)
     h, w = camera.height, camera.width
     tiles_x, tiles_y = tile_grid(w, h)
     color_acc = np.zeros((h, w, 3), np.float32)
     trans = np.ones((h, w), np.float32)
     z_acc = np.zeros((h, w), np.float32)
     z_med = np.full((h, w), np.inf, np.float32)
-    rect = np.concatenate([t0, t1], 1)
     # the particles' rules in the shared tile kernel: the sigma_cutoff footprint tested per
     # pixel, no alpha floor, stop after the Gaussian that saturates, the mean's z as depth
-    cut2 = np.full(len(z), np.float32(settings.sigma_cutoff**2), np.float32)
-    zplane = np.zeros((len(z), 3), np.float32)
+    parts = TileSet(fp, TileRules.particles(settings.alpha_max, settings.t_min), scene_z)
     order = tile_order(tiles_x * tiles_y, numba.get_num_threads())
-    for chunk in depth_chunks(z, _pair_counts(t0, t1, on), int(settings.max_pairs)):
+    for chunk in depth_chunks(fp.z, _pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs)):
         # chunks come nearest first, so binning them in order depth-sorts every tile's list
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
-        composite_kernel(BinnedPairs(offsets, ids, order, tiles_x), Footprints(means2d, conics, ext, z, zplane, opac, colors, cut2),
-                         TileRules.particles(settings.alpha_max, settings.t_min), scene_z,
-                         TileState(color_acc, trans, z_acc, z_med))
+        composite_kernel(BinnedPairs(offsets, ids, order, tiles_x), parts, empty_set(parts),
+                         TileState(color_acc, trans, z_acc, z_med), no_layer())
     alpha, depth, _ = finish_kernel(trans, z_acc, z_med, pixel_ray_norms(camera))
     dev, dt = gaussians.means.device, gaussians.means.dtype
 

@@ -38,8 +38,8 @@ from ..config import ConfigError, check_positive, check_range
 from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
-from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, TileRules, TileState, bin_kernel, composite_kernel, finish_kernel,
-                    tile_order)
+from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
+                    composite_kernel, empty_set, finish_kernel, no_layer, tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -51,6 +51,11 @@ beyond its own extent, and the nearest discs of each footprint won the front-to-
 their means' z: the street's corner as 600k Gaussians (1.7 cm discs) at 160x120 had 37% of
 opaque pixels' median depth > 5 cm in front of the true surface, and its fused mesh sat 7 cm
 off (median; bench splat)."""
+
+
+JOINT_SHARE_ROUNDING = 1e-6
+"""In a joint pass the splat's share of a pixel is 1 - T - (the particles' summed weights): two
+float32 sums that differ by up to ~1e-7 where no splat is there; a share at or below this is none."""
 
 
 # --- inputs and outputs -------------------------------------------------------------------------
@@ -411,11 +416,33 @@ def _scene_z(scene_depth, camera: Camera) -> np.ndarray:
     return (d / ray_norms(camera)).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class LayerImage:
+    """The particles of a joint pass (`rasterize_splats(particles=...)`), numpy: color (H, W, 3)
+    premultiplied linear radiance, each particle weighted by the transmittance of everything in
+    front of it, splats included; alpha (H, W) their share of the pixel; depth (H, W) their
+    weighted mean distance along the ray, inf where alpha is 0. The pixel is color + (1 - alpha)
+    x the splat image beside it (composited over its background): the one sort's composite."""
+
+    color: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+
+
 def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
-                     settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> SplatImage:
+                     settings: SplatSettings = SplatSettings(), timings: dict | None = None,
+                     particles=None, particle_settings=None, particle_depth: np.ndarray | None = None):
     """The fast path (numba). scene_depth: optional (H, W) distance along each pixel's ray to
     something opaque in front of the splat (inf where nothing): Gaussians whose camera z is not
-    in front of it are skipped there. timings: optional dict that receives per-stage seconds."""
+    in front of it are skipped there. timings: optional dict that receives per-stage seconds.
+
+    particles: optional `raster.gaussians.Gaussians` (weather particles, linear colour) sorted
+    with the splat's Gaussians in ONE depth order and composited in the same pass, each by its
+    own rules (`raster.tiles`; `particle_settings` a `RasterSettings`, default its defaults),
+    depth-tested against particle_depth (like scene_depth; None: nothing in the way). -> (the
+    splat's `SplatImage`, as seen behind the particles in front of it: rgb and alpha divided by
+    the pixel's share left to it, 1 - layer alpha, and its own median depth; `LayerImage`). With
+    no particles (None) -> the `SplatImage` alone."""
     import time
 
     h, w = camera.height, camera.width
@@ -425,29 +452,69 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
     zsum = np.zeros((h, w), np.float32)
     zmed = np.full((h, w), np.inf, np.float32)
     tm = {} if timings is None else timings
+    joint = particles is not None
     t0 = time.perf_counter()
-    if len(model):  # zero Gaussians: an empty image
+    splat_z = _scene_z(scene_depth, camera)
+    if len(model):
         w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
         means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(
             model.means, model.scales, model.quats, model.opacities, model.sh, w2c, campos,
             np.ascontiguousarray(model.sh_rotation), float(camera.fx), float(camera.fy), float(camera.cx),
             float(camera.cy), lim_x, lim_y, float(settings.dilation_px2), float(settings.near_m),
             float(settings.alpha_min), w, h)
-        t1 = time.perf_counter()
-        vis = np.flatnonzero(on)
-        order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
-        t2 = time.perf_counter()
-        offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
-        t3 = time.perf_counter()
-        # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
-        composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
-                         Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2),
-                         TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min),
-                         _scene_z(scene_depth, camera), TileState(rgb, trans, zsum, zmed))
-        t4 = time.perf_counter()
-        tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
-    alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
-    return SplatImage(rgb, alpha, depth, med)
+        fp = Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2)
+    else:  # zero Gaussians: an empty splat (particles alone, if any)
+        fp = Footprints(np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 2), np.float32),
+                        np.zeros(0, np.float32), np.zeros((0, 3), np.float32), np.zeros(0, np.float32),
+                        np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+        rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
+    # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
+    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
+    second, layer = empty_set(first), no_layer()
+    if joint:
+        from .gaussians import RasterSettings, particle_footprints
+
+        ps = RasterSettings() if particle_settings is None else particle_settings
+        pfp, prect, pon = particle_footprints(particles, camera, ps)
+        # the particles' rules: the sigma_cutoff footprint tested per pixel, stop after
+        second = TileSet(pfp, TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
+        layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
+                           np.ones((h, w), np.float32))
+        z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
+    elif len(model) == 0:
+        alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
+        return SplatImage(rgb, alpha, depth, med)
+    t1 = time.perf_counter()
+    vis = np.flatnonzero(on)
+    order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
+    t2 = time.perf_counter()
+    offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
+    t3 = time.perf_counter()
+    composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
+                     first, second, TileState(rgb, trans, zsum, zmed), layer)
+    t4 = time.perf_counter()
+    tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
+    norms = ray_norms(camera)
+    if not joint:
+        alpha, depth, med = finish_kernel(trans, zsum, zmed, norms)
+        return SplatImage(rgb, alpha, depth, med)
+    return _split_joint(rgb, trans, zsum, zmed, layer, norms)
+
+
+def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> tuple[SplatImage, LayerImage]:
+    """A joint pass's sums -> the splat behind the particle layer and the layer (see
+    `rasterize_splats`): the layer's weight A, the splat's share s = 1 - |T| - A; the splat's
+    rgb / (1 - A), alpha s / (1 - A), expected depth its sum of w z / s."""
+    big_a = layer.weight
+    rest = np.maximum(np.float32(1.0) - big_a, np.float32(1e-30))
+    s = np.float32(1.0) - np.abs(trans) - big_a
+    s = np.where(s > JOINT_SHARE_ROUNDING, s, np.float32(0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(s > 0, zsum / s * norms, np.inf).astype(np.float32)
+        ldepth = np.where(big_a > 0, layer.zsum / big_a * norms, np.inf).astype(np.float32)
+    splat = SplatImage((rgb / rest[..., None]).astype(np.float32), (s / rest).astype(np.float32), depth,
+                       (zmed * norms).astype(np.float32))
+    return splat, LayerImage(layer.rgb, big_a.astype(np.float32), ldepth)
 
 
 def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,

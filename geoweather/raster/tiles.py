@@ -14,6 +14,15 @@ pixel centre (+0.5), w_i = alpha_i T_i, C = sum w_i c_i, depth sum w_i z_i(p) / 
 The state (rgb, trans, zsum, zmed) is carried across calls, so Gaussians rendered in depth
 chunks (nearest chunk first) equal rendered at once; a pixel that stopped has trans < 0 (its
 T kept in -trans).
+
+One pass may hold two sets of Gaussians (`TileSet`: footprints, rules, scene depth each), the
+scene's splats and the weather's particles, in ONE depth order (one sort, one composite, as
+WeatherCity does): ids below the first set's size are its Gaussians, the rest the second's. Both
+share the pixel's transmittance, so a drop in front of one splat and behind another is composited
+between them; each keeps its own rules. With a `LayerState` the second set's colour, weight,
+depth and own transmittance go there instead of into the state, so the caller can keep the two
+apart (the frame composites the particles as a layer, fogged at their own depth), and the first
+set's median depth is where ITS transmittance (T over the layer's) crosses 1/2.
 """
 from __future__ import annotations
 
@@ -111,16 +120,46 @@ class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop
         return cls(False, np.float32(alpha_min), np.float32(alpha_max), np.float32(t_min), True)
 
 
+TileSet = namedtuple("TileSet", "fp rules scene_z")
+"""One set of Gaussians in a pass: its `Footprints`, its `TileRules`, and scene_z (H, W) the
+camera z of the scene it is depth-tested against (a Gaussian at or behind it is skipped there)."""
+LayerState = namedtuple("LayerState", "rgb weight zsum trans")
+"""The second set's own accumulators, (H, W[, 3]) float32 in place: rgb premultiplied colour,
+weight its share of the pixel (sum of its w), zsum sum of w z, trans the product of its (1 - a)
+(1 where it is absent). Zero-sized: no layer, the second set composites into the `TileState`."""
+
+
+def no_layer() -> LayerState:
+    """A zero-sized `LayerState`: every set composites into the `TileState`."""
+    z = np.zeros((0, 0), np.float32)
+    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z)
+
+
+def empty_set(first: TileSet) -> TileSet:
+    """A second set with no Gaussians (a one-set pass), typed as `first` for numba."""
+    fp = first.fp
+    return TileSet(Footprints(*(a[:0] for a in fp)), first.rules, first.scene_z)
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(bins, fp, rules, scene_z, state):
-    """Front-to-back compositing of binned Gaussians (`BinnedPairs`, `Footprints`), one tile per
-    task, into `TileState` in place; Gaussian-outer over each footprint's row spans (each pixel
-    still sees its Gaussians nearest first), by `TileRules`. scene_z (H, W): camera z of the
-    scene (a Gaussian at or behind it is skipped there)."""
+def composite_kernel(bins, first, second, state, layer):
+    """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
+    are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
+    (and the second set into `LayerState` when it is not zero-sized) in place; Gaussian-outer
+    over each footprint's row spans (each pixel still sees its Gaussians nearest first), each by
+    its set's `TileRules`."""
     offsets, ids, order, tiles_x = bins
-    means2d, conics, ext, z, zplane, opac, colors, cut2 = fp
-    cut_test, alpha_min, alpha_max, t_min, stop_before = rules
     rgb, trans, zsum, zmed = state
+    lrgb, lweight, lzsum, ltrans = layer
+    has_layer = lweight.shape[0] > 0
+    # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
+    means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a = first.fp
+    means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b = second.fp
+    cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a = first.rules
+    cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b = second.rules
+    scene_z_a = first.scene_z
+    scene_z_b = second.scene_z
+    n_first = z_a.shape[0]
     height, width = trans.shape
     n_tiles = offsets.shape[0] - 1
     for kk in numba.prange(n_tiles):
@@ -142,6 +181,18 @@ def composite_kernel(bins, fp, rules, scene_z, state):
             if n_done == n_px:
                 break  # every pixel of the tile has stopped
             g = ids[j]
+            in_second = g >= n_first
+            if in_second:
+                g -= n_first
+                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b
+                scene_z = scene_z_b
+            else:
+                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
+                scene_z = scene_z_a
+            to_layer = in_second and has_layer
+            median_own = has_layer and not in_second  # the first set's T is T over the layer's
             mx = means2d[g, 0]
             my = means2d[g, 1]
             ca = conics[g, 0]
@@ -153,6 +204,9 @@ def composite_kernel(bins, fp, rules, scene_z, state):
             gu = zplane[g, 0]
             gv = zplane[g, 1]
             zr = zplane[g, 2]
+            cr = colors[g, 0]
+            cg = colors[g, 1]
+            cbl = colors[g, 2]
             bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
             bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
             by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
@@ -196,12 +250,24 @@ def composite_kernel(bins, fp, rules, scene_z, state):
                     # gives the mean's z exactly (den = 1)
                     den = _ONE - (gu * dx + gv * dy) / zg
                     zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
-                    rgb[yy, xx, 0] += w * colors[g, 0]
-                    rgb[yy, xx, 1] += w * colors[g, 1]
-                    rgb[yy, xx, 2] += w * colors[g, 2]
-                    zsum[yy, xx] += w * zp
-                    if t > _HALF and t_next <= _HALF:
-                        zmed[yy, xx] = zp
+                    if to_layer:
+                        lrgb[yy, xx, 0] += w * cr
+                        lrgb[yy, xx, 1] += w * cg
+                        lrgb[yy, xx, 2] += w * cbl
+                        lweight[yy, xx] += w
+                        lzsum[yy, xx] += w * zp
+                        ltrans[yy, xx] *= _ONE - a
+                    else:
+                        rgb[yy, xx, 0] += w * cr
+                        rgb[yy, xx, 1] += w * cg
+                        rgb[yy, xx, 2] += w * cbl
+                        zsum[yy, xx] += w * zp
+                        if median_own:  # T of the first set alone: the layer's share divided out
+                            ts = t / ltrans[yy, xx]
+                            if ts > _HALF and ts * (_ONE - a) <= _HALF:
+                                zmed[yy, xx] = zp
+                        elif t > _HALF and t_next <= _HALF:
+                            zmed[yy, xx] = zp
                     if t_next < t_min:
                         # stops after it: everything behind can add at most t_next < t_min
                         trans[yy, xx] = -t_next

@@ -231,3 +231,78 @@ def test_subpixel_discs_on_a_grazing_ground_give_its_depth():
     assert np.abs(np.median(rel)) < 0.001 and np.percentile(np.abs(rel), 99) < 0.005, np.percentile(rel, [1, 50, 99])
     exp_rel = img.depth[ok] / t_true[ok] - 1.0  # the expected depth too: every disc's plane is the ground
     assert np.percentile(np.abs(exp_rel), 99) < 0.005, np.percentile(exp_rel, [1, 50, 99])
+
+
+# --- one sort: particles in the splat's own pass ----------------------------------------------------
+def _disc(y: float, color, opacity: float) -> SplatModel:
+    """One flat splat facing the camera (`CAM` looks along +Y), at world y, degree-0 colour."""
+    sh = np.zeros((1, 1, 3), np.float32)
+    sh[0, 0] = (np.asarray(color, np.float64) - 0.5) / 0.28209479177387814
+    return SplatModel([[0.0, y, 0.0]], [[0.4, 0.001, 0.4]], [[1.0, 0, 0, 0]], [opacity], sh)
+
+
+def _drop(y: float, color, opacity: float):
+    from geoweather.raster.gaussians import Gaussians
+
+    return Gaussians.from_numpy([[0.05, y, -0.03]], [[0.1, 0.1, 0.1]], [[1.0, 0, 0, 0]], [opacity], [color])
+
+
+def _cat(a: SplatModel, b: SplatModel) -> SplatModel:
+    return SplatModel(*(np.concatenate([getattr(a, k), getattr(b, k)]) for k in ("means", "scales", "quats", "opacities", "sh")))
+
+
+@pytest.mark.parametrize("drop_y", [-2.0, 1.0, 3.0], ids=["drop_in_front", "drop_between_the_splats", "drop_behind_both"])
+def test_a_drop_between_two_splats_is_composited_between_them(drop_y):
+    """One sort over splats and particles: the pixel is the front-to-back sum in camera z of all
+    three Gaussians, each with its own alpha (from rendering it alone), whatever the order; the
+    layer + (1 - its alpha) x splat recomposes it, and the frame's median depth is the splat's own."""
+    from geoweather.raster.gaussians import rasterize
+
+    near, far = _disc(0.0, (0.9, 0.2, 0.1), 0.6), _disc(2.0, (0.1, 0.3, 0.9), 0.95)
+    drop = _drop(drop_y, (0.5, 0.8, 0.4), 0.7)
+    alone = [rasterize_splats(near, CAM), rasterize(drop, CAM, backend="numba"), rasterize_splats(far, CAM)]
+    alphas = [alone[0].alpha, alone[1].alpha.numpy(), alone[2].alpha]
+    colors = [alone[0].rgb, alone[1].color.numpy(), alone[2].rgb]
+    zs = [4.0, 4.0 + drop_y, 6.0]  # camera z (CAM sits at y = -4)
+    want, t = np.zeros((CAM.height, CAM.width, 3)), np.ones((CAM.height, CAM.width))
+    for i in np.argsort(zs):
+        want += t[..., None] * colors[i]  # each alone is premultiplied by its own alpha
+        t = t * (1.0 - alphas[i])
+    splat, layer = rasterize_splats(_cat(near, far), CAM, particles=drop)
+    got = layer.color + (1.0 - layer.alpha)[..., None] * splat.rgb
+    assert (alphas[1] > 0.3).any()  # the drop covers pixels the splats cover
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    np.testing.assert_allclose(1.0 - (1.0 - layer.alpha) * (1.0 - splat.alpha), 1.0 - t, atol=2e-6)
+    t_front = 1.0 - alphas[0] if drop_y > 0 else 1.0
+    np.testing.assert_allclose(layer.alpha, alphas[1] * t_front * (1.0 if drop_y < 2.0 else 1.0 - alphas[2]), atol=2e-6)
+    alone_both = rasterize_splats(_cat(near, far), CAM)
+    np.testing.assert_array_equal(splat.median_depth, alone_both.median_depth)
+
+
+def test_zero_particles_in_the_splat_pass_leave_the_splat_as_it_is():
+    """An empty particle set in the joint pass: the splat image of the pass without particles
+    (colour and alpha exactly; depths to float rounding) and an empty layer."""
+    from geoweather.raster.gaussians import Gaussians
+
+    model = random_model(150, seed=3)
+    splat, layer = rasterize_splats(model, CAM, particles=Gaussians.empty())
+    ref = rasterize_splats(model, CAM)
+    np.testing.assert_array_equal(splat.rgb, ref.rgb)
+    np.testing.assert_array_equal(splat.alpha, ref.alpha)
+    np.testing.assert_array_equal(splat.median_depth, ref.median_depth)
+    np.testing.assert_allclose(splat.depth, ref.depth, rtol=1e-6)
+    assert not layer.alpha.any() and np.isinf(layer.depth).all()
+
+
+def test_particles_alone_in_the_splat_pass_are_the_particles_own_image():
+    """Zero splat Gaussians: the layer is the particles' own rasterization (same kernel, same
+    rules; its alpha is the sum of the weights, not 1 - T: float rounding), the splat empty."""
+    from geoweather.raster.gaussians import rasterize
+
+    drop = _drop(0.0, (0.5, 0.8, 0.4), 0.7)
+    empty = SplatModel(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 1, 3)))
+    splat, layer = rasterize_splats(empty, CAM, particles=drop)
+    ref = rasterize(drop, CAM, backend="numba")
+    np.testing.assert_array_equal(layer.color, ref.color.numpy())
+    np.testing.assert_allclose(layer.alpha, ref.alpha.numpy(), atol=1e-7)
+    assert not splat.alpha.any()
