@@ -124,16 +124,21 @@ class Tracer:
         out[:] = rgb
         return out
 
-    def shade_primary(self, camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits):
+    def shade_primary(self, camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits, *, particles=None):
         """A camera's primary rays (row-major over its pixels): -> (rgb (N, 3), depth (N,),
-        labels (N,), front: `contracts.FrontLayer` or None). An appearance with its own primary
-        view (a splat, rasterized) gives all of them; otherwise they are `shade_hits`, the hits'
-        distances and their labels, and no front layer."""
+        labels (N,), front: `contracts.FrontLayer` or None, particles: `contracts.ParticleLayer`
+        or None). An appearance with its own primary view (a splat, rasterized) gives all of
+        them, and rasterizes `particles` (a list of `contracts.ParticleSplats`) in its own pass
+        when it says so (`joint_particles`): the layer it returns; otherwise they are
+        `shade_hits`, the hits' distances and their labels, no front layer, no particles."""
         primary = getattr(self.scene.appearance, "shade_primary", None)
         if primary is None:
-            return self.shade_hits(origins, dirs, hits), hits.t.copy(), self.labels_of(hits), None
-        view = primary(self, camera, origins, dirs, hits)
-        return view.rgb, view.depth, view.labels, getattr(view, "front", None)
+            return self.shade_hits(origins, dirs, hits), hits.t.copy(), self.labels_of(hits), None, None
+        if particles and getattr(self.scene.appearance, "joint_particles", False):
+            view = primary(self, camera, origins, dirs, hits, particles=particles)
+        else:
+            view = primary(self, camera, origins, dirs, hits)
+        return view.rgb, view.depth, view.labels, getattr(view, "front", None), getattr(view, "particles", None)
 
     def _shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
         """`shade_hits` through each owner's `shade` and the surface layers (the general path)."""

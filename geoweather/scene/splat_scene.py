@@ -31,7 +31,7 @@ import numpy as np
 
 from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive
-from ..contracts import FrontLayer
+from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..rays import Hits
@@ -93,6 +93,9 @@ class PrimaryView:
     labels: np.ndarray
     front: FrontLayer | None = None
     """The faint splat (0 < alpha < 1/2) in front of the pixels that show what lies behind it."""
+    particles: ParticleLayer | None = None
+    """The weather's particles, rasterized in the splat's own sort (`shade_primary(particles=)`):
+    the layer to composite over the frame (rgb, depth and labels are those behind it)."""
 
 
 class SplatAppearance:
@@ -139,26 +142,38 @@ class SplatAppearance:
         """Secondary rays: the baked radiance (no sun or sky relighting: it is in the colours)."""
         return self.albedo(hits)
 
+    joint_particles = True
+    """The weather's particle Gaussians are rasterized in the splat's own pass, one depth order
+    with its Gaussians (`shade_primary(particles=)`), not composited over the finished frame."""
+
     def render(self, camera: Camera, *, scene_depth: np.ndarray | None = None):
         """The splat alone in `camera` -> `raster.splats.SplatImage`."""
         from ..raster.splats import rasterize_splats
 
         return rasterize_splats(self.model, camera, scene_depth=scene_depth, settings=self.settings)
 
-    def shade_primary(self, tracer, camera: Camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> PrimaryView:
+    def shade_primary(self, tracer, camera: Camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits, *,
+                      particles: list[ParticleSplats] | None = None) -> PrimaryView:
         """The frame's primary pixels from the rasterizer (see the module docstring).
 
         hits: the primary rays' hits on the tracer's mesh (scene + weather geometry), row-major
         over camera's pixels. Weather geometry in front of the splat occludes it (depth test);
         surface layers (wetness, snow on faces) change the splat's colour where the ray's hit is
-        the scene's own mesh."""
+        the scene's own mesh. particles: the weathers' particle Gaussians (rain, snowfall), sorted
+        with the splat's and composited in the same pass (a drop between two splats lands between
+        them), depth-tested against the weather geometry; the view's `particles` layer carries
+        them, and rgb, depth and labels are the splat's behind them."""
         n_scene = tracer.scene.n_faces
         hit = hits.hit
         extra = hit & (hits.face >= n_scene)
         h, w = camera.height, camera.width
         sd = (np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf).astype(np.float32).reshape(h, w)
               if extra.any() else None)
-        img = self.render(camera, scene_depth=sd)
+        drops = None
+        if particles:
+            img, drops = self._render_joint(camera, sd, particles, np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w))
+        else:
+            img = self.render(camera, scene_depth=sd)
         a = img.alpha.reshape(-1)
         # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
         # (exact where the splat is opaque, which is where it is seen).
@@ -198,7 +213,19 @@ class SplatAppearance:
         if len(faint):
             front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
                                a[faint].astype(np.float32), ed[faint].astype(np.float32))
-        return PrimaryView(rgb.astype(np.float32), depth, labels, front)
+        return PrimaryView(rgb.astype(np.float32), depth, labels, front, drops)
+
+    def _render_joint(self, camera: Camera, splat_depth, particles: list[ParticleSplats], particle_depth: np.ndarray):
+        """The splat and the particles in one sort (`raster.splats.rasterize_splats(particles=)`)
+        -> (the splat's `SplatImage` behind the particles, their `ParticleLayer`)."""
+        from ..raster.gaussians import Gaussians
+        from ..raster.splats import rasterize_splats
+
+        cat = lambda name: np.concatenate([getattr(p, name) for p in particles])  # noqa: E731
+        g = Gaussians.from_numpy(cat("positions"), cat("scales"), cat("quats"), cat("opacity"), cat("color"))
+        img, lay = rasterize_splats(self.model, camera, scene_depth=splat_depth, settings=self.settings,
+                                    particles=g, particle_depth=particle_depth)
+        return img, ParticleLayer(lay.color, lay.alpha, lay.depth)
 
 
 # --- the scene frame --------------------------------------------------------------------------------

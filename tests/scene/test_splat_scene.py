@@ -13,6 +13,7 @@ from geoweather.conventions import srgb_to_linear
 from geoweather.io.splat import SplatData, write_inria_cameras, write_splat
 from geoweather.render.compositor import render_frame
 from geoweather.scene.splat_scene import SplatAppearance, SplatSceneConfig, load_splat_scene
+from geoweather.weather.base import WeatherLayer
 
 W, H = 48, 36
 
@@ -101,7 +102,7 @@ def test_fog_keeps_faint_gaussians_over_the_sky_at_their_own_depth(scene):
     o, dirs = cam.rays()
     dirs = dirs.reshape(-1, 3)
     origins = np.broadcast_to(o, dirs.shape)
-    rgb, _, labels, front = tracer.shade_primary(cam, origins, dirs, tracer.intersect(o, dirs))
+    rgb, _, labels, front, _ = tracer.shade_primary(cam, origins, dirs, tracer.intersect(o, dirs))
     assert front is not None and len(front.idx) > 0
     i = front.idx[labels[front.idx] == gw.LABELS["sky"]]
     f = np.isin(front.idx, i)
@@ -235,3 +236,45 @@ def test_translucent_splat_pixels_have_the_depth_of_what_is_behind(scene):
     faint = (a > 0.01) & (a < 0.5) & (fr.labels == gw.LABELS["sky"])
     assert faint.sum() >= 5
     assert np.isinf(fr.depth[faint]).all()
+
+
+class _FixedDrops(WeatherLayer):
+    """A weather layer whose particles are given Gaussians (a test's drops), nothing else."""
+
+    name = "drops"
+
+    def __init__(self, splats):
+        self.splats = splats
+
+    def particles(self, ctx, buf):
+        return self.splats
+
+
+def test_a_drop_behind_a_faint_splat_is_seen_through_it(scene):
+    """Particles are sorted with the splat's Gaussians (one pass): a drop on the ray of a pixel
+    the splat covers faintly (0 < alpha < 1/2), far behind it, is seen through it, (1 - a)
+    a_d (c_d - sky) brighter, not pasted over it as when particles were composited over the
+    finished frame (a_d (c_d - pixel))."""
+    from geoweather.contracts import ParticleSplats
+    from geoweather.raster.gaussians import Gaussians, rasterize
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    clear = render_frame(Tracer(scene), cam)
+    img = scene.appearance.render(cam)
+    faint = (img.alpha > 0.05) & (img.alpha < 0.45) & (clear.labels == gw.LABELS["sky"])
+    assert faint.any()
+    y, x = np.argwhere(faint)[0]
+    _, dirs = cam.rays()
+    pos = cam.origin + 2.0 * np.nan_to_num(img.depth[y, x], posinf=20.0) * dirs[y, x]
+    drop = ParticleSplats(pos[None], np.full((1, 3), 0.05), np.array([[1.0, 0, 0, 0]]), np.array([0.9]),
+                          np.array([[2.0, 2.0, 2.0]]))
+    fr = render_frame(Tracer(scene, [_FixedDrops(drop)]), cam)
+    a_d = rasterize(Gaussians.from_numpy(drop.positions, drop.scales, drop.quats, drop.opacity, drop.color), cam,
+                    backend="numba").alpha.numpy()[y, x]
+    assert a_d > 0.3
+    sky = Tracer(scene).sky(dirs[y, x][None].astype(np.float32))[0]
+    want = clear.rgb[y, x] + (1.0 - img.alpha[y, x]) * a_d * (2.0 - sky)
+    np.testing.assert_allclose(fr.rgb[y, x], want, atol=1e-4)
+    pasted = clear.rgb[y, x] + a_d * (2.0 - clear.rgb[y, x])  # the old order: over the finished pixel
+    assert np.abs(pasted - want).max() > 0.05
