@@ -49,13 +49,37 @@ def render_frame(
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
     fctx = dict(t=float(t), seed=int(seed), frame_index=frame_index,
                 camera_velocity=tuple(float(v) for v in camera_velocity))
-    buf, ctx, requests = _trace(tracer, cam, timings, **fctx)
+    joint, ready = None, []
+    if getattr(tracer.scene.appearance, "joint_particles", False):
+        # a splat scene: the particles exist before its primary pass, which sorts them with its
+        # own Gaussians (one sort); a layer that hands a finished ParticleLayer is composited after
+        joint, ready = _scene_pass_particles(tracer, FrameContext(tracer=tracer, camera=cam, **fctx), timings)
+    buf, ctx, requests, joint_layer = _trace(tracer, cam, timings, particles=joint, **fctx)
     if requests:
         with _timed(timings, "aa"):
             antialias(tracer, cam, buf, requests, fctx)
     if tracer.media:
         with _timed(timings, "media"):
             apply_media(tracer, buf)
+    if joint is not None:
+        with _timed(timings, "particles"):
+            for part in ([joint_layer] if joint_layer is not None else []) + ready:
+                composite_particles(tracer, buf, part)
+    else:
+        _particles_over(tracer, ctx, buf, timings)
+    centre = None
+    if s > 1 and s % 2 == 0:
+        # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
+        with _timed(timings, "centre_rays"):
+            centre, _, _, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
+    with _timed(timings, "resolve"):
+        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
+    return frame
+
+
+def _particles_over(tracer: Tracer, ctx: FrameContext, buf: FrameBuffers, timings: dict) -> None:
+    """A mesh scene's particles: each layer's, rasterized depth-tested against the finished
+    frame's depth and composited over it, layer by layer."""
     for layer in tracer.layers:
         if not _overrides(layer, "particles"):
             continue
@@ -67,27 +91,40 @@ def render_frame(
                 part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
             if part is not None:
                 composite_particles(tracer, buf, part)
-    centre = None
-    if s > 1 and s % 2 == 0:
-        # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
-        with _timed(timings, "centre_rays"):
-            centre, _, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
-    with _timed(timings, "resolve"):
-        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
-    return frame
+
+
+def _scene_pass_particles(tracer: Tracer, ctx: FrameContext, timings: dict) -> tuple[list[ParticleSplats], list[ParticleLayer]]:
+    """The layers' particles before the frame's buffers exist, for a scene whose primary pass
+    rasterizes them (`Appearance.joint_particles`: a splat): -> (the particle Gaussians in view,
+    for that pass; finished `ParticleLayer`s, composited over the frame as before). Layers are
+    asked with buf=None: their particles are of (camera, t), not of the frame's pixels."""
+    splats, ready = [], []
+    for layer in tracer.layers:
+        if not _overrides(layer, "particles"):
+            continue
+        with _timed(timings, f"particles:{layer.name}"):
+            part = layer.particles(ctx, None)
+        if isinstance(part, ParticleSplats):
+            if len(part):  # none in view: nothing to draw
+                splats.append(part)
+        elif part is not None:
+            ready.append(part)
+    return splats, ready
 
 
 def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,
            camera_velocity: tuple, depth_labels_only: bool = False,
            subsamples: SubSamples | None = None, dirs: np.ndarray | None = None,
-           ) -> tuple[FrameBuffers, FrameContext, list[AARequest]]:
+           particles: list[ParticleSplats] | None = None,
+           ) -> tuple[FrameBuffers, FrameContext, list[AARequest], ParticleLayer | None]:
     """Primary rays of `cam`, shaded, then every layer's interface: the frame's buffers before
-    media and particles, and what the interfaces ask the anti-aliasing stage to resample.
-    depth_labels_only: buffers whose depth and labels are the frame's and whose colour is not
-    (zeros where no interface wrote any): no shading, no shadow rays, and the interfaces'
-    `interface_depth_labels`. subsamples: the anti-aliasing stage's sub-sample rays `dirs`
-    (from cam's centre, laid out as `SubSamples` says) instead of cam's pixel rays; shaded by
-    `shade_hits` (a splat's own primary view is of whole pixels)."""
+    media and particles, what the interfaces ask the anti-aliasing stage to resample, and the
+    particle layer of a primary pass that rasterized `particles` in its own sort (a splat
+    scene's; None otherwise). depth_labels_only: buffers whose depth and labels are the
+    frame's and whose colour is not (zeros where no interface wrote any): no shading, no shadow
+    rays, and the interfaces' `interface_depth_labels`. subsamples: the anti-aliasing stage's
+    sub-sample rays `dirs` (from cam's centre, laid out as `SubSamples` says) instead of cam's
+    pixel rays; shaded by `shade_hits` (a splat's own primary view is of whole pixels)."""
     with _timed(timings, "rays"):
         if dirs is None:
             origin, dirs = cam.rays()
@@ -97,7 +134,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         origins = np.broadcast_to(origin, dirs.shape)
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
-    front = None
+    front = part = None
     with _timed(timings, "shade"):
         if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
             # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
@@ -105,7 +142,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         elif subsamples is not None:
             rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
-            rgb, depth, labels, front = tracer.shade_primary(cam, origins, dirs, hits)
+            rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,
@@ -132,7 +169,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
                     req = layer.apply_interface(ctx, buf)
                     if req is not None and subsamples is None:
                         requests.append(req)
-    return buf, ctx, requests
+    return buf, ctx, requests, part
 
 
 def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray:
@@ -163,7 +200,7 @@ def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AAR
     px = (cols[:, None] + off[None, :, 0]).reshape(-1)
     py = (rows[:, None] + off[None, :, 1]).reshape(-1)
     dirs = to_tiles(cam.pixel_dirs(px, py), m, k)
-    sub, _, _ = _trace(tracer, cam, {}, subsamples=SubSamples(idx, k, buf), dirs=dirs, **fctx)
+    sub, _, _, _ = _trace(tracer, cam, {}, subsamples=SubSamples(idx, k, buf), dirs=dirs, **fctx)
     rgb = tracer.attenuate(sub.rgb, sub.origins, sub.dirs, sub.media_dist) if tracer.media else sub.rgb
     buf.rgb[idx] = from_tiles(rgb, m, k).mean(axis=1)
     buf.media_dist[idx] = 0.0
