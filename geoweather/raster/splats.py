@@ -29,6 +29,7 @@ Two paths compute it:
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -262,11 +263,35 @@ def project_splats_reference(model: SplatModel, camera: Camera, settings: SplatS
     return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, zplane, valid)
 
 
+# --- the projection kernel's structured arguments (numba reads namedtuples as tuples) ---------
+SplatArrays = namedtuple("SplatArrays", "means scales quats opac sh shrot")
+"""A `SplatModel`'s arrays, float32 C-contiguous: means, scales (N, 3), quats (N, 4) wxyz, opac
+(N,), sh (N, K, 3); shrot (3, 3) float64, scene direction -> the SH's frame."""
+ProjectionView = namedtuple("ProjectionView", "w2c campos fx fy cx cy lim_x lim_y width height")
+"""The camera as the projection reads it: w2c (3, 4) float64, campos (3,) float64, the pinhole's
+fx fy cx cy, the fov clamp of J's x/z and y/z (lim_x, lim_y), the image's width and height."""
+ProjectionRules = namedtuple("ProjectionRules", "dilation near alpha_min")
+"""`SplatSettings`' projection rules: dilation px^2, near plane (camera z), alpha floor."""
+
+
+def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
+    """(`SplatArrays`, `ProjectionView`, `ProjectionRules`) of `_project_kernel`."""
+    w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
+    return (SplatArrays(model.means, model.scales, model.quats, model.opacities, model.sh,
+                        np.ascontiguousarray(model.sh_rotation)),
+            ProjectionView(w2c, campos, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                           lim_x, lim_y, camera.width, camera.height),
+            ProjectionRules(float(settings.dilation_px2), float(settings.near_m), float(settings.alpha_min)))
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, cx, cy, lim_x, lim_y,
-                    dilation, near, alpha_min, width, height):
-    """`project_splats_reference` per Gaussian, fused with the SH colour and the tile rectangle
-    (float64 inside). Off-image or culled Gaussians get on = False."""
+def _project_kernel(splats, view, rules):
+    """`project_splats_reference` per Gaussian (`SplatArrays` in `ProjectionView` by
+    `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside).
+    Off-image or culled Gaussians get on = False."""
+    means, scales, quats, opac, sh, shrot = splats
+    w2c, campos, fx, fy, cx, cy, lim_x, lim_y, width, height = view
+    dilation, near, alpha_min = rules
     n = means.shape[0]
     k = sh.shape[1]
     means2d = np.zeros((n, 2), np.float32)
@@ -456,12 +481,7 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
     t0 = time.perf_counter()
     splat_z = _scene_z(scene_depth, camera)
     if len(model):
-        w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
-        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(
-            model.means, model.scales, model.quats, model.opacities, model.sh, w2c, campos,
-            np.ascontiguousarray(model.sh_rotation), float(camera.fx), float(camera.fy), float(camera.cx),
-            float(camera.cy), lim_x, lim_y, float(settings.dilation_px2), float(settings.near_m),
-            float(settings.alpha_min), w, h)
+        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(*projection_args(model, camera, settings))
         fp = Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
         fp = Footprints(np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 2), np.float32),
