@@ -2,20 +2,34 @@
 from __future__ import annotations
 
 import math
-
+from collections import namedtuple
 
 from ...jit import numba
 
 BEHIND, SHELTERED, OUT_OF_VIEW, DRAWN = 0, 1, 2, 3
 """What `visibility_kernel` says of a particle, in the order the tests are made."""
 
+# --- the kernel's structured arguments (numba reads namedtuples of arrays and scalars as tuples) ---
+ParticleState = namedtuple("ParticleState", "pos vel")
+"""The particles at the frame's time: positions and velocities (N, 3) float64."""
+ViewTest = namedtuple("ViewTest", "w2c fx fy cx cy width height near exposure_s cam_v reach_m margin_px")
+"""The camera and the in-view rule: w2c (4, 4) float64, the pinhole, the near plane (camera z),
+the exposure (s) and the camera's velocity (3,) m/s that set a streak's length, its own reach
+(m) and the margin (px) the image is widened by."""
+FallMapArrays = namedtuple("FallMapArrays", "dist origin cell top dir up e1 e2 tol")
+"""`FallMap` as the kernel reads it: dist (rows, cols) float32 (zero-sized: no map), origin (2,),
+cell (m), top (m), fall dir, up, e1, e2 (3,) float64, tol (m)."""
+
 
 @numba.njit(parallel=True, cache=True)
-def visibility_kernel(pos, vel, w2c, fx, fy, cx, cy, width, height, near, exposure_s, cam_v, reach_m, margin_px,
-                      fm_dist, fm_origin, fm_cell, fm_top, fm_dir, fm_up, fm_e1, fm_e2, fm_tol, out):
-    """One pass over the particles (N, 3) float64: in front of the near plane, not sheltered by
-    the fall map (an empty fm_dist: no map), and inside the image widened by the streak's
-    screen half-length bound (`rain._in_view`). out: (N,) uint8, one of BEHIND .. DRAWN."""
+def visibility_kernel(state, view, fall_map, out):
+    """One pass over the particles (`ParticleState`): in front of the near plane, not sheltered
+    by the fall map (`FallMapArrays`; a zero-sized dist: no map), and inside the image widened
+    by the streak's screen half-length bound (`ViewTest`, `rain._in_view`). out: (N,) uint8,
+    one of BEHIND .. DRAWN."""
+    pos, vel = state
+    w2c, fx, fy, cx, cy, width, height, near, exposure_s, cam_v, reach_m, margin_px = view
+    fm_dist, fm_origin, fm_cell, fm_top, fm_dir, fm_up, fm_e1, fm_e2, fm_tol = fall_map
     n = pos.shape[0]
     fd_up = fm_dir[0] * fm_up[0] + fm_dir[1] * fm_up[1] + fm_dir[2] * fm_up[2]
     fd_e1 = fm_dir[0] * fm_e1[0] + fm_dir[1] * fm_e1[1] + fm_dir[2] * fm_e1[2]

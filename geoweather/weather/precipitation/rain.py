@@ -82,7 +82,7 @@ from ...physics.particles import (
 from ...physics.splashes import GRAVITY_M_S2, ripple_slopes, ripples_for_rate, splash_events
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
-from ._particle_kernels import BEHIND, DRAWN, SHELTERED, visibility_kernel
+from ._particle_kernels import BEHIND, DRAWN, SHELTERED, FallMapArrays, ParticleState, ViewTest, visibility_kernel
 from .merge import merge_far
 from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, plane_basis
 from .wet import PUDDLE_MIN_DEPTH_M, WetWeights, build_puddle_map, shared_reflections, trace_reflections, wet_darkened, wet_weights
@@ -140,13 +140,15 @@ def particle_splats(pop: Population, t: float, camera, *, box: SpawnBox, look: P
     fm = fall_map
     none2, v0 = np.zeros((0, 0), np.float32), np.zeros(3)
     visibility_kernel(
-        state.positions, state.velocities, w2c, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
-        int(camera.width), int(camera.height), PARTICLE_NEAR_M, float(look.exposure_s),
-        np.asarray(camera_velocity, np.float64), VIEW_REACH_M, VIEW_MARGIN_PX,
-        none2 if fm is None else fm.dist, np.zeros(2) if fm is None else np.asarray(fm.origin, np.float64),
-        1.0 if fm is None else float(fm.cell_m), 0.0 if fm is None else float(fm.top),
-        *((v0, v0, v0, v0) if fm is None else (np.asarray(a, np.float64) for a in (fm.fall_dir, fm.up, fm.e1, fm.e2))),
-        float(PARTICLE_TOL_M), flags)
+        ParticleState(state.positions, state.velocities),
+        ViewTest(w2c, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy), int(camera.width),
+                 int(camera.height), PARTICLE_NEAR_M, float(look.exposure_s), np.asarray(camera_velocity, np.float64),
+                 VIEW_REACH_M, VIEW_MARGIN_PX),
+        FallMapArrays(none2 if fm is None else fm.dist, np.zeros(2) if fm is None else np.asarray(fm.origin, np.float64),
+                      1.0 if fm is None else float(fm.cell_m), 0.0 if fm is None else float(fm.top),
+                      *((v0, v0, v0, v0) if fm is None else (np.asarray(a, np.float64) for a in (fm.fall_dir, fm.up, fm.e1, fm.e2))),
+                      float(PARTICLE_TOL_M)),
+        flags)
     n_of = np.bincount(flags, minlength=4)
     counts = {"total": len(pop), "in_front": int(len(pop) - n_of[BEHIND]), "sheltered": int(n_of[SHELTERED]),
               "in_view": int(n_of[DRAWN])}
