@@ -9,6 +9,7 @@ import numpy as np
 from ..cameras import Camera
 from ..contracts import AARequest, FrameContext, ParticleLayer, ParticleSplats, SubSamples
 from ..conventions import LABELS
+from ..rays import Hits
 from ..weather.base import WeatherLayer
 from .antialias import from_tiles, requested_pixels, subpixel_offsets, to_tiles
 from .frame import Frame, FrameBuffers
@@ -143,6 +144,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
             rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
             rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
+            hits = _seen_hits(tracer, hits, labels)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,
@@ -170,6 +172,27 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
                     if req is not None and subsamples is None:
                         requests.append(req)
     return buf, ctx, requests, part
+
+
+def _seen_hits(tracer: Tracer, hits: Hits, labels: np.ndarray) -> Hits:
+    """The primary hits as the frame shows them, for what follows (the interfaces: the flood's
+    water, the rain's films; the screen cache). A hit whose pixel is labelled sky (a splat's
+    fused mesh where the splat is transparent: `SplatAppearance.shade_primary` shows the sky
+    there) is a miss: on the real capture the water stopped at the proxy's ragged silhouette
+    around the splat's. An appearance with `surface_normals` (a splat: its proxy's smoothed
+    normals) gives the normals: the rain's wet films mirrored along the proxy's voxel-scale
+    facets, into the proxy's own bumps, a dark speck a pixel. A mesh frame labels only its
+    misses sky and has no surface_normals: the same hits."""
+    surface = getattr(tracer.scene.appearance, "surface_normals", None)
+    if surface is not None:
+        hits = surface(hits)
+    gone = hits.hit & (labels == LABELS["sky"])
+    if not gone.any():
+        return hits
+    keep = ~gone
+    return Hits(np.where(keep, hits.t, np.float32(np.inf)).astype(np.float32), np.where(keep, hits.face, -1),
+                hits.bary, np.where(keep[:, None], hits.normal, 0).astype(np.float32),
+                np.where(keep[:, None], hits.point, 0).astype(np.float32))
 
 
 def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray:
