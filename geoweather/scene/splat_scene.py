@@ -65,6 +65,10 @@ class SplatSceneConfig:
     known; "auto": estimated (`splat_frame`)."""
     metres_per_unit: float | None = None
     """Scale of the source, when known; None: estimated (`splat_frame`)."""
+    normal_smoothing: int = 8
+    """Passes of 1-ring averaging of the fused mesh's vertex normals that the surface layers read
+    (`smooth_vertex_normals`; each pass reaches one more ring, about a voxel); 0: the area-weighted
+    vertex normals alone."""
     frame_resolution: int = 64
     """TSDF voxels along the longest side of the coarse mesh the scene frame is estimated from
     (fused in the file's frame, before the scene's own fusion)."""
@@ -73,6 +77,8 @@ class SplatSceneConfig:
 
     def __post_init__(self) -> None:
         parse_up(self.up)  # one line naming `up` if it is not a direction
+        if int(self.normal_smoothing) != self.normal_smoothing or self.normal_smoothing < 0:
+            raise ConfigError(f"splat.normal_smoothing: must be an integer >= 0, got {self.normal_smoothing!r}")
         for name in ("fusion_views", "fusion_width", "max_resolution", "frame_resolution", "frame_views"):
             if int(getattr(self, name)) < 2:
                 raise ConfigError(f"splat.{name}: must be >= 2, got {getattr(self, name)}")
@@ -110,7 +116,7 @@ class SplatAppearance:
     fused_sky = False  # shaded through `shade`; the tracer fills misses with the sky
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
-                 occlusion_tol_m: float = 0.0):
+                 occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -124,7 +130,25 @@ class SplatAppearance:
         """How the source came into the scene frame (transform, up, scale, fusion record)."""
         self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
         self.faces = np.ascontiguousarray(faces, np.int64)
+        self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
+        """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
         self.settings = SplatSettings() if settings is None else settings
+
+    def surface_normals(self, hits: Hits) -> Hits:
+        """hits (on the fused mesh) with the smoothed vertex normals interpolated in their faces
+        (`smooth_vertex_normals`) for the surface layers to read: the fused mesh's facets turn
+        at the voxel scale (a wet film asks "does this face look up?" of each: on the real capture
+        8.7% of the splat's pixels were a dark speck darker than its 3 x 3 median by > 0.03,
+        7.0% with these). Without vertex_normals: the hits as they are."""
+        if self.vertex_normals is None or len(hits) == 0:
+            return hits
+        own = hits.hit & (hits.face < len(self.faces))  # weather geometry's faces keep theirs
+        f = self.faces[np.where(own, hits.face, 0)]
+        u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
+        vn = self.vertex_normals
+        n = (1 - u - v) * vn[f[:, 0]] + u * vn[f[:, 1]] + v * vn[f[:, 2]]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return Hits(hits.t, hits.face, hits.bary, np.where(own[:, None], n, hits.normal).astype(np.float32), hits.point)
 
     def albedo(self, hits: Hits) -> np.ndarray:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what
@@ -189,9 +213,11 @@ class SplatAppearance:
             bg[rest] = tracer.sky(dirs[rest])
         rgb += (1.0 - a[:, None]) * bg
         labels = tracer.labels_of(hits)
-        surf = np.flatnonzero(hit & ~extra)
+        # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
+        # the scene's own proxy, with the proxy's smoothed normals (`surface_normals`)
+        surf = np.flatnonzero(hit & ~extra & (a >= OPAQUE))
         if tracer.surface_layers and len(surf):
-            sub = hits.take(surf)
+            sub = self.surface_normals(hits.take(surf))
             part = rgb[surf]
             for layer in tracer.surface_layers:
                 part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
@@ -307,6 +333,31 @@ def orbit_around(box: np.ndarray) -> CameraPath:
                              angular_speed_deg_s=ORBIT_SPEED_DEG_S, fov_y_deg=50.0)
 
 
+def smooth_vertex_normals(vertices: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals of a mesh: area-weighted face normals (winding
+    order), then `passes` rounds of averaging each vertex's with its 1-ring neighbours'
+    (renormalised). A vertex on no face has a zero normal."""
+    from scipy.sparse import coo_matrix
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    n = np.zeros_like(v)
+    if len(f):
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 x area
+        for k in range(3):
+            np.add.at(n, f[:, k], fn)
+    unit = lambda x: x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-30)  # noqa: E731
+    n = unit(n)
+    if passes > 0 and len(f):
+        i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0], np.arange(len(v))])
+        j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2], np.arange(len(v))])
+        ring = coo_matrix((np.ones(len(i)), (i, j)), shape=(len(v), len(v))).tocsr()
+        ring.data[:] = 1.0  # duplicate edges (two faces share one) count once
+        for _ in range(int(passes)):
+            n = unit(ring @ n)
+    return n.astype(np.float32)
+
+
 @dataclass(frozen=True)
 class FusedSplatMesh:
     """vertices (V, 3) float32, faces (F, 3) int64, vertex_colors (V, 3) linear, and the fusion's
@@ -419,7 +470,8 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
         face_labels=np.full(len(fused.faces), LABELS["building"], np.uint8),
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
             **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
-            occlusion_tol_m=1.5 * voxel),
+            occlusion_tol_m=1.5 * voxel,
+            vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing)),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

@@ -278,3 +278,67 @@ def test_a_drop_behind_a_faint_splat_is_seen_through_it(scene):
     np.testing.assert_allclose(fr.rgb[y, x], want, atol=1e-4)
     pasted = clear.rgb[y, x] + a_d * (2.0 - clear.rgb[y, x])  # the old order: over the finished pixel
     assert np.abs(pasted - want).max() > 0.05
+
+
+def _noisy_plane(n=40, jitter=0.02, seed=0):
+    """An n x n grid on z = 0 at 5 cm spacing, z jittered by `jitter` m."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.arange(n) * 0.05, np.arange(n) * 0.05)
+    v = np.stack([x.ravel(), y.ravel(), rng.normal(0, jitter, n * n)], 1)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    i = i.ravel()
+    f = np.concatenate([np.stack([i, i + 1, i + n], 1), np.stack([i + 1, i + n + 1, i + n], 1)])
+    return v, f
+
+
+def test_smoothed_normals_of_a_noisy_plane_look_up():
+    """The fused mesh's normals for the surface layers: on a plane with 2 cm noise at 5 cm
+    spacing the facets tilt by tens of degrees; 8 passes of 1-ring averaging bring the vertex
+    normals within a few degrees of up (interior vertices), each pass closer."""
+    from geoweather.scene.splat_scene import smooth_vertex_normals
+
+    v, f = _noisy_plane()
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    inner = (v[:, 0] > 0.3) & (v[:, 0] < 1.6) & (v[:, 1] > 0.3) & (v[:, 1] < 1.6)
+    tilt = lambda n: np.degrees(np.arccos(np.clip(n[:, 2], -1, 1)))  # noqa: E731
+    assert np.median(tilt(fn)) > 20
+    med = [np.median(tilt(smooth_vertex_normals(v, f, k)[inner])) for k in (0, 2, 8)]
+    assert med[0] > med[1] > med[2] and med[2] < 5, med
+    flat = v.copy()
+    flat[:, 2] = 0
+    np.testing.assert_allclose(smooth_vertex_normals(flat, f, 0), np.tile([0, 0, 1.0], (len(v), 1)), atol=1e-6)
+
+
+def test_smoothed_normals_of_no_faces_are_zero():
+    from geoweather.scene.splat_scene import smooth_vertex_normals
+
+    n = smooth_vertex_normals(np.zeros((3, 3)), np.zeros((0, 3), np.int64), 4)
+    assert n.shape == (3, 3) and not n.any()
+
+
+def test_normal_smoothing_config_is_checked():
+    with pytest.raises(gw.ConfigError, match="splat.normal_smoothing"):
+        SplatSceneConfig(normal_smoothing=-1)
+
+
+def test_proxy_hits_behind_a_transparent_splat_are_misses_for_the_interfaces(scene):
+    """`render.compositor._seen_hits`: a fused-mesh hit whose pixel the splat leaves showing the
+    sky is a miss for the interfaces (the flood's water is seen there, not stopped at the
+    proxy's silhouette); other hits keep their distance and take the proxy's smoothed normals."""
+    from types import SimpleNamespace
+
+    from geoweather.render.compositor import _seen_hits
+    from geoweather.rays import Hits
+
+    hits = Hits(np.array([3.0, 4.0, np.inf], np.float32), np.array([0, 1, -1]), np.full((3, 2), 0.25, np.float32),
+                np.tile(np.float32([1, 0, 0]), (3, 1)), np.ones((3, 3), np.float32))
+    hits.normal[2] = 0
+    labels = np.array([gw.LABELS["sky"], gw.LABELS["building"], gw.LABELS["sky"]], np.uint8)
+    seen = _seen_hits(SimpleNamespace(scene=SimpleNamespace(appearance=scene.appearance)), hits, labels)
+    assert seen.hit.tolist() == [False, True, False] and np.isinf(seen.t[[0, 2]]).all() and seen.t[1] == 4.0
+    vn = scene.appearance.vertex_normals[scene.appearance.faces[1]]
+    want = 0.5 * vn[0] + 0.25 * vn[1] + 0.25 * vn[2]
+    np.testing.assert_allclose(seen.normal[1], want / np.linalg.norm(want), atol=1e-6)
+    mesh = SimpleNamespace(scene=SimpleNamespace(appearance=object()))  # a mesh frame: sky only where it misses
+    assert _seen_hits(mesh, hits, np.array([1, 1, gw.LABELS["sky"]], np.uint8)) is hits
