@@ -180,9 +180,9 @@ def _seen_hits(tracer: Tracer, hits: Hits, labels: np.ndarray) -> Hits:
     fused mesh where the splat is transparent: `SplatAppearance.shade_primary` shows the sky
     there) is a miss: on the real capture the water stopped at the proxy's ragged silhouette
     around the splat's. An appearance with `surface_normals` (a splat: its proxy's smoothed
-    normals) gives the normals: the rain's wet films mirrored along the proxy's voxel-scale
-    facets, into the proxy's own bumps, a dark speck a pixel. A mesh frame labels only its
-    misses sky and has no surface_normals: the same hits."""
+    normals) gives the normals the interfaces read (which way the rain's films face and
+    mirror), not the proxy's voxel-scale facets. A mesh frame labels only its misses sky and
+    has no surface_normals: the same hits."""
     surface = getattr(tracer.scene.appearance, "surface_normals", None)
     if surface is not None:
         hits = surface(hits)
