@@ -18,7 +18,7 @@ The image model is 3DGS's forward pass (Kerbl et al. 2023, and its CUDA rasteriz
 Depths come out as distance along each pixel's ray (metres), inf where nothing is there.
 
 Two paths compute it:
-* `rasterize_splats` -- numba: fused projection + SH, one argsort of float32 z, counting-sort
+* `rasterize_splats` (and `rasterize_splats_with_particles`, weather particles in the same sort) -- numba: fused projection + SH, one argsort of float32 z, counting-sort
   tile binning (16x16 tiles), a `parallel=True` kernel over tiles that visits, per Gaussian, only
   the rows and spans of its footprint. The footprint is where a_i >= 1/255 (Mahalanobis radius
   sqrt(2 ln(255 o_i))), so nothing the alpha cut-off keeps is left out: the fast path equals the
@@ -40,7 +40,7 @@ from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
 from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
-                    composite_kernel, empty_set, finish_kernel, no_layer, tile_order)
+                    composite_kernel, empty_footprints, empty_set, finish_kernel, no_layer, tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -443,7 +443,7 @@ def _scene_z(scene_depth, camera: Camera) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LayerImage:
-    """The particles of a joint pass (`rasterize_splats(particles=...)`), numpy: color (H, W, 3)
+    """The particles of a joint pass (`rasterize_splats_with_particles`), numpy: color (H, W, 3)
     premultiplied linear radiance, each particle weighted by the transmittance of everything in
     front of it, splats included; alpha (H, W) their share of the pixel; depth (H, W) their
     weighted mean distance along the ray, inf where alpha is 0. The pixel is color + (1 - alpha)
@@ -454,20 +454,42 @@ class LayerImage:
     depth: np.ndarray
 
 
+@dataclass(frozen=True)
+class JointImage:
+    """A joint pass (`rasterize_splats_with_particles`). splat: the splat as seen behind the
+    particles in front of it, its rgb and alpha the COLOUR SHARE (divided by 1 - layer.alpha,
+    the pixel's share left to it: layer.color + (1 - layer.alpha) x (splat.rgb + (1 -
+    splat.alpha) x background) is the pixel), its depths its own; own_alpha (H, W): the splat's
+    OWN alpha, 1 - the product of its Gaussians' (1 - a), as if the particles were not there
+    (what "is the splat opaque here?" asks: labels, surface layers, faint front layers; a drop
+    behind a faint splat takes the colour share up, not this); layer: the particles."""
+
+    splat: SplatImage
+    own_alpha: np.ndarray
+    layer: LayerImage
+
+
 def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
-                     settings: SplatSettings = SplatSettings(), timings: dict | None = None,
-                     particles=None, particle_settings=None, particle_depth: np.ndarray | None = None):
+                     settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> SplatImage:
     """The fast path (numba). scene_depth: optional (H, W) distance along each pixel's ray to
     something opaque in front of the splat (inf where nothing): Gaussians whose camera z is not
-    in front of it are skipped there. timings: optional dict that receives per-stage seconds.
+    in front of it are skipped there. timings: optional dict that receives per-stage seconds."""
+    return _rasterize(model, camera, scene_depth, settings, timings, None, None)
 
-    particles: optional `raster.gaussians.Gaussians` (weather particles, linear colour) sorted
-    with the splat's Gaussians in ONE depth order and composited in the same pass, each by its
-    own rules (`raster.tiles`; `particle_settings` a `RasterSettings`, default its defaults),
-    depth-tested against particle_depth (like scene_depth; None: nothing in the way). -> (the
-    splat's `SplatImage`, as seen behind the particles in front of it: rgb and alpha divided by
-    the pixel's share left to it, 1 - layer alpha, and its own median depth; `LayerImage`). With
-    no particles (None) -> the `SplatImage` alone."""
+
+def rasterize_splats_with_particles(model: SplatModel, camera: Camera, particles, *,
+                                    scene_depth: np.ndarray | None = None, particle_depth: np.ndarray | None = None,
+                                    settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> JointImage:
+    """The splat and weather particles (`raster.gaussians.Gaussians`, linear colour, the
+    particles' default `RasterSettings`) sorted in ONE depth order and composited in the same
+    pass, each by its own rules (`raster.tiles`); the particles depth-tested against
+    particle_depth (like scene_depth; None: nothing in the way) -> `JointImage`."""
+    return _rasterize(model, camera, scene_depth, settings, timings, particles, particle_depth)
+
+
+def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSettings, timings, particles,
+               particle_depth):
+    """`rasterize_splats` (particles None) and `rasterize_splats_with_particles`: one code path."""
     import time
 
     h, w = camera.height, camera.width
@@ -484,9 +506,10 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
         means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(*projection_args(model, camera, settings))
         fp = Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
-        fp = Footprints(np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 2), np.float32),
-                        np.zeros(0, np.float32), np.zeros((0, 3), np.float32), np.zeros(0, np.float32),
-                        np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+        if not joint:
+            alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
+            return SplatImage(rgb, alpha, depth, med)
+        fp = empty_footprints()
         rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
     first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
@@ -494,16 +517,13 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
     if joint:
         from .gaussians import RasterSettings, particle_footprints
 
-        ps = RasterSettings() if particle_settings is None else particle_settings
+        ps = RasterSettings()
         pfp, prect, pon = particle_footprints(particles, camera, ps)
         # the particles' rules: the sigma_cutoff footprint tested per pixel, stop after
         second = TileSet(pfp, TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
         layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
-                           np.ones((h, w), np.float32))
+                           np.ones((h, w), np.float32), np.ones((h, w), np.float32))
         z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
-    elif len(model) == 0:
-        alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
-        return SplatImage(rgb, alpha, depth, med)
     t1 = time.perf_counter()
     vis = np.flatnonzero(on)
     order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
@@ -521,10 +541,10 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
     return _split_joint(rgb, trans, zsum, zmed, layer, norms)
 
 
-def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> tuple[SplatImage, LayerImage]:
-    """A joint pass's sums -> the splat behind the particle layer and the layer (see
-    `rasterize_splats`): the layer's weight A, the splat's share s = 1 - |T| - A; the splat's
-    rgb / (1 - A), alpha s / (1 - A), expected depth its sum of w z / s."""
+def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> JointImage:
+    """A joint pass's sums -> `JointImage`: the layer's weight A, the splat's share s = 1 - |T|
+    - A; the splat's rgb / (1 - A), alpha s / (1 - A), expected depth its sum of w z / s; its own
+    alpha 1 - its own transmittance."""
     big_a = layer.weight
     rest = np.maximum(np.float32(1.0) - big_a, np.float32(1e-30))
     s = np.float32(1.0) - np.abs(trans) - big_a
@@ -534,7 +554,8 @@ def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> tuple[SplatImage, Laye
         ldepth = np.where(big_a > 0, layer.zsum / big_a * norms, np.inf).astype(np.float32)
     splat = SplatImage((rgb / rest[..., None]).astype(np.float32), (s / rest).astype(np.float32), depth,
                        (zmed * norms).astype(np.float32))
-    return splat, LayerImage(layer.rgb, big_a.astype(np.float32), ldepth)
+    own = (np.float32(1.0) - np.abs(layer.first_trans)).astype(np.float32)
+    return JointImage(splat, own, LayerImage(layer.rgb, big_a.astype(np.float32), ldepth))
 
 
 def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,

@@ -22,7 +22,8 @@ share the pixel's transmittance, so a drop in front of one splat and behind anot
 between them; each keeps its own rules. With a `LayerState` the second set's colour, weight,
 depth and own transmittance go there instead of into the state, so the caller can keep the two
 apart (the frame composites the particles as a layer, fogged at their own depth), and the first
-set's median depth is where ITS transmittance (T over the layer's) crosses 1/2.
+set's own transmittance is kept too (`LayerState.first_trans`): its alpha and median depth are its
+own, as if the particles were not there.
 """
 from __future__ import annotations
 
@@ -123,22 +124,31 @@ class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop
 TileSet = namedtuple("TileSet", "fp rules scene_z")
 """One set of Gaussians in a pass: its `Footprints`, its `TileRules`, and scene_z (H, W) the
 camera z of the scene it is depth-tested against (a Gaussian at or behind it is skipped there)."""
-LayerState = namedtuple("LayerState", "rgb weight zsum trans")
+LayerState = namedtuple("LayerState", "rgb weight zsum trans first_trans")
 """The second set's own accumulators, (H, W[, 3]) float32 in place: rgb premultiplied colour,
 weight its share of the pixel (sum of its w), zsum sum of w z, trans the product of its (1 - a)
-(1 where it is absent). Zero-sized: no layer, the second set composites into the `TileState`."""
+(1 where it is absent); and first_trans the FIRST set's own transmittance, the product of its
+(1 - a) alone (the splat's own alpha is 1 - it, and its median depth is where it crosses 1/2:
+not the pixel's T, which the particles take down too). Zero-sized: no layer, the second set
+composites into the `TileState`."""
 
 
 def no_layer() -> LayerState:
     """A zero-sized `LayerState`: every set composites into the `TileState`."""
     z = np.zeros((0, 0), np.float32)
-    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z)
+    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z)
+
+
+def empty_footprints() -> Footprints:
+    """Footprints of zero Gaussians, typed as the projections' (float32) for numba."""
+    f = np.float32
+    return Footprints(np.zeros((0, 2), f), np.zeros((0, 3), f), np.zeros((0, 2), f), np.zeros(0, f),
+                      np.zeros((0, 3), f), np.zeros(0, f), np.zeros((0, 3), f), np.zeros(0, f))
 
 
 def empty_set(first: TileSet) -> TileSet:
     """A second set with no Gaussians (a one-set pass), typed as `first` for numba."""
-    fp = first.fp
-    return TileSet(Footprints(*(a[:0] for a in fp)), first.rules, first.scene_z)
+    return TileSet(Footprints(*(a[:0] for a in first.fp)), first.rules, first.scene_z)
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
@@ -150,7 +160,7 @@ def composite_kernel(bins, first, second, state, layer):
     its set's `TileRules`."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
-    lrgb, lweight, lzsum, ltrans = layer
+    lrgb, lweight, lzsum, ltrans, ftrans = layer
     has_layer = lweight.shape[0] > 0
     # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
     means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a = first.fp
@@ -192,7 +202,7 @@ def composite_kernel(bins, first, second, state, layer):
                 cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
                 scene_z = scene_z_a
             to_layer = in_second and has_layer
-            median_own = has_layer and not in_second  # the first set's T is T over the layer's
+            own_first = has_layer and not in_second  # the first set's own T is kept apart
             mx = means2d[g, 0]
             my = means2d[g, 1]
             ca = conics[g, 0]
@@ -262,10 +272,11 @@ def composite_kernel(bins, first, second, state, layer):
                         rgb[yy, xx, 1] += w * cg
                         rgb[yy, xx, 2] += w * cbl
                         zsum[yy, xx] += w * zp
-                        if median_own:  # T of the first set alone: the layer's share divided out
-                            ts = t / ltrans[yy, xx]
+                        if own_first:  # the median where the first set's own T crosses 1/2
+                            ts = ftrans[yy, xx]
                             if ts > _HALF and ts * (_ONE - a) <= _HALF:
                                 zmed[yy, xx] = zp
+                            ftrans[yy, xx] = ts * (_ONE - a)
                         elif t > _HALF and t_next <= _HALF:
                             zmed[yy, xx] = zp
                     if t_next < t_min:

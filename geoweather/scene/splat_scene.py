@@ -193,12 +193,17 @@ class SplatAppearance:
         h, w = camera.height, camera.width
         sd = (np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf).astype(np.float32).reshape(h, w)
               if extra.any() else None)
-        drops = None
+        particle_layer = None
         if particles:
-            img, drops = self._render_joint(camera, sd, particles, np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w))
+            img, own, particle_layer = self._render_joint(camera, sd, particles,
+                                                          np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w))
         else:
             img = self.render(camera, scene_depth=sd)
+            own = img.alpha
+        # a: the splat's share of the colour behind the particles (a drop behind a faint splat
+        # takes it up); own: the splat's own alpha, which decides whether the splat is seen
         a = img.alpha.reshape(-1)
+        own = own.reshape(-1)
         # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
         # (exact where the splat is opaque, which is where it is seen).
         un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
@@ -215,7 +220,7 @@ class SplatAppearance:
         labels = tracer.labels_of(hits)
         # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
         # the scene's own proxy, with the proxy's smoothed normals (`surface_normals`)
-        surf = np.flatnonzero(hit & ~extra & (a >= OPAQUE))
+        surf = np.flatnonzero(hit & ~extra & (own >= OPAQUE))
         if tracer.surface_layers and len(surf):
             sub = self.surface_normals(hits.take(surf))
             part = rgb[surf]
@@ -230,28 +235,28 @@ class SplatAppearance:
         # Gaussian in the fogged sky.
         depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, np.inf)).astype(np.float32)
         # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
-        labels = np.where(~extra & (a < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
+        labels = np.where(~extra & (own < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
         # ... and its faint splat is a front layer at the splat's expected depth: the media fog
         # it there and the background at its own distance, so a wisp is not turned into fog
         ed = img.depth.reshape(-1)
-        faint = np.flatnonzero((a > 0) & (a < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
+        faint = np.flatnonzero((a > 0) & (own < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
         front = None
         if len(faint):
             front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
                                a[faint].astype(np.float32), ed[faint].astype(np.float32))
-        return PrimaryView(rgb.astype(np.float32), depth, labels, front, drops)
+        return PrimaryView(rgb.astype(np.float32), depth, labels, front, particle_layer)
 
     def _render_joint(self, camera: Camera, splat_depth, particles: list[ParticleSplats], particle_depth: np.ndarray):
-        """The splat and the particles in one sort (`raster.splats.rasterize_splats(particles=)`)
-        -> (the splat's `SplatImage` behind the particles, their `ParticleLayer`)."""
+        """The splat and the particles in one sort (`raster.splats.rasterize_splats_with_particles`)
+        -> (the splat's `SplatImage` behind the particles, its own alpha, their `ParticleLayer`)."""
         from ..raster.gaussians import Gaussians
-        from ..raster.splats import rasterize_splats
+        from ..raster.splats import rasterize_splats_with_particles
 
         cat = lambda name: np.concatenate([getattr(p, name) for p in particles])  # noqa: E731
         g = Gaussians.from_numpy(cat("positions"), cat("scales"), cat("quats"), cat("opacity"), cat("color"))
-        img, lay = rasterize_splats(self.model, camera, scene_depth=splat_depth, settings=self.settings,
-                                    particles=g, particle_depth=particle_depth)
-        return img, ParticleLayer(lay.color, lay.alpha, lay.depth)
+        j = rasterize_splats_with_particles(self.model, camera, g, scene_depth=splat_depth,
+                                            particle_depth=particle_depth, settings=self.settings)
+        return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
 
 
 # --- the scene frame --------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from geoweather.raster.splats import (
     quat_multiply,
     rasterize_splats,
     rasterize_splats_reference,
+    rasterize_splats_with_particles,
     rotmat_to_quat,
 )
 
@@ -268,7 +269,8 @@ def test_a_drop_between_two_splats_is_composited_between_them(drop_y):
     for i in np.argsort(zs):
         want += t[..., None] * colors[i]  # each alone is premultiplied by its own alpha
         t = t * (1.0 - alphas[i])
-    splat, layer = rasterize_splats(_cat(near, far), CAM, particles=drop)
+    j = rasterize_splats_with_particles(_cat(near, far), CAM, drop)
+    splat, layer = j.splat, j.layer
     got = layer.color + (1.0 - layer.alpha)[..., None] * splat.rgb
     assert (alphas[1] > 0.3).any()  # the drop covers pixels the splats cover
     np.testing.assert_allclose(got, want, atol=2e-6)
@@ -285,7 +287,8 @@ def test_zero_particles_in_the_splat_pass_leave_the_splat_as_it_is():
     from geoweather.raster.gaussians import Gaussians
 
     model = random_model(150, seed=3)
-    splat, layer = rasterize_splats(model, CAM, particles=Gaussians.empty())
+    j = rasterize_splats_with_particles(model, CAM, Gaussians.empty())
+    splat, layer = j.splat, j.layer
     ref = rasterize_splats(model, CAM)
     np.testing.assert_array_equal(splat.rgb, ref.rgb)
     np.testing.assert_array_equal(splat.alpha, ref.alpha)
@@ -301,8 +304,23 @@ def test_particles_alone_in_the_splat_pass_are_the_particles_own_image():
 
     drop = _drop(0.0, (0.5, 0.8, 0.4), 0.7)
     empty = SplatModel(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 1, 3)))
-    splat, layer = rasterize_splats(empty, CAM, particles=drop)
+    j = rasterize_splats_with_particles(empty, CAM, drop)
+    splat, layer = j.splat, j.layer
     ref = rasterize(drop, CAM, backend="numba")
     np.testing.assert_array_equal(layer.color, ref.color.numpy())
     np.testing.assert_allclose(layer.alpha, ref.alpha.numpy(), atol=1e-7)
     assert not splat.alpha.any()
+
+
+def test_a_drop_behind_a_faint_splat_leaves_the_splats_own_alpha_and_median():
+    """A 0.3 disc in front of a 0.9 drop: the splat's colour share behind the layer is
+    s / (1 - A), far above its own alpha (the drop takes the pixel's T down), but its own alpha
+    and median depth are those of the splat rendered alone (what labels and fog read)."""
+    disc, drop = _disc(0.0, (0.9, 0.2, 0.1), 0.3), _drop(1.0, (0.5, 0.8, 0.4), 0.9)
+    alone = rasterize_splats(disc, CAM)
+    j = rasterize_splats_with_particles(disc, CAM, drop)
+    both = (alone.alpha > 0.25) & (j.layer.alpha > 0.4)
+    assert both.any()
+    assert (j.splat.alpha[both] > alone.alpha[both] + 0.1).all()  # the colour share, not the alpha
+    np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+    np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)

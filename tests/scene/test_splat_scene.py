@@ -342,3 +342,39 @@ def test_proxy_hits_behind_a_transparent_splat_are_misses_for_the_interfaces(sce
     np.testing.assert_allclose(seen.normal[1], want / np.linalg.norm(want), atol=1e-6)
     mesh = SimpleNamespace(scene=SimpleNamespace(appearance=object()))  # a mesh frame: sky only where it misses
     assert _seen_hits(mesh, hits, np.array([1, 1, gw.LABELS["sky"]], np.uint8)) is hits
+
+
+def test_fog_over_a_faint_splat_with_a_drop_behind_it_keeps_the_splats_sky_label_and_front_layer(scene):
+    """A drop behind a faint splat (own alpha < 1/2) in fog: the drop takes the splat's colour
+    share above 1/2, but what the pixel IS comes from the splat's own alpha: sky label, depth
+    inf (the sky, fogged at its distance) and the splat a front layer at its own depth, as
+    without the drop; the drop adds its layer, fogged at its depth."""
+    from geoweather.contracts import ParticleSplats
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    fogged = prepare(scene, [gw.Fog(visibility_m=20.0)], [cam])[0]
+    o, dirs = cam.rays()
+    flat = dirs.reshape(-1, 3)
+    origins = np.broadcast_to(o, flat.shape)
+    hits = fogged.intersect(o, flat)
+    img = scene.appearance.render(cam)
+    clear = render_frame(fogged, cam)
+    mesh_hit = (hits.hit & (hits.face < scene.n_faces)).reshape(H, W)
+    faint = (img.alpha > 0.25) & (img.alpha < 0.45) & (clear.labels == gw.LABELS["sky"]) & mesh_hit
+    assert faint.any()
+    y, x = np.argwhere(faint)[0]
+    pos = cam.origin + 2.0 * img.depth[y, x] * dirs[y, x]
+    drop = ParticleSplats(pos[None], np.full((1, 3), 0.05), np.array([[1.0, 0, 0, 0]]), np.array([0.95]),
+                          np.array([[2.0, 2.0, 2.0]]))
+    tracer = Tracer(scene, fogged.layers + [_FixedDrops(drop)])
+    share_img, own, _ = scene.appearance._render_joint(cam, None, [drop], np.full((H, W), np.inf, np.float32))
+    assert share_img.alpha[y, x] > 0.5  # the colour share crossed the opacity rule; the splat did not
+    np.testing.assert_allclose(own[y, x], img.alpha[y, x], atol=1e-6)
+    _, depth, labels, front, part = tracer.shade_primary(cam, origins, flat, hits, particles=[drop])
+    i = y * W + x
+    assert labels[i] == gw.LABELS["sky"] and np.isinf(depth[i])
+    assert front is not None and i in front.idx
+    assert part.alpha[y, x] > 0.3
+    fr = render_frame(tracer, cam)
+    assert fr.labels[y, x] == gw.LABELS["sky"] and np.isinf(fr.depth[y, x])
