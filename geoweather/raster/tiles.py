@@ -183,7 +183,9 @@ def composite_kernel(bins, first, second, state, layer):
         n_done = 0
         for yy in range(y0, y1 + 1):  # state carried from an earlier depth chunk
             for xx in range(x0, x1 + 1):
-                if trans[yy, xx] < 0:
+                # done: stopped; with a layer, when the first set's own T has (the second set
+                # only stops the pixel's colour)
+                if (ftrans[yy, xx] if has_layer else trans[yy, xx]) < 0:
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
@@ -236,7 +238,12 @@ def composite_kernel(bins, first, second, state, layer):
                 cdy2 = cc * dy * dy
                 for xx in range(sx0, sx1 + 1):
                     t = trans[yy, xx]
-                    if t < 0:
+                    ts = _ONE
+                    if own_first:
+                        ts = ftrans[yy, xx]
+                        if ts < 0:
+                            continue  # the first set's own T stopped: the pixel is done
+                    elif t < 0:
                         continue  # stopped
                     if zg >= scene_z[yy, xx]:
                         continue  # depth test: the scene is in front of this Gaussian here
@@ -247,19 +254,52 @@ def composite_kernel(bins, first, second, state, layer):
                     a = min(alpha_max, og * math.exp(-_HALF * m2))
                     if a < alpha_min:
                         continue
-                    t_next = t * (_ONE - a)
-                    if stop_before and t_next < t_min:
-                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
-                        n_done += 1
-                        row_left[yy - y0] -= 1
-                        continue
-                    w = a * t
                     # the plane exactly: z / (1 - grad.d / z) (its linearisation is short by
                     # (grad.d / z)^2 of z, which at grazing incidence is not small); a ray that
                     # meets the plane far behind, or never, takes the far clamp. zplane = 0
                     # gives the mean's z exactly (den = 1)
                     den = _ONE - (gu * dx + gv * dy) / zg
                     zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
+                    if own_first:
+                        # the first set by its OWN transmittance: its stop rules, its median
+                        # and alpha as if the layer were not there; its colour by the pixel's T
+                        # while that is open (particles that saturate the pixel stop the
+                        # colour, not the splat's own depth and alpha behind them)
+                        ts_next = ts * (_ONE - a)
+                        if stop_before and ts_next < t_min:
+                            ftrans[yy, xx] = -ts  # not added; nothing behind it is seen
+                            if t >= 0:
+                                trans[yy, xx] = -t
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                            continue
+                        if ts > _HALF and ts_next <= _HALF:
+                            zmed[yy, xx] = zp
+                        if t >= 0:
+                            w = a * t
+                            rgb[yy, xx, 0] += w * cr
+                            rgb[yy, xx, 1] += w * cg
+                            rgb[yy, xx, 2] += w * cbl
+                            zsum[yy, xx] += w * zp
+                            t = t * (_ONE - a)
+                            trans[yy, xx] = -t if t < t_min else t
+                        if ts_next < t_min:
+                            ftrans[yy, xx] = -ts_next
+                            if t >= 0:
+                                trans[yy, xx] = -t
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                        else:
+                            ftrans[yy, xx] = ts_next
+                        continue
+                    t_next = t * (_ONE - a)
+                    if stop_before and t_next < t_min:
+                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
+                        if not has_layer:  # with a layer, the pixel is done when the first set is
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                        continue
+                    w = a * t
                     if to_layer:
                         lrgb[yy, xx, 0] += w * cr
                         lrgb[yy, xx, 1] += w * cg
@@ -272,18 +312,14 @@ def composite_kernel(bins, first, second, state, layer):
                         rgb[yy, xx, 1] += w * cg
                         rgb[yy, xx, 2] += w * cbl
                         zsum[yy, xx] += w * zp
-                        if own_first:  # the median where the first set's own T crosses 1/2
-                            ts = ftrans[yy, xx]
-                            if ts > _HALF and ts * (_ONE - a) <= _HALF:
-                                zmed[yy, xx] = zp
-                            ftrans[yy, xx] = ts * (_ONE - a)
-                        elif t > _HALF and t_next <= _HALF:
+                        if t > _HALF and t_next <= _HALF:
                             zmed[yy, xx] = zp
                     if t_next < t_min:
                         # stops after it: everything behind can add at most t_next < t_min
                         trans[yy, xx] = -t_next
-                        n_done += 1
-                        row_left[yy - y0] -= 1
+                        if not has_layer:
+                            n_done += 1
+                            row_left[yy - y0] -= 1
                     else:
                         trans[yy, xx] = t_next
 

@@ -324,3 +324,21 @@ def test_a_drop_behind_a_faint_splat_leaves_the_splats_own_alpha_and_median():
     assert (j.splat.alpha[both] > alone.alpha[both] + 0.1).all()  # the colour share, not the alpha
     np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
     np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+
+
+def test_three_opaque_drops_in_front_of_an_opaque_wall_keep_the_walls_alpha_and_median():
+    """Particles that saturate a pixel stop its colour, not the splat behind them: three 0.99
+    drops in front of a 0.99 disc leave the disc's own alpha and median depth those of the disc
+    alone (the wall is still there: its label and fog depth), while the colour is the drops'."""
+    wall = _disc(2.0, (0.9, 0.2, 0.1), 0.99)
+    from geoweather.raster.gaussians import Gaussians
+
+    drops = Gaussians.from_numpy([[0.05, y, -0.03] for y in (-1.0, -0.5, 0.0)], [[0.5, 0.5, 0.5]] * 3,
+                                 [[1.0, 0, 0, 0]] * 3, [0.99] * 3, [(0.5, 0.8, 0.4)] * 3)
+    alone = rasterize_splats(wall, CAM)
+    j = rasterize_splats_with_particles(wall, CAM, drops)
+    saturated = (j.layer.alpha > 1.0 - 1e-4) & (alone.alpha > 0.5)
+    assert saturated.any()
+    np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+    np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+    assert np.isfinite(j.splat.median_depth[saturated]).all()
