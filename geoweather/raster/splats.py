@@ -54,11 +54,6 @@ opaque pixels' median depth > 5 cm in front of the true surface, and its fused m
 off (median; bench splat)."""
 
 
-JOINT_SHARE_ROUNDING = 1e-6
-"""In a joint pass the splat's share of a pixel is 1 - T - (the particles' summed weights): two
-float32 sums that differ by up to ~1e-7 where no splat is there; a share at or below this is none."""
-
-
 # --- inputs and outputs -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SplatModel:
@@ -522,7 +517,7 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         # the particles' rules: the sigma_cutoff footprint tested per pixel, stop after
         second = TileSet(pfp, TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
         layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
-                           np.ones((h, w), np.float32), np.ones((h, w), np.float32))
+                           np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
         z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
     t1 = time.perf_counter()
     vis = np.flatnonzero(on)
@@ -542,13 +537,16 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
 
 
 def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> JointImage:
-    """A joint pass's sums -> `JointImage`: the layer's weight A, the splat's share s = 1 - |T|
-    - A; the splat's rgb / (1 - A), alpha s / (1 - A), expected depth its sum of w z / s; its own
-    alpha 1 - its own transmittance."""
+    """A joint pass's sums -> `JointImage`: the layer's weight A and the splat's share s (each
+    summed in the kernel), the pixel's share left to the splat 1 - A = |T| + s (a sum, not a
+    difference of two float32 sums near 1: no cancellation where the particles nearly saturate
+    the pixel, and s is exactly 0 where no splat is; where no particle is, s = 1 - |T| and
+    1 - A = 1, as in a one-set pass); the splat's rgb / (1 - A), alpha s / (1 - A), expected
+    depth its sum of w z / s; its own alpha 1 - its own transmittance."""
     big_a = layer.weight
-    rest = np.maximum(np.float32(1.0) - big_a, np.float32(1e-30))
-    s = np.float32(1.0) - np.abs(trans) - big_a
-    s = np.where(s > JOINT_SHARE_ROUNDING, s, np.float32(0.0))
+    under = big_a > 0  # pixels a particle reached (elsewhere the one-set pass: 1 - T, rest 1)
+    s = np.where(under, layer.first_weight, np.float32(1.0) - np.abs(trans))
+    rest = np.where(under, np.maximum(np.abs(trans) + s, np.float32(1e-30)), np.float32(1.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = np.where(s > 0, zsum / s * norms, np.inf).astype(np.float32)
         ldepth = np.where(big_a > 0, layer.zsum / big_a * norms, np.inf).astype(np.float32)

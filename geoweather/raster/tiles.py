@@ -124,19 +124,20 @@ class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop
 TileSet = namedtuple("TileSet", "fp rules scene_z")
 """One set of Gaussians in a pass: its `Footprints`, its `TileRules`, and scene_z (H, W) the
 camera z of the scene it is depth-tested against (a Gaussian at or behind it is skipped there)."""
-LayerState = namedtuple("LayerState", "rgb weight zsum trans first_trans")
+LayerState = namedtuple("LayerState", "rgb weight zsum trans first_trans first_weight")
 """The second set's own accumulators, (H, W[, 3]) float32 in place: rgb premultiplied colour,
 weight its share of the pixel (sum of its w), zsum sum of w z, trans the product of its (1 - a)
 (1 where it is absent); and first_trans the FIRST set's own transmittance, the product of its
 (1 - a) alone (the splat's own alpha is 1 - it, and its median depth is where it crosses 1/2:
-not the pixel's T, which the particles take down too). Zero-sized: no layer, the second set
-composites into the `TileState`."""
+not the pixel's T, which the particles take down too) and first_weight its share of the pixel
+(sum of its w, summed here: not 1 - T - weight, a difference of float32 sums). Zero-sized: no
+layer, the second set composites into the `TileState`."""
 
 
 def no_layer() -> LayerState:
     """A zero-sized `LayerState`: every set composites into the `TileState`."""
     z = np.zeros((0, 0), np.float32)
-    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z)
+    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z, z)
 
 
 def empty_footprints() -> Footprints:
@@ -160,7 +161,7 @@ def composite_kernel(bins, first, second, state, layer):
     its set's `TileRules`."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
-    lrgb, lweight, lzsum, ltrans, ftrans = layer
+    lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
     has_layer = lweight.shape[0] > 0
     # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
     means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a = first.fp
@@ -281,6 +282,7 @@ def composite_kernel(bins, first, second, state, layer):
                             rgb[yy, xx, 1] += w * cg
                             rgb[yy, xx, 2] += w * cbl
                             zsum[yy, xx] += w * zp
+                            fweight[yy, xx] += w
                             t = t * (_ONE - a)
                             trans[yy, xx] = -t if t < t_min else t
                         if ts_next < t_min:

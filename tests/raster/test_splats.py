@@ -342,3 +342,21 @@ def test_three_opaque_drops_in_front_of_an_opaque_wall_keep_the_walls_alpha_and_
     np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
     np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
     assert np.isfinite(j.splat.median_depth[saturated]).all()
+
+
+def test_a_splat_behind_nearly_saturating_drops_keeps_its_share_and_no_splat_has_none():
+    """Two 0.985 drops in front of a disc leave it 2e-4 of the pixel: its share behind them,
+    s / (1 - A), is its own alpha (to float rounding, 1e-6: the share is summed, not 1 - T - A,
+    which was off by 1e-4 here); where the disc is absent its share is exactly 0, depth inf."""
+    from geoweather.raster.gaussians import Gaussians
+
+    wall = _disc(2.0, (0.9, 0.2, 0.1), 0.99)
+    drops = Gaussians.from_numpy([[0.05, -1.0, -0.03], [0.05, -0.5, -0.03]], [[2.0, 2.0, 2.0]] * 2,
+                                 [[1.0, 0, 0, 0]] * 2, [0.985] * 2, [(0.5, 0.8, 0.4)] * 2)
+    alone = rasterize_splats(wall, CAM)
+    j = rasterize_splats_with_particles(wall, CAM, drops)
+    on = alone.alpha > 0
+    assert on.any() and (1.0 - j.layer.alpha[on] < 1e-3).any()
+    np.testing.assert_allclose(j.splat.alpha, alone.alpha, atol=1e-6)
+    assert (j.splat.alpha[~on] == 0).all() and np.isinf(j.splat.depth[~on]).all()
+    np.testing.assert_allclose(j.splat.depth[on], alone.depth[on], rtol=1e-5)
