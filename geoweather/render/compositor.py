@@ -50,11 +50,11 @@ def render_frame(
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
     fctx = dict(t=float(t), seed=int(seed), frame_index=frame_index,
                 camera_velocity=tuple(float(v) for v in camera_velocity))
-    joint, ready = None, []
+    joint = None
     if getattr(tracer.scene.appearance, "joint_particles", False):
         # a splat scene: the particles exist before its primary pass, which sorts them with its
-        # own Gaussians (one sort); a layer that hands a finished ParticleLayer is composited after
-        joint, ready = _scene_pass_particles(tracer, FrameContext(tracer=tracer, camera=cam, **fctx), timings)
+        # own Gaussians (one sort)
+        joint = _scene_pass_particles(tracer, FrameContext(tracer=tracer, camera=cam, **fctx), timings)
     buf, ctx, requests, joint_layer = _trace(tracer, cam, timings, particles=joint, **fctx)
     if requests:
         with _timed(timings, "aa"):
@@ -64,8 +64,8 @@ def render_frame(
             apply_media(tracer, buf)
     if joint is not None:
         with _timed(timings, "particles"):
-            for part in ([joint_layer] if joint_layer is not None else []) + ready:
-                composite_particles(tracer, buf, part)
+            if joint_layer is not None:
+                composite_particles(tracer, buf, joint_layer)
     else:
         _particles_over(tracer, ctx, buf, timings)
     centre = None
@@ -94,12 +94,13 @@ def _particles_over(tracer: Tracer, ctx: FrameContext, buf: FrameBuffers, timing
                 composite_particles(tracer, buf, part)
 
 
-def _scene_pass_particles(tracer: Tracer, ctx: FrameContext, timings: dict) -> tuple[list[ParticleSplats], list[ParticleLayer]]:
+def _scene_pass_particles(tracer: Tracer, ctx: FrameContext, timings: dict) -> list[ParticleSplats]:
     """The layers' particles before the frame's buffers exist, for a scene whose primary pass
-    rasterizes them (`Appearance.joint_particles`: a splat): -> (the particle Gaussians in view,
-    for that pass; finished `ParticleLayer`s, composited over the frame as before). Layers are
-    asked with buf=None: their particles are of (camera, t), not of the frame's pixels."""
-    splats, ready = [], []
+    rasterizes them (`Appearance.joint_particles`: a splat) -> the particle Gaussians in view,
+    for that pass. Layers are asked with buf=None: their particles are of (camera, t), not of the
+    frame's pixels. A finished `ParticleLayer` is refused: that pass cannot depth-test it (it
+    has no Gaussians to sort) and pasting it over the frame would draw it over the splat."""
+    splats = []
     for layer in tracer.layers:
         if not _overrides(layer, "particles"):
             continue
@@ -109,8 +110,9 @@ def _scene_pass_particles(tracer: Tracer, ctx: FrameContext, timings: dict) -> t
             if len(part):  # none in view: nothing to draw
                 splats.append(part)
         elif part is not None:
-            ready.append(part)
-    return splats, ready
+            raise TypeError(f"weather layer {layer.name!r}: particles() returned a finished {type(part).__name__} on a "
+                            "splat scene, which sorts particles with its own Gaussians: return ParticleSplats")
+    return splats
 
 
 def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,

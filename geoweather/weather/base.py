@@ -68,7 +68,10 @@ class WeatherLayer:
         weather whose interface colour is costly (the flood's reflections) overrides it."""
         self.apply_interface(ctx, buf)
 
-    def particles(self, ctx: FrameContext, buf: FrameBuffers) -> ParticleSplats | ParticleLayer | None:
+    def particles(self, ctx: FrameContext, buf: FrameBuffers | None) -> ParticleSplats | ParticleLayer | None:
+        """buf: the frame's buffers after media; None on a splat scene, where the layer is asked
+        before the primary pass (which sorts its Gaussians with the splat's) and a finished
+        `ParticleLayer` is refused (it could not be depth-tested in that pass)."""
         return None
 
     def submerged(self, points: np.ndarray, t: float) -> np.ndarray | None:

@@ -378,3 +378,17 @@ def test_fog_over_a_faint_splat_with_a_drop_behind_it_keeps_the_splats_sky_label
     assert part.alpha[y, x] > 0.3
     fr = render_frame(tracer, cam)
     assert fr.labels[y, x] == gw.LABELS["sky"] and np.isinf(fr.depth[y, x])
+
+
+def test_a_finished_particle_layer_on_a_splat_scene_is_refused(scene):
+    """A layer that hands a rasterized ParticleLayer (no Gaussians to sort with the splat's, and
+    no buffers to depth-test it against: buf is None before the primary pass) gets one clear
+    error naming it, instead of being pasted over the splat."""
+    from geoweather.contracts import ParticleLayer
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    z = np.zeros((H, W), np.float32)
+    finished = ParticleLayer(np.zeros((H, W, 3), np.float32), z + 0.5, z + 1.0)
+    with pytest.raises(TypeError, match="'drops'.*ParticleLayer.*ParticleSplats"):
+        render_frame(Tracer(scene, [_FixedDrops(finished)]), cam)
