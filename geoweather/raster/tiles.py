@@ -19,11 +19,13 @@ One pass may hold two sets of Gaussians (`TileSet`: footprints, rules, scene dep
 scene's splats and the weather's particles, in ONE depth order (one sort, one composite, as
 WeatherCity does): ids below the first set's size are its Gaussians, the rest the second's. Both
 share the pixel's transmittance, so a drop in front of one splat and behind another is composited
-between them; each keeps its own rules. With a `LayerState` the second set's colour, weight,
-depth and own transmittance go there instead of into the state, so the caller can keep the two
+between them; each keeps its own rules. The second set's colour, weight, depth and own
+transmittance go into a `LayerState` instead of into the state, so the caller can keep the two
 apart (the frame composites the particles as a layer, fogged at their own depth), and the first
 set's own transmittance is kept too (`LayerState.first_trans`): its alpha and median depth are its
-own, as if the particles were not there.
+own, as if the particles were not there, and its stop rules read it: particles that saturate a
+pixel stop its colour, and the splat behind them goes on (its depth and alpha, not its colour)
+until its own T < t_min; the pixel is done then.
 """
 from __future__ import annotations
 
@@ -130,12 +132,12 @@ weight its share of the pixel (sum of its w), zsum sum of w z, trans the product
 (1 where it is absent); and first_trans the FIRST set's own transmittance, the product of its
 (1 - a) alone (the splat's own alpha is 1 - it, and its median depth is where it crosses 1/2:
 not the pixel's T, which the particles take down too) and first_weight its share of the pixel
-(sum of its w, summed here: not 1 - T - weight, a difference of float32 sums). Zero-sized: no
-layer, the second set composites into the `TileState`."""
+(sum of its w, summed here: not 1 - T - weight, a difference of float32 sums). Zero-sized
+(`no_layer`): a one-set pass, whose second set is empty (`empty_set`)."""
 
 
 def no_layer() -> LayerState:
-    """A zero-sized `LayerState`: every set composites into the `TileState`."""
+    """A zero-sized `LayerState`: a one-set pass (its second set `empty_set`)."""
     z = np.zeros((0, 0), np.float32)
     return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z, z)
 
@@ -156,9 +158,9 @@ def empty_set(first: TileSet) -> TileSet:
 def composite_kernel(bins, first, second, state, layer):
     """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
     are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
-    (and the second set into `LayerState` when it is not zero-sized) in place; Gaussian-outer
-    over each footprint's row spans (each pixel still sees its Gaussians nearest first), each by
-    its set's `TileRules`."""
+    and the second set into `LayerState` (zero-sized only with an empty second set) in place;
+    Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
+    first), each by its set's `TileRules`."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
     lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
@@ -204,7 +206,6 @@ def composite_kernel(bins, first, second, state, layer):
                 means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a
                 cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
                 scene_z = scene_z_a
-            to_layer = in_second and has_layer
             own_first = has_layer and not in_second  # the first set's own T is kept apart
             mx = means2d[g, 0]
             my = means2d[g, 1]
@@ -302,7 +303,7 @@ def composite_kernel(bins, first, second, state, layer):
                             row_left[yy - y0] -= 1
                         continue
                     w = a * t
-                    if to_layer:
+                    if in_second:  # a second set comes with its layer
                         lrgb[yy, xx, 0] += w * cr
                         lrgb[yy, xx, 1] += w * cg
                         lrgb[yy, xx, 2] += w * cbl
