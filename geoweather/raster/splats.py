@@ -18,7 +18,7 @@ The image model is 3DGS's forward pass (Kerbl et al. 2023, and its CUDA rasteriz
 Depths come out as distance along each pixel's ray (metres), inf where nothing is there.
 
 Two paths compute it:
-* `rasterize_splats` -- numba: fused projection + SH, one argsort of float32 z, counting-sort
+* `rasterize_splats` (and `rasterize_splats_with_particles`, weather particles in the same sort) -- numba: fused projection + SH, one argsort of float32 z, counting-sort
   tile binning (16x16 tiles), a `parallel=True` kernel over tiles that visits, per Gaussian, only
   the rows and spans of its footprint. The footprint is where a_i >= 1/255 (Mahalanobis radius
   sqrt(2 ln(255 o_i))), so nothing the alpha cut-off keeps is left out: the fast path equals the
@@ -29,6 +29,7 @@ Two paths compute it:
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,8 +39,8 @@ from ..config import ConfigError, check_positive, check_range
 from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
-from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, TileRules, TileState, bin_kernel, composite_kernel, finish_kernel,
-                    tile_order)
+from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
+                    composite_kernel, empty_footprints, empty_set, finish_kernel, no_layer, tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -257,11 +258,35 @@ def project_splats_reference(model: SplatModel, camera: Camera, settings: SplatS
     return SplatProjection(means2d, np.stack([sxx, sxy, syy], -1), conics, z, colors, cut2, zplane, valid)
 
 
+# --- the projection kernel's structured arguments (numba reads namedtuples as tuples) ---------
+SplatArrays = namedtuple("SplatArrays", "means scales quats opac sh shrot")
+"""A `SplatModel`'s arrays, float32 C-contiguous: means, scales (N, 3), quats (N, 4) wxyz, opac
+(N,), sh (N, K, 3); shrot (3, 3) float64, scene direction -> the SH's frame."""
+ProjectionView = namedtuple("ProjectionView", "w2c campos fx fy cx cy lim_x lim_y width height")
+"""The camera as the projection reads it: w2c (3, 4) float64, campos (3,) float64, the pinhole's
+fx fy cx cy, the fov clamp of J's x/z and y/z (lim_x, lim_y), the image's width and height."""
+ProjectionRules = namedtuple("ProjectionRules", "dilation near alpha_min")
+"""`SplatSettings`' projection rules: dilation px^2, near plane (camera z), alpha floor."""
+
+
+def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
+    """(`SplatArrays`, `ProjectionView`, `ProjectionRules`) of `_project_kernel`."""
+    w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
+    return (SplatArrays(model.means, model.scales, model.quats, model.opacities, model.sh,
+                        np.ascontiguousarray(model.sh_rotation)),
+            ProjectionView(w2c, campos, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                           lim_x, lim_y, camera.width, camera.height),
+            ProjectionRules(float(settings.dilation_px2), float(settings.near_m), float(settings.alpha_min)))
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def _project_kernel(means, scales, quats, opac, sh, w2c, campos, shrot, fx, fy, cx, cy, lim_x, lim_y,
-                    dilation, near, alpha_min, width, height):
-    """`project_splats_reference` per Gaussian, fused with the SH colour and the tile rectangle
-    (float64 inside). Off-image or culled Gaussians get on = False."""
+def _project_kernel(splats, view, rules):
+    """`project_splats_reference` per Gaussian (`SplatArrays` in `ProjectionView` by
+    `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside).
+    Off-image or culled Gaussians get on = False."""
+    means, scales, quats, opac, sh, shrot = splats
+    w2c, campos, fx, fy, cx, cy, lim_x, lim_y, width, height = view
+    dilation, near, alpha_min = rules
     n = means.shape[0]
     k = sh.shape[1]
     means2d = np.zeros((n, 2), np.float32)
@@ -411,11 +436,55 @@ def _scene_z(scene_depth, camera: Camera) -> np.ndarray:
     return (d / ray_norms(camera)).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class LayerImage:
+    """The particles of a joint pass (`rasterize_splats_with_particles`), numpy: color (H, W, 3)
+    premultiplied linear radiance, each particle weighted by the transmittance of everything in
+    front of it, splats included; alpha (H, W) their share of the pixel; depth (H, W) their
+    weighted mean distance along the ray, inf where alpha is 0. The pixel is color + (1 - alpha)
+    x the splat image beside it (composited over its background): the one sort's composite."""
+
+    color: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointImage:
+    """A joint pass (`rasterize_splats_with_particles`). splat: the splat as seen behind the
+    particles in front of it, its rgb and alpha the COLOUR SHARE (divided by 1 - layer.alpha,
+    the pixel's share left to it: layer.color + (1 - layer.alpha) x (splat.rgb + (1 -
+    splat.alpha) x background) is the pixel), its depths its own; own_alpha (H, W): the splat's
+    OWN alpha, 1 - the product of its Gaussians' (1 - a), as if the particles were not there
+    (what "is the splat opaque here?" asks: labels, surface layers, faint front layers; a drop
+    behind a faint splat takes the colour share up, not this); layer: the particles."""
+
+    splat: SplatImage
+    own_alpha: np.ndarray
+    layer: LayerImage
+
+
 def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,
                      settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> SplatImage:
     """The fast path (numba). scene_depth: optional (H, W) distance along each pixel's ray to
     something opaque in front of the splat (inf where nothing): Gaussians whose camera z is not
     in front of it are skipped there. timings: optional dict that receives per-stage seconds."""
+    return _rasterize(model, camera, scene_depth, settings, timings, None, None)
+
+
+def rasterize_splats_with_particles(model: SplatModel, camera: Camera, particles, *,
+                                    scene_depth: np.ndarray | None = None, particle_depth: np.ndarray | None = None,
+                                    settings: SplatSettings = SplatSettings(), timings: dict | None = None) -> JointImage:
+    """The splat and weather particles (`raster.gaussians.Gaussians`, linear colour, the
+    particles' default `RasterSettings`) sorted in ONE depth order and composited in the same
+    pass, each by its own rules (`raster.tiles`); the particles depth-tested against
+    particle_depth (like scene_depth; None: nothing in the way) -> `JointImage`."""
+    return _rasterize(model, camera, scene_depth, settings, timings, particles, particle_depth)
+
+
+def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSettings, timings, particles,
+               particle_depth):
+    """`rasterize_splats` (particles None) and `rasterize_splats_with_particles`: one code path."""
     import time
 
     h, w = camera.height, camera.width
@@ -425,29 +494,66 @@ def rasterize_splats(model: SplatModel, camera: Camera, *, scene_depth: np.ndarr
     zsum = np.zeros((h, w), np.float32)
     zmed = np.full((h, w), np.inf, np.float32)
     tm = {} if timings is None else timings
+    joint = particles is not None
     t0 = time.perf_counter()
-    if len(model):  # zero Gaussians: an empty image
-        w2c, campos, lim_x, lim_y = _camera_args(camera, settings)
-        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(
-            model.means, model.scales, model.quats, model.opacities, model.sh, w2c, campos,
-            np.ascontiguousarray(model.sh_rotation), float(camera.fx), float(camera.fy), float(camera.cx),
-            float(camera.cy), lim_x, lim_y, float(settings.dilation_px2), float(settings.near_m),
-            float(settings.alpha_min), w, h)
-        t1 = time.perf_counter()
-        vis = np.flatnonzero(on)
-        order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
-        t2 = time.perf_counter()
-        offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
-        t3 = time.perf_counter()
-        # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
-        composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
-                         Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2),
-                         TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min),
-                         _scene_z(scene_depth, camera), TileState(rgb, trans, zsum, zmed))
-        t4 = time.perf_counter()
-        tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
-    alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
-    return SplatImage(rgb, alpha, depth, med)
+    splat_z = _scene_z(scene_depth, camera)
+    if len(model):
+        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(*projection_args(model, camera, settings))
+        fp = Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2)
+    else:  # zero Gaussians: an empty splat (particles alone, if any)
+        if not joint:
+            alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
+            return SplatImage(rgb, alpha, depth, med)
+        fp = empty_footprints()
+        rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
+    # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
+    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
+    second, layer = empty_set(first), no_layer()
+    if joint:
+        from .gaussians import RasterSettings, particle_footprints
+
+        ps = RasterSettings()
+        pfp, prect, pon = particle_footprints(particles, camera, ps)
+        # the particles' rules: the sigma_cutoff footprint tested per pixel, stop after
+        second = TileSet(pfp, TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
+        layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
+                           np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
+        z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
+    t1 = time.perf_counter()
+    vis = np.flatnonzero(on)
+    order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
+    t2 = time.perf_counter()
+    offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
+    t3 = time.perf_counter()
+    composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
+                     first, second, TileState(rgb, trans, zsum, zmed), layer)
+    t4 = time.perf_counter()
+    tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
+    norms = ray_norms(camera)
+    if not joint:
+        alpha, depth, med = finish_kernel(trans, zsum, zmed, norms)
+        return SplatImage(rgb, alpha, depth, med)
+    return _split_joint(rgb, trans, zsum, zmed, layer, norms)
+
+
+def _split_joint(rgb, trans, zsum, zmed, layer, norms) -> JointImage:
+    """A joint pass's sums -> `JointImage`: the layer's weight A and the splat's share s (each
+    summed in the kernel), the pixel's share left to the splat 1 - A = |T| + s (a sum, not a
+    difference of two float32 sums near 1: no cancellation where the particles nearly saturate
+    the pixel, and s is exactly 0 where no splat is; where no particle is, s = 1 - |T| and
+    1 - A = 1, as in a one-set pass); the splat's rgb / (1 - A), alpha s / (1 - A), expected
+    depth its sum of w z / s; its own alpha 1 - its own transmittance."""
+    big_a = layer.weight
+    under = big_a > 0  # pixels a particle reached (elsewhere the one-set pass: 1 - T, rest 1)
+    s = np.where(under, layer.first_weight, np.float32(1.0) - np.abs(trans))
+    rest = np.where(under, np.maximum(np.abs(trans) + s, np.float32(1e-30)), np.float32(1.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(s > 0, zsum / s * norms, np.inf).astype(np.float32)
+        ldepth = np.where(big_a > 0, layer.zsum / big_a * norms, np.inf).astype(np.float32)
+    splat = SplatImage((rgb / rest[..., None]).astype(np.float32), (s / rest).astype(np.float32), depth,
+                       (zmed * norms).astype(np.float32))
+    own = (np.float32(1.0) - np.abs(layer.first_trans)).astype(np.float32)
+    return JointImage(splat, own, LayerImage(layer.rgb, big_a.astype(np.float32), ldepth))
 
 
 def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth: np.ndarray | None = None,

@@ -14,6 +14,18 @@ pixel centre (+0.5), w_i = alpha_i T_i, C = sum w_i c_i, depth sum w_i z_i(p) / 
 The state (rgb, trans, zsum, zmed) is carried across calls, so Gaussians rendered in depth
 chunks (nearest chunk first) equal rendered at once; a pixel that stopped has trans < 0 (its
 T kept in -trans).
+
+One pass may hold two sets of Gaussians (`TileSet`: footprints, rules, scene depth each), the
+scene's splats and the weather's particles, in ONE depth order (one sort, one composite, as
+WeatherCity does): ids below the first set's size are its Gaussians, the rest the second's. Both
+share the pixel's transmittance, so a drop in front of one splat and behind another is composited
+between them; each keeps its own rules. The second set's colour, weight, depth and own
+transmittance go into a `LayerState` instead of into the state, so the caller can keep the two
+apart (the frame composites the particles as a layer, fogged at their own depth), and the first
+set's own transmittance is kept too (`LayerState.first_trans`): its alpha and median depth are its
+own, as if the particles were not there, and its stop rules read it: particles that saturate a
+pixel stop its colour, and the splat behind them goes on (its depth and alpha, not its colour)
+until its own T < t_min; the pixel is done then.
 """
 from __future__ import annotations
 
@@ -111,16 +123,56 @@ class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop
         return cls(False, np.float32(alpha_min), np.float32(alpha_max), np.float32(t_min), True)
 
 
+TileSet = namedtuple("TileSet", "fp rules scene_z")
+"""One set of Gaussians in a pass: its `Footprints`, its `TileRules`, and scene_z (H, W) the
+camera z of the scene it is depth-tested against (a Gaussian at or behind it is skipped there)."""
+LayerState = namedtuple("LayerState", "rgb weight zsum trans first_trans first_weight")
+"""The second set's own accumulators, (H, W[, 3]) float32 in place: rgb premultiplied colour,
+weight its share of the pixel (sum of its w), zsum sum of w z, trans the product of its (1 - a)
+(1 where it is absent); and first_trans the FIRST set's own transmittance, the product of its
+(1 - a) alone (the splat's own alpha is 1 - it, and its median depth is where it crosses 1/2:
+not the pixel's T, which the particles take down too) and first_weight its share of the pixel
+(sum of its w, summed here: not 1 - T - weight, a difference of float32 sums). Zero-sized
+(`no_layer`): a one-set pass, whose second set is empty (`empty_set`)."""
+
+
+def no_layer() -> LayerState:
+    """A zero-sized `LayerState`: a one-set pass (its second set `empty_set`)."""
+    z = np.zeros((0, 0), np.float32)
+    return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z, z)
+
+
+def empty_footprints() -> Footprints:
+    """Footprints of zero Gaussians, typed as the projections' (float32) for numba."""
+    f = np.float32
+    return Footprints(np.zeros((0, 2), f), np.zeros((0, 3), f), np.zeros((0, 2), f), np.zeros(0, f),
+                      np.zeros((0, 3), f), np.zeros(0, f), np.zeros((0, 3), f), np.zeros(0, f))
+
+
+def empty_set(first: TileSet) -> TileSet:
+    """A second set with no Gaussians (a one-set pass), typed as `first` for numba."""
+    return TileSet(Footprints(*(a[:0] for a in first.fp)), first.rules, first.scene_z)
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(bins, fp, rules, scene_z, state):
-    """Front-to-back compositing of binned Gaussians (`BinnedPairs`, `Footprints`), one tile per
-    task, into `TileState` in place; Gaussian-outer over each footprint's row spans (each pixel
-    still sees its Gaussians nearest first), by `TileRules`. scene_z (H, W): camera z of the
-    scene (a Gaussian at or behind it is skipped there)."""
+def composite_kernel(bins, first, second, state, layer):
+    """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
+    are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
+    and the second set into `LayerState` (zero-sized only with an empty second set) in place;
+    Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
+    first), each by its set's `TileRules`."""
     offsets, ids, order, tiles_x = bins
-    means2d, conics, ext, z, zplane, opac, colors, cut2 = fp
-    cut_test, alpha_min, alpha_max, t_min, stop_before = rules
     rgb, trans, zsum, zmed = state
+    lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
+    has_layer = lweight.shape[0] > 0
+    # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
+    means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a = first.fp
+    means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b = second.fp
+    cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a = first.rules
+    cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b = second.rules
+    scene_z_a = first.scene_z
+    scene_z_b = second.scene_z
+    n_first = z_a.shape[0]
     height, width = trans.shape
     n_tiles = offsets.shape[0] - 1
     for kk in numba.prange(n_tiles):
@@ -134,7 +186,9 @@ def composite_kernel(bins, fp, rules, scene_z, state):
         n_done = 0
         for yy in range(y0, y1 + 1):  # state carried from an earlier depth chunk
             for xx in range(x0, x1 + 1):
-                if trans[yy, xx] < 0:
+                # done: stopped; with a layer, when the first set's own T has (the second set
+                # only stops the pixel's colour)
+                if (ftrans[yy, xx] if has_layer else trans[yy, xx]) < 0:
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
@@ -142,6 +196,17 @@ def composite_kernel(bins, fp, rules, scene_z, state):
             if n_done == n_px:
                 break  # every pixel of the tile has stopped
             g = ids[j]
+            in_second = g >= n_first
+            if in_second:
+                g -= n_first
+                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b
+                scene_z = scene_z_b
+            else:
+                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
+                scene_z = scene_z_a
+            own_first = has_layer and not in_second  # the first set's own T is kept apart
             mx = means2d[g, 0]
             my = means2d[g, 1]
             ca = conics[g, 0]
@@ -153,6 +218,9 @@ def composite_kernel(bins, fp, rules, scene_z, state):
             gu = zplane[g, 0]
             gv = zplane[g, 1]
             zr = zplane[g, 2]
+            cr = colors[g, 0]
+            cg = colors[g, 1]
+            cbl = colors[g, 2]
             bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
             bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
             by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
@@ -172,7 +240,12 @@ def composite_kernel(bins, fp, rules, scene_z, state):
                 cdy2 = cc * dy * dy
                 for xx in range(sx0, sx1 + 1):
                     t = trans[yy, xx]
-                    if t < 0:
+                    ts = _ONE
+                    if own_first:
+                        ts = ftrans[yy, xx]
+                        if ts < 0:
+                            continue  # the first set's own T stopped: the pixel is done
+                    elif t < 0:
                         continue  # stopped
                     if zg >= scene_z[yy, xx]:
                         continue  # depth test: the scene is in front of this Gaussian here
@@ -183,30 +256,73 @@ def composite_kernel(bins, fp, rules, scene_z, state):
                     a = min(alpha_max, og * math.exp(-_HALF * m2))
                     if a < alpha_min:
                         continue
-                    t_next = t * (_ONE - a)
-                    if stop_before and t_next < t_min:
-                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
-                        n_done += 1
-                        row_left[yy - y0] -= 1
-                        continue
-                    w = a * t
                     # the plane exactly: z / (1 - grad.d / z) (its linearisation is short by
                     # (grad.d / z)^2 of z, which at grazing incidence is not small); a ray that
                     # meets the plane far behind, or never, takes the far clamp. zplane = 0
                     # gives the mean's z exactly (den = 1)
                     den = _ONE - (gu * dx + gv * dy) / zg
                     zp = min(zg + zr, max(zg - zr, zg / den)) if den > _PLANE_MIN_DEN else zg + zr
-                    rgb[yy, xx, 0] += w * colors[g, 0]
-                    rgb[yy, xx, 1] += w * colors[g, 1]
-                    rgb[yy, xx, 2] += w * colors[g, 2]
-                    zsum[yy, xx] += w * zp
-                    if t > _HALF and t_next <= _HALF:
-                        zmed[yy, xx] = zp
+                    if own_first:
+                        # the first set by its OWN transmittance: its stop rules, its median
+                        # and alpha as if the layer were not there; its colour by the pixel's T
+                        # while that is open (particles that saturate the pixel stop the
+                        # colour, not the splat's own depth and alpha behind them)
+                        ts_next = ts * (_ONE - a)
+                        if stop_before and ts_next < t_min:
+                            ftrans[yy, xx] = -ts  # not added; nothing behind it is seen
+                            if t >= 0:
+                                trans[yy, xx] = -t
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                            continue
+                        if ts > _HALF and ts_next <= _HALF:
+                            zmed[yy, xx] = zp
+                        if t >= 0:
+                            w = a * t
+                            rgb[yy, xx, 0] += w * cr
+                            rgb[yy, xx, 1] += w * cg
+                            rgb[yy, xx, 2] += w * cbl
+                            zsum[yy, xx] += w * zp
+                            fweight[yy, xx] += w
+                            t = t * (_ONE - a)
+                            trans[yy, xx] = -t if t < t_min else t
+                        if ts_next < t_min:
+                            ftrans[yy, xx] = -ts_next
+                            if t >= 0:
+                                trans[yy, xx] = -t
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                        else:
+                            ftrans[yy, xx] = ts_next
+                        continue
+                    t_next = t * (_ONE - a)
+                    if stop_before and t_next < t_min:
+                        trans[yy, xx] = -t  # 3DGS: this Gaussian is not added; the pixel stops
+                        if not has_layer:  # with a layer, the pixel is done when the first set is
+                            n_done += 1
+                            row_left[yy - y0] -= 1
+                        continue
+                    w = a * t
+                    if in_second:  # a second set comes with its layer
+                        lrgb[yy, xx, 0] += w * cr
+                        lrgb[yy, xx, 1] += w * cg
+                        lrgb[yy, xx, 2] += w * cbl
+                        lweight[yy, xx] += w
+                        lzsum[yy, xx] += w * zp
+                        ltrans[yy, xx] *= _ONE - a
+                    else:
+                        rgb[yy, xx, 0] += w * cr
+                        rgb[yy, xx, 1] += w * cg
+                        rgb[yy, xx, 2] += w * cbl
+                        zsum[yy, xx] += w * zp
+                        if t > _HALF and t_next <= _HALF:
+                            zmed[yy, xx] = zp
                     if t_next < t_min:
                         # stops after it: everything behind can add at most t_next < t_min
                         trans[yy, xx] = -t_next
-                        n_done += 1
-                        row_left[yy - y0] -= 1
+                        if not has_layer:
+                            n_done += 1
+                            row_left[yy - y0] -= 1
                     else:
                         trans[yy, xx] = t_next
 

@@ -9,6 +9,7 @@ import numpy as np
 from ..cameras import Camera
 from ..contracts import AARequest, FrameContext, ParticleLayer, ParticleSplats, SubSamples
 from ..conventions import LABELS
+from ..rays import Hits
 from ..weather.base import WeatherLayer
 from .antialias import from_tiles, requested_pixels, subpixel_offsets, to_tiles
 from .frame import Frame, FrameBuffers
@@ -49,13 +50,37 @@ def render_frame(
     cam = camera.resized(camera.width * s, camera.height * s) if s > 1 else camera
     fctx = dict(t=float(t), seed=int(seed), frame_index=frame_index,
                 camera_velocity=tuple(float(v) for v in camera_velocity))
-    buf, ctx, requests = _trace(tracer, cam, timings, **fctx)
+    joint = None
+    if getattr(tracer.scene.appearance, "joint_particles", False):
+        # a splat scene: the particles exist before its primary pass, which sorts them with its
+        # own Gaussians (one sort)
+        joint = _scene_pass_particles(tracer, FrameContext(tracer=tracer, camera=cam, **fctx), timings)
+    buf, ctx, requests, joint_layer = _trace(tracer, cam, timings, particles=joint, **fctx)
     if requests:
         with _timed(timings, "aa"):
             antialias(tracer, cam, buf, requests, fctx)
     if tracer.media:
         with _timed(timings, "media"):
             apply_media(tracer, buf)
+    if joint is not None:
+        with _timed(timings, "particles"):
+            if joint_layer is not None:
+                composite_particles(tracer, buf, joint_layer)
+    else:
+        _particles_over(tracer, ctx, buf, timings)
+    centre = None
+    if s > 1 and s % 2 == 0:
+        # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
+        with _timed(timings, "centre_rays"):
+            centre, _, _, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
+    with _timed(timings, "resolve"):
+        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
+    return frame
+
+
+def _particles_over(tracer: Tracer, ctx: FrameContext, buf: FrameBuffers, timings: dict) -> None:
+    """A mesh scene's particles: each layer's, rasterized depth-tested against the finished
+    frame's depth and composited over it, layer by layer."""
     for layer in tracer.layers:
         if not _overrides(layer, "particles"):
             continue
@@ -67,27 +92,42 @@ def render_frame(
                 part = rasterize_splats(part, ctx.camera, buf.depth.reshape(buf.h, buf.w))
             if part is not None:
                 composite_particles(tracer, buf, part)
-    centre = None
-    if s > 1 and s % 2 == 0:
-        # Even supersampling: no sub-sample sits on the pixel centre; trace the centre rays.
-        with _timed(timings, "centre_rays"):
-            centre, _, _ = _trace(tracer, camera, {}, depth_labels_only=True, **fctx)
-    with _timed(timings, "resolve"):
-        frame = resolve(buf, s, timings=timings, index=frame_index, t=float(t), centre=centre)
-    return frame
+
+
+def _scene_pass_particles(tracer: Tracer, ctx: FrameContext, timings: dict) -> list[ParticleSplats]:
+    """The layers' particles before the frame's buffers exist, for a scene whose primary pass
+    rasterizes them (`Appearance.joint_particles`: a splat) -> the particle Gaussians in view,
+    for that pass. Layers are asked with buf=None: their particles are of (camera, t), not of the
+    frame's pixels. A finished `ParticleLayer` is refused: that pass cannot depth-test it (it
+    has no Gaussians to sort) and pasting it over the frame would draw it over the splat."""
+    splats = []
+    for layer in tracer.layers:
+        if not _overrides(layer, "particles"):
+            continue
+        with _timed(timings, f"particles:{layer.name}"):
+            part = layer.particles(ctx, None)
+        if isinstance(part, ParticleSplats):
+            if len(part):  # none in view: nothing to draw
+                splats.append(part)
+        elif part is not None:
+            raise TypeError(f"weather layer {layer.name!r}: particles() returned a finished {type(part).__name__} on a "
+                            "splat scene, which sorts particles with its own Gaussians: return ParticleSplats")
+    return splats
 
 
 def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, frame_index: int,
            camera_velocity: tuple, depth_labels_only: bool = False,
            subsamples: SubSamples | None = None, dirs: np.ndarray | None = None,
-           ) -> tuple[FrameBuffers, FrameContext, list[AARequest]]:
+           particles: list[ParticleSplats] | None = None,
+           ) -> tuple[FrameBuffers, FrameContext, list[AARequest], ParticleLayer | None]:
     """Primary rays of `cam`, shaded, then every layer's interface: the frame's buffers before
-    media and particles, and what the interfaces ask the anti-aliasing stage to resample.
-    depth_labels_only: buffers whose depth and labels are the frame's and whose colour is not
-    (zeros where no interface wrote any): no shading, no shadow rays, and the interfaces'
-    `interface_depth_labels`. subsamples: the anti-aliasing stage's sub-sample rays `dirs`
-    (from cam's centre, laid out as `SubSamples` says) instead of cam's pixel rays; shaded by
-    `shade_hits` (a splat's own primary view is of whole pixels)."""
+    media and particles, what the interfaces ask the anti-aliasing stage to resample, and the
+    particle layer of a primary pass that rasterized `particles` in its own sort (a splat
+    scene's; None otherwise). depth_labels_only: buffers whose depth and labels are the
+    frame's and whose colour is not (zeros where no interface wrote any): no shading, no shadow
+    rays, and the interfaces' `interface_depth_labels`. subsamples: the anti-aliasing stage's
+    sub-sample rays `dirs` (from cam's centre, laid out as `SubSamples` says) instead of cam's
+    pixel rays; shaded by `shade_hits` (a splat's own primary view is of whole pixels)."""
     with _timed(timings, "rays"):
         if dirs is None:
             origin, dirs = cam.rays()
@@ -97,7 +137,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         origins = np.broadcast_to(origin, dirs.shape)
     with _timed(timings, "primary"):
         hits = tracer.intersect(origin, dirs)
-    front = None
+    front = part = None
     with _timed(timings, "shade"):
         if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
             # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
@@ -105,7 +145,8 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
         elif subsamples is not None:
             rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
-            rgb, depth, labels, front = tracer.shade_primary(cam, origins, dirs, hits)
+            rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
+            hits = _seen_hits(tracer, hits, labels)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,
@@ -132,7 +173,28 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
                     req = layer.apply_interface(ctx, buf)
                     if req is not None and subsamples is None:
                         requests.append(req)
-    return buf, ctx, requests
+    return buf, ctx, requests, part
+
+
+def _seen_hits(tracer: Tracer, hits: Hits, labels: np.ndarray) -> Hits:
+    """The primary hits as the frame shows them, for what follows (the interfaces: the flood's
+    water, the rain's films; the screen cache). A hit whose pixel is labelled sky (a splat's
+    fused mesh where the splat is transparent: `SplatAppearance.shade_primary` shows the sky
+    there) is a miss: on the real capture the water stopped at the proxy's ragged silhouette
+    around the splat's. An appearance with `surface_normals` (a splat: its proxy's smoothed
+    normals) gives the normals the interfaces read (which way the rain's films face and
+    mirror), not the proxy's voxel-scale facets. A mesh frame labels only its misses sky and
+    has no surface_normals: the same hits."""
+    surface = getattr(tracer.scene.appearance, "surface_normals", None)
+    if surface is not None:
+        hits = surface(hits)
+    gone = hits.hit & (labels == LABELS["sky"])
+    if not gone.any():
+        return hits
+    keep = ~gone
+    return Hits(np.where(keep, hits.t, np.float32(np.inf)).astype(np.float32), np.where(keep, hits.face, -1),
+                hits.bary, np.where(keep[:, None], hits.normal, 0).astype(np.float32),
+                np.where(keep[:, None], hits.point, 0).astype(np.float32))
 
 
 def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray:
@@ -163,7 +225,7 @@ def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AAR
     px = (cols[:, None] + off[None, :, 0]).reshape(-1)
     py = (rows[:, None] + off[None, :, 1]).reshape(-1)
     dirs = to_tiles(cam.pixel_dirs(px, py), m, k)
-    sub, _, _ = _trace(tracer, cam, {}, subsamples=SubSamples(idx, k, buf), dirs=dirs, **fctx)
+    sub, _, _, _ = _trace(tracer, cam, {}, subsamples=SubSamples(idx, k, buf), dirs=dirs, **fctx)
     rgb = tracer.attenuate(sub.rgb, sub.origins, sub.dirs, sub.media_dist) if tracer.media else sub.rgb
     buf.rgb[idx] = from_tiles(rgb, m, k).mean(axis=1)
     buf.media_dist[idx] = 0.0

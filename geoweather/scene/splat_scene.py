@@ -31,7 +31,7 @@ import numpy as np
 
 from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive
-from ..contracts import FrontLayer
+from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..rays import Hits
@@ -65,6 +65,10 @@ class SplatSceneConfig:
     known; "auto": estimated (`splat_frame`)."""
     metres_per_unit: float | None = None
     """Scale of the source, when known; None: estimated (`splat_frame`)."""
+    normal_smoothing: int = 8
+    """Passes of 1-ring averaging of the fused mesh's vertex normals that the surface layers read
+    (`smooth_vertex_normals`; each pass reaches one more ring, about a voxel); 0: the area-weighted
+    vertex normals alone."""
     frame_resolution: int = 64
     """TSDF voxels along the longest side of the coarse mesh the scene frame is estimated from
     (fused in the file's frame, before the scene's own fusion)."""
@@ -73,6 +77,8 @@ class SplatSceneConfig:
 
     def __post_init__(self) -> None:
         parse_up(self.up)  # one line naming `up` if it is not a direction
+        if int(self.normal_smoothing) != self.normal_smoothing or self.normal_smoothing < 0:
+            raise ConfigError(f"splat.normal_smoothing: must be an integer >= 0, got {self.normal_smoothing!r}")
         for name in ("fusion_views", "fusion_width", "max_resolution", "frame_resolution", "frame_views"):
             if int(getattr(self, name)) < 2:
                 raise ConfigError(f"splat.{name}: must be >= 2, got {getattr(self, name)}")
@@ -93,6 +99,9 @@ class PrimaryView:
     labels: np.ndarray
     front: FrontLayer | None = None
     """The faint splat (0 < alpha < 1/2) in front of the pixels that show what lies behind it."""
+    particles: ParticleLayer | None = None
+    """The weather's particles, rasterized in the splat's own sort (`shade_primary(particles=)`):
+    the layer to composite over the frame (rgb, depth and labels are those behind it)."""
 
 
 class SplatAppearance:
@@ -107,7 +116,7 @@ class SplatAppearance:
     fused_sky = False  # shaded through `shade`; the tracer fills misses with the sky
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
-                 occlusion_tol_m: float = 0.0):
+                 occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -121,7 +130,25 @@ class SplatAppearance:
         """How the source came into the scene frame (transform, up, scale, fusion record)."""
         self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
         self.faces = np.ascontiguousarray(faces, np.int64)
+        self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
+        """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
         self.settings = SplatSettings() if settings is None else settings
+
+    def surface_normals(self, hits: Hits) -> Hits:
+        """hits (on the fused mesh) with the smoothed vertex normals interpolated in their faces
+        (`smooth_vertex_normals`) for the surface layers to read: the fused mesh's facets turn
+        at the voxel scale (a wet film asks "does this face look up?" of each: on the real capture
+        8.7% of the splat's pixels were a dark speck darker than its 3 x 3 median by > 0.03,
+        7.0% with these). Without vertex_normals: the hits as they are."""
+        if self.vertex_normals is None or len(hits) == 0:
+            return hits
+        own = hits.hit & (hits.face < len(self.faces))  # weather geometry's faces keep theirs
+        f = self.faces[np.where(own, hits.face, 0)]
+        u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
+        vn = self.vertex_normals
+        n = (1 - u - v) * vn[f[:, 0]] + u * vn[f[:, 1]] + v * vn[f[:, 2]]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return Hits(hits.t, hits.face, hits.bary, np.where(own[:, None], n, hits.normal).astype(np.float32), hits.point)
 
     def albedo(self, hits: Hits) -> np.ndarray:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what
@@ -139,27 +166,44 @@ class SplatAppearance:
         """Secondary rays: the baked radiance (no sun or sky relighting: it is in the colours)."""
         return self.albedo(hits)
 
+    joint_particles = True
+    """The weather's particle Gaussians are rasterized in the splat's own pass, one depth order
+    with its Gaussians (`shade_primary(particles=)`), not composited over the finished frame."""
+
     def render(self, camera: Camera, *, scene_depth: np.ndarray | None = None):
         """The splat alone in `camera` -> `raster.splats.SplatImage`."""
         from ..raster.splats import rasterize_splats
 
         return rasterize_splats(self.model, camera, scene_depth=scene_depth, settings=self.settings)
 
-    def shade_primary(self, tracer, camera: Camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> PrimaryView:
+    def shade_primary(self, tracer, camera: Camera, origins: np.ndarray, dirs: np.ndarray, hits: Hits, *,
+                      particles: list[ParticleSplats] | None = None) -> PrimaryView:
         """The frame's primary pixels from the rasterizer (see the module docstring).
 
         hits: the primary rays' hits on the tracer's mesh (scene + weather geometry), row-major
         over camera's pixels. Weather geometry in front of the splat occludes it (depth test);
         surface layers (wetness, snow on faces) change the splat's colour where the ray's hit is
-        the scene's own mesh."""
+        the scene's own mesh. particles: the weathers' particle Gaussians (rain, snowfall), sorted
+        with the splat's and composited in the same pass (a drop between two splats lands between
+        them), depth-tested against the weather geometry; the view's `particles` layer carries
+        them, and rgb, depth and labels are the splat's behind them."""
         n_scene = tracer.scene.n_faces
         hit = hits.hit
         extra = hit & (hits.face >= n_scene)
         h, w = camera.height, camera.width
         sd = (np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf).astype(np.float32).reshape(h, w)
               if extra.any() else None)
-        img = self.render(camera, scene_depth=sd)
+        particle_layer = None
+        if particles:
+            img, own, particle_layer = self._render_joint(camera, sd, particles,
+                                                          np.where(extra, hits.t, np.inf).astype(np.float32).reshape(h, w))
+        else:
+            img = self.render(camera, scene_depth=sd)
+            own = img.alpha
+        # a: the splat's share of the colour behind the particles (a drop behind a faint splat
+        # takes it up); own: the splat's own alpha, which decides whether the splat is seen
         a = img.alpha.reshape(-1)
+        own = own.reshape(-1)
         # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
         # (exact where the splat is opaque, which is where it is seen).
         un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
@@ -174,9 +218,11 @@ class SplatAppearance:
             bg[rest] = tracer.sky(dirs[rest])
         rgb += (1.0 - a[:, None]) * bg
         labels = tracer.labels_of(hits)
-        surf = np.flatnonzero(hit & ~extra)
+        # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
+        # the scene's own proxy, with the proxy's smoothed normals (`surface_normals`)
+        surf = np.flatnonzero(hit & ~extra & (own >= OPAQUE))
         if tracer.surface_layers and len(surf):
-            sub = hits.take(surf)
+            sub = self.surface_normals(hits.take(surf))
             part = rgb[surf]
             for layer in tracer.surface_layers:
                 part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
@@ -189,16 +235,28 @@ class SplatAppearance:
         # Gaussian in the fogged sky.
         depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, np.inf)).astype(np.float32)
         # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
-        labels = np.where(~extra & (a < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
+        labels = np.where(~extra & (own < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
         # ... and its faint splat is a front layer at the splat's expected depth: the media fog
         # it there and the background at its own distance, so a wisp is not turned into fog
         ed = img.depth.reshape(-1)
-        faint = np.flatnonzero((a > 0) & (a < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
+        faint = np.flatnonzero((a > 0) & (own < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
         front = None
         if len(faint):
             front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
                                a[faint].astype(np.float32), ed[faint].astype(np.float32))
-        return PrimaryView(rgb.astype(np.float32), depth, labels, front)
+        return PrimaryView(rgb.astype(np.float32), depth, labels, front, particle_layer)
+
+    def _render_joint(self, camera: Camera, splat_depth, particles: list[ParticleSplats], particle_depth: np.ndarray):
+        """The splat and the particles in one sort (`raster.splats.rasterize_splats_with_particles`)
+        -> (the splat's `SplatImage` behind the particles, its own alpha, their `ParticleLayer`)."""
+        from ..raster.gaussians import Gaussians
+        from ..raster.splats import rasterize_splats_with_particles
+
+        cat = lambda name: np.concatenate([getattr(p, name) for p in particles])  # noqa: E731
+        g = Gaussians.from_numpy(cat("positions"), cat("scales"), cat("quats"), cat("opacity"), cat("color"))
+        j = rasterize_splats_with_particles(self.model, camera, g, scene_depth=splat_depth,
+                                            particle_depth=particle_depth, settings=self.settings)
+        return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
 
 
 # --- the scene frame --------------------------------------------------------------------------------
@@ -278,6 +336,31 @@ def orbit_around(box: np.ndarray) -> CameraPath:
     elev = np.radians(20)
     return orbit_camera_path(centre, radius_m=r * np.cos(elev), height_m=r * np.sin(elev),
                              angular_speed_deg_s=ORBIT_SPEED_DEG_S, fov_y_deg=50.0)
+
+
+def smooth_vertex_normals(vertices: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals of a mesh: area-weighted face normals (winding
+    order), then `passes` rounds of averaging each vertex's with its 1-ring neighbours'
+    (renormalised). A vertex on no face has a zero normal."""
+    from scipy.sparse import coo_matrix
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    n = np.zeros_like(v)
+    if len(f):
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 x area
+        for k in range(3):
+            np.add.at(n, f[:, k], fn)
+    unit = lambda x: x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-30)  # noqa: E731
+    n = unit(n)
+    if passes > 0 and len(f):
+        i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0], np.arange(len(v))])
+        j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2], np.arange(len(v))])
+        ring = coo_matrix((np.ones(len(i)), (i, j)), shape=(len(v), len(v))).tocsr()
+        ring.data[:] = 1.0  # duplicate edges (two faces share one) count once
+        for _ in range(int(passes)):
+            n = unit(ring @ n)
+    return n.astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -392,7 +475,8 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
         face_labels=np.full(len(fused.faces), LABELS["building"], np.uint8),
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
             **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
-            occlusion_tol_m=1.5 * voxel),
+            occlusion_tol_m=1.5 * voxel,
+            vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing)),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

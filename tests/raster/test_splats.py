@@ -16,6 +16,7 @@ from geoweather.raster.splats import (
     quat_multiply,
     rasterize_splats,
     rasterize_splats_reference,
+    rasterize_splats_with_particles,
     rotmat_to_quat,
 )
 
@@ -231,3 +232,131 @@ def test_subpixel_discs_on_a_grazing_ground_give_its_depth():
     assert np.abs(np.median(rel)) < 0.001 and np.percentile(np.abs(rel), 99) < 0.005, np.percentile(rel, [1, 50, 99])
     exp_rel = img.depth[ok] / t_true[ok] - 1.0  # the expected depth too: every disc's plane is the ground
     assert np.percentile(np.abs(exp_rel), 99) < 0.005, np.percentile(exp_rel, [1, 50, 99])
+
+
+# --- one sort: particles in the splat's own pass ----------------------------------------------------
+def _disc(y: float, color, opacity: float) -> SplatModel:
+    """One flat splat facing the camera (`CAM` looks along +Y), at world y, degree-0 colour."""
+    sh = np.zeros((1, 1, 3), np.float32)
+    sh[0, 0] = (np.asarray(color, np.float64) - 0.5) / 0.28209479177387814
+    return SplatModel([[0.0, y, 0.0]], [[0.4, 0.001, 0.4]], [[1.0, 0, 0, 0]], [opacity], sh)
+
+
+def _drop(y: float, color, opacity: float):
+    from geoweather.raster.gaussians import Gaussians
+
+    return Gaussians.from_numpy([[0.05, y, -0.03]], [[0.1, 0.1, 0.1]], [[1.0, 0, 0, 0]], [opacity], [color])
+
+
+def _cat(a: SplatModel, b: SplatModel) -> SplatModel:
+    return SplatModel(*(np.concatenate([getattr(a, k), getattr(b, k)]) for k in ("means", "scales", "quats", "opacities", "sh")))
+
+
+@pytest.mark.parametrize("drop_y", [-2.0, 1.0, 3.0], ids=["drop_in_front", "drop_between_the_splats", "drop_behind_both"])
+def test_a_drop_between_two_splats_is_composited_between_them(drop_y):
+    """One sort over splats and particles: the pixel is the front-to-back sum in camera z of all
+    three Gaussians, each with its own alpha (from rendering it alone), whatever the order; the
+    layer + (1 - its alpha) x splat recomposes it, and the frame's median depth is the splat's own."""
+    from geoweather.raster.gaussians import rasterize
+
+    near, far = _disc(0.0, (0.9, 0.2, 0.1), 0.6), _disc(2.0, (0.1, 0.3, 0.9), 0.95)
+    drop = _drop(drop_y, (0.5, 0.8, 0.4), 0.7)
+    alone = [rasterize_splats(near, CAM), rasterize(drop, CAM, backend="numba"), rasterize_splats(far, CAM)]
+    alphas = [alone[0].alpha, alone[1].alpha.numpy(), alone[2].alpha]
+    colors = [alone[0].rgb, alone[1].color.numpy(), alone[2].rgb]
+    zs = [4.0, 4.0 + drop_y, 6.0]  # camera z (CAM sits at y = -4)
+    want, t = np.zeros((CAM.height, CAM.width, 3)), np.ones((CAM.height, CAM.width))
+    for i in np.argsort(zs):
+        want += t[..., None] * colors[i]  # each alone is premultiplied by its own alpha
+        t = t * (1.0 - alphas[i])
+    j = rasterize_splats_with_particles(_cat(near, far), CAM, drop)
+    splat, layer = j.splat, j.layer
+    got = layer.color + (1.0 - layer.alpha)[..., None] * splat.rgb
+    assert (alphas[1] > 0.3).any()  # the drop covers pixels the splats cover
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    np.testing.assert_allclose(1.0 - (1.0 - layer.alpha) * (1.0 - splat.alpha), 1.0 - t, atol=2e-6)
+    t_front = 1.0 - alphas[0] if drop_y > 0 else 1.0
+    np.testing.assert_allclose(layer.alpha, alphas[1] * t_front * (1.0 if drop_y < 2.0 else 1.0 - alphas[2]), atol=2e-6)
+    alone_both = rasterize_splats(_cat(near, far), CAM)
+    np.testing.assert_array_equal(splat.median_depth, alone_both.median_depth)
+
+
+def test_zero_particles_in_the_splat_pass_leave_the_splat_as_it_is():
+    """An empty particle set in the joint pass: the splat image of the pass without particles
+    (colour and alpha exactly; depths to float rounding) and an empty layer."""
+    from geoweather.raster.gaussians import Gaussians
+
+    model = random_model(150, seed=3)
+    j = rasterize_splats_with_particles(model, CAM, Gaussians.empty())
+    splat, layer = j.splat, j.layer
+    ref = rasterize_splats(model, CAM)
+    np.testing.assert_array_equal(splat.rgb, ref.rgb)
+    np.testing.assert_array_equal(splat.alpha, ref.alpha)
+    np.testing.assert_array_equal(splat.median_depth, ref.median_depth)
+    np.testing.assert_allclose(splat.depth, ref.depth, rtol=1e-6)
+    assert not layer.alpha.any() and np.isinf(layer.depth).all()
+
+
+def test_particles_alone_in_the_splat_pass_are_the_particles_own_image():
+    """Zero splat Gaussians: the layer is the particles' own rasterization (same kernel, same
+    rules; its alpha is the sum of the weights, not 1 - T: float rounding), the splat empty."""
+    from geoweather.raster.gaussians import rasterize
+
+    drop = _drop(0.0, (0.5, 0.8, 0.4), 0.7)
+    empty = SplatModel(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 1, 3)))
+    j = rasterize_splats_with_particles(empty, CAM, drop)
+    splat, layer = j.splat, j.layer
+    ref = rasterize(drop, CAM, backend="numba")
+    np.testing.assert_array_equal(layer.color, ref.color.numpy())
+    np.testing.assert_allclose(layer.alpha, ref.alpha.numpy(), atol=1e-7)
+    assert not splat.alpha.any()
+
+
+def test_a_drop_behind_a_faint_splat_leaves_the_splats_own_alpha_and_median():
+    """A 0.3 disc in front of a 0.9 drop: the splat's colour share behind the layer is
+    s / (1 - A), far above its own alpha (the drop takes the pixel's T down), but its own alpha
+    and median depth are those of the splat rendered alone (what labels and fog read)."""
+    disc, drop = _disc(0.0, (0.9, 0.2, 0.1), 0.3), _drop(1.0, (0.5, 0.8, 0.4), 0.9)
+    alone = rasterize_splats(disc, CAM)
+    j = rasterize_splats_with_particles(disc, CAM, drop)
+    both = (alone.alpha > 0.25) & (j.layer.alpha > 0.4)
+    assert both.any()
+    assert (j.splat.alpha[both] > alone.alpha[both] + 0.1).all()  # the colour share, not the alpha
+    np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+    np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+
+
+def test_three_opaque_drops_in_front_of_an_opaque_wall_keep_the_walls_alpha_and_median():
+    """Particles that saturate a pixel stop its colour, not the splat behind them: three 0.99
+    drops in front of a 0.99 disc leave the disc's own alpha and median depth those of the disc
+    alone (the wall is still there: its label and fog depth), while the colour is the drops'."""
+    wall = _disc(2.0, (0.9, 0.2, 0.1), 0.99)
+    from geoweather.raster.gaussians import Gaussians
+
+    drops = Gaussians.from_numpy([[0.05, y, -0.03] for y in (-1.0, -0.5, 0.0)], [[0.5, 0.5, 0.5]] * 3,
+                                 [[1.0, 0, 0, 0]] * 3, [0.99] * 3, [(0.5, 0.8, 0.4)] * 3)
+    alone = rasterize_splats(wall, CAM)
+    j = rasterize_splats_with_particles(wall, CAM, drops)
+    saturated = (j.layer.alpha > 1.0 - 1e-4) & (alone.alpha > 0.5)
+    assert saturated.any()
+    np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+    np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+    assert np.isfinite(j.splat.median_depth[saturated]).all()
+
+
+def test_a_splat_behind_nearly_saturating_drops_keeps_its_share_and_no_splat_has_none():
+    """Two 0.985 drops in front of a disc leave it 2e-4 of the pixel: its share behind them,
+    s / (1 - A), is its own alpha (to float rounding, 1e-6: the share is summed, not 1 - T - A,
+    which was off by 1e-4 here); where the disc is absent its share is exactly 0, depth inf."""
+    from geoweather.raster.gaussians import Gaussians
+
+    wall = _disc(2.0, (0.9, 0.2, 0.1), 0.99)
+    drops = Gaussians.from_numpy([[0.05, -1.0, -0.03], [0.05, -0.5, -0.03]], [[2.0, 2.0, 2.0]] * 2,
+                                 [[1.0, 0, 0, 0]] * 2, [0.985] * 2, [(0.5, 0.8, 0.4)] * 2)
+    alone = rasterize_splats(wall, CAM)
+    j = rasterize_splats_with_particles(wall, CAM, drops)
+    on = alone.alpha > 0
+    assert on.any() and (1.0 - j.layer.alpha[on] < 1e-3).any()
+    np.testing.assert_allclose(j.splat.alpha, alone.alpha, atol=1e-6)
+    assert (j.splat.alpha[~on] == 0).all() and np.isinf(j.splat.depth[~on]).all()
+    np.testing.assert_allclose(j.splat.depth[on], alone.depth[on], rtol=1e-5)

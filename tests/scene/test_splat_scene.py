@@ -13,6 +13,7 @@ from geoweather.conventions import srgb_to_linear
 from geoweather.io.splat import SplatData, write_inria_cameras, write_splat
 from geoweather.render.compositor import render_frame
 from geoweather.scene.splat_scene import SplatAppearance, SplatSceneConfig, load_splat_scene
+from geoweather.weather.base import WeatherLayer
 
 W, H = 48, 36
 
@@ -101,7 +102,7 @@ def test_fog_keeps_faint_gaussians_over_the_sky_at_their_own_depth(scene):
     o, dirs = cam.rays()
     dirs = dirs.reshape(-1, 3)
     origins = np.broadcast_to(o, dirs.shape)
-    rgb, _, labels, front = tracer.shade_primary(cam, origins, dirs, tracer.intersect(o, dirs))
+    rgb, _, labels, front, _ = tracer.shade_primary(cam, origins, dirs, tracer.intersect(o, dirs))
     assert front is not None and len(front.idx) > 0
     i = front.idx[labels[front.idx] == gw.LABELS["sky"]]
     f = np.isin(front.idx, i)
@@ -235,3 +236,159 @@ def test_translucent_splat_pixels_have_the_depth_of_what_is_behind(scene):
     faint = (a > 0.01) & (a < 0.5) & (fr.labels == gw.LABELS["sky"])
     assert faint.sum() >= 5
     assert np.isinf(fr.depth[faint]).all()
+
+
+class _FixedDrops(WeatherLayer):
+    """A weather layer whose particles are given Gaussians (a test's drops), nothing else."""
+
+    name = "drops"
+
+    def __init__(self, splats):
+        self.splats = splats
+
+    def particles(self, ctx, buf):
+        return self.splats
+
+
+def test_a_drop_behind_a_faint_splat_is_seen_through_it(scene):
+    """Particles are sorted with the splat's Gaussians (one pass): a drop on the ray of a pixel
+    the splat covers faintly (0 < alpha < 1/2), far behind it, is seen through it, (1 - a)
+    a_d (c_d - sky) brighter, not pasted over it as when particles were composited over the
+    finished frame (a_d (c_d - pixel))."""
+    from geoweather.contracts import ParticleSplats
+    from geoweather.raster.gaussians import Gaussians, rasterize
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    clear = render_frame(Tracer(scene), cam)
+    img = scene.appearance.render(cam)
+    faint = (img.alpha > 0.05) & (img.alpha < 0.45) & (clear.labels == gw.LABELS["sky"])
+    assert faint.any()
+    y, x = np.argwhere(faint)[0]
+    _, dirs = cam.rays()
+    pos = cam.origin + 2.0 * np.nan_to_num(img.depth[y, x], posinf=20.0) * dirs[y, x]
+    drop = ParticleSplats(pos[None], np.full((1, 3), 0.05), np.array([[1.0, 0, 0, 0]]), np.array([0.9]),
+                          np.array([[2.0, 2.0, 2.0]]))
+    fr = render_frame(Tracer(scene, [_FixedDrops(drop)]), cam)
+    a_d = rasterize(Gaussians.from_numpy(drop.positions, drop.scales, drop.quats, drop.opacity, drop.color), cam,
+                    backend="numba").alpha.numpy()[y, x]
+    assert a_d > 0.3
+    sky = Tracer(scene).sky(dirs[y, x][None].astype(np.float32))[0]
+    want = clear.rgb[y, x] + (1.0 - img.alpha[y, x]) * a_d * (2.0 - sky)
+    np.testing.assert_allclose(fr.rgb[y, x], want, atol=1e-4)
+    pasted = clear.rgb[y, x] + a_d * (2.0 - clear.rgb[y, x])  # the old order: over the finished pixel
+    assert np.abs(pasted - want).max() > 0.05
+
+
+def _noisy_plane(n=40, jitter=0.02, seed=0):
+    """An n x n grid on z = 0 at 5 cm spacing, z jittered by `jitter` m."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.arange(n) * 0.05, np.arange(n) * 0.05)
+    v = np.stack([x.ravel(), y.ravel(), rng.normal(0, jitter, n * n)], 1)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    i = i.ravel()
+    f = np.concatenate([np.stack([i, i + 1, i + n], 1), np.stack([i + 1, i + n + 1, i + n], 1)])
+    return v, f
+
+
+def test_smoothed_normals_of_a_noisy_plane_look_up():
+    """The fused mesh's normals for the surface layers: on a plane with 2 cm noise at 5 cm
+    spacing the facets tilt by tens of degrees; 8 passes of 1-ring averaging bring the vertex
+    normals within a few degrees of up (interior vertices), each pass closer."""
+    from geoweather.scene.splat_scene import smooth_vertex_normals
+
+    v, f = _noisy_plane()
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    inner = (v[:, 0] > 0.3) & (v[:, 0] < 1.6) & (v[:, 1] > 0.3) & (v[:, 1] < 1.6)
+    tilt = lambda n: np.degrees(np.arccos(np.clip(n[:, 2], -1, 1)))  # noqa: E731
+    assert np.median(tilt(fn)) > 20
+    med = [np.median(tilt(smooth_vertex_normals(v, f, k)[inner])) for k in (0, 2, 8)]
+    assert med[0] > med[1] > med[2] and med[2] < 5, med
+    flat = v.copy()
+    flat[:, 2] = 0
+    np.testing.assert_allclose(smooth_vertex_normals(flat, f, 0), np.tile([0, 0, 1.0], (len(v), 1)), atol=1e-6)
+
+
+def test_smoothed_normals_of_no_faces_are_zero():
+    from geoweather.scene.splat_scene import smooth_vertex_normals
+
+    n = smooth_vertex_normals(np.zeros((3, 3)), np.zeros((0, 3), np.int64), 4)
+    assert n.shape == (3, 3) and not n.any()
+
+
+def test_normal_smoothing_config_is_checked():
+    with pytest.raises(gw.ConfigError, match="splat.normal_smoothing"):
+        SplatSceneConfig(normal_smoothing=-1)
+
+
+def test_proxy_hits_behind_a_transparent_splat_are_misses_for_the_interfaces(scene):
+    """`render.compositor._seen_hits`: a fused-mesh hit whose pixel the splat leaves showing the
+    sky is a miss for the interfaces (the flood's water is seen there, not stopped at the
+    proxy's silhouette); other hits keep their distance and take the proxy's smoothed normals."""
+    from types import SimpleNamespace
+
+    from geoweather.render.compositor import _seen_hits
+    from geoweather.rays import Hits
+
+    hits = Hits(np.array([3.0, 4.0, np.inf], np.float32), np.array([0, 1, -1]), np.full((3, 2), 0.25, np.float32),
+                np.tile(np.float32([1, 0, 0]), (3, 1)), np.ones((3, 3), np.float32))
+    hits.normal[2] = 0
+    labels = np.array([gw.LABELS["sky"], gw.LABELS["building"], gw.LABELS["sky"]], np.uint8)
+    seen = _seen_hits(SimpleNamespace(scene=SimpleNamespace(appearance=scene.appearance)), hits, labels)
+    assert seen.hit.tolist() == [False, True, False] and np.isinf(seen.t[[0, 2]]).all() and seen.t[1] == 4.0
+    vn = scene.appearance.vertex_normals[scene.appearance.faces[1]]
+    want = 0.5 * vn[0] + 0.25 * vn[1] + 0.25 * vn[2]
+    np.testing.assert_allclose(seen.normal[1], want / np.linalg.norm(want), atol=1e-6)
+    mesh = SimpleNamespace(scene=SimpleNamespace(appearance=object()))  # a mesh frame: sky only where it misses
+    assert _seen_hits(mesh, hits, np.array([1, 1, gw.LABELS["sky"]], np.uint8)) is hits
+
+
+def test_fog_over_a_faint_splat_with_a_drop_behind_it_keeps_the_splats_sky_label_and_front_layer(scene):
+    """A drop behind a faint splat (own alpha < 1/2) in fog: the drop takes the splat's colour
+    share above 1/2, but what the pixel IS comes from the splat's own alpha: sky label, depth
+    inf (the sky, fogged at its distance) and the splat a front layer at its own depth, as
+    without the drop; the drop adds its layer, fogged at its depth."""
+    from geoweather.contracts import ParticleSplats
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    fogged = prepare(scene, [gw.Fog(visibility_m=20.0)], [cam])[0]
+    o, dirs = cam.rays()
+    flat = dirs.reshape(-1, 3)
+    origins = np.broadcast_to(o, flat.shape)
+    hits = fogged.intersect(o, flat)
+    img = scene.appearance.render(cam)
+    clear = render_frame(fogged, cam)
+    mesh_hit = (hits.hit & (hits.face < scene.n_faces)).reshape(H, W)
+    faint = (img.alpha > 0.25) & (img.alpha < 0.45) & (clear.labels == gw.LABELS["sky"]) & mesh_hit
+    assert faint.any()
+    y, x = np.argwhere(faint)[0]
+    pos = cam.origin + 2.0 * img.depth[y, x] * dirs[y, x]
+    drop = ParticleSplats(pos[None], np.full((1, 3), 0.05), np.array([[1.0, 0, 0, 0]]), np.array([0.95]),
+                          np.array([[2.0, 2.0, 2.0]]))
+    tracer = Tracer(scene, fogged.layers + [_FixedDrops(drop)])
+    share_img, own, _ = scene.appearance._render_joint(cam, None, [drop], np.full((H, W), np.inf, np.float32))
+    assert share_img.alpha[y, x] > 0.5  # the colour share crossed the opacity rule; the splat did not
+    np.testing.assert_allclose(own[y, x], img.alpha[y, x], atol=1e-6)
+    _, depth, labels, front, part = tracer.shade_primary(cam, origins, flat, hits, particles=[drop])
+    i = y * W + x
+    assert labels[i] == gw.LABELS["sky"] and np.isinf(depth[i])
+    assert front is not None and i in front.idx
+    assert part.alpha[y, x] > 0.3
+    fr = render_frame(tracer, cam)
+    assert fr.labels[y, x] == gw.LABELS["sky"] and np.isinf(fr.depth[y, x])
+
+
+def test_a_finished_particle_layer_on_a_splat_scene_is_refused(scene):
+    """A layer that hands a rasterized ParticleLayer (no Gaussians to sort with the splat's, and
+    no buffers to depth-test it against: buf is None before the primary pass) gets one clear
+    error naming it, instead of being pasted over the splat."""
+    from geoweather.contracts import ParticleLayer
+    from geoweather.render.tracer import Tracer
+
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    z = np.zeros((H, W), np.float32)
+    finished = ParticleLayer(np.zeros((H, W, 3), np.float32), z + 0.5, z + 1.0)
+    with pytest.raises(TypeError, match="'drops'.*ParticleLayer.*ParticleSplats"):
+        render_frame(Tracer(scene, [_FixedDrops(finished)]), cam)
