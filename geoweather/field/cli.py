@@ -34,7 +34,25 @@ def _check_args(args: argparse.Namespace, out: Path):
     args.resume = getattr(args, "resume", False)  # a Namespace built by hand (the bench) may lack it
     if args.resume and args.overwrite:
         raise ConfigError("--resume and --overwrite: choose one")
-    return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces)
+    res = getattr(args, "extract_resolution", None)
+    if res is not None:
+        parts = res.lower().split("x")
+        if len(parts) != 2 or not all(p.isdigit() and int(p) >= 1 for p in parts):
+            raise ConfigError(f"--extract-resolution: WIDTHxHEIGHT in pixels (e.g. 320x180), got {res!r}")
+        res = (int(parts[0]), int(parts[1]))
+    views, seconds = getattr(args, "extract_views", None), getattr(args, "extract_seconds", None)
+    if views is not None and views < 1:
+        raise ConfigError(f"--extract-views: must be >= 1, got {views}")
+    if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
+        raise ConfigError(f"--extract-seconds: must be a positive number of seconds, got {seconds}")
+    return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
+                         views=views, resolution=res, max_seconds=seconds)
+
+
+EXTRACT_SHARE = 0.07
+"""Without --extract-seconds, the depth renders of the TSDF extraction stop at this share of the
+training budget (the fusing, meshing and cleaning after them take the rest of the 10 % the
+extraction is given)."""
 
 
 RUN_FILES = ("checkpoint.pt", "metrics.jsonl", "mesh.ply", "points.ply", "extract.json", "reconstruct.json")
@@ -121,6 +139,9 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     bundle, info, ckpt = load_run(out)
     require_trained(out, int(ckpt["step"]), run_config(info, out), history=ckpt.get("history", []), dataset=args.dataset)
     cameras = [Camera(**info["cameras"][i]) for i in info["train"]] if "cameras" in info else None
+    budget = run_config(info, out).max_minutes
+    if ecfg.max_seconds is None and budget is not None:
+        ecfg = replace(ecfg, max_seconds=EXTRACT_SHARE * 60.0 * budget)
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet)
     if len(mesh.faces) == 0:
         raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; "
@@ -134,7 +155,9 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if report:
         report["extract_s"] = stats["seconds"]
         atomic_write_text(out / REPORT_NAME, json.dumps(report, indent=1))
-    print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points); extraction {stats['seconds']:.1f} s")
+    views = f", depth of {stats['views_fused']} of {stats['views_planned']} views at {stats['depth_size'][0]}x{stats['depth_size'][1]}" \
+        if "views_fused" in stats else ""
+    print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points); extraction {stats['seconds']:.1f} s{views}")
     return 0
 
 
@@ -159,6 +182,11 @@ def add_parser(sub) -> None:
     p.add_argument("--extract-method", choices=["tsdf", "density"], default="tsdf",
                    help="tsdf: fuse the depth the field renders at the training views (default); density: an iso-level")
     p.add_argument("--mesh-resolution", type=int, default=512, help="voxels along the box's longest side")
+    p.add_argument("--extract-views", type=int, metavar="N",
+                   help="tsdf: fuse at most N training views, spread over the capture [default: all that fit the time]")
+    p.add_argument("--extract-resolution", metavar="WxH", help="tsdf: render each view's depth within WxH pixels")
+    p.add_argument("--extract-seconds", type=float, metavar="S",
+                   help=f"tsdf: stop the depth renders after S seconds [default: {EXTRACT_SHARE:.0%} of the training budget]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

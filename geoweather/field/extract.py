@@ -57,6 +57,17 @@ class ExtractConfig:
     """'tsdf': pixels of rendered depth over all training views (2.1M); views with more in all are
     rendered at a lower resolution (same field of view), which bounds the extraction's time: 42
     views of 1080 x 1920 are rendered at 167 x 297 (the street's 56 of 160 x 120 are not changed)."""
+    views: int | None = None
+    """'tsdf': fuse at most this many of the training views, spread over them (`spread_order`);
+    None: all (`reconstruct --extract-views`)."""
+    resolution: tuple[int, int] | None = None
+    """'tsdf': render each view's depth within (width, height) pixels, its aspect kept; None: the
+    `depth_pixels` budget alone decides (`reconstruct --extract-resolution WxH`)."""
+    max_seconds: float | None = None
+    """'tsdf': stop rendering views once the next one would take the depth renders past this
+    many seconds (the rate measured on the views done so far; at least one view is fused), the
+    views taken in `spread_order` so that those fused cover the capture. None: no time limit
+    (`reconstruct` sets it to a share of the training budget, `--extract-seconds`)."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -75,6 +86,12 @@ class ExtractConfig:
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
+        if self.views is not None and int(self.views) < 1:
+            raise ConfigError(f"extract.views (--extract-views): must be >= 1, got {self.views}")
+        if self.resolution is not None and (len(self.resolution) != 2 or min(int(r) for r in self.resolution) < 1):
+            raise ConfigError(f"extract.resolution (--extract-resolution): WIDTHxHEIGHT of at least 1x1, got {self.resolution}")
+        if self.max_seconds is not None:
+            check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
 
 
 @dataclass(frozen=True)
@@ -307,14 +324,54 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
         bundle.field.train(was_training)
 
 
-def depth_cameras(cameras, max_pixels: int) -> list:
-    """`cameras` at one common downscale (same field of view) so that their pixels total at most
-    `max_pixels`; unchanged when they already do."""
+def spread_order(n: int) -> list[int]:
+    """0 .. n-1 ordered so that every prefix is spread over the range (golden-ratio sequence):
+    the views a time or count limit keeps are spread over the capture, not its first ones."""
+    return [int(i) for i in np.argsort((np.arange(n) * 0.6180339887498949) % 1.0, kind="stable")]
+
+
+def depth_cameras(cameras, max_pixels: int, *, views: int | None = None, resolution: tuple[int, int] | None = None) -> list:
+    """The cameras to fuse: at most `views` of them (in `spread_order`, all when None), each
+    within `resolution` (width, height; aspect kept) when given, then at one common downscale
+    (same field of view) so that their pixels total at most `max_pixels`."""
+    cameras = [cameras[i] for i in spread_order(len(cameras))][: len(cameras) if views is None else int(views)]
+    if resolution is not None:
+        w, h = int(resolution[0]), int(resolution[1])
+        out = []
+        for c in cameras:
+            s = min(1.0, w / c.width, h / c.height)
+            out.append(c if s >= 1.0 else c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))))
+        cameras = out
     total = sum(c.width * c.height for c in cameras)
     if total <= max_pixels:
         return list(cameras)
     s = math.sqrt(max_pixels / total)
     return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
+
+
+def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None):
+    """`rendered_depths` of `cameras` in turn, (camera, depth) pairs, stopping before the view
+    that the mean time a view has taken says would pass `max_seconds` (the first view always
+    runs). `bar`'s total is cut to the views that fit as soon as a rate is measured, so its ETA
+    is the true one."""
+    import time
+
+    t0 = time.perf_counter()
+    gen = rendered_depths(bundle, cameras)
+    for k, cam in enumerate(cameras):
+        if k and max_seconds is not None:
+            per = (time.perf_counter() - t0) / k
+            fit = max(k, min(len(cameras), int(max_seconds / per)))
+            if bar is not None and bar.total != fit:
+                bar.total = fit
+                bar.refresh()
+            if k >= fit:
+                gen.close()
+                return
+        depth = next(gen)
+        yield cam, depth
+        if bar is not None:
+            bar.update(1)
 
 
 def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -347,14 +404,16 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
     voxel = float((aabb[1] - aabb[0]).max()) / config.max_resolution
-    cams = depth_cameras(cameras, config.depth_pixels)
+    cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
+    fused = []  # the views a time limit let through (fuse_depths zips the cameras with what comes)
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
-        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cams, rendered_depths(bundle, cams, progress=bar))
+        depths = (fused.append(cam) or depth for cam, depth in timed_depths(bundle, cams, config.max_seconds, bar))
+        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cams, depths)
     v, f = tsdf_mesh(grid)
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
-             "depth_size": [cams[0].width, cams[0].height],
+             "depth_size": [cams[0].width, cams[0].height], "views_fused": len(fused), "views_planned": len(cams),
              "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
     return v, f, stats
 

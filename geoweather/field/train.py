@@ -119,6 +119,10 @@ class TrainConfig:
     samples behind `early_stop` (measured from its own transmittance: free). On the street with
     depth-carved occupancy 2% are, so it stays off; a capture without depth starts with the space
     behind its surfaces occupied, where most samples of a ray lie. 0: always, above 1: never."""
+    sparse_box: bool = True
+    """Without depth in the dataset, bound the field's box by the triangulated ORB matches of
+    neighbouring views (`sparse.py`, `scene_box`) and start the march at half their nearest
+    depth; False: the dataset's box (or the cameras'), as before."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0
@@ -232,13 +236,32 @@ def split_indices(ds: PosedImages, holdout_every: int) -> tuple[list[int], list[
     return [i for i in idx if i not in held], held
 
 
-def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03) -> np.ndarray:
-    """(2, 3) world box for the field: the dataset's own, else the back-projected depth (0.05 and
-    99.95 percentiles, against stray pixels), else the camera centres' box grown to twice its size.
-    A margin of `margin` times the size is added on every side."""
-    if ds.aabb is not None:
+def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03, sparse: np.ndarray | None = None) -> np.ndarray:
+    """(2, 3) world box for the field. With depth: the back-projected depth (0.05 and 99.95
+    percentiles, against stray pixels). Without: the box of the triangulated sparse points
+    `sparse` (`sparse.points_box`) within the dataset's own box when it has one (instant-ngp's
+    `aabb_scale` cube is a bound that holds the cameras too), else the dataset's box, else the
+    camera centres' box grown to twice its size. A margin of `margin` times the size is added on
+    every side of a box estimated here (a box the dataset states is used as it is)."""
+    from .sparse import points_box
+
+    if ds.depths is None:
+        found = None if sparse is None else points_box(sparse)
+        if found is not None and ds.aabb is not None:
+            given = np.asarray(ds.aabb, np.float64)
+            lo, hi = np.maximum(found[0], given[0]), np.minimum(found[1], given[1])
+            found = np.stack([lo, hi]) if (hi > lo).all() else None
+        if found is not None:
+            return found
+        if ds.aabb is not None:
+            return np.asarray(ds.aabb, np.float64)
+        c = np.stack([ds.cameras[i].origin for i in train])
+        lo, hi = c.min(0), c.max(0)
+        size = np.maximum(hi - lo, 1.0)
+        lo, hi = lo - size / 2, hi + size / 2
+    elif ds.aabb is not None:
         return np.asarray(ds.aabb, np.float64)
-    if ds.depths is not None:
+    else:
         pts = []
         for i in train:
             cam = ds.cameras[i]
@@ -248,11 +271,6 @@ def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03) -> np.
             pts.append((o[ok] + d[ok] * (z[ok] / cos[ok])[:, None]).numpy())
         pts = np.concatenate(pts + [np.stack([ds.cameras[i].origin for i in train])])
         lo, hi = np.percentile(pts, 0.05, axis=0), np.percentile(pts, 99.95, axis=0)
-    else:
-        c = np.stack([ds.cameras[i].origin for i in train])
-        lo, hi = c.min(0), c.max(0)
-        size = np.maximum(hi - lo, 1.0)
-        lo, hi = lo - size / 2, hi + size / 2
     size = hi - lo
     return np.stack([lo - margin * size, hi + margin * size])
 
@@ -783,9 +801,21 @@ def train(
         if info["train"] != train_idx:
             raise ConfigError(f"{out}: the checkpoint was trained on another split of the images")
     else:
-        aabb = scene_box(ds, train_idx)
+        sparse, near = None, nearest_depth(ds, train_idx)
+        if ds.depths is None and config.sparse_box:
+            from .sparse import nearest_point_depth, sparse_points
+
+            cams = [ds.cameras[i] for i in train_idx]
+            with _bar(progress, total=len(cams), desc="setup: sparse points", unit="view") as sbar:
+                sparse = sparse_points(cams, [getattr(ds.images, "codes", ds.images)[i] for i in train_idx], progress=sbar)
+            near = nearest_point_depth(cams, sparse)
+        aabb = scene_box(ds, train_idx, sparse=sparse)
+        if sparse is not None:
+            _say(log, f"scene box from {len(sparse)} triangulated points: {np.round(aabb[0], 3).tolist()} .. "
+                      f"{np.round(aabb[1], 3).tolist()} (the dataset's: "
+                      f"{'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()})")
         focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train_idx]))
-        config = replace(config, march=resolve_march(config.march, aabb, focal, nearest_depth(ds, train_idx)))
+        config = replace(config, march=resolve_march(config.march, aabb, focal, near))
     ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
     prepass = bool(ckpt.get("prepass", False)) if ckpt else False  # the next step's early-termination pre-pass

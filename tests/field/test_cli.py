@@ -47,6 +47,55 @@ def test_both_extraction_methods_find_the_box(box_run, tmp_path):
         extract_mesh(bundle, ExtractConfig(method="tsdf", max_resolution=32), cameras=None)
 
 
+def test_extract_views_and_resolution_bound_the_depth_renders(box_run, tmp_path):
+    """--extract-views N --extract-resolution WxH: N views fused, each rendered within WxH; the
+    mesh still finds the box (a coarser reading of the same field)."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    assert main(["reconstruct", "unused", "--out", str(run), "--extract-only", "--extract-views", "3",
+                 "--extract-resolution", "20x16", "--mesh-resolution", "96", "--quiet"]) == 0
+    stats = json.loads((run / "extract.json").read_text())
+    full = json.loads((box_run[0] / "extract.json").read_text())
+    assert stats["views_fused"] == stats["views_planned"] == 3 < full["views_fused"]
+    assert stats["depth_size"][0] <= 20 and stats["depth_size"][1] <= 16
+    gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
+    mesh = trimesh.load(run / "mesh.ply", process=False)
+    pts, _ = metrics.sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 50_000, np.random.default_rng(1))
+    assert metrics.chamfer(pts, gt).l1 < 0.2
+
+
+def test_extract_time_limit_fuses_fewer_views(box_run):
+    """A depth-render time limit below one view's time fuses exactly one view (the first always
+    runs), and the plan is cut to it."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.train import load_run
+
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    _, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, max_seconds=1e-9), cameras=cams)
+    assert stats["views_fused"] == 1 and stats["views_planned"] == len(cams)
+
+
+def test_spread_order_prefixes_cover_the_range():
+    from geoweather.field.extract import spread_order
+
+    order = spread_order(40)
+    assert sorted(order) == list(range(40))
+    head = sorted(order[:5])
+    assert max(np.diff([0, *head, 40])) <= 13  # five of forty leave no gap over a third
+
+
+@pytest.mark.parametrize("flag, value", [("--extract-resolution", "320"), ("--extract-resolution", "0x10"),
+                                         ("--extract-views", "0"), ("--extract-seconds", "-1")])
+def test_bad_extract_knobs_are_one_line_errors(box_run, tmp_path, capsys, flag, value):
+    assert main(["reconstruct", "unused", "--out", str(box_run[0]), "--extract-only", flag, value, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert flag in err and "\n" not in err
+
+
 def test_missing_dataset_is_a_one_line_error(tmp_path, capsys):
     assert main(["reconstruct", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()

@@ -1,0 +1,111 @@
+"""Sparse points for the scene box of a capture without depth (`field.sparse`, `train.scene_box`)."""
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geoweather.cameras import Camera
+from geoweather.field.sparse import SparseConfig, neighbour_pairs, points_box, sparse_points
+
+FOX = Path("/work/shared/realdata/fox")
+
+
+def _textured_wall(cameras, x_wall: float = 0.0, seed: int = 0) -> list[np.ndarray]:
+    """sRGB codes of the plane x = x_wall, textured with random blobs (what ORB finds), seen by
+    pinhole `cameras` (pixel centres at +0.5, as the cameras' rays)."""
+    rng = np.random.default_rng(seed)
+    tex = (rng.random((256, 256)) * 255).astype(np.float32)
+    import cv2
+
+    tex = cv2.GaussianBlur(tex, (0, 0), 1.5)
+    tex = (255 * (tex - tex.min()) / (tex.max() - tex.min())).astype(np.uint8)
+    out = []
+    for cam in cameras:
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        t = (x_wall - o[0]) / d[:, 0]
+        p = o + t[:, None] * d
+        u = np.clip(((p[:, 1] + 2) / 4 * 255).round().astype(int), 0, 255)
+        v = np.clip(((p[:, 2] + 2) / 4 * 255).round().astype(int), 0, 255)
+        g = tex[v, u].reshape(cam.height, cam.width)
+        out.append(np.repeat(g[..., None], 3, axis=2))
+    return out
+
+
+def _wall_cameras(n: int = 6) -> list[Camera]:
+    return [Camera.look_at([3.0, -0.6 + 1.2 * i / (n - 1), 0.2 * (i % 2)], [0.0, 0.0, 0.0], width=320, height=240, fov_y_deg=50)
+            for i in range(n)]
+
+
+def test_triangulated_points_lie_on_the_wall():
+    """Points from the matches of a textured plane lie on it: the cameras' projection agrees with
+    OpenCV's triangulation (a flipped axis or a wrong focal length puts them metres off). Between
+    neighbours 0.24 m apart at 3 m, one pixel of disparity is ~0.15 m of depth: the median is held
+    to a third of that, the mean (a bias) to a tenth."""
+    cams = _wall_cameras()
+    pts = sparse_points(cams, _textured_wall(cams))
+    assert len(pts) > 300
+    assert np.median(np.abs(pts[:, 0])) < 0.05 and abs(np.mean(np.clip(pts[:, 0], -0.5, 0.5))) < 0.015
+    box = points_box(pts)
+    assert box[0, 0] < 0 < box[1, 0] and box[1, 0] - box[0, 0] < 0.6
+
+
+def test_textureless_capture_has_no_points_and_keeps_the_dataset_box():
+    from geoweather.field.train import scene_box
+    from geoweather.io.dataset import PosedImages
+
+    cams = _wall_cameras()
+    flat = [np.full((c.height, c.width, 3), 128, np.uint8) for c in cams]
+    pts = sparse_points(cams, flat)
+    assert len(pts) == 0 and points_box(pts) is None
+    given = np.array([[-1.0, -2.0, -2.0], [1.0, 2.0, 2.0]])
+    ds = PosedImages(tuple(cams), [c.astype(np.float32) / 255 for c in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
+                     aabb=given)
+    assert np.array_equal(scene_box(ds, list(range(len(cams))), sparse=pts), given)
+
+
+def test_sparse_box_is_clipped_to_the_dataset_box():
+    from geoweather.field.train import scene_box
+    from geoweather.io.dataset import PosedImages
+
+    cams = _wall_cameras()
+    codes = _textured_wall(cams)
+    pts = sparse_points(cams, codes)
+    given = np.array([[0.0, -2.0, -2.0], [1.0, 2.0, 2.0]])  # cuts the wall's box at x = 0
+    ds = PosedImages(tuple(cams), [c.astype(np.float32) / 255 for c in codes], tuple(Path(f"{i}.png") for i in range(len(cams))),
+                     aabb=given)
+    box = scene_box(ds, list(range(len(cams))), sparse=pts)
+    assert box[0, 0] == 0.0 and (box[1] <= given[1]).all() and box[1, 0] < 0.5
+
+
+def test_neighbour_pairs_skip_cameras_facing_away():
+    a = Camera.look_at([0, 0, 0], [1, 0, 0], width=8, height=8)
+    b = Camera.look_at([0, 0.1, 0], [1, 0.1, 0], width=8, height=8)
+    c = Camera.look_at([0, 0.05, 0], [-1, 0.05, 0], width=8, height=8)  # nearest to both, facing back
+    assert neighbour_pairs([a, b, c], 2) == [(0, 1)]
+
+
+def test_too_few_points_give_no_box():
+    assert points_box(np.zeros((10, 3)), SparseConfig(min_points=11)) is None
+
+
+@pytest.mark.skipif(not (FOX / "transforms.json").exists(), reason="the fox capture is not here")
+def test_fox_box_is_a_fraction_of_its_aabb_scale_cube():
+    """The fox (downscale 8, ~0.5 s of ORB): its box lies inside instant-ngp's aabb_scale cube at a
+    tenth of its volume or less, away from the cameras, and holds the point the cameras look at."""
+    from geoweather.field.train import scene_box
+    from geoweather.io.dataset import load_dataset
+
+    ds = load_dataset(FOX, downscale=8)
+    cams = list(ds.cameras)
+    pts = sparse_points(cams, list(ds.images.codes))
+    box = scene_box(ds, list(range(len(cams))), sparse=pts)
+    assert (box[0] >= ds.aabb[0]).all() and (box[1] <= ds.aabb[1]).all()
+    assert np.prod(box[1] - box[0]) < 0.1 * np.prod(ds.aabb[1] - ds.aabb[0])
+    a = sum(np.eye(3) - np.outer(c.forward, c.forward) for c in cams)
+    b = sum((np.eye(3) - np.outer(c.forward, c.forward)) @ c.origin for c in cams)
+    look = np.linalg.solve(a, b)
+    assert (box[0] < look).all() and (look < box[1]).all()
+    inside = [(box[0] < c.origin).all() and (c.origin < box[1]).all() for c in cams]
+    assert sum(inside) <= len(cams) // 10
