@@ -71,9 +71,12 @@ class VoxelConfig:
     steps on the 65^3 grid) 1e-3 reached a training colour MSE of 0.014 (sRGB), 1e-5 0.046: a
     nearly empty start leaves the colours without gradient. It fills the box with haze (median
     raw +0.13 after 60 steps), which `prune_alpha` then skips."""
-    grid_lr_scale: float = 10.0
+    grid_lr_scale: float = 50.0
     """The grids' learning rate over the run's (`TrainConfig.lr`): explicit values move by lr a
-    step under Adam, and a density raw has to move by ~10 (DVGO: 0.1 for grids, 1e-3 for the MLP)."""
+    step under Adam, and a density raw has to move by ~9 from `alpha_init` to opaque (DVGO: 0.1
+    for grids over 20k steps). A CPU run has hundreds of steps: at 10 (0.1) the fox's field was
+    still 80 % transparent after 3 minutes and the direction-only background took the images
+    (training PSNR 13.2 dB, 23 steps, downscale 8, loaded); at 50 (0.5) 22.0 dB, opacity 0.67."""
     tv_density: float = 1e-4
     """Weight of the density's total variation (squared differences of raw values to the +x, +y,
     +z neighbours, mean over `tv_vertices` random vertices)."""
@@ -89,8 +92,12 @@ class VoxelConfig:
     """A cell of the occupancy grid is empty when the density bound over it is below this opacity
     over one final voxel: the hash field's occupancy threshold (`OccupancyConfig.threshold`),
     10 x `alpha_init`, so what training did not raise is skipped."""
-    prune_from_step: int = 32
-    """No pruning before this step (the grid has not seen the images yet)."""
+    prune_from_step: int = 150
+    """No pruning before this step (the grid has not seen the images yet). At 32, 3 fox views
+    (downscale 8, grid rate 10x) were pruned to the 5 % floor while the density was still rising
+    and the field stayed at 4 % opacity (16.4 dB training PSNR); from 150 at the same rate, 16.5 dB
+    (the density had not risen: the rate was the limit); from 150 at 50x, 85 % of the cells kept at
+    step 151 and 18.0 dB in the same 2 minutes (loaded). Not measured apart at 50x."""
     prune_keep: float = 0.05
     """Pruning keeps at least this share of the visible cells, the densest (ties kept): a field
     that has not yet raised any density above `prune_alpha` is not emptied for good (an 8-minute
