@@ -346,6 +346,8 @@ def bench_recon(ctx: BenchContext) -> list[BenchResult]:
 
 
 CAPTURE_ENV = "GEOWEATHER_CAPTURE"
+EVAL_RAYS = 4096
+"""Held-out pixels of each PSNR point of the capture bench (the same draw every time)."""
 
 
 @entry("field-capture")
@@ -376,11 +378,20 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
     n = 4 if ctx.quick else 48
     runs = {k: _CaptureSteps(ds, cfg) for k, cfg in schemes.items()}
     rows = []
+    every = max(1, n // 6)
     for step in range(n):
         for k, r in runs.items():
             if k == "without" and step >= (2 if ctx.quick else 6):
                 continue  # hundreds of seconds a step: a few measure it
             r.step()
+            if k != "without" and ((step + 1) % every == 0 or step == n - 1):
+                r.evaluate()
+    # Held-out PSNR at equal training time: the shorter of the hash and grid runs' times.
+    common = min(sum(runs["preset"].times), sum(runs["grid"].times))
+    for k in ("preset", "grid"):
+        rows.append(BenchResult(f"field-capture/{k}_psnr", common, psnr_at(runs[k].curve, common), "held-out PSNR, dB (higher is better)",
+                                "the held-out views' pixels, after the time of training steps both fields had",
+                                {"curve_s_db": runs[k].curve, "common_s": round(common, 1), "eval_rays": EVAL_RAYS}))
     for k, r in runs.items():
         rays = [h["rays"] / t for h, t in zip(r.log, r.times)]
         rows.append(BenchResult(f"field-capture/{k}", float(np.median(r.times[1:] or r.times)), None, "", "",
@@ -400,13 +411,15 @@ class _CaptureSteps:
         from dataclasses import replace
 
         from ..field.carve import carve_unseen
-        from ..field.render import resolve_march
-        from ..field.train import build_bundle, make_optimizer, ray_bank, scene_box, split_indices, warm_up
+        from ..field.evaluate import heldout_rays
+        from ..field.train import build_bundle, field_box, make_optimizer, ray_bank, split_indices, warm_up
 
-        train_idx, _ = split_indices(ds, config.holdout_every)
-        aabb = scene_box(ds, train_idx)
-        focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train_idx]))
-        self.config = replace(config, march=resolve_march(config.march, aabb, focal, None))
+        train_idx, held_idx = split_indices(ds, config.holdout_every)
+        aabb, march = field_box(ds, train_idx, config)
+        self.config = replace(config, march=march)
+        codes = getattr(ds.images, "codes", ds.images)
+        self.heldout = heldout_rays([ds.cameras[i] for i in held_idx], [codes[i] for i in held_idx], EVAL_RAYS, seed=0)
+        self.curve = []  # (training seconds, held-out PSNR)
         self.bundle = build_bundle(self.config, aabb, len(train_idx))
         carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
         self.bank = ray_bank(ds, train_idx, "cpu")
@@ -431,4 +444,20 @@ class _CaptureSteps:
         self.times.append(time.perf_counter() - t0)
         self.log.append(terms)
         self.occupied.append(float(self.bundle.occupancy.mask.float().mean()))
+
+    def evaluate(self) -> None:
+        """Held-out PSNR now (not timed into the steps), appended to `curve` at the training time."""
+        from ..field.evaluate import score
+
+        if len(self.heldout):
+            self.curve.append((round(float(sum(self.times)), 2), round(score(self.bundle, self.heldout)[0], 3)))
+
+
+def psnr_at(curve: list[tuple[float, float]], t: float) -> float | None:
+    """Held-out PSNR of a (seconds, PSNR) curve at time t: linear between its points, the last
+    point's beyond it; None before its first point."""
+    if not curve or t < curve[0][0]:
+        return None
+    ts, ps = zip(*curve)
+    return float(np.interp(t, ts, ps))
 

@@ -82,9 +82,14 @@ def sparse_points(cameras: list[Camera], codes: list[np.ndarray], config: Sparse
                   progress=None) -> np.ndarray:
     """(N, 3) world points triangulated from ORB matches between neighbouring views of
     (undistorted, pinhole) `cameras` with their sRGB `codes` (H, W, 3); (0, 3) when none match.
-    `progress`: a tqdm-like bar updated once per image."""
+    `progress`: a tqdm-like bar, its total set to the images plus the pairs and updated once per
+    image (features) and once per pair (matching, triangulation)."""
     import cv2
 
+    pairs = neighbour_pairs(cameras, config.neighbours)
+    if progress is not None:
+        progress.total = len(cameras) + len(pairs)
+        progress.refresh()
     orb = cv2.ORB_create(config.features)
     feats = []
     for cam, img in zip(cameras, codes):
@@ -98,7 +103,9 @@ def sparse_points(cameras: list[Camera], codes: list[np.ndarray], config: Sparse
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
     out = []
     cos_min = np.cos(np.radians(config.min_parallax_deg))
-    for a, b in neighbour_pairs(cameras, config.neighbours):
+    for a, b in pairs:
+        if progress is not None:
+            progress.update(1)
         (pa, da, sa), (pb, db, sb) = feats[a], feats[b]
         if da is None or db is None or len(pa) < 8 or len(pb) < 8:
             continue

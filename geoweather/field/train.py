@@ -275,6 +275,27 @@ def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03, sparse
     return np.stack([lo - margin * size, hi + margin * size])
 
 
+def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progress: bool = False, log=None):
+    """A new run's box and march: (aabb (2, 3), `config.march` resolved). Without depth (and with
+    `config.sparse_box`) the box comes from the triangulated sparse points and the march starts
+    at half their nearest depth; with depth, from the depth maps."""
+    sparse, near = None, nearest_depth(ds, train)
+    if ds.depths is None and config.sparse_box:
+        from .sparse import nearest_point_depth, sparse_points
+
+        cams = [ds.cameras[i] for i in train]
+        with _bar(progress, total=len(cams), desc="setup: sparse points", unit="step") as sbar:
+            sparse = sparse_points(cams, [getattr(ds.images, "codes", ds.images)[i] for i in train], progress=sbar)
+        near = nearest_point_depth(cams, sparse)
+    aabb = scene_box(ds, train, sparse=sparse)
+    if sparse is not None:
+        _say(log, f"scene box from {len(sparse)} triangulated points: {np.round(aabb[0], 3).tolist()} .. "
+                  f"{np.round(aabb[1], 3).tolist()} (the dataset's: "
+                  f"{'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()})")
+    focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train]))
+    return aabb, resolve_march(config.march, aabb, focal, near)
+
+
 def nearest_depth(ds: PosedImages, images: list[int]) -> float | None:
     """The smallest z-depth over the images' depth maps (None without depth)."""
     if ds.depths is None:
@@ -801,21 +822,8 @@ def train(
         if info["train"] != train_idx:
             raise ConfigError(f"{out}: the checkpoint was trained on another split of the images")
     else:
-        sparse, near = None, nearest_depth(ds, train_idx)
-        if ds.depths is None and config.sparse_box:
-            from .sparse import nearest_point_depth, sparse_points
-
-            cams = [ds.cameras[i] for i in train_idx]
-            with _bar(progress, total=len(cams), desc="setup: sparse points", unit="view") as sbar:
-                sparse = sparse_points(cams, [getattr(ds.images, "codes", ds.images)[i] for i in train_idx], progress=sbar)
-            near = nearest_point_depth(cams, sparse)
-        aabb = scene_box(ds, train_idx, sparse=sparse)
-        if sparse is not None:
-            _say(log, f"scene box from {len(sparse)} triangulated points: {np.round(aabb[0], 3).tolist()} .. "
-                      f"{np.round(aabb[1], 3).tolist()} (the dataset's: "
-                      f"{'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()})")
-        focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train_idx]))
-        config = replace(config, march=resolve_march(config.march, aabb, focal, near))
+        aabb, march = field_box(ds, train_idx, config, progress=progress, log=log)
+        config = replace(config, march=march)
     ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
     prepass = bool(ckpt.get("prepass", False)) if ckpt else False  # the next step's early-termination pre-pass
