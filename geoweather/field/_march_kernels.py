@@ -6,6 +6,7 @@ lies in an occupied cell, in two passes (count, then fill) so the output is pack
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -38,9 +39,47 @@ def _occupied(o, d, tm, lo, hi, res, mask):
     return mask[ix, iy, iz]
 
 
+class Rays(NamedTuple):
+    """Per-ray inputs of `_march` (R rows each): where each ray's step ladder starts and ends."""
+
+    origins: np.ndarray  # (R, 3) float32
+    dirs: np.ndarray  # (R, 3) float32
+    t_near: np.ndarray  # (R,) float32
+    t_far: np.ndarray  # (R,) float32
+    starts: np.ndarray  # (R,) float32, the jittered first edge
+    n_lins: np.ndarray  # (R,) int64, linear steps before the geometric ones
+
+    def head(self, k: int) -> "Rays":
+        return Rays(*(a[:k] for a in self))
+
+
+class Grid(NamedTuple):
+    """The occupancy grid `_march` keeps samples in (`use_mask` False: every step is kept)."""
+
+    lo: np.ndarray  # (3,) float32
+    hi: np.ndarray  # (3,) float32
+    res: np.ndarray  # (3,) int64
+    mask: np.ndarray  # (nx, ny, nz) bool
+    use_mask: bool
+
+
+class Ladder(NamedTuple):
+    """The step ladder: dt0 for the linear steps, then x growth a step; at most max_samples."""
+
+    dt0: np.float32
+    growth: np.float32
+    max_samples: int
+
+
 @njit(parallel=True, cache=True)
-def _march(origins, dirs, t_near, t_far, starts, n_lins, lo, hi, res, mask, use_mask, dt0, growth, max_samples,
-           counts, out_t0, out_t1, fill):
+def _march(rays, grid, ladder, counts, out_t0, out_t1, fill):
+    """fill False: `counts` (R,) receives each ray's sample count. fill True: `counts` holds each
+    ray's offset and the samples' edges are written to out_t0 / out_t1 (M,). The outputs stay
+    plain arguments: numba's parallel loops lose writes into arrays held in a tuple argument
+    (measured with numba 0.68: the counts came back all zero)."""
+    origins, dirs, t_near, t_far, starts, n_lins = rays
+    lo, hi, res, mask, use_mask = grid
+    dt0, growth, max_samples = ladder
     R = origins.shape[0]
     for r in prange(R):
         if t_far[r] <= t_near[r]:
@@ -92,20 +131,20 @@ def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_
     else:
         mask, glo, ghi, res = np.ones((1, 1, 1), np.bool_), lo, hi, np.ones(3, np.int64)
     R = len(o)
-    args = (o, d, t_near.numpy(), t_far.numpy(), start.numpy(), n_lin.numpy(), glo, ghi, res, mask,
-            occupancy is not None, dt0, np.float32(1.0 + config.cone_angle), int(config.max_samples))
+    rays = Rays(o, d, t_near.numpy(), t_far.numpy(), start.numpy(), n_lin.numpy())
+    grid = Grid(glo, ghi, res, mask, occupancy is not None)
+    ladder = Ladder(dt0, np.float32(1.0 + config.cone_angle), int(config.max_samples))
     counts = np.zeros(R, np.int64)
-    _march(*args, counts, np.zeros(0, np.float32), np.zeros(0, np.float32), False)
+    _march(rays, grid, ladder, counts, np.zeros(0, np.float32), np.zeros(0, np.float32), False)
     t_end = torch.where(hit, t_far, t_near)
     if sample_budget is not None:
         K = leading_rays_within(torch.from_numpy(counts), sample_budget)
         if K < R:
-            args = tuple(a[:K] if i < 6 else a for i, a in enumerate(args))  # the per-ray arrays
-            R, counts, t_end = K, counts[:K], t_end[:K]
+            rays, R, counts, t_end = rays.head(K), K, counts[:K], t_end[:K]
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     M = int(counts.sum())
     t0, t1 = np.empty(M, np.float32), np.empty(M, np.float32)
-    _march(*args, offsets, t0, t1, True)
+    _march(rays, grid, ladder, offsets, t0, t1, True)
     ray = torch.from_numpy(np.repeat(np.arange(R, dtype=np.int64), counts))
     samples = RaySamples(ray, torch.from_numpy(t0), torch.from_numpy(t1), R)
     return samples, t_end
