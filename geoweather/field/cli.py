@@ -49,10 +49,10 @@ def _check_args(args: argparse.Namespace, out: Path):
                          views=views, resolution=res, max_seconds=seconds)
 
 
-EXTRACT_SHARE = 0.07
+EXTRACT_SHARE = 0.05
 """Without --extract-seconds, the depth renders of the TSDF extraction stop at this share of the
 training budget (the fusing, meshing and cleaning after them take the rest of the 10 % the
-extraction is given)."""
+extraction is given: on the loaded 15-minute fox, 69 s of depth renders at 7 % and 37 s after)."""
 
 
 RUN_FILES = ("checkpoint.pt", "metrics.jsonl", "mesh.ply", "points.ply", "extract.json", "reconstruct.json")

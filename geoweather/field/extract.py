@@ -68,6 +68,15 @@ class ExtractConfig:
     many seconds (the rate measured on the views done so far; at least one view is fused), the
     views taken in `spread_order` so that those fused cover the capture. None: no time limit
     (`reconstruct` sets it to a share of the training budget, `--extract-seconds`)."""
+    field_oversample: float | None = 2.0
+    """Voxels per cell of an explicit (voxel-grid) field's own grid at most (`mesh_resolution`);
+    None: `max_resolution` alone. The loaded 15-minute fox (its grid 138 vertices along the longest
+    side) meshed at 512: 3.3M marching-cubes faces and 140 s of cleaning and decimation after the
+    depth renders."""
+    min_views: int = 16
+    """'tsdf' under `max_seconds` without `resolution`: after the first view, the others are
+    rendered smaller where that lets this many fit in the time (spread views cover the surface;
+    one sharp view leaves the rest a hole: the loaded 15-minute fox fused 1 view of 167 x 297)."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -92,6 +101,10 @@ class ExtractConfig:
             raise ConfigError(f"extract.resolution (--extract-resolution): WIDTHxHEIGHT of at least 1x1, got {self.resolution}")
         if self.max_seconds is not None:
             check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
+        if self.field_oversample is not None:
+            check_positive("extract.field_oversample", self.field_oversample)
+        if int(self.min_views) < 1:
+            raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
 
 
 @dataclass(frozen=True)
@@ -309,14 +322,14 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
     """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
     inf where the field never gets that opaque (sky), for each camera, one at a time (a
     generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view."""
-    from .pipeline import camera_rays, render_camera
+    from .pipeline import camera_rays, render_median_depth
 
     was_training = bundle.field.training
     bundle.field.eval()  # no occupancy observations
     try:
         for cam in cameras:
             _, _, cos = camera_rays(cam)
-            t = render_camera(bundle, cam)["median_depth"]
+            t = render_median_depth(bundle, cam)
             yield t * cos.numpy().reshape(t.shape)
             if progress is not None:
                 progress.update(1)
@@ -349,26 +362,41 @@ def depth_cameras(cameras, max_pixels: int, *, views: int | None = None, resolut
     return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
 
 
-def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None):
+def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None, *, min_views: int = 1,
+                 shrink: bool = False):
     """`rendered_depths` of `cameras` in turn, (camera, depth) pairs, stopping before the view
-    that the mean time a view has taken says would pass `max_seconds` (the first view always
-    runs). `bar`'s total is cut to the views that fit as soon as a rate is measured, so its ETA
-    is the true one."""
+    that the rate measured so far (pixels a second) says would pass `max_seconds` (the first view
+    always runs). shrink: after the first view, the views left are rendered at a lower resolution
+    (aspect kept, never higher) where that lets `min_views` in all fit. `bar`'s total is cut to
+    the views that fit as soon as a rate is measured, so its ETA is the true one."""
     import time
 
     t0 = time.perf_counter()
-    gen = rendered_depths(bundle, cameras)
-    for k, cam in enumerate(cameras):
+    cameras = list(cameras)
+    done_px = 0
+    for k in range(len(cameras)):
         if k and max_seconds is not None:
-            per = (time.perf_counter() - t0) / k
-            fit = max(k, min(len(cameras), int(max_seconds / per)))
+            rate = done_px / max(time.perf_counter() - t0, 1e-9)
+            left = max_seconds - (time.perf_counter() - t0)
+            if shrink and k < min_views:
+                want = rate * left / (min(min_views, len(cameras)) - k)
+                for j in range(k, len(cameras)):
+                    c = cameras[j]
+                    s = math.sqrt(want / (c.width * c.height))
+                    if s < 1.0:
+                        cameras[j] = c.resized(max(1, int(c.width * s)), max(1, int(c.height * s)))
+            fit, budget_px = k, rate * left
+            while fit < len(cameras) and cameras[fit].width * cameras[fit].height <= budget_px:
+                budget_px -= cameras[fit].width * cameras[fit].height
+                fit += 1
             if bar is not None and bar.total != fit:
                 bar.total = fit
                 bar.refresh()
             if k >= fit:
-                gen.close()
                 return
-        depth = next(gen)
+        cam = cameras[k]
+        depth = next(rendered_depths(bundle, [cam]))
+        done_px += cam.width * cam.height
         yield cam, depth
         if bar is not None:
             bar.update(1)
@@ -395,6 +423,16 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progre
     return v, f, stats
 
 
+def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
+    """Voxels along the box's longest side: `max_resolution`, and at most `field_oversample` per
+    cell of an explicit field's own grid (`voxel.VoxelField.shape`): finer voxels only mesh the
+    trilinear field's facets, with millions of faces to clean and decimate."""
+    shape = getattr(bundle.field, "shape", None)
+    if shape is None or config.field_oversample is None:
+        return int(config.max_resolution)
+    return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
+
+
 def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     from tqdm import tqdm
 
@@ -403,17 +441,18 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
-    voxel = float((aabb[1] - aabb[0]).max()) / config.max_resolution
+    voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
     cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
-    fused = []  # the views a time limit let through (fuse_depths zips the cameras with what comes)
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
-        depths = (fused.append(cam) or depth for cam, depth in timed_depths(bundle, cams, config.max_seconds, bar))
-        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cams, depths)
+        pairs = list(timed_depths(bundle, cams, config.max_seconds, bar, min_views=config.min_views,
+                                  shrink=config.resolution is None))
+        fused = [c for c, _ in pairs]
+        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, fused, (d for _, d in pairs))
     v, f = tsdf_mesh(grid)
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
-             "depth_size": [cams[0].width, cams[0].height], "views_fused": len(fused), "views_planned": len(cams),
+             "depth_size": [fused[-1].width, fused[-1].height], "views_fused": len(fused), "views_planned": len(cams),
              "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
     return v, f, stats
 

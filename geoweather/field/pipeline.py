@@ -212,6 +212,34 @@ def render_camera(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, ima
     }
 
 
+@torch.no_grad()
+def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192) -> np.ndarray:
+    """(H, W) ray distance where each pixel's transmittance crosses 1/2, inf where it never does:
+    `render_camera`'s 'median_depth' from the densities alone (no colour, no outer shell, no
+    background: what a TSDF extraction needs), equal to it to float rounding."""
+    dev = bundle.aabb.device
+    o, d, _ = camera_rays(camera, dev)
+    out = []
+    for s in range(0, len(d), chunk):
+        oc, dc = o[s : s + chunk], d[s : s + chunk]
+        samples, t_far = march(oc, dc, bundle.aabb, bundle.march, occupancy=bundle.occupancy)
+        med = torch.full((len(dc),), float("inf"), device=dev)
+        if len(samples):
+            sigma = bundle.field.density(samples.points(oc, dc))
+            comp = composite(sigma, samples, t_far)
+            below = torch.nonzero(comp.transmittance * torch.exp(-sigma * samples.delta) < 0.5)[:, 0]
+            if len(below):
+                ray = samples.ray[below]
+                first = torch.ones_like(ray, dtype=torch.bool)
+                first[1:] = ray[1:] != ray[:-1]
+                i = below[first]
+                T, sg = comp.transmittance[i], sigma[i]
+                t = samples.t0[i] + torch.log((2.0 * T).clamp_min(1.0)) / sg.clamp_min(1e-12)
+                med[samples.ray[i]] = torch.minimum(t, samples.t1[i])
+        out.append(med)
+    return torch.cat(out).reshape(camera.height, camera.width).cpu().numpy()
+
+
 def render_band(
     bundle: FieldBundle,
     origins: torch.Tensor,

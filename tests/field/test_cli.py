@@ -114,3 +114,20 @@ def test_refuses_to_overwrite_a_folder_that_is_not_a_run(box_dir, tmp_path, caps
 def test_unknown_preset(box_dir, tmp_path, capsys):
     assert main(["reconstruct", str(box_dir), "--out", str(tmp_path / "r"), "--preset", "huge", "--quiet"]) == 2
     assert "--preset" in capsys.readouterr().err
+
+
+def test_depth_only_render_equals_the_full_render(box_run):
+    """The extraction's depth-only render (densities alone) gives render_camera's median depth."""
+    from geoweather.cameras import Camera
+    from geoweather.field.pipeline import render_camera, render_median_depth
+    from geoweather.field.train import load_run
+
+    bundle, info, _ = load_run(box_run[0])
+    bundle.field.eval()
+    cam = Camera(**info["cameras"][info["train"][0]])
+    full = render_camera(bundle, cam)["median_depth"]
+    fast = render_median_depth(bundle, cam)
+    assert np.isfinite(full).mean() > 0.5
+    assert np.array_equal(np.isinf(full), np.isinf(fast))
+    ok = np.isfinite(full)
+    np.testing.assert_allclose(fast[ok], full[ok], rtol=1e-5, atol=1e-6)

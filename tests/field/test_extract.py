@@ -129,3 +129,18 @@ def test_surface_points_lie_on_the_mesh_with_its_normals():
     np.testing.assert_allclose(pts.colors, np.clip(pts.points, 0, 1), atol=1e-6)
     # Area-uniform: the upper half holds half the points (binomial sd ~ 0.7%).
     assert abs((pts.points[:, 2] > 0).mean() - 0.5) < 0.03
+
+
+def test_mesh_resolution_follows_an_explicit_field_grid():
+    """A voxel field of 100 vertices along its longest side is meshed at 2 voxels a cell (198),
+    not the 512 cap; a field without a grid of its own (hash) keeps the cap; None turns it off."""
+    from types import SimpleNamespace
+
+    from geoweather.field.extract import ExtractConfig, mesh_resolution
+
+    grid = SimpleNamespace(field=SimpleNamespace(shape=(40, 60, 100)))
+    hashed = SimpleNamespace(field=SimpleNamespace())
+    assert mesh_resolution(grid, ExtractConfig()) == 198
+    assert mesh_resolution(grid, ExtractConfig(max_resolution=64)) == 64
+    assert mesh_resolution(hashed, ExtractConfig()) == 512
+    assert mesh_resolution(grid, ExtractConfig(field_oversample=None)) == 512
