@@ -157,8 +157,12 @@ def first_opaque(r: RayRender, level: float = 0.5) -> torch.Tensor:
     (rays that never get that opaque have none); in ray order, as the samples are."""
     if r.values is None:
         return torch.zeros(0, dtype=torch.long, device=r.opacity.device)
-    below = torch.nonzero(r.comp.transmittance * torch.exp(-r.values.sigma * r.samples.delta) < level)[:, 0]
-    ray = r.samples.ray[below]
+    return _first_below(r.comp.transmittance, r.values.sigma, r.samples, level)
+
+
+def _first_below(transmittance, sigma, samples: RaySamples, level: float) -> torch.Tensor:
+    below = torch.nonzero(transmittance * torch.exp(-sigma * samples.delta) < level)[:, 0]
+    ray = samples.ray[below]
     first = torch.ones_like(ray, dtype=torch.bool)
     first[1:] = ray[1:] != ray[:-1]  # samples are sorted by ray
     return below[first]
@@ -168,14 +172,19 @@ def median_depth(r: RayRender) -> torch.Tensor:
     """(R,) distance along each ray where its transmittance crosses 1/2 (inf where it never does):
     where the field is opaque, unlike the expected depth, which blends a foreground edge with
     what lies behind it. Exact within the sample (density is constant over it)."""
-    out = torch.full_like(r.opacity, float("inf"))
-    i = first_opaque(r, 0.5)
+    if r.values is None:
+        return torch.full_like(r.opacity, float("inf"))
+    return _median(r.comp.transmittance, r.values.sigma, r.samples, r.opacity.shape[0])
+
+
+def _median(transmittance, sigma, samples: RaySamples, n_rays: int) -> torch.Tensor:
+    out = torch.full((n_rays,), float("inf"), device=sigma.device)
+    i = _first_below(transmittance, sigma, samples, 0.5)
     if len(i):
-        s = r.samples
-        T, sigma = r.comp.transmittance[i], r.values.sigma[i]
+        T, sg = transmittance[i], sigma[i]
         # T exp(-sigma (t - t0)) = 1/2  ->  t = t0 + ln(2 T) / sigma
-        t = s.t0[i] + torch.log((2.0 * T).clamp_min(1.0)) / sigma.clamp_min(1e-12)
-        out[s.ray[i]] = torch.minimum(t, s.t1[i])
+        t = samples.t0[i] + torch.log((2.0 * T).clamp_min(1.0)) / sg.clamp_min(1e-12)
+        out[samples.ray[i]] = torch.minimum(t, samples.t1[i])
     return out
 
 
@@ -223,19 +232,11 @@ def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 819
     for s in range(0, len(d), chunk):
         oc, dc = o[s : s + chunk], d[s : s + chunk]
         samples, t_far = march(oc, dc, bundle.aabb, bundle.march, occupancy=bundle.occupancy)
-        med = torch.full((len(dc),), float("inf"), device=dev)
         if len(samples):
             sigma = bundle.field.density(samples.points(oc, dc))
-            comp = composite(sigma, samples, t_far)
-            below = torch.nonzero(comp.transmittance * torch.exp(-sigma * samples.delta) < 0.5)[:, 0]
-            if len(below):
-                ray = samples.ray[below]
-                first = torch.ones_like(ray, dtype=torch.bool)
-                first[1:] = ray[1:] != ray[:-1]
-                i = below[first]
-                T, sg = comp.transmittance[i], sigma[i]
-                t = samples.t0[i] + torch.log((2.0 * T).clamp_min(1.0)) / sg.clamp_min(1e-12)
-                med[samples.ray[i]] = torch.minimum(t, samples.t1[i])
+            med = _median(composite(sigma, samples, t_far).transmittance, sigma, samples, len(dc))
+        else:
+            med = torch.full((len(dc),), float("inf"), device=dev)
         out.append(med)
     return torch.cat(out).reshape(camera.height, camera.width).cpu().numpy()
 
