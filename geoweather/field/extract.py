@@ -378,7 +378,7 @@ def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=No
         if k and max_seconds is not None:
             rate = done_px / max(time.perf_counter() - t0, 1e-9)
             left = max_seconds - (time.perf_counter() - t0)
-            if shrink and k < min_views:
+            if shrink and k < min_views and left > 0:
                 want = rate * left / (min(min_views, len(cameras)) - k)
                 for j in range(k, len(cameras)):
                     c = cameras[j]
