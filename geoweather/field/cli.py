@@ -186,7 +186,7 @@ def add_parser(sub) -> None:
                    help="tsdf: fuse at most N training views, spread over the capture [default: all that fit the time]")
     p.add_argument("--extract-resolution", metavar="WxH", help="tsdf: render each view's depth within WxH pixels")
     p.add_argument("--extract-seconds", type=float, metavar="S",
-                   help=f"tsdf: stop the depth renders after S seconds [default: {EXTRACT_SHARE:.0%} of the training budget]")
+                   help=f"tsdf: stop the depth renders after S seconds [default: {100 * EXTRACT_SHARE:g} %% of the training budget]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)
