@@ -57,6 +57,26 @@ class ExtractConfig:
     """'tsdf': pixels of rendered depth over all training views (2.1M); views with more in all are
     rendered at a lower resolution (same field of view), which bounds the extraction's time: 42
     views of 1080 x 1920 are rendered at 167 x 297 (the street's 56 of 160 x 120 are not changed)."""
+    views: int | None = None
+    """'tsdf': fuse at most this many of the training views, spread over them (`spread_order`);
+    None: all (`reconstruct --extract-views`)."""
+    resolution: tuple[int, int] | None = None
+    """'tsdf': render each view's depth within (width, height) pixels, its aspect kept; None: the
+    `depth_pixels` budget alone decides (`reconstruct --extract-resolution WxH`)."""
+    max_seconds: float | None = None
+    """'tsdf': stop rendering views once the next one would take the depth renders past this
+    many seconds (the rate measured on the views done so far; at least one view is fused), the
+    views taken in `spread_order` so that those fused cover the capture. None: no time limit
+    (`reconstruct` sets it to a share of the training budget, `--extract-seconds`)."""
+    field_oversample: float | None = 2.0
+    """Voxels per cell of an explicit (voxel-grid) field's own grid at most (`mesh_resolution`);
+    None: `max_resolution` alone. The loaded 15-minute fox (its grid 138 vertices along the longest
+    side) meshed at 512: 3.3M marching-cubes faces and 140 s of cleaning and decimation after the
+    depth renders."""
+    min_views: int = 16
+    """'tsdf' under `max_seconds` without `resolution`: after the first view, the others are
+    rendered smaller where that lets this many fit in the time (spread views cover the surface;
+    one sharp view leaves the rest a hole: the loaded 15-minute fox fused 1 view of 167 x 297)."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -75,6 +95,16 @@ class ExtractConfig:
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
+        if self.views is not None and int(self.views) < 1:
+            raise ConfigError(f"extract.views (--extract-views): must be >= 1, got {self.views}")
+        if self.resolution is not None and (len(self.resolution) != 2 or min(int(r) for r in self.resolution) < 1):
+            raise ConfigError(f"extract.resolution (--extract-resolution): WIDTHxHEIGHT of at least 1x1, got {self.resolution}")
+        if self.max_seconds is not None:
+            check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
+        if self.field_oversample is not None:
+            check_positive("extract.field_oversample", self.field_oversample)
+        if int(self.min_views) < 1:
+            raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
 
 
 @dataclass(frozen=True)
@@ -292,14 +322,14 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
     """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
     inf where the field never gets that opaque (sky), for each camera, one at a time (a
     generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view."""
-    from .pipeline import camera_rays, render_camera
+    from .pipeline import camera_rays, render_median_depth
 
     was_training = bundle.field.training
     bundle.field.eval()  # no occupancy observations
     try:
         for cam in cameras:
             _, _, cos = camera_rays(cam)
-            t = render_camera(bundle, cam)["median_depth"]
+            t = render_median_depth(bundle, cam)
             yield t * cos.numpy().reshape(t.shape)
             if progress is not None:
                 progress.update(1)
@@ -307,14 +337,69 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
         bundle.field.train(was_training)
 
 
-def depth_cameras(cameras, max_pixels: int) -> list:
-    """`cameras` at one common downscale (same field of view) so that their pixels total at most
-    `max_pixels`; unchanged when they already do."""
+def spread_order(n: int) -> list[int]:
+    """0 .. n-1 ordered so that every prefix is spread over the range (golden-ratio sequence):
+    the views a time or count limit keeps are spread over the capture, not its first ones."""
+    return [int(i) for i in np.argsort((np.arange(n) * 0.6180339887498949) % 1.0, kind="stable")]
+
+
+def depth_cameras(cameras, max_pixels: int, *, views: int | None = None, resolution: tuple[int, int] | None = None) -> list:
+    """The cameras to fuse: at most `views` of them (in `spread_order`, all when None), each
+    within `resolution` (width, height; aspect kept) when given, then at one common downscale
+    (same field of view) so that their pixels total at most `max_pixels`."""
+    cameras = [cameras[i] for i in spread_order(len(cameras))][: len(cameras) if views is None else int(views)]
+    if resolution is not None:
+        w, h = int(resolution[0]), int(resolution[1])
+        out = []
+        for c in cameras:
+            s = min(1.0, w / c.width, h / c.height)
+            out.append(c if s >= 1.0 else c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))))
+        cameras = out
     total = sum(c.width * c.height for c in cameras)
     if total <= max_pixels:
         return list(cameras)
     s = math.sqrt(max_pixels / total)
     return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
+
+
+def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None, *, min_views: int = 1,
+                 shrink: bool = False):
+    """`rendered_depths` of `cameras` in turn, (camera, depth) pairs, stopping before the view
+    that the rate measured so far (pixels a second) says would pass `max_seconds` (the first view
+    always runs). shrink: after the first view, the views left are rendered at a lower resolution
+    (aspect kept, never higher) where that lets `min_views` in all fit. `bar`'s total is cut to
+    the views that fit as soon as a rate is measured, so its ETA is the true one."""
+    import time
+
+    t0 = time.perf_counter()
+    cameras = list(cameras)
+    done_px = 0
+    for k in range(len(cameras)):
+        if k and max_seconds is not None:
+            rate = done_px / max(time.perf_counter() - t0, 1e-9)
+            left = max_seconds - (time.perf_counter() - t0)
+            if shrink and k < min_views and left > 0:
+                want = rate * left / (min(min_views, len(cameras)) - k)
+                for j in range(k, len(cameras)):
+                    c = cameras[j]
+                    s = math.sqrt(want / (c.width * c.height))
+                    if s < 1.0:
+                        cameras[j] = c.resized(max(1, int(c.width * s)), max(1, int(c.height * s)))
+            fit, budget_px = k, rate * left
+            while fit < len(cameras) and cameras[fit].width * cameras[fit].height <= budget_px:
+                budget_px -= cameras[fit].width * cameras[fit].height
+                fit += 1
+            if bar is not None and bar.total != fit:
+                bar.total = fit
+                bar.refresh()
+            if k >= fit:
+                return
+        cam = cameras[k]
+        depth = next(rendered_depths(bundle, [cam]))
+        done_px += cam.width * cam.height
+        yield cam, depth
+        if bar is not None:
+            bar.update(1)
 
 
 def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -338,6 +423,16 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progre
     return v, f, stats
 
 
+def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
+    """Voxels along the box's longest side: `max_resolution`, and at most `field_oversample` per
+    cell of an explicit field's own grid (`voxel.VoxelField.shape`): finer voxels only mesh the
+    trilinear field's facets, with millions of faces to clean and decimate."""
+    shape = getattr(bundle.field, "shape", None)
+    if shape is None or config.field_oversample is None:
+        return int(config.max_resolution)
+    return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
+
+
 def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     from tqdm import tqdm
 
@@ -346,15 +441,18 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
-    voxel = float((aabb[1] - aabb[0]).max()) / config.max_resolution
-    cams = depth_cameras(cameras, config.depth_pixels)
+    voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
+    cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
-        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, cams, rendered_depths(bundle, cams, progress=bar))
+        pairs = list(timed_depths(bundle, cams, config.max_seconds, bar, min_views=config.min_views,
+                                  shrink=config.resolution is None))
+        fused = [c for c, _ in pairs]
+        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, fused, (d for _, d in pairs))
     v, f = tsdf_mesh(grid)
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
-             "depth_size": [cams[0].width, cams[0].height],
+             "depth_size": [fused[-1].width, fused[-1].height], "views_fused": len(fused), "views_planned": len(cams),
              "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
     return v, f, stats
 
