@@ -34,8 +34,8 @@ class RecordingTracer:
     def _shade_hits(self, origins, dirs, hits):
         return type(self._t)._shade_hits(self, origins, dirs, hits)
 
-    def shade_primary(self, camera, origins, dirs, hits):  # the primary hits' shadow rays are cast here
-        return type(self._t).shade_primary(self, camera, origins, dirs, hits)
+    def shade_primary(self, camera, origins, dirs, hits, **kw):  # the primary hits' shadow rays are cast here
+        return type(self._t).shade_primary(self, camera, origins, dirs, hits, **kw)
 
     def radiance(self, origins, dirs, *, tmax=np.inf):
         return type(self._t).radiance(self, origins, dirs, tmax=tmax)
