@@ -83,7 +83,7 @@ def bench_demo_frame(ctx: BenchContext) -> list[BenchResult]:
     per_frame = float(np.median(t_frames)) / len(frame_cams)
     floor = float(np.median(t_floor)) / len(frame_cams)
     stages = {k: float(np.median([f.timings[k] for f in frames])) for k in frames[0].timings}
-    per_kind = {k: int(sum(len(d) for c in calls for kind, _, d in c if kind == k)) // len(calls)
+    per_kind = {k: int(sum(len(d) for c in calls for kind, _, d, _ in c if kind == k)) // len(calls)
                 for k in ("intersect", "occluded")}
     return [BenchResult(f"frame/demo_fog_{ctx.width}x{ctx.height}", per_frame, None, "", "Embree floor (primary + shadow rays)", {
         "fps": 1.0 / per_frame,

@@ -25,6 +25,16 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
     assert "over_floor" in format_table(list(rows.values()))
 
 
+def test_demo_frame_entry_reports_its_floor_from_the_rays_it_casts():
+    from geoweather.bench.core import bench_demo_frame
+    from geoweather.bench.registry import BenchContext
+
+    (row,) = bench_demo_frame(BenchContext(quick=True, repeats=1, width=48, height=27))
+    assert row.name == "frame/demo_fog_48x27"
+    assert row.extra["rays"]["primary"] == 48 * 27 and row.extra["rays"]["shadow"] > 0
+    assert row.extra["frame_over_floor"] == row.time_s * 1e3 / row.extra["embree_floor_ms"]
+
+
 def test_recorded_rays_are_the_frames_own_primary_and_shadow_batches():
     """The floor re-casts what the frame cast: W x H primary rays, then one shadow ray for each
     primary hit that faces the sun, each batch with the tmax it was cast with."""
