@@ -97,9 +97,10 @@ class Flood(WeatherConfig):
     lobe_block: int = 4
     """The side B of the pixel windows that share the lobe's side points (sigma_interleave): each
     pixel traces (lobe_points - 1) / B^2 of them and borrows the rest from the pixels around it
-    (groups with no water pixel near are traced once by a pixel of its block), so lobe_points - 1
-    must be a multiple of B^2; 1: none shared. The most: a frame of coarse pixels takes smaller
-    blocks (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at 17 points (rows
+    (groups with no water pixel near are traced once by a pixel of its block); 1: none shared.
+    The most: a frame takes the largest side up to it whose B^2 divides lobe_points - 1 (13 points
+    share their 12 over 2 x 2) and whose block is not coarse against the lobe
+    (`LOBE_BLOCK_MAX_SPREAD`, `lobe_block_for`). Time against error at 17 points (rows
     flood/reflection/stratified_17pts*): 1 x 1 17 rays 3.48 %, 2 x 2 5 rays 4.26 %, 4 x 4 2
     rays 4.74 %."""
     lobe_window: bool = True
@@ -140,10 +141,6 @@ class Flood(WeatherConfig):
         if isinstance(b, bool) or int(b) != b or not 1 <= int(b) <= 8:
             raise ConfigError(f"flood.lobe_block: must be an integer in 1..8, got {b!r}")
         set_frozen(self, "lobe_block", int(b))
-        if int(k) > 1 and (int(k) - 1) % (int(b) ** 2):
-            raise ConfigError(f"flood.lobe_block: {b} x {b} blocks share lobe_points - 1 = {int(k) - 1} side points "
-                              f"only if that is a multiple of {int(b) ** 2}; lower lobe_block or use "
-                              f"lobe_points = 1 + {int(b) ** 2} n")
         check_range("flood.ior", self.ior, 1.0, 3.0)
         check_range("flood.aa_budget", self.aa_budget, 0.0, 1.0)
         if int(self.aa_samples) != self.aa_samples or not 1 <= int(self.aa_samples) <= 8:
@@ -169,7 +166,7 @@ class Flood(WeatherConfig):
     @classmethod
     def climatenerf(cls, **kw) -> "Flood":
         """ClimateNeRF's glossy reflection: its 5 sigma points (supp. Eq. 14) for the lobe."""
-        return cls(lobe_rule="climatenerf", lobe_points=5, lobe_block=2, **kw)
+        return cls(**{"lobe_rule": "climatenerf", "lobe_points": 5, "lobe_block": 2, **kw})
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""

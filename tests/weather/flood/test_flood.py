@@ -497,12 +497,23 @@ def test_far_field_is_checked():
                                       (dict(lobe_rule="climatenerf", lobe_points=9), "flood.lobe_points"),
                                       (dict(lobe_block=0), "flood.lobe_block"), (dict(lobe_block=2.5), "flood.lobe_block"),
                                       (dict(lobe_block=True), "flood.lobe_block"),
-                                      (dict(lobe_points=13), "flood.lobe_block"),  # 12 side points over 4 x 4 pixels
-                                      (dict(lobe_points=17, lobe_block=3), "flood.lobe_block"),
-                                      (dict(lobe_rule="climatenerf", lobe_points=5, lobe_block=4), "flood.lobe_block")])
+                                      (dict(lobe_block=9), "flood.lobe_block")])
 def test_bad_lobe_quadrature_names_the_field(kw, field):
     with pytest.raises(ConfigError, match=field):
         gw.Flood(**kw)
+
+
+def test_lobe_block_is_the_most_a_frame_takes_the_largest_side_that_divides_the_points():
+    """Any documented point count loads with the default block: the frame steps down to the
+    largest side whose B^2 divides lobe_points - 1 (a regression: 5, 9, 13, 25 were refused)."""
+    from geoweather.weather.flood.flood import lobe_block_for
+
+    fine = 1e-6  # pixels far finer than the lobe: only divisibility decides
+    for k, b in [(5, 2), (9, 2), (13, 2), (17, 4), (25, 2), (33, 4), (37, 3)]:
+        assert lobe_block_for(gw.Flood(lobe_points=k), fine) == b
+    assert lobe_block_for(gw.Flood(lobe_points=17, lobe_block=3), fine) == 2
+    assert lobe_block_for(gw.Flood(lobe_rule="climatenerf", lobe_points=5), fine) == 2
+    assert lobe_block_for(gw.Flood.climatenerf(lobe_block=1), fine) == 1  # the preset takes a block override
 
 
 def test_lobe_block_takes_the_points_it_divides_and_a_mirror_at_any_block():
