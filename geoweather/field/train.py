@@ -243,14 +243,8 @@ def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03, sparse
     `aabb_scale` cube is a bound that holds the cameras too), else the dataset's box, else the
     camera centres' box grown to twice its size. A margin of `margin` times the size is added on
     every side of a box estimated here (a box the dataset states is used as it is)."""
-    from .sparse import points_box
-
     if ds.depths is None:
-        found = None if sparse is None else points_box(sparse)
-        if found is not None and ds.aabb is not None:
-            given = np.asarray(ds.aabb, np.float64)
-            lo, hi = np.maximum(found[0], given[0]), np.minimum(found[1], given[1])
-            found = np.stack([lo, hi]) if (hi > lo).all() else None
+        found = sparse_box(ds, sparse)
         if found is not None:
             return found
         if ds.aabb is not None:
@@ -275,6 +269,19 @@ def scene_box(ds: PosedImages, train: list[int], *, margin: float = 0.03, sparse
     return np.stack([lo - margin * size, hi + margin * size])
 
 
+def sparse_box(ds: PosedImages, sparse: np.ndarray | None) -> np.ndarray | None:
+    """(2, 3) box of the triangulated points `sparse` (`sparse.points_box`) within the dataset's
+    own box when it has one; None when there are too few points or the two boxes do not meet."""
+    from .sparse import points_box
+
+    found = None if sparse is None else points_box(sparse)
+    if found is not None and ds.aabb is not None:
+        given = np.asarray(ds.aabb, np.float64)
+        lo, hi = np.maximum(found[0], given[0]), np.minimum(found[1], given[1])
+        found = np.stack([lo, hi]) if (hi > lo).all() else None
+    return found
+
+
 def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progress: bool = False, log=None):
     """A new run's box and march: (aabb (2, 3), `config.march` resolved). Without depth (and with
     `config.sparse_box`) the box comes from the triangulated sparse points and the march starts
@@ -286,12 +293,18 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
         cams = [ds.cameras[i] for i in train]
         with _bar(progress, total=len(cams), desc="setup: sparse points", unit="step") as sbar:
             sparse = sparse_points(cams, [getattr(ds.images, "codes", ds.images)[i] for i in train], progress=sbar)
-        near = nearest_point_depth(cams, sparse)
+        if sparse_box(ds, sparse) is not None:  # points too few to bound the box set no near bound either
+            near = nearest_point_depth(cams, sparse)
     aabb = scene_box(ds, train, sparse=sparse)
     if sparse is not None:
-        _say(log, f"scene box from {len(sparse)} triangulated points: {np.round(aabb[0], 3).tolist()} .. "
-                  f"{np.round(aabb[1], 3).tolist()} (the dataset's: "
-                  f"{'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()})")
+        given = 'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()
+        if sparse_box(ds, sparse) is not None:
+            _say(log, f"scene box from {len(sparse)} triangulated points: {np.round(aabb[0], 3).tolist()} .. "
+                      f"{np.round(aabb[1], 3).tolist()} (the dataset's: {given})")
+        else:
+            _say(log, f"scene box: {len(sparse)} triangulated points bound no box (too few, or outside the "
+                      f"dataset's box {given}): using {'the dataset' if ds.aabb is not None else 'the camera centres'}'s box "
+                      f"{np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
     focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train]))
     return aabb, resolve_march(config.march, aabb, focal, near)
 

@@ -109,3 +109,21 @@ def test_fox_box_is_a_fraction_of_its_aabb_scale_cube():
     assert (box[0] < look).all() and (look < box[1]).all()
     inside = [(box[0] < c.origin).all() and (c.origin < box[1]).all() for c in cams]
     assert sum(inside) <= len(cams) // 10
+
+
+def test_points_too_few_for_a_box_set_no_near_bound_and_the_log_says_so():
+    """A flat (textureless) capture triangulates nothing: the box falls back to the dataset's,
+    the march keeps its default near bound, and the log names the fallback."""
+    from geoweather.field.train import TrainConfig, field_box
+    from geoweather.io.dataset import PosedImages
+
+    cams = _wall_cameras()
+    flat = [np.full((c.height, c.width, 3), 128, np.uint8) for c in cams]
+    given = np.array([[-1.0, -2.0, -2.0], [1.0, 2.0, 2.0]])
+    ds = PosedImages(tuple(cams), [c.astype(np.float32) / 255 for c in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
+                     aabb=given)
+    said = []
+    aabb, march = field_box(ds, list(range(len(cams))), TrainConfig(), log=said.append)
+    assert np.array_equal(aabb, given)
+    assert march.near_m == 0.05  # resolve_march's default, not half the depth of stray points
+    assert any("bound no box" in line and "the dataset's box" in line for line in said)
