@@ -125,9 +125,9 @@ def bench_sigma_points(ctx: BenchContext) -> list[BenchResult]:
                              max(1, ctx.repeats // 2))
         out.append(row(name, t, val[sub], rays, len(p)))
         out[-1].extra["lobe_points"] = rule.n_points
-        out[-1].extra["block"] = 1 if block is None else abs(block)
-        out[-1].extra["window"] = block is not None and block > 0
         window = block is not None and block > 0
+        out[-1].extra["block"] = 1 if block is None else abs(block)
+        out[-1].extra["window"] = window
         out[-1].extra["default"] = ((block or 1) == (default.lobe_block if default.sigma_interleave else 1)
                                     and (block is None or window == default.lobe_window)
                                     and srf.optics.lobe_rule == default.lobe_rule and rule.n_points == default.lobe_points)

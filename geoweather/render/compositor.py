@@ -146,7 +146,8 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
             rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
             rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
-            hits = _seen_hits(tracer, hits, labels)
+            if getattr(tracer.scene.appearance, "shade_primary", None) is not None:  # a mesh frame's hits are as seen
+                hits = _seen_hits(tracer, hits, labels)
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,
@@ -183,8 +184,8 @@ def _seen_hits(tracer: Tracer, hits: Hits, labels: np.ndarray) -> Hits:
     there) is a miss: on the real capture the water stopped at the proxy's ragged silhouette
     around the splat's. An appearance with `surface_normals` (a splat: its proxy's smoothed
     normals) gives the normals the interfaces read (which way the rain's films face and
-    mirror), not the proxy's voxel-scale facets. A mesh frame labels only its misses sky and
-    has no surface_normals: the same hits."""
+    mirror), not the proxy's voxel-scale facets. Called only for an appearance with its own
+    primary view: a mesh frame's hits are what it shows."""
     surface = getattr(tracer.scene.appearance, "surface_normals", None)
     if surface is not None:
         hits = surface(hits)
