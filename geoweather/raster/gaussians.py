@@ -37,8 +37,8 @@ import torch
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
 from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
-from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileSet, TileState, bin_kernel, composite_kernel, empty_set,
-                    finish_kernel, no_layer, tile_grid, tile_order)
+from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileSet, TileState, bin_kernel, composite_kernel, depth_chunks,
+                    empty_set, finish_kernel, no_layer, pair_counts, tile_grid, tile_order)
 
 
 
@@ -289,25 +289,6 @@ def bin_tiles(means2d: np.ndarray, cov2d: np.ndarray, z: np.ndarray, valid: np.n
     return TileBins(offsets, pair_ids, tiles_x, tiles_y)
 
 
-def _pair_counts(t0: np.ndarray, t1: np.ndarray, on: np.ndarray) -> np.ndarray:
-    return np.where(on, (t1[:, 0] - t0[:, 0] + 1).astype(np.int64) * (t1[:, 1] - t0[:, 1] + 1), 0)
-
-
-def depth_chunks(z: np.ndarray, pair_counts: np.ndarray, max_pairs: int) -> list[np.ndarray]:
-    """Split Gaussians (in z order) into consecutive runs of at most `max_pairs` tile pairs
-    (a single Gaussian over the bound still gets its own run). -> list of id arrays."""
-    touching = np.flatnonzero(pair_counts > 0)
-    order = touching[np.argsort(z[touching], kind="stable")]
-    cum = np.cumsum(pair_counts[order])
-    chunks, start, base = [], 0, 0
-    while start < len(order):
-        stop = max(int(np.searchsorted(cum, base + max_pairs, side="right")), start + 1)
-        chunks.append(order[start:stop])
-        base = int(cum[stop - 1])
-        start = stop
-    return chunks
-
-
 # --- fast forward pass (numba) --------------------------------------------------------------
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(means, scales, quats, w2c, fx, fy, cx, cy, dilation, near, k, width, height):
@@ -415,7 +396,7 @@ def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
     # pixel, no alpha floor, stop after the Gaussian that saturates, the mean's z as depth
     parts = TileSet(fp, TileRules.particles(settings.alpha_max, settings.t_min), scene_z)
     order = tile_order(tiles_x * tiles_y, numba.get_num_threads())
-    for chunk in depth_chunks(fp.z, _pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs)):
+    for chunk in depth_chunks(fp.z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs)):
         # chunks come nearest first, so binning them in order depth-sorts every tile's list
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
         composite_kernel(BinnedPairs(offsets, ids, order, tiles_x), parts, empty_set(parts),

@@ -40,7 +40,8 @@ from ..conventions import PIXEL_CENTER
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
 from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
-                    composite_kernel, empty_footprints, empty_set, finish_kernel, no_layer, tile_order)
+                    composite_kernel, depth_chunks, empty_footprints, empty_set, finish_kernel, no_layer, pair_counts,
+                    tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -124,6 +125,12 @@ class SplatSettings:
     """Gaussians with camera z nearer than this are culled (3DGS's 0.2)."""
     fov_clamp: float = 1.3
     """J is evaluated with x/z and y/z clamped to this times tan(fov/2), as 3DGS does."""
+    max_pairs: int = 20_000_000
+    """Bound on the (tile, Gaussian) pairs binned at once, scene splats and weather particles
+    together (a pair is one int32 id: 80 MB at the default); more are binned and composited in
+    depth-ordered chunks, the tile state carried from one to the next (the same image: every
+    tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
+    of its own."""
 
     def __post_init__(self) -> None:
         check_positive("SplatSettings.dilation_px2", self.dilation_px2, allow_zero=True)
@@ -132,6 +139,8 @@ class SplatSettings:
         check_range("SplatSettings.t_min", self.t_min, 0.0, 0.5)
         check_positive("SplatSettings.near_m", self.near_m)
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
+        if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
+            raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
 
 
 @dataclass(frozen=True)
@@ -520,15 +529,25 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
                            np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
         z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
     t1 = time.perf_counter()
-    vis = np.flatnonzero(on)
-    order = vis[np.argsort(z[vis])]  # float32 keys; ties are arbitrary, as on the GPU
+    # one depth order over both sets (float32 keys, stable), cut into runs of at most max_pairs
+    # tile pairs: the memory of the binning is bounded however many particles fall
+    chunks = depth_chunks(z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs))
     t2 = time.perf_counter()
-    offsets, ids = bin_kernel(order, rect, tiles_x, tiles_x * tiles_y)
-    t3 = time.perf_counter()
-    composite_kernel(BinnedPairs(offsets, ids, tile_order(tiles_x * tiles_y, numba.get_num_threads()), tiles_x),
-                     first, second, TileState(rgb, trans, zsum, zmed), layer)
-    t4 = time.perf_counter()
-    tm.update(project=t1 - t0, sort=t2 - t1, bin=t3 - t2, composite=t4 - t3, pairs=len(ids), visible=len(vis))
+    tiles = tile_order(tiles_x * tiles_y, numba.get_num_threads())
+    t_bin = t_comp = 0.0
+    pairs = most = 0
+    for chunk in chunks:
+        ta = time.perf_counter()
+        offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
+        tb = time.perf_counter()
+        # the kernel carries each pixel's state (its transmittances, stopped or not) into the next run
+        composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer)
+        t_bin += tb - ta
+        t_comp += time.perf_counter() - tb
+        pairs += len(ids)
+        most = max(most, len(ids))
+    tm.update(project=t1 - t0, sort=t2 - t1, bin=t_bin, composite=t_comp, pairs=pairs, most_pairs=most,
+              chunks=len(chunks), visible=int(sum(len(c) for c in chunks)))
     norms = ray_norms(camera)
     if not joint:
         alpha, depth, med = finish_kernel(trans, zsum, zmed, norms)
@@ -607,3 +626,67 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
     depth = np.where(alpha > 0, zs / np.where(alpha > 0, alpha, 1) * norms, np.inf)
     return SplatImage(rgb.reshape(h, w, 3).astype(np.float32), alpha.reshape(h, w).astype(np.float32),
                       depth.reshape(h, w).astype(np.float32), (zmed * norms).reshape(h, w).astype(np.float32))
+
+
+def rasterize_splats_with_particles_reference(model: SplatModel, camera: Camera, particles, *,
+                                              scene_depth: np.ndarray | None = None,
+                                              particle_depth: np.ndarray | None = None,
+                                              settings: SplatSettings = SplatSettings()) -> JointImage:
+    """The definition of the joint pass (`rasterize_splats_with_particles`), numpy float64: every
+    scene Gaussian (`project_splats_reference`) and every particle (`raster.gaussians.project`,
+    the particles' default `RasterSettings`) at every pixel, in one order by camera z (stable,
+    splats before particles at a tie), each with its own alpha clamp and depth test, composited
+    by the one transmittance they share: w_i = a_i prod_{j<i} (1 - a_j). No cut-offs, alpha
+    floor or early stop (the fast path's approximations, bounded in its test). O((N + P) H W):
+    tiny scenes only. -> `JointImage` with the same meanings."""
+    import torch
+
+    from .gaussians import RasterSettings, project
+
+    ps = RasterSettings()
+    h, w = camera.height, camera.width
+    sp = project_splats_reference(model, camera, settings)
+    with torch.no_grad():
+        pp = project(particles, camera, settings=ps)
+    pv = pp.valid.numpy() & (pp.z.numpy() > ps.near_m)
+    n_s = int(sp.valid.sum())
+    mu = np.concatenate([sp.means2d[sp.valid], pp.means2d.numpy()[pv].astype(np.float64)])
+    con = np.concatenate([sp.conics[sp.valid], pp.conics.numpy()[pv].astype(np.float64)])
+    z = np.concatenate([sp.z[sp.valid], pp.z.numpy()[pv].astype(np.float64)])
+    zpl = np.concatenate([sp.zplane[sp.valid], np.zeros((int(pv.sum()), 3))])
+    op = np.concatenate([model.opacities[sp.valid].astype(np.float64), particles.opacities.numpy()[pv].astype(np.float64)])
+    col = np.concatenate([sp.colors[sp.valid], particles.colors.numpy()[pv].astype(np.float64)])
+    is_p = np.arange(len(z)) >= n_s
+    amax = np.where(is_p, ps.alpha_max, settings.alpha_max)
+    order = np.lexsort((is_p, z))  # by z, splats first at a tie
+    mu, con, z, zpl, op, col, is_p, amax = (a[order] for a in (mu, con, z, zpl, op, col, is_p, amax))
+    ys, xs = np.mgrid[0:h, 0:w]
+    pix = np.stack([xs.ravel(), ys.ravel()], -1) + PIXEL_CENTER
+    sz = _scene_z(scene_depth, camera).ravel().astype(np.float64)
+    pz = _scene_z(particle_depth, camera).ravel().astype(np.float64)
+    d = pix[:, None, :] - mu[None]  # (P, N, 2)
+    m2 = con[:, 0] * d[..., 0] ** 2 + 2 * con[:, 1] * d[..., 0] * d[..., 1] + con[:, 2] * d[..., 1] ** 2
+    a = np.minimum(amax, op * np.exp(-0.5 * m2))
+    a = np.where(z[None, :] < np.where(is_p[None, :], pz[:, None], sz[:, None]), a, 0.0)  # each set's depth test
+    t_after = np.cumprod(1.0 - a, axis=1)
+    t_before = np.concatenate([np.ones((len(a), 1)), t_after[:, :-1]], 1)
+    wgt = a * t_before
+    den = 1.0 - (zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1]) / z  # the splats' depth plane (see the kernel)
+    far = z + zpl[:, 2]
+    with np.errstate(divide="ignore"):
+        zp = np.where(den > PLANE_MIN_DEN, np.clip(z / np.where(den > PLANE_MIN_DEN, den, 1.0), z - zpl[:, 2], far), far)
+    ws, wp = np.where(is_p, 0.0, wgt), np.where(is_p, wgt, 0.0)
+    big_a, s = wp.sum(1), ws.sum(1)
+    rest = np.maximum(1.0 - big_a, 1e-30)
+    own_after = np.cumprod(np.where(is_p, 1.0, 1.0 - a), axis=1)  # the splat's own transmittance
+    own_before = np.concatenate([np.ones((len(a), 1)), own_after[:, :-1]], 1)
+    cross = ~is_p[None, :] & (own_before > 0.5) & (own_after <= 0.5)
+    zmed = np.where(cross.any(1), zp[np.arange(len(zp)), cross.argmax(1)] if len(z) else np.inf, np.inf)
+    norms = ray_norms(camera).ravel().astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(s > 0, (ws * zp).sum(1) / s * norms, np.inf)
+        ldepth = np.where(big_a > 0, (wp * z).sum(1) / big_a * norms, np.inf)
+    own = 1.0 - (own_after[:, -1] if len(z) else np.ones(h * w))
+    f32 = lambda x, *shape: np.asarray(x, np.float32).reshape(h, w, *shape)  # noqa: E731
+    splat = SplatImage(f32((ws @ col) / rest[:, None], 3), f32(s / rest), f32(depth), f32(zmed * norms))
+    return JointImage(splat, f32(own), LayerImage(f32(wp @ col, 3), f32(big_a), f32(ldepth)))

@@ -91,6 +91,26 @@ def bin_kernel(order, rect, tiles_x, n_tiles):
     return offsets, ids
 
 
+def pair_counts(t0: np.ndarray, t1: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """(N,) int64 tile pairs of each Gaussian: its inclusive tile rectangle t0 (N, 2) .. t1 (N, 2), 0 where not on."""
+    return np.where(on, (t1[:, 0] - t0[:, 0] + 1).astype(np.int64) * (t1[:, 1] - t0[:, 1] + 1), 0)
+
+
+def depth_chunks(z: np.ndarray, counts: np.ndarray, max_pairs: int) -> list[np.ndarray]:
+    """Split Gaussians (in z order) into consecutive runs of at most `max_pairs` tile pairs
+    (a single Gaussian over the bound still gets its own run). -> list of id arrays."""
+    touching = np.flatnonzero(counts > 0)
+    order = touching[np.argsort(z[touching], kind="stable")]
+    cum = np.cumsum(counts[order])
+    chunks, start, base = [], 0, 0
+    while start < len(order):
+        stop = max(int(np.searchsorted(cum, base + max_pairs, side="right")), start + 1)
+        chunks.append(order[start:stop])
+        base = int(cum[stop - 1])
+        start = stop
+    return chunks
+
+
 # --- the compositing kernel's structured arguments (numba reads namedtuples as tuples) --------
 BinnedPairs = namedtuple("BinnedPairs", "offsets ids order tiles_x")
 """The binned pairs: offsets (T + 1,) into ids (the Gaussians of each tile, nearest first),

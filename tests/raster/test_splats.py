@@ -360,3 +360,65 @@ def test_a_splat_behind_nearly_saturating_drops_keeps_its_share_and_no_splat_has
     np.testing.assert_allclose(j.splat.alpha, alone.alpha, atol=1e-6)
     assert (j.splat.alpha[~on] == 0).all() and np.isinf(j.splat.depth[~on]).all()
     np.testing.assert_allclose(j.splat.depth[on], alone.depth[on], rtol=1e-5)
+
+
+# --- the joint pass: its reference and its memory bound ------------------------------------------
+def _random_drops(n: int, seed: int):
+    from geoweather.raster.gaussians import Gaussians
+
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform([-1.5, -1.5, -1.2], [1.5, 1.5, 1.2], (n, 3))
+    return Gaussians.from_numpy(pos, rng.uniform(0.01, 0.08, (n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)),
+                                rng.uniform(0.2, 0.9, n), rng.uniform(0.1, 0.9, (n, 3)))
+
+
+def test_joint_pass_equals_its_numpy_reference():
+    """The compiled one-sort pass against the every-Gaussian-at-every-pixel float64 sum
+    (`rasterize_splats_with_particles_reference`) on random splats with 80 drops among them,
+    depth-tested against a wall half across the image: every output within the fast path's
+    approximations (the 1/255 floor and 0.9999 stop of the splats, the particles' 3-sigma
+    cut-off: a few 1/255), and nothing where the exact sum is all but empty."""
+    from geoweather.raster.splats import rasterize_splats_with_particles_reference
+
+    model = random_model(250, degree=2, seed=5)
+    drops = _random_drops(80, seed=6)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, : CAM.width // 2] = 4.2  # in front of the far half of the scene on the left
+    j = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall, particle_depth=wall)
+    r = rasterize_splats_with_particles_reference(model, CAM, drops, scene_depth=wall, particle_depth=wall)
+    assert (r.layer.alpha > 0.2).mean() > 0.05 and (r.own_alpha > 0.5).mean() > 0.2  # both sets are seen
+    for name, a, b in [("layer.color", j.layer.color, r.layer.color), ("layer.alpha", j.layer.alpha, r.layer.alpha),
+                       ("splat.rgb", j.splat.rgb, r.splat.rgb), ("splat.alpha", j.splat.alpha, r.splat.alpha),
+                       ("own_alpha", j.own_alpha, r.own_alpha)]:
+        err = np.abs(a - b)
+        assert err.max() < 0.03 and err.mean() < 2e-3, (name, err.max(), err.mean())
+    # the median is where T passes 1/2: the exact sum's faint tails (below the 1/255 floor) move
+    # that to the Gaussian before on a few pixels, a jump of the splat's depth there
+    both = (j.own_alpha > 0.9) & (r.own_alpha > 0.9) & np.isfinite(r.splat.median_depth)
+    same = np.abs(j.splat.median_depth[both] - r.splat.median_depth[both]) <= 1e-3 * r.splat.median_depth[both]
+    assert both.sum() > 100 and same.mean() > 0.9, same.mean()
+    faint = (r.own_alpha < 1e-4) & (r.layer.alpha < 1e-4)  # the image's empty border
+    assert faint.mean() > 0.05
+    assert j.layer.alpha[faint].max() < 1e-3 and j.own_alpha[faint].max() < 1e-3
+
+
+def test_joint_pass_with_many_particles_bins_at_most_max_pairs_at_once():
+    """The joint pass's memory bound: 3000 drops over 200 splats binned in depth-ordered runs of
+    at most `SplatSettings.max_pairs` tile pairs give the one-run image (to float32 summation
+    order: none, the order is the same), and no run holds more than the bound (a single
+    Gaussian over it excepted: none here)."""
+    model = random_model(200, seed=7)
+    drops = _random_drops(3000, seed=8)
+    one_t, many_t = {}, {}
+    one = rasterize_splats_with_particles(model, CAM, drops, timings=one_t)
+    many = rasterize_splats_with_particles(model, CAM, drops, settings=SplatSettings(max_pairs=500), timings=many_t)
+    assert one_t["chunks"] == 1 and many_t["chunks"] > 5
+    assert many_t["most_pairs"] <= 500 and many_t["pairs"] == one_t["pairs"] > 3200
+    for a, b in [(one.layer.color, many.layer.color), (one.layer.alpha, many.layer.alpha), (one.splat.rgb, many.splat.rgb),
+                 (one.own_alpha, many.own_alpha), (one.splat.median_depth, many.splat.median_depth)]:
+        np.testing.assert_array_equal(a, b)
+
+
+def test_max_pairs_is_checked():
+    with pytest.raises(Exception, match="SplatSettings.max_pairs"):
+        SplatSettings(max_pairs=0)
