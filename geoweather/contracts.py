@@ -151,6 +151,20 @@ class FusedAppearance(Appearance, Protocol):
                   known: np.ndarray | None = None) -> np.ndarray: ...
 
 
+class MirroredAppearance(Appearance, Protocol):
+    """An appearance that can render the scene from a camera mirrored in a plane (a splat:
+    `scene.splat_scene.SplatAppearance`). Optional: a weather asks for it with
+    `getattr(appearance, "mirrored_view", None)`.
+
+    `mirrored_view(tracer, camera, normal, offset)` -> ray queries to trace the plane's
+    reflection rays through: `tracer`'s, with the rays that leave the plane n.x = offset (normal
+    (3,) unit, toward the open side) upward shaded from the scene seen by `camera` mirrored in
+    it (for calm planar water the reflected view is exactly that render), the others as
+    `tracer` shades them."""
+
+    def mirrored_view(self, tracer: "RayQueries", camera: CameraView, normal: np.ndarray, offset: float) -> "RayQueries": ...
+
+
 class SceneView(Protocol):
     """What a weather and the renderer read of a scene (`scene.Scene` builds it).
 
@@ -353,6 +367,6 @@ class FrameContext:
 
 
 __all__ = [
-    "AARequest", "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "ParticleLayer",
+    "AARequest", "Appearance", "CameraView", "ExtraGeometry", "FrameBuffers", "FrameContext", "FusedAppearance", "HitsView", "Intersector", "Medium", "MirroredAppearance", "ParticleLayer",
     "ParticleSplats", "RayQueries", "SceneView", "SkyModel", "SubSamples", "SunModel",
 ]
