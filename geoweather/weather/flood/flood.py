@@ -240,7 +240,12 @@ class FloodLayer(WeatherLayer):
             b = lobe_block_for(cfg, pixel_rad)
             il = (Interleave.image(buf.h, buf.w, b, window=cfg.lobe_window) if sub is None
                   else Interleave.subpixels(len(sub.pixels), sub.k, b))
-        res = trace_through_water(ctx.tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
+        tracer = ctx.tracer
+        mirrored = getattr(tracer.scene.appearance, "mirrored_view", None)
+        if mirrored is not None:  # the scene renders its own reflection (`contracts.MirroredAppearance`: a splat)
+            plane = self.surface.level_plane
+            tracer = mirrored(tracer, ctx.camera, plane.normal, plane.offset)
+        res = trace_through_water(tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
                                   pixel_rad=pixel_rad)
         if not res.through.any():  # no water in view: nothing more to do
