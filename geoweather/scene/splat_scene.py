@@ -74,6 +74,10 @@ class SplatSceneConfig:
     (fused in the file's frame, before the scene's own fusion)."""
     frame_views: int = 16
     """Views of that coarse fusion (the training cameras, evenly picked, when there are more)."""
+    mirrored_reflections: bool = True
+    """Rays a water plane reflects take the splat's own colour from its render from the camera
+    mirrored in the plane (`scene.splat_mirror`; exact for calm water); False: the colours baked
+    onto the fused mesh, as every other secondary ray."""
 
     def __post_init__(self) -> None:
         parse_up(self.up)  # one line naming `up` if it is not a direction
@@ -116,10 +120,14 @@ class SplatAppearance:
     fused_sky = False  # shaded through `shade`; the tracer fills misses with the sky
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
-                 occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None):
+                 occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
+                 mirrored_reflections: bool = True):
         from ..raster.splats import SplatSettings
 
         self.model = model
+        self.mirrored_reflections = bool(mirrored_reflections)
+        """`mirrored_view` answers reflected rays from the mirrored render (False: the tracer as it is)."""
+        self._mirror_memo: tuple | None = None
         self.occlusion_tol_m = float(occlusion_tol_m)
         """Weather geometry hides the Gaussians behind its hit minus this: the geometry sits on
         the fused mesh, which is within about a voxel of the splat's surface either way, so snow
@@ -149,6 +157,25 @@ class SplatAppearance:
         n = (1 - u - v) * vn[f[:, 0]] + u * vn[f[:, 1]] + v * vn[f[:, 2]]
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         return Hits(hits.t, hits.face, hits.bary, np.where(own[:, None], n, hits.normal).astype(np.float32), hits.point)
+
+    def mirrored_view(self, tracer, camera: Camera, normal: np.ndarray, offset: float):
+        """`contracts.MirroredAppearance`: the frame's ray queries (`tracer`) with the rays that leave
+        the plane n.x = offset upward coloured by the splat rendered from `camera` mirrored in it,
+        Gaussians above the plane only (`scene.splat_mirror.MirroredTracer`; the fused mesh's
+        baked colours where that view does not see the ray's hit). The render is kept for the
+        last (camera, plane) asked: a frame's anti-aliasing pass asks again with the same ones.
+        mirrored_reflections False: `tracer` itself."""
+        from .splat_mirror import MirroredTracer, mirrored_image
+
+        if not self.mirrored_reflections:
+            return tracer
+        c = camera
+        key = (np.asarray(c.c2w, np.float64).tobytes(), c.fx, c.fy, c.cx, c.cy, c.width, c.height,
+               np.asarray(normal, np.float64).tobytes(), float(offset))
+        if self._mirror_memo is None or self._mirror_memo[0] != key:
+            self._mirror_memo = (key, mirrored_image(self.model, camera, normal, offset, settings=self.settings,
+                                                     tol_m=max(self.occlusion_tol_m, 1e-3)))
+        return MirroredTracer(tracer, self._mirror_memo[1], self.surface_normals)
 
     def albedo(self, hits: Hits) -> np.ndarray:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what
@@ -476,7 +503,8 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
         appearance=SplatAppearance(model, fused.vertex_colors, fused.faces, frame={
             **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
             occlusion_tol_m=1.5 * voxel,
-            vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing)),
+            vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
+            mirrored_reflections=config.mirrored_reflections),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

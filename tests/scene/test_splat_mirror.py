@@ -1,0 +1,197 @@
+"""A splat's reflection in a water plane from its own render from the mirrored camera
+(`scene.splat_mirror`, `SplatAppearance.mirrored_view`, the flood's hook)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import data_gen
+import geoweather as gw
+from data_gen.splats import mesh_splats
+from geoweather.api import prepare
+from geoweather.cameras import Camera
+from geoweather.io.splat import SplatData, write_inria_cameras, write_splat
+from geoweather.rays import Hits
+from geoweather.raster.splats import SplatModel, rasterize_splats
+from geoweather.render.compositor import render_frame
+from geoweather.scene.splat_mirror import (MirroredImage, MirroredTracer, mirror_lookup, mirrored_camera,
+                                           mirrored_image)
+from geoweather.scene.splat_scene import SplatSceneConfig, load_splat_scene
+
+W, H = 40, 30
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def model():
+    s = mesh_splats(data_gen.box_under_roof(), 6000, rng=np.random.default_rng(0))
+    return SplatModel.from_data(SplatData(**s.file_fields()))
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mirror")
+    s = mesh_splats(data_gen.box_under_roof(), 15_000, rng=np.random.default_rng(3))
+    write_splat(d / "point_cloud.ply", SplatData(**s.file_fields()))
+    write_inria_cameras(d / "cameras.json", data_gen.orbit_path(8, width=96, height=72, centre=(0, 0, 0.5), radius_m=7.0,
+                                                                height_m=3.5))
+    return load_splat_scene(d / "point_cloud.ply", config=SplatSceneConfig(fusion_width=96, voxel_m=0.08, up="+z",
+                                                                         metres_per_unit=1.0))
+
+
+def _cam(w=W, h=H):
+    return Camera.look_at((0.3, -6.0, 2.0), (0.0, 0.0, 0.4), width=w, height=h, fov_y_deg=55.0)
+
+
+def test_mirrored_cameras_rays_are_the_reflections_of_the_cameras_rays():
+    cam = _cam()
+    m = mirrored_camera(cam, UP, 0.25)
+    o, d = cam.rays()
+    om, dm = m.rays()
+    np.testing.assert_allclose(om, [o[0], o[1], 0.5 - o[2]], atol=1e-6)
+    want = d.reshape(-1, 3) * np.float32([1, 1, -1])
+    np.testing.assert_allclose(dm.reshape(-1, 3), want, atol=1e-6)
+
+
+def test_a_mirrored_cameras_render_is_the_flipped_render_of_a_proper_camera(model):
+    """The rasterizer takes the mirror's improper rotation as it is: its image equals the render
+    of the proper camera with the x axis turned back (cx -> W - cx), flipped left to right."""
+    cam = _cam()
+    m = mirrored_camera(cam, UP, 0.0)
+    c2w = m.c2w.copy()
+    c2w[:3, 0] *= -1
+    proper = dataclasses.replace(m, c2w=c2w, cx=W - m.cx)
+    assert np.linalg.det(m.c2w[:3, :3]) < 0 < np.linalg.det(proper.c2w[:3, :3])
+    a, b = rasterize_splats(model, m), rasterize_splats(model, proper)
+    assert a.alpha.max() > 0.5
+    np.testing.assert_allclose(a.rgb, b.rgb[:, ::-1], atol=2e-5)
+    np.testing.assert_allclose(a.alpha, b.alpha[:, ::-1], atol=2e-5)
+
+
+def test_only_gaussians_above_the_plane_are_in_the_mirrored_view(model):
+    from geoweather.scene.splat_mirror import clipped_above
+
+    above = clipped_above(model, UP, 0.5)
+    assert 0 < len(above) < len(model) and (above.means[:, 2] > 0.5).all()
+    assert ((model.means[:, 2] > 0.5).sum()) == len(above)
+
+
+def test_a_plane_above_every_gaussian_mirrors_nothing(model):
+    """Hard case: every Gaussian under the water: the mirrored view is empty (alpha 0, depth inf)."""
+    view = mirrored_image(model, _cam(), UP, 100.0, settings=_settings(), tol_m=0.1)
+    assert view.alpha.max() == 0 and np.isinf(view.depth).all()
+
+
+def _settings():
+    from geoweather.raster.splats import SplatSettings
+
+    return SplatSettings()
+
+
+def _view(depth_at: dict[int, float], tol_m=0.05):
+    cam = _cam()
+    m = mirrored_camera(cam, UP, 0.0)
+    n = W * H
+    color = np.random.default_rng(0).uniform(0.1, 0.9, (n, 3)).astype(np.float32)
+    depth = np.full(n, np.inf, np.float32)
+    for p, dd in depth_at.items():
+        depth[p] = dd
+    return MirroredImage(m, UP, 0.0, color, np.where(np.isfinite(depth), 1.0, 0.0).astype(np.float32), depth, tol_m)
+
+
+def _hits(points, faces):
+    points = np.asarray(points, np.float32).reshape(-1, 3)
+    return Hits(np.ones(len(points), np.float32), np.asarray(faces), np.zeros((len(points), 2), np.float32),
+                np.tile(np.float32([0, 0, 1]), (len(points), 1)), points)
+
+
+def _sky(d):
+    return np.full((len(d), 3), 0.7, np.float32)
+
+
+def test_lookup_of_a_mirror_ray_is_its_pixel_and_of_a_tilted_ray_its_hit_where_the_depth_agrees():
+    p = (2 * H // 3) * W + W // 2  # a pixel below the horizon: its mirrored ray goes up through the plane
+    view = _view({p: 0.0})
+    cam = view.camera
+    px, py = np.array([p % W + 0.5]), np.array([p // W + 0.5])
+    dp = cam.pixel_dirs(px, py)[0].astype(np.float64)
+    c = cam.origin
+    assert dp[2] > 0 and c[2] < 0
+    s0 = -c[2] / dp[2]  # where the mirrored ray crosses the plane
+    D = s0 + 3.0
+    q = c + D * dp
+    view = _view({p: D})
+    on_plane = c + s0 * dp
+    elsewhere = on_plane + np.array([0.4, 0.1, 0.0])
+    tilt = (q - elsewhere) / np.linalg.norm(q - elsewhere)
+    origins = np.stack([on_plane, elsewhere, elsewhere, elsewhere, on_plane])
+    dirs = np.stack([dp, tilt, tilt, -tilt, dp])
+    hit_pts = np.stack([q, q, q + 0.2 * tilt, q, q])
+    ok, rgb, surface = mirror_lookup(view, origins, dirs, _hits(hit_pts, [0, 0, 0, 0, 7]), _sky, own_faces=5)
+    # 0: calm water's mirror ray: its pixel, over the sky by its alpha (1 here)
+    # 1: a tilted ray (a wave) to a point the mirrored camera sees at its depth: that pixel's colour
+    # 2: ... its hit 0.2 m behind what the mirrored camera sees there (> tol): the tracer's
+    # 3: a ray going down (into the water): the tracer's; 4: a hit on weather geometry: the tracer's
+    assert ok.tolist() == [True, True, False, False, False]
+    np.testing.assert_allclose(rgb[0], view.color[p], atol=1e-6)
+    np.testing.assert_allclose(rgb[1], view.color[p], atol=1e-6)
+    assert surface[:2].all()
+
+
+def test_a_mirror_ray_the_fused_mesh_misses_takes_the_mirrored_pixel_over_the_sky():
+    p = (2 * H // 3) * W + W // 2
+    view = _view({})
+    cam = view.camera
+    alpha = np.zeros(W * H, np.float32)
+    alpha[p] = 0.25
+    view = dataclasses.replace(view, alpha=alpha)
+    dp = cam.pixel_dirs(np.array([p % W + 0.5]), np.array([p // W + 0.5]))[0].astype(np.float64)
+    o = cam.origin + (-cam.origin[2] / dp[2]) * dp
+    miss = Hits(np.array([np.inf], np.float32), np.array([-1]), np.zeros((1, 2), np.float32), np.zeros((1, 3), np.float32),
+                np.zeros((1, 3), np.float32))
+    ok, rgb, surface = mirror_lookup(view, o[None], dp[None], miss, _sky, own_faces=5)
+    assert ok[0] and not surface[0]
+    np.testing.assert_allclose(rgb[0], 0.25 * view.color[p] + 0.75 * 0.7, atol=1e-6)
+
+
+def test_calm_water_on_a_splat_reflects_exactly_its_render_from_the_mirrored_camera(scene):
+    """A calm mirror (no waves, lambda = inf, R forced to 1, no screen reuse, no anti-aliasing):
+    every water pixel is the mirrored camera's render at that pixel, the Gaussians above the
+    water over the sky along the reflected ray."""
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    flood = gw.Flood(level_m=0.3, wave_amplitude_m=0.0, lobe_sharpness=float("inf"), reflectance=1.0, aa_budget=0.0,
+                     reuse_frame_shading=False)
+    tracer = prepare(scene, [flood], [cam])[0]
+    fr = render_frame(tracer, cam)
+    water = (fr.masks["water"] > 0).reshape(-1)
+    assert water.mean() > 0.1
+    plane = tracer.layers[0].surface.level_plane
+    view = mirrored_image(scene.appearance.model, cam, plane.normal, plane.offset, settings=scene.appearance.settings,
+                          tol_m=0.1)
+    _, d = cam.rays()
+    d = d.reshape(-1, 3)
+    n = plane.normal.astype(np.float32)
+    r = d - 2 * (d @ n)[:, None] * n
+    a = view.alpha[:, None]
+    want = view.color * a + (1 - a) * tracer.sky(np.ascontiguousarray(r, np.float32))
+    got = fr.rgb.reshape(-1, 3)
+    np.testing.assert_allclose(got[water], want[water], atol=1e-4)
+    # ... which the baked colours were not (the knob off: the fused mesh's vertex colours)
+    scene.appearance.mirrored_reflections = False
+    try:
+        baked = render_frame(prepare(scene, [flood], [cam])[0], cam).rgb.reshape(-1, 3)
+    finally:
+        scene.appearance.mirrored_reflections = True
+    assert np.abs(baked[water] - want[water]).mean() > 3 * np.abs(got[water] - want[water]).mean() + 1e-3
+
+
+def test_mirrored_view_is_rendered_once_per_camera_and_plane(scene):
+    cam = _cam()
+    tr = prepare(scene, [], [cam])[0]
+    a = scene.appearance.mirrored_view(tr, cam, UP, 0.1)
+    b = scene.appearance.mirrored_view(tr, cam, UP, 0.1)
+    c = scene.appearance.mirrored_view(tr, cam, UP, 0.2)
+    assert isinstance(a, MirroredTracer) and a.view is b.view and c.view is not a.view
+    assert a.scene is tr.scene  # the rest is the tracer's
