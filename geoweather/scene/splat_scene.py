@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
-from ..config import ConfigError, check_positive
+from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.scene_frame import SceneFrame, parse_up
@@ -41,6 +41,7 @@ SKY = LABELS["sky"]
 CAMERAS_JSON = "cameras.json"
 OPAQUE = 0.5
 """A pixel (or view sample) whose splat alpha reaches this is the splat's surface."""
+SURFACE_FROM = ("splat", "proxy")
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,18 @@ class SplatSceneConfig:
     (fused in the file's frame, before the scene's own fusion)."""
     frame_views: int = 16
     """Views of that coarse fusion (the training cameras, evenly picked, when there are more)."""
+    surface_from: str = "splat"
+    """What the surface layers (wet films, snow on faces) of a primary pixel read: "splat", the
+    splat's own surface there (the point at its median depth, the normal of its median-depth
+    surface over `surface_normal_window` of the frame's width, the point raised by the fused
+    proxy's tolerance for the shelter test against the proxy); "proxy": the first hit on the
+    fused mesh with its smoothed normals. A fuzzy capture's proxy is stacked sheets, and which
+    one a pixel's ray hits first, and its facing, changes from pixel to pixel: the real
+    capture's rain was 7.0 % isolated dark pixels with "proxy", 3.9 % with "splat"."""
+    surface_normal_window: float = 1.0 / 64.0
+    """The box the splat's surface normals are averaged over, as a fraction of the frame's width
+    (5 px at 320, 10 at 640; at least 3 px); the real capture's speck share: 1 px 5.5 %, 3 px 4.6 %,
+    5 px 3.9 %, 9 px 3.2 % (320 x 180)."""
     mirrored_reflections: bool = True
     """Rays a water plane reflects take the splat's own colour from its render from the camera
     mirrored in the plane (`scene.splat_mirror`; exact for calm water); False: the colours baked
@@ -81,6 +94,9 @@ class SplatSceneConfig:
 
     def __post_init__(self) -> None:
         parse_up(self.up)  # one line naming `up` if it is not a direction
+        if self.surface_from not in SURFACE_FROM:
+            raise ConfigError(f"splat.surface_from: must be one of {', '.join(SURFACE_FROM)}, got {self.surface_from!r}")
+        check_range("splat.surface_normal_window", self.surface_normal_window, 0.0, 0.5)
         if int(self.normal_smoothing) != self.normal_smoothing or self.normal_smoothing < 0:
             raise ConfigError(f"splat.normal_smoothing: must be an integer >= 0, got {self.normal_smoothing!r}")
         for name in ("fusion_views", "fusion_width", "max_resolution", "frame_resolution", "frame_views"):
@@ -121,7 +137,8 @@ class SplatAppearance:
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
-                 mirrored_reflections: bool = True):
+                 mirrored_reflections: bool = True, surface_from: str = "splat",
+                 surface_normal_window: float = 1.0 / 64.0):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -141,6 +158,9 @@ class SplatAppearance:
         self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
         """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
         self.settings = SplatSettings() if settings is None else settings
+        self.surface_from = surface_from
+        """`SplatSceneConfig.surface_from`: what a primary pixel's surface layers read."""
+        self.surface_normal_window = float(surface_normal_window)
 
     def surface_normals(self, hits: Hits) -> Hits:
         """hits (on the fused mesh) with the smoothed vertex normals interpolated in their faces
@@ -246,10 +266,15 @@ class SplatAppearance:
         rgb += (1.0 - a[:, None]) * bg
         labels = tracer.labels_of(hits)
         # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
-        # the scene's own proxy, with the proxy's smoothed normals (`surface_normals`)
+        # the scene's own proxy, at the splat's own surface there (`splat_surface_hits`; or the
+        # proxy's hit with its smoothed normals, `surface_normals`: surface_from "proxy")
         surf = np.flatnonzero(hit & ~extra & (own >= OPAQUE))
         if tracer.surface_layers and len(surf):
             sub = self.surface_normals(hits.take(surf))
+            if self.surface_from == "splat":
+                sub = splat_surface_hits(sub, surf, origins, dirs, img.median_depth,
+                                         window_px=max(3, round(self.surface_normal_window * w)),
+                                         lift=self.occlusion_tol_m * np.asarray(tracer.scene.up, np.float32))
             part = rgb[surf]
             for layer in tracer.surface_layers:
                 part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
@@ -284,6 +309,53 @@ class SplatAppearance:
         j = rasterize_splats_with_particles(self.model, camera, g, scene_depth=splat_depth,
                                             particle_depth=particle_depth, settings=self.settings)
         return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
+
+
+def depth_normals(points: np.ndarray, valid: np.ndarray, *, window_px: int) -> np.ndarray:
+    """(H, W, 3) unit normals of the surface an image of points (H, W, 3) shows where `valid`
+    (H, W): the cross product of its horizontal and vertical differences, each the smaller of
+    the one-sided ones (not across a depth edge), summed over a window_px x window_px box (the
+    image's own surface at that scale, not the per-pixel noise of a fuzzy splat's depth), zero
+    where there is none."""
+    from scipy.ndimage import uniform_filter
+
+    p = np.pad(np.where(valid[..., None], points, np.nan).astype(np.float64), ((1, 1), (1, 1), (0, 0)),
+               constant_values=np.nan)  # no neighbour across the image's border
+
+    def side(axis: int) -> np.ndarray:  # the shorter one-sided difference along an image axis
+        c = p[1:-1, 1:-1]
+        fwd = (p[1:-1, 2:] if axis == 1 else p[2:, 1:-1]) - c
+        bwd = c - (p[1:-1, :-2] if axis == 1 else p[:-2, 1:-1])
+        nf, nb = np.linalg.norm(fwd, axis=-1), np.linalg.norm(bwd, axis=-1)
+        use_bwd = np.isnan(nf) | (nb < nf)
+        return np.nan_to_num(np.where(use_bwd[..., None], bwd, fwd))
+
+    n = np.cross(side(1), side(0))
+    n = np.stack([uniform_filter(n[..., k], window_px, mode="nearest") for k in range(3)], -1)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    return np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0).astype(np.float32)
+
+
+def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,
+                       *, window_px: int, lift) -> Hits:
+    """hits (K,) of the frame's `pixels` (K,) (row-major ids into median_depth (H, W), the splat's
+    median depth along each ray; origins, dirs (H W, 3)) placed on the splat's own surface:
+    the point at its median depth raised by `lift` (3,) (the fused proxy's tolerance along up:
+    the shelter map's first surface is the proxy's, within about that of the splat's), and the
+    normal of the median-depth surface over window_px (`depth_normals`), toward the camera.
+    Pixels without a median (or a normal) keep their proxy hit. Face and barycentrics stay the
+    proxy's (its baked colour, its labels)."""
+    h, w = median_depth.shape
+    med = median_depth.reshape(-1)
+    valid = np.isfinite(med)
+    o = np.broadcast_to(origins, dirs.shape)
+    pts = np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
+    nrm = depth_normals(pts.reshape(h, w, 3), valid.reshape(h, w), window_px=window_px).reshape(-1, 3)[pixels]
+    d = dirs[pixels]
+    nrm = np.where((np.einsum("ij,ij->i", nrm, d) > 0)[:, None], -nrm, nrm)
+    ok = valid[pixels] & (np.abs(nrm).sum(1) > 0)
+    return Hits(hits.t, hits.face, hits.bary, np.where(ok[:, None], nrm, hits.normal).astype(np.float32),
+                np.where(ok[:, None], pts[pixels] + np.asarray(lift, np.float32), hits.point).astype(np.float32))
 
 
 # --- the scene frame --------------------------------------------------------------------------------
@@ -504,7 +576,8 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             **(frame or {}), "fusion": fused.stats, "fusion_cameras": CAMERAS_JSON if cameras else "views around"},
             occlusion_tol_m=1.5 * voxel,
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
-            mirrored_reflections=config.mirrored_reflections),
+            mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
+            surface_normal_window=config.surface_normal_window),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

@@ -392,3 +392,54 @@ def test_a_finished_particle_layer_on_a_splat_scene_is_refused(scene):
     finished = ParticleLayer(np.zeros((H, W, 3), np.float32), z + 0.5, z + 1.0)
     with pytest.raises(TypeError, match="'drops'.*ParticleLayer.*ParticleSplats"):
         render_frame(Tracer(scene, [_FixedDrops(finished)]), cam)
+
+
+# --- the surface a primary pixel's surface layers read: the splat's own ---------------------------
+def test_depth_normals_of_a_tilted_plane_are_its_normal_and_of_nothing_zero():
+    from geoweather.scene.splat_scene import depth_normals
+
+    n = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    ys, xs = np.mgrid[0:20, 0:30].astype(np.float64)
+    pts = np.stack([0.1 * xs, 0.1 * ys, -(n[0] * 0.1 * xs + n[1] * 0.1 * ys) / n[2]], -1)
+    valid = np.ones((20, 30), bool)
+    valid[:, :4] = False  # a border of nothing: its neighbours use the other side
+    got = depth_normals(pts, valid, window_px=5)
+    np.testing.assert_allclose(np.abs(got[valid] @ n), 1.0, atol=1e-6)
+    assert not depth_normals(pts, np.zeros_like(valid), window_px=5).any()
+
+
+def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scene):
+    """The dark specks of rain on real splats: a fuzzy capture's fused proxy is stacked sheets,
+    and the wet films asked each pixel's first proxy hit which way it faces. With the proxy's
+    normals replaced by noise (any direction), the films on the open ground around the box
+    follow the splat's own surface (`surface_from="splat"`): evenly darker; read from the
+    proxy they speckle."""
+    app = scene.appearance
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    rain = [gw.Rain(count=0, puddles=0.0)]
+    clear = render_frame(prepare(scene, [], [cam])[0], cam)
+    o, d = cam.rays()
+    p = o + clear.depth[..., None] * d
+    ground = np.isfinite(clear.depth) & (np.abs(p[..., 2]) < 0.1) & (np.abs(p[..., :2]).max(-1) > 2.6)  # not under the roof
+    assert ground.mean() > 0.2
+    lum = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])  # noqa: E731
+    keep = app.vertex_normals, app.surface_from
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=app.vertex_normals.shape)
+    app.vertex_normals = (noise / np.linalg.norm(noise, axis=1, keepdims=True)).astype(np.float32)
+    try:
+        ratio = {}
+        for src in ("splat", "proxy"):
+            app.surface_from = src
+            fr = render_frame(prepare(scene, rain, [cam])[0], cam)
+            ratio[src] = lum(fr.rgb)[ground] / lum(clear.rgb)[ground]
+    finally:
+        app.vertex_normals, app.surface_from = keep
+    wet = ratio["splat"]
+    assert np.median(wet) < 0.85 and (wet < 0.9).mean() > 0.95, (np.median(wet), (wet < 0.9).mean())  # all of it wet
+    assert (ratio["proxy"] > 0.95).mean() > 0.2  # the noise left much of it dry: specks
+
+
+def test_surface_from_is_checked():
+    with pytest.raises(gw.ConfigError, match="splat.surface_from"):
+        SplatSceneConfig(surface_from="mesh")
