@@ -258,3 +258,109 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
                                    "faces": scene.n_faces}))
     return out
+
+
+REF_PX = 31
+"""Side of the reference window of `_ray_reference`, pixels."""
+
+
+def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: np.ndarray, sky) -> np.ndarray:
+    """Radiance (M, 3) a mirror tangent to the water at each point (M, 3) with normal (M, 3)
+    shows along its reflected ray rays_d (M, 3): the splat seen from `cam` mirrored in that
+    plane (`scene.splat_mirror.mirrored_camera`), in a REF_PX-square window of that camera
+    whose centre pixel is the ray (its principal point moved, its rotation, focal length and
+    field-of-view clamp the frame's: the same 3DGS projection), the splat over the sky."""
+    import dataclasses
+
+    from ..conventions import srgb_to_linear
+    from ..raster.splats import SplatSettings, rasterize_splats
+    from ..scene.splat_mirror import mirrored_camera
+
+    c = REF_PX // 2
+    settings = SplatSettings(fov_clamp=SplatSettings().fov_clamp * max(cam.width, cam.height) / REF_PX)
+    out = np.empty((len(points), 3), np.float32)
+    for i, (p, n, d) in enumerate(zip(points.astype(np.float64), normals.astype(np.float64), rays_d.astype(np.float64))):
+        m = mirrored_camera(cam, n, float(n @ p))
+        rc = m.c2w[:3, :3].T @ d
+        ref = dataclasses.replace(m, width=REF_PX, height=REF_PX, cx=c + 0.5 - m.fx * rc[0] / rc[2],
+                                  cy=c + 0.5 - m.fy * rc[1] / rc[2])
+        img = rasterize_splats(model, ref, settings=settings)
+        a = float(img.alpha[c, c])
+        un = img.rgb[c, c] / a if a > 0 else np.zeros(3, np.float32)
+        out[i] = srgb_to_linear(np.clip(un, 0, 1)) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
+    return out
+
+
+@entry("splat")
+def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
+    """The flood's reflected rays on the street as splats, coloured two ways: from the splat's
+    render from the camera mirrored in the water plane (`scene.splat_mirror`: the mirrored
+    camera's pixel for a mirror ray, else the pixel that sees the ray's fused-mesh hit at its
+    depth, else the baked colour) against the colours baked onto the fused mesh (every other
+    secondary ray's). Reference: what the wave shows along each reflected ray as a mirror does,
+    the splat (Gaussians above the water, over the sky) seen from the camera mirrored in the
+    wave's tangent plane at the ray's water point (`_ray_reference`): for calm water that is the
+    mirrored render itself; on waves the global mirrored view sees each hit from a viewpoint
+    off by the wave's tilt (3DGS's image depends on where it is seen from). Calm water and the
+    default waves (1 cm crests, 0.8 /m), on up to 300 water pixels of the demo's second view.
+    Value: RMSE of linear radiance over the rays; extra: relative RMSE and the share of rays the
+    mirrored view answered (the rest took the baked colours)."""
+    import time
+
+    from ..api import prepare
+    from ..physics.optics import reflect
+    from ..raster.splats import SplatModel
+    from ..rays import spawn_ray
+    from ..scene.splat_mirror import clipped_above, mirror_lookup
+    from ..scene.splat_scene import SplatSceneConfig, splat_scene
+    from ..weather import Flood
+    from ..weather.flood.water import surface_depth
+
+    n = 100_000 if ctx.quick else 300_000
+    data, _, _ = lit_street_splats(ctx, n)
+    model = SplatModel.from_data(data)
+    drive = ctx.street.default_cameras(24, width=ctx.width, height=ctx.height)
+    scene = splat_scene(model, drive, name="street-splat", config=SplatSceneConfig(max_resolution=384, fusion_width=256))
+    cam = ctx.demo_cameras(8)[1]
+    rng = np.random.default_rng(0)
+    out = []
+    for label, amp in (("calm", 0.0), ("waves", 0.01)):
+        tracer, _ = prepare(scene, [Flood(level_m=0.4, wave_amplitude_m=amp)], [cam], seed=0)
+        surf = tracer.layers[0].surface
+        plane = surf.level_plane
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        ob = np.broadcast_to(o, d.shape)
+        hits = tracer.intersect(o, d)
+        shows, _ = surface_depth(surf, ob, d, hits.t, 0.5)
+        x = surf.cross(ob, d, hits.t, 0.5)
+        water = np.flatnonzero(shows & x.in_air)
+        if len(water) == 0:
+            continue
+        pick = rng.choice(water, min(30 if ctx.quick else 300, len(water)), replace=False)
+        nrm = x.normal[pick]
+        r = reflect(d[pick], nrm).astype(np.float32)
+        up = r @ plane.normal.astype(np.float32) > 1e-3
+        pick, nrm, r = pick[up], nrm[up], r[up]
+        org = spawn_ray(x.point[pick], nrm, r)
+        scene.appearance._mirror_memo = None  # the mirrored render is part of what is timed
+        t0 = time.perf_counter()
+        view = scene.appearance.mirrored_view(tracer, cam, plane.normal, plane.offset)
+        t_render = time.perf_counter() - t0
+        mirrored, mh = view.radiance(org, r)
+        t_mirror = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        baked, _ = tracer.radiance(org, r)
+        t_baked = time.perf_counter() - t0
+        ref = _ray_reference(clipped_above(model, plane.normal, plane.offset), cam, x.point[pick], nrm, r, tracer.sky)
+        answered = mirror_lookup(view.view, np.ascontiguousarray(org), r, mh, tracer.sky, own_faces=scene.n_faces)[0]
+        rms = float(np.sqrt(np.mean(ref**2)))
+        for path, rgb, t in (("mirrored", mirrored, t_mirror), ("baked", baked, t_baked)):
+            e = float(np.sqrt(np.mean((rgb - ref) ** 2)))
+            out.append(BenchResult(
+                f"splat/reflection/{label}/{path}", t, e, "RMSE of the reflected rays' linear radiance",
+                "the splat seen along each ray from the camera mirrored in the wave's tangent plane there", {
+                    "rays": int(len(r)), "relative_rmse": e / max(rms, 1e-12), "gaussians": n,
+                    "wave_amplitude_m": amp, "mirrored_share": float(answered.mean()) if path == "mirrored" else None,
+                    "mirror_render_s": t_render if path == "mirrored" else None}))
+    return out
