@@ -12,7 +12,12 @@
   reflection and refraction depth, shadows) is asked of that mesh.
 * Secondary rays (reflections, refraction, anti-aliasing sub-rays) are coloured by colours
   baked onto the mesh's vertices from the same splat renders (linear radiance: the capture's
-  lighting is in them, so neither sun nor sky light them again, as for a field scene).
+  lighting is in them, so neither sun nor sky light them again, as for a field scene), except
+  the rays a water plane reflects: those take the splat's own colour from its render from the
+  camera mirrored in the plane (`mirrored_view`, `scene.splat_mirror`; exact for calm water).
+* The surface layers (wet films, snow on faces) of a primary pixel read the splat's own
+  surface there (its median-depth point and the normal of its median-depth surface,
+  `splat_surface_hits`), not the first proxy hit: a fuzzy capture's proxy is stacked sheets.
 
 The scene frame: a splat has no metric scale and no fixed up. `splat_frame` estimates both as
 for any other source (`geometry.scene_frame`, through `scene.source_frame`), from a coarse mesh
