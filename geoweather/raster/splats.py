@@ -529,9 +529,9 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
                            np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
         z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
     t1 = time.perf_counter()
-    # one depth order over both sets (float32 keys, stable), cut into runs of at most max_pairs
+    # one depth order over both sets (float32 keys; ties are arbitrary, as on the GPU), cut into runs of at most max_pairs
     # tile pairs: the memory of the binning is bounded however many particles fall
-    chunks = depth_chunks(z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs))
+    chunks = depth_chunks(z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs), stable=False)
     t2 = time.perf_counter()
     tiles = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     t_bin = t_comp = 0.0

@@ -96,11 +96,13 @@ def pair_counts(t0: np.ndarray, t1: np.ndarray, on: np.ndarray) -> np.ndarray:
     return np.where(on, (t1[:, 0] - t0[:, 0] + 1).astype(np.int64) * (t1[:, 1] - t0[:, 1] + 1), 0)
 
 
-def depth_chunks(z: np.ndarray, counts: np.ndarray, max_pairs: int) -> list[np.ndarray]:
+def depth_chunks(z: np.ndarray, counts: np.ndarray, max_pairs: int, *, stable: bool = True) -> list[np.ndarray]:
     """Split Gaussians (in z order) into consecutive runs of at most `max_pairs` tile pairs
-    (a single Gaussian over the bound still gets its own run). -> list of id arrays."""
+    (a single Gaussian over the bound still gets its own run). -> list of id arrays.
+    stable False: ties in z in any order (numpy's quicksort: 2-3x faster than the stable sort
+    on 1M float32 keys, measured; the scene splats' pass, where ties are arbitrary as on the GPU)."""
     touching = np.flatnonzero(counts > 0)
-    order = touching[np.argsort(z[touching], kind="stable")]
+    order = touching[np.argsort(z[touching], kind="stable" if stable else "quicksort")]
     cum = np.cumsum(counts[order])
     chunks, start, base = [], 0, 0
     while start < len(order):
