@@ -106,11 +106,20 @@ def _pixel(cam: Camera, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarr
     return np.where(ok, py * cam.width + px, -1)
 
 
+def mirror_candidates(normal: np.ndarray, dirs: np.ndarray, hits, *, own_faces: int) -> np.ndarray:
+    """Ids of the rays the mirrored view may answer: those leaving upward (into the mirrored
+    view's half-space) that miss or hit the scene's own faces (weather geometry is the tracer's)."""
+    d = np.asarray(dirs, np.float64).reshape(-1, 3)
+    cand = np.flatnonzero(d @ np.asarray(normal, np.float64) > 0)
+    return cand[~hits.hit[cand] | (hits.face[cand] < own_faces)]
+
+
 def mirror_lookup(view: MirroredImage, origins: np.ndarray, dirs: np.ndarray, hits, sky, *,
-                  own_faces: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  own_faces: int, cand: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which of N rays take their colour from the mirrored view, and that colour (see the module
     docstring). origins, dirs (N, 3); hits: their closest hits (faces >= own_faces are weather
-    geometry, left to the tracer); sky: callable dirs (K, 3) -> (K, 3) radiance along them.
+    geometry, left to the tracer); sky: callable dirs (K, 3) -> (K, 3) radiance along them;
+    cand: `mirror_candidates` when the caller has them.
     -> (ok (N,) bool, rgb (N, 3) float32 (zeros where not ok), surface (N,) bool: ok rays whose
     colour is the splat's surface at their scene hit, for the surface layers to shade)."""
     n = len(dirs)
@@ -118,9 +127,9 @@ def mirror_lookup(view: MirroredImage, origins: np.ndarray, dirs: np.ndarray, hi
     surface = np.zeros(n, bool)
     rgb = np.zeros((n, 3), np.float32)
     d = np.asarray(dirs, np.float64).reshape(-1, 3)
-    cand = np.flatnonzero(d @ view.normal > 0)  # rays leaving upward: into the mirrored view's half-space
+    if cand is None:
+        cand = mirror_candidates(view.normal, d, hits, own_faces=own_faces)
     hit = hits.hit
-    cand = cand[~hit[cand] | (hits.face[cand] < own_faces)]
     if len(cand) == 0:
         return ok, rgb, surface
     cam = view.camera
@@ -158,12 +167,25 @@ def mirror_lookup(view: MirroredImage, origins: np.ndarray, dirs: np.ndarray, hi
 class MirroredTracer:
     """`tracer` (the frame's `contracts.RayQueries`) with `mirror_lookup` in front of its shading:
     rays that the mirrored view answers take its colour (then the surface layers, a wet film or
-    snow on the hit, as on any hit), the rest are the tracer's. Everything else is the tracer's."""
+    snow on the hit, as on any hit), the rest are the tracer's. Everything else is the tracer's.
 
-    def __init__(self, tracer, view: MirroredImage, surface_normals=None):
+    `view` is the `MirroredImage`, or a callable () -> it that renders it on the first batch with
+    a candidate ray (`mirror_candidates`): a frame whose water reflects nothing upward (no water
+    in view, only refraction) renders no second view. `normal` is the plane's (needed before the
+    view exists)."""
+
+    def __init__(self, tracer, view, surface_normals=None, *, normal: np.ndarray | None = None):
         self._tracer = tracer
-        self.view = view
+        self._view = view
+        self._normal = view.normal if isinstance(view, MirroredImage) else np.asarray(normal, np.float64)
         self._surface_normals = surface_normals
+
+    @property
+    def view(self) -> MirroredImage:
+        """The mirrored render (rendered now if it was deferred)."""
+        if not isinstance(self._view, MirroredImage):
+            self._view = self._view()
+        return self._view
 
     def __getattr__(self, name):
         return getattr(self._tracer, name)
@@ -172,7 +194,10 @@ class MirroredTracer:
                    out: np.ndarray | None = None) -> np.ndarray:
         """`RayQueries.shade_hits`, the mirrored view first (rays `known` stay as `out` holds them)."""
         tr = self._tracer
-        ok, rgb, surface = mirror_lookup(self.view, origins, dirs, hits, tr.sky, own_faces=tr.scene.n_faces)
+        cand = mirror_candidates(self._normal, dirs, hits, own_faces=tr.scene.n_faces)
+        if len(cand) == 0:  # nothing leaves upward: the view is not needed (not rendered)
+            return tr.shade_hits(origins, dirs, hits, known=known, out=out)
+        ok, rgb, surface = mirror_lookup(self.view, origins, dirs, hits, tr.sky, own_faces=tr.scene.n_faces, cand=cand)
         if known is not None:
             ok &= ~known
         if not ok.any():

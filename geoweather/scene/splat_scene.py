@@ -194,13 +194,22 @@ class SplatAppearance:
 
         if not self.mirrored_reflections:
             return tracer
+        n = np.asarray(normal, np.float64)
+        if float(np.asarray(camera.origin, np.float64) @ n) - float(offset) <= 0.0:
+            return tracer  # a camera under (or on) the water: its mirror image is no reflection's viewpoint
         c = camera
         key = (np.asarray(c.c2w, np.float64).tobytes(), c.fx, c.fy, c.cx, c.cy, c.width, c.height,
-               np.asarray(normal, np.float64).tobytes(), float(offset))
-        if self._mirror_memo is None or self._mirror_memo[0] != key:
-            self._mirror_memo = (key, mirrored_image(self.model, camera, normal, offset, settings=self.settings,
-                                                     tol_m=max(self.occlusion_tol_m, 1e-3)))
-        return MirroredTracer(tracer, self._mirror_memo[1], self.surface_normals)
+               n.tobytes(), float(offset))
+
+        def view():  # rendered on the first batch that has an upward ray, once per (camera, plane)
+            memo = self._mirror_memo
+            if memo is None or memo[0] != key:
+                memo = (key, mirrored_image(self.model, camera, normal, offset, settings=self.settings,
+                                            tol_m=max(self.occlusion_tol_m, 1e-3)))
+                self._mirror_memo = memo
+            return memo[1]
+
+        return MirroredTracer(tracer, view, self.surface_normals, normal=n)
 
     def albedo(self, hits: Hits) -> np.ndarray:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what

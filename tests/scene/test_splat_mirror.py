@@ -195,3 +195,46 @@ def test_mirrored_view_is_rendered_once_per_camera_and_plane(scene):
     c = scene.appearance.mirrored_view(tr, cam, UP, 0.2)
     assert isinstance(a, MirroredTracer) and a.view is b.view and c.view is not a.view
     assert a.scene is tr.scene  # the rest is the tracer's
+
+
+def _count_mirrored_renders(monkeypatch) -> list:
+    import geoweather.scene.splat_mirror as sm
+
+    calls = []
+    real = sm.mirrored_image
+
+    def counted(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(sm, "mirrored_image", counted)
+    return calls
+
+
+def test_camera_under_the_water_gets_no_mirrored_view(scene, monkeypatch):
+    """A camera below the plane: its mirror image above the water is no reflection's viewpoint
+    (the rays leaving the surface upward are refractions): the tracer itself, nothing rendered."""
+    calls = _count_mirrored_renders(monkeypatch)
+    cam = Camera.look_at((0.3, -6.0, 0.05), (0.0, 0.0, 0.4), width=W, height=H, fov_y_deg=55.0)
+    tr = prepare(scene, [], [cam])[0]
+    scene.appearance._mirror_memo = None
+    assert scene.appearance.mirrored_view(tr, cam, UP, 0.3) is tr
+    assert scene.appearance.mirrored_view(tr, cam, UP, 0.05) is tr  # on the plane too
+    assert calls == []
+
+
+def test_no_water_in_view_renders_no_mirrored_view(scene, monkeypatch):
+    """The flood on a splat whose camera looks up, over the water: no upward reflection ray is
+    ever shaded, so the second full-frame splat render is never made."""
+    calls = _count_mirrored_renders(monkeypatch)
+    cam = Camera.look_at((0.3, -6.0, 2.0), (0.0, 0.0, 6.0), width=W, height=H, fov_y_deg=40.0)
+    scene.appearance._mirror_memo = None
+    tracer, _ = prepare(scene, [gw.Flood(level_m=0.1)], [cam], seed=0)
+    render_frame(tracer, cam, t=0.0)
+    assert calls == []
+    # and the lazy view is rendered when a batch does leave upward
+    tr = prepare(scene, [], [_cam()])[0]
+    mt = scene.appearance.mirrored_view(tr, _cam(), UP, 0.1)
+    o, d = np.tile(np.float32([[0.0, -6.0, 2.0]]), (4, 1)), np.tile(np.float32([[0.0, 0.6, 0.8]]), (4, 1))
+    mt.shade_hits(o, d, tr.intersect(o, d))
+    assert calls == [1]
