@@ -436,31 +436,49 @@ def interleave_sources(block, parity, out_src):
 
 
 @nb.njit(cache=True)
+def _window_offsets(b):
+    """(b, b) int64 tables by (row or column mod b, group row or column q): the offset d to the
+    pixel of that parity in the b x b window (offsets -(b - 1) // 2 .. b // 2: (q - r) mod b,
+    less b past b // 2), and the offset of the same parity b pixels the other way."""
+    half = b // 2
+    near = np.empty((b, b), np.int64)
+    far = np.empty((b, b), np.int64)
+    for rm in range(b):
+        for q in range(b):
+            d = (q - rm) % b
+            if d > half:
+                d -= b
+            near[rm, q] = d
+            far[rm, q] = d - b if d > 0 else d + b
+    return near, far
+
+
+@nb.njit(parallel=True, cache=True)
 def interleave_window_sources(pixel, height, width, b, out_src):
     """`_reference.interleave_window_sources`: for M rays at pixels pixel (M,) int64 (row-major in
     a height x width image, at most one ray a pixel) whose parity is (row % b) b + col % b,
     out_src (M, b^2) int64: the ray that traces side group q = qr b + qc for each ray, the one at
     the pixel of that parity in the b x b window around it (row offsets -(b - 1) // 2 .. b // 2,
     the same for columns); where that pixel has no ray, the one of the same parity b pixels the
-    other way along the row offset, the column offset, then both; -1: none of them."""
+    other way along the row offset, the column offset, then both; -1: none of them. The pixel
+    table is filled in ray order (sequential), the rays' rows in parallel; the offsets come from
+    `_window_offsets`' tables by each ray's row and column mod b, not from per-group modulos."""
     m = pixel.shape[0]
     table = np.full(height * width, -1, np.int64)
     for i in range(m):
         table[pixel[i]] = i
-    half = b // 2
-    for i in range(m):
+    near, far = _window_offsets(b)
+    for i in nb.prange(m):
         r = pixel[i] // width
         c = pixel[i] - r * width
+        rm = r % b
+        cm = c % b
         for qr in range(b):
-            dr = (qr - r) % b
-            if dr > half:
-                dr -= b
-            adr = dr - b if dr > 0 else dr + b
+            dr = near[rm, qr]
+            adr = far[rm, qr]
             for qc in range(b):
-                dc = (qc - c) % b
-                if dc > half:
-                    dc -= b
-                adc = dc - b if dc > 0 else dc + b
+                dc = near[cm, qc]
+                adc = far[cm, qc]
                 found = -1
                 for k in range(4):
                     rr = r + (adr if k == 1 or k == 3 else dr)
@@ -472,6 +490,17 @@ def interleave_window_sources(pixel, height, width, b, out_src):
                 out_src[i, qr * b + qc] = found
 
 
+@nb.njit(parallel=True, cache=True)
+def _lacking_masks(src, out):
+    """out (M,) uint64: bit q set where ray i has no source for group q (src[i, q] < 0), G <= 64."""
+    for i in nb.prange(src.shape[0]):
+        bits = np.uint64(0)
+        for q in range(src.shape[1]):
+            if src[i, q] < 0:
+                bits |= np.uint64(1) << np.uint64(q)
+        out[i] = bits
+
+
 @nb.njit(cache=True)
 def interleave_fill_missing(block, src):
     """`_reference.interleave_fill_missing`: the side groups some ray of a block found no source
@@ -479,23 +508,31 @@ def interleave_fill_missing(block, src):
     traced once per block and group, by the block's members in turn (the block's k-th such group
     by member k mod n, in ray order): -> (rows, groups) (J,) int64, the ray that traces each and
     the group, blocks in order of their first ray; each member lacking that group gets src =
-    -1 - j for the j-th of them. Sequential, two passes."""
+    -1 - j for the j-th of them. Each ray's lacking groups as one bit mask (`_lacking_masks`, one
+    parallel pass over src; G <= 64, blocks of at most 8 x 8), OR-ed over its block: a block
+    whose members all have every source (inside the water) is skipped without reading src again."""
     m, g = src.shape
     rows = np.empty(0, np.int64)
     groups = np.empty(0, np.int64)
     if m == 0:
         return rows, groups
+    lack = np.empty(m, np.uint64)
+    _lacking_masks(src, lack)
     lo = block.min()
     nb_ = block.max() - lo + 1
     count = np.zeros(nb_ + 1, np.int64)
+    block_lack = np.zeros(nb_, np.uint64)
     for i in range(m):
-        count[block[i] - lo + 1] += 1
+        b = block[i] - lo
+        count[b + 1] += 1
+        block_lack[b] |= lack[i]
     start = np.cumsum(count)  # members of block b at start[b]:start[b + 1] of `members`
     fill = start[:-1].copy()
     members = np.empty(m, np.int64)
     order = np.empty(nb_, np.int64)  # blocks by their first ray
     seen = np.zeros(nb_, np.bool_)
     n_order = 0
+    total = 0
     for i in range(m):
         b = block[i] - lo
         members[fill[b]] = i
@@ -504,34 +541,29 @@ def interleave_fill_missing(block, src):
             seen[b] = True
             order[n_order] = b
             n_order += 1
-    total = 0
-    for o in range(n_order):
-        b = order[o]
-        for q in range(g):
-            for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
-                    total += 1
-                    break
+            bits = block_lack[b]
+            while bits:  # the groups some member of this block lacks
+                total += 1
+                bits &= bits - np.uint64(1)
     rows = np.empty(total, np.int64)
     groups = np.empty(total, np.int64)
     j = 0
     for o in range(n_order):
         b = order[o]
+        bits = block_lack[b]
+        if bits == 0:  # every member has every group's source
+            continue
         n = start[b + 1] - start[b]
         k = 0
         for q in range(g):
-            lacking = False
-            for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
-                    lacking = True
-                    break
-            if not lacking:
+            bit = np.uint64(1) << np.uint64(q)
+            if not (bits & bit):
                 continue
             rows[j] = members[start[b] + k % n]
             groups[j] = q
             k += 1
             for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
+                if lack[members[e]] & bit:
                     src[members[e], q] = -1 - j
             j += 1
     return rows, groups

@@ -580,6 +580,8 @@ def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[n
 
     if not src.flags.c_contiguous or src.dtype != np.int64:
         raise ValueError("_interleave_fill_missing: src must be a C-contiguous int64 table (it is edited in place)")
+    if src.shape[1] > 64:  # the kernel keeps a ray's lacking groups in one 64-bit mask
+        raise ValueError(f"_interleave_fill_missing: at most 64 groups (8 x 8 blocks), got {src.shape[1]}")
     return interleave_fill_missing(np.ascontiguousarray(interleave.block, np.int64), src)
 
 
