@@ -189,8 +189,20 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
     table = nx * ny <= 4 * 9 * shown  # else the points are sparse over a wide box: draw per point
     rings = np.empty((ny if table else 0, nx if table else 0, slots, 3))
     if table:
+        # only the cells next to a shown point's own: the box of a frame's water (or of the
+        # anti-aliasing's scattered sub-samples) is mostly cells no point reads
+        own = np.zeros((ny, nx), np.bool_)
+        for i in range(n):
+            if gain[i] >= min_gain:
+                own[np.int64(math.floor(uv[i, 1] / cell_m)) - lo_y, np.int64(math.floor(uv[i, 0] / cell_m)) - lo_x] = True
         for jy in numba.prange(ny):
             for jx in range(nx):
+                read = False
+                for ey in range(max(jy - 1, 0), min(jy + 2, ny)):
+                    for ex in range(max(jx - 1, 0), min(jx + 2, nx)):
+                        read = read or own[ey, ex]
+                if not read:
+                    continue  # left unset: no point reads it
                 for slot in range(slots):
                     x0, y0, a = _ring(key_phase, key_ring, lo_x + jx, lo_y + jy, slot, slots, t, life, cell_m)
                     rings[jy, jx, slot, 0], rings[jy, jx, slot, 1], rings[jy, jx, slot, 2] = x0, y0, a

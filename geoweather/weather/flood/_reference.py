@@ -194,3 +194,16 @@ def aa_scores(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> np.nda
     on_surface = np.any(normals != 0, axis=2)
     score = np.maximum(score, NORMAL_GAIN * _neighbour_max_abs_diff(normals, on_surface))
     return np.where(dilate4(water), score, 0.0).astype(np.float32)
+
+
+def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
+    """Plain numpy reference of `water.rippled_normals`: normalize(n - grad) in float64 where
+    grad is not zero, the normal as it is (bit for bit) where it is."""
+    if grad is None:
+        return normals
+    g = np.asarray(grad, np.float64)
+    rows = np.flatnonzero(g.any(axis=1))  # no ring there (or finer than the pixel): as is, bit for bit
+    out = np.array(normals, np.float32, copy=True)
+    n = out[rows].astype(np.float64) - g[rows]
+    out[rows] = n / np.linalg.norm(n, axis=1, keepdims=True)
+    return out

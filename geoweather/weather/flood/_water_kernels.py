@@ -631,3 +631,20 @@ def inside_extent(rows, points, p0, e1, e2, lo, hi, out):
         x = r0 * e1[0] + r1 * e1[1] + r2 * e1[2]
         y = r0 * e2[0] + r1 * e2[1] + r2 * e2[2]
         out[j] = x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]
+
+
+@nb.njit(parallel=True, cache=True)
+def rippled_normals(normals, grad, out):
+    """`_reference.rippled_normals` per row: out = normalize(n - g) in float64, rounded to
+    float32, where the ripple gradient g (M, 3) float64 is not zero (any component, NaN too);
+    the float32 normal (M, 3) as it is elsewhere."""
+    for i in nb.prange(normals.shape[0]):
+        g0, g1, g2 = grad[i, 0], grad[i, 1], grad[i, 2]
+        if g0 != 0 or g1 != 0 or g2 != 0:
+            a = np.float64(normals[i, 0]) - g0
+            b = np.float64(normals[i, 1]) - g1
+            c = np.float64(normals[i, 2]) - g2
+            nn = np.sqrt(a * a + b * b + c * c)
+            out[i, 0], out[i, 1], out[i, 2] = a / nn, b / nn, c / nn
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = normals[i, 0], normals[i, 1], normals[i, 2]

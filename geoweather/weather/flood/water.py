@@ -465,14 +465,15 @@ def pixel_footprint(dist: np.ndarray, dirs: np.ndarray, normals: np.ndarray, pix
 def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
     """Unit normals (M, 3) float32 of the waves tilted by a ripple height's world gradient grad
     (M, 3) (tangent to the water): n' = normalize(n - grad), the normal of the surface h_waves +
-    h_ripples to first order in the ripples' slope (a ring's peak slope is ~0.1). None: as is."""
+    h_ripples to first order in the ripples' slope (a ring's peak slope is ~0.1). None: as is.
+    One parallel pass (`_water_kernels.rippled_normals`, float64 as numpy's);
+    `_reference.rippled_normals` is its definition."""
     if grad is None:
         return normals
-    g = np.asarray(grad, np.float64)
-    rows = np.flatnonzero(g.any(axis=1))  # no ring there (or finer than the pixel): as is, bit for bit
-    out = np.array(normals, np.float32, copy=True)
-    n = out[rows].astype(np.float64) - g[rows]
-    out[rows] = n / np.linalg.norm(n, axis=1, keepdims=True)
+    from ._water_kernels import rippled_normals as kernel
+
+    out = np.empty((len(normals), 3), np.float32)
+    kernel(np.ascontiguousarray(normals, np.float32), np.ascontiguousarray(grad, np.float64).reshape(-1, 3), out)
     return out
 
 

@@ -235,3 +235,20 @@ def test_interleave_window_takes_the_nearest_source_of_each_parity():
     inner = (r >= 1) & (r < h - 2) & (c >= 1) & (c < w - 2)
     assert (dr[inner] >= -1).all() and (dr[inner] <= 2).all() and (dc[inner] >= -1).all() and (dc[inner] <= 2).all()
     assert (il.parity[src] == np.arange(16)[None, :]).all()
+
+
+def test_rippled_normals_kernel_matches_numpy():
+    """Tilted where a ripple gradient is not zero (NaN counts: it is not zero), bit for bit the
+    wave normal where it is zero (also -0.0), and None leaves the normals as they are."""
+    rng = np.random.default_rng(5)
+    n = unit(rng.normal(size=(500, 3)) + [0, 0, 3])
+    g = rng.normal(scale=0.1, size=(500, 3)) * (rng.random((500, 1)) < 0.5)
+    g[:20] = -0.0
+    g[20, 1] = np.nan
+    g[21] = [1e-300, 0.0, 0.0]  # a tilt too small to change the normal, still a tilted row
+    out = W.rippled_normals(n, g)
+    np.testing.assert_array_equal(out, R.rippled_normals(n, g))
+    np.testing.assert_array_equal(out[:20], n[:20])
+    assert np.isnan(out[20]).all() and out.dtype == np.float32
+    assert W.rippled_normals(n, None) is n
+    assert W.rippled_normals(n[:0], g[:0]).shape == (0, 3)

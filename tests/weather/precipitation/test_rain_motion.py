@@ -406,7 +406,10 @@ def test_ripple_kernel_equals_its_numpy_definition(slots, t):
     f = RippleField(slots=slots)
     for uv, footprint in ((rng.uniform(-2, 2, (2000, 2)), None),  # dense: the rings' table
                           (rng.uniform(-2, 2, (2000, 2)), rng.uniform(0.0, 0.05, 2000)),  # filtered
-                          (rng.uniform(-500, 500, (40, 2)), None)):  # sparse over a wide box: per point
+                          (rng.uniform(-500, 500, (40, 2)), None),  # sparse over a wide box: per point
+                          # clusters far apart (the anti-aliasing's sub-samples): a table of only the cells read
+                          (np.concatenate([rng.uniform(-0.2, 0.2, (300, 2)) + c for c in ((-3, -2), (2, 3), (3, -3))]),
+                           None)):
         np.testing.assert_allclose(ripple_slopes(uv, t, 3, f, footprint), ripple_slopes_reference(uv, t, 3, f, footprint),
                                    rtol=0, atol=1e-12)
 
