@@ -436,10 +436,12 @@ def interleave_sources(block, parity, out_src):
 
 
 @nb.njit(cache=True)
-def _window_offsets(b):
-    """(b, b) int64 tables by (row or column mod b, group row or column q): the offset d to the
-    pixel of that parity in the b x b window (offsets -(b - 1) // 2 .. b // 2: (q - r) mod b,
-    less b past b // 2), and the offset of the same parity b pixels the other way."""
+def _window_offsets(b, pitch):
+    """(b, b, b^2, 4) int64: for a ray at row mod b = rm and column mod b = cm, the flat offsets
+    (rows of `pitch`) of the 4 pixels it looks at for group q = qr b + qc, in search order: the
+    pixel of that parity in the b x b window (offsets -(b - 1) // 2 .. b // 2 on each axis:
+    (q - r) mod b, less b past b // 2), then the same parity b pixels the other way along the
+    row offset, the column offset, and both. Every offset is at most b pixels on each axis."""
     half = b // 2
     near = np.empty((b, b), np.int64)
     far = np.empty((b, b), np.int64)
@@ -450,7 +452,17 @@ def _window_offsets(b):
                 d -= b
             near[rm, q] = d
             far[rm, q] = d - b if d > 0 else d + b
-    return near, far
+    offs = np.empty((b, b, b * b, 4), np.int64)
+    for rm in range(b):
+        for cm in range(b):
+            for qr in range(b):
+                for qc in range(b):
+                    q = qr * b + qc
+                    offs[rm, cm, q, 0] = near[rm, qr] * pitch + near[cm, qc]
+                    offs[rm, cm, q, 1] = far[rm, qr] * pitch + near[cm, qc]
+                    offs[rm, cm, q, 2] = near[rm, qr] * pitch + far[cm, qc]
+                    offs[rm, cm, q, 3] = far[rm, qr] * pitch + far[cm, qc]
+    return offs
 
 
 @nb.njit(parallel=True, cache=True)
@@ -460,34 +472,34 @@ def interleave_window_sources(pixel, height, width, b, out_src):
     out_src (M, b^2) int64: the ray that traces side group q = qr b + qc for each ray, the one at
     the pixel of that parity in the b x b window around it (row offsets -(b - 1) // 2 .. b // 2,
     the same for columns); where that pixel has no ray, the one of the same parity b pixels the
-    other way along the row offset, the column offset, then both; -1: none of them. The pixel
-    table is filled in ray order (sequential), the rays' rows in parallel; the offsets come from
-    `_window_offsets`' tables by each ray's row and column mod b, not from per-group modulos."""
+    other way along the row offset, the column offset, then both; -1: none of them. The rays'
+    table has a border of b pixels of -1 (no ray outside the image: no bounds tests), filled in
+    ray order; the rays' rows in parallel, their offsets from `_window_offsets` by row and
+    column mod b (no per-group modulo, no array views in the loop)."""
     m = pixel.shape[0]
-    table = np.full(height * width, -1, np.int64)
+    pitch = width + 2 * b
+    table = np.full((height + 2 * b) * pitch, -1, np.int64)
     for i in range(m):
-        table[pixel[i]] = i
-    near, far = _window_offsets(b)
+        r = pixel[i] // width
+        c = pixel[i] - r * width
+        table[(r + b) * pitch + c + b] = i
+    offs = _window_offsets(b, pitch)
+    g = b * b
     for i in nb.prange(m):
         r = pixel[i] // width
         c = pixel[i] - r * width
         rm = r % b
         cm = c % b
-        for qr in range(b):
-            dr = near[rm, qr]
-            adr = far[rm, qr]
-            for qc in range(b):
-                dc = near[cm, qc]
-                adc = far[cm, qc]
-                found = -1
-                for k in range(4):
-                    rr = r + (adr if k == 1 or k == 3 else dr)
-                    cc = c + (adc if k >= 2 else dc)
-                    if 0 <= rr < height and 0 <= cc < width:
-                        found = table[rr * width + cc]
-                        if found >= 0:
-                            break
-                out_src[i, qr * b + qc] = found
+        at = (r + b) * pitch + c + b
+        for q in range(g):
+            found = table[at + offs[rm, cm, q, 0]]
+            if found < 0:
+                found = table[at + offs[rm, cm, q, 1]]
+                if found < 0:
+                    found = table[at + offs[rm, cm, q, 2]]
+                    if found < 0:
+                        found = table[at + offs[rm, cm, q, 3]]
+            out_src[i, q] = found
 
 
 @nb.njit(parallel=True, cache=True)
