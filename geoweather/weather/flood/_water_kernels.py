@@ -388,8 +388,13 @@ def aa_scores(rgb, water, normals, wts, gain, out):
     """`_reference.aa_scores` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
     (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
     neighbours of the clipped-luminance step and gain x the normal step (between two surface
-    pixels), on or next to water; 0 elsewhere (no luminance computed there)."""
+    pixels), on or next to water; 0 elsewhere. Each pixel's luminance once (`_lum`, a first pass over
+    the frame: an interface asks for scores only with water in view), not once per neighbour."""
     h, w = water.shape
+    lum = np.empty((h, w), np.float32)
+    for r in nb.prange(h):
+        for c in range(w):
+            lum[r, c] = _lum(rgb, r, c, wts)
     for r in nb.prange(h):
         for c in range(w):
             near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \
@@ -397,7 +402,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
             if not near:
                 out[r, c] = 0.0
                 continue
-            lc = _lum(rgb, r, c, wts)
+            lc = lum[r, c]
             on_c = normals[r, c, 0] != 0 or normals[r, c, 1] != 0 or normals[r, c, 2] != 0
             best = 0.0
             for k in range(4):
@@ -405,7 +410,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
                 cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
                 if rr < 0 or rr >= h or cc < 0 or cc >= w:
                     continue
-                best = max(best, abs(lc - _lum(rgb, rr, cc, wts)))
+                best = max(best, abs(lc - lum[rr, cc]))
                 on_n = normals[rr, cc, 0] != 0 or normals[rr, cc, 1] != 0 or normals[rr, cc, 2] != 0
                 if on_c and on_n:
                     dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
