@@ -423,7 +423,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
 def interleave_sources(block, parity, out_src):
     """`_reference.interleave_sources`: for M rays in B x B blocks (block (M,) int64 ids,
     dense after subtracting their minimum; parity (M,) in 0..G - 1, one ray per (block,
-    parity)), out_src (M, G) int64: which ray traced each side group of this ray's block (-1:
+    parity)), out_src (M, G) int32 (`water.SOURCE_DTYPE`): which ray traced each side group of this ray's block (-1:
     none). Sequential: the table is a scatter, and the whole pass is a few ms."""
     m = block.shape[0]
     g = out_src.shape[1]
@@ -474,7 +474,7 @@ def _window_offsets(b, pitch):
 def interleave_window_sources(pixel, height, width, b, out_src):
     """`_reference.interleave_window_sources`: for M rays at pixels pixel (M,) int64 (row-major in
     a height x width image, at most one ray a pixel) whose parity is (row % b) b + col % b,
-    out_src (M, b^2) int64: the ray that traces side group q = qr b + qc for each ray, the one at
+    out_src (M, b^2) int32 (`water.SOURCE_DTYPE`): the ray that traces side group q = qr b + qc for each ray, the one at
     the pixel of that parity in the b x b window around it (row offsets -(b - 1) // 2 .. b // 2,
     the same for columns); where that pixel has no ray, the one of the same parity b pixels the
     other way along the row offset, the column offset, then both; -1: none of them. The rays'

@@ -260,6 +260,12 @@ class Interleave:
         return cls(pix * kb * kb + (r // b) * kb + c // b, (r % b) * b + c % b, b)
 
 
+SOURCE_DTYPE = np.int32
+"""The interleave's source table (M, B^2) (`_interleave_sources`): ray ids and -1 - j for the
+j-th missing group, both far inside int32 for any frame (2^31 rays); half the bytes of int64
+for the three kernels that write and read its 16 entries a water pixel."""
+
+
 @lru_cache(maxsize=4)
 def _image_pixels(n: int) -> np.ndarray:
     """0..n - 1 (read-only, cached): an image's rays are its pixels."""
@@ -556,13 +562,13 @@ def _side_dirs(mirror: np.ndarray, parity: np.ndarray, rule: optics.LobeRule, up
 
 
 def _interleave_sources(interleave: Interleave) -> np.ndarray:
-    """(M, G) int64: which ray of `interleave` traces side group 0..G - 1 for each ray (-1: none
-    nearby): in the window around it (an image's rays, `interleave.pixel`) or of its block. The
+    """(M, G) int32 (`SOURCE_DTYPE`): which ray of `interleave` traces side group 0..G - 1 for each
+    ray (-1: none nearby): in the window around it (an image's rays, `interleave.pixel`) or of its block. The
     kernels; `_reference.interleave_window_sources` and `_reference.interleave_sources` their
     references."""
     from ._water_kernels import interleave_sources, interleave_window_sources
 
-    src = np.empty((len(interleave.block), interleave.groups), np.int64)
+    src = np.empty((len(interleave.block), interleave.groups), SOURCE_DTYPE)
     if interleave.pixel is not None:
         interleave_window_sources(np.ascontiguousarray(interleave.pixel, np.int64), int(interleave.height),
                                   int(interleave.width), int(interleave.block_size), src)
@@ -579,8 +585,9 @@ def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[n
     reference."""
     from ._water_kernels import interleave_fill_missing
 
-    if not src.flags.c_contiguous or src.dtype != np.int64:
-        raise ValueError("_interleave_fill_missing: src must be a C-contiguous int64 table (it is edited in place)")
+    if not src.flags.c_contiguous or src.dtype != SOURCE_DTYPE:
+        raise ValueError(f"_interleave_fill_missing: src must be a C-contiguous {np.dtype(SOURCE_DTYPE).name} table "
+                         "(it is edited in place)")
     if src.shape[1] > 64:  # the kernel keeps a ray's lacking groups in one 64-bit mask
         raise ValueError(f"_interleave_fill_missing: at most 64 groups (8 x 8 blocks), got {src.shape[1]}")
     return interleave_fill_missing(np.ascontiguousarray(interleave.block, np.int64), src)
@@ -597,7 +604,7 @@ def _interleave_combine(centre: np.ndarray, own: np.ndarray, src: np.ndarray, mi
 
     out = np.empty((len(centre), 3), np.float32)
     f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
-    interleave_combine(f32(centre), f32(own), np.ascontiguousarray(src, np.int64), f32(missing).reshape(-1, 3),
+    interleave_combine(f32(centre), f32(own), np.ascontiguousarray(src, SOURCE_DTYPE), f32(missing).reshape(-1, 3),
                        int(rule.per_parity), float(rule.w0), float(rule.w1), out)
     return out
 
@@ -724,7 +731,7 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
     kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
     if tracer.media:
         lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
-    src = np.zeros((0, rule.groups), np.int64)
+    src = np.zeros((0, rule.groups), SOURCE_DTYPE)
     missing = np.zeros((0, 3), np.float32)
     if n_side:
         src = _interleave_sources(interleave)  # (M, G): which ray traced each side group of this ray's block
