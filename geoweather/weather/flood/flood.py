@@ -246,8 +246,8 @@ class FloodLayer(WeatherLayer):
         if not res.through.any():  # no water in view: nothing more to do
             return None
         buf.rgb = res.rgb
-        buf.depth = np.where(res.surface, res.depth, buf.depth).astype(np.float32)
-        buf.labels = np.where(res.surface, np.uint8(WATER), buf.labels).astype(np.uint8)
+        buf.depth = np.where(res.surface, res.depth, buf.depth).astype(np.float32, copy=False)
+        buf.labels = np.where(res.surface, np.uint8(WATER), buf.labels).astype(np.uint8, copy=False)
         # A new array: buf.media_dist may share memory with buf.hits.t.
         buf.media_dist = res.media_dist
         buf.mask("water")[res.through] = 1.0
