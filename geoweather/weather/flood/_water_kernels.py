@@ -388,8 +388,13 @@ def aa_scores(rgb, water, normals, wts, gain, out):
     """`_reference.aa_scores` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
     (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
     neighbours of the clipped-luminance step and gain x the normal step (between two surface
-    pixels), on or next to water; 0 elsewhere (no luminance computed there)."""
+    pixels), on or next to water; 0 elsewhere. Each pixel's luminance once (`_lum`, a first pass over
+    the frame: an interface asks for scores only with water in view), not once per neighbour."""
     h, w = water.shape
+    lum = np.empty((h, w), np.float32)
+    for r in nb.prange(h):
+        for c in range(w):
+            lum[r, c] = _lum(rgb, r, c, wts)
     for r in nb.prange(h):
         for c in range(w):
             near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \
@@ -397,7 +402,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
             if not near:
                 out[r, c] = 0.0
                 continue
-            lc = _lum(rgb, r, c, wts)
+            lc = lum[r, c]
             on_c = normals[r, c, 0] != 0 or normals[r, c, 1] != 0 or normals[r, c, 2] != 0
             best = 0.0
             for k in range(4):
@@ -405,7 +410,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
                 cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
                 if rr < 0 or rr >= h or cc < 0 or cc >= w:
                     continue
-                best = max(best, abs(lc - _lum(rgb, rr, cc, wts)))
+                best = max(best, abs(lc - lum[rr, cc]))
                 on_n = normals[rr, cc, 0] != 0 or normals[rr, cc, 1] != 0 or normals[rr, cc, 2] != 0
                 if on_c and on_n:
                     dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
@@ -418,7 +423,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
 def interleave_sources(block, parity, out_src):
     """`_reference.interleave_sources`: for M rays in B x B blocks (block (M,) int64 ids,
     dense after subtracting their minimum; parity (M,) in 0..G - 1, one ray per (block,
-    parity)), out_src (M, G) int64: which ray traced each side group of this ray's block (-1:
+    parity)), out_src (M, G) int32 (`water.SOURCE_DTYPE`): which ray traced each side group of this ray's block (-1:
     none). Sequential: the table is a scatter, and the whole pass is a few ms."""
     m = block.shape[0]
     g = out_src.shape[1]
@@ -436,40 +441,81 @@ def interleave_sources(block, parity, out_src):
 
 
 @nb.njit(cache=True)
+def _window_offsets(b, pitch):
+    """(b, b, b^2, 4) int64: for a ray at row mod b = rm and column mod b = cm, the flat offsets
+    (rows of `pitch`) of the 4 pixels it looks at for group q = qr b + qc, in search order: the
+    pixel of that parity in the b x b window (offsets -(b - 1) // 2 .. b // 2 on each axis:
+    (q - r) mod b, less b past b // 2), then the same parity b pixels the other way along the
+    row offset, the column offset, and both. Every offset is at most b pixels on each axis."""
+    half = b // 2
+    near = np.empty((b, b), np.int64)
+    far = np.empty((b, b), np.int64)
+    for rm in range(b):
+        for q in range(b):
+            d = (q - rm) % b
+            if d > half:
+                d -= b
+            near[rm, q] = d
+            far[rm, q] = d - b if d > 0 else d + b
+    offs = np.empty((b, b, b * b, 4), np.int64)
+    for rm in range(b):
+        for cm in range(b):
+            for qr in range(b):
+                for qc in range(b):
+                    q = qr * b + qc
+                    offs[rm, cm, q, 0] = near[rm, qr] * pitch + near[cm, qc]
+                    offs[rm, cm, q, 1] = far[rm, qr] * pitch + near[cm, qc]
+                    offs[rm, cm, q, 2] = near[rm, qr] * pitch + far[cm, qc]
+                    offs[rm, cm, q, 3] = far[rm, qr] * pitch + far[cm, qc]
+    return offs
+
+
+@nb.njit(parallel=True, cache=True)
 def interleave_window_sources(pixel, height, width, b, out_src):
     """`_reference.interleave_window_sources`: for M rays at pixels pixel (M,) int64 (row-major in
     a height x width image, at most one ray a pixel) whose parity is (row % b) b + col % b,
-    out_src (M, b^2) int64: the ray that traces side group q = qr b + qc for each ray, the one at
+    out_src (M, b^2) int32 (`water.SOURCE_DTYPE`): the ray that traces side group q = qr b + qc for each ray, the one at
     the pixel of that parity in the b x b window around it (row offsets -(b - 1) // 2 .. b // 2,
     the same for columns); where that pixel has no ray, the one of the same parity b pixels the
-    other way along the row offset, the column offset, then both; -1: none of them."""
+    other way along the row offset, the column offset, then both; -1: none of them. The rays'
+    table has a border of b pixels of -1 (no ray outside the image: no bounds tests), filled in
+    ray order; the rays' rows in parallel, their offsets from `_window_offsets` by row and
+    column mod b (no per-group modulo, no array views in the loop)."""
     m = pixel.shape[0]
-    table = np.full(height * width, -1, np.int64)
-    for i in range(m):
-        table[pixel[i]] = i
-    half = b // 2
+    pitch = width + 2 * b
+    table = np.full((height + 2 * b) * pitch, -1, np.int64)
     for i in range(m):
         r = pixel[i] // width
         c = pixel[i] - r * width
-        for qr in range(b):
-            dr = (qr - r) % b
-            if dr > half:
-                dr -= b
-            adr = dr - b if dr > 0 else dr + b
-            for qc in range(b):
-                dc = (qc - c) % b
-                if dc > half:
-                    dc -= b
-                adc = dc - b if dc > 0 else dc + b
-                found = -1
-                for k in range(4):
-                    rr = r + (adr if k == 1 or k == 3 else dr)
-                    cc = c + (adc if k >= 2 else dc)
-                    if 0 <= rr < height and 0 <= cc < width:
-                        found = table[rr * width + cc]
-                        if found >= 0:
-                            break
-                out_src[i, qr * b + qc] = found
+        table[(r + b) * pitch + c + b] = i
+    offs = _window_offsets(b, pitch)
+    g = b * b
+    for i in nb.prange(m):
+        r = pixel[i] // width
+        c = pixel[i] - r * width
+        rm = r % b
+        cm = c % b
+        at = (r + b) * pitch + c + b
+        for q in range(g):
+            found = table[at + offs[rm, cm, q, 0]]
+            if found < 0:
+                found = table[at + offs[rm, cm, q, 1]]
+                if found < 0:
+                    found = table[at + offs[rm, cm, q, 2]]
+                    if found < 0:
+                        found = table[at + offs[rm, cm, q, 3]]
+            out_src[i, q] = found
+
+
+@nb.njit(parallel=True, cache=True)
+def _lacking_masks(src, out):
+    """out (M,) uint64: bit q set where ray i has no source for group q (src[i, q] < 0), G <= 64."""
+    for i in nb.prange(src.shape[0]):
+        bits = np.uint64(0)
+        for q in range(src.shape[1]):
+            if src[i, q] < 0:
+                bits |= np.uint64(1) << np.uint64(q)
+        out[i] = bits
 
 
 @nb.njit(cache=True)
@@ -479,23 +525,31 @@ def interleave_fill_missing(block, src):
     traced once per block and group, by the block's members in turn (the block's k-th such group
     by member k mod n, in ray order): -> (rows, groups) (J,) int64, the ray that traces each and
     the group, blocks in order of their first ray; each member lacking that group gets src =
-    -1 - j for the j-th of them. Sequential, two passes."""
+    -1 - j for the j-th of them. Each ray's lacking groups as one bit mask (`_lacking_masks`, one
+    parallel pass over src; G <= 64, blocks of at most 8 x 8), OR-ed over its block: a block
+    whose members all have every source (inside the water) is skipped without reading src again."""
     m, g = src.shape
     rows = np.empty(0, np.int64)
     groups = np.empty(0, np.int64)
     if m == 0:
         return rows, groups
+    lack = np.empty(m, np.uint64)
+    _lacking_masks(src, lack)
     lo = block.min()
     nb_ = block.max() - lo + 1
     count = np.zeros(nb_ + 1, np.int64)
+    block_lack = np.zeros(nb_, np.uint64)
     for i in range(m):
-        count[block[i] - lo + 1] += 1
+        b = block[i] - lo
+        count[b + 1] += 1
+        block_lack[b] |= lack[i]
     start = np.cumsum(count)  # members of block b at start[b]:start[b + 1] of `members`
     fill = start[:-1].copy()
     members = np.empty(m, np.int64)
     order = np.empty(nb_, np.int64)  # blocks by their first ray
     seen = np.zeros(nb_, np.bool_)
     n_order = 0
+    total = 0
     for i in range(m):
         b = block[i] - lo
         members[fill[b]] = i
@@ -504,34 +558,29 @@ def interleave_fill_missing(block, src):
             seen[b] = True
             order[n_order] = b
             n_order += 1
-    total = 0
-    for o in range(n_order):
-        b = order[o]
-        for q in range(g):
-            for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
-                    total += 1
-                    break
+            bits = block_lack[b]
+            while bits:  # the groups some member of this block lacks
+                total += 1
+                bits &= bits - np.uint64(1)
     rows = np.empty(total, np.int64)
     groups = np.empty(total, np.int64)
     j = 0
     for o in range(n_order):
         b = order[o]
+        bits = block_lack[b]
+        if bits == 0:  # every member has every group's source
+            continue
         n = start[b + 1] - start[b]
         k = 0
         for q in range(g):
-            lacking = False
-            for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
-                    lacking = True
-                    break
-            if not lacking:
+            bit = np.uint64(1) << np.uint64(q)
+            if not (bits & bit):
                 continue
             rows[j] = members[start[b] + k % n]
             groups[j] = q
             k += 1
             for e in range(start[b], start[b + 1]):
-                if src[members[e], q] < 0:
+                if lack[members[e]] & bit:
                     src[members[e], q] = -1 - j
             j += 1
     return rows, groups
@@ -599,3 +648,20 @@ def inside_extent(rows, points, p0, e1, e2, lo, hi, out):
         x = r0 * e1[0] + r1 * e1[1] + r2 * e1[2]
         y = r0 * e2[0] + r1 * e2[1] + r2 * e2[2]
         out[j] = x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]
+
+
+@nb.njit(parallel=True, cache=True)
+def rippled_normals(normals, grad, out):
+    """`_reference.rippled_normals` per row: out = normalize(n - g) in float64, rounded to
+    float32, where the ripple gradient g (M, 3) float64 is not zero (any component, NaN too);
+    the float32 normal (M, 3) as it is elsewhere."""
+    for i in nb.prange(normals.shape[0]):
+        g0, g1, g2 = grad[i, 0], grad[i, 1], grad[i, 2]
+        if g0 != 0 or g1 != 0 or g2 != 0:
+            a = np.float64(normals[i, 0]) - g0
+            b = np.float64(normals[i, 1]) - g1
+            c = np.float64(normals[i, 2]) - g2
+            nn = np.sqrt(a * a + b * b + c * c)
+            out[i, 0], out[i, 1], out[i, 2] = a / nn, b / nn, c / nn
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = normals[i, 0], normals[i, 1], normals[i, 2]
