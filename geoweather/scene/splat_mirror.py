@@ -190,6 +190,15 @@ class MirroredTracer:
     def __getattr__(self, name):
         return getattr(self._tracer, name)
 
+    def own_rays(self, origins: np.ndarray, dirs: np.ndarray, hits) -> np.ndarray:
+        """(N,) bool: the rays the mirrored view answers (`mirror_lookup`), which a frame's screen
+        cache must leave to it (`weather.flood.water._screen_reuse`)."""
+        cand = mirror_candidates(self._normal, dirs, hits, own_faces=self._tracer.scene.n_faces)
+        if len(cand) == 0:
+            return np.zeros(len(dirs), bool)
+        return mirror_lookup(self.view, origins, dirs, hits, self._tracer.sky, own_faces=self._tracer.scene.n_faces,
+                             cand=cand)[0]
+
     def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits, *, known: np.ndarray | None = None,
                    out: np.ndarray | None = None) -> np.ndarray:
         """`RayQueries.shade_hits`, the mirrored view first (rays `known` stay as `out` holds them)."""

@@ -156,13 +156,16 @@ def test_a_mirror_ray_the_fused_mesh_misses_takes_the_mirrored_pixel_over_the_sk
     np.testing.assert_allclose(rgb[0], 0.25 * view.color[p] + 0.75 * 0.7, atol=1e-6)
 
 
-def test_calm_water_on_a_splat_reflects_exactly_its_render_from_the_mirrored_camera(scene):
-    """A calm mirror (no waves, lambda = inf, R forced to 1, no screen reuse, no anti-aliasing):
-    every water pixel is the mirrored camera's render at that pixel, the Gaussians above the
-    water over the sky along the reflected ray."""
+@pytest.mark.parametrize("reuse", [False, True], ids=["no_screen_reuse", "screen_reuse_default"])
+def test_calm_water_on_a_splat_reflects_exactly_its_render_from_the_mirrored_camera(scene, reuse):
+    """A calm mirror (no waves, lambda = inf, R forced to 1, no anti-aliasing): every water pixel
+    is the mirrored camera's render at that pixel, the Gaussians above the water over the sky
+    along the reflected ray; with the frame's screen cache on too (the default), which must
+    leave the rays the mirrored view answers to it (the camera's own view of a splat is not the
+    reflection's)."""
     cam = scene.default_cameras(1, width=W, height=H)[0]
     flood = gw.Flood(level_m=0.3, wave_amplitude_m=0.0, lobe_sharpness=float("inf"), reflectance=1.0, aa_budget=0.0,
-                     reuse_frame_shading=False)
+                     reuse_frame_shading=reuse)
     tracer = prepare(scene, [flood], [cam])[0]
     fr = render_frame(tracer, cam)
     water = (fr.masks["water"] > 0).reshape(-1)

@@ -507,7 +507,7 @@ def radiance_along(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, *,
         return tracer.radiance(origins, dirs)[0]
     h = tracer.intersect(origins, dirs)
     lit = np.empty((len(dirs), 3), np.float32)
-    ok, _ = _screen_lookup(screen, h, out=lit)
+    ok = _screen_reuse(screen, tracer, origins, dirs, h, out=lit)
     lit = tracer.shade_hits(origins, dirs, h, known=ok, out=lit)
     return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
 
@@ -622,10 +622,22 @@ def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
         lit = tracer.shade_hits(o, td, h)
     else:
         lit = np.empty((len(td), 3), np.float32)
-        reused, _ = _screen_lookup(screen, h, out=lit)
+        reused = _screen_reuse(screen, tracer, o, td, h, out=lit)
         lit = tracer.shade_hits(o, td, h, known=reused, out=lit)
     # under water the air's media do not apply: the water's own attenuation (Eq. 16) does
     return attenuate_in_water(lit, h.t, surface.optics)
+
+
+def _screen_reuse(screen: ScreenCache, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h: Hits, *,
+                  out: np.ndarray) -> np.ndarray:
+    """`_screen_lookup`'s ok (its radiance written into out), less the rays the tracer colours
+    from a view of its own first (`own_rays`: a splat's render from the mirrored camera, which is
+    the reflection's colour where the screen's is the camera's view-dependent one)."""
+    ok, _ = _screen_lookup(screen, h, out=out)
+    own = getattr(tracer, "own_rays", None)
+    if own is not None and ok.any():
+        ok &= ~own(origins, dirs, h)
+    return ok
 
 
 def _screen_lookup(screen: ScreenCache, h: Hits, *, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -726,7 +738,7 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
         lit = tracer.shade_hits(o, d, h)
     else:
         lit = np.empty((rows, 3), np.float32)
-        reused, _ = _screen_lookup(screen, h, out=lit)
+        reused = _screen_reuse(screen, tracer, o, d, h, out=lit)
         lit = tracer.shade_hits(o, d, h, known=reused, out=lit)
     kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
     if tracer.media:
