@@ -478,8 +478,11 @@ def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
         return normals
     from ._water_kernels import rippled_normals as kernel
 
+    g = np.ascontiguousarray(grad, np.float64).reshape(-1, 3)
+    if len(g) != len(normals):  # the kernel reads a row of each per normal
+        raise ValueError(f"rippled_normals: {len(g)} gradient rows for {len(normals)} normals")
     out = np.empty((len(normals), 3), np.float32)
-    kernel(np.ascontiguousarray(normals, np.float32), np.ascontiguousarray(grad, np.float64).reshape(-1, 3), out)
+    kernel(np.ascontiguousarray(normals, np.float32), g, out)
     return out
 
 

@@ -252,3 +252,11 @@ def test_rippled_normals_kernel_matches_numpy():
     assert np.isnan(out[20]).all() and out.dtype == np.float32
     assert W.rippled_normals(n, None) is n
     assert W.rippled_normals(n[:0], g[:0]).shape == (0, 3)
+
+
+def test_rippled_normals_with_fewer_gradient_rows_than_normals_is_refused():
+    """The kernel reads one gradient row per normal: a short gradient is an error naming both
+    counts, not a read past its end (it returned garbage such as NaN)."""
+    n = np.tile(np.float32([[0.0, 0.0, 1.0]]), (4, 1))
+    with pytest.raises(ValueError, match="2 gradient rows for 4 normals"):
+        W.rippled_normals(n, np.zeros((2, 3)))
