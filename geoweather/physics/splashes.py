@@ -207,7 +207,7 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
                     x0, y0, a = _ring(key_phase, key_ring, lo_x + jx, lo_y + jy, slot, slots, t, life, cell_m)
                     rings[jy, jx, slot, 0], rings[jy, jx, slot, 1], rings[jy, jx, slot, 2] = x0, y0, a
     for i in numba.prange(n):
-        if gain[i] < min_gain:
+        if not gain[i] >= min_gain:  # as the table's passes test it: a NaN gain is no shown point
             continue  # finer than the pixel: nothing it can show
         x, y = uv[i, 0], uv[i, 1]
         cx0 = np.int64(math.floor(x / cell_m))
@@ -247,7 +247,7 @@ def ripple_slopes_reference(uv: np.ndarray, t: float, seed: int, field: RippleFi
     gain = ripple_filter(footprint_m, field)
     if gain is None:
         return grad
-    return grad * np.where(gain < RIPPLE_MIN_RESPONSE, 0.0, gain)[:, None]
+    return grad * np.where(gain >= RIPPLE_MIN_RESPONSE, gain, 0.0)[:, None]  # a NaN gain shows nothing
 
 
 def _ripple_slopes_points(uv: np.ndarray, t: float, seed: int, field: RippleField) -> np.ndarray:

@@ -513,3 +513,16 @@ def test_particles_in_a_medium_composite_as_the_reference(street, fog):
     assert (part.alpha > 0).mean() > 0.1
     np.testing.assert_allclose(bufs[0].rgb, bufs[1].rgb, atol=2e-6)
     np.testing.assert_array_equal(bufs[0].mask("particles"), bufs[1].mask("particles"))
+
+
+def test_ripple_point_with_a_nan_footprint_shows_no_ring_and_reads_no_table():
+    """A NaN footprint (gain NaN) is no shown point in every pass of the kernel: it is left out of
+    the rings' table and not drawn (it read a cell hundreds past the table's end), as the
+    numpy definition leaves it."""
+    rng = np.random.default_rng(2)
+    f = RippleField()
+    uv = np.concatenate([rng.uniform(-0.5, 0.5, (400, 2)), [[50.0, 50.0]]])
+    footprint = np.concatenate([np.zeros(400), [np.nan]])
+    got = ripple_slopes(uv, 0.4, 3, f, footprint)
+    assert np.isfinite(got).all() and not got[-1].any()
+    np.testing.assert_allclose(got, ripple_slopes_reference(uv, 0.4, 3, f, footprint), rtol=0, atol=1e-12)
