@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -41,18 +42,30 @@ def _check_args(args: argparse.Namespace, out: Path):
             raise ConfigError(f"--extract-resolution: WIDTHxHEIGHT in pixels (e.g. 320x180), got {res!r}")
         res = (int(parts[0]), int(parts[1]))
     views, seconds = getattr(args, "extract_views", None), getattr(args, "extract_seconds", None)
+    min_views = getattr(args, "extract_min_views", None)
     if views is not None and views < 1:
         raise ConfigError(f"--extract-views: must be >= 1, got {views}")
+    if min_views is not None and min_views < 1:
+        raise ConfigError(f"--extract-min-views: must be >= 1, got {min_views}")
     if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
         raise ConfigError(f"--extract-seconds: must be a positive number of seconds, got {seconds}")
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
-                         views=views, resolution=res, max_seconds=seconds)
+                         views=views, resolution=res, max_seconds=seconds,
+                         **({} if min_views is None else {"min_views": min_views}))
 
 
 EXTRACT_SHARE = 0.05
-"""Without --extract-seconds, the depth renders of the TSDF extraction stop at this share of the
-training budget (the fusing, meshing and cleaning after them take the rest of the 10 % the
-extraction is given: on the loaded 15-minute fox, 69 s of depth renders at 7 % and 37 s after)."""
+"""Without --extract-seconds, the depth renders and fusion of the TSDF extraction stop at this
+share of the training budget (the meshing and cleaning after them take the rest of the 10 % the
+extraction is given, `EXTRACT_OVERALL`: on the loaded 15-minute fox, 69 s of depth renders at 7 %
+and 37 s after)."""
+
+
+EXTRACT_OVERALL = 2.0
+"""The whole extraction (depth renders and fusion, then marching cubes, cleaning, decimation,
+labels and the surface points) is given this many times its --extract-seconds: past it, a warning
+line with the time of each phase (the renders and fusion stop at --extract-seconds themselves,
+except to fuse extract.min_views views)."""
 
 
 RUN_FILES = ("checkpoint.pt", "metrics.jsonl", "mesh.ply", "points.ply", "extract.json", "reconstruct.json")
@@ -82,7 +95,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..io.ply import labelled_mesh_bytes, labelled_points_bytes
     from .checkpoint import CHECKPOINT_NAME
     from .extract import extract_mesh, surface_points
-    from .train import PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config, train, with_model
+    from .train import (PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config,
+                        run_has_metric_depth, train, with_model)
 
     out = Path(args.out)
     ecfg = _check_args(args, out)
@@ -142,15 +156,27 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     budget = run_config(info, out).max_minutes
     if ecfg.max_seconds is None and budget is not None:
         ecfg = replace(ecfg, max_seconds=EXTRACT_SHARE * 60.0 * budget)
-    mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet)
+    metric = run_has_metric_depth(info)
+    mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet,
+                               metres_per_unit=1.0 if metric else None)
+    if metric:
+        stats["metres_per_unit"]["how"] = "metric depth: the field trained on the dataset's depth in metres"
     if len(mesh.faces) == 0:
         raise ConfigError(f"{out}: no surface extracted ({stats['method']}: the field is nowhere opaque enough; "
                           f"train longer with --resume --minutes M)")
     atomic_write_bytes(out / "mesh.ply", labelled_mesh_bytes(mesh.vertices, mesh.faces, mesh.face_labels))
+    t_pts = time.perf_counter()
     pts = surface_points(bundle.field, mesh, ecfg.n_points, inset_m=0.5 * stats["voxel_m"])
+    stats["seconds_points"] = round(time.perf_counter() - t_pts, 3)
     srgb8 = to_uint8_srgb(pts.colors.reshape(-1, 1, 3)).reshape(-1, 3)
     atomic_write_bytes(out / "points.ply", labelled_points_bytes(pts.points, pts.normals, srgb8, pts.labels))
     stats["seconds"] = round(time.perf_counter() - t0, 3)
+    if ecfg.max_seconds is not None and stats["seconds"] > EXTRACT_OVERALL * ecfg.max_seconds:
+        stats.setdefault("warnings", []).append(
+            f"extraction took {stats['seconds']:.1f} s, past the {EXTRACT_OVERALL * ecfg.max_seconds:.1f} s it is given "
+            f"({EXTRACT_OVERALL:g} x --extract-seconds): {extract_phases(stats)}")
+    for w in stats.get("warnings", []):
+        print(f"geoweather: warning: {w}", file=sys.stderr, flush=True)
     atomic_write_text(out / "extract.json", json.dumps(stats, indent=1))
     if report:
         report["extract_s"] = stats["seconds"]
@@ -158,7 +184,18 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     views = f", depth of {stats['views_fused']} of {stats['views_planned']} views at {stats['depth_size'][0]}x{stats['depth_size'][1]}" \
         if "views_fused" in stats else ""
     print(f"wrote {out}: mesh.ply ({stats['faces']} faces), points.ply ({len(pts.points)} points); extraction {stats['seconds']:.1f} s{views}")
+    print(f"extraction: {extract_phases(stats)}")
     return 0
+
+
+PHASES = (("seconds_depth", "depth renders"), ("seconds_fuse", "fusion"), ("seconds_mc", "marching cubes"),
+          ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
+          ("seconds_points", "surface points"))
+
+
+def extract_phases(stats: dict) -> str:
+    """'depth renders 12.1 s, fusion 3.0 s, ...' from an extraction's stats (the phases it has)."""
+    return ", ".join(f"{name} {stats[k]:.1f} s" for k, name in PHASES if k in stats)
 
 
 def add_parser(sub) -> None:
@@ -186,7 +223,11 @@ def add_parser(sub) -> None:
                    help="tsdf: fuse at most N training views, spread over the capture [default: all that fit the time]")
     p.add_argument("--extract-resolution", metavar="WxH", help="tsdf: render each view's depth within WxH pixels")
     p.add_argument("--extract-seconds", type=float, metavar="S",
-                   help=f"tsdf: stop the depth renders after S seconds [default: {100 * EXTRACT_SHARE:g} %% of the training budget]")
+                   help=f"tsdf: stop the depth renders and fusion after S seconds, but for --extract-min-views "
+                        f"[default: {100 * EXTRACT_SHARE:g} %% of the training budget]")
+    p.add_argument("--extract-min-views", type=int, metavar="N",
+                   help="tsdf: fuse at least N views even past --extract-seconds (rendered smaller to fit, down to "
+                        "extract.min_side_px a side; the log says by how much it overran) [default: extract.min_views]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

@@ -50,7 +50,9 @@ class ExtractConfig:
     crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
     (a one-voxel slab half opaque) without cameras."""
     min_component_area_m2: float = 0.5
-    """Connected components smaller than this are floaters and are removed."""
+    """Connected components smaller than this many square metres are floaters and are removed
+    (`extract_mesh` converts it into the field's units by the scene's metres per unit: on the fox,
+    ~0.5 m a unit, the 0.5 read as square units removed every part under 0.125 m^2)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -64,19 +66,28 @@ class ExtractConfig:
     """'tsdf': render each view's depth within (width, height) pixels, its aspect kept; None: the
     `depth_pixels` budget alone decides (`reconstruct --extract-resolution WxH`)."""
     max_seconds: float | None = None
-    """'tsdf': stop rendering views once the next one would take the depth renders past this
-    many seconds (the rate measured on the views done so far; at least one view is fused), the
-    views taken in `spread_order` so that those fused cover the capture. None: no time limit
-    (`reconstruct` sets it to a share of the training budget, `--extract-seconds`)."""
+    """'tsdf': the time of the depth renders and their fusion: a view is not started when the rates
+    measured on the views done so far (pixels a second of rendering, seconds a view of fusion) say
+    it would pass this many seconds, except to reach `min_views`. The views are taken in
+    `spread_order`, so that those fused cover the capture. None: no time limit (`reconstruct`
+    sets it to a share of the training budget, `--extract-seconds`). Marching cubes, cleaning,
+    decimation and labelling come after it and are timed apart (`extract.json`'s seconds_*)."""
     field_oversample: float | None = 2.0
     """Voxels per cell of an explicit (voxel-grid) field's own grid at most (`mesh_resolution`);
     None: `max_resolution` alone. The loaded 15-minute fox (its grid 138 vertices along the longest
     side) meshed at 512: 3.3M marching-cubes faces and 140 s of cleaning and decimation after the
     depth renders."""
     min_views: int = 16
-    """'tsdf' under `max_seconds` without `resolution`: after the first view, the others are
-    rendered smaller where that lets this many fit in the time (spread views cover the surface;
-    one sharp view leaves the rest a hole: the loaded 15-minute fox fused 1 view of 167 x 297)."""
+    """'tsdf': fuse at least this many views (all of them when there are fewer, at most `views`),
+    even where that takes the renders past `max_seconds` (`extract.json` and the log say by how
+    much): spread views cover the surface, and one sharp view leaves the rest of it a hole (the
+    loaded 15-minute fox fused 1 view of 167 x 297 and its mesh was mostly holes). Under
+    `max_seconds` without `resolution`, the views are rendered smaller where that lets this many
+    fit the time (the first one at the smallest size, to measure the rate cheaply)."""
+    min_side_px: int = 96
+    """'tsdf': the view shrink under `max_seconds` stops at this many pixels on a view's shorter
+    side (a view already smaller keeps its size): a depth map of a few pixels fuses a blur. At 96
+    on the fox (540 x 960 views, 0.006-unit voxels at 1.5 units) a pixel spans about 3 voxels."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -105,6 +116,8 @@ class ExtractConfig:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
             raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
+        if int(self.min_side_px) < 1:
+            raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
 
 
 @dataclass(frozen=True)
@@ -175,8 +188,9 @@ def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np
     return verts.astype(np.float32), faces
 
 
-def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area_m2: float) -> tuple[np.ndarray, np.ndarray]:
-    """Keep the connected components (sharing an edge) whose area is at least `min_area_m2`."""
+def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
+    mesh's own square units)."""
     import trimesh
 
     if len(faces) == 0:
@@ -184,7 +198,7 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area_m2: flo
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
     area = np.bincount(comp, weights=mesh.area_faces)
-    keep = area[comp] >= min_area_m2
+    keep = area[comp] >= min_area
     return _compact(vertices, faces[keep])
 
 
@@ -362,44 +376,103 @@ def depth_cameras(cameras, max_pixels: int, *, views: int | None = None, resolut
     return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
 
 
-def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None, *, min_views: int = 1,
-                 shrink: bool = False):
-    """`rendered_depths` of `cameras` in turn, (camera, depth) pairs, stopping before the view
-    that the rate measured so far (pixels a second) says would pass `max_seconds` (the first view
-    always runs). shrink: after the first view, the views left are rendered at a lower resolution
-    (aspect kept, never higher) where that lets `min_views` in all fit. `bar`'s total is cut to
-    the views that fit as soon as a rate is measured, so its ETA is the true one."""
+def shrunk_to(camera, pixels: float, min_side_px: int):
+    """`camera` rendered within `pixels` (aspect kept, never larger than it is), its shorter side
+    not under `min_side_px` (nor under its own, when that is smaller): the view shrink's floor."""
+    w, h = camera.width, camera.height
+    s = math.sqrt(max(pixels, 0.0) / (w * h))
+    floor = min_side_px / min(w, h)
+    if s >= 1.0 or floor >= 1.0:
+        return camera
+    if s <= floor:  # the floor: the shorter side exactly min_side_px
+        return camera.resized(*((min_side_px, max(1, round(h * floor))) if w <= h else (max(1, round(w * floor)), min_side_px)))
+    return camera.resized(max(1, int(w * s)), max(1, int(h * s)))  # rounded down: within `pixels`
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """What `fuse_in_budget` did: the grid, the views fused (in order, at the size rendered) and
+    where the time went."""
+
+    grid: object  # geometry.tsdf.TsdfGrid
+    cameras: list
+    planned: int
+    """Views the plan had before the time limit cut it."""
+    depth_s: float
+    """Seconds of depth renders."""
+    fuse_s: float
+    """Seconds of TSDF integration."""
+    over_s: float
+    """Seconds past `max_seconds`; 0 within it or without one."""
+    forced: int
+    """Views started although the rates said they would not fit, to reach `min_views`."""
+
+
+def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None, bar=None, *, min_views: int = 1,
+                   shrink: bool = False, min_side_px: int = 1, integrate=None, render=None, clock=None) -> Fusion:
+    """Render each camera's depth (`rendered_depths`) and fuse it into `grid` (a TSDF, in place),
+    in turn, within `max_seconds` for both: a view is not started when the rates measured on the
+    views done so far (pixels a second of rendering, seconds a view of fusion, which visits every
+    voxel whatever the view's size) say it would pass the limit, except that the first
+    `min_views` always run. shrink: the views are rendered smaller (aspect kept, never larger
+    than planned, not under `min_side_px` on the shorter side: `shrunk_to`) where that lets
+    `min_views` fit the time left; the first one then at the floor size, to measure the rates
+    cheaply. `bar`'s total is the views that fit, so its ETA is the true one.
+    integrate: (grid, camera, depth) -> None, default the TSDF's (`geometry.tsdf.integrate_view`);
+    render: (bundle, camera) -> z-depth (H, W), default `rendered_depths`; clock: seconds, default
+    `time.perf_counter` (tests give both a model of a machine's speed)."""
     import time
 
-    t0 = time.perf_counter()
-    cameras = list(cameras)
-    done_px = 0
-    for k in range(len(cameras)):
-        if k and max_seconds is not None:
-            rate = done_px / max(time.perf_counter() - t0, 1e-9)
-            left = max_seconds - (time.perf_counter() - t0)
-            if shrink and k < min_views and left > 0:
-                want = rate * left / (min(min_views, len(cameras)) - k)
-                for j in range(k, len(cameras)):
-                    c = cameras[j]
-                    s = math.sqrt(want / (c.width * c.height))
-                    if s < 1.0:
-                        cameras[j] = c.resized(max(1, int(c.width * s)), max(1, int(c.height * s)))
-            fit, budget_px = k, rate * left
-            while fit < len(cameras) and cameras[fit].width * cameras[fit].height <= budget_px:
-                budget_px -= cameras[fit].width * cameras[fit].height
+    from ..geometry.tsdf import integrate_view
+
+    integrate = integrate_view if integrate is None else integrate
+    render = (lambda b, c: next(rendered_depths(b, [c]))) if render is None else render
+    clock = time.perf_counter if clock is None else clock
+    plan = list(cameras)
+    cams = list(plan)
+    n_min = min(int(min_views), len(cams))
+    timed = max_seconds is not None
+    if timed and shrink and cams:
+        cams[0] = shrunk_to(plan[0], 0.0, min_side_px)
+    t0 = clock()
+    depth_s = fuse_s = 0.0
+    done_px, fused, forced = 0, [], 0
+    for k in range(len(cams)):
+        if k and timed:
+            left = max_seconds - (clock() - t0)
+            px_rate = done_px / max(depth_s, 1e-9)
+            per_view = fuse_s / k
+            if shrink and k < n_min:
+                want = px_rate * max(left / (n_min - k) - per_view, 0.0)
+                cams[k:] = [shrunk_to(c, want, min_side_px) for c in plan[k:]]
+            fit, budget = k, left
+            while fit < len(cams):
+                cost = per_view + cams[fit].width * cams[fit].height / px_rate
+                if cost > budget:
+                    break
+                budget -= cost
                 fit += 1
+            if k >= fit:
+                forced += k < n_min
+            fit = max(fit, n_min)
             if bar is not None and bar.total != fit:
                 bar.total = fit
                 bar.refresh()
             if k >= fit:
-                return
-        cam = cameras[k]
-        depth = next(rendered_depths(bundle, [cam]))
+                break
+        cam = cams[k]
+        t1 = clock()
+        depth = render(bundle, cam)
+        t2 = clock()
+        integrate(grid, cam, depth)
+        depth_s += t2 - t1
+        fuse_s += clock() - t2
         done_px += cam.width * cam.height
-        yield cam, depth
+        fused.append(cam)
         if bar is not None:
             bar.update(1)
+    over = max(0.0, depth_s + fuse_s - max_seconds) if timed else 0.0
+    return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced)
 
 
 def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -434,47 +507,99 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
 
 
 def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    import time
+
     from tqdm import tqdm
 
-    from ..geometry.tsdf import fuse_depths, tsdf_mesh
+    from ..geometry.tsdf import empty_grid, tsdf_mesh
 
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
     voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
     cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
+    grid = empty_grid(aabb, voxel, config.trunc_voxels * voxel)
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
-        pairs = list(timed_depths(bundle, cams, config.max_seconds, bar, min_views=config.min_views,
-                                  shrink=config.resolution is None))
-        fused = [c for c, _ in pairs]
-        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, fused, (d for _, d in pairs))
+        fusion = fuse_in_budget(bundle, cams, grid, config.max_seconds, bar, min_views=config.min_views,
+                                shrink=config.resolution is None, min_side_px=config.min_side_px)
+    t0 = time.perf_counter()
     v, f = tsdf_mesh(grid)
+    fused = fusion.cameras
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
-             "depth_size": [fused[-1].width, fused[-1].height], "views_fused": len(fused), "views_planned": len(cams),
-             "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
+             "depth_size": [fused[-1].width, fused[-1].height], "depth_sizes": [[c.width, c.height] for c in fused],
+             "views_fused": len(fused), "views_planned": len(cams), "voxels_observed": int((grid.weight > 0).sum()),
+             "faces_mc": len(f), "seconds_depth": round(fusion.depth_s, 3), "seconds_fuse": round(fusion.fuse_s, 3),
+             "seconds_mc": round(time.perf_counter() - t0, 3)}
+    if fusion.over_s > 0:
+        why = (f"{fusion.forced} of the {len(fused)} views only to reach extract.min_views ({config.min_views}; "
+               f"rendered at {fused[-1].width}x{fused[-1].height})" if fusion.forced else
+               f"{len(fused)} views, the last one slower than the rates measured before it")
+        stats["warnings"] = [f"extraction: the depth renders and fusion took {fusion.over_s:.1f} s past their "
+                             f"{config.max_seconds:.1f} s (--extract-seconds): {why}"]
+    stats["views_forced"] = fusion.forced
     return v, f, stats
 
 
-def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False) -> tuple[LabelledMesh, dict]:
-    """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
+def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str]:
+    """The field's unit in metres as the scene frame estimates it from the run's cameras and a
+    surface (`geometry.scene_frame.estimate_scene_frame`: camera height above the floor below
+    them, else distance to what they look at), before its cleaning: what turns a floater area in
+    square metres into the field's units. -> (metres per unit, how). 1 (and why) where the
+    cameras cannot say (no surface, no cameras, poses that fix no up)."""
+    from ..geometry.scene_frame import FRAME_SAMPLES, estimate_scene_frame, surface_samples
+    from ..rays import RayCaster
+
+    if not cameras or len(faces) == 0:
+        return 1.0, "assumed: 1 unit = 1 m (no surface or no cameras to estimate the scale from)"
+    pts, normals, _ = surface_samples(vertices, faces, FRAME_SAMPLES, np.random.default_rng([int(seed), 0x5CA1E]))
+    caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
+    try:
+        frame = estimate_scene_frame(pts, normals, cameras_c2w=np.array([c.c2w for c in cameras]), caster=caster,
+                                     seed=seed)
+    except ConfigError as e:
+        return 1.0, f"assumed: 1 unit = 1 m ({e})"
+    return float(frame.scale), f"{frame.scale_est.method}: {frame.scale_est.note}"
+
+
+def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False,
+                 metres_per_unit: float | None = 1.0) -> tuple[LabelledMesh, dict]:
+    """The labelled, cleaned, decimated mesh of a field, and counts and seconds of each step for
+    the log (`stats['warnings']`: lines to show the user).
 
     cameras: the training views. 'tsdf' fuses the depth rendered at them; 'density' uses them, when
     given, to calibrate the iso-level (`level_from_renders`) and to remove the faces none of them
-    sees (`visible_faces`).
+    sees (`visible_faces`). metres_per_unit: the field's unit in metres (the scene's scale), which
+    turns `min_component_area_m2` into the field's units; None: estimated from the cameras and
+    the surface before cleaning (`metres_per_unit_of`), as the scene frame will be.
     """
+    import time
+
+    if metres_per_unit is not None:
+        check_positive("extract: metres_per_unit", metres_per_unit)
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
     v, f, stats = surface(bundle, config, cameras, progress)
-    v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+    t0 = time.perf_counter()
+    how = "given"
+    if metres_per_unit is None:
+        metres_per_unit, how = metres_per_unit_of(v, f, cameras)
+    stats["metres_per_unit"] = {"value": metres_per_unit, "how": how}
+    min_area = config.min_component_area_m2 / metres_per_unit**2
+    stats["min_component_area"] = min_area  # the field's square units
+    v, f = remove_floaters(v, f, min_area=min_area)
     stats["faces_clean"] = len(f)
     inset = 0.5 * stats["voxel_m"]
     if config.drop_sky_faces and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+        v, f = remove_floaters(v, f, min_area=min_area)
         stats["faces_no_sky"] = len(f)
+    t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)
+    t2 = time.perf_counter()
     labels = label_faces(bundle.field, v, f, inset_m=inset)
+    stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
+                 seconds_label=round(time.perf_counter() - t2, 3))
     return LabelledMesh(v, f, labels), stats

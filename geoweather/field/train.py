@@ -744,6 +744,22 @@ def run_config(info: dict, run: Path) -> TrainConfig:
     return config_from_dict(TrainConfig, d, where=str(Path(run) / RUN_MARKER))
 
 
+def run_has_metric_depth(info: dict) -> bool:
+    """Whether the run trained on metric depth (its dataset's depth maps, in metres, taken as ray
+    distances: the field's unit is then the metre). field.json says so (`metric_depth`); a run
+    written before it did: its transforms.json has depth files."""
+    if "metric_depth" in info:
+        return bool(info["metric_depth"])
+    from ..io.transforms import read_transforms
+
+    ds = Path(info.get("dataset") or "")
+    try:
+        _, frames, _ = read_transforms(ds / "transforms.json")
+    except (ConfigError, OSError):
+        return False
+    return any(fr.get("depth_file_path") or fr.get("depth_path") for fr in frames)
+
+
 def read_run_info(run: Path) -> dict:
     p = Path(run) / RUN_MARKER
     try:
@@ -874,6 +890,7 @@ def train(
             "train": train_idx,
             "heldout": held_idx,
             "n_train": len(train_idx),
+            "metric_depth": ds.depths is not None,
             "config": config_to_dict(config),
             "labels": LABELS,
         }

@@ -65,6 +65,10 @@ SAME_ROTATION_DEG = 0.05
 # Centres this close to a line (second singular value over the first) count as collinear.
 COLLINEAR_REL = 1e-3
 
+# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
+# a floor holding 5% of the area, few enough to take ~0.1 s.
+FRAME_SAMPLES = 20000
+
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 
 
@@ -275,6 +279,20 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.rand
     u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
     t = tri[f]
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]), f.astype(np.int64)
+
+
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """`sample_surface` with the unit normals of the faces sampled -> points (n, 3) float64,
+    normals (n, 3) float64 (None when there are no points), face ids (n,) int64."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    pts, fid = sample_surface(v, f, n, rng) if len(f) else (np.zeros((0, 3)), np.zeros(0, np.int64))
+    if not len(pts):
+        return pts, None, fid
+    tri = v[f[fid]]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return pts, nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300), fid
 
 
 def extent(points: np.ndarray) -> float:

@@ -200,6 +200,14 @@ def integrate_reference(grid: TsdfGrid, camera, depth: np.ndarray, *, edge: floa
     flat_w[i] = w0 + 1.0
 
 
+def integrate_view(grid: TsdfGrid, camera, depth: np.ndarray) -> None:
+    """Fuse one z-depth map (H, W) of `camera` into `grid` in place, as `fuse_depths` does by
+    default (the kernel, distances across the surface by the incidence cosine)."""
+    if depth.shape != (camera.height, camera.width):
+        raise ValueError(f"depth map of shape {depth.shape} for a {camera.width}x{camera.height} camera")
+    integrate_numba(grid, camera, depth, cosine=incidence_cosine(camera, depth))
+
+
 def fuse_depths(aabb, voxel_m: float, trunc_m: float, cameras, depths, *, perpendicular: bool = True,
                 carve: bool = False, reference: bool = False) -> TsdfGrid:
     """A TSDF grid of cubic voxels over the box `aabb` (2, 3) from z-depth maps of `cameras`.

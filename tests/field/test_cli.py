@@ -66,17 +66,46 @@ def test_extract_views_and_resolution_bound_the_depth_renders(box_run, tmp_path)
     assert metrics.chamfer(pts, gt).l1 < 0.2
 
 
-def test_extract_time_limit_fuses_fewer_views(box_run):
-    """A depth-render time limit below one view's time fuses exactly one view (the first always
-    runs), and the plan is cut to it."""
+def test_extract_time_limit_still_fuses_min_views(box_run):
+    """A depth-render time limit below one view's time fuses extract.min_views views, not one (a
+    fusion of one view is no mesh), and says by how much it overran."""
     from geoweather.cameras import Camera
     from geoweather.field.extract import ExtractConfig, extract_mesh
     from geoweather.field.train import load_run
 
     bundle, info, _ = load_run(box_run[0])
     cams = [Camera(**info["cameras"][i]) for i in info["train"]]
-    _, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, max_seconds=1e-9), cameras=cams)
-    assert stats["views_fused"] == 1 and stats["views_planned"] == len(cams)
+    mesh, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, max_seconds=1e-9, min_views=3), cameras=cams)
+    assert stats["views_fused"] == 3 and stats["views_planned"] == len(cams) and stats["views_forced"] == 2
+    assert len(stats["warnings"]) == 1 and "past their" in stats["warnings"][0] and "min_views" in stats["warnings"][0]
+    assert len(mesh.faces) > 0
+
+
+def test_floater_area_is_read_in_square_metres(box_run):
+    """extract.min_component_area_m2 is square metres, turned into the field's units by its scale:
+    the same field at 1 m a unit keeps its box and ground, at 1 mm a unit (0.5 m^2 is then 5e5
+    square units) every part is a floater."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.train import load_run
+
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    cfg = ExtractConfig(max_resolution=48, views=6)
+    metre, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1.0)
+    assert len(metre.faces) > 100 and stats["min_component_area"] == pytest.approx(0.5)
+    milli, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
+    assert len(milli.faces) == 0 and stats["min_component_area"] == pytest.approx(5e5)
+
+
+def test_extraction_reports_each_phase(box_run):
+    """extract.json times each phase apart (renders, fusion, marching cubes, cleaning, decimation,
+    labels, points), and the run's scale (the box dataset has metric depth: 1 m a unit)."""
+    stats = json.loads((box_run[0] / "extract.json").read_text())
+    for k in ("seconds_depth", "seconds_fuse", "seconds_mc", "seconds_clean", "seconds_decimate", "seconds_label",
+              "seconds_points"):
+        assert stats[k] >= 0.0
+    assert stats["metres_per_unit"]["value"] == 1.0 and stats["metres_per_unit"]["how"].startswith("metric depth")
 
 
 def test_spread_order_prefixes_cover_the_range():

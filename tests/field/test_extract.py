@@ -82,7 +82,7 @@ def test_floaters_are_removed_and_the_body_kept():
         return ball()(x) + ball(centre=(0.85, 0.85, 0.85), radius=0.06)(x)
 
     _, (v, f) = _sphere_mesh(density=two)
-    v2, f2 = remove_floaters(v, f, min_area_m2=0.2)  # the small ball's area is 0.045 m^2
+    v2, f2 = remove_floaters(v, f, min_area=0.2)  # the small ball's area is 0.045 m^2
     assert 0 < len(f2) < len(f)
     assert np.linalg.norm(v2, axis=1).max() < R0 + 0.05
 
