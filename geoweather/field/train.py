@@ -667,12 +667,19 @@ def set_learning_rate(opt, lr: float) -> None:
         g["lr"] = lr * g.get("lr_scale", 1.0)
 
 
-def update_occupancy(bundle: FieldBundle, config: TrainConfig, step: int, generator: torch.Generator) -> None:
-    """The occupancy update before `step`: the voxel field's exact bound (from
-    `voxel.prune_from_step` on), or the hash field's sampled measurement."""
+def prune_due(config: VoxelConfig, step: int, done: float) -> bool:
+    """Whether a voxel field prunes before `step` with `done` of its schedule behind it (in
+    [0, 1], `schedule_fraction`): from `prune_from_step` or `prune_from_share`, the first reached."""
+    return step >= config.prune_from_step or done >= config.prune_from_share
+
+
+def update_occupancy(bundle: FieldBundle, config: TrainConfig, step: int, generator: torch.Generator, *,
+                     done: float = 0.0) -> None:
+    """The occupancy update before `step`, `done` of the schedule behind it: the voxel field's
+    exact bound (once `prune_due`), or the hash field's sampled measurement."""
     f = bundle.field
     if isinstance(f, VoxelField):
-        if step >= f.config.prune_from_step:
+        if prune_due(f.config, step, done):
             bundle.occupancy.set_bound(f.occupancy_bound(bundle.occupancy.resolution), f.prune_threshold(), f.config.prune_keep)
     else:
         bundle.occupancy.update(f.density, n_cells=config.occupancy_cells, generator=generator)
@@ -959,12 +966,13 @@ def train(
     try:
         while not schedule_done() and (until_step is None or step < until_step):
             t0 = time.perf_counter()
+            done = schedule_fraction(config, step, train_s)  # of the whole run (an extension only adds to it)
             if upsample_due(bundle, opt, step):
-                update_occupancy(bundle, config, step, gen)
+                update_occupancy(bundle, config, step, gen, done=done)
                 if progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  voxel grid -> {'x'.join(map(str, bundle.field.shape))}")
             elif occupancy_due(step, config.occupancy_every):
-                update_occupancy(bundle, config, step, gen)
+                update_occupancy(bundle, config, step, gen, done=done)
             set_learning_rate(opt, learning_rate(config, step, train_s, schedule))
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
             loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass)

@@ -98,6 +98,11 @@ class VoxelConfig:
     and the field stayed at 4 % opacity (16.4 dB training PSNR); from 150 at the same rate, 16.5 dB
     (the density had not risen: the rate was the limit); from 150 at 50x, 85 % of the cells kept at
     step 151 and 18.0 dB in the same 2 minutes (loaded). Not measured apart at 50x."""
+    prune_from_share: float = 0.2
+    """... or from this share of the schedule on (`train.schedule_fraction`: of the steps, or of
+    the time budget when that runs out first), whichever comes first: a budget that ends before
+    `prune_from_step` (a loaded 15-minute fox made 137 steps) still prunes, after a fifth of it.
+    1: by the step alone."""
     prune_keep: float = 0.05
     """Pruning keeps at least this share of the visible cells, the densest (ties kept): a field
     that has not yet raised any density above `prune_alpha` is not emptied for good (an 8-minute
@@ -123,6 +128,8 @@ class VoxelConfig:
                 raise ConfigError(f"voxel.{name}: must be >= 1, got {getattr(self, name)}")
         if self.embedding_dim < 0 or self.prune_from_step < 0:
             raise ConfigError("voxel.embedding_dim, voxel.prune_from_step: must be >= 0")
+        if not 0 < self.prune_from_share <= 1:
+            raise ConfigError(f"voxel.prune_from_share: must be in (0, 1], got {self.prune_from_share}")
         if not 0 <= self.prune_keep < 1:
             raise ConfigError(f"voxel.prune_keep: must be in [0, 1), got {self.prune_keep}")
         for name in ("alpha_init", "prune_alpha"):

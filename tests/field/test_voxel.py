@@ -190,3 +190,26 @@ def test_constant_colour_psnr_is_that_of_the_mean_and_nan_without_pixels():
     t = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
     assert constant_psnr(t) == pytest.approx(-10 * np.log10(0.25))
     assert np.isnan(constant_psnr(np.zeros((0, 3))))
+
+
+def test_pruning_starts_at_a_share_of_a_budget_that_ends_before_prune_from_step():
+    """A budget of fewer steps than prune_from_step (a loaded 15-minute fox made 137 of 150)
+    prunes once prune_from_share of it is done; before that, and with neither reached, it does
+    not. A grid opaque in one half only is then pruned to about that half."""
+    from geoweather.field.train import build_bundle, prune_due, update_occupancy, with_model
+    from tests.field.conftest import BOX_CONFIG
+
+    cfg = replace(SMALL, prune_from_step=150, prune_from_share=0.2)
+    assert not prune_due(cfg, 10, 0.19) and prune_due(cfg, 10, 0.2) and prune_due(cfg, 150, 0.0)
+    assert not prune_due(replace(cfg, prune_from_share=1.0), 149, 0.99)
+    train_cfg = replace(with_model(BOX_CONFIG, "grid"), voxel=cfg)
+    bundle = build_bundle(train_cfg, AABB, 3)
+    f, occ = bundle.field, bundle.occupancy
+    with torch.no_grad():  # raw density 0 (nearly transparent) but one half along x made opaque
+        f.density_grid.view(*f.shape, -1)[: f.shape[0] // 2] = 20.0
+    before = occ.mask.clone()
+    update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.1)
+    assert torch.equal(occ.mask, before)
+    update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.25)
+    kept = float(occ.mask[occ.visible].float().mean())
+    assert float(before[occ.visible].float().mean()) == 1.0 and 0.3 < kept < 0.8
