@@ -357,7 +357,9 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
     the grid, with the occupancy scheme of the cpu preset (coarse level, training samples as
     measurements, sample budget, early-termination pre-pass) and without it, interleaved in one
     process from the same start; and the voxel-grid field (`--model grid`) beside them: rays per
-    second of training steps (`rays_per_s`), same rays, same machine, steps interleaved."""
+    second of training steps (`rays_per_s`), same rays, same machine, steps interleaved. Held-out
+    PSNR of the hash and grid fields against training time (`*_psnr`) and against steps
+    (`*_psnr_steps`: what a loaded machine does not change)."""
     from dataclasses import replace
 
     from ..field.train import PRESETS, with_model
@@ -386,12 +388,18 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
             r.step()
             if k != "without" and ((step + 1) % every == 0 or step == n - 1):
                 r.evaluate()
-    # Held-out PSNR at equal training time: the shorter of the hash and grid runs' times.
+    # Held-out PSNR at equal training time (the shorter of the hash and grid runs' times), and at
+    # equal steps (both ran n): the time depends on the machine's load, the steps do not.
     common = min(sum(runs["preset"].times), sum(runs["grid"].times))
     for k in ("preset", "grid"):
         rows.append(BenchResult(f"field-capture/{k}_psnr", common, psnr_at(runs[k].curve, common), "held-out PSNR, dB (higher is better)",
                                 "the held-out views' pixels, after the time of training steps both fields had",
                                 {"curve_s_db": runs[k].curve, "common_s": round(common, 1), "eval_rays": EVAL_RAYS}))
+        rows.append(BenchResult(f"field-capture/{k}_psnr_steps", float(n), psnr_at(runs[k].curve_steps, float(n)),
+                                "held-out PSNR, dB (higher is better), after n steps",
+                                "the held-out views' pixels, after the same number of training steps (time: the step count)",
+                                {"curve_step_db": runs[k].curve_steps, "steps": n, "eval_rays": EVAL_RAYS,
+                                 "samples_per_step": round(float(np.mean([h["samples_per_ray"] * h["rays"] for h in runs[k].log])), 1)}))
     for k, r in runs.items():
         rays = [h["rays"] / t for h, t in zip(r.log, r.times)]
         rows.append(BenchResult(f"field-capture/{k}", float(np.median(r.times[1:] or r.times)), None, "", "",
@@ -420,6 +428,7 @@ class _CaptureSteps:
         codes = getattr(ds.images, "codes", ds.images)
         self.heldout = heldout_rays([ds.cameras[i] for i in held_idx], [codes[i] for i in held_idx], EVAL_RAYS, seed=0)
         self.curve = []  # (training seconds, held-out PSNR)
+        self.curve_steps = []  # (steps, held-out PSNR): the same points against steps
         self.bundle = build_bundle(self.config, aabb, len(train_idx))
         carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
         self.bank = ray_bank(ds, train_idx, "cpu")
@@ -450,7 +459,9 @@ class _CaptureSteps:
         from ..field.evaluate import score
 
         if len(self.heldout):
-            self.curve.append((round(float(sum(self.times)), 2), round(score(self.bundle, self.heldout)[0], 3)))
+            db = round(score(self.bundle, self.heldout)[0], 3)
+            self.curve.append((round(float(sum(self.times)), 2), db))
+            self.curve_steps.append((float(self.n), db))
 
 
 def psnr_at(curve: list[tuple[float, float]], t: float) -> float | None:

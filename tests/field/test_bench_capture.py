@@ -16,3 +16,21 @@ def test_psnr_before_the_first_point_is_unknown_and_after_the_last_is_held():
 
 def test_empty_curve_has_no_psnr():
     assert psnr_at([], 1.0) is None
+
+
+def test_capture_bench_reports_psnr_against_steps(box_dir, monkeypatch):
+    """The capture bench (on the box's dataset, at its smoke size) gives each field's held-out
+    PSNR after the steps both ran, as well as after the time both had: the one a loaded machine
+    does not move."""
+    from geoweather.bench.field import CAPTURE_ENV, bench_capture
+    from geoweather.bench.registry import BenchContext
+
+    monkeypatch.setenv(CAPTURE_ENV, str(box_dir))
+    rows = {r.name: r for r in bench_capture(BenchContext.smoke())}
+    for k in ("preset", "grid"):
+        row = rows[f"field-capture/{k}_psnr_steps"]
+        steps = row.extra["steps"]
+        assert row.time_s == steps and row.extra["curve_step_db"][-1][0] == steps
+        assert row.error == pytest.approx(row.extra["curve_step_db"][-1][1])
+        assert row.extra["samples_per_step"] > 0
+        assert f"field-capture/{k}_psnr" in rows
