@@ -13,13 +13,10 @@ import numpy as np
 from ..cameras import Camera, CameraPath, orbit_camera_path, ORBIT_SPEED_DEG_S
 from ..contracts import Appearance
 from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
-from ..geometry.scene_frame import SceneFrame, estimate_scene_frame, sample_surface
+from ..geometry.scene_frame import FRAME_SAMPLES, SceneFrame, estimate_scene_frame, surface_samples
 from ..rays import RayCaster
 from .sky import Sky
 
-# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
-# a floor holding 5% of the area, few enough to take ~0.1 s.
-FRAME_SAMPLES = 20000
 
 
 @dataclass(eq=False)
@@ -73,6 +70,26 @@ class Scene:
         """What z = 0 is: "floor" (a fitted or built ground), or "lowest_surface" where the scene
         has no ground below its cameras (a flood's level is then relative to that surface)."""
         return "lowest_surface" if self.frame.ground.method == "lowest_surface" else "floor"
+
+    @property
+    def scale_is_assumed(self) -> bool:
+        """Whether the metres of the scene frame rest on an assumption about the capture (a camera
+        height, a distance to the subject, an extent: `SceneFrame.scale_est`), not on a given or
+        measured scale: physical defaults in metres (a fog's 120 m visibility) then mean nothing."""
+        return self.frame.scale_est.method in ASSUMED_SCALES
+
+    @cached_property
+    def view_distance_m(self) -> float | None:
+        """Median distance (metres) from the scene's own cameras (its default path, up to 16 of
+        them) to the surface along their optical axes; None where no axis meets the mesh."""
+        if self.n_faces == 0:
+            return None
+        cams = self.overview_cameras(16, width=16, height=16)
+        o = np.array([c.origin for c in cams], np.float32)
+        d = np.array([c.forward for c in cams], np.float32)
+        t = np.asarray(self.caster.intersect(o, d).t, np.float64)
+        t = t[np.isfinite(t)]
+        return float(np.median(t)) if len(t) else None
 
     @property
     def n_faces(self) -> int:
@@ -130,6 +147,10 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
     return path.sample(n, fps=fps, t0=t0, width=width, height=height)
 
 
+ASSUMED_SCALES = ("camera_height", "object_distance", "assumed_extent")
+"""`SceneFrame.scale_est` methods whose metres rest on an assumption (`geometry.scene_frame`)."""
+
+
 def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray | None = None, *,
                  cameras_c2w: np.ndarray | None = None, up="auto", metres_per_unit: float | None = None,
                  depth_scale=None, where: str = "scene", backend: str = "auto", seed: int = 0,
@@ -145,14 +166,10 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
     rng = np.random.default_rng([int(seed), 0x5CE4E])
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64).reshape(-1, 3)
-    pts, fid = sample_surface(v, f, FRAME_SAMPLES, rng) if len(f) else (np.zeros((0, 3)), np.zeros(0, np.int64))
-    normals = ground = None
-    if len(pts):
-        tri = v[f[fid]]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-        if face_labels is not None:
-            ground = np.isin(np.asarray(face_labels)[fid], [LABELS[k] for k in GROUND_LABELS])
+    pts, normals, fid = surface_samples(v, f, FRAME_SAMPLES, rng)
+    ground = None
+    if len(pts) and face_labels is not None:
+        ground = np.isin(np.asarray(face_labels)[fid], [LABELS[k] for k in GROUND_LABELS])
     if cameras_c2w is not None and len(cameras_c2w) and caster is None and len(f):
         caster = RayCaster(np.asarray(v, np.float32), f, backend=backend)
     frame = estimate_scene_frame(pts, normals, cameras_c2w=cameras_c2w, ground_mask=ground, caster=caster, up=up,

@@ -14,7 +14,8 @@ turning to the fog colour at any density, as an infinite medium does.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import sys
+from dataclasses import dataclass, replace
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -36,6 +37,14 @@ from ..base import Medium, WeatherConfig, WeatherLayer, register
 SMOG_COLOR = (0.58, 0.52, 0.42)
 """ClimateNeRF's smog: a brownish-grey haze, denser than fog (its supp. §1.4 colours the medium)."""
 SMOG_VISIBILITY_M = 60.0
+DEFAULT_VISIBILITY_M = 120.0
+"""Visibility of a fog given neither visibility_m nor density_per_m, on a scene whose metres are
+known (a given or measured scale, the built-in scenes)."""
+VISIBILITY_VIEW_DISTANCES = 6.0
+"""... and on a scene whose metres rest on an assumption (a capture in arbitrary units:
+`Scene.scale_is_assumed`), this many times the distance its cameras see it from
+(`Scene.view_distance_m`): the subject keeps exp(-3.912 / 6) = 52 % of its contrast, as the
+street does at 120 m seen from ~20 m. A 120 m fog over a 1 m fox head is clear air."""
 DEFAULT_LAYER_DEPTH_M = 200.0
 """Default depth of a homogeneous fog layer above its base height (radiation fog: ~100-300 m)."""
 
@@ -48,7 +57,10 @@ class Fog(WeatherConfig):
     name: ClassVar[str] = "fog"
 
     visibility_m: float | None = None
-    """Meteorological optical range in metres (sigma = 3.912 / V). Default 120 m if neither is set."""
+    """Meteorological optical range in metres (sigma = 3.912 / V). If neither is set: 120 m
+    (`DEFAULT_VISIBILITY_M`), or on a scene whose scale is assumed, `VISIBILITY_VIEW_DISTANCES`
+    times the distance its cameras see it from (chosen in `prepare`, said on stderr and in the
+    layer's `describe`)."""
     density_per_m: float | None = None
     """Extinction coefficient sigma in 1/m at `base_height_m` (0 disables the fog)."""
     color: tuple[float, float, float] = (0.8, 0.8, 0.85)
@@ -71,7 +83,8 @@ class Fog(WeatherConfig):
         if self.density_per_m is not None:
             check_positive("fog.density_per_m", self.density_per_m, allow_zero=True)
         if self.visibility_m is None and self.density_per_m is None:
-            set_frozen(self, "visibility_m", 120.0)
+            set_frozen(self, "visibility_m", DEFAULT_VISIBILITY_M)
+            set_frozen(self, "_default_visibility", DEFAULT_VISIBILITY_M)  # not a field: `prepare` may size it to the scene
         set_frozen(self, "color", check_color("fog.color", self.color))
         if self.height_falloff_m is not None:
             check_positive("fog.height_falloff_m", self.height_falloff_m)
@@ -98,6 +111,16 @@ class Fog(WeatherConfig):
         return cls(visibility_m=visibility_m, color=kw.pop("color", SMOG_COLOR), **kw)
 
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FogLayer":
+        default = getattr(self, "_default_visibility", None)
+        if default is not None and getattr(scene, "scale_is_assumed", False):
+            dist = getattr(scene, "view_distance_m", None)
+            if dist is not None and dist > 0:
+                k = VISIBILITY_VIEW_DISTANCES * default / DEFAULT_VISIBILITY_M
+                v = k * float(dist)
+                note = (f"{v:.3g} m, {k:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
+                        f"assumed, so the {default:g} m default means nothing there; give visibility_m to choose)")
+                print(f"{self.name}: visibility {note}", file=sys.stderr, flush=True)
+                return FogLayer(replace(self, visibility_m=v), visibility_from=note)
         return FogLayer(self)
 
 
@@ -112,6 +135,7 @@ class Smog(Fog):
     def __post_init__(self) -> None:
         if self.visibility_m is None and self.density_per_m is None:
             set_frozen(self, "visibility_m", SMOG_VISIBILITY_M)
+            set_frozen(self, "_default_visibility", SMOG_VISIBILITY_M)
         super().__post_init__()
 
 
@@ -157,10 +181,15 @@ class FogMedium(Medium):
 
 
 class FogLayer(WeatherLayer):
-    def __init__(self, config: Fog):
+    def __init__(self, config: Fog, *, visibility_from: str | None = None):
         self.config = config
         self.name = config.name
         self.medium = FogMedium(config)
+        self.visibility_from = visibility_from
+        """How the visibility was chosen, where the scene chose it (`Fog.prepare`)."""
 
     def describe(self):
-        return {"sigma_per_m": self.medium.sigma, "visibility_m": KOSCHMIEDER / self.medium.sigma if self.medium.sigma else None}
+        d = {"sigma_per_m": self.medium.sigma, "visibility_m": KOSCHMIEDER / self.medium.sigma if self.medium.sigma else None}
+        if self.visibility_from is not None:
+            d["visibility_from"] = self.visibility_from
+        return d
