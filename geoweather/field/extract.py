@@ -50,9 +50,17 @@ class ExtractConfig:
     crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
     (a one-voxel slab half opaque) without cameras."""
     min_component_area_m2: float = 0.5
-    """Connected components smaller than this many square metres are floaters and are removed
-    (`extract_mesh` converts it into the field's units by the scene's metres per unit: on the fox,
-    ~0.5 m a unit, the 0.5 read as square units removed every part under 0.125 m^2)."""
+    """Connected components smaller than this many square metres (and than `min_component_share`
+    of the mesh) are floaters and are removed; `extract_mesh` turns it into the field's units by
+    the scene's metres per unit."""
+    min_component_share: float = 0.002
+    """... a component is a floater only below this share of the whole mesh's area, too: 0.5 m^2
+    suits a street (0.002 of its ~19,000 m^2 is 39 m^2, so the cap changes nothing there), but a
+    capture of a head on a wall is ~12 m^2 in all at its assumed 0.79 m a unit, and its fur breaks
+    into pieces of that size. Measured on the quiet 15-minute fox (42 views fused; share of the
+    field-opaque pixels of 4 training views the mesh misses): 1.2 % before cleaning, 3.9 % after
+    removing parts under 0.5 square units, 8.9 % under 0.81 (0.5 m^2 converted), 2.4 % under this
+    cap (0.04). 1: no cap (no part is more than the whole)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -104,6 +112,8 @@ class ExtractConfig:
         if self.level_per_m is not None:
             check_positive("extract.level_per_m", self.level_per_m)
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
+        if not 0 <= self.min_component_share <= 1:
+            raise ConfigError(f"extract.min_component_share: must be in [0, 1], got {self.min_component_share}")
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
         if self.views is not None and int(self.views) < 1:
@@ -200,6 +210,12 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float)
     area = np.bincount(comp, weights=mesh.area_faces)
     keep = area[comp] >= min_area
     return _compact(vertices, faces[keep])
+
+
+def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Total area of a mesh, in its own square units."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -585,7 +601,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is None:
         metres_per_unit, how = metres_per_unit_of(v, f, cameras)
     stats["metres_per_unit"] = {"value": metres_per_unit, "how": how}
-    min_area = config.min_component_area_m2 / metres_per_unit**2
+    min_area = min(config.min_component_area_m2 / metres_per_unit**2, config.min_component_share * mesh_area(v, f))
     stats["min_component_area"] = min_area  # the field's square units
     v, f = remove_floaters(v, f, min_area=min_area)
     stats["faces_clean"] = len(f)

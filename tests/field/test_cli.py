@@ -84,18 +84,24 @@ def test_extract_time_limit_still_fuses_min_views(box_run):
 def test_floater_area_is_read_in_square_metres(box_run):
     """extract.min_component_area_m2 is square metres, turned into the field's units by its scale:
     the same field at 1 m a unit keeps its box and ground, at 1 mm a unit (0.5 m^2 is then 5e5
-    square units) every part is a floater."""
+    square units) every part is a floater, unless the share cap keeps what holds most of the area."""
+    from dataclasses import replace
+
     from geoweather.cameras import Camera
     from geoweather.field.extract import ExtractConfig, extract_mesh
     from geoweather.field.train import load_run
 
     bundle, info, _ = load_run(box_run[0])
     cams = [Camera(**info["cameras"][i]) for i in info["train"]]
-    cfg = ExtractConfig(max_resolution=48, views=6)
+    cfg = ExtractConfig(max_resolution=48, views=6, min_component_share=1.0)  # no cap: the m^2 alone
     metre, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1.0)
     assert len(metre.faces) > 100 and stats["min_component_area"] == pytest.approx(0.5)
     milli, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
-    assert len(milli.faces) == 0 and stats["min_component_area"] == pytest.approx(5e5)
+    assert len(milli.faces) == 0  # (the threshold reported is capped at the whole mesh's area)
+    # The share cap: a part is a floater only below that share of the whole mesh too, so the box
+    # and its ground (nearly all of the area) stay whatever the scale says.
+    capped, stats = extract_mesh(bundle, replace(cfg, min_component_share=0.01), cameras=cams, metres_per_unit=1e-3)
+    assert len(capped.faces) > 0.9 * len(metre.faces) and stats["min_component_area"] < 1.0
 
 
 def test_extraction_reports_each_phase(box_run):
