@@ -95,7 +95,9 @@ class ExtractConfig:
     min_side_px: int = 96
     """'tsdf': the view shrink under `max_seconds` stops at this many pixels on a view's shorter
     side (a view already smaller keeps its size): a depth map of a few pixels fuses a blur. At 96
-    on the fox (540 x 960 views, 0.006-unit voxels at 1.5 units) a pixel spans about 3 voxels."""
+    on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
+    spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
+    them at that floor, in its 45 s."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
