@@ -102,6 +102,9 @@ class VoxelConfig:
     """... or from this share of the schedule on (`train.schedule_fraction`: of the steps, or of
     the time budget when that runs out first), whichever comes first: a budget that ends before
     `prune_from_step` (a loaded 15-minute fox made 137 steps) still prunes, after a fifth of it.
+    Measured at a fixed 150 steps (fox, downscale 8, --model grid; steps and samples do not
+    depend on load): pruning from step 30 (0.2) gave 20.21 dB held-out, 98.9 samples a ray at the
+    end and 61 % of the cells occupied, against 19.80 dB, 155.3 and 97 % unpruned (from step 150).
     1: by the step alone."""
     prune_keep: float = 0.05
     """Pruning keeps at least this share of the visible cells, the densest (ties kept): a field
