@@ -667,22 +667,41 @@ def set_learning_rate(opt, lr: float) -> None:
         g["lr"] = lr * g.get("lr_scale", 1.0)
 
 
-def prune_due(config: VoxelConfig, step: int, done: float) -> bool:
+def predicted_steps(config: TrainConfig, step: int, train_s: float) -> float:
+    """The step the schedule is predicted to end at: `config.steps`, or where the time budget runs
+    out at the rate the run has had so far (`step / train_s`), whichever is first; inf with
+    neither known (no budget, or no step timed yet)."""
+    ends = float("inf") if config.steps is None else float(config.steps)
+    if config.max_minutes is not None and step > 0 and train_s > 0:
+        ends = min(ends, step + (60.0 * config.max_minutes - train_s) * step / train_s)
+    return ends
+
+
+def prune_due(config: VoxelConfig, step: int, done: float, *, ends: float = float("inf"),
+              started: bool = False) -> bool:
     """Whether a voxel field prunes before `step` with `done` of its schedule behind it (in
-    [0, 1], `schedule_fraction`): from `prune_from_step` or `prune_from_share`, the first reached."""
-    return step >= config.prune_from_step or done >= config.prune_from_share
+    [0, 1], `schedule_fraction`), its schedule predicted to end at step `ends`
+    (`predicted_steps`): from `prune_from_step`; from `prune_from_share` of it (never before
+    `prune_min_step`) only when `ends` comes before `prune_from_step`; always once the run has
+    `started` pruning (a resumed, extended run keeps its occupancy moving)."""
+    if started or step >= config.prune_from_step:
+        return True
+    return ends < config.prune_from_step and step >= config.prune_min_step and done >= config.prune_from_share
 
 
 def update_occupancy(bundle: FieldBundle, config: TrainConfig, step: int, generator: torch.Generator, *,
-                     done: float = 0.0) -> None:
-    """The occupancy update before `step`, `done` of the schedule behind it: the voxel field's
-    exact bound (once `prune_due`), or the hash field's sampled measurement."""
+                     done: float = 0.0, ends: float = float("inf"), started: bool = False) -> bool:
+    """The occupancy update before `step`, `done` of the schedule behind it and its end predicted
+    at step `ends`: the voxel field's exact bound (once `prune_due`; `started`: it has pruned
+    before), or the hash field's sampled measurement. True when a voxel field pruned."""
     f = bundle.field
     if isinstance(f, VoxelField):
-        if prune_due(f.config, step, done):
+        if prune_due(f.config, step, done, ends=ends, started=started):
             bundle.occupancy.set_bound(f.occupancy_bound(bundle.occupancy.resolution), f.prune_threshold(), f.config.prune_keep)
-    else:
-        bundle.occupancy.update(f.density, n_cells=config.occupancy_cells, generator=generator)
+            return True
+        return False
+    bundle.occupancy.update(f.density, n_cells=config.occupancy_cells, generator=generator)
+    return False
 
 
 def upsample_due(bundle: FieldBundle, opt, step: int) -> bool:
@@ -864,6 +883,7 @@ def train(
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
     prepass = bool(ckpt.get("prepass", False)) if ckpt else False  # the next step's early-termination pre-pass
     schedule = Schedule(**ckpt["schedule"]) if ckpt and "schedule" in ckpt else Schedule()
+    pruned_from = ckpt.get("pruned_from") if ckpt else None  # the step a voxel field first pruned at
     if extend_minutes is not None:
         check_positive("--minutes", extend_minutes)
         if resuming:
@@ -924,7 +944,7 @@ def train(
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
                                     "step": step, "train_seconds": train_s, "history": history, "prepass": prepass,
-                                    "schedule": {"step": schedule.step, "train_s": schedule.train_s, "lr": schedule.lr}})
+                                    "pruned_from": pruned_from, "schedule": {"step": schedule.step, "train_s": schedule.train_s, "lr": schedule.lr}})
 
     warm_up(bundle, bank, config)
     setup_s = time.perf_counter() - t_setup
@@ -966,13 +986,15 @@ def train(
     try:
         while not schedule_done() and (until_step is None or step < until_step):
             t0 = time.perf_counter()
-            done = schedule_fraction(config, step, train_s)  # of the whole run (an extension only adds to it)
-            if upsample_due(bundle, opt, step):
-                update_occupancy(bundle, config, step, gen, done=done)
-                if progress:
+            moved = upsample_due(bundle, opt, step)
+            if moved or occupancy_due(step, config.occupancy_every):
+                # An extension lowers `done` (a longer budget): `pruned_from` keeps a run that has
+                # pruned pruning, so its occupancy does not freeze where the last prune left it.
+                if update_occupancy(bundle, config, step, gen, done=schedule_fraction(config, step, train_s),
+                                    ends=predicted_steps(config, step, train_s), started=pruned_from is not None):
+                    pruned_from = step if pruned_from is None else pruned_from
+                if moved and progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  voxel grid -> {'x'.join(map(str, bundle.field.shape))}")
-            elif occupancy_due(step, config.occupancy_every):
-                update_occupancy(bundle, config, step, gen, done=done)
             set_learning_rate(opt, learning_rate(config, step, train_s, schedule))
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
             loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass)

@@ -99,13 +99,19 @@ class VoxelConfig:
     (the density had not risen: the rate was the limit); from 150 at 50x, 85 % of the cells kept at
     step 151 and 18.0 dB in the same 2 minutes (loaded). Not measured apart at 50x."""
     prune_from_share: float = 0.2
-    """... or from this share of the schedule on (`train.schedule_fraction`: of the steps, or of
-    the time budget when that runs out first), whichever comes first: a budget that ends before
-    `prune_from_step` (a loaded 15-minute fox made 137 steps) still prunes, after a fifth of it.
-    Measured at a fixed 150 steps (fox, downscale 8, --model grid; steps and samples do not
-    depend on load): pruning from step 30 (0.2) gave 20.21 dB held-out, 98.9 samples a ray at the
-    end and 61 % of the cells occupied, against 19.80 dB, 155.3 and 97 % unpruned (from step 150).
-    1: by the step alone."""
+    """... or, only on a run whose schedule is predicted to end before `prune_from_step`
+    (`train.predicted_steps`: its steps, or its time budget at the rate it runs; a loaded
+    15-minute fox made 137 steps and pruned never), from this share of the schedule on
+    (`train.schedule_fraction`), and not before `prune_min_step`. A run that reaches
+    `prune_from_step` keeps pruning from there: its first prune does not move. Measured at a fixed
+    150 steps (fox, downscale 8, --model grid; steps and samples do not depend on load): pruning
+    from step 30 (0.2) gave 20.21 dB held-out, 98.9 samples a ray at the end and 61 % of the cells
+    occupied, against 19.80 dB, 155.3 and 97 % unpruned (from step 150). 1: by the step alone."""
+    prune_min_step: int = 48
+    """The share rule never prunes before this step: pruning at step 32 (3 fox views, grid rate
+    10x) left the field at 4 % opacity (`prune_from_step`); 48 is the first occupancy update
+    (`occupancy_every` 16) after it. At the current rate step 30 was measured harmless (above),
+    so this floor is on the safe side; the steps between 32 and 48 were not measured apart."""
     prune_keep: float = 0.05
     """Pruning keeps at least this share of the visible cells, the densest (ties kept): a field
     that has not yet raised any density above `prune_alpha` is not emptied for good (an 8-minute
@@ -129,8 +135,8 @@ class VoxelConfig:
         for name in ("n_features", "hidden", "n_classes", "tv_vertices", "occupancy_resolution"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"voxel.{name}: must be >= 1, got {getattr(self, name)}")
-        if self.embedding_dim < 0 or self.prune_from_step < 0:
-            raise ConfigError("voxel.embedding_dim, voxel.prune_from_step: must be >= 0")
+        if self.embedding_dim < 0 or self.prune_from_step < 0 or self.prune_min_step < 0:
+            raise ConfigError("voxel.embedding_dim, voxel.prune_from_step, voxel.prune_min_step: must be >= 0")
         if not 0 < self.prune_from_share <= 1:
             raise ConfigError(f"voxel.prune_from_share: must be in (0, 1], got {self.prune_from_share}")
         if not 0 <= self.prune_keep < 1:

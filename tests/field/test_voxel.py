@@ -193,23 +193,62 @@ def test_constant_colour_psnr_is_that_of_the_mean_and_nan_without_pixels():
 
 
 def test_pruning_starts_at_a_share_of_a_budget_that_ends_before_prune_from_step():
-    """A budget of fewer steps than prune_from_step (a loaded 15-minute fox made 137 of 150)
-    prunes once prune_from_share of it is done; before that, and with neither reached, it does
-    not. A grid opaque in one half only is then pruned to about that half."""
+    """A budget predicted to end before prune_from_step (a loaded 15-minute fox made 137 of 150)
+    prunes once prune_from_share of it is done, not before prune_min_step; before that, and
+    with neither reached, it does not. A grid opaque in one half only is then pruned to about that half."""
     from geoweather.field.train import build_bundle, prune_due, update_occupancy, with_model
     from tests.field.conftest import BOX_CONFIG
 
-    cfg = replace(SMALL, prune_from_step=150, prune_from_share=0.2)
-    assert not prune_due(cfg, 10, 0.19) and prune_due(cfg, 10, 0.2) and prune_due(cfg, 150, 0.0)
-    assert not prune_due(replace(cfg, prune_from_share=1.0), 149, 0.99)
+    cfg = replace(SMALL, prune_from_step=150, prune_from_share=0.2, prune_min_step=8)
+    assert not prune_due(cfg, 10, 0.19, ends=137) and prune_due(cfg, 10, 0.2, ends=137) and prune_due(cfg, 150, 0.0)
+    assert not prune_due(cfg, 7, 0.5, ends=137)  # the measured floor
+    assert not prune_due(replace(cfg, prune_from_share=1.0), 149, 0.99, ends=137)
     train_cfg = replace(with_model(BOX_CONFIG, "grid"), voxel=cfg)
     bundle = build_bundle(train_cfg, AABB, 3)
     f, occ = bundle.field, bundle.occupancy
     with torch.no_grad():  # raw density 0 (nearly transparent) but one half along x made opaque
         f.density_grid.view(*f.shape, -1)[: f.shape[0] // 2] = 20.0
     before = occ.mask.clone()
-    update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.1)
+    assert not update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.1, ends=137)
     assert torch.equal(occ.mask, before)
-    update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.25)
+    assert update_occupancy(bundle, train_cfg, 10, torch.Generator(), done=0.25, ends=137)
     kept = float(occ.mask[occ.visible].float().mean())
     assert float(before[occ.visible].float().mean()) == 1.0 and 0.3 < kept < 0.8
+
+
+def test_a_normal_run_prunes_from_prune_from_step_whatever_share_of_it_is_done():
+    """A run predicted to reach prune_from_step (the quiet 1.5-minute fox's 269 steps, --steps
+    300) prunes from that step, as before the share rule: the share moves only short runs."""
+    from geoweather.field.train import TrainConfig, predicted_steps, prune_due
+
+    cfg = replace(SMALL, prune_from_step=150, prune_from_share=0.2, prune_min_step=48)
+    assert not prune_due(cfg, 64, 0.43, ends=269) and not prune_due(cfg, 64, 0.21, ends=300)
+    assert prune_due(cfg, 150, 0.56, ends=269)
+    assert not prune_due(cfg, 32, 0.23, ends=137) and prune_due(cfg, 48, 0.35, ends=137)
+    # 137 steps in 15 min: 30 steps in the first 197 s; 300 steps given; neither known yet.
+    assert predicted_steps(TrainConfig(steps=None, max_minutes=15.0), 30, 197.0) == pytest.approx(137, abs=0.5)
+    assert predicted_steps(TrainConfig(steps=300, max_minutes=None), 30, 1.0) == 300
+    assert predicted_steps(TrainConfig(steps=None, max_minutes=15.0), 0, 0.0) == float("inf")
+
+
+def test_a_resumed_extended_run_that_has_pruned_keeps_pruning(box, tmp_path, monkeypatch):
+    """A short grid run prunes by the share; resumed with a longer schedule (which lowers the
+    share done and is no longer predicted to end before prune_from_step) it still prunes at every
+    occupancy update: the step it started at is in the checkpoint, so its mask does not freeze."""
+    from geoweather.field.model import OccupancyGrid
+    from geoweather.field.checkpoint import CHECKPOINT_NAME, load_checkpoint
+    from geoweather.field.train import train, with_model
+    from tests.field.conftest import BOX_CONFIG
+
+    pruned = []
+    set_bound = OccupancyGrid.set_bound
+    monkeypatch.setattr(OccupancyGrid, "set_bound", lambda self, *a, **k: (pruned.append(1), set_bound(self, *a, **k))[1])
+    grid = with_model(BOX_CONFIG, "grid")
+    cfg = replace(grid, steps=20, voxel=replace(grid.voxel, prune_from_step=150, prune_from_share=0.2, prune_min_step=8))
+    out = tmp_path / "run"
+    train(box, out, cfg, progress=False)
+    first = load_checkpoint(out / CHECKPOINT_NAME, map_location="cpu")["pruned_from"]
+    assert first == 8 and len(pruned) == 2  # steps 8 and 16
+    pruned.clear()
+    train(box, out, cfg, resume=True, steps=400, until_step=40, progress=False)
+    assert len(pruned) == 1  # step 32: 32/400 of the schedule, predicted to end at 400 >= 150
