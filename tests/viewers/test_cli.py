@@ -76,7 +76,8 @@ def test_a_simulate_run_folder_views_with_its_scene_weather_and_cameras(tmp_path
     assert [c.to_dict() for c in src.cameras] == manifest
     # flags replace the run's weather of the same name, and add others
     merged = merged_weather(src.weather, [gw.Fog(visibility_m=90.0), gw.Smog()])
-    assert [(w.name, w.visibility_m) for w in merged] == [("fog", 90.0), ("smog", 60.0)]
+    assert [(w.name, w.visibility_m) for w in merged] == [("fog", 90.0), ("smog", None)]  # smog: the scene's default
+    assert merged[1].sigma == pytest.approx(-np.log(0.02) / 60.0)
     out = tmp_path / "run.png"
     assert main(["view", str(run), "--camera-index", "2", "--window-size", "64x24", "--render-height", "12",
                  "--screenshot", str(out)]) == 0

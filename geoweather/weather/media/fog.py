@@ -15,7 +15,7 @@ turning to the fog colour at any density, as an infinite medium does.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -57,10 +57,11 @@ class Fog(WeatherConfig):
     name: ClassVar[str] = "fog"
 
     visibility_m: float | None = None
-    """Meteorological optical range in metres (sigma = 3.912 / V). If neither is set: 120 m
-    (`DEFAULT_VISIBILITY_M`), or on a scene whose scale is assumed, `VISIBILITY_VIEW_DISTANCES`
-    times the distance its cameras see it from (chosen in `prepare`, said on stderr and in the
-    layer's `describe`)."""
+    """Meteorological optical range in metres (sigma = 3.912 / V). None, and no density: the
+    scene chooses, in `prepare` (`default_visibility`): 120 m (`DEFAULT_VISIBILITY_M`), or on a
+    scene whose scale is assumed, `VISIBILITY_VIEW_DISTANCES` times the distance its cameras see
+    it from, said on stderr and in the layer's `describe`. The config keeps None, so a saved
+    config (and the run's fingerprint) records the choice as the scene's, not as 120 m."""
     density_per_m: float | None = None
     """Extinction coefficient sigma in 1/m at `base_height_m` (0 disables the fog)."""
     color: tuple[float, float, float] = (0.8, 0.8, 0.85)
@@ -82,9 +83,6 @@ class Fog(WeatherConfig):
             check_positive("fog.visibility_m", self.visibility_m)
         if self.density_per_m is not None:
             check_positive("fog.density_per_m", self.density_per_m, allow_zero=True)
-        if self.visibility_m is None and self.density_per_m is None:
-            set_frozen(self, "visibility_m", DEFAULT_VISIBILITY_M)
-            set_frozen(self, "_default_visibility", DEFAULT_VISIBILITY_M)  # not a field: `prepare` may size it to the scene
         set_frozen(self, "color", check_color("fog.color", self.color))
         if self.height_falloff_m is not None:
             check_positive("fog.height_falloff_m", self.height_falloff_m)
@@ -98,51 +96,61 @@ class Fog(WeatherConfig):
         if isinstance(far, bool) or not isinstance(far, (int, float)) or not far > 0:  # nan fails > 0
             raise ConfigError(f"fog.clear_beyond_m: expected a number > 0 (inf: unbounded), got {far!r}")
 
+    metric_visibility_m: ClassVar[float] = DEFAULT_VISIBILITY_M
+    """The visibility of a config that gives none, on a scene of known scale."""
+
     @property
     def sigma(self) -> float:
-        """Extinction coefficient [1/m] at the base height."""
+        """Extinction coefficient [1/m] at the base height (with neither given: at the metric
+        default, `metric_visibility_m`; `prepare` may choose another for the scene)."""
         if self.density_per_m is not None:
             return float(self.density_per_m)
-        return sigma_from_visibility(float(self.visibility_m))
+        return sigma_from_visibility(float(self.metric_visibility_m if self.visibility_m is None else self.visibility_m))
 
     @classmethod
     def smog(cls, visibility_m: float = SMOG_VISIBILITY_M, **kw) -> "Fog":
         """ClimateNeRF's smog: a coloured, denser medium."""
         return cls(visibility_m=visibility_m, color=kw.pop("color", SMOG_COLOR), **kw)
 
+    def default_visibility(self, scene: SceneView) -> tuple[float, str]:
+        """(visibility in metres, how it was chosen) for a config that gives neither visibility
+        nor density: `metric_visibility_m` on a scene of known scale (or one whose cameras see no
+        surface), else `VISIBILITY_VIEW_DISTANCES` x its view distance (in Smog's ratio to Fog)."""
+        metric = float(self.metric_visibility_m)
+        if not getattr(scene, "scale_is_assumed", False):
+            return metric, f"{metric:g} m, the default on a scene of known scale"
+        dist = getattr(scene, "view_distance_m", None)
+        if dist is None or not dist > 0:
+            return metric, (f"{metric:g} m, the default: the scene's metres are assumed but its cameras see no surface to "
+                            f"size the fog to (give visibility_m to choose)")
+        k = VISIBILITY_VIEW_DISTANCES * metric / DEFAULT_VISIBILITY_M
+        return k * float(dist), (f"{k * float(dist):.3g} m, {k:g} x the {dist:.3g} m its cameras see it from (the scene's "
+                                 f"metres are assumed, so the {metric:g} m default means nothing there; give visibility_m to choose)")
+
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FogLayer":
-        default = getattr(self, "_default_visibility", None)
-        if default is not None and getattr(scene, "scale_is_assumed", False):
-            dist = getattr(scene, "view_distance_m", None)
-            if dist is not None and dist > 0:
-                k = VISIBILITY_VIEW_DISTANCES * default / DEFAULT_VISIBILITY_M
-                v = k * float(dist)
-                note = (f"{v:.3g} m, {k:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
-                        f"assumed, so the {default:g} m default means nothing there; give visibility_m to choose)")
-                print(f"{self.name}: visibility {note}", file=sys.stderr, flush=True)
-                return FogLayer(replace(self, visibility_m=v), visibility_from=note)
-        return FogLayer(self)
+        if self.visibility_m is not None or self.density_per_m is not None:
+            return FogLayer(self)
+        v, note = self.default_visibility(scene)
+        if getattr(scene, "scale_is_assumed", False):
+            print(f"geoweather: {self.name}: visibility {note}", file=sys.stderr, flush=True)
+        return FogLayer(self, visibility_m=v, visibility_from=note)
 
 
 @register
 @dataclass(frozen=True)
 class Smog(Fog):
-    """Fog with ClimateNeRF's smog defaults: brownish, 60 m visibility."""
+    """Fog with ClimateNeRF's smog defaults: brownish, 60 m visibility (on a scene of known scale)."""
 
     name: ClassVar[str] = "smog"
+    metric_visibility_m: ClassVar[float] = SMOG_VISIBILITY_M
     color: tuple[float, float, float] = SMOG_COLOR
-
-    def __post_init__(self) -> None:
-        if self.visibility_m is None and self.density_per_m is None:
-            set_frozen(self, "visibility_m", SMOG_VISIBILITY_M)
-            set_frozen(self, "_default_visibility", SMOG_VISIBILITY_M)
-        super().__post_init__()
 
 
 class FogMedium(Medium):
-    def __init__(self, config: Fog):
+    def __init__(self, config: Fog, *, visibility_m: float | None = None):
+        """`visibility_m`: the one the scene chose for a config that gives none (`Fog.prepare`)."""
         self.config = config
-        self.sigma = config.sigma
+        self.sigma = config.sigma if visibility_m is None else sigma_from_visibility(float(visibility_m))
         self.color = np.asarray(config.color, np.float32)
 
     def optical_depth(self, origins, dirs, dist):
@@ -181,10 +189,10 @@ class FogMedium(Medium):
 
 
 class FogLayer(WeatherLayer):
-    def __init__(self, config: Fog, *, visibility_from: str | None = None):
+    def __init__(self, config: Fog, *, visibility_m: float | None = None, visibility_from: str | None = None):
         self.config = config
         self.name = config.name
-        self.medium = FogMedium(config)
+        self.medium = FogMedium(config, visibility_m=visibility_m)
         self.visibility_from = visibility_from
         """How the visibility was chosen, where the scene chose it (`Fog.prepare`)."""
 

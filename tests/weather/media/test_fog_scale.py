@@ -41,15 +41,16 @@ def test_smog_keeps_its_ratio_to_fog_on_an_assumed_scale():
 def test_known_scale_keeps_the_metric_default(method):
     layer = Fog().prepare(wall_scene(method), [])
     assert layer.describe()["visibility_m"] == pytest.approx(DEFAULT_VISIBILITY_M)
-    assert "visibility_from" not in layer.describe()
+    assert "known scale" in layer.describe()["visibility_from"]
 
 
 def test_given_visibility_or_density_is_kept_on_an_assumed_scale():
     scene = wall_scene("object_distance")
     assert Fog(visibility_m=50.0).prepare(scene, []).describe()["visibility_m"] == pytest.approx(50.0)
     assert Fog(density_per_m=0.1).prepare(scene, []).describe()["sigma_per_m"] == pytest.approx(0.1)
-    # A copy with the visibility written out (as a saved config reads back) is a given visibility.
-    assert replace(Fog(), color=(1.0, 1.0, 1.0)).prepare(scene, []).describe()["visibility_m"] == pytest.approx(120.0)
+    # A copy keeps the default as the scene's choice (the config holds None, not 120 m).
+    assert replace(Fog(), color=(1.0, 1.0, 1.0)).prepare(scene, []).describe()["visibility_m"] == pytest.approx(
+        VISIBILITY_VIEW_DISTANCES * 2.0, rel=1e-5)
 
 
 def test_no_surface_in_view_keeps_the_metric_default():
@@ -59,3 +60,36 @@ def test_no_surface_in_view_keeps_the_metric_default():
     scene.camera_path = lambda n, w, h: away
     assert scene.view_distance_m is None
     assert Fog().prepare(scene, []).describe()["visibility_m"] == pytest.approx(DEFAULT_VISIBILITY_M)
+
+
+def test_the_scene_relative_default_is_in_the_config_not_a_hidden_attribute():
+    """Fog() holds visibility_m None (the scene chooses at prepare), so it differs from an explicit
+    120 m in equality, in the saved config and in the run's fingerprint; the saved config read
+    back chooses the same visibility on the same scene; the medium renders what describe says."""
+    from geoweather.api import weather_to_dict
+    from geoweather.io.outputs import fingerprint
+    from geoweather.physics.media import KOSCHMIEDER
+
+    assert Fog() != Fog(visibility_m=120.0) and Fog().visibility_m is None and Smog().visibility_m is None
+    saved = weather_to_dict(Fog())
+    assert saved["visibility_m"] is None
+    assert fingerprint(saved) != fingerprint(weather_to_dict(Fog(visibility_m=120.0)))
+    scene = wall_scene("object_distance", distance=2.0)
+    again = Fog(**{k: v for k, v in saved.items() if k != "type"})
+    layer = again.prepare(scene, [])
+    assert layer.describe()["visibility_m"] == pytest.approx(Fog().prepare(scene, []).describe()["visibility_m"])
+    assert layer.medium.sigma == pytest.approx(KOSCHMIEDER / (VISIBILITY_VIEW_DISTANCES * 2.0), rel=1e-5)
+    assert not hasattr(Fog(), "_default_visibility")
+
+
+def test_a_worker_sizes_the_default_fog_as_the_driver_does():
+    """The frame job drops the scene's camera path; the view distance measured from it travels
+    with the scene, so a worker preparing its own fog gets the driver's visibility (not one from
+    the orbit of the bounds: 8.77 m against 12 m on this wall before)."""
+    from geoweather.distribute.job import FrameJob, dumps_job, loads_job
+
+    scene = wall_scene("object_distance", distance=2.0)
+    job = loads_job(dumps_job(FrameJob(scene=scene, weather=(Fog(),), cameras=[], times=[], velocities=[])))
+    assert job.scene.camera_path is None
+    v = [Fog().prepare(s, []).describe()["visibility_m"] for s in (scene, job.scene)]
+    assert v[1] == pytest.approx(v[0]) and v[0] == pytest.approx(VISIBILITY_VIEW_DISTANCES * 2.0, rel=1e-5)
