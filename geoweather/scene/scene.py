@@ -91,6 +91,14 @@ class Scene:
         t = t[np.isfinite(t)]
         return float(np.median(t)) if len(t) else None
 
+    def __getstate__(self) -> dict:
+        """Pickled with `view_distance_m` measured where the scene's cameras are: a frame job
+        leaves the camera path out (`distribute.job`), and a worker that measured it from the
+        orbit of the bounds would size the default fog differently from the driver."""
+        if self.camera_path is not None and self.scale_is_assumed:
+            self.view_distance_m  # noqa: B018 (cached into __dict__)
+        return self.__dict__.copy()
+
     @property
     def n_faces(self) -> int:
         return len(self.faces)
