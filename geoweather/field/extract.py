@@ -52,7 +52,8 @@ class ExtractConfig:
     min_component_area_m2: float = 0.5
     """Connected components smaller than this many square metres (and than `min_component_share`
     of the mesh) are floaters and are removed; `extract_mesh` turns it into the field's units by
-    the scene's metres per unit."""
+    the scene's metres per unit, where that is given or measured; on an assumed scale the share
+    alone decides (`floater_area`)."""
     min_component_share: float = 0.002
     """... a component is a floater only below this share of the whole mesh's area, too: 0.5 m^2
     suits a street (0.002 of its ~19,000 m^2 is 39 m^2, so the cap changes nothing there), but a
@@ -560,25 +561,41 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     return v, f, stats
 
 
-def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str]:
+def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str, bool]:
     """The field's unit in metres as the scene frame estimates it from the run's cameras and a
     surface (`geometry.scene_frame.estimate_scene_frame`: camera height above the floor below
     them, else distance to what they look at), before its cleaning: what turns a floater area in
-    square metres into the field's units. -> (metres per unit, how). 1 (and why) where the
-    cameras cannot say (no surface, no cameras, poses that fix no up)."""
-    from ..geometry.scene_frame import FRAME_SAMPLES, estimate_scene_frame, surface_samples
+    square metres into the field's units. -> (metres per unit, how, whether it is assumed:
+    `scene_frame.ASSUMED_SCALES`). 1 (assumed, and why) where the cameras cannot say (no
+    surface, no cameras, poses that fix no up)."""
+    from ..geometry.scene_frame import ASSUMED_SCALES, FRAME_SAMPLES, estimate_scene_frame, surface_samples
     from ..rays import RayCaster
 
     if not cameras or len(faces) == 0:
-        return 1.0, "assumed: 1 unit = 1 m (no surface or no cameras to estimate the scale from)"
+        return 1.0, "assumed: 1 unit = 1 m (no surface or no cameras to estimate the scale from)", True
     pts, normals, _ = surface_samples(vertices, faces, FRAME_SAMPLES, np.random.default_rng([int(seed), 0x5CA1E]))
     caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
     try:
         frame = estimate_scene_frame(pts, normals, cameras_c2w=np.array([c.c2w for c in cameras]), caster=caster,
                                      seed=seed)
     except ConfigError as e:
-        return 1.0, f"assumed: 1 unit = 1 m ({e})"
-    return float(frame.scale), f"{frame.scale_est.method}: {frame.scale_est.note}"
+        return 1.0, f"assumed: 1 unit = 1 m ({e})", True
+    return float(frame.scale), f"{frame.scale_est.method}: {frame.scale_est.note}", frame.scale_est.method in ASSUMED_SCALES
+
+
+def floater_area(config: ExtractConfig, area: float, metres_per_unit: float, *, assumed: bool) -> tuple[float, str]:
+    """(the least area a part keeps, in the field's square units; the rule) for a mesh of `area`:
+    `min_component_area_m2` in the field's units and `min_component_share` of the mesh, the
+    smaller, where the scale is given or measured; the share alone where it is assumed, since
+    square metres through a guessed scale are no measure (cameras 50 m up, taken as 1.6 m, made
+    0.5 m^2 a threshold of 488 real m^2)."""
+    share = config.min_component_share * area
+    if assumed:
+        return share, f"share: {config.min_component_share:g} of the mesh (the scale is assumed)"
+    metric = config.min_component_area_m2 / metres_per_unit**2
+    if metric <= share:
+        return metric, f"area: {config.min_component_area_m2:g} m^2 (under {config.min_component_share:g} of the mesh)"
+    return share, f"share: {config.min_component_share:g} of the mesh (under {config.min_component_area_m2:g} m^2)"
 
 
 def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False,
@@ -599,12 +616,13 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
     v, f, stats = surface(bundle, config, cameras, progress)
     t0 = time.perf_counter()
-    how = "given"
+    how, assumed = "given", False
     if metres_per_unit is None:
-        metres_per_unit, how = metres_per_unit_of(v, f, cameras)
-    stats["metres_per_unit"] = {"value": metres_per_unit, "how": how}
-    min_area = min(config.min_component_area_m2 / metres_per_unit**2, config.min_component_share * mesh_area(v, f))
+        metres_per_unit, how, assumed = metres_per_unit_of(v, f, cameras)
+    stats["metres_per_unit"] = {"value": metres_per_unit, "how": how, "assumed": assumed}
+    min_area, rule = floater_area(config, mesh_area(v, f), metres_per_unit, assumed=assumed)
     stats["min_component_area"] = min_area  # the field's square units
+    stats["min_component_rule"] = rule
     v, f = remove_floaters(v, f, min_area=min_area)
     stats["faces_clean"] = len(f)
     inset = 0.5 * stats["voxel_m"]

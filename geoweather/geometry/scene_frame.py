@@ -67,6 +67,9 @@ COLLINEAR_REL = 1e-3
 
 # Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
 # a floor holding 5% of the area, few enough to take ~0.1 s.
+ASSUMED_SCALES = ("camera_height", "object_distance", "assumed_extent")
+"""`SceneFrame.scale_est` methods whose metres rest on an assumption (`ASSUMED_EYE_HEIGHT_M`,
+`ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or measured scale."""
 FRAME_SAMPLES = 20000
 
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}

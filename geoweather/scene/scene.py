@@ -13,7 +13,7 @@ import numpy as np
 from ..cameras import Camera, CameraPath, orbit_camera_path, ORBIT_SPEED_DEG_S
 from ..contracts import Appearance
 from ..conventions import GROUND_LABELS, LABELS, WORLD_UP
-from ..geometry.scene_frame import FRAME_SAMPLES, SceneFrame, estimate_scene_frame, surface_samples
+from ..geometry.scene_frame import ASSUMED_SCALES, FRAME_SAMPLES, SceneFrame, estimate_scene_frame, surface_samples
 from ..rays import RayCaster
 from .sky import Sky
 
@@ -153,10 +153,6 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
     if fps is None:
         return path.spread(n, width=width, height=height)
     return path.sample(n, fps=fps, t0=t0, width=width, height=height)
-
-
-ASSUMED_SCALES = ("camera_height", "object_distance", "assumed_extent")
-"""`SceneFrame.scale_est` methods whose metres rest on an assumption (`geometry.scene_frame`)."""
 
 
 def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray | None = None, *,

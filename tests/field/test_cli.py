@@ -104,6 +104,29 @@ def test_floater_area_is_read_in_square_metres(box_run):
     assert len(capped.faces) > 0.9 * len(metre.faces) and stats["min_component_area"] < 1.0
 
 
+def test_floaters_on_an_assumed_scale_are_read_by_the_share_alone(box_run):
+    """Square metres through a guessed scale are no measure (cameras 50 m up taken as 1.6 m made
+    0.5 m^2 a threshold of 488 real m^2): where the scale is assumed, the share of the mesh alone
+    decides, whatever the guess; a given or measured scale keeps the smaller of both. The box run
+    with its depth ignored (metres_per_unit=None) takes the fox's path: the scale from its cameras."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, extract_mesh, floater_area
+    from geoweather.field.train import load_run
+
+    cfg = ExtractConfig()
+    assumed = {floater_area(cfg, 100.0, mpu, assumed=True) for mpu in (0.032, 1.0, 30.0)}
+    assert len(assumed) == 1 and next(iter(assumed))[0] == pytest.approx(0.2) and "assumed" in next(iter(assumed))[1]
+    assert floater_area(cfg, 100.0, 10.0, assumed=False)[0] == pytest.approx(0.005)  # 0.5 m^2 at 10 m a unit
+    assert floater_area(cfg, 100.0, 0.032, assumed=False)[0] == pytest.approx(0.2)  # capped by the share
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    _, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, views=6), cameras=cams, metres_per_unit=None)
+    scale = stats["metres_per_unit"]
+    assert np.isfinite(scale["value"]) and scale["value"] > 0 and scale["how"].split(":")[0] in (
+        "camera_height", "object_distance", "assumed_extent", "assumed", "given", "metric_depth")
+    assert stats["min_component_rule"].startswith("share") == scale["assumed"]
+
+
 def test_extraction_reports_each_phase(box_run):
     """extract.json times each phase apart (renders, fusion, marching cubes, cleaning, decimation,
     labels, points), and the run's scale (the box dataset has metric depth: 1 m a unit)."""
