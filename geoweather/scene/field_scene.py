@@ -66,6 +66,11 @@ class FieldAppearance:
     fused_sky = False
     """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
 
+    extracted_surface = True
+    """The mesh is extracted from the field (TSDF / marching cubes): its facets turn at the voxel
+    scale, so what asks which way it faces (where snow lies: `Snow.exposure_smoothing`) reads
+    normals smoothed over a neighbourhood."""
+
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)

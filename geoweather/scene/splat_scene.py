@@ -33,6 +33,7 @@ from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS, srgb_to_linear
+from ..geometry.normals import smooth_vertex_normals  # noqa: F401 (its home before geometry/)
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
@@ -336,31 +337,6 @@ def orbit_around(box: np.ndarray) -> CameraPath:
     elev = np.radians(20)
     return orbit_camera_path(centre, radius_m=r * np.cos(elev), height_m=r * np.sin(elev),
                              angular_speed_deg_s=ORBIT_SPEED_DEG_S, fov_y_deg=50.0)
-
-
-def smooth_vertex_normals(vertices: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
-    """(V, 3) float32 unit vertex normals of a mesh: area-weighted face normals (winding
-    order), then `passes` rounds of averaging each vertex's with its 1-ring neighbours'
-    (renormalised). A vertex on no face has a zero normal."""
-    from scipy.sparse import coo_matrix
-
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64).reshape(-1, 3)
-    n = np.zeros_like(v)
-    if len(f):
-        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 x area
-        for k in range(3):
-            np.add.at(n, f[:, k], fn)
-    unit = lambda x: x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-30)  # noqa: E731
-    n = unit(n)
-    if passes > 0 and len(f):
-        i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0], np.arange(len(v))])
-        j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2], np.arange(len(v))])
-        ring = coo_matrix((np.ones(len(i)), (i, j)), shape=(len(v), len(v))).tocsr()
-        ring.data[:] = 1.0  # duplicate edges (two faces share one) count once
-        for _ in range(int(passes)):
-            n = unit(ring @ n)
-    return n.astype(np.float32)
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from ...rays import Hits, spawn_ray
 from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
-from .snow_cover import SnowCover, build_cover, fall_direction, sky_tint
+from .snow_cover import SnowCover, build_cover, exposure_normals, fall_direction, sky_tint
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -65,6 +65,14 @@ class Snow(WeatherConfig):
     """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m."""
     max_slope_deg: float = 50.0
     """theta0: surfaces steeper than this get (almost) no snow (sigmoid of supp. §1.3)."""
+    exposure_smoothing: int | None = None
+    """Passes of 1-ring averaging of the normals that decide where snow lies, by slope and fall
+    visibility, in the cover and the painting (`snow_cover.exposure_normals`,
+    `geometry.normals.smooth_face_normals`; each pass reaches one more ring of the mesh). None:
+    `EXTRACTED_EXPOSURE_PASSES` on a mesh extracted from a field (its appearance says
+    `extracted_surface`: its facets turn at the voxel scale, so faces of a vertical wall face up),
+    0 on an authored mesh (the built-in street: each face's own normal, as before). 0: each face's
+    own normal."""
     wind_mps: tuple[float, float] = (0.0, 0.0)
     """Horizontal wind (x, y) in m/s; tilts the fall direction by atan(wind / fall speed)."""
     fall_speed_mps: float = 1.0
@@ -107,6 +115,11 @@ class Snow(WeatherConfig):
             raise ConfigError(f"snow.depth_m: at most {MAX_DEPTH_PER_RADIUS} x metaball_size_m "
                               f"({MAX_DEPTH_PER_RADIUS * self.metaball_size_m:g} m); raise metaball_size_m")
         check_range("snow.max_slope_deg", self.max_slope_deg, 1.0, 89.0)
+        if self.exposure_smoothing is not None:
+            k = self.exposure_smoothing
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
+                raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
+            set_frozen(self, "exposure_smoothing", int(k))
         set_frozen(self, "wind_mps", check_vector("snow.wind_mps", self.wind_mps, 2))
         check_positive("snow.fall_speed_mps", self.fall_speed_mps)
         if self.fall_dir is not None:
@@ -226,7 +239,9 @@ class SnowLayer(WeatherLayer):
         if config.style_strength > 0:
             self.restyle = Restyle(scene, scene_stats(scene, rng), style_stats(config.style, images), config.style_strength)
         albedo_fn = (lambda hits, a: self.restyle.albedo(a)) if self.restyle is not None else None
-        self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn)
+        self.exposure = exposure_normals(scene, config)
+        """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
+        self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure)
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
@@ -247,7 +262,7 @@ class SnowLayer(WeatherLayer):
     def _paints_anything(self) -> bool:
         r = self.cover.region
         return r is not None and not r.inside.all() and bool(
-            (slope_weight(self.scene.caster.face_normals, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
+            (slope_weight(self.exposure, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
 
     # --- hooks ------------------------------------------------------------------------------
     def geometry(self) -> list[ExtraGeometry]:
@@ -306,7 +321,7 @@ class SnowLayer(WeatherLayer):
         region = self.cover.region
         if region is None or len(sel) == 0:
             return sel[:0]
-        c = hits.normal[sel] @ self.up
+        c = self.exposure[hits.face[sel]] @ self.up
         sel = sel[c >= self.cos_paint]
         if len(sel) == 0:
             return sel
@@ -316,7 +331,7 @@ class SnowLayer(WeatherLayer):
         """Painted snow coverage alpha (N,) of scene hits beyond the cover's region: the cover's
         weight (slope x fall visibility, one ray along the fall direction) ramped above w_cover.
         hits: candidates (`_paint_candidates`)."""
-        w = slope_weight(hits.normal, self.up, self.config.max_slope_deg)
+        w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
         open_sky = ~tracer.occluded(spawn_ray(hits.point, hits.normal, d), d)
         wc = w * open_sky

@@ -233,8 +233,30 @@ def cover_far_m(cfg: "Snow", cameras: Sequence["Camera"]) -> float:
     return float(cfg.depth_m / (px * FAR_PIXELS)) if np.isfinite(px) else np.inf
 
 
-def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None) -> SnowCover:
-    """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s."""
+EXTRACTED_EXPOSURE_PASSES = 8
+"""`Snow.exposure_smoothing` on a mesh extracted from a field: 8 rings (the splat proxy's
+`normal_smoothing`), a few voxels of the extraction around each face."""
+
+
+def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
+    """(F, 3) float32 normals by which snow lies on each face of the scene (slope weight, fall
+    visibility, painting): its own (`caster.face_normals`) with `exposure_smoothing` 0, else
+    `smooth_face_normals` over that many rings (None: `EXTRACTED_EXPOSURE_PASSES` where the
+    scene's appearance is an `extracted_surface`, else 0)."""
+    from ...geometry.normals import smooth_face_normals
+
+    passes = cfg.exposure_smoothing
+    if passes is None:
+        passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
+    if passes == 0 or scene.n_faces == 0:
+        return scene.caster.face_normals
+    return smooth_face_normals(scene.vertices, scene.faces, passes)
+
+
+def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,
+                face_normals: np.ndarray | None = None) -> SnowCover:
+    """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s.
+    face_normals: (F, 3) the normals snow lies by (`exposure_normals`; None: computed here)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng([seed, 4])  # 4: this issue's stream, independent of others
@@ -249,13 +271,14 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     far_m = cover_far_m(cfg, cameras)
     sky_dir = -fall_direction(cfg, up)
     caster = scene.caster
+    fnorm = exposure_normals(scene, cfg) if face_normals is None else face_normals
 
     region = CoverRegion.build(scene.bounds, block_m, list(cameras), far_m) if scene.n_faces else None
     timings["region_s"] = time.perf_counter() - t0
 
     # --- 2. metaballs ---------------------------------------------------------------------
     t1 = time.perf_counter()
-    fw = slope_weight(caster.face_normals, up, cfg.max_slope_deg) if scene.n_faces else np.zeros(0)
+    fw = slope_weight(fnorm, up, cfg.max_slope_deg) if scene.n_faces else np.zeros(0)
     face_ids = np.flatnonzero(fw >= W_MIN)
     bar = tqdm(desc="snow: visibility", unit="pt", delay=1.0, leave=False)
     rays = [0]
@@ -279,7 +302,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
             area = area * keep(tri.mean(1))
         check_fits("snow.metaball_size_m", float(area.sum()) / (s0 * s0) * BYTES_PER_BALL,
                    f"{float(area.sum()) / (s0 * s0):.3g} metaballs of {r0:g} m", hint="raise metaball_size_m")
-    balls, nstats = nested_voxel_sampling(scene.vertices, scene.faces, caster.face_normals, radii=radii, up=up,
+    balls, nstats = nested_voxel_sampling(scene.vertices, scene.faces, fnorm, radii=radii, up=up,
                                           weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep,
                                           where="snow.metaball_size_m")
     bar.close()

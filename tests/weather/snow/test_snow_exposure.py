@@ -1,0 +1,60 @@
+"""Where snow lies on an extracted mesh: its facets turn at the voxel scale, so faces of a vertical
+wall face up; the exposure reads normals smoothed over a neighbourhood there, and each face's own
+on an authored mesh (the built-in street's behaviour pins)."""
+import numpy as np
+import pytest
+
+from geoweather.config import ConfigError
+from geoweather.geometry.normals import smooth_face_normals
+from geoweather.scene.appearance import MeshAppearance
+from geoweather.scene.scene import Scene
+from geoweather.weather.snow.snow import Snow
+from geoweather.weather.snow.snow_cover import exposure_normals
+
+
+def jagged_wall(extracted: bool) -> Scene:
+    """A 2 x 2 m vertical wall (the x-z plane) on a 40 x 40 lattice, each vertex pushed out of it
+    by +-0.04 m in a checkerboard: facets tilt by ~45 deg, up or down, as a TSDF wall's do."""
+    n = 41
+    x, z = np.meshgrid(np.linspace(-1, 1, n), np.linspace(0, 2, n), indexing="ij")
+    y = 0.04 * (((np.arange(n)[:, None] + np.arange(n)[None, :]) % 2) * 2 - 1.0)
+    v = np.stack([x, np.broadcast_to(y, x.shape), z], -1).reshape(-1, 3)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    f = np.concatenate([np.stack([i, i + 1, i + n + 1], -1).reshape(-1, 3), np.stack([i, i + n + 1, i + n], -1).reshape(-1, 3)])
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    if extracted:
+        app.extracted_surface = True
+    return Scene("wall", v, f, np.full(len(f), 3, np.uint8), app)
+
+
+def facing_up(normals: np.ndarray, max_slope_deg: float = 50.0) -> float:
+    return float((normals @ np.array([0.0, 0.0, 1.0]) >= np.cos(np.radians(max_slope_deg))).mean())
+
+
+def test_a_jagged_wall_of_an_extracted_mesh_does_not_face_up():
+    wall = jagged_wall(extracted=True)
+    own = facing_up(wall.caster.face_normals)
+    assert own > 0.2  # the facets: many face up
+    assert facing_up(exposure_normals(wall, Snow())) == 0.0  # smoothed (auto on an extracted mesh)
+    assert facing_up(exposure_normals(wall, Snow(exposure_smoothing=0))) == own
+
+
+def test_an_authored_mesh_keeps_each_faces_own_normal_by_default():
+    wall = jagged_wall(extracted=False)
+    assert exposure_normals(wall, Snow()) is wall.caster.face_normals
+    assert facing_up(exposure_normals(wall, Snow(exposure_smoothing=8))) == 0.0
+
+
+def test_smoothed_face_normals_of_a_flat_plane_are_its_normal_and_of_no_faces_empty():
+    wall = jagged_wall(extracted=True)
+    flat = wall.vertices.copy()
+    flat[:, 1] = 0.0
+    n = smooth_face_normals(flat, wall.faces, 4)
+    np.testing.assert_allclose(np.abs(n[:, 1]), 1.0, atol=1e-6)
+    assert smooth_face_normals(flat, np.zeros((0, 3), np.int64), 4).shape == (0, 3)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "8", 1000])
+def test_a_bad_exposure_smoothing_is_refused(bad):
+    with pytest.raises(ConfigError, match="snow.exposure_smoothing"):
+        Snow(exposure_smoothing=bad)
