@@ -770,6 +770,21 @@ def run_config(info: dict, run: Path) -> TrainConfig:
     return config_from_dict(TrainConfig, d, where=str(Path(run) / RUN_MARKER))
 
 
+def run_has_semantics(info: dict) -> bool:
+    """Whether the run trained its semantic head on labels (its dataset's semantics images): if not,
+    the head's argmax is noise. field.json says so (`semantics`); a run written before it did: its
+    transforms.json names semantics files."""
+    if "semantics" in info:
+        return bool(info["semantics"])
+    from ..io.transforms import read_transforms
+
+    try:
+        _, frames, _ = read_transforms(Path(info.get("dataset") or "") / "transforms.json")
+    except (ConfigError, OSError):
+        return False
+    return any(fr.get("semantics_file_path") or fr.get("semantics_path") for fr in frames)
+
+
 def run_has_metric_depth(info: dict) -> bool:
     """Whether the run trained on metric depth (its dataset's depth maps, in metres, taken as ray
     distances: the field's unit is then the metre). field.json says so (`metric_depth`); a run
@@ -918,6 +933,7 @@ def train(
             "heldout": held_idx,
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
+            "semantics": ds.semantics is not None,
             "config": config_to_dict(config),
             "labels": LABELS,
         }

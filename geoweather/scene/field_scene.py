@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, check_positive
+from ..conventions import LABELS
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
@@ -126,6 +127,12 @@ class FieldAppearance:
         return out
 
 
+UNLABELLED_FACE = LABELS["building"]
+"""The label of every face of a run trained without semantic labels: a structure the weather
+treats as any surface (not ground, water, snow or sky: the ground is then found by its geometry,
+`geometry.planes.ground_faces`' "lowest_horizontal")."""
+
+
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
                      metres_per_unit: float | None = None, scene_frame: bool = True) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
@@ -133,7 +140,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
     coordinates (for measurements that compare the mesh with the field in its frame)."""
     from ..io.ply import read_mesh
-    from ..field.train import load_run
+    from ..field.train import load_run, run_has_semantics
 
     path = Path(path)
     bundle, info, _ = load_run(path)
@@ -144,6 +151,11 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     if mesh.face_labels is None:
         raise ConfigError(f"{mesh_path}: mesh has no per-face label")
     labels = mesh.face_labels
+    if not run_has_semantics(info):
+        # An untrained semantic head labels at random: on the fox (no semantics) 50,548 faces of
+        # the wall were "water" and 10,422 "snow", which the snow's restyle skips (unrestyled
+        # patches all over the wall) and a frame counts as snow; road / terrain feed the ground fit.
+        labels = np.full(len(mesh.faces), UNLABELLED_FACE, np.uint8)
     src_cams = _dataset_cameras(info)
     if band.half_width_m is None:
         band = replace(band, half_width_m=_default_half_width(path))

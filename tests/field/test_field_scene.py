@@ -141,3 +141,24 @@ def test_run_without_mesh_is_a_one_line_error(box_run, tmp_path):
     (run / "mesh.ply").unlink()
     with pytest.raises(ConfigError, match="mesh.ply: no extracted mesh"):
         load_field_scene(run)
+
+
+def test_a_run_trained_without_semantics_labels_every_face_alike(box_run, tmp_path):
+    """An untrained semantic head's argmax is noise (the fox's wall was "water" and "snow" in
+    patches, left unrestyled by the snow and counted as snow): a run whose dataset had no
+    semantics labels every face UNLABELLED_FACE; a run with them keeps the mesh's labels."""
+    import json
+    import shutil
+
+    from geoweather.field.train import RUN_MARKER, run_has_semantics
+    from geoweather.scene.field_scene import UNLABELLED_FACE
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    info = json.loads((run / RUN_MARKER).read_text())
+    assert run_has_semantics(info) and run_has_semantics({k: v for k, v in info.items() if k != "semantics"})
+    info["semantics"] = False
+    (run / RUN_MARKER).write_text(json.dumps(info))
+    plain = load_field_scene(run)
+    assert set(np.unique(plain.face_labels)) == {UNLABELLED_FACE}
+    assert not run_has_semantics({"dataset": str(tmp_path / "nowhere")})
