@@ -435,8 +435,10 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     voxel whatever the view's size) say it would pass the limit, except that the first
     `min_views` always run. shrink: the views are rendered smaller (aspect kept, never larger
     than planned, not under `min_side_px` on the shorter side: `shrunk_to`) where that lets
-    `min_views` fit the time left; the first one then at the floor size, to measure the rates
-    cheaply. `bar`'s total is the views that fit, so its ETA is the true one.
+    `min_views` fit the time left; a probe of the first view at the floor size then measures the
+    render rate cheaply before any view is sized, and is not fused (the TSDF weighs every view
+    alike: a 96-px depth averaged in with the sharp views blurs what it sees). `bar`'s total is
+    the views that fit, so its ETA is the true one.
     integrate: (grid, camera, depth) -> None, default the TSDF's (`geometry.tsdf.integrate_view`);
     render: (bundle, camera) -> z-depth (H, W), default `rendered_depths`; clock: seconds, default
     `time.perf_counter` (tests give both a model of a machine's speed)."""
@@ -451,16 +453,21 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     cams = list(plan)
     n_min = min(int(min_views), len(cams))
     timed = max_seconds is not None
-    if timed and shrink and cams:
-        cams[0] = shrunk_to(plan[0], 0.0, min_side_px)
+    probe = timed and shrink and bool(cams)
     t0 = clock()
     depth_s = fuse_s = 0.0
     done_px, fused, forced = 0, [], 0
+    if probe:  # the render rate, measured on the first view at the floor size (its time counts)
+        small = shrunk_to(plan[0], 0.0, min_side_px)
+        t1 = clock()
+        render(bundle, small)
+        depth_s += clock() - t1
+        done_px += small.width * small.height
     for k in range(len(cams)):
-        if k and timed:
+        if timed and (k or probe):
             left = max_seconds - (clock() - t0)
             px_rate = done_px / max(depth_s, 1e-9)
-            per_view = fuse_s / k
+            per_view = fuse_s / k if k else 0.0
             if shrink and k < n_min:
                 want = px_rate * max(left / (n_min - k) - per_view, 0.0)
                 cams[k:] = [shrunk_to(c, want, min_side_px) for c in plan[k:]]

@@ -44,7 +44,7 @@ def test_min_views_are_fused_past_a_time_limit_too_short_for_one():
     m = Machine(px_per_s=1e4, fuse_s=0.5)
     f = run(m, cameras(20), 1e-6, min_views=6, shrink=True, min_side_px=96)
     assert len(f.cameras) == 6 and f.planned == 20
-    assert f.forced == 5  # the first view always runs; the five after it only for min_views
+    assert f.forced == 6  # the rate probe alone passed the limit: all six only for min_views
     assert f.over_s == pytest.approx(f.depth_s + f.fuse_s - 1e-6)
     assert f.depth_s + f.fuse_s == pytest.approx(m.t)
 
@@ -114,3 +114,14 @@ def test_empty_camera_list_fuses_nothing():
 def test_bad_extract_budget_knobs_are_refused(field, value):
     with pytest.raises(ConfigError, match=f"extract.{field}"):
         ExtractConfig(**{field: value})
+
+
+def test_the_rate_probe_is_not_fused_and_a_budget_that_fits_every_view_fuses_them_full_size():
+    """The first view's floor-size render only measures the render rate: with time for every view
+    at its planned size, all of them are fused at it (it was fused at 96 px, averaged in with the
+    sharp views), the probe counted in the time spent."""
+    m = Machine(px_per_s=1e7, fuse_s=0.01)
+    f = run(m, cameras(20), 1e6, min_views=16, shrink=True, min_side_px=96)
+    assert [(c.width, c.height) for c in f.cameras] == [(540, 960)] * 20
+    assert m.rendered[0] == (96, round(960 * 96 / 540)) and len(m.rendered) == 21
+    assert f.depth_s + f.fuse_s == pytest.approx(m.t)
