@@ -378,7 +378,7 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
         "grid": with_model(cpu, "grid"),
     }
     n = 4 if ctx.quick else 48
-    runs = {k: _CaptureSteps(ds, cfg) for k, cfg in schemes.items()}
+    runs = {k: _CaptureSteps(ds, cfg, planned=n) for k, cfg in schemes.items()}
     rows = []
     every = max(1, n // 6)
     for step in range(n):
@@ -399,6 +399,7 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
                                 "held-out PSNR, dB (higher is better), after n steps",
                                 "the held-out views' pixels, after the same number of training steps (time: the step count)",
                                 {"curve_step_db": runs[k].curve_steps, "steps": n, "eval_rays": EVAL_RAYS,
+                                 "pruned_from": runs[k].pruned_from,
                                  "samples_per_step": round(float(np.mean([h["samples_per_ray"] * h["rays"] for h in runs[k].log])), 1)}))
     for k, r in runs.items():
         rays = [h["rays"] / t for h, t in zip(r.log, r.times)]
@@ -413,9 +414,11 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
 
 
 class _CaptureSteps:
-    """Training steps of the cpu loop (occupancy updates, budget, pre-pass) on a dataset, one at a time."""
+    """Training steps of the cpu loop (occupancy updates, budget, pre-pass) on a dataset, one at a
+    time; `planned` steps in all, which decide a voxel field's pruning as `reconstruct --steps`
+    does (`train.prune_due`)."""
 
-    def __init__(self, ds, config):
+    def __init__(self, ds, config, *, planned: int):
         from dataclasses import replace
 
         from ..field.carve import carve_unseen
@@ -436,13 +439,16 @@ class _CaptureSteps:
         self.gen = torch.Generator().manual_seed(config.seed)
         warm_up(self.bundle, self.bank, self.config)
         self.n, self.prepass, self.times, self.log, self.occupied = 0, False, [], [], []
+        self.planned, self.pruned_from = int(planned), None
 
     def step(self) -> None:
         from ..field.train import batch_loss, occupancy_due, update_occupancy, upsample_due
 
         c, t0 = self.config, time.perf_counter()
         if upsample_due(self.bundle, self.opt, self.n) or occupancy_due(self.n, c.occupancy_every):
-            update_occupancy(self.bundle, c, self.n, self.gen)
+            if update_occupancy(self.bundle, c, self.n, self.gen, done=self.n / max(self.planned, 1), ends=self.planned,
+                                started=self.pruned_from is not None) and self.pruned_from is None:
+                self.pruned_from = self.n
         idx = torch.randint(0, len(self.bank), (c.rays_per_batch,), generator=self.gen)
         loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass)
         self.prepass = c.early_stop > 0 and terms["behind"] >= c.early_stop_share

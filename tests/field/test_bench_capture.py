@@ -34,3 +34,23 @@ def test_capture_bench_reports_psnr_against_steps(box_dir, monkeypatch):
         assert row.error == pytest.approx(row.extra["curve_step_db"][-1][1])
         assert row.extra["samples_per_step"] > 0
         assert f"field-capture/{k}_psnr" in rows
+    # The grid prunes as `reconstruct --steps n` would: not at all at the smoke size (4 steps,
+    # before voxel.prune_min_step), recorded as such.
+    assert rows["field-capture/grid_psnr_steps"].extra["pruned_from"] is None
+
+
+def test_the_capture_benchs_grid_prunes_as_reconstruct_steps_does(box):
+    """A planned 20 steps end before voxel.prune_from_step: the bench's grid prunes by the share
+    from prune_min_step, as `reconstruct --steps 20` does (it never pruned: done was always 0)."""
+    from dataclasses import replace
+
+    from geoweather.bench.field import _CaptureSteps
+    from geoweather.field.train import with_model
+    from tests.field.conftest import BOX_CONFIG
+
+    grid = with_model(BOX_CONFIG, "grid")
+    cfg = replace(grid, voxel=replace(grid.voxel, prune_from_step=150, prune_from_share=0.2, prune_min_step=8))
+    run = _CaptureSteps(box, cfg, planned=20)
+    for _ in range(20):
+        run.step()
+    assert run.pruned_from == 8
