@@ -76,7 +76,8 @@ def test_extract_time_limit_still_fuses_min_views(box_run):
     bundle, info, _ = load_run(box_run[0])
     cams = [Camera(**info["cameras"][i]) for i in info["train"]]
     mesh, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, max_seconds=1e-9, min_views=3), cameras=cams)
-    assert stats["views_fused"] == 3 and stats["views_planned"] == len(cams) and stats["views_forced"] == 2
+    # the rate probe alone passes the limit: all three views are forced (the first is no longer free)
+    assert stats["views_fused"] == 3 and stats["views_planned"] == len(cams) and stats["views_forced"] == 3
     assert len(stats["warnings"]) == 1 and "past their" in stats["warnings"][0] and "min_views" in stats["warnings"][0]
     assert len(mesh.faces) > 0
 
