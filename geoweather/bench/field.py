@@ -357,7 +357,9 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
     the grid, with the occupancy scheme of the cpu preset (coarse level, training samples as
     measurements, sample budget, early-termination pre-pass) and without it, interleaved in one
     process from the same start; and the voxel-grid field (`--model grid`) beside them: rays per
-    second of training steps (`rays_per_s`), same rays, same machine, steps interleaved."""
+    second of training steps (`rays_per_s`), same rays, same machine, steps interleaved. Held-out
+    PSNR of the hash and grid fields against training time (`*_psnr`) and against steps
+    (`*_psnr_steps`: what a loaded machine does not change)."""
     from dataclasses import replace
 
     from ..field.train import PRESETS, with_model
@@ -376,7 +378,7 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
         "grid": with_model(cpu, "grid"),
     }
     n = 4 if ctx.quick else 48
-    runs = {k: _CaptureSteps(ds, cfg) for k, cfg in schemes.items()}
+    runs = {k: _CaptureSteps(ds, cfg, planned=n) for k, cfg in schemes.items()}
     rows = []
     every = max(1, n // 6)
     for step in range(n):
@@ -386,12 +388,19 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
             r.step()
             if k != "without" and ((step + 1) % every == 0 or step == n - 1):
                 r.evaluate()
-    # Held-out PSNR at equal training time: the shorter of the hash and grid runs' times.
+    # Held-out PSNR at equal training time (the shorter of the hash and grid runs' times), and at
+    # equal steps (both ran n): the time depends on the machine's load, the steps do not.
     common = min(sum(runs["preset"].times), sum(runs["grid"].times))
     for k in ("preset", "grid"):
         rows.append(BenchResult(f"field-capture/{k}_psnr", common, psnr_at(runs[k].curve, common), "held-out PSNR, dB (higher is better)",
                                 "the held-out views' pixels, after the time of training steps both fields had",
                                 {"curve_s_db": runs[k].curve, "common_s": round(common, 1), "eval_rays": EVAL_RAYS}))
+        rows.append(BenchResult(f"field-capture/{k}_psnr_steps", float(n), psnr_at(runs[k].curve_steps, float(n)),
+                                "held-out PSNR, dB (higher is better), after n steps",
+                                "the held-out views' pixels, after the same number of training steps (time: the step count)",
+                                {"curve_step_db": runs[k].curve_steps, "steps": n, "eval_rays": EVAL_RAYS,
+                                 "pruned_from": runs[k].pruned_from,
+                                 "samples_per_step": round(float(np.mean([h["samples_per_ray"] * h["rays"] for h in runs[k].log])), 1)}))
     for k, r in runs.items():
         rays = [h["rays"] / t for h, t in zip(r.log, r.times)]
         rows.append(BenchResult(f"field-capture/{k}", float(np.median(r.times[1:] or r.times)), None, "", "",
@@ -405,9 +414,11 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
 
 
 class _CaptureSteps:
-    """Training steps of the cpu loop (occupancy updates, budget, pre-pass) on a dataset, one at a time."""
+    """Training steps of the cpu loop (occupancy updates, budget, pre-pass) on a dataset, one at a
+    time; `planned` steps in all, which decide a voxel field's pruning as `reconstruct --steps`
+    does (`train.prune_due`)."""
 
-    def __init__(self, ds, config):
+    def __init__(self, ds, config, *, planned: int):
         from dataclasses import replace
 
         from ..field.carve import carve_unseen
@@ -420,6 +431,7 @@ class _CaptureSteps:
         codes = getattr(ds.images, "codes", ds.images)
         self.heldout = heldout_rays([ds.cameras[i] for i in held_idx], [codes[i] for i in held_idx], EVAL_RAYS, seed=0)
         self.curve = []  # (training seconds, held-out PSNR)
+        self.curve_steps = []  # (steps, held-out PSNR): the same points against steps
         self.bundle = build_bundle(self.config, aabb, len(train_idx))
         carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
         self.bank = ray_bank(ds, train_idx, "cpu")
@@ -427,13 +439,16 @@ class _CaptureSteps:
         self.gen = torch.Generator().manual_seed(config.seed)
         warm_up(self.bundle, self.bank, self.config)
         self.n, self.prepass, self.times, self.log, self.occupied = 0, False, [], [], []
+        self.planned, self.pruned_from = int(planned), None
 
     def step(self) -> None:
         from ..field.train import batch_loss, occupancy_due, update_occupancy, upsample_due
 
         c, t0 = self.config, time.perf_counter()
         if upsample_due(self.bundle, self.opt, self.n) or occupancy_due(self.n, c.occupancy_every):
-            update_occupancy(self.bundle, c, self.n, self.gen)
+            if update_occupancy(self.bundle, c, self.n, self.gen, done=self.n / max(self.planned, 1), ends=self.planned,
+                                started=self.pruned_from is not None) and self.pruned_from is None:
+                self.pruned_from = self.n
         idx = torch.randint(0, len(self.bank), (c.rays_per_batch,), generator=self.gen)
         loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass)
         self.prepass = c.early_stop > 0 and terms["behind"] >= c.early_stop_share
@@ -450,7 +465,9 @@ class _CaptureSteps:
         from ..field.evaluate import score
 
         if len(self.heldout):
-            self.curve.append((round(float(sum(self.times)), 2), round(score(self.bundle, self.heldout)[0], 3)))
+            db = round(score(self.bundle, self.heldout)[0], 3)
+            self.curve.append((round(float(sum(self.times)), 2), db))
+            self.curve_steps.append((float(self.n), db))
 
 
 def psnr_at(curve: list[tuple[float, float]], t: float) -> float | None:

@@ -50,7 +50,18 @@ class ExtractConfig:
     crosses 1/2 (`level_from_renders`: the mesh then sits at the rendered depth), or ln 2 / voxel
     (a one-voxel slab half opaque) without cameras."""
     min_component_area_m2: float = 0.5
-    """Connected components smaller than this are floaters and are removed."""
+    """Connected components smaller than this many square metres (and than `min_component_share`
+    of the mesh) are floaters and are removed; `extract_mesh` turns it into the field's units by
+    the scene's metres per unit, where that is given or measured; on an assumed scale the share
+    alone decides (`floater_area`)."""
+    min_component_share: float = 0.002
+    """... a component is a floater only below this share of the whole mesh's area, too: 0.5 m^2
+    suits a street (0.002 of its ~19,000 m^2 is 39 m^2, so the cap changes nothing there), but a
+    capture of a head on a wall is ~12 m^2 in all at its assumed 0.79 m a unit, and its fur breaks
+    into pieces of that size. Measured on the quiet 15-minute fox (42 views fused; share of the
+    field-opaque pixels of 4 training views the mesh misses): 1.2 % before cleaning, 3.9 % after
+    removing parts under 0.5 square units, 8.9 % under 0.81 (0.5 m^2 converted), 2.4 % under this
+    cap (0.04). 1: no cap (no part is more than the whole)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -64,19 +75,30 @@ class ExtractConfig:
     """'tsdf': render each view's depth within (width, height) pixels, its aspect kept; None: the
     `depth_pixels` budget alone decides (`reconstruct --extract-resolution WxH`)."""
     max_seconds: float | None = None
-    """'tsdf': stop rendering views once the next one would take the depth renders past this
-    many seconds (the rate measured on the views done so far; at least one view is fused), the
-    views taken in `spread_order` so that those fused cover the capture. None: no time limit
-    (`reconstruct` sets it to a share of the training budget, `--extract-seconds`)."""
+    """'tsdf': the time of the depth renders and their fusion: a view is not started when the rates
+    measured on the views done so far (pixels a second of rendering, seconds a view of fusion) say
+    it would pass this many seconds, except to reach `min_views`. The views are taken in
+    `spread_order`, so that those fused cover the capture. None: no time limit (`reconstruct`
+    sets it to a share of the training budget, `--extract-seconds`). Marching cubes, cleaning,
+    decimation and labelling come after it and are timed apart (`extract.json`'s seconds_*)."""
     field_oversample: float | None = 2.0
     """Voxels per cell of an explicit (voxel-grid) field's own grid at most (`mesh_resolution`);
     None: `max_resolution` alone. The loaded 15-minute fox (its grid 138 vertices along the longest
     side) meshed at 512: 3.3M marching-cubes faces and 140 s of cleaning and decimation after the
     depth renders."""
     min_views: int = 16
-    """'tsdf' under `max_seconds` without `resolution`: after the first view, the others are
-    rendered smaller where that lets this many fit in the time (spread views cover the surface;
-    one sharp view leaves the rest a hole: the loaded 15-minute fox fused 1 view of 167 x 297)."""
+    """'tsdf': fuse at least this many views (all of them when there are fewer, at most `views`),
+    even where that takes the renders past `max_seconds` (`extract.json` and the log say by how
+    much): spread views cover the surface, and one sharp view leaves the rest of it a hole (the
+    loaded 15-minute fox fused 1 view of 167 x 297 and its mesh was mostly holes). Under
+    `max_seconds` without `resolution`, the views are rendered smaller where that lets this many
+    fit the time (the first one at the smallest size, to measure the rate cheaply)."""
+    min_side_px: int = 96
+    """'tsdf': the view shrink under `max_seconds` stops at this many pixels on a view's shorter
+    side (a view already smaller keeps its size): a depth map of a few pixels fuses a blur. At 96
+    on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
+    spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
+    them at that floor, in its 45 s."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -93,6 +115,8 @@ class ExtractConfig:
         if self.level_per_m is not None:
             check_positive("extract.level_per_m", self.level_per_m)
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
+        if not 0 <= self.min_component_share <= 1:
+            raise ConfigError(f"extract.min_component_share: must be in [0, 1], got {self.min_component_share}")
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
         if self.views is not None and int(self.views) < 1:
@@ -105,6 +129,8 @@ class ExtractConfig:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
             raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
+        if int(self.min_side_px) < 1:
+            raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
 
 
 @dataclass(frozen=True)
@@ -175,8 +201,9 @@ def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np
     return verts.astype(np.float32), faces
 
 
-def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area_m2: float) -> tuple[np.ndarray, np.ndarray]:
-    """Keep the connected components (sharing an edge) whose area is at least `min_area_m2`."""
+def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
+    mesh's own square units)."""
     import trimesh
 
     if len(faces) == 0:
@@ -184,8 +211,14 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area_m2: flo
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
     area = np.bincount(comp, weights=mesh.area_faces)
-    keep = area[comp] >= min_area_m2
+    keep = area[comp] >= min_area
     return _compact(vertices, faces[keep])
+
+
+def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Total area of a mesh, in its own square units."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -362,44 +395,110 @@ def depth_cameras(cameras, max_pixels: int, *, views: int | None = None, resolut
     return [c.resized(max(1, int(c.width * s)), max(1, int(c.height * s))) for c in cameras]
 
 
-def timed_depths(bundle: FieldBundle, cameras, max_seconds: float | None, bar=None, *, min_views: int = 1,
-                 shrink: bool = False):
-    """`rendered_depths` of `cameras` in turn, (camera, depth) pairs, stopping before the view
-    that the rate measured so far (pixels a second) says would pass `max_seconds` (the first view
-    always runs). shrink: after the first view, the views left are rendered at a lower resolution
-    (aspect kept, never higher) where that lets `min_views` in all fit. `bar`'s total is cut to
-    the views that fit as soon as a rate is measured, so its ETA is the true one."""
+def shrunk_to(camera, pixels: float, min_side_px: int):
+    """`camera` rendered within `pixels` (aspect kept, never larger than it is), its shorter side
+    not under `min_side_px` (nor under its own, when that is smaller): the view shrink's floor."""
+    w, h = camera.width, camera.height
+    s = math.sqrt(max(pixels, 0.0) / (w * h))
+    floor = min_side_px / min(w, h)
+    if s >= 1.0 or floor >= 1.0:
+        return camera
+    if s <= floor:  # the floor: the shorter side exactly min_side_px
+        return camera.resized(*((min_side_px, max(1, round(h * floor))) if w <= h else (max(1, round(w * floor)), min_side_px)))
+    return camera.resized(max(1, int(w * s)), max(1, int(h * s)))  # rounded down: within `pixels`
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """What `fuse_in_budget` did: the grid, the views fused (in order, at the size rendered) and
+    where the time went."""
+
+    grid: object  # geometry.tsdf.TsdfGrid
+    cameras: list
+    planned: int
+    """Views the plan had before the time limit cut it."""
+    depth_s: float
+    """Seconds of depth renders."""
+    fuse_s: float
+    """Seconds of TSDF integration."""
+    over_s: float
+    """Seconds past `max_seconds`; 0 within it or without one."""
+    forced: int
+    """Views started although the rates said they would not fit, to reach `min_views`."""
+
+
+def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None, bar=None, *, min_views: int = 1,
+                   shrink: bool = False, min_side_px: int = 1, integrate=None, render=None, clock=None) -> Fusion:
+    """Render each camera's depth (`rendered_depths`) and fuse it into `grid` (a TSDF, in place),
+    in turn, within `max_seconds` for both: a view is not started when the rates measured on the
+    views done so far (pixels a second of rendering, seconds a view of fusion, which visits every
+    voxel whatever the view's size) say it would pass the limit, except that the first
+    `min_views` always run. shrink: the views are rendered smaller (aspect kept, never larger
+    than planned, not under `min_side_px` on the shorter side: `shrunk_to`) where that lets
+    `min_views` fit the time left; a probe of the first view at the floor size then measures the
+    render rate cheaply before any view is sized, and is not fused (the TSDF weighs every view
+    alike: a 96-px depth averaged in with the sharp views blurs what it sees). `bar`'s total is
+    the views that fit, so its ETA is the true one.
+    integrate: (grid, camera, depth) -> None, default the TSDF's (`geometry.tsdf.integrate_view`);
+    render: (bundle, camera) -> z-depth (H, W), default `rendered_depths`; clock: seconds, default
+    `time.perf_counter` (tests give both a model of a machine's speed)."""
     import time
 
-    t0 = time.perf_counter()
-    cameras = list(cameras)
-    done_px = 0
-    for k in range(len(cameras)):
-        if k and max_seconds is not None:
-            rate = done_px / max(time.perf_counter() - t0, 1e-9)
-            left = max_seconds - (time.perf_counter() - t0)
-            if shrink and k < min_views and left > 0:
-                want = rate * left / (min(min_views, len(cameras)) - k)
-                for j in range(k, len(cameras)):
-                    c = cameras[j]
-                    s = math.sqrt(want / (c.width * c.height))
-                    if s < 1.0:
-                        cameras[j] = c.resized(max(1, int(c.width * s)), max(1, int(c.height * s)))
-            fit, budget_px = k, rate * left
-            while fit < len(cameras) and cameras[fit].width * cameras[fit].height <= budget_px:
-                budget_px -= cameras[fit].width * cameras[fit].height
+    from ..geometry.tsdf import integrate_view
+
+    integrate = integrate_view if integrate is None else integrate
+    render = (lambda b, c: next(rendered_depths(b, [c]))) if render is None else render
+    clock = time.perf_counter if clock is None else clock
+    plan = list(cameras)
+    cams = list(plan)
+    n_min = min(int(min_views), len(cams))
+    timed = max_seconds is not None
+    probe = timed and shrink and bool(cams)
+    t0 = clock()
+    depth_s = fuse_s = 0.0
+    done_px, fused, forced = 0, [], 0
+    if probe:  # the render rate, measured on the first view at the floor size (its time counts)
+        small = shrunk_to(plan[0], 0.0, min_side_px)
+        t1 = clock()
+        render(bundle, small)
+        depth_s += clock() - t1
+        done_px += small.width * small.height
+    for k in range(len(cams)):
+        if timed and (k or probe):
+            left = max_seconds - (clock() - t0)
+            px_rate = done_px / max(depth_s, 1e-9)
+            per_view = fuse_s / k if k else 0.0
+            if shrink and k < n_min:
+                want = px_rate * max(left / (n_min - k) - per_view, 0.0)
+                cams[k:] = [shrunk_to(c, want, min_side_px) for c in plan[k:]]
+            fit, budget = k, left
+            while fit < len(cams):
+                cost = per_view + cams[fit].width * cams[fit].height / px_rate
+                if cost > budget:
+                    break
+                budget -= cost
                 fit += 1
+            if k >= fit:
+                forced += k < n_min
+            fit = max(fit, n_min)
             if bar is not None and bar.total != fit:
                 bar.total = fit
                 bar.refresh()
             if k >= fit:
-                return
-        cam = cameras[k]
-        depth = next(rendered_depths(bundle, [cam]))
+                break
+        cam = cams[k]
+        t1 = clock()
+        depth = render(bundle, cam)
+        t2 = clock()
+        integrate(grid, cam, depth)
+        depth_s += t2 - t1
+        fuse_s += clock() - t2
         done_px += cam.width * cam.height
-        yield cam, depth
+        fused.append(cam)
         if bar is not None:
             bar.update(1)
+    over = max(0.0, depth_s + fuse_s - max_seconds) if timed else 0.0
+    return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced)
 
 
 def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -434,47 +533,116 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
 
 
 def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    import time
+
     from tqdm import tqdm
 
-    from ..geometry.tsdf import fuse_depths, tsdf_mesh
+    from ..geometry.tsdf import empty_grid, tsdf_mesh
 
     if not cameras:
         raise ConfigError("extract.method: 'tsdf' fuses the depth rendered at the training views, and none were given")
     aabb = bundle.aabb.cpu().numpy()
     voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
     cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
+    grid = empty_grid(aabb, voxel, config.trunc_voxels * voxel)
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
-        pairs = list(timed_depths(bundle, cams, config.max_seconds, bar, min_views=config.min_views,
-                                  shrink=config.resolution is None))
-        fused = [c for c, _ in pairs]
-        grid = fuse_depths(aabb, voxel, config.trunc_voxels * voxel, fused, (d for _, d in pairs))
+        fusion = fuse_in_budget(bundle, cams, grid, config.max_seconds, bar, min_views=config.min_views,
+                                shrink=config.resolution is None, min_side_px=config.min_side_px)
+    t0 = time.perf_counter()
     v, f = tsdf_mesh(grid)
+    fused = fusion.cameras
     # No `visible_faces` here: on the street it dropped faces the views do see at grazing angles
     # (the occlusion ray grazes the surface's own relief) and tripled the holes.
     stats = {"method": "tsdf", "voxel_m": voxel, "trunc_m": grid.trunc_m, "grid": list(grid.values.shape),
-             "depth_size": [fused[-1].width, fused[-1].height], "views_fused": len(fused), "views_planned": len(cams),
-             "voxels_observed": int((grid.weight > 0).sum()), "faces_mc": len(f)}
+             "depth_size": [fused[-1].width, fused[-1].height], "depth_sizes": [[c.width, c.height] for c in fused],
+             "views_fused": len(fused), "views_planned": len(cams), "voxels_observed": int((grid.weight > 0).sum()),
+             "faces_mc": len(f), "seconds_depth": round(fusion.depth_s, 3), "seconds_fuse": round(fusion.fuse_s, 3),
+             "seconds_mc": round(time.perf_counter() - t0, 3)}
+    if fusion.over_s > 0:
+        why = (f"{fusion.forced} of the {len(fused)} views only to reach extract.min_views ({config.min_views}; "
+               f"rendered at {fused[-1].width}x{fused[-1].height})" if fusion.forced else
+               f"{len(fused)} views, the last one slower than the rates measured before it")
+        stats["warnings"] = [f"extraction: the depth renders and fusion took {fusion.over_s:.1f} s past their "
+                             f"{config.max_seconds:.1f} s (--extract-seconds): {why}"]
+    stats["views_forced"] = fusion.forced
     return v, f, stats
 
 
-def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False) -> tuple[LabelledMesh, dict]:
-    """The labelled, cleaned, decimated mesh of a field, and counts of each step for the log.
+def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str, bool]:
+    """The field's unit in metres as the scene frame estimates it from the run's cameras and a
+    surface (`geometry.scene_frame.estimate_scene_frame`: camera height above the floor below
+    them, else distance to what they look at), before its cleaning: what turns a floater area in
+    square metres into the field's units. -> (metres per unit, how, whether it is assumed:
+    `scene_frame.ASSUMED_SCALES`). 1 (assumed, and why) where the cameras cannot say (no
+    surface, no cameras, poses that fix no up)."""
+    from ..geometry.scene_frame import ASSUMED_SCALES, FRAME_SAMPLES, estimate_scene_frame, surface_samples
+    from ..rays import RayCaster
+
+    if not cameras or len(faces) == 0:
+        return 1.0, "assumed: 1 unit = 1 m (no surface or no cameras to estimate the scale from)", True
+    pts, normals, _ = surface_samples(vertices, faces, FRAME_SAMPLES, np.random.default_rng([int(seed), 0x5CA1E]))
+    caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
+    try:
+        frame = estimate_scene_frame(pts, normals, cameras_c2w=np.array([c.c2w for c in cameras]), caster=caster,
+                                     seed=seed)
+    except ConfigError as e:
+        return 1.0, f"assumed: 1 unit = 1 m ({e})", True
+    return float(frame.scale), f"{frame.scale_est.method}: {frame.scale_est.note}", frame.scale_est.method in ASSUMED_SCALES
+
+
+def floater_area(config: ExtractConfig, area: float, metres_per_unit: float, *, assumed: bool) -> tuple[float, str]:
+    """(the least area a part keeps, in the field's square units; the rule) for a mesh of `area`:
+    `min_component_area_m2` in the field's units and `min_component_share` of the mesh, the
+    smaller, where the scale is given or measured; the share alone where it is assumed, since
+    square metres through a guessed scale are no measure (cameras 50 m up, taken as 1.6 m, made
+    0.5 m^2 a threshold of 488 real m^2)."""
+    share = config.min_component_share * area
+    if assumed:
+        return share, f"share: {config.min_component_share:g} of the mesh (the scale is assumed)"
+    metric = config.min_component_area_m2 / metres_per_unit**2
+    if metric <= share:
+        return metric, f"area: {config.min_component_area_m2:g} m^2 (under {config.min_component_share:g} of the mesh)"
+    return share, f"share: {config.min_component_share:g} of the mesh (under {config.min_component_area_m2:g} m^2)"
+
+
+def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False,
+                 metres_per_unit: float | None = 1.0) -> tuple[LabelledMesh, dict]:
+    """The labelled, cleaned, decimated mesh of a field, and counts and seconds of each step for
+    the log (`stats['warnings']`: lines to show the user).
 
     cameras: the training views. 'tsdf' fuses the depth rendered at them; 'density' uses them, when
     given, to calibrate the iso-level (`level_from_renders`) and to remove the faces none of them
-    sees (`visible_faces`).
+    sees (`visible_faces`). metres_per_unit: the field's unit in metres (the scene's scale), which
+    turns `min_component_area_m2` into the field's units; None: estimated from the cameras and
+    the surface before cleaning (`metres_per_unit_of`), as the scene frame will be.
     """
+    import time
+
+    if metres_per_unit is not None:
+        check_positive("extract: metres_per_unit", metres_per_unit)
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
     v, f, stats = surface(bundle, config, cameras, progress)
-    v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+    t0 = time.perf_counter()
+    how, assumed = "given", False
+    if metres_per_unit is None:
+        metres_per_unit, how, assumed = metres_per_unit_of(v, f, cameras)
+    stats["metres_per_unit"] = {"value": metres_per_unit, "how": how, "assumed": assumed}
+    min_area, rule = floater_area(config, mesh_area(v, f), metres_per_unit, assumed=assumed)
+    stats["min_component_area"] = min_area  # the field's square units
+    stats["min_component_rule"] = rule
+    v, f = remove_floaters(v, f, min_area=min_area)
     stats["faces_clean"] = len(f)
     inset = 0.5 * stats["voxel_m"]
     if config.drop_sky_faces and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        v, f = remove_floaters(v, f, min_area_m2=config.min_component_area_m2)
+        v, f = remove_floaters(v, f, min_area=min_area)
         stats["faces_no_sky"] = len(f)
+    t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)
+    t2 = time.perf_counter()
     labels = label_faces(bundle.field, v, f, inset_m=inset)
+    stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
+                 seconds_label=round(time.perf_counter() - t2, 3))
     return LabelledMesh(v, f, labels), stats
