@@ -53,7 +53,7 @@ def test_view_shrink_stops_at_min_side():
     """Under a hopeless limit the shrink stops at min_side_px on the shorter side (aspect kept),
     not at a few pixels."""
     m = Machine(px_per_s=1e3, fuse_s=0.0)
-    f = run(m, cameras(10), 0.01, min_views=4, shrink=True, min_side_px=96)
+    run(m, cameras(10), 0.01, min_views=4, shrink=True, min_side_px=96)
     for w, h in m.rendered:
         assert min(w, h) == 96 and h == round(960 * 96 / 540)
 

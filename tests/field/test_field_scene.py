@@ -8,7 +8,6 @@ from geoweather.config import ConfigError
 from geoweather.conventions import LABELS
 from geoweather.field.pipeline import render_band, render_rays
 from geoweather.field.render import MarchConfig
-from geoweather.render.tracer import Tracer
 from geoweather.scene.field_scene import BandConfig, FieldAppearance, load_field_scene
 
 

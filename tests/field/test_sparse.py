@@ -1,5 +1,4 @@
 """Sparse points for the scene box of a capture without depth (`field.sparse`, `train.scene_box`)."""
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

@@ -1,6 +1,5 @@
 """Sparse multi-resolution marching cubes."""
 import numpy as np
-import pytest
 
 from geoweather.geometry.frusta import spheres_in_frusta
 from geoweather.geometry.sparse_mc import sparse_marching_cubes
