@@ -21,6 +21,9 @@ from .render.compositor import render_frame
 from .render.frame import Frame
 from .render.prepare import prepare  # noqa: F401 - gw.api.prepare, as callers have always found it
 from .run_config import MAX_FRAMES, RunConfig
+
+DEFAULT_RESOLUTION = (640, 360)
+"""Frame size of a run along the scene's own path (given cameras keep theirs)."""
 from .scene import Scene
 from .scene.sources import load_scene
 from .weather.base import WeatherConfig
@@ -40,7 +43,7 @@ def simulate(
     weather: Sequence[WeatherConfig] = (),
     cameras: Sequence[Camera] | None = None,
     *,
-    resolution: tuple[int, int] = (640, 360),
+    resolution: tuple[int, int] | None = None,
     n_frames: int = 30,
     fps: float = 24.0,
     t0: float = 0.0,
@@ -67,6 +70,8 @@ def simulate(
     (motion blur of rain and snow) is its path's derivative where the camera came from a path;
     for a list without it, from the cameras' timestamps; `camera_velocity` (3,) m/s, or one per
     camera, overrides both (`camera_motion`).
+    `resolution` (width, height): every frame's size (cameras of another size are resized to it).
+    None: the first given camera's own size, or 640 x 360 for the scene's path.
     With `out`, the run folder gets frames, depth, labels, masks, video.mp4 and manifest.json.
     With `export_splat` (a splat scene), the weathered scene is also written there as a 3DGS .ply.
     `workers` N or "auto" renders on N local processes (`distribute/`); `ray` on Ray ("local",
@@ -86,6 +91,11 @@ def simulate(
         if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
             raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
         weather = list(weather)
+        if cameras is not None:
+            cameras = list(cameras)  # a generator would be used up by the check, then seen as no cameras
+        if resolution is None:  # the given cameras' own size: a list of 216 x 384 views is not stretched to 640 x 360
+            c0 = cameras[0] if cameras else None
+            resolution = (c0.width, c0.height) if isinstance(c0, Camera) else DEFAULT_RESOLUTION
         # The one typed check of every run setting ("frames: expected an integer, got 2.5").
         rc = RunConfig(scene=scene.name if isinstance(scene, Scene) else scene, weather=tuple(weather),
                        resolution=resolution, frames=n_frames, fps=fps, t0=t0, seed=seed, supersample=supersample,

@@ -62,3 +62,18 @@ def test_a_python_camera_that_is_not_rigid_is_refused_naming_it(scale):
     bad = gw.Camera(c2w=c2w, fx=good.fx, fy=good.fy, cx=good.cx, cy=good.cy, width=16, height=9)
     with pytest.raises(ConfigError, match=r"cameras\[1\]: the rotation is not rigid"):
         gw.simulate("synthetic:plane", cameras=[good, bad], resolution=(16, 9), progress=False)
+
+
+def test_given_cameras_keep_their_own_size_unless_a_resolution_is_asked():
+    """A list of portrait 12 x 20 views renders at 12 x 20 (it was stretched to the 640 x 360
+    default, changing the aspect); resolution= still sets every frame's size; the scene's own
+    path keeps the 640 x 360 default."""
+    import geoweather as gw
+    from geoweather.api import DEFAULT_RESOLUTION
+
+    cam = gw.Camera.look_at((0.0, -10.0, 2.0), (0.0, 0.0, 0.0), width=12, height=20)
+    own = gw.simulate("synthetic:plane", cameras=[cam], progress=False)
+    assert own[0].rgb.shape[:2] == (20, 12)
+    asked = gw.simulate("synthetic:plane", cameras=[cam], resolution=(10, 6), progress=False)
+    assert asked[0].rgb.shape[:2] == (6, 10)
+    assert DEFAULT_RESOLUTION == (640, 360)

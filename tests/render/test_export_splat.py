@@ -41,7 +41,7 @@ def test_snow_and_flood_export_the_scene_as_loaded_plus_snow_and_water_discs(sce
     src = splat_file[1]
     out = tmp_path / "weathered.ply"
     cam = scene.default_cameras(1, width=32, height=24)[0]
-    gw.simulate(scene, [gw.Snow(depth_m=0.1), gw.Flood(level_m=0.3)], [cam], out=tmp_path / "run", video=False,
+    gw.simulate(scene, [gw.Snow(depth_m=0.1), gw.Flood(level_m=0.3)], [cam], resolution=(640, 360), out=tmp_path / "run", video=False,
                 progress=False, export_splat=out)
     rec = json.loads((tmp_path / "run" / "manifest.json").read_text())["rendered"]["export_splat"]
     n = rec["gaussians"]
