@@ -21,12 +21,12 @@ from .render.compositor import render_frame
 from .render.frame import Frame
 from .render.prepare import prepare  # noqa: F401 - gw.api.prepare, as callers have always found it
 from .run_config import MAX_FRAMES, RunConfig
-
-DEFAULT_RESOLUTION = (640, 360)
-"""Frame size of a run along the scene's own path (given cameras keep theirs)."""
 from .scene import Scene
 from .scene.sources import load_scene
 from .weather.base import WeatherConfig
+
+DEFAULT_RESOLUTION = (640, 360)
+"""Frame size of a run along the scene's own path (given cameras keep theirs)."""
 
 
 def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
