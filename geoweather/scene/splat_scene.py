@@ -94,9 +94,11 @@ class SplatSceneConfig:
     (5 px at 320, 10 at 640; at least 3 px); the real capture's speck share: 1 px 5.5 %, 3 px 4.6 %,
     5 px 3.9 %, 9 px 3.2 % (320 x 180)."""
     mirrored_reflections: bool = True
-    """Rays a water plane reflects take the splat's own colour from its render from the camera
-    mirrored in the plane (`scene.splat_mirror`; exact for calm water); False: the colours baked
-    onto the fused mesh, as every other secondary ray."""
+    """Rays calm water reflects take the splat's own colour from its render from the camera
+    mirrored in the plane (`scene.splat_mirror`; exact there); False: the colours baked onto the
+    fused mesh, as every other secondary ray. Wavy water keeps the baked colours either way: the
+    mirrored view answered 56 % of its rays, at the baked colours' error (bench
+    splat/reflection/waves/*), for a second splat render a frame (the flood asks only when calm)."""
 
     def __post_init__(self) -> None:
         parse_up(self.up)  # one line naming `up` if it is not a direction

@@ -241,3 +241,17 @@ def test_no_water_in_view_renders_no_mirrored_view(scene, monkeypatch):
     o, d = np.tile(np.float32([[0.0, -6.0, 2.0]]), (4, 1)), np.tile(np.float32([[0.0, 0.6, 0.8]]), (4, 1))
     mt.shade_hits(o, d, tr.intersect(o, d))
     assert calls == [1]
+
+
+def test_wavy_water_on_a_splat_renders_no_mirrored_view(scene, monkeypatch):
+    """The mirrored view is asked for calm water only: on waves it answers about half the rays at
+    the baked colours' error (bench splat/reflection/waves/*), not worth a second splat render."""
+    calls = _count_mirrored_renders(monkeypatch)
+    cam = _cam()
+    scene.appearance._mirror_memo = None
+    tracer, _ = prepare(scene, [gw.Flood(level_m=0.3, wave_amplitude_m=0.01)], [cam], seed=0)
+    fr = render_frame(tracer, cam, t=0.0)
+    assert (fr.masks["water"] > 0).mean() > 0.05 and calls == []
+    tracer, _ = prepare(scene, [gw.Flood(level_m=0.3, wave_amplitude_m=0.0)], [cam], seed=0)
+    render_frame(tracer, cam, t=0.0)
+    assert calls == [1]

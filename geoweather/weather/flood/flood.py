@@ -242,7 +242,11 @@ class FloodLayer(WeatherLayer):
                   else Interleave.subpixels(len(sub.pixels), sub.k, b))
         tracer = ctx.tracer
         mirrored = getattr(tracer.scene.appearance, "mirrored_view", None)
-        if mirrored is not None:  # the scene renders its own reflection (`contracts.MirroredAppearance`: a splat)
+        # the scene renders its own reflection (`contracts.MirroredAppearance`: a splat), for calm
+        # water, where the mirrored view is exact: on waves it colours about half the reflected rays,
+        # no better than the baked colours (bench splat/reflection/waves/*), for a second splat render
+        # (1M Gaussians: 0.76 against 1.32 fps for the whole flood frame)
+        if mirrored is not None and self.surface.field.max_height == 0.0:
             plane = self.surface.level_plane
             tracer = mirrored(tracer, ctx.camera, plane.normal, plane.offset)
         res = trace_through_water(tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
