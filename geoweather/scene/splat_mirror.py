@@ -179,6 +179,7 @@ class MirroredTracer:
         self._view = view
         self._normal = view.normal if isinstance(view, MirroredImage) else np.asarray(normal, np.float64)
         self._surface_normals = surface_normals
+        self._last = None  # (dirs, hits, mirror_lookup of them): `_lookup`
 
     @property
     def view(self) -> MirroredImage:
@@ -193,20 +194,30 @@ class MirroredTracer:
     def own_rays(self, origins: np.ndarray, dirs: np.ndarray, hits) -> np.ndarray:
         """(N,) bool: the rays the mirrored view answers (`mirror_lookup`), which a frame's screen
         cache must leave to it (`weather.flood.water._screen_reuse`)."""
-        cand = mirror_candidates(self._normal, dirs, hits, own_faces=self._tracer.scene.n_faces)
-        if len(cand) == 0:
-            return np.zeros(len(dirs), bool)
-        return mirror_lookup(self.view, origins, dirs, hits, self._tracer.sky, own_faces=self._tracer.scene.n_faces,
-                             cand=cand)[0]
+        found = self._lookup(origins, dirs, hits)
+        return np.zeros(len(dirs), bool) if found is None else found[0].copy()
+
+    def _lookup(self, origins: np.ndarray, dirs: np.ndarray, hits):
+        """`mirror_lookup` of a batch (None: no candidate ray, the view not rendered), kept for the
+        batch last asked: the flood asks `own_rays` and then `shade_hits` of the same arrays."""
+        last = self._last
+        if last is not None and last[0] is dirs and last[1] is hits:
+            return last[2]
+        tr = self._tracer
+        cand = mirror_candidates(self._normal, dirs, hits, own_faces=tr.scene.n_faces)
+        found = None if len(cand) == 0 else mirror_lookup(self.view, origins, dirs, hits, tr.sky,
+                                                          own_faces=tr.scene.n_faces, cand=cand)
+        self._last = (dirs, hits, found)
+        return found
 
     def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits, *, known: np.ndarray | None = None,
                    out: np.ndarray | None = None) -> np.ndarray:
         """`RayQueries.shade_hits`, the mirrored view first (rays `known` stay as `out` holds them)."""
         tr = self._tracer
-        cand = mirror_candidates(self._normal, dirs, hits, own_faces=tr.scene.n_faces)
-        if len(cand) == 0:  # nothing leaves upward: the view is not needed (not rendered)
+        found = self._lookup(origins, dirs, hits)
+        if found is None:  # nothing leaves upward: the view is not needed (not rendered)
             return tr.shade_hits(origins, dirs, hits, known=known, out=out)
-        ok, rgb, surface = mirror_lookup(self.view, origins, dirs, hits, tr.sky, own_faces=tr.scene.n_faces, cand=cand)
+        ok, rgb, surface = (a.copy() for a in found)
         if known is not None:
             ok &= ~known
         if not ok.any():
