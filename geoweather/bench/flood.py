@@ -323,6 +323,50 @@ def _load_avg() -> float | None:
 
 
 @entry("flood")
+def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
+    """The rain's ripple rings on the flood's water (the demo frame's water points seen through
+    their pixels' footprints, as the frame asks them, 5 mm/h's 3 slots a cell): the ring profile
+    tabulated at `RippleField.profile_samples` points against the exact per-ring evaluation
+    (profile_samples 0, the reference). Error: the largest angle between the rippled water
+    normals, degrees."""
+    from ..physics.splashes import RIPPLE_MIN_RESPONSE, RippleField, ripple_filter, ripple_slopes
+    from ..weather.flood.water import pixel_footprint
+    from ..weather.precipitation.shelter import plane_basis
+
+    scene = ctx.street
+    cam = ctx.demo_cameras(8)[2]
+    surface = _flood().prepare(scene, [cam]).surface
+    p, nrm, *_ = _water_points(scene, cam, surface, 0.0)
+    o, _ = cam.rays()
+    dist = np.linalg.norm(p - o, axis=1)
+    footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, 1.0 / max(cam.fx, cam.fy))
+    e1, e2 = plane_basis(np.asarray(scene.up, np.float64))
+    uv = np.stack([p @ e1, p @ e2], 1).astype(np.float64)
+
+    def normals(g):
+        n = np.concatenate([-g, np.ones((len(g), 1))], 1)
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    reps = max(3, ctx.repeats)
+    default = RippleField().profile_samples
+    exact_field = RippleField(slots=3, profile_samples=0)
+    t_exact, g_exact = median_time(lambda: ripple_slopes(uv, 0.5, 7, exact_field, footprint), reps)
+    n_exact = normals(g_exact)
+    out = [BenchResult("flood/ripple_profile/exact", t_exact, 0.0, "max normal angle (degrees)", "exact per-ring sum",
+                       {"points": len(uv), "shown": int((ripple_filter(footprint, exact_field) >= RIPPLE_MIN_RESPONSE).sum()),
+                        "default": False})]
+    for n_samples in (64, 256, 1024, 4096, 16384):
+        field_n = RippleField(slots=3, profile_samples=n_samples)
+        t, g = median_time(lambda: ripple_slopes(uv, 0.5, 7, field_n, footprint), reps)
+        cos = np.clip(np.einsum("ij,ij->i", normals(g), n_exact), -1.0, 1.0)
+        out.append(BenchResult(f"flood/ripple_profile/samples{n_samples}", t, float(np.degrees(np.arccos(cos)).max()),
+                               "max normal angle (degrees)", "exact per-ring sum (profile_samples 0)",
+                               {"points": len(uv), "default": n_samples == default,
+                                "speedup_over_exact": t_exact / t}))
+    return out
+
+
+@entry("flood")
 def bench_plane_fit(ctx: BenchContext) -> list[BenchResult]:
     """The fitted ground of the synthetic street against its truth: z = 0 road, normal +Z."""
     from ..geometry.planes import fit_ground_plane

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -74,10 +75,19 @@ class RippleField:
     wavelength_m: float = 0.02
     slope: float = 0.12
     slots: int = 1
+    profile_samples: int = 4096
+    """The ring's slope profile (a function of the distance to its crest only, over the wavelet's
+    +-3 wavelengths) tabulated at this many points and read by linear interpolation instead of
+    an exp, a sin and a cos per ring per point; 0: evaluated exactly (the reference). The error
+    falls as samples^-2: 1024 leaves a 2e-3, 4096 a 1.4e-4 max slope error relative to the
+    mean ripple slope on the bench's flood frame (`bench --only ripple`), at the same cost
+    (4x under the exact evaluation): the knee."""
 
     def __post_init__(self) -> None:
         if self.speed_m_s * self.life_s > self.cell_m:
             raise ValueError("ripples: a ring must stay within its neighbour cells (speed * life <= cell)")
+        if self.profile_samples < 0 or self.profile_samples == 1:
+            raise ValueError(f"ripples: profile_samples must be 0 (exact) or >= 2, got {self.profile_samples}")
 
 
 def ripples_for_rate(flux_per_m2_s: float, *, max_slots: int = 4) -> RippleField | None:
@@ -136,8 +146,28 @@ def ripple_slopes(uv: np.ndarray, t: float, seed: int, field: RippleField,
         _ripple_kernel(uv, np.ones(len(uv)) if gain is None else np.ascontiguousarray(gain, np.float64), float(t),
                        _stream_key(seed, "ripple-phase"), _stream_key(seed, "ripple"), float(field.cell_m),
                        float(field.life_s), float(field.speed_m_s), float(field.wavelength_m), float(field.slope),
-                       int(field.slots), RIPPLE_MIN_RESPONSE, out)
+                       int(field.slots), RIPPLE_MIN_RESPONSE, ring_profile(field.wavelength_m, field.profile_samples), out)
     return out
+
+
+def ring_profile_exact(sd: np.ndarray, wavelength_m: float) -> np.ndarray:
+    """d/ds of a ring's unit-amplitude height exp(-(s/w)^2) sin(k s) at s = sd (the distance
+    to its crest), k = 2 pi / w: the slope profile every ring shares."""
+    w = wavelength_m
+    k = 2 * math.pi / w
+    return np.exp(-(sd / w) ** 2) * (k * np.cos(k * sd) - 2 * sd / (w * w) * np.sin(k * sd))
+
+
+@lru_cache(maxsize=16)
+def ring_profile(wavelength_m: float, samples: int) -> np.ndarray:
+    """`ring_profile_exact` at `samples` evenly spaced s over [-3 w, 3 w] (read-only; the
+    kernel interpolates it linearly); samples 0: an empty table, the kernel evaluates exactly."""
+    if samples == 0:
+        table = np.zeros(0)
+    else:
+        table = ring_profile_exact(np.linspace(-3 * wavelength_m, 3 * wavelength_m, samples), wavelength_m)
+    table.setflags(write=False)
+    return table
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -169,10 +199,29 @@ def _ring(key_phase, key_ring, cx, cy, slot, slots, t, life, cell_m):
     return (cx + ux) * cell_m, (cy + uy) * cell_m, age
 
 
+@numba.njit(cache=True)
+def _ring_slope(r2, ddx, ddy, radius, fade, k, amp, w, profile, scale, gx, gy):
+    """(gx, gy) plus one ring's slope at offset (ddx, ddy) from its centre (r2 = their squared
+    length) inside its band; `profile` empty: exact, else interpolated (`ring_profile`)."""
+    rho = math.sqrt(r2)
+    sd = rho - radius
+    if abs(sd) < 3 * w and rho > 1e-9:
+        if profile.shape[0] == 0:  # the reference's own order of operations
+            dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * fade
+        else:
+            u = (sd + 3 * w) * scale
+            j = min(max(np.int64(u), 0), profile.shape[0] - 2)
+            dh = amp * (profile[j] + (profile[j + 1] - profile[j]) * (u - j)) * fade
+        gx += dh / rho * ddx
+        gy += dh / rho * ddy
+    return gx, gy
+
+
 @numba.njit(parallel=True, cache=True)
-def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slope, slots, min_gain, out):
+def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slope, slots, min_gain, profile, out):
     k = 2 * math.pi / w
     amp = slope / k
+    scale = (profile.shape[0] - 1) / (6 * w)
     n = uv.shape[0]
     # the rings of every cell the shown points read, once each, in a table over their cells'
     # bounding box (points finer than their pixel read none)
@@ -187,7 +236,9 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
         return
     nx, ny = hi_x - lo_x + 1, hi_y - lo_y + 1
     table = nx * ny <= 4 * 9 * shown  # else the points are sparse over a wide box: draw per point
-    rings = np.empty((ny if table else 0, nx if table else 0, slots, 3))
+    # per ring: centre x, y, radius, fade, its band's outer and inner squared radius (the inner
+    # one a hair inside, so a skipped point lies outside the band after any rounding)
+    rings = np.empty((ny if table else 0, nx if table else 0, slots, 6))
     if table:
         # only the cells next to a shown point's own: the box of a frame's water (or of the
         # anti-aliasing's scattered sub-samples) is mostly cells no point reads
@@ -205,7 +256,15 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
                     continue  # left unset: no point reads it
                 for slot in range(slots):
                     x0, y0, a = _ring(key_phase, key_ring, lo_x + jx, lo_y + jy, slot, slots, t, life, cell_m)
-                    rings[jy, jx, slot, 0], rings[jy, jx, slot, 1], rings[jy, jx, slot, 2] = x0, y0, a
+                    outer = speed * a + 3 * w
+                    inner = speed * a - 3.000001 * w
+                    rings[jy, jx, slot, 0], rings[jy, jx, slot, 1] = x0, y0
+                    rings[jy, jx, slot, 2], rings[jy, jx, slot, 3] = speed * a, (1.0 - a / life) ** 2
+                    rings[jy, jx, slot, 4] = outer * outer
+                    rings[jy, jx, slot, 5] = inner * inner if inner > 0 else -1.0
+    if table:
+        _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, min_gain, profile, scale, out)
+        return
     for i in numba.prange(n):
         if not gain[i] >= min_gain:  # as the table's passes test it: a NaN gain is no shown point
             continue  # finer than the pixel: nothing it can show
@@ -215,24 +274,50 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
         gx, gy = 0.0, 0.0
         for dy in range(-1, 2):
             for dx in range(-1, 2):
-                cx, cy = cx0 + dx, cy0 + dy
                 for slot in range(slots):
-                    if table:
-                        r = rings[cy - lo_y, cx - lo_x, slot]
-                        x0, y0, age = r[0], r[1], r[2]
-                    else:
-                        x0, y0, age = _ring(key_phase, key_ring, cx, cy, slot, slots, t, life, cell_m)
+                    x0, y0, age = _ring(key_phase, key_ring, cx0 + dx, cy0 + dy, slot, slots, t, life, cell_m)
                     ddx = x - x0
                     ddy = y - y0
                     r2 = ddx * ddx + ddy * ddy
                     outer = speed * age + 3 * w
                     if r2 >= outer * outer:
                         continue  # outside the ring's band (the common case): no square root
+                    gx, gy = _ring_slope(r2, ddx, ddy, speed * age, (1.0 - age / life) ** 2, k, amp, w, profile, scale,
+                                         gx, gy)
+        out[i, 0] = gx * gain[i]
+        out[i, 1] = gy * gain[i]
+
+
+@numba.njit(parallel=True, cache=True)
+def _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, min_gain, profile, scale, out):
+    """`_ripple_kernel`'s per-point sum over the 3 x 3 cells' rings read from its ring table."""
+    exact = profile.shape[0] == 0
+    last = profile.shape[0] - 2
+    for i in numba.prange(uv.shape[0]):
+        if not gain[i] >= min_gain:  # as the table's passes test it: a NaN gain is no shown point
+            continue  # finer than the pixel: nothing it can show
+        x, y = uv[i, 0], uv[i, 1]
+        jy0 = np.int64(math.floor(y / cell_m)) - lo_y
+        jx0 = np.int64(math.floor(x / cell_m)) - lo_x
+        gx, gy = 0.0, 0.0
+        for jy in range(jy0 - 1, jy0 + 2):
+            for jx in range(jx0 - 1, jx0 + 2):
+                for slot in range(slots):
+                    ddx = x - rings[jy, jx, slot, 0]
+                    ddy = y - rings[jy, jx, slot, 1]
+                    r2 = ddx * ddx + ddy * ddy
+                    if r2 >= rings[jy, jx, slot, 4] or r2 <= rings[jy, jx, slot, 5]:
+                        continue  # outside the ring's band (the common case): no square root
+                    # `_ring_slope` inlined: called here (a tuple back per ring) it doubles the pass
                     rho = math.sqrt(r2)
-                    sd = rho - speed * age
+                    sd = rho - rings[jy, jx, slot, 2]
                     if abs(sd) < 3 * w and rho > 1e-9:
-                        fade = (1.0 - age / life) ** 2
-                        dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * fade
+                        if exact:  # the reference's own order of operations
+                            dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * rings[jy, jx, slot, 3]
+                        else:
+                            u = (sd + 3 * w) * scale
+                            j = min(int(u), last)
+                            dh = amp * (profile[j] + (profile[j + 1] - profile[j]) * (u - j)) * rings[jy, jx, slot, 3]
                         gx += dh / rho * ddx
                         gy += dh / rho * ddy
         out[i, 0] = gx * gain[i]

@@ -399,11 +399,24 @@ def test_ripples_are_pointwise_and_vanish_where_no_ring_is():
     assert np.abs(g).max() < 9 * f.slots * f.slope * 1.5
 
 
+def _profile_bound(f):
+    """The interpolated profile's max slope error: linear interpolation errs by at most h^2/8 of
+    the profile's second derivative (about k^2 times its peak, the ring's slope), over at most
+    9 cells' slots rings."""
+    k = 2 * np.pi / f.wavelength_m
+    h = 6 * f.wavelength_m / (f.profile_samples - 1)
+    return 9 * f.slots * f.slope * 1.5 * (k * h) ** 2 / 8
+
+
+@pytest.mark.parametrize("samples", [0, RippleField().profile_samples])
 @pytest.mark.parametrize("slots", [1, 4])
 @pytest.mark.parametrize("t", [0.0, 0.9, -2.7, 1e4])
-def test_ripple_kernel_equals_its_numpy_definition(slots, t):
+def test_ripple_kernel_equals_its_numpy_definition(slots, t, samples):
+    """Exact (profile_samples 0) to rounding; the tabulated profile (the default) within its
+    interpolation bound."""
     rng = np.random.default_rng(1)
-    f = RippleField(slots=slots)
+    f = RippleField(slots=slots, profile_samples=samples)
+    atol = 1e-12 if samples == 0 else _profile_bound(f)
     for uv, footprint in ((rng.uniform(-2, 2, (2000, 2)), None),  # dense: the rings' table
                           (rng.uniform(-2, 2, (2000, 2)), rng.uniform(0.0, 0.05, 2000)),  # filtered
                           (rng.uniform(-500, 500, (40, 2)), None),  # sparse over a wide box: per point
@@ -411,7 +424,22 @@ def test_ripple_kernel_equals_its_numpy_definition(slots, t):
                           (np.concatenate([rng.uniform(-0.2, 0.2, (300, 2)) + c for c in ((-3, -2), (2, 3), (3, -3))]),
                            None)):
         np.testing.assert_allclose(ripple_slopes(uv, t, 3, f, footprint), ripple_slopes_reference(uv, t, 3, f, footprint),
-                                   rtol=0, atol=1e-12)
+                                   rtol=0, atol=atol)
+
+
+def test_ripple_profile_table_converges_to_the_exact_rings():
+    """The tabulated profile's error falls as samples^-2 (linear interpolation): 4x the samples,
+    about 16x less error; the default's error is far below the ripples' own slopes."""
+    uv = np.random.default_rng(4).uniform(-1, 1, (4000, 2))
+    exact = ripple_slopes_reference(uv, 0.9, 3, RippleField(slots=3))
+    err = [np.abs(ripple_slopes(uv, 0.9, 3, RippleField(slots=3, profile_samples=n)) - exact).max() for n in (256, 1024, 4096)]
+    assert err[0] > 10 * err[1] > 100 * err[2] > 0
+    assert err[2] < 1e-4 * np.abs(exact).max()
+
+
+def test_ripple_profile_of_one_sample_is_refused():
+    with pytest.raises(ValueError, match="profile_samples"):
+        RippleField(profile_samples=1)
 
 
 def test_rings_finer_than_the_pixel_are_filtered_out():
@@ -525,4 +553,4 @@ def test_ripple_point_with_a_nan_footprint_shows_no_ring_and_reads_no_table():
     footprint = np.concatenate([np.zeros(400), [np.nan]])
     got = ripple_slopes(uv, 0.4, 3, f, footprint)
     assert np.isfinite(got).all() and not got[-1].any()
-    np.testing.assert_allclose(got, ripple_slopes_reference(uv, 0.4, 3, f, footprint), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got, ripple_slopes_reference(uv, 0.4, 3, f, footprint), rtol=0, atol=_profile_bound(f))
