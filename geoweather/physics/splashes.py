@@ -139,9 +139,13 @@ def ripple_slopes(uv: np.ndarray, t: float, seed: int, field: RippleField,
     footprint_m (N,) metres (`ripple_filter`; None: points, unfiltered). One parallel numba
     pass, each point drawing the rings of its 3 x 3 cells from the counter-based numbers itself
     (a flood's water fills half a frame); `ripple_slopes_reference` is the numpy definition."""
+    return ripple_slopes_filtered(uv, t, seed, field, ripple_filter(footprint_m, field))
+
+
+def ripple_slopes_filtered(uv: np.ndarray, t: float, seed: int, field: RippleField, gain: np.ndarray | None) -> np.ndarray:
+    """`ripple_slopes` with the pixels' `ripple_filter` already evaluated: gain (N,) (None: 1)."""
     uv = np.ascontiguousarray(uv, np.float64).reshape(-1, 2)
     out = np.zeros_like(uv)
-    gain = ripple_filter(footprint_m, field)
     if len(uv):
         _ripple_kernel(uv, np.ones(len(uv)) if gain is None else np.ascontiguousarray(gain, np.float64), float(t),
                        _stream_key(seed, "ripple-phase"), _stream_key(seed, "ripple"), float(field.cell_m),

@@ -79,7 +79,8 @@ from ...physics.particles import (
     rain_population,
     streak_pieces,
 )
-from ...physics.splashes import GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, ripple_filter, ripple_slopes, ripples_for_rate, splash_events
+from ...physics.splashes import (GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, ripple_filter, ripple_slopes, ripple_slopes_filtered,
+                                 ripples_for_rate, splash_events)
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, FallMapArrays, ParticleState, ViewTest, visibility_kernel
@@ -692,16 +693,18 @@ class RainLayer(FallingLayer):
         grad = np.zeros_like(p)
         if len(p) == 0:
             return grad
-        fp = np.asarray(footprint_m, np.float64).reshape(-1)
+        gain = ripple_filter(np.asarray(footprint_m, np.float64).reshape(-1), self.ripple_field)
         # only the points whose pixels can show a ring (`ripple_filter`; the rest get none
         # from `ripple_slopes` either): the shelter is looked up, and the rings drawn, there
-        sel = np.flatnonzero(ripple_filter(fp, self.ripple_field) >= RIPPLE_MIN_RESPONSE)
+        sel = np.flatnonzero(gain >= RIPPLE_MIN_RESPONSE)
+        ps = p[sel]
         if self.fall_map is not None and len(sel):
-            sel = sel[~self.fall_map.sheltered(p[sel])]
+            dry = self.fall_map.sheltered(ps)
+            sel, ps = sel[~dry], ps[~dry]
         if len(sel):
-            e1, e2 = plane_basis(self.up)
-            g = ripple_slopes(np.stack([p[sel] @ e1, p[sel] @ e2], 1), t, self.seed, self.ripple_field, fp[sel])
-            grad[sel] = g[:, :1] * e1[None, :] + g[:, 1:] * e2[None, :]
+            basis = np.stack(plane_basis(self.up), 1)  # (3, 2): e1, e2
+            g = ripple_slopes_filtered(ps @ basis, t, self.seed, self.ripple_field, gain[sel])
+            grad[sel] = g @ basis.T
         return grad
 
     def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
