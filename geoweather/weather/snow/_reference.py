@@ -19,3 +19,11 @@ def cone_rays(points, normals, axis, half_angle_rad, k, phase) -> tuple[np.ndarr
     p = np.repeat(np.asarray(points, np.float32), k, axis=0)
     nn = np.repeat(np.asarray(normals, np.float32), k, axis=0)
     return spawn_ray(p, nn, d), d
+
+
+def interpolate_corners(corners: np.ndarray, hits) -> np.ndarray:
+    """Barycentric interpolation of per-corner values (F, 3, C) at hits (local faces) -> (N, C):
+    the definition of `_snow_kernels.interpolate_corners_kernel`."""
+    c = corners[np.maximum(hits.face, 0)]
+    u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
+    return (c[:, 0] + u * (c[:, 1] - c[:, 0]) + v * (c[:, 2] - c[:, 0])).astype(np.float32)

@@ -36,3 +36,27 @@ def cone_rays_kernel(points, normals, axis, e1, e2, cos_t, sin_t, phase, golden,
             out_o[row, 0] = points[i, 0] + nx * (side * scale)
             out_o[row, 1] = points[i, 1] + ny * (side * scale)
             out_o[row, 2] = points[i, 2] + nz * (side * scale)
+
+
+@numba.njit(parallel=True, cache=True)
+def interpolate_corners_kernel(corners, face, bary, out):
+    """out (N, C) float32: per-corner values corners (F, 3, C) float32 at hits (face (N,) local,
+    -1 read as 0; bary (N, 2) float32), as `_reference.interpolate_corners` forms them:
+    c0 + u (c1 - c0) + v (c2 - c0) in float32, one pass, no (N, 3, C) gather."""
+    for i in numba.prange(face.shape[0]):
+        f = max(face[i], 0)
+        u, v = bary[i, 0], bary[i, 1]
+        for q in range(corners.shape[2]):
+            c0 = corners[f, 0, q]
+            out[i, q] = c0 + u * (corners[f, 1, q] - c0) + v * (corners[f, 2, q] - c0)
+
+
+@numba.njit(parallel=True, cache=True)
+def scale_rows_by_face(rgb, sel, face, table):
+    """rgb[sel[j]] *= table[face[sel[j]]] in place (float32; sel distinct rows): the restyle's
+    per-face ratio without the gather, product and scatter of rgb[sel]."""
+    for j in numba.prange(sel.shape[0]):
+        i = sel[j]
+        f = face[i]
+        for q in range(rgb.shape[1]):
+            rgb[i, q] = rgb[i, q] * table[f, q]

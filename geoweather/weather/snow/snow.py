@@ -41,6 +41,7 @@ from ...rays import Hits, spawn_ray
 from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
+from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
 from .snow_cover import SnowCover, build_cover, exposure_normals, fall_direction, sky_tint
 
 SNOW = LABELS["snow"]
@@ -285,7 +286,9 @@ class SnowLayer(WeatherLayer):
         if len(sel) == 0:
             return rgb
         rgb = rgb.copy()
-        if self.restyle is not None:
+        if self.restyle is not None and self.restyle.face_ratio is not None and rgb.dtype == np.float32:
+            scale_rows_by_face(rgb, sel, np.ascontiguousarray(hits.face), self.restyle.face_ratio)  # rgb[sel] *= ratio
+        elif self.restyle is not None:
             rgb[sel] *= self.restyle.ratio(tracer, hits, sel, rgb[sel])
         cand = self._paint_candidates(hits, sel)
         if len(cand):
@@ -401,10 +404,13 @@ class SnowLayer(WeatherLayer):
 
 
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:
-    """Barycentric interpolation of per-corner values (F, 3, C) at hits (local faces) -> (N, C)."""
-    c = corners[np.maximum(hits.face, 0)]
-    u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
-    return (c[:, 0] + u * (c[:, 1] - c[:, 0]) + v * (c[:, 2] - c[:, 0])).astype(np.float32)
+    """Barycentric interpolation of per-corner values (F, 3, C) float32 at hits (local faces) ->
+    (N, C) float32: one kernel pass (`_snow_kernels.interpolate_corners_kernel`; its definition
+    `_reference.interpolate_corners`)."""
+    out = np.empty((len(hits.face), corners.shape[2]), np.float32)
+    interpolate_corners_kernel(np.ascontiguousarray(corners, np.float32), np.ascontiguousarray(hits.face),
+                               np.ascontiguousarray(hits.bary, np.float32), out)
+    return out
 
 
 def _interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits) -> np.ndarray:

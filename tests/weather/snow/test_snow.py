@@ -453,3 +453,43 @@ def test_restyle_of_a_radiance_appearance_is_bounded_where_its_albedo_channel_is
     assert r_mesh.max() > 10  # the albedo ratio of a near-black channel: what the field used to get
     assert 0.2 < r_field.min() and r_field.max() < 3.0
     np.testing.assert_allclose(shaded * r_field, Restyle(field_like, src, PRESETS["winter"], 0.5).albedo(shaded), atol=2e-3)
+
+
+def _random_hits(n, n_faces, rng):
+    from geoweather.rays import Hits
+
+    face = rng.integers(-1, n_faces, n)  # -1: a miss, read as face 0 as the numpy definition does
+    bary = rng.random((n, 2), np.float32) * 0.5
+    return Hits(np.zeros(n, np.float32), face, bary, np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32))
+
+
+@pytest.mark.parametrize("n", [0, 1, 1000])
+def test_corner_interpolation_kernel_equals_its_numpy_definition(n):
+    """The cover's shading (`_interpolate_corners`) is bit for bit `_reference.interpolate_corners`,
+    on no hits, one hit and many, misses (face -1) included."""
+    from geoweather.weather.snow._reference import interpolate_corners
+    from geoweather.weather.snow.snow import _interpolate_corners
+
+    rng = np.random.default_rng(3)
+    corners = rng.random((40, 3, 3), np.float32) * 4
+    hits = _random_hits(n, 40, rng)
+    got = _interpolate_corners(corners, hits)
+    assert got.dtype == np.float32 and got.shape == (n, 3)
+    np.testing.assert_array_equal(got, interpolate_corners(corners, hits))
+
+
+def test_restyle_row_scaling_equals_the_gathered_product():
+    """`scale_rows_by_face` is rgb[sel] *= table[face[sel]] bit for bit; rows outside sel keep
+    their values, an empty sel changes nothing."""
+    from geoweather.weather.snow._snow_kernels import scale_rows_by_face
+
+    rng = np.random.default_rng(4)
+    rgb = rng.random((500, 3), np.float32)
+    table = rng.random((30, 3), np.float32) * 2
+    face = rng.integers(0, 30, 500)
+    for sel in (np.flatnonzero(rng.random(500) < 0.4), np.zeros(0, np.int64)):
+        want = rgb.copy()
+        want[sel] *= table[face[sel]]
+        got = rgb.copy()
+        scale_rows_by_face(got, sel, face, table)
+        np.testing.assert_array_equal(got, want)
