@@ -163,12 +163,13 @@ class Tracer:
                 if len(sel) == 0:
                     continue
                 sub = hits.take(sel)
+                o = _rows(origins, sel)
                 if k == 0:
-                    rgb[sel] = self.scene.appearance.shade(self, origins[sel], dirs[sel], sub)
+                    rgb[sel] = self.scene.appearance.shade(self, o, dirs[sel], sub)
                 else:
                     g = self.extras[k - 1]
                     local = Hits(sub.t, sub.face - self.extra_starts[k - 1], sub.bary, sub.normal, sub.point)
-                    rgb[sel] = g.shade(self, origins[sel], dirs[sel], local)
+                    rgb[sel] = g.shade(self, o, dirs[sel], local)
         if self.surface_layers:
             labels = self.labels_of(hits)
             for layer in self.surface_layers:
@@ -232,6 +233,15 @@ class Tracer:
         hits = self.intersect(origins, dirs, tmax=tmax)
         rgb = self.shade_hits(np.broadcast_to(origins, dirs.shape), dirs, hits)
         return self.attenuate(rgb, np.broadcast_to(origins, dirs.shape), dirs, hits.t), hits
+
+
+def _rows(origins: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """origins[sel]; for one origin broadcast to every ray (a camera's), the same broadcast view
+    of len(sel) rows, not a gathered copy (shading takes broadcast origins)."""
+    o = np.asarray(origins)
+    if o.ndim == 2 and len(o) and o.strides[0] == 0:
+        return np.broadcast_to(o[0], (len(sel), o.shape[1]))
+    return o[sel]
 
 
 def _homogeneous_layers(media: list) -> list | None:
