@@ -8,6 +8,7 @@ it with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
 | `screen_lookup` | `water._screen_lookup` (`_water_kernels.screen_lookup`) |
 | `interleave_sources`, `interleave_window_sources`, `interleave_fill_missing`, `interleave_combine` | `water._interleave_sources`, `water._interleave_fill_missing`, `water._interleave_combine` |
 | `aa_scores` | `water_aa.aa_scores` (`_water_kernels.aa_scores`) |
+| `rippled_normals` | `water.rippled_normals` (`_water_kernels.rippled_normals`) |
 """
 from __future__ import annotations
 
@@ -147,7 +148,7 @@ def interleave_combine(centre, own, src, missing, rule: optics.LobeRule) -> np.n
     m, p = len(centre), rule.per_parity
     acc = np.zeros((m, 3), np.float32)
     for q in range(src.shape[1]):  # in the kernel's order: group by group, point by point, float32 sums
-        s = src[:, q]
+        s = np.asarray(src[:, q], np.int64)  # int64 whatever the fast path's table: the ids times m stay exact
         for j in range(p):
             mine = own[j * m + np.maximum(s, 0)]
             other = missing[np.maximum(-1 - s, 0) * p + j] if len(missing) else 0.0

@@ -388,13 +388,24 @@ def aa_scores(rgb, water, normals, wts, gain, out):
     """`_reference.aa_scores` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
     (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
     neighbours of the clipped-luminance step and gain x the normal step (between two surface
-    pixels), on or next to water; 0 elsewhere. Each pixel's luminance once (`_lum`, a first pass over
-    the frame: an interface asks for scores only with water in view), not once per neighbour."""
+    pixels), on or next to water; 0 elsewhere. Each pixel's luminance once (`_lum`, a first pass
+    over the rows within 2 of a row with water: the score pass reads a pixel's 4 neighbours, and
+    scores only pixels next to water), not once per neighbour."""
     h, w = water.shape
-    lum = np.empty((h, w), np.float32)
+    wet_row = np.zeros(h, np.bool_)
     for r in nb.prange(h):
         for c in range(w):
-            lum[r, c] = _lum(rgb, r, c, wts)
+            if water[r, c]:
+                wet_row[r] = True
+                break
+    lum = np.empty((h, w), np.float32)  # rows left unset are never read
+    for r in nb.prange(h):
+        read = False
+        for rr in range(max(r - 2, 0), min(r + 3, h)):
+            read = read or wet_row[rr]
+        if read:
+            for c in range(w):
+                lum[r, c] = _lum(rgb, r, c, wts)
     for r in nb.prange(h):
         for c in range(w):
             near = water[r, c] or (r > 0 and water[r - 1, c]) or (r < h - 1 and water[r + 1, c]) \

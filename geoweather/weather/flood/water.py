@@ -571,6 +571,7 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
     references."""
     from ._water_kernels import interleave_sources, interleave_window_sources
 
+    _check_source_ids(len(interleave.block))
     src = np.empty((len(interleave.block), interleave.groups), SOURCE_DTYPE)
     if interleave.pixel is not None:
         interleave_window_sources(np.ascontiguousarray(interleave.pixel, np.int64), int(interleave.height),
@@ -578,6 +579,14 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
         return src
     interleave_sources(np.ascontiguousarray(interleave.block, np.int64), np.ascontiguousarray(interleave.parity, np.int64), src)
     return src
+
+
+def _check_source_ids(m: int) -> None:
+    """The source table holds ray ids 0..m - 1 and the missing groups' -1 - j (j < m) in
+    `SOURCE_DTYPE`: past its range the kernels' stores would wrap silently."""
+    if m > np.iinfo(SOURCE_DTYPE).max:
+        raise ValueError(f"interleaved sigma points: {m} rays exceed the {np.dtype(SOURCE_DTYPE).name} source table "
+                         f"({np.iinfo(SOURCE_DTYPE).max}); render the frame in tiles")
 
 
 def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

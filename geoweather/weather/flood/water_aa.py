@@ -25,7 +25,8 @@ NORMAL_GAIN = 0.5
 
 
 def aa_scores(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """`_reference.aa_scores` as a fused numba kernel (the same score; luminance only near water)."""
+    """`_reference.aa_scores` as a fused numba kernel (the same score; luminance only on the rows
+    within 2 of a row with water, the rows the scores read)."""
     from ._water_kernels import aa_scores as kernel
 
     out = np.empty(water.shape, np.float32)

@@ -85,6 +85,56 @@ def test_aa_score_kernel_matches_numpy():
     np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), R.aa_scores(rgb, water, normals), atol=1e-6)
 
 
+@pytest.mark.parametrize("rows", [(0, 1), (36, 37), (10, 13), (0, 0)], ids=["top_row", "bottom_row", "band", "no_water"])
+def test_aa_score_kernel_on_water_in_a_few_rows(rows):
+    """The kernel's luminance covers only the rows within 2 of water (the rest of its table is
+    never set): water in the first, the last, a band of rows or none scores as the definition."""
+    from geoweather.weather.flood import water_aa
+
+    rng = np.random.default_rng(5)
+    h, w = 37, 53
+    rgb = rng.uniform(0, 1.3, (h, w, 3)).astype(np.float32)
+    water = np.zeros((h, w), bool)
+    water[rows[0]:rows[1]] = rng.random((rows[1] - rows[0], w)) < 0.6
+    normals = np.where(water[..., None], unit(rng.normal(size=(h, w, 3)) * [0.1, 0.1, 1] + [0, 0, 2]), 0).astype(np.float32)
+    got = water_aa.aa_scores(rgb, water, normals)
+    np.testing.assert_allclose(got, R.aa_scores(rgb, water, normals), atol=1e-6)
+    assert (got > 0).any() == water.any()
+
+
+@pytest.mark.parametrize("b", range(1, 9))
+@pytest.mark.parametrize("hw", [(1, 1), (1, 9), (9, 1), (2, 3), (5, 7), (13, 17)])
+def test_interleave_window_sources_at_frame_edges_and_odd_blocks(b, hw):
+    """Window sources and fill-missing against their definitions where the kernels' b-pixel
+    border matters: odd blocks (the far offset reaches b), b = 8 (bit 63 of the lacking mask),
+    frames smaller than a block (1 x 1, 1 x N, N x 1), whole images and ragged halves of them."""
+    h, w = hw
+    rng = np.random.default_rng(b)
+    full = W.Interleave.image(h, w, b)
+    for il in (full, full.take(np.sort(rng.choice(h * w, max(1, h * w // 2), replace=False)))):
+        src = W._interleave_sources(il)
+        np.testing.assert_array_equal(src, R.interleave_window_sources(il))
+        ref_rows, ref_groups, ref_src = R.interleave_fill_missing(il, src)
+        rows, groups = W._interleave_fill_missing(il, src)
+        np.testing.assert_array_equal(rows, ref_rows)
+        np.testing.assert_array_equal(groups, ref_groups)
+        np.testing.assert_array_equal(src, ref_src)
+
+
+def test_interleave_fill_missing_refuses_more_than_64_groups():
+    il = W.Interleave.image(20, 20, 9)
+    with pytest.raises(ValueError, match="at most 64 groups"):
+        W._interleave_fill_missing(il, W._interleave_sources(il))
+
+
+def test_interleave_source_table_refuses_more_rays_than_its_ids_hold():
+    """The int32 source table (`SOURCE_DTYPE`) holds ids below 2^31: a batch past it is refused
+    with a clear error, not wrapped (a frame of 2^31 rays is not allocated to show it)."""
+    W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max)  # the largest that fits
+    with pytest.raises(ValueError, match="source table"):
+        W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max + 1)
+
+
 @pytest.mark.parametrize("block", [1, 2, 4], ids=["1x1", "2x2", "4x4"])
 @pytest.mark.parametrize("subset", ["image", "water_edge", "subpixels", "image_tiles", "water_edge_tiles"])
 def test_interleave_kernels_match_numpy(subset, block):
