@@ -79,9 +79,10 @@ class RippleField:
     """The ring's slope profile (a function of the distance to its crest only, over the wavelet's
     +-3 wavelengths) tabulated at this many points and read by linear interpolation instead of
     an exp, a sin and a cos per ring per point; 0: evaluated exactly (the reference). The error
-    falls as samples^-2: 1024 leaves a 2e-3, 4096 a 1.4e-4 max slope error relative to the
-    mean ripple slope on the bench's flood frame (`bench --only ripple`), at the same cost
-    (4x under the exact evaluation): the knee."""
+    falls as samples^-2 at a cost that does not grow with them (bench rows flood/ripple_profile/*,
+    the demo frame's water: max normal angle 0.016 degrees at 256 samples, 1e-3 at 1024, 6e-5 at
+    4096; 2.5-6x faster than the exact sum, loaded): 4096 (a 32 KB table) buys an error no pixel
+    shows for nothing."""
 
     def __post_init__(self) -> None:
         if self.speed_m_s * self.life_s > self.cell_m:
