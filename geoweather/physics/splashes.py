@@ -204,6 +204,18 @@ def _ring(key_phase, key_ring, cx, cy, slot, slots, t, life, cell_m):
     return (cx + ux) * cell_m, (cy + uy) * cell_m, age
 
 
+_UV_CELLS_MAX = 2.0**62
+"""A point more cells than this from the origin (or not finite) shows no rings: its cell index
+would overflow int64 (`_shown`)."""
+
+
+@numba.njit(inline="always")
+def _shown(g, x, y, cell_m, min_gain):
+    """Whether the point (x, y) of gain g reads rings: g >= min_gain (a NaN gain: no) and a
+    finite uv whose cell index fits (|uv| / cell < 2^62; NaN and inf fail the comparison)."""
+    return g >= min_gain and abs(x / cell_m) < _UV_CELLS_MAX and abs(y / cell_m) < _UV_CELLS_MAX
+
+
 @numba.njit(cache=True)
 def _ring_slope(r2, ddx, ddy, radius, fade, k, amp, w, profile, scale, gx, gy):
     """(gx, gy) plus one ring's slope at offset (ddx, ddy) from its centre (r2 = their squared
@@ -233,23 +245,25 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
     lo_x, lo_y, hi_x, hi_y = np.int64(2**62), np.int64(2**62), -np.int64(2**62), -np.int64(2**62)
     shown = 0
     for i in range(n):
-        if gain[i] >= min_gain:
+        if _shown(gain[i], uv[i, 0], uv[i, 1], cell_m, min_gain):
             cx, cy = np.int64(math.floor(uv[i, 0] / cell_m)), np.int64(math.floor(uv[i, 1] / cell_m))
             lo_x, lo_y, hi_x, hi_y = min(lo_x, cx - 1), min(lo_y, cy - 1), max(hi_x, cx + 1), max(hi_y, cy + 1)
             shown += 1
     if shown == 0:
         return
-    nx, ny = hi_x - lo_x + 1, hi_y - lo_y + 1
-    table = nx * ny <= 4 * 9 * shown  # else the points are sparse over a wide box: draw per point
+    # the box's size in floats: points 2^62 cells apart would overflow int64
+    table = (float(hi_x) - float(lo_x) + 1.0) * (float(hi_y) - float(lo_y) + 1.0) <= 4 * 9 * shown
+    # else the points are sparse over a wide box: draw per point
+    nx, ny = (hi_x - lo_x + 1, hi_y - lo_y + 1) if table else (0, 0)
     # per ring: centre x, y, radius, fade, its band's outer and inner squared radius (the inner
     # one a hair inside, so a skipped point lies outside the band after any rounding)
-    rings = np.empty((ny if table else 0, nx if table else 0, slots, 6))
+    rings = np.empty((ny, nx, slots, 6))
     if table:
         # only the cells next to a shown point's own: the box of a frame's water (or of the
         # anti-aliasing's scattered sub-samples) is mostly cells no point reads
         own = np.zeros((ny, nx), np.bool_)
         for i in range(n):
-            if gain[i] >= min_gain:
+            if _shown(gain[i], uv[i, 0], uv[i, 1], cell_m, min_gain):
                 own[np.int64(math.floor(uv[i, 1] / cell_m)) - lo_y, np.int64(math.floor(uv[i, 0] / cell_m)) - lo_x] = True
         for jy in numba.prange(ny):
             for jx in range(nx):
@@ -271,8 +285,8 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
         _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, min_gain, profile, scale, out)
         return
     for i in numba.prange(n):
-        if not gain[i] >= min_gain:  # as the table's passes test it: a NaN gain is no shown point
-            continue  # finer than the pixel: nothing it can show
+        if not _shown(gain[i], uv[i, 0], uv[i, 1], cell_m, min_gain):
+            continue  # finer than the pixel, a NaN gain or a uv off the cells: nothing it can show
         x, y = uv[i, 0], uv[i, 1]
         cx0 = np.int64(math.floor(x / cell_m))
         cy0 = np.int64(math.floor(y / cell_m))
@@ -299,8 +313,8 @@ def _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, mi
     exact = profile.shape[0] == 0
     last = profile.shape[0] - 2
     for i in numba.prange(uv.shape[0]):
-        if not gain[i] >= min_gain:  # as the table's passes test it: a NaN gain is no shown point
-            continue  # finer than the pixel: nothing it can show
+        if not _shown(gain[i], uv[i, 0], uv[i, 1], cell_m, min_gain):
+            continue  # finer than the pixel, a NaN gain or a uv off the cells: nothing it can show
         x, y = uv[i, 0], uv[i, 1]
         jy0 = np.int64(math.floor(y / cell_m)) - lo_y
         jx0 = np.int64(math.floor(x / cell_m)) - lo_x
@@ -343,6 +357,11 @@ def ripple_slopes_reference(uv: np.ndarray, t: float, seed: int, field: RippleFi
 def _ripple_slopes_points(uv: np.ndarray, t: float, seed: int, field: RippleField) -> np.ndarray:
     uv = np.asarray(uv, np.float64).reshape(-1, 2)
     grad = np.zeros_like(uv)
+    with np.errstate(invalid="ignore", over="ignore"):
+        on = (np.abs(uv / field.cell_m) < _UV_CELLS_MAX).all(1)  # non-finite or off the cells: no rings
+    if not on.all():
+        grad[on] = _ripple_slopes_points(uv[on], t, seed, field)
+        return grad
     if len(uv) == 0:
         return grad
     c = np.floor(uv / field.cell_m).astype(np.int64)

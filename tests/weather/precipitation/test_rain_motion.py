@@ -554,3 +554,31 @@ def test_ripple_point_with_a_nan_footprint_shows_no_ring_and_reads_no_table():
     got = ripple_slopes(uv, 0.4, 3, f, footprint)
     assert np.isfinite(got).all() and not got[-1].any()
     np.testing.assert_allclose(got, ripple_slopes_reference(uv, 0.4, 3, f, footprint), rtol=0, atol=_profile_bound(f))
+
+
+@pytest.mark.parametrize("samples", [0, RippleField().profile_samples])
+@pytest.mark.parametrize("filtered", [False, True], ids=["points", "footprint"])
+def test_ripple_slopes_of_non_finite_points_are_zero_not_a_crash(samples, filtered):
+    """A non-finite uv or one 2^62 cells out (its cell index would overflow int64 and the table be
+    read and written out of bounds: a segfault) shows no ring in every pass, bounding box, own
+    cells, table and per-point, whatever its gain: a zero row, the other points as without it,
+    as the numpy definition has it. A far but valid point (1e17 m) only sends the others down
+    the per-point path."""
+    f = RippleField(slots=3, profile_samples=samples)
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(-1, 1, (500, 2))
+    bad = np.array([7, 8, 9, 10, 11, 12])
+    uv[bad] = [[np.inf, 0.1], [0.2, -np.inf], [np.nan, 0.3], [np.nan, np.nan], [1e300, 0.0], [0.0, -2.0**62 * f.cell_m]]
+    good = np.setdiff1d(np.arange(500), bad)
+    footprint = np.full(500, 0.002) if filtered else None
+    got = ripple_slopes(uv, 0.9, 3, f, footprint)
+    assert np.isfinite(got).all() and not got[bad].any()
+    alone = ripple_slopes(uv[good], 0.9, 3, f, None if footprint is None else footprint[good])
+    np.testing.assert_array_equal(got[good], alone)
+    assert np.abs(alone).sum(1).astype(bool).mean() > 0.2  # the rest shows rings
+    atol = 1e-12 if samples == 0 else _profile_bound(f)
+    np.testing.assert_allclose(got, ripple_slopes_reference(uv, 0.9, 3, f, footprint), rtol=0, atol=atol)
+    far = np.concatenate([uv, [[1e17, -1e17]]])  # per point: a box 10^18 cells wide
+    per_point = ripple_slopes(far, 0.9, 3, f, None if footprint is None else np.append(footprint, 0.002))
+    assert np.isfinite(per_point).all() and not per_point[bad].any()
+    np.testing.assert_allclose(per_point[:500], got, rtol=0, atol=atol)
