@@ -571,7 +571,7 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
     references."""
     from ._water_kernels import interleave_sources, interleave_window_sources
 
-    _check_source_ids(len(interleave.block))
+    _check_source_ids(len(interleave.block), interleave.groups)
     src = np.empty((len(interleave.block), interleave.groups), SOURCE_DTYPE)
     if interleave.pixel is not None:
         interleave_window_sources(np.ascontiguousarray(interleave.pixel, np.int64), int(interleave.height),
@@ -581,12 +581,15 @@ def _interleave_sources(interleave: Interleave) -> np.ndarray:
     return src
 
 
-def _check_source_ids(m: int) -> None:
-    """The source table holds ray ids 0..m - 1 and the missing groups' -1 - j (j < m) in
-    `SOURCE_DTYPE`: past its range the kernels' stores would wrap silently."""
-    if m > np.iinfo(SOURCE_DTYPE).max:
-        raise ValueError(f"interleaved sigma points: {m} rays exceed the {np.dtype(SOURCE_DTYPE).name} source table "
-                         f"({np.iinfo(SOURCE_DTYPE).max}); render the frame in tiles")
+def _check_source_ids(m: int, groups: int) -> None:
+    """The (m, groups) source table holds ray ids 0..m - 1 and the missing (block, group) pairs'
+    -1 - j in `SOURCE_DTYPE`, j < J <= m groups (a block of few members lacks up to groups - 1
+    groups, so J is not below m): past its range the kernels' stores would wrap silently, so
+    m groups is refused past it (before the table is allocated: it is then 2^31 entries)."""
+    if m * groups > np.iinfo(SOURCE_DTYPE).max:
+        raise ValueError(f"interleaved sigma points: {m} rays x {groups} side groups exceed the "
+                         f"{np.dtype(SOURCE_DTYPE).name} source table ({np.iinfo(SOURCE_DTYPE).max}); "
+                         "render the frame in tiles")
 
 
 def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -602,6 +605,7 @@ def _interleave_fill_missing(interleave: Interleave, src: np.ndarray) -> tuple[n
                          "(it is edited in place)")
     if src.shape[1] > 64:  # the kernel keeps a ray's lacking groups in one 64-bit mask
         raise ValueError(f"_interleave_fill_missing: at most 64 groups (8 x 8 blocks), got {src.shape[1]}")
+    _check_source_ids(*src.shape)  # the -1 - j it stores
     return interleave_fill_missing(np.ascontiguousarray(interleave.block, np.int64), src)
 
 

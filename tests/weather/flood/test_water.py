@@ -128,11 +128,27 @@ def test_interleave_fill_missing_refuses_more_than_64_groups():
 
 
 def test_interleave_source_table_refuses_more_rays_than_its_ids_hold():
-    """The int32 source table (`SOURCE_DTYPE`) holds ids below 2^31: a batch past it is refused
-    with a clear error, not wrapped (a frame of 2^31 rays is not allocated to show it)."""
-    W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max)  # the largest that fits
+    """The int32 source table (`SOURCE_DTYPE`) holds ids below 2^31: a batch whose rays x groups
+    pass it is refused with a clear error, not wrapped (a frame of 2^31 rays is not allocated to
+    show it)."""
+    W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max // 64, 64)  # the largest that fits
     with pytest.raises(ValueError, match="source table"):
-        W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max + 1)
+        W._check_source_ids(np.iinfo(W.SOURCE_DTYPE).max // 64 + 1, 64)
+
+
+def test_interleave_source_ids_of_missing_groups_past_the_dtype_are_refused(monkeypatch):
+    """The stores that overflow are the missing pairs' -1 - j, and there are more of them than
+    rays (J <= m G, not m): a 2 x 40 frame at 8 x 8 blocks has 80 rays but 240 missing pairs,
+    past an int8 table (a monkeypatched SOURCE_DTYPE standing in for int32 at 2^31). Both
+    `_interleave_sources` and `_interleave_fill_missing` refuse it before any store."""
+    il = W.Interleave.image(2, 40, 8)
+    src = R.interleave_window_sources(il).astype(np.int8)
+    assert len(il.block) <= np.iinfo(np.int8).max < len(R.interleave_fill_missing(il, src.astype(np.int32))[0])
+    monkeypatch.setattr(W, "SOURCE_DTYPE", np.int8)
+    with pytest.raises(ValueError, match="80 rays x 64 side groups exceed the int8 source table"):
+        W._interleave_sources(il)
+    with pytest.raises(ValueError, match="80 rays x 64 side groups exceed the int8 source table"):
+        W._interleave_fill_missing(il, src)
 
 
 @pytest.mark.parametrize("block", [1, 2, 4], ids=["1x1", "2x2", "4x4"])
