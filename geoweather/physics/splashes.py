@@ -22,6 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..config import ConfigError, check_positive, set_frozen
 from ..jit import numba
 from .particles import _stream_key, uniforms
 
@@ -85,21 +86,35 @@ class RippleField:
     shows for nothing."""
 
     def __post_init__(self) -> None:
+        check_positive("ripples.wavelength_m", self.wavelength_m)
         if self.speed_m_s * self.life_s > self.cell_m:
             raise ValueError("ripples: a ring must stay within its neighbour cells (speed * life <= cell)")
-        if self.profile_samples < 0 or self.profile_samples == 1:
-            raise ValueError(f"ripples: profile_samples must be 0 (exact) or >= 2, got {self.profile_samples}")
+        set_frozen(self, "profile_samples", check_profile_samples("ripples.profile_samples", self.profile_samples))
 
 
-def ripples_for_rate(flux_per_m2_s: float, *, max_slots: int = 4) -> RippleField | None:
+PROFILE_SAMPLES_MAX = 1 << 20
+"""The most `RippleField.profile_samples` (an 8 MB table; 4096 already errs by 1e-4 degrees)."""
+
+
+def check_profile_samples(where: str, value) -> int:
+    """`RippleField.profile_samples`: an integer, 0 (exact) or 2..`PROFILE_SAMPLES_MAX`."""
+    if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+            or not (value == 0 or 2 <= value <= PROFILE_SAMPLES_MAX)):
+        raise ConfigError(f"{where}: must be an integer, 0 (the exact rings) or 2..{PROFILE_SAMPLES_MAX}, got {value!r}")
+    return int(value)
+
+
+def ripples_for_rate(flux_per_m2_s: float, *, max_slots: int = 4,
+                     profile_samples: int = RippleField.profile_samples) -> RippleField | None:
     """A ripple field whose rings start at the rain's impact rate (up to `max_slots` per cell:
     past that the water is a chop of overlapping rings and more add nothing visible).
-    flux: drops a square metre a second; 0: no ripples (None)."""
+    flux: drops a square metre a second; 0: no ripples (None). profile_samples: its
+    `RippleField.profile_samples` (0: the exact rings)."""
     if not flux_per_m2_s > 0:
         return None
     base = RippleField()
     per_cell = flux_per_m2_s * base.cell_m**2 * base.life_s
-    return RippleField(slots=int(min(max(1, math.ceil(per_cell)), max_slots)))
+    return RippleField(slots=int(min(max(1, math.ceil(per_cell)), max_slots)), profile_samples=profile_samples)
 
 
 def _pack(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:

@@ -79,8 +79,8 @@ from ...physics.particles import (
     rain_population,
     streak_pieces,
 )
-from ...physics.splashes import (GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, ripple_filter, ripple_slopes, ripple_slopes_filtered,
-                                 ripples_for_rate, splash_events)
+from ...physics.splashes import (GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, RippleField, check_profile_samples, ripple_filter,
+                                 ripple_slopes, ripple_slopes_filtered, ripples_for_rate, splash_events)
 from ...conventions import PARTICLE_NEAR_M
 from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, FallMapArrays, ParticleState, ViewTest, visibility_kernel
@@ -507,6 +507,9 @@ class Rain(WeatherConfig):
     """Splashes where drops land (the fall map), at the rain's impact rate."""
     ripples: bool = True
     """Expanding rings on puddles, at the rain's impact rate."""
+    ripple_profile_samples: int = RippleField.profile_samples
+    """The rings' slope profile tabulated at this many points (`RippleField.profile_samples`,
+    <= 1.4e-4 degrees of normal at the default); 0: the exact rings, the reference render."""
     box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
     """Size of the spawn box that follows the camera, metres (x, y, up)."""
     box_ahead_m: float = 6.0
@@ -550,6 +553,8 @@ class Rain(WeatherConfig):
         if not self.merge_far_m > 0:
             raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
         check_positive("rain.merge_cell_px", self.merge_cell_px)
+        set_frozen(self, "ripple_profile_samples", check_profile_samples("rain.ripple_profile_samples",
+                                                                         self.ripple_profile_samples))
         if _check_count("rain.count", self.count) is None:
             n = marshall_palmer_density(rate, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * float(np.prod(self.box_m))
             if n > MAX_PARTICLES:
@@ -640,7 +645,7 @@ class RainLayer(FallingLayer):
         self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
         # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
-        self.ripple_field = ripples_for_rate(flux) if config.ripples else None
+        self.ripple_field = ripples_for_rate(flux, profile_samples=config.ripple_profile_samples) if config.ripples else None
         self.seed = int(seed)
 
     def describe(self) -> dict:
@@ -661,6 +666,7 @@ class RainLayer(FallingLayer):
         d["splash_life_s"] = SPLASH_LIFE_S
         d["ripples"] = None if self.ripple_field is None else {"slots_per_cell": self.ripple_field.slots,
                                                               "cell_m": self.ripple_field.cell_m,
+                                                              "profile_samples": self.ripple_field.profile_samples,
                                                               "on": "puddles and open water (a flood)"}
         return d
 

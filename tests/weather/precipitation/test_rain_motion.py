@@ -442,6 +442,51 @@ def test_ripple_profile_of_one_sample_is_refused():
         RippleField(profile_samples=1)
 
 
+@pytest.mark.parametrize("field, value", [("profile_samples", 1), ("profile_samples", -2), ("profile_samples", 4096.0),
+                                          ("profile_samples", True), ("profile_samples", 2**31),
+                                          ("wavelength_m", 0.0), ("wavelength_m", -0.02), ("wavelength_m", math.nan)])
+def test_ripple_field_of_a_bad_profile_or_wavelength_is_a_config_error_naming_the_field(field, value):
+    """A float or bool table size (it failed at render time in np.linspace), one of 2^31 (a 16 GB
+    table in the cache), a wavelength <= 0 (a NaN table): refused up front, naming the field."""
+    with pytest.raises(ConfigError, match=f"ripples.{field}"):
+        RippleField(**{field: value})
+
+
+@pytest.mark.parametrize("value", [1, -2, 4096.5, True, 2**31, "4096"])
+def test_rain_ripple_profile_samples_out_of_range_is_a_config_error_naming_the_field(value):
+    """As `RippleField`'s (a config's integral float, 4096.0 from a TOML, is its integer)."""
+    with pytest.raises(ConfigError, match="rain.ripple_profile_samples"):
+        Rain(ripple_profile_samples=value)
+    assert Rain(ripple_profile_samples=4096.0).ripple_profile_samples == 4096
+
+
+def test_ripple_field_profile_bounds_are_accepted():
+    assert RippleField(profile_samples=np.int64(2)).profile_samples == 2
+    assert type(RippleField(profile_samples=np.int64(2)).profile_samples) is int
+    assert RippleField(profile_samples=2**20).profile_samples == 2**20
+    assert RippleField(profile_samples=0).profile_samples == 0
+
+
+def test_rain_ripple_profile_samples_zero_renders_the_exact_rings_and_the_manifest_says_so(street):
+    """Rain(ripple_profile_samples=0) renders the puddles' rings exactly (the reference of the
+    default's table), within a pixel's nothing of the default; describe() records the table."""
+    from data_gen.street import DIP_CENTRE
+
+    eye = np.array([DIP_CENTRE[0] - 6.0, DIP_CENTRE[1], 1.6])
+    cam = Camera.look_at(eye, [DIP_CENTRE[0], DIP_CENTRE[1], 0.0], width=96, height=54)
+    kw = dict(rate_mm_h=20.0, count=500, medium=False, splashes=False)
+    frames, layers = {}, {}
+    for n in (0, RippleField().profile_samples):
+        tr, _ = prepare(street, [Rain(ripple_profile_samples=n, **kw)], [cam])
+        layers[n] = tr.layers[0]
+        frames[n] = render_frame(tr, cam, t=0.4).rgb
+    calm = render_frame(prepare(street, [Rain(ripples=False, **kw)], [cam])[0], cam, t=0.4).rgb
+    for n, layer in layers.items():
+        assert layer.ripple_field.profile_samples == n and layer.describe()["ripples"]["profile_samples"] == n
+        assert (np.abs(frames[n] - calm).max(-1) > 1e-6).mean() > 0.02  # the rings are in view
+    np.testing.assert_allclose(frames[RippleField().profile_samples], frames[0], rtol=0, atol=1e-3)
+
+
 def test_rings_finer_than_the_pixel_are_filtered_out():
     f = RippleField()
     gain = ripple_filter(np.array([0.0, 0.01, 0.02, 0.04, 1.0]), f)
