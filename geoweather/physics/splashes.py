@@ -79,11 +79,14 @@ class RippleField:
     profile_samples: int = 4096
     """The ring's slope profile (a function of the distance to its crest only, over the wavelet's
     +-3 wavelengths) tabulated at this many points and read by linear interpolation instead of
-    an exp, a sin and a cos per ring per point; 0: evaluated exactly (the reference). The error
-    falls as samples^-2 at a cost that does not grow with them (bench rows flood/ripple_profile/*,
-    the demo frame's water: max normal angle 0.016 degrees at 256 samples, 1e-3 at 1024, 6e-5 at
-    4096; 2.5-6x faster than the exact sum, loaded): 4096 (a 32 KB table) buys an error no pixel
-    shows for nothing."""
+    an exp, a sin and a cos per ring per point; 0: evaluated exactly (the reference;
+    `Rain.ripple_profile_samples` renders it). The bound: linear interpolation errs by at most
+    h^2/8 |f''| per ring, h = 6 w / (samples - 1), falling as samples^-2: at 4096 <= 8.5e-5
+    degrees of normal per ring, about 1.4e-4 where 4 slots' rings overlap, unfiltered (the
+    puddles; a pixel's filter only lowers it: 6e-5 on the demo frame's water, bench rows
+    flood/ripple_profile/*, which also show 256 and 1024 samples). At a cost that does not grow
+    with them, 2-6x less than the exact sum's (loaded; the ratio depends on the points): 4096
+    (a 32 KB table) buys an error no pixel shows for nothing."""
 
     def __post_init__(self) -> None:
         check_positive("ripples.wavelength_m", self.wavelength_m)

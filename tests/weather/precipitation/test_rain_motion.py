@@ -437,6 +437,23 @@ def test_ripple_profile_table_converges_to_the_exact_rings():
     assert err[2] < 1e-4 * np.abs(exact).max()
 
 
+def test_ripple_profile_default_bends_normals_under_its_stated_bound_where_four_slots_overlap_unfiltered():
+    """The default table's stated bound (`RippleField.profile_samples`: ~1.4e-4 degrees where
+    4 slots' rings overlap, no footprint, as on a puddle): the normal's angle to the exact rings'
+    over dense points, at t = 0 (rings just born), mid-life and far on, stays under 2e-4 degrees;
+    one more ring's worth (8.5e-5) would pass it."""
+    uv = np.random.default_rng(5).uniform(-1, 1, (200_000, 2))
+
+    def normal(g):
+        return np.concatenate([-g, np.ones((len(g), 1))], 1)
+
+    for t in (0.0, 0.5, 0.9, 1e4):
+        a = normal(ripple_slopes(uv, t, 3, RippleField(slots=4)))
+        b = normal(ripple_slopes(uv, t, 3, RippleField(slots=4, profile_samples=0)))
+        angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(1)))
+        assert 1e-5 < angle.max() < 2e-4
+
+
 def test_ripple_profile_of_one_sample_is_refused():
     with pytest.raises(ValueError, match="profile_samples"):
         RippleField(profile_samples=1)
