@@ -324,45 +324,67 @@ def _load_avg() -> float | None:
 
 @entry("flood")
 def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
-    """The rain's ripple rings on the flood's water (the demo frame's water points seen through
-    their pixels' footprints, as the frame asks them, 5 mm/h's 3 slots a cell): the ring profile
-    tabulated at `RippleField.profile_samples` points against the exact per-ring evaluation
-    (profile_samples 0, the reference). Error: the largest angle between the rippled water
-    normals, degrees."""
+    """The rain's ripple rings: the ring profile tabulated at `RippleField.profile_samples`
+    points against the exact per-ring evaluation (profile_samples 0, the reference), on two
+    point sets: `water`, the demo frame's flood water seen through its pixels' footprints, as
+    the frame asks them (5 mm/h's 3 slots a cell), and `unfiltered`, dense points with no
+    footprint and 4 slots (a puddle's case, the table's worst: `RippleField.profile_samples`'s
+    bound). Error: the largest angle between the rippled water normals, degrees. The
+    configurations are timed interleaved (each repeat runs every one in turn), so a load that
+    comes and goes is spread over all of them; time_s is the median, extra's min_s the minimum.
+    A smoke run keeps only `unfiltered` (the box's water at 64 x 36 shows no ring)."""
+    import time
+
     from ..physics.splashes import RIPPLE_MIN_RESPONSE, RippleField, ripple_filter, ripple_slopes
     from ..weather.flood.water import pixel_footprint
     from ..weather.precipitation.shelter import plane_basis
 
-    scene = ctx.street
-    cam = ctx.demo_cameras(8)[2]
-    surface = _flood().prepare(scene, [cam]).surface
-    p, nrm, *_ = _water_points(scene, cam, surface, 0.0)
-    o, _ = cam.rays()
-    dist = np.linalg.norm(p - o, axis=1)
-    footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, 1.0 / max(cam.fx, cam.fy))
-    e1, e2 = plane_basis(np.asarray(scene.up, np.float64))
-    uv = np.stack([p @ e1, p @ e2], 1).astype(np.float64)
+    cases = [("unfiltered", np.random.default_rng(0).uniform(-1, 1, (20_000 if ctx.quick else 200_000, 2)), None, 4)]
+    if not ctx.quick:
+        scene = ctx.street
+        cam = ctx.demo_cameras(8)[2]
+        surface = _flood().prepare(scene, [cam]).surface
+        p, nrm, *_ = _water_points(scene, cam, surface, 0.0)
+        o, _ = cam.rays()
+        dist = np.linalg.norm(p - o, axis=1)
+        footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, 1.0 / max(cam.fx, cam.fy))
+        basis = np.stack(plane_basis(np.asarray(scene.up, np.float64)), 1)  # (3, 2), as `Rain.water_ripples`
+        cases.insert(0, ("water", (p @ basis).astype(np.float64), footprint, 3))
 
     def normals(g):
         n = np.concatenate([-g, np.ones((len(g), 1))], 1)
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
-    reps = max(3, ctx.repeats)
+    reps = ctx.repeats if ctx.quick else max(3, ctx.repeats)
     default = RippleField().profile_samples
-    exact_field = RippleField(slots=3, profile_samples=0)
-    t_exact, g_exact = median_time(lambda: ripple_slopes(uv, 0.5, 7, exact_field, footprint), reps)
-    n_exact = normals(g_exact)
-    out = [BenchResult("flood/ripple_profile/exact", t_exact, 0.0, "max normal angle (degrees)", "exact per-ring sum",
-                       {"points": len(uv), "shown": int((ripple_filter(footprint, exact_field) >= RIPPLE_MIN_RESPONSE).sum()),
-                        "default": False})]
-    for n_samples in (64, 256, 1024, 4096, 16384):
-        field_n = RippleField(slots=3, profile_samples=n_samples)
-        t, g = median_time(lambda: ripple_slopes(uv, 0.5, 7, field_n, footprint), reps)
-        cos = np.clip(np.einsum("ij,ij->i", normals(g), n_exact), -1.0, 1.0)
-        out.append(BenchResult(f"flood/ripple_profile/samples{n_samples}", t, float(np.degrees(np.arccos(cos)).max()),
-                               "max normal angle (degrees)", "exact per-ring sum (profile_samples 0)",
-                               {"points": len(uv), "default": n_samples == default,
-                                "speedup_over_exact": t_exact / t}))
+    out = []
+    for case, uv, footprint, slots in cases:
+        configs = [0, 64, 256, 1024, 4096, 16384]
+        fields = {n: RippleField(slots=slots, profile_samples=n) for n in configs}
+        shown = int(len(uv) if footprint is None else (ripple_filter(footprint, fields[0]) >= RIPPLE_MIN_RESPONSE).sum())
+        if shown == 0:
+            raise RuntimeError(f"flood/ripple_profile/{case}: no point shows a ring; the rows would measure nothing")
+        grads = {n: ripple_slopes(uv, 0.5, 7, fields[n], footprint) for n in configs}  # warm-up, and the results
+        times = {n: [] for n in configs}
+        for _ in range(max(1, reps)):
+            for n in configs:
+                t0 = time.perf_counter()
+                ripple_slopes(uv, 0.5, 7, fields[n], footprint)
+                times[n].append(time.perf_counter() - t0)
+        n_exact = normals(grads[0])
+        t_exact = float(np.median(times[0]))
+        for n in configs:
+            t = float(np.median(times[n]))
+            cos = np.clip(np.einsum("ij,ij->i", normals(grads[n]), n_exact), -1.0, 1.0)
+            extra = {"points": len(uv), "shown": shown, "slots": slots, "filtered": footprint is not None,
+                     "min_s": float(np.min(times[n])), "repeats": len(times[n]), "default": n == default}
+            if n == 0:
+                out.append(BenchResult(f"flood/ripple_profile/{case}/exact", t, 0.0, "max normal angle (degrees)",
+                                       "exact per-ring sum", {**extra, "default": False}))
+            else:
+                out.append(BenchResult(f"flood/ripple_profile/{case}/samples{n}", t,
+                                       float(np.degrees(np.arccos(cos)).max()), "max normal angle (degrees)",
+                                       "exact per-ring sum (profile_samples 0)", {**extra, "speedup_over_exact": t_exact / t}))
     return out
 
 

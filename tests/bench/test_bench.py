@@ -25,6 +25,19 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
     assert "over_floor" in format_table(list(rows.values()))
 
 
+def test_ripple_profile_smoke_rows_show_rings_and_converge_at_the_smoke_repeats():
+    """The smoke run's ripple rows measure rings (the box's water shows none, so the unfiltered
+    points stand in), each configuration timed the context's repeats, min and median."""
+    from geoweather.bench.flood import bench_ripple_profile
+    from geoweather.bench.registry import BenchContext
+
+    rows = {r.name: r for r in bench_ripple_profile(BenchContext.smoke(repeats=1))}
+    err = [rows[f"flood/ripple_profile/unfiltered/samples{n}"].error for n in (256, 1024, 4096)]
+    assert err[0] > 10 * err[1] > 100 * err[2] > 0 and err[2] < 2e-4  # rings shown; samples^-2; the stated bound
+    for r in rows.values():
+        assert r.extra["shown"] > 0 and r.extra["repeats"] == 1 and 0 < r.extra["min_s"] <= r.time_s
+
+
 def test_demo_frame_entry_reports_its_floor_from_the_rays_it_casts():
     from geoweather.bench.core import bench_demo_frame
     from geoweather.bench.registry import BenchContext
