@@ -227,7 +227,8 @@ class ExtraGeometry:
 
     vertices (V, 3) float32, faces (F, 3) int; label: class id of all its faces; shade(tracer,
     origins, dirs, hits) -> (N, 3) radiance for hits on these faces (hits.face is local to this
-    geometry), and albedo(hits) -> (N, 3).
+    geometry), and albedo(hits) -> (N, 3). origins (N, 3) may be a read-only broadcast view
+    (stride 0: a camera's one origin, not gathered per ray): read it, never write it.
     """
 
     name: str

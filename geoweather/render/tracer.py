@@ -123,7 +123,7 @@ class Tracer:
         if known is not None:  # the general path on the rays not known
             rest = np.flatnonzero(~known)
             if len(rest):
-                out[rest] = self.shade_hits(origins[rest], dirs[rest], hits.take(rest))
+                out[rest] = self.shade_hits(_rows(origins, rest), dirs[rest], hits.take(rest))
             return out
         rgb = self._shade_hits(origins, dirs, hits)
         if out is None:

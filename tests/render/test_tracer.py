@@ -65,3 +65,44 @@ def test_labels_of_an_empty_scene_is_all_sky():
     hits = tracer.intersect(o, d)
     np.testing.assert_array_equal(tracer.labels_of(hits), np.full(50, LABELS["sky"], np.uint8))
     np.testing.assert_array_equal(tracer.labels_of(hits), tracer.labels_of_reference(hits))
+
+
+class _Recorder(WeatherLayer):
+    """One extra quad whose shade records the origins it is handed and returns a colour that
+    depends on them (so a wrong row would show)."""
+
+    name = "recorder"
+
+    def __init__(self):
+        self.seen = []
+
+    def geometry(self):
+        v = np.array([[-5, -5, 3.0], [5, -5, 3.0], [5, 5, 3.0], [-5, 5, 3.0]], np.float32)
+        return [ExtraGeometry("quad", v, np.array([[0, 1, 2], [0, 2, 3]]), LABELS["water"], shade=self.shade)]
+
+    def shade(self, tracer, origins, dirs, hits):
+        self.seen.append((origins.strides[0] == 0, origins.flags.writeable))
+        return (np.abs(origins) * 0.1 + np.abs(dirs) * 0.5 + hits.t[:, None] * 0.01).astype(np.float32)
+
+
+def test_extra_geometry_shade_gets_a_read_only_broadcast_origin_and_the_materialised_rgb(street):
+    """A camera's one origin reaches an extra geometry's shade as a read-only broadcast view (not
+    an (N, 3) gather per owner; `ExtraGeometry`'s contract says so), also on the `known` path (the
+    rays not reused); its radiance is that of the same origin materialised per ray."""
+    layer = _Recorder()
+    tracer = Tracer(street, [layer])
+    o, d = _fan(seed=2)
+    hits = tracer.intersect(o, d)
+    assert (hits.face >= street.n_faces).any()
+    view = np.broadcast_to(o, d.shape)
+    got = tracer.shade_hits(view, d, hits)
+    assert layer.seen == [(True, False)]
+    full = np.repeat(o[None], len(d), axis=0)
+    np.testing.assert_array_equal(got, tracer.shade_hits(full, d, hits))
+    assert layer.seen[1] == (False, True)
+    known = np.arange(len(d)) % 3 == 0
+    out = np.full((len(d), 3), -1.0, np.float32)
+    tracer.shade_hits(view, d, hits, known=known, out=out)
+    assert layer.seen[2] == (True, False)
+    np.testing.assert_array_equal(out[~known], got[~known])
+    assert (out[known] == -1.0).all()
