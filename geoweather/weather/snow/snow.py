@@ -254,7 +254,7 @@ class SnowLayer(WeatherLayer):
         if len(self.cover.faces) == 0 and not self._paints_anything():
             self._no_snow("no upward surface in view is open to the falling snow")
         # radiance at each triangle's corners (F, 3, 3): one gather per hit when shading
-        self.corner_radiance = self.cover.vertex_radiance[self.cover.faces]
+        self.corner_radiance = np.asarray(self.cover.vertex_radiance, np.float32)[self.cover.faces]  # float32: `_interpolate_corners`
 
     def _no_snow(self, why: str) -> None:
         self.note = f"no snow: {why}"
@@ -406,9 +406,12 @@ class SnowLayer(WeatherLayer):
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:
     """Barycentric interpolation of per-corner values (F, 3, C) float32 at hits (local faces) ->
     (N, C) float32: one kernel pass (`_snow_kernels.interpolate_corners_kernel`; its definition
-    `_reference.interpolate_corners`)."""
+    `_reference.interpolate_corners`, bit for bit at float32). Corners of another dtype are
+    refused: the kernel would cast them before the arithmetic, its definition after."""
+    if corners.dtype != np.float32:
+        raise TypeError(f"_interpolate_corners: corners must be float32 (the cover's corner radiance), got {corners.dtype}")
     out = np.empty((len(hits.face), corners.shape[2]), np.float32)
-    interpolate_corners_kernel(np.ascontiguousarray(corners, np.float32), np.ascontiguousarray(hits.face),
+    interpolate_corners_kernel(np.ascontiguousarray(corners), np.ascontiguousarray(hits.face),
                                np.ascontiguousarray(hits.bary, np.float32), out)
     return out
 

@@ -478,9 +478,20 @@ def test_corner_interpolation_kernel_equals_its_numpy_definition(n):
     np.testing.assert_array_equal(got, interpolate_corners(corners, hits))
 
 
+def test_corner_interpolation_of_float64_corners_is_refused_not_cast_before_the_arithmetic():
+    """The kernel agrees with its definition bit for bit only at float32 (it would cast float64
+    corners first, the definition last): another dtype is a clear error."""
+    from geoweather.weather.snow.snow import _interpolate_corners
+
+    rng = np.random.default_rng(5)
+    with pytest.raises(TypeError, match="float32"):
+        _interpolate_corners(rng.random((4, 3, 3)), _random_hits(3, 4, rng))
+
+
 def test_restyle_row_scaling_equals_the_gathered_product():
     """`scale_rows_by_face` is rgb[sel] *= table[face[sel]] bit for bit; rows outside sel keep
     their values, an empty sel changes nothing."""
+    from geoweather.weather.snow._reference import scale_rows_by_face as definition
     from geoweather.weather.snow._snow_kernels import scale_rows_by_face
 
     rng = np.random.default_rng(4)
@@ -488,8 +499,7 @@ def test_restyle_row_scaling_equals_the_gathered_product():
     table = rng.random((30, 3), np.float32) * 2
     face = rng.integers(0, 30, 500)
     for sel in (np.flatnonzero(rng.random(500) < 0.4), np.zeros(0, np.int64)):
-        want = rgb.copy()
-        want[sel] *= table[face[sel]]
+        want = definition(rgb, sel, face, table)
         got = rgb.copy()
         scale_rows_by_face(got, sel, face, table)
         np.testing.assert_array_equal(got, want)
