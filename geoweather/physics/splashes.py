@@ -234,22 +234,17 @@ def _shown(g, x, y, cell_m, min_gain):
     return g >= min_gain and abs(x / cell_m) < _UV_CELLS_MAX and abs(y / cell_m) < _UV_CELLS_MAX
 
 
-@numba.njit(cache=True)
-def _ring_slope(r2, ddx, ddy, radius, fade, k, amp, w, profile, scale, gx, gy):
-    """(gx, gy) plus one ring's slope at offset (ddx, ddy) from its centre (r2 = their squared
-    length) inside its band; `profile` empty: exact, else interpolated (`ring_profile`)."""
-    rho = math.sqrt(r2)
-    sd = rho - radius
-    if abs(sd) < 3 * w and rho > 1e-9:
-        if profile.shape[0] == 0:  # the reference's own order of operations
-            dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * fade
-        else:
-            u = (sd + 3 * w) * scale
-            j = min(max(np.int64(u), 0), profile.shape[0] - 2)
-            dh = amp * (profile[j] + (profile[j + 1] - profile[j]) * (u - j)) * fade
-        gx += dh / rho * ddx
-        gy += dh / rho * ddy
-    return gx, gy
+@numba.njit(inline="always")
+def _ring_dh(sd, k, amp, w, profile, scale):
+    """A fresh ring's slope at sd from its crest, |sd| < 3 w (times its fade by the caller, in
+    the reference's order of operations): `profile` empty: exact, else read from `ring_profile`
+    by linear interpolation (j in [0, n - 2]: sd + 3 w >= 0 in the band, and the clamp below 0
+    costs nothing). One scalar for both kernel passes (a tuple back per ring doubled the table's)."""
+    if profile.shape[0] == 0:
+        return amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd))
+    u = (sd + 3 * w) * scale
+    j = min(max(np.int64(u), 0), profile.shape[0] - 2)
+    return amp * (profile[j] + (profile[j + 1] - profile[j]) * (u - j))
 
 
 @numba.njit(parallel=True, cache=True)
@@ -319,8 +314,12 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
                     outer = speed * age + 3 * w
                     if r2 >= outer * outer:
                         continue  # outside the ring's band (the common case): no square root
-                    gx, gy = _ring_slope(r2, ddx, ddy, speed * age, (1.0 - age / life) ** 2, k, amp, w, profile, scale,
-                                         gx, gy)
+                    rho = math.sqrt(r2)
+                    sd = rho - speed * age
+                    if abs(sd) < 3 * w and rho > 1e-9:
+                        dh = _ring_dh(sd, k, amp, w, profile, scale) * (1.0 - age / life) ** 2
+                        gx += dh / rho * ddx
+                        gy += dh / rho * ddy
         out[i, 0] = gx * gain[i]
         out[i, 1] = gy * gain[i]
 
@@ -328,8 +327,6 @@ def _ripple_kernel(uv, gain, t, key_phase, key_ring, cell_m, life, speed, w, slo
 @numba.njit(parallel=True, cache=True)
 def _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, min_gain, profile, scale, out):
     """`_ripple_kernel`'s per-point sum over the 3 x 3 cells' rings read from its ring table."""
-    exact = profile.shape[0] == 0
-    last = profile.shape[0] - 2
     for i in numba.prange(uv.shape[0]):
         if not _shown(gain[i], uv[i, 0], uv[i, 1], cell_m, min_gain):
             continue  # finer than the pixel, a NaN gain or a uv off the cells: nothing it can show
@@ -345,16 +342,10 @@ def _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, mi
                     r2 = ddx * ddx + ddy * ddy
                     if r2 >= rings[jy, jx, slot, 4] or r2 <= rings[jy, jx, slot, 5]:
                         continue  # outside the ring's band (the common case): no square root
-                    # `_ring_slope` inlined: called here (a tuple back per ring) it doubles the pass
                     rho = math.sqrt(r2)
                     sd = rho - rings[jy, jx, slot, 2]
                     if abs(sd) < 3 * w and rho > 1e-9:
-                        if exact:  # the reference's own order of operations
-                            dh = amp * math.exp(-(sd / w) ** 2) * (k * math.cos(k * sd) - 2 * sd / (w * w) * math.sin(k * sd)) * rings[jy, jx, slot, 3]
-                        else:
-                            u = (sd + 3 * w) * scale
-                            j = min(int(u), last)
-                            dh = amp * (profile[j] + (profile[j + 1] - profile[j]) * (u - j)) * rings[jy, jx, slot, 3]
+                        dh = _ring_dh(sd, k, amp, w, profile, scale) * rings[jy, jx, slot, 3]
                         gx += dh / rho * ddx
                         gy += dh / rho * ddy
         out[i, 0] = gx * gain[i]

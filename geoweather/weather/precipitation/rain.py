@@ -708,18 +708,22 @@ class RainLayer(FallingLayer):
             dry = self.fall_map.sheltered(ps)
             sel, ps = sel[~dry], ps[~dry]
         if len(sel):
-            basis = np.stack(plane_basis(self.up), 1)  # (3, 2): e1, e2
+            basis = self._ripple_basis()
             g = ripple_slopes_filtered(ps @ basis, t, self.seed, self.ripple_field, gain[sel])
             grad[sel] = g @ basis.T
         return grad
 
+    def _ripple_basis(self) -> np.ndarray:
+        """(3, 2) float64: the water plane's e1, e2 (`plane_basis` of up) as columns; p @ it is a
+        point's plane coordinates (the ripples' uv), g @ its transpose a plane gradient in 3D."""
+        return np.stack(plane_basis(self.up), 1)
+
     def _rippled(self, ww: WetWeights, points: np.ndarray, t: float) -> WetWeights:
         """The puddles' mirror normal tilted by the rain's ripple rings at time t."""
         sel = np.flatnonzero(ww.puddle)
-        e1, e2 = plane_basis(self.up)
-        p = points[sel].astype(np.float64)
-        g = ripple_slopes(np.stack([p @ e1, p @ e2], 1), t, self.seed, self.ripple_field)
-        n = self.up[None, :] - g[:, :1] * e1[None, :] - g[:, 1:] * e2[None, :]
+        basis = self._ripple_basis()
+        g = ripple_slopes(points[sel].astype(np.float64) @ basis, t, self.seed, self.ripple_field)
+        n = self.up[None, :] - g @ basis.T
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         mirror = ww.mirror_normal.copy()
         mirror[sel] = n
