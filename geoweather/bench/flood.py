@@ -332,8 +332,11 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
     bound). Error: the largest angle between the rippled water normals, degrees. The
     configurations are timed interleaved (each repeat runs every one in turn), so a load that
     comes and goes is spread over all of them; time_s is the median, extra's min_s the minimum.
-    A smoke run keeps only `unfiltered` (the box's water at 64 x 36 shows no ring)."""
+    A smoke run keeps only `unfiltered` (the box's water at 64 x 36 shows no ring); a case whose
+    points show no ring is that case's error row, the other's rows kept."""
     import time
+
+    from .cli import error_row
 
     from ..physics.splashes import RIPPLE_MIN_RESPONSE, RippleField, ripple_filter, ripple_slopes
     from ..weather.flood.water import pixel_footprint
@@ -349,7 +352,7 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
         dist = np.linalg.norm(p - o, axis=1)
         footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, 1.0 / max(cam.fx, cam.fy))
         basis = np.stack(plane_basis(np.asarray(scene.up, np.float64)), 1)  # (3, 2), as `Rain.water_ripples`
-        cases.insert(0, ("water", (p @ basis).astype(np.float64), footprint, 3))
+        cases.append(("water", (p @ basis).astype(np.float64), footprint, 3))
 
     def normals(g):
         n = np.concatenate([-g, np.ones((len(g), 1))], 1)
@@ -362,8 +365,10 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
         configs = [0, 64, 256, 1024, 4096, 16384]
         fields = {n: RippleField(slots=slots, profile_samples=n) for n in configs}
         shown = int(len(uv) if footprint is None else (ripple_filter(footprint, fields[0]) >= RIPPLE_MIN_RESPONSE).sum())
-        if shown == 0:
-            raise RuntimeError(f"flood/ripple_profile/{case}: no point shows a ring; the rows would measure nothing")
+        if shown == 0:  # its rows would measure nothing
+            out.append(error_row(f"flood/ripple_profile/{case}", "bench_ripple_profile",
+                                 RuntimeError(f"no point of the {len(uv)} shows a ring"), 0.0))
+            continue
         grads = {n: ripple_slopes(uv, 0.5, 7, fields[n], footprint) for n in configs}  # warm-up, and the results
         times = {n: [] for n in configs}
         for _ in range(max(1, reps)):

@@ -38,6 +38,18 @@ def test_ripple_profile_smoke_rows_show_rings_and_converge_at_the_smoke_repeats(
         assert r.extra["shown"] > 0 and r.extra["repeats"] == 1 and 0 < r.extra["min_s"] <= r.time_s
 
 
+def test_ripple_profile_case_showing_no_ring_is_its_error_row_and_the_other_rows_are_kept():
+    """The box's water at 32 x 18 shows no ring: `water` is an error row (its group marked failed),
+    the `unfiltered` rows measured before it are kept."""
+    from geoweather.bench.flood import bench_ripple_profile
+    from geoweather.bench.registry import QUICK_SCENE, BenchContext
+
+    rows = {r.name: r for r in bench_ripple_profile(BenchContext(repeats=1, width=32, height=18, scene_source=QUICK_SCENE))}
+    assert "no point" in rows["flood/ripple_profile/water/error"].extra["failed"]
+    assert not any(n.startswith("flood/ripple_profile/water/") and not n.endswith("/error") for n in rows)
+    assert rows["flood/ripple_profile/unfiltered/samples4096"].error < 2e-4
+
+
 def test_demo_frame_entry_reports_its_floor_from_the_rays_it_casts():
     from geoweather.bench.core import bench_demo_frame
     from geoweather.bench.registry import BenchContext
