@@ -100,7 +100,9 @@ PROFILE_SAMPLES_MAX = 1 << 20
 
 
 def check_profile_samples(where: str, value) -> int:
-    """`RippleField.profile_samples`: an integer, 0 (exact) or 2..`PROFILE_SAMPLES_MAX`."""
+    """`RippleField.profile_samples`: an integer, 0 (exact) or 2..`PROFILE_SAMPLES_MAX`. A float
+    is refused here; a config (`Rain.ripple_profile_samples`) has turned an integral one, a
+    TOML's 4096.0, into its integer before (`config.typed`)."""
     if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
             or not (value == 0 or 2 <= value <= PROFILE_SAMPLES_MAX)):
         raise ConfigError(f"{where}: must be an integer, 0 (the exact rings) or 2..{PROFILE_SAMPLES_MAX}, got {value!r}")
@@ -355,7 +357,10 @@ def _slopes_from_table(uv, gain, rings, lo_x, lo_y, cell_m, slots, k, amp, w, mi
 def ripple_slopes_reference(uv: np.ndarray, t: float, seed: int, field: RippleField,
                             footprint_m: np.ndarray | None = None) -> np.ndarray:
     """`ripple_slopes` in numpy: each ring's centre and age drawn once per cell the points
-    touch, then gathered, then filtered by the footprint. Its definition."""
+    touch, then gathered, then filtered by the footprint. Its definition, on points within 2^31
+    cells of the origin (`_pack`'s keys; 3.2e8 m at 15 cm cells): past that they wrap and it
+    disagrees with the kernel, which reads rings out to 2^62 cells. Non-finite points and
+    those past 2^62 cells get a zero row in both."""
     grad = _ripple_slopes_points(uv, t, seed, field)
     gain = ripple_filter(footprint_m, field)
     if gain is None:
