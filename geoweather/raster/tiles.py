@@ -176,6 +176,27 @@ def empty_set(first: TileSet) -> TileSet:
     return TileSet(Footprints(*(a[:0] for a in first.fp)), first.rules, first.scene_z)
 
 
+FAR_REFRESH_PAIRS = 64
+"""A tile recomputes the farthest scene depth over its open pixels every this many pairs once a
+pixel has stopped since (a stale value is farther, so only fewer pairs are skipped: exact)."""
+
+
+@numba.njit(cache=True)
+def _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1):
+    """The farthest camera z of each set's scene over the tile's pixels not yet stopped (-inf:
+    none open): a Gaussian of that set at or beyond it is skipped at every one of them."""
+    fa = -np.inf
+    fb = -np.inf
+    for yy in range(y0, y1 + 1):
+        for xx in range(x0, x1 + 1):
+            if (ftrans[yy, xx] if has_layer else trans[yy, xx]) < 0:
+                continue
+            fa = max(fa, scene_z_a[yy, xx])
+            if has_layer:
+                fb = max(fb, scene_z_b[yy, xx])
+    return fa, fb
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
 def composite_kernel(bins, first, second, state, layer):
     """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
@@ -214,11 +235,24 @@ def composite_kernel(bins, first, second, state, layer):
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
+        zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
+        done_at_far = n_done
         for j in range(offsets[k], offsets[k + 1]):
             if n_done == n_px:
                 break  # every pixel of the tile has stopped
+            if n_done != done_at_far and (j - offsets[k]) % FAR_REFRESH_PAIRS == 0:
+                # pixels stopped since: the open pixels' farthest scene depth can only come nearer
+                zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
+                done_at_far = n_done
             g = ids[j]
             in_second = g >= n_first
+            zg = z_b[g - n_first] if in_second else z_a[g]
+            if zg >= zfar_a and zg >= zfar_b:
+                # every open pixel's scene (both sets') is in front of this Gaussian, and the
+                # pairs come nearest first: none behind it adds anything to the tile
+                break
+            if zg >= (zfar_b if in_second else zfar_a):
+                continue  # behind its set's scene at every open pixel of the tile
             if in_second:
                 g -= n_first
                 means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
@@ -236,7 +270,6 @@ def composite_kernel(bins, first, second, state, layer):
             cc = conics[g, 2]
             c2 = cut2[g]
             og = opac[g]
-            zg = z[g]
             gu = zplane[g, 0]
             gv = zplane[g, 1]
             zr = zplane[g, 2]

@@ -422,3 +422,26 @@ def test_joint_pass_with_many_particles_bins_at_most_max_pairs_at_once():
 def test_max_pairs_is_checked():
     with pytest.raises(Exception, match="SplatSettings.max_pairs"):
         SplatSettings(max_pairs=0)
+
+
+def test_tiles_wholly_behind_the_scene_skip_their_gaussians_exactly():
+    """A wall over whole tiles (16 px, the left one of CAM's 40 x 30 and more) at a random
+    depth per pixel: the kernel skips a tile's remaining Gaussians once each is behind every
+    open pixel's scene (`tiles._open_far`), in one run and in depth chunks (max_pairs=60,
+    where a chunk's tile starts from the pixels the last one stopped): the same image as the
+    every-Gaussian-at-every-pixel reference under the same wall, nothing behind the wall, and
+    the image beside it is the wall-less one's bit for bit, where no pixel is in front of it."""
+    model = random_model(n=300, degree=1, seed=7)
+    rng = np.random.default_rng(8)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = rng.uniform(3.6, 4.4, (CAM.height, 32)).astype(np.float32)  # through the cloud
+    wall[:16, 32:] = 0.5  # and a tile row's end in front of all of it
+    ref = rasterize_splats_reference(model, CAM, scene_depth=wall)
+    free = rasterize_splats(model, CAM)
+    for settings in (SplatSettings(), SplatSettings(max_pairs=60)):
+        got = rasterize_splats(model, CAM, scene_depth=wall, settings=settings)
+        np.testing.assert_allclose(got.rgb, ref.rgb, atol=2e-5)
+        np.testing.assert_allclose(got.alpha, ref.alpha, atol=2e-5)
+        assert (got.alpha[:16, 32:] == 0).all()
+        np.testing.assert_array_equal(got.rgb[16:, 32:], free.rgb[16:, 32:])
+    assert 0.2 < got.alpha[:, :32].mean() < free.alpha[:, :32].mean()  # the wall hides some of it
