@@ -40,6 +40,7 @@ from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS, srgb_to_linear
 from ..geometry.normals import smooth_vertex_normals  # noqa: F401 (its home before geometry/)
 from ..geometry.scene_frame import SceneFrame, parse_up
+from ..jit import numba
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
 
@@ -328,14 +329,113 @@ class SplatAppearance:
         return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
 
 
-def depth_normals(points: np.ndarray, valid: np.ndarray, *, window_px: int) -> np.ndarray:
-    """(H, W, 3) unit normals of the surface an image of points (H, W, 3) shows where `valid`
-    (H, W): the cross product of its horizontal and vertical differences, each the smaller of
-    the one-sided ones (not across a depth edge), summed over a window_px x window_px box (the
-    image's own surface at that scale, not the per-pixel noise of a fuzzy splat's depth), zero
-    where there is none."""
-    from scipy.ndimage import uniform_filter
+DEPTH_EDGE_REL = 0.2
+"""A neighbour whose depth differs from the pixel's by more than this fraction of it is another
+surface (across a depth edge) and is left out of the pixel's normal. A ground plane at grazing
+view changes depth by ~d^2 a / h a row (a the pixel's angle, h the eye height: 4.5 % at 30 m,
+640 x 360, 1.6 m): the window's rows within this of the centre still average it."""
 
+
+def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
+                  edge_rel: float = DEPTH_EDGE_REL) -> np.ndarray:
+    """(K, 3) float32 unit normals of the surface an image of points (H, W, 3) shows at `pixels`
+    (K,) (row-major ids), where depth (H, W) (distance along the ray) is finite: each pixel's own
+    normal (the cross product of its horizontal and vertical differences, each the shorter of
+    the one-sided ones, not across a depth edge), made unit, averaged over the window_px x
+    window_px box around the pixel over the neighbours on its own surface (depth within
+    edge_rel of its own: a near object's edge pixels keep the near normal, not the far
+    surface's), zero where there is none. The compiled path; `depth_normals_reference` is its
+    definition."""
+    h, w = depth.shape
+    d = np.ascontiguousarray(np.where(np.isfinite(depth), depth, np.nan), np.float32)
+    unit = np.zeros((h, w, 3), np.float32)
+    _pixel_normals_kernel(np.ascontiguousarray(points, np.float32), d, unit)
+    out = np.zeros((len(pixels), 3), np.float32)
+    _box_normals_kernel(unit, d, np.ascontiguousarray(pixels, np.int64), int(window_px), np.float32(edge_rel), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _side(points, depth, y, x, dy, dx, s):
+    """The shorter one-sided difference at (y, x) along (dy, dx) into s (3,) (none across the
+    border or to nothing) -> whether there is one."""
+    h, w = depth.shape
+    fy, fx, by, bx = y + dy, x + dx, y - dy, x - dx
+    has_f = False
+    if fy < h and fx < w:
+        has_f = not np.isnan(depth[fy, fx])
+    has_b = False
+    if by >= 0 and bx >= 0:
+        has_b = not np.isnan(depth[by, bx])
+    if not has_f and not has_b:
+        return False
+    nf = np.inf
+    nb = np.inf
+    if has_f:
+        nf = 0.0
+        for c in range(3):
+            nf += (points[fy, fx, c] - points[y, x, c]) ** 2
+    if has_b:
+        nb = 0.0
+        for c in range(3):
+            nb += (points[y, x, c] - points[by, bx, c]) ** 2
+    for c in range(3):
+        s[c] = points[y, x, c] - points[by, bx, c] if nb < nf else points[fy, fx, c] - points[y, x, c]
+    return True
+
+
+@numba.njit(parallel=True, cache=True)
+def _pixel_normals_kernel(points, depth, unit):
+    """Each pixel's own unit normal into unit (H, W, 3) (zeros: none; depth NaN: nothing)."""
+    h, w = depth.shape
+    for y in numba.prange(h):
+        sx = np.zeros(3, np.float64)
+        sy = np.zeros(3, np.float64)
+        for x in range(w):
+            if np.isnan(depth[y, x]):
+                continue
+            if not _side(points, depth, y, x, 0, 1, sx) or not _side(points, depth, y, x, 1, 0, sy):
+                continue
+            nx = sx[1] * sy[2] - sx[2] * sy[1]
+            ny = sx[2] * sy[0] - sx[0] * sy[2]
+            nz = sx[0] * sy[1] - sx[1] * sy[0]
+            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if norm > 1e-30:
+                unit[y, x, 0] = nx / norm
+                unit[y, x, 1] = ny / norm
+                unit[y, x, 2] = nz / norm
+
+
+@numba.njit(parallel=True, cache=True)
+def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, out):
+    """The mean of the unit normals over each pixel's box, its own surface's only, made unit, into out (K, 3)."""
+    h, w = depth.shape
+    lo, hi = window_px // 2, (window_px - 1) // 2
+    for i in numba.prange(pixels.shape[0]):
+        y, x = pixels[i] // w, pixels[i] % w
+        dc = depth[y, x]
+        if np.isnan(dc):
+            continue
+        tol = edge_rel * dc
+        ax = ay = az = 0.0
+        for yy in range(max(0, y - lo), min(h, y + hi + 1)):
+            for xx in range(max(0, x - lo), min(w, x + hi + 1)):
+                if abs(depth[yy, xx] - dc) <= tol:  # NaN (nothing) fails too
+                    ax += unit[yy, xx, 0]
+                    ay += unit[yy, xx, 1]
+                    az += unit[yy, xx, 2]
+        norm = np.sqrt(ax * ax + ay * ay + az * az)
+        if norm > 1e-12:
+            out[i, 0] = ax / norm
+            out[i, 1] = ay / norm
+            out[i, 2] = az / norm
+
+
+def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
+                            edge_rel: float = DEPTH_EDGE_REL) -> np.ndarray:
+    """`depth_normals` in numpy, float64, the box as one shifted copy of the image per offset."""
+    h, w = depth.shape
+    valid = np.isfinite(depth)
     p = np.pad(np.where(valid[..., None], points, np.nan).astype(np.float64), ((1, 1), (1, 1), (0, 0)),
                constant_values=np.nan)  # no neighbour across the image's border
 
@@ -345,12 +445,25 @@ def depth_normals(points: np.ndarray, valid: np.ndarray, *, window_px: int) -> n
         bwd = c - (p[1:-1, :-2] if axis == 1 else p[:-2, 1:-1])
         nf, nb = np.linalg.norm(fwd, axis=-1), np.linalg.norm(bwd, axis=-1)
         use_bwd = np.isnan(nf) | (nb < nf)
-        return np.nan_to_num(np.where(use_bwd[..., None], bwd, fwd))
+        return np.where(use_bwd[..., None], bwd, fwd)
 
-    n = np.cross(side(1), side(0))
-    n = np.stack([uniform_filter(n[..., k], window_px, mode="nearest") for k in range(3)], -1)
+    n = np.nan_to_num(np.cross(side(1), side(0)))
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    return np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0).astype(np.float32)
+    unit = np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0)
+    dd = np.where(valid, depth, np.nan).astype(np.float64)
+    acc = np.zeros((h, w, 3))
+    for oy in range(-(window_px // 2), (window_px - 1) // 2 + 1):
+        for ox in range(-(window_px // 2), (window_px - 1) // 2 + 1):
+            sh = np.full((h, w), np.nan)
+            su = np.zeros((h, w, 3))
+            ys, yd = slice(max(0, oy), h + min(0, oy)), slice(max(0, -oy), h + min(0, -oy))
+            xs, xd = slice(max(0, ox), w + min(0, ox)), slice(max(0, -ox), w + min(0, -ox))
+            sh[yd, xd], su[yd, xd] = dd[ys, xs], unit[ys, xs]
+            same = np.abs(sh - dd) <= edge_rel * dd
+            acc += np.where(same[..., None], su, 0.0)
+    acc = acc.reshape(-1, 3)[pixels]
+    norm = np.linalg.norm(acc, axis=-1, keepdims=True)
+    return np.where(norm > 1e-12, acc / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
 
 
 def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,
@@ -367,7 +480,7 @@ def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs
     valid = np.isfinite(med)
     o = np.broadcast_to(origins, dirs.shape)
     pts = np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
-    nrm = depth_normals(pts.reshape(h, w, 3), valid.reshape(h, w), window_px=window_px).reshape(-1, 3)[pixels]
+    nrm = depth_normals(pts.reshape(h, w, 3), median_depth, pixels, window_px=window_px)
     d = dirs[pixels]
     nrm = np.where((np.einsum("ij,ij->i", nrm, d) > 0)[:, None], -nrm, nrm)
     ok = valid[pixels] & (np.abs(nrm).sum(1) > 0)

@@ -395,17 +395,64 @@ def test_a_finished_particle_layer_on_a_splat_scene_is_refused(scene):
 
 
 # --- the surface a primary pixel's surface layers read: the splat's own ---------------------------
+def _all_pixels(shape) -> np.ndarray:
+    return np.arange(shape[0] * shape[1])
+
+
 def test_depth_normals_of_a_tilted_plane_are_its_normal_and_of_nothing_zero():
     from geoweather.scene.splat_scene import depth_normals
 
     n = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
     ys, xs = np.mgrid[0:20, 0:30].astype(np.float64)
     pts = np.stack([0.1 * xs, 0.1 * ys, -(n[0] * 0.1 * xs + n[1] * 0.1 * ys) / n[2]], -1)
-    valid = np.ones((20, 30), bool)
-    valid[:, :4] = False  # a border of nothing: its neighbours use the other side
-    got = depth_normals(pts, valid, window_px=5)
+    depth = np.linalg.norm(pts - [1.5, 1.0, 5.0], axis=-1)  # seen from a point 5 m above it
+    depth[:, :4] = np.inf  # a border of nothing: its neighbours use the other side
+    valid = np.isfinite(depth)
+    got = depth_normals(pts, depth, _all_pixels(depth.shape), window_px=5).reshape(20, 30, 3)
     np.testing.assert_allclose(np.abs(got[valid] @ n), 1.0, atol=1e-6)
-    assert not depth_normals(pts, np.zeros_like(valid), window_px=5).any()
+    assert not got[~valid].any()
+    assert not depth_normals(pts, np.full_like(depth, np.inf), _all_pixels(depth.shape), window_px=5).any()
+
+
+def _wall_over_a_far_plane():
+    """A camera at 0 looking +z, 40 x 30, f = 40: columns < 20 see the wall z = 3 (normal -z),
+    the rest a plane of normal (0, -0.8, -0.6) 15 m out (the review's M2 case)."""
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    n_far = np.array([0.0, -0.8, -0.6])
+    t_far = -15.0 / (d @ n_far)  # n_far . x = -15 (a plane facing the camera)
+    t = np.where(xs < 20, 3.0, t_far)
+    pts = d * t[..., None]
+    return pts, t * np.linalg.norm(d, axis=-1), n_far
+
+
+def test_depth_normals_next_to_a_depth_edge_keep_their_own_surfaces_normal():
+    """The pixels of a near wall beside a far plane get the wall's normal up to the edge (the
+    far plane's few pixels in their box, whose cross products were 25x larger, gave them n_far
+    . n_near = 0.6 at 2 px from it), and the far plane's pixels its own."""
+    from geoweather.scene.splat_scene import depth_normals
+
+    pts, depth, n_far = _wall_over_a_far_plane()
+    got = depth_normals(pts, depth, _all_pixels(depth.shape), window_px=5).reshape(30, 40, 3)
+    assert (np.abs(got[:, :20] @ [0.0, 0.0, -1.0]) > 0.99).all()
+    assert (np.abs(got[:, 20:] @ n_far) > 0.99).all()
+
+
+def test_depth_normals_match_their_numpy_reference():
+    """The compiled kernels against `depth_normals_reference` on a noisy depth edge with holes,
+    at an even and an odd window, on a subset of the pixels."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    pts, depth, _ = _wall_over_a_far_plane()
+    rng = np.random.default_rng(0)
+    pts = pts + rng.normal(0, 0.01, pts.shape)
+    depth = np.where(rng.random(depth.shape) < 0.1, np.inf, depth)
+    pix = rng.choice(depth.size, 500, replace=False)
+    for win in (4, 5):
+        a = depth_normals(pts, depth, pix, window_px=win)
+        b = depth_normals_reference(pts, depth, pix, window_px=win)
+        np.testing.assert_allclose(a, b, atol=2e-5)
+        assert (np.abs(a).sum(1) > 0).mean() > 0.8
 
 
 def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scene):
