@@ -220,10 +220,20 @@ def _psnr(a, b) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
 
 
+def all_weathers() -> list:
+    """The four weathers of the all-in-one frame rows: flood + snow + fog + rain, as the mesh
+    bench's `frame/flood_snow_fog_rain_640x360` (each weather's defaults, fog at 80 m)."""
+    from ..weather import Flood, Fog, Rain, Snow
+
+    return [Flood(), Snow(), Fog(visibility_m=80), Rain()]
+
+
 @entry("splat")
 def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
-    frame time, and PSNR against the same weather on the street-as-mesh."""
+    frame time, and PSNR against the same weather on the street-as-mesh; each weather alone,
+    then `all`: flood + snow + fog + rain in one frame (the issue's >= 1 fps target), the
+    mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m)."""
     from ..api import prepare
     from ..raster.splats import SplatModel
     from ..render.compositor import render_frame
@@ -240,7 +250,8 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         cams = cams[:1]
     out = []
     for name, weather in (("clear", []), ("fog", [Fog(visibility_m=80)]), ("flood", [Flood(level_m=0.4)]),
-                          ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()])):
+                          ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()]),
+                          ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
         frames = []
@@ -256,7 +267,7 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
                                "the same weather on the street's own mesh", {
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
-                                   "faces": scene.n_faces}))
+                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
     return out
 
 
