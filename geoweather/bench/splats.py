@@ -283,8 +283,7 @@ def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: 
     field-of-view clamp the frame's: the same 3DGS projection), the splat over the sky."""
     import dataclasses
 
-    from ..conventions import srgb_to_linear
-    from ..raster.splats import SplatSettings, rasterize_splats
+    from ..raster.splats import SplatSettings, rasterize_splats, unpremultiplied_linear
     from ..scene.splat_mirror import mirrored_camera
 
     c = REF_PX // 2
@@ -297,8 +296,7 @@ def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: 
                                   cy=c + 0.5 - m.fy * rc[1] / rc[2])
         img = rasterize_splats(model, ref, settings=settings)
         a = float(img.alpha[c, c])
-        un = img.rgb[c, c] / a if a > 0 else np.zeros(3, np.float32)
-        out[i] = srgb_to_linear(np.clip(un, 0, 1)) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
+        out[i] = unpremultiplied_linear(img.rgb[c, c], img.alpha[c, c]) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
     return out
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
-from ..conventions import PIXEL_CENTER
+from ..conventions import PIXEL_CENTER, srgb_to_linear
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
 from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
@@ -154,6 +154,21 @@ class SplatImage:
     alpha: np.ndarray
     depth: np.ndarray
     median_depth: np.ndarray
+
+    def linear_color(self) -> np.ndarray:
+        """(H, W, 3) float32 linear radiance of the splat itself, not premultiplied (zeros where
+        alpha is 0): 3DGS composites display-referred colours, so the composite is
+        un-premultiplied, clipped to [0, 1] and decoded from sRGB (exact where the splat is
+        opaque, which is where it is seen)."""
+        return unpremultiplied_linear(self.rgb, self.alpha)
+
+
+def unpremultiplied_linear(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Premultiplied display-referred colours rgb (..., 3) of alpha (...) -> linear radiance
+    (..., 3) float32 of the colour itself (`SplatImage.linear_color`; zeros where alpha is 0)."""
+    a = np.asarray(alpha, np.float32)[..., None]
+    un = np.divide(rgb, a, out=np.zeros(np.shape(rgb), np.float32), where=a > 0)
+    return srgb_to_linear(np.clip(un, 0.0, 1.0)).astype(np.float32)
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -25,14 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cameras import Camera
-from ..conventions import srgb_to_linear
 
 ALIGN_PX = 0.5
 """A ray is one of the mirrored camera's rays when its origin and its hit (or its direction, for
 a miss) project within this many pixels of each other: calm water's reflections do to float32
 rounding (~1e-4 px), a wave's tilt of 1e-3 rad moves the hit by a pixel at ~1 px/mrad."""
-MIRROR_FAR_M = 1e6
-"""A miss is projected as the point this far along its direction (its vanishing point)."""
 
 
 def mirrored_camera(camera: Camera, normal: np.ndarray, offset: float) -> Camera:
@@ -81,21 +78,17 @@ def mirrored_image(model, camera: Camera, normal: np.ndarray, offset: float, *, 
 
     cam = mirrored_camera(camera, normal, offset)
     img = rasterize_splats(clipped_above(model, normal, offset), cam, settings=settings)
-    a = img.alpha.reshape(-1)
-    # 3DGS composites display-referred colours: un-premultiplied, then decoded to linear
-    un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
-    return MirroredImage(cam, np.asarray(normal, np.float64), float(offset), srgb_to_linear(np.clip(un, 0.0, 1.0)),
-                         a.astype(np.float32), img.median_depth.reshape(-1).astype(np.float32), float(tol_m))
+    return MirroredImage(cam, np.asarray(normal, np.float64), float(offset), img.linear_color().reshape(-1, 3),
+                         img.alpha.reshape(-1).astype(np.float32), img.median_depth.reshape(-1).astype(np.float32),
+                         float(tol_m))
 
 
-def _project(cam: Camera, points: np.ndarray, *, direction: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(M, 3) world points (direction=True: directions, their vanishing points) -> pixel
-    coordinates u, v (M,) and camera z (M,) (<= 0: behind the camera)."""
-    w2c = np.linalg.inv(cam.c2w)
-    p = np.asarray(points, np.float64) @ w2c[:3, :3].T + (0.0 if direction else w2c[:3, 3])
-    z = p[:, 2]
-    zs = np.where(z > 0, z, 1.0)
-    return cam.fx * p[:, 0] / zs + cam.cx, cam.fy * p[:, 1] / zs + cam.cy, z
+def _project(cam: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`Camera.project` of world points (M, 3) -> u, v, z (M,) (z <= 0: behind the camera, u and v
+    then undefined). A direction's vanishing point is the projection of the camera centre plus it."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv, z = cam.project(points)
+    return uv[:, 0], uv[:, 1], z
 
 
 def _pixel(cam: Camera, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -138,7 +131,7 @@ def mirror_lookup(view: MirroredImage, origins: np.ndarray, dirs: np.ndarray, hi
     q = np.asarray(hits.point, np.float64)[cand]
     uo, vo, zo = _project(cam, o)
     uq, vq, zq = _project(cam, q)
-    ud, vd, zd = _project(cam, dc, direction=True)
+    ud, vd, zd = _project(cam, cam.origin + dc)  # a miss: its direction's vanishing point
     uq, vq, zq = np.where(hc, uq, ud), np.where(hc, vq, vd), np.where(hc, zq, zd)
     pix_o = _pixel(cam, uo, vo, zo)
     aligned = (pix_o >= 0) & (zq > 0) & (np.hypot(uq - uo, vq - vo) <= ALIGN_PX)

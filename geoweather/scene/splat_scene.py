@@ -37,7 +37,7 @@ import numpy as np
 from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
-from ..conventions import LABELS, srgb_to_linear
+from ..conventions import LABELS
 from ..geometry.normals import smooth_vertex_normals  # noqa: F401 (its home before geometry/)
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..jit import numba
@@ -167,6 +167,9 @@ class SplatAppearance:
         self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
         """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
         self.settings = SplatSettings() if settings is None else settings
+        if surface_from not in SURFACE_FROM:  # any other string silently meant "proxy"
+            raise ConfigError(f"SplatAppearance.surface_from: must be one of {', '.join(SURFACE_FROM)}, "
+                              f"got {surface_from!r}")
         self.surface_from = surface_from
         """`SplatSceneConfig.surface_from`: what a primary pixel's surface layers read."""
         self.surface_normal_window = float(surface_normal_window)
@@ -271,8 +274,7 @@ class SplatAppearance:
         own = own.reshape(-1)
         # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
         # (exact where the splat is opaque, which is where it is seen).
-        un = np.divide(img.rgb.reshape(-1, 3), a[:, None], out=np.zeros((len(a), 3), np.float32), where=a[:, None] > 0)
-        rgb = srgb_to_linear(np.clip(un, 0.0, 1.0)) * a[:, None]
+        rgb = img.linear_color().reshape(-1, 3) * a[:, None]
         rgb_splat = rgb.copy()
         bg = np.empty((len(a), 3), np.float32)
         ex = np.flatnonzero(extra)
@@ -604,6 +606,8 @@ def bake_vertex_colors(vertices: np.ndarray, cameras: list[Camera], renders, zde
     """Mean linear colour of each vertex over the views whose splat render sees it (opaque
     there, its z within tol_m of the rendered median z). Unseen vertices take the mean seen
     colour. -> ((V, 3) float32, share of vertices seen)."""
+    from ..raster.splats import unpremultiplied_linear
+
     v = np.asarray(vertices, np.float64)
     acc = np.zeros((len(v), 3))
     cnt = np.zeros(len(v))
@@ -620,8 +624,7 @@ def bake_vertex_colors(vertices: np.ndarray, cameras: list[Camera], renders, zde
         a = img.alpha[py[idx], px[idx]]
         vis = (a >= OPAQUE) & (np.abs(zd[py[idx], px[idx]] - z[idx]) <= tol_m)
         idx, a = idx[vis], a[vis]
-        c = img.rgb[py[idx], px[idx]] / a[:, None]
-        acc[idx] += srgb_to_linear(np.clip(c, 0, 1))
+        acc[idx] += unpremultiplied_linear(img.rgb[py[idx], px[idx]], a)
         cnt[idx] += 1
     seen = cnt > 0
     out = np.empty((len(v), 3), np.float32)

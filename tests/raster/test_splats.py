@@ -445,3 +445,17 @@ def test_tiles_wholly_behind_the_scene_skip_their_gaussians_exactly():
         assert (got.alpha[:16, 32:] == 0).all()
         np.testing.assert_array_equal(got.rgb[16:, 32:], free.rgb[16:, 32:])
     assert 0.2 < got.alpha[:, :32].mean() < free.alpha[:, :32].mean()  # the wall hides some of it
+
+
+def test_linear_color_unpremultiplies_and_decodes_and_is_zero_where_empty():
+    """`SplatImage.linear_color`: the composite divided by alpha, clipped and decoded from sRGB
+    (0.5 display at alpha 0.4 -> srgb_to_linear(0.5) = 0.214); nothing (alpha 0) gives zeros."""
+    from geoweather.conventions import srgb_to_linear
+    from geoweather.raster.splats import SplatImage
+
+    rgb = np.array([[[0.2, 0.2, 0.2], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5]]], np.float32)
+    alpha = np.array([[0.4, 0.0, 0.25]], np.float32)  # the last one over-bright: clipped to 1
+    z = np.full((1, 3), np.inf, np.float32)
+    got = SplatImage(rgb, alpha, z, z).linear_color()
+    np.testing.assert_allclose(got[0, 0], srgb_to_linear(np.float32(0.5)), rtol=1e-6)
+    assert (got[0, 1] == 0).all() and got[0, 2] == pytest.approx([1, 1, 1])

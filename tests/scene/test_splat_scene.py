@@ -490,3 +490,5 @@ def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scen
 def test_surface_from_is_checked():
     with pytest.raises(gw.ConfigError, match="splat.surface_from"):
         SplatSceneConfig(surface_from="mesh")
+    with pytest.raises(gw.ConfigError, match="SplatAppearance.surface_from.*'mesh'"):
+        SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
