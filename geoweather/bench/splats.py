@@ -312,15 +312,18 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
     mirrored render itself; on waves the global mirrored view sees each hit from a viewpoint
     off by the wave's tilt (3DGS's image depends on where it is seen from). Calm water and the
     default waves (1 cm crests, 0.8 /m), on up to 300 water pixels of the demo's second view.
+    Calm water's reference is independent of the mirrored view (review M4: the mirrored camera's
+    own render made that row 0 by construction): the Gaussians above the water reflected in it
+    (`reflected_gaussians`) rendered from the camera itself.
     Value: RMSE of linear radiance over the rays; extra: relative RMSE and the share of rays the
     mirrored view answered (the rest took the baked colours)."""
     import time
 
     from ..api import prepare
     from ..physics.optics import reflect
-    from ..raster.splats import SplatModel
+    from ..raster.splats import SplatModel, rasterize_splats
     from ..rays import spawn_ray
-    from ..scene.splat_mirror import clipped_above, mirror_lookup
+    from ..scene.splat_mirror import clipped_above, mirror_lookup, reflected_gaussians
     from ..scene.splat_scene import SplatSceneConfig, splat_scene
     from ..weather import Flood
     from ..weather.flood.water import surface_depth
@@ -361,7 +364,12 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
         t0 = time.perf_counter()
         baked, _ = tracer.radiance(org, r)
         t_baked = time.perf_counter() - t0
-        ref = _ray_reference(clipped_above(model, plane.normal, plane.offset), cam, x.point[pick], nrm, r, tracer.sky)
+        if amp == 0:  # calm: the Gaussians above the water reflected in it, seen from the camera (independent of the view)
+            img = rasterize_splats(reflected_gaussians(model, plane.normal, plane.offset), cam, settings=scene.appearance.settings)
+            a = img.alpha.reshape(-1)[pick, None]
+            ref = img.linear_color().reshape(-1, 3)[pick] * a + (1 - a) * tracer.sky(r)
+        else:
+            ref = _ray_reference(clipped_above(model, plane.normal, plane.offset), cam, x.point[pick], nrm, r, tracer.sky)
         answered = mirror_lookup(view.view, np.ascontiguousarray(org), r, mh, tracer.sky, own_faces=scene.n_faces)[0]
         rms = float(np.sqrt(np.mean(ref**2)))
         for path, rgb, t in (("mirrored", mirrored, t_mirror), ("baked", baked, t_baked)):

@@ -17,7 +17,7 @@ from geoweather.rays import Hits
 from geoweather.raster.splats import SplatModel, rasterize_splats
 from geoweather.render.compositor import render_frame
 from geoweather.scene.splat_mirror import (MirroredImage, MirroredTracer, mirror_lookup, mirrored_camera,
-                                           mirrored_image)
+                                           mirrored_image, reflected_gaussians)
 from geoweather.scene.splat_scene import SplatSceneConfig, load_splat_scene
 
 W, H = 40, 30
@@ -159,8 +159,9 @@ def test_a_mirror_ray_the_fused_mesh_misses_takes_the_mirrored_pixel_over_the_sk
 @pytest.mark.parametrize("reuse", [False, True], ids=["no_screen_reuse", "screen_reuse_default"])
 def test_calm_water_on_a_splat_reflects_exactly_its_render_from_the_mirrored_camera(scene, reuse):
     """A calm mirror (no waves, lambda = inf, R forced to 1, no anti-aliasing): every water pixel
-    is the mirrored camera's render at that pixel, the Gaussians above the water over the sky
-    along the reflected ray; with the frame's screen cache on too (the default), which must
+    is the reflection, the Gaussians above the water reflected in it (`reflected_gaussians`,
+    not the mirrored camera the frame uses) seen from the camera, over the sky along the
+    reflected ray; with the frame's screen cache on too (the default), which must
     leave the rays the mirrored view answers to it (the camera's own view of a splat is not the
     reflection's)."""
     cam = scene.default_cameras(1, width=W, height=H)[0]
@@ -171,14 +172,15 @@ def test_calm_water_on_a_splat_reflects_exactly_its_render_from_the_mirrored_cam
     water = (fr.masks["water"] > 0).reshape(-1)
     assert water.mean() > 0.1
     plane = tracer.layers[0].surface.level_plane
-    view = mirrored_image(scene.appearance.model, cam, plane.normal, plane.offset, settings=scene.appearance.settings,
-                          tol_m=0.1)
+    # the reference: the Gaussians above the water reflected in it, seen from the camera itself
+    ref = rasterize_splats(reflected_gaussians(scene.appearance.model, plane.normal, plane.offset), cam,
+                           settings=scene.appearance.settings)
     _, d = cam.rays()
     d = d.reshape(-1, 3)
     n = plane.normal.astype(np.float32)
     r = d - 2 * (d @ n)[:, None] * n
-    a = view.alpha[:, None]
-    want = view.color * a + (1 - a) * tracer.sky(np.ascontiguousarray(r, np.float32))
+    a = ref.alpha.reshape(-1, 1)
+    want = ref.linear_color().reshape(-1, 3) * a + (1 - a) * tracer.sky(np.ascontiguousarray(r, np.float32))
     got = fr.rgb.reshape(-1, 3)
     np.testing.assert_allclose(got[water], want[water], atol=1e-4)
     # ... which the baked colours were not (the knob off: the fused mesh's vertex colours)
@@ -255,3 +257,27 @@ def test_wavy_water_on_a_splat_renders_no_mirrored_view(scene, monkeypatch):
     tracer, _ = prepare(scene, [gw.Flood(level_m=0.3, wave_amplitude_m=0.0)], [cam], seed=0)
     render_frame(tracer, cam, t=0.0)
     assert calls == [1]
+
+
+def test_mirrored_render_equals_the_gaussians_reflected_in_the_plane(model):
+    """The reference (review M4): the Gaussians above the plane, reflected in it themselves
+    (`reflected_gaussians`: means, covariances, SH through the mirror), rendered from the frame
+    camera, against the render from the mirrored camera (`mirrored_image`), with view-dependent
+    colour (degree-2 SH added) and a tilted plane: the same image. A wrong mirror, clip side or
+    offset moves one and not the other."""
+    from geoweather.raster.splats import SplatSettings
+
+    rng = np.random.default_rng(2)
+    sh = np.concatenate([model.sh, rng.normal(0, 0.2, (len(model), 8, 3)).astype(np.float32)], 1)
+    m = SplatModel(model.means, model.scales, model.quats, model.opacities, sh, model.sh_rotation)
+    n = np.array([0.05, -0.03, 1.0])
+    n /= np.linalg.norm(n)
+    cam = _cam(64, 48)
+    for offset in (0.1, 0.45):
+        view = mirrored_image(m, cam, n, offset, settings=SplatSettings(), tol_m=0.1)
+        ref = rasterize_splats(reflected_gaussians(m, n, offset), cam)
+        assert ref.alpha.mean() > 0.05
+        np.testing.assert_allclose(view.alpha, ref.alpha.reshape(-1), atol=2e-4)
+        seen = ref.alpha.reshape(-1) > 0.5
+        np.testing.assert_allclose(view.color[seen], ref.linear_color().reshape(-1, 3)[seen], atol=2e-4)
+        np.testing.assert_allclose(view.depth[seen], ref.median_depth.reshape(-1)[seen], rtol=1e-4)
