@@ -290,11 +290,13 @@ class SplatAppearance:
         # proxy's hit with its smoothed normals, `surface_normals`: surface_from "proxy")
         surf = np.flatnonzero(hit & ~extra & (own >= OPAQUE))
         if tracer.surface_layers and len(surf):
-            sub = self.surface_normals(hits.take(surf))
-            if self.surface_from == "splat":
-                sub = splat_surface_hits(sub, surf, origins, dirs, img.median_depth,
+            if self.surface_from == "splat":  # the proxy's smoothed normals only where the splat gives none
+                sub = splat_surface_hits(hits.take(surf), surf, origins, dirs, img.median_depth,
                                          window_px=max(3, round(self.surface_normal_window * w)),
-                                         lift=self.occlusion_tol_m * np.asarray(tracer.scene.up, np.float32))
+                                         lift=self.occlusion_tol_m * np.asarray(tracer.scene.up, np.float32),
+                                         fallback=self.surface_normals)
+            else:
+                sub = self.surface_normals(hits.take(surf))
             part = rgb[surf]
             for layer in tracer.surface_layers:
                 part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
@@ -469,14 +471,15 @@ def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.nd
 
 
 def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,
-                       *, window_px: int, lift) -> Hits:
+                       *, window_px: int, lift, fallback=None) -> Hits:
     """hits (K,) of the frame's `pixels` (K,) (row-major ids into median_depth (H, W), the splat's
     median depth along each ray; origins, dirs (H W, 3)) placed on the splat's own surface:
     the point at its median depth raised by `lift` (3,) (the fused proxy's tolerance along up:
     the shelter map's first surface is the proxy's, within about that of the splat's), and the
     normal of the median-depth surface over window_px (`depth_normals`), toward the camera.
-    Pixels without a median (or a normal) keep their proxy hit. Face and barycentrics stay the
-    proxy's (its baked colour, its labels)."""
+    Pixels without a median (or a normal) keep their proxy hit, through `fallback` (Hits ->
+    Hits, the proxy's smoothed normals: `SplatAppearance.surface_normals`) when given, asked of
+    those pixels only. Face and barycentrics stay the proxy's (its baked colour, its labels)."""
     h, w = median_depth.shape
     med = median_depth.reshape(-1)
     valid = np.isfinite(med)
@@ -486,6 +489,12 @@ def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs
     d = dirs[pixels]
     nrm = np.where((np.einsum("ij,ij->i", nrm, d) > 0)[:, None], -nrm, nrm)
     ok = valid[pixels] & (np.abs(nrm).sum(1) > 0)
+    rest = np.flatnonzero(~ok)
+    if fallback is not None and len(rest):
+        back = fallback(hits.take(rest))
+        normal = hits.normal.copy()
+        normal[rest] = back.normal
+        hits = Hits(hits.t, hits.face, hits.bary, normal, hits.point)
     return Hits(hits.t, hits.face, hits.bary, np.where(ok[:, None], nrm, hits.normal).astype(np.float32),
                 np.where(ok[:, None], pts[pixels] + np.asarray(lift, np.float32), hits.point).astype(np.float32))
 
