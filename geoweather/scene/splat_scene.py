@@ -345,7 +345,9 @@ def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, 
     """(K, 3) float32 unit normals of the surface an image of points (H, W, 3) shows at `pixels`
     (K,) (row-major ids), where depth (H, W) (distance along the ray) is finite: each pixel's own
     normal (the cross product of its horizontal and vertical differences, each the shorter of
-    the one-sided ones, not across a depth edge), made unit, averaged over the window_px x
+    the one-sided ones to a neighbour on its own surface: depth within edge_rel of its own, as
+    the box's; a pixel with none on an axis, a 1-px-wide pole between two far neighbours, has
+    no normal of its own), made unit, averaged over the window_px x
     window_px box around the pixel over the neighbours on its own surface (depth within
     edge_rel of its own: a near object's edge pixels keep the near normal, not the far
     surface's), zero where there is none. The compiled path; `depth_normals_reference` is its
@@ -353,24 +355,26 @@ def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, 
     h, w = depth.shape
     d = np.ascontiguousarray(np.where(np.isfinite(depth), depth, np.nan), np.float32)
     unit = np.zeros((h, w, 3), np.float32)
-    _pixel_normals_kernel(np.ascontiguousarray(points, np.float32), d, unit)
+    _pixel_normals_kernel(np.ascontiguousarray(points, np.float32), d, np.float32(edge_rel), unit)
     out = np.zeros((len(pixels), 3), np.float32)
     _box_normals_kernel(unit, d, np.ascontiguousarray(pixels, np.int64), int(window_px), np.float32(edge_rel), out)
     return out
 
 
 @numba.njit(cache=True)
-def _side(points, depth, y, x, dy, dx, s):
+def _side(points, depth, y, x, dy, dx, edge_rel, s):
     """The shorter one-sided difference at (y, x) along (dy, dx) into s (3,) (none across the
-    border or to nothing) -> whether there is one."""
+    border, to nothing or across a depth edge: depth off by more than edge_rel of the pixel's)
+    -> whether there is one."""
     h, w = depth.shape
     fy, fx, by, bx = y + dy, x + dx, y - dy, x - dx
+    tol = edge_rel * depth[y, x]
     has_f = False
     if fy < h and fx < w:
-        has_f = not np.isnan(depth[fy, fx])
+        has_f = abs(depth[fy, fx] - depth[y, x]) <= tol  # NaN (nothing) fails too
     has_b = False
     if by >= 0 and bx >= 0:
-        has_b = not np.isnan(depth[by, bx])
+        has_b = abs(depth[by, bx] - depth[y, x]) <= tol
     if not has_f and not has_b:
         return False
     nf = np.inf
@@ -389,7 +393,7 @@ def _side(points, depth, y, x, dy, dx, s):
 
 
 @numba.njit(parallel=True, cache=True)
-def _pixel_normals_kernel(points, depth, unit):
+def _pixel_normals_kernel(points, depth, edge_rel, unit):
     """Each pixel's own unit normal into unit (H, W, 3) (zeros: none; depth NaN: nothing)."""
     h, w = depth.shape
     for y in numba.prange(h):
@@ -398,7 +402,7 @@ def _pixel_normals_kernel(points, depth, unit):
         for x in range(w):
             if np.isnan(depth[y, x]):
                 continue
-            if not _side(points, depth, y, x, 0, 1, sx) or not _side(points, depth, y, x, 1, 0, sy):
+            if not _side(points, depth, y, x, 0, 1, edge_rel, sx) or not _side(points, depth, y, x, 1, 0, edge_rel, sy):
                 continue
             nx = sx[1] * sy[2] - sx[2] * sy[1]
             ny = sx[2] * sy[0] - sx[0] * sy[2]
@@ -440,13 +444,16 @@ def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.nd
     """`depth_normals` in numpy, float64, the box as one shifted copy of the image per offset."""
     h, w = depth.shape
     valid = np.isfinite(depth)
+    dd = np.where(valid, depth, np.nan).astype(np.float64)
     p = np.pad(np.where(valid[..., None], points, np.nan).astype(np.float64), ((1, 1), (1, 1), (0, 0)),
                constant_values=np.nan)  # no neighbour across the image's border
+    pd = np.pad(dd, 1, constant_values=np.nan)
 
     def side(axis: int) -> np.ndarray:  # the shorter one-sided difference along an image axis
         c = p[1:-1, 1:-1]
-        fwd = (p[1:-1, 2:] if axis == 1 else p[2:, 1:-1]) - c
-        bwd = c - (p[1:-1, :-2] if axis == 1 else p[:-2, 1:-1])
+        f, b = (np.s_[1:-1, 2:], np.s_[1:-1, :-2]) if axis == 1 else (np.s_[2:, 1:-1], np.s_[:-2, 1:-1])
+        fwd = np.where((np.abs(pd[f] - dd) <= edge_rel * dd)[..., None], p[f] - c, np.nan)  # not across an edge
+        bwd = np.where((np.abs(pd[b] - dd) <= edge_rel * dd)[..., None], c - p[b], np.nan)
         nf, nb = np.linalg.norm(fwd, axis=-1), np.linalg.norm(bwd, axis=-1)
         use_bwd = np.isnan(nf) | (nb < nf)
         return np.where(use_bwd[..., None], bwd, fwd)
@@ -454,7 +461,6 @@ def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.nd
     n = np.nan_to_num(np.cross(side(1), side(0)))
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     unit = np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0)
-    dd = np.where(valid, depth, np.nan).astype(np.float64)
     acc = np.zeros((h, w, 3))
     for oy in range(-(window_px // 2), (window_px - 1) // 2 + 1):
         for ox in range(-(window_px // 2), (window_px - 1) // 2 + 1):

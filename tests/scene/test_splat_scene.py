@@ -438,6 +438,32 @@ def test_depth_normals_next_to_a_depth_edge_keep_their_own_surfaces_normal():
     assert (np.abs(got[:, 20:] @ n_far) > 0.99).all()
 
 
+def _a_one_pixel_wide_pole():
+    """`_wall_over_a_far_plane` with the wall cut down to column 10 alone, at 3 m (a pole, a post)."""
+    pts, depth, n_far = _wall_over_a_far_plane()
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    t_far = -15.0 / (d @ n_far)
+    t = np.where(xs == 10, 3.0, t_far)
+    return d * t[..., None], t * np.linalg.norm(d, axis=-1)
+
+
+def test_depth_normals_of_a_one_pixel_wide_pole_are_its_own_or_none():
+    """A 1-px-wide pole before a far plane: both of its horizontal neighbours are the far
+    surface, and the difference across that edge gave every pole pixel a normal 78 degrees off
+    its own (|n . -z| 0.20). Now each pole pixel has its own normal or none (the proxy's then),
+    in the compiled kernels and the reference, and the far plane keeps its own."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    pts, depth = _a_one_pixel_wide_pole()
+    for fn in (depth_normals, depth_normals_reference):
+        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10).reshape(30, 40, 3)
+        pole = got[:, 10]
+        assert ((np.abs(pole @ [0.0, 0.0, -1.0]) > 0.99) | ~pole.any(axis=1)).all()
+        far = got[:, 12:]
+        assert (np.abs(far @ [0.0, -0.8, -0.6]) > 0.99).all()
+
+
 def test_depth_normals_match_their_numpy_reference():
     """The compiled kernels against `depth_normals_reference` on a noisy depth edge with holes,
     at an even and an odd window, on a subset of the pixels."""
@@ -453,6 +479,10 @@ def test_depth_normals_match_their_numpy_reference():
         b = depth_normals_reference(pts, depth, pix, window_px=win)
         np.testing.assert_allclose(a, b, atol=2e-5)
         assert (np.abs(a).sum(1) > 0).mean() > 0.8
+    pts, depth = _a_one_pixel_wide_pole()  # a pixel with no same-surface neighbour on an axis
+    pix = _all_pixels(depth.shape)
+    np.testing.assert_allclose(depth_normals(pts, depth, pix, window_px=3),
+                               depth_normals_reference(pts, depth, pix, window_px=3), atol=2e-5)
 
 
 def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scene):
