@@ -447,6 +447,57 @@ def test_tiles_wholly_behind_the_scene_skip_their_gaussians_exactly():
     assert 0.2 < got.alpha[:, :32].mean() < free.alpha[:, :32].mean()  # the wall hides some of it
 
 
+def test_opaque_drops_over_a_far_wall_keep_the_splats_own_alpha_in_depth_chunks():
+    """The joint pass's early stop (`tiles._open_far`, two sets): a pixel is open for the splat
+    while the splat's OWN transmittance is (drops that saturate the colour stop it, not the
+    splat's alpha and median behind them). Stacked opaque drops in front of a per-pixel wall,
+    far (6 m) exactly where they saturate the colour and near (3.8 m) elsewhere, in one run and
+    in depth chunks: the splat's own alpha and median are the splat-alone ones (the review's
+    mutant deciding "open" by the colour's T is off by 0.1 in own_alpha)."""
+    from geoweather.raster.gaussians import Gaussians
+
+    model = random_model(n=300, degree=1, seed=7)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    xs = (np.array([6.0, 10.0]) + 0.5 - CAM.cx) / CAM.fx * 1.5
+    pos = [[x * (4 + y) / 1.5, y, 0.0] for x in xs for y in (-2.7, -2.6, -2.5, -2.4)]  # 4 stacked opaque drops x 2
+    drops = Gaussians.from_numpy(pos, [[0.12, 0.05, 0.25]] * len(pos), [[1.0, 0, 0, 0]] * len(pos),
+                                 [0.995] * len(pos), [(0.5, 0.8, 0.4)] * len(pos))
+    free = rasterize_splats_with_particles(model, CAM, drops)
+    wall[:, :32] = 3.8  # a near wall over the left tiles,
+    wall[:, :32][free.layer.alpha[:, :32] > 0.9999] = 6.0  # far exactly where the drops saturate the colour
+    alone = rasterize_splats(model, CAM, scene_depth=wall)
+    for s in (SplatSettings(), SplatSettings(max_pairs=40)):
+        t = {}
+        j = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall, settings=s, timings=t)
+        assert (j.layer.alpha > 0.9999)[wall == 6.0].all()
+        np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+        np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+    assert t["chunks"] > 3
+
+
+def test_drops_behind_the_splats_wall_but_before_their_own_scene_are_still_composited():
+    """The joint pass's early stop needs BOTH sets behind their own scene depth: drops behind
+    the splat's wall (3.3 m over the left tiles) and with no scene of their own
+    (particle_depth None) are drawn as the every-Gaussian reference draws them (the review's
+    mutant stopping on the splat's wall alone loses them: layer alpha off by 0.83)."""
+    from geoweather.raster.gaussians import Gaussians
+    from geoweather.raster.splats import rasterize_splats_with_particles_reference
+
+    model = random_model(n=250, degree=1, seed=5)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = 3.3
+    rng = np.random.default_rng(1)
+    n = 40
+    z, u, v = rng.uniform(4.5, 5.0, n), rng.uniform(2, 30, n), rng.uniform(2, 28, n)
+    pos = np.stack([(u + 0.5 - CAM.cx) / CAM.fx * z, z - 4.0, -(v + 0.5 - CAM.cy) / CAM.fy * z], 1)
+    drops = Gaussians.from_numpy(pos, np.full((n, 3), 0.06), np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.8),
+                                 np.full((n, 3), 0.7))
+    j = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall)
+    r = rasterize_splats_with_particles_reference(model, CAM, drops, scene_depth=wall)
+    assert r.layer.alpha[:, :32].max() > 0.1
+    assert np.abs(j.layer.alpha - r.layer.alpha).max() < 0.03
+
+
 def test_linear_color_unpremultiplies_and_decodes_and_is_zero_where_empty():
     """`SplatImage.linear_color`: the composite divided by alpha, clipped and decoded from sRGB
     (0.5 display at alpha 0.4 -> srgb_to_linear(0.5) = 0.214); nothing (alpha 0) gives zeros."""
