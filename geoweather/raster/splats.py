@@ -131,6 +131,10 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
+    early_out: bool = True
+    """A tile stops reading its depth-ordered Gaussians once each is behind the scene depth at
+    every pixel still open (`raster.tiles`): exact, the same image bit for bit (off: every
+    pair is read, for the test that says so); `timings["pairs_read"]` counts the pairs read."""
 
     def __post_init__(self) -> None:
         check_positive("SplatSettings.dilation_px2", self.dilation_px2, allow_zero=True)
@@ -141,6 +145,8 @@ class SplatSettings:
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
+        if not isinstance(self.early_out, (bool, np.bool_)):
+            raise ConfigError(f"SplatSettings.early_out: must be true or false, got {self.early_out!r}")
 
 
 @dataclass(frozen=True)
@@ -551,18 +557,20 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     tiles = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     t_bin = t_comp = 0.0
     pairs = most = 0
+    read = np.zeros(tiles_x * tiles_y, np.int64)
     for chunk in chunks:
         ta = time.perf_counter()
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
         tb = time.perf_counter()
         # the kernel carries each pixel's state (its transmittances, stopped or not) into the next run
-        composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer)
+        composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer,
+                         bool(settings.early_out), read)
         t_bin += tb - ta
         t_comp += time.perf_counter() - tb
         pairs += len(ids)
         most = max(most, len(ids))
-    tm.update(project=t1 - t0, sort=t2 - t1, bin=t_bin, composite=t_comp, pairs=pairs, most_pairs=most,
-              chunks=len(chunks), visible=int(sum(len(c) for c in chunks)))
+    tm.update(project=t1 - t0, sort=t2 - t1, bin=t_bin, composite=t_comp, pairs=pairs, pairs_read=int(read.sum()),
+              most_pairs=most, chunks=len(chunks), visible=int(sum(len(c) for c in chunks)))
     norms = ray_norms(camera)
     if not joint:
         alpha, depth, med = finish_kernel(trans, zsum, zmed, norms)

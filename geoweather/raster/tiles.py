@@ -198,12 +198,15 @@ def _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1):
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(bins, first, second, state, layer):
+def composite_kernel(bins, first, second, state, layer, early_out, read):
     """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
     are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
     and the second set into `LayerState` (zero-sized only with an empty second set) in place;
     Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
-    first), each by its set's `TileRules`."""
+    first), each by its set's `TileRules`. early_out: the scene-depth early stop (the module's
+    docstring; the same image bit for bit, off for its test); read (tiles,) int64: each tile's
+    pairs composited (neither skipped nor after the tile stopped) are added to it (a separate
+    argument: numba drops prange writes into arrays unpacked from tuple arguments)."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
     lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
@@ -235,12 +238,16 @@ def composite_kernel(bins, first, second, state, layer):
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
-        zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
+        zfar_a = np.inf
+        zfar_b = np.inf
+        if early_out and offsets[k] < offsets[k + 1]:
+            zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
         done_at_far = n_done
+        n_read = 0
         for j in range(offsets[k], offsets[k + 1]):
             if n_done == n_px:
                 break  # every pixel of the tile has stopped
-            if n_done != done_at_far and (j - offsets[k]) % FAR_REFRESH_PAIRS == 0:
+            if early_out and n_done != done_at_far and (j - offsets[k]) % FAR_REFRESH_PAIRS == 0:
                 # pixels stopped since: the open pixels' farthest scene depth can only come nearer
                 zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
                 done_at_far = n_done
@@ -253,6 +260,7 @@ def composite_kernel(bins, first, second, state, layer):
                 break
             if zg >= (zfar_b if in_second else zfar_a):
                 continue  # behind its set's scene at every open pixel of the tile
+            n_read += 1
             if in_second:
                 g -= n_first
                 means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
@@ -380,6 +388,7 @@ def composite_kernel(bins, first, second, state, layer):
                             row_left[yy - y0] -= 1
                     else:
                         trans[yy, xx] = t_next
+        read[k] += n_read
 
 
 @numba.njit(parallel=True, cache=True)

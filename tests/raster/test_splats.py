@@ -447,6 +447,53 @@ def test_tiles_wholly_behind_the_scene_skip_their_gaussians_exactly():
     assert 0.2 < got.alpha[:, :32].mean() < free.alpha[:, :32].mean()  # the wall hides some of it
 
 
+def test_the_early_stop_fires_behind_walls_and_changes_no_bit():
+    """`SplatSettings.early_out` on against off, under walls over whole tiles (a random depth
+    per pixel through the cloud, a tile row's end in front of all of it), one set and joint
+    (drops with a wall of their own), in one run and in depth chunks: every output the same
+    bit for bit (a skipped Gaussian adds nothing at any pixel and the rest keep their order),
+    and the pass reads fewer pairs (`timings["pairs_read"]`) with it on: it fires. Off reads
+    every pair but those after a tile stopped."""
+    from geoweather.raster.splats import JointImage
+
+    model = random_model(n=300, degree=1, seed=7)
+    drops = _random_drops(120, seed=3)
+    rng = np.random.default_rng(8)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = rng.uniform(3.6, 4.4, (CAM.height, 32)).astype(np.float32)
+    wall[:16, 32:] = 0.5
+    drop_wall = np.where(np.isfinite(wall), wall - 0.3, np.inf).astype(np.float32)
+
+    def arrays(img):
+        if isinstance(img, JointImage):
+            return [*arrays(img.splat), img.own_alpha, img.layer.color, img.layer.alpha, img.layer.depth]
+        return [img.rgb, img.alpha, img.depth, img.median_depth]
+
+    for max_pairs in (20_000_000, 60):
+        for joint in (False, True):
+            runs = {}
+            for on in (True, False):
+                t = {}
+                s = SplatSettings(max_pairs=max_pairs, early_out=on)
+                if joint:
+                    img = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall, particle_depth=drop_wall,
+                                                          settings=s, timings=t)
+                else:
+                    img = rasterize_splats(model, CAM, scene_depth=wall, settings=s, timings=t)
+                runs[on] = (arrays(img), t)
+            for a, b in zip(runs[True][0], runs[False][0]):
+                np.testing.assert_array_equal(a, b)
+            on_t, off_t = runs[True][1], runs[False][1]
+            assert on_t["pairs"] == off_t["pairs"] and off_t["pairs_read"] <= off_t["pairs"]
+            assert on_t["pairs_read"] < 0.8 * off_t["pairs_read"], (max_pairs, joint, on_t, off_t)
+    assert on_t["chunks"] > 3
+
+
+def test_early_out_is_checked():
+    with pytest.raises(Exception, match="SplatSettings.early_out"):
+        SplatSettings(early_out="yes")
+
+
 def test_opaque_drops_over_a_far_wall_keep_the_splats_own_alpha_in_depth_chunks():
     """The joint pass's early stop (`tiles._open_far`, two sets): a pixel is open for the splat
     while the splat's OWN transmittance is (drops that saturate the colour stop it, not the
