@@ -98,6 +98,15 @@ def entry(group: str):
     return deco
 
 
+def all_weathers() -> list:
+    """The four weathers of the all-in-one frame rows, the mesh bench's
+    `frame/flood_snow_fog_rain_640x360` and the splat bench's `splat/street_640x360/all` (whose
+    PSNR compares the two): flood + snow + fog + rain, each weather's defaults, fog at 80 m."""
+    from ..weather import Flood, Fog, Rain, Snow
+
+    return [Flood(), Snow(), Fog(visibility_m=80), Rain()]
+
+
 def median_time(fn: Callable[[], Any], repeats: int, *, warmup: int = 1) -> tuple[float, Any]:
     """Median wall time of fn() over `repeats` runs after `warmup`; -> (seconds, last result)."""
     import time

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .registry import BenchContext, BenchResult, entry, median_time
+from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
 
 CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
 """A corner of the street for the Chamfer row: facades, a tree, sidewalk and road (10 x 12 m)."""
@@ -218,14 +218,6 @@ def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
 def _psnr(a, b) -> float:
     mse = float(np.mean((np.clip(a, 0, 1) - np.clip(b, 0, 1)) ** 2))
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
-
-
-def all_weathers() -> list:
-    """The four weathers of the all-in-one frame rows: flood + snow + fog + rain, as the mesh
-    bench's `frame/flood_snow_fog_rain_640x360` (each weather's defaults, fog at 80 m)."""
-    from ..weather import Flood, Fog, Rain, Snow
-
-    return [Flood(), Snow(), Fog(visibility_m=80), Rain()]
 
 
 @entry("splat")

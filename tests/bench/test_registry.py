@@ -37,3 +37,20 @@ def test_entry_modules_load_every_group():
         importlib.import_module(mod)
     groups = {g for g, _ in registry.ENTRIES}
     assert {"flood", "snow", "fog", "rain", "frame", "rays"} <= groups
+
+
+def test_the_all_in_one_rows_take_their_weathers_from_one_list():
+    """The splat bench's `all` row is compared (PSNR) with the mesh bench's all-four frame: both
+    take `registry.all_weathers` (flood + snow + fog at 80 m + rain, fresh each call), and
+    neither spells its own list."""
+    import inspect
+
+    from geoweather.bench import registry, splats
+    from geoweather.weather import Flood, Fog, Rain, Snow
+
+    a, b = registry.all_weathers(), registry.all_weathers()
+    assert [type(w) for w in a] == [Flood, Snow, Fog, Rain] and a[2].visibility_m == 80
+    assert all(x is not y for x, y in zip(a, b))
+    for module in (splats,):
+        assert module.all_weathers is registry.all_weathers
+        assert "Fog(visibility_m=80), Rain()]" not in inspect.getsource(module)
