@@ -6,7 +6,7 @@ import numpy as np
 from ..physics.media import optical_depth_exponential
 from ..rays import RayCaster, spawn_ray
 from .floor import embree_floor_s, recorded_rays
-from .registry import BenchContext, BenchResult, entry, median_time
+from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
 
 
 def _incoherent_rays(scene, n: int, rng: np.random.Generator):
@@ -146,7 +146,7 @@ def bench_weather_frames(ctx: BenchContext) -> list[BenchResult]:
     the weathers' prepare time beside the per-frame time."""
     from ..render.compositor import render_frame
     from ..render.prepare import prepare
-    from ..weather import Flood, Fog, Rain, Snow
+    from ..weather import Fog
 
     scene = ctx.street
     cams = ctx.demo_cameras(8)[::2]
@@ -155,7 +155,7 @@ def bench_weather_frames(ctx: BenchContext) -> list[BenchResult]:
     out = []
     for name, weather, size in (
             ("fog", [Fog(visibility_m=80)], (2 * ctx.width, 2 * ctx.height)),
-            ("flood_snow_fog_rain", [Flood(), Snow(), Fog(visibility_m=80), Rain()], (ctx.width, ctx.height))):
+            ("flood_snow_fog_rain", all_weathers(), (ctx.width, ctx.height))):
         views = [c.resized(*size) for c in cams]
         tracer, prep = prepare(scene, weather, views)
         frames = []

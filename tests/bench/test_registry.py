@@ -45,12 +45,12 @@ def test_the_all_in_one_rows_take_their_weathers_from_one_list():
     neither spells its own list."""
     import inspect
 
-    from geoweather.bench import registry, splats
+    from geoweather.bench import core, registry, splats
     from geoweather.weather import Flood, Fog, Rain, Snow
 
     a, b = registry.all_weathers(), registry.all_weathers()
     assert [type(w) for w in a] == [Flood, Snow, Fog, Rain] and a[2].visibility_m == 80
     assert all(x is not y for x, y in zip(a, b))
-    for module in (splats,):
+    for module in (core, splats):
         assert module.all_weathers is registry.all_weathers
         assert "Fog(visibility_m=80), Rain()]" not in inspect.getsource(module)
