@@ -64,10 +64,12 @@ class MirroredImage:
 
 
 def clipped_above(model, normal: np.ndarray, offset: float):
-    """The `SplatModel` of the Gaussians whose centre lies above the plane n.x = offset."""
+    """The `SplatModel` of the Gaussians whose centre lies above the plane n.x = offset (n made
+    unit first, as `mirrored_camera` does: offset is along the unit normal)."""
     from ..raster.splats import SplatModel
 
-    keep = np.flatnonzero(model.means.astype(np.float64) @ np.asarray(normal, np.float64) > float(offset))
+    n = np.asarray(normal, np.float64).reshape(3)
+    keep = np.flatnonzero(model.means.astype(np.float64) @ (n / np.linalg.norm(n)) > float(offset))
     return SplatModel(model.means[keep], model.scales[keep], model.quats[keep], model.opacities[keep], model.sh[keep],
                       model.sh_rotation)
 
@@ -84,24 +86,21 @@ def mirrored_image(model, camera: Camera, normal: np.ndarray, offset: float, *, 
 
 
 def reflected_gaussians(model, normal: np.ndarray, offset: float):
-    """The reference of the mirrored view: the Gaussians above the plane n.x = offset, themselves
-    reflected in it (H = I - 2 n n^T: means H x + 2 offset n; covariance H S H, a proper
-    rotation q' = q_n q q_x, the half-turns about n and the local x axis (-H R diag(-1, 1, 1) =
-    H R ... with the flipped axis's scale unchanged); the SH read through H, sh_rotation H), as
-    a `SplatModel` to render from the frame's own camera: its image IS the reflection (no
-    mirrored camera, no improper rotation in the rasterizer)."""
+    """The reference of the mirrored view: the Gaussians above the plane n.x = offset
+    (`clipped_above`), themselves reflected in it (H = I - 2 n n^T: means H x + 2 offset n;
+    covariance H R S R^T H, which the proper rotation q' = q_n q gives: the half-turn about n
+    is R_n = 2 n n^T - I = -H, and (-H R) S (-H R)^T = H R S R^T H; the SH read through H,
+    sh_rotation H), as a `SplatModel` to render from the frame's own camera: its image IS the
+    reflection (no mirrored camera, no improper rotation in the rasterizer)."""
     from ..raster.splats import SplatModel, quat_multiply
 
     n = np.asarray(normal, np.float64).reshape(3)
     n = n / np.linalg.norm(n)
-    m = model.means.astype(np.float64)
-    keep = np.flatnonzero(m @ n > float(offset))
+    above = clipped_above(model, n, offset)
     h = np.eye(3) - 2.0 * np.outer(n, n)
-    q_n = np.array([0.0, *n])[None]
-    q_x = np.array([0.0, 1.0, 0.0, 0.0])[None]
-    quats = quat_multiply(quat_multiply(q_n, model.quats[keep].astype(np.float64)), q_x)
-    return SplatModel(m[keep] @ h.T + 2.0 * float(offset) * n, model.scales[keep], quats, model.opacities[keep],
-                      model.sh[keep], model.sh_rotation @ h)
+    quats = quat_multiply(np.array([0.0, *n])[None], above.quats.astype(np.float64))
+    return SplatModel(above.means.astype(np.float64) @ h.T + 2.0 * float(offset) * n, above.scales, quats,
+                      above.opacities, above.sh, model.sh_rotation @ h)
 
 
 def _project(cam: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -264,16 +264,22 @@ def test_mirrored_render_equals_the_gaussians_reflected_in_the_plane(model):
     (`reflected_gaussians`: means, covariances, SH through the mirror), rendered from the frame
     camera, against the render from the mirrored camera (`mirrored_image`), with view-dependent
     colour (degree-2 SH added) and a tilted plane: the same image. A wrong mirror, clip side or
-    offset moves one and not the other."""
+    offset moves one and not the other. The SH's own frame is turned (a random sh_rotation, as a
+    real capture's is: with the identity the SH read in the wrong order, H sh_rotation, passes
+    too, H being symmetric), and the second plane's normal is given at twice unit length (the
+    clip, the mirror and the reference all take it as unit)."""
+    from scipy.spatial.transform import Rotation
+
     from geoweather.raster.splats import SplatSettings
 
     rng = np.random.default_rng(2)
     sh = np.concatenate([model.sh, rng.normal(0, 0.2, (len(model), 8, 3)).astype(np.float32)], 1)
-    m = SplatModel(model.means, model.scales, model.quats, model.opacities, sh, model.sh_rotation)
+    turn = Rotation.from_euler("xyz", [30, -50, 70], degrees=True).as_matrix()
+    m = SplatModel(model.means, model.scales, model.quats, model.opacities, sh, turn)
     n = np.array([0.05, -0.03, 1.0])
     n /= np.linalg.norm(n)
     cam = _cam(64, 48)
-    for offset in (0.1, 0.45):
+    for offset, n in ((0.1, n), (0.45, 2.0 * n)):
         view = mirrored_image(m, cam, n, offset, settings=SplatSettings(), tol_m=0.1)
         ref = rasterize_splats(reflected_gaussians(m, n, offset), cam)
         assert ref.alpha.mean() > 0.05
