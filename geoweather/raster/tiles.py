@@ -26,6 +26,25 @@ set's own transmittance is kept too (`LayerState.first_trans`): its alpha and me
 own, as if the particles were not there, and its stop rules read it: particles that saturate a
 pixel stop its colour, and the splat behind them goes on (its depth and alpha, not its colour)
 until its own T < t_min; the pixel is done then.
+
+The early stop (`composite_kernel`'s early_out, `SplatSettings.early_out`): a tile stops reading
+its pairs at the first Gaussian that is at or behind BOTH sets' scene depth at every pixel of the
+tile still open, and skips one that is at or behind its own set's there. Exact, the same image bit
+for bit (tested on against off), because:
+
+* it compares what the per-pixel depth test compares: the Gaussian's mean camera z (the sort key,
+  the same float32 array) against the set's scene camera z (not the plane's depth at the pixel);
+* the far depth (`_open_far`) is a max over a superset of the pixels the Gaussian could still
+  change: the tile's pixels not yet stopped (with a layer, by the first set's own T, which stops
+  later than the pixel's colour T); recomputed only every `FAR_REFRESH_PAIRS` pairs once a pixel
+  has stopped, and a stale max is only farther, so fewer pairs are skipped;
+* the pairs come nearest first in one depth order over both sets, so every pair after the stop
+  is at least as far: each would have been skipped at every open pixel by the per-pixel test;
+* a skipped Gaussian changes no state (the per-pixel test rejects it before any write) and the
+  rest keep their order, so the float32 sums are the same sums.
+
+A pixel with no scene depth is inf, so any such pixel in a tile (sky, bare splat) disables it
+there: it helps tiles wholly covered by nearer geometry (snow cover, water, walls).
 """
 from __future__ import annotations
 
