@@ -338,10 +338,15 @@ DEPTH_EDGE_REL = 0.2
 surface (across a depth edge) and is left out of the pixel's normal. A ground plane at grazing
 view changes depth by ~d^2 a / h a row (a the pixel's angle, h the eye height: 4.5 % at 30 m,
 640 x 360, 1.6 m): the window's rows within this of the centre still average it."""
+CREASE_DEG = 30.0
+"""A neighbour whose own normal is more than this off the pixel's own is another surface met at
+a crease (a wall standing on the ground: depth is continuous there, the depth gate keeps both)
+and is left out of the pixel's normal. A pixel without a normal of its own takes every
+neighbour on its surface. 180: no gate."""
 
 
 def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
-                  edge_rel: float = DEPTH_EDGE_REL) -> np.ndarray:
+                  edge_rel: float = DEPTH_EDGE_REL, crease_deg: float = CREASE_DEG) -> np.ndarray:
     """(K, 3) float32 unit normals of the surface an image of points (H, W, 3) shows at `pixels`
     (K,) (row-major ids), where depth (H, W) (distance along the ray) is finite: each pixel's own
     normal (the cross product of its horizontal and vertical differences, each the shorter of
@@ -350,14 +355,16 @@ def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, 
     no normal of its own), made unit, averaged over the window_px x
     window_px box around the pixel over the neighbours on its own surface (depth within
     edge_rel of its own: a near object's edge pixels keep the near normal, not the far
-    surface's), zero where there is none. The compiled path; `depth_normals_reference` is its
+    surface's) and its own normal within crease_deg of the pixel's (`CREASE_DEG`), zero where
+    there is none. The compiled path; `depth_normals_reference` is its
     definition."""
     h, w = depth.shape
     d = np.ascontiguousarray(np.where(np.isfinite(depth), depth, np.nan), np.float32)
     unit = np.zeros((h, w, 3), np.float32)
     _pixel_normals_kernel(np.ascontiguousarray(points, np.float32), d, np.float32(edge_rel), unit)
     out = np.zeros((len(pixels), 3), np.float32)
-    _box_normals_kernel(unit, d, np.ascontiguousarray(pixels, np.int64), int(window_px), np.float32(edge_rel), out)
+    _box_normals_kernel(unit, d, np.ascontiguousarray(pixels, np.int64), int(window_px), np.float32(edge_rel),
+                        np.float32(np.cos(np.radians(crease_deg))), out)
     return out
 
 
@@ -415,8 +422,9 @@ def _pixel_normals_kernel(points, depth, edge_rel, unit):
 
 
 @numba.njit(parallel=True, cache=True)
-def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, out):
-    """The mean of the unit normals over each pixel's box, its own surface's only, made unit, into out (K, 3)."""
+def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, agree_cos, out):
+    """The mean of the unit normals over each pixel's box, its own surface's only (depth within
+    edge_rel, normal within acos(agree_cos) of its own if it has one), made unit, into out (K, 3)."""
     h, w = depth.shape
     lo, hi = window_px // 2, (window_px - 1) // 2
     for i in numba.prange(pixels.shape[0]):
@@ -425,9 +433,13 @@ def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, out):
         if np.isnan(dc):
             continue
         tol = edge_rel * dc
+        ux, uy, uz = unit[y, x, 0], unit[y, x, 1], unit[y, x, 2]
+        own = ux != 0 or uy != 0 or uz != 0
         ax = ay = az = 0.0
         for yy in range(max(0, y - lo), min(h, y + hi + 1)):
             for xx in range(max(0, x - lo), min(w, x + hi + 1)):
+                if own and unit[yy, xx, 0] * ux + unit[yy, xx, 1] * uy + unit[yy, xx, 2] * uz < agree_cos:
+                    continue  # across a crease
                 if abs(depth[yy, xx] - dc) <= tol:  # NaN (nothing) fails too
                     ax += unit[yy, xx, 0]
                     ay += unit[yy, xx, 1]
@@ -440,7 +452,7 @@ def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, out):
 
 
 def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
-                            edge_rel: float = DEPTH_EDGE_REL) -> np.ndarray:
+                            edge_rel: float = DEPTH_EDGE_REL, crease_deg: float = CREASE_DEG) -> np.ndarray:
     """`depth_normals` in numpy, float64, the box as one shifted copy of the image per offset."""
     h, w = depth.shape
     valid = np.isfinite(depth)
@@ -461,6 +473,8 @@ def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.nd
     n = np.nan_to_num(np.cross(side(1), side(0)))
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     unit = np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0)
+    own = np.abs(unit).sum(-1) > 0
+    agree_cos = np.cos(np.radians(crease_deg))
     acc = np.zeros((h, w, 3))
     for oy in range(-(window_px // 2), (window_px - 1) // 2 + 1):
         for ox in range(-(window_px // 2), (window_px - 1) // 2 + 1):
@@ -469,7 +483,7 @@ def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.nd
             ys, yd = slice(max(0, oy), h + min(0, oy)), slice(max(0, -oy), h + min(0, -oy))
             xs, xd = slice(max(0, ox), w + min(0, ox)), slice(max(0, -ox), w + min(0, -ox))
             sh[yd, xd], su[yd, xd] = dd[ys, xs], unit[ys, xs]
-            same = np.abs(sh - dd) <= edge_rel * dd
+            same = (np.abs(sh - dd) <= edge_rel * dd) & (~own | ((su * unit).sum(-1) >= agree_cos))
             acc += np.where(same[..., None], su, 0.0)
     acc = acc.reshape(-1, 3)[pixels]
     norm = np.linalg.norm(acc, axis=-1, keepdims=True)

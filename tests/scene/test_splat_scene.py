@@ -464,6 +464,29 @@ def test_depth_normals_of_a_one_pixel_wide_pole_are_its_own_or_none():
         assert (np.abs(far @ [0.0, -0.8, -0.6]) > 0.99).all()
 
 
+def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_ones_own():
+    """A wall (z = 4 m, normal -z) standing on a floor (1 m below the camera, normal -y) at
+    window 10: depth is continuous across the crease, so the depth gate kept both, and the floor
+    rows next to the wall's base got |n . up| 0.49 and 0.73, the wall's bottom rows |n . -z|
+    0.84-0.93 (where snow piles and puddles sit). The normal-agreement gate (`CREASE_DEG`) keeps
+    each on its own surface's (> 0.99), in the compiled kernels and the reference; 180 degrees
+    (no gate) is the old blend."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    with np.errstate(divide="ignore"):
+        t = np.minimum(np.where(d[..., 1] > 0, 1.0 / d[..., 1], np.inf), 4.0)  # the wall from row 25 up
+    pts, depth = d * t[..., None], t * np.linalg.norm(d, axis=-1)
+    wall, floor = (slice(0, 25), slice(None)), (slice(25, 30), slice(None))
+    for fn in (depth_normals, depth_normals_reference):
+        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10).reshape(30, 40, 3)
+        assert (np.abs(got[wall] @ [0.0, 0.0, -1.0]) > 0.99).all()
+        assert (np.abs(got[floor] @ [0.0, -1.0, 0.0]) > 0.99).all()
+        blend = fn(pts, depth, _all_pixels(depth.shape), window_px=10, crease_deg=180.0).reshape(30, 40, 3)
+        assert np.abs(blend[25] @ [0.0, -1.0, 0.0]).min() < 0.6
+
+
 def test_depth_normals_match_their_numpy_reference():
     """The compiled kernels against `depth_normals_reference` on a noisy depth edge with holes,
     at an even and an odd window, on a subset of the pixels."""
