@@ -335,14 +335,20 @@ class SplatAppearance:
 
 DEPTH_EDGE_REL = 0.2
 """A neighbour whose depth differs from the pixel's by more than this fraction of it is another
-surface (across a depth edge) and is left out of the pixel's normal. A ground plane at grazing
-view changes depth by ~d^2 a / h a row (a the pixel's angle, h the eye height: 4.5 % at 30 m,
-640 x 360, 1.6 m): the window's rows within this of the centre still average it."""
-CREASE_DEG = 30.0
+surface (across a depth edge) and is left out of the pixel's normal, both of its own differences
+and of the box. A ground plane at grazing view changes depth by ~d^2 a / h a row (a the pixel's
+angle, h the eye height: 4.5 % at 30 m, 640 x 360, 1.6 m): the window's rows within this of the
+centre still average it; where adjacent rows differ by more, far enough out, the ground has no
+normal of its own and takes the proxy's (the review's figures: from 142 m at fov 60 with a 1.6 m
+eye, 45 m with a 0.5 m one, 226 m at fov 40; ~2 % of the ground pixels)."""
+CREASE_DEG = 180.0
 """A neighbour whose own normal is more than this off the pixel's own is another surface met at
-a crease (a wall standing on the ground: depth is continuous there, the depth gate keeps both)
-and is left out of the pixel's normal. A pixel without a normal of its own takes every
-neighbour on its surface. 180: no gate."""
+a crease and is left out of the box (a pixel without a normal of its own takes every neighbour
+on its surface). Off by default (180): at 30 it keeps a wall on the floor apart (|n . up| 0.49
+-> > 0.99 at the wall's base), but a noisy pixel's own normal then keeps only the neighbours
+that agree with its noise, and on a noisy near ground (1 cm on the depth, 2-4 m) the p90 angle
+error went 33.5 -> 77 degrees (review N1). A gate needs a robust reference, not the pixel's own
+normal: not done."""
 
 
 def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,

@@ -464,13 +464,13 @@ def test_depth_normals_of_a_one_pixel_wide_pole_are_its_own_or_none():
         assert (np.abs(far @ [0.0, -0.8, -0.6]) > 0.99).all()
 
 
-def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_ones_own():
+def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_ones_own_with_the_gate():
     """A wall (z = 4 m, normal -z) standing on a floor (1 m below the camera, normal -y) at
-    window 10: depth is continuous across the crease, so the depth gate kept both, and the floor
-    rows next to the wall's base got |n . up| 0.49 and 0.73, the wall's bottom rows |n . -z|
-    0.84-0.93 (where snow piles and puddles sit). The normal-agreement gate (`CREASE_DEG`) keeps
-    each on its own surface's (> 0.99), in the compiled kernels and the reference; 180 degrees
-    (no gate) is the old blend."""
+    window 10: depth is continuous across the crease, so the depth gate keeps both, and the floor
+    rows next to the wall's base get |n . up| 0.49 and 0.73, the wall's bottom rows |n . -z|
+    0.84-0.93 (where snow piles and puddles sit). The normal-agreement gate at 30 degrees
+    (`CREASE_DEG`, off by default: see the noisy ground) keeps each on its own surface's
+    (> 0.99), in the compiled kernels and the reference; 180 degrees (no gate) is the blend."""
     from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
 
     ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
@@ -480,11 +480,37 @@ def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_on
     pts, depth = d * t[..., None], t * np.linalg.norm(d, axis=-1)
     wall, floor = (slice(0, 25), slice(None)), (slice(25, 30), slice(None))
     for fn in (depth_normals, depth_normals_reference):
-        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10).reshape(30, 40, 3)
+        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10, crease_deg=30.0).reshape(30, 40, 3)
         assert (np.abs(got[wall] @ [0.0, 0.0, -1.0]) > 0.99).all()
         assert (np.abs(got[floor] @ [0.0, -1.0, 0.0]) > 0.99).all()
         blend = fn(pts, depth, _all_pixels(depth.shape), window_px=10, crease_deg=180.0).reshape(30, 40, 3)
         assert np.abs(blend[25] @ [0.0, -1.0, 0.0]).min() < 0.6
+
+
+def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_crease_gate():
+    """A ground plane seen from a 1.6 m eye (640 x 360, fov 60, window 10) with 1 cm of noise on
+    the depth, 2-8 m out: the default's p90 angle error is within 5 % of no gate's (the review's
+    N1: gated by each pixel's own noisy normal at 30 degrees it was 2.3x, 77 against 33 degrees
+    at 2-4 m; that gate is off by default until it has a robust reference)."""
+    from geoweather.cameras import Camera
+    from geoweather.scene.splat_scene import depth_normals
+
+    cam = Camera.look_at([0.0, 0.0, 1.6], [0.0, 10.0, 0.0], width=640, height=360, fov_y_deg=60.0)
+    o, d = cam.rays()
+    o, d = np.broadcast_to(o, d.shape).reshape(-1, 3).astype(np.float64), d.reshape(-1, 3).astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d[:, 2] < 0, -o[:, 2] / d[:, 2], np.inf)  # unit rays: t is the distance
+    depth = np.where(np.isfinite(t), t + np.random.default_rng(0).normal(0, 0.01, t.shape), np.inf)
+    pts = np.where(np.isfinite(depth)[:, None], o + np.where(np.isfinite(depth), depth, 0)[:, None] * d, 0.0)
+    pix = np.flatnonzero((depth > 2.0) & (depth < 8.0))
+    p90 = {}
+    for gate in (None, 180.0):
+        kw = {} if gate is None else {"crease_deg": gate}
+        n = depth_normals(pts.reshape(360, 640, 3), depth.reshape(360, 640), pix, window_px=10, **kw)
+        ok = np.abs(n).sum(1) > 0
+        assert ok.mean() > 0.99
+        p90[gate] = np.percentile(np.degrees(np.arccos(np.clip(np.abs(n[ok, 2]), 0, 1))), 90)
+    assert p90[None] <= 1.05 * p90[180.0], p90
 
 
 def test_depth_normals_match_their_numpy_reference():
