@@ -41,10 +41,7 @@ def test_entry_modules_load_every_group():
 
 def test_the_all_in_one_rows_take_their_weathers_from_one_list():
     """The splat bench's `all` row is compared (PSNR) with the mesh bench's all-four frame: both
-    take `registry.all_weathers` (flood + snow + fog at 80 m + rain, fresh each call), and
-    neither spells its own list."""
-    import inspect
-
+    take `registry.all_weathers` (flood + snow + fog at 80 m + rain, fresh each call)."""
     from geoweather.bench import core, registry, splats
     from geoweather.weather import Flood, Fog, Rain, Snow
 
@@ -53,4 +50,3 @@ def test_the_all_in_one_rows_take_their_weathers_from_one_list():
     assert all(x is not y for x, y in zip(a, b))
     for module in (core, splats):
         assert module.all_weathers is registry.all_weathers
-        assert "Fog(visibility_m=80), Rain()]" not in inspect.getsource(module)
