@@ -487,11 +487,13 @@ def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_on
         assert np.abs(blend[25] @ [0.0, -1.0, 0.0]).min() < 0.6
 
 
+@pytest.mark.xfail(strict=True, reason="the crease gate is keyed on the pixel's own noisy normal (review N1): off by "
+                   "default (CREASE_DEG 180) until it has a robust reference; this passes when it does")
 def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_crease_gate():
     """A ground plane seen from a 1.6 m eye (640 x 360, fov 60, window 10) with 1 cm of noise on
-    the depth, 2-8 m out: the default's p90 angle error is within 5 % of no gate's (the review's
-    N1: gated by each pixel's own noisy normal at 30 degrees it was 2.3x, 77 against 33 degrees
-    at 2-4 m; that gate is off by default until it has a robust reference)."""
+    the depth, 2-8 m out: the crease gate at 30 degrees should leave the p90 angle error within
+    5 % of no gate's. Keyed on each pixel's own noisy normal it is 73.7 against 41.7 degrees (a
+    noisy pixel keeps only the neighbours that agree with its noise)."""
     from geoweather.cameras import Camera
     from geoweather.scene.splat_scene import depth_normals
 
@@ -504,13 +506,12 @@ def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_cre
     pts = np.where(np.isfinite(depth)[:, None], o + np.where(np.isfinite(depth), depth, 0)[:, None] * d, 0.0)
     pix = np.flatnonzero((depth > 2.0) & (depth < 8.0))
     p90 = {}
-    for gate in (None, 180.0):
-        kw = {} if gate is None else {"crease_deg": gate}
-        n = depth_normals(pts.reshape(360, 640, 3), depth.reshape(360, 640), pix, window_px=10, **kw)
+    for gate in (30.0, 180.0):
+        n = depth_normals(pts.reshape(360, 640, 3), depth.reshape(360, 640), pix, window_px=10, crease_deg=gate)
         ok = np.abs(n).sum(1) > 0
         assert ok.mean() > 0.99
         p90[gate] = np.percentile(np.degrees(np.arccos(np.clip(np.abs(n[ok, 2]), 0, 1))), 90)
-    assert p90[None] <= 1.05 * p90[180.0], p90
+    assert p90[30.0] <= 1.05 * p90[180.0], p90
 
 
 def test_depth_normals_match_their_numpy_reference():
