@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .registry import BenchContext, BenchResult, entry, median_time
+from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
 
 CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
 """A corner of the street for the Chamfer row: facades, a tree, sidewalk and road (10 x 12 m)."""
@@ -223,7 +223,9 @@ def _psnr(a, b) -> float:
 @entry("splat")
 def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
-    frame time, and PSNR against the same weather on the street-as-mesh."""
+    frame time, and PSNR against the same weather on the street-as-mesh; each weather alone,
+    then `all`: flood + snow + fog + rain in one frame (the issue's >= 1 fps target), the
+    mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m)."""
     from ..api import prepare
     from ..raster.splats import SplatModel
     from ..render.compositor import render_frame
@@ -240,7 +242,8 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         cams = cams[:1]
     out = []
     for name, weather in (("clear", []), ("fog", [Fog(visibility_m=80)]), ("flood", [Flood(level_m=0.4)]),
-                          ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()])):
+                          ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()]),
+                          ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
         frames = []
@@ -256,7 +259,7 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
                                "the same weather on the street's own mesh", {
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
-                                   "faces": scene.n_faces}))
+                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
     return out
 
 
@@ -272,8 +275,7 @@ def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: 
     field-of-view clamp the frame's: the same 3DGS projection), the splat over the sky."""
     import dataclasses
 
-    from ..conventions import srgb_to_linear
-    from ..raster.splats import SplatSettings, rasterize_splats
+    from ..raster.splats import SplatSettings, rasterize_splats, unpremultiplied_linear
     from ..scene.splat_mirror import mirrored_camera
 
     c = REF_PX // 2
@@ -286,8 +288,7 @@ def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: 
                                   cy=c + 0.5 - m.fy * rc[1] / rc[2])
         img = rasterize_splats(model, ref, settings=settings)
         a = float(img.alpha[c, c])
-        un = img.rgb[c, c] / a if a > 0 else np.zeros(3, np.float32)
-        out[i] = srgb_to_linear(np.clip(un, 0, 1)) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
+        out[i] = unpremultiplied_linear(img.rgb[c, c], img.alpha[c, c]) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
     return out
 
 
@@ -303,15 +304,18 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
     mirrored render itself; on waves the global mirrored view sees each hit from a viewpoint
     off by the wave's tilt (3DGS's image depends on where it is seen from). Calm water and the
     default waves (1 cm crests, 0.8 /m), on up to 300 water pixels of the demo's second view.
+    Calm water's reference is independent of the mirrored view (review M4: the mirrored camera's
+    own render made that row 0 by construction): the Gaussians above the water reflected in it
+    (`reflected_gaussians`) rendered from the camera itself.
     Value: RMSE of linear radiance over the rays; extra: relative RMSE and the share of rays the
     mirrored view answered (the rest took the baked colours)."""
     import time
 
     from ..api import prepare
     from ..physics.optics import reflect
-    from ..raster.splats import SplatModel
+    from ..raster.splats import SplatModel, rasterize_splats
     from ..rays import spawn_ray
-    from ..scene.splat_mirror import clipped_above, mirror_lookup
+    from ..scene.splat_mirror import clipped_above, mirror_lookup, reflected_gaussians
     from ..scene.splat_scene import SplatSceneConfig, splat_scene
     from ..weather import Flood
     from ..weather.flood.water import surface_depth
@@ -352,7 +356,12 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
         t0 = time.perf_counter()
         baked, _ = tracer.radiance(org, r)
         t_baked = time.perf_counter() - t0
-        ref = _ray_reference(clipped_above(model, plane.normal, plane.offset), cam, x.point[pick], nrm, r, tracer.sky)
+        if amp == 0:  # calm: the Gaussians above the water reflected in it, seen from the camera (independent of the view)
+            img = rasterize_splats(reflected_gaussians(model, plane.normal, plane.offset), cam, settings=scene.appearance.settings)
+            a = img.alpha.reshape(-1)[pick, None]
+            ref = img.linear_color().reshape(-1, 3)[pick] * a + (1 - a) * tracer.sky(r)
+        else:
+            ref = _ray_reference(clipped_above(model, plane.normal, plane.offset), cam, x.point[pick], nrm, r, tracer.sky)
         answered = mirror_lookup(view.view, np.ascontiguousarray(org), r, mh, tracer.sky, own_faces=scene.n_faces)[0]
         rms = float(np.sqrt(np.mean(ref**2)))
         for path, rgb, t in (("mirrored", mirrored, t_mirror), ("baked", baked, t_baked)):

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
-from ..conventions import PIXEL_CENTER
+from ..conventions import PIXEL_CENTER, srgb_to_linear
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
 from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
@@ -131,6 +131,10 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
+    early_out: bool = True
+    """A tile stops reading its depth-ordered Gaussians once each is behind the scene depth at
+    every pixel still open (`raster.tiles`): exact, the same image bit for bit (off: every
+    pair is read, for the test that says so); `timings["pairs_read"]` counts the pairs read."""
 
     def __post_init__(self) -> None:
         check_positive("SplatSettings.dilation_px2", self.dilation_px2, allow_zero=True)
@@ -141,6 +145,8 @@ class SplatSettings:
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
+        if not isinstance(self.early_out, (bool, np.bool_)):
+            raise ConfigError(f"SplatSettings.early_out: must be true or false, got {self.early_out!r}")
 
 
 @dataclass(frozen=True)
@@ -154,6 +160,21 @@ class SplatImage:
     alpha: np.ndarray
     depth: np.ndarray
     median_depth: np.ndarray
+
+    def linear_color(self) -> np.ndarray:
+        """(H, W, 3) float32 linear radiance of the splat itself, not premultiplied (zeros where
+        alpha is 0): 3DGS composites display-referred colours, so the composite is
+        un-premultiplied, clipped to [0, 1] and decoded from sRGB (exact where the splat is
+        opaque, which is where it is seen)."""
+        return unpremultiplied_linear(self.rgb, self.alpha)
+
+
+def unpremultiplied_linear(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Premultiplied display-referred colours rgb (..., 3) of alpha (...) -> linear radiance
+    (..., 3) float32 of the colour itself (`SplatImage.linear_color`; zeros where alpha is 0)."""
+    a = np.asarray(alpha, np.float32)[..., None]
+    un = np.divide(rgb, a, out=np.zeros(np.shape(rgb), np.float32), where=a > 0)
+    return srgb_to_linear(np.clip(un, 0.0, 1.0)).astype(np.float32)
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -536,18 +557,20 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     tiles = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     t_bin = t_comp = 0.0
     pairs = most = 0
+    read = np.zeros(tiles_x * tiles_y, np.int64)
     for chunk in chunks:
         ta = time.perf_counter()
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
         tb = time.perf_counter()
         # the kernel carries each pixel's state (its transmittances, stopped or not) into the next run
-        composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer)
+        composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer,
+                         bool(settings.early_out), read)
         t_bin += tb - ta
         t_comp += time.perf_counter() - tb
         pairs += len(ids)
         most = max(most, len(ids))
-    tm.update(project=t1 - t0, sort=t2 - t1, bin=t_bin, composite=t_comp, pairs=pairs, most_pairs=most,
-              chunks=len(chunks), visible=int(sum(len(c) for c in chunks)))
+    tm.update(project=t1 - t0, sort=t2 - t1, bin=t_bin, composite=t_comp, pairs=pairs, pairs_read=int(read.sum()),
+              most_pairs=most, chunks=len(chunks), visible=int(sum(len(c) for c in chunks)))
     norms = ray_norms(camera)
     if not joint:
         alpha, depth, med = finish_kernel(trans, zsum, zmed, norms)

@@ -26,6 +26,25 @@ set's own transmittance is kept too (`LayerState.first_trans`): its alpha and me
 own, as if the particles were not there, and its stop rules read it: particles that saturate a
 pixel stop its colour, and the splat behind them goes on (its depth and alpha, not its colour)
 until its own T < t_min; the pixel is done then.
+
+The early stop (`composite_kernel`'s early_out, `SplatSettings.early_out`): a tile stops reading
+its pairs at the first Gaussian that is at or behind BOTH sets' scene depth at every pixel of the
+tile still open, and skips one that is at or behind its own set's there. Exact, the same image bit
+for bit (tested on against off), because:
+
+* it compares what the per-pixel depth test compares: the Gaussian's mean camera z (the sort key,
+  the same float32 array) against the set's scene camera z (not the plane's depth at the pixel);
+* the far depth (`_open_far`) is a max over a superset of the pixels the Gaussian could still
+  change: the tile's pixels not yet stopped (with a layer, by the first set's own T, which stops
+  later than the pixel's colour T); recomputed only every `FAR_REFRESH_PAIRS` pairs once a pixel
+  has stopped, and a stale max is only farther, so fewer pairs are skipped;
+* the pairs come nearest first in one depth order over both sets, so every pair after the stop
+  is at least as far: each would have been skipped at every open pixel by the per-pixel test;
+* a skipped Gaussian changes no state (the per-pixel test rejects it before any write) and the
+  rest keep their order, so the float32 sums are the same sums.
+
+A pixel with no scene depth is inf, so any such pixel in a tile (sky, bare splat) disables it
+there: it helps tiles wholly covered by nearer geometry (snow cover, water, walls).
 """
 from __future__ import annotations
 
@@ -176,13 +195,37 @@ def empty_set(first: TileSet) -> TileSet:
     return TileSet(Footprints(*(a[:0] for a in first.fp)), first.rules, first.scene_z)
 
 
+FAR_REFRESH_PAIRS = 64
+"""A tile recomputes the farthest scene depth over its open pixels every this many pairs once a
+pixel has stopped since (a stale value is farther, so only fewer pairs are skipped: exact)."""
+
+
+@numba.njit(cache=True)
+def _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1):
+    """The farthest camera z of each set's scene over the tile's pixels not yet stopped (-inf:
+    none open): a Gaussian of that set at or beyond it is skipped at every one of them."""
+    fa = -np.inf
+    fb = -np.inf
+    for yy in range(y0, y1 + 1):
+        for xx in range(x0, x1 + 1):
+            if (ftrans[yy, xx] if has_layer else trans[yy, xx]) < 0:
+                continue
+            fa = max(fa, scene_z_a[yy, xx])
+            if has_layer:
+                fb = max(fb, scene_z_b[yy, xx])
+    return fa, fb
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(bins, first, second, state, layer):
+def composite_kernel(bins, first, second, state, layer, early_out, read):
     """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
     are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
     and the second set into `LayerState` (zero-sized only with an empty second set) in place;
     Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
-    first), each by its set's `TileRules`."""
+    first), each by its set's `TileRules`. early_out: the scene-depth early stop (the module's
+    docstring; the same image bit for bit, off for its test); read (tiles,) int64: each tile's
+    pairs composited (neither skipped nor after the tile stopped) are added to it (a separate
+    argument: numba drops prange writes into arrays unpacked from tuple arguments)."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
     lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
@@ -214,11 +257,29 @@ def composite_kernel(bins, first, second, state, layer):
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
+        zfar_a = np.inf
+        zfar_b = np.inf
+        if early_out and offsets[k] < offsets[k + 1]:
+            zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
+        done_at_far = n_done
+        n_read = 0
         for j in range(offsets[k], offsets[k + 1]):
             if n_done == n_px:
                 break  # every pixel of the tile has stopped
+            if early_out and n_done != done_at_far and (j - offsets[k]) % FAR_REFRESH_PAIRS == 0:
+                # pixels stopped since: the open pixels' farthest scene depth can only come nearer
+                zfar_a, zfar_b = _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1)
+                done_at_far = n_done
             g = ids[j]
             in_second = g >= n_first
+            zg = z_b[g - n_first] if in_second else z_a[g]
+            if zg >= zfar_a and zg >= zfar_b:
+                # every open pixel's scene (both sets') is in front of this Gaussian, and the
+                # pairs come nearest first: none behind it adds anything to the tile
+                break
+            if zg >= (zfar_b if in_second else zfar_a):
+                continue  # behind its set's scene at every open pixel of the tile
+            n_read += 1
             if in_second:
                 g -= n_first
                 means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
@@ -236,7 +297,6 @@ def composite_kernel(bins, first, second, state, layer):
             cc = conics[g, 2]
             c2 = cut2[g]
             og = opac[g]
-            zg = z[g]
             gu = zplane[g, 0]
             gv = zplane[g, 1]
             zr = zplane[g, 2]
@@ -347,6 +407,7 @@ def composite_kernel(bins, first, second, state, layer):
                             row_left[yy - y0] -= 1
                     else:
                         trans[yy, xx] = t_next
+        read[k] += n_read
 
 
 @numba.njit(parallel=True, cache=True)

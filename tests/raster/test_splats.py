@@ -422,3 +422,138 @@ def test_joint_pass_with_many_particles_bins_at_most_max_pairs_at_once():
 def test_max_pairs_is_checked():
     with pytest.raises(Exception, match="SplatSettings.max_pairs"):
         SplatSettings(max_pairs=0)
+
+
+def test_tiles_wholly_behind_the_scene_skip_their_gaussians_exactly():
+    """A wall over whole tiles (16 px, the left one of CAM's 40 x 30 and more) at a random
+    depth per pixel: the kernel skips a tile's remaining Gaussians once each is behind every
+    open pixel's scene (`tiles._open_far`), in one run and in depth chunks (max_pairs=60,
+    where a chunk's tile starts from the pixels the last one stopped): the same image as the
+    every-Gaussian-at-every-pixel reference under the same wall, nothing behind the wall, and
+    the image beside it is the wall-less one's bit for bit, where no pixel is in front of it."""
+    model = random_model(n=300, degree=1, seed=7)
+    rng = np.random.default_rng(8)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = rng.uniform(3.6, 4.4, (CAM.height, 32)).astype(np.float32)  # through the cloud
+    wall[:16, 32:] = 0.5  # and a tile row's end in front of all of it
+    ref = rasterize_splats_reference(model, CAM, scene_depth=wall)
+    free = rasterize_splats(model, CAM)
+    for settings in (SplatSettings(), SplatSettings(max_pairs=60)):
+        got = rasterize_splats(model, CAM, scene_depth=wall, settings=settings)
+        np.testing.assert_allclose(got.rgb, ref.rgb, atol=2e-5)
+        np.testing.assert_allclose(got.alpha, ref.alpha, atol=2e-5)
+        assert (got.alpha[:16, 32:] == 0).all()
+        np.testing.assert_array_equal(got.rgb[16:, 32:], free.rgb[16:, 32:])
+    assert 0.2 < got.alpha[:, :32].mean() < free.alpha[:, :32].mean()  # the wall hides some of it
+
+
+def test_the_early_stop_fires_behind_walls_and_changes_no_bit():
+    """`SplatSettings.early_out` on against off, under walls over whole tiles (a random depth
+    per pixel through the cloud, a tile row's end in front of all of it), one set and joint
+    (drops with a wall of their own), in one run and in depth chunks: every output the same
+    bit for bit (a skipped Gaussian adds nothing at any pixel and the rest keep their order),
+    and the pass reads fewer pairs (`timings["pairs_read"]`) with it on: it fires. Off reads
+    every pair but those after a tile stopped."""
+    from geoweather.raster.splats import JointImage
+
+    model = random_model(n=300, degree=1, seed=7)
+    drops = _random_drops(120, seed=3)
+    rng = np.random.default_rng(8)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = rng.uniform(3.6, 4.4, (CAM.height, 32)).astype(np.float32)
+    wall[:16, 32:] = 0.5
+    drop_wall = np.where(np.isfinite(wall), wall - 0.3, np.inf).astype(np.float32)
+
+    def arrays(img):
+        if isinstance(img, JointImage):
+            return [*arrays(img.splat), img.own_alpha, img.layer.color, img.layer.alpha, img.layer.depth]
+        return [img.rgb, img.alpha, img.depth, img.median_depth]
+
+    for max_pairs in (20_000_000, 60):
+        for joint in (False, True):
+            runs = {}
+            for on in (True, False):
+                t = {}
+                s = SplatSettings(max_pairs=max_pairs, early_out=on)
+                if joint:
+                    img = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall, particle_depth=drop_wall,
+                                                          settings=s, timings=t)
+                else:
+                    img = rasterize_splats(model, CAM, scene_depth=wall, settings=s, timings=t)
+                runs[on] = (arrays(img), t)
+            for a, b in zip(runs[True][0], runs[False][0]):
+                np.testing.assert_array_equal(a, b)
+            on_t, off_t = runs[True][1], runs[False][1]
+            assert on_t["pairs"] == off_t["pairs"] and off_t["pairs_read"] <= off_t["pairs"]
+            assert on_t["pairs_read"] < 0.8 * off_t["pairs_read"], (max_pairs, joint, on_t, off_t)
+    assert on_t["chunks"] > 3
+
+
+def test_early_out_is_checked():
+    with pytest.raises(Exception, match="SplatSettings.early_out"):
+        SplatSettings(early_out="yes")
+
+
+def test_opaque_drops_over_a_far_wall_keep_the_splats_own_alpha_in_depth_chunks():
+    """The joint pass's early stop (`tiles._open_far`, two sets): a pixel is open for the splat
+    while the splat's OWN transmittance is (drops that saturate the colour stop it, not the
+    splat's alpha and median behind them). Stacked opaque drops in front of a per-pixel wall,
+    far (6 m) exactly where they saturate the colour and near (3.8 m) elsewhere, in one run and
+    in depth chunks: the splat's own alpha and median are the splat-alone ones (the review's
+    mutant deciding "open" by the colour's T is off by 0.1 in own_alpha)."""
+    from geoweather.raster.gaussians import Gaussians
+
+    model = random_model(n=300, degree=1, seed=7)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    xs = (np.array([6.0, 10.0]) + 0.5 - CAM.cx) / CAM.fx * 1.5
+    pos = [[x * (4 + y) / 1.5, y, 0.0] for x in xs for y in (-2.7, -2.6, -2.5, -2.4)]  # 4 stacked opaque drops x 2
+    drops = Gaussians.from_numpy(pos, [[0.12, 0.05, 0.25]] * len(pos), [[1.0, 0, 0, 0]] * len(pos),
+                                 [0.995] * len(pos), [(0.5, 0.8, 0.4)] * len(pos))
+    free = rasterize_splats_with_particles(model, CAM, drops)
+    wall[:, :32] = 3.8  # a near wall over the left tiles,
+    wall[:, :32][free.layer.alpha[:, :32] > 0.9999] = 6.0  # far exactly where the drops saturate the colour
+    alone = rasterize_splats(model, CAM, scene_depth=wall)
+    for s in (SplatSettings(), SplatSettings(max_pairs=40)):
+        t = {}
+        j = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall, settings=s, timings=t)
+        assert (j.layer.alpha > 0.9999)[wall == 6.0].all()
+        np.testing.assert_allclose(j.own_alpha, alone.alpha, atol=1e-6)
+        np.testing.assert_array_equal(j.splat.median_depth, alone.median_depth)
+    assert t["chunks"] > 3
+
+
+def test_drops_behind_the_splats_wall_but_before_their_own_scene_are_still_composited():
+    """The joint pass's early stop needs BOTH sets behind their own scene depth: drops behind
+    the splat's wall (3.3 m over the left tiles) and with no scene of their own
+    (particle_depth None) are drawn as the every-Gaussian reference draws them (the review's
+    mutant stopping on the splat's wall alone loses them: layer alpha off by 0.83)."""
+    from geoweather.raster.gaussians import Gaussians
+    from geoweather.raster.splats import rasterize_splats_with_particles_reference
+
+    model = random_model(n=250, degree=1, seed=5)
+    wall = np.full((CAM.height, CAM.width), np.inf, np.float32)
+    wall[:, :32] = 3.3
+    rng = np.random.default_rng(1)
+    n = 40
+    z, u, v = rng.uniform(4.5, 5.0, n), rng.uniform(2, 30, n), rng.uniform(2, 28, n)
+    pos = np.stack([(u + 0.5 - CAM.cx) / CAM.fx * z, z - 4.0, -(v + 0.5 - CAM.cy) / CAM.fy * z], 1)
+    drops = Gaussians.from_numpy(pos, np.full((n, 3), 0.06), np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.8),
+                                 np.full((n, 3), 0.7))
+    j = rasterize_splats_with_particles(model, CAM, drops, scene_depth=wall)
+    r = rasterize_splats_with_particles_reference(model, CAM, drops, scene_depth=wall)
+    assert r.layer.alpha[:, :32].max() > 0.1
+    assert np.abs(j.layer.alpha - r.layer.alpha).max() < 0.03
+
+
+def test_linear_color_unpremultiplies_and_decodes_and_is_zero_where_empty():
+    """`SplatImage.linear_color`: the composite divided by alpha, clipped and decoded from sRGB
+    (0.5 display at alpha 0.4 -> srgb_to_linear(0.5) = 0.214); nothing (alpha 0) gives zeros."""
+    from geoweather.conventions import srgb_to_linear
+    from geoweather.raster.splats import SplatImage
+
+    rgb = np.array([[[0.2, 0.2, 0.2], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5]]], np.float32)
+    alpha = np.array([[0.4, 0.0, 0.25]], np.float32)  # the last one over-bright: clipped to 1
+    z = np.full((1, 3), np.inf, np.float32)
+    got = SplatImage(rgb, alpha, z, z).linear_color()
+    np.testing.assert_allclose(got[0, 0], srgb_to_linear(np.float32(0.5)), rtol=1e-6)
+    assert (got[0, 1] == 0).all() and got[0, 2] == pytest.approx([1, 1, 1])

@@ -395,17 +395,144 @@ def test_a_finished_particle_layer_on_a_splat_scene_is_refused(scene):
 
 
 # --- the surface a primary pixel's surface layers read: the splat's own ---------------------------
+def _all_pixels(shape) -> np.ndarray:
+    return np.arange(shape[0] * shape[1])
+
+
 def test_depth_normals_of_a_tilted_plane_are_its_normal_and_of_nothing_zero():
     from geoweather.scene.splat_scene import depth_normals
 
     n = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
     ys, xs = np.mgrid[0:20, 0:30].astype(np.float64)
     pts = np.stack([0.1 * xs, 0.1 * ys, -(n[0] * 0.1 * xs + n[1] * 0.1 * ys) / n[2]], -1)
-    valid = np.ones((20, 30), bool)
-    valid[:, :4] = False  # a border of nothing: its neighbours use the other side
-    got = depth_normals(pts, valid, window_px=5)
+    depth = np.linalg.norm(pts - [1.5, 1.0, 5.0], axis=-1)  # seen from a point 5 m above it
+    depth[:, :4] = np.inf  # a border of nothing: its neighbours use the other side
+    valid = np.isfinite(depth)
+    got = depth_normals(pts, depth, _all_pixels(depth.shape), window_px=5).reshape(20, 30, 3)
     np.testing.assert_allclose(np.abs(got[valid] @ n), 1.0, atol=1e-6)
-    assert not depth_normals(pts, np.zeros_like(valid), window_px=5).any()
+    assert not got[~valid].any()
+    assert not depth_normals(pts, np.full_like(depth, np.inf), _all_pixels(depth.shape), window_px=5).any()
+
+
+def _wall_over_a_far_plane():
+    """A camera at 0 looking +z, 40 x 30, f = 40: columns < 20 see the wall z = 3 (normal -z),
+    the rest a plane of normal (0, -0.8, -0.6) 15 m out (the review's M2 case)."""
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    n_far = np.array([0.0, -0.8, -0.6])
+    t_far = -15.0 / (d @ n_far)  # n_far . x = -15 (a plane facing the camera)
+    t = np.where(xs < 20, 3.0, t_far)
+    pts = d * t[..., None]
+    return pts, t * np.linalg.norm(d, axis=-1), n_far
+
+
+def test_depth_normals_next_to_a_depth_edge_keep_their_own_surfaces_normal():
+    """The pixels of a near wall beside a far plane get the wall's normal up to the edge (the
+    far plane's few pixels in their box, whose cross products were 25x larger, gave them n_far
+    . n_near = 0.6 at 2 px from it), and the far plane's pixels its own."""
+    from geoweather.scene.splat_scene import depth_normals
+
+    pts, depth, n_far = _wall_over_a_far_plane()
+    got = depth_normals(pts, depth, _all_pixels(depth.shape), window_px=5).reshape(30, 40, 3)
+    assert (np.abs(got[:, :20] @ [0.0, 0.0, -1.0]) > 0.99).all()
+    assert (np.abs(got[:, 20:] @ n_far) > 0.99).all()
+
+
+def _a_one_pixel_wide_pole():
+    """`_wall_over_a_far_plane` with the wall cut down to column 10 alone, at 3 m (a pole, a post)."""
+    pts, depth, n_far = _wall_over_a_far_plane()
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    t_far = -15.0 / (d @ n_far)
+    t = np.where(xs == 10, 3.0, t_far)
+    return d * t[..., None], t * np.linalg.norm(d, axis=-1)
+
+
+def test_depth_normals_of_a_one_pixel_wide_pole_are_its_own_or_none():
+    """A 1-px-wide pole before a far plane: both of its horizontal neighbours are the far
+    surface, and the difference across that edge gave every pole pixel a normal 78 degrees off
+    its own (|n . -z| 0.20). Now each pole pixel has its own normal or none (the proxy's then),
+    in the compiled kernels and the reference, and the far plane keeps its own."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    pts, depth = _a_one_pixel_wide_pole()
+    for fn in (depth_normals, depth_normals_reference):
+        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10).reshape(30, 40, 3)
+        pole = got[:, 10]
+        assert ((np.abs(pole @ [0.0, 0.0, -1.0]) > 0.99) | ~pole.any(axis=1)).all()
+        far = got[:, 12:]
+        assert (np.abs(far @ [0.0, -0.8, -0.6]) > 0.99).all()
+
+
+def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_ones_own_with_the_gate():
+    """A wall (z = 4 m, normal -z) standing on a floor (1 m below the camera, normal -y) at
+    window 10: depth is continuous across the crease, so the depth gate keeps both, and the floor
+    rows next to the wall's base get |n . up| 0.49 and 0.73, the wall's bottom rows |n . -z|
+    0.84-0.93 (where snow piles and puddles sit). The normal-agreement gate at 30 degrees
+    (`CREASE_DEG`, off by default: see the noisy ground) keeps each on its own surface's
+    (> 0.99), in the compiled kernels and the reference; 180 degrees (no gate) is the blend."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
+    d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
+    with np.errstate(divide="ignore"):
+        t = np.minimum(np.where(d[..., 1] > 0, 1.0 / d[..., 1], np.inf), 4.0)  # the wall from row 25 up
+    pts, depth = d * t[..., None], t * np.linalg.norm(d, axis=-1)
+    wall, floor = (slice(0, 25), slice(None)), (slice(25, 30), slice(None))
+    for fn in (depth_normals, depth_normals_reference):
+        got = fn(pts, depth, _all_pixels(depth.shape), window_px=10, crease_deg=30.0).reshape(30, 40, 3)
+        assert (np.abs(got[wall] @ [0.0, 0.0, -1.0]) > 0.99).all()
+        assert (np.abs(got[floor] @ [0.0, -1.0, 0.0]) > 0.99).all()
+        blend = fn(pts, depth, _all_pixels(depth.shape), window_px=10, crease_deg=180.0).reshape(30, 40, 3)
+        assert np.abs(blend[25] @ [0.0, -1.0, 0.0]).min() < 0.6
+
+
+@pytest.mark.xfail(strict=True, reason="the crease gate is keyed on the pixel's own noisy normal (review N1): off by "
+                   "default (CREASE_DEG 180) until it has a robust reference; this passes when it does")
+def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_crease_gate():
+    """A ground plane seen from a 1.6 m eye (640 x 360, fov 60, window 10) with 1 cm of noise on
+    the depth, 2-8 m out: the crease gate at 30 degrees should leave the p90 angle error within
+    5 % of no gate's. Keyed on each pixel's own noisy normal it is 73.7 against 41.7 degrees (a
+    noisy pixel keeps only the neighbours that agree with its noise)."""
+    from geoweather.cameras import Camera
+    from geoweather.scene.splat_scene import depth_normals
+
+    cam = Camera.look_at([0.0, 0.0, 1.6], [0.0, 10.0, 0.0], width=640, height=360, fov_y_deg=60.0)
+    o, d = cam.rays()
+    o, d = np.broadcast_to(o, d.shape).reshape(-1, 3).astype(np.float64), d.reshape(-1, 3).astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d[:, 2] < 0, -o[:, 2] / d[:, 2], np.inf)  # unit rays: t is the distance
+    depth = np.where(np.isfinite(t), t + np.random.default_rng(0).normal(0, 0.01, t.shape), np.inf)
+    pts = np.where(np.isfinite(depth)[:, None], o + np.where(np.isfinite(depth), depth, 0)[:, None] * d, 0.0)
+    pix = np.flatnonzero((depth > 2.0) & (depth < 8.0))
+    p90 = {}
+    for gate in (30.0, 180.0):
+        n = depth_normals(pts.reshape(360, 640, 3), depth.reshape(360, 640), pix, window_px=10, crease_deg=gate)
+        ok = np.abs(n).sum(1) > 0
+        assert ok.mean() > 0.99
+        p90[gate] = np.percentile(np.degrees(np.arccos(np.clip(np.abs(n[ok, 2]), 0, 1))), 90)
+    assert p90[30.0] <= 1.05 * p90[180.0], p90
+
+
+def test_depth_normals_match_their_numpy_reference():
+    """The compiled kernels against `depth_normals_reference` on a noisy depth edge with holes,
+    at an even and an odd window, on a subset of the pixels."""
+    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+
+    pts, depth, _ = _wall_over_a_far_plane()
+    rng = np.random.default_rng(0)
+    pts = pts + rng.normal(0, 0.01, pts.shape)
+    depth = np.where(rng.random(depth.shape) < 0.1, np.inf, depth)
+    pix = rng.choice(depth.size, 500, replace=False)
+    for win in (4, 5):
+        a = depth_normals(pts, depth, pix, window_px=win)
+        b = depth_normals_reference(pts, depth, pix, window_px=win)
+        np.testing.assert_allclose(a, b, atol=2e-5)
+        assert (np.abs(a).sum(1) > 0).mean() > 0.8
+    pts, depth = _a_one_pixel_wide_pole()  # a pixel with no same-surface neighbour on an axis
+    pix = _all_pixels(depth.shape)
+    np.testing.assert_allclose(depth_normals(pts, depth, pix, window_px=3),
+                               depth_normals_reference(pts, depth, pix, window_px=3), atol=2e-5)
 
 
 def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scene):
@@ -443,3 +570,5 @@ def test_rain_wets_a_splats_ground_evenly_where_its_proxy_normals_are_noise(scen
 def test_surface_from_is_checked():
     with pytest.raises(gw.ConfigError, match="splat.surface_from"):
         SplatSceneConfig(surface_from="mesh")
+    with pytest.raises(gw.ConfigError, match="SplatAppearance.surface_from.*'mesh'"):
+        SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
