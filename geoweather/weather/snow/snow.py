@@ -23,8 +23,9 @@ inside the ray caster, gets for free.
 """
 from __future__ import annotations
 
+import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
@@ -52,6 +53,17 @@ RATIO_EPS = 1e-3
 PAINT_RAMP = 4.0
 """Painted snow goes from none to full over the first quarter of weights above the cover's."""
 STYLE_SAMPLES = 20000
+DEFAULT_DEPTH_M = 0.15
+"""Snow depth of a config that gives none, on a scene whose metres are known (a given or
+measured scale, the built-in scenes)."""
+DEFAULT_METABALL_M = 0.5
+"""Largest metaball radius of a config that gives none, on a scene whose metres are known."""
+METABALL_VIEW_DISTANCES = 0.0375
+"""... and on a scene whose metres rest on an assumption (`Scene.scale_is_assumed`), this many
+times the distance its cameras see it from (`Scene.view_distance_m`), the depth in the known
+defaults' ratio (0.3 of it): the street's 0.5 m at its 13.4 m view distance. Fixed metres on the
+fox (its cameras ~1 m from a head of ~0.4 m at an assumed scale) made a few balls as big as the
+head, grey-black lumps shaded from below."""
 
 
 @register
@@ -61,8 +73,10 @@ class Snow(WeatherConfig):
 
     name: ClassVar[str] = "snow"
 
-    depth_m: float = 0.15
-    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m."""
+    depth_m: float | None = None
+    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m. None:
+    the scene chooses, in `prepare` (`scene_sizes`): 0.15 m (`DEFAULT_DEPTH_M`), or on a scene
+    whose scale is assumed 0.3 of the metaball size chosen for it."""
     max_slope_deg: float = 50.0
     """theta0: surfaces steeper than this get (almost) no snow (sigmoid of supp. §1.3)."""
     exposure_smoothing: int | None = None
@@ -79,8 +93,10 @@ class Snow(WeatherConfig):
     """Terminal fall speed of snowflakes (about 1 m/s)."""
     fall_dir: tuple[float, float, float] | None = None
     """Direction snow falls along (any length, must point down); overrides wind and fall speed."""
-    metaball_size_m: float = 0.5
-    """Radius R_0 of the largest metaballs, metres (flat open ground)."""
+    metaball_size_m: float | None = None
+    """Radius R_0 of the largest metaballs, metres (flat open ground). None: the scene chooses, in
+    `prepare` (`scene_sizes`): 0.5 m (`DEFAULT_METABALL_M`), or on a scene whose scale is assumed
+    `METABALL_VIEW_DISTANCES` x its view distance; never under depth_m / 0.8."""
     nests: int = 3
     """N_n: nests of metaballs, radii R_0, R_0 q, R_0 q^2, ... (small ones on thin structures)."""
     nest_ratio: float = 0.5
@@ -109,9 +125,13 @@ class Snow(WeatherConfig):
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
     def __post_init__(self) -> None:
-        check_positive("snow.depth_m", self.depth_m, allow_zero=True)
-        check_positive("snow.metaball_size_m", self.metaball_size_m)
-        if self.depth_m > MAX_DEPTH_PER_RADIUS * self.metaball_size_m:
+        if self.depth_m is not None:
+            check_positive("snow.depth_m", self.depth_m, allow_zero=True)
+            check_finite("snow.depth_m", self.depth_m)
+        if self.metaball_size_m is not None:
+            check_positive("snow.metaball_size_m", self.metaball_size_m)
+        if self.depth_m is not None and self.metaball_size_m is not None \
+                and self.depth_m > MAX_DEPTH_PER_RADIUS * self.metaball_size_m:
             raise ConfigError(f"snow.depth_m: at most {MAX_DEPTH_PER_RADIUS} x metaball_size_m "
                               f"({MAX_DEPTH_PER_RADIUS * self.metaball_size_m:g} m); raise metaball_size_m")
         check_range("snow.max_slope_deg", self.max_slope_deg, 1.0, 89.0)
@@ -146,7 +166,35 @@ class Snow(WeatherConfig):
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
-        check_finite("snow.depth_m", self.depth_m)
+
+    @property
+    def no_snow(self) -> bool:
+        """depth_m = 0 given: no snow at all (the frame is exactly the scene's)."""
+        return self.depth_m == 0
+
+    def scene_sizes(self, scene: SceneView) -> tuple[float, float, str]:
+        """(depth_m, metaball_size_m, how they were chosen) for `scene`: what the config gives is
+        kept; what it leaves None is `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` on a scene of known
+        scale (or one whose cameras see no surface), else sized to its view distance
+        (`METABALL_VIEW_DISTANCES`; the depth 0.3 of the ball). The ball is never under
+        depth / 0.8 (`MAX_DEPTH_PER_RADIUS`)."""
+        ratio = DEFAULT_DEPTH_M / DEFAULT_METABALL_M
+        dist = getattr(scene, "view_distance_m", None) if getattr(scene, "scale_is_assumed", False) else None
+        if self.depth_m is not None and self.metaball_size_m is not None:
+            return float(self.depth_m), float(self.metaball_size_m), "as given"
+        if dist is not None and dist > 0:
+            r = METABALL_VIEW_DISTANCES * float(dist)
+            why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
+                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there)")
+        else:
+            r = DEFAULT_METABALL_M
+            why = ("the defaults on a scene of known scale" if not getattr(scene, "scale_is_assumed", False) else
+                   "the defaults: the scene's metres are assumed but its cameras see no surface to size the snow to")
+        r = float(self.metaball_size_m) if self.metaball_size_m is not None else r
+        d = float(self.depth_m) if self.depth_m is not None else ratio * r
+        if self.metaball_size_m is None:
+            r = max(r, d / MAX_DEPTH_PER_RADIUS)
+        return d, r, f"depth {d:.3g} m, metaballs {r:.3g} m: {why}; give depth_m and metaball_size_m to choose"
 
     def images_read(self) -> tuple[str, ...]:
         """The style image, when the restyle uses one (`render.prepare` decodes it): not for
@@ -229,9 +277,14 @@ class SnowLayer(WeatherLayer):
         self.cover: SnowCover | None = None
         self.restyle: Restyle | None = None
         self.note = ""
-        if config.depth_m == 0:
+        depth, size, self.sizes = config.scene_sizes(scene)  # how they were chosen, for describe()
+        if config.no_snow:
+            self.config = replace(config, metaball_size_m=size)
             self.note = "depth_m = 0: no snow"
             return
+        if getattr(scene, "scale_is_assumed", False) and (config.depth_m is None or config.metaball_size_m is None):
+            print(f"geoweather: snow: {self.sizes}", file=sys.stderr, flush=True)
+        config = self.config = replace(config, depth_m=depth, metaball_size_m=size)
         if scene.n_faces == 0:
             self._no_snow("the scene is empty")
             return
@@ -392,7 +445,8 @@ class SnowLayer(WeatherLayer):
     def describe(self) -> dict[str, Any]:
         if self.cover is None:
             return {"snow": self.note}
-        out = {"snow": self.note or "cover", **self.cover.stats}
+        out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
+               "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes}
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
