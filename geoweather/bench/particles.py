@@ -12,11 +12,11 @@ def _rain_gaussians(ctx: BenchContext, n: int, cam, *, t: float = 0.5):
     """n rain streaks (Rain's defaults) in the camera's spawn box, as the rain layer makes them."""
     from ..physics.particles import camera_box, particle_state, rain_population, streak_shapes
     from ..raster.gaussians import Gaussians
-    from ..weather.precipitation.rain import RAIN_LOOK, Rain
+    from ..weather.precipitation.rain import DEFAULT_BOX_AHEAD_M, DEFAULT_BOX_M, RAIN_LOOK, Rain
 
     r = Rain(count=n)
     pop = rain_population(0, n, rate_mm_h=r.rate_mm_h, d_min_mm=r.min_drop_mm)
-    box = camera_box(cam.origin, cam.forward, size_m=r.box_m, ahead_m=r.box_ahead_m, lift_m=r.box_m[2] / 4)
+    box = camera_box(cam.origin, cam.forward, size_m=DEFAULT_BOX_M, ahead_m=DEFAULT_BOX_AHEAD_M, lift_m=DEFAULT_BOX_M[2] / 4)
     s = particle_state(pop, t, box)
     shapes = streak_shapes(s.velocities, exposure_s=RAIN_LOOK.exposure_s, radius_m=pop.diameter_mm * 5e-4)
     return Gaussians.from_numpy(s.positions, shapes.scales, shapes.quats, np.full(n, RAIN_LOOK.opacity),
@@ -76,7 +76,7 @@ def bench_shelter(ctx: BenchContext) -> list[BenchResult]:
     for wind in ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0)):
         r = Rain(count=10_000 if ctx.quick else 40_000, wind=wind)
         layer = r.prepare(scene, [], seed=0)
-        box = camera_box(cam.origin, cam.forward, size_m=r.box_m, ahead_m=r.box_ahead_m, lift_m=r.box_m[2] / 4)
+        box = layer.box_for(cam)
         s = particle_state(layer.pop, 0.5, box)
         dirs = s.velocities / np.linalg.norm(s.velocities, axis=1, keepdims=True)
         t_map, fast = median_time(lambda: layer.fall_map.sheltered(s.positions, tol_m=PARTICLE_TOL_M), ctx.repeats)

@@ -59,6 +59,7 @@ puddles fill the ground's depressions and mirror sharply.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -98,6 +99,40 @@ def reflection_block(block: int, subsamples) -> int:
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
 population alone is >200 MB, so larger counts are refused with a clear message."""
+DEFAULT_BOX_M = (14.0, 14.0, 7.0)
+"""The spawn box (x, y, up) of a rain or snowfall that gives none, metres, on a scene whose
+metres are known (a given or measured scale, the built-in scenes)."""
+DEFAULT_BOX_AHEAD_M = 6.0
+"""... and how far its centre sits in front of the camera."""
+BOX_VIEW_DISTANCES = (1.05, 1.05, 0.52)
+"""On a scene whose metres rest on an assumption (`Scene.scale_is_assumed`), the box in view
+distances (`Scene.view_distance_m`): the street's box at its 13.4 m view distance. Fixed metres
+on the fox (its cameras ~1 m from the wall) put ~1 m of air in front of the camera inside a
+14 m box: a handful of drops, most of them behind the wall."""
+AHEAD_VIEW_DISTANCES = 0.45
+"""... and the box's centre this many view distances ahead (the street's 6 m)."""
+
+
+def spawn_box(box_m, box_ahead_m, scene) -> tuple[tuple[float, float, float], float, float, str]:
+    """(box, ahead, k, how) for a rain or snowfall: what the config gives is kept; what it leaves
+    None is `DEFAULT_BOX_M` / `DEFAULT_BOX_AHEAD_M` on a scene of known scale (or one whose
+    cameras see no surface; scene None: those too), else the street's box sized to the scene's
+    view distance (`BOX_VIEW_DISTANCES`). k: the chosen box's size over the default's (1 where
+    nothing was chosen for the scene)."""
+    dist = None
+    if scene is not None and getattr(scene, "scale_is_assumed", False):
+        dist = getattr(scene, "view_distance_m", None)
+    if dist is not None and dist > 0 and (box_m is None or box_ahead_m is None):
+        k = float(dist) * BOX_VIEW_DISTANCES[0] / DEFAULT_BOX_M[0]
+        box = tuple(float(dist) * b for b in BOX_VIEW_DISTANCES) if box_m is None else tuple(box_m)
+        ahead = AHEAD_VIEW_DISTANCES * float(dist) if box_ahead_m is None else float(box_ahead_m)
+        how = (f"box {' x '.join(f'{b:.3g}' for b in box)} m, {ahead:.3g} m ahead: the street's box at the {dist:.3g} m "
+               f"its cameras see the scene from (its metres are assumed, so 14 m means nothing there; give box_m "
+               f"and box_ahead_m to choose)")
+        return box, ahead, (k if box_m is None else 1.0), how
+    box = DEFAULT_BOX_M if box_m is None else tuple(box_m)
+    ahead = DEFAULT_BOX_AHEAD_M if box_ahead_m is None else float(box_ahead_m)
+    return box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead"
 
 
 # --- particle rendering (a pure function of the population, t, camera and scene depth) --------
@@ -477,7 +512,10 @@ class Rain(WeatherConfig):
     """Rain rate in mm/h: Marshall-Palmer drop sizes (so fall speeds and streaks) and, unless
     `count` is given, the number of drops. 0: no falling rain (streets may still be wet)."""
     count: int | None = None
-    """Drops in the spawn box; None: the Marshall-Palmer density of drops >= min_drop_mm there."""
+    """Drops in the spawn box; None: the Marshall-Palmer density of drops >= min_drop_mm there,
+    and where the box is chosen for a scene of assumed scale (`spawn_box`), the drops of the
+    default box: the street's rain seen at the scene's scale (a density 1 / k^3 the rate's, said
+    in describe), since the rate's few drops in a 1 m box do not read as rain."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Wind velocity, m/s, world axes: drops drift with it and their streaks and shelter tilt."""
     exposure_s: float = RAIN_LOOK.exposure_s
@@ -506,10 +544,12 @@ class Rain(WeatherConfig):
     """Splashes where drops land (the fall map), at the rain's impact rate."""
     ripples: bool = True
     """Expanding rings on puddles, at the rain's impact rate."""
-    box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
-    """Size of the spawn box that follows the camera, metres (x, y, up)."""
-    box_ahead_m: float = 6.0
-    """How far the box's centre sits in front of the camera, metres."""
+    box_m: tuple[float, float, float] | None = None
+    """Size of the spawn box that follows the camera, metres (x, y, up). None: the scene chooses,
+    in `prepare` (`spawn_box`): `DEFAULT_BOX_M`, or sized to the view distance of a scene whose
+    scale is assumed."""
+    box_ahead_m: float | None = None
+    """How far the box's centre sits in front of the camera, metres. None: as box_m."""
     merge_far_m: float = math.inf
     """Drops and splashes farther than this from the camera (camera z, metres) are merged, per
     `merge_cell_px` screen cell and depth bin, into Gaussians of the same summed energy
@@ -544,34 +584,57 @@ class Rain(WeatherConfig):
             raise ConfigError(f"rain.reflection_block_px: must be an integer in 1..8, got {self.reflection_block_px!r}")
         set_frozen(self, "color", check_color("rain.color", self.color))
         check_range("rain.opacity", self.opacity, 0.0, 1.0)
-        set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
-        check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
+        if self.box_m is not None:
+            set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
+        if self.box_ahead_m is not None:
+            check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
         if not self.merge_far_m > 0:
             raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
         check_positive("rain.merge_cell_px", self.merge_cell_px)
         if _check_count("rain.count", self.count) is None:
-            n = marshall_palmer_density(rate, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * float(np.prod(self.box_m))
+            n = self.drops_in(DEFAULT_BOX_M if self.box_m is None else self.box_m)
             if n > MAX_PARTICLES:
                 raise ConfigError(f"rain.rate_mm_h: {self.rate_mm_h} mm/h means {int(n)} drops in box_m, over the "
                                   f"bound of {MAX_PARTICLES}; give count, raise min_drop_mm or shrink box_m")
         elif self.count > 0 and rate == 0:
             raise ConfigError("rain.count: drops need a rain rate; rate_mm_h is 0")
 
+    def drops_in(self, box) -> int:
+        """Marshall-Palmer drops >= min_drop_mm at rate_mm_h in a box (x, y, up) metres."""
+        return int(round(marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * np.prod(box)))
+
     @property
     def n_drops(self) -> int:
+        """Drops on a scene of known scale: `count`, or the rate's in box_m (the default box)."""
         if self.count is not None:
             return int(self.count)
         return self.n_drops_from_rate
 
     @property
     def n_drops_from_rate(self) -> int:
-        """Marshall-Palmer drops >= min_drop_mm in box_m at rate_mm_h."""
-        return int(round(marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * np.prod(self.box_m)))
+        """Marshall-Palmer drops >= min_drop_mm in box_m (the default box when None) at rate_mm_h."""
+        return self.drops_in(DEFAULT_BOX_M if self.box_m is None else self.box_m)
+
+    def spawn(self, scene) -> tuple[tuple[float, float, float], float, int, str]:
+        """(box, ahead, drops, how) for `scene`: the spawn box (`spawn_box`) and the drops in it
+        (`count`; else the rate's in the box, or in the default box where the box was chosen for
+        a scene of assumed scale)."""
+        box, ahead, k, how = spawn_box(self.box_m, self.box_ahead_m, scene)
+        if self.count is not None:
+            return box, ahead, int(self.count), how
+        if k == 1.0:
+            return box, ahead, self.drops_in(box), how
+        n = self.drops_in(DEFAULT_BOX_M)
+        return box, ahead, n, (f"{how}; {n} drops, the default box's at {self.rate_mm_h:g} mm/h: "
+                               f"{n / max(self.drops_in(box), 1):.3g} x the rate's density, so that it reads as rain")
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
-        pop = rain_population(seed, self.n_drops, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
+        box, ahead, count, how = self.spawn(scene)
+        if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
+            print(f"geoweather: rain: {how}", file=sys.stderr, flush=True)
+        pop = rain_population(seed, count, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)
-        return RainLayer(self, scene, pop, seed=seed, cameras=cameras)
+        return RainLayer(self, scene, pop, seed=seed, cameras=cameras, box=(box, ahead, how))
 
 
 # --- layers ------------------------------------------------------------------------------------
@@ -579,7 +642,7 @@ class FallingLayer(WeatherLayer):
     """Falling particles over the frame, sheltered by the scene. Built by `prepare`."""
 
     def __init__(self, name: str, scene, pop: Population, look: ParticleLook, box_m, box_ahead_m: float, *,
-                 lit: bool = False, cameras=()):
+                 lit: bool = False, cameras=(), box_from: str = ""):
         self.name = name
         self.lit = lit
         """Flakes lit by the sun and sky (`flake_radiance`) instead of `look.color`."""
@@ -587,6 +650,8 @@ class FallingLayer(WeatherLayer):
         self.look = look
         self.box_m = box_m
         self.box_ahead_m = box_ahead_m
+        self.box_from = box_from
+        """How the box was chosen (`spawn_box`), for describe()."""
         self.up = np.asarray(scene.up, np.float64)
         # the fall map is also what decides which surfaces get wet, so it is made even for
         # zero particles; an empty scene shelters nothing
@@ -613,7 +678,8 @@ class FallingLayer(WeatherLayer):
         return drop_submerged(splats, ctx.tracer.layers, ctx.t)
 
     def describe(self) -> dict:
-        return {"particles": len(self.pop), "box_m": list(self.box_m),
+        return {"particles": len(self.pop), "box_m": list(self.box_m), "box_ahead_m": self.box_ahead_m,
+                "box_from": self.box_from,
                 "fall_dir": None if self.fall_map is None else self.fall_map.fall_dir.tolist(),
                 "look": "lit by sun and sky" if self.lit else {"color": list(self.look.color)},
                 "opacity_still": self.look.opacity, "exposure_s": self.look.exposure_s,
@@ -623,9 +689,14 @@ class FallingLayer(WeatherLayer):
 class RainLayer(FallingLayer):
     """Rain: streaks, plus wet, glossy upward-facing surfaces and puddles."""
 
-    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=()):
+    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=(), box=None):
+        """box: (size, ahead, how) as `spawn_box` chose them; None: chosen here."""
         look = ParticleLook(config.color, config.opacity, config.exposure_s)
-        super().__init__(config.name, scene, pop, look, config.box_m, config.box_ahead_m, cameras=cameras)
+        if box is None:
+            size, ahead, _, how = spawn_box(config.box_m, config.box_ahead_m, scene)
+        else:
+            size, ahead, how = box
+        super().__init__(config.name, scene, pop, look, size, ahead, cameras=cameras, box_from=how)
         self.config = config
         self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, self.map_bounds, up=self.up, fill=config.puddles)
                            if scene.n_faces and config.puddles > 0 else None)
@@ -634,9 +705,9 @@ class RainLayer(FallingLayer):
                        if config.medium and raining else None)
         # splashes: sites alive at once = impact rate over the box's footprint x a splash's life
         flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM)) if raining else 0.0
-        if config.count is not None and raining:  # a given count scales the rain's density
-            flux *= len(pop) / max(config.n_drops_from_rate, 1)
-        self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
+        if raining:  # a given count, or one chosen for the scene's scale, scales the rain's density
+            flux *= len(pop) / max(config.drops_in(self.box_m), 1)
+        self.splash_sites = (int(min(round(flux * self.box_m[0] * self.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
         # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
         self.ripple_field = ripples_for_rate(flux) if config.ripples else None

@@ -7,13 +7,14 @@ geoweather's flakes are 3-8 mm at ~1 m/s with a sway, lit as small Lambertian sp
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.particles import snow_population
 from ..base import WeatherConfig, register
-from .rain import SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count
+from .rain import SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count, spawn_box
 
 
 @register
@@ -40,10 +41,13 @@ class Snowfall(WeatherConfig):
     """Linear RGB of a flake with look="fixed" (WeatherCity's)."""
     opacity: float = SNOW_LOOK.opacity
     """Peak opacity of a flake (WeatherCity's)."""
-    box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
-    """Size of the spawn box that follows the camera, metres (x, y, up)."""
-    box_ahead_m: float = 6.0
-    """How far the box's centre sits in front of the camera, metres."""
+    box_m: tuple[float, float, float] | None = None
+    """Size of the spawn box that follows the camera, metres (x, y, up). None: the scene chooses,
+    in `prepare` (`rain.spawn_box`): `DEFAULT_BOX_M`, or the street's box sized to the view
+    distance of a scene whose scale is assumed (the flakes' count stays: WeatherCity fixes the
+    flakes in the box, so the frame holds as many, as close to the scene)."""
+    box_ahead_m: float | None = None
+    """How far the box's centre sits in front of the camera, metres. None: as box_m."""
 
     def __post_init__(self) -> None:
         _check_count("snowfall.count", self.count)
@@ -55,11 +59,16 @@ class Snowfall(WeatherConfig):
         check_positive("snowfall.exposure_s", self.exposure_s, allow_zero=True)
         set_frozen(self, "color", check_color("snowfall.color", self.color))
         check_range("snowfall.opacity", self.opacity, 0.0, 1.0)
-        set_frozen(self, "box_m", _check_box("snowfall.box_m", self.box_m))
-        check_positive("snowfall.box_ahead_m", self.box_ahead_m, allow_zero=True)
+        if self.box_m is not None:
+            set_frozen(self, "box_m", _check_box("snowfall.box_m", self.box_m))
+        if self.box_ahead_m is not None:
+            check_positive("snowfall.box_ahead_m", self.box_ahead_m, allow_zero=True)
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "FallingLayer":
         pop = snow_population(seed, self.count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
-        return FallingLayer(self.name, scene, pop, look, self.box_m, self.box_ahead_m, lit=self.look == "lit", cameras=cameras)
+        box, ahead, _, how = spawn_box(self.box_m, self.box_ahead_m, scene)
+        if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
+            print(f"geoweather: snowfall: {how}", file=sys.stderr, flush=True)
+        return FallingLayer(self.name, scene, pop, look, box, ahead, lit=self.look == "lit", cameras=cameras, box_from=how)

@@ -12,6 +12,7 @@ from geoweather.scene.sources import load_scene
 from geoweather.weather import Rain
 from geoweather.weather.precipitation._reference import sheltered_reference
 from geoweather.weather.precipitation.shelter import MAP_REACH_M, build_fall_map, camera_neighbourhood
+from geoweather.weather.precipitation.rain import DEFAULT_BOX_AHEAD_M, DEFAULT_BOX_M
 
 
 def _wide_scene(tmp_path, half_width_m: float):
@@ -52,7 +53,7 @@ def test_maps_of_a_scene_inside_the_cameras_neighbourhood_are_those_of_the_whole
     from geoweather.run_config import RunConfig
 
     cams = camera_path(street, RunConfig(resolution=(32, 18), frames=8))
-    reach = MAP_REACH_M + float(np.linalg.norm(Rain().box_m)) + Rain().box_ahead_m
+    reach = MAP_REACH_M + float(np.linalg.norm(DEFAULT_BOX_M)) + DEFAULT_BOX_AHEAD_M
     assert np.array_equal(camera_neighbourhood(street.bounds, cams, up=street.up, reach_m=reach), street.bounds)
 
 
