@@ -96,7 +96,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     from .checkpoint import CHECKPOINT_NAME
     from .extract import extract_mesh, surface_points
     from .train import (PRESETS, REPORT_NAME, RUN_MARKER, load_run, read_run_info, require_trained, run_config,
-                        run_has_metric_depth, train, with_model)
+                        run_has_metric_depth, run_has_semantics, train, with_model)
 
     out = Path(args.out)
     ecfg = _check_args(args, out)
@@ -158,7 +158,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         ecfg = replace(ecfg, max_seconds=EXTRACT_SHARE * 60.0 * budget)
     metric = run_has_metric_depth(info)
     mesh, stats = extract_mesh(bundle, ecfg, cameras=cameras, progress=not args.quiet,
-                               metres_per_unit=1.0 if metric else None)
+                               metres_per_unit=1.0 if metric else None, semantics=run_has_semantics(info))
     if metric:
         stats["metres_per_unit"]["how"] = "metric depth: the field trained on the dataset's depth in metres"
     if len(mesh.faces) == 0:

@@ -28,6 +28,10 @@ from ..conventions import LABELS
 from .pipeline import FieldBundle
 
 SKY = LABELS["sky"]
+UNLABELLED_FACE = LABELS["building"]
+"""The label of every face of a run trained without semantic labels: a structure the weather
+treats as any surface (not ground, water, snow or sky: the ground is then found by its geometry,
+`geometry.planes.ground_faces`' "lowest_horizontal")."""
 MAX_RESOLUTION = 2048
 """Voxels along the box's longest side at most: a cubic box at 2048 is 8.6e9 voxels (the TSDF keeps
 8 bytes of each, 69 GB), beyond any machine this runs on; a flat box such as the street's fits."""
@@ -201,24 +205,37 @@ def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np
     return verts.astype(np.float32), faces
 
 
-def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float) -> tuple[np.ndarray, np.ndarray]:
+MAX_FLOATER_SHARE = 0.5
+"""`remove_floaters` never removes more than this share of a mesh's area: the smallest parts go
+first, and past it the rest are kept (1,000 equal fragments, each under the threshold, were all
+removed, and the extraction stopped with "no surface": a badly trained field, fur or foliage
+breaks into exactly that)."""
+AREA_RTOL = 1e-9
+"""Relative slack of area comparisons: a running sum and a total add the same areas in another
+order (half of 1,000 equal parts is exactly half the mesh, give or take rounding)."""
+
+
+def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
+                    max_share: float = MAX_FLOATER_SHARE) -> tuple[np.ndarray, np.ndarray, float]:
     """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
-    mesh's own square units)."""
+    mesh's own square units), removing the smaller ones smallest first up to `max_share` of the
+    whole area at most -> (vertices, faces, the share of the area removed)."""
     import trimesh
 
+    from ..geometry.sampling import face_areas
+
     if len(faces) == 0:
-        return vertices, faces
+        return vertices, faces, 0.0
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
-    area = np.bincount(comp, weights=mesh.area_faces)
-    keep = area[comp] >= min_area
-    return _compact(vertices, faces[keep])
-
-
-def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Total area of a mesh, in its own square units."""
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
-    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    area = np.bincount(comp, weights=face_areas(vertices, faces))
+    small = np.flatnonzero(area < min_area)
+    small = small[np.argsort(area[small], kind="stable")]  # smallest first
+    fits = np.cumsum(area[small]) <= max_share * area.sum() * (1 + AREA_RTOL)
+    drop = np.zeros(len(area), bool)
+    drop[small[fits]] = True
+    v, f = _compact(vertices, faces[~drop[comp]])
+    return v, f, float(area[drop].sum() / max(area.sum(), 1e-300))
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -606,7 +623,7 @@ def floater_area(config: ExtractConfig, area: float, metres_per_unit: float, *, 
 
 
 def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False,
-                 metres_per_unit: float | None = 1.0) -> tuple[LabelledMesh, dict]:
+                 metres_per_unit: float | None = 1.0, semantics: bool = True) -> tuple[LabelledMesh, dict]:
     """The labelled, cleaned, decimated mesh of a field, and counts and seconds of each step for
     the log (`stats['warnings']`: lines to show the user).
 
@@ -615,6 +632,12 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     sees (`visible_faces`). metres_per_unit: the field's unit in metres (the scene's scale), which
     turns `min_component_area_m2` into the field's units; None: estimated from the cameras and
     the surface before cleaning (`metres_per_unit_of`), as the scene frame will be.
+    semantics: whether the field's semantic head was trained on labels (`train.run_has_semantics`).
+    Without them its argmax is noise: no face is dropped as sky (`drop_sky_faces`) and every face
+    is `UNLABELLED_FACE`. On the quiet 15-minute fox (no labels) the untrained head called 3.2 %
+    of the faces sky, scattered over the fur and the wall, and dropping them raised the share of
+    4 training views' field-opaque pixels the mesh misses from 3.4 % to 4.8 % (the speckles of sky
+    through the chest).
     """
     import time
 
@@ -627,22 +650,30 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is None:
         metres_per_unit, how, assumed = metres_per_unit_of(v, f, cameras)
     stats["metres_per_unit"] = {"value": metres_per_unit, "how": how, "assumed": assumed}
-    min_area, rule = floater_area(config, mesh_area(v, f), metres_per_unit, assumed=assumed)
+    from ..geometry.sampling import face_areas
+
+    min_area, rule = floater_area(config, float(face_areas(v, f).sum()), metres_per_unit, assumed=assumed)
     stats["min_component_area"] = min_area  # the field's square units
     stats["min_component_rule"] = rule
-    v, f = remove_floaters(v, f, min_area=min_area)
+    v, f, removed = remove_floaters(v, f, min_area=min_area)
     stats["faces_clean"] = len(f)
+    stats["floater_share_removed"] = round(removed, 4)
+    if removed >= MAX_FLOATER_SHARE * 0.999:
+        stats.setdefault("warnings", []).append(
+            f"extraction: cleaning stopped at {MAX_FLOATER_SHARE:.0%} of the mesh's area: it is mostly parts under "
+            f"{min_area:.3g} square units ({rule}); the field may be badly trained")
     inset = 0.5 * stats["voxel_m"]
-    if config.drop_sky_faces and len(f):
+    if config.drop_sky_faces and semantics and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        v, f = remove_floaters(v, f, min_area=min_area)
+        v, f, _ = remove_floaters(v, f, min_area=min_area)
         stats["faces_no_sky"] = len(f)
     t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)
     t2 = time.perf_counter()
-    labels = label_faces(bundle.field, v, f, inset_m=inset)
+    labels = (label_faces(bundle.field, v, f, inset_m=inset) if semantics else np.full(len(f), UNLABELLED_FACE, np.uint8))
+    stats["labels"] = "the semantic head" if semantics else "none trained: every face unlabelled (building), no sky dropped"
     stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
                  seconds_label=round(time.perf_counter() - t2, 3))
     return LabelledMesh(v, f, labels), stats

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, check_positive
-from ..conventions import LABELS
+from ..field.extract import UNLABELLED_FACE
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
@@ -127,10 +127,6 @@ class FieldAppearance:
         return out
 
 
-UNLABELLED_FACE = LABELS["building"]
-"""The label of every face of a run trained without semantic labels: a structure the weather
-treats as any surface (not ground, water, snow or sky: the ground is then found by its geometry,
-`geometry.planes.ground_faces`' "lowest_horizontal")."""
 
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
