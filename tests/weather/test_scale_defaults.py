@@ -82,11 +82,12 @@ def test_spawn_box_on_a_known_scale_or_without_a_scene_is_the_default():
     assert spawn_box((2.0, 2.0, 1.0), 0.5, ledge_scene("object_distance"))[:3] == ((2.0, 2.0, 1.0), 0.5, 1.0)
 
 
-def test_rain_on_an_assumed_scale_keeps_the_default_boxes_drops():
+def test_rain_on_an_assumed_scale_keeps_the_streak_cover_of_the_default_box():
     scene = ledge_scene("object_distance", distance=1.0)
     rain = Rain(rate_mm_h=5.0)
     box, _, n, how = rain.spawn(scene)
-    assert n == rain.drops_in(DEFAULT_BOX_M) and n > 100 * rain.drops_in(box)
+    k = box[0] / DEFAULT_BOX_M[0]
+    assert n == pytest.approx(rain.drops_in(DEFAULT_BOX_M) * k * k, rel=0.01)  # 1 / k the density in k^3 the volume
     assert "density" in how
     assert rain.spawn(ledge_scene("given"))[2] == rain.n_drops  # known scale: the rate's, as before
     assert Rain(rate_mm_h=5.0, count=123).spawn(scene)[2] == 123

@@ -513,9 +513,10 @@ class Rain(WeatherConfig):
     `count` is given, the number of drops. 0: no falling rain (streets may still be wet)."""
     count: int | None = None
     """Drops in the spawn box; None: the Marshall-Palmer density of drops >= min_drop_mm there,
-    and where the box is chosen for a scene of assumed scale (`spawn_box`), the drops of the
-    default box: the street's rain seen at the scene's scale (a density 1 / k^3 the rate's, said
-    in describe), since the rate's few drops in a 1 m box do not read as rain."""
+    and where the box is chosen for a scene of assumed scale (`spawn_box`, k times the default
+    box), 1 / k times that density (said in describe): the streaks, which keep their metres, then
+    cover as much of the frame as over the street's depth of air. The rate's ~17 drops in the
+    fox's 1 m box did not read as rain; the default box's 46,723 in it were a curtain."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Wind velocity, m/s, world axes: drops drift with it and their streaks and shelter tilt."""
     exposure_s: float = RAIN_LOOK.exposure_s
@@ -624,9 +625,12 @@ class Rain(WeatherConfig):
             return box, ahead, int(self.count), how
         if k == 1.0:
             return box, ahead, self.drops_in(box), how
-        n = self.drops_in(DEFAULT_BOX_M)
-        return box, ahead, n, (f"{how}; {n} drops, the default box's at {self.rate_mm_h:g} mm/h: "
-                               f"{n / max(self.drops_in(box), 1):.3g} x the rate's density, so that it reads as rain")
+        # A frame's streak cover is density x streak length x width x the depth of air in view;
+        # the streaks keep their metres, the air in view is k times the street's: 1 / k the density.
+        rate = marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0)
+        n = int(round(rate * float(np.prod(box)) / k))
+        return box, ahead, n, (f"{how}; {n} drops, {1 / k:.3g} x the rate's density ({self.rate_mm_h:g} mm/h): the "
+                               f"streaks cover as much of the frame as the rate's do over a street's depth of air")
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
         box, ahead, count, how = self.spawn(scene)
