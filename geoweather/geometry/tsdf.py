@@ -200,12 +200,15 @@ def integrate_reference(grid: TsdfGrid, camera, depth: np.ndarray, *, edge: floa
     flat_w[i] = w0 + 1.0
 
 
-def integrate_view(grid: TsdfGrid, camera, depth: np.ndarray) -> None:
-    """Fuse one z-depth map (H, W) of `camera` into `grid` in place, as `fuse_depths` does by
-    default (the kernel, distances across the surface by the incidence cosine)."""
+def integrate_view(grid: TsdfGrid, camera, depth: np.ndarray, *, perpendicular: bool = True, carve: bool = False,
+                   reference: bool = False) -> None:
+    """Fuse one z-depth map (H, W) of `camera` into `grid` in place: the kernel (`reference`: the
+    numpy version), distances across the surface by the incidence cosine (`perpendicular`, as
+    `fuse_depths` explains), free space not carved unless `carve`."""
     if depth.shape != (camera.height, camera.width):
         raise ValueError(f"depth map of shape {depth.shape} for a {camera.width}x{camera.height} camera")
-    integrate_numba(grid, camera, depth, cosine=incidence_cosine(camera, depth))
+    step = integrate_reference if reference else integrate_numba
+    step(grid, camera, depth, cosine=incidence_cosine(camera, depth) if perpendicular else None, carve=carve)
 
 
 def fuse_depths(aabb, voxel_m: float, trunc_m: float, cameras, depths, *, perpendicular: bool = True,
@@ -217,11 +220,8 @@ def fuse_depths(aabb, voxel_m: float, trunc_m: float, cameras, depths, *, perpen
     purely projective distance grows as 1 / cos: at grazing incidence only a sliver of voxels
     was fused, too thin for a cube with all corners observed, and far ground went missing)."""
     grid = empty_grid(aabb, voxel_m, trunc_m)
-    step = integrate_reference if reference else integrate_numba
     for cam, depth in zip(cameras, depths):
-        if depth.shape != (cam.height, cam.width):
-            raise ValueError(f"depth map of shape {depth.shape} for a {cam.width}x{cam.height} camera")
-        step(grid, cam, depth, cosine=incidence_cosine(cam, depth) if perpendicular else None, carve=carve)
+        integrate_view(grid, cam, depth, perpendicular=perpendicular, carve=carve, reference=reference)
     return grid
 
 
