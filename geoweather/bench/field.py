@@ -278,6 +278,73 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
     return rows
 
 
+MESH_OFF_VOXELS = 5.0
+"""`field-mesh`: a mesh hit this many extraction voxels off the field's own depth is off its surface."""
+
+
+def mesh_against_depth(caster, cameras, depths, voxel_m: float, *, off_voxels: float = MESH_OFF_VOXELS) -> dict:
+    """Over the pixels where the field is opaque (finite `depths`: ray distances (H, W), one per
+    camera), the shares where the mesh (`caster`) misses, lies more than `off_voxels` extraction
+    voxels in front of the field's depth, or more than that behind it, and all three together."""
+    tot = miss = front = behind = 0
+    for cam, t_field in zip(cameras, depths):
+        o, d = cam.rays()
+        t_mesh = np.asarray(caster.intersect(o, d.reshape(-1, 3)).t, np.float64)
+        t_field = np.asarray(t_field, np.float64).reshape(-1)
+        solid = np.isfinite(t_field)
+        diff = t_mesh[solid] - t_field[solid]
+        tot += int(solid.sum())
+        miss += int((~np.isfinite(diff)).sum())
+        front += int((np.isfinite(diff) & (diff < -off_voxels * voxel_m)).sum())
+        behind += int((np.isfinite(diff) & (diff > off_voxels * voxel_m)).sum())
+    share = (lambda k: k / tot if tot else 0.0)
+    return {"opaque_px": tot, "miss": share(miss), "front": share(front), "behind": share(behind),
+            "off": share(miss + front + behind)}
+
+
+@entry("field-mesh")
+def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
+    """The extracted mesh against the field's own depth (GEOWEATHER_FIELD_RUN: any reconstruct run,
+    the fox included): on 4 training views spread over the capture (2 quick), at 135 px on the
+    short side (68 quick), the share of field-opaque pixels where the mesh misses (sky shows
+    through the subject) or lies more than `MESH_OFF_VOXELS` extraction voxels off its depth."""
+    from ..cameras import Camera
+    from ..field.extract import spread_order
+    from ..field.pipeline import render_median_depth
+    from ..field.train import load_run
+    from ..io.ply import read_mesh
+    from ..rays import RayCaster
+
+    env = os.environ.get(RUN_ENV)
+    if not env:
+        return [BenchResult("field-mesh/skipped", 0.0, None, "", "", {"why": f"set {RUN_ENV} to a reconstruct run"})]
+    run = Path(env)
+    bundle, info, _ = load_run(run)
+    voxel = float(json.loads((run / "extract.json").read_text())["voxel_m"])
+    mesh = read_mesh(run / "mesh.ply")
+    train = [Camera(**info["cameras"][i]) for i in info["train"]]
+    picks = sorted(spread_order(len(train))[: 2 if ctx.quick else 4])
+    side = 68 if ctx.quick else 135
+    cams = []
+    for i in picks:
+        c = train[i]
+        s = side / min(c.width, c.height)
+        cams.append(c.resized(max(1, round(c.width * s)), max(1, round(c.height * s))))
+    t0 = time.perf_counter()
+    depths = [render_median_depth(bundle, c) for c in cams]
+    t_depth = time.perf_counter() - t0
+    caster = RayCaster(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64))
+    m = mesh_against_depth(caster, cams, depths, voxel)
+    extra = {"views": picks, "size": [cams[0].width, cams[0].height], "voxel": voxel, "off_voxels": MESH_OFF_VOXELS,
+             "depth_s": round(t_depth, 2), "faces": len(mesh.faces), **{k: round(v, 4) if isinstance(v, float) else v
+                                                                      for k, v in m.items()}}
+    return [BenchResult("field-mesh/miss", 0.0, m["miss"], "share of field-opaque pixels the mesh misses",
+                        "the field's median depth", extra),
+            BenchResult("field-mesh/off", 0.0, m["off"],
+                        f"share of field-opaque pixels the mesh misses or hits > {MESH_OFF_VOXELS:g} voxels off",
+                        "the field's median depth", extra)]
+
+
 @entry("field-recon")
 def bench_recon(ctx: BenchContext) -> list[BenchResult]:
     """Held-out PSNR against training time, Chamfer-L1 and road-plane tilt of a given street run."""
@@ -395,9 +462,9 @@ def bench_capture(ctx: BenchContext) -> list[BenchResult]:
         rows.append(BenchResult(f"field-capture/{k}_psnr", common, psnr_at(runs[k].curve, common), "held-out PSNR, dB (higher is better)",
                                 "the held-out views' pixels, after the time of training steps both fields had",
                                 {"curve_s_db": runs[k].curve, "common_s": round(common, 1), "eval_rays": EVAL_RAYS}))
-        rows.append(BenchResult(f"field-capture/{k}_psnr_steps", float(n), psnr_at(runs[k].curve_steps, float(n)),
+        rows.append(BenchResult(f"field-capture/{k}_psnr_steps", float(sum(runs[k].times)), psnr_at(runs[k].curve_steps, float(n)),
                                 "held-out PSNR, dB (higher is better), after n steps",
-                                "the held-out views' pixels, after the same number of training steps (time: the step count)",
+                                "the held-out views' pixels, after the same number of training steps (time: their training seconds)",
                                 {"curve_step_db": runs[k].curve_steps, "steps": n, "eval_rays": EVAL_RAYS,
                                  "pruned_from": runs[k].pruned_from,
                                  "samples_per_step": round(float(np.mean([h["samples_per_ray"] * h["rays"] for h in runs[k].log])), 1)}))

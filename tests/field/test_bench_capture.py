@@ -30,7 +30,12 @@ def test_capture_bench_reports_psnr_against_steps(box_dir, monkeypatch):
     for k in ("preset", "grid"):
         row = rows[f"field-capture/{k}_psnr_steps"]
         steps = row.extra["steps"]
-        assert row.time_s == steps and row.extra["curve_step_db"][-1][0] == steps
+        by_time = rows[f"field-capture/{k}_psnr"].extra["curve_s_db"]
+        # time_s: the training seconds of those steps (a step count there read as 48000 ms).
+        assert row.time_s == pytest.approx(by_time[-1][0], abs=0.01) and row.time_s != steps
+        every = max(1, steps // 6)
+        assert [s for s, _ in row.extra["curve_step_db"]] == [float(s) for s in range(every, steps + 1, every)]
+        assert [db for _, db in row.extra["curve_step_db"]] == [db for _, db in by_time]
         assert row.error == pytest.approx(row.extra["curve_step_db"][-1][1])
         assert row.extra["samples_per_step"] > 0
         assert f"field-capture/{k}_psnr" in rows
