@@ -166,3 +166,31 @@ def test_mesh_resolution_follows_an_explicit_field_grid():
     assert mesh_resolution(grid, ExtractConfig(max_resolution=64)) == 64
     assert mesh_resolution(hashed, ExtractConfig()) == 512
     assert mesh_resolution(grid, ExtractConfig(field_oversample=None)) == 512
+
+
+def test_scale_of_an_extracted_mesh_without_metric_depth_is_estimated_and_said():
+    """extract_mesh(metres_per_unit=None) asks metres_per_unit_of: cameras 2 units from a wall
+    with no floor below them are taken to be ASSUMED_OBJECT_DISTANCE_M from it (assumed, said)."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import metres_per_unit_of
+    from geoweather.geometry.scene_frame import ASSUMED_OBJECT_DISTANCE_M
+
+    n = 20
+    g = np.linspace(-2, 2, n + 1)
+    x, z = np.meshgrid(g, g, indexing="ij")
+    v = np.stack([x.ravel(), np.full(x.size, 2.0), z.ravel()], 1).astype(np.float32)
+    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
+    q = i.ravel()
+    f = np.concatenate([np.stack([q, q + n + 1, q + 1], 1), np.stack([q + 1, q + n + 1, q + n + 2], 1)]).astype(np.int64)
+    cams = [Camera.look_at((dx, 0.0, dz), (dx, 2.0, dz), width=32, height=24) for dx in (-0.5, 0.5) for dz in (-0.3, 0.3)]
+    scale, how, assumed = metres_per_unit_of(v, f, cams)
+    assert assumed and np.isfinite(scale) and scale > 0
+    assert scale == pytest.approx(ASSUMED_OBJECT_DISTANCE_M / 2.0, rel=0.1) and "object_distance" in how
+
+
+def test_scale_without_cameras_or_surface_is_one_assumed():
+    from geoweather.field.extract import metres_per_unit_of
+
+    v = np.zeros((3, 3), np.float32)
+    assert metres_per_unit_of(v, np.array([[0, 1, 2]]), None) == (1.0, metres_per_unit_of(v, np.zeros((0, 3), np.int64), [])[1], True)
+    assert "assumed" in metres_per_unit_of(v, np.zeros((0, 3), np.int64), [])[1]
