@@ -215,17 +215,28 @@ AREA_RTOL = 1e-9
 order (half of 1,000 equal parts is exactly half the mesh, give or take rounding)."""
 
 
+@dataclass(frozen=True)
+class Cleaned:
+    """What `remove_floaters` kept, and the shares of the area it removed and kept although they
+    were under the threshold (`max_share` reached)."""
+
+    vertices: np.ndarray  # (V, 3)
+    faces: np.ndarray  # (F, 3) int64
+    removed_share: float
+    kept_small_share: float
+
+
 def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
-                    max_share: float = MAX_FLOATER_SHARE) -> tuple[np.ndarray, np.ndarray, float]:
+                    max_share: float = MAX_FLOATER_SHARE) -> Cleaned:
     """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
     mesh's own square units), removing the smaller ones smallest first up to `max_share` of the
-    whole area at most -> (vertices, faces, the share of the area removed)."""
+    whole area at most."""
     import trimesh
 
     from ..geometry.sampling import face_areas
 
     if len(faces) == 0:
-        return vertices, faces, 0.0
+        return Cleaned(vertices, faces, 0.0, 0.0)
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
     area = np.bincount(comp, weights=face_areas(vertices, faces))
@@ -235,7 +246,8 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     drop = np.zeros(len(area), bool)
     drop[small[fits]] = True
     v, f = _compact(vertices, faces[~drop[comp]])
-    return v, f, float(area[drop].sum() / max(area.sum(), 1e-300))
+    total = max(float(area.sum()), 1e-300)
+    return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total)
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -655,18 +667,21 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     min_area, rule = floater_area(config, float(face_areas(v, f).sum()), metres_per_unit, assumed=assumed)
     stats["min_component_area"] = min_area  # the field's square units
     stats["min_component_rule"] = rule
-    v, f, removed = remove_floaters(v, f, min_area=min_area)
+    clean = remove_floaters(v, f, min_area=min_area)
+    v, f = clean.vertices, clean.faces
     stats["faces_clean"] = len(f)
-    stats["floater_share_removed"] = round(removed, 4)
-    if removed >= MAX_FLOATER_SHARE * 0.999:
+    stats["floater_share_removed"] = round(clean.removed_share, 4)
+    if clean.kept_small_share > 0:
         stats.setdefault("warnings", []).append(
-            f"extraction: cleaning stopped at {MAX_FLOATER_SHARE:.0%} of the mesh's area: it is mostly parts under "
-            f"{min_area:.3g} square units ({rule}); the field may be badly trained")
+            f"extraction: cleaning stopped at {MAX_FLOATER_SHARE:.0%} of the mesh's area and kept "
+            f"{clean.kept_small_share:.0%} of it in parts under {min_area:.3g} square units ({rule}): the field may "
+            f"be badly trained, or the threshold wrong for the scene")
     inset = 0.5 * stats["voxel_m"]
     if config.drop_sky_faces and semantics and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        v, f, _ = remove_floaters(v, f, min_area=min_area)
+        clean = remove_floaters(v, f, min_area=min_area)
+        v, f = clean.vertices, clean.faces
         stats["faces_no_sky"] = len(f)
     t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)

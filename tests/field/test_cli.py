@@ -85,11 +85,12 @@ def test_extract_time_limit_still_fuses_min_views(box_run):
 def test_floater_area_is_read_in_square_metres(box_run):
     """extract.min_component_area_m2 is square metres, turned into the field's units by its scale:
     the same field at 1 m a unit keeps its box and ground, at 1 mm a unit (0.5 m^2 is then 5e5
-    square units) every part is a floater, unless the share cap keeps what holds most of the area."""
+    square units) every part is a floater (cleaning stops at MAX_FLOATER_SHARE of the area), unless the
+    share cap keeps what holds most of the area."""
     from dataclasses import replace
 
     from geoweather.cameras import Camera
-    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.extract import MAX_FLOATER_SHARE, ExtractConfig, extract_mesh
     from geoweather.field.train import load_run
 
     bundle, info, _ = load_run(box_run[0])
@@ -98,7 +99,11 @@ def test_floater_area_is_read_in_square_metres(box_run):
     metre, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1.0)
     assert len(metre.faces) > 100 and stats["min_component_area"] == pytest.approx(0.5)
     milli, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
-    assert len(milli.faces) == 0  # (the threshold reported is capped at the whole mesh's area)
+    # Every part is under the threshold: cleaning stops at MAX_FLOATER_SHARE of the area (the
+    # smallest parts first) and says so, instead of emptying the mesh.
+    assert len(milli.faces) > 0  # (one part holds more than half of the area: it stays whole)
+    assert stats["floater_share_removed"] <= MAX_FLOATER_SHARE + 1e-9
+    assert any("cleaning stopped" in w for w in stats["warnings"])
     # The share cap: a part is a floater only below that share of the whole mesh too, so the box
     # and its ground (nearly all of the area) stay whatever the scale says.
     capped, stats = extract_mesh(bundle, replace(cfg, min_component_share=0.01), cameras=cams, metres_per_unit=1e-3)

@@ -82,7 +82,8 @@ def test_floaters_are_removed_and_the_body_kept():
         return ball()(x) + ball(centre=(0.85, 0.85, 0.85), radius=0.06)(x)
 
     _, (v, f) = _sphere_mesh(density=two)
-    v2, f2, removed = remove_floaters(v, f, min_area=0.2)  # the small ball's area is 0.045 m^2
+    c = remove_floaters(v, f, min_area=0.2)  # the small ball's area is 0.045 m^2
+    v2, f2, removed = c.vertices, c.faces, c.removed_share
     assert 0 < len(f2) < len(f)
     assert np.linalg.norm(v2, axis=1).max() < R0 + 0.05
     assert 0 < removed < 0.1
@@ -97,16 +98,16 @@ def test_cleaning_a_mesh_of_equal_fragments_stops_at_its_share():
     base = rng.uniform(-10, 10, (1000, 1, 3))
     v = (base + np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]])).reshape(-1, 3).astype(np.float32)
     f = np.arange(3000, dtype=np.int64).reshape(-1, 3)
-    v2, f2, removed = remove_floaters(v, f, min_area=1.0)
-    assert len(f2) == 1000 - int(MAX_FLOATER_SHARE * 1000) and removed == pytest.approx(MAX_FLOATER_SHARE, rel=1e-3)
-    assert len(v2) == 3 * len(f2)
-    _, f3, none = remove_floaters(v, f, min_area=1e-6)  # every part above the threshold
-    assert len(f3) == 1000 and none == 0.0
+    c = remove_floaters(v, f, min_area=1.0)
+    assert len(c.faces) == 1000 - int(MAX_FLOATER_SHARE * 1000) and c.removed_share == pytest.approx(MAX_FLOATER_SHARE, rel=1e-3)
+    assert len(c.vertices) == 3 * len(c.faces) and c.kept_small_share == pytest.approx(1 - MAX_FLOATER_SHARE, rel=1e-3)
+    every = remove_floaters(v, f, min_area=1e-6)  # every part above the threshold
+    assert len(every.faces) == 1000 and every.removed_share == 0.0 and every.kept_small_share == 0.0
 
 
 def test_cleaning_an_empty_mesh_removes_nothing():
-    v, f, removed = remove_floaters(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), min_area=1.0)
-    assert len(f) == 0 and removed == 0.0
+    c = remove_floaters(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), min_area=1.0)
+    assert len(c.faces) == 0 and c.removed_share == 0.0
 
 
 def test_decimation_respects_the_budget_and_the_shape():
