@@ -238,3 +238,9 @@ def test_fox_poses_on_a_wall_flood_from_the_lowest_surface_and_say_so(tmp_path):
     assert d["ground_from"] == "scene frame: z = 0 is the scene's lowest surface"
     np.testing.assert_allclose(d["ground_normal"], [0, 0, 1])  # level in the world: perpendicular to up
     assert d["water_level_offset_m"] == pytest.approx(0.2)
+    # No ground to end at: the water reaches the cameras in front of the wall (it ended at the
+    # subject's box, an edge across every view with the wall dry below the level in front of it).
+    assert layer.surface.extent is None and d["water_extent"] == "to the horizon"
+    cam = scene.default_cameras(1, width=16, height=28)[0]
+    below = cam.origin - np.array([0.0, 0.0, cam.origin[2] - 0.1])  # under the camera, at z = 0.1 < 0.2
+    assert layer.surface.is_wet(below[None].astype(np.float32))[0]

@@ -81,7 +81,9 @@ class Flood(WeatherConfig):
     """"plane": a water plane over the scene's ground; "basin": only ground below the level connected to the sources."""
     far_field: str = "scene"
     """Where the water ends: "scene": at the scene's ground extent (its bounding box on the water
-    plane; beyond it rays see what lies past the scene, e.g. sky); "infinite": the plane reaches the horizon."""
+    plane; beyond it rays see what lies past the scene, e.g. sky), and where the scene has no
+    ground (its level relative to its lowest surface) nowhere, as "infinite"; "infinite": the
+    plane reaches the horizon."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
@@ -177,7 +179,8 @@ class Flood(WeatherConfig):
         if self.mode == "basin":
             wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
             wet = stages.basin_wet(wet_map, self.level_m, stages.basin_sources(self.sources_xy, wet_map))
-        surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map)
+        surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
+                                       has_ground=ground_from is None)
         return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
 
 
@@ -324,6 +327,9 @@ class FloodLayer(WeatherLayer):
             "water_level_offset_m": float(s.level_plane.offset),
             "wave_components": int(len(s.field.amplitude)),
             "max_wave_height_m": s.field.max_height,
+            "water_extent": ("to the horizon" if s.extent is None else
+                             "the scene's box on the water plane (plane coordinates, metres): "
+                             f"{np.round(s.extent, 3).tolist()}"),
         }
         if self.fit is not None:
             out["fit_inlier_fraction"] = self.fit.inlier_fraction
