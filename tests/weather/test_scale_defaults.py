@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from geoweather.cameras import Camera
+from geoweather.config import ConfigError
 from geoweather.geometry.scene_frame import Estimate, SceneFrame
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.scene.scene import Scene
@@ -32,7 +33,8 @@ def test_snow_on_an_assumed_scale_is_sized_to_the_view_distance():
     scene = ledge_scene("object_distance", distance=2.0)
     dist = scene.view_distance_m
     assert scene.scale_is_assumed and 2.0 <= dist < 2.1  # the axes look a little down at the wall
-    depth, size, how = Snow().scene_sizes(scene)
+    sizes = Snow().scene_sizes(scene)
+    depth, size, how = sizes.depth_m, sizes.radius_m, sizes.how
     assert size == pytest.approx(METABALL_VIEW_DISTANCES * dist, rel=1e-6)
     assert depth == pytest.approx(size * DEFAULT_DEPTH_M / DEFAULT_METABALL_M, rel=1e-6)
     assert "assumed" in how
@@ -40,17 +42,39 @@ def test_snow_on_an_assumed_scale_is_sized_to_the_view_distance():
 
 @pytest.mark.parametrize("method", ["given", "metric_depth", "synthetic"])
 def test_snow_on_a_known_scale_keeps_the_metric_defaults(method):
-    depth, size, how = Snow().scene_sizes(ledge_scene(method))
-    assert (depth, size) == (DEFAULT_DEPTH_M, DEFAULT_METABALL_M)
-    assert "known scale" in how
+    sizes = Snow().scene_sizes(ledge_scene(method))
+    assert (sizes.depth_m, sizes.radius_m) == (DEFAULT_DEPTH_M, DEFAULT_METABALL_M)
+    assert "known scale" in sizes.how
+
+
+@pytest.mark.parametrize("kw, expected", [
+    ({"metaball_size_m": 1.0}, (0.15, 1.0)), ({"depth_m": 0.3}, (0.3, 0.5)), ({}, (0.15, 0.5)),
+])
+def test_snow_on_a_known_scale_fills_a_missing_size_from_the_default_alone(kw, expected):
+    """main's values: the missing one is its default, whatever the other is given as."""
+    sizes = Snow(**kw).scene_sizes(ledge_scene("given"))
+    assert (sizes.depth_m, sizes.radius_m) == expected
+    for field in kw:
+        assert f"{field} as given" in sizes.how
+
+
+@pytest.mark.parametrize("kw", [{"depth_m": 0.45}, {"metaball_size_m": 0.1}])
+def test_snow_depth_over_the_ball_on_a_known_scale_is_a_config_error(kw):
+    """0.45 m over the default 0.5 m ball, or the default 0.15 m over a 0.1 m ball: refused as on
+    main (only a ball chosen for an assumed scale is raised to depth / 0.8)."""
+    with pytest.raises(ConfigError, match="snow.depth_m: at most 0.8 x metaball_size_m"):
+        Snow(**kw).scene_sizes(ledge_scene("given"))
+    sizes = Snow(**kw).scene_sizes(ledge_scene("object_distance"))
+    assert sizes.depth_m <= MAX_DEPTH_PER_RADIUS * sizes.radius_m + 1e-12
 
 
 def test_snow_given_sizes_are_kept_on_an_assumed_scale():
     scene = ledge_scene("camera_height")
-    assert Snow(depth_m=0.2, metaball_size_m=0.4).scene_sizes(scene)[:2] == (0.2, 0.4)
+    sizes = Snow(depth_m=0.2, metaball_size_m=0.4).scene_sizes(scene)
+    assert (sizes.depth_m, sizes.radius_m) == (0.2, 0.4)
     # A depth alone: the ball chosen for the scene, but never under depth / 0.8.
-    depth, size, _ = Snow(depth_m=0.3).scene_sizes(scene)
-    assert depth == 0.3 and size == pytest.approx(0.3 / MAX_DEPTH_PER_RADIUS)
+    sizes = Snow(depth_m=0.3).scene_sizes(scene)
+    assert sizes.depth_m == 0.3 and sizes.radius_m == pytest.approx(0.3 / MAX_DEPTH_PER_RADIUS)
 
 
 def test_snow_layer_describes_the_sizes_it_built_with():

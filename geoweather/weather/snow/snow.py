@@ -66,6 +66,18 @@ fox (its cameras ~1 m from a head of ~0.4 m at an assumed scale) made a few ball
 head, grey-black lumps shaded from below."""
 
 
+@dataclass(frozen=True)
+class SnowSizes:
+    """What `Snow.scene_sizes` chose for one scene."""
+
+    depth_m: float
+    """Snow depth on open flat ground, metres."""
+    radius_m: float
+    """Radius of the largest metaballs, metres."""
+    how: str
+    """How they were chosen, for describe() and the geoweather: line."""
+
+
 @register
 @dataclass(frozen=True)
 class Snow(WeatherConfig):
@@ -172,29 +184,39 @@ class Snow(WeatherConfig):
         """depth_m = 0 given: no snow at all (the frame is exactly the scene's)."""
         return self.depth_m == 0
 
-    def scene_sizes(self, scene: SceneView) -> tuple[float, float, str]:
-        """(depth_m, metaball_size_m, how they were chosen) for `scene`: what the config gives is
-        kept; what it leaves None is `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` on a scene of known
-        scale (or one whose cameras see no surface), else sized to its view distance
-        (`METABALL_VIEW_DISTANCES`; the depth 0.3 of the ball). The ball is never under
-        depth / 0.8 (`MAX_DEPTH_PER_RADIUS`)."""
-        ratio = DEFAULT_DEPTH_M / DEFAULT_METABALL_M
-        dist = getattr(scene, "view_distance_m", None) if getattr(scene, "scale_is_assumed", False) else None
-        if self.depth_m is not None and self.metaball_size_m is not None:
-            return float(self.depth_m), float(self.metaball_size_m), "as given"
+    def scene_sizes(self, scene: SceneView) -> "SnowSizes":
+        """The depth and metaball size for `scene`: what the config gives is kept. On a scene of
+        known scale (or an assumed one whose cameras see no surface) what it leaves None is
+        `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` alone, and a depth over `MAX_DEPTH_PER_RADIUS` x
+        the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
+        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it, and a ball chosen
+        there is never under depth / 0.8."""
+        assumed = bool(getattr(scene, "scale_is_assumed", False))
+        dist = getattr(scene, "view_distance_m", None) if assumed else None
+        given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
+        if given_d and given_r:
+            return SnowSizes(float(self.depth_m), float(self.metaball_size_m), "as given")
         if dist is not None and dist > 0:
-            r = METABALL_VIEW_DISTANCES * float(dist)
+            r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
+            d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
+            if not given_r:
+                r = max(r, d / MAX_DEPTH_PER_RADIUS)
             why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
                    f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there)")
         else:
-            r = DEFAULT_METABALL_M
-            why = ("the defaults on a scene of known scale" if not getattr(scene, "scale_is_assumed", False) else
+            r = float(self.metaball_size_m) if given_r else DEFAULT_METABALL_M
+            d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M
+            if d > MAX_DEPTH_PER_RADIUS * r:
+                raise ConfigError(f"snow.depth_m: at most {MAX_DEPTH_PER_RADIUS} x metaball_size_m "
+                                  f"({MAX_DEPTH_PER_RADIUS * r:g} m with metaball_size_m {r:g} m"
+                                  f"{' given' if given_r else ', the default'}); "
+                                  f"{'lower depth_m' if given_r else 'raise metaball_size_m'}")
+            why = ("the defaults on a scene of known scale" if not assumed else
                    "the defaults: the scene's metres are assumed but its cameras see no surface to size the snow to")
-        r = float(self.metaball_size_m) if self.metaball_size_m is not None else r
-        d = float(self.depth_m) if self.depth_m is not None else ratio * r
-        if self.metaball_size_m is None:
-            r = max(r, d / MAX_DEPTH_PER_RADIUS)
-        return d, r, f"depth {d:.3g} m, metaballs {r:.3g} m: {why}; give depth_m and metaball_size_m to choose"
+        if given_d or given_r:
+            why = f"{'depth_m' if given_d else 'metaball_size_m'} as given, the other from {why}"
+        return SnowSizes(d, r, f"depth {d:.3g} m, metaballs {r:.3g} m: {why}; "
+                               "give depth_m and metaball_size_m to choose")
 
     def images_read(self) -> tuple[str, ...]:
         """The style image, when the restyle uses one (`render.prepare` decodes it): not for
@@ -277,7 +299,8 @@ class SnowLayer(WeatherLayer):
         self.cover: SnowCover | None = None
         self.restyle: Restyle | None = None
         self.note = ""
-        depth, size, self.sizes = config.scene_sizes(scene)  # how they were chosen, for describe()
+        sizes = config.scene_sizes(scene)
+        depth, size, self.sizes = sizes.depth_m, sizes.radius_m, sizes.how  # how, for describe()
         if config.no_snow:
             self.config = replace(config, metaball_size_m=size)
             self.note = "depth_m = 0: no snow"
