@@ -265,6 +265,21 @@ def test_the_rain_rate_slider_draws_new_drops_and_keeps_the_maps(roof, cams):
     assert set(items(c.rebuild(0.0), 0.0, ctx(roof, cams))) == set()  # no rain: no drops
 
 
+def test_the_rain_rate_slider_on_an_assumed_scale_draws_the_scenes_count():
+    """The ledge's box is chosen for its assumed scale (1 / k the rate's density): the slider at the
+    same rate draws as many drops as prepare did, not the default 14 m box's."""
+    from tests.weather.test_scale_defaults import ledge_scene
+
+    scene = ledge_scene("object_distance", 1.0)
+    cams = scene.overview_cameras(1, width=32, height=24)
+    layer = gw.Rain(rate_mm_h=5.0, splashes=False).prepare(scene, cams, seed=SEED)
+    c = controls(layer, scene, cams)["rate_mm_h"]
+    new = c.rebuild(layer.config.rate_mm_h)
+    assert len(new.pop) == len(layer.pop) == layer.config.drops_for(scene) > 0
+    assert new.box_m == layer.box_m and new.box_from == layer.box_from
+    assert len(c.rebuild(10.0).pop) == gw.Rain(rate_mm_h=10.0).drops_for(scene) > len(layer.pop)
+
+
 def test_windy_rain_at_another_rate_gets_a_new_fall_map(roof, cams):
     layer = gw.Rain(wind=(3.0, 0.0, 0.0), count=2000).prepare(roof, cams, seed=SEED)
     new = controls(layer, roof, cams)["rate_mm_h"].rebuild(20.0)

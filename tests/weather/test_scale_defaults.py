@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from geoweather.cameras import Camera
+from geoweather.physics.particles import particle_state
 from geoweather.config import ConfigError
 from geoweather.geometry.scene_frame import Estimate, SceneFrame
 from geoweather.scene.appearance import MeshAppearance
@@ -13,6 +14,7 @@ from geoweather.scene.scene import Scene
 from geoweather.weather import Rain, Snow, Snowfall
 from geoweather.weather.precipitation.rain import (AHEAD_VIEW_DISTANCES, BOX_VIEW_DISTANCES, DEFAULT_BOX_AHEAD_M,
                                                    DEFAULT_BOX_M, spawn_box)
+from geoweather.weather.precipitation.snowfall import DEFAULT_FLAKES
 from geoweather.weather.snow.snow import DEFAULT_DEPTH_M, DEFAULT_METABALL_M, MAX_DEPTH_PER_RADIUS, METABALL_VIEW_DISTANCES
 
 
@@ -92,29 +94,34 @@ def test_snow_of_no_depth_on_an_assumed_scale_is_still_no_snow():
 
 def test_spawn_box_on_an_assumed_scale_follows_the_view_distance():
     scene = ledge_scene("object_distance", distance=1.5)
-    box, ahead, k, how = spawn_box(None, None, scene)
+    box = spawn_box(scene)
     dist = scene.view_distance_m
-    assert box == pytest.approx(tuple(dist * b for b in BOX_VIEW_DISTANCES), rel=1e-6)
-    assert ahead == pytest.approx(AHEAD_VIEW_DISTANCES * dist, rel=1e-6)
-    assert k == pytest.approx(box[0] / DEFAULT_BOX_M[0]) and "assumed" in how
+    assert box.size_m == pytest.approx(tuple(dist * b for b in BOX_VIEW_DISTANCES), rel=1e-6)
+    assert box.ahead_m == pytest.approx(AHEAD_VIEW_DISTANCES * dist, rel=1e-6)
+    assert box.k == pytest.approx(box.size_m[0] / DEFAULT_BOX_M[0]) and "assumed" in box.how
 
 
 def test_spawn_box_on_a_known_scale_or_without_a_scene_is_the_default():
-    assert spawn_box(None, None, ledge_scene("given"))[:3] == (DEFAULT_BOX_M, DEFAULT_BOX_AHEAD_M, 1.0)
-    assert spawn_box(None, None, None)[:3] == (DEFAULT_BOX_M, DEFAULT_BOX_AHEAD_M, 1.0)
+    for scene in (ledge_scene("given"), None):
+        box = spawn_box(scene)
+        assert (box.size_m, box.ahead_m, box.k) == (DEFAULT_BOX_M, DEFAULT_BOX_AHEAD_M, 1.0)
     # Given values are kept wherever: a given box is no box chosen for the scene (k = 1).
-    assert spawn_box((2.0, 2.0, 1.0), 0.5, ledge_scene("object_distance"))[:3] == ((2.0, 2.0, 1.0), 0.5, 1.0)
+    box = spawn_box(ledge_scene("object_distance"), box_m=(2.0, 2.0, 1.0), box_ahead_m=0.5)
+    assert (box.size_m, box.ahead_m, box.k) == ((2.0, 2.0, 1.0), 0.5, 1.0)
+    # Only the distance ahead chosen: the how says the box was given.
+    assert "box_m as given" in spawn_box(ledge_scene("object_distance"), box_m=(2.0, 2.0, 1.0)).how
 
 
 def test_rain_on_an_assumed_scale_keeps_the_streak_cover_of_the_default_box():
     scene = ledge_scene("object_distance", distance=1.0)
     rain = Rain(rate_mm_h=5.0)
-    box, _, n, how = rain.spawn(scene)
-    k = box[0] / DEFAULT_BOX_M[0]
-    assert n == pytest.approx(rain.drops_in(DEFAULT_BOX_M) * k * k, rel=0.01)  # 1 / k the density in k^3 the volume
-    assert "density" in how
-    assert rain.spawn(ledge_scene("given"))[2] == rain.n_drops  # known scale: the rate's, as before
-    assert Rain(rate_mm_h=5.0, count=123).spawn(scene)[2] == 123
+    spawned = rain.spawn(scene)
+    k = spawned.box.k
+    # 1 / k the density in k^3 the volume
+    assert spawned.count == pytest.approx(rain.drops_in(DEFAULT_BOX_M) * k * k, rel=0.01)
+    assert "density" in spawned.how
+    assert rain.drops_for(ledge_scene("given")) == rain.drops_in(DEFAULT_BOX_M)  # known scale: the rate's, as before
+    assert Rain(rate_mm_h=5.0, count=123).drops_for(scene) == 123
 
 
 def test_rain_and_snowfall_layers_use_the_chosen_box():
@@ -126,3 +133,83 @@ def test_rain_and_snowfall_layers_use_the_chosen_box():
         assert "assumed" in layer.describe()["box_from"]
         box = layer.box_for(cams[0])
         assert max(box.size) < 2.0
+
+
+def frame_cover(layer, camera, *, times=np.linspace(0.1, 4.0, 40), half_angle_deg=30.0, exposure_s=1 / 60) -> float:
+    """The share of a cone about the view axis the particles cover, ignoring occlusion and
+    overlap: the sum over particles of (diameter x (diameter + streak length)) / distance^2 over
+    the cone's solid angle, averaged over times (the streak: the velocity across the line of
+    sight over one exposure)."""
+    cone = 2 * np.pi * (1 - np.cos(np.radians(half_angle_deg)))
+    covers = []
+    for t in times:
+        st = particle_state(layer.pop, float(t), layer.box_for(camera))
+        rel = st.positions - camera.origin
+        dist = np.linalg.norm(rel, axis=1)
+        sel = rel @ np.asarray(camera.forward) > dist * np.cos(np.radians(half_angle_deg))
+        u = rel[sel] / dist[sel, None]
+        v = st.velocities[sel]
+        across = np.linalg.norm(v - (v * u).sum(1)[:, None] * u, axis=1)
+        d = layer.pop.diameter_mm[sel] * 1e-3
+        covers.append(float((d * (d + across * exposure_s) / dist[sel] ** 2).sum()) / cone)
+    return float(np.mean(covers))
+
+
+@pytest.mark.parametrize("cfg", [Rain(rate_mm_h=5.0, splashes=False, medium=False), Snowfall()], ids=["rain", "snowfall"])
+def test_rain_and_snowfall_cover_of_the_frame_on_an_assumed_scale_is_the_known_scales(cfg):
+    """1 / k the density in the box k times the default's: the frame's cover within 2x of the
+    street-sized box's on a known scale (16,000 flakes kept in the small box covered ~150x)."""
+    covers = {}
+    for method in ("given", "object_distance"):
+        scene = ledge_scene(method, 1.0)
+        cams = scene.overview_cameras(1, width=32, height=24)
+        covers[method] = frame_cover(cfg.prepare(scene, cams, seed=0), cams[0])
+    assert covers["given"] > 0
+    assert 0.5 < covers["object_distance"] / covers["given"] < 2.0
+
+
+def test_snowfall_given_count_stays_on_an_assumed_scale_and_the_default_is_scaled():
+    scene = ledge_scene("object_distance", 1.0)
+    n, how = Snowfall().flakes_for(scene)
+    k = spawn_box(scene).k
+    assert n == round(DEFAULT_FLAKES * k * k) and "density" in how
+    assert Snowfall(count=500).flakes_for(scene)[0] == 500
+    assert Snowfall().flakes_for(ledge_scene("given"))[0] == DEFAULT_FLAKES
+
+
+def test_rain_count_bound_on_an_assumed_scale_wide_scene():
+    """Seen from 60 m, the box chosen for the scene holds ~4.6 million drops at 25 mm/h: refused at
+    prepare in one line naming the rate, the view distance, the box and the count."""
+    scene = ledge_scene("object_distance", distance=60.0)
+    with pytest.raises(ConfigError) as e:
+        Rain(rate_mm_h=25.0).prepare(scene, scene.overview_cameras(1, width=32, height=24))
+    msg = str(e.value)
+    assert msg.startswith("rain.rate_mm_h:") and "\n" not in msg
+    assert "view distance of 6" in msg and " m box" in msg and "exceed the bound" in msg
+    n = int(msg.split(": ")[1].split(" ")[0])
+    assert n > 1_000_000
+    assert Rain(rate_mm_h=5.0).drops_for(scene) < 1_000_000  # 5 mm/h there is under the bound
+    # A rate whose drops in the default box exceed the bound, on a small assumed-scale scene: a few thousand.
+    assert Rain(rate_mm_h=110.0).drops_for(ledge_scene("object_distance", 1.0)) < 20_000
+
+
+def test_splashes_per_square_metre_on_an_assumed_scale_keep_the_rates_flux():
+    """Surface events have no depth of air in them: the splash sites over the box's footprint are
+    the known scale's, not 1 / k more."""
+    per_m2 = {}
+    for method in ("given", "object_distance"):
+        scene = ledge_scene(method, 1.0)
+        layer = Rain(rate_mm_h=5.0).prepare(scene, scene.overview_cameras(1, width=32, height=24))
+        assert layer.splash_sites > 0
+        per_m2[method] = layer.splash_sites / (layer.box_m[0] * layer.box_m[1])
+    assert per_m2["object_distance"] == pytest.approx(per_m2["given"], rel=0.10)
+
+
+def test_drizzle_with_no_drop_in_the_box_still_ripples_at_the_rates_flux():
+    """0.01 mm/h: no drop in the 14 m box, but the ground is hit at the rate's flux (here under one
+    splash site alive at once, and one ripple slot a cell); 0 mm/h: nothing."""
+    scene = ledge_scene("given", 1.0)
+    cams = scene.overview_cameras(1, width=32, height=24)
+    layer = Rain(rate_mm_h=0.01).prepare(scene, cams)
+    assert len(layer.pop) == 0 and layer.ripple_field is not None and layer.ripple_field.slots == 1
+    assert Rain(rate_mm_h=0.0).prepare(scene, cams).ripple_field is None

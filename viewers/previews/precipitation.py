@@ -77,9 +77,10 @@ def rain_controls(layer: RainLayer, *, scene, cameras, seed: int) -> list[Contro
 
     def rebuild(v: float) -> RainLayer:
         new_cfg = dataclasses.replace(cfg, rate_mm_h=float(v))
-        pop = rain_population(seed, new_cfg.n_drops, rate_mm_h=max(new_cfg.rate_mm_h, 1e-6), wind=new_cfg.wind,
+        spawned = new_cfg.spawn(scene)  # the scene's count: 1 / k the density in a box chosen for its scale
+        pop = rain_population(seed, spawned.count, rate_mm_h=max(new_cfg.rate_mm_h, 1e-6), wind=new_cfg.wind,
                               d_min_mm=new_cfg.min_drop_mm, up=scene.up)
-        new = with_population(layer, pop, config=new_cfg)
+        new = with_population(layer, pop, config=new_cfg, box_from=spawned.how)
         return bind_context(new if new is not None else new_cfg.prepare(scene, cameras, seed=seed), ctx)
 
     return [Control("rate_mm_h", *slider_range(lo, RAIN_RATE_RANGE_MM_H[1], cfg.rate_mm_h), cfg.rate_mm_h, rebuild)]

@@ -68,6 +68,7 @@ import numpy as np
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, layer_breaks, optical_depth_layer
 from ...physics.particles import (
+    DROP_D_MAX_MM,
     MOTION_DEPTH_STEP,
     Population,
     SpawnBox,
@@ -113,12 +114,25 @@ AHEAD_VIEW_DISTANCES = 0.45
 """... and the box's centre this many view distances ahead (the street's 6 m)."""
 
 
-def spawn_box(box_m, box_ahead_m, scene) -> tuple[tuple[float, float, float], float, float, str]:
-    """(box, ahead, k, how) for a rain or snowfall: what the config gives is kept; what it leaves
-    None is `DEFAULT_BOX_M` / `DEFAULT_BOX_AHEAD_M` on a scene of known scale (or one whose
+@dataclass(frozen=True)
+class ChosenBox:
+    """The spawn box `spawn_box` chose for a rain or snowfall on one scene."""
+
+    size_m: tuple[float, float, float]
+    """(x, y, up), metres."""
+    ahead_m: float
+    """How far its centre sits in front of the camera, metres."""
+    k: float
+    """Its size over `DEFAULT_BOX_M`'s where the size was chosen for a scene of assumed scale, else 1."""
+    how: str
+    """How it was chosen, for describe() and the geoweather: line."""
+
+
+def spawn_box(scene, *, box_m=None, box_ahead_m=None) -> ChosenBox:
+    """The spawn box of a rain or snowfall on `scene`: what the config gives is kept; what it
+    leaves None is `DEFAULT_BOX_M` / `DEFAULT_BOX_AHEAD_M` on a scene of known scale (or one whose
     cameras see no surface; scene None: those too), else the street's box sized to the scene's
-    view distance (`BOX_VIEW_DISTANCES`). k: the chosen box's size over the default's (1 where
-    nothing was chosen for the scene)."""
+    view distance (`BOX_VIEW_DISTANCES`)."""
     dist = None
     if scene is not None and getattr(scene, "scale_is_assumed", False):
         dist = getattr(scene, "view_distance_m", None)
@@ -126,13 +140,38 @@ def spawn_box(box_m, box_ahead_m, scene) -> tuple[tuple[float, float, float], fl
         k = float(dist) * BOX_VIEW_DISTANCES[0] / DEFAULT_BOX_M[0]
         box = tuple(float(dist) * b for b in BOX_VIEW_DISTANCES) if box_m is None else tuple(box_m)
         ahead = AHEAD_VIEW_DISTANCES * float(dist) if box_ahead_m is None else float(box_ahead_m)
-        how = (f"box {' x '.join(f'{b:.3g}' for b in box)} m, {ahead:.3g} m ahead: the street's box at the {dist:.3g} m "
+        chosen = ("the street's box and its distance ahead" if box_m is None and box_ahead_m is None else
+                  "the street's box (box_ahead_m as given)" if box_m is None else
+                  "the street's distance ahead (box_m as given)")
+        how = (f"box {' x '.join(f'{b:.3g}' for b in box)} m, {ahead:.3g} m ahead: {chosen} at the {dist:.3g} m "
                f"its cameras see the scene from (its metres are assumed, so 14 m means nothing there; give box_m "
                f"and box_ahead_m to choose)")
-        return box, ahead, (k if box_m is None else 1.0), how
+        return ChosenBox(box, ahead, k if box_m is None else 1.0, how)
     box = DEFAULT_BOX_M if box_m is None else tuple(box_m)
     ahead = DEFAULT_BOX_AHEAD_M if box_ahead_m is None else float(box_ahead_m)
-    return box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead"
+    return ChosenBox(box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead")
+
+
+def check_chosen_count(where: str, n: int, box: ChosenBox, scene) -> int:
+    """`MAX_PARTICLES` on a count chosen at prepare (from the rate, or for the scene's scale):
+    a one-line ConfigError naming `where`, the view distance, the box and the count."""
+    if n <= MAX_PARTICLES:
+        return int(n)
+    dist = getattr(scene, "view_distance_m", None) if getattr(scene, "scale_is_assumed", False) else None
+    seen = f"a view distance of {dist:.3g} m, " if dist is not None else ""
+    raise ConfigError(f"{where}: {n} particles in the {' x '.join(f'{b:.3g}' for b in box.size_m)} m box "
+                      f"({seen}{box.how.split(':')[0]}) exceed the bound of {MAX_PARTICLES}; give count or box_m")
+
+
+@dataclass(frozen=True)
+class RainSpawn:
+    """What `Rain.spawn` chose for one scene."""
+
+    box: ChosenBox
+    count: int
+    """Drops in the box."""
+    how: str
+    """How box and count were chosen."""
 
 
 # --- particle rendering (a pure function of the population, t, camera and scene depth) --------
@@ -593,52 +632,51 @@ class Rain(WeatherConfig):
             raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
         check_positive("rain.merge_cell_px", self.merge_cell_px)
         if _check_count("rain.count", self.count) is None:
-            n = self.drops_in(DEFAULT_BOX_M if self.box_m is None else self.box_m)
+            # a given box's drops now; the default box's, or one chosen for the scene, at prepare (`spawn`)
+            n = self.drops_in(self.box_m) if self.box_m is not None else 0
             if n > MAX_PARTICLES:
                 raise ConfigError(f"rain.rate_mm_h: {self.rate_mm_h} mm/h means {int(n)} drops in box_m, over the "
                                   f"bound of {MAX_PARTICLES}; give count, raise min_drop_mm or shrink box_m")
         elif self.count > 0 and rate == 0:
             raise ConfigError("rain.count: drops need a rain rate; rate_mm_h is 0")
 
+    @property
+    def density_per_m3(self) -> float:
+        """Marshall-Palmer drops >= min_drop_mm a cubic metre at rate_mm_h."""
+        return marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=DROP_D_MAX_MM)
+
     def drops_in(self, box) -> int:
         """Marshall-Palmer drops >= min_drop_mm at rate_mm_h in a box (x, y, up) metres."""
-        return int(round(marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * np.prod(box)))
+        return int(round(self.density_per_m3 * float(np.prod(box))))
 
-    @property
-    def n_drops(self) -> int:
-        """Drops on a scene of known scale: `count`, or the rate's in box_m (the default box)."""
+    def drops_for(self, scene) -> int:
+        """The drops `prepare` draws on `scene` (None: a scene of known scale): `spawn(scene).count`."""
+        return self.spawn(scene).count
+
+    def spawn(self, scene) -> "RainSpawn":
+        """The spawn box (`spawn_box`) for `scene` and the drops in it: `count`; else the rate's in
+        the box, or 1 / k the rate's density where the box was chosen k times the default's for a
+        scene of assumed scale. A count from the rate over `MAX_PARTICLES` is a ConfigError."""
+        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
         if self.count is not None:
-            return int(self.count)
-        return self.n_drops_from_rate
-
-    @property
-    def n_drops_from_rate(self) -> int:
-        """Marshall-Palmer drops >= min_drop_mm in box_m (the default box when None) at rate_mm_h."""
-        return self.drops_in(DEFAULT_BOX_M if self.box_m is None else self.box_m)
-
-    def spawn(self, scene) -> tuple[tuple[float, float, float], float, int, str]:
-        """(box, ahead, drops, how) for `scene`: the spawn box (`spawn_box`) and the drops in it
-        (`count`; else the rate's in the box, or in the default box where the box was chosen for
-        a scene of assumed scale)."""
-        box, ahead, k, how = spawn_box(self.box_m, self.box_ahead_m, scene)
-        if self.count is not None:
-            return box, ahead, int(self.count), how
-        if k == 1.0:
-            return box, ahead, self.drops_in(box), how
+            return RainSpawn(box, int(self.count), box.how)
+        if box.k == 1.0:
+            n = check_chosen_count("rain.rate_mm_h", self.drops_in(box.size_m), box, scene)
+            return RainSpawn(box, n, box.how)
         # A frame's streak cover is density x streak length x width x the depth of air in view;
         # the streaks keep their metres, the air in view is k times the street's: 1 / k the density.
-        rate = marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0)
-        n = int(round(rate * float(np.prod(box)) / k))
-        return box, ahead, n, (f"{how}; {n} drops, {1 / k:.3g} x the rate's density ({self.rate_mm_h:g} mm/h): the "
-                               f"streaks cover as much of the frame as the rate's do over a street's depth of air")
+        n = check_chosen_count("rain.rate_mm_h", int(round(self.density_per_m3 * float(np.prod(box.size_m)) / box.k)), box, scene)
+        return RainSpawn(box, n, (f"{box.how}; {n} drops, {1 / box.k:.3g} x the rate's density ({self.rate_mm_h:g} "
+                                  f"mm/h): the streaks cover as much of the frame as the rate's do over a street's "
+                                  f"depth of air (splashes and ripples keep the rate's flux)"))
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
-        box, ahead, count, how = self.spawn(scene)
+        spawned = self.spawn(scene)
         if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
-            print(f"geoweather: rain: {how}", file=sys.stderr, flush=True)
-        pop = rain_population(seed, count, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
+            print(f"geoweather: rain: {spawned.how}", file=sys.stderr, flush=True)
+        pop = rain_population(seed, spawned.count, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)
-        return RainLayer(self, scene, pop, seed=seed, cameras=cameras, box=(box, ahead, how))
+        return RainLayer(self, scene, pop, seed=seed, cameras=cameras, spawned=spawned)
 
 
 # --- layers ------------------------------------------------------------------------------------
@@ -693,23 +731,25 @@ class FallingLayer(WeatherLayer):
 class RainLayer(FallingLayer):
     """Rain: streaks, plus wet, glossy upward-facing surfaces and puddles."""
 
-    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=(), box=None):
-        """box: (size, ahead, how) as `spawn_box` chose them; None: chosen here."""
+    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=(),
+                 spawned: RainSpawn | None = None):
+        """spawned: the box and count `Rain.spawn` chose; None: chosen here."""
         look = ParticleLook(config.color, config.opacity, config.exposure_s)
-        if box is None:
-            size, ahead, _, how = spawn_box(config.box_m, config.box_ahead_m, scene)
-        else:
-            size, ahead, how = box
-        super().__init__(config.name, scene, pop, look, size, ahead, cameras=cameras, box_from=how)
+        spawned = config.spawn(scene) if spawned is None else spawned
+        super().__init__(config.name, scene, pop, look, spawned.box.size_m, spawned.box.ahead_m, cameras=cameras,
+                         box_from=spawned.how)
         self.config = config
         self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, self.map_bounds, up=self.up, fill=config.puddles)
                            if scene.n_faces and config.puddles > 0 else None)
         raining = len(pop) > 0
         self.medium = (RainMedium(rain_extinction_per_m(config.rate_mm_h), environment_mean(scene.sky, self.up))
                        if config.medium and raining else None)
-        # splashes: sites alive at once = impact rate over the box's footprint x a splash's life
-        flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM)) if raining else 0.0
-        if raining:  # a given count, or one chosen for the scene's scale, scales the rain's density
+        # splashes: sites alive at once = impact rate over the box's footprint x a splash's life.
+        # A surface event's cover per m^2 (flux x its area x its life) has no depth of air in it:
+        # the 1 / k density chosen for an assumed scale does not apply, only a given count does.
+        # Drizzle with no drop in the box still splashes at the rate's flux.
+        flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM))
+        if config.count is not None:
             flux *= len(pop) / max(config.drops_in(self.box_m), 1)
         self.splash_sites = (int(min(round(flux * self.box_m[0] * self.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
@@ -739,14 +779,16 @@ class RainLayer(FallingLayer):
         return d
 
     def particles(self, ctx, buf) -> ParticleSplats | None:
-        if len(self.pop) == 0:
+        if len(self.pop) == 0 and not self.splash_sites:
             return None  # zero particles change nothing
         cam = ctx.camera
         color = drop_radiance(ctx.tracer, cam) if self.config.look == "environment" else None
         box = self.box_for(cam)
-        drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
-                                   camera_velocity=ctx.camera_velocity, color=color)
-        drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
+        drops = _concat_splats([])  # drizzle: splashes at the rate's flux with no drop in the box
+        if len(self.pop):
+            drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
+                                       camera_velocity=ctx.camera_velocity, color=color)
+            drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
         if self.splash_sites:
             splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
                                    look=self.look, camera_velocity=ctx.camera_velocity,

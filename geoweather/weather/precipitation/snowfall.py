@@ -14,7 +14,12 @@ from typing import ClassVar
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.particles import snow_population
 from ..base import WeatherConfig, register
-from .rain import SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count, spawn_box
+from .rain import (DEFAULT_BOX_M, SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count,
+                   check_chosen_count, spawn_box)
+
+
+DEFAULT_FLAKES = 16_000
+"""Flakes in `DEFAULT_BOX_M` of a snowfall that gives no count (WeatherCity's)."""
 
 
 @register
@@ -24,8 +29,11 @@ class Snowfall(WeatherConfig):
 
     name: ClassVar[str] = "snowfall"
 
-    count: int = 16_000
-    """Flakes in the spawn box (WeatherCity's 16,000)."""
+    count: int | None = None
+    """Flakes in the spawn box. None: `DEFAULT_FLAKES` (WeatherCity's 16,000) in the default box,
+    k^2 of them in a box chosen k times the default's for a scene of assumed scale (rain's rule,
+    `Rain.spawn`: a frame's cover is density x flake size x depth of air, the flakes keep their
+    metres, so 1 / k the density in k^3 the volume). A given count stays as given."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Wind velocity, m/s, world axes."""
     turbulence: float = 0.3
@@ -44,8 +52,7 @@ class Snowfall(WeatherConfig):
     box_m: tuple[float, float, float] | None = None
     """Size of the spawn box that follows the camera, metres (x, y, up). None: the scene chooses,
     in `prepare` (`rain.spawn_box`): `DEFAULT_BOX_M`, or the street's box sized to the view
-    distance of a scene whose scale is assumed (the flakes' count stays: WeatherCity fixes the
-    flakes in the box, so the frame holds as many, as close to the scene)."""
+    distance of a scene whose scale is assumed (the default count then scaled as `count` says)."""
     box_ahead_m: float | None = None
     """How far the box's centre sits in front of the camera, metres. None: as box_m."""
 
@@ -64,11 +71,25 @@ class Snowfall(WeatherConfig):
         if self.box_ahead_m is not None:
             check_positive("snowfall.box_ahead_m", self.box_ahead_m, allow_zero=True)
 
+    def flakes_for(self, scene) -> tuple[int, str]:
+        """(count, how the box and it were chosen) on `scene` (None: a scene of known scale)."""
+        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
+        if self.count is not None:
+            return int(self.count), box.how
+        if box.k == 1.0:
+            return DEFAULT_FLAKES, box.how
+        n = check_chosen_count("snowfall.count", int(round(DEFAULT_FLAKES * box.k * box.k)), box, scene)
+        return n, (f"{box.how}; {n} flakes, {1 / box.k:.3g} x the default's density ({DEFAULT_FLAKES} in "
+                   f"{' x '.join(f'{b:g}' for b in DEFAULT_BOX_M)} m): the flakes cover as much of the frame as "
+                   f"the default's do over a street's depth of air")
+
     def prepare(self, scene, cameras, *, seed: int = 0) -> "FallingLayer":
-        pop = snow_population(seed, self.count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
+        count, how = self.flakes_for(scene)
+        pop = snow_population(seed, count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
-        box, ahead, _, how = spawn_box(self.box_m, self.box_ahead_m, scene)
+        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
         if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
             print(f"geoweather: snowfall: {how}", file=sys.stderr, flush=True)
-        return FallingLayer(self.name, scene, pop, look, box, ahead, lit=self.look == "lit", cameras=cameras, box_from=how)
+        return FallingLayer(self.name, scene, pop, look, box.size_m, box.ahead_m, lit=self.look == "lit",
+                            cameras=cameras, box_from=how)

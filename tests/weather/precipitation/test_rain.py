@@ -192,8 +192,10 @@ def test_huge_counts_are_refused_with_a_clear_message():
     with pytest.raises(ConfigError, match="exceed the bound"):
         Snowfall(count=MAX_PARTICLES + 1)
     with pytest.raises(ConfigError, match="rate_mm_h"):
-        Rain(rate_mm_h=500.0)  # Marshall-Palmer: ~1.8 million drops >= 1.5 mm in the box
-    assert Rain(rate_mm_h=500.0, count=40_000).n_drops == 40_000
+        Rain(rate_mm_h=500.0, box_m=(14.0, 14.0, 7.0))  # a given box: at once (~1.8 million drops >= 1.5 mm)
+    with pytest.raises(ConfigError, match="rain.rate_mm_h"):
+        Rain(rate_mm_h=500.0).drops_for(None)  # the default box: on the count prepare chooses
+    assert Rain(rate_mm_h=500.0, count=40_000).drops_for(None) == 40_000
 
 
 def test_other_bad_values_are_config_errors():
@@ -209,9 +211,9 @@ def test_count_from_the_rate_follows_marshall_palmer():
     for rate in (2.0, 10.0):
         r = Rain(rate_mm_h=rate)
         expect = marshall_palmer_density(rate, d_min_mm=1.5, d_max_mm=6.0) * 14 * 14 * 7
-        assert r.n_drops == round(expect)
-    assert Rain(rate_mm_h=10.0).n_drops > Rain(rate_mm_h=2.0).n_drops
-    assert Rain(rate_mm_h=0.0).n_drops == 0
+        assert r.drops_for(None) == round(expect)
+    assert Rain(rate_mm_h=10.0).drops_for(None) > Rain(rate_mm_h=2.0).drops_for(None)
+    assert Rain(rate_mm_h=0.0).drops_for(None) == 0
 
 
 def test_configs_come_from_toml_and_cli_mappings():
