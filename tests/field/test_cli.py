@@ -195,3 +195,32 @@ def test_depth_only_render_equals_the_full_render(box_run):
     assert np.array_equal(np.isinf(full), np.isinf(fast))
     ok = np.isfinite(full)
     np.testing.assert_allclose(fast[ok], full[ok], rtol=1e-5, atol=1e-6)
+
+
+def test_extraction_without_semantic_labels_drops_no_face_as_sky(box_run, monkeypatch):
+    """A head that calls the faces of one end of the box run sky: with semantics=True they go
+    (faces_no_sky), with semantics=False none is dropped, the head is never asked, and every face
+    is UNLABELLED_FACE, as stats['labels'] says."""
+    import geoweather.field.extract as ex
+    from geoweather.cameras import Camera
+    from geoweather.field.train import load_run
+
+    calls = []
+
+    def sky_at_one_end(field, vertices, faces, *, inset_m):
+        calls.append(len(faces))
+        x = vertices[faces].mean(1)[:, 0]
+        return np.where(x > np.quantile(x, 0.7), ex.SKY, ex.LABELS["road"]).astype(np.uint8)
+
+    monkeypatch.setattr(ex, "label_faces", sky_at_one_end)
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    cfg = ex.ExtractConfig(max_resolution=48, views=6)
+    with_sky, s_with = ex.extract_mesh(bundle, cfg, cameras=cams, semantics=True)
+    assert calls and s_with["faces_no_sky"] < 0.9 * s_with["faces_clean"]
+    calls.clear()
+    plain, s_plain = ex.extract_mesh(bundle, cfg, cameras=cams, semantics=False)
+    assert calls == [] and "faces_no_sky" not in s_plain
+    assert s_plain["faces_clean"] == s_with["faces_clean"]  # the same surface and cleaning before the sky
+    assert len(plain.faces) > len(with_sky.faces)
+    assert set(plain.face_labels.tolist()) == {ex.UNLABELLED_FACE} and "unlabelled" in s_plain["labels"]
