@@ -646,10 +646,13 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     the surface before cleaning (`metres_per_unit_of`), as the scene frame will be.
     semantics: whether the field's semantic head was trained on labels (`train.run_has_semantics`).
     Without them its argmax is noise: no face is dropped as sky (`drop_sky_faces`) and every face
-    is `UNLABELLED_FACE`. On the quiet 15-minute fox (no labels) the untrained head called 3.2 %
-    of the faces sky, scattered over the fur and the wall, and dropping them raised the share of
-    4 training views' field-opaque pixels the mesh misses from 3.4 % to 4.8 % (the speckles of sky
-    through the chest).
+    is `UNLABELLED_FACE`. On the quiet 15-minute fox (no labels) the untrained head called 3.2-3.4 %
+    of the faces sky, scattered over the fur and the wall. Bench row field-mesh (4 training views
+    at 135x240, the mesh of runs/fox15q_new: 16 fused views at 96x171), the same mesh with and
+    without those faces: the share of field-opaque pixels the mesh misses 5.65 % kept vs 6.95 %
+    dropped, the share > 5 voxels off 25.58 % vs 26.72 % (the speckles of sky through the chest).
+    The holes in the fur are not closed by this: most of that 26 % is surface in front of or
+    behind the field's depth, not missing (the fur-holes target is not met).
     """
     import time
 
