@@ -66,6 +66,9 @@ class ExtractConfig:
     field-opaque pixels of 4 training views the mesh misses): 1.2 % before cleaning, 3.9 % after
     removing parts under 0.5 square units, 8.9 % under 0.81 (0.5 m^2 converted), 2.4 % under this
     cap (0.04). 1: no cap (no part is more than the whole)."""
+    max_floater_share: float = 0.5
+    """Cleaning removes at most this share of the mesh's area in all, smallest parts first, the
+    rest kept with a warning (`MAX_FLOATER_SHARE`, `remove_floaters`). 1: no bound."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -121,6 +124,8 @@ class ExtractConfig:
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
         if not 0 <= self.min_component_share <= 1:
             raise ConfigError(f"extract.min_component_share: must be in [0, 1], got {self.min_component_share}")
+        if not 0 <= self.max_floater_share <= 1:
+            raise ConfigError(f"extract.max_floater_share: must be in [0, 1], got {self.max_floater_share}")
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
         if self.views is not None and int(self.views) < 1:
@@ -205,8 +210,8 @@ def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np
     return verts.astype(np.float32), faces
 
 
-MAX_FLOATER_SHARE = 0.5
-"""`remove_floaters` never removes more than this share of a mesh's area: the smallest parts go
+MAX_FLOATER_SHARE = ExtractConfig.max_floater_share
+"""`remove_floaters` (and `extract_mesh`, `ExtractConfig.max_floater_share`) never removes more than this share of a mesh's area: the smallest parts go
 first, and past it the rest are kept (1,000 equal fragments, each under the threshold, were all
 removed, and the extraction stopped with "no surface": a badly trained field, fur or foliage
 breaks into exactly that)."""
@@ -667,25 +672,37 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     stats["metres_per_unit"] = {"value": metres_per_unit, "how": how, "assumed": assumed}
     from ..geometry.sampling import face_areas
 
-    min_area, rule = floater_area(config, float(face_areas(v, f).sum()), metres_per_unit, assumed=assumed)
+    area0 = float(face_areas(v, f).sum())
+    min_area, rule = floater_area(config, area0, metres_per_unit, assumed=assumed)
     stats["min_component_area"] = min_area  # the field's square units
     stats["min_component_rule"] = rule
-    clean = remove_floaters(v, f, min_area=min_area)
+
+    def warn_if_stopped(clean: Cleaned, area: float, removed: float, when: str) -> None:
+        if clean.kept_small_share > 0:
+            stats.setdefault("warnings", []).append(
+                f"extraction: cleaning{when} stopped after removing {removed:.1%} of the mesh's area (at most "
+                f"{config.max_floater_share:.0%}, max_floater_share) and kept {clean.kept_small_share * area / area0:.1%} "
+                f"of it in parts under {min_area:.3g} square units ({rule}): the field may be badly trained, or the "
+                f"threshold wrong for the scene")
+
+    clean = remove_floaters(v, f, min_area=min_area, max_share=config.max_floater_share)
     v, f = clean.vertices, clean.faces
     stats["faces_clean"] = len(f)
     stats["floater_share_removed"] = round(clean.removed_share, 4)
-    if clean.kept_small_share > 0:
-        stats.setdefault("warnings", []).append(
-            f"extraction: cleaning stopped at {MAX_FLOATER_SHARE:.0%} of the mesh's area and kept "
-            f"{clean.kept_small_share:.0%} of it in parts under {min_area:.3g} square units ({rule}): the field may "
-            f"be badly trained, or the threshold wrong for the scene")
+    warn_if_stopped(clean, area0, clean.removed_share, "")
     inset = 0.5 * stats["voxel_m"]
     if config.drop_sky_faces and semantics and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        clean = remove_floaters(v, f, min_area=min_area)
-        v, f = clean.vertices, clean.faces
+        # parts cut off by the sky: cleaned again, within what is left of the bound on the whole
+        area = float(face_areas(v, f).sum())
+        left = max(config.max_floater_share * area0 - clean.removed_share * area0, 0.0)
+        again = remove_floaters(v, f, min_area=min_area, max_share=min(left / max(area, 1e-300), 1.0))
+        v, f = again.vertices, again.faces
         stats["faces_no_sky"] = len(f)
+        removed = again.removed_share * area / max(area0, 1e-300)  # a share of the mesh before cleaning
+        stats["floater_share_removed_after_sky"] = round(removed, 4)
+        warn_if_stopped(again, area, clean.removed_share + removed, " after the sky faces")
     t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)

@@ -224,3 +224,26 @@ def test_extraction_without_semantic_labels_drops_no_face_as_sky(box_run, monkey
     assert s_plain["faces_clean"] == s_with["faces_clean"]  # the same surface and cleaning before the sky
     assert len(plain.faces) > len(with_sky.faces)
     assert set(plain.face_labels.tolist()) == {ex.UNLABELLED_FACE} and "unlabelled" in s_plain["labels"]
+
+
+def test_cleaning_after_the_sky_faces_keeps_the_bound_on_the_whole_area(box_run, monkeypatch):
+    """At 1 mm a unit every part is a floater; the sky cut off one end of the box run: the second
+    cleaning pass removes only what is left of max_floater_share of the mesh before cleaning, says
+    so in its stat, and warns when it stops there."""
+    import geoweather.field.extract as ex
+    from geoweather.cameras import Camera
+    from geoweather.field.train import load_run
+
+    def sky_at_one_end(field, vertices, faces, *, inset_m):
+        x = vertices[faces].mean(1)[:, 0]
+        return np.where(x > np.quantile(x, 0.7), ex.SKY, ex.LABELS["road"]).astype(np.uint8)
+
+    monkeypatch.setattr(ex, "label_faces", sky_at_one_end)
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    for share in (0.5, 0.2):
+        cfg = ex.ExtractConfig(max_resolution=48, views=6, min_component_share=1.0, max_floater_share=share)
+        mesh, stats = ex.extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
+        total = stats["floater_share_removed"] + stats["floater_share_removed_after_sky"]
+        assert len(mesh.faces) > 0 and total <= share + 1e-4
+        assert any(f"at most {share:.0%}" in w for w in stats["warnings"])
