@@ -127,8 +127,6 @@ class FieldAppearance:
         return out
 
 
-
-
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
                      metres_per_unit: float | None = None, scene_frame: bool = True) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
