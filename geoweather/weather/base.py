@@ -118,6 +118,20 @@ WEATHERS: dict[str, type] = {}
 """name -> config class, filled by `register`; the CLI and TOML loader read it."""
 
 
+NO_SURFACE_TO_SIZE = "the scene's metres are assumed but its cameras see no surface to size it to"
+"""Why a default in metres stays on a scene of assumed scale (`assumed_view_distance`: None)."""
+
+
+def assumed_view_distance(scene) -> tuple[bool, float | None]:
+    """The gate of every default in metres chosen for a scene: (whether the scene's scale is
+    assumed, `Scene.view_distance_m` where it is and the cameras see a surface, else None). A
+    scene of known scale (or None, or a view without these attributes) keeps the metric defaults."""
+    if scene is None or not getattr(scene, "scale_is_assumed", False):
+        return False, None
+    dist = getattr(scene, "view_distance_m", None)
+    return True, (float(dist) if dist is not None and dist > 0 else None)
+
+
 def register(cls: type) -> type:
     """Add a weather config to the registry; its fields get the one typed check of
     `config.typed` (bool is no number, NaN no value, lists of the declared length)."""

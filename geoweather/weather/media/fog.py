@@ -32,7 +32,7 @@ from ...physics.media import (
 )
 from ...cameras import Camera
 from ...contracts import SceneView
-from ..base import Medium, WeatherConfig, WeatherLayer, register
+from ..base import NO_SURFACE_TO_SIZE, Medium, WeatherConfig, WeatherLayer, assumed_view_distance, register
 
 SMOG_COLOR = (0.58, 0.52, 0.42)
 """ClimateNeRF's smog: a brownish-grey haze, denser than fog (its supp. §1.4 colours the medium)."""
@@ -117,12 +117,11 @@ class Fog(WeatherConfig):
         nor density: `metric_visibility_m` on a scene of known scale (or one whose cameras see no
         surface), else `VISIBILITY_VIEW_DISTANCES` x its view distance (in Smog's ratio to Fog)."""
         metric = float(self.metric_visibility_m)
-        if not getattr(scene, "scale_is_assumed", False):
+        assumed, dist = assumed_view_distance(scene)
+        if not assumed:
             return metric, f"{metric:g} m, the default on a scene of known scale"
-        dist = getattr(scene, "view_distance_m", None)
-        if dist is None or not dist > 0:
-            return metric, (f"{metric:g} m, the default: the scene's metres are assumed but its cameras see no surface to "
-                            f"size the fog to (give visibility_m to choose)")
+        if dist is None:
+            return metric, f"{metric:g} m, the default: {NO_SURFACE_TO_SIZE} (give visibility_m to choose)"
         k = VISIBILITY_VIEW_DISTANCES * metric / DEFAULT_VISIBILITY_M
         return k * float(dist), (f"{k * float(dist):.3g} m, {k:g} x the {dist:.3g} m its cameras see it from (the scene's "
                                  f"metres are assumed, so the {metric:g} m default means nothing there; give visibility_m to choose)")
@@ -131,7 +130,7 @@ class Fog(WeatherConfig):
         if self.visibility_m is not None or self.density_per_m is not None:
             return FogLayer(self)
         v, note = self.default_visibility(scene)
-        if getattr(scene, "scale_is_assumed", False):
+        if assumed_view_distance(scene)[0]:
             print(f"geoweather: {self.name}: visibility {note}", file=sys.stderr, flush=True)
         return FogLayer(self, visibility_m=v, visibility_from=note)
 

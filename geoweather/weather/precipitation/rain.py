@@ -83,7 +83,7 @@ from ...physics.particles import (
 )
 from ...physics.splashes import GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, ripple_filter, ripple_slopes, ripples_for_rate, splash_events
 from ...conventions import PARTICLE_NEAR_M
-from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from ..base import NO_SURFACE_TO_SIZE, Medium, ParticleSplats, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, FallMapArrays, ParticleState, ViewTest, visibility_kernel
 from .merge import merge_far
 from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, plane_basis
@@ -133,10 +133,8 @@ def spawn_box(scene, *, box_m=None, box_ahead_m=None) -> ChosenBox:
     leaves None is `DEFAULT_BOX_M` / `DEFAULT_BOX_AHEAD_M` on a scene of known scale (or one whose
     cameras see no surface; scene None: those too), else the street's box sized to the scene's
     view distance (`BOX_VIEW_DISTANCES`)."""
-    dist = None
-    if scene is not None and getattr(scene, "scale_is_assumed", False):
-        dist = getattr(scene, "view_distance_m", None)
-    if dist is not None and dist > 0 and (box_m is None or box_ahead_m is None):
+    assumed, dist = assumed_view_distance(scene)
+    if dist is not None and (box_m is None or box_ahead_m is None):
         k = float(dist) * BOX_VIEW_DISTANCES[0] / DEFAULT_BOX_M[0]
         box = tuple(float(dist) * b for b in BOX_VIEW_DISTANCES) if box_m is None else tuple(box_m)
         ahead = AHEAD_VIEW_DISTANCES * float(dist) if box_ahead_m is None else float(box_ahead_m)
@@ -149,7 +147,8 @@ def spawn_box(scene, *, box_m=None, box_ahead_m=None) -> ChosenBox:
         return ChosenBox(box, ahead, k if box_m is None else 1.0, how)
     box = DEFAULT_BOX_M if box_m is None else tuple(box_m)
     ahead = DEFAULT_BOX_AHEAD_M if box_ahead_m is None else float(box_ahead_m)
-    return ChosenBox(box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead")
+    why = f": the default, {NO_SURFACE_TO_SIZE}" if assumed and (box_m is None or box_ahead_m is None) else ""
+    return ChosenBox(box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead{why}")
 
 
 def check_chosen_count(where: str, n: int, box: ChosenBox, scene) -> int:
@@ -157,7 +156,7 @@ def check_chosen_count(where: str, n: int, box: ChosenBox, scene) -> int:
     a one-line ConfigError naming `where`, the view distance, the box and the count."""
     if n <= MAX_PARTICLES:
         return int(n)
-    dist = getattr(scene, "view_distance_m", None) if getattr(scene, "scale_is_assumed", False) else None
+    dist = assumed_view_distance(scene)[1]
     seen = f"a view distance of {dist:.3g} m, " if dist is not None else ""
     raise ConfigError(f"{where}: {n} particles in the {' x '.join(f'{b:.3g}' for b in box.size_m)} m box "
                       f"({seen}{box.how.split(':')[0]}) exceed the bound of {MAX_PARTICLES}; give count or box_m")
@@ -672,7 +671,7 @@ class Rain(WeatherConfig):
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
         spawned = self.spawn(scene)
-        if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
+        if assumed_view_distance(scene)[0] and (self.box_m is None or self.box_ahead_m is None):
             print(f"geoweather: rain: {spawned.how}", file=sys.stderr, flush=True)
         pop = rain_population(seed, spawned.count, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.particles import snow_population
-from ..base import WeatherConfig, register
+from ..base import WeatherConfig, assumed_view_distance, register
 from .rain import (DEFAULT_BOX_M, SNOW_LOOK, SNOW_LOOKS, FallingLayer, ParticleLook, _check_box, _check_count,
                    check_chosen_count, spawn_box)
 
@@ -89,7 +89,7 @@ class Snowfall(WeatherConfig):
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
         box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
-        if getattr(scene, "scale_is_assumed", False) and (self.box_m is None or self.box_ahead_m is None):
+        if assumed_view_distance(scene)[0] and (self.box_m is None or self.box_ahead_m is None):
             print(f"geoweather: snowfall: {how}", file=sys.stderr, flush=True)
         return FallingLayer(self.name, scene, pop, look, box.size_m, box.ahead_m, lit=self.look == "lit",
                             cameras=cameras, box_from=how)

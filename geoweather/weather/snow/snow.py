@@ -41,7 +41,7 @@ from ...physics.snow_shading import greyscale, snow_radiance, snow_albedo
 from ...rays import Hits, spawn_ray
 from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
-from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
+from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from .snow_cover import SnowCover, build_cover, exposure_normals, fall_direction, sky_tint
 
 SNOW = LABELS["snow"]
@@ -191,12 +191,11 @@ class Snow(WeatherConfig):
         the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
         the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it, and a ball chosen
         there is never under depth / 0.8."""
-        assumed = bool(getattr(scene, "scale_is_assumed", False))
-        dist = getattr(scene, "view_distance_m", None) if assumed else None
+        assumed, dist = assumed_view_distance(scene)
         given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
         if given_d and given_r:
             return SnowSizes(float(self.depth_m), float(self.metaball_size_m), "as given")
-        if dist is not None and dist > 0:
+        if dist is not None:
             r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
             if not given_r:
@@ -211,8 +210,7 @@ class Snow(WeatherConfig):
                                   f"({MAX_DEPTH_PER_RADIUS * r:g} m with metaball_size_m {r:g} m"
                                   f"{' given' if given_r else ', the default'}); "
                                   f"{'lower depth_m' if given_r else 'raise metaball_size_m'}")
-            why = ("the defaults on a scene of known scale" if not assumed else
-                   "the defaults: the scene's metres are assumed but its cameras see no surface to size the snow to")
+            why = "the defaults on a scene of known scale" if not assumed else f"the defaults: {NO_SURFACE_TO_SIZE}"
         if given_d or given_r:
             why = f"{'depth_m' if given_d else 'metaball_size_m'} as given, the other from {why}"
         return SnowSizes(d, r, f"depth {d:.3g} m, metaballs {r:.3g} m: {why}; "
@@ -305,7 +303,7 @@ class SnowLayer(WeatherLayer):
             self.config = replace(config, metaball_size_m=size)
             self.note = "depth_m = 0: no snow"
             return
-        if getattr(scene, "scale_is_assumed", False) and (config.depth_m is None or config.metaball_size_m is None):
+        if assumed_view_distance(scene)[0] and (config.depth_m is None or config.metaball_size_m is None):
             print(f"geoweather: snow: {self.sizes}", file=sys.stderr, flush=True)
         config = self.config = replace(config, depth_m=depth, metaball_size_m=size)
         if scene.n_faces == 0:
