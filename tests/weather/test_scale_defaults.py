@@ -84,7 +84,8 @@ def test_snow_layer_describes_the_sizes_it_built_with():
     layer = Snow(style_strength=0.0).prepare(scene, scene.overview_cameras(2, width=32, height=24))
     d = layer.describe()
     assert d["metaball_size_m"] == pytest.approx(METABALL_VIEW_DISTANCES * scene.view_distance_m, rel=1e-6)
-    assert "assumed" in d["sizes"] and layer.config.depth_m == pytest.approx(d["depth_m"])
+    assert "assumed" in d["sizes"]
+    assert d["depth_m"] == pytest.approx(d["metaball_size_m"] * DEFAULT_DEPTH_M / DEFAULT_METABALL_M, rel=1e-6)
 
 
 def test_snow_of_no_depth_on_an_assumed_scale_is_still_no_snow():
@@ -131,8 +132,8 @@ def test_rain_and_snowfall_layers_use_the_chosen_box():
         layer = cfg.prepare(scene, cams)
         assert layer.box_m == pytest.approx(tuple(scene.view_distance_m * b for b in BOX_VIEW_DISTANCES), rel=1e-6)
         assert "assumed" in layer.describe()["box_from"]
-        box = layer.box_for(cams[0])
-        assert max(box.size) < 2.0
+        box = layer.box_for(cams[0])  # the box the frames use follows the chosen size
+        assert tuple(box.size) == pytest.approx(layer.box_m)
 
 
 def frame_cover(layer, camera, *, times=np.linspace(0.1, 4.0, 40), half_angle_deg=30.0, exposure_s=1 / 60) -> float:
