@@ -170,8 +170,8 @@ def test_mesh_resolution_follows_an_explicit_field_grid():
 
 
 def test_scale_of_an_extracted_mesh_without_metric_depth_is_estimated_and_said():
-    """extract_mesh(metres_per_unit=None) asks metres_per_unit_of: cameras 2 units from a wall
-    with no floor below them are taken to be ASSUMED_OBJECT_DISTANCE_M from it (assumed, said)."""
+    """metres_per_unit_of (what extract_mesh(metres_per_unit=None) asks, test_cli's
+    test_floaters_on_an_assumed_scale...): cameras 2 units from a wall with no floor below them are taken to be ASSUMED_OBJECT_DISTANCE_M from it (assumed, said)."""
     from geoweather.cameras import Camera
     from geoweather.field.extract import metres_per_unit_of
     from geoweather.geometry.scene_frame import ASSUMED_OBJECT_DISTANCE_M
@@ -193,5 +193,7 @@ def test_scale_without_cameras_or_surface_is_one_assumed():
     from geoweather.field.extract import metres_per_unit_of
 
     v = np.zeros((3, 3), np.float32)
-    assert metres_per_unit_of(v, np.array([[0, 1, 2]]), None) == (1.0, metres_per_unit_of(v, np.zeros((0, 3), np.int64), [])[1], True)
-    assert "assumed" in metres_per_unit_of(v, np.zeros((0, 3), np.int64), [])[1]
+    for faces, cams in ((np.array([[0, 1, 2]]), None), (np.zeros((0, 3), np.int64), [])):
+        scale, how, assumed = metres_per_unit_of(v, faces, cams)
+        assert (scale, assumed) == (1.0, True)
+        assert how.startswith("assumed: 1 unit = 1 m") and "no surface or no cameras" in how

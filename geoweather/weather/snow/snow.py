@@ -86,7 +86,9 @@ class Snow(WeatherConfig):
     name: ClassVar[str] = "snow"
 
     depth_m: float | None = None
-    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m. None:
+    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m: checked
+    at construction when both are given, else at prepare (`scene_sizes`: whether a missing one is
+    a metric default or chosen for an assumed scale depends on the scene). None:
     the scene chooses, in `prepare` (`scene_sizes`): 0.15 m (`DEFAULT_DEPTH_M`), or on a scene
     whose scale is assumed 0.3 of the metaball size chosen for it."""
     max_slope_deg: float = 50.0
