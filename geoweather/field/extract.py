@@ -28,6 +28,10 @@ from ..conventions import LABELS
 from .pipeline import FieldBundle
 
 SKY = LABELS["sky"]
+UNLABELLED_FACE = LABELS["building"]
+"""The label of every face of a run trained without semantic labels: a structure the weather
+treats as any surface (not ground, water, snow or sky: the ground is then found by its geometry,
+`geometry.planes.ground_faces`' "lowest_horizontal")."""
 MAX_RESOLUTION = 2048
 """Voxels along the box's longest side at most: a cubic box at 2048 is 8.6e9 voxels (the TSDF keeps
 8 bytes of each, 69 GB), beyond any machine this runs on; a flat box such as the street's fits."""
@@ -62,6 +66,9 @@ class ExtractConfig:
     field-opaque pixels of 4 training views the mesh misses): 1.2 % before cleaning, 3.9 % after
     removing parts under 0.5 square units, 8.9 % under 0.81 (0.5 m^2 converted), 2.4 % under this
     cap (0.04). 1: no cap (no part is more than the whole)."""
+    max_floater_share: float = 0.5
+    """Cleaning removes at most this share of the mesh's area in all, smallest parts first, the
+    rest kept with a warning (`MAX_FLOATER_SHARE`, `remove_floaters`). 1: no bound."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -117,6 +124,8 @@ class ExtractConfig:
         check_positive("extract.min_component_area_m2", self.min_component_area_m2, allow_zero=True)
         if not 0 <= self.min_component_share <= 1:
             raise ConfigError(f"extract.min_component_share: must be in [0, 1], got {self.min_component_share}")
+        if not 0 <= self.max_floater_share <= 1:
+            raise ConfigError(f"extract.max_floater_share: must be in [0, 1], got {self.max_floater_share}")
         if int(self.max_faces) < 4:
             raise ConfigError(f"extract.max_faces (--max-faces): must be >= 4, got {self.max_faces}")
         if self.views is not None and int(self.views) < 1:
@@ -201,24 +210,49 @@ def marching_cubes_mesh(grid: DensityGrid, level: float) -> tuple[np.ndarray, np
     return verts.astype(np.float32), faces
 
 
-def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float) -> tuple[np.ndarray, np.ndarray]:
+MAX_FLOATER_SHARE = ExtractConfig.max_floater_share
+"""`remove_floaters` (and `extract_mesh`, `ExtractConfig.max_floater_share`) never removes more than this share of a mesh's area: the smallest parts go
+first, and past it the rest are kept (1,000 equal fragments, each under the threshold, were all
+removed, and the extraction stopped with "no surface": a badly trained field, fur or foliage
+breaks into exactly that)."""
+AREA_RTOL = 1e-9
+"""Relative slack of area comparisons: a running sum and a total add the same areas in another
+order (half of 1,000 equal parts is exactly half the mesh, give or take rounding)."""
+
+
+@dataclass(frozen=True)
+class Cleaned:
+    """What `remove_floaters` kept, and the shares of the area it removed and kept although they
+    were under the threshold (`max_share` reached)."""
+
+    vertices: np.ndarray  # (V, 3)
+    faces: np.ndarray  # (F, 3) int64
+    removed_share: float
+    kept_small_share: float
+
+
+def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
+                    max_share: float = MAX_FLOATER_SHARE) -> Cleaned:
     """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
-    mesh's own square units)."""
+    mesh's own square units), removing the smaller ones smallest first up to `max_share` of the
+    whole area at most."""
     import trimesh
 
+    from ..geometry.sampling import face_areas
+
     if len(faces) == 0:
-        return vertices, faces
+        return Cleaned(vertices, faces, 0.0, 0.0)
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
-    area = np.bincount(comp, weights=mesh.area_faces)
-    keep = area[comp] >= min_area
-    return _compact(vertices, faces[keep])
-
-
-def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Total area of a mesh, in its own square units."""
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
-    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    area = np.bincount(comp, weights=face_areas(vertices, faces))
+    small = np.flatnonzero(area < min_area)
+    small = small[np.argsort(area[small], kind="stable")]  # smallest first
+    fits = np.cumsum(area[small]) <= max_share * area.sum() * (1 + AREA_RTOL)
+    drop = np.zeros(len(area), bool)
+    drop[small[fits]] = True
+    v, f = _compact(vertices, faces[~drop[comp]])
+    total = max(float(area.sum()), 1e-300)
+    return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total)
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -606,7 +640,7 @@ def floater_area(config: ExtractConfig, area: float, metres_per_unit: float, *, 
 
 
 def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *, cameras=None, progress: bool = False,
-                 metres_per_unit: float | None = 1.0) -> tuple[LabelledMesh, dict]:
+                 metres_per_unit: float | None = 1.0, semantics: bool = True) -> tuple[LabelledMesh, dict]:
     """The labelled, cleaned, decimated mesh of a field, and counts and seconds of each step for
     the log (`stats['warnings']`: lines to show the user).
 
@@ -615,6 +649,15 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     sees (`visible_faces`). metres_per_unit: the field's unit in metres (the scene's scale), which
     turns `min_component_area_m2` into the field's units; None: estimated from the cameras and
     the surface before cleaning (`metres_per_unit_of`), as the scene frame will be.
+    semantics: whether the field's semantic head was trained on labels (`train.run_has_semantics`).
+    Without them its argmax is noise: no face is dropped as sky (`drop_sky_faces`) and every face
+    is `UNLABELLED_FACE`. On the quiet 15-minute fox (no labels) the untrained head called 3.2-3.4 %
+    of the faces sky, scattered over the fur and the wall. Bench row field-mesh (4 training views
+    at 135x240, the mesh of runs/fox15q_new: 16 fused views at 96x171), the same mesh with and
+    without those faces: the share of field-opaque pixels the mesh misses 5.65 % kept vs 6.95 %
+    dropped, the share > 5 voxels off 25.58 % vs 26.72 % (the speckles of sky through the chest).
+    The holes in the fur are not closed by this: most of that 26 % is surface in front of or
+    behind the field's depth, not missing (the fur-holes target is not met).
     """
     import time
 
@@ -627,22 +670,45 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is None:
         metres_per_unit, how, assumed = metres_per_unit_of(v, f, cameras)
     stats["metres_per_unit"] = {"value": metres_per_unit, "how": how, "assumed": assumed}
-    min_area, rule = floater_area(config, mesh_area(v, f), metres_per_unit, assumed=assumed)
+    from ..geometry.sampling import face_areas
+
+    area0 = float(face_areas(v, f).sum())
+    min_area, rule = floater_area(config, area0, metres_per_unit, assumed=assumed)
     stats["min_component_area"] = min_area  # the field's square units
     stats["min_component_rule"] = rule
-    v, f = remove_floaters(v, f, min_area=min_area)
+
+    def warn_if_stopped(clean: Cleaned, area: float, removed: float, when: str) -> None:
+        if clean.kept_small_share > 0:
+            stats.setdefault("warnings", []).append(
+                f"extraction: cleaning{when} stopped after removing {removed:.1%} of the mesh's area (at most "
+                f"{config.max_floater_share:.0%}, max_floater_share) and kept {clean.kept_small_share * area / area0:.1%} "
+                f"of it in parts under {min_area:.3g} square units ({rule}): the field may be badly trained, or the "
+                f"threshold wrong for the scene")
+
+    clean = remove_floaters(v, f, min_area=min_area, max_share=config.max_floater_share)
+    v, f = clean.vertices, clean.faces
     stats["faces_clean"] = len(f)
+    stats["floater_share_removed"] = round(clean.removed_share, 4)
+    warn_if_stopped(clean, area0, clean.removed_share, "")
     inset = 0.5 * stats["voxel_m"]
-    if config.drop_sky_faces and len(f):
+    if config.drop_sky_faces and semantics and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        v, f = remove_floaters(v, f, min_area=min_area)
+        # parts cut off by the sky: cleaned again, within what is left of the bound on the whole
+        area = float(face_areas(v, f).sum())
+        left = max(config.max_floater_share * area0 - clean.removed_share * area0, 0.0)
+        again = remove_floaters(v, f, min_area=min_area, max_share=min(left / max(area, 1e-300), 1.0))
+        v, f = again.vertices, again.faces
         stats["faces_no_sky"] = len(f)
+        removed = again.removed_share * area / max(area0, 1e-300)  # a share of the mesh before cleaning
+        stats["floater_share_removed_after_sky"] = round(removed, 4)
+        warn_if_stopped(again, area, clean.removed_share + removed, " after the sky faces")
     t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)
     t2 = time.perf_counter()
-    labels = label_faces(bundle.field, v, f, inset_m=inset)
+    labels = (label_faces(bundle.field, v, f, inset_m=inset) if semantics else np.full(len(f), UNLABELLED_FACE, np.uint8))
+    stats["labels"] = "the semantic head" if semantics else "none trained: every face unlabelled (building), no sky dropped"
     stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
                  seconds_label=round(time.perf_counter() - t2, 3))
     return LabelledMesh(v, f, labels), stats

@@ -85,11 +85,12 @@ def test_extract_time_limit_still_fuses_min_views(box_run):
 def test_floater_area_is_read_in_square_metres(box_run):
     """extract.min_component_area_m2 is square metres, turned into the field's units by its scale:
     the same field at 1 m a unit keeps its box and ground, at 1 mm a unit (0.5 m^2 is then 5e5
-    square units) every part is a floater, unless the share cap keeps what holds most of the area."""
+    square units) every part is a floater (cleaning stops at MAX_FLOATER_SHARE of the area), unless the
+    share cap keeps what holds most of the area."""
     from dataclasses import replace
 
     from geoweather.cameras import Camera
-    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.extract import MAX_FLOATER_SHARE, ExtractConfig, extract_mesh
     from geoweather.field.train import load_run
 
     bundle, info, _ = load_run(box_run[0])
@@ -98,7 +99,11 @@ def test_floater_area_is_read_in_square_metres(box_run):
     metre, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1.0)
     assert len(metre.faces) > 100 and stats["min_component_area"] == pytest.approx(0.5)
     milli, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
-    assert len(milli.faces) == 0  # (the threshold reported is capped at the whole mesh's area)
+    # Every part is under the threshold: cleaning stops at MAX_FLOATER_SHARE of the area (the
+    # smallest parts first) and says so, instead of emptying the mesh.
+    assert len(milli.faces) > 0  # (one part holds more than half of the area: it stays whole)
+    assert stats["floater_share_removed"] <= MAX_FLOATER_SHARE + 1e-9
+    assert any("cleaning stopped" in w for w in stats["warnings"])
     # The share cap: a part is a floater only below that share of the whole mesh too, so the box
     # and its ground (nearly all of the area) stay whatever the scale says.
     capped, stats = extract_mesh(bundle, replace(cfg, min_component_share=0.01), cameras=cams, metres_per_unit=1e-3)
@@ -190,3 +195,55 @@ def test_depth_only_render_equals_the_full_render(box_run):
     assert np.array_equal(np.isinf(full), np.isinf(fast))
     ok = np.isfinite(full)
     np.testing.assert_allclose(fast[ok], full[ok], rtol=1e-5, atol=1e-6)
+
+
+def test_extraction_without_semantic_labels_drops_no_face_as_sky(box_run, monkeypatch):
+    """A head that calls the faces of one end of the box run sky: with semantics=True they go
+    (faces_no_sky), with semantics=False none is dropped, the head is never asked, and every face
+    is UNLABELLED_FACE, as stats['labels'] says."""
+    import geoweather.field.extract as ex
+    from geoweather.cameras import Camera
+    from geoweather.field.train import load_run
+
+    calls = []
+
+    def sky_at_one_end(field, vertices, faces, *, inset_m):
+        calls.append(len(faces))
+        x = vertices[faces].mean(1)[:, 0]
+        return np.where(x > np.quantile(x, 0.7), ex.SKY, ex.LABELS["road"]).astype(np.uint8)
+
+    monkeypatch.setattr(ex, "label_faces", sky_at_one_end)
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    cfg = ex.ExtractConfig(max_resolution=48, views=6)
+    with_sky, s_with = ex.extract_mesh(bundle, cfg, cameras=cams, semantics=True)
+    assert calls and s_with["faces_no_sky"] < 0.9 * s_with["faces_clean"]
+    calls.clear()
+    plain, s_plain = ex.extract_mesh(bundle, cfg, cameras=cams, semantics=False)
+    assert calls == [] and "faces_no_sky" not in s_plain
+    assert s_plain["faces_clean"] == s_with["faces_clean"]  # the same surface and cleaning before the sky
+    assert len(plain.faces) > len(with_sky.faces)
+    assert set(plain.face_labels.tolist()) == {ex.UNLABELLED_FACE} and "unlabelled" in s_plain["labels"]
+
+
+def test_cleaning_after_the_sky_faces_keeps_the_bound_on_the_whole_area(box_run, monkeypatch):
+    """At 1 mm a unit every part is a floater; the sky cut off one end of the box run: the second
+    cleaning pass removes only what is left of max_floater_share of the mesh before cleaning, says
+    so in its stat, and warns when it stops there."""
+    import geoweather.field.extract as ex
+    from geoweather.cameras import Camera
+    from geoweather.field.train import load_run
+
+    def sky_at_one_end(field, vertices, faces, *, inset_m):
+        x = vertices[faces].mean(1)[:, 0]
+        return np.where(x > np.quantile(x, 0.7), ex.SKY, ex.LABELS["road"]).astype(np.uint8)
+
+    monkeypatch.setattr(ex, "label_faces", sky_at_one_end)
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    for share in (0.5, 0.2):
+        cfg = ex.ExtractConfig(max_resolution=48, views=6, min_component_share=1.0, max_floater_share=share)
+        mesh, stats = ex.extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
+        total = stats["floater_share_removed"] + stats["floater_share_removed_after_sky"]
+        assert len(mesh.faces) > 0 and total <= share + 1e-4
+        assert any(f"at most {share:.0%}" in w for w in stats["warnings"])

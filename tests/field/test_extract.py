@@ -82,9 +82,32 @@ def test_floaters_are_removed_and_the_body_kept():
         return ball()(x) + ball(centre=(0.85, 0.85, 0.85), radius=0.06)(x)
 
     _, (v, f) = _sphere_mesh(density=two)
-    v2, f2 = remove_floaters(v, f, min_area=0.2)  # the small ball's area is 0.045 m^2
+    c = remove_floaters(v, f, min_area=0.2)  # the small ball's area is 0.045 m^2
+    v2, f2, removed = c.vertices, c.faces, c.removed_share
     assert 0 < len(f2) < len(f)
     assert np.linalg.norm(v2, axis=1).max() < R0 + 0.05
+    assert 0 < removed < 0.1
+
+
+def test_cleaning_a_mesh_of_equal_fragments_stops_at_its_share():
+    """1,000 separate triangles of equal area, each under the threshold: the smallest first, up to
+    MAX_FLOATER_SHARE of the area, the rest kept (all of them went before, and with them the mesh)."""
+    from geoweather.field.extract import MAX_FLOATER_SHARE
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(-10, 10, (1000, 1, 3))
+    v = (base + np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]])).reshape(-1, 3).astype(np.float32)
+    f = np.arange(3000, dtype=np.int64).reshape(-1, 3)
+    c = remove_floaters(v, f, min_area=1.0)
+    assert len(c.faces) == 1000 - int(MAX_FLOATER_SHARE * 1000) and c.removed_share == pytest.approx(MAX_FLOATER_SHARE, rel=1e-3)
+    assert len(c.vertices) == 3 * len(c.faces) and c.kept_small_share == pytest.approx(1 - MAX_FLOATER_SHARE, rel=1e-3)
+    every = remove_floaters(v, f, min_area=1e-6)  # every part above the threshold
+    assert len(every.faces) == 1000 and every.removed_share == 0.0 and every.kept_small_share == 0.0
+
+
+def test_cleaning_an_empty_mesh_removes_nothing():
+    c = remove_floaters(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), min_area=1.0)
+    assert len(c.faces) == 0 and c.removed_share == 0.0
 
 
 def test_decimation_respects_the_budget_and_the_shape():
@@ -144,3 +167,33 @@ def test_mesh_resolution_follows_an_explicit_field_grid():
     assert mesh_resolution(grid, ExtractConfig(max_resolution=64)) == 64
     assert mesh_resolution(hashed, ExtractConfig()) == 512
     assert mesh_resolution(grid, ExtractConfig(field_oversample=None)) == 512
+
+
+def test_scale_of_an_extracted_mesh_without_metric_depth_is_estimated_and_said():
+    """metres_per_unit_of (what extract_mesh(metres_per_unit=None) asks, test_cli's
+    test_floaters_on_an_assumed_scale...): cameras 2 units from a wall with no floor below them are taken to be ASSUMED_OBJECT_DISTANCE_M from it (assumed, said)."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import metres_per_unit_of
+    from geoweather.geometry.scene_frame import ASSUMED_OBJECT_DISTANCE_M
+
+    n = 20
+    g = np.linspace(-2, 2, n + 1)
+    x, z = np.meshgrid(g, g, indexing="ij")
+    v = np.stack([x.ravel(), np.full(x.size, 2.0), z.ravel()], 1).astype(np.float32)
+    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
+    q = i.ravel()
+    f = np.concatenate([np.stack([q, q + n + 1, q + 1], 1), np.stack([q + 1, q + n + 1, q + n + 2], 1)]).astype(np.int64)
+    cams = [Camera.look_at((dx, 0.0, dz), (dx, 2.0, dz), width=32, height=24) for dx in (-0.5, 0.5) for dz in (-0.3, 0.3)]
+    scale, how, assumed = metres_per_unit_of(v, f, cams)
+    assert assumed and np.isfinite(scale) and scale > 0
+    assert scale == pytest.approx(ASSUMED_OBJECT_DISTANCE_M / 2.0, rel=0.1) and "object_distance" in how
+
+
+def test_scale_without_cameras_or_surface_is_one_assumed():
+    from geoweather.field.extract import metres_per_unit_of
+
+    v = np.zeros((3, 3), np.float32)
+    for faces, cams in ((np.array([[0, 1, 2]]), None), (np.zeros((0, 3), np.int64), [])):
+        scale, how, assumed = metres_per_unit_of(v, faces, cams)
+        assert (scale, assumed) == (1.0, True)
+        assert how.startswith("assumed: 1 unit = 1 m") and "no surface or no cameras" in how

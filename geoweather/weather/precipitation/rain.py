@@ -59,6 +59,7 @@ puddles fill the ground's depressions and mirror sharply.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -67,6 +68,7 @@ import numpy as np
 from ...config import ConfigError, check_color, check_positive, check_range, check_vector, set_frozen
 from ...physics.media import KOSCHMIEDER, fog_blend, layer_blend, layer_breaks, optical_depth_layer
 from ...physics.particles import (
+    DROP_D_MAX_MM,
     MOTION_DEPTH_STEP,
     Population,
     SpawnBox,
@@ -82,7 +84,7 @@ from ...physics.particles import (
 from ...physics.splashes import (GRAVITY_M_S2, RIPPLE_MIN_RESPONSE, RippleField, check_profile_samples, ripple_filter,
                                  ripple_slopes, ripple_slopes_filtered, ripples_for_rate, splash_events)
 from ...conventions import PARTICLE_NEAR_M
-from ..base import Medium, ParticleSplats, WeatherConfig, WeatherLayer, register
+from ..base import NO_SURFACE_TO_SIZE, Medium, ParticleSplats, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._particle_kernels import BEHIND, DRAWN, SHELTERED, FallMapArrays, ParticleState, ViewTest, visibility_kernel
 from .merge import merge_far
 from .shelter import MAP_REACH_M, PARTICLE_TOL_M, FallMap, build_fall_map, camera_neighbourhood, plane_basis
@@ -99,6 +101,77 @@ def reflection_block(block: int, subsamples) -> int:
 MAX_PARTICLES = 1_000_000
 """Particle state is ~220 bytes a particle (float64 motion constants): past a million the
 population alone is >200 MB, so larger counts are refused with a clear message."""
+DEFAULT_BOX_M = (14.0, 14.0, 7.0)
+"""The spawn box (x, y, up) of a rain or snowfall that gives none, metres, on a scene whose
+metres are known (a given or measured scale, the built-in scenes)."""
+DEFAULT_BOX_AHEAD_M = 6.0
+"""... and how far its centre sits in front of the camera."""
+BOX_VIEW_DISTANCES = (1.05, 1.05, 0.52)
+"""On a scene whose metres rest on an assumption (`Scene.scale_is_assumed`), the box in view
+distances (`Scene.view_distance_m`): the street's box at its 13.4 m view distance. Fixed metres
+on the fox (its cameras ~1 m from the wall) put ~1 m of air in front of the camera inside a
+14 m box: a handful of drops, most of them behind the wall."""
+AHEAD_VIEW_DISTANCES = 0.45
+"""... and the box's centre this many view distances ahead (the street's 6 m)."""
+
+
+@dataclass(frozen=True)
+class ChosenBox:
+    """The spawn box `spawn_box` chose for a rain or snowfall on one scene."""
+
+    size_m: tuple[float, float, float]
+    """(x, y, up), metres."""
+    ahead_m: float
+    """How far its centre sits in front of the camera, metres."""
+    k: float
+    """Its size over `DEFAULT_BOX_M`'s where the size was chosen for a scene of assumed scale, else 1."""
+    how: str
+    """How it was chosen, for describe() and the geoweather: line."""
+
+
+def spawn_box(scene, *, box_m=None, box_ahead_m=None) -> ChosenBox:
+    """The spawn box of a rain or snowfall on `scene`: what the config gives is kept; what it
+    leaves None is `DEFAULT_BOX_M` / `DEFAULT_BOX_AHEAD_M` on a scene of known scale (or one whose
+    cameras see no surface; scene None: those too), else the street's box sized to the scene's
+    view distance (`BOX_VIEW_DISTANCES`)."""
+    assumed, dist = assumed_view_distance(scene)
+    if dist is not None and (box_m is None or box_ahead_m is None):
+        k = float(dist) * BOX_VIEW_DISTANCES[0] / DEFAULT_BOX_M[0]
+        box = tuple(float(dist) * b for b in BOX_VIEW_DISTANCES) if box_m is None else tuple(box_m)
+        ahead = AHEAD_VIEW_DISTANCES * float(dist) if box_ahead_m is None else float(box_ahead_m)
+        chosen = ("the street's box and its distance ahead" if box_m is None and box_ahead_m is None else
+                  "the street's box (box_ahead_m as given)" if box_m is None else
+                  "the street's distance ahead (box_m as given)")
+        how = (f"box {' x '.join(f'{b:.3g}' for b in box)} m, {ahead:.3g} m ahead: {chosen} at the {dist:.3g} m "
+               f"its cameras see the scene from (its metres are assumed, so 14 m means nothing there; give box_m "
+               f"and box_ahead_m to choose)")
+        return ChosenBox(box, ahead, k if box_m is None else 1.0, how)
+    box = DEFAULT_BOX_M if box_m is None else tuple(box_m)
+    ahead = DEFAULT_BOX_AHEAD_M if box_ahead_m is None else float(box_ahead_m)
+    why = f": the default, {NO_SURFACE_TO_SIZE}" if assumed and (box_m is None or box_ahead_m is None) else ""
+    return ChosenBox(box, ahead, 1.0, f"box {' x '.join(f'{b:g}' for b in box)} m, {ahead:g} m ahead{why}")
+
+
+def check_chosen_count(where: str, n: int, box: ChosenBox, scene) -> int:
+    """`MAX_PARTICLES` on a count chosen at prepare (from the rate, or for the scene's scale):
+    a one-line ConfigError naming `where`, the view distance, the box and the count."""
+    if n <= MAX_PARTICLES:
+        return int(n)
+    dist = assumed_view_distance(scene)[1]
+    seen = f"a view distance of {dist:.3g} m, " if dist is not None else ""
+    raise ConfigError(f"{where}: {n} particles in the {' x '.join(f'{b:.3g}' for b in box.size_m)} m box "
+                      f"({seen}{box.how.split(':')[0]}) exceed the bound of {MAX_PARTICLES}; give count or box_m")
+
+
+@dataclass(frozen=True)
+class RainSpawn:
+    """What `Rain.spawn` chose for one scene."""
+
+    box: ChosenBox
+    count: int
+    """Drops in the box."""
+    how: str
+    """How box and count were chosen."""
 
 
 # --- particle rendering (a pure function of the population, t, camera and scene depth) --------
@@ -478,7 +551,11 @@ class Rain(WeatherConfig):
     """Rain rate in mm/h: Marshall-Palmer drop sizes (so fall speeds and streaks) and, unless
     `count` is given, the number of drops. 0: no falling rain (streets may still be wet)."""
     count: int | None = None
-    """Drops in the spawn box; None: the Marshall-Palmer density of drops >= min_drop_mm there."""
+    """Drops in the spawn box; None: the Marshall-Palmer density of drops >= min_drop_mm there,
+    and where the box is chosen for a scene of assumed scale (`spawn_box`, k times the default
+    box), 1 / k times that density (said in describe): the streaks, which keep their metres, then
+    cover as much of the frame as over the street's depth of air. The rate's ~17 drops in the
+    fox's 1 m box did not read as rain; the default box's 46,723 in it were a curtain."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Wind velocity, m/s, world axes: drops drift with it and their streaks and shelter tilt."""
     exposure_s: float = RAIN_LOOK.exposure_s
@@ -510,10 +587,12 @@ class Rain(WeatherConfig):
     ripple_profile_samples: int = RippleField.profile_samples
     """The rings' slope profile tabulated at this many points (`RippleField.profile_samples`,
     <= 1.4e-4 degrees of normal at the default); 0: the exact rings, the reference render."""
-    box_m: tuple[float, float, float] = (14.0, 14.0, 7.0)
-    """Size of the spawn box that follows the camera, metres (x, y, up)."""
-    box_ahead_m: float = 6.0
-    """How far the box's centre sits in front of the camera, metres."""
+    box_m: tuple[float, float, float] | None = None
+    """Size of the spawn box that follows the camera, metres (x, y, up). None: the scene chooses,
+    in `prepare` (`spawn_box`): `DEFAULT_BOX_M`, or sized to the view distance of a scene whose
+    scale is assumed."""
+    box_ahead_m: float | None = None
+    """How far the box's centre sits in front of the camera, metres. None: as box_m."""
     merge_far_m: float = math.inf
     """Drops and splashes farther than this from the camera (camera z, metres) are merged, per
     `merge_cell_px` screen cell and depth bin, into Gaussians of the same summed energy
@@ -548,15 +627,18 @@ class Rain(WeatherConfig):
             raise ConfigError(f"rain.reflection_block_px: must be an integer in 1..8, got {self.reflection_block_px!r}")
         set_frozen(self, "color", check_color("rain.color", self.color))
         check_range("rain.opacity", self.opacity, 0.0, 1.0)
-        set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
-        check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
+        if self.box_m is not None:
+            set_frozen(self, "box_m", _check_box("rain.box_m", self.box_m))
+        if self.box_ahead_m is not None:
+            check_positive("rain.box_ahead_m", self.box_ahead_m, allow_zero=True)
         if not self.merge_far_m > 0:
             raise ConfigError(f"rain.merge_far_m: must be a distance > 0 in metres (inf: no merging), got {self.merge_far_m!r}")
         check_positive("rain.merge_cell_px", self.merge_cell_px)
         set_frozen(self, "ripple_profile_samples", check_profile_samples("rain.ripple_profile_samples",
                                                                          self.ripple_profile_samples))
         if _check_count("rain.count", self.count) is None:
-            n = marshall_palmer_density(rate, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * float(np.prod(self.box_m))
+            # a given box's drops now; the default box's, or one chosen for the scene, at prepare (`spawn`)
+            n = self.drops_in(self.box_m) if self.box_m is not None else 0
             if n > MAX_PARTICLES:
                 raise ConfigError(f"rain.rate_mm_h: {self.rate_mm_h} mm/h means {int(n)} drops in box_m, over the "
                                   f"bound of {MAX_PARTICLES}; give count, raise min_drop_mm or shrink box_m")
@@ -564,20 +646,42 @@ class Rain(WeatherConfig):
             raise ConfigError("rain.count: drops need a rain rate; rate_mm_h is 0")
 
     @property
-    def n_drops(self) -> int:
-        if self.count is not None:
-            return int(self.count)
-        return self.n_drops_from_rate
+    def density_per_m3(self) -> float:
+        """Marshall-Palmer drops >= min_drop_mm a cubic metre at rate_mm_h."""
+        return marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=DROP_D_MAX_MM)
 
-    @property
-    def n_drops_from_rate(self) -> int:
-        """Marshall-Palmer drops >= min_drop_mm in box_m at rate_mm_h."""
-        return int(round(marshall_palmer_density(self.rate_mm_h, d_min_mm=self.min_drop_mm, d_max_mm=6.0) * np.prod(self.box_m)))
+    def drops_in(self, box) -> int:
+        """Marshall-Palmer drops >= min_drop_mm at rate_mm_h in a box (x, y, up) metres."""
+        return int(round(self.density_per_m3 * float(np.prod(box))))
+
+    def drops_for(self, scene) -> int:
+        """The drops `prepare` draws on `scene` (None: a scene of known scale): `spawn(scene).count`."""
+        return self.spawn(scene).count
+
+    def spawn(self, scene) -> "RainSpawn":
+        """The spawn box (`spawn_box`) for `scene` and the drops in it: `count`; else the rate's in
+        the box, or 1 / k the rate's density where the box was chosen k times the default's for a
+        scene of assumed scale. A count from the rate over `MAX_PARTICLES` is a ConfigError."""
+        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
+        if self.count is not None:
+            return RainSpawn(box, int(self.count), box.how)
+        if box.k == 1.0:
+            n = check_chosen_count("rain.rate_mm_h", self.drops_in(box.size_m), box, scene)
+            return RainSpawn(box, n, box.how)
+        # A frame's streak cover is density x streak length x width x the depth of air in view;
+        # the streaks keep their metres, the air in view is k times the street's: 1 / k the density.
+        n = check_chosen_count("rain.rate_mm_h", int(round(self.density_per_m3 * float(np.prod(box.size_m)) / box.k)), box, scene)
+        return RainSpawn(box, n, (f"{box.how}; {n} drops, {1 / box.k:.3g} x the rate's density ({self.rate_mm_h:g} "
+                                  f"mm/h): the streaks cover as much of the frame as the rate's do over a street's "
+                                  f"depth of air (splashes and ripples keep the rate's flux)"))
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "RainLayer":
-        pop = rain_population(seed, self.n_drops, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
+        spawned = self.spawn(scene)
+        if assumed_view_distance(scene)[0] and (self.box_m is None or self.box_ahead_m is None):
+            print(f"geoweather: rain: {spawned.how}", file=sys.stderr, flush=True)
+        pop = rain_population(seed, spawned.count, rate_mm_h=max(self.rate_mm_h, 1e-6), wind=self.wind,
                               d_min_mm=self.min_drop_mm, up=scene.up)
-        return RainLayer(self, scene, pop, seed=seed, cameras=cameras)
+        return RainLayer(self, scene, pop, seed=seed, cameras=cameras, spawned=spawned)
 
 
 # --- layers ------------------------------------------------------------------------------------
@@ -585,7 +689,7 @@ class FallingLayer(WeatherLayer):
     """Falling particles over the frame, sheltered by the scene. Built by `prepare`."""
 
     def __init__(self, name: str, scene, pop: Population, look: ParticleLook, box_m, box_ahead_m: float, *,
-                 lit: bool = False, cameras=()):
+                 lit: bool = False, cameras=(), box_from: str = ""):
         self.name = name
         self.lit = lit
         """Flakes lit by the sun and sky (`flake_radiance`) instead of `look.color`."""
@@ -593,6 +697,8 @@ class FallingLayer(WeatherLayer):
         self.look = look
         self.box_m = box_m
         self.box_ahead_m = box_ahead_m
+        self.box_from = box_from
+        """How the box was chosen (`spawn_box`), for describe()."""
         self.up = np.asarray(scene.up, np.float64)
         # the fall map is also what decides which surfaces get wet, so it is made even for
         # zero particles; an empty scene shelters nothing
@@ -619,7 +725,8 @@ class FallingLayer(WeatherLayer):
         return drop_submerged(splats, ctx.tracer.layers, ctx.t)
 
     def describe(self) -> dict:
-        return {"particles": len(self.pop), "box_m": list(self.box_m),
+        return {"particles": len(self.pop), "box_m": list(self.box_m), "box_ahead_m": self.box_ahead_m,
+                "box_from": self.box_from,
                 "fall_dir": None if self.fall_map is None else self.fall_map.fall_dir.tolist(),
                 "look": "lit by sun and sky" if self.lit else {"color": list(self.look.color)},
                 "opacity_still": self.look.opacity, "exposure_s": self.look.exposure_s,
@@ -629,20 +736,27 @@ class FallingLayer(WeatherLayer):
 class RainLayer(FallingLayer):
     """Rain: streaks, plus wet, glossy upward-facing surfaces and puddles."""
 
-    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=()):
+    def __init__(self, config: Rain, scene, pop: Population, *, seed: int = 0, cameras=(),
+                 spawned: RainSpawn | None = None):
+        """spawned: the box and count `Rain.spawn` chose; None: chosen here."""
         look = ParticleLook(config.color, config.opacity, config.exposure_s)
-        super().__init__(config.name, scene, pop, look, config.box_m, config.box_ahead_m, cameras=cameras)
+        spawned = config.spawn(scene) if spawned is None else spawned
+        super().__init__(config.name, scene, pop, look, spawned.box.size_m, spawned.box.ahead_m, cameras=cameras,
+                         box_from=spawned.how)
         self.config = config
         self.puddle_map = (build_puddle_map(scene.caster, scene.face_labels, self.map_bounds, up=self.up, fill=config.puddles)
                            if scene.n_faces and config.puddles > 0 else None)
         raining = len(pop) > 0
         self.medium = (RainMedium(rain_extinction_per_m(config.rate_mm_h), environment_mean(scene.sky, self.up))
                        if config.medium and raining else None)
-        # splashes: sites alive at once = impact rate over the box's footprint x a splash's life
-        flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM)) if raining else 0.0
-        if config.count is not None and raining:  # a given count scales the rain's density
-            flux *= len(pop) / max(config.n_drops_from_rate, 1)
-        self.splash_sites = (int(min(round(flux * config.box_m[0] * config.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
+        # splashes: sites alive at once = impact rate over the box's footprint x a splash's life.
+        # A surface event's cover per m^2 (flux x its area x its life) has no depth of air in it:
+        # the 1 / k density chosen for an assumed scale does not apply, only a given count does.
+        # Drizzle with no drop in the box still splashes at the rate's flux.
+        flux = rain_number_flux(config.rate_mm_h, d_min_mm=max(config.min_drop_mm, SPLASH_MIN_DROP_MM))
+        if config.count is not None:
+            flux *= len(pop) / max(config.drops_in(self.box_m), 1)
+        self.splash_sites = (int(min(round(flux * self.box_m[0] * self.box_m[1] * SPLASH_LIFE_S), MAX_SPLASH_SITES))
                              if config.splashes and self.fall_map is not None else 0)
         # rings on puddles and on open water (a flood's, `water_ripples`) at the impact rate
         self.ripple_field = ripples_for_rate(flux, profile_samples=config.ripple_profile_samples) if config.ripples else None
@@ -671,14 +785,16 @@ class RainLayer(FallingLayer):
         return d
 
     def particles(self, ctx, buf) -> ParticleSplats | None:
-        if len(self.pop) == 0:
+        if len(self.pop) == 0 and not self.splash_sites:
             return None  # zero particles change nothing
         cam = ctx.camera
         color = drop_radiance(ctx.tracer, cam) if self.config.look == "environment" else None
         box = self.box_for(cam)
-        drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
-                                   camera_velocity=ctx.camera_velocity, color=color)
-        drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
+        drops = _concat_splats([])  # drizzle: splashes at the rate's flux with no drop in the box
+        if len(self.pop):
+            drops, _ = particle_splats(self.pop, ctx.t, cam, box=box, look=self.look, fall_map=self.fall_map,
+                                       camera_velocity=ctx.camera_velocity, color=color)
+            drops = drop_submerged(drops, ctx.tracer.layers, ctx.t)
         if self.splash_sites:
             splash = splash_splats(self.seed, ctx.t, cam, n_sites=self.splash_sites, box=box, fall_map=self.fall_map,
                                    look=self.look, camera_velocity=ctx.camera_velocity,

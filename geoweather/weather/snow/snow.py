@@ -23,8 +23,9 @@ inside the ray caster, gets for free.
 """
 from __future__ import annotations
 
+import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
@@ -40,7 +41,7 @@ from ...physics.snow_shading import greyscale, snow_radiance, snow_albedo
 from ...rays import Hits, spawn_ray
 from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
-from ..base import ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, register
+from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
 from .snow_cover import SnowCover, build_cover, exposure_normals, fall_direction, sky_tint
 
@@ -53,6 +54,29 @@ RATIO_EPS = 1e-3
 PAINT_RAMP = 4.0
 """Painted snow goes from none to full over the first quarter of weights above the cover's."""
 STYLE_SAMPLES = 20000
+DEFAULT_DEPTH_M = 0.15
+"""Snow depth of a config that gives none, on a scene whose metres are known (a given or
+measured scale, the built-in scenes)."""
+DEFAULT_METABALL_M = 0.5
+"""Largest metaball radius of a config that gives none, on a scene whose metres are known."""
+METABALL_VIEW_DISTANCES = 0.0375
+"""... and on a scene whose metres rest on an assumption (`Scene.scale_is_assumed`), this many
+times the distance its cameras see it from (`Scene.view_distance_m`), the depth in the known
+defaults' ratio (0.3 of it): the street's 0.5 m at its 13.4 m view distance. Fixed metres on the
+fox (its cameras ~1 m from a head of ~0.4 m at an assumed scale) made a few balls as big as the
+head, grey-black lumps shaded from below."""
+
+
+@dataclass(frozen=True)
+class SnowSizes:
+    """What `Snow.scene_sizes` chose for one scene."""
+
+    depth_m: float
+    """Snow depth on open flat ground, metres."""
+    radius_m: float
+    """Radius of the largest metaballs, metres."""
+    how: str
+    """How they were chosen, for describe() and the geoweather: line."""
 
 
 @register
@@ -62,8 +86,12 @@ class Snow(WeatherConfig):
 
     name: ClassVar[str] = "snow"
 
-    depth_m: float = 0.15
-    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m."""
+    depth_m: float | None = None
+    """Snow depth on open flat ground, metres (0: no snow). At most 0.8 x metaball_size_m: checked
+    at construction when both are given, else at prepare (`scene_sizes`: whether a missing one is
+    a metric default or chosen for an assumed scale depends on the scene). None:
+    the scene chooses, in `prepare` (`scene_sizes`): 0.15 m (`DEFAULT_DEPTH_M`), or on a scene
+    whose scale is assumed 0.3 of the metaball size chosen for it."""
     max_slope_deg: float = 50.0
     """theta0: surfaces steeper than this get (almost) no snow (sigmoid of supp. §1.3)."""
     exposure_smoothing: int | None = None
@@ -80,8 +108,10 @@ class Snow(WeatherConfig):
     """Terminal fall speed of snowflakes (about 1 m/s)."""
     fall_dir: tuple[float, float, float] | None = None
     """Direction snow falls along (any length, must point down); overrides wind and fall speed."""
-    metaball_size_m: float = 0.5
-    """Radius R_0 of the largest metaballs, metres (flat open ground)."""
+    metaball_size_m: float | None = None
+    """Radius R_0 of the largest metaballs, metres (flat open ground). None: the scene chooses, in
+    `prepare` (`scene_sizes`): 0.5 m (`DEFAULT_METABALL_M`), or on a scene whose scale is assumed
+    `METABALL_VIEW_DISTANCES` x its view distance; never under depth_m / 0.8."""
     nests: int = 3
     """N_n: nests of metaballs, radii R_0, R_0 q, R_0 q^2, ... (small ones on thin structures)."""
     nest_ratio: float = 0.5
@@ -110,9 +140,13 @@ class Snow(WeatherConfig):
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
     def __post_init__(self) -> None:
-        check_positive("snow.depth_m", self.depth_m, allow_zero=True)
-        check_positive("snow.metaball_size_m", self.metaball_size_m)
-        if self.depth_m > MAX_DEPTH_PER_RADIUS * self.metaball_size_m:
+        if self.depth_m is not None:
+            check_positive("snow.depth_m", self.depth_m, allow_zero=True)
+            check_finite("snow.depth_m", self.depth_m)
+        if self.metaball_size_m is not None:
+            check_positive("snow.metaball_size_m", self.metaball_size_m)
+        if self.depth_m is not None and self.metaball_size_m is not None \
+                and self.depth_m > MAX_DEPTH_PER_RADIUS * self.metaball_size_m:
             raise ConfigError(f"snow.depth_m: at most {MAX_DEPTH_PER_RADIUS} x metaball_size_m "
                               f"({MAX_DEPTH_PER_RADIUS * self.metaball_size_m:g} m); raise metaball_size_m")
         check_range("snow.max_slope_deg", self.max_slope_deg, 1.0, 89.0)
@@ -147,7 +181,43 @@ class Snow(WeatherConfig):
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
-        check_finite("snow.depth_m", self.depth_m)
+
+    @property
+    def no_snow(self) -> bool:
+        """depth_m = 0 given: no snow at all (the frame is exactly the scene's)."""
+        return self.depth_m == 0
+
+    def scene_sizes(self, scene: SceneView) -> "SnowSizes":
+        """The depth and metaball size for `scene`: what the config gives is kept. On a scene of
+        known scale (or an assumed one whose cameras see no surface) what it leaves None is
+        `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` alone, and a depth over `MAX_DEPTH_PER_RADIUS` x
+        the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
+        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it, and a ball chosen
+        there is never under depth / 0.8."""
+        assumed, dist = assumed_view_distance(scene)
+        given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
+        if given_d and given_r:
+            return SnowSizes(float(self.depth_m), float(self.metaball_size_m), "as given")
+        if dist is not None:
+            r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
+            d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
+            if not given_r:
+                r = max(r, d / MAX_DEPTH_PER_RADIUS)
+            why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
+                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there)")
+        else:
+            r = float(self.metaball_size_m) if given_r else DEFAULT_METABALL_M
+            d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M
+            if d > MAX_DEPTH_PER_RADIUS * r:
+                raise ConfigError(f"snow.depth_m: at most {MAX_DEPTH_PER_RADIUS} x metaball_size_m "
+                                  f"({MAX_DEPTH_PER_RADIUS * r:g} m with metaball_size_m {r:g} m"
+                                  f"{' given' if given_r else ', the default'}); "
+                                  f"{'lower depth_m' if given_r else 'raise metaball_size_m'}")
+            why = "the defaults on a scene of known scale" if not assumed else f"the defaults: {NO_SURFACE_TO_SIZE}"
+        if given_d or given_r:
+            why = f"{'depth_m' if given_d else 'metaball_size_m'} as given, the other from {why}"
+        return SnowSizes(d, r, f"depth {d:.3g} m, metaballs {r:.3g} m: {why}; "
+                               "give depth_m and metaball_size_m to choose")
 
     def images_read(self) -> tuple[str, ...]:
         """The style image, when the restyle uses one (`render.prepare` decodes it): not for
@@ -230,9 +300,15 @@ class SnowLayer(WeatherLayer):
         self.cover: SnowCover | None = None
         self.restyle: Restyle | None = None
         self.note = ""
-        if config.depth_m == 0:
+        sizes = config.scene_sizes(scene)
+        depth, size, self.sizes = sizes.depth_m, sizes.radius_m, sizes.how  # how, for describe()
+        if config.no_snow:
+            self.config = replace(config, metaball_size_m=size)
             self.note = "depth_m = 0: no snow"
             return
+        if assumed_view_distance(scene)[0] and (config.depth_m is None or config.metaball_size_m is None):
+            print(f"geoweather: snow: {self.sizes}", file=sys.stderr, flush=True)
+        config = self.config = replace(config, depth_m=depth, metaball_size_m=size)
         if scene.n_faces == 0:
             self._no_snow("the scene is empty")
             return
@@ -395,7 +471,8 @@ class SnowLayer(WeatherLayer):
     def describe(self) -> dict[str, Any]:
         if self.cover is None:
             return {"snow": self.note}
-        out = {"snow": self.note or "cover", **self.cover.stats}
+        out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
+               "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes}
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
