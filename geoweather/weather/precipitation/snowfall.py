@@ -73,7 +73,10 @@ class Snowfall(WeatherConfig):
 
     def flakes_for(self, scene) -> tuple[int, str]:
         """(count, how the box and it were chosen) on `scene` (None: a scene of known scale)."""
-        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
+        return self._flakes_in(spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m), scene)
+
+    def _flakes_in(self, box, scene) -> tuple[int, str]:
+        """`flakes_for` in the box `spawn_box` chose for `scene`."""
         if self.count is not None:
             return int(self.count), box.how
         if box.k == 1.0:
@@ -84,11 +87,11 @@ class Snowfall(WeatherConfig):
                    f"the default's do over a street's depth of air")
 
     def prepare(self, scene, cameras, *, seed: int = 0) -> "FallingLayer":
-        count, how = self.flakes_for(scene)
+        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
+        count, how = self._flakes_in(box, scene)
         pop = snow_population(seed, count, fall_speed_m_s=self.fall_speed_m_s, wind=self.wind,
                               turbulence_m=self.turbulence, up=scene.up)
         look = ParticleLook(self.color, self.opacity, self.exposure_s)
-        box = spawn_box(scene, box_m=self.box_m, box_ahead_m=self.box_ahead_m)
         if assumed_view_distance(scene)[0] and (self.box_m is None or self.box_ahead_m is None):
             print(f"geoweather: snowfall: {how}", file=sys.stderr, flush=True)
         return FallingLayer(self.name, scene, pop, look, box.size_m, box.ahead_m, lit=self.look == "lit",
