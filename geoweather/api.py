@@ -82,6 +82,8 @@ def simulate(
     Returns the rendered frames (those skipped on resume are not returned; none with keep_frames=False).
     """
     t_start = time.perf_counter()
+    if cameras is not None:
+        cameras = list(cameras)  # a generator would be used up by the check, then seen as no cameras
     if isinstance(scene, RunConfig):  # simulate(run): the run describes itself
         rc = scene
         scene, weather = loaded_scene or rc.scene, list(weather) or list(rc.weather)
@@ -91,8 +93,6 @@ def simulate(
         if weather is None or isinstance(weather, (str, bytes)) or not hasattr(weather, "__iter__"):
             raise ConfigError(f"weather: expected a list of weather configs such as [gw.Fog(...)], got {weather!r}")
         weather = list(weather)
-        if cameras is not None:
-            cameras = list(cameras)  # a generator would be used up by the check, then seen as no cameras
         if resolution is None:  # the given cameras' own size: a list of 216 x 384 views is not stretched to 640 x 360
             c0 = cameras[0] if cameras else None
             resolution = (c0.width, c0.height) if isinstance(c0, Camera) else DEFAULT_RESOLUTION
@@ -103,7 +103,6 @@ def simulate(
                        keep_frames=keep_frames, export_splat=None if export_splat is None else str(export_splat),
                        workers=workers, ray=ray, ray_output=ray_output)
     if cameras is not None:
-        cameras = list(cameras)  # a generator would be used up by the check, then seen as no cameras
         check_rigid_cameras(cameras)
     if rc.out is not None:
         from .io.outputs import check_output_location

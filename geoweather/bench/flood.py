@@ -339,6 +339,7 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
     from .cli import error_row
 
     from ..physics.splashes import RIPPLE_MIN_RESPONSE, RippleField, ripple_filter, ripple_slopes
+    from ..weather.flood.flood import _pixel_rad
     from ..weather.flood.water import pixel_footprint
     from ..weather.precipitation.shelter import plane_basis
 
@@ -350,7 +351,7 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
         p, nrm, *_ = _water_points(scene, cam, surface, 0.0)
         o, _ = cam.rays()
         dist = np.linalg.norm(p - o, axis=1)
-        footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, 1.0 / max(cam.fx, cam.fy))
+        footprint = pixel_footprint(dist, (p - o) / dist[:, None], nrm, _pixel_rad(cam))
         basis = np.stack(plane_basis(np.asarray(scene.up, np.float64)), 1)  # (3, 2), as `Rain.water_ripples`
         cases.append(("water", (p @ basis).astype(np.float64), footprint, 3))
 
@@ -385,7 +386,7 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
                      "min_s": float(np.min(times[n])), "repeats": len(times[n]), "default": n == default}
             if n == 0:
                 out.append(BenchResult(f"flood/ripple_profile/{case}/exact", t, 0.0, "max normal angle (degrees)",
-                                       "exact per-ring sum", {**extra, "default": False}))
+                                       "exact per-ring sum", extra))
             else:
                 out.append(BenchResult(f"flood/ripple_profile/{case}/samples{n}", t,
                                        float(np.degrees(np.arccos(cos)).max()), "max normal angle (degrees)",

@@ -288,7 +288,7 @@ def _ray_reference(model, cam, points: np.ndarray, normals: np.ndarray, rays_d: 
                                   cy=c + 0.5 - m.fy * rc[1] / rc[2])
         img = rasterize_splats(model, ref, settings=settings)
         a = float(img.alpha[c, c])
-        out[i] = unpremultiplied_linear(img.rgb[c, c], img.alpha[c, c]) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
+        out[i] = unpremultiplied_linear(img.rgb[c, c], a) * a + (1 - a) * sky(d[None].astype(np.float32))[0]
     return out
 
 

@@ -38,7 +38,7 @@ from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS
-from ..geometry.normals import smooth_vertex_normals  # noqa: F401 (its home before geometry/)
+from ..geometry.normals import smooth_vertex_normals
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..jit import numba
 from ..rays import Hits
