@@ -770,35 +770,32 @@ def run_config(info: dict, run: Path) -> TrainConfig:
     return config_from_dict(TrainConfig, d, where=str(Path(run) / RUN_MARKER))
 
 
-def run_has_semantics(info: dict) -> bool:
-    """Whether the run trained its semantic head on labels (its dataset's semantics images): if not,
-    the head's argmax is noise. field.json says so (`semantics`); a run written before it did: its
-    transforms.json names semantics files."""
-    if "semantics" in info:
-        return bool(info["semantics"])
+def _run_has(info: dict, key: str, frame_keys: tuple[str, str]) -> bool:
+    """field.json's flag `key`; for a run written before field.json had it, whether its
+    dataset's transforms.json names files under either of `frame_keys` in any frame."""
+    if key in info:
+        return bool(info[key])
     from ..io.transforms import read_transforms
 
     try:
         _, frames, _ = read_transforms(Path(info.get("dataset") or "") / "transforms.json")
     except (ConfigError, OSError):
         return False
-    return any(fr.get("semantics_file_path") or fr.get("semantics_path") for fr in frames)
+    return any(fr.get(frame_keys[0]) or fr.get(frame_keys[1]) for fr in frames)
+
+
+def run_has_semantics(info: dict) -> bool:
+    """Whether the run trained its semantic head on labels (its dataset's semantics images): if not,
+    the head's argmax is noise. field.json says so (`semantics`); a run written before it did: its
+    transforms.json names semantics files."""
+    return _run_has(info, "semantics", ("semantics_file_path", "semantics_path"))
 
 
 def run_has_metric_depth(info: dict) -> bool:
     """Whether the run trained on metric depth (its dataset's depth maps, in metres, taken as ray
     distances: the field's unit is then the metre). field.json says so (`metric_depth`); a run
     written before it did: its transforms.json has depth files."""
-    if "metric_depth" in info:
-        return bool(info["metric_depth"])
-    from ..io.transforms import read_transforms
-
-    ds = Path(info.get("dataset") or "")
-    try:
-        _, frames, _ = read_transforms(ds / "transforms.json")
-    except (ConfigError, OSError):
-        return False
-    return any(fr.get("depth_file_path") or fr.get("depth_path") for fr in frames)
+    return _run_has(info, "metric_depth", ("depth_file_path", "depth_path"))
 
 
 def read_run_info(run: Path) -> dict:

@@ -254,9 +254,9 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
 
 
 def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,
-                face_normals: np.ndarray | None = None) -> SnowCover:
+                face_normals: np.ndarray) -> SnowCover:
     """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s.
-    face_normals: (F, 3) the normals snow lies by (`exposure_normals`; None: computed here)."""
+    face_normals: (F, 3) the normals snow lies by (`exposure_normals`, which the layer keeps)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng([seed, 4])  # 4: this issue's stream, independent of others
@@ -271,7 +271,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     far_m = cover_far_m(cfg, cameras)
     sky_dir = -fall_direction(cfg, up)
     caster = scene.caster
-    fnorm = exposure_normals(scene, cfg) if face_normals is None else face_normals
+    fnorm = face_normals
 
     region = CoverRegion.build(scene.bounds, block_m, list(cameras), far_m) if scene.n_faces else None
     timings["region_s"] = time.perf_counter() - t0
