@@ -25,7 +25,7 @@ from ...cameras import Camera
 from ...contracts import AARequest, FrameBuffers, FrameContext, SceneView
 from ..base import WeatherConfig, WeatherLayer, register
 from . import stages
-from .water import WATER, Interleave, ScreenCache, WaterSurface, trace_through_water
+from .water import WATER, CoarseSecondary, Interleave, ScreenCache, WaterSurface, trace_through_water
 from .water_aa import MIN_CONTRAST, aa_scores
 
 MODES = ("plane", "basin")
@@ -112,6 +112,15 @@ class Flood(WeatherConfig):
     At 4 x 4, 17 points: rel. RMSE 4.74 % (fixed blocks 5.11 %); 33 points 3.73 % (4.34 %)."""
     reuse_frame_shading: bool = True
     """Reflected and refracted rays that hit points the camera sees take the frame's shading of them (False: shade every hit)."""
+    interface_scale: int = 1
+    """The water's secondary rays (reflection, refraction, their shadows) on every
+    interface_scale-th pixel row and column, and filled in between where the grid pixels around a
+    pixel agree (`water.CoarseSecondary`: within interface_tolerance, the same wave normal),
+    traced at the pixel itself elsewhere; 1: at every pixel (the reference). The anti-aliasing's
+    sub-samples always trace their own."""
+    interface_tolerance: float = 2.0 / 255.0
+    """interface_scale > 1: the largest range of the grid pixels' display-encoded radiance (0..1,
+    per channel) a pixel between them is filled across; 0: only where they agree exactly."""
 
     def __post_init__(self) -> None:
         check_finite("flood.level_m", self.level_m)
@@ -143,6 +152,11 @@ class Flood(WeatherConfig):
         if isinstance(b, bool) or int(b) != b or not 1 <= int(b) <= 8:
             raise ConfigError(f"flood.lobe_block: must be an integer in 1..8, got {b!r}")
         set_frozen(self, "lobe_block", int(b))
+        g = self.interface_scale
+        if isinstance(g, bool) or int(g) != g or not 1 <= int(g) <= 8:
+            raise ConfigError(f"flood.interface_scale: must be an integer in 1..8, got {g!r}")
+        set_frozen(self, "interface_scale", int(g))
+        check_range("flood.interface_tolerance", self.interface_tolerance, 0.0, 1.0)
         check_range("flood.ior", self.ior, 1.0, 3.0)
         check_range("flood.aa_budget", self.aa_budget, 0.0, 1.0)
         if int(self.aa_samples) != self.aa_samples or not 1 <= int(self.aa_samples) <= 8:
@@ -243,6 +257,12 @@ class FloodLayer(WeatherLayer):
             b = lobe_block_for(cfg, pixel_rad)
             il = (Interleave.image(buf.h, buf.w, b, window=cfg.lobe_window) if sub is None
                   else Interleave.subpixels(len(sub.pixels), sub.k, b))
+        coarse = None
+        if sub is None and cfg.interface_scale > 1:
+            g = cfg.interface_scale
+            coarse = CoarseSecondary(buf.h, buf.w, g, float(cfg.interface_tolerance),
+                                     block=lobe_block_for(cfg, g * pixel_rad) if cfg.sigma_interleave else None,
+                                     window=cfg.lobe_window)
         tracer = ctx.tracer
         mirrored = getattr(tracer.scene.appearance, "mirrored_view", None)
         # the scene renders its own reflection (`contracts.MirroredAppearance`: a splat), for calm
@@ -254,7 +274,7 @@ class FloodLayer(WeatherLayer):
             tracer = mirrored(tracer, ctx.camera, plane.normal, plane.offset)
         res = trace_through_water(tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
-                                  pixel_rad=pixel_rad)
+                                  pixel_rad=pixel_rad, coarse=coarse)
         if not res.through.any():  # no water in view: nothing more to do
             return None
         buf.rgb = res.rgb

@@ -358,7 +358,8 @@ def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarra
 
 def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
                         rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
-                        screen: ScreenCache | None = None, ripples=None, pixel_rad: float = 0.0) -> WaterResult:
+                        screen: ScreenCache | None = None, ripples=None, pixel_rad: float = 0.0,
+                        coarse: "CoarseSecondary | None" = None) -> WaterResult:
     """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
 
     origins (N, 3) (may be a broadcast view), dirs (N, 3) unit. Rays the water does not touch
@@ -368,6 +369,8 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     ripples: callable (points (M, 3), t, footprint_m (M,)) -> (M, 3) world height gradient or
     None (another weather's rings, `WeatherLayer.water_ripples`), asked only at the crossings
     seen from the air, with the footprint on the water of a ray's pixel of pixel_rad radians.
+    coarse: the rays are a frame's pixels (row-major) and the water's secondary rays are traced
+    on its coarser grid and filled in between (`CoarseSecondary`); None: at every pixel.
     """
     n = len(dirs)
     out_rgb = np.zeros((n, 3), np.float32) if rgb is None else np.array(rgb, np.float32, copy=True)
@@ -400,7 +403,10 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         il = None if interleave is None else interleave.gathered(ia, blk, par)
         if ripples is not None:
             nrm = rippled_normals(nrm, ripples(p, t, pixel_footprint(x.s[ia], d, nrm, pixel_rad)))
-        lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
+        if coarse is not None and coarse.scale > 1:
+            lit = shade_from_above_coarse(tracer, surface, p, d, nrm, ia, coarse, interleave=il, screen=screen)
+        else:
+            lit = shade_from_above(tracer, surface, p, d, nrm, interleave=il, screen=screen)
         scatter_surface_rays(ia, np.ascontiguousarray(lit, np.float32), x.s, x.normal, out_rgb, surf, through, depth, media,
                              normals)
     ob = np.broadcast_to(origins, dirs.shape)
@@ -795,3 +801,98 @@ def shade_from_below(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
         rgb, _ = tracer.radiance(spawn_ray(points[go], normals[go], td[go]), td[go])
         out[go] += (1.0 - R[go])[:, None] * rgb
     return out.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class CoarseSecondary:
+    """The water's secondary rays (reflection, refraction, their shadows) traced on a coarser
+    pixel grid and filled in between (`shade_from_above_coarse`): the pixels on every `scale`-th
+    row and column of the height x width frame are shaded as a frame of their own (their lobe
+    points shared over `block` x `block` windows of that grid, None: no sharing); a pixel between
+    them takes the bilinear mix of the (up to 4) grid pixels around it where all of them are
+    water seen from the air, their radiance agrees within `tolerance` (display-encoded, the
+    largest channel's range, ~`tolerance` x 255 sRGB codes) and its own wave normal is within
+    `normal_cos` of theirs; every other pixel (the water's edge, a reflected skyline, a car's
+    mirror image, ripples) traces its own rays as before. scale 1 is not built (the full-rate
+    path is today's, bit for bit)."""
+
+    height: int
+    width: int
+    scale: int = 2
+    tolerance: float = 2.0 / 255.0
+    normal_cos: float = 0.9995
+    block: int | None = None
+    window: bool = True
+
+
+def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals: np.ndarray,
+                grid: CoarseSecondary) -> tuple[np.ndarray, np.ndarray]:
+    """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
+    the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
+    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix. normals (M, 3) the
+    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled)."""
+    from ...conventions import linear_to_srgb
+
+    m = len(pix)
+    s, h, w = int(grid.scale), int(grid.height), int(grid.width)
+    rgb = np.zeros((m, 3), np.float32)
+    filled = np.zeros(m, bool)
+    fine = np.flatnonzero(~coarse)
+    if not len(fine) or not coarse.any():
+        return filled, rgb
+    ci = np.flatnonzero(coarse)
+    row_of = np.full(h * w, -1, np.int64)
+    row_of[pix[ci]] = np.arange(len(ci))
+    disp = linear_to_srgb(np.clip(lit_c, 0.0, 1.0)).astype(np.float32)
+    r, c = np.divmod(pix[fine], w)
+    fy, fx = (r % s) / s, (c % s) / s
+    r0, c0 = r - r % s, c - c % s
+    ok = np.ones(len(fine), bool)
+    acc = np.zeros((len(fine), 3), np.float64)
+    lo = np.full((len(fine), 3), np.inf, np.float32)
+    hi = np.full((len(fine), 3), -np.inf, np.float32)
+    nf = normals[fine]
+    for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        wgt = (fy if dy else 1.0 - fy) * (fx if dx else 1.0 - fx)
+        use = wgt > 0
+        rr, cc = r0 + dy * s, c0 + dx * s
+        inside = (rr < h) & (cc < w)
+        k = np.where(use & inside, row_of[np.where(inside, rr * w + cc, 0)], -1)
+        ok &= ~use | (k >= 0)
+        kk = np.maximum(k, 0)
+        ok &= ~use | (np.einsum("ij,ij->i", nf, normals[ci[kk]]) >= grid.normal_cos)
+        acc += np.where(use[:, None], wgt[:, None] * lit_c[kk], 0.0)
+        lo = np.where(use[:, None], np.minimum(lo, disp[kk]), lo)
+        hi = np.where(use[:, None], np.maximum(hi, disp[kk]), hi)
+    ok &= (hi - lo).max(axis=1) <= grid.tolerance
+    filled[fine[ok]] = True
+    rgb[fine[ok]] = acc[ok]
+    return filled, rgb
+
+
+def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray,
+                            normals: np.ndarray, pix: np.ndarray, grid: CoarseSecondary, *,
+                            interleave: Interleave | None = None, screen: ScreenCache | None = None) -> np.ndarray:
+    """`shade_from_above` of M rays at frame pixels pix (M,), its secondary rays on `grid`'s
+    coarse grid and filled in between (`CoarseSecondary`, `coarse_fill`); interleave: the
+    full-rate interleave of these rays, for the pixels that trace their own. -> (M, 3)."""
+    s = int(grid.scale)
+    r, c = np.divmod(pix, grid.width)
+    coarse = (r % s == 0) & (c % s == 0)
+    ci = np.flatnonzero(coarse)
+    il_c = None
+    if grid.block is not None and len(ci):
+        hc, wc = -(-grid.height // s), -(-grid.width // s)
+        cid = (r[ci] // s) * wc + c[ci] // s
+        blk, par = _image_blocks(hc, wc, int(grid.block))
+        il_c = Interleave(blk[cid], par[cid], int(grid.block), cid if grid.window else None, hc, wc)
+    out = np.empty((len(pix), 3), np.float32)
+    lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen)
+    out[ci] = lit_c
+    filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid)
+    out[filled] = rgb[filled]
+    own = np.flatnonzero(~coarse & ~filled)
+    if len(own):
+        il = None if interleave is None else interleave.take(own)
+        out[own] = shade_from_above(tracer, surface, points[own], dirs[own], normals[own], interleave=il, screen=screen)
+    return out

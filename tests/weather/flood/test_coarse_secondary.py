@@ -1,0 +1,148 @@
+"""The water's secondary rays on a coarser pixel grid (`Flood.interface_scale`,
+`water.CoarseSecondary`): the fill between grid pixels on synthetic grids, and frames against
+the full-rate frame (the reference, interface_scale = 1)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import geoweather as gw
+from geoweather.config import ConfigError
+from geoweather.weather.flood import water as W
+
+UP = np.array([0.0, 0.0, 1.0], np.float32)
+
+
+def _grid(h, w, *, scale=2, tol=2.0 / 255.0, normal_cos=0.9995):
+    return W.CoarseSecondary(h, w, scale, tol, normal_cos)
+
+
+def _all_water(h, w, lit_of, *, scale=2):
+    """Every pixel of an h x w frame is water: pix, coarse mask, the coarse rays' radiance."""
+    pix = np.arange(h * w)
+    r, c = np.divmod(pix, w)
+    coarse = (r % scale == 0) & (c % scale == 0)
+    lit = lit_of(r, c).astype(np.float32)
+    return pix, coarse, lit, np.tile(UP, (h * w, 1))
+
+
+def _ramp(r, c):
+    v = 0.3 + 0.0004 * r + 0.0003 * c  # under a code of sRGB between grid pixels 2 apart
+    return np.stack([v, 0.9 * v, 0.8 * v], 1)
+
+
+def test_a_smooth_ramp_is_filled_bilinearly_exactly_between_grid_pixels():
+    h, w = 5, 7  # odd: the last row and column are on the grid
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp)
+    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    np.testing.assert_array_equal(filled, ~coarse)
+    np.testing.assert_allclose(rgb[~coarse], lit[~coarse], rtol=1e-6)
+
+
+def test_scale_three_fills_with_its_bilinear_weights():
+    h, w = 7, 7
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp, scale=3)
+    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, scale=3))
+    np.testing.assert_array_equal(filled, ~coarse)
+    np.testing.assert_allclose(rgb[~coarse], lit[~coarse], rtol=1e-6)
+
+
+def test_the_water_edge_traces_its_own_rays():
+    """A grid pixel that is not water (the shore, an occluder) leaves every pixel that would mix
+    it to trace its own; the rest are filled."""
+    h, w = 5, 5
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp)
+    keep = pix != 2 * w + 2  # the grid pixel (2, 2) is dry
+    pix, coarse, lit, nrm = pix[keep], coarse[keep], lit[keep], nrm[keep]
+    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    r, c = np.divmod(pix, w)
+    near = (np.abs(r - 2) <= 1) & (np.abs(c - 2) <= 1)  # the pixels that mix (2, 2)
+    np.testing.assert_array_equal(filled, ~coarse & ~near)
+
+
+def test_a_reflected_edge_above_the_tolerance_is_traced_and_tolerance_zero_fills_only_equal_neighbours():
+    h, w = 5, 9
+    step = lambda r, c: np.where(c[:, None] >= 4, 0.8, 0.1) * np.ones((1, 3))  # noqa: E731 - a skyline at column 4
+    pix, coarse, lit, nrm = _all_water(h, w, step)
+    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=0.0))
+    c = pix % w
+    np.testing.assert_array_equal(filled, ~coarse & (c != 3))  # column 3 mixes 2 and 4 across the edge
+    np.testing.assert_array_equal(rgb[filled], lit[filled])
+    loose, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=1.0))
+    np.testing.assert_array_equal(loose, ~coarse)
+
+
+def test_a_turned_wave_normal_is_traced():
+    h, w = 3, 3
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp)
+    nrm[1 * w + 1] = W.optics.fold_above(np.array([[0.1, 0.0, 1.0]], np.float32) / np.hypot(0.1, 1.0), UP)[0]
+    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    np.testing.assert_array_equal(filled, ~coarse & (pix != w + 1))
+
+
+def test_the_frames_last_row_and_column_between_the_grid_and_the_border_are_traced():
+    h, w = 4, 4  # even: row 3 and column 3 have no grid pixel below / right of them
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp)
+    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    r, c = np.divmod(pix, w)
+    np.testing.assert_array_equal(filled, ~coarse & (r < 3) & (c < 3))
+
+
+def test_no_grid_pixel_or_no_pixel_between_fills_nothing():
+    h, w = 4, 4
+    pix = np.array([5, 7], np.int64)  # (1, 1), (1, 3): between grid pixels, none of them water
+    filled, rgb = W.coarse_fill(pix, np.zeros(2, bool), np.zeros((0, 3), np.float32), np.tile(UP, (2, 1)), _grid(h, w))
+    assert not filled.any() and not rgb.any()
+    filled, _ = W.coarse_fill(pix[:0], np.zeros(0, bool), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
+                              _grid(h, w))
+    assert filled.shape == (0,)
+
+
+@pytest.mark.parametrize("bad", [0, 9, 1.5, True])
+def test_bad_interface_scale_is_refused_naming_the_field(bad):
+    with pytest.raises(ConfigError, match="flood.interface_scale"):
+        gw.Flood(interface_scale=bad)
+
+
+def test_bad_interface_tolerance_is_refused_naming_the_field():
+    with pytest.raises(ConfigError, match="flood.interface_tolerance"):
+        gw.Flood(interface_tolerance=-0.1)
+
+
+# --- frames ------------------------------------------------------------------------------------
+def _render(street, cam, **kw):
+    from geoweather.bench.floor import RecordingTracer
+    from geoweather.render.compositor import render_frame
+    from geoweather.render.tracer import Tracer
+
+    tracer = RecordingTracer(Tracer(street, [gw.Flood(**kw).prepare(street, [cam])]))
+    frame = render_frame(tracer, cam, t=0.5)
+    return frame, sum(len(c[2]) for c in tracer.calls)
+
+
+@pytest.fixture()
+def view(street):
+    return street.default_cameras(8, width=160, height=90)[2]
+
+
+def test_a_coarse_frame_casts_fewer_rays_and_stays_near_the_full_rate_frame(street, view):
+    full, n_full = _render(street, view)
+    coarse, n_coarse = _render(street, view, interface_scale=2)
+    loose, n_loose = _render(street, view, interface_scale=2, interface_tolerance=1.0)
+    water = full.labels == W.WATER
+    assert water.sum() > 1000
+    np.testing.assert_array_equal(coarse.labels, full.labels)  # the crossings are every pixel's own
+    np.testing.assert_array_equal(coarse.depth, full.depth)
+    assert n_loose < n_coarse < n_full
+    rel = [np.sqrt(((f.rgb - full.rgb)[water] ** 2).mean()) / np.sqrt((full.rgb[water] ** 2).mean()) for f in (coarse, loose)]
+    assert 0 < rel[0] < 0.06 and rel[0] < rel[1]  # relative RMSE on water: the lobe's other sampling plus the fill
+    assert np.isfinite(coarse.rgb).all()
+
+
+def test_camera_under_water_renders_the_same_at_any_interface_scale(street, view):
+    """A submerged camera's rays start in the water: no ray meets the surface from the air, so
+    the coarse grid has nothing to do and the frame is the full-rate one bit for bit."""
+    kw = dict(level_m=5.0, far_field="infinite", aa_budget=0.0)
+    full, _ = _render(street, view, **kw)
+    coarse, _ = _render(street, view, interface_scale=2, **kw)
+    np.testing.assert_array_equal(coarse.rgb, full.rgb)
