@@ -9,6 +9,7 @@ it with (gsplat's `_torch_impl` habit). Nothing in the render path calls these.
 | `interleave_sources`, `interleave_window_sources`, `interleave_fill_missing`, `interleave_combine` | `water._interleave_sources`, `water._interleave_fill_missing`, `water._interleave_combine` |
 | `aa_scores` | `water_aa.aa_scores` (`_water_kernels.aa_scores`) |
 | `rippled_normals` | `water.rippled_normals` (`_water_kernels.rippled_normals`) |
+| `coarse_fill` | `water.coarse_fill` (`_water_kernels.coarse_fill`) |
 """
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ import numpy as np
 
 from ...contracts import HitsView as Hits
 from ...physics import optics, waves
-from .water import (MAX_FOOTPRINT_STRETCH, REUSE_FOOTPRINTS, REUSE_MIN_NORMAL_COS, Interleave, ScreenCache, WaterCrossings,
-                    WaterSurface, _reflectance, water_candidates)
+from .water import (MAX_FOOTPRINT_STRETCH, REUSE_FOOTPRINTS, REUSE_MIN_NORMAL_COS, CoarseSecondary, Interleave, ScreenCache,
+                    WaterCrossings, WaterSurface, _reflectance, water_candidates)
 from .water_aa import LUMINANCE, NORMAL_GAIN
 
 
@@ -208,3 +209,49 @@ def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
     n = out[rows].astype(np.float64) - g[rows]
     out[rows] = n / np.linalg.norm(n, axis=1, keepdims=True)
     return out
+
+
+def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals: np.ndarray,
+                grid: CoarseSecondary) -> tuple[np.ndarray, np.ndarray]:
+    """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
+    the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
+    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix. normals (M, 3) the
+    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled, else 0).
+    The definition of `water.coarse_fill`."""
+    from ...conventions import linear_to_srgb
+
+    m = len(pix)
+    s, h, w = int(grid.scale), int(grid.height), int(grid.width)
+    rgb = np.zeros((m, 3), np.float32)
+    filled = np.zeros(m, bool)
+    fine = np.flatnonzero(~coarse)
+    if not len(fine) or not coarse.any():
+        return filled, rgb
+    ci = np.flatnonzero(coarse)
+    row_of = np.full(h * w, -1, np.int64)
+    row_of[pix[ci]] = np.arange(len(ci))
+    disp = linear_to_srgb(np.clip(lit_c, 0.0, 1.0)).astype(np.float32)
+    r, c = np.divmod(pix[fine], w)
+    fy, fx = (r % s) / s, (c % s) / s
+    r0, c0 = r - r % s, c - c % s
+    ok = np.ones(len(fine), bool)
+    acc = np.zeros((len(fine), 3), np.float64)
+    lo = np.full((len(fine), 3), np.inf, np.float32)
+    hi = np.full((len(fine), 3), -np.inf, np.float32)
+    nf = normals[fine]
+    for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        wgt = (fy if dy else 1.0 - fy) * (fx if dx else 1.0 - fx)
+        use = wgt > 0
+        rr, cc = r0 + dy * s, c0 + dx * s
+        inside = (rr < h) & (cc < w)
+        k = np.where(use & inside, row_of[np.where(inside, rr * w + cc, 0)], -1)
+        ok &= ~use | (k >= 0)
+        kk = np.maximum(k, 0)
+        ok &= ~use | (np.einsum("ij,ij->i", nf, normals[ci[kk]]) >= grid.normal_cos)
+        acc += np.where(use[:, None], wgt[:, None] * lit_c[kk], 0.0)
+        lo = np.where(use[:, None], np.minimum(lo, disp[kk]), lo)
+        hi = np.where(use[:, None], np.maximum(hi, disp[kk]), hi)
+    ok &= (hi - lo).max(axis=1) <= grid.tolerance
+    filled[fine[ok]] = True
+    rgb[fine[ok]] = acc[ok]
+    return filled, rgb

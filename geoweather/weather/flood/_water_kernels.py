@@ -676,3 +676,87 @@ def rippled_normals(normals, grad, out):
             out[i, 0], out[i, 1], out[i, 2] = a / nn, b / nn, c / nn
         else:
             out[i, 0], out[i, 1], out[i, 2] = normals[i, 0], normals[i, 1], normals[i, 2]
+
+
+@nb.njit(cache=True)
+def _srgb(x):
+    """`conventions.linear_to_srgb` of one float32 channel (clipped to 0..1), in float32."""
+    c = min(max(x, np.float32(0.0)), np.float32(1.0))
+    if c <= np.float32(0.0031308):
+        return c * np.float32(12.92)
+    return np.float32(1.055) * c ** np.float32(1.0 / 2.4) - np.float32(0.055)
+
+
+@nb.njit(parallel=True, cache=True)
+def coarse_split(pix, w, s, coarse, cid, wc):
+    """Which rays at frame pixels pix (M,) (row-major, width w) lie on every s-th row and column
+    (coarse (M,) bool) and their pixel id in that grid's image of width wc (cid (M,) int64,
+    -1 elsewhere)."""
+    for i in nb.prange(pix.shape[0]):
+        r = pix[i] // w
+        c = pix[i] - r * w
+        on = r % s == 0 and c % s == 0
+        coarse[i] = on
+        cid[i] = (r // s) * wc + c // s if on else -1
+
+
+@nb.njit(parallel=True, cache=True)
+def srgb_rows(lit, out):
+    """out (C, 3) float32 <- `conventions.linear_to_srgb` of lit (C, 3) (clipped)."""
+    for k in nb.prange(lit.shape[0]):
+        for q in range(3):
+            out[k, q] = _srgb(lit[k, q])
+
+
+@nb.njit(parallel=True, cache=True)
+def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, h, w, s, tol, normal_cos, filled, rgb):
+    """`_reference.coarse_fill` per ray: for the rays `fine` (J,) (rows of pix (M,)) between the
+    grid, the bilinear mix of the up to 4 grid rays around (row_of (h w,) int64: a grid pixel's
+    row in lit_c (C, 3) and in disp_c, their `srgb_rows`, -1: not water seen from the air; ci
+    (C,): its row in normals (M, 3)),
+    where all of them exist, their display-encoded radiance spans at most tol per channel and
+    the ray's normal is within normal_cos of theirs: filled[row] True, rgb[row] the mix (float64
+    sums, as numpy's)."""
+    for j in nb.prange(fine.shape[0]):
+        i = fine[j]
+        r = pix[i] // w
+        c = pix[i] - r * w
+        fy = (r % s) / s
+        fx = (c % s) / s
+        r0 = r - r % s
+        c0 = c - c % s
+        ok = True
+        a0, a1, a2 = 0.0, 0.0, 0.0
+        lo0, lo1, lo2 = np.float32(np.inf), np.float32(np.inf), np.float32(np.inf)
+        hi0, hi1, hi2 = -np.float32(np.inf), -np.float32(np.inf), -np.float32(np.inf)
+        for q in range(4):
+            dy = q // 2
+            dx = q % 2
+            wgt = (fy if dy else 1.0 - fy) * (fx if dx else 1.0 - fx)
+            if wgt <= 0:
+                continue
+            rr = r0 + dy * s
+            cc = c0 + dx * s
+            if rr >= h or cc >= w:
+                ok = False
+                break
+            k = row_of[rr * w + cc]
+            if k < 0:
+                ok = False
+                break
+            g = ci[k]
+            dot = normals[i, 0] * normals[g, 0] + normals[i, 1] * normals[g, 1] + normals[i, 2] * normals[g, 2]
+            if dot < normal_cos:
+                ok = False
+                break
+            a0 += wgt * lit_c[k, 0]
+            a1 += wgt * lit_c[k, 1]
+            a2 += wgt * lit_c[k, 2]
+            d0, d1, d2 = disp_c[k, 0], disp_c[k, 1], disp_c[k, 2]
+            lo0, lo1, lo2 = min(lo0, d0), min(lo1, d1), min(lo2, d2)
+            hi0, hi1, hi2 = max(hi0, d0), max(hi1, d1), max(hi2, d2)
+        if ok and max(hi0 - lo0, max(hi1 - lo1, hi2 - lo2)) <= tol:
+            filled[i] = True
+            rgb[i, 0] = np.float32(a0)
+            rgb[i, 1] = np.float32(a1)
+            rgb[i, 2] = np.float32(a2)

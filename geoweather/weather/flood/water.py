@@ -830,43 +830,26 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
     the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
     radiance lit_c (C, 3) (the coarse rays', in their order), and that mix. normals (M, 3) the
-    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled)."""
-    from ...conventions import linear_to_srgb
+    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled, else 0).
+    The fused kernel (`_water_kernels.coarse_fill`); `_reference.coarse_fill` is its definition."""
+    from ._water_kernels import coarse_fill as kernel
+    from ._water_kernels import srgb_rows
 
     m = len(pix)
-    s, h, w = int(grid.scale), int(grid.height), int(grid.width)
     rgb = np.zeros((m, 3), np.float32)
     filled = np.zeros(m, bool)
     fine = np.flatnonzero(~coarse)
     if not len(fine) or not coarse.any():
         return filled, rgb
     ci = np.flatnonzero(coarse)
-    row_of = np.full(h * w, -1, np.int64)
+    row_of = np.full(int(grid.height) * int(grid.width), -1, np.int64)
     row_of[pix[ci]] = np.arange(len(ci))
-    disp = linear_to_srgb(np.clip(lit_c, 0.0, 1.0)).astype(np.float32)
-    r, c = np.divmod(pix[fine], w)
-    fy, fx = (r % s) / s, (c % s) / s
-    r0, c0 = r - r % s, c - c % s
-    ok = np.ones(len(fine), bool)
-    acc = np.zeros((len(fine), 3), np.float64)
-    lo = np.full((len(fine), 3), np.inf, np.float32)
-    hi = np.full((len(fine), 3), -np.inf, np.float32)
-    nf = normals[fine]
-    for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
-        wgt = (fy if dy else 1.0 - fy) * (fx if dx else 1.0 - fx)
-        use = wgt > 0
-        rr, cc = r0 + dy * s, c0 + dx * s
-        inside = (rr < h) & (cc < w)
-        k = np.where(use & inside, row_of[np.where(inside, rr * w + cc, 0)], -1)
-        ok &= ~use | (k >= 0)
-        kk = np.maximum(k, 0)
-        ok &= ~use | (np.einsum("ij,ij->i", nf, normals[ci[kk]]) >= grid.normal_cos)
-        acc += np.where(use[:, None], wgt[:, None] * lit_c[kk], 0.0)
-        lo = np.where(use[:, None], np.minimum(lo, disp[kk]), lo)
-        hi = np.where(use[:, None], np.maximum(hi, disp[kk]), hi)
-    ok &= (hi - lo).max(axis=1) <= grid.tolerance
-    filled[fine[ok]] = True
-    rgb[fine[ok]] = acc[ok]
+    lit_c = np.ascontiguousarray(lit_c, np.float32)
+    disp = np.empty_like(lit_c)
+    srgb_rows(lit_c, disp)
+    kernel(np.ascontiguousarray(pix, np.int64), fine, row_of, lit_c, disp, ci,
+           np.ascontiguousarray(normals, np.float32), int(grid.height), int(grid.width), int(grid.scale),
+           np.float32(grid.tolerance), np.float32(grid.normal_cos), filled, rgb)
     return filled, rgb
 
 
@@ -876,14 +859,17 @@ def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: n
     """`shade_from_above` of M rays at frame pixels pix (M,), its secondary rays on `grid`'s
     coarse grid and filled in between (`CoarseSecondary`, `coarse_fill`); interleave: the
     full-rate interleave of these rays, for the pixels that trace their own. -> (M, 3)."""
+    from ._water_kernels import coarse_split
+
     s = int(grid.scale)
-    r, c = np.divmod(pix, grid.width)
-    coarse = (r % s == 0) & (c % s == 0)
+    hc, wc = -(-grid.height // s), -(-grid.width // s)
+    coarse = np.empty(len(pix), np.bool_)
+    cid = np.empty(len(pix), np.int64)
+    coarse_split(np.ascontiguousarray(pix, np.int64), int(grid.width), s, coarse, cid, wc)
     ci = np.flatnonzero(coarse)
     il_c = None
     if grid.block is not None and len(ci):
-        hc, wc = -(-grid.height // s), -(-grid.width // s)
-        cid = (r[ci] // s) * wc + c[ci] // s
+        cid = cid[ci]
         blk, par = _image_blocks(hc, wc, int(grid.block))
         il_c = Interleave(blk[cid], par[cid], int(grid.block), cid if grid.window else None, hc, wc)
     out = np.empty((len(pix), 3), np.float32)

@@ -8,6 +8,7 @@ import pytest
 
 import geoweather as gw
 from geoweather.config import ConfigError
+from geoweather.weather.flood import _reference as R
 from geoweather.weather.flood import water as W
 
 UP = np.array([0.0, 0.0, 1.0], np.float32)
@@ -26,76 +27,103 @@ def _all_water(h, w, lit_of, *, scale=2):
     return pix, coarse, lit, np.tile(UP, (h * w, 1))
 
 
+FILLS = pytest.mark.parametrize("fill", [W.coarse_fill, R.coarse_fill], ids=["kernel", "reference"])
+
+
 def _ramp(r, c):
     v = 0.3 + 0.0004 * r + 0.0003 * c  # under a code of sRGB between grid pixels 2 apart
     return np.stack([v, 0.9 * v, 0.8 * v], 1)
 
 
-def test_a_smooth_ramp_is_filled_bilinearly_exactly_between_grid_pixels():
+@FILLS
+def test_a_smooth_ramp_is_filled_bilinearly_exactly_between_grid_pixels(fill):
     h, w = 5, 7  # odd: the last row and column are on the grid
     pix, coarse, lit, nrm = _all_water(h, w, _ramp)
-    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    filled, rgb = fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
     np.testing.assert_array_equal(filled, ~coarse)
     np.testing.assert_allclose(rgb[~coarse], lit[~coarse], rtol=1e-6)
 
 
-def test_scale_three_fills_with_its_bilinear_weights():
+@FILLS
+def test_scale_three_fills_with_its_bilinear_weights(fill):
     h, w = 7, 7
     pix, coarse, lit, nrm = _all_water(h, w, _ramp, scale=3)
-    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, scale=3))
+    filled, rgb = fill(pix, coarse, lit[coarse], nrm, _grid(h, w, scale=3))
     np.testing.assert_array_equal(filled, ~coarse)
     np.testing.assert_allclose(rgb[~coarse], lit[~coarse], rtol=1e-6)
 
 
-def test_the_water_edge_traces_its_own_rays():
+@FILLS
+def test_the_water_edge_traces_its_own_rays(fill):
     """A grid pixel that is not water (the shore, an occluder) leaves every pixel that would mix
     it to trace its own; the rest are filled."""
     h, w = 5, 5
     pix, coarse, lit, nrm = _all_water(h, w, _ramp)
     keep = pix != 2 * w + 2  # the grid pixel (2, 2) is dry
     pix, coarse, lit, nrm = pix[keep], coarse[keep], lit[keep], nrm[keep]
-    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
     r, c = np.divmod(pix, w)
     near = (np.abs(r - 2) <= 1) & (np.abs(c - 2) <= 1)  # the pixels that mix (2, 2)
     np.testing.assert_array_equal(filled, ~coarse & ~near)
 
 
-def test_a_reflected_edge_above_the_tolerance_is_traced_and_tolerance_zero_fills_only_equal_neighbours():
+@FILLS
+def test_a_reflected_edge_above_the_tolerance_is_traced_and_tolerance_zero_fills_only_equal_neighbours(fill):
     h, w = 5, 9
     step = lambda r, c: np.where(c[:, None] >= 4, 0.8, 0.1) * np.ones((1, 3))  # noqa: E731 - a skyline at column 4
     pix, coarse, lit, nrm = _all_water(h, w, step)
-    filled, rgb = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=0.0))
+    filled, rgb = fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=0.0))
     c = pix % w
     np.testing.assert_array_equal(filled, ~coarse & (c != 3))  # column 3 mixes 2 and 4 across the edge
     np.testing.assert_array_equal(rgb[filled], lit[filled])
-    loose, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=1.0))
+    loose, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=1.0))
     np.testing.assert_array_equal(loose, ~coarse)
 
 
-def test_a_turned_wave_normal_is_traced():
+@FILLS
+def test_a_turned_wave_normal_is_traced(fill):
     h, w = 3, 3
     pix, coarse, lit, nrm = _all_water(h, w, _ramp)
     nrm[1 * w + 1] = W.optics.fold_above(np.array([[0.1, 0.0, 1.0]], np.float32) / np.hypot(0.1, 1.0), UP)[0]
-    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
     np.testing.assert_array_equal(filled, ~coarse & (pix != w + 1))
 
 
-def test_the_frames_last_row_and_column_between_the_grid_and_the_border_are_traced():
+@FILLS
+def test_the_frames_last_row_and_column_between_the_grid_and_the_border_are_traced(fill):
     h, w = 4, 4  # even: row 3 and column 3 have no grid pixel below / right of them
     pix, coarse, lit, nrm = _all_water(h, w, _ramp)
-    filled, _ = W.coarse_fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
     r, c = np.divmod(pix, w)
     np.testing.assert_array_equal(filled, ~coarse & (r < 3) & (c < 3))
 
 
-def test_no_grid_pixel_or_no_pixel_between_fills_nothing():
+@FILLS
+def test_no_grid_pixel_or_no_pixel_between_fills_nothing(fill):
     h, w = 4, 4
     pix = np.array([5, 7], np.int64)  # (1, 1), (1, 3): between grid pixels, none of them water
-    filled, rgb = W.coarse_fill(pix, np.zeros(2, bool), np.zeros((0, 3), np.float32), np.tile(UP, (2, 1)), _grid(h, w))
+    filled, rgb = fill(pix, np.zeros(2, bool), np.zeros((0, 3), np.float32), np.tile(UP, (2, 1)), _grid(h, w))
     assert not filled.any() and not rgb.any()
-    filled, _ = W.coarse_fill(pix[:0], np.zeros(0, bool), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
+    filled, _ = fill(pix[:0], np.zeros(0, bool), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
                               _grid(h, w))
     assert filled.shape == (0,)
+
+
+def test_the_fill_kernel_agrees_with_its_definition_on_random_water():
+    rng = np.random.default_rng(3)
+    h, w = 37, 53
+    pix = np.sort(rng.choice(h * w, size=int(0.8 * h * w), replace=False))  # holes: dry pixels
+    r, c = np.divmod(pix, w)
+    coarse = (r % 2 == 0) & (c % 2 == 0)
+    lit = (0.3 + 0.02 * rng.random((len(pix), 3))).astype(np.float32)
+    nrm = W.optics.fold_above((UP + 0.02 * rng.normal(size=(len(pix), 3))).astype(np.float32), UP)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    grid = _grid(h, w, tol=0.01, normal_cos=0.9990)
+    a, rgb_a = W.coarse_fill(pix, coarse, lit[coarse], nrm, grid)
+    b, rgb_b = R.coarse_fill(pix, coarse, lit[coarse], nrm, grid)
+    assert 0 < a.sum() < (~coarse).sum()  # some filled, some traced
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(rgb_a, rgb_b, rtol=1e-6)
 
 
 @pytest.mark.parametrize("bad", [0, 9, 1.5, True])
