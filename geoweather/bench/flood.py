@@ -394,6 +394,66 @@ def bench_ripple_profile(ctx: BenchContext) -> list[BenchResult]:
     return out
 
 
+INTERFACE_TOLERANCES = (0.0, 0.004, 2.0 / 255.0, 0.016, 0.032, 1.0)
+"""`Flood.interface_tolerance` values the interface_scale rows measure at interface_scale 2."""
+
+
+@entry("flood")
+def bench_interface_scale(ctx: BenchContext) -> list[BenchResult]:
+    """The water's secondary rays on a coarser pixel grid (`Flood.interface_scale` 2, filled in
+    between where the grid pixels agree within `interface_tolerance`) against the full-rate
+    frame (interface_scale 1), both against the converged reference: every lobe point traced at
+    every pixel (sigma_interleave False). One camera (the demo view, its default AA), frames
+    timed interleaved (each repeat renders every configuration in turn; time_s the median).
+    Error: relative RMSE of the frame's linear rgb over the reference's water pixels; extra: the
+    share of water pixels more than 1/255 off in display sRGB (any channel), the same against
+    the full-rate frame, and every ray the frame casts (primary, shadow, reflected, refracted,
+    the AA's), which does not depend on load."""
+    from ..conventions import linear_to_srgb
+    from ..render.compositor import render_frame
+    from ..render.tracer import Tracer
+
+    scene = ctx.street
+    cam = ctx.demo_cameras(8)[2]
+    configs = [("full_rate", dict())] + [(f"scale2_tol{t:.4g}", dict(interface_scale=2, interface_tolerance=t))
+                                         for t in (INTERFACE_TOLERANCES[2:3] if ctx.quick else INTERFACE_TOLERANCES)]
+    tracers = {name: Tracer(scene, [_flood(**kw).prepare(scene, [cam])]) for name, kw in configs}
+    t0 = time.perf_counter()
+    ref = render_frame(Tracer(scene, [_flood(sigma_interleave=False).prepare(scene, [cam])]), cam, t=0.0)
+    t_ref = time.perf_counter() - t0
+    frames, rays = {}, {}
+    for name, tr in tracers.items():
+        rec = RecordingTracer(tr)
+        frames[name] = render_frame(rec, cam, t=0.0)
+        rays[name] = int(sum(len(c[2]) for c in rec.calls))
+    times = {name: [] for name in tracers}
+    for _ in range(1 if ctx.quick else max(3, ctx.repeats)):
+        for name, tr in tracers.items():
+            t1 = time.perf_counter()
+            render_frame(tr, cam, t=0.0)
+            times[name].append(time.perf_counter() - t1)
+    water = ref.labels == LABELS["water"]
+    if not water.any():
+        raise RuntimeError("the demo view shows no water")
+    disp = lambda x: linear_to_srgb(np.clip(x, 0.0, 1.0))  # noqa: E731
+    full = frames["full_rate"]
+    out = []
+    for name, kw in configs:
+        f = frames[name]
+        d = (f.rgb - ref.rgb)[water]
+        rel = float(np.sqrt((d ** 2).mean()) / max(float(np.sqrt((ref.rgb[water] ** 2).mean())), 1e-12))
+        off = float((np.abs(disp(f.rgb) - disp(ref.rgb))[water].max(1) > 1.0 / 255.0).mean())
+        off_full = float((np.abs(disp(f.rgb) - disp(full.rgb))[water].max(1) > 1.0 / 255.0).mean())
+        rel_full = float(np.sqrt(((f.rgb - full.rgb)[water] ** 2).mean()) / max(float(np.sqrt((full.rgb[water] ** 2).mean())), 1e-12))
+        out.append(BenchResult(f"flood/interface_scale/{name}", float(np.median(times[name])), rel,
+                               "relative RMSE of rgb on water pixels", "every lobe point at every pixel (same frame)",
+                               {"share_over_1_255": off, "rel_rmse_vs_full_rate": rel_full, "share_over_1_255_vs_full_rate": off_full,
+                                "rays": rays[name], "rays_vs_full_rate": rays[name] / rays["full_rate"],
+                                "water_pixels": int(water.sum()), "min_s": float(np.min(times[name])),
+                                "reference_s": t_ref, "load_avg_1min": _load_avg(), **kw}))
+    return out
+
+
 @entry("flood")
 def bench_plane_fit(ctx: BenchContext) -> list[BenchResult]:
     """The fitted ground of the synthetic street against its truth: z = 0 road, normal +Z."""

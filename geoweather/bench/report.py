@@ -48,6 +48,8 @@ def current_defaults() -> dict[str, str]:
         b = fl.lobe_block  # the bench's 640 x 360 demo view keeps the configured block (`flood.lobe_block_for`)
         out["reflection"] = f"flood/reflection/{rule}" + (f"_interleaved_{b}x{b}" if fl.sigma_interleave and b > 1 else "")
         out["aa"] = f"flood/aa/adaptive_budget{fl.aa_budget:g}_k{fl.aa_samples}"
+        out["interface-scale"] = ("flood/interface_scale/full_rate" if fl.interface_scale == 1 else
+                                  f"flood/interface_scale/scale{fl.interface_scale}_tol{fl.interface_tolerance:.4g}")
     except Exception:  # noqa: BLE001 - a report still renders without the defaults it cannot read
         pass
     try:
@@ -66,6 +68,14 @@ def current_defaults() -> dict[str, str]:
         from ..raster.gaussians import RasterSettings
 
         out["raster"] = f"k{RasterSettings().sigma_cutoff:g}"
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        from ..physics.splashes import RippleField
+
+        n = RippleField().profile_samples
+        out["ripple-water"] = f"flood/ripple_profile/water/samples{n}"
+        out["ripple-unfiltered"] = f"flood/ripple_profile/unfiltered/samples{n}"
     except Exception:  # noqa: BLE001
         pass
     out["fog"] = "fog/analytic"
@@ -89,6 +99,14 @@ KNEE_REVIEW = {
         "uniform 2 x 2 frame buy error at better than Monte Carlo's rate in the loaded run), but those steps are "
         "within the timing noise of a loaded machine (budget 0.005 timed faster than no anti-aliasing at all) "
         "and uniform 2 x 2 costs 4x the frame's rays: the default stays; re-judge on the lead's quiet run."),
+    "interface-scale": (
+        "Knee review (loaded, load 5-6, one core for numba): at scale 2 the frame casts 11 % fewer rays at the "
+        "2/255 tolerance (the interface 23 % fewer: 303k against 393k on the demo view) for +0.1 point of "
+        "relative RMSE against every lobe point at every pixel (4 views: 5.07 % against 4.97 %), and no "
+        "time: process CPU 1.01x the full-rate frame over 16 interleaved frames. The coarse and the refining "
+        "passes' rays are less coherent and cost more each (Embree's share fell 4 % for 23 % fewer rays), and "
+        "the refined pixels' sparse windows trace more of the lobe's groups themselves (4.3 rays a pixel, not 3). "
+        "The default stays 1, the full rate: nothing on the curve is both faster and as accurate."),
     "snow-visibility": (
         "Knee review: the error falls as Monte Carlo's (elasticity ~0.5 at every step: 1/sqrt(k) for k x the "
         "rays), so the curve has no knee; k = 8 stays, set by the snow prepare budget (issue 16: <= 3 s) with a "
@@ -101,6 +119,12 @@ KNEE_REVIEW = {
         "more raster time for ~30x less error), and it stays: its max error (0.004 of linear premultiplied colour at "
         "40k streaks) is about one 8-bit step in the mid-tones, and the rain frame (>= 5 fps target, not met) "
         "would pay for the wider footprint."),
+    "ripple": (
+        "Knee review: the table's error is bounded by h^2/8 |f''| (<= 1.4e-4 degrees with 4 overlapping slots "
+        "unfiltered at 4096 samples, tested), far below a visible normal change, and its cost is the reads, not "
+        "the table's size (session 9, loaded: exact 64.0 ms, 4096 samples 23.6 ms at 6.3e-5 degrees on the "
+        "demo frame's water); the verdict below is the elasticity rule's on this run's rows. 4096 stays for its "
+        "stated bound."),
     "fog": "Knee review: the closed form is the fastest row and exact up to the reference's own quadrature error.",
 }
 """Each family's default judged against its measured curve (issue 16): why it sits where it does."""
@@ -117,6 +141,11 @@ def families(defaults: dict[str, str]) -> list[Family]:
         Family("aa", "Anti-aliasing of the water", "flood/aa/", defaults.get("aa"), reference_row="flood/aa/reference_8x8",
                exclude=("flood/aa/reference_8x8",),
                why="Adaptive supersampling of water pixels (budget, k sub-rays) and uniform s x s against an 8x8 frame. " + KNEE_REVIEW["aa"]),
+        Family("interface-scale", "Water's secondary rays on a coarser grid", "flood/interface_scale/",
+               defaults.get("interface-scale"), reference_key="reference_s",
+               why="The reflected and refracted rays of every 2nd pixel row and column, filled in between where "
+                   "the grid pixels agree within the tolerance (display sRGB), against every lobe point at every "
+                   "pixel; relative RMSE of the frame on water. " + KNEE_REVIEW["interface-scale"]),
         Family("snow-visibility", "Snow: fall visibility from k rays", "snow/visibility_k", defaults.get("snow-visibility"),
                reference_key="reference_s", why="Jittered occlusion rays per surface point against 512 rays. " + KNEE_REVIEW["snow-visibility"]),
         Family("snow-cover", "Snow cover surface", "snow/cover_", defaults.get("snow-cover"),
@@ -127,6 +156,15 @@ def families(defaults: dict[str, str]) -> list[Family]:
                why="Samples in the band (two extraction voxels wide) against full volume rendering, fine steps. " + KNEE_REVIEW["field-band"]),
         Family("raster", "Particles: Gaussian cut-off", "particles/rasterize/", defaults.get("raster"),
                why="Rasterizer footprint cut-off (k sigma) and streak count against the exact per-pixel sum. " + KNEE_REVIEW["raster"]),
+        Family("ripple-water", "Rain ripples on the flood's water: tabulated ring profile", "flood/ripple_profile/water/",
+               defaults.get("ripple-water"), reference_row="flood/ripple_profile/water/exact",
+               exclude=("flood/ripple_profile/water/exact",),
+               why="The ring profile read from a table of n samples against the exact per-ring sum, on the demo "
+                   "frame's water through its pixels' footprints; max normal angle, degrees. " + KNEE_REVIEW["ripple"]),
+        Family("ripple-unfiltered", "Rain ripples, unfiltered (a puddle's worst case)", "flood/ripple_profile/unfiltered/",
+               defaults.get("ripple-unfiltered"), reference_row="flood/ripple_profile/unfiltered/exact",
+               exclude=("flood/ripple_profile/unfiltered/exact",),
+               why="As above on dense points with no footprint filter and 4 slots. " + KNEE_REVIEW["ripple"]),
         Family("fog", "Fog optical depth", "fog/", defaults.get("fog"),
                why="Closed-form optical depth against midpoint quadrature of the same medium. " + KNEE_REVIEW["fog"]),
     ]
