@@ -159,21 +159,22 @@ def interleave_combine(centre, own, src, missing, rule: optics.LobeRule) -> np.n
 
 def _neighbour_max_abs_diff(x: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     """max over the 4 neighbours of |x - x_nb| for (h, w) or (h, w, c) (max over c); with
-    `valid` (h, w) bool, only pairs of two valid pixels count."""
+    `valid` (h, w) bool, only pairs of two valid pixels count. A NaN step (a NaN value on
+    either side) counts as none (np.fmax)."""
     out = np.zeros(x.shape[:2], np.float32)
     for axis in (0, 1):
         diff = np.abs(np.diff(x, axis=axis))
         if diff.ndim == 3:
-            diff = diff.max(axis=2)
+            diff = np.fmax.reduce(diff, axis=2) if diff.shape[2] else np.zeros(diff.shape[:2], diff.dtype)
         if valid is not None:
             both = valid[1:] & valid[:-1] if axis == 0 else valid[:, 1:] & valid[:, :-1]
             diff = np.where(both, diff, 0.0)
         if axis == 0:
-            out[1:] = np.maximum(out[1:], diff)
-            out[:-1] = np.maximum(out[:-1], diff)
+            out[1:] = np.fmax(out[1:], diff)
+            out[:-1] = np.fmax(out[:-1], diff)
         else:
-            out[:, 1:] = np.maximum(out[:, 1:], diff)
-            out[:, :-1] = np.maximum(out[:, :-1], diff)
+            out[:, 1:] = np.fmax(out[:, 1:], diff)
+            out[:, :-1] = np.fmax(out[:, :-1], diff)
     return out
 
 
@@ -194,7 +195,7 @@ def aa_scores(rgb: np.ndarray, water: np.ndarray, normals: np.ndarray) -> np.nda
     lum = np.clip(rgb, 0.0, 1.0) @ LUMINANCE
     score = _neighbour_max_abs_diff(lum)
     on_surface = np.any(normals != 0, axis=2)
-    score = np.maximum(score, NORMAL_GAIN * _neighbour_max_abs_diff(normals, on_surface))
+    score = np.fmax(score, NORMAL_GAIN * _neighbour_max_abs_diff(normals, on_surface))
     return np.where(dilate4(water), score, 0.0).astype(np.float32)
 
 

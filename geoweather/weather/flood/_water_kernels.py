@@ -376,10 +376,14 @@ def screen_lookup(query, cam, screen, test, out):
 
 @nb.njit(cache=True, inline="always")
 def _lum(rgb, r, c, wts):
-    """Clipped luminance of pixel (r, c): the frame as it will be displayed."""
+    """Clipped luminance of pixel (r, c): the frame as it will be displayed; NaN where a channel
+    is NaN (as numpy's clip and dot: the scores then ignore the pixel's pairs)."""
     acc = np.float32(0.0)
     for k in range(3):
-        acc += min(max(rgb[r, c, k], np.float32(0.0)), np.float32(1.0)) * wts[k]
+        v = rgb[r, c, k]
+        if v != v:
+            return np.float32(np.nan)
+        acc += min(max(v, np.float32(0.0)), np.float32(1.0)) * wts[k]
     return acc
 
 
@@ -388,7 +392,7 @@ def aa_scores(rgb, water, normals, wts, gain, out):
     """`_reference.aa_scores` per pixel: rgb (h, w, 3) linear, water (h, w) bool, normals
     (h, w, 3) (0 off the surface), wts (3,) luminance weights -> out (h, w): max over the 4
     neighbours of the clipped-luminance step and gain x the normal step (between two surface
-    pixels), on or next to water; 0 elsewhere. Each pixel's luminance once (`_lum`, a first pass
+    pixels), on or next to water; 0 elsewhere; a step to or from NaN counts as none. Each pixel's luminance once (`_lum`, a first pass
     over the rows within 2 of a row with water: the score pass reads a pixel's 4 neighbours, and
     scores only pixels next to water), not once per neighbour."""
     h, w = water.shape
@@ -421,12 +425,18 @@ def aa_scores(rgb, water, normals, wts, gain, out):
                 cc = c + (-1 if k == 2 else 1 if k == 3 else 0)
                 if rr < 0 or rr >= h or cc < 0 or cc >= w:
                     continue
-                best = max(best, abs(lc - lum[rr, cc]))
+                d = abs(lc - lum[rr, cc])
+                if d > best:  # a NaN step (a NaN pixel) is no contrast: `d > best` is False
+                    best = d
                 on_n = normals[rr, cc, 0] != 0 or normals[rr, cc, 1] != 0 or normals[rr, cc, 2] != 0
                 if on_c and on_n:
-                    dn = max(abs(normals[r, c, 0] - normals[rr, cc, 0]), abs(normals[r, c, 1] - normals[rr, cc, 1]),
-                             abs(normals[r, c, 2] - normals[rr, cc, 2]))
-                    best = max(best, gain * dn)
+                    dn = 0.0
+                    for q in range(3):
+                        a = abs(normals[r, c, q] - normals[rr, cc, q])
+                        if a > dn:
+                            dn = a
+                    if gain * dn > best:
+                        best = gain * dn
             out[r, c] = best
 
 

@@ -85,6 +85,25 @@ def test_aa_score_kernel_matches_numpy():
     np.testing.assert_allclose(water_aa.aa_scores(rgb, water, normals), R.aa_scores(rgb, water, normals), atol=1e-6)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (1, 5), (5, 1), (2, 2), (3, 7), (6, 1), (0, 4), (4, 0), (9, 11)])
+def test_aa_score_kernel_matches_numpy_where_the_frame_holds_nan(shape):
+    """A NaN pixel's steps count as no contrast in both (session 9 review L8: numba's max dropped
+    NaN where numpy's propagated it, so 22 of 160 small frames disagreed): the scores stay finite
+    and the pixel's other neighbours score their own steps."""
+    from geoweather.weather.flood import water_aa
+
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        h, w = shape
+        rgb = rng.uniform(0, 1.3, (h, w, 3)).astype(np.float32)
+        rgb[rng.random((h, w, 3)) < 0.2] = np.nan
+        water = rng.random((h, w)) < 0.6
+        normals = np.where(water[..., None], unit(rng.normal(size=(h, w, 3)) * [0.1, 0.1, 1] + [0, 0, 2]), 0).astype(np.float32)
+        got = water_aa.aa_scores(rgb, water, normals)
+        assert np.isfinite(got).all()
+        np.testing.assert_allclose(got, R.aa_scores(rgb, water, normals), atol=1e-6)
+
+
 @pytest.mark.parametrize("rows", [(0, 1), (36, 37), (10, 13), (0, 0)], ids=["top_row", "bottom_row", "band", "no_water"])
 def test_aa_score_kernel_on_water_in_a_few_rows(rows):
     """The kernel's luminance covers only the rows within 2 of water (the rest of its table is
