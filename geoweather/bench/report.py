@@ -100,13 +100,16 @@ KNEE_REVIEW = {
         "within the timing noise of a loaded machine (budget 0.005 timed faster than no anti-aliasing at all) "
         "and uniform 2 x 2 costs 4x the frame's rays: the default stays; re-judge on the lead's quiet run."),
     "interface-scale": (
-        "Knee review (loaded, load 5-6, one core for numba): at scale 2 the frame casts 11 % fewer rays at the "
-        "2/255 tolerance (the interface 23 % fewer: 303k against 393k on the demo view) for +0.1 point of "
-        "relative RMSE against every lobe point at every pixel (4 views: 5.07 % against 4.97 %), and no "
-        "time: process CPU 1.01x the full-rate frame over 16 interleaved frames. The coarse and the refining "
-        "passes' rays are less coherent and cost more each (Embree's share fell 4 % for 23 % fewer rays), and "
-        "the refined pixels' sparse windows trace more of the lobe's groups themselves (4.3 rays a pixel, not 3). "
-        "The default stays 1, the full rate: nothing on the curve is both faster and as accurate."),
+        "Knee review (loaded, load 5-6, numba on one core): at scale 2 and the 2/255 tolerance the flood "
+        "frame casts 11 % fewer rays (the interface 23 % fewer: 304k against 392k on bench camera 1) for +0.1 "
+        "point of relative RMSE against every lobe point at every pixel (4 views: 5.07 % against 4.97 %), and "
+        "no time that the load lets one resolve: process CPU 0.96-1.01x the full-rate frame over 16 "
+        "interleaved frames. The Embree floor of the interface's own rays fell 18 % (147 -> 120 ms), its "
+        "work outside Embree did not (171 -> 168 ms: the crossings, gathers and screen lookups are per water "
+        "pixel, and the two passes and the fill add their own); the refined pixels' sparse windows trace 4.3 "
+        "rays a pixel, not 3. The coarse grid shows, at 3x zoom, as a 2-pixel dot pattern in the far "
+        "reflections (the grid pixels' lobe sampling differs from their refined neighbours'). The default "
+        "stays 1, the full rate: nothing on the curve is faster and as accurate."),
     "snow-visibility": (
         "Knee review: the error falls as Monte Carlo's (elasticity ~0.5 at every step: 1/sqrt(k) for k x the "
         "rays), so the curve has no knee; k = 8 stays, set by the snow prepare budget (issue 16: <= 3 s) with a "
