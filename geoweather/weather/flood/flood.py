@@ -117,7 +117,10 @@ class Flood(WeatherConfig):
     interface_scale-th pixel row and column, and filled in between where the grid pixels around a
     pixel agree (`water.CoarseSecondary`: within interface_tolerance, the same wave normal),
     traced at the pixel itself elsewhere; 1: at every pixel (the reference). The anti-aliasing's
-    sub-samples always trace their own."""
+    sub-samples always trace their own. Measured (rows flood/interface_scale/*, loaded): at 2 the
+    street's flood frame casts 11 % fewer rays for +0.1 point of relative RMSE on water (5.07 %
+    against 4.97 % off every lobe point at every pixel) and no resolvable time, and the grid
+    shows as a faint 2-pixel dot pattern in far reflections: hence 1."""
     interface_tolerance: float = 2.0 / 255.0
     """interface_scale > 1: the largest range of the grid pixels' display-encoded radiance (0..1,
     per channel) a pixel between them is filled across; 0: only where they agree exactly."""
