@@ -213,12 +213,14 @@ def rippled_normals(normals: np.ndarray, grad: np.ndarray | None) -> np.ndarray:
 
 
 def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals: np.ndarray,
-                grid: CoarseSecondary) -> tuple[np.ndarray, np.ndarray]:
+                grid: CoarseSecondary, faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
     the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
-    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix. normals (M, 3) the
-    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled, else 0).
-    The definition of `water.coarse_fill`."""
+    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix: every neighbour it
+    mixes is water, its radiance finite, their display radiance within the tolerance, their
+    wave normals (normals (M, 3)) near its own and, given faces (M,) (the face each ray's
+    mirror ray hit, -1 sky), their face its own. -> (filled (M,) bool, rgb (M, 3) float32: the
+    mix where filled, else 0). The definition of `water.coarse_fill`."""
     from ...conventions import linear_to_srgb
 
     m = len(pix)
@@ -249,6 +251,9 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
         ok &= ~use | (k >= 0)
         kk = np.maximum(k, 0)
         ok &= ~use | (np.einsum("ij,ij->i", nf, normals[ci[kk]]) >= grid.normal_cos)
+        ok &= ~use | np.isfinite(lit_c[kk]).all(axis=1)
+        if faces is not None:
+            ok &= ~use | (faces[fine] == faces[ci[kk]])
         acc += np.where(use[:, None], wgt[:, None] * lit_c[kk], 0.0)
         lo = np.where(use[:, None], np.minimum(lo, disp[kk]), lo)
         hi = np.where(use[:, None], np.maximum(hi, disp[kk]), hi)

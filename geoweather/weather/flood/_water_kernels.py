@@ -719,14 +719,16 @@ def srgb_rows(lit, out):
 
 
 @nb.njit(parallel=True, cache=True)
-def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, h, w, s, tol, normal_cos, filled, rgb):
+def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, faces, h, w, s, tol, normal_cos, filled, rgb):
     """`_reference.coarse_fill` per ray: for the rays `fine` (J,) (rows of pix (M,)) between the
     grid, the bilinear mix of the up to 4 grid rays around (row_of (h w,) int64: a grid pixel's
     row in lit_c (C, 3) and in disp_c, their `srgb_rows`, -1: not water seen from the air; ci
     (C,): its row in normals (M, 3)),
-    where all of them exist, their display-encoded radiance spans at most tol per channel and
-    the ray's normal is within normal_cos of theirs: filled[row] True, rgb[row] the mix (float64
-    sums, as numpy's)."""
+    where all of them exist, their radiance is finite, their display-encoded radiance spans at
+    most tol per channel, the ray's normal is within normal_cos of theirs and its mirror ray hit
+    the same face as theirs (faces (M,) int64, -1 sky; an empty array: no such test): filled[row]
+    True, rgb[row] the mix (float64 sums, as numpy's). Finite is tested per corner, not left to
+    min/max, which drop a NaN in numba (session 9 L8)."""
     for j in nb.prange(fine.shape[0]):
         i = fine[j]
         r = pix[i] // w
@@ -757,6 +759,13 @@ def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, h, w, s, tol, nor
             g = ci[k]
             dot = normals[i, 0] * normals[g, 0] + normals[i, 1] * normals[g, 1] + normals[i, 2] * normals[g, 2]
             if dot < normal_cos:
+                ok = False
+                break
+            if faces.shape[0] and faces[i] != faces[g]:
+                ok = False
+                break
+            l0, l1, l2 = lit_c[k, 0], lit_c[k, 1], lit_c[k, 2]
+            if not (np.isfinite(l0) and np.isfinite(l1) and np.isfinite(l2)):
                 ok = False
                 break
             a0 += wgt * lit_c[k, 0]

@@ -810,11 +810,16 @@ class CoarseSecondary:
     row and column of the height x width frame are shaded as a frame of their own (their lobe
     points shared over `block` x `block` windows of that grid, None: no sharing); a pixel between
     them takes the bilinear mix of the (up to 4) grid pixels around it where all of them are
-    water seen from the air, their radiance agrees within `tolerance` (display-encoded, the
-    largest channel's range, ~`tolerance` x 255 sRGB codes) and its own wave normal is within
-    `normal_cos` of theirs; every other pixel (the water's edge, a reflected skyline, a car's
-    mirror image, ripples) traces its own rays as before. scale 1 is not built (the full-rate
-    path is today's, bit for bit)."""
+    water seen from the air, their radiance is finite and agrees within `tolerance`
+    (display-encoded, the largest channel's range, ~`tolerance` x 255 sRGB codes), its own wave
+    normal is within `normal_cos` of theirs and its own mirror ray (one intersect, no shading)
+    hits the face theirs hit; every other pixel (the water's edge, a reflected skyline, a pole
+    or window frame reflected between grid pixels, ripples) traces its own rays as before.
+    Limit: what varies inside one reflected face between grid pixels (texture, a shadow edge
+    on it, the refracted ground) is smoothed: on the street at 160 x 90 (camera 2, aa 0) no
+    water pixel is more than 10 sRGB codes off full rate, 5 of 7712 more than 4 (the face guard
+    took the worst from 74 codes). scale 1 is not built (the full-rate path is today's, bit for
+    bit)."""
 
     height: int
     width: int
@@ -826,12 +831,15 @@ class CoarseSecondary:
 
 
 def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals: np.ndarray,
-                grid: CoarseSecondary) -> tuple[np.ndarray, np.ndarray]:
+                grid: CoarseSecondary, faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
     the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
-    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix. normals (M, 3) the
-    rays' wave normals. -> (filled (M,) bool, rgb (M, 3) float32: the mix where filled, else 0).
-    The fused kernel (`_water_kernels.coarse_fill`); `_reference.coarse_fill` is its definition."""
+    radiance lit_c (C, 3) (the coarse rays', in their order), and that mix: every neighbour it
+    mixes is water, its radiance finite, their display radiance within the tolerance, their
+    wave normals (normals (M, 3)) near its own and, given faces (M,) (the face each ray's
+    mirror ray hit, -1 sky), their face its own. -> (filled (M,) bool, rgb (M, 3) float32: the
+    mix where filled, else 0). The fused kernel (`_water_kernels.coarse_fill`);
+    `_reference.coarse_fill` is its definition."""
     from ._water_kernels import coarse_fill as kernel
     from ._water_kernels import srgb_rows
 
@@ -848,9 +856,30 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     disp = np.empty_like(lit_c)
     srgb_rows(lit_c, disp)
     kernel(np.ascontiguousarray(pix, np.int64), fine, row_of, lit_c, disp, ci,
-           np.ascontiguousarray(normals, np.float32), int(grid.height), int(grid.width), int(grid.scale),
+           np.ascontiguousarray(normals, np.float32),
+           np.zeros(0, np.int64) if faces is None else np.ascontiguousarray(faces, np.int64), int(grid.height), int(grid.width), int(grid.scale),
            np.float32(grid.tolerance), np.float32(grid.normal_cos), filled, rgb)
     return filled, rgb
+
+
+def _mirror_faces(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray,
+                  normals: np.ndarray) -> np.ndarray:
+    """The face (M,) int64 (-1: sky) each surface point's mirror ray hits, the ray exactly as
+    `_shade_from_above_fused` casts it (`rays_from_above` without lobe or refraction rows): one
+    intersect each, no shading, the fill's guard against a reflected feature between grid
+    pixels (a pole, a window frame) that their radiance alone cannot see."""
+    from ._water_kernels import rays_from_above
+
+    opt = surface.optics
+    m = len(dirs)
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    R = np.empty(m, np.float32)
+    o = np.empty((m, 3), np.float32)
+    d = np.empty((m, 3), np.float32)
+    rays_from_above(f32(points), f32(dirs), f32(normals), np.asarray(surface.level_plane.normal, np.float32),
+                    np.float32(opt.ior), np.float32(-1.0 if opt.reflectance is None else opt.reflectance),
+                    np.zeros((1, 0, 3), np.float32), np.zeros(m, np.int64), 0, False, np.float32(RAY_OFFSET_FACTOR), R, o, d)
+    return np.asarray(tracer.intersect(o, d).face, np.int64)
 
 
 def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray,
@@ -875,7 +904,8 @@ def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: n
     out = np.empty((len(pix), 3), np.float32)
     lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen)
     out[ci] = lit_c
-    filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid)
+    faces = _mirror_faces(tracer, surface, points, dirs, normals) if len(ci) and len(ci) < len(pix) else None
+    filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid, faces)
     out[filled] = rgb[filled]
     own = np.flatnonzero(~coarse & ~filled)
     if len(own):

@@ -109,6 +109,38 @@ def test_no_grid_pixel_or_no_pixel_between_fills_nothing(fill):
     assert filled.shape == (0,)
 
 
+@FILLS
+@pytest.mark.parametrize("bad", [np.nan, np.inf], ids=["nan", "inf"])
+@pytest.mark.parametrize("channels", [slice(None), slice(1, 2)], ids=["all", "one"])
+def test_a_non_finite_grid_radiance_is_not_spread_to_its_neighbours(fill, bad, channels):
+    """Review MEDIUM 2: numba's min/max dropped a NaN from the tolerance test, so the kernel
+    mixed it into the 8 pixels around; both now leave those 8 to trace their own."""
+    h, w = 5, 5
+    pix, coarse, lit, nrm = _all_water(h, w, lambda r, c: np.full((len(r), 3), 0.3))
+    lit[2 * w + 2, channels] = bad
+    filled, rgb = fill(pix, coarse, lit[coarse], nrm, _grid(h, w))
+    r, c = np.divmod(pix, w)
+    near = (np.abs(r - 2) <= 1) & (np.abs(c - 2) <= 1)
+    np.testing.assert_array_equal(filled, ~coarse & ~near)
+    assert np.isfinite(rgb).all()
+
+
+@FILLS
+def test_a_mirror_ray_on_another_face_than_its_grid_neighbours_is_traced(fill):
+    """Review MEDIUM 1: a thin reflected feature between grid pixels (same radiance and normal
+    at the corners) is caught by the face the pixel's own mirror ray hits."""
+    h, w = 5, 5
+    pix, coarse, lit, nrm = _all_water(h, w, _ramp)
+    faces = np.full(h * w, 7, np.int64)
+    faces[1 * w + 2] = 8  # (1, 2): its mirror ray meets a pole the grid pixels (0, 2), (2, 2) miss
+    faces[3 * w + 3] = -1  # (3, 3): sky between grid pixels that see a wall
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w), faces)
+    np.testing.assert_array_equal(filled, ~coarse & (pix != w + 2) & (pix != 3 * w + 3))
+    faces[:] = -1  # all sky: filled as without faces
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w), faces)
+    np.testing.assert_array_equal(filled, ~coarse)
+
+
 def test_the_fill_kernel_agrees_with_its_definition_on_random_water():
     rng = np.random.default_rng(3)
     h, w = 37, 53
@@ -118,12 +150,16 @@ def test_the_fill_kernel_agrees_with_its_definition_on_random_water():
     lit = (0.3 + 0.02 * rng.random((len(pix), 3))).astype(np.float32)
     nrm = W.optics.fold_above((UP + 0.02 * rng.normal(size=(len(pix), 3))).astype(np.float32), UP)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    lit[rng.random(len(pix)) < 0.01, rng.integers(0, 3)] = np.nan
+    faces = rng.integers(-1, 2, len(pix)) * (rng.random(len(pix)) < 0.1)  # mostly face 0, some sky or 1
     grid = _grid(h, w, tol=0.01, normal_cos=0.9990)
-    a, rgb_a = W.coarse_fill(pix, coarse, lit[coarse], nrm, grid)
-    b, rgb_b = R.coarse_fill(pix, coarse, lit[coarse], nrm, grid)
-    assert 0 < a.sum() < (~coarse).sum()  # some filled, some traced
-    np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(rgb_a, rgb_b, rtol=1e-6)
+    for f in (None, faces):
+        a, rgb_a = W.coarse_fill(pix, coarse, lit[coarse], nrm, grid, f)
+        b, rgb_b = R.coarse_fill(pix, coarse, lit[coarse], nrm, grid, f)
+        assert 0 < a.sum() < (~coarse).sum()  # some filled, some traced
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(rgb_a, rgb_b, rtol=1e-6)
+        assert np.isfinite(rgb_a[a]).all()
 
 
 @pytest.mark.parametrize("bad", [0, 9, 1.5, True])
@@ -174,3 +210,25 @@ def test_camera_under_water_renders_the_same_at_any_interface_scale(street, view
     full, _ = _render(street, view, **kw)
     coarse, _ = _render(street, view, interface_scale=2, **kw)
     np.testing.assert_array_equal(coarse.rgb, full.rgb)
+
+
+def test_a_thin_reflected_line_between_grid_pixels_is_traced_and_grid_and_dry_pixels_are_full_rate(street, view):
+    """Review MEDIUM 1 at frame level: on camera 2 a bright reflected diagonal line 1 px wide
+    runs between grid pixels ((53, 114), (54, 115)); radiance and normals alone filled it with
+    the background (74 codes off). With the mirror-face guard no water pixel is more than 10
+    codes off (what is left: texture inside one reflected face), and every grid pixel and every
+    dry pixel is the full-rate frame's bit for bit (no AA: its sub-samples would mix them)."""
+    from geoweather.conventions import linear_to_srgb
+
+    full, _ = _render(street, view, aa_budget=0.0)
+    coarse, _ = _render(street, view, aa_budget=0.0, interface_scale=2)
+    h, w = view.height, view.width
+    code = lambda f: linear_to_srgb(np.clip(f.rgb, 0, 1)).reshape(h, w, 3) * 255  # noqa: E731
+    off = np.abs(code(coarse) - code(full)).max(axis=2)
+    water = (full.labels == W.WATER).reshape(h, w)
+    r, c = np.mgrid[:h, :w]
+    keep = ~water | ((r % 2 == 0) & (c % 2 == 0))
+    np.testing.assert_array_equal(coarse.rgb.reshape(h, w, 3)[keep], full.rgb.reshape(h, w, 3)[keep])
+    assert off[53, 114] < 1.0 and off[54, 115] < 1.0  # the line, pixel for pixel
+    assert off[water].max() <= 10.0
+    assert (off[water] > 4.0).sum() <= 0.002 * water.sum()
