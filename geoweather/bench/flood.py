@@ -418,16 +418,19 @@ def bench_interface_scale(ctx: BenchContext) -> list[BenchResult]:
     configs = [("full_rate", dict())] + [(f"scale2_tol{t:.4g}", dict(interface_scale=2, interface_tolerance=t))
                                          for t in (INTERFACE_TOLERANCES[2:3] if ctx.quick else INTERFACE_TOLERANCES)]
     tracers = {name: Tracer(scene, [_flood(**kw).prepare(scene, [cam])]) for name, kw in configs}
-    t0 = time.perf_counter()
-    ref = render_frame(Tracer(scene, [_flood(sigma_interleave=False).prepare(scene, [cam])]), cam, t=0.0)
-    t_ref = time.perf_counter() - t0
+    ref_tracer = Tracer(scene, [_flood(sigma_interleave=False).prepare(scene, [cam])])
+    ref = render_frame(ref_tracer, cam, t=0.0)  # untimed: its cold start is not the reference's cost
     frames, rays = {}, {}
     for name, tr in tracers.items():
         rec = RecordingTracer(tr)
         frames[name] = render_frame(rec, cam, t=0.0)
         rays[name] = int(sum(len(c[2]) for c in rec.calls))
     times = {name: [] for name in tracers}
+    t_ref = []
     for _ in range(1 if ctx.quick else max(3, ctx.repeats)):
+        t1 = time.perf_counter()
+        render_frame(ref_tracer, cam, t=0.0)
+        t_ref.append(time.perf_counter() - t1)
         for name, tr in tracers.items():
             t1 = time.perf_counter()
             render_frame(tr, cam, t=0.0)
@@ -436,21 +439,21 @@ def bench_interface_scale(ctx: BenchContext) -> list[BenchResult]:
     if not water.any():
         raise RuntimeError("the demo view shows no water")
     disp = lambda x: linear_to_srgb(np.clip(x, 0.0, 1.0))  # noqa: E731
+    rel_rmse = lambda a, b: float(np.sqrt(((a - b)[water] ** 2).mean()) / max(float(np.sqrt((b[water] ** 2).mean())), 1e-12))  # noqa: E731
     full = frames["full_rate"]
     out = []
     for name, kw in configs:
         f = frames[name]
-        d = (f.rgb - ref.rgb)[water]
-        rel = float(np.sqrt((d ** 2).mean()) / max(float(np.sqrt((ref.rgb[water] ** 2).mean())), 1e-12))
+        rel = rel_rmse(f.rgb, ref.rgb)
         off = float((np.abs(disp(f.rgb) - disp(ref.rgb))[water].max(1) > 1.0 / 255.0).mean())
         off_full = float((np.abs(disp(f.rgb) - disp(full.rgb))[water].max(1) > 1.0 / 255.0).mean())
-        rel_full = float(np.sqrt(((f.rgb - full.rgb)[water] ** 2).mean()) / max(float(np.sqrt((full.rgb[water] ** 2).mean())), 1e-12))
+        rel_full = rel_rmse(f.rgb, full.rgb)
         out.append(BenchResult(f"flood/interface_scale/{name}", float(np.median(times[name])), rel,
                                "relative RMSE of rgb on water pixels", "every lobe point at every pixel (same frame)",
                                {"share_over_1_255": off, "rel_rmse_vs_full_rate": rel_full, "share_over_1_255_vs_full_rate": off_full,
                                 "rays": rays[name], "rays_vs_full_rate": rays[name] / rays["full_rate"],
                                 "water_pixels": int(water.sum()), "min_s": float(np.min(times[name])),
-                                "reference_s": t_ref, "load_avg_1min": _load_avg(), **kw}))
+                                "reference_s": float(np.median(t_ref)), "load_avg_1min": _load_avg(), **kw}))
     return out
 
 
