@@ -904,8 +904,12 @@ def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: n
     out = np.empty((len(pix), 3), np.float32)
     lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen)
     out[ci] = lit_c
-    faces = _mirror_faces(tracer, surface, points, dirs, normals) if len(ci) and len(ci) < len(pix) else None
-    filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid, faces)
+    filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid)
+    if filled.any():  # the mirror-face guard, its rays only for the grid and the pixels it may still fill
+        need = np.flatnonzero(coarse | filled)
+        faces = np.full(len(pix), -2, np.int64)  # -2: not traced, and never asked (no fill without it)
+        faces[need] = _mirror_faces(tracer, surface, points[need], dirs[need], normals[need])
+        filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid, faces)
     out[filled] = rgb[filled]
     own = np.flatnonzero(~coarse & ~filled)
     if len(own):
