@@ -100,16 +100,17 @@ KNEE_REVIEW = {
         "within the timing noise of a loaded machine (budget 0.005 timed faster than no anti-aliasing at all) "
         "and uniform 2 x 2 costs 4x the frame's rays: the default stays; re-judge on the lead's quiet run."),
     "interface-scale": (
-        "Knee review (loaded, load 5-6, numba on one core): at scale 2 and the 2/255 tolerance the flood "
-        "frame casts 11 % fewer rays (the interface 23 % fewer: 304k against 392k on bench camera 1) for +0.1 "
-        "point of relative RMSE against every lobe point at every pixel (4 views: 5.07 % against 4.97 %), and "
-        "no time: process CPU 0.96, 1.01 and 1.01x the full-rate flood frame in three runs of 16 interleaved "
-        "frames (wall 0.88-1.07x), 1.08x in the all-four frame (12 frames). The Embree floor of the interface's own rays fell 18 % (147 -> 120 ms), its "
-        "work outside Embree did not (171 -> 168 ms: the crossings, gathers and screen lookups are per water "
-        "pixel, and the two passes and the fill add their own); the refined pixels' sparse windows trace 4.3 "
-        "rays a pixel, not 3. The coarse grid shows, at 3x zoom, as a 2-pixel dot pattern in the far "
-        "reflections (the grid pixels' lobe sampling differs from their refined neighbours'). The default "
-        "stays 1, the full rate: nothing on the curve is faster and as accurate."),
+        "Knee review (loaded, load 5-6, numba on one core, ONE view: bench camera 1): with the mirror-face "
+        "guard (a pixel is filled only where its own mirror ray hits its grid neighbours' face: without it a "
+        "thin reflected line between grid pixels broke into dashes, 74 codes off) scale 2 at the 2/255 "
+        "tolerance casts 1.065x the full rate's rays (886k against 832k; 0.893x before the guard), at relative "
+        "RMSE 4.99 % against 5.06 % off every lobe point at every pixel (within noise), and no time (0.37 s "
+        "both, one repeat; before the guard process CPU 0.96-1.01x in three runs of 16 interleaved frames, "
+        "1.08x in the all-four frame). Below about 2/255 the refined pixels' sparse windows (4.3 rays a pixel, "
+        "not 3) cost more rays than scale 1 even without the guard. The interface's work outside Embree is per "
+        "water pixel (crossings, gathers, screen lookups), not per ray, so fewer rays would not have shown "
+        "either. The default stays 1, the full rate: scale 2 is not faster, and the timings that rank the "
+        "tolerances are within noise."),
     "snow-visibility": (
         "Knee review: the error falls as Monte Carlo's (elasticity ~0.5 at every step: 1/sqrt(k) for k x the "
         "rays), so the curve has no knee; k = 8 stays, set by the snow prepare budget (issue 16: <= 3 s) with a "

@@ -217,7 +217,8 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
     the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
     radiance lit_c (C, 3) (the coarse rays', in their order), and that mix: every neighbour it
-    mixes is water, its radiance finite, their display radiance within the tolerance, their
+    mixes is water, its radiance finite and <= 1 (above, the display encoding clips and the
+    tolerance cannot see a difference), their display radiance within the tolerance, their
     wave normals (normals (M, 3)) near its own and, given faces (M,) (the face each ray's
     mirror ray hit, -1 sky), their face its own. -> (filled (M,) bool, rgb (M, 3) float32: the
     mix where filled, else 0). The definition of `water.coarse_fill`."""
@@ -251,7 +252,7 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
         ok &= ~use | (k >= 0)
         kk = np.maximum(k, 0)
         ok &= ~use | (np.einsum("ij,ij->i", nf, normals[ci[kk]]) >= grid.normal_cos)
-        ok &= ~use | np.isfinite(lit_c[kk]).all(axis=1)
+        ok &= ~use | (np.isfinite(lit_c[kk]).all(axis=1) & (lit_c[kk] <= 1.0).all(axis=1))  # > 1: its display value clips
         if faces is not None:
             ok &= ~use | (faces[fine] == faces[ci[kk]])
         acc += np.where(use[:, None], wgt[:, None] * lit_c[kk], 0.0)

@@ -727,8 +727,10 @@ def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, faces, h, w, s, t
     where all of them exist, their radiance is finite, their display-encoded radiance spans at
     most tol per channel, the ray's normal is within normal_cos of theirs and its mirror ray hit
     the same face as theirs (faces (M,) int64, -1 sky; an empty array: no such test): filled[row]
-    True, rgb[row] the mix (float64 sums, as numpy's). Finite is tested per corner, not left to
-    min/max, which drop a NaN in numba (session 9 L8)."""
+    True, rgb[row] the mix (float64 sums, as numpy's). Finite and <= 1 (where the display
+    encoding clips, so the tolerance could not see a difference that camera fog or the AA's
+    average would show) are tested per corner, not left to min/max, which drop a NaN in numba
+    (session 9 L8)."""
     for j in nb.prange(fine.shape[0]):
         i = fine[j]
         r = pix[i] // w
@@ -765,7 +767,7 @@ def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, faces, h, w, s, t
                 ok = False
                 break
             l0, l1, l2 = lit_c[k, 0], lit_c[k, 1], lit_c[k, 2]
-            if not (np.isfinite(l0) and np.isfinite(l1) and np.isfinite(l2)):
+            if not (np.isfinite(l0) and np.isfinite(l1) and np.isfinite(l2)) or max(l0, max(l1, l2)) > 1.0:
                 ok = False
                 break
             a0 += wgt * lit_c[k, 0]

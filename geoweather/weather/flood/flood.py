@@ -117,10 +117,16 @@ class Flood(WeatherConfig):
     interface_scale-th pixel row and column, and filled in between where the grid pixels around a
     pixel agree (`water.CoarseSecondary`: within interface_tolerance, the same wave normal),
     traced at the pixel itself elsewhere; 1: at every pixel (the reference). The anti-aliasing's
-    sub-samples always trace their own. Measured (rows flood/interface_scale/*, loaded): at 2 the
-    street's flood frame casts 11 % fewer rays for +0.1 point of relative RMSE on water (5.07 %
-    against 4.97 % off every lobe point at every pixel) and no resolvable time, and the grid
-    shows as a faint 2-pixel dot pattern in far reflections: hence 1."""
+    sub-samples always trace their own; a pixel is filled only where its own mirror ray (one
+    intersect, no shading) hits the face its grid neighbours' hit, so a reflected pole or frame
+    between grid pixels is traced. Measured on ONE view (rows flood/interface_scale/*, bench
+    camera 1, 640 x 360, loaded 5.9, one repeat): at 2 and the 2/255 tolerance the flood frame
+    casts 1.065x the rays of scale 1 (886k against 832k: the face guard's rays outweigh the
+    saved secondary rays; before the guard 0.893x, but a thin reflected line broke into dashes,
+    74 codes off), relative RMSE on water 4.99 % against 5.06 % off every lobe point at every
+    pixel (within noise), no resolvable time (0.37 s both), and the all-four frame is slower at
+    2 (process CPU 1.08-1.11x: rain's ripples turn the normals, few pixels fill). Below about
+    2/255 the sparse refills cost more rays than scale 1 even without the guard. Hence 1."""
     interface_tolerance: float = 2.0 / 255.0
     """interface_scale > 1: the largest range of the grid pixels' display-encoded radiance (0..1,
     per channel) a pixel between them is filled across; 0: only where they agree exactly."""

@@ -359,7 +359,7 @@ def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarra
 def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
                         rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
                         screen: ScreenCache | None = None, ripples=None, pixel_rad: float = 0.0,
-                        coarse: "CoarseSecondary | None" = None) -> WaterResult:
+                        coarse: CoarseSecondary | None = None) -> WaterResult:
     """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
 
     origins (N, 3) (may be a broadcast view), dirs (N, 3) unit. Rays the water does not touch
@@ -373,6 +373,9 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     on its coarser grid and filled in between (`CoarseSecondary`); None: at every pixel.
     """
     n = len(dirs)
+    if coarse is not None and coarse.scale > 1 and n != coarse.height * coarse.width:
+        raise ValueError(f"trace_through_water: coarse is for a {coarse.height} x {coarse.width} frame "
+                         f"but dirs has {n} rays (coarse needs the frame's pixels, row-major)")
     out_rgb = np.zeros((n, 3), np.float32) if rgb is None else np.array(rgb, np.float32, copy=True)
     depth = hits.t.astype(np.float32, copy=True)
     media = hits.t.astype(np.float32, copy=True)
@@ -835,7 +838,8 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     """Which of M water rays at pixels pix (M,) (row-major ids of grid's frame) that are not on
     the coarse grid (coarse (M,) bool) may take the bilinear mix of their grid neighbours'
     radiance lit_c (C, 3) (the coarse rays', in their order), and that mix: every neighbour it
-    mixes is water, its radiance finite, their display radiance within the tolerance, their
+    mixes is water, its radiance finite and <= 1 (above, the display encoding clips and the
+    tolerance cannot see a difference), their display radiance within the tolerance, their
     wave normals (normals (M, 3)) near its own and, given faces (M,) (the face each ray's
     mirror ray hit, -1 sky), their face its own. -> (filled (M,) bool, rgb (M, 3) float32: the
     mix where filled, else 0). The fused kernel (`_water_kernels.coarse_fill`);

@@ -126,6 +126,17 @@ def test_a_non_finite_grid_radiance_is_not_spread_to_its_neighbours(fill, bad, c
 
 
 @FILLS
+def test_a_grid_radiance_above_one_is_not_filled_across_where_its_display_value_clips(fill):
+    """Review L6: 1.5 and 5.0 both encode to display 1.0; camera fog or the AA's average would
+    show what the tolerance could not see, so a corner above 1 leaves its neighbours traced."""
+    h, w = 5, 5
+    pix, coarse, lit, nrm = _all_water(h, w, lambda r, c: np.full((len(r), 3), 1.5))
+    lit[2 * w + 2, 0] = 5.0
+    filled, _ = fill(pix, coarse, lit[coarse], nrm, _grid(h, w, tol=1.0))
+    assert not filled.any()
+
+
+@FILLS
 def test_a_mirror_ray_on_another_face_than_its_grid_neighbours_is_traced(fill):
     """Review MEDIUM 1: a thin reflected feature between grid pixels (same radiance and normal
     at the corners) is caught by the face the pixel's own mirror ray hits."""
@@ -232,3 +243,10 @@ def test_a_thin_reflected_line_between_grid_pixels_is_traced_and_grid_and_dry_pi
     assert off[53, 114] < 1.0 and off[54, 115] < 1.0  # the line, pixel for pixel
     assert off[water].max() <= 10.0
     assert (off[water] > 4.0).sum() <= 0.002 * water.sum()
+
+
+def test_trace_through_water_refuses_a_coarse_grid_of_another_frame_size_naming_it(street, view):
+    surface = gw.Flood().prepare(street, [view]).surface
+    dirs = np.tile(np.array([[0.0, 0.6, -0.8]], np.float32), (6, 1))
+    with pytest.raises(ValueError, match="coarse is for a 4 x 4 frame but dirs has 6 rays"):
+        W.trace_through_water(None, surface, np.zeros((6, 3), np.float32), dirs, None, None, 0.0, coarse=_grid(4, 4))
