@@ -175,6 +175,14 @@ def test_the_report_renders_from_a_recorded_json_without_measuring(tmp_path):
              BenchResult("flood/frame/default_640x360", 0.25, None, "", "", {"stages_ms": {"primary": 50.0, "interface:flood": 150.0},
                                                                             "embree_floor_ms": 120.0, "frame_over_floor": 2.08}),
              BenchResult("field-recon/psnr_heldout", 600.0, 24.0, "dB", "images", {"psnr_vs_minutes": {"1.0min": 18.0, "5.0min": 22.5, "10.0min": 24.0}})]
+    rows += [BenchResult(f"flood/interface_scale/{n}", 0.37, e, "relative RMSE", "every lobe point", {"reference_s": 2.9})
+             for n, e in (("full_rate", 0.0506), ("scale2_tol0.007843", 0.0499), ("scale2_tol0.01569", 0.052))]
+    from geoweather.physics.splashes import RippleField
+
+    n_default = RippleField().profile_samples
+    rows += [BenchResult(f"flood/ripple_profile/water/samples{n}", 0.01 * n / n_default, 1.0 / n, "deg", "exact", {})
+             for n in sorted({256, 1024, 4096, n_default})]
+    rows += [BenchResult("flood/ripple_profile/water/exact", 0.5, None, "", "", {})]
     rec = tmp_path / "bench.json"
     rec.write_text("".join(json.dumps(cli.row_to_dict(r)) + "\n" for r in rows)
                    + json.dumps({"summary": {"machine": {"cpu_count": 2, "load_avg_1_5_15": [3.0, 2.0, 1.0]},
@@ -183,10 +191,12 @@ def test_the_report_renders_from_a_recorded_json_without_measuring(tmp_path):
     args = argparse.Namespace(from_json=str(rec), report=str(out), json=None, only=None, quick=False, repeats=1, run_log=None)
     assert cli.cmd_bench(args) == 0
     page = (out / "report.md").read_text()
-    for png in ("family_snow-visibility.png", "family_reflection.png", "frames.png", "field_psnr.png"):
+    for png in ("family_snow-visibility.png", "family_reflection.png", "family_interface-scale.png", "family_ripple-water.png", "frames.png", "field_psnr.png"):
         assert (out / png).stat().st_size > 5000 and f"({png})" in page
     assert "abc123" in page and "load average" in page
     assert "**visibility_k8** (default)" in page and "Reference cost: 600 ms" in page
+    assert "**full_rate** (default)" in page and "Reference cost: 2900 ms" in page  # review L4: interface_scale's family
+    assert f"**samples{n_default}** (default)" in page and "Reference cost: 500 ms" in page  # and the ripple profile's
     # the default (k = 8) sits on the curve: the page says where, with the neighbours' trade
     assert "Default: " in page and "elasticity" in page
 
