@@ -26,8 +26,8 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
 
 
 def test_interface_scale_rows_measure_the_full_rate_frame_and_scale_two_against_the_reference():
-    """Review L4/L5: the rows run, the full-rate row is its own reference at 0, and the reference's
-    cost is a warm median (not one cold render)."""
+    """Review L4: the rows run, the full-rate row is its own reference at 0, scale 2 is near it,
+    and the reference's cost is recorded."""
     from geoweather.bench.flood import bench_interface_scale
     from geoweather.bench.registry import BenchContext
 

@@ -121,8 +121,8 @@ class Flood(WeatherConfig):
     intersect, no shading) hits the face its grid neighbours' hit, so a reflected pole or frame
     between grid pixels is traced. Measured on ONE view (rows flood/interface_scale/*, bench
     camera 1, 640 x 360, loaded 5.9, one repeat): at 2 and the 2/255 tolerance the flood frame
-    casts 1.065x the rays of scale 1 (886k against 832k: the face guard's rays outweigh the
-    saved secondary rays; before the guard 0.893x, but a thin reflected line broke into dashes,
+    casts 1.028x the rays of scale 1 (855k against 832k: the face guard's rays, one per pixel
+    it may fill, outweigh the saved secondary rays; before the guard 0.893x, but a thin reflected line broke into dashes,
     74 codes off), relative RMSE on water 4.99 % against 5.06 % off every lobe point at every
     pixel (within noise), no resolvable time (0.37 s both), and the all-four frame is slower at
     2 (process CPU 1.08-1.11x: rain's ripples turn the normals, few pixels fill). Below about

@@ -713,14 +713,16 @@ def surface_optics(surface: WaterSurface, dirs: np.ndarray, normals: np.ndarray,
 
 def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
                      *, interleave: Interleave | None = None, screen: ScreenCache | None = None,
-                     fused: bool = True) -> np.ndarray:
+                     fused: bool = True, mirror_face: np.ndarray | None = None) -> np.ndarray:
     """Radiance toward the viewer at surface points seen from the air: R L_reflected +
     (1 - R) L_refracted. points, dirs, normals (M, 3); normals toward the air. -> (M, 3).
     fused: the mirror lobe or interleaved lobe points go through `_shade_from_above_fused`
     (one Embree batch, fused kernels); False, or every lobe point at every pixel: the plain path
-    here, which is its reference."""
+    here, which is its reference. mirror_face (M,) int64: where the fused path runs, the face
+    each mirror ray hit (-1 sky) is written there (`CoarseSecondary`'s guard); else untouched."""
     if fused and (interleave is not None or surface.optics.rule.per_parity == 0):
-        return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen)
+        return _shade_from_above_fused(tracer, surface, points, dirs, normals, interleave=interleave, screen=screen,
+                                       mirror_face=mirror_face)
     parity = np.zeros(len(dirs), np.int64) if interleave is None else interleave.parity
     R, mirror, side, td = surface_optics(surface, dirs, normals, parity, _lobe_rule(surface, interleave))
     out = R[:, None] * reflected_radiance(tracer, surface, points, normals, mirror, interleave=interleave,
@@ -735,7 +737,8 @@ def shade_from_above(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
 
 
 def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
-                            *, interleave: Interleave | None, screen: ScreenCache | None) -> np.ndarray:
+                            *, interleave: Interleave | None, screen: ScreenCache | None,
+                            mirror_face: np.ndarray | None = None) -> np.ndarray:
     """`shade_from_above` with the mirror ray (a sharp lobe) or interleaved lobe points: the
     mirror, own side points and refracted rays of every point written by one kernel
     (`rays_from_above`, origins spawned there), traced, screen-looked-up and shaded as one
@@ -759,6 +762,8 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
                     np.float32(-1.0 if opt.reflectance is None else opt.reflectance),
                     np.ascontiguousarray(rule.side, np.float32).reshape(rule.groups, n_side, 3), parity, n_side, bool(with_refr), np.float32(RAY_OFFSET_FACTOR), R, o, d)
     h = tracer.intersect(o, d)
+    if mirror_face is not None:
+        mirror_face[:] = h.face[:m]
     if screen is None:
         lit = tracer.shade_hits(o, d, h)
     else:
@@ -906,12 +911,15 @@ def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: n
         blk, par = _image_blocks(hc, wc, int(grid.block))
         il_c = Interleave(blk[cid], par[cid], int(grid.block), cid if grid.window else None, hc, wc)
     out = np.empty((len(pix), 3), np.float32)
-    lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen)
+    face_c = np.full(len(ci), -3, np.int64)  # -3: the grid's shading pass did not say (its plain path)
+    lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen,
+                             mirror_face=face_c)
     out[ci] = lit_c
     filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid)
-    if filled.any():  # the mirror-face guard, its rays only for the grid and the pixels it may still fill
-        need = np.flatnonzero(coarse | filled)
+    if filled.any():  # the mirror-face guard, its rays only for the pixels it may still fill (and the grid's if unknown)
         faces = np.full(len(pix), -2, np.int64)  # -2: not traced, and never asked (no fill without it)
+        faces[ci] = face_c
+        need = np.flatnonzero(filled) if len(ci) and face_c.min() >= -1 else np.flatnonzero(coarse | filled)
         faces[need] = _mirror_faces(tracer, surface, points[need], dirs[need], normals[need])
         filled, rgb = coarse_fill(pix, coarse, lit_c, normals, grid, faces)
     out[filled] = rgb[filled]

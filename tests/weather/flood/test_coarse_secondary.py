@@ -250,3 +250,30 @@ def test_trace_through_water_refuses_a_coarse_grid_of_another_frame_size_naming_
     dirs = np.tile(np.array([[0.0, 0.6, -0.8]], np.float32), (6, 1))
     with pytest.raises(ValueError, match="coarse is for a 4 x 4 frame but dirs has 6 rays"):
         W.trace_through_water(None, surface, np.zeros((6, 3), np.float32), dirs, None, None, 0.0, coarse=_grid(4, 4))
+
+
+def test_the_grid_shading_pass_gives_the_mirror_faces_the_probe_would_cast_for(street, view):
+    """Review MEDIUM 1 (after 833398c): the grid pixels' mirror rays were cast twice, once to
+    shade and once for the face guard; the fused shading pass now reports each mirror ray's face,
+    and it is the face the probe finds for the same rays. The plain path leaves the array as is."""
+    from geoweather.render.tracer import Tracer
+
+    layer = gw.Flood().prepare(street, [view])
+    tracer = Tracer(street, [layer])
+    surface = layer.surface
+    h, w = 6, 8
+    n = surface.level_plane.normal
+    lo, hi = np.asarray(street.bounds[0], float), np.asarray(street.bounds[1], float)
+    y, x = np.mgrid[:h, :w]
+    p = np.stack([lo[0] + (hi[0] - lo[0]) * (0.2 + 0.6 * x.ravel() / w), lo[1] + (hi[1] - lo[1]) * (0.2 + 0.6 * y.ravel() / h),
+                  np.zeros(h * w)], 1)
+    p[:, 2] = (surface.level_plane.offset - p[:, :2] @ n[:2]) / n[2]  # on the mean plane
+    d = np.tile(np.array([[0.3, 0.5, -0.8]]) / np.linalg.norm([0.3, 0.5, -0.8]), (h * w, 1))
+    p, d, nrm = (np.asarray(a, np.float32) for a in (p, d, np.tile(n, (h * w, 1))))
+    faces = np.full(h * w, -3, np.int64)
+    W.shade_from_above(tracer, surface, p, d, nrm, interleave=W.Interleave.image(h, w, 2), mirror_face=faces)
+    np.testing.assert_array_equal(faces, W._mirror_faces(tracer, surface, p, d, nrm))
+    assert (faces >= 0).any()  # the mirror rays meet the street's buildings, not only the sky
+    untouched = np.full(h * w, -3, np.int64)
+    W.shade_from_above(tracer, surface, p, d, nrm, fused=False, mirror_face=untouched)
+    assert (untouched == -3).all()
