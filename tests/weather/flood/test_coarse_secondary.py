@@ -277,3 +277,19 @@ def test_the_grid_shading_pass_gives_the_mirror_faces_the_probe_would_cast_for(s
     untouched = np.full(h * w, -3, np.int64)
     W.shade_from_above(tracer, surface, p, d, nrm, fused=False, mirror_face=untouched)
     assert (untouched == -3).all()
+
+
+@pytest.mark.parametrize("scale", [2, 3])
+@pytest.mark.parametrize("size", [(1, 1), (3, 5), (33, 17)], ids=["1x1", "3x5", "33x17"])
+def test_tiny_and_odd_frames_at_a_coarse_scale_render_finite_with_the_full_rate_labels(street, size, scale):
+    """Review L2 (hard cases): a frame smaller than the grid step, odd sizes whose last row and
+    column are off the grid, and scale 3's weights at frame level."""
+    w, h = size
+    cam = street.default_cameras(8, width=w, height=h)[2]
+    full, _ = _render(street, cam, aa_budget=0.0)
+    coarse, _ = _render(street, cam, aa_budget=0.0, interface_scale=scale)
+    assert coarse.rgb.shape == full.rgb.shape and np.isfinite(coarse.rgb).all()
+    np.testing.assert_array_equal(coarse.labels, full.labels)
+    water = full.labels == W.WATER
+    if size == (33, 17):  # it shows water (297 pixels): near the full-rate frame there
+        assert water.sum() > 200 and np.abs(coarse.rgb - full.rgb)[water].max() < 0.1
