@@ -139,20 +139,21 @@ def mirror_lookup(view: MirroredImage, origins: np.ndarray, dirs: np.ndarray, hi
     ok = np.zeros(n, bool)
     surface = np.zeros(n, bool)
     rgb = np.zeros((n, 3), np.float32)
-    d = np.asarray(dirs, np.float64).reshape(-1, 3)
+    d = np.asarray(dirs).reshape(-1, 3)
     if cand is None:
         cand = mirror_candidates(view.normal, d, hits, own_faces=own_faces)
-    hit = hits.hit
     if len(cand) == 0:
         return ok, rgb, surface
     cam = view.camera
-    o = np.broadcast_to(np.asarray(origins, np.float64).reshape(-1, 3), d.shape)[cand]
-    dc, hc = d[cand], hit[cand]
-    q = np.asarray(hits.point, np.float64)[cand]
+    # only the candidates in float64 (the conversion is exact: the same values as converting all)
+    o = np.broadcast_to(np.asarray(origins).reshape(-1, 3), d.shape)[cand].astype(np.float64)
+    dc, hc = d[cand].astype(np.float64), hits.hit[cand]
+    q = np.asarray(hits.point)[cand].astype(np.float64)
     uo, vo, zo = _project(cam, o)
     uq, vq, zq = _project(cam, q)
-    ud, vd, zd = _project(cam, cam.origin + dc)  # a miss: its direction's vanishing point
-    uq, vq, zq = np.where(hc, uq, ud), np.where(hc, vq, vd), np.where(hc, zq, zd)
+    miss = np.flatnonzero(~hc)
+    if len(miss):  # a miss: its direction's vanishing point
+        uq[miss], vq[miss], zq[miss] = _project(cam, cam.origin + dc[miss])
     pix_o = _pixel(cam, uo, vo, zo)
     aligned = (pix_o >= 0) & (zq > 0) & (np.hypot(uq - uo, vq - vo) <= ALIGN_PX)
     # the mirrored camera's own ray: the splat over the sky along it, as the primary view shows it
