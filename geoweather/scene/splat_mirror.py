@@ -227,6 +227,8 @@ class MirroredTracer:
     def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits, *, known: np.ndarray | None = None,
                    out: np.ndarray | None = None) -> np.ndarray:
         """`RayQueries.shade_hits`, the mirrored view first (rays `known` stay as `out` holds them)."""
+        from .splat_scene import shade_surfaces
+
         tr = self._tracer
         found = self._lookup(origins, dirs, hits)
         if found is None:  # nothing leaves upward: the view is not needed (not rendered)
@@ -243,12 +245,8 @@ class MirroredTracer:
             sub = hits.take(srf)
             if self._surface_normals is not None:
                 sub = self._surface_normals(sub)
-            part = rgb[srf]
-            labels = tr.labels_of(sub)
-            for layer in tr.surface_layers:
-                part = layer.shade_surface(tr, np.ascontiguousarray(ob[srf]), np.ascontiguousarray(dirs[srf]), sub, labels,
-                                           part)
-            rgb[srf] = part
+            rgb[srf] = shade_surfaces(tr, np.ascontiguousarray(ob[srf]), np.ascontiguousarray(dirs[srf]), sub,
+                                      tr.labels_of(sub), rgb[srf])
         out[ok] = rgb[ok]
         return tr.shade_hits(origins, dirs, hits, known=ok if known is None else (known | ok), out=out)
 

@@ -182,13 +182,11 @@ class SplatAppearance:
         7.0% with these). Without vertex_normals: the hits as they are."""
         if self.vertex_normals is None or len(hits) == 0:
             return hits
-        own = hits.hit & (hits.face < len(self.faces))  # weather geometry's faces keep theirs
-        f = self.faces[np.where(own, hits.face, 0)]
-        u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
-        vn = self.vertex_normals
-        n = (1 - u - v) * vn[f[:, 0]] + u * vn[f[:, 1]] + v * vn[f[:, 2]]
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        return Hits(hits.t, hits.face, hits.bary, np.where(own[:, None], n, hits.normal).astype(np.float32), hits.point)
+        normal = np.array(hits.normal, np.float32)  # weather geometry's faces keep theirs
+        own = vertex_interpolate(self.vertex_normals, self.faces, hits, normal)
+        n = normal[own]
+        normal[own] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return Hits(hits.t, hits.face, hits.bary, normal, hits.point)
 
     def mirrored_view(self, tracer, camera: Camera, normal: np.ndarray, offset: float):
         """`contracts.MirroredAppearance`: the frame's ray queries (`tracer`) with the rays that leave
@@ -222,12 +220,8 @@ class SplatAppearance:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what
         it has for a surface colour. Misses: zeros."""
         out = np.zeros((len(hits), 3), np.float32)
-        idx = np.flatnonzero(hits.hit & (hits.face < len(self.faces)))
-        if len(idx):
-            f = self.faces[hits.face[idx]]
-            u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
-            c = self.vertex_colors
-            out[idx] = (1 - u - v) * c[f[:, 0]] + u * c[f[:, 1]] + v * c[f[:, 2]]
+        if len(hits):
+            vertex_interpolate(self.vertex_colors, self.faces, hits, out)
         return out
 
     def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
@@ -297,10 +291,7 @@ class SplatAppearance:
                                          fallback=self.surface_normals)
             else:
                 sub = self.surface_normals(hits.take(surf))
-            part = rgb[surf]
-            for layer in tracer.surface_layers:
-                part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
-            rgb[surf] = part
+            rgb[surf] = shade_surfaces(tracer, origins[surf], dirs[surf], sub, labels[surf], rgb[surf])
         med = img.median_depth.reshape(-1)
         # The splat's median depth where it is opaque; where it is not (alpha < 1/2: the pixel is
         # mostly what lies behind it), the weather geometry's hit, else nothing (the sky), as its
@@ -331,6 +322,57 @@ class SplatAppearance:
         j = rasterize_splats_with_particles(self.model, camera, g, scene_depth=splat_depth,
                                             particle_depth=particle_depth, settings=self.settings)
         return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
+
+
+def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray,
+                   rgb: np.ndarray) -> np.ndarray:
+    """rgb (K, 3) of K rays' hits on the scene's own surface through every surface layer of
+    `tracer` in turn (wet films, snow on faces: `WeatherLayer.shade_surface`) -> the new (K, 3).
+    The splat's primary pixels and the mirrored view's answered rays (`splat_mirror`) both."""
+    for layer in tracer.surface_layers:
+        rgb = layer.shade_surface(tracer, origins, dirs, hits, labels, rgb)
+    return rgb
+
+
+def vertex_interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
+    """Per-vertex values (V, C) float32 of the mesh faces (F, 3) interpolated at the hits on those
+    faces (0 <= face < F; weather geometry's and misses are left as out holds them), written into
+    out (N, C) float32 in place -> the (N,) bool of the rows written. One pass
+    (`_vertex_interp_kernel`, no (N, 3, C) gather); `vertex_interpolate_reference` is its
+    definition, bit for bit (the same float32 operations in the same order)."""
+    if values.dtype != np.float32 or out.dtype != np.float32:
+        raise TypeError(f"vertex_interpolate: values and out must be float32, got {values.dtype} and {out.dtype}")
+    own = np.empty(len(hits.face), np.bool_)
+    _vertex_interp_kernel(np.ascontiguousarray(values), np.ascontiguousarray(faces, np.int64),
+                          np.ascontiguousarray(hits.face), np.ascontiguousarray(hits.bary, np.float32), out, own)
+    return own
+
+
+def vertex_interpolate_reference(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
+    """`vertex_interpolate`'s definition in numpy: (1 - u - v) a + u b + v c at each own hit."""
+    own = hits.hit & (hits.face < len(faces))
+    idx = np.flatnonzero(own)
+    if len(idx):
+        f = faces[hits.face[idx]]
+        u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
+        out[idx] = (1 - u - v) * values[f[:, 0]] + u * values[f[:, 1]] + v * values[f[:, 2]]
+    return own
+
+
+@numba.njit(parallel=True, cache=True)
+def _vertex_interp_kernel(values, faces, face, bary, out, own):
+    n_faces = faces.shape[0]
+    one = np.float32(1.0)
+    for i in numba.prange(face.shape[0]):
+        f = face[i]
+        own[i] = 0 <= f < n_faces
+        if not own[i]:
+            continue
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        u, v = bary[i, 0], bary[i, 1]
+        w = one - u - v
+        for q in range(values.shape[1]):
+            out[i, q] = w * values[a, q] + u * values[b, q] + v * values[c, q]
 
 
 DEPTH_EDGE_REL = 0.2

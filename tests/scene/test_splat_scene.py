@@ -572,3 +572,33 @@ def test_surface_from_is_checked():
         SplatSceneConfig(surface_from="mesh")
     with pytest.raises(gw.ConfigError, match="SplatAppearance.surface_from.*'mesh'"):
         SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
+
+
+def test_vertex_interpolation_matches_its_numpy_definition_bit_for_bit_and_leaves_weather_faces_and_misses():
+    from geoweather.rays import Hits
+    from geoweather.scene.splat_scene import vertex_interpolate, vertex_interpolate_reference
+
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(50, 3)).astype(np.float32)
+    faces = rng.integers(0, 50, (40, 3))
+    n = 500
+    face = rng.integers(-1, 48, n)  # -1: misses; 40..47: weather geometry's faces
+    bary = rng.dirichlet((1, 1, 1), n)[:, :2].astype(np.float32)
+    hits = Hits(np.ones(n, np.float32), face, bary, np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32))
+    a, b = np.full((n, 3), 7.0, np.float32), np.full((n, 3), 7.0, np.float32)
+    own_a = vertex_interpolate(values, faces, hits, a)
+    own_b = vertex_interpolate_reference(values, faces, hits, b)
+    assert np.array_equal(own_a, own_b) and own_a.sum() == ((face >= 0) & (face < 40)).sum()
+    assert np.array_equal(a, b)
+    assert (a[~own_a] == 7.0).all()
+
+
+def test_vertex_interpolation_of_no_hits_and_of_non_float32_values():
+    from geoweather.rays import Hits
+    from geoweather.scene.splat_scene import vertex_interpolate
+
+    none = Hits(np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32),
+                np.zeros((0, 3), np.float32))
+    assert vertex_interpolate(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32)).shape == (0,)
+    with pytest.raises(TypeError, match="float32"):
+        vertex_interpolate(np.zeros((3, 3)), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32))
