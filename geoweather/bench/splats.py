@@ -7,6 +7,9 @@ own depth), and every weather on a splat scene against the street-as-mesh frames
 """
 from __future__ import annotations
 
+import os
+import time
+
 import numpy as np
 
 from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
@@ -166,7 +169,6 @@ def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
     view can see and no fusion can mesh. `chamfer_all` keeps the whole clipped truth.
     (Session 4's 0.258 m was that: a completeness of 0.49 m from surfaces no fusion view saw,
     28% of the truth, and accuracy counted over fused surface outside the clipped box.)"""
-    import time
 
     from ..field.metrics import chamfer_to_surfaces, visible_points
     from ..geometry.planes import sample_faces
@@ -246,12 +248,15 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                           ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
-        frames = []
+        frames, cpu = [], []
 
         def run():
             frames.clear()
+            c0 = time.process_time()
             frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
+            cpu.append(time.process_time() - c0)
 
+        load = os.getloadavg()[0]
         t, _ = median_time(run, max(2, ctx.repeats // 2))
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
@@ -259,6 +264,10 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
                                "the same weather on the street's own mesh", {
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
+                                   # load-independent: the process's CPU seconds a frame (all threads; the
+                                   # warm-up's left out) and the 1-minute load when the row began: a wall
+                                   # time far above cpu_s / threads was waiting for a core
+                                   "cpu_s": float(np.median(cpu[1:])) / len(cams), "load_1min": load,
                                    "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
     return out
 
@@ -309,8 +318,6 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
     (`reflected_gaussians`) rendered from the camera itself.
     Value: RMSE of linear radiance over the rays; extra: relative RMSE and the share of rays the
     mirrored view answered (the rest took the baked colours)."""
-    import time
-
     from ..api import prepare
     from ..physics.optics import reflect
     from ..raster.splats import SplatModel, rasterize_splats
