@@ -400,7 +400,7 @@ def _all_pixels(shape) -> np.ndarray:
 
 
 def test_depth_normals_of_a_tilted_plane_are_its_normal_and_of_nothing_zero():
-    from geoweather.scene.splat_scene import depth_normals
+    from geoweather.geometry.normals import depth_normals
 
     n = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
     ys, xs = np.mgrid[0:20, 0:30].astype(np.float64)
@@ -430,7 +430,7 @@ def test_depth_normals_next_to_a_depth_edge_keep_their_own_surfaces_normal():
     """The pixels of a near wall beside a far plane get the wall's normal up to the edge (the
     far plane's few pixels in their box, whose cross products were 25x larger, gave them n_far
     . n_near = 0.6 at 2 px from it), and the far plane's pixels its own."""
-    from geoweather.scene.splat_scene import depth_normals
+    from geoweather.geometry.normals import depth_normals
 
     pts, depth, n_far = _wall_over_a_far_plane()
     got = depth_normals(pts, depth, _all_pixels(depth.shape), window_px=5).reshape(30, 40, 3)
@@ -453,7 +453,7 @@ def test_depth_normals_of_a_one_pixel_wide_pole_are_its_own_or_none():
     surface, and the difference across that edge gave every pole pixel a normal 78 degrees off
     its own (|n . -z| 0.20). Now each pole pixel has its own normal or none (the proxy's then),
     in the compiled kernels and the reference, and the far plane keeps its own."""
-    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+    from geoweather.geometry.normals import depth_normals, depth_normals_reference
 
     pts, depth = _a_one_pixel_wide_pole()
     for fn in (depth_normals, depth_normals_reference):
@@ -471,7 +471,7 @@ def test_depth_normals_at_a_crease_where_a_wall_stands_on_the_floor_keep_each_on
     0.84-0.93 (where snow piles and puddles sit). The normal-agreement gate at 30 degrees
     (`CREASE_DEG`, off by default: see the noisy ground) keeps each on its own surface's
     (> 0.99), in the compiled kernels and the reference; 180 degrees (no gate) is the blend."""
-    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+    from geoweather.geometry.normals import depth_normals, depth_normals_reference
 
     ys, xs = np.mgrid[0:30, 0:40].astype(np.float64)
     d = np.stack([(xs + 0.5 - 20) / 40, (ys + 0.5 - 15) / 40, np.ones_like(xs)], -1)
@@ -495,7 +495,7 @@ def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_cre
     5 % of no gate's. Keyed on each pixel's own noisy normal it is 73.7 against 41.7 degrees (a
     noisy pixel keeps only the neighbours that agree with its noise)."""
     from geoweather.cameras import Camera
-    from geoweather.scene.splat_scene import depth_normals
+    from geoweather.geometry.normals import depth_normals
 
     cam = Camera.look_at([0.0, 0.0, 1.6], [0.0, 10.0, 0.0], width=640, height=360, fov_y_deg=60.0)
     o, d = cam.rays()
@@ -517,7 +517,7 @@ def test_depth_normals_on_a_noisy_ground_have_no_worse_tail_than_without_the_cre
 def test_depth_normals_match_their_numpy_reference():
     """The compiled kernels against `depth_normals_reference` on a noisy depth edge with holes,
     at an even and an odd window, on a subset of the pixels."""
-    from geoweather.scene.splat_scene import depth_normals, depth_normals_reference
+    from geoweather.geometry.normals import depth_normals, depth_normals_reference
 
     pts, depth, _ = _wall_over_a_far_plane()
     rng = np.random.default_rng(0)
