@@ -257,7 +257,9 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
             cpu.append(time.process_time() - c0)
 
         load = os.getloadavg()[0]
-        t, _ = median_time(run, max(2, ctx.repeats // 2))
+        # at least 3 timed runs: a median of 2 is their mean, and one run that waited for a core
+        # (another process on the machine; `nice` does not reach across sessions) moved the row
+        t, _ = median_time(run, max(3, ctx.repeats))
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
         stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
