@@ -1,11 +1,15 @@
 """Planes in the scene: the ground a flood rises from, fitted from the scene's own geometry.
 
-The ground is found with Open3D's RANSAC (`segment_plane`) on points sampled uniformly by area
-from the ground-labelled faces (road, sidewalk, terrain); a scene without ground labels (a bare
-mesh) falls back to its lowest dominant upward-facing horizontal surface. The RANSAC model is
-then refined by total least squares on its inliers (`fit_plane_lstsq`, also the reference the
-tests hold the RANSAC path to), which also makes the result independent of RANSAC's own
-random choices once it has found the dominant plane.
+The ground is found by RANSAC (`ransac_plane_model`, numpy, its candidate triples drawn from the
+caller's generator) on points sampled uniformly by area from the ground-labelled faces (road,
+sidewalk, terrain); a scene without ground labels (a bare mesh) falls back to its lowest dominant
+upward-facing horizontal surface. The RANSAC model is then refined by total least squares on its
+inliers (`fit_plane_lstsq`, also the reference the tests hold the RANSAC path to) until its inlier
+set stops changing. On a nearly planar ground most candidates lead to the same fixed point, so the
+refit does not depend on which one RANSAC drew; on a noisy ground (a fused or reconstructed mesh) the inliers, and so the plane,
+do: the draws come from the seed, so the same (points, seed) give the same plane in every process
+(Open3D's `segment_plane` draws from its own unseeded global generator: a flood on a splat
+proxy got another water plane in every process).
 """
 from __future__ import annotations
 
@@ -27,6 +31,12 @@ FALLBACK_MIN_SHARE = 0.1
 # RANSAC inlier distance: a road's camber and float noise, well below a curb's 0.15 m.
 RANSAC_DISTANCE_M = 0.03
 RANSAC_ITERATIONS = 300
+# Least-squares refits of the RANSAC plane on its inliers: repeated until the inlier set stops
+# changing (a fixed point, which on a nearly planar ground several RANSAC candidates reach alike:
+# the street's road ground gets the same plane from Open3D's candidate and from ours), at most this often.
+REFIT_MAX_PASSES = 10
+# Candidate planes scored per matrix product (memory: 8 bytes x points x chunk).
+RANSAC_CHUNK = 32
 N_SAMPLE_POINTS = 20000
 
 
@@ -117,23 +127,52 @@ def fit_plane_lstsq(points: np.ndarray, *, up=(0.0, 0.0, 1.0)) -> Plane:
     return Plane.from_point_normal(c, n)
 
 
-def fit_plane_ransac(points: np.ndarray, *, up=(0.0, 0.0, 1.0), distance_m: float = RANSAC_DISTANCE_M,
-                     iterations: int = RANSAC_ITERATIONS) -> tuple[Plane, float]:
-    """Dominant plane of (N, 3) points: Open3D RANSAC, then least squares on its inliers, twice
-    (the second pass takes the inliers of the refined plane). -> (plane, inlier fraction)."""
-    import open3d as o3d
-
+def ransac_plane_model(points: np.ndarray, rng: np.random.Generator, *, distance_m: float = RANSAC_DISTANCE_M,
+                       iterations: int = RANSAC_ITERATIONS) -> Plane:
+    """The RANSAC plane of (N >= 3, 3) points: `iterations` planes through three points drawn from
+    `rng`, the one with the most points within `distance_m` (the first drawn of equals). A triple
+    drawn twice or collinear spans no plane and scores nothing. -> Plane (its normal's sign is the
+    triple's)."""
     p = np.asarray(points, np.float64)
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    model, _ = pc.segment_plane(distance_threshold=float(distance_m), ransac_n=3, num_iterations=int(iterations))
-    plane = Plane(np.asarray(model[:3]), -float(model[3]))
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
+        raise ValueError(f"ransac_plane_model: need (N >= 3, 3) points, got shape {p.shape}")
+    if int(iterations) < 1:
+        raise ValueError(f"ransac_plane_model: iterations must be >= 1, got {iterations}")
+    tri = p[rng.integers(0, len(p), (int(iterations), 3))]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    ok = np.isfinite(length) & (length > 0)
+    nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
+    off = np.einsum("ij,ij->i", nrm, tri[:, 0])
+    score = np.full(len(nrm), -1, np.int64)
+    for a in range(0, len(nrm), RANSAC_CHUNK):
+        b = a + RANSAC_CHUNK
+        score[a:b] = np.count_nonzero(np.abs(p @ nrm[a:b].T - off[a:b]) <= distance_m, axis=0)
+    score[~ok] = -1
+    best = int(np.argmax(score))
+    if score[best] < 0:
+        raise ValueError(f"ransac_plane_model: the {len(p)} points span no plane (all collinear or repeated)")
+    return Plane(nrm[best], off[best])
+
+
+def fit_plane_ransac(points: np.ndarray, *, up=(0.0, 0.0, 1.0), distance_m: float = RANSAC_DISTANCE_M,
+                     iterations: int = RANSAC_ITERATIONS, rng: np.random.Generator | None = None) -> tuple[Plane, float]:
+    """Dominant plane of (N >= 3, 3) points: RANSAC (`ransac_plane_model`, drawing from `rng`;
+    None: a generator seeded 0, so a call is a function of its points), then least squares on
+    its inliers, again on the refined plane's inliers until they stop changing (at most
+    REFIT_MAX_PASSES fits). -> (plane, inlier fraction)."""
+    p = np.asarray(points, np.float64)
+    rng = np.random.default_rng(0) if rng is None else rng
+    plane = ransac_plane_model(p, rng, distance_m=distance_m, iterations=iterations)
     if plane.normal @ np.asarray(up, np.float64) < 0:
         plane = Plane(-plane.normal, -plane.offset)
-    for _ in range(2):
+    prev = None
+    for _ in range(REFIT_MAX_PASSES):
         inl = np.abs(plane.signed_distance(p)) <= distance_m
-        if inl.sum() < 3:
+        if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
             break
         plane = fit_plane_lstsq(p[inl], up=up)
+        prev = inl
     frac = float(np.mean(np.abs(plane.signed_distance(p)) <= distance_m))
     return plane, frac
 
@@ -194,5 +233,5 @@ def fit_ground_plane(vertices: np.ndarray, faces: np.ndarray, face_labels: np.nd
         )
     rng = np.random.default_rng([int(seed), 0x9A0D])
     pts = sample_faces(vertices, faces[idx], int(n_points), rng)
-    plane, frac = fit_plane_ransac(pts, up=up)
+    plane, frac = fit_plane_ransac(pts, up=up, rng=rng)
     return PlaneFit(plane, method, len(pts), frac)

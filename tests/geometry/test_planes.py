@@ -6,7 +6,8 @@ import data_gen
 from data_gen import MeshBuilder
 from geoweather.config import ConfigError
 from geoweather.conventions import LABELS
-from geoweather.geometry.planes import Plane, fit_ground_plane, fit_plane_lstsq, fit_plane_ransac, ground_faces, sample_faces
+from geoweather.geometry.planes import (Plane, fit_ground_plane, fit_plane_lstsq, fit_plane_ransac, ground_faces,
+                                       ransac_plane_model, sample_faces)
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +37,63 @@ def test_fit_is_deterministic_in_the_seed(street):
     b = fit_ground_plane(street.vertices, street.faces, street.face_labels, seed=7)
     np.testing.assert_array_equal(a.plane.normal, b.plane.normal)
     assert a.plane.offset == b.plane.offset
+
+
+def _noisy_ground(n=20000, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.c_[rng.uniform(-20, 20, (n, 2)), rng.normal(0, 0.02, n)]  # 2 cm of noise: a fused mesh's ground
+
+
+def test_fit_ground_plane_of_a_noisy_ground_is_the_same_every_call():
+    # Open3D's segment_plane drew from its unseeded global generator: every call (and every
+    # process) another plane, 0.004-0.008 deg and 0.6-0.9 mm apart on these points.
+    p = _noisy_ground()
+    a, fa = fit_plane_ransac(p, rng=np.random.default_rng(3))
+    b, fb = fit_plane_ransac(p, rng=np.random.default_rng(3))
+    assert np.array_equal(a.normal, b.normal) and a.offset == b.offset and fa == fb
+    c, _ = fit_plane_ransac(p)
+    d, _ = fit_plane_ransac(p)
+    assert np.array_equal(c.normal, d.normal) and c.offset == d.offset
+    assert a.angle_to([0, 0, 1]) < 0.05 and abs(a.offset) < 2e-3
+
+
+def test_fit_ground_plane_of_a_noisy_ground_is_the_same_in_another_process():
+    import subprocess
+    import sys
+    code = ("import numpy as np; from geoweather.geometry.planes import fit_plane_ransac; "
+            "rng = np.random.default_rng(0); n = 20000; "
+            "p = np.c_[rng.uniform(-20, 20, (n, 2)), rng.normal(0, 0.02, n)]; "
+            "a, _ = fit_plane_ransac(p, rng=np.random.default_rng(5)); print(*a.normal.tolist(), a.offset)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    a, _ = fit_plane_ransac(_noisy_ground(), rng=np.random.default_rng(5))
+    assert [float(x) for x in out] == [*a.normal.tolist(), a.offset]
+
+
+def test_street_ground_plane_does_not_depend_on_the_ransac_draw(street):
+    # The street's ground (road, flat terrain, a dip) is not exactly planar: two least-squares
+    # passes from different RANSAC candidates ended 3e-8 rad apart; refitting to the inliers'
+    # fixed point ends on one plane (the behaviour pins' plane, which Open3D's candidate reached).
+    idx, _ = ground_faces(street.vertices, street.faces, street.face_labels, (0, 0, 1))
+    p = sample_faces(street.vertices, street.faces[idx], 20000, np.random.default_rng(0))
+    fits = [fit_plane_ransac(p, rng=np.random.default_rng(s))[0] for s in range(12)]  # 2 passes: 3 planes
+    for f in fits[1:]:
+        assert np.array_equal(f.normal, fits[0].normal) and f.offset == fits[0].offset
+
+
+def test_ransac_of_collinear_points_is_a_clear_error():
+    line = np.c_[np.linspace(0, 1, 50), np.zeros(50), np.zeros(50)]
+    with pytest.raises(ValueError, match="span no plane"):
+        ransac_plane_model(line, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="N >= 3"):
+        ransac_plane_model(np.zeros((2, 3)), np.random.default_rng(0))
+
+
+def test_ransac_picks_the_plane_with_most_inliers_of_two():
+    rng = np.random.default_rng(1)
+    low = np.c_[rng.uniform(-5, 5, (3000, 2)), np.zeros(3000)]
+    high = np.c_[rng.uniform(-5, 5, (1000, 2)), np.full(1000, 0.15)]  # a sidewalk above the road
+    plane = ransac_plane_model(np.concatenate([high, low]), rng, distance_m=0.03)
+    assert plane.angle_to([0, 0, 1]) < 1e-6 and abs(plane.offset) < 1e-9
 
 
 def test_ransac_on_a_tilted_plane_with_clutter_matches_least_squares_on_its_true_points():
