@@ -222,6 +222,17 @@ def _psnr(a, b) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
 
 
+WEATHER_ROW_WARMUP = 1
+"""Untimed runs before each weather row's timed ones (their CPU time is left out of cpu_s too)."""
+
+
+def weather_row_repeats(ctx: BenchContext) -> int:
+    """Timed runs of a splat weather row: the context's in a smoke run (--quick: no figure means
+    anything), else at least 3 (a median of 2 is their mean, which one run that waited for a core
+    moved) and half the context's repeats (7 rows x 3 cameras of 1M splats each)."""
+    return ctx.repeats if ctx.quick else max(3, ctx.repeats // 2)
+
+
 @entry("splat")
 def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
@@ -257,19 +268,19 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
             cpu.append(time.process_time() - c0)
 
         load = os.getloadavg()[0]
-        # at least 3 timed runs: a median of 2 is their mean, and one run that waited for a core
-        # (another process on the machine; `nice` does not reach across sessions) moved the row
-        t, _ = median_time(run, max(3, ctx.repeats))
+        t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
         stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
         out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
                                "the same weather on the street's own mesh", {
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
-                                   # load-independent: the process's CPU seconds a frame (all threads; the
-                                   # warm-up's left out) and the 1-minute load when the row began: a wall
-                                   # time far above cpu_s / threads was waiting for a core
-                                   "cpu_s": float(np.median(cpu[1:])) / len(cams), "load_1min": load,
+                                   # the process's CPU seconds a frame (all its threads, the warm-up's left
+                                   # out) and the 1-minute load when the row began. cpu_s counts a pool
+                                   # thread spinning for work as busy, and a wall far above cpu_s / threads
+                                   # says the process waited, not for whom: a quiet run's spread is not
+                                   # explained by these two alone
+                                   "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams), "load_1min": load,
                                    "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
     return out
 

@@ -217,3 +217,15 @@ def test_bench_json_never_replaces_a_file_that_is_not_bench_results(tmp_path, mo
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
     assert cli.read_results(ours)[0]
+
+
+def test_splat_weather_rows_time_the_smoke_repeats_under_quick_and_at_least_three_otherwise():
+    # review L1: max(3, repeats) rendered 3 timed frames per row under --quick and 5 at the
+    # default repeats (7 rows x 3 cameras of 1M splats)
+    from geoweather.bench.registry import BenchContext
+    from geoweather.bench.splats import weather_row_repeats
+
+    assert weather_row_repeats(BenchContext.smoke()) == 1
+    assert weather_row_repeats(BenchContext(repeats=1)) == 3
+    assert weather_row_repeats(BenchContext(repeats=5)) == 3
+    assert weather_row_repeats(BenchContext(repeats=9)) == 4
