@@ -349,6 +349,12 @@ def vertex_interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits, out: n
     definition, bit for bit (the same float32 operations in the same order)."""
     if values.dtype != np.float32 or out.dtype != np.float32:
         raise TypeError(f"vertex_interpolate: values and out must be float32, got {values.dtype} and {out.dtype}")
+    if values.ndim != 2 or out.shape != (len(hits.face), values.shape[1]):
+        raise ValueError(f"vertex_interpolate: out must be (hits, channels) = ({len(hits.face)}, "
+                         f"{values.shape[1] if values.ndim == 2 else '?'}) for values {values.shape}, got {out.shape}")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(values)):
+        raise ValueError(f"vertex_interpolate: faces index vertices {faces.min()}..{faces.max()}, "
+                         f"values has {len(values)}")
     own = np.empty(len(hits.face), np.bool_)
     _vertex_interp_kernel(np.ascontiguousarray(values), np.ascontiguousarray(faces, np.int64),
                           np.ascontiguousarray(hits.face), np.ascontiguousarray(hits.bary, np.float32), out, own)

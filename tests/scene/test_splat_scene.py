@@ -602,3 +602,19 @@ def test_vertex_interpolation_of_no_hits_and_of_non_float32_values():
     assert vertex_interpolate(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32)).shape == (0,)
     with pytest.raises(TypeError, match="float32"):
         vertex_interpolate(np.zeros((3, 3)), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32))
+
+
+def test_vertex_interpolation_with_a_face_past_the_vertices_or_a_short_out_is_an_error():
+    # review L3: the kernel read past values (its reference raised IndexError) and wrote 10 rows
+    # into a (4, 3) out, silently
+    from geoweather.rays import Hits
+    from geoweather.scene.splat_scene import vertex_interpolate
+
+    n = 10
+    hits = Hits(np.ones(n, np.float32), np.zeros(n, np.int64), np.full((n, 2), 0.25, np.float32),
+                np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32))
+    values = np.ones((3, 3), np.float32)
+    with pytest.raises(ValueError, match="faces index vertices 0..7, values has 3"):
+        vertex_interpolate(values, np.array([[0, 1, 7]]), hits, np.zeros((n, 3), np.float32))
+    with pytest.raises(ValueError, match=r"out must be \(hits, channels\) = \(10, 3\).*got \(4, 3\)"):
+        vertex_interpolate(values, np.array([[0, 1, 2]]), hits, np.zeros((4, 3), np.float32))
