@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cameras import Camera
+from .splat_scene import shade_surfaces  # splat_scene imports this module lazily: no cycle
 
 ALIGN_PX = 0.5
 """A ray is one of the mirrored camera's rays when its origin and its hit (or its direction, for
@@ -227,8 +228,6 @@ class MirroredTracer:
     def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits, *, known: np.ndarray | None = None,
                    out: np.ndarray | None = None) -> np.ndarray:
         """`RayQueries.shade_hits`, the mirrored view first (rays `known` stay as `out` holds them)."""
-        from .splat_scene import shade_surfaces
-
         tr = self._tracer
         found = self._lookup(origins, dirs, hits)
         if found is None:  # nothing leaves upward: the view is not needed (not rendered)
