@@ -428,9 +428,12 @@ class SnowLayer(WeatherLayer):
         a = np.asarray(tracer.albedo(sub), np.float32)
         if self.restyle is not None:
             a = self.restyle.albedo(a)
-        n = sub.normal
+        # Shaded by the normal that decided the coverage (`exposure`), not the hit's own: on a
+        # splat the hit's is the splat's depth normal, which at a leaf or a car's edge faces
+        # sideways while its proxy face holds snow (full cover, near-black paint: the specks).
+        n = self.exposure[sub.face]
         d = np.broadcast_to(sun.dir, (len(k), 3))
-        v = (~tracer.occluded(spawn_ray(sub.point, n, d), d)).astype(np.float32)
+        v = (~tracer.occluded(spawn_ray(sub.point, sub.normal, d), d)).astype(np.float32)
         rad = snow_radiance(greyscale(a), n, v, color=cfg.color, c0=cfg.c0, beta_s=cfg.beta_s, v_s0=cfg.v_s0,
                             gamma=cfg.gamma, sun_dir=sun.dir, sun_rgb=sun.irradiance, sky_rgb=sky_tint(self.scene.sky, n, self.up))
         return alpha, rad

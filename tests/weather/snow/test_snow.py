@@ -268,10 +268,16 @@ def test_restyle_face_table_matches_the_plain_path():
         scene, [cam([0, -7, 4], [0, 0, 1])], seed=0).cover.vertices.shape  # ...never geometry
 
 
-def test_snow_beyond_far_m_is_painted():
+@pytest.fixture(scope="module")
+def far_painted():
+    """A dark plane whose snow beyond 12 m is painted: (scene, camera, its snow layer)."""
     scene = scene_of(data_gen.single_plane(30.0, albedo=(0.1, 0.1, 0.1)))
     c = cam([0, -28, 1.6], [0, 0, 0.5], 160, 90)
-    layer = Snow(far_m=12.0).prepare(scene, [c], seed=0)
+    return scene, c, Snow(far_m=12.0).prepare(scene, [c], seed=0)
+
+
+def test_snow_beyond_far_m_is_painted(far_painted):
+    scene, c, layer = far_painted
     f = render_frame(Tracer(scene, [layer]), c)
     ground = np.isfinite(f.depth)
     assert ((f.labels == SNOW) | ~ground).all()  # near: the cover; far: painted, labelled snow
@@ -279,6 +285,30 @@ def test_snow_beyond_far_m_is_painted():
     assert far.sum() > 20
     lum = f.rgb @ np.array([0.2126, 0.7152, 0.0722])
     assert lum[far].mean() > 0.3  # white, not the dark ground
+
+
+def test_painted_snow_on_a_hit_whose_own_normal_faces_sideways_is_shaded_by_the_face_it_lies_on(far_painted):
+    # A splat pixel's hit carries the splat's depth normal, sideways at a leaf or a car's edge
+    # while its proxy face holds snow: coverage came from the face's exposure, the shading from
+    # the sideways normal: full cover of near-black paint (the specks on the street splats).
+    from geoweather.rays import Hits
+
+    scene, c, layer = far_painted
+    tracer = Tracer(scene, [layer])
+    o = np.c_[np.linspace(-3, 3, 8), np.full(8, 10.0), np.full(8, 1.0)].astype(np.float32)
+    h = tracer.intersect(o, np.broadcast_to(DOWN, o.shape).copy())
+    assert h.hit.all()
+    cand = layer._paint_candidates(h, np.arange(len(h)))
+    assert len(cand) == len(h)  # beyond the cover: painted
+    # the splat's surface point lies a little above its proxy (`splat_surface_hits`' lift)
+    point = h.point + np.float32([0, 0, 0.05])
+    up = Hits(h.t, h.face, h.bary, h.normal, point)
+    side = Hits(h.t, h.face, h.bary, np.broadcast_to(np.float32([1, 0, 0]), h.normal.shape).copy(), point)
+    a_up, rad_up = layer.far_snow(tracer, up)
+    a_side, rad_side = layer.far_snow(tracer, side)
+    assert (a_up > 0.99).all() and np.array_equal(a_up, a_side)
+    np.testing.assert_array_equal(rad_side, rad_up)
+    assert (rad_up @ np.float32([0.2126, 0.7152, 0.0722]) > 0.3).all()  # white, not black
 
 
 def test_wind_tilts_the_fall_direction():
