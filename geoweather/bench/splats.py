@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from ..conventions import LABELS
 from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
 
 CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
@@ -281,8 +282,23 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    # says the process waited, not for whom: a quiet run's spread is not
                                    # explained by these two alone
                                    "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams), "load_1min": load,
-                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
+                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none",
+                                   "snow_share": float(np.mean([(f.labels == LABELS["snow"]).mean() for f in frames])),
+                                   "snow_share_mesh": float(np.mean([(r.labels == LABELS["snow"]).mean() for r in ref])),
+                                   "specks": sum(dark_specks(f.rgb) for f in frames)}))
     return out
+
+
+SPECK_LUM, SPECK_AROUND = 0.02, 0.15
+"""A near-black speck: a pixel of luminance below SPECK_LUM whose 3 x 3 median is above SPECK_AROUND."""
+
+
+def dark_specks(rgb: np.ndarray) -> int:
+    """Near-black pixels (H, W, 3) in bright surroundings (the specks snow on splats once showed)."""
+    from scipy.ndimage import median_filter
+
+    lum = np.asarray(rgb, np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    return int(((lum < SPECK_LUM) & (median_filter(lum, 3) > SPECK_AROUND)).sum())
 
 
 REF_PX = 31

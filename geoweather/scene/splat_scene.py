@@ -146,10 +146,12 @@ class SplatAppearance:
     extracted_surface = True
     """The fused proxy is a TSDF's marching-cubes mesh, as a field's is: its facets turn at the
     voxel scale, so snow lies by its smoothed face normals (`Snow.exposure_smoothing` None ->
-    `EXTRACTED_EXPOSURE_PASSES`), not each facet's. Measured on the street as 100k splats, three
-    demo views (/work/s10/splat/extracted.py): snow alone 10.54 -> 10.94 dB against the
-    street-as-mesh, snow-labelled share 0.173 -> 0.221 (mesh 0.490), near-black specks 42 -> 21;
-    all four 23.48 -> 23.37 dB."""
+    `EXTRACTED_EXPOSURE_PASSES`), not each facet's. Measured on the street as 100k splats, the
+    splat bench's three demo views (its weather rows record PSNR, `snow_share` and `specks`,
+    `bench.splats.dark_specks`), without -> with: snow alone 10.54 -> 10.94 dB against the
+    street-as-mesh, snow-labelled share 0.173 -> 0.221 (mesh 0.490), near-black specks 42 -> 21
+    (7 once painted snow was shaded by the exposure normal too); all four 23.48 -> 23.37 dB
+    (the same flag prepared three times: +-0.004 dB)."""
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,

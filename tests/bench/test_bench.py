@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from geoweather.bench.cli import format_table, run_bench
@@ -229,3 +230,13 @@ def test_splat_weather_rows_time_the_smoke_repeats_under_quick_and_at_least_thre
     assert weather_row_repeats(BenchContext(repeats=1)) == 3
     assert weather_row_repeats(BenchContext(repeats=5)) == 3
     assert weather_row_repeats(BenchContext(repeats=9)) == 4
+
+
+def test_dark_specks_counts_a_black_pixel_in_white_and_not_a_black_region():
+    from geoweather.bench.splats import dark_specks
+
+    img = np.ones((9, 9, 3), np.float32)
+    img[4, 4] = 0.0
+    assert dark_specks(img) == 1
+    img[:, :5] = 0.0  # a dark half: its pixels have dark surroundings
+    assert dark_specks(img) == 0
