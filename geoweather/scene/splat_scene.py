@@ -76,7 +76,9 @@ class SplatSceneConfig:
     normal_smoothing: int = 8
     """Passes of 1-ring averaging of the fused mesh's vertex normals that the surface layers read
     (`smooth_vertex_normals`; each pass reaches one more ring, about a voxel); 0: the area-weighted
-    vertex normals alone."""
+    vertex normals alone. Where snow lies is decided apart from this: by face normals smoothed over
+    `Snow.exposure_smoothing` rings (None on a splat proxy: `snow_cover.EXTRACTED_EXPOSURE_PASSES`,
+    8, this default), so a changed normal_smoothing wants the same `Snow(exposure_smoothing=...)`."""
     frame_resolution: int = 64
     """TSDF voxels along the longest side of the coarse mesh the scene frame is estimated from
     (fused in the file's frame, before the scene's own fusion)."""
