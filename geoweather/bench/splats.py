@@ -7,8 +7,12 @@ own depth), and every weather on a splat scene against the street-as-mesh frames
 """
 from __future__ import annotations
 
+import os
+import time
+
 import numpy as np
 
+from ..conventions import LABELS
 from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
 
 CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
@@ -166,7 +170,6 @@ def bench_street_fused(ctx: BenchContext) -> list[BenchResult]:
     view can see and no fusion can mesh. `chamfer_all` keeps the whole clipped truth.
     (Session 4's 0.258 m was that: a completeness of 0.49 m from surfaces no fusion view saw,
     28% of the truth, and accuracy counted over fused surface outside the clipped box.)"""
-    import time
 
     from ..field.metrics import chamfer_to_surfaces, visible_points
     from ..geometry.planes import sample_faces
@@ -220,6 +223,17 @@ def _psnr(a, b) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
 
 
+WEATHER_ROW_WARMUP = 1
+"""Untimed runs before each weather row's timed ones (their CPU time is left out of cpu_s too)."""
+
+
+def weather_row_repeats(ctx: BenchContext) -> int:
+    """Timed runs of a splat weather row: the context's in a smoke run (--quick: no figure means
+    anything), else at least 3 (a median of 2 is their mean, which one run that waited for a core
+    moved) and half the context's repeats (7 rows x 3 cameras of 1M splats each)."""
+    return ctx.repeats if ctx.quick else max(3, ctx.repeats // 2)
+
+
 @entry("splat")
 def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
@@ -246,21 +260,45 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                           ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
-        frames = []
+        frames, cpu = [], []
 
         def run():
             frames.clear()
+            c0 = time.process_time()
             frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
+            cpu.append(time.process_time() - c0)
 
-        t, _ = median_time(run, max(2, ctx.repeats // 2))
+        load = os.getloadavg()[0]
+        t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
         stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
         out.append(BenchResult(f"splat/street_640x360/{name}", t / len(cams), psnr, "PSNR (dB) against the street-as-mesh",
                                "the same weather on the street's own mesh", {
                                    "fps": len(cams) / t, "gaussians": n, "stages_ms": stages,
-                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none"}))
+                                   # the process's CPU seconds a frame (all its threads, the warm-up's left
+                                   # out) and the 1-minute load when the row began. cpu_s counts a pool
+                                   # thread spinning for work as busy, and a wall far above cpu_s / threads
+                                   # says the process waited, not for whom: a quiet run's spread is not
+                                   # explained by these two alone
+                                   "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams), "load_1min": load,
+                                   "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none",
+                                   "snow_share": float(np.mean([(f.labels == LABELS["snow"]).mean() for f in frames])),
+                                   "snow_share_mesh": float(np.mean([(r.labels == LABELS["snow"]).mean() for r in ref])),
+                                   "specks": sum(dark_specks(f.rgb) for f in frames)}))
     return out
+
+
+SPECK_LUM, SPECK_AROUND = 0.02, 0.15
+"""A near-black speck: a pixel of luminance below SPECK_LUM whose 3 x 3 median is above SPECK_AROUND."""
+
+
+def dark_specks(rgb: np.ndarray) -> int:
+    """Near-black pixels (H, W, 3) in bright surroundings (the specks snow on splats once showed)."""
+    from scipy.ndimage import median_filter
+
+    lum = np.asarray(rgb, np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    return int(((lum < SPECK_LUM) & (median_filter(lum, 3) > SPECK_AROUND)).sum())
 
 
 REF_PX = 31
@@ -309,8 +347,6 @@ def bench_splat_reflections(ctx: BenchContext) -> list[BenchResult]:
     (`reflected_gaussians`) rendered from the camera itself.
     Value: RMSE of linear radiance over the rays; extra: relative RMSE and the share of rays the
     mirrored view answered (the rest took the baked colours)."""
-    import time
-
     from ..api import prepare
     from ..physics.optics import reflect
     from ..raster.splats import SplatModel, rasterize_splats

@@ -38,7 +38,7 @@ from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS
-from ..geometry.normals import smooth_vertex_normals
+from ..geometry.normals import depth_normals, smooth_vertex_normals
 from ..geometry.scene_frame import SceneFrame, parse_up
 from ..jit import numba
 from ..rays import Hits
@@ -76,7 +76,9 @@ class SplatSceneConfig:
     normal_smoothing: int = 8
     """Passes of 1-ring averaging of the fused mesh's vertex normals that the surface layers read
     (`smooth_vertex_normals`; each pass reaches one more ring, about a voxel); 0: the area-weighted
-    vertex normals alone."""
+    vertex normals alone. Where snow lies is decided apart from this: by face normals smoothed over
+    `Snow.exposure_smoothing` rings (None on a splat proxy: `snow_cover.EXTRACTED_EXPOSURE_PASSES`,
+    8, this default), so a changed normal_smoothing wants the same `Snow(exposure_smoothing=...)`."""
     frame_resolution: int = 64
     """TSDF voxels along the longest side of the coarse mesh the scene frame is estimated from
     (fused in the file's frame, before the scene's own fusion)."""
@@ -143,6 +145,15 @@ class SplatAppearance:
     """
 
     fused_sky = False  # shaded through `shade`; the tracer fills misses with the sky
+    extracted_surface = True
+    """The fused proxy is a TSDF's marching-cubes mesh, as a field's is: its facets turn at the
+    voxel scale, so snow lies by its smoothed face normals (`Snow.exposure_smoothing` None ->
+    `EXTRACTED_EXPOSURE_PASSES`), not each facet's. Measured on the street as 100k splats, the
+    splat bench's three demo views (its weather rows record PSNR, `snow_share` and `specks`,
+    `bench.splats.dark_specks`), without -> with: snow alone 10.54 -> 10.94 dB against the
+    street-as-mesh, snow-labelled share 0.173 -> 0.221 (mesh 0.490), near-black specks 42 -> 21
+    (7 once painted snow was shaded by the exposure normal too); all four 23.48 -> 23.37 dB
+    (the same flag prepared three times: +-0.004 dB)."""
 
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
@@ -182,13 +193,11 @@ class SplatAppearance:
         7.0% with these). Without vertex_normals: the hits as they are."""
         if self.vertex_normals is None or len(hits) == 0:
             return hits
-        own = hits.hit & (hits.face < len(self.faces))  # weather geometry's faces keep theirs
-        f = self.faces[np.where(own, hits.face, 0)]
-        u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
-        vn = self.vertex_normals
-        n = (1 - u - v) * vn[f[:, 0]] + u * vn[f[:, 1]] + v * vn[f[:, 2]]
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        return Hits(hits.t, hits.face, hits.bary, np.where(own[:, None], n, hits.normal).astype(np.float32), hits.point)
+        normal = np.array(hits.normal, np.float32)  # weather geometry's faces keep theirs
+        own = vertex_interpolate(self.vertex_normals, self.faces, hits, normal)
+        n = normal[own]
+        normal[own] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return Hits(hits.t, hits.face, hits.bary, normal, hits.point)
 
     def mirrored_view(self, tracer, camera: Camera, normal: np.ndarray, offset: float):
         """`contracts.MirroredAppearance`: the frame's ray queries (`tracer`) with the rays that leave
@@ -222,12 +231,8 @@ class SplatAppearance:
         """The baked colour at each hit (barycentric in its face); the splat's colour is what
         it has for a surface colour. Misses: zeros."""
         out = np.zeros((len(hits), 3), np.float32)
-        idx = np.flatnonzero(hits.hit & (hits.face < len(self.faces)))
-        if len(idx):
-            f = self.faces[hits.face[idx]]
-            u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
-            c = self.vertex_colors
-            out[idx] = (1 - u - v) * c[f[:, 0]] + u * c[f[:, 1]] + v * c[f[:, 2]]
+        if len(hits):
+            vertex_interpolate(self.vertex_colors, self.faces, hits, out)
         return out
 
     def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
@@ -297,10 +302,7 @@ class SplatAppearance:
                                          fallback=self.surface_normals)
             else:
                 sub = self.surface_normals(hits.take(surf))
-            part = rgb[surf]
-            for layer in tracer.surface_layers:
-                part = layer.shade_surface(tracer, origins[surf], dirs[surf], sub, labels[surf], part)
-            rgb[surf] = part
+            rgb[surf] = shade_surfaces(tracer, origins[surf], dirs[surf], sub, labels[surf], rgb[surf])
         med = img.median_depth.reshape(-1)
         # The splat's median depth where it is opaque; where it is not (alpha < 1/2: the pixel is
         # mostly what lies behind it), the weather geometry's hit, else nothing (the sky), as its
@@ -333,167 +335,61 @@ class SplatAppearance:
         return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
 
 
-DEPTH_EDGE_REL = 0.2
-"""A neighbour whose depth differs from the pixel's by more than this fraction of it is another
-surface (across a depth edge) and is left out of the pixel's normal, both of its own differences
-and of the box. A ground plane at grazing view changes depth by ~d^2 a / h a row (a the pixel's
-angle, h the eye height: 4.5 % at 30 m, 640 x 360, 1.6 m): the window's rows within this of the
-centre still average it; where adjacent rows differ by more, far enough out, the ground has no
-normal of its own and takes the proxy's (the review's figures: from 142 m at fov 60 with a 1.6 m
-eye, 45 m with a 0.5 m one, 226 m at fov 40; ~2 % of the ground pixels)."""
-CREASE_DEG = 180.0
-"""A neighbour whose own normal is more than this off the pixel's own is another surface met at
-a crease and is left out of the box (a pixel without a normal of its own takes every neighbour
-on its surface). Off by default (180): at 30 it keeps a wall on the floor apart (|n . up| 0.49
--> > 0.99 at the wall's base), but a noisy pixel's own normal then keeps only the neighbours
-that agree with its noise, and on a noisy near ground (1 cm on the depth, 2-4 m) the p90 angle
-error went 33.5 -> 77 degrees (review N1). A gate needs a robust reference, not the pixel's own
-normal: not done."""
+def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray,
+                   rgb: np.ndarray) -> np.ndarray:
+    """rgb (K, 3) of K rays' hits on the scene's own surface through every surface layer of
+    `tracer` in turn (wet films, snow on faces: `WeatherLayer.shade_surface`) -> the new (K, 3).
+    The splat's primary pixels and the mirrored view's answered rays (`splat_mirror`) both."""
+    for layer in tracer.surface_layers:
+        rgb = layer.shade_surface(tracer, origins, dirs, hits, labels, rgb)
+    return rgb
 
 
-def depth_normals(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
-                  edge_rel: float = DEPTH_EDGE_REL, crease_deg: float = CREASE_DEG) -> np.ndarray:
-    """(K, 3) float32 unit normals of the surface an image of points (H, W, 3) shows at `pixels`
-    (K,) (row-major ids), where depth (H, W) (distance along the ray) is finite: each pixel's own
-    normal (the cross product of its horizontal and vertical differences, each the shorter of
-    the one-sided ones to a neighbour on its own surface: depth within edge_rel of its own, as
-    the box's; a pixel with none on an axis, a 1-px-wide pole between two far neighbours, has
-    no normal of its own), made unit, averaged over the window_px x
-    window_px box around the pixel over the neighbours on its own surface (depth within
-    edge_rel of its own: a near object's edge pixels keep the near normal, not the far
-    surface's) and its own normal within crease_deg of the pixel's (`CREASE_DEG`), zero where
-    there is none. The compiled path; `depth_normals_reference` is its
-    definition."""
-    h, w = depth.shape
-    d = np.ascontiguousarray(np.where(np.isfinite(depth), depth, np.nan), np.float32)
-    unit = np.zeros((h, w, 3), np.float32)
-    _pixel_normals_kernel(np.ascontiguousarray(points, np.float32), d, np.float32(edge_rel), unit)
-    out = np.zeros((len(pixels), 3), np.float32)
-    _box_normals_kernel(unit, d, np.ascontiguousarray(pixels, np.int64), int(window_px), np.float32(edge_rel),
-                        np.float32(np.cos(np.radians(crease_deg))), out)
-    return out
+def vertex_interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
+    """Per-vertex values (V, C) float32 of the mesh faces (F, 3) interpolated at the hits on those
+    faces (0 <= face < F; weather geometry's and misses are left as out holds them), written into
+    out (N, C) float32 in place -> the (N,) bool of the rows written. One pass
+    (`_vertex_interp_kernel`, no (N, 3, C) gather); `vertex_interpolate_reference` is its
+    definition, bit for bit (the same float32 operations in the same order)."""
+    if values.dtype != np.float32 or out.dtype != np.float32:
+        raise TypeError(f"vertex_interpolate: values and out must be float32, got {values.dtype} and {out.dtype}")
+    if values.ndim != 2 or out.shape != (len(hits.face), values.shape[1]):
+        raise ValueError(f"vertex_interpolate: out must be (hits, channels) = ({len(hits.face)}, "
+                         f"{values.shape[1] if values.ndim == 2 else '?'}) for values {values.shape}, got {out.shape}")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(values)):
+        raise ValueError(f"vertex_interpolate: faces index vertices {faces.min()}..{faces.max()}, "
+                         f"values has {len(values)}")
+    own = np.empty(len(hits.face), np.bool_)
+    _vertex_interp_kernel(np.ascontiguousarray(values), np.ascontiguousarray(faces, np.int64),
+                          np.ascontiguousarray(hits.face), np.ascontiguousarray(hits.bary, np.float32), out, own)
+    return own
 
 
-@numba.njit(cache=True)
-def _side(points, depth, y, x, dy, dx, edge_rel, s):
-    """The shorter one-sided difference at (y, x) along (dy, dx) into s (3,) (none across the
-    border, to nothing or across a depth edge: depth off by more than edge_rel of the pixel's)
-    -> whether there is one."""
-    h, w = depth.shape
-    fy, fx, by, bx = y + dy, x + dx, y - dy, x - dx
-    tol = edge_rel * depth[y, x]
-    has_f = False
-    if fy < h and fx < w:
-        has_f = abs(depth[fy, fx] - depth[y, x]) <= tol  # NaN (nothing) fails too
-    has_b = False
-    if by >= 0 and bx >= 0:
-        has_b = abs(depth[by, bx] - depth[y, x]) <= tol
-    if not has_f and not has_b:
-        return False
-    nf = np.inf
-    nb = np.inf
-    if has_f:
-        nf = 0.0
-        for c in range(3):
-            nf += (points[fy, fx, c] - points[y, x, c]) ** 2
-    if has_b:
-        nb = 0.0
-        for c in range(3):
-            nb += (points[y, x, c] - points[by, bx, c]) ** 2
-    for c in range(3):
-        s[c] = points[y, x, c] - points[by, bx, c] if nb < nf else points[fy, fx, c] - points[y, x, c]
-    return True
+def vertex_interpolate_reference(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
+    """`vertex_interpolate`'s definition in numpy: (1 - u - v) a + u b + v c at each own hit."""
+    own = hits.hit & (hits.face < len(faces))
+    idx = np.flatnonzero(own)
+    if len(idx):
+        f = faces[hits.face[idx]]
+        u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
+        out[idx] = (1 - u - v) * values[f[:, 0]] + u * values[f[:, 1]] + v * values[f[:, 2]]
+    return own
 
 
 @numba.njit(parallel=True, cache=True)
-def _pixel_normals_kernel(points, depth, edge_rel, unit):
-    """Each pixel's own unit normal into unit (H, W, 3) (zeros: none; depth NaN: nothing)."""
-    h, w = depth.shape
-    for y in numba.prange(h):
-        sx = np.zeros(3, np.float64)
-        sy = np.zeros(3, np.float64)
-        for x in range(w):
-            if np.isnan(depth[y, x]):
-                continue
-            if not _side(points, depth, y, x, 0, 1, edge_rel, sx) or not _side(points, depth, y, x, 1, 0, edge_rel, sy):
-                continue
-            nx = sx[1] * sy[2] - sx[2] * sy[1]
-            ny = sx[2] * sy[0] - sx[0] * sy[2]
-            nz = sx[0] * sy[1] - sx[1] * sy[0]
-            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-            if norm > 1e-30:
-                unit[y, x, 0] = nx / norm
-                unit[y, x, 1] = ny / norm
-                unit[y, x, 2] = nz / norm
-
-
-@numba.njit(parallel=True, cache=True)
-def _box_normals_kernel(unit, depth, pixels, window_px, edge_rel, agree_cos, out):
-    """The mean of the unit normals over each pixel's box, its own surface's only (depth within
-    edge_rel, normal within acos(agree_cos) of its own if it has one), made unit, into out (K, 3)."""
-    h, w = depth.shape
-    lo, hi = window_px // 2, (window_px - 1) // 2
-    for i in numba.prange(pixels.shape[0]):
-        y, x = pixels[i] // w, pixels[i] % w
-        dc = depth[y, x]
-        if np.isnan(dc):
+def _vertex_interp_kernel(values, faces, face, bary, out, own):
+    n_faces = faces.shape[0]
+    one = np.float32(1.0)
+    for i in numba.prange(face.shape[0]):
+        f = face[i]
+        own[i] = 0 <= f < n_faces
+        if not own[i]:
             continue
-        tol = edge_rel * dc
-        ux, uy, uz = unit[y, x, 0], unit[y, x, 1], unit[y, x, 2]
-        own = ux != 0 or uy != 0 or uz != 0
-        ax = ay = az = 0.0
-        for yy in range(max(0, y - lo), min(h, y + hi + 1)):
-            for xx in range(max(0, x - lo), min(w, x + hi + 1)):
-                if own and unit[yy, xx, 0] * ux + unit[yy, xx, 1] * uy + unit[yy, xx, 2] * uz < agree_cos:
-                    continue  # across a crease
-                if abs(depth[yy, xx] - dc) <= tol:  # NaN (nothing) fails too
-                    ax += unit[yy, xx, 0]
-                    ay += unit[yy, xx, 1]
-                    az += unit[yy, xx, 2]
-        norm = np.sqrt(ax * ax + ay * ay + az * az)
-        if norm > 1e-12:
-            out[i, 0] = ax / norm
-            out[i, 1] = ay / norm
-            out[i, 2] = az / norm
-
-
-def depth_normals_reference(points: np.ndarray, depth: np.ndarray, pixels: np.ndarray, *, window_px: int,
-                            edge_rel: float = DEPTH_EDGE_REL, crease_deg: float = CREASE_DEG) -> np.ndarray:
-    """`depth_normals` in numpy, float64, the box as one shifted copy of the image per offset."""
-    h, w = depth.shape
-    valid = np.isfinite(depth)
-    dd = np.where(valid, depth, np.nan).astype(np.float64)
-    p = np.pad(np.where(valid[..., None], points, np.nan).astype(np.float64), ((1, 1), (1, 1), (0, 0)),
-               constant_values=np.nan)  # no neighbour across the image's border
-    pd = np.pad(dd, 1, constant_values=np.nan)
-
-    def side(axis: int) -> np.ndarray:  # the shorter one-sided difference along an image axis
-        c = p[1:-1, 1:-1]
-        f, b = (np.s_[1:-1, 2:], np.s_[1:-1, :-2]) if axis == 1 else (np.s_[2:, 1:-1], np.s_[:-2, 1:-1])
-        fwd = np.where((np.abs(pd[f] - dd) <= edge_rel * dd)[..., None], p[f] - c, np.nan)  # not across an edge
-        bwd = np.where((np.abs(pd[b] - dd) <= edge_rel * dd)[..., None], c - p[b], np.nan)
-        nf, nb = np.linalg.norm(fwd, axis=-1), np.linalg.norm(bwd, axis=-1)
-        use_bwd = np.isnan(nf) | (nb < nf)
-        return np.where(use_bwd[..., None], bwd, fwd)
-
-    n = np.nan_to_num(np.cross(side(1), side(0)))
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    unit = np.where(norm > 1e-30, n / np.maximum(norm, 1e-30), 0.0)
-    own = np.abs(unit).sum(-1) > 0
-    agree_cos = np.cos(np.radians(crease_deg))
-    acc = np.zeros((h, w, 3))
-    for oy in range(-(window_px // 2), (window_px - 1) // 2 + 1):
-        for ox in range(-(window_px // 2), (window_px - 1) // 2 + 1):
-            sh = np.full((h, w), np.nan)
-            su = np.zeros((h, w, 3))
-            ys, yd = slice(max(0, oy), h + min(0, oy)), slice(max(0, -oy), h + min(0, -oy))
-            xs, xd = slice(max(0, ox), w + min(0, ox)), slice(max(0, -ox), w + min(0, -ox))
-            sh[yd, xd], su[yd, xd] = dd[ys, xs], unit[ys, xs]
-            same = (np.abs(sh - dd) <= edge_rel * dd) & (~own | ((su * unit).sum(-1) >= agree_cos))
-            acc += np.where(same[..., None], su, 0.0)
-    acc = acc.reshape(-1, 3)[pixels]
-    norm = np.linalg.norm(acc, axis=-1, keepdims=True)
-    return np.where(norm > 1e-12, acc / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        u, v = bary[i, 0], bary[i, 1]
+        w = one - u - v
+        for q in range(values.shape[1]):
+            out[i, q] = w * values[a, q] + u * values[b, q] + v * values[c, q]
 
 
 def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from geoweather.bench.cli import format_table, run_bench
@@ -242,3 +243,25 @@ def test_bench_json_never_replaces_a_file_that_is_not_bench_results(tmp_path, mo
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
     cli.cmd_bench(argparse.Namespace(**{**vars(args), "json": str(ours)}))
     assert cli.read_results(ours)[0]
+
+
+def test_splat_weather_rows_time_the_smoke_repeats_under_quick_and_at_least_three_otherwise():
+    # review L1: max(3, repeats) rendered 3 timed frames per row under --quick and 5 at the
+    # default repeats (7 rows x 3 cameras of 1M splats)
+    from geoweather.bench.registry import BenchContext
+    from geoweather.bench.splats import weather_row_repeats
+
+    assert weather_row_repeats(BenchContext.smoke()) == 1
+    assert weather_row_repeats(BenchContext(repeats=1)) == 3
+    assert weather_row_repeats(BenchContext(repeats=5)) == 3
+    assert weather_row_repeats(BenchContext(repeats=9)) == 4
+
+
+def test_dark_specks_counts_a_black_pixel_in_white_and_not_a_black_region():
+    from geoweather.bench.splats import dark_specks
+
+    img = np.ones((9, 9, 3), np.float32)
+    img[4, 4] = 0.0
+    assert dark_specks(img) == 1
+    img[:, :5] = 0.0  # a dark half: its pixels have dark surroundings
+    assert dark_specks(img) == 0
