@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from ._voxel_kernels import _axis
 from .render import RaySamples, leading_rays_within, ray_box
 
 
@@ -110,10 +111,10 @@ def _march(rays, grid, ladder, counts, out_t0, out_t1, fill):
             counts[r] = n
 
 
-def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_budget: int | None = None) -> tuple[RaySamples, torch.Tensor]:
-    """Same samples as `march_reference` (up to float32 rounding at cell faces), CPU only; with
-    `sample_budget`, those of the leading rays that fit (`render.rays_within_budget`), the others
-    counted but not filled."""
+def _ladders(origins, dirs, aabb, config, occupancy, u: torch.Tensor) -> tuple[Rays, Grid, Ladder, torch.Tensor]:
+    """The kernels' inputs for rays (R, 3) through `aabb`: each ray's step ladder (`march_reference`'s
+    steps), the occupancy grid, and where each ray's samples end (its box exit, or t_near when it
+    misses the box)."""
     t_near, t_far = ray_box(origins, dirs, aabb)
     t_near = torch.maximum(t_near, torch.full_like(t_near, config.near_m))
     hit = t_far > t_near
@@ -130,13 +131,20 @@ def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_
         res = np.array(occupancy.resolution, np.int64)
     else:
         mask, glo, ghi, res = np.ones((1, 1, 1), np.bool_), lo, hi, np.ones(3, np.int64)
-    R = len(o)
     rays = Rays(o, d, t_near.numpy(), t_far.numpy(), start.numpy(), n_lin.numpy())
     grid = Grid(glo, ghi, res, mask, occupancy is not None)
     ladder = Ladder(dt0, np.float32(1.0 + config.cone_angle), int(config.max_samples))
+    return rays, grid, ladder, torch.where(hit, t_far, t_near)
+
+
+def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_budget: int | None = None) -> tuple[RaySamples, torch.Tensor]:
+    """Same samples as `march_reference` (up to float32 rounding at cell faces), CPU only; with
+    `sample_budget`, those of the leading rays that fit (`render.rays_within_budget`), the others
+    counted but not filled."""
+    rays, grid, ladder, t_end = _ladders(origins, dirs, aabb, config, occupancy, u)
+    R = len(rays.origins)
     counts = np.zeros(R, np.int64)
     _march(rays, grid, ladder, counts, np.zeros(0, np.float32), np.zeros(0, np.float32), False)
-    t_end = torch.where(hit, t_far, t_near)
     if sample_budget is not None:
         K = leading_rays_within(torch.from_numpy(counts), sample_budget)
         if K < R:
@@ -148,3 +156,86 @@ def march_numba(origins, dirs, aabb, config, occupancy, u: torch.Tensor, sample_
     ray = torch.from_numpy(np.repeat(np.arange(R, dtype=np.int64), counts))
     samples = RaySamples(ray, torch.from_numpy(t0), torch.from_numpy(t1), R)
     return samples, t_end
+
+
+class VoxelDensity(NamedTuple):
+    """A voxel-grid field's density (`voxel.VoxelField`): softplus(trilinear(raw) + shift) / voxel_m."""
+
+    raw: np.ndarray  # (V,) float32, the density grid's vertices, row-major over shape
+    shape: np.ndarray  # (3,) int64 vertices a side
+    lo: np.ndarray  # (3,) float32, the field's box
+    hi: np.ndarray  # (3,) float32
+    shift: np.float32
+    voxel_m: np.float32  # the field's final voxel size
+
+
+@njit(inline="always")
+def _voxel_sigma(x0, x1, x2, f):
+    raw, shape, lo, hi, shift, voxel_m = f
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    i, fx = _axis((x0 - lo[0]) / (hi[0] - lo[0]) * np.float32(nx - 1), nx)
+    j, fy = _axis((x1 - lo[1]) / (hi[1] - lo[1]) * np.float32(ny - 1), ny)
+    k, fz = _axis((x2 - lo[2]) / (hi[2] - lo[2]) * np.float32(nz - 1), nz)
+    syz = ny * nz
+    v = np.float32(0.0)
+    for b in range(8):
+        di, dj, dk = (b >> 2) & 1, (b >> 1) & 1, b & 1
+        w = (fx if di else np.float32(1.0) - fx) * (fy if dj else np.float32(1.0) - fy) * (fz if dk else np.float32(1.0) - fz)
+        v += w * raw[(i + di) * syz + (j + dj) * nz + (k + dk)]
+    a = v + shift
+    sp = a if a > np.float32(20.0) else np.float32(math.log1p(math.exp(a)))  # torch's softplus
+    return sp / voxel_m
+
+
+@njit(parallel=True, cache=True)
+def _median_depth(rays, grid, ladder, field, out):
+    """out (R,): the distance where each ray's transmittance crosses 1/2 (inf where it never does),
+    over the samples `_march` keeps, each of constant density (`pipeline._median`'s rule); a ray
+    stops at its crossing."""
+    origins, dirs, t_near, t_far, starts, n_lins = rays
+    lo, hi, res, mask, use_mask = grid
+    dt0, growth, max_samples = ladder
+    for r in prange(origins.shape[0]):
+        out[r] = np.inf
+        if t_far[r] <= t_near[r]:
+            continue
+        o = origins[r]
+        d = dirs[r]
+        start = starts[r]
+        n_lin = n_lins[r]
+        t_lin_end = start + np.float32(n_lin) * dt0
+        tau = 0.0  # float64, as `composite`'s running sum
+        t0 = _edge(0, start, n_lin, t_lin_end, dt0, growth)
+        for k in range(max_samples):
+            if t0 >= t_far[r]:
+                break
+            t_next = _edge(k + 1, start, n_lin, t_lin_end, dt0, growth)
+            t1 = min(t_next, t_far[r])
+            tm = np.float32(0.5) * (t0 + t1)
+            if not use_mask or _occupied(o, d, tm, lo, hi, res, mask):
+                sigma = _voxel_sigma(o[0] + d[0] * tm, o[1] + d[1] * tm, o[2] + d[2] * tm, field)
+                T = np.float32(math.exp(-tau))
+                if T * np.float32(math.exp(-sigma * (t1 - t0))) < np.float32(0.5):
+                    t = t0 + np.float32(math.log(max(np.float32(2.0) * T, np.float32(1.0)))) / max(sigma, np.float32(1e-12))
+                    out[r] = min(t, t1)
+                    break
+                tau += sigma * (t1 - t0)
+            t0 = t_next
+
+
+def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle) -> np.ndarray:
+    """`pipeline.render_median_depth`'s (R,) ray distances for a voxel-grid field on CPU, in one
+    pass a ray (`_median_depth`): the march's samples (`march_numba`'s, unjittered), the field's
+    density at each, and a stop at the crossing, with no sample arrays."""
+    from .render import resolve_march
+
+    f = bundle.field
+    aabb = bundle.aabb
+    config = resolve_march(bundle.march, aabb.cpu().numpy())
+    rays, grid, ladder, _ = _ladders(origins, dirs, aabb, config, bundle.occupancy, torch.zeros(len(origins)))
+    field = VoxelDensity(np.ascontiguousarray(f.density_grid.detach().numpy()[:, 0]), np.array(f.shape, np.int64),
+                         f.aabb[0].numpy().astype(np.float32), f.aabb[1].numpy().astype(np.float32),
+                         np.float32(f.shift), np.float32(f.final_voxel_m))
+    out = np.empty(len(rays.origins), np.float32)
+    _median_depth(rays, grid, ladder, field, out)
+    return out

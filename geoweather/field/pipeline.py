@@ -222,12 +222,24 @@ def render_camera(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, ima
 
 
 @torch.no_grad()
-def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192) -> np.ndarray:
+def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, fused: bool = True) -> np.ndarray:
     """(H, W) ray distance where each pixel's transmittance crosses 1/2, inf where it never does:
     `render_camera`'s 'median_depth' from the densities alone (no colour, no outer shell, no
-    background: what a TSDF extraction needs), equal to it to float rounding."""
+    background: what a TSDF extraction needs), equal to it to float rounding.
+
+    fused: for a voxel-grid field on CPU, one numba pass a ray marches, reads the grid and stops at
+    the crossing (`_march_kernels.median_depth_voxel`: no sample arrays, nothing queried behind the
+    crossing); False, or another field or device: march, query every sample, composite (the
+    reference it is tested against). The quiet 15-minute fox, view 0 at 120 x 214, one thread,
+    load ~3: 0.21-0.34 s of CPU fused vs 1.1-1.4 s (153 samples a ray marched, 84 of them before
+    the crossing; the reference's time went to the march's two passes, the grid read and the
+    sample arrays in about equal parts), the depths within 3e-6 relative."""
     dev = bundle.aabb.device
     o, d, _ = camera_rays(camera, dev)
+    if fused and dev.type == "cpu" and isinstance(bundle.field, VoxelField):
+        from ._march_kernels import median_depth_voxel
+
+        return median_depth_voxel(o, d, bundle).reshape(camera.height, camera.width)
     out = []
     for s in range(0, len(d), chunk):
         oc, dc = o[s : s + chunk], d[s : s + chunk]
