@@ -82,36 +82,118 @@ def _depth_at(depth, u, v, edge):
     return depth[min(int(v), H - 1), min(int(u), W - 1)]
 
 
+@numba.njit(inline="always")
+def _fuse_voxel(values, weight, i, j, k, origin, voxel, w2c, fx, fy, cx, cy, depth, cosine, trunc, edge, carve):
+    """Fuse one view's observation of voxel (i, j, k), if it has one (the kernels' common body)."""
+    H, W = depth.shape
+    x = origin[0] + i * voxel
+    y = origin[1] + j * voxel
+    z = origin[2] + k * voxel
+    zc = w2c[2, 0] * x + w2c[2, 1] * y + w2c[2, 2] * z + w2c[2, 3]
+    if zc <= 1e-6:
+        return
+    u = fx * (w2c[0, 0] * x + w2c[0, 1] * y + w2c[0, 2] * z + w2c[0, 3]) / zc + cx
+    v = fy * (w2c[1, 0] * x + w2c[1, 1] * y + w2c[1, 2] * z + w2c[1, 3]) / zc + cy
+    if not (u >= 0.0 and v >= 0.0 and u < W and v < H):
+        return
+    d = _depth_at(depth, u, v, edge)
+    if not (d > 0.0 and math.isfinite(d)):
+        return
+    sdf = (d - zc) * cosine[min(int(v), H - 1), min(int(u), W - 1)]
+    if sdf < -trunc:
+        return
+    if sdf > trunc:
+        if not carve:
+            return
+        sdf = trunc
+    w0 = weight[i, j, k]
+    values[i, j, k] = (values[i, j, k] * w0 + sdf / trunc) / (w0 + 1.0)
+    weight[i, j, k] = w0 + 1.0
+
+
 @numba.njit(parallel=True, cache=True)
 def _integrate(values, weight, origin, voxel, w2c, fx, fy, cx, cy, depth, cosine, trunc, edge, carve):
     nx, ny, nz = values.shape
-    H, W = depth.shape
     for i in numba.prange(nx):
-        x = origin[0] + i * voxel
         for j in range(ny):
-            y = origin[1] + j * voxel
             for k in range(nz):
-                z = origin[2] + k * voxel
-                zc = w2c[2, 0] * x + w2c[2, 1] * y + w2c[2, 2] * z + w2c[2, 3]
-                if zc <= 1e-6:
-                    continue
-                u = fx * (w2c[0, 0] * x + w2c[0, 1] * y + w2c[0, 2] * z + w2c[0, 3]) / zc + cx
-                v = fy * (w2c[1, 0] * x + w2c[1, 1] * y + w2c[1, 2] * z + w2c[1, 3]) / zc + cy
-                if not (u >= 0.0 and v >= 0.0 and u < W and v < H):
-                    continue
-                d = _depth_at(depth, u, v, edge)
-                if not (d > 0.0 and math.isfinite(d)):
-                    continue
-                sdf = (d - zc) * cosine[min(int(v), H - 1), min(int(u), W - 1)]
-                if sdf < -trunc:
-                    continue
-                if sdf > trunc:
-                    if not carve:
+                _fuse_voxel(values, weight, i, j, k, origin, voxel, w2c, fx, fy, cx, cy, depth, cosine, trunc, edge, carve)
+
+
+@numba.njit(parallel=True, cache=True)
+def _integrate_blocks(values, weight, blocks, block, origin, voxel, w2c, fx, fy, cx, cy, depth, cosine, trunc, edge):
+    """`_integrate` (carve False) over the voxels of `blocks` (K, 3) only, each block x block x block."""
+    nx, ny, nz = values.shape
+    for b in numba.prange(blocks.shape[0]):
+        i0, j0, k0 = blocks[b, 0] * block, blocks[b, 1] * block, blocks[b, 2] * block
+        for i in range(i0, min(i0 + block, nx)):
+            for j in range(j0, min(j0 + block, ny)):
+                for k in range(k0, min(k0 + block, nz)):
+                    _fuse_voxel(values, weight, i, j, k, origin, voxel, w2c, fx, fy, cx, cy, depth, cosine, trunc, edge, False)
+
+
+@numba.njit(inline="always")
+def _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, zlo, zhi):
+    """mark |= the blocks of the box around pixel (px, py)'s frustum between z-depths zlo and zhi,
+    one voxel of slack."""
+    zlo = max(zlo, 1e-6)
+    if zhi <= zlo:
+        return
+    lo0, lo1, lo2 = math.inf, math.inf, math.inf
+    hi0, hi1, hi2 = -math.inf, -math.inf, -math.inf
+    for zi in range(2):
+        zc = zlo if zi == 0 else zhi
+        for ui in range(2):
+            xc = (px + ui - cx) / fx * zc
+            for vi in range(2):
+                yc = (py + vi - cy) / fy * zc
+                g0 = (c2w[0, 0] * xc + c2w[0, 1] * yc + c2w[0, 2] * zc + c2w[0, 3] - origin[0]) / voxel
+                g1 = (c2w[1, 0] * xc + c2w[1, 1] * yc + c2w[1, 2] * zc + c2w[1, 3] - origin[1]) / voxel
+                g2 = (c2w[2, 0] * xc + c2w[2, 1] * yc + c2w[2, 2] * zc + c2w[2, 3] - origin[2]) / voxel
+                lo0, hi0 = min(lo0, g0), max(hi0, g0)
+                lo1, hi1 = min(lo1, g1), max(hi1, g1)
+                lo2, hi2 = min(lo2, g2), max(hi2, g2)
+    i0, i1 = max(int(math.floor(lo0)) - 1, 0), min(int(math.ceil(hi0)) + 1, shape[0] - 1)
+    j0, j1 = max(int(math.floor(lo1)) - 1, 0), min(int(math.ceil(hi1)) + 1, shape[1] - 1)
+    k0, k1 = max(int(math.floor(lo2)) - 1, 0), min(int(math.ceil(hi2)) + 1, shape[2] - 1)
+    for bi in range(i0 // block, i1 // block + 1):
+        for bj in range(j0 // block, j1 // block + 1):
+            for bk in range(k0 // block, k1 // block + 1):
+                mark[bi, bj, bk] = True
+
+
+@numba.njit(cache=True)
+def _mark_blocks(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, depth, cosine, trunc, edge):
+    """mark (bx, by, bz) |= the blocks that may hold a voxel this view fuses (carve False). A voxel
+    projecting into pixel (px, py) (u in [px, px + 1), v likewise) reads its cosine c there and its
+    depth d either bilinearly in one of the (up to) four 2 x 2 windows `_depth_at` can pick around
+    the pixel, when that window is smooth (d then between its extremes), or at the pixel itself;
+    it is used only where |d - z| c <= trunc. So its z-depth lies in one of those intervals
+    widened by trunc / c, and the voxel in the box around the pixel's frustum over it."""
+    H, W = depth.shape
+    for py in range(H):
+        for px in range(W):
+            c = cosine[py, px]
+            pad = trunc / c
+            d = depth[py, px]
+            if d > 0.0 and math.isfinite(d):
+                _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, d - pad, d + pad)
+            if W < 2 or H < 2:
+                continue
+            for v0 in range(max(min(py - 1, H - 2), 0), min(py, H - 2) + 1):
+                for u0 in range(max(min(px - 1, W - 2), 0), min(px, W - 2) + 1):
+                    d00, d01 = depth[v0, u0], depth[v0, u0 + 1]
+                    d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
+                    if not (math.isfinite(d00) and math.isfinite(d01) and math.isfinite(d10) and math.isfinite(d11)):
                         continue
-                    sdf = trunc
-                w0 = weight[i, j, k]
-                values[i, j, k] = (values[i, j, k] * w0 + sdf / trunc) / (w0 + 1.0)
-                weight[i, j, k] = w0 + 1.0
+                    hi = max(max(d00, d01), max(d10, d11))
+                    lo = min(min(d00, d01), min(d10, d11))
+                    if lo > 0 and hi - lo <= edge * lo:
+                        _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, lo - pad, hi + pad)
+
+
+CULL_BLOCK = 8
+"""Voxels a side of the blocks `integrate_numba` culls by (`_mark_blocks`)."""
 
 
 def incidence_cosine(camera, depth: np.ndarray, *, edge: float = EDGE, floor: float = MIN_COSINE) -> np.ndarray:
@@ -144,16 +226,29 @@ def incidence_cosine(camera, depth: np.ndarray, *, edge: float = EDGE, floor: fl
 
 
 def integrate_numba(grid: TsdfGrid, camera, depth: np.ndarray, *, edge: float = EDGE, cosine: np.ndarray | None = None,
-                    carve: bool = False) -> None:
+                    carve: bool = False, cull: bool = True) -> None:
     """Fuse one z-depth map (H, W) of `camera` (NaN/inf/<=0: no depth) into `grid`, in place.
 
     cosine: (H, W) factor turning the distance along the axis into the distance to the surface
-    (`incidence_cosine`); None: 1 (purely projective)."""
+    (`incidence_cosine`); None: 1 (purely projective). cull: only the blocks of `CULL_BLOCK`^3 voxels
+    that a pixel's depth band can reach are visited (`_mark_blocks`; not with `carve`), the same
+    grid as visiting every voxel (False)."""
     w2c = np.ascontiguousarray(camera.w2c, np.float64)
     cos = np.ones(depth.shape) if cosine is None else np.ascontiguousarray(cosine, np.float64)
-    _integrate(grid.values, grid.weight, np.asarray(grid.origin, np.float64), float(grid.voxel_m), w2c,
-               float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
-               np.ascontiguousarray(depth, np.float64), cos, float(grid.trunc_m), float(edge), bool(carve))
+    depth = np.ascontiguousarray(depth, np.float64)
+    args = (np.asarray(grid.origin, np.float64), float(grid.voxel_m), w2c, float(camera.fx), float(camera.fy),
+            float(camera.cx), float(camera.cy), depth, cos, float(grid.trunc_m), float(edge))
+    # Culling bounds the distance along a ray by trunc / cos: only for positive finite factors.
+    if cull and not carve and bool(np.all(np.isfinite(cos) & (cos > 0))):
+        shape = np.array(grid.values.shape, np.int64)
+        mark = np.zeros(tuple(-(-shape // CULL_BLOCK)), np.bool_)
+        _mark_blocks(mark, CULL_BLOCK, shape, args[0], args[1], np.ascontiguousarray(camera.c2w, np.float64),
+                     *args[3:7], depth, cos, args[9], args[10])
+        blocks = np.argwhere(mark).astype(np.int64)
+        if len(blocks):
+            _integrate_blocks(grid.values, grid.weight, blocks, CULL_BLOCK, *args)
+        return
+    _integrate(grid.values, grid.weight, *args, bool(carve))
 
 
 def integrate_reference(grid: TsdfGrid, camera, depth: np.ndarray, *, edge: float = EDGE, cosine: np.ndarray | None = None,

@@ -133,3 +133,40 @@ def test_depth_of_the_wrong_shape_is_an_error():
     cam = Camera.look_at([0, 0, 3], [0, 0, 0], width=16, height=12, fov_y_deg=40.0, up=(1, 0, 0))
     with pytest.raises(ValueError, match="16x12"):
         fuse_depths(AABB, 0.1, 0.3, [cam], [np.ones((16, 12))])
+
+
+@pytest.mark.parametrize("case", ["ring", "inside_the_grid", "grazing", "depth_edges_and_holes", "cosine_at_its_floor"])
+def test_block_culled_fusion_is_the_full_sweep(case):
+    """Fusing only the blocks a view's depth bands reach (`cull`, the default) gives the grid,
+    value for value, of visiting every voxel: cameras around, inside the grid, grazing the ground,
+    depth maps with sky and NaN holes and jumps, incidence factors all at their floor."""
+    box = box_scene()
+    caster = RayCaster(np.concatenate([box.vertices, GROUND.vertices]), np.concatenate([box.faces, GROUND.faces + len(box.vertices)]))
+    if case == "inside_the_grid":
+        cams = [Camera.look_at([0.3, 0.2, 1.2], [-1.0, -0.5, 0.0], width=40, height=30, fov_y_deg=100.0)]
+    elif case == "grazing":
+        cams = [Camera.look_at([-1.4, 0.0, 0.05], [1.5, 0.3, 0.0], width=48, height=12, fov_y_deg=20.0)]
+    else:
+        cams = ring(3)
+    a, b = empty_grid(AABB, 0.07, 0.21), empty_grid(AABB, 0.07, 0.21)
+    for n, cam in enumerate(cams):
+        z = zdepth(caster, cam)
+        if case == "depth_edges_and_holes":
+            z[5:9, :] = np.nan
+            z[:, 10:14] = np.inf
+            z[20:, 20:] *= 1.5
+        cos = incidence_cosine(cam, z)
+        if case == "cosine_at_its_floor":
+            cos[:] = 0.1
+        integrate_numba(a, cam, z, cosine=cos, cull=True)
+        integrate_numba(b, cam, z, cosine=cos, cull=False)
+    assert (a.weight > 0).sum() > 200
+    np.testing.assert_array_equal(a.weight, b.weight)
+    np.testing.assert_array_equal(a.values, b.values)
+
+
+def test_a_view_without_any_depth_fuses_nothing():
+    cam = ring(1)[0]
+    a = empty_grid(AABB, 0.1, 0.3)
+    integrate_numba(a, cam, np.full((cam.height, cam.width), np.inf))
+    assert not a.weight.any() and (a.values == 1).all()
