@@ -69,6 +69,15 @@ class ExtractConfig:
     max_floater_share: float = 0.5
     """Cleaning removes at most this share of the mesh's area in all, smallest parts first, the
     rest kept with a warning (`MAX_FLOATER_SHARE`, `remove_floaters`). 1: no bound."""
+    floater_vote_voxels: float | None = 6.0
+    """'tsdf': a part under the floater area is kept where the fused views' pixels meet it within
+    this many voxels of the field's own depth more often than they meet it further in front
+    (`depth_votes`, `remove_floaters`): a tuft of fur the field renders opaque is not a floater.
+    None: size alone. The quiet 15-minute fox, 42 views fused at 167 x 296, bench field-mesh's
+    4 views: the share of field-opaque pixels the mesh misses 1.5 % after marching cubes, 2.7 %
+    after cleaning by size alone (16.5 % of the area removed, most of it in parts under 0.05 % of
+    the mesh) and 1.9 % with the votes (9.4 % removed); 3.1 % and 2.5 % after decimation. A vote
+    ray meeting only the first face (a floater in front hides the tuft behind it) left 2.0 %."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21
@@ -134,6 +143,8 @@ class ExtractConfig:
             raise ConfigError(f"extract.resolution (--extract-resolution): WIDTHxHEIGHT of at least 1x1, got {self.resolution}")
         if self.max_seconds is not None:
             check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
+        if self.floater_vote_voxels is not None:
+            check_positive("extract.floater_vote_voxels", self.floater_vote_voxels)
         if self.field_oversample is not None:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
@@ -232,10 +243,15 @@ class Cleaned:
 
 
 def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
-                    max_share: float = MAX_FLOATER_SHARE) -> Cleaned:
+                    max_share: float = MAX_FLOATER_SHARE, votes: tuple[np.ndarray, np.ndarray] | None = None) -> Cleaned:
     """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
     mesh's own square units), removing the smaller ones smallest first up to `max_share` of the
-    whole area at most."""
+    whole area at most.
+
+    votes: (at, front), (F,) counts of the views' pixels whose ray meets each face at the field's
+    own depth, and well in front of it (`depth_votes`); a small component with more pixels at the
+    field's depth than in front of it is surface the views see (a tuft of fur), not a floater,
+    and is kept. None: size alone."""
     import trimesh
 
     from ..geometry.sampling import face_areas
@@ -245,7 +261,11 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
     area = np.bincount(comp, weights=face_areas(vertices, faces))
-    small = np.flatnonzero(area < min_area)
+    small = area < min_area
+    if votes is not None:
+        at, front = (np.bincount(comp, weights=np.asarray(x, np.float64), minlength=len(area)) for x in votes)
+        small &= ~(at > front)
+    small = np.flatnonzero(small)
     small = small[np.argsort(area[small], kind="stable")]  # smallest first
     fits = np.cumsum(area[small]) <= max_share * area.sum() * (1 + AREA_RTOL)
     drop = np.zeros(len(area), bool)
@@ -253,6 +273,34 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     v, f = _compact(vertices, faces[~drop[comp]])
     total = max(float(area.sum()), 1e-300)
     return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total)
+
+
+def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each face (F,): how many of the views' pixels find it first within `tol` of the field's
+    depth there (`at`: a ray started `tol` before that depth, so that a floater in front does not
+    hide the surface behind it), and how many see it first, more than `tol` in front of that
+    depth (`front`: the field is transparent where the face lies, a floater). cameras, depths:
+    the fused views and their z-depth maps (inf: sky, where a face seen is neither)."""
+    from ..rays import RayCaster
+
+    at = np.zeros(len(faces), np.int64)
+    front = np.zeros(len(faces), np.int64)
+    if len(faces) == 0:
+        return at, front
+    caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
+    for cam, z in zip(cameras, depths):
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        t_field = np.asarray(z, np.float64).reshape(-1) / (d @ cam.forward)
+        ok = np.flatnonzero(np.isfinite(t_field))
+        d, t_field = d[ok], t_field[ok]
+        first = caster.intersect(o, d)
+        seen = (first.face >= 0) & (first.t < t_field - tol)
+        front += np.bincount(first.face[seen], minlength=len(faces))
+        start = np.maximum(t_field - tol, 0.0)
+        band = caster.intersect((o + d * start[:, None]).astype(np.float32), d, tmax=(t_field + tol - start).astype(np.float32))
+        at += np.bincount(band.face[band.face >= 0], minlength=len(faces))
+    return at, front
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -459,6 +507,8 @@ class Fusion:
     """Seconds past `max_seconds`; 0 within it or without one."""
     forced: int
     """Views started although the rates said they would not fit, to reach `min_views`."""
+    depths: list
+    """The z-depth map (H, W) of each view fused, in order."""
 
 
 def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None, bar=None, *, min_views: int = 1,
@@ -490,7 +540,7 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     probe = timed and shrink and bool(cams)
     t0 = clock()
     depth_s = fuse_s = 0.0
-    done_px, fused, forced = 0, [], 0
+    done_px, fused, forced, depths = 0, [], 0, []
     if probe:  # the render rate, measured on the first view at the floor size (its time counts)
         small = shrunk_to(plan[0], 0.0, min_side_px)
         t1 = clock()
@@ -529,13 +579,14 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
         fuse_s += clock() - t2
         done_px += cam.width * cam.height
         fused.append(cam)
+        depths.append(depth)
         if bar is not None:
             bar.update(1)
     over = max(0.0, depth_s + fuse_s - max_seconds) if timed else 0.0
-    return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced)
+    return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced, depths)
 
 
-def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, None]:
     grid = density_grid(
         bundle.field.density,
         bundle.aabb.cpu().numpy(),
@@ -553,7 +604,7 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progre
     if cameras is not None and len(f):
         v, f = _compact(v, f[visible_faces(v, f, cameras, margin_m=grid.voxel_m)])
         stats["faces_visible"] = len(f)
-    return v, f, stats
+    return v, f, stats, None
 
 
 def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
@@ -566,7 +617,7 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
     return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
 
 
-def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, tuple | None]:
     import time
 
     from tqdm import tqdm
@@ -599,7 +650,12 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         stats["warnings"] = [f"extraction: the depth renders and fusion took {fusion.over_s:.1f} s past their "
                              f"{config.max_seconds:.1f} s (--extract-seconds): {why}"]
     stats["views_forced"] = fusion.forced
-    return v, f, stats
+    votes = None
+    if config.floater_vote_voxels is not None:
+        t1 = time.perf_counter()
+        votes = depth_votes(v, f, fused, fusion.depths, config.floater_vote_voxels * voxel)
+        stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
+    return v, f, stats, votes
 
 
 def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str, bool]:
@@ -664,7 +720,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is not None:
         check_positive("extract: metres_per_unit", metres_per_unit)
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
-    v, f, stats = surface(bundle, config, cameras, progress)
+    v, f, stats, votes = surface(bundle, config, cameras, progress)
     t0 = time.perf_counter()
     how, assumed = "given", False
     if metres_per_unit is None:
@@ -685,7 +741,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
                 f"of it in parts under {min_area:.3g} square units ({rule}): the field may be badly trained, or the "
                 f"threshold wrong for the scene")
 
-    clean = remove_floaters(v, f, min_area=min_area, max_share=config.max_floater_share)
+    clean = remove_floaters(v, f, min_area=min_area, max_share=config.max_floater_share, votes=votes)
     v, f = clean.vertices, clean.faces
     stats["faces_clean"] = len(f)
     stats["floater_share_removed"] = round(clean.removed_share, 4)

@@ -197,3 +197,69 @@ def test_scale_without_cameras_or_surface_is_one_assumed():
         scale, how, assumed = metres_per_unit_of(v, faces, cams)
         assert (scale, assumed) == (1.0, True)
         assert how.startswith("assumed: 1 unit = 1 m") and "no surface or no cameras" in how
+
+
+def _quad(x0, y0, z, side):
+    v = np.array([[x0, y0, z], [x0 + side, y0, z], [x0 + side, y0 + side, z], [x0, y0 + side, z]], np.float32)
+    return v, np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+
+
+def _wall_tuft_floater():
+    """A 2 x 2 wall at z = 0, a small tuft on it (z = 0.01) and a small floater in front (z = 1),
+    seen by a camera at z = 3 looking down -z."""
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.3, -0.3, 0.01, 0.1), _quad(0.3, 0.3, 1.0, 0.1)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    return v, f
+
+
+def test_depth_votes_tell_the_surface_the_field_renders_from_a_floater_in_front_of_it():
+    """The field's depth is the wall's and the tuft's (the tuft is opaque in the field): the wall
+    and the tuft are met at the field's depth, the floater in front of it."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import depth_votes
+
+    v, f = _wall_tuft_floater()
+    cam = Camera.look_at([0, 0, 3.0], [0, 0, 0], width=64, height=64, fov_y_deg=40.0)
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    t = (0.0 - o[2]) / d[:, 2]  # the wall plane
+    p = o + d * t[:, None]
+    tuft = (np.abs(p[:, 0] + 0.25) <= 0.05) & (np.abs(p[:, 1] + 0.25) <= 0.05)
+    t = np.where(tuft, (0.01 - o[2]) / d[:, 2], t)
+    z = (t * (d @ cam.forward)).reshape(cam.height, cam.width)
+    at, front = depth_votes(v, f, [cam], [z], tol=0.05)
+    assert at[:2].sum() > 1000 and front[:2].sum() == 0  # the wall
+    assert at[2:4].sum() > 5 and front[2:4].sum() == 0  # the tuft
+    assert at[4:].sum() == 0 and front[4:].sum() > 5  # the floater
+
+
+def test_cleaning_with_votes_keeps_the_small_parts_the_views_see_at_the_field_s_depth():
+    """Both small parts are under the area: by size alone both go; with the votes the tuft (met at
+    the field's depth) stays and the floater (met in front of it) goes; a small part no view sees
+    goes as before."""
+    v, f = _wall_tuft_floater()
+    alone = remove_floaters(v, f, min_area=0.1)
+    assert len(alone.faces) == 2
+    at = np.array([500, 500, 20, 20, 0, 0])
+    front = np.array([0, 0, 0, 0, 15, 15])
+    voted = remove_floaters(v, f, min_area=0.1, votes=(at, front))
+    assert len(voted.faces) == 4 and voted.vertices[:, 2].max() < 0.5
+    unseen = remove_floaters(v, f, min_area=0.1, votes=(np.array([500, 500, 0, 0, 0, 0]), np.zeros(6, np.int64)))
+    assert len(unseen.faces) == 2
+
+
+def test_depth_votes_find_the_surface_behind_a_floater_that_hides_it():
+    """A floater right in front of the tuft (between it and the camera): the tuft is still met at
+    the field's depth (the band ray starts past the floater), the floater in front of it."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import depth_votes
+
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.1, -0.1, 0.01, 0.2), _quad(-0.15, -0.15, 1.0, 0.3)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    cam = Camera.look_at([0, 0, 3.0], [0, 0, 0], width=64, height=64, fov_y_deg=40.0)
+    _, d = cam.rays()
+    z = np.full((cam.height, cam.width), 2.99)  # the tuft's depth under the floater, roughly
+    at, front = depth_votes(v, f, [cam], [z], tol=0.05)
+    assert at[2:4].sum() > 5 and front[4:].sum() > 5 and at[4:].sum() == 0
