@@ -43,7 +43,7 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import SnowCover, build_cover, exposure_normals, fall_direction, sky_tint
+from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, sky_tint
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -134,6 +134,16 @@ class Snow(WeatherConfig):
     """k: occlusion rays per sample toward the falling snow (jittered in a cone)."""
     visibility_cone_deg: float = 5.0
     """Half-angle of that cone: flakes flutter, so shelter edges are soft."""
+    fall_clearance_m: float | None = None
+    """Those rays (and the painting's) start this far from the surface, along their direction: an
+    occluder closer than that lies inside the snow's own depth, buried by the layer, and is no roof
+    to a flake landing on it. None: the snow's depth (`depth_m`, as the scene chose it) on a mesh
+    extracted from a field, whose fur and disagreeing views leave sheets a few voxels above a
+    surface, and 0 on an authored mesh (the exact test, as before: the built-in street unchanged).
+    0: the exact test. Measured on the quiet 15-minute fox (42 views fused; up-facing faces with
+    fall visibility >= 0.5, 16 rays): off the wall 15.7 % exact, 21.2 % at its 1.1 cm depth,
+    26.6 % at the 3.75 cm ball radius; their top third 36.8 / 48.4 / 58.7 %; up-facing faces on
+    the wall (within 3 cm of its plane) 5.8 / 8.5 / 17.0 %."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
     export_mesh: str | None = None
@@ -177,6 +187,9 @@ class Snow(WeatherConfig):
             raise ConfigError(f"snow.visibility_rays: must be an integer in 1..4096, got {self.visibility_rays!r}")
         set_frozen(self, "visibility_rays", int(self.visibility_rays))
         check_range("snow.visibility_cone_deg", self.visibility_cone_deg, 0.0, 45.0)
+        if self.fall_clearance_m is not None:
+            check_positive("snow.fall_clearance_m", self.fall_clearance_m, allow_zero=True)
+            check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
@@ -318,6 +331,8 @@ class SnowLayer(WeatherLayer):
         albedo_fn = (lambda hits, a: self.restyle.albedo(a)) if self.restyle is not None else None
         self.exposure = exposure_normals(scene, config)
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
+        self.clearance = fall_clearance(scene, config)
+        """Metres the fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure)
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
@@ -412,7 +427,7 @@ class SnowLayer(WeatherLayer):
         hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
-        open_sky = ~tracer.occluded(spawn_ray(hits.point, hits.normal, d), d)
+        open_sky = ~tracer.occluded(spawn_ray(hits.point, hits.normal, d) + d * np.float32(self.clearance), d)
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 

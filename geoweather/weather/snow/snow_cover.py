@@ -135,9 +135,11 @@ def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
 
 
 def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
-                    rng: np.random.Generator, progress=None) -> np.ndarray:
+                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
-    sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene.
+    sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
+    each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
+    what lies closer is ignored; 0: the exact test).
 
     points, normals: (N, 3) (face normals); -> (N,) float32 in [0, 1].
     """
@@ -148,6 +150,8 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     for s in range(0, n, step):
         e = min(n, s + step)
         o, d = cone_rays(points[s:e], normals[s:e], sky_dir, cone_rad, k, phase[s:e])
+        if clearance_m > 0:
+            o += d * np.float32(clearance_m)
         occ = caster.occluded(o, d)
         vis[s:e] = 1.0 - occ.reshape(-1, k).mean(axis=1)
         if progress is not None:
@@ -238,6 +242,17 @@ EXTRACTED_EXPOSURE_PASSES = 8
 `normal_smoothing`), a few voxels of the extraction around each face."""
 
 
+def fall_clearance(scene: "SceneView", cfg: "Snow") -> float:
+    """Metres the fall-visibility rays start past the surface: `cfg.fall_clearance_m`, or where it
+    is None the snow's depth (`cfg.depth_m`, resolved for the scene) on a mesh extracted from a
+    field (its appearance says `extracted_surface`) and 0 on any other."""
+    if cfg.fall_clearance_m is not None:
+        return float(cfg.fall_clearance_m)
+    if getattr(scene.appearance, "extracted_surface", False) and cfg.depth_m is not None:
+        return float(cfg.depth_m)
+    return 0.0
+
+
 def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     """(F, 3) float32 normals by which snow lies on each face of the scene (slope weight, fall
     visibility, painting): its own (`caster.face_normals`) with `exposure_smoothing` 0, else
@@ -270,6 +285,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     block_m = BLOCK_PER_RADIUS * r0
     far_m = cover_far_m(cfg, cameras)
     sky_dir = -fall_direction(cfg, up)
+    clearance = fall_clearance(scene, cfg)
     caster = scene.caster
     fnorm = face_normals
 
@@ -288,7 +304,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
         sel = np.flatnonzero(w >= W_MIN)
         bar.total = (bar.total or 0) + len(sel)
         v = fall_visibility(caster, smp.points[sel], smp.normals[sel], sky_dir, k=cfg.visibility_rays,
-                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar)
+                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar, clearance_m=clearance)
         rays[0] += len(sel) * cfg.visibility_rays
         out = np.zeros(len(smp))
         out[sel] = w[sel] * v

@@ -58,3 +58,48 @@ def test_smoothed_face_normals_of_a_flat_plane_are_its_normal_and_of_no_faces_em
 def test_a_bad_exposure_smoothing_is_refused(bad):
     with pytest.raises(ConfigError, match="snow.exposure_smoothing"):
         Snow(exposure_smoothing=bad)
+
+
+def _floor_sheet_roof(extracted: bool) -> Scene:
+    """A 2 x 2 m floor at z = 0, a sliver sheet 5 mm above its left half (fur, a second sheet of a
+    TSDF) and a roof 1 m above its right half."""
+    def quad(x0, x1, z):
+        return np.array([[x0, -1, z], [x1, -1, z], [x1, 1, z], [x0, 1, z]], float)
+
+    v = np.concatenate([quad(-1, 1, 0.0), quad(-1, 0, 0.005), quad(0, 1, 1.0)])
+    f = np.concatenate([np.array([[0, 1, 2], [0, 2, 3]]) + 4 * k for k in range(3)]).astype(np.int64)
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    if extracted:
+        app.extracted_surface = True
+    return Scene("floor", v, f, np.full(len(f), 3, np.uint8), app)
+
+
+def test_fall_clearance_ignores_a_sliver_above_the_surface_but_not_a_roof():
+    """Points on the floor under the sliver see the sky with a clearance past it (not with the exact
+    test, 0); under the roof 1 m up they do not, whatever the clearance below that."""
+    from geoweather.weather.snow.snow_cover import fall_visibility
+
+    scene = _floor_sheet_roof(extracted=True)
+    pts = np.array([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], np.float32)
+    n = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
+    up = np.array([0.0, 0.0, 1.0])
+    vis = {c: fall_visibility(scene.caster, pts, n, up, k=16, cone_rad=np.radians(5.0), rng=np.random.default_rng(0),
+                              clearance_m=c) for c in (0.0, 0.02, 0.5)}
+    assert vis[0.0].tolist() == [0.0, 0.0]
+    assert vis[0.02].tolist() == [1.0, 0.0] and vis[0.5].tolist() == [1.0, 0.0]
+
+
+def test_fall_clearance_defaults_to_the_snow_depth_on_an_extracted_mesh_and_0_on_an_authored_one():
+    from geoweather.weather.snow.snow_cover import fall_clearance
+
+    cfg = Snow(metaball_size_m=0.04, depth_m=0.01)
+    assert fall_clearance(_floor_sheet_roof(extracted=True), cfg) == 0.01
+    assert fall_clearance(_floor_sheet_roof(extracted=False), cfg) == 0.0
+    assert fall_clearance(_floor_sheet_roof(extracted=True), Snow(fall_clearance_m=0.0)) == 0.0
+    assert fall_clearance(_floor_sheet_roof(extracted=False), Snow(fall_clearance_m=0.3)) == 0.3
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("inf"), float("nan")])
+def test_a_bad_fall_clearance_is_refused(bad):
+    with pytest.raises(ConfigError, match="snow.fall_clearance_m"):
+        Snow(fall_clearance_m=bad)
