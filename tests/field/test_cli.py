@@ -95,7 +95,7 @@ def test_floater_area_is_read_in_square_metres(box_run):
 
     bundle, info, _ = load_run(box_run[0])
     cams = [Camera(**info["cameras"][i]) for i in info["train"]]
-    cfg = ExtractConfig(max_resolution=48, views=6, min_component_share=1.0)  # no cap: the m^2 alone
+    cfg = ExtractConfig(max_resolution=48, views=6, min_component_share=1.0, floater_vote_voxels=None)  # size alone, no cap: the m^2
     metre, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1.0)
     assert len(metre.faces) > 100 and stats["min_component_area"] == pytest.approx(0.5)
     milli, stats = extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
