@@ -240,6 +240,7 @@ class Cleaned:
     faces: np.ndarray  # (F, 3) int64
     removed_share: float
     kept_small_share: float
+    kept: np.ndarray  # (F,) bool over the input faces: those kept, in order (to carry per-face data along)
 
 
 def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
@@ -257,7 +258,7 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     from ..geometry.sampling import face_areas
 
     if len(faces) == 0:
-        return Cleaned(vertices, faces, 0.0, 0.0)
+        return Cleaned(vertices, faces, 0.0, 0.0, np.ones(0, bool))
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     comp = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(faces))
     area = np.bincount(comp, weights=face_areas(vertices, faces))
@@ -270,9 +271,10 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     fits = np.cumsum(area[small]) <= max_share * area.sum() * (1 + AREA_RTOL)
     drop = np.zeros(len(area), bool)
     drop[small[fits]] = True
-    v, f = _compact(vertices, faces[~drop[comp]])
+    kept = ~drop[comp]
+    v, f = _compact(vertices, faces[kept])
     total = max(float(area.sum()), 1e-300)
-    return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total)
+    return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total, kept)
 
 
 def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: float) -> tuple[np.ndarray, np.ndarray]:
@@ -750,10 +752,12 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if config.drop_sky_faces and semantics and len(f):
         labels = label_faces(bundle.field, v, f, inset_m=inset)
         v, f = _compact(v, f[labels != SKY])
-        # parts cut off by the sky: cleaned again, within what is left of the bound on the whole
+        # parts cut off by the sky: cleaned again, within what is left of the bound on the whole,
+        # with the same votes (else the parts the views see, kept above, go by size alone here)
+        left_votes = None if votes is None else tuple(np.asarray(x)[clean.kept][labels != SKY] for x in votes)
         area = float(face_areas(v, f).sum())
         left = max(config.max_floater_share * area0 - clean.removed_share * area0, 0.0)
-        again = remove_floaters(v, f, min_area=min_area, max_share=min(left / max(area, 1e-300), 1.0))
+        again = remove_floaters(v, f, min_area=min_area, max_share=min(left / max(area, 1e-300), 1.0), votes=left_votes)
         v, f = again.vertices, again.faces
         stats["faces_no_sky"] = len(f)
         removed = again.removed_share * area / max(area0, 1e-300)  # a share of the mesh before cleaning

@@ -226,8 +226,29 @@ def test_extraction_without_semantic_labels_drops_no_face_as_sky(box_run, monkey
     assert set(plain.face_labels.tolist()) == {ex.UNLABELLED_FACE} and "unlabelled" in s_plain["labels"]
 
 
+def test_the_parts_the_votes_keep_survive_the_cleaning_after_the_sky_faces(box_run, monkeypatch):
+    """Every face voted "seen at the field's depth" and no face labelled sky: at 1 mm a unit every
+    part is under the area, yet the votes keep them all; with semantics on, the second cleaning
+    pass (after the sky faces) must not remove them by size alone."""
+    import geoweather.field.extract as ex
+    from geoweather.cameras import Camera
+    from geoweather.field.train import load_run
+
+    monkeypatch.setattr(ex, "label_faces", lambda field, v, f, *, inset_m: np.full(len(f), ex.LABELS["road"], np.uint8))
+    monkeypatch.setattr(ex, "depth_votes", lambda v, f, cams, depths, tol: (np.ones(len(f), np.int64), np.zeros(len(f), np.int64)))
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    cfg = ex.ExtractConfig(max_resolution=48, views=6, min_component_share=1.0)
+    for semantics in (False, True):
+        mesh, stats = ex.extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3, semantics=semantics)
+        assert stats["floater_share_removed"] == 0.0
+        if semantics:
+            assert stats["floater_share_removed_after_sky"] == 0.0
+            assert stats["faces_no_sky"] == stats["faces_clean"]
+
+
 def test_cleaning_after_the_sky_faces_keeps_the_bound_on_the_whole_area(box_run, monkeypatch):
-    """At 1 mm a unit every part is a floater; the sky cut off one end of the box run: the second
+    """At 1 mm a unit every part is a floater (size alone); the sky cut off one end of the box run: the second
     cleaning pass removes only what is left of max_floater_share of the mesh before cleaning, says
     so in its stat, and warns when it stops there."""
     import geoweather.field.extract as ex
@@ -242,7 +263,8 @@ def test_cleaning_after_the_sky_faces_keeps_the_bound_on_the_whole_area(box_run,
     bundle, info, _ = load_run(box_run[0])
     cams = [Camera(**info["cameras"][i]) for i in info["train"]]
     for share in (0.5, 0.2):
-        cfg = ex.ExtractConfig(max_resolution=48, views=6, min_component_share=1.0, max_floater_share=share)
+        cfg = ex.ExtractConfig(max_resolution=48, views=6, min_component_share=1.0, max_floater_share=share,
+                               floater_vote_voxels=None)  # size alone: the votes would keep the parts the views see
         mesh, stats = ex.extract_mesh(bundle, cfg, cameras=cams, metres_per_unit=1e-3)
         total = stats["floater_share_removed"] + stats["floater_share_removed_after_sky"]
         assert len(mesh.faces) > 0 and total <= share + 1e-4
