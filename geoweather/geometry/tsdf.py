@@ -169,15 +169,25 @@ def _mark_blocks(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, depth, 
     depth d either bilinearly in one of the (up to) four 2 x 2 windows `_depth_at` can pick around
     the pixel, when that window is smooth (d then between its extremes), or at the pixel itself;
     it is used only where |d - z| c <= trunc. So its z-depth lies in one of those intervals
-    widened by trunc / c, and the voxel in the box around the pixel's frustum over it."""
+    widened by trunc / c, and the voxel in the box around the pixel's frustum over it. The
+    intervals end at the grid's deepest corner (one voxel of slack): no voxel lies past it, and a
+    tiny c (trunc / c ~ 1e298) would otherwise overflow the box's integer bounds."""
     H, W = depth.shape
+    zmax = -math.inf
+    for ci in range(8):
+        z = 0.0
+        for a in range(3):
+            n = shape[a] if (ci >> a) & 1 else 0
+            z += c2w[a, 2] * (origin[a] + n * voxel - c2w[a, 3])
+        zmax = max(zmax, z)
+    zmax += voxel
     for py in range(H):
         for px in range(W):
             c = cosine[py, px]
             pad = trunc / c
             d = depth[py, px]
             if d > 0.0 and math.isfinite(d):
-                _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, d - pad, d + pad)
+                _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, d - pad, min(d + pad, zmax))
             if W < 2 or H < 2:
                 continue
             for v0 in range(max(min(py - 1, H - 2), 0), min(py, H - 2) + 1):
@@ -189,7 +199,7 @@ def _mark_blocks(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, depth, 
                     hi = max(max(d00, d01), max(d10, d11))
                     lo = min(min(d00, d01), min(d10, d11))
                     if lo > 0 and hi - lo <= edge * lo:
-                        _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, lo - pad, hi + pad)
+                        _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, lo - pad, min(hi + pad, zmax))
 
 
 CULL_BLOCK = 8

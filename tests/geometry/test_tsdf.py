@@ -135,11 +135,28 @@ def test_depth_of_the_wrong_shape_is_an_error():
         fuse_depths(AABB, 0.1, 0.3, [cam], [np.ones((16, 12))])
 
 
-@pytest.mark.parametrize("case", ["ring", "inside_the_grid", "grazing", "depth_edges_and_holes", "cosine_at_its_floor"])
+def test_block_culled_fusion_is_the_full_sweep_on_a_depth_ramp_read_bilinearly():
+    """Each column 6 % deeper than the last (within EDGE: every voxel reads its depth bilinearly,
+    between its pixel's and the next), voxels small against that step: a bound from each pixel's
+    own depth alone misses 13,000 of the 67,800 voxels fused (8^3 blocks, one voxel of slack)."""
+    box = np.array([[-1.0, -1.0, -0.5], [1.0, 1.0, 0.5]])
+    cam = Camera.look_at([0, -3, 0.0], [0, 0, 0.0], width=12, height=9, fov_y_deg=30.0)
+    z = 2.4 * 1.06 ** np.arange(12)[None, :] * np.ones((9, 1))
+    a, b = empty_grid(box, 0.01, 0.02), empty_grid(box, 0.01, 0.02)
+    integrate_numba(a, cam, z, cull=True)
+    integrate_numba(b, cam, z, cull=False)
+    assert (b.weight > 0).sum() > 60000
+    np.testing.assert_array_equal(a.weight, b.weight)
+    np.testing.assert_array_equal(a.values, b.values)
+
+
+@pytest.mark.parametrize("case", ["ring", "inside_the_grid", "grazing", "depth_edges_and_holes", "cosine_at_its_floor",
+                                  "a_tiny_cosine"])
 def test_block_culled_fusion_is_the_full_sweep(case):
     """Fusing only the blocks a view's depth bands reach (`cull`, the default) gives the grid,
     value for value, of visiting every voxel: cameras around, inside the grid, grazing the ground,
-    depth maps with sky and NaN holes and jumps, incidence factors all at their floor."""
+    depth maps with sky and NaN holes and jumps, incidence factors all at their floor, one
+    caller's factor of 1e-300 (its band reaches past the grid: the bound must not overflow)."""
     box = box_scene()
     caster = RayCaster(np.concatenate([box.vertices, GROUND.vertices]), np.concatenate([box.faces, GROUND.faces + len(box.vertices)]))
     if case == "inside_the_grid":
@@ -158,6 +175,8 @@ def test_block_culled_fusion_is_the_full_sweep(case):
         cos = incidence_cosine(cam, z)
         if case == "cosine_at_its_floor":
             cos[:] = 0.1
+        if case == "a_tiny_cosine":
+            cos[cam.height // 2, cam.width // 2] = 1e-300
         integrate_numba(a, cam, z, cosine=cos, cull=True)
         integrate_numba(b, cam, z, cosine=cos, cull=False)
     assert (a.weight > 0).sum() > 200
