@@ -72,7 +72,8 @@ class FieldAppearance:
     scale, so what asks which way it faces (where snow lies: `Snow.exposure_smoothing`) reads
     normals smoothed over a neighbourhood."""
 
-    def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None):
+    def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
+                 voxel_m: float | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         self.bundle = bundle
@@ -80,6 +81,9 @@ class FieldAppearance:
         self.frame = SceneFrame() if frame is None else frame
         """The scene frame of the run: rays arrive in it and are taken back to the field's frame
         (the band's half width is in the field's units, like the extraction voxel it comes from)."""
+        self.voxel_m = None if voxel_m is None else float(voxel_m) * self.frame.scale
+        """The extraction's voxel (extract.json's voxel_m, given in the field's units) in scene
+        metres: the scale of the mesh's artefacts (`Snow.fall_clearance_voxels`); None: unknown."""
 
     def _to_field(self, origins: np.ndarray, dirs: np.ndarray, t: np.ndarray | None = None):
         """Scene-frame rays -> the field's frame: origins (N, 3), unit dirs (N, 3), distances (N,)."""
@@ -171,7 +175,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         vertices=vertices,
         faces=np.asarray(mesh.faces, np.int64),
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band, frame),
+        appearance=FieldAppearance(bundle, band, frame, voxel_m=_run_voxel(path)),
         camera_path=camera_path,
         backend=backend,
         frame=frame,
@@ -204,15 +208,21 @@ def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_p
                         caster=caster)
 
 
-def _default_half_width(run: Path) -> float:
-    """Two voxels of the run's extraction (extract.json's voxel_m); 0.25 m when it has none."""
+def _run_voxel(run: Path) -> float | None:
+    """The run's extraction voxel in the field's units (extract.json's voxel_m); None when it has none."""
     import json
 
     try:
         voxel = float(json.loads((run / "extract.json").read_text())["voxel_m"])
     except (OSError, ValueError, KeyError, TypeError):
-        return 0.25
-    return 2.0 * voxel if np.isfinite(voxel) and voxel > 0 else 0.25
+        return None
+    return voxel if np.isfinite(voxel) and voxel > 0 else None
+
+
+def _default_half_width(run: Path) -> float:
+    """Two voxels of the run's extraction (extract.json's voxel_m); 0.25 m when it has none."""
+    voxel = _run_voxel(run)
+    return 0.25 if voxel is None else 2.0 * voxel
 
 
 def _dataset_cameras(info: dict) -> list:

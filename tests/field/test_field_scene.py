@@ -125,6 +125,23 @@ def test_the_band_spans_two_extraction_voxels_unless_given(scene, box_run):
     assert given.appearance.band.half_width_m == 0.1
 
 
+def test_the_extraction_voxel_is_given_to_the_snow_in_scene_metres(scene, box_run):
+    """`FieldAppearance.voxel_m`: extract.json's voxel (the field's units) times the frame's metres
+    a unit; the snow's default fall clearance is `fall_clearance_voxels` of it, at most its depth."""
+    import json
+    from dataclasses import replace
+
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import fall_clearance
+
+    voxel = json.loads((box_run[0] / "extract.json").read_text())["voxel_m"]
+    assert scene.appearance.voxel_m == pytest.approx(voxel * scene.frame.scale)
+    cfg = Snow(depth_m=1e3, metaball_size_m=2e3)
+    assert fall_clearance(scene, cfg) == pytest.approx(cfg.fall_clearance_voxels * scene.appearance.voxel_m)
+    assert fall_clearance(scene, replace(cfg, depth_m=1e-4)) == 1e-4
+    assert FieldAppearance(scene.appearance.bundle).voxel_m is None
+
+
 def test_band_config_is_validated():
     with pytest.raises(ConfigError, match="band.n_samples"):
         BandConfig(n_samples=0)

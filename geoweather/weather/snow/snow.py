@@ -54,6 +54,8 @@ RATIO_EPS = 1e-3
 PAINT_RAMP = 4.0
 """Painted snow goes from none to full over the first quarter of weights above the cover's."""
 STYLE_SAMPLES = 20000
+FALL_CLEARANCE_VOXELS = 1.5
+"""`Snow.fall_clearance_voxels`: see there (the knee measured on the fox)."""
 DEFAULT_DEPTH_M = 0.15
 """Snow depth of a config that gives none, on a scene whose metres are known (a given or
 measured scale, the built-in scenes)."""
@@ -137,13 +139,25 @@ class Snow(WeatherConfig):
     fall_clearance_m: float | None = None
     """Those rays (and the painting's) start this far from the surface, along their direction: an
     occluder closer than that lies inside the snow's own depth, buried by the layer, and is no roof
-    to a flake landing on it. None: the snow's depth (`depth_m`, as the scene chose it) on a mesh
-    extracted from a field, whose fur and disagreeing views leave sheets a few voxels above a
-    surface, and 0 on an authored mesh (the exact test, as before: the built-in street unchanged).
-    0: the exact test. Measured on the quiet 15-minute fox (42 views fused; up-facing faces with
+    to a flake landing on it. None: on a mesh extracted from a field, whose fur and disagreeing
+    views leave sheets a few voxels above a surface, `fall_clearance_voxels` of its extraction
+    voxel, at most the snow's depth (`depth_m`, as the scene chose it); 0 on an authored mesh (the
+    exact test, as before: the built-in street unchanged). 0: the exact test. Until this session's
+    review the default was the snow's depth: 15 cm on an extracted street, where a ledge 10 cm
+    above the ground roofed nothing. Measured on the quiet 15-minute fox (42 views fused; up-facing faces with
     fall visibility >= 0.5, 16 rays): off the wall 15.7 % exact, 21.2 % at its 1.1 cm depth,
     26.6 % at the 3.75 cm ball radius; their top third 36.8 / 48.4 / 58.7 %; up-facing faces on
     the wall (within 3 cm of its plane) 5.8 / 8.5 / 17.0 %."""
+    fall_clearance_voxels: float = FALL_CLEARANCE_VOXELS
+    """The default `fall_clearance_m` on an extracted mesh, in voxels of its extraction (the scale
+    of the sheets it skips, not of the snow's depth), at most that depth. 0: the exact test there
+    too. Measured on the re-extracted quiet fox (/work/s10/fox/fox_final10: voxel 0.50 cm, depth
+    1.06 cm; up-facing faces with fall visibility >= 0.5, 16 rays; /work/s10/fox/m1_k.py), fox and
+    plaque / their top third / the wall, at 0, 0.5, 1, 1.5, 2, 3 voxels (3: capped at the depth):
+    17.9 / 41.8 / 7.1 %, 20.1 / 47.3 / 8.3, 21.9 / 51.3 / 9.2, 22.8 / 53.5 / 9.5, 23.5 / 55.1 /
+    10.1, 23.7 / 55.5 / 10.2. 1.5 is the knee: the step to it opens 0.9 points of fox for 0.3 of
+    wall, the next one 0.7 for 0.6. The wall's share rises with any clearance (the issue's "no snow
+    on the wall" is not met by this knob)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
     export_mesh: str | None = None
@@ -190,6 +204,8 @@ class Snow(WeatherConfig):
         if self.fall_clearance_m is not None:
             check_positive("snow.fall_clearance_m", self.fall_clearance_m, allow_zero=True)
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
+        check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
+        check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
@@ -487,7 +503,8 @@ class SnowLayer(WeatherLayer):
         if self.cover is None:
             return {"snow": self.note}
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
-               "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes}
+               "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
+               "fall_clearance_m": self.clearance}
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,

@@ -244,12 +244,15 @@ EXTRACTED_EXPOSURE_PASSES = 8
 
 def fall_clearance(scene: "SceneView", cfg: "Snow") -> float:
     """Metres the fall-visibility rays start past the surface: `cfg.fall_clearance_m`, or where it
-    is None the snow's depth (`cfg.depth_m`, resolved for the scene) on a mesh extracted from a
-    field (its appearance says `extracted_surface`) and 0 on any other."""
+    is None, on a mesh extracted from a field (its appearance says `extracted_surface`),
+    `cfg.fall_clearance_voxels` of its extraction voxel (the appearance's `voxel_m`), at most the
+    snow's depth (`cfg.depth_m`, resolved for the scene); 0 on any other mesh, or when the voxel or
+    the depth is unknown."""
     if cfg.fall_clearance_m is not None:
         return float(cfg.fall_clearance_m)
-    if getattr(scene.appearance, "extracted_surface", False) and cfg.depth_m is not None:
-        return float(cfg.depth_m)
+    voxel = getattr(scene.appearance, "voxel_m", None)
+    if getattr(scene.appearance, "extracted_surface", False) and cfg.depth_m is not None and voxel is not None:
+        return float(min(cfg.fall_clearance_voxels * voxel, cfg.depth_m))
     return 0.0
 
 

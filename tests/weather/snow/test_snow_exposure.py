@@ -1,6 +1,8 @@
 """Where snow lies on an extracted mesh: its facets turn at the voxel scale, so faces of a vertical
 wall face up; the exposure reads normals smoothed over a neighbourhood there, and each face's own
 on an authored mesh (the built-in street's behaviour pins)."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -60,17 +62,19 @@ def test_a_bad_exposure_smoothing_is_refused(bad):
         Snow(exposure_smoothing=bad)
 
 
-def _floor_sheet_roof(extracted: bool) -> Scene:
+def _floor_sheet_roof(extracted: bool, voxel_m: float | None = 0.004, roof_m: float = 1.0) -> Scene:
     """A 2 x 2 m floor at z = 0, a sliver sheet 5 mm above its left half (fur, a second sheet of a
-    TSDF) and a roof 1 m above its right half."""
+    TSDF) and a roof `roof_m` above its right half; extracted: its appearance says so, with an
+    extraction voxel of `voxel_m`."""
     def quad(x0, x1, z):
         return np.array([[x0, -1, z], [x1, -1, z], [x1, 1, z], [x0, 1, z]], float)
 
-    v = np.concatenate([quad(-1, 1, 0.0), quad(-1, 0, 0.005), quad(0, 1, 1.0)])
+    v = np.concatenate([quad(-1, 1, 0.0), quad(-1, 0, 0.005), quad(0, 1, roof_m)])
     f = np.concatenate([np.array([[0, 1, 2], [0, 2, 3]]) + 4 * k for k in range(3)]).astype(np.int64)
     app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
     if extracted:
         app.extracted_surface = True
+        app.voxel_m = voxel_m
     return Scene("floor", v, f, np.full(len(f), 3, np.uint8), app)
 
 
@@ -89,11 +93,14 @@ def test_fall_clearance_ignores_a_sliver_above_the_surface_but_not_a_roof():
     assert vis[0.02].tolist() == [1.0, 0.0] and vis[0.5].tolist() == [1.0, 0.0]
 
 
-def test_fall_clearance_defaults_to_the_snow_depth_on_an_extracted_mesh_and_0_on_an_authored_one():
+def test_fall_clearance_defaults_to_voxels_of_the_extraction_capped_by_the_snow_depth_and_0_on_an_authored_mesh():
     from geoweather.weather.snow.snow_cover import fall_clearance
 
     cfg = Snow(metaball_size_m=0.04, depth_m=0.01)
-    assert fall_clearance(_floor_sheet_roof(extracted=True), cfg) == 0.01
+    assert fall_clearance(_floor_sheet_roof(extracted=True), cfg) == pytest.approx(cfg.fall_clearance_voxels * 0.004)
+    assert fall_clearance(_floor_sheet_roof(extracted=True, voxel_m=0.05), cfg) == 0.01  # at most the depth
+    assert fall_clearance(_floor_sheet_roof(extracted=True, voxel_m=None), cfg) == 0.0  # no voxel known: exact
+    assert fall_clearance(_floor_sheet_roof(extracted=True), replace(cfg, fall_clearance_voxels=0.0)) == 0.0
     assert fall_clearance(_floor_sheet_roof(extracted=False), cfg) == 0.0
     assert fall_clearance(_floor_sheet_roof(extracted=True), Snow(fall_clearance_m=0.0)) == 0.0
     assert fall_clearance(_floor_sheet_roof(extracted=False), Snow(fall_clearance_m=0.3)) == 0.3
@@ -103,3 +110,21 @@ def test_fall_clearance_defaults_to_the_snow_depth_on_an_extracted_mesh_and_0_on
 def test_a_bad_fall_clearance_is_refused(bad):
     with pytest.raises(ConfigError, match="snow.fall_clearance_m"):
         Snow(fall_clearance_m=bad)
+    with pytest.raises(ConfigError, match="snow.fall_clearance_voxels"):
+        Snow(fall_clearance_voxels=bad)
+
+
+def test_a_ledge_10_cm_above_an_extracted_street_still_roofs_the_ground_under_it():
+    """The street's snow is 15 cm deep; with 2 cm voxels the default clearance is 3 cm: a ledge 10 cm
+    up shelters the floor under it (the old default, the depth, let snow lie there), the 5 mm
+    sliver does not."""
+    from geoweather.weather.snow.snow_cover import fall_clearance, fall_visibility
+
+    scene = _floor_sheet_roof(extracted=True, voxel_m=0.02, roof_m=0.10)
+    cl = fall_clearance(scene, Snow(depth_m=0.15, metaball_size_m=0.5))
+    assert cl == pytest.approx(0.03)
+    pts = np.array([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], np.float32)
+    n = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
+    vis = fall_visibility(scene.caster, pts, n, np.array([0.0, 0.0, 1.0]), k=16, cone_rad=np.radians(5.0),
+                          rng=np.random.default_rng(0), clearance_m=cl)
+    assert vis.tolist() == [1.0, 0.0]
