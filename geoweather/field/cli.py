@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -49,9 +50,25 @@ def _check_args(args: argparse.Namespace, out: Path):
         raise ConfigError(f"--extract-min-views: must be >= 1, got {min_views}")
     if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
         raise ConfigError(f"--extract-seconds: must be a positive number of seconds, got {seconds}")
+    more = {} if min_views is None else {"min_views": min_views}
+    votes = getattr(args, "extract_floater_votes", None)
+    if votes is not None:
+        more["floater_vote_voxels"] = floater_votes_arg(votes)
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
-                         views=views, resolution=res, max_seconds=seconds,
-                         **({} if min_views is None else {"min_views": min_views}))
+                         views=views, resolution=res, max_seconds=seconds, **more)
+
+
+def floater_votes_arg(text: str) -> float | None:
+    """--extract-floater-votes: VOXELS (a positive number) or none (size alone)."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"--extract-floater-votes: a positive number of voxels or none, got {text!r}")
+    return value
 
 
 EXTRACT_SHARE = 0.05
@@ -189,7 +206,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 PHASES = (("seconds_depth", "depth renders"), ("seconds_fuse", "fusion"), ("seconds_mc", "marching cubes"),
-          ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
+          ("seconds_votes", "floater votes"), ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
           ("seconds_points", "surface points"))
 
 
@@ -228,6 +245,9 @@ def add_parser(sub) -> None:
     p.add_argument("--extract-min-views", type=int, metavar="N",
                    help="tsdf: fuse at least N views even past --extract-seconds (rendered smaller to fit, down to "
                         "extract.min_side_px a side; the log says by how much it overran) [default: extract.min_views]")
+    p.add_argument("--extract-floater-votes", metavar="VOXELS|none",
+                   help="tsdf: keep a small part the fused views meet within VOXELS of the field's depth more often "
+                        "than in front of it; none: remove small parts by size alone [default: extract.floater_vote_voxels]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

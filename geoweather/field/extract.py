@@ -77,7 +77,10 @@ class ExtractConfig:
     4 views: the share of field-opaque pixels the mesh misses 1.5 % after marching cubes, 2.7 %
     after cleaning by size alone (16.5 % of the area removed, most of it in parts under 0.05 % of
     the mesh) and 1.9 % with the votes (9.4 % removed); 3.1 % and 2.5 % after decimation. A vote
-    ray meeting only the first face (a floater in front hides the tuft behind it) left 2.0 %."""
+    ray meeting only the first face (a floater in front hides the tuft behind it) left 2.0 %.
+    Their time (`seconds_votes`: two ray casts a fused view against the marching-cubes mesh) is
+    outside `max_seconds`, like the meshing and cleaning, and inside the whole extraction's
+    (`reconstruct --extract-floater-votes`)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
     depth_pixels: int = 1 << 21

@@ -227,7 +227,7 @@ def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 819
     `render_camera`'s 'median_depth' from the densities alone (no colour, no outer shell, no
     background: what a TSDF extraction needs), equal to it to float rounding.
 
-    fused: for a voxel-grid field on CPU, one numba pass a ray marches, reads the grid and stops at
+    fused: for a voxel-grid field on CPU (its `fast` on: off, the torch reference everywhere), one numba pass a ray marches, reads the grid and stops at
     the crossing (`_march_kernels.median_depth_voxel`: no sample arrays, nothing queried behind the
     crossing); False, or another field or device: march, query every sample, composite (the
     reference it is tested against). The quiet 15-minute fox, view 0 at 120 x 214, one thread,
@@ -236,7 +236,7 @@ def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 819
     sample arrays in about equal parts), the depths within 3e-6 relative."""
     dev = bundle.aabb.device
     o, d, _ = camera_rays(camera, dev)
-    if fused and dev.type == "cpu" and isinstance(bundle.field, VoxelField):
+    if fused and dev.type == "cpu" and isinstance(bundle.field, VoxelField) and bundle.field.fast:
         from ._march_kernels import median_depth_voxel
 
         return median_depth_voxel(o, d, bundle).reshape(camera.height, camera.width)

@@ -143,6 +143,26 @@ def test_extraction_reports_each_phase(box_run):
     assert stats["metres_per_unit"]["value"] == 1.0 and stats["metres_per_unit"]["how"].startswith("metric depth")
 
 
+def test_floater_votes_are_set_from_the_command_line_and_none_gives_size_alone():
+    import argparse
+
+    from pathlib import Path
+
+    from geoweather.field.cli import _check_args, add_parser, extract_phases
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    base = ["reconstruct", "ds", "--out", "run"]
+
+    def votes(*more):
+        return _check_args(parser.parse_args(base + list(more)), Path("/nonexistent/run")).floater_vote_voxels
+
+    assert votes() == 6.0  # the config's default
+    assert votes("--extract-floater-votes", "3.5") == 3.5
+    assert votes("--extract-floater-votes", "None") is None
+    assert "floater votes 2.0 s" in extract_phases({"seconds_mc": 1.0, "seconds_votes": 2.0})
+
+
 def test_spread_order_prefixes_cover_the_range():
     from geoweather.field.extract import spread_order
 
@@ -153,7 +173,8 @@ def test_spread_order_prefixes_cover_the_range():
 
 
 @pytest.mark.parametrize("flag, value", [("--extract-resolution", "320"), ("--extract-resolution", "0x10"),
-                                         ("--extract-views", "0"), ("--extract-seconds", "-1")])
+                                         ("--extract-views", "0"), ("--extract-seconds", "-1"),
+                                         ("--extract-floater-votes", "0"), ("--extract-floater-votes", "many")])
 def test_bad_extract_knobs_are_one_line_errors(box_run, tmp_path, capsys, flag, value):
     assert main(["reconstruct", "unused", "--out", str(box_run[0]), "--extract-only", flag, value, "--quiet"]) == 2
     err = capsys.readouterr().err.strip()

@@ -70,3 +70,21 @@ def test_fused_depth_render_of_an_empty_and_a_solid_field():
         np.testing.assert_array_equal(np.isinf(fast), np.isinf(ref))
         ok = np.isfinite(ref)
         np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-5, atol=1e-6)
+
+
+def test_a_field_with_its_fast_kernels_off_renders_depth_with_the_reference(monkeypatch):
+    """`VoxelField.fast` False means the torch reference everywhere: the fused pass is not taken."""
+    import geoweather.field._march_kernels as mk
+
+    bundle = _bundle(0)
+    bundle.field.fast = False
+    cam = CAMERAS["outside"]
+    ref = render_median_depth(bundle, cam, fused=False)
+
+    def refused(*a, **k):
+        raise AssertionError("the fused depth pass ran with field.fast off")
+
+    monkeypatch.setattr(mk, "median_depth_voxel", refused)
+    depth = render_median_depth(bundle, cam, fused=True)
+    np.testing.assert_array_equal(depth, ref)
+    assert np.isfinite(depth).any()
