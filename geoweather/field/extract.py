@@ -78,6 +78,14 @@ class ExtractConfig:
     after cleaning by size alone (16.5 % of the area removed, most of it in parts under 0.05 % of
     the mesh) and 1.9 % with the votes (9.4 % removed); 3.1 % and 2.5 % after decimation. A vote
     ray meeting only the first face (a floater in front hides the tuft behind it) left 2.0 %.
+    Keeping more faces can only lower the misses; the other shares of bench field-mesh
+    (/work/s10/fox/holes_votes2.log, holes_167.log), miss / in front of the field's depth / behind
+    it / more than 5 voxels off: size alone 2.74 / 13.52 / 9.94 / 26.21 %, votes 1.87 / 14.37 /
+    8.80 / 25.04 %, size alone removing less (max_floater_share 0.0005) 2.51 / 14.15 / - / 26.58 %:
+    the votes beat removing less, but the surface in front of the field's depth rises 0.85
+    points. The votes come from the very depth maps the mesh was fused from: a floater the field
+    itself renders opaque in those views is met at its depth and kept (the rule removes TSDF
+    disagreements, not the field's own floaters).
     Their time (`seconds_votes`: two ray casts a fused view against the marching-cubes mesh) is
     outside `max_seconds`, like the meshing and cleaning, and inside the whole extraction's
     (`reconstruct --extract-floater-votes`)."""
