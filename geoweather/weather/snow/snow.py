@@ -142,9 +142,11 @@ class Snow(WeatherConfig):
     to a flake landing on it. None: on a mesh extracted from a field, whose fur and disagreeing
     views leave sheets a few voxels above a surface, `fall_clearance_voxels` of its extraction
     voxel, at most the snow's depth (`depth_m`, as the scene chose it); 0 on an authored mesh (the
-    exact test, as before: the built-in street unchanged). 0: the exact test. Until this session's
-    review the default was the snow's depth: 15 cm on an extracted street, where a ledge 10 cm
-    above the ground roofed nothing. Measured on the quiet 15-minute fox (42 views fused; up-facing faces with
+    exact test, as before: the built-in street unchanged). 0: the exact test. It was the snow's
+    depth alone: on a mesh extracted at 2 cm voxels a ledge 10 cm above the ground roofed nothing
+    at 15 cm of snow (now 3 cm). On a street extracted at the usual 0.22 m voxels the cap, the
+    depth (0.15 m), still decides: the same as before, an occluder under 15 cm up ignored, which
+    is below one voxel of that mesh (not measured on a reconstructed street: none was at hand). Measured on the quiet 15-minute fox (42 views fused; up-facing faces with
     fall visibility >= 0.5, 16 rays): off the wall 15.7 % exact, 21.2 % at its 1.1 cm depth,
     26.6 % at the 3.75 cm ball radius; their top third 36.8 / 48.4 / 58.7 %; up-facing faces on
     the wall (within 3 cm of its plane) 5.8 / 8.5 / 17.0 %."""
