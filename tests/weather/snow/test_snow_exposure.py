@@ -114,14 +114,16 @@ def test_a_bad_fall_clearance_is_refused(bad):
         Snow(fall_clearance_voxels=bad)
 
 
-def test_a_ledge_10_cm_above_an_extracted_street_still_roofs_the_ground_under_it():
-    """The street's snow is 15 cm deep; with 2 cm voxels the default clearance is 3 cm: a ledge 10 cm
-    up shelters the floor under it (the old default, the depth, let snow lie there), the 5 mm
-    sliver does not."""
+def test_a_ledge_10_cm_up_roofs_the_ground_of_a_mesh_extracted_at_2_cm_voxels():
+    """15 cm of snow; with 2 cm voxels the default clearance is 3 cm: a ledge 10 cm up shelters the
+    floor under it (the old default, the depth, let snow lie there), the 5 mm sliver does not. At
+    the street's 0.22 m voxels the depth caps it (a 10 cm ledge is under one voxel there)."""
     from geoweather.weather.snow.snow_cover import fall_clearance, fall_visibility
 
+    snow = Snow(depth_m=0.15, metaball_size_m=0.5)
+    assert fall_clearance(_floor_sheet_roof(extracted=True, voxel_m=0.22, roof_m=0.10), snow) == 0.15
     scene = _floor_sheet_roof(extracted=True, voxel_m=0.02, roof_m=0.10)
-    cl = fall_clearance(scene, Snow(depth_m=0.15, metaball_size_m=0.5))
+    cl = fall_clearance(scene, snow)
     assert cl == pytest.approx(0.03)
     pts = np.array([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], np.float32)
     n = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
