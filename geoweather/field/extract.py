@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -255,7 +256,7 @@ class Cleaned:
 
 
 def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
-                    max_share: float = MAX_FLOATER_SHARE, votes: tuple[np.ndarray, np.ndarray] | None = None) -> Cleaned:
+                    max_share: float = MAX_FLOATER_SHARE, votes: FaceVotes | None = None) -> Cleaned:
     """Keep the connected components (sharing an edge) whose area is at least `min_area` (in the
     mesh's own square units), removing the smaller ones smallest first up to `max_share` of the
     whole area at most.
@@ -288,7 +289,14 @@ def remove_floaters(vertices: np.ndarray, faces: np.ndarray, *, min_area: float,
     return Cleaned(v, f, float(area[drop].sum()) / total, float(area[small[~fits]].sum()) / total, kept)
 
 
-def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: float) -> tuple[np.ndarray, np.ndarray]:
+class FaceVotes(NamedTuple):
+    """`depth_votes`: per face (F,) int64, the views' pixels meeting it at the field's depth / well in front of it."""
+
+    at: np.ndarray
+    front: np.ndarray
+
+
+def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: float) -> FaceVotes:
     """For each face (F,): how many of the views' pixels find it first within `tol` of the field's
     depth there (`at`: a ray started `tol` before that depth, so that a floater in front does not
     hide the surface behind it), and how many see it first, more than `tol` in front of that
@@ -299,7 +307,7 @@ def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: f
     at = np.zeros(len(faces), np.int64)
     front = np.zeros(len(faces), np.int64)
     if len(faces) == 0:
-        return at, front
+        return FaceVotes(at, front)
     caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
     for cam, z in zip(cameras, depths):
         o, d = cam.rays()
@@ -313,7 +321,7 @@ def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: f
         start = np.maximum(t_field - tol, 0.0)
         band = caster.intersect((o + d * start[:, None]).astype(np.float32), d, tmax=(t_field + tol - start).astype(np.float32))
         at += np.bincount(band.face[band.face >= 0], minlength=len(faces))
-    return at, front
+    return FaceVotes(at, front)
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -520,7 +528,7 @@ class Fusion:
     """Seconds past `max_seconds`; 0 within it or without one."""
     forced: int
     """Views started although the rates said they would not fit, to reach `min_views`."""
-    depths: list
+    depths: list[np.ndarray]
     """The z-depth map (H, W) of each view fused, in order."""
 
 
@@ -630,7 +638,7 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
     return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
 
 
-def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, tuple | None]:
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, FaceVotes | None]:
     import time
 
     from tqdm import tqdm
@@ -765,7 +773,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
         v, f = _compact(v, f[labels != SKY])
         # parts cut off by the sky: cleaned again, within what is left of the bound on the whole,
         # with the same votes (else the parts the views see, kept above, go by size alone here)
-        left_votes = None if votes is None else tuple(np.asarray(x)[clean.kept][labels != SKY] for x in votes)
+        left_votes = None if votes is None else FaceVotes(*(np.asarray(x)[clean.kept][labels != SKY] for x in votes))
         area = float(face_areas(v, f).sum())
         left = max(config.max_floater_share * area0 - clean.removed_share * area0, 0.0)
         again = remove_floaters(v, f, min_area=min_area, max_share=min(left / max(area, 1e-300), 1.0), votes=left_votes)
