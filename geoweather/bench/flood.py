@@ -12,7 +12,7 @@ from ..conventions import LABELS
 from ..physics import optics
 from ..rays import spawn_ray
 from .floor import RecordingTracer, embree_floor_s, recorded_rays
-from .registry import BenchContext, BenchResult, entry, median_time
+from .registry import BenchContext, BenchResult, entry, load_avg_1min, median_time
 
 LOBE_SHARPNESS = 1000.0  # the default Flood's lambda
 
@@ -299,7 +299,7 @@ def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
         iv = interface_against_floor(tracer, cams[2], repeats=max(3, ctx.repeats) if not ctx.quick else 1)
         interface_rows.append(BenchResult(
             f"flood/interface/{name}_{res}", iv["interface_ms"] / 1e3, None, "", "",
-            {**{k: v for k, v in iv.items() if k != "interface_ms"}, "load_avg_1min": _load_avg()}))
+            {**{k: v for k, v in iv.items() if k != "interface_ms"}, "load_avg_1min": load_avg_1min()}))
     # The default's approximations (interleaved sigma points, reused shading, its AA) against
     # the exact path, on the same frame.
     for r in out:
@@ -310,16 +310,6 @@ def bench_flooded_frame(ctx: BenchContext) -> list[BenchResult]:
             r.error_metric = "mean |rgb - exact| on water pixels"
             r.reference = "exact_shading (same frame)"
     return out + interface_rows
-
-
-def _load_avg() -> float | None:
-    """The 1-minute load average (timings on a shared machine are read against it)."""
-    import os
-
-    try:
-        return float(os.getloadavg()[0])
-    except (AttributeError, OSError):
-        return None
 
 
 @entry("flood")
@@ -453,7 +443,7 @@ def bench_interface_scale(ctx: BenchContext) -> list[BenchResult]:
                                {"share_over_1_255": off, "rel_rmse_vs_full_rate": rel_full, "share_over_1_255_vs_full_rate": off_full,
                                 "rays": rays[name], "rays_vs_full_rate": rays[name] / rays["full_rate"],
                                 "water_pixels": int(water.sum()), "min_s": float(np.min(times[name])),
-                                "reference_s": float(np.median(t_ref)), "load_avg_1min": _load_avg(), **kw}))
+                                "reference_s": float(np.median(t_ref)), "load_avg_1min": load_avg_1min(), **kw}))
     return out
 
 

@@ -107,6 +107,17 @@ def all_weathers() -> list:
     return [Flood(), Snow(), Fog(visibility_m=80), Rain()]
 
 
+def load_avg_1min() -> float | None:
+    """The 1-minute load average (timings on a shared machine are read against it); None where
+    the platform has none."""
+    import os
+
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
 def median_time(fn: Callable[[], Any], repeats: int, *, warmup: int = 1) -> tuple[float, Any]:
     """Median wall time of fn() over `repeats` runs after `warmup`; -> (seconds, last result)."""
     import time

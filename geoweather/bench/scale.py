@@ -9,7 +9,6 @@ code, sets it): each row records the load average it ran under.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .registry import BenchContext, BenchResult, entry
+from .registry import BenchContext, BenchResult, entry, load_avg_1min
 
 LONG_RUN_FRAMES = 1000
 LONG_RUN_SIZE = (320, 180)
@@ -30,10 +29,8 @@ PROJECTED_MACHINES = (1, 2, 4, 8, 16, 64)
 
 
 def _load() -> float | None:
-    try:
-        return round(os.getloadavg()[0], 2)
-    except (AttributeError, OSError):
-        return None
+    load = load_avg_1min()
+    return None if load is None else round(load, 2)
 
 
 def _fog_rain():

@@ -7,13 +7,12 @@ own depth), and every weather on a splat scene against the street-as-mesh frames
 """
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
 
 from ..conventions import LABELS
-from .registry import BenchContext, BenchResult, all_weathers, entry, median_time
+from .registry import BenchContext, BenchResult, all_weathers, entry, load_avg_1min, median_time
 
 CROP = np.array([[-40.0, -12.0, -1.0], [-30.0, 0.0, 13.0]])
 """A corner of the street for the Chamfer row: facades, a tree, sidewalk and road (10 x 12 m)."""
@@ -268,7 +267,7 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
             frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
             cpu.append(time.process_time() - c0)
 
-        load = os.getloadavg()[0]
+        load = load_avg_1min()
         t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))

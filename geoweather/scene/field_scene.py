@@ -155,8 +155,9 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         # patches all over the wall) and a frame counts as snow; road / terrain feed the ground fit.
         labels = np.full(len(mesh.faces), UNLABELLED_FACE, np.uint8)
     src_cams = _dataset_cameras(info)
-    if band.half_width_m is None:
-        band = replace(band, half_width_m=_default_half_width(path))
+    voxel = _run_voxel(path)
+    if band.half_width_m is None:  # two voxels of the run's extraction; 0.25 m when it has none
+        band = replace(band, half_width_m=0.25 if voxel is None else 2.0 * voxel)
     frame = _run_frame(path, mesh, labels, src_cams, info, up=up, metres_per_unit=metres_per_unit,
                        backend=backend) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
     cams = [camera_to_scene(c, frame) for c in src_cams]
@@ -175,7 +176,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         vertices=vertices,
         faces=np.asarray(mesh.faces, np.int64),
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band, frame, voxel_m=_run_voxel(path)),
+        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel),
         camera_path=camera_path,
         backend=backend,
         frame=frame,
@@ -217,12 +218,6 @@ def _run_voxel(run: Path) -> float | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return voxel if np.isfinite(voxel) and voxel > 0 else None
-
-
-def _default_half_width(run: Path) -> float:
-    """Two voxels of the run's extraction (extract.json's voxel_m); 0.25 m when it has none."""
-    voxel = _run_voxel(run)
-    return 0.25 if voxel is None else 2.0 * voxel
 
 
 def _dataset_cameras(info: dict) -> list:

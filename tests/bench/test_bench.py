@@ -27,15 +27,15 @@ def test_flood_entry_reports_the_interface_against_its_embree_floor():
 
 
 def test_interface_scale_rows_measure_the_full_rate_frame_and_scale_two_against_the_reference():
-    """Review L4: the rows run, the full-rate row is its own reference at 0, scale 2 is near it,
-    and the reference's cost is recorded."""
+    """Review L4: the rows run, scale 2 is near the full-rate frame and its ray ratio is its own
+    rays over the full rate's, and the reference's cost is recorded."""
     from geoweather.bench.flood import bench_interface_scale
     from geoweather.bench.registry import BenchContext
 
     rows = {r.name: r for r in bench_interface_scale(BenchContext(quick=True, repeats=1, width=48, height=27))}
     full = rows["flood/interface_scale/full_rate"]
     (coarse,) = [r for n, r in rows.items() if n != "flood/interface_scale/full_rate"]
-    assert full.extra["rel_rmse_vs_full_rate"] == 0.0 and full.extra["rays_vs_full_rate"] == 1.0
+    assert coarse.extra["rays_vs_full_rate"] == coarse.extra["rays"] / full.extra["rays"]
     assert coarse.extra["interface_scale"] == 2 and 0.0 < coarse.extra["rel_rmse_vs_full_rate"] < 0.1
     assert 0.0 < full.error < 0.2 and coarse.extra["rays"] > 0
     assert 0.0 < full.extra["reference_s"] < 60.0

@@ -351,7 +351,8 @@ class SnowLayer(WeatherLayer):
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
         self.clearance = fall_clearance(scene, config)
         """Metres the fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
-        self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure)
+        self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
+                                 clearance=self.clearance)
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m

@@ -272,9 +272,11 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
 
 
 def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,
-                face_normals: np.ndarray) -> SnowCover:
+                face_normals: np.ndarray, clearance: float) -> SnowCover:
     """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s.
-    face_normals: (F, 3) the normals snow lies by (`exposure_normals`, which the layer keeps)."""
+    face_normals: (F, 3) the normals snow lies by (`exposure_normals`, which the layer keeps);
+    clearance: metres the fall-visibility rays start past the surface (`fall_clearance`, which the
+    layer keeps for its painting too)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng([seed, 4])  # 4: this issue's stream, independent of others
@@ -288,7 +290,6 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     block_m = BLOCK_PER_RADIUS * r0
     far_m = cover_far_m(cfg, cameras)
     sky_dir = -fall_direction(cfg, up)
-    clearance = fall_clearance(scene, cfg)
     caster = scene.caster
     fnorm = face_normals
 
