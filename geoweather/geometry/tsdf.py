@@ -61,6 +61,20 @@ def empty_grid(aabb, voxel_m: float, trunc_m: float) -> TsdfGrid:
 
 
 @numba.njit(inline="always")
+def _window(depth, v0, u0, edge):
+    """(smooth, lo, hi) of the 2 x 2 window of depth at rows v0, v0 + 1 and columns u0, u0 + 1:
+    smooth where its four depths are finite, positive and agree within `edge` (relative), where
+    `_depth_at` reads it bilinearly and `_mark_blocks` bounds a voxel's depth by [lo, hi]."""
+    d00, d01 = depth[v0, u0], depth[v0, u0 + 1]
+    d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
+    hi = max(max(d00, d01), max(d10, d11))
+    lo = min(min(d00, d01), min(d10, d11))
+    # Each corner tested: numba's max/min drop a NaN in their second argument.
+    finite = math.isfinite(d00) and math.isfinite(d01) and math.isfinite(d10) and math.isfinite(d11)
+    return finite and lo > 0 and hi - lo <= edge * lo, lo, hi
+
+
+@numba.njit(inline="always")
 def _depth_at(depth, u, v, edge):
     """z-depth at continuous pixel coordinates (u, v) (pixel centres at +PIXEL_CENTER): bilinear
     where the four pixels are finite and agree within `edge`, else the nearest pixel's."""
@@ -68,17 +82,12 @@ def _depth_at(depth, u, v, edge):
     uf, vf = u - PIXEL_CENTER, v - PIXEL_CENTER
     u0 = min(max(int(math.floor(uf)), 0), W - 2) if W > 1 else 0
     v0 = min(max(int(math.floor(vf)), 0), H - 2) if H > 1 else 0
-    if W > 1 and H > 1:
+    if W > 1 and H > 1 and _window(depth, v0, u0, edge)[0]:
         d00, d01 = depth[v0, u0], depth[v0, u0 + 1]
         d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
-        hi = max(max(d00, d01), max(d10, d11))
-        lo = min(min(d00, d01), min(d10, d11))
-        # Each corner tested: numba's max/min drop a NaN in their second argument.
-        finite = math.isfinite(d00) and math.isfinite(d01) and math.isfinite(d10) and math.isfinite(d11)
-        if finite and lo > 0 and hi - lo <= edge * lo:
-            a = min(max(uf - u0, 0.0), 1.0)
-            b = min(max(vf - v0, 0.0), 1.0)
-            return (d00 * (1 - a) + d01 * a) * (1 - b) + (d10 * (1 - a) + d11 * a) * b
+        a = min(max(uf - u0, 0.0), 1.0)
+        b = min(max(vf - v0, 0.0), 1.0)
+        return (d00 * (1 - a) + d01 * a) * (1 - b) + (d10 * (1 - a) + d11 * a) * b
     return depth[min(int(v), H - 1), min(int(u), W - 1)]
 
 
@@ -192,13 +201,8 @@ def _mark_blocks(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, depth, 
                 continue
             for v0 in range(max(min(py - 1, H - 2), 0), min(py, H - 2) + 1):
                 for u0 in range(max(min(px - 1, W - 2), 0), min(px, W - 2) + 1):
-                    d00, d01 = depth[v0, u0], depth[v0, u0 + 1]
-                    d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
-                    if not (math.isfinite(d00) and math.isfinite(d01) and math.isfinite(d10) and math.isfinite(d11)):
-                        continue
-                    hi = max(max(d00, d01), max(d10, d11))
-                    lo = min(min(d00, d01), min(d10, d11))
-                    if lo > 0 and hi - lo <= edge * lo:
+                    smooth, lo, hi = _window(depth, v0, u0, edge)
+                    if smooth:
                         _mark_band(mark, block, shape, origin, voxel, c2w, fx, fy, cx, cy, px, py, lo - pad, min(hi + pad, zmax))
 
 

@@ -234,7 +234,7 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     ci = np.flatnonzero(coarse)
     row_of = np.full(h * w, -1, np.int64)
     row_of[pix[ci]] = np.arange(len(ci))
-    disp = linear_to_srgb(np.clip(lit_c, 0.0, 1.0)).astype(np.float32)
+    disp = linear_to_srgb(lit_c)
     r, c = np.divmod(pix[fine], w)
     fy, fx = (r % s) / s, (c % s) / s
     r0, c0 = r - r % s, c - c % s

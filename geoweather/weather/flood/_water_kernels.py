@@ -688,41 +688,11 @@ def rippled_normals(normals, grad, out):
             out[i, 0], out[i, 1], out[i, 2] = normals[i, 0], normals[i, 1], normals[i, 2]
 
 
-@nb.njit(cache=True)
-def _srgb(x):
-    """`conventions.linear_to_srgb` of one float32 channel (clipped to 0..1), in float32."""
-    c = min(max(x, np.float32(0.0)), np.float32(1.0))
-    if c <= np.float32(0.0031308):
-        return c * np.float32(12.92)
-    return np.float32(1.055) * c ** np.float32(1.0 / 2.4) - np.float32(0.055)
-
-
-@nb.njit(parallel=True, cache=True)
-def coarse_split(pix, w, s, coarse, cid, wc):
-    """Which rays at frame pixels pix (M,) (row-major, width w) lie on every s-th row and column
-    (coarse (M,) bool) and their pixel id in that grid's image of width wc (cid (M,) int64,
-    -1 elsewhere)."""
-    for i in nb.prange(pix.shape[0]):
-        r = pix[i] // w
-        c = pix[i] - r * w
-        on = r % s == 0 and c % s == 0
-        coarse[i] = on
-        cid[i] = (r // s) * wc + c // s if on else -1
-
-
-@nb.njit(parallel=True, cache=True)
-def srgb_rows(lit, out):
-    """out (C, 3) float32 <- `conventions.linear_to_srgb` of lit (C, 3) (clipped)."""
-    for k in nb.prange(lit.shape[0]):
-        for q in range(3):
-            out[k, q] = _srgb(lit[k, q])
-
-
 @nb.njit(parallel=True, cache=True)
 def coarse_fill(pix, fine, row_of, lit_c, disp_c, ci, normals, faces, h, w, s, tol, normal_cos, filled, rgb):
     """`_reference.coarse_fill` per ray: for the rays `fine` (J,) (rows of pix (M,)) between the
     grid, the bilinear mix of the up to 4 grid rays around (row_of (h w,) int64: a grid pixel's
-    row in lit_c (C, 3) and in disp_c, their `srgb_rows`, -1: not water seen from the air; ci
+    row in lit_c (C, 3) and in disp_c, their `conventions.linear_to_srgb`, -1: not water seen from the air; ci
     (C,): its row in normals (M, 3)),
     where all of them exist, their radiance is finite, their display-encoded radiance spans at
     most tol per channel, the ray's normal is within normal_cos of theirs and its mirror ray hit

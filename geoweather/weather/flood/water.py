@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...contracts import RayQueries
-from ...conventions import LABELS, RAY_OFFSET_FACTOR
+from ...conventions import LABELS, RAY_OFFSET_FACTOR, linear_to_srgb
 from ...geometry.planes import Plane
 from ...physics import optics, waves
 from ...rays import Hits, spawn_ray
@@ -850,7 +850,6 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     mix where filled, else 0). The fused kernel (`_water_kernels.coarse_fill`);
     `_reference.coarse_fill` is its definition."""
     from ._water_kernels import coarse_fill as kernel
-    from ._water_kernels import srgb_rows
 
     m = len(pix)
     rgb = np.zeros((m, 3), np.float32)
@@ -862,8 +861,7 @@ def coarse_fill(pix: np.ndarray, coarse: np.ndarray, lit_c: np.ndarray, normals:
     row_of = np.full(int(grid.height) * int(grid.width), -1, np.int64)
     row_of[pix[ci]] = np.arange(len(ci))
     lit_c = np.ascontiguousarray(lit_c, np.float32)
-    disp = np.empty_like(lit_c)
-    srgb_rows(lit_c, disp)
+    disp = linear_to_srgb(lit_c)
     kernel(np.ascontiguousarray(pix, np.int64), fine, row_of, lit_c, disp, ci,
            np.ascontiguousarray(normals, np.float32),
            np.zeros(0, np.int64) if faces is None else np.ascontiguousarray(faces, np.int64), int(grid.height), int(grid.width), int(grid.scale),
@@ -897,19 +895,15 @@ def shade_from_above_coarse(tracer: RayQueries, surface: WaterSurface, points: n
     """`shade_from_above` of M rays at frame pixels pix (M,), its secondary rays on `grid`'s
     coarse grid and filled in between (`CoarseSecondary`, `coarse_fill`); interleave: the
     full-rate interleave of these rays, for the pixels that trace their own. -> (M, 3)."""
-    from ._water_kernels import coarse_split
-
     s = int(grid.scale)
     hc, wc = -(-grid.height // s), -(-grid.width // s)
-    coarse = np.empty(len(pix), np.bool_)
-    cid = np.empty(len(pix), np.int64)
-    coarse_split(np.ascontiguousarray(pix, np.int64), int(grid.width), s, coarse, cid, wc)
+    r, c = np.divmod(np.asarray(pix, np.int64), int(grid.width))
+    coarse = (r % s == 0) & (c % s == 0)
     ci = np.flatnonzero(coarse)
     il_c = None
     if grid.block is not None and len(ci):
-        cid = cid[ci]
-        blk, par = _image_blocks(hc, wc, int(grid.block))
-        il_c = Interleave(blk[cid], par[cid], int(grid.block), cid if grid.window else None, hc, wc)
+        cid = (r[ci] // s) * wc + c[ci] // s  # the grid rays' pixels in the grid's own image
+        il_c = Interleave.image(hc, wc, int(grid.block), window=grid.window).take(cid)
     out = np.empty((len(pix), 3), np.float32)
     face_c = np.full(len(ci), -3, np.int64)  # -3: the grid's shading pass did not say (its plain path)
     lit_c = shade_from_above(tracer, surface, points[ci], dirs[ci], normals[ci], interleave=il_c, screen=screen,
