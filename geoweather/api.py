@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import platform
 import sys
@@ -23,7 +24,7 @@ from .render.prepare import prepare  # noqa: F401 - gw.api.prepare, as callers h
 from .run_config import MAX_FRAMES, RunConfig
 from .scene import Scene
 from .scene.sources import load_scene
-from .weather.base import WeatherConfig
+from .weather.base import WEATHERS, WeatherConfig
 
 DEFAULT_RESOLUTION = (640, 360)
 """Frame size of a run along the scene's own path (given cameras keep theirs)."""
@@ -31,6 +32,38 @@ DEFAULT_RESOLUTION = (640, 360)
 
 def weather_to_dict(w: WeatherConfig) -> dict[str, Any]:
     return {"type": w.name, **dataclasses.asdict(w)}
+
+
+def run_identity(config: dict[str, Any]) -> dict[str, Any]:
+    """The part of a run's config that names the run (`RunFolder(identity=...)`): its weathers'
+    fields at their defaults left out, so an unfinished run resumes after a release that gave a
+    weather config a new field (with the old behaviour as its default)."""
+    weathers = config.get("weather")
+    if not isinstance(weathers, list):
+        return config
+    return {**config, "weather": [_without_defaults(w) for w in weathers]}
+
+
+def _without_defaults(w: Any) -> Any:
+    cls = WEATHERS.get(w.get("type")) if isinstance(w, dict) else None
+    if cls is None:
+        return w
+    defaults = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return {k: v for k, v in w.items() if k not in defaults or _as_json(v) != _as_json(defaults[k])}
+
+
+def _as_json(v: Any) -> Any:
+    """A config value as its JSON record reads back (tuples as lists, dataclasses as dicts)."""
+    from .io.outputs import strict_json
+
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        v = dataclasses.asdict(v)
+    return json.loads(json.dumps(strict_json(v), default=str))
 
 
 def check_resolution(resolution, *, supersample: int = 1) -> tuple[int, int]:
@@ -200,7 +233,7 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
     if out is not None:
         from .io.outputs import RunFolder
 
-        run = RunFolder(out, config, overwrite=overwrite, resume=resume)
+        run = RunFolder(out, config, overwrite=overwrite, resume=resume, identity=run_identity)
         if run.complete:
             run.close()
             print(f"{out}: the run is complete; nothing to resume", file=sys.stderr)

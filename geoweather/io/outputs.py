@@ -18,7 +18,7 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -186,10 +186,15 @@ def _os_error(path: Path, e: OSError) -> ConfigError:
 class RunFolder:
     """Owns one output folder for the length of a run (holding its lock until `close`)."""
 
-    def __init__(self, path: str | Path, config: dict[str, Any], *, overwrite: bool = False, resume: bool = False):
+    def __init__(self, path: str | Path, config: dict[str, Any], *, overwrite: bool = False, resume: bool = False,
+                 identity: Callable[[dict[str, Any]], dict[str, Any]] | None = None):
+        """identity: the part of a config that names its run (default: all of it); the api leaves
+        out weather fields at their defaults, so a run started before a config gained a field
+        resumes. A fingerprint of the whole config (what runs wrote before) is accepted too."""
         self.path = Path(path)
         self.config = config
-        self.fp = fingerprint(config)
+        self._identity = identity or (lambda c: c)
+        self.fp = fingerprint(self._identity(config))
         self.complete = False
         """True when `resume` found this very run finished: there is nothing to render or write."""
         self._lock_fd: int | None = None
@@ -244,11 +249,9 @@ class RunFolder:
                 other = " with another config" if resume else ""
                 raise ConfigError(f"{self.path}: a finished run{other} exists (use --overwrite to replace it)")
             elif has_progress:
-                old = _read_json(self.path / PROGRESS)
-                old = old.get("fingerprint") if isinstance(old, dict) else None
                 if not resume:
                     raise ConfigError(f"{self.path}: an unfinished run exists (use --resume to continue it or --overwrite)")
-                if old != self.fp:
+                if not self._same_run(_read_json(self.path / PROGRESS)):
                     raise ConfigError(f"{self.path}: the unfinished run used another config; use --overwrite")
             elif own and not resume:
                 raise ConfigError(f"{self.path}: holds frames of an unknown run (use --overwrite to replace them)")
@@ -258,9 +261,20 @@ class RunFolder:
         except OSError as e:
             raise _os_error(self.path, e) from None
 
+    def _same_run(self, progress: Any) -> bool:
+        """Whether progress.json names this run: by the config it stores (seen through `identity`),
+        else by its fingerprint (of the whole config, or of its identity)."""
+        if not isinstance(progress, dict):
+            return False
+        if isinstance(progress.get("config"), dict):
+            return fingerprint(self._identity(progress["config"])) == self.fp
+        return progress.get("fingerprint") in (self.fp, fingerprint(self.config))
+
     def _finished_with_this_config(self) -> bool:
         manifest = _read_json(self.path / MANIFEST)
-        return isinstance(manifest, dict) and fingerprint(manifest.get("config")) == self.fp
+        if not isinstance(manifest, dict) or not isinstance(manifest.get("config"), dict):
+            return False
+        return fingerprint(self._identity(manifest["config"])) == self.fp
 
     def _delete_own(self, own: list[Path]) -> None:
         """Delete geoweather's own files (by name) and the folders they leave empty; nothing else."""

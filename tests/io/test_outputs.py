@@ -268,3 +268,25 @@ def test_a_run_folder_whose_frames_folder_is_a_link_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="frames: is a link"):
         gw.simulate("synthetic:plane", resolution=(16, 9), n_frames=1, out=out, overwrite=True, progress=False, video=False)
     assert (photos / "00000.png").read_bytes() == b"the user's photo"
+
+
+def test_resume_after_a_weather_config_gained_a_field(tmp_path, capsys):
+    # a run started before a release that gave Fog a new field (at its old behaviour) resumes: its
+    # progress.json has no such field, and the field at its default does not name the run
+    from geoweather.io.outputs import fingerprint
+
+    out = tmp_path / "run"
+    _run(out)
+    progress = {"config": json.loads((out / "manifest.json").read_text())["config"]}
+    del progress["config"]["weather"][0]["height_falloff_m"]  # the field the old release did not have
+    progress["fingerprint"] = fingerprint(progress["config"])
+    (out / "manifest.json").unlink()
+    (out / "progress.json").write_text(json.dumps(progress))
+    (out / "frames" / "00002.png").unlink()
+    assert [f.index for f in _run(out, resume=True)] == [2]
+    # ... but a field away from its default is another run
+    (out / "manifest.json").unlink()
+    progress["config"]["weather"][0]["visibility_m"] = 12.5
+    (out / "progress.json").write_text(json.dumps(progress))
+    with pytest.raises(ConfigError, match="another config"):
+        _run(out, resume=True)
