@@ -8,8 +8,9 @@ similarity transform x_scene = s R x_source + t, estimated here from what the so
   the mesh alone where there are no cameras (the largest plane that supports the rest of the
   scene and whose normal is consistent with the other large planes being walls or parallel to
   it). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
-  floor (the fox: a head on a wall): the cameras' up is kept and the ground is the scene's
-  lowest surface.
+  floor (the fox: a head on a wall): the cameras' up is kept, made to lie in the large planes
+  within WALL_MAX_TILT_DEG of vertical (walls are vertical; a phone pitched at its subject tilts
+  its up toward it), and the ground is the scene's lowest surface.
 - scale: given, or from metric depth, or from the cameras' height above the floor below them
   (ASSUMED_EYE_HEIGHT_M), or from their distance to what they look at where there is no floor
   (ASSUMED_OBJECT_DISTANCE_M); a mesh with neither is taken to be in metres, a source whose unit
@@ -48,6 +49,13 @@ RANSAC_ITERATIONS = 500
 # Planes the mesh-only estimate extracts, and the angle within which two are parallel/perpendicular.
 MESH_PLANES = 6
 AXIS_TOL_DEG = 10.0
+# With no floor below the cameras, a large plane within this angle of vertical (of the cameras'
+# up lying in it) is a wall, and walls are vertical: up is made to lie in it. Phones tilt; papered
+# and painted walls do not (the fox's cameras' mean up leans 5 degrees into its wall).
+WALL_MAX_TILT_DEG = 10.0
+# ... holding at least this share of all surface samples; at most this many walls are looked for.
+WALL_MIN_SHARE = 0.1
+WALL_PLANES = 3
 # The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
 LOWEST_PERCENTILE = 0.5
 ASSUMED_EYE_HEIGHT_M = 1.6
@@ -380,6 +388,44 @@ def support_plane(points: np.ndarray, normals: np.ndarray | None, up0: np.ndarra
     return plane, share
 
 
+def wall_normals(points: np.ndarray, up0: np.ndarray, *, seed: int = 0) -> list[np.ndarray]:
+    """Unit normals of the large planes of (N, 3) surface points within WALL_MAX_TILT_DEG of
+    vertical (up0 (3,) within that angle of lying in them), each holding >= WALL_MIN_SHARE of the
+    points: at most WALL_PLANES, by sequential RANSAC, largest first. Planes that are not walls
+    (the floor of a table, a slope) are skipped, and the search stops at the first small plane."""
+    p = np.asarray(points, np.float64)
+    up0 = np.asarray(up0, np.float64)
+    if len(p) < 30:
+        return []
+    dist = RANSAC_REL_DISTANCE * extent(p)
+    left = np.ones(len(p), bool)
+    walls: list[np.ndarray] = []
+    for k in range(MESH_PLANES):
+        idx = np.flatnonzero(left)
+        if len(idx) < max(30, WALL_MIN_SHARE * len(p)) or len(walls) == WALL_PLANES:
+            break
+        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
+        if inl.sum() < WALL_MIN_SHARE * len(p):
+            break
+        left[idx[inl]] = False
+        if abs(float(pl.normal @ up0)) <= np.sin(np.radians(WALL_MAX_TILT_DEG)):
+            walls.append(pl.normal / np.linalg.norm(pl.normal))
+    return walls
+
+
+def up_in_walls(up0: np.ndarray, walls: list[np.ndarray]) -> np.ndarray:
+    """The unit direction nearest up0 (3,) perpendicular to every wall normal (3,): up0 projected
+    out of their span (two walls at an angle fix it as their common line, signed toward up0).
+    Walls nearly parallel to each other constrain one direction; a degenerate span keeps up0."""
+    n = np.asarray(walls, np.float64).reshape(-1, 3)
+    u, sv, vt = np.linalg.svd(n, full_matrices=True)
+    rank = int(np.sum(sv > np.sin(np.radians(AXIS_TOL_DEG)) * sv[0]))
+    basis = vt[:rank]
+    up = np.asarray(up0, np.float64) - basis.T @ (basis @ up0)
+    r = float(np.linalg.norm(up))
+    return np.asarray(up0, np.float64) if rank >= 3 or r < 1e-6 else up / r
+
+
 def up_from_planes(points: np.ndarray, normals: np.ndarray | None, *, seed: int = 0) -> tuple[np.ndarray, Estimate]:
     """Up from a mesh alone: of its largest planes (sequential RANSAC), the largest that supports
     the rest of the scene (almost nothing lies below it) and whose normal is parallel or
@@ -503,8 +549,15 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             up_est = Estimate("camera_up_mean+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
                               f"the floor below the cameras, {tilt:.1f} deg from their mean up")
         elif pts is not None:
-            up_est = Estimate("camera_up_mean", up_est.confidence,
-                              "no floor below the cameras (the dominant plane is a wall or there is none)")
+            walls = wall_normals(pts, up0, seed=seed)
+            if walls:
+                up_vec = up_in_walls(up0, walls)
+                up_est = Estimate("camera_up_mean+walls", up_est.confidence,
+                                  f"no floor below the cameras; made vertical in {len(walls)} wall(s) "
+                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their mean up)")
+            else:
+                up_est = Estimate("camera_up_mean", up_est.confidence,
+                                  "no floor below the cameras (the dominant plane is a wall or there is none)")
     elif pts is not None:
         up_vec, up_est = up_from_planes(pts, normals, seed=seed)
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)

@@ -212,7 +212,7 @@ def test_fox_up_comes_from_its_cameras_not_from_its_wall():
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c)
     # The largest plane is the wall, 90 degrees from up: it is not taken for the floor.
     assert angle_deg(fr.up_source, rot @ [0, 0, 1]) < 0.01
-    assert fr.up.method == "camera_up_mean" and "wall" in fr.up.note
+    assert fr.up.method == "camera_up_mean+walls" and "wall" in fr.up.note
     assert fr.ground.method == "lowest_surface" and "relative to it" in fr.ground.note
     assert fr.scale_est.method == "object_distance" and "assumed" in fr.scale_est.note
     z = fr.points_to_scene(pts)[:, 2]
@@ -220,6 +220,45 @@ def test_fox_up_comes_from_its_cameras_not_from_its_wall():
     # The mesh-only rule on the same wall would be 90 degrees off: that is why cameras come first.
     alone = estimate_scene_frame(pts, nrm)
     assert angle_deg(alone.up_source, rot @ [0, 0, 1]) > 80
+
+
+@pytest.mark.skipif(not FOX.exists(), reason="the fox capture is not mounted")
+@pytest.mark.parametrize("lean_deg", [-6.0, 5.0, 9.0])
+def test_cameras_leaning_into_a_wall_give_the_walls_vertical(lean_deg):
+    """Phones pitched at a head on a wall: their mean up leans into the wall (the real fox's by
+    5.2 degrees). With no floor below them, the dominant vertical plane fixes up: it lies in it."""
+    c2w = fox_c2w()
+    pts, nrm = fox_wall(c2w, np.random.default_rng(1))
+    true_up = -c2w[:, :3, 1].mean(0)
+    true_up /= np.linalg.norm(true_up)
+    toward = nrm[0]
+    side = np.cross(true_up, toward)
+    a = np.radians(lean_deg)  # turn the cameras (not the wall) about the wall's horizontal
+    k = np.array([[0, -side[2], side[1]], [side[2], 0, -side[0]], [-side[1], side[0], 0]])
+    lean = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    c = c2w.copy()
+    c[:, :3, :3] = lean @ c2w[:, :3, :3]
+    assert angle_deg(up_from_cameras(c)[0], true_up) == pytest.approx(abs(lean_deg), abs=0.01)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c)
+    assert angle_deg(fr.up_source, true_up) < 0.05
+    assert fr.up.method == "camera_up_mean+walls" and f"{abs(lean_deg):.1f} deg" in fr.up.note
+
+
+@pytest.mark.skipif(not FOX.exists(), reason="the fox capture is not mounted")
+def test_a_plane_tilted_past_a_wall_does_not_move_the_cameras_up():
+    """A large plane 20 degrees from vertical (a slope, a leaning board) is no wall: the cameras'
+    mean up is kept as it is."""
+    c2w = fox_c2w()
+    pts, nrm = fox_wall(c2w, np.random.default_rng(2))
+    up = -c2w[:, :3, 1].mean(0)
+    up /= np.linalg.norm(up)
+    side = np.cross(up, nrm[0])
+    a = np.radians(20.0)
+    k = np.array([[0, -side[2], side[1]], [side[2], 0, -side[0]], [-side[1], side[0], 0]])
+    tilt = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    centre = pts.mean(0)
+    fr = estimate_scene_frame((pts - centre) @ tilt.T + centre, nrm @ tilt.T, cameras_c2w=c2w)
+    assert angle_deg(fr.up_source, up) < 0.01 and fr.up.method == "camera_up_mean"
 
 
 def test_camera_height_above_the_support_plane_when_nothing_lies_straight_below():

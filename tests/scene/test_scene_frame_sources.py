@@ -230,7 +230,7 @@ def test_fox_poses_on_a_wall_flood_from_the_lowest_surface_and_say_so(tmp_path):
     write_labelled_ply(tmp_path / "mesh.ply", mesh.vertices, mesh.faces, np.full(len(mesh.faces), 3, np.uint8))
     write_transforms(tmp_path / "transforms.json", [Camera(1375.5, 1374.5, 554.6, 965.3, 1080, 1920, m) for m in c])
     scene = gw.load_scene(tmp_path)
-    assert angle_deg(scene.frame.up_source, up) < 0.01 and scene.frame.up.method == "camera_up_mean"
+    assert angle_deg(scene.frame.up_source, up) < 0.01 and scene.frame.up.method.startswith("camera_up_mean")
     assert scene.ground_reference == "lowest_surface"
     assert abs(np.percentile(scene.vertices[:, 2], 0.5)) < 0.02 * (scene.bounds[1, 2] - scene.bounds[0, 2])
     layer = gw.Flood(level_m=0.2).prepare(scene, scene.default_cameras(2, width=16, height=28))
