@@ -54,8 +54,8 @@ AXIS_TOL_DEG = 10.0
 # and painted walls do not (the fox's cameras' mean up leans 5 degrees into its wall).
 WALL_MAX_TILT_DEG = 10.0
 # ... holding at least this share of all surface samples; at most this many walls are looked for.
-WALL_MIN_SHARE = 0.1
-WALL_PLANES = 3
+WALL_MIN_SHARE = 0.05
+WALL_PLANES = 4
 # The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
 LOWEST_PERCENTILE = 0.5
 ASSUMED_EYE_HEIGHT_M = 1.6
@@ -409,6 +409,7 @@ def wall_normals(points: np.ndarray, up0: np.ndarray, *, seed: int = 0) -> list[
             break
         left[idx[inl]] = False
         if abs(float(pl.normal @ up0)) <= np.sin(np.radians(WALL_MAX_TILT_DEG)):
+            pl, _ = refine_plane(p[idx], None, pl, dist, pl.normal)  # RANSAC's 3 points tilt it by degrees
             walls.append(pl.normal / np.linalg.norm(pl.normal))
     return walls
 
@@ -418,6 +419,8 @@ def up_in_walls(up0: np.ndarray, walls: list[np.ndarray]) -> np.ndarray:
     out of their span (two walls at an angle fix it as their common line, signed toward up0).
     Walls nearly parallel to each other constrain one direction; a degenerate span keeps up0."""
     n = np.asarray(walls, np.float64).reshape(-1, 3)
+    if not len(n):
+        return np.asarray(up0, np.float64)
     u, sv, vt = np.linalg.svd(n, full_matrices=True)
     rank = int(np.sum(sv > np.sin(np.radians(AXIS_TOL_DEG)) * sv[0]))
     basis = vt[:rank]
