@@ -38,7 +38,7 @@ from ..cameras import Camera
 from ..config import ConfigError, check_positive, check_range
 from ..conventions import PARTICLE_NEAR_M, PIXEL_CENTER
 from .tiles import (TILE_PX, BinnedPairs, Footprints, TileRules, TileSet, TileState, bin_kernel, composite_kernel, depth_chunks,
-                    empty_set, finish_kernel, no_layer, pair_counts, tile_grid, tile_order)
+                    empty_set, finish_kernel, no_layer, pack_footprints, pair_counts, tile_grid, tile_order)
 
 
 
@@ -394,7 +394,7 @@ def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
     z_med = np.full((h, w), np.inf, np.float32)
     # the particles' rules in the shared tile kernel: the sigma_cutoff footprint tested per
     # pixel, no alpha floor, stop after the Gaussian that saturates, the mean's z as depth
-    parts = TileSet(fp, TileRules.particles(settings.alpha_max, settings.t_min), scene_z)
+    parts = TileSet(pack_footprints(fp), TileRules.particles(settings.alpha_max, settings.t_min), scene_z)
     order = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     for chunk in depth_chunks(fp.z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs)):
         # chunks come nearest first, so binning them in order depth-sorts every tile's list

@@ -39,9 +39,10 @@ from ..config import ConfigError, check_positive, check_range
 from ..conventions import PIXEL_CENTER, srgb_to_linear
 from ..jit import numba
 from .sh import sh_color_one, sh_to_color
-from .tiles import (PLANE_MIN_DEN, TILE_PX, BinnedPairs, Footprints, LayerState, TileRules, TileSet, TileState, bin_kernel,
-                    composite_kernel, depth_chunks, empty_footprints, empty_set, finish_kernel, no_layer, pair_counts,
-                    tile_order)
+from .tiles import (P_B, P_CA, P_CB, P_CC, P_CUT2, P_EX, P_EY, P_GU, P_GV, P_MX, P_MY, P_OPAC, P_R, P_Z, P_ZR,
+                    PLANE_MIN_DEN, TILE_PX, BinnedPairs, LayerState, TileRules, TileSet, TileState, bin_kernel,
+                    composite_kernel, depth_chunks, empty_set, finish_kernel, no_layer, pack_footprints, packed_rows,
+                    pair_counts, tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -309,23 +310,27 @@ def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
             ProjectionRules(float(settings.dilation_px2), float(settings.near_m), float(settings.alpha_min)))
 
 
+def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings):
+    """The fast path's projection -> (packed footprints (N, PACK_COLS) float32, the tile kernel's
+    rows (`raster.tiles.pack_footprints`: zeros but z for culled Gaussians), rect (N, 4) int32
+    inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image)."""
+    packed = packed_rows(len(model))
+    rect, on = _project_kernel(*projection_args(model, camera, settings), packed)
+    return packed, rect, on
+
+
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def _project_kernel(splats, view, rules):
+def _project_kernel(splats, view, rules, out):
     """`project_splats_reference` per Gaussian (`SplatArrays` in `ProjectionView` by
-    `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside).
-    Off-image or culled Gaussians get on = False."""
+    `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside), written
+    into out (N, PACK_COLS) float32 zeros, the tile kernel's packed rows (`raster.tiles`; a
+    separate argument: numba drops prange writes into arrays unpacked from tuple arguments).
+    Off-image or culled Gaussians get on = False (and only their z). -> rect, on."""
     means, scales, quats, opac, sh, shrot = splats
     w2c, campos, fx, fy, cx, cy, lim_x, lim_y, width, height = view
     dilation, near, alpha_min = rules
     n = means.shape[0]
     k = sh.shape[1]
-    means2d = np.zeros((n, 2), np.float32)
-    conics = np.zeros((n, 3), np.float32)
-    ext = np.zeros((n, 2), np.float32)
-    zs = np.zeros(n, np.float32)
-    colors = np.zeros((n, 3), np.float32)
-    cut2 = np.zeros(n, np.float32)
-    zplane = np.zeros((n, 3), np.float32)  # dz/du, dz/dv, clamp half-range: the depth plane
     rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
     on = np.zeros(n, np.bool_)
     for i in numba.prange(n):
@@ -335,7 +340,7 @@ def _project_kernel(splats, view, rules):
         x = w2c[0, 0] * px + w2c[0, 1] * py + w2c[0, 2] * pz + w2c[0, 3]
         y = w2c[1, 0] * px + w2c[1, 1] * py + w2c[1, 2] * pz + w2c[1, 3]
         z = w2c[2, 0] * px + w2c[2, 1] * py + w2c[2, 2] * pz + w2c[2, 3]
-        zs[i] = z
+        out[i, P_Z] = z
         o = opac[i] * 1.0
         if not z > near or not o >= alpha_min:
             continue  # behind the near plane, or never visible through the alpha cut
@@ -383,14 +388,15 @@ def _project_kernel(splats, view, rules):
         if bx1 < 0 or by1 < 0 or bx0 > width - 1 or by0 > height - 1 or bx0 > bx1 or by0 > by1:
             continue  # footprint off the image
         on[i] = True
-        means2d[i, 0] = mx
-        means2d[i, 1] = my
-        conics[i, 0] = syy / det
-        conics[i, 1] = -sxy / det
-        conics[i, 2] = sxx / det
-        ext[i, 0] = ex
-        ext[i, 1] = ey
-        cut2[i] = c2
+        out[i, P_MX] = mx
+        out[i, P_MY] = my
+        out[i, P_CA] = syy / det
+        out[i, P_CB] = -sxy / det
+        out[i, P_CC] = sxx / det
+        out[i, P_EX] = ex
+        out[i, P_EY] = ey
+        out[i, P_CUT2] = c2
+        out[i, P_OPAC] = opac[i]
         # The Gaussian's depth at a pixel: where the pixel's ray meets the plane through its mean
         # normal to its shortest axis n (a surface Gaussian is a disc: its own plane; PGSR's
         # planar depth), z(r) = (n.mu) / (n.r) for r = (x, y, 1), linearised at the mean:
@@ -428,11 +434,11 @@ def _project_kernel(splats, view, rules):
         if rb > 0:
             gu = -z * l0 / rb / fx
             gv = -z * l1 / rb / fy
-            zplane[i, 0] = gu
-            zplane[i, 1] = gv
+            out[i, P_GU] = gu
+            out[i, P_GV] = gv
         # the plane over the whole footprint, its slope capped (an edge-on disc's plane is
         # steep), plus the disc's own extent (`MAX_DEPTH_SLOPE`)
-        zplane[i, 2] = 3.0 * smax + max(ex, ey) * min(math.sqrt(gu * gu + gv * gv),
+        out[i, P_ZR] = 3.0 * smax + max(ex, ey) * min(math.sqrt(gu * gu + gv * gv),
                                                       MAX_DEPTH_SLOPE * z * (1.0 / fx + 1.0 / fy) * 0.5)
         rect[i, 0] = int(max(bx0, 0)) // 16
         rect[i, 1] = int(max(by0, 0)) // 16
@@ -445,8 +451,8 @@ def _project_kernel(splats, view, rules):
         sx_ = shrot[0, 0] * dx + shrot[0, 1] * dy + shrot[0, 2] * dz
         sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
         sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
-        sh_color_one(sh, i, k, sx_, sy_, sz_, colors, i)
-    return means2d, conics, ext, zs, colors, cut2, zplane, rect, on
+        sh_color_one(sh, i, k, sx_, sy_, sz_, out[:, P_R:P_B + 1], i)
+    return rect, on
 
 
 def ray_norms(camera: Camera) -> np.ndarray:
@@ -528,14 +534,14 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     t0 = time.perf_counter()
     splat_z = _scene_z(scene_depth, camera)
     if len(model):
-        means2d, conics, ext, z, colors, cut2, zplane, rect, on = _project_kernel(*projection_args(model, camera, settings))
-        fp = Footprints(means2d, conics, ext, z, zplane, model.opacities, colors, cut2)
+        fp, rect, on = project_packed(model, camera, settings)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
         if not joint:
             alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
             return SplatImage(rgb, alpha, depth, med)
-        fp = empty_footprints()
+        fp = packed_rows(0)
         rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
+    z = fp[:, P_Z]
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
     first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
     second, layer = empty_set(first), no_layer()
@@ -545,10 +551,10 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         ps = RasterSettings()
         pfp, prect, pon = particle_footprints(particles, camera, ps)
         # the particles' rules: the sigma_cutoff footprint tested per pixel, stop after
-        second = TileSet(pfp, TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
+        second = TileSet(pack_footprints(pfp), TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
         layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
                            np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
-        z, rect, on = np.concatenate([fp.z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
+        z, rect, on = np.concatenate([z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
     t1 = time.perf_counter()
     # one depth order over both sets (float32 keys; ties are arbitrary, as on the GPU), cut into runs of at most max_pairs
     # tile pairs: the memory of the binning is bounded however many particles fall

@@ -165,8 +165,56 @@ class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop
 
 
 TileSet = namedtuple("TileSet", "fp rules scene_z")
-"""One set of Gaussians in a pass: its `Footprints`, its `TileRules`, and scene_z (H, W) the
-camera z of the scene it is depth-tested against (a Gaussian at or behind it is skipped there)."""
+"""One set of Gaussians in a pass: fp its footprints packed (`pack_footprints`: (N, PACK_COLS)
+float32, one row a Gaussian), its `TileRules`, and scene_z (H, W) the camera z of the scene it is
+depth-tested against (a Gaussian at or behind it is skipped there)."""
+
+PACK_COLS = 16
+"""A packed footprint row: 16 float32, 64 bytes, one cache line (`packed_rows` aligns them).
+The compositing kernel reads a Gaussian's every value from its row: a tile's Gaussians come in
+depth order, i.e. in random order in memory, and read from the eight `Footprints` arrays each
+pair cost eight cache misses instead of one (1M street splats: the kernel's largest cost)."""
+P_MX, P_MY, P_CA, P_CB, P_CC, P_CUT2, P_OPAC, P_GU, P_GV, P_ZR, P_R, P_G, P_B, P_EX, P_EY, P_Z = range(PACK_COLS)
+"""The columns of a packed row: mean (px), conic a b c, cut2, opacity, depth plane dz/du dz/dv and
+its clamp half-range, colour r g b, the footprint box's half-widths, camera z."""
+
+
+def packed_rows(n: int) -> np.ndarray:
+    """(n, PACK_COLS) float32 zeros whose rows start on 64-byte boundaries (one cache line each)."""
+    buf = np.zeros(n * PACK_COLS + PACK_COLS, np.float32)
+    skip = (-buf.ctypes.data % 64) // 4
+    return buf[skip : skip + n * PACK_COLS].reshape(n, PACK_COLS)
+
+
+@numba.njit(parallel=True, cache=True)
+def _pack_kernel(means2d, conics, ext, z, zplane, opac, colors, cut2, out):
+    for i in numba.prange(z.shape[0]):
+        out[i, P_MX] = means2d[i, 0]
+        out[i, P_MY] = means2d[i, 1]
+        out[i, P_CA] = conics[i, 0]
+        out[i, P_CB] = conics[i, 1]
+        out[i, P_CC] = conics[i, 2]
+        out[i, P_CUT2] = cut2[i]
+        out[i, P_OPAC] = opac[i]
+        out[i, P_GU] = zplane[i, 0]
+        out[i, P_GV] = zplane[i, 1]
+        out[i, P_ZR] = zplane[i, 2]
+        out[i, P_R] = colors[i, 0]
+        out[i, P_G] = colors[i, 1]
+        out[i, P_B] = colors[i, 2]
+        out[i, P_EX] = ext[i, 0]
+        out[i, P_EY] = ext[i, 1]
+        out[i, P_Z] = z[i]
+
+
+def pack_footprints(fp: Footprints) -> np.ndarray:
+    """`Footprints` (float32) -> their packed rows (N, PACK_COLS), the values unchanged."""
+    out = packed_rows(len(fp.z))
+    f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    _pack_kernel(*(f(a) for a in fp), out)
+    return out
+
+
 LayerState = namedtuple("LayerState", "rgb weight zsum trans first_trans first_weight")
 """The second set's own accumulators, (H, W[, 3]) float32 in place: rgb premultiplied colour,
 weight its share of the pixel (sum of its w), zsum sum of w z, trans the product of its (1 - a)
@@ -183,16 +231,9 @@ def no_layer() -> LayerState:
     return LayerState(np.zeros((0, 0, 3), np.float32), z, z, z, z, z)
 
 
-def empty_footprints() -> Footprints:
-    """Footprints of zero Gaussians, typed as the projections' (float32) for numba."""
-    f = np.float32
-    return Footprints(np.zeros((0, 2), f), np.zeros((0, 3), f), np.zeros((0, 2), f), np.zeros(0, f),
-                      np.zeros((0, 3), f), np.zeros(0, f), np.zeros((0, 3), f), np.zeros(0, f))
-
-
 def empty_set(first: TileSet) -> TileSet:
     """A second set with no Gaussians (a one-set pass), typed as `first` for numba."""
-    return TileSet(Footprints(*(a[:0] for a in first.fp)), first.rules, first.scene_z)
+    return TileSet(first.fp[:0], first.rules, first.scene_z)
 
 
 FAR_REFRESH_PAIRS = 64
@@ -218,7 +259,7 @@ def _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1):
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
 def composite_kernel(bins, first, second, state, layer, early_out, read):
-    """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp.z)
+    """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp)
     are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
     and the second set into `LayerState` (zero-sized only with an empty second set) in place;
     Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
@@ -231,13 +272,13 @@ def composite_kernel(bins, first, second, state, layer, early_out, read):
     lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
     has_layer = lweight.shape[0] > 0
     # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
-    means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a = first.fp
-    means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b = second.fp
+    pk_a = first.fp
+    pk_b = second.fp
     cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a = first.rules
     cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b = second.rules
     scene_z_a = first.scene_z
     scene_z_b = second.scene_z
-    n_first = z_a.shape[0]
+    n_first = pk_a.shape[0]
     height, width = trans.shape
     n_tiles = offsets.shape[0] - 1
     for kk in numba.prange(n_tiles):
@@ -272,7 +313,7 @@ def composite_kernel(bins, first, second, state, layer, early_out, read):
                 done_at_far = n_done
             g = ids[j]
             in_second = g >= n_first
-            zg = z_b[g - n_first] if in_second else z_a[g]
+            zg = pk_b[g - n_first, P_Z] if in_second else pk_a[g, P_Z]
             if zg >= zfar_a and zg >= zfar_b:
                 # every open pixel's scene (both sets') is in front of this Gaussian, and the
                 # pairs come nearest first: none behind it adds anything to the tile
@@ -282,31 +323,33 @@ def composite_kernel(bins, first, second, state, layer, early_out, read):
             n_read += 1
             if in_second:
                 g -= n_first
-                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_b, conics_b, ext_b, z_b, zplane_b, opac_b, colors_b, cut2_b
+                pk = pk_b
                 cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b
                 scene_z = scene_z_b
             else:
-                means2d, conics, ext, z, zplane, opac, colors, cut2 = means2d_a, conics_a, ext_a, z_a, zplane_a, opac_a, colors_a, cut2_a
+                pk = pk_a
                 cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
                 scene_z = scene_z_a
             own_first = has_layer and not in_second  # the first set's own T is kept apart
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            c2 = cut2[g]
-            og = opac[g]
-            gu = zplane[g, 0]
-            gv = zplane[g, 1]
-            zr = zplane[g, 2]
-            cr = colors[g, 0]
-            cg = colors[g, 1]
-            cbl = colors[g, 2]
-            bx0 = max(x0, int(math.ceil(mx - ext[g, 0] - 0.5)))
-            bx1 = min(x1, int(math.floor(mx + ext[g, 0] - 0.5)))
-            by0 = max(y0, int(math.ceil(my - ext[g, 1] - 0.5)))
-            by1 = min(y1, int(math.floor(my + ext[g, 1] - 0.5)))
+            mx = pk[g, P_MX]
+            my = pk[g, P_MY]
+            ca = pk[g, P_CA]
+            cb = pk[g, P_CB]
+            cc = pk[g, P_CC]
+            c2 = pk[g, P_CUT2]
+            og = pk[g, P_OPAC]
+            gu = pk[g, P_GU]
+            gv = pk[g, P_GV]
+            zr = pk[g, P_ZR]
+            cr = pk[g, P_R]
+            cg = pk[g, P_G]
+            cbl = pk[g, P_B]
+            ex = pk[g, P_EX]
+            ey = pk[g, P_EY]
+            bx0 = max(x0, int(math.ceil(mx - ex - 0.5)))
+            bx1 = min(x1, int(math.floor(mx + ex - 0.5)))
+            by0 = max(y0, int(math.ceil(my - ey - 0.5)))
+            by1 = min(y1, int(math.floor(my + ey - 0.5)))
             for yy in range(by0, by1 + 1):
                 if row_left[yy - y0] == 0:
                     continue  # a stopped row of the tile: nothing to add
