@@ -38,9 +38,9 @@ from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS
+from ..geometry.interpolation import VertexInterpolator
 from ..geometry.normals import depth_normals, smooth_vertex_normals
 from ..geometry.scene_frame import SceneFrame, parse_up
-from ..jit import numba
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
 
@@ -175,8 +175,9 @@ class SplatAppearance:
         """How the source came into the scene frame (transform, up, scale, fusion record)."""
         self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
         self.faces = np.ascontiguousarray(faces, np.int64)
-        self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
-        """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
+        # the faces checked against the vertices once, here (`geometry.interpolation`)
+        self._colors_at = VertexInterpolator(self.vertex_colors, self.faces, what="SplatAppearance.vertex_colors")
+        self.vertex_normals = vertex_normals
         self.settings = SplatSettings() if settings is None else settings
         if surface_from not in SURFACE_FROM:  # any other string silently meant "proxy"
             raise ConfigError(f"SplatAppearance.surface_from: must be one of {', '.join(SURFACE_FROM)}, "
@@ -184,6 +185,17 @@ class SplatAppearance:
         self.surface_from = surface_from
         """`SplatSceneConfig.surface_from`: what a primary pixel's surface layers read."""
         self.surface_normal_window = float(surface_normal_window)
+
+    @property
+    def vertex_normals(self) -> np.ndarray | None:
+        """(V, 3) float32 smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
+        return None if self._normals_at is None else self._normals_at.values
+
+    @vertex_normals.setter
+    def vertex_normals(self, normals: np.ndarray | None) -> None:
+        self._normals_at = (None if normals is None else
+                            VertexInterpolator(np.ascontiguousarray(normals, np.float32), self.faces,
+                                               what="SplatAppearance.vertex_normals"))
 
     def surface_normals(self, hits: Hits) -> Hits:
         """hits (on the fused mesh) with the smoothed vertex normals interpolated in their faces
@@ -194,7 +206,7 @@ class SplatAppearance:
         if self.vertex_normals is None or len(hits) == 0:
             return hits
         normal = np.array(hits.normal, np.float32)  # weather geometry's faces keep theirs
-        own = vertex_interpolate(self.vertex_normals, self.faces, hits, normal)
+        own = self._normals_at(hits.face, hits.bary, normal)
         n = normal[own]
         normal[own] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         return Hits(hits.t, hits.face, hits.bary, normal, hits.point)
@@ -232,7 +244,7 @@ class SplatAppearance:
         it has for a surface colour. Misses: zeros."""
         out = np.zeros((len(hits), 3), np.float32)
         if len(hits):
-            vertex_interpolate(self.vertex_colors, self.faces, hits, out)
+            self._colors_at(hits.face, hits.bary, out)
         return out
 
     def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
@@ -343,53 +355,6 @@ def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, la
     for layer in tracer.surface_layers:
         rgb = layer.shade_surface(tracer, origins, dirs, hits, labels, rgb)
     return rgb
-
-
-def vertex_interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
-    """Per-vertex values (V, C) float32 of the mesh faces (F, 3) interpolated at the hits on those
-    faces (0 <= face < F; weather geometry's and misses are left as out holds them), written into
-    out (N, C) float32 in place -> the (N,) bool of the rows written. One pass
-    (`_vertex_interp_kernel`, no (N, 3, C) gather); `vertex_interpolate_reference` is its
-    definition, bit for bit (the same float32 operations in the same order)."""
-    if values.dtype != np.float32 or out.dtype != np.float32:
-        raise TypeError(f"vertex_interpolate: values and out must be float32, got {values.dtype} and {out.dtype}")
-    if values.ndim != 2 or out.shape != (len(hits.face), values.shape[1]):
-        raise ValueError(f"vertex_interpolate: out must be (hits, channels) = ({len(hits.face)}, "
-                         f"{values.shape[1] if values.ndim == 2 else '?'}) for values {values.shape}, got {out.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(values)):
-        raise ValueError(f"vertex_interpolate: faces index vertices {faces.min()}..{faces.max()}, "
-                         f"values has {len(values)}")
-    own = np.empty(len(hits.face), np.bool_)
-    _vertex_interp_kernel(np.ascontiguousarray(values), np.ascontiguousarray(faces, np.int64),
-                          np.ascontiguousarray(hits.face), np.ascontiguousarray(hits.bary, np.float32), out, own)
-    return own
-
-
-def vertex_interpolate_reference(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
-    """`vertex_interpolate`'s definition in numpy: (1 - u - v) a + u b + v c at each own hit."""
-    own = hits.hit & (hits.face < len(faces))
-    idx = np.flatnonzero(own)
-    if len(idx):
-        f = faces[hits.face[idx]]
-        u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
-        out[idx] = (1 - u - v) * values[f[:, 0]] + u * values[f[:, 1]] + v * values[f[:, 2]]
-    return own
-
-
-@numba.njit(parallel=True, cache=True)
-def _vertex_interp_kernel(values, faces, face, bary, out, own):
-    n_faces = faces.shape[0]
-    one = np.float32(1.0)
-    for i in numba.prange(face.shape[0]):
-        f = face[i]
-        own[i] = 0 <= f < n_faces
-        if not own[i]:
-            continue
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        u, v = bary[i, 0], bary[i, 1]
-        w = one - u - v
-        for q in range(values.shape[1]):
-            out[i, q] = w * values[a, q] + u * values[b, q] + v * values[c, q]
 
 
 def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,
