@@ -34,6 +34,7 @@ import numpy as np
 from ...config import (ConfigError, check_color, check_export_path, check_finite, check_positive, check_range, check_vector,
                       set_frozen)
 from ...conventions import LABELS
+from ...geometry.interpolation import VertexInterpolator
 from ...geometry.sampling import RADIUS_PER_CELL, W_MIN
 from ...physics.color_transfer import PRESETS, LabStats, transfer
 from ...physics.metaballs import SLOPE_SHARPNESS, flat_layer_field, slope_weight
@@ -386,7 +387,8 @@ class SnowLayer(WeatherLayer):
         return _interpolate_corners(self.corner_radiance, hits)
 
     def cover_albedo(self, hits: Hits) -> np.ndarray:
-        c = _interpolate(self.cover.vertex_grey[:, None], self.cover.faces, hits)[:, 0]
+        c = VertexInterpolator(self.cover.vertex_grey[:, None], self.cover.faces, what="snow cover greyscale").at(
+            hits.face, hits.bary)[:, 0]
         return snow_albedo(c, self.config.c0)[:, None] * np.asarray(self.config.color, np.float32)
 
     def shade_surface(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray, rgb: np.ndarray) -> np.ndarray:
@@ -529,10 +531,3 @@ def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:
     interpolate_corners_kernel(np.ascontiguousarray(corners), np.ascontiguousarray(hits.face),
                                np.ascontiguousarray(hits.bary, np.float32), out)
     return out
-
-
-def _interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits) -> np.ndarray:
-    """Barycentric interpolation of per-vertex values (V, C) at hits (local faces). -> (N, C)."""
-    f = faces[np.maximum(hits.face, 0)]
-    u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
-    return ((1 - u - v) * values[f[:, 0]] + u * values[f[:, 1]] + v * values[f[:, 2]]).astype(np.float32)
