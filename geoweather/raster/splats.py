@@ -313,10 +313,11 @@ def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
 def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings):
     """The fast path's projection -> (packed footprints (N, PACK_COLS) float32, the tile kernel's
     rows (`raster.tiles.pack_footprints`: zeros but z for culled Gaussians), rect (N, 4) int32
-    inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image)."""
+    inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image, z (N,)
+    float32 camera z, the packed column's values contiguous: the sort's keys)."""
     packed = packed_rows(len(model))
-    rect, on = _project_kernel(*projection_args(model, camera, settings), packed)
-    return packed, rect, on
+    rect, on, z = _project_kernel(*projection_args(model, camera, settings), packed)
+    return packed, rect, on, z
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
@@ -325,7 +326,7 @@ def _project_kernel(splats, view, rules, out):
     `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside), written
     into out (N, PACK_COLS) float32 zeros, the tile kernel's packed rows (`raster.tiles`; a
     separate argument: numba drops prange writes into arrays unpacked from tuple arguments).
-    Off-image or culled Gaussians get on = False (and only their z). -> rect, on."""
+    Off-image or culled Gaussians get on = False (and only their z). -> rect, on, z."""
     means, scales, quats, opac, sh, shrot = splats
     w2c, campos, fx, fy, cx, cy, lim_x, lim_y, width, height = view
     dilation, near, alpha_min = rules
@@ -333,6 +334,7 @@ def _project_kernel(splats, view, rules, out):
     k = sh.shape[1]
     rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
     on = np.zeros(n, np.bool_)
+    zs = np.zeros(n, np.float32)
     for i in numba.prange(n):
         px = means[i, 0] * 1.0
         py = means[i, 1] * 1.0
@@ -341,6 +343,7 @@ def _project_kernel(splats, view, rules, out):
         y = w2c[1, 0] * px + w2c[1, 1] * py + w2c[1, 2] * pz + w2c[1, 3]
         z = w2c[2, 0] * px + w2c[2, 1] * py + w2c[2, 2] * pz + w2c[2, 3]
         out[i, P_Z] = z
+        zs[i] = z
         o = opac[i] * 1.0
         if not z > near or not o >= alpha_min:
             continue  # behind the near plane, or never visible through the alpha cut
@@ -452,7 +455,7 @@ def _project_kernel(splats, view, rules, out):
         sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
         sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
         sh_color_one(sh, i, k, sx_, sy_, sz_, out[:, P_R:P_B + 1], i)
-    return rect, on
+    return rect, on, zs
 
 
 def ray_norms(camera: Camera) -> np.ndarray:
@@ -534,14 +537,13 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     t0 = time.perf_counter()
     splat_z = _scene_z(scene_depth, camera)
     if len(model):
-        fp, rect, on = project_packed(model, camera, settings)
+        fp, rect, on, z = project_packed(model, camera, settings)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
         if not joint:
             alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
             return SplatImage(rgb, alpha, depth, med)
-        fp = packed_rows(0)
+        fp, z = packed_rows(0), np.zeros(0, np.float32)
         rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
-    z = fp[:, P_Z]
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
     first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
     second, layer = empty_set(first), no_layer()
