@@ -103,7 +103,15 @@ class SplatSceneConfig:
     mirrored view answered 56 % of its rays, at the baked colours' error (bench
     splat/reflection/waves/*), for a second splat render a frame (the flood asks only when calm)."""
 
+    restyle_per_face: bool = True
+    """The snow's winter restyle (`weather.snow.Restyle`) reads a per-face table of the fused
+    proxy (`SplatAppearance.face_albedo`: the baked colours at each face's centroid), as a mesh's
+    or a textured mesh's does; False: a colour transfer of each hit's own interpolated colour
+    (the reference: exact to the baked colours, ~7x the restyle's CPU on the 1M street)."""
+
     def __post_init__(self) -> None:
+        if not isinstance(self.restyle_per_face, (bool, np.bool_)):
+            raise ConfigError(f"splat.restyle_per_face: must be true or false, got {self.restyle_per_face!r}")
         parse_up(self.up)  # one line naming `up` if it is not a direction
         if self.surface_from not in SURFACE_FROM:
             raise ConfigError(f"splat.surface_from: must be one of {', '.join(SURFACE_FROM)}, got {self.surface_from!r}")
@@ -158,7 +166,7 @@ class SplatAppearance:
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
                  mirrored_reflections: bool = True, surface_from: str = "splat",
-                 surface_normal_window: float = 1.0 / 64.0):
+                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = True):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -185,6 +193,23 @@ class SplatAppearance:
         self.surface_from = surface_from
         """`SplatSceneConfig.surface_from`: what a primary pixel's surface layers read."""
         self.surface_normal_window = float(surface_normal_window)
+        self.restyle_per_face = bool(restyle_per_face)
+        """`SplatSceneConfig.restyle_per_face`: offer `face_albedo`, the snow restyle's per-face table."""
+        self._face_albedo: np.ndarray | None = None
+
+    @property
+    def face_albedo(self) -> np.ndarray | None:
+        """(F, 3) float32: the baked colours at each fused face's centroid, the per-face colour a
+        weather that asks per face reads (the snow's winter restyle: its ratio table, looked up at
+        a hit instead of a colour transfer at every hit), as a textured mesh's is its texture at
+        the face's centroid (`scene.appearance`); None with restyle_per_face False (the restyle
+        then transfers each hit's own interpolated colour: the reference)."""
+        if not self.restyle_per_face:
+            return None
+        if self._face_albedo is None:
+            n = len(self.faces)
+            self._face_albedo = self._colors_at.at(np.arange(n), np.full((n, 2), 1.0 / 3.0, np.float32))
+        return self._face_albedo
 
     @property
     def vertex_normals(self) -> np.ndarray | None:
@@ -581,6 +606,7 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             occlusion_tol_m=1.5 * voxel,
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
             mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
+            restyle_per_face=config.restyle_per_face,
             surface_normal_window=config.surface_normal_window),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,

@@ -572,3 +572,26 @@ def test_surface_from_is_checked():
         SplatSceneConfig(surface_from="mesh")
     with pytest.raises(gw.ConfigError, match="SplatAppearance.surface_from.*'mesh'"):
         SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
+
+
+def test_restyle_reads_the_proxys_per_face_table_and_the_per_hit_transfer_when_asked():
+    # the snow restyle's per-face ratio table (the centroid's baked colour), as a mesh's; off: each
+    # hit's own interpolated colour transferred (the reference)
+    from types import SimpleNamespace
+
+    from geoweather.physics.color_transfer import PRESETS, LabStats
+    from geoweather.weather.snow.snow import Restyle
+
+    rng = np.random.default_rng(5)
+    colors = rng.uniform(0.05, 0.9, (6, 3)).astype(np.float32)
+    faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
+    src = LabStats.of(colors)
+    on = SplatAppearance(None, colors, faces)
+    np.testing.assert_allclose(on.face_albedo, colors[faces].mean(1), rtol=1e-6)
+    r = Restyle(SimpleNamespace(appearance=on, n_faces=3), src, PRESETS["winter"], 0.8)
+    np.testing.assert_array_equal(r.face_ratio, r.ratio_of(on.face_albedo))
+    off = SplatAppearance(None, colors, faces, restyle_per_face=False)
+    assert off.face_albedo is None
+    assert Restyle(SimpleNamespace(appearance=off, n_faces=3), src, PRESETS["winter"], 0.8).face_ratio is None
+    with pytest.raises(gw.ConfigError, match="splat.restyle_per_face"):
+        SplatSceneConfig(restyle_per_face="yes")
