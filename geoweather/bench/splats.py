@@ -238,7 +238,9 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
     frame time, and PSNR against the same weather on the street-as-mesh; each weather alone,
     then `all`: flood + snow + fog + rain in one frame (the issue's >= 1 fps target), the
-    mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m)."""
+    mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m);
+    last, `snow_restyle_per_hit`: the snow row again with the restyle's per-hit transfer
+    (`splat.restyle_per_face` False, the reference) for its time and the snow row's error."""
     from ..api import prepare
     from ..raster.splats import SplatModel
     from ..render.compositor import render_frame
@@ -285,6 +287,26 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    "snow_share": float(np.mean([(f.labels == LABELS["snow"]).mean() for f in frames])),
                                    "snow_share_mesh": float(np.mean([(r.labels == LABELS["snow"]).mean() for r in ref])),
                                    "specks": sum(dark_specks(f.rgb) for f in frames)}))
+        if name == "snow":
+            per_face = [f.rgb for f in frames]
+    # the snow restyle as a colour transfer at every hit (splat.restyle_per_face False: the
+    # reference) against the per-face table the snow row above read: time, and that row's PSNR
+    # against this one
+    app = scene.appearance
+    app.restyle_per_face = False
+    try:
+        tracer, _ = prepare(scene, [Snow(depth_m=0.1)], cams, seed=0)
+        frames, cpu = [], []
+        t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
+    finally:
+        app.restyle_per_face = True
+    snow_row = next(r for r in out if r.name.endswith("/snow"))
+    psnr = float(np.mean([_psnr(a, f.rgb) for a, f in zip(per_face, frames)]))
+    out.append(BenchResult("splat/street_640x360/snow_restyle_per_hit", t / len(cams), psnr,
+                           "PSNR (dB) of the snow row (per-face restyle) against this per-hit one",
+                           "splat.restyle_per_face False: the colour transfer at every hit", {
+                               "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams),
+                               "cpu_s_per_face": snow_row.extra["cpu_s"], "load_1min": load_avg_1min()}))
     return out
 
 
