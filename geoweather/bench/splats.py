@@ -226,10 +226,6 @@ WEATHER_ROW_WARMUP = 1
 """Untimed runs before each weather row's timed ones (their CPU time is left out of cpu_s too)."""
 
 
-CULL_VOXELS = (2.0,)
-"""Margins behind the proxy (fusion voxels) of the all row's culled rows (`cull_*_voxels`)."""
-
-
 def weather_row_repeats(ctx: BenchContext) -> int:
     """Timed runs of a splat weather row: the context's in a smoke run (--quick: no figure means
     anything), else at least 3 (a median of 2 is their mean, which one run that waited for a core
@@ -243,9 +239,7 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     frame time, and PSNR against the same weather on the street-as-mesh; each weather alone,
     then `all`: flood + snow + fog + rain in one frame (the issue's >= 1 fps target), the
     mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m);
-    then `cull_K_voxels`: the all row with the primary pass culled K fusion voxels behind the proxy
-    (`splat.cull_behind_proxy_voxels`), its time against its PSNR to the all row; last,
-    `snow_restyle_per_hit`: the snow row again with the restyle's per-hit transfer
+    last, `snow_restyle_per_hit`: the snow row again with the restyle's per-hit transfer
     (`splat.restyle_per_face` False, the reference) for its time and the snow row's error."""
     from ..api import prepare
     from ..raster.splats import SplatModel
@@ -295,25 +289,10 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    "specks": sum(dark_specks(f.rgb) for f in frames)}))
         if name == "snow":
             per_face = [f.rgb for f in frames]
-    # the all row again with the primary pass culled behind the proxy (splat.cull_behind_proxy_voxels):
-    # time against its error (PSNR against the all row's exact composite)
-    app = scene.appearance
-    exact, all_row = [f.rgb for f in frames], out[-1]
-    voxel = app.occlusion_tol_m / 1.5  # `splat_scene`'s tolerance: 1.5 fusion voxels
-    for k in CULL_VOXELS:
-        app.cull_behind_proxy_m = k * voxel
-        try:
-            t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
-        finally:
-            app.cull_behind_proxy_m = None
-        out.append(BenchResult(f"splat/street_640x360/cull_{k:g}_voxels", t / len(cams),
-                               float(np.mean([_psnr(f.rgb, e) for f, e in zip(frames, exact)])),
-                               "PSNR (dB) against the all row (every Gaussian composited)",
-                               "the all row's frames", {"cpu_s": float(np.median(cpu[-weather_row_repeats(ctx):])) / len(cams),
-                                                        "cpu_s_exact": all_row.extra["cpu_s"], "load_1min": load_avg_1min()}))
     # the snow restyle as a colour transfer at every hit (splat.restyle_per_face False: the
     # reference) against the per-face table the snow row above read: time, and that row's PSNR
     # against this one
+    app = scene.appearance
     app.restyle_per_face = False
     try:
         tracer, _ = prepare(scene, [Snow(depth_m=0.1)], cams, seed=0)

@@ -109,16 +109,7 @@ class SplatSceneConfig:
     or a textured mesh's does; False: a colour transfer of each hit's own interpolated colour
     (the reference: exact to the baked colours, ~7x the restyle's CPU on the 1M street)."""
 
-    cull_behind_proxy_voxels: float | None = None
-    """A primary pixel whose ray meets the fused proxy composites only the Gaussians in front of
-    that hit plus this many fusion voxels (the tile kernel's depth test and early stop then end
-    the pixel and its tile there); None: every Gaussian (the exact 3DGS composite, the default).
-    An approximation where the splat lies farther behind its proxy or is still translucent there
-    (bench splat/street_640x360/cull_*: time against error)."""
-
     def __post_init__(self) -> None:
-        if self.cull_behind_proxy_voxels is not None:
-            check_positive("splat.cull_behind_proxy_voxels", self.cull_behind_proxy_voxels, allow_zero=True)
         if not isinstance(self.restyle_per_face, (bool, np.bool_)):
             raise ConfigError(f"splat.restyle_per_face: must be true or false, got {self.restyle_per_face!r}")
         parse_up(self.up)  # one line naming `up` if it is not a direction
@@ -175,8 +166,7 @@ class SplatAppearance:
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
                  mirrored_reflections: bool = True, surface_from: str = "splat",
-                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = True,
-                 cull_behind_proxy_m: float | None = None):
+                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = True):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -206,9 +196,6 @@ class SplatAppearance:
         self.restyle_per_face = bool(restyle_per_face)
         """`SplatSceneConfig.restyle_per_face`: offer `face_albedo`, the snow restyle's per-face table."""
         self._face_albedo: np.ndarray | None = None
-        self.cull_behind_proxy_m = None if cull_behind_proxy_m is None else float(cull_behind_proxy_m)
-        """`SplatSceneConfig.cull_behind_proxy_voxels` in metres: a primary pixel whose ray meets the
-        fused proxy at t composites only the Gaussians in front of t + this (None: all, exact)."""
 
     @property
     def face_albedo(self) -> np.ndarray | None:
@@ -314,13 +301,8 @@ class SplatAppearance:
         hit = hits.hit
         extra = hit & (hits.face >= n_scene)
         h, w = camera.height, camera.width
-        cull = self.cull_behind_proxy_m
-        sd = None
-        if extra.any() or cull is not None:
-            sd = np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf)
-            if cull is not None:  # the Gaussians this far behind the proxy's own hit are skipped there
-                sd = np.where(hit & ~extra, hits.t + np.float32(cull), sd)
-            sd = sd.astype(np.float32).reshape(h, w)
+        sd = (np.where(extra, np.maximum(hits.t - self.occlusion_tol_m, 0.0), np.inf).astype(np.float32).reshape(h, w)
+              if extra.any() else None)
         particle_layer = None
         if particles:
             img, own, particle_layer = self._render_joint(camera, sd, particles,
@@ -625,7 +607,6 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
             mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
             restyle_per_face=config.restyle_per_face,
-            cull_behind_proxy_m=None if config.cull_behind_proxy_voxels is None else config.cull_behind_proxy_voxels * voxel,
             surface_normal_window=config.surface_normal_window),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,

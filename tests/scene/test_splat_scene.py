@@ -595,23 +595,3 @@ def test_restyle_reads_the_proxys_per_face_table_and_the_per_hit_transfer_when_a
     assert Restyle(SimpleNamespace(appearance=off, n_faces=3), src, PRESETS["winter"], 0.8).face_ratio is None
     with pytest.raises(gw.ConfigError, match="splat.restyle_per_face"):
         SplatSceneConfig(restyle_per_face="yes")
-
-
-def test_culling_behind_the_proxy_far_away_is_exact_and_at_the_proxy_drops_what_lies_behind_it(scene):
-    # cull_behind_proxy: the Gaussians more than the margin behind a pixel's proxy hit are skipped
-    # there; a margin past everything is the exact composite bit for bit, a zero one
-    # leaves out the splat's own surface where it lies behind the proxy
-    cam = scene.default_cameras(1, width=W, height=H)[0]
-    tracer, _ = prepare(scene, [], [cam])
-    app = scene.appearance
-    keep = app.cull_behind_proxy_m
-    try:
-        exact = render_frame(tracer, cam).rgb
-        app.cull_behind_proxy_m = 1e6
-        np.testing.assert_array_equal(render_frame(tracer, cam).rgb, exact)
-        app.cull_behind_proxy_m = 0.0
-        assert not np.array_equal(render_frame(tracer, cam).rgb, exact)
-    finally:
-        app.cull_behind_proxy_m = keep
-    with pytest.raises(gw.ConfigError, match="splat.cull_behind_proxy_voxels"):
-        SplatSceneConfig(cull_behind_proxy_voxels=-1.0)
