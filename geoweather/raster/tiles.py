@@ -173,7 +173,8 @@ PACK_COLS = 16
 """A packed footprint row: 16 float32, 64 bytes, one cache line (`packed_rows` aligns them).
 The compositing kernel reads a Gaussian's every value from its row: a tile's Gaussians come in
 depth order, i.e. in random order in memory, and read from the eight `Footprints` arrays each
-pair cost eight cache misses instead of one (1M street splats: the kernel's largest cost)."""
+pair cost up to eight cache misses instead of one (1M street splats, the splat bench's three
+views and their mirrored ones: one rasterization's process CPU 0.87x, the image bit for bit)."""
 P_MX, P_MY, P_CA, P_CB, P_CC, P_CUT2, P_OPAC, P_GU, P_GV, P_ZR, P_R, P_G, P_B, P_EX, P_EY, P_Z = range(PACK_COLS)
 """The columns of a packed row: mean (px), conic a b c, cut2, opacity, depth plane dz/du dz/dv and
 its clamp half-range, colour r g b, the footprint box's half-widths, camera z."""

@@ -107,7 +107,11 @@ class SplatSceneConfig:
     """The snow's winter restyle (`weather.snow.Restyle`) reads a per-face table of the fused
     proxy (`SplatAppearance.face_albedo`: the baked colours at each face's centroid), as a mesh's
     or a textured mesh's does; False: a colour transfer of each hit's own interpolated colour
-    (the reference: exact to the baked colours, ~7x the restyle's CPU on the 1M street)."""
+    (the reference: exact to the baked colours). 1M street splats, the bench's three views, one
+    process interleaved: process CPU a frame 0.96x (all four) and 0.97x (snow alone) of the
+    reference's; PSNR against it 62.8 and 53.8 dB (1.1 and 5.4 % of pixels > 1/255, max 0.15,
+    at colour edges the proxy's faces cross). On the real capture's coarse proxy: 40.1 dB
+    (snow), 12.5 % of pixels > 1/255 (bench `splat/street_640x360/snow_restyle_per_hit`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.restyle_per_face, (bool, np.bool_)):
