@@ -557,3 +557,20 @@ def test_linear_color_unpremultiplies_and_decodes_and_is_zero_where_empty():
     got = SplatImage(rgb, alpha, z, z).linear_color()
     np.testing.assert_allclose(got[0, 0], srgb_to_linear(np.float32(0.5)), rtol=1e-6)
     assert (got[0, 1] == 0).all() and got[0, 2] == pytest.approx([1, 1, 1])
+
+
+def test_packed_rows_are_cache_line_aligned_and_hold_the_footprints_values_unchanged():
+    from geoweather.raster.tiles import P_CB, P_EY, P_OPAC, P_Z, PACK_COLS, Footprints, pack_footprints, packed_rows
+
+    for n in (0, 1, 7, 1000):
+        p = packed_rows(n)
+        assert p.shape == (n, PACK_COLS) and p.dtype == np.float32 and (n == 0 or p.ctypes.data % 64 == 0)
+        assert not p.any()
+    rng = np.random.default_rng(0)
+    f = lambda *s: rng.normal(size=s).astype(np.float32)  # noqa: E731
+    fp = Footprints(f(5, 2), f(5, 3), f(5, 2), f(5), f(5, 3), f(5), f(5, 3), f(5))
+    p = pack_footprints(fp)
+    assert p.ctypes.data % 64 == 0
+    want = np.column_stack([fp.means2d, fp.conics, fp.cut2, fp.opac, fp.zplane, fp.colors, fp.ext, fp.z])
+    np.testing.assert_array_equal(p, want)  # the columns in P_* order
+    assert (P_CB, P_OPAC, P_EY, P_Z) == (3, 6, 14, 15)
