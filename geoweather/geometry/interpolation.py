@@ -26,7 +26,11 @@ class VertexInterpolator:
             raise TypeError(f"{what}: values must be float32, got {values.dtype}")
         if values.ndim != 2:
             raise ValueError(f"{what}: values must be (vertices, channels), got {values.shape}")
-        faces = np.ascontiguousarray(faces, np.int64).reshape(-1, 3)
+        # the caller's array itself when it is already contiguous int64: a scene that holds the
+        # faces and interpolators over them pickles them once (pickle's memo is by object)
+        faces = np.ascontiguousarray(faces, np.int64)
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise ValueError(f"{what}: faces must be (faces, 3) vertex indices, got {faces.shape}")
         if len(faces) and (faces.min() < 0 or faces.max() >= len(values)):
             raise ValueError(f"{what}: faces index vertices {faces.min()}..{faces.max()}, values has {len(values)}")
         self.values = np.ascontiguousarray(values)

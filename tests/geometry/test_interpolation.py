@@ -45,3 +45,14 @@ def test_a_face_past_the_vertices_is_refused_at_construction_and_a_short_out_per
         VertexInterpolator(values, np.array([[0, 1, 7]]))
     with pytest.raises(ValueError, match=r"out must be float32 \(hits, channels\) = \(10, 3\).*\(4, 3\)"):
         VertexInterpolator(values, np.array([[0, 1, 2]]))(face, bary, np.zeros((4, 3), np.float32))
+
+
+def test_wrong_shaped_faces_are_refused_by_name_not_reinterpreted():
+    # review M2: a (3, 4) faces array was reshaped into (4, 3) faces silently
+    with pytest.raises(ValueError, match=r"normals: faces must be \(faces, 3\).*\(3, 4\)"):
+        VertexInterpolator(np.zeros((12, 3), np.float32), np.zeros((3, 4), np.int64), what="normals")
+
+
+def test_contiguous_int64_faces_are_kept_as_the_callers_array():
+    faces = np.zeros((5, 3), np.int64)
+    assert VertexInterpolator(np.zeros((3, 2), np.float32), faces).faces is faces

@@ -595,3 +595,18 @@ def test_restyle_reads_the_proxys_per_face_table_and_the_per_hit_transfer_when_a
     assert Restyle(SimpleNamespace(appearance=off, n_faces=3), src, PRESETS["winter"], 0.8).face_ratio is None
     with pytest.raises(gw.ConfigError, match="splat.restyle_per_face"):
         SplatSceneConfig(restyle_per_face="yes")
+
+
+def test_appearance_pickles_its_faces_once_shared_by_its_interpolators():
+    # review M2: each VertexInterpolator kept its own reshaped view of the faces, so the appearance
+    # (sent to every frame worker) pickled them three times: 38.7 MB vs 18.4 MB on the real capture
+    import pickle
+
+    rng = np.random.default_rng(2)
+    faces = rng.integers(0, 1000, (20_000, 3))
+    app = SplatAppearance(None, rng.random((1000, 3), np.float32), faces,
+                          vertex_normals=rng.random((1000, 3), np.float32))
+    blob = pickle.dumps(app)
+    assert len(blob) < faces.nbytes * 1.2 + 2 * 1000 * 3 * 4
+    b = pickle.loads(blob)
+    assert b.faces is b._colors_at.faces and b.faces is b._normals_at.faces
