@@ -233,14 +233,32 @@ def weather_row_repeats(ctx: BenchContext) -> int:
     return ctx.repeats if ctx.quick else max(3, ctx.repeats // 2)
 
 
+def timed_frames(tracer, cams, ctx: BenchContext) -> tuple[float, list, list[float]]:
+    """A weather row's timed runs of every camera's frame -> (median seconds of a run, the last
+    run's frames, each run's process CPU seconds, the warm-up's first)."""
+    from ..render.compositor import render_frame
+
+    frames, cpu = [], []
+
+    def run():
+        frames.clear()
+        c0 = time.process_time()
+        frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
+        cpu.append(time.process_time() - c0)
+
+    t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
+    return t, frames, cpu
+
+
 @entry("splat")
 def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     """Every weather on the whole street as 1M splats at 640x360 (fused at the drive's views):
     frame time, and PSNR against the same weather on the street-as-mesh; each weather alone,
     then `all`: flood + snow + fog + rain in one frame (the issue's >= 1 fps target), the
     mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m);
-    last, `snow_restyle_per_hit`: the snow row again with the restyle's per-hit transfer
-    (`splat.restyle_per_face` False, the reference) for its time and the snow row's error."""
+    last, `snow_restyle_per_face`: the snow row again with the restyle's per-face table
+    (`splat.restyle_per_face` True, the approximation) for its time and its error against the
+    snow row (the per-hit transfer, the default and reference)."""
     from ..api import prepare
     from ..raster.splats import SplatModel
     from ..render.compositor import render_frame
@@ -261,16 +279,8 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                           ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
-        frames, cpu = [], []
-
-        def run():
-            frames.clear()
-            c0 = time.process_time()
-            frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
-            cpu.append(time.process_time() - c0)
-
         load = load_avg_1min()
-        t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
+        t, frames, cpu = timed_frames(tracer, cams, ctx)
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
         stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
@@ -288,25 +298,26 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    "snow_share_mesh": float(np.mean([(r.labels == LABELS["snow"]).mean() for r in ref])),
                                    "specks": sum(dark_specks(f.rgb) for f in frames)}))
         if name == "snow":
-            per_face = [f.rgb for f in frames]
-    # the snow restyle as a colour transfer at every hit (splat.restyle_per_face False: the
-    # reference) against the per-face table the snow row above read: time, and that row's PSNR
-    # against this one
+            per_hit = [f.rgb for f in frames]
+    # the snow restyle from the per-face table (splat.restyle_per_face True) against the per-hit
+    # transfer the snow row above read: time, and this row's PSNR against that one
     app = scene.appearance
-    app.restyle_per_face = False
+    app.restyle_per_face = True
     try:
         tracer, _ = prepare(scene, [Snow(depth_m=0.1)], cams, seed=0)
-        frames, cpu = [], []
-        t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
+        t, frames, cpu = timed_frames(tracer, cams, ctx)
     finally:
-        app.restyle_per_face = True
+        app.restyle_per_face = False
+        app._face_albedo = None
     snow_row = next(r for r in out if r.name.endswith("/snow"))
-    psnr = float(np.mean([_psnr(a, f.rgb) for a, f in zip(per_face, frames)]))
-    out.append(BenchResult("splat/street_640x360/snow_restyle_per_hit", t / len(cams), psnr,
-                           "PSNR (dB) of the snow row (per-face restyle) against this per-hit one",
-                           "splat.restyle_per_face False: the colour transfer at every hit", {
+    psnr = float(np.mean([_psnr(f.rgb, a) for a, f in zip(per_hit, frames)]))
+    share = float(np.mean([(np.abs(f.rgb - a).max(-1) > 1 / 255).mean() for a, f in zip(per_hit, frames)]))
+    out.append(BenchResult("splat/street_640x360/snow_restyle_per_face", t / len(cams), psnr,
+                           "PSNR (dB) of this per-face restyle against the snow row (per-hit)",
+                           "splat.restyle_per_face True: the per-face ratio table", {
                                "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams),
-                               "cpu_s_per_face": snow_row.extra["cpu_s"], "load_1min": load_avg_1min()}))
+                               "cpu_s_per_hit": snow_row.extra["cpu_s"], "share_over_1_255": share,
+                               "load_1min": load_avg_1min()}))
     return out
 
 

@@ -103,15 +103,19 @@ class SplatSceneConfig:
     mirrored view answered 56 % of its rays, at the baked colours' error (bench
     splat/reflection/waves/*), for a second splat render a frame (the flood asks only when calm)."""
 
-    restyle_per_face: bool = True
-    """The snow's winter restyle (`weather.snow.Restyle`) reads a per-face table of the fused
-    proxy (`SplatAppearance.face_albedo`: the baked colours at each face's centroid), as a mesh's
-    or a textured mesh's does; False: a colour transfer of each hit's own interpolated colour
-    (the reference: exact to the baked colours). 1M street splats, the bench's three views, one
-    process interleaved: process CPU a frame 0.96x (all four) and 0.97x (snow alone) of the
-    reference's; PSNR against it 62.8 and 53.8 dB (1.1 and 5.4 % of pixels > 1/255, max 0.15,
-    at colour edges the proxy's faces cross). On the real capture's coarse proxy: 40.1 dB
-    (snow), 12.5 % of pixels > 1/255 (bench `splat/street_640x360/snow_restyle_per_hit`)."""
+    restyle_per_face: bool = False
+    """False (the default, exact to the baked colours): the snow's winter restyle
+    (`weather.snow.Restyle`) transfers each hit's own interpolated colour. True: it reads a
+    per-face ratio table of the fused proxy (`SplatAppearance.face_albedo`: the baked colours at
+    each face's centroid), as a mesh's does. Against the default, true buys 3-4 % of a frame
+    for a max error of 0.15-0.30: 1M street splats, the bench's three views, one process
+    interleaved (load 6-11): process CPU a frame 0.96x (all four), 0.97x (snow alone); PSNR
+    62.8 / 53.8 dB, 1.1 / 5.4 % of pixels > 1/255, max 0.15 (/work/s11/splat/prof3.py, run with
+    PYTHONPATH=WORKTREE; bench row `splat/street_640x360/snow_restyle_per_face`). The real
+    capture (gs/point_cloud.ply, `Snow()`, 240x160, 2 default views): 39.4 dB, 14.7 % > 1/255,
+    max 0.30. A per-vertex ratio table interpolated at hits was measured there too and missed
+    the bar for a default (>= 50 dB and < 1 % > 1/255): 50.6 dB, 1.55 % > 1/255, max 0.32
+    (/work/s11/splatfix/pervertex.py, `PYTHONPATH=WORKTREE python3 pervertex.py`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.restyle_per_face, (bool, np.bool_)):
@@ -170,7 +174,7 @@ class SplatAppearance:
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
                  mirrored_reflections: bool = True, surface_from: str = "splat",
-                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = True):
+                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = False):
         from ..raster.splats import SplatSettings
 
         self.model = model

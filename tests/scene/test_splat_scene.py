@@ -574,9 +574,10 @@ def test_surface_from_is_checked():
         SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
 
 
-def test_restyle_reads_the_proxys_per_face_table_and_the_per_hit_transfer_when_asked():
-    # the snow restyle's per-face ratio table (the centroid's baked colour), as a mesh's; off: each
-    # hit's own interpolated colour transferred (the reference)
+def test_restyle_is_the_exact_per_hit_transfer_by_default_and_the_per_face_table_when_asked():
+    # review M1: the per-face ratio table (the centroid's baked colour, as a mesh's) bought 3-4 % of
+    # a frame for 14.7 % of the real capture's pixels off by > 1/255, so it is a knob; the default
+    # transfers each hit's own interpolated colour (the reference)
     from types import SimpleNamespace
 
     from geoweather.physics.color_transfer import PRESETS, LabStats
@@ -586,7 +587,9 @@ def test_restyle_reads_the_proxys_per_face_table_and_the_per_hit_transfer_when_a
     colors = rng.uniform(0.05, 0.9, (6, 3)).astype(np.float32)
     faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
     src = LabStats.of(colors)
-    on = SplatAppearance(None, colors, faces)
+    assert SplatSceneConfig().restyle_per_face is False
+    assert SplatAppearance(None, colors, faces).face_albedo is None
+    on = SplatAppearance(None, colors, faces, restyle_per_face=True)
     np.testing.assert_allclose(on.face_albedo, colors[faces].mean(1), rtol=1e-6)
     r = Restyle(SimpleNamespace(appearance=on, n_faces=3), src, PRESETS["winter"], 0.8)
     np.testing.assert_array_equal(r.face_ratio, r.ratio_of(on.face_albedo))
