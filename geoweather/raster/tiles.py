@@ -110,6 +110,91 @@ def bin_kernel(order, rect, tiles_x, n_tiles):
     return offsets, ids
 
 
+TIGHT_TOL_REL, TIGHT_TOL_TERMS = 1e-3, 1e-5
+"""`bin_tight_kernel`'s margin on a footprint's edge: a tile is kept when the footprint's least
+Mahalanobis m2 over it is <= (cut2 + 1) (1 + TIGHT_TOL_REL) - 1 + TIGHT_TOL_TERMS times the conic's terms'
+size over the tile, so the tiles dropped are those where no pixel's float32 m2 (whose rounding
+is ~1e-7 of those terms; the float32 alpha floor's, ~1e-7 absolute) can pass the alpha floor
+or the cut test: the image bit for bit."""
+
+
+@numba.njit(cache=True, inline="always")
+def _meets_tile(row, x0, y0, x1, y1):
+    """Whether the footprint of one packed row (P_* columns) reaches a pixel centre of the tile
+    x0..x1, y0..y1 (pixels, inclusive): the least m2 = a dx^2 + 2 b dx dy + c dy^2 over the box
+    of the tile's pixel centres (at the mean when inside, else on an edge: each edge's 1-D
+    quadratic at its clamped stationary point) against the cut (`TIGHT_TOL_REL`)."""
+    mx = row[P_MX] * 1.0
+    my = row[P_MY] * 1.0
+    ca = row[P_CA] * 1.0
+    cb = row[P_CB] * 1.0
+    cc = row[P_CC] * 1.0
+    c2 = row[P_CUT2] * 1.0
+    dx0 = x0 + 0.5 - mx
+    dx1 = x1 + 0.5 - mx
+    dy0 = y0 + 0.5 - my
+    dy1 = y1 + 0.5 - my
+    if dx0 <= 0.0 <= dx1 and dy0 <= 0.0 <= dy1:
+        return True
+    if not (ca > 0.0 and cc > 0.0):
+        return True  # not a proper conic: keep every tile of its box
+    best = np.inf
+    for e in range(2):
+        dx = dx0 if e == 0 else dx1
+        dy = min(dy1, max(dy0, -cb * dx / cc))
+        best = min(best, (ca * dx + 2.0 * cb * dy) * dx + cc * dy * dy)
+        dy = dy0 if e == 0 else dy1
+        dx = min(dx1, max(dx0, -cb * dy / ca))
+        best = min(best, (ca * dx + 2.0 * cb * dy) * dx + cc * dy * dy)
+    ax = max(abs(dx0), abs(dx1))
+    ay = max(abs(dy0), abs(dy1))
+    terms = ca * ax * ax + 2.0 * abs(cb) * ax * ay + cc * ay * ay
+    return best <= c2 * (1.0 + TIGHT_TOL_REL) + TIGHT_TOL_REL + TIGHT_TOL_TERMS * terms
+
+
+@numba.njit(cache=True)
+def bin_tight_kernel(order, rect, tiles_x, n_tiles, fp_a, fp_b, width, height):
+    """`bin_kernel` without the pairs whose footprint misses the tile (`_meets_tile`: a tilted
+    ellipse's box holds tiles it does not reach; Speedy-Splat's and StopThePop's tile culling).
+    The compositing kernel writes nothing for such a pair (its spans there are empty, or every
+    pixel of them fails the alpha floor or cut test), so the image is the same bit for bit, and
+    each tile's list keeps its depth order. fp_a (N_a, PACK_COLS), fp_b: the packed rows of the
+    two sets (ids from N_a on are fp_b's); a box one tile wide or tall is not tested (the
+    footprint crosses each of its tiles)."""
+    counts = np.zeros(n_tiles + 1, np.int64)
+    n_first = fp_a.shape[0]
+    m = len(order)
+    r = np.empty((m, 4), np.int32)
+    for i in range(m):
+        r[i] = rect[order[i]]
+    for i in range(m):
+        g = order[i]
+        row = fp_a[g] if g < n_first else fp_b[g - n_first]
+        test = r[i, 2] > r[i, 0] and r[i, 3] > r[i, 1]
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                if test and not _meets_tile(row, tx * TILE_PX, ty * TILE_PX, min(tx * TILE_PX + TILE_PX, width) - 1,
+                                            min(ty * TILE_PX + TILE_PX, height) - 1):
+                    continue
+                counts[ty * tiles_x + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    ids = np.empty(offsets[-1], np.int32)
+    for i in range(m):
+        g = order[i]
+        row = fp_a[g] if g < n_first else fp_b[g - n_first]
+        test = r[i, 2] > r[i, 0] and r[i, 3] > r[i, 1]
+        for ty in range(r[i, 1], r[i, 3] + 1):
+            for tx in range(r[i, 0], r[i, 2] + 1):
+                if test and not _meets_tile(row, tx * TILE_PX, ty * TILE_PX, min(tx * TILE_PX + TILE_PX, width) - 1,
+                                            min(ty * TILE_PX + TILE_PX, height) - 1):
+                    continue
+                kk = ty * tiles_x + tx
+                ids[fill[kk]] = g
+                fill[kk] += 1
+    return offsets, ids
+
+
 def pair_counts(t0: np.ndarray, t1: np.ndarray, on: np.ndarray) -> np.ndarray:
     """(N,) int64 tile pairs of each Gaussian: its inclusive tile rectangle t0 (N, 2) .. t1 (N, 2), 0 where not on."""
     return np.where(on, (t1[:, 0] - t0[:, 0] + 1).astype(np.int64) * (t1[:, 1] - t0[:, 1] + 1), 0)

@@ -574,3 +574,45 @@ def test_packed_rows_are_cache_line_aligned_and_hold_the_footprints_values_uncha
     want = np.column_stack([fp.means2d, fp.conics, fp.cut2, fp.opac, fp.zplane, fp.colors, fp.ext, fp.z])
     np.testing.assert_array_equal(p, want)  # the columns in P_* order
     assert (P_CB, P_OPAC, P_EY, P_Z) == (3, 6, 14, 15)
+
+
+def test_tight_tile_binning_of_tilted_needles_drops_pairs_and_changes_no_bit():
+    """`SplatSettings.tight_tiles`: long thin Gaussians at every tilt (their boxes hold many tiles
+    their ellipses miss), with opacities down to the alpha floor, at an odd size, one set and
+    joint (drops), in one run and in depth chunks: every output the same bit for bit as binning
+    every tile of the box, with fewer pairs binned."""
+    from geoweather.raster.splats import JointImage
+
+    rng = np.random.default_rng(11)
+    n = 400
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    scales = np.stack([rng.uniform(0.3, 1.2, n), rng.uniform(0.002, 0.02, n), rng.uniform(0.002, 0.02, n)], 1)
+    model = SplatModel(rng.uniform(-1.5, 1.5, (n, 3)), scales, q, rng.uniform(1.0 / 255, 1.0, n),
+                       0.4 * rng.normal(size=(n, 4, 3)))
+    cam = Camera.look_at([0.0, -4.0, 0.0], [0.0, 0.0, 0.0], width=97, height=61, fov_y_deg=70.0)
+    drops = _random_drops(150, seed=4)
+
+    def arrays(img):
+        if isinstance(img, JointImage):
+            return [*arrays(img.splat), img.own_alpha, img.layer.color, img.layer.alpha, img.layer.depth]
+        return [img.rgb, img.alpha, img.depth, img.median_depth]
+
+    for max_pairs in (20_000_000, 200):
+        for joint in (False, True):
+            runs = {}
+            for tight in (True, False):
+                t = {}
+                s = SplatSettings(max_pairs=max_pairs, tight_tiles=tight)
+                img = (rasterize_splats_with_particles(model, cam, drops, settings=s, timings=t) if joint else
+                       rasterize_splats(model, cam, settings=s, timings=t))
+                runs[tight] = (arrays(img), t)
+            for a, b in zip(runs[True][0], runs[False][0]):
+                np.testing.assert_array_equal(a, b)
+            assert runs[True][1]["pairs"] < 0.8 * runs[False][1]["pairs"], (max_pairs, joint)
+    assert runs[True][0][1].max() > 0.5  # the needles are seen
+
+
+def test_tight_tiles_is_checked():
+    with pytest.raises(Exception, match="SplatSettings.tight_tiles"):
+        SplatSettings(tight_tiles=1)
