@@ -41,8 +41,8 @@ from ..jit import numba
 from .sh import sh_color_one, sh_to_color
 from .tiles import (P_B, P_CA, P_CB, P_CC, P_CUT2, P_EX, P_EY, P_GU, P_GV, P_MX, P_MY, P_OPAC, P_R, P_Z, P_ZR,
                     PLANE_MIN_DEN, TILE_PX, BinnedPairs, LayerState, TileRules, TileSet, TileState, bin_kernel,
-                    bin_tight_kernel, composite_kernel, depth_chunks, empty_set, finish_kernel, no_layer,
-                    pack_footprints, packed_rows, pair_counts, tile_order)
+                    composite_kernel, depth_chunks, empty_set, finish_kernel, no_layer, pack_footprints, packed_rows,
+                    pair_counts, tile_order)
 
 MAX_DEPTH_SLOPE = 11.4
 """A Gaussian's depth plane holds over its whole footprint, with its slope (z change per pixel)
@@ -132,10 +132,6 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
-    tight_tiles: bool = True
-    """A Gaussian is binned only to the tiles its footprint's ellipse reaches, not every tile of
-    its box (`raster.tiles.bin_tight_kernel`): exact, the same image bit for bit (off: the box's
-    tiles, for the test that says so); `timings["pairs"]` counts the pairs binned."""
     early_out: bool = True
     """A tile stops reading its depth-ordered Gaussians once each is behind the scene depth at
     every pixel still open (`raster.tiles`): exact, the same image bit for bit (off: every
@@ -150,8 +146,6 @@ class SplatSettings:
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
-        if not isinstance(self.tight_tiles, (bool, np.bool_)):
-            raise ConfigError(f"SplatSettings.tight_tiles: must be true or false, got {self.tight_tiles!r}")
         if not isinstance(self.early_out, (bool, np.bool_)):
             raise ConfigError(f"SplatSettings.early_out: must be true or false, got {self.early_out!r}")
 
@@ -574,11 +568,7 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     read = np.zeros(tiles_x * tiles_y, np.int64)
     for chunk in chunks:
         ta = time.perf_counter()
-        if settings.tight_tiles:
-            offsets, ids = bin_tight_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y, first.fp, second.fp,
-                                            w, h)
-        else:
-            offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
+        offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
         tb = time.perf_counter()
         # the kernel carries each pixel's state (its transmittances, stopped or not) into the next run
         composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer,
