@@ -335,6 +335,7 @@ def _project_kernel(splats, view, rules, out):
     rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
     on = np.zeros(n, np.bool_)
     zs = np.zeros(n, np.float32)
+    col = out[:, P_R:P_B + 1]  # the colour columns, one view (not one per Gaussian in the loop)
     for i in numba.prange(n):
         px = means[i, 0] * 1.0
         py = means[i, 1] * 1.0
@@ -454,7 +455,7 @@ def _project_kernel(splats, view, rules, out):
         sx_ = shrot[0, 0] * dx + shrot[0, 1] * dy + shrot[0, 2] * dz
         sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
         sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
-        sh_color_one(sh, i, k, sx_, sy_, sz_, out[:, P_R:P_B + 1], i)
+        sh_color_one(sh, i, k, sx_, sy_, sz_, col, i)
     return rect, on, zs
 
 
