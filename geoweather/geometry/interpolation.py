@@ -1,6 +1,10 @@
 """Barycentric interpolation of per-vertex values at ray hits on a triangle mesh, one definition
-for every reader (a splat's fused proxy: its baked colours and smoothed normals; the snow cover's
-greyscale): (1 - u - v) a + u b + v c at each hit on the mesh's faces, in the values' float32.
+for the per-vertex readers (a splat's fused proxy: its baked colours and smoothed normals; the
+snow cover's greyscale): (1 - u - v) a + u b + v c at each hit on the mesh's faces, in the
+values' float32. The snow cover's baked radiance keeps its own per-corner form
+(`weather.snow._snow_kernels.interpolate_corners_kernel`, c0 + u (c1 - c0) + v (c2 - c0)): the
+same value in exact arithmetic, other float32 roundings, so folding it here would move the snow
+cover's pixels (review L4 of s11-splat).
 
 `VertexInterpolator` checks the faces against the values once, when it is made (the compiled
 pass then reads no index it has not checked), and interpolates in one compiled pass per call
@@ -75,6 +79,8 @@ def interpolate_reference(values: np.ndarray, faces: np.ndarray, face: np.ndarra
 
 @numba.njit(parallel=True, cache=True)
 def _interpolate_kernel(values, faces, face, bary, out, own):
+    """`interpolate_reference` compiled: values (V, C) float32, faces (F, 3) int64 (checked),
+    face (N,) integer, bary (N, 2) float32 -> out (N, C) float32 and own (N,) bool, in place."""
     n_faces = faces.shape[0]
     one = np.float32(1.0)
     for i in numba.prange(face.shape[0]):

@@ -189,6 +189,9 @@ def packed_rows(n: int) -> np.ndarray:
 
 @numba.njit(parallel=True, cache=True)
 def _pack_kernel(means2d, conics, ext, z, zplane, opac, colors, cut2, out):
+    """`Footprints`' arrays (float32, contiguous: means2d (N, 2), conics (N, 3), ext (N, 2), z (N,),
+    zplane (N, 3), opac (N,), colors (N, 3), cut2 (N,)) into out (N, PACK_COLS) float32 in place,
+    each value in its P_* column."""
     for i in numba.prange(z.shape[0]):
         out[i, P_MX] = means2d[i, 0]
         out[i, P_MY] = means2d[i, 1]
@@ -211,8 +214,7 @@ def _pack_kernel(means2d, conics, ext, z, zplane, opac, colors, cut2, out):
 def pack_footprints(fp: Footprints) -> np.ndarray:
     """`Footprints` (float32) -> their packed rows (N, PACK_COLS), the values unchanged."""
     out = packed_rows(len(fp.z))
-    f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
-    _pack_kernel(*(f(a) for a in fp), out)
+    _pack_kernel(*(np.ascontiguousarray(a, np.float32) for a in fp), out)
     return out
 
 
