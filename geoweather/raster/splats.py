@@ -29,6 +29,7 @@ Two paths compute it:
 from __future__ import annotations
 
 import math
+import threading
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -312,12 +313,41 @@ def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
 
 def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings):
     """The fast path's projection -> (packed footprints (N, PACK_COLS) float32, the tile kernel's
-    rows (`raster.tiles.pack_footprints`: zeros but z for culled Gaussians), rect (N, 4) int32
+    rows (`raster.tiles.pack_footprints`; a culled Gaussian's row holds its z and, the buffer being
+    reused between frames (`_reused_rows`), what the last projection left there), rect (N, 4) int32
     inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image, z (N,)
     float32 camera z, the packed column's values contiguous: the sort's keys)."""
-    packed = packed_rows(len(model))
+    packed = _reused_rows(len(model))
     rect, on, z = _project_kernel(*projection_args(model, camera, settings), packed)
     return packed, rect, on, z
+
+
+_ROWS = threading.local()
+
+
+def _reused_rows(n: int) -> np.ndarray:
+    """`packed_rows(n)` kept for this thread's next projection of n Gaussians: the rows of 1M
+    are 64 MB, above glibc's mmap threshold, so a fresh buffer each frame came as new pages,
+    each faulted in and zeroed on first write. 1M street splats, the bench's 3 views, 1 thread,
+    one process interleaved (load 4.8): minor page faults a rasterize 296 -> 0, process CPU
+    0.556 -> 0.470 s (0.85x, medians of 6; /work/s11/splatfix/reuse_rast.py, run with
+    PYTHONPATH=WORKTREE NUMBA_NUM_THREADS=1).
+    The projection writes every column a visible Gaussian's row is read at; a culled one's
+    row keeps what it held (only its z is written) and is never binned. The buffer is dead
+    once `_rasterize` returns (nothing it returns views it)."""
+    kept = getattr(_ROWS, "by_size", None)
+    if kept is None:
+        kept = _ROWS.by_size = {}
+    if n not in kept:
+        if len(kept) >= REUSED_ROW_SIZES:
+            kept.pop(next(iter(kept)))  # the oldest
+        kept[n] = packed_rows(n)
+    return kept[n]
+
+
+REUSED_ROW_SIZES = 2
+"""Buffers `_reused_rows` keeps a thread: the splat and its mirrored view's (`scene.splat_mirror`:
+the Gaussians above the water, fewer) alternate in a calm flood's frames."""
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
@@ -438,8 +468,8 @@ def _project_kernel(splats, view, rules, out):
         if rb > 0:
             gu = -z * l0 / rb / fx
             gv = -z * l1 / rb / fy
-            out[i, P_GU] = gu
-            out[i, P_GV] = gv
+        out[i, P_GU] = gu  # written either way: the rows are reused between frames (`_reused_rows`)
+        out[i, P_GV] = gv
         # the plane over the whole footprint, its slope capped (an edge-on disc's plane is
         # steep), plus the disc's own extent (`MAX_DEPTH_SLOPE`)
         out[i, P_ZR] = 3.0 * smax + max(ex, ey) * min(math.sqrt(gu * gu + gv * gv),

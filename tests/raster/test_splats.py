@@ -574,3 +574,23 @@ def test_packed_rows_are_cache_line_aligned_and_hold_the_footprints_values_uncha
     want = np.column_stack([fp.means2d, fp.conics, fp.cut2, fp.opac, fp.zplane, fp.colors, fp.ext, fp.z])
     np.testing.assert_array_equal(p, want)  # the columns in P_* order
     assert (P_CB, P_OPAC, P_EY, P_Z) == (3, 6, 14, 15)
+
+
+def test_reused_rows_after_another_model_of_the_same_size_give_the_fresh_buffers_image():
+    # the projection's packed rows are kept between frames (`_reused_rows`): a model whose
+    # Gaussians are culled (behind the camera) or have flat depth planes where the last one's
+    # were visible must not read what the last projection left in their rows
+    from geoweather.raster import splats as sp
+
+    a, b = random_model(n=300, degree=1, seed=21), random_model(n=300, degree=1, seed=22)
+    b = dataclasses.replace(b, means=np.where(np.arange(300)[:, None] % 3 == 0, b.means - [0.0, 9.0, 0.0], b.means))
+    sp._ROWS.by_size = {}
+    fresh = rasterize_splats(b, CAM)
+    rasterize_splats(a, CAM)  # leaves its rows in the buffer b's projection reuses
+    again = rasterize_splats(b, CAM)
+    assert len(sp._ROWS.by_size) == 1
+    for f in ("rgb", "alpha", "depth", "median_depth"):
+        np.testing.assert_array_equal(getattr(again, f), getattr(fresh, f))
+    for n in (5, 6, 7):
+        sp._reused_rows(n)
+    assert sorted(sp._ROWS.by_size) == [6, 7]
