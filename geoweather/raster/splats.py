@@ -316,10 +316,11 @@ def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings):
     rows (`raster.tiles.pack_footprints`; a culled Gaussian's row holds its z and, the buffer being
     reused between frames (`_reused_rows`), what the last projection left there), rect (N, 4) int32
     inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image, z (N,)
-    float32 camera z, the packed column's values contiguous: the sort's keys)."""
+    float32 camera z, the packed column's values contiguous: the sort's keys, pairs (N,) int64 the
+    tiles of each rectangle, 0 where not on)."""
     packed = _reused_rows(len(model))
-    rect, on, z = _project_kernel(*projection_args(model, camera, settings), packed)
-    return packed, rect, on, z
+    rect, on, z, pairs = _project_kernel(*projection_args(model, camera, settings), packed)
+    return packed, rect, on, z, pairs
 
 
 _ROWS = threading.local()
@@ -356,7 +357,10 @@ def _project_kernel(splats, view, rules, out):
     `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside), written
     into out (N, PACK_COLS) float32 zeros, the tile kernel's packed rows (`raster.tiles`; a
     separate argument: numba drops prange writes into arrays unpacked from tuple arguments).
-    Off-image or culled Gaussians get on = False (and only their z). -> rect, on, z."""
+    Off-image or culled Gaussians get on = False (and only their z). -> rect, on, z, pairs (N,)
+    int64 the tiles of each rectangle, 0 where not on (`raster.tiles.pair_counts`, here in the
+    same pass: numpy's took 9.4 ms of process CPU a call on 1M, 1 thread, load 5:
+    /work/s11/splatfix/paircounts.py)."""
     means, scales, quats, opac, sh, shrot = splats
     w2c, campos, fx, fy, cx, cy, lim_x, lim_y, width, height = view
     dilation, near, alpha_min = rules
@@ -365,6 +369,7 @@ def _project_kernel(splats, view, rules, out):
     rect = np.zeros((n, 4), np.int32)  # tile x0, y0, x1, y1 (inclusive)
     on = np.zeros(n, np.bool_)
     zs = np.zeros(n, np.float32)
+    pairs = np.zeros(n, np.int64)  # tiles of the rectangle (`raster.tiles.pair_counts`), 0 where not on
     col = out[:, P_R:P_B + 1]  # the colour columns, one view (not one per Gaussian in the loop)
     for i in numba.prange(n):
         px = means[i, 0] * 1.0
@@ -478,6 +483,7 @@ def _project_kernel(splats, view, rules, out):
         rect[i, 1] = int(max(by0, 0)) // 16
         rect[i, 2] = int(min(bx1, width - 1)) // 16
         rect[i, 3] = int(min(by1, height - 1)) // 16
+        pairs[i] = (rect[i, 2] - rect[i, 0] + 1) * (rect[i, 3] - rect[i, 1] + 1)
         dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)
         if dn > 0:
@@ -486,7 +492,7 @@ def _project_kernel(splats, view, rules, out):
         sy_ = shrot[1, 0] * dx + shrot[1, 1] * dy + shrot[1, 2] * dz
         sz_ = shrot[2, 0] * dx + shrot[2, 1] * dy + shrot[2, 2] * dz
         sh_color_one(sh, i, k, sx_, sy_, sz_, col, i)
-    return rect, on, zs
+    return rect, on, zs, pairs
 
 
 def ray_norms(camera: Camera) -> np.ndarray:
@@ -568,13 +574,13 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     t0 = time.perf_counter()
     splat_z = _scene_z(scene_depth, camera)
     if len(model):
-        fp, rect, on, z = project_packed(model, camera, settings)
+        fp, rect, on, z, counts = project_packed(model, camera, settings)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
         if not joint:
             alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))
             return SplatImage(rgb, alpha, depth, med)
         fp, z = packed_rows(0), np.zeros(0, np.float32)
-        rect, on = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_)
+        rect, on, counts = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_), np.zeros(0, np.int64)
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
     first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
     second, layer = empty_set(first), no_layer()
@@ -588,10 +594,11 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
                            np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
         z, rect, on = np.concatenate([z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
+        counts = np.concatenate([counts, pair_counts(prect[:, :2], prect[:, 2:], pon)])
     t1 = time.perf_counter()
     # one depth order over both sets (float32 keys; ties are arbitrary, as on the GPU), cut into runs of at most max_pairs
     # tile pairs: the memory of the binning is bounded however many particles fall
-    chunks = depth_chunks(z, pair_counts(rect[:, :2], rect[:, 2:], on), int(settings.max_pairs), stable=False)
+    chunks = depth_chunks(z, counts, int(settings.max_pairs), stable=False)
     t2 = time.perf_counter()
     tiles = tile_order(tiles_x * tiles_y, numba.get_num_threads())
     t_bin = t_comp = 0.0

@@ -594,3 +594,15 @@ def test_reused_rows_after_another_model_of_the_same_size_give_the_fresh_buffers
     for n in (5, 6, 7):
         sp._reused_rows(n)
     assert sorted(sp._ROWS.by_size) == [6, 7]
+
+
+def test_projection_pair_counts_are_the_rectangles_tiles_and_zero_for_culled_gaussians():
+    from geoweather.raster.splats import project_packed
+    from geoweather.raster.tiles import pair_counts
+
+    model = random_model(n=500, degree=0, seed=31)
+    model = dataclasses.replace(model, means=model.means * 3.0)  # some off-image, some behind the camera
+    _, rect, on, _, counts = project_packed(model, CAM, SplatSettings())
+    assert 0 < on.sum() < len(on) and counts.dtype == np.int64
+    np.testing.assert_array_equal(counts, pair_counts(rect[:, :2], rect[:, 2:], on))
+    assert (counts[~on] == 0).all() and (counts[on] >= 1).all()
