@@ -38,9 +38,9 @@ from ..cameras import ORBIT_SPEED_DEG_S, Camera, CameraPath, orbit_camera_path
 from ..config import ConfigError, check_positive, check_range
 from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS
+from ..geometry.interpolation import VertexInterpolator
 from ..geometry.normals import depth_normals, smooth_vertex_normals
 from ..geometry.scene_frame import SceneFrame, parse_up
-from ..jit import numba
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
 
@@ -103,7 +103,23 @@ class SplatSceneConfig:
     mirrored view answered 56 % of its rays, at the baked colours' error (bench
     splat/reflection/waves/*), for a second splat render a frame (the flood asks only when calm)."""
 
+    restyle_per_face: bool = False
+    """False (the default, exact to the baked colours): the snow's winter restyle
+    (`weather.snow.Restyle`) transfers each hit's own interpolated colour. True: it reads a
+    per-face ratio table of the fused proxy (`SplatAppearance.face_albedo`: the baked colours at
+    each face's centroid), as a mesh's does. Against the default, true buys 3-4 % of a frame
+    for a max error of 0.15-0.30: 1M street splats, the bench's three views, one process
+    interleaved (load 6-11): process CPU a frame 0.96x (all four), 0.97x (snow alone); PSNR
+    62.8 / 53.8 dB, 1.1 / 5.4 % of pixels > 1/255, max 0.15 (/work/s11/splat/prof3.py, run with
+    PYTHONPATH=WORKTREE; bench row `splat/street_640x360/snow_restyle_per_face`). The real
+    capture (gs/point_cloud.ply, `Snow()`, 240x160, 2 default views): 39.4 dB, 14.7 % > 1/255,
+    max 0.30. A per-vertex ratio table interpolated at hits was measured there too and missed
+    the bar for a default (>= 50 dB and < 1 % > 1/255): 50.6 dB, 1.55 % > 1/255, max 0.32
+    (/work/s11/splatfix/pervertex.py, `PYTHONPATH=WORKTREE python3 pervertex.py`)."""
+
     def __post_init__(self) -> None:
+        if not isinstance(self.restyle_per_face, (bool, np.bool_)):
+            raise ConfigError(f"splat.restyle_per_face: must be true or false, got {self.restyle_per_face!r}")
         parse_up(self.up)  # one line naming `up` if it is not a direction
         if self.surface_from not in SURFACE_FROM:
             raise ConfigError(f"splat.surface_from: must be one of {', '.join(SURFACE_FROM)}, got {self.surface_from!r}")
@@ -158,7 +174,7 @@ class SplatAppearance:
     def __init__(self, model, vertex_colors: np.ndarray, faces: np.ndarray, *, settings=None, frame: dict | None = None,
                  occlusion_tol_m: float = 0.0, vertex_normals: np.ndarray | None = None,
                  mirrored_reflections: bool = True, surface_from: str = "splat",
-                 surface_normal_window: float = 1.0 / 64.0):
+                 surface_normal_window: float = 1.0 / 64.0, restyle_per_face: bool = False):
         from ..raster.splats import SplatSettings
 
         self.model = model
@@ -175,8 +191,9 @@ class SplatAppearance:
         """How the source came into the scene frame (transform, up, scale, fusion record)."""
         self.vertex_colors = np.ascontiguousarray(vertex_colors, np.float32)
         self.faces = np.ascontiguousarray(faces, np.int64)
-        self.vertex_normals = None if vertex_normals is None else np.ascontiguousarray(vertex_normals, np.float32)
-        """(V, 3) smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
+        # the faces checked against the vertices once, here (`geometry.interpolation`)
+        self._colors_at = VertexInterpolator(self.vertex_colors, self.faces, what="SplatAppearance.vertex_colors")
+        self.vertex_normals = vertex_normals
         self.settings = SplatSettings() if settings is None else settings
         if surface_from not in SURFACE_FROM:  # any other string silently meant "proxy"
             raise ConfigError(f"SplatAppearance.surface_from: must be one of {', '.join(SURFACE_FROM)}, "
@@ -184,6 +201,34 @@ class SplatAppearance:
         self.surface_from = surface_from
         """`SplatSceneConfig.surface_from`: what a primary pixel's surface layers read."""
         self.surface_normal_window = float(surface_normal_window)
+        self.restyle_per_face = bool(restyle_per_face)
+        """`SplatSceneConfig.restyle_per_face`: offer `face_albedo`, the snow restyle's per-face table."""
+        self._face_albedo: np.ndarray | None = None
+
+    @property
+    def face_albedo(self) -> np.ndarray | None:
+        """(F, 3) float32: the baked colours at each fused face's centroid, the per-face colour a
+        weather that asks per face reads (the snow's winter restyle: its ratio table, looked up at
+        a hit instead of a colour transfer at every hit), as a textured mesh's is its texture at
+        the face's centroid (`scene.appearance`); None with restyle_per_face False (the restyle
+        then transfers each hit's own interpolated colour: the reference)."""
+        if not self.restyle_per_face:
+            return None
+        if self._face_albedo is None:
+            n = len(self.faces)
+            self._face_albedo = self._colors_at.at(np.arange(n), np.full((n, 2), 1.0 / 3.0, np.float32))
+        return self._face_albedo
+
+    @property
+    def vertex_normals(self) -> np.ndarray | None:
+        """(V, 3) float32 smoothed unit normals of the fused mesh (`surface_normals`); None: its facets'."""
+        return None if self._normals_at is None else self._normals_at.values
+
+    @vertex_normals.setter
+    def vertex_normals(self, normals: np.ndarray | None) -> None:
+        self._normals_at = (None if normals is None else
+                            VertexInterpolator(np.ascontiguousarray(normals, np.float32), self.faces,
+                                               what="SplatAppearance.vertex_normals"))
 
     def surface_normals(self, hits: Hits) -> Hits:
         """hits (on the fused mesh) with the smoothed vertex normals interpolated in their faces
@@ -194,7 +239,7 @@ class SplatAppearance:
         if self.vertex_normals is None or len(hits) == 0:
             return hits
         normal = np.array(hits.normal, np.float32)  # weather geometry's faces keep theirs
-        own = vertex_interpolate(self.vertex_normals, self.faces, hits, normal)
+        own = self._normals_at(hits.face, hits.bary, normal)
         n = normal[own]
         normal[own] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         return Hits(hits.t, hits.face, hits.bary, normal, hits.point)
@@ -232,7 +277,7 @@ class SplatAppearance:
         it has for a surface colour. Misses: zeros."""
         out = np.zeros((len(hits), 3), np.float32)
         if len(hits):
-            vertex_interpolate(self.vertex_colors, self.faces, hits, out)
+            self._colors_at(hits.face, hits.bary, out)
         return out
 
     def shade(self, tracer, origins, dirs, hits: Hits) -> np.ndarray:
@@ -343,53 +388,6 @@ def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, la
     for layer in tracer.surface_layers:
         rgb = layer.shade_surface(tracer, origins, dirs, hits, labels, rgb)
     return rgb
-
-
-def vertex_interpolate(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
-    """Per-vertex values (V, C) float32 of the mesh faces (F, 3) interpolated at the hits on those
-    faces (0 <= face < F; weather geometry's and misses are left as out holds them), written into
-    out (N, C) float32 in place -> the (N,) bool of the rows written. One pass
-    (`_vertex_interp_kernel`, no (N, 3, C) gather); `vertex_interpolate_reference` is its
-    definition, bit for bit (the same float32 operations in the same order)."""
-    if values.dtype != np.float32 or out.dtype != np.float32:
-        raise TypeError(f"vertex_interpolate: values and out must be float32, got {values.dtype} and {out.dtype}")
-    if values.ndim != 2 or out.shape != (len(hits.face), values.shape[1]):
-        raise ValueError(f"vertex_interpolate: out must be (hits, channels) = ({len(hits.face)}, "
-                         f"{values.shape[1] if values.ndim == 2 else '?'}) for values {values.shape}, got {out.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(values)):
-        raise ValueError(f"vertex_interpolate: faces index vertices {faces.min()}..{faces.max()}, "
-                         f"values has {len(values)}")
-    own = np.empty(len(hits.face), np.bool_)
-    _vertex_interp_kernel(np.ascontiguousarray(values), np.ascontiguousarray(faces, np.int64),
-                          np.ascontiguousarray(hits.face), np.ascontiguousarray(hits.bary, np.float32), out, own)
-    return own
-
-
-def vertex_interpolate_reference(values: np.ndarray, faces: np.ndarray, hits: Hits, out: np.ndarray) -> np.ndarray:
-    """`vertex_interpolate`'s definition in numpy: (1 - u - v) a + u b + v c at each own hit."""
-    own = hits.hit & (hits.face < len(faces))
-    idx = np.flatnonzero(own)
-    if len(idx):
-        f = faces[hits.face[idx]]
-        u, v = hits.bary[idx, 0:1], hits.bary[idx, 1:2]
-        out[idx] = (1 - u - v) * values[f[:, 0]] + u * values[f[:, 1]] + v * values[f[:, 2]]
-    return own
-
-
-@numba.njit(parallel=True, cache=True)
-def _vertex_interp_kernel(values, faces, face, bary, out, own):
-    n_faces = faces.shape[0]
-    one = np.float32(1.0)
-    for i in numba.prange(face.shape[0]):
-        f = face[i]
-        own[i] = 0 <= f < n_faces
-        if not own[i]:
-            continue
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        u, v = bary[i, 0], bary[i, 1]
-        w = one - u - v
-        for q in range(values.shape[1]):
-            out[i, q] = w * values[a, q] + u * values[b, q] + v * values[c, q]
 
 
 def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs: np.ndarray, median_depth: np.ndarray,
@@ -616,6 +614,7 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             occlusion_tol_m=1.5 * voxel,
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
             mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
+            restyle_per_face=config.restyle_per_face,
             surface_normal_window=config.surface_normal_window),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,

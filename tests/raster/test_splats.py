@@ -557,3 +557,52 @@ def test_linear_color_unpremultiplies_and_decodes_and_is_zero_where_empty():
     got = SplatImage(rgb, alpha, z, z).linear_color()
     np.testing.assert_allclose(got[0, 0], srgb_to_linear(np.float32(0.5)), rtol=1e-6)
     assert (got[0, 1] == 0).all() and got[0, 2] == pytest.approx([1, 1, 1])
+
+
+def test_packed_rows_are_cache_line_aligned_and_hold_the_footprints_values_unchanged():
+    from geoweather.raster.tiles import P_CB, P_EY, P_OPAC, P_Z, PACK_COLS, Footprints, pack_footprints, packed_rows
+
+    for n in (0, 1, 7, 1000):
+        p = packed_rows(n)
+        assert p.shape == (n, PACK_COLS) and p.dtype == np.float32 and (n == 0 or p.ctypes.data % 64 == 0)
+        assert not p.any()
+    rng = np.random.default_rng(0)
+    f = lambda *s: rng.normal(size=s).astype(np.float32)  # noqa: E731
+    fp = Footprints(f(5, 2), f(5, 3), f(5, 2), f(5), f(5, 3), f(5), f(5, 3), f(5))
+    p = pack_footprints(fp)
+    assert p.ctypes.data % 64 == 0
+    want = np.column_stack([fp.means2d, fp.conics, fp.cut2, fp.opac, fp.zplane, fp.colors, fp.ext, fp.z])
+    np.testing.assert_array_equal(p, want)  # the columns in P_* order
+    assert (P_CB, P_OPAC, P_EY, P_Z) == (3, 6, 14, 15)
+
+
+def test_reused_rows_after_another_model_of_the_same_size_give_the_fresh_buffers_image():
+    # the projection's packed rows are kept between frames (`_reused_rows`): a model whose
+    # Gaussians are culled (behind the camera) or have flat depth planes where the last one's
+    # were visible must not read what the last projection left in their rows
+    from geoweather.raster import splats as sp
+
+    a, b = random_model(n=300, degree=1, seed=21), random_model(n=300, degree=1, seed=22)
+    b = dataclasses.replace(b, means=np.where(np.arange(300)[:, None] % 3 == 0, b.means - [0.0, 9.0, 0.0], b.means))
+    sp._ROWS.by_size = {}
+    fresh = rasterize_splats(b, CAM)
+    rasterize_splats(a, CAM)  # leaves its rows in the buffer b's projection reuses
+    again = rasterize_splats(b, CAM)
+    assert len(sp._ROWS.by_size) == 1
+    for f in ("rgb", "alpha", "depth", "median_depth"):
+        np.testing.assert_array_equal(getattr(again, f), getattr(fresh, f))
+    for n in (5, 6, 7):
+        sp._reused_rows(n)
+    assert sorted(sp._ROWS.by_size) == [6, 7]
+
+
+def test_projection_pair_counts_are_the_rectangles_tiles_and_zero_for_culled_gaussians():
+    from geoweather.raster.splats import project_packed
+    from geoweather.raster.tiles import pair_counts
+
+    model = random_model(n=500, degree=0, seed=31)
+    model = dataclasses.replace(model, means=model.means * 3.0)  # some off-image, some behind the camera
+    _, rect, on, _, counts = project_packed(model, CAM, SplatSettings())
+    assert 0 < on.sum() < len(on) and counts.dtype == np.int64
+    np.testing.assert_array_equal(counts, pair_counts(rect[:, :2], rect[:, 2:], on))
+    assert (counts[~on] == 0).all() and (counts[on] >= 1).all()

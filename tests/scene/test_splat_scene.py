@@ -574,47 +574,42 @@ def test_surface_from_is_checked():
         SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="mesh")
 
 
-def test_vertex_interpolation_matches_its_numpy_definition_bit_for_bit_and_leaves_weather_faces_and_misses():
-    from geoweather.rays import Hits
-    from geoweather.scene.splat_scene import vertex_interpolate, vertex_interpolate_reference
+def test_restyle_is_the_exact_per_hit_transfer_by_default_and_the_per_face_table_when_asked():
+    # review M1: the per-face ratio table (the centroid's baked colour, as a mesh's) bought 3-4 % of
+    # a frame for 14.7 % of the real capture's pixels off by > 1/255, so it is a knob; the default
+    # transfers each hit's own interpolated colour (the reference)
+    from types import SimpleNamespace
 
-    rng = np.random.default_rng(3)
-    values = rng.normal(size=(50, 3)).astype(np.float32)
-    faces = rng.integers(0, 50, (40, 3))
-    n = 500
-    face = rng.integers(-1, 48, n)  # -1: misses; 40..47: weather geometry's faces
-    bary = rng.dirichlet((1, 1, 1), n)[:, :2].astype(np.float32)
-    hits = Hits(np.ones(n, np.float32), face, bary, np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32))
-    a, b = np.full((n, 3), 7.0, np.float32), np.full((n, 3), 7.0, np.float32)
-    own_a = vertex_interpolate(values, faces, hits, a)
-    own_b = vertex_interpolate_reference(values, faces, hits, b)
-    assert np.array_equal(own_a, own_b) and own_a.sum() == ((face >= 0) & (face < 40)).sum()
-    assert np.array_equal(a, b)
-    assert (a[~own_a] == 7.0).all()
+    from geoweather.physics.color_transfer import PRESETS, LabStats
+    from geoweather.weather.snow.snow import Restyle
 
-
-def test_vertex_interpolation_of_no_hits_and_of_non_float32_values():
-    from geoweather.rays import Hits
-    from geoweather.scene.splat_scene import vertex_interpolate
-
-    none = Hits(np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32),
-                np.zeros((0, 3), np.float32))
-    assert vertex_interpolate(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32)).shape == (0,)
-    with pytest.raises(TypeError, match="float32"):
-        vertex_interpolate(np.zeros((3, 3)), np.zeros((1, 3), np.int64), none, np.zeros((0, 3), np.float32))
+    rng = np.random.default_rng(5)
+    colors = rng.uniform(0.05, 0.9, (6, 3)).astype(np.float32)
+    faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
+    src = LabStats.of(colors)
+    assert SplatSceneConfig().restyle_per_face is False
+    assert SplatAppearance(None, colors, faces).face_albedo is None
+    on = SplatAppearance(None, colors, faces, restyle_per_face=True)
+    np.testing.assert_allclose(on.face_albedo, colors[faces].mean(1), rtol=1e-6)
+    r = Restyle(SimpleNamespace(appearance=on, n_faces=3), src, PRESETS["winter"], 0.8)
+    np.testing.assert_array_equal(r.face_ratio, r.ratio_of(on.face_albedo))
+    off = SplatAppearance(None, colors, faces, restyle_per_face=False)
+    assert off.face_albedo is None
+    assert Restyle(SimpleNamespace(appearance=off, n_faces=3), src, PRESETS["winter"], 0.8).face_ratio is None
+    with pytest.raises(gw.ConfigError, match="splat.restyle_per_face"):
+        SplatSceneConfig(restyle_per_face="yes")
 
 
-def test_vertex_interpolation_with_a_face_past_the_vertices_or_a_short_out_is_an_error():
-    # review L3: the kernel read past values (its reference raised IndexError) and wrote 10 rows
-    # into a (4, 3) out, silently
-    from geoweather.rays import Hits
-    from geoweather.scene.splat_scene import vertex_interpolate
+def test_appearance_pickles_its_faces_once_shared_by_its_interpolators():
+    # review M2: each VertexInterpolator kept its own reshaped view of the faces, so the appearance
+    # (sent to every frame worker) pickled them three times: 38.7 MB vs 18.4 MB on the real capture
+    import pickle
 
-    n = 10
-    hits = Hits(np.ones(n, np.float32), np.zeros(n, np.int64), np.full((n, 2), 0.25, np.float32),
-                np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32))
-    values = np.ones((3, 3), np.float32)
-    with pytest.raises(ValueError, match="faces index vertices 0..7, values has 3"):
-        vertex_interpolate(values, np.array([[0, 1, 7]]), hits, np.zeros((n, 3), np.float32))
-    with pytest.raises(ValueError, match=r"out must be \(hits, channels\) = \(10, 3\).*got \(4, 3\)"):
-        vertex_interpolate(values, np.array([[0, 1, 2]]), hits, np.zeros((4, 3), np.float32))
+    rng = np.random.default_rng(2)
+    faces = rng.integers(0, 1000, (20_000, 3))
+    app = SplatAppearance(None, rng.random((1000, 3), np.float32), faces,
+                          vertex_normals=rng.random((1000, 3), np.float32))
+    blob = pickle.dumps(app)
+    assert len(blob) < faces.nbytes * 1.2 + 2 * 1000 * 3 * 4
+    b = pickle.loads(blob)
+    assert b.faces is b._colors_at.faces and b.faces is b._normals_at.faces
