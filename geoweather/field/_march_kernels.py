@@ -239,3 +239,59 @@ def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle) -> np.
     out = np.empty(len(rays.origins), np.float32)
     _median_depth(rays, grid, ladder, field, out)
     return out
+
+
+def voxel_density(f) -> VoxelDensity:
+    """The density grid of a `voxel.VoxelField` as the kernels read it."""
+    return VoxelDensity(np.ascontiguousarray(f.density_grid.detach().cpu().numpy()[:, 0]), np.array(f.shape, np.int64),
+                        f.aabb[0].cpu().numpy().astype(np.float32), f.aabb[1].cpu().numpy().astype(np.float32),
+                        np.float32(f.shift), np.float32(f.final_voxel_m))
+
+
+@njit(parallel=True, cache=True)
+def _transmittance(origins, dirs, t_near, t_far, step, t_stop, grid, field, out):
+    """out (R,): exp(-sum sigma dt) along each ray from t_near to t_far in equal steps of `step`
+    (the last one cut at t_far), sigma the voxel field's at each step's midpoint, 0 in cells the
+    occupancy grid knows empty; a ray stops once its transmittance falls under t_stop (what it has
+    then, under t_stop, is written). `render.transmittance_reference` is its definition."""
+    lo, hi, res, mask, use_mask = grid
+    for r in prange(origins.shape[0]):
+        o = origins[r]
+        d = dirs[r]
+        tau = 0.0  # float64, as the reference's sum
+        tau_stop = -math.log(max(t_stop, 1e-30))
+        k = 0
+        while True:
+            t0 = t_near[r] + np.float32(k) * step
+            if t0 >= t_far[r]:
+                break
+            t1 = min(t_near[r] + np.float32(k + 1) * step, t_far[r])
+            tm = np.float32(0.5) * (t0 + t1)
+            if not use_mask or _occupied(o, d, tm, lo, hi, res, mask):
+                sigma = _voxel_sigma(o[0] + d[0] * tm, o[1] + d[1] * tm, o[2] + d[2] * tm, field)
+                tau += sigma * (t1 - t0)
+                if tau > tau_stop:
+                    break
+            k += 1
+        out[r] = math.exp(-tau)
+
+
+def transmittance_voxel(origins: torch.Tensor, dirs: torch.Tensor, start: torch.Tensor, bundle, *, step: float,
+                        t_stop: float = 0.0) -> np.ndarray:
+    """`render.transmittance_reference` for a voxel-grid field on CPU in one pass a ray
+    (`_transmittance`): (R,) float32 transmittance of the field from `start` (R,) along each ray
+    to its exit from the box, in steps of `step` (the field's units); a ray stops once it falls
+    under t_stop (then only `< t_stop` is exact)."""
+    t_near, t_far = ray_box(origins, dirs, bundle.aabb)
+    t_near = torch.maximum(t_near, start.to(t_near.dtype))
+    occ = bundle.occupancy
+    if occ is not None:
+        grid = Grid(occ.aabb[0].numpy().astype(np.float32), occ.aabb[1].numpy().astype(np.float32),
+                    np.array(occ.resolution, np.int64), occ.mask.numpy(), True)
+    else:
+        grid = Grid(np.zeros(3, np.float32), np.ones(3, np.float32), np.ones(3, np.int64), np.ones((1, 1, 1), np.bool_), False)
+    out = np.empty(len(origins), np.float32)
+    _transmittance(origins.detach().contiguous().numpy(), dirs.detach().contiguous().numpy(),
+                   t_near.contiguous().numpy(), t_far.contiguous().numpy(), np.float32(step), float(t_stop), grid,
+                   voxel_density(bundle.field), out)
+    return out

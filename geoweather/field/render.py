@@ -266,3 +266,36 @@ def march_reference(origins, dirs, aabb, config: MarchConfig, occupancy, u: torc
     if occupancy is not None and len(samples):
         samples = samples.take(occupancy.occupied(samples.points(origins, dirs)))
     return samples, torch.where(hit, t_far, t_near)
+
+
+@torch.no_grad()
+def transmittance_reference(origins: torch.Tensor, dirs: torch.Tensor, start: torch.Tensor, bundle, *, step: float,
+                            chunk: int = 1 << 16) -> torch.Tensor:
+    """(R,) transmittance exp(-sum sigma_i delta_i) of the field along rays (R, 3) (unit dirs) from
+    `start` (R,) to their exit from the field's box, in equal steps of `step` (the last one cut at
+    the exit), sigma the field's density at each step's midpoint and 0 in cells the occupancy grid
+    knows empty (as `render_band` and the march read them); 1 for a ray that misses the box or
+    starts past its exit. Any field; `_march_kernels.transmittance_voxel` is the voxel grid's fast
+    path. What a flake falling along -dirs meets of the scene before reaching the points
+    (`Snow.field_transmittance_min`)."""
+    t_near, t_far = ray_box(origins, dirs, bundle.aabb)
+    t_near = torch.maximum(t_near, start.to(t_near.dtype))
+    tau = torch.zeros(len(origins), dtype=torch.float64, device=origins.device)
+    n_steps = torch.clamp(torch.ceil((t_far - t_near) / step), min=0).to(torch.int64)
+    ray = torch.repeat_interleave(torch.arange(len(origins), device=origins.device), n_steps)
+    if len(ray) == 0:
+        return torch.exp(-tau).float()
+    first = torch.repeat_interleave(torch.cumsum(n_steps, 0) - n_steps, n_steps)
+    k = (torch.arange(len(ray), device=origins.device) - first).to(torch.float32)
+    for s in range(0, len(ray), chunk):
+        r, kk = ray[s:s + chunk], k[s:s + chunk]
+        t0 = t_near[r] + kk * np.float32(step)
+        t1 = torch.minimum(t_near[r] + (kk + 1) * np.float32(step), t_far[r])
+        tm = 0.5 * (t0 + t1)
+        pts = origins[r] + dirs[r] * tm[:, None]
+        sigma = torch.zeros(len(r), device=origins.device)
+        live = torch.nonzero(bundle.occupancy.occupied(pts))[:, 0] if bundle.occupancy is not None else torch.arange(len(r))
+        if len(live):
+            sigma[live] = bundle.field.density(pts[live])
+        tau.index_add_(0, r, (sigma * (t1 - t0)).double())
+    return torch.exp(-tau).float()

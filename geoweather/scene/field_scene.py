@@ -119,6 +119,42 @@ class FieldAppearance:
             out[idx[sel]] = rgb.cpu().numpy()
         return out
 
+    @property
+    def field_voxel_m(self) -> float | None:
+        """The field's own resolution in scene metres: a voxel grid's final vertex spacing, else the
+        extraction's voxel (`voxel_m`); None: neither known."""
+        v = getattr(self.bundle.field, "final_voxel_m", None)
+        return float(v) * self.frame.scale if v is not None else self.voxel_m
+
+    @torch.no_grad()
+    def transmittance(self, points: np.ndarray, dirs: np.ndarray, *, start_m: float, step_m: float,
+                      t_stop: float = 0.0, fast: bool = True) -> np.ndarray:
+        """(N,) float32 transmittance of the trained field along rays from scene points (N, 3) in
+        unit directions (N, 3), from `start_m` along each ray to where it leaves the field's box, in
+        steps of `step_m` (scene metres): what a flake falling along -dirs meets of the scene on
+        its way to the points, read from the field instead of the extracted mesh (whose fur is a
+        stack of sheets; `Snow.field_transmittance_min`). A ray stops once it falls under t_stop
+        (below it only `< t_stop` is exact). fast: a voxel grid's compiled pass on CPU
+        (`_march_kernels.transmittance_voxel`); else, and for other fields, the reference
+        (`render.transmittance_reference`)."""
+        from ..field.render import transmittance_reference
+        from ..field.voxel import VoxelField
+
+        n = len(points)
+        if n == 0:
+            return np.zeros(0, np.float32)
+        o, d, _ = self._to_field(np.asarray(points, np.float32), np.asarray(dirs, np.float32))
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        s = self.frame.scale
+        ot, dt = torch.from_numpy(np.ascontiguousarray(o, np.float32)), torch.from_numpy(np.ascontiguousarray(d, np.float32))
+        start = torch.full((n,), float(start_m) / s, dtype=torch.float32)
+        dev = self.bundle.aabb.device
+        if fast and isinstance(self.bundle.field, VoxelField) and dev.type == "cpu":
+            from ..field._march_kernels import transmittance_voxel
+
+            return transmittance_voxel(ot, dt, start, self.bundle, step=float(step_m) / s, t_stop=t_stop)
+        return transmittance_reference(ot.to(dev), dt.to(dev), start.to(dev), self.bundle, step=float(step_m) / s).cpu().numpy()
+
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
         from ..field.extract import query_field

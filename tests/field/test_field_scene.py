@@ -178,3 +178,54 @@ def test_a_run_trained_without_semantics_labels_every_face_alike(box_run, tmp_pa
     plain = load_field_scene(run)
     assert set(np.unique(plain.face_labels)) == {UNLABELLED_FACE}
     assert not run_has_semantics({"dataset": str(tmp_path / "nowhere")})
+
+
+def test_field_transmittance_is_the_same_in_the_scene_frame_and_the_fields(scene, field_frame_scene):
+    """`FieldAppearance.transmittance` takes scene-frame rays (and metres) into the field's frame:
+    the same rays given in the field's own coordinates read the same; straight up from beside the
+    box the field is clear, from inside it blocked; the compiled pass (a voxel field) and the
+    reference agree."""
+    from geoweather.field.voxel import VoxelField
+
+    a, b = scene.appearance, field_frame_scene.appearance
+    src = np.array([[1.5, 0.0, 0.05], [0.0, 0.0, 0.5], [-1.2, 0.8, 0.05]])  # ground beside, inside the box, ground
+    up = np.array([0.0, 0.0, 1.0])
+    fr = a.frame
+    p_scene = fr.points_to_scene(src).astype(np.float32)
+    d_scene = np.broadcast_to((fr.points_to_scene(src + up) - fr.points_to_scene(src))[:1], (3, 3)).astype(np.float32)
+    d_scene = np.ascontiguousarray(d_scene / np.linalg.norm(d_scene, axis=1, keepdims=True))
+    vox = a.field_voxel_m
+    t_scene = a.transmittance(p_scene, d_scene, start_m=vox, step_m=0.5 * vox)
+    t_field = b.transmittance(src.astype(np.float32), np.broadcast_to(up, (3, 3)).astype(np.float32),
+                              start_m=vox / fr.scale, step_m=0.5 * vox / fr.scale)
+    np.testing.assert_allclose(t_scene, t_field, atol=2e-3)
+    assert t_scene[0] > 0.9 and t_scene[2] > 0.9 and t_scene[1] < 0.1
+    ref = a.transmittance(p_scene, d_scene, start_m=vox, step_m=0.5 * vox, fast=False)
+    np.testing.assert_allclose(t_scene, ref, atol=1e-5)
+    if isinstance(a.bundle.field, VoxelField):
+        assert a.field_voxel_m == pytest.approx(a.bundle.field.final_voxel_m * fr.scale)
+    assert len(a.transmittance(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), start_m=0.0, step_m=vox)) == 0
+
+
+def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
+    """`Snow.fall_test` "auto": the field on a reconstruct run, the mesh on a mesh scene (and
+    "field" there is a one-line error); the field test lets snow through above the open ground
+    and stops it under the box's top."""
+    from geoweather.config import ConfigError
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import field_fall
+
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2)
+    ff = field_fall(scene, cfg)
+    assert ff is not None and ff.start_m == pytest.approx(cfg.field_start_voxels * scene.appearance.field_voxel_m)
+    assert field_fall(scene, Snow(fall_test="mesh")) is None
+    street = gw.load_scene("synthetic:plane")
+    assert field_fall(street, cfg) is None
+    with pytest.raises(ConfigError, match="snow.fall_test: 'field' needs"):
+        field_fall(street, Snow(fall_test="field"))
+    with pytest.raises(ConfigError, match="snow.fall_test"):
+        Snow(fall_test="sky")
+    fr = scene.frame
+    p = fr.points_to_scene(np.array([[1.5, 0.0, 0.02], [0.0, 0.0, 0.5]])).astype(np.float32)
+    d = np.broadcast_to(np.asarray(scene.up, np.float32), p.shape)
+    np.testing.assert_array_equal(ff.blocked(p, np.ascontiguousarray(d)), [False, True])

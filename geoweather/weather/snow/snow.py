@@ -43,7 +43,7 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, sky_tint
+from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -160,6 +160,27 @@ class Snow(WeatherConfig):
     10.1, 23.7 / 55.5 / 10.2. 1.5 is the knee: the step to it opens 0.9 points of fox for 0.3 of
     wall, the next one 0.7 for 0.6. The wall's share rises with any clearance (the issue's "no snow
     on the wall" is not met by this knob)."""
+    fall_test: str = "auto"
+    """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
+    "auto": on a scene reconstructed as a field (a reconstruct run) the field itself ("field"),
+    on any other (meshes, splats) the mesh ("mesh"). "mesh": Embree against the scene's
+    triangles (with `fall_clearance_m`). "field": the field's transmittance along each ray
+    (`field_transmittance_min`, `field_start_voxels`, `field_step_voxels`; a ConfigError on a
+    scene without one). The extracted mesh's fur is a stack of sheets facing down (on the fox:
+    85 % of up-facing faces blocked straight up, 78 % of the blockers downward faces, 46 % within
+    2 cm), an artefact of extraction the clearance skipped only in part; the field, which the
+    mesh was extracted from, is the scene's own account of what is above a surface."""
+    field_transmittance_min: float = 0.5
+    """The field test: a ray lets the flake through where the field's transmittance along it,
+    from its start to the field's box, stays at least this. 1/2: the extraction puts the surface
+    where a camera ray's transmittance crosses 1/2 (the median depth), so a flake is stopped by
+    what the mesh would call a surface, read from the field rather than from the sheets."""
+    field_start_voxels: float = 1.0
+    """The field test's rays start this many of the field's voxels (`field_voxel_m`: a voxel
+    grid's vertex spacing) along their direction past the surface: the trilinear support of the
+    surface's own density, which the flake lands on, not under. 0: at the surface."""
+    field_step_voxels: float = 0.5
+    """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
     export_mesh: str | None = None
@@ -208,6 +229,12 @@ class Snow(WeatherConfig):
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
+        if self.fall_test not in ("auto", "field", "mesh"):
+            raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
+        check_range("snow.field_transmittance_min", self.field_transmittance_min, 0.0, 1.0)
+        check_positive("snow.field_start_voxels", self.field_start_voxels, allow_zero=True)
+        check_finite("snow.field_start_voxels", self.field_start_voxels)
+        check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
@@ -349,10 +376,12 @@ class SnowLayer(WeatherLayer):
         albedo_fn = (lambda hits, a: self.restyle.albedo(a)) if self.restyle is not None else None
         self.exposure = exposure_normals(scene, config)
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
-        self.clearance = fall_clearance(scene, config)
-        """Metres the fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
+        self.field_fall = field_fall(scene, config)
+        """The fall test against the scene's trained field (`snow_cover.field_fall`); None: the mesh's."""
+        self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
+        """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
-                                 clearance=self.clearance)
+                                 clearance=self.clearance, field=self.field_fall)
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
@@ -446,7 +475,11 @@ class SnowLayer(WeatherLayer):
         hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
-        open_sky = ~tracer.occluded(spawn_ray(hits.point, hits.normal, d) + d * np.float32(self.clearance), d)
+        o = spawn_ray(hits.point, hits.normal, d)
+        if self.field_fall is not None:
+            open_sky = ~self.field_fall.blocked(o, d)
+        else:
+            open_sky = ~tracer.occluded(o + d * np.float32(self.clearance), d)
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
@@ -510,7 +543,10 @@ class SnowLayer(WeatherLayer):
             return {"snow": self.note}
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
                "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
-               "fall_clearance_m": self.clearance}
+               "fall_clearance_m": self.clearance, "fall_test": "field" if self.field_fall is not None else "mesh"}
+        if self.field_fall is not None:
+            out["field_fall"] = {"start_m": self.field_fall.start_m, "step_m": self.field_fall.step_m,
+                                 "transmittance_min": self.field_fall.t_min}
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,

@@ -135,11 +135,13 @@ def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
 
 
 def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
-                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0) -> np.ndarray:
+                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0, field: "FieldFall | None" = None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
     each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
-    what lies closer is ignored; 0: the exact test).
+    what lies closer is ignored; 0: the exact test). field: the rays ask the trained field
+    instead of the caster (`FieldFall.blocked`; clearance_m is then not used: the field's test
+    has its own start, `Snow.field_start_voxels`).
 
     points, normals: (N, 3) (face normals); -> (N,) float32 in [0, 1].
     """
@@ -150,9 +152,12 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     for s in range(0, n, step):
         e = min(n, s + step)
         o, d = cone_rays(points[s:e], normals[s:e], sky_dir, cone_rad, k, phase[s:e])
-        if clearance_m > 0:
-            o += d * np.float32(clearance_m)
-        occ = caster.occluded(o, d)
+        if field is not None:
+            occ = field.blocked(o, d)
+        else:
+            if clearance_m > 0:
+                o += d * np.float32(clearance_m)
+            occ = caster.occluded(o, d)
         vis[s:e] = 1.0 - occ.reshape(-1, k).mean(axis=1)
         if progress is not None:
             progress.update(e - s)
@@ -256,6 +261,42 @@ def fall_clearance(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
+@dataclass(frozen=True)
+class FieldFall:
+    """The fall test against the trained field a scene was reconstructed from (`Snow.fall_test`):
+    a flake reaches a point along a ray when the field's transmittance from `start_m` along it to
+    the field's box stays at least `t_min` (`Snow.field_transmittance_min`), read in steps of
+    `step_m` (the appearance's `transmittance`)."""
+
+    appearance: Any
+    start_m: float
+    step_m: float
+    t_min: float
+
+    def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(N,) bool: rays (N, 3) along which the field stops the flake (transmittance < t_min)."""
+        t = self.appearance.transmittance(origins, dirs, start_m=self.start_m, step_m=self.step_m, t_stop=self.t_min)
+        return t < self.t_min
+
+
+def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
+    """The field test where `cfg.fall_test` asks for it ("auto": where the scene's appearance is a
+    trained field, i.e. has `transmittance` and a `field_voxel_m`; "field": there, else a
+    ConfigError), None for the mesh test (Embree against the scene's triangles: meshes, splats)."""
+    from ...config import ConfigError
+
+    if cfg.fall_test == "mesh":
+        return None
+    app = scene.appearance
+    voxel = getattr(app, "field_voxel_m", None)
+    if not callable(getattr(app, "transmittance", None)) or voxel is None:
+        if cfg.fall_test == "field":
+            raise ConfigError("snow.fall_test: 'field' needs a scene reconstructed as a field (a reconstruct run); "
+                              "this scene has none: use 'auto' or 'mesh'")
+        return None
+    return FieldFall(app, cfg.field_start_voxels * voxel, cfg.field_step_voxels * voxel, cfg.field_transmittance_min)
+
+
 def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     """(F, 3) float32 normals by which snow lies on each face of the scene (slope weight, fall
     visibility, painting): its own (`caster.face_normals`) with `exposure_smoothing` 0, else
@@ -272,11 +313,12 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
 
 
 def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,
-                face_normals: np.ndarray, clearance: float) -> SnowCover:
+                face_normals: np.ndarray, clearance: float, field: FieldFall | None = None) -> SnowCover:
     """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s.
     face_normals: (F, 3) the normals snow lies by (`exposure_normals`, which the layer keeps);
     clearance: metres the fall-visibility rays start past the surface (`fall_clearance`, which the
-    layer keeps for its painting too)."""
+    layer keeps for its painting too); field: the fall test against the scene's trained field
+    (`field_fall`) instead of its mesh."""
     from tqdm import tqdm
 
     rng = np.random.default_rng([seed, 4])  # 4: this issue's stream, independent of others
@@ -308,7 +350,8 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
         sel = np.flatnonzero(w >= W_MIN)
         bar.total = (bar.total or 0) + len(sel)
         v = fall_visibility(caster, smp.points[sel], smp.normals[sel], sky_dir, k=cfg.visibility_rays,
-                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar, clearance_m=clearance)
+                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar, clearance_m=clearance,
+                            field=field)
         rays[0] += len(sel) * cfg.visibility_rays
         out = np.zeros(len(smp))
         out[sel] = w[sel] * v
