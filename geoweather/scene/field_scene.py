@@ -155,6 +155,26 @@ class FieldAppearance:
             return transmittance_voxel(ot, dt, start, self.bundle, step=float(step_m) / s, t_stop=t_stop)
         return transmittance_reference(ot.to(dev), dt.to(dev), start.to(dev), self.bundle, step=float(step_m) / s).cpu().numpy()
 
+    def smoothed_normals(self, points: np.ndarray, sigma_m: float) -> np.ndarray | None:
+        """(N, 3) float32 unit normals at scene points (N, 3): -grad of the field's density blurred
+        by a Gaussian of `sigma_m` scene metres (`blurred_density_normals`), the field's own account
+        of which way its surface faces at that scale, in the scene frame; a zero vector where the
+        blurred density is flat (no surface within reach). None: the field is not a voxel grid (no
+        vertex grid to blur)."""
+        from ..field.voxel import VoxelField
+
+        f = self.bundle.field
+        if not isinstance(f, VoxelField):
+            return None
+        fr = self.frame
+        p = fr.points_to_source(np.asarray(points, np.float64).reshape(-1, 3))
+        g = blurred_density_normals(voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64), p, sigma_m / fr.scale)
+        if fr.is_identity:
+            return g.astype(np.float32)
+        n = fr.points_to_scene(p + g) - fr.points_to_scene(p)  # the frame's rotation (its scale divided out below)
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.where(norm > 0, n / np.maximum(norm, 1e-30), 0.0).astype(np.float32)
+
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
         from ..field.extract import query_field
@@ -165,6 +185,56 @@ class FieldAppearance:
             p, n, _ = self._to_field(hits.point[idx], hits.normal[idx])
             out[idx] = query_field(self.bundle.field, p, -n, self.band.chunk, lambda q: q.rgb).numpy()
         return out
+
+
+def voxel_density_grid(f) -> np.ndarray:
+    """A `voxel.VoxelField`'s density per unit length at its vertices, (nx, ny, nz) float64."""
+    raw = f.density_grid.detach().cpu().numpy()[:, 0].astype(np.float64).reshape(f.shape)
+    return np.logaddexp(0.0, raw + f.shift) / f.final_voxel_m  # softplus, as `VoxelField._activate`
+
+
+def blurred_density_normals(sigma: np.ndarray, aabb: np.ndarray, points: np.ndarray, blur: float) -> np.ndarray:
+    """-grad (G_blur * sigma) / |...| at points (N, 3): sigma (nx, ny, nz) a density on the vertex
+    grid spanning aabb (2, 3), G a Gaussian of standard deviation `blur` (the same units),
+    convolved on the grid (`scipy.ndimage.gaussian_filter`, 4 sigma, edges held), differentiated
+    by central differences and read trilinearly. -> (N, 3) float64, zero rows where the blurred
+    density is flat (gradient under 1e-9 of its largest). `blurred_density_normals_reference` is
+    its definition (the convolution's gradient summed over vertices at each point)."""
+    from scipy.ndimage import gaussian_filter
+
+    from ..field.voxel import trilinear
+
+    shape = np.asarray(sigma.shape)
+    h = (aabb[1] - aabb[0]) / (shape - 1)
+    b = gaussian_filter(sigma, sigma=blur / h, mode="nearest", truncate=4.0)
+    g = np.stack(np.gradient(b, *h), -1).reshape(-1, 3)
+    u = (np.asarray(points, np.float64) - aabb[0]) / h
+    grad = trilinear(torch.from_numpy(u), torch.from_numpy(g), tuple(int(x) for x in shape)).numpy()
+    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    flat = norm[:, 0] <= 1e-9 * max(float(np.abs(g).max()), 1e-300)
+    return np.where(flat[:, None], 0.0, -grad / np.maximum(norm, 1e-300))
+
+
+def blurred_density_normals_reference(sigma: np.ndarray, aabb: np.ndarray, points: np.ndarray, blur: float) -> np.ndarray:
+    """`blurred_density_normals` by its definition: the vertex densities as point masses (weight
+    one cell), -grad of their Gaussian sum = sum_v (x - x_v) / blur^2 G(x - x_v) sigma_v over the
+    vertices within 4 blur of each point, normalised. Slow (a loop over points): tests only."""
+    shape = np.asarray(sigma.shape)
+    h = (aabb[1] - aabb[0]) / (shape - 1)
+    out = np.zeros((len(points), 3))
+    reach = np.ceil(4.0 * blur / h).astype(int)
+    for i, x in enumerate(np.asarray(points, np.float64)):
+        c = np.round((x - aabb[0]) / h).astype(int)
+        lo, hi = np.maximum(c - reach, 0), np.minimum(c + reach, shape - 1)
+        axes = [np.arange(lo[a], hi[a] + 1) for a in range(3)]
+        ii, jj, kk = np.meshgrid(*axes, indexing="ij")
+        xv = aabb[0] + np.stack([ii, jj, kk], -1) * h
+        r = x - xv
+        w = np.exp(-0.5 * (r**2).sum(-1) / blur**2) * sigma[ii, jj, kk]
+        n = (r * w[..., None]).reshape(-1, 3).sum(0)
+        norm = np.linalg.norm(n)
+        out[i] = n / norm if norm > 0 else 0.0
+    return out
 
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",

@@ -1,4 +1,6 @@
 """A reconstruct run as a Scene: mesh for rays, the field's narrow band for colour, weather on top."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -229,3 +231,48 @@ def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
     p = fr.points_to_scene(np.array([[1.5, 0.0, 0.02], [0.0, 0.0, 0.5]])).astype(np.float32)
     d = np.broadcast_to(np.asarray(scene.up, np.float32), p.shape)
     np.testing.assert_array_equal(ff.blocked(p, np.ascontiguousarray(d)), [False, True])
+
+
+
+def _floor_field_scene():
+    """A voxel-grid field that is a solid floor below z = 0.3 (the depth-render tests' small
+    grid), as a Scene whose mesh is that floor's surface on a jagged 20 x 10 lattice (vertices
+    +-0.04 m in a checkerboard: facets tilted ~30 deg, as an extraction's are)."""
+    from geoweather.scene.scene import Scene
+    from tests.field.test_depth_render import _bundle
+
+    bundle = _bundle(0)
+    f = bundle.field
+    u = np.stack(np.meshgrid(*[np.linspace(0, 1, n) for n in f.shape], indexing="ij"), -1).reshape(-1, 3)
+    z = f.aabb[0, 2].item() + u[:, 2] * (f.aabb[1, 2] - f.aabb[0, 2]).item()
+    with torch.no_grad():
+        f.density_grid[:, 0] = torch.from_numpy(np.where(z < 0.3, 12.0, -30.0).astype(np.float32))
+    bundle.occupancy.mask.fill_(True)
+    nx, ny = 21, 11
+    x, y = np.meshgrid(np.linspace(-0.9, 0.9, nx), np.linspace(-0.4, 0.4, ny), indexing="ij")
+    zz = 0.3 + 0.04 * (((np.arange(nx)[:, None] + np.arange(ny)[None, :]) % 2) * 2 - 1.0)
+    v = np.stack([x, y, zz], -1).reshape(-1, 3).astype(np.float32)
+    i = np.arange(nx - 1)[:, None] * ny + np.arange(ny - 1)[None, :]
+    faces = np.concatenate([np.stack([i, i + ny, i + ny + 1], -1).reshape(-1, 3), np.stack([i, i + ny + 1, i + 1], -1).reshape(-1, 3)])
+    return Scene("floor", v, faces, np.full(len(faces), 3, np.uint8), FieldAppearance(bundle))
+
+
+def test_snow_exposure_on_a_voxel_field_scene_reads_the_fields_blurred_normals():
+    """`Snow.exposure_from` "auto" on a voxel-grid field: the field's density gradient at R_0 / 2
+    says the jagged floor faces up everywhere, where its facets (no smoothing) tilt; "mesh"
+    keeps the facets; the field's fall test lets the flakes through above the floor and not
+    from inside it."""
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import exposure_normals, field_fall
+
+    sc = _floor_field_scene()
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, exposure_smoothing=0)
+    n = exposure_normals(sc, cfg)
+    mesh = exposure_normals(sc, replace(cfg, exposure_from="mesh"))
+    inner = (np.abs(sc.vertices[sc.faces].mean(1)[:, :2]) < [0.6, 0.2]).all(1)
+    assert inner.sum() > 20
+    assert (n[inner, 2] > 0.95).all() and (mesh[inner, 2] < 0.95).mean() > 0.9
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-4)
+    ff = field_fall(sc, cfg)
+    p = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.1]], np.float32)
+    np.testing.assert_array_equal(ff.blocked(p, np.array([[0, 0, 1.0], [0, 0, 1.0]], np.float32)), [False, True])

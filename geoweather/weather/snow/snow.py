@@ -104,6 +104,18 @@ class Snow(WeatherConfig):
     `extracted_surface`: its facets turn at the voxel scale, so faces of a vertical wall face up),
     0 on an authored mesh (the built-in street: each face's own normal, as before). 0: each face's
     own normal."""
+    exposure_from: str = "auto"
+    """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
+    the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
+    else the mesh ("mesh"). "mesh": the faces' normals, smoothed by `exposure_smoothing`.
+    "field": -grad of the field's density blurred by a Gaussian of `field_normal_radii` x the
+    largest metaball radius (`FieldAppearance.smoothed_normals`), at each face's centroid; where
+    that is flat, the mesh's. On the fox, from above (view 37), the visible top third of the
+    head and ears: the 8-ring smoothed mesh normals' n.up quartiles -0.19 / -0.01 / 0.14 (the
+    stacked downward sheets average out sideways), the field's at R_0 / 2 -0.32 / 0.16 / 0.61."""
+    field_normal_radii: float = 0.5
+    """The Gaussian's standard deviation of `exposure_from` "field", in largest-metaball radii
+    (the scale the cover's balls lay snow at)."""
     wind_mps: tuple[float, float] = (0.0, 0.0)
     """Horizontal wind (x, y) in m/s; tilts the fall direction by atan(wind / fall speed)."""
     fall_speed_mps: float = 1.0
@@ -202,6 +214,10 @@ class Snow(WeatherConfig):
             if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
                 raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
             set_frozen(self, "exposure_smoothing", int(k))
+        if self.exposure_from not in ("auto", "field", "mesh"):
+            raise ConfigError(f"snow.exposure_from: must be 'auto', 'field' or 'mesh', got {self.exposure_from!r}")
+        check_positive("snow.field_normal_radii", self.field_normal_radii)
+        check_finite("snow.field_normal_radii", self.field_normal_radii)
         set_frozen(self, "wind_mps", check_vector("snow.wind_mps", self.wind_mps, 2))
         check_positive("snow.fall_speed_mps", self.fall_speed_mps)
         if self.fall_dir is not None:

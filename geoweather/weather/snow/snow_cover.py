@@ -308,8 +308,36 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     if passes is None:
         passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
     if passes == 0 or scene.n_faces == 0:
-        return scene.caster.face_normals
-    return smooth_face_normals(scene.vertices, scene.faces, passes)
+        mesh = scene.caster.face_normals
+    else:
+        mesh = smooth_face_normals(scene.vertices, scene.faces, passes)
+    field = field_exposure_normals(scene, cfg)
+    if field is None:
+        return mesh
+    flat = ~np.any(field != 0, axis=1)
+    field[flat] = mesh[flat]
+    return field
+
+
+def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:
+    """(F, 3) float32 normals of `Snow.exposure_from` "field" at the scene's face centroids (zero
+    rows where the blurred field is flat), or None where the mesh's are to be used ("mesh", or
+    "auto" on a scene that is not a voxel-grid field; "field" there: a ConfigError)."""
+    from ...config import ConfigError
+
+    if cfg.exposure_from == "mesh" or scene.n_faces == 0:
+        return None
+    fn = getattr(scene.appearance, "smoothed_normals", None)
+    out = None
+    if callable(fn):
+        if cfg.metaball_size_m is None:
+            raise ConfigError("snow.exposure_from: the field's normals need the metaball size, chosen for the scene first "
+                              "(Snow.scene_sizes; SnowLayer does)")
+        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m)
+    if out is None and cfg.exposure_from == "field":
+        raise ConfigError("snow.exposure_from: 'field' needs a scene reconstructed as a voxel-grid field; "
+                          "this scene has none: use 'auto' or 'mesh'")
+    return out
 
 
 def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,

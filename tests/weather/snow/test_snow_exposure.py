@@ -130,3 +130,46 @@ def test_a_ledge_10_cm_up_roofs_the_ground_of_a_mesh_extracted_at_2_cm_voxels():
     vis = fall_visibility(scene.caster, pts, n, np.array([0.0, 0.0, 1.0]), k=16, cone_rad=np.radians(5.0),
                           rng=np.random.default_rng(0), clearance_m=cl)
     assert vis.tolist() == [1.0, 0.0]
+
+
+def _bumpy_floor(shape=(20, 24, 28), seed=0):
+    """A density on a vertex grid: a soft floor at z ~ 0.6 m with a 0.1 m sine bump, plus noise."""
+    g = np.random.default_rng(seed)
+    aabb = np.array([[0.0, 0.0, 0.0], [1.0, 1.2, 1.4]])
+    x = np.stack(np.meshgrid(*[np.linspace(aabb[0][a], aabb[1][a], shape[a]) for a in range(3)], indexing="ij"), -1)
+    sigma = 50.0 / (1 + np.exp((x[..., 2] - 0.6 - 0.1 * np.sin(6 * x[..., 0])) / 0.03)) + g.uniform(0, 5, shape)
+    return sigma, aabb, g
+
+
+def test_blurred_density_normals_match_their_definition_near_the_surface():
+    """The grid convolution + central differences against the Gaussian sum at each point, within
+    0.15 m of the floor, at a blur of 1.5 vertex spacings (the fox's: R_0 / 2 = 1.8 of its
+    voxels): measured median 0.23, 99 % 2.2 deg; and they point up out of the floor."""
+    from geoweather.scene.field_scene import blurred_density_normals, blurred_density_normals_reference
+
+    sigma, aabb, g = _bumpy_floor()
+    p = g.uniform([0.2, 0.2, 0.5], [0.8, 1.0, 0.7], (300, 3))
+    a = blurred_density_normals(sigma, aabb, p, 0.075)
+    b = blurred_density_normals_reference(sigma, aabb, p, 0.075)
+    ang = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
+    assert np.median(ang) < 1.0 and np.quantile(ang, 0.99) < 5.0
+    assert np.median(a[:, 2]) > 0.8
+
+
+def test_blurred_density_normals_of_a_flat_density_are_zero():
+    """No surface within reach (a constant density): zero rows, which the exposure replaces by the mesh's."""
+    from geoweather.scene.field_scene import blurred_density_normals
+
+    out = blurred_density_normals(np.full((8, 8, 8), 3.0), np.array([[0.0] * 3, [1.0] * 3]), np.full((4, 3), 0.5), 0.1)
+    np.testing.assert_array_equal(out, 0.0)
+
+
+def test_exposure_from_the_field_is_refused_on_a_mesh_and_auto_keeps_the_mesh():
+    wall = jagged_wall(extracted=True)
+    np.testing.assert_array_equal(exposure_normals(wall, Snow()), exposure_normals(wall, Snow(exposure_from="mesh")))
+    with pytest.raises(ConfigError, match="snow.exposure_from: 'field' needs"):
+        exposure_normals(wall, Snow(exposure_from="field", metaball_size_m=0.5))
+    with pytest.raises(ConfigError, match="snow.exposure_from"):
+        Snow(exposure_from="up")
+    with pytest.raises(ConfigError, match="snow.field_normal_radii"):
+        Snow(field_normal_radii=0.0)
