@@ -299,3 +299,19 @@ def transmittance_reference(origins: torch.Tensor, dirs: torch.Tensor, start: to
             sigma[live] = bundle.field.density(pts[live])
         tau.index_add_(0, r, (sigma * (t1 - t0)).double())
     return torch.exp(-tau).float()
+
+
+def transmittance(origins: torch.Tensor, dirs: torch.Tensor, start: torch.Tensor, bundle, *, step: float, t_stop: float = 0.0,
+                  fused: bool = True) -> np.ndarray:
+    """`transmittance_reference` as (R,) float32, through the compiled pass for a voxel-grid
+    field on CPU with its `fast` on (`_march_kernels.transmittance_voxel`: a ray may stop once
+    under t_stop, below which only `< t_stop` is exact); fused False, or another field: the
+    reference."""
+    from .voxel import VoxelField
+
+    f = bundle.field
+    if fused and isinstance(f, VoxelField) and f.fast and origins.device.type == "cpu":
+        from ._march_kernels import transmittance_voxel
+
+        return transmittance_voxel(origins, dirs, start, bundle, step=step, t_stop=t_stop)
+    return transmittance_reference(origins, dirs, start, bundle, step=step).cpu().numpy()

@@ -135,10 +135,9 @@ class FieldAppearance:
         its way to the points, read from the field instead of the extracted mesh (whose fur is a
         stack of sheets; `Snow.field_transmittance_min`). A ray stops once it falls under t_stop
         (below it only `< t_stop` is exact). fast: a voxel grid's compiled pass on CPU
-        (`_march_kernels.transmittance_voxel`); else, and for other fields, the reference
+        (`field.render.transmittance`); else, and for other fields, the reference
         (`render.transmittance_reference`)."""
-        from ..field.render import transmittance_reference
-        from ..field.voxel import VoxelField
+        from ..field.render import transmittance
 
         n = len(points)
         if n == 0:
@@ -149,11 +148,7 @@ class FieldAppearance:
         ot, dt = torch.from_numpy(np.ascontiguousarray(o, np.float32)), torch.from_numpy(np.ascontiguousarray(d, np.float32))
         start = torch.full((n,), float(start_m) / s, dtype=torch.float32)
         dev = self.bundle.aabb.device
-        if fast and isinstance(self.bundle.field, VoxelField) and dev.type == "cpu":
-            from ..field._march_kernels import transmittance_voxel
-
-            return transmittance_voxel(ot, dt, start, self.bundle, step=float(step_m) / s, t_stop=t_stop)
-        return transmittance_reference(ot.to(dev), dt.to(dev), start.to(dev), self.bundle, step=float(step_m) / s).cpu().numpy()
+        return transmittance(ot.to(dev), dt.to(dev), start.to(dev), self.bundle, step=float(step_m) / s, t_stop=t_stop, fused=fast)
 
     def smoothed_normals(self, points: np.ndarray, sigma_m: float) -> np.ndarray | None:
         """(N, 3) float32 unit normals at scene points (N, 3): -grad of the field's density blurred
