@@ -1,7 +1,8 @@
 """Snow cover: metaball snow where the falling snow reaches, with ClimateNeRF's snow shading.
 
 ClimateNeRF supp. §1.2-1.3 (Eq. 17-22), with Embree answering visibility exactly instead of a
-trained network. `Snow.prepare` builds the cover once (`snow_cover.build_cover`): its mesh joins
+trained network; on a scene reconstructed as a field, the field itself answers where its
+extracted mesh would mislead (`fall_test`, `exposure_from`: the mesh's fur is a stack of sheets). `Snow.prepare` builds the cover once (`snow_cover.build_cover`): its mesh joins
 the ray caster as `ExtraGeometry` labelled `snow`, so primary, shadow and reflected rays all see
 it. Beyond the distance where the cover's depth spans under a pixel (`far_m`), the same weights
 (slope x fall visibility, one ray) paint snow onto the scene's surfaces instead. A colour-only
@@ -149,7 +150,7 @@ class Snow(WeatherConfig):
     visibility_cone_deg: float = 5.0
     """Half-angle of that cone: flakes flutter, so shelter edges are soft."""
     fall_clearance_m: float | None = None
-    """Those rays (and the painting's) start this far from the surface, along their direction: an
+    """The mesh test's (`fall_test`) rays (and the painting's) start this far from the surface, along their direction: an
     occluder closer than that lies inside the snow's own depth, buried by the layer, and is no roof
     to a flake landing on it. None: on a mesh extracted from a field, whose fur and disagreeing
     views leave sheets a few voxels above a surface, `fall_clearance_voxels` of its extraction
@@ -181,7 +182,12 @@ class Snow(WeatherConfig):
     scene without one). The extracted mesh's fur is a stack of sheets facing down (on the fox:
     85 % of up-facing faces blocked straight up, 78 % of the blockers downward faces, 46 % within
     2 cm), an artefact of extraction the clearance skipped only in part; the field, which the
-    mesh was extracted from, is the scene's own account of what is above a surface."""
+    mesh was extracted from, is the scene's own account of what is above a surface. Measured on
+    /work/s10/fox/fox_final10 (up-facing faces, 8-ring normals, fall visibility >= 0.5 of 16 rays;
+    /work/s11/snow/m2.py), fox and plaque / their top third / the wall: mesh test at the 1.5-voxel
+    clearance 22.8 / 53.5 / 9.5 %, field test 25.1 / 67.8 / 15.3 % (the wall's share rises: its
+    up-facing faces are bumps the field leaves open; `exposure_from` "field" makes fewer of them
+    face up). Its step is converged: 0.25 / 0.5 / 1 voxel give the same shares within 0.1 point."""
     field_transmittance_min: float = 0.5
     """The field test: a ray lets the flake through where the field's transmittance along it,
     from its start to the field's box, stays at least this. 1/2: the extraction puts the surface
