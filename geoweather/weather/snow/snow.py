@@ -186,8 +186,9 @@ class Snow(WeatherConfig):
     /work/s10/fox/fox_final10 (up-facing faces, 8-ring normals, fall visibility >= 0.5 of 16 rays;
     /work/s11/snow/m2.py), fox and plaque / their top third / the wall: mesh test at the 1.5-voxel
     clearance 22.8 / 53.5 / 9.5 %, field test 25.1 / 67.8 / 15.3 % (the wall's share rises: its
-    up-facing faces are bumps the field leaves open; `exposure_from` "field" makes fewer of them
-    face up). Its step is converged: 0.25 / 0.5 / 1 voxel give the same shares within 0.1 point."""
+    up-facing faces are bumps the field leaves open; with `exposure_from` "field" too the area
+    with snow goes 3.8 / 7.7 / 0.6 % -> 6.7 / 17.4 / 1.5 %, /work/s11/snow/m3.py: the issue's
+    "none on the wall" is not met). Its step is converged: 0.25 / 0.5 / 1 voxel give the same shares within 0.1 point."""
     field_transmittance_min: float = 0.5
     """The field test: a ray lets the flake through where the field's transmittance along it,
     from its start to the field's box, stays at least this. 1/2: the extraction puts the surface
