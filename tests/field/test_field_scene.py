@@ -260,7 +260,8 @@ def _floor_field_scene():
 def test_snow_exposure_on_a_voxel_field_scene_reads_the_fields_blurred_normals():
     """`Snow.exposure_from` "auto" on a voxel-grid field: the field's density gradient at R_0 / 2
     says the jagged floor faces up everywhere, where its facets (no smoothing) tilt; "mesh"
-    keeps the facets; the field's fall test lets the flakes through above the floor and not
+    keeps the facets, and so do faces turned down (the field's normal out of their hemisphere);
+    the field's fall test lets the flakes through above the floor and not
     from inside it."""
     from geoweather.weather.snow.snow import Snow
     from geoweather.weather.snow.snow_cover import exposure_normals, field_fall
@@ -273,6 +274,8 @@ def test_snow_exposure_on_a_voxel_field_scene_reads_the_fields_blurred_normals()
     assert inner.sum() > 20
     assert (n[inner, 2] > 0.95).all() and (mesh[inner, 2] < 0.95).mean() > 0.9
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-4)
+    flipped = type(sc)("floor", sc.vertices, sc.faces[:, ::-1].copy(), sc.face_labels, sc.appearance)
+    np.testing.assert_array_equal(exposure_normals(flipped, cfg), -mesh)  # facing down: out of the field's hemisphere
     ff = field_fall(sc, cfg)
     p = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.1]], np.float32)
     np.testing.assert_array_equal(ff.blocked(p, np.array([[0, 0, 1.0], [0, 0, 1.0]], np.float32)), [False, True])

@@ -111,9 +111,13 @@ class Snow(WeatherConfig):
     else the mesh ("mesh"). "mesh": the faces' normals, smoothed by `exposure_smoothing`.
     "field": -grad of the field's density blurred by a Gaussian of `field_normal_radii` x the
     largest metaball radius (`FieldAppearance.smoothed_normals`), at each face's centroid; where
-    that is flat, the mesh's. On the fox, from above (view 37), the visible top third of the
-    head and ears: the 8-ring smoothed mesh normals' n.up quartiles -0.19 / -0.01 / 0.14 (the
-    stacked downward sheets average out sideways), the field's at R_0 / 2 -0.32 / 0.16 / 0.61."""
+    that is flat or out of the face's own hemisphere (a downward sheet under the fur's top, a
+    floater), the mesh's. On the fox, from above (view 37), the visible top third of the head
+    and ears: the 8-ring smoothed mesh normals' n.up quartiles -0.19 / -0.01 / 0.14 (the stacked
+    downward sheets average out sideways), the field's at R_0 / 2 -0.32 / 0.16 / 0.61. Area with
+    snow (with the field's fall test; /work/s11/snow/m3.py), fox and plaque / top third / wall:
+    mesh normals 4.0 / 9.3 / 1.0 %, field normals 5.3 / 13.2 / 1.0 % (without the hemisphere rule
+    6.7 / 17.4 / 1.5 %, and the undersides of floaters got snow, black seen from the front)."""
     field_normal_radii: float = 0.5
     """The Gaussian's standard deviation of `exposure_from` "field", in largest-metaball radii
     (the scale the cover's balls lay snow at)."""

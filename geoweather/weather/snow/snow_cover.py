@@ -314,8 +314,11 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     field = field_exposure_normals(scene, cfg)
     if field is None:
         return mesh
-    flat = ~np.any(field != 0, axis=1)
-    field[flat] = mesh[flat]
+    # The field's normal where it lies in the face's own hemisphere; the mesh's where the blurred
+    # field is flat or faces the other way (a sheet facing down under the fur's top, or a floater:
+    # the field's up there put snow on its underside, seen black from the front).
+    keep_mesh = np.einsum("ij,ij->i", field, mesh) <= 0
+    field[keep_mesh] = mesh[keep_mesh]
     return field
 
 
