@@ -253,15 +253,17 @@ def _transmittance(origins, dirs, t_near, t_far, step, t_stop, grid, field, out)
     """out (R,): exp(-sum sigma dt) along each ray from t_near to t_far in equal steps of `step`
     (the last one cut at t_far), sigma the voxel field's at each step's midpoint, 0 in cells the
     occupancy grid knows empty; a ray stops once its transmittance falls under t_stop (what it has
-    then, under t_stop, is written). `render.transmittance_reference` is its definition."""
+    then, under t_stop, is written); a ray with a non-finite origin or direction crosses no field
+    (1), as in the reference. `render.transmittance_reference` is its definition."""
     lo, hi, res, mask, use_mask = grid
     for r in prange(origins.shape[0]):
         o = origins[r]
         d = dirs[r]
         tau = 0.0  # float64, as the reference's sum
         tau_stop = -math.log(max(t_stop, 1e-30))
-        k = 0
-        while True:
+        span = t_far[r] - t_near[r]
+        n_steps = int(math.ceil(span / step)) + 1 if span > 0 else 0  # NaN: none (T = 1), never an endless loop
+        for k in range(n_steps):
             t0 = t_near[r] + np.float32(k) * step
             if t0 >= t_far[r]:
                 break
@@ -272,7 +274,6 @@ def _transmittance(origins, dirs, t_near, t_far, step, t_stop, grid, field, out)
                 tau += sigma * (t1 - t0)
                 if tau > tau_stop:
                     break
-            k += 1
         out[r] = math.exp(-tau)
 
 

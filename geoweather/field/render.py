@@ -274,14 +274,15 @@ def transmittance_reference(origins: torch.Tensor, dirs: torch.Tensor, start: to
     """(R,) transmittance exp(-sum sigma_i delta_i) of the field along rays (R, 3) (unit dirs) from
     `start` (R,) to their exit from the field's box, in equal steps of `step` (the last one cut at
     the exit), sigma the field's density at each step's midpoint and 0 in cells the occupancy grid
-    knows empty (as `render_band` and the march read them); 1 for a ray that misses the box or
-    starts past its exit. Any field; `_march_kernels.transmittance_voxel` is the voxel grid's fast
+    knows empty (as `render_band` and the march read them); 1 for a ray that misses the box,
+    starts past its exit or has a non-finite origin or direction. Any field; `_march_kernels.transmittance_voxel` is the voxel grid's fast
     path. What a flake falling along -dirs meets of the scene before reaching the points
     (`Snow.field_transmittance_min`)."""
     t_near, t_far = ray_box(origins, dirs, bundle.aabb)
     t_near = torch.maximum(t_near, start.to(t_near.dtype))
     tau = torch.zeros(len(origins), dtype=torch.float64, device=origins.device)
-    n_steps = torch.clamp(torch.ceil((t_far - t_near) / step), min=0).to(torch.int64)
+    span = torch.nan_to_num(t_far - t_near, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite ray crosses no field
+    n_steps = torch.clamp(torch.ceil(span / step), min=0).to(torch.int64)
     ray = torch.repeat_interleave(torch.arange(len(origins), device=origins.device), n_steps)
     if len(ray) == 0:
         return torch.exp(-tau).float()
@@ -294,7 +295,8 @@ def transmittance_reference(origins: torch.Tensor, dirs: torch.Tensor, start: to
         tm = 0.5 * (t0 + t1)
         pts = origins[r] + dirs[r] * tm[:, None]
         sigma = torch.zeros(len(r), device=origins.device)
-        live = torch.nonzero(bundle.occupancy.occupied(pts))[:, 0] if bundle.occupancy is not None else torch.arange(len(r))
+        live = (torch.nonzero(bundle.occupancy.occupied(pts))[:, 0] if bundle.occupancy is not None
+                else torch.arange(len(r), device=origins.device))
         if len(live):
             sigma[live] = bundle.field.density(pts[live])
         tau.index_add_(0, r, (sigma * (t1 - t0)).double())

@@ -79,3 +79,19 @@ def test_transmittance_converges_with_the_step():
     err = [np.abs(transmittance_voxel(o, d, s, bundle, step=step) - fine).max() for step in (0.04, 0.02, 0.01, 0.005)]
     assert err[1] < 0.03 and err[3] < 2e-3  # measured 0.048, 0.014, 0.0033, 0.00047: second order
     assert all(b < a / 2 for a, b in zip(err, err[1:]))
+
+
+def test_transmittance_of_a_nan_ray_is_one_in_both_paths():
+    """A NaN origin or direction (a degenerate face's centroid or normal) crosses no field: 1 in
+    the compiled pass and the reference alike, without the pass looping forever (its steps are
+    counted once from the ray's finite span) or the reference failing on a negative count."""
+    bundle = _bundle(0, mean=60.0)
+    nan = float("nan")
+    o = torch.tensor([[nan, 0.0, 0.1], [0.0, 0.0, 0.1], [0.0, 0.0, 0.1]])
+    d = torch.tensor([[0.0, 0.0, 1.0], [nan, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    s = torch.zeros(3)
+    fast = transmittance_voxel(o, d, s, bundle, step=STEP)
+    ref = transmittance_reference(o, d, s, bundle, step=STEP).numpy()
+    np.testing.assert_array_equal(fast[:2], [1.0, 1.0])
+    np.testing.assert_array_equal(ref[:2], [1.0, 1.0])
+    assert fast[2] < 0.5 and ref[2] < 0.5  # the finite ray beside them is still blocked
