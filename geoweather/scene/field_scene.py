@@ -126,6 +126,16 @@ class FieldAppearance:
         v = getattr(self.bundle.field, "final_voxel_m", None)
         return float(v) * self.frame.scale if v is not None else self.voxel_m
 
+    @property
+    def fast_transmittance(self) -> bool:
+        """Whether `transmittance` runs the compiled pass (a voxel grid on CPU with its `fast` on),
+        not the torch reference (a hash field: every sample a network query, minutes for a snow
+        cover's millions of rays; `Snow.fall_test` "auto" asks the mesh there)."""
+        from ..field.voxel import VoxelField
+
+        f = self.bundle.field
+        return isinstance(f, VoxelField) and bool(f.fast) and self.bundle.aabb.device.type == "cpu"
+
     @torch.no_grad()
     def transmittance(self, points: np.ndarray, dirs: np.ndarray, *, start_m: float, step_m: float,
                       t_stop: float = 0.0, fast: bool = True) -> np.ndarray:

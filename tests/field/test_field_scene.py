@@ -185,10 +185,8 @@ def test_a_run_trained_without_semantics_labels_every_face_alike(box_run, tmp_pa
 def test_field_transmittance_is_the_same_in_the_scene_frame_and_the_fields(scene, field_frame_scene):
     """`FieldAppearance.transmittance` takes scene-frame rays (and metres) into the field's frame:
     the same rays given in the field's own coordinates read the same; straight up from beside the
-    box the field is clear, from inside it blocked; the compiled pass (a voxel field) and the
-    reference agree."""
-    from geoweather.field.voxel import VoxelField
-
+    box the field is clear, from inside it blocked (a hash field: the reference; the compiled
+    pass is compared with it in test_transmittance.py)."""
     a, b = scene.appearance, field_frame_scene.appearance
     src = np.array([[1.5, 0.0, 0.05], [0.0, 0.0, 0.5], [-1.2, 0.8, 0.05]])  # ground beside, inside the box, ground
     up = np.array([0.0, 0.0, 1.0])
@@ -202,27 +200,27 @@ def test_field_transmittance_is_the_same_in_the_scene_frame_and_the_fields(scene
                               start_m=vox / fr.scale, step_m=0.5 * vox / fr.scale)
     np.testing.assert_allclose(t_scene, t_field, atol=2e-3)
     assert t_scene[0] > 0.9 and t_scene[2] > 0.9 and t_scene[1] < 0.1
-    ref = a.transmittance(p_scene, d_scene, start_m=vox, step_m=0.5 * vox, fast=False)
-    np.testing.assert_allclose(t_scene, ref, atol=1e-5)
-    if isinstance(a.bundle.field, VoxelField):
-        assert a.field_voxel_m == pytest.approx(a.bundle.field.final_voxel_m * fr.scale)
     assert len(a.transmittance(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), start_m=0.0, step_m=vox)) == 0
 
 
 def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
-    """`Snow.fall_test` "auto": the field on a reconstruct run, the mesh on a mesh scene (and
-    "field" there is a one-line error); the field test lets snow through above the open ground
-    and stops it under the box's top."""
+    """`Snow.fall_test` "auto": the field on a voxel-grid reconstruct run, the mesh on a hash
+    field's (the box run: its transmittance is the torch reference, minutes for a cover) and on
+    a mesh scene; "field" takes any field (and on a mesh scene is a one-line error); the field
+    test lets snow through above the open ground and stops it under the box's top."""
     from geoweather.config import ConfigError
     from geoweather.weather.snow.snow import Snow
     from geoweather.weather.snow.snow_cover import field_fall
 
-    cfg = Snow(depth_m=0.05, metaball_size_m=0.2)
+    assert not scene.appearance.fast_transmittance
+    assert field_fall(scene, Snow(depth_m=0.05, metaball_size_m=0.2)) is None
+    assert field_fall(_floor_field_scene(), Snow(depth_m=0.05, metaball_size_m=0.2)) is not None
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, fall_test="field")
     ff = field_fall(scene, cfg)
     assert ff is not None and ff.start_m == pytest.approx(cfg.field_start_voxels * scene.appearance.field_voxel_m)
     assert field_fall(scene, Snow(fall_test="mesh")) is None
     street = gw.load_scene("synthetic:plane")
-    assert field_fall(street, cfg) is None
+    assert field_fall(street, Snow()) is None
     with pytest.raises(ConfigError, match="snow.fall_test: 'field' needs"):
         field_fall(street, Snow(fall_test="field"))
     with pytest.raises(ConfigError, match="snow.fall_test"):
@@ -287,3 +285,44 @@ def test_snow_exposure_on_a_voxel_field_scene_reads_the_fields_blurred_normals()
     fast = a.transmittance(q, d, start_m=0.01, step_m=0.02)
     np.testing.assert_allclose(fast, a.transmittance(q, d, start_m=0.01, step_m=0.02, fast=False), atol=1e-5)
     assert (fast < 0.01).any() and (fast > 0.99).any()
+
+
+def _floor_under_a_sheet():
+    """`_floor_field_scene` with a downward quad 8 cm above the floor (x +-0.3, y +-0.2, z 0.38):
+    an extraction sheet the field does not have."""
+    from geoweather.scene.scene import Scene
+
+    sc = _floor_field_scene()
+    q = np.array([[-0.3, -0.2, 0.38], [0.3, -0.2, 0.38], [0.3, 0.2, 0.38], [-0.3, 0.2, 0.38]], np.float32)
+    k = len(sc.vertices)
+    faces = np.concatenate([sc.faces, np.array([[k, k + 2, k + 1], [k, k + 3, k + 2]])])  # winding: facing down
+    return Scene("floor+sheet", np.concatenate([sc.vertices, q]), faces, np.full(len(faces), 3, np.uint8), sc.appearance)
+
+
+def test_snow_under_an_extraction_sheet_the_field_lacks_lands_by_the_field_test():
+    """The layer wires the field's fall test into the cover it builds and the snow it paints:
+    under a sheet that is in the mesh but not in the field, "mesh" builds no ball and paints
+    nothing, "auto" (a voxel-grid field: the field's test) builds thousands and paints the floor
+    (a test that fails if `build_cover` or `far_coverage` stopped asking the field)."""
+    from geoweather.cameras import Camera
+    from geoweather.weather.snow.snow import Snow
+
+    sc = _floor_under_a_sheet()
+    cams = [Camera.look_at([0.0, -1.6, 0.7], [0.0, 0.0, 0.3], width=32, height=24, fov_y_deg=70.0),
+            Camera.look_at([0.05, -0.6, 2.0], [0.0, 0.0, 0.3], width=32, height=24, fov_y_deg=70.0)]
+    g = np.random.default_rng(0)
+    o = np.concatenate([g.uniform([-0.25, -0.15], [0.25, 0.15], (200, 2)), np.full((200, 1), 0.36)], 1).astype(np.float32)
+    down = np.broadcast_to(np.float32([0, 0, -1]), o.shape).copy()
+    hits = sc.caster.intersect(o, down)
+    assert hits.hit.all() and (hits.point[:, 2] < 0.35).all()  # the floor under the sheet
+    under = {}
+    painted = {}
+    for test in ("mesh", "auto"):
+        cfg = Snow(depth_m=0.02, metaball_size_m=0.05, fall_test=test, exposure_from="mesh", far_m=100.0)
+        lay = cfg.prepare(sc, cams, seed=0)
+        assert lay.describe()["fall_test"] == ("mesh" if test == "mesh" else "field")
+        c = lay.cover.balls.centres
+        under[test] = int(((np.abs(c[:, 0]) < 0.25) & (np.abs(c[:, 1]) < 0.15) & (c[:, 2] < 0.37)).sum())
+        painted[test] = float((lay.far_coverage(sc.caster, hits) > 0).mean())
+    assert under["mesh"] == 0 and under["auto"] > 1000, under
+    assert painted["mesh"] == 0.0 and painted["auto"] > 0.5, painted

@@ -179,20 +179,24 @@ class Snow(WeatherConfig):
     on the wall" is not met by this knob)."""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
-    "auto": on a scene reconstructed as a field (a reconstruct run) the field itself ("field"),
-    on any other (meshes, splats) the mesh ("mesh"). "mesh": Embree against the scene's
-    triangles (with `fall_clearance_m`). "field": the field's transmittance along each ray
-    (`field_transmittance_min`, `field_start_voxels`, `field_step_voxels`; a ConfigError on a
-    scene without one). The extracted mesh's fur is a stack of sheets facing down (on the fox:
-    85 % of up-facing faces blocked straight up, 78 % of the blockers downward faces, 46 % within
-    2 cm), an artefact of extraction the clearance skipped only in part; the field, which the
-    mesh was extracted from, is the scene's own account of what is above a surface. Measured on
-    /work/s10/fox/fox_final10 (up-facing faces, 8-ring normals, fall visibility >= 0.5 of 16 rays;
-    /work/s11/snow/m2.py), fox and plaque / their top third / the wall: mesh test at the 1.5-voxel
-    clearance 22.8 / 53.5 / 9.5 %, field test 25.1 / 67.8 / 15.3 % (the wall's share rises: its
-    up-facing faces are bumps the field leaves open; with `exposure_from` "field" too the area
-    with snow goes 3.8 / 7.7 / 0.6 % -> 6.7 / 17.4 / 1.5 %, /work/s11/snow/m3.py: the issue's
-    "none on the wall" is not met). Its step is converged: 0.25 / 0.5 / 1 voxel give the same shares within 0.1 point."""
+    "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
+    other (meshes, splats, hash fields: their transmittance has no compiled pass) the mesh
+    ("mesh"). "mesh": Embree against the scene's triangles (with `fall_clearance_m`). "field":
+    the field's transmittance along each ray (`field_transmittance_min`, `field_start_voxels`,
+    `field_step_voxels`; a ConfigError on a scene without a field). The extracted mesh's fur is
+    a stack of sheets facing down (on the fox: 85 % of up-facing faces blocked straight up);
+    the field, which the mesh was extracted from, is the scene's own account of what is above a
+    surface. Measured on /work/s10/fox/fox_final10, area share with snow (slope weight > 0.5
+    and fall visibility >= 0.5 of 16 rays; regions: the wall = within 3 cm of its fitted plane,
+    fox and plaque = the rest, its top third by height; /work/s11/snowfix/m3f.py and
+    /work/s11/snow/m3.py), fox and plaque / top third / wall: with the field's normals
+    (`exposure_from`, the default), mesh test (1.5-voxel clearance) 4.7 / 10.3 / 1.1 %, field
+    test 5.3 / 13.2 / 1.0 %: more on the head's top, not more on the wall, hence the default;
+    with the mesh's normals 3.8 / 7.7 / 0.6 % -> 4.0 / 9.3 / 1.0 % (there the wall rises; and
+    by face count of up-facing faces 22.8 / 53.5 / 9.5 -> 25.1 / 67.8 / 15.3 %, m2.py). Cost on
+    the fox: 4.3 s CPU against the mesh test's 2.4 s (727 k rays, loaded). The issue's "none
+    on the wall" is not met by either. Its step is converged: 0.25 / 0.5 / 1 voxel give the
+    same shares within 0.1 point."""
     field_transmittance_min: float = 0.5
     """The field test: a ray lets the flake through where the field's transmittance along it,
     from its start to the field's box, stays at least this. 1/2: the extraction puts the surface

@@ -281,8 +281,10 @@ class FieldFall:
 
 def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
     """The field test where `cfg.fall_test` asks for it ("auto": where the scene's appearance is a
-    trained field, i.e. has `transmittance` and a `field_voxel_m`; "field": there, else a
-    ConfigError), None for the mesh test (Embree against the scene's triangles: meshes, splats)."""
+    trained field, i.e. has `transmittance` and a `field_voxel_m`, read by a compiled pass
+    (`fast_transmittance`: a voxel grid; a hash field's reference would take minutes); "field":
+    any trained field, else a ConfigError), None for the mesh test (Embree against the scene's
+    triangles: meshes, splats, hash fields under "auto")."""
     from ...config import ConfigError
 
     if cfg.fall_test == "mesh":
@@ -293,6 +295,8 @@ def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
         if cfg.fall_test == "field":
             raise ConfigError("snow.fall_test: 'field' needs a scene reconstructed as a field (a reconstruct run); "
                               "this scene has none: use 'auto' or 'mesh'")
+        return None
+    if cfg.fall_test == "auto" and not getattr(app, "fast_transmittance", False):
         return None
     return FieldFall(app, cfg.field_start_voxels * voxel, cfg.field_step_voxels * voxel, cfg.field_transmittance_min)
 
