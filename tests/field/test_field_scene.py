@@ -326,3 +326,21 @@ def test_snow_under_an_extraction_sheet_the_field_lacks_lands_by_the_field_test(
         painted[test] = float((lay.far_coverage(sc.caster, hits) > 0).mean())
     assert under["mesh"] == 0 and under["auto"] > 1000, under
     assert painted["mesh"] == 0.0 and painted["auto"] > 0.5, painted
+
+
+def test_snow_fall_clearance_under_the_field_test_is_refused_or_reported_unused(capsys):
+    """`Snow.fall_clearance_m` is the mesh test's: with fall_test "field" a one-line error naming
+    it; under "auto" on a voxel-grid field it is said on stderr and described as not used
+    (None), where it had been dropped silently and described as 0."""
+    from geoweather.cameras import Camera
+    from geoweather.weather.snow.snow import Snow
+
+    with pytest.raises(ConfigError, match="snow.fall_clearance_m: the mesh test's"):
+        Snow(fall_test="field", fall_clearance_m=0.05)
+    cams = [Camera.look_at([0.0, -1.6, 0.7], [0.0, 0.0, 0.3], width=16, height=12, fov_y_deg=70.0)]
+    sc = _floor_field_scene()
+    lay = Snow(depth_m=0.02, metaball_size_m=0.1, fall_clearance_m=0.05, far_m=100.0).prepare(sc, cams, seed=0)
+    assert lay.describe()["fall_test"] == "field" and lay.describe()["fall_clearance_m"] is None
+    assert "fall_clearance_m 0.05 not used" in capsys.readouterr().err
+    lay = Snow(depth_m=0.02, metaball_size_m=0.1, fall_clearance_m=0.05, fall_test="mesh", far_m=100.0).prepare(sc, cams, seed=0)
+    assert lay.describe()["fall_clearance_m"] == pytest.approx(0.05)

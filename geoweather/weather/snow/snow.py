@@ -262,6 +262,9 @@ class Snow(WeatherConfig):
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
+        if self.fall_test == "field" and self.fall_clearance_m is not None:
+            raise ConfigError("snow.fall_clearance_m: the mesh test's; with fall_test 'field' the rays start "
+                              "field_start_voxels past the surface: give that, or fall_test 'mesh'")
         check_range("snow.field_transmittance_min", self.field_transmittance_min, 0.0, 1.0)
         check_positive("snow.field_start_voxels", self.field_start_voxels, allow_zero=True)
         check_finite("snow.field_start_voxels", self.field_start_voxels)
@@ -411,6 +414,9 @@ class SnowLayer(WeatherLayer):
         """The fall test against the scene's trained field (`snow_cover.field_fall`); None: the mesh's."""
         self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
         """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
+        if self.field_fall is not None and config.fall_clearance_m is not None:
+            print(f"geoweather: snow: fall_clearance_m {config.fall_clearance_m:g} not used: fall_test 'auto' asks this "
+                  "scene's field (its start is field_start_voxels); give fall_test 'mesh' to use it", file=sys.stderr, flush=True)
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
                                  clearance=self.clearance, field=self.field_fall)
         self.up = np.asarray(scene.up, np.float32)
@@ -574,7 +580,8 @@ class SnowLayer(WeatherLayer):
             return {"snow": self.note}
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
                "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
-               "fall_clearance_m": self.clearance, "fall_test": "field" if self.field_fall is not None else "mesh"}
+               "fall_clearance_m": self.clearance if self.field_fall is None else None,  # None: not used (the field test)
+               "fall_test": "field" if self.field_fall is not None else "mesh"}
         if self.field_fall is not None:
             out["field_fall"] = {"start_m": self.field_fall.start_m, "step_m": self.field_fall.step_m,
                                  "transmittance_min": self.field_fall.t_min}
