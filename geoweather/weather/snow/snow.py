@@ -111,13 +111,28 @@ class Snow(WeatherConfig):
     else the mesh ("mesh"). "mesh": the faces' normals, smoothed by `exposure_smoothing`.
     "field": -grad of the field's density blurred by a Gaussian of `field_normal_radii` x the
     largest metaball radius (`FieldAppearance.smoothed_normals`), at each face's centroid; where
-    that is flat or out of the face's own hemisphere (a downward sheet under the fur's top, a
-    floater), the mesh's. On the fox, from above (view 37), the visible top third of the head
-    and ears: the 8-ring smoothed mesh normals' n.up quartiles -0.19 / -0.01 / 0.14 (the stacked
-    downward sheets average out sideways), the field's at R_0 / 2 -0.32 / 0.16 / 0.61. Area with
-    snow (with the field's fall test; /work/s11/snow/m3.py), fox and plaque / top third / wall:
-    mesh normals 4.0 / 9.3 / 1.0 %, field normals 5.3 / 13.2 / 1.0 % (without the hemisphere rule
-    6.7 / 17.4 / 1.5 %, and the undersides of floaters got snow, black seen from the front)."""
+    that is flat or out of the hemisphere of the face's smoothed mesh normal (the one "mesh"
+    uses: a downward sheet under the fur's top, a floater), the mesh's (24.5 % of the fox's
+    faces). Measured on /work/s10/fox/fox_final10 (the reviewer's /tmp/rev_q.py, rerun on this
+    code): visible top third of the head and ears, n.up quartiles, view 37 mesh -0.19 / -0.01 /
+    0.14, field -0.26 / 0.08 / 0.37; view 39 -0.14 / 0.00 / 0.18 and -0.19 / 0.14 / 0.57. Faces
+    with slope weight > 0.5: the wall (within 3 cm of its fitted plane) 9.5 % mesh, 11.6 %
+    field; fox and plaque 17.1 and 16.8 %: the gain is on the head's top only, and the wall
+    gains too. Area with snow (with the field's fall test; /work/s11/snow/m3.py), fox and plaque
+    / top third / wall: mesh normals 4.0 / 9.3 / 1.0 %, field normals 5.3 / 13.2 / 1.0 %."""
+    underside_shading: str = "auto"
+    """How the cover is shaded where it hangs below the surface its balls lie on (their
+    kernel-weighted height under 0: balls at a thin piece's edge, a floater, an ear's rim, whose
+    iso-surface closes under the support where no object hides it). "cover": by the cover's own
+    normal there, facing down: Eq. 22's wrap is 0 away from a high sun and multiplies the sky
+    light too, so it reads black (the fox's dark snow specks: of view 0's snow pixels under 0.25
+    luminance, 2 in 3 were cover seen from below, n.up median -0.7, wrap 0; /work/s11/snowfix/
+    darkwhy.py). "support": by the nearest ball's normal (the surface's: the snow it belongs
+    to). "auto": "support" on an extracted mesh (a reconstruct run), "cover" on any other (the
+    built-in street: unchanged). Snow pixels under 0.25 luminance (sRGB) on the fox, views 0 /
+    21 / 37 / 39 at 360 x 640: "cover" 319 / 325 / 220 / 169, "support" 40 / 34 / 23 / 20 of the
+    same 1987 / 1214 / 12002 / 16260 snow pixels (/work/s11/snowfix/dark.py; before the field's
+    normals and fall test 100 / 80 / 79 / 71 of 1141 / 413 / 10288 / 15211)."""
     field_normal_radii: float = 0.5
     """The Gaussian's standard deviation of `exposure_from` "field", in largest-metaball radii
     (the scale the cover's balls lay snow at)."""
@@ -260,6 +275,8 @@ class Snow(WeatherConfig):
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
+        if self.underside_shading not in ("auto", "support", "cover"):
+            raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
         if self.fall_test == "field" and self.fall_clearance_m is not None:

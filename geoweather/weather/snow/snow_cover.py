@@ -220,18 +220,37 @@ def ball_greyscale(scene: "SceneView", balls: Metaballs, albedo_fn=None) -> np.n
 
 def shade_points(grid: MetaballGrid, caster: "Intersector", points: np.ndarray, cfg: "Snow", scene: "SceneView") -> tuple[np.ndarray, ...]:
     """Eq. 19 / 22 at arbitrary points on the cover, straight from the field and Embree: the
-    reference the baked per-vertex shading is measured against.
+    reference the baked per-vertex shading is measured against. Where `underside_by_support`
+    holds, points below the surface their balls lie on (the balls' kernel-weighted height
+    `side` < 0) are shaded by the nearest ball's normal (the surface's), not the cover's own.
 
-    -> (radiance (N, 3), normals (N, 3), greyscale c (N,), sun visibility (N,)).
+    -> (radiance (N, 3), normals (N, 3) the cover's own, greyscale c (N,), sun visibility (N,)).
     """
-    _, g, _, c = grid.evaluate(points)
+    _, g, side, c = grid.evaluate(points)
     scale = float(np.max(grid.sigmas / grid.radii)) if grid.n_balls else 1.0
     n = gradient_normals(g, scene.up, scale=scale)
+    ns = n
+    if underside_by_support(scene, cfg) and grid.n_balls:
+        below = np.flatnonzero(side < 0)
+        if len(below):
+            from scipy.spatial import cKDTree
+
+            _, nearest = cKDTree(grid.centres).query(np.asarray(points, np.float64)[below])
+            ns = n.copy()
+            ns[below] = grid.normals[nearest]
     sun = scene.sky.sun
-    v = sun_visibility(caster, np.asarray(points, np.float32), n, sun.dir)
-    rad = snow_radiance(c.astype(np.float32), n, v, color=cfg.color, c0=cfg.c0, beta_s=cfg.beta_s, v_s0=cfg.v_s0,
-                        gamma=cfg.gamma, sun_dir=sun.dir, sun_rgb=sun.irradiance, sky_rgb=sky_tint(scene.sky, n, scene.up))
+    v = sun_visibility(caster, np.asarray(points, np.float32), ns, sun.dir)
+    rad = snow_radiance(c.astype(np.float32), ns, v, color=cfg.color, c0=cfg.c0, beta_s=cfg.beta_s, v_s0=cfg.v_s0,
+                        gamma=cfg.gamma, sun_dir=sun.dir, sun_rgb=sun.irradiance, sky_rgb=sky_tint(scene.sky, ns, scene.up))
     return rad, n, c.astype(np.float32), v
+
+
+def underside_by_support(scene: "SceneView", cfg: "Snow") -> bool:
+    """`Snow.underside_shading` resolved for the scene: "support" (True) on "auto" where the
+    scene's appearance is an `extracted_surface`, else the cover's own normals."""
+    if cfg.underside_shading == "auto":
+        return bool(getattr(scene.appearance, "extracted_surface", False))
+    return cfg.underside_shading == "support"
 
 
 def cover_far_m(cfg: "Snow", cameras: Sequence["Camera"]) -> float:
@@ -318,9 +337,10 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     field = field_exposure_normals(scene, cfg)
     if field is None:
         return mesh
-    # The field's normal where it lies in the face's own hemisphere; the mesh's where the blurred
-    # field is flat or faces the other way (a sheet facing down under the fur's top, or a floater:
-    # the field's up there put snow on its underside, seen black from the front).
+    # The field's normal where it lies in the hemisphere of the face's smoothed mesh normal (the
+    # one "mesh" uses, not the face's own); the mesh's where the blurred field is flat or faces the
+    # other way (a sheet facing down under the fur's top, or a floater: the field's up there put
+    # snow on its underside, seen black from the front).
     keep_mesh = np.einsum("ij,ij->i", field, mesh) <= 0
     field[keep_mesh] = mesh[keep_mesh]
     return field

@@ -534,3 +534,36 @@ def test_restyle_row_scaling_equals_the_gathered_product():
         got = rgb.copy()
         scale_rows_by_face(got, sel, face, table)
         np.testing.assert_array_equal(got, want)
+
+
+def test_snow_hanging_under_a_thin_plate_is_shaded_by_its_support_not_black():
+    """A thin floating plate (a floater of an extracted mesh): the cover's balls close their
+    iso-surface below it, where nothing hides it. "cover" shades that underside by its own
+    normal, facing down: Eq. 22's wrap is 0 there and it reads black (the fox's dark specks);
+    "support" shades it by the plate's normal (sky-lit at least; the sun's ray from under the
+    plate meets the plate); "auto" on an authored mesh is "cover"
+    (the built-in street unchanged)."""
+    plate = np.array([[-1, -1, 1.0], [1, -1, 1.0], [1, 1, 1.0], [-1, 1, 1.0]], np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    scene = Scene("plate", plate, faces, np.full(2, LABELS["building"], np.uint8), MeshAppearance(np.full((2, 3), 0.5, np.float32)))
+    c = cam([0, -4, 2.5], [0, 0, 1])
+    out = {}
+    for how in ("cover", "support", "auto"):
+        cover = Snow(depth_m=0.05, metaball_size_m=0.15, far_m=100, style_strength=0.0,
+                     underside_shading=how).prepare(scene, [c], seed=0).cover
+        out[how] = cover
+    cv = out["cover"]
+    lum = cv.vertex_radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    below = cv.vertices[:, 2] < 1.0 - 0.01
+    top = cv.vertices[:, 2] > 1.0 + 0.01
+    assert below.sum() > 20 and top.sum() > 20
+    assert np.median(lum[below]) < 0.1 * np.median(lum[top])  # black from below
+    sup = out["support"].vertex_radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    np.testing.assert_array_equal(out["support"].vertices, cv.vertices)  # the geometry is the same
+    np.testing.assert_array_equal(out["support"].vertex_normals, cv.vertex_normals)
+    # lit as the plate's snow, by the sky at least (the sun's ray from under the plate meets it: in its shadow)
+    assert np.median(sup[below]) > 0.25 * np.median(sup[top]) and np.median(sup[below]) > 5 * np.median(lum[below])
+    np.testing.assert_array_equal(out["auto"].vertex_radiance, cv.vertex_radiance)
+    with pytest.raises(ConfigError, match="snow.underside_shading"):
+        Snow(underside_shading="below")
+
