@@ -121,10 +121,13 @@ class FieldAppearance:
 
     @property
     def field_voxel_m(self) -> float | None:
-        """The field's own resolution in scene metres: a voxel grid's final vertex spacing, else the
-        extraction's voxel (`voxel_m`); None: neither known."""
-        v = getattr(self.bundle.field, "final_voxel_m", None)
-        return float(v) * self.frame.scale if v is not None else self.voxel_m
+        """The field's own resolution in scene metres: a voxel grid's current vertex spacing (a
+        run whose budget ended before its last upsample is coarser than its `final_voxel_m`), else
+        the extraction's voxel (`voxel_m`); None: neither known."""
+        from ..field.voxel import VoxelField
+
+        f = self.bundle.field
+        return float(f.voxel_m) * self.frame.scale if isinstance(f, VoxelField) else self.voxel_m
 
     @property
     def fast_transmittance(self) -> bool:

@@ -344,3 +344,18 @@ def test_snow_fall_clearance_under_the_field_test_is_refused_or_reported_unused(
     assert "fall_clearance_m 0.05 not used" in capsys.readouterr().err
     lay = Snow(depth_m=0.02, metaball_size_m=0.1, fall_clearance_m=0.05, fall_test="mesh", far_m=100.0).prepare(sc, cams, seed=0)
     assert lay.describe()["fall_clearance_m"] == pytest.approx(0.05)
+
+
+def test_field_voxel_of_a_run_stopped_before_its_last_upsample_is_its_current_spacing():
+    """`FieldAppearance.field_voxel_m` (the field test's start and step): a voxel grid stopped at
+    an earlier stage is coarser than its final stage says; the start must clear its own support."""
+    from geoweather.field.train import build_bundle, with_model
+    from tests.field.test_depth_render import AABB, BOX_CONFIG, SMALL
+
+    bundle = build_bundle(replace(with_model(BOX_CONFIG, "grid"), voxel=SMALL), AABB, 3)
+    f = bundle.field
+    stage0 = float(f.voxel_m)
+    assert stage0 > 1.2 * f.final_voxel_m  # not yet upsampled
+    assert FieldAppearance(bundle).field_voxel_m == pytest.approx(stage0)
+    f.upsample_to(len(SMALL.stages) - 1)
+    assert FieldAppearance(bundle).field_voxel_m == pytest.approx(f.final_voxel_m)
