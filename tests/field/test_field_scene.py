@@ -359,3 +359,29 @@ def test_field_voxel_of_a_run_stopped_before_its_last_upsample_is_its_current_sp
     assert FieldAppearance(bundle).field_voxel_m == pytest.approx(stage0)
     f.upsample_to(len(SMALL.stages) - 1)
     assert FieldAppearance(bundle).field_voxel_m == pytest.approx(f.final_voxel_m)
+
+
+def test_field_normals_of_a_rotated_and_scaled_scene_frame_turn_and_blur_with_it():
+    """`FieldAppearance.smoothed_normals` in a scene frame rotated 30 deg about x and scaled 2:
+    the floor's normal is R (0, 0, 1); by a step in the floor (where the blurred normal depends
+    on the blur) sigma_m in scene metres equals sigma_m / 2 in the identity frame, turned by R."""
+    from geoweather.geometry.scene_frame import SceneFrame
+
+    sc = _floor_field_scene()
+    a = sc.appearance
+    t = np.radians(30.0)
+    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    fr = SceneFrame(rotation=rot, scale=2.0, translation=np.array([0.3, -0.2, 1.0]))
+    b = FieldAppearance(a.bundle, frame=fr)
+    flat = np.array([[-0.6, 0.0, 0.32], [-0.5, 0.1, 0.28], [-0.7, -0.1, 0.35]])
+    np.testing.assert_allclose(b.smoothed_normals(fr.points_to_scene(flat), 0.1), np.broadcast_to(rot @ [0.0, 0.0, 1.0], (3, 3)), atol=1e-3)
+    f = a.bundle.field
+    u = np.stack(np.meshgrid(*[np.linspace(0, 1, n) for n in f.shape], indexing="ij"), -1).reshape(-1, 3)
+    lo, hi = f.aabb[0].numpy(), f.aabb[1].numpy()
+    x, z = lo[0] + u[:, 0] * (hi[0] - lo[0]), lo[2] + u[:, 2] * (hi[2] - lo[2])
+    with torch.no_grad():  # a step: the floor at 0.3 for x < 0, 0.5 beyond
+        f.density_grid[:, 0] = torch.from_numpy(np.where(z < np.where(x < 0, 0.3, 0.5), 12.0, -30.0).astype(np.float32))
+    step = np.array([[-0.05, 0.0, 0.35], [0.0, 0.1, 0.4], [0.1, -0.1, 0.45]])
+    n_id = a.smoothed_normals(step, 0.1)
+    assert np.abs(n_id - a.smoothed_normals(step, 0.2)).max() > 0.05  # the blur matters here
+    np.testing.assert_allclose(b.smoothed_normals(fr.points_to_scene(step), 0.2), n_id @ rot.T, atol=1e-4)
