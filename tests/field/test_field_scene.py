@@ -385,3 +385,21 @@ def test_field_normals_of_a_rotated_and_scaled_scene_frame_turn_and_blur_with_it
     n_id = a.smoothed_normals(step, 0.1)
     assert np.abs(n_id - a.smoothed_normals(step, 0.2)).max() > 0.05  # the blur matters here
     np.testing.assert_allclose(b.smoothed_normals(fr.points_to_scene(step), 0.2), n_id @ rot.T, atol=1e-4)
+
+
+def test_snow_underside_shading_auto_is_support_on_a_field_scene_only_not_on_splats_or_meshes():
+    """`Snow.underside_shading` "auto" resolves to "support" on a reconstruct run's scene and to
+    the cover's own normals on an authored mesh and on a splat scene (whose fused proxy is an
+    `extracted_surface` too, but where it was not measured); the explicit values win."""
+    from geoweather.scene.scene import Scene
+    from geoweather.scene.splat_scene import SplatAppearance
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import underside_by_support
+
+    field = _floor_field_scene()
+    splat = Scene("splat", field.vertices, field.faces, field.face_labels,
+                  SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="proxy"))
+    assert splat.appearance.extracted_surface
+    street = gw.load_scene("synthetic:plane")
+    assert underside_by_support(field, Snow()) and not underside_by_support(splat, Snow()) and not underside_by_support(street, Snow())
+    assert underside_by_support(street, Snow(underside_shading="support")) and not underside_by_support(field, Snow(underside_shading="cover"))

@@ -128,8 +128,9 @@ class Snow(WeatherConfig):
     light too, so it reads black (the fox's dark snow specks: of view 0's snow pixels under 0.25
     luminance, 2 in 3 were cover seen from below, n.up median -0.7, wrap 0; /work/s11/snowfix/
     darkwhy.py). "support": by the nearest ball's normal (the surface's: the snow it belongs
-    to). "auto": "support" on an extracted mesh (a reconstruct run), "cover" on any other (the
-    built-in street: unchanged). Snow pixels under 0.25 luminance (sRGB) on the fox, views 0 /
+    to). "auto": "support" on a reconstruct run (a trained field's scene), "cover" on any other
+    (the built-in street and splat scenes: unchanged; splats' fused proxies may well want it
+    too, not measured). Snow pixels under 0.25 luminance (sRGB) on the fox, views 0 /
     21 / 37 / 39 at 360 x 640: "cover" 319 / 325 / 220 / 169, "support" 40 / 34 / 23 / 20 of the
     same 1987 / 1214 / 12002 / 16260 snow pixels (/work/s11/snowfix/dark.py; before the field's
     normals and fall test 100 / 80 / 79 / 71 of 1141 / 413 / 10288 / 15211)."""

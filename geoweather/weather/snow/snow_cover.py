@@ -247,9 +247,10 @@ def shade_points(grid: MetaballGrid, caster: "Intersector", points: np.ndarray, 
 
 def underside_by_support(scene: "SceneView", cfg: "Snow") -> bool:
     """`Snow.underside_shading` resolved for the scene: "support" (True) on "auto" where the
-    scene's appearance is an `extracted_surface`, else the cover's own normals."""
+    scene's appearance is a trained field (it answers `transmittance`: a reconstruct run, where
+    it was measured), else the cover's own normals (meshes, and splat scenes: not measured)."""
     if cfg.underside_shading == "auto":
-        return bool(getattr(scene.appearance, "extracted_surface", False))
+        return callable(getattr(scene.appearance, "transmittance", None))
     return cfg.underside_shading == "support"
 
 
