@@ -1,4 +1,6 @@
 """A reconstruct run as a Scene: mesh for rays, the field's narrow band for colour, weather on top."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -178,3 +180,226 @@ def test_a_run_trained_without_semantics_labels_every_face_alike(box_run, tmp_pa
     plain = load_field_scene(run)
     assert set(np.unique(plain.face_labels)) == {UNLABELLED_FACE}
     assert not run_has_semantics({"dataset": str(tmp_path / "nowhere")})
+
+
+def test_field_transmittance_is_the_same_in_the_scene_frame_and_the_fields(scene, field_frame_scene):
+    """`FieldAppearance.transmittance` takes scene-frame rays (and metres) into the field's frame:
+    the same rays given in the field's own coordinates read the same; straight up from beside the
+    box the field is clear, from inside it blocked (a hash field: the reference; the compiled
+    pass is compared with it in test_transmittance.py)."""
+    a, b = scene.appearance, field_frame_scene.appearance
+    src = np.array([[1.5, 0.0, 0.05], [0.0, 0.0, 0.5], [-1.2, 0.8, 0.05]])  # ground beside, inside the box, ground
+    up = np.array([0.0, 0.0, 1.0])
+    fr = a.frame
+    p_scene = fr.points_to_scene(src).astype(np.float32)
+    d_scene = np.broadcast_to((fr.points_to_scene(src + up) - fr.points_to_scene(src))[:1], (3, 3)).astype(np.float32)
+    d_scene = np.ascontiguousarray(d_scene / np.linalg.norm(d_scene, axis=1, keepdims=True))
+    vox = a.field_voxel_m
+    t_scene = a.transmittance(p_scene, d_scene, start_m=vox, step_m=0.5 * vox)
+    t_field = b.transmittance(src.astype(np.float32), np.broadcast_to(up, (3, 3)).astype(np.float32),
+                              start_m=vox / fr.scale, step_m=0.5 * vox / fr.scale)
+    np.testing.assert_allclose(t_scene, t_field, atol=2e-3)
+    assert t_scene[0] > 0.9 and t_scene[2] > 0.9 and t_scene[1] < 0.1
+    assert len(a.transmittance(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), start_m=0.0, step_m=vox)) == 0
+
+
+def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
+    """`Snow.fall_test` "auto": the field on a voxel-grid reconstruct run, the mesh on a hash
+    field's (the box run: its transmittance is the torch reference, minutes for a cover) and on
+    a mesh scene; "field" takes any field (and on a mesh scene is a one-line error); the field
+    test lets snow through above the open ground and stops it under the box's top."""
+    from geoweather.config import ConfigError
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import field_fall
+
+    assert not scene.appearance.fast_transmittance
+    assert field_fall(scene, Snow(depth_m=0.05, metaball_size_m=0.2)) is None
+    assert field_fall(_floor_field_scene(), Snow(depth_m=0.05, metaball_size_m=0.2)) is not None
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, fall_test="field")
+    ff = field_fall(scene, cfg)
+    assert ff is not None and ff.start_m == pytest.approx(cfg.field_start_voxels * scene.appearance.field_voxel_m)
+    assert field_fall(scene, Snow(fall_test="mesh")) is None
+    street = gw.load_scene("synthetic:plane")
+    assert field_fall(street, Snow()) is None
+    with pytest.raises(ConfigError, match="snow.fall_test: 'field' needs"):
+        field_fall(street, Snow(fall_test="field"))
+    with pytest.raises(ConfigError, match="snow.fall_test"):
+        Snow(fall_test="sky")
+    fr = scene.frame
+    p = fr.points_to_scene(np.array([[1.5, 0.0, 0.02], [0.0, 0.0, 0.5]])).astype(np.float32)
+    d = np.broadcast_to(np.asarray(scene.up, np.float32), p.shape)
+    np.testing.assert_array_equal(ff.blocked(p, np.ascontiguousarray(d)), [False, True])
+
+
+
+def _floor_field_scene():
+    """A voxel-grid field that is a solid floor below z = 0.3 (the depth-render tests' small
+    grid), as a Scene whose mesh is that floor's surface on a jagged 20 x 10 lattice (vertices
+    +-0.04 m in a checkerboard: facets tilted ~30 deg, as an extraction's are)."""
+    from geoweather.scene.scene import Scene
+    from tests.field.test_depth_render import _bundle
+
+    bundle = _bundle(0)
+    f = bundle.field
+    u = np.stack(np.meshgrid(*[np.linspace(0, 1, n) for n in f.shape], indexing="ij"), -1).reshape(-1, 3)
+    z = f.aabb[0, 2].item() + u[:, 2] * (f.aabb[1, 2] - f.aabb[0, 2]).item()
+    with torch.no_grad():
+        f.density_grid[:, 0] = torch.from_numpy(np.where(z < 0.3, 12.0, -30.0).astype(np.float32))
+    bundle.occupancy.mask.fill_(True)
+    nx, ny = 21, 11
+    x, y = np.meshgrid(np.linspace(-0.9, 0.9, nx), np.linspace(-0.4, 0.4, ny), indexing="ij")
+    zz = 0.3 + 0.04 * (((np.arange(nx)[:, None] + np.arange(ny)[None, :]) % 2) * 2 - 1.0)
+    v = np.stack([x, y, zz], -1).reshape(-1, 3).astype(np.float32)
+    i = np.arange(nx - 1)[:, None] * ny + np.arange(ny - 1)[None, :]
+    faces = np.concatenate([np.stack([i, i + ny, i + ny + 1], -1).reshape(-1, 3), np.stack([i, i + ny + 1, i + 1], -1).reshape(-1, 3)])
+    return Scene("floor", v, faces, np.full(len(faces), 3, np.uint8), FieldAppearance(bundle))
+
+
+def test_snow_exposure_on_a_voxel_field_scene_reads_the_fields_blurred_normals():
+    """`Snow.exposure_from` "auto" on a voxel-grid field: the field's density gradient at R_0 / 2
+    says the jagged floor faces up everywhere, where its facets (no smoothing) tilt; "mesh"
+    keeps the facets, and so do faces turned down (the field's normal out of their hemisphere);
+    the field's fall test lets the flakes through above the floor and not
+    from inside it."""
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import exposure_normals, field_fall
+
+    sc = _floor_field_scene()
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, exposure_smoothing=0)
+    n = exposure_normals(sc, cfg)
+    mesh = exposure_normals(sc, replace(cfg, exposure_from="mesh"))
+    inner = (np.abs(sc.vertices[sc.faces].mean(1)[:, :2]) < [0.6, 0.2]).all(1)
+    assert inner.sum() > 20
+    assert (n[inner, 2] > 0.95).all() and (mesh[inner, 2] < 0.95).mean() > 0.9
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-4)
+    flipped = type(sc)("floor", sc.vertices, sc.faces[:, ::-1].copy(), sc.face_labels, sc.appearance)
+    np.testing.assert_array_equal(exposure_normals(flipped, cfg), -mesh)  # facing down: out of the field's hemisphere
+    ff = field_fall(sc, cfg)
+    p = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.1]], np.float32)
+    np.testing.assert_array_equal(ff.blocked(p, np.array([[0, 0, 1.0], [0, 0, 1.0]], np.float32)), [False, True])
+    g = np.random.default_rng(1)
+    q = g.uniform([-0.9, -0.4, 0.0], [0.9, 0.4, 0.8], (200, 3)).astype(np.float32)
+    d = g.normal(size=(200, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a = sc.appearance
+    fast = a.transmittance(q, d, start_m=0.01, step_m=0.02)
+    np.testing.assert_allclose(fast, a.transmittance(q, d, start_m=0.01, step_m=0.02, fast=False), atol=1e-5)
+    assert (fast < 0.01).any() and (fast > 0.99).any()
+
+
+def _floor_under_a_sheet():
+    """`_floor_field_scene` with a downward quad 8 cm above the floor (x +-0.3, y +-0.2, z 0.38):
+    an extraction sheet the field does not have."""
+    from geoweather.scene.scene import Scene
+
+    sc = _floor_field_scene()
+    q = np.array([[-0.3, -0.2, 0.38], [0.3, -0.2, 0.38], [0.3, 0.2, 0.38], [-0.3, 0.2, 0.38]], np.float32)
+    k = len(sc.vertices)
+    faces = np.concatenate([sc.faces, np.array([[k, k + 2, k + 1], [k, k + 3, k + 2]])])  # winding: facing down
+    return Scene("floor+sheet", np.concatenate([sc.vertices, q]), faces, np.full(len(faces), 3, np.uint8), sc.appearance)
+
+
+def test_snow_under_an_extraction_sheet_the_field_lacks_lands_by_the_field_test():
+    """The layer wires the field's fall test into the cover it builds and the snow it paints:
+    under a sheet that is in the mesh but not in the field, "mesh" builds no ball and paints
+    nothing, "auto" (a voxel-grid field: the field's test) builds thousands and paints the floor
+    (a test that fails if `build_cover` or `far_coverage` stopped asking the field)."""
+    from geoweather.cameras import Camera
+    from geoweather.weather.snow.snow import Snow
+
+    sc = _floor_under_a_sheet()
+    cams = [Camera.look_at([0.0, -1.6, 0.7], [0.0, 0.0, 0.3], width=32, height=24, fov_y_deg=70.0),
+            Camera.look_at([0.05, -0.6, 2.0], [0.0, 0.0, 0.3], width=32, height=24, fov_y_deg=70.0)]
+    g = np.random.default_rng(0)
+    o = np.concatenate([g.uniform([-0.25, -0.15], [0.25, 0.15], (200, 2)), np.full((200, 1), 0.36)], 1).astype(np.float32)
+    down = np.broadcast_to(np.float32([0, 0, -1]), o.shape).copy()
+    hits = sc.caster.intersect(o, down)
+    assert hits.hit.all() and (hits.point[:, 2] < 0.35).all()  # the floor under the sheet
+    under = {}
+    painted = {}
+    for test in ("mesh", "auto"):
+        cfg = Snow(depth_m=0.02, metaball_size_m=0.05, fall_test=test, exposure_from="mesh", far_m=100.0)
+        lay = cfg.prepare(sc, cams, seed=0)
+        assert lay.describe()["fall_test"] == ("mesh" if test == "mesh" else "field")
+        c = lay.cover.balls.centres
+        under[test] = int(((np.abs(c[:, 0]) < 0.25) & (np.abs(c[:, 1]) < 0.15) & (c[:, 2] < 0.37)).sum())
+        painted[test] = float((lay.far_coverage(sc.caster, hits) > 0).mean())
+    assert under["mesh"] == 0 and under["auto"] > 1000, under
+    assert painted["mesh"] == 0.0 and painted["auto"] > 0.5, painted
+
+
+def test_snow_fall_clearance_under_the_field_test_is_refused_or_reported_unused(capsys):
+    """`Snow.fall_clearance_m` is the mesh test's: with fall_test "field" a one-line error naming
+    it; under "auto" on a voxel-grid field it is said on stderr and described as not used
+    (None), where it had been dropped silently and described as 0."""
+    from geoweather.cameras import Camera
+    from geoweather.weather.snow.snow import Snow
+
+    with pytest.raises(ConfigError, match="snow.fall_clearance_m: the mesh test's"):
+        Snow(fall_test="field", fall_clearance_m=0.05)
+    cams = [Camera.look_at([0.0, -1.6, 0.7], [0.0, 0.0, 0.3], width=16, height=12, fov_y_deg=70.0)]
+    sc = _floor_field_scene()
+    lay = Snow(depth_m=0.02, metaball_size_m=0.1, fall_clearance_m=0.05, far_m=100.0).prepare(sc, cams, seed=0)
+    assert lay.describe()["fall_test"] == "field" and lay.describe()["fall_clearance_m"] is None
+    assert "fall_clearance_m 0.05 not used" in capsys.readouterr().err
+    lay = Snow(depth_m=0.02, metaball_size_m=0.1, fall_clearance_m=0.05, fall_test="mesh", far_m=100.0).prepare(sc, cams, seed=0)
+    assert lay.describe()["fall_clearance_m"] == pytest.approx(0.05)
+
+
+def test_field_voxel_of_a_run_stopped_before_its_last_upsample_is_its_current_spacing():
+    """`FieldAppearance.field_voxel_m` (the field test's start and step): a voxel grid stopped at
+    an earlier stage is coarser than its final stage says; the start must clear its own support."""
+    from geoweather.field.train import build_bundle, with_model
+    from tests.field.test_depth_render import AABB, BOX_CONFIG, SMALL
+
+    bundle = build_bundle(replace(with_model(BOX_CONFIG, "grid"), voxel=SMALL), AABB, 3)
+    f = bundle.field
+    stage0 = float(f.voxel_m)
+    assert stage0 > 1.2 * f.final_voxel_m  # not yet upsampled
+    assert FieldAppearance(bundle).field_voxel_m == pytest.approx(stage0)
+    f.upsample_to(len(SMALL.stages) - 1)
+    assert FieldAppearance(bundle).field_voxel_m == pytest.approx(f.final_voxel_m)
+
+
+def test_field_normals_of_a_rotated_and_scaled_scene_frame_turn_and_blur_with_it():
+    """`FieldAppearance.smoothed_normals` in a scene frame rotated 30 deg about x and scaled 2:
+    the floor's normal is R (0, 0, 1); by a step in the floor (where the blurred normal depends
+    on the blur) sigma_m in scene metres equals sigma_m / 2 in the identity frame, turned by R."""
+    from geoweather.geometry.scene_frame import SceneFrame
+
+    sc = _floor_field_scene()
+    a = sc.appearance
+    t = np.radians(30.0)
+    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    fr = SceneFrame(rotation=rot, scale=2.0, translation=np.array([0.3, -0.2, 1.0]))
+    b = FieldAppearance(a.bundle, frame=fr)
+    flat = np.array([[-0.6, 0.0, 0.32], [-0.5, 0.1, 0.28], [-0.7, -0.1, 0.35]])
+    np.testing.assert_allclose(b.smoothed_normals(fr.points_to_scene(flat), 0.1), np.broadcast_to(rot @ [0.0, 0.0, 1.0], (3, 3)), atol=1e-3)
+    f = a.bundle.field
+    u = np.stack(np.meshgrid(*[np.linspace(0, 1, n) for n in f.shape], indexing="ij"), -1).reshape(-1, 3)
+    lo, hi = f.aabb[0].numpy(), f.aabb[1].numpy()
+    x, z = lo[0] + u[:, 0] * (hi[0] - lo[0]), lo[2] + u[:, 2] * (hi[2] - lo[2])
+    with torch.no_grad():  # a step: the floor at 0.3 for x < 0, 0.5 beyond
+        f.density_grid[:, 0] = torch.from_numpy(np.where(z < np.where(x < 0, 0.3, 0.5), 12.0, -30.0).astype(np.float32))
+    step = np.array([[-0.05, 0.0, 0.35], [0.0, 0.1, 0.4], [0.1, -0.1, 0.45]])
+    n_id = a.smoothed_normals(step, 0.1)
+    assert np.abs(n_id - a.smoothed_normals(step, 0.2)).max() > 0.05  # the blur matters here
+    np.testing.assert_allclose(b.smoothed_normals(fr.points_to_scene(step), 0.2), n_id @ rot.T, atol=1e-4)
+
+
+def test_snow_underside_shading_auto_is_support_on_a_field_scene_only_not_on_splats_or_meshes():
+    """`Snow.underside_shading` "auto" resolves to "support" on a reconstruct run's scene and to
+    the cover's own normals on an authored mesh and on a splat scene (whose fused proxy is an
+    `extracted_surface` too, but where it was not measured); the explicit values win."""
+    from geoweather.scene.scene import Scene
+    from geoweather.scene.splat_scene import SplatAppearance
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import underside_by_support
+
+    field = _floor_field_scene()
+    splat = Scene("splat", field.vertices, field.faces, field.face_labels,
+                  SplatAppearance(None, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), surface_from="proxy"))
+    assert splat.appearance.extracted_surface
+    street = gw.load_scene("synthetic:plane")
+    assert underside_by_support(field, Snow()) and not underside_by_support(splat, Snow()) and not underside_by_support(street, Snow())
+    assert underside_by_support(street, Snow(underside_shading="support")) and not underside_by_support(field, Snow(underside_shading="cover"))

@@ -1,7 +1,8 @@
 """Snow cover: metaball snow where the falling snow reaches, with ClimateNeRF's snow shading.
 
 ClimateNeRF supp. §1.2-1.3 (Eq. 17-22), with Embree answering visibility exactly instead of a
-trained network. `Snow.prepare` builds the cover once (`snow_cover.build_cover`): its mesh joins
+trained network; on a scene reconstructed as a field, the field itself answers where its
+extracted mesh would mislead (`fall_test`, `exposure_from`: the mesh's fur is a stack of sheets). `Snow.prepare` builds the cover once (`snow_cover.build_cover`): its mesh joins
 the ray caster as `ExtraGeometry` labelled `snow`, so primary, shadow and reflected rays all see
 it. Beyond the distance where the cover's depth spans under a pixel (`far_m`), the same weights
 (slope x fall visibility, one ray) paint snow onto the scene's surfaces instead. A colour-only
@@ -44,7 +45,7 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, sky_tint
+from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -105,6 +106,38 @@ class Snow(WeatherConfig):
     `extracted_surface`: its facets turn at the voxel scale, so faces of a vertical wall face up),
     0 on an authored mesh (the built-in street: each face's own normal, as before). 0: each face's
     own normal."""
+    exposure_from: str = "auto"
+    """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
+    the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
+    else the mesh ("mesh"). "mesh": the faces' normals, smoothed by `exposure_smoothing`.
+    "field": -grad of the field's density blurred by a Gaussian of `field_normal_radii` x the
+    largest metaball radius (`FieldAppearance.smoothed_normals`), at each face's centroid; where
+    that is flat or out of the hemisphere of the face's smoothed mesh normal (the one "mesh"
+    uses: a downward sheet under the fur's top, a floater), the mesh's (24.5 % of the fox's
+    faces). Measured on /work/s10/fox/fox_final10 (the reviewer's /tmp/rev_q.py, rerun on this
+    code): visible top third of the head and ears, n.up quartiles, view 37 mesh -0.19 / -0.01 /
+    0.14, field -0.26 / 0.08 / 0.37; view 39 -0.14 / 0.00 / 0.18 and -0.19 / 0.14 / 0.57. Faces
+    with slope weight > 0.5: the wall (within 3 cm of its fitted plane) 9.5 % mesh, 11.6 %
+    field; fox and plaque 17.1 and 16.8 %: the gain is on the head's top only, and the wall
+    gains too. Area with snow (with the field's fall test; /work/s11/snow/m3.py), fox and plaque
+    / top third / wall: mesh normals 4.0 / 9.3 / 1.0 %, field normals 5.3 / 13.2 / 1.0 %."""
+    underside_shading: str = "auto"
+    """How the cover is shaded where it hangs below the surface its balls lie on (their
+    kernel-weighted height under 0: balls at a thin piece's edge, a floater, an ear's rim, whose
+    iso-surface closes under the support where no object hides it). "cover": by the cover's own
+    normal there, facing down: Eq. 22's wrap is 0 away from a high sun and multiplies the sky
+    light too, so it reads black (the fox's dark snow specks: of view 0's snow pixels under 0.25
+    luminance, 2 in 3 were cover seen from below, n.up median -0.7, wrap 0; /work/s11/snowfix/
+    darkwhy.py). "support": by the nearest ball's normal (the surface's: the snow it belongs
+    to). "auto": "support" on a reconstruct run (a trained field's scene), "cover" on any other
+    (the built-in street and splat scenes: unchanged; splats' fused proxies may well want it
+    too, not measured). Snow pixels under 0.25 luminance (sRGB) on the fox, views 0 /
+    21 / 37 / 39 at 360 x 640: "cover" 319 / 325 / 220 / 169, "support" 40 / 34 / 23 / 20 of the
+    same 1987 / 1214 / 12002 / 16260 snow pixels (/work/s11/snowfix/dark.py; before the field's
+    normals and fall test 100 / 80 / 79 / 71 of 1141 / 413 / 10288 / 15211)."""
+    field_normal_radii: float = 0.5
+    """The Gaussian's standard deviation of `exposure_from` "field", in largest-metaball radii
+    (the scale the cover's balls lay snow at)."""
     wind_mps: tuple[float, float] = (0.0, 0.0)
     """Horizontal wind (x, y) in m/s; tilts the fall direction by atan(wind / fall speed)."""
     fall_speed_mps: float = 1.0
@@ -138,7 +171,7 @@ class Snow(WeatherConfig):
     visibility_cone_deg: float = 5.0
     """Half-angle of that cone: flakes flutter, so shelter edges are soft."""
     fall_clearance_m: float | None = None
-    """Those rays (and the painting's) start this far from the surface, along their direction: an
+    """The mesh test's (`fall_test`) rays (and the painting's) start this far from the surface, along their direction: an
     occluder closer than that lies inside the snow's own depth, buried by the layer, and is no roof
     to a flake landing on it. None: on a mesh extracted from a field, whose fur and disagreeing
     views leave sheets a few voxels above a surface, `fall_clearance_voxels` of its extraction
@@ -161,6 +194,37 @@ class Snow(WeatherConfig):
     10.1, 23.7 / 55.5 / 10.2. 1.5 is the knee: the step to it opens 0.9 points of fox for 0.3 of
     wall, the next one 0.7 for 0.6. The wall's share rises with any clearance (the issue's "no snow
     on the wall" is not met by this knob)."""
+    fall_test: str = "auto"
+    """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
+    "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
+    other (meshes, splats, hash fields: their transmittance has no compiled pass) the mesh
+    ("mesh"). "mesh": Embree against the scene's triangles (with `fall_clearance_m`). "field":
+    the field's transmittance along each ray (`field_transmittance_min`, `field_start_voxels`,
+    `field_step_voxels`; a ConfigError on a scene without a field). The extracted mesh's fur is
+    a stack of sheets facing down (on the fox: 85 % of up-facing faces blocked straight up);
+    the field, which the mesh was extracted from, is the scene's own account of what is above a
+    surface. Measured on /work/s10/fox/fox_final10, area share with snow (slope weight > 0.5
+    and fall visibility >= 0.5 of 16 rays; regions: the wall = within 3 cm of its fitted plane,
+    fox and plaque = the rest, its top third by height; /work/s11/snowfix/m3f.py and
+    /work/s11/snow/m3.py), fox and plaque / top third / wall: with the field's normals
+    (`exposure_from`, the default), mesh test (1.5-voxel clearance) 4.7 / 10.3 / 1.1 %, field
+    test 5.3 / 13.2 / 1.0 %: more on the head's top, not more on the wall, hence the default;
+    with the mesh's normals 3.8 / 7.7 / 0.6 % -> 4.0 / 9.3 / 1.0 % (there the wall rises; and
+    by face count of up-facing faces 22.8 / 53.5 / 9.5 -> 25.1 / 67.8 / 15.3 %, m2.py). Cost on
+    the fox: 4.3 s CPU against the mesh test's 2.4 s (727 k rays, loaded). The issue's "none
+    on the wall" is not met by either. Its step is converged: 0.25 / 0.5 / 1 voxel give the
+    same shares within 0.1 point."""
+    field_transmittance_min: float = 0.5
+    """The field test: a ray lets the flake through where the field's transmittance along it,
+    from its start to the field's box, stays at least this. 1/2: the extraction puts the surface
+    where a camera ray's transmittance crosses 1/2 (the median depth), so a flake is stopped by
+    what the mesh would call a surface, read from the field rather than from the sheets."""
+    field_start_voxels: float = 1.0
+    """The field test's rays start this many of the field's voxels (`field_voxel_m`: a voxel
+    grid's vertex spacing) along their direction past the surface: the trilinear support of the
+    surface's own density, which the flake lands on, not under. 0: at the surface."""
+    field_step_voxels: float = 0.5
+    """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
     export_mesh: str | None = None
@@ -182,6 +246,10 @@ class Snow(WeatherConfig):
             if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
                 raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
             set_frozen(self, "exposure_smoothing", int(k))
+        if self.exposure_from not in ("auto", "field", "mesh"):
+            raise ConfigError(f"snow.exposure_from: must be 'auto', 'field' or 'mesh', got {self.exposure_from!r}")
+        check_positive("snow.field_normal_radii", self.field_normal_radii)
+        check_finite("snow.field_normal_radii", self.field_normal_radii)
         set_frozen(self, "wind_mps", check_vector("snow.wind_mps", self.wind_mps, 2))
         check_positive("snow.fall_speed_mps", self.fall_speed_mps)
         if self.fall_dir is not None:
@@ -209,6 +277,17 @@ class Snow(WeatherConfig):
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
+        if self.underside_shading not in ("auto", "support", "cover"):
+            raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
+        if self.fall_test not in ("auto", "field", "mesh"):
+            raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
+        if self.fall_test == "field" and self.fall_clearance_m is not None:
+            raise ConfigError("snow.fall_clearance_m: the mesh test's; with fall_test 'field' the rays start "
+                              "field_start_voxels past the surface: give that, or fall_test 'mesh'")
+        check_range("snow.field_transmittance_min", self.field_transmittance_min, 0.0, 1.0)
+        check_positive("snow.field_start_voxels", self.field_start_voxels, allow_zero=True)
+        check_finite("snow.field_start_voxels", self.field_start_voxels)
+        check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
         if self.export_mesh is not None:  # checked now, not after the cover has been built
@@ -350,10 +429,15 @@ class SnowLayer(WeatherLayer):
         albedo_fn = (lambda hits, a: self.restyle.albedo(a)) if self.restyle is not None else None
         self.exposure = exposure_normals(scene, config)
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
-        self.clearance = fall_clearance(scene, config)
-        """Metres the fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
+        self.field_fall = field_fall(scene, config)
+        """The fall test against the scene's trained field (`snow_cover.field_fall`); None: the mesh's."""
+        self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
+        """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
+        if self.field_fall is not None and config.fall_clearance_m is not None:
+            print(f"geoweather: snow: fall_clearance_m {config.fall_clearance_m:g} not used: fall_test 'auto' asks this "
+                  "scene's field (its start is field_start_voxels); give fall_test 'mesh' to use it", file=sys.stderr, flush=True)
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
-                                 clearance=self.clearance)
+                                 clearance=self.clearance, field=self.field_fall)
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
@@ -448,7 +532,11 @@ class SnowLayer(WeatherLayer):
         hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
-        open_sky = ~tracer.occluded(spawn_ray(hits.point, hits.normal, d) + d * np.float32(self.clearance), d)
+        o = spawn_ray(hits.point, hits.normal, d)
+        if self.field_fall is not None:
+            open_sky = ~self.field_fall.blocked(o, d)
+        else:
+            open_sky = ~tracer.occluded(o + d * np.float32(self.clearance), d)
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
@@ -512,7 +600,11 @@ class SnowLayer(WeatherLayer):
             return {"snow": self.note}
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
                "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
-               "fall_clearance_m": self.clearance}
+               "fall_clearance_m": self.clearance if self.field_fall is None else None,  # None: not used (the field test)
+               "fall_test": "field" if self.field_fall is not None else "mesh"}
+        if self.field_fall is not None:
+            out["field_fall"] = {"start_m": self.field_fall.start_m, "step_m": self.field_fall.step_m,
+                                 "transmittance_min": self.field_fall.t_min}
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,

@@ -135,11 +135,13 @@ def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
 
 
 def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
-                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0) -> np.ndarray:
+                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0, field: "FieldFall | None" = None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
     each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
-    what lies closer is ignored; 0: the exact test).
+    what lies closer is ignored; 0: the exact test). field: the rays ask the trained field
+    instead of the caster (`FieldFall.blocked`; clearance_m is then not used: the field's test
+    has its own start, `Snow.field_start_voxels`).
 
     points, normals: (N, 3) (face normals); -> (N,) float32 in [0, 1].
     """
@@ -150,9 +152,12 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     for s in range(0, n, step):
         e = min(n, s + step)
         o, d = cone_rays(points[s:e], normals[s:e], sky_dir, cone_rad, k, phase[s:e])
-        if clearance_m > 0:
-            o += d * np.float32(clearance_m)
-        occ = caster.occluded(o, d)
+        if field is not None:
+            occ = field.blocked(o, d)
+        else:
+            if clearance_m > 0:
+                o += d * np.float32(clearance_m)
+            occ = caster.occluded(o, d)
         vis[s:e] = 1.0 - occ.reshape(-1, k).mean(axis=1)
         if progress is not None:
             progress.update(e - s)
@@ -215,18 +220,38 @@ def ball_greyscale(scene: "SceneView", balls: Metaballs, albedo_fn=None) -> np.n
 
 def shade_points(grid: MetaballGrid, caster: "Intersector", points: np.ndarray, cfg: "Snow", scene: "SceneView") -> tuple[np.ndarray, ...]:
     """Eq. 19 / 22 at arbitrary points on the cover, straight from the field and Embree: the
-    reference the baked per-vertex shading is measured against.
+    reference the baked per-vertex shading is measured against. Where `underside_by_support`
+    holds, points below the surface their balls lie on (the balls' kernel-weighted height
+    `side` < 0) are shaded by the nearest ball's normal (the surface's), not the cover's own.
 
-    -> (radiance (N, 3), normals (N, 3), greyscale c (N,), sun visibility (N,)).
+    -> (radiance (N, 3), normals (N, 3) the cover's own, greyscale c (N,), sun visibility (N,)).
     """
-    _, g, _, c = grid.evaluate(points)
+    _, g, side, c = grid.evaluate(points)
     scale = float(np.max(grid.sigmas / grid.radii)) if grid.n_balls else 1.0
     n = gradient_normals(g, scene.up, scale=scale)
+    ns = n
+    if underside_by_support(scene, cfg) and grid.n_balls:
+        below = np.flatnonzero(side < 0)
+        if len(below):
+            from scipy.spatial import cKDTree
+
+            _, nearest = cKDTree(grid.centres).query(np.asarray(points, np.float64)[below])
+            ns = n.copy()
+            ns[below] = grid.normals[nearest]
     sun = scene.sky.sun
-    v = sun_visibility(caster, np.asarray(points, np.float32), n, sun.dir)
-    rad = snow_radiance(c.astype(np.float32), n, v, color=cfg.color, c0=cfg.c0, beta_s=cfg.beta_s, v_s0=cfg.v_s0,
-                        gamma=cfg.gamma, sun_dir=sun.dir, sun_rgb=sun.irradiance, sky_rgb=sky_tint(scene.sky, n, scene.up))
+    v = sun_visibility(caster, np.asarray(points, np.float32), ns, sun.dir)
+    rad = snow_radiance(c.astype(np.float32), ns, v, color=cfg.color, c0=cfg.c0, beta_s=cfg.beta_s, v_s0=cfg.v_s0,
+                        gamma=cfg.gamma, sun_dir=sun.dir, sun_rgb=sun.irradiance, sky_rgb=sky_tint(scene.sky, ns, scene.up))
     return rad, n, c.astype(np.float32), v
+
+
+def underside_by_support(scene: "SceneView", cfg: "Snow") -> bool:
+    """`Snow.underside_shading` resolved for the scene: "support" (True) on "auto" where the
+    scene's appearance is a trained field (it answers `transmittance`: a reconstruct run, where
+    it was measured), else the cover's own normals (meshes, and splat scenes: not measured)."""
+    if cfg.underside_shading == "auto":
+        return callable(getattr(scene.appearance, "transmittance", None))
+    return cfg.underside_shading == "support"
 
 
 def cover_far_m(cfg: "Snow", cameras: Sequence["Camera"]) -> float:
@@ -256,6 +281,46 @@ def fall_clearance(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
+@dataclass(frozen=True)
+class FieldFall:
+    """The fall test against the trained field a scene was reconstructed from (`Snow.fall_test`):
+    a flake reaches a point along a ray when the field's transmittance from `start_m` along it to
+    the field's box stays at least `t_min` (`Snow.field_transmittance_min`), read in steps of
+    `step_m` (the appearance's `transmittance`)."""
+
+    appearance: Any
+    start_m: float
+    step_m: float
+    t_min: float
+
+    def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(N,) bool: rays (N, 3) along which the field stops the flake (transmittance < t_min)."""
+        t = self.appearance.transmittance(origins, dirs, start_m=self.start_m, step_m=self.step_m, t_stop=self.t_min)
+        return t < self.t_min
+
+
+def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
+    """The field test where `cfg.fall_test` asks for it ("auto": where the scene's appearance is a
+    trained field, i.e. has `transmittance` and a `field_voxel_m`, read by a compiled pass
+    (`fast_transmittance`: a voxel grid; a hash field's reference would take minutes); "field":
+    any trained field, else a ConfigError), None for the mesh test (Embree against the scene's
+    triangles: meshes, splats, hash fields under "auto")."""
+    from ...config import ConfigError
+
+    if cfg.fall_test == "mesh":
+        return None
+    app = scene.appearance
+    voxel = getattr(app, "field_voxel_m", None)
+    if not callable(getattr(app, "transmittance", None)) or voxel is None:
+        if cfg.fall_test == "field":
+            raise ConfigError("snow.fall_test: 'field' needs a scene reconstructed as a field (a reconstruct run); "
+                              "this scene has none: use 'auto' or 'mesh'")
+        return None
+    if cfg.fall_test == "auto" and not getattr(app, "fast_transmittance", False):
+        return None
+    return FieldFall(app, cfg.field_start_voxels * voxel, cfg.field_step_voxels * voxel, cfg.field_transmittance_min)
+
+
 def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     """(F, 3) float32 normals by which snow lies on each face of the scene (slope weight, fall
     visibility, painting): its own (`caster.face_normals`) with `exposure_smoothing` 0, else
@@ -267,16 +332,49 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     if passes is None:
         passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
     if passes == 0 or scene.n_faces == 0:
-        return scene.caster.face_normals
-    return smooth_face_normals(scene.vertices, scene.faces, passes)
+        mesh = scene.caster.face_normals
+    else:
+        mesh = smooth_face_normals(scene.vertices, scene.faces, passes)
+    field = field_exposure_normals(scene, cfg)
+    if field is None:
+        return mesh
+    # The field's normal where it lies in the hemisphere of the face's smoothed mesh normal (the
+    # one "mesh" uses, not the face's own); the mesh's where the blurred field is flat or faces the
+    # other way (a sheet facing down under the fur's top, or a floater: the field's up there put
+    # snow on its underside, seen black from the front).
+    keep_mesh = np.einsum("ij,ij->i", field, mesh) <= 0
+    field[keep_mesh] = mesh[keep_mesh]
+    return field
+
+
+def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:
+    """(F, 3) float32 normals of `Snow.exposure_from` "field" at the scene's face centroids (zero
+    rows where the blurred field is flat), or None where the mesh's are to be used ("mesh", or
+    "auto" on a scene that is not a voxel-grid field; "field" there: a ConfigError)."""
+    from ...config import ConfigError
+
+    if cfg.exposure_from == "mesh" or scene.n_faces == 0:
+        return None
+    fn = getattr(scene.appearance, "smoothed_normals", None)
+    out = None
+    if callable(fn):
+        if cfg.metaball_size_m is None:
+            raise ConfigError("snow.exposure_from: the field's normals need the metaball size, chosen for the scene first "
+                              "(Snow.scene_sizes; SnowLayer does)")
+        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m)
+    if out is None and cfg.exposure_from == "field":
+        raise ConfigError("snow.exposure_from: 'field' needs a scene reconstructed as a voxel-grid field; "
+                          "this scene has none: use 'auto' or 'mesh'")
+    return out
 
 
 def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *, seed: int, albedo_fn=None,
-                face_normals: np.ndarray, clearance: float) -> SnowCover:
+                face_normals: np.ndarray, clearance: float, field: FieldFall | None = None) -> SnowCover:
     """Steps 1-4 of the module docstring. Progress bars appear for steps that take > 1 s.
     face_normals: (F, 3) the normals snow lies by (`exposure_normals`, which the layer keeps);
     clearance: metres the fall-visibility rays start past the surface (`fall_clearance`, which the
-    layer keeps for its painting too)."""
+    layer keeps for its painting too); field: the fall test against the scene's trained field
+    (`field_fall`) instead of its mesh."""
     from tqdm import tqdm
 
     rng = np.random.default_rng([seed, 4])  # 4: this issue's stream, independent of others
@@ -308,7 +406,8 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
         sel = np.flatnonzero(w >= W_MIN)
         bar.total = (bar.total or 0) + len(sel)
         v = fall_visibility(caster, smp.points[sel], smp.normals[sel], sky_dir, k=cfg.visibility_rays,
-                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar, clearance_m=clearance)
+                            cone_rad=np.radians(cfg.visibility_cone_deg), rng=rng, progress=bar, clearance_m=clearance,
+                            field=field)
         rays[0] += len(sel) * cfg.visibility_rays
         out = np.zeros(len(smp))
         out[sel] = w[sel] * v
