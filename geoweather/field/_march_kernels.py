@@ -233,11 +233,8 @@ def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle) -> np.
     aabb = bundle.aabb
     config = resolve_march(bundle.march, aabb.cpu().numpy())
     rays, grid, ladder, _ = _ladders(origins, dirs, aabb, config, bundle.occupancy, torch.zeros(len(origins)))
-    field = VoxelDensity(np.ascontiguousarray(f.density_grid.detach().numpy()[:, 0]), np.array(f.shape, np.int64),
-                         f.aabb[0].numpy().astype(np.float32), f.aabb[1].numpy().astype(np.float32),
-                         np.float32(f.shift), np.float32(f.final_voxel_m))
     out = np.empty(len(rays.origins), np.float32)
-    _median_depth(rays, grid, ladder, field, out)
+    _median_depth(rays, grid, ladder, voxel_density(f), out)
     return out
 
 

@@ -303,16 +303,22 @@ def transmittance_reference(origins: torch.Tensor, dirs: torch.Tensor, start: to
     return torch.exp(-tau).float()
 
 
+def has_fused_transmittance(bundle) -> bool:
+    """Whether `transmittance` has a compiled pass for this field: a voxel grid on CPU with its
+    `fast` on (another field runs the reference: every sample a network query)."""
+    from .voxel import VoxelField
+
+    f = bundle.field
+    return isinstance(f, VoxelField) and bool(f.fast) and bundle.aabb.device.type == "cpu"
+
+
 def transmittance(origins: torch.Tensor, dirs: torch.Tensor, start: torch.Tensor, bundle, *, step: float, t_stop: float = 0.0,
                   fused: bool = True) -> np.ndarray:
     """`transmittance_reference` as (R,) float32, through the compiled pass for a voxel-grid
     field on CPU with its `fast` on (`_march_kernels.transmittance_voxel`: a ray may stop once
     under t_stop, below which only `< t_stop` is exact); fused False, or another field: the
     reference."""
-    from .voxel import VoxelField
-
-    f = bundle.field
-    if fused and isinstance(f, VoxelField) and f.fast and origins.device.type == "cpu":
+    if fused and has_fused_transmittance(bundle) and origins.device.type == "cpu":
         from ._march_kernels import transmittance_voxel
 
         return transmittance_voxel(origins, dirs, start, bundle, step=step, t_stop=t_stop)

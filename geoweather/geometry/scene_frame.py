@@ -398,20 +398,30 @@ def wall_normals(points: np.ndarray, up0: np.ndarray, *, seed: int = 0) -> list[
     if len(p) < 30:
         return []
     dist = RANSAC_REL_DISTANCE * extent(p)
-    left = np.ones(len(p), bool)
     walls: list[np.ndarray] = []
-    for k in range(MESH_PLANES):
-        idx = np.flatnonzero(left)
-        if len(idx) < max(30, WALL_MIN_SHARE * len(p)) or len(walls) == WALL_PLANES:
-            break
-        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
-        if inl.sum() < WALL_MIN_SHARE * len(p):
-            break
-        left[idx[inl]] = False
+    for pl, idx, _ in sequential_planes(p, dist, max(30, WALL_MIN_SHARE * len(p)), seed=seed):
         if abs(float(pl.normal @ up0)) <= np.sin(np.radians(WALL_MAX_TILT_DEG)):
             pl, _ = refine_plane(p[idx], None, pl, dist, pl.normal)  # RANSAC's 3 points tilt it by degrees
             walls.append(pl.normal / np.linalg.norm(pl.normal))
+            if len(walls) == WALL_PLANES:
+                break
     return walls
+
+
+def sequential_planes(p: np.ndarray, dist: float, min_points: float, *, seed: int = 0):
+    """The largest planes of (N, 3) points first (sequential RANSAC, at most MESH_PLANES), each
+    taken out of the points before the next is looked for: yields (plane, the indices of the
+    points left before it, its inlier mask among them) while a plane holds >= min_points."""
+    left = np.ones(len(p), bool)
+    for k in range(MESH_PLANES):
+        idx = np.flatnonzero(left)
+        if len(idx) < min_points:
+            return
+        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
+        if inl.sum() < min_points:
+            return
+        left[idx[inl]] = False
+        yield pl, idx, inl
 
 
 def up_in_walls(up0: np.ndarray, walls: list[np.ndarray]) -> np.ndarray:
@@ -421,7 +431,7 @@ def up_in_walls(up0: np.ndarray, walls: list[np.ndarray]) -> np.ndarray:
     n = np.asarray(walls, np.float64).reshape(-1, 3)
     if not len(n):
         return np.asarray(up0, np.float64)
-    u, sv, vt = np.linalg.svd(n, full_matrices=True)
+    _, sv, vt = np.linalg.svd(n, full_matrices=True)
     rank = int(np.sum(sv > np.sin(np.radians(AXIS_TOL_DEG)) * sv[0]))
     basis = vt[:rank]
     up = np.asarray(up0, np.float64) - basis.T @ (basis @ up0)
@@ -437,17 +447,7 @@ def up_from_planes(points: np.ndarray, normals: np.ndarray | None, *, seed: int 
     down when no plane passes both tests."""
     p = np.asarray(points, np.float64)
     dist = RANSAC_REL_DISTANCE * extent(p)
-    left = np.ones(len(p), bool)
-    planes = []
-    for k in range(MESH_PLANES):
-        if left.sum() < max(30, 0.02 * len(p)):
-            break
-        idx = np.flatnonzero(left)
-        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
-        if inl.sum() < max(30, 0.02 * len(p)):
-            break
-        planes.append((pl, int(inl.sum())))
-        left[idx[inl]] = False
+    planes = [(pl, int(inl.sum())) for pl, _, inl in sequential_planes(p, dist, max(30, 0.02 * len(p)), seed=seed)]
     if not planes:
         raise ConfigError("scene: no planes found to estimate up from; give the up direction (--up)")
     cos_tol, sin_tol = np.cos(np.radians(AXIS_TOL_DEG)), np.sin(np.radians(AXIS_TOL_DEG))

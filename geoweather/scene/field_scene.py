@@ -134,10 +134,9 @@ class FieldAppearance:
         """Whether `transmittance` runs the compiled pass (a voxel grid on CPU with its `fast` on),
         not the torch reference (a hash field: every sample a network query, minutes for a snow
         cover's millions of rays; `Snow.fall_test` "auto" asks the mesh there)."""
-        from ..field.voxel import VoxelField
+        from ..field.render import has_fused_transmittance
 
-        f = self.bundle.field
-        return isinstance(f, VoxelField) and bool(f.fast) and self.bundle.aabb.device.type == "cpu"
+        return has_fused_transmittance(self.bundle)
 
     @torch.no_grad()
     def transmittance(self, points: np.ndarray, dirs: np.ndarray, *, start_m: float, step_m: float,

@@ -578,8 +578,10 @@ def test_packed_rows_are_cache_line_aligned_and_hold_the_footprints_values_uncha
 
 def test_reused_rows_after_another_model_of_the_same_size_give_the_fresh_buffers_image():
     # the projection's packed rows are kept between frames (`_reused_rows`): a model whose
-    # Gaussians are culled (behind the camera) or have flat depth planes where the last one's
-    # were visible must not read what the last projection left in their rows
+    # Gaussians are culled (behind the camera) where the last one's were visible must not read
+    # what the last projection left in their rows, and every column a visible row is read at is
+    # written (the buffer poisoned with NaN before the second projection: any column left
+    # unwritten shows)
     from geoweather.raster import splats as sp
 
     a, b = random_model(n=300, degree=1, seed=21), random_model(n=300, degree=1, seed=22)
@@ -588,9 +590,12 @@ def test_reused_rows_after_another_model_of_the_same_size_give_the_fresh_buffers
     fresh = rasterize_splats(b, CAM)
     rasterize_splats(a, CAM)  # leaves its rows in the buffer b's projection reuses
     again = rasterize_splats(b, CAM)
+    sp._reused_rows(300)[:] = np.nan
+    poisoned = rasterize_splats(b, CAM)
     assert len(sp._ROWS.by_size) == 1
     for f in ("rgb", "alpha", "depth", "median_depth"):
         np.testing.assert_array_equal(getattr(again, f), getattr(fresh, f))
+        np.testing.assert_array_equal(getattr(poisoned, f), getattr(fresh, f))
     for n in (5, 6, 7):
         sp._reused_rows(n)
     assert sorted(sp._ROWS.by_size) == [6, 7]

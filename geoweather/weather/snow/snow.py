@@ -438,6 +438,7 @@ class SnowLayer(WeatherLayer):
                   "scene's field (its start is field_start_voxels); give fall_test 'mesh' to use it", file=sys.stderr, flush=True)
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
                                  clearance=self.clearance, field=self.field_fall)
+        self._grey_at = VertexInterpolator(self.cover.vertex_grey[:, None], self.cover.faces, what="snow cover greyscale")
         self.up = np.asarray(scene.up, np.float32)
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
@@ -471,8 +472,7 @@ class SnowLayer(WeatherLayer):
         return _interpolate_corners(self.corner_radiance, hits)
 
     def cover_albedo(self, hits: Hits) -> np.ndarray:
-        c = VertexInterpolator(self.cover.vertex_grey[:, None], self.cover.faces, what="snow cover greyscale").at(
-            hits.face, hits.bary)[:, 0]
+        c = self._grey_at.at(hits.face, hits.bary)[:, 0]
         return snow_albedo(c, self.config.c0)[:, None] * np.asarray(self.config.color, np.float32)
 
     def shade_surface(self, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray, rgb: np.ndarray) -> np.ndarray:
