@@ -79,11 +79,12 @@ class Flood(WeatherConfig):
     """Extra samples per refined pixel, per side (k x k)."""
     mode: str = "plane"
     """"plane": a water plane over the scene's ground; "basin": only ground below the level connected to the sources."""
-    far_field: str = "scene"
+    far_field: str | None = None
     """Where the water ends: "scene": at the scene's ground extent (its bounding box on the water
-    plane; beyond it rays see what lies past the scene, e.g. sky), and where the scene has no
-    ground (its level relative to its lowest surface) nowhere, as "infinite"; "infinite": the
-    plane reaches the horizon."""
+    plane; beyond it rays see what lies past the scene, e.g. sky); "infinite": the plane reaches
+    the horizon; None: resolved at prepare (`stages.water_surface`), "scene" where the scene has
+    ground and "infinite" where it has none (its level relative to its lowest surface: the box is
+    then the subject's, not the ground's). A value given is honoured on any scene."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
@@ -172,8 +173,8 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.aa_samples: must be an integer in 1..8, got {self.aa_samples!r}")
         if self.mode not in MODES:
             raise ConfigError(f"flood.mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.far_field not in FAR_FIELDS:
-            raise ConfigError(f"flood.far_field: must be one of {', '.join(FAR_FIELDS)}, got {self.far_field!r}")
+        if self.far_field is not None and self.far_field not in FAR_FIELDS:
+            raise ConfigError(f"flood.far_field: must be one of {', '.join(FAR_FIELDS)} or None, got {self.far_field!r}")
         if self.sources_xy is not None:
             src = check_vector("flood.sources_xy", self.sources_xy, len(tuple(self.sources_xy)))
             if len(src) == 0 or len(src) % 2:

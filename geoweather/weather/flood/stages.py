@@ -152,10 +152,12 @@ def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np
                   wet: np.ndarray | None = None, wet_map: HeightMap | None = None, has_ground: bool = True) -> WaterSurface:
     """The traced surface: the level plane with its waves and optics, where water stands (basin
     mode: `wet` on `wet_map`), ending at the scene's box seen on the plane (far_field "scene").
-    has_ground False (no ground below the cameras: a head on a wall, `ground_plane`'s third
-    value): the plane has no such end, as "infinite": the box is the subject's, and the cameras
-    ~1 m in front of the fox's wall stood outside it, so each view showed the water's edge as a
-    diagonal line in front of the wall, the wall under the level dry below it."""
-    extent = plane_extent(level_plane, bounds) if cfg.far_field == "scene" and has_ground else None
+    far_field None resolves to "scene" where the scene has ground and to "infinite" where it has
+    not (has_ground False: no ground below the cameras, a head on a wall, `ground_plane`'s third
+    value): the box is then the subject's, and the cameras ~1 m in front of the fox's wall stood
+    outside it, so each view showed the water's edge as a diagonal line in front of the wall, the
+    wall under the level dry below it. A far_field given is honoured either way."""
+    far = cfg.far_field if cfg.far_field is not None else ("scene" if has_ground else "infinite")
+    extent = plane_extent(level_plane, bounds) if far == "scene" else None
     return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,
                         wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent)

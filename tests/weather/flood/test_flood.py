@@ -548,3 +548,24 @@ def test_lobe_block_shrinks_for_pixels_coarse_against_the_lobe():
     assert lobe_block_for(gw.Flood(lobe_points=37, lobe_block=3), 0.0029) == 3  # 36 side points over 3 x 3
     assert lobe_block_for(gw.Flood(lobe_points=37, lobe_block=3), 0.006) == 2  # 3 x 3 too wide; 36 over 2 x 2
     assert lobe_block_for(f, 0.0) == 4  # no footprint known (degenerate): as configured
+
+
+@pytest.mark.parametrize("has_ground", [True, False])
+@pytest.mark.parametrize("far_field", [None, "scene", "infinite"])
+def test_far_field_default_is_resolved_at_prepare_and_a_given_value_is_honoured(has_ground, far_field):
+    """None (the default): the scene's box where the scene has ground, the horizon where it has
+    none (a head on a wall); "scene" and "infinite" given explicitly are kept on either scene
+    (an explicit "scene" on a groundless scene was overridden to the horizon: review L4)."""
+    from geoweather.geometry.planes import Plane
+    from geoweather.weather.flood import stages
+
+    cfg = gw.Flood(level_m=0.2, far_field=far_field)
+    plane = Plane(np.array([0.0, 0.0, 1.0]), 0.2)
+    bounds = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 1.0]])
+    surface = stages.water_surface(cfg, plane, stages.wave_field(cfg, plane, seed=0), bounds, has_ground=has_ground)
+    bounded = far_field == "scene" or (far_field is None and has_ground)
+    assert (surface.extent is not None) == bounded
+    if bounded:  # the box seen on the plane: water inside it, none past it
+        assert surface.is_wet(np.array([[0.0, 0.0, 0.2], [5.0, 0.0, 0.2]], np.float32)).tolist() == [True, False]
+    else:
+        assert surface.is_wet(np.array([[50.0, 0.0, 0.2]], np.float32))[0]
