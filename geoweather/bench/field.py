@@ -302,6 +302,23 @@ def mesh_against_depth(caster, cameras, depths, voxel_m: float, *, off_voxels: f
             "off": share(miss + front + behind)}
 
 
+SHELL_SAMPLES = 64
+"""Samples a ray of the outer shell's depth in bench field-mesh (`ExtractConfig.outer_samples`'s default)."""
+
+
+def mesh_misses(caster, cameras, depths) -> dict:
+    """Over the pixels with a finite depth (depths: (H, W) per camera, inf: none), how many there
+    are and the share where the mesh (`caster`) has no hit at all."""
+    tot = miss = 0
+    for cam, z in zip(cameras, depths):
+        o, d = cam.rays()
+        solid = np.isfinite(np.asarray(z).reshape(-1))
+        t_mesh = np.asarray(caster.intersect(o, d.reshape(-1, 3)[solid]).t, np.float64)
+        tot += int(solid.sum())
+        miss += int((~np.isfinite(t_mesh)).sum())
+    return {"opaque_px": tot, "miss": miss / tot if tot else 0.0}
+
+
 @entry("field-mesh")
 def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
     """The extracted mesh against the field's own depth (GEOWEATHER_FIELD_RUN: any reconstruct run,
@@ -309,7 +326,7 @@ def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
     short side (68 quick), the share of field-opaque pixels where the mesh misses (sky shows
     through the subject) or lies more than `MESH_OFF_VOXELS` extraction voxels off its depth."""
     from ..cameras import Camera
-    from ..field.extract import spread_order
+    from ..field.extract import outer_depths, spread_order
     from ..field.pipeline import render_median_depth
     from ..field.train import load_run
     from ..io.ply import read_mesh
@@ -331,18 +348,26 @@ def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
         s = side / min(c.width, c.height)
         cams.append(c.resized(max(1, round(c.width * s)), max(1, round(c.height * s))))
     t0 = time.perf_counter()
-    depths = [render_median_depth(bundle, c) for c in cams]
+    renders = [render_median_depth(bundle, c, transmittance=True) for c in cams]
+    depths = [r[0] for r in renders]
     t_depth = time.perf_counter() - t0
     caster = RayCaster(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64))
     m = mesh_against_depth(caster, cams, depths, voxel)
     extra = {"views": picks, "size": [cams[0].width, cams[0].height], "voxel": voxel, "off_voxels": MESH_OFF_VOXELS,
              "depth_s": round(t_depth, 2), "faces": len(mesh.faces), **{k: round(v, 4) if isinstance(v, float) else v
                                                                       for k, v in m.items()}}
-    return [BenchResult("field-mesh/miss", 0.0, m["miss"], "share of field-opaque pixels the mesh misses",
+    rows = [BenchResult("field-mesh/miss", 0.0, m["miss"], "share of field-opaque pixels the mesh misses",
                         "the field's median depth", extra),
             BenchResult("field-mesh/off", 0.0, m["off"],
                         f"share of field-opaque pixels the mesh misses or hits > {MESH_OFF_VOXELS:g} voxels off",
                         "the field's median depth", extra)]
+    if bundle.outer is not None and bundle.outer.config.n_samples > 0:
+        shell = outer_depths(bundle, cams, depths, [r[1] for r in renders], SHELL_SAMPLES)
+        s = mesh_misses(caster, cams, shell)
+        rows.append(BenchResult("field-mesh/miss_shell", 0.0, s["miss"],
+                                "share of the pixels only the outer shell renders opaque (past the box) the mesh misses",
+                                f"the shell's median depth ({SHELL_SAMPLES} samples a ray)", {**extra, "shell_px": s["opaque_px"]}))
+    return rows
 
 
 @entry("field-recon")

@@ -188,15 +188,17 @@ def _voxel_sigma(x0, x1, x2, f):
 
 
 @njit(parallel=True, cache=True)
-def _median_depth(rays, grid, ladder, field, out):
+def _median_depth(rays, grid, ladder, field, out, trans):
     """out (R,): the distance where each ray's transmittance crosses 1/2 (inf where it never does),
     over the samples `_march` keeps, each of constant density (`pipeline._median`'s rule); a ray
-    stops at its crossing."""
+    stops at its crossing. trans (R,): the transmittance where the ray leaves the box, 1/2 where
+    it crosses (what the outer shell behind it is seen through, `outer.outer_median_depth`)."""
     origins, dirs, t_near, t_far, starts, n_lins = rays
     lo, hi, res, mask, use_mask = grid
     dt0, growth, max_samples = ladder
     for r in prange(origins.shape[0]):
         out[r] = np.inf
+        trans[r] = np.float32(1.0)
         if t_far[r] <= t_near[r]:
             continue
         o = origins[r]
@@ -221,12 +223,14 @@ def _median_depth(rays, grid, ladder, field, out):
                     break
                 tau += sigma * (t1 - t0)
             t0 = t_next
+        trans[r] = np.float32(0.5) if math.isfinite(out[r]) else np.float32(math.exp(-tau))
 
 
-def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle) -> np.ndarray:
+def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle, *, transmittance: bool = False):
     """`pipeline.render_median_depth`'s (R,) ray distances for a voxel-grid field on CPU, in one
     pass a ray (`_median_depth`): the march's samples (`march_numba`'s, unjittered), the field's
-    density at each, and a stop at the crossing, with no sample arrays."""
+    density at each, and a stop at the crossing, with no sample arrays. transmittance: also the
+    (R,) transmittance at the box exit (1/2 on rays that cross), as a second array."""
     from .render import resolve_march
 
     f = bundle.field
@@ -237,5 +241,6 @@ def median_depth_voxel(origins: torch.Tensor, dirs: torch.Tensor, bundle) -> np.
                          f.aabb[0].numpy().astype(np.float32), f.aabb[1].numpy().astype(np.float32),
                          np.float32(f.shift), np.float32(f.final_voxel_m))
     out = np.empty(len(rays.origins), np.float32)
-    _median_depth(rays, grid, ladder, field, out)
-    return out
+    trans = np.empty(len(rays.origins), np.float32)
+    _median_depth(rays, grid, ladder, field, out, trans)
+    return (out, trans) if transmittance else out

@@ -206,7 +206,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 PHASES = (("seconds_depth", "depth renders"), ("seconds_fuse", "fusion"), ("seconds_mc", "marching cubes"),
-          ("seconds_votes", "floater votes"), ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
+          ("seconds_votes", "floater votes"), ("seconds_outer_depth", "outer shell depth"),
+          ("seconds_outer_fuse", "outer shell fusion"), ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
           ("seconds_points", "surface points"))
 
 

@@ -127,6 +127,23 @@ class ExtractConfig:
     on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
     spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
     them at that floor, in its 45 s."""
+    outer_samples: int | None = 64
+    """'tsdf': where the box's field leaves a fused view's pixel transparent, the outer shell's depth
+    there (`outer.outer_median_depth`, this many samples a ray, even in disparity out to the far
+    end) is fused into a second, coarser grid over where those depths lie (`outer_resolution`,
+    `outer_box_percentile`), and its surface outside the box joins the mesh: a real capture's
+    box rarely holds everything the photos show. On the loaded fox (`/work/s11/wall/diag1.py`,
+    views 0, 21, 37 at 135 x 240) 6825 / 5803 / 7928 of the 7610 / 6582 / 8947 pixels the mesh
+    missed were the shell's (the rose-papered wall past the box, at 1.2-2.5 times the box exit's
+    distance), 785 / 779 / 1019 the box's, none neither's. None: the box's surface only (runs
+    without a shell have none either)."""
+    outer_resolution: int = 192
+    """'tsdf': voxels along the outer grid's longest side (never finer than the box's voxels); its
+    truncation is `trunc_voxels` of its voxels. 192 over the fox's shell box (~5 x 4 x 6 units)
+    is ~3 cm voxels, 4.5M voxels (36 MB)."""
+    outer_box_percentile: float = 2.0
+    """'tsdf': the outer grid spans the box and the [p, 100 - p] percentiles, per axis, of the
+    points the outer depths put in the world (robust to a few far pixels; 0: all of them)."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -163,6 +180,12 @@ class ExtractConfig:
             raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
         if int(self.min_side_px) < 1:
             raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
+        if self.outer_samples is not None and int(self.outer_samples) < 1:
+            raise ConfigError(f"extract.outer_samples: must be >= 1 or None, got {self.outer_samples}")
+        if int(self.outer_resolution) < 8 or int(self.outer_resolution) > MAX_RESOLUTION:
+            raise ConfigError(f"extract.outer_resolution: must be in [8, {MAX_RESOLUTION}], got {self.outer_resolution}")
+        if not 0 <= self.outer_box_percentile < 50:
+            raise ConfigError(f"extract.outer_box_percentile: must be in [0, 50), got {self.outer_box_percentile}")
 
 
 @dataclass(frozen=True)
@@ -454,10 +477,11 @@ def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, see
 
 
 @torch.no_grad()
-def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
+def rendered_depths(bundle: FieldBundle, cameras, *, progress=None, exits: list | None = None):
     """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
     inf where the field never gets that opaque (sky), for each camera, one at a time (a
-    generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view."""
+    generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view.
+    exits: a list each view's (H, W) transmittance at the box exit is appended to (`outer_depths`)."""
     from .pipeline import camera_rays, render_median_depth
 
     was_training = bundle.field.training
@@ -465,7 +489,10 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
     try:
         for cam in cameras:
             _, _, cos = camera_rays(cam)
-            t = render_median_depth(bundle, cam)
+            t = render_median_depth(bundle, cam, transmittance=exits is not None)
+            if exits is not None:
+                t, trans = t
+                exits.append(trans)
             yield t * cos.numpy().reshape(t.shape)
             if progress is not None:
                 progress.update(1)
@@ -607,7 +634,89 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced, depths)
 
 
-def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, None]:
+@torch.no_grad()
+def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int) -> list[np.ndarray]:
+    """z-depth (H, W) of the outer shell (`outer.outer_median_depth`) at each view's pixels the
+    box's field leaves transparent (inf in `depths`, seen through `exits`, the transmittance at
+    the box exit), inf elsewhere and where the shell stays transparent too."""
+    from .outer import outer_median_depth
+    from .pipeline import camera_rays
+    from .render import ray_box, resolve_march
+
+    near = resolve_march(bundle.march, bundle.aabb.cpu().numpy()).near_m
+    out = []
+    for cam, z, trans in zip(cameras, depths, exits):
+        o, d, cos = camera_rays(cam, bundle.aabb.device)
+        sky = torch.from_numpy(~np.isfinite(np.asarray(z).reshape(-1))).to(o.device)
+        zo = np.full(z.shape, np.inf, np.float32)
+        idx = torch.nonzero(sky)[:, 0]
+        if len(idx):
+            oi, di = o[idx], d[idx]
+            t_near, t_far = ray_box(oi, di, bundle.aabb)
+            t_near = t_near.clamp_min(near)
+            start = torch.where(t_far > t_near, t_far, t_near)
+            te = torch.from_numpy(np.asarray(trans, np.float32).reshape(-1)).to(o.device)[idx]
+            t = outer_median_depth(bundle.outer, oi, di, bundle.field.view_code(di), start, te, n_samples=int(n_samples))
+            zo.reshape(-1)[idx.cpu().numpy()] = (t * cos[idx]).cpu().numpy()
+        out.append(zo)
+    return out
+
+
+def outer_box(aabb, cameras, depths, percentile: float) -> np.ndarray | None:
+    """(2, 3): the box `aabb` and the [p, 100 - p] percentiles per axis of the world points the
+    z-depths (inf: none) put along the cameras' rays; None where there are none."""
+    pts = []
+    for cam, z in zip(cameras, depths):
+        o, d = cam.rays()
+        d = d.reshape(-1, 3).astype(np.float64)
+        z = np.asarray(z, np.float64).reshape(-1)
+        ok = np.isfinite(z)
+        if ok.any():
+            pts.append(np.asarray(o, np.float64) + d[ok] * (z[ok] / (d[ok] @ cam.forward))[:, None])
+    if not pts:
+        return None
+    pts = np.concatenate(pts)
+    lo, hi = np.percentile(pts, [percentile, 100.0 - percentile], axis=0)
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    return np.stack([np.minimum(lo, aabb[0]), np.maximum(hi, aabb[1])])
+
+
+def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, depths, exits, voxel: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The outer shell's surface outside the box: its depths at the fused views (`outer_depths`)
+    fused into a grid over `outer_box` at `outer_resolution` (voxels at least `voxel`), meshed,
+    the faces whose centre lies inside the box dropped (the box's own grid has that surface)."""
+    import time
+
+    from ..geometry.tsdf import empty_grid, integrate_view, tsdf_mesh
+
+    t0 = time.perf_counter()
+    zs = outer_depths(bundle, cameras, depths, exits, config.outer_samples)
+    t1 = time.perf_counter()
+    aabb = bundle.aabb.cpu().numpy().reshape(2, 3).astype(np.float64)
+    box = outer_box(aabb, cameras, zs, config.outer_box_percentile)
+    stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3)}
+    if box is None:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), stats
+    ov = max(float((box[1] - box[0]).max()) / int(config.outer_resolution), voxel)
+    grid = empty_grid(box, ov, config.trunc_voxels * ov)
+    for cam, z in zip(cameras, zs):
+        integrate_view(grid, cam, z)
+    v, f = tsdf_mesh(grid)
+    if len(f):
+        v, f = _compact(v, f[~inside_box(v, f, aabb)])
+    stats.update(outer_box=box.round(4).tolist(), outer_voxel_m=ov, outer_grid=list(grid.values.shape),
+                 outer_faces_mc=len(f), seconds_outer_fuse=round(time.perf_counter() - t1, 3))
+    return v, f, stats
+
+
+def inside_box(vertices: np.ndarray, faces: np.ndarray, aabb) -> np.ndarray:
+    """(F,) bool: faces whose centre lies inside the box `aabb` (2, 3)."""
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    c = vertices[faces].mean(1)
+    return np.all((c >= aabb[0]) & (c <= aabb[1]), axis=1)
+
+
+def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, None, None]:
     grid = density_grid(
         bundle.field.density,
         bundle.aabb.cpu().numpy(),
@@ -625,7 +734,7 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progre
     if cameras is not None and len(f):
         v, f = _compact(v, f[visible_faces(v, f, cameras, margin_m=grid.voxel_m)])
         stats["faces_visible"] = len(f)
-    return v, f, stats, None
+    return v, f, stats, None, None
 
 
 def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
@@ -638,7 +747,10 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
     return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
 
 
-def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, FaceVotes | None]:
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, dict, FaceVotes | None, tuple[np.ndarray, np.ndarray] | None]:
+    """The box's surface (vertices, faces), the stats, the floater votes and the outer shell's
+    surface outside the box (`_outer_surface`; None without `outer_samples` or a shell)."""
     import time
 
     from tqdm import tqdm
@@ -651,9 +763,19 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
     cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
     grid = empty_grid(aabb, voxel, config.trunc_voxels * voxel)
+    shell = config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0
+    exits: dict[int, np.ndarray] = {}
+
+    def render(b, c):  # the default render, keeping each view's exit transmittance for the shell
+        got: list = []
+        z = next(rendered_depths(b, [c], exits=got if shell else None))
+        if shell:
+            exits[id(c)] = got[0]
+        return z
+
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
         fusion = fuse_in_budget(bundle, cams, grid, config.max_seconds, bar, min_views=config.min_views,
-                                shrink=config.resolution is None, min_side_px=config.min_side_px)
+                                shrink=config.resolution is None, min_side_px=config.min_side_px, render=render)
     t0 = time.perf_counter()
     v, f = tsdf_mesh(grid)
     fused = fusion.cameras
@@ -676,7 +798,12 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         t1 = time.perf_counter()
         votes = depth_votes(v, f, fused, fusion.depths, config.floater_vote_voxels * voxel)
         stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
-    return v, f, stats, votes
+    outer = None
+    if shell:
+        ov, of, ostats = _outer_surface(bundle, config, fused, fusion.depths, [exits[id(c)] for c in fused], voxel)
+        stats.update(ostats)
+        outer = (ov, of)
+    return v, f, stats, votes, outer
 
 
 def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str, bool]:
@@ -741,7 +868,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is not None:
         check_positive("extract: metres_per_unit", metres_per_unit)
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
-    v, f, stats, votes = surface(bundle, config, cameras, progress)
+    v, f, stats, votes, outer = surface(bundle, config, cameras, progress)
     t0 = time.perf_counter()
     how, assumed = "given", False
     if metres_per_unit is None:
@@ -782,11 +909,22 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
         removed = again.removed_share * area / max(area0, 1e-300)  # a share of the mesh before cleaning
         stats["floater_share_removed_after_sky"] = round(removed, 4)
         warn_if_stopped(again, area, clean.removed_share + removed, " after the sky faces")
+    if outer is not None and len(outer[1]):
+        # the shell's surface: cleaned by size alone against its own area (no votes: the views'
+        # depth there is the shell's), then one mesh with the box's
+        oarea = float(face_areas(*outer).sum())
+        oclean = remove_floaters(*outer, min_area=config.min_component_share * oarea, max_share=config.max_floater_share)
+        stats["outer_faces_clean"] = len(oclean.faces)
+        stats["outer_share_removed"] = round(oclean.removed_share, 4)
+        f = np.concatenate([f, oclean.faces + len(v)])
+        v = np.concatenate([np.asarray(v, np.float32), np.asarray(oclean.vertices, np.float32)])
     t1 = time.perf_counter()
     v, f = decimate(v, f, max_faces=config.max_faces)
     stats["faces"] = len(f)
     t2 = time.perf_counter()
     labels = (label_faces(bundle.field, v, f, inset_m=inset) if semantics else np.full(len(f), UNLABELLED_FACE, np.uint8))
+    if outer is not None and semantics and len(f):  # the box's semantic head says nothing outside the box
+        labels[~inside_box(v, f, bundle.aabb.cpu().numpy())] = UNLABELLED_FACE
     stats["labels"] = "the semantic head" if semantics else "none trained: every face unlabelled (building), no sky dropped"
     stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
                  seconds_label=round(time.perf_counter() - t2, 3))

@@ -93,11 +93,12 @@ class OuterField(nn.Module):
         rgb = torch.sigmoid(self.color(torch.cat([torch.relu(h[:, 1:]), view], -1)))
         return sigma, rgb
 
-    def sample_t(self, t_start: torch.Tensor, *, jitter: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample_t(self, t_start: torch.Tensor, *, jitter: torch.Tensor | None = None,
+                 n_samples: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Interval edges (R, K + 1) from t_start (R,) to the far end, even in 1 / t, and the sample
         distances (R, K) inside them (the disparity midpoints, or `jitter` (R, K) in [0, 1) of
-        each interval's disparity)."""
-        K = int(self.config.n_samples)
+        each interval's disparity). n_samples: K, default the config's."""
+        K = int(self.config.n_samples if n_samples is None else n_samples)
         far = float(self.config.far_factor) * 2.0 * float(self.half_extent.max())
         start = t_start.clamp_min(1e-6)[:, None]
         s0, s1 = 1.0 / start, 1.0 / torch.maximum(start * 1.0001, torch.full_like(start, far))
@@ -125,4 +126,43 @@ def render_outer(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, v
     return (w[..., None] * rgb.reshape(R, K, 3)).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
 
 
-__all__ = ["OuterConfig", "OuterField", "contract", "render_outer"]
+def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor) -> torch.Tensor:
+    """(R,) distance where transmittance, `trans_start` (R,) at edges[:, 0], crosses 1/2 through
+    intervals edges (R, K + 1) of constant density sigma (R, K) (`pipeline._median`'s rule:
+    T exp(-sigma (t - t0)) = 1/2 inside the interval); inf where it stays above."""
+    tau = sigma * (edges[:, 1:] - edges[:, :-1])
+    T_end = trans_start[:, None] * torch.exp(-torch.cumsum(tau, 1))  # after each interval
+    T_begin = torch.cat([trans_start[:, None], T_end[:, :-1]], 1)
+    below = T_end < 0.5
+    crossed = below.any(1) & (trans_start > 0.5)
+    k = below.float().argmax(1)
+    r = torch.arange(len(sigma), device=sigma.device)
+    T0, sg, t0, t1 = T_begin[r, k], sigma[r, k], edges[r, k], edges[r, k + 1]
+    t = t0 + torch.log((2.0 * T0).clamp_min(1.0)) / sg.clamp_min(1e-12)
+    t = torch.where(trans_start <= 0.5, edges[:, 0], torch.minimum(t, t1))
+    return torch.where(crossed | (trans_start <= 0.5), t, torch.full_like(t, float("inf")))
+
+
+@torch.no_grad()
+def outer_median_depth(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor,
+                       t_start: torch.Tensor, trans_start: torch.Tensor, *, n_samples: int,
+                       chunk: int = 4096) -> torch.Tensor:
+    """(R,) distance where each ray's transmittance crosses 1/2 in the outer shell, seen through
+    `trans_start` (R,) left at `t_start` (R,) (the box exit), over `n_samples` intervals even in
+    1 / t out to the far end (`sample_t`), the shell's density at each disparity midpoint; inf
+    where it stays above. The shell is trained with `config.n_samples` jittered samples a ray, so
+    its density is smooth at that spacing: more samples here place the crossing inside it (the
+    converged reference is the limit of many; `tests/field/test_outer.py`). origins, dirs: (R, 3);
+    view: (R, SH_DIM)."""
+    out = []
+    for s in range(0, len(origins), chunk):
+        o, d, v = origins[s : s + chunk], dirs[s : s + chunk], view[s : s + chunk]
+        edges, mid = outer.sample_t(t_start[s : s + chunk], n_samples=n_samples)
+        R, K = mid.shape
+        pts = o[:, None, :] + d[:, None, :] * mid[..., None]
+        sigma, _ = outer(pts.reshape(-1, 3), v[:, None, :].expand(R, K, v.shape[-1]).reshape(-1, v.shape[-1]))
+        out.append(crossing_distance(sigma.reshape(R, K), edges, trans_start[s : s + chunk]))
+    return torch.cat(out) if out else torch.zeros(0, device=origins.device)
+
+
+__all__ = ["OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer"]

@@ -222,7 +222,8 @@ def render_camera(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, ima
 
 
 @torch.no_grad()
-def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, fused: bool = True) -> np.ndarray:
+def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 8192, fused: bool = True,
+                        transmittance: bool = False):
     """(H, W) ray distance where each pixel's transmittance crosses 1/2, inf where it never does:
     `render_camera`'s 'median_depth' from the densities alone (no colour, no outer shell, no
     background: what a TSDF extraction needs), equal to it to float rounding.
@@ -239,18 +240,26 @@ def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 819
     if fused and dev.type == "cpu" and isinstance(bundle.field, VoxelField) and bundle.field.fast:
         from ._march_kernels import median_depth_voxel
 
-        return median_depth_voxel(o, d, bundle).reshape(camera.height, camera.width)
-    out = []
+        depth, trans = median_depth_voxel(o, d, bundle, transmittance=True)
+        depth = depth.reshape(camera.height, camera.width)
+        return (depth, trans.reshape(depth.shape)) if transmittance else depth
+    out, exit_t = [], []
     for s in range(0, len(d), chunk):
         oc, dc = o[s : s + chunk], d[s : s + chunk]
         samples, t_far = march(oc, dc, bundle.aabb, bundle.march, occupancy=bundle.occupancy)
         if len(samples):
             sigma = bundle.field.density(samples.points(oc, dc))
             med = _median(composite(sigma, samples, t_far).transmittance, sigma, samples, len(dc))
+            tau = torch.zeros(len(dc), dtype=torch.float64, device=dev).index_add_(
+                0, samples.ray, (sigma * (samples.t1 - samples.t0)).double())
+            te = torch.exp(-tau).float()
         else:
             med = torch.full((len(dc),), float("inf"), device=dev)
+            te = torch.ones(len(dc), device=dev)
         out.append(med)
-    return torch.cat(out).reshape(camera.height, camera.width).cpu().numpy()
+        exit_t.append(torch.where(torch.isfinite(med), torch.full_like(te, 0.5), te))
+    depth = torch.cat(out).reshape(camera.height, camera.width).cpu().numpy()
+    return (depth, torch.cat(exit_t).reshape(depth.shape).cpu().numpy()) if transmittance else depth
 
 
 def render_band(

@@ -44,3 +44,17 @@ def test_no_opaque_pixel_gives_zero_shares():
     caster, cam = wall()
     m = mesh_against_depth(caster, [cam], [np.full((12, 16), np.inf, np.float32)], voxel_m=0.01)
     assert m["opaque_px"] == 0 and m["off"] == 0.0
+
+
+def test_mesh_misses_counts_only_pixels_with_a_depth_and_agrees_with_the_full_measure():
+    """`mesh_misses` (the shell's row): the same miss share as `mesh_against_depth`, pixels
+    without a depth left out; no pixel with a depth: nothing to judge, share 0."""
+    from geoweather.bench.field import mesh_misses
+
+    caster, cam = wall(half=0.2)
+    depth = ray_distance_to_wall(cam)
+    depth[:, :3] = np.inf
+    m = mesh_misses(caster, [cam], [depth])
+    assert m["opaque_px"] == 13 * 12
+    assert m["miss"] == pytest.approx(mesh_against_depth(caster, [cam], [depth], voxel_m=0.01)["miss"]) and m["miss"] > 0.5
+    assert mesh_misses(caster, [cam], [np.full_like(depth, np.inf)]) == {"opaque_px": 0, "miss": 0.0}

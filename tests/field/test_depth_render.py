@@ -88,3 +88,21 @@ def test_a_field_with_its_fast_kernels_off_renders_depth_with_the_reference(monk
     depth = render_median_depth(bundle, cam, fused=True)
     np.testing.assert_array_equal(depth, ref)
     assert np.isfinite(depth).any()
+
+
+@pytest.mark.parametrize("where", sorted(CAMERAS))
+def test_fused_exit_transmittance_matches_the_reference(where):
+    """The transmittance where a ray leaves the box (what the outer shell is seen through): the
+    fused pass and the reference agree, 1/2 on rays that cross, in (1/2, 1] on the others, and
+    a thin field (most rays do not cross) leaves it strictly between."""
+    bundle = _bundle(3, mean=-6.0)
+    cam = CAMERAS[where]
+    d_ref, t_ref = render_median_depth(bundle, cam, fused=False, transmittance=True)
+    d_fast, t_fast = render_median_depth(bundle, cam, fused=True, transmittance=True)
+    np.testing.assert_array_equal(np.isinf(d_fast), np.isinf(d_ref))
+    np.testing.assert_allclose(t_fast, t_ref, rtol=1e-5, atol=1e-6)
+    assert np.all(t_ref[np.isfinite(d_ref)] == 0.5)
+    sky = np.isinf(d_ref)
+    assert np.all((t_ref[sky] > 0.5) & (t_ref[sky] <= 1.0))
+    if where == "outside":
+        assert sky.any() and (t_ref[sky] < 0.999).any()  # not vacuous: some rays dimmed without crossing

@@ -1,5 +1,7 @@
 """The outer shell: Mip-NeRF 360's contraction (identity inside, bounded outside, continuous), and a
 background that learns the colour of rays that miss everything."""
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -97,3 +99,44 @@ def test_background_learns_a_constant_colour_where_rays_miss_everything(n_outer)
     with torch.no_grad():
         got = render_rays(bundle, o, d).rgb
     assert float((got - target).abs().max()) < 0.03
+
+
+class _SlabShell(OuterField):
+    """An outer shell whose density is a slab: `sigma` per unit between distances a and b along
+    +x from the origin (the only thing `outer_median_depth` reads of it)."""
+
+    def __init__(self, a: float, b: float, sigma: float):
+        super().__init__(OuterConfig(), np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+        self.a, self.b, self.s = a, b, sigma
+
+    def forward(self, x, view):
+        inside = (x[:, 0] >= self.a) & (x[:, 0] <= self.b)
+        return torch.where(inside, torch.full_like(x[:, 0], self.s), torch.zeros_like(x[:, 0])), torch.zeros_like(x)
+
+
+def _slab_depth(n_samples: int, trans: float, a=3.0, b=6.0, sigma=2.0) -> float:
+    from geoweather.field.outer import outer_median_depth
+
+    shell = _SlabShell(a, b, sigma)
+    o = torch.zeros(1, 3)
+    d = torch.tensor([[1.0, 0.0, 0.0]])
+    return float(outer_median_depth(shell, o, d, torch.zeros(1, 9), torch.tensor([1.0]), torch.tensor([trans]),
+                                    n_samples=n_samples)[0])
+
+
+@pytest.mark.parametrize("trans", [1.0, 0.7])
+def test_outer_median_depth_converges_to_the_slabs_crossing(trans):
+    """A slab of density 2 from x = 3 to 6, seen through `trans`: the crossing is at
+    3 + ln(2 trans) / 2; the error shrinks with the samples and is within the spacing of the
+    intervals (disparity from 1 to the far end) at the coarsest."""
+    exact = 3.0 + math.log(2.0 * trans) / 2.0
+    errs = [abs(_slab_depth(n, trans) - exact) for n in (16, 64, 256, 1024)]
+    assert errs[-1] < 0.02 and errs[-1] < errs[0]
+    assert errs[0] < 3.0  # within the coarse interval that holds x = 3 (disparity 1/3 -> 1/1.5 spans it)
+
+
+def test_outer_median_depth_of_an_empty_shell_and_a_dim_start():
+    """A shell with no density leaves every ray at inf; a ray already at 1/2 when it enters the
+    shell crosses at its start."""
+    assert math.isinf(_slab_depth(64, 1.0, sigma=0.0))
+    assert _slab_depth(64, 0.5) == pytest.approx(1.0)

@@ -1,0 +1,84 @@
+"""The outer shell's surface in the extraction: a wall past the box that only the shell renders
+joins the mesh (`ExtractConfig.outer_samples`), at the shell's depth; None keeps the box's alone."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from geoweather.cameras import Camera
+from geoweather.field.extract import ExtractConfig, extract_mesh, outer_box
+from geoweather.field.outer import OuterConfig, OuterField
+from geoweather.field.train import build_bundle, with_model
+from tests.field.conftest import BOX_CONFIG
+from tests.field.test_depth_render import SMALL
+
+AABB = np.array([[-1.0, -0.5, 0.0], [1.0, 0.5, 0.8]])
+WALL_X = 2.5
+
+
+class _Wall(OuterField):
+    """A shell opaque past the plane x = WALL_X (density 200 per unit), empty before it."""
+
+    def forward(self, x, view):
+        return torch.where(x[:, 0] >= WALL_X, torch.full_like(x[:, 0], 200.0), torch.zeros_like(x[:, 0])), torch.zeros_like(x)
+
+
+def _bundle():
+    bundle = build_bundle(replace(with_model(BOX_CONFIG, "grid"), voxel=SMALL), AABB, 3)
+    f = bundle.field
+    f.upsample_to(len(SMALL.stages) - 1)
+    with torch.no_grad():
+        f.density_grid.fill_(-30.0)  # the box's field transparent everywhere
+    f.eval()
+    bundle.outer = _Wall(OuterConfig(), AABB)
+    return bundle
+
+
+CAMS = [Camera.look_at([0.0, y, 0.4], [WALL_X, 0.6 * y, z], width=24, height=18, fov_y_deg=50.0)
+        for y, z in [(-0.3, 0.2), (0.0, 0.4), (0.3, 0.6), (0.1, 0.1)]]
+CONFIG = ExtractConfig(max_resolution=24, min_views=1, field_oversample=None, outer_resolution=48)
+
+
+def test_a_wall_past_the_box_only_the_shell_renders_joins_the_mesh():
+    mesh, stats = extract_mesh(_bundle(), CONFIG, cameras=CAMS, metres_per_unit=1.0, semantics=False)
+    assert stats["outer_pixels"] == sum(c.width * c.height for c in CAMS)  # every pixel the shell's
+    assert len(mesh.faces) > 100
+    voxel = stats["outer_voxel_m"]
+    # On the plane, within the shell's depth error (64 samples even in disparity from the box exit
+    # at x = 1: ~0.05 units at 2.5) and a voxel of marching cubes.
+    assert np.abs(mesh.vertices[:, 0] - WALL_X).max() < 0.08 + voxel
+    assert np.ptp(mesh.vertices[:, 1]) > 1.0 and np.ptp(mesh.vertices[:, 2]) > 0.8  # a sheet, not a sliver
+
+
+def test_without_outer_samples_the_box_s_surface_is_all_there_is():
+    mesh, stats = extract_mesh(_bundle(), replace(CONFIG, outer_samples=None), cameras=CAMS, metres_per_unit=1.0,
+                               semantics=False)
+    assert len(mesh.faces) == 0 and "outer_pixels" not in stats
+
+
+def test_a_shell_that_renders_nothing_adds_nothing():
+    bundle = _bundle()
+    bundle.outer = OuterField(replace(OuterConfig(), density_bias=-40.0), AABB)  # transparent shell
+    mesh, stats = extract_mesh(bundle, CONFIG, cameras=CAMS, metres_per_unit=1.0, semantics=False)
+    assert stats["outer_pixels"] == 0 and len(mesh.faces) == 0
+
+
+def test_the_outer_box_ignores_a_few_far_pixels():
+    """Percentiles per axis: one pixel at 1000 units does not stretch the box; 0 takes every point."""
+    cam = Camera.look_at([0.0, 0.0, 0.4], [WALL_X, 0.0, 0.4], width=20, height=20, fov_y_deg=40.0)
+    z = np.full((20, 20), 2.0, np.float32)
+    z[3, 4] = 1000.0
+    box = outer_box(AABB, [cam], [z], 2.0)
+    assert box[1, 0] == pytest.approx(2.0, abs=1e-4)  # the z-depth 2 plane, not the far pixel
+    assert np.all(box[0] <= AABB[0]) and np.all(box[1] >= AABB[1])
+    assert outer_box(AABB, [cam], [z], 0.0)[1, 0] > 900
+    assert outer_box(AABB, [cam], [np.full((20, 20), np.inf, np.float32)], 2.0) is None
+
+
+@pytest.mark.parametrize("bad", [{"outer_samples": 0}, {"outer_resolution": 4}, {"outer_box_percentile": 50.0}])
+def test_bad_outer_knobs_are_refused(bad):
+    from geoweather.config import ConfigError
+
+    with pytest.raises(ConfigError, match="extract.outer_"):
+        ExtractConfig(**bad)
