@@ -302,7 +302,7 @@ def mesh_against_depth(caster, cameras, depths, voxel_m: float, *, off_voxels: f
             "off": share(miss + front + behind)}
 
 
-SHELL_SAMPLES = 64
+SHELL_SAMPLES = 32
 """Samples a ray of the outer shell's depth in bench field-mesh (`ExtractConfig.outer_samples`'s default)."""
 
 

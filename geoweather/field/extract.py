@@ -127,7 +127,7 @@ class ExtractConfig:
     on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
     spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
     them at that floor, in its 45 s."""
-    outer_samples: int | None = 64
+    outer_samples: int | None = 32
     """'tsdf': where the box's field leaves a fused view's pixel transparent, the outer shell's depth
     there (`outer.outer_median_depth`, this many samples a ray, even in disparity out to the far
     end) is fused into a second, coarser grid over where those depths lie (`outer_resolution`,
@@ -137,13 +137,27 @@ class ExtractConfig:
     missed were the shell's (the rose-papered wall past the box, at 1.2-2.5 times the box exit's
     distance), 785 / 779 / 1019 the box's, none neither's. None: the box's surface only (runs
     without a shell have none either)."""
+    outer_depth_scale: float = 0.5
+    """'tsdf': the shell's depth is rendered at this fraction of each fused view's width and height
+    (the box's depth and exit transmittance rendered again at that size): the outer grid's voxels
+    are coarse (`outer_resolution`), and a fox view at 167 x 297 put ~3 of its pixels in one at the
+    wall; 1: the fused size."""
     outer_resolution: int = 192
     """'tsdf': voxels along the outer grid's longest side (never finer than the box's voxels); its
     truncation is `trunc_voxels` of its voxels. 192 over the fox's shell box (~5 x 4 x 6 units)
     is ~3 cm voxels, 4.5M voxels (36 MB)."""
-    outer_box_percentile: float = 2.0
+    outer_box_percentile: float = 0.5
     """'tsdf': the outer grid spans the box and the [p, 100 - p] percentiles, per axis, of the
-    points the outer depths put in the world (robust to a few far pixels; 0: all of them)."""
+    points the outer depths put in the world (robust to a few far pixels; 0: all of them). At 2
+    the fox's view 37 lost 1162 of its 8463 shell pixels outside the grid (`/work/s11/wall/diag3.py`)."""
+    outer_trunc_intervals: float = 1.0
+    """'tsdf': the outer grid's truncation is at least this many of the shell's own training
+    intervals (`OuterConfig.n_samples` even in disparity from the box exit; their median length
+    at the crossings), and `trunc_voxels` of its voxels: the shell places a surface only to
+    about an interval, and views whose depths of one wall differ by more than the truncation
+    fuse no surface there. On the fox (16 intervals; the wall at ~1.7 times the exit's
+    distance) ~0.2 units against 3 voxels' 0.10; at 3 voxels, 970 of view 0's 3222 lost shell
+    pixels had fused views' depths that disagreed and 1319 none within the band. 0: voxels alone."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -182,8 +196,11 @@ class ExtractConfig:
             raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
         if self.outer_samples is not None and int(self.outer_samples) < 1:
             raise ConfigError(f"extract.outer_samples: must be >= 1 or None, got {self.outer_samples}")
+        if not 0 < self.outer_depth_scale <= 1:
+            raise ConfigError(f"extract.outer_depth_scale: must be in (0, 1], got {self.outer_depth_scale}")
         if int(self.outer_resolution) < 8 or int(self.outer_resolution) > MAX_RESOLUTION:
             raise ConfigError(f"extract.outer_resolution: must be in [8, {MAX_RESOLUTION}], got {self.outer_resolution}")
+        check_positive("extract.outer_trunc_intervals", self.outer_trunc_intervals, allow_zero=True)
         if not 0 <= self.outer_box_percentile < 50:
             raise ConfigError(f"extract.outer_box_percentile: must be in [0, 50), got {self.outer_box_percentile}")
 
@@ -635,10 +652,12 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
 
 
 @torch.no_grad()
-def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int) -> list[np.ndarray]:
+def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *, widths: list | None = None) -> list[np.ndarray]:
     """z-depth (H, W) of the outer shell (`outer.outer_median_depth`) at each view's pixels the
     box's field leaves transparent (inf in `depths`, seen through `exits`, the transmittance at
-    the box exit), inf elsewhere and where the shell stays transparent too."""
+    the box exit), inf elsewhere and where the shell stays transparent too. widths: a list each
+    view's (N,) lengths of the shell's training intervals (`OuterConfig.n_samples` even in
+    disparity from the box exit: t^2 / (t_exit K)) at its crossings is appended to."""
     from .outer import outer_median_depth
     from .pipeline import camera_rays
     from .render import ray_box, resolve_march
@@ -658,6 +677,9 @@ def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int) ->
             te = torch.from_numpy(np.asarray(trans, np.float32).reshape(-1)).to(o.device)[idx]
             t = outer_median_depth(bundle.outer, oi, di, bundle.field.view_code(di), start, te, n_samples=int(n_samples))
             zo.reshape(-1)[idx.cpu().numpy()] = (t * cos[idx]).cpu().numpy()
+            if widths is not None:
+                ok = torch.isfinite(t)
+                widths.append((t[ok] ** 2 / (start[ok].clamp_min(1e-6) * bundle.outer.config.n_samples)).cpu().numpy())
         out.append(zo)
     return out
 
@@ -681,30 +703,39 @@ def outer_box(aabb, cameras, depths, percentile: float) -> np.ndarray | None:
     return np.stack([np.minimum(lo, aabb[0]), np.maximum(hi, aabb[1])])
 
 
-def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, depths, exits, voxel: float) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The outer shell's surface outside the box: its depths at the fused views (`outer_depths`)
-    fused into a grid over `outer_box` at `outer_resolution` (voxels at least `voxel`), meshed,
-    the faces whose centre lies inside the box dropped (the box's own grid has that surface)."""
+def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The outer shell's surface outside the box: each fused view at `outer_depth_scale` of its
+    size, the box's depth and exit transmittance rendered again there, the shell's depth where
+    the box is transparent (`outer_depths`), fused into a grid over `outer_box` at
+    `outer_resolution` (voxels at least `voxel`), meshed, the faces whose centre lies inside the
+    box dropped (the box's own grid has that surface)."""
     import time
 
     from ..geometry.tsdf import empty_grid, integrate_view, tsdf_mesh
 
     t0 = time.perf_counter()
-    zs = outer_depths(bundle, cameras, depths, exits, config.outer_samples)
+    sc = float(config.outer_depth_scale)
+    cams = [c if sc >= 1.0 else c.resized(max(1, round(c.width * sc)), max(1, round(c.height * sc))) for c in cameras]
+    exits: list = []
+    inner = list(rendered_depths(bundle, cams, exits=exits))
+    widths: list = []
+    zs = outer_depths(bundle, cams, inner, exits, config.outer_samples, widths=widths)
     t1 = time.perf_counter()
     aabb = bundle.aabb.cpu().numpy().reshape(2, 3).astype(np.float64)
-    box = outer_box(aabb, cameras, zs, config.outer_box_percentile)
+    box = outer_box(aabb, cams, zs, config.outer_box_percentile)
     stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3)}
     if box is None:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), stats
     ov = max(float((box[1] - box[0]).max()) / int(config.outer_resolution), voxel)
-    grid = empty_grid(box, ov, config.trunc_voxels * ov)
-    for cam, z in zip(cameras, zs):
+    width = float(np.median(np.concatenate(widths)))
+    grid = empty_grid(box, ov, max(config.trunc_voxels * ov, config.outer_trunc_intervals * width))
+    for cam, z in zip(cams, zs):
         integrate_view(grid, cam, z)
     v, f = tsdf_mesh(grid)
     if len(f):
         v, f = _compact(v, f[~inside_box(v, f, aabb)])
-    stats.update(outer_box=box.round(4).tolist(), outer_voxel_m=ov, outer_grid=list(grid.values.shape),
+    stats.update(outer_box=box.round(4).tolist(), outer_voxel_m=ov, outer_trunc_m=grid.trunc_m,
+                 outer_interval_m=round(width, 5), outer_grid=list(grid.values.shape),
                  outer_faces_mc=len(f), seconds_outer_fuse=round(time.perf_counter() - t1, 3))
     return v, f, stats
 
@@ -763,19 +794,9 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     voxel = float((aabb[1] - aabb[0]).max()) / mesh_resolution(bundle, config)
     cams = depth_cameras(cameras, config.depth_pixels, views=config.views, resolution=config.resolution)
     grid = empty_grid(aabb, voxel, config.trunc_voxels * voxel)
-    shell = config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0
-    exits: dict[int, np.ndarray] = {}
-
-    def render(b, c):  # the default render, keeping each view's exit transmittance for the shell
-        got: list = []
-        z = next(rendered_depths(b, [c], exits=got if shell else None))
-        if shell:
-            exits[id(c)] = got[0]
-        return z
-
     with tqdm(total=len(cams), desc="extract: depth", unit="view", disable=not progress, dynamic_ncols=True) as bar:
         fusion = fuse_in_budget(bundle, cams, grid, config.max_seconds, bar, min_views=config.min_views,
-                                shrink=config.resolution is None, min_side_px=config.min_side_px, render=render)
+                                shrink=config.resolution is None, min_side_px=config.min_side_px)
     t0 = time.perf_counter()
     v, f = tsdf_mesh(grid)
     fused = fusion.cameras
@@ -799,8 +820,8 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         votes = depth_votes(v, f, fused, fusion.depths, config.floater_vote_voxels * voxel)
         stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
     outer = None
-    if shell:
-        ov, of, ostats = _outer_surface(bundle, config, fused, fusion.depths, [exits[id(c)] for c in fused], voxel)
+    if config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0:
+        ov, of, ostats = _outer_surface(bundle, config, fused, voxel)
         stats.update(ostats)
         outer = (ov, of)
     return v, f, stats, votes, outer

@@ -42,10 +42,10 @@ CONFIG = ExtractConfig(max_resolution=24, min_views=1, field_oversample=None, ou
 
 def test_a_wall_past_the_box_only_the_shell_renders_joins_the_mesh():
     mesh, stats = extract_mesh(_bundle(), CONFIG, cameras=CAMS, metres_per_unit=1.0, semantics=False)
-    assert stats["outer_pixels"] == sum(c.width * c.height for c in CAMS)  # every pixel the shell's
+    assert stats["outer_pixels"] == sum(round(c.width * 0.5) * round(c.height * 0.5) for c in CAMS)  # every pixel the shell's (at outer_depth_scale)
     assert len(mesh.faces) > 100
     voxel = stats["outer_voxel_m"]
-    # On the plane, within the shell's depth error (64 samples even in disparity from the box exit
+    # On the plane, within the shell's depth error (32 samples even in disparity from the box exit
     # at x = 1: ~0.05 units at 2.5) and a voxel of marching cubes.
     assert np.abs(mesh.vertices[:, 0] - WALL_X).max() < 0.08 + voxel
     assert np.ptp(mesh.vertices[:, 1]) > 1.0 and np.ptp(mesh.vertices[:, 2]) > 0.8  # a sheet, not a sliver
@@ -76,9 +76,16 @@ def test_the_outer_box_ignores_a_few_far_pixels():
     assert outer_box(AABB, [cam], [np.full((20, 20), np.inf, np.float32)], 2.0) is None
 
 
-@pytest.mark.parametrize("bad", [{"outer_samples": 0}, {"outer_resolution": 4}, {"outer_box_percentile": 50.0}])
+@pytest.mark.parametrize("bad", [{"outer_samples": 0}, {"outer_resolution": 4}, {"outer_depth_scale": 0.0}, {"outer_depth_scale": 1.5}, {"outer_box_percentile": 50.0}])
 def test_bad_outer_knobs_are_refused(bad):
     from geoweather.config import ConfigError
 
     with pytest.raises(ConfigError, match="extract.outer_"):
         ExtractConfig(**bad)
+
+
+def test_the_shell_s_depth_at_the_fused_size_finds_the_same_wall():
+    """outer_depth_scale 1 (the fused views' own size) against the default half: the same plane."""
+    a, sa = extract_mesh(_bundle(), replace(CONFIG, outer_depth_scale=1.0), cameras=CAMS, metres_per_unit=1.0, semantics=False)
+    assert sa["outer_pixels"] == sum(c.width * c.height for c in CAMS)
+    assert np.abs(np.median(a.vertices[:, 0]) - WALL_X) < 0.08 + sa["outer_voxel_m"]
