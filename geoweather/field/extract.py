@@ -92,6 +92,14 @@ class ExtractConfig:
     (`reconstruct --extract-floater-votes`)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
+    precluster_voxels: float | None = 1.0
+    """Before the quadric decimation, vertices within each cube of this many extraction voxels are
+    merged (`decimate`'s precluster_m): the quadric pass is one thread and its time grows with its
+    input. The fox's cleaned box mesh, 1.42M faces to 300k (`/work/s11/wall/decim.py`, process
+    CPU, loaded): quadric alone 26.6 s, the result's distance to the input 0.220 / 0.395 / 1.11
+    voxels (mean / 95th percentile / max); after clustering at 1 voxel (741k faces, 2.4 s) 11.3 s,
+    0.222 / 0.398 / 0.89; at 1.5 (448k, 1.4 s) 4.8 s, 0.246 / 0.445 / 1.18; at 2 (301k) 1.8 s,
+    0.300 / 0.604 / 7.39. None: quadric alone (the old rule)."""
     depth_pixels: int = 1 << 21
     """'tsdf': pixels of rendered depth over all training views (2.1M); views with more in all are
     rendered at a lower resolution (same field of view), which bounds the extraction's time: 42
@@ -188,6 +196,8 @@ class ExtractConfig:
             check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
         if self.floater_vote_voxels is not None:
             check_positive("extract.floater_vote_voxels", self.floater_vote_voxels)
+        if self.precluster_voxels is not None:
+            check_positive("extract.precluster_voxels", self.precluster_voxels)
         if self.field_oversample is not None:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
@@ -405,14 +415,22 @@ def visible_faces(vertices: np.ndarray, faces: np.ndarray, cameras, *, margin_m:
     return keep
 
 
-def decimate(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation (Open3D) down to at most `max_faces` triangles; small meshes pass through."""
+def decimate(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int,
+             precluster_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation (Open3D) down to at most `max_faces` triangles; small meshes pass through.
+    precluster_m: first merge the vertices within each cube of this side (Open3D's vertex
+    clustering, their mean: linear time) when the mesh is over budget, so the quadric pass,
+    one thread and the dearer part, starts from fewer faces (`ExtractConfig.precluster_voxels`)."""
     if len(faces) <= max_faces:
         return vertices, faces
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices.astype(np.float64)), o3d.utility.Vector3iVector(faces.astype(np.int32)))
-    m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
+    if precluster_m is not None:
+        m = m.simplify_vertex_clustering(voxel_size=float(precluster_m), contraction=o3d.geometry.SimplificationContraction.Average)
+        m.remove_degenerate_triangles()
+    if len(m.triangles) > max_faces:
+        m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
     m.remove_degenerate_triangles()
     m.remove_unreferenced_vertices()
     return np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int64)
@@ -940,7 +958,8 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
         f = np.concatenate([f, oclean.faces + len(v)])
         v = np.concatenate([np.asarray(v, np.float32), np.asarray(oclean.vertices, np.float32)])
     t1 = time.perf_counter()
-    v, f = decimate(v, f, max_faces=config.max_faces)
+    v, f = decimate(v, f, max_faces=config.max_faces,
+                    precluster_m=None if config.precluster_voxels is None else config.precluster_voxels * stats["voxel_m"])
     stats["faces"] = len(f)
     t2 = time.perf_counter()
     labels = (label_faces(bundle.field, v, f, inset_m=inset) if semantics else np.full(len(f), UNLABELLED_FACE, np.uint8))

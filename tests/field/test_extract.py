@@ -119,6 +119,27 @@ def test_decimation_respects_the_budget_and_the_shape():
     assert same_f is f
 
 
+@pytest.mark.parametrize("cube", [0.5, 1.0, 2.0])
+def test_decimation_after_vertex_clustering_keeps_the_budget_and_the_shape(cube):
+    """Clustering within cubes of `cube` marching-cubes voxels first: within the budget, on the
+    sphere as close as the quadric alone allows (+ half a cube at most), and a mesh under the
+    budget passes through untouched."""
+    grid, (v, f) = _sphere_mesh()
+    v2, f2 = decimate(v, f, max_faces=2000, precluster_m=cube * grid.voxel_m)
+    assert 0 < len(f2) <= 2000
+    assert np.abs(np.linalg.norm(v2, axis=1) - R0).max() < 0.02 + 0.5 * cube * grid.voxel_m
+    assert decimate(v, f, max_faces=len(f), precluster_m=cube * grid.voxel_m)[1] is f
+
+
+def test_clustering_alone_can_meet_the_budget():
+    """Cubes coarse enough bring the sphere under the budget by themselves: no quadric pass is
+    needed, and the result still lies on the sphere within a cube."""
+    grid, (v, f) = _sphere_mesh()
+    v2, f2 = decimate(v, f, max_faces=len(f) - 1, precluster_m=4 * grid.voxel_m)
+    assert len(f2) < len(f) // 4
+    assert np.abs(np.linalg.norm(v2, axis=1) - R0).max() < 4 * grid.voxel_m
+
+
 class HalfSpaceLabels(torch.nn.Module):
     """A test double of a field's semantic head: 'building' above z = 0, 'road' below; colour = position."""
 
