@@ -302,10 +302,6 @@ def mesh_against_depth(caster, cameras, depths, voxel_m: float, *, off_voxels: f
             "off": share(miss + front + behind)}
 
 
-SHELL_SAMPLES = 32
-"""Samples a ray of the outer shell's depth in bench field-mesh (`ExtractConfig.outer_samples`'s default)."""
-
-
 def mesh_misses(caster, cameras, depths) -> dict:
     """Over the pixels with a finite depth (depths: (H, W) per camera, inf: none), how many there
     are and the share where the mesh (`caster`) has no hit at all."""
@@ -326,6 +322,7 @@ def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
     short side (68 quick), the share of field-opaque pixels where the mesh misses (sky shows
     through the subject) or lies more than `MESH_OFF_VOXELS` extraction voxels off its depth."""
     from ..cameras import Camera
+    from ..field.cli import OUTER_SAMPLES
     from ..field.extract import outer_depths, spread_order
     from ..field.pipeline import render_median_depth
     from ..field.train import load_run
@@ -362,11 +359,11 @@ def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
                         f"share of field-opaque pixels the mesh misses or hits > {MESH_OFF_VOXELS:g} voxels off",
                         "the field's median depth", extra)]
     if bundle.outer is not None and bundle.outer.config.n_samples > 0:
-        shell = outer_depths(bundle, cams, depths, [r[1] for r in renders], SHELL_SAMPLES)
+        shell = outer_depths(bundle, cams, depths, [r[1] for r in renders], OUTER_SAMPLES)
         s = mesh_misses(caster, cams, shell)
         rows.append(BenchResult("field-mesh/miss_shell", 0.0, s["miss"],
                                 "share of the pixels only the outer shell renders opaque (past the box) the mesh misses",
-                                f"the shell's median depth ({SHELL_SAMPLES} samples a ray)", {**extra, "shell_px": s["opaque_px"]}))
+                                f"the shell's median depth ({OUTER_SAMPLES} samples a ray)", {**extra, "shell_px": s["opaque_px"]}))
     return rows
 
 

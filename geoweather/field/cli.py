@@ -54,6 +54,8 @@ def _check_args(args: argparse.Namespace, out: Path):
     votes = getattr(args, "extract_floater_votes", None)
     if votes is not None:
         more["floater_vote_voxels"] = floater_votes_arg(votes)
+    if getattr(args, "extract_outer", False):
+        more["outer_samples"] = OUTER_SAMPLES
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
                          views=views, resolution=res, max_seconds=seconds, **more)
 
@@ -205,6 +207,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+OUTER_SAMPLES = 32
+"""--extract-outer: the outer shell's depth samples a ray (`ExtractConfig.outer_samples`)."""
 PHASES = (("seconds_depth", "depth renders"), ("seconds_fuse", "fusion"), ("seconds_mc", "marching cubes"),
           ("seconds_votes", "floater votes"), ("seconds_outer_depth", "outer shell depth"),
           ("seconds_outer_fuse", "outer shell fusion"), ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
@@ -249,6 +253,9 @@ def add_parser(sub) -> None:
     p.add_argument("--extract-floater-votes", metavar="VOXELS|none",
                    help="tsdf: keep a small part the fused views meet within VOXELS of the field's depth more often "
                         "than in front of it; none: remove small parts by size alone [default: extract.floater_vote_voxels]")
+    p.add_argument("--extract-outer", action="store_true",
+                   help="tsdf: also mesh what only the outer shell renders past the box (a wall behind the subject), "
+                        f"its depth at {OUTER_SAMPLES} samples a ray (extract.outer_samples) [default: the box's surface only]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

@@ -135,16 +135,20 @@ class ExtractConfig:
     on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
     spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
     them at that floor, in its 45 s."""
-    outer_samples: int | None = 32
+    outer_samples: int | None = None
     """'tsdf': where the box's field leaves a fused view's pixel transparent, the outer shell's depth
     there (`outer.outer_median_depth`, this many samples a ray, even in disparity out to the far
     end) is fused into a second, coarser grid over where those depths lie (`outer_resolution`,
     `outer_box_percentile`), and its surface outside the box joins the mesh: a real capture's
-    box rarely holds everything the photos show. On the loaded fox (`/work/s11/wall/diag1.py`,
-    views 0, 21, 37 at 135 x 240) 6825 / 5803 / 7928 of the 7610 / 6582 / 8947 pixels the mesh
-    missed were the shell's (the rose-papered wall past the box, at 1.2-2.5 times the box exit's
-    distance), 785 / 779 / 1019 the box's, none neither's. None: the box's surface only (runs
-    without a shell have none either)."""
+    box rarely holds everything the photos show (`reconstruct --extract-outer`: 32). On the
+    loaded fox (`/work/s11/wall/diag1.py`, views 0, 21, 37 at 135 x 240) 6825 / 5803 / 7928 of
+    the 7610 / 6582 / 8947 pixels the mesh missed were the shell's (the rose-papered wall past
+    the box, at 1.2-2.5 times the box exit's distance), 785 / 779 / 1019 the box's, none
+    neither's; with the shell's surface (28 views, 32 samples) 3669 / 4090 / 4001 missed.
+    None (the default): the box's surface only. Not the default because the shell is trained
+    for colour, not geometry: on the test box (250 steps, `tests/field/test_cli.py`) its surface
+    put sheets up to 50 box sizes away and Chamfer accuracy went from < 0.12 to 21.6 (1.23 with
+    `outer_min_views` 2)."""
     outer_depth_scale: float = 0.5
     """'tsdf': the shell's depth is rendered at this fraction of each fused view's width and height
     (the box's depth and exit transmittance rendered again at that size): the outer grid's voxels
@@ -158,6 +162,12 @@ class ExtractConfig:
     """'tsdf': the outer grid spans the box and the [p, 100 - p] percentiles, per axis, of the
     points the outer depths put in the world (robust to a few far pixels; 0: all of them). At 2
     the fox's view 37 lost 1162 of its 8463 shell pixels outside the grid (`/work/s11/wall/diag3.py`)."""
+    outer_min_views: int = 2
+    """'tsdf': the outer grid's voxels fused from fewer views than this count as unobserved (no
+    surface there): the shell is trained for colour, not geometry, and where it is barely
+    trained (the test box's 250 steps) each view's shell depth lies somewhere else, up to 50
+    box sizes away, and one view's guess meshed alone is a sheet in the sky. 1: every voxel a
+    view observed."""
     outer_trunc_intervals: float = 1.0
     """'tsdf': the outer grid's truncation is at least this many of the shell's own training
     intervals (`OuterConfig.n_samples` even in disparity from the box exit; their median length
@@ -211,6 +221,8 @@ class ExtractConfig:
         if int(self.outer_resolution) < 8 or int(self.outer_resolution) > MAX_RESOLUTION:
             raise ConfigError(f"extract.outer_resolution: must be in [8, {MAX_RESOLUTION}], got {self.outer_resolution}")
         check_positive("extract.outer_trunc_intervals", self.outer_trunc_intervals, allow_zero=True)
+        if int(self.outer_min_views) < 1:
+            raise ConfigError(f"extract.outer_min_views: must be >= 1, got {self.outer_min_views}")
         if not 0 <= self.outer_box_percentile < 50:
             raise ConfigError(f"extract.outer_box_percentile: must be in [0, 50), got {self.outer_box_percentile}")
 
@@ -749,6 +761,7 @@ def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: f
     grid = empty_grid(box, ov, max(config.trunc_voxels * ov, config.outer_trunc_intervals * width))
     for cam, z in zip(cams, zs):
         integrate_view(grid, cam, z)
+    grid.weight[grid.weight < config.outer_min_views] = 0.0  # seen by fewer views: unobserved
     v, f = tsdf_mesh(grid)
     if len(f):
         v, f = _compact(v, f[~inside_box(v, f, aabb)])

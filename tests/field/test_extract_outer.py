@@ -37,7 +37,7 @@ def _bundle():
 
 CAMS = [Camera.look_at([0.0, y, 0.4], [WALL_X, 0.6 * y, z], width=24, height=18, fov_y_deg=50.0)
         for y, z in [(-0.3, 0.2), (0.0, 0.4), (0.3, 0.6), (0.1, 0.1)]]
-CONFIG = ExtractConfig(max_resolution=24, min_views=1, field_oversample=None, outer_resolution=48)
+CONFIG = ExtractConfig(max_resolution=24, min_views=1, field_oversample=None, outer_resolution=48, outer_samples=32, outer_min_views=1)
 
 
 def test_a_wall_past_the_box_only_the_shell_renders_joins_the_mesh():
@@ -64,6 +64,21 @@ def test_a_shell_that_renders_nothing_adds_nothing():
     assert stats["outer_pixels"] == 0 and len(mesh.faces) == 0
 
 
+def test_the_shell_s_surface_is_off_by_default_and_on_with_the_cli_flag():
+    from geoweather.field.cli import OUTER_SAMPLES
+
+    assert ExtractConfig().outer_samples is None and OUTER_SAMPLES >= 1
+
+
+def test_a_surface_only_one_view_sees_is_not_meshed_with_outer_min_views_2():
+    """One camera alone: every outer voxel has one observation; at outer_min_views 2 that is no
+    surface (one view's guess of the shell's depth), at 1 the wall is there."""
+    one = CAMS[:1]
+    assert len(extract_mesh(_bundle(), CONFIG, cameras=one, metres_per_unit=1.0, semantics=False)[0].faces) > 0
+    mesh, _ = extract_mesh(_bundle(), replace(CONFIG, outer_min_views=2), cameras=one, metres_per_unit=1.0, semantics=False)
+    assert len(mesh.faces) == 0
+
+
 def test_the_outer_box_ignores_a_few_far_pixels():
     """Percentiles per axis: one pixel at 1000 units does not stretch the box; 0 takes every point."""
     cam = Camera.look_at([0.0, 0.0, 0.4], [WALL_X, 0.0, 0.4], width=20, height=20, fov_y_deg=40.0)
@@ -76,7 +91,7 @@ def test_the_outer_box_ignores_a_few_far_pixels():
     assert outer_box(AABB, [cam], [np.full((20, 20), np.inf, np.float32)], 2.0) is None
 
 
-@pytest.mark.parametrize("bad", [{"outer_samples": 0}, {"outer_resolution": 4}, {"outer_depth_scale": 0.0}, {"outer_depth_scale": 1.5}, {"outer_box_percentile": 50.0}])
+@pytest.mark.parametrize("bad", [{"outer_samples": 0}, {"outer_min_views": 0}, {"outer_resolution": 4}, {"outer_depth_scale": 0.0}, {"outer_depth_scale": 1.5}, {"outer_box_percentile": 50.0}])
 def test_bad_outer_knobs_are_refused(bad):
     from geoweather.config import ConfigError
 
