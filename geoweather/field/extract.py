@@ -144,7 +144,9 @@ class ExtractConfig:
     loaded fox (`/work/s11/wall/diag1.py`, views 0, 21, 37 at 135 x 240) 6825 / 5803 / 7928 of
     the 7610 / 6582 / 8947 pixels the mesh missed were the shell's (the rose-papered wall past
     the box, at 1.2-2.5 times the box exit's distance), 785 / 779 / 1019 the box's, none
-    neither's; with the shell's surface (28 views, 32 samples) 3669 / 4090 / 4001 missed.
+    neither's; with the shell's surface (28 views, 32 samples) 3669 / 4090 / 4001 missed at
+    `outer_min_views` 1, 5209 / 5659 / 7174 at 2 (bench field-mesh's miss_shell: 90.4 % none,
+    43.3 % at 1, 66.0 % at 2; `/work/s11/wall/fox2`, `fox3`).
     None (the default): the box's surface only. Not the default because the shell is trained
     for colour, not geometry: on the test box (250 steps, `tests/field/test_cli.py`) its surface
     put sheets up to 50 box sizes away and Chamfer accuracy went from < 0.12 to 21.6 (1.23 with
