@@ -683,6 +683,17 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced, depths)
 
 
+def shell_start(bundle: FieldBundle, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """(R,) where rays (R, 3) start in the outer shell: their exit from the box, or their entry
+    (at least the march's near distance) for rays that miss it."""
+    from .render import ray_box, resolve_march
+
+    near = resolve_march(bundle.march, bundle.aabb.cpu().numpy()).near_m
+    t_near, t_far = ray_box(origins, dirs, bundle.aabb)
+    t_near = t_near.clamp_min(near)
+    return torch.where(t_far > t_near, t_far, t_near)
+
+
 @torch.no_grad()
 def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *, widths: list | None = None) -> list[np.ndarray]:
     """z-depth (H, W) of the outer shell (`outer.outer_median_depth`) at each view's pixels the
@@ -692,9 +703,7 @@ def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *,
     disparity from the box exit: t^2 / (t_exit K)) at its crossings is appended to."""
     from .outer import outer_median_depth
     from .pipeline import camera_rays
-    from .render import ray_box, resolve_march
 
-    near = resolve_march(bundle.march, bundle.aabb.cpu().numpy()).near_m
     out = []
     for cam, z, trans in zip(cameras, depths, exits):
         o, d, cos = camera_rays(cam, bundle.aabb.device)
@@ -703,9 +712,7 @@ def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *,
         idx = torch.nonzero(sky)[:, 0]
         if len(idx):
             oi, di = o[idx], d[idx]
-            t_near, t_far = ray_box(oi, di, bundle.aabb)
-            t_near = t_near.clamp_min(near)
-            start = torch.where(t_far > t_near, t_far, t_near)
+            start = shell_start(bundle, oi, di)
             te = torch.from_numpy(np.asarray(trans, np.float32).reshape(-1)).to(o.device)[idx]
             t = outer_median_depth(bundle.outer, oi, di, bundle.field.view_code(di), start, te, n_samples=int(n_samples))
             zo.reshape(-1)[idx.cpu().numpy()] = (t * cos[idx]).cpu().numpy()

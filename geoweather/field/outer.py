@@ -14,8 +14,12 @@ the contracted cube holds the outer shell's density and colour; each ray takes `
 samples from where it leaves the box out to `far_factor` box sizes, evenly spaced in disparity
 (1 / t, so that the far samples are as dense in the contracted shell as the near ones). What the
 shell leaves transparent gets the direction-only background colour: the sky, learned without any
-semantic label. Depth, opacity and every mesh stay the inner field's: the shell is appearance
-for rays that leave the box, never geometry.
+semantic label. Depth, opacity and the default mesh stay the inner field's: in training the
+shell is appearance for rays that leave the box. Two places read it further: a field scene shows
+it where rays miss the mesh, with its median crossing as the pixel's depth for fog and particles
+(`scene.field_scene.FieldAppearance.shade_misses`: still no geometry, nothing lands on it or
+hits it), and `reconstruct --extract-outer` meshes its surface past the box
+(`extract.ExtractConfig.outer_samples`), as separate faces the scene frame does not use.
 """
 from __future__ import annotations
 
@@ -115,15 +119,42 @@ def render_outer(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, v
     and the shell's opacity (R,). origins, dirs: (R, 3); view: (R, SH_DIM)."""
     R, K = origins.shape[0], int(outer.config.n_samples)
     u = torch.rand(R, K, generator=generator, device=origins.device) if jitter else None
-    edges, mid = outer.sample_t(t_start, jitter=u)
+    sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, u, K)
+    return _composite(sigma, rgb, edges, sky)
+
+
+def _shell_samples(outer: OuterField, origins, dirs, view, t_start, jitter, n_samples: int):
+    """The shell at each ray's K = n_samples samples past t_start: sigma (R, K), rgb (R, K, 3),
+    interval edges (R, K + 1)."""
+    R, K = origins.shape[0], int(n_samples)
+    edges, mid = outer.sample_t(t_start, jitter=jitter, n_samples=K)
     pts = origins[:, None, :] + dirs[:, None, :] * mid[..., None]
     sigma, rgb = outer(pts.reshape(-1, 3), view[:, None, :].expand(R, K, view.shape[-1]).reshape(-1, view.shape[-1]))
-    tau = sigma.reshape(R, K) * (edges[:, 1:] - edges[:, :-1])
+    return sigma.reshape(R, K), rgb.reshape(R, K, 3), edges
+
+
+def _composite(sigma, rgb, edges, sky):
+    """(colour (R, 3), opacity (R,)) of the samples (`_shell_samples`) composited over sky (R, 3)."""
+    tau = sigma * (edges[:, 1:] - edges[:, :-1])
     # T_k = exp(-sum_{j<k} tau_j), w_k = T_k (1 - exp(-tau_k)) (NeRF Eq. 3), then the sky behind.
     trans = torch.exp(-(torch.cumsum(tau, 1) - tau))
     w = trans * (1.0 - torch.exp(-tau))
     opacity = w.sum(1)
-    return (w[..., None] * rgb.reshape(R, K, 3)).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
+    return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
+
+
+@torch.no_grad()
+def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
+               sky: torch.Tensor, *, n_samples: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """What a ray past `t_start` (R,) sees of the shell, as a frame shows it: (colour (R, 3): the
+    shell composited over `sky` (R, 3), as `render_outer` does without jitter; distance (R,): its
+    median crossing (`crossing_distance` from a transmittance of 1 at t_start), inf where the
+    shell leaves more than half the light through). n_samples: None, the shell's trained count
+    (`render_outer`'s, the reference); more place the crossing finer (module docstring)."""
+    K = int(outer.config.n_samples if n_samples is None else n_samples)
+    sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, None, K)
+    colour, _ = _composite(sigma, rgb, edges, sky)
+    return colour, crossing_distance(sigma, edges, torch.ones_like(t_start))
 
 
 def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor) -> torch.Tensor:
@@ -157,12 +188,9 @@ def outer_median_depth(outer: OuterField, origins: torch.Tensor, dirs: torch.Ten
     out = []
     for s in range(0, len(origins), chunk):
         o, d, v = origins[s : s + chunk], dirs[s : s + chunk], view[s : s + chunk]
-        edges, mid = outer.sample_t(t_start[s : s + chunk], n_samples=n_samples)
-        R, K = mid.shape
-        pts = o[:, None, :] + d[:, None, :] * mid[..., None]
-        sigma, _ = outer(pts.reshape(-1, 3), v[:, None, :].expand(R, K, v.shape[-1]).reshape(-1, v.shape[-1]))
-        out.append(crossing_distance(sigma.reshape(R, K), edges, trans_start[s : s + chunk]))
+        sigma, _, edges = _shell_samples(outer, o, d, v, t_start[s : s + chunk], None, n_samples)
+        out.append(crossing_distance(sigma, edges, trans_start[s : s + chunk]))
     return torch.cat(out) if out else torch.zeros(0, device=origins.device)
 
 
-__all__ = ["OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer"]
+__all__ = ["OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer", "shell_view"]

@@ -109,12 +109,16 @@ class Tracer:
         return out
 
     def shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits, *,
-                   known: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
-        """Radiance leaving each hit toward its ray's origin, sky where it missed; no media.
+                   known: np.ndarray | None = None, out: np.ndarray | None = None,
+                   depth: np.ndarray | None = None) -> np.ndarray:
+        """Radiance leaving each hit toward its ray's origin, sky where it missed (or what the
+        appearance shows past its mesh: `_misses`); no media.
 
         origins, dirs: (N, 3) float32 (origins may be a broadcast view). known (N,) bool: rays
         whose radiance `out` (N, 3) float32 already holds (a secondary ray reusing the frame's
-        shading): left as they are, not shaded. -> (N, 3) float32 (`out` when given).
+        shading): left as they are, not shaded. depth (N,) float32, the hits' distances: where
+        the appearance places what a miss shows, its distance is written there (a primary
+        pass's depth). -> (N, 3) float32 (`out` when given).
         """
         if known is not None and out is None:
             raise ValueError("Tracer.shade_hits: known rays need the out array that holds them")
@@ -125,7 +129,7 @@ class Tracer:
             if len(rest):
                 out[rest] = self.shade_hits(_rows(origins, rest), dirs[rest], hits.take(rest))
             return out
-        rgb = self._shade_hits(origins, dirs, hits)
+        rgb = self._shade_hits(origins, dirs, hits, depth)
         if out is None:
             return rgb
         out[:] = rgb
@@ -140,18 +144,20 @@ class Tracer:
         `shade_hits`, the hits' distances and their labels, no front layer, no particles."""
         primary = getattr(self.scene.appearance, "shade_primary", None)
         if primary is None:
-            return self.shade_hits(origins, dirs, hits), hits.t.copy(), self.labels_of(hits), None, None
+            depth = hits.t.copy()
+            return self.shade_hits(origins, dirs, hits, depth=depth), depth, self.labels_of(hits), None, None
         if particles and getattr(self.scene.appearance, "joint_particles", False):
             view = primary(self, camera, origins, dirs, hits, particles=particles)
         else:
             view = primary(self, camera, origins, dirs, hits)
         return view.rgb, view.depth, view.labels, getattr(view, "front", None), getattr(view, "particles", None)
 
-    def _shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
+    def _shade_hits(self, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
+                    depth: np.ndarray | None = None) -> np.ndarray:
         """`shade_hits` through each owner's `shade` and the surface layers (the general path)."""
         hit = hits.hit
         if not hit.any():  # all sky (an empty scene, or looking up): no surface work at all
-            return self.sky(dirs)
+            return self._misses(origins, dirs, np.arange(len(hits)), depth)
         if not self.extras:
             # One appearance for every ray; it returns finite junk for misses, replaced by sky.
             rgb = self.scene.appearance.shade(self, origins, dirs, hits)
@@ -174,9 +180,23 @@ class Tracer:
             labels = self.labels_of(hits)
             for layer in self.surface_layers:
                 rgb = layer.shade_surface(self, origins, dirs, hits, labels, rgb)
-        miss = ~hit
-        if miss.any():  # a sky pixel casts no secondary rays: the sky model answers it
-            rgb[miss] = self.sky(dirs[miss])
+        miss = np.flatnonzero(~hit)
+        if len(miss):  # a sky pixel casts no secondary rays: the sky model answers it
+            rgb[miss] = self._misses(origins, dirs, miss, depth)
+        return rgb
+
+    def _misses(self, origins: np.ndarray, dirs: np.ndarray, miss: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
+        """Radiance (M, 3) of the rays `miss` (M,) that hit nothing: the sky, or what the scene's
+        appearance shows past its mesh over that sky (`shade_misses(origins, dirs, sky)` ->
+        (radiance, distance: inf where it shows the sky); a field scene's outer shell), its
+        distance written into depth[miss] when given."""
+        sky = self.sky(dirs[miss])
+        beyond = getattr(self.scene.appearance, "shade_misses", None)
+        if beyond is None:
+            return sky
+        rgb, t = beyond(_rows(origins, miss), dirs[miss], sky)
+        if depth is not None:
+            depth[miss] = t
         return rgb
 
     def attenuate(self, rgb: np.ndarray, origins: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:

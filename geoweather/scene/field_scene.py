@@ -22,6 +22,9 @@ from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
 
 MESH_NAME = "mesh.ply"
+BACKGROUNDS = ("shell", "sky")
+"""What a field scene's rays that miss the mesh show (`FieldAppearance.background`): "shell",
+the run's outer shell over the frame's sky (its depth the shell's); "sky", the sky alone."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,8 @@ class FieldAppearance:
     that restyles colours (the snow's winter look) works on the shaded pixel instead."""
 
     fused_sky = False
-    """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
+    """No fused kernel: the tracer shades through `shade` and answers misses with the sky, or
+    with `shade_misses` where the run has an outer shell and `background` is "shell"."""
 
     extracted_surface = True
     """The mesh is extracted from the field (TSDF / marching cubes): its facets turn at the voxel
@@ -73,11 +77,22 @@ class FieldAppearance:
     normals smoothed over a neighbourhood."""
 
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
-                 voxel_m: float | None = None):
+                 voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
+        if background not in BACKGROUNDS:
+            raise ConfigError(f"background: one of {', '.join(BACKGROUNDS)}, got {background!r}")
+        if background_samples is not None and (int(background_samples) != background_samples or background_samples < 1):
+            raise ConfigError(f"background_samples: an integer >= 1 or None, got {background_samples!r}")
         self.bundle = bundle
         self.band = band
+        outer = getattr(bundle, "outer", None)
+        self.background = background if outer is not None and outer.config.n_samples > 0 else "sky"
+        """What a ray that misses the mesh shows (BACKGROUNDS): "shell" where the run has an outer
+        shell, else "sky"."""
+        self.background_samples = background_samples
+        """Samples a missed ray takes through the shell; None: the count it was trained with
+        (`render_outer`'s, the reference)."""
         self.frame = SceneFrame() if frame is None else frame
         """The scene frame of the run: rays arrive in it and are taken back to the field's frame
         (the band's half width is in the field's units, like the extraction voxel it comes from)."""
@@ -119,6 +134,44 @@ class FieldAppearance:
             out[idx[sel]] = rgb.cpu().numpy()
         return out
 
+    @property
+    def shade_misses(self):
+        """The tracer's hook for rays that miss the mesh (`Tracer._misses`): `_shade_shell` with
+        background "shell", None with "sky" (the tracer's sky alone, as before the hook)."""
+        return self._shade_shell if self.background == "shell" else None
+
+    @torch.no_grad()
+    def _shade_shell(self, origins: np.ndarray, dirs: np.ndarray, sky: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What rays that miss the mesh see past the field's box, as the capture shows it: the
+        outer shell (`field.outer.shell_view`, from where each ray leaves the box) composited
+        over `sky` (M, 3), the frame's sky, so a clear frame shows the learned wall and an
+        overcast one its own sky behind it; and the shell's median crossing (M,), scene metres,
+        inf where the shell leaves more than half the light through (the sky's depth): fog
+        thickens with it and particles behind it are hidden. Appearance only, never geometry:
+        no ray question (shadows, the flood's reflections' hits, where snow lands) sees it; the
+        box's own field along the ray is not added (the mesh is its surface, and it missed).
+        origins, dirs: (M, 3) scene frame."""
+        from ..field.extract import shell_start
+        from ..field.outer import shell_view
+
+        rgb = np.empty((len(dirs), 3), np.float32)
+        dist = np.full(len(dirs), np.inf, np.float32)
+        if len(dirs) == 0:
+            return rgb, dist
+        o = np.broadcast_to(np.asarray(origins, np.float32), np.asarray(dirs).shape)
+        o, d, _ = self._to_field(np.array(o), np.asarray(dirs, np.float32))
+        b, dev = self.bundle, self.bundle.aabb.device
+        for s in range(0, len(d), self.band.chunk):
+            sel = slice(s, s + self.band.chunk)
+            ot = torch.from_numpy(np.ascontiguousarray(o[sel], np.float32)).to(dev)
+            dt = torch.from_numpy(np.ascontiguousarray(d[sel], np.float32)).to(dev)
+            c, t = shell_view(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
+                              torch.from_numpy(np.ascontiguousarray(sky[sel], np.float32)).to(dev),
+                              n_samples=self.background_samples)
+            rgb[sel] = c.cpu().numpy()
+            dist[sel] = t.cpu().numpy() * np.float32(self.frame.scale)
+        return rgb, dist
+
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
         from ..field.extract import query_field
@@ -132,11 +185,13 @@ class FieldAppearance:
 
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
-                     metres_per_unit: float | None = None, scene_frame: bool = True) -> Scene:
+                     metres_per_unit: float | None = None, scene_frame: bool = True, background: str = "shell",
+                     background_samples: int | None = None) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
-    coordinates (for measurements that compare the mesh with the field in its frame)."""
+    coordinates (for measurements that compare the mesh with the field in its frame).
+    background, background_samples: what rays that miss the mesh show (`FieldAppearance`)."""
     from ..io.ply import read_mesh
     from ..field.train import load_run, run_has_semantics
 
@@ -176,7 +231,8 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         vertices=vertices,
         faces=np.asarray(mesh.faces, np.int64),
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel),
+        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
+                                   background_samples=background_samples),
         camera_path=camera_path,
         backend=backend,
         frame=frame,

@@ -1,0 +1,136 @@
+"""What a field scene's rays that miss the mesh show (`FieldAppearance.background`): the run's
+outer shell over the frame's sky, at the shell's depth ("shell"), or the sky alone ("sky")."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+import geoweather as gw
+from geoweather.cameras import Camera
+from geoweather.config import ConfigError
+from geoweather.conventions import LABELS
+from geoweather.field.outer import OuterConfig, OuterField, render_outer
+from geoweather.render.tracer import Tracer
+from geoweather.scene.field_scene import FieldAppearance
+from geoweather.scene.scene import Scene
+from tests.field.test_extract_outer import AABB, WALL_X, _bundle
+
+WALL_RGB = (0.8, 0.3, 0.1)
+
+
+class _ColouredWall(OuterField):
+    """The shell opaque past x = WALL_X (density 200 a unit), of one colour, empty before it."""
+
+    def forward(self, x, view):
+        sigma = torch.where(x[:, 0] >= WALL_X, torch.full_like(x[:, 0], 200.0), torch.zeros_like(x[:, 0]))
+        return sigma, torch.tensor(WALL_RGB, dtype=x.dtype).expand(len(x), 3)
+
+
+# A small quad inside the box at x = 0.8, in front of the camera's centre: the rest of the view misses it.
+QUAD_V = np.array([[0.8, -0.1, 0.3], [0.8, 0.1, 0.3], [0.8, 0.1, 0.5], [0.8, -0.1, 0.5]], np.float32)
+QUAD_F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+CAM = Camera.look_at([0.0, 0.0, 0.4], [WALL_X, 0.0, 0.4], width=16, height=12, fov_y_deg=40.0)
+AWAY = Camera.look_at([0.0, 0.0, 0.4], [-WALL_X, 0.0, 0.4], width=16, height=12, fov_y_deg=40.0)
+
+
+def _scene(background="shell", outer=True, **kw):
+    bundle = _bundle()
+    bundle.outer = _ColouredWall(OuterConfig(), AABB) if outer else None
+    app = FieldAppearance(bundle, background=background, **kw)
+    return Scene(name="quad", vertices=QUAD_V, faces=QUAD_F, face_labels=np.full(2, LABELS["building"], np.uint8),
+                 appearance=app, backend="numpy")
+
+
+def _primary(scene, cam=CAM):
+    tr = Tracer(scene)
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    hits = tr.intersect(o, d)
+    rgb, depth, labels, _, _ = tr.shade_primary(cam, np.broadcast_to(o, d.shape), d, hits)
+    return tr, o, d, hits, rgb, depth, labels
+
+
+def test_a_pixel_the_mesh_misses_where_the_shell_is_opaque_gets_the_shell_s_colour_and_depth():
+    tr, o, d, hits, rgb, depth, labels = _primary(_scene())
+    miss = ~hits.hit
+    assert hits.hit.any() and miss.sum() > 100
+    # Opaque wall of one colour: the pixel is the wall's colour (render_outer, the training renderer, agrees).
+    np.testing.assert_allclose(rgb[miss], np.broadcast_to(WALL_RGB, (miss.sum(), 3)), atol=1e-5)
+    b = tr.scene.appearance.bundle
+    ot, dt = torch.from_numpy(np.broadcast_to(o, d.shape)[miss].copy()), torch.from_numpy(d[miss].copy())
+    from geoweather.field.extract import shell_start
+
+    ref, _ = render_outer(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
+                          torch.from_numpy(tr.sky(d[miss])))
+    np.testing.assert_allclose(rgb[miss], ref.numpy(), atol=1e-6)
+    # Depth: the wall's distance along each ray, within the interval the crossing falls in (16
+    # samples even in disparity from the box exit at x = 1: the interval past 2.5 ends < 3.3).
+    wall_t = WALL_X / d[miss, 0]
+    assert np.isfinite(depth[miss]).all()
+    assert (depth[miss] >= wall_t - 1e-4).all() and (depth[miss] < 1.35 * wall_t).all()
+    # Still no geometry: the pixel is a miss (sky label), hits the frame keeps are the mesh's.
+    assert (labels[miss] == LABELS["sky"]).all()
+    np.testing.assert_array_equal(depth[hits.hit], hits.t[hits.hit])
+
+
+def test_more_background_samples_converge_on_the_wall_s_distance():
+    errs = []
+    for n in (None, 64, 512):
+        _, _, d, hits, _, depth, _ = _primary(_scene(background_samples=n))
+        miss = ~hits.hit
+        errs.append(float(np.abs(depth[miss] - WALL_X / d[miss, 0]).max()))
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 0.02
+
+
+def test_a_sky_pixel_where_the_shell_is_transparent_keeps_the_sky():
+    tr, _, d, hits, rgb, depth, _ = _primary(_scene(), AWAY)  # looking away from the wall: no crossing
+    assert not hits.hit.any()
+    np.testing.assert_array_equal(rgb, tr.sky(d))
+    assert np.isinf(depth).all()
+
+
+def test_a_ray_that_leaves_the_mesh_after_a_reflection_sees_the_shell_without_a_depth():
+    """Secondary rays (the flood's reflections and refractions) go through `shade_hits`: a miss
+    shows the shell's colour there too."""
+    scene = _scene()
+    tr = Tracer(scene)
+    o = np.array([[0.0, 0.3, 0.4]], np.float32)  # in the box beside the quad, toward the wall
+    d = np.array([[1.0, 0.0, 0.0]], np.float32)
+    hits = tr.intersect(o, d)
+    assert not hits.hit.any()
+    np.testing.assert_allclose(tr.shade_hits(o, d, hits), [WALL_RGB], atol=1e-5)
+
+
+def test_background_sky_and_a_run_without_a_shell_keep_today_s_frames():
+    """"sky", or a run with no shell, shows what the tracer's sky shows: no hook (bit-identical)."""
+    for scene in (_scene("sky"), _scene(outer=False)):
+        assert scene.appearance.shade_misses is None and scene.appearance.background == "sky"
+        tr, _, d, hits, rgb, depth, _ = _primary(scene)
+        miss = ~hits.hit
+        np.testing.assert_array_equal(rgb[miss], tr.sky(d[miss]))
+        np.testing.assert_array_equal(depth, hits.t)
+    bundle = _bundle()
+    bundle.outer = OuterField(replace(OuterConfig(), n_samples=0), AABB)  # a run trained without its shell
+    assert FieldAppearance(bundle).background == "sky"
+
+
+def test_fog_thickens_with_the_shell_s_depth_not_at_infinity():
+    fog = [gw.Fog(visibility_m=20.0)]
+    frames = {bg: gw.simulate(_scene(bg), weather=fog, cameras=[CAM], n_frames=1, progress=False)[0] for bg in ("shell", "sky")}
+    clear = gw.simulate(_scene(), weather=[], cameras=[CAM], n_frames=1, progress=False)[0]
+    miss = clear.labels == LABELS["sky"]
+    assert miss.sum() > 100 and np.isfinite(clear.depth[miss]).all()
+    # At ~2.5-3 m in 20 m of visibility the wall keeps most of its colour; the sky-background frame
+    # is the fog's colour there (infinite depth).
+    near_wall = np.abs(frames["shell"].rgb[miss] - clear.rgb[miss]).mean()
+    far = np.abs(frames["sky"].rgb[miss] - clear.rgb[miss]).mean()
+    assert near_wall < 0.5 * far
+    assert not np.allclose(frames["shell"].rgb[miss], clear.rgb[miss])
+
+
+def test_a_bad_background_is_a_one_line_error():
+    with pytest.raises(ConfigError, match="background: one of shell, sky"):
+        _scene("wall")
+    with pytest.raises(ConfigError, match="background_samples"):
+        _scene(background_samples=0)
