@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, check_positive
-from ..field.extract import UNLABELLED_FACE
+from ..field.extract import UNLABELLED_FACE, _compact, inside_box
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
@@ -186,12 +186,17 @@ class FieldAppearance:
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
                      metres_per_unit: float | None = None, scene_frame: bool = True, background: str = "shell",
-                     background_samples: int | None = None) -> Scene:
+                     background_samples: int | None = None, shell_mesh: bool = False) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
     coordinates (for measurements that compare the mesh with the field in its frame).
-    background, background_samples: what rays that miss the mesh show (`FieldAppearance`)."""
+    background, background_samples: what rays that miss the mesh show (`FieldAppearance`).
+    shell_mesh: a run meshed with its outer shell's surface (`reconstruct --extract-outer`) keeps
+    those faces as geometry (rays hit them, snow lands on them, the flood's rays see them); False
+    leaves them out of the scene (the shell is shown as `background` instead). Either way the
+    scene frame (up, ground, scale) is estimated from the box's surface alone: the shell's coarse
+    sheets, up to several box sizes out, moved the fox's ground 0.2-0.5 units and its scale 2-3 %."""
     from ..io.ply import read_mesh
     from ..field.train import load_run, run_has_semantics
 
@@ -210,13 +215,20 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         # patches all over the wall) and a frame counts as snow; road / terrain feed the ground fit.
         labels = np.full(len(mesh.faces), UNLABELLED_FACE, np.uint8)
     src_cams = _dataset_cameras(info)
-    voxel = _run_voxel(path)
+    extract_info = _extract_info(path)
+    voxel = _run_voxel(extract_info)
     if band.half_width_m is None:  # two voxels of the run's extraction; 0.25 m when it has none
         band = replace(band, half_width_m=0.25 if voxel is None else 2.0 * voxel)
-    frame = _run_frame(path, mesh, labels, src_cams, info, up=up, metres_per_unit=metres_per_unit,
+    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
+    box = box_faces(v, f, bundle.aabb.cpu().numpy(), extract_info)
+    fv, ff = (v, f) if box is None else _compact(v, f[box])
+    frame = _run_frame(path, fv, ff, labels if box is None else labels[box], src_cams, info, up=up,
+                       metres_per_unit=metres_per_unit,
                        backend=backend) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
+    if box is not None and not shell_mesh:
+        v, f, labels = fv, ff, labels[box]
     cams = [camera_to_scene(c, frame) for c in src_cams]
-    vertices = frame.points_to_scene(np.asarray(mesh.vertices, np.float64)).astype(np.float32)
+    vertices = frame.points_to_scene(np.asarray(v, np.float64)).astype(np.float32)
 
     def camera_path(n, width, height):
         if not cams:
@@ -229,7 +241,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     return Scene(
         name=str(path),
         vertices=vertices,
-        faces=np.asarray(mesh.faces, np.int64),
+        faces=f,
         face_labels=labels,
         appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
                                    background_samples=background_samples),
@@ -242,11 +254,25 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
 _AS_IS = Estimate("source", 1.0, "the run's own coordinates, as asked (scene_frame=False)")
 
 
-def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_per_unit, backend) -> SceneFrame:
+def box_faces(vertices: np.ndarray, faces: np.ndarray, aabb, extract_info: dict) -> np.ndarray | None:
+    """(F,) bool: the faces of the box's own surface in a run's mesh that also holds the outer
+    shell's (extract.json has `outer_faces_clean`: `reconstruct --extract-outer`), by the rule
+    the extraction drops the shell's faces with (`extract.inside_box`: the face's centre inside
+    the field's box), the box grown by one extraction voxel (marching cubes and decimation put
+    some of the box's own faces at its boundary a little past it); None for a mesh of the box
+    alone."""
+    if "outer_faces_clean" not in extract_info:
+        return None
+    margin = _run_voxel(extract_info) or 0.0
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    return inside_box(vertices, faces, aabb + np.array([[-margin], [margin]]))
+
+
+def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list, info: dict, *, up, metres_per_unit,
+               backend) -> SceneFrame:
     """The run's scene frame: up from its cameras and the floor below them, scale from its
     dataset's metric depth against the extracted mesh where the dataset has depth."""
-    v = np.asarray(mesh.vertices, np.float32)
-    caster = RayCaster(v, np.asarray(mesh.faces, np.int64), backend=backend) if cams else None
+    caster = RayCaster(v, faces, backend=backend) if cams else None
     depth_scale = None
     if metres_per_unit is None and caster is not None and info.get("dataset"):
         from .sources import dataset_depth_views
@@ -260,18 +286,27 @@ def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_p
         except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
             views = []
         depth_scale = depth_scale_of(caster, views) if views else None
-    return source_frame(v, mesh.faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
+    return source_frame(v, faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
                         metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,
                         caster=caster)
 
 
-def _run_voxel(run: Path) -> float | None:
-    """The run's extraction voxel in the field's units (extract.json's voxel_m); None when it has none."""
+def _extract_info(run: Path) -> dict:
+    """The run's extract.json; {} when it has none (or an unreadable one)."""
     import json
 
     try:
-        voxel = float(json.loads((run / "extract.json").read_text())["voxel_m"])
-    except (OSError, ValueError, KeyError, TypeError):
+        info = json.loads((run / "extract.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _run_voxel(extract_info: dict) -> float | None:
+    """The run's extraction voxel in the field's units (extract.json's voxel_m); None when it has none."""
+    try:
+        voxel = float(extract_info["voxel_m"])
+    except (KeyError, TypeError, ValueError):
         return None
     return voxel if np.isfinite(voxel) and voxel > 0 else None
 

@@ -178,3 +178,64 @@ def test_a_run_trained_without_semantics_labels_every_face_alike(box_run, tmp_pa
     plain = load_field_scene(run)
     assert set(np.unique(plain.face_labels)) == {UNLABELLED_FACE}
     assert not run_has_semantics({"dataset": str(tmp_path / "nowhere")})
+
+
+def _with_shell_sheet(box_run, tmp_path):
+    """A copy of the box run whose mesh.ply also holds a shell's surface as --extract-outer
+    writes it (faces outside the field's box, extract.json's outer_faces_clean): a wide sheet
+    1 unit below the box, 3 box sizes across, which would be the lowest surface and the floor."""
+    import json
+    import shutil
+
+    from geoweather.field.train import load_run
+    from geoweather.io.ply import labelled_mesh_bytes, read_mesh
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    mesh = read_mesh(run / "mesh.ply")
+    aabb = load_run(run)[0].aabb.cpu().numpy()
+    lo, hi = aabb
+    c, r = 0.5 * (lo + hi), 1.5 * float((hi - lo).max())
+    z = lo[2] - 1.0
+    sheet = np.array([[c[0] - r, c[1] - r, z], [c[0] + r, c[1] - r, z], [c[0] + r, c[1] + r, z], [c[0] - r, c[1] + r, z]], np.float32)
+    n = len(mesh.vertices)
+    v = np.concatenate([np.asarray(mesh.vertices, np.float32), sheet])
+    f = np.concatenate([np.asarray(mesh.faces, np.int64), np.array([[n, n + 1, n + 2], [n, n + 2, n + 3]])])
+    labels = np.concatenate([mesh.face_labels, np.full(2, LABELS["building"], np.uint8)])
+    (run / "mesh.ply").write_bytes(labelled_mesh_bytes(v, f, labels))
+    info = json.loads((run / "extract.json").read_text())
+    (run / "extract.json").write_text(json.dumps({**info, "outer_faces_clean": 2}))
+    return run, len(mesh.faces)
+
+
+def test_the_scene_frame_is_the_same_with_and_without_the_shell_s_surface(box_run, tmp_path):
+    """Review H1: the shell's coarse surface (reconstruct --extract-outer) took part in the
+    ground, up and scale estimates and moved the fox's ground 0.2-0.5 units: the frame comes
+    from the box's surface alone, whether the shell's faces are kept as geometry or not."""
+    run, n_box = _with_shell_sheet(box_run, tmp_path)
+    base = load_field_scene(box_run[0])
+    for keep in (False, True):
+        s = load_field_scene(run, shell_mesh=keep)
+        np.testing.assert_array_equal(s.frame.matrix, base.frame.matrix)
+        assert s.frame.ground == base.frame.ground and s.frame.scale_est == base.frame.scale_est
+        assert s.n_faces == n_box + (2 if keep else 0)
+    # counted, the sheet takes part in the floor's fit (on the box, whose road holds the support
+    # plane, it lowers the ground's confidence from 1.0 to 0.39 and moves the frame a little)
+    from geoweather.scene.field_scene import _dataset_cameras, _run_frame
+    from geoweather.field.train import load_run
+    from geoweather.io.ply import read_mesh
+
+    m = read_mesh(run / "mesh.ply")
+    info = load_run(run)[1]
+    whole = _run_frame(run, np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int64), m.face_labels,
+                       _dataset_cameras(info), info, up="auto", metres_per_unit=None, backend="auto")
+    assert whole.ground != base.frame.ground and not np.array_equal(whole.matrix, base.frame.matrix)
+
+
+def test_the_shell_s_faces_are_out_of_the_weather_s_geometry_by_default(box_run, tmp_path):
+    """Review M3: the shell's faces are not geometry unless asked (shell_mesh=True): snow does not
+    land on them and no ray hits them; the shell is shown as the background instead."""
+    run, n_box = _with_shell_sheet(box_run, tmp_path)
+    s = load_field_scene(run)
+    assert s.n_faces == n_box and s.appearance.background == "shell"
+    assert load_field_scene(run, shell_mesh=True).n_faces == n_box + 2
