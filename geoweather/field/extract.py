@@ -178,6 +178,16 @@ class ExtractConfig:
     fuse no surface there. On the fox (16 intervals; the wall at ~1.7 times the exit's
     distance) ~0.2 units against 3 voxels' 0.10; at 3 voxels, 970 of view 0's 3222 lost shell
     pixels had fused views' depths that disagreed and 1319 none within the band. 0: voxels alone."""
+    outer_max_distance: float = 10.0
+    """'tsdf': shell depths farther along their rays than this many box sizes (the box's longest
+    side) are dropped before the outer grid is sized and fused (review M1): the grid is uniform
+    over where the depths lie, so a far background on part of the views (a window, a street)
+    stretched it and its truncation with it until the near wall was a few voxels
+    (`tests/field/test_extract_outer.py`: a background at 20 units, 10 box sizes, took the near
+    wall from 727 vertices to 18), and a barely trained shell's sheets 50 box sizes out were
+    meshed. 10 keeps every fox shell depth (1.2-3.5 times the box exit's distance, which is
+    about a box size); what lies past it is still shown, as the scene's background
+    (`scene.field_scene.FieldAppearance.background`). inf: every depth, as before the cap."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -223,6 +233,8 @@ class ExtractConfig:
         if int(self.outer_resolution) < 8 or int(self.outer_resolution) > MAX_RESOLUTION:
             raise ConfigError(f"extract.outer_resolution: must be in [8, {MAX_RESOLUTION}], got {self.outer_resolution}")
         check_positive("extract.outer_trunc_intervals", self.outer_trunc_intervals, allow_zero=True)
+        if not (self.outer_max_distance > 0):  # nan fails too; inf is allowed (no cap)
+            raise ConfigError(f"extract.outer_max_distance: must be > 0 box sizes (inf: no cap), got {self.outer_max_distance}")
         if int(self.outer_min_views) < 1:
             raise ConfigError(f"extract.outer_min_views: must be >= 1, got {self.outer_min_views}")
         if not 0 <= self.outer_box_percentile < 50:
@@ -695,10 +707,12 @@ def shell_start(bundle: FieldBundle, origins: torch.Tensor, dirs: torch.Tensor) 
 
 
 @torch.no_grad()
-def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *, widths: list | None = None) -> list[np.ndarray]:
+def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *, widths: list | None = None,
+                 max_distance: float = math.inf) -> list[np.ndarray]:
     """z-depth (H, W) of the outer shell (`outer.outer_median_depth`) at each view's pixels the
     box's field leaves transparent (inf in `depths`, seen through `exits`, the transmittance at
-    the box exit), inf elsewhere and where the shell stays transparent too. widths: a list each
+    the box exit), inf elsewhere, where the shell stays transparent too and where its crossing
+    lies farther along the ray than `max_distance` (the field's units). widths: a list each
     view's (N,) lengths of the shell's training intervals (`OuterConfig.n_samples` even in
     disparity from the box exit: t^2 / (t_exit K)) at its crossings is appended to."""
     from .outer import outer_median_depth
@@ -715,6 +729,7 @@ def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *,
             start = shell_start(bundle, oi, di)
             te = torch.from_numpy(np.asarray(trans, np.float32).reshape(-1)).to(o.device)[idx]
             t = outer_median_depth(bundle.outer, oi, di, bundle.field.view_code(di), start, te, n_samples=int(n_samples))
+            t = torch.where(t <= max_distance, t, torch.full_like(t, math.inf))
             zo.reshape(-1)[idx.cpu().numpy()] = (t * cos[idx]).cpu().numpy()
             if widths is not None:
                 ok = torch.isfinite(t)
@@ -758,9 +773,10 @@ def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: f
     exits: list = []
     inner = list(rendered_depths(bundle, cams, exits=exits))
     widths: list = []
-    zs = outer_depths(bundle, cams, inner, exits, config.outer_samples, widths=widths)
-    t1 = time.perf_counter()
     aabb = bundle.aabb.cpu().numpy().reshape(2, 3).astype(np.float64)
+    zs = outer_depths(bundle, cams, inner, exits, config.outer_samples, widths=widths,
+                      max_distance=float(config.outer_max_distance) * float((aabb[1] - aabb[0]).max()))
+    t1 = time.perf_counter()
     box = outer_box(aabb, cams, zs, config.outer_box_percentile)
     stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3)}
     if box is None:

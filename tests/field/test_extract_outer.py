@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from geoweather.cameras import Camera
+from geoweather.config import ConfigError
 from geoweather.field.extract import ExtractConfig, extract_mesh, outer_box
 from geoweather.field.outer import OuterConfig, OuterField
 from geoweather.field.train import build_bundle, with_model
@@ -104,3 +105,42 @@ def test_the_shell_s_depth_at_the_fused_size_finds_the_same_wall():
     a, sa = extract_mesh(_bundle(), replace(CONFIG, outer_depth_scale=1.0), cameras=CAMS, metres_per_unit=1.0, semantics=False)
     assert sa["outer_pixels"] == sum(c.width * c.height for c in CAMS)
     assert np.abs(np.median(a.vertices[:, 0]) - WALL_X) < 0.08 + sa["outer_voxel_m"]
+
+
+class _NearAndFar(OuterField):
+    """The wall at x = WALL_X where y < 0, a background at x = FAR where y >= 0."""
+
+    FAR = 20.0
+
+    def forward(self, x, view):
+        near = (x[:, 1] < 0.0) & (x[:, 0] >= WALL_X)
+        far = (x[:, 1] >= 0.0) & (x[:, 0] >= self.FAR)
+        return torch.where(near | far, torch.full_like(x[:, 0], 200.0), torch.zeros_like(x[:, 0])), torch.zeros_like(x)
+
+
+def test_a_far_background_on_part_of_the_views_keeps_the_near_wall_with_outer_max_distance():
+    """Review M1: one uniform outer grid over every shell depth; a background 20 units out on half
+    the views stretched it (voxel 0.08 -> 0.63) and left the near wall a few vertices. Capped at 5
+    box sizes (10 units) the far depths are dropped and the near wall is meshed as it is alone
+    (the background never crossed)."""
+    def near_wall(config, far=20.0):
+        b = _bundle()
+        b.outer = _NearAndFar(OuterConfig(), AABB)
+        b.outer.FAR = far
+        mesh, stats = extract_mesh(b, replace(config, outer_min_views=2), cameras=CAMS, metres_per_unit=1.0, semantics=False)
+        v = np.asarray(mesh.vertices)
+        return v[v[:, 0] < 5.0], stats
+
+    uncapped, _ = near_wall(replace(CONFIG, outer_max_distance=float("inf")))
+    capped, stats = near_wall(replace(CONFIG, outer_max_distance=5.0))
+    alone, _ = near_wall(replace(CONFIG, outer_max_distance=float("inf")), far=1e9)
+    assert len(uncapped) < 100 and len(alone) > 300
+    np.testing.assert_array_equal(capped, alone)
+    assert np.asarray(stats["outer_box"])[1][0] < 5.0  # the grid spans the near wall only
+
+
+def test_outer_max_distance_is_checked():
+    with pytest.raises(ConfigError, match="extract.outer_max_distance"):
+        ExtractConfig(outer_max_distance=0.0)
+    with pytest.raises(ConfigError, match="extract.outer_max_distance"):
+        ExtractConfig(outer_max_distance=float("nan"))
