@@ -757,28 +757,47 @@ def outer_box(aabb, cameras, depths, percentile: float) -> np.ndarray | None:
     return np.stack([np.minimum(lo, aabb[0]), np.maximum(hi, aabb[1])])
 
 
-def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: float) -> tuple[np.ndarray, np.ndarray, dict]:
+def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: float, *,
+                   seconds_left: float | None = None, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     """The outer shell's surface outside the box: each fused view at `outer_depth_scale` of its
     size, the box's depth and exit transmittance rendered again there, the shell's depth where
     the box is transparent (`outer_depths`), fused into a grid over `outer_box` at
     `outer_resolution` (voxels at least `voxel`), meshed, the faces whose centre lies inside the
-    box dropped (the box's own grid has that surface)."""
+    box dropped (the box's own grid has that surface). seconds_left: what the extraction's
+    budget (`max_seconds`) leaves after the box's fusion: the views are taken in turn while the
+    rate measured on those before says the next one fits (at least `outer_min_views` of them),
+    the rest skipped with a warning; None: every view. progress: a bar per view."""
     import time
+
+    from tqdm import tqdm
 
     from ..geometry.tsdf import empty_grid, integrate_view, tsdf_mesh
 
     t0 = time.perf_counter()
     sc = float(config.outer_depth_scale)
     cams = [c if sc >= 1.0 else c.resized(max(1, round(c.width * sc)), max(1, round(c.height * sc))) for c in cameras]
-    exits: list = []
-    inner = list(rendered_depths(bundle, cams, exits=exits))
-    widths: list = []
     aabb = bundle.aabb.cpu().numpy().reshape(2, 3).astype(np.float64)
-    zs = outer_depths(bundle, cams, inner, exits, config.outer_samples, widths=widths,
-                      max_distance=float(config.outer_max_distance) * float((aabb[1] - aabb[0]).max()))
+    far = float(config.outer_max_distance) * float((aabb[1] - aabb[0]).max())
+    widths: list = []
+    zs: list = []
+    with tqdm(total=len(cams), desc="extract: shell", unit="view", disable=not progress, dynamic_ncols=True) as bar:
+        for cam in cams:
+            spent = time.perf_counter() - t0
+            if (seconds_left is not None and len(zs) >= int(config.outer_min_views)
+                    and spent + spent / len(zs) > seconds_left):
+                break
+            exits: list = []
+            inner = list(rendered_depths(bundle, [cam], exits=exits))
+            zs += outer_depths(bundle, [cam], inner, exits, config.outer_samples, widths=widths, max_distance=far)
+            bar.update(1)
+    cams = cams[: len(zs)]
     t1 = time.perf_counter()
     box = outer_box(aabb, cams, zs, config.outer_box_percentile)
-    stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3)}
+    stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3),
+             "outer_views": len(zs), "outer_views_planned": len(cameras)}
+    if len(zs) < len(cameras):
+        stats["outer_warning"] = (f"extraction: the shell's surface from {len(zs)} of the {len(cameras)} fused views: "
+                                  f"the rest did not fit the {config.max_seconds:.1f} s budget (--extract-seconds)")
     if box is None:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), stats
     ov = max(float((box[1] - box[0]).max()) / int(config.outer_resolution), voxel)
@@ -877,7 +896,11 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
     outer = None
     if config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0:
-        ov, of, ostats = _outer_surface(bundle, config, fused, voxel)
+        left = None if config.max_seconds is None else config.max_seconds - fusion.depth_s - fusion.fuse_s
+        ov, of, ostats = _outer_surface(bundle, config, fused, voxel, seconds_left=left, progress=progress)
+        warning = ostats.pop("outer_warning", None)
+        if warning is not None:
+            stats["warnings"] = stats.get("warnings", []) + [warning]
         stats.update(ostats)
         outer = (ov, of)
     return v, f, stats, votes, outer

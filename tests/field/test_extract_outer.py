@@ -144,3 +144,15 @@ def test_outer_max_distance_is_checked():
         ExtractConfig(outer_max_distance=0.0)
     with pytest.raises(ConfigError, match="extract.outer_max_distance"):
         ExtractConfig(outer_max_distance=float("nan"))
+
+
+def test_the_shell_s_surface_takes_what_the_extraction_budget_leaves():
+    """Review M2: the shell's step ran outside --extract-seconds. With the budget spent on the
+    box's fusion (4 views forced by min_views) it takes outer_min_views of them and says so; with
+    no budget every fused view."""
+    spent = replace(CONFIG, min_views=4, outer_min_views=2, max_seconds=1e-3)
+    mesh, stats = extract_mesh(_bundle(), spent, cameras=CAMS, metres_per_unit=1.0, semantics=False)
+    assert stats["views_fused"] == 4 and stats["outer_views"] == 2 and stats["outer_views_planned"] == 4
+    assert any("shell's surface from 2 of the 4" in w for w in stats["warnings"])
+    _, free = extract_mesh(_bundle(), replace(spent, max_seconds=None), cameras=CAMS, metres_per_unit=1.0, semantics=False)
+    assert free["outer_views"] == 4 and not any("shell" in w for w in free.get("warnings", []))
