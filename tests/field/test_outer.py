@@ -131,8 +131,10 @@ def test_outer_median_depth_converges_to_the_slabs_crossing(trans):
     intervals (disparity from 1 to the far end) at the coarsest."""
     exact = 3.0 + math.log(2.0 * trans) / 2.0
     errs = [abs(_slab_depth(n, trans) - exact) for n in (16, 64, 256, 1024)]
-    assert errs[-1] < 0.02 and errs[-1] < errs[0]
-    assert errs[0] < 3.0  # within the coarse interval that holds x = 3 (disparity 1/3 -> 1/1.5 spans it)
+    assert errs[-1] < 0.02 and errs[0] > errs[1] > errs[2]
+    # at 16 within one interval's length there: 16 intervals even in disparity from 1 to 1/2000
+    # are t^2 (1 - 1/2000) / 16 long at t (0.56 at x = 3; the error measured 0.197)
+    assert errs[0] < exact**2 * (1.0 - 1.0 / 2000.0) / 16
 
 
 def test_outer_median_depth_of_an_empty_shell_and_a_dim_start():
