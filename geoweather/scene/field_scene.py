@@ -148,7 +148,9 @@ class FieldAppearance:
         overcast one its own sky behind it; and the shell's median crossing (M,), scene metres,
         inf where the shell leaves more than half the light through (the sky's depth): fog
         thickens with it and particles behind it are hidden. Appearance only, never geometry:
-        no ray question (shadows, the flood's reflections' hits, where snow lands) sees it; the
+        no ray question (shadows, the flood's reflections' hits, where snow lands) sees it, so
+        the flood's water is not stopped by it: where the wall is only the shell the water plane
+        runs on past the wall toward the horizon (the fox's views 0 and 37, lower right); the
         box's own field along the ray is not added (the mesh is its surface, and it missed).
         origins, dirs: (M, 3) scene frame."""
         from ..field.extract import shell_start
