@@ -65,10 +65,15 @@ def test_a_shell_that_renders_nothing_adds_nothing():
     assert stats["outer_pixels"] == 0 and len(mesh.faces) == 0
 
 
-def test_the_shell_s_surface_is_off_by_default_and_on_with_the_cli_flag():
-    from geoweather.field.cli import OUTER_SAMPLES
+def test_the_shell_s_surface_is_off_by_default_and_on_with_the_cli_flag(tmp_path):
+    """Review L3: the flag's wiring, through the CLI's own parser and checks."""
+    from geoweather.cli import build_parser
+    from geoweather.field.cli import OUTER_SAMPLES, _check_args
 
     assert ExtractConfig().outer_samples is None and OUTER_SAMPLES >= 1
+    for flags, want in (([], None), (["--extract-outer"], OUTER_SAMPLES)):
+        args = build_parser().parse_args(["reconstruct", str(tmp_path), "--out", str(tmp_path / "run"), *flags])
+        assert _check_args(args, tmp_path / "run").outer_samples == want
 
 
 def test_a_surface_only_one_view_sees_is_not_meshed_with_outer_min_views_2():
