@@ -31,8 +31,8 @@ class RecordingTracer:
     def shade_hits(self, origins, dirs, hits, **kw):
         return type(self._t).shade_hits(self, origins, dirs, hits, **kw)
 
-    def _shade_hits(self, origins, dirs, hits):
-        return type(self._t)._shade_hits(self, origins, dirs, hits)
+    def _shade_hits(self, origins, dirs, hits, depth=None):
+        return type(self._t)._shade_hits(self, origins, dirs, hits, depth)
 
     def shade_primary(self, camera, origins, dirs, hits, **kw):  # the primary hits' shadow rays are cast here
         return type(self._t).shade_primary(self, camera, origins, dirs, hits, **kw)
