@@ -216,11 +216,17 @@ def test_the_scene_frame_is_the_same_with_and_without_the_shell_s_surface(box_ru
     base = load_field_scene(box_run[0])
     for keep in (False, True):
         s = load_field_scene(run, shell_mesh=keep)
-        np.testing.assert_array_equal(s.frame.matrix, base.frame.matrix)
-        assert s.frame.ground == base.frame.ground and s.frame.scale_est == base.frame.scale_est
+        # Open3D's RANSAC (segment_plane, threaded) is not repeatable to the last digit: the same
+        # run loaded twice in one process put its floor 9e-5 apart; the shell's sheet moved it
+        # 2e-4 and took the floor's confidence from 1.0 to 0.39 (below)
+        np.testing.assert_allclose(s.frame.rotation, base.frame.rotation, atol=1e-6)
+        assert abs(s.frame.translation[2] - base.frame.translation[2]) < 1.5e-4
+        assert s.frame.scale == pytest.approx(base.frame.scale, rel=1e-6)
+        assert s.frame.ground.method == base.frame.ground.method
+        assert s.frame.ground.confidence == pytest.approx(base.frame.ground.confidence, abs=0.05)
         assert s.n_faces == n_box + (2 if keep else 0)
     # counted, the sheet takes part in the floor's fit (on the box, whose road holds the support
-    # plane, it lowers the ground's confidence from 1.0 to 0.39 and moves the frame a little)
+    # plane, it lowers the ground's confidence from 1.0 to 0.39)
     from geoweather.scene.field_scene import _dataset_cameras, _run_frame
     from geoweather.field.train import load_run
     from geoweather.io.ply import read_mesh
@@ -229,7 +235,7 @@ def test_the_scene_frame_is_the_same_with_and_without_the_shell_s_surface(box_ru
     info = load_run(run)[1]
     whole = _run_frame(run, np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int64), m.face_labels,
                        _dataset_cameras(info), info, up="auto", metres_per_unit=None, backend="auto")
-    assert whole.ground != base.frame.ground and not np.array_equal(whole.matrix, base.frame.matrix)
+    assert whole.ground.confidence < base.frame.ground.confidence - 0.3
 
 
 def test_the_shell_s_faces_are_out_of_the_weather_s_geometry_by_default(box_run, tmp_path):
