@@ -92,6 +92,14 @@ class ExtractConfig:
     (`reconstruct --extract-floater-votes`)."""
     max_faces: int = 300_000
     """Triangle budget after decimation."""
+    precluster_voxels: float | None = 1.0
+    """Before the quadric decimation, vertices within each cube of this many extraction voxels are
+    merged (`decimate`'s precluster_m): the quadric pass is one thread and its time grows with its
+    input. The fox's cleaned box mesh, 1.42M faces to 300k (`/work/s11/wall/decim.py`, process
+    CPU, loaded): quadric alone 26.6 s, the result's distance to the input 0.220 / 0.395 / 1.11
+    voxels (mean / 95th percentile / max); after clustering at 1 voxel (741k faces, 2.4 s) 11.3 s,
+    0.222 / 0.398 / 0.89; at 1.5 (448k, 1.4 s) 4.8 s, 0.246 / 0.445 / 1.18; at 2 (301k) 1.8 s,
+    0.300 / 0.604 / 7.39. None: quadric alone (the old rule)."""
     depth_pixels: int = 1 << 21
     """'tsdf': pixels of rendered depth over all training views (2.1M); views with more in all are
     rendered at a lower resolution (same field of view), which bounds the extraction's time: 42
@@ -127,6 +135,59 @@ class ExtractConfig:
     on the fox (96 x 171 of its 540 x 960 views, 0.0061-unit voxels seen from 1.24 units) a pixel
     spans 1.6 voxels; the loaded extract-only run of the quiet 15-minute fox fused 16 views, 11 of
     them at that floor, in its 45 s."""
+    outer_samples: int | None = None
+    """'tsdf': where the box's field leaves a fused view's pixel transparent, the outer shell's depth
+    there (`outer.outer_median_depth`, this many samples a ray, even in disparity out to the far
+    end) is fused into a second, coarser grid over where those depths lie (`outer_resolution`,
+    `outer_box_percentile`), and its surface outside the box joins the mesh: a real capture's
+    box rarely holds everything the photos show (`reconstruct --extract-outer`: 32). On the
+    loaded fox (`/work/s11/wall/diag1.py`, views 0, 21, 37 at 135 x 240) 6825 / 5803 / 7928 of
+    the 7610 / 6582 / 8947 pixels the mesh missed were the shell's (the rose-papered wall past
+    the box, at 1.2-2.5 times the box exit's distance), 785 / 779 / 1019 the box's, none
+    neither's; with the shell's surface (28 views, 32 samples) 3669 / 4090 / 4001 missed at
+    `outer_min_views` 1, 5209 / 5659 / 7174 at 2 (bench field-mesh's miss_shell: 90.4 % none,
+    43.3 % at 1, 66.0 % at 2; `/work/s11/wall/fox2`, `fox3`).
+    None (the default): the box's surface only. Not the default because the shell is trained
+    for colour, not geometry: on the test box (250 steps, `tests/field/test_cli.py`) its surface
+    put sheets up to 50 box sizes away and Chamfer accuracy went from < 0.12 to 21.6 (1.23 with
+    `outer_min_views` 2)."""
+    outer_depth_scale: float = 0.5
+    """'tsdf': the shell's depth is rendered at this fraction of each fused view's width and height
+    (the box's depth and exit transmittance rendered again at that size): the outer grid's voxels
+    are coarse (`outer_resolution`), and a fox view at 167 x 297 put ~3 of its pixels in one at the
+    wall; 1: the fused size."""
+    outer_resolution: int = 192
+    """'tsdf': voxels along the outer grid's longest side (never finer than the box's voxels); its
+    truncation is `trunc_voxels` of its voxels. 192 over the fox's shell box (~5 x 4 x 6 units)
+    is ~3 cm voxels, 4.5M voxels (36 MB)."""
+    outer_box_percentile: float = 0.5
+    """'tsdf': the outer grid spans the box and the [p, 100 - p] percentiles, per axis, of the
+    points the outer depths put in the world (robust to a few far pixels; 0: all of them). At 2
+    the fox's view 37 lost 1162 of its 8463 shell pixels outside the grid (`/work/s11/wall/diag3.py`)."""
+    outer_min_views: int = 2
+    """'tsdf': the outer grid's voxels fused from fewer views than this count as unobserved (no
+    surface there): the shell is trained for colour, not geometry, and where it is barely
+    trained (the test box's 250 steps) each view's shell depth lies somewhere else, up to 50
+    box sizes away, and one view's guess meshed alone is a sheet in the sky. 1: every voxel a
+    view observed."""
+    outer_trunc_intervals: float = 1.0
+    """'tsdf': the outer grid's truncation is at least this many of the shell's own training
+    intervals (`OuterConfig.n_samples` even in disparity from the box exit; their median length
+    at the crossings), and `trunc_voxels` of its voxels: the shell places a surface only to
+    about an interval, and views whose depths of one wall differ by more than the truncation
+    fuse no surface there. On the fox (16 intervals; the wall at ~1.7 times the exit's
+    distance) ~0.2 units against 3 voxels' 0.10; at 3 voxels, 970 of view 0's 3222 lost shell
+    pixels had fused views' depths that disagreed and 1319 none within the band. 0: voxels alone."""
+    outer_max_distance: float = 10.0
+    """'tsdf': shell depths farther along their rays than this many box sizes (the box's longest
+    side) are dropped before the outer grid is sized and fused (review M1): the grid is uniform
+    over where the depths lie, so a far background on part of the views (a window, a street)
+    stretched it and its truncation with it until the near wall was a few voxels
+    (`tests/field/test_extract_outer.py`: a background at 20 units, 10 box sizes, took the near
+    wall from 727 vertices to 18), and a barely trained shell's sheets 50 box sizes out were
+    meshed. 10 keeps every fox shell depth (1.2-3.5 times the box exit's distance, which is
+    about a box size); what lies past it is still shown, as the scene's background
+    (`scene.field_scene.FieldAppearance.background`). inf: every depth, as before the cap."""
     n_points: int = 200_000
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
@@ -157,12 +218,27 @@ class ExtractConfig:
             check_positive("extract.max_seconds (--extract-seconds)", self.max_seconds)
         if self.floater_vote_voxels is not None:
             check_positive("extract.floater_vote_voxels", self.floater_vote_voxels)
+        if self.precluster_voxels is not None:
+            check_positive("extract.precluster_voxels", self.precluster_voxels)
         if self.field_oversample is not None:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
             raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
         if int(self.min_side_px) < 1:
             raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
+        if self.outer_samples is not None and int(self.outer_samples) < 1:
+            raise ConfigError(f"extract.outer_samples: must be >= 1 or None, got {self.outer_samples}")
+        if not 0 < self.outer_depth_scale <= 1:
+            raise ConfigError(f"extract.outer_depth_scale: must be in (0, 1], got {self.outer_depth_scale}")
+        if int(self.outer_resolution) < 8 or int(self.outer_resolution) > MAX_RESOLUTION:
+            raise ConfigError(f"extract.outer_resolution: must be in [8, {MAX_RESOLUTION}], got {self.outer_resolution}")
+        check_positive("extract.outer_trunc_intervals", self.outer_trunc_intervals, allow_zero=True)
+        if not (self.outer_max_distance > 0):  # nan fails too; inf is allowed (no cap)
+            raise ConfigError(f"extract.outer_max_distance: must be > 0 box sizes (inf: no cap), got {self.outer_max_distance}")
+        if int(self.outer_min_views) < 1:
+            raise ConfigError(f"extract.outer_min_views: must be >= 1, got {self.outer_min_views}")
+        if not 0 <= self.outer_box_percentile < 50:
+            raise ConfigError(f"extract.outer_box_percentile: must be in [0, 50), got {self.outer_box_percentile}")
 
 
 @dataclass(frozen=True)
@@ -365,14 +441,22 @@ def visible_faces(vertices: np.ndarray, faces: np.ndarray, cameras, *, margin_m:
     return keep
 
 
-def decimate(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation (Open3D) down to at most `max_faces` triangles; small meshes pass through."""
+def decimate(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int,
+             precluster_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation (Open3D) down to at most `max_faces` triangles; small meshes pass through.
+    precluster_m: first merge the vertices within each cube of this side (Open3D's vertex
+    clustering, their mean: linear time) when the mesh is over budget, so the quadric pass,
+    one thread and the dearer part, starts from fewer faces (`ExtractConfig.precluster_voxels`)."""
     if len(faces) <= max_faces:
         return vertices, faces
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices.astype(np.float64)), o3d.utility.Vector3iVector(faces.astype(np.int32)))
-    m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
+    if precluster_m is not None:
+        m = m.simplify_vertex_clustering(voxel_size=float(precluster_m), contraction=o3d.geometry.SimplificationContraction.Average)
+        m.remove_degenerate_triangles()
+    if len(m.triangles) > max_faces:
+        m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
     m.remove_degenerate_triangles()
     m.remove_unreferenced_vertices()
     return np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int64)
@@ -454,10 +538,11 @@ def level_from_renders(bundle: FieldBundle, cameras, *, n_rays: int = 16384, see
 
 
 @torch.no_grad()
-def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
+def rendered_depths(bundle: FieldBundle, cameras, *, progress=None, exits: list | None = None):
     """z-depth (H, W) where each pixel's transmittance crosses 1/2 (`pipeline.median_depth`),
     inf where the field never gets that opaque (sky), for each camera, one at a time (a
-    generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view."""
+    generator: the maps are fused as they come). progress: a tqdm-like bar advanced per view.
+    exits: a list each view's (H, W) transmittance at the box exit is appended to (`outer_depths`)."""
     from .pipeline import camera_rays, render_median_depth
 
     was_training = bundle.field.training
@@ -465,7 +550,10 @@ def rendered_depths(bundle: FieldBundle, cameras, *, progress=None):
     try:
         for cam in cameras:
             _, _, cos = camera_rays(cam)
-            t = render_median_depth(bundle, cam)
+            t = render_median_depth(bundle, cam, transmittance=exits is not None)
+            if exits is not None:
+                t, trans = t
+                exits.append(trans)
             yield t * cos.numpy().reshape(t.shape)
             if progress is not None:
                 progress.update(1)
@@ -607,7 +695,134 @@ def fuse_in_budget(bundle: FieldBundle, cameras, grid, max_seconds: float | None
     return Fusion(grid, fused, len(plan), depth_s, fuse_s, over, forced, depths)
 
 
-def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, None]:
+def shell_start(bundle: FieldBundle, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """(R,) where rays (R, 3) start in the outer shell: their exit from the box, or their entry
+    (at least the march's near distance) for rays that miss it."""
+    from .render import ray_box, resolve_march
+
+    near = resolve_march(bundle.march, bundle.aabb.cpu().numpy()).near_m
+    t_near, t_far = ray_box(origins, dirs, bundle.aabb)
+    t_near = t_near.clamp_min(near)
+    return torch.where(t_far > t_near, t_far, t_near)
+
+
+@torch.no_grad()
+def outer_depths(bundle: FieldBundle, cameras, depths, exits, n_samples: int, *, widths: list | None = None,
+                 max_distance: float = math.inf) -> list[np.ndarray]:
+    """z-depth (H, W) of the outer shell (`outer.outer_median_depth`) at each view's pixels the
+    box's field leaves transparent (inf in `depths`, seen through `exits`, the transmittance at
+    the box exit), inf elsewhere, where the shell stays transparent too and where its crossing
+    lies farther along the ray than `max_distance` (the field's units). widths: a list each
+    view's (N,) lengths of the shell's training intervals (`OuterConfig.n_samples` even in
+    disparity from the box exit: t^2 / (t_exit K)) at its crossings is appended to."""
+    from .outer import outer_median_depth
+    from .pipeline import camera_rays
+
+    out = []
+    for cam, z, trans in zip(cameras, depths, exits):
+        o, d, cos = camera_rays(cam, bundle.aabb.device)
+        sky = torch.from_numpy(~np.isfinite(np.asarray(z).reshape(-1))).to(o.device)
+        zo = np.full(z.shape, np.inf, np.float32)
+        idx = torch.nonzero(sky)[:, 0]
+        if len(idx):
+            oi, di = o[idx], d[idx]
+            start = shell_start(bundle, oi, di)
+            te = torch.from_numpy(np.asarray(trans, np.float32).reshape(-1)).to(o.device)[idx]
+            t = outer_median_depth(bundle.outer, oi, di, bundle.field.view_code(di), start, te, n_samples=int(n_samples))
+            t = torch.where(t <= max_distance, t, torch.full_like(t, math.inf))
+            zo.reshape(-1)[idx.cpu().numpy()] = (t * cos[idx]).cpu().numpy()
+            if widths is not None:
+                ok = torch.isfinite(t)
+                widths.append((t[ok] ** 2 / (start[ok].clamp_min(1e-6) * bundle.outer.config.n_samples)).cpu().numpy())
+        out.append(zo)
+    return out
+
+
+def outer_box(aabb, cameras, depths, percentile: float) -> np.ndarray | None:
+    """(2, 3): the box `aabb` and the [p, 100 - p] percentiles per axis of the world points the
+    z-depths (inf: none) put along the cameras' rays; None where there are none."""
+    pts = []
+    for cam, z in zip(cameras, depths):
+        o, d = cam.rays()
+        d = d.reshape(-1, 3).astype(np.float64)
+        z = np.asarray(z, np.float64).reshape(-1)
+        ok = np.isfinite(z)
+        if ok.any():
+            pts.append(np.asarray(o, np.float64) + d[ok] * (z[ok] / (d[ok] @ cam.forward))[:, None])
+    if not pts:
+        return None
+    pts = np.concatenate(pts)
+    lo, hi = np.percentile(pts, [percentile, 100.0 - percentile], axis=0)
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    return np.stack([np.minimum(lo, aabb[0]), np.maximum(hi, aabb[1])])
+
+
+def _outer_surface(bundle: FieldBundle, config: ExtractConfig, cameras, voxel: float, *,
+                   seconds_left: float | None = None, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The outer shell's surface outside the box: each fused view at `outer_depth_scale` of its
+    size, the box's depth and exit transmittance rendered again there, the shell's depth where
+    the box is transparent (`outer_depths`), fused into a grid over `outer_box` at
+    `outer_resolution` (voxels at least `voxel`), meshed, the faces whose centre lies inside the
+    box dropped (the box's own grid has that surface). seconds_left: what the extraction's
+    budget (`max_seconds`) leaves after the box's fusion: the views are taken in turn while the
+    rate measured on those before says the next one fits (at least `outer_min_views` of them),
+    the rest skipped with a warning; None: every view. progress: a bar per view."""
+    import time
+
+    from tqdm import tqdm
+
+    from ..geometry.tsdf import empty_grid, integrate_view, tsdf_mesh
+
+    t0 = time.perf_counter()
+    sc = float(config.outer_depth_scale)
+    cams = [c if sc >= 1.0 else c.resized(max(1, round(c.width * sc)), max(1, round(c.height * sc))) for c in cameras]
+    aabb = bundle.aabb.cpu().numpy().reshape(2, 3).astype(np.float64)
+    far = float(config.outer_max_distance) * float((aabb[1] - aabb[0]).max())
+    widths: list = []
+    zs: list = []
+    with tqdm(total=len(cams), desc="extract: shell", unit="view", disable=not progress, dynamic_ncols=True) as bar:
+        for cam in cams:
+            spent = time.perf_counter() - t0
+            if (seconds_left is not None and len(zs) >= int(config.outer_min_views)
+                    and spent + spent / len(zs) > seconds_left):
+                break
+            exits: list = []
+            inner = list(rendered_depths(bundle, [cam], exits=exits))
+            zs += outer_depths(bundle, [cam], inner, exits, config.outer_samples, widths=widths, max_distance=far)
+            bar.update(1)
+    cams = cams[: len(zs)]
+    t1 = time.perf_counter()
+    box = outer_box(aabb, cams, zs, config.outer_box_percentile)
+    stats = {"outer_pixels": int(sum(np.isfinite(z).sum() for z in zs)), "seconds_outer_depth": round(t1 - t0, 3),
+             "outer_views": len(zs), "outer_views_planned": len(cameras)}
+    if len(zs) < len(cameras):
+        stats["outer_warning"] = (f"extraction: the shell's surface from {len(zs)} of the {len(cameras)} fused views: "
+                                  f"the rest did not fit the {config.max_seconds:.1f} s budget (--extract-seconds)")
+    if box is None:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), stats
+    ov = max(float((box[1] - box[0]).max()) / int(config.outer_resolution), voxel)
+    width = float(np.median(np.concatenate(widths)))
+    grid = empty_grid(box, ov, max(config.trunc_voxels * ov, config.outer_trunc_intervals * width))
+    for cam, z in zip(cams, zs):
+        integrate_view(grid, cam, z)
+    grid.weight[grid.weight < config.outer_min_views] = 0.0  # seen by fewer views: unobserved
+    v, f = tsdf_mesh(grid)
+    if len(f):
+        v, f = _compact(v, f[~inside_box(v, f, aabb)])
+    stats.update(outer_box=box.round(4).tolist(), outer_voxel_m=ov, outer_trunc_m=grid.trunc_m,
+                 outer_interval_m=round(width, 5), outer_grid=list(grid.values.shape),
+                 outer_faces_mc=len(f), seconds_outer_fuse=round(time.perf_counter() - t1, 3))
+    return v, f, stats
+
+
+def inside_box(vertices: np.ndarray, faces: np.ndarray, aabb) -> np.ndarray:
+    """(F,) bool: faces whose centre lies inside the box `aabb` (2, 3)."""
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    c = vertices[faces].mean(1)
+    return np.all((c >= aabb[0]) & (c <= aabb[1]), axis=1)
+
+
+def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, None, None]:
     grid = density_grid(
         bundle.field.density,
         bundle.aabb.cpu().numpy(),
@@ -625,7 +840,7 @@ def _density_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progre
     if cameras is not None and len(f):
         v, f = _compact(v, f[visible_faces(v, f, cameras, margin_m=grid.voxel_m)])
         stats["faces_visible"] = len(f)
-    return v, f, stats, None
+    return v, f, stats, None, None
 
 
 def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
@@ -638,7 +853,10 @@ def mesh_resolution(bundle: FieldBundle, config: ExtractConfig) -> int:
     return int(max(8, min(config.max_resolution, round(config.field_oversample * (max(shape) - 1)))))
 
 
-def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict, FaceVotes | None]:
+def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, dict, FaceVotes | None, tuple[np.ndarray, np.ndarray] | None]:
+    """The box's surface (vertices, faces), the stats, the floater votes and the outer shell's
+    surface outside the box (`_outer_surface`; None without `outer_samples` or a shell)."""
     import time
 
     from tqdm import tqdm
@@ -676,7 +894,16 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         t1 = time.perf_counter()
         votes = depth_votes(v, f, fused, fusion.depths, config.floater_vote_voxels * voxel)
         stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
-    return v, f, stats, votes
+    outer = None
+    if config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0:
+        left = None if config.max_seconds is None else config.max_seconds - fusion.depth_s - fusion.fuse_s
+        ov, of, ostats = _outer_surface(bundle, config, fused, voxel, seconds_left=left, progress=progress)
+        warning = ostats.pop("outer_warning", None)
+        if warning is not None:
+            stats["warnings"] = stats.get("warnings", []) + [warning]
+        stats.update(ostats)
+        outer = (ov, of)
+    return v, f, stats, votes, outer
 
 
 def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed: int = 0) -> tuple[float, str, bool]:
@@ -741,7 +968,7 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
     if metres_per_unit is not None:
         check_positive("extract: metres_per_unit", metres_per_unit)
     surface = _tsdf_surface if config.method == "tsdf" else _density_surface
-    v, f, stats, votes = surface(bundle, config, cameras, progress)
+    v, f, stats, votes, outer = surface(bundle, config, cameras, progress)
     t0 = time.perf_counter()
     how, assumed = "given", False
     if metres_per_unit is None:
@@ -782,11 +1009,23 @@ def extract_mesh(bundle: FieldBundle, config: ExtractConfig = ExtractConfig(), *
         removed = again.removed_share * area / max(area0, 1e-300)  # a share of the mesh before cleaning
         stats["floater_share_removed_after_sky"] = round(removed, 4)
         warn_if_stopped(again, area, clean.removed_share + removed, " after the sky faces")
+    if outer is not None and len(outer[1]):
+        # the shell's surface: cleaned by size alone against its own area (no votes: the views'
+        # depth there is the shell's), then one mesh with the box's
+        oarea = float(face_areas(*outer).sum())
+        oclean = remove_floaters(*outer, min_area=config.min_component_share * oarea, max_share=config.max_floater_share)
+        stats["outer_faces_clean"] = len(oclean.faces)
+        stats["outer_share_removed"] = round(oclean.removed_share, 4)
+        f = np.concatenate([f, oclean.faces + len(v)])
+        v = np.concatenate([np.asarray(v, np.float32), np.asarray(oclean.vertices, np.float32)])
     t1 = time.perf_counter()
-    v, f = decimate(v, f, max_faces=config.max_faces)
+    v, f = decimate(v, f, max_faces=config.max_faces,
+                    precluster_m=None if config.precluster_voxels is None else config.precluster_voxels * stats["voxel_m"])
     stats["faces"] = len(f)
     t2 = time.perf_counter()
     labels = (label_faces(bundle.field, v, f, inset_m=inset) if semantics else np.full(len(f), UNLABELLED_FACE, np.uint8))
+    if outer is not None and semantics and len(f):  # the box's semantic head says nothing outside the box
+        labels[~inside_box(v, f, bundle.aabb.cpu().numpy())] = UNLABELLED_FACE
     stats["labels"] = "the semantic head" if semantics else "none trained: every face unlabelled (building), no sky dropped"
     stats.update(seconds_clean=round(t1 - t0, 3), seconds_decimate=round(t2 - t1, 3),
                  seconds_label=round(time.perf_counter() - t2, 3))

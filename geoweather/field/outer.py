@@ -14,8 +14,12 @@ the contracted cube holds the outer shell's density and colour; each ray takes `
 samples from where it leaves the box out to `far_factor` box sizes, evenly spaced in disparity
 (1 / t, so that the far samples are as dense in the contracted shell as the near ones). What the
 shell leaves transparent gets the direction-only background colour: the sky, learned without any
-semantic label. Depth, opacity and every mesh stay the inner field's: the shell is appearance
-for rays that leave the box, never geometry.
+semantic label. Depth, opacity and the default mesh stay the inner field's: in training the
+shell is appearance for rays that leave the box. Two places read it further: a field scene shows
+it where rays miss the mesh, with its median crossing as the pixel's depth for fog and particles
+(`scene.field_scene.FieldAppearance.shade_misses`: still no geometry, nothing lands on it or
+hits it), and `reconstruct --extract-outer` meshes its surface past the box
+(`extract.ExtractConfig.outer_samples`), as separate faces the scene frame does not use.
 """
 from __future__ import annotations
 
@@ -93,11 +97,12 @@ class OuterField(nn.Module):
         rgb = torch.sigmoid(self.color(torch.cat([torch.relu(h[:, 1:]), view], -1)))
         return sigma, rgb
 
-    def sample_t(self, t_start: torch.Tensor, *, jitter: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample_t(self, t_start: torch.Tensor, *, jitter: torch.Tensor | None = None,
+                 n_samples: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Interval edges (R, K + 1) from t_start (R,) to the far end, even in 1 / t, and the sample
         distances (R, K) inside them (the disparity midpoints, or `jitter` (R, K) in [0, 1) of
-        each interval's disparity)."""
-        K = int(self.config.n_samples)
+        each interval's disparity). n_samples: K, default the config's."""
+        K = int(self.config.n_samples if n_samples is None else n_samples)
         far = float(self.config.far_factor) * 2.0 * float(self.half_extent.max())
         start = t_start.clamp_min(1e-6)[:, None]
         s0, s1 = 1.0 / start, 1.0 / torch.maximum(start * 1.0001, torch.full_like(start, far))
@@ -114,15 +119,78 @@ def render_outer(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, v
     and the shell's opacity (R,). origins, dirs: (R, 3); view: (R, SH_DIM)."""
     R, K = origins.shape[0], int(outer.config.n_samples)
     u = torch.rand(R, K, generator=generator, device=origins.device) if jitter else None
-    edges, mid = outer.sample_t(t_start, jitter=u)
+    sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, u, K)
+    return _composite(sigma, rgb, edges, sky)
+
+
+def _shell_samples(outer: OuterField, origins, dirs, view, t_start, jitter, n_samples: int):
+    """The shell at each ray's K = n_samples samples past t_start: sigma (R, K), rgb (R, K, 3),
+    interval edges (R, K + 1)."""
+    R, K = origins.shape[0], int(n_samples)
+    edges, mid = outer.sample_t(t_start, jitter=jitter, n_samples=K)
     pts = origins[:, None, :] + dirs[:, None, :] * mid[..., None]
     sigma, rgb = outer(pts.reshape(-1, 3), view[:, None, :].expand(R, K, view.shape[-1]).reshape(-1, view.shape[-1]))
-    tau = sigma.reshape(R, K) * (edges[:, 1:] - edges[:, :-1])
+    return sigma.reshape(R, K), rgb.reshape(R, K, 3), edges
+
+
+def _composite(sigma, rgb, edges, sky):
+    """(colour (R, 3), opacity (R,)) of the samples (`_shell_samples`) composited over sky (R, 3)."""
+    tau = sigma * (edges[:, 1:] - edges[:, :-1])
     # T_k = exp(-sum_{j<k} tau_j), w_k = T_k (1 - exp(-tau_k)) (NeRF Eq. 3), then the sky behind.
     trans = torch.exp(-(torch.cumsum(tau, 1) - tau))
     w = trans * (1.0 - torch.exp(-tau))
     opacity = w.sum(1)
-    return (w[..., None] * rgb.reshape(R, K, 3)).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
+    return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
 
 
-__all__ = ["OuterConfig", "OuterField", "contract", "render_outer"]
+@torch.no_grad()
+def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
+               sky: torch.Tensor, *, n_samples: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """What a ray past `t_start` (R,) sees of the shell, as a frame shows it: (colour (R, 3): the
+    shell composited over `sky` (R, 3), as `render_outer` does without jitter; distance (R,): its
+    median crossing (`crossing_distance` from a transmittance of 1 at t_start), inf where the
+    shell leaves more than half the light through). n_samples: None, the shell's trained count
+    (`render_outer`'s, the reference); more place the crossing finer (module docstring)."""
+    K = int(outer.config.n_samples if n_samples is None else n_samples)
+    sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, None, K)
+    colour, _ = _composite(sigma, rgb, edges, sky)
+    return colour, crossing_distance(sigma, edges, torch.ones_like(t_start))
+
+
+def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor) -> torch.Tensor:
+    """(R,) distance where transmittance, `trans_start` (R,) at edges[:, 0], crosses 1/2 through
+    intervals edges (R, K + 1) of constant density sigma (R, K) (`pipeline._median`'s rule:
+    T exp(-sigma (t - t0)) = 1/2 inside the interval); inf where it stays above."""
+    tau = sigma * (edges[:, 1:] - edges[:, :-1])
+    T_end = trans_start[:, None] * torch.exp(-torch.cumsum(tau, 1))  # after each interval
+    T_begin = torch.cat([trans_start[:, None], T_end[:, :-1]], 1)
+    below = T_end < 0.5
+    crossed = below.any(1) & (trans_start > 0.5)
+    k = below.float().argmax(1)
+    r = torch.arange(len(sigma), device=sigma.device)
+    T0, sg, t0, t1 = T_begin[r, k], sigma[r, k], edges[r, k], edges[r, k + 1]
+    t = t0 + torch.log((2.0 * T0).clamp_min(1.0)) / sg.clamp_min(1e-12)
+    t = torch.where(trans_start <= 0.5, edges[:, 0], torch.minimum(t, t1))
+    return torch.where(crossed | (trans_start <= 0.5), t, torch.full_like(t, float("inf")))
+
+
+@torch.no_grad()
+def outer_median_depth(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor,
+                       t_start: torch.Tensor, trans_start: torch.Tensor, *, n_samples: int,
+                       chunk: int = 4096) -> torch.Tensor:
+    """(R,) distance where each ray's transmittance crosses 1/2 in the outer shell, seen through
+    `trans_start` (R,) left at `t_start` (R,) (the box exit), over `n_samples` intervals even in
+    1 / t out to the far end (`sample_t`), the shell's density at each disparity midpoint; inf
+    where it stays above. The shell is trained with `config.n_samples` jittered samples a ray, so
+    its density is smooth at that spacing: more samples here place the crossing inside it (the
+    converged reference is the limit of many; `tests/field/test_outer.py`). origins, dirs: (R, 3);
+    view: (R, SH_DIM)."""
+    out = []
+    for s in range(0, len(origins), chunk):
+        o, d, v = origins[s : s + chunk], dirs[s : s + chunk], view[s : s + chunk]
+        sigma, _, edges = _shell_samples(outer, o, d, v, t_start[s : s + chunk], None, n_samples)
+        out.append(crossing_distance(sigma, edges, trans_start[s : s + chunk]))
+    return torch.cat(out) if out else torch.zeros(0, device=origins.device)
+
+
+__all__ = ["OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer", "shell_view"]

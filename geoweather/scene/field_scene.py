@@ -16,12 +16,15 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, check_positive
-from ..field.extract import UNLABELLED_FACE
+from ..field.extract import UNLABELLED_FACE, _compact, inside_box
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
 
 MESH_NAME = "mesh.ply"
+BACKGROUNDS = ("shell", "sky")
+"""What a field scene's rays that miss the mesh show (`FieldAppearance.background`): "shell",
+the run's outer shell over the frame's sky (its depth the shell's); "sky", the sky alone."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,8 @@ class FieldAppearance:
     that restyles colours (the snow's winter look) works on the shaded pixel instead."""
 
     fused_sky = False
-    """No fused kernel: the tracer shades through `shade` and puts the sky where rays missed."""
+    """No fused kernel: the tracer shades through `shade` and answers misses with the sky, or
+    with `shade_misses` where the run has an outer shell and `background` is "shell"."""
 
     extracted_surface = True
     """The mesh is extracted from the field (TSDF / marching cubes): its facets turn at the voxel
@@ -73,11 +77,22 @@ class FieldAppearance:
     normals smoothed over a neighbourhood."""
 
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
-                 voxel_m: float | None = None):
+                 voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
+        if background not in BACKGROUNDS:
+            raise ConfigError(f"background: one of {', '.join(BACKGROUNDS)}, got {background!r}")
+        if background_samples is not None and (int(background_samples) != background_samples or background_samples < 1):
+            raise ConfigError(f"background_samples: an integer >= 1 or None, got {background_samples!r}")
         self.bundle = bundle
         self.band = band
+        outer = getattr(bundle, "outer", None)
+        self.background = background if outer is not None and outer.config.n_samples > 0 else "sky"
+        """What a ray that misses the mesh shows (BACKGROUNDS): "shell" where the run has an outer
+        shell, else "sky"."""
+        self.background_samples = background_samples
+        """Samples a missed ray takes through the shell; None: the count it was trained with
+        (`render_outer`'s, the reference)."""
         self.frame = SceneFrame() if frame is None else frame
         """The scene frame of the run: rays arrive in it and are taken back to the field's frame
         (the band's half width is in the field's units, like the extraction voxel it comes from)."""
@@ -182,6 +197,46 @@ class FieldAppearance:
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return np.where(norm > 0, n / np.maximum(norm, 1e-30), 0.0).astype(np.float32)
 
+    @property
+    def shade_misses(self):
+        """The tracer's hook for rays that miss the mesh (`Tracer._misses`): `_shade_shell` with
+        background "shell", None with "sky" (the tracer's sky alone, as before the hook)."""
+        return self._shade_shell if self.background == "shell" else None
+
+    @torch.no_grad()
+    def _shade_shell(self, origins: np.ndarray, dirs: np.ndarray, sky: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What rays that miss the mesh see past the field's box, as the capture shows it: the
+        outer shell (`field.outer.shell_view`, from where each ray leaves the box) composited
+        over `sky` (M, 3), the frame's sky, so a clear frame shows the learned wall and an
+        overcast one its own sky behind it; and the shell's median crossing (M,), scene metres,
+        inf where the shell leaves more than half the light through (the sky's depth): fog
+        thickens with it and particles behind it are hidden. Appearance only, never geometry:
+        no ray question (shadows, the flood's reflections' hits, where snow lands) sees it, so
+        the flood's water is not stopped by it: where the wall is only the shell the water plane
+        runs on past the wall toward the horizon (the fox's views 0 and 37, lower right); the
+        box's own field along the ray is not added (the mesh is its surface, and it missed).
+        origins, dirs: (M, 3) scene frame."""
+        from ..field.extract import shell_start
+        from ..field.outer import shell_view
+
+        rgb = np.empty((len(dirs), 3), np.float32)
+        dist = np.full(len(dirs), np.inf, np.float32)
+        if len(dirs) == 0:
+            return rgb, dist
+        o = np.broadcast_to(np.asarray(origins, np.float32), np.asarray(dirs).shape)
+        o, d, _ = self._to_field(np.array(o), np.asarray(dirs, np.float32))
+        b, dev = self.bundle, self.bundle.aabb.device
+        for s in range(0, len(d), self.band.chunk):
+            sel = slice(s, s + self.band.chunk)
+            ot = torch.from_numpy(np.ascontiguousarray(o[sel], np.float32)).to(dev)
+            dt = torch.from_numpy(np.ascontiguousarray(d[sel], np.float32)).to(dev)
+            c, t = shell_view(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
+                              torch.from_numpy(np.ascontiguousarray(sky[sel], np.float32)).to(dev),
+                              n_samples=self.background_samples)
+            rgb[sel] = c.cpu().numpy()
+            dist[sel] = t.cpu().numpy() * np.float32(self.frame.scale)
+        return rgb, dist
+
     @torch.no_grad()
     def albedo(self, hits: Hits) -> np.ndarray:
         from ..field.extract import query_field
@@ -245,11 +300,18 @@ def blurred_density_normals_reference(sigma: np.ndarray, aabb: np.ndarray, point
 
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
-                     metres_per_unit: float | None = None, scene_frame: bool = True) -> Scene:
+                     metres_per_unit: float | None = None, scene_frame: bool = True, background: str = "shell",
+                     background_samples: int | None = None, shell_mesh: bool = False) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
-    coordinates (for measurements that compare the mesh with the field in its frame)."""
+    coordinates (for measurements that compare the mesh with the field in its frame).
+    background, background_samples: what rays that miss the mesh show (`FieldAppearance`).
+    shell_mesh: a run meshed with its outer shell's surface (`reconstruct --extract-outer`) keeps
+    those faces as geometry (rays hit them, snow lands on them, the flood's rays see them); False
+    leaves them out of the scene (the shell is shown as `background` instead). Either way the
+    scene frame (up, ground, scale) is estimated from the box's surface alone: the shell's coarse
+    sheets, up to several box sizes out, moved the fox's ground 0.2-0.5 units and its scale 2-3 %."""
     from ..io.ply import read_mesh
     from ..field.train import load_run, run_has_semantics
 
@@ -268,13 +330,20 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         # patches all over the wall) and a frame counts as snow; road / terrain feed the ground fit.
         labels = np.full(len(mesh.faces), UNLABELLED_FACE, np.uint8)
     src_cams = _dataset_cameras(info)
-    voxel = _run_voxel(path)
+    extract_info = _extract_info(path)
+    voxel = _run_voxel(extract_info)
     if band.half_width_m is None:  # two voxels of the run's extraction; 0.25 m when it has none
         band = replace(band, half_width_m=0.25 if voxel is None else 2.0 * voxel)
-    frame = _run_frame(path, mesh, labels, src_cams, info, up=up, metres_per_unit=metres_per_unit,
+    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
+    box = box_faces(v, f, bundle.aabb.cpu().numpy(), extract_info)
+    fv, ff = (v, f) if box is None else _compact(v, f[box])
+    frame = _run_frame(path, fv, ff, labels if box is None else labels[box], src_cams, info, up=up,
+                       metres_per_unit=metres_per_unit,
                        backend=backend) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
+    if box is not None and not shell_mesh:
+        v, f, labels = fv, ff, labels[box]
     cams = [camera_to_scene(c, frame) for c in src_cams]
-    vertices = frame.points_to_scene(np.asarray(mesh.vertices, np.float64)).astype(np.float32)
+    vertices = frame.points_to_scene(np.asarray(v, np.float64)).astype(np.float32)
 
     def camera_path(n, width, height):
         if not cams:
@@ -287,9 +356,10 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     return Scene(
         name=str(path),
         vertices=vertices,
-        faces=np.asarray(mesh.faces, np.int64),
+        faces=f,
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel),
+        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
+                                   background_samples=background_samples),
         camera_path=camera_path,
         backend=backend,
         frame=frame,
@@ -299,11 +369,25 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
 _AS_IS = Estimate("source", 1.0, "the run's own coordinates, as asked (scene_frame=False)")
 
 
-def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_per_unit, backend) -> SceneFrame:
+def box_faces(vertices: np.ndarray, faces: np.ndarray, aabb, extract_info: dict) -> np.ndarray | None:
+    """(F,) bool: the faces of the box's own surface in a run's mesh that also holds the outer
+    shell's (extract.json has `outer_faces_clean`: `reconstruct --extract-outer`), by the rule
+    the extraction drops the shell's faces with (`extract.inside_box`: the face's centre inside
+    the field's box), the box grown by one extraction voxel (marching cubes and decimation put
+    some of the box's own faces at its boundary a little past it); None for a mesh of the box
+    alone."""
+    if "outer_faces_clean" not in extract_info:
+        return None
+    margin = _run_voxel(extract_info) or 0.0
+    aabb = np.asarray(aabb, np.float64).reshape(2, 3)
+    return inside_box(vertices, faces, aabb + np.array([[-margin], [margin]]))
+
+
+def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list, info: dict, *, up, metres_per_unit,
+               backend) -> SceneFrame:
     """The run's scene frame: up from its cameras and the floor below them, scale from its
     dataset's metric depth against the extracted mesh where the dataset has depth."""
-    v = np.asarray(mesh.vertices, np.float32)
-    caster = RayCaster(v, np.asarray(mesh.faces, np.int64), backend=backend) if cams else None
+    caster = RayCaster(v, faces, backend=backend) if cams else None
     depth_scale = None
     if metres_per_unit is None and caster is not None and info.get("dataset"):
         from .sources import dataset_depth_views
@@ -317,18 +401,27 @@ def _run_frame(path: Path, mesh, labels, cams: list, info: dict, *, up, metres_p
         except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
             views = []
         depth_scale = depth_scale_of(caster, views) if views else None
-    return source_frame(v, mesh.faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
+    return source_frame(v, faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
                         metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,
                         caster=caster)
 
 
-def _run_voxel(run: Path) -> float | None:
-    """The run's extraction voxel in the field's units (extract.json's voxel_m); None when it has none."""
+def _extract_info(run: Path) -> dict:
+    """The run's extract.json; {} when it has none (or an unreadable one)."""
     import json
 
     try:
-        voxel = float(json.loads((run / "extract.json").read_text())["voxel_m"])
-    except (OSError, ValueError, KeyError, TypeError):
+        info = json.loads((run / "extract.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _run_voxel(extract_info: dict) -> float | None:
+    """The run's extraction voxel in the field's units (extract.json's voxel_m); None when it has none."""
+    try:
+        voxel = float(extract_info["voxel_m"])
+    except (KeyError, TypeError, ValueError):
         return None
     return voxel if np.isfinite(voxel) and voxel > 0 else None
 
