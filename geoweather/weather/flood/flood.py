@@ -238,6 +238,13 @@ def _pixel_rad(camera) -> float:
     return 1.0 / float(max(camera.fx, camera.fy))
 
 
+def seen_distance(buf: FrameBuffers) -> np.ndarray:
+    """(N,) how far each primary ray sees: its mesh hit, and where it missed the mesh, the
+    frame's depth (what the appearance shows past the mesh: a field scene's outer shell; inf
+    where that is the sky), so the water is not drawn through a wall seen only as the shell."""
+    return np.where(buf.hits.hit, buf.hits.t, buf.depth)
+
+
 class FloodLayer(WeatherLayer):
     """A prepared flood: the water surface and where it stands; frames never mutate it."""
 
@@ -284,7 +291,7 @@ class FloodLayer(WeatherLayer):
             tracer = mirrored(tracer, ctx.camera, plane.normal, plane.offset)
         res = trace_through_water(tracer, self.surface, buf.origins, buf.dirs, buf.hits, buf.rgb, ctx.t,
                                   interleave=il, screen=screen, ripples=self._ripples(ctx.tracer.layers),
-                                  pixel_rad=pixel_rad, coarse=coarse)
+                                  pixel_rad=pixel_rad, coarse=coarse, seen_t=seen_distance(buf))
         if not res.through.any():  # no water in view: nothing more to do
             return None
         buf.rgb = res.rgb
@@ -318,7 +325,7 @@ class FloodLayer(WeatherLayer):
         rays show the water surface (`water.surface_depth`), no reflected or refracted ray."""
         from .water import surface_depth
 
-        surf, s = surface_depth(self.surface, buf.origins, buf.dirs, buf.hits.t, ctx.t)
+        surf, s = surface_depth(self.surface, buf.origins, buf.dirs, seen_distance(buf), ctx.t)
         if not surf.any():  # no water in view
             return
         buf.depth = np.where(surf, s, buf.depth).astype(np.float32)

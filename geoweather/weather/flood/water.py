@@ -359,8 +359,11 @@ def water_candidates(surface: WaterSurface, origins: np.ndarray, dirs: np.ndarra
 def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.ndarray, dirs: np.ndarray, hits: Hits,
                         rgb: np.ndarray | None, t: float, *, interleave: Interleave | None = None,
                         screen: ScreenCache | None = None, ripples=None, pixel_rad: float = 0.0,
-                        coarse: CoarseSecondary | None = None) -> WaterResult:
+                        coarse: CoarseSecondary | None = None, seen_t: np.ndarray | None = None) -> WaterResult:
     """Run the water optics for N rays with their scene `hits` and scene radiance `rgb` (N, 3).
+    seen_t (N,): how far each ray sees (hits.t, or nearer than inf where a ray that missed the
+    mesh shows what the appearance places past it: a field scene's outer shell); water behind it
+    is hidden. None: hits.t.
 
     origins (N, 3) (may be a broadcast view), dirs (N, 3) unit. Rays the water does not touch
     keep their rgb and hit depth. rgb None: the rays' scene hits are shaded here, only where the
@@ -377,13 +380,14 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
         raise ValueError(f"trace_through_water: coarse is for a {coarse.height} x {coarse.width} frame "
                          f"but dirs has {n} rays (coarse needs the frame's pixels, row-major)")
     out_rgb = np.zeros((n, 3), np.float32) if rgb is None else np.array(rgb, np.float32, copy=True)
-    depth = hits.t.astype(np.float32, copy=True)
-    media = hits.t.astype(np.float32, copy=True)
+    seen = hits.t if seen_t is None else seen_t
+    depth = seen.astype(np.float32, copy=True)
+    media = seen.astype(np.float32, copy=True)
     surf = np.zeros(n, bool)
     through = np.zeros(n, bool)
     normals = np.zeros((n, 3), np.float32)
     dirs = np.ascontiguousarray(dirs, np.float32)
-    x = surface.cross(origins, dirs, hits.t, t)
+    x = surface.cross(origins, dirs, seen, t)
     # where water stands at the crossing (inside the scene's extent; on wet cells, basin mode),
     # asked only of the rays that meet the surface (most rays of a frame do not)
     wet = x.meets
@@ -426,7 +430,7 @@ def trace_through_water(tracer: RayQueries, surface: WaterSurface, origins: np.n
     if len(ib):
         opt = surface.optics
         sb = wet[ib]  # these reach the surface from below before the scene
-        seg = np.where(sb, x.s[ib], hits.t[ib].astype(np.float64))  # length of the underwater camera segment
+        seg = np.where(sb, x.s[ib], seen[ib].astype(np.float64))  # length of the underwater camera segment
         lit = out_rgb[ib]
         bs = np.flatnonzero(sb)
         if len(bs):
