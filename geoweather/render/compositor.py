@@ -140,10 +140,15 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
     front = part = None
     with _timed(timings, "shade"):
         if depth_labels_only and getattr(tracer.scene.appearance, "shade_primary", None) is None:
-            # depth and labels of a mesh-shaded frame are its hits' own: nothing to shade
+            # depth and labels of a mesh-shaded frame are its hits' own (and, where its rays miss
+            # the mesh, the distance of what the appearance shows past it): nothing else to shade
             rgb, depth, labels = np.zeros((len(dirs), 3), np.float32), hits.t.copy(), tracer.labels_of(hits)
+            miss = np.flatnonzero(~hits.hit)
+            if tracer.shows_past_mesh is not None and len(miss):
+                tracer._misses(origins, dirs, miss, depth)
         elif subsamples is not None:
-            rgb, depth, labels = _shade_subsamples(tracer, origins, dirs, hits, t), hits.t.copy(), tracer.labels_of(hits)
+            depth = hits.t.copy()
+            rgb, labels = _shade_subsamples(tracer, origins, dirs, hits, t, depth), tracer.labels_of(hits)
         else:  # a splat's own primary view gives its depth and labels with its colour
             rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
             if getattr(tracer.scene.appearance, "shade_primary", None) is not None:  # a mesh frame's hits are as seen
@@ -198,17 +203,23 @@ def _seen_hits(tracer: Tracer, hits: Hits, labels: np.ndarray) -> Hits:
                 np.where(keep[:, None], hits.point, 0).astype(np.float32))
 
 
-def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float) -> np.ndarray:
+def _shade_subsamples(tracer: Tracer, origins: np.ndarray, dirs: np.ndarray, hits, t: float,
+                      depth: np.ndarray) -> np.ndarray:
     """The sub-samples' scene radiance, shaded only where no layer's interface will replace it
-    whole (`WeatherLayer.replaced_rays`: the water surface seen from the air); zeros there."""
+    whole (`WeatherLayer.replaced_rays`: the water surface seen from the air); zeros there.
+    depth (N,): the hits' distances, where rays miss the mesh the distance of what the
+    appearance shows past it written in (a field scene's shell: such rays are always shaded,
+    since only their shading says whether the water lies in front of it)."""
     replaced = None
     for layer in tracer.layers:
         r = layer.replaced_rays(origins, dirs, hits, t)
         if r is not None:
             replaced = r if replaced is None else replaced | r
+    if replaced is not None and tracer.shows_past_mesh is not None:
+        replaced &= hits.hit
     if replaced is None or not replaced.any():
-        return tracer.shade_hits(origins, dirs, hits)
-    return tracer.shade_hits(origins, dirs, hits, known=replaced, out=np.zeros((len(dirs), 3), np.float32))
+        return tracer.shade_hits(origins, dirs, hits, depth=depth)
+    return tracer.shade_hits(origins, dirs, hits, known=replaced, out=np.zeros((len(dirs), 3), np.float32), depth=depth)
 
 
 def antialias(tracer: Tracer, cam: Camera, buf: FrameBuffers, requests: list[AARequest], fctx: dict) -> None:

@@ -127,7 +127,10 @@ class Tracer:
         if known is not None:  # the general path on the rays not known
             rest = np.flatnonzero(~known)
             if len(rest):
-                out[rest] = self.shade_hits(_rows(origins, rest), dirs[rest], hits.take(rest))
+                sub = None if depth is None else depth[rest]
+                out[rest] = self.shade_hits(_rows(origins, rest), dirs[rest], hits.take(rest), depth=sub)
+                if depth is not None:
+                    depth[rest] = sub
             return out
         rgb = self._shade_hits(origins, dirs, hits, depth)
         if out is None:
@@ -157,6 +160,8 @@ class Tracer:
         """`shade_hits` through each owner's `shade` and the surface layers (the general path)."""
         hit = hits.hit
         if not hit.any():  # all sky (an empty scene, or looking up): no surface work at all
+            if self.shows_past_mesh is None:
+                return self.sky(dirs)
             return self._misses(origins, dirs, np.arange(len(hits)), depth)
         if not self.extras:
             # One appearance for every ray; it returns finite junk for misses, replaced by sky.
@@ -185,13 +190,19 @@ class Tracer:
             rgb[miss] = self._misses(origins, dirs, miss, depth)
         return rgb
 
+    @property
+    def shows_past_mesh(self):
+        """The appearance's hook for what rays that miss the mesh show (`shade_misses`: a field
+        scene's outer shell), or None: they show the sky."""
+        return getattr(self.scene.appearance, "shade_misses", None)
+
     def _misses(self, origins: np.ndarray, dirs: np.ndarray, miss: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
         """Radiance (M, 3) of the rays `miss` (M,) that hit nothing: the sky, or what the scene's
         appearance shows past its mesh over that sky (`shade_misses(origins, dirs, sky)` ->
         (radiance, distance: inf where it shows the sky); a field scene's outer shell), its
         distance written into depth[miss] when given."""
         sky = self.sky(dirs[miss])
-        beyond = getattr(self.scene.appearance, "shade_misses", None)
+        beyond = self.shows_past_mesh
         if beyond is None:
             return sky
         rgb, t = beyond(_rows(origins, miss), dirs[miss], sky)

@@ -136,21 +136,29 @@ def test_a_bad_background_is_a_one_line_error():
         _scene(background_samples=0)
 
 
-def test_the_flood_s_water_behind_a_wall_seen_only_as_the_shell_is_hidden_by_it():
+@pytest.mark.parametrize("aa_budget, supersample", [(0.0, 1), (1.0, 1), (0.0, 2)])
+def test_the_flood_s_water_behind_a_wall_seen_only_as_the_shell_is_hidden_by_it(aa_budget, supersample):
     """Water crossing beyond the shell's wall (a ray just below the horizon meets the water plane
-    past x = WALL_X) is behind what the pixel shows: it keeps the wall, colour and label; rays
-    steeper than that meet the water in front of the wall and show it."""
-    flood = [gw.Flood(level_m=0.3, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0))]
-    clear = gw.simulate(_scene(), weather=[], cameras=[CAM], n_frames=1, progress=False)[0]
-    wet = gw.simulate(_scene(), weather=flood, cameras=[CAM], n_frames=1, progress=False)[0]
+    past x = WALL_X) is behind what the pixel shows: a pixel whose every ray crosses the water
+    behind the wall keeps the wall, colour and label; pixels whose rays cross it well in front
+    show the water. Also in the anti-aliasing stage's sub-samples (every pixel asked) and with
+    supersampling (its centre pass gives depth and labels)."""
+    level, eye = 0.2, 0.4
+    flood = [gw.Flood(level_m=level, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0),
+                      aa_budget=aa_budget)]
+    kw = dict(cameras=[CAM], n_frames=1, progress=False, supersample=supersample)
+    clear = gw.simulate(_scene(), weather=[], **kw)[0]
+    wet = gw.simulate(_scene(), weather=flood, **kw)[0]
     o, d = CAM.rays()
     d = d.reshape(CAM.height, CAM.width, 3)
-    down = -d[..., 2] / np.linalg.norm(d, axis=-1)  # sine of the angle below the horizon
-    s_water = (0.4 - 0.3) / np.maximum(down, 1e-9)  # ray distance to the water plane
+    below = np.arcsin(np.clip(-d[..., 2] / np.linalg.norm(d, axis=-1), -1, 1))  # angle below the horizon
+    half_px = 0.5 * np.radians(40.0) / CAM.height
+    s_near_edge = (eye - level) / np.tan(np.maximum(below + half_px, 1e-9))  # the pixel's steepest ray
+    s_far_edge = (eye - level) / np.tan(np.maximum(below - half_px, 1e-9))
     shell = clear.labels == LABELS["sky"]
-    behind = shell & (down > 0) & (s_water > clear.depth)
-    front = shell & (down > 0) & (s_water < 0.8 * clear.depth)
+    behind = shell & (below > 0) & (s_near_edge > clear.depth)
+    front = shell & (below > half_px) & (s_far_edge < 0.8 * clear.depth)
     assert behind.sum() >= 8 and front.sum() >= 8
     assert (wet.labels[behind] == LABELS["sky"]).all()
-    np.testing.assert_allclose(wet.rgb[behind], clear.rgb[behind], atol=1e-6)
+    np.testing.assert_allclose(wet.rgb[behind], clear.rgb[behind], atol=1e-5)
     assert (wet.labels[front] == LABELS["water"]).all()

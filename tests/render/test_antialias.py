@@ -136,17 +136,17 @@ def test_subsamples_an_interface_replaces_whole_are_not_shaded():
         def replaced_rays(self, origins, dirs, hits, t):
             return np.array([True, False, True, False, False, True])
 
-    def shade_hits(origins, dirs, hits, *, known=None, out=None):
+    def shade_hits(origins, dirs, hits, *, known=None, out=None, depth=None):
         todo = np.ones(n, bool) if known is None else ~known
         shaded.append(np.flatnonzero(todo))
         res = np.zeros((n, 3), np.float32) if out is None else out
         res[todo] = 1.0
         return res
 
-    tracer = SimpleNamespace(layers=[Layer()], shade_hits=shade_hits)
-    rgb = _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0)
+    tracer = SimpleNamespace(layers=[Layer()], shade_hits=shade_hits, shows_past_mesh=None)
+    rgb = _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0, np.zeros(n, np.float32))
     np.testing.assert_array_equal(shaded[0], [1, 3, 4])
     np.testing.assert_array_equal(rgb[:, 0], [0, 1, 0, 1, 1, 0])
     tracer.layers = []  # no layer replaces anything: every ray is shaded
-    _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0)
+    _shade_subsamples(tracer, np.zeros((n, 3)), np.zeros((n, 3)), None, 0.0, np.zeros(n, np.float32))
     np.testing.assert_array_equal(shaded[1], np.arange(n))
