@@ -358,7 +358,7 @@ def bench_mesh(ctx: BenchContext) -> list[BenchResult]:
             BenchResult("field-mesh/off", 0.0, m["off"],
                         f"share of field-opaque pixels the mesh misses or hits > {MESH_OFF_VOXELS:g} voxels off",
                         "the field's median depth", extra)]
-    if bundle.outer is not None and bundle.outer.config.n_samples > 0:
+    if bundle.has_shell:
         shell = outer_depths(bundle, cams, depths, [r[1] for r in renders], OUTER_SAMPLES)
         s = mesh_misses(caster, cams, shell)
         rows.append(BenchResult("field-mesh/miss_shell", 0.0, s["miss"],

@@ -895,7 +895,7 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         votes = depth_votes(v, f, fused, fusion.depths, config.floater_vote_voxels * voxel)
         stats["seconds_votes"] = round(time.perf_counter() - t1, 3)
     outer = None
-    if config.outer_samples is not None and bundle.outer is not None and bundle.outer.config.n_samples > 0:
+    if config.outer_samples is not None and bundle.has_shell:
         left = None if config.max_seconds is None else config.max_seconds - fusion.depth_s - fusion.fuse_s
         ov, of, ostats = _outer_surface(bundle, config, fused, voxel, seconds_left=left, progress=progress)
         warning = ostats.pop("outer_warning", None)

@@ -15,7 +15,7 @@ from ..cameras import Camera
 from .model import Background, FieldSamples, OccupancyGrid, RadianceField
 from .outer import OuterField
 from .voxel import VoxelField
-from .render import Composite, MarchConfig, RaySamples, accumulate, composite, march
+from .render import Composite, MarchConfig, RaySamples, accumulate, composite, march, segment_sum
 
 
 @dataclass
@@ -32,6 +32,11 @@ class FieldBundle:
     @property
     def aabb(self) -> torch.Tensor:
         return self.field.aabb
+
+    @property
+    def has_shell(self) -> bool:
+        """Whether the run has a live outer shell (trained with samples) beyond its box."""
+        return self.outer is not None and self.outer.config.n_samples > 0
 
     @property
     def scale(self) -> float:
@@ -51,7 +56,7 @@ class FieldBundle:
         """(R, 3) linear colour of what rays (R, 3) see past the box exit t_far (R,): the outer
         shell over the direction-only background, or the background alone."""
         sky = self.background(dirs)
-        if self.outer is None or self.outer.config.n_samples == 0:
+        if not self.has_shell:
             return sky
         from .outer import render_outer
 
@@ -250,8 +255,7 @@ def render_median_depth(bundle: FieldBundle, camera: Camera, *, chunk: int = 819
         if len(samples):
             sigma = bundle.field.density(samples.points(oc, dc))
             med = _median(composite(sigma, samples, t_far).transmittance, sigma, samples, len(dc))
-            tau = torch.zeros(len(dc), dtype=torch.float64, device=dev).index_add_(
-                0, samples.ray, (sigma * (samples.t1 - samples.t0)).double())
+            tau = segment_sum((sigma * samples.delta).double(), samples.ray, len(dc))
             te = torch.exp(-tau).float()
         else:
             med = torch.full((len(dc),), float("inf"), device=dev)

@@ -86,8 +86,7 @@ class FieldAppearance:
             raise ConfigError(f"background_samples: an integer >= 1 or None, got {background_samples!r}")
         self.bundle = bundle
         self.band = band
-        outer = getattr(bundle, "outer", None)
-        self.background = background if outer is not None and outer.config.n_samples > 0 else "sky"
+        self.background = background if getattr(bundle, "has_shell", False) else "sky"
         """What a ray that misses the mesh shows (BACKGROUNDS): "shell" where the run has an outer
         shell, else "sky"."""
         self.background_samples = background_samples
