@@ -143,9 +143,8 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
             # depth and labels of a mesh-shaded frame are its hits' own (and, where its rays miss
             # the mesh, the distance of what the appearance shows past it): nothing else to shade
             rgb, depth, labels = np.zeros((len(dirs), 3), np.float32), hits.t.copy(), tracer.labels_of(hits)
-            miss = np.flatnonzero(~hits.hit)
-            if tracer.shows_past_mesh is not None and len(miss):
-                tracer._misses(origins, dirs, miss, depth)
+            if tracer.shows_past_mesh is not None and not hits.hit.all():
+                tracer._misses(origins, dirs, np.flatnonzero(~hits.hit), depth)
         elif subsamples is not None:
             depth = hits.t.copy()
             rgb, labels = _shade_subsamples(tracer, origins, dirs, hits, t, depth), tracer.labels_of(hits)
