@@ -45,8 +45,15 @@ LABELS: dict[str, int] = {
     "terrain": 8,
     "water": 9,
     "snow": 10,
+    "background": 11,
 }
-"""Semantic class ids of `Frame.labels`; weathers add water and snow."""
+"""Semantic class ids of `Frame.labels`; weathers add water and snow. "background" is what a
+reconstructed scene shows past its mesh (a field run's outer shell: the capture's far wall or
+landscape, at a finite depth, appearance only): not sky (it is there, at that distance) and not
+a surface of the scene (no ray question sees it). Always the last id."""
+FIELD_CLASSES = LABELS["background"]
+"""Classes a trained field's semantic head predicts (ids 0 .. FIELD_CLASSES - 1): every label but
+"background", which is never a training label (a frame's pixels past the mesh)."""
 LABEL_NAMES: tuple[str, ...] = tuple(sorted(LABELS, key=LABELS.get))
 GROUND_LABELS = ("road", "sidewalk", "terrain")
 """Classes that make up the ground a flood plane is fitted to."""
@@ -65,6 +72,7 @@ LABEL_COLORS = np.array(
         [152, 251, 152],  # terrain
         [0, 80, 255],  # water
         [255, 255, 255],  # snow
+        [120, 110, 90],  # background
     ],
     dtype=np.uint8,
 )

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from ..config import ConfigError
-from ..conventions import LABELS
+from ..conventions import FIELD_CLASSES
 from .encoding import HashGrid, HashGridSpec
 from .sh import SH_DIM, sh_encode
 
@@ -40,8 +40,8 @@ class FieldConfig:
     """Width of the appearance feature shared by the colour, semantic and normal heads."""
     embedding_dim: int = 8
     """Per-image appearance embedding (exposure, white balance); 0 turns it off."""
-    n_classes: int = len(LABELS)
-    """Semantic classes, ids of `conventions.LABELS`."""
+    n_classes: int = FIELD_CLASSES
+    """Semantic classes, ids of `conventions.LABELS` below "background" (`FIELD_CLASSES`)."""
     density_bias: float = -1.0
     """Added to the density MLP's output before exp: an untrained field starts nearly empty."""
     cubic_cells: bool = True

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import ConfigError, check_positive
-from ..conventions import LABELS
+from ..conventions import FIELD_CLASSES
 from .model import FieldSamples, _init_linears, _mlp, image_embedding
 from .sh import SH_DIM, sh_encode
 
@@ -65,7 +65,7 @@ class VoxelConfig:
     hidden: int = 64
     embedding_dim: int = 8
     """Per-image appearance embedding of the MLP colour head; 0 turns it off."""
-    n_classes: int = len(LABELS)
+    n_classes: int = FIELD_CLASSES
     alpha_init: float = 1e-3
     """Opacity of one final voxel at raw density 0 (the untrained field). On the fox (loaded, 60
     steps on the 65^3 grid) 1e-3 reached a training colour MSE of 0.014 (sRGB), 1e-5 0.046: a

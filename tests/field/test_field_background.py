@@ -69,7 +69,8 @@ def test_a_pixel_the_mesh_misses_where_the_shell_is_opaque_gets_the_shell_s_colo
     wall_t = WALL_X / d[miss, 0]
     assert np.isfinite(depth[miss]).all()
     assert (depth[miss] >= wall_t - 1e-4).all() and (depth[miss] < 1.35 * wall_t).all()
-    # Still no geometry: the pixel is a miss (sky label), hits the frame keeps are the mesh's.
+    # Still no geometry: the pixel is a miss (the tracer's sky label; the frame's compositor
+    # relabels it "background": tests/field/test_run_options.py), hits the frame keeps are the mesh's.
     assert (labels[miss] == LABELS["sky"]).all()
     np.testing.assert_array_equal(depth[hits.hit], hits.t[hits.hit])
 
@@ -119,7 +120,7 @@ def test_fog_thickens_with_the_shell_s_depth_not_at_infinity():
     fog = [gw.Fog(visibility_m=20.0)]
     frames = {bg: gw.simulate(_scene(bg), weather=fog, cameras=[CAM], n_frames=1, progress=False)[0] for bg in ("shell", "sky")}
     clear = gw.simulate(_scene(), weather=[], cameras=[CAM], n_frames=1, progress=False)[0]
-    miss = clear.labels == LABELS["sky"]
+    miss = clear.labels == LABELS["background"]  # the shell's pixels
     assert miss.sum() > 100 and np.isfinite(clear.depth[miss]).all()
     # At ~2.5-3 m in 20 m of visibility the wall keeps most of its colour; the sky-background frame
     # is the fog's colour there (infinite depth).
@@ -155,10 +156,10 @@ def test_the_flood_s_water_behind_a_wall_seen_only_as_the_shell_is_hidden_by_it(
     half_px = 0.5 * np.radians(40.0) / CAM.height
     s_near_edge = (eye - level) / np.tan(np.maximum(below + half_px, 1e-9))  # the pixel's steepest ray
     s_far_edge = (eye - level) / np.tan(np.maximum(below - half_px, 1e-9))
-    shell = clear.labels == LABELS["sky"]
+    shell = clear.labels == LABELS["background"]
     behind = shell & (below > 0) & (s_near_edge > clear.depth)
     front = shell & (below > half_px) & (s_far_edge < 0.8 * clear.depth)
     assert behind.sum() >= 8 and front.sum() >= 8
-    assert (wet.labels[behind] == LABELS["sky"]).all()
+    assert (wet.labels[behind] == LABELS["background"]).all()
     np.testing.assert_allclose(wet.rgb[behind], clear.rgb[behind], atol=1e-5)
     assert (wet.labels[front] == LABELS["water"]).all()

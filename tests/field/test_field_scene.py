@@ -96,7 +96,7 @@ def test_fog_works_on_a_field_scene_unchanged(scene):
     cam = scene.default_cameras(3, width=32, height=24)[1]
     clear = gw.simulate(scene, weather=[], cameras=[cam], resolution=(32, 24), n_frames=1)[0]
     foggy = gw.simulate(scene, weather=[gw.Fog(visibility_m=3.0)], cameras=[cam], resolution=(32, 24), n_frames=1)[0]
-    hit = clear.labels != LABELS["sky"]  # the mesh's; a miss has the shell's depth where it is opaque
+    hit = ~np.isin(clear.labels, [LABELS["sky"], LABELS["background"]])  # the mesh's (the shell's are background)
     assert hit.any() and np.isfinite(foggy.rgb).all()
     # Fog pulls far pixels toward its colour: the frames differ where there is geometry.
     assert np.abs(foggy.rgb[hit] - clear.rgb[hit]).mean() > 0.01
