@@ -152,6 +152,7 @@ def _trace(tracer: Tracer, cam: Camera, timings: dict, *, t: float, seed: int, f
             rgb, depth, labels, front, part = tracer.shade_primary(cam, origins, dirs, hits, particles=particles)
             if getattr(tracer.scene.appearance, "shade_primary", None) is not None:  # a mesh frame's hits are as seen
                 hits = _seen_hits(tracer, hits, labels)
+        labels = tracer.seen_labels(hits, labels, depth)  # "background" where a miss shows a field's shell
     h, w = (subsamples.k, len(subsamples.pixels) * subsamples.k) if subsamples is not None else (cam.height, cam.width)
     buf = FrameBuffers(
         h=h,

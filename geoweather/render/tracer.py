@@ -16,6 +16,7 @@ from ..contracts import ExtraGeometry
 from ..weather.base import WeatherLayer
 
 SKY = LABELS["sky"]
+BACKGROUND = LABELS["background"]
 
 
 class Tracer:
@@ -70,6 +71,18 @@ class Tracer:
             return np.full(len(hits), SKY, np.uint8)
         lab = self.face_labels[np.where(hits.hit, hits.face, 0)]
         return np.where(hits.hit, lab, SKY).astype(np.uint8)
+
+    def seen_labels(self, hits: Hits, labels: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """labels (N,) of a primary pass with what its misses show: "background" where a ray
+        missed the mesh but the appearance shows something past it at a finite distance (depth
+        (N,), as `shade_hits` wrote it: a field run's outer shell), sky where it shows the sky.
+        labels itself (not a copy) where the appearance shows only the sky past its mesh."""
+        if self.shows_past_mesh is None:
+            return labels
+        past = ~hits.hit & np.isfinite(depth)
+        if not past.any():
+            return labels
+        return np.where(past, np.uint8(BACKGROUND), labels).astype(np.uint8)
 
     # --- shading ----------------------------------------------------------------------------
     def sky(self, dirs: np.ndarray) -> np.ndarray:
