@@ -171,6 +171,26 @@ def check_rigid_cameras(cameras) -> None:
                               f"tolerance {RIGID_TOL:g}, det > 0)")
 
 
+RUN_OPTIONS = ("background", "background_samples", "background_depth_level", "shell_mesh")
+"""`load_scene`'s options of a reconstruction run (`sources.run_options`), as RunConfig fields."""
+
+
+def scene_options(rc: RunConfig) -> dict:
+    """`load_scene`'s keywords from a run config: only those away from their defaults (a source
+    that takes no run options is not handed any)."""
+    opts: dict = {}
+    if rc.up != "auto":
+        opts["up"] = rc.up
+    if rc.metres_per_unit:
+        opts["metres_per_unit"] = rc.metres_per_unit
+    for name in RUN_OPTIONS[:3]:
+        if getattr(rc, name) is not None:
+            opts[name] = getattr(rc, name)
+    if rc.shell_mesh:
+        opts["shell_mesh"] = True
+    return opts
+
+
 def export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> list[tuple[str, str]]:
     """(field, path) of every file a run writes outside its run folder: `export_splat` and each
     weather's `*export*` path (snow's `export_mesh`)."""
@@ -197,9 +217,9 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
     (width, height), fps, t0, seed, supersample = rc.resolution, rc.fps, rc.t0, rc.seed, rc.supersample
     out, overwrite, resume = rc.out, rc.overwrite, rc.resume
     t_load = time.perf_counter()
+    opts = scene_options(rc)
     if not isinstance(scene, Scene):
-        scene = load_scene(scene, up=rc.up, metres_per_unit=rc.metres_per_unit) if (rc.up != "auto" or rc.metres_per_unit) \
-            else load_scene(scene)
+        scene = load_scene(scene, **opts)
     load_s = time.perf_counter() - t_load
     cameras_from_path = cameras is None
     if cameras is None:
@@ -219,6 +239,7 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
 
     config = {
         "scene": scene.name,
+        **({"scene_options": {k: opts[k] for k in RUN_OPTIONS if k in opts}} if set(opts) & set(RUN_OPTIONS) else {}),
         "weather": [weather_to_dict(w) for w in weather],
         "resolution": [width, height],
         "n_frames": len(cameras),
@@ -356,6 +377,7 @@ def _finish_run(run, scene, cameras, config, motion, rc: RunConfig, *, cameras_f
             "frames": len(cameras),
             "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
             "scene_faces": scene.n_faces,
+            **({"appearance": scene.appearance.describe()} if hasattr(scene.appearance, "describe") else {}),
             "caster_backend": caster_backend,
             "weather": weather_described,
             "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if rc.video else []),

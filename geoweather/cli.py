@@ -31,7 +31,8 @@ from .run_config import RunConfig
 COMMAND_GROUP = "geoweather.commands"
 
 DEMO_OUT = "renders/demo"
-RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out",
+RUN_FLAG_FIELDS = ("scene", "up", "metres_per_unit", "background", "background_samples",
+                   "background_depth_level", "cameras", "resolution", "frames", "fps", "t0", "seed", "supersample", "out",
                    "export_splat", "workers", "ray_output")
 """RunConfig fields given as `--FIELD VALUE`; overwrite, resume, video (--no-video) and
 progress (--quiet) are switches, `--ray [ADDRESS]` a switch with an optional value; weather
@@ -117,6 +118,7 @@ def add_run_flags(p: argparse.ArgumentParser, *, defaults: RunConfig) -> None:
                         "`ray start` or RAY_ADDRESS names; --ray HOST:PORT that cluster (pip install 'geoweather[ray]')")
     p.add_argument("--overwrite", action="store_true", default=None, help=_help(docs["overwrite"]))
     p.add_argument("--resume", action="store_true", default=None, help=_help(docs["resume"]))
+    p.add_argument("--shell-mesh", dest="shell_mesh", action="store_true", default=None, help=_help(docs["shell_mesh"]))
     p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip video.mp4")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -133,7 +135,7 @@ def run_config_from(args: argparse.Namespace, toml_run: dict[str, Any], defaults
             continue
         flag = f"--{name.replace('_', '-')}"
         changes[name] = _parse_resolution(v) if name == "resolution" else parse_value(flag, hints[name], v)
-    for name in ("overwrite", "resume", "video"):
+    for name in ("overwrite", "resume", "video", "shell_mesh"):
         v = getattr(args, name, None)
         if v is not None:
             changes[name] = bool(v)

@@ -46,6 +46,14 @@ class RunConfig:
     """The scene file's up direction: auto (estimated), +x/-x/+y/-y/+z/-z, or x,y,z."""
     metres_per_unit: float | None = None
     """The scene file's unit in metres; None: estimated (and the estimate stated)."""
+    background: str | None = None
+    """A reconstruction run's rays that miss its mesh show: shell (its outer shell, at its depth) or sky; None: the run's default (shell where it has one)."""
+    background_samples: int | None = None
+    """A reconstruction run: samples a missed ray takes through its outer shell; None: as trained."""
+    background_depth_level: float | None = None
+    """A reconstruction run: the outer shell's transmittance at which a missed pixel's depth is read, in [0.5, 1) (0.5: its median crossing); None: the default (0.8)."""
+    shell_mesh: bool = False
+    """A reconstruction run meshed with --extract-outer: keep the shell's faces as geometry (rays, snow and the flood see them)."""
     cameras: str = "default"
     """Camera path: default (the scene's own), orbit, or a transforms.json."""
     weather: tuple[WeatherConfig, ...] = ()
@@ -106,6 +114,10 @@ class RunConfig:
             raise ConfigError("cameras: empty; give default, orbit or a transforms.json")
         if self.metres_per_unit is not None and not self.metres_per_unit > 0:
             raise ConfigError(f"metres_per_unit: must be > 0, got {self.metres_per_unit}")
+        if self.background is not None or self.background_samples is not None or self.background_depth_level is not None:
+            from .scene.sources import run_options
+
+            run_options(self.background, self.background_samples, background_depth_level=self.background_depth_level)
         if self.out is not None and not self.out.strip():
             raise ConfigError("out: empty path; give a run folder")
         if self.export_splat is not None:

@@ -190,7 +190,7 @@ def run_sweep(sweep: Sweep, *, overwrite: bool = False, progress: bool = True, l
     """Render every cell not finished yet (all of them with overwrite), on one engine started
     once; -> {cell label: "rendered" | "finished already"}. An error stops the sweep naming its
     cell; what was rendered stays, and the same call continues from there."""
-    from .api import simulate
+    from .api import scene_options, simulate
     from .distribute import start_backend
     from .scene.sources import load_scene
     from .io.outputs import MANIFEST, check_writable_location, is_run_folder
@@ -223,7 +223,7 @@ def run_sweep(sweep: Sweep, *, overwrite: bool = False, progress: bool = True, l
             try:
                 if loaded is None or loaded[0] != cell.scene:
                     loaded = None  # the last scene goes before the next loads
-                    loaded = (cell.scene, load_scene(cell.scene, up=rc.up, metres_per_unit=rc.metres_per_unit))
+                    loaded = (cell.scene, load_scene(cell.scene, **scene_options(rc)))
                 simulate(rc, pool=pool, loaded_scene=loaded[1])
             except ConfigError as e:
                 raise ConfigError(f"sweep cell {cell.label}: {e}") from None

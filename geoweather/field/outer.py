@@ -143,35 +143,57 @@ def _composite(sigma, rgb, edges, sky):
     return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
 
 
+DEPTH_LEVELS = (0.5, 1.0)
+"""`shell_view`'s depth_level may lie in [0.5, 1): 0.5 is the median crossing (the reference);
+above it, where the shell first takes that share of the light away."""
+
+
 @torch.no_grad()
 def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
-               sky: torch.Tensor, *, n_samples: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               sky: torch.Tensor, *, n_samples: int | None = None,
+               depth_level: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
     """What a ray past `t_start` (R,) sees of the shell, as a frame shows it: (colour (R, 3): the
-    shell composited over `sky` (R, 3), as `render_outer` does without jitter; distance (R,): its
-    median crossing (`crossing_distance` from a transmittance of 1 at t_start), inf where the
-    shell leaves more than half the light through). n_samples: None, the shell's trained count
-    (`render_outer`'s, the reference); more place the crossing finer (module docstring)."""
+    shell composited over `sky` (R, 3), as `render_outer` does without jitter; distance (R,):
+    where its transmittance (1 at t_start) first falls to `depth_level` (`crossing_distance`;
+    0.5: the median crossing), inf where the shell leaves more than half the light through,
+    whatever the level (what is sky stays sky). n_samples: None, the shell's trained count
+    (`render_outer`'s, the reference); more place the crossing finer (module docstring).
+
+    The shell is trained for colour at 16 samples a ray: its density is smeared along the ray,
+    so its median lies well past the surface it shows (on the fox, where the wall lies past the
+    box, 1.16-1.37x the wall's distance, median over views 0/21/37/39) and an earlier level is
+    nearer it (0.8: 0.91-1.02x; `FieldAppearance.background_depth_level`)."""
+    lo, hi = DEPTH_LEVELS
+    if not lo <= float(depth_level) < hi:
+        raise ConfigError(f"depth_level: must be in [{lo}, {hi}), got {depth_level!r}")
     K = int(outer.config.n_samples if n_samples is None else n_samples)
     sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, None, K)
     colour, _ = _composite(sigma, rgb, edges, sky)
-    return colour, crossing_distance(sigma, edges, torch.ones_like(t_start))
+    one = torch.ones_like(t_start)
+    median = crossing_distance(sigma, edges, one)
+    if depth_level == 0.5:
+        return colour, median
+    t = crossing_distance(sigma, edges, one, level=float(depth_level))
+    return colour, torch.where(torch.isfinite(median), t, median)
 
 
-def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor) -> torch.Tensor:
-    """(R,) distance where transmittance, `trans_start` (R,) at edges[:, 0], crosses 1/2 through
-    intervals edges (R, K + 1) of constant density sigma (R, K) (`pipeline._median`'s rule:
-    T exp(-sigma (t - t0)) = 1/2 inside the interval); inf where it stays above."""
+def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor, *,
+                      level: float = 0.5) -> torch.Tensor:
+    """(R,) distance where transmittance, `trans_start` (R,) at edges[:, 0], crosses `level`
+    (1/2: the median) through intervals edges (R, K + 1) of constant density sigma (R, K)
+    (`pipeline._median`'s rule: T exp(-sigma (t - t0)) = level inside the interval); inf where it
+    stays above; edges[:, 0] where it starts at or below it."""
     tau = sigma * (edges[:, 1:] - edges[:, :-1])
     T_end = trans_start[:, None] * torch.exp(-torch.cumsum(tau, 1))  # after each interval
     T_begin = torch.cat([trans_start[:, None], T_end[:, :-1]], 1)
-    below = T_end < 0.5
-    crossed = below.any(1) & (trans_start > 0.5)
+    below = T_end < level
+    crossed = below.any(1) & (trans_start > level)
     k = below.float().argmax(1)
     r = torch.arange(len(sigma), device=sigma.device)
     T0, sg, t0, t1 = T_begin[r, k], sigma[r, k], edges[r, k], edges[r, k + 1]
-    t = t0 + torch.log((2.0 * T0).clamp_min(1.0)) / sg.clamp_min(1e-12)
-    t = torch.where(trans_start <= 0.5, edges[:, 0], torch.minimum(t, t1))
-    return torch.where(crossed | (trans_start <= 0.5), t, torch.full_like(t, float("inf")))
+    t = t0 + torch.log((T0 / level).clamp_min(1.0)) / sg.clamp_min(1e-12)
+    t = torch.where(trans_start <= level, edges[:, 0], torch.minimum(t, t1))
+    return torch.where(crossed | (trans_start <= level), t, torch.full_like(t, float("inf")))
 
 
 @torch.no_grad()
@@ -193,4 +215,4 @@ def outer_median_depth(outer: OuterField, origins: torch.Tensor, dirs: torch.Ten
     return torch.cat(out) if out else torch.zeros(0, device=origins.device)
 
 
-__all__ = ["OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer", "shell_view"]
+__all__ = ["DEPTH_LEVELS", "OuterConfig", "OuterField", "contract", "crossing_distance", "outer_median_depth", "render_outer", "shell_view"]

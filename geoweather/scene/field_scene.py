@@ -20,11 +20,19 @@ from ..field.extract import UNLABELLED_FACE, _compact, inside_box
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
+from .sources import BACKGROUNDS
+from ..field.outer import DEPTH_LEVELS
 
 MESH_NAME = "mesh.ply"
-BACKGROUNDS = ("shell", "sky")
-"""What a field scene's rays that miss the mesh show (`FieldAppearance.background`): "shell",
-the run's outer shell over the frame's sky (its depth the shell's); "sky", the sky alone."""
+BACKGROUND_DEPTH_LEVEL = 0.8
+"""`FieldAppearance.background_depth_level`'s default: where the shell's transmittance first
+falls to 0.8 is a missed pixel's depth. Measured on the fox (/work/s12/foxlook/diag.py: views
+0/21/37/39 at 135x240, the pixels whose ray leaves the box before the wall plane fitted as a
+diagnostic): depth / the wall's distance, median 1.36/1.16/1.37/1.35 at the median crossing
+(0.5), 1.02/0.91/0.96/1.01 at 0.8, 0.96/0.86/0.90/0.96 at 0.9 (farther levels pull it in front
+of the wall); within 10 % of it 12/32/17/13 % of those pixels at 0.5, 58/40/49/75 % at 0.8. It
+cannot mend pixels where the wall lies inside the box but the mesh has a hole (the shell starts
+at the box exit, past the wall): their depth stays >= the exit (1.3-1.6x the wall, median)."""
 
 
 @dataclass(frozen=True)
@@ -77,7 +85,8 @@ class FieldAppearance:
     normals smoothed over a neighbourhood."""
 
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
-                 voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None):
+                 voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None,
+                 background_depth_level: float = BACKGROUND_DEPTH_LEVEL):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         if background not in BACKGROUNDS:
@@ -92,6 +101,14 @@ class FieldAppearance:
         self.background_samples = background_samples
         """Samples a missed ray takes through the shell; None: the count it was trained with
         (`render_outer`'s, the reference)."""
+        lo, hi = DEPTH_LEVELS
+        if not lo <= float(background_depth_level) < hi:
+            raise ConfigError(f"background_depth_level: must be in [{lo}, {hi}), got {background_depth_level!r}")
+        self.background_depth_level = float(background_depth_level)
+        """The shell's transmittance at which a missed ray's depth is read (`outer.shell_view`):
+        0.5, its median crossing (the reference); BACKGROUND_DEPTH_LEVEL by default."""
+        self.shell_mesh = False
+        """Whether the scene's mesh keeps the shell's extracted faces (`load_field_scene`)."""
         self.frame = SceneFrame() if frame is None else frame
         """The scene frame of the run: rays arrive in it and are taken back to the field's frame
         (the band's half width is in the field's units, like the extraction voxel it comes from)."""
@@ -196,6 +213,13 @@ class FieldAppearance:
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return np.where(norm > 0, n / np.maximum(norm, 1e-30), 0.0).astype(np.float32)
 
+    def describe(self) -> dict:
+        """What this appearance shows, for the run manifest: the background rays that miss the
+        mesh show (as resolved: "sky" for a run without a shell whatever was asked), its samples
+        and whether the shell's faces are geometry."""
+        return {"kind": "field", "background": self.background, "background_samples": self.background_samples,
+                "background_depth_level": self.background_depth_level, "shell_mesh": self.shell_mesh, "has_shell": bool(getattr(self.bundle, "has_shell", False))}
+
     @property
     def shade_misses(self):
         """The tracer's hook for rays that miss the mesh (`Tracer._misses`): `_shade_shell` with
@@ -231,7 +255,7 @@ class FieldAppearance:
             dt = torch.from_numpy(np.ascontiguousarray(d[sel], np.float32)).to(dev)
             c, t = shell_view(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
                               torch.from_numpy(np.ascontiguousarray(sky[sel], np.float32)).to(dev),
-                              n_samples=self.background_samples)
+                              n_samples=self.background_samples, depth_level=self.background_depth_level)
             rgb[sel] = c.cpu().numpy()
             dist[sel] = t.cpu().numpy() * np.float32(self.frame.scale)
         return rgb, dist
@@ -300,12 +324,14 @@ def blurred_density_normals_reference(sigma: np.ndarray, aabb: np.ndarray, point
 
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
                      metres_per_unit: float | None = None, scene_frame: bool = True, background: str = "shell",
-                     background_samples: int | None = None, shell_mesh: bool = False) -> Scene:
+                     background_samples: int | None = None, background_depth_level: float = BACKGROUND_DEPTH_LEVEL,
+                     shell_mesh: bool = False) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
     coordinates (for measurements that compare the mesh with the field in its frame).
-    background, background_samples: what rays that miss the mesh show (`FieldAppearance`).
+    background, background_samples, background_depth_level: what rays that miss the mesh show,
+    and at what depth (`FieldAppearance`).
     shell_mesh: a run meshed with its outer shell's surface (`reconstruct --extract-outer`) keeps
     those faces as geometry (rays hit them, snow lands on them, the flood's rays see them); False
     leaves them out of the scene (the shell is shown as `background` instead). Either way the
@@ -352,13 +378,15 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         idx = np.linspace(0, len(cams) - 1, n).round().astype(int)
         return [cams[i].resized(width, height) for i in idx]
 
+    appearance = FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
+                                 background_samples=background_samples, background_depth_level=background_depth_level)
+    appearance.shell_mesh = bool(box is not None and shell_mesh)
     return Scene(
         name=str(path),
         vertices=vertices,
         faces=f,
         face_labels=labels,
-        appearance=FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
-                                   background_samples=background_samples),
+        appearance=appearance,
         camera_path=camera_path,
         backend=backend,
         frame=frame,

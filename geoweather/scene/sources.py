@@ -27,7 +27,9 @@ MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
 SYNTHETIC = ("street", "plane", "box_under_roof", "empty")
 
 
-def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None) -> Scene:
+def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None,
+               background: str | None = None, background_samples: int | None = None,
+               background_depth_level: float | None = None, shell_mesh: bool | None = None) -> Scene:
     """Build a Scene, in the scene frame, through the first registered source (`scene.registry`)
     that claims it.
 
@@ -39,6 +41,11 @@ def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_p
     metres_per_unit: the file's unit in metres, None to estimate it. Both are recorded, with how
     they were obtained, in `Scene.frame`. A source's loader gets them as keywords only when they
     are not the defaults (its own estimate runs otherwise).
+    background, background_samples, background_depth_level, shell_mesh: a reconstruction run's
+    options (`field_scene.load_field_scene`): what rays that miss its mesh show ("shell": its
+    outer shell, the run's default where it has one; "sky"), the samples they take through the
+    shell, the shell's transmittance at which their depth is read (0.5: its median), and whether the shell's extracted faces (`reconstruct --extract-outer`) are geometry. None:
+    the run's default; given for any other source, an error.
     """
     from ..rays.caster import BACKENDS
 
@@ -46,10 +53,14 @@ def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_p
         raise ConfigError(f"backend: one of auto, {', '.join(BACKENDS)}, got {backend!r}")
     s = str(source)
     frame_opts = frame_options(up, metres_per_unit)
+    run_opts = run_options(background, background_samples, shell_mesh, background_depth_level)
     for src in SOURCES:
         spec = Spec(s)
         if src.sniff(spec):
-            return src.load(spec, backend=backend, **frame_opts)
+            if run_opts and src.name != "run":
+                raise ConfigError(f"{', '.join(run_opts)}: an option of a reconstruction run folder (field.json); "
+                                  f"{s} is read as {src.describe or src.name}")
+            return src.load(spec, backend=backend, **frame_opts, **run_opts)
     path = Path(s)
     if not path.exists():
         raise ConfigError(f"{path}: no such scene (a mesh file, a run folder, or synthetic:{'|'.join(SYNTHETIC)})")
@@ -70,6 +81,45 @@ def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
         if not (np.isfinite(mpu) and mpu > 0):
             raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
         opts["metres_per_unit"] = mpu
+    return opts
+
+
+BACKGROUNDS = ("shell", "sky")
+"""What a reconstruction run's rays that miss its mesh may show (`FieldAppearance.background`):
+"shell", the run's outer shell over the frame's sky (its depth the shell's); "sky", the sky alone."""
+
+
+DEPTH_LEVELS = (0.5, 1.0)
+"""`background_depth_level` lies in [0.5, 1) (`field.outer.DEPTH_LEVELS`, which a test pins equal)."""
+
+
+def run_options(background: str | None = None, background_samples: int | None = None,
+                shell_mesh: bool | None = None, background_depth_level: float | None = None) -> dict:
+    """A run folder loader's keywords for the options given (None: the run's default, left out),
+    checked here, before anything is read (one line naming the option)."""
+    opts: dict = {}
+    if background is not None:
+        if background not in BACKGROUNDS:
+            raise ConfigError(f"background: one of {', '.join(BACKGROUNDS)}, got {background!r}")
+        opts["background"] = background
+    if background_samples is not None:
+        if isinstance(background_samples, bool) or not isinstance(background_samples, (int, np.integer)) \
+                or background_samples < 1:
+            raise ConfigError(f"background_samples: an integer >= 1, got {background_samples!r}")
+        opts["background_samples"] = int(background_samples)
+    if background_depth_level is not None:
+        lo, hi = DEPTH_LEVELS
+        try:
+            level = float(background_depth_level)
+        except (TypeError, ValueError):
+            raise ConfigError(f"background_depth_level: expected a number in [{lo}, {hi}), got {background_depth_level!r}") from None
+        if isinstance(background_depth_level, bool) or not lo <= level < hi:
+            raise ConfigError(f"background_depth_level: must be in [{lo}, {hi}), got {background_depth_level!r}")
+        opts["background_depth_level"] = level
+    if shell_mesh is not None:
+        if not isinstance(shell_mesh, (bool, np.bool_)):
+            raise ConfigError(f"shell_mesh: true or false, got {shell_mesh!r}")
+        opts["shell_mesh"] = bool(shell_mesh)
     return opts
 
 
@@ -263,10 +313,10 @@ register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
                 describe="a posed-image dataset (transforms.json and mesh.ply)")
 
 
-def _run(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
+def _run(spec: Spec, *, backend: str = "auto", **opts) -> Scene:
     from . import run_sources  # run folders by marker file (field runs); lazily: torch
 
-    return run_sources.load_run(spec.path, backend=backend, **frame_opts)
+    return run_sources.load_run(spec.path, backend=backend, **opts)
 
 
 register_source("run", sniff=lambda spec: spec.is_dir, load=_run, describe="a run folder")

@@ -1,0 +1,208 @@
+"""A reconstruction run's scene options through the public API and the command line (review M4):
+`gw.load_scene(run, background=, background_samples=, shell_mesh=)`, `simulate --background`,
+`--background-samples`, `--shell-mesh`, what the manifest says was used; and the label of a pixel
+that shows the run's outer shell ("background", review L13)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import geoweather as gw
+from geoweather.cli import main
+from geoweather.config import ConfigError
+from geoweather.conventions import FIELD_CLASSES, LABEL_COLORS, LABELS
+from geoweather.render.compositor import render_frame
+from geoweather.render.prepare import prepare
+from geoweather.field.outer import OuterConfig, crossing_distance
+from geoweather.scene.field_scene import BACKGROUND_DEPTH_LEVEL
+from tests.field.test_extract_outer import AABB, WALL_X
+from tests.field.test_field_background import AWAY, CAM, WALL_RGB, _ColouredWall, _primary, _scene
+from tests.field.test_field_scene import _with_shell_sheet
+
+
+def test_load_scene_passes_a_run_s_background_and_samples_through(box_run):
+    default = gw.load_scene(str(box_run[0]))
+    has_shell = default.appearance.describe()["has_shell"]
+    assert default.appearance.background == ("shell" if has_shell else "sky")
+    sky = gw.load_scene(str(box_run[0]), background="sky", background_samples=7)
+    assert sky.appearance.background == "sky" and sky.appearance.background_samples == 7
+    assert sky.appearance.describe() == {"kind": "field", "background": "sky", "background_samples": 7,
+                                         "shell_mesh": False, "has_shell": has_shell}
+
+
+def test_load_scene_passes_shell_mesh_through(box_run, tmp_path):
+    run, n_box = _with_shell_sheet(box_run, tmp_path)
+    assert gw.load_scene(str(run)).n_faces == n_box
+    kept = gw.load_scene(str(run), shell_mesh=True)
+    assert kept.n_faces == n_box + 2 and kept.appearance.describe()["shell_mesh"] is True
+    # a run without shell faces has nothing to keep: stated as False
+    assert gw.load_scene(str(box_run[0]), shell_mesh=True).appearance.describe()["shell_mesh"] is False
+
+
+@pytest.mark.parametrize("kw, names", [
+    ({"background": "fog"}, "background: one of shell, sky"),
+    ({"background_samples": 0}, "background_samples: an integer >= 1"),
+    ({"background_samples": 2.5}, "background_samples: an integer >= 1"),
+    ({"background_samples": True}, "background_samples: an integer >= 1"),
+    ({"shell_mesh": "yes"}, "shell_mesh: true or false"),
+])
+def test_a_bad_run_option_is_a_one_line_error_before_anything_is_read(kw, names, tmp_path):
+    with pytest.raises(ConfigError) as e:
+        gw.load_scene(str(tmp_path / "nothing_here"), **kw)
+    assert str(e.value).startswith(names) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("source", ["synthetic:plane", "mesh"])
+def test_a_run_option_given_for_a_scene_that_is_not_a_run_is_an_error(source, tmp_path):
+    if source == "mesh":
+        from geoweather.io.ply import labelled_mesh_bytes
+
+        source = str(tmp_path / "quad.ply")
+        v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], np.float32)
+        (tmp_path / "quad.ply").write_bytes(labelled_mesh_bytes(v, np.array([[0, 1, 2]]), np.array([1], np.uint8)))
+    with pytest.raises(ConfigError, match="^background: an option of a reconstruction run folder") as e:
+        gw.load_scene(source, background="sky")
+    assert "\n" not in str(e.value) and source in str(e.value)
+    gw.load_scene(source, background=None, shell_mesh=None)  # the defaults are no option at all
+
+
+def test_simulate_s_flags_reach_the_run_and_the_manifest_says_what_was_used(box_run, tmp_path):
+    out = tmp_path / "sky_run"
+    assert main(["simulate", "--scene", str(box_run[0]), "--background", "sky", "--background-samples", "5",
+                 "--resolution", "16x12", "--frames", "1", "--out", str(out), "--no-video", "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["rendered"]["appearance"]["background"] == "sky"
+    assert manifest["rendered"]["appearance"]["background_samples"] == 5
+    assert manifest["config"]["scene_options"] == {"background": "sky", "background_samples": 5}
+
+
+def test_simulate_s_help_lists_the_run_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = capsys.readouterr().out
+    assert "--background" in text and "--background-samples" in text and "--shell-mesh" in text
+
+
+def test_a_bad_background_flag_exits_2_with_one_line(capsys):
+    assert main(["simulate", "--scene", "synthetic:plane", "--background", "fog", "--frames", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "background: one of shell, sky" in err[0]
+
+
+def test_the_background_label_is_the_last_id_and_not_a_field_class():
+    assert LABELS["background"] == len(LABELS) - 1 == FIELD_CLASSES
+    assert len(LABEL_COLORS) == len(LABELS)
+
+
+def _frame(scene, cam=CAM, weather=()):
+    tracer, _ = prepare(scene, list(weather), [cam])
+    return render_frame(tracer, cam)
+
+
+def test_a_pixel_that_shows_the_shell_is_labelled_background_not_sky():
+    f = _frame(_scene())
+    lab, depth = f.labels.ravel(), f.depth.ravel()
+    shell = lab == LABELS["background"]
+    assert shell.sum() > 100 and np.isfinite(depth[shell]).all()
+    assert (lab[~shell] == LABELS["building"]).all()  # the quad; nothing is sky here
+    # the same view with background "sky" (and a run without a shell): the old labels
+    for s in (_scene(background="sky"), _scene(outer=False)):
+        g = _frame(s)
+        assert not (g.labels == LABELS["background"]).any() and (g.labels[~np.isfinite(g.depth)] == LABELS["sky"]).all()
+
+
+def test_a_pixel_where_the_shell_is_transparent_stays_sky():
+    f = _frame(_scene(), cam=AWAY)  # looking away from the wall: the shell is empty there
+    assert (f.labels == LABELS["sky"]).all() and not np.isfinite(f.depth).any()
+
+
+def test_the_background_label_holds_with_supersampling_and_fog():
+    f = _frame(_scene(), weather=[gw.Fog()])
+    g = render_frame(prepare(_scene(), [], [CAM])[0], CAM, supersample=2)
+    np.testing.assert_array_equal(f.labels, _frame(_scene()).labels)
+    np.testing.assert_array_equal(g.labels, _frame(_scene()).labels)
+
+
+# --- the depth a missed pixel is given: the shell's transmittance at background_depth_level ---
+class _SoftWall(_ColouredWall):
+    """Density SOFT a unit past x = WALL_X: the transmittance falls smoothly (a smeared shell)."""
+
+    def forward(self, x, view):
+        sigma = torch.where(x[:, 0] >= WALL_X, torch.full_like(x[:, 0], SOFT), torch.zeros_like(x[:, 0]))
+        return sigma, torch.tensor(WALL_RGB, dtype=x.dtype).expand(len(x), 3)
+
+
+SOFT = 0.6
+
+
+def _soft_scene(**kw):
+    s = _scene(**kw)
+    s.appearance.bundle.outer = _SoftWall(OuterConfig(), AABB)
+    return s
+
+
+def test_the_depth_level_0_5_is_the_median_crossing_bit_for_bit():
+    sigma = torch.rand(50, 16) * 3
+    edges = torch.cumsum(torch.rand(50, 17), 1)
+    start = torch.rand(50) * 0.5 + 0.5
+    np.testing.assert_array_equal(crossing_distance(sigma, edges, start, level=0.5).numpy(),
+                                  crossing_distance(sigma, edges, start).numpy())
+    a = _primary(_scene(background_depth_level=0.5))[5]
+    hits = _primary(_scene())[3]
+    ref = _primary(_soft_scene(background_depth_level=0.5))
+    assert np.isfinite(a[~hits.hit]).all() and np.isfinite(ref[5][~ref[3].hit]).any()
+
+
+def test_a_later_level_reads_the_depth_where_that_share_of_light_is_gone_converging_on_the_exact_one():
+    """Analytic: past the wall, T(t) = exp(-SOFT (t - t_wall)) along a unit ray, t_wall = WALL_X / d_x,
+    so the level L is crossed at t_wall + ln(1 / L) / SOFT; more samples converge on it,
+    and the median (0.5) lies farther than 0.8."""
+    for level in (0.5, 0.8):
+        errs = []
+        for n in (16, 128, 1024):
+            _, _, d, hits, _, depth, _ = _primary(_soft_scene(background_samples=n, background_depth_level=level))
+            miss = ~hits.hit
+            ok = np.isfinite(depth[miss])
+            exact = WALL_X / d[miss, 0] + np.log(1.0 / level) / SOFT
+            errs.append(float(np.abs(depth[miss][ok] - exact[ok]).max() / exact[ok].min()))
+        assert errs[2] < errs[0] and errs[2] < 0.01, (level, errs)
+    near = _primary(_soft_scene(background_samples=128, background_depth_level=0.8))
+    far = _primary(_soft_scene(background_samples=128, background_depth_level=0.5))
+    miss = ~near[3].hit
+    ok = np.isfinite(far[5][miss])
+    assert ok.sum() > 50 and (near[5][miss][ok] < far[5][miss][ok]).all()
+
+
+def test_a_shell_too_thin_to_cross_one_half_stays_sky_at_any_level():
+    """A pixel whose shell leaves more than half the light through is sky (inf, sky label) even
+    where the level 0.9 is crossed: the level moves a depth, not what is opaque."""
+    class _Faint(_ColouredWall):
+        def forward(self, x, view):
+            band = (x[:, 0] >= WALL_X) & (x[:, 0] < WALL_X + 0.05)
+            return torch.where(band, torch.full_like(x[:, 0], 8.0), torch.zeros_like(x[:, 0])), \
+                torch.tensor(WALL_RGB, dtype=x.dtype).expand(len(x), 3)  # T = exp(-0.4 / d_x) ~ 0.67 > 1/2
+
+    s = _scene(background_depth_level=0.9, background_samples=256)
+    s.appearance.bundle.outer = _Faint(OuterConfig(), AABB)
+    f = _frame(s)
+    miss = f.labels != LABELS["building"]
+    assert miss.sum() > 100 and (f.labels[miss] == LABELS["sky"]).all() and np.isinf(f.depth[miss]).all()
+
+
+@pytest.mark.parametrize("level", [0.4, 1.0, float("nan"), "high", True])
+def test_a_bad_depth_level_is_a_one_line_error(level, tmp_path):
+    with pytest.raises(ConfigError, match="^background_depth_level: ") as e:
+        gw.load_scene(str(tmp_path / "nothing_here"), background_depth_level=level)
+    assert "\n" not in str(e.value)
+    if not isinstance(level, str):
+        with pytest.raises(ConfigError, match="^background_depth_level: "):
+            _scene(background_depth_level=level)
+
+
+def test_the_depth_levels_agree_between_the_loader_and_the_shell():
+    from geoweather.field.outer import DEPTH_LEVELS as shell_levels
+    from geoweather.scene.sources import DEPTH_LEVELS as loader_levels
+
+    assert shell_levels == loader_levels
+    assert 0.5 <= BACKGROUND_DEPTH_LEVEL < 1.0
