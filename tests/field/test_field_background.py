@@ -163,3 +163,35 @@ def test_the_flood_s_water_behind_a_wall_seen_only_as_the_shell_is_hidden_by_it(
     assert (wet.labels[behind] == LABELS["background"]).all()
     np.testing.assert_allclose(wet.rgb[behind], clear.rgb[behind], atol=1e-5)
     assert (wet.labels[front] == LABELS["water"]).all()
+
+
+def test_a_refracted_ray_that_misses_the_mesh_sees_the_shell_through_the_water_not_the_water_s_colour():
+    """Under the fox's lake 96 % of the refracted rays missed the mesh: with an endless path the
+    water showed only its own colour, and the few rays that struck the submerged wall were white
+    blotches in it. A ray past the mesh shows the shell at its depth, attenuated over that path."""
+    from geoweather.weather.flood.water import attenuate_in_water, refracted_radiance, shade_seen
+
+    scene = _scene()
+    flood = gw.Flood(level_m=0.2, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0))
+    layer = flood.prepare(scene, [CAM])
+    tr = Tracer(scene)
+    pts = np.array([[1.9, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)  # on the water, before the wall
+    dirs = np.array([[0.9, 0.0, -0.3]] * 5, np.float32)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    up = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    got = refracted_radiance(tr, layer.surface, pts, dirs, up)
+    from geoweather.physics import optics
+    from geoweather.rays import spawn_ray
+
+    td = optics.refract(dirs, up, layer.surface.optics.ior)[0]
+    o = spawn_ray(pts, up, td)
+    h = tr.intersect(o, td)
+    lit, seen = shade_seen(tr, o, td, h)
+    assert not h.hit.any() and np.isfinite(seen).all() and (seen > 0.5).all()  # the shell, ~0.6 past the points
+    np.testing.assert_allclose(got, attenuate_in_water(lit, seen, layer.surface.optics), atol=1e-6)
+    assert np.abs(got - np.asarray(layer.surface.optics.color, np.float32)).max() > 0.05
+    # a scene that shows only the sky past its mesh: the distance is the hit's own (inf), as before
+    sky_tr = Tracer(_scene("sky"))
+    h2 = sky_tr.intersect(o, td)
+    _, seen2 = shade_seen(sky_tr, o, td, h2)
+    assert seen2 is h2.t

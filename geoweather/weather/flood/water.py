@@ -648,13 +648,26 @@ def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
     o = spawn_ray(points, normals, td)
     h = tracer.intersect(o, td)
     if screen is None:
-        lit = tracer.shade_hits(o, td, h)
+        lit, seen = shade_seen(tracer, o, td, h)
     else:
         lit = np.empty((len(td), 3), np.float32)
         reused = _screen_reuse(screen, tracer, o, td, h, out=lit)
-        lit = tracer.shade_hits(o, td, h, known=reused, out=lit)
-    # under water the air's media do not apply: the water's own attenuation (Eq. 16) does
-    return attenuate_in_water(lit, h.t, surface.optics)
+        lit, seen = shade_seen(tracer, o, td, h, known=reused, out=lit)
+    # under water the air's media do not apply: the water's own attenuation (Eq. 16) does, over
+    # the path to what the ray shows (a field run's shell past a hole of its mesh: at the shell's
+    # depth, not an endless path that leaves only the water's colour)
+    return attenuate_in_water(lit, seen, surface.optics)
+
+
+def shade_seen(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """`shade_hits` and how far each ray's radiance comes from: its hit's distance, or, where a
+    miss shows something past the mesh at a finite depth (`Tracer.shows_past_mesh`: a field run's
+    outer shell), that depth. -> (radiance (N, 3), distance (N,): h.t itself where nothing past the
+    mesh is shown, so mesh and splat scenes are as before)."""
+    if getattr(tracer, "shows_past_mesh", None) is None:
+        return tracer.shade_hits(origins, dirs, h, **kw), h.t
+    seen = np.array(h.t, np.float32)
+    return tracer.shade_hits(origins, dirs, h, depth=seen, **kw), seen
 
 
 def _screen_reuse(screen: ScreenCache, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h: Hits, *,
@@ -769,14 +782,14 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
     if mirror_face is not None:
         mirror_face[:] = h.face[:m]
     if screen is None:
-        lit = tracer.shade_hits(o, d, h)
+        lit, seen = shade_seen(tracer, o, d, h)
     else:
         lit = np.empty((rows, 3), np.float32)
         reused = _screen_reuse(screen, tracer, o, d, h, out=lit)
-        lit = tracer.shade_hits(o, d, h, known=reused, out=lit)
+        lit, seen = shade_seen(tracer, o, d, h, known=reused, out=lit)
     kr = (1 + n_side) * m  # the reflected rays: fog on their segments (under water: Eq. 16 instead)
     if tracer.media:
-        lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], h.t[:kr])
+        lit[:kr] = tracer.attenuate(lit[:kr], o[:kr], d[:kr], seen[:kr])
     src = np.zeros((0, rule.groups), SOURCE_DTYPE)
     missing = np.zeros((0, 3), np.float32)
     if n_side:
@@ -786,7 +799,10 @@ def _shade_from_above_fused(tracer: RayQueries, surface: WaterSurface, points: n
             md = _side_dirs(d[mi], si, rule, up).reshape(-1, 3)  # row j' P + j: point j of missing group j'
             missing = radiance_along(tracer, np.repeat(o[mi], n_side, axis=0), md, screen=screen)
     out = np.empty((m, 3), np.float32)
-    refr_t = h.t[kr:] if with_refr else np.zeros(0, np.float32)
+    refr_t = seen[kr:] if with_refr else np.zeros(0, np.float32)  # the fox's refracted rays missed the
+    # mesh under its lake 96 % of the time (view 0, 135x240): with an endless path the lake was the
+    # water's flat colour, and only the few that struck the submerged wall (99 % of its white
+    # blotches, 0.14 m of water, median) showed the wall
     combine_from_above(R, lit, np.ascontiguousarray(refr_t), n_side, bool(with_refr), src, f32(missing),
                        float(rule.w0), float(rule.w1), float(opt.beta_c_per_m), f32(opt.color), out)
     return out
