@@ -28,7 +28,9 @@ def test_load_scene_passes_a_run_s_background_and_samples_through(box_run):
     sky = gw.load_scene(str(box_run[0]), background="sky", background_samples=7)
     assert sky.appearance.background == "sky" and sky.appearance.background_samples == 7
     assert sky.appearance.describe() == {"kind": "field", "background": "sky", "background_samples": 7,
-                                         "shell_mesh": False, "has_shell": has_shell}
+                                         "background_depth_level": BACKGROUND_DEPTH_LEVEL, "shell_mesh": False,
+                                         "has_shell": has_shell}
+    assert gw.load_scene(str(box_run[0]), background_depth_level=0.5).appearance.background_depth_level == 0.5
 
 
 def test_load_scene_passes_shell_mesh_through(box_run, tmp_path):
@@ -70,18 +72,20 @@ def test_a_run_option_given_for_a_scene_that_is_not_a_run_is_an_error(source, tm
 def test_simulate_s_flags_reach_the_run_and_the_manifest_says_what_was_used(box_run, tmp_path):
     out = tmp_path / "sky_run"
     assert main(["simulate", "--scene", str(box_run[0]), "--background", "sky", "--background-samples", "5",
-                 "--resolution", "16x12", "--frames", "1", "--out", str(out), "--no-video", "--quiet"]) == 0
+                 "--background-depth-level", "0.6", "--resolution", "16x12", "--frames", "1", "--out", str(out), "--no-video", "--quiet"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["rendered"]["appearance"]["background"] == "sky"
     assert manifest["rendered"]["appearance"]["background_samples"] == 5
-    assert manifest["config"]["scene_options"] == {"background": "sky", "background_samples": 5}
+    assert manifest["config"]["scene_options"] == {"background": "sky", "background_samples": 5,
+                                                   "background_depth_level": 0.6}
+    assert manifest["rendered"]["appearance"]["background_depth_level"] == 0.6
 
 
 def test_simulate_s_help_lists_the_run_options(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
     text = capsys.readouterr().out
-    assert "--background" in text and "--background-samples" in text and "--shell-mesh" in text
+    assert all(f in text for f in ("--background", "--background-samples", "--background-depth-level", "--shell-mesh"))
 
 
 def test_a_bad_background_flag_exits_2_with_one_line(capsys):
