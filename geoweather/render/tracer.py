@@ -275,8 +275,20 @@ class Tracer:
         The secondary-ray workhorse (reflections): -> ((N, 3) radiance, hits).
         """
         hits = self.intersect(origins, dirs, tmax=tmax)
-        rgb = self.shade_hits(np.broadcast_to(origins, dirs.shape), dirs, hits)
-        return self.attenuate(rgb, np.broadcast_to(origins, dirs.shape), dirs, hits.t), hits
+        o = np.broadcast_to(origins, dirs.shape)
+        seen = self.seen_distance(hits)
+        rgb = self.shade_hits(o, dirs, hits, depth=None if seen is hits.t else seen)
+        return self.attenuate(rgb, o, dirs, seen), hits
+
+    def seen_distance(self, hits: Hits) -> np.ndarray:
+        """The array `shade_hits(depth=...)` fills with how far each ray's radiance comes from (the
+        distance every medium attenuates over): hits.t itself where the appearance shows only its
+        mesh hits and the sky (mesh and splat scenes: nothing is written, nothing copied), else a
+        float32 copy of it that `shade_hits` overwrites where a miss shows something past the mesh
+        (a field run's shell, `shows_past_mesh`)."""
+        if self.shows_past_mesh is None:
+            return hits.t
+        return np.array(hits.t, np.float32)
 
 
 def _rows(origins: np.ndarray, sel: np.ndarray) -> np.ndarray:

@@ -195,3 +195,47 @@ def test_a_refracted_ray_that_misses_the_mesh_sees_the_shell_through_the_water_n
     h2 = sky_tr.intersect(o, td)
     _, seen2 = shade_seen(sky_tr, o, td, h2)
     assert seen2 is h2.t
+
+
+def _flood_layer_and_tracer(weather):
+    from geoweather.render.prepare import prepare
+
+    tr, _ = prepare(_scene(), weather, [CAM])
+    return tr, [l for l in tr.layers if hasattr(l, "surface")][0].surface
+
+
+FLAT_FLOOD = dict(level_m=0.2, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0))
+
+
+def test_fused_and_plain_flood_shading_agree_under_fog_on_a_shell_scene():
+    """The fused flood path and its plain reference attenuate a reflected ray that misses the mesh
+    over the same distance (the shell's depth: `Tracer.seen_distance`), with fog in the air, one
+    interleave block or two; fog changes the water's colour there, but less than fog to infinity."""
+    from geoweather.weather.flood.water import Interleave, shade_from_above
+
+    pts = np.array([[1.0, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)
+    d = np.array([[0.9, 0.0, -0.15]] * 5, np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    out = {}
+    for fog in (False, True):
+        tr, surf = _flood_layer_and_tracer([gw.Flood(**FLAT_FLOOD)] + ([gw.Fog(visibility_m=20.0)] if fog else []))
+        assert not tr.intersect(*_mirror_rays(pts, d, n)).hit.any()  # the mirror rays miss the mesh
+        for b in (1, 2):
+            il = Interleave.image(1, 5, b, window=False)
+            fused = shade_from_above(tr, surf, pts, d, n, fused=True, interleave=il)
+            plain = shade_from_above(tr, surf, pts, d, n, fused=False, interleave=il)
+            np.testing.assert_allclose(fused, plain, atol=1e-5)
+            out[fog, b] = fused
+    np.testing.assert_allclose(out[True, 1], out[True, 2], atol=1e-5)
+    assert np.abs(out[True, 1] - out[False, 1]).max() > 1e-3  # the fog is there
+
+
+def _mirror_rays(pts, d, n):
+    """The mirror rays leaving surface points (N, 3) hit along d (N, 3) with normals n: (origins, dirs)."""
+    from geoweather.physics import optics
+    from geoweather.rays import spawn_ray
+
+    r = optics.reflect(d, n)
+    return spawn_ray(pts, n, r), r
+

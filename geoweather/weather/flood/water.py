@@ -524,8 +524,8 @@ def radiance_along(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, *,
     h = tracer.intersect(origins, dirs)
     lit = np.empty((len(dirs), 3), np.float32)
     ok = _screen_reuse(screen, tracer, origins, dirs, h, out=lit)
-    lit = tracer.shade_hits(origins, dirs, h, known=ok, out=lit)
-    return tracer.attenuate(lit, origins, dirs, h.t) if tracer.media else lit
+    lit, seen = shade_seen(tracer, origins, dirs, h, known=ok, out=lit)
+    return tracer.attenuate(lit, origins, dirs, seen) if tracer.media else lit
 
 
 def reflected_radiance(tracer: RayQueries, surface: WaterSurface, points: np.ndarray, normals: np.ndarray,
@@ -664,9 +664,10 @@ def shade_seen(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h, **k
     miss shows something past the mesh at a finite depth (`Tracer.shows_past_mesh`: a field run's
     outer shell), that depth. -> (radiance (N, 3), distance (N,): h.t itself where nothing past the
     mesh is shown, so mesh and splat scenes are as before)."""
-    if getattr(tracer, "shows_past_mesh", None) is None:
+    seen_distance = getattr(tracer, "seen_distance", None)
+    seen = h.t if seen_distance is None else seen_distance(h)
+    if seen is h.t:
         return tracer.shade_hits(origins, dirs, h, **kw), h.t
-    seen = np.array(h.t, np.float32)
     return tracer.shade_hits(origins, dirs, h, depth=seen, **kw), seen
 
 
