@@ -239,3 +239,25 @@ def _mirror_rays(pts, d, n):
     r = optics.reflect(d, n)
     return spawn_ray(pts, n, r), r
 
+
+def test_a_camera_under_water_sees_the_shell_mirrored_at_its_depth_not_the_water_s_colour():
+    """Seen from below at a grazing angle (total internal reflection: R = 1), the mirror rays leave
+    the mesh toward the shell: what the submerged camera sees is the shell attenuated over the
+    water between (Eq. 16, written out here from the shell's own colour and depth), not the
+    water's flat colour of an endless path."""
+    from geoweather.weather.flood.water import shade_from_below
+
+    tr, surf = _flood_layer_and_tracer([gw.Flood(**FLAT_FLOOD)])
+    pts = np.array([[1.0, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)
+    d = np.array([[0.995, 0.0, 0.1]] * 5, np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    got = shade_from_below(tr, surf, pts, d, n)
+    o, r = _mirror_rays(pts, d, n)
+    assert not tr.intersect(o, r).hit.any()
+    shell, t = tr.scene.appearance.shade_misses(o, r, tr.sky(r))
+    assert np.isfinite(t).all()
+    opt = surf.optics
+    tc = np.exp(-np.asarray(opt.beta_c_per_m) * t[:, None])
+    np.testing.assert_allclose(got, shell * tc + np.asarray(opt.color) * (1.0 - tc), atol=1e-5)
+    assert np.abs(got - np.asarray(opt.color)).max() > 0.05

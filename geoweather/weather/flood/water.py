@@ -823,7 +823,8 @@ def shade_from_below(tracer: RayQueries, surface: WaterSurface, points: np.ndarr
     r[dn > 0] -= 2.0 * dn[dn > 0, None] * n_up.astype(np.float32)
     o = spawn_ray(points, normals, r)
     h = tracer.intersect(o, r)
-    out = R[:, None] * attenuate_in_water(tracer.shade_hits(o, r, h), h.t, opt)
+    lit, seen = shade_seen(tracer, o, r, h)  # a mirror ray past the mesh: the shell at its depth
+    out = R[:, None] * attenuate_in_water(lit, seen, opt)
     td, tir = optics.refract(dirs, normals, 1.0 / opt.ior)
     go = np.flatnonzero(~tir & (R < 1.0))
     if len(go):
