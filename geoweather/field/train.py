@@ -21,7 +21,7 @@ import torch
 
 from ..cameras import Camera
 from ..config import ConfigError, check_positive
-from ..conventions import LABELS, PIXEL_CENTER, linear_to_srgb
+from ..conventions import FIELD_CLASSES, LABELS, PIXEL_CENTER, linear_to_srgb
 from ..io.atomic import atomic_write_text
 from ..io.dataset import PosedImages, load_dataset
 from . import losses as L
@@ -932,7 +932,7 @@ def train(
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
             "config": config_to_dict(config),
-            "labels": LABELS,
+            "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
         }
     info["config"] = config_to_dict(config)  # `steps` or the budget may have changed
     try:

@@ -119,7 +119,9 @@ def read_depth(path: Path, *, scale: float) -> np.ndarray:
 
 
 def read_semantics(path: Path) -> np.ndarray:
-    """Class ids (H, W) int16, -1 where unlabelled; ids beyond conventions.LABELS are refused."""
+    """Class ids (H, W) int16, -1 where unlabelled; ids beyond conventions.LABELS are refused.
+    "background" (a field run's outer shell, as a dataset `gen` rendered from a field scene labels
+    it) is no class a field's semantic head learns (`FIELD_CLASSES`): read as unlabelled."""
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such semantics file")
@@ -137,7 +139,7 @@ def read_semantics(path: Path) -> np.ndarray:
     if s.size and s.max() >= n:
         raise ConfigError(f"{path}: class id {int(s.max())} is beyond the label table (0..{n - 1}, "
                           f"conventions.LABELS; {UNLABELLED_PNG} or negative = unlabelled)")
-    return np.where(s < 0, -1, s).astype(np.int16)
+    return np.where((s < 0) | (s == LABELS["background"]), -1, s).astype(np.int16)
 
 
 def read_mask(path: Path) -> np.ndarray:

@@ -80,6 +80,33 @@ def test_semantics_beyond_the_label_table(tmp_path):
     _one_line(d, r"s.png: class id 42 is beyond the label table")
 
 
+def test_semantics_with_the_background_label_of_a_field_scene_read_as_unlabelled_and_train(tmp_path):
+    """`gen` from a field scene writes LABELS["background"] (11) where a pixel shows the run's outer
+    shell; the field's head has FIELD_CLASSES (11) classes: those pixels are unlabelled (-1), so the
+    semantic loss takes the map (an id 11 used to crash it: index out of bounds)."""
+    import torch
+
+    from geoweather.conventions import FIELD_CLASSES, LABELS
+    from geoweather.field.losses import semantic_ce
+
+    d = _dataset(tmp_path)
+    sem = np.full((H, W), LABELS["background"], np.uint8)
+    sem[:, : W // 2] = LABELS["building"]
+    cv2.imwrite(str(d / "s.png"), sem)
+    np.save(d / "s.npy", sem.astype(np.int16))
+    doc = json.loads((d / "transforms.json").read_text())
+    doc["frames"][0]["semantics_file_path"] = "s.png"
+    doc["frames"][1]["semantics_file_path"] = "s.npy"
+    (d / "transforms.json").write_text(json.dumps(doc))
+    for s in load_dataset(d).semantics:
+        assert (s[:, W // 2:] == -1).all() and (s[:, : W // 2] == LABELS["building"]).all()
+        labels = torch.from_numpy(s.reshape(-1).astype(np.int64))
+        loss = semantic_ce(torch.full((len(labels), FIELD_CLASSES), 1.0 / FIELD_CLASSES), labels)
+        assert torch.isclose(loss, torch.tensor(np.log(FIELD_CLASSES), dtype=loss.dtype))
+    cv2.imwrite(str(d / "s.png"), np.full((H, W), LABELS["background"] + 1, np.uint8))
+    _one_line(d, r"s.png: class id 12 is beyond the label table")
+
+
 @pytest.mark.parametrize("name, linear, what", [
     ("scaled", np.diag([2.0, 2.0, 2.0]), "scaled"),
     ("scaled-by-a-little-more-than-the-tolerance", np.diag([1.0, 1.0 + 3 * RIGID_TOL, 1.0]), "scaled"),
