@@ -146,16 +146,34 @@ def _soft_scene(**kw):
     return s
 
 
+def _median_crossing_of_main(sigma, edges, trans_start):
+    """`outer.crossing_distance` as main had it before the level knob (the 1/2 crossing written
+    out, `2.0 * T0`): the reference the level 0.5 must reproduce bit for bit."""
+    tau = sigma * (edges[:, 1:] - edges[:, :-1])
+    T_end = trans_start[:, None] * torch.exp(-torch.cumsum(tau, 1))
+    T_begin = torch.cat([trans_start[:, None], T_end[:, :-1]], 1)
+    below = T_end < 0.5
+    crossed = below.any(1) & (trans_start > 0.5)
+    k = below.float().argmax(1)
+    r = torch.arange(len(sigma))
+    T0, sg, t0, t1 = T_begin[r, k], sigma[r, k], edges[r, k], edges[r, k + 1]
+    t = t0 + torch.log((2.0 * T0).clamp_min(1.0)) / sg.clamp_min(1e-12)
+    t = torch.where(trans_start <= 0.5, edges[:, 0], torch.minimum(t, t1))
+    return torch.where(crossed | (trans_start <= 0.5), t, torch.full_like(t, float("inf")))
+
+
 def test_the_depth_level_0_5_is_the_median_crossing_bit_for_bit():
-    sigma = torch.rand(50, 16) * 3
-    edges = torch.cumsum(torch.rand(50, 17), 1)
-    start = torch.rand(50) * 0.5 + 0.5
-    np.testing.assert_array_equal(crossing_distance(sigma, edges, start, level=0.5).numpy(),
-                                  crossing_distance(sigma, edges, start).numpy())
-    a = _primary(_scene(background_depth_level=0.5))[5]
-    hits = _primary(_scene())[3]
-    ref = _primary(_soft_scene(background_depth_level=0.5))
-    assert np.isfinite(a[~hits.hit]).all() and np.isfinite(ref[5][~ref[3].hit]).any()
+    g = torch.Generator().manual_seed(0)
+    sigma = torch.rand(4000, 16, generator=g) * 3
+    sigma[:500] = 0.0  # rays that never cross
+    sigma[500:1000, :8] = 0.0  # crossing late
+    edges = torch.cumsum(torch.rand(4000, 17, generator=g), 1)
+    start = torch.rand(4000, generator=g) * 0.8 + 0.2  # some start at or below 1/2
+    ref = _median_crossing_of_main(sigma, edges, start)
+    got = crossing_distance(sigma, edges, start, level=0.5)
+    assert torch.equal(got, ref)
+    assert torch.isinf(ref).any() and torch.isfinite(ref).any() and (ref == edges[:, 0]).any()
+    assert not torch.equal(crossing_distance(sigma, edges, start, level=0.8), ref)  # the level is read
 
 
 def test_a_later_level_reads_the_depth_where_that_share_of_light_is_gone_converging_on_the_exact_one():
