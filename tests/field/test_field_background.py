@@ -189,6 +189,11 @@ def test_a_refracted_ray_that_misses_the_mesh_sees_the_shell_through_the_water_n
     lit, seen = shade_seen(tr, o, td, h)
     assert not h.hit.any() and np.isfinite(seen).all() and (seen > 0.5).all()  # the shell, ~0.6 past the points
     np.testing.assert_allclose(got, attenuate_in_water(lit, seen, layer.surface.optics), atol=1e-6)
+    # Eq. 16 written out from the shell's own colour and depth (not through the water's code)
+    shell, t = scene.appearance.shade_misses(o, td, tr.sky(td))
+    opt = layer.surface.optics
+    tc = np.exp(-np.asarray(opt.beta_c_per_m) * t[:, None])
+    np.testing.assert_allclose(got, shell * tc + np.asarray(opt.color) * (1.0 - tc), atol=1e-5)
     assert np.abs(got - np.asarray(layer.surface.optics.color, np.float32)).max() > 0.05
     # a scene that shows only the sky past its mesh: the distance is the hit's own (inf), as before
     sky_tr = Tracer(_scene("sky"))
