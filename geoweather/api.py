@@ -240,6 +240,10 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
     config = {
         "scene": scene.name,
         **({"scene_options": {k: opts[k] for k in RUN_OPTIONS if k in opts}} if set(opts) & set(RUN_OPTIONS) else {}),
+        # what the scene's appearance uses, defaults resolved (a field run's background, its depth
+        # level, ...): part of the run's identity, so a run resumes only with the same, however the
+        # scene was given (a Scene object carries no scene_options); mesh scenes have none
+        **({"appearance": scene.appearance.describe()} if hasattr(scene.appearance, "describe") else {}),
         "weather": [weather_to_dict(w) for w in weather],
         "resolution": [width, height],
         "n_frames": len(cameras),

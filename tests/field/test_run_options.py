@@ -81,6 +81,21 @@ def test_simulate_s_flags_reach_the_run_and_the_manifest_says_what_was_used(box_
     assert manifest["rendered"]["appearance"]["background_depth_level"] == 0.6
 
 
+def test_a_run_resumed_with_another_background_than_it_was_started_with_is_refused(box_run, tmp_path):
+    """The run's identity holds what the appearance used (defaults resolved), also when simulate is
+    given a Scene object (no scene_options): resuming a "sky" run with the default shell, or with
+    another depth level, would mix frames of two looks."""
+    out = tmp_path / "run"
+    cams = gw.load_scene(str(box_run[0])).default_cameras(1, width=16, height=12)  # the same cameras in every call
+    kw = dict(cameras=cams, progress=False, video=False)
+    gw.simulate(gw.load_scene(str(box_run[0]), background="sky"), weather=[], out=str(out), **kw)
+    gw.simulate(gw.load_scene(str(box_run[0]), background="sky"), weather=[], out=str(out), resume=True, **kw)
+    for other in ({}, {"background": "sky", "background_depth_level": 0.6}):
+        with pytest.raises(ConfigError, match="another config") as e:
+            gw.simulate(gw.load_scene(str(box_run[0]), **other), weather=[], out=str(out), resume=True, **kw)
+        assert "\n" not in str(e.value)
+
+
 def test_simulate_s_help_lists_the_run_options(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
