@@ -51,7 +51,7 @@ class RunConfig:
     background_samples: int | None = None
     """A reconstruction run: samples a missed ray takes through its outer shell; None: as trained."""
     background_depth_level: float | None = None
-    """A reconstruction run: the outer shell's transmittance at which a missed pixel's depth is read, in [0.5, 1) (0.5: its median crossing); None: the default (0.8)."""
+    """A reconstruction run: the outer shell's transmittance at which a missed pixel's depth is read, in [0.5, 1) (0.5: its median crossing); None: the default (`field_scene.BACKGROUND_DEPTH_LEVEL`)."""
     shell_mesh: bool = False
     """A reconstruction run meshed with --extract-outer: keep the shell's faces as geometry (rays, snow and the flood see them)."""
     cameras: str = "default"

@@ -231,7 +231,8 @@ class FieldAppearance:
         """What rays that miss the mesh see past the field's box, as the capture shows it: the
         outer shell (`field.outer.shell_view`, from where each ray leaves the box) composited
         over `sky` (M, 3), the frame's sky, so a clear frame shows the learned wall and an
-        overcast one its own sky behind it; and the shell's median crossing (M,), scene metres,
+        overcast one its own sky behind it; and where the shell's transmittance first falls to
+        `background_depth_level` (M,), scene metres,
         inf where the shell leaves more than half the light through (the sky's depth): fog
         thickens with it and particles behind it are hidden. Appearance only, never geometry:
         no ray question (shadows, the flood's reflections' hits, where snow lands) sees it, so
