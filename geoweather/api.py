@@ -183,11 +183,10 @@ def scene_options(rc: RunConfig) -> dict:
         opts["up"] = rc.up
     if rc.metres_per_unit:
         opts["metres_per_unit"] = rc.metres_per_unit
-    for name in RUN_OPTIONS[:3]:
-        if getattr(rc, name) is not None:
-            opts[name] = getattr(rc, name)
-    if rc.shell_mesh:
-        opts["shell_mesh"] = True
+    for name in RUN_OPTIONS:  # None: not given; shell_mesh is a flag, given where True
+        value = getattr(rc, name)
+        if value is not None and value is not False:
+            opts[name] = value
     return opts
 
 
