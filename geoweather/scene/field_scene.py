@@ -86,7 +86,7 @@ class FieldAppearance:
 
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
                  voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None,
-                 background_depth_level: float = BACKGROUND_DEPTH_LEVEL):
+                 background_depth_level: float = BACKGROUND_DEPTH_LEVEL, shell_mesh: bool = False):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         if background not in BACKGROUNDS:
@@ -107,7 +107,7 @@ class FieldAppearance:
         self.background_depth_level = float(background_depth_level)
         """The shell's transmittance at which a missed ray's depth is read (`outer.shell_view`):
         0.5, its median crossing (the reference); BACKGROUND_DEPTH_LEVEL by default."""
-        self.shell_mesh = False
+        self.shell_mesh = bool(shell_mesh)
         """Whether the scene's mesh keeps the shell's extracted faces (`load_field_scene`)."""
         self.frame = SceneFrame() if frame is None else frame
         """The scene frame of the run: rays arrive in it and are taken back to the field's frame
@@ -380,8 +380,8 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
         return [cams[i].resized(width, height) for i in idx]
 
     appearance = FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
-                                 background_samples=background_samples, background_depth_level=background_depth_level)
-    appearance.shell_mesh = bool(box is not None and shell_mesh)
+                                 background_samples=background_samples, background_depth_level=background_depth_level,
+                                 shell_mesh=box is not None and shell_mesh)
     return Scene(
         name=str(path),
         vertices=vertices,
