@@ -16,6 +16,7 @@ from ..contracts import ExtraGeometry
 from ..weather.base import WeatherLayer
 
 SKY = LABELS["sky"]
+BACKGROUND = LABELS["background"]
 
 
 class Tracer:
@@ -70,6 +71,18 @@ class Tracer:
             return np.full(len(hits), SKY, np.uint8)
         lab = self.face_labels[np.where(hits.hit, hits.face, 0)]
         return np.where(hits.hit, lab, SKY).astype(np.uint8)
+
+    def seen_labels(self, hits: Hits, labels: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """labels (N,) of a primary pass with what its misses show: "background" where a ray
+        missed the mesh but the appearance shows something past it at a finite distance (depth
+        (N,), as `shade_hits` wrote it: a field run's outer shell), sky where it shows the sky.
+        labels itself (not a copy) where the appearance shows only the sky past its mesh."""
+        if self.shows_past_mesh is None:
+            return labels
+        past = ~hits.hit & np.isfinite(depth)
+        if not past.any():
+            return labels
+        return np.where(past, np.uint8(BACKGROUND), labels).astype(np.uint8)
 
     # --- shading ----------------------------------------------------------------------------
     def sky(self, dirs: np.ndarray) -> np.ndarray:
@@ -262,8 +275,20 @@ class Tracer:
         The secondary-ray workhorse (reflections): -> ((N, 3) radiance, hits).
         """
         hits = self.intersect(origins, dirs, tmax=tmax)
-        rgb = self.shade_hits(np.broadcast_to(origins, dirs.shape), dirs, hits)
-        return self.attenuate(rgb, np.broadcast_to(origins, dirs.shape), dirs, hits.t), hits
+        o = np.broadcast_to(origins, dirs.shape)
+        seen = self.seen_distance(hits)
+        rgb = self.shade_hits(o, dirs, hits, depth=None if seen is hits.t else seen)
+        return self.attenuate(rgb, o, dirs, seen), hits
+
+    def seen_distance(self, hits: Hits) -> np.ndarray:
+        """The array `shade_hits(depth=...)` fills with how far each ray's radiance comes from (the
+        distance every medium attenuates over): hits.t itself where the appearance shows only its
+        mesh hits and the sky (mesh and splat scenes: nothing is written, nothing copied), else a
+        float32 copy of it that `shade_hits` overwrites where a miss shows something past the mesh
+        (a field run's shell, `shows_past_mesh`)."""
+        if self.shows_past_mesh is None:
+            return hits.t
+        return np.array(hits.t, np.float32)
 
 
 def _rows(origins: np.ndarray, sel: np.ndarray) -> np.ndarray:

@@ -69,7 +69,8 @@ def test_a_pixel_the_mesh_misses_where_the_shell_is_opaque_gets_the_shell_s_colo
     wall_t = WALL_X / d[miss, 0]
     assert np.isfinite(depth[miss]).all()
     assert (depth[miss] >= wall_t - 1e-4).all() and (depth[miss] < 1.35 * wall_t).all()
-    # Still no geometry: the pixel is a miss (sky label), hits the frame keeps are the mesh's.
+    # Still no geometry: the pixel is a miss (the tracer's sky label; the frame's compositor
+    # relabels it "background": tests/field/test_run_options.py), hits the frame keeps are the mesh's.
     assert (labels[miss] == LABELS["sky"]).all()
     np.testing.assert_array_equal(depth[hits.hit], hits.t[hits.hit])
 
@@ -119,7 +120,7 @@ def test_fog_thickens_with_the_shell_s_depth_not_at_infinity():
     fog = [gw.Fog(visibility_m=20.0)]
     frames = {bg: gw.simulate(_scene(bg), weather=fog, cameras=[CAM], n_frames=1, progress=False)[0] for bg in ("shell", "sky")}
     clear = gw.simulate(_scene(), weather=[], cameras=[CAM], n_frames=1, progress=False)[0]
-    miss = clear.labels == LABELS["sky"]
+    miss = clear.labels == LABELS["background"]  # the shell's pixels
     assert miss.sum() > 100 and np.isfinite(clear.depth[miss]).all()
     # At ~2.5-3 m in 20 m of visibility the wall keeps most of its colour; the sky-background frame
     # is the fog's colour there (infinite depth).
@@ -155,10 +156,113 @@ def test_the_flood_s_water_behind_a_wall_seen_only_as_the_shell_is_hidden_by_it(
     half_px = 0.5 * np.radians(40.0) / CAM.height
     s_near_edge = (eye - level) / np.tan(np.maximum(below + half_px, 1e-9))  # the pixel's steepest ray
     s_far_edge = (eye - level) / np.tan(np.maximum(below - half_px, 1e-9))
-    shell = clear.labels == LABELS["sky"]
+    shell = clear.labels == LABELS["background"]
     behind = shell & (below > 0) & (s_near_edge > clear.depth)
     front = shell & (below > half_px) & (s_far_edge < 0.8 * clear.depth)
     assert behind.sum() >= 8 and front.sum() >= 8
-    assert (wet.labels[behind] == LABELS["sky"]).all()
+    assert (wet.labels[behind] == LABELS["background"]).all()
     np.testing.assert_allclose(wet.rgb[behind], clear.rgb[behind], atol=1e-5)
     assert (wet.labels[front] == LABELS["water"]).all()
+
+
+def test_a_refracted_ray_that_misses_the_mesh_sees_the_shell_through_the_water_not_the_water_s_colour():
+    """Under the fox's lake 96 % of the refracted rays missed the mesh: with an endless path the
+    water showed only its own colour, and the few rays that struck the submerged wall were white
+    blotches in it. A ray past the mesh shows the shell at its depth, attenuated over that path."""
+    from geoweather.weather.flood.water import attenuate_in_water, refracted_radiance, shade_seen
+
+    scene = _scene()
+    flood = gw.Flood(level_m=0.2, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0))
+    layer = flood.prepare(scene, [CAM])
+    tr = Tracer(scene)
+    pts = np.array([[1.9, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)  # on the water, before the wall
+    dirs = np.array([[0.9, 0.0, -0.3]] * 5, np.float32)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    up = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    got = refracted_radiance(tr, layer.surface, pts, dirs, up)
+    from geoweather.physics import optics
+    from geoweather.rays import spawn_ray
+
+    td = optics.refract(dirs, up, layer.surface.optics.ior)[0]
+    o = spawn_ray(pts, up, td)
+    h = tr.intersect(o, td)
+    lit, seen = shade_seen(tr, o, td, h)
+    assert not h.hit.any() and np.isfinite(seen).all() and (seen > 0.5).all()  # the shell, ~0.6 past the points
+    np.testing.assert_allclose(got, attenuate_in_water(lit, seen, layer.surface.optics), atol=1e-6)
+    # Eq. 16 written out from the shell's own colour and depth (not through the water's code)
+    shell, t = scene.appearance.shade_misses(o, td, tr.sky(td))
+    opt = layer.surface.optics
+    tc = np.exp(-np.asarray(opt.beta_c_per_m) * t[:, None])
+    np.testing.assert_allclose(got, shell * tc + np.asarray(opt.color) * (1.0 - tc), atol=1e-5)
+    assert np.abs(got - np.asarray(layer.surface.optics.color, np.float32)).max() > 0.05
+    # a scene that shows only the sky past its mesh: the distance is the hit's own (inf), as before
+    sky_tr = Tracer(_scene("sky"))
+    h2 = sky_tr.intersect(o, td)
+    _, seen2 = shade_seen(sky_tr, o, td, h2)
+    assert seen2 is h2.t
+
+
+def _flood_layer_and_tracer(weather):
+    from geoweather.render.prepare import prepare
+
+    tr, _ = prepare(_scene(), weather, [CAM])
+    return tr, [l for l in tr.layers if hasattr(l, "surface")][0].surface
+
+
+FLAT_FLOOD = dict(level_m=0.2, far_field="infinite", wave_amplitude_m=0.0, ground_plane=(0.0, 0.0, 1.0, 0.0))
+
+
+def test_fused_and_plain_flood_shading_agree_under_fog_on_a_shell_scene():
+    """The fused flood path and its plain reference attenuate a reflected ray that misses the mesh
+    over the same distance (the shell's depth: `Tracer.seen_distance`), with fog in the air, one
+    interleave block or two; fog changes the water's colour there, but less than fog to infinity."""
+    from geoweather.weather.flood.water import Interleave, shade_from_above
+
+    pts = np.array([[1.0, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)
+    d = np.array([[0.9, 0.0, -0.15]] * 5, np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    out = {}
+    for fog in (False, True):
+        tr, surf = _flood_layer_and_tracer([gw.Flood(**FLAT_FLOOD)] + ([gw.Fog(visibility_m=20.0)] if fog else []))
+        assert not tr.intersect(*_mirror_rays(pts, d, n)).hit.any()  # the mirror rays miss the mesh
+        for b in (1, 2):
+            il = Interleave.image(1, 5, b, window=False)
+            fused = shade_from_above(tr, surf, pts, d, n, fused=True, interleave=il)
+            plain = shade_from_above(tr, surf, pts, d, n, fused=False, interleave=il)
+            np.testing.assert_allclose(fused, plain, atol=1e-5)
+            out[fog, b] = fused
+    np.testing.assert_allclose(out[True, 1], out[True, 2], atol=1e-5)
+    assert np.abs(out[True, 1] - out[False, 1]).max() > 1e-3  # the fog is there
+
+
+def _mirror_rays(pts, d, n):
+    """The mirror rays leaving surface points (N, 3) hit along d (N, 3) with normals n: (origins, dirs)."""
+    from geoweather.physics import optics
+    from geoweather.rays import spawn_ray
+
+    r = optics.reflect(d, n)
+    return spawn_ray(pts, n, r), r
+
+
+def test_a_camera_under_water_sees_the_shell_mirrored_at_its_depth_not_the_water_s_colour():
+    """Seen from below at a grazing angle (total internal reflection: R = 1), the mirror rays leave
+    the mesh toward the shell: what the submerged camera sees is the shell attenuated over the
+    water between (Eq. 16, written out here from the shell's own colour and depth), not the
+    water's flat colour of an endless path."""
+    from geoweather.weather.flood.water import shade_from_below
+
+    tr, surf = _flood_layer_and_tracer([gw.Flood(**FLAT_FLOOD)])
+    pts = np.array([[1.0, y, 0.2] for y in np.linspace(-0.3, 0.3, 5)], np.float32)
+    d = np.array([[0.995, 0.0, 0.1]] * 5, np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.array([[0.0, 0.0, 1.0]] * 5, np.float32)
+    got = shade_from_below(tr, surf, pts, d, n)
+    o, r = _mirror_rays(pts, d, n)
+    assert not tr.intersect(o, r).hit.any()
+    shell, t = tr.scene.appearance.shade_misses(o, r, tr.sky(r))
+    assert np.isfinite(t).all()
+    opt = surf.optics
+    tc = np.exp(-np.asarray(opt.beta_c_per_m) * t[:, None])
+    np.testing.assert_allclose(got, shell * tc + np.asarray(opt.color) * (1.0 - tc), atol=1e-5)
+    assert np.abs(got - np.asarray(opt.color)).max() > 0.05
