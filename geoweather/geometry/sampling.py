@@ -211,12 +211,16 @@ def _plane_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def nested_voxel_sampling(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarray, *, radii: np.ndarray,
                           up: np.ndarray, weight_fn: Callable[[SurfaceSamples], np.ndarray], rng: np.random.Generator,
                           face_ids: np.ndarray | None = None, keep_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                          samples_per_cell: float = SAMPLES_PER_CELL, where: str = "surface sampling") -> tuple[Metaballs, NestStats]:
+                          samples_per_cell: float = SAMPLES_PER_CELL, roughness_m: float = 0.0,
+                          where: str = "surface sampling") -> tuple[Metaballs, NestStats]:
     """Place metaballs on the surfaces of (vertices, faces), nest by nest (module docstring).
 
     radii: (N_n,) decreasing ball radii; up (3,) unit; weight_fn(samples) -> (N,) snow weight in
     [0, 1] (slope x visibility; only called on samples that keep_fn(points) keeps); face_ids:
-    faces to sample (default all). Randomness (sample positions, column offsets) from rng.
+    faces to sample (default all). roughness_m: the rms of the surface's own noise, metres: a
+    layer is planar when its rms residual is within max(PLANAR_TOL_PER_CELL s, roughness_m), so
+    a nest does not refuse a layer for bumps the mesh cannot resolve (0: the plain test).
+    Randomness (sample positions, column offsets) from rng.
     """
     up = np.asarray(up, np.float64) / np.linalg.norm(up)
     e1, e2 = _plane_basis(up)
@@ -278,7 +282,7 @@ def nested_voxel_sampling(vertices: np.ndarray, faces: np.ndarray, face_normals:
         if last:
             accept = np.ones(L, bool)
         else:
-            planar = rms <= PLANAR_TOL_PER_CELL * s
+            planar = rms <= max(PLANAR_TOL_PER_CELL * s, roughness_m)
             nidx, ncoarse = _neighbours(l_key, l_lo, l_hi, s, offset, coarser)
             nb = (nidx >= 0) | ncoarse
             interior = nb.all(axis=1)

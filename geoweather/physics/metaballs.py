@@ -88,6 +88,24 @@ def layer_depth(tau: float, *, radius: float, area_per_ball: float, weight: floa
     return radius * np.sqrt(np.clip(1.0 - frac, 0.0, 1.0))
 
 
+def amplitude_for_weight(weight: np.ndarray, *, depth_per_radius: float) -> np.ndarray:
+    """Ball amplitude under which a flat layer of balls of one nest reaches the cover's tau at
+    weight x its full depth: snow deepens in proportion to the flakes that land (the weight,
+    slope x fall visibility), instead of the amplitude being the weight itself, under which a
+    layer carries no snow at all below w = tau / peak ((1 - rho^2)^4, 0.69 at the default depth
+    of 0.3 radii) and its full depth at 1: a step on noisy weights.
+
+    With rho = depth / R (the same for every nest: each nest's depth is rho R_k), a flat layer of
+    amplitude a reaches tau at z where a (1 - z^2 / R^2)^4 = (1 - rho^2)^4, so
+    a(w) = ((1 - rho^2) / (1 - w^2 rho^2))^4: 1 at w = 1, (1 - rho^2)^4 as w -> 0 (a cover of
+    no depth), 0 where w = 0. `layer_depth` of it is exactly w rho R (the test).
+    weight: (...,) in [0, 1]; depth_per_radius in (0, 1). -> (...,) float64."""
+    w = np.clip(np.asarray(weight, np.float64), 0.0, 1.0)
+    rho2 = float(depth_per_radius) ** 2
+    a = ((1.0 - rho2) / (1.0 - w * w * rho2)) ** 4
+    return np.where(w > 0, a, 0.0)
+
+
 def sigmoid(x: np.ndarray) -> np.ndarray:
     """1 / (1 + exp(-x)), overflow-safe."""
     x = np.asarray(x, np.float64)

@@ -136,3 +136,31 @@ def test_samples_that_cannot_fit_are_refused_before_allocating(monkeypatch):
     with pytest.raises(ConfigError, match=r"^snow\.metaball_size_m: 1e\+09 surface samples .* needs ~"):
         sample_faces(v, f, n, 1000.0, rng=np.random.default_rng(0), where="snow.metaball_size_m")
     assert len(sample_faces(v, f, n, 1e-3, rng=np.random.default_rng(0)).points) > 0  # a sane density still samples
+
+
+def _noisy_plane(half: float, n: int, noise_m: float, seed: int = 0):
+    """A flat square (side 2 half, n x n vertices) whose vertices are pushed up or down by up to
+    noise_m (uniform): an extracted surface's voxel-scale bumps."""
+    x, y = np.meshgrid(np.linspace(-half, half, n), np.linspace(-half, half, n), indexing="ij")
+    z = np.random.default_rng(seed).uniform(-noise_m, noise_m, x.shape)
+    v = np.stack([x, y, z], -1).reshape(-1, 3)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    f = np.concatenate([np.stack([i, i + n, i + n + 1], -1).reshape(-1, 3), np.stack([i, i + n + 1, i + 1], -1).reshape(-1, 3)])
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def test_a_rough_flat_surface_is_carried_by_the_largest_balls_within_its_roughness():
+    """Bumps of +-6 cm every 10 cm (over the 2.3 cm rms tolerance of 0.5 m balls' columns) on a
+    4 x 4 m plane: the plain test refuses layers for them and sends them to the finer nests;
+    given the surface's roughness (`roughness_m`), the largest balls carry it as they carry a
+    smooth plane."""
+    m = _noisy_plane(2.0, 41, 0.06)
+    fn = _normals(m)
+    weight = lambda smp: np.ones(len(smp))  # every sample open and flat: the test is planarity alone
+    out = {}
+    for rough in (0.0, 0.06):
+        balls, _ = nested_voxel_sampling(m.vertices, m.faces, fn, radii=nest_radii(0.5, 3, 0.5), up=UP,
+                                         weight_fn=weight, rng=np.random.default_rng(0), roughness_m=rough)
+        inner = (np.abs(balls.centres[:, :2]) < 1.5).all(1)
+        out[rough] = float((balls.nest[inner] == 0).mean())
+    assert out[0.0] < 0.8 and out[0.06] == 1.0, out

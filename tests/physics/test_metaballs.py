@@ -165,3 +165,22 @@ def test_sphere_tracing_agrees_with_dense_marching_on_a_layer():
     np.testing.assert_allclose(st_, ref, atol=1e-3)
     z = (o + ref[:, None] * d)[:, 2]
     assert np.all(np.abs(z - 0.15) < 0.03)  # the layer's surface is at the depth asked, +- ripple
+
+
+def test_amplitude_for_weight_makes_a_flat_layer_s_depth_proportional_to_its_weight():
+    """`amplitude_for_weight` is exact: the closed-form layer depth of its amplitude is w x the
+    full depth, for every nest's radius (each carries rho R_k), 0 at w = 0, the full depth at 1."""
+    from geoweather.physics.metaballs import amplitude_for_weight
+
+    w = np.linspace(0.0, 1.0, 41)
+    for rho in (0.1, 0.3, 0.8):
+        for radius in (1.0, 0.25):
+            a_per = (radius / 1.75) ** 2
+            tau = tau_for_depth(rho * radius, radius=radius, area_per_ball=a_per)
+            d = layer_depth(tau, radius=radius, area_per_ball=a_per, weight=amplitude_for_weight(w, depth_per_radius=rho))
+            np.testing.assert_allclose(d, w * rho * radius, atol=1e-12)
+    assert amplitude_for_weight(np.array([0.0]), depth_per_radius=0.3)[0] == 0.0
+    assert amplitude_for_weight(np.array([1.0]), depth_per_radius=0.3)[0] == pytest.approx(1.0)
+    # the plain amplitude (w) carries nothing below tau / peak: the step the mapping removes
+    tau = tau_for_depth(0.3, radius=1.0, area_per_ball=1 / 1.75**2)
+    assert layer_depth(tau, radius=1.0, area_per_ball=1 / 1.75**2, weight=0.6) == 0.0

@@ -194,6 +194,29 @@ class Snow(WeatherConfig):
     10.1, 23.7 / 55.5 / 10.2. 1.5 is the knee: the step to it opens 0.9 points of fox for 0.3 of
     wall, the next one 0.7 for 0.6. The wall's share rises with any clearance (the issue's "no snow
     on the wall" is not met by this knob)."""
+    surface_roughness_voxels: float = 1.0
+    """On a mesh extracted from a field (its appearance says `extracted_surface`), the rms noise
+    of its surface, in voxels of its extraction (`voxel_m`): the ball placement
+    (`geometry.sampling.nested_voxel_sampling`, its `roughness_m`) takes a layer of samples as
+    planar when their rms distance to its fitted plane is within this, not only within 0.08 of
+    the column's side. Marching cubes puts a surface to within about a voxel, and a fur's sheets
+    and the views that disagree about them leave bumps of that size; a layer refused for them
+    drops to the next nest, whose balls are half the size and carry half the depth, so a
+    reconstructed head got 94 % of its balls at the finest nest (8.9 mm balls carrying 2.7 mm
+    of snow, half a voxel, under a pixel: the cover sank into the fur). Not used on authored
+    meshes (the built-in street: unchanged), where facets are the shape. 0: the plain test on
+    extracted meshes too. Measured on /work/s10/fox/fox_final10 (/work/s12/snow/why.py): at
+    nest 0 (2.0 cm columns, tolerance 1.6 mm) the layers' rms quartiles are 0.15 / 1.7 / 3.3 mm
+    (90 %: 5.2 mm; the voxel is 5.0 mm), and 1239 of 3160 layers fail on planarity alone."""
+    depth_by_weight: str = "auto"
+    """How a ball's snow weight w (its layer's mean slope weight x fall visibility) sets the
+    snow it carries. "amplitude": the ball's amplitude is w (supp. §1.2's partial shelter), so a
+    layer holds no snow below w = tau / peak (0.69 at depths of 0.3 ball radii) and its full
+    depth at 1: a step, and on a surface whose weights are noisy a speckle of patches and holes.
+    "linear": the amplitude that makes the layer's depth w x its full depth
+    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
+    "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
+    "amplitude" (the built-in street and splat scenes: unchanged)."""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
     "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
@@ -276,9 +299,13 @@ class Snow(WeatherConfig):
             check_positive("snow.fall_clearance_m", self.fall_clearance_m, allow_zero=True)
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
+        check_positive("snow.surface_roughness_voxels", self.surface_roughness_voxels, allow_zero=True)
+        check_finite("snow.surface_roughness_voxels", self.surface_roughness_voxels)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
         if self.underside_shading not in ("auto", "support", "cover"):
             raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
+        if self.depth_by_weight not in ("auto", "amplitude", "linear"):
+            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude' or 'linear', got {self.depth_by_weight!r}")
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
         if self.fall_test == "field" and self.fall_clearance_m is not None:

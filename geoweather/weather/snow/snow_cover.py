@@ -14,7 +14,7 @@ The steps (ClimateNeRF supp. §1.2-1.3, with Embree instead of trained networks)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
@@ -24,7 +24,7 @@ from ...geometry.frusta import finest_pixel_angle, spheres_in_frusta
 from ...geometry.sampling import RADIUS_PER_CELL, W_MIN, Metaballs, SurfaceSamples, cone_frame, nest_radii, nested_voxel_sampling
 from ...geometry.sparse_mc import sparse_marching_cubes
 from ...physics.metaball_grid import MetaballGrid
-from ...physics.metaballs import flat_layer_field, gradient_normals, slope_weight, tau_for_depth
+from ...physics.metaballs import amplitude_for_weight, flat_layer_field, gradient_normals, slope_weight, tau_for_depth
 from ...physics.snow_shading import greyscale, snow_radiance
 from ...conventions import RAY_OFFSET_FACTOR
 from ...rays import Hits, spawn_ray
@@ -281,6 +281,24 @@ def fall_clearance(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
+def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
+    """Metres of rms noise the ball placement allows a planar layer (`Snow.surface_roughness_voxels`):
+    that many voxels of the extraction on a mesh extracted from a field (its appearance says
+    `extracted_surface` and gives `voxel_m`), 0 on any other mesh (the plain planarity test)."""
+    voxel = getattr(scene.appearance, "voxel_m", None)
+    if getattr(scene.appearance, "extracted_surface", False) and voxel is not None:
+        return float(cfg.surface_roughness_voxels * voxel)
+    return 0.0
+
+
+def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
+    """`Snow.depth_by_weight` resolved for the scene: True ("linear") on "auto" where the scene
+    is a mesh extracted from a field (its appearance says `extracted_surface`)."""
+    if cfg.depth_by_weight == "auto":
+        return bool(getattr(scene.appearance, "extracted_surface", False))
+    return cfg.depth_by_weight == "linear"
+
+
 @dataclass(frozen=True)
 class FieldFall:
     """The fall test against the trained field a scene was reconstructed from (`Snow.fall_test`):
@@ -390,6 +408,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     sky_dir = -fall_direction(cfg, up)
     caster = scene.caster
     fnorm = face_normals
+    roughness = surface_roughness(scene, cfg)
 
     region = CoverRegion.build(scene.bounds, block_m, list(cameras), far_m) if scene.n_faces else None
     timings["region_s"] = time.perf_counter() - t0
@@ -423,15 +442,19 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
                    f"{float(area.sum()) / (s0 * s0):.3g} metaballs of {r0:g} m", hint="raise metaball_size_m")
     balls, nstats = nested_voxel_sampling(scene.vertices, scene.faces, fnorm, radii=radii, up=up,
                                           weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep,
-                                          where="snow.metaball_size_m")
+                                          roughness_m=roughness, where="snow.metaball_size_m")
     bar.close()
+    linear = linear_depth(scene, cfg)
+    if linear and len(balls):
+        balls = replace(balls, sigmas=amplitude_for_weight(balls.sigmas, depth_per_radius=cfg.depth_m / r0).astype(np.float32))
     timings["metaballs_s"] = time.perf_counter() - t1
     grey = ball_greyscale(scene, balls, albedo_fn)
     grid = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, grey)
 
     # --- 3. the cover's surface -------------------------------------------------------------
     t2 = time.perf_counter()
-    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii)
+    amp = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, balls.sigmas) if linear else None
+    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp)
     timings["marching_cubes_s"] = time.perf_counter() - t2
 
     # --- 4. per-vertex shading --------------------------------------------------------------
@@ -446,7 +469,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     stats = {
         "tau_snow": tau, "far_m": far_m, "fall_dir": [float(x) for x in -sky_dir], "nest_radii_m": [float(r) for r in radii],
         "samples_per_nest": nstats.samples, "weighted_per_nest": nstats.weighted, "balls_per_nest": nstats.balls,
-        "visibility_rays": rays[0], "blocks": n_blocks, "cells_per_block": cells_hist,
+        "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": "linear" if linear else "amplitude", "blocks": n_blocks, "cells_per_block": cells_hist,
         "vertices": int(len(verts)), "triangles": int(len(faces)), "timings": timings,
     }
     return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats)
@@ -462,9 +485,26 @@ def height_field(f: np.ndarray, *, radius: float, peak: float) -> np.ndarray:
     return radius * np.sqrt(1.0 - u**0.25)
 
 
+def amplitude_height_field(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak: float, tau: float,
+                           depth: float) -> np.ndarray:
+    """`height_field` for balls whose amplitudes a are not 1 (`Snow.depth_by_weight` "linear"):
+    D_a(sigma) - D_a(tau) + depth, D_a the remap of a flat layer of amplitude a (the balls'
+    local mean amplitude at each point): at a fixed a a monotone remap of sigma, so {it = depth}
+    is {sigma = tau} exactly, and over a flat layer of amplitude a it is z - (its depth) +
+    depth, linear in z, as `height_field` is for a = 1 (where the two agree). With the plain
+    remap a layer of a = 0.75 (weight 1/2) came out at 1.2 cm on a 10 cm lattice instead of 3."""
+    a = np.clip(np.asarray(amplitude, np.float64), 1e-6, None)
+    top = a * peak
+    d_tau = radius * np.sqrt(np.clip(1.0 - np.clip(tau / top, 0.0, 1.0) ** 0.25, 0.0, 1.0))
+    u = np.clip(np.asarray(f, np.float64) / top, 0.0, 1.0)
+    return radius * np.sqrt(1.0 - u**0.25) - d_tau + depth
+
+
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
-             region: CoverRegion | None, radii: np.ndarray):
-    """Sparse marching cubes over the blocks the balls reach, resolution per block."""
+             region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None):
+    """Sparse marching cubes over the blocks the balls reach, resolution per block.
+    amplitude_grid: the same balls with their amplitudes as attribute, for balls whose amplitude
+    is not 1 (`amplitude_height_field`); None: the plain remap (`height_field`)."""
     from tqdm import tqdm
 
     if len(balls) == 0 or region is None:
@@ -511,7 +551,10 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
 
     def field_fn(p):
         f, _, side, _ = grid.evaluate(p)
-        h = height_field(f, radius=r0, peak=peak)
+        if amplitude_grid is None:
+            h = height_field(f, radius=r0, peak=peak)
+        else:
+            h = amplitude_height_field(f, amplitude_grid.evaluate(p)[3], radius=r0, peak=peak, tau=tau, depth=cfg.depth_m)
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.

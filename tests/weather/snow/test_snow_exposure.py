@@ -173,3 +173,73 @@ def test_exposure_from_the_field_is_refused_on_a_mesh_and_auto_keeps_the_mesh():
         Snow(exposure_from="up")
     with pytest.raises(ConfigError, match="snow.field_normal_radii"):
         Snow(field_normal_radii=0.0)
+
+
+def test_surface_roughness_is_voxels_of_the_extraction_and_0_on_an_authored_mesh():
+    from geoweather.weather.snow.snow_cover import surface_roughness
+
+    cfg = Snow(metaball_size_m=0.04, depth_m=0.01)
+    assert surface_roughness(_floor_sheet_roof(extracted=True), cfg) == pytest.approx(cfg.surface_roughness_voxels * 0.004)
+    assert surface_roughness(_floor_sheet_roof(extracted=True), replace(cfg, surface_roughness_voxels=0.0)) == 0.0
+    assert surface_roughness(_floor_sheet_roof(extracted=True, voxel_m=None), cfg) == 0.0  # no voxel known
+    assert surface_roughness(_floor_sheet_roof(extracted=False), cfg) == 0.0
+
+
+def test_depth_by_weight_auto_is_linear_on_an_extracted_mesh_only():
+    from geoweather.weather.snow.snow_cover import linear_depth
+
+    assert linear_depth(_floor_sheet_roof(extracted=True), Snow())
+    assert not linear_depth(_floor_sheet_roof(extracted=False), Snow())
+    assert linear_depth(_floor_sheet_roof(extracted=False), Snow(depth_by_weight="linear"))
+    assert not linear_depth(_floor_sheet_roof(extracted=True), Snow(depth_by_weight="amplitude"))
+
+
+def test_a_half_sheltered_floor_of_an_extracted_mesh_holds_half_the_snow_not_none(monkeypatch):
+    """Half the flakes land (fall visibility 1/2 everywhere) on open flat ground: "amplitude"
+    carries no snow (w = 0.5 under tau / peak = 0.69 at 0.3 radii deep), "linear" a cover half
+    as deep."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.5, np.float32))
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    app = MeshAppearance(np.full((2, 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    scene = Scene("floor", v, f, np.full(2, 3, np.uint8), app)
+    normals = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
+    out = {}
+    for mode in ("amplitude", "linear"):
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight=mode, style_strength=0.0)
+        cover = sc.build_cover(scene, [], cfg, seed=0, face_normals=normals, clearance=0.0)
+        z = cover.vertices[(np.abs(cover.vertices[:, :2]) < 0.5).all(1), 2]
+        out[mode] = z[z > 0.001]  # the upper sheet (its lower one lies under the floor)
+    assert len(out["amplitude"]) == 0
+    assert len(out["linear"]) and np.median(out["linear"]) == pytest.approx(0.03, abs=0.006)
+
+
+def test_the_amplitude_height_field_is_the_plain_one_at_amplitude_1_and_crosses_depth_where_the_field_is_tau():
+    from geoweather.physics.metaballs import flat_layer_field, tau_for_depth
+    from geoweather.weather.snow.snow_cover import amplitude_height_field, height_field
+
+    r, per = 0.2, (0.2 / 1.75) ** 2
+    peak = float(flat_layer_field(0.0, radius=r, area_per_ball=per))
+    tau = tau_for_depth(0.06, radius=r, area_per_ball=per)
+    f = np.linspace(0.0, peak, 101)
+    np.testing.assert_allclose(amplitude_height_field(f, np.ones_like(f), radius=r, peak=peak, tau=tau, depth=0.06),
+                               height_field(f, radius=r, peak=peak), atol=1e-12)
+    for a in (0.7, 0.75, 0.9):
+        z = np.linspace(0.0, r, 2001)  # over a flat layer of amplitude a: linear in z, depth where sigma = tau
+        h = amplitude_height_field(flat_layer_field(z, radius=r, area_per_ball=per, weight=a), np.full_like(z, a),
+                                   radius=r, peak=peak, tau=tau, depth=0.06)
+        zc = z[np.argmin(np.abs(flat_layer_field(z, radius=r, area_per_ball=per, weight=a) - tau))]
+        live = flat_layer_field(z, radius=r, area_per_ball=per, weight=a) > 0
+        np.testing.assert_allclose(np.diff(h[live]), z[1] - z[0], rtol=1e-6)  # slope 1: exact under linear interpolation
+        assert np.interp(zc, z, h) == pytest.approx(0.06, abs=2 * (z[1] - z[0]))
+
+
+@pytest.mark.parametrize("field, bad", [("surface_roughness_voxels", -1.0), ("surface_roughness_voxels", float("nan")),
+                                        ("depth_by_weight", "steep")])
+def test_bad_roughness_and_depth_by_weight_are_refused(field, bad):
+    with pytest.raises(ConfigError, match=f"snow.{field}"):
+        Snow(**{field: bad})
