@@ -45,7 +45,8 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint
+from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint,
+                         surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -208,6 +209,18 @@ class Snow(WeatherConfig):
     extracted meshes too. Measured on /work/s10/fox/fox_final10 (/work/s12/snow/why.py): at
     nest 0 (2.0 cm columns, tolerance 1.6 mm) the layers' rms quartiles are 0.15 / 1.7 / 3.3 mm
     (90 %: 5.2 mm; the voxel is 5.0 mm), and 1239 of 3160 layers fail on planarity alone."""
+    min_depth_roughness: float = 4.0
+    """Where the scene chooses the depth for an assumed scale (depth_m None), on a mesh extracted
+    from a field: at least this many times its surface roughness (`surface_roughness_voxels` x
+    the extraction voxel), the metaballs raised to hold it (depth <= 0.8 radius). A cover no
+    deeper than the bumps it fills shows only where it clears them: on /work/s10/fox/fox_final10
+    the assumed-scale depth, 1.06 cm (2.1 voxels), sat a median 4 mm above the fur's top and
+    cleared it by over a pixel on 16 % of the head's up-facing columns (/work/s12/snow/height.py);
+    views 0 / 21 / 37 / 39 had snow on 4.2 / 1.7 / 12.5 / 17.4 % of the head's top third
+    (/work/s12/snow/m4.py). At 2 cm (4 voxels): 13.9 / 6.6 / 24.9 / 32.0 %, but the wall (within
+    3 cm of its plane, with the picture frame's ledges) rose from 0.9 / 0.7 / 4.7 / 2.9 % to
+    3.3 / 2.7 / 17.0 / 13.5 %. Only 2.1 and 4 voxels were tried. 0: the depth for the view
+    distance alone. Not used on authored meshes, nor where the metres are known or depth_m given."""
     depth_by_weight: str = "auto"
     """How a ball's snow weight w (its layer's mean slope weight x fall visibility) sets the
     snow it carries. "amplitude": the ball's amplitude is w (supp. §1.2's partial shelter), so a
@@ -299,6 +312,8 @@ class Snow(WeatherConfig):
             check_positive("snow.fall_clearance_m", self.fall_clearance_m, allow_zero=True)
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
+        check_positive("snow.min_depth_roughness", self.min_depth_roughness, allow_zero=True)
+        check_finite("snow.min_depth_roughness", self.min_depth_roughness)
         check_positive("snow.surface_roughness_voxels", self.surface_roughness_voxels, allow_zero=True)
         check_finite("snow.surface_roughness_voxels", self.surface_roughness_voxels)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
@@ -339,10 +354,17 @@ class Snow(WeatherConfig):
         if dist is not None:
             r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
+            rough = 0.0 if given_d else self.min_depth_roughness * surface_roughness(scene, self)
+            if rough > d:
+                d = rough
+                dist_note = (f"; raised to {self.min_depth_roughness:g} x the surface's roughness "
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness)")
+            else:
+                dist_note = ""
             if not given_r:
                 r = max(r, d / MAX_DEPTH_PER_RADIUS)
             why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
-                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there)")
+                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there){dist_note}")
         else:
             r = float(self.metaball_size_m) if given_r else DEFAULT_METABALL_M
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M

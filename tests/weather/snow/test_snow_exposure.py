@@ -243,3 +243,24 @@ def test_the_amplitude_height_field_is_the_plain_one_at_amplitude_1_and_crosses_
 def test_bad_roughness_and_depth_by_weight_are_refused(field, bad):
     with pytest.raises(ConfigError, match=f"snow.{field}"):
         Snow(**{field: bad})
+
+
+def test_an_assumed_scale_s_depth_clears_the_extracted_surface_s_roughness():
+    """Depth chosen for an assumed scale on an extracted mesh: at least min_depth_roughness x its
+    roughness (the balls raised to hold it); given, known-scale or authored: as before."""
+    import types
+
+    def view(extracted, voxel):
+        app = types.SimpleNamespace(extracted_surface=extracted, voxel_m=voxel)
+        return types.SimpleNamespace(scale_is_assumed=True, view_distance_m=1.0, appearance=app)
+
+    plain = Snow(min_depth_roughness=0.0).scene_sizes(view(True, 0.01))
+    assert plain.depth_m == pytest.approx(0.3 * 0.0375) and plain.radius_m == pytest.approx(0.0375)
+    raised = Snow().scene_sizes(view(True, 0.01))
+    assert raised.depth_m == pytest.approx(0.04) and raised.radius_m == pytest.approx(0.05)  # 0.04 / 0.8
+    assert "min_depth_roughness" in raised.how
+    assert Snow().scene_sizes(view(False, 0.01)).depth_m == pytest.approx(plain.depth_m)  # authored
+    assert Snow().scene_sizes(view(True, 0.001)).depth_m == pytest.approx(plain.depth_m)  # rough under the depth
+    assert Snow(depth_m=0.005).scene_sizes(view(True, 0.01)).depth_m == 0.005  # given
+    with pytest.raises(ConfigError, match="snow.min_depth_roughness"):
+        Snow(min_depth_roughness=-1.0)
