@@ -217,9 +217,9 @@ class Snow(WeatherConfig):
     the assumed-scale depth, 1.06 cm (2.1 voxels), sat a median 4 mm above the fur's top and
     cleared it by over a pixel on 16 % of the head's up-facing columns (/work/s12/snow/height.py);
     views 0 / 21 / 37 / 39 had snow on 4.2 / 1.7 / 12.5 / 17.4 % of the head's top third
-    (/work/s12/snow/m4.py). At 2 cm (4 voxels): 13.9 / 6.6 / 24.9 / 32.0 %, but the wall (within
-    3 cm of its plane, with the picture frame's ledges) rose from 0.9 / 0.7 / 4.7 / 2.9 % to
-    3.3 / 2.7 / 17.0 / 13.5 %. Only 2.1 and 4 voxels were tried. 0: the depth for the view
+    (/work/s12/snow/m4.py). At 2 cm (4 voxels, with `depth_by_weight` "linear"): 13.0 / 6.0 / 23.3
+    / 30.3 %, but the wall (within 3 cm of its plane, with the picture frame's ledges) rose from
+    0.9 / 0.7 / 4.7 / 2.9 % to 3.2 / 2.8 / 17.1 / 13.7 %. Only 2.1 and 4 voxels were tried. 0: the depth for the view
     distance alone. Not used on authored meshes, nor where the metres are known or depth_m given."""
     depth_by_weight: str = "auto"
     """How a ball's snow weight w (its layer's mean slope weight x fall visibility) sets the
