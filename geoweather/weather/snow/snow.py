@@ -355,12 +355,19 @@ class Snow(WeatherConfig):
             r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
             rough = 0.0 if given_d else self.min_depth_roughness * surface_roughness(scene, self)
+            dist_note = ""
             if rough > d:
+                if given_r and rough > MAX_DEPTH_PER_RADIUS * r:
+                    # the given ball cannot hold it: as deep as it can (not an error about a depth not given)
+                    rough = MAX_DEPTH_PER_RADIUS * r
+                    dist_note = f", capped at {MAX_DEPTH_PER_RADIUS:g} x the given metaball_size_m"
                 d = rough
                 dist_note = (f"; raised to {self.min_depth_roughness:g} x the surface's roughness "
-                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness)")
-            else:
-                dist_note = ""
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness{dist_note})")
+                if not given_r:
+                    # the balls grow with it, keeping the design's depth / radius (0.3): at more
+                    # than 0.44 one lone ball clears tau and shows as its own sphere
+                    r = max(r, d * DEFAULT_METABALL_M / DEFAULT_DEPTH_M)
             if not given_r:
                 r = max(r, d / MAX_DEPTH_PER_RADIUS)
             why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "

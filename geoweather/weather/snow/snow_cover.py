@@ -293,9 +293,12 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
 
 def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
     """`Snow.depth_by_weight` resolved for the scene: True ("linear") on "auto" where the scene
-    is a mesh extracted from a field (its appearance says `extracted_surface`)."""
+    is a mesh extracted from a field (its appearance says `extracted_surface` and gives the
+    extraction's `voxel_m`; a splat scene's fused proxy is an extracted surface too, but keeps
+    "amplitude")."""
     if cfg.depth_by_weight == "auto":
-        return bool(getattr(scene.appearance, "extracted_surface", False))
+        app = scene.appearance
+        return bool(getattr(app, "extracted_surface", False)) and getattr(app, "voxel_m", None) is not None
     return cfg.depth_by_weight == "linear"
 
 
@@ -493,11 +496,19 @@ def amplitude_height_field(f: np.ndarray, amplitude: np.ndarray, *, radius: floa
     is {sigma = tau} exactly, and over a flat layer of amplitude a it is z - (its depth) +
     depth, linear in z, as `height_field` is for a = 1 (where the two agree). With the plain
     remap a layer of a = 0.75 (weight 1/2) came out at 1.2 cm on a 10 cm lattice instead of 3."""
+    d_a, d_tau = amplitude_remap(f, amplitude, radius=radius, peak=peak, tau=tau)
+    return d_a - d_tau + depth
+
+
+def amplitude_remap(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak: float,
+                    tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two parts of `amplitude_height_field`: (D_a(sigma), D_a(tau)), D_a the height over a
+    flat layer of amplitude a at which its field is sigma (0 on the layer's support)."""
     a = np.clip(np.asarray(amplitude, np.float64), 1e-6, None)
     top = a * peak
     d_tau = radius * np.sqrt(np.clip(1.0 - np.clip(tau / top, 0.0, 1.0) ** 0.25, 0.0, 1.0))
     u = np.clip(np.asarray(f, np.float64) / top, 0.0, 1.0)
-    return radius * np.sqrt(1.0 - u**0.25) - d_tau + depth
+    return radius * np.sqrt(1.0 - u**0.25), d_tau
 
 
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
@@ -537,8 +548,8 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
     else:
         h_vis = np.full(len(blocks), np.inf)
     # the coarsest cell that still puts a lattice vertex inside the block's thinnest layer
-    # (nest k is depth * R_k / R_0 thick on each side of its surface)
-    # (nest k is depth * R_k / R_0 thick on each side of its surface), where that layer spans
+    # (nest k is depth * R_k / R_0 thick on each side of its surface; with "linear" depths the
+    # solid under the support runs to the balls' reach, `field_fn`), where that layer spans
     # more than a pixel: thinner ones are below what the camera path can see
     d_k = cfg.depth_m * rmin / radii[0]
     h_thin = np.where(d_k > h_vis / CELL_PIXELS, CELL_PER_THICKNESS * d_k, np.inf)
@@ -551,14 +562,18 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
 
     def field_fn(p):
         f, _, side, _ = grid.evaluate(p)
-        if amplitude_grid is None:
-            h = height_field(f, radius=r0, peak=peak)
-        else:
-            h = amplitude_height_field(f, amplitude_grid.evaluate(p)[3], radius=r0, peak=peak, tau=tau, depth=cfg.depth_m)
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.
-        h = np.where((side < 0) & (h < cfg.depth_m), -h, h)
+        if amplitude_grid is None:
+            h = height_field(f, radius=r0, peak=peak)
+            h = np.where((side < 0) & (h < cfg.depth_m), -h, h)
+        else:
+            # "linear": only D_a flips, not the offset depth - D_a(tau): at the support D_a is 0,
+            # so the remap stays continuous there whatever a (flipping the whole height made a
+            # jump of 2 (1 - w) depth, and a cover that vanished or doubled with the lattice's phase)
+            d_a, d_tau = amplitude_remap(f, amplitude_grid.evaluate(p)[3], radius=r0, peak=peak, tau=tau)
+            h = np.where(side < 0, -d_a, d_a) - d_tau + cfg.depth_m
         return -h, side > -KEEP_BELOW * d_thin
 
     bar = tqdm(total=len(blocks), desc="snow: cover mesh", unit="block", delay=1.0, leave=False)

@@ -257,10 +257,79 @@ def test_an_assumed_scale_s_depth_clears_the_extracted_surface_s_roughness():
     plain = Snow(min_depth_roughness=0.0).scene_sizes(view(True, 0.01))
     assert plain.depth_m == pytest.approx(0.3 * 0.0375) and plain.radius_m == pytest.approx(0.0375)
     raised = Snow().scene_sizes(view(True, 0.01))
-    assert raised.depth_m == pytest.approx(0.04) and raised.radius_m == pytest.approx(0.05)  # 0.04 / 0.8
+    assert raised.depth_m == pytest.approx(0.04) and raised.radius_m == pytest.approx(0.04 / 0.3)  # the design's 0.3
     assert "min_depth_roughness" in raised.how
     assert Snow().scene_sizes(view(False, 0.01)).depth_m == pytest.approx(plain.depth_m)  # authored
     assert Snow().scene_sizes(view(True, 0.001)).depth_m == pytest.approx(plain.depth_m)  # rough under the depth
     assert Snow(depth_m=0.005).scene_sizes(view(True, 0.01)).depth_m == 0.005  # given
     with pytest.raises(ConfigError, match="snow.min_depth_roughness"):
         Snow(min_depth_roughness=-1.0)
+
+
+def test_a_raised_depth_keeps_lone_balls_under_tau():
+    """The depth raised for the roughness raises the balls with it (depth / radius stays 0.3): a
+    lone ball of amplitude 1 (an edge layer, a fur tip) never clears tau and shows as a sphere
+    (at 0.56 radii, as before, tau fell to 0.53)."""
+    import types
+    from geoweather.physics.metaballs import tau_for_depth
+
+    app = types.SimpleNamespace(extracted_surface=True, voxel_m=0.005)
+    view = types.SimpleNamespace(scale_is_assumed=True, view_distance_m=0.946, appearance=app)
+    sz = Snow().scene_sizes(view)
+    assert sz.depth_m == pytest.approx(0.02)
+    tau = tau_for_depth(sz.depth_m, radius=sz.radius_m, area_per_ball=(sz.radius_m / 1.75) ** 2)
+    assert tau > 1.0  # a lone ball's field peaks at its amplitude, 1
+
+
+def test_a_given_metaball_size_caps_the_raised_depth_instead_of_refusing_it():
+    """metaball_size_m given on an assumed-scale extracted mesh: the roughness's depth is capped at
+    what the ball can hold (0.8 x it), not a ConfigError about a depth the user did not give."""
+    import types
+
+    app = types.SimpleNamespace(extracted_surface=True, voxel_m=0.01)
+    view = types.SimpleNamespace(scale_is_assumed=True, view_distance_m=1.0, appearance=app)
+    sz = Snow(metaball_size_m=0.02).scene_sizes(view)
+    assert sz.radius_m == 0.02 and sz.depth_m == pytest.approx(0.016)
+    assert "capped" in sz.how
+
+
+def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
+    """A splat scene's fused proxy is an `extracted_surface` but no field's extraction (no voxel_m):
+    "auto" keeps its snow on "amplitude", as before."""
+    import types
+    from geoweather.scene.splat_scene import SplatAppearance
+    from geoweather.weather.snow.snow_cover import linear_depth
+
+    assert getattr(SplatAppearance, "extracted_surface", False)
+    assert not linear_depth(types.SimpleNamespace(appearance=SplatAppearance), Snow())
+    field_like = types.SimpleNamespace(appearance=types.SimpleNamespace(extracted_surface=True, voxel_m=0.005))
+    assert linear_depth(field_like, Snow(depth_by_weight="auto")) == (Snow().depth_by_weight != "amplitude")
+
+
+@pytest.mark.parametrize("vis", [0.25, 0.5, 0.75])
+def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
+    """A floor with fall visibility vis under "linear": covered whole, w x depth deep, wherever the
+    marching cubes lattice falls (a vertical sliver far off sets the bounds; the floor moves over
+    one cell). Flipping the whole height under the support made a jump of 2 (1 - w) depth there:
+    no cover at some phases, two sheets at others."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), vis, np.float32))
+    for z0 in (0.0, 0.0125, 0.025, 0.0375):
+        v = np.array([[-1, -1, z0], [1, -1, z0], [1, 1, z0], [-1, 1, z0],
+                      [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
+        f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
+        app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
+        app.extracted_surface = True
+        app.voxel_m = 0.01
+        scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
+        nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        t = cov.vertices.astype(np.float64)[cov.faces]
+        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
+        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
+        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
+        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
