@@ -88,7 +88,7 @@ def layer_depth(tau: float, *, radius: float, area_per_ball: float, weight: floa
     return radius * np.sqrt(np.clip(1.0 - frac, 0.0, 1.0))
 
 
-def amplitude_for_weight(weight: np.ndarray, *, depth_per_radius: float) -> np.ndarray:
+def amplitude_for_weight(weight: np.ndarray, *, depth_per_radius: float, knee: float = 0.0) -> np.ndarray:
     """Ball amplitude under which a flat layer of balls of one nest reaches the cover's tau at
     weight x its full depth: snow deepens in proportion to the flakes that land (the weight,
     slope x fall visibility), instead of the amplitude being the weight itself, under which a
@@ -99,10 +99,21 @@ def amplitude_for_weight(weight: np.ndarray, *, depth_per_radius: float) -> np.n
     amplitude a reaches tau at z where a (1 - z^2 / R^2)^4 = (1 - rho^2)^4, so
     a(w) = ((1 - rho^2) / (1 - w^2 rho^2))^4: 1 at w = 1, (1 - rho^2)^4 as w -> 0 (a cover of
     no depth), 0 where w = 0. `layer_depth` of it is exactly w rho R (the test).
-    weight: (...,) in [0, 1]; depth_per_radius in (0, 1). -> (...,) float64."""
+    knee: below this weight the amplitude falls linearly to 0 at w = 0 (a(knee) w / knee) instead
+    of staying near (1 - rho^2)^4: fields add, so layers that overlap (a fur's stacked sheets, a
+    noisy wall's bumps) each at a(0+) = 0.69 made near-full snow together whatever their weights;
+    below the knee a lone layer holds less than w x depth (none under w = knee (1 - rho^2)^4 /
+    a(knee)). 0: exact linear depth everywhere; 1: the amplitude is w (plain "amplitude").
+    weight: (...,) in [0, 1]; depth_per_radius in (0, 1); knee in [0, 1]. -> (...,) float64."""
     w = np.clip(np.asarray(weight, np.float64), 0.0, 1.0)
     rho2 = float(depth_per_radius) ** 2
-    a = ((1.0 - rho2) / (1.0 - w * w * rho2)) ** 4
+
+    def exact(x):
+        return ((1.0 - rho2) / (1.0 - x * x * rho2)) ** 4
+
+    a = exact(w)
+    if knee > 0:
+        a = np.where(w < knee, exact(float(knee)) * w / float(knee), a)
     return np.where(w > 0, a, 0.0)
 
 

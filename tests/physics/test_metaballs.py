@@ -184,3 +184,38 @@ def test_amplitude_for_weight_makes_a_flat_layer_s_depth_proportional_to_its_wei
     # the plain amplitude (w) carries nothing below tau / peak: the step the mapping removes
     tau = tau_for_depth(0.3, radius=1.0, area_per_ball=1 / 1.75**2)
     assert layer_depth(tau, radius=1.0, area_per_ball=1 / 1.75**2, weight=0.6) == 0.0
+
+
+def test_two_stacked_low_weight_sheets_make_no_more_snow_than_their_weights_under_the_knee():
+    """Fields add: two sheets of w = 0.05 0.3 R apart (a fur's stacked sheets, a wall's bumps) under
+    the exact linear amplitudes (knee 0: 0.69 each) make a cover 0.82 of the full depth; under the
+    knee (0.5) none, and never deeper than (w1 + w2) x depth. At and over the knee the depth is
+    still exactly w x depth; knee 1 is the plain amplitude w."""
+    from geoweather.physics.metaball_grid import MetaballGrid
+    from geoweather.physics.metaballs import amplitude_for_weight
+
+    R, rho = 1.0, 0.3
+    s = R / 1.75
+    tau = tau_for_depth(rho * R, radius=R, area_per_ball=s * s)
+    g = np.arange(-8, 9) * s
+    X, Y = np.meshgrid(g, g, indexing="ij")
+
+    def top(layers):
+        c = np.concatenate([np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], 1) for z, _ in layers])
+        sig = np.concatenate([np.full(X.size, a) for _, a in layers])
+        grid = MetaballGrid.build(c, np.full(len(c), R), sig, np.tile([0, 0, 1.0], (len(c), 1)), sig)
+        z = np.linspace(-1.5, 1.0, 5001)
+        f = grid.evaluate(np.stack([np.zeros_like(z), np.zeros_like(z), z], 1))[0]
+        inside = np.flatnonzero(f >= tau)
+        return float(z[inside[-1]]) if len(inside) else 0.0
+
+    w = 0.05
+    exact = float(amplitude_for_weight(np.array([w]), depth_per_radius=rho)[0])
+    kneed = float(amplitude_for_weight(np.array([w]), depth_per_radius=rho, knee=0.5)[0])
+    assert top([(0.0, exact), (-0.3, exact)]) > 0.7 * rho * R  # the defect the knee removes
+    assert top([(0.0, kneed), (-0.3, kneed)]) <= 2 * w * rho * R
+    wk = np.array([0.5, 0.75, 1.0])
+    a_per = s * s
+    np.testing.assert_allclose(layer_depth(tau, radius=R, area_per_ball=a_per,
+                                           weight=amplitude_for_weight(wk, depth_per_radius=rho, knee=0.5)), wk * rho * R, atol=1e-12)
+    np.testing.assert_allclose(amplitude_for_weight(np.array([0.2, 0.6]), depth_per_radius=rho, knee=1.0), [0.2, 0.6])

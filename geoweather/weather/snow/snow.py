@@ -230,6 +230,11 @@ class Snow(WeatherConfig):
     (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
     "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
     "amplitude" (the built-in street and splat scenes: unchanged)."""
+    depth_knee: float = 0.5
+    """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
+    (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
+    a noisy wall's bumps) otherwise each bring 0.69 of a full ball and sum to near-full snow.
+    0: linear all the way down; 1: the same as "amplitude"."""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
     "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
@@ -319,6 +324,7 @@ class Snow(WeatherConfig):
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
         if self.underside_shading not in ("auto", "support", "cover"):
             raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
+        check_range("snow.depth_knee", self.depth_knee, 0.0, 1.0)
         if self.depth_by_weight not in ("auto", "amplitude", "linear"):
             raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude' or 'linear', got {self.depth_by_weight!r}")
         if self.fall_test not in ("auto", "field", "mesh"):

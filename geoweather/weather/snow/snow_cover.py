@@ -449,7 +449,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     bar.close()
     linear = linear_depth(scene, cfg)
     if linear and len(balls):
-        balls = replace(balls, sigmas=amplitude_for_weight(balls.sigmas, depth_per_radius=cfg.depth_m / r0).astype(np.float32))
+        balls = replace(balls, sigmas=amplitude_for_weight(balls.sigmas, depth_per_radius=cfg.depth_m / r0, knee=cfg.depth_knee).astype(np.float32))
     timings["metaballs_s"] = time.perf_counter() - t1
     grey = ball_greyscale(scene, balls, albedo_fn)
     grid = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, grey)
@@ -571,9 +571,14 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
         else:
             # "linear": only D_a flips, not the offset depth - D_a(tau): at the support D_a is 0,
             # so the remap stays continuous there whatever a (flipping the whole height made a
-            # jump of 2 (1 - w) depth, and a cover that vanished or doubled with the lattice's phase)
+            # jump of 2 (1 - w) depth, and a cover that vanished or doubled with the lattice's
+            # phase). Flipped only where the local layer holds snow (D_a(tau) > 0; else a support
+            # with none would get a skin where side changes sign) and down to 2 depth - D_a(tau)
+            # under it, so the solid is 2 depth thick whatever w, as the plain one (the cells are
+            # sized for that, CELL_PER_THICKNESS); below, its closing underside, under the support
             d_a, d_tau = amplitude_remap(f, amplitude_grid.evaluate(p)[3], radius=r0, peak=peak, tau=tau)
-            h = np.where(side < 0, -d_a, d_a) - d_tau + cfg.depth_m
+            flip = (side < 0) & (d_tau > 0) & (d_a < 2.0 * cfg.depth_m - d_tau)
+            h = np.where(flip, -d_a, d_a) - d_tau + cfg.depth_m
         return -h, side > -KEEP_BELOW * d_thin
 
     bar = tqdm(total=len(blocks), desc="snow: cover mesh", unit="block", delay=1.0, leave=False)

@@ -239,7 +239,7 @@ def test_the_amplitude_height_field_is_the_plain_one_at_amplitude_1_and_crosses_
 
 
 @pytest.mark.parametrize("field, bad", [("surface_roughness_voxels", -1.0), ("surface_roughness_voxels", float("nan")),
-                                        ("depth_by_weight", "steep")])
+                                        ("depth_by_weight", "steep"), ("depth_knee", 1.5), ("depth_knee", -0.1)])
 def test_bad_roughness_and_depth_by_weight_are_refused(field, bad):
     with pytest.raises(ConfigError, match=f"snow.{field}"):
         Snow(**{field: bad})
@@ -306,8 +306,8 @@ def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
     assert linear_depth(field_like, Snow(depth_by_weight="auto")) == (Snow().depth_by_weight != "amplitude")
 
 
-@pytest.mark.parametrize("vis", [0.25, 0.5, 0.75])
-def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
+@pytest.mark.parametrize("vis, knee", [(0.25, 0.0), (0.5, 0.5), (0.75, 0.5)])
+def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis, knee):
     """A floor with fall visibility vis under "linear": covered whole, w x depth deep, wherever the
     marching cubes lattice falls (a vertical sliver far off sets the bounds; the floor moves over
     one cell). Flipping the whole height under the support made a jump of 2 (1 - w) depth there:
@@ -324,7 +324,7 @@ def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
         app.voxel_m = 0.01
         scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
         nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
-        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", style_strength=0.0)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=knee, style_strength=0.0)
         cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
         t = cov.vertices.astype(np.float64)[cov.faces]
         cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
@@ -333,3 +333,22 @@ def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
         area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
         assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
         assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+
+
+def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
+    """Weights under the knee's threshold (w = 0.1, knee 0.5: a lone layer holds none): no cover at
+    all, not a skin on the floor where the field's side changes sign."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
+    v = np.array([[-1, -1, 0.01], [1, -1, 0.01], [1, 1, 0.01], [-1, 1, 0.01],
+                  [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
+    app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
+    nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+    cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=0.5, style_strength=0.0)
+    cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+    assert len(cov.balls) and len(cov.faces) == 0
