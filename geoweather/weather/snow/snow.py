@@ -96,7 +96,8 @@ class Snow(WeatherConfig):
     at construction when both are given, else at prepare (`scene_sizes`: whether a missing one is
     a metric default or chosen for an assumed scale depends on the scene). None:
     the scene chooses, in `prepare` (`scene_sizes`): 0.15 m (`DEFAULT_DEPTH_M`), or on a scene
-    whose scale is assumed 0.3 of the metaball size chosen for it."""
+    whose scale is assumed 0.3 of the metaball size chosen for it, raised on an extracted mesh
+    to `min_depth_roughness` x its roughness (the balls with it)."""
     max_slope_deg: float = 50.0
     """theta0: surfaces steeper than this get (almost) no snow (sigmoid of supp. §1.3)."""
     exposure_smoothing: int | None = None
@@ -200,8 +201,8 @@ class Snow(WeatherConfig):
     of its surface, in voxels of its extraction (`voxel_m`): the ball placement
     (`geometry.sampling.nested_voxel_sampling`, its `roughness_m`) takes a layer of samples as
     planar when their rms distance to its fitted plane is within this, not only within 0.08 of
-    the column's side. Marching cubes puts a surface to within about a voxel, and a fur's sheets
-    and the views that disagree about them leave bumps of that size; a layer refused for them
+    the column's side. The field itself is bumpy at about a voxel (a fur's sheets, the views
+    that disagree about them; marching cubes of it follows them); a layer refused for them
     drops to the next nest, whose balls are half the size and carry half the depth, so a
     reconstructed head got 94 % of its balls at the finest nest (8.9 mm balls carrying 2.7 mm
     of snow, half a voxel, under a pixel: the cover sank into the fur). Not used on authored
@@ -351,8 +352,9 @@ class Snow(WeatherConfig):
         known scale (or an assumed one whose cameras see no surface) what it leaves None is
         `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` alone, and a depth over `MAX_DEPTH_PER_RADIUS` x
         the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
-        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it, and a ball chosen
-        there is never under depth / 0.8."""
+        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it (on an extracted mesh
+        at least `min_depth_roughness` x its roughness, a chosen ball raised to keep the 0.3, a
+        given one capping the depth at 0.8 of it), and a ball chosen there is never under depth / 0.8."""
         assumed, dist = assumed_view_distance(scene)
         given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
         if given_d and given_r:
@@ -362,18 +364,18 @@ class Snow(WeatherConfig):
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
             rough = 0.0 if given_d else self.min_depth_roughness * surface_roughness(scene, self)
             dist_note = ""
-            if rough > d:
-                if given_r and rough > MAX_DEPTH_PER_RADIUS * r:
-                    # the given ball cannot hold it: as deep as it can (not an error about a depth not given)
-                    rough = MAX_DEPTH_PER_RADIUS * r
-                    dist_note = f", capped at {MAX_DEPTH_PER_RADIUS:g} x the given metaball_size_m"
+            if rough > d and given_r:
+                # a given ball keeps the design's depth / radius (0.3): over 0.44 one lone ball
+                # clears tau and shows as its own sphere (not an error about a depth not given)
+                dist_note = (f"; not raised to {self.min_depth_roughness:g} x the surface's roughness "
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness) on the given "
+                             "metaball_size_m: raise it for more")
+            elif rough > d:
                 d = rough
                 dist_note = (f"; raised to {self.min_depth_roughness:g} x the surface's roughness "
-                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness{dist_note})")
-                if not given_r:
-                    # the balls grow with it, keeping the design's depth / radius (0.3): at more
-                    # than 0.44 one lone ball clears tau and shows as its own sphere
-                    r = max(r, d * DEFAULT_METABALL_M / DEFAULT_DEPTH_M)
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness)")
+                # the balls grow with it, keeping the design's 0.3
+                r = max(r, d * DEFAULT_METABALL_M / DEFAULT_DEPTH_M)
             if not given_r:
                 r = max(r, d / MAX_DEPTH_PER_RADIUS)
             why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "

@@ -281,16 +281,19 @@ def test_a_raised_depth_keeps_lone_balls_under_tau():
     assert tau > 1.0  # a lone ball's field peaks at its amplitude, 1
 
 
-def test_a_given_metaball_size_caps_the_raised_depth_instead_of_refusing_it():
-    """metaball_size_m given on an assumed-scale extracted mesh: the roughness's depth is capped at
-    what the ball can hold (0.8 x it), not a ConfigError about a depth the user did not give."""
+def test_a_given_metaball_size_keeps_the_design_depth_instead_of_refusing_it():
+    """metaball_size_m given on an assumed-scale extracted mesh: the depth stays 0.3 of it (said in
+    `how`), not a ConfigError about a depth the user did not give, nor a raise to 0.8 of it, where
+    lone balls show as spheres (tau < 1)."""
     import types
+    from geoweather.physics.metaballs import tau_for_depth
 
     app = types.SimpleNamespace(extracted_surface=True, voxel_m=0.01)
     view = types.SimpleNamespace(scale_is_assumed=True, view_distance_m=1.0, appearance=app)
     sz = Snow(metaball_size_m=0.02).scene_sizes(view)
-    assert sz.radius_m == 0.02 and sz.depth_m == pytest.approx(0.016)
-    assert "capped" in sz.how
+    assert sz.radius_m == 0.02 and sz.depth_m == pytest.approx(0.006)
+    assert "not raised" in sz.how
+    assert tau_for_depth(sz.depth_m, radius=0.02, area_per_ball=(0.02 / 1.75) ** 2) > 1.0
 
 
 def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
