@@ -218,10 +218,12 @@ class Snow(WeatherConfig):
     the assumed-scale depth, 1.06 cm (2.1 voxels), sat a median 4 mm above the fur's top and
     cleared it by over a pixel on 16 % of the head's up-facing columns (/work/s12/snow/height.py);
     views 0 / 21 / 37 / 39 had snow on 4.2 / 1.7 / 12.5 / 17.4 % of the head's top third
-    (/work/s12/snow/m4.py). At 2 cm (4 voxels, with `depth_by_weight` "linear"): 13.0 / 6.0 / 23.3
-    / 30.3 %, but the wall (within 3 cm of its plane, with the picture frame's ledges) rose from
-    0.9 / 0.7 / 4.7 / 2.9 % to 3.2 / 2.8 / 17.1 / 13.7 %. Only 2.1 and 4 voxels were tried. 0: the depth for the view
-    distance alone. Not used on authored meshes, nor where the metres are known or depth_m given."""
+    (/work/s12/snow/m4.py). At 2 cm on the same 3.55 cm balls (depth 0.56 of them: lone balls
+    cleared tau and showed as spheres) the wall rose from 0.9 / 0.7 / 4.7 / 2.9 % to 3.2 / 2.8 /
+    17.1 / 13.7 %; with the balls raised to keep 0.3 (6.63 cm) and "amplitude" depths it is 0.88
+    / 0.24 / 0.95 / 0.85 %, the top third 3.6 / 1.2 / 10.9 / 16.5 % (the defaults' figures:
+    `depth_knee`). Only 2.1 and 4 voxels were tried. 0: the depth for the view distance alone.
+    Not used on authored meshes, nor where the metres are known or depth_m given."""
     depth_by_weight: str = "auto"
     """How a ball's snow weight w (its layer's mean slope weight x fall visibility) sets the
     snow it carries. "amplitude": the ball's amplitude is w (supp. §1.2's partial shelter), so a
@@ -231,11 +233,27 @@ class Snow(WeatherConfig):
     (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
     "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
     "amplitude" (the built-in street and splat scenes: unchanged)."""
-    depth_knee: float = 0.5
+    depth_knee: float = 0.7
     """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
     a noisy wall's bumps) otherwise each bring 0.69 of a full ball and sum to near-full snow.
-    0: linear all the way down; 1: the same as "amplitude"."""
+    0: linear all the way down; 1: the same as "amplitude". Below the knee a lone layer holds
+    nothing until w = knee (1 - rho^2)^4 / a(knee) (0.64 at 0.7, 0.46 at 0.5), then w x depth
+    at the knee: a step again, lower and smaller than "amplitude"'s (a per-ball amplitude cannot
+    have both a depth continuous at w = 0 and no sum of overlapping weak layers: that would need
+    the remap per column of the summed field). Measured on /work/s10/fox/fox_final10 at the
+    defaults (depth 1.99 cm, balls 6.63 cm; /work/s12/snow/m4.py, views 0 / 21 / 37 / 39, snow
+    pixels on the head's top third | on the wall, within 3 cm of its plane):
+    base (main)     4.2 / 1.7 / 12.5 / 17.4 %  |  0.90 / 0.74 / 4.67 / 2.93 %
+    knee 1 (a3)     3.6 / 1.2 / 10.9 / 16.5    |  0.88 / 0.24 / 0.95 / 0.85
+    knee 0.7        6.0 / 2.1 / 16.4 / 23.9    |  1.17 / 0.75 / 2.47 / 1.41
+    knee 0.5        7.1 / 2.3 / 17.6 / 24.8    |  1.36 / 1.12 / 3.20 / 2.06
+    (0.7: the head's top gains 24-43 % over base, the wall from above halves, from the front it
+    is 0.9 -> 1.2 % in view 0. Split by the hit face's exposure normal (/work/s12/snowfix/m4w.py),
+    the vertical wall (n.up < 0.7) has 0.61 / 0.30 / 1.73 / 0.99 % at 0.7 against base's 0.65 /
+    0.53 / 4.11 / 2.15 %; the rest is on up-facing parts within 3 cm of the wall (the picture
+    frame's ledges: 10.7 / 12.4 / 8.3 / 4.2 % of them, base 5.1 / 6.4 / 9.0 / 8.3). knee 0 is not listed: before its flip was fixed it coated
+    everything, after it not measured.)"""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
     "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any

@@ -210,7 +210,8 @@ def test_a_half_sheltered_floor_of_an_extracted_mesh_holds_half_the_snow_not_non
     normals = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
     out = {}
     for mode in ("amplitude", "linear"):
-        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight=mode, style_strength=0.0)
+        # knee 0.5: at the default 0.7 a lone layer of w = 0.5 holds none (under knee (1 - rho^2)^4 / a(knee) = 0.64)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight=mode, depth_knee=0.5, style_strength=0.0)
         cover = sc.build_cover(scene, [], cfg, seed=0, face_normals=normals, clearance=0.0)
         z = cover.vertices[(np.abs(cover.vertices[:, :2]) < 0.5).all(1), 2]
         out[mode] = z[z > 0.001]  # the upper sheet (its lower one lies under the floor)
