@@ -238,8 +238,9 @@ class Snow(WeatherConfig):
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
     a noisy wall's bumps) otherwise each bring 0.69 of a full ball and sum to near-full snow.
     0: linear all the way down; 1: the same as "amplitude". Below the knee a lone layer holds
-    nothing until w = knee (1 - rho^2)^4 / a(knee) (0.64 at 0.7, 0.46 at 0.5), then w x depth
-    at the knee: a step again, lower and smaller than "amplitude"'s (a per-ball amplitude cannot
+    nothing until w = knee (1 - rho^2)^4 / a(knee) (0.58 at 0.7, 0.46 at 0.5), then w x depth
+    at the knee: a step again, lower than "amplitude"'s (0.69) and about as steep (0 -> 0.45 of
+    the depth within 0.05 of w at 0.7; a per-ball amplitude cannot
     have both a depth continuous at w = 0 and no sum of overlapping weak layers: that would need
     the remap per column of the summed field). Measured on /work/s10/fox/fox_final10 at the
     defaults (depth 1.99 cm, balls 6.63 cm; /work/s12/snow/m4.py, views 0 / 21 / 37 / 39, snow
@@ -371,8 +372,8 @@ class Snow(WeatherConfig):
         `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` alone, and a depth over `MAX_DEPTH_PER_RADIUS` x
         the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
         the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it (on an extracted mesh
-        at least `min_depth_roughness` x its roughness, a chosen ball raised to keep the 0.3, a
-        given one capping the depth at 0.8 of it), and a ball chosen there is never under depth / 0.8."""
+        at least `min_depth_roughness` x its roughness, a chosen ball raised to keep the 0.3; a
+        given one keeps its 0.3, `how` says so), and a ball chosen there is never under depth / 0.8."""
         assumed, dist = assumed_view_distance(scene)
         given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
         if given_d and given_r:
