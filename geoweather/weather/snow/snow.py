@@ -45,7 +45,8 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint
+from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint,
+                         surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -95,7 +96,8 @@ class Snow(WeatherConfig):
     at construction when both are given, else at prepare (`scene_sizes`: whether a missing one is
     a metric default or chosen for an assumed scale depends on the scene). None:
     the scene chooses, in `prepare` (`scene_sizes`): 0.15 m (`DEFAULT_DEPTH_M`), or on a scene
-    whose scale is assumed 0.3 of the metaball size chosen for it."""
+    whose scale is assumed 0.3 of the metaball size chosen for it, raised on an extracted mesh
+    to `min_depth_roughness` x its roughness (the balls with it)."""
     max_slope_deg: float = 50.0
     """theta0: surfaces steeper than this get (almost) no snow (sigmoid of supp. §1.3)."""
     exposure_smoothing: int | None = None
@@ -194,6 +196,65 @@ class Snow(WeatherConfig):
     10.1, 23.7 / 55.5 / 10.2. 1.5 is the knee: the step to it opens 0.9 points of fox for 0.3 of
     wall, the next one 0.7 for 0.6. The wall's share rises with any clearance (the issue's "no snow
     on the wall" is not met by this knob)."""
+    surface_roughness_voxels: float = 1.0
+    """On a mesh extracted from a field (its appearance says `extracted_surface`), the rms noise
+    of its surface, in voxels of its extraction (`voxel_m`): the ball placement
+    (`geometry.sampling.nested_voxel_sampling`, its `roughness_m`) takes a layer of samples as
+    planar when their rms distance to its fitted plane is within this, not only within 0.08 of
+    the column's side. The field itself is bumpy at about a voxel (a fur's sheets, the views
+    that disagree about them; marching cubes of it follows them); a layer refused for them
+    drops to the next nest, whose balls are half the size and carry half the depth, so a
+    reconstructed head got 94 % of its balls at the finest nest (8.9 mm balls carrying 2.7 mm
+    of snow, half a voxel, under a pixel: the cover sank into the fur). Not used on authored
+    meshes (the built-in street: unchanged), where facets are the shape. 0: the plain test on
+    extracted meshes too. Measured on /work/s10/fox/fox_final10 (/work/s12/snow/why.py): at
+    nest 0 (2.0 cm columns, tolerance 1.6 mm) the layers' rms quartiles are 0.15 / 1.7 / 3.3 mm
+    (90 %: 5.2 mm; the voxel is 5.0 mm), and 1239 of 3160 layers fail on planarity alone."""
+    min_depth_roughness: float = 4.0
+    """Where the scene chooses the depth for an assumed scale (depth_m None), on a mesh extracted
+    from a field: at least this many times its surface roughness (`surface_roughness_voxels` x
+    the extraction voxel), the metaballs raised to hold it (depth <= 0.8 radius). A cover no
+    deeper than the bumps it fills shows only where it clears them: on /work/s10/fox/fox_final10
+    the assumed-scale depth, 1.06 cm (2.1 voxels), sat a median 4 mm above the fur's top and
+    cleared it by over a pixel on 16 % of the head's up-facing columns (/work/s12/snow/height.py);
+    views 0 / 21 / 37 / 39 had snow on 4.2 / 1.7 / 12.5 / 17.4 % of the head's top third
+    (/work/s12/snow/m4.py). At 2 cm on the same 3.55 cm balls (depth 0.56 of them: lone balls
+    cleared tau and showed as spheres) the wall rose from 0.9 / 0.7 / 4.7 / 2.9 % to 3.2 / 2.8 /
+    17.1 / 13.7 %; with the balls raised to keep 0.3 (6.63 cm) and "amplitude" depths it is 0.88
+    / 0.24 / 0.95 / 0.85 %, the top third 3.6 / 1.2 / 10.9 / 16.5 % (the defaults' figures:
+    `depth_knee`). Only 2.1 and 4 voxels were tried. 0: the depth for the view distance alone.
+    Not used on authored meshes, nor where the metres are known or depth_m given."""
+    depth_by_weight: str = "auto"
+    """How a ball's snow weight w (its layer's mean slope weight x fall visibility) sets the
+    snow it carries. "amplitude": the ball's amplitude is w (supp. §1.2's partial shelter), so a
+    layer holds no snow below w = tau / peak (0.69 at depths of 0.3 ball radii) and its full
+    depth at 1: a step, and on a surface whose weights are noisy a speckle of patches and holes.
+    "linear": the amplitude that makes the layer's depth w x its full depth
+    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
+    "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
+    "amplitude" (the built-in street and splat scenes: unchanged)."""
+    depth_knee: float = 0.7
+    """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
+    (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
+    a noisy wall's bumps) otherwise each bring 0.69 of a full ball and sum to near-full snow.
+    0: linear all the way down; 1: the same as "amplitude". Below the knee a lone layer holds
+    nothing until w = knee (1 - rho^2)^4 / a(knee) (0.58 at 0.7, 0.46 at 0.5), then w x depth
+    at the knee: a step again, lower than "amplitude"'s (0.69) and about as steep (0 -> 0.45 of
+    the depth within 0.05 of w at 0.7; a per-ball amplitude cannot
+    have both a depth continuous at w = 0 and no sum of overlapping weak layers: that would need
+    the remap per column of the summed field). Measured on /work/s10/fox/fox_final10 at the
+    defaults (depth 1.99 cm, balls 6.63 cm; /work/s12/snow/m4.py, views 0 / 21 / 37 / 39, snow
+    pixels on the head's top third | on the wall, within 3 cm of its plane):
+    base (main)     4.2 / 1.7 / 12.5 / 17.4 %  |  0.90 / 0.74 / 4.67 / 2.93 %
+    knee 1 (a3)     3.6 / 1.2 / 10.9 / 16.5    |  0.88 / 0.24 / 0.95 / 0.85
+    knee 0.7        6.0 / 2.1 / 16.4 / 23.9    |  1.17 / 0.75 / 2.47 / 1.41
+    knee 0.5        7.1 / 2.3 / 17.6 / 24.8    |  1.36 / 1.12 / 3.20 / 2.06
+    (0.7: the head's top gains 24-43 % over base, the wall from above halves, from the front it
+    is 0.9 -> 1.2 % in view 0. Split by the hit face's exposure normal (/work/s12/snowfix/m4w.py),
+    the vertical wall (n.up < 0.7) has 0.61 / 0.30 / 1.73 / 0.99 % at 0.7 against base's 0.65 /
+    0.53 / 4.11 / 2.15 %; the rest is on up-facing parts within 3 cm of the wall (the picture
+    frame's ledges: 10.7 / 12.4 / 8.3 / 4.2 % of them, base 5.1 / 6.4 / 9.0 / 8.3). knee 0 is not listed: before its flip was fixed it coated
+    everything, after it not measured.)"""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
     "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
@@ -276,9 +337,16 @@ class Snow(WeatherConfig):
             check_positive("snow.fall_clearance_m", self.fall_clearance_m, allow_zero=True)
             check_finite("snow.fall_clearance_m", self.fall_clearance_m)
         check_positive("snow.fall_clearance_voxels", self.fall_clearance_voxels, allow_zero=True)
+        check_positive("snow.min_depth_roughness", self.min_depth_roughness, allow_zero=True)
+        check_finite("snow.min_depth_roughness", self.min_depth_roughness)
+        check_positive("snow.surface_roughness_voxels", self.surface_roughness_voxels, allow_zero=True)
+        check_finite("snow.surface_roughness_voxels", self.surface_roughness_voxels)
         check_finite("snow.fall_clearance_voxels", self.fall_clearance_voxels)
         if self.underside_shading not in ("auto", "support", "cover"):
             raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
+        check_range("snow.depth_knee", self.depth_knee, 0.0, 1.0)
+        if self.depth_by_weight not in ("auto", "amplitude", "linear"):
+            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude' or 'linear', got {self.depth_by_weight!r}")
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
         if self.fall_test == "field" and self.fall_clearance_m is not None:
@@ -303,8 +371,9 @@ class Snow(WeatherConfig):
         known scale (or an assumed one whose cameras see no surface) what it leaves None is
         `DEFAULT_DEPTH_M` / `DEFAULT_METABALL_M` alone, and a depth over `MAX_DEPTH_PER_RADIUS` x
         the ball is a ConfigError, as for given values. On an assumed scale the ball is sized to
-        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it, and a ball chosen
-        there is never under depth / 0.8."""
+        the view distance (`METABALL_VIEW_DISTANCES`), the depth 0.3 of it (on an extracted mesh
+        at least `min_depth_roughness` x its roughness, a chosen ball raised to keep the 0.3; a
+        given one keeps its 0.3, `how` says so), and a ball chosen there is never under depth / 0.8."""
         assumed, dist = assumed_view_distance(scene)
         given_d, given_r = self.depth_m is not None, self.metaball_size_m is not None
         if given_d and given_r:
@@ -312,10 +381,24 @@ class Snow(WeatherConfig):
         if dist is not None:
             r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
+            rough = 0.0 if given_d else self.min_depth_roughness * surface_roughness(scene, self)
+            dist_note = ""
+            if rough > d and given_r:
+                # a given ball keeps the design's depth / radius (0.3): over 0.44 one lone ball
+                # clears tau and shows as its own sphere (not an error about a depth not given)
+                dist_note = (f"; not raised to {self.min_depth_roughness:g} x the surface's roughness "
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness) on the given "
+                             "metaball_size_m: raise it for more")
+            elif rough > d:
+                d = rough
+                dist_note = (f"; raised to {self.min_depth_roughness:g} x the surface's roughness "
+                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness)")
+                # the balls grow with it, keeping the design's 0.3
+                r = max(r, d * DEFAULT_METABALL_M / DEFAULT_DEPTH_M)
             if not given_r:
                 r = max(r, d / MAX_DEPTH_PER_RADIUS)
             why = (f"{METABALL_VIEW_DISTANCES:g} x the {dist:.3g} m its cameras see it from (the scene's metres are "
-                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there)")
+                   f"assumed, so the {DEFAULT_METABALL_M:g} m / {DEFAULT_DEPTH_M:g} m defaults mean nothing there){dist_note}")
         else:
             r = float(self.metaball_size_m) if given_r else DEFAULT_METABALL_M
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M

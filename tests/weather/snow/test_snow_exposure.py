@@ -173,3 +173,186 @@ def test_exposure_from_the_field_is_refused_on_a_mesh_and_auto_keeps_the_mesh():
         Snow(exposure_from="up")
     with pytest.raises(ConfigError, match="snow.field_normal_radii"):
         Snow(field_normal_radii=0.0)
+
+
+def test_surface_roughness_is_voxels_of_the_extraction_and_0_on_an_authored_mesh():
+    from geoweather.weather.snow.snow_cover import surface_roughness
+
+    cfg = Snow(metaball_size_m=0.04, depth_m=0.01)
+    assert surface_roughness(_floor_sheet_roof(extracted=True), cfg) == pytest.approx(cfg.surface_roughness_voxels * 0.004)
+    assert surface_roughness(_floor_sheet_roof(extracted=True), replace(cfg, surface_roughness_voxels=0.0)) == 0.0
+    assert surface_roughness(_floor_sheet_roof(extracted=True, voxel_m=None), cfg) == 0.0  # no voxel known
+    assert surface_roughness(_floor_sheet_roof(extracted=False), cfg) == 0.0
+
+
+def test_depth_by_weight_auto_is_linear_on_an_extracted_mesh_only():
+    from geoweather.weather.snow.snow_cover import linear_depth
+
+    assert linear_depth(_floor_sheet_roof(extracted=True), Snow())
+    assert not linear_depth(_floor_sheet_roof(extracted=False), Snow())
+    assert linear_depth(_floor_sheet_roof(extracted=False), Snow(depth_by_weight="linear"))
+    assert not linear_depth(_floor_sheet_roof(extracted=True), Snow(depth_by_weight="amplitude"))
+
+
+def test_a_half_sheltered_floor_of_an_extracted_mesh_holds_half_the_snow_not_none(monkeypatch):
+    """Half the flakes land (fall visibility 1/2 everywhere) on open flat ground: "amplitude"
+    carries no snow (w = 0.5 under tau / peak = 0.69 at 0.3 radii deep), "linear" a cover half
+    as deep."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.5, np.float32))
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    app = MeshAppearance(np.full((2, 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    scene = Scene("floor", v, f, np.full(2, 3, np.uint8), app)
+    normals = np.tile(np.array([0, 0, 1], np.float32), (2, 1))
+    out = {}
+    for mode in ("amplitude", "linear"):
+        # knee 0.5: at the default 0.7 a lone layer of w = 0.5 holds none (under knee (1 - rho^2)^4 / a(knee) = 0.64)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight=mode, depth_knee=0.5, style_strength=0.0)
+        cover = sc.build_cover(scene, [], cfg, seed=0, face_normals=normals, clearance=0.0)
+        z = cover.vertices[(np.abs(cover.vertices[:, :2]) < 0.5).all(1), 2]
+        out[mode] = z[z > 0.001]  # the upper sheet (its lower one lies under the floor)
+    assert len(out["amplitude"]) == 0
+    assert len(out["linear"]) and np.median(out["linear"]) == pytest.approx(0.03, abs=0.006)
+
+
+def test_the_amplitude_height_field_is_the_plain_one_at_amplitude_1_and_crosses_depth_where_the_field_is_tau():
+    from geoweather.physics.metaballs import flat_layer_field, tau_for_depth
+    from geoweather.weather.snow.snow_cover import amplitude_height_field, height_field
+
+    r, per = 0.2, (0.2 / 1.75) ** 2
+    peak = float(flat_layer_field(0.0, radius=r, area_per_ball=per))
+    tau = tau_for_depth(0.06, radius=r, area_per_ball=per)
+    f = np.linspace(0.0, peak, 101)
+    np.testing.assert_allclose(amplitude_height_field(f, np.ones_like(f), radius=r, peak=peak, tau=tau, depth=0.06),
+                               height_field(f, radius=r, peak=peak), atol=1e-12)
+    for a in (0.7, 0.75, 0.9):
+        z = np.linspace(0.0, r, 2001)  # over a flat layer of amplitude a: linear in z, depth where sigma = tau
+        h = amplitude_height_field(flat_layer_field(z, radius=r, area_per_ball=per, weight=a), np.full_like(z, a),
+                                   radius=r, peak=peak, tau=tau, depth=0.06)
+        zc = z[np.argmin(np.abs(flat_layer_field(z, radius=r, area_per_ball=per, weight=a) - tau))]
+        live = flat_layer_field(z, radius=r, area_per_ball=per, weight=a) > 0
+        np.testing.assert_allclose(np.diff(h[live]), z[1] - z[0], rtol=1e-6)  # slope 1: exact under linear interpolation
+        assert np.interp(zc, z, h) == pytest.approx(0.06, abs=2 * (z[1] - z[0]))
+
+
+@pytest.mark.parametrize("field, bad", [("surface_roughness_voxels", -1.0), ("surface_roughness_voxels", float("nan")),
+                                        ("depth_by_weight", "steep"), ("depth_knee", 1.5), ("depth_knee", -0.1)])
+def test_bad_roughness_and_depth_by_weight_are_refused(field, bad):
+    with pytest.raises(ConfigError, match=f"snow.{field}"):
+        Snow(**{field: bad})
+
+
+def test_an_assumed_scale_s_depth_clears_the_extracted_surface_s_roughness():
+    """Depth chosen for an assumed scale on an extracted mesh: at least min_depth_roughness x its
+    roughness (the balls raised to hold it); given, known-scale or authored: as before."""
+    import types
+
+    def view(extracted, voxel):
+        app = types.SimpleNamespace(extracted_surface=extracted, voxel_m=voxel)
+        return types.SimpleNamespace(scale_is_assumed=True, view_distance_m=1.0, appearance=app)
+
+    plain = Snow(min_depth_roughness=0.0).scene_sizes(view(True, 0.01))
+    assert plain.depth_m == pytest.approx(0.3 * 0.0375) and plain.radius_m == pytest.approx(0.0375)
+    raised = Snow().scene_sizes(view(True, 0.01))
+    assert raised.depth_m == pytest.approx(0.04) and raised.radius_m == pytest.approx(0.04 / 0.3)  # the design's 0.3
+    assert "min_depth_roughness" in raised.how
+    assert Snow().scene_sizes(view(False, 0.01)).depth_m == pytest.approx(plain.depth_m)  # authored
+    assert Snow().scene_sizes(view(True, 0.001)).depth_m == pytest.approx(plain.depth_m)  # rough under the depth
+    assert Snow(depth_m=0.005).scene_sizes(view(True, 0.01)).depth_m == 0.005  # given
+    with pytest.raises(ConfigError, match="snow.min_depth_roughness"):
+        Snow(min_depth_roughness=-1.0)
+
+
+def test_a_raised_depth_keeps_lone_balls_under_tau():
+    """The depth raised for the roughness raises the balls with it (depth / radius stays 0.3): a
+    lone ball of amplitude 1 (an edge layer, a fur tip) never clears tau and shows as a sphere
+    (at 0.56 radii, as before, tau fell to 0.53)."""
+    import types
+    from geoweather.physics.metaballs import tau_for_depth
+
+    app = types.SimpleNamespace(extracted_surface=True, voxel_m=0.005)
+    view = types.SimpleNamespace(scale_is_assumed=True, view_distance_m=0.946, appearance=app)
+    sz = Snow().scene_sizes(view)
+    assert sz.depth_m == pytest.approx(0.02)
+    tau = tau_for_depth(sz.depth_m, radius=sz.radius_m, area_per_ball=(sz.radius_m / 1.75) ** 2)
+    assert tau > 1.0  # a lone ball's field peaks at its amplitude, 1
+
+
+def test_a_given_metaball_size_keeps_the_design_depth_instead_of_refusing_it():
+    """metaball_size_m given on an assumed-scale extracted mesh: the depth stays 0.3 of it (said in
+    `how`), not a ConfigError about a depth the user did not give, nor a raise to 0.8 of it, where
+    lone balls show as spheres (tau < 1)."""
+    import types
+    from geoweather.physics.metaballs import tau_for_depth
+
+    app = types.SimpleNamespace(extracted_surface=True, voxel_m=0.01)
+    view = types.SimpleNamespace(scale_is_assumed=True, view_distance_m=1.0, appearance=app)
+    sz = Snow(metaball_size_m=0.02).scene_sizes(view)
+    assert sz.radius_m == 0.02 and sz.depth_m == pytest.approx(0.006)
+    assert "not raised" in sz.how
+    assert tau_for_depth(sz.depth_m, radius=0.02, area_per_ball=(0.02 / 1.75) ** 2) > 1.0
+
+
+def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
+    """A splat scene's fused proxy is an `extracted_surface` but no field's extraction (no voxel_m):
+    "auto" keeps its snow on "amplitude", as before."""
+    import types
+    from geoweather.scene.splat_scene import SplatAppearance
+    from geoweather.weather.snow.snow_cover import linear_depth
+
+    assert getattr(SplatAppearance, "extracted_surface", False)
+    assert not linear_depth(types.SimpleNamespace(appearance=SplatAppearance), Snow())
+    field_like = types.SimpleNamespace(appearance=types.SimpleNamespace(extracted_surface=True, voxel_m=0.005))
+    assert linear_depth(field_like, Snow(depth_by_weight="auto")) == (Snow().depth_by_weight != "amplitude")
+
+
+@pytest.mark.parametrize("vis, knee", [(0.25, 0.0), (0.5, 0.5), (0.75, 0.5)])
+def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis, knee):
+    """A floor with fall visibility vis under "linear": covered whole, w x depth deep, wherever the
+    marching cubes lattice falls (a vertical sliver far off sets the bounds; the floor moves over
+    one cell). Flipping the whole height under the support made a jump of 2 (1 - w) depth there:
+    no cover at some phases, two sheets at others."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), vis, np.float32))
+    for z0 in (0.0, 0.0125, 0.025, 0.0375):
+        v = np.array([[-1, -1, z0], [1, -1, z0], [1, 1, z0], [-1, 1, z0],
+                      [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
+        f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
+        app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
+        app.extracted_surface = True
+        app.voxel_m = 0.01
+        scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
+        nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=knee, style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        t = cov.vertices.astype(np.float64)[cov.faces]
+        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
+        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
+        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
+        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+
+
+def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
+    """Weights under the knee's threshold (w = 0.1, knee 0.5: a lone layer holds none): no cover at
+    all, not a skin on the floor where the field's side changes sign."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
+    v = np.array([[-1, -1, 0.01], [1, -1, 0.01], [1, 1, 0.01], [-1, 1, 0.01],
+                  [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
+    app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
+    nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+    cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=0.5, style_strength=0.0)
+    cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+    assert len(cov.balls) and len(cov.faces) == 0
