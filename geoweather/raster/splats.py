@@ -133,6 +133,9 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
+    lod_px: float = 0.0
+    """The level of detail (`raster.splat_lod`): a cell of Gaussians whose side projects to less
+    than this many pixels is drawn as one moment-matched Gaussian. 0: off, every Gaussian (exact)."""
     early_out: bool = True
     """A tile stops reading its depth-ordered Gaussians once each is behind the scene depth at
     every pixel still open (`raster.tiles`): exact, the same image bit for bit (off: every
@@ -145,6 +148,7 @@ class SplatSettings:
         check_range("SplatSettings.t_min", self.t_min, 0.0, 0.5)
         check_positive("SplatSettings.near_m", self.near_m)
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
+        check_positive("SplatSettings.lod_px", self.lod_px, allow_zero=True)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
         if not isinstance(self.early_out, (bool, np.bool_)):
@@ -311,15 +315,17 @@ def projection_args(model: SplatModel, camera: Camera, settings: SplatSettings):
             ProjectionRules(float(settings.dilation_px2), float(settings.near_m), float(settings.alpha_min)))
 
 
-def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings):
+def project_packed(model: SplatModel, camera: Camera, settings: SplatSettings, active: np.ndarray | None = None):
     """The fast path's projection -> (packed footprints (N, PACK_COLS) float32, the tile kernel's
     rows (`raster.tiles.pack_footprints`; a culled Gaussian's row holds its z and, the buffer being
     reused between frames (`_reused_rows`), what the last projection left there), rect (N, 4) int32
     inclusive tile x0, y0, x1, y1, on (N,) bool: in front, visible and touching the image, z (N,)
     float32 camera z, the packed column's values contiguous: the sort's keys, pairs (N,) int64 the
-    tiles of each rectangle, 0 where not on)."""
+    tiles of each rectangle, 0 where not on). active: (N,) bool, the Gaussians drawn (the level of
+    detail's, `raster.splat_lod.lod_active`); None: all."""
     packed = _reused_rows(len(model))
-    rect, on, z, pairs = _project_kernel(*projection_args(model, camera, settings), packed)
+    act = np.ones(0, np.bool_) if active is None else np.ascontiguousarray(active, np.bool_)
+    rect, on, z, pairs = _project_kernel(*projection_args(model, camera, settings), act, packed)
     return packed, rect, on, z, pairs
 
 
@@ -352,12 +358,13 @@ the Gaussians above the water, fewer) alternate in a calm flood's frames."""
 
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def _project_kernel(splats, view, rules, out):
+def _project_kernel(splats, view, rules, active, out):
     """`project_splats_reference` per Gaussian (`SplatArrays` in `ProjectionView` by
     `ProjectionRules`), fused with the SH colour and the tile rectangle (float64 inside), written
     into out (N, PACK_COLS) float32 zeros, the tile kernel's packed rows (`raster.tiles`; a
     separate argument: numba drops prange writes into arrays unpacked from tuple arguments).
-    Off-image or culled Gaussians get on = False (and only their z). -> rect, on, z, pairs (N,)
+    Off-image or culled Gaussians, and those `active` (N,) bool leaves out (zero-sized: none),
+    get on = False (and only their z). -> rect, on, z, pairs (N,)
     int64 the tiles of each rectangle, 0 where not on (`raster.tiles.pair_counts`, here in the
     same pass: numpy's took 9.4 ms of process CPU a call on 1M, 1 thread, load 5:
     /work/s11/splatfix/paircounts.py)."""
@@ -371,7 +378,10 @@ def _project_kernel(splats, view, rules, out):
     zs = np.zeros(n, np.float32)
     pairs = np.zeros(n, np.int64)  # tiles of the rectangle (`raster.tiles.pair_counts`), 0 where not on
     col = out[:, P_R:P_B + 1]  # the colour columns, one view (not one per Gaussian in the loop)
+    some = active.shape[0] > 0
     for i in numba.prange(n):
+        if some and not active[i]:
+            continue  # merged into a parent by the level of detail (never binned: pairs 0)
         px = means[i, 0] * 1.0
         py = means[i, 1] * 1.0
         pz = means[i, 2] * 1.0
@@ -573,8 +583,16 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
     joint = particles is not None
     t0 = time.perf_counter()
     splat_z = _scene_z(scene_depth, camera)
+    active = None
+    if settings.lod_px > 0 and len(model):
+        from .splat_lod import lod_active, splat_lod
+
+        lod = splat_lod(model)
+        active = lod_active(lod, camera, float(settings.lod_px), float(settings.near_m))
+        model = lod.merged
+        tm["lod_drawn"] = int(active.sum())
     if len(model):
-        fp, rect, on, z, counts = project_packed(model, camera, settings)
+        fp, rect, on, z, counts = project_packed(model, camera, settings, active)
     else:  # zero Gaussians: an empty splat (particles alone, if any)
         if not joint:
             alpha, depth, med = finish_kernel(trans, zsum, zmed, ray_norms(camera))

@@ -1,0 +1,184 @@
+"""A level of detail for scene splats: distant cells of many small Gaussians drawn as one.
+
+Far from the camera a pixel holds many small, faint splats (1M street splats at 640x360: the
+road and facades near the horizon), and the tile kernel composites each of them there. The
+level of detail replaces a cell's Gaussians by one moment-matched parent where the cell projects
+to less than `SplatSettings.lod_px` pixels:
+
+* cells: a grid of side `cell_m` (level 0), 2 cell_m (level 1), ... over the splat, nested (each
+  level's cell holds whole cells of the level below), built once per model (`splat_lod`);
+* a parent: weights w_i = o_i s_a s_b (opacity times the disc's area, s_a s_b its two largest
+  standard deviations), mean and covariance the weighted moments of its Gaussians (the children's
+  own covariances plus their spread), SH the weighted mean (the colour, before 3DGS's clamp, is
+  linear in it), opacity the children's summed coverage sum o_i s_a s_b over the parent's
+  S_a S_b, clamped to [max child opacity, 0.99];
+* per frame (`lod_active`): a level's cell is drawn as its parent where cell side * f / z of its
+  centre < lod_px and no coarser cell that holds it is; a Gaussian is drawn where none of its
+  cells is. Behind the camera (z at or under the near plane) a cell is never merged.
+
+lod_px = 0 is off: every Gaussian, the exact image (`SplatSettings.lod_px`). The projection
+kernel skips the Gaussians `lod_active` leaves out (`raster.splats`); the reference is the same
+rasterizer on the drawn Gaussians gathered into a model of their own (tests/raster/test_splat_lod.py).
+The bench row `splat/street_640x360/all_lod_*` gives time against error.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LOD_LEVELS = 3
+"""Levels of cells: sides cell_m, 2 cell_m, 4 cell_m."""
+LOD_CELL_SPREADS = 4.0
+"""Level 0's cell side: this many times the median of the Gaussians' largest standard deviation
+(a cell holds a few children across on a surface of touching discs)."""
+
+
+@dataclass(frozen=True)
+class SplatLOD:
+    """A model's cells. merged: the `SplatModel` of its N Gaussians followed by every level's
+    parents (level 0's first); n_leaf N; cell_m level 0's side; per level L: cells[L] (N,) int64
+    each Gaussian's cell, centres[L] (K_L, 3) float64 the cells' parents' means, up[L] (K_L,)
+    int64 the cell of level L + 1 holding it (empty for the top level), start[L] where its
+    parents begin in merged."""
+
+    merged: object
+    n_leaf: int
+    cell_m: float
+    cells: tuple
+    centres: tuple
+    up: tuple
+    start: tuple
+
+
+def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotations -> (K, 4) unit w x y z, each from its largest pivot (Shepperd's method,
+    `raster.splats.rotmat_to_quat` for many)."""
+    r = np.asarray(r, np.float64)
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    piv = np.argmax(np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1), -1)
+    q = np.zeros((len(r), 4))
+    for i in range(4):
+        m = piv == i
+        a = r[m]
+        if i == 0:
+            w = np.sqrt(1 + tr[m]) / 2
+            q[m] = np.stack([w, (a[:, 2, 1] - a[:, 1, 2]) / (4 * w), (a[:, 0, 2] - a[:, 2, 0]) / (4 * w),
+                             (a[:, 1, 0] - a[:, 0, 1]) / (4 * w)], -1)
+        else:
+            j, k = (i % 3) + 1, ((i + 1) % 3) + 1
+            x, y, z = i - 1, j - 1, k - 1
+            s = np.sqrt(1 + a[:, x, x] - a[:, y, y] - a[:, z, z]) * 2
+            q[m, 0] = (a[:, z, y] - a[:, y, z]) / s
+            q[m, i] = s / 4
+            q[m, j] = (a[:, y, x] + a[:, x, y]) / s
+            q[m, k] = (a[:, z, x] + a[:, x, z]) / s
+    return q / np.linalg.norm(q, axis=1, keepdims=True).clip(1e-30)
+
+
+def _moments(model, cell: np.ndarray, k: int):
+    """The moment-matched parents of k cells (cell (N,) int64 in [0, k)) -> means, scales, quats,
+    opacities, sh of the parents (numpy float64 / float32)."""
+    from .splats import quats_to_rotmats
+
+    o = model.opacities.astype(np.float64)
+    s = np.sort(model.scales.astype(np.float64), axis=1)
+    area = s[:, 1] * s[:, 2]
+    w = np.maximum(o * area, 1e-30)
+    wsum = np.bincount(cell, w, k)
+    mu = np.stack([np.bincount(cell, w * model.means[:, c], k) for c in range(3)], -1) / wsum[:, None]
+    d = model.means.astype(np.float64) - mu[cell]
+    rot = quats_to_rotmats(model.quats)
+    m = rot * model.scales.astype(np.float64)[:, None, :]
+    cov_i = m @ m.transpose(0, 2, 1) + d[:, :, None] * d[:, None, :]
+    cov = np.stack([np.bincount(cell, w * cov_i[:, a, b], k) for a in range(3) for b in range(3)], -1)
+    cov = cov.reshape(k, 3, 3) / wsum[:, None, None]
+    ev, vec = np.linalg.eigh(cov)
+    ev = np.maximum(ev, 1e-16)
+    vec[np.linalg.det(vec) < 0, :, 0] *= -1  # a rotation, not a reflection
+    scales = np.sqrt(ev)
+    quats = rotmats_to_quats(vec)
+    cover = np.bincount(cell, o * area, k) / (scales[:, 1] * scales[:, 2])
+    omax = np.zeros(k)
+    np.maximum.at(omax, cell, o)
+    opac = np.clip(cover, omax, 0.99)
+    kk = model.sh.shape[1]
+    sh = np.stack([np.bincount(cell, w * model.sh[:, j, c], k) for j in range(kk) for c in range(3)], -1)
+    sh = (sh / wsum[:, None]).reshape(k, kk, 3)
+    return mu, scales, quats, opac, sh
+
+
+def build_lod(model, *, cell_m: float | None = None, levels: int = LOD_LEVELS) -> SplatLOD:
+    """The cells and parents of `model` (`raster.splats.SplatModel`); cell_m None: LOD_CELL_SPREADS
+    times the median largest standard deviation."""
+    from .splats import SplatModel
+
+    n = len(model)
+    if cell_m is None:
+        cell_m = LOD_CELL_SPREADS * float(np.median(model.scales.max(1))) if n else 1.0
+    if not cell_m > 0:
+        raise ValueError(f"splat level of detail: cell side must be > 0 m, got {cell_m!r}")
+    origin = model.means.astype(np.float64).min(0) if n else np.zeros(3)
+    rel = model.means.astype(np.float64) - origin
+    cells, centres, ups, starts, parts = [], [], [], [], []
+    start = n
+    for lvl in range(levels):
+        ijk = np.floor(rel / (cell_m * 2 ** lvl)).astype(np.int64)
+        key = (ijk[:, 0] * (1 << 21) + ijk[:, 1]) * (1 << 21) + ijk[:, 2]
+        _, cell = np.unique(key, return_inverse=True)
+        cell = cell.reshape(-1).astype(np.int64)
+        k = int(cell.max()) + 1 if n else 0
+        mu, scales, quats, opac, sh = _moments(model, cell, k)
+        cells.append(cell)
+        centres.append(mu)
+        starts.append(start)
+        start += k
+        parts.append((mu, scales, quats, opac, sh))
+    for lvl in range(levels):
+        up = np.zeros(len(centres[lvl]), np.int64)
+        if lvl + 1 < levels:
+            up[cells[lvl]] = cells[lvl + 1]
+        else:
+            up = np.zeros(0, np.int64)
+        ups.append(up)
+    cat = lambda i, own: np.concatenate([own] + [p[i] for p in parts])  # noqa: E731
+    merged = SplatModel(cat(0, model.means), cat(1, model.scales), cat(2, model.quats), cat(3, model.opacities),
+                        cat(4, model.sh), model.sh_rotation)
+    return SplatLOD(merged, n, float(cell_m), tuple(cells), tuple(centres), tuple(ups), tuple(starts))
+
+
+def splat_lod(model) -> SplatLOD:
+    """`build_lod(model)`, built once per model and kept on it."""
+    lod = model.__dict__.get("_lod")
+    if lod is None:
+        lod = build_lod(model)
+        object.__setattr__(model, "_lod", lod)
+    return lod
+
+
+def lod_active(lod: SplatLOD, camera, lod_px: float, near_m: float) -> np.ndarray:
+    """(len(lod.merged),) bool: the Gaussians and parents drawn in `camera` at lod_px (module
+    docstring)."""
+    w2c = np.asarray(camera.w2c, np.float64)
+    f = max(float(camera.fx), float(camera.fy))
+    levels = len(lod.cells)
+    active = np.zeros(len(lod.merged), np.bool_)
+    blocked = None  # per cell of the level above: it or a coarser cell holding it is drawn merged
+    take_above = None
+    for lvl in range(levels - 1, -1, -1):
+        c = lod.centres[lvl]
+        z = c @ w2c[2, :3] + w2c[2, 3]
+        side = lod.cell_m * 2 ** lvl
+        use = (z > near_m) & (side * f < lod_px * np.maximum(z, near_m))
+        if blocked is not None:
+            b = (blocked | take_above)[lod.up[lvl]]
+            use &= ~b
+        else:
+            b = np.zeros(len(c), np.bool_)
+        active[lod.start[lvl]: lod.start[lvl] + len(c)] = use
+        blocked, take_above = b, use
+    if blocked is None:
+        active[: lod.n_leaf] = True
+    else:
+        active[: lod.n_leaf] = ~(blocked | take_above)[lod.cells[0]]
+    return active
