@@ -66,13 +66,22 @@ class MirroredImage:
 
 def clipped_above(model, normal: np.ndarray, offset: float):
     """The `SplatModel` of the Gaussians whose centre lies above the plane n.x = offset (n made
-    unit first, as `mirrored_camera` does: offset is along the unit normal)."""
+    unit first, as `mirrored_camera` does: offset is along the unit normal). Kept on `model` for
+    the last plane asked: a calm flood's every frame asks for the same one, and a fresh copy each
+    frame was a gather of every Gaussian's parameters (and, with the level of detail on, a new
+    model whose cells were built again)."""
     from ..raster.splats import SplatModel
 
     n = np.asarray(normal, np.float64).reshape(3)
+    key = (n.tobytes(), float(offset))
+    kept = model.__dict__.get("_clipped_above")
+    if kept is not None and kept[0] == key:
+        return kept[1]
     keep = np.flatnonzero(model.means.astype(np.float64) @ (n / np.linalg.norm(n)) > float(offset))
-    return SplatModel(model.means[keep], model.scales[keep], model.quats[keep], model.opacities[keep], model.sh[keep],
-                      model.sh_rotation)
+    clipped = SplatModel(model.means[keep], model.scales[keep], model.quats[keep], model.opacities[keep], model.sh[keep],
+                         model.sh_rotation)
+    object.__setattr__(model, "_clipped_above", (key, clipped))
+    return clipped
 
 
 def mirrored_image(model, camera: Camera, normal: np.ndarray, offset: float, *, settings, tol_m: float) -> MirroredImage:
