@@ -76,64 +76,70 @@ def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True).clip(1e-30)
 
 
-def _moments(model, cell: np.ndarray, k: int):
-    """The moment-matched parents of k cells (cell (N,) int64 in [0, k)) -> means, scales, quats,
-    opacities, sh of the parents (numpy float64 / float32)."""
-    from .splats import quats_to_rotmats
-
-    o = model.opacities.astype(np.float64)
-    s = np.sort(model.scales.astype(np.float64), axis=1)
-    area = s[:, 1] * s[:, 2]
-    w = np.maximum(o * area, 1e-30)
+def _moments(means, cov, w, cover, omax, sh, cell: np.ndarray, k: int):
+    """The weighted moments of k cells (cell (N,) int64 in [0, k)) of Gaussians with means (N, 3),
+    covariances (N, 3, 3), weights w (N,), coverage sums cover (N,), max opacities omax (N,) and sh
+    (N, K, 3) -> the same of the cells' parents. Exact for cells of cells: a set's moments are its
+    subsets' (their covariance plus their spread), so level L + 1 is built from level L's parents."""
     wsum = np.bincount(cell, w, k)
-    mu = np.stack([np.bincount(cell, w * model.means[:, c], k) for c in range(3)], -1) / wsum[:, None]
-    d = model.means.astype(np.float64) - mu[cell]
-    rot = quats_to_rotmats(model.quats)
-    m = rot * model.scales.astype(np.float64)[:, None, :]
-    cov_i = m @ m.transpose(0, 2, 1) + d[:, :, None] * d[:, None, :]
-    cov = np.stack([np.bincount(cell, w * cov_i[:, a, b], k) for a in range(3) for b in range(3)], -1)
-    cov = cov.reshape(k, 3, 3) / wsum[:, None, None]
+    mu = np.stack([np.bincount(cell, w * means[:, c], k) for c in range(3)], -1) / wsum[:, None]
+    d = means - mu[cell]
+    c_i = cov + d[:, :, None] * d[:, None, :]
+    out = np.stack([np.bincount(cell, w * c_i[:, a, b], k) for a in range(3) for b in range(3)], -1)
+    out = out.reshape(k, 3, 3) / wsum[:, None, None]
+    om = np.zeros(k)
+    np.maximum.at(om, cell, omax)
+    kk = sh.shape[1]
+    shp = np.stack([np.bincount(cell, w * sh[:, j, c], k) for j in range(kk) for c in range(3)], -1)
+    return mu, out, wsum, np.bincount(cell, cover, k), om, (shp / wsum[:, None]).reshape(k, kk, 3)
+
+
+def _gaussian(cov, cover, omax):
+    """A parent's scales, quats and opacity from its covariance (K, 3, 3), coverage and children's
+    max opacity (module docstring)."""
     ev, vec = np.linalg.eigh(cov)
     ev = np.maximum(ev, 1e-16)
     vec[np.linalg.det(vec) < 0, :, 0] *= -1  # a rotation, not a reflection
-    scales = np.sqrt(ev)
-    quats = rotmats_to_quats(vec)
-    cover = np.bincount(cell, o * area, k) / (scales[:, 1] * scales[:, 2])
-    omax = np.zeros(k)
-    np.maximum.at(omax, cell, o)
-    opac = np.clip(cover, omax, 0.99)
-    kk = model.sh.shape[1]
-    sh = np.stack([np.bincount(cell, w * model.sh[:, j, c], k) for j in range(kk) for c in range(3)], -1)
-    sh = (sh / wsum[:, None]).reshape(k, kk, 3)
-    return mu, scales, quats, opac, sh
+    scales = np.sqrt(ev)  # ascending
+    return scales, rotmats_to_quats(vec), np.clip(cover / (scales[:, 1] * scales[:, 2]), omax, 0.99)
 
 
 def build_lod(model, *, cell_m: float | None = None, levels: int = LOD_LEVELS) -> SplatLOD:
     """The cells and parents of `model` (`raster.splats.SplatModel`); cell_m None: LOD_CELL_SPREADS
     times the median largest standard deviation."""
-    from .splats import SplatModel
+    from .splats import SplatModel, quats_to_rotmats
 
     n = len(model)
     if cell_m is None:
         cell_m = LOD_CELL_SPREADS * float(np.median(model.scales.max(1))) if n else 1.0
     if not cell_m > 0:
         raise ValueError(f"splat level of detail: cell side must be > 0 m, got {cell_m!r}")
-    origin = model.means.astype(np.float64).min(0) if n else np.zeros(3)
-    rel = model.means.astype(np.float64) - origin
+    means = model.means.astype(np.float64)
+    origin = means.min(0) if n else np.zeros(3)
+    ijk0 = np.floor((means - origin) / cell_m).astype(np.int64)
+    o = model.opacities.astype(np.float64)
+    s = np.sort(model.scales.astype(np.float64), axis=1)
+    area = s[:, 1] * s[:, 2]
+    m = quats_to_rotmats(model.quats) * model.scales.astype(np.float64)[:, None, :]
+    state = (means, m @ m.transpose(0, 2, 1), np.maximum(o * area, 1e-30), o * area, o, model.sh.astype(np.float64))
     cells, centres, ups, starts, parts = [], [], [], [], []
     start = n
+    member = np.arange(n)  # each Gaussian's entry in the level below's state
     for lvl in range(levels):
-        ijk = np.floor(rel / (cell_m * 2 ** lvl)).astype(np.int64)
+        ijk = ijk0 >> lvl  # nested: level L + 1's cell holds whole cells of level L
         key = (ijk[:, 0] * (1 << 21) + ijk[:, 1]) * (1 << 21) + ijk[:, 2]
         _, cell = np.unique(key, return_inverse=True)
         cell = cell.reshape(-1).astype(np.int64)
         k = int(cell.max()) + 1 if n else 0
-        mu, scales, quats, opac, sh = _moments(model, cell, k)
+        below = np.zeros(len(state[0]), np.int64)
+        below[member] = cell  # the cell of each entry of the level below (its Gaussians share it)
+        state = _moments(*state, below, k)
         cells.append(cell)
-        centres.append(mu)
+        centres.append(state[0])
         starts.append(start)
         start += k
-        parts.append((mu, scales, quats, opac, sh))
+        parts.append((state[0], *_gaussian(state[1], state[3], state[4]), state[5]))
+        member = cell
     for lvl in range(levels):
         up = np.zeros(len(centres[lvl]), np.int64)
         if lvl + 1 < levels:

@@ -133,6 +133,10 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
+    stop_t: float = 0.0
+    """The contribution bound: a pixel also stops after the Gaussian that takes its transmittance
+    below this, so what it leaves out adds at most stop_t of colour and alpha (`raster.tiles`).
+    0 (or <= t_min): the trainer's rule alone, exact."""
     lod_px: float = 0.0
     """The level of detail (`raster.splat_lod`): a cell of Gaussians whose side projects to less
     than this many pixels is drawn as one moment-matched Gaussian. 0: off, every Gaussian (exact)."""
@@ -149,6 +153,7 @@ class SplatSettings:
         check_positive("SplatSettings.near_m", self.near_m)
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
         check_positive("SplatSettings.lod_px", self.lod_px, allow_zero=True)
+        check_range("SplatSettings.stop_t", self.stop_t, 0.0, 0.5)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
         if not isinstance(self.early_out, (bool, np.bool_)):
@@ -600,7 +605,7 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         fp, z = packed_rows(0), np.zeros(0, np.float32)
         rect, on, counts = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_), np.zeros(0, np.int64)
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
-    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
+    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min, settings.stop_t), splat_z)
     second, layer = empty_set(first), no_layer()
     if joint:
         from .gaussians import RasterSettings, particle_footprints

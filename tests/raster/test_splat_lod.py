@@ -126,3 +126,21 @@ def test_empty_model_and_bad_lod_px():
     assert float(img.alpha.max()) == 0.0
     with pytest.raises(ConfigError, match="lod_px"):
         SplatSettings(lod_px=-1.0)
+
+
+def test_contribution_bound_leaves_out_at_most_stop_t_and_off_is_exact():
+    """stop_t: a pixel stops after the Gaussian taking T below it, so the colour and alpha it
+    leaves out are at most stop_t (against the trainer's rule alone, stop_t 0); stop_t at or
+    under t_min is that rule exactly."""
+    m = _ground(30000)
+    near = Camera.look_at([0.0, -4.0, 1.5], [0.0, 0.0, 0.0], width=64, height=48, fov_y_deg=50.0)
+    exact = rasterize_splats(m, near, timings=(te := {}))
+    same = rasterize_splats(m, near, settings=SplatSettings(stop_t=1e-4))
+    np.testing.assert_array_equal(exact.rgb, same.rgb)
+    cut = rasterize_splats(m, near, settings=SplatSettings(stop_t=4e-3), timings=(tc := {}))
+    assert np.abs(cut.alpha - exact.alpha).max() <= 4e-3 + 1e-6
+    assert np.abs(cut.rgb - exact.rgb).max() <= 4e-3 * float(np.abs(exact.rgb).max() + 1) + 1e-6
+    np.testing.assert_array_equal(cut.median_depth, exact.median_depth)
+    assert tc["pairs_read"] <= te["pairs_read"]
+    with pytest.raises(ConfigError, match="stop_t"):
+        SplatSettings(stop_t=0.9)
