@@ -233,18 +233,24 @@ def weather_row_repeats(ctx: BenchContext) -> int:
     return ctx.repeats if ctx.quick else max(3, ctx.repeats // 2)
 
 
-def timed_frames(tracer, cams, ctx: BenchContext) -> tuple[float, list, list[float]]:
+def timed_frames(tracer, cams, ctx: BenchContext, faults: list | None = None) -> tuple[float, list, list[float]]:
     """A weather row's timed runs of every camera's frame -> (median seconds of a run, the last
-    run's frames, each run's process CPU seconds, the warm-up's first)."""
+    run's frames, each run's process CPU seconds, the warm-up's first). faults: a list that gets
+    each run's minor page faults (the process's: new memory touched, not load-dependent)."""
+    import resource
+
     from ..render.compositor import render_frame
 
     frames, cpu = [], []
 
     def run():
         frames.clear()
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         c0 = time.process_time()
         frames.extend(render_frame(tracer, c, t=0.5) for c in cams)
         cpu.append(time.process_time() - c0)
+        if faults is not None:
+            faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
 
     t, _ = median_time(run, weather_row_repeats(ctx), warmup=WEATHER_ROW_WARMUP)
     return t, frames, cpu
@@ -258,7 +264,10 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m);
     last, `snow_restyle_per_face`: the snow row again with the restyle's per-face table
     (`splat.restyle_per_face` True, the approximation) for its time and its error against the
-    snow row (the per-hit transfer, the default and reference)."""
+    snow row (the per-hit transfer, the default and reference); after `all`, the all-four frames
+    at each of SPLAT_KNOBS (`all_lod*_stop*`: the level of detail and the contribution bound against
+    the exact frames). minor_faults: the process's minor page faults a frame (load-independent:
+    memory a frame touches for the first time)."""
     from ..api import prepare
     from ..raster.splats import SplatModel
     from ..render.compositor import render_frame
@@ -280,7 +289,8 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
         tracer, _ = prepare(scene, weather, cams, seed=0)
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
         load = load_avg_1min()
-        t, frames, cpu = timed_frames(tracer, cams, ctx)
+        faults: list = []
+        t, frames, cpu = timed_frames(tracer, cams, ctx, faults)
         ref = [render_frame(mesh_tracer, c, t=0.5) for c in cams]
         psnr = float(np.mean([_psnr(f.rgb, r.rgb) for f, r in zip(frames, ref)]))
         stages = {k: round(float(np.median([f.timings.get(k, 0.0) for f in frames])) * 1e3, 1) for k in frames[0].timings}
@@ -293,12 +303,15 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    # says the process waited, not for whom: a quiet run's spread is not
                                    # explained by these two alone
                                    "cpu_s": float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams), "load_1min": load,
+                                   "minor_faults": int(np.median(faults[WEATHER_ROW_WARMUP:])) // len(cams),
                                    "faces": scene.n_faces, "weathers": " + ".join(type(w).__name__ for w in weather) or "none",
                                    "snow_share": float(np.mean([(f.labels == LABELS["snow"]).mean() for f in frames])),
                                    "snow_share_mesh": float(np.mean([(r.labels == LABELS["snow"]).mean() for r in ref])),
                                    "specks": sum(dark_specks(f.rgb) for f in frames)}))
         if name == "snow":
             per_hit = [f.rgb for f in frames]
+        if name == "all":
+            out += _approximation_rows(scene, tracer, cams, ctx)
     # the snow restyle from the per-face table (splat.restyle_per_face True) against the per-hit
     # transfer the snow row above read: time, and this row's PSNR against that one
     app = scene.appearance
@@ -319,6 +332,41 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                "cpu_s_per_hit": snow_row.extra["cpu_s"], "share_over_1_255": share,
                                "load_1min": load_avg_1min()}))
     return out
+
+
+SPLAT_KNOBS = ((0.0, 0.0), (2.0, 0.0), (4.0, 0.0), (0.0, 2e-3))
+"""(lod_px, stop_t) the bench's all-four frames are timed at (`raster.splats.SplatSettings`): the
+exact first (every Gaussian, the trainer's stop), the reference of the rest; the level of detail
+at two sizes; the contribution bound."""
+
+
+def _approximation_rows(scene, tracer, cams, ctx: BenchContext) -> list[BenchResult]:
+    """The all-four frames at each of SPLAT_KNOBS (the same tracer and cameras): time and process
+    CPU against the exact's, PSNR and max error against its frames."""
+    import dataclasses
+
+    app = scene.appearance
+    kept = app.settings
+    rows, exact, exact_cpu = [], None, None
+    try:
+        for lod_px, stop_t in SPLAT_KNOBS:
+            app.settings = dataclasses.replace(kept, lod_px=lod_px, stop_t=stop_t)
+            t, frames, cpu = timed_frames(tracer, cams, ctx)
+            cpu_s = float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams)
+            if exact is None:
+                exact, exact_cpu = frames, cpu_s
+            err = [np.clip(f.rgb, 0, 1) - np.clip(e.rgb, 0, 1) for f, e in zip(frames, exact)]
+            rows.append(BenchResult(f"splat/street_640x360/all_lod{lod_px:g}_stop{stop_t:g}", t / len(cams),
+                                    float(np.mean([_psnr(f.rgb, e.rgb) for f, e in zip(frames, exact)])),
+                                    "PSNR (dB) against the exact all-four frames (lod_px 0, stop_t 0)",
+                                    f"SplatSettings(lod_px={lod_px:g}, stop_t={stop_t:g})", {
+                                        "cpu_s": cpu_s, "cpu_ratio": cpu_s / exact_cpu,
+                                        "max_err": float(max(np.abs(e).max() for e in err)),
+                                        "share_over_1_255": float(np.mean([(np.abs(e).max(-1) > 1 / 255).mean() for e in err])),
+                                        "load_1min": load_avg_1min()}))
+    finally:
+        app.settings = kept
+    return rows
 
 
 SPECK_LUM, SPECK_AROUND = 0.02, 0.15

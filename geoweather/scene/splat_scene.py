@@ -49,6 +49,8 @@ CAMERAS_JSON = "cameras.json"
 OPAQUE = 0.5
 """A pixel (or view sample) whose splat alpha reaches this is the splat's surface."""
 SURFACE_FROM = ("splat", "proxy")
+LOD_PX_DEFAULT = 0.0
+"""`SplatSceneConfig.lod_px`'s default."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +119,13 @@ class SplatSceneConfig:
     the bar for a default (>= 50 dB and < 1 % > 1/255): 50.6 dB, 1.55 % > 1/255, max 0.32
     (/work/s11/splatfix/pervertex.py, `PYTHONPATH=WORKTREE python3 pervertex.py`)."""
 
+    lod_px: float = LOD_PX_DEFAULT
+    """The frames' level of detail (`raster.splat_lod`, `SplatSettings.lod_px`): a cell of
+    Gaussians projecting under this many pixels is drawn as one moment-matched Gaussian. 0: every
+    Gaussian (exact). The fusion always renders every Gaussian. See LOD_PX_DEFAULT for the figures."""
+
     def __post_init__(self) -> None:
+        check_positive("splat.lod_px", self.lod_px, allow_zero=True)
         if not isinstance(self.restyle_per_face, (bool, np.bool_)):
             raise ConfigError(f"splat.restyle_per_face: must be true or false, got {self.restyle_per_face!r}")
         parse_up(self.up)  # one line naming `up` if it is not a direction
@@ -585,6 +593,14 @@ def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSc
     return scene
 
 
+def frame_settings(config: SplatSceneConfig):
+    """The `raster.splats.SplatSettings` a splat scene's frames are rasterized with: the trainer's,
+    with the config's level of detail."""
+    from ..raster.splats import SplatSettings
+
+    return SplatSettings(lod_px=float(config.lod_px))
+
+
 def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneConfig = SplatSceneConfig(),
                 backend: str = "auto", frame: dict | None = None) -> Scene:
     """A Scene from a `SplatModel` in the scene frame and its training cameras (may be empty:
@@ -615,7 +631,7 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
             mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
             restyle_per_face=config.restyle_per_face,
-            surface_normal_window=config.surface_normal_window),
+            surface_normal_window=config.surface_normal_window, settings=frame_settings(config)),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

@@ -613,3 +613,19 @@ def test_appearance_pickles_its_faces_once_shared_by_its_interpolators():
     assert len(blob) < faces.nbytes * 1.2 + 2 * 1000 * 3 * 4
     b = pickle.loads(blob)
     assert b.faces is b._colors_at.faces and b.faces is b._normals_at.faces
+
+
+def test_frames_take_the_configs_level_of_detail_and_the_fusion_every_gaussian(box_splat):
+    """SplatSceneConfig.lod_px reaches the frames' rasterizer settings; 0 renders every Gaussian,
+    and the fused proxy (built before any frame) is the same mesh whatever the frames' setting."""
+    from geoweather.scene.splat_scene import frame_settings
+
+    assert frame_settings(SplatSceneConfig(lod_px=0.0)).lod_px == 0.0
+    assert frame_settings(SplatSceneConfig(lod_px=3.0)).lod_px == 3.0
+    with pytest.raises(gw.ConfigError, match="splat.lod_px"):
+        SplatSceneConfig(lod_px=-1.0)
+    cfg = dict(fusion_width=64, voxel_m=0.12, up="+z", metres_per_unit=1.0)
+    a = load_splat_scene(box_splat[0], config=SplatSceneConfig(lod_px=0.0, **cfg))
+    b = load_splat_scene(box_splat[0], config=SplatSceneConfig(lod_px=50.0, **cfg))
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert a.appearance.settings.lod_px == 0.0 and b.appearance.settings.lod_px == 50.0
