@@ -91,6 +91,11 @@ class SplatModel:
     def __len__(self) -> int:
         return len(self.means)
 
+    def __getstate__(self) -> dict:
+        """Pickled without what is kept on it for later frames (`raster.splat_lod.splat_lod`'s
+        cells, `scene.splat_mirror.clipped_above`'s Gaussians): rebuilt where they are asked for."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
     @classmethod
     def from_data(cls, data, transform: np.ndarray | None = None) -> "SplatModel":
         """From an `io.splat.SplatData` (the file's parameters), activated, and taken into the

@@ -144,3 +144,17 @@ def test_contribution_bound_leaves_out_at_most_stop_t_and_off_is_exact():
     assert tc["pairs_read"] <= te["pairs_read"]
     with pytest.raises(ConfigError, match="stop_t"):
         SplatSettings(stop_t=0.9)
+
+
+def test_a_pickled_model_leaves_its_cells_behind_and_renders_the_same():
+    import pickle
+
+    from geoweather.raster.splat_lod import splat_lod
+
+    m = _ground(2000)
+    st = SplatSettings(lod_px=2.0)
+    a = rasterize_splats(m, FAR, settings=st)
+    assert splat_lod(m) is splat_lod(m)  # built once
+    m2 = pickle.loads(pickle.dumps(m))
+    assert "_lod" not in m2.__dict__
+    np.testing.assert_array_equal(rasterize_splats(m2, FAR, settings=st).rgb, a.rgb)
