@@ -50,7 +50,17 @@ OPAQUE = 0.5
 """A pixel (or view sample) whose splat alpha reaches this is the splat's surface."""
 SURFACE_FROM = ("splat", "proxy")
 LOD_PX_DEFAULT = 0.0
-"""`SplatSceneConfig.lod_px`'s default."""
+"""`SplatSceneConfig.lod_px`'s default: off (every Gaussian), because no setting that merges
+anything met the bar a default approximation is held to here (>= 50 dB, < 1 % of pixels off by
+> 1/255) on the clear frame. 1M street splats at 640x360, the splat bench's three views, one
+process interleaved, 1 thread, load 6-10 (/work/s12/splat/lod_all.py, PYTHONPATH=WORKTREE):
+lod_px 1 merges no cell (level 0's 4.6 cm cells are sub-pixel only past ~35 m); clear frames,
+lod_px 2: 42.8 dB, max 0.49, 0.54 % > 1/255 (process CPU 0.90x), lod_px 3: 40.1 dB, 1.5 %, lod_px
+4: 37.0 dB, 3.3 %: thin far structures (the footbridge, lamp posts) lose coverage against the sky,
+where the moment-matched parent's soft profile is fainter than its stacked discs. All four at
+once (fog hides the far street): lod_px 2 71.5 dB (0.92x CPU), 3 64.5 dB 0.33 % (0.87x), 4 57.9 dB
+1.0 % (0.78-0.87x), 8 44.9 dB 14 % (0.68x). The real capture (gs/point_cloud.ply, 320x180, 2
+default views, clear and all four) is bit-identical at lod_px 3: none of its cells is that small."""
 
 
 @dataclass(frozen=True)
