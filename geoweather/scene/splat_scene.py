@@ -54,7 +54,8 @@ LOD_PX_DEFAULT = 0.0
 anything met the bar a default approximation is held to here (>= 50 dB, < 1 % of pixels off by
 > 1/255) on the clear frame. 1M street splats at 640x360, the splat bench's three views, one
 process interleaved, 1 thread, load 6-10 (/work/s12/splat/lod_all.py, PYTHONPATH=WORKTREE):
-lod_px 1 merges no cell (level 0's 4.6 cm cells are sub-pixel only past ~35 m); clear frames,
+lod_px 1 merges no cell (the street's splats: median largest standard deviation 10.5 cm, so
+level 0's cells are 42 cm, under a pixel only past ~145 m); clear frames,
 lod_px 2: 42.8 dB, max 0.49, 0.54 % > 1/255 (process CPU 0.90x), lod_px 3: 40.1 dB, 1.5 %, lod_px
 4: 37.0 dB, 3.3 %: thin far structures (the footbridge, lamp posts) lose coverage against the sky,
 where the moment-matched parent's soft profile is fainter than its stacked discs. All four at
