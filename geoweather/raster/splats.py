@@ -676,7 +676,7 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
                                settings: SplatSettings = SplatSettings(), cutoffs: bool = True,
                                window: tuple[int, int, int, int] | None = None, chunk_px: int = 4096) -> SplatImage:
     """Every Gaussian at every pixel (numpy float64). cutoffs=True applies the 3DGS rules the
-    fast path applies (alpha < alpha_min skipped, the t_min stop); cutoffs=False is the exact
+    fast path applies (alpha < alpha_min skipped, the t_min stop, and stop_t's); cutoffs=False is the exact
     sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only. window (x0, y0, w, h):
     only those pixels of the camera's image (the image model, fov clamp included, is the full
     camera's) -> a SplatImage of the window's size."""
@@ -708,6 +708,11 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
             stopped = np.cumsum(t_after < settings.t_min, axis=1) > 0
             wgt = np.where(stopped, 0.0, wgt)
             t_after = np.where(stopped, np.inf, t_after)
+            if settings.stop_t > settings.t_min:  # the contribution bound: stop after the one taking T below stop_t
+                below = (t_after < settings.stop_t).astype(np.int64)
+                late = np.concatenate([np.zeros((len(a), 1), np.int64), np.cumsum(below, 1)[:, :-1]], 1) > 0
+                wgt = np.where(late, 0.0, wgt)
+                t_after = np.where(late, np.inf, t_after)
         den = 1.0 - (zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1]) / z  # the plane exactly (see the kernel)
         far = z + zpl[:, 2]
         with np.errstate(divide="ignore"):
