@@ -611,3 +611,63 @@ def test_projection_pair_counts_are_the_rectangles_tiles_and_zero_for_culled_gau
     assert 0 < on.sum() < len(on) and counts.dtype == np.int64
     np.testing.assert_array_equal(counts, pair_counts(rect[:, :2], rect[:, 2:], on))
     assert (counts[~on] == 0).all() and (counts[on] >= 1).all()
+
+
+def test_a_row_s_open_ends_move_past_done_pixels_only():
+    """`_shrink_open` (the plain-Python body of the kernel's helper): a row . X . . X X (X done,
+    < 0); the pixel that stops at an end moves that end past every done pixel next to it, a pixel
+    that stops inside leaves both ends, and the last open pixel stopping empties the row."""
+    from geoweather.raster.tiles import _shrink_open
+
+    shrink = _shrink_open.py_func
+    done = np.array([[0.5, -0.1, 0.5, 0.5, -0.2, -0.3]], np.float32)
+    lo, hi = np.array([0]), np.array([3])  # ends as they were before pixels 0 and 3 stopped
+    done[0, 0] = -0.4  # pixel 0 stops: the first open is pixel 2 (pixel 1 was done already)
+    shrink(done, lo, hi, 0, 0, 0)
+    assert (lo[0], hi[0]) == (2, 3)
+    done[0, 3] = -0.4  # the last one stops: the last open is 2
+    shrink(done, lo, hi, 0, 0, 3)
+    assert (lo[0], hi[0]) == (2, 2)
+    done[0, 2] = -0.4  # nothing open: lo > hi
+    shrink(done, lo, hi, 0, 0, 2)
+    assert lo[0] > hi[0]
+    done = np.array([[0.5, 0.5, 0.5]], np.float32)
+    lo, hi = np.array([0]), np.array([2])
+    done[0, 1] = -0.4  # inside: the ends stay
+    shrink(done, lo, hi, 0, 0, 1)
+    assert (lo[0], hi[0]) == (0, 2)
+
+
+def test_cutting_spans_to_the_open_pixels_changes_no_bit_on_dense_opaque_splats():
+    """`SplatSettings.open_spans` on against off where pixels stop mid-row and at row ends (dense,
+    near opaque splats, so most pixels stop early and footprints keep crossing stopped ones), one
+    set and joint (drops: the layer's own transmittance decides when a pixel is done), in one run
+    and in depth chunks, with and without the early stop: every output the same bit for bit."""
+    from geoweather.raster.splats import JointImage
+
+    base = random_model(n=600, degree=1, seed=11)
+    model = dataclasses.replace(base, opacities=np.full(600, 0.97))
+    drops = _random_drops(150, seed=4)
+
+    def arrays(img):
+        if isinstance(img, JointImage):
+            return [*arrays(img.splat), img.own_alpha, img.layer.color, img.layer.alpha, img.layer.depth]
+        return [img.rgb, img.alpha, img.depth, img.median_depth]
+
+    for max_pairs in (20_000_000, 80):
+        for joint in (False, True):
+            for early in (True, False):
+                runs = []
+                for on in (True, False):
+                    s = SplatSettings(max_pairs=max_pairs, early_out=early, open_spans=on)
+                    img = (rasterize_splats_with_particles(model, CAM, drops, settings=s) if joint
+                           else rasterize_splats(model, CAM, settings=s))
+                    runs.append(arrays(img))
+                for a, b in zip(*runs):
+                    np.testing.assert_array_equal(a, b)
+    assert (runs[0][1] > 0.99).mean() > 0.2  # most pixels saturate: the cut has stopped pixels to skip
+
+
+def test_open_spans_is_checked():
+    with pytest.raises(Exception, match="SplatSettings.open_spans"):
+        SplatSettings(open_spans=1)
