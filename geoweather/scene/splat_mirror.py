@@ -73,11 +73,12 @@ def clipped_above(model, normal: np.ndarray, offset: float):
     from ..raster.splats import SplatModel
 
     n = np.asarray(normal, np.float64).reshape(3)
-    key = (n.tobytes(), float(offset))
+    n = n / np.linalg.norm(n)
+    key = (n.tobytes(), float(offset))  # the unit normal: one plane, one key, however it is scaled
     kept = model.__dict__.get("_clipped_above")
     if kept is not None and kept[0] == key:
         return kept[1]
-    keep = np.flatnonzero(model.means.astype(np.float64) @ (n / np.linalg.norm(n)) > float(offset))
+    keep = np.flatnonzero(model.means.astype(np.float64) @ n > float(offset))
     clipped = SplatModel(model.means[keep], model.scales[keep], model.quats[keep], model.opacities[keep], model.sh[keep],
                          model.sh_rotation)
     object.__setattr__(model, "_clipped_above", (key, clipped))

@@ -78,6 +78,25 @@ def test_only_gaussians_above_the_plane_are_in_the_mirrored_view(model):
     assert ((model.means[:, 2] > 0.5).sum()) == len(above)
 
 
+def test_the_kept_clipped_model_follows_the_plane_asked_a_to_b_to_a(model):
+    """`clipped_above` keeps the last plane's model: plane A, then B, then A again each give
+    exactly the Gaussians above THAT plane (never the kept one of another), the same plane asked
+    twice is the kept model itself, and a scaled normal is the same plane (its unit normal is
+    the key), so it does not gather every Gaussian again."""
+    from geoweather.scene.splat_mirror import clipped_above
+
+    a = clipped_above(model, UP, 0.5)
+    assert clipped_above(model, UP, 0.5) is a
+    assert clipped_above(model, 2.0 * UP, 0.5) is a  # one plane, however its normal is scaled
+    b = clipped_above(model, UP, -0.2)
+    assert len(b) == (model.means[:, 2] > -0.2).sum() and len(b) > len(a)
+    a2 = clipped_above(model, UP, 0.5)
+    assert a2 is not a and len(a2) == len(a)
+    np.testing.assert_array_equal(a2.means, a.means)
+    tilted = clipped_above(model, np.array([0.0, 3.0, 4.0]), 0.1)
+    np.testing.assert_array_equal(tilted.means, model.means[model.means.astype(np.float64) @ np.array([0.0, 0.6, 0.8]) > 0.1])
+
+
 def test_a_plane_above_every_gaussian_mirrors_nothing(model):
     """Hard case: every Gaussian under the water: the mirrored view is empty (alpha 0, depth inf)."""
     view = mirrored_image(model, _cam(), UP, 100.0, settings=_settings(), tol_m=0.1)
