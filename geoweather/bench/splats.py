@@ -264,9 +264,9 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     mesh bench's `frame/flood_snow_fog_rain_640x360` weathers (their defaults, fog at 80 m);
     last, `snow_restyle_per_face`: the snow row again with the restyle's per-face table
     (`splat.restyle_per_face` True, the approximation) for its time and its error against the
-    snow row (the per-hit transfer, the default and reference); after `all`, the all-four frames
-    at each of SPLAT_KNOBS (`all_lod*_stop*`: the level of detail and the contribution bound against
-    the exact frames). minor_faults: the process's minor page faults a frame (load-independent:
+    snow row (the per-hit transfer, the default and reference); then the clear and the all-four
+    frames at each of LOD_KNOBS (`clear_lod*`, `all_lod*`: the level of detail against the exact
+    frames, interleaved with them and with a control, `*_control`). minor_faults: the process's minor page faults a frame (load-independent:
     memory a frame touches for the first time)."""
     from ..api import prepare
     from ..raster.splats import SplatModel
@@ -282,11 +282,13 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     cams = ctx.demo_cameras(8)[1::3]
     if ctx.quick:
         cams = cams[:1]
-    out = []
+    out, tracers = [], {}
     for name, weather in (("clear", []), ("fog", [Fog(visibility_m=80)]), ("flood", [Flood(level_m=0.4)]),
                           ("snow", [Snow(depth_m=0.1)]), ("rain", [Rain()]), ("snowfall", [Snow(depth_m=0.1), Snowfall()]),
                           ("all", all_weathers())):
         tracer, _ = prepare(scene, weather, cams, seed=0)
+        if name in ("clear", "all"):
+            tracers[name] = tracer
         mesh_tracer, _ = prepare(ctx.street, weather, cams, seed=0)
         load = load_avg_1min()
         faults: list = []
@@ -310,8 +312,7 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
                                    "specks": sum(dark_specks(f.rgb) for f in frames)}))
         if name == "snow":
             per_hit = [f.rgb for f in frames]
-        if name == "all":
-            out += _approximation_rows(scene, tracer, cams, ctx)
+    out += _approximation_rows(scene, tracers, cams, ctx)
     # the snow restyle from the per-face table (splat.restyle_per_face True) against the per-hit
     # transfer the snow row above read: time, and this row's PSNR against that one
     app = scene.appearance
@@ -334,38 +335,56 @@ def bench_splat_weather(ctx: BenchContext) -> list[BenchResult]:
     return out
 
 
-SPLAT_KNOBS = ((0.0, 0.0), (2.0, 0.0), (4.0, 0.0), (0.0, 2e-3))
-"""(lod_px, stop_t) the bench's all-four frames are timed at (`raster.splats.SplatSettings`): the
-exact first (every Gaussian, the trainer's stop), the reference of the rest; the level of detail
-at two sizes; the contribution bound."""
+LOD_KNOBS = (0.0, 2.0, 4.0, 0.0)
+"""lod_px values (`raster.splats.SplatSettings.lod_px`) the bench's clear and all-four frames are
+timed at, interleaved (each repeat runs each in turn): the exact first, the reference of the rest;
+the level of detail at two sizes; the exact again, the control: its spread against the first is
+the noise a ratio is read against (`within_noise`)."""
 
 
-def _approximation_rows(scene, tracer, cams, ctx: BenchContext) -> list[BenchResult]:
-    """The all-four frames at each of SPLAT_KNOBS (the same tracer and cameras): time and process
-    CPU against the exact's, PSNR and max error against its frames."""
+def _approximation_rows(scene, tracers: dict, cams, ctx: BenchContext) -> list[BenchResult]:
+    """The frames of each tracer (name -> tracer: the clear one, where the level of detail's error
+    shows, and the all-four one, where the weather hides some of it) at each of LOD_KNOBS, runs
+    interleaved: time and process CPU against the exact's, PSNR, max error and share over 1/255
+    against its frames; a ratio inside the control's spread is `within_noise`."""
     import dataclasses
+
+    from ..render.compositor import render_frame
 
     app = scene.appearance
     kept = app.settings
-    rows, exact, exact_cpu = [], None, None
+    cpu = {(name, i): [] for name in tracers for i in range(len(LOD_KNOBS))}
+    wall = {k: [] for k in cpu}
+    frames = {}
     try:
-        for lod_px, stop_t in SPLAT_KNOBS:
-            app.settings = dataclasses.replace(kept, lod_px=lod_px, stop_t=stop_t)
-            t, frames, cpu = timed_frames(tracer, cams, ctx)
-            cpu_s = float(np.median(cpu[WEATHER_ROW_WARMUP:])) / len(cams)
-            if exact is None:
-                exact, exact_cpu = frames, cpu_s
-            err = [np.clip(f.rgb, 0, 1) - np.clip(e.rgb, 0, 1) for f, e in zip(frames, exact)]
-            rows.append(BenchResult(f"splat/street_640x360/all_lod{lod_px:g}_stop{stop_t:g}", t / len(cams),
-                                    float(np.mean([_psnr(f.rgb, e.rgb) for f, e in zip(frames, exact)])),
-                                    "PSNR (dB) against the exact all-four frames (lod_px 0, stop_t 0)",
-                                    f"SplatSettings(lod_px={lod_px:g}, stop_t={stop_t:g})", {
-                                        "cpu_s": cpu_s, "cpu_ratio": cpu_s / exact_cpu,
+        for rep in range(WEATHER_ROW_WARMUP + weather_row_repeats(ctx)):
+            for name, tracer in tracers.items():
+                for i, lod_px in enumerate(LOD_KNOBS):
+                    app.settings = dataclasses.replace(kept, lod_px=lod_px)
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    frames[name, i] = [render_frame(tracer, c, t=0.5) for c in cams]
+                    if rep >= WEATHER_ROW_WARMUP:
+                        cpu[name, i].append((time.process_time() - c0) / len(cams))
+                        wall[name, i].append((time.perf_counter() - t0) / len(cams))
+    finally:
+        app.settings = kept
+    rows = []
+    for name in tracers:
+        exact, control = np.array(cpu[name, 0]), np.array(cpu[name, len(LOD_KNOBS) - 1])
+        noise = float(np.abs(control / exact - 1).max())  # paired by repeat: the same minutes
+        for i, lod_px in enumerate(LOD_KNOBS):
+            ratio = float(np.median(cpu[name, i]) / np.median(exact))
+            err = [np.clip(f.rgb, 0, 1) - np.clip(e.rgb, 0, 1) for f, e in zip(frames[name, i], frames[name, 0])]
+            tag = "_control" if i == len(LOD_KNOBS) - 1 else ""
+            rows.append(BenchResult(f"splat/street_640x360/{name}_lod{lod_px:g}{tag}", float(np.median(wall[name, i])),
+                                    float(np.mean([_psnr(f.rgb, e.rgb) for f, e in zip(frames[name, i], frames[name, 0])])),
+                                    f"PSNR (dB) against the exact {name} frames (lod_px 0)",
+                                    f"SplatSettings(lod_px={lod_px:g}), runs interleaved with the exact and a control", {
+                                        "cpu_s": float(np.median(cpu[name, i])), "cpu_ratio": ratio,
+                                        "noise": noise, "within_noise": bool(abs(ratio - 1) <= noise),
                                         "max_err": float(max(np.abs(e).max() for e in err)),
                                         "share_over_1_255": float(np.mean([(np.abs(e).max(-1) > 1 / 255).mean() for e in err])),
                                         "load_1min": load_avg_1min()}))
-    finally:
-        app.settings = kept
     return rows
 
 

@@ -19,7 +19,7 @@ to less than `SplatSettings.lod_px` pixels:
 lod_px = 0 is off: every Gaussian, the exact image (`SplatSettings.lod_px`). The projection
 kernel skips the Gaussians `lod_active` leaves out (`raster.splats`); the reference is the same
 rasterizer on the drawn Gaussians gathered into a model of their own (tests/raster/test_splat_lod.py).
-The bench row `splat/street_640x360/all_lod_*` gives time against error.
+The bench rows `splat/street_640x360/clear_lod*` and `all_lod*` give time against error.
 """
 from __future__ import annotations
 

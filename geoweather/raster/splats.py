@@ -138,10 +138,6 @@ class SplatSettings:
     depth-ordered chunks, the tile state carried from one to the next (the same image: every
     tile still sees its Gaussians nearest first). A single Gaussian over the bound gets a chunk
     of its own."""
-    stop_t: float = 0.0
-    """The contribution bound: a pixel also stops after the Gaussian that takes its transmittance
-    below this, so what it leaves out adds at most stop_t of colour and alpha (`raster.tiles`).
-    0 (or <= t_min): the trainer's rule alone, exact."""
     lod_px: float = 0.0
     """The level of detail (`raster.splat_lod`): a cell of Gaussians whose side projects to less
     than this many pixels is drawn as one moment-matched Gaussian. 0: off, every Gaussian (exact)."""
@@ -162,7 +158,6 @@ class SplatSettings:
         check_positive("SplatSettings.near_m", self.near_m)
         check_positive("SplatSettings.fov_clamp", self.fov_clamp)
         check_positive("SplatSettings.lod_px", self.lod_px, allow_zero=True)
-        check_range("SplatSettings.stop_t", self.stop_t, 0.0, 0.5)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
         for name in ("early_out", "open_spans"):
@@ -635,7 +630,7 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         fp, z = packed_rows(0), np.zeros(0, np.float32)
         rect, on, counts = np.zeros((0, 4), np.int32), np.zeros(0, np.bool_), np.zeros(0, np.int64)
     # 3DGS's rules: the 1/255 footprint (no separate cut-off test), stop before saturating
-    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min, settings.stop_t), splat_z)
+    first = TileSet(fp, TileRules.splats(settings.alpha_min, settings.alpha_max, settings.t_min), splat_z)
     second, layer = empty_set(first), no_layer()
     if joint:
         from .gaussians import RasterSettings, particle_footprints
@@ -701,7 +696,7 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
                                settings: SplatSettings = SplatSettings(), cutoffs: bool = True,
                                window: tuple[int, int, int, int] | None = None, chunk_px: int = 4096) -> SplatImage:
     """Every Gaussian at every pixel (numpy float64). cutoffs=True applies the 3DGS rules the
-    fast path applies (alpha < alpha_min skipped, the t_min stop, and stop_t's); cutoffs=False is the exact
+    fast path applies (alpha < alpha_min skipped, the t_min stop); cutoffs=False is the exact
     sum sum_i c_i a_i prod_{j<i} (1 - a_j). O(N H W): tiny scenes only. window (x0, y0, w, h):
     only those pixels of the camera's image (the image model, fov clamp included, is the full
     camera's) -> a SplatImage of the window's size."""
@@ -733,11 +728,6 @@ def rasterize_splats_reference(model: SplatModel, camera: Camera, *, scene_depth
             stopped = np.cumsum(t_after < settings.t_min, axis=1) > 0
             wgt = np.where(stopped, 0.0, wgt)
             t_after = np.where(stopped, np.inf, t_after)
-            if settings.stop_t > settings.t_min:  # the contribution bound: stop after the one taking T below stop_t
-                below = (t_after < settings.stop_t).astype(np.int64)
-                late = np.concatenate([np.zeros((len(a), 1), np.int64), np.cumsum(below, 1)[:, :-1]], 1) > 0
-                wgt = np.where(late, 0.0, wgt)
-                t_after = np.where(late, np.inf, t_after)
         den = 1.0 - (zpl[:, 0] * d[..., 0] + zpl[:, 1] * d[..., 1]) / z  # the plane exactly (see the kernel)
         far = z + zpl[:, 2]
         with np.errstate(divide="ignore"):

@@ -145,27 +145,23 @@ TileState = namedtuple("TileState", "rgb trans zsum zmed")
 crosses 1/2)."""
 
 
-class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop_before t_stop")):
+class TileRules(namedtuple("TileRules", "cut_test alpha_min alpha_max t_min stop_before")):
     """Where the two image models differ: cut_test (skip pixels with m2 > cut2), alpha_min (skip
     alpha below it), alpha_max (clamp), t_min and stop_before (the Gaussian that takes T below
-    t_min is not added; else it is, and the pixel stops after it); t_stop (>= t_min) the pixel
-    also stops after the Gaussian that takes T below it (what it skips adds at most t_stop: the
-    scene splats' contribution bound, `SplatSettings.stop_t`; t_min: no more than the rules above)."""
+    t_min is not added; else it is, and the pixel stops after it)."""
 
     __slots__ = ()
 
     @classmethod
     def particles(cls, alpha_max: float, t_min: float) -> "TileRules":
         """Weather particles: every pixel of the footprint box, no alpha floor, stop after."""
-        return cls(True, np.float32(0.0), np.float32(alpha_max), np.float32(t_min), False, np.float32(t_min))
+        return cls(True, np.float32(0.0), np.float32(alpha_max), np.float32(t_min), False)
 
     @classmethod
-    def splats(cls, alpha_min: float, alpha_max: float, t_min: float, t_stop: float = 0.0) -> "TileRules":
+    def splats(cls, alpha_min: float, alpha_max: float, t_min: float) -> "TileRules":
         """3DGS scene splats (the INRIA rasterizer's rules): the 1/255 floor instead of a cut,
-        stop before the Gaussian that would saturate the pixel; t_stop above t_min: stop also after
-        the one that takes T below t_stop (0: t_min, the trainer's rule alone)."""
-        return cls(False, np.float32(alpha_min), np.float32(alpha_max), np.float32(t_min), True,
-                   np.float32(max(t_min, t_stop)))
+        stop before the Gaussian that would saturate the pixel."""
+        return cls(False, np.float32(alpha_min), np.float32(alpha_max), np.float32(t_min), True)
 
 
 TileSet = namedtuple("TileSet", "fp rules scene_z")
@@ -296,8 +292,8 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
     # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
     pk_a = first.fp
     pk_b = second.fp
-    cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a, t_stop_a = first.rules
-    cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b, t_stop_b = second.rules
+    cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a = first.rules
+    cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b = second.rules
     scene_z_a = first.scene_z
     scene_z_b = second.scene_z
     n_first = pk_a.shape[0]
@@ -352,11 +348,11 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
             if in_second:
                 g -= n_first
                 pk = pk_b
-                cut_test, alpha_min, alpha_max, t_min, stop_before, t_stop = cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b, t_stop_b
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_b, alpha_min_b, alpha_max_b, t_min_b, stop_before_b
                 scene_z = scene_z_b
             else:
                 pk = pk_a
-                cut_test, alpha_min, alpha_max, t_min, stop_before, t_stop = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a, t_stop_a
+                cut_test, alpha_min, alpha_max, t_min, stop_before = cut_test_a, alpha_min_a, alpha_max_a, t_min_a, stop_before_a
                 scene_z = scene_z_a
             own_first = has_layer and not in_second  # the first set's own T is kept apart
             mx = pk[g, P_MX]
@@ -443,7 +439,7 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                             fweight[yy, xx] += w
                             t = t * (_ONE - a)
                             trans[yy, xx] = -t if t < t_min else t
-                        if ts_next < t_stop:
+                        if ts_next < t_min:
                             ftrans[yy, xx] = -ts_next
                             if t >= 0:
                                 trans[yy, xx] = -t
@@ -476,8 +472,8 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                         zsum[yy, xx] += w * zp
                         if t > _HALF and t_next <= _HALF:
                             zmed[yy, xx] = zp
-                    if t_next < t_stop:
-                        # stops after it: everything behind can add at most t_next < t_stop
+                    if t_next < t_min:
+                        # stops after it: everything behind can add at most t_next < t_min
                         trans[yy, xx] = -t_next
                         if not has_layer:
                             n_done += 1

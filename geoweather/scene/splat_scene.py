@@ -56,10 +56,11 @@ anything met the bar a default approximation is held to here (>= 50 dB, < 1 % of
 process interleaved, 1 thread, load 6-10 (/work/s12/splat/lod_all.py, PYTHONPATH=WORKTREE):
 lod_px 1 merges no cell (the street's splats: median largest standard deviation 10.5 cm, so
 level 0's cells are 42 cm, under a pixel only past ~145 m); clear frames,
-lod_px 2: 42.8 dB, max 0.49, 0.54 % > 1/255 (process CPU 0.90x), lod_px 3: 40.1 dB, 1.5 %, lod_px
+lod_px 2: 42.8 dB, max 0.49, 0.54 % > 1/255 (process CPU 0.90x: noise, the no-op lod_px 0.5 and 1 read
+0.92-1.04x in the same runs), lod_px 3: 40.1 dB, 1.5 %, lod_px
 4: 37.0 dB, 3.3 %: thin far structures (the footbridge, lamp posts) lose coverage against the sky,
 where the moment-matched parent's soft profile is fainter than its stacked discs. All four at
-once (fog hides the far street): lod_px 2 71.5 dB (0.92x CPU), 3 64.5 dB 0.33 % (0.87x), 4 57.9 dB
+once (fog hides the far street): lod_px 2 71.5 dB (0.92x CPU: noise), 3 64.5 dB 0.33 % (0.87x), 4 57.9 dB
 1.0 % (0.78-0.87x), 8 44.9 dB 14 % (0.68x). The real capture (gs/point_cloud.ply, 320x180, 2
 default views, clear and all four) is bit-identical at lod_px 3: none of its cells is that small."""
 
@@ -279,7 +280,7 @@ class SplatAppearance:
             return tracer  # a camera under (or on) the water: its mirror image is no reflection's viewpoint
         c = camera
         key = (np.asarray(c.c2w, np.float64).tobytes(), c.fx, c.fy, c.cx, c.cy, c.width, c.height,
-               n.tobytes(), float(offset))
+               n.tobytes(), float(offset), self.settings)  # a change of settings renders it again
 
         def view():  # rendered on the first batch that has an upward ray, once per (camera, plane)
             memo = self._mirror_memo

@@ -128,24 +128,6 @@ def test_empty_model_and_bad_lod_px():
         SplatSettings(lod_px=-1.0)
 
 
-def test_contribution_bound_leaves_out_at_most_stop_t_and_off_is_exact():
-    """stop_t: a pixel stops after the Gaussian taking T below it, so the colour and alpha it
-    leaves out are at most stop_t (against the trainer's rule alone, stop_t 0); stop_t at or
-    under t_min is that rule exactly."""
-    m = _ground(30000)
-    near = Camera.look_at([0.0, -4.0, 1.5], [0.0, 0.0, 0.0], width=64, height=48, fov_y_deg=50.0)
-    exact = rasterize_splats(m, near, timings=(te := {}))
-    same = rasterize_splats(m, near, settings=SplatSettings(stop_t=1e-4))
-    np.testing.assert_array_equal(exact.rgb, same.rgb)
-    cut = rasterize_splats(m, near, settings=SplatSettings(stop_t=4e-3), timings=(tc := {}))
-    assert np.abs(cut.alpha - exact.alpha).max() <= 4e-3 + 1e-6
-    assert np.abs(cut.rgb - exact.rgb).max() <= 4e-3 * float(np.abs(exact.rgb).max() + 1) + 1e-6
-    np.testing.assert_array_equal(cut.median_depth, exact.median_depth)
-    assert tc["pairs_read"] <= te["pairs_read"]
-    with pytest.raises(ConfigError, match="stop_t"):
-        SplatSettings(stop_t=0.9)
-
-
 def test_a_pickled_model_leaves_its_cells_behind_and_renders_the_same():
     import pickle
 
@@ -158,22 +140,3 @@ def test_a_pickled_model_leaves_its_cells_behind_and_renders_the_same():
     m2 = pickle.loads(pickle.dumps(m))
     assert "_lod" not in m2.__dict__
     np.testing.assert_array_equal(rasterize_splats(m2, FAR, settings=st).rgb, a.rgb)
-
-
-def test_contribution_bound_fast_path_equals_its_numpy_reference():
-    from geoweather.raster.splats import rasterize_splats_reference
-
-    rng = np.random.default_rng(5)
-    n = 300
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    m = SplatModel(rng.uniform(-1.0, 1.0, (n, 3)), np.exp(rng.uniform(-2.5, -1.0, (n, 3))), q,
-                   rng.uniform(0.5, 0.99, n), 0.4 * rng.normal(size=(n, 1, 3)))
-    cam = Camera.look_at([0.0, -4.0, 0.5], [0.0, 0.0, 0.0], width=36, height=28, fov_y_deg=60)
-    st = SplatSettings(stop_t=4e-3)
-    a = rasterize_splats(m, cam, settings=st)
-    b = rasterize_splats_reference(m, cam, settings=st)
-    e = rasterize_splats_reference(m, cam)
-    assert np.abs(b.alpha - e.alpha).max() > 1e-4  # the bound stops pixels here
-    np.testing.assert_allclose(a.rgb, b.rgb, atol=2e-5)
-    np.testing.assert_allclose(a.alpha, b.alpha, atol=2e-5)

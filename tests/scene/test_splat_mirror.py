@@ -221,6 +221,28 @@ def test_mirrored_view_is_rendered_once_per_camera_and_plane(scene):
     assert a.scene is tr.scene  # the rest is the tracer's
 
 
+def test_a_change_of_settings_renders_the_mirrored_view_again(scene, monkeypatch):
+    """The kept mirrored render is keyed on the appearance's settings too: the bench's level-of-
+    detail rows switch SplatSettings between frames of one camera, and a render kept from the
+    other setting would be reused."""
+    import dataclasses
+
+    calls = _count_mirrored_renders(monkeypatch)
+    cam = _cam()
+    tr = prepare(scene, [], [cam])[0]
+    app = scene.appearance
+    kept = app.settings
+    try:
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        assert len(calls) == 1
+        app.settings = dataclasses.replace(kept, lod_px=2.0)
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        assert len(calls) == 2
+    finally:
+        app.settings = kept
+
+
 def _count_mirrored_renders(monkeypatch) -> list:
     import geoweather.scene.splat_mirror as sm
 
@@ -306,3 +328,25 @@ def test_mirrored_render_equals_the_gaussians_reflected_in_the_plane(model):
         seen = ref.alpha.reshape(-1) > 0.5
         np.testing.assert_allclose(view.color[seen], ref.linear_color().reshape(-1, 3)[seen], atol=2e-4)
         np.testing.assert_allclose(view.depth[seen], ref.median_depth.reshape(-1)[seen], rtol=1e-4)
+
+
+def test_the_bench_s_lod_rows_are_interleaved_with_a_control_for_clear_and_all_four(scene):
+    """`bench.splats._approximation_rows` (review M1, M4): a row per lod_px for the clear frame and
+    the all-four frame, the exact at no error, the control row (the
+    exact again, run in turn with the others) equal to it bit for bit, its spread the noise every
+    ratio is read against, and the settings given back."""
+    from geoweather.bench.registry import BenchContext, all_weathers
+    from geoweather.bench.splats import LOD_KNOBS, _approximation_rows
+
+    cam = _cam()
+    kept = scene.appearance.settings
+    tracers = {"clear": prepare(scene, [], [cam], seed=0)[0], "all": prepare(scene, all_weathers(), [cam], seed=0)[0]}
+    rows = _approximation_rows(scene, tracers, [cam], BenchContext.smoke())
+    assert scene.appearance.settings is kept
+    names = [r.name for r in rows]
+    assert names == [f"splat/street_640x360/{n}_lod{v:g}{'_control' if i == len(LOD_KNOBS) - 1 else ''}"
+                     for n in ("clear", "all") for i, v in enumerate(LOD_KNOBS)]
+    for r in rows:
+        assert r.extra["noise"] >= 0 and r.extra["within_noise"] == (abs(r.extra["cpu_ratio"] - 1) <= r.extra["noise"])
+    for first, control in ((rows[0], rows[len(LOD_KNOBS) - 1]), (rows[len(LOD_KNOBS)], rows[-1])):
+        assert first.extra["max_err"] == 0 and control.extra["max_err"] == 0 and first.extra["cpu_ratio"] == 1
