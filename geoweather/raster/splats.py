@@ -362,26 +362,6 @@ def _reused_rows(n: int) -> np.ndarray:
     return kept[n]
 
 
-def _joined(name: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.concatenate([a, b]) (same dtype, same trailing shape) into a buffer this thread keeps
-    per name for the next joint pass: the splats' and the particles' z, rect, on and pairs of
-    1M Gaussians are ~30 MB a frame, which came as fresh pages (faulted in, zeroed) each frame
-    where particles fall. It grows by a quarter over the largest asked so far, so a particle
-    count that varies by frame keeps the buffer. Dead once `_rasterize` returns (what it returns
-    views none of them), as `_reused_rows`."""
-    kept = getattr(_ROWS, "joined", None)
-    if kept is None:
-        kept = _ROWS.joined = {}
-    n = len(a) + len(b)
-    buf = kept.get(name)
-    if buf is None or buf.shape[0] < n or buf.dtype != a.dtype or buf.shape[1:] != a.shape[1:]:
-        buf = kept[name] = np.empty((n + n // 4, *a.shape[1:]), a.dtype)
-    out = buf[:n]
-    out[: len(a)] = a
-    out[len(a):] = b
-    return out
-
-
 REUSED_ROW_SIZES = 2
 """Buffers `_reused_rows` keeps a thread: the splat and its mirrored view's (`scene.splat_mirror`:
 the Gaussians above the water, fewer) alternate in a calm flood's frames."""
@@ -641,8 +621,8 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         second = TileSet(pack_footprints(pfp), TileRules.particles(ps.alpha_max, ps.t_min), _scene_z(particle_depth, camera))
         layer = LayerState(np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
                            np.ones((h, w), np.float32), np.ones((h, w), np.float32), np.zeros((h, w), np.float32))
-        z, rect, on = _joined("z", z, pfp.z), _joined("rect", rect, prect), _joined("on", on, pon)
-        counts = _joined("counts", counts, pair_counts(prect[:, :2], prect[:, 2:], pon))
+        z, rect, on = np.concatenate([z, pfp.z]), np.concatenate([rect, prect]), np.concatenate([on, pon])
+        counts = np.concatenate([counts, pair_counts(prect[:, :2], prect[:, 2:], pon)])
     t1 = time.perf_counter()
     # one depth order over both sets (float32 keys; ties are arbitrary, as on the GPU), cut into runs of at most max_pairs
     # tile pairs: the memory of the binning is bounded however many particles fall

@@ -671,31 +671,3 @@ def test_cutting_spans_to_the_open_pixels_changes_no_bit_on_dense_opaque_splats(
 def test_open_spans_is_checked():
     with pytest.raises(Exception, match="SplatSettings.open_spans"):
         SplatSettings(open_spans=1)
-
-
-def test_joined_buffers_are_the_concatenation_and_kept_between_frames():
-    """`_joined` equals np.concatenate for each dtype and shape the joint pass joins, keeps its
-    buffer for a next join of the same or fewer rows (no new memory), grows for more, and the
-    joint pass with fewer particles after more gives its own image (nothing left from before)."""
-    from geoweather.raster.splats import _joined
-
-    rng = np.random.default_rng(2)
-    for a, b in ((rng.uniform(size=7).astype(np.float32), rng.uniform(size=3).astype(np.float32)),
-                 (rng.integers(0, 9, (5, 4)).astype(np.int32), rng.integers(0, 9, (2, 4)).astype(np.int32)),
-                 (rng.uniform(size=4) > 0.5, np.zeros(0, np.bool_))):
-        got = _joined("t", a, b)
-        np.testing.assert_array_equal(got, np.concatenate([a, b]))
-        assert got.dtype == a.dtype
-    first = _joined("u", np.ones(10, np.int64), np.ones(10, np.int64))
-    again = _joined("u", np.zeros(12, np.int64), np.ones(4, np.int64))
-    assert np.shares_memory(first, again) and again.tolist() == [0] * 12 + [1] * 4
-    grown = _joined("u", np.ones(40, np.int64), np.ones(40, np.int64))
-    assert not np.shares_memory(first, grown) and len(grown) == 80
-    model = random_model(n=300, degree=1, seed=7)
-    many, few = _random_drops(200, seed=3), _random_drops(40, seed=5)
-    fresh = rasterize_splats_with_particles(model, CAM, few)
-    rasterize_splats_with_particles(model, CAM, many)
-    after = rasterize_splats_with_particles(model, CAM, few)
-    for x, y in ((fresh.splat.rgb, after.splat.rgb), (fresh.layer.color, after.layer.color),
-                 (fresh.layer.alpha, after.layer.alpha), (fresh.own_alpha, after.own_alpha)):
-        np.testing.assert_array_equal(x, y)
