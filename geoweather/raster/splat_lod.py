@@ -112,6 +112,9 @@ def build_lod(model, *, cell_m: float | None = None, levels: int = LOD_LEVELS) -
     n = len(model)
     if cell_m is None:
         cell_m = LOD_CELL_SPREADS * float(np.median(model.scales.max(1))) if n else 1.0
+        if not cell_m > 0:  # most Gaussians of zero size: a cell from the splat's extent instead
+            extent = float(np.ptp(model.means.astype(np.float64), 0).max()) if n else 0.0
+            cell_m = extent / 2**20 if extent > 0 else 1.0
     if not cell_m > 0:
         raise ValueError(f"splat level of detail: cell side must be > 0 m, got {cell_m!r}")
     means = model.means.astype(np.float64)
@@ -127,8 +130,9 @@ def build_lod(model, *, cell_m: float | None = None, levels: int = LOD_LEVELS) -
     member = np.arange(n)  # each Gaussian's entry in the level below's state
     for lvl in range(levels):
         ijk = ijk0 >> lvl  # nested: level L + 1's cell holds whole cells of level L
-        key = (ijk[:, 0] * (1 << 21) + ijk[:, 1]) * (1 << 21) + ijk[:, 2]
-        _, cell = np.unique(key, return_inverse=True)
+        # the cell of each: its (i, j, k) row itself (a key packed into one int64 collided past 2^21
+        # cells an axis, merging far-apart Gaussians); the same lexicographic order
+        _, cell = np.unique(ijk, axis=0, return_inverse=True)
         cell = cell.reshape(-1).astype(np.int64)
         k = int(cell.max()) + 1 if n else 0
         below = np.zeros(len(state[0]), np.int64)

@@ -140,3 +140,31 @@ def test_a_pickled_model_leaves_its_cells_behind_and_renders_the_same():
     m2 = pickle.loads(pickle.dumps(m))
     assert "_lod" not in m2.__dict__
     np.testing.assert_array_equal(rasterize_splats(m2, FAR, settings=st).rgb, a.rgb)
+
+
+def test_gaussians_more_than_two_to_the_21_cells_apart_are_never_one_cell():
+    """Review L1: cell keys once packed (i 2^21 + j) 2^21 + k into one int64; (0, 1.5, 0) and
+    (0, 0, 2^21 + 0.5) at cell_m 1 shared level 0's cell. Each (i, j, k) is its own cell now."""
+    q = np.tile([1.0, 0, 0, 0], (2, 1))
+    m = SplatModel(np.array([[0.0, 1.5, 0.0], [0.0, 0.0, 2.0**21 + 0.5]]), np.full((2, 3), 0.1), q,
+                   np.full(2, 0.5), np.zeros((2, 1, 3)))
+    lod = build_lod(m, cell_m=1.0)
+    assert lod.cells[0][0] != lod.cells[0][1]
+    parents = lod.merged.means[2:]
+    assert len(parents) == 6  # two cells a level, each one Gaussian's: its parent is itself
+    for p in parents:
+        assert np.abs(m.means - p).max(1).min() < 1e-6
+    assert lod.merged.scales[2:].max() < 1.0  # no parent spread across the two
+
+
+def test_a_model_of_zero_sized_gaussians_builds_cells_from_its_extent():
+    """Review L2: a median largest sigma of 0 once failed every frame with lod_px > 0 (a cell side
+    of 0 m). The cell comes from the splat's extent then, and the frame renders."""
+    m = _ground(500)
+    flat = SplatModel(m.means, np.zeros_like(m.scales), m.quats, m.opacities, m.sh)
+    lod = build_lod(flat)
+    assert lod.cell_m > 0
+    img = rasterize_splats(flat, FAR, settings=SplatSettings(lod_px=2.0))
+    assert np.isfinite(img.rgb).all()
+    with pytest.raises(ValueError, match="cell side"):
+        build_lod(m, cell_m=0.0)
