@@ -400,7 +400,7 @@ def _rasterize_numba(gaussians: Gaussians, camera: Camera, scene_z: np.ndarray,
         # chunks come nearest first, so binning them in order depth-sorts every tile's list
         offsets, ids = bin_kernel(chunk.astype(np.int64), rect, tiles_x, tiles_x * tiles_y)
         composite_kernel(BinnedPairs(offsets, ids, order, tiles_x), parts, empty_set(parts),
-                         TileState(color_acc, trans, z_acc, z_med), no_layer(), True, True, np.zeros(len(order), np.int64))
+                         TileState(color_acc, trans, z_acc, z_med), no_layer(), True, np.zeros(len(order), np.int64))
     alpha, depth, _ = finish_kernel(trans, z_acc, z_med, pixel_ray_norms(camera))
     dev, dt = gaussians.means.device, gaussians.means.dtype
 

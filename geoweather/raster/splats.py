@@ -145,10 +145,6 @@ class SplatSettings:
     """A tile stops reading its depth-ordered Gaussians once each is behind the scene depth at
     every pixel still open (`raster.tiles`): exact, the same image bit for bit (off: every
     pair is read, for the test that says so); `timings["pairs_read"]` counts the pairs read."""
-    open_spans: bool = True
-    """Each footprint's row span is cut to the row's first..last pixel not yet stopped
-    (`raster.tiles`): exact, the same image bit for bit (off: the span as the footprint gives it,
-    every stopped pixel tested and skipped, for the test that says so and the timing against it)."""
 
     def __post_init__(self) -> None:
         check_positive("SplatSettings.dilation_px2", self.dilation_px2, allow_zero=True)
@@ -160,9 +156,8 @@ class SplatSettings:
         check_positive("SplatSettings.lod_px", self.lod_px, allow_zero=True)
         if isinstance(self.max_pairs, bool) or int(self.max_pairs) != self.max_pairs or self.max_pairs < 1:
             raise ConfigError(f"SplatSettings.max_pairs: must be an integer >= 1, got {self.max_pairs!r}")
-        for name in ("early_out", "open_spans"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ConfigError(f"SplatSettings.{name}: must be true or false, got {getattr(self, name)!r}")
+        if not isinstance(self.early_out, (bool, np.bool_)):
+            raise ConfigError(f"SplatSettings.early_out: must be true or false, got {self.early_out!r}")
 
 
 @dataclass(frozen=True)
@@ -638,7 +633,7 @@ def _rasterize(model: SplatModel, camera: Camera, scene_depth, settings: SplatSe
         tb = time.perf_counter()
         # the kernel carries each pixel's state (its transmittances, stopped or not) into the next run
         composite_kernel(BinnedPairs(offsets, ids, tiles, tiles_x), first, second, TileState(rgb, trans, zsum, zmed), layer,
-                         bool(settings.early_out), bool(settings.open_spans), read)
+                         bool(settings.early_out), read)
         t_bin += tb - ta
         t_comp += time.perf_counter() - tb
         pairs += len(ids)

@@ -260,35 +260,20 @@ def _open_far(trans, ftrans, has_layer, scene_z_a, scene_z_b, x0, y0, x1, y1):
     return fa, fb
 
 
-@numba.njit(cache=True, inline="always")
-def _shrink_open(done_t, row_lo, row_hi, yy, r, xx):
-    """Pixel (yy, xx), row r of its tile, is now done: move the row's first / last open pixel
-    (row_lo[r], row_hi[r]) past the done pixels at either end (row_lo > row_hi: none open)."""
-    if xx == row_lo[r]:
-        while row_lo[r] <= row_hi[r] and done_t[yy, row_lo[r]] < 0:
-            row_lo[r] += 1
-    if xx == row_hi[r]:
-        while row_hi[r] >= row_lo[r] and done_t[yy, row_hi[r]] < 0:
-            row_hi[r] -= 1
-
-
 @numba.njit(parallel=True, fastmath=False, cache=True)
-def composite_kernel(bins, first, second, state, layer, early_out, cut_open, read):
+def composite_kernel(bins, first, second, state, layer, early_out, read):
     """Front-to-back compositing of binned Gaussians (`BinnedPairs`; ids below len(first.fp)
     are `first`'s, the rest `second`'s, each a `TileSet`), one tile per task, into `TileState`
     and the second set into `LayerState` (zero-sized only with an empty second set) in place;
     Gaussian-outer over each footprint's row spans (each pixel still sees its Gaussians nearest
     first), each by its set's `TileRules`. early_out: the scene-depth early stop (the module's
-    docstring; the same image bit for bit, off for its test); cut_open: each footprint's row span is
-    cut to the row's first..last pixel not yet done (`_shrink_open`; the same image bit for bit, off
-    for its test and the timing against it); read (tiles,) int64: each tile's
+    docstring; the same image bit for bit, off for its test); read (tiles,) int64: each tile's
     pairs composited (neither skipped nor after the tile stopped) are added to it (a separate
     argument: numba drops prange writes into arrays unpacked from tuple arguments)."""
     offsets, ids, order, tiles_x = bins
     rgb, trans, zsum, zmed = state
     lrgb, lweight, lzsum, ltrans, ftrans, fweight = layer
     has_layer = lweight.shape[0] > 0
-    done_t = ftrans if has_layer else trans  # < 0: the pixel is done (no set adds to it)
     # unpacked here, outside the parallel loop (numba passes arrays, not tuples of them, into it)
     pk_a = first.fp
     pk_b = second.fp
@@ -307,21 +292,15 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
         y1 = min(y0 + TILE_PX, height) - 1
         n_px = (x1 - x0 + 1) * (y1 - y0 + 1)
         row_left = np.zeros(TILE_PX, np.int64)  # pixels of each row not yet stopped
-        # each row's first and last pixel not yet done: a footprint's span is cut to them (the
-        # pixels outside are done, and a done pixel takes nothing: exact)
-        row_lo = np.full(TILE_PX, x1 + 1, np.int64)
-        row_hi = np.full(TILE_PX, x0 - 1, np.int64)
         n_done = 0
         for yy in range(y0, y1 + 1):  # state carried from an earlier depth chunk
             for xx in range(x0, x1 + 1):
                 # done: stopped; with a layer, when the first set's own T has (the second set
                 # only stops the pixel's colour)
-                if done_t[yy, xx] < 0:
+                if (ftrans[yy, xx] if has_layer else trans[yy, xx]) < 0:
                     n_done += 1
                 else:
                     row_left[yy - y0] += 1
-                    row_lo[yy - y0] = min(row_lo[yy - y0], xx)
-                    row_hi[yy - y0] = max(row_hi[yy - y0], xx)
         zfar_a = np.inf
         zfar_b = np.inf
         if early_out and offsets[k] < offsets[k + 1]:
@@ -385,9 +364,6 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                 root = math.sqrt(disc)
                 sx0 = max(bx0, int(math.ceil(mx + (-cb * dy - root) / ca - 0.5 - SPAN_SLACK_PX)))
                 sx1 = min(bx1, int(math.floor(mx + (-cb * dy + root) / ca - 0.5 + SPAN_SLACK_PX)))
-                if cut_open:
-                    sx0 = max(sx0, row_lo[yy - y0])
-                    sx1 = min(sx1, row_hi[yy - y0])
                 bdy = _TWO * cb * dy
                 cdy2 = cc * dy * dy
                 for xx in range(sx0, sx1 + 1):
@@ -426,7 +402,6 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                                 trans[yy, xx] = -t
                             n_done += 1
                             row_left[yy - y0] -= 1
-                            _shrink_open(done_t, row_lo, row_hi, yy, yy - y0, xx)
                             continue
                         if ts > _HALF and ts_next <= _HALF:
                             zmed[yy, xx] = zp
@@ -445,7 +420,6 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                                 trans[yy, xx] = -t
                             n_done += 1
                             row_left[yy - y0] -= 1
-                            _shrink_open(done_t, row_lo, row_hi, yy, yy - y0, xx)
                         else:
                             ftrans[yy, xx] = ts_next
                         continue
@@ -455,7 +429,6 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                         if not has_layer:  # with a layer, the pixel is done when the first set is
                             n_done += 1
                             row_left[yy - y0] -= 1
-                            _shrink_open(done_t, row_lo, row_hi, yy, yy - y0, xx)
                         continue
                     w = a * t
                     if in_second:  # a second set comes with its layer
@@ -478,7 +451,6 @@ def composite_kernel(bins, first, second, state, layer, early_out, cut_open, rea
                         if not has_layer:
                             n_done += 1
                             row_left[yy - y0] -= 1
-                            _shrink_open(done_t, row_lo, row_hi, yy, yy - y0, xx)
                     else:
                         trans[yy, xx] = t_next
         read[k] += n_read
