@@ -49,6 +49,20 @@ CAMERAS_JSON = "cameras.json"
 OPAQUE = 0.5
 """A pixel (or view sample) whose splat alpha reaches this is the splat's surface."""
 SURFACE_FROM = ("splat", "proxy")
+LOD_PX_DEFAULT = 0.0
+"""`SplatSceneConfig.lod_px`'s default: off (every Gaussian), because no setting that merges
+anything met the bar a default approximation is held to here (>= 50 dB, < 1 % of pixels off by
+> 1/255) on the clear frame. 1M street splats at 640x360, the splat bench's three views, one
+process interleaved, 1 thread, load 6-10 (/work/s12/splat/lod_all.py, PYTHONPATH=WORKTREE):
+lod_px 1 merges no cell (the street's splats: median largest standard deviation 10.5 cm, so
+level 0's cells are 42 cm, under a pixel only past ~145 m); clear frames,
+lod_px 2: 42.8 dB, max 0.49, 0.54 % > 1/255 (process CPU 0.90x: noise, the no-op lod_px 0.5 and 1 read
+0.92-1.04x in the same runs), lod_px 3: 40.1 dB, 1.5 %, lod_px
+4: 37.0 dB, 3.3 %: thin far structures (the footbridge, lamp posts) lose coverage against the sky,
+where the moment-matched parent's soft profile is fainter than its stacked discs. All four at
+once (fog hides the far street): lod_px 2 71.5 dB (0.92x CPU: noise), 3 64.5 dB 0.33 % (0.87x), 4 57.9 dB
+1.0 % (0.78-0.87x), 8 44.9 dB 14 % (0.68x). The real capture (gs/point_cloud.ply, 320x180, 2
+default views, clear and all four) is bit-identical at lod_px 3: none of its cells is that small."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +131,13 @@ class SplatSceneConfig:
     the bar for a default (>= 50 dB and < 1 % > 1/255): 50.6 dB, 1.55 % > 1/255, max 0.32
     (/work/s11/splatfix/pervertex.py, `PYTHONPATH=WORKTREE python3 pervertex.py`)."""
 
+    lod_px: float = LOD_PX_DEFAULT
+    """The frames' level of detail (`raster.splat_lod`, `SplatSettings.lod_px`): a cell of
+    Gaussians projecting under this many pixels is drawn as one moment-matched Gaussian. 0: every
+    Gaussian (exact). The fusion always renders every Gaussian. See LOD_PX_DEFAULT for the figures."""
+
     def __post_init__(self) -> None:
+        check_positive("splat.lod_px", self.lod_px, allow_zero=True)
         if not isinstance(self.restyle_per_face, (bool, np.bool_)):
             raise ConfigError(f"splat.restyle_per_face: must be true or false, got {self.restyle_per_face!r}")
         parse_up(self.up)  # one line naming `up` if it is not a direction
@@ -260,7 +280,7 @@ class SplatAppearance:
             return tracer  # a camera under (or on) the water: its mirror image is no reflection's viewpoint
         c = camera
         key = (np.asarray(c.c2w, np.float64).tobytes(), c.fx, c.fy, c.cx, c.cy, c.width, c.height,
-               n.tobytes(), float(offset))
+               n.tobytes(), float(offset), self.settings)  # a change of settings renders it again
 
         def view():  # rendered on the first batch that has an upward ray, once per (camera, plane)
             memo = self._mirror_memo
@@ -585,6 +605,14 @@ def load_splat_scene(path: str | Path, *, backend: str = "auto", config: SplatSc
     return scene
 
 
+def frame_settings(config: SplatSceneConfig):
+    """The `raster.splats.SplatSettings` a splat scene's frames are rasterized with: the trainer's,
+    with the config's level of detail."""
+    from ..raster.splats import SplatSettings
+
+    return SplatSettings(lod_px=float(config.lod_px))
+
+
 def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneConfig = SplatSceneConfig(),
                 backend: str = "auto", frame: dict | None = None) -> Scene:
     """A Scene from a `SplatModel` in the scene frame and its training cameras (may be empty:
@@ -615,7 +643,7 @@ def splat_scene(model, cameras: list[Camera], *, name: str, config: SplatSceneCo
             vertex_normals=smooth_vertex_normals(fused.vertices, fused.faces, config.normal_smoothing),
             mirrored_reflections=config.mirrored_reflections, surface_from=config.surface_from,
             restyle_per_face=config.restyle_per_face,
-            surface_normal_window=config.surface_normal_window),
+            surface_normal_window=config.surface_normal_window, settings=frame_settings(config)),
         camera_path=camera_path if cameras else orbit_around(box),
         backend=backend,
     )

@@ -78,6 +78,25 @@ def test_only_gaussians_above_the_plane_are_in_the_mirrored_view(model):
     assert ((model.means[:, 2] > 0.5).sum()) == len(above)
 
 
+def test_the_kept_clipped_model_follows_the_plane_asked_a_to_b_to_a(model):
+    """`clipped_above` keeps the last plane's model: plane A, then B, then A again each give
+    exactly the Gaussians above THAT plane (never the kept one of another), the same plane asked
+    twice is the kept model itself, and a scaled normal is the same plane (its unit normal is
+    the key), so it does not gather every Gaussian again."""
+    from geoweather.scene.splat_mirror import clipped_above
+
+    a = clipped_above(model, UP, 0.5)
+    assert clipped_above(model, UP, 0.5) is a
+    assert clipped_above(model, 2.0 * UP, 0.5) is a  # one plane, however its normal is scaled
+    b = clipped_above(model, UP, -0.2)
+    assert len(b) == (model.means[:, 2] > -0.2).sum() and len(b) > len(a)
+    a2 = clipped_above(model, UP, 0.5)
+    assert a2 is not a and len(a2) == len(a)
+    np.testing.assert_array_equal(a2.means, a.means)
+    tilted = clipped_above(model, np.array([0.0, 3.0, 4.0]), 0.1)
+    np.testing.assert_array_equal(tilted.means, model.means[model.means.astype(np.float64) @ np.array([0.0, 0.6, 0.8]) > 0.1])
+
+
 def test_a_plane_above_every_gaussian_mirrors_nothing(model):
     """Hard case: every Gaussian under the water: the mirrored view is empty (alpha 0, depth inf)."""
     view = mirrored_image(model, _cam(), UP, 100.0, settings=_settings(), tol_m=0.1)
@@ -202,6 +221,28 @@ def test_mirrored_view_is_rendered_once_per_camera_and_plane(scene):
     assert a.scene is tr.scene  # the rest is the tracer's
 
 
+def test_a_change_of_settings_renders_the_mirrored_view_again(scene, monkeypatch):
+    """The kept mirrored render is keyed on the appearance's settings too: the bench's level-of-
+    detail rows switch SplatSettings between frames of one camera, and a render kept from the
+    other setting would be reused."""
+    import dataclasses
+
+    calls = _count_mirrored_renders(monkeypatch)
+    cam = _cam()
+    tr = prepare(scene, [], [cam])[0]
+    app = scene.appearance
+    kept = app.settings
+    try:
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        assert len(calls) == 1
+        app.settings = dataclasses.replace(kept, lod_px=2.0)
+        app.mirrored_view(tr, cam, UP, 0.15).view
+        assert len(calls) == 2
+    finally:
+        app.settings = kept
+
+
 def _count_mirrored_renders(monkeypatch) -> list:
     import geoweather.scene.splat_mirror as sm
 
@@ -287,3 +328,25 @@ def test_mirrored_render_equals_the_gaussians_reflected_in_the_plane(model):
         seen = ref.alpha.reshape(-1) > 0.5
         np.testing.assert_allclose(view.color[seen], ref.linear_color().reshape(-1, 3)[seen], atol=2e-4)
         np.testing.assert_allclose(view.depth[seen], ref.median_depth.reshape(-1)[seen], rtol=1e-4)
+
+
+def test_the_bench_s_lod_rows_are_interleaved_with_a_control_for_clear_and_all_four(scene):
+    """`bench.splats._approximation_rows` (review M1, M4): a row per lod_px for the clear frame and
+    the all-four frame, the exact at no error, the control row (the
+    exact again, run in turn with the others) equal to it bit for bit, its spread the noise every
+    ratio is read against, and the settings given back."""
+    from geoweather.bench.registry import BenchContext, all_weathers
+    from geoweather.bench.splats import LOD_KNOBS, _approximation_rows
+
+    cam = _cam()
+    kept = scene.appearance.settings
+    tracers = {"clear": prepare(scene, [], [cam], seed=0)[0], "all": prepare(scene, all_weathers(), [cam], seed=0)[0]}
+    rows = _approximation_rows(scene, tracers, [cam], BenchContext.smoke())
+    assert scene.appearance.settings is kept
+    names = [r.name for r in rows]
+    assert names == [f"splat/street_640x360/{n}_lod{v:g}{'_control' if i == len(LOD_KNOBS) - 1 else ''}"
+                     for n in ("clear", "all") for i, v in enumerate(LOD_KNOBS)]
+    for r in rows:
+        assert r.extra["noise"] >= 0 and r.extra["within_noise"] == (abs(r.extra["cpu_ratio"] - 1) <= r.extra["noise"])
+    for first, control in ((rows[0], rows[len(LOD_KNOBS) - 1]), (rows[len(LOD_KNOBS)], rows[-1])):
+        assert first.extra["max_err"] == 0 and control.extra["max_err"] == 0 and first.extra["cpu_ratio"] == 1
