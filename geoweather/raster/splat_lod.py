@@ -138,19 +138,16 @@ def build_lod(model, *, cell_m: float | None = None, levels: int = LOD_LEVELS) -
         below = np.zeros(len(state[0]), np.int64)
         below[member] = cell  # the cell of each entry of the level below (its Gaussians share it)
         state = _moments(*state, below, k)
+        if lvl:
+            ups.append(below)  # the level below's cell -> its cell here
         cells.append(cell)
         centres.append(state[0])
         starts.append(start)
         start += k
         parts.append((state[0], *_gaussian(state[1], state[3], state[4]), state[5]))
         member = cell
-    for lvl in range(levels):
-        up = np.zeros(len(centres[lvl]), np.int64)
-        if lvl + 1 < levels:
-            up[cells[lvl]] = cells[lvl + 1]
-        else:
-            up = np.zeros(0, np.int64)
-        ups.append(up)
+    if levels:
+        ups.append(np.zeros(0, np.int64))  # the top level has none above
     cat = lambda i, own: np.concatenate([own] + [p[i] for p in parts])  # noqa: E731
     merged = SplatModel(cat(0, model.means), cat(1, model.scales), cat(2, model.quats), cat(3, model.opacities),
                         cat(4, model.sh), model.sh_rotation)
@@ -173,22 +170,15 @@ def lod_active(lod: SplatLOD, camera, lod_px: float, near_m: float) -> np.ndarra
     f = max(float(camera.fx), float(camera.fy))
     levels = len(lod.cells)
     active = np.zeros(len(lod.merged), np.bool_)
-    blocked = None  # per cell of the level above: it or a coarser cell holding it is drawn merged
-    take_above = None
+    covered = None  # per cell of the level above: it or a coarser cell holding it is drawn merged
     for lvl in range(levels - 1, -1, -1):
         c = lod.centres[lvl]
         z = c @ w2c[2, :3] + w2c[2, 3]
         side = lod.cell_m * 2 ** lvl
-        use = (z > near_m) & (side * f < lod_px * np.maximum(z, near_m))
-        if blocked is not None:
-            b = (blocked | take_above)[lod.up[lvl]]
-            use &= ~b
-        else:
-            b = np.zeros(len(c), np.bool_)
+        use = (z > near_m) & (side * f < lod_px * z)
+        above = np.zeros(len(c), np.bool_) if covered is None else covered[lod.up[lvl]]
+        use &= ~above
         active[lod.start[lvl]: lod.start[lvl] + len(c)] = use
-        blocked, take_above = b, use
-    if blocked is None:
-        active[: lod.n_leaf] = True
-    else:
-        active[: lod.n_leaf] = ~(blocked | take_above)[lod.cells[0]]
+        covered = above | use
+    active[: lod.n_leaf] = True if covered is None else ~covered[lod.cells[0]]
     return active

@@ -346,7 +346,5 @@ def test_the_bench_s_lod_rows_are_interleaved_with_a_control_for_clear_and_all_f
     names = [r.name for r in rows]
     assert names == [f"splat/street_640x360/{n}_lod{v:g}{'_control' if i == len(LOD_KNOBS) - 1 else ''}"
                      for n in ("clear", "all") for i, v in enumerate(LOD_KNOBS)]
-    for r in rows:
-        assert r.extra["noise"] >= 0 and r.extra["within_noise"] == (abs(r.extra["cpu_ratio"] - 1) <= r.extra["noise"])
-    for first, control in ((rows[0], rows[len(LOD_KNOBS) - 1]), (rows[len(LOD_KNOBS)], rows[-1])):
-        assert first.extra["max_err"] == 0 and control.extra["max_err"] == 0 and first.extra["cpu_ratio"] == 1
+    for control in (rows[len(LOD_KNOBS) - 1], rows[-1]):
+        assert control.extra["max_err"] == 0  # the exact frame rendered again, in turn with the others

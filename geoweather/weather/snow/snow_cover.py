@@ -478,7 +478,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats)
 
 
-def height_field(f: np.ndarray, *, radius: float, peak: float) -> np.ndarray:
+def height_field(f: np.ndarray, *, radius: float, peak: float | np.ndarray) -> np.ndarray:
     """D(sigma) = R_0 sqrt(1 - (sigma / peak)^(1/4)), 0 where sigma >= peak: a monotone remap of
     the density under which a flat layer of largest balls reads exactly its height z above the
     surface (invert flat_layer_field). {sigma = tau} is {D = depth}; marching cubes interpolates
@@ -488,34 +488,24 @@ def height_field(f: np.ndarray, *, radius: float, peak: float) -> np.ndarray:
     return radius * np.sqrt(1.0 - u**0.25)
 
 
-def amplitude_height_field(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak: float, tau: float,
-                           depth: float) -> np.ndarray:
-    """`height_field` for balls whose amplitudes a are not 1 (`Snow.depth_by_weight` "linear"):
-    D_a(sigma) - D_a(tau) + depth, D_a the remap of a flat layer of amplitude a (the balls'
-    local mean amplitude at each point): at a fixed a a monotone remap of sigma, so {it = depth}
-    is {sigma = tau} exactly, and over a flat layer of amplitude a it is z - (its depth) +
-    depth, linear in z, as `height_field` is for a = 1 (where the two agree). With the plain
-    remap a layer of a = 0.75 (weight 1/2) came out at 1.2 cm on a 10 cm lattice instead of 3."""
-    d_a, d_tau = amplitude_remap(f, amplitude, radius=radius, peak=peak, tau=tau)
-    return d_a - d_tau + depth
-
-
 def amplitude_remap(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak: float,
                     tau: float) -> tuple[np.ndarray, np.ndarray]:
-    """The two parts of `amplitude_height_field`: (D_a(sigma), D_a(tau)), D_a the height over a
-    flat layer of amplitude a at which its field is sigma (0 on the layer's support)."""
-    a = np.clip(np.asarray(amplitude, np.float64), 1e-6, None)
-    top = a * peak
-    d_tau = radius * np.sqrt(np.clip(1.0 - np.clip(tau / top, 0.0, 1.0) ** 0.25, 0.0, 1.0))
-    u = np.clip(np.asarray(f, np.float64) / top, 0.0, 1.0)
-    return radius * np.sqrt(1.0 - u**0.25), d_tau
+    """`height_field` for balls whose amplitudes a are not 1 (`Snow.depth_by_weight` "linear"),
+    in two parts: (D_a(sigma), D_a(tau)), D_a the remap of a flat layer of amplitude a (the
+    balls' local mean amplitude at each point; 0 on the layer's support). D_a(sigma) - D_a(tau)
+    + depth is at a fixed a a monotone remap of sigma, so {it = depth} is {sigma = tau} exactly,
+    and over a flat layer of amplitude a it is z - (its depth) + depth, linear in z, as
+    `height_field` is for a = 1 (where the two agree). With the plain remap a layer of a = 0.75
+    (weight 1/2) came out at 1.2 cm on a 10 cm lattice instead of 3."""
+    top = np.clip(np.asarray(amplitude, np.float64), 1e-6, None) * peak
+    return height_field(f, radius=radius, peak=top), height_field(tau, radius=radius, peak=top)
 
 
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
              region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None):
     """Sparse marching cubes over the blocks the balls reach, resolution per block.
     amplitude_grid: the same balls with their amplitudes as attribute, for balls whose amplitude
-    is not 1 (`amplitude_height_field`); None: the plain remap (`height_field`)."""
+    is not 1 (`amplitude_remap`); None: the plain remap (`height_field`)."""
     from tqdm import tqdm
 
     if len(balls) == 0 or region is None:
@@ -548,8 +538,7 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
     else:
         h_vis = np.full(len(blocks), np.inf)
     # the coarsest cell that still puts a lattice vertex inside the block's thinnest layer
-    # (nest k is depth * R_k / R_0 thick on each side of its surface; with "linear" depths the
-    # solid under the support runs to the balls' reach, `field_fn`), where that layer spans
+    # (nest k is depth * R_k / R_0 thick on each side of its surface), where that layer spans
     # more than a pixel: thinner ones are below what the camera path can see
     d_k = cfg.depth_m * rmin / radii[0]
     h_thin = np.where(d_k > h_vis / CELL_PIXELS, CELL_PER_THICKNESS * d_k, np.inf)
@@ -561,7 +550,8 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
     peak = float(flat_layer_field(0.0, radius=r0, area_per_ball=(r0 / RADIUS_PER_CELL) ** 2))
 
     def field_fn(p):
-        f, _, side, _ = grid.evaluate(p)
+        # the amplitude grid is the same balls with their amplitudes for attribute: one pass
+        f, _, side, amplitude = (grid if amplitude_grid is None else amplitude_grid).evaluate(p)
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.
@@ -576,7 +566,7 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
             # with none would get a skin where side changes sign) and down to 2 depth - D_a(tau)
             # under it, so the solid is 2 depth thick whatever w, as the plain one (the cells are
             # sized for that, CELL_PER_THICKNESS); below, its closing underside, under the support
-            d_a, d_tau = amplitude_remap(f, amplitude_grid.evaluate(p)[3], radius=r0, peak=peak, tau=tau)
+            d_a, d_tau = amplitude_remap(f, amplitude, radius=r0, peak=peak, tau=tau)
             flip = (side < 0) & (d_tau > 0) & (d_a < 2.0 * cfg.depth_m - d_tau)
             h = np.where(flip, -d_a, d_a) - d_tau + cfg.depth_m
         return -h, side > -KEEP_BELOW * d_thin

@@ -221,7 +221,11 @@ def test_a_half_sheltered_floor_of_an_extracted_mesh_holds_half_the_snow_not_non
 
 def test_the_amplitude_height_field_is_the_plain_one_at_amplitude_1_and_crosses_depth_where_the_field_is_tau():
     from geoweather.physics.metaballs import flat_layer_field, tau_for_depth
-    from geoweather.weather.snow.snow_cover import amplitude_height_field, height_field
+    from geoweather.weather.snow.snow_cover import amplitude_remap, height_field
+
+    def amplitude_height_field(f, a, *, depth, **kw):  # what field_fn reads above the support
+        d_a, d_tau = amplitude_remap(f, a, **kw)
+        return d_a - d_tau + depth
 
     r, per = 0.2, (0.2 / 1.75) ** 2
     peak = float(flat_layer_field(0.0, radius=r, area_per_ball=per))
