@@ -314,6 +314,19 @@ def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
     assert linear_depth(field_like, Snow(depth_by_weight="auto")) == (Snow().depth_by_weight != "amplitude")
 
 
+def _extracted_floor_with_a_sliver(z0: float):
+    """A 2 x 2 m floor at z0 on an extracted surface (1 cm voxels) and a vertical sliver far off
+    that sets the scene's bounds, so the marching cubes lattice does not start on the floor:
+    -> (scene, face normals)."""
+    v = np.array([[-1, -1, z0], [1, -1, z0], [1, 1, z0], [-1, 1, z0],
+                  [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
+    app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    return Scene("floor", v, f, np.full(3, 3, np.uint8), app), np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+
+
 @pytest.mark.parametrize("vis, knee", [(0.25, 0.0), (0.5, 0.5), (0.75, 0.5)])
 def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis, knee):
     """A floor with fall visibility vis under "linear": covered whole, w x depth deep, wherever the
@@ -324,14 +337,7 @@ def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis, knee):
 
     monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), vis, np.float32))
     for z0 in (0.0, 0.0125, 0.025, 0.0375):
-        v = np.array([[-1, -1, z0], [1, -1, z0], [1, 1, z0], [-1, 1, z0],
-                      [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
-        f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
-        app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
-        app.extracted_surface = True
-        app.voxel_m = 0.01
-        scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
-        nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+        scene, nrm = _extracted_floor_with_a_sliver(z0)
         cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=knee, style_strength=0.0)
         cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
         t = cov.vertices.astype(np.float64)[cov.faces]
@@ -349,14 +355,7 @@ def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
     import geoweather.weather.snow.snow_cover as sc
 
     monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
-    v = np.array([[-1, -1, 0.01], [1, -1, 0.01], [1, 1, 0.01], [-1, 1, 0.01],
-                  [1.5, 1.5, -0.137], [1.51, 1.5, -0.137], [1.5, 1.5, -0.13]], float)
-    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int64)
-    app = MeshAppearance(np.full((3, 3), 0.5, np.float32))
-    app.extracted_surface = True
-    app.voxel_m = 0.01
-    scene = Scene("floor", v, f, np.full(3, 3, np.uint8), app)
-    nrm = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0]], np.float32)
+    scene, nrm = _extracted_floor_with_a_sliver(0.01)
     cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=0.5, style_strength=0.0)
     cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
     assert len(cov.balls) and len(cov.faces) == 0
