@@ -82,7 +82,7 @@ class Tracer:
         past = ~hits.hit & np.isfinite(depth)
         if not past.any():
             return labels
-        return np.where(past, np.uint8(BACKGROUND), labels).astype(np.uint8)
+        return np.where(past, np.uint8(BACKGROUND), labels).astype(np.uint8, copy=False)
 
     # --- shading ----------------------------------------------------------------------------
     def sky(self, dirs: np.ndarray) -> np.ndarray:

@@ -381,18 +381,19 @@ class Snow(WeatherConfig):
         if dist is not None:
             r = float(self.metaball_size_m) if given_r else METABALL_VIEW_DISTANCES * float(dist)
             d = float(self.depth_m) if given_d else DEFAULT_DEPTH_M / DEFAULT_METABALL_M * r
-            rough = 0.0 if given_d else self.min_depth_roughness * surface_roughness(scene, self)
+            sr = 0.0 if given_d else surface_roughness(scene, self)
+            rough = self.min_depth_roughness * sr
             dist_note = ""
             if rough > d and given_r:
                 # a given ball keeps the design's depth / radius (0.3): over 0.44 one lone ball
                 # clears tau and shows as its own sphere (not an error about a depth not given)
                 dist_note = (f"; not raised to {self.min_depth_roughness:g} x the surface's roughness "
-                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness) on the given "
+                             f"({sr:.3g} m: min_depth_roughness) on the given "
                              "metaball_size_m: raise it for more")
             elif rough > d:
                 d = rough
                 dist_note = (f"; raised to {self.min_depth_roughness:g} x the surface's roughness "
-                             f"({surface_roughness(scene, self):.3g} m: min_depth_roughness)")
+                             f"({sr:.3g} m: min_depth_roughness)")
                 # the balls grow with it, keeping the design's 0.3
                 r = max(r, d * DEFAULT_METABALL_M / DEFAULT_DEPTH_M)
             if not given_r:
