@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..jit import numba
+
 # Linear RGB -> LMS cone space (Reinhard et al. 2001, Eq. 4, via XYZ).
 M_LMS = np.array([[0.3811, 0.5783, 0.0402], [0.1967, 0.7244, 0.0782], [0.0241, 0.1288, 0.8444]])
 # log LMS -> l alpha beta (Eq. 6): an achromatic and two opponent channels.
@@ -57,7 +59,45 @@ class LabStats:
 
 def transfer(rgb: np.ndarray, src: LabStats, dst: LabStats, strength: float) -> np.ndarray:
     """Reinhard transfer of colours (..., 3) from statistics src toward dst, blended by strength
-    in [0, 1]; -> (..., 3) float32 linear RGB, clipped to [0, 1]."""
+    in [0, 1]; -> (..., 3) float32 linear RGB, clipped to [0, 1]. One fused parallel pass over
+    the colours (numba; the snow restyle calls it on every restyled hit of a frame, where the
+    numpy chain `transfer_reference` was 0.27 s CPU of a 1.8 s all-four splat frame, on one
+    core): the same float64 arithmetic, per colour; libm's log10 and pow may differ from
+    numpy's in the last float64 bit (float32 out: the test bounds it at 1e-6)."""
+    if strength == 0.0:
+        return np.asarray(rgb, np.float32)
+    a = np.asarray(rgb)
+    shape = a.shape
+    flat = np.ascontiguousarray(a.reshape(-1, 3), np.float64)
+    mu_s, sd_s = np.asarray(src.mean, np.float64), np.maximum(np.asarray(src.std, np.float64), STD_FLOOR)
+    mu_d, sd_d = np.asarray(dst.mean, np.float64), np.asarray(dst.std, np.float64)
+    out = np.empty((len(flat), 3), np.float32)
+    _transfer_kernel(flat, M_LMS, M_LAB, M_LAB_INV, M_LMS_INV, mu_s, sd_d / sd_s, mu_d, float(strength), out)
+    return out.reshape(shape)
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def _transfer_kernel(rgb, m_lms, m_lab, m_lab_inv, m_lms_inv, mu_s, gain, mu_d, strength, out):
+    """`transfer_reference` per colour: rgb (N, 3) float64 -> out (N, 3) float32."""
+    for i in numba.prange(rgb.shape[0]):
+        lg = np.empty(3)
+        lab = np.empty(3)
+        for r in range(3):  # log10 of the LMS, clamped at its floor
+            v = rgb[i, 0] * m_lms[r, 0] + rgb[i, 1] * m_lms[r, 1] + rgb[i, 2] * m_lms[r, 2]
+            lg[r] = np.log10(LMS_FLOOR if v < LMS_FLOOR else v)  # NaN stays NaN, as np.maximum keeps it
+        for r in range(3):
+            x = lg[0] * m_lab[r, 0] + lg[1] * m_lab[r, 1] + lg[2] * m_lab[r, 2]
+            moved = (x - mu_s[r]) * gain[r] + mu_d[r]
+            lab[r] = x + strength * (moved - x)
+        for r in range(3):  # back to LMS (10 ** ...)
+            lg[r] = 10.0 ** (lab[0] * m_lab_inv[r, 0] + lab[1] * m_lab_inv[r, 1] + lab[2] * m_lab_inv[r, 2])
+        for r in range(3):
+            v = lg[0] * m_lms_inv[r, 0] + lg[1] * m_lms_inv[r, 1] + lg[2] * m_lms_inv[r, 2]
+            out[i, r] = np.float32(0.0 if v < 0.0 else (1.0 if v > 1.0 else v))  # np.clip, NaN kept
+
+
+def transfer_reference(rgb: np.ndarray, src: LabStats, dst: LabStats, strength: float) -> np.ndarray:
+    """`transfer` by its definition, in numpy (the kernel's reference)."""
     if strength == 0.0:
         return np.asarray(rgb, np.float32)
     lab = rgb_to_lab(rgb)

@@ -55,3 +55,30 @@ def test_transfer_flat_source_channel_does_not_divide_by_zero():
     grey = np.full((10, 3), 0.3)
     out = transfer(grey, LabStats.of(grey), PRESETS["winter"], 1.0)
     assert np.isfinite(out).all()
+
+
+def test_transfer_kernel_matches_numpy_reference():
+    from geoweather.physics.color_transfer import transfer_reference
+
+    rng = np.random.default_rng(3)
+    rgb = rng.uniform(-0.1, 1.3, (4000, 3))  # negatives and over-range: the floor and the clip
+    rgb[:50] = 0.0  # black: LMS at its floor
+    rgb[50:60] = 1.0
+    src, dst = LabStats.of(np.clip(rgb, 0, 1)), PRESETS["winter"]
+    for strength in (0.3, 1.0):
+        got, ref = transfer(rgb, src, dst, strength), transfer_reference(rgb, src, dst, strength)
+        assert got.dtype == np.float32 and got.shape == rgb.shape
+        assert np.abs(got.astype(np.float64) - ref).max() <= 1e-6
+    img = rgb[:3600].astype(np.float32).reshape(60, 60, 3)  # an image keeps its shape
+    np.testing.assert_allclose(transfer(img, src, dst, 0.7), transfer_reference(img, src, dst, 0.7), atol=1e-6, rtol=0)
+    assert transfer(np.zeros((0, 3)), src, dst, 1.0).shape == (0, 3)
+
+
+def test_transfer_kernel_keeps_nan_as_the_reference_does():
+    from geoweather.physics.color_transfer import transfer_reference
+
+    rgb = np.array([[np.nan, 0.2, 0.3], [0.1, 0.2, 0.3]])
+    src, dst = LabStats.of(rgb[1:]), PRESETS["winter"]
+    got, ref = transfer(rgb, src, dst, 1.0), transfer_reference(rgb, src, dst, 1.0)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    assert np.isnan(got[0]).all() and np.isfinite(got[1]).all()
