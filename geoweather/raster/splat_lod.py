@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .splats import rotmats_to_quats
+
 LOD_LEVELS = 3
 """Levels of cells: sides cell_m, 2 cell_m, 4 cell_m."""
 LOD_CELL_SPREADS = 4.0
@@ -49,31 +51,6 @@ class SplatLOD:
     centres: tuple
     up: tuple
     start: tuple
-
-
-def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
-    """(K, 3, 3) rotations -> (K, 4) unit w x y z, each from its largest pivot (Shepperd's method,
-    `raster.splats.rotmat_to_quat` for many)."""
-    r = np.asarray(r, np.float64)
-    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
-    piv = np.argmax(np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1), -1)
-    q = np.zeros((len(r), 4))
-    for i in range(4):
-        m = piv == i
-        a = r[m]
-        if i == 0:
-            w = np.sqrt(1 + tr[m]) / 2
-            q[m] = np.stack([w, (a[:, 2, 1] - a[:, 1, 2]) / (4 * w), (a[:, 0, 2] - a[:, 2, 0]) / (4 * w),
-                             (a[:, 1, 0] - a[:, 0, 1]) / (4 * w)], -1)
-        else:
-            j, k = (i % 3) + 1, ((i + 1) % 3) + 1
-            x, y, z = i - 1, j - 1, k - 1
-            s = np.sqrt(1 + a[:, x, x] - a[:, y, y] - a[:, z, z]) * 2
-            q[m, 0] = (a[:, z, y] - a[:, y, z]) / s
-            q[m, i] = s / 4
-            q[m, j] = (a[:, y, x] + a[:, x, y]) / s
-            q[m, k] = (a[:, z, x] + a[:, x, z]) / s
-    return q / np.linalg.norm(q, axis=1, keepdims=True).clip(1e-30)
 
 
 def _moments(means, cov, w, cover, omax, sh, cell: np.ndarray, k: int):

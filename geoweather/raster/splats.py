@@ -197,25 +197,33 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation -> (4,) w x y z (Shepperd's method, the largest pivot)."""
+    """(3, 3) rotation -> (4,) w x y z (Shepperd's method, the largest pivot: `rotmats_to_quats`)."""
+    return rotmats_to_quats(np.asarray(r, np.float64)[None])[0]
+
+
+def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotations -> (K, 4) unit w x y z, each from its largest pivot of the trace and
+    diagonal (Shepperd's method)."""
     r = np.asarray(r, np.float64)
-    tr = np.trace(r)
-    cands = [tr, r[0, 0], r[1, 1], r[2, 2]]
-    i = int(np.argmax(cands))
-    if i == 0:
-        w = math.sqrt(1 + tr) / 2
-        q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)]
-    else:
-        j, k = (i % 3) + 1, ((i + 1) % 3) + 1
-        a, b, c = i - 1, j - 1, k - 1
-        s = math.sqrt(1 + r[a, a] - r[b, b] - r[c, c]) * 2
-        q = [0.0] * 4
-        q[0] = (r[c, b] - r[b, c]) / s
-        q[i] = s / 4
-        q[j] = (r[b, a] + r[a, b]) / s
-        q[k] = (r[c, a] + r[a, c]) / s
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    piv = np.argmax(np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1), -1)
+    q = np.zeros((len(r), 4))
+    for i in range(4):
+        m = piv == i
+        a = r[m]
+        if i == 0:
+            w = np.sqrt(1 + tr[m]) / 2
+            q[m] = np.stack([w, (a[:, 2, 1] - a[:, 1, 2]) / (4 * w), (a[:, 0, 2] - a[:, 2, 0]) / (4 * w),
+                             (a[:, 1, 0] - a[:, 0, 1]) / (4 * w)], -1)
+        else:
+            j, k = (i % 3) + 1, ((i + 1) % 3) + 1
+            x, y, z = i - 1, j - 1, k - 1
+            s = np.sqrt(1 + a[:, x, x] - a[:, y, y] - a[:, z, z]) * 2
+            q[m, 0] = (a[:, z, y] - a[:, y, z]) / s
+            q[m, i] = s / 4
+            q[m, j] = (a[:, y, x] + a[:, x, y]) / s
+            q[m, k] = (a[:, z, x] + a[:, x, z]) / s
+    return q / np.linalg.norm(q, axis=1, keepdims=True).clip(1e-30)
 
 
 def quats_to_rotmats(q: np.ndarray) -> np.ndarray:
