@@ -82,58 +82,9 @@ def tile_order(n_tiles: int, n_threads: int) -> np.ndarray:
     return np.concatenate([np.arange(i, n_tiles, n_threads) for i in range(max(1, n_threads))]).astype(np.int64)
 
 
-BIN_BLOCK_MIN = 16384
-"""Fewest Gaussians per block of the parallel binning (`bin_kernel`): under it, one block."""
-
-
+@numba.njit(cache=True)
 def bin_kernel(order, rect, tiles_x, n_tiles):
     """Counting sort of (tile, Gaussian) pairs. order: (M,) ids nearest first, so every tile's
-    list comes out depth-ordered; rect: (N, 4) int32 inclusive tile x0, y0, x1, y1 per Gaussian.
-    -> offsets (tiles + 1,) int64, ids (pairs,) int32: tile k's Gaussians are
-    ids[offsets[k]:offsets[k + 1]]. In parallel: order is cut into one block per thread, each
-    counts its pairs per tile, a tile's slots go to the blocks in order (block b's after block
-    b - 1's), and each block fills its own slots: the same ids as the one-pass
-    `bin_kernel_reference` (the one-core counting sort was 58 ms CPU of a 1M-splat frame)."""
-    return bin_blocks(order, rect, tiles_x, n_tiles, max(1, min(numba.get_num_threads(), len(order) // BIN_BLOCK_MIN)))
-
-
-@numba.njit(parallel=True, cache=True)
-def bin_blocks(order, rect, tiles_x, n_tiles, nb):
-    """`bin_kernel` with order cut into nb >= 1 blocks (any nb gives the same result)."""
-    m = len(order)
-    r = np.empty((m, 4), np.int32)  # the rectangles in depth order: read sequentially twice
-    for i in numba.prange(m):
-        r[i] = rect[order[i]]
-    counts = np.zeros((nb, n_tiles), np.int64)
-    for b in numba.prange(nb):
-        for i in range(b * m // nb, (b + 1) * m // nb):
-            for ty in range(r[i, 1], r[i, 3] + 1):
-                for tx in range(r[i, 0], r[i, 2] + 1):
-                    counts[b, ty * tiles_x + tx] += 1
-    offsets = np.empty(n_tiles + 1, np.int64)
-    fill = np.empty((nb, n_tiles), np.int64)  # each block's next slot in each tile
-    acc = 0
-    for k in range(n_tiles):
-        offsets[k] = acc
-        for b in range(nb):
-            fill[b, k] = acc
-            acc += counts[b, k]
-    offsets[n_tiles] = acc
-    ids = np.empty(acc, np.int32)
-    for b in numba.prange(nb):
-        for i in range(b * m // nb, (b + 1) * m // nb):
-            g = order[i]
-            for ty in range(r[i, 1], r[i, 3] + 1):
-                for tx in range(r[i, 0], r[i, 2] + 1):
-                    kk = ty * tiles_x + tx
-                    ids[fill[b, kk]] = g
-                    fill[b, kk] += 1
-    return offsets, ids
-
-
-@numba.njit(cache=True)
-def bin_kernel_reference(order, rect, tiles_x, n_tiles):
-    """`bin_kernel` in one pass on one thread (its reference). Counting sort of (tile, Gaussian) pairs. order: (M,) ids nearest first, so every tile's
     list comes out depth-ordered; rect: (N, 4) int32 inclusive tile x0, y0, x1, y1 per Gaussian.
     -> offsets (tiles + 1,) int64, ids (pairs,) int32: tile k's Gaussians are
     ids[offsets[k]:offsets[k + 1]]."""
@@ -164,69 +115,13 @@ def pair_counts(t0: np.ndarray, t1: np.ndarray, on: np.ndarray) -> np.ndarray:
     return np.where(on, (t1[:, 0] - t0[:, 0] + 1).astype(np.int64) * (t1[:, 1] - t0[:, 1] + 1), 0)
 
 
-PARALLEL_SORT_MIN = 1 << 17
-"""Fewest keys `depth_chunks` sorts in parts (`parallel_argsort`, ties unordered only); under it,
-one argsort."""
-_SORT_POOL: list = []
-
-
-def parallel_argsort(keys: np.ndarray, parts: int) -> np.ndarray:
-    """An argsort of keys (N,) float32 (ties in any order): `parts` contiguous slices sorted by
-    numpy's quicksort on a thread pool (numpy sorts without the GIL) and merged (`merge_sorted`).
-    The one-core argsort of the 1M-splat frame's keys was 31 ms of its serial CPU. -> (N,) int64."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    parts = max(1, min(int(parts), len(keys)))
-    if parts == 1:
-        return np.argsort(keys, kind="quicksort")
-    if not _SORT_POOL or _SORT_POOL[0]._max_workers < parts:
-        _SORT_POOL[:] = [ThreadPoolExecutor(max_workers=parts, thread_name_prefix="geoweather-sort")]
-    bounds = [len(keys) * i // parts for i in range(parts + 1)]
-    idx = list(_SORT_POOL[0].map(lambda i: np.argsort(keys[bounds[i]:bounds[i + 1]], kind="quicksort") + bounds[i],
-                                 range(parts)))
-    while len(idx) > 1:  # pairwise merges
-        idx = [merge_sorted(keys, idx[i], idx[i + 1]) if i + 1 < len(idx) else idx[i] for i in range(0, len(idx), 2)]
-    return idx[0]
-
-
-@numba.njit(cache=True)
-def merge_sorted(keys, a, b):
-    """Merge two index runs a, b, each ordered by keys[.], into one (a's first among equal keys)."""
-    out = np.empty(len(a) + len(b), np.int64)
-    i = j = k = 0
-    while i < len(a) and j < len(b):
-        if keys[b[j]] < keys[a[i]]:
-            out[k] = b[j]
-            j += 1
-        else:
-            out[k] = a[i]
-            i += 1
-        k += 1
-    while i < len(a):
-        out[k] = a[i]
-        i += 1
-        k += 1
-    while j < len(b):
-        out[k] = b[j]
-        j += 1
-        k += 1
-    return out
-
-
-def depth_chunks(z: np.ndarray, counts: np.ndarray, max_pairs: int, *, stable: bool = True,
-                 threads: int | None = None) -> list[np.ndarray]:
+def depth_chunks(z: np.ndarray, counts: np.ndarray, max_pairs: int, *, stable: bool = True) -> list[np.ndarray]:
     """Split Gaussians (in z order) into consecutive runs of at most `max_pairs` tile pairs
     (a single Gaussian over the bound still gets its own run). -> list of id arrays.
     stable False: ties in z in any order (numpy's quicksort: 2-3x faster than the stable sort
-    on 1M float32 keys, measured; the scene splats' pass, where ties are arbitrary as on the GPU),
-    and from PARALLEL_SORT_MIN keys up sorted in `threads` parts (None: numba's thread count)."""
+    on 1M float32 keys, measured; the scene splats' pass, where ties are arbitrary as on the GPU)."""
     touching = np.flatnonzero(counts > 0)
-    keys = z[touching]
-    threads = numba.get_num_threads() if threads is None else int(threads)
-    if stable or len(keys) < PARALLEL_SORT_MIN or threads < 2:
-        order = touching[np.argsort(keys, kind="stable" if stable else "quicksort")]
-    else:  # 1M keys: sorted in `threads` parts
-        order = touching[parallel_argsort(keys, threads)]
+    order = touching[np.argsort(z[touching], kind="stable" if stable else "quicksort")]
     cum = np.cumsum(counts[order])
     chunks, start, base = [], 0, 0
     while start < len(order):
