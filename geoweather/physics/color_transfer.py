@@ -60,25 +60,31 @@ class LabStats:
 def transfer(rgb: np.ndarray, src: LabStats, dst: LabStats, strength: float) -> np.ndarray:
     """Reinhard transfer of colours (..., 3) from statistics src toward dst, blended by strength
     in [0, 1]; -> (..., 3) float32 linear RGB, clipped to [0, 1]. One fused parallel pass over
-    the colours (numba; the snow restyle calls it on every restyled hit of a frame, where the
-    numpy chain `transfer_reference` was 0.27 s CPU of a 1.8 s all-four splat frame, on one
-    core): the same float64 arithmetic, per colour; libm's log10 and pow may differ from
-    numpy's in the last float64 bit (float32 out: the test bounds it at 1e-6)."""
+    the colours (numba; the snow restyle calls it on every restyled hit of a frame): the same
+    float64 arithmetic per colour as the numpy chain `transfer_reference`, bit-identical on this
+    machine (tested exactly). Measured at 1 thread (/work/s13/splat/transab.py, 150k colours picked
+    by a mask, 11 interleaved calls, load 4.7): 21 ms CPU a call vs the reference's 36 ms (1.7x);
+    the 1M-splat all-four frame spends ~27 ms CPU a frame in it (cProfile: 82 ms over 43 calls
+    in 3 frames, /work/s13/splat/prof.log). rgb whose last axis is not 3: ValueError."""
     if strength == 0.0:
         return np.asarray(rgb, np.float32)
     a = np.asarray(rgb)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"transfer: rgb must be (..., 3), got shape {a.shape}")
     shape = a.shape
     flat = np.ascontiguousarray(a.reshape(-1, 3), np.float64)
     mu_s, sd_s = np.asarray(src.mean, np.float64), np.maximum(np.asarray(src.std, np.float64), STD_FLOOR)
     mu_d, sd_d = np.asarray(dst.mean, np.float64), np.asarray(dst.std, np.float64)
     out = np.empty((len(flat), 3), np.float32)
-    _transfer_kernel(flat, M_LMS, M_LAB, M_LAB_INV, M_LMS_INV, mu_s, sd_d / sd_s, mu_d, float(strength), out)
+    _transfer_kernel(flat, mu_s, sd_d / sd_s, mu_d, float(strength), out)
     return out.reshape(shape)
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
-def _transfer_kernel(rgb, m_lms, m_lab, m_lab_inv, m_lms_inv, mu_s, gain, mu_d, strength, out):
-    """`transfer_reference` per colour: rgb (N, 3) float64 -> out (N, 3) float32."""
+def _transfer_kernel(rgb, mu_s, gain, mu_d, strength, out):
+    """`transfer_reference` per colour: rgb (N, 3) float64 -> out (N, 3) float32 (the four
+    matrices are this module's constants, frozen into the compiled kernel)."""
+    m_lms, m_lab, m_lab_inv, m_lms_inv = M_LMS, M_LAB, M_LAB_INV, M_LMS_INV
     for i in numba.prange(rgb.shape[0]):
         lg = np.empty(3)
         lab = np.empty(3)

@@ -68,10 +68,18 @@ def test_transfer_kernel_matches_numpy_reference():
     for strength in (0.3, 1.0):
         got, ref = transfer(rgb, src, dst, strength), transfer_reference(rgb, src, dst, strength)
         assert got.dtype == np.float32 and got.shape == rgb.shape
-        assert np.abs(got.astype(np.float64) - ref).max() <= 1e-6
+        np.testing.assert_array_equal(got, ref)  # the same float64 arithmetic: bit-identical
     img = rgb[:3600].astype(np.float32).reshape(60, 60, 3)  # an image keeps its shape
-    np.testing.assert_allclose(transfer(img, src, dst, 0.7), transfer_reference(img, src, dst, 0.7), atol=1e-6, rtol=0)
+    np.testing.assert_array_equal(transfer(img, src, dst, 0.7), transfer_reference(img, src, dst, 0.7))
     assert transfer(np.zeros((0, 3)), src, dst, 1.0).shape == (0, 3)
+
+
+def test_transfer_of_colours_not_three_wide_raises():
+    import pytest
+
+    src, dst = LabStats.of(np.full((4, 3), 0.3)), PRESETS["winter"]
+    with pytest.raises(ValueError, match=r"rgb must be \(\.\.\., 3\), got shape \(3, 4\)"):
+        transfer(np.random.default_rng(0).random((3, 4)), src, dst, 0.5)
 
 
 def test_transfer_kernel_keeps_nan_as_the_reference_does():
