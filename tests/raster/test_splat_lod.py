@@ -8,8 +8,8 @@ import pytest
 
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
-from geoweather.raster.splat_lod import build_lod, lod_active, rotmats_to_quats
-from geoweather.raster.splats import SplatModel, SplatSettings, quats_to_rotmats, rasterize_splats
+from geoweather.raster.splat_lod import build_lod, lod_active
+from geoweather.raster.splats import SplatModel, SplatSettings, quats_to_rotmats, rasterize_splats, rotmats_to_quats
 
 
 def _ground(n: int, seed: int = 0, span: float = 6.0) -> SplatModel:
