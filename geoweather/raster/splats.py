@@ -182,7 +182,35 @@ class SplatImage:
 
 def unpremultiplied_linear(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """Premultiplied display-referred colours rgb (..., 3) of alpha (...) -> linear radiance
-    (..., 3) float32 of the colour itself (`SplatImage.linear_color`; zeros where alpha is 0)."""
+    (..., 3) float32 of the colour itself (`SplatImage.linear_color`; zeros where alpha is 0).
+    float32 rgb (the rasterizer's): one fused parallel pass (`_unpremultiplied_linear_kernel`,
+    the numpy chain's divide, clip, sRGB decode and casts were ~14 ms CPU a 640x360 frame at one
+    thread, cProfile /work/s13/splat/prof.log), bit-identical to `unpremultiplied_linear_reference`
+    (the same float32 operations; tested); other dtypes go through the reference."""
+    rgb, a = np.asarray(rgb), np.asarray(alpha, np.float32)
+    if rgb.dtype != np.float32 or rgb.shape[-1:] != (3,) or rgb.shape[:-1] != a.shape:
+        return unpremultiplied_linear_reference(rgb, alpha)
+    out = np.empty(rgb.shape, np.float32)
+    _unpremultiplied_linear_kernel(np.ascontiguousarray(rgb).reshape(-1, 3), np.ascontiguousarray(a).reshape(-1),
+                                   out.reshape(-1, 3))
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _unpremultiplied_linear_kernel(rgb, alpha, out):
+    """`unpremultiplied_linear_reference` per pixel: rgb (N, 3), alpha (N,) float32 -> out (N, 3)."""
+    lo, hi, knee = np.float32(0.0), np.float32(1.0), np.float32(0.04045)
+    slope, off, scale, gamma = np.float32(12.92), np.float32(0.055), np.float32(1.055), np.float32(2.4)
+    for i in numba.prange(rgb.shape[0]):
+        a = alpha[i]
+        for k in range(3):
+            c = rgb[i, k] / a if a > 0 else lo
+            c = lo if c < lo else (hi if c > hi else c)  # np.clip (NaN kept)
+            out[i, k] = c / slope if c <= knee else ((c + off) / scale) ** gamma
+
+
+def unpremultiplied_linear_reference(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """`unpremultiplied_linear` in numpy (the kernel's reference)."""
     a = np.asarray(alpha, np.float32)[..., None]
     un = np.divide(rgb, a, out=np.zeros(np.shape(rgb), np.float32), where=a > 0)
     return srgb_to_linear(np.clip(un, 0.0, 1.0)).astype(np.float32)

@@ -611,3 +611,26 @@ def test_projection_pair_counts_are_the_rectangles_tiles_and_zero_for_culled_gau
     assert 0 < on.sum() < len(on) and counts.dtype == np.int64
     np.testing.assert_array_equal(counts, pair_counts(rect[:, :2], rect[:, 2:], on))
     assert (counts[~on] == 0).all() and (counts[on] >= 1).all()
+
+
+def test_unpremultiplied_linear_kernel_is_bit_identical_to_numpy_with_zero_nan_tiny_and_over_range_alpha():
+    from geoweather.raster.splats import unpremultiplied_linear, unpremultiplied_linear_reference
+
+    rng = np.random.default_rng(13)
+    a = rng.random((37, 53)).astype(np.float32)
+    a[a < 0.1] = 0.0  # alpha 0: zeros
+    rgb = (rng.random((37, 53, 3)) * 1.3 * a[..., None]).astype(np.float32)  # over 1 after un-premultiplying: clipped
+    rgb[0, 0] = np.nan
+    a[0, 1], a[0, 2], a[0, 3], a[0, 4] = 1e-30, -0.5, np.nan, np.inf  # tiny, negative, NaN, inf alpha
+    rgb[1, :5] = [[0.0, 0.04045, 0.0405], [1e-8, 0.5, 1.0], [0.2, 0.2, 0.2], [0.3, 0.6, 0.9], [0.04, 0.041, 0.04045]]
+    a[1, :5] = 1.0  # the sRGB knee from both sides
+    got, ref = unpremultiplied_linear(rgb, a), unpremultiplied_linear_reference(rgb, a)
+    assert got.dtype == np.float32 and got.shape == rgb.shape
+    np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))  # bit for bit, NaN included
+    assert np.isnan(got[0, 0]).all() and (got[0, 2:4] == 0).all() and (got[a == 0] == 0).all()
+    pick = rng.integers(0, 37 * 53, 100)  # gathered rows (the sampler's 1-D use) and float64 input (the reference)
+    np.testing.assert_array_equal(unpremultiplied_linear(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]),
+                                  unpremultiplied_linear_reference(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]))
+    np.testing.assert_array_equal(unpremultiplied_linear(rgb.astype(np.float64), a),
+                                  unpremultiplied_linear_reference(rgb.astype(np.float64), a))
+    assert unpremultiplied_linear(np.zeros((0, 3), np.float32), np.zeros(0, np.float32)).shape == (0, 3)
