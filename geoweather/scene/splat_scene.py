@@ -427,6 +427,36 @@ def over_background_reference(lin: np.ndarray, a: np.ndarray, bg: np.ndarray) ->
     return rgb, rgb_splat
 
 
+def median_points(origins: np.ndarray, dirs: np.ndarray, med: np.ndarray) -> np.ndarray:
+    """The points origins + med dirs (N, 3) float32 at the splat's median depth med (N,) along
+    each ray (origins (N, 3) or a broadcast view of one), zeros where med is not finite. float32
+    input: one parallel pass (numba), bit-identical to `median_points_reference`; else the
+    reference."""
+    o = np.broadcast_to(origins, dirs.shape)
+    if not all(np.asarray(x).dtype == np.float32 for x in (o, dirs, med)):
+        return median_points_reference(origins, dirs, med)
+    out = np.empty(dirs.shape, np.float32)
+    _median_points_kernel(o, dirs, med, out)
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _median_points_kernel(o, dirs, med, out):
+    """`median_points_reference` per ray."""
+    for i in numba.prange(dirs.shape[0]):
+        m = med[i]
+        fin = np.isfinite(m)
+        for k in range(3):
+            out[i, k] = o[i, k] + m * dirs[i, k] if fin else np.float32(0.0)
+
+
+def median_points_reference(origins, dirs, med):
+    """`median_points` in numpy (the kernel's reference)."""
+    valid = np.isfinite(med)
+    o = np.broadcast_to(origins, dirs.shape)
+    return np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
+
+
 def primary_depth_labels(med: np.ndarray, ed: np.ndarray, extra: np.ndarray, t: np.ndarray, a: np.ndarray,
                          own: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The splat's primary pixels (N,): its median depth med and expected depth ed, extra (the
@@ -487,8 +517,7 @@ def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs
     h, w = median_depth.shape
     med = median_depth.reshape(-1)
     valid = np.isfinite(med)
-    o = np.broadcast_to(origins, dirs.shape)
-    pts = np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
+    pts = median_points(origins, dirs, med)
     nrm = depth_normals(pts.reshape(h, w, 3), median_depth, pixels, window_px=window_px)
     d = dirs[pixels]
     nrm = np.where((np.einsum("ij,ij->i", nrm, d) > 0)[:, None], -nrm, nrm)

@@ -661,3 +661,20 @@ def test_primary_glue_kernels_equal_numpy_with_nan_inf_zero_alpha_and_weather_hi
     assert 0 < len(got[2]) < n and (got[1] != labels).any()  # both branches taken
     empty = primary_depth_labels(*(x[:0] for x in (med, ed, extra, t, a, own, labels)))
     assert all(len(x) == 0 for x in empty)
+
+
+def test_median_points_kernel_equals_numpy_for_one_broadcast_origin_and_per_ray_origins_with_inf_nan():
+    from geoweather.scene.splat_scene import median_points, median_points_reference
+
+    rng = np.random.default_rng(7)
+    n = 4001
+    dirs = rng.normal(size=(n, 3)).astype(np.float32)
+    med = np.where(rng.random(n) < 0.6, rng.uniform(0.1, 80, n), np.inf).astype(np.float32)
+    med[:3] = [np.nan, -np.inf, 0.0]
+    dirs[5] = [np.inf, 0, 1]
+    for origins in (np.broadcast_to(np.float32([1.5, -2.0, 3.25]), (n, 3)), rng.normal(size=(n, 3)).astype(np.float32)):
+        got, ref = median_points(origins, dirs, med), median_points_reference(origins, dirs, med)
+        assert got.dtype == np.float32 and got.shape == (n, 3)
+        np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))
+    assert (got[~np.isfinite(med)] == 0).all()
+    np.testing.assert_array_equal(median_points(origins.astype(np.float64), dirs, med), median_points_reference(origins.astype(np.float64), dirs, med))
