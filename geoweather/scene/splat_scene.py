@@ -343,8 +343,6 @@ class SplatAppearance:
         # takes it up); own: the splat's own alpha, which decides whether the splat is seen
         a = img.alpha.reshape(-1)
         own = own.reshape(-1)
-        # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
-        # (exact where the splat is opaque, which is where it is seen).
         bg = np.empty((len(a), 3), np.float32)
         ex = np.flatnonzero(extra)
         rest = np.flatnonzero(~extra)
@@ -352,6 +350,8 @@ class SplatAppearance:
             bg[ex] = tracer.shade_hits(origins[ex], dirs[ex], hits.take(ex))
         if len(rest):
             bg[rest] = tracer.sky(dirs[rest])
+        # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
+        # (exact where the splat is opaque, which is where it is seen).
         rgb, rgb_splat = over_background(img.linear_color().reshape(-1, 3), a, bg)
         labels = tracer.labels_of(hits)
         # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
@@ -367,16 +367,19 @@ class SplatAppearance:
             else:
                 sub = self.surface_normals(hits.take(surf))
             rgb[surf] = shade_surfaces(tracer, origins[surf], dirs[surf], sub, labels[surf], rgb[surf])
+        med = img.median_depth.reshape(-1)
         # The splat's median depth where it is opaque; where it is not (alpha < 1/2: the pixel is
         # mostly what lies behind it), the weather geometry's hit, else nothing (the sky), as its
         # label says. The expected depth of a faint wisp there put fog on the whole pixel at the
         # wisp's distance: on the real capture, a sky-coloured outline of every translucent
-        # Gaussian in the fogged sky. A mesh hit the splat leaves transparent shows the sky (the
-        # fused mesh is a proxy) ... and its faint splat is a front layer at the splat's expected
-        # depth: the media fog it there and the background at its own distance, so a wisp is not
-        # turned into fog (`primary_depth_labels`).
+        # Gaussian in the fogged sky.
+        depth = np.where(np.isfinite(med), med, np.where(extra, hits.t, np.inf)).astype(np.float32)
+        # a mesh hit the splat leaves transparent shows the sky (the fused mesh is a proxy)
+        labels = np.where(~extra & (own < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
+        # ... and its faint splat is a front layer at the splat's expected depth: the media fog
+        # it there and the background at its own distance, so a wisp is not turned into fog
         ed = img.depth.reshape(-1)
-        depth, labels, faint = primary_depth_labels(img.median_depth.reshape(-1), ed, extra, hits.t, a, own, labels)
+        faint = np.flatnonzero((a > 0) & (own < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
         front = None
         if len(faint):
             front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
@@ -455,43 +458,6 @@ def median_points_reference(origins, dirs, med):
     valid = np.isfinite(med)
     o = np.broadcast_to(origins, dirs.shape)
     return np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
-
-
-def primary_depth_labels(med: np.ndarray, ed: np.ndarray, extra: np.ndarray, t: np.ndarray, a: np.ndarray,
-                         own: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The splat's primary pixels (N,): its median depth med and expected depth ed, extra (the
-    ray's hit is weather geometry), t (that hit's distance), a (the splat's share behind the
-    particles), own (its own alpha), labels (the mesh's) -> depth (N,) float32 (med where
-    finite, else t where extra, else inf), labels (N,) uint8 (sky where a scene hit's splat
-    is not opaque) and faint (K,) int64 pixels (a > 0, not opaque, no median, a finite
-    expected depth). One pass (numba), exactly `primary_depth_labels_reference`."""
-    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
-    depth, out_labels = np.empty(len(med), np.float32), np.empty(len(med), np.uint8)
-    faint = np.empty(len(med), np.bool_)
-    _primary_depth_labels_kernel(f32(med), f32(ed), np.ascontiguousarray(extra, np.bool_), f32(t), f32(a), f32(own),
-                                 np.ascontiguousarray(labels, np.uint8), depth, out_labels, faint)
-    return depth, out_labels, np.flatnonzero(faint)
-
-
-@numba.njit(parallel=True, cache=True)
-def _primary_depth_labels_kernel(med, ed, extra, t, a, own, labels, depth, out_labels, faint):
-    """`primary_depth_labels_reference` per pixel."""
-    opaque, sky, inf = np.float32(OPAQUE), np.uint8(SKY), np.float32(np.inf)
-    for i in numba.prange(med.shape[0]):
-        m = med[i]
-        fin = np.isfinite(m)
-        depth[i] = m if fin else (t[i] if extra[i] else inf)
-        see_through = own[i] < opaque
-        out_labels[i] = sky if (see_through and not extra[i]) else labels[i]
-        faint[i] = a[i] > 0 and see_through and not fin and np.isfinite(ed[i])
-
-
-def primary_depth_labels_reference(med, ed, extra, t, a, own, labels):
-    """`primary_depth_labels` in numpy (the kernel's reference)."""
-    depth = np.where(np.isfinite(med), med, np.where(extra, t, np.inf)).astype(np.float32)
-    out_labels = np.where(~extra & (own < OPAQUE), np.uint8(SKY), labels).astype(np.uint8)
-    faint = np.flatnonzero((a > 0) & (own < OPAQUE) & ~np.isfinite(med) & np.isfinite(ed))
-    return depth, out_labels, faint
 
 
 def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray,

@@ -631,9 +631,8 @@ def test_frames_take_the_configs_level_of_detail_and_the_fusion_every_gaussian(b
     assert a.appearance.settings.lod_px == 0.0 and b.appearance.settings.lod_px == 50.0
 
 
-def test_primary_glue_kernels_equal_numpy_with_nan_inf_zero_alpha_and_weather_hits():
-    from geoweather.scene.splat_scene import (over_background, over_background_reference, primary_depth_labels,
-                                              primary_depth_labels_reference)
+def test_over_background_kernel_equals_numpy_with_nan_inf_and_zero_alpha():
+    from geoweather.scene.splat_scene import over_background, over_background_reference
 
     rng = np.random.default_rng(13)
     n = 5003
@@ -646,21 +645,6 @@ def test_primary_glue_kernels_equal_numpy_with_nan_inf_zero_alpha_and_weather_hi
     for got, ref in zip(over_background(lin, a, bg), over_background_reference(lin, a, bg)):
         assert got.dtype == np.float32
         np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))  # bit for bit, NaN included
-    med = np.where(rng.random(n) < 0.5, rng.uniform(0.5, 40, n), np.inf).astype(np.float32)
-    med[800] = np.nan
-    ed = np.where(rng.random(n) < 0.8, rng.uniform(0.5, 40, n), np.inf).astype(np.float32)
-    extra = rng.random(n) < 0.3  # the ray's hit is weather geometry
-    t = np.where(extra, rng.uniform(0.2, 30, n), np.inf).astype(np.float32)
-    own = np.where(rng.random(n) < 0.5, a, rng.random(n)).astype(np.float32)
-    own[rng.random(n) < 0.05] = 0.5  # exactly at the opaque bound
-    labels = rng.integers(0, 8, n).astype(np.uint8)
-    got, ref = primary_depth_labels(med, ed, extra, t, a, own, labels), primary_depth_labels_reference(med, ed, extra, t, a, own, labels)
-    for g, r in zip(got, ref):
-        assert g.dtype == r.dtype
-        np.testing.assert_array_equal(g, r)
-    assert 0 < len(got[2]) < n and (got[1] != labels).any()  # both branches taken
-    empty = primary_depth_labels(*(x[:0] for x in (med, ed, extra, t, a, own, labels)))
-    assert all(len(x) == 0 for x in empty)
 
 
 def test_median_points_kernel_equals_numpy_for_one_broadcast_origin_and_per_ray_origins_with_inf_nan():
