@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from ..conventions import LABELS
+from ..jit import numba
 from ..rays import Hits, RayCaster
 from ..scene import Scene
 from ..contracts import ExtraGeometry
@@ -187,13 +188,13 @@ class Tracer:
                 if len(sel) == 0:
                     continue
                 sub = hits.take(sel)
-                o = _rows(origins, sel)
+                o, d = _rows(origins, sel), gather_rows(dirs, sel)
                 if k == 0:
-                    rgb[sel] = self.scene.appearance.shade(self, o, dirs[sel], sub)
+                    rgb[sel] = self.scene.appearance.shade(self, o, d, sub)
                 else:
                     g = self.extras[k - 1]
                     local = Hits(sub.t, sub.face - self.extra_starts[k - 1], sub.bary, sub.normal, sub.point)
-                    rgb[sel] = g.shade(self, o, dirs[sel], local)
+                    rgb[sel] = g.shade(self, o, d, local)
         if self.surface_layers:
             labels = self.labels_of(hits)
             for layer in self.surface_layers:
@@ -297,7 +298,43 @@ def _rows(origins: np.ndarray, sel: np.ndarray) -> np.ndarray:
     o = np.asarray(origins)
     if o.ndim == 2 and len(o) and o.strides[0] == 0:
         return np.broadcast_to(o[0], (len(sel), o.shape[1]))
-    return o[sel]
+    return gather_rows(o, sel)
+
+
+def gather_rows(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """a[sel] for rows a (N, 3) float32 and integer ids sel (K,): one parallel pass (numba; numpy's
+    fancy indexing of a frame's 10^5 rows was ~12 ms CPU a 1M-splat all-four frame in `_rows`,
+    cProfile /work/s13/splat/prof.log), the same values (`gather_rows_reference`). Out-of-range
+    ids raise IndexError as numpy does; other shapes and dtypes go through numpy."""
+    a, idx = np.asarray(a), np.asarray(sel)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype != np.float32 or idx.ndim != 1 or idx.dtype.kind not in "iu":
+        return gather_rows_reference(a, sel)
+    out = np.empty((len(idx), 3), np.float32)
+    if _gather_rows_kernel(a, idx.astype(np.int64, copy=False), out):
+        raise IndexError(f"gather_rows: index out of range for {len(a)} rows")
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _gather_rows_kernel(a, idx, out):
+    """`gather_rows_reference` row by row -> the count of out-of-range ids."""
+    n = a.shape[0]
+    bad = 0
+    for k in numba.prange(idx.shape[0]):
+        i = idx[k]
+        if i < 0:
+            i += n  # numpy's negative indices
+        if i < 0 or i >= n:
+            bad += 1
+            continue
+        for c in range(3):
+            out[k, c] = a[i, c]
+    return bad
+
+
+def gather_rows_reference(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """`gather_rows` by numpy indexing: its definition."""
+    return np.asarray(a)[sel]
 
 
 def _homogeneous_layers(media: list) -> list | None:

@@ -1,5 +1,6 @@
 """The tracer's own answers, against their plain definitions."""
 import numpy as np
+import pytest
 
 from geoweather.contracts import ExtraGeometry
 from geoweather.conventions import LABELS
@@ -106,3 +107,22 @@ def test_extra_geometry_shade_gets_a_read_only_broadcast_origin_and_the_material
     assert layer.seen[2] == (True, False)
     np.testing.assert_array_equal(out[~known], got[~known])
     assert (out[known] == -1.0).all()
+
+
+def test_gather_rows_equals_numpy_indexing_with_negative_repeated_empty_and_out_of_range_ids():
+    from geoweather.render.tracer import gather_rows, gather_rows_reference
+
+    rng = np.random.default_rng(13)
+    a = rng.normal(size=(1001, 3)).astype(np.float32)
+    a[7] = [np.nan, np.inf, -0.0]
+    for sel in (rng.integers(-1001, 1001, 5000), np.array([7, 7, 0, -1], np.int32), np.zeros(0, np.int64),
+                np.flatnonzero(rng.random(1001) < 0.4)):
+        got, ref = gather_rows(a, sel), gather_rows_reference(a, sel)
+        assert got.dtype == np.float32 and got.shape == ref.shape
+        np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))
+    bcast = np.broadcast_to(np.float32([1, 2, 3]), (50, 3))  # a shared direction (stride 0)
+    np.testing.assert_array_equal(gather_rows(bcast, np.arange(0, 50, 3)), bcast[::3])
+    np.testing.assert_array_equal(gather_rows(a.astype(np.float64), [3, 1]), a.astype(np.float64)[[3, 1]])  # numpy path
+    for bad in ([1001], [-1002]):
+        with pytest.raises(IndexError, match="out of range for 1001 rows"):
+            gather_rows(a, np.array(bad))
