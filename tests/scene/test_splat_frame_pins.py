@@ -54,7 +54,8 @@ def test_splat_scene_frames_are_bit_identical_to_the_recorded_ones(tmp_path):
     assert set(ref.files) == set(got)
     for k in ref.files:
         assert got[k].dtype == ref[k].dtype and got[k].shape == ref[k].shape, k
-        assert np.array_equal(got[k], ref[k], equal_nan=True), f"{k}: {int((got[k] != ref[k]).sum())} values differ"
+        same = got[k].view(np.uint8) == ref[k].view(np.uint8)  # bits: -0.0 is not 0.0, a NaN's payload counts
+        assert same.all(), f"{k}: {int((~same).sum())} bytes differ, max |diff| {float(np.nanmax(np.abs(got[k] - ref[k].astype(got[k].dtype))))}"
     # something is pinned: the weathers change the frame, and both the splat and the sky are in it
     assert not np.array_equal(ref["clear_rgb"], ref["all_rgb"]) and len(np.unique(ref["clear_labels"])) > 1
 
