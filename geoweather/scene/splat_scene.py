@@ -41,6 +41,7 @@ from ..conventions import LABELS
 from ..geometry.interpolation import VertexInterpolator
 from ..geometry.normals import depth_normals, smooth_vertex_normals
 from ..geometry.scene_frame import SceneFrame, parse_up
+from ..jit import numba
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
 
@@ -342,10 +343,6 @@ class SplatAppearance:
         # takes it up); own: the splat's own alpha, which decides whether the splat is seen
         a = img.alpha.reshape(-1)
         own = own.reshape(-1)
-        # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
-        # (exact where the splat is opaque, which is where it is seen).
-        rgb = img.linear_color().reshape(-1, 3) * a[:, None]
-        rgb_splat = rgb.copy()
         bg = np.empty((len(a), 3), np.float32)
         ex = np.flatnonzero(extra)
         rest = np.flatnonzero(~extra)
@@ -353,7 +350,9 @@ class SplatAppearance:
             bg[ex] = tracer.shade_hits(origins[ex], dirs[ex], hits.take(ex))
         if len(rest):
             bg[rest] = tracer.sky(dirs[rest])
-        rgb += (1.0 - a[:, None]) * bg
+        # 3DGS composites display-referred colours; the pixel's colour is decoded to linear
+        # (exact where the splat is opaque, which is where it is seen).
+        rgb, rgb_splat = over_background(img.linear_color().reshape(-1, 3), a, bg)
         labels = tracer.labels_of(hits)
         # surface layers (wet films, snow on faces) where the pixel shows the splat (opaque) on
         # the scene's own proxy, at the splat's own surface there (`splat_surface_hits`; or the
@@ -385,7 +384,7 @@ class SplatAppearance:
         if len(faint):
             front = FrontLayer(faint, np.ascontiguousarray(rgb_splat[faint], np.float32),
                                a[faint].astype(np.float32), ed[faint].astype(np.float32))
-        return PrimaryView(rgb.astype(np.float32), depth, labels, front, particle_layer)
+        return PrimaryView(np.asarray(rgb, np.float32), depth, labels, front, particle_layer)
 
     def _render_joint(self, camera: Camera, splat_depth, particles: list[ParticleSplats], particle_depth: np.ndarray):
         """The splat and the particles in one sort (`raster.splats.rasterize_splats_with_particles`)
@@ -398,6 +397,67 @@ class SplatAppearance:
         j = rasterize_splats_with_particles(self.model, camera, g, scene_depth=splat_depth,
                                             particle_depth=particle_depth, settings=self.settings)
         return j.splat, j.own_alpha, ParticleLayer(j.layer.color, j.layer.alpha, j.layer.depth)
+
+
+# --- the primary view's per-pixel glue: numba passes, numpy references beside them -----------------
+def over_background(lin: np.ndarray, a: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The splat's linear colour lin (N, 3) of alpha a (N,) over the background bg (N, 3), all
+    float32 -> (rgb, rgb_splat) (N, 3) float32: rgb_splat = lin a, rgb = rgb_splat + (1 - a) bg.
+    One parallel pass (numba; the numpy chain `over_background_reference` made four (N, 3)
+    temporaries a frame); the same float32 operations, bit-identical (tested)."""
+    lin, a, bg = (np.ascontiguousarray(x, np.float32) for x in (lin, a, bg))
+    rgb, rgb_splat = np.empty_like(lin), np.empty_like(lin)
+    _over_background_kernel(lin, a, bg, rgb, rgb_splat)
+    return rgb, rgb_splat
+
+
+@numba.njit(parallel=True, cache=True)
+def _over_background_kernel(lin, a, bg, rgb, rgb_splat):
+    """`over_background_reference` per pixel."""
+    one = np.float32(1.0)
+    for i in numba.prange(lin.shape[0]):
+        for k in range(3):
+            s = lin[i, k] * a[i]
+            rgb_splat[i, k] = s
+            rgb[i, k] = s + (one - a[i]) * bg[i, k]
+
+
+def over_background_reference(lin: np.ndarray, a: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`over_background` in numpy (the kernel's reference)."""
+    rgb = lin * a[:, None]
+    rgb_splat = rgb.copy()
+    rgb += (1.0 - a[:, None]) * bg
+    return rgb, rgb_splat
+
+
+def median_points(origins: np.ndarray, dirs: np.ndarray, med: np.ndarray) -> np.ndarray:
+    """The points origins + med dirs (N, 3) float32 at the splat's median depth med (N,) along
+    each ray (origins (N, 3) or a broadcast view of one), zeros where med is not finite. float32
+    input: one parallel pass (numba), bit-identical to `median_points_reference`; else the
+    reference."""
+    o = np.broadcast_to(origins, dirs.shape)
+    if not all(np.asarray(x).dtype == np.float32 for x in (o, dirs, med)):
+        return median_points_reference(origins, dirs, med)
+    out = np.empty(dirs.shape, np.float32)
+    _median_points_kernel(o, dirs, med, out)
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _median_points_kernel(o, dirs, med, out):
+    """`median_points_reference` per ray."""
+    for i in numba.prange(dirs.shape[0]):
+        m = med[i]
+        fin = np.isfinite(m)
+        for k in range(3):
+            out[i, k] = o[i, k] + m * dirs[i, k] if fin else np.float32(0.0)
+
+
+def median_points_reference(origins, dirs, med):
+    """`median_points` in numpy (the kernel's reference)."""
+    valid = np.isfinite(med)
+    o = np.broadcast_to(origins, dirs.shape)
+    return np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
 
 
 def shade_surfaces(tracer, origins: np.ndarray, dirs: np.ndarray, hits: Hits, labels: np.ndarray,
@@ -423,8 +483,7 @@ def splat_surface_hits(hits: Hits, pixels: np.ndarray, origins: np.ndarray, dirs
     h, w = median_depth.shape
     med = median_depth.reshape(-1)
     valid = np.isfinite(med)
-    o = np.broadcast_to(origins, dirs.shape)
-    pts = np.where(valid[:, None], o + np.where(valid, med, 0)[:, None] * dirs, 0).astype(np.float32)
+    pts = median_points(origins, dirs, med)
     nrm = depth_normals(pts.reshape(h, w, 3), median_depth, pixels, window_px=window_px)
     d = dirs[pixels]
     nrm = np.where((np.einsum("ij,ij->i", nrm, d) > 0)[:, None], -nrm, nrm)

@@ -629,3 +629,36 @@ def test_frames_take_the_configs_level_of_detail_and_the_fusion_every_gaussian(b
     b = load_splat_scene(box_splat[0], config=SplatSceneConfig(lod_px=50.0, **cfg))
     np.testing.assert_array_equal(a.vertices, b.vertices)
     assert a.appearance.settings.lod_px == 0.0 and b.appearance.settings.lod_px == 50.0
+
+
+def test_over_background_kernel_equals_numpy_with_nan_inf_and_zero_alpha():
+    from geoweather.scene.splat_scene import over_background, over_background_reference
+
+    rng = np.random.default_rng(13)
+    n = 5003
+    a = rng.random(n).astype(np.float32)
+    a[:300] = 0.0  # nothing of the splat
+    a[300:600] = 1.0  # opaque
+    a[600] = np.nan
+    lin, bg = rng.random((n, 3)).astype(np.float32), rng.random((n, 3)).astype(np.float32)
+    bg[700] = np.inf
+    for got, ref in zip(over_background(lin, a, bg), over_background_reference(lin, a, bg)):
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))  # bit for bit, NaN included
+
+
+def test_median_points_kernel_equals_numpy_for_one_broadcast_origin_and_per_ray_origins_with_inf_nan():
+    from geoweather.scene.splat_scene import median_points, median_points_reference
+
+    rng = np.random.default_rng(7)
+    n = 4001
+    dirs = rng.normal(size=(n, 3)).astype(np.float32)
+    med = np.where(rng.random(n) < 0.6, rng.uniform(0.1, 80, n), np.inf).astype(np.float32)
+    med[:3] = [np.nan, -np.inf, 0.0]
+    dirs[5] = [np.inf, 0, 1]
+    for origins in (np.broadcast_to(np.float32([1.5, -2.0, 3.25]), (n, 3)), rng.normal(size=(n, 3)).astype(np.float32)):
+        got, ref = median_points(origins, dirs, med), median_points_reference(origins, dirs, med)
+        assert got.dtype == np.float32 and got.shape == (n, 3)
+        np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))
+    assert (got[~np.isfinite(med)] == 0).all()
+    np.testing.assert_array_equal(median_points(origins.astype(np.float64), dirs, med), median_points_reference(origins.astype(np.float64), dirs, med))
