@@ -233,6 +233,12 @@ class Snow(WeatherConfig):
     (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
     "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
     "amplitude" (the built-in street and splat scenes: unchanged)."""
+    column_fill_roughness: float = 1.0
+    """Under "column" depths, the snow that fills the surface's bumps before it shows, in
+    multiples of its roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an
+    authored mesh): the cover's top is w x depth minus this over the balls' surface, so a weight
+    too small to fill the bumps leaves the top inside the object instead of a skin on its mean
+    surface. 0: w x depth exactly."""
     depth_knee: float = 0.7
     """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
@@ -345,8 +351,10 @@ class Snow(WeatherConfig):
         if self.underside_shading not in ("auto", "support", "cover"):
             raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
         check_range("snow.depth_knee", self.depth_knee, 0.0, 1.0)
-        if self.depth_by_weight not in ("auto", "amplitude", "linear"):
-            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude' or 'linear', got {self.depth_by_weight!r}")
+        check_positive("snow.column_fill_roughness", self.column_fill_roughness, allow_zero=True)
+        check_finite("snow.column_fill_roughness", self.column_fill_roughness)
+        if self.depth_by_weight not in ("auto", "amplitude", "linear", "column"):
+            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude', 'linear' or 'column', got {self.depth_by_weight!r}")
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
         if self.fall_test == "field" and self.fall_clearance_m is not None:
@@ -527,8 +535,12 @@ class SnowLayer(WeatherLayer):
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
         s0 = r0 / RADIUS_PER_CELL
-        # the weight above which a flat layer reaches tau: where painting starts
-        self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
+        # the weight above which a flat layer shows snow: where painting starts ("column":
+        # where w x depth clears the fill, `column_height`; else where the layer reaches tau)
+        if self.cover.stats.get("depth_by_weight") == "column":
+            self.w_cover = float(min(config.column_fill_roughness * surface_roughness(scene, config) / config.depth_m, 1.0))
+        else:
+            self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
         self.cos_paint = float(np.cos(np.radians(config.max_slope_deg)) + np.log(W_MIN / (1 - W_MIN)) / SLOPE_SHARPNESS)
         if len(self.cover.faces) == 0 and not self._paints_anything():

@@ -120,6 +120,9 @@ class SnowCover:
     region: CoverRegion | None
     far_m: float
     stats: dict[str, Any] = field(default_factory=dict)
+    weights: np.ndarray | None = None
+    """(M,) the balls' snow weights (slope x fall visibility) where their sigmas are not
+    (`Snow.depth_by_weight` "linear": amplitudes; "column": 1); None where they are."""
 
 
 def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
@@ -291,15 +294,26 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
-def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
-    """`Snow.depth_by_weight` resolved for the scene: True ("linear") on "auto" where the scene
-    is a mesh extracted from a field (its appearance says `extracted_surface` and gives the
-    extraction's `voxel_m`; a splat scene's fused proxy is an extracted surface too, but keeps
-    "amplitude")."""
+AUTO_EXTRACTED_DEPTH = "column"
+"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field."""
+
+
+def depth_mode(scene: "SceneView", cfg: "Snow") -> str:
+    """`Snow.depth_by_weight` resolved for the scene: "amplitude", "linear" or "column";
+    "auto" is `AUTO_EXTRACTED_DEPTH` where the scene is a mesh extracted from a field (its
+    appearance says `extracted_surface` and gives the extraction's `voxel_m`; a splat scene's
+    fused proxy is an extracted surface too, but keeps "amplitude"), else "amplitude"."""
     if cfg.depth_by_weight == "auto":
         app = scene.appearance
-        return bool(getattr(app, "extracted_surface", False)) and getattr(app, "voxel_m", None) is not None
-    return cfg.depth_by_weight == "linear"
+        extracted = bool(getattr(app, "extracted_surface", False)) and getattr(app, "voxel_m", None) is not None
+        return AUTO_EXTRACTED_DEPTH if extracted else "amplitude"
+    return cfg.depth_by_weight
+
+
+def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
+    """True where the scene's snow depth follows its weights ("linear" or "column",
+    `depth_mode`), False on "amplitude"."""
+    return depth_mode(scene, cfg) != "amplitude"
 
 
 @dataclass(frozen=True)
@@ -447,17 +461,24 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
                                           weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep,
                                           roughness_m=roughness, where="snow.metaball_size_m")
     bar.close()
-    linear = linear_depth(scene, cfg)
-    if linear and len(balls):
+    mode = depth_mode(scene, cfg)
+    weights = balls.sigmas
+    if mode == "linear" and len(balls):
         balls = replace(balls, sigmas=amplitude_for_weight(balls.sigmas, depth_per_radius=cfg.depth_m / r0, knee=cfg.depth_knee).astype(np.float32))
+    elif mode == "column" and len(balls):
+        # the density is the surface's shape alone (every ball 1); the weights set the depth
+        # through their mean at each point (`column_height`), not through the density
+        balls = replace(balls, sigmas=np.ones(len(balls), np.float32))
     timings["metaballs_s"] = time.perf_counter() - t1
     grey = ball_greyscale(scene, balls, albedo_fn)
     grid = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, grey)
 
     # --- 3. the cover's surface -------------------------------------------------------------
     t2 = time.perf_counter()
-    amp = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, balls.sigmas) if linear else None
-    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp)
+    amp = (MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, weights if mode == "column" else balls.sigmas)
+           if mode != "amplitude" else None)
+    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp,
+                                                  column=mode == "column", fill=cfg.column_fill_roughness * roughness)
     timings["marching_cubes_s"] = time.perf_counter() - t2
 
     # --- 4. per-vertex shading --------------------------------------------------------------
@@ -472,10 +493,11 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     stats = {
         "tau_snow": tau, "far_m": far_m, "fall_dir": [float(x) for x in -sky_dir], "nest_radii_m": [float(r) for r in radii],
         "samples_per_nest": nstats.samples, "weighted_per_nest": nstats.weighted, "balls_per_nest": nstats.balls,
-        "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": "linear" if linear else "amplitude", "blocks": n_blocks, "cells_per_block": cells_hist,
+        "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": mode, "blocks": n_blocks, "cells_per_block": cells_hist,
         "vertices": int(len(verts)), "triangles": int(len(faces)), "timings": timings,
     }
-    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats)
+    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats,
+                     weights=None if mode == "amplitude" else np.asarray(weights, np.float32))
 
 
 def height_field(f: np.ndarray, *, radius: float, peak: float | np.ndarray) -> np.ndarray:
@@ -501,11 +523,36 @@ def amplitude_remap(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak
     return height_field(f, radius=radius, peak=top), height_field(tau, radius=radius, peak=top)
 
 
+def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius: float, peak: float,
+                  depth: float, fill: float = 0.0) -> np.ndarray:
+    """The "column" cover (`Snow.depth_by_weight`) as a signed distance, metres, > 0 inside:
+    min(top - s, depth - D'), top = w x depth - fill. s: the balls' kernel-weighted height
+    above their own surface (`MetaballGrid.evaluate`'s side: exactly the height z over a flat
+    layer, linear through the support); w: their kernel-weighted mean weight; D' the
+    `height_field` of the same balls' density at amplitude 1 (the surface's shape alone), read
+    negative under the surface down to 2 depth - top (as the "linear" remap: the solid is 2 depth
+    thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside).
+    The first term puts the top at w x depth - fill over the surface: continuous in w, and
+    layers that overlap (a fur's stacked sheets) average their weights instead of adding their
+    snow. fill: the snow that fills the surface's bumps before it shows
+    (`Snow.column_fill_roughness`); a top under the surface lies inside the object. The second
+    is the full cover's envelope: it rounds a layer's edges (a lone ball, whose density peaks at
+    1 < tau, holds none). Over a flat layer of weight w it is top - z from z = top - 2 depth up
+    (the test). Every input (...,) float64."""
+    s = np.asarray(side, np.float64)
+    top = np.clip(np.asarray(weight, np.float64), 0.0, 1.0) * depth - fill
+    d = height_field(f, radius=radius, peak=peak)
+    d = np.where((s < 0) & (d < 2.0 * depth - top), -d, d)
+    return np.minimum(top - s, depth - d)
+
+
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
-             region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None):
+             region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None,
+             column: bool = False, fill: float = 0.0):
     """Sparse marching cubes over the blocks the balls reach, resolution per block.
     amplitude_grid: the same balls with their amplitudes as attribute, for balls whose amplitude
-    is not 1 (`amplitude_remap`); None: the plain remap (`height_field`)."""
+    is not 1 (`amplitude_remap`); None: the plain remap (`height_field`). column: amplitude_grid
+    holds balls of amplitude 1 with their weights as attribute (`column_height`, with fill)."""
     from tqdm import tqdm
 
     if len(balls) == 0 or region is None:
@@ -555,6 +602,9 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.
+        if column:
+            return column_height(f, side, amplitude, radius=r0, peak=peak, depth=cfg.depth_m, fill=fill) - cfg.depth_m, \
+                side > -KEEP_BELOW * d_thin
         if amplitude_grid is None:
             h = height_field(f, radius=r0, peak=peak)
             h = np.where((side < 0) & (h < cfg.depth_m), -h, h)

@@ -359,3 +359,114 @@ def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
     cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=0.5, style_strength=0.0)
     cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
     assert len(cov.balls) and len(cov.faces) == 0
+
+
+def _sheets_field(layers, *, R=1.0):
+    """Flat sheets of balls (the cover's column lattice, s = R / 1.75) at heights z with weights w
+    [(z, w), ...], at amplitude 1, their weights as attribute: -> (grid, points on the z axis, z)."""
+    from geoweather.physics.metaball_grid import MetaballGrid
+
+    s = R / 1.75
+    g = np.arange(-8, 9) * s
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    c = np.concatenate([np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], 1) for z, _ in layers])
+    w = np.concatenate([np.full(X.size, wt) for _, wt in layers])
+    grid = MetaballGrid.build(c, np.full(len(c), R), np.ones(len(c)), np.tile([0, 0, 1.0], (len(c), 1)), w)
+    z = np.linspace(-1.5, 1.0, 5001)
+    return grid, np.stack([np.zeros_like(z), np.zeros_like(z), z], 1), z
+
+
+def _column_top(layers, *, depth=0.3, fill=0.0):
+    from geoweather.physics.metaballs import flat_layer_field
+    from geoweather.weather.snow.snow_cover import column_height
+
+    grid, p, z = _sheets_field(layers)
+    f, _, side, w = grid.evaluate(p)
+    peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
+    h = column_height(f, side, w, radius=1.0, peak=peak, depth=depth, fill=fill)
+    inside = np.flatnonzero(h > 0)
+    return (float(z[inside[-1]]) if len(inside) else None), h, z
+
+
+@pytest.mark.parametrize("w", [0.05, 0.25, 0.5, 1.0])
+@pytest.mark.parametrize("fill", [0.0, 0.02])
+def test_a_column_cover_over_a_flat_layer_is_w_times_depth_less_the_fill_and_linear_through_the_support(w, fill):
+    """Over one flat layer of weight w the "column" cover's signed distance is exactly
+    w depth - fill - z from (about) 2 depth under its top up (slope -1: exact under the marching cubes'
+    linear interpolation) for w < 1, so the top is continuous in w down to w = 0, with no step; at
+    w = 1 the envelope (the full cover) meets it at the same top."""
+    top, h, z = _column_top([(0.0, w)], fill=fill)
+    t = w * 0.3 - fill
+    live = (z > t - 2 * 0.3 + 0.05) & (z < 0.5)  # (a lattice's sum is the closed form's integral to ~1e-3 R)
+    if w < 1:  # at w = 1 the envelope (the plain cover, read from the lattice's sum) decides near the support
+        np.testing.assert_allclose(h[live], t - z[live], atol=1e-9)
+    assert (h[live] <= t - z[live] + 1e-9).all()
+    assert top == pytest.approx(t, abs=3e-3 if w < 1 else 0.01)  # the plain cover: 0.292 R on this lattice
+
+
+def test_two_stacked_weak_sheets_make_no_more_snow_than_their_weights_under_column():
+    """Review HIGH 3's case: two sheets of w = 0.05, 0.3 R apart. "linear" without a knee made
+    0.82 of the full depth (tests/physics/test_metaballs.py); "column" averages their weights:
+    its top is under w x depth over the upper sheet. Two full sheets keep most of the depth
+    (their mean surface is between them: 0.15 R lower)."""
+    top, _, _ = _column_top([(0.0, 0.05), (-0.3, 0.05)])
+    assert top is not None and top <= 0.05 * 0.3
+    full, _, _ = _column_top([(0.0, 1.0), (-0.3, 1.0)])
+    assert 0.5 * 0.3 <= full <= 0.3 + 1e-3
+
+
+def test_a_lone_ball_holds_no_column_snow():
+    """A lone ball of amplitude 1 peaks at 1 < tau: the envelope term keeps it off (no sphere)."""
+    from geoweather.physics.metaball_grid import MetaballGrid
+    from geoweather.physics.metaballs import flat_layer_field
+    from geoweather.weather.snow.snow_cover import column_height
+
+    grid = MetaballGrid.build(np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([[0, 0, 1.0]]), np.ones(1))
+    z = np.linspace(-1, 1, 2001)
+    f, _, side, w = grid.evaluate(np.stack([np.zeros_like(z), np.zeros_like(z), z], 1))
+    peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
+    assert (column_height(f, side, w, radius=1.0, peak=peak, depth=0.3) <= 0).all()
+
+
+@pytest.mark.parametrize("vis", [0.25, 0.5, 1.0])
+def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
+    """As the "linear" test: a floor with fall visibility vis under "column", no fill: covered
+    whole, vis x depth deep, wherever the marching cubes lattice falls."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), vis, np.float32))
+    for z0 in (0.0, 0.0125, 0.025, 0.0375):
+        scene, nrm = _extracted_floor_with_a_sliver(z0)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=0.0, style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        assert cov.stats["depth_by_weight"] == "column" and cov.weights is not None
+        t = cov.vertices.astype(np.float64)[cov.faces]
+        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
+        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
+        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
+        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+
+
+def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above_it(monkeypatch):
+    """w x depth under the fill (the roughness: 1 voxel, 1 cm; w = 0.1 of 6 cm): the top lies
+    inside the floor, nothing above it (not a skin on its mean surface)."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
+    scene, nrm = _extracted_floor_with_a_sliver(0.01)
+    cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", style_strength=0.0)
+    cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+    assert len(cov.balls) and not (cov.vertices[:, 2] > 0.01 + 1e-4).any()
+
+
+def test_depth_by_weight_auto_is_column_on_an_extracted_mesh_and_bad_fill_is_refused():
+    from geoweather.weather.snow.snow_cover import depth_mode
+
+    assert depth_mode(_floor_sheet_roof(extracted=True), Snow()) == "column"
+    assert depth_mode(_floor_sheet_roof(extracted=False), Snow()) == "amplitude"
+    assert depth_mode(_floor_sheet_roof(extracted=True), Snow(depth_by_weight="linear")) == "linear"
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="snow.column_fill_roughness"):
+            Snow(column_fill_roughness=bad)
