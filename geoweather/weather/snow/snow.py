@@ -230,15 +230,31 @@ class Snow(WeatherConfig):
     layer holds no snow below w = tau / peak (0.69 at depths of 0.3 ball radii) and its full
     depth at 1: a step, and on a surface whose weights are noisy a speckle of patches and holes.
     "linear": the amplitude that makes the layer's depth w x its full depth
-    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
-    "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
-    "amplitude" (the built-in street and splat scenes: unchanged)."""
-    column_fill_roughness: float = 1.0
+    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land.
+    "column": every ball's amplitude is 1 (the density is the surface's shape) and the cover's
+    top lies at the balls' kernel-weighted mean weight x depth (less `column_fill_roughness`)
+    over their kernel-weighted surface (`snow_cover.column_height`): the per-point remap of the
+    summed field that "linear"'s per-ball amplitudes cannot be (its knee's step, stacked weak
+    layers adding up): continuous in w, overlapping layers average. Exact on a flat layer of any
+    weight (the test). "auto": "linear" on a mesh extracted from a field (its appearance says
+    `extracted_surface`; `snow_cover.AUTO_EXTRACTED_DEPTH`), else "amplitude" (the built-in
+    street and splat scenes: unchanged).
+    Measured on /work/s10/fox/fox_final10 at the defaults (/work/s13/snow/m4.py, m4w.py; views
+    0 / 21 / 37 / 39 at 270 x 480; snow pixels on the head's top third | the wall within 3 cm of
+    its plane | of it, the vertical wall, exposure n.up < 0.7):
+    linear (auto)    6.0 / 2.1 / 16.4 / 23.9 %  |  1.17 / 0.75 / 2.47 / 1.41  |  0.61 / 0.30 / 1.73 / 0.99
+    column, fill 1  11.5 / 3.6 / 23.3 / 31.8    |  2.57 / 1.97 / 9.98 / 11.06 |  1.89 / 1.26 / 5.37 / 5.75
+    column, fill 2  11.8 / 3.4 / 23.5 / 30.9    |  2.30 / 1.59 / 7.04 / 6.06  |  1.74 / 1.09 / 5.05 / 4.43
+    The head gains a third to a half, from every view, and the wall 2-4x: where a weak layer's
+    balls now carry the full cover's envelope and take their depth from the mean weight around
+    them, the wall's bumps next to weighted ones hold snow. So "auto" stays "linear"."""
+    column_fill_roughness: float = 2.0
     """Under "column" depths, the snow that fills the surface's bumps before it shows, in
-    multiples of its roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an
-    authored mesh): the cover's top is w x depth minus this over the balls' surface, so a weight
-    too small to fill the bumps leaves the top inside the object instead of a skin on its mean
-    surface. 0: w x depth exactly."""
+    multiples of its rms roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an
+    authored mesh): the cover's top is w x depth minus this over the balls' mean surface (the
+    bumps' tops lie about 2 rms above it), so a weight too small to fill the bumps leaves the
+    top inside the object instead of a skin on its mean surface; painting starts at the same
+    weight. 0: w x depth exactly. 1 and 2 measured (`depth_by_weight`)."""
     depth_knee: float = 0.7
     """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,

@@ -294,8 +294,9 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
-AUTO_EXTRACTED_DEPTH = "column"
-"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field."""
+AUTO_EXTRACTED_DEPTH = "linear"
+"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field: "linear" still, as
+"column" puts 3-4x the snow on the fox's wall from above (`Snow.depth_by_weight`)."""
 
 
 def depth_mode(scene: "SceneView", cfg: "Snow") -> str:

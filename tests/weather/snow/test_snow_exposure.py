@@ -450,8 +450,8 @@ def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
 
 
 def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above_it(monkeypatch):
-    """w x depth under the fill (the roughness: 1 voxel, 1 cm; w = 0.1 of 6 cm): the top lies
-    inside the floor, nothing above it (not a skin on its mean surface)."""
+    """w x depth under the fill (2 x the roughness of 1 voxel, 2 cm; w = 0.1 of 6 cm): the top
+    lies inside the floor, nothing above it (not a skin on its mean surface)."""
     import geoweather.weather.snow.snow_cover as sc
 
     monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
@@ -461,10 +461,11 @@ def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above
     assert len(cov.balls) and not (cov.vertices[:, 2] > 0.01 + 1e-4).any()
 
 
-def test_depth_by_weight_auto_is_column_on_an_extracted_mesh_and_bad_fill_is_refused():
+def test_depth_by_weight_resolves_per_scene_and_bad_fill_is_refused():
     from geoweather.weather.snow.snow_cover import depth_mode
 
-    assert depth_mode(_floor_sheet_roof(extracted=True), Snow()) == "column"
+    assert depth_mode(_floor_sheet_roof(extracted=True), Snow()) == "linear"
+    assert depth_mode(_floor_sheet_roof(extracted=False), Snow(depth_by_weight="column")) == "column"
     assert depth_mode(_floor_sheet_roof(extracted=False), Snow()) == "amplitude"
     assert depth_mode(_floor_sheet_roof(extracted=True), Snow(depth_by_weight="linear")) == "linear"
     for bad in (-1.0, float("nan")):
