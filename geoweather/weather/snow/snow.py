@@ -251,10 +251,12 @@ class Snow(WeatherConfig):
     column_fill_roughness: float = 2.0
     """Under "column" depths, the snow that fills the surface's bumps before it shows, in
     multiples of its rms roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an
-    authored mesh): the cover's top is w x depth minus this over the balls' mean surface (the
-    bumps' tops lie about 2 rms above it), so a weight too small to fill the bumps leaves the
-    top inside the object instead of a skin on its mean surface; painting starts at the same
-    weight. 0: w x depth exactly. 1 and 2 measured (`depth_by_weight`)."""
+    authored mesh): the cover's top over the balls' mean surface is h = w x depth where h buries
+    the bumps (h >= this; their tops lie about 2 rms above it), else 2 h - this
+    (`snow_cover.column_top`: continuous, the full depth at w = 1), so a weight too small to fill
+    the bumps (h < this / 2) leaves the top inside the object instead of a skin on its mean
+    surface; painting starts at the same weight. 0: w x depth exactly. 0, 1 and 2 measured
+    (`depth_by_weight`)."""
     depth_knee: float = 0.7
     """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
@@ -552,9 +554,9 @@ class SnowLayer(WeatherLayer):
         r0 = config.metaball_size_m
         s0 = r0 / RADIUS_PER_CELL
         # the weight above which a flat layer shows snow: where painting starts ("column":
-        # where w x depth clears the fill, `column_height`; else where the layer reaches tau)
-        if self.cover.stats.get("depth_by_weight") == "column":
-            self.w_cover = float(min(config.column_fill_roughness * surface_roughness(scene, config) / config.depth_m, 1.0))
+        # where its top clears the mean surface, `column_top`; else where the layer reaches tau)
+        if self.cover.depth_by_weight == "column":
+            self.w_cover = float(min(self.cover.fill_m / (2.0 * config.depth_m), 1.0))
         else:
             self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
@@ -570,7 +572,7 @@ class SnowLayer(WeatherLayer):
 
     def _paints_anything(self) -> bool:
         r = self.cover.region
-        return r is not None and not r.inside.all() and bool(
+        return r is not None and not r.inside.all() and self.w_cover < 1.0 and bool(
             (slope_weight(self.exposure, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
 
     # --- hooks ------------------------------------------------------------------------------

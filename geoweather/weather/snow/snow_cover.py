@@ -120,9 +120,11 @@ class SnowCover:
     region: CoverRegion | None
     far_m: float
     stats: dict[str, Any] = field(default_factory=dict)
-    weights: np.ndarray | None = None
-    """(M,) the balls' snow weights (slope x fall visibility) where their sigmas are not
-    (`Snow.depth_by_weight` "linear": amplitudes; "column": 1); None where they are."""
+    depth_by_weight: str = "amplitude"
+    """The resolved `Snow.depth_by_weight` ("auto" decided for this scene: `depth_mode`)."""
+    fill_m: float = 0.0
+    """Under "column" depths, the metres of snow that fill the surface's bumps
+    (`Snow.column_fill_roughness` x its roughness; `column_top`); 0 under the others."""
 
 
 def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
@@ -478,8 +480,9 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     t2 = time.perf_counter()
     amp = (MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, weights if mode == "column" else balls.sigmas)
            if mode != "amplitude" else None)
+    fill = cfg.column_fill_roughness * roughness if mode == "column" else 0.0
     verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp,
-                                                  column=mode == "column", fill=cfg.column_fill_roughness * roughness)
+                                                  column=mode == "column", fill=fill)
     timings["marching_cubes_s"] = time.perf_counter() - t2
 
     # --- 4. per-vertex shading --------------------------------------------------------------
@@ -497,8 +500,7 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
         "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": mode, "blocks": n_blocks, "cells_per_block": cells_hist,
         "vertices": int(len(verts)), "triangles": int(len(faces)), "timings": timings,
     }
-    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats,
-                     weights=None if mode == "amplitude" else np.asarray(weights, np.float32))
+    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats, depth_by_weight=mode, fill_m=fill)
 
 
 def height_field(f: np.ndarray, *, radius: float, peak: float | np.ndarray) -> np.ndarray:
@@ -524,16 +526,36 @@ def amplitude_remap(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak
     return height_field(f, radius=radius, peak=top), height_field(tau, radius=radius, peak=top)
 
 
+def column_top(weight: np.ndarray, *, depth: float, fill: float = 0.0) -> np.ndarray:
+    """The "column" cover's top over the balls' mean surface at weight w, metres: h = w x depth
+    where h >= fill (a volume h per area over bumps of amplitude fill is h above their mean once it
+    buries them: the integral of (t - z) over a zero-mean surface is t), else 2 h - fill (under the
+    bumps' tops: inside the object from h < fill / 2). Continuous in w, -fill at w = 0, and depth at
+    w = 1 whatever the fill (`depth_m` is the height over open, fully exposed ground)."""
+    h = np.clip(np.asarray(weight, np.float64), 0.0, 1.0) * depth
+    return np.where(h >= fill, h, 2.0 * h - fill)
+
+
+COLUMN_FLIP_REACH = 0.25
+"""Under "column" depths the height is read negative under the support only where the density's
+height D' is within this many depths of the balls' side -s (they are equal under a flat layer,
+so flat layers are untouched). Without it the flip made a lens under every weak lone ball, the
+larger the weaker (R = 1, depth 0.3, 81^3 lattice: 103 / 7751 / 14515 voxels inside at w = 0.5 /
+0.2 / 0.05, down to 0.48 R across: review HIGH 1); 0.5 left 0 / 0 / 420, 0.25 and 0.1 none
+(/work/s13/snow/gatek.py)."""
+
+
 def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius: float, peak: float,
                   depth: float, fill: float = 0.0) -> np.ndarray:
     """The "column" cover (`Snow.depth_by_weight`) as a signed distance, metres, > 0 inside:
-    min(top - s, depth - D'), top = w x depth - fill. s: the balls' kernel-weighted height
+    min(top - s, depth - D'), top = `column_top`(w). s: the balls' kernel-weighted height
     above their own surface (`MetaballGrid.evaluate`'s side: exactly the height z over a flat
     layer, linear through the support); w: their kernel-weighted mean weight; D' the
     `height_field` of the same balls' density at amplitude 1 (the surface's shape alone), read
     negative under the surface down to 2 depth - top (as the "linear" remap: the solid is 2 depth
-    thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside).
-    The first term puts the top at w x depth - fill over the surface: continuous in w, and
+    thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside),
+    and only where D' + s < `COLUMN_FLIP_REACH` depth (under a layer, not beside a lone ball).
+    The first term puts the top at `column_top` over the surface: continuous in w, and
     layers that overlap (a fur's stacked sheets) average their weights instead of adding their
     snow. fill: the snow that fills the surface's bumps before it shows
     (`Snow.column_fill_roughness`); a top under the surface lies inside the object. The second
@@ -541,9 +563,9 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     1 < tau, holds none). Over a flat layer of weight w it is top - z from z = top - 2 depth up
     (the test). Every input (...,) float64."""
     s = np.asarray(side, np.float64)
-    top = np.clip(np.asarray(weight, np.float64), 0.0, 1.0) * depth - fill
+    top = column_top(weight, depth=depth, fill=fill)
     d = height_field(f, radius=radius, peak=peak)
-    d = np.where((s < 0) & (d < 2.0 * depth - top), -d, d)
+    d = np.where((s < 0) & (d < 2.0 * depth - top) & (d + s < COLUMN_FLIP_REACH * depth), -d, d)
     return np.minimum(top - s, depth - d)
 
 

@@ -390,18 +390,28 @@ def _column_top(layers, *, depth=0.3, fill=0.0):
 
 @pytest.mark.parametrize("w", [0.05, 0.25, 0.5, 1.0])
 @pytest.mark.parametrize("fill", [0.0, 0.02])
-def test_a_column_cover_over_a_flat_layer_is_w_times_depth_less_the_fill_and_linear_through_the_support(w, fill):
+def test_a_column_cover_over_a_flat_layer_is_its_column_top_and_linear_through_the_support(w, fill):
     """Over one flat layer of weight w the "column" cover's signed distance is exactly
-    w depth - fill - z from (about) 2 depth under its top up (slope -1: exact under the marching cubes'
-    linear interpolation) for w < 1, so the top is continuous in w down to w = 0, with no step; at
-    w = 1 the envelope (the full cover) meets it at the same top."""
+    top - z (top = w depth where that buries the fill, else 2 w depth - fill) from (about) 2 depth
+    under its top up (slope -1: exact under the marching cubes' linear interpolation) for w < 1,
+    so the top is continuous in w down to w = 0, with no step; at w = 1 the envelope (the full
+    cover) meets it at the full depth, whatever the fill (review MEDIUM 2: it was depth - fill)."""
     top, h, z = _column_top([(0.0, w)], fill=fill)
-    t = w * 0.3 - fill
+    t = w * 0.3 if w * 0.3 >= fill else 2 * w * 0.3 - fill
     live = (z > t - 2 * 0.3 + 0.05) & (z < 0.5)  # (a lattice's sum is the closed form's integral to ~1e-3 R)
     if w < 1:  # at w = 1 the envelope (the plain cover, read from the lattice's sum) decides near the support
         np.testing.assert_allclose(h[live], t - z[live], atol=1e-9)
     assert (h[live] <= t - z[live] + 1e-9).all()
     assert top == pytest.approx(t, abs=3e-3 if w < 1 else 0.01)  # the plain cover: 0.292 R on this lattice
+
+
+def test_a_column_top_is_continuous_in_the_weight_and_full_at_weight_one():
+    from geoweather.weather.snow.snow_cover import column_top
+
+    w = np.linspace(0.0, 1.0, 100001)
+    t = column_top(w, depth=0.3, fill=0.02)
+    assert t[0] == pytest.approx(-0.02) and t[-1] == pytest.approx(0.3)
+    assert np.abs(np.diff(t)).max() <= 2 * 0.3 * 1e-5 + 1e-12 and (np.diff(t) > 0).all()
 
 
 def test_two_stacked_weak_sheets_make_no_more_snow_than_their_weights_under_column():
@@ -415,17 +425,21 @@ def test_two_stacked_weak_sheets_make_no_more_snow_than_their_weights_under_colu
     assert 0.5 * 0.3 <= full <= 0.3 + 1e-3
 
 
-def test_a_lone_ball_holds_no_column_snow():
-    """A lone ball of amplitude 1 peaks at 1 < tau: the envelope term keeps it off (no sphere)."""
+@pytest.mark.parametrize("w", [0.05, 0.2, 0.5, 1.0])
+def test_a_lone_ball_holds_no_column_snow_at_any_weight(w):
+    """A lone ball of amplitude 1 peaks at 1 < tau: the envelope term keeps it off (no sphere),
+    and the flip under the support asks D' ~ -s (under a layer), so a weak one makes no lens
+    under itself either (review HIGH 1: 7751 voxels of this lattice inside at w = 0.2)."""
     from geoweather.physics.metaball_grid import MetaballGrid
     from geoweather.physics.metaballs import flat_layer_field
     from geoweather.weather.snow.snow_cover import column_height
 
-    grid = MetaballGrid.build(np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([[0, 0, 1.0]]), np.ones(1))
-    z = np.linspace(-1, 1, 2001)
-    f, _, side, w = grid.evaluate(np.stack([np.zeros_like(z), np.zeros_like(z), z], 1))
+    grid = MetaballGrid.build(np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([[0, 0, 1.0]]), np.full(1, w))
+    g = np.linspace(-1, 1, 41)
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    f, _, side, a = grid.evaluate(p)
     peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
-    assert (column_height(f, side, w, radius=1.0, peak=peak, depth=0.3) <= 0).all()
+    assert (column_height(f, side, a, radius=1.0, peak=peak, depth=0.3) <= 0).all()
 
 
 @pytest.mark.parametrize("vis", [0.25, 0.5, 1.0])
@@ -439,7 +453,7 @@ def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
         scene, nrm = _extracted_floor_with_a_sliver(z0)
         cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=0.0, style_strength=0.0)
         cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
-        assert cov.stats["depth_by_weight"] == "column" and cov.weights is not None
+        assert cov.depth_by_weight == cov.stats["depth_by_weight"] == "column" and cov.fill_m == 0.0
         t = cov.vertices.astype(np.float64)[cov.faces]
         cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
         top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
@@ -450,8 +464,9 @@ def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
 
 
 def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above_it(monkeypatch):
-    """w x depth under the fill (2 x the roughness of 1 voxel, 2 cm; w = 0.1 of 6 cm): the top
-    lies inside the floor, nothing above it (not a skin on its mean surface)."""
+    """w x depth under the fill (2 x the roughness of 1 voxel, 2 cm; w = 0.1 of 6 cm: 2 w depth -
+    fill = -0.8 cm, under the mean surface from w < fill / (2 depth) = 0.17): the top lies inside the
+    floor, nothing above it (not a skin on its mean surface)."""
     import geoweather.weather.snow.snow_cover as sc
 
     monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
@@ -459,6 +474,21 @@ def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above
     cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", style_strength=0.0)
     cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
     assert len(cov.balls) and not (cov.vertices[:, 2] > 0.01 + 1e-4).any()
+
+
+def test_a_huge_column_fill_paints_nothing_and_says_no_snow(monkeypatch):
+    """A fill no weight can bury (1000 rms): no cover, nothing painted, and the layer says so
+    (review LOW 6: it said nothing, as the painting's slopes alone were asked)."""
+    import geoweather.weather.snow.snow_cover as sc
+    from geoweather.cameras import Camera
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 1.0, np.float32))
+    scene, _ = _extracted_floor_with_a_sliver(0.0)
+    c = Camera.look_at([0, -3, 2], [0, 0, 0], width=48, height=27, fov_y_deg=60)
+    with pytest.warns(UserWarning, match="no snow"):
+        layer = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=1e3,
+                     style_strength=0.0).prepare(scene, [c], seed=0)
+    assert layer.w_cover == 1.0 and layer.geometry() == [] and "no snow" in layer.note
 
 
 def test_depth_by_weight_resolves_per_scene_and_bad_fill_is_refused():
