@@ -565,8 +565,11 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     s = np.asarray(side, np.float64)
     top = column_top(weight, depth=depth, fill=fill)
     d = height_field(f, radius=radius, peak=peak)
-    d = np.where((s < 0) & (d < 2.0 * depth - top) & (d + s < COLUMN_FLIP_REACH * depth), -d, d)
-    return np.minimum(top - s, depth - d)
+    under = s < 0
+    flip = under & (d < 2.0 * depth - top) & (d + s < COLUMN_FLIP_REACH * depth)
+    # beside the support (under its plane, not under the layer: a thin part's edge) the envelope
+    # reaches down only the coat's own top, not the full cover's depth
+    return np.minimum(top - s, np.where(flip, depth + d, np.where(under, np.minimum(top, depth), depth) - d))
 
 
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,

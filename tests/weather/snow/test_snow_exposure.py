@@ -476,6 +476,47 @@ def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above
     assert len(cov.balls) and not (cov.vertices[:, 2] > 0.01 + 1e-4).any()
 
 
+def _extracted_thin_plate(th: float):
+    """A 0.8 m square plate th thick (top at z = 0) on an extracted surface (1 cm voxels), a sliver
+    far off setting the bounds: -> (scene, face normals)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.8, 0.8, th))
+    box.vertices[:, 2] -= th / 2
+    sl = np.array([[1.5, 1.5, -0.337], [1.51, 1.5, -0.337], [1.5, 1.5, -0.33]])
+    v = np.concatenate([box.vertices, sl])
+    f = np.concatenate([box.faces, [[len(box.vertices), len(box.vertices) + 1, len(box.vertices) + 2]]])
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    nrm = np.concatenate([box.face_normals, [[0, 1, 0]]]).astype(np.float32)
+    return Scene("plate", v, f, np.full(len(f), 3, np.uint8), app), nrm
+
+
+def test_a_weak_column_cover_hangs_no_full_rim_off_a_thin_edge(monkeypatch):
+    """Review HIGH 1's thin plate (1 cm, depth 6 cm, 10 cm cells): at w = 0.2 (a 4 mm coat) the
+    cover hung a full-depth rim off the edge, 7.2 cm under the top and 4.1 cm out (the flip's gate
+    took it to 3.8 cm under, still 4.1 cm out); beside the support the envelope now reaches down
+    the coat's top only: what hangs under the underside is within the lattice's first cell under
+    the top (under half a cell) and 2.6 cm out; a full coat (w = 1) still rounds over the edge by
+    about its depth."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    th = 0.01
+    scene, nrm = _extracted_thin_plate(th)
+    low = {}
+    for w in (0.2, 1.0):
+        monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, _w=w, **k: np.full(len(points), _w, np.float32))
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        assert cov.stats["cells_per_block"] == {8: 9}  # 10 cm cells: the half-cell bound below
+        v = cov.vertices.astype(np.float64)
+        under = v[:, 2] < -th - 1e-4
+        low[w] = (float(v[:, 2].min()), float((np.abs(v[under, :2]).max(1) - 0.4).max()))
+    assert low[0.2][0] > -th - 0.05 and low[1.0][0] < -th - 0.06
+    assert low[0.2][1] < 0.03 < low[1.0][1]
+
+
 def test_a_huge_column_fill_paints_nothing_and_says_no_snow(monkeypatch):
     """A fill no weight can bury (1000 rms): no cover, nothing painted, and the layer says so
     (review LOW 6: it said nothing, as the painting's slopes alone were asked)."""
