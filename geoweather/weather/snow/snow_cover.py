@@ -536,13 +536,26 @@ def column_top(weight: np.ndarray, *, depth: float, fill: float = 0.0) -> np.nda
     return np.where(h >= fill, h, 2.0 * h - fill)
 
 
-COLUMN_FLIP_REACH = 0.25
+COLUMN_FLIP_REACH = 1.0
 """Under "column" depths the height is read negative under the support only where the density's
-height D' is within this many depths of the balls' side -s (they are equal under a flat layer,
-so flat layers are untouched). Without it the flip made a lens under every weak lone ball, the
-larger the weaker (R = 1, depth 0.3, 81^3 lattice: 103 / 7751 / 14515 voxels inside at w = 0.5 /
-0.2 / 0.05, down to 0.48 R across: review HIGH 1); 0.5 left 0 / 0 / 420, 0.25 and 0.1 none
-(/work/s13/snow/gatek.py)."""
+height D' is within this many depths of the balls' side -s (they are equal under a flat layer, so
+flat layers are untouched; a lone ball's D' is over 0.42 R everywhere), and beside the support
+(past a thin part's edge, where D' + s is larger) the envelope reaches down the coat's top only.
+Without the gate the flip made a lens under every weak lone ball, up to its plane, the larger the
+weaker (R = 1, depth 0.3, 81^3 lattice: 103 / 7751 / 14515 voxels inside at w = 0.5 / 0.2 / 0.05:
+review HIGH 1). Measured (/work/s13/snow/gate2.py, k: this; lone ball at w = 0.2 / 0.05 on a 61^3
+lattice | missing rays over a 0.3 m sphere's cap, balls 0.2 m, w = 0.25, 4 lattice phases | a 1 cm
+plate at w = 0.2: how far the cover reaches out of its edge under its underside):
+  no gate   (lens up to the plane)   | 0.0 / 0.0 / 0.2 / 0.2 % | 4.5 cm
+  0.25      0 / 0                    | 4.2 / 2.8 / 0.7 / 0.2   | 3.1
+  0.5       0 / 203                  | 4.2 / 2.8 / 0.7 / 0.2   | 3.1
+  0.75      296 / 1011, under -0.92 depth | 1.2 / 0.6 / 0.2 / 0.2 | 3.1
+  1.0       995 / 2198, under -0.58 depth | 0.0 / 0.0 / 0.2 / 0.2 | 3.1
+On a curved cap D' + s > 0 under the layer too, so a tight gate thins the solid there and the
+cells, sized for 2 depth, step over it (review LOW 8): 1.0 keeps the sphere whole and the lens off
+the surface (detached, more than half a depth under the plane, inside the object on anything
+thicker). The plate's hang under its own edge (the flip's end, 7.6 cm under the top at w = 0.2 as
+at 1) is not fixed: that needs the slab to scale with the weight and finer cells where it does."""
 
 
 def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius: float, peak: float,
@@ -554,7 +567,7 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     `height_field` of the same balls' density at amplitude 1 (the surface's shape alone), read
     negative under the surface down to 2 depth - top (as the "linear" remap: the solid is 2 depth
     thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside),
-    and only where D' + s < `COLUMN_FLIP_REACH` depth (under a layer, not beside a lone ball).
+    and only where D' + s < `COLUMN_FLIP_REACH` depth (under a layer, not beside it).
     The first term puts the top at `column_top` over the surface: continuous in w, and
     layers that overlap (a fur's stacked sheets) average their weights instead of adding their
     snow. fill: the snow that fills the surface's bumps before it shows
@@ -566,10 +579,11 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     top = column_top(weight, depth=depth, fill=fill)
     d = height_field(f, radius=radius, peak=peak)
     under = s < 0
-    flip = under & (d < 2.0 * depth - top) & (d + s < COLUMN_FLIP_REACH * depth)
+    beside = under & (d + s >= COLUMN_FLIP_REACH * depth)
+    flip = under & ~beside & (d < 2.0 * depth - top)
     # beside the support (under its plane, not under the layer: a thin part's edge) the envelope
     # reaches down only the coat's own top, not the full cover's depth
-    return np.minimum(top - s, np.where(flip, depth + d, np.where(under, np.minimum(top, depth), depth) - d))
+    return np.minimum(top - s, np.where(flip, depth + d, np.where(beside, np.minimum(top, depth), depth) - d))
 
 
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
