@@ -232,22 +232,30 @@ class Snow(WeatherConfig):
     "linear": the amplitude that makes the layer's depth w x its full depth
     (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land.
     "column": every ball's amplitude is 1 (the density is the surface's shape) and the cover's
-    top lies at the balls' kernel-weighted mean weight x depth (less `column_fill_roughness`)
-    over their kernel-weighted surface (`snow_cover.column_height`): the per-point remap of the
+    top lies at the balls' kernel-weighted mean weight x depth (once that buries
+    `column_fill_roughness`: `snow_cover.column_top`) over their kernel-weighted surface
+    (`snow_cover.column_height`): the per-point remap of the
     summed field that "linear"'s per-ball amplitudes cannot be (its knee's step, stacked weak
     layers adding up): continuous in w, overlapping layers average. Exact on a flat layer of any
-    weight (the test). "auto": "linear" on a mesh extracted from a field (its appearance says
+    weight (the test); on a convex cap the balls' tangent planes tilt away and the top sits higher
+    (a 0.15 m sphere, balls 0.2 m: 2.5 cm for 1.5 at w = 0.25; 0.3 m: +25 %: review LOW 9).
+    "auto": "linear" on a mesh extracted from a field (its appearance says
     `extracted_surface`; `snow_cover.AUTO_EXTRACTED_DEPTH`), else "amplitude" (the built-in
     street and splat scenes: unchanged).
     Measured on /work/s10/fox/fox_final10 at the defaults (/work/s13/snow/m4.py, m4w.py; views
     0 / 21 / 37 / 39 at 270 x 480; snow pixels on the head's top third | the wall within 3 cm of
-    its plane | of it, the vertical wall, exposure n.up < 0.7):
-    linear (auto)    6.0 / 2.1 / 16.4 / 23.9 %  |  1.17 / 0.75 / 2.47 / 1.41  |  0.61 / 0.30 / 1.73 / 0.99
-    column, fill 1  11.5 / 3.6 / 23.3 / 31.8    |  2.57 / 1.97 / 9.98 / 11.06 |  1.89 / 1.26 / 5.37 / 5.75
-    column, fill 2  11.8 / 3.4 / 23.5 / 30.9    |  2.30 / 1.59 / 7.04 / 6.06  |  1.74 / 1.09 / 5.05 / 4.43
-    The head gains a third to a half, from every view, and the wall 2-4x: where a weak layer's
-    balls now carry the full cover's envelope and take their depth from the mean weight around
-    them, the wall's bumps next to weighted ones hold snow. So "auto" stays "linear"."""
+    its plane | of it, the vertical wall, exposure n.up < 0.7 | dark snow pixels, sRGB luminance
+    < 0.25; 1 thread, loaded; frames /work/s13/snow/frames, tags base / col13f*):
+    linear (auto)    6.0 / 2.1 / 16.4 / 23.9 %  |  1.17 / 0.75 / 2.47 / 1.41  |  0.61 / 0.30 / 1.73 / 0.99  |  42 / 43 / 35 / 52
+    column, fill 0   7.9 / 2.8 / 19.3 / 27.6    |  1.99 / 1.56 / 8.26 / 9.73  |  1.29 / 0.89 / 3.97 / 3.89  |  73 / 67 / 10 / 21
+    column, fill 1   7.9 / 2.7 / 19.2 / 27.5    |  1.88 / 1.48 / 8.01 / 9.31  |  1.19 / 0.82 / 3.72 / 3.52  |  67 / 75 / 14 / 30
+    column, fill 2   7.7 / 2.6 / 18.6 / 26.9    |  1.64 / 1.34 / 6.85 / 7.09  |  0.97 / 0.74 / 3.08 / 2.51  |  38 / 64 / 7 / 12
+    (fill 2 against linear: the head's top +28 / +24 / +13 / +13 %, the wall 1.4 / 1.8 / 2.8 / 5.0x,
+    the vertical wall 1.6 / 2.5 / 1.8 / 2.5x; the picture frame's ledges, n.up >= 0.7, 13 / 17 / 36 /
+    38 % against 11 / 12 / 8 / 4 %. Before 0d5869b-a184b95 (flip gate, fill, edge envelope) they read
+    11.8 / 3.4 / 23.5 / 30.9 | 2.30 / 1.59 / 7.04 / 6.06 at fill 2: much of that gain was the flip's
+    lenses and rims, review HIGH 1.) So "auto" stays "linear": "column" adds more to the wall than
+    to the head."""
     column_fill_roughness: float = 2.0
     """Under "column" depths, the snow that fills the surface's bumps before it shows, in
     multiples of its rms roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an

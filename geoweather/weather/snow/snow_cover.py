@@ -297,8 +297,9 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
 
 
 AUTO_EXTRACTED_DEPTH = "linear"
-"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field: "linear" still, as
-"column" puts 3-4x the snow on the fox's wall from above (`Snow.depth_by_weight`)."""
+"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field: "linear" still: on the
+fox (a184b95, fill 2) "column" gains the head's top 13-32 % per view but puts 1.4 / 1.8 / 2.8 / 5.0x
+the snow on the wall, 1.6-2.5x on its vertical part (`Snow.depth_by_weight`'s table)."""
 
 
 def depth_mode(scene: "SceneView", cfg: "Snow") -> str:
