@@ -537,30 +537,33 @@ def column_top(weight: np.ndarray, *, depth: float, fill: float = 0.0) -> np.nda
     return np.where(h >= fill, h, 2.0 * h - fill)
 
 
-COLUMN_FLIP_REACH = 1.0
-"""Under "column" depths the height is read negative under the support only where the density's
-height D' is within this many depths of the balls' side -s (they are equal under a flat layer, so
-flat layers are untouched; a lone ball's D' is over 0.42 R everywhere), and beside the support
-(past a thin part's edge, where D' + s is larger) the envelope reaches down the coat's top only.
-Without the gate the flip made a lens under every weak lone ball, up to its plane, the larger the
-weaker (R = 1, depth 0.3, 81^3 lattice: 103 / 7751 / 14515 voxels inside at w = 0.5 / 0.2 / 0.05:
-review HIGH 1). Measured (/work/s13/snow/gate2.py, k: this; lone ball at w = 0.2 / 0.05 on a 61^3
-lattice | missing rays over a 0.3 m sphere's cap, balls 0.2 m, w = 0.25, 4 lattice phases | a 1 cm
-plate at w = 0.2: how far the cover reaches out of its edge under its underside):
-  no gate   (lens up to the plane)   | 0.0 / 0.0 / 0.2 / 0.2 % | 4.5 cm
-  0.25      0 / 0                    | 4.2 / 2.8 / 0.7 / 0.2   | 3.1
-  0.5       0 / 203                  | 4.2 / 2.8 / 0.7 / 0.2   | 3.1
-  0.75      296 / 1011, under -0.92 depth | 1.2 / 0.6 / 0.2 / 0.2 | 3.1
-  1.0       995 / 2198, under -0.58 depth | 0.0 / 0.0 / 0.2 / 0.2 | 3.1
-On a curved cap D' + s > 0 under the layer too, so a tight gate thins the solid there and the
-cells, sized for 2 depth, step over it (review LOW 8): 1.0 keeps the sphere whole and the lens off
-the surface (detached, more than half a depth under the plane, inside the object on anything
-thicker). The plate's hang under its own edge (the flip's end, 7.6 cm under the top at w = 0.2 as
-at 1) is not fixed: that needs the slab to scale with the weight and finer cells where it does."""
+COLUMN_FOOT_DENSITY = 1.2
+"""Under "column" depths the height is read negative under the support (the slab the marching
+cubes' cells are sized for) only where the amplitude-1 density at the point's foot on the balls'
+surface (`column_inputs`) exceeds this: a layer (a flat one's is the peak, 2.4; the full cover's
+tau 1.65), not a lone ball (whose density peaks at 1) nor past a thin part's edge (half a layer's
+there); elsewhere under the plane the envelope reaches down the coat's own top only. Replaces a
+tolerance on D' + s (review MEDIUM 1): at 1 depth it left a lens under weak lone balls (2377 /
+5177 voxels of an 81^3 lattice at w = 0.2 / 0.05, 1.2-3 cm under the plane on the fox); at 0.25
+or 0.5 it opened holes on a curved cap (0.9-4.2 % over a 0.3 m sphere with 0.2 m balls). With
+this gate (/work/s13/snow/foot.py): no voxel inside at w = 0.5 / 0.2 / 0.05; the cap's missing rays
+0.0 / 0.0 / 0.2 / 0.2 % at 4 lattice phases (as ungated). Not fixed: a 1 cm plate's hang under its
+own edge, where the flip ends, 7.6 cm under the top at w = 0.2 as at 1 (10 cm cells): that needs
+the slab to scale with the weight, and finer cells where it does."""
 
 
-def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius: float, peak: float,
-                  depth: float, fill: float = 0.0) -> np.ndarray:
+def column_inputs(grid: MetaballGrid, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What `column_height` reads at points (N, 3) from balls of amplitude 1 with their weights
+    as attribute: (density f, side s, mean weight w, the density at the point's foot p - s g/|g|,
+    g the density's gradient: on the balls' surface under or over the point), each (N,) float64."""
+    f, g, side, w = grid.evaluate(points)
+    gn = np.linalg.norm(g, axis=1, keepdims=True)
+    foot = np.asarray(points, np.float64).reshape(-1, 3) + np.abs(side)[:, None] * np.where(gn > 0, g / np.maximum(gn, 1e-300), 0.0)
+    return f, side, w, grid.evaluate(foot)[0]
+
+
+def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, foot: np.ndarray, *, radius: float,
+                  peak: float, depth: float, fill: float = 0.0) -> np.ndarray:
     """The "column" cover (`Snow.depth_by_weight`) as a signed distance, metres, > 0 inside:
     min(top - s, depth - D'), top = `column_top`(w). s: the balls' kernel-weighted height
     above their own surface (`MetaballGrid.evaluate`'s side: exactly the height z over a flat
@@ -568,7 +571,7 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     `height_field` of the same balls' density at amplitude 1 (the surface's shape alone), read
     negative under the surface down to 2 depth - top (as the "linear" remap: the solid is 2 depth
     thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside),
-    and only where D' + s < `COLUMN_FLIP_REACH` depth (under a layer, not beside it).
+    and only where the density at the foot (`column_inputs`) says a layer (`COLUMN_FOOT_DENSITY`).
     The first term puts the top at `column_top` over the surface: continuous in w, and
     layers that overlap (a fur's stacked sheets) average their weights instead of adding their
     snow. fill: the snow that fills the surface's bumps before it shows
@@ -580,7 +583,7 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, *, radius
     top = column_top(weight, depth=depth, fill=fill)
     d = height_field(f, radius=radius, peak=peak)
     under = s < 0
-    beside = under & (d + s >= COLUMN_FLIP_REACH * depth)
+    beside = under & (np.asarray(foot, np.float64) <= COLUMN_FOOT_DENSITY)
     flip = under & ~beside & (d < 2.0 * depth - top)
     # beside the support (under its plane, not under the layer: a thin part's edge) the envelope
     # reaches down only the coat's own top, not the full cover's depth
@@ -639,13 +642,14 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
 
     def field_fn(p):
         # the amplitude grid is the same balls with their amplitudes for attribute: one pass
-        f, _, side, amplitude = (grid if amplitude_grid is None else amplitude_grid).evaluate(p)
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.
         if column:
-            return column_height(f, side, amplitude, radius=r0, peak=peak, depth=cfg.depth_m, fill=fill) - cfg.depth_m, \
+            f, side, amplitude, foot = column_inputs(amplitude_grid, p)
+            return column_height(f, side, amplitude, foot, radius=r0, peak=peak, depth=cfg.depth_m, fill=fill) - cfg.depth_m, \
                 side > -KEEP_BELOW * d_thin
+        f, _, side, amplitude = (grid if amplitude_grid is None else amplitude_grid).evaluate(p)
         if amplitude_grid is None:
             h = height_field(f, radius=r0, peak=peak)
             h = np.where((side < 0) & (h < cfg.depth_m), -h, h)

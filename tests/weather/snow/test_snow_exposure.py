@@ -378,12 +378,11 @@ def _sheets_field(layers, *, R=1.0):
 
 def _column_top(layers, *, depth=0.3, fill=0.0):
     from geoweather.physics.metaballs import flat_layer_field
-    from geoweather.weather.snow.snow_cover import column_height
+    from geoweather.weather.snow.snow_cover import column_height, column_inputs
 
     grid, p, z = _sheets_field(layers)
-    f, _, side, w = grid.evaluate(p)
     peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
-    h = column_height(f, side, w, radius=1.0, peak=peak, depth=depth, fill=fill)
+    h = column_height(*column_inputs(grid, p), radius=1.0, peak=peak, depth=depth, fill=fill)
     inside = np.flatnonzero(h > 0)
     return (float(z[inside[-1]]) if len(inside) else None), h, z
 
@@ -428,22 +427,18 @@ def test_two_stacked_weak_sheets_make_no_more_snow_than_their_weights_under_colu
 @pytest.mark.parametrize("w", [0.05, 0.2, 0.5, 1.0])
 def test_a_lone_ball_holds_no_column_snow_at_any_weight(w):
     """A lone ball of amplitude 1 peaks at 1 < tau: the envelope term keeps it off (no sphere),
-    and the flip under the support asks D' ~ -s (under a layer), so a weak one makes no skin on its
-    plane either (review HIGH 1: a lens from the plane down, 7751 voxels of an 81^3 lattice at
-    w = 0.2); what the gate's tolerance leaves lies over half a depth under the plane, detached."""
+    and the flip under the support asks the density at the point's foot for a layer, so a weak
+    one makes no lens under itself either (review HIGH 1: 7751 voxels of an 81^3 lattice at
+    w = 0.2 from the plane down; MEDIUM 1: a detached one, 2377, under a D' + s gate)."""
     from geoweather.physics.metaball_grid import MetaballGrid
     from geoweather.physics.metaballs import flat_layer_field
-    from geoweather.weather.snow.snow_cover import column_height
+    from geoweather.weather.snow.snow_cover import column_height, column_inputs
 
     grid = MetaballGrid.build(np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([[0, 0, 1.0]]), np.full(1, w))
     g = np.linspace(-1, 1, 41)
     p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    f, _, side, a = grid.evaluate(p)
     peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
-    inside = column_height(f, side, a, radius=1.0, peak=peak, depth=0.3) > 0
-    assert (p[inside, 2] < -0.5 * 0.3).all()
-    if w >= 0.5:
-        assert not inside.any()
+    assert not (column_height(*column_inputs(grid, p), radius=1.0, peak=peak, depth=0.3) > 0).any()
 
 
 def test_a_column_cover_is_whole_over_a_curved_cap_at_every_lattice_phase(monkeypatch):
@@ -534,7 +529,7 @@ def test_a_weak_column_cover_reaches_less_far_off_a_thin_edge(monkeypatch):
     underside the cover reached 4.5 cm out of the edge (0d5869b), as far as a full coat's 5.3.
     Beside the support it now reaches down the coat's top only: 3.1 cm out, the rest is the
     lattice's rounding; a full coat still rounds over the edge by about its depth. (Its hang
-    under the plate's own edge, the flip's end, is not bounded here: `COLUMN_FLIP_REACH`.)"""
+    under the plate's own edge, the flip's end, is not bounded here: `COLUMN_FOOT_DENSITY`.)"""
     import geoweather.weather.snow.snow_cover as sc
 
     th = 0.01
