@@ -542,13 +542,17 @@ COLUMN_FOOT_DENSITY = 1.2
 cubes' cells are sized for) only where the amplitude-1 density at the point's foot on the balls'
 surface (`column_inputs`) exceeds this: a layer (a flat one's is the peak, 2.4; the full cover's
 tau 1.65), not a lone ball (whose density peaks at 1) nor past a thin part's edge (half a layer's
-there); elsewhere under the plane the envelope reaches down the coat's own top only. Replaces a
+there), and only under a layer whose top clears its surface (as "linear" flips only where the layer
+holds snow); elsewhere under the plane the envelope reaches down the coat's own top only. (Without
+the top > 0 condition a weak layer kept a 2-depth slab under itself, seen through the fox's thin
+sheets: fill 2, view 0 / 21 / 37 / 39, the vertical wall 1.36 / 0.89 / 4.02 / 3.92 % against
+0.97 / 0.74 / 3.08 / 2.51 under the D' + s gate.) Replaces a
 tolerance on D' + s (review MEDIUM 1): at 1 depth it left a lens under weak lone balls (2377 /
 5177 voxels of an 81^3 lattice at w = 0.2 / 0.05, 1.2-3 cm under the plane on the fox); at 0.25
 or 0.5 it opened holes on a curved cap (0.9-4.2 % over a 0.3 m sphere with 0.2 m balls). With
 this gate (/work/s13/snow/foot.py): no voxel inside at w = 0.5 / 0.2 / 0.05; the cap's missing rays
 0.0 / 0.0 / 0.2 / 0.2 % at 4 lattice phases (as ungated). Not fixed: a 1 cm plate's hang under its
-own edge, where the flip ends, 7.6 cm under the top at w = 0.2 as at 1 (10 cm cells): that needs
+own edge, where the flip ends, 6.5 cm under the top at w = 0.2 (7.6 at 0.5; 10 cm cells): that needs
 the slab to scale with the weight, and finer cells where it does."""
 
 
@@ -583,11 +587,10 @@ def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, foot: np.
     top = column_top(weight, depth=depth, fill=fill)
     d = height_field(f, radius=radius, peak=peak)
     under = s < 0
-    beside = under & (np.asarray(foot, np.float64) <= COLUMN_FOOT_DENSITY)
-    flip = under & ~beside & (d < 2.0 * depth - top)
-    # beside the support (under its plane, not under the layer: a thin part's edge) the envelope
-    # reaches down only the coat's own top, not the full cover's depth
-    return np.minimum(top - s, np.where(flip, depth + d, np.where(beside, np.minimum(top, depth), depth) - d))
+    flip = under & (np.asarray(foot, np.float64) > COLUMN_FOOT_DENSITY) & (top > 0) & (d < 2.0 * depth - top)
+    # elsewhere under the plane (beside a layer: a thin part's edge; under one that holds no snow,
+    # top <= 0) the envelope reaches down only the coat's own top, not the full cover's depth
+    return np.minimum(top - s, np.where(flip, depth + d, np.where(under, np.minimum(top, depth), depth) - d))
 
 
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
