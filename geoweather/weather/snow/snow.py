@@ -245,17 +245,20 @@ class Snow(WeatherConfig):
     Measured on /work/s10/fox/fox_final10 at the defaults (/work/s13/snow/m4.py, m4w.py; views
     0 / 21 / 37 / 39 at 270 x 480; snow pixels on the head's top third | the wall within 3 cm of
     its plane | of it, the vertical wall, exposure n.up < 0.7 | dark snow pixels, sRGB luminance
-    < 0.25; 1 thread, loaded; frames /work/s13/snow/frames, tags base / col13f*):
+    < 0.25; 1 thread, loaded; frames /work/s13/snow/frames, tags base / col13f* at a184b95 / col13h2 at
+    e6b1a6c, the foot-density gate):
     linear (auto)    6.0 / 2.1 / 16.4 / 23.9 %  |  1.17 / 0.75 / 2.47 / 1.41  |  0.61 / 0.30 / 1.73 / 0.99  |  42 / 43 / 35 / 52
+    column, fill 2   8.5 / 2.8 / 19.6 / 27.7    |  1.76 / 1.43 / 7.62 / 7.75  |  1.10 / 0.82 / 3.47 / 3.08  |  84 / 118 / 16 / 46
+    at a184b95 (D' + s gate):
     column, fill 0   7.9 / 2.8 / 19.3 / 27.6    |  1.99 / 1.56 / 8.26 / 9.73  |  1.29 / 0.89 / 3.97 / 3.89  |  73 / 67 / 10 / 21
     column, fill 1   7.9 / 2.7 / 19.2 / 27.5    |  1.88 / 1.48 / 8.01 / 9.31  |  1.19 / 0.82 / 3.72 / 3.52  |  67 / 75 / 14 / 30
     column, fill 2   7.7 / 2.6 / 18.6 / 26.9    |  1.64 / 1.34 / 6.85 / 7.09  |  0.97 / 0.74 / 3.08 / 2.51  |  38 / 64 / 7 / 12
-    (fill 2 against linear: the head's top +28 / +24 / +13 / +13 %, the wall 1.4 / 1.8 / 2.8 / 5.0x,
-    the vertical wall 1.6 / 2.5 / 1.8 / 2.5x; the picture frame's ledges, n.up >= 0.7, 13 / 17 / 36 /
-    38 % against 11 / 12 / 8 / 4 %. Before 0d5869b-a184b95 (flip gate, fill, edge envelope) they read
-    11.8 / 3.4 / 23.5 / 30.9 | 2.30 / 1.59 / 7.04 / 6.06 at fill 2: much of that gain was the flip's
-    lenses and rims, review HIGH 1.) So "auto" stays "linear": "column" adds more to the wall than
-    to the head."""
+    (fill 2 at e6b1a6c against linear: the head's top +42 / +33 / +20 / +16 %, the wall 1.5 / 1.9 /
+    3.1 / 5.5x, the vertical wall 1.8 / 2.7 / 2.0 / 3.1x; the picture frame's ledges, n.up >= 0.7,
+    13 / 17 / 40 / 39 % against 11 / 12 / 8 / 4 %. Before 0d5869b (flip gate, fill, edge envelope)
+    they read 11.8 / 3.4 / 23.5 / 30.9 | 2.30 / 1.59 / 7.04 / 6.06 at fill 2: much of that gain was
+    the flip's lenses and rims, review HIGH 1.) So "auto" stays "linear": "column" adds more to the
+    wall than to the head."""
     column_fill_roughness: float = 2.0
     """Under "column" depths, the snow that fills the surface's bumps before it shows, in
     multiples of its rms roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an

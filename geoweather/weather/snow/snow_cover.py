@@ -298,8 +298,8 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
 
 AUTO_EXTRACTED_DEPTH = "linear"
 """What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field: "linear" still: on the
-fox (a184b95, fill 2) "column" gains the head's top 13-32 % per view but puts 1.4 / 1.8 / 2.8 / 5.0x
-the snow on the wall, 1.6-2.5x on its vertical part (`Snow.depth_by_weight`'s table)."""
+fox (e6b1a6c, fill 2) "column" gains the head's top 16-42 % per view but puts 1.5 / 1.9 / 3.1 / 5.5x
+the snow on the wall, 1.8-3.1x on its vertical part (`Snow.depth_by_weight`'s table)."""
 
 
 def depth_mode(scene: "SceneView", cfg: "Snow") -> str:
