@@ -230,9 +230,44 @@ class Snow(WeatherConfig):
     layer holds no snow below w = tau / peak (0.69 at depths of 0.3 ball radii) and its full
     depth at 1: a step, and on a surface whose weights are noisy a speckle of patches and holes.
     "linear": the amplitude that makes the layer's depth w x its full depth
-    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land. "auto":
-    "linear" on a mesh extracted from a field (its appearance says `extracted_surface`), else
-    "amplitude" (the built-in street and splat scenes: unchanged)."""
+    (`physics.metaballs.amplitude_for_weight`): snow deepens with the flakes that land.
+    "column": every ball's amplitude is 1 (the density is the surface's shape) and the cover's
+    top lies at the balls' kernel-weighted mean weight x depth (once that buries
+    `column_fill_roughness`: `snow_cover.column_top`) over their kernel-weighted surface
+    (`snow_cover.column_height`): the per-point remap of the
+    summed field that "linear"'s per-ball amplitudes cannot be (its knee's step, stacked weak
+    layers adding up): continuous in w, overlapping layers average. Exact on a flat layer of any
+    weight (the test); on a convex cap the balls' tangent planes tilt away and the top sits higher
+    (a 0.15 m sphere, balls 0.2 m: 2.5 cm for 1.5 at w = 0.25; 0.3 m: +25 %: review LOW 9).
+    "auto": "linear" on a mesh extracted from a field (its appearance says
+    `extracted_surface`; `snow_cover.AUTO_EXTRACTED_DEPTH`), else "amplitude" (the built-in
+    street and splat scenes: unchanged).
+    Measured on /work/s10/fox/fox_final10 at the defaults (/work/s13/snow/m4.py, m4w.py; views
+    0 / 21 / 37 / 39 at 270 x 480; snow pixels on the head's top third | the wall within 3 cm of
+    its plane | of it, the vertical wall, exposure n.up < 0.7 | dark snow pixels, sRGB luminance
+    < 0.25; 1 thread, loaded; frames /work/s13/snow/frames, tags base / col13f* at a184b95 / col13h2 at
+    e6b1a6c, the foot-density gate):
+    linear (auto)    6.0 / 2.1 / 16.4 / 23.9 %  |  1.17 / 0.75 / 2.47 / 1.41  |  0.61 / 0.30 / 1.73 / 0.99  |  42 / 43 / 35 / 52
+    column, fill 2   8.5 / 2.8 / 19.6 / 27.7    |  1.76 / 1.43 / 7.62 / 7.75  |  1.10 / 0.82 / 3.47 / 3.08  |  84 / 118 / 16 / 46
+    at a184b95 (D' + s gate):
+    column, fill 0   7.9 / 2.8 / 19.3 / 27.6    |  1.99 / 1.56 / 8.26 / 9.73  |  1.29 / 0.89 / 3.97 / 3.89  |  73 / 67 / 10 / 21
+    column, fill 1   7.9 / 2.7 / 19.2 / 27.5    |  1.88 / 1.48 / 8.01 / 9.31  |  1.19 / 0.82 / 3.72 / 3.52  |  67 / 75 / 14 / 30
+    column, fill 2   7.7 / 2.6 / 18.6 / 26.9    |  1.64 / 1.34 / 6.85 / 7.09  |  0.97 / 0.74 / 3.08 / 2.51  |  38 / 64 / 7 / 12
+    (fill 2 at e6b1a6c against linear: the head's top +42 / +33 / +20 / +16 %, the wall 1.5 / 1.9 /
+    3.1 / 5.5x, the vertical wall 1.8 / 2.7 / 2.0 / 3.1x; the picture frame's ledges, n.up >= 0.7,
+    13 / 17 / 40 / 39 % against 11 / 12 / 8 / 4 %. Before 0d5869b (flip gate, fill, edge envelope)
+    they read 11.8 / 3.4 / 23.5 / 30.9 | 2.30 / 1.59 / 7.04 / 6.06 at fill 2: much of that gain was
+    the flip's lenses and rims, review HIGH 1.) So "auto" stays "linear": "column" adds more to the
+    wall than to the head."""
+    column_fill_roughness: float = 2.0
+    """Under "column" depths, the snow that fills the surface's bumps before it shows, in
+    multiples of its rms roughness (`surface_roughness_voxels` x the extraction voxel; 0 on an
+    authored mesh): the cover's top over the balls' mean surface is h = w x depth where h buries
+    the bumps (h >= this; their tops lie about 2 rms above it), else 2 h - this
+    (`snow_cover.column_top`: continuous, the full depth at w = 1), so a weight too small to fill
+    the bumps (h < this / 2) leaves the top inside the object instead of a skin on its mean
+    surface; painting starts at the same weight. 0: w x depth exactly. 0, 1 and 2 measured
+    (`depth_by_weight`)."""
     depth_knee: float = 0.7
     """Under "linear" depths, the weight below which a ball's amplitude falls linearly to 0
     (`physics.metaballs.amplitude_for_weight`'s knee): overlapping low-weight layers (fur sheets,
@@ -345,8 +380,10 @@ class Snow(WeatherConfig):
         if self.underside_shading not in ("auto", "support", "cover"):
             raise ConfigError(f"snow.underside_shading: must be 'auto', 'support' or 'cover', got {self.underside_shading!r}")
         check_range("snow.depth_knee", self.depth_knee, 0.0, 1.0)
-        if self.depth_by_weight not in ("auto", "amplitude", "linear"):
-            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude' or 'linear', got {self.depth_by_weight!r}")
+        check_positive("snow.column_fill_roughness", self.column_fill_roughness, allow_zero=True)
+        check_finite("snow.column_fill_roughness", self.column_fill_roughness)
+        if self.depth_by_weight not in ("auto", "amplitude", "linear", "column"):
+            raise ConfigError(f"snow.depth_by_weight: must be 'auto', 'amplitude', 'linear' or 'column', got {self.depth_by_weight!r}")
         if self.fall_test not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.fall_test: must be 'auto', 'field' or 'mesh', got {self.fall_test!r}")
         if self.fall_test == "field" and self.fall_clearance_m is not None:
@@ -527,8 +564,12 @@ class SnowLayer(WeatherLayer):
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
         s0 = r0 / RADIUS_PER_CELL
-        # the weight above which a flat layer reaches tau: where painting starts
-        self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
+        # the weight above which a flat layer shows snow: where painting starts ("column":
+        # where its top clears the mean surface, `column_top`; else where the layer reaches tau)
+        if self.cover.depth_by_weight == "column":
+            self.w_cover = float(min(self.cover.fill_m / (2.0 * config.depth_m), 1.0))
+        else:
+            self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
         self.cos_paint = float(np.cos(np.radians(config.max_slope_deg)) + np.log(W_MIN / (1 - W_MIN)) / SLOPE_SHARPNESS)
         if len(self.cover.faces) == 0 and not self._paints_anything():
@@ -542,7 +583,7 @@ class SnowLayer(WeatherLayer):
 
     def _paints_anything(self) -> bool:
         r = self.cover.region
-        return r is not None and not r.inside.all() and bool(
+        return r is not None and not r.inside.all() and self.w_cover < 1.0 and bool(
             (slope_weight(self.exposure, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
 
     # --- hooks ------------------------------------------------------------------------------

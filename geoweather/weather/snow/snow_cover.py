@@ -120,6 +120,11 @@ class SnowCover:
     region: CoverRegion | None
     far_m: float
     stats: dict[str, Any] = field(default_factory=dict)
+    depth_by_weight: str = "amplitude"
+    """The resolved `Snow.depth_by_weight` ("auto" decided for this scene: `depth_mode`)."""
+    fill_m: float = 0.0
+    """Under "column" depths, the metres of snow that fill the surface's bumps
+    (`Snow.column_fill_roughness` x its roughness; `column_top`); 0 under the others."""
 
 
 def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
@@ -291,15 +296,28 @@ def surface_roughness(scene: "SceneView", cfg: "Snow") -> float:
     return 0.0
 
 
-def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
-    """`Snow.depth_by_weight` resolved for the scene: True ("linear") on "auto" where the scene
-    is a mesh extracted from a field (its appearance says `extracted_surface` and gives the
-    extraction's `voxel_m`; a splat scene's fused proxy is an extracted surface too, but keeps
-    "amplitude")."""
+AUTO_EXTRACTED_DEPTH = "linear"
+"""What `Snow.depth_by_weight` "auto" is on a mesh extracted from a field: "linear" still: on the
+fox (e6b1a6c, fill 2) "column" gains the head's top 16-42 % per view but puts 1.5 / 1.9 / 3.1 / 5.5x
+the snow on the wall, 1.8-3.1x on its vertical part (`Snow.depth_by_weight`'s table)."""
+
+
+def depth_mode(scene: "SceneView", cfg: "Snow") -> str:
+    """`Snow.depth_by_weight` resolved for the scene: "amplitude", "linear" or "column";
+    "auto" is `AUTO_EXTRACTED_DEPTH` where the scene is a mesh extracted from a field (its
+    appearance says `extracted_surface` and gives the extraction's `voxel_m`; a splat scene's
+    fused proxy is an extracted surface too, but keeps "amplitude"), else "amplitude"."""
     if cfg.depth_by_weight == "auto":
         app = scene.appearance
-        return bool(getattr(app, "extracted_surface", False)) and getattr(app, "voxel_m", None) is not None
-    return cfg.depth_by_weight == "linear"
+        extracted = bool(getattr(app, "extracted_surface", False)) and getattr(app, "voxel_m", None) is not None
+        return AUTO_EXTRACTED_DEPTH if extracted else "amplitude"
+    return cfg.depth_by_weight
+
+
+def linear_depth(scene: "SceneView", cfg: "Snow") -> bool:
+    """True where the scene's snow depth follows its weights ("linear" or "column",
+    `depth_mode`), False on "amplitude"."""
+    return depth_mode(scene, cfg) != "amplitude"
 
 
 @dataclass(frozen=True)
@@ -447,17 +465,25 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
                                           weight_fn=weight_fn, rng=rng, face_ids=face_ids, keep_fn=keep,
                                           roughness_m=roughness, where="snow.metaball_size_m")
     bar.close()
-    linear = linear_depth(scene, cfg)
-    if linear and len(balls):
+    mode = depth_mode(scene, cfg)
+    weights = balls.sigmas
+    if mode == "linear" and len(balls):
         balls = replace(balls, sigmas=amplitude_for_weight(balls.sigmas, depth_per_radius=cfg.depth_m / r0, knee=cfg.depth_knee).astype(np.float32))
+    elif mode == "column" and len(balls):
+        # the density is the surface's shape alone (every ball 1); the weights set the depth
+        # through their mean at each point (`column_height`), not through the density
+        balls = replace(balls, sigmas=np.ones(len(balls), np.float32))
     timings["metaballs_s"] = time.perf_counter() - t1
     grey = ball_greyscale(scene, balls, albedo_fn)
     grid = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, grey)
 
     # --- 3. the cover's surface -------------------------------------------------------------
     t2 = time.perf_counter()
-    amp = MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, balls.sigmas) if linear else None
-    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp)
+    amp = (MetaballGrid.build(balls.centres, balls.radii, balls.sigmas, balls.normals, weights if mode == "column" else balls.sigmas)
+           if mode != "amplitude" else None)
+    fill = cfg.column_fill_roughness * roughness if mode == "column" else 0.0
+    verts, faces, n_blocks, cells_hist = _extract(grid, balls, tau, cfg, cameras, block_m, region, radii, amp,
+                                                  column=mode == "column", fill=fill)
     timings["marching_cubes_s"] = time.perf_counter() - t2
 
     # --- 4. per-vertex shading --------------------------------------------------------------
@@ -472,10 +498,10 @@ def build_cover(scene: "SceneView", cameras: Sequence["Camera"], cfg: "Snow", *,
     stats = {
         "tau_snow": tau, "far_m": far_m, "fall_dir": [float(x) for x in -sky_dir], "nest_radii_m": [float(r) for r in radii],
         "samples_per_nest": nstats.samples, "weighted_per_nest": nstats.weighted, "balls_per_nest": nstats.balls,
-        "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": "linear" if linear else "amplitude", "blocks": n_blocks, "cells_per_block": cells_hist,
+        "visibility_rays": rays[0], "roughness_m": roughness, "depth_by_weight": mode, "blocks": n_blocks, "cells_per_block": cells_hist,
         "vertices": int(len(verts)), "triangles": int(len(faces)), "timings": timings,
     }
-    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats)
+    return SnowCover(balls, grid, tau, verts, faces, vn, vg, vs, rad, region, far_m, stats, depth_by_weight=mode, fill_m=fill)
 
 
 def height_field(f: np.ndarray, *, radius: float, peak: float | np.ndarray) -> np.ndarray:
@@ -501,11 +527,79 @@ def amplitude_remap(f: np.ndarray, amplitude: np.ndarray, *, radius: float, peak
     return height_field(f, radius=radius, peak=top), height_field(tau, radius=radius, peak=top)
 
 
+def column_top(weight: np.ndarray, *, depth: float, fill: float = 0.0) -> np.ndarray:
+    """The "column" cover's top over the balls' mean surface at weight w, metres: h = w x depth
+    where h >= fill (a volume h per area over bumps of amplitude fill is h above their mean once it
+    buries them: the integral of (t - z) over a zero-mean surface is t), else 2 h - fill (under the
+    bumps' tops: inside the object from h < fill / 2). Continuous in w, -fill at w = 0, and depth at
+    w = 1 whatever the fill (`depth_m` is the height over open, fully exposed ground)."""
+    h = np.clip(np.asarray(weight, np.float64), 0.0, 1.0) * depth
+    return np.where(h >= fill, h, 2.0 * h - fill)
+
+
+COLUMN_FOOT_DENSITY = 1.2
+"""Under "column" depths the height is read negative under the support (the slab the marching
+cubes' cells are sized for) only where the amplitude-1 density at the point's foot on the balls'
+surface (`column_inputs`) exceeds this: a layer (a flat one's is the peak, 2.4; the full cover's
+tau 1.65), not a lone ball (whose density peaks at 1) nor past a thin part's edge (half a layer's
+there), and only under a layer whose top clears its surface (as "linear" flips only where the layer
+holds snow); elsewhere under the plane the envelope reaches down the coat's own top only. (Without
+the top > 0 condition a weak layer kept a 2-depth slab under itself, seen through the fox's thin
+sheets: fill 2, view 0 / 21 / 37 / 39, the vertical wall 1.36 / 0.89 / 4.02 / 3.92 % against
+0.97 / 0.74 / 3.08 / 2.51 under the D' + s gate.) Replaces a
+tolerance on D' + s (review MEDIUM 1): at 1 depth it left a lens under weak lone balls (2377 /
+5177 voxels of an 81^3 lattice at w = 0.2 / 0.05, 1.2-3 cm under the plane on the fox); at 0.25
+or 0.5 it opened holes on a curved cap (0.9-4.2 % over a 0.3 m sphere with 0.2 m balls). With
+this gate (/work/s13/snow/foot.py): no voxel inside at w = 0.5 / 0.2 / 0.05; the cap's missing rays
+0.0 / 0.0 / 0.2 / 0.2 % at 4 lattice phases (as ungated). Not fixed: a 1 cm plate's hang under its
+own edge, where the flip ends, 6.5 cm under the top at w = 0.2 (7.6 at 0.5; 10 cm cells): that needs
+the slab to scale with the weight, and finer cells where it does."""
+
+
+def column_inputs(grid: MetaballGrid, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What `column_height` reads at points (N, 3) from balls of amplitude 1 with their weights
+    as attribute: (density f, side s, mean weight w, the density at the point's foot p - s g/|g|,
+    g the density's gradient: on the balls' surface under or over the point), each (N,) float64."""
+    f, g, side, w = grid.evaluate(points)
+    gn = np.linalg.norm(g, axis=1, keepdims=True)
+    foot = np.asarray(points, np.float64).reshape(-1, 3) + np.abs(side)[:, None] * np.where(gn > 0, g / np.maximum(gn, 1e-300), 0.0)
+    return f, side, w, grid.evaluate(foot)[0]
+
+
+def column_height(f: np.ndarray, side: np.ndarray, weight: np.ndarray, foot: np.ndarray, *, radius: float,
+                  peak: float, depth: float, fill: float = 0.0) -> np.ndarray:
+    """The "column" cover (`Snow.depth_by_weight`) as a signed distance, metres, > 0 inside:
+    min(top - s, depth - D'), top = `column_top`(w). s: the balls' kernel-weighted height
+    above their own surface (`MetaballGrid.evaluate`'s side: exactly the height z over a flat
+    layer, linear through the support); w: their kernel-weighted mean weight; D' the
+    `height_field` of the same balls' density at amplitude 1 (the surface's shape alone), read
+    negative under the surface down to 2 depth - top (as the "linear" remap: the solid is 2 depth
+    thick whatever w, so the marching cubes cells, sized for that, always hold a vertex inside),
+    and only where the density at the foot (`column_inputs`) says a layer (`COLUMN_FOOT_DENSITY`).
+    The first term puts the top at `column_top` over the surface: continuous in w, and
+    layers that overlap (a fur's stacked sheets) average their weights instead of adding their
+    snow. fill: the snow that fills the surface's bumps before it shows
+    (`Snow.column_fill_roughness`); a top under the surface lies inside the object. The second
+    is the full cover's envelope: it rounds a layer's edges (a lone ball, whose density peaks at
+    1 < tau, holds none). Over a flat layer of weight w it is top - z from z = top - 2 depth up
+    (the test). Every input (...,) float64."""
+    s = np.asarray(side, np.float64)
+    top = column_top(weight, depth=depth, fill=fill)
+    d = height_field(f, radius=radius, peak=peak)
+    under = s < 0
+    flip = under & (np.asarray(foot, np.float64) > COLUMN_FOOT_DENSITY) & (top > 0) & (d < 2.0 * depth - top)
+    # elsewhere under the plane (beside a layer: a thin part's edge; under one that holds no snow,
+    # top <= 0) the envelope reaches down only the coat's own top, not the full cover's depth
+    return np.minimum(top - s, np.where(flip, depth + d, np.where(under, np.minimum(top, depth), depth) - d))
+
+
 def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", cameras, block_m: float,
-             region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None):
+             region: CoverRegion | None, radii: np.ndarray, amplitude_grid: MetaballGrid | None = None,
+             column: bool = False, fill: float = 0.0):
     """Sparse marching cubes over the blocks the balls reach, resolution per block.
     amplitude_grid: the same balls with their amplitudes as attribute, for balls whose amplitude
-    is not 1 (`amplitude_remap`); None: the plain remap (`height_field`)."""
+    is not 1 (`amplitude_remap`); None: the plain remap (`height_field`). column: amplitude_grid
+    holds balls of amplitude 1 with their weights as attribute (`column_height`, with fill)."""
     from tqdm import tqdm
 
     if len(balls) == 0 or region is None:
@@ -551,10 +645,14 @@ def _extract(grid: MetaballGrid, balls: Metaballs, tau: float, cfg: "Snow", came
 
     def field_fn(p):
         # the amplitude grid is the same balls with their amplitudes for attribute: one pass
-        f, _, side, amplitude = (grid if amplitude_grid is None else amplitude_grid).evaluate(p)
         # Inside the slab under the surface, read the height as negative: D is then linear
         # through the surface (|z| is not), so a cell with a vertex just under the ground puts
         # the cover at its depth; no point changes side of the level, so the surface is the same.
+        if column:
+            f, side, amplitude, foot = column_inputs(amplitude_grid, p)
+            return column_height(f, side, amplitude, foot, radius=r0, peak=peak, depth=cfg.depth_m, fill=fill) - cfg.depth_m, \
+                side > -KEEP_BELOW * d_thin
+        f, _, side, amplitude = (grid if amplitude_grid is None else amplitude_grid).evaluate(p)
         if amplitude_grid is None:
             h = height_field(f, radius=r0, peak=peak)
             h = np.where((side < 0) & (h < cfg.depth_m), -h, h)

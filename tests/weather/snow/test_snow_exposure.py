@@ -359,3 +359,215 @@ def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
     cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=0.5, style_strength=0.0)
     cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
     assert len(cov.balls) and len(cov.faces) == 0
+
+
+def _sheets_field(layers, *, R=1.0):
+    """Flat sheets of balls (the cover's column lattice, s = R / 1.75) at heights z with weights w
+    [(z, w), ...], at amplitude 1, their weights as attribute: -> (grid, points on the z axis, z)."""
+    from geoweather.physics.metaball_grid import MetaballGrid
+
+    s = R / 1.75
+    g = np.arange(-8, 9) * s
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    c = np.concatenate([np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], 1) for z, _ in layers])
+    w = np.concatenate([np.full(X.size, wt) for _, wt in layers])
+    grid = MetaballGrid.build(c, np.full(len(c), R), np.ones(len(c)), np.tile([0, 0, 1.0], (len(c), 1)), w)
+    z = np.linspace(-1.5, 1.0, 5001)
+    return grid, np.stack([np.zeros_like(z), np.zeros_like(z), z], 1), z
+
+
+def _column_top(layers, *, depth=0.3, fill=0.0):
+    from geoweather.physics.metaballs import flat_layer_field
+    from geoweather.weather.snow.snow_cover import column_height, column_inputs
+
+    grid, p, z = _sheets_field(layers)
+    peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
+    h = column_height(*column_inputs(grid, p), radius=1.0, peak=peak, depth=depth, fill=fill)
+    inside = np.flatnonzero(h > 0)
+    return (float(z[inside[-1]]) if len(inside) else None), h, z
+
+
+@pytest.mark.parametrize("w", [0.05, 0.25, 0.5, 1.0])
+@pytest.mark.parametrize("fill", [0.0, 0.02])
+def test_a_column_cover_over_a_flat_layer_is_its_column_top_and_linear_through_the_support(w, fill):
+    """Over one flat layer of weight w the "column" cover's signed distance is exactly
+    top - z (top = w depth where that buries the fill, else 2 w depth - fill) from (about) 2 depth
+    under its top up (slope -1: exact under the marching cubes' linear interpolation) for w < 1,
+    so the top is continuous in w down to w = 0, with no step; at w = 1 the envelope (the full
+    cover) meets it at the full depth, whatever the fill (review MEDIUM 2: it was depth - fill)."""
+    top, h, z = _column_top([(0.0, w)], fill=fill)
+    t = w * 0.3 if w * 0.3 >= fill else 2 * w * 0.3 - fill
+    live = (z > t - 2 * 0.3 + 0.05) & (z < 0.5)  # (a lattice's sum is the closed form's integral to ~1e-3 R)
+    if w < 1:  # at w = 1 the envelope (the plain cover, read from the lattice's sum) decides near the support
+        np.testing.assert_allclose(h[live], t - z[live], atol=1e-9)
+    assert (h[live] <= t - z[live] + 1e-9).all()
+    assert top == pytest.approx(t, abs=3e-3 if w < 1 else 0.01)  # the plain cover: 0.292 R on this lattice
+
+
+def test_a_column_top_is_continuous_in_the_weight_and_full_at_weight_one():
+    from geoweather.weather.snow.snow_cover import column_top
+
+    w = np.linspace(0.0, 1.0, 100001)
+    t = column_top(w, depth=0.3, fill=0.02)
+    assert t[0] == pytest.approx(-0.02) and t[-1] == pytest.approx(0.3)
+    assert np.abs(np.diff(t)).max() <= 2 * 0.3 * 1e-5 + 1e-12 and (np.diff(t) > 0).all()
+
+
+def test_two_stacked_weak_sheets_make_no_more_snow_than_their_weights_under_column():
+    """Review HIGH 3's case: two sheets of w = 0.05, 0.3 R apart. "linear" without a knee made
+    0.82 of the full depth (tests/physics/test_metaballs.py); "column" averages their weights:
+    its top is under w x depth over the upper sheet. Two full sheets keep most of the depth
+    (their mean surface is between them: 0.15 R lower)."""
+    top, _, _ = _column_top([(0.0, 0.05), (-0.3, 0.05)])
+    assert top is not None and top <= 0.05 * 0.3
+    full, _, _ = _column_top([(0.0, 1.0), (-0.3, 1.0)])
+    assert 0.5 * 0.3 <= full <= 0.3 + 1e-3
+
+
+@pytest.mark.parametrize("w", [0.05, 0.2, 0.5, 1.0])
+def test_a_lone_ball_holds_no_column_snow_at_any_weight(w):
+    """A lone ball of amplitude 1 peaks at 1 < tau: the envelope term keeps it off (no sphere),
+    and the flip under the support asks the density at the point's foot for a layer, so a weak
+    one makes no lens under itself either (review HIGH 1: 7751 voxels of an 81^3 lattice at
+    w = 0.2 from the plane down; MEDIUM 1: a detached one, 2377, under a D' + s gate)."""
+    from geoweather.physics.metaball_grid import MetaballGrid
+    from geoweather.physics.metaballs import flat_layer_field
+    from geoweather.weather.snow.snow_cover import column_height, column_inputs
+
+    grid = MetaballGrid.build(np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([[0, 0, 1.0]]), np.full(1, w))
+    g = np.linspace(-1, 1, 41)
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    peak = float(flat_layer_field(0.0, radius=1.0, area_per_ball=(1 / 1.75) ** 2))
+    assert not (column_height(*column_inputs(grid, p), radius=1.0, peak=peak, depth=0.3) > 0).any()
+
+
+def test_a_column_cover_is_whole_over_a_curved_cap_at_every_lattice_phase(monkeypatch):
+    """Review LOW 8: on a 0.3 m sphere (balls 0.2 m, depth 6 cm, w = 0.25) D' + s > 0 under the
+    layer, so a tight flip gate (0.25 or 0.5 depths) thinned the solid and the cells stepped over
+    it: 0.9-4.2 % of vertical rays over the cap missed the cover. Without a gate 0.0 / 0.0 / 0.2 /
+    0.2 %, as now."""
+    import trimesh
+
+    import geoweather.weather.snow.snow_cover as sc
+    from geoweather.rays.caster import RayCaster
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.25, np.float32))
+    g = np.linspace(-0.15, 0.15, 31)
+    X, Y = np.meshgrid(g, g)
+    o = np.stack([X.ravel(), Y.ravel(), np.full(X.size, 2.0)], 1).astype(np.float32)
+    d = np.tile(np.array([0, 0, -1], np.float32), (len(o), 1))
+    sl = np.array([[1.5, 1.5, -0.337], [1.51, 1.5, -0.337], [1.5, 1.5, -0.33]])
+    for z0 in (0.0, 0.0125, 0.025, 0.0375):
+        ball = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+        ball.vertices[:, 2] += z0
+        v = np.concatenate([ball.vertices, sl])
+        f = np.concatenate([ball.faces, [[len(ball.vertices), len(ball.vertices) + 1, len(ball.vertices) + 2]]])
+        app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+        app.extracted_surface = True
+        app.voxel_m = 0.01
+        scene = Scene("sphere", v, f, np.full(len(f), 3, np.uint8), app)
+        nrm = np.concatenate([ball.face_normals, [[0, 1, 0]]]).astype(np.float32)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=0.0, style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        assert len(cov.faces) and RayCaster(cov.vertices, cov.faces).intersect(o, d).hit.mean() >= 0.995, z0
+
+
+@pytest.mark.parametrize("vis", [0.25, 0.5, 1.0])
+def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
+    """As the "linear" test: a floor with fall visibility vis under "column", no fill: covered
+    whole, vis x depth deep, wherever the marching cubes lattice falls."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), vis, np.float32))
+    for z0 in (0.0, 0.0125, 0.025, 0.0375):
+        scene, nrm = _extracted_floor_with_a_sliver(z0)
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=0.0, style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        assert cov.depth_by_weight == cov.stats["depth_by_weight"] == "column" and cov.fill_m == 0.0
+        t = cov.vertices.astype(np.float64)[cov.faces]
+        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
+        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
+        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
+        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+
+
+def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above_it(monkeypatch):
+    """w x depth under the fill (2 x the roughness of 1 voxel, 2 cm; w = 0.1 of 6 cm: 2 w depth -
+    fill = -0.8 cm, under the mean surface from w < fill / (2 depth) = 0.17): the top lies inside the
+    floor, nothing above it (not a skin on its mean surface)."""
+    import geoweather.weather.snow.snow_cover as sc
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 0.1, np.float32))
+    scene, nrm = _extracted_floor_with_a_sliver(0.01)
+    cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", style_strength=0.0)
+    cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+    assert len(cov.balls) and not (cov.vertices[:, 2] > 0.01 + 1e-4).any()
+
+
+def _extracted_thin_plate(th: float):
+    """A 0.8 m square plate th thick (top at z = 0) on an extracted surface (1 cm voxels), a sliver
+    far off setting the bounds: -> (scene, face normals)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.8, 0.8, th))
+    box.vertices[:, 2] -= th / 2
+    sl = np.array([[1.5, 1.5, -0.337], [1.51, 1.5, -0.337], [1.5, 1.5, -0.33]])
+    v = np.concatenate([box.vertices, sl])
+    f = np.concatenate([box.faces, [[len(box.vertices), len(box.vertices) + 1, len(box.vertices) + 2]]])
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    app.extracted_surface = True
+    app.voxel_m = 0.01
+    nrm = np.concatenate([box.face_normals, [[0, 1, 0]]]).astype(np.float32)
+    return Scene("plate", v, f, np.full(len(f), 3, np.uint8), app), nrm
+
+
+def test_a_weak_column_cover_reaches_less_far_off_a_thin_edge(monkeypatch):
+    """Review HIGH 1 / MEDIUM 1b's thin plate (1 cm, depth 6 cm, 10 cm cells): at w = 0.2 (a 4 mm
+    coat) the envelope under the plane past the edge was the full cover's, whatever w: under the
+    underside the cover reached 4.5 cm out of the edge (0d5869b), as far as a full coat's 5.3.
+    Beside the support it now reaches down the coat's top only: 3.1 cm out, the rest is the
+    lattice's rounding; a full coat still rounds over the edge by about its depth. (Its hang
+    under the plate's own edge, the flip's end, is not bounded here: `COLUMN_FOOT_DENSITY`.)"""
+    import geoweather.weather.snow.snow_cover as sc
+
+    th = 0.01
+    scene, nrm = _extracted_thin_plate(th)
+    out = {}
+    for w in (0.2, 1.0):
+        monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, _w=w, **k: np.full(len(points), _w, np.float32))
+        cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", style_strength=0.0)
+        cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
+        assert cov.stats["cells_per_block"] == {8: 9}  # 10 cm cells
+        v = cov.vertices.astype(np.float64)
+        under = v[:, 2] < -th - 1e-4
+        out[w] = float((np.abs(v[under, :2]).max(1) - 0.4).max())
+    assert out[0.2] < 0.035 < 0.05 < out[1.0]
+
+
+def test_a_huge_column_fill_paints_nothing_and_says_no_snow(monkeypatch):
+    """A fill no weight can bury (1000 rms): no cover, nothing painted, and the layer says so
+    (review LOW 6: it said nothing, as the painting's slopes alone were asked)."""
+    import geoweather.weather.snow.snow_cover as sc
+    from geoweather.cameras import Camera
+
+    monkeypatch.setattr(sc, "fall_visibility", lambda caster, points, *a, **k: np.full(len(points), 1.0, np.float32))
+    scene, _ = _extracted_floor_with_a_sliver(0.0)
+    c = Camera.look_at([0, -3, 2], [0, 0, 0], width=48, height=27, fov_y_deg=60)
+    with pytest.warns(UserWarning, match="no snow"):
+        layer = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=1e3,
+                     style_strength=0.0).prepare(scene, [c], seed=0)
+    assert layer.w_cover == 1.0 and layer.geometry() == [] and "no snow" in layer.note
+
+
+def test_depth_by_weight_resolves_per_scene_and_bad_fill_is_refused():
+    from geoweather.weather.snow.snow_cover import depth_mode
+
+    assert depth_mode(_floor_sheet_roof(extracted=True), Snow()) == "linear"
+    assert depth_mode(_floor_sheet_roof(extracted=False), Snow(depth_by_weight="column")) == "column"
+    assert depth_mode(_floor_sheet_roof(extracted=False), Snow()) == "amplitude"
+    assert depth_mode(_floor_sheet_roof(extracted=True), Snow(depth_by_weight="linear")) == "linear"
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="snow.column_fill_roughness"):
+            Snow(column_fill_roughness=bad)
