@@ -56,6 +56,11 @@ def _check_args(args: argparse.Namespace, out: Path):
         more["floater_vote_voxels"] = floater_votes_arg(votes)
     if getattr(args, "extract_outer", False):
         more["outer_samples"] = OUTER_SAMPLES
+    sheets = getattr(args, "extract_sheet_support", None)
+    if sheets is not None:
+        if not (math.isfinite(sheets) and 0 < sheets <= 1):
+            raise ConfigError(f"--extract-sheet-support: a share of the fused views in (0, 1], got {sheets}")
+        more["sheet_support_share"] = sheets
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
                          views=views, resolution=res, max_seconds=seconds, **more)
 
@@ -210,7 +215,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 OUTER_SAMPLES = 32
 """--extract-outer: the outer shell's depth samples a ray (`ExtractConfig.outer_samples`)."""
 PHASES = (("seconds_depth", "depth renders"), ("seconds_fuse", "fusion"), ("seconds_mc", "marching cubes"),
-          ("seconds_votes", "floater votes"), ("seconds_outer_depth", "outer shell depth"),
+          ("seconds_sheets", "near-camera sheets"), ("seconds_votes", "floater votes"), ("seconds_outer_depth", "outer shell depth"),
           ("seconds_outer_fuse", "outer shell fusion"), ("seconds_clean", "cleaning"), ("seconds_decimate", "decimation"), ("seconds_label", "labels"),
           ("seconds_points", "surface points"))
 
@@ -256,6 +261,10 @@ def add_parser(sub) -> None:
     p.add_argument("--extract-outer", action="store_true",
                    help="tsdf: also mesh what only the outer shell renders past the box (a wall behind the subject), "
                         f"its depth at {OUTER_SAMPLES} samples a ray (extract.outer_samples) [default: the box's surface only]")
+    p.add_argument("--extract-sheet-support", type=float, metavar="SHARE",
+                   help="tsdf: remove faces near a camera (extract.sheet_near_share of the views' median depth) that "
+                        "fewer than SHARE of the fused views render at their depth: sheets in front of the surface "
+                        "[default: none removed]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

@@ -192,6 +192,23 @@ class ExtractConfig:
     """Points in the surface point cloud."""
     drop_sky_faces: bool = True
     """Faces the semantic head calls sky are floaters in the sky: remove them."""
+    sheet_support_share: float | None = None
+    """'tsdf': a face is a near-camera sheet, and removed before the floater cleaning, where fewer
+    than this share of the fused views render their depth at it (`sheet_votes`: the face's centre
+    in frame and within `SHEET_DEPTH_TOL` of the view's depth there) and it lies nearer to some
+    fused camera than `sheet_near_share` of the views' median depth. A floater near the cameras
+    reproduces the few photos that see it, so its colour is right and only its depth is wrong;
+    parts attached to the main mesh are removed too, unlike `floater_vote_voxels`' rule. Measured
+    on the quiet 15-minute fox (all 50 views' field depth at 135 x 240, each pixel's point against
+    the 41 other training views, /work/s13/floaters/support.py and maps.py): the blocky sheets in
+    front of the fur of views 0 and 37 are met at their depth by a median of 6 and 1 other views
+    (the fur around them: 14 and 16; most other views do not have them in frame, and the views
+    that do rarely see through them: free-space carving would not remove them) and lie 0.64 /
+    0.43 units from the nearest camera (the fur 1.03 / 0.98; the views' median depth ~1.2).
+    None (the default): no such cut, the old mesh."""
+    sheet_near_share: float = 0.5
+    """See `sheet_support_share`: 'near a camera' is nearer than this share of the fused views'
+    median depth."""
 
     def __post_init__(self) -> None:
         if self.method not in ("tsdf", "density"):
@@ -224,6 +241,11 @@ class ExtractConfig:
             check_positive("extract.field_oversample", self.field_oversample)
         if int(self.min_views) < 1:
             raise ConfigError(f"extract.min_views: must be >= 1, got {self.min_views}")
+        if self.sheet_support_share is not None and not 0 < self.sheet_support_share <= 1:
+            raise ConfigError(f"extract.sheet_support_share (--extract-sheet-support): must be in (0, 1] or None, "
+                              f"got {self.sheet_support_share}")
+        if not 0 < self.sheet_near_share:
+            raise ConfigError(f"extract.sheet_near_share: must be > 0, got {self.sheet_near_share}")
         if int(self.min_side_px) < 1:
             raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
         if self.outer_samples is not None and int(self.outer_samples) < 1:
@@ -398,6 +420,50 @@ def depth_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, tol: f
         band = caster.intersect((o + d * start[:, None]).astype(np.float32), d, tmax=(t_field + tol - start).astype(np.float32))
         at += np.bincount(band.face[band.face >= 0], minlength=len(faces))
     return FaceVotes(at, front)
+
+
+SHEET_DEPTH_TOL = 0.03
+"""`sheet_votes`: a view renders its depth at a face where the two z-depths differ by less than
+this share of the face's z (or the TSDF's truncation, if that is more)."""
+
+
+class SheetVotes(NamedTuple):
+    """`sheet_votes`: per face (F,), the views meeting its centre at their depth, and its distance
+    to the nearest camera; the views' median depth (the scene's scale seen from the cameras)."""
+
+    support: np.ndarray
+    nearest: np.ndarray
+    median_depth: float
+
+
+def sheet_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, trunc: float) -> SheetVotes:
+    """For each face: how many of the views (`cameras`, their z-depth maps `depths`) have its
+    centre in frame, in front, with their depth at the nearest pixel within `SHEET_DEPTH_TOL` of
+    its z (at least `trunc`), and its distance to the nearest of their centres."""
+    c = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)].mean(1) if len(faces) else np.zeros((0, 3))
+    support = np.zeros(len(c), np.int64)
+    nearest = np.full(len(c), np.inf)
+    finite = []
+    for cam, z_map in zip(cameras, depths):
+        z_map = np.asarray(z_map, np.float64)
+        finite.append(z_map[np.isfinite(z_map)])
+        nearest = np.minimum(nearest, np.linalg.norm(c - cam.origin, axis=1))
+        uv, z = cam.project(c)
+        with np.errstate(invalid="ignore"):
+            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        i = np.flatnonzero(ok)
+        d = z_map[uv[i, 1].astype(np.int64), uv[i, 0].astype(np.int64)]
+        with np.errstate(invalid="ignore"):
+            met = np.abs(d - z[i]) < np.maximum(SHEET_DEPTH_TOL * z[i], trunc)
+        support[i[met]] += 1
+    all_d = np.concatenate(finite) if finite else np.zeros(0)
+    return SheetVotes(support, nearest, float(np.median(all_d)) if len(all_d) else float("nan"))
+
+
+def near_sheets(votes: SheetVotes, n_views: int, support_share: float, near_share: float) -> np.ndarray:
+    """(F,) bool: the faces `sheet_support_share` calls near-camera sheets."""
+    few = votes.support < support_share * n_views
+    return few & (votes.nearest < near_share * votes.median_depth)
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -889,6 +955,13 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
         stats["warnings"] = [f"extraction: the depth renders and fusion took {fusion.over_s:.1f} s past their "
                              f"{config.max_seconds:.1f} s (--extract-seconds): {why}"]
     stats["views_forced"] = fusion.forced
+    if config.sheet_support_share is not None and len(f):
+        t1 = time.perf_counter()
+        sheets = near_sheets(sheet_votes(v, f, fused, fusion.depths, grid.trunc_m), len(fused),
+                             config.sheet_support_share, config.sheet_near_share)
+        v, f = _compact(v, f[~sheets])
+        stats["sheet_faces_removed"] = int(sheets.sum())
+        stats["seconds_sheets"] = round(time.perf_counter() - t1, 3)
     votes = None
     if config.floater_vote_voxels is not None:
         t1 = time.perf_counter()

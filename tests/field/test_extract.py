@@ -284,3 +284,89 @@ def test_depth_votes_find_the_surface_behind_a_floater_that_hides_it():
     z = np.full((cam.height, cam.width), 2.99)  # the tuft's depth under the floater, roughly
     at, front = depth_votes(v, f, [cam], [z], tol=0.05)
     assert at[2:4].sum() > 5 and front[4:].sum() > 5 and at[4:].sum() == 0
+
+
+def _wall_views(n=8):
+    """n cameras at z = 3 spread over x, y, looking down at the wall z = 0, and their z-depth maps
+    of the wall alone."""
+    from geoweather.cameras import Camera
+
+    cams, maps = [], []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        cam = Camera.look_at([0.6 * math.cos(a), 0.6 * math.sin(a), 3.0], [0, 0, 0], width=48, height=48, fov_y_deg=50.0)
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        t = (0.0 - o[2]) / d[:, 2]
+        cams.append(cam)
+        maps.append((t * (d @ cam.forward)).reshape(cam.height, cam.width))
+    return cams, maps
+
+
+def _sheet_depth(cam, z_map, height):
+    """cam's z-depth map with the sheet (a 0.2-square at `height` over the origin) in front."""
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    t = (height - o[2]) / d[:, 2]
+    p = o + d * t[:, None]
+    on = (np.abs(p[:, 0]) <= 0.1) & (np.abs(p[:, 1]) <= 0.1)
+    z = np.where(on, t * (d @ cam.forward), z_map.reshape(-1))
+    return z.reshape(z_map.shape)
+
+
+def test_a_sheet_near_one_camera_that_the_other_views_do_not_render_is_cut_and_the_wall_kept():
+    """The sheet hangs 2 above the wall, 1.2 from the cameras (in all their frames); only camera 0's
+    depth has it, the others see the wall through it. The sheet goes, the wall stays."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views()
+    h = 2.0
+    maps[0] = _sheet_depth(cams[0], maps[0], h)
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    assert (votes.support[:2] >= 7).all() and (votes.support[2:] == 1).all()
+    assert votes.median_depth == pytest.approx(3.0, rel=0.05)
+    cut = near_sheets(votes, len(cams), support_share=0.3, near_share=0.5)
+    assert not cut[:2].any() and cut[2:].all()
+
+
+def test_a_surface_near_the_cameras_that_most_views_render_is_kept():
+    """The same sheet in every view's depth (a real object close to the cameras): not cut; nor is
+    a sheet few views render but far from every camera (the wall's own low-support edge)."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views()
+    h = 2.0
+    seen = [_sheet_depth(c, m, h) for c, m in zip(cams, maps)]
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, seen, trunc=0.01)
+    assert not near_sheets(votes, len(cams), 0.3, 0.5).any()
+    assert (votes.support[2:] == 8).all()
+    unseen = votes._replace(support=np.zeros_like(votes.support))  # no view renders anything
+    assert not near_sheets(unseen, len(cams), 0.3, 0.5)[:2].any() and near_sheets(unseen, len(cams), 0.3, 0.5)[2:].all()
+
+
+def test_sheet_votes_of_an_empty_mesh_or_sky_views_are_empty_and_finite():
+    """No faces: empty votes; a view that sees only sky (inf depth) supports nothing."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views(2)
+    empty = sheet_votes(np.zeros((0, 3)), np.zeros((0, 3), np.int64), cams, maps, trunc=0.01)
+    assert len(empty.support) == 0 and len(near_sheets(empty, 2, 0.3, 0.5)) == 0
+    v, f = _quad(-1, -1, 0.0, 2.0)
+    sky = sheet_votes(v, f, cams, [np.full_like(m, np.inf) for m in maps], trunc=0.01)
+    assert (sky.support == 0).all() and np.isnan(sky.median_depth)
+    assert not near_sheets(sky, 2, 0.3, 0.5).any()  # nan scale: nothing is near
+
+
+@pytest.mark.parametrize("share", [0.0, -0.1, 1.5, float("nan")])
+def test_a_bad_sheet_support_share_is_a_one_line_error(share):
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match="sheet_support_share"):
+        ExtractConfig(sheet_support_share=share)
