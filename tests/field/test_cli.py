@@ -47,6 +47,25 @@ def test_both_extraction_methods_find_the_box(box_run, tmp_path):
         extract_mesh(bundle, ExtractConfig(method="tsdf", max_resolution=32), cameras=None)
 
 
+def test_the_near_camera_sheet_cut_keeps_the_box_and_says_what_it_removed(box_run, tmp_path):
+    """--extract-sheet-support on the box run (cameras around a box on the ground, nothing hanging
+    near them): extract.json counts the faces cut and times the phase, and the box is still found
+    as well as without the cut."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(box_run[0], run)
+    assert main(["reconstruct", "unused", "--out", str(run), "--extract-only", "--extract-sheet-support", "0.2",
+                 "--quiet"]) == 0
+    stats = json.loads((run / "extract.json").read_text())
+    assert stats["sheet_faces_removed"] >= 0 and stats["seconds_sheets"] >= 0
+    assert "sheet_faces_removed" not in json.loads((box_run[0] / "extract.json").read_text())  # off by default
+    gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
+    mesh = trimesh.load(run / "mesh.ply", process=False)
+    pts, _ = metrics.sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 100_000, np.random.default_rng(1))
+    assert metrics.chamfer(pts, gt).l1 < 0.12
+
+
 def test_extract_views_and_resolution_bound_the_depth_renders(box_run, tmp_path):
     """--extract-views N --extract-resolution WxH: N views fused, each rendered within WxH; the
     mesh still finds the box (a coarser reading of the same field)."""
@@ -174,7 +193,9 @@ def test_spread_order_prefixes_cover_the_range():
 
 @pytest.mark.parametrize("flag, value", [("--extract-resolution", "320"), ("--extract-resolution", "0x10"),
                                          ("--extract-views", "0"), ("--extract-seconds", "-1"),
-                                         ("--extract-floater-votes", "0"), ("--extract-floater-votes", "many")])
+                                         ("--extract-floater-votes", "0"), ("--extract-floater-votes", "many"),
+                                         ("--extract-sheet-support", "0"), ("--extract-sheet-support", "1.5"),
+                                         ("--extract-sheet-support", "nan")])
 def test_bad_extract_knobs_are_one_line_errors(box_run, tmp_path, capsys, flag, value):
     assert main(["reconstruct", "unused", "--out", str(box_run[0]), "--extract-only", flag, value, "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
