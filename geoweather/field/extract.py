@@ -209,9 +209,9 @@ class ExtractConfig:
     167 x 296 (/work/s13/floaters/measure.py, views 0 / 21 / 37 / 39 at 135 x 240, the scene frame
     pinned to the base run's): 65,094 of 1.61M marching-cubes faces cut; depth jumps > 20 % between
     neighbouring mesh pixels 3.5 / 0.7 / 3.6 / 2.0 % -> 2.5 / 0.6 / 1.9 / 1.8 %; pixels more than
-    15 % in front of their surroundings 3611 / 941 / 3899 / 2631 -> 2608 / 945 / 2692 / 2557; water
-    hidden though its plane lies before the wall's 391 / 63 / 2069 / 2128 (the base run) -> 111 /
-    54 / 1850 / 2100; but the mesh misses 7509 / 6571 / 8918 / 7814 -> 7978 / 6714 / 9178 / 7855
+    15 % in front of their surroundings 3611 / 941 / 3899 / 2631 -> 2608 / 945 / 2692 / 2557; flood
+    0.7 m water hidden though its plane lies before the wall's 401 / 63 / 2064 / 2114 -> 111 / 54 /
+    1850 / 2100, water drawn behind the wall 89 / 74 / 339 / 303 -> 85 / 70 / 356 / 336; but the mesh misses 7509 / 6571 / 8918 / 7814 -> 7978 / 6714 / 9178 / 7855
     pixels (what was behind a cut sheet is not always meshed), so it is not the default.
     None (the default): no such cut, the old mesh."""
     sheet_near_share: float = 0.5
