@@ -58,9 +58,7 @@ def _check_args(args: argparse.Namespace, out: Path):
         more["outer_samples"] = OUTER_SAMPLES
     sheets = getattr(args, "extract_sheet_support", None)
     if sheets is not None:
-        if not (math.isfinite(sheets) and 0 < sheets <= 1):
-            raise ConfigError(f"--extract-sheet-support: a share of the fused views in (0, 1], got {sheets}")
-        more["sheet_support_share"] = sheets
+        more["sheet_support_share"] = sheets  # checked by ExtractConfig, whose message names the flag
     return ExtractConfig(method=args.extract_method, max_resolution=args.mesh_resolution, max_faces=args.max_faces,
                          views=views, resolution=res, max_seconds=seconds, **more)
 
@@ -262,9 +260,9 @@ def add_parser(sub) -> None:
                    help="tsdf: also mesh what only the outer shell renders past the box (a wall behind the subject), "
                         f"its depth at {OUTER_SAMPLES} samples a ray (extract.outer_samples) [default: the box's surface only]")
     p.add_argument("--extract-sheet-support", type=float, metavar="SHARE",
-                   help="tsdf: remove faces near a camera (extract.sheet_near_share of the views' median depth) that "
-                        "fewer than SHARE of the fused views render at their depth: sheets in front of the surface "
-                        "[default: none removed]")
+                   help="tsdf: remove faces that fewer than SHARE of the fused views render at their depth where, "
+                        "along those views' rays, a surface rendered by extract.sheet_behind_ratio (2) times as many "
+                        "views lies behind them: sheets in front of the surface [default: none removed]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reconstruct)

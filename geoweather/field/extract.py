@@ -193,30 +193,38 @@ class ExtractConfig:
     drop_sky_faces: bool = True
     """Faces the semantic head calls sky are floaters in the sky: remove them."""
     sheet_support_share: float | None = None
-    """'tsdf': a face is a near-camera sheet, and removed before the floater cleaning, where fewer
-    than this share of the fused views render their depth at it (`sheet_votes`: the face's centre
-    in frame and within `SHEET_DEPTH_TOL` of the view's depth there) and it lies nearer to some
-    fused camera than `sheet_near_share` of the views' median depth. A floater near the cameras
-    reproduces the few photos that see it, so its colour is right and only its depth is wrong;
-    parts attached to the main mesh are removed too, unlike `floater_vote_voxels`' rule. Measured
-    on the quiet 15-minute fox (all 50 views' field depth at 135 x 240, each pixel's point against
-    the 41 other training views, /work/s13/floaters/support.py and maps.py): the blocky sheets in
-    front of the fur of views 0 and 37 are met at their depth by a median of 6 and 1 other views
-    (the fur around them: 14 and 16; most other views do not have them in frame, and the views
-    that do rarely see through them: free-space carving would not remove them) and lie 0.64 /
-    0.43 units from the nearest camera (the fur 1.03 / 0.98; the views' median depth ~1.2).
-    At 0.2 (`--extract-sheet-support 0.2`), re-extracting that fox's field with the same 28 views at
-    167 x 296 (/work/s13/floaters/measure.py, views 0 / 21 / 37 / 39 at 135 x 240, the scene frame
-    pinned to the base run's): 65,094 of 1.61M marching-cubes faces cut; depth jumps > 20 % between
-    neighbouring mesh pixels 3.5 / 0.7 / 3.6 / 2.0 % -> 2.5 / 0.6 / 1.9 / 1.8 %; pixels more than
-    15 % in front of their surroundings 3611 / 941 / 3899 / 2631 -> 2608 / 945 / 2692 / 2557; flood
-    0.7 m water hidden though its plane lies before the wall's 401 / 63 / 2064 / 2114 -> 111 / 54 /
-    1850 / 2100, water drawn behind the wall 89 / 74 / 339 / 303 -> 85 / 70 / 356 / 336; but the mesh misses 7509 / 6571 / 8918 / 7814 -> 7978 / 6714 / 9178 / 7855
-    pixels (what was behind a cut sheet is not always meshed), so it is not the default.
-    None (the default): no such cut, the old mesh."""
-    sheet_near_share: float = 0.5
-    """See `sheet_support_share`: 'near a camera' is nearer than this share of the fused views'
-    median depth."""
+    """'tsdf': cut sheets in front of the surface, before the floater cleaning. A face is a
+    candidate where fewer than this share of the fused views render their depth at it
+    (`sheet_votes`: its centre in frame and within `SHEET_DEPTH_TOL` of the view's depth there)
+    (and, with `sheet_near_share`, it lies near a camera); a candidate is cut only where, along
+    the rays of at least half of the views that render it, the next meshed surface behind it is
+    rendered by at least `sheet_behind_ratio` times as many fused views as it (`sheets_behind`).
+    So a face with nothing meshed behind it (ground near a driving camera, the only surface
+    there) is never cut and no hole opens along those rays. A floater near the cameras
+    reproduces the few photos that see it, so its colour is right and only its depth is wrong.
+    Measured on the quiet 15-minute fox (all 50 views' field depth at 135 x 240, each pixel's
+    point against the 41 other training views, /work/s13/floaters/support.py): the blocky sheets
+    in front of the fur of views 0 / 37 are met at their depth by a median of 6 / 1 other views
+    (p10-p90 1-25 / 0-19: the rates overlap with the fur's), the fur behind them by 14 / 16; of
+    the 41 views, 35 / 37 do not have the sheet in frame and the rest rarely see through it (free
+    space carving would not remove it); normalising the support by the views that could see the
+    face would call the sheet fully supported (6 of ~6), so the counts compared are of all the
+    fused views, the same for both surfaces on the ray. The fox's outcome:
+    `sheet_behind_ratio`'s docstring. The cut changes what the scene frame estimates from the
+    mesh (the metric scale by object distance: 2.2 % on the fox at the old rule), so compare
+    flood levels with the frame pinned. None (the default): no such cut, the old mesh."""
+    sheet_near_share: float | None = None
+    """See `sheet_support_share`: a candidate must also lie nearer (Euclidean) to a fused camera
+    than this share of the views' median z-depth. None: no such condition (the behind test
+    guards the rest). The first rule (0.5, no behind test) flagged only 16-32 % of view 0's
+    sheet pixels (its median distance 0.64 against a 'near' of ~0.6-0.68) while cutting real
+    ground near driving cameras (review of s13-floaters, MEDIUM 1)."""
+    sheet_behind_ratio: float | None = 2.0
+    """See `sheet_support_share`: how many times better rendered the surface behind a candidate
+    must be. None: no behind test, every candidate is cut (the first rule; it opened holes where
+    nothing behind a cut face was meshed: on the fox 495 / 163 / 279 / 65 rays at views 0 / 21 /
+    37 / 39 hit the control mesh and missed the cut one). 2: the fur behind view 0's sheet is
+    met by 14 views against its 6."""
 
     def __post_init__(self) -> None:
         if self.method not in ("tsdf", "density"):
@@ -252,8 +260,13 @@ class ExtractConfig:
         if self.sheet_support_share is not None and not 0 < self.sheet_support_share <= 1:
             raise ConfigError(f"extract.sheet_support_share (--extract-sheet-support): must be in (0, 1] or None, "
                               f"got {self.sheet_support_share}")
-        if not 0 < self.sheet_near_share:
-            raise ConfigError(f"extract.sheet_near_share: must be > 0, got {self.sheet_near_share}")
+        if self.sheet_near_share is not None and not 0 < self.sheet_near_share:
+            raise ConfigError(f"extract.sheet_near_share: must be > 0 or None, got {self.sheet_near_share}")
+        if self.sheet_behind_ratio is not None and not 1 <= self.sheet_behind_ratio < math.inf:
+            raise ConfigError(f"extract.sheet_behind_ratio: must be in [1, inf) or None, got {self.sheet_behind_ratio}")
+        if self.sheet_support_share is not None and self.method != "tsdf":
+            raise ConfigError("extract.sheet_support_share (--extract-sheet-support): only the 'tsdf' method fuses "
+                              f"the views' depth it counts, got method {self.method!r}")
         if int(self.min_side_px) < 1:
             raise ConfigError(f"extract.min_side_px: must be >= 1, got {self.min_side_px}")
         if self.outer_samples is not None and int(self.outer_samples) < 1:
@@ -435,6 +448,11 @@ SHEET_DEPTH_TOL = 0.03
 this share of the face's z (or the TSDF's truncation, if that is more)."""
 
 
+SHEET_WARN_SHARE = 0.05
+"""`ExtractConfig.sheet_support_share`: a line in extract.json's warnings when the cut removes
+more than this share of the marching-cubes faces."""
+
+
 class SheetVotes(NamedTuple):
     """`sheet_votes`: per face (F,), the views meeting its centre at their depth, and its distance
     to the nearest camera; the views' median depth (the scene's scale seen from the cameras)."""
@@ -444,11 +462,28 @@ class SheetVotes(NamedTuple):
     median_depth: float
 
 
+def _met(cam, z_map: np.ndarray, c: np.ndarray, trunc: float) -> np.ndarray:
+    """Indices of the points c (N, 3) that cam's z-depth map renders at their depth: in frame,
+    in front, the depth at the nearest pixel within `SHEET_DEPTH_TOL` of their z (at least trunc)."""
+    uv, z = cam.project(c)
+    with np.errstate(invalid="ignore"):
+        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    i = np.flatnonzero(ok)
+    d = z_map[uv[i, 1].astype(np.int64), uv[i, 0].astype(np.int64)]
+    with np.errstate(invalid="ignore"):
+        met = np.abs(d - z[i]) < np.maximum(SHEET_DEPTH_TOL * z[i], trunc)
+    return i[met]
+
+
+def _centres(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    return np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)].mean(1) if len(faces) else np.zeros((0, 3))
+
+
 def sheet_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, trunc: float) -> SheetVotes:
     """For each face: how many of the views (`cameras`, their z-depth maps `depths`) have its
     centre in frame, in front, with their depth at the nearest pixel within `SHEET_DEPTH_TOL` of
     its z (at least `trunc`), and its distance to the nearest of their centres."""
-    c = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)].mean(1) if len(faces) else np.zeros((0, 3))
+    c = _centres(vertices, faces)
     support = np.zeros(len(c), np.int64)
     nearest = np.full(len(c), np.inf)
     finite = []
@@ -456,22 +491,50 @@ def sheet_votes(vertices: np.ndarray, faces: np.ndarray, cameras, depths, trunc:
         z_map = np.asarray(z_map, np.float64)
         finite.append(z_map[np.isfinite(z_map)])
         nearest = np.minimum(nearest, np.linalg.norm(c - cam.origin, axis=1))
-        uv, z = cam.project(c)
-        with np.errstate(invalid="ignore"):
-            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
-        i = np.flatnonzero(ok)
-        d = z_map[uv[i, 1].astype(np.int64), uv[i, 0].astype(np.int64)]
-        with np.errstate(invalid="ignore"):
-            met = np.abs(d - z[i]) < np.maximum(SHEET_DEPTH_TOL * z[i], trunc)
-        support[i[met]] += 1
+        support[_met(cam, z_map, c, trunc)] += 1
     all_d = np.concatenate(finite) if finite else np.zeros(0)
     return SheetVotes(support, nearest, float(np.median(all_d)) if len(all_d) else float("nan"))
 
 
-def near_sheets(votes: SheetVotes, n_views: int, support_share: float, near_share: float) -> np.ndarray:
-    """(F,) bool: the faces `sheet_support_share` calls near-camera sheets."""
+def near_sheets(votes: SheetVotes, n_views: int, support_share: float, near_share: float | None) -> np.ndarray:
+    """(F,) bool: the candidates of `ExtractConfig.sheet_support_share` (support under
+    support_share of n_views; with near_share, nearer a camera than that share of the views'
+    median depth)."""
     few = votes.support < support_share * n_views
-    return few & (votes.nearest < near_share * votes.median_depth)
+    return few if near_share is None else few & (votes.nearest < near_share * votes.median_depth)
+
+
+def sheets_behind(vertices: np.ndarray, faces: np.ndarray, votes: SheetVotes, candidates: np.ndarray, cameras,
+                  depths, trunc: float, ratio: float, caster=None) -> np.ndarray:
+    """(F,) bool: the `candidates` that, along the rays of at least half of the views rendering
+    them at their depth (`_met`), hide a meshed surface (the first hit past 2 x the depth
+    tolerance behind the face's centre) whose support is at least `ratio` x theirs. A candidate
+    no view renders, or with nothing meshed behind it, is kept. caster: a `RayCaster` of the
+    mesh (built here without one)."""
+    from ..rays import RayCaster
+
+    out = np.zeros(len(faces), bool)
+    idx = np.flatnonzero(np.asarray(candidates, bool) & (votes.support > 0))
+    if len(idx) == 0:
+        return out
+    caster = caster or RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
+    c = _centres(vertices, np.asarray(faces)[idx])
+    renders = np.zeros(len(idx), np.int64)
+    better = np.zeros(len(idx), np.int64)
+    for cam, z_map in zip(cameras, depths):
+        j = _met(cam, np.asarray(z_map, np.float64), c, trunc)
+        if len(j) == 0:
+            continue
+        ray = c[j] - cam.origin
+        dist = np.linalg.norm(ray, axis=1)
+        dirs = ray / dist[:, None]
+        gap = 2 * np.maximum(SHEET_DEPTH_TOL * dist, trunc)
+        hit = caster.intersect(c[j] + dirs * gap[:, None], dirs)
+        behind = np.where(hit.face >= 0, votes.support[np.maximum(hit.face, 0)], -1)
+        renders[j] += 1
+        better[j] += behind >= ratio * votes.support[idx[j]]
+    out[idx] = 2 * better >= renders
+    return out
 
 
 def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -965,10 +1028,21 @@ def _tsdf_surface(bundle: FieldBundle, config: ExtractConfig, cameras, progress:
     stats["views_forced"] = fusion.forced
     if config.sheet_support_share is not None and len(f):
         t1 = time.perf_counter()
-        sheets = near_sheets(sheet_votes(v, f, fused, fusion.depths, grid.trunc_m), len(fused),
-                             config.sheet_support_share, config.sheet_near_share)
-        v, f = _compact(v, f[~sheets])
+        sv = sheet_votes(v, f, fused, fusion.depths, grid.trunc_m)
+        sheets = near_sheets(sv, len(fused), config.sheet_support_share, config.sheet_near_share)
+        n_candidates = int(sheets.sum())
+        if config.sheet_behind_ratio is not None:
+            sheets = sheets_behind(v, f, sv, sheets, fused, fusion.depths, grid.trunc_m, config.sheet_behind_ratio)
+        stats["sheet_rule"] = {"support_share": config.sheet_support_share, "near_share": config.sheet_near_share,
+                               "behind_ratio": config.sheet_behind_ratio, "median_depth": sv.median_depth,
+                               "views": len(fused), "candidates": n_candidates}
         stats["sheet_faces_removed"] = int(sheets.sum())
+        if sheets.mean() > SHEET_WARN_SHARE:
+            stats.setdefault("warnings", []).append(
+                f"extraction: the sheet cut (--extract-sheet-support {config.sheet_support_share}) removed "
+                f"{sheets.mean():.1%} of the {len(f)} marching-cubes faces (more than {SHEET_WARN_SHARE:.0%}): "
+                f"the field may be badly trained, or the share too high for the capture")
+        v, f = _compact(v, f[~sheets])
         stats["seconds_sheets"] = round(time.perf_counter() - t1, 3)
     votes = None
     if config.floater_vote_voxels is not None:

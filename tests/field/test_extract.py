@@ -370,3 +370,98 @@ def test_a_bad_sheet_support_share_is_a_one_line_error(share):
 
     with pytest.raises(ConfigError, match="sheet_support_share"):
         ExtractConfig(sheet_support_share=share)
+
+
+def _ground_drive(n=30):
+    """n cameras 1 m apart along +x at height 1.6, looking ahead and down at the ground z = 0
+    (a car's capture), the ground as 0.25-quads, and the exact z-depth maps of it."""
+    from geoweather.cameras import Camera
+
+    cams = [Camera.look_at([float(k), 0.0, 1.6], [k + 6.0, 0.0, 0.0], width=64, height=48, fov_y_deg=50.0)
+            for k in range(n)]
+    maps = []
+    for cam in cams:
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(d[:, 2] < 0, -o[2] / d[:, 2], np.inf)
+        maps.append((t * (d @ cam.forward)).reshape(cam.height, cam.width))
+    xs, ys = np.meshgrid(np.arange(-2.0, n + 30.0, 0.25), np.arange(-8.0, 8.0, 0.25), indexing="ij")
+    parts = [_quad(x, y, 0.0, 0.25) for x, y in zip(xs.ravel(), ys.ravel())]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    return cams, maps, v, f
+
+
+def test_a_drive_over_a_ground_plane_with_exact_depths_keeps_every_ground_face():
+    """Ground near each driving camera is in frame of only the few cameras behind it, so it has
+    low support and is near a camera: the first rule (no behind test) cut it; with nothing meshed
+    behind the ground, the behind test keeps every face (review of s13-floaters, MEDIUM 1)."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _ground_drive()
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    seen = votes.support > 0
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    old = near_sheets(votes, len(cams), 0.3, 0.5) & seen
+    assert old.sum() > 0.02 * seen.sum() and candidates[seen].mean() > 0.1  # what the first rule cut
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+def _sheet_and_wall(wall_behind=True):
+    """A 4 x 4 wall of unit quads, and the 0.2-sheet 2 above it that only camera 0's depth has
+    (the other views see the wall through it); camera 0's rays through the sheet meet the wall in
+    the strip x < -1. Without wall_behind, that strip is not meshed: the sheet is the only
+    surface on those rays."""
+    cams, maps = _wall_views()
+    h = 2.0
+    maps[0] = _sheet_depth(cams[0], maps[0], h)
+    wall = [_quad(x, y, 0.0, 1.0) for x in (-2, -1, 0, 1) for y in (-2, -1, 0, 1) if wall_behind or x > -2]
+    parts = wall + [_quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    return cams, maps, v, f
+
+
+def test_a_sheet_in_front_of_a_better_supported_surface_is_cut():
+    """Camera 0 renders the sheet (support 1); along its rays the wall behind is rendered by more
+    views: the sheet is cut, the wall kept, without any 'near' condition."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall()
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all()
+    cut = sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0)
+    assert cut[-2:].all() and not cut[:-2].any()
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=10.0).any()  # wall 8 < 10 x 1
+
+
+def test_a_sheet_with_nothing_meshed_behind_it_is_kept_so_no_hole_opens():
+    """The same sheet, but the wall behind it (along camera 0's rays) was never meshed: cutting it
+    would open a hole; it is kept (review of s13-floaters, MEDIUM 3)."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall(wall_behind=False)
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all()
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+@pytest.mark.parametrize("knob, value", [("sheet_behind_ratio", 0.5), ("sheet_behind_ratio", float("inf")),
+                                         ("sheet_near_share", 0.0)])
+def test_bad_sheet_rule_knobs_are_one_line_errors(knob, value):
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match=knob):
+        ExtractConfig(sheet_support_share=0.2, **{knob: value})
+
+
+def test_the_sheet_cut_with_the_density_method_is_refused():
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match="only the 'tsdf' method"):
+        ExtractConfig(method="density", sheet_support_share=0.2)
