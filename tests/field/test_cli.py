@@ -47,23 +47,55 @@ def test_both_extraction_methods_find_the_box(box_run, tmp_path):
         extract_mesh(bundle, ExtractConfig(method="tsdf", max_resolution=32), cameras=None)
 
 
-def test_the_near_camera_sheet_cut_keeps_the_box_and_says_what_it_removed(box_run, tmp_path):
-    """--extract-sheet-support on the box run (cameras around a box on the ground, nothing hanging
-    near them): extract.json counts the faces cut and times the phase, and the box is still found
-    as well as without the cut."""
+def _box_chamfer(run):
+    gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
+    mesh = trimesh.load(run / "mesh.ply", process=False)
+    pts, _ = metrics.sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 100_000, np.random.default_rng(1))
+    return metrics.chamfer(pts, gt).l1
+
+
+def test_the_sheet_cut_through_the_cli_keeps_the_box_and_records_its_rule(box_run, tmp_path):
+    """--extract-sheet-support 0.3 on the box run (cameras around a box on the ground, nothing
+    hanging near them), at the fixture's --mesh-resolution 96: under 1 % of the marching-cubes
+    faces cut, the box found within 5 % of the uncut run's Chamfer, and extract.json says which
+    rule made the mesh (review of s13-floaters, MEDIUM 5 and LOW 5)."""
     import shutil
 
     run = tmp_path / "run"
     shutil.copytree(box_run[0], run)
-    assert main(["reconstruct", "unused", "--out", str(run), "--extract-only", "--extract-sheet-support", "0.2",
-                 "--quiet"]) == 0
+    assert main(["reconstruct", "unused", "--out", str(run), "--extract-only", "--mesh-resolution", "96",
+                 "--extract-sheet-support", "0.3", "--quiet"]) == 0
     stats = json.loads((run / "extract.json").read_text())
-    assert stats["sheet_faces_removed"] >= 0 and stats["seconds_sheets"] >= 0
-    assert "sheet_faces_removed" not in json.loads((box_run[0] / "extract.json").read_text())  # off by default
-    gt, _ = metrics.sample_surface(box_scene().vertices, box_scene().faces, 100_000, np.random.default_rng(0))
-    mesh = trimesh.load(run / "mesh.ply", process=False)
-    pts, _ = metrics.sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 100_000, np.random.default_rng(1))
-    assert metrics.chamfer(pts, gt).l1 < 0.12
+    assert stats["sheet_faces_removed"] < 0.01 * stats["faces_mc"] and stats["seconds_sheets"] >= 0
+    rule = stats["sheet_rule"]
+    assert (rule["support_share"], rule["near_share"], rule["behind_ratio"]) == (0.3, None, 2.0)
+    assert rule["median_depth"] > 0 and rule["views"] == stats["views_fused"] and rule["candidates"] > 0
+    assert "sheet_rule" not in json.loads((box_run[0] / "extract.json").read_text())  # off by default
+    assert _box_chamfer(run) == pytest.approx(_box_chamfer(box_run[0]), rel=0.05)
+
+
+def test_a_sheet_cut_that_removes_most_of_the_mesh_warns_and_off_is_the_old_mesh(box_run):
+    """extract_mesh with a rule that calls every face fewer than all 4 views render a sheet (share
+    1, no behind test): most faces go, the cleaning and decimation run on the rest, and a warning
+    line says so; without the cut (a near share alone does nothing) the mesh is the old one."""
+    from dataclasses import replace
+
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, extract_mesh
+    from geoweather.field.train import load_run
+
+    bundle, info, _ = load_run(box_run[0])
+    cams = [Camera(**info["cameras"][i]) for i in info["train"]]
+    base = ExtractConfig(max_resolution=32, views=4, resolution=(48, 36))
+    mesh, stats = extract_mesh(bundle, replace(base, sheet_support_share=1.0, sheet_behind_ratio=None), cameras=cams,
+                               metres_per_unit=1.0, semantics=False)
+    assert stats["sheet_faces_removed"] > 0.5 * stats["faces_mc"] and stats["sheet_rule"]["candidates"] > 0
+    assert any(w.startswith("extraction: the sheet cut") for w in stats["warnings"])
+    old, _ = extract_mesh(bundle, base, cameras=cams, metres_per_unit=1.0, semantics=False)
+    assert len(mesh.faces) < 0.5 * len(old.faces)
+    off, _ = extract_mesh(bundle, replace(base, sheet_support_share=None, sheet_near_share=0.1), cameras=cams,
+                          metres_per_unit=1.0, semantics=False)
+    assert len(old.faces) > 100 and np.array_equal(old.faces, off.faces) and np.array_equal(old.vertices, off.vertices)
 
 
 def test_extract_views_and_resolution_bound_the_depth_renders(box_run, tmp_path):
