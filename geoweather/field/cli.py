@@ -260,7 +260,7 @@ def add_parser(sub) -> None:
                    help="tsdf: also mesh what only the outer shell renders past the box (a wall behind the subject), "
                         f"its depth at {OUTER_SAMPLES} samples a ray (extract.outer_samples) [default: the box's surface only]")
     p.add_argument("--extract-sheet-support", type=float, metavar="SHARE",
-                   help="tsdf: remove faces that fewer than SHARE of the fused views render at their depth where, "
+                   help="tsdf: remove faces near a camera that fewer than SHARE of the fused views render at their depth where, "
                         "along those views' rays, a surface rendered by extract.sheet_behind_ratio (2) times as many "
                         "views lies behind them: sheets in front of the surface [default: none removed]")
     p.add_argument("--max-faces", type=int, default=300_000, help="triangle budget of mesh.ply")

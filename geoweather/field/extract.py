@@ -196,9 +196,10 @@ class ExtractConfig:
     """'tsdf': cut sheets in front of the surface, before the floater cleaning. A face is a
     candidate where fewer than this share of the fused views render their depth at it
     (`sheet_votes`: its centre in frame and within `SHEET_DEPTH_TOL` of the view's depth there)
-    (and, with `sheet_near_share`, it lies near a camera); a candidate is cut only where, along
+    and it lies near a camera (`sheet_near_share`); a candidate is cut only where, along
     the rays of at least half of the views that render it, the next meshed surface behind it is
-    rendered by at least `sheet_behind_ratio` times as many fused views as it (`sheets_behind`).
+    rendered by at least `sheet_behind_ratio` times as many fused views as it and faces the
+    camera (not the back wall of the face's own solid) (`sheets_behind`).
     So a face with nothing meshed behind it (ground near a driving camera, the only surface
     there) is never cut and no hole opens along those rays. A floater near the cameras
     reproduces the few photos that see it, so its colour is right and only its depth is wrong.
@@ -213,12 +214,16 @@ class ExtractConfig:
     `sheet_behind_ratio`'s docstring. The cut changes what the scene frame estimates from the
     mesh (the metric scale by object distance: 2.2 % on the fox at the old rule), so compare
     flood levels with the frame pinned. None (the default): no such cut, the old mesh."""
-    sheet_near_share: float | None = None
+    sheet_near_share: float | None = 1.0
     """See `sheet_support_share`: a candidate must also lie nearer (Euclidean) to a fused camera
-    than this share of the views' median z-depth. None: no such condition (the behind test
-    guards the rest). The first rule (0.5, no behind test) flagged only 16-32 % of view 0's
-    sheet pixels (its median distance 0.64 against a 'near' of ~0.6-0.68) while cutting real
-    ground near driving cameras (review of s13-floaters, MEDIUM 1)."""
+    than this share of the views' median z-depth. None: no such condition. On the built-in street
+    (its true faces, exact depths from its 42 default cameras, share 0.2, ratio 2;
+    /work/s13/floaters/street_behind.py, street_near.py) the behind test alone cuts 2.1 % of the
+    seen area, real faces far from the cameras (median 26 m, the views' median depth 7.5 m) that
+    hide a better-seen surface; nearer than 0.5 / 1.0 / 1.5 median depths: 0.01 / 0.10 / 0.29 %.
+    1.0 takes the fox's sheets (median 0.64 / 0.43 units from a camera, the median depth ~1.2-1.35).
+    The first rule (0.5, no behind test) flagged only 16-32 % of view 0's sheet pixels while
+    cutting real ground near driving cameras (review of s13-floaters, MEDIUM 1 and 2)."""
     sheet_behind_ratio: float | None = 2.0
     """See `sheet_support_share`: how many times better rendered the surface behind a candidate
     must be. None: no behind test, every candidate is cut (the first rule; it opened holes where
@@ -507,9 +512,10 @@ def near_sheets(votes: SheetVotes, n_views: int, support_share: float, near_shar
 def sheets_behind(vertices: np.ndarray, faces: np.ndarray, votes: SheetVotes, candidates: np.ndarray, cameras,
                   depths, trunc: float, ratio: float, caster=None) -> np.ndarray:
     """(F,) bool: the `candidates` that, along the rays of at least half of the views rendering
-    them at their depth (`_met`), hide a meshed surface (the first hit past 2 x the depth
-    tolerance behind the face's centre) whose support is at least `ratio` x theirs. A candidate
-    no view renders, or with nothing meshed behind it, is kept. caster: a `RayCaster` of the
+    them at their depth (`_met`), hide a meshed surface facing that camera (the first hit past
+    2 x the depth tolerance behind the face's centre; faces are wound toward free space) whose
+    support is at least `ratio` x theirs. A candidate no view renders, with nothing meshed behind
+    it, or whose first hit behind faces away (the back wall of its own solid), is kept. caster: a `RayCaster` of the
     mesh (built here without one)."""
     from ..rays import RayCaster
 
@@ -530,7 +536,10 @@ def sheets_behind(vertices: np.ndarray, faces: np.ndarray, votes: SheetVotes, ca
         dirs = ray / dist[:, None]
         gap = 2 * np.maximum(SHEET_DEPTH_TOL * dist, trunc)
         hit = caster.intersect(c[j] + dirs * gap[:, None], dirs)
-        behind = np.where(hit.face >= 0, votes.support[np.maximum(hit.face, 0)], -1)
+        # A hit facing away from the camera is the inside of the face's own solid (its back wall,
+        # seen by the views on the other side), not a surface the face hides: keep the face.
+        front = (hit.face >= 0) & (np.einsum("ij,ij->i", hit.normal, dirs) < 0)
+        behind = np.where(front, votes.support[np.maximum(hit.face, 0)], -1)
         renders[j] += 1
         better[j] += behind >= ratio * votes.support[idx[j]]
     out[idx] = 2 * better >= renders

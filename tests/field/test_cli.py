@@ -68,7 +68,7 @@ def test_the_sheet_cut_through_the_cli_keeps_the_box_and_records_its_rule(box_ru
     stats = json.loads((run / "extract.json").read_text())
     assert stats["sheet_faces_removed"] < 0.01 * stats["faces_mc"] and stats["seconds_sheets"] >= 0
     rule = stats["sheet_rule"]
-    assert (rule["support_share"], rule["near_share"], rule["behind_ratio"]) == (0.3, None, 2.0)
+    assert (rule["support_share"], rule["near_share"], rule["behind_ratio"]) == (0.3, 1.0, 2.0)
     assert rule["median_depth"] > 0 and rule["views"] == stats["views_fused"] and rule["candidates"] > 0
     assert "sheet_rule" not in json.loads((box_run[0] / "extract.json").read_text())  # off by default
     assert _box_chamfer(run) == pytest.approx(_box_chamfer(box_run[0]), rel=0.05)

@@ -408,7 +408,7 @@ def test_a_drive_over_a_ground_plane_with_exact_depths_keeps_every_ground_face()
     assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
 
 
-def _sheet_and_wall(wall_behind=True):
+def _sheet_and_wall(wall_behind=True, wall_faces_cameras=True):
     """A 4 x 4 wall of unit quads, and the 0.2-sheet 2 above it that only camera 0's depth has
     (the other views see the wall through it); camera 0's rays through the sheet meet the wall in
     the strip x < -1. Without wall_behind, that strip is not meshed: the sheet is the only
@@ -417,6 +417,8 @@ def _sheet_and_wall(wall_behind=True):
     h = 2.0
     maps[0] = _sheet_depth(cams[0], maps[0], h)
     wall = [_quad(x, y, 0.0, 1.0) for x in (-2, -1, 0, 1) for y in (-2, -1, 0, 1) if wall_behind or x > -2]
+    if not wall_faces_cameras:  # wound away from the cameras: the inside of a solid
+        wall = [(q, t[:, ::-1]) for q, t in wall]
     parts = wall + [_quad(-0.1, -0.1, h, 0.2)]
     v = np.concatenate([p[0] for p in parts])
     f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
@@ -446,6 +448,19 @@ def test_a_sheet_with_nothing_meshed_behind_it_is_kept_so_no_hole_opens():
     votes = sheet_votes(v, f, cams, maps, trunc=0.01)
     candidates = near_sheets(votes, len(cams), 0.3, None)
     assert candidates[-2:].all()
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+def test_a_face_whose_surface_behind_faces_away_is_kept_as_on_a_solid():
+    """The same sheet and wall, the wall wound away from the cameras: camera 0's ray past the
+    sheet meets the inside of a solid (as a ray past a building's front meets its back wall, seen
+    by the views on the other side): not a surface the face hides, so it is kept."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall(wall_faces_cameras=False)
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all() and votes.support[:-2].max() >= 2
     assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
 
 
