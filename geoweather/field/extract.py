@@ -210,10 +210,28 @@ class ExtractConfig:
     the 41 views, 35 / 37 do not have the sheet in frame and the rest rarely see through it (free
     space carving would not remove it); normalising the support by the views that could see the
     face would call the sheet fully supported (6 of ~6), so the counts compared are of all the
-    fused views, the same for both surfaces on the ray. The fox's outcome:
-    `sheet_behind_ratio`'s docstring. The cut changes what the scene frame estimates from the
-    mesh (the metric scale by object distance: 2.2 % on the fox at the old rule), so compare
-    flood levels with the frame pinned. None (the default): no such cut, the old mesh."""
+    fused views, the same for both surfaces on the ray. The limitation that follows: a REAL
+    surface that only nearby cameras have in frame, in front of a better-seen one (a plant in
+    front of an orbit capture, a post beside a drive), is cut too; the depths cannot tell it from
+    a sheet (tests/field/test_extract.py pins it). So it is opt-in.
+    The fox at 0.2 (defaults near 1.0, ratio 2), against the control extraction of the same run
+    copy with the same 28 views at 167 x 296 (both 1,614,246 marching-cubes faces; 74,349 cut,
+    830,319 candidates; the sheet phase 45 s of 278 s, loaded); /work/s13/floaters/measure.py at
+    135 x 240, views 0 / 21 / 37 / 39, the scene frame pinned to the base run's; control -> cut
+    (the first rule, near 0.5 and no behind test, in brackets): depth jumps > 20 % between
+    neighbouring mesh pixels 3.5 / 0.7 / 3.6 / 2.0 % -> 3.3 / 0.7 / 2.6 / 1.9 % (2.5 / 0.6 / 1.9 /
+    1.8); pixels > 15 % in front of their surroundings 3611 / 941 / 3899 / 2631 -> 3111 / 898 /
+    2852 / 2780 (2608 / 945 / 2692 / 2557); flood 0.7 m water hidden though its plane lies before
+    the wall's 401 / 63 / 2064 / 2114 -> 246 / 56 / 1863 / 2085 (111 / 54 / 1850 / 2100), drawn
+    behind the wall 89 / 74 / 339 / 303 -> 84 / 71 / 366 / 312 (85 / 70 / 356 / 336); mesh misses
+    7509 / 6571 / 8918 / 7814 -> 7581 / 6602 / 9023 / 7859 (7978 / 6714 / 9178 / 7855), rays that
+    hit the control and miss the cut mesh 114 / 59 / 134 / 79 (495 / 163 / 279 / 65)
+    (/work/s13/floaters/holes_behind.py). So a third to a quarter of the first rule's new holes,
+    about half its gain on the sheets, view 39's sheet pixels and views 37 / 39's false water
+    worse: it does not beat the control on every view. The metric scale the extraction estimates
+    was unchanged here (0.8109 m a unit; the first rule moved it 2.2 %), but the scene frame's
+    ground (the lowest surface) moves (offset -1.0993 -> -1.1056 units), so compare flood levels
+    with the frame pinned. None (the default): no such cut, the old mesh."""
     sheet_near_share: float | None = 1.0
     """See `sheet_support_share`: a candidate must also lie nearer (Euclidean) to a fused camera
     than this share of the views' median z-depth. None: no such condition. On the built-in street
@@ -226,10 +244,9 @@ class ExtractConfig:
     cutting real ground near driving cameras (review of s13-floaters, MEDIUM 1 and 2)."""
     sheet_behind_ratio: float | None = 2.0
     """See `sheet_support_share`: how many times better rendered the surface behind a candidate
-    must be. None: no behind test, every candidate is cut (the first rule; it opened holes where
-    nothing behind a cut face was meshed: on the fox 495 / 163 / 279 / 65 rays at views 0 / 21 /
-    37 / 39 hit the control mesh and missed the cut one). 2: the fur behind view 0's sheet is
-    met by 14 views against its 6."""
+    must be. None: no behind test, every candidate is cut (with `sheet_near_share` 0.5, the first
+    rule; it opened holes where nothing behind a cut face was meshed). 2: the fur behind view 0's
+    sheet is met by 14 views against its 6. `sheet_support_share` has the fox's figures."""
 
     def __post_init__(self) -> None:
         if self.method not in ("tsdf", "density"):

@@ -77,7 +77,9 @@ def test_the_sheet_cut_through_the_cli_keeps_the_box_and_records_its_rule(box_ru
 def test_a_sheet_cut_that_removes_most_of_the_mesh_warns_and_off_is_the_old_mesh(box_run):
     """extract_mesh with a rule that calls every face fewer than all 4 views render a sheet (share
     1, no behind test): most faces go, the cleaning and decimation run on the rest, and a warning
-    line says so; without the cut (a near share alone does nothing) the mesh is the old one."""
+    line says so; without the cut a near share alone changes nothing (this checks the knobs
+    against each other, not against main: the guarded block in `_tsdf_surface` and the mesh-scene
+    pins are what keep main's mesh)."""
     from dataclasses import replace
 
     from geoweather.cameras import Camera

@@ -464,6 +464,39 @@ def test_a_face_whose_surface_behind_faces_away_is_kept_as_on_a_solid():
     assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
 
 
+def test_a_real_object_only_nearby_cameras_have_in_frame_is_cut_too_a_known_limitation():
+    """A REAL 0.1-square object 0.4 below camera 0 of 16 wall views, in every view's depth
+    wherever it is in frame (only camera 0 has it): support 1 against the wall's ~8, near a
+    camera, a better-seen wall behind: the rule cuts it as it would a sheet. The depths cannot tell
+    the two apart (the fox's sheets are rendered by every view that has them in frame too): this
+    pins the limitation `ExtractConfig.sheet_support_share` states (review of s13-floaters, NEW-1)."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, near_sheets, sheet_votes, sheets_behind
+
+    h, half, cx = 2.6, 0.05, 0.6
+    cams, maps = [], []
+    for k in range(16):
+        a = 2 * math.pi * k / 16
+        cam = Camera.look_at([0.6 * math.cos(a), 0.6 * math.sin(a), 3.0], [0, 0, 0], width=48, height=48, fov_y_deg=50.0)
+        o, d = cam.rays()
+        d = d.reshape(-1, 3).astype(np.float64)
+        t_obj = (h - o[2]) / d[:, 2]
+        p = o + d * t_obj[:, None]
+        on = (np.abs(p[:, 0] - cx) <= half) & (np.abs(p[:, 1]) <= half) & (t_obj > 0)
+        cams.append(cam)
+        maps.append((np.where(on, t_obj, -o[2] / d[:, 2]) * (d @ cam.forward)).reshape(48, 48))
+    parts = [_quad(x, y, 0.0, 0.5) for x in np.arange(-2, 2, 0.5) for y in np.arange(-2, 2, 0.5)]
+    parts += [_quad(cx - half, -half, h, 2 * half)]
+    v = np.concatenate([q[0] for q in parts])
+    f = np.concatenate([q[1] + 4 * k for k, q in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    assert (votes.support[-2:] == 1).all() and np.median(votes.support[:-2]) >= 4
+    d = ExtractConfig(sheet_support_share=0.2)
+    cut = sheets_behind(v, f, votes, near_sheets(votes, 16, 0.2, d.sheet_near_share), cams, maps, trunc=0.01,
+                        ratio=d.sheet_behind_ratio)
+    assert cut[-2:].all() and not cut[:-2].any()
+
+
 @pytest.mark.parametrize("knob, value", [("sheet_behind_ratio", 0.5), ("sheet_behind_ratio", float("inf")),
                                          ("sheet_near_share", 0.0)])
 def test_bad_sheet_rule_knobs_are_one_line_errors(knob, value):
