@@ -226,9 +226,12 @@ class ExtractConfig:
     behind the wall 89 / 74 / 339 / 303 -> 84 / 71 / 366 / 312 (85 / 70 / 356 / 336); mesh misses
     7509 / 6571 / 8918 / 7814 -> 7581 / 6602 / 9023 / 7859 (7978 / 6714 / 9178 / 7855), rays that
     hit the control and miss the cut mesh 114 / 59 / 134 / 79 (495 / 163 / 279 / 65)
-    (/work/s13/floaters/holes_behind.py). So a third to a quarter of the first rule's new holes,
-    about half its gain on the sheets, view 39's sheet pixels and views 37 / 39's false water
-    worse: it does not beat the control on every view. The metric scale the extraction estimates
+    (/work/s13/floaters/holes_behind.py). So a quarter to a half of the first rule's new holes
+    (view 39 more), by sheet pixels 50 % / 87 % of its gain in views 0 / 37 and a loss in view 39,
+    views 37 / 39's false water worse: it does not beat the control on every view. Both
+    constants (near 1.0, ratio 2) are set on two scenes only, the fox and the built-in street;
+    on the fox the near gate passes 51 % of the faces (the fur too), the behind test does the
+    work; nothing says they hold on a third capture. The metric scale the extraction estimates
     was unchanged here (0.8109 m a unit; the first rule moved it 2.2 %), but the scene frame's
     ground (the lowest surface) moves (offset -1.0993 -> -1.1056 units), so compare flood levels
     with the frame pinned. None (the default): no such cut, the old mesh."""
