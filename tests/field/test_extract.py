@@ -284,3 +284,232 @@ def test_depth_votes_find_the_surface_behind_a_floater_that_hides_it():
     z = np.full((cam.height, cam.width), 2.99)  # the tuft's depth under the floater, roughly
     at, front = depth_votes(v, f, [cam], [z], tol=0.05)
     assert at[2:4].sum() > 5 and front[4:].sum() > 5 and at[4:].sum() == 0
+
+
+def _wall_views(n=8):
+    """n cameras at z = 3 spread over x, y, looking down at the wall z = 0, and their z-depth maps
+    of the wall alone."""
+    from geoweather.cameras import Camera
+
+    cams, maps = [], []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        cam = Camera.look_at([0.6 * math.cos(a), 0.6 * math.sin(a), 3.0], [0, 0, 0], width=48, height=48, fov_y_deg=50.0)
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        t = (0.0 - o[2]) / d[:, 2]
+        cams.append(cam)
+        maps.append((t * (d @ cam.forward)).reshape(cam.height, cam.width))
+    return cams, maps
+
+
+def _sheet_depth(cam, z_map, height):
+    """cam's z-depth map with the sheet (a 0.2-square at `height` over the origin) in front."""
+    o, d = cam.rays()
+    d = d.reshape(-1, 3)
+    t = (height - o[2]) / d[:, 2]
+    p = o + d * t[:, None]
+    on = (np.abs(p[:, 0]) <= 0.1) & (np.abs(p[:, 1]) <= 0.1)
+    z = np.where(on, t * (d @ cam.forward), z_map.reshape(-1))
+    return z.reshape(z_map.shape)
+
+
+def test_a_sheet_near_one_camera_that_the_other_views_do_not_render_is_cut_and_the_wall_kept():
+    """The sheet hangs 2 above the wall, 1.2 from the cameras (in all their frames); only camera 0's
+    depth has it, the others see the wall through it. The sheet goes, the wall stays."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views()
+    h = 2.0
+    maps[0] = _sheet_depth(cams[0], maps[0], h)
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    assert (votes.support[:2] >= 7).all() and (votes.support[2:] == 1).all()
+    assert votes.median_depth == pytest.approx(3.0, rel=0.05)
+    cut = near_sheets(votes, len(cams), support_share=0.3, near_share=0.5)
+    assert not cut[:2].any() and cut[2:].all()
+
+
+def test_a_surface_near_the_cameras_that_most_views_render_is_kept():
+    """The same sheet in every view's depth (a real object close to the cameras): not cut; nor is
+    a sheet few views render but far from every camera (the wall's own low-support edge)."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views()
+    h = 2.0
+    seen = [_sheet_depth(c, m, h) for c, m in zip(cams, maps)]
+    parts = [_quad(-1, -1, 0.0, 2.0), _quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, seen, trunc=0.01)
+    assert not near_sheets(votes, len(cams), 0.3, 0.5).any()
+    assert (votes.support[2:] == 8).all()
+    unseen = votes._replace(support=np.zeros_like(votes.support))  # no view renders anything
+    assert not near_sheets(unseen, len(cams), 0.3, 0.5)[:2].any() and near_sheets(unseen, len(cams), 0.3, 0.5)[2:].all()
+
+
+def test_sheet_votes_of_an_empty_mesh_or_sky_views_are_empty_and_finite():
+    """No faces: empty votes; a view that sees only sky (inf depth) supports nothing."""
+    from geoweather.field.extract import near_sheets, sheet_votes
+
+    cams, maps = _wall_views(2)
+    empty = sheet_votes(np.zeros((0, 3)), np.zeros((0, 3), np.int64), cams, maps, trunc=0.01)
+    assert len(empty.support) == 0 and len(near_sheets(empty, 2, 0.3, 0.5)) == 0
+    v, f = _quad(-1, -1, 0.0, 2.0)
+    sky = sheet_votes(v, f, cams, [np.full_like(m, np.inf) for m in maps], trunc=0.01)
+    assert (sky.support == 0).all() and np.isnan(sky.median_depth)
+    assert not near_sheets(sky, 2, 0.3, 0.5).any()  # nan scale: nothing is near
+
+
+@pytest.mark.parametrize("share", [0.0, -0.1, 1.5, float("nan")])
+def test_a_bad_sheet_support_share_is_a_one_line_error(share):
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match="sheet_support_share"):
+        ExtractConfig(sheet_support_share=share)
+
+
+def _ground_drive(n=30):
+    """n cameras 1 m apart along +x at height 1.6, looking ahead and down at the ground z = 0
+    (a car's capture), the ground as 0.25-quads, and the exact z-depth maps of it."""
+    from geoweather.cameras import Camera
+
+    cams = [Camera.look_at([float(k), 0.0, 1.6], [k + 6.0, 0.0, 0.0], width=64, height=48, fov_y_deg=50.0)
+            for k in range(n)]
+    maps = []
+    for cam in cams:
+        o, d = cam.rays()
+        d = d.reshape(-1, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(d[:, 2] < 0, -o[2] / d[:, 2], np.inf)
+        maps.append((t * (d @ cam.forward)).reshape(cam.height, cam.width))
+    xs, ys = np.meshgrid(np.arange(-2.0, n + 30.0, 0.25), np.arange(-8.0, 8.0, 0.25), indexing="ij")
+    parts = [_quad(x, y, 0.0, 0.25) for x, y in zip(xs.ravel(), ys.ravel())]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    return cams, maps, v, f
+
+
+def test_a_drive_over_a_ground_plane_with_exact_depths_keeps_every_ground_face():
+    """Ground near each driving camera is in frame of only the few cameras behind it, so it has
+    low support and is near a camera: the first rule (no behind test) cut it; with nothing meshed
+    behind the ground, the behind test keeps every face (review of s13-floaters, MEDIUM 1)."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _ground_drive()
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    seen = votes.support > 0
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    old = near_sheets(votes, len(cams), 0.3, 0.5) & seen
+    assert old.sum() > 0.02 * seen.sum() and candidates[seen].mean() > 0.1  # what the first rule cut
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+def _sheet_and_wall(wall_behind=True, wall_faces_cameras=True):
+    """A 4 x 4 wall of unit quads, and the 0.2-sheet 2 above it that only camera 0's depth has
+    (the other views see the wall through it); camera 0's rays through the sheet meet the wall in
+    the strip x < -1. Without wall_behind, that strip is not meshed: the sheet is the only
+    surface on those rays."""
+    cams, maps = _wall_views()
+    h = 2.0
+    maps[0] = _sheet_depth(cams[0], maps[0], h)
+    wall = [_quad(x, y, 0.0, 1.0) for x in (-2, -1, 0, 1) for y in (-2, -1, 0, 1) if wall_behind or x > -2]
+    if not wall_faces_cameras:  # wound away from the cameras: the inside of a solid
+        wall = [(q, t[:, ::-1]) for q, t in wall]
+    parts = wall + [_quad(-0.1, -0.1, h, 0.2)]
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + 4 * k for k, p in enumerate(parts)])
+    return cams, maps, v, f
+
+
+def test_a_sheet_in_front_of_a_better_supported_surface_is_cut():
+    """Camera 0 renders the sheet (support 1); along its rays the wall behind is rendered by more
+    views: the sheet is cut, the wall kept, without any 'near' condition."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall()
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all()
+    cut = sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0)
+    assert cut[-2:].all() and not cut[:-2].any()
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=10.0).any()  # wall 8 < 10 x 1
+
+
+def test_a_sheet_with_nothing_meshed_behind_it_is_kept_so_no_hole_opens():
+    """The same sheet, but the wall behind it (along camera 0's rays) was never meshed: cutting it
+    would open a hole; it is kept (review of s13-floaters, MEDIUM 3)."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall(wall_behind=False)
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all()
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+def test_a_face_whose_surface_behind_faces_away_is_kept_as_on_a_solid():
+    """The same sheet and wall, the wall wound away from the cameras: camera 0's ray past the
+    sheet meets the inside of a solid (as a ray past a building's front meets its back wall, seen
+    by the views on the other side): not a surface the face hides, so it is kept."""
+    from geoweather.field.extract import near_sheets, sheet_votes, sheets_behind
+
+    cams, maps, v, f = _sheet_and_wall(wall_faces_cameras=False)
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    candidates = near_sheets(votes, len(cams), 0.3, None)
+    assert candidates[-2:].all() and votes.support[:-2].max() >= 2
+    assert not sheets_behind(v, f, votes, candidates, cams, maps, trunc=0.01, ratio=2.0).any()
+
+
+def test_a_real_object_only_nearby_cameras_have_in_frame_is_cut_too_a_known_limitation():
+    """A REAL 0.1-square object 0.4 below camera 0 of 16 wall views, in every view's depth
+    wherever it is in frame (only camera 0 has it): support 1 against the wall's ~8, near a
+    camera, a better-seen wall behind: the rule cuts it as it would a sheet. The depths cannot tell
+    the two apart (the fox's sheets are rendered by every view that has them in frame too): this
+    pins the limitation `ExtractConfig.sheet_support_share` states (review of s13-floaters, NEW-1)."""
+    from geoweather.cameras import Camera
+    from geoweather.field.extract import ExtractConfig, near_sheets, sheet_votes, sheets_behind
+
+    h, half, cx = 2.6, 0.05, 0.6
+    cams, maps = [], []
+    for k in range(16):
+        a = 2 * math.pi * k / 16
+        cam = Camera.look_at([0.6 * math.cos(a), 0.6 * math.sin(a), 3.0], [0, 0, 0], width=48, height=48, fov_y_deg=50.0)
+        o, d = cam.rays()
+        d = d.reshape(-1, 3).astype(np.float64)
+        t_obj = (h - o[2]) / d[:, 2]
+        p = o + d * t_obj[:, None]
+        on = (np.abs(p[:, 0] - cx) <= half) & (np.abs(p[:, 1]) <= half) & (t_obj > 0)
+        cams.append(cam)
+        maps.append((np.where(on, t_obj, -o[2] / d[:, 2]) * (d @ cam.forward)).reshape(48, 48))
+    parts = [_quad(x, y, 0.0, 0.5) for x in np.arange(-2, 2, 0.5) for y in np.arange(-2, 2, 0.5)]
+    parts += [_quad(cx - half, -half, h, 2 * half)]
+    v = np.concatenate([q[0] for q in parts])
+    f = np.concatenate([q[1] + 4 * k for k, q in enumerate(parts)])
+    votes = sheet_votes(v, f, cams, maps, trunc=0.01)
+    assert (votes.support[-2:] == 1).all() and np.median(votes.support[:-2]) >= 4
+    d = ExtractConfig(sheet_support_share=0.2)
+    cut = sheets_behind(v, f, votes, near_sheets(votes, 16, 0.2, d.sheet_near_share), cams, maps, trunc=0.01,
+                        ratio=d.sheet_behind_ratio)
+    assert cut[-2:].all() and not cut[:-2].any()
+
+
+@pytest.mark.parametrize("knob, value", [("sheet_behind_ratio", 0.5), ("sheet_behind_ratio", float("inf")),
+                                         ("sheet_near_share", 0.0)])
+def test_bad_sheet_rule_knobs_are_one_line_errors(knob, value):
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match=knob):
+        ExtractConfig(sheet_support_share=0.2, **{knob: value})
+
+
+def test_the_sheet_cut_with_the_density_method_is_refused():
+    from geoweather.config import ConfigError
+    from geoweather.field.extract import ExtractConfig
+
+    with pytest.raises(ConfigError, match="only the 'tsdf' method"):
+        ExtractConfig(method="density", sheet_support_share=0.2)
