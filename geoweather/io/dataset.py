@@ -22,7 +22,7 @@ from ..config import ConfigError
 from ..conventions import LABELS
 from . import colmap
 from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
-from .transforms import FrameEntry, parse_transforms
+from .transforms import SPLIT_FILES, FrameEntry, parse_transforms
 from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
 
 # Class id meaning "no label" in semantics images (uint8 PNGs cannot store -1).
@@ -285,7 +285,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     frames: list[tuple[FrameEntry, Path]] = []
     missing: list[str] = []
     for f in t.frames:
-        where = f"{t.path}: frames[{f.index}]"
+        where = f.where
         if f.file_path is None:
             raise ConfigError(f"{where}.file_path missing")
         img_path = _image_file(root, f.file_path)
@@ -303,7 +303,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     cams, codes, paths, depths, sems, masks = [], [], [], [], [], []
     factor = None
     for n, (f, img_path) in enumerate(frames):
-        where = f"{t.path}: frames[{f.index}]"
+        where = f.where
         src = None
         if f.width is None or f.height is None:
             src = read_srgb_codes(img_path)
@@ -404,10 +404,11 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
 
 
 def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
-    """transforms.json (a file or a folder holding one) or a COLMAP folder."""
+    """transforms.json (a file or a folder holding one, or transforms_{train,val,test}.json) or a
+    COLMAP folder."""
     path = Path(path)
-    if path.is_file() or (path / "transforms.json").is_file():
+    if path.is_file() or (path / "transforms.json").is_file() or (path / SPLIT_FILES[0]).is_file():
         return replace(load_transforms(path, downscale=downscale, cache=cache), source=path)
     if path.is_dir() and colmap.find_model(path) is not None:
         return load_colmap(path, downscale=downscale, cache=cache)
-    raise ConfigError(f"{path}: no dataset (neither transforms.json nor a COLMAP model)")
+    raise ConfigError(f"{path}: no dataset (neither transforms.json, transforms_train.json nor a COLMAP model)")

@@ -17,6 +17,8 @@ instant-ngp docs/nerf_dataset_tips.md):
   depth_unit_scale_factor            (instant-ngp: integer_depth_scale) PNG code -> metres
   frames[].mask_path, frames[].semantics_file_path (or semantics_path)
   train_filenames, val_filenames, test_filenames   split, by file_path
+  transforms_{train,val,test}.json   a folder holding these and no transforms.json is read as one
+                                     file with that split (NeRF-synthetic's, instant-ngp's layout)
   aabb                               geoweather's scene box [[xmin, ymin, zmin], [xmax, ...]]
   aabb_scale, scale, offset          instant-ngp's scene box and normalisation (below)
 
@@ -51,6 +53,11 @@ precision (errors ~1e-6) and refuses any scale off by more than 0.05 %."""
 NGP_SCALE, NGP_OFFSET = 0.33, (0.5, 0.5, 0.5)
 """instant-ngp's defaults when the file gives no `scale` / `offset` (nerf_loader.cpp)."""
 _INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
+SPLIT_FILES = ("transforms_train.json", "transforms_val.json", "transforms_test.json")
+"""A folder with these and no transforms.json is one dataset (NeRF-synthetic's and instant-ngp's
+split layout; `_merge_splits`)."""
+_SCENE_KEYS = ("camera_model", "aabb", "aabb_scale", "scale", "offset", "depth_unit_scale_factor", "integer_depth_scale")
+_ORIGIN = "_geoweather_where"
 
 
 @dataclass(frozen=True)
@@ -197,7 +204,13 @@ def parse_transforms(path: str | Path) -> Transforms:
     non-finite or degenerate value is a ConfigError naming the file and the field."""
     path = Path(path)
     if path.is_dir():
+        if not (path / "transforms.json").is_file() and (path / SPLIT_FILES[0]).is_file():
+            return _parse_doc(path / SPLIT_FILES[0], _merge_splits(path))
         path = path / "transforms.json"
+    return _parse_doc(path, _read_doc(path))
+
+
+def _read_doc(path: Path) -> dict:
     try:
         doc = json.loads(path.read_bytes())
     except FileNotFoundError:
@@ -214,6 +227,44 @@ def parse_transforms(path: str | Path) -> Transforms:
         raise ConfigError(f"{path}: expected an object with a 'frames' list")
     if not doc["frames"]:
         raise ConfigError(f"{path}: 'frames' is empty (empty dataset)")
+    return doc
+
+
+def _merge_splits(folder: Path) -> dict:
+    """The NeRF-synthetic / instant-ngp split layout, transforms_{train,val,test}.json in one folder
+    and no transforms.json: one document whose frames are all the files' frames, each given its own
+    file's top-level intrinsics and distortion (per-frame keys win, as in one file), and whose
+    {train,val,test}_filenames say which file each frame came from. The scene-wide keys (the
+    dialect's and the box's) must agree between the files: a mismatch is refused, naming both."""
+    docs = {name: (folder / f, _read_doc(folder / f)) for name, f in zip(("train", "val", "test"), SPLIT_FILES)
+            if (folder / f).is_file()}
+    first_path, first = docs["train"]
+    for p, d in docs.values():
+        for key in _SCENE_KEYS:
+            if d.get(key) != first.get(key):
+                raise ConfigError(f"{p}: {key} is {d.get(key)!r} but {first_path.name} says {first.get(key)!r}; "
+                                  "the split files must describe one scene")
+    merged: dict[str, Any] = {k: v for k, v in first.items() if k != "frames"}
+    merged["frames"] = []
+    seen: dict[str, Path] = {}
+    for name, (p, d) in docs.items():
+        top = {k: v for k, v in d.items() if k != "frames" and k not in _SCENE_KEYS}
+        names = []
+        for i, fr in enumerate(d["frames"]):
+            if not isinstance(fr, dict):
+                raise ConfigError(f"{p}: frames[{i}] is not an object (got {type(fr).__name__} {fr!r:.40})")
+            fp = fr.get("file_path")
+            if isinstance(fp, str):
+                if fp in seen:
+                    raise ConfigError(f"{p}: frames[{i}].file_path {fp!r} is also a frame of {seen[fp].name}")
+                seen[fp] = p
+                names.append(fp)
+            merged["frames"].append({**top, **fr, _ORIGIN: f"{p}: frames[{i}]"})
+        merged[f"{name}_filenames"] = names
+    return merged
+
+
+def _parse_doc(path: Path, doc: dict) -> Transforms:
     ngp = "camera_model" not in doc and any(k in doc for k in ("aabb_scale", "scale", "offset"))
     file_to_world = np.eye(4)
     if ngp:
@@ -227,7 +278,7 @@ def parse_transforms(path: str | Path) -> Transforms:
         file_to_world[:3, 3] = [_number(f"{path}: offset[{i}]", v) for i, v in enumerate(offset)]
     frames = []
     for i, fr in enumerate(doc["frames"]):
-        where = f"{path}: frames[{i}]"
+        where = fr.get(_ORIGIN, f"{path}: frames[{i}]") if isinstance(fr, dict) else f"{path}: frames[{i}]"
         if not isinstance(fr, dict):
             raise ConfigError(f"{where} is not an object (got {type(fr).__name__} {fr!r:.40})")
         vals: dict[str, float | None] = {}

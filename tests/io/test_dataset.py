@@ -121,3 +121,50 @@ def test_optional_channel_missing_on_one_frame(box_dir, tmp_path):
 def test_no_dataset_at_all(tmp_path):
     with pytest.raises(ConfigError, match="no dataset"):
         load_dataset(tmp_path)
+
+
+def _split_into_files(ds_dir, meta):
+    """The NeRF-synthetic layout: frame 0 in transforms_test.json, the rest in transforms_train.json."""
+    (ds_dir / "transforms.json").unlink()
+    top = {k: v for k, v in meta.items() if k not in ("frames", "train_filenames", "val_filenames", "test_filenames")}
+    train, test = {**top, "frames": meta["frames"][1:]}, {**top, "frames": meta["frames"][:1]}
+    return train, test
+
+
+def test_split_files_without_transforms_json_load_as_one_dataset_with_their_split(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    fx = meta["frames"][0].get("fl_x", meta.get("fl_x"))
+    for fr in test["frames"]:  # the test file's own top-level focal length applies to its frames only
+        fr.pop("fl_x", None)
+    test["fl_x"] = fx * 1.25
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    ds = load_dataset(ds_dir)
+    whole = load_dataset(box_dir)
+    assert len(ds) == 6 and ds.split == {"train": (0, 1, 2, 3, 4), "test": (5,)}
+    for got, want in zip(ds.cameras, whole.cameras[1:] + whole.cameras[:1]):
+        np.testing.assert_allclose(got.c2w, want.c2w, atol=1e-12)
+    assert [c.fx for c in ds.cameras[:5]] == [c.fx for c in whole.cameras[1:]]
+    assert ds.cameras[5].fx == pytest.approx(fx * 1.25)
+
+
+def test_split_files_that_disagree_on_the_scene_box_name_the_file(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    test["aabb"] = [[-9, -9, -9], [9, 9, 9]]
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: aabb .* transforms_train\.json says") as e:
+        load_dataset(ds_dir)
+    assert "\n" not in str(e.value)
+
+
+def test_a_bad_frame_in_a_split_file_is_named_by_that_file(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    test["frames"][0]["transform_matrix"][0][0] = float("nan")
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: frames\[0\]\.transform_matrix"):
+        load_dataset(ds_dir)
