@@ -81,21 +81,26 @@ class FrameEntry:
     raw: dict
     where: str
     """'<file>: frames[i]', the prefix of every message about this frame."""
+    angle_x: float | None = None
+    angle_y: float | None = None
+    """camera_angle_x / _y (radians), kept for a file that gives them without w / h (the original
+    NeRF layout): the focal length then comes from the image's size."""
 
     def camera(self, width: int | None = None, height: int | None = None) -> Camera:
         """The (distorted) camera; `width`/`height` (the image's) fill what the file leaves out."""
         w = self.width if self.width is not None else width
         h = self.height if self.height is not None else height
-        if self.fx is None:
+        if self.fx is None and self.angle_x is None:
             raise ConfigError(f"{self.where}.fl_x missing (and no global fl_x or camera_angle_x)")
         for k, v in (("w", w), ("h", h)):
             if v is None:
-                raise ConfigError(f"{self.where}.{k} missing (and no global {k})")
-        fy = self.fy if self.fy is not None else self.fx
+                raise ConfigError(f"{self.where}.{k} missing (and no global {k}, and no image to take it from)")
+        fx = self.fx if self.fx is not None else _focal(self.angle_x, w)
+        fy = self.fy if self.fy is not None else _focal(self.angle_y, h) if self.angle_y is not None else fx
         cx = self.cx if self.cx is not None else w / 2
         cy = self.cy if self.cy is not None else h / 2
         try:
-            return Camera(self.fx, fy, cx, cy, w, h, self.c2w)
+            return Camera(fx, fy, cx, cy, w, h, self.c2w)
         except ConfigError as e:
             raise ConfigError(f"{self.where}: {e}") from None
 
@@ -113,6 +118,11 @@ class Transforms:
     offset; identity for nerfstudio)."""
     aabb: np.ndarray | None  # (2, 3) in the world frame, from `aabb` or instant-ngp's `aabb_scale`
     depth_scale: float
+
+
+def _focal(angle: float, size: float) -> float:
+    """Focal length in pixels of a field of view `angle` (radians) across `size` pixels."""
+    return 0.5 * size / math.tan(0.5 * angle)
 
 
 def _number(where: str, value) -> float:
@@ -288,13 +298,17 @@ def _parse_doc(path: Path, doc: dict) -> Transforms:
         for k in ("w", "h"):
             if vals[k] is not None and (vals[k] != int(vals[k]) or vals[k] < 1):
                 raise ConfigError(f"{where}.{k}: must be a positive whole number of pixels, got {vals[k]}")
+        angles: dict[str, float | None] = {}
         for k, angle, size in (("fl_x", "camera_angle_x", "w"), ("fl_y", "camera_angle_y", "h")):
             a = fr.get(angle, doc.get(angle))
-            if vals[k] is None and a is not None and vals[size] is not None:
+            angles[angle] = None
+            if vals[k] is None and a is not None:
                 a = _number(f"{where}.{angle}", a)
                 if not 0 < a < math.pi:
                     raise ConfigError(f"{where}.{angle}: must be in (0, pi) radians, got {a}")
-                vals[k] = 0.5 * vals[size] / math.tan(0.5 * a)
+                angles[angle] = a
+                if vals[size] is not None:
+                    vals[k] = _focal(a, vals[size])
         if "transform_matrix" not in fr:
             raise ConfigError(f"{where}.transform_matrix missing")
         m = rigid_pose(fr["transform_matrix"], f"{where}.transform_matrix")
@@ -306,7 +320,7 @@ def _parse_doc(path: Path, doc: dict) -> Transforms:
             c2w, _distortion(fr, doc, where),
             _frame_path(fr, ("file_path",), where), _frame_path(fr, ("depth_file_path", "depth_path"), where),
             _frame_path(fr, ("mask_path",), where), _frame_path(fr, ("semantics_file_path", "semantics_path"), where),
-            fr, where,
+            fr, where, angles["camera_angle_x"], angles["camera_angle_y"],
         ))
     aabb = None
     if "aabb" in doc:

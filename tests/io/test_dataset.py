@@ -168,3 +168,31 @@ def test_a_bad_frame_in_a_split_file_is_named_by_that_file(box_dir, tmp_path):
     (ds_dir / "transforms_test.json").write_text(json.dumps(test))
     with pytest.raises(ConfigError, match=r"transforms_test\.json: frames\[0\]\.transform_matrix"):
         load_dataset(ds_dir)
+
+
+def test_camera_angle_x_without_w_and_h_takes_the_size_from_the_image(box_dir, tmp_path):
+    """The original NeRF layout: only camera_angle_x at the top; the image gives w and h."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    whole = load_dataset(box_dir)
+    fx, w = meta.pop("fl_x"), meta.pop("w")
+    for k in ("fl_y", "cx", "cy", "h"):
+        meta.pop(k)
+    meta["camera_angle_x"] = 2 * np.arctan(0.5 * w / fx)
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    ds = load_dataset(ds_dir)
+    for got, want in zip(ds.cameras, whole.cameras):
+        assert (got.width, got.height) == (want.width, want.height)
+        assert got.fx == pytest.approx(want.fx) and got.fy == pytest.approx(want.fx)
+        assert (got.cx, got.cy) == (want.width / 2, want.height / 2)
+
+
+def test_camera_angle_x_with_no_size_anywhere_says_w_is_missing(box_dir, tmp_path):
+    from geoweather.io.transforms import read_transforms
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for k in ("fl_x", "fl_y", "cx", "cy", "w", "h"):
+        meta.pop(k)
+    meta["camera_angle_x"] = 0.7
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match=r"frames\[0\]\.w missing .*no image to take it from"):
+        read_transforms(ds_dir / "transforms.json")
