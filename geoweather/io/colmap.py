@@ -22,6 +22,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..config import ConfigError
+from .lfs import check_not_lfs_pointer
 from .undistort import Distortion
 
 # model id -> (name, number of parameters), as in colmap/src/colmap/sensor/models.h
@@ -112,6 +113,7 @@ def rotmat_to_qvec(R: np.ndarray) -> np.ndarray:
 
 # --- reading -----------------------------------------------------------------------------------
 def _read_text(path: Path) -> str:
+    check_not_lfs_pointer(path, "COLMAP model file")
     try:
         return path.read_bytes().decode("utf-8")
     except OSError as e:
@@ -176,6 +178,7 @@ class _Reader:
             self.data = path.read_bytes()
         except OSError as e:
             raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+        check_not_lfs_pointer(path, "COLMAP model file")
         self.pos = 0
 
     def read(self, fmt: str):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..conventions import srgb_to_linear
+from .lfs import check_not_lfs_pointer
 
 # What libjpeg writes to stderr when it decodes a damaged stream (jerror.h: JWRN_JPEG_EOF,
 # JWRN_EXTRANEOUS_DATA, JWRN_HIT_MARKER, JWRN_MUST_RESYNC and "Corrupt JPEG data" in general).
@@ -98,6 +99,7 @@ def decode_file(path: Path, *, what: str = "image", reduce: int = 1) -> np.ndarr
         raise ConfigError(f"{path}: cannot read {what} ({e.strerror or e})") from None
     if data.size == 0:
         raise ConfigError(f"{path}: unreadable {what} (empty file)")
+    check_not_lfs_pointer(path, what)
     if _is_jpeg(data):
         # IMREAD_REDUCED_* apply the EXIF orientation tag and IMREAD_UNCHANGED does not: ignore it
         # in both, so an image is the same picture (and the size its header and camera state) at any

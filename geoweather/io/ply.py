@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
+from .lfs import check_not_lfs_pointer
 
 _PLY_HEADER = "ply\nformat binary_little_endian 1.0\n"
 
@@ -79,6 +80,7 @@ def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False)
     import trimesh
 
     path = Path(path)
+    check_not_lfs_pointer(path, "mesh")
     if textures:
         missing = missing_texture(path)
         if missing is not None:

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .atomic import atomic_write_bytes
+from .lfs import check_not_lfs_pointer
 
 SH_C0 = 0.28209479177387814
 """Y_0^0 = 1 / (2 sqrt(pi)): f_dc is the degree-0 coefficient, colour = 0.5 + SH_C0 f_dc."""
@@ -79,6 +80,7 @@ def read_ply_layout(path: str | Path) -> PlyHeader:
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
     if not head.startswith(b"ply"):
+        check_not_lfs_pointer(path, "PLY file")
         raise ConfigError(f"{path}: not a PLY file (no 'ply' magic)")
     end = head.find(b"end_header")
     if end < 0:

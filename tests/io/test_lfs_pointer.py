@@ -1,0 +1,56 @@
+"""A clone without `git lfs` leaves pointer files where images, meshes, splats and COLMAP models
+should be: every reader names the file and says what to do, in one line."""
+import json
+import shutil
+
+import pytest
+
+import geoweather as gw
+from geoweather.config import ConfigError
+from geoweather.io import colmap
+from geoweather.io.dataset import load_dataset
+from geoweather.io.lfs import is_lfs_pointer
+from tests.field.synthetic import write_box_dataset
+
+POINTER = ("version https://git-lfs.github.com/spec/v1\n"
+           "oid sha256:bfe14a190a873e9676a38fa7570e622087790254003e1b294d8c14010c81a230\nsize 202068211\n")
+
+
+def _expect_lfs(fn, path):
+    with pytest.raises(ConfigError, match=r"Git LFS pointer.*git lfs pull") as e:
+        fn()
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg
+
+
+@pytest.mark.parametrize("name", ["point_cloud.ply", "scene.glb", "model.obj"])
+def test_an_lfs_pointer_given_as_a_scene_is_named_with_the_fix(tmp_path, name):
+    p = tmp_path / name
+    p.write_text(POINTER)
+    _expect_lfs(lambda: gw.load_scene(p), p)
+
+
+def test_a_dataset_whose_images_are_lfs_pointers_names_the_first(tmp_path):
+    ds = write_box_dataset(tmp_path / "box", n_views=3)
+    meta = json.loads((ds / "transforms.json").read_text())
+    first = ds / meta["frames"][0]["file_path"]
+    for fr in meta["frames"]:
+        (ds / fr["file_path"]).write_text(POINTER)
+    _expect_lfs(lambda: load_dataset(ds), first)
+
+
+def test_a_colmap_model_file_that_is_an_lfs_pointer_is_named(tmp_path):
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        (tmp_path / name).write_text(POINTER)
+    _expect_lfs(lambda: colmap.read_cameras_binary(tmp_path / "cameras.bin"), tmp_path / "cameras.bin")
+    (tmp_path / "cameras.txt").write_text(POINTER)
+    _expect_lfs(lambda: colmap.read_cameras_text(tmp_path / "cameras.txt"), tmp_path / "cameras.txt")
+
+
+def test_a_small_text_file_that_is_not_a_pointer_is_not_taken_for_one(tmp_path):
+    p = tmp_path / "note.txt"
+    p.write_text("version 2 of the scan\n")
+    assert not is_lfs_pointer(p) and not is_lfs_pointer(tmp_path / "absent.ply") and not is_lfs_pointer(tmp_path)
+    big = tmp_path / "big.bin"
+    big.write_bytes(POINTER.encode() + b"\0" * 2048)
+    assert not is_lfs_pointer(big)
