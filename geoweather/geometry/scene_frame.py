@@ -33,6 +33,16 @@ from .planes import Plane, fit_plane_lstsq
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
 # tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
 SNAP_DEG = 1.0
+# The level-camera up (perpendicular to every camera's x axis) replaces the mean of the cameras'
+# image ups where the mean would have the cameras rolled by more than LEVEL_ROLL_MARGIN_DEG (rms)
+# beyond the level up's own roll: cameras pitched down from one side of a subject (their mean up
+# leans toward it; a real phone capture of a can on a table: 34 deg, 26 deg rms roll against 0.9)
+# or looking straight down (a drone's: their image ups are horizontal). The level up is
+# undetermined where the cameras' headings spread less than LEVEL_MIN_HEADING_DEG (rms) or their
+# x axes leave a plane by more than LEVEL_MAX_RESIDUAL of that spread (rolled cameras).
+LEVEL_ROLL_MARGIN_DEG = 10.0
+LEVEL_MIN_HEADING_DEG = 8.0
+LEVEL_MAX_RESIDUAL = 0.25
 # A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
 SUPPORT_MAX_TILT_DEG = 30.0
 # Surface points with normals within this angle of up count as candidate floor.
@@ -264,12 +274,50 @@ def check_cameras_fix_up(c2w: np.ndarray, *, where: str) -> None:
                           f"which way is up; {hint}")
 
 
+def rms_roll_deg(c2w: np.ndarray, up: np.ndarray) -> float:
+    """RMS angle of the cameras' horizontal axes (image x) out of the plane perpendicular to `up`."""
+    x = np.asarray(c2w, np.float64)[:, :3, 0]
+    x = x / np.linalg.norm(x, axis=1, keepdims=True)
+    return float(np.degrees(np.sqrt(np.mean(np.arcsin(np.clip(x @ up, -1, 1)) ** 2))))
+
+
+def up_from_level_cameras(c2w: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Up as the direction perpendicular to every camera's horizontal axis (its image x): cameras
+    held or gimballed without roll have x level whatever their pitch, so up is the least-squares
+    normal of their x axes, signed so that the cameras' image up and forward do not point down
+    on average (a camera is rarely upside down, and looks down more often than up).
+    -> (up (3,), RMS roll in degrees), or None where it is undetermined: x axes nearly parallel
+    (headings within LEVEL_MIN_HEADING_DEG, rms) or not near one plane (rolled cameras)."""
+    c2w = np.asarray(c2w, np.float64)
+    x = c2w[:, :3, 0] / np.linalg.norm(c2w[:, :3, 0], axis=1, keepdims=True)
+    w, v = np.linalg.eigh(x.T @ x / len(x))
+    if w[1] < np.sin(np.radians(LEVEL_MIN_HEADING_DEG)) ** 2 or w[0] > LEVEL_MAX_RESIDUAL * w[1]:
+        return None
+    up = v[:, 0]
+    if float(np.sum((-c2w[:, :3, 1] - c2w[:, :3, 2]) @ up)) < 0:
+        up = -up
+    return up, rms_roll_deg(c2w, up)
+
+
 def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndarray, Estimate]:
     """nerfstudio's orientation_method=up: the mean of the cameras' up vectors -> (up (3,), how).
-    Confidence: the mean resultant length of the unit ups (1 when they all agree)."""
+    Confidence: the mean resultant length of the unit ups (1 when they all agree).
+
+    Where the cameras look steeply down (an aerial or drone capture), their image ups are
+    horizontal and their mean is no up at all: when the level-camera rule (`up_from_level_cameras`)
+    is determined and more than LEVEL_OVERRIDE_DEG from the mean, it is used instead."""
     check_cameras_fix_up(c2w, where=where)
     m = camera_ups(c2w).mean(0)
     r = float(np.linalg.norm(m))
+    level = up_from_level_cameras(c2w)
+    if level is not None:
+        mean_roll = 90.0 if r < 1e-3 else rms_roll_deg(c2w, m / r)
+        if mean_roll > level[1] + LEVEL_ROLL_MARGIN_DEG:
+            off = 90.0 if r < 1e-3 else float(np.degrees(np.arccos(np.clip(m @ level[0] / r, -1, 1))))
+            return level[0], Estimate("camera_level", float(max(0.0, 1.0 - level[1] / 10.0)),
+                                      f"perpendicular to every camera's horizontal axis ({level[1]:.1f} deg rms roll); "
+                                      f"the mean of their image ups is {off:.0f} deg off it and would roll them "
+                                      f"{mean_roll:.0f} deg rms (cameras pitched down on one side, or looking down)")
     if r < 1e-3:
         raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
     return m / r, Estimate("camera_up_mean", r)

@@ -19,6 +19,7 @@ from geoweather.geometry.scene_frame import (
     rotation_to_z,
     sample_surface,
     up_from_cameras,
+    up_from_level_cameras,
 )
 from geoweather.rays import RayCaster
 
@@ -286,3 +287,65 @@ def test_a_unitless_source_without_cameras_is_assumed_its_size_not_metres():
     assert fr.scale_est.method == "assumed_extent" and fr.scale_est.confidence <= 0.1
     assert extent(fr.points_to_scene(pts)) == pytest.approx(ASSUMED_SCENE_EXTENT_M, rel=1e-6)
     assert estimate_scene_frame(pts, nrm).scale_est.method == "assumed_metres"  # a mesh: its unit is a metre
+
+
+def look_at(centre, target, world_up=(0.0, 0.0, 1.0), roll_deg=0.0) -> np.ndarray:
+    """(4, 4) OpenCV camera-to-world at `centre` looking at `target`, x level (then rolled)."""
+    z = np.asarray(target, float) - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(z, world_up)
+    if np.linalg.norm(x) < 1e-9:  # looking straight down: any heading
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r = np.radians(roll_deg)
+    x, y = np.cos(r) * x + np.sin(r) * y, -np.sin(r) * x + np.cos(r) * y
+    m = np.eye(4)
+    m[:3, :3] = np.stack([x, y, z], axis=1)
+    m[:3, 3] = centre
+    return m
+
+
+def turned(c2w, rot):
+    c = c2w.copy()
+    c[:, :3, :3] = rot @ c2w[:, :3, :3]
+    c[:, :3, 3] = c2w[:, :3, 3] @ rot.T
+    return c
+
+
+@given(st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1))
+@settings(max_examples=20, deadline=None)
+def test_cameras_pitched_down_from_one_side_give_up_from_their_level_axes(q):
+    """A phone circling part of the way round a can on a table, pitched 57 degrees down: the mean
+    of its image ups leans ~30 degrees toward the can; their level x axes give up."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), (0, 0, 0),
+                            roll_deg=rng.normal(0, 1.0)) for a in az])
+    rot = rotation_from(q)
+    c = turned(c2w, rot)
+    mean_up = -c[:, :3, 1].mean(0)
+    assert angle_deg(mean_up, rot @ [0, 0, 1]) > 20  # the old rule's error on this capture
+    up, est = up_from_cameras(c)
+    assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level" and "roll" in est.note
+
+
+def test_a_drone_looking_straight_down_gets_up_from_its_level_axes_not_its_horizontal_image_ups():
+    rng = np.random.default_rng(1)
+    cams = []
+    for i, (x, y) in enumerate(rng.uniform(-100, 100, (30, 2))):
+        yaw = np.radians(rng.uniform(-60, 60))
+        d = np.array([0.1 * np.cos(yaw), 0.1 * np.sin(yaw), -1.0])  # nadir, slightly forward
+        cams.append(look_at(np.array([x, y, 120.0]), np.array([x, y, 120.0]) + d, roll_deg=rng.normal(0, 0.5)))
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(np.array(cams), rot)
+    up, est = up_from_cameras(c)
+    assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level"
+
+
+def test_level_cameras_all_facing_one_way_keep_the_mean_up():
+    """Headings within a few degrees leave the level rule undetermined: the mean of the ups is kept."""
+    c2w = np.array([look_at(np.array([x, -5.0, 1.6]), (x + 0.01 * x, 0, 1.0)) for x in np.linspace(-3, 3, 10)])
+    assert up_from_level_cameras(c2w) is None
+    up, est = up_from_cameras(c2w)
+    assert est.method == "camera_up_mean"
