@@ -313,10 +313,28 @@ register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
                 describe="a posed-image dataset (transforms.json and mesh.ply)")
 
 
+def _is_image_dataset(spec: Spec) -> bool:
+    """A posed-image dataset that is not a `geoweather gen` one (those carry transforms.json and a
+    mesh.ply): a COLMAP model or transforms_{train,val,test}.json, in a folder that is no run."""
+    from ..io import colmap
+    from ..io.transforms import SPLIT_FILES
+    from .run_sources import LOADERS
+
+    return (spec.is_dir and not any(spec.has(marker) for marker in LOADERS) and not spec.has("transforms.json")
+            and (spec.has(SPLIT_FILES[0]) or colmap.find_model(spec.path) is not None))
+
+
+def _image_dataset(spec: Spec, **opts) -> Scene:
+    raise ConfigError(f"{spec.text}: posed images without a mesh; reconstruct them first "
+                      f"(geoweather reconstruct {spec.text} --out RUN), then give RUN")
+
+
 def _run(spec: Spec, *, backend: str = "auto", **opts) -> Scene:
     from . import run_sources  # run folders by marker file (field runs); lazily: torch
 
     return run_sources.load_run(spec.path, backend=backend, **opts)
 
 
+register_source("image_dataset", sniff=_is_image_dataset, load=_image_dataset,
+                describe="posed images to reconstruct (a COLMAP model, transforms_train.json)")
 register_source("run", sniff=lambda spec: spec.is_dir, load=_run, describe="a run folder")

@@ -15,7 +15,8 @@ TRI_F = np.array([[0, 1, 2]])
 
 
 def test_the_builtin_sources_in_sniffing_order():
-    assert [s.name for s in SOURCES][:6] == ["synthetic", "splat", "point_cloud", "mesh", "capture", "run"]
+    assert [s.name for s in SOURCES][:7] == ["synthetic", "splat", "point_cloud", "mesh", "capture", "image_dataset",
+                                             "run"]
 
 
 def test_a_labelled_mesh_ply_is_a_mesh_with_its_labels(tmp_path):
@@ -52,6 +53,25 @@ def test_a_dataset_folder_is_a_capture_and_any_other_folder_a_run(tmp_path):
     assert find_source(other)[0].name == "run"
     with pytest.raises(ConfigError, match="not a scene run folder"):
         gw.load_scene(other)
+
+
+@pytest.mark.parametrize("layout", ["colmap", "split"])
+def test_a_colmap_or_split_transforms_folder_given_as_a_scene_says_to_reconstruct_it(tmp_path, layout):
+    ds = tmp_path / "capture"
+    if layout == "colmap":
+        (ds / "sparse" / "0").mkdir(parents=True)
+        for name in ("cameras.bin", "images.bin"):
+            (ds / "sparse" / "0" / name).write_bytes(bytes(8))
+    else:
+        ds.mkdir()
+        (ds / "transforms_train.json").write_text(json.dumps({"frames": []}))
+    assert find_source(ds)[0].name == "image_dataset"
+    with pytest.raises(ConfigError, match=r"capture: posed images without a mesh; reconstruct them first "
+                                          r"\(geoweather reconstruct .*capture --out RUN\)") as e:
+        gw.load_scene(ds)
+    assert "\n" not in str(e.value)
+    (ds / "field.json").write_text("{}")  # a run folder that happens to hold a model stays a run
+    assert find_source(ds)[0].name == "run"
 
 
 def test_specs_no_source_claims_keep_their_one_line_errors(tmp_path):
