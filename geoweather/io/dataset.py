@@ -361,6 +361,10 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     )
 
 
+IMAGE_SEARCH_DEPTH = 3
+"""How deep under a COLMAP root a missing images folder is looked for, to name it in the error."""
+
+
 def _check_distinct_poses(cams: list[Camera], where) -> None:
     """Two or more cameras all at one pose see nothing in depth: nothing to reconstruct."""
     if len(cams) < 2:
@@ -372,6 +376,18 @@ def _check_distinct_poses(cams: list[Camera], where) -> None:
 
 
 # --- COLMAP ----------------------------------------------------------------------------------------
+def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -> Path | None:
+    """The first folder within `depth` levels under `root` holding the image `name` (a COLMAP
+    project's undistorted copies sit in dense/0/images, say), for the error's hint."""
+    level = [root]
+    for _ in range(depth):
+        level = sorted(d for parent in level for d in parent.iterdir() if d.is_dir())
+        for d in level:
+            if (d / name).is_file():
+                return d
+    return None
+
+
 def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
     """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
     distorted camera models are undistorted as for transforms.json."""
@@ -379,8 +395,12 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     model = colmap.read_model(root)
     present = [k for k, name in enumerate(model.names) if (root / images / name).is_file()]
     if not present:
+        elsewhere = _find_image_folder(root, model.names[0])
+        hint = (f"; they are in {elsewhere}: give {elsewhere.parent} as the dataset" if elsewhere is not None and
+                elsewhere.name == images and colmap.find_model(elsewhere.parent) is not None else f"; found in {elsewhere}: move them to {root / images}" if elsewhere
+                is not None else f"; COLMAP's images go in {root / images}")
         raise ConfigError(f"{root / images}: none of the model's {len(model.names)} images exists "
-                          f"(first: {model.names[0]}); COLMAP's images go in {root / images}")
+                          f"(first: {model.names[0]}){hint}")
     missing = [model.names[k] for k in range(len(model.names)) if k not in set(present)]
     if missing:
         _warn(f"{root / images}: {len(missing)} of {len(model.names)} registered images are missing and skipped (e.g. {missing[0]})")

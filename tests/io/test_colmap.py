@@ -118,3 +118,27 @@ def test_quaternion_round_trip(q):
     R = colmap.qvec_to_rotmat(q)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(colmap.qvec_to_rotmat(colmap.rotmat_to_qvec(R)), R, atol=1e-10)
+
+
+def test_a_colmap_root_whose_images_sit_in_dense_0_names_that_folder(box_dir, tmp_path):
+    """COLMAP's project root with its sparse model, the images only in dense/0 (the undistorter's
+    output, with its own model): the error names dense/0 as the dataset to give."""
+    import shutil
+
+    ref = load_transforms(box_dir)
+    root = tmp_path / "project"
+    (root / "sparse" / "0").mkdir(parents=True)
+    _write_colmap(ref, root / "sparse" / "0", True)
+    (root / "dense" / "0" / "sparse").mkdir(parents=True)
+    _write_colmap(ref, root / "dense" / "0" / "sparse", True)
+    shutil.copytree(box_dir / "images", root / "dense" / "0" / "images")
+    with pytest.raises(ConfigError, match=r"project/images: none of the model's 5 images exists .*they are in "
+                                          r".*dense/0/images: give .*dense/0 as the dataset") as e:
+        load_dataset(root)
+    assert "\n" not in str(e.value)
+    assert len(load_dataset(root / "dense" / "0")) == 5
+    # Images elsewhere with no model beside them: move them.
+    shutil.rmtree(root / "dense")
+    shutil.copytree(box_dir / "images", root / "photos")
+    with pytest.raises(ConfigError, match=r"found in .*project/photos: move them to .*project/images"):
+        load_dataset(root)
