@@ -158,7 +158,12 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         from ..io.dataset import load_dataset, parse_downscale
 
         t_load = time.perf_counter()
-        dataset = load_dataset(args.dataset, downscale=parse_downscale(args.downscale))
+        stored = read_run_info(out).get("downscale") if has_checkpoint else None
+        downscale = args.downscale if args.downscale is not None else stored if stored is not None else "auto"
+        dataset = load_dataset(args.dataset, downscale=parse_downscale(downscale))
+        if stored is not None and dataset.downscale != stored:
+            raise ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
+                              f"{dataset.downscale}x; leave --downscale out to go on at {stored}x, or --overwrite")
         result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
                        extend_minutes=args.minutes if args.resume else None, setup_started=t_load)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
@@ -232,8 +237,9 @@ def add_parser(sub) -> None:
                    help="the training budget in minutes (setup, evaluation and extraction are timed apart); "
                         "with --resume: this many minutes more")
     p.add_argument("--resume", action="store_true", help="continue the run in --out (with --minutes: extend its budget)")
-    p.add_argument("--downscale", default="auto", metavar="N|auto",
-                   help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px")
+    p.add_argument("--downscale", default=None, metavar="N|auto",
+                   help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px; "
+                        "with --resume: the run's own factor")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

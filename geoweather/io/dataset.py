@@ -173,8 +173,12 @@ MIN_DOWNSCALED_SIDE_PX = 2
 
 def parse_downscale(text: str | int) -> int | str:
     """A --downscale value: 'auto' or a whole number >= 1."""
-    if isinstance(text, int) or text == "auto":
-        return downscale_factor(text, 1, 1) if isinstance(text, int) else text
+    if text == "auto":
+        return text
+    if isinstance(text, (int, np.integer)):
+        if isinstance(text, bool) or text < 1:
+            raise ConfigError(f"--downscale: a whole number >= 1 or 'auto', got {text!r}")
+        return int(text)
     try:
         n = int(text)
     except ValueError:

@@ -172,3 +172,26 @@ def test_an_evaluation_chunk_holds_at_most_its_sample_budget():
     assert n == n_cut == 300 and cut == pytest.approx(whole, abs=1e-6)  # float32 sums over other batch sizes
     _, n_first = score(bundle, rays, chunk=100, chunk_samples=500, max_seconds=0.0)
     assert 1 <= n_first < 100
+
+
+def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, monkeypatch):
+    """A run started with --downscale 2 and resumed without it went on at full size (16x the rays
+    per view on a real capture), silently: --resume now takes the run's own factor."""
+    import geoweather.io.dataset as dataset_mod
+    from tests.field.synthetic import write_box_dataset
+
+    box_dir = write_box_dataset(tmp_path / "box", n_views=4)  # 32x24 images
+    out = tmp_path / "run"
+    base = ["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--quiet"]
+    assert main(base + ["--steps", "2", "--downscale", "2"]) == 2
+    capsys.readouterr()
+    asked = []
+    real = dataset_mod.load_dataset
+    monkeypatch.setattr(dataset_mod, "load_dataset", lambda *a, **k: asked.append(k["downscale"]) or real(*a, **k))
+    assert main(base + ["--resume", "--steps", "3"]) == 2  # too few steps still: but at 2x
+    assert asked == [2] and "downscaled" not in capsys.readouterr().err
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
+    assert main(base + ["--resume", "--steps", "4", "--downscale", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "trained on images downscaled 2x; --downscale 1 gives 1x" in err and "\n" not in err
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 3

@@ -205,3 +205,14 @@ def test_an_image_whose_header_claims_a_giant_size_is_one_line(tmp_path):
                   + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
     with pytest.raises(ConfigError, match="big.png: unreadable image"):
         decode_file(p, what="image")
+
+
+def test_downscale_given_as_a_number_is_that_factor_not_checked_against_a_1x1_image():
+    """parse_downscale(2) was checked against a 1 x 1 image and refused: a resumed run passes the
+    stored factor as an int."""
+    from geoweather.io.dataset import parse_downscale
+
+    assert parse_downscale(2) == 2 and parse_downscale(np.int64(4)) == 4 and parse_downscale("auto") == "auto"
+    for bad in (0, -1, True):
+        with pytest.raises(ConfigError, match="--downscale"):
+            parse_downscale(bad)
