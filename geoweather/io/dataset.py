@@ -264,8 +264,17 @@ class _Geometry:
 
 
 # --- transforms.json --------------------------------------------------------------------------------
-def _image_file(root: Path, file_path: str) -> Path | None:
+def _frame_file(root: Path, file_path: str) -> Path:
+    """root / file_path, with Windows separators read as folders where the path as written is no
+    file (colmap2nerf run on Windows writes 'images\\frame_00001.jpg')."""
     p = root / file_path
+    if "\\" in file_path and not p.exists():
+        return root / file_path.replace("\\", "/")
+    return p
+
+
+def _image_file(root: Path, file_path: str) -> Path | None:
+    p = _frame_file(root, file_path)
     if p.is_file():
         return p
     if not p.suffix:  # instant-ngp's synthetic scenes name frames without an extension
@@ -338,7 +347,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
             if key is not None:
                 if n and not out:
                     raise ConfigError(f"{where}: has {name} though earlier frames do not")
-                p = root / key
+                p = _frame_file(root, key)
                 arr = reader(p)
                 _check_size(arr, cam, p, what)
                 out.append(geo.per_pixel(arr))

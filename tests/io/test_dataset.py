@@ -196,3 +196,18 @@ def test_camera_angle_x_with_no_size_anywhere_says_w_is_missing(box_dir, tmp_pat
     (ds_dir / "transforms.json").write_text(json.dumps(meta))
     with pytest.raises(ConfigError, match=r"frames\[0\]\.w missing .*no image to take it from"):
         read_transforms(ds_dir / "transforms.json")
+
+
+def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path):
+    """colmap2nerf on Windows writes file_path 'images\\\\000.png' (and depth paths alike)."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for fr in meta["frames"]:
+        for key in ("file_path", "depth_file_path", "semantics_file_path"):
+            fr[key] = fr[key].replace("/", "\\\\")
+    for name in ("train_filenames", "test_filenames"):
+        meta[name] = [v.replace("/", "\\\\") for v in meta[name]]
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
+    assert len(ds) == len(whole) and ds.skipped == () and ds.split == whole.split
+    np.testing.assert_array_equal(np.stack(ds.images), np.stack(whole.images))
+    np.testing.assert_array_equal(np.stack(ds.depths), np.stack(whole.depths))
