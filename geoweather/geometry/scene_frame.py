@@ -24,6 +24,7 @@ object with `intersect(origins, dirs) -> hits` (t, normal, hit), built over the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,6 +44,9 @@ SNAP_DEG = 1.0
 LEVEL_ROLL_MARGIN_DEG = 10.0
 LEVEL_MIN_HEADING_DEG = 8.0
 LEVEL_MAX_RESIDUAL = 0.25
+# The level up takes the sign of the cameras' mean image up unless that mean is within this
+# (a cosine) of level: cameras pitched up to 87 deg (a tower shot from below) keep up pointing up.
+LEVEL_SIGN_MIN = 0.05
 # A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
 SUPPORT_MAX_TILT_DEG = 30.0
 # Surface points with normals within this angle of up count as candidate floor.
@@ -281,22 +285,35 @@ def rms_roll_deg(c2w: np.ndarray, up: np.ndarray) -> float:
     return float(np.degrees(np.sqrt(np.mean(np.arcsin(np.clip(x @ up, -1, 1)) ** 2))))
 
 
-def up_from_level_cameras(c2w: np.ndarray) -> tuple[np.ndarray, float] | None:
+class LevelUp(NamedTuple):
+    """The level-camera up (`up_from_level_cameras`): the unit direction and the cameras' RMS roll
+    about it in degrees."""
+
+    up: np.ndarray
+    roll_deg: float
+
+
+def up_from_level_cameras(c2w: np.ndarray) -> LevelUp | None:
     """Up as the direction perpendicular to every camera's horizontal axis (its image x): cameras
     held or gimballed without roll have x level whatever their pitch, so up is the least-squares
-    normal of their x axes, signed so that the cameras' image up and forward do not point down
-    on average (a camera is rarely upside down, and looks down more often than up).
-    -> (up (3,), RMS roll in degrees), or None where it is undetermined: x axes nearly parallel
-    (headings within LEVEL_MIN_HEADING_DEG, rms) or not near one plane (rolled cameras)."""
+    normal of their x axes. Its sign is that of the cameras' mean image up, which lies in the upper
+    hemisphere for any pitch short of straight up or down (a camera is rarely upside down) although
+    its direction leans with the pitch; where that mean is level within LEVEL_SIGN_MIN (cameras
+    looking straight down: horizontal image ups), the sign that has them look down.
+    -> LevelUp, or None where it is undetermined: x axes nearly parallel (headings within
+    LEVEL_MIN_HEADING_DEG, rms) or not near one plane (rolled cameras)."""
     c2w = np.asarray(c2w, np.float64)
     x = c2w[:, :3, 0] / np.linalg.norm(c2w[:, :3, 0], axis=1, keepdims=True)
     w, v = np.linalg.eigh(x.T @ x / len(x))
     if w[1] < np.sin(np.radians(LEVEL_MIN_HEADING_DEG)) ** 2 or w[0] > LEVEL_MAX_RESIDUAL * w[1]:
         return None
     up = v[:, 0]
-    if float(np.sum((-c2w[:, :3, 1] - c2w[:, :3, 2]) @ up)) < 0:
+    s = float(camera_ups(c2w).mean(0) @ up)
+    if abs(s) > LEVEL_SIGN_MIN:
+        up = up if s > 0 else -up
+    elif float(c2w[:, :3, 2].mean(0) @ up) > 0:  # looking straight down: forward is against up
         up = -up
-    return up, rms_roll_deg(c2w, up)
+    return LevelUp(up, rms_roll_deg(c2w, up))
 
 
 def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndarray, Estimate]:
@@ -305,19 +322,20 @@ def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndar
 
     Where the cameras look steeply down (an aerial or drone capture), their image ups are
     horizontal and their mean is no up at all: when the level-camera rule (`up_from_level_cameras`)
-    is determined and more than LEVEL_OVERRIDE_DEG from the mean, it is used instead."""
+    is determined and the mean would roll the cameras more than LEVEL_ROLL_MARGIN_DEG (rms) beyond
+    it, it is used instead."""
     check_cameras_fix_up(c2w, where=where)
     m = camera_ups(c2w).mean(0)
     r = float(np.linalg.norm(m))
     level = up_from_level_cameras(c2w)
     if level is not None:
         mean_roll = 90.0 if r < 1e-3 else rms_roll_deg(c2w, m / r)
-        if mean_roll > level[1] + LEVEL_ROLL_MARGIN_DEG:
-            off = 90.0 if r < 1e-3 else float(np.degrees(np.arccos(np.clip(m @ level[0] / r, -1, 1))))
-            return level[0], Estimate("camera_level", float(max(0.0, 1.0 - level[1] / 10.0)),
-                                      f"perpendicular to every camera's horizontal axis ({level[1]:.1f} deg rms roll); "
+        if mean_roll > level.roll_deg + LEVEL_ROLL_MARGIN_DEG:
+            off = 90.0 if r < 1e-3 else float(np.degrees(np.arccos(np.clip(m @ level.up / r, -1, 1))))
+            return level.up, Estimate("camera_level", float(max(0.0, 1.0 - level.roll_deg / 10.0)),
+                                      f"perpendicular to every camera's horizontal axis ({level.roll_deg:.1f} deg rms roll); "
                                       f"the mean of their image ups is {off:.0f} deg off it and would roll them "
-                                      f"{mean_roll:.0f} deg rms (cameras pitched down on one side, or looking down)")
+                                      f"{mean_roll:.0f} deg rms (cameras pitched up or down from one side, or looking down)")
     if r < 1e-3:
         raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
     return m / r, Estimate("camera_up_mean", r)

@@ -330,6 +330,21 @@ def test_cameras_pitched_down_from_one_side_give_up_from_their_level_axes(q):
     assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level" and "roll" in est.note
 
 
+@given(q=st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1), pitch=st.floats(50, 70))
+@settings(max_examples=20, deadline=None)
+def test_cameras_pitched_up_from_one_side_keep_up_pointing_up(q, pitch):
+    """The mirror of the can: a tower or facade shot from one side looking up 50-70 degrees. The
+    level rule's normal must take the sign of the image ups, not "forward points down" (which
+    turned the world upside down past 45 degrees)."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    target = (0, 0, 1.5 + np.tan(np.radians(pitch)))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), target, roll_deg=rng.normal(0, 1.0)) for a in az])
+    rot = rotation_from(q)
+    up, est = up_from_cameras(turned(c2w, rot))
+    assert est.method == "camera_level" and angle_deg(up, rot @ [0, 0, 1]) < 1.0
+
+
 def test_a_drone_looking_straight_down_gets_up_from_its_level_axes_not_its_horizontal_image_ups():
     rng = np.random.default_rng(1)
     cams = []
