@@ -47,6 +47,14 @@ LEVEL_MAX_RESIDUAL = 0.25
 # The level up takes the sign of the cameras' mean image up unless that mean is within this
 # (a cosine) of level: cameras pitched up to 87 deg (a tower shot from below) keep up pointing up.
 LEVEL_SIGN_MIN = 0.05
+# Cameras that all look one way (mean forward longer than cos NADIR_MAX_SPREAD_DEG) from centres
+# spread over a plane (second extent at least NADIR_MIN_ASPECT of the first) within
+# NADIR_MAX_SPREAD_DEG of perpendicular to that way are a survey grid looking down (a mapping
+# drone holding its heading, or flying alternate lines): up is the normal of that plane (a survey
+# is flown level; the forward tilts with the gimbal), signed against their forward. (A facade
+# scanned on a grid has the same poses: --up.)
+NADIR_MAX_SPREAD_DEG = 30.0
+NADIR_MIN_ASPECT = 0.2
 # A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
 SUPPORT_MAX_TILT_DEG = 30.0
 # Surface points with normals within this angle of up count as candidate floor.
@@ -323,7 +331,8 @@ def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndar
     Where the cameras look steeply down (an aerial or drone capture), their image ups are
     horizontal and their mean is no up at all: when the level-camera rule (`up_from_level_cameras`)
     is determined and the mean would roll the cameras more than LEVEL_ROLL_MARGIN_DEG (rms) beyond
-    it, it is used instead."""
+    it, it is used instead; where it is undetermined (parallel x axes) and the cameras look one way
+    from a grid across it (a survey holding its heading), `up_from_survey_grid`."""
     check_cameras_fix_up(c2w, where=where)
     m = camera_ups(c2w).mean(0)
     r = float(np.linalg.norm(m))
@@ -336,9 +345,42 @@ def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndar
                                       f"perpendicular to every camera's horizontal axis ({level.roll_deg:.1f} deg rms roll); "
                                       f"the mean of their image ups is {off:.0f} deg off it and would roll them "
                                       f"{mean_roll:.0f} deg rms (cameras pitched up or down from one side, or looking down)")
+    else:
+        nadir = up_from_survey_grid(c2w)
+        if nadir is not None:
+            return nadir
     if r < 1e-3:
         raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
     return m / r, Estimate("camera_up_mean", r)
+
+
+def up_from_survey_grid(c2w: np.ndarray) -> tuple[np.ndarray, Estimate] | None:
+    """Up as the normal of the plane of the camera centres, against their forward, where they all
+    look one way from a grid across it (see NADIR_MAX_SPREAD_DEG), or None where they do not. Confidence: the mean resultant length of
+    their forwards, halved (the same poses could be a facade scanned on a grid)."""
+    c2w = np.asarray(c2w, np.float64)
+    if len(c2w) < 3:
+        return None
+    fwd = c2w[:, :3, 2] / np.linalg.norm(c2w[:, :3, 2], axis=1, keepdims=True)
+    f = fwd.mean(0)
+    r = float(np.linalg.norm(f))
+    cos_max = float(np.cos(np.radians(NADIR_MAX_SPREAD_DEG)))
+    if r < cos_max:
+        return None
+    c = c2w[:, :3, 3]
+    _, sv, vt = np.linalg.svd(c - c.mean(0), full_matrices=False)
+    if not sv[0] > 0 or sv[1] < NADIR_MIN_ASPECT * sv[0] or abs(float(vt[2] @ f)) / r < cos_max:
+        return None
+    n = vt[2] if float(vt[2] @ f) < 0 else -vt[2]
+    tilt = float(np.degrees(np.arccos(min(1.0, -float(n @ f) / r))))
+    return n, Estimate("camera_survey_grid", 0.5 * r,
+                       f"the normal of the plane of the camera centres, which all look down it ({tilt:.0f} deg "
+                       f"from their mean forward; a survey flown level); if it is a facade scanned on a grid, give --up")
+
+
+# What each camera rule's up is called in the refined estimate's note.
+CAMERA_UP_NAMES = {"camera_up_mean": "mean up", "camera_level": "level-camera up (perpendicular to their horizontal axes)",
+                   "camera_survey_grid": "survey-grid up (the normal of the plane of their centres)"}
 
 
 # --- planes ------------------------------------------------------------------------------------
@@ -615,18 +657,19 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         if support is not None:
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
-            up_est = Estimate("camera_up_mean+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
-                              f"the floor below the cameras, {tilt:.1f} deg from their mean up")
+            up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
+                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}")
         elif pts is not None:
             walls = wall_normals(pts, up0, seed=seed)
             if walls:
                 up_vec = up_in_walls(up0, walls)
-                up_est = Estimate("camera_up_mean+walls", up_est.confidence,
+                up_est = Estimate(f"{up_est.method}+walls", up_est.confidence,
                                   f"no floor below the cameras; made vertical in {len(walls)} wall(s) "
-                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their mean up)")
+                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})")
             else:
-                up_est = Estimate("camera_up_mean", up_est.confidence,
-                                  "no floor below the cameras (the dominant plane is a wall or there is none)")
+                up_est = Estimate(up_est.method, up_est.confidence,
+                                  "no floor below the cameras (the dominant plane is a wall or there is none)"
+                                  + (f"; {up_est.note}" if up_est.note else ""))
     elif pts is not None:
         up_vec, up_est = up_from_planes(pts, normals, seed=seed)
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)

@@ -358,6 +358,43 @@ def test_a_drone_looking_straight_down_gets_up_from_its_level_axes_not_its_horiz
     assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level"
 
 
+def nadir_grid(headings_deg, seed=0):
+    """30 cameras at 120 m looking straight down (5 % forward) over a 200 m square, each at one of
+    `headings_deg` in turn (a mapping drone's lines), and the flat ground below them."""
+    rng = np.random.default_rng(seed)
+    cams = []
+    for i, (x, y) in enumerate(rng.uniform(-100, 100, (30, 2))):
+        yaw = np.radians(headings_deg[i % len(headings_deg)] + rng.normal(0, 2))
+        d = np.array([0.05 * np.cos(yaw), 0.05 * np.sin(yaw), -1.0])
+        cams.append(look_at(np.array([x, y, 120.0]), np.array([x, y, 120.0]) + d, roll_deg=rng.normal(0, 0.5)))
+    ground = np.c_[rng.uniform(-150, 150, (6000, 2)), rng.normal(0, 0.3, 6000)]
+    return np.array(cams), ground, np.tile([0, 0, 1.0], (6000, 1))
+
+
+@pytest.mark.parametrize("headings", [(0,), (0, 180)], ids=["heading_held", "alternate_lines"])
+def test_a_nadir_survey_holding_its_heading_gets_up_against_its_forward(headings):
+    """Parallel x axes leave the level rule undetermined and the image ups are horizontal (or
+    cancel): the grid of centres across the common forward gives up; the ground is the floor."""
+    cams, g, gn = nadir_grid(headings)
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(cams, rot)
+    assert up_from_level_cameras(c) is None
+    up, est = up_from_cameras(c)
+    assert est.method == "camera_survey_grid" and angle_deg(up, rot @ [0, 0, 1]) < 1.0 and "--up" in est.note
+    fr = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c)
+    assert fr.up.method == "camera_survey_grid+support_plane" and angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+
+
+def test_the_refined_up_still_names_the_level_camera_rule():
+    """The support-plane refinement keeps the rule that gave the cameras' up in method and note."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), (0, 0, 0), roll_deg=rng.normal(0, 1.0)) for a in az])
+    table = np.c_[rng.uniform(-3, 3, (5000, 2)), np.zeros(5000)]
+    fr = estimate_scene_frame(table, np.tile([0, 0, 1.0], (5000, 1)), cameras_c2w=c2w)
+    assert fr.up.method == "camera_level+support_plane" and "level-camera up" in fr.up.note
+
+
 def test_level_cameras_all_facing_one_way_keep_the_mean_up():
     """Headings within a few degrees leave the level rule undetermined: the mean of the ups is kept."""
     c2w = np.array([look_at(np.array([x, -5.0, 1.6]), (x + 0.01 * x, 0, 1.0)) for x in np.linspace(-3, 3, 10)])
