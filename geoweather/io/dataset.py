@@ -22,6 +22,7 @@ from ..config import ConfigError
 from ..conventions import LABELS
 from . import colmap
 from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
+from .lfs import check_not_lfs_pointer
 from .transforms import SPLIT_FILES, FrameEntry, parse_transforms
 from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
 
@@ -105,6 +106,7 @@ def read_depth(path: Path, *, scale: float) -> np.ndarray:
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such depth file")
+        check_not_lfs_pointer(path, "depth map")
         try:
             d = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -125,6 +127,7 @@ def read_semantics(path: Path) -> np.ndarray:
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such semantics file")
+        check_not_lfs_pointer(path, "semantic map")
         try:
             s = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:

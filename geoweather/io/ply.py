@@ -9,6 +9,7 @@ per-face `label` of a PLY that has one.
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,11 +82,7 @@ def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False)
 
     path = Path(path)
     check_not_lfs_pointer(path, "mesh")
-    if textures:
-        missing = missing_texture(path)
-        if missing is not None:
-            raise ConfigError(f"{path}: texture file {missing} not found; put it where the file names it, "
-                              "or remove the reference")
+    named = check_textures(path) if textures else []
     check_ascii_ply_faces(path)
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
@@ -114,34 +111,53 @@ def read_mesh(path: str | Path, *, colors: bool = False, textures: bool = False)
             uv, tex = np.asarray(uv, np.float64), np.asarray(image.convert("RGB"), np.uint8)
         else:
             uv = None
+            if named:
+                print(f"geoweather: warning: {path}: texture {named[0]} is named but could not be applied "
+                      f"({'no texture coordinates' if getattr(mesh.visual, 'uv', None) is None else 'not decoded'}); "
+                      "the mesh is shaded with its colours instead", file=sys.stderr, flush=True)
     return MeshFile(vertices=mesh.vertices, faces=mesh.faces, face_labels=labels, face_colors=fc, uv=uv, texture=tex)
 
 
-def missing_texture(path: Path) -> str | None:
-    """The first texture an .obj's material library or a .gltf names that does not exist, else None."""
+def named_textures(path: Path) -> list[tuple[Path, str]]:
+    """The files an .obj's material libraries (and their map_Kd textures) or a .gltf's images name
+    -> [(file, what names it)], in order; [] where the file cannot be read (trimesh then says what
+    is wrong with it). A material library that is missing is listed but not looked into."""
     import json
     import re
 
     suffix = path.suffix.lower()
+    out: list[tuple[Path, str]] = []
     try:
         if suffix == ".obj":
             for lib in re.findall(r"^mtllib\s+(.+?)\s*$", path.read_text(errors="replace"), re.M):
                 mtl = path.parent / lib
-                if not mtl.exists():
-                    return str(mtl)
-                for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), re.M):
-                    if not (mtl.parent / tex).exists():
-                        return f"{mtl.parent / tex} (named by {mtl.name})"
+                out.append((mtl, path.name))
+                if mtl.is_file():
+                    for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), re.M):
+                        out.append((mtl.parent / tex, mtl.name))
         elif suffix == ".gltf":
             doc = json.loads(path.read_text())
             for img in doc.get("images", []):
                 uri = img.get("uri", "")
-                if uri and not uri.startswith("data:") and not (path.parent / uri).exists():
-                    return str(path.parent / uri)
+                if uri and not uri.startswith("data:"):
+                    out.append((path.parent / uri, path.name))
     except (OSError, ValueError):
-        return None  # unreadable: trimesh says what is wrong with it
-    return None
+        return []
+    return out
 
+
+def check_textures(path: Path) -> list[Path]:
+    """ConfigError naming the first texture (or material library) `path` names that is missing or
+    a Git LFS pointer; else the texture files it names."""
+    found = []
+    for f, by in named_textures(path):
+        if not f.exists():
+            raise ConfigError(f"{path}: texture file {f} (named by {by}) not found; put it where the file names it, "
+                              "or remove the reference")
+        check_not_lfs_pointer(f, f"texture named by {by}")
+        if f.suffix.lower() != ".mtl":
+            found.append(f)
+    return found
 
 
 _HEADER_MAX_BYTES = 1 << 16

@@ -44,6 +44,7 @@ from ..cameras import Camera
 from ..config import ConfigError, check_finite
 from ..conventions import OPENCV_TO_OPENGL
 from .atomic import atomic_write_text
+from .lfs import check_not_lfs_pointer
 from .undistort import Distortion
 
 RIGID_TOL = 1e-3
@@ -221,6 +222,7 @@ def parse_transforms(path: str | Path) -> Transforms:
 
 
 def _read_doc(path: Path) -> dict:
+    check_not_lfs_pointer(path, "camera file")
     try:
         doc = json.loads(path.read_bytes())
     except FileNotFoundError:

@@ -54,3 +54,38 @@ def test_a_small_text_file_that_is_not_a_pointer_is_not_taken_for_one(tmp_path):
     big = tmp_path / "big.bin"
     big.write_bytes(POINTER.encode() + b"\0" * 2048)
     assert not is_lfs_pointer(big)
+
+
+def _write_textured_obj(d, texture_bytes: bytes):
+    (d / "tex.png").write_bytes(texture_bytes)
+    (d / "m.mtl").write_text("newmtl mat\nKd 1 1 1\nmap_Kd tex.png\n")
+    (d / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+                             "usemtl mat\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    return d / "m.obj"
+
+
+def test_an_obj_texture_that_is_an_lfs_pointer_is_named_not_rendered_grey(tmp_path):
+    from geoweather.io.ply import read_mesh
+
+    obj = _write_textured_obj(tmp_path, POINTER.encode())
+    _expect_lfs(lambda: read_mesh(obj, colors=True, textures=True), tmp_path / "tex.png")
+    assert read_mesh(obj, colors=True, textures=False).uv is None  # geometry alone needs no texture
+
+
+def test_an_obj_texture_that_cannot_be_decoded_is_one_warning_line(tmp_path, capsys):
+    from geoweather.io.ply import read_mesh
+
+    obj = _write_textured_obj(tmp_path, b"not a png at all, and longer than a pointer " * 40)
+    m = read_mesh(obj, colors=True, textures=True)
+    err = capsys.readouterr().err
+    assert m.texture is None and err.count("\n") == 1 and "tex.png" in err and "could not be applied" in err
+
+
+def test_a_depth_map_and_a_transforms_json_that_are_lfs_pointers_are_named(tmp_path):
+    from geoweather.io.dataset import read_depth
+    from geoweather.io.transforms import parse_transforms
+
+    (tmp_path / "depth.npy").write_text(POINTER)
+    _expect_lfs(lambda: read_depth(tmp_path / "depth.npy", scale=1.0), tmp_path / "depth.npy")
+    (tmp_path / "transforms.json").write_text(POINTER)
+    _expect_lfs(lambda: parse_transforms(tmp_path), tmp_path / "transforms.json")
