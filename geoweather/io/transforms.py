@@ -58,7 +58,6 @@ SPLIT_FILES = ("transforms_train.json", "transforms_val.json", "transforms_test.
 """A folder with these and no transforms.json is one dataset (NeRF-synthetic's and instant-ngp's
 split layout; `_merge_splits`)."""
 _SCENE_KEYS = ("camera_model", "aabb", "aabb_scale", "scale", "offset", "depth_unit_scale_factor", "integer_depth_scale")
-_ORIGIN = "_geoweather_where"
 
 
 @dataclass(frozen=True)
@@ -216,7 +215,7 @@ def parse_transforms(path: str | Path) -> Transforms:
     path = Path(path)
     if path.is_dir():
         if not (path / "transforms.json").is_file() and (path / SPLIT_FILES[0]).is_file():
-            return _parse_doc(path / SPLIT_FILES[0], _merge_splits(path))
+            return _parse_doc(path / SPLIT_FILES[0], *_merge_splits(path))
         path = path / "transforms.json"
     return _parse_doc(path, _read_doc(path))
 
@@ -242,12 +241,15 @@ def _read_doc(path: Path) -> dict:
     return doc
 
 
-def _merge_splits(folder: Path) -> dict:
+def _merge_splits(folder: Path) -> tuple[dict, list[str]]:
     """The NeRF-synthetic / instant-ngp split layout, transforms_{train,val,test}.json in one folder
-    and no transforms.json: one document whose frames are all the files' frames, each given its own
-    file's top-level intrinsics and distortion (per-frame keys win, as in one file), and whose
-    {train,val,test}_filenames say which file each frame came from. The scene-wide keys (the
-    dialect's and the box's) must agree between the files: a mismatch is refused, naming both."""
+    and no transforms.json -> (one document, where each of its frames came from). Its frames are
+    all the files' frames, each given its own file's top-level intrinsics and distortion (per-frame
+    keys win, as in one file); its top level holds only the scene-wide keys (the dialect's and the
+    box's), which must agree between the files (a mismatch is refused, naming both), and the
+    {train,val,test}_filenames that say which file lists each frame. A frame two files list alike
+    (val and test written from one list) is kept once, in both splits; the same file_path with
+    another pose or intrinsics is refused, naming both files."""
     docs = {name: (folder / f, _read_doc(folder / f)) for name, f in zip(("train", "val", "test"), SPLIT_FILES)
             if (folder / f).is_file()}
     first_path, first = docs["train"]
@@ -256,27 +258,35 @@ def _merge_splits(folder: Path) -> dict:
             if d.get(key) != first.get(key):
                 raise ConfigError(f"{p}: {key} is {d.get(key)!r} but {first_path.name} says {first.get(key)!r}; "
                                   "the split files must describe one scene")
-    merged: dict[str, Any] = {k: v for k, v in first.items() if k != "frames"}
+    merged: dict[str, Any] = {k: first[k] for k in _SCENE_KEYS if k in first}
     merged["frames"] = []
-    seen: dict[str, Path] = {}
+    wheres: list[str] = []
+    seen: dict[str, tuple[Path, dict]] = {}
     for name, (p, d) in docs.items():
         top = {k: v for k, v in d.items() if k != "frames" and k not in _SCENE_KEYS}
         names = []
         for i, fr in enumerate(d["frames"]):
             if not isinstance(fr, dict):
                 raise ConfigError(f"{p}: frames[{i}] is not an object (got {type(fr).__name__} {fr!r:.40})")
+            frame = {**top, **fr}
             fp = fr.get("file_path")
             if isinstance(fp, str):
-                if fp in seen:
-                    raise ConfigError(f"{p}: frames[{i}].file_path {fp!r} is also a frame of {seen[fp].name}")
-                seen[fp] = p
                 names.append(fp)
-            merged["frames"].append({**top, **fr, _ORIGIN: f"{p}: frames[{i}]"})
+                if fp in seen:
+                    if seen[fp][1] != frame:
+                        raise ConfigError(f"{p}: frames[{i}].file_path {fp!r} is also a frame of {seen[fp][0].name} "
+                                          "with another pose or intrinsics; one image has one camera")
+                    continue
+                seen[fp] = (p, frame)
+            merged["frames"].append(frame)
+            wheres.append(f"{p}: frames[{i}]")
         merged[f"{name}_filenames"] = names
-    return merged
+    return merged, wheres
 
 
-def _parse_doc(path: Path, doc: dict) -> Transforms:
+def _parse_doc(path: Path, doc: dict, wheres: list[str] | None = None) -> Transforms:
+    """The checked Transforms of one document; wheres: each frame's origin for the messages
+    (a merged split layout's), else `path: frames[i]`."""
     ngp = "camera_model" not in doc and any(k in doc for k in ("aabb_scale", "scale", "offset"))
     file_to_world = np.eye(4)
     if ngp:
@@ -290,7 +300,7 @@ def _parse_doc(path: Path, doc: dict) -> Transforms:
         file_to_world[:3, 3] = [_number(f"{path}: offset[{i}]", v) for i, v in enumerate(offset)]
     frames = []
     for i, fr in enumerate(doc["frames"]):
-        where = fr.get(_ORIGIN, f"{path}: frames[{i}]") if isinstance(fr, dict) else f"{path}: frames[{i}]"
+        where = wheres[i] if wheres is not None else f"{path}: frames[{i}]"
         if not isinstance(fr, dict):
             raise ConfigError(f"{where} is not an object (got {type(fr).__name__} {fr!r:.40})")
         vals: dict[str, float | None] = {}

@@ -170,6 +170,46 @@ def test_a_bad_frame_in_a_split_file_is_named_by_that_file(box_dir, tmp_path):
         load_dataset(ds_dir)
 
 
+def test_val_and_test_files_listing_the_same_frames_load_it_once_in_both_splits(box_dir, tmp_path):
+    from geoweather.io.transforms import parse_transforms
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    for name, doc in (("train", train), ("val", test), ("test", test)):
+        (ds_dir / f"transforms_{name}.json").write_text(json.dumps(doc))
+    ds = load_dataset(ds_dir)
+    assert len(ds) == 6 and ds.split == {"train": (0, 1, 2, 3, 4), "val": (5,), "test": (5,)}
+    assert all("_geoweather" not in k for fr in parse_transforms(ds_dir).doc["frames"] for k in fr)
+    moved = json.loads(json.dumps(test))
+    moved["frames"][0]["transform_matrix"][0][3] += 0.5
+    (ds_dir / "transforms_test.json").write_text(json.dumps(moved))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: frames\[0\]\.file_path .* also a frame of "
+                                          r"transforms_val\.json with another pose"):
+        load_dataset(ds_dir)
+
+
+def test_a_test_file_with_only_camera_angle_x_does_not_take_the_train_files_focal_length(box_dir, tmp_path):
+    """Each split file's top-level intrinsics and distortion apply to its own frames only: the
+    train file's fl_x (and k1) must not beat the test file's own camera_angle_x."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    w = meta["w"]
+    for k in ("fl_x", "fl_y", "cx", "cy"):
+        test.pop(k, None)
+        for fr in test["frames"]:
+            fr.pop(k, None)
+    test["camera_angle_x"] = 2 * np.arctan(0.5 * w / 38.60)
+    train["k1"] = 0.1
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    from geoweather.io.transforms import parse_transforms
+
+    t = parse_transforms(ds_dir)
+    assert t.frames[-1].fx == pytest.approx(38.60)
+    assert t.frames[-1].distortion is None or not any(t.frames[-1].distortion.coeffs)
+    assert t.frames[0].distortion.coeffs[0] == 0.1
+
+
 def test_camera_angle_x_without_w_and_h_takes_the_size_from_the_image(box_dir, tmp_path):
     """The original NeRF layout: only camera_angle_x at the top; the image gives w and h."""
     ds_dir, meta = _copy(box_dir, tmp_path)
@@ -198,14 +238,16 @@ def test_camera_angle_x_with_no_size_anywhere_says_w_is_missing(box_dir, tmp_pat
         read_transforms(ds_dir / "transforms.json")
 
 
-def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path):
-    """colmap2nerf on Windows writes file_path 'images\\\\000.png' (and depth paths alike)."""
+@pytest.mark.parametrize("sep", ["\\", "\\\\"], ids=["one_backslash", "two_backslashes"])
+def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path, sep):
+    """colmap2nerf on Windows writes file_path "images\\\\000.png" in the JSON text: ONE backslash
+    in the string (and depth paths alike); some writers double it."""
     ds_dir, meta = _copy(box_dir, tmp_path)
     for fr in meta["frames"]:
         for key in ("file_path", "depth_file_path", "semantics_file_path"):
-            fr[key] = fr[key].replace("/", "\\\\")
+            fr[key] = fr[key].replace("/", sep)
     for name in ("train_filenames", "test_filenames"):
-        meta[name] = [v.replace("/", "\\\\") for v in meta[name]]
+        meta[name] = [v.replace("/", sep) for v in meta[name]]
     (ds_dir / "transforms.json").write_text(json.dumps(meta))
     ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
     assert len(ds) == len(whole) and ds.skipped == () and ds.split == whole.split
