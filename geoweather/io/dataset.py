@@ -23,7 +23,7 @@ from ..conventions import LABELS
 from . import colmap
 from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
 from .lfs import check_not_lfs_pointer
-from .transforms import SPLIT_FILES, FrameEntry, parse_transforms
+from .transforms import SPLIT_FILES, FrameEntry, Transforms, parse_transforms
 from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
 
 # Class id meaning "no label" in semantics images (uint8 PNGs cannot store -1).
@@ -289,6 +289,49 @@ def _image_file(root: Path, file_path: str) -> Path | None:
 
 def _warn(message: str) -> None:
     print(f"geoweather: warning: {message}", file=sys.stderr, flush=True)
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image, from its header where it is a JPEG or PNG, else decoded."""
+    size = jpeg_size(path)
+    if size is None:
+        with open(path, "rb") as f:
+            head = f.read(24)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            size = (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+    if size is None:
+        src = read_srgb_codes(path)
+        size = (src.shape[1], src.shape[0])
+    return size
+
+
+def frame_camera(root: Path, f: FrameEntry, size: tuple[int, int] | None = None) -> Camera:
+    """The camera a frame states; where the file leaves w / h to the image (camera_angle_x only),
+    the size from its image's header, else `size` (a per-pixel map's), else the file's error."""
+    if f.width is None or f.height is None:
+        img = None if f.file_path is None else _image_file(root, f.file_path)
+        if img is not None:
+            return f.camera(*image_size(img))
+        if size is not None:
+            return f.camera(*size)
+    return f.camera()
+
+
+def depth_views(t: Transforms, n: int) -> list[tuple[Camera, np.ndarray]]:
+    """Up to n (camera, z-depth in metres (H, W)) pairs, spread over the frames of a parsed
+    transforms.json that have a depth file, read as `load_transforms` reads them (depth_file_path
+    or depth_path, the file's depth scale, Windows separators); the camera sized to its map."""
+    root = t.path.parent
+    idx = [i for i, f in enumerate(t.frames) if f.depth_path]
+    if not idx:
+        return []
+    views = []
+    for k in np.unique(np.linspace(0, len(idx) - 1, min(n, len(idx))).round()):
+        f = t.frames[idx[int(k)]]
+        d = read_depth(_frame_file(root, f.depth_path), scale=t.depth_scale)
+        cam = frame_camera(root, f, (d.shape[1], d.shape[0]))
+        views.append((cam if d.shape == (cam.height, cam.width) else cam.resized(d.shape[1], d.shape[0]), d))
+    return views
 
 
 def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:

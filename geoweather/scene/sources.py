@@ -230,13 +230,15 @@ def dataset_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_un
     """A posed-image dataset: its cameras are the path; its geometry is its mesh.ply if it has
     one (a `geoweather gen` dataset carries its ground truth), else it must be reconstructed.
     Its cameras (and its metric depth, where it has some) estimate the scene frame."""
-    from ..io.transforms import read_transforms
+    from ..io.dataset import depth_views, frame_camera
+    from ..io.transforms import parse_transforms
 
-    cams, frames, doc = read_transforms(path / "transforms.json")  # validates: one-line errors
     mesh = path / "mesh.ply"
     if not mesh.exists():
         raise ConfigError(f"{path}: a dataset without a mesh; reconstruct it first (geoweather reconstruct {path} --out RUN)")
-    views = [] if metres_per_unit is not None else dataset_depth_views(path, cams, frames, doc)
+    t = parse_transforms(path)  # validates: one-line errors
+    cams = [frame_camera(t.path.parent, f) for f in t.frames]
+    views = [] if metres_per_unit is not None else depth_views(t, DEPTH_VIEWS)
     scene = mesh_scene(mesh, backend=backend, up=up, metres_per_unit=metres_per_unit, cameras=cams, depth_views=views)
     scene.name = str(path)
     scene_cams = [camera_to_scene(c, scene.frame) for c in cams]
@@ -251,23 +253,6 @@ def dataset_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_un
 
 # Views whose depth the metric-scale estimate compares with the mesh (spread over the dataset).
 DEPTH_VIEWS = 6
-
-
-def dataset_depth_views(path: Path, cams: list, frames: list[dict], doc: dict) -> list:
-    """Up to DEPTH_VIEWS (camera, z-depth in metres (H, W)) pairs of a dataset with depth files."""
-    from ..io.dataset import read_depth
-
-    idx = [i for i, fr in enumerate(frames) if fr.get("depth_file_path")]
-    if not idx:
-        return []
-    scale = float(doc.get("depth_unit_scale_factor", 1e-3))
-    pick = [idx[int(k)] for k in np.unique(np.linspace(0, len(idx) - 1, min(DEPTH_VIEWS, len(idx))).round())]
-    views = []
-    for i in pick:
-        d = read_depth(path / frames[i]["depth_file_path"], scale=scale)
-        cam = cams[i] if d.shape == (cams[i].height, cams[i].width) else cams[i].resized(d.shape[1], d.shape[0])
-        views.append((cam, d))
-    return views
 
 
 # --- the built-in sources, in sniffing order ------------------------------------------------------
@@ -308,7 +293,14 @@ register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describ
 register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
                 load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
                 describe="a mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
-register_source("capture", sniff=lambda spec: spec.has("transforms.json"),
+def _is_capture(spec: Spec) -> bool:
+    """A posed-image dataset with its mesh: transforms.json, or the split layout beside a mesh.ply."""
+    from ..io.transforms import SPLIT_FILES
+
+    return spec.has("transforms.json") or (spec.has(SPLIT_FILES[0]) and spec.has("mesh.ply"))
+
+
+register_source("capture", sniff=_is_capture,
                 load=lambda spec, *, backend="auto", **frame_opts: dataset_scene(spec.path, backend=backend, **frame_opts),
                 describe="a posed-image dataset (transforms.json and mesh.ply)")
 
