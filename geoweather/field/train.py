@@ -775,13 +775,13 @@ def _run_has(info: dict, key: str, frame_keys: tuple[str, str]) -> bool:
     dataset's transforms.json names files under either of `frame_keys` in any frame."""
     if key in info:
         return bool(info[key])
-    from ..io.transforms import read_transforms
+    from ..io.transforms import parse_transforms
 
     try:
-        _, frames, _ = read_transforms(Path(info.get("dataset") or "") / "transforms.json")
+        t = parse_transforms(Path(info.get("dataset") or ""))  # a transforms.json or the split layout
     except (ConfigError, OSError):
         return False
-    return any(fr.get(frame_keys[0]) or fr.get(frame_keys[1]) for fr in frames)
+    return any(f.raw.get(frame_keys[0]) or f.raw.get(frame_keys[1]) for f in t.frames)
 
 
 def run_has_semantics(info: dict) -> bool:

@@ -418,14 +418,13 @@ def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list,
     caster = RayCaster(v, faces, backend=backend) if cams else None
     depth_scale = None
     if metres_per_unit is None and caster is not None and info.get("dataset"):
-        from .sources import dataset_depth_views
+        from ..io.dataset import depth_views
+        from ..io.transforms import parse_transforms
+        from .sources import DEPTH_VIEWS
 
-        ds = Path(info["dataset"])
-        try:
-            from ..io.transforms import read_transforms
-
-            ds_cams, frames, doc = read_transforms(ds / "transforms.json")
-            views = dataset_depth_views(ds, ds_cams, frames, doc) if len(ds_cams) == len(cams) else []
+        try:  # the folder: a transforms.json or the split layout
+            t = parse_transforms(Path(info["dataset"]))
+            views = depth_views(t, DEPTH_VIEWS) if len(t.frames) == len(cams) else []
         except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
             views = []
         depth_scale = depth_scale_of(caster, views) if views else None

@@ -65,3 +65,17 @@ def test_a_dataset_with_depth_gets_its_scale_from_the_depth_in_every_layout(box_
     d = _variant(box_with_mesh, tmp_path, edit)
     scene = gw.load_scene(d)
     assert scene.frame.scale_est.method == "metric_depth" and scene.frame.scale == pytest.approx(1.0, rel=0.02)
+
+
+def test_a_run_of_a_split_layout_dataset_gets_its_scale_from_the_datasets_depth(box_with_mesh, tmp_path):
+    """field_scene._run_frame goes back to the dataset field.json names: a split-layout folder."""
+    from geoweather.io.dataset import frame_camera
+    from geoweather.scene.field_scene import _run_frame
+
+    d = _variant(box_with_mesh, tmp_path, _split)
+    t = parse_transforms(d)
+    cams = [frame_camera(d, f) for f in t.frames]
+    b = box_scene()
+    fr = _run_frame(d, b.vertices.astype(np.float64), b.faces, None, cams, {"dataset": str(d)}, up="auto",
+                    metres_per_unit=None, backend="auto")
+    assert fr.scale_est.method == "metric_depth"
