@@ -305,6 +305,34 @@ def image_size(path: Path) -> tuple[int, int]:
     return size
 
 
+ALPHA_KEEP = 128
+"""An RGBA image's pixels with alpha below this (of 255, or its 16-bit equivalent) are transparent:
+left out of training as a mask, not trained on as whatever colour sits under them."""
+
+
+def png_has_alpha(path: Path) -> bool:
+    """Whether a file is a PNG whose header says it carries alpha (colour type 4 or 6)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError:
+        return False
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) == 26 and head[25] in (4, 6)
+
+
+def read_alpha_mask(path: Path) -> np.ndarray | None:
+    """(H, W) bool, True where an RGBA PNG is opaque (alpha >= ALPHA_KEEP of its range); None where
+    it has no alpha channel or none of its pixels is transparent."""
+    if not png_has_alpha(path):
+        return None
+    img = decode_file(path)
+    if img.ndim != 3 or img.shape[2] not in (2, 4):
+        return None
+    alpha = img[..., -1]
+    keep = alpha >= (ALPHA_KEEP if img.dtype == np.uint8 else ALPHA_KEEP * 257)
+    return None if keep.all() else keep
+
+
 def frame_camera(root: Path, f: FrameEntry, size: tuple[int, int] | None = None) -> Camera:
     """The camera a frame states; where the file leaves w / h to the image (camera_angle_x only),
     the size from its image's header, else `size` (a per-pixel map's), else the file's error."""
@@ -360,6 +388,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
               f"(e.g. {missing[0]})")
     cache_at = cache if cache is not None else cache_root(root)
     cams, codes, paths, depths, sems, masks = [], [], [], [], [], []
+    alphas: list[np.ndarray | None] = []
     factor = None
     for n, (f, img_path) in enumerate(frames):
         where = f.where
@@ -399,7 +428,16 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
                 out.append(geo.per_pixel(arr))
             elif out:
                 raise ConfigError(f"{where}: has no {name} though earlier frames do")
+        alpha = read_alpha_mask(img_path)
+        alphas.append(None if alpha is None else geo.per_pixel(alpha))
     _check_distinct_poses(cams, t.path)
+    if any(a is not None for a in alphas):
+        first = next(p for p, a in zip(paths, alphas) if a is not None)
+        n_alpha = sum(a is not None for a in alphas)
+        _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); "
+              "they are left out of training as masks")
+        given = masks or [np.ones((c.height, c.width), bool) for c in cams]
+        masks = [m if a is None else m & a for m, a in zip(given, alphas)]
     index = {f.file_path: i for i, (f, _) in enumerate(frames)}
     listed = {f.file_path for f in t.frames}
     split = {}

@@ -253,3 +253,35 @@ def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path, sep)
     assert len(ds) == len(whole) and ds.skipped == () and ds.split == whole.split
     np.testing.assert_array_equal(np.stack(ds.images), np.stack(whole.images))
     np.testing.assert_array_equal(np.stack(ds.depths), np.stack(whole.depths))
+
+
+def test_rgba_images_with_a_transparent_border_become_masks_with_one_warning_line(box_dir, tmp_path, capsys):
+    """NeRF-synthetic / Blender exports: RGBA PNGs whose background is alpha 0 over black. The
+    transparent pixels are left out of training (a mask), not trained on as black scene."""
+    import cv2
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for fr in meta["frames"]:
+        p = ds_dir / fr["file_path"]
+        bgr = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        alpha = np.full(bgr.shape[:2], 255, np.uint8)
+        alpha[:3], alpha[:, :2] = 0, 0
+        bgr[alpha == 0] = 0
+        cv2.imwrite(str(p), np.dstack([bgr, alpha]))
+    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "000.png" in err
+    assert whole.masks is None and ds.masks is not None
+    for m in ds.masks:
+        assert not m[:3].any() and not m[:, :2].any() and m[3:, 2:].all()
+    np.testing.assert_array_equal(ds.images[0][3:, 2:], whole.images[0][3:, 2:])
+
+
+def test_rgba_images_that_are_all_opaque_give_no_masks(box_dir, tmp_path, capsys):
+    import cv2
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    p = ds_dir / meta["frames"][0]["file_path"]
+    bgr = cv2.imread(str(p))
+    cv2.imwrite(str(p), np.dstack([bgr, np.full(bgr.shape[:2], 255, np.uint8)]))
+    assert load_dataset(ds_dir).masks is None and capsys.readouterr().err == ""
