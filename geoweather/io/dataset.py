@@ -392,18 +392,12 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     factor = None
     for n, (f, img_path) in enumerate(frames):
         where = f.where
-        src = None
-        if f.width is None or f.height is None:
-            src = read_srgb_codes(img_path)
-        cam = f.camera(None if src is None else src.shape[1], None if src is None else src.shape[0])
+        cam = frame_camera(root, f)  # w / h from the image's header where the file leaves them
         if factor is None:
             factor = downscale_factor(downscale, cam.width, cam.height)
         geo = _Geometry(cam, f.distortion, factor)
 
-        def make(img_path=img_path, cam=cam, src=src, geo=geo):
-            if src is not None and geo.pre == 1:
-                _check_size(src, cam, img_path, "image")
-                return geo.image(src)
+        def make(img_path=img_path, geo=geo):
             return geo.image(geo.read(img_path))
 
         if geo.identity:
@@ -459,7 +453,9 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
 
 
 IMAGE_SEARCH_DEPTH = 3
-"""How deep under a COLMAP root a missing images folder is looked for, to name it in the error."""
+IMAGE_SEARCH_MAX_FOLDERS = 2000
+"""How deep, and through at most how many folders, under a COLMAP root a missing images folder is
+looked for, to name it in the error."""
 
 
 def _check_distinct_poses(cams: list[Camera], where) -> None:
@@ -476,12 +472,21 @@ def _check_distinct_poses(cams: list[Camera], where) -> None:
 def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -> Path | None:
     """The first folder within `depth` levels under `root` holding the image `name` (a COLMAP
     project's undistorted copies sit in dense/0/images, say), for the error's hint."""
-    level = [root]
+    level, visited = [root], 0
     for _ in range(depth):
-        level = sorted(d for parent in level for d in parent.iterdir() if d.is_dir())
+        below = []
+        for parent in level:
+            try:  # an unreadable folder (another user's, lost+found) is not looked into
+                below += [d for d in parent.iterdir() if d.is_dir()]
+            except OSError:
+                continue
+        level = sorted(below)[:IMAGE_SEARCH_MAX_FOLDERS - visited]
+        visited += len(level)
         for d in level:
             if (d / name).is_file():
                 return d
+        if visited >= IMAGE_SEARCH_MAX_FOLDERS:
+            break
     return None
 
 
@@ -493,9 +498,12 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     present = [k for k, name in enumerate(model.names) if (root / images / name).is_file()]
     if not present:
         elsewhere = _find_image_folder(root, model.names[0])
-        hint = (f"; they are in {elsewhere}: give {elsewhere.parent} as the dataset" if elsewhere is not None and
-                elsewhere.name == images and colmap.find_model(elsewhere.parent) is not None else f"; found in {elsewhere}: move them to {root / images}" if elsewhere
-                is not None else f"; COLMAP's images go in {root / images}")
+        if elsewhere is None:
+            hint = f"; COLMAP's images go in {root / images}"
+        elif elsewhere.name == images and colmap.find_model(elsewhere.parent) is not None:
+            hint = f"; they are in {elsewhere}: give {elsewhere.parent} as the dataset"
+        else:
+            hint = f"; found in {elsewhere}: if they are the originals (not undistorted copies), move them to {root / images}"
         raise ConfigError(f"{root / images}: none of the model's {len(model.names)} images exists "
                           f"(first: {model.names[0]}){hint}")
     missing = [model.names[k] for k in range(len(model.names)) if k not in set(present)]

@@ -140,5 +140,30 @@ def test_a_colmap_root_whose_images_sit_in_dense_0_names_that_folder(box_dir, tm
     # Images elsewhere with no model beside them: move them.
     shutil.rmtree(root / "dense")
     shutil.copytree(box_dir / "images", root / "photos")
-    with pytest.raises(ConfigError, match=r"found in .*project/photos: move them to .*project/images"):
+    with pytest.raises(ConfigError, match=r"found in .*project/photos: if they are the originals .*move them to .*project/images"):
         load_dataset(root)
+
+
+def test_an_unreadable_folder_under_a_colmap_root_keeps_the_error_one_line(box_dir, tmp_path, monkeypatch):
+    """The missing-images hint looks under the root: a folder it may not read (another user's,
+    lost+found) is skipped, not a PermissionError traceback from inside the error path."""
+    import pathlib
+    import shutil
+
+    ref = load_transforms(box_dir)
+    root = tmp_path / "project"
+    (root / "sparse" / "0").mkdir(parents=True)
+    _write_colmap(ref, root / "sparse" / "0", True)
+    (root / "locked").mkdir()
+    shutil.copytree(box_dir / "images", root / "photos")
+    real = pathlib.Path.iterdir
+
+    def iterdir(self):
+        if self.name == "locked":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(pathlib.Path, "iterdir", iterdir)
+    with pytest.raises(ConfigError, match=r"found in .*project/photos") as e:
+        load_dataset(root)
+    assert "\n" not in str(e.value)
