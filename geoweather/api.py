@@ -516,7 +516,7 @@ def camera_path(scene: Scene, run: RunConfig) -> list[Camera]:
     from .io.transforms import read_transforms
     from .scene.scene import camera_to_scene
 
-    cams, _, _ = read_transforms(spec)
+    cams, _, _ = read_transforms(spec, size=(w, h))  # an angle-only file (the NeRF layout) at the run's size
     return [camera_to_scene(c, scene.frame) for c in cams[: run.frames]]
 
 

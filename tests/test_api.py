@@ -77,3 +77,24 @@ def test_given_cameras_keep_their_own_size_unless_a_resolution_is_asked():
     asked = gw.simulate("synthetic:plane", cameras=[cam], resolution=(10, 6), progress=False)
     assert asked[0].rgb.shape[:2] == (6, 10)
     assert DEFAULT_RESOLUTION == (640, 360)
+
+
+def test_a_nerf_layout_camera_file_with_only_camera_angle_x_is_a_camera_path_at_the_run_size(tmp_path):
+    """transforms_test.json as NeRF-synthetic writes it (camera_angle_x, no w / h): the run's
+    resolution gives the size, the angle the focal length at that width."""
+    import json
+
+    import numpy as np
+
+    import geoweather as gw
+    from geoweather.api import camera_path
+    from geoweather.conventions import OPENCV_TO_OPENGL
+    from geoweather.run_config import RunConfig
+
+    cam = gw.Camera.look_at((0.0, -10.0, 2.0), (0.0, 0.0, 0.0), width=16, height=9)
+    doc = {"camera_angle_x": 0.7, "frames": [{"file_path": "./test/r_0",
+                                               "transform_matrix": (cam.c2w @ OPENCV_TO_OPENGL).tolist()}]}
+    (tmp_path / "transforms_test.json").write_text(json.dumps(doc))
+    run = RunConfig(scene="synthetic:plane", cameras=str(tmp_path / "transforms_test.json"), resolution=(32, 18), frames=1)
+    (got,) = camera_path(gw.load_scene("synthetic:plane"), run)
+    assert (got.width, got.height) == (32, 18) and abs(got.fx - 16 / np.tan(0.35)) < 1e-9

@@ -375,11 +375,13 @@ def write_transforms(path: str | Path, cameras: Sequence[Camera], frames_extra: 
     atomic_write_text(Path(path), json.dumps(doc, indent=1))
 
 
-def read_transforms(path: str | Path) -> tuple[list[Camera], list[dict[str, Any]], dict[str, Any]]:
+def read_transforms(path: str | Path, size: tuple[int, int] | None = None) -> tuple[list[Camera], list[dict[str, Any]], dict[str, Any]]:
     """A camera file -> (cameras with OpenCV axes, raw frame dicts, top-level dict).
 
-    Intrinsics come from the file alone (w and h included); distortion does not change the
-    cameras (a camera file is a path to render, not photos to undistort).
+    Intrinsics come from the file alone, w and h included unless `size` (width, height) fills
+    them where the file leaves them out (the NeRF layout's camera_angle_x only: the focal length
+    follows at that width); distortion does not change the cameras (a camera file is a path to
+    render, not photos to undistort).
     """
     t = parse_transforms(path)
-    return [f.camera() for f in t.frames], list(t.doc["frames"]), t.doc
+    return [f.camera(*(size or (None, None))) for f in t.frames], list(t.doc["frames"]), t.doc
