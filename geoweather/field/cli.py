@@ -159,8 +159,11 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         t_load = time.perf_counter()
         stored = read_run_info(out).get("downscale") if has_checkpoint else None
-        downscale = args.downscale if args.downscale is not None else stored if stored is not None else "auto"
-        dataset = load_dataset(args.dataset, downscale=parse_downscale(downscale))
+        downscale = parse_downscale(args.downscale if args.downscale is not None else stored if stored is not None else "auto")
+        if stored is not None and downscale not in ("auto", stored):  # refused before any image is decoded
+            raise ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
+                              f"{downscale}x; leave --downscale out to go on at {stored}x, or --overwrite")
+        dataset = load_dataset(args.dataset, downscale=downscale)
         if stored is not None and dataset.downscale != stored:
             raise ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
                               f"{dataset.downscale}x; leave --downscale out to go on at {stored}x, or --overwrite")

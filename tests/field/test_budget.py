@@ -191,7 +191,9 @@ def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, m
     assert main(base + ["--resume", "--steps", "3"]) == 2  # too few steps still: but at 2x
     assert asked == [2] and "downscaled" not in capsys.readouterr().err
     assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
+    asked.clear()
     assert main(base + ["--resume", "--steps", "4", "--downscale", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "trained on images downscaled 2x; --downscale 1 gives 1x" in err and "\n" not in err
+    assert asked == []  # refused before the dataset was loaded (decoded, undistorted, cached) at 1x
     assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
