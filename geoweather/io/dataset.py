@@ -445,6 +445,10 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
             if v not in listed:
                 raise ConfigError(f"{t.path}: {name}_filenames names {v!r}, which is no frame")
         split[name] = tuple(index[v] for v in names if v in index)
+        if name == "train" and names and not split[name]:
+            listed_in = t.path.name if t.path.name == SPLIT_FILES[0] else f"{t.path.name}'s train_filenames"
+            raise ConfigError(f"{t.path}: none of the {len(names)} training images {listed_in} lists exists "
+                              f"(first: {root / names[0]}); only other splits' images are here")
     return PosedImages(
         tuple(cams), LinearImages(codes), tuple(paths),
         tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,

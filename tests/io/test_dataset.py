@@ -285,3 +285,16 @@ def test_rgba_images_that_are_all_opaque_give_no_masks(box_dir, tmp_path, capsys
     bgr = cv2.imread(str(p))
     cv2.imwrite(str(p), np.dstack([bgr, np.full(bgr.shape[:2], 255, np.uint8)]))
     assert load_dataset(ds_dir).masks is None and capsys.readouterr().err == ""
+
+
+def test_a_split_layout_whose_train_images_are_all_missing_names_the_train_file(box_dir, tmp_path):
+    """Only test/ downloaded: 'dataset: no training images' named neither file nor folder."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    for fr in train["frames"]:
+        (ds_dir / fr["file_path"]).unlink()
+    with pytest.raises(ConfigError, match=r"transforms_train\.json: none of the 5 training images transforms_train\.json "
+                                          r"lists exists \(first: .*images/001\.png\)"):
+        load_dataset(ds_dir)
