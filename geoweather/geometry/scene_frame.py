@@ -620,6 +620,23 @@ def object_distance(c2w: np.ndarray, caster=None) -> float:
     return float(np.median(np.linalg.norm(o - x, axis=1)))
 
 
+# Typical sizes (m) of what a unitless mesh may be, for the --metres-per-unit hint.
+SCENE_KIND_SIZES_M = (("an object", 1.0), ("a room", 5.0), ("a street", 30.0))
+
+
+def unit_assumed_note(size: float | None) -> str:
+    """The note of a scale taken as 1 unit = 1 m with nothing to say so: the weathers' metric
+    defaults then hold only if the file is in metres, and what to pass for the usual kinds of scene
+    given its extent (`size`, in units)."""
+    note = ("no cameras and no metric depth: the file's unit is taken as a metre, so the weathers' metric defaults "
+            "(flood depth, snow depth, fog visibility, rain drop sizes) hold only if it is one; "
+            "give --metres-per-unit (metres_per_unit=) if it is not")
+    if size is not None and size > 0:
+        kinds = ", ".join(f"{kind} of ~{m:g} m: {m / size:.3g}" for kind, m in SCENE_KIND_SIZES_M)
+        note += f" (it is {size:.4g} units across; if it is {kinds})"
+    return note
+
+
 # --- the whole frame ---------------------------------------------------------------------------
 def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
@@ -741,7 +758,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                              f"taken to be {ASSUMED_SCENE_EXTENT_M:g} m across (it is {size:.4g} units); give "
                              "metres_per_unit (--metres-per-unit) if you know it")
     else:
-        s, scale_est = 1.0, Estimate("assumed_metres", 0.0, "no cameras and no metric depth: the file's unit is taken as a metre")
+        s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
     return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est)

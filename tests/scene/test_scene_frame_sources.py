@@ -207,6 +207,23 @@ def test_a_y_up_mesh_is_stood_upright(tmp_path, street):
     np.testing.assert_allclose(np.sort(scene.vertices[:, 2])[[0, -1]], np.sort(street.vertices[:, 2])[[0, -1]], atol=1e-4)
 
 
+def test_a_mesh_in_unknown_units_says_in_one_line_that_the_weather_defaults_assume_metres(tmp_path, street, capsys):
+    """A photogrammetry scan in arbitrary units (Meshroom's: ~2 units across) is taken as metres
+    with confidence 0: the scale line names --metres-per-unit and what to pass for an object, a
+    room or a street at its size; the manifest's note says the same. Nothing is rescaled."""
+    import trimesh
+
+    v = street.vertices.astype(np.float64) * (2.0 / np.ptp(street.vertices, axis=0).max())
+    trimesh.Trimesh(v, street.faces, process=False).export(tmp_path / "scan.ply")
+    scene = gw.load_scene(tmp_path / "scan.ply")
+    err = [line for line in capsys.readouterr().err.splitlines() if "1 unit =" in line]
+    assert scene.frame.scale == 1.0 and scene.frame.scale_est.confidence == 0.0
+    assert len(err) == 1 and "--metres-per-unit" in err[0] and "flood depth" in err[0] and "fog visibility" in err[0]
+    note = scene.frame.to_dict()["scale"]["note"]
+    size = float(note.split("(it is ")[1].split(" units")[0])
+    assert 1.5 < size < 3.0 and f"an object of ~1 m: {1 / size:.3g}" in note and f"a street of ~30 m: {30 / size:.3g}" in note
+
+
 # --- the fox's poses around a head on a wall: no floor -------------------------------------------
 @pytest.mark.skipif(not FOX.exists(), reason="the fox capture is not mounted")
 def test_fox_poses_on_a_wall_flood_from_the_lowest_surface_and_say_so(tmp_path):
