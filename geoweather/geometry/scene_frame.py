@@ -50,11 +50,14 @@ LEVEL_SIGN_MIN = 0.05
 # Cameras that all look one way (mean forward longer than cos NADIR_MAX_SPREAD_DEG) from centres
 # spread over a plane (second extent at least NADIR_MIN_ASPECT of the first) within
 # NADIR_MAX_SPREAD_DEG of perpendicular to that way are a survey grid looking down (a mapping
-# drone holding its heading, or flying alternate lines): up is the normal of that plane (a survey
-# is flown level; the forward tilts with the gimbal), signed against their forward. (A facade
-# scanned on a grid has the same poses: --up.)
+# drone flying alternate lines): up is the normal of that plane (a survey is flown level; the
+# forward tilts with the gimbal), signed against their forward.
 NADIR_MAX_SPREAD_DEG = 30.0
 NADIR_MIN_ASPECT = 0.2
+# Such a grid is taken for a survey only where the image ups' mean resultant is below this (alternate
+# lines: their ups split two ways); with one heading it is as much a facade scanned on a grid, so
+# their mean up is kept, with half its confidence and a note giving the survey's --up.
+SURVEY_MAX_UP_AGREEMENT = 0.5
 # A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
 SUPPORT_MAX_TILT_DEG = 30.0
 # Surface points with normals within this angle of up count as candidate floor.
@@ -332,7 +335,8 @@ def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndar
     horizontal and their mean is no up at all: when the level-camera rule (`up_from_level_cameras`)
     is determined and the mean would roll the cameras more than LEVEL_ROLL_MARGIN_DEG (rms) beyond
     it, it is used instead; where it is undetermined (parallel x axes) and the cameras look one way
-    from a grid across it (a survey holding its heading), `up_from_survey_grid`."""
+    from a grid across it with image ups split two ways (a survey flying alternate lines),
+    `up_from_survey_grid`; with one heading that grid is kept on the mean up, the note saying so."""
     check_cameras_fix_up(c2w, where=where)
     m = camera_ups(c2w).mean(0)
     r = float(np.linalg.norm(m))
@@ -345,12 +349,18 @@ def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndar
                                       f"perpendicular to every camera's horizontal axis ({level.roll_deg:.1f} deg rms roll); "
                                       f"the mean of their image ups is {off:.0f} deg off it and would roll them "
                                       f"{mean_roll:.0f} deg rms (cameras pitched up or down from one side, or looking down)")
+        grid = None
     else:
-        nadir = up_from_survey_grid(c2w)
-        if nadir is not None:
-            return nadir
+        grid = up_from_survey_grid(c2w)
+        if grid is not None and r < SURVEY_MAX_UP_AGREEMENT:
+            return grid  # image ups split two ways: no facade is shot so, a survey flying alternate lines is
     if r < 1e-3:
         raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
+    if grid is not None:  # one heading: a facade scanned on a grid, or a survey looking down; the poses cannot tell
+        up_txt = ",".join(f"{x:.3f}" for x in grid[0])
+        return m / r, Estimate("camera_up_mean", 0.5 * r,
+                               "the cameras all look one way from a grid across it: taken as a facade scanned on a grid "
+                               f"(their image ups); if it is a survey looking down, give --up {up_txt}")
     return m / r, Estimate("camera_up_mean", r)
 
 
@@ -375,7 +385,7 @@ def up_from_survey_grid(c2w: np.ndarray) -> tuple[np.ndarray, Estimate] | None:
     tilt = float(np.degrees(np.arccos(min(1.0, -float(n @ f) / r))))
     return n, Estimate("camera_survey_grid", 0.5 * r,
                        f"the normal of the plane of the camera centres, which all look down it ({tilt:.0f} deg "
-                       f"from their mean forward; a survey flown level); if it is a facade scanned on a grid, give --up")
+                       f"from their mean forward) with image ups split two ways: a survey flying alternate lines, flown level")
 
 
 # What each camera rule's up is called in the refined estimate's note.
@@ -675,14 +685,16 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
             up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
-                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}")
+                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}"
+                              + (f"; {up_est.note}" if up_est.note else ""))
         elif pts is not None:
             walls = wall_normals(pts, up0, seed=seed)
             if walls:
                 up_vec = up_in_walls(up0, walls)
                 up_est = Estimate(f"{up_est.method}+walls", up_est.confidence,
                                   f"no floor below the cameras; made vertical in {len(walls)} wall(s) "
-                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})")
+                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})"
+                                  + (f"; {up_est.note}" if up_est.note else ""))
             else:
                 up_est = Estimate(up_est.method, up_est.confidence,
                                   "no floor below the cameras (the dominant plane is a wall or there is none)"

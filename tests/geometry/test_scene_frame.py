@@ -371,18 +371,34 @@ def nadir_grid(headings_deg, seed=0):
     return np.array(cams), ground, np.tile([0, 0, 1.0], (6000, 1))
 
 
-@pytest.mark.parametrize("headings", [(0,), (0, 180)], ids=["heading_held", "alternate_lines"])
-def test_a_nadir_survey_holding_its_heading_gets_up_against_its_forward(headings):
-    """Parallel x axes leave the level rule undetermined and the image ups are horizontal (or
-    cancel): the grid of centres across the common forward gives up; the ground is the floor."""
-    cams, g, gn = nadir_grid(headings)
+def test_a_nadir_survey_flying_alternate_lines_gets_up_from_the_plane_of_its_centres():
+    """Parallel x axes leave the level rule undetermined and the image ups split two ways (they
+    nearly cancel): the grid of centres across the common forward gives up; the ground is the floor."""
+    cams, g, gn = nadir_grid((0, 180))
     rot = rotation_from((0.2, 0.9, -0.3, 0.1))
     c = turned(cams, rot)
     assert up_from_level_cameras(c) is None
     up, est = up_from_cameras(c)
-    assert est.method == "camera_survey_grid" and angle_deg(up, rot @ [0, 0, 1]) < 1.0 and "--up" in est.note
+    assert est.method == "camera_survey_grid" and angle_deg(up, rot @ [0, 0, 1]) < 1.0
     fr = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c)
     assert fr.up.method == "camera_survey_grid+support_plane" and angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+
+
+def test_a_grid_looking_one_way_with_one_heading_keeps_its_mean_up_and_gives_the_surveys_up():
+    """One heading: a nadir survey holding it and a facade scanned on a grid have the same poses.
+    The mean up (the facade) is kept at half confidence; the note gives --up for the survey, and
+    it says so through the refinement too."""
+    cams, g, gn = nadir_grid((0,))
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(cams, rot)
+    up, est = up_from_cameras(c)
+    assert est.method == "camera_up_mean" and est.confidence <= 0.5 and "survey looking down, give --up" in est.note
+    given = np.array([float(x) for x in est.note.split("--up ")[1].split(",")])
+    assert angle_deg(given, rot @ [0, 0, 1]) < 1.0
+    fr = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c)
+    assert "--up" in fr.up.note
+    fixed = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c, up=tuple(given))
+    assert angle_deg(fixed.up_source, rot @ [0, 0, 1]) < 1.0
 
 
 def test_the_refined_up_still_names_the_level_camera_rule():
