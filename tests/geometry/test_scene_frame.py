@@ -401,6 +401,24 @@ def test_a_grid_looking_one_way_with_one_heading_keeps_its_mean_up_and_gives_the
     assert angle_deg(fixed.up_source, rot @ [0, 0, 1]) < 1.0
 
 
+@pytest.mark.parametrize("patch_height_m", [0.5, 0.3])
+def test_a_forward_facing_capture_keeps_its_image_up(patch_height_m):
+    """An LLFF-style phone capture: 25 photos over a 1 m x h patch at 1.5 m, all looking at a scene
+    3 m ahead, one heading. Its poses match a heading-held nadir grid, but its image ups agree, so
+    it is never taken for a survey (which turned the back wall into the floor)."""
+    rng = np.random.default_rng(0)
+    cams = np.array([look_at(np.array([x, 0.0, 1.5 + z]), np.array([0.0, 3.0, 1.2]) + rng.normal(0, 0.05, 3),
+                             roll_deg=rng.normal(0, 1.0))
+                     for x, z in zip(rng.uniform(-0.5, 0.5, 25), rng.uniform(-patch_height_m / 2, patch_height_m / 2, 25))])
+    up, est = up_from_cameras(cams)
+    assert est.method == "camera_up_mean" and angle_deg(up, [0, 0, 1]) < 10
+    floor = np.c_[rng.uniform(-3, 3, 3000), rng.uniform(0, 4, 3000), np.zeros(3000)]
+    wall = np.c_[rng.uniform(-3, 3, 3000), np.full(3000, 4.0), rng.uniform(0, 3, 3000)]
+    normals = np.r_[np.tile([0, 0, 1.0], (3000, 1)), np.tile([0, -1.0, 0], (3000, 1))]
+    fr = estimate_scene_frame(np.r_[floor, wall], normals, cameras_c2w=cams)
+    assert angle_deg(fr.up_source, [0, 0, 1]) < 1.0
+
+
 def test_the_refined_up_still_names_the_level_camera_rule():
     """The support-plane refinement keeps the rule that gave the cameras' up in method and note."""
     rng = np.random.default_rng(0)
