@@ -98,3 +98,22 @@ def test_a_nerf_layout_camera_file_with_only_camera_angle_x_is_a_camera_path_at_
     run = RunConfig(scene="synthetic:plane", cameras=str(tmp_path / "transforms_test.json"), resolution=(32, 18), frames=1)
     (got,) = camera_path(gw.load_scene("synthetic:plane"), run)
     assert (got.width, got.height) == (32, 18) and abs(got.fx - 16 / np.tan(0.35)) < 1e-9
+
+
+def test_a_camera_file_with_fl_x_in_pixels_but_no_size_is_still_refused_at_the_run_size(tmp_path):
+    """fl_x: 500 of an image size the file does not state: filling w / h with the run's size would
+    make a 7 deg field of view silently; only an angle-only file takes the run's size."""
+    import json
+
+    import pytest
+
+    import geoweather as gw
+    from geoweather.config import ConfigError
+    from geoweather.conventions import OPENCV_TO_OPENGL
+    from geoweather.io.transforms import read_transforms
+
+    cam = gw.Camera.look_at((0.0, -10.0, 2.0), (0.0, 0.0, 0.0), width=16, height=9)
+    doc = {"fl_x": 500.0, "frames": [{"transform_matrix": (cam.c2w @ OPENCV_TO_OPENGL).tolist()}]}
+    (tmp_path / "cams.json").write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match=r"frames\[0\]\.w missing"):
+        read_transforms(tmp_path / "cams.json", size=(64, 36))

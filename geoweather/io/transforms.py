@@ -379,9 +379,11 @@ def read_transforms(path: str | Path, size: tuple[int, int] | None = None) -> tu
     """A camera file -> (cameras with OpenCV axes, raw frame dicts, top-level dict).
 
     Intrinsics come from the file alone, w and h included unless `size` (width, height) fills
-    them where the file leaves them out (the NeRF layout's camera_angle_x only: the focal length
-    follows at that width); distortion does not change the cameras (a camera file is a path to
+    them where the file leaves them out and gives the focal length as camera_angle_x (the NeRF
+    layout: the focal length follows at that width; an fl_x in pixels of an unstated size is still
+    refused); distortion does not change the cameras (a camera file is a path to
     render, not photos to undistort).
     """
     t = parse_transforms(path)
-    return [f.camera(*(size or (None, None))) for f in t.frames], list(t.doc["frames"]), t.doc
+    return ([f.camera(*size) if size is not None and f.fx is None and f.angle_x is not None else f.camera() for f in t.frames],
+            list(t.doc["frames"]), t.doc)

@@ -293,6 +293,8 @@ register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describ
 register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
                 load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
                 describe="a mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
+
+
 def _is_capture(spec: Spec) -> bool:
     """A posed-image dataset with its mesh: transforms.json, or the split layout beside a mesh.ply."""
     from ..io.transforms import SPLIT_FILES
