@@ -233,10 +233,10 @@ def dataset_scene(path: Path, *, backend: str = "auto", up="auto", metres_per_un
     from ..io.dataset import depth_views, frame_camera
     from ..io.transforms import parse_transforms
 
+    t = parse_transforms(path)  # validates: one-line errors (an angle-only file's size is no error yet)
     mesh = path / "mesh.ply"
     if not mesh.exists():
         raise ConfigError(f"{path}: a dataset without a mesh; reconstruct it first (geoweather reconstruct {path} --out RUN)")
-    t = parse_transforms(path)  # validates: one-line errors
     cams = [frame_camera(t.path.parent, f) for f in t.frames]
     views = [] if metres_per_unit is not None else depth_views(t, DEPTH_VIEWS)
     scene = mesh_scene(mesh, backend=backend, up=up, metres_per_unit=metres_per_unit, cameras=cams, depth_views=views)
