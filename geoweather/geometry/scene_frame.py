@@ -24,6 +24,7 @@ object with `intersect(origins, dirs) -> hits` (t, normal, hit), built over the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,30 @@ from .planes import Plane, fit_plane_lstsq
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
 # tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
 SNAP_DEG = 1.0
+# The level-camera up (perpendicular to every camera's x axis) replaces the mean of the cameras'
+# image ups where the mean would have the cameras rolled by more than LEVEL_ROLL_MARGIN_DEG (rms)
+# beyond the level up's own roll: cameras pitched down from one side of a subject (their mean up
+# leans toward it; a real phone capture of a can on a table: 34 deg, 26 deg rms roll against 0.9)
+# or looking straight down (a drone's: their image ups are horizontal). The level up is
+# undetermined where the cameras' headings spread less than LEVEL_MIN_HEADING_DEG (rms) or their
+# x axes leave a plane by more than LEVEL_MAX_RESIDUAL of that spread (rolled cameras).
+LEVEL_ROLL_MARGIN_DEG = 10.0
+LEVEL_MIN_HEADING_DEG = 8.0
+LEVEL_MAX_RESIDUAL = 0.25
+# The level up takes the sign of the cameras' mean image up unless that mean is within this
+# (a cosine) of level: cameras pitched up to 87 deg (a tower shot from below) keep up pointing up.
+LEVEL_SIGN_MIN = 0.05
+# Cameras that all look one way (mean forward longer than cos NADIR_MAX_SPREAD_DEG) from centres
+# spread over a plane (second extent at least NADIR_MIN_ASPECT of the first) within
+# NADIR_MAX_SPREAD_DEG of perpendicular to that way are a survey grid looking down (a mapping
+# drone flying alternate lines): up is the normal of that plane (a survey is flown level; the
+# forward tilts with the gimbal), signed against their forward.
+NADIR_MAX_SPREAD_DEG = 30.0
+NADIR_MIN_ASPECT = 0.2
+# Such a grid is taken for a survey only where the image ups' mean resultant is below this (alternate
+# lines: their ups split two ways); with one heading it is as much a facade scanned on a grid, so
+# their mean up is kept, with half its confidence and a note giving the survey's --up.
+SURVEY_MAX_UP_AGREEMENT = 0.5
 # A support plane whose normal is further than this from the cameras' up is a wall, not a floor.
 SUPPORT_MAX_TILT_DEG = 30.0
 # Surface points with normals within this angle of up count as candidate floor.
@@ -264,15 +289,108 @@ def check_cameras_fix_up(c2w: np.ndarray, *, where: str) -> None:
                           f"which way is up; {hint}")
 
 
+def rms_roll_deg(c2w: np.ndarray, up: np.ndarray) -> float:
+    """RMS angle of the cameras' horizontal axes (image x) out of the plane perpendicular to `up`."""
+    x = np.asarray(c2w, np.float64)[:, :3, 0]
+    x = x / np.linalg.norm(x, axis=1, keepdims=True)
+    return float(np.degrees(np.sqrt(np.mean(np.arcsin(np.clip(x @ up, -1, 1)) ** 2))))
+
+
+class LevelUp(NamedTuple):
+    """The level-camera up (`up_from_level_cameras`): the unit direction and the cameras' RMS roll
+    about it in degrees."""
+
+    up: np.ndarray
+    roll_deg: float
+
+
+def up_from_level_cameras(c2w: np.ndarray) -> LevelUp | None:
+    """Up as the direction perpendicular to every camera's horizontal axis (its image x): cameras
+    held or gimballed without roll have x level whatever their pitch, so up is the least-squares
+    normal of their x axes. Its sign is that of the cameras' mean image up, which lies in the upper
+    hemisphere for any pitch short of straight up or down (a camera is rarely upside down) although
+    its direction leans with the pitch; where that mean is level within LEVEL_SIGN_MIN (cameras
+    looking straight down: horizontal image ups), the sign that has them look down.
+    -> LevelUp, or None where it is undetermined: x axes nearly parallel (headings within
+    LEVEL_MIN_HEADING_DEG, rms) or not near one plane (rolled cameras)."""
+    c2w = np.asarray(c2w, np.float64)
+    x = c2w[:, :3, 0] / np.linalg.norm(c2w[:, :3, 0], axis=1, keepdims=True)
+    w, v = np.linalg.eigh(x.T @ x / len(x))
+    if w[1] < np.sin(np.radians(LEVEL_MIN_HEADING_DEG)) ** 2 or w[0] > LEVEL_MAX_RESIDUAL * w[1]:
+        return None
+    up = v[:, 0]
+    s = float(camera_ups(c2w).mean(0) @ up)
+    if abs(s) > LEVEL_SIGN_MIN:
+        up = up if s > 0 else -up
+    elif float(c2w[:, :3, 2].mean(0) @ up) > 0:  # looking straight down: forward is against up
+        up = -up
+    return LevelUp(up, rms_roll_deg(c2w, up))
+
+
 def up_from_cameras(c2w: np.ndarray, *, where: str = "cameras") -> tuple[np.ndarray, Estimate]:
     """nerfstudio's orientation_method=up: the mean of the cameras' up vectors -> (up (3,), how).
-    Confidence: the mean resultant length of the unit ups (1 when they all agree)."""
+    Confidence: the mean resultant length of the unit ups (1 when they all agree).
+
+    Where the cameras look steeply down (an aerial or drone capture), their image ups are
+    horizontal and their mean is no up at all: when the level-camera rule (`up_from_level_cameras`)
+    is determined and the mean would roll the cameras more than LEVEL_ROLL_MARGIN_DEG (rms) beyond
+    it, it is used instead; where it is undetermined (parallel x axes) and the cameras look one way
+    from a grid across it with image ups split two ways (a survey flying alternate lines),
+    `up_from_survey_grid`; with one heading that grid is kept on the mean up, the note saying so."""
     check_cameras_fix_up(c2w, where=where)
     m = camera_ups(c2w).mean(0)
     r = float(np.linalg.norm(m))
+    level = up_from_level_cameras(c2w)
+    if level is not None:
+        mean_roll = 90.0 if r < 1e-3 else rms_roll_deg(c2w, m / r)
+        if mean_roll > level.roll_deg + LEVEL_ROLL_MARGIN_DEG:
+            off = 90.0 if r < 1e-3 else float(np.degrees(np.arccos(np.clip(m @ level.up / r, -1, 1))))
+            return level.up, Estimate("camera_level", float(max(0.0, 1.0 - level.roll_deg / 10.0)),
+                                      f"perpendicular to every camera's horizontal axis ({level.roll_deg:.1f} deg rms roll); "
+                                      f"the mean of their image ups is {off:.0f} deg off it and would roll them "
+                                      f"{mean_roll:.0f} deg rms (cameras pitched up or down from one side, or looking down)")
+        grid = None
+    else:
+        grid = up_from_survey_grid(c2w)
+        if grid is not None and r < SURVEY_MAX_UP_AGREEMENT:
+            return grid  # image ups split two ways: no facade is shot so, a survey flying alternate lines is
     if r < 1e-3:
         raise ConfigError(f"{where}: the cameras' up vectors cancel out; give the up direction (--up)")
+    if grid is not None:  # one heading: a facade scanned on a grid, or a survey looking down; the poses cannot tell
+        up_txt = ",".join(f"{x:.3f}" for x in grid[0])
+        return m / r, Estimate("camera_up_mean", 0.5 * r,
+                               "the cameras all look one way from a grid across it: taken as a facade scanned on a grid "
+                               f"(their image ups); if it is a survey looking down, give --up {up_txt}")
     return m / r, Estimate("camera_up_mean", r)
+
+
+def up_from_survey_grid(c2w: np.ndarray) -> tuple[np.ndarray, Estimate] | None:
+    """Up as the normal of the plane of the camera centres, against their forward, where they all
+    look one way from a grid across it (see NADIR_MAX_SPREAD_DEG), or None where they do not. Confidence: the mean resultant length of
+    their forwards, halved (the same poses could be a facade scanned on a grid)."""
+    c2w = np.asarray(c2w, np.float64)
+    if len(c2w) < 3:
+        return None
+    fwd = c2w[:, :3, 2] / np.linalg.norm(c2w[:, :3, 2], axis=1, keepdims=True)
+    f = fwd.mean(0)
+    r = float(np.linalg.norm(f))
+    cos_max = float(np.cos(np.radians(NADIR_MAX_SPREAD_DEG)))
+    if r < cos_max:
+        return None
+    c = c2w[:, :3, 3]
+    _, sv, vt = np.linalg.svd(c - c.mean(0), full_matrices=False)
+    if not sv[0] > 0 or sv[1] < NADIR_MIN_ASPECT * sv[0] or abs(float(vt[2] @ f)) / r < cos_max:
+        return None
+    n = vt[2] if float(vt[2] @ f) < 0 else -vt[2]
+    tilt = float(np.degrees(np.arccos(min(1.0, -float(n @ f) / r))))
+    return n, Estimate("camera_survey_grid", 0.5 * r,
+                       f"the normal of the plane of the camera centres, which all look down it ({tilt:.0f} deg "
+                       f"from their mean forward) with image ups split two ways: a survey flying alternate lines, flown level")
+
+
+# What each camera rule's up is called in the refined estimate's note.
+CAMERA_UP_NAMES = {"camera_up_mean": "mean up", "camera_level": "level-camera up (perpendicular to their horizontal axes)",
+                   "camera_survey_grid": "survey-grid up (the normal of the plane of their centres)"}
 
 
 # --- planes ------------------------------------------------------------------------------------
@@ -512,6 +630,23 @@ def object_distance(c2w: np.ndarray, caster=None) -> float:
     return float(np.median(np.linalg.norm(o - x, axis=1)))
 
 
+# Typical sizes (m) of what a unitless mesh may be, for the --metres-per-unit hint.
+SCENE_KIND_SIZES_M = (("an object", 1.0), ("a room", 5.0), ("a street", 30.0))
+
+
+def unit_assumed_note(size: float | None) -> str:
+    """The note of a scale taken as 1 unit = 1 m with nothing to say so: the weathers' metric
+    defaults then hold only if the file is in metres, and what to pass for the usual kinds of scene
+    given its extent (`size`, in units)."""
+    note = ("no cameras and no metric depth: the file's unit is taken as a metre, so the weathers' metric defaults "
+            "(flood depth, snow depth, fog visibility, rain drop sizes) hold only if it is one; "
+            "give --metres-per-unit (metres_per_unit=) if it is not")
+    if size is not None and size > 0:
+        kinds = ", ".join(f"{kind} of ~{m:g} m: {m / size:.3g}" for kind, m in SCENE_KIND_SIZES_M)
+        note += f" (it is {size:.4g} units across; if it is {kinds})"
+    return note
+
+
 # --- the whole frame ---------------------------------------------------------------------------
 def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
@@ -549,18 +684,21 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         if support is not None:
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
-            up_est = Estimate("camera_up_mean+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
-                              f"the floor below the cameras, {tilt:.1f} deg from their mean up")
+            up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
+                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}"
+                              + (f"; {up_est.note}" if up_est.note else ""))
         elif pts is not None:
             walls = wall_normals(pts, up0, seed=seed)
             if walls:
                 up_vec = up_in_walls(up0, walls)
-                up_est = Estimate("camera_up_mean+walls", up_est.confidence,
+                up_est = Estimate(f"{up_est.method}+walls", up_est.confidence,
                                   f"no floor below the cameras; made vertical in {len(walls)} wall(s) "
-                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their mean up)")
+                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})"
+                                  + (f"; {up_est.note}" if up_est.note else ""))
             else:
-                up_est = Estimate("camera_up_mean", up_est.confidence,
-                                  "no floor below the cameras (the dominant plane is a wall or there is none)")
+                up_est = Estimate(up_est.method, up_est.confidence,
+                                  "no floor below the cameras (the dominant plane is a wall or there is none)"
+                                  + (f"; {up_est.note}" if up_est.note else ""))
     elif pts is not None:
         up_vec, up_est = up_from_planes(pts, normals, seed=seed)
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)
@@ -632,7 +770,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                              f"taken to be {ASSUMED_SCENE_EXTENT_M:g} m across (it is {size:.4g} units); give "
                              "metres_per_unit (--metres-per-unit) if you know it")
     else:
-        s, scale_est = 1.0, Estimate("assumed_metres", 0.0, "no cameras and no metric depth: the file's unit is taken as a metre")
+        s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
     return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est)

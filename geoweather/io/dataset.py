@@ -22,7 +22,8 @@ from ..config import ConfigError
 from ..conventions import LABELS
 from . import colmap
 from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
-from .transforms import FrameEntry, parse_transforms
+from .lfs import check_not_lfs_pointer
+from .transforms import SPLIT_FILES, FrameEntry, Transforms, parse_transforms
 from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
 
 # Class id meaning "no label" in semantics images (uint8 PNGs cannot store -1).
@@ -105,6 +106,7 @@ def read_depth(path: Path, *, scale: float) -> np.ndarray:
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such depth file")
+        check_not_lfs_pointer(path, "depth map")
         try:
             d = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -125,6 +127,7 @@ def read_semantics(path: Path) -> np.ndarray:
     if path.suffix == ".npy":
         if not path.is_file():
             raise ConfigError(f"{path}: no such semantics file")
+        check_not_lfs_pointer(path, "semantic map")
         try:
             s = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -173,8 +176,12 @@ MIN_DOWNSCALED_SIDE_PX = 2
 
 def parse_downscale(text: str | int) -> int | str:
     """A --downscale value: 'auto' or a whole number >= 1."""
-    if isinstance(text, int) or text == "auto":
-        return downscale_factor(text, 1, 1) if isinstance(text, int) else text
+    if text == "auto":
+        return text
+    if isinstance(text, (int, np.integer)):
+        if isinstance(text, bool) or text < 1:
+            raise ConfigError(f"--downscale: a whole number >= 1 or 'auto', got {text!r}")
+        return int(text)
     try:
         n = int(text)
     except ValueError:
@@ -260,8 +267,17 @@ class _Geometry:
 
 
 # --- transforms.json --------------------------------------------------------------------------------
-def _image_file(root: Path, file_path: str) -> Path | None:
+def _frame_file(root: Path, file_path: str) -> Path:
+    """root / file_path, with Windows separators read as folders where the path as written is no
+    file (colmap2nerf run on Windows writes 'images\\frame_00001.jpg')."""
     p = root / file_path
+    if "\\" in file_path and not p.exists():
+        return root / file_path.replace("\\", "/")
+    return p
+
+
+def _image_file(root: Path, file_path: str) -> Path | None:
+    p = _frame_file(root, file_path)
     if p.is_file():
         return p
     if not p.suffix:  # instant-ngp's synthetic scenes name frames without an extension
@@ -275,6 +291,77 @@ def _warn(message: str) -> None:
     print(f"geoweather: warning: {message}", file=sys.stderr, flush=True)
 
 
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image, from its header where it is a JPEG or PNG, else decoded."""
+    size = jpeg_size(path)
+    if size is None:
+        with open(path, "rb") as f:
+            head = f.read(24)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            size = (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+    if size is None:
+        src = read_srgb_codes(path)
+        size = (src.shape[1], src.shape[0])
+    return size
+
+
+ALPHA_KEEP = 128
+"""An RGBA image's pixels with alpha below this (of 255, or its 16-bit equivalent) are transparent:
+left out of training as a mask, not trained on as whatever colour sits under them."""
+
+
+def png_has_alpha(path: Path) -> bool:
+    """Whether a file is a PNG whose header says it carries alpha (colour type 4 or 6)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError:
+        return False
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) == 26 and head[25] in (4, 6)
+
+
+def read_alpha_mask(path: Path) -> np.ndarray | None:
+    """(H, W) bool, True where an RGBA PNG is opaque (alpha >= ALPHA_KEEP of its range); None where
+    it has no alpha channel or none of its pixels is transparent."""
+    if not png_has_alpha(path):
+        return None
+    img = decode_file(path)
+    if img.ndim != 3 or img.shape[2] not in (2, 4):
+        return None
+    alpha = img[..., -1]
+    keep = alpha >= (ALPHA_KEEP if img.dtype == np.uint8 else ALPHA_KEEP * 257)
+    return None if keep.all() else keep
+
+
+def frame_camera(root: Path, f: FrameEntry, size: tuple[int, int] | None = None) -> Camera:
+    """The camera a frame states; where the file leaves w / h to the image (camera_angle_x only),
+    the size from its image's header, else `size` (a per-pixel map's), else the file's error."""
+    if f.width is None or f.height is None:
+        img = None if f.file_path is None else _image_file(root, f.file_path)
+        if img is not None:
+            return f.camera(*image_size(img))
+        if size is not None:
+            return f.camera(*size)
+    return f.camera()
+
+
+def depth_views(t: Transforms, n: int) -> list[tuple[Camera, np.ndarray]]:
+    """Up to n (camera, z-depth in metres (H, W)) pairs, spread over the frames of a parsed
+    transforms.json that have a depth file, read as `load_transforms` reads them (depth_file_path
+    or depth_path, the file's depth scale, Windows separators); the camera sized to its map."""
+    root = t.path.parent
+    idx = [i for i, f in enumerate(t.frames) if f.depth_path]
+    if not idx:
+        return []
+    views = []
+    for k in np.unique(np.linspace(0, len(idx) - 1, min(n, len(idx))).round()):
+        f = t.frames[idx[int(k)]]
+        d = read_depth(_frame_file(root, f.depth_path), scale=t.depth_scale)
+        cam = frame_camera(root, f, (d.shape[1], d.shape[0]))
+        views.append((cam if d.shape == (cam.height, cam.width) else cam.resized(d.shape[1], d.shape[0]), d))
+    return views
+
+
 def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
     """Load a transforms.json (or the folder holding one), nerfstudio or instant-ngp dialect.
 
@@ -285,7 +372,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     frames: list[tuple[FrameEntry, Path]] = []
     missing: list[str] = []
     for f in t.frames:
-        where = f"{t.path}: frames[{f.index}]"
+        where = f.where
         if f.file_path is None:
             raise ConfigError(f"{where}.file_path missing")
         img_path = _image_file(root, f.file_path)
@@ -301,21 +388,16 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
               f"(e.g. {missing[0]})")
     cache_at = cache if cache is not None else cache_root(root)
     cams, codes, paths, depths, sems, masks = [], [], [], [], [], []
+    alphas: list[np.ndarray | None] = []
     factor = None
     for n, (f, img_path) in enumerate(frames):
-        where = f"{t.path}: frames[{f.index}]"
-        src = None
-        if f.width is None or f.height is None:
-            src = read_srgb_codes(img_path)
-        cam = f.camera(None if src is None else src.shape[1], None if src is None else src.shape[0])
+        where = f.where
+        cam = frame_camera(root, f)  # w / h from the image's header where the file leaves them
         if factor is None:
             factor = downscale_factor(downscale, cam.width, cam.height)
         geo = _Geometry(cam, f.distortion, factor)
 
-        def make(img_path=img_path, cam=cam, src=src, geo=geo):
-            if src is not None and geo.pre == 1:
-                _check_size(src, cam, img_path, "image")
-                return geo.image(src)
+        def make(img_path=img_path, geo=geo):
             return geo.image(geo.read(img_path))
 
         if geo.identity:
@@ -334,13 +416,22 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
             if key is not None:
                 if n and not out:
                     raise ConfigError(f"{where}: has {name} though earlier frames do not")
-                p = root / key
+                p = _frame_file(root, key)
                 arr = reader(p)
                 _check_size(arr, cam, p, what)
                 out.append(geo.per_pixel(arr))
             elif out:
                 raise ConfigError(f"{where}: has no {name} though earlier frames do")
+        alpha = read_alpha_mask(img_path)
+        alphas.append(None if alpha is None else geo.per_pixel(alpha))
     _check_distinct_poses(cams, t.path)
+    if any(a is not None for a in alphas):
+        first = next(p for p, a in zip(paths, alphas) if a is not None)
+        n_alpha = sum(a is not None for a in alphas)
+        _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); "
+              "they are left out of training as masks")
+        given = masks or [np.ones((c.height, c.width), bool) for c in cams]
+        masks = [m if a is None else m & a for m, a in zip(given, alphas)]
     index = {f.file_path: i for i, (f, _) in enumerate(frames)}
     listed = {f.file_path for f in t.frames}
     split = {}
@@ -354,11 +445,21 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
             if v not in listed:
                 raise ConfigError(f"{t.path}: {name}_filenames names {v!r}, which is no frame")
         split[name] = tuple(index[v] for v in names if v in index)
+        if name == "train" and names and not split[name]:
+            listed_in = t.path.name if t.path.name == SPLIT_FILES[0] else f"{t.path.name}'s train_filenames"
+            raise ConfigError(f"{t.path}: none of the {len(names)} training images {listed_in} lists exists "
+                              f"(first: {root / names[0]}); only other splits' images are here")
     return PosedImages(
         tuple(cams), LinearImages(codes), tuple(paths),
         tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,
         split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1,
     )
+
+
+IMAGE_SEARCH_DEPTH = 3
+IMAGE_SEARCH_MAX_FOLDERS = 2000
+"""How deep, and through at most how many folders, under a COLMAP root a missing images folder is
+looked for, to name it in the error."""
 
 
 def _check_distinct_poses(cams: list[Camera], where) -> None:
@@ -372,6 +473,27 @@ def _check_distinct_poses(cams: list[Camera], where) -> None:
 
 
 # --- COLMAP ----------------------------------------------------------------------------------------
+def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -> Path | None:
+    """The first folder within `depth` levels under `root` holding the image `name` (a COLMAP
+    project's undistorted copies sit in dense/0/images, say), for the error's hint."""
+    level, visited = [root], 0
+    for _ in range(depth):
+        below = []
+        for parent in level:
+            try:  # an unreadable folder (another user's, lost+found) is not looked into
+                below += [d for d in parent.iterdir() if d.is_dir()]
+            except OSError:
+                continue
+        level = sorted(below)[:IMAGE_SEARCH_MAX_FOLDERS - visited]
+        visited += len(level)
+        for d in level:
+            if (d / name).is_file():
+                return d
+        if visited >= IMAGE_SEARCH_MAX_FOLDERS:
+            break
+    return None
+
+
 def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
     """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
     distorted camera models are undistorted as for transforms.json."""
@@ -379,8 +501,15 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     model = colmap.read_model(root)
     present = [k for k, name in enumerate(model.names) if (root / images / name).is_file()]
     if not present:
+        elsewhere = _find_image_folder(root, model.names[0])
+        if elsewhere is None:
+            hint = f"; COLMAP's images go in {root / images}"
+        elif elsewhere.name == images and colmap.find_model(elsewhere.parent) is not None:
+            hint = f"; they are in {elsewhere}: give {elsewhere.parent} as the dataset"
+        else:
+            hint = f"; found in {elsewhere}: if they are the originals (not undistorted copies), move them to {root / images}"
         raise ConfigError(f"{root / images}: none of the model's {len(model.names)} images exists "
-                          f"(first: {model.names[0]}); COLMAP's images go in {root / images}")
+                          f"(first: {model.names[0]}){hint}")
     missing = [model.names[k] for k in range(len(model.names)) if k not in set(present)]
     if missing:
         _warn(f"{root / images}: {len(missing)} of {len(model.names)} registered images are missing and skipped (e.g. {missing[0]})")
@@ -404,10 +533,11 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
 
 
 def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
-    """transforms.json (a file or a folder holding one) or a COLMAP folder."""
+    """transforms.json (a file or a folder holding one, or transforms_{train,val,test}.json) or a
+    COLMAP folder."""
     path = Path(path)
-    if path.is_file() or (path / "transforms.json").is_file():
+    if path.is_file() or (path / "transforms.json").is_file() or (path / SPLIT_FILES[0]).is_file():
         return replace(load_transforms(path, downscale=downscale, cache=cache), source=path)
     if path.is_dir() and colmap.find_model(path) is not None:
         return load_colmap(path, downscale=downscale, cache=cache)
-    raise ConfigError(f"{path}: no dataset (neither transforms.json nor a COLMAP model)")
+    raise ConfigError(f"{path}: no dataset (neither transforms.json, transforms_train.json nor a COLMAP model)")

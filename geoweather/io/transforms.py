@@ -17,6 +17,8 @@ instant-ngp docs/nerf_dataset_tips.md):
   depth_unit_scale_factor            (instant-ngp: integer_depth_scale) PNG code -> metres
   frames[].mask_path, frames[].semantics_file_path (or semantics_path)
   train_filenames, val_filenames, test_filenames   split, by file_path
+  transforms_{train,val,test}.json   a folder holding these and no transforms.json is read as one
+                                     file with that split (NeRF-synthetic's, instant-ngp's layout)
   aabb                               geoweather's scene box [[xmin, ymin, zmin], [xmax, ...]]
   aabb_scale, scale, offset          instant-ngp's scene box and normalisation (below)
 
@@ -42,6 +44,7 @@ from ..cameras import Camera
 from ..config import ConfigError, check_finite
 from ..conventions import OPENCV_TO_OPENGL
 from .atomic import atomic_write_text
+from .lfs import check_not_lfs_pointer
 from .undistort import Distortion
 
 RIGID_TOL = 1e-3
@@ -51,6 +54,10 @@ precision (errors ~1e-6) and refuses any scale off by more than 0.05 %."""
 NGP_SCALE, NGP_OFFSET = 0.33, (0.5, 0.5, 0.5)
 """instant-ngp's defaults when the file gives no `scale` / `offset` (nerf_loader.cpp)."""
 _INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
+SPLIT_FILES = ("transforms_train.json", "transforms_val.json", "transforms_test.json")
+"""A folder with these and no transforms.json is one dataset (NeRF-synthetic's and instant-ngp's
+split layout; `_merge_splits`)."""
+_SCENE_KEYS = ("camera_model", "aabb", "aabb_scale", "scale", "offset", "depth_unit_scale_factor", "integer_depth_scale")
 
 
 @dataclass(frozen=True)
@@ -74,21 +81,26 @@ class FrameEntry:
     raw: dict
     where: str
     """'<file>: frames[i]', the prefix of every message about this frame."""
+    angle_x: float | None = None
+    angle_y: float | None = None
+    """camera_angle_x / _y (radians), kept for a file that gives them without w / h (the original
+    NeRF layout): the focal length then comes from the image's size."""
 
     def camera(self, width: int | None = None, height: int | None = None) -> Camera:
         """The (distorted) camera; `width`/`height` (the image's) fill what the file leaves out."""
         w = self.width if self.width is not None else width
         h = self.height if self.height is not None else height
-        if self.fx is None:
+        if self.fx is None and self.angle_x is None:
             raise ConfigError(f"{self.where}.fl_x missing (and no global fl_x or camera_angle_x)")
         for k, v in (("w", w), ("h", h)):
             if v is None:
-                raise ConfigError(f"{self.where}.{k} missing (and no global {k})")
-        fy = self.fy if self.fy is not None else self.fx
+                raise ConfigError(f"{self.where}.{k} missing (and no global {k}, and no image to take it from)")
+        fx = self.fx if self.fx is not None else _focal(self.angle_x, w)
+        fy = self.fy if self.fy is not None else _focal(self.angle_y, h) if self.angle_y is not None else fx
         cx = self.cx if self.cx is not None else w / 2
         cy = self.cy if self.cy is not None else h / 2
         try:
-            return Camera(self.fx, fy, cx, cy, w, h, self.c2w)
+            return Camera(fx, fy, cx, cy, w, h, self.c2w)
         except ConfigError as e:
             raise ConfigError(f"{self.where}: {e}") from None
 
@@ -106,6 +118,11 @@ class Transforms:
     offset; identity for nerfstudio)."""
     aabb: np.ndarray | None  # (2, 3) in the world frame, from `aabb` or instant-ngp's `aabb_scale`
     depth_scale: float
+
+
+def _focal(angle: float, size: float) -> float:
+    """Focal length in pixels of a field of view `angle` (radians) across `size` pixels."""
+    return 0.5 * size / math.tan(0.5 * angle)
 
 
 def _number(where: str, value) -> float:
@@ -197,7 +214,14 @@ def parse_transforms(path: str | Path) -> Transforms:
     non-finite or degenerate value is a ConfigError naming the file and the field."""
     path = Path(path)
     if path.is_dir():
+        if not (path / "transforms.json").is_file() and (path / SPLIT_FILES[0]).is_file():
+            return _parse_doc(path / SPLIT_FILES[0], *_merge_splits(path))
         path = path / "transforms.json"
+    return _parse_doc(path, _read_doc(path))
+
+
+def _read_doc(path: Path) -> dict:
+    check_not_lfs_pointer(path, "camera file")
     try:
         doc = json.loads(path.read_bytes())
     except FileNotFoundError:
@@ -214,6 +238,55 @@ def parse_transforms(path: str | Path) -> Transforms:
         raise ConfigError(f"{path}: expected an object with a 'frames' list")
     if not doc["frames"]:
         raise ConfigError(f"{path}: 'frames' is empty (empty dataset)")
+    return doc
+
+
+def _merge_splits(folder: Path) -> tuple[dict, list[str]]:
+    """The NeRF-synthetic / instant-ngp split layout, transforms_{train,val,test}.json in one folder
+    and no transforms.json -> (one document, where each of its frames came from). Its frames are
+    all the files' frames, each given its own file's top-level intrinsics and distortion (per-frame
+    keys win, as in one file); its top level holds only the scene-wide keys (the dialect's and the
+    box's), which must agree between the files (a mismatch is refused, naming both), and the
+    {train,val,test}_filenames that say which file lists each frame. A frame two files list alike
+    (val and test written from one list) is kept once, in both splits; the same file_path with
+    another pose or intrinsics is refused, naming both files."""
+    docs = {name: (folder / f, _read_doc(folder / f)) for name, f in zip(("train", "val", "test"), SPLIT_FILES)
+            if (folder / f).is_file()}
+    first_path, first = docs["train"]
+    for p, d in docs.values():
+        for key in _SCENE_KEYS:
+            if d.get(key) != first.get(key):
+                raise ConfigError(f"{p}: {key} is {d.get(key)!r} but {first_path.name} says {first.get(key)!r}; "
+                                  "the split files must describe one scene")
+    merged: dict[str, Any] = {k: first[k] for k in _SCENE_KEYS if k in first}
+    merged["frames"] = []
+    wheres: list[str] = []
+    seen: dict[str, tuple[Path, dict]] = {}
+    for name, (p, d) in docs.items():
+        top = {k: v for k, v in d.items() if k != "frames" and k not in _SCENE_KEYS}
+        names = []
+        for i, fr in enumerate(d["frames"]):
+            if not isinstance(fr, dict):
+                raise ConfigError(f"{p}: frames[{i}] is not an object (got {type(fr).__name__} {fr!r:.40})")
+            frame = {**top, **fr}
+            fp = fr.get("file_path")
+            if isinstance(fp, str):
+                names.append(fp)
+                if fp in seen:
+                    if seen[fp][1] != frame:
+                        raise ConfigError(f"{p}: frames[{i}].file_path {fp!r} is also a frame of {seen[fp][0].name} "
+                                          "with another pose or intrinsics; one image has one camera")
+                    continue
+                seen[fp] = (p, frame)
+            merged["frames"].append(frame)
+            wheres.append(f"{p}: frames[{i}]")
+        merged[f"{name}_filenames"] = names
+    return merged, wheres
+
+
+def _parse_doc(path: Path, doc: dict, wheres: list[str] | None = None) -> Transforms:
+    """The checked Transforms of one document; wheres: each frame's origin for the messages
+    (a merged split layout's), else `path: frames[i]`."""
     ngp = "camera_model" not in doc and any(k in doc for k in ("aabb_scale", "scale", "offset"))
     file_to_world = np.eye(4)
     if ngp:
@@ -227,7 +300,7 @@ def parse_transforms(path: str | Path) -> Transforms:
         file_to_world[:3, 3] = [_number(f"{path}: offset[{i}]", v) for i, v in enumerate(offset)]
     frames = []
     for i, fr in enumerate(doc["frames"]):
-        where = f"{path}: frames[{i}]"
+        where = wheres[i] if wheres is not None else f"{path}: frames[{i}]"
         if not isinstance(fr, dict):
             raise ConfigError(f"{where} is not an object (got {type(fr).__name__} {fr!r:.40})")
         vals: dict[str, float | None] = {}
@@ -237,13 +310,17 @@ def parse_transforms(path: str | Path) -> Transforms:
         for k in ("w", "h"):
             if vals[k] is not None and (vals[k] != int(vals[k]) or vals[k] < 1):
                 raise ConfigError(f"{where}.{k}: must be a positive whole number of pixels, got {vals[k]}")
+        angles: dict[str, float | None] = {}
         for k, angle, size in (("fl_x", "camera_angle_x", "w"), ("fl_y", "camera_angle_y", "h")):
             a = fr.get(angle, doc.get(angle))
-            if vals[k] is None and a is not None and vals[size] is not None:
+            angles[angle] = None
+            if vals[k] is None and a is not None:
                 a = _number(f"{where}.{angle}", a)
                 if not 0 < a < math.pi:
                     raise ConfigError(f"{where}.{angle}: must be in (0, pi) radians, got {a}")
-                vals[k] = 0.5 * vals[size] / math.tan(0.5 * a)
+                angles[angle] = a
+                if vals[size] is not None:
+                    vals[k] = _focal(a, vals[size])
         if "transform_matrix" not in fr:
             raise ConfigError(f"{where}.transform_matrix missing")
         m = rigid_pose(fr["transform_matrix"], f"{where}.transform_matrix")
@@ -255,7 +332,7 @@ def parse_transforms(path: str | Path) -> Transforms:
             c2w, _distortion(fr, doc, where),
             _frame_path(fr, ("file_path",), where), _frame_path(fr, ("depth_file_path", "depth_path"), where),
             _frame_path(fr, ("mask_path",), where), _frame_path(fr, ("semantics_file_path", "semantics_path"), where),
-            fr, where,
+            fr, where, angles["camera_angle_x"], angles["camera_angle_y"],
         ))
     aabb = None
     if "aabb" in doc:
@@ -298,11 +375,15 @@ def write_transforms(path: str | Path, cameras: Sequence[Camera], frames_extra: 
     atomic_write_text(Path(path), json.dumps(doc, indent=1))
 
 
-def read_transforms(path: str | Path) -> tuple[list[Camera], list[dict[str, Any]], dict[str, Any]]:
+def read_transforms(path: str | Path, size: tuple[int, int] | None = None) -> tuple[list[Camera], list[dict[str, Any]], dict[str, Any]]:
     """A camera file -> (cameras with OpenCV axes, raw frame dicts, top-level dict).
 
-    Intrinsics come from the file alone (w and h included); distortion does not change the
-    cameras (a camera file is a path to render, not photos to undistort).
+    Intrinsics come from the file alone, w and h included unless `size` (width, height) fills
+    them where the file leaves them out and gives the focal length as camera_angle_x (the NeRF
+    layout: the focal length follows at that width; an fl_x in pixels of an unstated size is still
+    refused); distortion does not change the cameras (a camera file is a path to
+    render, not photos to undistort).
     """
     t = parse_transforms(path)
-    return [f.camera() for f in t.frames], list(t.doc["frames"]), t.doc
+    return ([f.camera(*size) if size is not None and f.fx is None and f.angle_x is not None else f.camera() for f in t.frames],
+            list(t.doc["frames"]), t.doc)

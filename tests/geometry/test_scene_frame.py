@@ -19,6 +19,7 @@ from geoweather.geometry.scene_frame import (
     rotation_to_z,
     sample_surface,
     up_from_cameras,
+    up_from_level_cameras,
 )
 from geoweather.rays import RayCaster
 
@@ -286,3 +287,151 @@ def test_a_unitless_source_without_cameras_is_assumed_its_size_not_metres():
     assert fr.scale_est.method == "assumed_extent" and fr.scale_est.confidence <= 0.1
     assert extent(fr.points_to_scene(pts)) == pytest.approx(ASSUMED_SCENE_EXTENT_M, rel=1e-6)
     assert estimate_scene_frame(pts, nrm).scale_est.method == "assumed_metres"  # a mesh: its unit is a metre
+
+
+def look_at(centre, target, world_up=(0.0, 0.0, 1.0), roll_deg=0.0) -> np.ndarray:
+    """(4, 4) OpenCV camera-to-world at `centre` looking at `target`, x level (then rolled)."""
+    z = np.asarray(target, float) - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(z, world_up)
+    if np.linalg.norm(x) < 1e-9:  # looking straight down: any heading
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r = np.radians(roll_deg)
+    x, y = np.cos(r) * x + np.sin(r) * y, -np.sin(r) * x + np.cos(r) * y
+    m = np.eye(4)
+    m[:3, :3] = np.stack([x, y, z], axis=1)
+    m[:3, 3] = centre
+    return m
+
+
+def turned(c2w, rot):
+    c = c2w.copy()
+    c[:, :3, :3] = rot @ c2w[:, :3, :3]
+    c[:, :3, 3] = c2w[:, :3, 3] @ rot.T
+    return c
+
+
+@given(st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1))
+@settings(max_examples=20, deadline=None)
+def test_cameras_pitched_down_from_one_side_give_up_from_their_level_axes(q):
+    """A phone circling part of the way round a can on a table, pitched 57 degrees down: the mean
+    of its image ups leans ~30 degrees toward the can; their level x axes give up."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), (0, 0, 0),
+                            roll_deg=rng.normal(0, 1.0)) for a in az])
+    rot = rotation_from(q)
+    c = turned(c2w, rot)
+    mean_up = -c[:, :3, 1].mean(0)
+    assert angle_deg(mean_up, rot @ [0, 0, 1]) > 20  # the old rule's error on this capture
+    up, est = up_from_cameras(c)
+    assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level" and "roll" in est.note
+
+
+@given(q=st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1), pitch=st.floats(50, 70))
+@settings(max_examples=20, deadline=None)
+def test_cameras_pitched_up_from_one_side_keep_up_pointing_up(q, pitch):
+    """The mirror of the can: a tower or facade shot from one side looking up 50-70 degrees. The
+    level rule's normal must take the sign of the image ups, not "forward points down" (which
+    turned the world upside down past 45 degrees)."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    target = (0, 0, 1.5 + np.tan(np.radians(pitch)))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), target, roll_deg=rng.normal(0, 1.0)) for a in az])
+    rot = rotation_from(q)
+    up, est = up_from_cameras(turned(c2w, rot))
+    assert est.method == "camera_level" and angle_deg(up, rot @ [0, 0, 1]) < 1.0
+
+
+def test_a_drone_looking_straight_down_gets_up_from_its_level_axes_not_its_horizontal_image_ups():
+    rng = np.random.default_rng(1)
+    cams = []
+    for i, (x, y) in enumerate(rng.uniform(-100, 100, (30, 2))):
+        yaw = np.radians(rng.uniform(-60, 60))
+        d = np.array([0.1 * np.cos(yaw), 0.1 * np.sin(yaw), -1.0])  # nadir, slightly forward
+        cams.append(look_at(np.array([x, y, 120.0]), np.array([x, y, 120.0]) + d, roll_deg=rng.normal(0, 0.5)))
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(np.array(cams), rot)
+    up, est = up_from_cameras(c)
+    assert angle_deg(up, rot @ [0, 0, 1]) < 1.0 and est.method == "camera_level"
+
+
+def nadir_grid(headings_deg, seed=0):
+    """30 cameras at 120 m looking straight down (5 % forward) over a 200 m square, each at one of
+    `headings_deg` in turn (a mapping drone's lines), and the flat ground below them."""
+    rng = np.random.default_rng(seed)
+    cams = []
+    for i, (x, y) in enumerate(rng.uniform(-100, 100, (30, 2))):
+        yaw = np.radians(headings_deg[i % len(headings_deg)] + rng.normal(0, 2))
+        d = np.array([0.05 * np.cos(yaw), 0.05 * np.sin(yaw), -1.0])
+        cams.append(look_at(np.array([x, y, 120.0]), np.array([x, y, 120.0]) + d, roll_deg=rng.normal(0, 0.5)))
+    ground = np.c_[rng.uniform(-150, 150, (6000, 2)), rng.normal(0, 0.3, 6000)]
+    return np.array(cams), ground, np.tile([0, 0, 1.0], (6000, 1))
+
+
+def test_a_nadir_survey_flying_alternate_lines_gets_up_from_the_plane_of_its_centres():
+    """Parallel x axes leave the level rule undetermined and the image ups split two ways (they
+    nearly cancel): the grid of centres across the common forward gives up; the ground is the floor."""
+    cams, g, gn = nadir_grid((0, 180))
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(cams, rot)
+    assert up_from_level_cameras(c) is None
+    up, est = up_from_cameras(c)
+    assert est.method == "camera_survey_grid" and angle_deg(up, rot @ [0, 0, 1]) < 1.0
+    fr = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c)
+    assert fr.up.method == "camera_survey_grid+support_plane" and angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+
+
+def test_a_grid_looking_one_way_with_one_heading_keeps_its_mean_up_and_gives_the_surveys_up():
+    """One heading: a nadir survey holding it and a facade scanned on a grid have the same poses.
+    The mean up (the facade) is kept at half confidence; the note gives --up for the survey, and
+    it says so through the refinement too."""
+    cams, g, gn = nadir_grid((0,))
+    rot = rotation_from((0.2, 0.9, -0.3, 0.1))
+    c = turned(cams, rot)
+    up, est = up_from_cameras(c)
+    assert est.method == "camera_up_mean" and est.confidence <= 0.5 and "survey looking down, give --up" in est.note
+    given = np.array([float(x) for x in est.note.split("--up ")[1].split(",")])
+    assert angle_deg(given, rot @ [0, 0, 1]) < 1.0
+    fr = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c)
+    assert "--up" in fr.up.note
+    fixed = estimate_scene_frame(g @ rot.T, gn @ rot.T, cameras_c2w=c, up=tuple(given))
+    assert angle_deg(fixed.up_source, rot @ [0, 0, 1]) < 1.0
+
+
+@pytest.mark.parametrize("patch_height_m", [0.5, 0.3])
+def test_a_forward_facing_capture_keeps_its_image_up(patch_height_m):
+    """An LLFF-style phone capture: 25 photos over a 1 m x h patch at 1.5 m, all looking at a scene
+    3 m ahead, one heading. Its poses match a heading-held nadir grid, but its image ups agree, so
+    it is never taken for a survey (which turned the back wall into the floor)."""
+    rng = np.random.default_rng(0)
+    cams = np.array([look_at(np.array([x, 0.0, 1.5 + z]), np.array([0.0, 3.0, 1.2]) + rng.normal(0, 0.05, 3),
+                             roll_deg=rng.normal(0, 1.0))
+                     for x, z in zip(rng.uniform(-0.5, 0.5, 25), rng.uniform(-patch_height_m / 2, patch_height_m / 2, 25))])
+    up, est = up_from_cameras(cams)
+    assert est.method == "camera_up_mean" and angle_deg(up, [0, 0, 1]) < 10
+    floor = np.c_[rng.uniform(-3, 3, 3000), rng.uniform(0, 4, 3000), np.zeros(3000)]
+    wall = np.c_[rng.uniform(-3, 3, 3000), np.full(3000, 4.0), rng.uniform(0, 3, 3000)]
+    normals = np.r_[np.tile([0, 0, 1.0], (3000, 1)), np.tile([0, -1.0, 0], (3000, 1))]
+    fr = estimate_scene_frame(np.r_[floor, wall], normals, cameras_c2w=cams)
+    assert angle_deg(fr.up_source, [0, 0, 1]) < 1.0
+
+
+def test_the_refined_up_still_names_the_level_camera_rule():
+    """The support-plane refinement keeps the rule that gave the cameras' up in method and note."""
+    rng = np.random.default_rng(0)
+    az = np.radians(np.linspace(-50, 50, 40))
+    c2w = np.array([look_at(np.array([np.cos(a), np.sin(a), 1.5]), (0, 0, 0), roll_deg=rng.normal(0, 1.0)) for a in az])
+    table = np.c_[rng.uniform(-3, 3, (5000, 2)), np.zeros(5000)]
+    fr = estimate_scene_frame(table, np.tile([0, 0, 1.0], (5000, 1)), cameras_c2w=c2w)
+    assert fr.up.method == "camera_level+support_plane" and "level-camera up" in fr.up.note
+
+
+def test_level_cameras_all_facing_one_way_keep_the_mean_up():
+    """Headings within a few degrees leave the level rule undetermined: the mean of the ups is kept."""
+    c2w = np.array([look_at(np.array([x, -5.0, 1.6]), (x + 0.01 * x, 0, 1.0)) for x in np.linspace(-3, 3, 10)])
+    assert up_from_level_cameras(c2w) is None
+    up, est = up_from_cameras(c2w)
+    assert est.method == "camera_up_mean"

@@ -121,3 +121,180 @@ def test_optional_channel_missing_on_one_frame(box_dir, tmp_path):
 def test_no_dataset_at_all(tmp_path):
     with pytest.raises(ConfigError, match="no dataset"):
         load_dataset(tmp_path)
+
+
+def _split_into_files(ds_dir, meta):
+    """The NeRF-synthetic layout: frame 0 in transforms_test.json, the rest in transforms_train.json."""
+    (ds_dir / "transforms.json").unlink()
+    top = {k: v for k, v in meta.items() if k not in ("frames", "train_filenames", "val_filenames", "test_filenames")}
+    train, test = {**top, "frames": meta["frames"][1:]}, {**top, "frames": meta["frames"][:1]}
+    return train, test
+
+
+def test_split_files_without_transforms_json_load_as_one_dataset_with_their_split(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    fx = meta["frames"][0].get("fl_x", meta.get("fl_x"))
+    for fr in test["frames"]:  # the test file's own top-level focal length applies to its frames only
+        fr.pop("fl_x", None)
+    test["fl_x"] = fx * 1.25
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    ds = load_dataset(ds_dir)
+    whole = load_dataset(box_dir)
+    assert len(ds) == 6 and ds.split == {"train": (0, 1, 2, 3, 4), "test": (5,)}
+    for got, want in zip(ds.cameras, whole.cameras[1:] + whole.cameras[:1]):
+        np.testing.assert_allclose(got.c2w, want.c2w, atol=1e-12)
+    assert [c.fx for c in ds.cameras[:5]] == [c.fx for c in whole.cameras[1:]]
+    assert ds.cameras[5].fx == pytest.approx(fx * 1.25)
+
+
+def test_split_files_that_disagree_on_the_scene_box_name_the_file(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    test["aabb"] = [[-9, -9, -9], [9, 9, 9]]
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: aabb .* transforms_train\.json says") as e:
+        load_dataset(ds_dir)
+    assert "\n" not in str(e.value)
+
+
+def test_a_bad_frame_in_a_split_file_is_named_by_that_file(box_dir, tmp_path):
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    test["frames"][0]["transform_matrix"][0][0] = float("nan")
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: frames\[0\]\.transform_matrix"):
+        load_dataset(ds_dir)
+
+
+def test_val_and_test_files_listing_the_same_frames_load_it_once_in_both_splits(box_dir, tmp_path):
+    from geoweather.io.transforms import parse_transforms
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    for name, doc in (("train", train), ("val", test), ("test", test)):
+        (ds_dir / f"transforms_{name}.json").write_text(json.dumps(doc))
+    ds = load_dataset(ds_dir)
+    assert len(ds) == 6 and ds.split == {"train": (0, 1, 2, 3, 4), "val": (5,), "test": (5,)}
+    assert all("_geoweather" not in k for fr in parse_transforms(ds_dir).doc["frames"] for k in fr)
+    moved = json.loads(json.dumps(test))
+    moved["frames"][0]["transform_matrix"][0][3] += 0.5
+    (ds_dir / "transforms_test.json").write_text(json.dumps(moved))
+    with pytest.raises(ConfigError, match=r"transforms_test\.json: frames\[0\]\.file_path .* also a frame of "
+                                          r"transforms_val\.json with another pose"):
+        load_dataset(ds_dir)
+
+
+def test_a_test_file_with_only_camera_angle_x_does_not_take_the_train_files_focal_length(box_dir, tmp_path):
+    """Each split file's top-level intrinsics and distortion apply to its own frames only: the
+    train file's fl_x (and k1) must not beat the test file's own camera_angle_x."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    w = meta["w"]
+    for k in ("fl_x", "fl_y", "cx", "cy"):
+        test.pop(k, None)
+        for fr in test["frames"]:
+            fr.pop(k, None)
+    test["camera_angle_x"] = 2 * np.arctan(0.5 * w / 38.60)
+    train["k1"] = 0.1
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    from geoweather.io.transforms import parse_transforms
+
+    t = parse_transforms(ds_dir)
+    assert t.frames[-1].fx == pytest.approx(38.60)
+    assert t.frames[-1].distortion is None or not any(t.frames[-1].distortion.coeffs)
+    assert t.frames[0].distortion.coeffs[0] == 0.1
+
+
+def test_camera_angle_x_without_w_and_h_takes_the_size_from_the_image(box_dir, tmp_path):
+    """The original NeRF layout: only camera_angle_x at the top; the image gives w and h."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    whole = load_dataset(box_dir)
+    fx, w = meta.pop("fl_x"), meta.pop("w")
+    for k in ("fl_y", "cx", "cy", "h"):
+        meta.pop(k)
+    meta["camera_angle_x"] = 2 * np.arctan(0.5 * w / fx)
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    ds = load_dataset(ds_dir)
+    for got, want in zip(ds.cameras, whole.cameras):
+        assert (got.width, got.height) == (want.width, want.height)
+        assert got.fx == pytest.approx(want.fx) and got.fy == pytest.approx(want.fx)
+        assert (got.cx, got.cy) == (want.width / 2, want.height / 2)
+
+
+def test_camera_angle_x_with_no_size_anywhere_says_w_is_missing(box_dir, tmp_path):
+    from geoweather.io.transforms import read_transforms
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for k in ("fl_x", "fl_y", "cx", "cy", "w", "h"):
+        meta.pop(k)
+    meta["camera_angle_x"] = 0.7
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match=r"frames\[0\]\.w missing .*no image to take it from"):
+        read_transforms(ds_dir / "transforms.json")
+
+
+@pytest.mark.parametrize("sep", ["\\", "\\\\"], ids=["one_backslash", "two_backslashes"])
+def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path, sep):
+    """colmap2nerf on Windows writes file_path "images\\\\000.png" in the JSON text: ONE backslash
+    in the string (and depth paths alike); some writers double it."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for fr in meta["frames"]:
+        for key in ("file_path", "depth_file_path", "semantics_file_path"):
+            fr[key] = fr[key].replace("/", sep)
+    for name in ("train_filenames", "test_filenames"):
+        meta[name] = [v.replace("/", sep) for v in meta[name]]
+    (ds_dir / "transforms.json").write_text(json.dumps(meta))
+    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
+    assert len(ds) == len(whole) and ds.skipped == () and ds.split == whole.split
+    np.testing.assert_array_equal(np.stack(ds.images), np.stack(whole.images))
+    np.testing.assert_array_equal(np.stack(ds.depths), np.stack(whole.depths))
+
+
+def test_rgba_images_with_a_transparent_border_become_masks_with_one_warning_line(box_dir, tmp_path, capsys):
+    """NeRF-synthetic / Blender exports: RGBA PNGs whose background is alpha 0 over black. The
+    transparent pixels are left out of training (a mask), not trained on as black scene."""
+    import cv2
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    for fr in meta["frames"]:
+        p = ds_dir / fr["file_path"]
+        bgr = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        alpha = np.full(bgr.shape[:2], 255, np.uint8)
+        alpha[:3], alpha[:, :2] = 0, 0
+        bgr[alpha == 0] = 0
+        cv2.imwrite(str(p), np.dstack([bgr, alpha]))
+    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "000.png" in err
+    assert whole.masks is None and ds.masks is not None
+    for m in ds.masks:
+        assert not m[:3].any() and not m[:, :2].any() and m[3:, 2:].all()
+    np.testing.assert_array_equal(ds.images[0][3:, 2:], whole.images[0][3:, 2:])
+
+
+def test_rgba_images_that_are_all_opaque_give_no_masks(box_dir, tmp_path, capsys):
+    import cv2
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    p = ds_dir / meta["frames"][0]["file_path"]
+    bgr = cv2.imread(str(p))
+    cv2.imwrite(str(p), np.dstack([bgr, np.full(bgr.shape[:2], 255, np.uint8)]))
+    assert load_dataset(ds_dir).masks is None and capsys.readouterr().err == ""
+
+
+def test_a_split_layout_whose_train_images_are_all_missing_names_the_train_file(box_dir, tmp_path):
+    """Only test/ downloaded: 'dataset: no training images' named neither file nor folder."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    train, test = _split_into_files(ds_dir, meta)
+    (ds_dir / "transforms_train.json").write_text(json.dumps(train))
+    (ds_dir / "transforms_test.json").write_text(json.dumps(test))
+    for fr in train["frames"]:
+        (ds_dir / fr["file_path"]).unlink()
+    with pytest.raises(ConfigError, match=r"transforms_train\.json: none of the 5 training images transforms_train\.json "
+                                          r"lists exists \(first: .*images/001\.png\)"):
+        load_dataset(ds_dir)
