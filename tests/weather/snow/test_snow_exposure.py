@@ -314,6 +314,17 @@ def test_depth_by_weight_auto_keeps_splat_scenes_on_amplitude():
     assert linear_depth(field_like, Snow(depth_by_weight="auto")) == (Snow().depth_by_weight != "amplitude")
 
 
+def _top_sheet(cov, z0: float) -> tuple[float, float]:
+    """The cover's faces above the floor at z0 within the 1.2 m square: their plan area as a share of
+    the square, and their median height above the floor."""
+    t = cov.vertices.astype(np.float64)[cov.faces]
+    cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
+    top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
+    e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    return float(area[top].sum() / 1.44), float(np.median(cz[top]) - z0)
+
+
 def _extracted_floor_with_a_sliver(z0: float):
     """A 2 x 2 m floor at z0 on an extracted surface (1 cm voxels) and a vertical sliver far off
     that sets the scene's bounds, so the marching cubes lattice does not start on the floor:
@@ -340,13 +351,9 @@ def test_a_linear_cover_is_whole_at_every_lattice_phase(monkeypatch, vis, knee):
         scene, nrm = _extracted_floor_with_a_sliver(z0)
         cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="linear", depth_knee=knee, style_strength=0.0)
         cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
-        t = cov.vertices.astype(np.float64)[cov.faces]
-        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
-        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
-        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
-        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
-        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+        share, height = _top_sheet(cov, z0)
+        assert share == pytest.approx(1.0, abs=0.03), z0
+        assert height == pytest.approx(vis * 0.06, abs=0.003), z0
 
 
 def test_a_linear_floor_that_holds_no_snow_gets_no_skin(monkeypatch):
@@ -484,13 +491,9 @@ def test_a_column_cover_is_whole_at_every_lattice_phase(monkeypatch, vis):
         cfg = Snow(metaball_size_m=0.2, depth_m=0.06, depth_by_weight="column", column_fill_roughness=0.0, style_strength=0.0)
         cov = sc.build_cover(scene, [], cfg, seed=0, face_normals=nrm, clearance=0.0)
         assert cov.depth_by_weight == cov.stats["depth_by_weight"] == "column" and cov.fill_m == 0.0
-        t = cov.vertices.astype(np.float64)[cov.faces]
-        cz, cxy = t[:, :, 2].mean(1), t[:, :, :2].mean(1)
-        top = (cz > z0 + 1e-4) & (np.abs(cxy) < 0.6).all(1)
-        e1, e2 = t[:, 1, :2] - t[:, 0, :2], t[:, 2, :2] - t[:, 0, :2]
-        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        assert area[top].sum() / 1.44 == pytest.approx(1.0, abs=0.03), z0
-        assert np.median(cz[top]) - z0 == pytest.approx(vis * 0.06, abs=0.003), z0
+        share, height = _top_sheet(cov, z0)
+        assert share == pytest.approx(1.0, abs=0.03), z0
+        assert height == pytest.approx(vis * 0.06, abs=0.003), z0
 
 
 def test_a_column_floor_whose_weight_does_not_fill_its_bumps_shows_no_snow_above_it(monkeypatch):
