@@ -163,13 +163,15 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         t_load = time.perf_counter()
         stored = read_run_info(out).get("downscale") if has_checkpoint else None
         downscale = parse_downscale(args.downscale if args.downscale is not None else stored if stored is not None else "auto")
+        def refused(got) -> ConfigError:
+            return ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
+                               f"{got}x; leave --downscale out to go on at {stored}x, or --overwrite")
+
         if stored is not None and downscale not in ("auto", stored):  # refused before any image is decoded
-            raise ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
-                              f"{downscale}x; leave --downscale out to go on at {stored}x, or --overwrite")
+            raise refused(downscale)
         dataset = load_dataset(args.dataset, downscale=downscale)
         if stored is not None and dataset.downscale != stored:
-            raise ConfigError(f"{out}: trained on images downscaled {stored}x; --downscale {args.downscale} gives "
-                              f"{dataset.downscale}x; leave --downscale out to go on at {stored}x, or --overwrite")
+            raise refused(dataset.downscale)
         result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
                        extend_minutes=args.minutes if args.resume else None, setup_started=t_load)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"

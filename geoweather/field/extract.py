@@ -530,20 +530,19 @@ def near_sheets(votes: SheetVotes, n_views: int, support_share: float, near_shar
 
 
 def sheets_behind(vertices: np.ndarray, faces: np.ndarray, votes: SheetVotes, candidates: np.ndarray, cameras,
-                  depths, trunc: float, ratio: float, caster=None) -> np.ndarray:
+                  depths, trunc: float, ratio: float) -> np.ndarray:
     """(F,) bool: the `candidates` that, along the rays of at least half of the views rendering
     them at their depth (`_met`), hide a meshed surface facing that camera (the first hit past
     2 x the depth tolerance behind the face's centre; faces are wound toward free space) whose
     support is at least `ratio` x theirs. A candidate no view renders, with nothing meshed behind
-    it, or whose first hit behind faces away (the back wall of its own solid), is kept. caster: a `RayCaster` of the
-    mesh (built here without one)."""
+    it, or whose first hit behind faces away (the back wall of its own solid), is kept."""
     from ..rays import RayCaster
 
     out = np.zeros(len(faces), bool)
     idx = np.flatnonzero(np.asarray(candidates, bool) & (votes.support > 0))
     if len(idx) == 0:
         return out
-    caster = caster or RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
+    caster = RayCaster(np.asarray(vertices, np.float32), np.asarray(faces, np.int64))
     c = _centres(vertices, np.asarray(faces)[idx])
     renders = np.zeros(len(idx), np.int64)
     better = np.zeros(len(idx), np.int64)

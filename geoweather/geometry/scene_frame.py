@@ -681,24 +681,22 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         up_vec = up0
         if pts is not None:
             support = support_plane(pts, normals, up0, cameras=centres, ground_mask=ground_mask, seed=seed)
+        note_tail = f"; {up_est.note}" if up_est.note else ""
         if support is not None:
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
             up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
-                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}"
-                              + (f"; {up_est.note}" if up_est.note else ""))
+                              f"the floor below the cameras, {tilt:.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}" + note_tail)
         elif pts is not None:
             walls = wall_normals(pts, up0, seed=seed)
             if walls:
                 up_vec = up_in_walls(up0, walls)
                 up_est = Estimate(f"{up_est.method}+walls", up_est.confidence,
                                   f"no floor below the cameras; made vertical in {len(walls)} wall(s) "
-                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})"
-                                  + (f"; {up_est.note}" if up_est.note else ""))
+                                  f"({Plane(up_vec, 0.0).angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]})" + note_tail)
             else:
                 up_est = Estimate(up_est.method, up_est.confidence,
-                                  "no floor below the cameras (the dominant plane is a wall or there is none)"
-                                  + (f"; {up_est.note}" if up_est.note else ""))
+                                  "no floor below the cameras (the dominant plane is a wall or there is none)" + note_tail)
     elif pts is not None:
         up_vec, up_est = up_from_planes(pts, normals, seed=seed)
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)

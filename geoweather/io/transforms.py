@@ -385,5 +385,5 @@ def read_transforms(path: str | Path, size: tuple[int, int] | None = None) -> tu
     render, not photos to undistort).
     """
     t = parse_transforms(path)
-    return ([f.camera(*size) if size is not None and f.fx is None and f.angle_x is not None else f.camera() for f in t.frames],
+    return ([f.camera(*size) if size is not None and f.fx is None else f.camera() for f in t.frames],
             list(t.doc["frames"]), t.doc)
