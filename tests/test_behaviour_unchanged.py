@@ -1,5 +1,6 @@
 """Behaviour pins: frames recorded on the code before issue 15's restructuring, re-rendered and
-compared bit for bit (np.array_equal on rgb, depth and labels).
+compared on rgb, depth and labels: bit for bit on the machine that recorded them, and across
+machines within float32 noise (tests/pins.py: labels exactly, floats within 1e-6 + 1e-6 |ref|).
 
 The references in tests/data/frames_before_issue15.npz were written by running this file as a
 script on the unchanged code (`PYTHONPATH=. python3 tests/test_behaviour_unchanged.py --record`): the demo's
@@ -47,6 +48,7 @@ import numpy as np
 import pytest
 
 from geoweather.cameras import Camera
+from tests.pins import assert_pinned
 
 REF = Path(__file__).resolve().parent / "data" / "frames_before_issue15.npz"
 WIDTH, HEIGHT = 96, 54
@@ -109,15 +111,10 @@ def reference():
 
 
 @pytest.mark.parametrize("name", list(_cases()) if REF.exists() else [])
-def test_frame_is_bit_identical_to_the_recorded_one(street_full, reference, name):
+def test_frame_is_the_recorded_one(street_full, reference, name):
     frame = render_case(street_full, name)
     for key in ("rgb", "depth", "labels"):
-        ref = reference[f"{name}/{key}"]
-        got = getattr(frame, key)
-        assert got.dtype == ref.dtype and got.shape == ref.shape, (name, key)
-        assert np.array_equal(got, ref, equal_nan=True), (
-            f"{name}/{key}: {int(np.sum(got != ref))} of {got.size} values differ "
-            f"(max |diff| {np.nanmax(np.abs(got.astype(np.float64) - ref)):.3g})")
+        assert_pinned(getattr(frame, key), reference[f"{name}/{key}"], f"{name}/{key}")
 
 
 def test_every_case_has_a_reference(reference):

@@ -613,7 +613,7 @@ def test_projection_pair_counts_are_the_rectangles_tiles_and_zero_for_culled_gau
     assert (counts[~on] == 0).all() and (counts[on] >= 1).all()
 
 
-def test_unpremultiplied_linear_kernel_is_bit_identical_to_numpy_with_zero_nan_tiny_and_over_range_alpha():
+def test_unpremultiplied_linear_kernel_is_numpy_within_an_ulp_with_zero_nan_tiny_and_over_range_alpha():
     from geoweather.raster.splats import unpremultiplied_linear, unpremultiplied_linear_reference
 
     rng = np.random.default_rng(13)
@@ -626,11 +626,14 @@ def test_unpremultiplied_linear_kernel_is_bit_identical_to_numpy_with_zero_nan_t
     a[1, :5] = 1.0  # the sRGB knee from both sides
     got, ref = unpremultiplied_linear(rgb, a), unpremultiplied_linear_reference(rgb, a)
     assert got.dtype == np.float32 and got.shape == rgb.shape
-    np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))  # bit for bit, NaN included
+    # NaN where the reference has it, and within 1 ulp elsewhere: numpy's float32 power takes its
+    # AVX-512 SIMD path where the CPU has one (1 ulp off libm's in 14 % of these values); bit for bit on AVX2
+    assert (np.isnan(got) == np.isnan(ref)).all()
+    np.testing.assert_array_max_ulp(got[~np.isnan(ref)], ref[~np.isnan(ref)], maxulp=1)
     assert np.isnan(got[0, 0]).all() and (got[0, 2:4] == 0).all() and (got[a == 0] == 0).all()
     pick = rng.integers(0, 37 * 53, 100)  # gathered rows (the sampler's 1-D use) and float64 input (the reference)
-    np.testing.assert_array_equal(unpremultiplied_linear(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]),
-                                  unpremultiplied_linear_reference(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]))
+    np.testing.assert_array_max_ulp(unpremultiplied_linear(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]),
+                                    unpremultiplied_linear_reference(rgb.reshape(-1, 3)[pick], a.reshape(-1)[pick]), maxulp=1)
     np.testing.assert_array_equal(unpremultiplied_linear(rgb.astype(np.float64), a),
                                   unpremultiplied_linear_reference(rgb.astype(np.float64), a))
     assert unpremultiplied_linear(np.zeros((0, 3), np.float32), np.zeros(0, np.float32)).shape == (0, 3)

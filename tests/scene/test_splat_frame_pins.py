@@ -1,7 +1,8 @@
 """Splat-scene frame pins: a whole frame of a splat scene (the splat's primary view through
 `SplatAppearance.shade_primary`, the tracer's shading of weather geometry behind it, the surface
 layers on the splat's own surface, media, particles in the splat's sort), recorded on the code of
-session 13's start (/work/wt/base13: main at 9d2beda) and compared bit for bit,
+session 13's start (/work/wt/base13: main at 9d2beda) and compared within float32 noise
+(tests/pins.py: bit for bit on the recording machine; labels exactly everywhere),
 so "frames unchanged" claims on scene/splat_scene.py, render/tracer.py and raster/** are checked in
 seconds (test_splat_pins pins the rasterizer's buffers only; test_behaviour_unchanged pins mesh
 scenes; review of s13-splat).
@@ -19,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.pins import assert_pinned
 
 REF = Path(__file__).resolve().parents[1] / "data" / "splat_frame_pins.npz"
 
@@ -48,14 +51,16 @@ def render(workdir: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def test_splat_scene_frames_are_bit_identical_to_the_recorded_ones(tmp_path):
+def test_splat_scene_frames_are_the_recorded_ones(tmp_path):
     ref = np.load(REF)
     got = render(tmp_path)
     assert set(ref.files) == set(got)
     for k in ref.files:
-        assert got[k].dtype == ref[k].dtype and got[k].shape == ref[k].shape, k
-        same = got[k].view(np.uint8) == ref[k].view(np.uint8)  # bits: -0.0 is not 0.0, a NaN's payload counts
-        assert same.all(), f"{k}: {int((~same).sum())} bytes differ, max |diff| {float(np.nanmax(np.abs(got[k] - ref[k].astype(got[k].dtype))))}"
+        # the all-weather frame amplifies another CPU's float32 noise (tests/pins.py: on an AVX-512
+        # machine 48 of 2257 pixels by 1e-6 to 1e-5), and its snow on the splats has a threshold that
+        # the noise flips at a few pixels (3): atol 3e-5 there, and 0.5 % of its values may move more
+        tol = dict(atol=3e-5, outliers=0.005) if k == "all_rgb" else {}
+        assert_pinned(got[k], ref[k], k, **tol)
     # something is pinned: the weathers change the frame, and both the splat and the sky are in it
     assert not np.array_equal(ref["clear_rgb"], ref["all_rgb"]) and len(np.unique(ref["clear_labels"])) > 1
 
