@@ -530,7 +530,9 @@ def test_rain_ripples_the_flood_water_and_only_it(street):
     calm = render_frame(prepare(street, [flood, Rain(ripples=False, **kw)], [cam])[0], cam, t=0.4)
     tr, _ = prepare(street, [flood, Rain(ripples=True, **kw)], [cam])
     rippled = render_frame(tr, cam, t=0.4)
-    water = calm.masks["water"].reshape(-1) > 0
+    # water in either frame: the adaptive AA at the water can give a far edge pixel a water sample
+    # in one frame only (row 1 of this view on an AVX-512 machine: water 0.5 rippled, 0 calm)
+    water = (np.maximum(calm.masks["water"], rippled.masks["water"]).reshape(-1) > 0)
     changed = np.abs(rippled.rgb - calm.rgb).max(-1).reshape(-1) > 1e-4
     assert water.mean() > 0.5
     assert changed[water].mean() > 0.03  # rings cover part of the near water (measured 7.6 %)
