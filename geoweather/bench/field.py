@@ -512,7 +512,7 @@ class _CaptureSteps:
 
         from ..field.carve import carve_unseen
         from ..field.evaluate import heldout_rays
-        from ..field.train import build_bundle, field_box, make_optimizer, ray_bank, split_indices, warm_up
+        from ..field.train import build_bundle, field_box, make_optimizer, near_camera_support, ray_bank, split_indices, warm_up
 
         train_idx, held_idx = split_indices(ds, config.holdout_every)
         aabb, march = field_box(ds, train_idx, config)
@@ -526,7 +526,8 @@ class _CaptureSteps:
         self.bank = ray_bank(ds, train_idx, "cpu")
         self.opt = make_optimizer(self.bundle, config)
         self.gen = torch.Generator().manual_seed(config.seed)
-        warm_up(self.bundle, self.bank, self.config)
+        self.support = near_camera_support(self.config, [ds.cameras[i] for i in train_idx], aabb)
+        warm_up(self.bundle, self.bank, self.config, support=self.support)
         self.n, self.prepass, self.times, self.log, self.occupied = 0, False, [], [], []
         self.planned, self.pruned_from = int(planned), None
 
@@ -539,7 +540,7 @@ class _CaptureSteps:
                                 started=self.pruned_from is not None) and self.pruned_from is None:
                 self.pruned_from = self.n
         idx = torch.randint(0, len(self.bank), (c.rays_per_batch,), generator=self.gen)
-        loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass)
+        loss, terms = batch_loss(self.bundle, self.bank.batch(idx), c, self.gen, prepass=self.prepass, support=self.support)
         self.prepass = c.early_stop > 0 and terms["behind"] >= c.early_stop_share
         self.opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -31,6 +31,9 @@ def _check_args(args: argparse.Namespace, out: Path):
         raise ConfigError(f"--minutes: must be a positive number of minutes, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         raise ConfigError(f"--steps: must be >= 1, got {args.steps}")
+    near = getattr(args, "near_camera", None)
+    if near is not None and not (math.isfinite(near) and near >= 0):
+        raise ConfigError(f"--near-camera: must be a weight >= 0, got {near}")
     if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:  # torch and numpy raised ValueError tracebacks
         raise ConfigError(f"--seed: must be in 0..{2**32 - 1}, got {args.seed}")
     args.resume = getattr(args, "resume", False)  # a Namespace built by hand (the bench) may lack it
@@ -172,8 +175,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         dataset = load_dataset(args.dataset, downscale=downscale)
         if stored is not None and dataset.downscale != stored:
             raise refused(dataset.downscale)
+        near = getattr(args, "near_camera", None)
         result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
-                       extend_minutes=args.minutes if args.resume else None, setup_started=t_load)
+                       extend_minutes=args.minutes if args.resume else None, setup_started=t_load,
+                       loss_changes=None if near is None else {"near_camera": near})
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
         print(f"trained {result.step} steps in {result.train_seconds / 60:.1f} min (setup {result.setup_seconds:.1f} s, "
               f"held-out evaluation {result.eval_seconds:.1f} s); held-out PSNR {psnr}")
@@ -248,6 +253,10 @@ def add_parser(sub) -> None:
     p.add_argument("--downscale", default=None, metavar="N|auto",
                    help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px; "
                         "with --resume: the run's own factor")
+    p.add_argument("--near-camera", type=float, metavar="WEIGHT",
+                   help="weight of the near-camera term (losses.near_camera): the weight rendered where few training "
+                        "frustums reach, near a camera (sheets in front of the subject); with --resume: from here on "
+                        "[default: the run's, off]")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

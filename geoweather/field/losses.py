@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..config import check_positive
+from ..config import ConfigError, check_positive
 from .render import RaySamples, segment_exclusive_cumsum, segment_sum
 
 # Opacity is clamped this far inside (0, 1) before the logs of the entropy: its value is exactly
@@ -47,11 +47,28 @@ class LossWeights:
     depth_align: bool = True
     """Align the given depth to the rendered one by least-squares scale and shift (Eq. 11), as
     for monocular depth; turn off for metric depth."""
+    near_camera: float = 0.0
+    """Weight rendered where few training frustums reach, near a camera (`near_camera_loss`,
+    `support.py`): the near-camera sheets of a capture. Off by default (the fox A/B decides)."""
+    near_camera_share: float = 0.25
+    """A point is poorly constrained when fewer than this share of the training cameras have it
+    in frame (`support.frustum_support`)."""
+    near_camera_ratio: float = 0.6
+    """... and near a camera when its nearest training camera is closer than this times the
+    batch's median surface distance (the rays' median depth, where they turn opaque)."""
+    near_camera_cells: int = 128
+    """Cells along the box's longest side of the grid holding each point's frustum share and
+    nearest-camera distance (`support.frustum_support`; its reference projects every point)."""
 
     def __post_init__(self) -> None:
-        for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth", "sightline"):
+        for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth", "sightline", "near_camera"):
             check_positive(f"losses.{name}", getattr(self, name), allow_zero=True)
         check_positive("losses.sightline_eps_m", self.sightline_eps_m)
+        check_positive("losses.near_camera_ratio", self.near_camera_ratio)
+        if not 0.0 < self.near_camera_share <= 1.0:
+            raise ConfigError(f"losses.near_camera_share: must be in (0, 1], got {self.near_camera_share}")
+        if int(self.near_camera_cells) != self.near_camera_cells or self.near_camera_cells < 1:
+            raise ConfigError(f"losses.near_camera_cells: must be an integer >= 1, got {self.near_camera_cells!r}")
 
 
 def color_mse(rgb: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -190,3 +207,30 @@ def sightline_loss(weights: torch.Tensor, samples: RaySamples, given: torch.Tens
     frac = torch.where(valid[samples.ray], frac, torch.zeros_like(frac))
     stopped = segment_sum(weights * frac, samples.ray, samples.n_rays)
     return (1.0 - stopped[valid]).mean()
+
+
+def near_camera_region(share: torch.Tensor, nearest_m: torch.Tensor, surface_m: float, *, min_share: float,
+                       ratio: float) -> torch.Tensor:
+    """(M,) bool: samples in fewer than `min_share` of the training frustums (share (M,)) whose
+    nearest training camera (nearest_m (M,), metres) is closer than `ratio` times `surface_m`,
+    the scene's surface distance: where a near-camera sheet can stand that few views could have
+    constrained (`support.py`)."""
+    return (share < min_share) & (nearest_m < ratio * surface_m)
+
+
+def surface_distance(median_depth: torch.Tensor) -> float | None:
+    """The batch's median of the rays' median depths (R,) (where each turns opaque; inf where it
+    never does, left out): the scene's surface distance `near_camera_region` measures nearness
+    by; None while no ray is opaque (an untrained field)."""
+    finite = median_depth[torch.isfinite(median_depth)]
+    return float(finite.median()) if finite.numel() else None
+
+
+def near_camera_loss(weights: torch.Tensor, samples: RaySamples, region: torch.Tensor) -> torch.Tensor:
+    """Mean over rays of sum_i w_i [sample i in region]: the share of each pixel the field puts in
+    the near-camera region (`near_camera_region`). weights: (M,); region: (M,) bool. Zero with no
+    weight there; its gradient lowers those samples' density (and, through their transmittance,
+    raises that of the samples before them, which lie nearer the camera still, in the region too
+    when they are poorly constrained)."""
+    per_ray = segment_sum(torch.where(region, weights, torch.zeros_like(weights)), samples.ray, samples.n_rays)
+    return per_ray.mean() if samples.n_rays else weights.sum() * 0.0

@@ -14,6 +14,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +30,9 @@ from .checkpoint import CHECKPOINT_NAME, CheckpointError, config_from_dict, conf
 from .encoding import HashGridSpec
 from .model import Background, FieldConfig, OccupancyConfig, OccupancyGrid, RadianceField
 from .outer import OuterConfig, OuterField
-from .pipeline import FieldBundle, camera_rays, render_camera, render_rays
+from .pipeline import FieldBundle, camera_rays, median_depth, render_camera, render_rays
 from .render import MarchConfig, resolve_march
+from .support import FrustumSupport, frustum_support
 from .voxel import GridAdam, VoxelConfig, VoxelField
 
 RUN_MARKER = "field.json"
@@ -421,13 +423,16 @@ def srgb_encode(x: torch.Tensor) -> torch.Tensor:
 
 
 def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generator: torch.Generator, *,
-               prepass: bool = False) -> tuple[torch.Tensor, dict]:
+               prepass: bool = False, support: FrustumSupport | None = None) -> tuple[torch.Tensor, dict]:
     """The weighted sum of the losses on one batch of rays, and each term (floats) for the log.
 
     prepass: cut the samples behind transmittance `config.early_stop` first (`render_rays`).
     The log's "behind" is the share of marched samples behind it (what decides the next step's
-    pre-pass, `TrainConfig.early_stop_share`)."""
+    pre-pass, `TrainConfig.early_stop_share`). support: the training cameras' frustum support
+    (`near_camera_support`), needed by the near-camera term when it is on."""
     w = config.losses
+    if w.near_camera and support is None:
+        raise ConfigError("losses.near_camera: the term needs the training cameras' frustum support (near_camera_support)")
     r = render_rays(bundle, batch.origins, batch.dirs, image=batch.image, jitter=True, generator=generator,
                     early_stop=config.early_stop if prepass else 0.0, sample_budget=config.samples_per_batch)
     batch = batch.head(r.n_rays)  # the rays the sample budget kept
@@ -455,6 +460,13 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
         terms["sky"] = L.sky_loss(r.depth / scale, batch.labels == SKY)
     if w.opacity:
         terms["opacity"] = L.opacity_entropy(r.opacity)
+    if w.near_camera and has_samples:
+        surface = L.surface_distance(median_depth(r).detach())
+        region = torch.zeros(len(r.samples), dtype=torch.bool, device=r.points.device)
+        if surface is not None:  # an untrained field has no surface yet to be in front of
+            share, nearest = support.at(r.points.detach())
+            region = L.near_camera_region(share, nearest, surface, min_share=w.near_camera_share, ratio=w.near_camera_ratio)
+        terms["near_camera"] = L.near_camera_loss(r.comp.weights, r.samples, region)
     if w.depth and batch.depth is not None:
         # In metres, unlike the other regularisers: it compares with a physical measurement.
         terms["depth"] = L.depth_loss(r.depth, batch.depth, align=w.depth_align)
@@ -480,6 +492,13 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
     else:
         log["behind"] = 0.0
     return total, log
+
+
+def near_camera_support(config: TrainConfig, cameras: list[Camera], aabb: np.ndarray, device=None) -> FrustumSupport | None:
+    """The training cameras' frustum support over the box (`support.frustum_support`) when the
+    run's near-camera term is on (`LossWeights.near_camera`), else None (nothing to compute)."""
+    w = config.losses
+    return frustum_support(cameras, aabb, cells=w.near_camera_cells, device=device) if w.near_camera else None
 
 
 def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.ndarray]) -> float:
@@ -808,7 +827,8 @@ def read_run_info(run: Path) -> dict:
         raise ConfigError(f"{p}: unreadable ({e})") from None
 
 
-def warm_up(bundle: FieldBundle, bank: RayBank, config: TrainConfig, n_rays: int = 256) -> None:
+def warm_up(bundle: FieldBundle, bank: RayBank, config: TrainConfig, n_rays: int = 256, *,
+            support: FrustumSupport | None = None) -> None:
     """One forward and backward pass on a few rays, thrown away, so that the kernels' compilation
     (numba, first calls into torch: tens of seconds on a loaded machine) is setup, not the first
     step of the budget. Evaluation mode, so the occupancy grid is not touched; its own generator,
@@ -820,7 +840,7 @@ def warm_up(bundle: FieldBundle, bank: RayBank, config: TrainConfig, n_rays: int
         g = torch.Generator(device=dev).manual_seed(12345)
         idx = torch.randint(0, len(bank), (min(n_rays, len(bank)),), generator=g, device=dev)
         batch = bank.batch(idx)
-        loss, _ = batch_loss(bundle, batch, config, g)
+        loss, _ = batch_loss(bundle, batch, config, g, support=support)
         loss.backward()
         with torch.no_grad():
             render_rays(bundle, batch.origins, batch.dirs)  # the evaluation's path too
@@ -853,6 +873,7 @@ def train(
     extend_minutes: float | None = None,
     log=None,
     setup_started: float | None = None,
+    loss_changes: dict | None = None,
 ) -> TrainResult:
     """Train (or resume) the field of `dataset` into run folder `out`.
 
@@ -864,7 +885,9 @@ def train(
     more training time than it has had (the learning rate anneals on from where it stood). `log`:
     a callable for one-line messages (held-out PSNR against time, the extended budget), or None.
     `setup_started`: the `time.perf_counter()` at which the caller began setting up (loading the
-    dataset it passes), counted into the setup time.
+    dataset it passes), counted into the setup time. `loss_changes`: fields of `LossWeights` to
+    change from here on, on a resumed run too (`reconstruct --resume --near-camera W`: a term
+    turned on for the rest of a run); field.json then records them.
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
     from .carve import carve_unseen, seed_occupancy
@@ -880,6 +903,11 @@ def train(
         config = run_config(info, out)
     if steps is not None:
         config = replace(config, steps=int(steps))
+    if loss_changes:
+        unknown = sorted(set(loss_changes) - {f.name for f in dataclass_fields(L.LossWeights)})
+        if unknown:
+            raise ConfigError(f"losses.{unknown[0]}: no such loss weight")
+        config = replace(config, losses=replace(config.losses, **loss_changes))
     dev = pick_device(config.device)
     train_idx, held_idx = split_indices(ds, config.holdout_every)
     if not train_idx:
@@ -959,7 +987,8 @@ def train(
                                     "step": step, "train_seconds": train_s, "history": history, "prepass": prepass,
                                     "pruned_from": pruned_from, "schedule": {"step": schedule.step, "train_s": schedule.train_s, "lr": schedule.lr}})
 
-    warm_up(bundle, bank, config)
+    support = near_camera_support(config, [ds.cameras[i] for i in train_idx], aabb, dev)
+    warm_up(bundle, bank, config, support=support)
     setup_s = time.perf_counter() - t_setup
     _say(log, f"setup {setup_s:.1f} s: {len(train_idx)} training views, {len(bank)} rays, occupancy grid "
               f"{'x'.join(map(str, bundle.occupancy.resolution))} ({float(bundle.occupancy.visible.float().mean()):.0%} seen)")
@@ -1010,7 +1039,7 @@ def train(
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  voxel grid -> {'x'.join(map(str, bundle.field.shape))}")
             set_learning_rate(opt, learning_rate(config, step, train_s, schedule))
             idx = torch.randint(0, len(bank), (config.rays_per_batch,), generator=gen, device=dev)
-            loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass)
+            loss, terms = batch_loss(bundle, bank.batch(idx), config, gen, prepass=prepass, support=support)
             prepass = config.early_stop > 0 and terms["behind"] >= config.early_stop_share
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -1088,5 +1117,5 @@ def write_report(out: Path, result: TrainResult, **extra) -> dict:
     return report
 
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "UndertrainedError", "constant_psnr", "load_run", "require_trained", "train",
-           "with_model", "write_report"]
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "UndertrainedError", "constant_psnr", "load_run", "near_camera_support",
+           "require_trained", "train", "with_model", "write_report"]
