@@ -229,8 +229,10 @@ def surface_distance(median_depth: torch.Tensor) -> float | None:
 def near_camera_loss(weights: torch.Tensor, samples: RaySamples, region: torch.Tensor) -> torch.Tensor:
     """Mean over rays of sum_i w_i [sample i in region]: the share of each pixel the field puts in
     the near-camera region (`near_camera_region`). weights: (M,); region: (M,) bool. Zero with no
-    weight there; its gradient lowers those samples' density (and, through their transmittance,
-    raises that of the samples before them, which lie nearer the camera still, in the region too
-    when they are poorly constrained)."""
+    weight there. Its gradient lowers those samples' density, and through their transmittance it
+    also pulls up the density of every sample before them on the ray (dL/dsigma_j = -delta_j
+    sum_{i > j in region} w_i): a sample in front that is outside the region (in more frustums,
+    or farther from every camera) is pushed to occlude the region. Only the colour loss holds
+    that back; the A/B on the fox is what shows whether it builds a new occluder."""
     per_ray = segment_sum(torch.where(region, weights, torch.zeros_like(weights)), samples.ray, samples.n_rays)
     return per_ray.mean() if samples.n_rays else weights.sum() * 0.0

@@ -26,6 +26,15 @@ _CHUNK = 1 << 16
 
 
 @dataclass(frozen=True)
+class Support:
+    """What the training cameras give some points: torch tensors from the grid (`FrustumSupport.at`),
+    numpy arrays from the reference (`frustum_support_reference`)."""
+
+    share: torch.Tensor | np.ndarray  # (N,) share of the cameras whose frustum holds the point, in [0, 1]
+    nearest_m: torch.Tensor | np.ndarray  # (N,) distance to the nearest camera centre
+
+
+@dataclass(frozen=True)
 class FrustumSupport:
     """Frustum share and nearest-camera distance on a grid of cells over a box."""
 
@@ -34,14 +43,14 @@ class FrustumSupport:
     lo: torch.Tensor  # (3,) float32, the box's low corner
     cell_m: torch.Tensor  # (3,) float32, the cells' size along each axis
 
-    def at(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(share (M,), nearest_m (M,)) at world points (M, 3), each read from its cell; points
-        outside the box read the nearest boundary cell."""
+    def at(self, points: torch.Tensor) -> Support:
+        """The support at world points (M, 3), each read from its cell; points outside the box
+        read the nearest boundary cell."""
         res = torch.tensor(self.share.shape, device=points.device)
         idx = torch.floor((points - self.lo.to(points.device)) / self.cell_m.to(points.device)).long()
         idx = torch.minimum(idx.clamp_min(0), res - 1)
         flat = (idx[:, 0] * res[1] + idx[:, 1]) * res[2] + idx[:, 2]
-        return self.share.to(points.device).reshape(-1)[flat], self.nearest_m.to(points.device).reshape(-1)[flat]
+        return Support(self.share.to(points.device).reshape(-1)[flat], self.nearest_m.to(points.device).reshape(-1)[flat])
 
 
 def grid_cells(aabb: np.ndarray, cells: int) -> tuple[int, int, int]:
@@ -53,8 +62,8 @@ def grid_cells(aabb: np.ndarray, cells: int) -> tuple[int, int, int]:
     return tuple(max(1, int(np.ceil(cells * s / size.max() - 1e-9))) for s in size)
 
 
-def frustum_support_reference(cameras: list[Camera], points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(share (N,), nearest_m (N,)) of world points (N, 3): the share of `cameras` that have the
+def frustum_support_reference(cameras: list[Camera], points: np.ndarray) -> Support:
+    """The support of world points (N, 3) (numpy, float64): the share of `cameras` that have the
     point in front of them (z > 0) and inside their image (pixel coordinates in [0, W) x [0, H)),
     and its distance to the nearest camera centre. float64 throughout."""
     if not cameras:
@@ -67,7 +76,7 @@ def frustum_support_reference(cameras: list[Camera], points: np.ndarray) -> tupl
         ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
         inside += ok
         nearest = np.minimum(nearest, np.linalg.norm(pts - cam.origin, axis=1))
-    return inside / len(cameras), nearest
+    return Support(inside / len(cameras), nearest)
 
 
 def frustum_support(cameras: list[Camera], aabb: np.ndarray, *, cells: int, device=None) -> FrustumSupport:
@@ -82,9 +91,10 @@ def frustum_support(cameras: list[Camera], aabb: np.ndarray, *, cells: int, devi
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     share, nearest = np.empty(len(centres)), np.empty(len(centres))
     for s in range(0, len(centres), _CHUNK):
-        share[s:s + _CHUNK], nearest[s:s + _CHUNK] = frustum_support_reference(cameras, centres[s:s + _CHUNK])
-    f32 = lambda a: torch.tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
-    return FrustumSupport(f32(share.reshape(res)), f32(nearest.reshape(res)), f32(ext[0]), f32(cell))
+        part = frustum_support_reference(cameras, centres[s:s + _CHUNK])
+        share[s:s + _CHUNK], nearest[s:s + _CHUNK] = part.share, part.nearest_m
+    return FrustumSupport(*(torch.tensor(np.asarray(a, np.float32), device=device)
+                            for a in (share.reshape(res), nearest.reshape(res), ext[0], cell)))
 
 
-__all__ = ["FrustumSupport", "frustum_support", "frustum_support_reference", "grid_cells"]
+__all__ = ["FrustumSupport", "Support", "frustum_support", "frustum_support_reference", "grid_cells"]

@@ -464,8 +464,9 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
         surface = L.surface_distance(median_depth(r).detach())
         region = torch.zeros(len(r.samples), dtype=torch.bool, device=r.points.device)
         if surface is not None:  # an untrained field has no surface yet to be in front of
-            share, nearest = support.at(r.points.detach())
-            region = L.near_camera_region(share, nearest, surface, min_share=w.near_camera_share, ratio=w.near_camera_ratio)
+            at = support.at(r.points.detach())
+            region = L.near_camera_region(at.share, at.nearest_m, surface, min_share=w.near_camera_share,
+                                          ratio=w.near_camera_ratio)
         terms["near_camera"] = L.near_camera_loss(r.comp.weights, r.samples, region)
     if w.depth and batch.depth is not None:
         # In metres, unlike the other regularisers: it compares with a physical measurement.

@@ -27,11 +27,13 @@ def _ring(n=6, radius=3.0):
 def test_the_grid_holds_the_reference_and_misses_it_only_near_a_frustum_side():
     cams = _ring()
     pts = np.random.default_rng(0).uniform(BOX[0], BOX[1], (4000, 3))
-    ref_share, ref_near = frustum_support_reference(cams, pts)
+    ref = frustum_support_reference(cams, pts)
+    ref_share, ref_near = ref.share, ref.nearest_m
     wrong = []
     for cells in (16, 64):
         sup = frustum_support(cams, BOX, cells=cells)
-        share, near = (t.numpy() for t in sup.at(torch.tensor(pts, dtype=torch.float32)))
+        at = sup.at(torch.tensor(pts, dtype=torch.float32))
+        share, near = at.share.numpy(), at.nearest_m.numpy()
         cell = float(sup.cell_m.max())
         # The nearest-camera distance moves by at most the distance to the cell centre.
         assert np.all(np.abs(near - ref_near) <= 0.5 * np.sqrt(3) * cell + 1e-5)
@@ -42,14 +44,14 @@ def test_the_grid_holds_the_reference_and_misses_it_only_near_a_frustum_side():
     res = grid_cells(BOX, 8)
     axes = [BOX[0, k] + (np.arange(res[k]) + 0.5) * float(sup.cell_m[k]) for k in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    np.testing.assert_allclose(sup.share.numpy().reshape(-1), frustum_support_reference(cams, centres)[0], atol=1e-7)
+    np.testing.assert_allclose(sup.share.numpy().reshape(-1), frustum_support_reference(cams, centres).share, atol=1e-7)
 
 
 def test_a_point_behind_every_camera_is_in_no_frustum_and_the_target_in_all():
     cams = _ring()
-    share, near = frustum_support_reference(cams, np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 40.0]]))
-    assert share.tolist() == [1.0, 0.0]
-    assert near[0] == pytest.approx(np.hypot(3.0, 0.6))
+    ref = frustum_support_reference(cams, np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 40.0]]))
+    assert ref.share.tolist() == [1.0, 0.0]
+    assert ref.nearest_m[0] == pytest.approx(np.hypot(3.0, 0.6))
 
 
 def test_a_box_without_volume_and_no_cameras_are_one_line_errors():
@@ -135,3 +137,30 @@ def test_a_bad_near_camera_flag_exits_2_with_one_line(box_dir, tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--near-camera" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("share, nearest_m, inside", [(0.0, 0.0, True), (0.0, 1e3, False), (1.0, 0.0, False)])
+def test_batch_loss_prices_the_weight_of_samples_in_the_region_and_only_there(box_run, box, share, nearest_m, inside):
+    # A trained field (its rays opaque at the box and the ground) read through a support grid that
+    # puts every sample in the region, or fails it on one side (share or distance): the term is
+    # then the rays' whole opacity, or zero.
+    from geoweather.field.support import FrustumSupport
+    from geoweather.field.train import batch_loss, load_run, ray_bank, run_config, read_run_info
+
+    run = box_run[0]
+    bundle, info, _ = load_run(run)
+    cfg = run_config(read_run_info(run), run)
+    cfg = replace(cfg, losses=replace(cfg.losses, near_camera=1.0))
+    aabb = bundle.aabb.cpu()
+    sup = FrustumSupport(torch.full((2, 2, 2), share), torch.full((2, 2, 2), nearest_m), aabb[0], (aabb[1] - aabb[0]) / 2)
+    batch = ray_bank(box, info["train"], "cpu").batch(torch.arange(0, 4000, 16))
+    _, terms = batch_loss(bundle, batch, replace(cfg, early_stop=0.0), torch.Generator().manual_seed(0), support=sup)
+    if inside:
+        from geoweather.field.pipeline import render_rays
+
+        with torch.no_grad():
+            opacity = render_rays(bundle, batch.origins, batch.dirs, image=batch.image, jitter=True, early_stop=0.0,
+                                  generator=torch.Generator().manual_seed(0), sample_budget=cfg.samples_per_batch).opacity.mean()
+        assert terms["near_camera"] == pytest.approx(float(opacity), rel=1e-4) and terms["near_camera"] > 0.05
+    else:
+        assert terms["near_camera"] == 0.0
