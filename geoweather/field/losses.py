@@ -58,7 +58,9 @@ class LossWeights:
     batch's median surface distance (the rays' median depth, where they turn opaque)."""
     near_camera_cells: int = 128
     """Cells along the box's longest side of the grid holding each point's frustum share and
-    nearest-camera distance (`support.frustum_support`; its reference projects every point)."""
+    nearest-camera distance (`support.frustum_support`; its reference projects every point). Its
+    cost is setup time: cells x cameras projections, on the fox 67x77x128 cells x 42 cameras, ~76 s
+    of one loaded thread (a run's setup 123 s with the term, 47 s without, load 10-15)."""
 
     def __post_init__(self) -> None:
         for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth", "sightline", "near_camera"):
