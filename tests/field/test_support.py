@@ -8,8 +8,8 @@ import torch
 
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
-from geoweather.field.losses import LossWeights, near_camera_loss, near_camera_region, surface_distance
-from geoweather.field.render import RaySamples, composite
+from geoweather.field.losses import LossWeights, color_mse, near_camera_loss, near_camera_region, surface_distance
+from geoweather.field.render import RaySamples, accumulate, composite
 from geoweather.field.support import frustum_support, frustum_support_reference, grid_cells
 
 BOX = np.array([[-1.0, -1.0, -0.5], [1.0, 1.0, 1.0]])
@@ -81,6 +81,51 @@ def test_the_near_camera_gradient_thins_the_region_and_leaves_the_surface_behind
     near_camera_loss(composite(sigma, s, torch.tensor([1.0])).weights, s, region).backward()
     assert (sigma.grad[:2] > 0).all()  # descent lowers the sheet's density
     assert (sigma.grad[3:] == 0).all()
+
+
+def _fit_planted_sheet(weight, steps=60):
+    """Fit 8 rays of 20 samples (t in [0, 2], 0.1 apart) whose pixels all show the surface colour.
+    Every ray holds a surface at samples 14-15; rays 0-3 also hold a planted sheet at samples 4-5
+    with the surface's own colour, so the colour cannot tell it from the surface (the few-view
+    ambiguity a near-camera sheet lives on). Empty samples carry another colour. The region is
+    samples 2-9: samples 0-1, nearer the camera, lie outside it. Returns the per-ray weight of the
+    sheet, of the surface, and of samples 0-1 (an occluder the term could grow in front)."""
+    rays, n = 8, 20
+    ray = torch.arange(rays).repeat_interleave(n)
+    k = torch.arange(n).repeat(rays)
+    t0 = k * 0.1
+    s = RaySamples(ray, t0.float(), (t0 + 0.1).float(), rays)
+    surface, sheet = (k == 14) | (k == 15), ((k == 4) | (k == 5)) & (ray < 4)
+    target = torch.tensor([0.6, 0.4, 0.2])
+    colours = torch.tensor([0.05, 0.9, 0.9]).repeat(rays * n, 1)
+    colours[surface | sheet] = target
+    raw = torch.full((rays * n,), -4.0)
+    raw[surface], raw[sheet] = 3.5, 3.0
+    raw.requires_grad_(True)
+    region = (k >= 2) & (k < 10)
+    opt = torch.optim.Adam([raw], lr=0.1)
+    for _ in range(steps):
+        comp = composite(torch.nn.functional.softplus(raw), s, torch.full((rays,), 2.0))
+        rgb = accumulate(comp.weights, colours, s)
+        loss = color_mse(rgb, target.expand(rays, 3)) + weight * near_camera_loss(comp.weights, s, region)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    w = comp.weights.detach()
+    per_ray = lambda m: torch.zeros(rays).index_add_(0, ray[m], w[m])  # noqa: E731
+    return per_ray((k == 4) | (k == 5)), per_ray(surface), per_ray(k < 2)
+
+
+def test_training_with_the_term_removes_a_planted_near_camera_sheet_and_keeps_the_surface_behind():
+    sheet0, surface0, _ = _fit_planted_sheet(0.0)
+    sheet, surface, front = _fit_planted_sheet(0.1)
+    # Without the term the colour keeps the sheet: it shows the right colour.
+    assert (sheet0[:4] > 0.5).all()
+    # With it, the same steps thin the sheet, the surface behind takes its pixels as on the clean
+    # rays 4-7, and nothing grows in front of the region (samples 0-1 stay empty).
+    assert (sheet[:4] < 0.05).all()
+    assert torch.allclose(surface[:4], surface[4:], atol=0.05) and (surface[:4] > surface0[:4] + 0.4).all()
+    assert (front < 0.01).all()
 
 
 def test_the_region_needs_both_few_frustums_and_a_near_camera():
