@@ -99,7 +99,7 @@ def decode_file(path: Path, *, what: str = "image", reduce: int = 1) -> np.ndarr
         raise ConfigError(f"{path}: cannot read {what} ({e.strerror or e})") from None
     if data.size == 0:
         raise ConfigError(f"{path}: unreadable {what} (empty file)")
-    check_not_lfs_pointer(path, what)
+    check_not_lfs_pointer(path, what, data=data.data)
     if _is_jpeg(data):
         # IMREAD_REDUCED_* apply the EXIF orientation tag and IMREAD_UNCHANGED does not: ignore it
         # in both, so an image is the same picture (and the size its header and camera state) at any
@@ -129,21 +129,31 @@ def read_srgb_codes(path: str | Path, *, reduce: int = 1) -> np.ndarray:
     """An 8- or 16-bit image file -> (H, W, 3) RGB codes, uint8 or uint16 (alpha dropped, grey
     repeated). `reduce` in JPEG_REDUCTIONS: a JPEG is decoded at 1/reduce of its size by libjpeg
     (DCT scaling); other files are decoded whole and shrunk by area averaging."""
+    return read_srgb_alpha(path, reduce=reduce)[0]
+
+
+def read_srgb_alpha(path: str | Path, *, reduce: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
+    """One decode of an image file -> (RGB codes as `read_srgb_codes` gives them, at 1/reduce;
+    the alpha channel (H, W) at the file's own size, the file's dtype, or None where it has none).
+    The alpha stays whole: it is a per-pixel map, shrunk as the dataset's other maps are."""
     import cv2
 
     path = Path(path)
     is_jpeg = reduce > 1 and jpeg_size(path) is not None
     img = decode_file(path, reduce=reduce if is_jpeg else 1)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise ConfigError(f"{path}: unsupported image type {img.dtype} (8- or 16-bit expected)")
+    if img.ndim != 2 and (img.ndim != 3 or img.shape[2] not in (2, 3, 4)):
+        raise ConfigError(f"{path}: unsupported image layout {img.shape} (grey, RGB or RGBA expected)")
+    alpha = img[..., -1].copy() if img.ndim == 3 and img.shape[2] in (2, 4) else None
+    if img.ndim == 3 and img.shape[2] == 2:  # grey + alpha
+        img = img[..., 0]
     if reduce > 1 and not is_jpeg:
         h, w = img.shape[:2]
         img = cv2.resize(img, (max(1, round(w / reduce)), max(1, round(h / reduce))), interpolation=cv2.INTER_AREA)
-    if img.dtype not in (np.uint8, np.uint16):
-        raise ConfigError(f"{path}: unsupported image type {img.dtype} (8- or 16-bit expected)")
     if img.ndim == 2:
-        return np.repeat(img[..., None], 3, axis=-1)
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise ConfigError(f"{path}: unsupported image layout {img.shape} (grey, RGB or RGBA expected)")
-    return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+        return np.repeat(img[..., None], 3, axis=-1), alpha
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB), alpha
 
 
 def read_rgb(path: str | Path) -> np.ndarray:

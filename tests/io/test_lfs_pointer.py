@@ -89,3 +89,24 @@ def test_a_depth_map_and_a_transforms_json_that_are_lfs_pointers_are_named(tmp_p
     _expect_lfs(lambda: read_depth(tmp_path / "depth.npy", scale=1.0), tmp_path / "depth.npy")
     (tmp_path / "transforms.json").write_text(POINTER)
     _expect_lfs(lambda: parse_transforms(tmp_path), tmp_path / "transforms.json")
+
+
+def test_an_image_is_checked_for_a_pointer_from_the_bytes_already_read(tmp_path, monkeypatch):
+    """decode_file read the file, then the LFS check opened and read it again."""
+    import cv2
+    import numpy as np
+
+    import geoweather.io.lfs as lfs
+    from geoweather.io.images import decode_file
+
+    def reread(path):
+        raise AssertionError(f"{path} read a second time")
+
+    monkeypatch.setattr(lfs, "is_lfs_pointer", reread)
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((4, 5, 3), 7, np.uint8))
+    assert decode_file(tmp_path / "a.png").shape == (4, 5, 3)
+    (tmp_path / "b.png").write_text(POINTER)
+    _expect_lfs(lambda: decode_file(tmp_path / "b.png"), tmp_path / "b.png")
+    (tmp_path / "c.png").write_bytes(POINTER.encode() + b" " * lfs.MAX_POINTER_BYTES)  # too long to be one
+    with pytest.raises(ConfigError, match=r"c\.png: unreadable image$"):
+        decode_file(tmp_path / "c.png")
