@@ -33,6 +33,10 @@ class LossWeights:
     """lambda_dist, Mip-NeRF 360 distortion (Eq. 7)."""
     sky: float = 1e-1
     """lambda_sky, e^-D on sky pixels (Eq. 8)."""
+    empty: float = 1e-1
+    """lambda_empty, -ln T on rays the dataset says are empty (an RGBA image's transparent pixels,
+    `PosedImages.empty`): their optical depth through the box and the shell, pushed to 0. Weighted
+    as the sky term, its counterpart for captures with no labels."""
     opacity: float = 2e-4
     """lambda_O, opacity entropy (Eq. 9)."""
     depth: float = 0.0
@@ -49,7 +53,7 @@ class LossWeights:
     for monocular depth; turn off for metric depth."""
 
     def __post_init__(self) -> None:
-        for name in ("color", "semantic", "normal", "distortion", "sky", "opacity", "depth", "sightline"):
+        for name in ("color", "semantic", "normal", "distortion", "sky", "empty", "opacity", "depth", "sightline"):
             check_positive(f"losses.{name}", getattr(self, name), allow_zero=True)
         check_positive("losses.sightline_eps_m", self.sightline_eps_m)
 
@@ -127,6 +131,16 @@ def sky_loss(depth: torch.Tensor, is_sky: torch.Tensor) -> torch.Tensor:
     if not is_sky.any():
         return depth.sum() * 0.0
     return torch.exp(-depth[is_sky]).mean()
+
+
+def empty_loss(optical_depth: torch.Tensor) -> torch.Tensor:
+    """Mean -ln T over rays that must be empty: their optical depth tau = sum sigma_i delta_i (R,)
+    (`RayRender.optical_depth`), 0 at T = 1. Summed from the densities, not read back from the
+    opacity: at T = 0 in float32 -ln(1 - O) is inf and, floored, has no gradient (dO/dtau = T),
+    so a ray the untrained field makes opaque would never clear. R = 0 gives 0."""
+    if optical_depth.numel() == 0:
+        return optical_depth.sum() * 0.0
+    return optical_depth.mean()
 
 
 def opacity_entropy(opacity: torch.Tensor) -> torch.Tensor:

@@ -114,9 +114,11 @@ class OuterField(nn.Module):
 
 
 def render_outer(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
-                 sky: torch.Tensor, *, jitter: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 sky: torch.Tensor, *, jitter: bool = False, generator: torch.Generator | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Colour (R, 3) of what rays see past `t_start` (R,): the shell composited over `sky` (R, 3),
-    and the shell's opacity (R,). origins, dirs: (R, 3); view: (R, SH_DIM)."""
+    the shell's opacity (R,) and its optical depth sum tau_k (R,) (-ln of its transmittance, with
+    its gradient where the opacity has rounded to 1). origins, dirs: (R, 3); view: (R, SH_DIM)."""
     R, K = origins.shape[0], int(outer.config.n_samples)
     u = torch.rand(R, K, generator=generator, device=origins.device) if jitter else None
     sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, u, K)
@@ -134,13 +136,14 @@ def _shell_samples(outer: OuterField, origins, dirs, view, t_start, jitter, n_sa
 
 
 def _composite(sigma, rgb, edges, sky):
-    """(colour (R, 3), opacity (R,)) of the samples (`_shell_samples`) composited over sky (R, 3)."""
+    """(colour (R, 3), opacity (R,), optical depth (R,)) of the samples (`_shell_samples`)
+    composited over sky (R, 3)."""
     tau = sigma * (edges[:, 1:] - edges[:, :-1])
     # T_k = exp(-sum_{j<k} tau_j), w_k = T_k (1 - exp(-tau_k)) (NeRF Eq. 3), then the sky behind.
     trans = torch.exp(-(torch.cumsum(tau, 1) - tau))
     w = trans * (1.0 - torch.exp(-tau))
     opacity = w.sum(1)
-    return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity
+    return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity, tau.sum(1)
 
 
 DEPTH_LEVELS = (0.5, 1.0)
@@ -168,7 +171,7 @@ def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, vie
         raise ConfigError(f"depth_level: must be in [{lo}, {hi}), got {depth_level!r}")
     K = int(outer.config.n_samples if n_samples is None else n_samples)
     sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, None, K)
-    colour, _ = _composite(sigma, rgb, edges, sky)
+    colour, _, _ = _composite(sigma, rgb, edges, sky)
     one = torch.ones_like(t_start)
     median = crossing_distance(sigma, edges, one)
     if depth_level == 0.5:

@@ -55,12 +55,20 @@ class FieldBundle:
                generator: torch.Generator | None = None) -> torch.Tensor:
         """(R, 3) linear colour of what rays (R, 3) see past the box exit t_far (R,): the outer
         shell over the direction-only background, or the background alone."""
+        return self.beyond_with_depth(origins, dirs, t_far, jitter=jitter, generator=generator)[0]
+
+    def beyond_with_depth(self, origins: torch.Tensor, dirs: torch.Tensor, t_far: torch.Tensor, *, jitter: bool = False,
+                          generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`beyond`'s colour and the shell's optical depth (R,) in front of the background (None
+        without a shell: nothing but the background is there)."""
         sky = self.background(dirs)
         if not self.has_shell:
-            return sky
+            return sky, None
         from .outer import render_outer
 
-        return render_outer(self.outer, origins, dirs, self.field.view_code(dirs), t_far, sky, jitter=jitter, generator=generator)[0]
+        colour, _, tau = render_outer(self.outer, origins, dirs, self.field.view_code(dirs), t_far, sky, jitter=jitter,
+                                      generator=generator)
+        return colour, tau
 
 
 @dataclass(frozen=True)
@@ -76,6 +84,26 @@ class RayRender:
     values: FieldSamples | None  # the field at the samples (None when there are none)
     marched: int = 0
     """Samples the march gave (within the budget), before the early-termination cut."""
+    shell_depth: torch.Tensor | None = None
+    """(R,) the outer shell's optical depth past the box (None without a shell)."""
+
+    @property
+    def total_opacity(self) -> torch.Tensor:
+        """(R,) 1 - the transmittance to the background through the box and the shell."""
+        if self.shell_depth is None:
+            return self.opacity
+        return 1.0 - (1.0 - self.opacity) * torch.exp(-self.shell_depth)
+
+    @property
+    def optical_depth(self) -> torch.Tensor:
+        """(R,) -ln of the transmittance to the background: sum sigma_i delta_i over the box's
+        samples plus the shell's, summed from the densities (exact, with its gradient at any
+        density). Under the early-termination pre-pass the box's sum stops where T fell below the
+        cut (-ln 1e-4 = 9.2): a lower bound, with the same gradient at the samples it keeps."""
+        n = self.opacity.shape[0]
+        tau = (segment_sum(self.values.sigma * self.samples.delta, self.samples.ray, n) if self.values is not None
+               else torch.zeros_like(self.opacity))
+        return tau if self.shell_depth is None else tau + self.shell_depth
 
     @property
     def n_rays(self) -> int:
@@ -126,16 +154,16 @@ def render_rays(
     if len(samples) == 0:
         zero = torch.zeros(R, device=origins.device)
         comp = Composite(zero[:0], zero[:0], zero, t_far)
-        bg = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
-        return RayRender(bg, t_far, zero, samples, comp, origins[:0], None, marched)
+        bg, shell = bundle.beyond_with_depth(origins, dirs, t_far, jitter=jitter, generator=generator)
+        return RayRender(bg, t_far, zero, samples, comp, origins[:0], None, marched, shell)
     pts = samples.points(origins, dirs)
     values = f.query(pts, f.view_code(dirs)[samples.ray], f.embed(image, R, origins.device)[samples.ray])
     if bundle.field.training:
         bundle.occupancy.observe(pts.detach(), values.sigma.detach())
     comp = composite(values.sigma, samples, t_far)
-    beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
+    beyond, shell = bundle.beyond_with_depth(origins, dirs, t_far, jitter=jitter, generator=generator)
     rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
-    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched)
+    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched, shell)
 
 
 def _render_two_pass(bundle, origins, dirs, image, samples, t_far, threshold, marched, jitter, generator) -> RayRender:
@@ -152,9 +180,9 @@ def _render_two_pass(bundle, origins, dirs, image, samples, t_far, threshold, ma
     keep = torch.nonzero(comp.weights.detach() > threshold)[:, 0]
     ray = samples.ray[keep]
     values = f.query_subset(pts, sigma, keep, f.view_code(dirs)[ray], f.embed(image, R, origins.device)[ray])
-    beyond = bundle.beyond(origins, dirs, t_far, jitter=jitter, generator=generator)
+    beyond, shell = bundle.beyond_with_depth(origins, dirs, t_far, jitter=jitter, generator=generator)
     rgb = accumulate(comp.weights, values.rgb, samples) + (1.0 - comp.opacity)[:, None] * beyond
-    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched)
+    return RayRender(rgb, comp.depth, comp.opacity, samples, comp, pts, values, marched, shell)
 
 
 def first_opaque(r: RayRender, level: float = 0.5) -> torch.Tensor:

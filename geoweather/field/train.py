@@ -328,13 +328,14 @@ class RayBatch:
     image: torch.Tensor  # (B,) int64, index into the training images (embedding id)
     labels: torch.Tensor | None  # (B,) int64, -1 unlabelled
     depth: torch.Tensor | None  # (B,) ray distance, NaN unknown
+    empty: torch.Tensor | None = None  # (B,) bool, True: the image says nothing is there (its rgb is no colour)
 
     def head(self, n: int) -> "RayBatch":
         """The first n rays (all of them when n >= B)."""
         if n >= self.origins.shape[0]:
             return self
         cut = lambda t: None if t is None else t[:n]  # noqa: E731
-        return RayBatch(*(cut(getattr(self, f)) for f in ("origins", "dirs", "rgb", "image", "labels", "depth")))
+        return RayBatch(*(cut(getattr(self, f)) for f in ("origins", "dirs", "rgb", "image", "labels", "depth", "empty")))
 
 
 class RayBank:
@@ -368,6 +369,9 @@ class RayBank:
         self.centre = torch.tensor(np.stack([c.c2w[:3, 3] for c in cams]), dtype=torch.float32, device=device)
         self.labels = None if ds.semantics is None else cat([
             (s.reshape(-1) if k is None else s.reshape(-1)[k]).astype(np.int16) for s, k in zip((ds.semantics[i] for i in images), keep)])
+        empty = getattr(ds, "empty", None)
+        self.empty = None if empty is None else cat([
+            e.reshape(-1) if k is None else e.reshape(-1)[k] for e, k in zip((empty[i] for i in images), keep)])
         self.depth = None
         if ds.depths is not None:  # ray distance = z-depth / cos(angle to the optical axis)
             parts = []
@@ -396,7 +400,7 @@ class RayBank:
         origins, dirs, img = self._rays(idx)
         rgb = self.lut[self.codes[idx].long()]
         return RayBatch(origins, dirs, rgb, img, None if self.labels is None else self.labels[idx].long(),
-                        None if self.depth is None else self.depth[idx])
+                        None if self.depth is None else self.depth[idx], None if self.empty is None else self.empty[idx])
 
     @property
     def origins(self) -> torch.Tensor:
@@ -431,11 +435,18 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
     r = render_rays(bundle, batch.origins, batch.dirs, image=batch.image, jitter=True, generator=generator,
                     early_stop=config.early_stop if prepass else 0.0, sample_budget=config.samples_per_batch)
     batch = batch.head(r.n_rays)  # the rays the sample budget kept
-    if config.color_space == "srgb":
-        color = L.color_mse(srgb_encode(r.rgb), srgb_encode(batch.rgb))
+    rgb, target = r.rgb, batch.rgb
+    if batch.empty is not None:  # an empty ray's rgb is no colour of the scene
+        rgb, target = rgb[~batch.empty], target[~batch.empty]
+    if len(rgb) == 0:  # a batch of empty rays alone: no colour term
+        color = r.rgb.sum() * 0.0
+    elif config.color_space == "srgb":
+        color = L.color_mse(srgb_encode(rgb), srgb_encode(target))
     else:
-        color = L.color_mse(r.rgb, batch.rgb)
+        color = L.color_mse(rgb, target)
     terms = {"color": color}
+    if w.empty and batch.empty is not None:
+        terms["empty"] = L.empty_loss(r.optical_depth[batch.empty])
     scale = bundle.scale
     has_samples = r.values is not None
     if w.semantic and batch.labels is not None and has_samples:
@@ -931,6 +942,7 @@ def train(
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
+            "empty_pixels": 0 if getattr(ds, "empty", None) is None else int(sum(int(e.sum()) for e in ds.empty)),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
         }

@@ -21,7 +21,7 @@ from ..cameras import Camera
 from ..config import ConfigError
 from ..conventions import LABELS
 from . import colmap
-from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_codes
+from .images import JPEG_REDUCTIONS, LinearImages, decode_file, jpeg_size, read_srgb_alpha, read_srgb_codes
 from .lfs import check_not_lfs_pointer
 from .transforms import SPLIT_FILES, FrameEntry, Transforms, parse_transforms
 from .undistort import Distortion, cache_key, cache_root, cached_png, undistorter
@@ -62,6 +62,10 @@ class PosedImages:
     skipped: tuple[str, ...] = ()
     """file_path of every listed frame whose image file does not exist."""
     downscale: int = 1
+    empty: tuple[np.ndarray, ...] | None = None
+    """empty[i]: (H_i, W_i) bool, True where the image says nothing is there (an RGBA image's
+    transparent pixels, read with alpha="empty"): rays the field must leave empty, whose colour
+    is no measurement. None when no image has any."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.images, LinearImages):
@@ -239,17 +243,22 @@ class _Geometry:
     def read(self, path: Path) -> np.ndarray:
         """The photo's codes at the size the undistortion works at; a file whose size disagrees
         with the intrinsics is refused."""
+        return self.read_with_alpha(path)[0]
+
+    def read_with_alpha(self, path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+        """`read`'s codes and the file's alpha channel at its full size (None without one), from
+        one decode."""
         if self.pre > 1:
             size = jpeg_size(path)
             if size is not None and size != (self.source.width, self.source.height):
                 raise ConfigError(f"{path}: image is {size[0]}x{size[1]} but the intrinsics say "
                                   f"{self.source.width}x{self.source.height}")
-        raw = read_srgb_codes(path, reduce=self.pre)
+        raw, alpha = read_srgb_alpha(path, reduce=self.pre)
         h, w = raw.shape[:2]
         if (w * self.pre, h * self.pre) != (self.source.width, self.source.height):
             raise ConfigError(f"{path}: image is {w * self.pre}x{h * self.pre} but the intrinsics say "
                               f"{self.source.width}x{self.source.height}")
-        return raw
+        return raw, alpha
 
     def image(self, codes: np.ndarray) -> np.ndarray:
         if self.undist is not None:
@@ -291,14 +300,25 @@ def _warn(message: str) -> None:
     print(f"geoweather: warning: {message}", file=sys.stderr, flush=True)
 
 
+def png_header(path: Path) -> tuple[int, int, bool] | None:
+    """(width, height, has alpha: colour type 4 or 6) from a PNG's IHDR; None where the file is no
+    PNG (or unreadable). The one parse `image_size` and `png_has_alpha` share."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError:
+        return None
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[25] in (4, 6)
+
+
 def image_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image, from its header where it is a JPEG or PNG, else decoded."""
     size = jpeg_size(path)
     if size is None:
-        with open(path, "rb") as f:
-            head = f.read(24)
-        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-            size = (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+        png = png_header(path)
+        size = None if png is None else png[:2]
     if size is None:
         src = read_srgb_codes(path)
         size = (src.shape[1], src.shape[0])
@@ -307,29 +327,27 @@ def image_size(path: Path) -> tuple[int, int]:
 
 ALPHA_KEEP = 128
 """An RGBA image's pixels with alpha below this (of 255, or its 16-bit equivalent) are transparent:
-left out of training as a mask, not trained on as whatever colour sits under them."""
+what sits under them is no colour of the scene."""
+ALPHA_MODES = ("empty", "mask")
+"""What an RGBA image's transparent pixels are: "empty", space the capture says holds nothing (an
+object cut out of its background, NeRF-synthetic's renders): trained as rays the field leaves
+empty (`PosedImages.empty`); "mask", pixels nothing is known about: left out of training
+(`PosedImages.masks`), as before F18, right where alpha marks what the photographer cut away
+rather than empty space (a tripod, a person)."""
 
 
 def png_has_alpha(path: Path) -> bool:
     """Whether a file is a PNG whose header says it carries alpha (colour type 4 or 6)."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(26)
-    except OSError:
-        return False
-    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) == 26 and head[25] in (4, 6)
+    png = png_header(path)
+    return png is not None and png[2]
 
 
-def read_alpha_mask(path: Path) -> np.ndarray | None:
-    """(H, W) bool, True where an RGBA PNG is opaque (alpha >= ALPHA_KEEP of its range); None where
-    it has no alpha channel or none of its pixels is transparent."""
-    if not png_has_alpha(path):
+def opaque(alpha: np.ndarray | None) -> np.ndarray | None:
+    """(H, W) bool, True where an alpha channel (uint8 or uint16) is at least ALPHA_KEEP of its
+    range; None where there is no alpha or none of its pixels is transparent."""
+    if alpha is None:
         return None
-    img = decode_file(path)
-    if img.ndim != 3 or img.shape[2] not in (2, 4):
-        return None
-    alpha = img[..., -1]
-    keep = alpha >= (ALPHA_KEEP if img.dtype == np.uint8 else ALPHA_KEEP * 257)
+    keep = alpha >= (ALPHA_KEEP if alpha.dtype == np.uint8 else ALPHA_KEEP * 257)
     return None if keep.all() else keep
 
 
@@ -343,6 +361,23 @@ def frame_camera(root: Path, f: FrameEntry, size: tuple[int, int] | None = None)
         if size is not None:
             return f.camera(*size)
     return f.camera()
+
+
+def frames_with_images(t: Transforms) -> tuple[list[tuple[FrameEntry, Path]], list[str]]:
+    """The frames of a parsed transforms.json whose image exists, with its file, in order (the
+    frames `load_transforms` loads, and a run trained on it has cameras for), and the file_path of
+    each frame without one."""
+    root = t.path.parent
+    frames, missing = [], []
+    for f in t.frames:
+        if f.file_path is None:
+            raise ConfigError(f"{f.where}.file_path missing")
+        img_path = _image_file(root, f.file_path)
+        if img_path is None:
+            missing.append(f.file_path)
+        else:
+            frames.append((f, img_path))
+    return frames, missing
 
 
 def depth_views(t: Transforms, n: int) -> list[tuple[Camera, np.ndarray]]:
@@ -362,24 +397,23 @@ def depth_views(t: Transforms, n: int) -> list[tuple[Camera, np.ndarray]]:
     return views
 
 
-def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
+def _check_alpha_mode(alpha: str) -> None:
+    if alpha not in ALPHA_MODES:
+        raise ConfigError(f"alpha: one of {', '.join(ALPHA_MODES)}, got {alpha!r}")
+
+
+def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "empty",
+                    check_factor=None) -> PosedImages:
     """Load a transforms.json (or the folder holding one), nerfstudio or instant-ngp dialect.
 
     downscale: a whole factor or "auto"; cache: where undistorted / downscaled images go (default:
-    beside the dataset if writable, else `io.undistort.cache_dir()`)."""
+    beside the dataset if writable, else `io.undistort.cache_dir()`); alpha: what RGBA images'
+    transparent pixels are (ALPHA_MODES); check_factor: called with the downscale factor once it
+    is known, before any image is decoded (a resumed run refusing another factor)."""
+    _check_alpha_mode(alpha)
     t = parse_transforms(path)
     root = t.path.parent
-    frames: list[tuple[FrameEntry, Path]] = []
-    missing: list[str] = []
-    for f in t.frames:
-        where = f.where
-        if f.file_path is None:
-            raise ConfigError(f"{where}.file_path missing")
-        img_path = _image_file(root, f.file_path)
-        if img_path is None:
-            missing.append(f.file_path)
-        else:
-            frames.append((f, img_path))
+    frames, missing = frames_with_images(t)
     if not frames:
         raise ConfigError(f"{t.path}: none of the {len(t.frames)} frames' images exists (first: {root / missing[0]}); "
                           "the images must sit where file_path says, relative to transforms.json")
@@ -395,12 +429,20 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
         cam = frame_camera(root, f)  # w / h from the image's header where the file leaves them
         if factor is None:
             factor = downscale_factor(downscale, cam.width, cam.height)
+            if check_factor is not None:
+                check_factor(factor)
         geo = _Geometry(cam, f.distortion, factor)
 
         def make(img_path=img_path, geo=geo):
             return geo.image(geo.read(img_path))
 
-        if geo.identity:
+        keep = None
+        if png_has_alpha(img_path):
+            # One decode gives the colour and the alpha: no cache read besides it (the remap is
+            # cheaper than decoding the cached copy) and no second decode for the alpha.
+            raw, a = geo.read_with_alpha(img_path)
+            rgb, keep = geo.image(raw), opaque(a)
+        elif geo.identity:
             rgb = make()
         else:
             rgb = cached_png(cache_at, cache_key(img_path, geo.params), make)
@@ -422,16 +464,20 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
                 out.append(geo.per_pixel(arr))
             elif out:
                 raise ConfigError(f"{where}: has no {name} though earlier frames do")
-        alpha = read_alpha_mask(img_path)
-        alphas.append(None if alpha is None else geo.per_pixel(alpha))
+        alphas.append(None if keep is None else geo.per_pixel(keep))
     _check_distinct_poses(cams, t.path)
+    empty = None
     if any(a is not None for a in alphas):
         first = next(p for p, a in zip(paths, alphas) if a is not None)
         n_alpha = sum(a is not None for a in alphas)
-        _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); "
-              "they are left out of training as masks")
-        given = masks or [np.ones((c.height, c.width), bool) for c in cams]
-        masks = [m if a is None else m & a for m, a in zip(given, alphas)]
+        said = ("trained as empty space (alpha='mask' leaves them out instead)" if alpha == "empty"
+                else "left out of training as masks")
+        _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); they are {said}")
+        if alpha == "mask":
+            given = masks or [np.ones((c.height, c.width), bool) for c in cams]
+            masks = [m if a is None else m & a for m, a in zip(given, alphas)]
+        else:
+            empty = tuple(np.zeros((c.height, c.width), bool) if a is None else ~a for c, a in zip(cams, alphas))
     index = {f.file_path: i for i, (f, _) in enumerate(frames)}
     listed = {f.file_path for f in t.frames}
     split = {}
@@ -452,7 +498,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     return PosedImages(
         tuple(cams), LinearImages(codes), tuple(paths),
         tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,
-        split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1,
+        split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1, empty,
     )
 
 
@@ -494,7 +540,8 @@ def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -
     return None
 
 
-def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
+def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None,
+                check_factor=None) -> PosedImages:
     """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
     distorted camera models are undistorted as for transforms.json."""
     root = Path(root)
@@ -520,6 +567,8 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
         cam, dist, p = model.cameras[k], model.distortions[k], root / images / model.names[k]
         if factor is None:
             factor = downscale_factor(downscale, cam.width, cam.height)
+            if check_factor is not None:
+                check_factor(factor)
         geo = _Geometry(cam, dist, factor)
 
         def make(p=p, geo=geo):
@@ -532,12 +581,15 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     return PosedImages(tuple(cams), LinearImages(codes), tuple(paths), source=root, skipped=tuple(missing), downscale=factor or 1)
 
 
-def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None) -> PosedImages:
+def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "empty",
+                 check_factor=None) -> PosedImages:
     """transforms.json (a file or a folder holding one, or transforms_{train,val,test}.json) or a
-    COLMAP folder."""
+    COLMAP folder. alpha, check_factor: as `load_transforms` (COLMAP images are read as RGB)."""
+    _check_alpha_mode(alpha)
     path = Path(path)
     if path.is_file() or (path / "transforms.json").is_file() or (path / SPLIT_FILES[0]).is_file():
-        return replace(load_transforms(path, downscale=downscale, cache=cache), source=path)
+        return replace(load_transforms(path, downscale=downscale, cache=cache, alpha=alpha, check_factor=check_factor),
+                       source=path)
     if path.is_dir() and colmap.find_model(path) is not None:
-        return load_colmap(path, downscale=downscale, cache=cache)
+        return load_colmap(path, downscale=downscale, cache=cache, check_factor=check_factor)
     raise ConfigError(f"{path}: no dataset (neither transforms.json, transforms_train.json nor a COLMAP model)")

@@ -411,6 +411,22 @@ def box_faces(vertices: np.ndarray, faces: np.ndarray, aabb, extract_info: dict)
     return inside_box(vertices, faces, aabb + np.array([[-margin], [margin]]))
 
 
+def dataset_depth_views(info: dict, *, n_cameras: int) -> list:
+    """[(camera, metric z-depth (H, W))] of the run's dataset (field.json's `dataset`), or [] where
+    it has none, moved, is no transforms.json one, or is no longer the one the run trained on: the
+    run has a camera for each frame whose image exists (instant-ngp's captures list frames they do
+    not ship), so that count, not the listed frames', must be `n_cameras`."""
+    from ..io.dataset import depth_views, frames_with_images
+    from ..io.transforms import parse_transforms
+    from .sources import DEPTH_VIEWS
+
+    try:  # the folder: a transforms.json or the split layout
+        t = parse_transforms(Path(info["dataset"]))
+        return depth_views(t, DEPTH_VIEWS) if len(frames_with_images(t)[0]) == n_cameras else []
+    except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
+        return []
+
+
 def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list, info: dict, *, up, metres_per_unit,
                backend) -> SceneFrame:
     """The run's scene frame: up from its cameras and the floor below them, scale from its
@@ -418,15 +434,7 @@ def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list,
     caster = RayCaster(v, faces, backend=backend) if cams else None
     depth_scale = None
     if metres_per_unit is None and caster is not None and info.get("dataset"):
-        from ..io.dataset import depth_views
-        from ..io.transforms import parse_transforms
-        from .sources import DEPTH_VIEWS
-
-        try:  # the folder: a transforms.json or the split layout
-            t = parse_transforms(Path(info["dataset"]))
-            views = depth_views(t, DEPTH_VIEWS) if len(t.frames) == len(cams) else []
-        except ConfigError:  # the dataset moved or is not a transforms.json one: no depth to use
-            views = []
+        views = dataset_depth_views(info, n_cameras=len(cams))
         depth_scale = depth_scale_of(caster, views) if views else None
     return source_frame(v, faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
                         metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,

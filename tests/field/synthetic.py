@@ -134,3 +134,21 @@ def write_box_dataset(folder: Path, n_views: int = 24, *, width: int = 32, heigh
     }
     (folder / "transforms.json").write_text(json.dumps(meta, indent=1))
     return folder
+
+
+def write_rgba_box_dataset(folder: Path, n_views: int = 24, **kw) -> Path:
+    """The box dataset as an object capture with its background removed: RGBA PNGs whose sky is
+    alpha 0 over black (NeRF-synthetic's layout), no depth, no semantics."""
+    import cv2
+
+    folder = write_box_dataset(folder, n_views, **kw)
+    meta = json.loads((folder / "transforms.json").read_text())
+    for fr in meta["frames"]:
+        p = folder / fr["file_path"]
+        bgr = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        sky = cv2.imread(str(folder / fr.pop("semantics_file_path")), cv2.IMREAD_UNCHANGED) == LABELS["sky"]
+        fr.pop("depth_file_path")
+        bgr[sky] = 0
+        cv2.imwrite(str(p), np.dstack([bgr, np.where(sky, 0, 255).astype(np.uint8)]))
+    (folder / "transforms.json").write_text(json.dumps(meta, indent=1))
+    return folder

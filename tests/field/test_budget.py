@@ -197,3 +197,24 @@ def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, m
     assert "trained on images downscaled 2x; --downscale 1 gives 1x" in err and "\n" not in err
     assert asked == []  # refused before the dataset was loaded (decoded, undistorted, cached) at 1x
     assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
+
+
+def test_resume_with_downscale_auto_is_refused_before_any_image_is_decoded(tmp_path, capsys, monkeypatch):
+    """`--downscale auto` resolves from the images' size: the refusal came only after every image
+    was decoded, undistorted and cached at the wrong factor."""
+    import geoweather.io.images as images_mod
+    from tests.field.synthetic import write_box_dataset
+
+    box_dir = write_box_dataset(tmp_path / "box", n_views=4)  # 32x24 images: auto is 1x
+    out = tmp_path / "run"
+    base = ["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--quiet"]
+    assert main(base + ["--steps", "2", "--downscale", "2"]) == 2
+    capsys.readouterr()
+    decoded = []
+    real = images_mod.decode_file
+    monkeypatch.setattr(images_mod, "decode_file", lambda p, **k: decoded.append(p) or real(p, **k))
+    assert main(base + ["--resume", "--steps", "4", "--downscale", "auto"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "trained on images downscaled 2x; --downscale auto gives 1x" in err and "\n" not in err
+    assert [p for p in decoded if p.parent.name == "images"] == []
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 2

@@ -255,12 +255,10 @@ def test_windows_separators_in_file_paths_find_the_files(box_dir, tmp_path, sep)
     np.testing.assert_array_equal(np.stack(ds.depths), np.stack(whole.depths))
 
 
-def test_rgba_images_with_a_transparent_border_become_masks_with_one_warning_line(box_dir, tmp_path, capsys):
-    """NeRF-synthetic / Blender exports: RGBA PNGs whose background is alpha 0 over black. The
-    transparent pixels are left out of training (a mask), not trained on as black scene."""
+def _cut_border_to_alpha(ds_dir, meta, *, codes=np.uint8):
+    """NeRF-synthetic / Blender exports: RGBA PNGs whose background is alpha 0 over black."""
     import cv2
 
-    ds_dir, meta = _copy(box_dir, tmp_path)
     for fr in meta["frames"]:
         p = ds_dir / fr["file_path"]
         bgr = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
@@ -268,13 +266,127 @@ def test_rgba_images_with_a_transparent_border_become_masks_with_one_warning_lin
         alpha[:3], alpha[:, :2] = 0, 0
         bgr[alpha == 0] = 0
         cv2.imwrite(str(p), np.dstack([bgr, alpha]))
+
+
+def test_rgba_images_with_a_transparent_border_become_empty_pixels_with_one_warning_line(box_dir, tmp_path, capsys):
+    """Review F18: transparent pixels say nothing is there. They stay in the dataset as `empty`
+    (rays the field is trained to leave empty), not as a mask that drops them."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    _cut_border_to_alpha(ds_dir, meta)
     ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "000.png" in err
-    assert whole.masks is None and ds.masks is not None
+    assert "trained as empty space" in err and "alpha='mask'" in err
+    assert whole.masks is None and whole.empty is None and ds.masks is None and ds.empty is not None
+    for e in ds.empty:
+        assert e[:3].all() and e[:, :2].all() and not e[3:, 2:].any()
+    np.testing.assert_array_equal(ds.images[0][3:, 2:], whole.images[0][3:, 2:])
+
+
+def test_rgba_images_with_alpha_mask_leave_the_transparent_pixels_out_as_masks(box_dir, tmp_path, capsys):
+    """The behaviour before F18, kept reachable: alpha marks what was cut away, not empty space."""
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    _cut_border_to_alpha(ds_dir, meta)
+    ds, whole = load_dataset(ds_dir, alpha="mask"), load_dataset(box_dir)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "left out of training as masks" in err
+    assert whole.masks is None and ds.masks is not None and ds.empty is None
     for m in ds.masks:
         assert not m[:3].any() and not m[:, :2].any() and m[3:, 2:].all()
     np.testing.assert_array_equal(ds.images[0][3:, 2:], whole.images[0][3:, 2:])
+    with pytest.raises(ConfigError, match=r"^alpha: one of empty, mask, got 'sky'$"):
+        load_dataset(ds_dir, alpha="sky")
+
+
+def test_an_rgba_image_is_decoded_once_with_and_without_undistortion(box_dir, tmp_path, capsys):
+    """Its colour and alpha came from two decodes (and, undistorted, a third of the cached copy)."""
+    import geoweather.io.images as images_mod
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    _cut_border_to_alpha(ds_dir, meta)
+    calls = []
+    real = images_mod.decode_file
+
+    def counting(path, **kw):
+        if path.parent.name == "images":  # the photos, not the semantics maps beside them
+            calls.append(path)
+        return real(path, **kw)
+
+    import geoweather.io.dataset as dataset_mod
+
+    for k1 in (0.0, 0.01):
+        meta_k = {**meta, "k1": k1, "k2": 0.0, "p1": 0.0, "p2": 0.0} if k1 else meta
+        (ds_dir / "transforms.json").write_text(json.dumps(meta_k))
+        for _ in range(2):  # the second load finds an undistort cache, if any, and must not read it besides
+            calls.clear()
+            mp = pytest.MonkeyPatch()
+            mp.setattr(images_mod, "decode_file", counting)
+            mp.setattr(dataset_mod, "decode_file", counting)
+            try:
+                ds = load_dataset(ds_dir)
+            finally:
+                mp.undo()
+            assert len(calls) == len(ds) == 6 and len(set(calls)) == 6
+            assert ds.empty is not None
+    capsys.readouterr()
+
+
+def test_png_header_gives_size_and_alpha_from_one_read(tmp_path):
+    import cv2
+
+    from geoweather.io.dataset import image_size, png_has_alpha, png_header
+
+    cv2.imwrite(str(tmp_path / "rgb.png"), np.zeros((5, 7, 3), np.uint8))
+    cv2.imwrite(str(tmp_path / "rgba.png"), np.zeros((5, 7, 4), np.uint8))
+    cv2.imwrite(str(tmp_path / "grey16.png"), np.zeros((3, 2), np.uint16))
+    cv2.imwrite(str(tmp_path / "a.jpg"), np.zeros((5, 7, 3), np.uint8))
+    (tmp_path / "short.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    assert png_header(tmp_path / "rgb.png") == (7, 5, False)
+    assert png_header(tmp_path / "rgba.png") == (7, 5, True)
+    assert png_header(tmp_path / "grey16.png") == (2, 3, False)
+    assert png_header(tmp_path / "a.jpg") is None and png_header(tmp_path / "short.png") is None
+    assert png_header(tmp_path / "nothing.png") is None
+    assert image_size(tmp_path / "rgba.png") == (7, 5) and image_size(tmp_path / "a.jpg") == (7, 5)
+    assert png_has_alpha(tmp_path / "rgba.png") and not png_has_alpha(tmp_path / "rgb.png")
+
+
+def test_the_downscale_factor_is_checked_before_any_image_is_decoded(box_dir, tmp_path, monkeypatch):
+    """`--downscale auto` on resume was checked only after every image was loaded."""
+    import geoweather.io.dataset as dataset_mod
+    import geoweather.io.images as images_mod
+
+    def no_decode(path, **kw):
+        raise AssertionError(f"decoded {path}")
+
+    monkeypatch.setattr(images_mod, "decode_file", no_decode)
+    monkeypatch.setattr(dataset_mod, "decode_file", no_decode)
+    seen = []
+
+    def refuse(factor):
+        seen.append(factor)
+        raise ConfigError(f"refused {factor}x")
+
+    with pytest.raises(ConfigError, match="refused 1x"):
+        load_dataset(box_dir, downscale="auto", check_factor=refuse)
+    assert seen == [1]
+
+
+def test_a_run_on_a_dataset_with_missing_images_keeps_its_depth_views(box_dir, tmp_path, capsys):
+    """The run's cameras are the frames whose image exists; comparing them with all listed frames
+    gave a capture that lists frames it does not ship no metric depth views (no depth scale)."""
+    from geoweather.io.dataset import frames_with_images
+    from geoweather.io.transforms import parse_transforms
+    from geoweather.scene.field_scene import dataset_depth_views
+
+    ds_dir, meta = _copy(box_dir, tmp_path)
+    (ds_dir / "images" / "003.png").unlink()
+    t = parse_transforms(ds_dir)
+    frames, missing = frames_with_images(t)
+    assert len(frames) == 5 and missing == [meta["frames"][3]["file_path"]]
+    views = dataset_depth_views({"dataset": str(ds_dir)}, n_cameras=len(load_dataset(ds_dir)))
+    assert len(views) > 0 and all(np.isfinite(d).any() for _, d in views)
+    assert dataset_depth_views({"dataset": str(ds_dir)}, n_cameras=6) == []  # another dataset than the run's
+    capsys.readouterr()
 
 
 def test_rgba_images_that_are_all_opaque_give_no_masks(box_dir, tmp_path, capsys):

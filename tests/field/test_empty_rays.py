@@ -1,0 +1,122 @@
+"""Review F18: an RGBA image's transparent pixels are rays the field must leave empty (-ln T
+pushed to 0), not pixels left out of training, nor colours to fit."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from geoweather.field import losses as L
+from geoweather.field.pipeline import RayRender
+from tests.field.conftest import BOX_CONFIG
+
+
+def _render(sigma, delta, ray, n_rays, shell=None):
+    from geoweather.field.model import FieldSamples
+    from geoweather.field.render import RaySamples
+
+    t1 = torch.cumsum(delta, 0)
+    s = RaySamples(ray, t1 - delta, t1, n_rays)
+    return RayRender(None, None, torch.zeros(n_rays), s, None, None, FieldSamples(sigma, None, None, None), 0, shell)
+
+
+def test_the_optical_depth_is_minus_ln_t_through_box_and_shell():
+    sigma = torch.tensor([1.0, 2.0, 0.5])
+    r = _render(sigma, torch.tensor([0.1, 0.2, 0.4]), torch.tensor([0, 0, 1]), 3, shell=torch.tensor([0.0, 0.7, 0.0]))
+    torch.testing.assert_close(r.optical_depth, torch.tensor([0.5, 0.2 + 0.7, 0.0]))
+    assert float(L.empty_loss(r.optical_depth)) == pytest.approx((0.5 + 0.2 + 0.7) / 3, rel=1e-6)
+    assert float(L.empty_loss(torch.zeros(4))) == 0.0
+
+
+def test_a_fully_opaque_empty_ray_keeps_a_finite_gradient():
+    """T = 0 in float32: -ln(1 - O) would be inf, floored it has no gradient; the summed optical
+    depth keeps d tau / d sigma_i = delta_i."""
+    sigma = torch.tensor([1e4, 1e4], requires_grad=True)
+    r = _render(sigma, torch.tensor([0.1, 0.1]), torch.tensor([0, 0]), 1, shell=torch.tensor([50.0]))
+    loss = L.empty_loss(r.optical_depth)
+    assert torch.isfinite(loss) and float(loss.detach()) == pytest.approx(2050.0, rel=1e-6)
+    loss.backward()
+    torch.testing.assert_close(sigma.grad, torch.tensor([0.1, 0.1]))
+
+
+def test_empty_loss_of_no_rays_is_zero():
+    assert float(L.empty_loss(torch.zeros(0))) == 0.0
+
+
+def test_total_opacity_multiplies_the_box_and_shell_transmittance():
+    o = torch.tensor([0.0, 0.5, 1.0])
+    r = RayRender(None, None, o, None, None, None, None, 0, torch.tensor([np.log(2.0), np.log(2.0), 0.0], dtype=torch.float32))
+    torch.testing.assert_close(r.total_opacity, torch.tensor([0.5, 0.75, 1.0]))
+    assert RayRender(None, None, o, None, None, None, None).total_opacity is o
+
+
+@pytest.fixture(scope="module")
+def rgba_box(tmp_path_factory):
+    from geoweather.io.dataset import load_dataset
+    from tests.field.synthetic import write_rgba_box_dataset
+
+    folder = write_rgba_box_dataset(tmp_path_factory.mktemp("rgba"), n_views=12)
+    return load_dataset(folder), load_dataset(folder, alpha="mask")
+
+
+def test_the_ray_bank_keeps_empty_pixels_and_flags_them(rgba_box, capsys):
+    from geoweather.field.train import ray_bank
+
+    empty, masked = rgba_box
+    capsys.readouterr()
+    idx = list(range(len(empty)))
+    a, b = ray_bank(empty, idx, "cpu"), ray_bank(masked, idx, "cpu")
+    n_empty = sum(int(e.sum()) for e in empty.empty)
+    assert n_empty > 0 and len(a) == len(b) + n_empty == sum(c.width * c.height for c in empty.cameras)
+    assert int(a.empty.sum()) == n_empty and b.empty is None
+    # A given mask still drops pixels; the flags follow the pixels that are kept.
+    m = tuple(np.ones(e.shape, bool) for e in empty.empty)
+    m[0][:, :16] = False
+    c = ray_bank(replace(empty, masks=m), idx, "cpu")
+    assert len(c) == len(a) - 16 * empty.cameras[0].height
+    assert int(c.empty.sum()) == n_empty - int(empty.empty[0][:, :16].sum())
+
+
+def test_an_empty_ray_adds_no_colour_term_and_costs_its_opacity(rgba_box):
+    from geoweather.field.train import PRESETS, batch_loss, build_bundle, ray_bank, scene_box
+
+    ds = rgba_box[0]
+    cfg = replace(PRESETS["tiny"], samples_per_batch=None)
+    idx = list(range(len(ds)))
+    bundle = build_bundle(cfg, scene_box(ds, idx), len(idx))
+    bank = ray_bank(ds, idx, "cpu")
+    flags = bank.empty.numpy()
+    sky, seen = np.flatnonzero(flags)[:64], np.flatnonzero(~flags)[:64]
+    g = torch.Generator().manual_seed(0)
+    _, mixed = batch_loss(bundle, bank.batch(torch.from_numpy(np.concatenate([seen, sky]))), cfg, g)
+    _, alone = batch_loss(bundle, bank.batch(torch.from_numpy(seen)), cfg, torch.Generator().manual_seed(0))
+    assert mixed["color"] == pytest.approx(alone["color"], rel=1e-5)  # the black under alpha 0 is not fitted
+    assert mixed["empty"] > 0 and alone["empty"] == 0.0
+    loss, terms = batch_loss(bundle, bank.batch(torch.from_numpy(sky)), cfg, g)  # an untrained field is foggy
+    assert terms["color"] == 0.0 and terms["empty"] > 0
+    loss.backward()
+    # These sky rays leave the box through empty cells; the untrained shell beyond it is opaque
+    # (its opacity rounds to 1) and still gets a gradient from the summed optical depth.
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in bundle.outer.parameters())
+
+
+def test_empty_rays_clear_the_background_that_a_mask_leaves_foggy(rgba_box, tmp_path, capsys):
+    """The A/B of F18 on the box with its sky cut to alpha 0: trained as empty, the held-out sky
+    pixels' transmittance to the background is near 1; masked, the field fills them."""
+    from geoweather.field.pipeline import render_camera
+    from geoweather.field.train import load_run, train
+
+    cfg = replace(BOX_CONFIG, steps=80, eval_every=1000, checkpoint_every=1000)
+    fog = {}
+    for name, ds in zip(("empty", "mask"), rgba_box):
+        train(ds, tmp_path / name, cfg, progress=False)
+        bundle, info, _ = load_run(tmp_path / name)
+        sky = []
+        for i in info["heldout"]:
+            out = render_camera(bundle, ds.cameras[i])
+            e = rgba_box[0].empty[i]
+            sky.append(out["opacity"][e])
+        fog[name] = float(np.mean(np.concatenate(sky)))
+    capsys.readouterr()
+    # Measured (80 steps): empty 0.0xx, mask 0.xx
+    assert fog["empty"] < 0.1 and fog["mask"] > 2 * fog["empty"]
