@@ -43,10 +43,14 @@ def image_srgb(image: np.ndarray) -> np.ndarray:
     return linear_to_srgb(np.asarray(image, np.float32)).astype(np.float64)
 
 
-def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
+def heldout_rays(cameras, images, n: int, *, seed: int = 0, keep=None) -> HeldoutRays:
     """n pixels drawn without replacement from all pixels of `cameras`' `images` (all of them when
-    there are fewer), in random order."""
-    sizes = [c.width * c.height for c in cameras]
+    there are fewer), in random order. keep: per view None or (H, W) bool, the pixels that show
+    the scene (a mask's, not an RGBA image's transparent ones: no colour to score); None: all."""
+    keep = [None] * len(cameras) if keep is None else list(keep)
+    flat = [np.arange(c.width * c.height) if k is None else np.flatnonzero(np.asarray(k).reshape(-1))
+            for c, k in zip(cameras, keep)]
+    sizes = [len(f) for f in flat]
     total = int(sum(sizes))
     rng = np.random.default_rng(seed)
     pick = rng.permutation(total)[: min(int(n), total)] if total else np.zeros(0, np.int64)
@@ -59,7 +63,7 @@ def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
         sel = np.flatnonzero(view == v)
         if len(sel) == 0:
             continue
-        local = pick[sel] - starts[v]
+        local = flat[v][pick[sel] - starts[v]]
         origin, dirs = cam.rays()
         o[sel] = origin
         d[sel] = dirs.reshape(-1, 3)[local]

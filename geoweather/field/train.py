@@ -493,6 +493,21 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
     return total, log
 
 
+def scored_pixels(ds: PosedImages, images: list[int]) -> list[np.ndarray | None] | None:
+    """Per image None or (H, W) bool: the pixels whose colour is a measurement of the scene (in the
+    mask, not empty), what the held-out PSNR is taken on; None where every pixel is."""
+    masks, empty = ds.masks, getattr(ds, "empty", None)
+    if masks is None and empty is None:
+        return None
+    out = []
+    for i in images:
+        k = None if masks is None else masks[i]
+        if empty is not None:
+            k = ~empty[i] if k is None else k & ~empty[i]
+        out.append(k)
+    return out
+
+
 def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.ndarray]) -> float:
     """PSNR (dB) of sRGB renders against the sRGB images, over all given views' pixels."""
     se, n = 0.0, 0
@@ -963,7 +978,7 @@ def train(
     held_cams = [ds.cameras[i] for i in held_idx]
     codes = getattr(ds.images, "codes", ds.images)  # sRGB codes where the dataset keeps them (no linear copy)
     held_imgs = [codes[i] for i in held_idx]
-    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed)
+    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed, keep=scored_pixels(ds, held_idx))
     eval_rays = final_rays.head(config.eval_rays)
 
     def save():

@@ -120,3 +120,23 @@ def test_empty_rays_clear_the_background_that_a_mask_leaves_foggy(rgba_box, tmp_
     capsys.readouterr()
     # Measured (80 steps): empty 0.0xx, mask 0.xx
     assert fog["empty"] < 0.1 and fog["mask"] > 2 * fog["empty"]
+
+
+def test_the_heldout_psnr_scores_only_pixels_that_show_the_scene(rgba_box, capsys):
+    """An empty pixel's colour (the black under alpha 0) is no measurement: scored, the held-out
+    PSNR of a field that leaves the background empty fell, and a run could be called untrained."""
+    from geoweather.field.evaluate import heldout_rays
+    from geoweather.field.train import scored_pixels
+
+    ds = rgba_box[0]
+    idx = [0, 6]
+    keep = scored_pixels(ds, idx)
+    cams, codes = [ds.cameras[i] for i in idx], [ds.images.codes[i] for i in idx]
+    whole = heldout_rays(cams, codes, 10**9, seed=1)
+    kept = heldout_rays(cams, codes, 10**9, seed=1, keep=keep)
+    assert len(kept) == sum(int(k.sum()) for k in keep) < len(whole)
+    assert (kept.target_srgb.max(axis=1) > 0).all()  # none of the black background
+    assert scored_pixels(rgba_box[1], idx) == [m for m in (rgba_box[1].masks[i] for i in idx)]
+    same = heldout_rays(cams, codes, 100, seed=1, keep=[None, None])
+    torch.testing.assert_close(same.dirs, heldout_rays(cams, codes, 100, seed=1).dirs)  # no keep: the draw as before
+    capsys.readouterr()
