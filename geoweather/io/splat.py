@@ -14,6 +14,13 @@ Layouts read (recognised by the header, never by the file's suffix):
   uint32 (`packed_position` 11-10-11, `packed_rotation` 2+10+10+10 "smallest three",
   `packed_scale` 11-10-11, `packed_color` 8-8-8-8 colour and opacity), with an optional `sh`
   element of uint8 `f_rest_*` quantised to [-4, 4].
+* antimatter15's `.splat` (the web viewer's format, also written by Polycam, Luma and
+  SuperSplat): no header, 32 bytes a Gaussian, little endian, as antimatter15/splat's
+  `convert.py` writes them: position 3 x float32, standard deviations 3 x float32 (exp'd
+  log-scales), RGBA 4 x uint8 ((0.5 + SH_C0 f_dc) x 255 and sigmoid(opacity) x 255, clipped),
+  rotation 4 x uint8 (w x y z of the unit quaternion, q x 128 + 128). SH degree 0 only. Having no
+  header it is recognised by its suffix `.splat` (`is_antimatter_splat`); a size that is no
+  multiple of 32 is refused by name.
 
 `SplatData` holds the parameters exactly as the file stores them (logits, logs, raw quaternions),
 so writing what was read reproduces it; activated values are properties.
@@ -183,10 +190,12 @@ class SplatData:
 
 
 def read_splat(path: str | Path) -> SplatData:
-    """Read a 3DGS .ply (either layout). Bad files raise one ConfigError line naming the file
+    """Read a 3DGS .ply (either layout) or an antimatter15 .splat. Bad files raise one ConfigError line naming the file
     and the field: missing properties, NaN or infinite values, zero-norm quaternions, an SH
     count that is no degree, data shorter or longer than the header's count."""
     path = Path(path)
+    if is_antimatter_splat(path):
+        return read_antimatter_splat(path)
     hdr = read_ply_layout(path)
     kind = sniff_ply(path)
     if kind not in ("splat", "splat-compressed"):
@@ -195,6 +204,76 @@ def read_splat(path: str | Path) -> SplatData:
     data = _from_standard(path, arrays["vertex"]) if kind == "splat" else _from_compressed(path, hdr, arrays)
     _validate(path, data)
     return data
+
+
+ANTIMATTER_SUFFIX = ".splat"
+_ANTIMATTER_DTYPE = np.dtype([("position", "<f4", 3), ("scale", "<f4", 3), ("rgba", "u1", 4), ("rot", "u1", 4)])
+"""One Gaussian of antimatter15's .splat: 32 bytes."""
+_CODE_HALF = 0.5
+"""A uint8 colour or alpha code stands for the values within half a code of it: alpha 0 and 255
+are read as 0.5 / 255 and 254.5 / 255 (a finite logit), a scale of 0 as a tenth of the file's
+smallest positive one (a finite log)."""
+
+
+def is_antimatter_splat(path: str | Path) -> bool:
+    """Whether a file is to be read as an antimatter15 .splat: the suffix, and no PLY magic (the
+    format has no header to test; `read_antimatter_splat` checks the size is whole Gaussians)."""
+    p = Path(path)
+    if p.suffix.lower() != ANTIMATTER_SUFFIX or not p.is_file():
+        return False
+    try:
+        with open(p, "rb") as f:
+            return f.read(3) != b"ply"
+    except OSError:
+        return True  # the reader names the error
+
+
+def read_antimatter_splat(path: str | Path) -> SplatData:
+    """Read an antimatter15 `.splat` (module docstring) into `SplatData`'s stored parameters: the
+    inverse of `convert.py`'s activations, exact up to the uint8 quantisation of colour (1/255),
+    opacity and rotation (1/128 a component)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+    check_not_lfs_pointer(path, "splat", data=raw)
+    size = _ANTIMATTER_DTYPE.itemsize
+    if len(raw) == 0 or len(raw) % size:
+        raise ConfigError(f"{path}: {len(raw)} bytes is no whole number of {size}-byte Gaussians "
+                          "(antimatter15 .splat: position, scale, RGBA, rotation)")
+    v = np.frombuffer(raw, _ANTIMATTER_DTYPE)
+    means = np.ascontiguousarray(v["position"], np.float32)
+    scale = v["scale"].astype(np.float64)
+    bad = ~np.isfinite(scale).all(1) | (scale < 0).any(1)
+    if bad.any():
+        raise ConfigError(f"{path}: scale: negative or non-finite value at Gaussian {int(np.flatnonzero(bad)[0])} "
+                          f"({int(bad.sum())} Gaussians)")
+    positive = scale[scale > 0]
+    floor = 0.1 * positive.min() if positive.size else 1e-12
+    log_scales = np.log(np.maximum(scale, floor)).astype(np.float32)
+    rgba = v["rgba"].astype(np.float64)
+    sh = ((rgba[:, None, :3] / 255.0 - 0.5) / SH_C0).astype(np.float32)
+    a = np.clip(rgba[:, 3], _CODE_HALF, 255.0 - _CODE_HALF) / 255.0
+    quats = ((v["rot"].astype(np.float64) - 128.0) / 128.0).astype(np.float32)
+    data = SplatData(means, sh, np.log(a / (1.0 - a)).astype(np.float32), log_scales, quats)
+    _validate(path, data)
+    return data
+
+
+def write_antimatter_splat(path: str | Path, data: SplatData) -> None:
+    """Write antimatter15's `.splat` as its `convert.py` does (degree 0; sorted by its order, the
+    largest and most opaque first), atomically: for tests and conversions."""
+    n = len(data)
+    order = np.argsort(-np.exp(data.log_scales.astype(np.float64).sum(1)) / (1.0 + np.exp(-data.opacity_logit.astype(np.float64))),
+                       kind="stable")
+    out = np.empty(n, _ANTIMATTER_DTYPE)
+    out["position"] = data.means[order]
+    out["scale"] = data.scales[order]
+    colour = np.concatenate([0.5 + SH_C0 * data.sh[order, 0, :].astype(np.float64), data.opacities[order, None]], 1)
+    out["rgba"] = (colour * 255).clip(0, 255).astype(np.uint8)
+    out["rot"] = (data.unit_quats[order].astype(np.float64) * 128 + 128).clip(0, 255).astype(np.uint8)
+    atomic_write_bytes(Path(path), out.tobytes())
 
 
 def _element_dtype(path: Path, hdr: PlyHeader, el: PlyElement) -> np.dtype:

@@ -259,6 +259,10 @@ DEPTH_VIEWS = 6
 def _is_splat(spec: Spec) -> bool:
     """A 3D Gaussian splat .ply: INRIA's layout (per-vertex DC colour, opacity, scale, rotation)
     or SuperSplat's compressed one (a chunk element and packed vertices); the header decides."""
+    from ..io.splat import is_antimatter_splat
+
+    if spec.is_file and is_antimatter_splat(spec.path):  # antimatter15's .splat: no header, 32 bytes a Gaussian
+        return True
     h = spec.ply_header
     if h is None:
         return False
@@ -288,7 +292,7 @@ def _point_cloud(spec: Spec, *, backend: str = "auto", **frame_opts) -> Scene:
 
 register_source("synthetic", sniff=lambda spec: spec.text.startswith("synthetic:"), load=_synthetic,
                 describe="synthetic:" + "|".join(SYNTHETIC))
-register_source("splat", sniff=_is_splat, load=_splat, describe="a 3D Gaussian splat .ply (INRIA or compressed)")
+register_source("splat", sniff=_is_splat, load=_splat, describe="a 3D Gaussian splat (.ply: INRIA or compressed; antimatter15 .splat)")
 register_source("point_cloud", sniff=_is_point_cloud, load=_point_cloud, describe="a point-cloud .ply")
 register_source("mesh", sniff=lambda spec: spec.is_file and spec.suffix in MESH_SUFFIXES,
                 load=lambda spec, *, backend="auto", **frame_opts: mesh_scene(spec.path, backend=backend, **frame_opts),
