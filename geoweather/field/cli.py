@@ -169,12 +169,17 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         if stored is not None and downscale not in ("auto", stored):  # refused before any image is decoded
             raise refused(downscale)
+        # A run written before F18 has no "alpha": it left transparent pixels out, as "mask" does.
+        stored_alpha = read_run_info(out).get("alpha", "mask") if has_checkpoint else None
+        alpha = args.alpha or stored_alpha or "empty"
+        if stored_alpha is not None and alpha != stored_alpha:
+            raise ConfigError(f"{out}: trained with --alpha {stored_alpha}; leave --alpha out to go on with it, or --overwrite")
 
         def check_factor(factor: int) -> None:  # "auto" resolved from the first image's header, before decoding
             if stored is not None and factor != stored:
                 raise refused(factor)
 
-        dataset = load_dataset(args.dataset, downscale=downscale, alpha=args.alpha, check_factor=check_factor)
+        dataset = load_dataset(args.dataset, downscale=downscale, alpha=alpha, check_factor=check_factor)
         result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
                        extend_minutes=args.minutes if args.resume else None, setup_started=t_load)
         psnr = "-" if result.psnr_heldout is None else f"{result.psnr_heldout:.2f} dB"
@@ -251,9 +256,9 @@ def add_parser(sub) -> None:
     p.add_argument("--downscale", default=None, metavar="N|auto",
                    help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px; "
                         "with --resume: the run's own factor")
-    p.add_argument("--alpha", choices=["empty", "mask"], default="empty",
+    p.add_argument("--alpha", choices=["empty", "mask"], default=None,
                    help="RGBA images' transparent pixels: empty space the field is trained to leave empty (default), "
-                        "or mask: left out of training")
+                        "or mask: left out of training; with --resume: the run's own")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

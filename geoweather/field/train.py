@@ -957,6 +957,7 @@ def train(
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
+            "alpha": getattr(ds, "alpha", "empty"),
             "empty_pixels": 0 if getattr(ds, "empty", None) is None else int(sum(int(e.sum()) for e in ds.empty)),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes

@@ -66,6 +66,8 @@ class PosedImages:
     """empty[i]: (H_i, W_i) bool, True where the image says nothing is there (an RGBA image's
     transparent pixels, read with alpha="empty"): rays the field must leave empty, whose colour
     is no measurement. None when no image has any."""
+    alpha: str = "empty"
+    """How transparent pixels were read (ALPHA_MODES): a run records it, and a resumed run keeps it."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.images, LinearImages):
@@ -498,7 +500,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
     return PosedImages(
         tuple(cams), LinearImages(codes), tuple(paths),
         tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,
-        split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1, empty,
+        split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1, empty, alpha,
     )
 
 

@@ -140,3 +140,30 @@ def test_the_heldout_psnr_scores_only_pixels_that_show_the_scene(rgba_box, capsy
     same = heldout_rays(cams, codes, 100, seed=1, keep=[None, None])
     torch.testing.assert_close(same.dirs, heldout_rays(cams, codes, 100, seed=1).dirs)  # no keep: the draw as before
     capsys.readouterr()
+
+
+def test_resume_keeps_the_runs_alpha_and_refuses_another(tmp_path, capsys):
+    """A run trained with transparent pixels as masks and resumed without --alpha would have
+    switched to empty rays half-way, silently."""
+    import json
+
+    from geoweather.cli import main
+    from tests.field.synthetic import write_rgba_box_dataset
+
+    folder = write_rgba_box_dataset(tmp_path / "rgba", n_views=4)
+    out = tmp_path / "run"
+    base = ["reconstruct", str(folder), "--out", str(out), "--preset", "tiny", "--quiet"]
+    assert main(base + ["--steps", "2", "--alpha", "mask"]) == 2  # too few steps: stops, keeps the checkpoint
+    info = json.loads((out / "field.json").read_text())
+    assert info["alpha"] == "mask" and info["empty_pixels"] == 0
+    capsys.readouterr()
+    assert main(base + ["--resume", "--steps", "3", "--alpha", "empty"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("trained with --alpha mask; leave --alpha out to go on with it, or --overwrite") and "\n" not in err
+    assert main(base + ["--resume", "--steps", "3"]) == 2
+    assert "trained with --alpha" not in capsys.readouterr().err
+    fresh = tmp_path / "fresh"
+    assert main(["reconstruct", str(folder), "--out", str(fresh), "--preset", "tiny", "--quiet", "--steps", "2"]) == 2
+    info = json.loads((fresh / "field.json").read_text())
+    assert info["alpha"] == "empty" and info["empty_pixels"] > 0
+    capsys.readouterr()
