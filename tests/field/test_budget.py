@@ -174,10 +174,8 @@ def test_an_evaluation_chunk_holds_at_most_its_sample_budget():
     assert 1 <= n_first < 100
 
 
-def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, monkeypatch):
-    """A run started with --downscale 2 and resumed without it went on at full size (16x the rays
-    per view on a real capture), silently: --resume now takes the run's own factor."""
-    import geoweather.io.dataset as dataset_mod
+def _run_downscaled_2x(tmp_path, capsys) -> tuple[list[str], object]:
+    """(reconstruct's arguments, run folder) of a 2-step tiny run on the 32x24 box at --downscale 2."""
     from tests.field.synthetic import write_box_dataset
 
     box_dir = write_box_dataset(tmp_path / "box", n_views=4)  # 32x24 images
@@ -185,6 +183,15 @@ def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, m
     base = ["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--quiet"]
     assert main(base + ["--steps", "2", "--downscale", "2"]) == 2
     capsys.readouterr()
+    return base, out
+
+
+def test_resume_keeps_the_runs_downscale_and_refuses_another(tmp_path, capsys, monkeypatch):
+    """A run started with --downscale 2 and resumed without it went on at full size (16x the rays
+    per view on a real capture), silently: --resume now takes the run's own factor."""
+    import geoweather.io.dataset as dataset_mod
+
+    base, out = _run_downscaled_2x(tmp_path, capsys)
     asked = []
     real = dataset_mod.load_dataset
     monkeypatch.setattr(dataset_mod, "load_dataset", lambda *a, **k: asked.append(k["downscale"]) or real(*a, **k))
@@ -203,13 +210,8 @@ def test_resume_with_downscale_auto_is_refused_before_any_image_is_decoded(tmp_p
     """`--downscale auto` resolves from the images' size: the refusal came only after every image
     was decoded, undistorted and cached at the wrong factor."""
     import geoweather.io.images as images_mod
-    from tests.field.synthetic import write_box_dataset
 
-    box_dir = write_box_dataset(tmp_path / "box", n_views=4)  # 32x24 images: auto is 1x
-    out = tmp_path / "run"
-    base = ["reconstruct", str(box_dir), "--out", str(out), "--preset", "tiny", "--quiet"]
-    assert main(base + ["--steps", "2", "--downscale", "2"]) == 2
-    capsys.readouterr()
+    base, out = _run_downscaled_2x(tmp_path, capsys)  # 32x24 images: auto is 1x
     decoded = []
     real = images_mod.decode_file
     monkeypatch.setattr(images_mod, "decode_file", lambda p, **k: decoded.append(p) or real(p, **k))
