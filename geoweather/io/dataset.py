@@ -399,6 +399,37 @@ def depth_views(t: Transforms, n: int) -> list[tuple[Camera, np.ndarray]]:
     return views
 
 
+def _frame_codes(path: Path, geo: "_Geometry", cache_at: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """A frame's RGB codes as the dataset holds them (undistorted, downscaled; cached where that
+    saves work) and, for an RGBA PNG, where it is opaque at the file's size (`opaque`; None: all)."""
+    if png_has_alpha(path):
+        # One decode gives the colour and the alpha: no cache read besides it (the remap is
+        # cheaper than decoding the cached copy) and no second decode for the alpha.
+        raw, a = geo.read_with_alpha(path)
+        return geo.image(raw), opaque(a)
+
+    def make():
+        return geo.image(geo.read(path))
+
+    return (make() if geo.identity else cached_png(cache_at, cache_key(path, geo.params), make)), None
+
+
+def _alpha_maps(alphas: list, cams: list, paths: list, masks: list | None, alpha: str):
+    """(masks, empty) of a dataset from each image's opaque map (None: no transparent pixel),
+    as `alpha` reads transparent pixels, with one warning line when any image has some."""
+    if not any(a is not None for a in alphas):
+        return masks, None
+    first = next(p for p, a in zip(paths, alphas) if a is not None)
+    n_alpha = sum(a is not None for a in alphas)
+    said = ("trained as empty space (alpha='mask' leaves them out instead)" if alpha == "empty"
+            else "left out of training as masks")
+    _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); they are {said}")
+    if alpha == "mask":
+        given = masks or [np.ones((c.height, c.width), bool) for c in cams]
+        return [m if a is None else m & a for m, a in zip(given, alphas)], None
+    return masks, tuple(np.zeros((c.height, c.width), bool) if a is None else ~a for c, a in zip(cams, alphas))
+
+
 def _check_alpha_mode(alpha: str) -> None:
     if alpha not in ALPHA_MODES:
         raise ConfigError(f"alpha: one of {', '.join(ALPHA_MODES)}, got {alpha!r}")
@@ -435,19 +466,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
                 check_factor(factor)
         geo = _Geometry(cam, f.distortion, factor)
 
-        def make(img_path=img_path, geo=geo):
-            return geo.image(geo.read(img_path))
-
-        keep = None
-        if png_has_alpha(img_path):
-            # One decode gives the colour and the alpha: no cache read besides it (the remap is
-            # cheaper than decoding the cached copy) and no second decode for the alpha.
-            raw, a = geo.read_with_alpha(img_path)
-            rgb, keep = geo.image(raw), opaque(a)
-        elif geo.identity:
-            rgb = make()
-        else:
-            rgb = cached_png(cache_at, cache_key(img_path, geo.params), make)
+        rgb, keep = _frame_codes(img_path, geo, cache_at)
         cams.append(geo.camera)
         codes.append(rgb)
         paths.append(img_path)
@@ -468,18 +487,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
                 raise ConfigError(f"{where}: has no {name} though earlier frames do")
         alphas.append(None if keep is None else geo.per_pixel(keep))
     _check_distinct_poses(cams, t.path)
-    empty = None
-    if any(a is not None for a in alphas):
-        first = next(p for p, a in zip(paths, alphas) if a is not None)
-        n_alpha = sum(a is not None for a in alphas)
-        said = ("trained as empty space (alpha='mask' leaves them out instead)" if alpha == "empty"
-                else "left out of training as masks")
-        _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); they are {said}")
-        if alpha == "mask":
-            given = masks or [np.ones((c.height, c.width), bool) for c in cams]
-            masks = [m if a is None else m & a for m, a in zip(given, alphas)]
-        else:
-            empty = tuple(np.zeros((c.height, c.width), bool) if a is None else ~a for c, a in zip(cams, alphas))
+    masks, empty = _alpha_maps(alphas, cams, paths, masks or None, alpha)
     index = {f.file_path: i for i, (f, _) in enumerate(frames)}
     listed = {f.file_path for f in t.frames}
     split = {}
@@ -499,7 +507,7 @@ def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path |
                               f"(first: {root / names[0]}); only other splits' images are here")
     return PosedImages(
         tuple(cams), LinearImages(codes), tuple(paths),
-        tuple(depths) or None, tuple(sems) or None, tuple(masks) or None,
+        tuple(depths) or None, tuple(sems) or None, tuple(masks or ()) or None,
         split, t.aabb, t.file_to_world, t.path, tuple(missing), factor or 1, empty, alpha,
     )
 
@@ -543,9 +551,11 @@ def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -
 
 
 def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None,
-                check_factor=None) -> PosedImages:
+                check_factor=None, alpha: str = "empty") -> PosedImages:
     """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
-    distorted camera models are undistorted as for transforms.json."""
+    distorted camera models are undistorted, and RGBA images' transparent pixels read, as for
+    transforms.json."""
+    _check_alpha_mode(alpha)
     root = Path(root)
     model = colmap.read_model(root)
     present = [k for k, name in enumerate(model.names) if (root / images / name).is_file()]
@@ -563,7 +573,7 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     if missing:
         _warn(f"{root / images}: {len(missing)} of {len(model.names)} registered images are missing and skipped (e.g. {missing[0]})")
     cache_at = cache if cache is not None else cache_root(root)
-    cams, codes, paths = [], [], []
+    cams, codes, paths, alphas = [], [], [], []
     factor = None
     for k in present:
         cam, dist, p = model.cameras[k], model.distortions[k], root / images / model.names[k]
@@ -572,26 +582,26 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
             if check_factor is not None:
                 check_factor(factor)
         geo = _Geometry(cam, dist, factor)
-
-        def make(p=p, geo=geo):
-            return geo.image(geo.read(p))
-
-        codes.append(make() if geo.identity else cached_png(cache_at, cache_key(p, geo.params), make))
+        rgb, keep = _frame_codes(p, geo, cache_at)
+        codes.append(rgb)
         cams.append(geo.camera)
         paths.append(p)
+        alphas.append(None if keep is None else geo.per_pixel(keep))
     _check_distinct_poses(cams, root)
-    return PosedImages(tuple(cams), LinearImages(codes), tuple(paths), source=root, skipped=tuple(missing), downscale=factor or 1)
+    masks, empty = _alpha_maps(alphas, cams, paths, None, alpha)
+    return PosedImages(tuple(cams), LinearImages(codes), tuple(paths), masks=None if masks is None else tuple(masks),
+                       source=root, skipped=tuple(missing), downscale=factor or 1, empty=empty, alpha=alpha)
 
 
 def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "empty",
                  check_factor=None) -> PosedImages:
     """transforms.json (a file or a folder holding one, or transforms_{train,val,test}.json) or a
-    COLMAP folder. alpha, check_factor: as `load_transforms` (COLMAP images are read as RGB)."""
+    COLMAP folder. alpha, check_factor: as `load_transforms`."""
     _check_alpha_mode(alpha)
     path = Path(path)
     if path.is_file() or (path / "transforms.json").is_file() or (path / SPLIT_FILES[0]).is_file():
         return replace(load_transforms(path, downscale=downscale, cache=cache, alpha=alpha, check_factor=check_factor),
                        source=path)
     if path.is_dir() and colmap.find_model(path) is not None:
-        return load_colmap(path, downscale=downscale, cache=cache, check_factor=check_factor)
+        return load_colmap(path, downscale=downscale, cache=cache, check_factor=check_factor, alpha=alpha)
     raise ConfigError(f"{path}: no dataset (neither transforms.json, transforms_train.json nor a COLMAP model)")

@@ -167,3 +167,22 @@ def test_an_unreadable_folder_under_a_colmap_root_keeps_the_error_one_line(box_d
     with pytest.raises(ConfigError, match=r"found in .*project/photos") as e:
         load_dataset(root)
     assert "\n" not in str(e.value)
+
+
+def test_colmap_rgba_images_read_their_transparent_pixels_as_transforms_json_does(tmp_path, capsys):
+    """A COLMAP model over RGBA PNGs dropped the alpha: the black background became scene."""
+    from tests.field.synthetic import write_rgba_box_dataset
+
+    rgba = write_rgba_box_dataset(tmp_path / "rgba", n_views=4)
+    ref, ref_mask = load_transforms(rgba), load_transforms(rgba, alpha="mask")
+    root = tmp_path / "colmap"
+    (root / "sparse" / "0").mkdir(parents=True)
+    _write_colmap(ref, root / "sparse" / "0", True)
+    (root / "images").symlink_to(rgba / "images")
+    ds, masked = load_dataset(root), load_dataset(root, alpha="mask")
+    assert "4 of 4 images have transparent pixels" in capsys.readouterr().err
+    assert ds.masks is None and ds.alpha == "empty" and masked.empty is None and masked.alpha == "mask"
+    for a, b in zip(ds.empty, ref.empty):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(masked.masks, ref_mask.masks):
+        np.testing.assert_array_equal(a, b)
