@@ -169,9 +169,11 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         if stored is not None and downscale not in ("auto", stored):  # refused before any image is decoded
             raise refused(downscale)
-        # A run written before F18 has no "alpha": it left transparent pixels out, as "mask" does.
-        stored_alpha = read_run_info(out).get("alpha", "mask") if has_checkpoint else None
-        alpha = args.alpha or stored_alpha or "empty"
+        # A run written before F18 records no alpha: its transforms.json RGBA pixels were masks (its
+        # COLMAP ones were trained as colour, which no mode repeats), so it goes on with "mask"
+        # unless told, and nothing is refused.
+        stored_alpha = read_run_info(out).get("alpha") if has_checkpoint else None
+        alpha = args.alpha or stored_alpha or ("mask" if has_checkpoint else "empty")
         if stored_alpha is not None and alpha != stored_alpha:
             raise ConfigError(f"{out}: trained with --alpha {stored_alpha}; leave --alpha out to go on with it, or --overwrite")
 

@@ -116,4 +116,24 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_sa
     return -10.0 * math.log10(max(se / (3 * n), 1e-20)), n
 
 
-__all__ = ["HeldoutRays", "heldout_rays", "image_srgb", "psnr", "score"]
+@torch.no_grad()
+def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192) -> float:
+    """Mean 1 - T (box and outer shell, `RayRender.total_opacity`) over held-out rays the dataset
+    says are empty (an RGBA image's transparent pixels): the fog a field leaves in front of the
+    background, 0 when they are clear; NaN without such rays."""
+    if len(rays) == 0:
+        return float("nan")
+    dev = bundle.aabb.device
+    was_training = bundle.field.training
+    bundle.field.eval()
+    total = 0.0
+    try:
+        for s in range(0, len(rays), chunk):
+            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev))
+            total += float(r.total_opacity.sum())
+    finally:
+        bundle.field.train(was_training)
+    return total / len(rays)
+
+
+__all__ = ["HeldoutRays", "empty_opacity", "heldout_rays", "image_srgb", "psnr", "score"]

@@ -894,7 +894,7 @@ def train(
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
     from .carve import carve_unseen, seed_occupancy
-    from .evaluate import heldout_rays, score
+    from .evaluate import empty_opacity, heldout_rays, score
 
     t_setup = time.perf_counter() if setup_started is None else setup_started
     out = Path(out)
@@ -981,6 +981,10 @@ def train(
     held_imgs = [codes[i] for i in held_idx]
     final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed, keep=scored_pixels(ds, held_idx))
     eval_rays = final_rays.head(config.eval_rays)
+    # The held-out pixels the dataset says are empty (F18): how much fog the field leaves there.
+    ds_empty = getattr(ds, "empty", None)
+    empty_rays = (heldout_rays(held_cams, held_imgs, config.eval_rays, seed=config.seed, keep=[ds_empty[i] for i in held_idx])
+                  if ds_empty is not None and held_idx else None)
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
@@ -1063,6 +1067,8 @@ def train(
                 row["psnr_heldout"] = last_psnr
                 row["heldout_rays"] = evaluated[0]
                 row["psnr_constant"] = constant_psnr(eval_rays.target_srgb[: evaluated[0]])
+                if empty_rays is not None:
+                    row["heldout_empty_opacity"] = empty_opacity(bundle, empty_rays)
                 if progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px)")
             if schedule_done():
@@ -1090,6 +1096,9 @@ def train(
         final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
                      "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True,
                      "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]])}
+        if empty_rays is not None:
+            final_row["heldout_empty_opacity"] = empty_opacity(bundle, empty_rays)
+            _say(log, f"held-out empty pixels: 1 - T = {final_row['heldout_empty_opacity']:.3f} (0: clear)")
         _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px, final)")
     if final_row is not None:
         log_row(final_row)

@@ -317,7 +317,7 @@ def test_an_rgba_image_is_decoded_once_with_and_without_undistortion(box_dir, tm
     for k1 in (0.0, 0.01):
         meta_k = {**meta, "k1": k1, "k2": 0.0, "p1": 0.0, "p2": 0.0} if k1 else meta
         (ds_dir / "transforms.json").write_text(json.dumps(meta_k))
-        for _ in range(2):  # the second load finds an undistort cache, if any, and must not read it besides
+        for _ in range(2):  # again once the first load has written its undistort cache (read, if it were, by cv2.imread)
             calls.clear()
             mp = pytest.MonkeyPatch()
             mp.setattr(images_mod, "decode_file", counting)
