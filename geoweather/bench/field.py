@@ -249,7 +249,9 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
     from ..io.dataset import load_dataset
     from ..scene.field_scene import load_field_scene
 
-    ds = load_dataset(info["dataset"])
+    from ..field.train import scored_pixels
+
+    ds = load_dataset(info["dataset"], alpha=info.get("alpha", "mask"))  # transparent pixels read as the run read them
     scene = load_field_scene(run, scene_frame=False)  # the field and its mesh in one frame
     bundle = scene.appearance.bundle
     views = {"train": info["train"][-1:] if ctx.quick else [info["train"][0], info["train"][-1]],
@@ -266,8 +268,10 @@ def _mesh_against_field(run: Path, info: dict, ctx: BenchContext) -> list[BenchR
             holes.append(float((hit[solid] > vol["median_depth"].reshape(-1)[solid] + 0.5).mean()) if solid.any() else 0.0)
             frame = api.simulate(scene, weather=[], cameras=[cam], resolution=(cam.width, cam.height), n_frames=1)[0]
             truth = linear_to_srgb(ds.images[i])
-            p_vol.append(metrics.psnr(linear_to_srgb(vol["rgb"]), truth))
-            p_band.append(metrics.psnr(linear_to_srgb(frame.rgb), truth))
+            keep = (scored_pixels(ds, [i]) or [None])[0]  # as the held-out PSNR: the pixels that show the scene
+            keep = np.ones(truth.shape[:2], bool) if keep is None else keep
+            p_vol.append(metrics.psnr(linear_to_srgb(vol["rgb"])[keep], truth[keep]))
+            p_band.append(metrics.psnr(linear_to_srgb(frame.rgb)[keep], truth[keep]))
         rows.append(BenchResult(f"field-recon/mesh_holes_{split}", 0.0, float(np.mean(holes)),
                                 "share of opaque pixels whose mesh hit is > 0.5 m behind the field's depth", "field's median depth",
                                 {"views": idx, "per_view": [round(h, 4) for h in holes]}))
