@@ -34,9 +34,9 @@ class LossWeights:
     sky: float = 1e-1
     """lambda_sky, e^-D on sky pixels (Eq. 8)."""
     empty: float = 1e-1
-    """lambda_empty, -ln T on rays the dataset says are empty (an RGBA image's transparent pixels,
-    `PosedImages.empty`): their optical depth through the box and the shell, pushed to 0. Weighted
-    as the sky term, its counterpart for captures with no labels."""
+    """lambda_empty, ln(1 - ln T) on rays the dataset says are empty (an RGBA image's transparent
+    pixels, `PosedImages.empty`): their optical depth through the box and the shell, pushed to 0
+    (`empty_loss`). Weighted as the sky term, its counterpart for captures with no labels."""
     opacity: float = 2e-4
     """lambda_O, opacity entropy (Eq. 9)."""
     depth: float = 0.0
@@ -134,13 +134,16 @@ def sky_loss(depth: torch.Tensor, is_sky: torch.Tensor) -> torch.Tensor:
 
 
 def empty_loss(optical_depth: torch.Tensor) -> torch.Tensor:
-    """Mean -ln T over rays that must be empty: their optical depth tau = sum sigma_i delta_i (R,)
-    (`RayRender.optical_depth`), 0 at T = 1. Summed from the densities, not read back from the
-    opacity: at T = 0 in float32 -ln(1 - O) is inf and, floored, has no gradient (dO/dtau = T),
-    so a ray the untrained field makes opaque would never clear. R = 0 gives 0."""
+    """Mean ln(1 + tau) over rays that must be empty, tau = -ln T = sum sigma_i delta_i (R,) their
+    optical depth (`RayRender.optical_depth`): tau itself near T = 1 (where the fog that is seen
+    lies), 0 at T = 1. Summed from the densities, not read back from the opacity: at T = 0 in
+    float32 -ln(1 - O) is inf and, floored, has no gradient (dO/dtau = T), so a ray the untrained
+    field makes opaque would never clear. The log bounds what an opaque ray costs: the untrained
+    outer shell of a street holds tau ~ 1e4 along a sky ray, which as tau itself outweighed the
+    colour term 1e5 times on every parameter they share. R = 0 gives 0."""
     if optical_depth.numel() == 0:
         return optical_depth.sum() * 0.0
-    return optical_depth.mean()
+    return torch.log1p(optical_depth).mean()
 
 
 def opacity_entropy(opacity: torch.Tensor) -> torch.Tensor:
