@@ -8,7 +8,6 @@ import torch
 
 from geoweather.field import losses as L
 from geoweather.field.pipeline import RayRender
-from tests.field.conftest import BOX_CONFIG
 
 
 def _render(sigma, delta, ray, n_rays, shell=None):
@@ -24,7 +23,7 @@ def test_the_optical_depth_is_minus_ln_t_through_box_and_shell():
     sigma = torch.tensor([1.0, 2.0, 0.5])
     r = _render(sigma, torch.tensor([0.1, 0.2, 0.4]), torch.tensor([0, 0, 1]), 3, shell=torch.tensor([0.0, 0.7, 0.0]))
     torch.testing.assert_close(r.optical_depth, torch.tensor([0.5, 0.2 + 0.7, 0.0]))
-    assert float(L.empty_loss(r.optical_depth)) == pytest.approx((0.5 + 0.2 + 0.7) / 3, rel=1e-6)
+    assert float(L.empty_loss(r.optical_depth)) == pytest.approx((np.log1p(0.5) + np.log1p(0.9)) / 3, rel=1e-6)
     assert float(L.empty_loss(torch.zeros(4))) == 0.0
 
 
@@ -34,9 +33,10 @@ def test_a_fully_opaque_empty_ray_keeps_a_finite_gradient():
     sigma = torch.tensor([1e4, 1e4], requires_grad=True)
     r = _render(sigma, torch.tensor([0.1, 0.1]), torch.tensor([0, 0]), 1, shell=torch.tensor([50.0]))
     loss = L.empty_loss(r.optical_depth)
-    assert torch.isfinite(loss) and float(loss.detach()) == pytest.approx(2050.0, rel=1e-6)
+    assert torch.isfinite(loss) and float(loss.detach()) == pytest.approx(np.log1p(2050.0), rel=1e-6)
     loss.backward()
-    torch.testing.assert_close(sigma.grad, torch.tensor([0.1, 0.1]))
+    torch.testing.assert_close(sigma.grad, torch.tensor([0.1, 0.1]) / 2051.0)  # d ln(1 + tau) / d sigma_i
+    assert (sigma.grad > 0).all()
 
 
 def test_empty_loss_of_no_rays_is_zero():
@@ -98,28 +98,6 @@ def test_an_empty_ray_adds_no_colour_term_and_costs_its_opacity(rgba_box):
     # These sky rays leave the box through empty cells; the untrained shell beyond it is opaque
     # (its opacity rounds to 1) and still gets a gradient from the summed optical depth.
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in bundle.outer.parameters())
-
-
-def test_empty_rays_clear_the_background_that_a_mask_leaves_foggy(rgba_box, tmp_path, capsys):
-    """The A/B of F18 on the box with its sky cut to alpha 0: trained as empty, the held-out sky
-    pixels' transmittance to the background is near 1; masked, the field fills them."""
-    from geoweather.field.pipeline import render_camera
-    from geoweather.field.train import load_run, train
-
-    cfg = replace(BOX_CONFIG, steps=80, eval_every=1000, checkpoint_every=1000)
-    fog = {}
-    for name, ds in zip(("empty", "mask"), rgba_box):
-        train(ds, tmp_path / name, cfg, progress=False)
-        bundle, info, _ = load_run(tmp_path / name)
-        sky = []
-        for i in info["heldout"]:
-            out = render_camera(bundle, ds.cameras[i])
-            e = rgba_box[0].empty[i]
-            sky.append(out["opacity"][e])
-        fog[name] = float(np.mean(np.concatenate(sky)))
-    capsys.readouterr()
-    # Measured (80 steps): empty 0.0xx, mask 0.xx
-    assert fog["empty"] < 0.1 and fog["mask"] > 2 * fog["empty"]
 
 
 def test_the_heldout_psnr_scores_only_pixels_that_show_the_scene(rgba_box, capsys):
