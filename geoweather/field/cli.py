@@ -173,7 +173,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         # COLMAP ones were trained as colour, which no mode repeats), so it goes on with "mask"
         # unless told, and nothing is refused.
         stored_alpha = read_run_info(out).get("alpha") if has_checkpoint else None
-        alpha = args.alpha or stored_alpha or ("mask" if has_checkpoint else "empty")
+        alpha = args.alpha or stored_alpha or "mask"
         if stored_alpha is not None and alpha != stored_alpha:
             raise ConfigError(f"{out}: trained with --alpha {stored_alpha}; leave --alpha out to go on with it, or --overwrite")
 
@@ -259,8 +259,8 @@ def add_parser(sub) -> None:
                    help="shrink the images by a whole factor N; auto (default): the longest side <= 1600 px; "
                         "with --resume: the run's own factor")
     p.add_argument("--alpha", choices=["empty", "mask"], default=None,
-                   help="RGBA images' transparent pixels: empty space the field is trained to leave empty (default), "
-                        "or mask: left out of training; with --resume: the run's own")
+                   help="RGBA images' transparent pixels: mask (default): left out of training; empty (opt-in, F18): "
+                        "empty space the field is trained to leave empty; with --resume: the run's own")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

@@ -66,7 +66,7 @@ class PosedImages:
     """empty[i]: (H_i, W_i) bool, True where the image says nothing is there (an RGBA image's
     transparent pixels, read with alpha="empty"): rays the field must leave empty, whose colour
     is no measurement. None when no image has any."""
-    alpha: str = "empty"
+    alpha: str = "mask"
     """How transparent pixels were read (ALPHA_MODES): a run records it, and a resumed run keeps it."""
 
     def __post_init__(self) -> None:
@@ -331,7 +331,8 @@ ALPHA_KEEP = 128
 """An RGBA image's pixels with alpha below this (of 255, or its 16-bit equivalent) are transparent:
 what sits under them is no colour of the scene."""
 ALPHA_MODES = ("empty", "mask")
-"""What an RGBA image's transparent pixels are: "empty", space the capture says holds nothing (an
+"""What an RGBA image's transparent pixels are ("mask" by default: "empty" did not yet win its
+A/B, see the session 14 captures report): "empty", space the capture says holds nothing (an
 object cut out of its background, NeRF-synthetic's renders): trained as rays the field leaves
 empty (`PosedImages.empty`); "mask", pixels nothing is known about: left out of training
 (`PosedImages.masks`), as before F18, right where alpha marks what the photographer cut away
@@ -421,8 +422,8 @@ def _alpha_maps(alphas: list, cams: list, paths: list, masks: list | None, alpha
         return masks, None
     first = next(p for p, a in zip(paths, alphas) if a is not None)
     n_alpha = sum(a is not None for a in alphas)
-    said = ("trained as empty space (alpha='mask' leaves them out instead)" if alpha == "empty"
-            else "left out of training as masks")
+    said = ("trained as empty space" if alpha == "empty"
+            else "left out of training as masks (alpha='empty' trains them as empty space)")
     _warn(f"{first}: {n_alpha} of {len(paths)} images have transparent pixels (alpha < {ALPHA_KEEP}); they are {said}")
     if alpha == "mask":
         given = masks or [np.ones((c.height, c.width), bool) for c in cams]
@@ -435,7 +436,7 @@ def _check_alpha_mode(alpha: str) -> None:
         raise ConfigError(f"alpha: one of {', '.join(ALPHA_MODES)}, got {alpha!r}")
 
 
-def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "empty",
+def load_transforms(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "mask",
                     check_factor=None) -> PosedImages:
     """Load a transforms.json (or the folder holding one), nerfstudio or instant-ngp dialect.
 
@@ -551,7 +552,7 @@ def _find_image_folder(root: Path, name: str, depth: int = IMAGE_SEARCH_DEPTH) -
 
 
 def load_colmap(root: str | Path, *, images: str = "images", downscale: int | str = 1, cache: Path | None = None,
-                check_factor=None, alpha: str = "empty") -> PosedImages:
+                check_factor=None, alpha: str = "mask") -> PosedImages:
     """A COLMAP model under `root` (root, root/sparse/0 or root/sparse) with images in root/images;
     distorted camera models are undistorted, and RGBA images' transparent pixels read, as for
     transforms.json."""
@@ -593,7 +594,7 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
                        source=root, skipped=tuple(missing), downscale=factor or 1, empty=empty, alpha=alpha)
 
 
-def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "empty",
+def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "mask",
                  check_factor=None) -> PosedImages:
     """transforms.json (a file or a folder holding one, or transforms_{train,val,test}.json) or a
     COLMAP folder. alpha, check_factor: as `load_transforms`."""

@@ -56,7 +56,7 @@ def rgba_box(tmp_path_factory):
     from tests.field.synthetic import write_rgba_box_dataset
 
     folder = write_rgba_box_dataset(tmp_path_factory.mktemp("rgba"), n_views=12)
-    return load_dataset(folder), load_dataset(folder, alpha="mask")
+    return load_dataset(folder, alpha="empty"), load_dataset(folder, alpha="mask")
 
 
 def test_the_ray_bank_keeps_empty_pixels_and_flags_them(rgba_box, capsys):
@@ -141,7 +141,8 @@ def test_resume_keeps_the_runs_alpha_and_refuses_another(tmp_path, capsys):
     assert main(base + ["--resume", "--steps", "3"]) == 2
     assert "trained with --alpha" not in capsys.readouterr().err
     fresh = tmp_path / "fresh"
-    assert main(["reconstruct", str(folder), "--out", str(fresh), "--preset", "tiny", "--quiet", "--steps", "2"]) == 2
+    assert main(["reconstruct", str(folder), "--out", str(fresh), "--preset", "tiny", "--quiet", "--steps", "2",
+                 "--alpha", "empty"]) == 2
     info = json.loads((fresh / "field.json").read_text())
     assert info["alpha"] == "empty" and info["empty_pixels"] > 0
     capsys.readouterr()

@@ -174,12 +174,12 @@ def test_colmap_rgba_images_read_their_transparent_pixels_as_transforms_json_doe
     from tests.field.synthetic import write_rgba_box_dataset
 
     rgba = write_rgba_box_dataset(tmp_path / "rgba", n_views=4)
-    ref, ref_mask = load_transforms(rgba), load_transforms(rgba, alpha="mask")
+    ref, ref_mask = load_transforms(rgba, alpha="empty"), load_transforms(rgba, alpha="mask")
     root = tmp_path / "colmap"
     (root / "sparse" / "0").mkdir(parents=True)
     _write_colmap(ref, root / "sparse" / "0", True)
     (root / "images").symlink_to(rgba / "images")
-    ds, masked = load_dataset(root), load_dataset(root, alpha="mask")
+    ds, masked = load_dataset(root, alpha="empty"), load_dataset(root)
     assert "4 of 4 images have transparent pixels" in capsys.readouterr().err
     assert ds.masks is None and ds.alpha == "empty" and masked.empty is None and masked.alpha == "mask"
     for a, b in zip(ds.empty, ref.empty):

@@ -273,10 +273,10 @@ def test_rgba_images_with_a_transparent_border_become_empty_pixels_with_one_warn
     (rays the field is trained to leave empty), not as a mask that drops them."""
     ds_dir, meta = _copy(box_dir, tmp_path)
     _cut_border_to_alpha(ds_dir, meta)
-    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)
+    ds, whole = load_dataset(ds_dir, alpha="empty"), load_dataset(box_dir)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "000.png" in err
-    assert "trained as empty space" in err and "alpha='mask'" in err
+    assert "trained as empty space" in err
     assert whole.masks is None and whole.empty is None and ds.masks is None and ds.empty is not None
     for e in ds.empty:
         assert e[:3].all() and e[:, :2].all() and not e[3:, 2:].any()
@@ -287,7 +287,7 @@ def test_rgba_images_with_alpha_mask_leave_the_transparent_pixels_out_as_masks(b
     """The behaviour before F18, kept reachable: alpha marks what was cut away, not empty space."""
     ds_dir, meta = _copy(box_dir, tmp_path)
     _cut_border_to_alpha(ds_dir, meta)
-    ds, whole = load_dataset(ds_dir, alpha="mask"), load_dataset(box_dir)
+    ds, whole = load_dataset(ds_dir), load_dataset(box_dir)  # the default
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "6 of 6 images have transparent pixels" in err and "left out of training as masks" in err
     assert whole.masks is None and ds.masks is not None and ds.empty is None
@@ -323,7 +323,7 @@ def test_an_rgba_image_is_decoded_once_with_and_without_undistortion(box_dir, tm
             mp.setattr(images_mod, "decode_file", counting)
             mp.setattr(dataset_mod, "decode_file", counting)
             try:
-                ds = load_dataset(ds_dir)
+                ds = load_dataset(ds_dir, alpha="empty")
             finally:
                 mp.undo()
             assert len(calls) == len(ds) == 6 and len(set(calls)) == 6
