@@ -117,23 +117,35 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_sa
 
 
 @torch.no_grad()
-def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192) -> float:
+def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_samples: int = 1 << 18,
+                  max_seconds: float | None = None) -> tuple[float, int]:
     """Mean 1 - T (box and outer shell, `RayRender.total_opacity`) over held-out rays the dataset
     says are empty (an RGBA image's transparent pixels): the fog a field leaves in front of the
-    background, 0 when they are clear; NaN without such rays."""
+    background, 0 when they are clear; NaN without such rays. And how many rays it was measured on.
+
+    chunk, chunk_samples, max_seconds: as in `score` (the first chunk always renders, then it
+    stops after the chunk that passes max_seconds), so that it is bounded like the PSNR it is
+    logged with."""
+    import time
+
     if len(rays) == 0:
-        return float("nan")
+        return float("nan"), 0
     dev = bundle.aabb.device
     was_training = bundle.field.training
     bundle.field.eval()
-    total = 0.0
+    total, n = 0.0, 0
+    t0 = time.perf_counter()
     try:
-        for s in range(0, len(rays), chunk):
-            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev))
+        while n < len(rays):
+            r = render_rays(bundle, rays.origins[n : n + chunk].to(dev), rays.dirs[n : n + chunk].to(dev),
+                            sample_budget=chunk_samples)
             total += float(r.total_opacity.sum())
+            n += len(r.total_opacity)
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                break
     finally:
         bundle.field.train(was_training)
-    return total / len(rays)
+    return total / n, n
 
 
 __all__ = ["HeldoutRays", "empty_opacity", "heldout_rays", "image_srgb", "psnr", "score"]

@@ -369,9 +369,8 @@ class RayBank:
         self.centre = torch.tensor(np.stack([c.c2w[:3, 3] for c in cams]), dtype=torch.float32, device=device)
         self.labels = None if ds.semantics is None else cat([
             (s.reshape(-1) if k is None else s.reshape(-1)[k]).astype(np.int16) for s, k in zip((ds.semantics[i] for i in images), keep)])
-        empty = getattr(ds, "empty", None)
-        self.empty = None if empty is None else cat([
-            e.reshape(-1) if k is None else e.reshape(-1)[k] for e, k in zip((empty[i] for i in images), keep)])
+        self.empty = None if ds.empty is None else cat([
+            e.reshape(-1) if k is None else e.reshape(-1)[k] for e, k in zip((ds.empty[i] for i in images), keep)])
         self.depth = None
         if ds.depths is not None:  # ray distance = z-depth / cos(angle to the optical axis)
             parts = []
@@ -496,7 +495,7 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
 def scored_pixels(ds: PosedImages, images: list[int]) -> list[np.ndarray | None] | None:
     """Per image None or (H, W) bool: the pixels whose colour is a measurement of the scene (in the
     mask, not empty), what the held-out PSNR is taken on; None where every pixel is."""
-    masks, empty = ds.masks, getattr(ds, "empty", None)
+    masks, empty = ds.masks, ds.empty
     if masks is None and empty is None:
         return None
     out = []
@@ -957,8 +956,8 @@ def train(
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
-            "alpha": getattr(ds, "alpha", "empty"),
-            "empty_pixels": 0 if getattr(ds, "empty", None) is None else int(sum(int(e.sum()) for e in ds.empty)),
+            "alpha": ds.alpha,
+            "empty_pixels": 0 if ds.empty is None else int(sum(int(e.sum()) for e in ds.empty)),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
         }
@@ -982,9 +981,8 @@ def train(
     final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed, keep=scored_pixels(ds, held_idx))
     eval_rays = final_rays.head(config.eval_rays)
     # The held-out pixels the dataset says are empty (F18): how much fog the field leaves there.
-    ds_empty = getattr(ds, "empty", None)
-    empty_rays = (heldout_rays(held_cams, held_imgs, config.eval_rays, seed=config.seed, keep=[ds_empty[i] for i in held_idx])
-                  if ds_empty is not None and held_idx else None)
+    empty_rays = (heldout_rays(held_cams, held_imgs, config.eval_rays, seed=config.seed, keep=[ds.empty[i] for i in held_idx])
+                  if ds.empty is not None and held_idx else None)
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
@@ -1009,11 +1007,19 @@ def train(
         return (config.steps is not None and step >= config.steps) or out_of_budget()
 
     evaluated = [0]  # rays of the last evaluation (it may stop early, `score`)
+    fog = {}  # the last evaluation's held-out empty pixels: heldout_empty_opacity and _rays
 
     def evaluate(rays, bar=None, max_seconds=None) -> float:
+        """The held-out PSNR on `rays`, and with empty pixels their fog (`fog`): both in eval_s
+        and within max_seconds together (the fog gets what the PSNR left, at least one chunk),
+        so eval_share bounds an RGBA run's evaluations too (review captures-6)."""
         nonlocal eval_s
         t = time.perf_counter()
         value, evaluated[0] = score(bundle, rays, progress=bar, max_seconds=max_seconds)
+        fog.clear()
+        if empty_rays is not None:
+            left = None if max_seconds is None else max(max_seconds - (time.perf_counter() - t), 0.0)
+            fog["heldout_empty_opacity"], fog["heldout_empty_rays"] = empty_opacity(bundle, empty_rays, max_seconds=left)
         eval_s += time.perf_counter() - t
         return value
 
@@ -1067,8 +1073,7 @@ def train(
                 row["psnr_heldout"] = last_psnr
                 row["heldout_rays"] = evaluated[0]
                 row["psnr_constant"] = constant_psnr(eval_rays.target_srgb[: evaluated[0]])
-                if empty_rays is not None:
-                    row["heldout_empty_opacity"] = empty_opacity(bundle, empty_rays)
+                row.update(fog)
                 if progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px)")
             if schedule_done():
@@ -1095,10 +1100,9 @@ def train(
             last_psnr = evaluate(rays, ebar, max_seconds=None if budget_s is None else config.eval_share * budget_s)
         final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
                      "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True,
-                     "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]])}
-        if empty_rays is not None:
-            final_row["heldout_empty_opacity"] = empty_opacity(bundle, empty_rays)
-            _say(log, f"held-out empty pixels: 1 - T = {final_row['heldout_empty_opacity']:.3f} (0: clear)")
+                     "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]]), **fog}
+        if fog:
+            _say(log, f"held-out empty pixels: 1 - T = {fog['heldout_empty_opacity']:.3f} (0: clear, {fog['heldout_empty_rays']} px)")
         _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px, final)")
     if final_row is not None:
         log_row(final_row)

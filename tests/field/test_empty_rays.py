@@ -146,3 +146,56 @@ def test_resume_keeps_the_runs_alpha_and_refuses_another(tmp_path, capsys):
     info = json.loads((fresh / "field.json").read_text())
     assert info["alpha"] == "empty" and info["empty_pixels"] > 0
     capsys.readouterr()
+
+
+def test_empty_opacity_stops_after_the_chunk_that_passes_max_seconds(rgba_box):
+    """Review captures-6: the fog of the held-out empty pixels had no time bound; a trained field
+    renders far slower than the one that sized the evaluation."""
+    from geoweather.field.evaluate import empty_opacity, heldout_rays
+    from geoweather.field.train import PRESETS, build_bundle, scene_box
+
+    ds = rgba_box[0]
+    idx = [0, 6]
+    bundle = build_bundle(PRESETS["tiny"], scene_box(ds, idx), len(idx))
+    rays = heldout_rays([ds.cameras[i] for i in idx], [ds.images.codes[i] for i in idx], 500, seed=0,
+                        keep=[ds.empty[i] for i in idx])
+    assert len(rays) > 100
+    whole, n = empty_opacity(bundle, rays, chunk=64)
+    assert n == len(rays) and 0.0 <= whole <= 1.0
+    first, n = empty_opacity(bundle, rays, chunk=64, max_seconds=0.0)  # the first chunk always renders
+    assert n == 64
+    sixty_four, _ = empty_opacity(bundle, rays.head(64), chunk=64)
+    assert first == pytest.approx(sixty_four, rel=1e-6)
+    assert empty_opacity(bundle, rays.head(0)) == (pytest.approx(float("nan"), nan_ok=True), 0)
+
+
+def test_the_fog_of_empty_pixels_is_timed_and_bounded_with_the_heldout_psnr(rgba_box, tmp_path, monkeypatch):
+    """Review captures-6: `empty_opacity` ran beside `evaluate`, so its time was not in eval_s and
+    eval_share did not bound an RGBA run's evaluations, and it had no max_seconds."""
+    import json
+    import time
+
+    from geoweather.field import evaluate as E
+    from geoweather.field.train import PRESETS, train
+
+    real, calls = E.empty_opacity, []
+
+    def slow(bundle, rays, **kw):
+        calls.append(kw.get("max_seconds"))
+        time.sleep(0.25)
+        return real(bundle, rays, **kw)
+
+    monkeypatch.setattr(E, "empty_opacity", slow)
+    cfg = replace(PRESETS["tiny"], steps=4, min_steps=1, eval_every=2, checkpoint_every=100, eval_rays=256,
+                  final_eval_rays=512, rays_per_batch=256)
+    result = train(rgba_box[0], tmp_path / "run", cfg, progress=False)
+    assert len(calls) >= 2  # step 2 and the final evaluation
+    assert result.eval_seconds >= 0.25 * len(calls)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    scored = [r for r in rows if "psnr_heldout" in r]
+    assert scored and all(0.0 <= r["heldout_empty_opacity"] <= 1.0 and r["heldout_empty_rays"] > 0 for r in scored)
+    assert scored[-1].get("final")
+    budget = replace(cfg, steps=None, max_minutes=0.02, eval_points=2)
+    calls.clear()
+    train(rgba_box[0], tmp_path / "timed", budget, progress=False)
+    assert calls and all(s is not None and s >= 0.0 for s in calls)  # a --minutes run bounds the fog too
