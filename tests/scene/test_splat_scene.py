@@ -662,3 +662,24 @@ def test_median_points_kernel_equals_numpy_for_one_broadcast_origin_and_per_ray_
         np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))
     assert (got[~np.isfinite(med)] == 0).all()
     np.testing.assert_array_equal(median_points(origins.astype(np.float64), dirs, med), median_points_reference(origins.astype(np.float64), dirs, med))
+
+
+def test_an_antimatter_splat_without_cameras_loads_stands_up_and_renders_every_weather(box_data, tmp_path):
+    """Review captures-10: the .splat path through `gw.load_scene` on its own (no cameras.json, so
+    up, scale and cameras come from the Gaussians): the same turned box as the .ply above, written
+    in antimatter15's format (8-bit colour and rotation), stands up the same way and renders."""
+    from scipy.spatial.transform import Rotation
+
+    from geoweather.io.splat import write_antimatter_splat
+
+    rot = Rotation.from_euler("x", -90, degrees=True).as_matrix()
+    turned = _turned(box_data, rot, 300.0, np.zeros(3))
+    write_antimatter_splat(tmp_path / "box.splat", SplatData(turned.means, turned.sh[:, :1], turned.opacity_logit,
+                                                             turned.log_scales, turned.quats))
+    scene = gw.load_scene(tmp_path / "box.splat")  # the registry's splat source, by its suffix
+    assert isinstance(scene.appearance, SplatAppearance) and scene.appearance.frame["fusion_cameras"] == "views around"
+    assert np.degrees(np.arccos(np.clip(scene.frame.up_source @ (rot @ [0, 0, 1]), -1, 1))) < 1.0
+    cam = scene.default_cameras(1, width=W, height=H)[0]
+    for weather in ([], [gw.Flood()], [gw.Fog()]):
+        f = gw.simulate(scene, weather=weather, cameras=[cam], resolution=(W, H), progress=False, video=False)[0]
+        assert f.rgb.shape == (H, W, 3) and np.isfinite(f.rgb).all()
