@@ -61,8 +61,8 @@ def test_a_pixel_the_mesh_misses_where_the_shell_is_opaque_gets_the_shell_s_colo
     ot, dt = torch.from_numpy(np.broadcast_to(o, d.shape)[miss].copy()), torch.from_numpy(d[miss].copy())
     from geoweather.field.extract import shell_start
 
-    ref, _ = render_outer(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
-                          torch.from_numpy(tr.sky(d[miss])))
+    ref, _, _ = render_outer(b.outer, ot, dt, b.field.view_code(dt), shell_start(b, ot, dt),
+                             torch.from_numpy(tr.sky(d[miss])))
     np.testing.assert_allclose(rgb[miss], ref.numpy(), atol=1e-6)
     # Depth: the wall's distance along each ray, within the interval the crossing falls in (16
     # samples even in disparity from the box exit at x = 1: the interval past 2.5 ends < 3.3).
