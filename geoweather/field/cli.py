@@ -172,9 +172,19 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         if stored is not None and downscale not in ("auto", stored):  # refused before any image is decoded
             raise refused(downscale)
-        dataset = load_dataset(args.dataset, downscale=downscale)
-        if stored is not None and dataset.downscale != stored:
-            raise refused(dataset.downscale)
+        # A run written before F18 records no alpha: its transforms.json RGBA pixels were masks (its
+        # COLMAP ones were trained as colour, which no mode repeats), so it goes on with "mask"
+        # unless told, and nothing is refused.
+        stored_alpha = read_run_info(out).get("alpha") if has_checkpoint else None
+        alpha = args.alpha or stored_alpha or "mask"
+        if stored_alpha is not None and alpha != stored_alpha:
+            raise ConfigError(f"{out}: trained with --alpha {stored_alpha}; leave --alpha out to go on with it, or --overwrite")
+
+        def check_factor(factor: int) -> None:  # "auto" resolved from the first image's header, before decoding
+            if stored is not None and factor != stored:
+                raise refused(factor)
+
+        dataset = load_dataset(args.dataset, downscale=downscale, alpha=alpha, check_factor=check_factor)
         near = getattr(args, "near_camera", None)
         result = train(dataset, out, config, steps=args.steps, progress=not args.quiet, log=log,
                        extend_minutes=args.minutes if args.resume else None, setup_started=t_load,
@@ -257,6 +267,9 @@ def add_parser(sub) -> None:
                    help="weight of the near-camera term (losses.near_camera): the weight rendered where few training "
                         "frustums reach, near a camera (sheets in front of the subject); with --resume: from here on "
                         "[default: the run's, off]")
+    p.add_argument("--alpha", choices=["empty", "mask"], default=None,
+                   help="RGBA images' transparent pixels: mask (default): left out of training; empty (opt-in, F18): "
+                        "empty space the field is trained to leave empty; with --resume: the run's own")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

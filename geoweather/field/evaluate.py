@@ -43,10 +43,14 @@ def image_srgb(image: np.ndarray) -> np.ndarray:
     return linear_to_srgb(np.asarray(image, np.float32)).astype(np.float64)
 
 
-def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
+def heldout_rays(cameras, images, n: int, *, seed: int = 0, keep=None) -> HeldoutRays:
     """n pixels drawn without replacement from all pixels of `cameras`' `images` (all of them when
-    there are fewer), in random order."""
-    sizes = [c.width * c.height for c in cameras]
+    there are fewer), in random order. keep: per view None or (H, W) bool, the pixels that show
+    the scene (a mask's, not an RGBA image's transparent ones: no colour to score); None: all."""
+    keep = [None] * len(cameras) if keep is None else list(keep)
+    flat = [np.arange(c.width * c.height) if k is None else np.flatnonzero(np.asarray(k).reshape(-1))
+            for c, k in zip(cameras, keep)]
+    sizes = [len(f) for f in flat]
     total = int(sum(sizes))
     rng = np.random.default_rng(seed)
     pick = rng.permutation(total)[: min(int(n), total)] if total else np.zeros(0, np.int64)
@@ -59,7 +63,7 @@ def heldout_rays(cameras, images, n: int, *, seed: int = 0) -> HeldoutRays:
         sel = np.flatnonzero(view == v)
         if len(sel) == 0:
             continue
-        local = pick[sel] - starts[v]
+        local = flat[v][pick[sel] - starts[v]]
         origin, dirs = cam.rays()
         o[sel] = origin
         d[sel] = dirs.reshape(-1, 3)[local]
@@ -112,4 +116,36 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_sa
     return -10.0 * math.log10(max(se / (3 * n), 1e-20)), n
 
 
-__all__ = ["HeldoutRays", "heldout_rays", "image_srgb", "psnr", "score"]
+@torch.no_grad()
+def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_samples: int = 1 << 18,
+                  max_seconds: float | None = None) -> tuple[float, int]:
+    """Mean 1 - T (box and outer shell, `RayRender.total_opacity`) over held-out rays the dataset
+    says are empty (an RGBA image's transparent pixels): the fog a field leaves in front of the
+    background, 0 when they are clear; NaN without such rays. And how many rays it was measured on.
+
+    chunk, chunk_samples, max_seconds: as in `score` (the first chunk always renders, then it
+    stops after the chunk that passes max_seconds), so that it is bounded like the PSNR it is
+    logged with."""
+    import time
+
+    if len(rays) == 0:
+        return float("nan"), 0
+    dev = bundle.aabb.device
+    was_training = bundle.field.training
+    bundle.field.eval()
+    total, n = 0.0, 0
+    t0 = time.perf_counter()
+    try:
+        while n < len(rays):
+            r = render_rays(bundle, rays.origins[n : n + chunk].to(dev), rays.dirs[n : n + chunk].to(dev),
+                            sample_budget=chunk_samples)
+            total += float(r.total_opacity.sum())
+            n += len(r.total_opacity)
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                break
+    finally:
+        bundle.field.train(was_training)
+    return total / n, n
+
+
+__all__ = ["HeldoutRays", "empty_opacity", "heldout_rays", "image_srgb", "psnr", "score"]

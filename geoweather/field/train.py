@@ -330,13 +330,14 @@ class RayBatch:
     image: torch.Tensor  # (B,) int64, index into the training images (embedding id)
     labels: torch.Tensor | None  # (B,) int64, -1 unlabelled
     depth: torch.Tensor | None  # (B,) ray distance, NaN unknown
+    empty: torch.Tensor | None = None  # (B,) bool, True: the image says nothing is there (its rgb is no colour)
 
     def head(self, n: int) -> "RayBatch":
         """The first n rays (all of them when n >= B)."""
         if n >= self.origins.shape[0]:
             return self
         cut = lambda t: None if t is None else t[:n]  # noqa: E731
-        return RayBatch(*(cut(getattr(self, f)) for f in ("origins", "dirs", "rgb", "image", "labels", "depth")))
+        return RayBatch(*(cut(getattr(self, f)) for f in ("origins", "dirs", "rgb", "image", "labels", "depth", "empty")))
 
 
 class RayBank:
@@ -370,6 +371,8 @@ class RayBank:
         self.centre = torch.tensor(np.stack([c.c2w[:3, 3] for c in cams]), dtype=torch.float32, device=device)
         self.labels = None if ds.semantics is None else cat([
             (s.reshape(-1) if k is None else s.reshape(-1)[k]).astype(np.int16) for s, k in zip((ds.semantics[i] for i in images), keep)])
+        self.empty = None if ds.empty is None else cat([
+            e.reshape(-1) if k is None else e.reshape(-1)[k] for e, k in zip((ds.empty[i] for i in images), keep)])
         self.depth = None
         if ds.depths is not None:  # ray distance = z-depth / cos(angle to the optical axis)
             parts = []
@@ -398,7 +401,7 @@ class RayBank:
         origins, dirs, img = self._rays(idx)
         rgb = self.lut[self.codes[idx].long()]
         return RayBatch(origins, dirs, rgb, img, None if self.labels is None else self.labels[idx].long(),
-                        None if self.depth is None else self.depth[idx])
+                        None if self.depth is None else self.depth[idx], None if self.empty is None else self.empty[idx])
 
     @property
     def origins(self) -> torch.Tensor:
@@ -436,11 +439,18 @@ def batch_loss(bundle: FieldBundle, batch: RayBank, config: TrainConfig, generat
     r = render_rays(bundle, batch.origins, batch.dirs, image=batch.image, jitter=True, generator=generator,
                     early_stop=config.early_stop if prepass else 0.0, sample_budget=config.samples_per_batch)
     batch = batch.head(r.n_rays)  # the rays the sample budget kept
-    if config.color_space == "srgb":
-        color = L.color_mse(srgb_encode(r.rgb), srgb_encode(batch.rgb))
+    rgb, target = r.rgb, batch.rgb
+    if batch.empty is not None:  # an empty ray's rgb is no colour of the scene
+        rgb, target = rgb[~batch.empty], target[~batch.empty]
+    if len(rgb) == 0:  # a batch of empty rays alone: no colour term
+        color = r.rgb.sum() * 0.0
+    elif config.color_space == "srgb":
+        color = L.color_mse(srgb_encode(rgb), srgb_encode(target))
     else:
-        color = L.color_mse(r.rgb, batch.rgb)
+        color = L.color_mse(rgb, target)
     terms = {"color": color}
+    if w.empty and batch.empty is not None:
+        terms["empty"] = L.empty_loss(r.optical_depth[batch.empty])
     scale = bundle.scale
     has_samples = r.values is not None
     if w.semantic and batch.labels is not None and has_samples:
@@ -500,6 +510,21 @@ def near_camera_support(config: TrainConfig, cameras: list[Camera], aabb: np.nda
     run's near-camera term is on (`LossWeights.near_camera`), else None (nothing to compute)."""
     w = config.losses
     return frustum_support(cameras, aabb, cells=w.near_camera_cells, device=device) if w.near_camera else None
+
+
+def scored_pixels(ds: PosedImages, images: list[int]) -> list[np.ndarray | None] | None:
+    """Per image None or (H, W) bool: the pixels whose colour is a measurement of the scene (in the
+    mask, not empty), what the held-out PSNR is taken on; None where every pixel is."""
+    masks, empty = ds.masks, ds.empty
+    if masks is None and empty is None:
+        return None
+    out = []
+    for i in images:
+        k = None if masks is None else masks[i]
+        if empty is not None:
+            k = ~empty[i] if k is None else k & ~empty[i]
+        out.append(k)
+    return out
 
 
 def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.ndarray]) -> float:
@@ -892,7 +917,7 @@ def train(
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
     from .carve import carve_unseen, seed_occupancy
-    from .evaluate import heldout_rays, score
+    from .evaluate import empty_opacity, heldout_rays, score
 
     t_setup = time.perf_counter() if setup_started is None else setup_started
     out = Path(out)
@@ -960,6 +985,8 @@ def train(
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
+            "alpha": ds.alpha,
+            "empty_pixels": 0 if ds.empty is None else int(sum(int(e.sum()) for e in ds.empty)),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
         }
@@ -980,8 +1007,11 @@ def train(
     held_cams = [ds.cameras[i] for i in held_idx]
     codes = getattr(ds.images, "codes", ds.images)  # sRGB codes where the dataset keeps them (no linear copy)
     held_imgs = [codes[i] for i in held_idx]
-    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed)
+    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed, keep=scored_pixels(ds, held_idx))
     eval_rays = final_rays.head(config.eval_rays)
+    # The held-out pixels the dataset says are empty (F18): how much fog the field leaves there.
+    empty_rays = (heldout_rays(held_cams, held_imgs, config.eval_rays, seed=config.seed, keep=[ds.empty[i] for i in held_idx])
+                  if ds.empty is not None and held_idx else None)
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),
@@ -1007,11 +1037,19 @@ def train(
         return (config.steps is not None and step >= config.steps) or out_of_budget()
 
     evaluated = [0]  # rays of the last evaluation (it may stop early, `score`)
+    fog = {}  # the last evaluation's held-out empty pixels: heldout_empty_opacity and _rays
 
     def evaluate(rays, bar=None, max_seconds=None) -> float:
+        """The held-out PSNR on `rays`, and with empty pixels their fog (`fog`): both in eval_s
+        and within max_seconds together (the fog gets what the PSNR left, at least one chunk),
+        so eval_share bounds an RGBA run's evaluations too (review captures-6)."""
         nonlocal eval_s
         t = time.perf_counter()
         value, evaluated[0] = score(bundle, rays, progress=bar, max_seconds=max_seconds)
+        fog.clear()
+        if empty_rays is not None:
+            left = None if max_seconds is None else max(max_seconds - (time.perf_counter() - t), 0.0)
+            fog["heldout_empty_opacity"], fog["heldout_empty_rays"] = empty_opacity(bundle, empty_rays, max_seconds=left)
         eval_s += time.perf_counter() - t
         return value
 
@@ -1065,6 +1103,7 @@ def train(
                 row["psnr_heldout"] = last_psnr
                 row["heldout_rays"] = evaluated[0]
                 row["psnr_constant"] = constant_psnr(eval_rays.target_srgb[: evaluated[0]])
+                row.update(fog)
                 if progress:
                     bar.write(f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px)")
             if schedule_done():
@@ -1091,7 +1130,9 @@ def train(
             last_psnr = evaluate(rays, ebar, max_seconds=None if budget_s is None else config.eval_share * budget_s)
         final_row = {**(final_row or {"step": step, "train_s": round(train_s, 3)}),
                      "psnr_heldout": last_psnr, "heldout_rays": evaluated[0], "final": True,
-                     "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]])}
+                     "psnr_constant": constant_psnr(rays.target_srgb[: evaluated[0]]), **fog}
+        if fog:
+            _say(log, f"held-out empty pixels: 1 - T = {fog['heldout_empty_opacity']:.3f} (0: clear, {fog['heldout_empty_rays']} px)")
         _say(log, f"{train_s / 60:6.2f} min  step {step:6d}  held-out PSNR {last_psnr:6.2f} dB ({evaluated[0]} px, final)")
     if final_row is not None:
         log_row(final_row)
