@@ -323,6 +323,15 @@ class Snow(WeatherConfig):
     """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
+    paint_in_region: str = "auto"
+    """Whether the per-pixel painting (slope x fall visibility of the hit, ramped above the
+    cover's weight: `SnowLayer.far_coverage`) also covers scene hits inside the cover's region,
+    where the cover mesh does not show (the ray meets the scene before any cover: no ball layer
+    there carried snow, or its cover lies under the surface, inside a fur's sheets). "off": only
+    beyond the region (`far_m`), as before. "on": everywhere the cover does not show. "auto":
+    "on" on a scene reconstructed as a trained field (its appearance answers `transmittance`: a
+    reconstruct run, where it was measured), "off" elsewhere (the built-in street and splat
+    scenes: unchanged; `paints_in_region`)."""
     export_mesh: str | None = None
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
@@ -395,6 +404,8 @@ class Snow(WeatherConfig):
         check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
+        if self.paint_in_region not in ("auto", "on", "off"):
+            raise ConfigError(f"snow.paint_in_region: must be 'auto', 'on' or 'off', got {self.paint_in_region!r}")
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
 
@@ -572,6 +583,8 @@ class SnowLayer(WeatherLayer):
             self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
         self.cos_paint = float(np.cos(np.radians(config.max_slope_deg)) + np.log(W_MIN / (1 - W_MIN)) / SLOPE_SHARPNESS)
+        self.paint_inside = paints_in_region(scene, config)
+        """Whether the painting also covers the cover's region where the cover does not show (`Snow.paint_in_region`)."""
         if len(self.cover.faces) == 0 and not self._paints_anything():
             self._no_snow("no upward surface in view is open to the falling snow")
         # radiance at each triangle's corners (F, 3, 3): one gather per hit when shading
@@ -583,7 +596,7 @@ class SnowLayer(WeatherLayer):
 
     def _paints_anything(self) -> bool:
         r = self.cover.region
-        return r is not None and not r.inside.all() and self.w_cover < 1.0 and bool(
+        return r is not None and (self.paint_inside or not r.inside.all()) and self.w_cover < 1.0 and bool(
             (slope_weight(self.exposure, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
 
     # --- hooks ------------------------------------------------------------------------------
@@ -647,7 +660,9 @@ class SnowLayer(WeatherLayer):
             return sel[:0]
         c = self.exposure[hits.face[sel]] @ self.up
         sel = sel[c >= self.cos_paint]
-        if len(sel) == 0:
+        if len(sel) == 0 or self.paint_inside:
+            # inside the region the hits in sel are those the cover does not hide (its own hits
+            # are labelled snow and never reach here): painted by the same rule as beyond it
             return sel
         return sel[~region.contains(hits.point[sel])]
 
@@ -735,6 +750,14 @@ class SnowLayer(WeatherLayer):
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
                             "strength": self.restyle.strength}
         return out
+
+
+def paints_in_region(scene, cfg: Snow) -> bool:
+    """`Snow.paint_in_region` resolved for the scene: "auto" is "on" where the scene's appearance
+    is a trained field (it answers `transmittance`: a reconstruct run), else "off"."""
+    if cfg.paint_in_region == "auto":
+        return callable(getattr(scene.appearance, "transmittance", None))
+    return cfg.paint_in_region == "on"
 
 
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:

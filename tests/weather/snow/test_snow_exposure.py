@@ -6,7 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from geoweather.cameras import Camera
 from geoweather.config import ConfigError
+from geoweather.conventions import LABELS
 from geoweather.geometry.normals import smooth_face_normals
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.scene.scene import Scene
@@ -574,3 +576,67 @@ def test_depth_by_weight_resolves_per_scene_and_bad_fill_is_refused():
     for bad in (-1.0, float("nan")):
         with pytest.raises(ConfigError, match="snow.column_fill_roughness"):
             Snow(column_fill_roughness=bad)
+
+
+# --- painting inside the cover's region (`Snow.paint_in_region`) -----------------------------
+def _open_plane(extracted: bool) -> Scene:
+    """A dark 6 x 6 m floor at z = 0, open to the sky; extracted: its appearance says so."""
+    v = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    app = MeshAppearance(np.full((len(f), 3), 0.1, np.float32))
+    if extracted:
+        app.extracted_surface = True
+    return Scene("floor", v, f, np.full(len(f), 3, np.uint8), app)
+
+
+def _down_hits(scene, xy):
+    o = np.c_[xy, np.full(len(xy), 1.0)].astype(np.float32)
+    return scene.caster.intersect(o, np.broadcast_to(np.float32([0, 0, -1]), o.shape).copy())
+
+
+def test_paint_in_region_on_paints_open_flat_hits_inside_the_region_and_off_does_not():
+    """Hits inside the cover's region that the cover does not hide (the rays meet the scene first)
+    are painted by the far rule under "on"; "off" paints only beyond the region, as before."""
+    scene = _open_plane(extracted=False)
+    c = Camera.look_at([0, -4, 1.6], [0, 0, 0], width=48, height=27, fov_y_deg=60)
+    xy = np.c_[np.linspace(-1, 1, 9), np.zeros(9)]
+    h = _down_hits(scene, xy)
+    assert h.hit.all()
+    kw = dict(depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0)
+    off = Snow(**kw).prepare(scene, [c], seed=0)
+    on = Snow(paint_in_region="on", **kw).prepare(scene, [c], seed=0)
+    assert off.cover.region.contains(h.point).all()  # every hit lies in the region
+    assert len(off._paint_candidates(h, np.arange(len(h)))) == 0
+    cand = on._paint_candidates(h, np.arange(len(h)))
+    assert cand.tolist() == list(range(len(h)))
+    assert (on.far_coverage(scene.caster, h.take(cand)) > 0.99).all()  # open and flat: full paint
+
+
+def test_paint_in_region_auto_is_on_for_a_trained_field_s_scene_only_and_a_bad_value_is_refused():
+    from geoweather.weather.snow.snow import paints_in_region
+
+    field = _open_plane(extracted=True)
+    field.appearance.transmittance = lambda *a, **k: None  # a trained field answers transmittance
+    assert paints_in_region(field, Snow())
+    assert not paints_in_region(_open_plane(extracted=True), Snow())  # a splat's fused proxy: not measured
+    assert not paints_in_region(_open_plane(extracted=False), Snow())
+    assert not paints_in_region(field, Snow(paint_in_region="off"))
+    assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region="on"))
+    with pytest.raises(ConfigError, match="snow.paint_in_region"):
+        Snow(paint_in_region="yes")
+
+
+def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_region():
+    """The painting inside the region asks the same exposure normals as the cover: a wall whose
+    facets tilt up by ~45 deg (a TSDF wall's) is vertical to them, so none of it is painted."""
+    from geoweather.render.compositor import render_frame
+    from geoweather.render.tracer import Tracer
+
+    wall = jagged_wall(extracted=True)
+    c = Camera.look_at([0, -3, 1.0], [0, 0, 1.0], width=48, height=27, fov_y_deg=50)
+    layer = Snow(paint_in_region="on", depth_m=0.05, metaball_size_m=0.2, far_m=100.0).prepare(wall, [c], seed=0)
+    assert layer.cover.region.inside.any()
+    f = render_frame(Tracer(wall, [layer]), c)
+    on_wall = np.isfinite(f.depth)
+    assert on_wall.mean() > 0.25
+    assert f.masks["snow"][on_wall].max() < 0.5 and not (f.labels[on_wall] == LABELS["snow"]).any()
