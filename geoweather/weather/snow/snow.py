@@ -323,15 +323,15 @@ class Snow(WeatherConfig):
     """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
-    paint_in_region: str = "auto"
+    paint_in_region: str = "off"
     """Whether the per-pixel painting (slope x fall visibility of the hit, ramped above the
     cover's weight: `SnowLayer.far_coverage`) also covers scene hits inside the cover's region,
     where the cover mesh does not show (the ray meets the scene before any cover: no ball layer
     there carried snow, or its cover lies under the surface, inside a fur's sheets). "off": only
-    beyond the region (`far_m`), as before. "on": everywhere the cover does not show. "auto":
-    "on" on a scene reconstructed as a trained field (its appearance answers `transmittance`: a
-    reconstruct run, where it was measured), "off" elsewhere (the built-in street and splat
-    scenes: unchanged; `paints_in_region`)."""
+    beyond the region (`far_m`), as before. "on": everywhere the cover does not show. On a
+    capture seen from about a metre (the fox) every surface lies inside the region, so "off"
+    never paints there. Opt-in: measured on one reconstruct run only (the fox; the street and
+    the gs capture shown, `paints_in_region`), not two."""
     export_mesh: str | None = None
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
@@ -404,8 +404,8 @@ class Snow(WeatherConfig):
         check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
-        if self.paint_in_region not in ("auto", "on", "off"):
-            raise ConfigError(f"snow.paint_in_region: must be 'auto', 'on' or 'off', got {self.paint_in_region!r}")
+        if self.paint_in_region not in ("on", "off"):
+            raise ConfigError(f"snow.paint_in_region: must be 'on' or 'off', got {self.paint_in_region!r}")
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
 
@@ -753,10 +753,8 @@ class SnowLayer(WeatherLayer):
 
 
 def paints_in_region(scene, cfg: Snow) -> bool:
-    """`Snow.paint_in_region` resolved for the scene: "auto" is "on" where the scene's appearance
-    is a trained field (it answers `transmittance`: a reconstruct run), else "off"."""
-    if cfg.paint_in_region == "auto":
-        return callable(getattr(scene.appearance, "transmittance", None))
+    """`Snow.paint_in_region` for the scene: True under "on" (any scene: the rule asks only the
+    hit's exposure normal and fall visibility, as the painting beyond the region does)."""
     return cfg.paint_in_region == "on"
 
 

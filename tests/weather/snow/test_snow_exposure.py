@@ -612,18 +612,13 @@ def test_paint_in_region_on_paints_open_flat_hits_inside_the_region_and_off_does
     assert (on.far_coverage(scene.caster, h.take(cand)) > 0.99).all()  # open and flat: full paint
 
 
-def test_paint_in_region_auto_is_on_for_a_trained_field_s_scene_only_and_a_bad_value_is_refused():
+def test_paint_in_region_is_off_by_default_and_a_bad_value_is_refused():
     from geoweather.weather.snow.snow import paints_in_region
 
-    field = _open_plane(extracted=True)
-    field.appearance.transmittance = lambda *a, **k: None  # a trained field answers transmittance
-    assert paints_in_region(field, Snow())
-    assert not paints_in_region(_open_plane(extracted=True), Snow())  # a splat's fused proxy: not measured
-    assert not paints_in_region(_open_plane(extracted=False), Snow())
-    assert not paints_in_region(field, Snow(paint_in_region="off"))
+    assert not paints_in_region(_open_plane(extracted=True), Snow())
     assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region="on"))
     with pytest.raises(ConfigError, match="snow.paint_in_region"):
-        Snow(paint_in_region="yes")
+        Snow(paint_in_region="auto")
 
 
 def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_region():
