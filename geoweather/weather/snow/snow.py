@@ -45,8 +45,8 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint,
-                         surface_roughness)
+from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, fall_visibility, field_fall,
+                         sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -323,15 +323,17 @@ class Snow(WeatherConfig):
     """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
-    paint_in_region: str = "off"
-    """Whether the per-pixel painting (slope x fall visibility of the hit, ramped above the
-    cover's weight: `SnowLayer.far_coverage`) also covers scene hits inside the cover's region,
-    where the cover mesh does not show (the ray meets the scene before any cover: no ball layer
-    there carried snow, or its cover lies under the surface, inside a fur's sheets). "off": only
-    beyond the region (`far_m`), as before. "on": everywhere the cover does not show. On a
-    capture seen from about a metre (the fox) every surface lies inside the region, so "off"
-    never paints there. Opt-in: measured on one reconstruct run only (the fox; the street and
-    the gs capture shown, `paints_in_region`), not two."""
+    paint_in_region: bool = False
+    """Whether the painting also covers scene hits inside the cover's region where the cover mesh
+    does not show (the ray meets the scene before any cover: no ball layer there carried snow, or
+    its cover lies under the surface, inside a fur's sheets). Inside the region the paint's fall
+    visibility is the cover's own: the fraction of `visibility_rays` rays in the
+    `visibility_cone_deg` cone (`snow_cover.fall_visibility`), not the one ray of the far rule,
+    which painted sheltered edges and wall bumps (the review's snow-2: on the fox all the in-region
+    wall paint came from the one ray). False: only beyond the region (`far_m`), as before. On a
+    capture seen from about a metre (the fox) every surface lies inside the region, so False never
+    paints there. Opt-in: measured on one reconstruct run (the fox) only, where it added more to
+    the wall than to the head with the one-ray rule (/work/b14/snow_report.md)."""
     export_mesh: str | None = None
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
@@ -404,8 +406,8 @@ class Snow(WeatherConfig):
         check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
-        if self.paint_in_region not in ("on", "off"):
-            raise ConfigError(f"snow.paint_in_region: must be 'on' or 'off', got {self.paint_in_region!r}")
+        if not isinstance(self.paint_in_region, bool):
+            raise ConfigError(f"snow.paint_in_region: must be true or false, got {self.paint_in_region!r}")
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
 
@@ -674,9 +676,21 @@ class SnowLayer(WeatherLayer):
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
         o = spawn_ray(hits.point, hits.normal, d)
         if self.field_fall is not None:
-            open_sky = ~self.field_fall.blocked(o, d)
+            open_sky = (~self.field_fall.blocked(o, d)).astype(np.float32)
         else:
-            open_sky = ~tracer.occluded(o + d * np.float32(self.clearance), d)
+            open_sky = (~tracer.occluded(o + d * np.float32(self.clearance), d)).astype(np.float32)
+        if self.paint_inside:
+            # inside the region the paint stands in for the cover: its visibility is the cover's
+            # V_g (k jittered rays in the cone), not one ray; phases from a fixed stream, so a
+            # frame stays a pure function of its camera
+            inside = np.flatnonzero(self.cover.region.contains(hits.point))
+            if len(inside):
+                cfg = self.config
+                sub = hits.take(inside)
+                open_sky[inside] = fall_visibility(tracer, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
+                                                   cone_rad=np.radians(cfg.visibility_cone_deg),
+                                                   rng=np.random.default_rng([0, 4, 3]), clearance_m=self.clearance,
+                                                   field=self.field_fall)
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
@@ -753,9 +767,9 @@ class SnowLayer(WeatherLayer):
 
 
 def paints_in_region(scene, cfg: Snow) -> bool:
-    """`Snow.paint_in_region` for the scene: True under "on" (any scene: the rule asks only the
-    hit's exposure normal and fall visibility, as the painting beyond the region does)."""
-    return cfg.paint_in_region == "on"
+    """`Snow.paint_in_region` for the scene (any scene: the rule asks only the hit's exposure
+    normal and fall visibility)."""
+    return bool(cfg.paint_in_region)
 
 
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:

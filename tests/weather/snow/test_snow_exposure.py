@@ -604,7 +604,7 @@ def test_paint_in_region_on_paints_open_flat_hits_inside_the_region_and_off_does
     assert h.hit.all()
     kw = dict(depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0)
     off = Snow(**kw).prepare(scene, [c], seed=0)
-    on = Snow(paint_in_region="on", **kw).prepare(scene, [c], seed=0)
+    on = Snow(paint_in_region=True, **kw).prepare(scene, [c], seed=0)
     assert off.cover.region.contains(h.point).all()  # every hit lies in the region
     assert len(off._paint_candidates(h, np.arange(len(h)))) == 0
     cand = on._paint_candidates(h, np.arange(len(h)))
@@ -616,9 +616,9 @@ def test_paint_in_region_is_off_by_default_and_a_bad_value_is_refused():
     from geoweather.weather.snow.snow import paints_in_region
 
     assert not paints_in_region(_open_plane(extracted=True), Snow())
-    assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region="on"))
+    assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region=True))
     with pytest.raises(ConfigError, match="snow.paint_in_region"):
-        Snow(paint_in_region="auto")
+        Snow(paint_in_region="on")
 
 
 def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_region():
@@ -629,9 +629,24 @@ def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_regi
 
     wall = jagged_wall(extracted=True)
     c = Camera.look_at([0, -3, 1.0], [0, 0, 1.0], width=48, height=27, fov_y_deg=50)
-    layer = Snow(paint_in_region="on", depth_m=0.05, metaball_size_m=0.2, far_m=100.0).prepare(wall, [c], seed=0)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, far_m=100.0).prepare(wall, [c], seed=0)
     assert layer.cover.region.inside.any()
     f = render_frame(Tracer(wall, [layer]), c)
     on_wall = np.isfinite(f.depth)
     assert on_wall.mean() > 0.25
     assert f.masks["snow"][on_wall].max() < 0.5 and not (f.labels[on_wall] == LABELS["snow"]).any()
+
+
+def test_paint_inside_the_region_takes_the_cover_s_cone_of_rays_not_one_ray_at_a_shelter_s_edge():
+    """2 cm outside a roof 1 m up, the one ray straight up escapes but the 5 deg cone's rays that
+    lean under the roof do not (V_g ~ 0.6 < w_cover): no paint there, where the one-ray rule gave
+    full paint (review snow-2); far from the roof, full paint."""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    h = _down_hits(scene, np.array([[-0.02, 0.0], [-0.6, 0.0]]))
+    assert h.hit.all() and layer.cover.region.contains(h.point).all()
+    one_ray = ~scene.caster.occluded(h.point + np.float32([0, 0, 1e-3]), np.broadcast_to(np.float32([0, 0, 1]), h.point.shape).copy())
+    assert one_ray.all()  # the far rule's ray escapes at both
+    a = layer.far_coverage(scene.caster, h)
+    assert a[0] < 0.5 and a[1] > 0.99
