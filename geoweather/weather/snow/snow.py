@@ -45,8 +45,8 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, fall_visibility, field_fall,
-                         sky_tint, surface_roughness)
+from .snow_cover import (SnowCover, build_cover, exposure_normals, face_phase, fall_clearance, fall_direction, fall_visibility,
+                         field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -669,9 +669,10 @@ class SnowLayer(WeatherLayer):
         return sel[~region.contains(hits.point[sel])]
 
     def far_coverage(self, tracer: RayQueries, hits: Hits) -> np.ndarray:
-        """Painted snow coverage alpha (N,) of scene hits beyond the cover's region: the cover's
-        weight (slope x fall visibility, one ray along the fall direction) ramped above w_cover.
-        hits: candidates (`_paint_candidates`)."""
+        """Painted snow coverage alpha (N,) of scene hits: the cover's weight (slope x fall
+        visibility: beyond the cover's region one ray along the fall direction; inside it, under
+        `paint_in_region`, the cover's V_g with each hit's face's cone rotation) ramped above
+        w_cover. hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
         o = spawn_ray(hits.point, hits.normal, d)
@@ -681,16 +682,16 @@ class SnowLayer(WeatherLayer):
             open_sky = (~tracer.occluded(o + d * np.float32(self.clearance), d)).astype(np.float32)
         if self.paint_inside:
             # inside the region the paint stands in for the cover: its visibility is the cover's
-            # V_g (k jittered rays in the cone), not one ray; phases from a fixed stream, so a
-            # frame stays a pure function of its camera
+            # V_g (k rays in the cone against the scene's own caster, as the cover's), not one
+            # ray; each hit's cone rotation is its face's (`face_phase`), so a point's paint does
+            # not depend on the batch it is asked in (frame to frame, mask and colour passes)
             inside = np.flatnonzero(self.cover.region.contains(hits.point))
             if len(inside):
                 cfg = self.config
                 sub = hits.take(inside)
-                open_sky[inside] = fall_visibility(tracer, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
-                                                   cone_rad=np.radians(cfg.visibility_cone_deg),
-                                                   rng=np.random.default_rng([0, 4, 3]), clearance_m=self.clearance,
-                                                   field=self.field_fall)
+                open_sky[inside] = fall_visibility(self.scene.caster, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
+                                                   cone_rad=np.radians(cfg.visibility_cone_deg), rng=None,
+                                                   clearance_m=self.clearance, field=self.field_fall, phase=face_phase(sub.face))
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 

@@ -140,9 +140,11 @@ def fall_direction(cfg: "Snow", up: np.ndarray) -> np.ndarray:
 
 
 def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarray, sky_dir: np.ndarray, *, k: int, cone_rad: float,
-                    rng: np.random.Generator, progress=None, clearance_m: float = 0.0, field: "FieldFall | None" = None) -> np.ndarray:
+                    rng: np.random.Generator | None, progress=None, clearance_m: float = 0.0, field: "FieldFall | None" = None,
+                    phase: np.ndarray | None = None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
+    phase (N,): each point's rotation in radians (`point_phase`), instead of draws from rng;
     each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
     what lies closer is ignored; 0: the exact test). field: the rays ask the trained field
     instead of the caster (`FieldFall.blocked`; clearance_m is then not used: the field's test
@@ -152,7 +154,7 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     """
     n = len(points)
     vis = np.zeros(n, np.float32)
-    phase = rng.uniform(0.0, 2 * np.pi, n)
+    phase = rng.uniform(0.0, 2 * np.pi, n) if phase is None else np.asarray(phase, np.float64)
     step = max(1, RAY_CHUNK // k)
     for s in range(0, n, step):
         e = min(n, s + step)
@@ -167,6 +169,15 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
         if progress is not None:
             progress.update(e - s)
     return vis
+
+
+def face_phase(face: np.ndarray) -> np.ndarray:
+    """(N,) float64 cone rotation in [0, 2 pi) of each hit's face id (N,): a Weyl sequence on the
+    id (frac(face x golden ratio)), so neighbouring faces get well-spread rotations and a hit's
+    fall rays depend on the face it lies on, not on where it sits in a batch (`fall_visibility`'s
+    phase where the rays are cast per frame: the same point gets the same V_g in every frame and
+    in every pass that asks for it)."""
+    return 2 * np.pi * np.modf(np.asarray(face, np.float64) * 0.6180339887498949)[0]
 
 
 def cone_rays(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_angle_rad: float, k: int,

@@ -638,15 +638,37 @@ def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_regi
 
 
 def test_paint_inside_the_region_takes_the_cover_s_cone_of_rays_not_one_ray_at_a_shelter_s_edge():
-    """2 cm outside a roof 1 m up, the one ray straight up escapes but the 5 deg cone's rays that
-    lean under the roof do not (V_g ~ 0.6 < w_cover): no paint there, where the one-ray rule gave
-    full paint (review snow-2); far from the roof, full paint."""
+    """1 cm outside a roof 1 m up, the one ray straight up escapes but the 5 deg cone's rays that
+    lean under the roof do not (V_g 4/8 or 5/8 at every cone rotation, under w_cover 0.686): no
+    paint there, where the one-ray rule gave full paint (review snow-2); far from the roof, full
+    paint. (At 2 cm a quarter of the rotations give 6/8 and paint: review snow-11.)"""
     scene = _floor_sheet_roof(extracted=False)
     c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
     layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
-    h = _down_hits(scene, np.array([[-0.02, 0.0], [-0.6, 0.0]]))
+    h = _down_hits(scene, np.array([[-0.01, 0.0], [-0.6, 0.0]]))
     assert h.hit.all() and layer.cover.region.contains(h.point).all()
     one_ray = ~scene.caster.occluded(h.point + np.float32([0, 0, 1e-3]), np.broadcast_to(np.float32([0, 0, 1]), h.point.shape).copy())
     assert one_ray.all()  # the far rule's ray escapes at both
     a = layer.far_coverage(scene.caster, h)
     assert a[0] < 0.5 and a[1] > 0.99
+
+
+def test_paint_inside_the_region_of_a_hit_does_not_depend_on_its_place_in_the_batch():
+    """Floor hits near a roof's edge, where the cone's rays are partly blocked (V_g between 0 and
+    1), painted as one batch, in reverse and half by half: each hit's alpha is the same (its cone
+    rotation is its face's, not the batch index's: review snow-9, where a frame's mask pass and
+    colour pass, or two frames, asked the same point in different batches and 13 of 834 street
+    hits flipped across 0.5)."""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    rng = np.random.default_rng(5)
+    xy = np.c_[rng.uniform(-0.12, -0.005, 200), rng.uniform(-0.9, 0.9, 200)]
+    h = _down_hits(scene, xy)
+    assert h.hit.all() and layer.cover.region.contains(h.point).all()
+    a = layer.far_coverage(scene.caster, h)
+    assert 0.05 < np.mean(a > 0.5) < 0.95  # the edge's partial shelter: some painted, some not
+    rev = np.arange(len(h))[::-1]
+    np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(rev)), a[rev])
+    half = np.arange(len(h) // 2, len(h))
+    np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(half)), a[half])
