@@ -144,7 +144,7 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
                     phase: np.ndarray | None = None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
-    phase (N,): each point's rotation in radians (`point_phase`), instead of draws from rng;
+    phase (N,): each point's rotation in radians (`face_phase`), instead of draws from rng;
     each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
     what lies closer is ignored; 0: the exact test). field: the rays ask the trained field
     instead of the caster (`FieldFall.blocked`; clearance_m is then not used: the field's test

@@ -654,8 +654,8 @@ def test_paint_inside_the_region_takes_the_cover_s_cone_of_rays_not_one_ray_at_a
 
 
 def test_paint_inside_the_region_of_a_hit_does_not_depend_on_its_place_in_the_batch():
-    """Floor hits near a roof's edge, where the cone's rays are partly blocked (V_g between 0 and
-    1), painted as one batch, in reverse and half by half: each hit's alpha is the same (its cone
+    """Hits near a roof's edge (on the sliver 5 mm above the floor's left half, two faces), where
+    the cone's rays are partly blocked (V_g between 0 and 1), painted as one batch, in reverse and half by half: each hit's alpha is the same (its cone
     rotation is its face's, not the batch index's: review snow-9, where a frame's mask pass and
     colour pass, or two frames, asked the same point in different batches and 13 of 834 street
     hits flipped across 0.5)."""
