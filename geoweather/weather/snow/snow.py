@@ -45,7 +45,7 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import (SnowCover, build_cover, exposure_normals, face_phase, fall_clearance, fall_direction, fall_visibility,
+from .snow_cover import (SnowCover, build_cover, cell_phase, exposure_normals, fall_clearance, fall_direction, fall_visibility,
                          field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
@@ -577,6 +577,8 @@ class SnowLayer(WeatherLayer):
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
         s0 = r0 / RADIUS_PER_CELL
+        self.cell_m = float(s0)
+        """The cover's ball spacing: the cell by which the in-region paint's cone rotation is drawn (`cell_phase`)."""
         # the weight above which a flat layer shows snow: where painting starts ("column":
         # where its top clears the mean surface, `column_top`; else where the layer reaches tau)
         if self.cover.depth_by_weight == "column":
@@ -671,7 +673,7 @@ class SnowLayer(WeatherLayer):
     def far_coverage(self, tracer: RayQueries, hits: Hits) -> np.ndarray:
         """Painted snow coverage alpha (N,) of scene hits: the cover's weight (slope x fall
         visibility: beyond the cover's region one ray along the fall direction; inside it, under
-        `paint_in_region`, the cover's V_g with each hit's face's cone rotation) ramped above
+        `paint_in_region`, the cover's V_g with each hit's cell's cone rotation) ramped above
         w_cover. hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
@@ -683,15 +685,15 @@ class SnowLayer(WeatherLayer):
         if self.paint_inside:
             # inside the region the paint stands in for the cover: its visibility is the cover's
             # V_g (k rays in the cone against the scene's own caster, as the cover's), not one
-            # ray; each hit's cone rotation is its face's (`face_phase`), so a point's paint does
-            # not depend on the batch it is asked in (frame to frame, mask and colour passes)
+            # ray; each hit's cone rotation is its cover cell's (`cell_phase`), so a point's paint
+            # does not depend on the batch it is asked in (frame to frame, mask and colour passes)
             inside = np.flatnonzero(self.cover.region.contains(hits.point))
             if len(inside):
                 cfg = self.config
                 sub = hits.take(inside)
                 open_sky[inside] = fall_visibility(self.scene.caster, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
                                                    cone_rad=np.radians(cfg.visibility_cone_deg), rng=None,
-                                                   clearance_m=self.clearance, field=self.field_fall, phase=face_phase(sub.face))
+                                                   clearance_m=self.clearance, field=self.field_fall, phase=cell_phase(sub.point, self.cell_m))
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 

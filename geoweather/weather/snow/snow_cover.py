@@ -144,7 +144,7 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
                     phase: np.ndarray | None = None) -> np.ndarray:
     """V_g: fraction of k occlusion rays toward the sky (cone of half-angle cone_rad around
     sky_dir = -fall direction, stratified, randomly rotated per point) that escape the scene;
-    phase (N,): each point's rotation in radians (`face_phase`), instead of draws from rng;
+    phase (N,): each point's rotation in radians (`cell_phase`), instead of draws from rng;
     each ray starts `clearance_m` along its direction past its spawn point (`Snow.fall_clearance_m`:
     what lies closer is ignored; 0: the exact test). field: the rays ask the trained field
     instead of the caster (`FieldFall.blocked`; clearance_m is then not used: the field's test
@@ -171,13 +171,17 @@ def fall_visibility(caster: "Intersector", points: np.ndarray, normals: np.ndarr
     return vis
 
 
-def face_phase(face: np.ndarray) -> np.ndarray:
-    """(N,) float64 cone rotation in [0, 2 pi) of each hit's face id (N,): a Weyl sequence on the
-    id (frac(face x golden ratio)), so neighbouring faces get well-spread rotations and a hit's
-    fall rays depend on the face it lies on, not on where it sits in a batch (`fall_visibility`'s
-    phase where the rays are cast per frame: the same point gets the same V_g in every frame and
-    in every pass that asks for it)."""
-    return 2 * np.pi * np.modf(np.asarray(face, np.float64) * 0.6180339887498949)[0]
+def cell_phase(points: np.ndarray, cell_m: float) -> np.ndarray:
+    """(N,) float64 cone rotation in [0, 2 pi) of each point (N, 3): an R3 low-discrepancy hash
+    of the cell of side `cell_m` it lies in (frac(i a1 + j a2 + k a3), a the powers of 1 / the
+    plastic number's 3-d analogue), so a point's fall rays depend on where it is, not on where
+    it sits in a batch (`fall_visibility`'s phase where the rays are cast per frame: the same
+    point gets the same V_g in every frame and every pass), and neighbouring cells get
+    well-spread rotations, so V_g across a shelter's edge is dithered cell by cell rather than
+    stepped along a whole face."""
+    g = 1.2207440846057596
+    ijk = np.floor(np.asarray(points, np.float64) / float(cell_m))
+    return 2 * np.pi * np.modf(ijk @ np.array([1 / g, 1 / g ** 2, 1 / g ** 3]))[0] % (2 * np.pi)
 
 
 def cone_rays(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_angle_rad: float, k: int,

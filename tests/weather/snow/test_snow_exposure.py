@@ -656,7 +656,7 @@ def test_paint_inside_the_region_takes_the_cover_s_cone_of_rays_not_one_ray_at_a
 def test_paint_inside_the_region_of_a_hit_does_not_depend_on_its_place_in_the_batch():
     """Hits near a roof's edge (on the sliver 5 mm above the floor's left half, two faces), where
     the cone's rays are partly blocked (V_g between 0 and 1), painted as one batch, in reverse and half by half: each hit's alpha is the same (its cone
-    rotation is its face's, not the batch index's: review snow-9, where a frame's mask pass and
+    rotation is its cell's, not the batch index's: review snow-9, where a frame's mask pass and
     colour pass, or two frames, asked the same point in different batches and 13 of 834 street
     hits flipped across 0.5)."""
     scene = _floor_sheet_roof(extracted=False)
@@ -672,3 +672,18 @@ def test_paint_inside_the_region_of_a_hit_does_not_depend_on_its_place_in_the_ba
     np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(rev)), a[rev])
     half = np.arange(len(h) // 2, len(h))
     np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(half)), a[half])
+
+
+def test_paint_inside_the_region_is_dithered_along_a_shelter_s_edge_not_stepped_over_a_whole_face():
+    """Points 4 cm outside a roof's edge 1 m up, spread 1.8 m along it on one large face: their V_g
+    (5/8, 6/8 or 7/8 by the cone's rotation; only 7/8 clears this cover's w_cover, 0.77) changes cell by cell, so
+    painted and bare points alternate along the edge, not one answer a face (review snow-14: a
+    rotation per face stepped the painted edge along the whole face: no change here)."""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    h = _down_hits(scene, np.c_[np.full(200, -0.04), np.linspace(-0.9, 0.9, 200)])
+    assert h.hit.all() and len(np.unique(h.face)) == 1  # one face of the sliver sheet
+    a = layer.far_coverage(scene.caster, h)
+    painted = a >= 0.5
+    assert np.count_nonzero(painted[1:] != painted[:-1]) >= 3
