@@ -45,8 +45,8 @@ from ...cameras import Camera
 from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
-from .snow_cover import (SnowCover, build_cover, exposure_normals, fall_clearance, fall_direction, field_fall, sky_tint,
-                         surface_roughness)
+from .snow_cover import (SnowCover, build_cover, cell_phase, exposure_normals, fall_clearance, fall_direction, fall_visibility,
+                         field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -323,6 +323,17 @@ class Snow(WeatherConfig):
     """The field test reads the density every this many field voxels (midpoint rule)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
+    paint_in_region: bool = False
+    """Whether the painting also covers scene hits inside the cover's region where the cover mesh
+    does not show (the ray meets the scene before any cover: no ball layer there carried snow, or
+    its cover lies under the surface, inside a fur's sheets). Inside the region the paint's fall
+    visibility is the cover's own: the fraction of `visibility_rays` rays in the
+    `visibility_cone_deg` cone (`snow_cover.fall_visibility`), not the one ray of the far rule,
+    which painted sheltered edges and wall bumps (the review's snow-2: on the fox all the in-region
+    wall paint came from the one ray). False: only beyond the region (`far_m`), as before. On a
+    capture seen from about a metre (the fox) every surface lies inside the region, so False never
+    paints there. Opt-in: measured on one reconstruct run (the fox) only, where it added more to
+    the wall than to the head with the one-ray rule (/work/b14/snow_report.md)."""
     export_mesh: str | None = None
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
@@ -395,6 +406,8 @@ class Snow(WeatherConfig):
         check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
+        if not isinstance(self.paint_in_region, bool):
+            raise ConfigError(f"snow.paint_in_region: must be true or false, got {self.paint_in_region!r}")
         if self.export_mesh is not None:  # checked now, not after the cover has been built
             check_export_path("snow.export_mesh", self.export_mesh, (".ply", ".glb"))
 
@@ -564,6 +577,8 @@ class SnowLayer(WeatherLayer):
         self.sky_dir = (-fall_direction(config, self.up)).astype(np.float32)
         r0 = config.metaball_size_m
         s0 = r0 / RADIUS_PER_CELL
+        self.cell_m = float(s0)
+        """The cover's ball spacing: the cell by which the in-region paint's cone rotation is drawn (`cell_phase`)."""
         # the weight above which a flat layer shows snow: where painting starts ("column":
         # where its top clears the mean surface, `column_top`; else where the layer reaches tau)
         if self.cover.depth_by_weight == "column":
@@ -572,6 +587,8 @@ class SnowLayer(WeatherLayer):
             self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
         self.cos_paint = float(np.cos(np.radians(config.max_slope_deg)) + np.log(W_MIN / (1 - W_MIN)) / SLOPE_SHARPNESS)
+        self.paint_inside = paints_in_region(scene, config)
+        """Whether the painting also covers the cover's region where the cover does not show (`Snow.paint_in_region`)."""
         if len(self.cover.faces) == 0 and not self._paints_anything():
             self._no_snow("no upward surface in view is open to the falling snow")
         # radiance at each triangle's corners (F, 3, 3): one gather per hit when shading
@@ -583,7 +600,7 @@ class SnowLayer(WeatherLayer):
 
     def _paints_anything(self) -> bool:
         r = self.cover.region
-        return r is not None and not r.inside.all() and self.w_cover < 1.0 and bool(
+        return r is not None and (self.paint_inside or not r.inside.all()) and self.w_cover < 1.0 and bool(
             (slope_weight(self.exposure, self.scene.up, self.config.max_slope_deg) >= W_MIN).any())
 
     # --- hooks ------------------------------------------------------------------------------
@@ -647,21 +664,36 @@ class SnowLayer(WeatherLayer):
             return sel[:0]
         c = self.exposure[hits.face[sel]] @ self.up
         sel = sel[c >= self.cos_paint]
-        if len(sel) == 0:
+        if len(sel) == 0 or self.paint_inside:
+            # inside the region the hits in sel are those the cover does not hide (its own hits
+            # are labelled snow and never reach here): painted by the same rule as beyond it
             return sel
         return sel[~region.contains(hits.point[sel])]
 
     def far_coverage(self, tracer: RayQueries, hits: Hits) -> np.ndarray:
-        """Painted snow coverage alpha (N,) of scene hits beyond the cover's region: the cover's
-        weight (slope x fall visibility, one ray along the fall direction) ramped above w_cover.
-        hits: candidates (`_paint_candidates`)."""
+        """Painted snow coverage alpha (N,) of scene hits: the cover's weight (slope x fall
+        visibility: beyond the cover's region one ray along the fall direction; inside it, under
+        `paint_in_region`, the cover's V_g with each hit's cell's cone rotation) ramped above
+        w_cover. hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
         d = np.broadcast_to(self.sky_dir, (len(hits), 3))
         o = spawn_ray(hits.point, hits.normal, d)
         if self.field_fall is not None:
-            open_sky = ~self.field_fall.blocked(o, d)
+            open_sky = (~self.field_fall.blocked(o, d)).astype(np.float32)
         else:
-            open_sky = ~tracer.occluded(o + d * np.float32(self.clearance), d)
+            open_sky = (~tracer.occluded(o + d * np.float32(self.clearance), d)).astype(np.float32)
+        if self.paint_inside:
+            # inside the region the paint stands in for the cover: its visibility is the cover's
+            # V_g (k rays in the cone against the scene's own caster, as the cover's), not one
+            # ray; each hit's cone rotation is its cover cell's (`cell_phase`), so a point's paint
+            # does not depend on the batch it is asked in (frame to frame, mask and colour passes)
+            inside = np.flatnonzero(self.cover.region.contains(hits.point))
+            if len(inside):
+                cfg = self.config
+                sub = hits.take(inside)
+                open_sky[inside] = fall_visibility(self.scene.caster, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
+                                                   cone_rad=np.radians(cfg.visibility_cone_deg), rng=None,
+                                                   clearance_m=self.clearance, field=self.field_fall, phase=cell_phase(sub.point, self.cell_m))
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
@@ -735,6 +767,12 @@ class SnowLayer(WeatherLayer):
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
                             "strength": self.restyle.strength}
         return out
+
+
+def paints_in_region(scene, cfg: Snow) -> bool:
+    """`Snow.paint_in_region` for the scene (any scene: the rule asks only the hit's exposure
+    normal and fall visibility)."""
+    return bool(cfg.paint_in_region)
 
 
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:

@@ -6,7 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from geoweather.cameras import Camera
 from geoweather.config import ConfigError
+from geoweather.conventions import LABELS
 from geoweather.geometry.normals import smooth_face_normals
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.scene.scene import Scene
@@ -574,3 +576,114 @@ def test_depth_by_weight_resolves_per_scene_and_bad_fill_is_refused():
     for bad in (-1.0, float("nan")):
         with pytest.raises(ConfigError, match="snow.column_fill_roughness"):
             Snow(column_fill_roughness=bad)
+
+
+# --- painting inside the cover's region (`Snow.paint_in_region`) -----------------------------
+def _open_plane(extracted: bool) -> Scene:
+    """A dark 6 x 6 m floor at z = 0, open to the sky; extracted: its appearance says so."""
+    v = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    app = MeshAppearance(np.full((len(f), 3), 0.1, np.float32))
+    if extracted:
+        app.extracted_surface = True
+    return Scene("floor", v, f, np.full(len(f), 3, np.uint8), app)
+
+
+def _down_hits(scene, xy):
+    o = np.c_[xy, np.full(len(xy), 1.0)].astype(np.float32)
+    return scene.caster.intersect(o, np.broadcast_to(np.float32([0, 0, -1]), o.shape).copy())
+
+
+def test_paint_in_region_on_paints_open_flat_hits_inside_the_region_and_off_does_not():
+    """Hits inside the cover's region that the cover does not hide (the rays meet the scene first)
+    are painted by the far rule under "on"; "off" paints only beyond the region, as before."""
+    scene = _open_plane(extracted=False)
+    c = Camera.look_at([0, -4, 1.6], [0, 0, 0], width=48, height=27, fov_y_deg=60)
+    xy = np.c_[np.linspace(-1, 1, 9), np.zeros(9)]
+    h = _down_hits(scene, xy)
+    assert h.hit.all()
+    kw = dict(depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0)
+    off = Snow(**kw).prepare(scene, [c], seed=0)
+    on = Snow(paint_in_region=True, **kw).prepare(scene, [c], seed=0)
+    assert off.cover.region.contains(h.point).all()  # every hit lies in the region
+    assert len(off._paint_candidates(h, np.arange(len(h)))) == 0
+    cand = on._paint_candidates(h, np.arange(len(h)))
+    assert cand.tolist() == list(range(len(h)))
+    assert (on.far_coverage(scene.caster, h.take(cand)) > 0.99).all()  # open and flat: full paint
+
+
+def test_paint_in_region_is_off_by_default_and_a_bad_value_is_refused():
+    from geoweather.weather.snow.snow import paints_in_region
+
+    assert not paints_in_region(_open_plane(extracted=True), Snow())
+    assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region=True))
+    with pytest.raises(ConfigError, match="snow.paint_in_region"):
+        Snow(paint_in_region="on")
+
+
+def test_a_jagged_wall_of_an_extracted_mesh_gets_no_painted_snow_inside_the_region():
+    """The painting inside the region asks the same exposure normals as the cover: a wall whose
+    facets tilt up by ~45 deg (a TSDF wall's) is vertical to them, so none of it is painted."""
+    from geoweather.render.compositor import render_frame
+    from geoweather.render.tracer import Tracer
+
+    wall = jagged_wall(extracted=True)
+    c = Camera.look_at([0, -3, 1.0], [0, 0, 1.0], width=48, height=27, fov_y_deg=50)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, far_m=100.0).prepare(wall, [c], seed=0)
+    assert layer.cover.region.inside.any()
+    f = render_frame(Tracer(wall, [layer]), c)
+    on_wall = np.isfinite(f.depth)
+    assert on_wall.mean() > 0.25
+    assert f.masks["snow"][on_wall].max() < 0.5 and not (f.labels[on_wall] == LABELS["snow"]).any()
+
+
+def test_paint_inside_the_region_takes_the_cover_s_cone_of_rays_not_one_ray_at_a_shelter_s_edge():
+    """1 cm outside a roof 1 m up, the one ray straight up escapes but the 5 deg cone's rays that
+    lean under the roof do not (V_g 4/8 or 5/8 at every cone rotation, under w_cover 0.686): no
+    paint there, where the one-ray rule gave full paint (review snow-2); far from the roof, full
+    paint. (At 2 cm a quarter of the rotations give 6/8 and paint: review snow-11.)"""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    h = _down_hits(scene, np.array([[-0.01, 0.0], [-0.6, 0.0]]))
+    assert h.hit.all() and layer.cover.region.contains(h.point).all()
+    one_ray = ~scene.caster.occluded(h.point + np.float32([0, 0, 1e-3]), np.broadcast_to(np.float32([0, 0, 1]), h.point.shape).copy())
+    assert one_ray.all()  # the far rule's ray escapes at both
+    a = layer.far_coverage(scene.caster, h)
+    assert a[0] < 0.5 and a[1] > 0.99
+
+
+def test_paint_inside_the_region_of_a_hit_does_not_depend_on_its_place_in_the_batch():
+    """Hits near a roof's edge (on the sliver 5 mm above the floor's left half, two faces), where
+    the cone's rays are partly blocked (V_g between 0 and 1), painted as one batch, in reverse and half by half: each hit's alpha is the same (its cone
+    rotation is its cell's, not the batch index's: review snow-9, where a frame's mask pass and
+    colour pass, or two frames, asked the same point in different batches and 13 of 834 street
+    hits flipped across 0.5)."""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    rng = np.random.default_rng(5)
+    xy = np.c_[rng.uniform(-0.12, -0.005, 200), rng.uniform(-0.9, 0.9, 200)]
+    h = _down_hits(scene, xy)
+    assert h.hit.all() and layer.cover.region.contains(h.point).all()
+    a = layer.far_coverage(scene.caster, h)
+    assert 0.05 < np.mean(a > 0.5) < 0.95  # the edge's partial shelter: some painted, some not
+    rev = np.arange(len(h))[::-1]
+    np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(rev)), a[rev])
+    half = np.arange(len(h) // 2, len(h))
+    np.testing.assert_array_equal(layer.far_coverage(scene.caster, h.take(half)), a[half])
+
+
+def test_paint_inside_the_region_is_dithered_along_a_shelter_s_edge_not_stepped_over_a_whole_face():
+    """Points 4 cm outside a roof's edge 1 m up, spread 1.8 m along it on one large face: their V_g
+    (5/8, 6/8 or 7/8 by the cone's rotation; only 7/8 clears this cover's w_cover, 0.77) changes cell by cell, so
+    painted and bare points alternate along the edge, not one answer a face (review snow-14: a
+    rotation per face stepped the painted edge along the whole face: no change here)."""
+    scene = _floor_sheet_roof(extracted=False)
+    c = Camera.look_at([-0.5, -3, 1.5], [-0.5, 0, 0], width=48, height=27, fov_y_deg=60)
+    layer = Snow(paint_in_region=True, depth_m=0.05, metaball_size_m=0.2, style_strength=0.0, far_m=100.0).prepare(scene, [c], seed=0)
+    h = _down_hits(scene, np.c_[np.full(200, -0.04), np.linspace(-0.9, 0.9, 200)])
+    assert h.hit.all() and len(np.unique(h.face)) == 1  # one face of the sliver sheet
+    a = layer.far_coverage(scene.caster, h)
+    painted = a >= 0.5
+    assert np.count_nonzero(painted[1:] != painted[:-1]) >= 3
