@@ -182,7 +182,7 @@ def test_floaters_on_an_assumed_scale_are_read_by_the_share_alone(box_run):
     _, stats = extract_mesh(bundle, ExtractConfig(max_resolution=48, views=6), cameras=cams, metres_per_unit=None)
     scale = stats["metres_per_unit"]
     assert np.isfinite(scale["value"]) and scale["value"] > 0 and scale["how"].split(":")[0] in (
-        "camera_height", "object_distance", "assumed_extent", "assumed", "given", "metric_depth")
+        "camera_height", "object_distance", "tabletop_distance", "assumed_extent", "assumed", "given", "metric_depth")
     assert stats["min_component_rule"].startswith("share") == scale["assumed"]
 
 

@@ -435,3 +435,80 @@ def test_level_cameras_all_facing_one_way_keep_the_mean_up():
     assert up_from_level_cameras(c2w) is None
     up, est = up_from_cameras(c2w)
     assert est.method == "camera_up_mean"
+
+
+def object_on_support(support_half: tuple[float, float], cam_height: float, cam_radius: float, *,
+                      object_half=(0.1, 0.06, 0.12), n_cams: int = 12, s: float = 1.0, room_half: float | None = None):
+    """A box object on a horizontal support rectangle at z = 0 (half sizes in metres), seen by
+    n_cams cameras on a ring of cam_radius at cam_height looking at the object's middle; room_half:
+    the walls of a square room of that half size around it, from 0.75 m below the support to 1.25 m
+    above (a table in a room whose floor was not reconstructed); all in units of 1 / s metres,
+    turned so the file's up is -y (a COLMAP-like frame). -> (vertices, faces, c2w, turn)."""
+    import trimesh
+
+    sx, sy = support_half
+    support = trimesh.Trimesh([[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]], [[0, 1, 2], [0, 2, 3]])
+    parts = [support.subdivide().subdivide().subdivide()]
+    box = trimesh.creation.box(extents=2 * np.asarray(object_half))
+    box.apply_translation([0, 0, object_half[2]])
+    parts.append(box)
+    if room_half is not None:
+        r = room_half
+        for a in range(4):
+            c, si = np.cos(a * np.pi / 2), np.sin(a * np.pi / 2)
+            ends = [np.array([r * c - r * si, r * si + r * c]), np.array([r * c + r * si, r * si - r * c])]
+            parts.append(trimesh.Trimesh([[*ends[0], -0.75], [*ends[1], -0.75], [*ends[1], -0.45], [*ends[0], -0.45]],
+                                         [[0, 1, 2], [0, 2, 3]]))
+    mesh = trimesh.util.concatenate(parts)
+    az = np.linspace(0, 2 * np.pi, n_cams, endpoint=False) + 0.3
+    target = np.array([0.0, 0.0, object_half[2]])
+    c2w = np.array([look_at(np.array([cam_radius * np.cos(a), cam_radius * np.sin(a), cam_height]), target) for a in az])
+    turn = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # +z up -> -y up
+    v = (np.asarray(mesh.vertices) / s) @ turn.T
+    c = c2w.copy()
+    c[:, :3, :3] = turn @ c2w[:, :3, :3]
+    c[:, :3, 3] = (c2w[:, :3, 3] / s) @ turn.T
+    return v, np.asarray(mesh.faces), c, turn
+
+
+@pytest.mark.parametrize("s", [0.03, 1.0, 7.0])
+def test_a_tabletop_capture_takes_its_scale_from_the_distance_to_the_object(s):
+    """A phone ringed 0.45 m above a 0.6 x 0.5 m table top, 0.4 m out from a box on it, in a room
+    whose floor is not reconstructed: the table ends inside the views, so the scale is the
+    tabletop distance's (within 1.6x of the truth at any unit), not 1.6 m eye height above the
+    table (3.6x too large), and z = 0 is the table top."""
+    from geoweather.geometry.scene_frame import ASSUMED_TABLETOP_DISTANCE_M, object_distance
+
+    v, f, c, turn = object_on_support((0.3, 0.25), 0.45, 0.4, s=s, room_half=0.8)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert angle_deg(fr.up_source, turn @ [0, 0, 1]) < 1.0
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert "--metres-per-unit" in fr.scale_est.note and "tabletop" in fr.scale_est.note
+    assert fr.scale == pytest.approx(ASSUMED_TABLETOP_DISTANCE_M / object_distance(c, caster), rel=1e-9)
+    assert 1 / 1.6 < fr.scale / s < 1.6
+    np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-6 * fr.scale / s)
+
+
+def test_an_object_on_a_floor_seen_from_eye_height_keeps_the_eye_height_scale():
+    """The same object and ring at 1.6 m above a 10 x 10 m floor: the floor fills the views
+    around it, so it is a floor and the cameras' eye height gives the scale back."""
+    v, f, c, _ = object_on_support((5.0, 5.0), 1.6, 1.0, s=0.2, room_half=5.0)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "support_plane" and fr.scale_est.method == "camera_height"
+    assert fr.scale == pytest.approx(0.2, rel=0.02)
+
+
+def test_level_cameras_over_a_small_floor_patch_are_not_a_tabletop():
+    """Cameras held level (a room, a street) never make the support a table, however little of
+    it was reconstructed: it is their pitch, not the patch, that says they look down at it."""
+    from geoweather.geometry.scene_frame import support_kind
+    from geoweather.geometry.planes import Plane
+
+    rng = np.random.default_rng(3)
+    patch = np.c_[rng.uniform(-1, 1, (4000, 2)), np.zeros(4000)]
+    c2w = np.array([look_at(np.array([x, -4.0, 1.6]), (x, 0.0, 1.4)) for x in np.linspace(-2, 2, 8)])
+    kind = support_kind(c2w, Plane(np.array([0, 0, 1.0]), 0.0), patch)
+    assert kind.kind == "floor" and kind.pitch_deg > -10
