@@ -67,9 +67,11 @@ class Scene:
 
     @property
     def ground_reference(self) -> str:
-        """What z = 0 is: "floor" (a fitted or built ground), or "lowest_surface" where the scene
-        has no ground below its cameras (a flood's level is then relative to that surface)."""
-        return "lowest_surface" if self.frame.ground.method == "lowest_surface" else "floor"
+        """What z = 0 is: "floor" (a fitted or built ground), "tabletop" (a table top below the
+        cameras, `scene_frame.support_kind`), or "lowest_surface" where the scene has no ground
+        below its cameras (a flood's level is then relative to that surface)."""
+        method = self.frame.ground.method
+        return method if method in ("lowest_surface", "tabletop") else "floor"
 
     @property
     def scale_is_assumed(self) -> bool:

@@ -182,7 +182,8 @@ def flood_with(layer: FloodLayer, *, seed: int, level_m: float | None = None,
     if s.wet is not None and new_cfg.level_m != cfg.level_m:
         wet = flood_stages.basin_wet(s.wet_map, new_cfg.level_m, flood_stages.basin_sources(new_cfg.sources_xy, s.wet_map))
     surface = dataclasses.replace(s, level_plane=level_plane, field=field, wet=wet)
-    return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit, ground_from=layer.ground_from)
+    return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit, ground_from=layer.ground_from,
+                      level_from=layer.level_from if new_cfg.level_m == cfg.level_m else "given")
 
 
 def flood_controls(layer: FloodLayer, *, scene, cameras, seed: int) -> list[Control]:

@@ -12,7 +12,7 @@ re-samples only the pixels on or next to water that need it: the interface score
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -29,7 +29,7 @@ from .water import WATER, CoarseSecondary, Interleave, ScreenCache, WaterSurface
 from .water_aa import MIN_CONTRAST, aa_scores
 
 MODES = ("plane", "basin")
-FAR_FIELDS = ("scene", "infinite")
+FAR_FIELDS = ("scene", "infinite", "support")
 MAX_WAVE_FREQUENCY_PER_M = 100.0
 """Wavelengths of water waves are >= ~1 cm (capillary ripples; shorter ones are damped by
 viscosity within a period): 100 /m bounds the dominant wave's spatial frequency."""
@@ -44,8 +44,11 @@ class Flood(WeatherConfig):
     infinite_ok: ClassVar[frozenset] = frozenset({"lobe_sharpness"})
     """Fields that may be inf: a perfectly sharp reflection lobe is a mirror."""
 
-    level_m: float = 0.4
-    """Height of the mean water surface above the ground plane, metres (negative: below it)."""
+    level_m: float | None = None
+    """Height of the mean water surface above the ground plane, metres (negative: below it); None:
+    `stages.DEFAULT_LEVEL_M` (0.4 m) above a floor or a scene's lowest surface, and on a table top
+    (`ground_reference` "tabletop": its metres rest on an assumed distance, and its cameras are
+    under half a metre above it) `stages.TABLETOP_LEVEL_SHARE` of the height of what stands on it."""
     color: tuple[float, float, float] = (0.05, 0.06, 0.045)
     """Linear RGB radiance of the water body itself (what deep or muddy water looks like)."""
     beta_c_per_m: float = 1.5
@@ -82,9 +85,11 @@ class Flood(WeatherConfig):
     far_field: str | None = None
     """Where the water ends: "scene": at the scene's ground extent (its bounding box on the water
     plane; beyond it rays see what lies past the scene, e.g. sky); "infinite": the plane reaches
-    the horizon; None: resolved at prepare (`stages.water_surface`), "scene" where the scene has
-    ground and "infinite" where it has none (its level relative to its lowest surface: the box is
-    then the subject's, not the ground's). A value given is honoured on any scene."""
+    the horizon; "support": over the scene's ground surface alone (the rectangle its up-facing faces
+    at the ground's height span, within the box: a table top's); None: resolved at prepare
+    (`stages.water_surface`), "scene" where the scene has a floor, "support" on a table top and
+    "infinite" where it has none (its level relative to its lowest surface: the box is then the
+    subject's, not the ground's). A value given is honoured on any scene."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
@@ -133,7 +138,8 @@ class Flood(WeatherConfig):
     per channel) a pixel between them is filled across; 0: only where they agree exactly."""
 
     def __post_init__(self) -> None:
-        check_finite("flood.level_m", self.level_m)
+        if self.level_m is not None:
+            check_finite("flood.level_m", self.level_m)
         set_frozen(self, "color", check_color("flood.color", self.color))
         check_positive("flood.beta_c_per_m", self.beta_c_per_m, allow_zero=True)
         check_range("flood.wave_frequency_per_m", self.wave_frequency_per_m, 0.0, MAX_WAVE_FREQUENCY_PER_M)
@@ -197,15 +203,19 @@ class Flood(WeatherConfig):
     def prepare(self, scene: SceneView, cameras: Sequence[Camera], *, seed: int = 0) -> "FloodLayer":
         """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
         ground, fit, ground_from = stages.ground_plane(self, scene, seed=seed)
-        level_plane = ground.shifted(self.level_m)
-        field = stages.wave_field(self, level_plane, seed=seed)
+        reference = getattr(scene, "ground_reference", "floor")
+        level, level_from = stages.water_level(self, scene, ground, reference)
+        cfg = replace(self, level_m=level)  # the layer (and the viewer's sliders) read the level it stands at
+        level_plane = ground.shifted(level)
+        field = stages.wave_field(cfg, level_plane, seed=seed)
         wet = wet_map = None
         if self.mode == "basin":
             wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
-            wet = stages.basin_wet(wet_map, self.level_m, stages.basin_sources(self.sources_xy, wet_map))
-        surface = stages.water_surface(self, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
-                                       has_ground=ground_from is None)
-        return FloodLayer(self, surface, ground=ground, fit=fit, ground_from=ground_from)
+            wet = stages.basin_wet(wet_map, level, stages.basin_sources(self.sources_xy, wet_map))
+        support = stages.support_extent(scene, ground, level_plane, level) if reference == "tabletop" else None
+        surface = stages.water_surface(cfg, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
+                                       has_ground=ground_from is None, support=support)
+        return FloodLayer(cfg, surface, ground=ground, fit=fit, ground_from=ground_from, level_from=level_from)
 
 
 LOBE_BLOCK_MAX_SPREAD = 0.5
@@ -248,8 +258,11 @@ def seen_distance(buf: FrameBuffers) -> np.ndarray:
 class FloodLayer(WeatherLayer):
     """A prepared flood: the water surface and where it stands; frames never mutate it."""
 
-    def __init__(self, config: Flood, surface: WaterSurface, *, ground: Plane, fit=None, ground_from: str | None = None):
+    def __init__(self, config: Flood, surface: WaterSurface, *, ground: Plane, fit=None, ground_from: str | None = None,
+                 level_from: str = "given"):
         self.config = config
+        self.level_from = level_from
+        """How the level was chosen (`stages.water_level`): "given", or the default and why."""
         self.name = config.name
         self.surface = surface
         self.ground = ground
@@ -362,10 +375,12 @@ class FloodLayer(WeatherLayer):
             "ground_offset_m": float(self.ground.offset),
             "ground_from": self.ground_from or ("config" if self.fit is None else f"ransac:{self.fit.method}"),
             "water_level_offset_m": float(s.level_plane.offset),
+            "level_m": float(self.config.level_m),
+            "level_from": self.level_from,
             "wave_components": int(len(s.field.amplitude)),
             "max_wave_height_m": s.field.max_height,
             "water_extent": ("to the horizon" if s.extent is None else
-                             "the scene's box on the water plane (plane coordinates, metres): "
+                             f"{s.extent_from} on the water plane (plane coordinates, metres): "
                              f"{np.round(s.extent, 3).tolist()}"),
         }
         if self.fit is not None:

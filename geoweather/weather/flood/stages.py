@@ -1,6 +1,8 @@
 """`Flood.prepare` as pure stages, each a function of its inputs only, each testable alone.
 
     ground_plane      the scene's ground: given, the scene frame's z = 0, or fitted (RANSAC)
+    water_level       the level above it: given, or the default for what the ground is
+    support_extent    on a table top: the rectangle its surface spans, where the water stands
     wind_in_plane     the config's world wind (x, y), projected into the level plane's (e1, e2)
     wave_field        the seeded wave field on the level plane
     water_optics      the config's optics as the kernels read them
@@ -43,12 +45,101 @@ def ground_plane(cfg: "Flood", scene: SceneView, *, seed: int) -> tuple[Plane, P
             ground = Plane(-ground.normal, -ground.offset)
         return ground, None, None
     if getattr(scene, "ground_reference", "floor") != "floor":
-        # No ground below the cameras (a head on a wall): the level is relative to what the
-        # scene has, z = 0 of its scene frame (its lowest surface), and describe() says so.
+        # No floor below the cameras: the level is relative to what the scene has, z = 0 of its
+        # scene frame (its lowest surface: a head on a wall; a table top: a book on a table),
+        # level in the world (a RANSAC fit of the table's faces tilts with the object's edges),
+        # and describe() says so.
         return Plane(up, 0.0), None, f"scene frame: z = 0 is the scene's {scene.ground_reference.replace('_', ' ')}"
     fit = fit_ground_plane(scene.vertices, scene.faces, scene.face_labels, up=up, seed=seed,
                            where="flood.ground_plane", scene_name=scene.name)
     return fit.plane, fit, None
+
+
+DEFAULT_LEVEL_M = 0.4
+"""The level above a floor (or a scene's lowest surface) where none is given, metres: knee-deep."""
+TABLETOP_LEVEL_SHARE = 0.25
+"""On a table top the default level is this share of the height of what stands on it (its
+TABLETOP_TOP_PERCENTILE-th percentile, by area): water over the table that leaves most of the
+object standing out of it. A table top's metres rest on an assumed camera distance
+(`scene_frame.ASSUMED_TABLETOP_DISTANCE_M`) and its cameras are a few tenths of a metre above it:
+0.4 m would put them under water, and the level stated in the scene's own heights keeps the
+picture the same whatever the distance assumed."""
+TABLETOP_TOP_PERCENTILE = 90.0
+SUPPORT_NORMAL_COS = 0.866
+"""Faces at least this much up-facing (30 deg) count as the table top's surface."""
+SUPPORT_PERCENTILES = (1.0, 99.0)
+"""The table top's rectangle: these percentiles of its faces' centres, by area (a stray sheet aside)."""
+
+
+def _face_geometry(scene: SceneView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (F, 3), unit normals (F, 3) and areas (F,) of the scene's faces, float64."""
+    tri = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    return tri.mean(1), cross / np.maximum(2 * area, 1e-300)[:, None], area
+
+
+def _weighted_percentile(x: np.ndarray, w: np.ndarray, q) -> np.ndarray:
+    """Percentiles q (in 0..100) of x (N,) weighted by w (N,) (the lower value at each step)."""
+    order = np.argsort(x)
+    c = np.cumsum(w[order])
+    return x[order][np.minimum(np.searchsorted(c, np.asarray(q, np.float64) / 100.0 * c[-1]), len(x) - 1)]
+
+
+def support_faces(scene: SceneView, ground: Plane, tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scene's faces on `ground` (up-facing, centre within `tolerance` of it): (centres
+    (K, 2) in the ground's (e1, e2) frame relative to its origin, areas (K,)), and the mask (F,)."""
+    c, n, a = _face_geometry(scene)
+    h = ground.signed_distance(c)
+    on = (n @ ground.normal >= SUPPORT_NORMAL_COS) & (np.abs(h) <= tolerance) & (a > 0)
+    e1, e2 = ground.frame()
+    rel = c[on] - ground.origin
+    return np.stack([rel @ e1, rel @ e2], 1), a[on], on
+
+
+def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -> tuple[float, str]:
+    """The level above `ground` (metres) and how it was chosen: the config's; DEFAULT_LEVEL_M
+    above a floor or a lowest surface; on a table top (`reference` "tabletop"),
+    TABLETOP_LEVEL_SHARE of the height of what stands on it (the faces above it over its
+    rectangle), or of the table's own size where nothing stands on it."""
+    if cfg.level_m is not None:
+        return float(cfg.level_m), "given"
+    if reference != "tabletop" or scene.n_faces == 0:
+        return DEFAULT_LEVEL_M, "default"
+    c, n, a = _face_geometry(scene)
+    h = ground.signed_distance(c)
+    size = float(np.linalg.norm(np.ptp(np.asarray(scene.bounds, np.float64), axis=0)))
+    xy, wa, on = support_faces(scene, ground, 0.01 * size)
+    if len(xy) >= 3:
+        xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
+        e1, e2 = ground.frame()
+        rel = c - ground.origin
+        px, py = rel @ e1, rel @ e2
+        over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
+        if over.sum() >= 3:
+            top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))
+            return (TABLETOP_LEVEL_SHARE * top,
+                    f"default on a table top: {TABLETOP_LEVEL_SHARE:g} of the height of what stands on it "
+                    f"({top:.3g} m, its {TABLETOP_TOP_PERCENTILE:g}th percentile by area)")
+        size = float(np.hypot(xr[1] - xr[0], yr[1] - yr[0]))
+    return (TABLETOP_LEVEL_SHARE * 0.1 * size,
+            f"default on a table top with nothing standing on it: {TABLETOP_LEVEL_SHARE * 0.1:g} of its size ({size:.3g} m)")
+
+
+def support_extent(scene: SceneView, ground: Plane, level_plane: Plane, level: float) -> np.ndarray | None:
+    """On a table top: the (2, 2) rectangle (min, max corners in `level_plane`'s frame, relative
+    to its origin, as `plane_extent`) its faces span (SUPPORT_PERCENTILES by area), within the
+    scene's box on the plane; None where it has no faces (the box alone is then used). The water
+    stands on the table, not out in the air past its edge."""
+    size = float(np.linalg.norm(np.ptp(np.asarray(scene.bounds, np.float64), axis=0)))
+    xy, wa, _ = support_faces(scene, ground, max(abs(level), 0.01 * size))
+    if len(xy) < 3:
+        return None
+    # level_plane is ground shifted along its normal: the same tangents, origins apart along the
+    # normal, so ground coordinates are level-plane coordinates.
+    rect = np.stack([_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1)], 1)
+    box = plane_extent(level_plane, scene.bounds)
+    return np.stack([np.maximum(rect[0], box[0]), np.minimum(rect[1], box[1])])
 
 
 def wind_in_plane(wind_dir: tuple[float, ...], level_plane: Plane) -> np.ndarray:
@@ -149,15 +240,25 @@ def basin_wet(wet_map: HeightMap, level_m: float, sources: np.ndarray | None) ->
 
 
 def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np.ndarray, *,
-                  wet: np.ndarray | None = None, wet_map: HeightMap | None = None, has_ground: bool = True) -> WaterSurface:
+                  wet: np.ndarray | None = None, wet_map: HeightMap | None = None, has_ground: bool = True,
+                  support: np.ndarray | None = None) -> WaterSurface:
     """The traced surface: the level plane with its waves and optics, where water stands (basin
     mode: `wet` on `wet_map`), ending at the scene's box seen on the plane (far_field "scene").
     far_field None resolves to "scene" where the scene has ground and to "infinite" where it has
     not (has_ground False: no ground below the cameras, a head on a wall, `ground_plane`'s third
     value): the box is then the subject's, and the cameras ~1 m in front of the fox's wall stood
     outside it, so each view showed the water's edge as a diagonal line in front of the wall, the
-    wall under the level dry below it. A far_field given is honoured either way."""
-    far = cfg.far_field if cfg.far_field is not None else ("scene" if has_ground else "infinite")
-    extent = plane_extent(level_plane, bounds) if far == "scene" else None
+    wall under the level dry below it. support: a table top's rectangle on the plane
+    (`support_extent`); None resolves to "support" where it is given: the water stands on the
+    table, not out in the air past its edge (nor cut by the box there, seen as a tilted quad from
+    the cameras above it). A far_field given is honoured either way ("support" with no
+    rectangle: the box)."""
+    far = cfg.far_field if cfg.far_field is not None else (
+        "support" if support is not None else "scene" if has_ground else "infinite")
+    extent, extent_from = None, "the scene's box"
+    if far == "support" and support is not None:
+        extent, extent_from = support, "the table top's rectangle"
+    elif far in ("scene", "support"):
+        extent = plane_extent(level_plane, bounds)
     return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,
-                        wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent)
+                        wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent, extent_from=extent_from)

@@ -82,6 +82,7 @@ class WaterSurface:
     wet_map: "HeightMap | None" = None  # the HeightMap `wet` is indexed by
     wet_outside: bool = False  # whether water stands outside the map (a flood from the border)
     extent: np.ndarray | None = None  # (2, 2) plane-coordinate min/max corners where water may stand; None: unbounded
+    extent_from: str = "the scene's box"  # what `extent` is, for describe()
 
     @property
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -82,7 +82,9 @@ def test_prepare_is_the_composition_of_its_stages(roof, mode):
     cfg = gw.Flood(mode=mode, wave_amplitude_m=0.03, sources_xy=(4.0, 4.0) if mode == "basin" else None)
     layer = cfg.prepare(roof, [], seed=2)
     ground, fit, _ = stages.ground_plane(cfg, roof, seed=2)
-    level = ground.shifted(cfg.level_m)
+    level_m, how = stages.water_level(cfg, roof, ground, roof.ground_reference)
+    assert (level_m, how) == (stages.DEFAULT_LEVEL_M, "default") and layer.config.level_m == level_m
+    level = ground.shifted(level_m)
     field = stages.wave_field(cfg, level, seed=2)
     s = layer.surface
     assert s.level_plane.offset == level.offset
@@ -92,6 +94,6 @@ def test_prepare_is_the_composition_of_its_stages(roof, mode):
     if mode == "basin":
         m = stages.basin_height_map(roof.caster, roof.face_labels, ground, roof.bounds, cell_m=cfg.basin_cell_m)
         np.testing.assert_array_equal(s.wet_map.heights, m.heights)
-        np.testing.assert_array_equal(s.wet, stages.basin_wet(m, cfg.level_m, stages.basin_sources(cfg.sources_xy, m)))
+        np.testing.assert_array_equal(s.wet, stages.basin_wet(m, level_m, stages.basin_sources(cfg.sources_xy, m)))
     else:
         assert s.wet is None

@@ -1,0 +1,68 @@
+"""The default flood on a table top (`scene_frame.support_kind`): water on the table, at a share
+of what stands on it, level in the world and ending at the table's edge, not out in the air."""
+import numpy as np
+import pytest
+import trimesh
+
+import geoweather as gw
+from geoweather.geometry.scene_frame import Estimate, SceneFrame
+from geoweather.scene.appearance import MeshAppearance
+from geoweather.scene.scene import Scene
+from geoweather.weather.flood import stages
+
+OBJECT_TOP_M = 0.24
+
+
+def tabletop_scene(ground_method: str = "tabletop", tilt_deg: float = 0.0) -> Scene:
+    """A 0.6 x 0.5 table top at z = 0 (its faces tilted by tilt_deg about x: a noisy reconstruction),
+    a 0.2 x 0.12 x 0.24 box on it, and a band of a room's walls below it, in the scene frame."""
+    t = np.radians(tilt_deg)
+    table = trimesh.Trimesh([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], [[0, 1, 2], [0, 2, 3]])
+    table = table.subdivide().subdivide().subdivide()
+    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    table.vertices = np.asarray(table.vertices) @ rot.T
+    box = trimesh.creation.box(extents=(0.2, 0.12, OBJECT_TOP_M))
+    box.apply_translation([0, 0, OBJECT_TOP_M / 2])
+    wall = trimesh.Trimesh([[-0.8, 0.8, -0.75], [0.8, 0.8, -0.75], [0.8, 0.8, -0.45], [-0.8, 0.8, -0.45]], [[0, 1, 2], [0, 2, 3]])
+    m = trimesh.util.concatenate([table, box, wall])
+    f = np.asarray(m.faces, np.int64)
+    frame = SceneFrame(ground=Estimate(ground_method, 1.0), scale_est=Estimate("tabletop_distance", 0.3))
+    return Scene("table", np.asarray(m.vertices, np.float32), f, np.zeros(len(f), np.uint8),
+                 MeshAppearance(np.full((len(f), 3), 0.5, np.float32)), frame=frame)
+
+
+def test_the_default_flood_on_a_table_top_stands_on_the_table_at_a_share_of_what_stands_on_it():
+    scene = tabletop_scene()
+    assert scene.ground_reference == "tabletop"
+    layer = gw.Flood(wave_amplitude_m=0.0).prepare(scene, [], seed=0)
+    level = layer.config.level_m
+    assert level == pytest.approx(stages.TABLETOP_LEVEL_SHARE * OBJECT_TOP_M, rel=1e-6)
+    assert "table top" in layer.level_from and layer.describe()["level_m"] == level
+    s = layer.surface
+    np.testing.assert_array_equal(s.level_plane.normal, [0.0, 0.0, 1.0])  # level in the world
+    assert s.level_plane.offset == pytest.approx(level)
+    lo, hi = s.extent
+    assert -0.3 < lo[0] < -0.27 and 0.27 < hi[0] < 0.3 and -0.25 < lo[1] < -0.22 and 0.22 < hi[1] < 0.25
+    under = np.array([[0.2, 0.1, 0.5 * level], [0.5, 0.0, 0.5 * level], [0.0, 0.6, 0.5 * level]], np.float32)
+    np.testing.assert_array_equal(layer.submerged(under, 0.0), [True, False, False])  # on the table, past its edges
+    assert "table top" in layer.describe()["water_extent"]
+
+
+def test_a_tilted_reconstructed_table_top_still_gets_level_water():
+    """The table's faces 4 deg off (a reconstruction's noise): the water is level in the world all
+    the same (a RANSAC fit of those faces would have tilted it, the bible's "tilted quad")."""
+    layer = gw.Flood(wave_amplitude_m=0.0).prepare(tabletop_scene(tilt_deg=4.0), [], seed=0)
+    np.testing.assert_array_equal(layer.surface.level_plane.normal, [0.0, 0.0, 1.0])
+
+
+def test_a_given_level_and_far_field_are_honoured_on_a_table_top():
+    scene = tabletop_scene()
+    layer = gw.Flood(level_m=0.01, far_field="scene").prepare(scene, [], seed=0)
+    assert layer.config.level_m == 0.01 and layer.level_from == "given"
+    assert "box" in layer.describe()["water_extent"]
+
+
+def test_a_floor_keeps_the_default_level_and_the_box():
+    layer = gw.Flood().prepare(tabletop_scene("support_plane"), [], seed=0)
+    assert (layer.config.level_m, layer.level_from) == (stages.DEFAULT_LEVEL_M, "default")
+    assert "box" in layer.describe()["water_extent"]
