@@ -30,6 +30,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .planes import Plane, fit_plane_lstsq
+from .support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, support_kind
 
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
 # tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
@@ -636,99 +637,6 @@ def object_distance(c2w: np.ndarray, caster=None) -> float:
     return float(np.median(np.linalg.norm(o - x, axis=1)))
 
 
-# --- the kind of support: a floor people stand on, or a table top --------------------------------
-# A support plane is a table top where the cameras look down at it (median pitch of their optical
-# axes at least TABLETOP_MIN_PITCH_DEG below level) and it ends inside their views: of the view
-# rays that cross its level within TABLETOP_RANGE_HEIGHTS camera heights, fewer than
-# TABLETOP_MAX_COVER meet surface of it there. A floor stops every ray that points down at it (what
-# stands on it aside): people standing hold a camera near level, and where they look down at
-# something on the floor, the floor around it fills the rest of the view. A table ends at its edge,
-# a short way from an object framed from close by, and the rays past the edge fall to a floor the
-# reconstruction holds lower down, or to none. The share is not a size: it is the same at any scale.
-TABLETOP_MIN_PITCH_DEG = 30.0
-TABLETOP_MAX_COVER = 0.8
-# The view rays looked at: a TABLETOP_VIEW_RAYS x TABLETOP_VIEW_RAYS grid within
-# TABLETOP_VIEW_HALF_ANGLE_DEG of each optical axis (the poses carry no intrinsics; a phone's view
-# is 50-65 deg across its short side).
-TABLETOP_VIEW_RAYS = 9
-TABLETOP_VIEW_HALF_ANGLE_DEG = 25.0
-TABLETOP_RANGE_HEIGHTS = 4.0
-# A crossing meets the plane where one of its inlier samples lies within this many of their mean
-# spacings (the samples are uniform by area, so the spacing is sqrt(area / count)).
-TABLETOP_GAP_SPACINGS = 3.0
-
-
-class SupportKind(NamedTuple):
-    """What a support plane below the cameras is (`support_kind`): "floor" or "tabletop", the
-    cameras' median pitch (degrees, negative: looking down), the share of their view rays crossing
-    its level that meet it (NaN where none cross), and how many crossed."""
-
-    kind: str
-    pitch_deg: float
-    cover: float
-    rays: int
-
-
-def view_rays(c2w: np.ndarray) -> np.ndarray:
-    """(M, 4, 4) camera-to-world, OpenCV axes -> (M, K*K, 3) float64 unit directions of a K x K
-    grid (K = TABLETOP_VIEW_RAYS) within TABLETOP_VIEW_HALF_ANGLE_DEG of each optical axis."""
-    c2w = np.asarray(c2w, np.float64)
-    a = np.tan(np.radians(TABLETOP_VIEW_HALF_ANGLE_DEG)) * np.linspace(-1.0, 1.0, TABLETOP_VIEW_RAYS)
-    u, v = (g.reshape(1, -1, 1) for g in np.meshgrid(a, a))
-    d = c2w[:, None, :3, 2] + u * c2w[:, None, :3, 0] + v * c2w[:, None, :3, 1]
-    return d / np.linalg.norm(d, axis=2, keepdims=True)
-
-
-def support_kind(c2w: np.ndarray, plane: Plane, points: np.ndarray, *, caster=None) -> SupportKind:
-    """Whether the support `plane` (toward the sky) below the cameras (M, 4, 4) is a floor or a
-    table top (see TABLETOP_MIN_PITCH_DEG), from the surface samples (N, 3) uniform by area.
-    With a caster, a view ray stopped by something standing on the plane before it reaches the
-    plane's level (the object looked at) is left out: it says nothing of where the plane ends."""
-    c2w = np.asarray(c2w, np.float64)
-    n = np.asarray(plane.normal, np.float64)
-    pitch = float(np.degrees(np.median(np.arcsin(np.clip(c2w[:, :3, 2] @ n, -1.0, 1.0)))))
-    p = np.asarray(points, np.float64)
-    dist = RANSAC_REL_DISTANCE * extent(p)
-    inl = p[np.abs(plane.signed_distance(p)) <= dist]
-    o = c2w[:, :3, 3]
-    h = plane.signed_distance(o)
-    if pitch > -TABLETOP_MIN_PITCH_DEG or len(inl) < 30 or not (h > 0).any():
-        return SupportKind("floor", pitch, float("nan"), 0)
-    e1, e2 = plane.frame()
-    q_in = np.stack([inl @ e1, inl @ e2], 1)
-    lo, hi = np.percentile(q_in, [1, 99], axis=0)
-    gap = TABLETOP_GAP_SPACINGS * float(np.sqrt(max(np.prod(hi - lo), 1e-300) / len(inl)))
-    d = view_rays(c2w)
-    dn = d @ n
-    hh = np.broadcast_to(h[:, None], dn.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where((dn < -1e-6) & (hh > 0), hh / -dn, np.inf)
-    run = t * np.sqrt(np.clip(1.0 - dn**2, 0.0, 1.0))  # the crossing's distance across the plane
-    ok = np.isfinite(t) & (run <= TABLETOP_RANGE_HEIGHTS * float(np.median(h[h > 0])))
-    # Only where the source holds surface (its samples' 1st-99th percentile box across the plane):
-    # past that nothing is known, and a floor cut by a reconstruction's box would look bounded.
-    q_all = np.stack([p @ e1, p @ e2], 1)
-    box_lo, box_hi = np.percentile(q_all, [1, 99], axis=0)
-    q2 = np.stack([(o[:, None] + t[..., None] * d) @ e1, (o[:, None] + t[..., None] * d) @ e2], -1) if ok.any() else None
-    if q2 is not None:
-        ok &= ((q2 >= box_lo) & (q2 <= box_hi)).all(-1)
-    rows, cols = np.nonzero(ok)
-    q = o[rows] + t[rows, cols, None] * d[rows, cols]
-    if caster is not None and len(rows):
-        hits = caster.intersect(o[rows].astype(np.float32), d[rows, cols].astype(np.float32))
-        th = np.asarray(hits.t, np.float64)
-        stop = np.asarray(hits.hit, bool) & np.isfinite(th)
-        stop &= plane.signed_distance(o[rows] + np.where(stop, th, 0.0)[:, None] * d[rows, cols]) > gap
-        q = q[~stop]
-    if not len(q):
-        return SupportKind("floor", pitch, float("nan"), 0)
-    from scipy.spatial import cKDTree
-
-    near = np.isfinite(cKDTree(q_in).query(np.stack([q @ e1, q @ e2], 1), distance_upper_bound=gap)[0])
-    cover = float(near.mean())
-    return SupportKind("tabletop" if cover < TABLETOP_MAX_COVER else "floor", pitch, cover, int(len(q)))
-
-
 # Typical sizes (m) of what a unitless mesh may be, for the --metres-per-unit hint.
 SCENE_KIND_SIZES_M = (("an object", 1.0), ("a room", 5.0), ("a street", 30.0))
 
@@ -839,12 +747,12 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         offset = 0.0
         ground_est = Estimate("none", 0.0, "no geometry: z = 0 is the file's origin")
     ground = Plane(up_vec, offset)
-    kind = support_kind(cams, ground, pts, caster=caster) if support is not None and cams is not None else None
+    kind = None
+    if support is not None and cams is not None:
+        kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster)
     if kind is not None and kind.kind == "tabletop":
         ground_est = Estimate("tabletop", ground_est.confidence,
-                              f"a table top below the cameras: they look down at it ({-kind.pitch_deg:.0f} deg, median) "
-                              f"and it ends inside their views ({kind.cover:.0%} of {kind.rays} view rays crossing its "
-                              "level meet it); water levels are relative to it")
+                              f"a table top below the cameras ({kind.why}); water levels are relative to it")
 
     # scale
     if metres_per_unit is not None:
@@ -856,8 +764,9 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s = ASSUMED_TABLETOP_DISTANCE_M / dist
         hs = floor_h[np.isfinite(floor_h)] if floor_h is not None else np.zeros(0)
         as_floor = f"; taken for a floor at {ASSUMED_EYE_HEIGHT_M:g} m eye height it would be {ASSUMED_EYE_HEIGHT_M / float(np.median(hs)):.4g}" if len(hs) else ""
-        # Weaker the nearer the cover comes to a floor's: the table's edge is then barely in view.
-        strength = float(np.clip(1.0 - kind.cover / TABLETOP_MAX_COVER, 0.2, 1.0))
+        # Weaker the nearer the cover comes to a floor's: the table's edge is then barely in view
+        # (a table alone, told by its width, has a floor's cover of 1: the lowest strength).
+        strength = float(np.clip(1.0 - np.nan_to_num(kind.cover, nan=1.0) / TABLETOP_MAX_COVER, 0.2, 1.0))
         scale_est = Estimate("tabletop_distance", 0.3 * strength,
                              f"assumed: a tabletop capture (the cameras look down at a table top that ends inside their views), "
                              f"so they are taken to be {ASSUMED_TABLETOP_DISTANCE_M:g} m from what they look at; they are "
@@ -867,9 +776,13 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         med = float(np.median(hs))
         s = ASSUMED_EYE_HEIGHT_M / med
         spread = float(np.median(np.abs(hs - med))) / med
-        scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread),
+        doubt = ""
+        if kind is not None and kind.rays and kind.cover < FLOOR_SURE_COVER:
+            doubt = (f"; they look down at it and {kind.cover:.0%} of their view rays crossing its level meet it, so it may "
+                     "be a table top filling their views (then give --metres-per-unit)")
+        scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread) * (0.5 if doubt else 1.0),
                              f"assumed: the cameras are {ASSUMED_EYE_HEIGHT_M:g} m above the floor (a handheld or street "
-                             f"capture); they are {med:.4g} units above {floor_from}")
+                             f"capture); they are {med:.4g} units above {floor_from}" + doubt)
     elif cams is not None:
         dist = object_distance(cams, caster)
         s = ASSUMED_OBJECT_DISTANCE_M / dist

@@ -441,8 +441,9 @@ def object_on_support(support_half: tuple[float, float], cam_height: float, cam_
                       object_half=(0.1, 0.06, 0.12), n_cams: int = 12, s: float = 1.0, room_half: float | None = None):
     """A box object on a horizontal support rectangle at z = 0 (half sizes in metres), seen by
     n_cams cameras on a ring of cam_radius at cam_height looking at the object's middle; room_half:
-    the walls of a square room of that half size around it, from 0.75 m below the support to 1.25 m
-    above (a table in a room whose floor was not reconstructed); all in units of 1 / s metres,
+    a band of the walls of a square room of that half size around it, 0.75-0.45 m below the
+    support (what a reconstruction holds past a table's edge, for the view rays past it to fall
+    on); all in units of 1 / s metres,
     turned so the file's up is -y (a COLMAP-like frame). -> (vertices, faces, c2w, turn)."""
     import trimesh
 
@@ -504,11 +505,22 @@ def test_an_object_on_a_floor_seen_from_eye_height_keeps_the_eye_height_scale():
 def test_level_cameras_over_a_small_floor_patch_are_not_a_tabletop():
     """Cameras held level (a room, a street) never make the support a table, however little of
     it was reconstructed: it is their pitch, not the patch, that says they look down at it."""
-    from geoweather.geometry.scene_frame import support_kind
     from geoweather.geometry.planes import Plane
+    from geoweather.geometry.support_kind import support_kind
 
     rng = np.random.default_rng(3)
     patch = np.c_[rng.uniform(-1, 1, (4000, 2)), np.zeros(4000)]
     c2w = np.array([look_at(np.array([x, -4.0, 1.6]), (x, 0.0, 1.4)) for x in np.linspace(-2, 2, 8)])
-    kind = support_kind(c2w, Plane(np.array([0, 0, 1.0]), 0.0), patch)
+    kind = support_kind(c2w, Plane(np.array([0, 0, 1.0]), 0.0), patch, inlier_distance=0.01)
     assert kind.kind == "floor" and kind.pitch_deg > -10
+
+
+def test_a_reconstruction_of_the_table_alone_is_a_tabletop_by_its_width():
+    """Nothing past the table's edge (a mesh cropped to the subject): no view ray past it meets
+    anything, so its cover is a floor's, but it is under twice as wide (0.78 m) as the cameras are
+    high above it (0.45 m): a table top seen from close by, not a floor seen from eye height."""
+    v, f, c, _ = object_on_support((0.3, 0.25), 0.45, 0.4)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert "wide as they are high" in fr.ground.note
