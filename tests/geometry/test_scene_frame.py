@@ -524,3 +524,20 @@ def test_a_reconstruction_of_the_table_alone_is_a_tabletop_by_its_width():
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
     assert "wide as they are high" in fr.ground.note
+
+
+def test_a_dining_table_filling_the_views_keeps_eye_height_but_says_it_may_be_a_table():
+    """A 1.6 x 0.9 m table, the phone 0.35 m above it and 0.3 m out: 80-95 % of the view rays
+    meet it and it is 5x as wide as the cameras are high, so it reads as a floor (4.6x the true
+    scale: where a table fills every view, the geometry cannot tell), but the eye-height scale
+    says it may be a table top, with half the confidence and the --metres-per-unit hint."""
+    from geoweather.geometry.support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, support_kind
+
+    v, f, c, _ = object_on_support((0.8, 0.45), 0.35, 0.3, room_half=1.2)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    kind = support_kind(c, fr.ground_source, pts, inlier_distance=0.003 * 3.0, caster=caster)
+    assert TABLETOP_MAX_COVER <= kind.cover < FLOOR_SURE_COVER
+    assert fr.scale_est.method == "camera_height" and fr.scale_est.confidence <= 0.25
+    assert "may be a table top" in fr.scale_est.note and "--metres-per-unit" in fr.scale_est.note

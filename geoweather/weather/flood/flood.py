@@ -212,7 +212,7 @@ class Flood(WeatherConfig):
         if self.mode == "basin":
             wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
             wet = stages.basin_wet(wet_map, level, stages.basin_sources(self.sources_xy, wet_map))
-        support = stages.support_extent(scene, ground, level_plane, level) if reference == "tabletop" else None
+        support = stages.support_water(scene, ground, seed=seed) if reference == "tabletop" else None
         surface = stages.water_surface(cfg, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
                                        has_ground=ground_from is None, support=support)
         return FloodLayer(cfg, surface, ground=ground, fit=fit, ground_from=ground_from, level_from=level_from)

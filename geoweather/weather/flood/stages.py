@@ -2,7 +2,7 @@
 
     ground_plane      the scene's ground: given, the scene frame's z = 0, or fitted (RANSAC)
     water_level       the level above it: given, or the default for what the ground is
-    support_extent    on a table top: the rectangle its surface spans, where the water stands
+    support_water     on a table top: the cells its surface covers, where the water stands
     wind_in_plane     the config's world wind (x, y), projected into the level plane's (e1, e2)
     wave_field        the seeded wave field on the level plane
     water_optics      the config's optics as the kernels read them
@@ -16,7 +16,7 @@ ground and height map, so what they show is what `prepare` would make.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -69,6 +69,16 @@ SUPPORT_NORMAL_COS = 0.866
 """Faces at least this much up-facing (30 deg) count as the table top's surface."""
 SUPPORT_PERCENTILES = (1.0, 99.0)
 """The table top's rectangle: these percentiles of its faces' centres, by area (a stray sheet aside)."""
+SUPPORT_TOLERANCE = 0.01
+"""A face lies on the table top within this share of the scene's box diagonal (`support_tolerance`)."""
+SUPPORT_CELLS = 96
+SUPPORT_SAMPLES_PER_CELL = 8
+SUPPORT_MAX_SAMPLES = 400_000
+SUPPORT_MIN_COVER = 0.25
+SUPPORT_CLOSE_CELLS = 2
+"""The table top's water grid (`support_water`): cells along its longer side; area-uniform samples
+a covered cell gets (at most SUPPORT_MAX_SAMPLES in all); the share of those a cell needs to be
+table; the gaps (cells) closed between table cells."""
 
 
 def _face_geometry(scene: SceneView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -99,17 +109,16 @@ def support_faces(scene: SceneView, ground: Plane, tolerance: float) -> tuple[np
 
 def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -> tuple[float, str]:
     """The level above `ground` (metres) and how it was chosen: the config's; DEFAULT_LEVEL_M
-    above a floor or a lowest surface; on a table top (`reference` "tabletop"),
-    TABLETOP_LEVEL_SHARE of the height of what stands on it (the faces above it over its
-    rectangle), or of the table's own size where nothing stands on it."""
+    above a floor or a lowest surface; on a table top (`reference` "tabletop"), whatever the
+    source of its scale, TABLETOP_LEVEL_SHARE of the height of what stands on it (the faces above
+    it over its rectangle), or of the table's own size where nothing stands on it."""
     if cfg.level_m is not None:
         return float(cfg.level_m), "given"
     if reference != "tabletop" or scene.n_faces == 0:
         return DEFAULT_LEVEL_M, "default"
     c, n, a = _face_geometry(scene)
     h = ground.signed_distance(c)
-    size = float(np.linalg.norm(np.ptp(np.asarray(scene.bounds, np.float64), axis=0)))
-    xy, wa, on = support_faces(scene, ground, 0.01 * size)
+    xy, wa, on = support_faces(scene, ground, support_tolerance(scene))
     if len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
         e1, e2 = ground.frame()
@@ -126,20 +135,62 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -
             f"default on a table top with nothing standing on it: {TABLETOP_LEVEL_SHARE * 0.1:g} of its size ({size:.3g} m)")
 
 
-def support_extent(scene: SceneView, ground: Plane, level_plane: Plane, level: float) -> np.ndarray | None:
-    """On a table top: the (2, 2) rectangle (min, max corners in `level_plane`'s frame, relative
-    to its origin, as `plane_extent`) its faces span (SUPPORT_PERCENTILES by area), within the
-    scene's box on the plane; None where it has no faces (the box alone is then used). The water
-    stands on the table, not out in the air past its edge."""
-    size = float(np.linalg.norm(np.ptp(np.asarray(scene.bounds, np.float64), axis=0)))
-    xy, wa, _ = support_faces(scene, ground, max(abs(level), 0.01 * size))
+class SupportWater(NamedTuple):
+    """Where water stands on a table top (`support_water`): extent (2, 2) the bounding rectangle
+    (min, max corners in the level plane's frame, relative to its origin, as `plane_extent`), and
+    the cells of `wet_map` the table's surface covers, `wet` (nx, ny) bool."""
+
+    extent: np.ndarray
+    wet_map: HeightMap
+    wet: np.ndarray
+
+
+def support_water(scene: SceneView, ground: Plane, *, seed: int = 0) -> SupportWater | None:
+    """On a table top: the cells of a grid over it (SUPPORT_CELLS along its longer side) that its
+    faces cover (at least SUPPORT_MIN_COVER of the area-uniform samples a covered cell gets, at
+    SUPPORT_SAMPLES_PER_CELL a cell), closed over gaps of SUPPORT_CLOSE_CELLS and with the holes
+    the objects on it leave filled, within the scene's box; None where it has no faces. The water
+    stands on the table, whatever its shape or its turn in the plane's frame, not out in the air
+    past its edge. Coordinates along ground.frame() are those of any plane parallel to it."""
+    from scipy import ndimage
+
+    from ...geometry.scene_frame import sample_surface
+
+    xy, wa, on = support_faces(scene, ground, support_tolerance(scene))
     if len(xy) < 3:
         return None
-    # level_plane is ground shifted along its normal: the same tangents, origins apart along the
-    # normal, so ground coordinates are level-plane coordinates.
-    rect = np.stack([_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1)], 1)
-    box = plane_extent(level_plane, scene.bounds)
-    return np.stack([np.maximum(rect[0], box[0]), np.minimum(rect[1], box[1])])
+    box = plane_extent(ground, scene.bounds)
+    span = max(_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[1]) - _weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[0])
+               for k in (0, 1))
+    if not span > 0:
+        return None
+    cell = float(span) / SUPPORT_CELLS  # sized by the table's bulk, a stray sheet aside
+    e1, e2 = ground.frame()
+    corners = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)[on]].reshape(-1, 3) - ground.origin
+    cxy = np.stack([corners @ e1, corners @ e2], 1)
+    # the grid spans every face on it (a turned table's corners stick out of its percentiles)
+    lo = np.maximum(cxy.min(0), box[0]) - cell
+    hi = np.minimum(cxy.max(0), box[1]) + cell
+    n = np.minimum(np.ceil((hi - lo) / cell).astype(np.int64), 4 * SUPPORT_CELLS)
+    rng = np.random.default_rng([int(seed), 0x7AB1E])
+    k = int(min(SUPPORT_MAX_SAMPLES, SUPPORT_SAMPLES_PER_CELL * wa.sum() / cell**2))
+    pts, _ = sample_surface(scene.vertices, np.asarray(scene.faces, np.int64)[on], k, rng)
+    rel = pts - ground.origin
+    ij = np.floor((np.stack([rel @ e1, rel @ e2], 1) - lo) / cell).astype(np.int64)
+    ij = ij[((ij >= 0) & (ij < n)).all(1)]
+    counts = np.zeros(tuple(n), np.int64)
+    np.add.at(counts, (ij[:, 0], ij[:, 1]), 1)
+    per_cell = k * cell**2 / wa.sum()  # what a covered cell gets on average
+    wet = counts >= max(1.0, SUPPORT_MIN_COVER * per_cell)
+    wet = ndimage.binary_fill_holes(ndimage.binary_closing(wet, iterations=SUPPORT_CLOSE_CELLS) | wet)
+    wet_map = HeightMap(ground, float(lo[0]), float(lo[1]), cell, np.zeros(tuple(n)))
+    return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet)
+
+
+def support_tolerance(scene: SceneView) -> float:
+    """How far (metres) a face's centre may lie from a table top and be on it: SUPPORT_TOLERANCE
+    of the scene's box diagonal (a fused surface's noise; a chair seat or a shelf is further)."""
+    return SUPPORT_TOLERANCE * float(np.linalg.norm(np.ptp(np.asarray(scene.bounds, np.float64), axis=0)))
 
 
 def wind_in_plane(wind_dir: tuple[float, ...], level_plane: Plane) -> np.ndarray:
@@ -241,23 +292,25 @@ def basin_wet(wet_map: HeightMap, level_m: float, sources: np.ndarray | None) ->
 
 def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np.ndarray, *,
                   wet: np.ndarray | None = None, wet_map: HeightMap | None = None, has_ground: bool = True,
-                  support: np.ndarray | None = None) -> WaterSurface:
+                  support: SupportWater | None = None) -> WaterSurface:
     """The traced surface: the level plane with its waves and optics, where water stands (basin
     mode: `wet` on `wet_map`), ending at the scene's box seen on the plane (far_field "scene").
     far_field None resolves to "scene" where the scene has ground and to "infinite" where it has
     not (has_ground False: no ground below the cameras, a head on a wall, `ground_plane`'s third
     value): the box is then the subject's, and the cameras ~1 m in front of the fox's wall stood
     outside it, so each view showed the water's edge as a diagonal line in front of the wall, the
-    wall under the level dry below it. support: a table top's rectangle on the plane
-    (`support_extent`); None resolves to "support" where it is given: the water stands on the
-    table, not out in the air past its edge (nor cut by the box there, seen as a tilted quad from
-    the cameras above it). A far_field given is honoured either way ("support" with no
-    rectangle: the box)."""
+    wall under the level dry below it. support: where a table top's surface is (`support_water`);
+    None resolves to "support" where it is given: the water stands on the table's cells, not out
+    in the air past its edge (nor cut by the box there, seen as a tilted quad from the cameras
+    above it). A far_field given is honoured either way ("support" with no table: the box); in
+    basin mode the basin's wet cells stand, within the table's rectangle."""
     far = cfg.far_field if cfg.far_field is not None else (
         "support" if support is not None else "scene" if has_ground else "infinite")
     extent, extent_from = None, "the scene's box"
     if far == "support" and support is not None:
-        extent, extent_from = support, "the table top's rectangle"
+        extent, extent_from = support.extent, "the table top (its cells, within this rectangle)"
+        if wet is None:
+            wet, wet_map = support.wet, support.wet_map
     elif far in ("scene", "support"):
         extent = plane_extent(level_plane, bounds)
     return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,

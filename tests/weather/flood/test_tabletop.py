@@ -13,13 +13,24 @@ from geoweather.weather.flood import stages
 OBJECT_TOP_M = 0.24
 
 
-def tabletop_scene(ground_method: str = "tabletop", tilt_deg: float = 0.0) -> Scene:
-    """A 0.6 x 0.5 table top at z = 0 (its faces tilted by tilt_deg about x: a noisy reconstruction),
-    a 0.2 x 0.12 x 0.24 box on it, and a band of a room's walls below it, in the scene frame."""
+def yaw(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+
+def tabletop_scene(ground_method: str = "tabletop", tilt_deg: float = 0.0, yaw_deg: float = 0.0,
+                   round_table: bool = False) -> Scene:
+    """A 0.6 x 0.5 table top at z = 0 (its faces tilted by tilt_deg about x: a noisy reconstruction;
+    turned by yaw_deg about z; or a round one of radius 0.3), a 0.2 x 0.12 x 0.24 box on it, and a
+    band of a room's walls below it, in the scene frame."""
     t = np.radians(tilt_deg)
-    table = trimesh.Trimesh([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], [[0, 1, 2], [0, 2, 3]])
-    table = table.subdivide().subdivide().subdivide()
-    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    if round_table:
+        table = trimesh.creation.cylinder(radius=0.3, height=0.02, sections=64)
+        table.apply_translation([0, 0, -0.01])
+    else:
+        table = trimesh.Trimesh([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], [[0, 1, 2], [0, 2, 3]])
+        table = table.subdivide().subdivide().subdivide()
+    rot = yaw(yaw_deg) @ np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
     table.vertices = np.asarray(table.vertices) @ rot.T
     box = trimesh.creation.box(extents=(0.2, 0.12, OBJECT_TOP_M))
     box.apply_translation([0, 0, OBJECT_TOP_M / 2])
@@ -42,10 +53,26 @@ def test_the_default_flood_on_a_table_top_stands_on_the_table_at_a_share_of_what
     np.testing.assert_array_equal(s.level_plane.normal, [0.0, 0.0, 1.0])  # level in the world
     assert s.level_plane.offset == pytest.approx(level)
     lo, hi = s.extent
-    assert -0.3 < lo[0] < -0.27 and 0.27 < hi[0] < 0.3 and -0.25 < lo[1] < -0.22 and 0.22 < hi[1] < 0.25
+    assert -0.33 < lo[0] < -0.27 and 0.27 < hi[0] < 0.33 and -0.28 < lo[1] < -0.22 and 0.22 < hi[1] < 0.28
     under = np.array([[0.2, 0.1, 0.5 * level], [0.5, 0.0, 0.5 * level], [0.0, 0.6, 0.5 * level]], np.float32)
     np.testing.assert_array_equal(layer.submerged(under, 0.0), [True, False, False])  # on the table, past its edges
     assert "table top" in layer.describe()["water_extent"]
+
+
+@pytest.mark.parametrize("yaw_deg, round_table", [(30.0, False), (45.0, False), (0.0, True)])
+def test_the_water_on_a_turned_or_round_table_stays_on_it(yaw_deg, round_table):
+    """A table not lined up with the plane's frame, and a round one: the water stands where its
+    surface is (under the box too), and nowhere past its edges or off its corners."""
+    layer = gw.Flood(wave_amplitude_m=0.0).prepare(tabletop_scene(yaw_deg=yaw_deg, round_table=round_table), [], seed=0)
+    h = 0.5 * layer.config.level_m
+    if round_table:
+        on = [(0.25, 0.0), (0.0, -0.25), (0.17, 0.17), (0.0, 0.0)]
+        off = [(0.27, 0.27), (-0.26, 0.26), (0.36, 0.0)]
+    else:
+        on = [(0.26, 0.2), (-0.26, -0.2), (0.0, 0.0), (0.2, -0.1)]
+        off = [(0.36, 0.0), (0.0, 0.31), (0.33, 0.28), (-0.35, -0.3)]
+    pts = np.array([[*(yaw(yaw_deg) @ [x, y, 0])[:2], h] for x, y in on + off], np.float32)
+    np.testing.assert_array_equal(layer.submerged(pts, 0.0), [True] * len(on) + [False] * len(off))
 
 
 def test_a_tilted_reconstructed_table_top_still_gets_level_water():
