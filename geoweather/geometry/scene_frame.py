@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .planes import Plane, fit_plane_lstsq
-from .support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, support_kind
+from .support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, TABLETOP_MAX_WIDTH_HEIGHTS, support_kind
 
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
 # tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
@@ -764,9 +764,10 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s = ASSUMED_TABLETOP_DISTANCE_M / dist
         hs = floor_h[np.isfinite(floor_h)] if floor_h is not None else np.zeros(0)
         as_floor = f"; taken for a floor at {ASSUMED_EYE_HEIGHT_M:g} m eye height it would be {ASSUMED_EYE_HEIGHT_M / float(np.median(hs)):.4g}" if len(hs) else ""
-        # Weaker the nearer the cover comes to a floor's: the table's edge is then barely in view
-        # (a table alone, told by its width, has a floor's cover of 1: the lowest strength).
-        strength = float(np.clip(1.0 - np.nan_to_num(kind.cover, nan=1.0) / TABLETOP_MAX_COVER, 0.2, 1.0))
+        # Weaker the nearer the stronger of its two signs comes to a floor's: the cover (the
+        # table's edge barely in view) or the width (a table nearly as wide as a floor seen so).
+        strength = float(np.clip(max(1.0 - np.nan_to_num(kind.cover, nan=1.0) / TABLETOP_MAX_COVER,
+                                     1.0 - kind.width_heights / TABLETOP_MAX_WIDTH_HEIGHTS), 0.2, 1.0))
         scale_est = Estimate("tabletop_distance", 0.3 * strength,
                              f"assumed: a tabletop capture (the cameras look down at a table top that ends inside their views), "
                              f"so they are taken to be {ASSUMED_TABLETOP_DISTANCE_M:g} m from what they look at; they are "
