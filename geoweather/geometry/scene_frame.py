@@ -82,6 +82,11 @@ WALL_MAX_TILT_DEG = 10.0
 # ... holding at least this share of all surface samples; at most this many walls are looked for.
 WALL_MIN_SHARE = 0.05
 WALL_PLANES = 4
+# Where the first up-facing surface straight below the cameras stands above the support plane by
+# more than this share of their height above it, it is a raised support they stand over (a table
+# over a reconstructed floor), not the floor's own relief (a kerb, a step, a rug: under a quarter
+# of an eye height): it is tested as a table top, and if it is none the heights are to the floor.
+RAISED_SUPPORT_SHARE = 0.25
 # The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
 LOWEST_PERCENTILE = 0.5
 ASSUMED_EYE_HEIGHT_M = 1.6
@@ -654,6 +659,35 @@ def unit_assumed_note(size: float | None) -> str:
     return note
 
 
+def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, pts: np.ndarray,
+                   normals: np.ndarray | None, up_vec: np.ndarray, caster) -> tuple[Plane, object, np.ndarray, str]:
+    """The support plane `ground` is a floor (`kind`), the heights floor_h (M,) to the first
+    up-facing surface straight below each camera: where that surface stands well above the floor
+    (RAISED_SUPPORT_SHARE of the cameras' height over it, median), the cameras stand over a raised
+    support, and the kind and the heights must be of one plane. -> (ground, kind, heights, what they
+    are to): the raised plane and its kind where it is a table top (`support_kind`); else the floor,
+    with the heights to it (a person standing at a desk holds the camera its eye height above the
+    floor, not above the desk); unchanged where nothing below them is raised."""
+    centres = cams[:, :3, 3]
+    over = ground.signed_distance(centres)
+    fin = np.isfinite(floor_h) & (over > 0)
+    if not fin.any():
+        return ground, kind, floor_h, "the floor straight below them"
+    raised = over[fin] - floor_h[fin]
+    if float(np.median(raised)) <= RAISED_SUPPORT_SHARE * float(np.median(over[fin])):
+        return ground, kind, floor_h, "the floor straight below them"
+    dist = RANSAC_REL_DISTANCE * extent(pts)
+    level = float(np.median(centres[fin] @ up_vec - floor_h[fin]))
+    on = np.abs(pts @ up_vec - level) <= dist
+    table = Plane(up_vec, float(np.median(pts[on] @ up_vec)) if on.sum() >= 30 else level)
+    table_kind = support_kind(cams, table, pts, inlier_distance=dist, caster=caster, normals=normals)
+    if table_kind.kind == "tabletop":
+        return table, table_kind, np.where(fin, table.signed_distance(centres), np.nan), "the table top straight below them"
+    return ground, kind, np.where(over > 0, over, np.nan), (
+        f"the floor (the surface straight below them is a raised support {float(np.median(raised)):.4g} units above it, "
+        "not a table top)")
+
+
 # --- the whole frame ---------------------------------------------------------------------------
 def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
@@ -749,7 +783,11 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     ground = Plane(up_vec, offset)
     kind = None
     if support is not None and cams is not None:
-        kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster)
+        kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster,
+                            normals=normals)
+    if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from == "the floor straight below them":
+        ground, kind, floor_h, floor_from = raised_support(cams, ground, kind, floor_h, pts, normals, up_vec, caster)
+        offset = float(ground.offset)
     if kind is not None and kind.kind == "tabletop":
         ground_est = Estimate("tabletop", ground_est.confidence,
                               f"a table top below the cameras ({kind.why}); water levels are relative to it")

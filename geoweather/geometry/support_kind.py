@@ -43,6 +43,9 @@ TABLETOP_GAP_SPACINGS = 3.0
 # A floor's cover below this, cameras looking down at it: the two readings are hard to tell apart
 # there (a dining table filling the views reads 0.89), so the eye-height scale says so in its confidence.
 FLOOR_SURE_COVER = 0.95
+# A sample is on the plane only if its normal is within this of the plane's (where normals are given;
+# the scene frame's FLOOR_NORMAL_DEG for a floor's candidates).
+ON_PLANE_NORMAL_DEG = 30.0
 
 
 class SupportKind(NamedTuple):
@@ -75,17 +78,22 @@ def view_rays(c2w: np.ndarray) -> np.ndarray:
 
 
 def support_kind(c2w: np.ndarray, plane: Plane, points: np.ndarray, *, inlier_distance: float,
-                 caster=None) -> SupportKind:
+                 caster=None, normals: np.ndarray | None = None) -> SupportKind:
     """Whether the support `plane` (toward the sky) below the cameras (M, 4, 4) is a floor or a
     table top (see the module docstring), from the surface samples (N, 3) uniform by area, those
     within inlier_distance of the plane being on it. With a caster, a view ray stopped by
     something standing on the plane before it reaches the plane's level (the object looked at)
-    is left out: it says nothing of where the plane ends."""
+    is left out: it says nothing of where the plane ends. With normals (N, 3), only samples facing
+    along the plane's normal (within ON_PLANE_NORMAL_DEG) are on it: a wall crossing its level is not
+    part of it (it would widen the plane to the room and close the gaps past a table's edge)."""
     c2w = np.asarray(c2w, np.float64)
     n = np.asarray(plane.normal, np.float64)
     pitch = float(np.degrees(np.median(np.arcsin(np.clip(c2w[:, :3, 2] @ n, -1.0, 1.0)))))
     p = np.asarray(points, np.float64)
-    inl = p[np.abs(plane.signed_distance(p)) <= inlier_distance]
+    on = np.abs(plane.signed_distance(p)) <= inlier_distance
+    if normals is not None:
+        on &= np.abs(np.asarray(normals, np.float64) @ n) >= np.cos(np.radians(ON_PLANE_NORMAL_DEG))
+    inl = p[on]
     o = c2w[:, :3, 3]
     h = plane.signed_distance(o)
     if pitch > -TABLETOP_MIN_PITCH_DEG or len(inl) < 30 or not (h > 0).any():

@@ -12,9 +12,11 @@ from hypothesis import strategies as st
 from geoweather.config import ConfigError
 from geoweather.geometry.scene_frame import (
     ASSUMED_EYE_HEIGHT_M,
+    RANSAC_REL_DISTANCE,
     SceneFrame,
     angles_to_axes,
     estimate_scene_frame,
+    extent,
     parse_up,
     rotation_to_z,
     sample_surface,
@@ -438,12 +440,14 @@ def test_level_cameras_all_facing_one_way_keep_the_mean_up():
 
 
 def object_on_support(support_half: tuple[float, float], cam_height: float, cam_radius: float, *,
-                      object_half=(0.1, 0.06, 0.12), n_cams: int = 12, s: float = 1.0, room_half: float | None = None):
+                      object_half=(0.1, 0.06, 0.12), n_cams: int = 12, s: float = 1.0, room_half: float | None = None,
+                      floor_half: float | None = None):
     """A box object on a horizontal support rectangle at z = 0 (half sizes in metres), seen by
     n_cams cameras on a ring of cam_radius at cam_height looking at the object's middle; room_half:
     a band of the walls of a square room of that half size around it, 0.75-0.45 m below the
     support (what a reconstruction holds past a table's edge, for the view rays past it to fall
-    on); all in units of 1 / s metres,
+    on); floor_half: a square floor of that half size 0.75 m below the support (a table's height);
+    all in units of 1 / s metres,
     turned so the file's up is -y (a COLMAP-like frame). -> (vertices, faces, c2w, turn)."""
     import trimesh
 
@@ -460,6 +464,10 @@ def object_on_support(support_half: tuple[float, float], cam_height: float, cam_
             ends = [np.array([r * c - r * si, r * si + r * c]), np.array([r * c + r * si, r * si - r * c])]
             parts.append(trimesh.Trimesh([[*ends[0], -0.75], [*ends[1], -0.75], [*ends[1], -0.45], [*ends[0], -0.45]],
                                          [[0, 1, 2], [0, 2, 3]]))
+    if floor_half is not None:
+        r = floor_half
+        floor = trimesh.Trimesh([[-r, -r, -0.75], [r, -r, -0.75], [r, r, -0.75], [-r, r, -0.75]], [[0, 1, 2], [0, 2, 3]])
+        parts.append(floor.subdivide().subdivide().subdivide())
     mesh = trimesh.util.concatenate(parts)
     az = np.linspace(0, 2 * np.pi, n_cams, endpoint=False) + 0.3
     target = np.array([0.0, 0.0, object_half[2]])
@@ -537,7 +545,21 @@ def test_a_dining_table_filling_the_views_keeps_eye_height_but_says_it_may_be_a_
     pts, nrm = surface(v, f)
     caster = RayCaster(v.astype(np.float32), f)
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
-    kind = support_kind(c, fr.ground_source, pts, inlier_distance=0.003 * 3.0, caster=caster)
+    kind = support_kind(c, fr.ground_source, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster)
     assert TABLETOP_MAX_COVER <= kind.cover < FLOOR_SURE_COVER
     assert fr.scale_est.method == "camera_height" and fr.scale_est.confidence <= 0.25
     assert "may be a table top" in fr.scale_est.note and "--metres-per-unit" in fr.scale_est.note
+
+
+def test_a_table_over_a_reconstructed_floor_is_the_support_its_cameras_stand_over():
+    """A 1.2 x 0.8 m table 0.75 m above a reconstructed 4 x 4 m floor, the phone 0.45 m above the
+    table and 0.4 m out: the support plane is the floor (the most area), but the surface straight
+    below the cameras is the table. Kind and heights must be of one plane: the table is a table top
+    (the view rays past its edge fall to the floor), so z = 0 is the table and the scale the
+    tabletop distance's, not 1.6 m eye height over the table (3.6x too large)."""
+    v, f, c, _ = object_on_support((0.6, 0.4), 0.45, 0.4, room_half=2.0, floor_half=2.0)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert 1 / 1.6 < fr.scale < 1.6
+    np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-3)
