@@ -87,6 +87,9 @@ WALL_PLANES = 4
 # over a reconstructed floor), not the floor's own relief (a kerb, a step, a rug: under a quarter
 # of an eye height): it is tested as a table top, and if it is none the heights are to the floor.
 RAISED_SUPPORT_SHARE = 0.25
+# A table top narrower than this many times the cameras' distance to what they look at fits inside
+# their views (a phone's view is 0.9-1.3 distances across there): it may be the object's own top.
+OBJECT_TOP_MAX_WIDTH_DISTANCES = 1.0
 # The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
 LOWEST_PERCENTILE = 0.5
 ASSUMED_EYE_HEIGHT_M = 1.6
@@ -688,6 +691,24 @@ def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, p
         "not a table top)")
 
 
+def object_top_doubt(cams: np.ndarray, table: Plane, kind, caster) -> str:
+    """A table top (`kind`) narrower than the cameras' distance to what they look at
+    (OBJECT_TOP_MAX_WIDTH_DISTANCES) fits inside each of their views around the subject: a table
+    under an object framed from close by reaches past the frame, the object's own flat top (a
+    book's cover, a box's lid, in a reconstruction cropped to the object) does not. -> the
+    doubt's note, or "" where the table is wider."""
+    h = table.signed_distance(cams[:, :3, 3])
+    if not (h > 0).any() or not np.isfinite(kind.width_heights):
+        return ""
+    width = kind.width_heights * float(np.median(h[h > 0]))
+    dist = object_distance(cams, caster)
+    if width >= OBJECT_TOP_MAX_WIDTH_DISTANCES * dist:
+        return ""
+    return (f"; but it is narrower ({width:.4g} units) than they are from what they look at ({dist:.4g}): it may be "
+            "the flat top of the object itself (the reconstruction cropped to it), and then the water and the snow "
+            "stand on the object, not on the table; give the flood's level_m (and --up) if so")
+
+
 # --- the whole frame ---------------------------------------------------------------------------
 def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
@@ -791,6 +812,9 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     if kind is not None and kind.kind == "tabletop":
         ground_est = Estimate("tabletop", ground_est.confidence,
                               f"a table top below the cameras ({kind.why}); water levels are relative to it")
+        top = object_top_doubt(cams, ground, kind, caster)
+        if top:
+            ground_est = Estimate("tabletop", 0.5 * ground_est.confidence, ground_est.note + top)
 
     # scale
     if metres_per_unit is not None:

@@ -563,3 +563,24 @@ def test_a_table_over_a_reconstructed_floor_is_the_support_its_cameras_stand_ove
     assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
     assert 1 / 1.6 < fr.scale < 1.6
     np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-3)
+
+
+def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_with_a_doubt():
+    """A 0.24 x 0.18 x 0.06 m book on a table, the reconstruction cropped to a 2 cm margin of table
+    round it (the bible's: its field box holds the book): the book's cover is the largest up-facing
+    plane, so it is taken for the table top (the scale from the distance to it stays near the
+    truth), but it is narrower (0.3 m) than the cameras are from it (0.5 m), so the ground's note
+    says it may be the object's own top, with half the confidence; a table wider than that
+    distance has no such doubt."""
+    v, f, c, _ = object_on_support((0.14, 0.11), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
+    pts, nrm = surface(v, f)
+    hidden = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(pts[:, 1]) < 1e-6)
+    pts, nrm = pts[~hidden], nrm[~hidden]  # a fused mesh holds no table under the book (file up is +y)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop" and "flat top of the object" in fr.ground.note
+    assert abs(fr.points_to_scene(np.array([[0.0, 0.06, 0.0]]))[0, 2]) < 0.005  # z = 0 on the book's cover (file up is +y)
+    wide = object_on_support((0.3, 0.25), 0.45, 0.4, room_half=0.8)
+    pts, nrm = surface(wide[0], wide[1])
+    fr_wide = estimate_scene_frame(pts, nrm, cameras_c2w=wide[2], caster=RayCaster(wide[0].astype(np.float32), wide[1]))
+    assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
+    assert fr.ground.confidence <= 0.5 * fr_wide.ground.confidence + 1e-9 or fr.ground.confidence <= 0.5
