@@ -668,9 +668,12 @@ def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, p
     up-facing surface straight below each camera: where that surface stands well above the floor
     (RAISED_SUPPORT_SHARE of the cameras' height over it, median), the cameras stand over a raised
     support, and the kind and the heights must be of one plane. -> (ground, kind, heights, what they
-    are to): the raised plane and its kind where it is a table top (`support_kind`); else the floor,
-    with the heights to it (a person standing at a desk holds the camera its eye height above the
-    floor, not above the desk); unchanged where nothing below them is raised."""
+    are to): the raised plane and its kind where it is a table top (`support_kind`); else unchanged
+    (a raised surface that is no table top may be what they stand on, a stage or a terrace, where
+    their eye height is above it, or a desk they lean over, where it is above the floor: the
+    geometry does not tell, and the heights stay those straight below, as where nothing is raised).
+    Cameras ringed outside a small table's footprint see the floor straight below: their support
+    stays the floor (the table they look at is then not what water levels are relative to)."""
     centres = cams[:, :3, 3]
     over = ground.signed_distance(centres)
     fin = np.isfinite(floor_h) & (over > 0)
@@ -686,9 +689,7 @@ def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, p
     table_kind = support_kind(cams, table, pts, inlier_distance=dist, caster=caster, normals=normals)
     if table_kind.kind == "tabletop":
         return table, table_kind, np.where(fin, table.signed_distance(centres), np.nan), "the table top straight below them"
-    return ground, kind, np.where(over > 0, over, np.nan), (
-        f"the floor (the surface straight below them is a raised support {float(np.median(raised)):.4g} units above it, "
-        "not a table top)")
+    return ground, kind, floor_h, "the floor straight below them"
 
 
 def object_top_doubt(cams: np.ndarray, table: Plane, kind, caster) -> str:

@@ -584,3 +584,14 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
     fr_wide = estimate_scene_frame(pts, nrm, cameras_c2w=wide[2], caster=RayCaster(wide[0].astype(np.float32), wide[1]))
     assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
     assert fr.ground.confidence <= 0.5 * fr_wide.ground.confidence + 1e-9 or fr.ground.confidence <= 0.5
+
+
+def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
+    """A 3 x 3 m platform 0.75 m above a reconstructed floor, the cameras 0.7 m above it and pitched
+    26 deg down: the raised surface straight below is no table top (the pitch gate), so it may be
+    what they stand on; the heights stay those straight below (to the platform), as on base."""
+    v, f, c, _ = object_on_support((1.5, 1.5), 0.7, 1.2, room_half=2.5, floor_half=2.5)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.scale_est.method == "camera_height" and "floor straight below them" in fr.scale_est.note
+    assert fr.scale == pytest.approx(ASSUMED_EYE_HEIGHT_M / 0.7, rel=0.02)
