@@ -565,26 +565,45 @@ def test_a_table_over_a_reconstructed_floor_is_the_support_its_cameras_stand_ove
     np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-3)
 
 
-def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_with_a_doubt():
+def cropped_book():
     """A 0.24 x 0.18 x 0.06 m book on a table, the reconstruction cropped to a 2 cm margin of table
-    round it (the bible's: its field box holds the book): the book's cover is the largest up-facing
-    plane, so it is taken for the table top (the scale from the distance to it stays near the
-    truth), but it is narrower (0.3 m) than the cameras are from it (0.5 m), so the ground's note
-    says it may be the object's own top, with half the confidence; a table wider than that
-    distance has no such doubt."""
+    round it (the bible's: its field box holds the book), no table under the book (a fused mesh
+    holds none there): (vertices, faces, c2w, samples, normals), file up +y."""
     v, f, c, _ = object_on_support((0.14, 0.11), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
     pts, nrm = surface(v, f)
     hidden = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(pts[:, 1]) < 1e-6)
-    pts, nrm = pts[~hidden], nrm[~hidden]  # a fused mesh holds no table under the book (file up is +y)
-    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
-    assert fr.ground.method == "tabletop" and "flat top of the object" in fr.ground.note
-    assert abs(fr.points_to_scene(np.array([[0.0, 0.06, 0.0]]))[0, 2]) < 0.005  # z = 0 on the book's cover (file up is +y)
-    wide = object_on_support((0.3, 0.25), 0.45, 0.4, room_half=0.8)
-    pts, nrm = surface(wide[0], wide[1])
-    fr_wide = estimate_scene_frame(pts, nrm, cameras_c2w=wide[2], caster=RayCaster(wide[0].astype(np.float32), wide[1]))
-    assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
-    assert fr.ground.confidence <= 0.5 * fr_wide.ground.confidence + 1e-9 or fr.ground.confidence <= 0.5
+    return v, f, c, pts[~hidden], nrm[~hidden]
 
+
+def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_with_a_doubt(monkeypatch):
+    """The book's cover is the largest up-facing plane, so it is taken for the table top, but it is
+    narrower (0.3 m) than the cameras are from it (0.5 m): the ground's note says it may be the
+    object's own top, at half the confidence it has without the doubt; a table wider than that
+    distance has no such doubt."""
+    from geoweather.geometry import scene_frame
+
+    v, f, c, pts, nrm = cropped_book()
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert fr.ground.method == "tabletop" and "flat top of the object" in fr.ground.note
+    with monkeypatch.context() as m:
+        m.setattr(scene_frame, "OBJECT_TOP_MAX_WIDTH_DISTANCES", 0.0)
+        undoubted = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert "flat top of the object" not in undoubted.ground.note
+    assert fr.ground.confidence == pytest.approx(0.5 * undoubted.ground.confidence)
+    wide = object_on_support((0.3, 0.25), 0.45, 0.4, room_half=0.8)
+    wpts, wnrm = surface(wide[0], wide[1])
+    fr_wide = estimate_scene_frame(wpts, wnrm, cameras_c2w=wide[2], caster=RayCaster(wide[0].astype(np.float32), wide[1]))
+    assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
+
+
+@pytest.mark.xfail(strict=True, reason="review scale-10: with the table cropped to a margin round the book, the book's "
+                   "cover is taken for the support (z = 0 on the cover); the mesh alone holds too little table")
+def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
+    """What a fix of scale-10 must give: z = 0 on the table under the book, not on its cover."""
+    v, f, c, pts, nrm = cropped_book()
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 0.005  # the table's margin
 
 def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
     """A 3 x 3 m platform 0.75 m above a reconstructed floor, the cameras 0.7 m above it and pitched
