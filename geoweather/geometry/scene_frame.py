@@ -30,6 +30,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .planes import Plane, fit_plane_lstsq
+from .support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, TABLETOP_MAX_WIDTH_HEIGHTS, support_kind
 
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
 # tools are usually gravity-aligned, and an estimate this close differs from the axis by noise.
@@ -81,12 +82,25 @@ WALL_MAX_TILT_DEG = 10.0
 # ... holding at least this share of all surface samples; at most this many walls are looked for.
 WALL_MIN_SHARE = 0.05
 WALL_PLANES = 4
+# Where the first up-facing surface straight below the cameras stands above the support plane by
+# more than this share of their height above it, it is a raised support they stand over (a table
+# over a reconstructed floor), not the floor's own relief (a kerb, a step, a rug: under a quarter
+# of an eye height): it is tested as a table top, and if it is none the heights are to the floor.
+RAISED_SUPPORT_SHARE = 0.25
+# A table top narrower than this many times the cameras' distance to what they look at fits inside
+# their views (a phone's view is 0.9-1.3 distances across there): it may be the object's own top.
+OBJECT_TOP_MAX_WIDTH_DISTANCES = 1.0
 # The lowest surface of a scene without ground: this percentile of the heights (floaters aside).
 LOWEST_PERCENTILE = 0.5
 ASSUMED_EYE_HEIGHT_M = 1.6
 """Camera height above the floor assumed for handheld and street captures, metres."""
 ASSUMED_OBJECT_DISTANCE_M = 1.0
 """Camera-to-subject distance assumed for a handheld capture of an object with no floor in view."""
+ASSUMED_TABLETOP_DISTANCE_M = 0.5
+"""Camera-to-subject distance assumed for a tabletop capture (`support_kind`): a phone held to frame
+an object of 10-30 cm on a table (a book, a can, a toy) with a ~50-65 deg field of view stands
+0.3-0.7 m from it. The cameras' height above the table is no measure: it is the pitch's share of
+that distance, and a person seated or standing holds the phone anywhere from 0.2 to 0.8 m above it."""
 ASSUMED_SCENE_EXTENT_M = 20.0
 """Extent (diagonal of the 1st-99th percentile box of its surface) assumed for a source whose unit
 means nothing and which has no cameras: a 3D Gaussian splat's .ply alone (its unit is its SfM
@@ -100,9 +114,10 @@ COLLINEAR_REL = 1e-3
 
 # Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
 # a floor holding 5% of the area, few enough to take ~0.1 s.
-ASSUMED_SCALES = ("camera_height", "object_distance", "assumed_extent")
+ASSUMED_SCALES = ("camera_height", "object_distance", "tabletop_distance", "assumed_extent")
 """`SceneFrame.scale_est` methods whose metres rest on an assumption (`ASSUMED_EYE_HEIGHT_M`,
-`ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or measured scale."""
+`ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_TABLETOP_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or
+measured scale."""
 FRAME_SAMPLES = 20000
 
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
@@ -647,6 +662,54 @@ def unit_assumed_note(size: float | None) -> str:
     return note
 
 
+def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, pts: np.ndarray,
+                   normals: np.ndarray | None, up_vec: np.ndarray, caster) -> tuple[Plane, object, np.ndarray, str]:
+    """The support plane `ground` is a floor (`kind`), the heights floor_h (M,) to the first
+    up-facing surface straight below each camera: where that surface stands well above the floor
+    (RAISED_SUPPORT_SHARE of the cameras' height over it, median), the cameras stand over a raised
+    support, and the kind and the heights must be of one plane. -> (ground, kind, heights, what they
+    are to): the raised plane and its kind where it is a table top (`support_kind`); else unchanged
+    (a raised surface that is no table top may be what they stand on, a stage or a terrace, where
+    their eye height is above it, or a desk they lean over, where it is above the floor: the
+    geometry does not tell, and the heights stay those straight below, as where nothing is raised).
+    Cameras ringed outside a small table's footprint see the floor straight below: their support
+    stays the floor (the table they look at is then not what water levels are relative to)."""
+    centres = cams[:, :3, 3]
+    over = ground.signed_distance(centres)
+    fin = np.isfinite(floor_h) & (over > 0)
+    if not fin.any():
+        return ground, kind, floor_h, "the floor straight below them"
+    raised = over[fin] - floor_h[fin]
+    if float(np.median(raised)) <= RAISED_SUPPORT_SHARE * float(np.median(over[fin])):
+        return ground, kind, floor_h, "the floor straight below them"
+    dist = RANSAC_REL_DISTANCE * extent(pts)
+    level = float(np.median(centres[fin] @ up_vec - floor_h[fin]))
+    on = np.abs(pts @ up_vec - level) <= dist
+    table = Plane(up_vec, float(np.median(pts[on] @ up_vec)) if on.sum() >= 30 else level)
+    table_kind = support_kind(cams, table, pts, inlier_distance=dist, caster=caster, normals=normals)
+    if table_kind.kind == "tabletop":
+        return table, table_kind, np.where(fin, table.signed_distance(centres), np.nan), "the table top straight below them"
+    return ground, kind, floor_h, "the floor straight below them"
+
+
+def object_top_doubt(cams: np.ndarray, table: Plane, kind, caster) -> str:
+    """A table top (`kind`) narrower than the cameras' distance to what they look at
+    (OBJECT_TOP_MAX_WIDTH_DISTANCES) fits inside each of their views around the subject: a table
+    under an object framed from close by reaches past the frame, the object's own flat top (a
+    book's cover, a box's lid, in a reconstruction cropped to the object) does not. -> the
+    doubt's note, or "" where the table is wider."""
+    h = table.signed_distance(cams[:, :3, 3])
+    if not (h > 0).any() or not np.isfinite(kind.width_heights):
+        return ""
+    width = kind.width_heights * float(np.median(h[h > 0]))
+    dist = object_distance(cams, caster)
+    if width >= OBJECT_TOP_MAX_WIDTH_DISTANCES * dist:
+        return ""
+    return (f"; but it is narrower ({width:.4g} units) than they are from what they look at ({dist:.4g}): it may be "
+            "the flat top of the object itself (the reconstruction cropped to it), and then the water and the snow "
+            "stand on the object, not on the table; give the flood's level_m (and --up) if so")
+
+
 # --- the whole frame ---------------------------------------------------------------------------
 def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None = None, *,
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
@@ -740,20 +803,50 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         offset = 0.0
         ground_est = Estimate("none", 0.0, "no geometry: z = 0 is the file's origin")
     ground = Plane(up_vec, offset)
+    kind = None
+    if support is not None and cams is not None:
+        kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster,
+                            normals=normals)
+    if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from == "the floor straight below them":
+        ground, kind, floor_h, floor_from = raised_support(cams, ground, kind, floor_h, pts, normals, up_vec, caster)
+        offset = float(ground.offset)
+    if kind is not None and kind.kind == "tabletop":
+        ground_est = Estimate("tabletop", ground_est.confidence,
+                              f"a table top below the cameras ({kind.why}); water levels are relative to it")
+        top = object_top_doubt(cams, ground, kind, caster)
+        if top:
+            ground_est = Estimate("tabletop", 0.5 * ground_est.confidence, ground_est.note + top)
 
     # scale
     if metres_per_unit is not None:
         s, scale_est = float(metres_per_unit), Estimate("given", 1.0)
     elif depth_scale is not None:
         s, scale_est = depth_scale
+    elif kind is not None and kind.kind == "tabletop":
+        dist = object_distance(cams, caster)
+        s = ASSUMED_TABLETOP_DISTANCE_M / dist
+        hs = floor_h[np.isfinite(floor_h)] if floor_h is not None else np.zeros(0)
+        as_floor = f"; taken for a floor at {ASSUMED_EYE_HEIGHT_M:g} m eye height it would be {ASSUMED_EYE_HEIGHT_M / float(np.median(hs)):.4g}" if len(hs) else ""
+        # Weaker the nearer the stronger of its two signs comes to a floor's: the cover (the
+        # table's edge barely in view) or the width (a table nearly as wide as a floor seen so).
+        strength = float(np.clip(max(1.0 - np.nan_to_num(kind.cover, nan=1.0) / TABLETOP_MAX_COVER,
+                                     1.0 - kind.width_heights / TABLETOP_MAX_WIDTH_HEIGHTS), 0.2, 1.0))
+        scale_est = Estimate("tabletop_distance", 0.3 * strength,
+                             f"assumed: a tabletop capture (the cameras look down at a table top that ends inside their views), "
+                             f"so they are taken to be {ASSUMED_TABLETOP_DISTANCE_M:g} m from what they look at; they are "
+                             f"{dist:.4g} units from it{as_floor}; give --metres-per-unit (metres_per_unit=) if you know it")
     elif floor_h is not None:
         hs = floor_h[np.isfinite(floor_h)]
         med = float(np.median(hs))
         s = ASSUMED_EYE_HEIGHT_M / med
         spread = float(np.median(np.abs(hs - med))) / med
-        scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread),
+        doubt = ""
+        if kind is not None and kind.rays and kind.cover < FLOOR_SURE_COVER:
+            doubt = (f"; they look down at it and {kind.cover:.0%} of their view rays crossing its level meet it, so it may "
+                     "be a table top filling their views (then give --metres-per-unit)")
+        scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread) * (0.5 if doubt else 1.0),
                              f"assumed: the cameras are {ASSUMED_EYE_HEIGHT_M:g} m above the floor (a handheld or street "
-                             f"capture); they are {med:.4g} units above {floor_from}")
+                             f"capture); they are {med:.4g} units above {floor_from}" + doubt)
     elif cams is not None:
         dist = object_distance(cams, caster)
         s = ASSUMED_OBJECT_DISTANCE_M / dist

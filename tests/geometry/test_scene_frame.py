@@ -12,9 +12,11 @@ from hypothesis import strategies as st
 from geoweather.config import ConfigError
 from geoweather.geometry.scene_frame import (
     ASSUMED_EYE_HEIGHT_M,
+    RANSAC_REL_DISTANCE,
     SceneFrame,
     angles_to_axes,
     estimate_scene_frame,
+    extent,
     parse_up,
     rotation_to_z,
     sample_surface,
@@ -435,3 +437,180 @@ def test_level_cameras_all_facing_one_way_keep_the_mean_up():
     assert up_from_level_cameras(c2w) is None
     up, est = up_from_cameras(c2w)
     assert est.method == "camera_up_mean"
+
+
+def object_on_support(support_half: tuple[float, float], cam_height: float, cam_radius: float, *,
+                      object_half=(0.1, 0.06, 0.12), n_cams: int = 12, s: float = 1.0, room_half: float | None = None,
+                      floor_half: float | None = None):
+    """A box object on a horizontal support rectangle at z = 0 (half sizes in metres), seen by
+    n_cams cameras on a ring of cam_radius at cam_height looking at the object's middle; room_half:
+    a band of the walls of a square room of that half size around it, 0.75-0.45 m below the
+    support (what a reconstruction holds past a table's edge, for the view rays past it to fall
+    on); floor_half: a square floor of that half size 0.75 m below the support (a table's height);
+    all in units of 1 / s metres,
+    turned so the file's up is -y (a COLMAP-like frame). -> (vertices, faces, c2w, turn)."""
+    import trimesh
+
+    sx, sy = support_half
+    support = trimesh.Trimesh([[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]], [[0, 1, 2], [0, 2, 3]])
+    parts = [support.subdivide().subdivide().subdivide()]
+    box = trimesh.creation.box(extents=2 * np.asarray(object_half))
+    box.apply_translation([0, 0, object_half[2]])
+    parts.append(box)
+    if room_half is not None:
+        r = room_half
+        for a in range(4):
+            c, si = np.cos(a * np.pi / 2), np.sin(a * np.pi / 2)
+            ends = [np.array([r * c - r * si, r * si + r * c]), np.array([r * c + r * si, r * si - r * c])]
+            parts.append(trimesh.Trimesh([[*ends[0], -0.75], [*ends[1], -0.75], [*ends[1], -0.45], [*ends[0], -0.45]],
+                                         [[0, 1, 2], [0, 2, 3]]))
+    if floor_half is not None:
+        r = floor_half
+        floor = trimesh.Trimesh([[-r, -r, -0.75], [r, -r, -0.75], [r, r, -0.75], [-r, r, -0.75]], [[0, 1, 2], [0, 2, 3]])
+        parts.append(floor.subdivide().subdivide().subdivide())
+    mesh = trimesh.util.concatenate(parts)
+    az = np.linspace(0, 2 * np.pi, n_cams, endpoint=False) + 0.3
+    target = np.array([0.0, 0.0, object_half[2]])
+    c2w = np.array([look_at(np.array([cam_radius * np.cos(a), cam_radius * np.sin(a), cam_height]), target) for a in az])
+    turn = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # +z up -> -y up
+    v = (np.asarray(mesh.vertices) / s) @ turn.T
+    c = c2w.copy()
+    c[:, :3, :3] = turn @ c2w[:, :3, :3]
+    c[:, :3, 3] = (c2w[:, :3, 3] / s) @ turn.T
+    return v, np.asarray(mesh.faces), c, turn
+
+
+@pytest.mark.parametrize("s", [0.03, 1.0, 7.0])
+def test_a_tabletop_capture_takes_its_scale_from_the_distance_to_the_object(s):
+    """A phone ringed 0.45 m above a 0.6 x 0.5 m table top, 0.4 m out from a box on it, in a room
+    whose floor is not reconstructed: the table ends inside the views, so the scale is the
+    tabletop distance's (within 1.6x of the truth at any unit), not 1.6 m eye height above the
+    table (3.6x too large), and z = 0 is the table top."""
+    from geoweather.geometry.scene_frame import ASSUMED_TABLETOP_DISTANCE_M, object_distance
+
+    v, f, c, turn = object_on_support((0.3, 0.25), 0.45, 0.4, s=s, room_half=0.8)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert angle_deg(fr.up_source, turn @ [0, 0, 1]) < 1.0
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert "--metres-per-unit" in fr.scale_est.note and "tabletop" in fr.scale_est.note
+    assert fr.scale == pytest.approx(ASSUMED_TABLETOP_DISTANCE_M / object_distance(c, caster), rel=1e-9)
+    assert 1 / 1.6 < fr.scale / s < 1.6
+    np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-6 * fr.scale / s)
+
+
+def test_an_object_on_a_floor_seen_from_eye_height_keeps_the_eye_height_scale():
+    """The same object and ring at 1.6 m above a 10 x 10 m floor: the floor fills the views
+    around it, so it is a floor and the cameras' eye height gives the scale back."""
+    v, f, c, _ = object_on_support((5.0, 5.0), 1.6, 1.0, s=0.2, room_half=5.0)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "support_plane" and fr.scale_est.method == "camera_height"
+    assert fr.scale == pytest.approx(0.2, rel=0.02)
+
+
+def test_level_cameras_over_a_small_floor_patch_are_not_a_tabletop():
+    """Cameras held level (a room, a street) never make the support a table, however little of
+    it was reconstructed: it is their pitch, not the patch, that says they look down at it."""
+    from geoweather.geometry.planes import Plane
+    from geoweather.geometry.support_kind import support_kind
+
+    rng = np.random.default_rng(3)
+    patch = np.c_[rng.uniform(-1, 1, (4000, 2)), np.zeros(4000)]
+    c2w = np.array([look_at(np.array([x, -4.0, 1.6]), (x, 0.0, 1.4)) for x in np.linspace(-2, 2, 8)])
+    kind = support_kind(c2w, Plane(np.array([0, 0, 1.0]), 0.0), patch, inlier_distance=0.01)
+    assert kind.kind == "floor" and kind.pitch_deg > -10
+
+
+def test_a_reconstruction_of_the_table_alone_is_a_tabletop_by_its_width():
+    """Nothing past the table's edge (a mesh cropped to the subject): no view ray past it meets
+    anything, so its cover is a floor's, but it is under twice as wide (0.78 m) as the cameras are
+    high above it (0.45 m): a table top seen from close by, not a floor seen from eye height."""
+    v, f, c, _ = object_on_support((0.3, 0.25), 0.45, 0.4)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert "wide as they are high" in fr.ground.note
+
+
+def test_a_dining_table_filling_the_views_keeps_eye_height_but_says_it_may_be_a_table():
+    """A 1.6 x 0.9 m table, the phone 0.35 m above it and 0.3 m out: 80-95 % of the view rays
+    meet it and it is 5x as wide as the cameras are high, so it reads as a floor (4.6x the true
+    scale: where a table fills every view, the geometry cannot tell), but the eye-height scale
+    says it may be a table top, with half the confidence and the --metres-per-unit hint."""
+    from geoweather.geometry.support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, support_kind
+
+    v, f, c, _ = object_on_support((0.8, 0.45), 0.35, 0.3, room_half=1.2)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    kind = support_kind(c, fr.ground_source, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster)
+    assert TABLETOP_MAX_COVER <= kind.cover < FLOOR_SURE_COVER
+    assert fr.scale_est.method == "camera_height" and fr.scale_est.confidence <= 0.25
+    assert "may be a table top" in fr.scale_est.note and "--metres-per-unit" in fr.scale_est.note
+
+
+def test_a_table_over_a_reconstructed_floor_is_the_support_its_cameras_stand_over():
+    """A 1.2 x 0.8 m table 0.75 m above a reconstructed 4 x 4 m floor, the phone 0.45 m above the
+    table and 0.4 m out: the support plane is the floor (the most area), but the surface straight
+    below the cameras is the table. Kind and heights must be of one plane: the table is a table top
+    (the view rays past its edge fall to the floor), so z = 0 is the table and the scale the
+    tabletop distance's, not 1.6 m eye height over the table (3.6x too large)."""
+    v, f, c, _ = object_on_support((0.6, 0.4), 0.45, 0.4, room_half=2.0, floor_half=2.0)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop" and fr.scale_est.method == "tabletop_distance"
+    assert 1 / 1.6 < fr.scale < 1.6
+    np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-3)
+
+
+def cropped_book():
+    """A 0.24 x 0.18 x 0.06 m book on a table, the reconstruction cropped to a 2 cm margin of table
+    round it (the bible's: its field box holds the book), no table under the book (a fused mesh
+    holds none there): (vertices, faces, c2w, samples, normals), file up +y."""
+    v, f, c, _ = object_on_support((0.14, 0.11), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
+    pts, nrm = surface(v, f)
+    hidden = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(pts[:, 1]) < 1e-6)
+    return v, f, c, pts[~hidden], nrm[~hidden]
+
+
+def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_with_a_doubt(monkeypatch):
+    """The book's cover is the largest up-facing plane, so it is taken for the table top, but it is
+    narrower (0.3 m) than the cameras are from it (0.5 m): the ground's note says it may be the
+    object's own top, at half the confidence it has without the doubt; a table wider than that
+    distance has no such doubt."""
+    from geoweather.geometry import scene_frame
+
+    v, f, c, pts, nrm = cropped_book()
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert fr.ground.method == "tabletop" and "flat top of the object" in fr.ground.note
+    with monkeypatch.context() as m:
+        m.setattr(scene_frame, "OBJECT_TOP_MAX_WIDTH_DISTANCES", 0.0)
+        undoubted = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert "flat top of the object" not in undoubted.ground.note
+    assert fr.ground.confidence == pytest.approx(0.5 * undoubted.ground.confidence)
+    wide = object_on_support((0.3, 0.25), 0.45, 0.4, room_half=0.8)
+    wpts, wnrm = surface(wide[0], wide[1])
+    fr_wide = estimate_scene_frame(wpts, wnrm, cameras_c2w=wide[2], caster=RayCaster(wide[0].astype(np.float32), wide[1]))
+    assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
+
+
+@pytest.mark.xfail(strict=True, reason="review scale-10: with the table cropped to a margin round the book, the book's "
+                   "cover is taken for the support (z = 0 on the cover); the mesh alone holds too little table")
+def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
+    """What a fix of scale-10 must give: z = 0 on the table under the book, not on its cover."""
+    v, f, c, pts, nrm = cropped_book()
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 0.005  # the table's margin
+
+def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
+    """A 3 x 3 m platform 0.75 m above a reconstructed floor, the cameras 0.7 m above it and pitched
+    26 deg down: the raised surface straight below is no table top (the pitch gate), so it may be
+    what they stand on; the heights stay those straight below (to the platform), as on base."""
+    v, f, c, _ = object_on_support((1.5, 1.5), 0.7, 1.2, room_half=2.5, floor_half=2.5)
+    pts, nrm = surface(v, f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.scale_est.method == "camera_height" and "floor straight below them" in fr.scale_est.note
+    assert fr.scale == pytest.approx(ASSUMED_EYE_HEIGHT_M / 0.7, rel=0.02)
