@@ -141,8 +141,11 @@ def _quick_run(ctx: BenchContext) -> Path:
 
     parser = argparse.ArgumentParser(prog="geoweather")
     add_parser(parser.add_subparsers())
+    # --quick's 160 steps: the reconstruct refuses to extract from a field under 3 dB above the mean
+    # colour (train.UndertrainedError); measured on a fresh machine (no cached run), 40 steps gave
+    # 19.31 dB against a gate of 22.13, 120 steps 22.58, 160 steps 23.98 (1.1 min)
     args = parser.parse_args(["reconstruct", str(ds), "--out", str(run), "--preset", "tiny", "--steps",
-                              "40" if ctx.quick else "400", "--seed", "0", "--overwrite", "--mesh-resolution", "128",
+                              "160" if ctx.quick else "400", "--seed", "0", "--overwrite", "--mesh-resolution", "128",
                               "--max-faces", "100000", "--quiet"])
     cmd_reconstruct(args)
     return run
