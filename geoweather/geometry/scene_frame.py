@@ -85,7 +85,7 @@ WALL_PLANES = 4
 # Where the first up-facing surface straight below the cameras stands above the support plane by
 # more than this share of their height above it, it is a raised support they stand over (a table
 # over a reconstructed floor), not the floor's own relief (a kerb, a step, a rug: under a quarter
-# of an eye height): it is tested as a table top, and if it is none the heights are to the floor.
+# of an eye height): it is tested as a table top, and if it is none the heights stay those straight below (to it).
 RAISED_SUPPORT_SHARE = 0.25
 # A table top narrower than this many times the cameras' distance to what they look at fits inside
 # their views (a phone's view is 0.9-1.3 distances across there): it may be the object's own top.
@@ -706,8 +706,8 @@ def object_top_doubt(cams: np.ndarray, table: Plane, kind, caster) -> str:
     if width >= OBJECT_TOP_MAX_WIDTH_DISTANCES * dist:
         return ""
     return (f"; but it is narrower ({width:.4g} units) than they are from what they look at ({dist:.4g}): it may be "
-            "the flat top of the object itself (the reconstruction cropped to it), and then the water and the snow "
-            "stand on the object, not on the table; give the flood's level_m (and --up) if so")
+            "the flat top of the object itself (the reconstruction cropped to it), and then the flood's water "
+            "stands on the object, not on the table; give the flood's ground_plane (the table's plane) if so")
 
 
 # --- the whole frame ---------------------------------------------------------------------------

@@ -179,7 +179,7 @@ def flood_with(layer: FloodLayer, *, seed: int, level_m: float | None = None,
     level_plane = layer.ground.shifted(new_cfg.level_m)
     field = s.field if new_cfg.wave_amplitude_m == cfg.wave_amplitude_m else flood_stages.wave_field(new_cfg, level_plane, seed=seed)
     wet = s.wet
-    if s.wet is not None and new_cfg.level_m != cfg.level_m:
+    if cfg.mode == "basin" and s.wet is not None and new_cfg.level_m != cfg.level_m:  # a table top's wet cells do not move with the level
         wet = flood_stages.basin_wet(s.wet_map, new_cfg.level_m, flood_stages.basin_sources(new_cfg.sources_xy, s.wet_map))
     surface = dataclasses.replace(s, level_plane=level_plane, field=field, wet=wet)
     return FloodLayer(new_cfg, surface, ground=layer.ground, fit=layer.fit, ground_from=layer.ground_from,

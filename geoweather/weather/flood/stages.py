@@ -119,11 +119,13 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -
     c, n, a = _face_geometry(scene)
     h = ground.signed_distance(c)
     xy, wa, on = support_faces(scene, ground, support_tolerance(scene))
+    e1, e2 = ground.frame()
+    rel = c - ground.origin
+    px, py = rel @ e1, rel @ e2
+    # no faces on the table top (a coarse fused mesh): the size of the whole scene along it
+    size = float(np.hypot(np.ptp(px), np.ptp(py)))
     if len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
-        e1, e2 = ground.frame()
-        rel = c - ground.origin
-        px, py = rel @ e1, rel @ e2
         over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
         if over.sum() >= 3:
             top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))

@@ -73,7 +73,7 @@ class WaterOptics:
 @dataclass(frozen=True)
 class WaterSurface:
     """Water at height `level_plane` (the mean surface, normal toward the air) with `field`'s
-    waves on it; `wet` (a HeightMap-shaped bool grid, basin mode) limits where it stands."""
+    waves on it; `wet` (a HeightMap-shaped bool grid: basin mode, or a table top's cells) limits where it stands."""
 
     level_plane: Plane
     field: waves.WaveField
@@ -114,7 +114,7 @@ class WaterSurface:
 
     def is_wet(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: whether water stands at these surface points: inside the extent (if any)
-        and, in basin mode, on a wet cell (or outside the map for a flood from the border)."""
+        and, in basin mode or on a table top, on a wet cell (or outside the map for a flood from the border)."""
         n = len(points)
         out = np.ones(n, bool)
         if self.extent is not None and n:

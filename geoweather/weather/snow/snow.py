@@ -333,7 +333,7 @@ class Snow(WeatherConfig):
     wall paint came from the one ray). False: only beyond the region (`far_m`), as before. On a
     capture seen from about a metre (the fox) every surface lies inside the region, so False never
     paints there. Opt-in: measured on one reconstruct run (the fox) only, where it added more to
-    the wall than to the head with the one-ray rule (/work/b14/snow_report.md)."""
+    the wall than to the head with the one-ray rule (session 14's review snow-2)."""
     export_mesh: str | None = None
     """Write the cover mesh here when prepared (.ply or .glb)."""
 
@@ -587,7 +587,7 @@ class SnowLayer(WeatherLayer):
             self.w_cover = float(self.cover.tau / flat_layer_field(0.0, radius=r0, area_per_ball=s0 * s0))
         # n.up below this has slope weight < W_MIN: sigmoid(a' (c - cos theta0)) < W_MIN
         self.cos_paint = float(np.cos(np.radians(config.max_slope_deg)) + np.log(W_MIN / (1 - W_MIN)) / SLOPE_SHARPNESS)
-        self.paint_inside = paints_in_region(scene, config)
+        self.paint_inside = bool(config.paint_in_region)
         """Whether the painting also covers the cover's region where the cover does not show (`Snow.paint_in_region`)."""
         if len(self.cover.faces) == 0 and not self._paints_anything():
             self._no_snow("no upward surface in view is open to the falling snow")
@@ -658,7 +658,7 @@ class SnowLayer(WeatherLayer):
 
     def _paint_candidates(self, hits: Hits, sel: np.ndarray) -> np.ndarray:
         """Of sel, the hits facing up enough to hold snow (slope weight >= W_MIN) and outside
-        the cover's region: where snow may be painted."""
+        the cover's region (or inside it too, with `paint_in_region`): where snow may be painted."""
         region = self.cover.region
         if region is None or len(sel) == 0:
             return sel[:0]
@@ -767,12 +767,6 @@ class SnowLayer(WeatherLayer):
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
                             "strength": self.restyle.strength}
         return out
-
-
-def paints_in_region(scene, cfg: Snow) -> bool:
-    """`Snow.paint_in_region` for the scene (any scene: the rule asks only the hit's exposure
-    normal and fall visibility)."""
-    return bool(cfg.paint_in_region)
 
 
 def _interpolate_corners(corners: np.ndarray, hits: Hits) -> np.ndarray:

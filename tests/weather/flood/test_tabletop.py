@@ -93,3 +93,19 @@ def test_a_floor_keeps_the_default_level_and_the_box():
     layer = gw.Flood().prepare(tabletop_scene("support_plane"), [], seed=0)
     assert (layer.config.level_m, layer.level_from) == (stages.DEFAULT_LEVEL_M, "default")
     assert "box" in layer.describe()["water_extent"]
+
+
+def test_a_table_top_with_no_faces_on_it_takes_the_default_level_from_the_scene_size():
+    """A tabletop frame whose mesh has no up-facing face on z = 0 (a coarse fused mesh, a table the
+    box left out): a finite level from the scene's own size, not a crash."""
+    box = trimesh.creation.box(extents=(0.2, 0.12, OBJECT_TOP_M))
+    box.apply_translation([0, 0, 0.05 + OBJECT_TOP_M / 2])  # floating above z = 0: nothing on the table
+    f = np.asarray(box.faces, np.int64)
+    frame = SceneFrame(ground=Estimate("tabletop", 1.0), scale_est=Estimate("tabletop_distance", 0.3))
+    scene = Scene("box", np.asarray(box.vertices, np.float32), f, np.zeros(len(f), np.uint8),
+                  MeshAppearance(np.full((len(f), 3), 0.5, np.float32)), frame=frame)
+    from geoweather.geometry.planes import Plane
+
+    level, how = stages.water_level(gw.Flood(), scene, Plane(np.array([0.0, 0.0, 1.0]), 0.0), "tabletop")
+    size = np.hypot(0.2, 0.12)
+    assert level == pytest.approx(stages.TABLETOP_LEVEL_SHARE * 0.1 * size, rel=1e-5) and "nothing standing" in how

@@ -613,10 +613,7 @@ def test_paint_in_region_on_paints_open_flat_hits_inside_the_region_and_off_does
 
 
 def test_paint_in_region_is_off_by_default_and_a_bad_value_is_refused():
-    from geoweather.weather.snow.snow import paints_in_region
-
-    assert not paints_in_region(_open_plane(extracted=True), Snow())
-    assert paints_in_region(_open_plane(extracted=False), Snow(paint_in_region=True))
+    assert Snow().paint_in_region is False
     with pytest.raises(ConfigError, match="snow.paint_in_region"):
         Snow(paint_in_region="on")
 
