@@ -1,6 +1,6 @@
 """Behaviour pins: frames recorded on the code before issue 15's restructuring, re-rendered and
-compared on rgb, depth and labels: bit for bit on the machine that recorded them, and across
-machines within float32 noise (tests/pins.py: labels exactly, floats within 1e-6 + 1e-6 |ref|).
+compared on rgb, depth and labels within float32 noise, on any machine (tests/pins.py: labels
+exactly, floats within 1e-6 + 1e-6 |ref|; a change smaller than that passes).
 
 The references in tests/data/frames_before_issue15.npz were written by running this file as a
 script on the unchanged code (`PYTHONPATH=. python3 tests/test_behaviour_unchanged.py --record`): the demo's

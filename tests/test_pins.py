@@ -34,6 +34,10 @@ def test_a_pin_fails_where_a_nan_or_an_inf_moves_and_passes_where_both_have_it()
         got[1, 1, 1] = bad
         with pytest.raises(AssertionError, match="inf"):
             assert_pinned(got, ref, "depth")
+    got = ref.copy()
+    got[0, 0, 0] = 0.5
+    with pytest.raises(AssertionError, match="NaN"):
+        assert_pinned(got, ref, "depth")
 
 
 def test_labels_must_match_exactly_and_dtypes_and_shapes_too():

@@ -74,7 +74,8 @@ class LossWeights:
         check_positive("losses.near_camera_ratio", self.near_camera_ratio)
         if not 0.0 < self.near_camera_share <= 1.0:
             raise ConfigError(f"losses.near_camera_share: must be in (0, 1], got {self.near_camera_share}")
-        if int(self.near_camera_cells) != self.near_camera_cells or self.near_camera_cells < 1:
+        cells = self.near_camera_cells
+        if not (isinstance(cells, (int, float)) and float(cells).is_integer() and cells >= 1):
             raise ConfigError(f"losses.near_camera_cells: must be an integer >= 1, got {self.near_camera_cells!r}")
 
 

@@ -358,6 +358,10 @@ class RayBank:
         keep = [None if ds.masks is None else ds.masks[i].reshape(-1) for i in images]
         cams = [ds.cameras[i] for i in images]
         counts = [c.width * c.height if k is None else int(k.sum()) for c, k in zip(cams, keep)]
+        if sum(counts) == 0:  # every training pixel masked out (or transparent, with --alpha mask)
+            raise ConfigError(f"{ds.paths[images[0]].parent if images else 'dataset'}: no training pixel is left: every one is "
+                              "masked out or transparent "
+                              "(--alpha empty trains transparent pixels as empty space)")
         self.offsets = torch.tensor(np.cumsum([0] + counts), dtype=torch.long, device=device)
         cat = lambda arrs: torch.from_numpy(np.concatenate(arrs)).to(device)  # noqa: E731
         # 16-bit codes are held as int32 (torch indexes no uint16); 8-bit ones among them scaled by 257.

@@ -1,6 +1,7 @@
 """3D Gaussian Splatting `.ply` files: the one reader and writer of the format.
 
-Layouts read (recognised by the header, never by the file's suffix):
+Layouts read (recognised by the header, never by the file's suffix; antimatter15's headerless
+`.splat` alone by its suffix):
 
 * INRIA's standard layout (Kerbl et al. 2023, `GaussianModel.save_ply`), one `vertex` element,
   per Gaussian: `x y z`, optional `nx ny nz` (zeros), `f_dc_0..2` (SH degree-0 coefficients),
@@ -239,7 +240,9 @@ def read_antimatter_splat(path: str | Path) -> SplatData:
         raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
     check_not_lfs_pointer(path, "splat", data=raw)
     size = _ANTIMATTER_DTYPE.itemsize
-    if len(raw) == 0 or len(raw) % size:
+    if len(raw) == 0:
+        raise ConfigError(f"{path}: an empty file (no Gaussians; antimatter15 .splat)")
+    if len(raw) % size:
         raise ConfigError(f"{path}: {len(raw)} bytes is no whole number of {size}-byte Gaussians "
                           "(antimatter15 .splat: position, scale, RGBA, rotation)")
     v = np.frombuffer(raw, _ANTIMATTER_DTYPE)

@@ -199,3 +199,16 @@ def test_the_fog_of_empty_pixels_is_timed_and_bounded_with_the_heldout_psnr(rgba
     calls.clear()
     train(rgba_box[0], tmp_path / "timed", budget, progress=False)
     assert calls and all(s is not None and s >= 0.0 for s in calls)  # a --minutes run bounds the fog too
+
+
+def test_a_dataset_whose_every_pixel_is_masked_out_is_refused_in_one_line(rgba_box):
+    """All transparent with --alpha mask (or every mask empty): a ConfigError naming the folder
+    and the way out, not torch's 'random_ expects from < to' at the first batch."""
+    from geoweather.config import ConfigError
+    from geoweather.field.train import ray_bank
+
+    _, masked = rgba_box
+    none = tuple(np.zeros(m.shape, bool) for m in masked.masks)
+    with pytest.raises(ConfigError, match="no training pixel is left.*--alpha empty") as e:
+        ray_bank(replace(masked, masks=none), list(range(len(masked))), "cpu")
+    assert "\n" not in str(e.value)

@@ -63,7 +63,14 @@ def test_round_trip_through_the_writer_is_within_the_formats_quantisation(tmp_pa
     assert cos.min() > 0.995  # components to 1/128
 
 
-@pytest.mark.parametrize("size", [31, 33, 0])
+def test_an_empty_splat_file_names_the_file(tmp_path):
+    p = tmp_path / "empty.splat"
+    p.write_bytes(b"")
+    with pytest.raises(ConfigError, match=r"empty\.splat: an empty file"):
+        read_splat(p)
+
+
+@pytest.mark.parametrize("size", [31, 33])
 def test_a_splat_that_is_no_whole_number_of_gaussians_names_the_file(tmp_path, size):
     p = tmp_path / "cut.splat"
     p.write_bytes(b"\x01" * size)

@@ -2,7 +2,7 @@
 `SplatAppearance.shade_primary`, the tracer's shading of weather geometry behind it, the surface
 layers on the splat's own surface, media, particles in the splat's sort), recorded on the code of
 session 13's start (/work/wt/base13: main at 9d2beda) and compared within float32 noise
-(tests/pins.py: bit for bit on the recording machine; labels exactly everywhere),
+(tests/pins.py: labels exactly, floats within 1e-6 + 1e-6 |ref|, on any machine),
 so "frames unchanged" claims on scene/splat_scene.py, render/tracer.py and raster/** are checked in
 seconds (test_splat_pins pins the rasterizer's buffers only; test_behaviour_unchanged pins mesh
 scenes; review of s13-splat).
