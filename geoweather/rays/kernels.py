@@ -125,15 +125,22 @@ def near_origin(origins, t, factor):
     return out
 
 
+@numba.njit(inline="always")
+def row_index(i, n):
+    """Index i into n rows as numpy takes it (negative from the end) -> the row, or -1 when it is
+    out of range: the gather kernels' one index rule."""
+    if i < 0:
+        i += n
+    return i if 0 <= i < n else -1
+
+
 @numba.njit(parallel=True, cache=True)
 def _take_kernel(idx, t, face, bary, normal, point, t_o, face_o, bary_o, normal_o, point_o):
     n = t.shape[0]
     bad = 0
     for k in numba.prange(idx.shape[0]):
-        i = idx[k]
+        i = row_index(idx[k], n)
         if i < 0:
-            i += n  # numpy's negative indices
-        if i < 0 or i >= n:
             bad += 1
             continue
         t_o[k] = t[i]

@@ -12,6 +12,7 @@ import numpy as np
 from ..conventions import LABELS
 from ..jit import numba
 from ..rays import Hits, RayCaster
+from ..rays.kernels import row_index
 from ..scene import Scene
 from ..contracts import ExtraGeometry
 from ..weather.base import WeatherLayer
@@ -321,10 +322,8 @@ def _gather_rows_kernel(a, idx, out):
     n = a.shape[0]
     bad = 0
     for k in numba.prange(idx.shape[0]):
-        i = idx[k]
+        i = row_index(idx[k], n)
         if i < 0:
-            i += n  # numpy's negative indices
-        if i < 0 or i >= n:
             bad += 1
             continue
         for c in range(3):
