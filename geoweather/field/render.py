@@ -17,6 +17,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from ..config import ConfigError
+
 # A ray parallel to a slab of the box never crosses it; 1/0 is handled as +-inf by this floor.
 _DIR_EPS = 1e-12
 
@@ -175,7 +177,7 @@ class MarchConfig:
     """Where along a ray the field is sampled (instant-NGP's cone-angle stepping)."""
 
     step_min_m: float | None = None
-    """Smallest step, near the camera; None: the box's longest side / 2048 (`resolve_march`)."""
+    """Smallest step, near the camera; None: the box's longest side / `step_cells` (`resolve_march`)."""
     cone_angle: float | None = None
     """Steps grow as t * cone_angle past step_min_m / cone_angle; None: 1 / focal length in
     pixels of the training cameras, one pixel's footprint (`resolve_march`)."""
@@ -185,17 +187,26 @@ class MarchConfig:
     there would see whatever the field put in it), else 0.05 m."""
     max_samples: int = 1024
     """Candidate steps per ray before empty-space skipping; the far end is cut beyond it."""
+    step_cells: int = 2048
+    """`step_min_m` left None is the box's longest side / this: the cells of a hash level of this
+    resolution (`HashGridSpec.max_resolution` on the cubic box). A preset whose finest level is
+    coarser sets it to that level (the cpu preset, `train.PRESETS`): a step finer than the finest
+    cell samples no detail the field can hold, and costs samples that could be other rays."""
+
+    def __post_init__(self) -> None:
+        if int(self.step_cells) < 1:
+            raise ConfigError(f"march.step_cells: must be >= 1, got {self.step_cells}")
 
 
 def resolve_march(config: MarchConfig, aabb, focal_px: float | None = None, nearest_m: float | None = None) -> MarchConfig:
-    """`config` with None fields filled: step_min_m = the box's longest side / 2048, cone_angle
+    """`config` with None fields filled: step_min_m = the box's longest side / step_cells, cone_angle
     = 1 / focal_px (1/256 when no focal length is known), near_m = nearest_m / 2 (0.05 m when
     not known)."""
     ext = np.asarray(aabb, dtype=np.float64).reshape(2, 3)
     if config.near_m is None:
         config = replace(config, near_m=0.5 * nearest_m if nearest_m else 0.05)
     if config.step_min_m is None:
-        config = replace(config, step_min_m=float((ext[1] - ext[0]).max()) / 2048)
+        config = replace(config, step_min_m=float((ext[1] - ext[0]).max()) / int(config.step_cells))
     if config.cone_angle is None:
         config = replace(config, cone_angle=1.0 / focal_px if focal_px else 1.0 / 256)
     return config

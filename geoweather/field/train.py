@@ -157,8 +157,24 @@ class TrainConfig:
             raise ConfigError(f"train.device: 'auto', 'cpu' or 'cuda', got {self.device!r}")
 
 
+CPU_FINEST = 512
+"""The finest hash level along the box's longest side at the coarse cpu preset, and the march's
+step there (`MarchConfig.step_cells`): about the occupancy grid's cell (512 at most). What a level
+learns in a cpu budget: ~15 minutes on 2 cores are ~1000 steps of 2^17 samples; at the fine march
+(box / 2048, ~300 samples a ray on the fox) that is ~430 rays a step, ~0.4 M rays in all, under one
+ray per finest cell (1.4 mm) of a square metre of surface (0.5 M cells), while the pixel's own
+footprint at 1.5 m and a 695 px focal is 2.2 mm. At 512 a metre squared holds 30 k surface cells
+(5.7 mm): the same samples march ~4x fewer steps a ray, so ~4x the rays, ~40 rays a cell."""
+
 PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(samples_per_batch=1 << 17),
+    # The cpu preset with its finest level and its smallest step at CPU_FINEST (opt-in, measured
+    # against "cpu" in session 15: see README).
+    "cpu-coarse": TrainConfig(
+        model=FieldConfig(grid=HashGridSpec(n_features=4, log2_table_size=18, max_resolution=CPU_FINEST)),
+        march=MarchConfig(step_cells=CPU_FINEST),
+        samples_per_batch=1 << 17,
+    ),
     "gpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_levels=16, n_features=4, log2_table_size=21, max_resolution=4096)),
         occupancy=OccupancyConfig(max_resolution=512),
