@@ -158,13 +158,17 @@ class TrainConfig:
 
 
 CPU_FINEST = 512
-"""The finest hash level along the box's longest side at the coarse cpu preset, and the march's
-step there (`MarchConfig.step_cells`): about the occupancy grid's cell (512 at most). What a level
-learns in a cpu budget: ~15 minutes on 2 cores are ~1000 steps of 2^17 samples; at the fine march
-(box / 2048, ~300 samples a ray on the fox) that is ~430 rays a step, ~0.4 M rays in all, under one
-ray per finest cell (1.4 mm) of a square metre of surface (0.5 M cells), while the pixel's own
-footprint at 1.5 m and a 695 px focal is 2.2 mm. At 512 a metre squared holds 30 k surface cells
-(5.7 mm): the same samples march ~4x fewer steps a ray, so ~4x the rays, ~40 rays a cell."""
+"""The finest hash level along the box's longest side at the coarse cpu preset ("cpu-coarse"),
+and the march's smallest step there (`MarchConfig.step_cells`): no step finer than the finest
+cell, and no level finer than a cpu budget can train. The fox (box 2.90 field units, 0.8 m a
+unit), 12 minutes at one thread, same seed: the fine march (box / 2048 = 1.4e-3 units, cone
+1 / 695) spent the 2^17 samples a step at ~300 a ray, ~435 rays a step, 0.135 M rays in 346 steps;
+its mesh has 20.8 units^2 of surface, 10 M cells of the finest level (2048), 77 for every ray
+trained, while a level that gets one ray a cell in that budget has ~230 cells along the box (~390
+with the rays the coarse march trains: 512 is the power of two above it and the occupancy grid's
+largest resolution; 256 was not measured). At 512 (5.7e-3 units; the fox's occupancy cell is box / 376) the same samples were ~113 a
+ray, ~1160 rays a step, 0.37 M rays in 361 steps, and the finest level has 0.64 M surface
+cells, ~1.7 a ray. The level counts and features are the cpu preset's, so a sample costs the same."""
 
 PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(samples_per_batch=1 << 17),

@@ -204,3 +204,24 @@ def test_numba_march_under_a_sample_budget_matches_the_reference(budget):
     assert torch.equal(fast.ray, ref.ray)
     torch.testing.assert_close(fast.t0, ref.t0, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(tf_fast, tf_ref)
+
+
+def test_step_cells_sets_the_smallest_step_from_the_box():
+    from geoweather.config import ConfigError
+    from geoweather.field.render import resolve_march
+
+    # AABB's longest side is 4: the default ladder starts at 4 / 2048, step_cells=512 at 4 / 512.
+    assert resolve_march(MarchConfig(), AABB.numpy()).step_min_m == pytest.approx(4 / 2048)
+    assert resolve_march(MarchConfig(step_cells=512), AABB.numpy()).step_min_m == pytest.approx(4 / 512)
+    assert resolve_march(MarchConfig(step_min_m=0.3, step_cells=512), AABB.numpy()).step_min_m == 0.3  # given wins
+    with pytest.raises(ConfigError, match="march.step_cells"):
+        MarchConfig(step_cells=0)
+
+
+def test_a_coarser_step_ladder_marches_proportionally_fewer_samples():
+    # What the cpu-coarse preset buys: the same sample budget spread over 4x fewer steps a ray.
+    o = torch.tensor([[-1.5, 0.1, 0.7]]).repeat(8, 1)
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.02, 0.01]]), dim=1).repeat(8, 1)
+    fine, _ = march(o, d, AABB, MarchConfig(cone_angle=1e-6, near_m=0.0, max_samples=1 << 14))
+    coarse, _ = march(o, d, AABB, MarchConfig(cone_angle=1e-6, near_m=0.0, max_samples=1 << 14, step_cells=512))
+    assert len(fine) / len(coarse) == pytest.approx(4.0, rel=0.01)

@@ -1,0 +1,35 @@
+"""The cpu presets' march against their hash grid: no step finer than the finest cell, and what a
+step's samples buy in rays (`train.CPU_FINEST`)."""
+import numpy as np
+import torch
+
+
+FOX_BOX = np.array([[0.0, 0.0, 0.0], [1.5, 1.7, 2.9]])  # the fox's box in field units, near enough
+
+
+def test_the_cpu_coarse_preset_steps_no_finer_than_its_finest_hash_cell():
+    # A march step finer than the finest cell samples detail the field cannot hold; a level finer
+    # than CPU_FINEST gets under one training ray a surface cell in a cpu budget (train.CPU_FINEST).
+    from geoweather.field.render import resolve_march
+    from geoweather.field.train import CPU_FINEST, PRESETS
+
+    cfg = PRESETS["cpu-coarse"]
+    assert cfg.model.cubic_cells  # every level's cells are cubes of the box's longest side / resolution
+    finest = float((FOX_BOX[1] - FOX_BOX[0]).max()) / cfg.model.grid.max_resolution
+    assert resolve_march(cfg.march, FOX_BOX, 695.0).step_min_m >= finest * (1 - 1e-9)
+    assert cfg.model.grid.max_resolution == CPU_FINEST <= cfg.occupancy.max_resolution
+
+
+def test_a_ray_across_the_box_marches_at_most_cpu_finest_steps_at_the_cpu_coarse_preset():
+    # What a step's 2^17 samples buy: rays a step = samples / (steps a ray x occupied share). The fine
+    # ladder (box / 2048) walks ~1.5x CPU_FINEST steps across the fox's box from 1.5 units away.
+    from geoweather.field.render import march, resolve_march
+    from geoweather.field.train import CPU_FINEST, PRESETS
+
+    o = torch.tensor([[0.75, 0.85, -1.5]])
+    d = torch.tensor([[0.0, 0.0, 1.0]])
+    aabb = torch.tensor(FOX_BOX, dtype=torch.float32)
+    n = {name: len(march(o, d, aabb, resolve_march(PRESETS[name].march, FOX_BOX, 695.0), reference=True)[0])
+         for name in ("cpu", "cpu-coarse")}
+    assert n["cpu-coarse"] <= CPU_FINEST + 1
+    assert n["cpu"] > 1.4 * CPU_FINEST
