@@ -7,7 +7,7 @@ import torch
 FOX_BOX = np.array([[0.0, 0.0, 0.0], [1.5, 1.7, 2.9]])  # the fox's box in field units, near enough
 
 
-def test_the_cpu_coarse_preset_steps_no_finer_than_its_finest_hash_cell():
+def test_the_cpu_coarse_presets_finest_level_is_cpu_finest_and_no_march_step_is_finer():
     # A march step finer than the finest cell samples detail the field cannot hold; a level finer
     # than CPU_FINEST gets under one training ray a surface cell in a cpu budget (train.CPU_FINEST).
     from geoweather.field.render import resolve_march
@@ -21,8 +21,10 @@ def test_the_cpu_coarse_preset_steps_no_finer_than_its_finest_hash_cell():
 
 
 def test_a_ray_across_the_box_marches_at_most_cpu_finest_steps_at_the_cpu_coarse_preset():
-    # What a step's 2^17 samples buy: rays a step = samples / (steps a ray x occupied share). The fine
-    # ladder (box / 2048) walks ~1.5x CPU_FINEST steps across the fox's box from 1.5 units away.
+    # What a step's 2^17 samples buy: rays a step = samples / (steps a ray x occupied share). From 1.5
+    # units away the cpu preset's ladder is in its cone part already (t / 695 past t = box / 2048 x 695
+    # = 0.98 units): ~1.5x CPU_FINEST steps across the fox's box; cpu-coarse's box / 512 holds to
+    # 3.9 units. (Measured on the fox: 301 against 113 samples a ray, 2.7x.)
     from geoweather.field.render import march, resolve_march
     from geoweather.field.train import CPU_FINEST, PRESETS
 

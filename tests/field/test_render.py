@@ -219,7 +219,8 @@ def test_step_cells_sets_the_smallest_step_from_the_box():
 
 
 def test_a_coarser_step_ladder_marches_proportionally_fewer_samples():
-    # What the cpu-coarse preset buys: the same sample budget spread over 4x fewer steps a ray.
+    # Inside the step_min part of the ladder (no cone: 1e-6) a 4x coarser step is 4x fewer samples; the
+    # cpu presets' rays on the fox are partly in the cone part, where the ratio is smaller (2.7x).
     o = torch.tensor([[-1.5, 0.1, 0.7]]).repeat(8, 1)
     d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.02, 0.01]]), dim=1).repeat(8, 1)
     fine, _ = march(o, d, AABB, MarchConfig(cone_angle=1e-6, near_m=0.0, max_samples=1 << 14))
