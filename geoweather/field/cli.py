@@ -174,7 +174,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
             raise refused(downscale)
         # A run written before F18 records no alpha: its transforms.json RGBA pixels were masks (its
         # COLMAP ones were trained as colour, which no mode repeats), so it goes on with "mask"
-        # unless told, and nothing is refused.
+        # unless told, and nothing is refused; `train` then records the mode it went on with.
         stored_alpha = read_run_info(out).get("alpha") if has_checkpoint else None
         alpha = args.alpha or stored_alpha or "mask"
         if stored_alpha is not None and alpha != stored_alpha:

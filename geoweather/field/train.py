@@ -516,6 +516,12 @@ def near_camera_support(config: TrainConfig, cameras: list[Camera], aabb: np.nda
     return frustum_support(cameras, aabb, cells=w.near_camera_cells, device=device) if w.near_camera else None
 
 
+def alpha_record(ds: PosedImages) -> dict:
+    """field.json's record of how a run reads transparent pixels: `alpha` (the mode, "empty" or
+    "mask", `io.dataset.load_dataset`) and `empty_pixels` (how many of the dataset's are empty)."""
+    return {"alpha": ds.alpha, "empty_pixels": 0 if ds.empty is None else int(sum(int(e.sum()) for e in ds.empty))}
+
+
 def scored_pixels(ds: PosedImages, images: list[int]) -> list[np.ndarray | None] | None:
     """Per image None or (H, W) bool: the pixels whose colour is a measurement of the scene (in the
     mask, not empty), what the held-out PSNR is taken on; None where every pixel is."""
@@ -989,12 +995,16 @@ def train(
             "n_train": len(train_idx),
             "metric_depth": ds.depths is not None,
             "semantics": ds.semantics is not None,
-            "alpha": ds.alpha,
-            "empty_pixels": 0 if ds.empty is None else int(sum(int(e.sum()) for e in ds.empty)),
+            **alpha_record(ds),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
         }
     info["config"] = config_to_dict(config)  # `steps` or the budget may have changed
+    if "alpha" not in info:
+        # A run from before F18 records no alpha: it goes on in the mode it is resumed with
+        # (`reconstruct --resume --alpha empty`), and a later resume without --alpha must find
+        # that mode here, not fall back to mask half-way.
+        info.update(alpha_record(ds))
     try:
         atomic_write_text(out / RUN_MARKER, json.dumps(info, indent=1))
     except OSError as e:

@@ -148,6 +148,31 @@ def test_resume_keeps_the_runs_alpha_and_refuses_another(tmp_path, capsys):
     capsys.readouterr()
 
 
+def test_a_run_from_before_f18_resumed_with_alpha_empty_keeps_empty_on_the_next_resume(tmp_path, capsys):
+    """A run written before F18 records no alpha. Resumed with --alpha empty, field.json went on
+    recording none, so the next resume without --alpha read the run as mask and switched half-way
+    (the final reader's finding of session 14)."""
+    import json
+
+    from geoweather.cli import main
+    from tests.field.synthetic import write_rgba_box_dataset
+
+    folder = write_rgba_box_dataset(tmp_path / "rgba", n_views=4)
+    out = tmp_path / "run"
+    base = ["reconstruct", str(folder), "--out", str(out), "--preset", "tiny", "--quiet"]
+    assert main(base + ["--steps", "1", "--alpha", "mask"]) == 2  # too few steps: stops, keeps the checkpoint
+    info = json.loads((out / "field.json").read_text())
+    del info["alpha"], info["empty_pixels"]  # as a run written before F18
+    (out / "field.json").write_text(json.dumps(info))
+    capsys.readouterr()
+    assert main(base + ["--resume", "--steps", "2", "--alpha", "empty"]) == 2  # nothing recorded: nothing refused
+    assert "trained with --alpha" not in capsys.readouterr().err
+    info = json.loads((out / "field.json").read_text())
+    assert info["alpha"] == "empty" and info["empty_pixels"] > 0
+    assert main(base + ["--resume", "--steps", "3", "--alpha", "mask"]) == 2
+    assert capsys.readouterr().err.strip().endswith("trained with --alpha empty; leave --alpha out to go on with it, or --overwrite")
+
+
 def test_empty_opacity_stops_after_the_chunk_that_passes_max_seconds(rgba_box):
     """Review captures-6: the fog of the held-out empty pixels had no time bound; a trained field
     renders far slower than the one that sized the evaluation."""
