@@ -518,14 +518,15 @@ class _CaptureSteps:
         from dataclasses import replace
 
         from ..field.carve import carve_unseen
-        from ..field.evaluate import heldout_rays
-        from ..field.train import build_bundle, field_box, make_optimizer, near_camera_support, ray_bank, split_indices, warm_up
+        from ..field.train import (build_bundle, field_box, heldout_scene_rays, make_optimizer, near_camera_support, ray_bank,
+                                   split_indices, warm_up)
 
         train_idx, held_idx = split_indices(ds, config.holdout_every)
         aabb, march = field_box(ds, train_idx, config)
         self.config = replace(config, march=march)
-        codes = getattr(ds.images, "codes", ds.images)
-        self.heldout = heldout_rays([ds.cameras[i] for i in held_idx], [codes[i] for i in held_idx], EVAL_RAYS, seed=0)
+        # the pixels that show the scene, as training's held-out PSNR takes them (a mask's, not an
+        # RGBA image's transparent ones)
+        self.heldout = heldout_scene_rays(ds, held_idx, EVAL_RAYS, seed=0)
         self.curve = []  # (training seconds, held-out PSNR)
         self.curve_steps = []  # (steps, held-out PSNR): the same points against steps
         self.bundle = build_bundle(self.config, aabb, len(train_idx))

@@ -294,7 +294,7 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
 
         cams = [ds.cameras[i] for i in train]
         with _bar(progress, total=len(cams), desc="setup: sparse points", unit="step") as sbar:
-            sparse = sparse_points(cams, [getattr(ds.images, "codes", ds.images)[i] for i in train], progress=sbar)
+            sparse = sparse_points(cams, _codes(ds, train), progress=sbar)
         if sparse_box(ds, sparse) is not None:  # points too few to bound the box set no near bound either
             near = nearest_point_depth(cams, sparse)
     aabb = scene_box(ds, train, sparse=sparse)
@@ -535,6 +535,35 @@ def scored_pixels(ds: PosedImages, images: list[int]) -> list[np.ndarray | None]
             k = ~empty[i] if k is None else k & ~empty[i]
         out.append(k)
     return out
+
+
+def heldout_scene_rays(ds: PosedImages, images: list[int], n: int, *, seed: int = 0):
+    """`evaluate.heldout_rays` of n pixels of views `images` that show the scene (`scored_pixels`):
+    what a held-out PSNR is taken on, in training and in the bench (`bench.field`)."""
+    from .evaluate import heldout_rays
+
+    return heldout_rays([ds.cameras[i] for i in images], _codes(ds, images), n, seed=seed, keep=scored_pixels(ds, images))
+
+
+def heldout_empty_rays(ds: PosedImages, images: list[int], n: int, *, seed: int = 0):
+    """`evaluate.heldout_rays` of n pixels of views `images` that the dataset says are empty (F18)
+    and a given mask keeps (a pixel cut away by the mask is no measurement of the field's fog
+    either), or None where there is none: no transparent pixel in the held-out views, whose fog
+    would be the NaN of an empty mean."""
+    from .evaluate import heldout_rays
+
+    if ds.empty is None or not images:
+        return None
+    keep = [ds.empty[i] if ds.masks is None else ds.empty[i] & ds.masks[i] for i in images]
+    if not any(k.any() for k in keep):
+        return None
+    return heldout_rays([ds.cameras[i] for i in images], _codes(ds, images), n, seed=seed, keep=keep)
+
+
+def _codes(ds: PosedImages, images: list[int]) -> list[np.ndarray]:
+    """The images' sRGB codes where the dataset keeps them (no linear copy), else its images."""
+    codes = getattr(ds.images, "codes", ds.images)
+    return [codes[i] for i in images]
 
 
 def heldout_psnr(bundle: FieldBundle, cameras: list[Camera], images: list[np.ndarray]) -> float:
@@ -927,7 +956,7 @@ def train(
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
     from .carve import carve_unseen, seed_occupancy
-    from .evaluate import empty_opacity, heldout_rays, score
+    from .evaluate import empty_opacity, score
 
     t_setup = time.perf_counter() if setup_started is None else setup_started
     out = Path(out)
@@ -1018,14 +1047,10 @@ def train(
             else:
                 carve_unseen(bundle.occupancy, train_cams, progress=bar)
             bar.update(bar.total - bar.n)
-    held_cams = [ds.cameras[i] for i in held_idx]
-    codes = getattr(ds.images, "codes", ds.images)  # sRGB codes where the dataset keeps them (no linear copy)
-    held_imgs = [codes[i] for i in held_idx]
-    final_rays = heldout_rays(held_cams, held_imgs, config.final_eval_rays, seed=config.seed, keep=scored_pixels(ds, held_idx))
+    final_rays = heldout_scene_rays(ds, held_idx, config.final_eval_rays, seed=config.seed)
     eval_rays = final_rays.head(config.eval_rays)
     # The held-out pixels the dataset says are empty (F18): how much fog the field leaves there.
-    empty_rays = (heldout_rays(held_cams, held_imgs, config.eval_rays, seed=config.seed, keep=[ds.empty[i] for i in held_idx])
-                  if ds.empty is not None and held_idx else None)
+    empty_rays = heldout_empty_rays(ds, held_idx, config.eval_rays, seed=config.seed)
 
     def save():
         save_checkpoint(ckpt_path, {**bundle_state(bundle), "optimizer": opt.state_dict(), "generator": gen.get_state(),

@@ -59,3 +59,27 @@ def test_the_capture_benchs_grid_prunes_as_reconstruct_steps_does(box):
     for _ in range(20):
         run.step()
     assert run.pruned_from == 8
+
+
+def test_the_capture_benchs_heldout_psnr_takes_the_pixels_training_takes(tmp_path):
+    """Training's held-out PSNR is taken on the pixels that show the scene (`train.scored_pixels`);
+    the capture bench's took every pixel, an RGBA capture's transparent black included, so the
+    two did not agree on the same field."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from geoweather.bench.field import EVAL_RAYS, _CaptureSteps
+    from geoweather.field.train import PRESETS, heldout_scene_rays, split_indices
+    from geoweather.io.dataset import load_dataset
+    from tests.field.synthetic import write_rgba_box_dataset
+
+    ds = load_dataset(write_rgba_box_dataset(tmp_path / "rgba", n_views=8), alpha="mask")  # the bench's default
+    cfg = replace(PRESETS["tiny"], holdout_every=4)
+    _, held = split_indices(ds, cfg.holdout_every)
+    assert any((~m).any() for m in (ds.masks[i] for i in held))  # the held-out views have transparent pixels
+    bench = _CaptureSteps(ds, cfg, planned=1).heldout
+    ref = heldout_scene_rays(ds, held, EVAL_RAYS, seed=0)
+    assert len(bench) == len(ref) == sum(int(ds.masks[i].sum()) for i in held)
+    np.testing.assert_array_equal(bench.target_srgb, ref.target_srgb)
+    assert (bench.target_srgb.max(axis=1) > 0).all()  # none of the black under alpha 0

@@ -173,6 +173,42 @@ def test_a_run_from_before_f18_resumed_with_alpha_empty_keeps_empty_on_the_next_
     assert capsys.readouterr().err.strip().endswith("trained with --alpha empty; leave --alpha out to go on with it, or --overwrite")
 
 
+def test_the_fog_is_measured_on_the_empty_pixels_a_mask_keeps(rgba_box):
+    """An empty pixel that a given mask cuts away is no measurement of the field's fog either
+    (it was counted)."""
+    from geoweather.field.train import heldout_empty_rays
+
+    ds, idx = rgba_box[0], [0, 6]
+    assert len(heldout_empty_rays(ds, idx, 10**9, seed=1)) == sum(int(ds.empty[i].sum()) for i in idx)
+    m = tuple(np.ones(e.shape, bool) for e in ds.empty)
+    m[0][:, :16] = False
+    masked = replace(ds, masks=m)
+    kept = sum(int((ds.empty[i] & m[i]).sum()) for i in idx)
+    assert 0 < kept < sum(int(ds.empty[i].sum()) for i in idx)
+    assert len(heldout_empty_rays(masked, idx, 10**9, seed=1)) == kept
+    assert heldout_empty_rays(rgba_box[1], idx, 10**9) is None  # --alpha mask: no empty pixels
+
+
+def test_held_out_views_without_a_transparent_pixel_log_no_fog_not_nan(rgba_box, tmp_path):
+    """An RGBA dataset whose held-out views are opaque everywhere: the fog of their empty pixels
+    was the mean of nothing, NaN in every metrics row (and `NaN` is not JSON)."""
+    import json
+
+    from geoweather.field.train import PRESETS, heldout_empty_rays, split_indices, train
+
+    ds = rgba_box[0]
+    cfg = replace(PRESETS["tiny"], steps=2, min_steps=1, eval_every=2, checkpoint_every=100, eval_rays=64,
+                  final_eval_rays=128, rays_per_batch=128)
+    _, held = split_indices(ds, cfg.holdout_every)
+    opaque = replace(ds, empty=tuple(np.zeros_like(e) if i in held else e for i, e in enumerate(ds.empty)))
+    assert held and heldout_empty_rays(opaque, held, 100) is None
+    train(opaque, tmp_path / "run", cfg, progress=False)
+    rows = [json.loads(x, parse_constant=lambda c: pytest.fail(f"metrics.jsonl holds {c}"))
+            for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    scored = [r for r in rows if "psnr_heldout" in r]
+    assert scored and not any("heldout_empty_opacity" in r or "heldout_empty_rays" in r for r in scored)
+
+
 def test_empty_opacity_stops_after_the_chunk_that_passes_max_seconds(rgba_box):
     """Review captures-6: the fog of the held-out empty pixels had no time bound; a trained field
     renders far slower than the one that sized the evaluation."""
