@@ -80,7 +80,7 @@ def psnr(bundle: FieldBundle, rays: HeldoutRays, **kw) -> float:
 def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_samples: int = 1 << 18, progress=None,
           max_seconds: float | None = None) -> tuple[float, int]:
     """PSNR (dB) of the field's sRGB render against the targets (mean image embedding), and how
-    many of the rays it was measured on.
+    many of the rays it was measured on (NaN, 0 without rays).
 
     progress: an optional tqdm-like bar advanced by the rays rendered. max_seconds: stop after the
     chunk that passes this time (the first chunk always renders); the rays are in random order, so
@@ -89,31 +89,14 @@ def score(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, chunk_sa
     most `chunk` rays and `chunk_samples` marched samples (the leading rays that fit,
     `render.rays_within_budget`), so that the time is checked often on a full occupancy grid too:
     the fox's one chunk of 8192 rays at 1024 samples each took 5 minutes loaded."""
-    import time
 
-    if len(rays) == 0:
-        return float("nan"), 0
-    dev = bundle.aabb.device
-    was_training = bundle.field.training
-    bundle.field.eval()  # no occupancy observations from evaluation renders
-    se, n = 0.0, 0
-    t0 = time.perf_counter()
-    try:
-        s = 0
-        while s < len(rays):
-            r = render_rays(bundle, rays.origins[s : s + chunk].to(dev), rays.dirs[s : s + chunk].to(dev),
-                            sample_budget=chunk_samples)
-            got = linear_to_srgb(r.rgb.cpu().numpy()).astype(np.float64)
-            se += float(((got - rays.target_srgb[s : s + len(got)]) ** 2).sum())
-            n += len(got)
-            s += len(got)
-            if progress is not None:
-                progress.update(len(got))
-            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
-                break
-    finally:
-        bundle.field.train(was_training)
-    return -10.0 * math.log10(max(se / (3 * n), 1e-20)), n
+    def squared_error(r, s: int) -> float:
+        got = linear_to_srgb(r.rgb.cpu().numpy()).astype(np.float64)
+        return float(((got - rays.target_srgb[s : s + len(got)]) ** 2).sum())
+
+    se, n = over_chunks(bundle, rays, squared_error, chunk=chunk, chunk_samples=chunk_samples, progress=progress,
+                        max_seconds=max_seconds)
+    return (float("nan"), 0) if n == 0 else (-10.0 * math.log10(max(se / (3 * n), 1e-20)), n)
 
 
 @torch.no_grad()
@@ -121,15 +104,26 @@ def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, 
                   max_seconds: float | None = None) -> tuple[float, int]:
     """Mean 1 - T (box and outer shell, `RayRender.total_opacity`) over held-out rays the dataset
     says are empty (an RGBA image's transparent pixels): the fog a field leaves in front of the
-    background, 0 when they are clear; NaN without such rays. And how many rays it was measured on.
+    background, 0 when they are clear; NaN without such rays (`train` then draws none and logs
+    none). And how many rays it was measured on.
 
-    chunk, chunk_samples, max_seconds: as in `score` (the first chunk always renders, then it
-    stops after the chunk that passes max_seconds), so that it is bounded like the PSNR it is
-    logged with."""
+    chunk, chunk_samples, max_seconds: as in `score` (the same chunks, `over_chunks`), so that it
+    is bounded like the PSNR it is logged with."""
+    total, n = over_chunks(bundle, rays, lambda r, s: float(r.total_opacity.sum()), chunk=chunk,
+                           chunk_samples=chunk_samples, max_seconds=max_seconds)
+    return (float("nan"), 0) if n == 0 else (total / n, n)
+
+
+@torch.no_grad()
+def over_chunks(bundle: FieldBundle, rays: HeldoutRays, measure, *, chunk: int = 8192, chunk_samples: int = 1 << 18,
+                progress=None, max_seconds: float | None = None) -> tuple[float, int]:
+    """The sum of measure(render, first) over the chunks `rays` are rendered in (`render_rays`
+    of at most `chunk` rays and `chunk_samples` marched samples; `first`: the chunk's first ray's
+    index in `rays`), and how many rays were rendered: all of them, or up to the chunk that
+    passes `max_seconds` (the first chunk always renders). The field renders in eval mode (no
+    occupancy observations from evaluation renders) and is put back as it was."""
     import time
 
-    if len(rays) == 0:
-        return float("nan"), 0
     dev = bundle.aabb.device
     was_training = bundle.field.training
     bundle.field.eval()
@@ -139,13 +133,16 @@ def empty_opacity(bundle: FieldBundle, rays: HeldoutRays, *, chunk: int = 8192, 
         while n < len(rays):
             r = render_rays(bundle, rays.origins[n : n + chunk].to(dev), rays.dirs[n : n + chunk].to(dev),
                             sample_budget=chunk_samples)
-            total += float(r.total_opacity.sum())
-            n += len(r.total_opacity)
+            total += measure(r, n)
+            got = len(r.opacity)
+            n += got
+            if progress is not None:
+                progress.update(got)
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
                 break
     finally:
         bundle.field.train(was_training)
-    return total / n, n
+    return total, n
 
 
-__all__ = ["HeldoutRays", "empty_opacity", "heldout_rays", "image_srgb", "psnr", "score"]
+__all__ = ["HeldoutRays", "empty_opacity", "heldout_rays", "image_srgb", "over_chunks", "psnr", "score"]

@@ -51,16 +51,12 @@ class FieldBundle:
             self.outer.to(device)
         return self
 
-    def beyond(self, origins: torch.Tensor, dirs: torch.Tensor, t_far: torch.Tensor, *, jitter: bool = False,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """(R, 3) linear colour of what rays (R, 3) see past the box exit t_far (R,): the outer
-        shell over the direction-only background, or the background alone."""
-        return self.beyond_with_depth(origins, dirs, t_far, jitter=jitter, generator=generator)[0]
-
     def beyond_with_depth(self, origins: torch.Tensor, dirs: torch.Tensor, t_far: torch.Tensor, *, jitter: bool = False,
                           generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """`beyond`'s colour and the shell's optical depth (R,) in front of the background (None
-        without a shell: nothing but the background is there)."""
+        """What rays (R, 3) see past the box exit t_far (R,): their (R, 3) linear colour (the outer
+        shell over the direction-only background, or the background alone) and the shell's
+        optical depth (R,) in front of the background (None without a shell: nothing but the
+        background is there)."""
         sky = self.background(dirs)
         if not self.has_shell:
             return sky, None
