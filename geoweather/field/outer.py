@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from ..config import ConfigError, check_positive
+from .background import DEPTH_LEVELS, check_depth_level
 from .encoding import HashGrid, HashGridSpec
 from .model import _init_linears
 from .sh import SH_DIM
@@ -146,9 +147,6 @@ def _composite(sigma, rgb, edges, sky):
     return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity, tau.sum(1)
 
 
-DEPTH_LEVELS = (0.5, 1.0)
-"""`shell_view`'s depth_level may lie in [0.5, 1): 0.5 is the median crossing (the reference);
-above it, where the shell first takes that share of the light away."""
 
 
 @torch.no_grad()
@@ -166,18 +164,18 @@ def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, vie
     so its median lies well past the surface it shows (on the fox, where the wall lies past the
     box, 1.16-1.37x the wall's distance, median over views 0/21/37/39) and an earlier level is
     nearer it (0.8: 0.91-1.02x; `FieldAppearance.background_depth_level`)."""
-    lo, hi = DEPTH_LEVELS
-    if not lo <= float(depth_level) < hi:
-        raise ConfigError(f"depth_level: must be in [{lo}, {hi}), got {depth_level!r}")
+    depth_level = check_depth_level(depth_level, where="depth_level")
     K = int(outer.config.n_samples if n_samples is None else n_samples)
     sigma, rgb, edges = _shell_samples(outer, origins, dirs, view, t_start, None, K)
     colour, _, _ = _composite(sigma, rgb, edges, sky)
     one = torch.ones_like(t_start)
-    median = crossing_distance(sigma, edges, one)
+    passes = _transmittances(sigma, edges, one)
+    t = _crossing(sigma, edges, one, passes, level=depth_level)
     if depth_level == 0.5:
-        return colour, median
-    t = crossing_distance(sigma, edges, one, level=float(depth_level))
-    return colour, torch.where(torch.isfinite(median), t, median)
+        return colour, t
+    # inf where the shell leaves more than half the light through (the median's own test, on the
+    # transmittances computed once): what is sky stays sky at any level
+    return colour, torch.where(_crosses(passes[1], one, 0.5), t, torch.full_like(t, float("inf")))
 
 
 def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor, *,
@@ -186,11 +184,27 @@ def crossing_distance(sigma: torch.Tensor, edges: torch.Tensor, trans_start: tor
     (1/2: the median) through intervals edges (R, K + 1) of constant density sigma (R, K)
     (`pipeline._median`'s rule: T exp(-sigma (t - t0)) = level inside the interval); inf where it
     stays above; edges[:, 0] where it starts at or below it."""
+    return _crossing(sigma, edges, trans_start, _transmittances(sigma, edges, trans_start), level=level)
+
+
+def _transmittances(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T_begin, T_end) (R, K): the transmittance before and after each interval."""
     tau = sigma * (edges[:, 1:] - edges[:, :-1])
     T_end = trans_start[:, None] * torch.exp(-torch.cumsum(tau, 1))  # after each interval
-    T_begin = torch.cat([trans_start[:, None], T_end[:, :-1]], 1)
+    return torch.cat([trans_start[:, None], T_end[:, :-1]], 1), T_end
+
+
+def _crosses(T_end: torch.Tensor, trans_start: torch.Tensor, level: float) -> torch.Tensor:
+    """(R,) bool: the transmittance starts above `level` and falls below it."""
+    return (T_end < level).any(1) & (trans_start > level)
+
+
+def _crossing(sigma: torch.Tensor, edges: torch.Tensor, trans_start: torch.Tensor,
+              passes: tuple[torch.Tensor, torch.Tensor], *, level: float) -> torch.Tensor:
+    """`crossing_distance` from the transmittances `passes` (`_transmittances`)."""
+    T_begin, T_end = passes
     below = T_end < level
-    crossed = below.any(1) & (trans_start > level)
+    crossed = _crosses(T_end, trans_start, level)
     k = below.float().argmax(1)
     r = torch.arange(len(sigma), device=sigma.device)
     T0, sg, t0, t1 = T_begin[r, k], sigma[r, k], edges[r, k], edges[r, k + 1]

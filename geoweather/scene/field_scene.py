@@ -20,8 +20,7 @@ from ..field.extract import UNLABELLED_FACE, _compact, inside_box
 from ..geometry.scene_frame import Estimate, SceneFrame
 from ..rays import Hits, RayCaster
 from .scene import Scene, camera_to_scene, depth_scale_of, source_frame
-from .sources import BACKGROUNDS
-from ..field.outer import DEPTH_LEVELS
+from ..field.background import check_background_options
 
 MESH_NAME = "mesh.ply"
 BACKGROUND_DEPTH_LEVEL = 0.8
@@ -89,10 +88,7 @@ class FieldAppearance:
                  background_depth_level: float = BACKGROUND_DEPTH_LEVEL, shell_mesh: bool = False):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
-        if background not in BACKGROUNDS:
-            raise ConfigError(f"background: one of {', '.join(BACKGROUNDS)}, got {background!r}")
-        if background_samples is not None and (int(background_samples) != background_samples or background_samples < 1):
-            raise ConfigError(f"background_samples: an integer >= 1 or None, got {background_samples!r}")
+        check_background_options(background, background_samples, background_depth_level)
         self.bundle = bundle
         self.band = band
         self.background = background if getattr(bundle, "has_shell", False) else "sky"
@@ -101,9 +97,6 @@ class FieldAppearance:
         self.background_samples = background_samples
         """Samples a missed ray takes through the shell; None: the count it was trained with
         (`render_outer`'s, the reference)."""
-        lo, hi = DEPTH_LEVELS
-        if not lo <= float(background_depth_level) < hi:
-            raise ConfigError(f"background_depth_level: must be in [{lo}, {hi}), got {background_depth_level!r}")
         self.background_depth_level = float(background_depth_level)
         """The shell's transmittance at which a missed ray's depth is read (`outer.shell_view`):
         0.5, its median crossing (the reference); BACKGROUND_DEPTH_LEVEL by default."""

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..config import ConfigError, check_fits
 from ..conventions import LABELS, srgb_to_linear
+from ..field.background import BACKGROUNDS, DEPTH_LEVELS, check_background_options  # noqa: F401 (re-exported)
 from ..geometry.scene_frame import Estimate, SceneFrame, parse_up
 from ..rays import RayCaster
 from .appearance import MeshAppearance, TexturedAppearance
@@ -84,38 +85,12 @@ def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
     return opts
 
 
-BACKGROUNDS = ("shell", "sky")
-"""What a reconstruction run's rays that miss its mesh may show (`FieldAppearance.background`):
-"shell", the run's outer shell over the frame's sky (its depth the shell's); "sky", the sky alone."""
-
-
-DEPTH_LEVELS = (0.5, 1.0)
-"""`background_depth_level` lies in [0.5, 1) (`field.outer.DEPTH_LEVELS`, which a test pins equal)."""
-
-
 def run_options(background: str | None = None, background_samples: int | None = None,
                 shell_mesh: bool | None = None, background_depth_level: float | None = None) -> dict:
     """A run folder loader's keywords for the options given (None: the run's default, left out),
-    checked here, before anything is read (one line naming the option)."""
-    opts: dict = {}
-    if background is not None:
-        if background not in BACKGROUNDS:
-            raise ConfigError(f"background: one of {', '.join(BACKGROUNDS)}, got {background!r}")
-        opts["background"] = background
-    if background_samples is not None:
-        if isinstance(background_samples, bool) or not isinstance(background_samples, (int, np.integer)) \
-                or background_samples < 1:
-            raise ConfigError(f"background_samples: an integer >= 1, got {background_samples!r}")
-        opts["background_samples"] = int(background_samples)
-    if background_depth_level is not None:
-        lo, hi = DEPTH_LEVELS
-        try:
-            level = float(background_depth_level)
-        except (TypeError, ValueError):
-            raise ConfigError(f"background_depth_level: expected a number in [{lo}, {hi}), got {background_depth_level!r}") from None
-        if isinstance(background_depth_level, bool) or not lo <= level < hi:
-            raise ConfigError(f"background_depth_level: must be in [{lo}, {hi}), got {background_depth_level!r}")
-        opts["background_depth_level"] = level
+    checked here, before anything is read (one line naming the option;
+    `field.background.check_background_options`)."""
+    opts = check_background_options(background, background_samples, background_depth_level)
     if shell_mesh is not None:
         if not isinstance(shell_mesh, (bool, np.bool_)):
             raise ConfigError(f"shell_mesh: true or false, got {shell_mesh!r}")

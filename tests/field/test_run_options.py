@@ -237,9 +237,22 @@ def test_a_bad_depth_level_is_a_one_line_error(level, tmp_path):
             _scene(background_depth_level=level)
 
 
-def test_the_depth_levels_agree_between_the_loader_and_the_shell():
+def test_the_loader_the_appearance_and_the_shell_check_the_options_with_one_rule():
+    """The background options were checked three times (the loader, FieldAppearance, shell_view),
+    with two copies of the depth levels; one torch-free module holds them, so the loader still
+    checks them before torch is imported."""
+    import subprocess
+    import sys
+
+    from geoweather.field import background
     from geoweather.field.outer import DEPTH_LEVELS as shell_levels
+    from geoweather.field.outer import shell_view
     from geoweather.scene.sources import DEPTH_LEVELS as loader_levels
 
-    assert shell_levels == loader_levels
+    assert shell_levels is loader_levels is background.DEPTH_LEVELS
     assert 0.5 <= BACKGROUND_DEPTH_LEVEL < 1.0
+    with pytest.raises(ConfigError, match=r"^depth_level: must be in \[0.5, 1.0\), got 1.0$"):
+        shell_view(None, None, None, None, None, None, depth_level=1.0)
+    code = ("import sys; from geoweather.scene.sources import run_options; run_options('sky', 4, None, 0.6); "
+            "assert 'torch' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
