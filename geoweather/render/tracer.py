@@ -15,7 +15,7 @@ from ..rays import Hits, RayCaster
 from ..rays.kernels import row_index
 from ..scene import Scene
 from ..contracts import ExtraGeometry
-from ..weather.base import WeatherLayer
+from ..weather.base import WeatherLayer, shade_seen
 
 SKY = LABELS["sky"]
 BACKGROUND = LABELS["background"]
@@ -278,8 +278,7 @@ class Tracer:
         """
         hits = self.intersect(origins, dirs, tmax=tmax)
         o = np.broadcast_to(origins, dirs.shape)
-        seen = self.seen_distance(hits)
-        rgb = self.shade_hits(o, dirs, hits, depth=None if seen is hits.t else seen)
+        rgb, seen = shade_seen(self, o, dirs, hits)
         return self.attenuate(rgb, o, dirs, seen), hits
 
     def seen_distance(self, hits: Hits) -> np.ndarray:

@@ -132,6 +132,19 @@ def assumed_view_distance(scene) -> tuple[bool, float | None]:
     return True, (float(dist) if dist is not None and dist > 0 else None)
 
 
+def shade_seen(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """`tracer.shade_hits` (a `RayQueries`) and how far each ray's radiance comes from: its hit's
+    distance, or, where a miss shows something past the mesh at a finite depth
+    (`Tracer.shows_past_mesh`: a field run's outer shell), that depth. -> (radiance (N, 3),
+    distance (N,): h.t itself where nothing past the mesh is shown, so mesh and splat scenes are
+    as before). The one rule for every secondary ray: `Tracer.radiance` and the flood's rays."""
+    seen_distance = getattr(tracer, "seen_distance", None)
+    seen = h.t if seen_distance is None else seen_distance(h)
+    if seen is h.t:
+        return tracer.shade_hits(origins, dirs, h, **kw), h.t
+    return tracer.shade_hits(origins, dirs, h, depth=seen, **kw), seen
+
+
 def register(cls: type) -> type:
     """Add a weather config to the registry; its fields get the one typed check of
     `config.typed` (bool is no number, NaN no value, lists of the declared length)."""

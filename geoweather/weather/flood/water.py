@@ -41,6 +41,7 @@ from ...conventions import LABELS, RAY_OFFSET_FACTOR, linear_to_srgb
 from ...geometry.planes import Plane
 from ...physics import optics, waves
 from ...rays import Hits, spawn_ray
+from ..base import shade_seen
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...cameras import Camera
@@ -658,18 +659,6 @@ def refracted_radiance(tracer: RayQueries, surface: WaterSurface, points: np.nda
     # the path to what the ray shows (a field run's shell past a hole of its mesh: at the shell's
     # depth, not an endless path that leaves only the water's colour)
     return attenuate_in_water(lit, seen, surface.optics)
-
-
-def shade_seen(tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h, **kw) -> tuple[np.ndarray, np.ndarray]:
-    """`shade_hits` and how far each ray's radiance comes from: its hit's distance, or, where a
-    miss shows something past the mesh at a finite depth (`Tracer.shows_past_mesh`: a field run's
-    outer shell), that depth. -> (radiance (N, 3), distance (N,): h.t itself where nothing past the
-    mesh is shown, so mesh and splat scenes are as before)."""
-    seen_distance = getattr(tracer, "seen_distance", None)
-    seen = h.t if seen_distance is None else seen_distance(h)
-    if seen is h.t:
-        return tracer.shade_hits(origins, dirs, h, **kw), h.t
-    return tracer.shade_hits(origins, dirs, h, depth=seen, **kw), seen
 
 
 def _screen_reuse(screen: ScreenCache, tracer: RayQueries, origins: np.ndarray, dirs: np.ndarray, h: Hits, *,
