@@ -20,6 +20,7 @@ from .cameras import Camera
 from .config import ConfigError
 from .render.compositor import render_frame
 from .render.frame import Frame
+from .render.prepare import describe_layers
 from .render.prepare import prepare  # noqa: F401 - gw.api.prepare, as callers have always found it
 from .run_config import MAX_FRAMES, RunConfig
 from .scene import Scene
@@ -190,6 +191,14 @@ def scene_options(rc: RunConfig) -> dict:
     return opts
 
 
+def appearance_record(scene: Scene) -> dict:
+    """{"appearance": what the scene's appearance uses, defaults resolved (a field run's
+    background, its depth level, ...)}, or {} for an appearance that has nothing to say (mesh
+    scenes): in a run's config, where it is part of the run's identity, and in its manifest."""
+    describe = getattr(scene.appearance, "describe", None)
+    return {} if describe is None else {"appearance": describe()}
+
+
 def export_targets(rc: RunConfig, weather: Sequence[WeatherConfig]) -> list[tuple[str, str]]:
     """(field, path) of every file a run writes outside its run folder: `export_splat` and each
     weather's `*export*` path (snow's `export_mesh`)."""
@@ -242,7 +251,7 @@ def _simulate(scene, weather, cameras, rc: RunConfig, pool, *, camera_velocity, 
         # what the scene's appearance uses, defaults resolved (a field run's background, its depth
         # level, ...): part of the run's identity, so a run resumes only with the same, however the
         # scene was given (a Scene object carries no scene_options); mesh scenes have none
-        **({"appearance": scene.appearance.describe()} if hasattr(scene.appearance, "describe") else {}),
+        **appearance_record(scene),
         "weather": [weather_to_dict(w) for w in weather],
         "resolution": [width, height],
         "n_frames": len(cameras),
@@ -332,7 +341,7 @@ def _render(scene, weather, cameras, config, run, motion, rc: RunConfig, *, came
                              "per_frame_median_s": {k: float(np.median(v)) for k, v in stage_times.items()},
                              "render_s": render_s, "steady_fps": steady_fps(done_at), "write_frames_s": write_s},
                     caster_backend=scene.caster.backend,
-                    weather_described={layer.name: layer.describe() for layer in tracer.layers},
+                    weather_described=describe_layers(tracer.layers),
                     distribution={"engine": "serial", "frames_rendered": done},
                     memory={"driver_rss_mb": memory.as_dict()},
                     exported=exported)
@@ -380,7 +389,7 @@ def _finish_run(run, scene, cameras, config, motion, rc: RunConfig, *, cameras_f
             "frames": len(cameras),
             "camera_motion": motion.describe(scene.path() if cameras_from_path else None),
             "scene_faces": scene.n_faces,
-            **({"appearance": scene.appearance.describe()} if hasattr(scene.appearance, "describe") else {}),
+            **appearance_record(scene),
             "caster_backend": caster_backend,
             "weather": weather_described,
             "outputs": ["frames", "depth", "labels", "masks"] + (["video.mp4"] if rc.video else []),
@@ -414,7 +423,7 @@ def _render_distributed(scene, weather, cameras, config, run, motion, rc: RunCon
         bvh_s = time.perf_counter() - t_load - load_s
         tracer, prep_timings = prepare(scene, weather, cameras, seed=int(rc.seed))
         layers = tracer.layers
-        describe = {layer.name: layer.describe() for layer in layers}
+        describe = describe_layers(layers)
         if rc.export_splat is not None:  # as the serial run: the weathered scene, before the frames
             from .render.export_splat import export_weathered_splat
 

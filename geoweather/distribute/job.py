@@ -24,7 +24,7 @@ from ..cameras import Camera
 from ..io.outputs import encode_frame, write_frame_files
 from ..render.compositor import render_frame
 from ..render.frame import Frame
-from ..render.prepare import prepare
+from ..render.prepare import describe_layers, prepare
 from ..render.tracer import Tracer
 from ..scene import Scene
 from ..weather.base import WeatherConfig, WeatherLayer
@@ -157,7 +157,7 @@ class FrameRenderer:
         sees = bool(job.out) and sees_run_folder(job.out, job.fingerprint)
         self.setup = WorkerSetup(pid=os.getpid(), host=socket.gethostname(), setup_s=time.perf_counter() - t0,
                                  prepared_here=job.layers is None, prepare=prep, sees_out=sees, rss_bytes=rss_bytes(),
-                                 describe={layer.name: layer.describe() for layer in self.tracer.layers},
+                                 describe=describe_layers(self.tracer.layers),
                                  caster_backend=job.scene.caster.backend, version=package_version())
 
     def render(self, i: int) -> FrameResult:

@@ -45,6 +45,13 @@ def prepare_layer(w: WeatherConfig, scene: Scene, cameras: Sequence[Camera], *, 
     return w.prepare(scene, cameras, seed=seed)
 
 
+def describe_layers(layers: Sequence[WeatherLayer]) -> dict[str, dict]:
+    """Each prepared layer's `describe()` (what it resolved: the defaults a scene chose, the sizes
+    it built) by its name: a run manifest's `rendered.weather`, from the driver's layers or a
+    worker's."""
+    return {layer.name: layer.describe() for layer in layers}
+
+
 def read_images(paths: Sequence[str]) -> dict[str, np.ndarray]:
     """The image files a weather's config reads (`WeatherConfig.images_read`), decoded by io:
     {path: (H, W, 3) linear float32}. A file that cannot be read is a ConfigError naming it."""
