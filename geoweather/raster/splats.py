@@ -230,8 +230,12 @@ def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
 
 
 def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
-    """(K, 3, 3) rotations -> (K, 4) unit w x y z, each from its largest pivot of the trace and
-    diagonal (Shepperd's method)."""
+    """(K, 3, 3) proper rotations -> (K, 4) unit w x y z (the inverse of `quats_to_rotmats`), each
+    from its largest pivot of the trace and diagonal (Shepperd's method): the largest of 4w^2,
+    4x^2, 4y^2, 4z^2, the other three from the symmetric or antisymmetric off-diagonal sums
+    divided by it (stable at half turns, where w = 0 and the antisymmetric part that signs each
+    component in the textbook formula vanishes). The one copy: splats, their level of detail and
+    the rain's merged far drops (`weather.precipitation.merge`) use it."""
     r = np.asarray(r, np.float64)
     tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
     piv = np.argmax(np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1), -1)

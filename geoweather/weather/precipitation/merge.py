@@ -25,6 +25,7 @@ import numpy as np
 
 from ...contracts import ParticleSplats
 from ...physics.particles import STREAK_DILATION_PX2
+from ...raster.splats import rotmats_to_quats
 from ...jit import numba
 
 MAX_CELLS = 1 << 22
@@ -46,32 +47,6 @@ class MergeStats:
     groups: int
     energy_members: float
     energy_merged: float
-
-
-def rotmats_to_quats(r: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) proper rotations -> (N, 4) unit w x y z (the inverse of
-    `raster.splats.quats_to_rotmats`), by Shepperd's method: the largest of 4w^2, 4x^2, 4y^2,
-    4z^2 from the trace and diagonal, the other three from the symmetric or antisymmetric
-    off-diagonal sums divided by it (stable at half turns, where w = 0 and the antisymmetric
-    part that signs each component in the textbook formula vanishes)."""
-    r = np.asarray(r, np.float64)
-    r00, r11, r22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    d = np.stack([1.0 + r00 + r11 + r22, 1.0 + r00 - r11 - r22, 1.0 - r00 + r11 - r22, 1.0 - r00 - r11 + r22], 1)
-    k = np.argmax(d, axis=1)
-    s = 2.0 * np.sqrt(np.maximum(d[np.arange(len(r)), k], 1e-300))  # 4 |q_k|
-    a21, a02, a10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
-    s01, s02, s12 = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
-    q = np.empty((len(r), 4))
-    rows = [  # (w, x, y, z) times s, for each choice of the largest component
-        (s * s / 4, a21, a02, a10),
-        (a21, s * s / 4, s01, s02),
-        (a02, s01, s * s / 4, s12),
-        (a10, s02, s12, s * s / 4),
-    ]
-    for c, row in enumerate(rows):
-        m = k == c
-        q[m] = np.stack([v[m] for v in row], 1) / s[m, None]
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def screen_covariance(pc: np.ndarray, cov3: np.ndarray, rot_w2c: np.ndarray, fx: float, fy: float,
