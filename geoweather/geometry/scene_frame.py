@@ -7,7 +7,8 @@ similarity transform x_scene = s R x_source + t, estimated here from what the so
   refined by the dominant support plane below the cameras (Open3D RANSAC on surface points); from
   the mesh alone where there are no cameras (the largest plane that supports the rest of the
   scene and whose normal is consistent with the other large planes being walls or parallel to
-  it). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
+  it), or the up a source's format conventionally has where that rule is unsure (a 3DGS file:
+  its SfM frame's -y, `SFM_UP`). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
   floor (the fox: a head on a wall): the cameras' up is kept, made to lie in the large planes
   within WALL_MAX_TILT_DEG of vertical (walls are vertical; a phone pitched at its subject tilts
   its up toward it), and the ground is the scene's lowest surface.
@@ -106,6 +107,25 @@ ASSUMED_SCENE_EXTENT_M = 20.0
 means nothing and which has no cameras: a 3D Gaussian splat's .ply alone (its unit is its SfM
 run's, arbitrary). 20 m: a street corner, a garden, a courtyard (the scenes splats are trained on);
 stated as an assumption with low confidence, overridden by metres_per_unit."""
+SFM_UP = (0.0, -1.0, 0.0)
+"""The up of a COLMAP world frame (`SFM_UP_CONFIDENCE`): a 3DGS training output keeps its SfM
+run's frame (INRIA's convert.py runs COLMAP's mapper and trains in its world), and COLMAP's
+world is its first registered image's camera frame (OpenCV: x right, y down, z forward;
+normalisation moves and scales it, never turns it). For an upright handheld first photo its
+image up, -y, is the world's up, off by that photo's pitch and roll. A convention, not a
+measurement: a portrait photo, a tilted first view, or another pipeline's frame (nerfstudio's,
+an editor's re-export) breaks it."""
+PLANES_FAILED_FACTOR = 0.3
+"""The mesh-plane rule's confidence is scaled by this when no plane both supports the scene and
+squares with the other large planes (`up_from_planes`): it is then at most 0.3."""
+SFM_UP_CONFIDENCE = PLANES_FAILED_FACTOR
+"""How much `SFM_UP` is worth where nothing measures up (a splat with no cameras). It replaces the
+mesh-plane rule's up only where that rule failed its own tests (no plane both supports the scene
+and squares with its walls), a failure whose confidence is at most this; a plane that passed them
+(a floor, a closed room's floor or ceiling) is a measurement and is kept however small its share.
+On the three real camera-less splat files read (sessions 14-15) the rule failed on all three
+(confidence 0.07, 0.08, 0.15); its ups stood two of them on their sides (fruit's lettering lay
+flat, ghar's room on a wall) and put the third, a diffuse cloud no view reads, at +y (168 deg from -y)."""
 # Poses this close count as identical: centres (relative to their norm) and orientations.
 SAME_POSITION_REL = 1e-6
 SAME_ROTATION_DEG = 0.05
@@ -217,7 +237,7 @@ class SceneFrame:
         a = angles_to_axes(self.up_source)
         nearest = min(a, key=a.get)
         lines = [f"scene frame: up = {np.round(self.up_source, 4).tolist()} in the file ({a[nearest]:.1f} deg from its "
-                 f"{nearest}), by {self.up.method} (confidence {self.up.confidence:.2f})",
+                 f"{nearest}), by {self.up.method} (confidence {self.up.confidence:.2f})" + (f": {self.up.note}" if self.up.note else ""),
                  f"scene frame: ground (z = 0) by {self.ground.method} (confidence {self.ground.confidence:.2f})"
                  + (f": {self.ground.note}" if self.ground.note else ""),
                  f"scene frame: 1 unit = {self.scale:.4g} m by {self.scale_est.method} (confidence "
@@ -577,7 +597,22 @@ def up_from_planes(points: np.ndarray, normals: np.ndarray | None, *, seed: int 
     the rest of the scene (almost nothing lies below it) and whose normal is parallel or
     perpendicular to every other large plane (they are walls, or floors at other heights).
     Its sign puts the scene above it. Confidence: its share of the valid planes' points, scaled
-    down when no plane passes both tests."""
+    down when no plane passes both tests (`planes_up`, which also says whether one did)."""
+    found = planes_up(points, normals, seed=seed)
+    return found.up, found.estimate
+
+
+class PlanesUp(NamedTuple):
+    """`planes_up`: the up, its Estimate, and whether a plane passed both tests (supports the
+    scene, squares with the other large planes)."""
+
+    up: np.ndarray
+    estimate: Estimate
+    passed: bool
+
+
+def planes_up(points: np.ndarray, normals: np.ndarray | None, *, seed: int = 0) -> PlanesUp:
+    """`up_from_planes`, with whether its plane passed its own tests."""
     p = np.asarray(points, np.float64)
     dist = RANSAC_REL_DISTANCE * extent(p)
     planes = [(pl, int(inl.sum())) for pl, _, inl in sequential_planes(p, dist, max(30, 0.02 * len(p)), seed=seed)]
@@ -602,7 +637,7 @@ def up_from_planes(points: np.ndarray, normals: np.ndarray | None, *, seed: int 
     best = max(pool, key=lambda v: v[1])
     conf = best[1] / sum(v[1] for v in pool)
     note = "" if ok else "no plane both supports the scene and squares with its walls"
-    return best[2], Estimate("mesh_planes", conf * (1.0 if ok else 0.3), note)
+    return PlanesUp(best[2], Estimate("mesh_planes", conf * (1.0 if ok else PLANES_FAILED_FACTOR), note), bool(ok))
 
 
 # --- scale -------------------------------------------------------------------------------------
@@ -715,7 +750,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
                          caster=None, up="auto", metres_per_unit: float | None = None,
                          depth_scale: tuple[float, Estimate] | None = None, where: str = "scene",
-                         unitless: bool = False, seed: int = 0) -> SceneFrame:
+                         unitless: bool = False, up_convention=None, seed: int = 0) -> SceneFrame:
     """The SceneFrame of a source (see the module docstring).
 
     points: (N, 3) surface samples in the source's frame (uniform by area), normals: (N, 3) their
@@ -724,7 +759,10 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     (for the camera heights); up: "auto" or a direction (`parse_up`); metres_per_unit: given, or
     None to estimate; depth_scale: the metric-depth estimate where the dataset has one;
     unitless: the source's unit means nothing (a 3DGS .ply: its SfM run's), so with no cameras
-    and no metric depth its extent is taken as ASSUMED_SCENE_EXTENT_M instead of its unit as a metre.
+    and no metric depth its extent is taken as ASSUMED_SCENE_EXTENT_M instead of its unit as a metre;
+    up_convention: (direction (3,), confidence, why) the source's format conventionally has for up
+    (a 3DGS file: `SFM_UP`), taken without cameras where no plane passes the mesh-plane rule's own
+    tests (`planes_up`; still refined by a floor near it), or None.
     """
     given_up = parse_up(up)
     pts = None if points is None or len(points) == 0 else np.asarray(points, np.float64)
@@ -761,15 +799,26 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                 up_est = Estimate(up_est.method, up_est.confidence,
                                   "no floor below the cameras (the dominant plane is a wall or there is none)" + note_tail)
     elif pts is not None:
-        up_vec, up_est = up_from_planes(pts, normals, seed=seed)
+        found = planes_up(pts, normals, seed=seed)
+        up_vec, up_est = found.up, found.estimate
+        if up_convention is not None and not found.passed:
+            conv = np.asarray(up_convention[0], np.float64) / np.linalg.norm(up_convention[0])
+            planes = float(np.degrees(np.arccos(np.clip(up_vec @ conv, -1.0, 1.0))))
+            up_vec = conv
+            up_est = Estimate("convention", float(up_convention[1]),
+                              f"{up_convention[2]}, not measured: the mesh's planes gave an up {planes:.0f} deg from it at "
+                              f"confidence {up_est.confidence:.2f}; give --up if it is wrong")
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)
         if support is not None:
+            if up_est.method == "convention":
+                up_est = Estimate("convention+support_plane", up_est.confidence,
+                                  up_est.note + f"; levelled on the floor {support[0].angle_to(up_vec):.1f} deg from it")
             up_vec = support[0].normal
     else:
         raise ConfigError(f"{where}: neither geometry nor cameras to estimate up from; give the up direction (--up)")
     if given_up is None:
         snapped, axis = snap_to_axis(up_vec)
-        if axis is not None:
+        if axis is not None and not np.array_equal(snapped, up_vec):  # an up on the axis already (a convention's) moves not
             up_est = Estimate(up_est.method, up_est.confidence,
                               (up_est.note + "; " if up_est.note else "") + f"snapped to the file's {axis} (within {SNAP_DEG:g} deg)")
             up_vec = snapped

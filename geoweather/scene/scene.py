@@ -160,14 +160,16 @@ def orbit_cameras(bounds: np.ndarray, n: int, *, width: int, height: int, up=WOR
 def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray | None = None, *,
                  cameras_c2w: np.ndarray | None = None, up="auto", metres_per_unit: float | None = None,
                  depth_scale=None, where: str = "scene", backend: str = "auto", seed: int = 0,
-                 caster: RayCaster | None = None, report: bool = True, unitless: bool = False) -> SceneFrame:
+                 caster: RayCaster | None = None, report: bool = True, unitless: bool = False,
+                 up_convention=None) -> SceneFrame:
     """The SceneFrame of a mesh source in its own coordinates (`geometry.scene_frame`).
 
     vertices (V, 3), faces (F, 3); face_labels (F,) uint8 where the file has labels (their
     ground classes pick the floor), else None; cameras_c2w (M, 4, 4) OpenCV; caster: ray queries
     over this mesh in these coordinates (built here when there are cameras and none is given).
     Prints one line per estimated part to stderr (report=True), so an assumption is never silent.
-    unitless: the source's unit means nothing (`estimate_scene_frame`).
+    unitless: the source's unit means nothing; up_convention: the up its format conventionally
+    has, for want of cameras (both `estimate_scene_frame`).
     """
     rng = np.random.default_rng([int(seed), 0x5CE4E])
     v = np.asarray(vertices, np.float64)
@@ -180,7 +182,7 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
         caster = RayCaster(np.asarray(v, np.float32), f, backend=backend)
     frame = estimate_scene_frame(pts, normals, cameras_c2w=cameras_c2w, ground_mask=ground, caster=caster, up=up,
                                  metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=where,
-                                 unitless=unitless, seed=seed)
+                                 unitless=unitless, up_convention=up_convention, seed=seed)
     if report:
         for line in frame.summary():
             print(f"{where}: {line}", file=sys.stderr)

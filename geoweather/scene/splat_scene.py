@@ -22,7 +22,9 @@
 The scene frame: a splat has no metric scale and no fixed up. `splat_frame` estimates both as
 for any other source (`geometry.scene_frame`, through `scene.source_frame`), from a coarse mesh
 fused in the file's own frame: up from the training cameras (their mean up, refined by the floor
-below them) or, without cameras, from the fused mesh's planes; ground at the floor (else the
+below them) or, without cameras, from the fused mesh's planes, and where they are unsure
+(confidence under `SFM_UP_CONFIDENCE`) from the file's SfM frame: COLMAP's -y, a convention said
+as one on stderr; ground at the floor (else the
 lowest surface); metres per unit from the cameras' height above that floor (1.6 m eye height),
 else their distance to what they look at, else (a .ply alone) an assumed scene size. `up=` and
 `metres_per_unit=` override, as for every source.
@@ -40,7 +42,7 @@ from ..contracts import FrontLayer, ParticleLayer, ParticleSplats
 from ..conventions import LABELS
 from ..geometry.interpolation import VertexInterpolator
 from ..geometry.normals import depth_normals, smooth_vertex_normals
-from ..geometry.scene_frame import SceneFrame, parse_up
+from ..geometry.scene_frame import SFM_UP, SFM_UP_CONFIDENCE, SceneFrame, parse_up
 from ..jit import numba
 from ..rays import Hits
 from .scene import Scene, camera_to_scene, source_frame
@@ -526,8 +528,13 @@ def splat_frame(model, cameras: list[Camera], config: SplatSceneConfig, *, where
         raise ConfigError(f"{where}: the splat's fused depth gave no surface to estimate the scene frame from "
                           "(no opaque Gaussians seen by the views)")
     c2w = np.array([c.c2w for c in cameras]) if cameras else None
+    # Without cameras, up is measured only by the fused mesh's planes; where they are unsure, the
+    # file's SfM frame decides (COLMAP's -y, `SFM_UP`). Cameras measure it: no convention then.
+    convention = None if cameras else (SFM_UP, SFM_UP_CONFIDENCE, "the file's -y: a 3DGS file keeps its SfM (COLMAP) "
+                                                                    "world frame, whose up is -y for an upright first photo")
     return source_frame(fused.vertices, fused.faces, None, cameras_c2w=c2w, up=config.up,
-                        metres_per_unit=config.metres_per_unit, where=where, backend=backend, unitless=True)
+                        metres_per_unit=config.metres_per_unit, where=where, backend=backend, unitless=True,
+                        up_convention=convention)
 
 
 def _fusion_size(cam: Camera, width: int) -> Camera:

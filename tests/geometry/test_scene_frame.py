@@ -614,3 +614,76 @@ def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert fr.scale_est.method == "camera_height" and "floor straight below them" in fr.scale_est.note
     assert fr.scale == pytest.approx(ASSUMED_EYE_HEIGHT_M / 0.7, rel=0.02)
+
+
+SFM = ((0.0, -1.0, 0.0), 0.3, "the file's -y (a test's convention)")
+
+
+def blob_with_two_skew_patches(rng):
+    """A noisy ball with two flat patches through it 45 degrees apart: planes that neither support
+    the scene (points lie on both sides) nor square with each other, so the plane rule is unsure."""
+    ball = rng.normal(size=(12000, 3))
+    ball /= np.linalg.norm(ball, axis=1, keepdims=True)
+    ball *= rng.uniform(0.7, 1.0, size=(len(ball), 1))
+    uv = rng.uniform(-0.8, 0.8, size=(4000, 2))
+    a = np.stack([uv[:, 0], uv[:, 1], np.zeros(len(uv))], 1)  # z = 0
+    c, s = np.cos(np.radians(45.0)), np.sin(np.radians(45.0))
+    b = np.stack([uv[:, 0], c * uv[:, 1], s * uv[:, 1]], 1)  # turned 45 deg about x
+    pts = np.concatenate([ball, a, b])
+    nrm = np.concatenate([ball / np.linalg.norm(ball, axis=1, keepdims=True), np.tile([0, 0, 1.0], (len(a), 1)),
+                          np.tile([0, -s, c], (len(b), 1))])
+    return pts, nrm
+
+
+def test_an_unsure_plane_rule_gives_way_to_the_sources_convention_and_says_so():
+    """A camera-less 3DGS file: its planes measure up at a confidence of 0.07-0.15 on real files
+    and stood them on their sides; the file's SfM frame (-y) is then taken, as a convention."""
+    pts, nrm = blob_with_two_skew_patches(np.random.default_rng(0))
+    plain = estimate_scene_frame(pts, nrm, unitless=True)
+    assert plain.up.method == "mesh_planes" and plain.up.confidence < 0.3
+    fr = estimate_scene_frame(pts, nrm, unitless=True, up_convention=SFM)
+    np.testing.assert_allclose(fr.up_source, [0, -1, 0], atol=1e-9)
+    assert fr.up.method == "convention" and fr.up.confidence == 0.3
+    assert "not measured" in fr.up.note and f"confidence {plain.up.confidence:.2f}" in fr.up.note
+    assert "snapped" not in fr.up.note  # on the axis already: nothing moved it
+    assert any("by convention (confidence 0.30): the file's -y" in line for line in fr.summary())  # said on stderr
+
+
+def test_a_sure_plane_rule_and_any_cameras_keep_their_up_over_the_convention():
+    """The street's road (plane rule near 1) and cameras measure up: the convention is not asked."""
+    vertices, faces, cams = street()
+    rot = rotation_from((0.3, -0.5, 0.2, 0.7))
+    v, c = moved(rot, 1.0, vertices, cams)
+    pts, nrm = surface(v, faces)
+    fr = estimate_scene_frame(pts, nrm, unitless=True, up_convention=SFM)
+    assert fr.up.method == "mesh_planes" and angle_deg(fr.up_source, rot @ [0, 0, 1]) < 1.0
+    with_cams = estimate_scene_frame(pts, nrm, cameras_c2w=c, unitless=True, up_convention=SFM,
+                                     caster=RayCaster(v.astype(np.float32), faces))
+    assert "convention" not in with_cams.up.method and angle_deg(with_cams.up_source, rot @ [0, 0, 1]) < 1.0
+
+
+def test_a_closed_rooms_planes_pass_their_tests_and_are_kept_over_the_convention():
+    """A room's floor, ceiling and walls each hold a fifth of its area (the plane rule's confidence
+    ~0.2) but pass both of its tests: a measurement, which the convention does not replace (review
+    small-1)."""
+    rng = np.random.default_rng(1)
+    sx, sy, sz = 4.0, 2.5, 3.0  # y up: floor and ceiling 4 x 3, walls 4 x 2.5 and 3 x 2.5
+    pts, nrm = [], []
+    for axis, size in ((0, sx), (1, sy), (2, sz)):
+        others = [a for a in range(3) if a != axis]
+        area = np.prod([(sx, sy, sz)[a] for a in others])
+        for side in (0.0, size):
+            p = np.zeros((int(400 * area), 3))
+            for a in others:
+                p[:, a] = rng.uniform(0, (sx, sy, sz)[a], len(p))
+            p[:, axis] = side
+            n = np.zeros_like(p)
+            n[:, axis] = 1.0 if side == 0.0 else -1.0  # facing into the room
+            pts.append(p)
+            nrm.append(n)
+    pts, nrm = np.concatenate(pts) @ rotation_from((1.0, 0.1, 0.2, 0.05)).T, np.concatenate(nrm) @ rotation_from((1.0, 0.1, 0.2, 0.05)).T
+    plain = estimate_scene_frame(pts, nrm, unitless=True)
+    assert plain.up.method.startswith("mesh_planes") and plain.up.confidence < 0.3 and not plain.up.note
+    fr = estimate_scene_frame(pts, nrm, unitless=True, up_convention=SFM)
+    assert fr.up.method == plain.up.method
+    np.testing.assert_allclose(fr.up_source, plain.up_source, atol=1e-9)

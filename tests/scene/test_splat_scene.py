@@ -683,3 +683,24 @@ def test_an_antimatter_splat_without_cameras_loads_stands_up_and_renders_every_w
     for weather in ([], [gw.Flood()], [gw.Fog()]):
         f = gw.simulate(scene, weather=weather, cameras=[cam], resolution=(W, H), progress=False, video=False)[0]
         assert f.rgb.shape == (H, W, 3) and np.isfinite(f.rgb).all()
+
+
+def test_a_splat_without_cameras_offers_its_sfm_frames_up_and_one_with_cameras_does_not(box_data, monkeypatch):
+    """A camera-less 3DGS file's up is measured by its fused mesh's planes alone, and where they
+    are unsure the file's SfM frame decides (COLMAP's -y, `geometry.scene_frame.SFM_UP`); a file
+    with cameras is measured by them, so no convention is offered and its frame is unchanged."""
+    from types import SimpleNamespace
+
+    from geoweather.geometry.scene_frame import SFM_UP, SFM_UP_CONFIDENCE
+    from geoweather.raster.splats import SplatModel
+    from geoweather.scene import splat_scene as S
+
+    asked = []
+    monkeypatch.setattr(S, "fuse_splat_mesh", lambda *a, **k: SimpleNamespace(vertices=np.zeros((3, 3)), faces=np.array([[0, 1, 2]])))
+    monkeypatch.setattr(S, "source_frame", lambda *a, **k: asked.append(k.get("up_convention")))
+    model = SplatModel.from_data(box_data)
+    S.splat_frame(model, [], SplatSceneConfig(**FAST))
+    cams = data_gen.orbit_path(3, width=32, height=24, centre=(0, 0, 0.5), radius_m=4.5, height_m=1.1)
+    S.splat_frame(model, cams, SplatSceneConfig(**FAST))
+    assert asked[0][:2] == (SFM_UP, SFM_UP_CONFIDENCE) and "-y" in asked[0][2]
+    assert asked[1] is None
