@@ -22,9 +22,9 @@
 The scene frame: a splat has no metric scale and no fixed up. `splat_frame` estimates both as
 for any other source (`geometry.scene_frame`, through `scene.source_frame`), from a coarse mesh
 fused in the file's own frame: up from the training cameras (their mean up, refined by the floor
-below them) or, without cameras, from the fused mesh's planes, and where they are unsure
-(confidence under `SFM_UP_CONFIDENCE`) from the file's SfM frame: COLMAP's -y, a convention said
-as one on stderr; ground at the floor (else the
+below them) or, without cameras, from the fused mesh's planes, and where no plane passes the
+plane rule's own tests (`geometry.scene_frame.planes_up`) from the file's SfM frame: COLMAP's
+-y (`SFM_UP`), a convention said as one on stderr; ground at the floor (else the
 lowest surface); metres per unit from the cameras' height above that floor (1.6 m eye height),
 else their distance to what they look at, else (a .ply alone) an assumed scene size. `up=` and
 `metres_per_unit=` override, as for every source.
