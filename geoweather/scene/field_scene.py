@@ -88,7 +88,9 @@ class FieldAppearance:
                  background_depth_level: float = BACKGROUND_DEPTH_LEVEL, shell_mesh: bool = False):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
-        check_background_options(background, background_samples, background_depth_level)
+        opts = check_background_options(background, background_samples, background_depth_level)
+        if "background" not in opts or "background_depth_level" not in opts:  # None given: no default here (review small-3)
+            raise ConfigError(f"background, background_depth_level: both needed, got {background!r}, {background_depth_level!r}")
         self.bundle = bundle
         self.band = band
         self.background = background if getattr(bundle, "has_shell", False) else "sky"

@@ -130,6 +130,16 @@ def test_fog_thickens_with_the_shell_s_depth_not_at_infinity():
     assert not np.allclose(frames["shell"].rgb[miss], clear.rgb[miss])
 
 
+def test_a_background_given_as_none_is_refused_not_read_as_sky():
+    """Review small-3: the one check skips None (not given), so FieldAppearance took background=None
+    and rendered the shell's pixels as sky."""
+    from geoweather.scene.field_scene import FieldAppearance
+
+    for kw in ({"background": None}, {"background_depth_level": None}):
+        with pytest.raises(ConfigError, match="^background, background_depth_level: both needed"):
+            FieldAppearance(None, **kw)
+
+
 def test_a_bad_background_is_a_one_line_error():
     with pytest.raises(ConfigError, match="background: one of shell, sky"):
         _scene("wall")
