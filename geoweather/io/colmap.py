@@ -1,4 +1,5 @@
-"""COLMAP sparse models (`cameras` and `images`, text or binary) as OpenCV-axes `Camera`s.
+"""COLMAP sparse models (`cameras` and `images`, text or binary) as OpenCV-axes `Camera`s, and
+their triangulated points (`points3D`: what the cameras saw, in the same world frame).
 
 COLMAP stores world-to-camera poses (qvec = (w, x, y, z), tvec) whose camera axes are already
 OpenCV's (x right, y down, z forward), and pixel coordinates whose origin is the upper-left
@@ -232,6 +233,35 @@ def read_images_binary(path: str | Path) -> dict[int, ColmapImage]:
     return out
 
 
+def read_points3d_binary(path: str | Path) -> np.ndarray:
+    """(N, 3) float64 xyz of a binary points3D file (colour, error and tracks skipped)."""
+    r = _Reader(Path(path))
+    (count,) = r.read("Q")
+    if count > len(r.data) // 51:  # 51 bytes a point at least: a count past that is a corrupt file
+        raise ConfigError(f"{path}: states {count} points, more than its {len(r.data)} bytes hold")
+    out = np.empty((count, 3), np.float64)
+    for k in range(count):
+        _id, x, y, z, _r, _g, _b, _err, track = r.read("QdddBBBdQ")
+        out[k] = (x, y, z)
+        r.skip(track * 8)  # (image id, point2D index) int32 pairs
+    return out
+
+
+def read_points3d_text(path: str | Path) -> np.ndarray:
+    """(N, 3) float64 xyz of a text points3D file (POINT3D_ID X Y Z R G B ERROR TRACK[])."""
+    path = Path(path)
+    out = []
+    for n, line in _data_lines(path):
+        parts = line.split()
+        try:
+            out.append([float(v) for v in parts[1:4]])
+        except ValueError:
+            raise ConfigError(f"{path}:{n}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got {line[:60]!r}") from None
+        if len(out[-1]) != 3:
+            raise ConfigError(f"{path}:{n}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got {line[:60]!r}")
+    return np.asarray(out, np.float64).reshape(-1, 3)
+
+
 def find_model(root: str | Path) -> tuple[Path, str] | None:
     """The folder holding cameras/images under `root` (itself, sparse/0 or sparse) and its format."""
     root = Path(root)
@@ -281,6 +311,8 @@ class ColmapModel:
     cameras: tuple[Camera, ...]
     """Distorted intrinsics as the model states them; see `distortions`."""
     distortions: tuple[Distortion | None, ...] = ()
+    points: np.ndarray | None = None
+    """(N, 3) triangulated points (`points3D`, finite ones), None where the model has no points3D file."""
 
 
 def read_model(root: str | Path) -> ColmapModel:
@@ -304,7 +336,11 @@ def read_model(root: str | Path) -> ColmapModel:
         cam, dist = colmap_to_camera(cams[img.camera_id], img, where=where, cameras_file=cameras_file)
         cameras.append(cam)
         distortions.append(dist)
-    return ColmapModel(tuple(names), tuple(cameras), tuple(distortions))
+    points = None
+    if (d / f"points3D.{ext}").is_file():
+        points = (read_points3d_binary if ext == "bin" else read_points3d_text)(d / f"points3D.{ext}")
+        points = points[np.isfinite(points).all(axis=1)]
+    return ColmapModel(tuple(names), tuple(cameras), tuple(distortions), points)
 
 
 # --- writing (exports and test fixtures) ------------------------------------------------------------
@@ -316,10 +352,23 @@ def camera_to_colmap(camera: Camera, camera_id: int, image_id: int, name: str) -
     return cam, img
 
 
-def write_model(folder: str | Path, cameras: list[ColmapCamera], images: list[ColmapImage], *, binary: bool) -> None:
-    """Write cameras and images (with no 2D points) in COLMAP's text or binary format."""
+def write_model(folder: str | Path, cameras: list[ColmapCamera], images: list[ColmapImage], *, binary: bool,
+                points: np.ndarray | None = None) -> None:
+    """Write cameras and images (with no 2D points) in COLMAP's text or binary format, and with
+    `points` (N, 3) a points3D file of them (grey, error 0, empty tracks)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    if points is not None:
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        if binary:
+            with open(folder / "points3D.bin", "wb") as f:
+                f.write(struct.pack("<Q", len(pts)))
+                for k, p in enumerate(pts, 1):
+                    f.write(struct.pack("<QdddBBBdQ", k, *p, 128, 128, 128, 0.0, 0))
+        else:
+            with open(folder / "points3D.txt", "w") as f:
+                f.write("# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n")
+                f.writelines(f"{k} {p[0]!r} {p[1]!r} {p[2]!r} 128 128 128 0.0\n" for k, p in enumerate(pts.tolist(), 1))
     if binary:
         with open(folder / "cameras.bin", "wb") as f:
             f.write(struct.pack("<Q", len(cameras)))

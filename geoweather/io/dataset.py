@@ -68,6 +68,9 @@ class PosedImages:
     is no measurement. None when no image has any."""
     alpha: str = "mask"
     """How transparent pixels were read (ALPHA_MODES): a run records it, and a resumed run keeps it."""
+    points: np.ndarray | None = None
+    """(N, 3) the capture's own triangulated points in the frame of `cameras` (a COLMAP model's
+    points3D), None where it has none (instant-ngp's transforms.json)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.images, LinearImages):
@@ -591,7 +594,8 @@ def load_colmap(root: str | Path, *, images: str = "images", downscale: int | st
     _check_distinct_poses(cams, root)
     masks, empty = _alpha_maps(alphas, cams, paths, None, alpha)
     return PosedImages(tuple(cams), LinearImages(codes), tuple(paths), masks=None if masks is None else tuple(masks),
-                       source=root, skipped=tuple(missing), downscale=factor or 1, empty=empty, alpha=alpha)
+                       source=root, skipped=tuple(missing), downscale=factor or 1, empty=empty, alpha=alpha,
+                       points=model.points)
 
 
 def load_dataset(path: str | Path, *, downscale: int | str = 1, cache: Path | None = None, alpha: str = "mask",

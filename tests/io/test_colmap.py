@@ -186,3 +186,41 @@ def test_colmap_rgba_images_read_their_transparent_pixels_as_transforms_json_doe
         np.testing.assert_array_equal(a, b)
     for a, b in zip(masked.masks, ref_mask.masks):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("binary", [False, True], ids=["text", "binary"])
+def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, tmp_path, binary):
+    """points3D (what the cameras saw) is read with the model and carried by the dataset, in the
+    frame of its cameras; a model without one has no points (None), not an empty set."""
+    ref = load_transforms(box_dir)
+    root = tmp_path / "colmap"
+    _write_colmap(ref, root / "sparse" / "0", binary)
+    (root / "images").symlink_to(box_dir / "images")
+    assert load_dataset(root).points is None
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(root / "sparse" / "0", list(cams), list(imgs), binary=binary, points=pts)
+    np.testing.assert_array_equal(load_dataset(root).points, pts)
+
+
+def test_a_truncated_or_overstated_points3d_names_the_file(box_dir, tmp_path):
+    ref = load_transforms(box_dir)
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(tmp_path, list(cams), list(imgs), binary=True, points=np.zeros((10, 3)))
+    data = (tmp_path / "points3D.bin").read_bytes()
+    (tmp_path / "points3D.bin").write_bytes(data[:-5])
+    with pytest.raises(ConfigError, match="points3D.bin: truncated"):
+        colmap.read_model(tmp_path)
+    (tmp_path / "points3D.bin").write_bytes((10**12).to_bytes(8, "little") + data[8:])
+    with pytest.raises(ConfigError, match="points3D.bin: states 1000000000000 points"):
+        colmap.read_model(tmp_path)
+
+
+def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path):
+    ref = load_transforms(box_dir)
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(tmp_path, list(cams), list(imgs), binary=False, points=np.zeros((2, 3)))
+    with open(tmp_path / "points3D.txt", "a") as f:
+        f.write("3 0.5 oops 1.0 128 128 128 0.0\n")
+    with pytest.raises(ConfigError, match=r"points3D.txt:4: expected POINT3D_ID X Y Z"):
+        colmap.read_model(tmp_path)
