@@ -234,17 +234,24 @@ def read_images_binary(path: str | Path) -> dict[int, ColmapImage]:
 
 
 def read_points3d_binary(path: str | Path) -> np.ndarray:
-    """(N, 3) float64 xyz of a binary points3D file (colour, error and tracks skipped)."""
+    """(N, 3) float64 xyz of a binary points3D file (colour, error and tracks skipped). Each record
+    is id (uint64), xyz (3 double), rgb (3 uint8), error (double), the track's length (uint64) and
+    its (image id, point2D index) int32 pairs: one pass finds the records, one gather reads xyz."""
     r = _Reader(Path(path))
     (count,) = r.read("Q")
     if count > len(r.data) // 51:  # 51 bytes a point at least: a count past that is a corrupt file
         raise ConfigError(f"{path}: states {count} points, more than its {len(r.data)} bytes hold")
-    out = np.empty((count, 3), np.float64)
+    starts = np.empty(count, np.int64)
+    data, pos, unpack = r.data, r.pos, struct.Struct("<Q").unpack_from
     for k in range(count):
-        _id, x, y, z, _r, _g, _b, _err, track = r.read("QdddBBBdQ")
-        out[k] = (x, y, z)
-        r.skip(track * 8)  # (image id, point2D index) int32 pairs
-    return out
+        if pos + 51 > len(data):
+            raise ConfigError(f"{path}: truncated at byte {pos}")
+        starts[k] = pos
+        pos += 51 + 8 * unpack(data, pos + 43)[0]
+    if pos > len(data):
+        raise ConfigError(f"{path}: truncated at byte {len(data)}")
+    raw = np.frombuffer(data, np.uint8)
+    return raw[starts[:, None] + 8 + np.arange(24)].copy().view("<f8").reshape(count, 3).astype(np.float64)
 
 
 def read_points3d_text(path: str | Path) -> np.ndarray:
