@@ -204,7 +204,13 @@ class Flood(WeatherConfig):
         """The water surface for `scene`, through the pure stages of `weather.flood.stages`."""
         ground, fit, ground_from = stages.ground_plane(self, scene, seed=seed)
         reference = getattr(scene, "ground_reference", "floor")
-        level, level_from = stages.water_level(self, scene, ground, reference)
+        # The table's faces, once for its level and its water, and only where either needs them.
+        tabletop = reference == "tabletop" and scene.n_faces > 0
+        on_table = tabletop and self.far_field in (None, "support")
+        faces = None
+        if tabletop and (self.level_m is None or on_table):
+            faces = stages.support_faces(scene, ground, stages.support_tolerance(scene))
+        level, level_from = stages.water_level(self, scene, ground, reference, faces=faces)
         cfg = replace(self, level_m=level)  # the layer (and the viewer's sliders) read the level it stands at
         level_plane = ground.shifted(level)
         field = stages.wave_field(cfg, level_plane, seed=seed)
@@ -212,7 +218,7 @@ class Flood(WeatherConfig):
         if self.mode == "basin":
             wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
             wet = stages.basin_wet(wet_map, level, stages.basin_sources(self.sources_xy, wet_map))
-        support = stages.support_water(scene, ground, seed=seed) if reference == "tabletop" else None
+        support = stages.support_water(scene, ground, seed=seed, faces=faces) if on_table else None
         surface = stages.water_surface(cfg, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
                                        has_ground=ground_from is None, support=support)
         return FloodLayer(cfg, surface, ground=ground, fit=fit, ground_from=ground_from, level_from=level_from)

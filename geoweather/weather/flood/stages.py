@@ -96,29 +96,67 @@ def _weighted_percentile(x: np.ndarray, w: np.ndarray, q) -> np.ndarray:
     return x[order][np.minimum(np.searchsorted(c, np.asarray(q, np.float64) / 100.0 * c[-1]), len(x) - 1)]
 
 
-def support_faces(scene: SceneView, ground: Plane, tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The scene's faces on `ground` (up-facing, centre within `tolerance` of it): (centres
-    (K, 2) in the ground's (e1, e2) frame relative to its origin, areas (K,)), and the mask (F,)."""
+class SupportFaces(NamedTuple):
+    """The scene's faces on a table top (`support_faces`): xy (K, 2) their centres in the ground's
+    (e1, e2) frame relative to its origin, areas (K,), on (F,) the mask over all faces; and of all
+    faces, centres (F, 3) and areas (F,), and low/high (F,) their lowest and highest corner's height
+    above the ground."""
+
+    xy: np.ndarray
+    areas: np.ndarray
+    on: np.ndarray
+    centres: np.ndarray
+    face_areas: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+
+
+def support_faces(scene: SceneView, ground: Plane, tolerance: float) -> SupportFaces:
+    """The scene's faces on `ground` (up-facing, centre within `tolerance` of it), once for the
+    level (`water_level`) and the water (`support_water`) of one flood."""
     c, n, a = _face_geometry(scene)
     h = ground.signed_distance(c)
     on = (n @ ground.normal >= SUPPORT_NORMAL_COS) & (np.abs(h) <= tolerance) & (a > 0)
     e1, e2 = ground.frame()
     rel = c[on] - ground.origin
-    return np.stack([rel @ e1, rel @ e2], 1), a[on], on
+    corners = ground.signed_distance(np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)].reshape(-1, 3))
+    corners = corners.reshape(-1, 3)
+    return SupportFaces(np.stack([rel @ e1, rel @ e2], 1), a[on], on, c, a, corners.min(1), corners.max(1))
 
 
-def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -> tuple[float, str]:
+def standing_reach(low: np.ndarray, high: np.ndarray, gap: float) -> float:
+    """How high what stands on a table reaches: of faces spanning heights low..high (K,) above it,
+    those that rise from it without a gap wider than `gap` (an object's sides span every height from
+    the table to its top; a ceiling, or a lamp hung over the table, is separated from it by air) ->
+    the top of that run (gap where no face starts within gap of the table)."""
+    if len(low) == 0:
+        return float(gap)
+    order = np.argsort(low)
+    lo, hi = low[order], high[order]
+    reach = np.maximum.accumulate(np.maximum(hi, gap))
+    before = np.concatenate([[gap], reach[:-1]])
+    cut = np.flatnonzero(lo > before + gap)
+    if not len(cut):
+        return float(reach[-1])
+    return float(reach[cut[0] - 1]) if cut[0] > 0 else float(gap)
+
+
+def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
+                faces: SupportFaces | None = None) -> tuple[float, str]:
     """The level above `ground` (metres) and how it was chosen: the config's; DEFAULT_LEVEL_M
     above a floor or a lowest surface; on a table top (`reference` "tabletop"), whatever the
     source of its scale, TABLETOP_LEVEL_SHARE of the height of what stands on it (the faces above
-    it over its rectangle), or of the table's own size where nothing stands on it."""
+    it over its rectangle that rise from it without a gap, `standing_reach`: not a ceiling or a
+    lamp over it), or of the table's own size where nothing stands on it. faces: the table's
+    `support_faces`, computed here where not given."""
     if cfg.level_m is not None:
         return float(cfg.level_m), "given"
     if reference != "tabletop" or scene.n_faces == 0:
         return DEFAULT_LEVEL_M, "default"
-    c, n, a = _face_geometry(scene)
+    tol = support_tolerance(scene)
+    sf = support_faces(scene, ground, tol) if faces is None else faces
+    xy, wa, on, c, a = sf.xy, sf.areas, sf.on, sf.centres, sf.face_areas
     h = ground.signed_distance(c)
-    xy, wa, on = support_faces(scene, ground, support_tolerance(scene))
     e1, e2 = ground.frame()
     rel = c - ground.origin
     px, py = rel @ e1, rel @ e2
@@ -127,6 +165,7 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str) -
     if len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
         over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
+        over &= sf.low <= standing_reach(sf.low[over], sf.high[over], tol)
         if over.sum() >= 3:
             top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))
             return (TABLETOP_LEVEL_SHARE * top,
@@ -147,18 +186,20 @@ class SupportWater(NamedTuple):
     wet: np.ndarray
 
 
-def support_water(scene: SceneView, ground: Plane, *, seed: int = 0) -> SupportWater | None:
+def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: SupportFaces | None = None) -> SupportWater | None:
     """On a table top: the cells of a grid over it (SUPPORT_CELLS along its longer side) that its
     faces cover (at least SUPPORT_MIN_COVER of the area-uniform samples a covered cell gets, at
     SUPPORT_SAMPLES_PER_CELL a cell), closed over gaps of SUPPORT_CLOSE_CELLS and with the holes
     the objects on it leave filled, within the scene's box; None where it has no faces. The water
     stands on the table, whatever its shape or its turn in the plane's frame, not out in the air
-    past its edge. Coordinates along ground.frame() are those of any plane parallel to it."""
+    past its edge. Coordinates along ground.frame() are those of any plane parallel to it.
+    faces: the table's `support_faces`, computed here where not given."""
     from scipy import ndimage
 
     from ...geometry.scene_frame import sample_surface
 
-    xy, wa, on = support_faces(scene, ground, support_tolerance(scene))
+    sf = support_faces(scene, ground, support_tolerance(scene)) if faces is None else faces
+    xy, wa, on = sf.xy, sf.areas, sf.on
     if len(xy) < 3:
         return None
     box = plane_extent(ground, scene.bounds)

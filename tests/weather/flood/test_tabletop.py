@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 import geoweather as gw
+from geoweather.geometry.planes import Plane
 from geoweather.geometry.scene_frame import Estimate, SceneFrame
 from geoweather.scene.appearance import MeshAppearance
 from geoweather.scene.scene import Scene
@@ -109,3 +110,50 @@ def test_a_table_top_with_no_faces_on_it_takes_the_default_level_from_the_scene_
     level, how = stages.water_level(gw.Flood(), scene, Plane(np.array([0.0, 0.0, 1.0]), 0.0), "tabletop")
     size = np.hypot(0.2, 0.12)
     assert level == pytest.approx(stages.TABLETOP_LEVEL_SHARE * 0.1 * size, rel=1e-5) and "nothing standing" in how
+
+
+def test_a_ceiling_over_the_table_does_not_raise_its_level():
+    """What stands on a table rises from it without a gap (`stages.standing_reach`): a ceiling slab
+    1.5 m above the table, over all of it (more area than the box), is separated from it by air and
+    leaves the level at a share of the box's height (without the bound: 0.25 x 1.5 m)."""
+    scene = tabletop_scene()
+    ceiling = trimesh.Trimesh([[-0.4, -0.3, 1.5], [0.4, -0.3, 1.5], [0.4, 0.3, 1.5], [-0.4, 0.3, 1.5]], [[0, 2, 1], [0, 3, 2]])
+    ceiling = ceiling.subdivide().subdivide()
+    v = np.concatenate([scene.vertices, np.asarray(ceiling.vertices, np.float32)])
+    f = np.concatenate([scene.faces, np.asarray(ceiling.faces, np.int64) + len(scene.vertices)])
+    roofed = Scene("table", v, f, np.zeros(len(f), np.uint8), MeshAppearance(np.full((len(f), 3), 0.5, np.float32)),
+                   frame=scene.frame)
+    level, how = stages.water_level(gw.Flood(), roofed, Plane(np.array([0.0, 0.0, 1.0]), 0.0), "tabletop")
+    assert level == pytest.approx(stages.TABLETOP_LEVEL_SHARE * OBJECT_TOP_M, rel=1e-6) and "what stands on it" in how
+
+
+def test_standing_reach_stops_at_the_first_gap():
+    assert stages.standing_reach(np.array([0.0, 0.1, 0.5]), np.array([0.12, 0.2, 0.6]), 0.05) == pytest.approx(0.2)
+    assert stages.standing_reach(np.array([0.3]), np.array([0.4]), 0.05) == pytest.approx(0.05)  # nothing on it
+    assert stages.standing_reach(np.zeros(0), np.zeros(0), 0.05) == pytest.approx(0.05)
+
+
+def test_the_table_faces_are_found_once_and_its_grid_only_where_the_water_stands_on_it(monkeypatch):
+    """One flood finds the table's faces once (for its level and its water); with a far_field given
+    (the water not on the table's cells) no table grid is built, and with a level given too no
+    table faces are looked for."""
+    calls = {"faces": 0, "grid": 0}
+    faces, grid = stages.support_faces, stages.support_water
+
+    def count_faces(*a, **k):
+        calls["faces"] += 1
+        return faces(*a, **k)
+
+    def count_grid(*a, **k):
+        calls["grid"] += 1
+        return grid(*a, **k)
+
+    monkeypatch.setattr(stages, "support_faces", count_faces)
+    monkeypatch.setattr(stages, "support_water", count_grid)
+    scene = tabletop_scene()
+    layer = gw.Flood(wave_amplitude_m=0.0).prepare(scene, [], seed=0)
+    assert calls == {"faces": 1, "grid": 1} and "table top" in layer.describe()["water_extent"]
+    gw.Flood(wave_amplitude_m=0.0, far_field="scene").prepare(scene, [], seed=0)
+    assert calls == {"faces": 2, "grid": 1}
+    gw.Flood(wave_amplitude_m=0.0, far_field="scene", level_m=0.01).prepare(scene, [], seed=0)
+    assert calls == {"faces": 2, "grid": 1}
