@@ -24,6 +24,7 @@ object with `intersect(origins, dirs) -> hits` (t, normal, hit), built over the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import NamedTuple
 
 import numpy as np
@@ -662,13 +663,24 @@ def unit_assumed_note(size: float | None) -> str:
     return note
 
 
+class HeightsTo(Enum):
+    """What the cameras' heights (the eye-height scale's) are measured to; the value is the note's words."""
+
+    FLOOR_BELOW = "the floor straight below them"
+    """The first up-facing surface straight below each camera (`heights_below`)."""
+    SUPPORT_PLANE = "the support plane (no surface straight below them)"
+    """The support plane, where nothing lies straight below most cameras."""
+    TABLE_BELOW = "the table top straight below them"
+    """A raised table top straight below them (`raised_support`)."""
+
+
 def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, pts: np.ndarray,
-                   normals: np.ndarray | None, up_vec: np.ndarray, caster) -> tuple[Plane, object, np.ndarray, str]:
+                   normals: np.ndarray | None, up_vec: np.ndarray, caster) -> tuple[Plane, object, np.ndarray, HeightsTo]:
     """The support plane `ground` is a floor (`kind`), the heights floor_h (M,) to the first
     up-facing surface straight below each camera: where that surface stands well above the floor
     (RAISED_SUPPORT_SHARE of the cameras' height over it, median), the cameras stand over a raised
     support, and the kind and the heights must be of one plane. -> (ground, kind, heights, what they
-    are to): the raised plane and its kind where it is a table top (`support_kind`); else unchanged
+    are to, `HeightsTo`): the raised plane and its kind where it is a table top (`support_kind`); else unchanged
     (a raised surface that is no table top may be what they stand on, a stage or a terrace, where
     their eye height is above it, or a desk they lean over, where it is above the floor: the
     geometry does not tell, and the heights stay those straight below, as where nothing is raised).
@@ -678,18 +690,18 @@ def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, p
     over = ground.signed_distance(centres)
     fin = np.isfinite(floor_h) & (over > 0)
     if not fin.any():
-        return ground, kind, floor_h, "the floor straight below them"
+        return ground, kind, floor_h, HeightsTo.FLOOR_BELOW
     raised = over[fin] - floor_h[fin]
     if float(np.median(raised)) <= RAISED_SUPPORT_SHARE * float(np.median(over[fin])):
-        return ground, kind, floor_h, "the floor straight below them"
+        return ground, kind, floor_h, HeightsTo.FLOOR_BELOW
     dist = RANSAC_REL_DISTANCE * extent(pts)
     level = float(np.median(centres[fin] @ up_vec - floor_h[fin]))
     on = np.abs(pts @ up_vec - level) <= dist
     table = Plane(up_vec, float(np.median(pts[on] @ up_vec)) if on.sum() >= 30 else level)
     table_kind = support_kind(cams, table, pts, inlier_distance=dist, caster=caster, normals=normals)
     if table_kind.kind == "tabletop":
-        return table, table_kind, np.where(fin, table.signed_distance(centres), np.nan), "the table top straight below them"
-    return ground, kind, floor_h, "the floor straight below them"
+        return table, table_kind, np.where(fin, table.signed_distance(centres), np.nan), HeightsTo.TABLE_BELOW
+    return ground, kind, floor_h, HeightsTo.FLOOR_BELOW
 
 
 def object_top_doubt(cams: np.ndarray, table: Plane, kind, caster) -> str:
@@ -776,7 +788,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     rot = rotation_to_z(up_vec)
 
     # ground (z = 0)
-    floor_h, floor_from = None, "the floor straight below them"
+    floor_h, floor_from = None, HeightsTo.FLOOR_BELOW
     if support is not None and cams is not None:
         h = heights_below(centres, up_vec, caster) if caster is not None else np.full(len(centres), np.nan)
         if np.isfinite(h).sum() >= max(1, len(h) // 4):
@@ -787,7 +799,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             # support plane, which lies below them by construction.
             floor_h = np.asarray(support[0].signed_distance(centres), np.float64)
             floor_h = np.where(floor_h > 0, floor_h, np.nan)
-            floor_from = "the support plane (no surface straight below them)"
+            floor_from = HeightsTo.SUPPORT_PLANE
             if not np.isfinite(floor_h).any():
                 floor_h = None
     if support is not None:
@@ -807,7 +819,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     if support is not None and cams is not None:
         kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster,
                             normals=normals)
-    if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from == "the floor straight below them":
+    if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from is HeightsTo.FLOOR_BELOW:
         ground, kind, floor_h, floor_from = raised_support(cams, ground, kind, floor_h, pts, normals, up_vec, caster)
         offset = float(ground.offset)
     if kind is not None and kind.kind == "tabletop":
@@ -846,7 +858,7 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                      "be a table top filling their views (then give --metres-per-unit)")
         scale_est = Estimate("camera_height", 0.5 * max(0.0, 1.0 - spread) * (0.5 if doubt else 1.0),
                              f"assumed: the cameras are {ASSUMED_EYE_HEIGHT_M:g} m above the floor (a handheld or street "
-                             f"capture); they are {med:.4g} units above {floor_from}" + doubt)
+                             f"capture); they are {med:.4g} units above {floor_from.value}" + doubt)
     elif cams is not None:
         dist = object_distance(cams, caster)
         s = ASSUMED_OBJECT_DISTANCE_M / dist

@@ -62,9 +62,13 @@ class SupportKind(NamedTuple):
 
     @property
     def why(self) -> str:
-        """The evidence, for a note."""
-        return (f"they look down at it ({-self.pitch_deg:.0f} deg, median); {self.cover:.0%} of {self.rays} view rays "
-                f"crossing its level meet it; it is {self.width_heights:.2g}x as wide as they are high above it")
+        """The evidence, for a note (each measure only where it was taken: no ray may cross the
+        plane's level where the source holds surface, and a plane not looked at has no width)."""
+        cover = (f"{self.cover:.0%} of {self.rays} view rays crossing its level meet it" if self.rays and np.isfinite(self.cover)
+                 else "none of their view rays crosses its level where the source holds surface")
+        width = (f"it is {self.width_heights:.2g}x as wide as they are high above it" if np.isfinite(self.width_heights)
+                 else "its width was not measured")
+        return f"they look down at it ({-self.pitch_deg:.0f} deg, median); {cover}; {width}"
 
 
 def view_rays(c2w: np.ndarray) -> np.ndarray:
