@@ -614,3 +614,41 @@ def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert fr.scale_est.method == "camera_height" and "floor straight below them" in fr.scale_est.note
     assert fr.scale == pytest.approx(ASSUMED_EYE_HEIGHT_M / 0.7, rel=0.02)
+
+
+def test_a_tabletop_with_no_view_ray_crossing_its_level_says_so_not_nan():
+    """A table top by its width whose view rays are all stopped by the object (cover NaN, 0 rays):
+    the note says none crossed, not "nan% of 0 view rays"."""
+    from geoweather.geometry.planes import Plane
+    from geoweather.geometry.support_kind import support_kind
+
+    class Wall:  # stops every ray just in front of the camera, high above the plane
+        def intersect(self, o, d):
+            from types import SimpleNamespace
+
+            return SimpleNamespace(t=np.full(len(o), 0.01, np.float32), hit=np.ones(len(o), bool))
+
+    v, f, c, turn = object_on_support((0.3, 0.25), 0.45, 0.4)
+    pts, nrm = surface(v, f)
+    kind = support_kind(c, Plane(turn @ [0, 0, 1.0], 0.0), pts, inlier_distance=0.003, caster=Wall())
+    assert kind.kind == "tabletop" and kind.rays == 0 and np.isnan(kind.cover)
+    assert "nan" not in kind.why and "none of their view rays" in kind.why
+
+
+def test_raised_support_says_what_the_heights_are_to_by_its_enum():
+    """raised_support and the frame pick by HeightsTo, not by the note's words: the table over a
+    floor gives TABLE_BELOW, and the scale note says the member's words."""
+    from geoweather.geometry.scene_frame import HeightsTo, heights_below, raised_support, support_plane
+    from geoweather.geometry.support_kind import support_kind
+
+    v, f, c, turn = object_on_support((0.6, 0.4), 0.45, 0.4, room_half=2.0, floor_half=2.0)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    up = turn @ [0, 0, 1.0]
+    floor, _ = support_plane(pts, nrm, up, cameras=c[:, :3, 3])
+    kind = support_kind(c, floor, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster, normals=nrm)
+    h = heights_below(c[:, :3, 3], up, caster)
+    assert raised_support(c, floor, kind, h, pts, nrm, up, caster)[3] is HeightsTo.TABLE_BELOW
+    flat = object_on_support((5.0, 5.0), 1.6, 1.0, s=0.2, room_half=5.0)
+    fr = estimate_scene_frame(*surface(flat[0], flat[1]), cameras_c2w=flat[2], caster=RayCaster(flat[0].astype(np.float32), flat[1]))
+    assert HeightsTo.FLOOR_BELOW.value in fr.scale_est.note
