@@ -157,6 +157,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         changes["seed"] = int(args.seed)
     if args.device is not None:
         changes["device"] = args.device
+    if getattr(args, "support_box", False):
+        changes["support_box"] = True
     config = replace(config, **changes)
     log = None if args.quiet else print
     report = {}
@@ -270,6 +272,9 @@ def add_parser(sub) -> None:
     p.add_argument("--alpha", choices=["empty", "mask"], default=None,
                    help="RGBA images' transparent pixels: mask (default): left out of training; empty (opt-in, F18): "
                         "empty space the field is trained to leave empty; with --resume: the run's own")
+    p.add_argument("--support-box", action="store_true",
+                   help="grow the field's box to hold the support the cameras look down at in the dataset's own "
+                        "points (a COLMAP model's points3D): a table top's flood stands on its faces (train.support_box)")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--overwrite", action="store_true", help="start over, replacing the run folder")

@@ -144,6 +144,68 @@ def points_box(points: np.ndarray, config: SparseConfig = SparseConfig()) -> np.
     return np.stack([lo - config.margin * size, hi + config.margin * size])
 
 
+# The cameras' own triangulated points (a COLMAP model's points3D) see the support around the subject
+# where the ORB matches of a few neighbouring views (`sparse_points`, on the downscaled images) see the
+# subject alone: on the bible (7 views of a book on a wooden table, downscale 4) 333 of the 363 ORB
+# points lie on the book, and the box of them held 74 of the 343 SfM points on the table, so the
+# mesh held the book's cover as its largest up-facing plane and the flood's water stood on it.
+
+
+def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseConfig = SparseConfig()) -> np.ndarray | None:
+    """(2, 3) box of the support the cameras (M, 4, 4) look down at, in the capture's own
+    triangulated points (N, 3) -> None where there is none.
+
+    A table-top capture needs the table in the field's box: its flood stands on the faces of the
+    table (`weather.flood`'s far_field "support"), and the scene frame takes the largest up-facing
+    plane of the mesh for the support, which in a box cropped to the object is the object's top.
+    A support here is a plane of the points below the cameras (sequential RANSAC, largest first)
+    that faces their up (`geometry.scene_frame`'s SUPPORT_MAX_TILT_DEG), lies below at least
+    SUPPORT_BELOW_CAMERAS of them, holds SUPPORT_MIN_SHARE of the points (the scene frame's rules
+    for a support plane of the mesh, `support_plane`) and is looked down at
+    (median pitch at least `support_kind`'s TABLETOP_MIN_PITCH_DEG): the planes where the flood
+    stands on faces. Cameras held near level (a street, the fox, a room) see their floor to the
+    horizon, where the flood's water is a far-field plane that needs no faces: they get no box.
+    The box holds every such plane's inliers (lo_pct-hi_pct percentiles), grown along its normal by
+    `margin` of their largest side, so that a plane along a world axis lies inside it, not on its face."""
+    from ..config import ConfigError
+    from ..geometry import scene_frame as sf
+    from ..geometry.planes import Plane
+    from ..geometry.support_kind import TABLETOP_MIN_PITCH_DEG
+
+    if points is None or len(points) < 30:
+        return None
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    c2w = np.asarray(c2w, np.float64)
+    try:
+        up, _ = sf.up_from_cameras(c2w)
+    except ConfigError:
+        return None  # the poses do not tell up (the scene frame says so where it needs one)
+    centres, forward = c2w[:, :3, 3], c2w[:, :3, 2]
+    below = p[p @ up < float(np.median(centres @ up))]
+    dist = sf.RANSAC_REL_DISTANCE * sf.extent(p)
+    boxes = []
+    for plane, idx, inl in sf.sequential_planes(below, dist, max(30.0, sf.SUPPORT_MIN_SHARE * len(p))):
+        if plane.normal @ up < 0:
+            plane = Plane(-plane.normal, -plane.offset)
+        n = plane.normal
+        if plane.angle_to(up) > sf.SUPPORT_MAX_TILT_DEG:
+            continue  # a wall
+        if np.mean(plane.signed_distance(centres) > 0) < sf.SUPPORT_BELOW_CAMERAS:
+            continue
+        pitch = float(np.degrees(np.median(np.arcsin(np.clip(forward @ n, -1.0, 1.0)))))
+        if pitch > -TABLETOP_MIN_PITCH_DEG:
+            continue
+        q = below[idx][inl]
+        lo, hi = np.percentile(q, config.lo_pct, axis=0), np.percentile(q, config.hi_pct, axis=0)
+        # Grown along the plane's normal only: across it the box ends where the support was seen
+        # (a margin there widens the table the scene frame measures, `support_kind`'s width sign).
+        depth = config.margin * float((hi - lo).max()) * np.abs(n)
+        boxes.append(np.stack([lo - depth, hi + depth]))
+    if not boxes:
+        return None
+    return np.stack([np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)])
+
+
 def nearest_point_depth(cameras: list[Camera], points: np.ndarray) -> float | None:
     """The 1st percentile over all cameras of the z-depth of the points in front of them (None
     without points): the near bound of the march for a capture without depth maps."""

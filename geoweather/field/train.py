@@ -125,6 +125,12 @@ class TrainConfig:
     """Without depth in the dataset, bound the field's box by the triangulated ORB matches of
     neighbouring views (`sparse.py`, `scene_box`) and start the march at half their nearest
     depth; False: the dataset's box (or the cameras'), as before."""
+    support_box: bool = False
+    """Without depth in the dataset, grow the box to hold the support the cameras look down at
+    in the dataset's own triangulated points (a COLMAP model's points3D; `sparse.seen_support_box`):
+    a table top's flood stands on its faces (review scale-10). Opt-in (`reconstruct --support-box`):
+    on the bible (tiny preset, 200 steps) the grown box's mesh held no table plane the scene frame
+    finds (7 % of its samples face up), so it does not win there yet. False: the box as `sparse_box` makes it."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0
@@ -298,6 +304,14 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
         if sparse_box(ds, sparse) is not None:  # points too few to bound the box set no near bound either
             near = nearest_point_depth(cams, sparse)
     aabb = scene_box(ds, train, sparse=sparse)
+    support = None
+    if ds.depths is None and config.support_box and ds.points is not None:
+        from .sparse import seen_support_box
+
+        support = seen_support_box(ds.points, np.stack([ds.cameras[i].c2w for i in train]))
+        if support is not None and ds.aabb is not None:  # a stated box is a bound (instant-ngp's cube)
+            support = np.stack([np.maximum(support[0], ds.aabb[0]), np.minimum(support[1], ds.aabb[1])])
+            support = support if (support[1] > support[0]).all() else None
     if sparse is not None:
         given = 'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()
         if sparse_box(ds, sparse) is not None:
@@ -307,6 +321,10 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
             _say(log, f"scene box: {len(sparse)} triangulated points bound no box (too few, or outside the "
                       f"dataset's box {given}): using {'the dataset' if ds.aabb is not None else 'the camera centres'}'s box "
                       f"{np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
+    if support is not None:
+        aabb = np.stack([np.minimum(aabb[0], support[0]), np.maximum(aabb[1], support[1])])
+        _say(log, f"scene box grown to hold the support the cameras look down at ({len(ds.points)} points of the "
+                  f"dataset's own): {np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
     focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train]))
     return aabb, resolve_march(config.march, aabb, focal, near)
 

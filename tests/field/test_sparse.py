@@ -126,3 +126,75 @@ def test_points_too_few_for_a_box_set_no_near_bound_and_the_log_says_so():
     assert np.array_equal(aabb, given)
     assert march.near_m == 0.05  # resolve_march's default, not half the depth of stray points
     assert any("bound no box" in line and "the dataset's box" in line for line in said)
+
+
+def _book_on_table_points(seed: int = 0):
+    """What a COLMAP model of a 0.24 x 0.18 x 0.06 m book on a wooden table holds (the bible's):
+    points on the table over the 1.0 x 0.8 m the views see round the book, and on the book's
+    cover; a phone ringed 0.42 m above the table, 0.25 m out, looking down at the book (62 deg).
+    -> (points (N, 3), c2w (8, 4, 4)), z up."""
+    rng = np.random.default_rng(seed)
+    table = np.c_[rng.uniform(-0.5, 0.5, 350), rng.uniform(-0.4, 0.4, 350), np.zeros(350)]
+    table = table[(np.abs(table[:, 0]) > 0.12) | (np.abs(table[:, 1]) > 0.09)]  # the book hides the table under it
+    cover = np.c_[rng.uniform(-0.12, 0.12, 300), rng.uniform(-0.09, 0.09, 300), np.full(300, 0.06)]
+    az = np.linspace(0, 2 * np.pi, 8, endpoint=False) + 0.3
+    c2w = np.stack([Camera.look_at([0.25 * np.cos(a), 0.25 * np.sin(a), 0.42], [0.0, 0.0, 0.03], width=64, height=48).c2w
+                    for a in az])
+    return np.concatenate([table, cover]), c2w
+
+
+def test_the_box_holds_the_table_the_cameras_look_down_at_round_the_object():
+    """The support's points (the table round the book, not its cover alone) bound the box, grown
+    along its normal by the margin so the table lies inside it, not on its face."""
+    from geoweather.field.sparse import seen_support_box
+
+    pts, c2w = _book_on_table_points()
+    box = seen_support_box(pts, c2w)
+    assert box is not None
+    assert (box[0] <= [-0.48, -0.38, -0.05]).all() and (box[1] >= [0.48, 0.38, 0.06]).all()
+    assert (box[1] - box[0])[:2].max() < 1.01  # across the table: where it was seen, no margin
+
+
+def test_level_cameras_or_walls_alone_get_no_support_box():
+    """Cameras held level over a floor (a street, a room: the flood's water there is a far-field plane
+    that needs no faces) and cameras looking down at a wall only (the bust's model) grow no box."""
+    from geoweather.field.sparse import seen_support_box
+
+    rng = np.random.default_rng(1)
+    floor = np.c_[rng.uniform(-3, 3, 400), rng.uniform(-3, 3, 400), np.zeros(400)]
+    level = np.stack([Camera.look_at([x, -4.0, 1.6], [x, 0.0, 1.4], width=64, height=48).c2w for x in np.linspace(-2, 2, 8)])
+    assert seen_support_box(floor, level) is None
+    wall = np.c_[rng.uniform(-1, 1, 400), np.full(400, 1.0), rng.uniform(-1, 0.5, 400)]
+    down = np.stack([Camera.look_at([x, -1.0, 1.0], [x, 1.0, -0.5], width=64, height=48).c2w for x in np.linspace(-1, 1, 8)])
+    assert seen_support_box(wall, down) is None
+    assert seen_support_box(None, down) is None and seen_support_box(wall[:10], down) is None
+
+
+def test_the_field_box_grows_to_the_seen_support_and_the_log_says_so():
+    """field_box on a dataset with points (a COLMAP model's), in units of 10 cm: the table is in the
+    box and the log names the growth; with support_box False, or without points (instant-ngp), the
+    box is the one the cameras give (no ORB points on flat images), which misses the table; a box
+    the dataset states bounds the growth."""
+    from dataclasses import replace
+
+    from geoweather.field.train import TrainConfig, field_box
+    from geoweather.io.dataset import PosedImages
+
+    pts, c2w = _book_on_table_points()
+    pts, c2w = 10 * pts, c2w.copy()
+    c2w[:, :3, 3] *= 10
+    cams = tuple(Camera(40.0, 40.0, 32.0, 24.0, 64, 48, c) for c in c2w)
+    flat = [np.full((48, 64, 3), 128, np.uint8) for _ in cams]
+    ds = PosedImages(cams, [f.astype(np.float32) / 255 for f in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
+                     points=pts)
+    train = list(range(len(cams)))
+    said = []
+    grown, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+    assert (grown[0] <= [-4.8, -3.8, -0.5]).all() and (grown[1] >= [4.8, 3.8, 0.6]).all()
+    assert any("grown to hold the support" in line for line in said)
+    for kept in (field_box(ds, train, TrainConfig())[0], field_box(replace(ds, points=None), train, TrainConfig(support_box=True))[0]):
+        assert kept[0, 2] > 0.0  # the cameras' box: the table (z = 0) outside it
+        assert (kept[0] >= grown[0]).all() and (kept[1] <= grown[1]).all()
+    stated = np.array([[-1.5, -1.2, -0.1], [1.5, 1.2, 0.8]])
+    bounded, _ = field_box(replace(ds, aabb=stated), train, TrainConfig(support_box=True))
+    np.testing.assert_array_equal(bounded, stated)

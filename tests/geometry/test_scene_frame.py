@@ -597,13 +597,38 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
     assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
 
 
-@pytest.mark.xfail(strict=True, reason="review scale-10: with the table cropped to a margin round the book, the book's "
-                   "cover is taken for the support (z = 0 on the cover); the mesh alone holds too little table")
-def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
-    """What a fix of scale-10 must give: z = 0 on the table under the book, not on its cover."""
-    v, f, c, pts, nrm = cropped_book()
-    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
-    assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 0.005  # the table's margin
+def test_a_book_on_a_table_in_the_box_its_cameras_see_has_z_0_on_the_table():
+    """Review scale-10: the same book, its reconstruction cropped to the box a capture's field gets:
+    the box of the points matched on the book (a 2 cm margin of table round it, `cropped_book`)
+    grown to the support the cameras look down at in the capture's own points
+    (`field.sparse.seen_support_box`: the table as far as three views see it). The table is
+    then the largest up-facing plane, so z = 0 is on the table, not on the book's cover 6 cm above
+    it (with the book's box alone, the cover is taken for it: the water stood on the book)."""
+    from geoweather.field.sparse import seen_support_box
+
+    v, f, c, turn = object_on_support((0.5, 0.4), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
+    pts, nrm = surface(v, f, n=40000)
+    up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
+    height = pts @ turn @ [0, 0, 1.0]
+    under = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(height) < 1e-6)
+    # SfM's points: up-facing surface in at least 3 of the views (a phone's 55 x 33 deg, the bible's)
+    q = np.einsum("mij,mnj->mni", c[:, :3, :3].transpose(0, 2, 1), pts[None] - c[:, None, :3, 3])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen_by = ((q[..., 2] > 0) & (np.abs(q[..., 0] / q[..., 2]) < np.tan(np.radians(27.6)))
+                   & (np.abs(q[..., 1] / q[..., 2]) < np.tan(np.radians(16.4)))).sum(0)
+    rng = np.random.default_rng(0)
+    sfm = pts[~under & up & (seen_by >= 3)]
+    sfm = sfm[rng.choice(len(sfm), 700, replace=False)]
+    book = np.array([[-0.14, -0.01, -0.11], [0.14, 0.07, 0.11]])  # file frame (up -y): the book, 2 cm of table round it
+    book = np.sort(book @ np.diag([1.0, -1.0, 1.0]), axis=0)
+    seen = seen_support_box(sfm, c)
+    box = book if seen is None else np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
+    inside = np.all((pts >= box[0]) & (pts <= box[1]), 1) & ~under
+    fr = estimate_scene_frame(pts[inside], nrm[inside], cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop"
+    assert abs(fr.points_to_scene(np.array([[0.2, 0.15, 0.0]]) @ turn.T)[0, 2]) < 0.005 * fr.scale  # the table
+    assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] > 0.05 * fr.scale  # the cover above it
+
 
 def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
     """A 3 x 3 m platform 0.75 m above a reconstructed floor, the cameras 0.7 m above it and pitched
