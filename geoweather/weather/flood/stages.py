@@ -141,6 +141,26 @@ def standing_reach(low: np.ndarray, high: np.ndarray, gap: float) -> float:
     return float(reach[cut[0] - 1]) if cut[0] > 0 else float(gap)
 
 
+def through_table(px: np.ndarray, py: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float) -> np.ndarray:
+    """(F,) bool: faces (centres px, py along the table, heights low..high above it) over a spot
+    where surface reaches the table's level from below (a face from under -tol up to it: a wall or a
+    chair back through the table's rectangle, not the table's own underside, which stays below):
+    what stands there passes through the table, it does not stand on it (review table-2: a wall
+    rising through the table to a ceiling carried the level to the ceiling). Spots are cells of
+    2 tol, grown by one cell."""
+    from scipy import ndimage
+
+    cross = (low < -tol) & (high >= -tol)
+    if not cross.any():
+        return np.zeros(len(px), bool)
+    cell = 2.0 * tol
+    x0, y0 = float(px.min()), float(py.min())
+    i, j = ((px - x0) // cell).astype(np.int64), ((py - y0) // cell).astype(np.int64)
+    mark = np.zeros((int(i.max()) + 1, int(j.max()) + 1), bool)
+    mark[i[cross], j[cross]] = True
+    return ndimage.binary_dilation(mark)[i, j]
+
+
 def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
                 faces: SupportFaces | None = None) -> tuple[float, str]:
     """The level above `ground` (metres) and how it was chosen: the config's; DEFAULT_LEVEL_M
@@ -165,6 +185,7 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     if len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
         over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
+        over &= ~through_table(px, py, sf.low, sf.high, tol)
         over &= sf.low <= standing_reach(sf.low[over], sf.high[over], tol)
         if over.sum() >= 3:
             top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))

@@ -112,13 +112,18 @@ def test_a_table_top_with_no_faces_on_it_takes_the_default_level_from_the_scene_
     assert level == pytest.approx(stages.TABLETOP_LEVEL_SHARE * 0.1 * size, rel=1e-5) and "nothing standing" in how
 
 
-def test_a_ceiling_over_the_table_does_not_raise_its_level():
+@pytest.mark.parametrize("wall", [False, True], ids=["ceiling", "ceiling_and_wall"])
+def test_a_ceiling_over_the_table_does_not_raise_its_level(wall):
     """What stands on a table rises from it without a gap (`stages.standing_reach`): a ceiling slab
     1.5 m above the table, over all of it (more area than the box), is separated from it by air and
-    leaves the level at a share of the box's height (without the bound: 0.25 x 1.5 m)."""
+    leaves the level at a share of the box's height (without the bound: 0.25 x 1.5 m); a wall from
+    below the table to the ceiling through its rectangle (review table-2) passes through the
+    table's level, it does not stand on it, and does not bridge to the ceiling."""
     scene = tabletop_scene()
-    ceiling = trimesh.Trimesh([[-0.4, -0.3, 1.5], [0.4, -0.3, 1.5], [0.4, 0.3, 1.5], [-0.4, 0.3, 1.5]], [[0, 2, 1], [0, 3, 2]])
-    ceiling = ceiling.subdivide().subdivide()
+    parts = [trimesh.Trimesh([[-0.4, -0.3, 1.5], [0.4, -0.3, 1.5], [0.4, 0.3, 1.5], [-0.4, 0.3, 1.5]], [[0, 2, 1], [0, 3, 2]])]
+    if wall:
+        parts.append(trimesh.Trimesh([[-0.4, 0.2, -0.75], [0.4, 0.2, -0.75], [0.4, 0.2, 1.5], [-0.4, 0.2, 1.5]], [[0, 1, 2], [0, 2, 3]]))
+    ceiling = trimesh.util.concatenate([p.subdivide().subdivide().subdivide().subdivide().subdivide() for p in parts])
     v = np.concatenate([scene.vertices, np.asarray(ceiling.vertices, np.float32)])
     f = np.concatenate([scene.faces, np.asarray(ceiling.faces, np.int64) + len(scene.vertices)])
     roofed = Scene("table", v, f, np.zeros(len(f), np.uint8), MeshAppearance(np.full((len(f), 3), 0.5, np.float32)),
