@@ -597,8 +597,19 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
     assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
 
 
-def test_a_book_on_a_table_in_the_box_its_cameras_see_has_z_0_on_the_table():
-    """Review scale-10: the same book, its reconstruction cropped to the box a capture's field gets:
+@pytest.mark.xfail(strict=True, reason="review scale-10 (open; table-3): with the default box (the book and a 2 cm "
+                   "margin of table), the book's cover is taken for the support; on the bible even --support-box's "
+                   "grown box gave a mesh with no table plane (tiny preset, 200 steps)")
+def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
+    """What a fix of scale-10 must give by default: z = 0 on the table under the book, not on its cover."""
+    v, f, c, pts, nrm = cropped_book()
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 0.005  # the table's margin
+
+
+def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
+    """The box union alone, on ideal geometry (a perfect table mesh; not what a field trained in the
+    grown box gives, see the xfail above): the same book, cropped to the box a capture's field gets:
     the box of the points matched on the book (a 2 cm margin of table round it, `cropped_book`)
     grown to the support the cameras look down at in the capture's own points
     (`field.sparse.seen_support_box`: the table as far as three views see it). The table is
