@@ -597,13 +597,49 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
     assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
 
 
-@pytest.mark.xfail(strict=True, reason="review scale-10: with the table cropped to a margin round the book, the book's "
-                   "cover is taken for the support (z = 0 on the cover); the mesh alone holds too little table")
+@pytest.mark.xfail(strict=True, reason="review scale-10 (open; table-3): with the default box (the book and a 2 cm "
+                   "margin of table), the book's cover is taken for the support; on the bible even --support-box's "
+                   "grown box gave a mesh with no table plane (tiny preset, 200 steps)")
 def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
-    """What a fix of scale-10 must give: z = 0 on the table under the book, not on its cover."""
+    """What a fix of scale-10 must give by default: z = 0 on the table under the book, not on its cover."""
     v, f, c, pts, nrm = cropped_book()
     fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 0.005  # the table's margin
+
+
+def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
+    """The box union alone, on ideal geometry (a perfect table mesh; not what a field trained in the
+    grown box gives, see the xfail above): the same book, cropped to the box a capture's field gets:
+    the box of the points matched on the book (a 2 cm margin of table round it, `cropped_book`)
+    grown to the support the cameras look down at in the capture's own points
+    (`field.sparse.seen_support_box`: the table as far as three views see it). The table is
+    then the largest up-facing plane, so z = 0 is on the table, not on the book's cover 6 cm above
+    it (with the book's box alone, the cover is taken for it: the water stood on the book)."""
+    from geoweather.field.sparse import seen_support_box
+
+    v, f, c, turn = object_on_support((0.5, 0.4), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
+    pts, nrm = surface(v, f, n=40000)
+    up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
+    height = pts @ turn @ [0, 0, 1.0]
+    under = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(height) < 1e-6)
+    # SfM's points: up-facing surface in at least 3 of the views (a phone's 55 x 33 deg, the bible's)
+    q = np.einsum("mij,mnj->mni", c[:, :3, :3].transpose(0, 2, 1), pts[None] - c[:, None, :3, 3])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen_by = ((q[..., 2] > 0) & (np.abs(q[..., 0] / q[..., 2]) < np.tan(np.radians(27.6)))
+                   & (np.abs(q[..., 1] / q[..., 2]) < np.tan(np.radians(16.4)))).sum(0)
+    rng = np.random.default_rng(0)
+    sfm = pts[~under & up & (seen_by >= 3)]
+    sfm = sfm[rng.choice(len(sfm), 700, replace=False)]
+    book = np.array([[-0.14, -0.01, -0.11], [0.14, 0.07, 0.11]])  # file frame (up -y): the book, 2 cm of table round it
+    book = np.sort(book @ np.diag([1.0, -1.0, 1.0]), axis=0)
+    seen = seen_support_box(sfm, c)
+    box = book if seen is None else np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
+    inside = np.all((pts >= box[0]) & (pts <= box[1]), 1) & ~under
+    fr = estimate_scene_frame(pts[inside], nrm[inside], cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert fr.ground.method == "tabletop"
+    assert abs(fr.points_to_scene(np.array([[0.2, 0.15, 0.0]]) @ turn.T)[0, 2]) < 0.005 * fr.scale  # the table
+    assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] > 0.05 * fr.scale  # the cover above it
+
 
 def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
     """A 3 x 3 m platform 0.75 m above a reconstructed floor, the cameras 0.7 m above it and pitched
@@ -687,3 +723,41 @@ def test_a_closed_rooms_planes_pass_their_tests_and_are_kept_over_the_convention
     fr = estimate_scene_frame(pts, nrm, unitless=True, up_convention=SFM)
     assert fr.up.method == plain.up.method
     np.testing.assert_allclose(fr.up_source, plain.up_source, atol=1e-9)
+
+
+def test_a_tabletop_with_no_view_ray_crossing_its_level_says_so_not_nan():
+    """A table top by its width whose view rays are all stopped by the object (cover NaN, 0 rays):
+    the note says none crossed, not "nan% of 0 view rays"."""
+    from geoweather.geometry.planes import Plane
+    from geoweather.geometry.support_kind import support_kind
+
+    class Wall:  # stops every ray just in front of the camera, high above the plane
+        def intersect(self, o, d):
+            from types import SimpleNamespace
+
+            return SimpleNamespace(t=np.full(len(o), 0.01, np.float32), hit=np.ones(len(o), bool))
+
+    v, f, c, turn = object_on_support((0.3, 0.25), 0.45, 0.4)
+    pts, nrm = surface(v, f)
+    kind = support_kind(c, Plane(turn @ [0, 0, 1.0], 0.0), pts, inlier_distance=0.003, caster=Wall())
+    assert kind.kind == "tabletop" and kind.rays == 0 and np.isnan(kind.cover)
+    assert "nan" not in kind.why and "none of their view rays" in kind.why
+
+
+def test_raised_support_says_what_the_heights_are_to_by_its_enum():
+    """raised_support and the frame pick by HeightsTo, not by the note's words: the table over a
+    floor gives TABLE_BELOW, and the scale note says the member's words."""
+    from geoweather.geometry.scene_frame import HeightsTo, heights_below, raised_support, support_plane
+    from geoweather.geometry.support_kind import support_kind
+
+    v, f, c, turn = object_on_support((0.6, 0.4), 0.45, 0.4, room_half=2.0, floor_half=2.0)
+    pts, nrm = surface(v, f)
+    caster = RayCaster(v.astype(np.float32), f)
+    up = turn @ [0, 0, 1.0]
+    floor, _ = support_plane(pts, nrm, up, cameras=c[:, :3, 3])
+    kind = support_kind(c, floor, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster, normals=nrm)
+    h = heights_below(c[:, :3, 3], up, caster)
+    assert raised_support(c, floor, kind, h, pts, nrm, up, caster)[3] is HeightsTo.TABLE_BELOW
+    flat = object_on_support((5.0, 5.0), 1.6, 1.0, s=0.2, room_half=5.0)
+    fr = estimate_scene_frame(*surface(flat[0], flat[1]), cameras_c2w=flat[2], caster=RayCaster(flat[0].astype(np.float32), flat[1]))
+    assert HeightsTo.FLOOR_BELOW.value in fr.scale_est.note
