@@ -147,6 +147,9 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if has_checkpoint and model is not None and run_config(read_run_info(out), out).field_model != model:
         raise ConfigError(f"{out}: holds a run of the {run_config(read_run_info(out), out).field_model!r} field; "
                           f"--model {model} needs another --out (or --overwrite)")
+    if has_checkpoint and getattr(args, "support_box", False) and not run_config(read_run_info(out), out).support_box:
+        raise ConfigError(f"{out}: holds a run whose box was set without --support-box (the box is fixed when a "
+                          f"run starts); --support-box needs another --out (or --overwrite)")
     config = PRESETS[args.preset] if model is None else with_model(PRESETS[args.preset], model)
     changes = {}
     if args.minutes is not None:

@@ -190,12 +190,14 @@ class MarchConfig:
     step_cells: int = 2048
     """`step_min_m` left None is the box's longest side / this: the cells of a hash level of this
     resolution (`HashGridSpec.max_resolution` on the cubic box). A preset whose finest level is
-    coarser sets it to that level (the cpu preset, `train.PRESETS`): a step finer than the finest
-    cell samples no detail the field can hold, and costs samples that could be other rays."""
+    coarser sets it to that level (the opt-in "cpu-coarse" preset, `train.PRESETS`): a step finer
+    than the finest cell samples no detail the field can hold, and costs samples that could be
+    other rays."""
 
     def __post_init__(self) -> None:
-        if int(self.step_cells) < 1:
-            raise ConfigError(f"march.step_cells: must be >= 1, got {self.step_cells}")
+        c = self.step_cells
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1:
+            raise ConfigError(f"march.step_cells: an integer >= 1, got {c!r}")
 
 
 def resolve_march(config: MarchConfig, aabb, focal_px: float | None = None, nearest_m: float | None = None) -> MarchConfig:

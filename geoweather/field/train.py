@@ -341,7 +341,7 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
             _say(log, f"scene box: {len(sparse)} triangulated points bound no box (too few, or outside the "
                       f"dataset's box {given}): using {'the dataset' if ds.aabb is not None else 'the camera centres'}'s box "
                       f"{np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
-    if support is not None:
+    if support is not None and (np.any(support[0] < aabb[0]) or np.any(support[1] > aabb[1])):
         aabb = np.stack([np.minimum(aabb[0], support[0]), np.maximum(aabb[1], support[1])])
         _say(log, f"scene box grown to hold the support the cameras look down at ({len(ds.points)} points of the "
                   f"dataset's own): {np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")

@@ -220,3 +220,13 @@ def test_resume_with_downscale_auto_is_refused_before_any_image_is_decoded(tmp_p
     assert "trained on images downscaled 2x; --downscale auto gives 1x" in err and "\n" not in err
     assert [p for p in decoded if p.parent.name == "images"] == []
     assert load_checkpoint(out / "checkpoint.pt")["step"] == 2
+
+
+def test_resume_with_support_box_of_a_run_started_without_it_is_refused(tmp_path, capsys):
+    """--support-box sets the field's box when a run starts: given on a resume of a run set up
+    without it, it was dropped without a word (final read A2); it is refused in one line."""
+    base, out = _run_downscaled_2x(tmp_path, capsys)
+    assert main(base + ["--resume", "--steps", "3", "--support-box"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "set without --support-box" in err and "--overwrite" in err and "\n" not in err
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 2

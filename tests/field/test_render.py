@@ -226,3 +226,12 @@ def test_a_coarser_step_ladder_marches_proportionally_fewer_samples():
     fine, _ = march(o, d, AABB, MarchConfig(cone_angle=1e-6, near_m=0.0, max_samples=1 << 14))
     coarse, _ = march(o, d, AABB, MarchConfig(cone_angle=1e-6, near_m=0.0, max_samples=1 << 14, step_cells=512))
     assert len(fine) / len(coarse) == pytest.approx(4.0, rel=0.01)
+
+
+@pytest.mark.parametrize("bad", [None, "x", 512.7, True, 0, -4])
+def test_step_cells_that_is_no_positive_integer_is_a_config_error(bad):
+    """A non-integer step_cells (None, text, 512.7, a bool) gave a traceback or was taken."""
+    from geoweather.config import ConfigError
+
+    with pytest.raises(ConfigError, match="march.step_cells: an integer >= 1"):
+        MarchConfig(step_cells=bad)
