@@ -7,8 +7,8 @@ similarity transform x_scene = s R x_source + t, estimated here from what the so
   refined by the dominant support plane below the cameras (Open3D RANSAC on surface points); from
   the mesh alone where there are no cameras (the largest plane that supports the rest of the
   scene and whose normal is consistent with the other large planes being walls or parallel to
-  it), or the up a source's format conventionally has where that rule is unsure (a 3DGS file:
-  its SfM frame's -y, `SFM_UP`). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
+  it), or the up a source's format conventionally has where no plane passes that rule's own tests
+  (a 3DGS file with no cameras: its SfM frame's -y, `SFM_UP`). A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up is a wall, not a
   floor (the fox: a head on a wall): the cameras' up is kept, made to lie in the large planes
   within WALL_MAX_TILT_DEG of vertical (walls are vertical; a phone pitched at its subject tilts
   its up toward it), and the ground is the scene's lowest surface.
@@ -811,15 +811,24 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                 up_est = Estimate(up_est.method, up_est.confidence,
                                   "no floor below the cameras (the dominant plane is a wall or there is none)" + note_tail)
     elif pts is not None:
-        found = planes_up(pts, normals, seed=seed)
-        up_vec, up_est = found.up, found.estimate
-        if up_convention is not None and not found.passed:
+        try:
+            found = planes_up(pts, normals, seed=seed)
+        except ConfigError:  # no plane at all (a few scattered points)
+            if up_convention is None:
+                raise
+            found = None
+        if up_convention is not None and (found is None or not found.passed):
             conv = np.asarray(up_convention[0], np.float64) / np.linalg.norm(up_convention[0])
-            planes = float(np.degrees(np.arccos(np.clip(up_vec @ conv, -1.0, 1.0))))
+            if found is None:
+                measured = "the mesh has no plane to measure up from"
+            else:
+                planes = float(np.degrees(np.arccos(np.clip(found.up @ conv, -1.0, 1.0))))
+                measured = f"the mesh's planes gave an up {planes:.0f} deg from it at confidence {found.estimate.confidence:.2f}"
             up_vec = conv
             up_est = Estimate("convention", float(up_convention[1]),
-                              f"{up_convention[2]}, not measured: the mesh's planes gave an up {planes:.0f} deg from it at "
-                              f"confidence {up_est.confidence:.2f}; give --up if it is wrong")
+                              f"{up_convention[2]}, not measured: {measured}; give --up if it is wrong")
+        else:
+            up_vec, up_est = found.up, found.estimate
         support = support_plane(pts, normals, up_vec, ground_mask=ground_mask, seed=seed)
         if support is not None:
             if up_est.method == "convention":

@@ -761,3 +761,15 @@ def test_raised_support_says_what_the_heights_are_to_by_its_enum():
     flat = object_on_support((5.0, 5.0), 1.6, 1.0, s=0.2, room_half=5.0)
     fr = estimate_scene_frame(*surface(flat[0], flat[1]), cameras_c2w=flat[2], caster=RayCaster(flat[0].astype(np.float32), flat[1]))
     assert HeightsTo.FLOOR_BELOW.value in fr.scale_est.note
+
+
+def test_a_camera_less_source_with_no_plane_at_all_takes_its_convention_not_an_error():
+    """A few scattered points (a tiny splat file's fused mesh) hold no plane: with a convention
+    offered the frame takes it and says the mesh had none (final read B2); without, the one-line
+    error naming --up stays."""
+    pts = np.random.default_rng(3).normal(size=(40, 3))
+    fr = estimate_scene_frame(pts, None, unitless=True, up_convention=SFM)
+    np.testing.assert_allclose(fr.up_source, [0, -1, 0], atol=1e-9)
+    assert fr.up.method.startswith("convention") and "no plane" in fr.up.note
+    with pytest.raises(ConfigError, match="--up"):
+        estimate_scene_frame(pts, None, unitless=True)

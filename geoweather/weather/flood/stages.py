@@ -128,7 +128,9 @@ def standing_reach(low: np.ndarray, high: np.ndarray, gap: float) -> float:
     """How high what stands on a table reaches: of faces spanning heights low..high (K,) above it,
     those that rise from it without a gap wider than `gap` (an object's sides span every height from
     the table to its top; a ceiling, or a lamp hung over the table, is separated from it by air) ->
-    the top of that run (gap where no face starts within gap of the table)."""
+    the top of that run. The run starts at the table's band (heights up to gap) and each face must
+    start within gap of the run so far, so the first may start up to 2 gap above the table; gap
+    where none does."""
     if len(low) == 0:
         return float(gap)
     order = np.argsort(low)
@@ -139,26 +141,6 @@ def standing_reach(low: np.ndarray, high: np.ndarray, gap: float) -> float:
     if not len(cut):
         return float(reach[-1])
     return float(reach[cut[0] - 1]) if cut[0] > 0 else float(gap)
-
-
-def through_table(px: np.ndarray, py: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float) -> np.ndarray:
-    """(F,) bool: faces (centres px, py along the table, heights low..high above it) over a spot
-    where surface reaches the table's level from below (a face from under -tol up to it: a wall or a
-    chair back through the table's rectangle, not the table's own underside, which stays below):
-    what stands there passes through the table, it does not stand on it (review table-2: a wall
-    rising through the table to a ceiling carried the level to the ceiling). Spots are cells of
-    2 tol, grown by one cell."""
-    from scipy import ndimage
-
-    cross = (low < -tol) & (high >= -tol)
-    if not cross.any():
-        return np.zeros(len(px), bool)
-    cell = 2.0 * tol
-    x0, y0 = float(px.min()), float(py.min())
-    i, j = ((px - x0) // cell).astype(np.int64), ((py - y0) // cell).astype(np.int64)
-    mark = np.zeros((int(i.max()) + 1, int(j.max()) + 1), bool)
-    mark[i[cross], j[cross]] = True
-    return ndimage.binary_dilation(mark)[i, j]
 
 
 def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
@@ -185,7 +167,6 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     if len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
         over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
-        over &= ~through_table(px, py, sf.low, sf.high, tol)
         over &= sf.low <= standing_reach(sf.low[over], sf.high[over], tol)
         if over.sum() >= 3:
             top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))
