@@ -147,8 +147,6 @@ def _composite(sigma, rgb, edges, sky):
     return (w[..., None] * rgb).sum(1) + (1.0 - opacity)[:, None] * sky, opacity, tau.sum(1)
 
 
-
-
 @torch.no_grad()
 def shell_view(outer: OuterField, origins: torch.Tensor, dirs: torch.Tensor, view: torch.Tensor, t_start: torch.Tensor,
                sky: torch.Tensor, *, n_samples: int | None = None,
