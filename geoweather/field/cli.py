@@ -257,8 +257,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser("reconstruct", help="train a radiance field on posed images and extract its mesh")
     p.add_argument("dataset", help="transforms.json (or its folder) or a COLMAP folder")
     p.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
-    p.add_argument("--preset", default="cpu", help="cpu (default, 2 cores), cpu-coarse (the cpu preset with its finest hash level and march step at box/512: "
-                        "more rays a step, for budgets of minutes), gpu (larger), tiny (tests)")
+    p.add_argument("--preset", default="cpu", help="cpu (default, 2 cores: finest hash level and march step at box/512, "
+                        "for budgets of minutes), cpu-fine (the same at box/2048, the cpu preset before session 15), "
+                        "gpu (larger), tiny (tests)")
     p.add_argument("--model", choices=["hash", "grid"],
                    help="the field: grid (explicit voxel grid, coarse to fine) or hash (hash grid + MLPs) [default: the preset's]")
     p.add_argument("--steps", type=int, help="optimiser steps [default: the preset's]")

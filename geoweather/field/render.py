@@ -190,7 +190,7 @@ class MarchConfig:
     step_cells: int = 2048
     """`step_min_m` left None is the box's longest side / this: the cells of a hash level of this
     resolution (`HashGridSpec.max_resolution` on the cubic box). A preset whose finest level is
-    coarser sets it to that level (the opt-in "cpu-coarse" preset, `train.PRESETS`): a step finer
+    coarser sets it to that level (the cpu preset, `train.PRESETS`): a step finer
     than the finest cell samples no detail the field can hold, and costs samples that could be
     other rays."""
 

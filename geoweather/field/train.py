@@ -164,7 +164,8 @@ class TrainConfig:
 
 
 CPU_FINEST = 512
-"""The finest hash level along the box's longest side at the coarse cpu preset ("cpu-coarse"),
+"""The finest hash level along the box's longest side at the cpu preset (the default; "cpu-fine"
+keeps the earlier 2048),
 and the march's smallest step there (`MarchConfig.step_cells`): no step finer than the finest
 cell, and no level finer than a cpu budget can train. The fox (box 2.90 field units, 0.8 m a
 unit), 12 minutes at one thread, same seed: the fine march (box / 2048 = 1.4e-3 units, cone
@@ -174,17 +175,22 @@ trained, while a level that gets one ray a cell in that budget has ~230 cells al
 with the rays the coarse march trains: 512 is the power of two above it and the occupancy grid's
 largest resolution; 256 was not measured). At 512 (5.7e-3 units; the fox's occupancy cell is box / 376) the same samples were ~113 a
 ray, ~1160 rays a step, 0.37 M rays in 361 steps, and the finest level has 0.64 M surface
-cells, ~1.7 a ray. The level counts and features are the cpu preset's, so a sample costs the same."""
+cells, ~1.7 a ray. The level counts and features are cpu-fine's, so a sample costs the same.
+The issue's 15-minute fox at two threads (session 15): 760 steps, 413 rays a step, 21.34 dB held
+out, extraction 255 s at box / 2048 and 2048; 711 steps, 1190 rays a step, 23.17 dB, 161 s here,
+with the mesh's snow fall-open share within 0.013 of it in each of four views."""
 
 PRESETS: dict[str, TrainConfig] = {
-    "cpu": TrainConfig(samples_per_batch=1 << 17),
-    # The cpu preset with its finest level and its smallest step at CPU_FINEST (opt-in, measured
-    # against "cpu" in session 15: see README).
-    "cpu-coarse": TrainConfig(
+    # The default: the finest level and the smallest step at CPU_FINEST (README: measured against
+    # cpu-fine in session 15).
+    "cpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_features=4, log2_table_size=18, max_resolution=CPU_FINEST)),
         march=MarchConfig(step_cells=CPU_FINEST),
         samples_per_batch=1 << 17,
     ),
+    # The cpu preset before session 15: instant-NGP's finest level (2048) and step (box / 2048),
+    # for budgets of many more rays than minutes on two cores give.
+    "cpu-fine": TrainConfig(samples_per_batch=1 << 17),
     "gpu": TrainConfig(
         model=FieldConfig(grid=HashGridSpec(n_levels=16, n_features=4, log2_table_size=21, max_resolution=4096)),
         occupancy=OccupancyConfig(max_resolution=512),
