@@ -345,8 +345,14 @@ def read_model(root: str | Path) -> ColmapModel:
         distortions.append(dist)
     points = None
     if (d / f"points3D.{ext}").is_file():
-        points = (read_points3d_binary if ext == "bin" else read_points3d_text)(d / f"points3D.{ext}")
-        points = points[np.isfinite(points).all(axis=1)]
+        try:
+            points = (read_points3d_binary if ext == "bin" else read_points3d_text)(d / f"points3D.{ext}")
+            points = points[np.isfinite(points).all(axis=1)]
+        except ConfigError as e:  # only `--support-box` reads them: the cameras and images still load
+            import sys
+
+            print(f"geoweather: warning: {e}; the model's points are not used (only --support-box needs them)",
+                  file=sys.stderr, flush=True)
     return ColmapModel(tuple(names), tuple(cameras), tuple(distortions), points)
 
 

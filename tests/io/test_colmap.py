@@ -210,10 +210,23 @@ def test_a_truncated_or_overstated_points3d_names_the_file(box_dir, tmp_path):
     data = (tmp_path / "points3D.bin").read_bytes()
     (tmp_path / "points3D.bin").write_bytes(data[:-5])
     with pytest.raises(ConfigError, match="points3D.bin: truncated"):
-        colmap.read_model(tmp_path)
+        colmap.read_points3d_binary(tmp_path / "points3D.bin")
     (tmp_path / "points3D.bin").write_bytes((10**12).to_bytes(8, "little") + data[8:])
     with pytest.raises(ConfigError, match="points3D.bin: states 1000000000000 points"):
-        colmap.read_model(tmp_path)
+        colmap.read_points3d_binary(tmp_path / "points3D.bin")
+
+
+def test_a_model_whose_points3d_is_bad_still_loads_its_cameras_and_says_so(box_dir, tmp_path, capsys):
+    """Only --support-box reads the points: a truncated points3D.bin (a model that loaded before
+    points were read) gives one warning naming it and no points, not a refused dataset (final read A4)."""
+    ref = load_transforms(box_dir)
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(tmp_path, list(cams), list(imgs), binary=True, points=np.zeros((10, 3)))
+    (tmp_path / "points3D.bin").write_bytes(b"")
+    model = colmap.read_model(tmp_path)
+    assert model.points is None and len(model.cameras) == len(ref.cameras)
+    err = capsys.readouterr().err.strip()
+    assert "points3D.bin" in err and "not used" in err and "\n" not in err
 
 
 def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path):
@@ -223,4 +236,4 @@ def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path):
     with open(tmp_path / "points3D.txt", "a") as f:
         f.write("3 0.5 oops 1.0 128 128 128 0.0\n")
     with pytest.raises(ConfigError, match=r"points3D.txt:4: expected POINT3D_ID X Y Z"):
-        colmap.read_model(tmp_path)
+        colmap.read_points3d_text(tmp_path / "points3D.txt")
