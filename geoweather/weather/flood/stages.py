@@ -81,9 +81,8 @@ a covered cell gets (at most SUPPORT_MAX_SAMPLES in all); the share of those a c
 table; the gaps (cells) closed between table cells."""
 
 
-def _face_geometry(scene: SceneView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centres (F, 3), unit normals (F, 3) and areas (F,) of the scene's faces, float64."""
-    tri = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)]
+def _face_geometry(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (F, 3), unit normals (F, 3) and areas (F,) of triangles (F, 3, 3), float64."""
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
     return tri.mean(1), cross / np.maximum(2 * area, 1e-300)[:, None], area
@@ -114,13 +113,13 @@ class SupportFaces(NamedTuple):
 def support_faces(scene: SceneView, ground: Plane, tolerance: float) -> SupportFaces:
     """The scene's faces on `ground` (up-facing, centre within `tolerance` of it), once for the
     level (`water_level`) and the water (`support_water`) of one flood."""
-    c, n, a = _face_geometry(scene)
+    tri = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)]
+    c, n, a = _face_geometry(tri)
     h = ground.signed_distance(c)
     on = (n @ ground.normal >= SUPPORT_NORMAL_COS) & (np.abs(h) <= tolerance) & (a > 0)
     e1, e2 = ground.frame()
     rel = c[on] - ground.origin
-    corners = ground.signed_distance(np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)].reshape(-1, 3))
-    corners = corners.reshape(-1, 3)
+    corners = ground.signed_distance(tri.reshape(-1, 3)).reshape(-1, 3)
     return SupportFaces(np.stack([rel @ e1, rel @ e2], 1), a[on], on, c, a, corners.min(1), corners.max(1))
 
 

@@ -676,24 +676,28 @@ class SnowLayer(WeatherLayer):
         `paint_in_region`, the cover's V_g with each hit's cell's cone rotation) ramped above
         w_cover. hits: candidates (`_paint_candidates`)."""
         w = slope_weight(self.exposure[hits.face], self.up, self.config.max_slope_deg)
-        d = np.broadcast_to(self.sky_dir, (len(hits), 3))
-        o = spawn_ray(hits.point, hits.normal, d)
-        if self.field_fall is not None:
-            open_sky = (~self.field_fall.blocked(o, d)).astype(np.float32)
-        else:
-            open_sky = (~tracer.occluded(o + d * np.float32(self.clearance), d)).astype(np.float32)
-        if self.paint_inside:
-            # inside the region the paint stands in for the cover: its visibility is the cover's
-            # V_g (k rays in the cone against the scene's own caster, as the cover's), not one
-            # ray; each hit's cone rotation is its cover cell's (`cell_phase`), so a point's paint
-            # does not depend on the batch it is asked in (frame to frame, mask and colour passes)
-            inside = np.flatnonzero(self.cover.region.contains(hits.point))
-            if len(inside):
-                cfg = self.config
-                sub = hits.take(inside)
-                open_sky[inside] = fall_visibility(self.scene.caster, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
-                                                   cone_rad=np.radians(cfg.visibility_cone_deg), rng=None,
-                                                   clearance_m=self.clearance, field=self.field_fall, phase=cell_phase(sub.point, self.cell_m))
+        open_sky = np.zeros(len(hits), np.float32)
+        # inside the region (under paint_in_region) the paint stands in for the cover: its
+        # visibility is the cover's V_g (k rays in the cone against the scene's own caster, as the
+        # cover's), not one ray; each hit's cone rotation is its cover cell's (`cell_phase`), so a
+        # point's paint does not depend on the batch it is asked in (frame to frame, mask and
+        # colour passes). Beyond the region: one ray along the fall direction.
+        inside = self.cover.region.contains(hits.point) if self.paint_inside else np.zeros(len(hits), bool)
+        beyond = np.flatnonzero(~inside)
+        if len(beyond):
+            pts, nrm = hits.point[beyond], hits.normal[beyond]
+            d = np.broadcast_to(self.sky_dir, (len(beyond), 3))
+            o = spawn_ray(pts, nrm, d)
+            if self.field_fall is not None:
+                open_sky[beyond] = ~self.field_fall.blocked(o, d)
+            else:
+                open_sky[beyond] = ~tracer.occluded(o + d * np.float32(self.clearance), d)
+        if inside.any():
+            cfg = self.config
+            sub = hits.take(np.flatnonzero(inside))
+            open_sky[inside] = fall_visibility(self.scene.caster, sub.point, sub.normal, self.sky_dir, k=cfg.visibility_rays,
+                                               cone_rad=np.radians(cfg.visibility_cone_deg), rng=None,
+                                               clearance_m=self.clearance, field=self.field_fall, phase=cell_phase(sub.point, self.cell_m))
         wc = w * open_sky
         return np.clip((wc - self.w_cover) / max(1.0 - self.w_cover, 1e-3) * PAINT_RAMP, 0.0, 1.0).astype(np.float32)
 
