@@ -119,8 +119,9 @@ an editor's re-export) breaks it."""
 PLANES_FAILED_FACTOR = 0.3
 """The mesh-plane rule's confidence is scaled by this when no plane both supports the scene and
 squares with the other large planes (`up_from_planes`): it is then at most 0.3."""
-SFM_UP_CONFIDENCE = PLANES_FAILED_FACTOR
-"""How much `SFM_UP` is worth where nothing measures up (a splat with no cameras). It replaces the
+SFM_UP_CONFIDENCE = 0.3
+"""How much `SFM_UP` is worth where nothing measures up (a splat with no cameras): 0.3, no more
+than a failed plane rule can claim (`PLANES_FAILED_FACTOR`), since it is a convention. It replaces the
 mesh-plane rule's up only where that rule failed its own tests (no plane both supports the scene
 and squares with its walls), a failure whose confidence is at most this; a plane that passed them
 (a floor, a closed room's floor or ceiling) is a measurement and is kept however small its share.

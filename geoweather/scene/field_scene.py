@@ -89,8 +89,9 @@ class FieldAppearance:
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         opts = check_background_options(background, background_samples, background_depth_level)
-        if "background" not in opts or "background_depth_level" not in opts:  # None given: no default here (review small-3)
-            raise ConfigError(f"background, background_depth_level: both needed, got {background!r}, {background_depth_level!r}")
+        for name in ("background", "background_depth_level"):  # None given: no default here (review small-3)
+            if name not in opts:
+                raise ConfigError(f"{name}: needed here (no default for a field appearance), got None")
         self.bundle = bundle
         self.band = band
         self.background = background if getattr(bundle, "has_shell", False) else "sky"

@@ -135,9 +135,10 @@ def test_a_background_given_as_none_is_refused_not_read_as_sky():
     and rendered the shell's pixels as sky."""
     from geoweather.scene.field_scene import FieldAppearance
 
-    for kw in ({"background": None}, {"background_depth_level": None}):
-        with pytest.raises(ConfigError, match="^background, background_depth_level: both needed"):
-            FieldAppearance(None, **kw)
+    for name in ("background", "background_depth_level"):  # the message names the one given as None (final read B3)
+        with pytest.raises(ConfigError, match=f"^{name}: needed here") as err:
+            FieldAppearance(None, **{name: None})
+        assert "," not in str(err.value).split(":")[0]
 
 
 def test_a_bad_background_is_a_one_line_error():
