@@ -43,6 +43,12 @@ class SparseConfig:
     """Percentiles of the points' coordinates that bound the box (strays and mismatches cut)."""
     margin: float = 0.1
     """The percentile box is grown by this share of its size on every side."""
+    support_max_growth: float = 0.5
+    """The support the cameras look down at (`seen_support_box`) grows the box by at most this share
+    of its longest side on each face, so its longest side grows at most 1 + 2 x this (2x: every
+    cell and march step over the subject at most twice as coarse). The bible's table grows it by
+    0.04-0.39 of it on each face; a plane farther out (a floor seen all round) is cut there, said
+    in the log."""
 
 
 def _gray(codes: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
@@ -150,40 +156,94 @@ def points_box(points: np.ndarray, config: SparseConfig = SparseConfig()) -> np.
 # points lie on the book, and the box of them held 74 of the 343 SfM points on the table, so the
 # mesh held the book's cover as its largest up-facing plane and the flood's water stood on it.
 
+LOOK_AT_POINTS = 10
+"""A camera's look-at point is at the median depth, along its view axis, of this many of the
+capture's points nearest that axis in angle (on the bible they lie within 1.7-6.7 deg of it)."""
 
-def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseConfig = SparseConfig()) -> np.ndarray | None:
-    """(2, 3) box of the support the cameras (M, 4, 4) look down at, in the capture's own
-    triangulated points (N, 3) -> None where there is none.
+
+@dataclass(frozen=True)
+class SeenSupport:
+    """What `seen_support_box` found: the support the cameras look down at, or why there is none."""
+
+    box: np.ndarray | None
+    """(2, 3) the support's box (None: no support), in the points' frame."""
+    normal: np.ndarray | None
+    """(3,) unit, the support plane's normal toward the cameras (its up)."""
+    inliers: int
+    """Points on the support plane (0 without one)."""
+    why: str
+    """One phrase: which plane was taken, or why none was."""
+
+
+def look_at_points(points: np.ndarray, c2w: np.ndarray, k: int = LOOK_AT_POINTS) -> np.ndarray:
+    """(M, 3) each camera's (c2w (M, 4, 4), OpenCV axes: z forward) look-at point: on its view axis
+    at the median depth of the k points (N, 3) nearest that axis in angle, of those in front of it."""
+    out = []
+    for m in np.asarray(c2w, np.float64):
+        o, f = m[:3, 3], m[:3, 2]
+        d = points - o
+        depth = d @ f
+        ahead = depth > 0
+        if not ahead.any():
+            out.append(np.full(3, np.nan))
+            continue
+        cos = depth[ahead] / np.maximum(np.linalg.norm(d[ahead], axis=1), 1e-300)
+        near = np.argsort(-cos)[:k]
+        out.append(o + float(np.median(depth[ahead][near])) * f)
+    return np.stack(out)
+
+
+def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseConfig = SparseConfig()) -> SeenSupport:
+    """The support the cameras (M, 4, 4) look down at, in the capture's own triangulated points
+    (N, 3): its box, or why there is none (`SeenSupport`).
 
     A table-top capture needs the table in the field's box: its flood stands on the faces of the
     table (`weather.flood`'s far_field "support"), and the scene frame takes the largest up-facing
     plane of the mesh for the support, which in a box cropped to the object is the object's top.
-    A support here is a plane of the points below the cameras (sequential RANSAC, largest first)
+    A candidate is a plane of the points below the cameras (sequential RANSAC, largest first)
     that faces their up (`geometry.scene_frame`'s SUPPORT_MAX_TILT_DEG), lies below at least
     SUPPORT_BELOW_CAMERAS of them, holds SUPPORT_MIN_SHARE of the points (the scene frame's rules
-    for a support plane of the mesh, `support_plane`) and is looked down at
-    (median pitch at least `support_kind`'s TABLETOP_MIN_PITCH_DEG): the planes where the flood
-    stands on faces. Cameras held near level (a street, the fox, a room) see their floor to the
-    horizon, where the flood's water is a far-field plane that needs no faces: they get no box.
-    The box holds every such plane's inliers (lo_pct-hi_pct percentiles), grown along its normal by
-    `margin` of their largest side, so that a plane along a world axis lies inside it, not on its face."""
+    for a support plane of the mesh, `support_plane`) and is looked down at (median pitch at least
+    `support_kind`'s TABLETOP_MIN_PITCH_DEG). Cameras held near level (a street, the fox, a room)
+    see their floor to the horizon, where the flood's water is a far-field plane that needs no
+    faces: they get no box.
+
+    Of the candidates, one is the support: what a table-top capture frames is the object on it, so
+    the cameras' view axes meet at the object, which stands on the table. The support is the
+    nearest candidate under the cameras' median look-at point (`look_at_points`), the one the
+    object stands on; where none lies under it, the one it lies on (within RANSAC's inlier
+    distance: a flat object, part of the table's plane). A floor seen round the table lies under
+    the table, farther from that point. The object's own flat top (the book's cover) is the plane
+    the look-at point lies on where the views aim at it, and lies over it where they aim at the
+    object's middle (the bible's point is 0.27 units under its cover, 0.74 over its table): it is
+    taken only where nothing lies under it, and it is inside the sparse box anyway.
+
+    The box holds its inliers (lo_pct-hi_pct percentiles) and grows along its normal toward the
+    cameras only, by `margin` of their largest side: under the table nothing is seen, and a field
+    given room there fills it with fuzz (review table-4: half the mesh of a box grown both ways
+    lay under the bible's table). Under the plane it ends at its inliers, within the inlier
+    distance of it where the plane lies along a world axis; a tilted plane's axis-aligned box
+    holds a wedge under its higher side, as wide as the plane's own rise across the box."""
     from ..config import ConfigError
     from ..geometry import scene_frame as sf
     from ..geometry.planes import Plane
     from ..geometry.support_kind import TABLETOP_MIN_PITCH_DEG
 
     if points is None or len(points) < 30:
-        return None
+        return SeenSupport(None, None, 0, "the dataset has no triangulated points (a COLMAP model's points3D)"
+                           if points is None else f"only {len(points)} triangulated points")
     p = np.asarray(points, np.float64).reshape(-1, 3)
     c2w = np.asarray(c2w, np.float64)
     try:
         up, _ = sf.up_from_cameras(c2w)
-    except ConfigError:
-        return None  # the poses do not tell up (the scene frame says so where it needs one)
+    except ConfigError:  # the poses do not tell up (the scene frame says so where it needs one)
+        return SeenSupport(None, None, 0, "the cameras' poses do not tell up")
     centres, forward = c2w[:, :3, 3], c2w[:, :3, 2]
     below = p[p @ up < float(np.median(centres @ up))]
     dist = sf.RANSAC_REL_DISTANCE * sf.extent(p)
-    boxes = []
+    look = look_at_points(p, c2w)
+    look = look[np.isfinite(look).all(1)]
+    candidates = []  # (the look-at point's median height over it, plane, its inlier points)
     for plane, idx, inl in sf.sequential_planes(below, dist, max(30.0, sf.SUPPORT_MIN_SHARE * len(p))):
         if plane.normal @ up < 0:
             plane = Plane(-plane.normal, -plane.offset)
@@ -195,15 +255,28 @@ def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseC
         pitch = float(np.degrees(np.median(np.arcsin(np.clip(forward @ n, -1.0, 1.0)))))
         if pitch > -TABLETOP_MIN_PITCH_DEG:
             continue
-        q = below[idx][inl]
-        lo, hi = np.percentile(q, config.lo_pct, axis=0), np.percentile(q, config.hi_pct, axis=0)
-        # Grown along the plane's normal only: across it the box ends where the support was seen
-        # (a margin there widens the table the scene frame measures, `support_kind`'s width sign).
-        depth = config.margin * float((hi - lo).max()) * np.abs(n)
-        boxes.append(np.stack([lo - depth, hi + depth]))
-    if not boxes:
-        return None
-    return np.stack([np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)])
+        candidates.append((float(np.median(plane.signed_distance(look))) if len(look) else np.nan, plane))
+    if not candidates:
+        return SeenSupport(None, None, 0, "no plane of its points below the cameras faces their up and is looked down at")
+    # Stood on (the look-at point above it) before lain on (within the inlier distance of it).
+    under = [c for c in candidates if c[0] > dist] or [c for c in candidates if abs(c[0]) <= dist]
+    if not under:
+        return SeenSupport(None, None, 0, f"none of the {len(candidates)} planes the cameras look down at lies under "
+                                          f"the point their view axes meet")
+    height, plane = min(under, key=lambda c: c[0])
+    n = plane.normal
+    # Its points are all those near it, not those left to it: a plane found before it can take a
+    # strip of it (a plane tilted through the book's cover and the table's far side, where the
+    # inlier distance is a third of the book's height).
+    q = below[np.abs(plane.signed_distance(below)) <= dist]
+    lo, hi = np.percentile(q, config.lo_pct, axis=0), np.percentile(q, config.hi_pct, axis=0)
+    # Grown along the normal, toward the cameras only: across it the box ends where the support
+    # was seen (a margin there widens the table the scene frame measures, `support_kind`'s width sign).
+    grow = config.margin * float((hi - lo).max()) * n
+    lo, hi = lo + np.minimum(grow, 0.0), hi + np.maximum(grow, 0.0)
+    return SeenSupport(np.stack([lo, hi]), n, len(q),
+                       f"the plane of {len(q)} points {height:.3g} under the cameras' look-at point "
+                       f"(of {len(candidates)} they look down at)")
 
 
 def nearest_point_depth(cameras: list[Camera], points: np.ndarray) -> float | None:

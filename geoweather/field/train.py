@@ -126,11 +126,13 @@ class TrainConfig:
     neighbouring views (`sparse.py`, `scene_box`) and start the march at half their nearest
     depth; False: the dataset's box (or the cameras'), as before."""
     support_box: bool = False
-    """Without depth in the dataset, grow the box to hold the support the cameras look down at
-    in the dataset's own triangulated points (a COLMAP model's points3D; `sparse.seen_support_box`):
-    a table top's flood stands on its faces (review scale-10). Opt-in (`reconstruct --support-box`):
-    on the bible (tiny preset, 200 steps) the grown box's mesh held no table plane the scene frame
-    finds (7 % of its samples face up), so it does not win there yet. False: the box as `sparse_box` makes it."""
+    """Without depth in the dataset, grow the box to hold the one support the cameras look down at
+    in the dataset's own triangulated points (a COLMAP model's points3D; `sparse.seen_support_box`,
+    `support_grown_box`: the plane under their look-at point, toward the cameras only, each face
+    grown by at most `SparseConfig.support_max_growth` of the box): a table top's flood stands on
+    its faces (review scale-10). Opt-in (`reconstruct --support-box`): on the bible (tiny preset,
+    200 steps) the grown box's mesh held no table plane the scene frame finds, so it does not win
+    there yet. The log says why where nothing grows. False: the box as `sparse_box` makes it."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0
@@ -330,14 +332,6 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
         if sparse_box(ds, sparse) is not None:  # points too few to bound the box set no near bound either
             near = nearest_point_depth(cams, sparse)
     aabb = scene_box(ds, train, sparse=sparse)
-    support = None
-    if ds.depths is None and config.support_box and ds.points is not None:
-        from .sparse import seen_support_box
-
-        support = seen_support_box(ds.points, np.stack([ds.cameras[i].c2w for i in train]))
-        if support is not None and ds.aabb is not None:  # a stated box is a bound (instant-ngp's cube)
-            support = np.stack([np.maximum(support[0], ds.aabb[0]), np.minimum(support[1], ds.aabb[1])])
-            support = support if (support[1] > support[0]).all() else None
     if sparse is not None:
         given = 'none' if ds.aabb is None else np.round(np.asarray(ds.aabb), 3).tolist()
         if sparse_box(ds, sparse) is not None:
@@ -347,12 +341,55 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
             _say(log, f"scene box: {len(sparse)} triangulated points bound no box (too few, or outside the "
                       f"dataset's box {given}): using {'the dataset' if ds.aabb is not None else 'the camera centres'}'s box "
                       f"{np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
-    if support is not None and (np.any(support[0] < aabb[0]) or np.any(support[1] > aabb[1])):
-        aabb = np.stack([np.minimum(aabb[0], support[0]), np.maximum(aabb[1], support[1])])
-        _say(log, f"scene box grown to hold the support the cameras look down at ({len(ds.points)} points of the "
-                  f"dataset's own): {np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
+    if config.support_box:
+        aabb = support_grown_box(ds, train, aabb, log=log)
     focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train]))
     return aabb, resolve_march(config.march, aabb, focal, near)
+
+
+def support_grown_box(ds: PosedImages, train: list[int], aabb: np.ndarray, *, config=None, log=None) -> np.ndarray:
+    """`aabb` (2, 3) grown to hold the support the training cameras look down at in the dataset's
+    own points (`sparse.seen_support_box`), within the dataset's stated box (a bound: instant-ngp's
+    cube), by at most `SparseConfig.support_max_growth` of its longest side on each face; on the
+    support's under side it ends where the support's box does (nothing under a table is seen).
+    The log says what grew, what was cut, or why nothing did."""
+    from .sparse import SparseConfig, seen_support_box
+
+    config = SparseConfig() if config is None else config
+    if ds.depths is not None:
+        _say(log, "--support-box: the dataset has depth maps, which bound the box: not grown")
+        return aabb
+    seen = seen_support_box(ds.points, np.stack([ds.cameras[i].c2w for i in train]), config)
+    if seen.box is None:
+        _say(log, f"--support-box: box not grown: {seen.why}")
+        return aabb
+    support = seen.box
+    if ds.aabb is not None:
+        support = np.stack([np.maximum(support[0], ds.aabb[0]), np.minimum(support[1], ds.aabb[1])])
+        if not (support[1] > support[0]).all():
+            _say(log, f"--support-box: box not grown: the support ({seen.why}) lies outside the dataset's box")
+            return aabb
+    grown = np.stack([np.minimum(aabb[0], support[0]), np.maximum(aabb[1], support[1])])
+    # Under the support nothing is seen: on the axis nearest its normal the box ends where the
+    # support's does, the sparse box's margin included.
+    a = int(np.argmax(np.abs(seen.normal)))
+    if seen.normal[a] > 0:
+        grown[0, a] = max(grown[0, a], support[0, a])
+    else:
+        grown[1, a] = min(grown[1, a], support[1, a])
+    reach = config.support_max_growth * float((aabb[1] - aabb[0]).max())
+    cap = np.stack([aabb[0] - reach, aabb[1] + reach])
+    capped = bool(np.any(grown[0] < cap[0]) or np.any(grown[1] > cap[1]))
+    grown = np.stack([np.maximum(grown[0], cap[0]), np.minimum(grown[1], cap[1])])
+    box = lambda b: f"{np.round(b[0], 3).tolist()} .. {np.round(b[1], 3).tolist()}"  # noqa: E731
+    if np.array_equal(grown, aabb):
+        _say(log, f"--support-box: the support the cameras look down at ({seen.why}) is inside the box already")
+        return aabb
+    _say(log, f"scene box grown to hold the support the cameras look down at ({seen.why}): {box(grown)}")
+    if capped:
+        _say(log, f"--support-box: the support reaches {box(support)}, past {config.support_max_growth:g} of the "
+                  f"box's longest side beyond it on some face: cut there (sparse.SparseConfig.support_max_growth)")
+    return grown
 
 
 def nearest_depth(ds: PosedImages, images: list[int]) -> float | None:

@@ -6,6 +6,7 @@ import pytest
 
 from geoweather.cameras import Camera
 from geoweather.field.sparse import SparseConfig, neighbour_pairs, points_box, sparse_points
+from geoweather.field.train import TrainConfig, field_box
 
 FOX = Path("/work/shared/realdata/fox")
 
@@ -145,14 +146,87 @@ def _book_on_table_points(seed: int = 0):
 
 def test_the_box_holds_the_table_the_cameras_look_down_at_round_the_object():
     """The support's points (the table round the book, not its cover alone) bound the box, grown
-    along its normal by the margin so the table lies inside it, not on its face."""
+    along its normal toward the cameras by the margin; across it the box ends where the table was seen."""
     from geoweather.field.sparse import seen_support_box
 
     pts, c2w = _book_on_table_points()
-    box = seen_support_box(pts, c2w)
-    assert box is not None
-    assert (box[0] <= [-0.48, -0.38, -0.05]).all() and (box[1] >= [0.48, 0.38, 0.06]).all()
-    assert (box[1] - box[0])[:2].max() < 1.01  # across the table: where it was seen, no margin
+    seen = seen_support_box(pts, c2w)
+    assert seen.box is not None and seen.inliers >= 300 and "under the cameras' look-at point" in seen.why
+    np.testing.assert_allclose(seen.normal, [0, 0, 1], atol=1e-3)
+    assert (seen.box[0] <= [-0.48, -0.38, 0.0]).all() and (seen.box[1] >= [0.48, 0.38, 0.09]).all()
+    assert (seen.box[1] - seen.box[0])[:2].max() < 1.01  # across the table: where it was seen, no margin
+
+
+def _inlier_distance(points):
+    from geoweather.geometry import scene_frame as sf
+
+    return sf.RANSAC_REL_DISTANCE * sf.extent(points)
+
+
+def test_nothing_of_the_box_lies_more_than_the_inlier_distance_under_the_table():
+    """Review table-4: grown both ways along the normal, the box held a slab under the bible's
+    table that its field filled with fuzz. Toward the cameras only: under the table (z = 0) the
+    support's box, and the field's box grown by it, end within RANSAC's inlier distance."""
+    from geoweather.field.sparse import seen_support_box
+
+    pts, c2w = _book_on_table_points()
+    dist = _inlier_distance(pts)
+    seen = seen_support_box(pts, c2w)
+    assert -dist <= seen.box[0, 2] <= 0.0
+    ds, train = _book_dataset(pts, c2w)
+    grown, _ = field_box(ds, train, TrainConfig(support_box=True))
+    assert -dist <= grown[0, 2] <= 0.0 and grown[1, 2] > 0.06  # the book's cover inside it
+
+
+def _floor_round_the_table(seed: int = 0, n: int = 200) -> np.ndarray:
+    """A floor 0.75 m under the table, seen round it out to +-2.5 m (final read A1's case)."""
+    rng = np.random.default_rng(seed)
+    floor = np.c_[rng.uniform(-2.5, 2.5, 4 * n), rng.uniform(-2.5, 2.5, 4 * n), np.full(4 * n, -0.75)]
+    return floor[(np.abs(floor[:, 0]) > 0.5) | (np.abs(floor[:, 1]) > 0.4)][:n]  # the table hides the floor under it
+
+
+def test_a_table_over_a_seen_floor_gives_the_table_not_the_floor():
+    """Final read A1: the floor round the table passes the same rules (below the cameras, facing
+    up, looked down at); the union of both grew the box from the table's 0.98 m to the room's 4.8 m.
+    The support is the one plane under the point the cameras' view axes meet: the table."""
+    from geoweather.field.sparse import seen_support_box
+
+    pts, c2w = _book_on_table_points()
+    seen = seen_support_box(np.concatenate([pts, _floor_round_the_table()]), c2w)
+    assert seen.box is not None and seen.inliers < 400  # the table's points (about 330), not the floor's
+    assert (seen.box[0] <= [-0.48, -0.38, 0.0]).all() and (seen.box[1] >= [0.48, 0.38, 0.09]).all()
+    assert (seen.box[1] - seen.box[0]).max() < 1.01 and seen.box[0, 2] > -0.01  # no floor in it
+
+
+def test_a_support_far_wider_than_the_box_is_cut_and_the_log_says_so():
+    """A support seen far round the subject (a floor all round it) grows each face by at most
+    `support_max_growth` of the box's longest side, with one line saying it was cut."""
+    from geoweather.field.sparse import SparseConfig
+
+    pts, c2w = _book_on_table_points()
+    wide = np.concatenate([pts[pts[:, 2] > 0.03], pts[pts[:, 2] < 0.03] * [30.0, 30.0, 1.0]])  # a 30 x 24 m table
+    ds, train = _book_dataset(wide, c2w)
+    base, _ = field_box(ds, train, TrainConfig())
+    said = []
+    grown, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+    reach = SparseConfig().support_max_growth * (base[1] - base[0]).max()
+    np.testing.assert_allclose(grown[:, :2], np.stack([base[0] - reach, base[1] + reach])[:, :2])
+    assert sum("cut there" in line for line in said) == 1
+
+
+def test_a_capture_with_no_qualifying_plane_keeps_its_box_and_says_why():
+    """No plane the cameras look down at (a wall only, the bust's model), or no points at all:
+    the box is the one the cameras give, and one line says why it did not grow."""
+    rng = np.random.default_rng(1)
+    wall = np.c_[rng.uniform(-1, 1, 400), np.full(400, 1.0), rng.uniform(-1, 0.5, 400)]
+    down = np.stack([Camera.look_at([x, -1.0, 1.0], [0.0, 1.0, -0.5], width=64, height=48).c2w for x in np.linspace(-1, 1, 8)])
+    for points, why in ((wall, "no plane of its points"), (None, "the dataset has no triangulated points")):
+        ds, train = _book_dataset(points, down)
+        said = []
+        kept, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+        np.testing.assert_array_equal(kept, field_box(ds, train, TrainConfig())[0])
+        lines = [line for line in said if "--support-box" in line]
+        assert len(lines) == 1 and lines[0].startswith(f"--support-box: box not grown: {why}")
 
 
 def test_level_cameras_or_walls_alone_get_no_support_box():
@@ -162,12 +236,26 @@ def test_level_cameras_or_walls_alone_get_no_support_box():
 
     rng = np.random.default_rng(1)
     floor = np.c_[rng.uniform(-3, 3, 400), rng.uniform(-3, 3, 400), np.zeros(400)]
-    level = np.stack([Camera.look_at([x, -4.0, 1.6], [x, 0.0, 1.4], width=64, height=48).c2w for x in np.linspace(-2, 2, 8)])
-    assert seen_support_box(floor, level) is None
+    level = np.stack([Camera.look_at([x, -4.0, 1.6], [0.0, 0.0, 1.4], width=64, height=48).c2w for x in np.linspace(-2, 2, 8)])
+    assert seen_support_box(floor, level).why.startswith("no plane of its points")  # the poses tell up (not a line)
     wall = np.c_[rng.uniform(-1, 1, 400), np.full(400, 1.0), rng.uniform(-1, 0.5, 400)]
-    down = np.stack([Camera.look_at([x, -1.0, 1.0], [x, 1.0, -0.5], width=64, height=48).c2w for x in np.linspace(-1, 1, 8)])
-    assert seen_support_box(wall, down) is None
-    assert seen_support_box(None, down) is None and seen_support_box(wall[:10], down) is None
+    down = np.stack([Camera.look_at([x, -1.0, 1.0], [0.0, 1.0, -0.5], width=64, height=48).c2w for x in np.linspace(-1, 1, 8)])
+    assert seen_support_box(wall, down).why.startswith("no plane of its points")
+    assert seen_support_box(None, down).box is None and seen_support_box(wall[:10], down).box is None
+
+
+def _book_dataset(points, c2w, scale: float = 10.0):
+    """A PosedImages of flat images (no ORB points: the box is the cameras') over `points` and
+    `c2w` scaled to units of 1 / scale m (a COLMAP model's arbitrary unit) -> (ds, train)."""
+    from geoweather.io.dataset import PosedImages
+
+    c2w = np.array(c2w, np.float64)
+    c2w[:, :3, 3] *= scale
+    cams = tuple(Camera(40.0, 40.0, 32.0, 24.0, 64, 48, c) for c in c2w)
+    flat = [np.full((48, 64, 3), 128, np.uint8) for _ in cams]
+    ds = PosedImages(cams, [f.astype(np.float32) / 255 for f in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
+                     points=None if points is None else scale * np.asarray(points))
+    return ds, list(range(len(cams)))
 
 
 def test_the_field_box_grows_to_the_seen_support_and_the_log_says_so():
@@ -177,24 +265,16 @@ def test_the_field_box_grows_to_the_seen_support_and_the_log_says_so():
     the dataset states bounds the growth."""
     from dataclasses import replace
 
-    from geoweather.field.train import TrainConfig, field_box
-    from geoweather.io.dataset import PosedImages
-
     pts, c2w = _book_on_table_points()
-    pts, c2w = 10 * pts, c2w.copy()
-    c2w[:, :3, 3] *= 10
-    cams = tuple(Camera(40.0, 40.0, 32.0, 24.0, 64, 48, c) for c in c2w)
-    flat = [np.full((48, 64, 3), 128, np.uint8) for _ in cams]
-    ds = PosedImages(cams, [f.astype(np.float32) / 255 for f in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
-                     points=pts)
-    train = list(range(len(cams)))
+    ds, train = _book_dataset(pts, c2w)
     said = []
     grown, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
-    assert (grown[0] <= [-4.8, -3.8, -0.5]).all() and (grown[1] >= [4.8, 3.8, 0.6]).all()
+    assert (grown[0] <= [-4.8, -3.8, 0.0]).all() and (grown[1] >= [4.8, 3.8, 0.6]).all()
     assert any("grown to hold the support" in line for line in said)
     for kept in (field_box(ds, train, TrainConfig())[0], field_box(replace(ds, points=None), train, TrainConfig(support_box=True))[0]):
         assert kept[0, 2] > 0.0  # the cameras' box: the table (z = 0) outside it
-        assert (kept[0] >= grown[0]).all() and (kept[1] <= grown[1]).all()
+        assert (kept[1] <= grown[1]).all() and (kept[0, :2] >= grown[0, :2]).all()
     stated = np.array([[-1.5, -1.2, -0.1], [1.5, 1.2, 0.8]])
     bounded, _ = field_box(replace(ds, aabb=stated), train, TrainConfig(support_box=True))
-    np.testing.assert_array_equal(bounded, stated)
+    np.testing.assert_array_equal(bounded[:, :2], stated[:, :2])  # a bound: the table goes on past it
+    assert bounded[1, 2] == stated[1, 2] and bounded[0, 2] == pytest.approx(0.0, abs=1e-9)  # ends under it at the table

@@ -632,8 +632,9 @@ def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
     sfm = sfm[rng.choice(len(sfm), 700, replace=False)]
     book = np.array([[-0.14, -0.01, -0.11], [0.14, 0.07, 0.11]])  # file frame (up -y): the book, 2 cm of table round it
     book = np.sort(book @ np.diag([1.0, -1.0, 1.0]), axis=0)
-    seen = seen_support_box(sfm, c)
-    box = book if seen is None else np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
+    seen = seen_support_box(sfm, c).box
+    assert seen is not None
+    box = np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
     inside = np.all((pts >= box[0]) & (pts <= box[1]), 1) & ~under
     fr = estimate_scene_frame(pts[inside], nrm[inside], cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert fr.ground.method == "tabletop"
