@@ -263,11 +263,12 @@ def read_points3d_text(path: str | Path) -> np.ndarray:
     for n, line in _data_lines(path):
         parts = line.split()
         try:
-            out.append([float(v) for v in parts[1:4]])
+            xyz = [float(v) for v in parts[1:4]] if len(parts) >= 4 else None
         except ValueError:
-            raise ConfigError(f"{path}:{n}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got {line[:60]!r}") from None
-        if len(out[-1]) != 3:
+            xyz = None
+        if xyz is None:  # too short, or not numbers: one message for both (final read A9)
             raise ConfigError(f"{path}:{n}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got {line[:60]!r}")
+        out.append(xyz)
     return np.asarray(out, np.float64).reshape(-1, 3)
 
 

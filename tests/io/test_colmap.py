@@ -229,11 +229,12 @@ def test_a_model_whose_points3d_is_bad_still_loads_its_cameras_and_says_so(box_d
     assert "points3D.bin" in err and "not used" in err and "\n" not in err
 
 
-def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path):
+@pytest.mark.parametrize("bad", ["3 0.5 oops 1.0 128 128 128 0.0", "3 0.5 1.0"], ids=["not_a_number", "too_short"])
+def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path, bad):
     ref = load_transforms(box_dir)
     cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
     colmap.write_model(tmp_path, list(cams), list(imgs), binary=False, points=np.zeros((2, 3)))
     with open(tmp_path / "points3D.txt", "a") as f:
-        f.write("3 0.5 oops 1.0 128 128 128 0.0\n")
+        f.write(bad + "\n")
     with pytest.raises(ConfigError, match=r"points3D.txt:4: expected POINT3D_ID X Y Z"):
         colmap.read_points3d_text(tmp_path / "points3D.txt")
