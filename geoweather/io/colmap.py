@@ -369,22 +369,27 @@ def camera_to_colmap(camera: Camera, camera_id: int, image_id: int, name: str) -
 
 
 def write_model(folder: str | Path, cameras: list[ColmapCamera], images: list[ColmapImage], *, binary: bool,
-                points: np.ndarray | None = None) -> None:
+                points: np.ndarray | None = None, track_lengths=None) -> None:
     """Write cameras and images (with no 2D points) in COLMAP's text or binary format, and with
-    `points` (N, 3) a points3D file of them (grey, error 0, empty tracks)."""
+    `points` (N, 3) a points3D file of them (grey, error 0), point k's track `track_lengths[k]`
+    (image id, point2D index) pairs long (default: empty tracks)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     if points is not None:
         pts = np.asarray(points, np.float64).reshape(-1, 3)
+        tracks = [0] * len(pts) if track_lengths is None else [int(t) for t in track_lengths]
         if binary:
             with open(folder / "points3D.bin", "wb") as f:
                 f.write(struct.pack("<Q", len(pts)))
-                for k, p in enumerate(pts, 1):
-                    f.write(struct.pack("<QdddBBBdQ", k, *p, 128, 128, 128, 0.0, 0))
+                for k, (p, t) in enumerate(zip(pts, tracks), 1):
+                    f.write(struct.pack("<QdddBBBdQ", k, *p, 128, 128, 128, 0.0, t))
+                    f.write(struct.pack(f"<{2 * t}i", *[v for j in range(t) for v in ((j % 7) + 1, j)]))
         else:
             with open(folder / "points3D.txt", "w") as f:
                 f.write("# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n")
-                f.writelines(f"{k} {p[0]!r} {p[1]!r} {p[2]!r} 128 128 128 0.0\n" for k, p in enumerate(pts.tolist(), 1))
+                f.writelines(f"{k} {p[0]!r} {p[1]!r} {p[2]!r} 128 128 128 0.0"
+                             + "".join(f" {(j % 7) + 1} {j}" for j in range(t)) + "\n"
+                             for k, (p, t) in enumerate(zip(pts.tolist(), tracks), 1))
     if binary:
         with open(folder / "cameras.bin", "wb") as f:
             f.write(struct.pack("<Q", len(cameras)))

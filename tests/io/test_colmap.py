@@ -188,10 +188,13 @@ def test_colmap_rgba_images_read_their_transparent_pixels_as_transforms_json_doe
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("tracks", [False, True], ids=["empty_tracks", "tracks"])
 @pytest.mark.parametrize("binary", [False, True], ids=["text", "binary"])
-def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, tmp_path, binary):
+def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, tmp_path, binary, tracks):
     """points3D (what the cameras saw) is read with the model and carried by the dataset, in the
-    frame of its cameras; a model without one has no points (None), not an empty set."""
+    frame of its cameras; a model without one has no points (None), not an empty set. With tracks
+    of 0-12 (image id, point2D index) pairs a point (final read A6), a reader skipping a pair in
+    anything but its 8 bytes reads the next points' xyz from inside the tracks."""
     ref = load_transforms(box_dir)
     root = tmp_path / "colmap"
     _write_colmap(ref, root / "sparse" / "0", binary)
@@ -199,7 +202,8 @@ def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, t
     assert load_dataset(root).points is None
     pts = np.random.default_rng(0).normal(size=(50, 3))
     cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
-    colmap.write_model(root / "sparse" / "0", list(cams), list(imgs), binary=binary, points=pts)
+    lengths = [(3 * k) % 13 for k in range(len(pts))] if tracks else None
+    colmap.write_model(root / "sparse" / "0", list(cams), list(imgs), binary=binary, points=pts, track_lengths=lengths)
     np.testing.assert_array_equal(load_dataset(root).points, pts)
 
 
