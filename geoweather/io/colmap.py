@@ -250,6 +250,8 @@ def read_points3d_binary(path: str | Path) -> np.ndarray:
         pos += 51 + 8 * unpack(data, pos + 43)[0]
     if pos > len(data):
         raise ConfigError(f"{path}: truncated at byte {len(data)}")
+    if count == 0:  # a model with no triangulated points (8 bytes: shorter than one window)
+        return np.zeros((0, 3))
     # Rows of a 24-byte sliding view (no copy) gathered by a (count,) index: 24 bytes a point, not
     # the 192 of a (count, 24) int64 index (final read A5: ~1 GB at 5 M points).
     windows = np.lib.stride_tricks.sliding_window_view(np.frombuffer(data, np.uint8), 24)

@@ -207,6 +207,17 @@ def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, t
     np.testing.assert_array_equal(load_dataset(root).points, pts)
 
 
+@pytest.mark.parametrize("binary", [False, True], ids=["text", "binary"])
+def test_a_points3d_with_no_points_reads_as_none_of_them(box_dir, tmp_path, binary):
+    """Review table-1 (session 16): what COLMAP writes for a model before triangulation, a count of
+    0 (8 bytes), broke the binary read's 24-byte window with a ValueError and so the dataset's load."""
+    ref = load_transforms(box_dir)
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(tmp_path, list(cams), list(imgs), binary=binary, points=np.zeros((0, 3)))
+    model = colmap.read_model(tmp_path)
+    assert model.points.shape == (0, 3) and len(model.cameras) == len(ref.cameras)
+
+
 def test_a_truncated_or_overstated_points3d_names_the_file(box_dir, tmp_path):
     ref = load_transforms(box_dir)
     cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
