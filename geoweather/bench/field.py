@@ -522,7 +522,7 @@ class _CaptureSteps:
                                    split_indices, warm_up)
 
         train_idx, held_idx = split_indices(ds, config.holdout_every)
-        aabb, march = field_box(ds, train_idx, config)
+        aabb, march, _ = field_box(ds, train_idx, config)
         self.config = replace(config, march=march)
         # the pixels that show the scene, as training's held-out PSNR takes them (a mask's, not an
         # RGBA image's transparent ones)

@@ -220,6 +220,23 @@ def carve_unseen(occupancy, cameras, *, progress=None) -> None:
     occupancy.carve(torch.from_numpy(seen).to(occupancy.mask.device))
 
 
+def carve_under(occupancy, normal: np.ndarray, offset: float, distance: float) -> int:
+    """Cells lying wholly more than `distance` under the plane normal . x = offset (normal (3,)
+    unit, toward the cameras) are empty for good -> how many were carved. Under the support a
+    table-top capture looks down at nothing is seen; the axis-aligned box holds a wedge under a
+    tilted table (the bible's: 23 % of its box, 1.04 units deep, review table-3 of session 16),
+    which the field fills with fuzz where it is given room."""
+    res = occupancy.resolution
+    lo, size, _ = _cell_geometry(occupancy.aabb.cpu().numpy(), res)
+    n = np.asarray(normal, np.float64)
+    axes = [lo[a] + (np.arange(res[a]) + 0.5) * size[a] for a in range(3)]
+    height = sum(n[a] * axes[a].reshape([-1 if k == a else 1 for k in range(3)]) for a in range(3)) - float(offset)
+    keep = height + 0.5 * float(np.abs(n) @ size) >= -float(distance)  # a cell's highest corner
+    before = int(occupancy.visible.sum())
+    occupancy.carve(torch.from_numpy(np.ascontiguousarray(keep)).to(occupancy.mask.device))
+    return before - int(occupancy.visible.sum())
+
+
 def carve_with_depth(occupancy, cameras, depths: list[np.ndarray]) -> None:
     """Space carving: a cell whose centre a camera sees clearly in front of its depth is empty.
 

@@ -15,11 +15,15 @@ poses, the instant-ngp scale/offset and the OpenGL -> OpenCV axes are consistent
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..cameras import Camera
 from ..conventions import PIXEL_CENTER
+
+if TYPE_CHECKING:
+    from ..geometry.planes import Plane
 
 
 @dataclass(frozen=True)
@@ -167,12 +171,22 @@ class SeenSupport:
 
     box: np.ndarray | None
     """(2, 3) the support's box (None: no support), in the points' frame."""
-    normal: np.ndarray | None
-    """(3,) unit, the support plane's normal toward the cameras (its up)."""
+    plane: "Plane | None"
+    """The support plane, its normal toward the cameras (their up); None without a support."""
     inliers: int
     """Points on the support plane (0 without one)."""
     why: str
     """One phrase: which plane was taken, or why none was."""
+    distance: float = 0.0
+    """RANSAC's inlier distance the plane was found with (points' units)."""
+    stood_on: bool = False
+    """The cameras' look-at point lies above the plane (the object stands on it); False where it
+    lies on it (a flat object, or an object's own flat top where nothing lies under it)."""
+
+    @property
+    def normal(self) -> np.ndarray | None:
+        """(3,) unit, the support plane's normal toward the cameras; None without a support."""
+        return None if self.plane is None else self.plane.normal
 
 
 def look_at_points(points: np.ndarray, c2w: np.ndarray, k: int = LOOK_AT_POINTS) -> np.ndarray:
@@ -274,9 +288,10 @@ def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseC
     # was seen (a margin there widens the table the scene frame measures, `support_kind`'s width sign).
     grow = config.margin * float((hi - lo).max()) * n
     lo, hi = lo + np.minimum(grow, 0.0), hi + np.maximum(grow, 0.0)
-    return SeenSupport(np.stack([lo, hi]), n, len(q),
+    stood_on = height > dist
+    return SeenSupport(np.stack([lo, hi]), plane, len(q),
                        f"the plane of {len(q)} points {height:.3g} under the cameras' look-at point "
-                       f"(of {len(candidates)} they look down at)")
+                       f"(of {len(candidates)} they look down at)", dist, stood_on)
 
 
 def nearest_point_depth(cameras: list[Camera], points: np.ndarray) -> float | None:

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field, replace
 from dataclasses import fields as dataclass_fields
 from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -34,6 +35,9 @@ from .pipeline import FieldBundle, camera_rays, median_depth, render_camera, ren
 from .render import MarchConfig, resolve_march
 from .support import FrustumSupport, frustum_support
 from .voxel import GridAdam, VoxelConfig, VoxelField
+
+if TYPE_CHECKING:
+    from .sparse import SeenSupport
 
 RUN_MARKER = "field.json"
 SKY = LABELS["sky"]
@@ -318,10 +322,22 @@ def sparse_box(ds: PosedImages, sparse: np.ndarray | None) -> np.ndarray | None:
     return found
 
 
-def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progress: bool = False, log=None):
-    """A new run's box and march: (aabb (2, 3), `config.march` resolved). Without depth (and with
-    `config.sparse_box`) the box comes from the triangulated sparse points and the march starts
-    at half their nearest depth; with depth, from the depth maps."""
+class FieldBox(NamedTuple):
+    """A new run's box (`field_box`)."""
+
+    aabb: np.ndarray
+    """(2, 3) the field's box."""
+    march: MarchConfig
+    """`config.march` resolved for it."""
+    support: "SeenSupport | None"
+    """The support the box grew to hold (`support_grown_box`), whose underside setup carves
+    (`carve.carve_under`); None where there is none or the look-at point lies on it."""
+
+
+def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progress: bool = False, log=None) -> FieldBox:
+    """A new run's box and march. Without depth (and with `config.sparse_box`) the box comes from
+    the triangulated sparse points and the march starts at half their nearest depth; with depth,
+    from the depth maps; with `config.support_box`, grown to the support (`support_grown_box`)."""
     sparse, near = None, nearest_depth(ds, train)
     if ds.depths is None and config.sparse_box:
         from .sparse import nearest_point_depth, sparse_points
@@ -341,55 +357,61 @@ def field_box(ds: PosedImages, train: list[int], config: "TrainConfig", *, progr
             _say(log, f"scene box: {len(sparse)} triangulated points bound no box (too few, or outside the "
                       f"dataset's box {given}): using {'the dataset' if ds.aabb is not None else 'the camera centres'}'s box "
                       f"{np.round(aabb[0], 3).tolist()} .. {np.round(aabb[1], 3).tolist()}")
+    support = None
     if config.support_box:
-        aabb = support_grown_box(ds, train, aabb, log=log)
+        aabb, support = support_grown_box(ds, train, aabb, log=log)
     focal = float(np.median([min(ds.cameras[i].fx, ds.cameras[i].fy) for i in train]))
-    return aabb, resolve_march(config.march, aabb, focal, near)
+    return FieldBox(aabb, resolve_march(config.march, aabb, focal, near), support)
 
 
-def support_grown_box(ds: PosedImages, train: list[int], aabb: np.ndarray, *, config=None, log=None) -> np.ndarray:
+def support_grown_box(ds: PosedImages, train: list[int], aabb: np.ndarray, *, config=None, log=None):
     """`aabb` (2, 3) grown to hold the support the training cameras look down at in the dataset's
     own points (`sparse.seen_support_box`), within the dataset's stated box (a bound: instant-ngp's
-    cube), by at most `SparseConfig.support_max_growth` of its longest side on each face; on the
-    support's under side it ends where the support's box does (nothing under a table is seen).
-    The log says what grew, what was cut, or why nothing did."""
+    cube), by at most `SparseConfig.support_max_growth` of its longest side on each face
+    -> (box (2, 3), the support where the object stands on it, else None). Under a support the
+    object stands on nothing is seen: on the axis nearest its normal the box ends where the
+    support's does; a plane the look-at point lies on (perhaps the object's own top) never cuts
+    the box. The log says what grew, what was cut, or why nothing did."""
     from .sparse import SparseConfig, seen_support_box
 
     config = SparseConfig() if config is None else config
     if ds.depths is not None:
         _say(log, "--support-box: the dataset has depth maps, which bound the box: not grown")
-        return aabb
+        return aabb, None
     seen = seen_support_box(ds.points, np.stack([ds.cameras[i].c2w for i in train]), config)
     if seen.box is None:
         _say(log, f"--support-box: box not grown: {seen.why}")
-        return aabb
+        return aabb, None
     support = seen.box
     if ds.aabb is not None:
         support = np.stack([np.maximum(support[0], ds.aabb[0]), np.minimum(support[1], ds.aabb[1])])
         if not (support[1] > support[0]).all():
             _say(log, f"--support-box: box not grown: the support ({seen.why}) lies outside the dataset's box")
-            return aabb
+            return aabb, None
     grown = np.stack([np.minimum(aabb[0], support[0]), np.maximum(aabb[1], support[1])])
-    # Under the support nothing is seen: on the axis nearest its normal the box ends where the
-    # support's does, the sparse box's margin included.
-    a = int(np.argmax(np.abs(seen.normal)))
-    if seen.normal[a] > 0:
-        grown[0, a] = max(grown[0, a], support[0, a])
-    else:
-        grown[1, a] = min(grown[1, a], support[1, a])
+    if seen.stood_on:  # the sparse box's margin under the table goes too
+        a = int(np.argmax(np.abs(seen.normal)))
+        if seen.normal[a] > 0:
+            grown[0, a] = max(grown[0, a], support[0, a])
+        else:
+            grown[1, a] = min(grown[1, a], support[1, a])
     reach = config.support_max_growth * float((aabb[1] - aabb[0]).max())
     cap = np.stack([aabb[0] - reach, aabb[1] + reach])
     capped = bool(np.any(grown[0] < cap[0]) or np.any(grown[1] > cap[1]))
     grown = np.stack([np.maximum(grown[0], cap[0]), np.minimum(grown[1], cap[1])])
     box = lambda b: f"{np.round(b[0], 3).tolist()} .. {np.round(b[1], 3).tolist()}"  # noqa: E731
+    kept = seen if seen.stood_on else None
     if np.array_equal(grown, aabb):
         _say(log, f"--support-box: the support the cameras look down at ({seen.why}) is inside the box already")
-        return aabb
-    _say(log, f"scene box grown to hold the support the cameras look down at ({seen.why}): {box(grown)}")
+        return aabb, kept
+    grew = bool(np.any(grown[0] < aabb[0]) or np.any(grown[1] > aabb[1]))
+    cut = bool(np.any(grown[0] > aabb[0]) or np.any(grown[1] < aabb[1]))
+    what = " and ".join(w for w, on in (("grown to hold the support", grew), ("ended under the support", cut)) if on)
+    _say(log, f"scene box {what} the cameras look down at ({seen.why}): {box(grown)}")
     if capped:
         _say(log, f"--support-box: the support reaches {box(support)}, past {config.support_max_growth:g} of the "
                   f"box's longest side beyond it on some face: cut there (sparse.SparseConfig.support_max_growth)")
-    return grown
+    return grown, kept
 
 
 def nearest_depth(ds: PosedImages, images: list[int]) -> float | None:
@@ -1036,7 +1058,7 @@ def train(
     turned on for the rest of a run); field.json then records them.
     The run's timings and PSNR curve are written to `reconstruct.json` beside the checkpoint.
     """
-    from .carve import carve_unseen, seed_occupancy
+    from .carve import carve_under, carve_unseen, seed_occupancy
     from .evaluate import empty_opacity, score
 
     t_setup = time.perf_counter() if setup_started is None else setup_started
@@ -1059,11 +1081,11 @@ def train(
     if not train_idx:
         raise ConfigError("dataset: no training images")
     if resuming:
-        aabb = np.asarray(info["aabb"])
+        aabb, support = np.asarray(info["aabb"]), None  # the box, and the carving under its support, were set at its start
         if info["train"] != train_idx:
             raise ConfigError(f"{out}: the checkpoint was trained on another split of the images")
     else:
-        aabb, march = field_box(ds, train_idx, config, progress=progress, log=log)
+        aabb, march, support = field_box(ds, train_idx, config, progress=progress, log=log)
         config = replace(config, march=march)
     ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
@@ -1127,6 +1149,10 @@ def train(
                 seed_occupancy(bundle.occupancy, bank, train_cams, [ds.depths[i] for i in train_idx], progress=bar)
             else:
                 carve_unseen(bundle.occupancy, train_cams, progress=bar)
+            if support is not None:
+                n = carve_under(bundle.occupancy, support.plane.normal, support.plane.offset, support.distance)
+                _say(log, f"setup: {n} occupancy cells more than {support.distance:.3g} under the support carved "
+                          f"(nothing under a table is seen)")
             bar.update(bar.total - bar.n)
     final_rays = heldout_scene_rays(ds, held_idx, config.final_eval_rays, seed=config.seed)
     eval_rays = final_rays.head(config.eval_rays)

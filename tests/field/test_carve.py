@@ -80,3 +80,36 @@ def test_compact_occupancy_state_is_small_and_exact():
     for k in ("density", "mask", "visible", "pinned"):
         torch.testing.assert_close(getattr(again, k), getattr(grid, k), rtol=0, atol=0, msg=k)
     assert again.threshold_value == grid.threshold_value
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 5.7, 20.0], ids=["level", "bible_tilt", "steep"])
+def test_the_wedge_under_a_tilted_table_is_carved_and_nothing_over_it(tilt_deg):
+    """Review table-3 (session 16): the axis-aligned box of a tilted table holds a wedge under its
+    higher side (the bible's: 23 % of the box, 1.04 units deep) that the field filled with fuzz.
+    `carve_under` empties every cell lying wholly more than the inlier distance under the plane,
+    on any tilt, and keeps every cell the plane or anything over it passes through."""
+    from geoweather.field.carve import carve_under
+
+    t = np.radians(tilt_deg)
+    n = np.array([np.sin(t), 0.0, np.cos(t)])
+    aabb = np.array([[-1.0, -0.8, -0.4], [1.0, 0.8, 0.3]])
+    occ = OccupancyGrid(aabb, OccupancyConfig(max_resolution=40))
+    dist = 0.01
+    carved = carve_under(occ, n, 0.0, dist)
+    res = np.array(occ.resolution)
+    size = (aabb[1] - aabb[0]) / res
+    ijk = np.stack(np.meshgrid(*[np.arange(r) for r in res], indexing="ij"), -1).reshape(-1, 3)
+    centre = aabb[0] + (ijk + 0.5) * size
+    top = centre @ n + 0.5 * np.abs(n) @ size  # each cell's highest corner over the plane
+    bottom = centre @ n - 0.5 * np.abs(n) @ size
+    visible = occ.visible.numpy().reshape(-1)
+    assert carved == int((~visible).sum()) > 0
+    assert not visible[top < -dist].any()  # nothing wholly under the table
+    assert visible[top >= -dist].all() and visible[bottom > 0].all()  # the table's cells and everything over it
+
+
+def test_no_carving_leaves_the_grid_as_it_was():
+    from geoweather.field.carve import carve_under
+
+    occ = OccupancyGrid(np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 1.0]]), OccupancyConfig(max_resolution=16))
+    assert carve_under(occ, np.array([0.0, 0.0, 1.0]), -0.5, 0.01) == 0 and bool(occ.visible.all())

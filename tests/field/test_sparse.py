@@ -123,7 +123,7 @@ def test_points_too_few_for_a_box_set_no_near_bound_and_the_log_says_so():
     ds = PosedImages(tuple(cams), [c.astype(np.float32) / 255 for c in flat], tuple(Path(f"{i}.png") for i in range(len(cams))),
                      aabb=given)
     said = []
-    aabb, march = field_box(ds, list(range(len(cams))), TrainConfig(), log=said.append)
+    aabb, march, _ = field_box(ds, list(range(len(cams))), TrainConfig(), log=said.append)
     assert np.array_equal(aabb, given)
     assert march.near_m == 0.05  # resolve_march's default, not half the depth of stray points
     assert any("bound no box" in line and "the dataset's box" in line for line in said)
@@ -174,8 +174,10 @@ def test_nothing_of_the_box_lies_more_than_the_inlier_distance_under_the_table()
     seen = seen_support_box(pts, c2w)
     assert -dist <= seen.box[0, 2] <= 0.0
     ds, train = _book_dataset(pts, c2w)
-    grown, _ = field_box(ds, train, TrainConfig(support_box=True))
+    box = field_box(ds, train, TrainConfig(support_box=True))
+    grown = box.aabb
     assert -dist <= grown[0, 2] <= 0.0 and grown[1, 2] > 0.06  # the book's cover inside it
+    assert box.support is not None and box.support.stood_on  # setup carves under it (a tilted table's wedge)
 
 
 def _floor_round_the_table(seed: int = 0, n: int = 200) -> np.ndarray:
@@ -198,6 +200,29 @@ def test_a_table_over_a_seen_floor_gives_the_table_not_the_floor():
     assert (seen.box[1] - seen.box[0]).max() < 1.01 and seen.box[0, 2] > -0.01  # no floor in it
 
 
+def test_an_objects_own_top_lain_on_never_cuts_the_box():
+    """Review table-2 (session 16): a textureless table (10 points, too few for a plane) under a
+    textured book whose views aim at its cover: the one candidate is the cover, which the look-at
+    point lies on. It may grow the box (toward the cameras) but never ends it under itself: the
+    book's body and the table stay in the box, and setup carves nothing under the cover."""
+    from geoweather.field.train import support_grown_box
+
+    rng = np.random.default_rng(2)
+    cover = np.c_[rng.uniform(-0.12, 0.12, 300), rng.uniform(-0.09, 0.09, 300), np.full(300, 0.06)]
+    edge = np.c_[rng.uniform(-0.12, 0.12, 60), np.full(60, -0.09), rng.uniform(0.0, 0.06, 60)]  # its front edge
+    table = np.c_[rng.uniform(-0.5, 0.5, 10), rng.uniform(-0.4, 0.4, 10), np.zeros(10)]
+    az = np.linspace(0, 2 * np.pi, 8, endpoint=False) + 0.3
+    c2w = np.stack([Camera.look_at([0.25 * np.cos(a), 0.25 * np.sin(a), 0.42], [0.0, 0.0, 0.06], width=64, height=48).c2w
+                    for a in az])
+    ds, train = _book_dataset(np.concatenate([cover, edge, table]), c2w, scale=1.0)
+    book = np.array([[-0.14, -0.11, -0.01], [0.14, 0.11, 0.07]])  # the sparse box round the book
+    said = []
+    box, support = support_grown_box(ds, train, book, log=said.append)
+    assert support is None  # lain on, not stood on: nothing to carve under
+    assert (box[0] <= book[0]).all() and (box[1] >= book[1]).all()
+    assert not any("ended under" in line for line in said)
+
+
 def test_a_support_far_wider_than_the_box_is_cut_and_the_log_says_so():
     """A support seen far round the subject (a floor all round it) grows each face by at most
     `support_max_growth` of the box's longest side, with one line saying it was cut."""
@@ -206,9 +231,9 @@ def test_a_support_far_wider_than_the_box_is_cut_and_the_log_says_so():
     pts, c2w = _book_on_table_points()
     wide = np.concatenate([pts[pts[:, 2] > 0.03], pts[pts[:, 2] < 0.03] * [30.0, 30.0, 1.0]])  # a 30 x 24 m table
     ds, train = _book_dataset(wide, c2w)
-    base, _ = field_box(ds, train, TrainConfig())
+    base = field_box(ds, train, TrainConfig()).aabb
     said = []
-    grown, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+    grown = field_box(ds, train, TrainConfig(support_box=True), log=said.append).aabb
     reach = SparseConfig().support_max_growth * (base[1] - base[0]).max()
     np.testing.assert_allclose(grown[:, :2], np.stack([base[0] - reach, base[1] + reach])[:, :2])
     assert sum("cut there" in line for line in said) == 1
@@ -223,7 +248,7 @@ def test_a_capture_with_no_qualifying_plane_keeps_its_box_and_says_why():
     for points, why in ((wall, "no plane of its points"), (None, "the dataset has no triangulated points")):
         ds, train = _book_dataset(points, down)
         said = []
-        kept, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+        kept = field_box(ds, train, TrainConfig(support_box=True), log=said.append).aabb
         np.testing.assert_array_equal(kept, field_box(ds, train, TrainConfig())[0])
         lines = [line for line in said if "--support-box" in line]
         assert len(lines) == 1 and lines[0].startswith(f"--support-box: box not grown: {why}")
@@ -268,13 +293,13 @@ def test_the_field_box_grows_to_the_seen_support_and_the_log_says_so():
     pts, c2w = _book_on_table_points()
     ds, train = _book_dataset(pts, c2w)
     said = []
-    grown, _ = field_box(ds, train, TrainConfig(support_box=True), log=said.append)
+    grown = field_box(ds, train, TrainConfig(support_box=True), log=said.append).aabb
     assert (grown[0] <= [-4.8, -3.8, 0.0]).all() and (grown[1] >= [4.8, 3.8, 0.6]).all()
     assert any("grown to hold the support" in line for line in said)
     for kept in (field_box(ds, train, TrainConfig())[0], field_box(replace(ds, points=None), train, TrainConfig(support_box=True))[0]):
         assert kept[0, 2] > 0.0  # the cameras' box: the table (z = 0) outside it
         assert (kept[1] <= grown[1]).all() and (kept[0, :2] >= grown[0, :2]).all()
     stated = np.array([[-1.5, -1.2, -0.1], [1.5, 1.2, 0.8]])
-    bounded, _ = field_box(replace(ds, aabb=stated), train, TrainConfig(support_box=True))
+    bounded = field_box(replace(ds, aabb=stated), train, TrainConfig(support_box=True)).aabb
     np.testing.assert_array_equal(bounded[:, :2], stated[:, :2])  # a bound: the table goes on past it
     assert bounded[1, 2] == stated[1, 2] and bounded[0, 2] == pytest.approx(0.0, abs=1e-9)  # ends under it at the table
