@@ -517,12 +517,12 @@ class _CaptureSteps:
     def __init__(self, ds, config, *, planned: int):
         from dataclasses import replace
 
-        from ..field.carve import carve_unseen
+        from ..field.carve import carve_under, carve_unseen
         from ..field.train import (build_bundle, field_box, heldout_scene_rays, make_optimizer, near_camera_support, ray_bank,
                                    split_indices, warm_up)
 
         train_idx, held_idx = split_indices(ds, config.holdout_every)
-        aabb, march, _ = field_box(ds, train_idx, config)
+        aabb, march, support = field_box(ds, train_idx, config)
         self.config = replace(config, march=march)
         # the pixels that show the scene, as training's held-out PSNR takes them (a mask's, not an
         # RGBA image's transparent ones)
@@ -531,6 +531,8 @@ class _CaptureSteps:
         self.curve_steps = []  # (steps, held-out PSNR): the same points against steps
         self.bundle = build_bundle(self.config, aabb, len(train_idx))
         carve_unseen(self.bundle.occupancy, [ds.cameras[i] for i in train_idx])
+        if support is not None:  # as training's setup does (`support_box`)
+            carve_under(self.bundle.occupancy, support.plane.normal, support.plane.offset, support.distance)
         self.bank = ray_bank(ds, train_idx, "cpu")
         self.opt = make_optimizer(self.bundle, config)
         self.gen = torch.Generator().manual_seed(config.seed)

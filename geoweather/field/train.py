@@ -1081,11 +1081,11 @@ def train(
     if not train_idx:
         raise ConfigError("dataset: no training images")
     if resuming:
-        aabb, support = np.asarray(info["aabb"]), None  # the box, and the carving under its support, were set at its start
+        aabb, under = np.asarray(info["aabb"]), None  # the box, and the carving under its support, were set at its start
         if info["train"] != train_idx:
             raise ConfigError(f"{out}: the checkpoint was trained on another split of the images")
     else:
-        aabb, march, support = field_box(ds, train_idx, config, progress=progress, log=log)
+        aabb, march, under = field_box(ds, train_idx, config, progress=progress, log=log)
         config = replace(config, march=march)
     ckpt = load_checkpoint(ckpt_path, map_location=dev) if resuming else None
     step, train_s, history = (ckpt["step"], ckpt["train_seconds"], ckpt["history"]) if ckpt else (0, 0.0, [])
@@ -1149,11 +1149,12 @@ def train(
                 seed_occupancy(bundle.occupancy, bank, train_cams, [ds.depths[i] for i in train_idx], progress=bar)
             else:
                 carve_unseen(bundle.occupancy, train_cams, progress=bar)
-            if support is not None:
-                n = carve_under(bundle.occupancy, support.plane.normal, support.plane.offset, support.distance)
-                _say(log, f"setup: {n} occupancy cells more than {support.distance:.3g} under the support carved "
-                          f"(nothing under a table is seen)")
+            carved = None if under is None else carve_under(bundle.occupancy, under.plane.normal, under.plane.offset,
+                                                           under.distance)
             bar.update(bar.total - bar.n)
+        if carved is not None:  # after the bar, on a line of its own (review table-7)
+            _say(log, f"setup: {carved} occupancy cells more than {under.distance:.3g} under the support carved "
+                      f"(nothing under a table is seen)")
     final_rays = heldout_scene_rays(ds, held_idx, config.final_eval_rays, seed=config.seed)
     eval_rays = final_rays.head(config.eval_rays)
     # The held-out pixels the dataset says are empty (F18): how much fog the field leaves there.
