@@ -599,7 +599,7 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
 
 @pytest.mark.xfail(strict=True, reason="review scale-10 (open; table-3): with the default box (the book and a 2 cm "
                    "margin of table), the book's cover is taken for the support; on the bible even --support-box's "
-                   "grown box gave a mesh with no table plane (tiny preset, 200 steps)")
+                   "box (one support, carved under) gave the lowest surface at 200 tiny steps and the cover at 2000")
 def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
     """What a fix of scale-10 must give by default: z = 0 on the table under the book, not on its cover."""
     v, f, c, pts, nrm = cropped_book()
