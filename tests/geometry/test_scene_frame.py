@@ -599,7 +599,7 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
 
 @pytest.mark.xfail(strict=True, reason="review scale-10 (open; table-3): with the default box (the book and a 2 cm "
                    "margin of table), the book's cover is taken for the support; on the bible even --support-box's "
-                   "grown box gave a mesh with no table plane (tiny preset, 200 steps)")
+                   "box (one support, carved under) gave the lowest surface at 200 tiny steps and the cover at 2000")
 def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
     """What a fix of scale-10 must give by default: z = 0 on the table under the book, not on its cover."""
     v, f, c, pts, nrm = cropped_book()
@@ -632,8 +632,9 @@ def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
     sfm = sfm[rng.choice(len(sfm), 700, replace=False)]
     book = np.array([[-0.14, -0.01, -0.11], [0.14, 0.07, 0.11]])  # file frame (up -y): the book, 2 cm of table round it
     book = np.sort(book @ np.diag([1.0, -1.0, 1.0]), axis=0)
-    seen = seen_support_box(sfm, c)
-    box = book if seen is None else np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
+    seen = seen_support_box(sfm, c).box
+    assert seen is not None
+    box = np.stack([np.minimum(book[0], seen[0]), np.maximum(book[1], seen[1])])
     inside = np.all((pts >= box[0]) & (pts <= box[1]), 1) & ~under
     fr = estimate_scene_frame(pts[inside], nrm[inside], cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert fr.ground.method == "tabletop"

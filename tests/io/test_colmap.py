@@ -188,10 +188,13 @@ def test_colmap_rgba_images_read_their_transparent_pixels_as_transforms_json_doe
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("tracks", [False, True], ids=["empty_tracks", "tracks"])
 @pytest.mark.parametrize("binary", [False, True], ids=["text", "binary"])
-def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, tmp_path, binary):
+def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, tmp_path, binary, tracks):
     """points3D (what the cameras saw) is read with the model and carried by the dataset, in the
-    frame of its cameras; a model without one has no points (None), not an empty set."""
+    frame of its cameras; a model without one has no points (None), not an empty set. With tracks
+    of 0-12 (image id, point2D index) pairs a point (final read A6), a reader skipping a pair in
+    anything but its 8 bytes reads the next points' xyz from inside the tracks."""
     ref = load_transforms(box_dir)
     root = tmp_path / "colmap"
     _write_colmap(ref, root / "sparse" / "0", binary)
@@ -199,8 +202,20 @@ def test_a_models_points3d_come_with_the_dataset_in_the_cameras_frame(box_dir, t
     assert load_dataset(root).points is None
     pts = np.random.default_rng(0).normal(size=(50, 3))
     cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
-    colmap.write_model(root / "sparse" / "0", list(cams), list(imgs), binary=binary, points=pts)
+    lengths = [(3 * k) % 13 for k in range(len(pts))] if tracks else None
+    colmap.write_model(root / "sparse" / "0", list(cams), list(imgs), binary=binary, points=pts, track_lengths=lengths)
     np.testing.assert_array_equal(load_dataset(root).points, pts)
+
+
+@pytest.mark.parametrize("binary", [False, True], ids=["text", "binary"])
+def test_a_points3d_with_no_points_reads_as_none_of_them(box_dir, tmp_path, binary):
+    """Review table-1 (session 16): what COLMAP writes for a model before triangulation, a count of
+    0 (8 bytes), broke the binary read's 24-byte window with a ValueError and so the dataset's load."""
+    ref = load_transforms(box_dir)
+    cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
+    colmap.write_model(tmp_path, list(cams), list(imgs), binary=binary, points=np.zeros((0, 3)))
+    model = colmap.read_model(tmp_path)
+    assert model.points.shape == (0, 3) and len(model.cameras) == len(ref.cameras)
 
 
 def test_a_truncated_or_overstated_points3d_names_the_file(box_dir, tmp_path):
@@ -229,11 +244,12 @@ def test_a_model_whose_points3d_is_bad_still_loads_its_cameras_and_says_so(box_d
     assert "points3D.bin" in err and "not used" in err and "\n" not in err
 
 
-def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path):
+@pytest.mark.parametrize("bad", ["3 0.5 oops 1.0 128 128 128 0.0", "3 0.5 1.0"], ids=["not_a_number", "too_short"])
+def test_a_bad_points3d_text_line_names_the_file_and_line(box_dir, tmp_path, bad):
     ref = load_transforms(box_dir)
     cams, imgs = zip(*(colmap.camera_to_colmap(c, i + 1, i + 1, p.name) for i, (c, p) in enumerate(zip(ref.cameras, ref.paths))))
     colmap.write_model(tmp_path, list(cams), list(imgs), binary=False, points=np.zeros((2, 3)))
     with open(tmp_path / "points3D.txt", "a") as f:
-        f.write("3 0.5 oops 1.0 128 128 128 0.0\n")
+        f.write(bad + "\n")
     with pytest.raises(ConfigError, match=r"points3D.txt:4: expected POINT3D_ID X Y Z"):
         colmap.read_points3d_text(tmp_path / "points3D.txt")
