@@ -1,0 +1,374 @@
+"""Which of a trained field's density the photos attest: the evidence that a roof is there.
+
+A field is fitted to photos; density no training sightline reached, or that every sightline which
+reached it saw past, is the fit's guess, not matter the photos show (the fox's haze 20-80 cm over
+its head: a median of 2 of 50 cameras reach it, 38-46 % of it none; issue 12). A flake is stopped
+by matter, so the snow's fall test on a reconstructed field asks only the density here:
+
+1. the density is baked on a grid of cubic cells, `cells` along the box's longest side, at the
+   cells' centres (`extract.density_grid`, known-empty occupancy cells skipped);
+2. every training camera's sightlines (a pixel stride: about `rays_per_cell` rays a cell at the
+   camera's median stop depth) march through the baked grid (nearest cell, steps of half a cell);
+   each ray stops where its transmittance first falls under `reach_t`;
+3. per cell, over cameras: reached = some ray of the camera had T >= reach_t at the cell;
+   seen past = some ray of the camera still had T >= reach_t `past` further on (a surface's
+   depth: the ray saw through the cell to beyond it);
+4. roof = reached by at least one camera and seen past by at most `share` of the cameras that
+   reach it; the roof density is the baked density there, 0 elsewhere.
+
+Counts are per camera, not per ray: each camera's rays set flags (a race-free write of 1 from
+the parallel loop), which are then added to the counts, so with a stride near one ray a cell the
+count is about the rays. `_reference` functions are the numpy definitions the kernels are
+tested against.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from numba import njit, prange
+
+from ..config import ConfigError, check_positive, check_range
+
+PROBE_PIXELS = 64
+"""The long side, pixels, of the coarse pass that measures a camera's median stop depth (the
+stride's scale)."""
+
+
+@dataclass(frozen=True)
+class ShelterConfig:
+    """The evidence grid's knobs (`Snow.evidence_*` give them for the snow)."""
+
+    cells: int = 256
+    """Baked cells along the box's longest side. 256: half the cpu preset's finest hash level
+    (box / 512, `train.CPU_FINEST`), cells of 0.8 cm on the fox (0.72 m a unit), a twelfth of
+    `past`; 3.1 s to bake at 2 threads against ~25 s at 512 (8x the cells). The bench
+    (`bench.snow` "evidence") gives the error against 512."""
+    rays_per_cell: float = 1.0
+    """Rays a camera casts per baked cell's width at its median stop depth (the pixel stride:
+    the camera is resized to fx' = depth x rays_per_cell / cell, never above its own pixels)."""
+    reach_t: float = 0.5
+    """A ray reaches a cell while its transmittance is at least this (the extraction's median
+    depth: what the mesh calls the surface is where T falls to 1/2)."""
+    share: float = 0.0
+    """A reached cell is roof where at most this share of the cameras that reach it see past it;
+    0: none does."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.cells, bool) or int(self.cells) != self.cells or self.cells < 2:
+            raise ConfigError(f"evidence cells: must be an integer >= 2, got {self.cells!r}")
+        check_positive("evidence rays_per_cell", self.rays_per_cell)
+        check_range("evidence reach_t", self.reach_t, 0.0, 1.0)
+        check_range("evidence share", self.share, 0.0, 1.0)
+
+
+@dataclass
+class Evidence:
+    """The baked density (nx, ny, nz) float32 per unit length at cell centres, cell i spanning
+    lo + [i, i + 1) voxel; per cell the number of cameras that reached it and that saw past it;
+    the distance `past` (field units) and the config; stats and timings for the manifest."""
+
+    sigma: np.ndarray
+    lo: np.ndarray
+    voxel: float
+    reached: np.ndarray
+    seen_past: np.ndarray
+    past: float
+    config: ShelterConfig
+    stats: dict = field(default_factory=dict)
+
+    def roof_mask(self, share: float | None = None) -> np.ndarray:
+        """(nx, ny, nz) bool: reached and seen past by at most `share` (the config's) of its cameras."""
+        share = self.config.share if share is None else share
+        return (self.reached > 0) & (self.seen_past <= share * self.reached)
+
+    def roof(self, share: float | None = None) -> np.ndarray:
+        """The roof density: the baked sigma where `roof_mask`, 0 elsewhere. (nx, ny, nz) float32."""
+        return np.where(self.roof_mask(share), self.sigma, np.float32(0.0)).astype(np.float32)
+
+
+def box_span(lo: np.ndarray, hi: np.ndarray, origins: np.ndarray, dirs: np.ndarray, near: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Slab test: (t_near, t_far) (N,) float64 of rays (N, 3) through the box [lo, hi], t_near at
+    least `near`; t_far <= t_near where a ray misses it. A direction component of 0 (a ray
+    parallel to a pair of the box's planes) is inside between them or misses."""
+    o = np.asarray(origins, np.float64).reshape(-1, 3)
+    d = np.asarray(dirs, np.float64).reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        a = (lo - o) * inv
+        b = (hi - o) * inv
+    par = d == 0
+    inside = (o >= lo) & (o <= hi)
+    a = np.where(par, np.where(inside, -np.inf, np.inf), a)
+    b = np.where(par, np.inf, b)  # outside a pair of planes it is parallel to: t_near = inf, a miss
+    tn = np.maximum(np.minimum(a, b).max(axis=1), near)
+    tf = np.maximum(a, b).min(axis=1)
+    return tn, tf
+
+
+@njit(inline="always")
+def _cell_sigma(sigma, lo, voxel, x, y, z):
+    i = int(math.floor((x - lo[0]) / voxel))
+    j = int(math.floor((y - lo[1]) / voxel))
+    k = int(math.floor((z - lo[2]) / voxel))
+    if i < 0 or j < 0 or k < 0 or i >= sigma.shape[0] or j >= sigma.shape[1] or k >= sigma.shape[2]:
+        return -1, -1, -1, 0.0
+    return i, j, k, float(sigma[i, j, k])
+
+
+@njit(parallel=True, cache=True)
+def _sightlines(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, reached, passed, stop):
+    """One camera's rays (R, 3) from tn to tf (R,): stop (R,) where each ray's optical depth
+    first exceeds reach_tau (inf: it leaves the box first); reached / passed (nx, ny, nz) uint8
+    set to 1 at the cells of the steps [t0, t1) (the cell of their midpoint) the ray enters with
+    T >= reach_t (t0 <= stop: the step the ray stops in is reached, however dense) / whose far
+    end plus past it still has T >= reach_t (t1 + past <= stop)."""
+    R = o.shape[0]
+    for r in prange(R):
+        st = np.inf
+        if tf[r] > tn[r]:
+            n = int(math.ceil((tf[r] - tn[r]) / step))
+            tau = 0.0
+            for s in range(n):
+                t0 = tn[r] + s * step
+                t1 = min(tn[r] + (s + 1) * step, tf[r])
+                tm = 0.5 * (t0 + t1)
+                i, j, k, sg = _cell_sigma(sigma, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
+                dtau = sg * (t1 - t0)
+                if tau + dtau > reach_tau:
+                    st = t0 + (reach_tau - tau) / sg
+                    break
+                tau += dtau
+            for s in range(n):
+                t0 = tn[r] + s * step
+                if t0 > st:
+                    break
+                t1 = min(tn[r] + (s + 1) * step, tf[r])
+                tm = 0.5 * (t0 + t1)
+                i, j, k, sg = _cell_sigma(sigma, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
+                if i >= 0:
+                    reached[i, j, k] = 1
+                    if t1 + past <= st:
+                        passed[i, j, k] = 1
+        stop[r] = st
+
+
+@njit(parallel=True, cache=True)
+def _add_flags(reached, passed, n_reached, n_passed):
+    """n_* += flags, flags reset to 0; all (C,) flat views, cells split over threads."""
+    for c in prange(reached.shape[0]):
+        if reached[c]:
+            n_reached[c] += 1
+            reached[c] = 0
+        if passed[c]:
+            n_passed[c] += 1
+            passed[c] = 0
+
+
+def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past):
+    """`_sightlines` in numpy (all steps of all rays at once): -> (reached, passed (nx, ny, nz)
+    uint8, stop (R,))."""
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    reached = np.zeros(sigma.shape, np.uint8)
+    passed = np.zeros(sigma.shape, np.uint8)
+    R = len(o)
+    stop = np.full(R, np.inf)
+    span = np.where(tf > tn, tf - tn, 0.0)
+    tn = np.where(tf > tn, tn, 0.0)  # a miss (t_near may be inf) takes no step
+    n = np.ceil(span / step).astype(np.int64)
+    if R == 0 or n.max(initial=0) == 0:
+        return reached, passed, stop
+    s = np.arange(n.max())
+    valid = s[None, :] < n[:, None]
+    t0 = tn[:, None] + s[None, :] * step
+    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
+    tm = 0.5 * (t0 + t1)
+    x = o[:, None, :] + d[:, None, :] * tm[..., None]
+    ijk = np.floor((x - lo) / voxel).astype(np.int64)
+    inside = valid & ((ijk >= 0) & (ijk < np.asarray(sigma.shape))).all(-1)
+    sg = np.zeros(tm.shape)
+    sg[inside] = sigma[ijk[inside][:, 0], ijk[inside][:, 1], ijk[inside][:, 2]]
+    dtau = np.where(valid, sg * (t1 - t0), 0.0)
+    before = np.cumsum(dtau, axis=1) - dtau
+    cross = valid & (before + dtau > reach_tau)
+    # the first crossing step of each ray (cumulative: every later step crosses too)
+    has = cross.any(axis=1)
+    first = np.argmax(cross, axis=1)
+    rows = np.flatnonzero(has)
+    f = first[rows]
+    stop[rows] = t0[rows, f] + (reach_tau - before[rows, f]) / sg[rows, f]
+    mark = inside & (t0 <= stop[:, None])
+    sel = ijk[mark]
+    reached[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
+    pm = mark & (t1 + past <= stop[:, None])
+    sel = ijk[pm]
+    passed[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
+    return reached, passed, stop
+
+
+@njit(parallel=True, cache=True)
+def _fall_tau(grid, lo, voxel, o, d, tn, tf, step, tau_max, out):
+    """Optical depth (R,) of rays through a density grid (nearest cell, midpoint steps), each
+    stopped once it exceeds tau_max (beyond, only "> tau_max" is exact)."""
+    for r in prange(o.shape[0]):
+        tau = 0.0
+        if tf[r] > tn[r]:
+            n = int(math.ceil((tf[r] - tn[r]) / step))
+            for s in range(n):
+                t0 = tn[r] + s * step
+                t1 = min(tn[r] + (s + 1) * step, tf[r])
+                tm = 0.5 * (t0 + t1)
+                i, j, k, sg = _cell_sigma(grid, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
+                tau += sg * (t1 - t0)
+                if tau > tau_max:
+                    break
+        out[r] = tau
+
+
+def fall_tau_reference(grid, lo, voxel, o, d, tn, tf, step):
+    """`_fall_tau` in numpy, unstopped: (R,) optical depth."""
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    span = np.where(tf > tn, tf - tn, 0.0)
+    tn = np.where(tf > tn, tn, 0.0)  # a miss (t_near may be inf) takes no step
+    n = np.ceil(span / step).astype(np.int64)
+    if len(o) == 0 or n.max(initial=0) == 0:
+        return np.zeros(len(o))
+    s = np.arange(n.max())
+    valid = s[None, :] < n[:, None]
+    t0 = tn[:, None] + s[None, :] * step
+    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
+    x = o[:, None, :] + d[:, None, :] * (0.5 * (t0 + t1))[..., None]
+    ijk = np.floor((x - lo) / voxel).astype(np.int64)
+    inside = valid & ((ijk >= 0) & (ijk < np.asarray(grid.shape))).all(-1)
+    sg = np.zeros(t0.shape)
+    sg[inside] = grid[ijk[inside][:, 0], ijk[inside][:, 1], ijk[inside][:, 2]]
+    return (sg * (t1 - t0)).sum(axis=1)
+
+
+def grid_span(lo: np.ndarray, voxel: float, shape, o, d, near: float = 0.0):
+    """`box_span` of a grid's box (lo + shape x voxel)."""
+    return box_span(lo, lo + np.asarray(shape, np.float64) * voxel, o, d, near)
+
+
+def fall_transmittance(grid: np.ndarray, lo: np.ndarray, voxel: float, origins: np.ndarray, dirs: np.ndarray, *,
+                       start: float, t_min: float = 0.0) -> np.ndarray:
+    """(N,) float64 transmittance of a density grid (cells of `voxel`, from lo) along rays (N, 3)
+    (unit dirs) from `start` along each to the grid's box exit, steps of half a cell. A ray is
+    stopped once it falls under t_min (under it only "< t_min" is exact)."""
+    o = np.ascontiguousarray(origins, np.float64).reshape(-1, 3)
+    d = np.ascontiguousarray(dirs, np.float64).reshape(-1, 3)
+    tn, tf = grid_span(lo, voxel, grid.shape, o, d, near=start)
+    out = np.zeros(len(o))
+    if len(o):
+        tau_max = -math.log(t_min) if t_min > 0 else np.inf
+        _fall_tau(np.ascontiguousarray(grid, np.float32), np.asarray(lo, np.float64), float(voxel), o, d, tn, tf, 0.5 * voxel,
+                  float(tau_max), out)
+    return np.exp(-out)
+
+
+def camera_rays(cam, voxel: float, rays_per_cell: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """A camera's sightlines at the stride that puts about `rays_per_cell` rays across a cell of
+    `voxel` at `depth`: the camera resized so its focal length is depth x rays_per_cell / voxel
+    (at most its own). -> origins (R, 3), dirs (R, 3) float64."""
+    f = max(cam.fx, cam.fy)
+    k = min(1.0, depth * rays_per_cell / (voxel * f)) if np.isfinite(depth) and depth > 0 else 1.0
+    w, h = max(1, int(round(cam.width * k))), max(1, int(round(cam.height * k)))
+    c = cam.resized(w, h) if (w, h) != (cam.width, cam.height) else cam
+    o, dd = c.rays()
+    dd = dd.reshape(-1, 3).astype(np.float64)
+    return np.broadcast_to(o.astype(np.float64), dd.shape), dd
+
+
+def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Sequence, *, past: float,
+                   config: ShelterConfig = ShelterConfig(), progress=None, reference: bool = False) -> Evidence:
+    """Steps 2-4 of the module docstring on a baked density (nx, ny, nz) per unit length, cells of
+    `voxel` from lo, for cameras in the grid's frame; past: the seen-past distance (grid units).
+    reference: the numpy definitions instead of the kernels (tests)."""
+    check_positive("evidence past", past, allow_zero=True)
+    t0 = time.perf_counter()
+    sigma = np.ascontiguousarray(sigma, np.float32)
+    lo = np.asarray(lo, np.float64)
+    shape = sigma.shape
+    n_reached = np.zeros(sigma.size, np.uint16)
+    n_passed = np.zeros(sigma.size, np.uint16)
+    fr = np.zeros(sigma.size, np.uint8)
+    fp = np.zeros(sigma.size, np.uint8)
+    reach_tau = -math.log(config.reach_t) if config.reach_t > 0 else np.inf
+    step = 0.5 * voxel
+    n_rays = 0
+
+    def march(o, d):
+        tn, tf = grid_span(lo, voxel, shape, o, d)
+        if reference:
+            r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past)
+            return r.reshape(-1), p.reshape(-1), st
+        st = np.empty(len(o))
+        _sightlines(sigma, lo, float(voxel), np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf, step, float(reach_tau),
+                    float(past), fr.reshape(shape), fp.reshape(shape), st)
+        return fr, fp, st
+
+    for cam in cameras:
+        probe = cam.resized(*_probe_size(cam))
+        po, pd = probe.rays()
+        pd = pd.reshape(-1, 3).astype(np.float64)
+        _, _, st = march(np.broadcast_to(po.astype(np.float64), pd.shape), pd)
+        if not reference:
+            fr[:] = 0
+            fp[:] = 0
+        fin = st[np.isfinite(st)]
+        o, d = camera_rays(cam, voxel, config.rays_per_cell, float(np.median(fin)) if len(fin) else np.inf)
+        r, p, _ = march(o, d)
+        n_rays += len(o)
+        if reference:
+            n_reached += r
+            n_passed += p
+        else:
+            _add_flags(fr, fp, n_reached, n_passed)
+        if progress is not None:
+            progress.update(1)
+    ev = Evidence(sigma, lo, float(voxel), n_reached.reshape(shape), n_passed.reshape(shape), float(past), config)
+    ev.stats = evidence_stats(ev)
+    ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0})
+    return ev
+
+
+def _probe_size(cam) -> tuple[int, int]:
+    k = min(1.0, PROBE_PIXELS / max(cam.width, cam.height))
+    return max(1, int(round(cam.width * k))), max(1, int(round(cam.height * k)))
+
+
+DENSE_TAU_PER_CELL = 0.005
+"""What `evidence_stats` counts as a dense cell: optical depth over one cell above this (the
+measure of /work/s15/diag/observed.py: sigma x delta > 0.005 a centimetre)."""
+
+
+def evidence_stats(ev: Evidence) -> dict:
+    """Cells reached; dense cells (`DENSE_TAU_PER_CELL`) counted as roof, dropped as unreached,
+    dropped as seen past."""
+    dense = ev.sigma * ev.voxel > DENSE_TAU_PER_CELL
+    roof = ev.roof_mask()
+    reached = ev.reached > 0
+    return {"cells": [int(x) for x in ev.sigma.shape], "voxel": ev.voxel, "past": ev.past,
+            "cells_reached": int(reached.sum()), "dense_cells": int(dense.sum()), "dense_roof": int((dense & roof).sum()),
+            "dense_unreached": int((dense & ~reached).sum()), "dense_seen_past": int((dense & reached & ~roof).sum())}
+
+
+def bake_density(bundle, cells: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The field's density on `cells` cubic cells along its box's longest side (cell centres,
+    `extract.density_grid`; the occupancy grid's empty cells read 0). -> (sigma (nx, ny, nz)
+    float32 per unit length, lo (3,) the grid's corner, voxel)."""
+    import torch
+
+    from .extract import density_grid
+
+    occ = getattr(bundle, "occupancy", None)
+    with torch.no_grad():
+        g = density_grid(bundle.field.density, bundle.aabb.cpu().numpy(), max_resolution=int(cells),
+                         occupied=None if occ is None else occ.occupied)
+    v = np.nan_to_num(np.asarray(g.values, np.float32), nan=0.0, posinf=np.float32(np.finfo(np.float32).max), neginf=0.0)
+    return np.maximum(v, 0.0), np.asarray(g.origin, np.float64) - 0.5 * g.voxel_m, float(g.voxel_m)

@@ -1,0 +1,208 @@
+"""The roof evidence (`field.shelter`): density the training sightlines reached and did not see past.
+
+Hand-made density grids (cells of 5 cm over a 2 x 2 x 1 m box) seen by hand-placed cameras,
+through the public path (`build_evidence`, `fall_transmittance`); the compiled kernels against
+their numpy definitions.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geoweather.cameras import Camera
+from geoweather.config import ConfigError
+from geoweather.field.shelter import (ShelterConfig, box_span, build_evidence, fall_tau_reference, fall_transmittance, grid_span,
+                                      sightlines_reference)
+
+VOX = 0.05
+LO = np.array([-1.0, -1.0, 0.0])
+SHAPE = (40, 40, 20)
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _centres():
+    ax = [LO[a] + (np.arange(SHAPE[a]) + 0.5) * VOX for a in range(3)]
+    return np.meshgrid(*ax, indexing="ij")
+
+
+def _ground(sigma_ground=400.0):
+    x, y, z = _centres()
+    return np.where(z < 0.1, sigma_ground, 0.0).astype(np.float32)
+
+
+def _ring(n=8, radius=2.5, height=2.0, target=(0.0, 0.0, 0.3), size=(128, 96), fov=40.0):
+    cams = [Camera.look_at((radius * np.cos(a), radius * np.sin(a), height), target, width=size[0], height=size[1], fov_y_deg=fov)
+            for a in np.linspace(0, 2 * np.pi, n, endpoint=False)]
+    cams.append(Camera.look_at((0.0, 0.0, 3.0), target, width=size[0], height=size[1], fov_y_deg=fov, up=(0.0, 1.0, 0.0)))
+    return cams
+
+
+def _up_T(grid, xy, z0, *, start=0.0, t_min=0.0):
+    p = np.array([[x, y, z0] for x, y in xy], np.float64)
+    return fall_transmittance(grid, LO, VOX, p, np.broadcast_to(UP, p.shape), start=start, t_min=t_min)
+
+
+def _cell(x, y, z):
+    return tuple(int(np.floor((c - LO[a]) / VOX)) for a, c in enumerate((x, y, z)))
+
+
+def test_an_opaque_slab_seen_by_cameras_over_a_ground_shelters_it():
+    """A slab 40 cm over the ground, seen from above and around: its skin is reached and not seen
+    past (a roof); the ground under it falls blocked through the roof density, the open ground
+    beside it falls open; the slab's inside (no sightline reaches it) is not counted."""
+    x, y, z = _centres()
+    sig = _ground()
+    slab = (np.abs(x) < 0.3) & (np.abs(y) < 0.3) & (z >= 0.5) & (z < 0.6)
+    sig[slab] = 400.0
+    ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+    roof = ev.roof()
+    assert roof[_cell(0.0, 0.0, 0.575)] == sig[_cell(0.0, 0.0, 0.575)]  # the slab's top skin
+    assert not ev.roof_mask()[_cell(0.0, 0.0, 0.525)]  # its inside: no sightline gets there
+    T = _up_T(roof, [(0.0, 0.0), (0.1, -0.1), (0.7, 0.7), (-0.8, 0.2)], 0.1, start=0.1)
+    assert T[0] < 1e-6 and T[1] < 1e-6
+    assert T[2] == 1.0 and T[3] == 1.0
+    s = ev.stats
+    assert s["dense_roof"] > 0 and s["dense_unreached"] > 0 and s["cameras"] == 9
+    assert s["dense_roof"] + s["dense_unreached"] + s["dense_seen_past"] == s["dense_cells"]
+
+
+def test_a_thin_haze_sheet_every_camera_sees_past_does_not_shelter():
+    """A 5 cm sheet of optical depth 0.2 straight through, 50 cm over the whole ground: every
+    sightline keeps T >= 0.5 through it and 10 cm on (at most 0.2 / cos 60 deg = 0.4 along the
+    ring's rays), so none of it is a roof, and a fall ray from the ground keeps T = 1 where the
+    field itself takes it to e^-0.2."""
+    x, y, z = _centres()
+    sig = _ground()
+    sheet = (z >= 0.5) & (z < 0.55)
+    sig[sheet] = 0.2 / VOX
+    ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+    assert (ev.reached[sheet] > 0).mean() > 0.5
+    assert not ev.roof_mask()[sheet].any()
+    xy = [(0.0, 0.0), (0.4, -0.3)]
+    np.testing.assert_allclose(_up_T(sig, xy, 0.1, start=0.1), np.exp(-0.2), rtol=1e-6)
+    np.testing.assert_array_equal(_up_T(ev.roof(), xy, 0.1, start=0.1), 1.0)
+
+
+def test_density_no_camera_reaches_does_not_shelter():
+    """Under a wide opaque cap seen only from above, a haze blob that would stop the flakes (as
+    the field is) is reached by no sightline: not a roof (the cap above it is)."""
+    x, y, z = _centres()
+    sig = _ground()
+    cap = (np.abs(x) < 0.9) & (np.abs(y) < 0.9) & (z >= 0.8) & (z < 0.85)
+    blob = (np.abs(x) < 0.2) & (np.abs(y) < 0.2) & (z >= 0.3) & (z < 0.4)
+    sig[cap] = 400.0
+    sig[blob] = 30.0
+    above = [Camera.look_at((0.3 * np.cos(a), 0.3 * np.sin(a), 3.0), (0.0, 0.0, 0.5), width=40, height=40, fov_y_deg=30,
+                            up=(0.0, 1.0, 0.0)) for a in np.linspace(0, 2 * np.pi, 4, endpoint=False)]
+    ev = build_evidence(sig, LO, VOX, above, past=0.1)
+    assert (ev.reached[blob] == 0).all() and not ev.roof_mask()[blob].any()
+    assert ev.roof_mask()[cap & (z > 0.825) & (np.abs(x) < 0.4) & (np.abs(y) < 0.4)].all()  # its top skin, in view
+    assert _up_T(sig, [(0.0, 0.0)], 0.41)[0] < 1e-6  # the field as it is: the cap stops it too
+    assert _up_T(ev.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] < 1e-6  # the cap is the roof
+    below_cap = sig.copy()
+    below_cap[cap] = 0.0
+    ev2 = build_evidence(below_cap, LO, VOX, above, past=0.1)  # no cap: the blob is seen, and is a roof
+    assert ev2.roof_mask()[blob].any()
+
+
+def test_rays_parallel_to_the_grids_planes():
+    """Rays with direction components exactly 0, on and between cell faces: the slab test keeps
+    them inside between a pair of planes or misses, the kernels agree with their definitions and
+    with the optical depth by hand."""
+    sig = _ground()
+    o = np.array([[0.0, 0.0, 0.9], [0.05, 0.35, 0.9], [-1.0, 0.0, 0.05], [1.5, 0.0, 0.05], [0.0, 1.2, 0.5]])
+    d = np.array([[0, 0, -1.0], [0, 0, -1.0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])
+    tn, tf = box_span(LO, LO + np.array(SHAPE) * VOX, o, d)
+    np.testing.assert_allclose(tn[:3], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(tf[:3], [0.9, 0.9, 2.0])
+    assert tf[3] <= tn[3] and tf[4] <= tn[4]  # outside between no pair of planes: misses
+    T = fall_transmittance(sig, LO, VOX, o, d, start=0.0)
+    np.testing.assert_allclose(T, [np.exp(-40.0), np.exp(-40.0), np.exp(-800.0), 1.0, 1.0], rtol=1e-9)
+    np.testing.assert_allclose(T, np.exp(-fall_tau_reference(sig, LO, VOX, o, d, tn, tf, 0.5 * VOX)), rtol=1e-12)
+    down = [Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), width=9, height=9, fov_y_deg=1e-3, up=(0.0, 1.0, 0.0))]
+    ev = build_evidence(sig, LO, VOX, down, past=0.1)
+    top = _cell(0.0, 0.0, 0.075)
+    assert ev.reached[top] == 1 and ev.seen_past[top] == 0 and ev.reached[_cell(0.0, 0.0, 0.025)] == 0
+
+
+def test_a_camera_inside_the_box_reaches_from_where_it_stands():
+    """A camera inside the box: its sightlines start at it (nothing behind it is reached), and
+    the kernel's counts are the reference's."""
+    sig = _ground()
+    cam = Camera.look_at((0.0, 0.0, 0.6), (0.5, 0.0, 0.0), width=24, height=18, fov_y_deg=40)
+    ev = build_evidence(sig, LO, VOX, [cam], past=0.1)
+    ref = build_evidence(sig, LO, VOX, [cam], past=0.1, reference=True)
+    np.testing.assert_array_equal(ev.reached, ref.reached)
+    np.testing.assert_array_equal(ev.seen_past, ref.seen_past)
+    x, y, z = _centres()
+    assert ev.reached[_cell(0.0, 0.0, 0.6)] == 1
+    assert (ev.reached[x < -0.2] == 0).all()  # behind the camera
+    assert ev.roof_mask()[_cell(0.5, 0.0, 0.075)]
+
+
+def test_an_empty_field_has_no_roof():
+    """Zero density: every sightline leaves the box with T = 1, every cell it crossed is seen
+    past, nothing is a roof, every fall ray is open."""
+    sig = np.zeros(SHAPE, np.float32)
+    ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+    assert ev.stats["cells_reached"] > 0 and ev.stats["dense_cells"] == 0
+    assert not ev.roof_mask().any()
+    np.testing.assert_array_equal(ev.reached > 0, ev.seen_past > 0)
+    np.testing.assert_array_equal(_up_T(ev.roof(), [(0.0, 0.0), (0.5, 0.5)], 0.0), 1.0)
+
+
+def test_a_huge_density_stops_at_its_skin_without_nan():
+    """A ground of float32's largest density (and an infinite one): sightlines stop at its first
+    cell (reached, not seen past: a roof one cell deep), no NaN anywhere; a fall ray from inside it
+    is blocked, one from above open."""
+    for big in (np.finfo(np.float32).max, np.inf):
+        sig = _ground(big)
+        ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+        assert ev.roof_mask()[_cell(0.0, 0.0, 0.075)] and not ev.roof_mask()[_cell(0.0, 0.0, 0.025)]
+        T = _up_T(ev.roof(), [(0.0, 0.0), (0.3, 0.2)], 0.02)
+        assert np.isfinite(T).all() and (T == 0.0).all()
+        np.testing.assert_array_equal(_up_T(ev.roof(), [(0.0, 0.0)], 0.2), 1.0)
+
+
+def test_kernels_agree_with_their_numpy_definitions_on_a_random_field():
+    """A random field (sparse, heavy-tailed densities) seen by the ring: the compiled sightlines
+    give exactly the reference's counts; the compiled fall march its optical depth."""
+    rng = np.random.default_rng(3)
+    sig = (rng.random(SHAPE) ** 12 * 200).astype(np.float32)
+    cams = _ring(n=5, size=(30, 24))
+    a = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0))
+    b = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0), reference=True)
+    np.testing.assert_array_equal(a.reached, b.reached)
+    np.testing.assert_array_equal(a.seen_past, b.seen_past)
+    assert 0 < a.roof_mask().sum() < (sig > 0).sum()
+    o = rng.uniform(LO, LO + np.array(SHAPE) * VOX, (300, 3))
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tn, tf = grid_span(LO, VOX, SHAPE, o, d, near=0.03)
+    np.testing.assert_allclose(fall_transmittance(sig, LO, VOX, o, d, start=0.03),
+                               np.exp(-fall_tau_reference(sig, LO, VOX, o, d, tn, tf, 0.5 * VOX)), rtol=1e-9, atol=1e-300)
+    r, p, st = sightlines_reference(sig, LO, VOX, o, d, tn, tf, 0.5 * VOX, np.log(2.0), 0.1)
+    assert (p <= r).all() and np.isinf(st).any() and np.isfinite(st).any()
+
+
+def test_the_share_of_cameras_that_see_past_decides_a_roof():
+    """`share`: a cell reached by 4 cameras of which 1 sees past is a roof at share 0.25, not at 0."""
+    sig = _ground()
+    ev = build_evidence(sig, LO, VOX, _ring(n=3), past=0.1)
+    ev.reached[0, 0, 0], ev.seen_past[0, 0, 0] = 4, 1
+    assert not ev.roof_mask(0.0)[0, 0, 0] and ev.roof_mask(0.25)[0, 0, 0] and not ev.roof_mask(0.2)[0, 0, 0]
+
+
+def test_bad_evidence_settings_are_one_line_errors():
+    with pytest.raises(ConfigError, match="evidence cells"):
+        ShelterConfig(cells=1)
+    with pytest.raises(ConfigError, match="evidence cells"):
+        ShelterConfig(cells=128.5)
+    with pytest.raises(ConfigError, match="evidence reach_t"):
+        ShelterConfig(reach_t=1.5)
+    with pytest.raises(ConfigError, match="evidence share"):
+        ShelterConfig(share=-0.1)
+    with pytest.raises(ConfigError, match="evidence rays_per_cell"):
+        ShelterConfig(rays_per_cell=0.0)
+    with pytest.raises(ConfigError, match="evidence past"):
+        build_evidence(np.zeros(SHAPE, np.float32), LO, VOX, [], past=-1.0)
