@@ -154,3 +154,72 @@ def bench_snow_cover_vs_reference(ctx: BenchContext) -> list[BenchResult]:
             "note": "scene hit (Embree) + sphere trace to it, per frame; no shadows or reflections of snow"}),
         BenchResult("snow/cover_dense_reference", (t_ref + t_scene) * scale, 0.0, "", "itself", {}),
     ]
+
+
+EVIDENCE_REFERENCE_CELLS = 512
+"""The roof test's converged reference: the bake at the cpu preset's finest hash level (box /
+512), every training pixel a sightline (stride 1)."""
+EVIDENCE_FULL_RAYS = 1e9
+"""`rays_per_cell` that never strides (each camera keeps its own pixels)."""
+
+
+@entry("snow-evidence")
+def bench_snow_evidence(ctx: BenchContext) -> list[BenchResult]:
+    """The roof test's knobs (`Snow.evidence_cells`, `evidence_rays_per_cell`) on a reconstruct
+    run (GEOWEATHER_FIELD_RUN, the fox included): bake + sightlines + fall rays straight up from
+    points on the mesh's up-facing faces (slope weight > 0.5, area-weighted; 4,000, 800 quick),
+    time against the share whose open / blocked answer differs from the reference's
+    (`EVIDENCE_REFERENCE_CELLS`, stride 1; quick: 128 cells against 256, without the stride rows);
+    every arm starts its fall rays at the same `Snow.evidence_start_voxels` of the field."""
+    import os
+    from pathlib import Path
+
+    from ..field.shelter import ShelterConfig
+    from ..geometry.sampling import sample_faces
+    from ..physics.metaballs import slope_weight
+    from ..scene.field_scene import Shelter
+    from ..weather.snow.snow import Snow
+
+    env = os.environ.get("GEOWEATHER_FIELD_RUN")
+    if not env:
+        return [BenchResult("snow-evidence/skipped", 0.0, None, "", "", {"why": "set GEOWEATHER_FIELD_RUN to a reconstruct run"})]
+    from ..scene.field_scene import load_field_scene
+
+    scene = load_field_scene(Path(env))
+    app = scene.appearance
+    cfg = Snow()
+    rng = np.random.default_rng(5)
+    fn = scene.caster.face_normals
+    faces = np.flatnonzero(slope_weight(fn, scene.up, cfg.max_slope_deg) > 0.5)
+    n = 800 if ctx.quick else 4000
+    tri = scene.vertices[scene.faces[faces]].astype(np.float64)
+    area = float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    smp = sample_faces(scene.vertices, scene.faces, fn, 4.0 * n / max(area, 1e-12), rng=rng, face_ids=faces, min_per_face=0)
+    smp = smp.take(rng.choice(len(smp), size=min(n, len(smp)), replace=False))
+    up = np.broadcast_to(np.asarray(scene.up, np.float64), smp.points.shape)
+
+    start_m = cfg.evidence_start_voxels * app.field_voxel_m  # one start for every arm: the field's, not the bake's
+
+    def answer(cells, rpc):
+        t0 = time.perf_counter()
+        app._bakes.clear()  # each arm pays its own bake
+        sh = Shelter.build(app, ShelterConfig(cells=cells, rays_per_cell=rpc), cfg.evidence_past_m, progress=False)
+        T = sh.transmittance(smp.points, up, start_m=start_m, t_min=cfg.field_transmittance_min)
+        return time.perf_counter() - t0, T >= cfg.field_transmittance_min, sh.stats
+
+    ref_cells = 256 if ctx.quick else EVIDENCE_REFERENCE_CELLS
+    t_ref, ref, ref_stats = answer(ref_cells, 1.0 if ctx.quick else EVIDENCE_FULL_RAYS)
+    arms = [(128, 1.0)] if ctx.quick else [(128, 1.0), (192, 1.0), (256, 1.0), (384, 1.0), (256, 0.5), (256, 2.0)]
+    out = []
+    for cells, rpc in arms:
+        t, op, st = answer(cells, rpc)
+        out.append(BenchResult(f"snow-evidence/cells{cells}_rays{rpc:g}", t, float(np.mean(op != ref)),
+                               "share of up-facing points whose fall answer differs",
+                               f"{ref_cells} cells, {'stride 1' if not ctx.quick else 'rays 1'}", {
+                                   "points": len(ref), "open": float(op.mean()), "open_ref": float(ref.mean()),
+                                   "bake_s": st["bake_s"], "evidence_s": st["evidence_s"], "rays": st["rays"],
+                                   "dense_roof": st["dense_roof"], "dense_cells": st["dense_cells"]}))
+    out.append(BenchResult("snow-evidence/reference", t_ref, 0.0, "", "itself", {
+        "cells": ref_cells, "rays": ref_stats["rays"], "open": float(ref.mean()), "bake_s": ref_stats["bake_s"],
+        "evidence_s": ref_stats["evidence_s"]}))
+    return out

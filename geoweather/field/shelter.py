@@ -13,8 +13,13 @@ by matter, so the snow's fall test on a reconstructed field asks only the densit
 3. per cell, over cameras: reached = some ray of the camera had T >= reach_t at the cell;
    seen past = some ray of the camera still had T >= reach_t `past` further on (a surface's
    depth: the ray saw through the cell to beyond it);
-4. roof = reached by at least one camera and seen past by at most `share` of the cameras that
-   reach it; the roof density is the baked density there, 0 elsewhere.
+4. skin = reached by at least one camera and seen past by at most `share` of the cameras that
+   reach it;
+5. (`enclosed`) a second pass over the same rays: past each ray's stop, the cells it does not
+   reach are hidden behind attested skin (the cell it stopped in is skin) or behind unattested
+   density; a cell no camera reaches counts where some camera has it behind skin and none behind
+   unattested density (the inside of what the photos show);
+6. roof = skin or enclosed, not seen past; the roof density is the baked density there, 0 elsewhere.
 
 Counts are per camera, not per ray: each camera's rays set flags (a race-free write of 1 from
 the parallel loop), which are then added to the counts, so with a stride near one ray a cell the
@@ -56,6 +61,14 @@ class ShelterConfig:
     share: float = 0.0
     """A reached cell is roof where at most this share of the cameras that reach it see past it;
     0: none does."""
+    enclosed: bool = True
+    """Whether the unreached cells hidden only behind attested skin count too
+    (`Evidence.roof_mask`): a camera's sightline stops where T falls to `reach_t`, so the skin a
+    camera reaches holds at most -ln reach_t (+ one cell) of optical depth along it, and a fall ray
+    at the same T threshold passes a soft roof on its skin alone (review shelter-1: a 20 cm slab
+    of optical depth 1 lets the flake through, T 0.61). Measured (/work/s16/shelter/variants.py,
+    start 1 cell): the reconstructed street's truth-sheltered pixels fall open 0.34 -> 0.29 (under
+    the balcony 0.59 -> 0.37; the mesh test 0.22, 0.32), the fox's head top 0.68 -> 0.62."""
 
     def __post_init__(self) -> None:
         if isinstance(self.cells, bool) or int(self.cells) != self.cells or self.cells < 2:
@@ -79,15 +92,30 @@ class Evidence:
     past: float
     config: ShelterConfig
     stats: dict = field(default_factory=dict)
+    hidden_attested: np.ndarray | None = None
+    hidden_unattested: np.ndarray | None = None
 
-    def roof_mask(self, share: float | None = None) -> np.ndarray:
-        """(nx, ny, nz) bool: reached and seen past by at most `share` (the config's) of its cameras."""
+    def skin_mask(self, share: float | None = None) -> np.ndarray:
+        """(nx, ny, nz) bool: reached and seen past by at most `share` (the config's) of the
+        cameras that reach it: the attested skin of what the photos show."""
         share = self.config.share if share is None else share
         return (self.reached > 0) & (self.seen_past <= share * self.reached)
 
-    def roof(self, share: float | None = None) -> np.ndarray:
+    def roof_mask(self, share: float | None = None, enclosed: bool | None = None) -> np.ndarray:
+        """(nx, ny, nz) bool: the skin (`skin_mask`, at `share`); enclosed (the config's): also
+        the cells no camera reaches that every camera which has them past its stop has past an
+        attested skin cell, none past unattested density (the inside of a seen object: a slab's
+        core, a balcony's, whose skin alone holds about ln 2 along the sightlines)."""
+        share = self.config.share if share is None else share
+        enclosed = self.config.enclosed if enclosed is None else enclosed
+        seen = self.reached > 0
+        if enclosed and self.hidden_attested is not None:
+            seen = seen | ((self.hidden_attested > 0) & (self.hidden_unattested == 0))
+        return seen & (self.seen_past <= share * self.reached)
+
+    def roof(self, share: float | None = None, enclosed: bool | None = None) -> np.ndarray:
         """The roof density: the baked sigma where `roof_mask`, 0 elsewhere. (nx, ny, nz) float32."""
-        return np.where(self.roof_mask(share), self.sigma, np.float32(0.0)).astype(np.float32)
+        return np.where(self.roof_mask(share, enclosed), self.sigma, np.float32(0.0)).astype(np.float32)
 
 
 def box_span(lo: np.ndarray, hi: np.ndarray, origins: np.ndarray, dirs: np.ndarray, near: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -157,15 +185,74 @@ def _sightlines(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, reached, 
 
 
 @njit(parallel=True, cache=True)
-def _add_flags(reached, passed, n_reached, n_passed):
-    """n_* += flags, flags reset to 0; all (C,) flat views, cells split over threads."""
-    for c in prange(reached.shape[0]):
-        if reached[c]:
-            n_reached[c] += 1
-            reached[c] = 0
-        if passed[c]:
-            n_passed[c] += 1
-            passed[c] = 0
+def _hidden(lo, voxel, attested, o, d, tn, tf, step, stop, hid_att, hid_un):
+    """The second pass over one camera's rays (R, 3) with their stops (R,) from `_sightlines`:
+    the cells of the steps past each finite stop to the box exit (those the camera does not
+    reach) set to 1 in hid_att where the cell the ray stopped in is `attested` (nx, ny, nz)
+    bool, else in hid_un (a camera that stopped in unattested density saw nothing behind it)."""
+    nx, ny, nz = attested.shape
+    for r in prange(o.shape[0]):
+        st = stop[r]
+        if not (st < np.inf) or tf[r] <= tn[r]:
+            continue
+        i = int(math.floor((o[r, 0] + d[r, 0] * st - lo[0]) / voxel))
+        j = int(math.floor((o[r, 1] + d[r, 1] * st - lo[1]) / voxel))
+        k = int(math.floor((o[r, 2] + d[r, 2] * st - lo[2]) / voxel))
+        att = 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and attested[i, j, k]
+        n = int(math.ceil((tf[r] - tn[r]) / step))
+        s0 = max(0, int(math.floor((st - tn[r]) / step)))
+        for s in range(s0, n):
+            t0 = tn[r] + s * step
+            if t0 <= st:
+                continue
+            t1 = min(tn[r] + (s + 1) * step, tf[r])
+            tm = 0.5 * (t0 + t1)
+            i = int(math.floor((o[r, 0] + d[r, 0] * tm - lo[0]) / voxel))
+            j = int(math.floor((o[r, 1] + d[r, 1] * tm - lo[1]) / voxel))
+            k = int(math.floor((o[r, 2] + d[r, 2] * tm - lo[2]) / voxel))
+            if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
+                if att:
+                    hid_att[i, j, k] = 1
+                else:
+                    hid_un[i, j, k] = 1
+
+
+def hidden_reference(lo, voxel, attested, o, d, tn, tf, step, stop):
+    """`_hidden` in numpy: -> (hid_att, hid_un) (nx, ny, nz) uint8."""
+    shape = np.asarray(attested.shape)
+    hid_att = np.zeros(attested.shape, np.uint8)
+    hid_un = np.zeros(attested.shape, np.uint8)
+    rows = np.flatnonzero(np.isfinite(stop) & (tf > tn))
+    if len(rows) == 0:
+        return hid_att, hid_un
+    o, d, tn, tf, st = (np.asarray(a, np.float64)[rows] for a in (o, d, tn, tf, stop))
+    c = np.floor((o + d * st[:, None] - lo) / voxel).astype(np.int64)
+    ok = ((c >= 0) & (c < shape)).all(1)
+    att = np.zeros(len(rows), bool)
+    att[ok] = attested[c[ok, 0], c[ok, 1], c[ok, 2]]
+    n = np.ceil((tf - tn) / step).astype(np.int64)
+    s = np.arange(n.max())
+    t0 = tn[:, None] + s[None, :] * step
+    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
+    x = o[:, None, :] + d[:, None, :] * (0.5 * (t0 + t1))[..., None]
+    ijk = np.floor((x - lo) / voxel).astype(np.int64)
+    m = (s[None, :] < n[:, None]) & (t0 > st[:, None]) & ((ijk >= 0) & (ijk < shape)).all(-1)
+    for flag, grid in ((att, hid_att), (~att, hid_un)):
+        sel = ijk[m & flag[:, None]]
+        grid[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
+    return hid_att, hid_un
+
+
+@njit(parallel=True, cache=True)
+def _add_flags(a, b, n_a, n_b):
+    """n_a += a, n_b += b, the flags reset to 0; all (C,) flat views, cells split over threads."""
+    for c in prange(a.shape[0]):
+        if a[c]:
+            n_a[c] += 1
+            a[c] = 0
+        if b[c]:
+            n_b[c] += 1
+            b[c] = 0
 
 
 def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past):
@@ -301,6 +388,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     reach_tau = -math.log(config.reach_t) if config.reach_t > 0 else np.inf
     step = 0.5 * voxel
     n_rays = 0
+    kept = []
 
     def march(o, d):
         tn, tf = grid_span(lo, voxel, shape, o, d)
@@ -322,7 +410,8 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             fp[:] = 0
         fin = st[np.isfinite(st)]
         o, d = camera_rays(cam, voxel, config.rays_per_cell, float(np.median(fin)) if len(fin) else np.inf)
-        r, p, _ = march(o, d)
+        r, p, st = march(o, d)
+        kept.append((o, d, st))
         n_rays += len(o)
         if reference:
             n_reached += r
@@ -332,6 +421,26 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
         if progress is not None:
             progress.update(1)
     ev = Evidence(sigma, lo, float(voxel), n_reached.reshape(shape), n_passed.reshape(shape), float(past), config)
+    # pass 2: behind whose surface each camera's unreached cells lie (attested by pass 1 or not)
+    attested = ev.skin_mask()
+    n_att = np.zeros(sigma.size, np.uint16)
+    n_un = np.zeros(sigma.size, np.uint16)
+    fa = np.zeros(sigma.size, np.uint8)
+    fu = np.zeros(sigma.size, np.uint8)
+    for o, d, st in kept:
+        tn, tf = grid_span(lo, voxel, shape, o, d)
+        if reference:
+            a, u = hidden_reference(lo, voxel, attested, o, d, tn, tf, step, st)
+            n_att += a.reshape(-1)
+            n_un += u.reshape(-1)
+        else:
+            _hidden(lo, float(voxel), attested, np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf, step, st,
+                    fa.reshape(shape), fu.reshape(shape))
+            _add_flags(fa, fu, n_att, n_un)
+    ev.hidden_attested = n_att.reshape(shape)
+    ev.hidden_unattested = n_un.reshape(shape)
+    if progress is not None:
+        progress.update(1)
     ev.stats = evidence_stats(ev)
     ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0})
     return ev
@@ -342,20 +451,21 @@ def _probe_size(cam) -> tuple[int, int]:
     return max(1, int(round(cam.width * k))), max(1, int(round(cam.height * k)))
 
 
-DENSE_TAU_PER_CELL = 0.005
-"""What `evidence_stats` counts as a dense cell: optical depth over one cell above this (the
-measure of /work/s15/diag/observed.py: sigma x delta > 0.005 a centimetre)."""
+DENSE_TAU_PER_CELL = 0.05
+"""What `evidence_stats` counts as a dense cell: optical depth across one baked cell above this
+(per cell, not per metre: the counts are the grid's, whatever its cell)."""
 
 
 def evidence_stats(ev: Evidence) -> dict:
-    """Cells reached; dense cells (`DENSE_TAU_PER_CELL`) counted as roof, dropped as unreached,
-    dropped as seen past."""
+    """Cells reached; dense cells (`DENSE_TAU_PER_CELL`) counted as roof (of which enclosed:
+    unreached, behind attested skin), dropped as unreached, dropped as seen past."""
     dense = ev.sigma * ev.voxel > DENSE_TAU_PER_CELL
     roof = ev.roof_mask()
     reached = ev.reached > 0
     return {"cells": [int(x) for x in ev.sigma.shape], "voxel": ev.voxel, "past": ev.past,
             "cells_reached": int(reached.sum()), "dense_cells": int(dense.sum()), "dense_roof": int((dense & roof).sum()),
-            "dense_unreached": int((dense & ~reached).sum()), "dense_seen_past": int((dense & reached & ~roof).sum())}
+            "dense_enclosed": int((dense & roof & ~reached).sum()), "dense_unreached": int((dense & ~reached & ~roof).sum()),
+            "dense_seen_past": int((dense & reached & ~roof).sum())}
 
 
 def bake_density(bundle, cells: int) -> tuple[np.ndarray, np.ndarray, float]:

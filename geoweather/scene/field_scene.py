@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -85,7 +86,8 @@ class FieldAppearance:
 
     def __init__(self, bundle, band: BandConfig = BandConfig(), frame: SceneFrame | None = None,
                  voxel_m: float | None = None, background: str = "shell", background_samples: int | None = None,
-                 background_depth_level: float = BACKGROUND_DEPTH_LEVEL, shell_mesh: bool = False):
+                 background_depth_level: float = BACKGROUND_DEPTH_LEVEL, shell_mesh: bool = False,
+                 training_cameras: Sequence = ()):
         if band.half_width_m is None:  # no run to size it from (load_field_scene sizes it)
             band = replace(band, half_width_m=0.25)
         opts = check_background_options(background, background_samples, background_depth_level)
@@ -110,6 +112,11 @@ class FieldAppearance:
         self.voxel_m = None if voxel_m is None else float(voxel_m) * self.frame.scale
         """The extraction's voxel (extract.json's voxel_m, given in the field's units) in scene
         metres: the scale of the mesh's artefacts (`Snow.fall_clearance_voxels`); None: unknown."""
+        self.training_cameras = list(training_cameras)
+        """The cameras the field was trained from, in the field's frame: the sightlines whose
+        evidence says which density is a roof (`shelter`); [] where the run lists none."""
+        self._shelters: dict = {}
+        self._bakes: dict = {}
 
     def _to_field(self, origins: np.ndarray, dirs: np.ndarray, t: np.ndarray | None = None):
         """Scene-frame rays -> the field's frame: origins (N, 3), unit dirs (N, 3), distances (N,)."""
@@ -188,20 +195,57 @@ class FieldAppearance:
         dev = self.bundle.aabb.device
         return transmittance(ot.to(dev), dt.to(dev), start.to(dev), self.bundle, step=float(step_m) / s, t_stop=t_stop, fused=fast)
 
-    def smoothed_normals(self, points: np.ndarray, sigma_m: float) -> np.ndarray | None:
+    def shelter(self, *, past_m: float, progress: bool = True, **config) -> "Shelter | None":
+        """The density the training photos attest (`field.shelter`: baked at `cells`, marched along
+        every training camera's sightlines, roof where reached and not seen past `past_m` scene
+        metres further; `config`: `ShelterConfig`'s fields), built once per setting and kept;
+        None where the run has no training cameras (nothing attests any density: the caller falls
+        back to the mesh)."""
+        from ..field.shelter import ShelterConfig
+
+        config = ShelterConfig(**config)
+        if not self.training_cameras:
+            return None
+        key = (config, float(past_m))
+        if key not in self._shelters:
+            self._shelters[key] = Shelter.build(self, config, past_m, progress=progress)
+        return self._shelters[key]
+
+    def baked_density(self, cells: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """The field's density on `cells` cubic cells along its box (`field.shelter.bake_density`),
+        baked once per resolution and kept: (sigma (nx, ny, nz) per field unit, the grid's corner
+        lo (3,), the cell, field units; the seconds the bake took)."""
+        import time
+
+        from ..field.shelter import bake_density
+
+        if cells not in self._bakes:
+            t0 = time.perf_counter()
+            sigma, lo, voxel = bake_density(self.bundle, cells)
+            self._bakes[cells] = (sigma, lo, voxel, time.perf_counter() - t0)
+        return self._bakes[cells]
+
+    def smoothed_normals(self, points: np.ndarray, sigma_m: float, *, baked_cells: int | None = None) -> np.ndarray | None:
         """(N, 3) float32 unit normals at scene points (N, 3): -grad of the field's density blurred
         by a Gaussian of `sigma_m` scene metres (`blurred_density_normals`), the field's own account
         of which way its surface faces at that scale, in the scene frame; a zero vector where the
-        blurred density is flat (no surface within reach). None: the field is not a voxel grid (no
-        vertex grid to blur)."""
+        blurred density is flat (no surface within reach). A voxel grid's vertex grid is blurred;
+        another field's density baked on `baked_cells` cells (`baked_density`, the roof test's
+        bake); None: neither (a hash field with baked_cells None)."""
         from ..field.voxel import VoxelField
 
         f = self.bundle.field
-        if not isinstance(f, VoxelField):
-            return None
         fr = self.frame
         p = fr.points_to_source(np.asarray(points, np.float64).reshape(-1, 3))
-        g = blurred_density_normals(voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64), p, sigma_m / fr.scale)
+        if isinstance(f, VoxelField):
+            grid, aabb = voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64)
+        elif baked_cells is not None:
+            sigma, lo, voxel, _ = self.baked_density(int(baked_cells))
+            grid = sigma.astype(np.float64)
+            aabb = np.stack([lo + 0.5 * voxel, lo + (np.asarray(sigma.shape) - 0.5) * voxel])  # the cell centres
+        else:
+            return None
+        g = blurred_density_normals(grid, aabb, p, sigma_m / fr.scale)
         if fr.is_identity:
             return g.astype(np.float32)
         n = fr.points_to_scene(p + g) - fr.points_to_scene(p)  # the frame's rotation (its scale divided out below)
@@ -266,6 +310,60 @@ class FieldAppearance:
             p, n, _ = self._to_field(hits.point[idx], hits.normal[idx])
             out[idx] = query_field(self.bundle.field, p, -n, self.band.chunk, lambda q: q.rgb).numpy()
         return out
+
+
+class Shelter:
+    """A trained field's roof density (`field.shelter.Evidence.roof`) asked from the scene frame:
+    `transmittance` of scene rays through it. stats: the evidence's counts, the bake's and the
+    sightlines' seconds, the seen-past distance in scene metres and in the field's units, and
+    whether that rests on an assumed scale."""
+
+    def __init__(self, appearance: "FieldAppearance", evidence, roof: np.ndarray, stats: dict):
+        self.appearance = appearance
+        self.evidence = evidence
+        self.roof = roof
+        self.stats = stats
+
+    @classmethod
+    def build(cls, appearance: "FieldAppearance", config, past_m: float, *, progress: bool = True) -> "Shelter":
+        import time
+
+        from tqdm import tqdm
+
+        from ..field.shelter import build_evidence
+        from ..geometry.scene_frame import ASSUMED_SCALES
+
+        check_positive("evidence past_m", past_m, allow_zero=True)
+        fr = appearance.frame
+        cams = appearance.training_cameras
+        bar = tqdm(total=len(cams) + 1, desc="snow: roof evidence", unit="step", delay=1.0, leave=False, disable=not progress)
+        t0 = time.perf_counter()
+        sigma, lo, voxel, bake_s = appearance.baked_density(config.cells)
+        bar.update(1)
+        ev = build_evidence(sigma, lo, voxel, cams, past=float(past_m) / fr.scale, config=config, progress=bar)
+        bar.close()
+        roof = ev.roof()
+        assumed = fr.scale_est.method in ASSUMED_SCALES
+        stats = {**ev.stats, "bake_s": bake_s, "cell_m": voxel * fr.scale, "past_m": float(past_m),
+                 "past_scale": f"assumed ({fr.scale_est.method}): {past_m:g} m is {past_m / fr.scale:.4g} field units only as far "
+                               "as that guess of the metres holds" if assumed else fr.scale_est.method,
+                 "reach_t": config.reach_t, "share": config.share, "rays_per_cell": config.rays_per_cell}
+        return cls(appearance, ev, roof, stats)
+
+    def transmittance(self, points: np.ndarray, dirs: np.ndarray, *, start_m: float, t_min: float = 0.0) -> np.ndarray:
+        """(N,) float64 transmittance of the roof density along scene rays from points (N, 3) in
+        unit dirs (N, 3), from `start_m` (scene metres) along each to the grid's box; stopped
+        under t_min (`field.shelter.fall_transmittance`)."""
+        from ..field.shelter import fall_transmittance
+
+        if len(points) == 0:
+            return np.zeros(0)
+        fr = self.appearance.frame
+        o = fr.points_to_source(np.asarray(points, np.float64).reshape(-1, 3))
+        d = fr.dirs_to_source(np.asarray(dirs, np.float64).reshape(-1, 3)).astype(np.float64)
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        ev = self.evidence
+        return fall_transmittance(self.roof, ev.lo, ev.voxel, o, d, start=float(start_m) / fr.scale, t_min=t_min)
 
 
 def voxel_density_grid(f) -> np.ndarray:
@@ -376,7 +474,7 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
 
     appearance = FieldAppearance(bundle, band, frame, voxel_m=voxel, background=background,
                                  background_samples=background_samples, background_depth_level=background_depth_level,
-                                 shell_mesh=box is not None and shell_mesh)
+                                 shell_mesh=box is not None and shell_mesh, training_cameras=training_cameras(info, src_cams))
     return Scene(
         name=str(path),
         vertices=vertices,
@@ -454,6 +552,15 @@ def _run_voxel(extract_info: dict) -> float | None:
     except (KeyError, TypeError, ValueError):
         return None
     return voxel if np.isfinite(voxel) and voxel > 0 else None
+
+
+def training_cameras(info: dict, cameras: list) -> list:
+    """The run's training cameras (field.json's `train` indices into its cameras; all of them where
+    it lists none: a run from before the split was recorded trained on every camera)."""
+    idx = info.get("train")
+    if idx is None:
+        return list(cameras)
+    return [cameras[i] for i in idx if 0 <= int(i) < len(cameras)]
 
 
 def _dataset_cameras(info: dict) -> list:

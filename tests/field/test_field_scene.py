@@ -205,7 +205,8 @@ def test_field_transmittance_is_the_same_in_the_scene_frame_and_the_fields(scene
 
 def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
     """`Snow.fall_test` "auto": the field on a voxel-grid reconstruct run, the mesh on a hash
-    field's (the box run: its transmittance is the torch reference, minutes for a cover) and on
+    field's with `fall_evidence` off (the box run: its transmittance is the torch reference,
+    minutes for a cover; on, the roof test: `test_snow_on_a_hash_field_asks_the_density_its_photos_attest`) and on
     a mesh scene; "field" takes any field (and on a mesh scene is a one-line error); the field
     test lets snow through above the open ground and stops it under the box's top."""
     from geoweather.config import ConfigError
@@ -213,7 +214,7 @@ def test_snow_on_a_field_scene_asks_the_field_and_elsewhere_the_mesh(scene):
     from geoweather.weather.snow.snow_cover import field_fall
 
     assert not scene.appearance.fast_transmittance
-    assert field_fall(scene, Snow(depth_m=0.05, metaball_size_m=0.2)) is None
+    assert field_fall(scene, Snow(depth_m=0.05, metaball_size_m=0.2, fall_evidence=False)) is None
     assert field_fall(_floor_field_scene(), Snow(depth_m=0.05, metaball_size_m=0.2)) is not None
     cfg = Snow(depth_m=0.05, metaball_size_m=0.2, fall_test="field")
     ff = field_fall(scene, cfg)
@@ -470,3 +471,52 @@ def test_the_shell_s_faces_are_out_of_the_weather_s_geometry_by_default(box_run,
     s = load_field_scene(run)
     assert s.n_faces == n_box and s.appearance.background == "shell"
     assert load_field_scene(run, shell_mesh=True).n_faces == n_box + 2
+
+
+def test_snow_on_a_hash_field_asks_the_density_its_photos_attest(box_run):
+    """`Snow.fall_evidence` (opt-in) under `fall_test` "auto" on a hash field's run: the roof test,
+    built from the run's training cameras, once per setting; the open ground beside the box and
+    the box's own top fall open (the top's fall rays start past its own skin,
+    `evidence_start_voxels`), a point inside the box is blocked; the manifest's stats add up; off
+    (the default): the mesh test, said in the note."""
+    import json
+
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import EvidenceFall, evidence_note, field_fall
+
+    sc = gw.load_scene(str(box_run[0]))
+    app = sc.appearance
+    info = json.loads((box_run[0] / "field.json").read_text())
+    assert len(app.training_cameras) == len(info["train"]) > 0
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, evidence_cells=64, fall_evidence=True)
+    ff = field_fall(sc, cfg)
+    assert isinstance(ff, EvidenceFall) and evidence_note(sc, cfg) == ""
+    assert field_fall(sc, cfg).shelter is ff.shelter  # built once
+    st = ff.describe()
+    assert st["dense_roof"] > 0 and st["dense_roof"] + st["dense_unreached"] + st["dense_seen_past"] == st["dense_cells"]
+    assert st["cameras"] == len(info["train"]) and st["bake_s"] >= 0
+    assert st["start_m"] == pytest.approx(cfg.evidence_start_voxels * app.field_voxel_m)
+    fr = sc.frame
+    p = fr.points_to_scene(np.array([[1.5, 0.0, 0.02], [0.0, 0.0, 1.0], [0.0, 0.0, 0.5], [-1.3, 0.9, 0.02]])).astype(np.float32)
+    d = np.ascontiguousarray(np.broadcast_to(np.asarray(sc.up, np.float32), p.shape))
+    np.testing.assert_array_equal(ff.blocked(p, d), [False, False, True, False])
+    assert field_fall(sc, replace(cfg, fall_evidence=False)) is None and field_fall(sc, Snow()) is None
+    assert "fall_evidence false" in evidence_note(sc, Snow())
+    with pytest.raises(ConfigError, match="snow.evidence_cells"):
+        Snow(evidence_cells=0)
+    with pytest.raises(ConfigError, match="snow.fall_evidence"):
+        Snow(fall_evidence="yes")
+
+
+def test_snow_on_a_hash_field_without_training_cameras_asks_the_mesh(box_run):
+    """A run that lists no training cameras has no sightline that attests any density: the roof
+    test does not apply, the mesh's is used, and the manifest's note says why."""
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import evidence_note, field_fall
+
+    sc = gw.load_scene(str(box_run[0]))
+    sc.appearance.training_cameras = []
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, evidence_cells=64, fall_evidence=True)
+    assert sc.appearance.shelter(past_m=0.1) is None
+    assert field_fall(sc, cfg) is None
+    assert "no training cameras" in evidence_note(sc, cfg)

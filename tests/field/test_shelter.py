@@ -48,8 +48,8 @@ def _cell(x, y, z):
 
 def test_an_opaque_slab_seen_by_cameras_over_a_ground_shelters_it():
     """A slab 40 cm over the ground, seen from above and around: its skin is reached and not seen
-    past (a roof); the ground under it falls blocked through the roof density, the open ground
-    beside it falls open; the slab's inside (no sightline reaches it) is not counted."""
+    past, its core (no sightline reaches it) is hidden behind that skin only: both count; the
+    ground under it falls blocked through the roof density, the open ground beside it open."""
     x, y, z = _centres()
     sig = _ground()
     slab = (np.abs(x) < 0.3) & (np.abs(y) < 0.3) & (z >= 0.5) & (z < 0.6)
@@ -57,13 +57,31 @@ def test_an_opaque_slab_seen_by_cameras_over_a_ground_shelters_it():
     ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
     roof = ev.roof()
     assert roof[_cell(0.0, 0.0, 0.575)] == sig[_cell(0.0, 0.0, 0.575)]  # the slab's top skin
-    assert not ev.roof_mask()[_cell(0.0, 0.0, 0.525)]  # its inside: no sightline gets there
+    core = _cell(0.0, 0.0, 0.525)
+    assert ev.reached[core] == 0 and not ev.skin_mask()[core] and ev.roof_mask()[core]  # enclosed
     T = _up_T(roof, [(0.0, 0.0), (0.1, -0.1), (0.7, 0.7), (-0.8, 0.2)], 0.1, start=0.1)
     assert T[0] < 1e-6 and T[1] < 1e-6
     assert T[2] == 1.0 and T[3] == 1.0
     s = ev.stats
     assert s["dense_roof"] > 0 and s["dense_unreached"] > 0 and s["cameras"] == 9
     assert s["dense_roof"] + s["dense_unreached"] + s["dense_seen_past"] == s["dense_cells"]
+    assert 0 < s["dense_enclosed"] < s["dense_roof"]
+
+
+def test_a_soft_roof_every_camera_stops_in_shelters():
+    """A 20 cm slab of optical depth 1 straight through (T 0.37: the field blocks the flake):
+    every sightline stops inside it, so its skin alone holds about ln 2 along them and a fall ray
+    through the skin keeps T 0.61 (review shelter-1); its core, hidden behind that skin only,
+    counts (`enclosed`), and the ground under it is sheltered as the field itself says."""
+    x, y, z = _centres()
+    sig = _ground()
+    slab = (np.abs(x) < 0.5) & (np.abs(y) < 0.5) & (z >= 0.5) & (z < 0.7)
+    sig[slab] = 1.0 / 0.2
+    ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+    xy = [(0.0, 0.0), (0.2, 0.1)]
+    assert (_up_T(sig, xy, 0.1, start=0.1) < 0.5).all()
+    assert (_up_T(ev.roof(enclosed=False), xy, 0.1, start=0.1) > 0.5).all()  # the skin alone lets it through
+    assert (_up_T(ev.roof(), xy, 0.1, start=0.1) < 0.5).all()
 
 
 def test_a_thin_haze_sheet_every_camera_sees_past_does_not_shelter():
@@ -83,26 +101,44 @@ def test_a_thin_haze_sheet_every_camera_sees_past_does_not_shelter():
     np.testing.assert_array_equal(_up_T(ev.roof(), xy, 0.1, start=0.1), 1.0)
 
 
-def test_density_no_camera_reaches_does_not_shelter():
-    """Under a wide opaque cap seen only from above, a haze blob that would stop the flakes (as
-    the field is) is reached by no sightline: not a roof (the cap above it is)."""
+def test_haze_near_a_surface_is_its_skin_and_farther_off_is_seen_past():
+    """A light haze (T 0.9 down to the ground) seen from above: its cells within `past` (10 cm) of
+    the ground are skin (no sightline keeps T >= 1/2 10 cm beyond them), those 20 cm up are seen
+    past (each sightline still has T >= 1/2 10 cm under them); with past 0 the near ones are seen
+    past too."""
     x, y, z = _centres()
     sig = _ground()
-    cap = (np.abs(x) < 0.9) & (np.abs(y) < 0.9) & (z >= 0.8) & (z < 0.85)
-    blob = (np.abs(x) < 0.2) & (np.abs(y) < 0.2) & (z >= 0.3) & (z < 0.4)
-    sig[cap] = 400.0
+    sig[(z >= 0.1) & (z < 0.8)] = 0.15
+    top = [Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), width=60, height=60, fov_y_deg=20, up=(0.0, 1.0, 0.0))]
+    ev = build_evidence(sig, LO, VOX, top, past=0.1)
+    near, far = _cell(0.0, 0.0, 0.125), _cell(0.0, 0.0, 0.325)
+    assert ev.reached[near] and ev.reached[far]
+    assert ev.skin_mask()[near] and not ev.skin_mask()[far]
+    assert not build_evidence(sig, LO, VOX, top, past=0.0).skin_mask()[near]
+
+
+def test_density_no_camera_reaches_does_not_shelter():
+    """A blob that would stop the flakes (as the field is) under a haze curtain: the camera above
+    stops in the curtain, which a camera from the side sees past (not skin), and no camera reaches
+    the blob: it is hidden behind unattested density only, so neither counts and the ground under
+    them falls open; the field as it is blocks it. A blob outside every camera's view counts no
+    more."""
+    x, y, z = _centres()
+    sig = _ground()
+    curtain = (np.abs(x) < 0.5) & (np.abs(y) < 0.05) & (z >= 0.6) & (z < 0.8)
+    blob = (np.abs(x) < 0.1) & (np.abs(y) < 0.05) & (z >= 0.3) & (z < 0.4)
+    away = (x > 0.7) & (y > 0.7) & (z >= 0.3) & (z < 0.4)
+    sig[curtain] = 5.0
     sig[blob] = 30.0
-    above = [Camera.look_at((0.3 * np.cos(a), 0.3 * np.sin(a), 3.0), (0.0, 0.0, 0.5), width=40, height=40, fov_y_deg=30,
-                            up=(0.0, 1.0, 0.0)) for a in np.linspace(0, 2 * np.pi, 4, endpoint=False)]
-    ev = build_evidence(sig, LO, VOX, above, past=0.1)
-    assert (ev.reached[blob] == 0).all() and not ev.roof_mask()[blob].any()
-    assert ev.roof_mask()[cap & (z > 0.825) & (np.abs(x) < 0.4) & (np.abs(y) < 0.4)].all()  # its top skin, in view
-    assert _up_T(sig, [(0.0, 0.0)], 0.41)[0] < 1e-6  # the field as it is: the cap stops it too
-    assert _up_T(ev.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] < 1e-6  # the cap is the roof
-    below_cap = sig.copy()
-    below_cap[cap] = 0.0
-    ev2 = build_evidence(below_cap, LO, VOX, above, past=0.1)  # no cap: the blob is seen, and is a roof
-    assert ev2.roof_mask()[blob].any()
+    sig[away] = 30.0
+    cams = [Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.5), width=64, height=16, fov_y_deg=4, up=(0.0, 1.0, 0.0)),
+            Camera.look_at((0.0, -2.0, 0.7), (0.0, 0.0, 0.7), width=64, height=16, fov_y_deg=5)]
+    ev = build_evidence(sig, LO, VOX, cams, past=0.1, config=ShelterConfig(rays_per_cell=3.0))
+    assert (ev.reached[blob] == 0).all() and (ev.hidden_unattested[blob] > 0).all()
+    assert not ev.roof_mask()[blob].any() and not ev.roof_mask()[away].any()
+    assert (ev.seen_past[curtain & (np.abs(x) < 0.2)] > 0).all()
+    assert _up_T(sig, [(0.0, 0.0)], 0.1)[0] < 0.05  # the field as it is: e^-4
+    assert _up_T(ev.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] == 1.0
 
 
 def test_rays_parallel_to_the_grids_planes():
@@ -153,12 +189,13 @@ def test_an_empty_field_has_no_roof():
 
 def test_a_huge_density_stops_at_its_skin_without_nan():
     """A ground of float32's largest density (and an infinite one): sightlines stop at its first
-    cell (reached, not seen past: a roof one cell deep), no NaN anywhere; a fall ray from inside it
+    cell (reached, not seen past: a skin one cell deep, the inside enclosed), no NaN anywhere; a fall ray from inside it
     is blocked, one from above open."""
     for big in (np.finfo(np.float32).max, np.inf):
         sig = _ground(big)
         ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
-        assert ev.roof_mask()[_cell(0.0, 0.0, 0.075)] and not ev.roof_mask()[_cell(0.0, 0.0, 0.025)]
+        assert ev.skin_mask()[_cell(0.0, 0.0, 0.075)] and not ev.skin_mask()[_cell(0.0, 0.0, 0.025)]
+        assert ev.roof_mask()[_cell(0.0, 0.0, 0.025)]  # the ground's inside, behind its skin only
         T = _up_T(ev.roof(), [(0.0, 0.0), (0.3, 0.2)], 0.02)
         assert np.isfinite(T).all() and (T == 0.0).all()
         np.testing.assert_array_equal(_up_T(ev.roof(), [(0.0, 0.0)], 0.2), 1.0)
@@ -174,6 +211,8 @@ def test_kernels_agree_with_their_numpy_definitions_on_a_random_field():
     b = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0), reference=True)
     np.testing.assert_array_equal(a.reached, b.reached)
     np.testing.assert_array_equal(a.seen_past, b.seen_past)
+    np.testing.assert_array_equal(a.hidden_attested, b.hidden_attested)
+    np.testing.assert_array_equal(a.hidden_unattested, b.hidden_unattested)
     assert 0 < a.roof_mask().sum() < (sig > 0).sum()
     o = rng.uniform(LO, LO + np.array(SHAPE) * VOX, (300, 3))
     d = rng.normal(size=(300, 3))

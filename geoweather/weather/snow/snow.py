@@ -46,7 +46,7 @@ from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
 from .snow_cover import (SnowCover, build_cover, cell_phase, exposure_normals, fall_clearance, fall_direction, fall_visibility,
-                         field_fall, sky_tint, surface_roughness)
+                         evidence_note, field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -292,9 +292,9 @@ class Snow(WeatherConfig):
     everything, after it not measured.)"""
     fall_test: str = "auto"
     """What the fall-visibility rays (cover and painting) ask whether a flake gets through.
-    "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on any
-    other (meshes, splats, hash fields: their transmittance has no compiled pass) the mesh
-    ("mesh"). "mesh": Embree against the scene's triangles (with `fall_clearance_m`). "field":
+    "auto": on a scene reconstructed as a voxel-grid field the field itself ("field"), on a
+    hash field (its transmittance has no compiled pass) the mesh, or with `fall_evidence` the
+    density its photos attest (the roof test), on any other (meshes, splats) the mesh ("mesh"). "mesh": Embree against the scene's triangles (with `fall_clearance_m`). "field":
     the field's transmittance along each ray (`field_transmittance_min`, `field_start_voxels`,
     `field_step_voxels`; a ConfigError on a scene without a field). The extracted mesh's fur is
     a stack of sheets facing down (on the fox: 85 % of up-facing faces blocked straight up);
@@ -321,6 +321,49 @@ class Snow(WeatherConfig):
     surface's own density, which the flake lands on, not under. 0: at the surface."""
     field_step_voxels: float = 0.5
     """The field test reads the density every this many field voxels (midpoint rule)."""
+    fall_evidence: bool = False
+    """Opt-in: under `fall_test` "auto", on a scene reconstructed as a hash field (no compiled
+    pass of its transmittance), the fall rays ask the density its training photos attest (the
+    roof test, `field.shelter`) instead of the extracted mesh: a flake is stopped by matter, and
+    the matter the photos attest is density a training sightline reached (T >= `evidence_reach_t`)
+    and none saw past by `evidence_past_m`, and (`evidence_enclosed`) what lies behind such skin
+    only; haze every sightline passes, or that hides only behind such haze, is the fit's guess.
+    The snow's exposure normals then come from the same baked density (`exposure_from` "auto":
+    -grad of it blurred, as on a voxel grid). Built once when snow prepares (bake + two passes of
+    sightlines: seconds; its stats in the manifest's `field_fall`). A run with no training
+    cameras has no evidence: the mesh test, said in the manifest.
+    Why opt-in (session 16, /work/s16/shelter/variants.py, wall.py): on the fox
+    (/work/s15/fox/run, up-facing pixels straight up, start 1 cell) the share that falls open in
+    views 0 / 21 / 37 / 39 goes 0.12 / 0.13 / 0.19 / 0.17 (mesh) -> 0.18 / 0.30 / 0.46 / 0.50, the
+    head top of view 37 0.26 -> 0.62; but on a 7-minute reconstruction of the synthetic street
+    (ground truth: `synthetic:street`, 56 views) the up-facing pixels the true geometry shelters
+    fall open 0.22 (mesh) -> 0.29 (under the bus shelter's roof 0.16 -> 0.61: the field's thin
+    roof is soft there, as it is 0.40 open through the field as it is), where the truth is open
+    0.986 -> 0.992. A default may not make a capture worse; the fox's wall is in the README.
+    Voxel-grid fields keep their own field test (the evidence is not measured there)."""
+    evidence_cells: int = 256
+    """The roof test's baked cells along the field's box (`field.shelter.ShelterConfig.cells`)."""
+    evidence_rays_per_cell: float = 1.0
+    """Training rays per baked cell at each camera's median stop depth (the pixel stride)."""
+    evidence_reach_t: float = 0.5
+    """A training sightline reaches density while its transmittance is at least this (0.25
+    measured on the street: truth-sheltered open 0.29 -> 0.31)."""
+    evidence_past_m: float = 0.10
+    """Metres (scene frame) past a cell a sightline must still have T >= `evidence_reach_t` to
+    have seen past it. On a scene whose metres are assumed (`Scene.scale_is_assumed`) it is as sure
+    as that guess; the manifest says which."""
+    evidence_share: float = 0.0
+    """A reached cell is skin where at most this share of the cameras that reach it see past it
+    (0.25 measured: street truth-sheltered open 0.29 -> 0.28, the fox's head top 0.62 -> 0.58)."""
+    evidence_enclosed: bool = True
+    """Whether unreached density hidden only behind attested skin counts (`ShelterConfig.enclosed`)."""
+    evidence_start_voxels: float = 2.0
+    """The roof test's fall rays start this many of the field's voxels (`field_voxel_m`: a hash
+    field's extraction voxel) past the surface: the density the surface's own camera rays crossed
+    before T fell to 1/2 lies in front of the mesh, is reached and not seen past, and would roof
+    its own fall ray. Measured on ground known open (the street, truth open, 540 k pixels): 0.76
+    of it falls open at start 0, 0.99 at 1 and 2 voxels (22.6 cm); on the fox's head top 0.64 /
+    0.69 / 0.71 / 0.72 at 0 / 2 / 4 / 8 voxels (0.41 cm each)."""
     far_m: float | None = None
     """Distance beyond which snow is painted instead of built; None: where depth_m < 1 pixel."""
     paint_in_region: bool = False
@@ -404,6 +447,18 @@ class Snow(WeatherConfig):
         check_positive("snow.field_start_voxels", self.field_start_voxels, allow_zero=True)
         check_finite("snow.field_start_voxels", self.field_start_voxels)
         check_range("snow.field_step_voxels", self.field_step_voxels, 0.01, 10.0)
+        if not isinstance(self.fall_evidence, bool):
+            raise ConfigError(f"snow.fall_evidence: must be true or false, got {self.fall_evidence!r}")
+        if isinstance(self.evidence_cells, bool) or not isinstance(self.evidence_cells, (int, np.integer)) or self.evidence_cells < 2:
+            raise ConfigError(f"snow.evidence_cells: must be an integer >= 2, got {self.evidence_cells!r}")
+        check_positive("snow.evidence_rays_per_cell", self.evidence_rays_per_cell)
+        check_range("snow.evidence_reach_t", self.evidence_reach_t, 0.0, 1.0)
+        check_positive("snow.evidence_past_m", self.evidence_past_m, allow_zero=True)
+        check_range("snow.evidence_share", self.evidence_share, 0.0, 1.0)
+        if not isinstance(self.evidence_enclosed, bool):
+            raise ConfigError(f"snow.evidence_enclosed: must be true or false, got {self.evidence_enclosed!r}")
+        check_positive("snow.evidence_start_voxels", self.evidence_start_voxels, allow_zero=True)
+        check_finite("snow.evidence_start_voxels", self.evidence_start_voxels)
         if self.far_m is not None:
             check_positive("snow.far_m", self.far_m)
         if not isinstance(self.paint_in_region, bool):
@@ -565,6 +620,8 @@ class SnowLayer(WeatherLayer):
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
         self.field_fall = field_fall(scene, config)
         """The fall test against the scene's trained field (`snow_cover.field_fall`); None: the mesh's."""
+        self.fall_note = evidence_note(scene, config) if self.field_fall is None else ""
+        """Why a hash field's scene asks the mesh (`snow_cover.evidence_note`), for the manifest."""
         self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
         """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
         if self.field_fall is not None and config.fall_clearance_m is not None:
@@ -762,10 +819,11 @@ class SnowLayer(WeatherLayer):
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
                "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
                "fall_clearance_m": self.clearance if self.field_fall is None else None,  # None: not used (the field test)
-               "fall_test": "field" if self.field_fall is not None else "mesh"}
+               "fall_test": "mesh" if self.field_fall is None else self.field_fall.kind}
         if self.field_fall is not None:
-            out["field_fall"] = {"start_m": self.field_fall.start_m, "step_m": self.field_fall.step_m,
-                                 "transmittance_min": self.field_fall.t_min}
+            out["field_fall"] = self.field_fall.describe()
+        elif self.fall_note:
+            out["fall_evidence"] = self.fall_note
         out["w_cover"] = self.w_cover
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,

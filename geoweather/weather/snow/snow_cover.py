@@ -346,19 +346,44 @@ class FieldFall:
     start_m: float
     step_m: float
     t_min: float
+    kind: str = "field"
 
     def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(N,) bool: rays (N, 3) along which the field stops the flake (transmittance < t_min)."""
         t = self.appearance.transmittance(origins, dirs, start_m=self.start_m, step_m=self.step_m, t_stop=self.t_min)
         return t < self.t_min
 
+    def describe(self) -> dict:
+        return {"start_m": self.start_m, "step_m": self.step_m, "transmittance_min": self.t_min}
 
-def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
+
+@dataclass(frozen=True)
+class EvidenceFall:
+    """The roof test (`Snow.fall_evidence`): a flake reaches a point along a ray when the density
+    the training photos attest (`shelter`: the appearance's `Shelter`, `field.shelter`) lets at
+    least `t_min` through from `start_m` along the ray to the grid's box."""
+
+    shelter: Any
+    start_m: float
+    t_min: float
+    kind: str = "evidence"
+
+    def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(N,) bool: rays (N, 3) along which the attested density stops the flake."""
+        return self.shelter.transmittance(origins, dirs, start_m=self.start_m, t_min=self.t_min) < self.t_min
+
+    def describe(self) -> dict:
+        return {"start_m": self.start_m, "transmittance_min": self.t_min, **self.shelter.stats}
+
+
+def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | None:
     """The field test where `cfg.fall_test` asks for it ("auto": where the scene's appearance is a
     trained field, i.e. has `transmittance` and a `field_voxel_m`, read by a compiled pass
-    (`fast_transmittance`: a voxel grid; a hash field's reference would take minutes); "field":
-    any trained field, else a ConfigError), None for the mesh test (Embree against the scene's
-    triangles: meshes, splats, hash fields under "auto")."""
+    (`fast_transmittance`: a voxel grid); on a hash field (whose reference transmittance would
+    take minutes) the roof test (`EvidenceFall`) where `Snow.fall_evidence` asks for it and the run
+    has training cameras; "field": the field's own transmittance on any trained field, else a ConfigError),
+    None for the mesh test (Embree against the scene's triangles: meshes, splats, and a hash field
+    under "auto" with `fall_evidence` off or no training cameras: `evidence_note` says which)."""
     from ...config import ConfigError
 
     if cfg.fall_test == "mesh":
@@ -371,8 +396,27 @@ def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | None:
                               "this scene has none: use 'auto' or 'mesh'")
         return None
     if cfg.fall_test == "auto" and not getattr(app, "fast_transmittance", False):
-        return None
+        if not cfg.fall_evidence or not callable(getattr(app, "shelter", None)):
+            return None
+        shelter = app.shelter(cells=int(cfg.evidence_cells), rays_per_cell=cfg.evidence_rays_per_cell, reach_t=cfg.evidence_reach_t,
+                              share=cfg.evidence_share, enclosed=cfg.evidence_enclosed, past_m=cfg.evidence_past_m)
+        if shelter is None:
+            return None
+        return EvidenceFall(shelter, cfg.evidence_start_voxels * voxel, cfg.field_transmittance_min)
     return FieldFall(app, cfg.field_start_voxels * voxel, cfg.field_step_voxels * voxel, cfg.field_transmittance_min)
+
+
+def evidence_note(scene: "SceneView", cfg: "Snow") -> str:
+    """Why a hash field's scene takes the mesh test under `fall_test` "auto" (for the manifest):
+    "" where the roof test does not apply (other scenes, other settings)."""
+    app = scene.appearance
+    if cfg.fall_test != "auto" or not callable(getattr(app, "shelter", None)) or getattr(app, "fast_transmittance", False):
+        return ""
+    if not cfg.fall_evidence:
+        return "off (fall_evidence false): the mesh test"
+    if not getattr(app, "training_cameras", None):
+        return "no training cameras in the run: no density is attested, so the mesh test"
+    return ""
 
 
 def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
@@ -404,7 +448,9 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
 def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:
     """(F, 3) float32 normals of `Snow.exposure_from` "field" at the scene's face centroids (zero
     rows where the blurred field is flat), or None where the mesh's are to be used ("mesh", or
-    "auto" on a scene that is not a voxel-grid field; "field" there: a ConfigError)."""
+    "auto" on a scene that is not a voxel-grid field, except a hash field under the roof test
+    (`fall_evidence`, `fall_test` "auto"), whose density is baked for it anyway (`evidence_cells`);
+    "field" on a scene that has neither: a ConfigError)."""
     from ...config import ConfigError
 
     if cfg.exposure_from == "mesh" or scene.n_faces == 0:
@@ -415,7 +461,8 @@ def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None
         if cfg.metaball_size_m is None:
             raise ConfigError("snow.exposure_from: the field's normals need the metaball size, chosen for the scene first "
                               "(Snow.scene_sizes; SnowLayer does)")
-        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m)
+        baked = cfg.evidence_cells if (cfg.fall_evidence and cfg.fall_test == "auto" and cfg.exposure_from == "auto") else None
+        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m, baked_cells=baked)
     if out is None and cfg.exposure_from == "field":
         raise ConfigError("snow.exposure_from: 'field' needs a scene reconstructed as a voxel-grid field; "
                           "this scene has none: use 'auto' or 'mesh'")
