@@ -23,8 +23,8 @@ by matter, so the snow's fall test on a reconstructed field asks only the densit
 
 Counts are per camera, not per ray: each camera's rays set flags (a race-free write of 1 from
 the parallel loop), which are then added to the counts, so with a stride near one ray a cell the
-count is about the rays. `_reference` functions are the numpy definitions the kernels are
-tested against.
+count is about the rays. The kernels are in `_shelter_kernels`, their numpy definitions in
+`_reference`.
 """
 from __future__ import annotations
 
@@ -34,9 +34,10 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from numba import njit, prange
 
 from ..config import ConfigError, check_positive, check_range
+from ._reference import hidden_reference, sightlines_reference
+from ._shelter_kernels import Grid, March, Rays, add_flags_kernel, fall_tau_kernel, hidden_kernel, sightlines_kernel
 
 PROBE_PIXELS = 64
 """The long side, pixels, of the coarse pass that measures a camera's median stop depth (the
@@ -137,206 +138,6 @@ def box_span(lo: np.ndarray, hi: np.ndarray, origins: np.ndarray, dirs: np.ndarr
     return tn, tf
 
 
-@njit(inline="always")
-def _cell_sigma(sigma, lo, voxel, x, y, z):
-    i = int(math.floor((x - lo[0]) / voxel))
-    j = int(math.floor((y - lo[1]) / voxel))
-    k = int(math.floor((z - lo[2]) / voxel))
-    if i < 0 or j < 0 or k < 0 or i >= sigma.shape[0] or j >= sigma.shape[1] or k >= sigma.shape[2]:
-        return -1, -1, -1, 0.0
-    return i, j, k, float(sigma[i, j, k])
-
-
-@njit(parallel=True, cache=True)
-def _sightlines(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, reached, passed, stop):
-    """One camera's rays (R, 3) from tn to tf (R,): stop (R,) where each ray's optical depth
-    first exceeds reach_tau (inf: it leaves the box first); reached / passed (nx, ny, nz) uint8
-    set to 1 at the cells of the steps [t0, t1) (the cell of their midpoint) the ray enters with
-    T >= reach_t (t0 <= stop: the step the ray stops in is reached, however dense) / whose far
-    end plus past it still has T >= reach_t (t1 + past <= stop)."""
-    R = o.shape[0]
-    for r in prange(R):
-        st = np.inf
-        if tf[r] > tn[r]:
-            n = int(math.ceil((tf[r] - tn[r]) / step))
-            tau = 0.0
-            for s in range(n):
-                t0 = tn[r] + s * step
-                t1 = min(tn[r] + (s + 1) * step, tf[r])
-                tm = 0.5 * (t0 + t1)
-                i, j, k, sg = _cell_sigma(sigma, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
-                dtau = sg * (t1 - t0)
-                if tau + dtau > reach_tau:
-                    st = t0 + (reach_tau - tau) / sg
-                    break
-                tau += dtau
-            for s in range(n):
-                t0 = tn[r] + s * step
-                if t0 > st:
-                    break
-                t1 = min(tn[r] + (s + 1) * step, tf[r])
-                tm = 0.5 * (t0 + t1)
-                i, j, k, sg = _cell_sigma(sigma, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
-                if i >= 0:
-                    reached[i, j, k] = 1
-                    if t1 + past <= st:
-                        passed[i, j, k] = 1
-        stop[r] = st
-
-
-@njit(parallel=True, cache=True)
-def _hidden(lo, voxel, attested, o, d, tn, tf, step, stop, hid_att, hid_un):
-    """The second pass over one camera's rays (R, 3) with their stops (R,) from `_sightlines`:
-    the cells of the steps past each finite stop to the box exit (those the camera does not
-    reach) set to 1 in hid_att where the cell the ray stopped in is `attested` (nx, ny, nz)
-    bool, else in hid_un (a camera that stopped in unattested density saw nothing behind it)."""
-    nx, ny, nz = attested.shape
-    for r in prange(o.shape[0]):
-        st = stop[r]
-        if not (st < np.inf) or tf[r] <= tn[r]:
-            continue
-        i = int(math.floor((o[r, 0] + d[r, 0] * st - lo[0]) / voxel))
-        j = int(math.floor((o[r, 1] + d[r, 1] * st - lo[1]) / voxel))
-        k = int(math.floor((o[r, 2] + d[r, 2] * st - lo[2]) / voxel))
-        att = 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and attested[i, j, k]
-        n = int(math.ceil((tf[r] - tn[r]) / step))
-        s0 = max(0, int(math.floor((st - tn[r]) / step)))
-        for s in range(s0, n):
-            t0 = tn[r] + s * step
-            if t0 <= st:
-                continue
-            t1 = min(tn[r] + (s + 1) * step, tf[r])
-            tm = 0.5 * (t0 + t1)
-            i = int(math.floor((o[r, 0] + d[r, 0] * tm - lo[0]) / voxel))
-            j = int(math.floor((o[r, 1] + d[r, 1] * tm - lo[1]) / voxel))
-            k = int(math.floor((o[r, 2] + d[r, 2] * tm - lo[2]) / voxel))
-            if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
-                if att:
-                    hid_att[i, j, k] = 1
-                else:
-                    hid_un[i, j, k] = 1
-
-
-def hidden_reference(lo, voxel, attested, o, d, tn, tf, step, stop):
-    """`_hidden` in numpy: -> (hid_att, hid_un) (nx, ny, nz) uint8."""
-    shape = np.asarray(attested.shape)
-    hid_att = np.zeros(attested.shape, np.uint8)
-    hid_un = np.zeros(attested.shape, np.uint8)
-    rows = np.flatnonzero(np.isfinite(stop) & (tf > tn))
-    if len(rows) == 0:
-        return hid_att, hid_un
-    o, d, tn, tf, st = (np.asarray(a, np.float64)[rows] for a in (o, d, tn, tf, stop))
-    c = np.floor((o + d * st[:, None] - lo) / voxel).astype(np.int64)
-    ok = ((c >= 0) & (c < shape)).all(1)
-    att = np.zeros(len(rows), bool)
-    att[ok] = attested[c[ok, 0], c[ok, 1], c[ok, 2]]
-    n = np.ceil((tf - tn) / step).astype(np.int64)
-    s = np.arange(n.max())
-    t0 = tn[:, None] + s[None, :] * step
-    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
-    x = o[:, None, :] + d[:, None, :] * (0.5 * (t0 + t1))[..., None]
-    ijk = np.floor((x - lo) / voxel).astype(np.int64)
-    m = (s[None, :] < n[:, None]) & (t0 > st[:, None]) & ((ijk >= 0) & (ijk < shape)).all(-1)
-    for flag, grid in ((att, hid_att), (~att, hid_un)):
-        sel = ijk[m & flag[:, None]]
-        grid[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
-    return hid_att, hid_un
-
-
-@njit(parallel=True, cache=True)
-def _add_flags(a, b, n_a, n_b):
-    """n_a += a, n_b += b, the flags reset to 0; all (C,) flat views, cells split over threads."""
-    for c in prange(a.shape[0]):
-        if a[c]:
-            n_a[c] += 1
-            a[c] = 0
-        if b[c]:
-            n_b[c] += 1
-            b[c] = 0
-
-
-def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past):
-    """`_sightlines` in numpy (all steps of all rays at once): -> (reached, passed (nx, ny, nz)
-    uint8, stop (R,))."""
-    o = np.asarray(o, np.float64)
-    d = np.asarray(d, np.float64)
-    reached = np.zeros(sigma.shape, np.uint8)
-    passed = np.zeros(sigma.shape, np.uint8)
-    R = len(o)
-    stop = np.full(R, np.inf)
-    span = np.where(tf > tn, tf - tn, 0.0)
-    tn = np.where(tf > tn, tn, 0.0)  # a miss (t_near may be inf) takes no step
-    n = np.ceil(span / step).astype(np.int64)
-    if R == 0 or n.max(initial=0) == 0:
-        return reached, passed, stop
-    s = np.arange(n.max())
-    valid = s[None, :] < n[:, None]
-    t0 = tn[:, None] + s[None, :] * step
-    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
-    tm = 0.5 * (t0 + t1)
-    x = o[:, None, :] + d[:, None, :] * tm[..., None]
-    ijk = np.floor((x - lo) / voxel).astype(np.int64)
-    inside = valid & ((ijk >= 0) & (ijk < np.asarray(sigma.shape))).all(-1)
-    sg = np.zeros(tm.shape)
-    sg[inside] = sigma[ijk[inside][:, 0], ijk[inside][:, 1], ijk[inside][:, 2]]
-    dtau = np.where(valid, sg * (t1 - t0), 0.0)
-    before = np.cumsum(dtau, axis=1) - dtau
-    cross = valid & (before + dtau > reach_tau)
-    # the first crossing step of each ray (cumulative: every later step crosses too)
-    has = cross.any(axis=1)
-    first = np.argmax(cross, axis=1)
-    rows = np.flatnonzero(has)
-    f = first[rows]
-    stop[rows] = t0[rows, f] + (reach_tau - before[rows, f]) / sg[rows, f]
-    mark = inside & (t0 <= stop[:, None])
-    sel = ijk[mark]
-    reached[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
-    pm = mark & (t1 + past <= stop[:, None])
-    sel = ijk[pm]
-    passed[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
-    return reached, passed, stop
-
-
-@njit(parallel=True, cache=True)
-def _fall_tau(grid, lo, voxel, o, d, tn, tf, step, tau_max, out):
-    """Optical depth (R,) of rays through a density grid (nearest cell, midpoint steps), each
-    stopped once it exceeds tau_max (beyond, only "> tau_max" is exact)."""
-    for r in prange(o.shape[0]):
-        tau = 0.0
-        if tf[r] > tn[r]:
-            n = int(math.ceil((tf[r] - tn[r]) / step))
-            for s in range(n):
-                t0 = tn[r] + s * step
-                t1 = min(tn[r] + (s + 1) * step, tf[r])
-                tm = 0.5 * (t0 + t1)
-                i, j, k, sg = _cell_sigma(grid, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
-                tau += sg * (t1 - t0)
-                if tau > tau_max:
-                    break
-        out[r] = tau
-
-
-def fall_tau_reference(grid, lo, voxel, o, d, tn, tf, step):
-    """`_fall_tau` in numpy, unstopped: (R,) optical depth."""
-    o = np.asarray(o, np.float64)
-    d = np.asarray(d, np.float64)
-    span = np.where(tf > tn, tf - tn, 0.0)
-    tn = np.where(tf > tn, tn, 0.0)  # a miss (t_near may be inf) takes no step
-    n = np.ceil(span / step).astype(np.int64)
-    if len(o) == 0 or n.max(initial=0) == 0:
-        return np.zeros(len(o))
-    s = np.arange(n.max())
-    valid = s[None, :] < n[:, None]
-    t0 = tn[:, None] + s[None, :] * step
-    t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])
-    x = o[:, None, :] + d[:, None, :] * (0.5 * (t0 + t1))[..., None]
-    ijk = np.floor((x - lo) / voxel).astype(np.int64)
-    inside = valid & ((ijk >= 0) & (ijk < np.asarray(grid.shape))).all(-1)
-    sg = np.zeros(t0.shape)
-    sg[inside] = grid[ijk[inside][:, 0], ijk[inside][:, 1], ijk[inside][:, 2]]
-    return (sg * (t1 - t0)).sum(axis=1)
-
-
 def grid_span(lo: np.ndarray, voxel: float, shape, o, d, near: float = 0.0):
     """`box_span` of a grid's box (lo + shape x voxel)."""
     return box_span(lo, lo + np.asarray(shape, np.float64) * voxel, o, d, near)
@@ -353,8 +154,8 @@ def fall_transmittance(grid: np.ndarray, lo: np.ndarray, voxel: float, origins: 
     out = np.zeros(len(o))
     if len(o):
         tau_max = -math.log(t_min) if t_min > 0 else np.inf
-        _fall_tau(np.ascontiguousarray(grid, np.float32), np.asarray(lo, np.float64), float(voxel), o, d, tn, tf, 0.5 * voxel,
-                  float(tau_max), out)
+        fall_tau_kernel(Grid(np.ascontiguousarray(grid, np.float32), np.asarray(lo, np.float64), float(voxel)), Rays(o, d, tn, tf),
+                        0.5 * voxel, float(tau_max), out)
     return np.exp(-out)
 
 
@@ -389,6 +190,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     step = 0.5 * voxel
     n_rays = 0
     kept = []
+    grid = Grid(sigma, lo, float(voxel))
 
     def march(o, d):
         tn, tf = grid_span(lo, voxel, shape, o, d)
@@ -396,8 +198,8 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past)
             return r.reshape(-1), p.reshape(-1), st
         st = np.empty(len(o))
-        _sightlines(sigma, lo, float(voxel), np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf, step, float(reach_tau),
-                    float(past), fr.reshape(shape), fp.reshape(shape), st)
+        sightlines_kernel(grid, Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), March(step, float(reach_tau), float(past)),
+                          fr.reshape(shape), fp.reshape(shape), st)
         return fr, fp, st
 
     for cam in cameras:
@@ -417,7 +219,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             n_reached += r
             n_passed += p
         else:
-            _add_flags(fr, fp, n_reached, n_passed)
+            add_flags_kernel(fr, fp, n_reached, n_passed)
         if progress is not None:
             progress.update(1)
     ev = Evidence(sigma, lo, float(voxel), n_reached.reshape(shape), n_passed.reshape(shape), float(past), config)
@@ -434,9 +236,9 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             n_att += a.reshape(-1)
             n_un += u.reshape(-1)
         else:
-            _hidden(lo, float(voxel), attested, np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf, step, st,
-                    fa.reshape(shape), fu.reshape(shape))
-            _add_flags(fa, fu, n_att, n_un)
+            hidden_kernel(attested, lo, float(voxel), Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), step, st,
+                          fa.reshape(shape), fu.reshape(shape))
+            add_flags_kernel(fa, fu, n_att, n_un)
     ev.hidden_attested = n_att.reshape(shape)
     ev.hidden_unattested = n_un.reshape(shape)
     if progress is not None:

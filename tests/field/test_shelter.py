@@ -11,8 +11,8 @@ import pytest
 
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
-from geoweather.field.shelter import (ShelterConfig, box_span, build_evidence, fall_tau_reference, fall_transmittance, grid_span,
-                                      sightlines_reference)
+from geoweather.field._reference import fall_tau_reference, sightlines_reference
+from geoweather.field.shelter import ShelterConfig, box_span, build_evidence, fall_transmittance, grid_span
 
 VOX = 0.05
 LO = np.array([-1.0, -1.0, 0.0])
