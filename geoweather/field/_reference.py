@@ -14,11 +14,13 @@ def hidden_reference(lo, voxel, attested, o, d, tn, tf, step, stop):
     if len(rows) == 0:
         return hid_att, hid_un
     o, d, tn, tf, st = (np.asarray(a, np.float64)[rows] for a in (o, d, tn, tf, stop))
-    c = np.floor((o + d * st[:, None] - lo) / voxel).astype(np.int64)
+    n = np.ceil((tf - tn) / step).astype(np.int64)
+    s0 = np.minimum(np.maximum(np.floor((st - tn) / step), 0), n - 1)
+    tm = 0.5 * (tn + s0 * step + np.minimum(tn + (s0 + 1) * step, tf))
+    c = np.floor((o + d * tm[:, None] - lo) / voxel).astype(np.int64)
     ok = ((c >= 0) & (c < shape)).all(1)
     att = np.zeros(len(rows), bool)
     att[ok] = attested[c[ok, 0], c[ok, 1], c[ok, 2]]
-    n = np.ceil((tf - tn) / step).astype(np.int64)
     s = np.arange(n.max())
     t0 = tn[:, None] + s[None, :] * step
     t1 = np.minimum(tn[:, None] + (s[None, :] + 1) * step, tf[:, None])

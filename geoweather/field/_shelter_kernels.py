@@ -91,7 +91,8 @@ def sightlines_kernel(grid, rays, march, reached, passed, stop):
 def hidden_kernel(attested, lo, voxel, rays, step, stop, hid_att, hid_un):
     """The second pass over one camera's rays (R, 3) with their stops (R,) from `_sightlines`:
     the cells of the steps past each finite stop to the box exit (those the camera does not
-    reach) set to 1 in hid_att where the cell the ray stopped in is `attested` (nx, ny, nz)
+    reach) set to 1 in hid_att where the cell the ray stopped in (its stop step's midpoint's, the
+    one `sightlines_kernel` marked reached) is `attested` (nx, ny, nz)
     bool, else in hid_un (a camera that stopped in unattested density saw nothing behind it)."""
     o, d, tn, tf = rays
     nx, ny, nz = attested.shape
@@ -99,12 +100,13 @@ def hidden_kernel(attested, lo, voxel, rays, step, stop, hid_att, hid_un):
         st = stop[r]
         if not (st < np.inf) or tf[r] <= tn[r]:
             continue
-        i = int(math.floor((o[r, 0] + d[r, 0] * st - lo[0]) / voxel))
-        j = int(math.floor((o[r, 1] + d[r, 1] * st - lo[1]) / voxel))
-        k = int(math.floor((o[r, 2] + d[r, 2] * st - lo[2]) / voxel))
-        att = 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and attested[i, j, k]
         n = int(math.ceil((tf[r] - tn[r]) / step))
-        s0 = max(0, int(math.floor((st - tn[r]) / step)))
+        s0 = min(max(0, int(math.floor((st - tn[r]) / step))), n - 1)  # the step the ray stopped in
+        tm = 0.5 * (tn[r] + s0 * step + min(tn[r] + (s0 + 1) * step, tf[r]))  # its midpoint: the cell it marked reached
+        i = int(math.floor((o[r, 0] + d[r, 0] * tm - lo[0]) / voxel))
+        j = int(math.floor((o[r, 1] + d[r, 1] * tm - lo[1]) / voxel))
+        k = int(math.floor((o[r, 2] + d[r, 2] * tm - lo[2]) / voxel))
+        att = 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and attested[i, j, k]
         for s in range(s0, n):
             t0 = tn[r] + s * step
             if t0 <= st:
