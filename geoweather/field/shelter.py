@@ -68,8 +68,9 @@ class ShelterConfig:
     camera reaches holds at most -ln reach_t (+ one cell) of optical depth along it, and a fall ray
     at the same T threshold passes a soft roof on its skin alone (review shelter-1: a 20 cm slab
     of optical depth 1 lets the flake through, T 0.61). Measured (/work/s16/shelter/variants.py,
-    start 1 cell): the reconstructed street's truth-sheltered pixels fall open 0.34 -> 0.29 (under
-    the balcony 0.59 -> 0.37; the mesh test 0.22, 0.32), the fox's head top 0.68 -> 0.62."""
+    start 1 cell, 512 cells on the street, before the stop cell was read at its step's midpoint):
+    the reconstructed street's truth-sheltered pixels fall open 0.34 -> 0.29 (under the balcony
+    0.59 -> 0.37; the mesh test 0.22, 0.32), the fox's head top 0.68 -> 0.62."""
 
     def __post_init__(self) -> None:
         if isinstance(self.cells, bool) or int(self.cells) != self.cells or self.cells < 2:

@@ -332,14 +332,17 @@ class Snow(WeatherConfig):
     -grad of it blurred, as on a voxel grid). Built once when snow prepares (bake + two passes of
     sightlines: seconds; its stats in the manifest's `field_fall`). A run with no training
     cameras has no evidence: the mesh test, said in the manifest.
-    Why opt-in (session 16, /work/s16/shelter/variants.py, wall.py): on the fox
-    (/work/s15/fox/run, up-facing pixels straight up, start 1 cell) the share that falls open in
-    views 0 / 21 / 37 / 39 goes 0.12 / 0.13 / 0.19 / 0.17 (mesh) -> 0.18 / 0.30 / 0.46 / 0.50, the
-    head top of view 37 0.26 -> 0.62; but on a 7-minute reconstruction of the synthetic street
-    (ground truth: `synthetic:street`, 56 views) the up-facing pixels the true geometry shelters
-    fall open 0.22 (mesh) -> 0.29 (under the bus shelter's roof 0.16 -> 0.61: the field's thin
-    roof is soft there, as it is 0.40 open through the field as it is), where the truth is open
-    0.986 -> 0.992. A default may not make a capture worse; the fox's wall is in the README.
+    Why opt-in (session 16, /work/s16/shelter/variants.py: straight-up fall rays from the recon
+    mesh's up-facing hits, start 2 voxels): on the fox (/work/s15/fox/run) the share that falls
+    open in views 0 / 21 / 37 / 39 goes 0.12 / 0.13 / 0.19 / 0.17 (mesh) -> 0.18 / 0.29 / 0.45 /
+    0.50, the head top of view 37 0.26 -> 0.61. Against ground truth, the up-facing pixels the
+    true geometry shelters (at the same training pixels): a 7-minute reconstruction of the
+    synthetic street (56 views) 0.216 (mesh) -> 0.216 (under the bus shelter 0.16 -> 0.06, the
+    balcony 0.32 -> 0.27, cars 0.47 -> 0.56, poles 0.70 -> 1.0), where the truth is open 0.986 ->
+    0.991; but synthetic:box_under_roof (14 minutes, 29 dB) 0.001 -> 0.47: the 4.4 m roof's top
+    skin lies at the field box's top face, soft, and the cameras' grazing rays see 10 cm past it
+    along their own direction (seen past by about half of those that reach it; `evidence_share`
+    0.75 gives 0.29, and the fox's head top 0.49). A default may not make a capture worse.
     Voxel-grid fields keep their own field test (the evidence is not measured there)."""
     evidence_cells: int = 256
     """The roof test's baked cells along the field's box (`field.shelter.ShelterConfig.cells`)."""
@@ -347,14 +350,16 @@ class Snow(WeatherConfig):
     """Training rays per baked cell at each camera's median stop depth (the pixel stride)."""
     evidence_reach_t: float = 0.5
     """A training sightline reaches density while its transmittance is at least this (0.25
-    measured on the street: truth-sheltered open 0.29 -> 0.31)."""
+    measured on the street at 512 cells: truth-sheltered open 0.29 -> 0.31)."""
     evidence_past_m: float = 0.10
     """Metres (scene frame) past a cell a sightline must still have T >= `evidence_reach_t` to
     have seen past it. On a scene whose metres are assumed (`Scene.scale_is_assumed`) it is as sure
     as that guess; the manifest says which."""
     evidence_share: float = 0.0
-    """A reached cell is skin where at most this share of the cameras that reach it see past it
-    (0.25 measured: street truth-sheltered open 0.29 -> 0.28, the fox's head top 0.62 -> 0.58)."""
+    """A reached cell is skin where at most this share of the cameras that reach it see past it.
+    Measured at 0 / 0.25 / 0.5 / 0.75 (truth-sheltered pixels falling open; the fox's head top):
+    box_under_roof 0.47 / 0.46 / 0.40 / 0.29, street 0.216 / 0.216 / 0.211 / 0.210, the fox's head
+    top 0.61 / 0.57 / 0.55 / 0.49. No share keeps the synthetic roof; 0 keeps the fox's head."""
     evidence_enclosed: bool = True
     """Whether unreached density hidden only behind attested skin counts (`ShelterConfig.enclosed`)."""
     evidence_start_voxels: float = 2.0
