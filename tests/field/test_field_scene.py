@@ -500,6 +500,17 @@ def test_snow_on_a_hash_field_asks_the_density_its_photos_attest(box_run):
     p = fr.points_to_scene(np.array([[1.5, 0.0, 0.02], [0.0, 0.0, 1.0], [0.0, 0.0, 0.5], [-1.3, 0.9, 0.02]])).astype(np.float32)
     d = np.ascontiguousarray(np.broadcast_to(np.asarray(sc.up, np.float32), p.shape))
     np.testing.assert_array_equal(ff.blocked(p, d), [False, False, True, False])
+    asked = []
+
+    class Recorder:  # the start the roof test hands the shelter: its own, never the surface itself
+        stats = {}
+
+        def transmittance(self, o, d, *, start_m, t_min):
+            asked.append(start_m)
+            return np.ones(len(o))
+
+    EvidenceFall(Recorder(), ff.start_m, ff.t_min).blocked(p, d)
+    assert asked == [ff.start_m] and ff.start_m > 0
     assert field_fall(sc, replace(cfg, fall_evidence=False)) is None and field_fall(sc, Snow()) is None
     assert "fall_evidence false" in evidence_note(sc, Snow())
     with pytest.raises(ConfigError, match="snow.evidence_cells"):

@@ -63,7 +63,7 @@ def test_an_opaque_slab_seen_by_cameras_over_a_ground_shelters_it():
     assert T[0] < 1e-6 and T[1] < 1e-6
     assert T[2] == 1.0 and T[3] == 1.0
     s = ev.stats
-    assert s["dense_roof"] > 0 and s["dense_unreached"] > 0 and s["cameras"] == 9
+    assert s["dense_roof"] > 0 and s["cameras"] == 9  # the ground and the slab: skin, the rest enclosed
     assert s["dense_roof"] + s["dense_unreached"] + s["dense_seen_past"] == s["dense_cells"]
     assert 0 < s["dense_enclosed"] < s["dense_roof"]
 
@@ -245,3 +245,17 @@ def test_bad_evidence_settings_are_one_line_errors():
         ShelterConfig(rays_per_cell=0.0)
     with pytest.raises(ConfigError, match="evidence past"):
         build_evidence(np.zeros(SHAPE, np.float32), LO, VOX, [], past=-1.0)
+
+
+def test_a_soft_grounds_own_skin_does_not_roof_its_fall_ray():
+    """A trained field's ground is soft: its density ramps up over a few cells, so the cells its
+    cameras cross before T falls to 1/2 lie above the surface (the mesh sits at T = 1/2), are
+    reached and not seen past: skin. A fall ray from the surface through them is blocked at start
+    0 and open from two cells up, where nothing else is above."""
+    x, y, z = _centres()
+    sig = np.where(z < 0.1, 400.0, np.where(z < 0.2, 800.0 * (0.2 - z), 0.0)).astype(np.float32)
+    ev = build_evidence(sig, LO, VOX, _ring(), past=0.1)
+    zs = 0.2 - np.sqrt(np.log(2.0) / 400.0)  # where a vertical sightline's T falls to 1/2 (tau = 400 (0.2 - z)^2)
+    xy = [(0.0, 0.0), (0.35, -0.2)]
+    assert (_up_T(ev.roof(), xy, zs, start=0.0) < 0.5).all()
+    np.testing.assert_array_equal(_up_T(ev.roof(), xy, zs, start=2 * VOX) >= 0.5, True)
