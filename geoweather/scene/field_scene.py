@@ -225,26 +225,20 @@ class FieldAppearance:
             self._bakes[cells] = (sigma, lo, voxel, time.perf_counter() - t0)
         return self._bakes[cells]
 
-    def smoothed_normals(self, points: np.ndarray, sigma_m: float, *, baked_cells: int | None = None) -> np.ndarray | None:
+    def smoothed_normals(self, points: np.ndarray, sigma_m: float) -> np.ndarray | None:
         """(N, 3) float32 unit normals at scene points (N, 3): -grad of the field's density blurred
         by a Gaussian of `sigma_m` scene metres (`blurred_density_normals`), the field's own account
         of which way its surface faces at that scale, in the scene frame; a zero vector where the
-        blurred density is flat (no surface within reach). A voxel grid's vertex grid is blurred;
-        another field's density baked on `baked_cells` cells (`baked_density`, the roof test's
-        bake); None: neither (a hash field with baked_cells None)."""
+        blurred density is flat (no surface within reach). None: the field is not a voxel grid (no
+        vertex grid to blur)."""
         from ..field.voxel import VoxelField
 
         f = self.bundle.field
+        if not isinstance(f, VoxelField):
+            return None
         fr = self.frame
         p = fr.points_to_source(np.asarray(points, np.float64).reshape(-1, 3))
-        if isinstance(f, VoxelField):
-            grid, aabb = voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64)
-        elif baked_cells is not None:
-            sigma, lo, voxel, _ = self.baked_density(int(baked_cells))
-            grid = sigma.astype(np.float64)
-            aabb = np.stack([lo + 0.5 * voxel, lo + (np.asarray(sigma.shape) - 0.5) * voxel])  # the cell centres
-        else:
-            return None
+        grid, aabb = voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64)
         g = blurred_density_normals(grid, aabb, p, sigma_m / fr.scale)
         if fr.is_identity:
             return g.astype(np.float32)

@@ -328,8 +328,7 @@ class Snow(WeatherConfig):
     the matter the photos attest is density a training sightline reached (T >= `evidence_reach_t`)
     and none saw past by `evidence_past_m`, and (`evidence_enclosed`) what lies behind such skin
     only; haze every sightline passes, or that hides only behind such haze, is the fit's guess.
-    The snow's exposure normals then come from the same baked density (`exposure_from` "auto":
-    -grad of it blurred, as on a voxel grid). Built once when snow prepares (bake + two passes of
+    Built once when snow prepares (bake + two passes of
     sightlines: seconds; its stats in the manifest's `field_fall`). A run with no training
     cameras has no evidence: the mesh test, said in the manifest.
     Why opt-in (session 16, /work/s16/shelter/variants.py: straight-up fall rays from the recon
@@ -342,7 +341,11 @@ class Snow(WeatherConfig):
     0.991; but synthetic:box_under_roof (14 minutes, 29 dB) 0.001 -> 0.47: the 4.4 m roof's top
     skin lies at the field box's top face, soft, and the cameras' grazing rays see 10 cm past it
     along their own direction (seen past by about half of those that reach it; `evidence_share`
-    0.75 gives 0.29, and the fox's head top 0.49). A default may not make a capture worse.
+    0.75 gives 0.29, and the fox's head top 0.49). And the fox's wall is not bare: snow on 1.9 /
+    3.1 / 3.7 % of its pixels (within 3 cm of its plane) in views 0 / 37 / 39 against the mesh
+    test's 0.16 / 0.15 / 0.28 % (/work/s16/shelter/wall.py; the skin rule, before `enclosed`): up-facing
+    bumps of the wall's extracted mesh, whose fall rays the mesh's stacked sheets stopped. A
+    default may not make a capture worse.
     Voxel-grid fields keep their own field test (the evidence is not measured there)."""
     evidence_cells: int = 256
     """The roof test's baked cells along the field's box (`field.shelter.ShelterConfig.cells`)."""

@@ -448,9 +448,7 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
 def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:
     """(F, 3) float32 normals of `Snow.exposure_from` "field" at the scene's face centroids (zero
     rows where the blurred field is flat), or None where the mesh's are to be used ("mesh", or
-    "auto" on a scene that is not a voxel-grid field, except a hash field under the roof test
-    (`fall_evidence`, `fall_test` "auto"), whose density is baked for it anyway (`evidence_cells`);
-    "field" on a scene that has neither: a ConfigError)."""
+    "auto" on a scene that is not a voxel-grid field; "field" there: a ConfigError)."""
     from ...config import ConfigError
 
     if cfg.exposure_from == "mesh" or scene.n_faces == 0:
@@ -461,8 +459,7 @@ def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None
         if cfg.metaball_size_m is None:
             raise ConfigError("snow.exposure_from: the field's normals need the metaball size, chosen for the scene first "
                               "(Snow.scene_sizes; SnowLayer does)")
-        baked = cfg.evidence_cells if (cfg.fall_evidence and cfg.fall_test == "auto" and cfg.exposure_from == "auto") else None
-        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m, baked_cells=baked)
+        out = fn(scene.vertices[scene.faces].mean(axis=1), cfg.field_normal_radii * cfg.metaball_size_m)
     if out is None and cfg.exposure_from == "field":
         raise ConfigError("snow.exposure_from: 'field' needs a scene reconstructed as a voxel-grid field; "
                           "this scene has none: use 'auto' or 'mesh'")
