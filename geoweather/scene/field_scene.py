@@ -238,8 +238,7 @@ class FieldAppearance:
             return None
         fr = self.frame
         p = fr.points_to_source(np.asarray(points, np.float64).reshape(-1, 3))
-        grid, aabb = voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64)
-        g = blurred_density_normals(grid, aabb, p, sigma_m / fr.scale)
+        g = blurred_density_normals(voxel_density_grid(f), f.aabb.cpu().numpy().astype(np.float64), p, sigma_m / fr.scale)
         if fr.is_identity:
             return g.astype(np.float32)
         n = fr.points_to_scene(p + g) - fr.points_to_scene(p)  # the frame's rotation (its scale divided out below)
