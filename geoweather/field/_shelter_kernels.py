@@ -1,6 +1,8 @@
 """numba kernels of the roof evidence (`field.shelter`): sightlines through a baked density
 grid, the second pass behind their stops, the fall rays' optical depth. Inputs come as small
-records (`Grid`, `Rays`, `March`); the numpy definitions are in `_reference.py`."""
+records (`Grid`, `Rays`, `March`); the numpy definitions are in `_reference.py`. Measured
+(/work/s16/shelter/gain.py, 16 k rays of 3 fox cameras on its box/256 bake, one thread, loaded):
+the sightlines 0.26 s against the reference's 6.5 s (25x), identical flags."""
 from __future__ import annotations
 
 import math

@@ -51,8 +51,11 @@ class ShelterConfig:
     cells: int = 256
     """Baked cells along the box's longest side. 256: half the cpu preset's finest hash level
     (box / 512, `train.CPU_FINEST`), cells of 0.8 cm on the fox (0.72 m a unit), a twelfth of
-    `past`; 3.1 s to bake at 2 threads against ~25 s at 512 (8x the cells). The bench
-    (`bench.snow` "evidence") gives the error against 512."""
+    `past`; 3.1 s to bake at 2 threads (the lead's measure), estimated ~25 s at 512 (8x the
+    cells). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
+    quick form was run (fox, loaded): 128 cells change 8.8 % of 800 up-facing points' fall answer
+    against 256, so 128 is not converged; 256 against 512 is not measured. 45 cm on the 116 m
+    street box, over four times `past`."""
     rays_per_cell: float = 1.0
     """Rays a camera casts per baked cell's width at its median stop depth (the pixel stride:
     the camera is resized to fx' = depth x rays_per_cell / cell, never above its own pixels)."""

@@ -314,6 +314,9 @@ class Shelter:
     def __init__(self, appearance: "FieldAppearance", evidence, roof: np.ndarray, stats: dict):
         self.appearance = appearance
         self.evidence = evidence
+        """The evidence's grid corner and cell (`lo`, `voxel`) and config; its counts and baked
+        density are dropped once the roof is made (84 MB on the fox at 256 cells: a distributed
+        run pickles the prepared layers to its workers; `field.shelter.build_evidence` keeps them)."""
         self.roof = roof
         self.stats = stats
 
@@ -336,6 +339,10 @@ class Shelter:
         ev = build_evidence(sigma, lo, voxel, cams, past=float(past_m) / fr.scale, config=config, progress=bar)
         bar.close()
         roof = ev.roof()
+        from dataclasses import replace as _replace
+
+        ev = _replace(ev, sigma=np.zeros((0, 0, 0), np.float32), reached=None, seen_past=None, hidden_attested=None,
+                      hidden_unattested=None)
         assumed = fr.scale_est.method in ASSUMED_SCALES
         stats = {**ev.stats, "bake_s": bake_s, "cell_m": voxel * fr.scale, "past_m": float(past_m),
                  "past_scale": f"assumed ({fr.scale_est.method}): {past_m:g} m is {past_m / fr.scale:.4g} field units only as far "
@@ -549,11 +556,15 @@ def _run_voxel(extract_info: dict) -> float | None:
 
 def training_cameras(info: dict, cameras: list) -> list:
     """The run's training cameras (field.json's `train` indices into its cameras; all of them where
-    it lists none: a run from before the split was recorded trained on every camera)."""
+    it lists none: a run from before the split was recorded trained on every camera). An index
+    that is not one of its cameras is a one-line ConfigError naming field.json's `train`."""
     idx = info.get("train")
     if idx is None:
         return list(cameras)
-    return [cameras[i] for i in idx if 0 <= int(i) < len(cameras)]
+    bad = [i for i in idx if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(cameras)]
+    if bad:
+        raise ConfigError(f"field.json: train: {bad[0]!r} is not one of its {len(cameras)} cameras")
+    return [cameras[i] for i in idx]
 
 
 def _dataset_cameras(info: dict) -> list:

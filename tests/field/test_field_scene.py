@@ -531,3 +531,15 @@ def test_snow_on_a_hash_field_without_training_cameras_asks_the_mesh(box_run):
     assert sc.appearance.shelter(past_m=0.1) is None
     assert field_fall(sc, cfg) is None
     assert "no training cameras" in evidence_note(sc, cfg)
+
+
+def test_a_train_index_that_is_no_camera_is_a_one_line_error():
+    """field.json's `train` names the training cameras the roof test marches: an index past its
+    cameras (or not an integer) is refused naming the field, not dropped."""
+    from geoweather.scene.field_scene import training_cameras
+
+    cams = ["a", "b", "c"]
+    assert training_cameras({"train": [0, 2]}, cams) == ["a", "c"] and training_cameras({}, cams) == cams
+    for bad in ([0, 3], [1, -1], [0.5], [True]):
+        with pytest.raises(ConfigError, match="field.json: train"):
+            training_cameras({"train": bad}, cams)
