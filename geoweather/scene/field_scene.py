@@ -332,9 +332,9 @@ class Shelter:
         check_positive("evidence past_m", past_m, allow_zero=True)
         fr = appearance.frame
         cams = appearance.training_cameras
-        bar = tqdm(total=len(cams) + 1, desc="snow: roof evidence", unit="step", delay=1.0, leave=False, disable=not progress)
+        bar = tqdm(total=len(cams) + 2, desc="snow: roof evidence", unit="step", delay=1.0, leave=False, disable=not progress)
         t0 = time.perf_counter()
-        sigma, lo, voxel, bake_s = appearance.baked_density(config.cells)
+        sigma, lo, voxel, bake_s = appearance.baked_density(config.cells)  # the bar: the bake, each camera, the second pass
         bar.update(1)
         ev = build_evidence(sigma, lo, voxel, cams, past=float(past_m) / fr.scale, config=config, progress=bar)
         bar.close()
