@@ -339,9 +339,7 @@ class Shelter:
         ev = build_evidence(sigma, lo, voxel, cams, past=float(past_m) / fr.scale, config=config, progress=bar)
         bar.close()
         roof = ev.roof()
-        from dataclasses import replace as _replace
-
-        ev = _replace(ev, sigma=np.zeros((0, 0, 0), np.float32), reached=None, seen_past=None, hidden_attested=None,
+        ev = replace(ev, sigma=np.zeros((0, 0, 0), np.float32), reached=None, seen_past=None, hidden_attested=None,
                       hidden_unattested=None)
         assumed = fr.scale_est.method in ASSUMED_SCALES
         stats = {**ev.stats, "bake_s": bake_s, "cell_m": voxel * fr.scale, "past_m": float(past_m),
