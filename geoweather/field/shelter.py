@@ -80,6 +80,8 @@ class ShelterConfig:
             raise ConfigError(f"evidence cells: must be an integer >= 2, got {self.cells!r}")
         check_positive("evidence rays_per_cell", self.rays_per_cell)
         check_range("evidence reach_t", self.reach_t, 0.0, 1.0)
+        if self.reach_t <= 0:  # T never falls under 0: no sightline stops, nothing is reached as a surface
+            raise ConfigError(f"evidence reach_t: must be above 0, got {self.reach_t!r}")
         check_range("evidence share", self.share, 0.0, 1.0)
 
 

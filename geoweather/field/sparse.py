@@ -54,6 +54,13 @@ class SparseConfig:
     0.04-0.39 of it on each face; a plane farther out (a floor seen all round) is cut there, said
     in the log."""
 
+    def __post_init__(self) -> None:
+        from ..config import ConfigError
+
+        g = self.support_max_growth
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not np.isfinite(g) or g < 0:
+            raise ConfigError(f"sparse.support_max_growth: a share of the box's longest side >= 0, got {g!r}")
+
 
 def _gray(codes: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
     import cv2
@@ -231,6 +238,9 @@ def seen_support_box(points: np.ndarray | None, c2w: np.ndarray, config: SparseC
     the look-at point lies on where the views aim at it, and lies over it where they aim at the
     object's middle (the bible's point is 0.27 units under its cover, 0.74 over its table): it is
     taken only where nothing lies under it, and it is inside the sparse box anyway.
+    A limit (final read X3, not fixed): a flat object (a sheet of paper, a map) on a table over a
+    seen floor puts the look-at point on the table's plane, so the floor, which lies under it, is
+    taken: the box grows to the floor, cut at `support_max_growth`.
 
     The box holds its inliers (lo_pct-hi_pct percentiles) and grows along its normal toward the
     cameras only, by `margin` of their largest side: under the table nothing is seen, and a field

@@ -66,6 +66,7 @@ def test_an_opaque_slab_seen_by_cameras_over_a_ground_shelters_it():
     assert s["dense_roof"] > 0 and s["cameras"] == 9  # the ground and the slab: skin, the rest enclosed
     assert s["dense_roof"] + s["dense_unreached"] + s["dense_seen_past"] == s["dense_cells"]
     assert 0 < s["dense_enclosed"] < s["dense_roof"]
+    assert s["dense_unreached"] == 0  # the stop cell read at its step's midpoint (01c3258): 748 left unreached before (final read X1)
 
 
 def test_a_soft_roof_every_camera_stops_in_shelters():
@@ -239,6 +240,8 @@ def test_bad_evidence_settings_are_one_line_errors():
         ShelterConfig(cells=128.5)
     with pytest.raises(ConfigError, match="evidence reach_t"):
         ShelterConfig(reach_t=1.5)
+    with pytest.raises(ConfigError, match="evidence reach_t: must be above 0"):
+        ShelterConfig(reach_t=0.0)  # no sightline would stop: an empty roof, silently (final read X7)
     with pytest.raises(ConfigError, match="evidence share"):
         ShelterConfig(share=-0.1)
     with pytest.raises(ConfigError, match="evidence rays_per_cell"):

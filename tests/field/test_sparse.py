@@ -90,6 +90,15 @@ def test_too_few_points_give_no_box():
     assert points_box(np.zeros((10, 3)), SparseConfig(min_points=11)) is None
 
 
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), True, "0.5"])
+def test_a_bad_support_max_growth_is_a_one_line_error(bad):
+    """Final read X7: a negative share shrank or inverted the grown box without a word."""
+    from geoweather.config import ConfigError
+
+    with pytest.raises(ConfigError, match="^sparse.support_max_growth"):
+        SparseConfig(support_max_growth=bad)
+
+
 @pytest.mark.skipif(not (FOX / "transforms.json").exists(), reason="the fox capture is not here")
 def test_fox_box_is_a_fraction_of_its_aabb_scale_cube():
     """The fox (downscale 8, ~0.5 s of ORB): its box lies inside instant-ngp's aabb_scale cube at a

@@ -329,7 +329,8 @@ class Snow(WeatherConfig):
     and none saw past by `evidence_past_m`, and (`evidence_enclosed`) what lies behind such skin
     only; haze every sightline passes, or that hides only behind such haze, is the fit's guess.
     Built once when snow prepares (bake + two passes of
-    sightlines: seconds; its stats in the manifest's `field_fall`). A run with no training
+    sightlines: 30-90 s on the fox at one thread, against 6 s for the mesh test; its stats in the
+    manifest's `field_fall`). A run with no training
     cameras has no evidence: the mesh test, said in the manifest.
     Why opt-in (session 16, /work/s16/shelter/variants.py: straight-up fall rays from the recon
     mesh's up-facing hits, start 2 voxels): on the fox (/work/s15/fox/run) the share that falls
@@ -341,9 +342,9 @@ class Snow(WeatherConfig):
     0.991; but synthetic:box_under_roof (14 minutes, 29 dB) 0.001 -> 0.47: the 4.4 m roof's top
     skin lies at the field box's top face, soft, and the cameras' grazing rays see 10 cm past it
     along their own direction (seen past by about half of those that reach it; `evidence_share`
-    0.75 gives 0.29, and the fox's head top 0.49). And the fox's wall is not bare: snow on 1.9 /
-    3.1 / 3.7 % of its pixels (within 3 cm of its plane) in views 0 / 37 / 39 against the mesh
-    test's 0.16 / 0.15 / 0.28 % (/work/s16/shelter/wall.py; the skin rule, before `enclosed`): up-facing
+    0.75 re-thresholding the skin alone gives 0.29, and the fox's head top 0.49). And the fox's wall is
+    not bare: snow on 3.1 / 3.9 % of its pixels (within 3 cm of its plane) in views 37 / 39 against the
+    mesh test's 0.15 / 0.28 % (/work/s16/shelter/wall.py, the committed rule): up-facing
     bumps of the wall's extracted mesh, whose fall rays the mesh's stacked sheets stopped. A
     default may not make a capture worse.
     Voxel-grid fields keep their own field test (the evidence is not measured there)."""
@@ -360,9 +361,11 @@ class Snow(WeatherConfig):
     as that guess; the manifest says which."""
     evidence_share: float = 0.0
     """A reached cell is skin where at most this share of the cameras that reach it see past it.
-    Measured at 0 / 0.25 / 0.5 / 0.75 (truth-sheltered pixels falling open; the fox's head top):
-    box_under_roof 0.47 / 0.46 / 0.40 / 0.29, street 0.216 / 0.216 / 0.211 / 0.210, the fox's head
-    top 0.61 / 0.57 / 0.55 / 0.49. No share keeps the synthetic roof; 0 keeps the fox's head."""
+    Swept at 0 / 0.25 / 0.5 / 0.75 by re-thresholding the skin of a share-0 build (the enclosed pass
+    kept at share 0, so a build at that share holds a few % more roof cells: final read X2; truth-
+    sheltered pixels falling open; the fox's head top): box_under_roof 0.47 / 0.46 / 0.40 / 0.29,
+    street 0.216 / 0.216 / 0.211 / 0.210, the fox's head top 0.61 / 0.57 / 0.55 / 0.49. None of
+    these keeps the synthetic roof; 0 keeps the fox's head."""
     evidence_enclosed: bool = True
     """Whether unreached density hidden only behind attested skin counts (`ShelterConfig.enclosed`)."""
     evidence_start_voxels: float = 2.0
@@ -461,6 +464,8 @@ class Snow(WeatherConfig):
             raise ConfigError(f"snow.evidence_cells: must be an integer >= 2, got {self.evidence_cells!r}")
         check_positive("snow.evidence_rays_per_cell", self.evidence_rays_per_cell)
         check_range("snow.evidence_reach_t", self.evidence_reach_t, 0.0, 1.0)
+        if self.evidence_reach_t <= 0:  # no sightline would stop: an empty roof, silently (final read X7)
+            raise ConfigError(f"snow.evidence_reach_t: must be above 0, got {self.evidence_reach_t!r}")
         check_positive("snow.evidence_past_m", self.evidence_past_m, allow_zero=True)
         check_range("snow.evidence_share", self.evidence_share, 0.0, 1.0)
         if not isinstance(self.evidence_enclosed, bool):
@@ -634,7 +639,8 @@ class SnowLayer(WeatherLayer):
         """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
         if self.field_fall is not None and config.fall_clearance_m is not None:
             print(f"geoweather: snow: fall_clearance_m {config.fall_clearance_m:g} not used: fall_test 'auto' asks this "
-                  "scene's field (its start is field_start_voxels); give fall_test 'mesh' to use it", file=sys.stderr, flush=True)
+                  f"scene's field (its start is {'evidence_start_voxels' if self.field_fall.kind == 'evidence' else 'field_start_voxels'}); "
+                  "give fall_test 'mesh' to use it", file=sys.stderr, flush=True)
         self.cover = build_cover(scene, cameras, config, seed=seed, albedo_fn=albedo_fn, face_normals=self.exposure,
                                  clearance=self.clearance, field=self.field_fall)
         self._grey_at = VertexInterpolator(self.cover.vertex_grey[:, None], self.cover.faces, what="snow cover greyscale")

@@ -342,7 +342,7 @@ def test_export_mesh_of_no_snow_is_no_file_and_no_error(tmp_path):
     ({"depth_m": -0.1}, "snow.depth_m"), ({"depth_m": 0.45, "metaball_size_m": 0.5}, "snow.depth_m"), ({"depth_m": 0.45}, "snow.depth_m"), ({"max_slope_deg": 95}, "snow.max_slope_deg"),
     ({"nests": 0}, "snow.nests"), ({"fall_dir": (0, 0, 1.0)}, "snow.fall_dir"), ({"style": "summer"}, "snow.style"),
     ({"visibility_rays": 0}, "snow.visibility_rays"), ({"export_mesh": "x.obj"}, "snow.export_mesh"),
-    ({"color": (2, 0, 0)}, "snow.color"),
+    ({"color": (2, 0, 0)}, "snow.color"), ({"evidence_reach_t": 0.0}, "snow.evidence_reach_t"),
 ])
 def test_bad_config_fails_naming_the_field(kw, field):
     """At construction, or at prepare on a scene of known scale (a depth over the default ball)."""
