@@ -210,12 +210,14 @@ class FieldAppearance:
         key = (config, float(past_m))
         if key not in self._shelters:
             self._shelters[key] = Shelter.build(self, config, past_m, progress=progress)
+            self._bakes.pop(config.cells, None)  # the roof keeps what it needs; the bake would travel with a pickled scene (final read B7)
         return self._shelters[key]
 
     def baked_density(self, cells: int) -> tuple[np.ndarray, np.ndarray, float, float]:
         """The field's density on `cells` cubic cells along its box (`field.shelter.bake_density`),
         baked once per resolution and kept: (sigma (nx, ny, nz) per field unit, the grid's corner
-        lo (3,), the cell, field units; the seconds the bake took)."""
+        lo (3,), the cell, field units; the seconds the bake took). `shelter` drops it once its roof
+        is built."""
         import time
 
         from ..field.shelter import bake_density

@@ -633,7 +633,7 @@ class SnowLayer(WeatherLayer):
         """(F, 3) the normals by which snow lies on the scene's faces (`exposure_normals`)."""
         self.field_fall = field_fall(scene, config)
         """The fall test against the scene's trained field (`snow_cover.field_fall`); None: the mesh's."""
-        self.fall_note = evidence_note(scene, config) if self.field_fall is None else ""
+        self.fall_note = evidence_note(scene, config) if getattr(self.field_fall, "kind", None) != "evidence" else ""
         """Why a hash field's scene asks the mesh (`snow_cover.evidence_note`), for the manifest."""
         self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
         """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
@@ -836,7 +836,7 @@ class SnowLayer(WeatherLayer):
                "fall_test": "mesh" if self.field_fall is None else self.field_fall.kind}
         if self.field_fall is not None:
             out["field_fall"] = self.field_fall.describe()
-        elif self.fall_note:
+        if self.fall_note:
             out["fall_evidence"] = self.fall_note
         out["w_cover"] = self.w_cover
         if self.restyle is not None:

@@ -407,13 +407,21 @@ def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | No
 
 
 def evidence_note(scene: "SceneView", cfg: "Snow") -> str:
-    """Why a hash field's scene takes the mesh test under `fall_test` "auto" (for the manifest):
-    "" where the roof test does not apply (other scenes, other settings)."""
+    """Why the roof test is not what the fall rays ask (for the manifest): where `fall_evidence` is
+    on, why it is ignored (`fall_test` not "auto", a scene that is no reconstructed field, a
+    voxel-grid field, a run with no training cameras: final read B4); where it is off, "off" on a
+    hash field's scene under "auto" (the one place it would apply); "" otherwise."""
     app = scene.appearance
-    if cfg.fall_test != "auto" or not callable(getattr(app, "shelter", None)) or getattr(app, "fast_transmittance", False):
-        return ""
+    field = callable(getattr(app, "shelter", None))
+    voxel_grid = bool(getattr(app, "fast_transmittance", False))
     if not cfg.fall_evidence:
-        return "off (fall_evidence false): the mesh test"
+        return "off (fall_evidence false): the mesh test" if cfg.fall_test == "auto" and field and not voxel_grid else ""
+    if cfg.fall_test != "auto":
+        return f"fall_evidence ignored: fall_test {cfg.fall_test!r} (the roof test runs under 'auto')"
+    if not field:
+        return "fall_evidence ignored: the scene is not a reconstructed field (no training photos attest its density): the mesh test"
+    if voxel_grid:
+        return "fall_evidence ignored: a voxel-grid field keeps its own field test (the roof test is not measured there)"
     if not getattr(app, "training_cameras", None):
         return "no training cameras in the run: no density is attested, so the mesh test"
     return ""

@@ -567,3 +567,16 @@ def test_snow_hanging_under_a_thin_plate_is_shaded_by_its_support_not_black():
     with pytest.raises(ConfigError, match="snow.underside_shading"):
         Snow(underside_shading="below")
 
+
+
+def test_fall_evidence_on_a_mesh_scene_is_said_to_be_ignored_in_the_manifest():
+    """Final read B4: the roof test needs a reconstructed field's training photos; on a mesh (or
+    under fall_test 'mesh') it was ignored without a word."""
+    scene = _plane_scene()
+    for cfg, why in ((Snow(far_m=20, fall_evidence=True), "not a reconstructed field"),
+                     (Snow(far_m=20, fall_evidence=True, fall_test="mesh"), "fall_test 'mesh'")):
+        tracer, _ = prepare(scene, [cfg], PLANE_CAM, seed=0)
+        d = tracer.layers[0].describe()
+        assert d["fall_test"] == "mesh" and why in d["fall_evidence"] and "ignored" in d["fall_evidence"]
+    tracer, _ = prepare(scene, [Snow(far_m=20)], PLANE_CAM, seed=0)
+    assert "fall_evidence" not in tracer.layers[0].describe()  # off, where it would not apply: nothing said
