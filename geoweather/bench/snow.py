@@ -180,9 +180,11 @@ def bench_snow_evidence(ctx: BenchContext) -> list[BenchResult]:
     from ..scene.field_scene import Shelter
     from ..weather.snow.snow import Snow
 
-    env = os.environ.get("GEOWEATHER_FIELD_RUN")
+    from .field import RUN_ENV
+
+    env = os.environ.get(RUN_ENV)
     if not env:
-        return [BenchResult("snow-evidence/skipped", 0.0, None, "", "", {"why": "set GEOWEATHER_FIELD_RUN to a reconstruct run"})]
+        return [BenchResult("snow-evidence/skipped", 0.0, None, "", "", {"why": f"set {RUN_ENV} to a reconstruct run"})]
     from ..scene.field_scene import load_field_scene
 
     scene = load_field_scene(Path(env))
@@ -202,7 +204,6 @@ def bench_snow_evidence(ctx: BenchContext) -> list[BenchResult]:
 
     def answer(cells, rpc):
         t0 = time.perf_counter()
-        app._bakes.clear()  # each arm pays its own bake
         sh = Shelter.build(app, ShelterConfig(cells=cells, rays_per_cell=rpc), cfg.evidence_past_m, progress=False)
         T = sh.transmittance(smp.points, up, start_m=start_m, t_min=cfg.field_transmittance_min)
         return time.perf_counter() - t0, T >= cfg.field_transmittance_min, sh.stats

@@ -38,12 +38,21 @@ class March(NamedTuple):
 
 
 @njit(inline="always")
-def _cell_sigma(sigma, lo, voxel, x, y, z):
-    # the cell holding (x, y, z) and its density; (-1, -1, -1, 0) outside the grid
+def _cell(shape, lo, voxel, x, y, z):
+    # the cell of a grid of `shape` holding (x, y, z); (-1, -1, -1) outside it
     i = int(math.floor((x - lo[0]) / voxel))
     j = int(math.floor((y - lo[1]) / voxel))
     k = int(math.floor((z - lo[2]) / voxel))
-    if i < 0 or j < 0 or k < 0 or i >= sigma.shape[0] or j >= sigma.shape[1] or k >= sigma.shape[2]:
+    if i < 0 or j < 0 or k < 0 or i >= shape[0] or j >= shape[1] or k >= shape[2]:
+        return -1, -1, -1
+    return i, j, k
+
+
+@njit(inline="always")
+def _cell_sigma(sigma, lo, voxel, x, y, z):
+    # the cell holding (x, y, z) and its density; (-1, -1, -1, 0) outside the grid
+    i, j, k = _cell(sigma.shape, lo, voxel, x, y, z)
+    if i < 0:
         return -1, -1, -1, 0.0
     return i, j, k, float(sigma[i, j, k])
 
@@ -91,13 +100,12 @@ def sightlines_kernel(grid, rays, march, reached, passed, stop):
 
 @njit(parallel=True, cache=True)
 def hidden_kernel(attested, lo, voxel, rays, step, stop, hid_att, hid_un):
-    """The second pass over one camera's rays (R, 3) with their stops (R,) from `_sightlines`:
+    """The second pass over one camera's rays (R, 3) with their stops (R,) from `sightlines_kernel`:
     the cells of the steps past each finite stop to the box exit (those the camera does not
     reach) set to 1 in hid_att where the cell the ray stopped in (its stop step's midpoint's, the
     one `sightlines_kernel` marked reached) is `attested` (nx, ny, nz)
     bool, else in hid_un (a camera that stopped in unattested density saw nothing behind it)."""
     o, d, tn, tf = rays
-    nx, ny, nz = attested.shape
     for r in prange(o.shape[0]):
         st = stop[r]
         if not (st < np.inf) or tf[r] <= tn[r]:
@@ -105,20 +113,16 @@ def hidden_kernel(attested, lo, voxel, rays, step, stop, hid_att, hid_un):
         n = int(math.ceil((tf[r] - tn[r]) / step))
         s0 = min(max(0, int(math.floor((st - tn[r]) / step))), n - 1)  # the step the ray stopped in
         tm = 0.5 * (tn[r] + s0 * step + min(tn[r] + (s0 + 1) * step, tf[r]))  # its midpoint: the cell it marked reached
-        i = int(math.floor((o[r, 0] + d[r, 0] * tm - lo[0]) / voxel))
-        j = int(math.floor((o[r, 1] + d[r, 1] * tm - lo[1]) / voxel))
-        k = int(math.floor((o[r, 2] + d[r, 2] * tm - lo[2]) / voxel))
-        att = 0 <= i < nx and 0 <= j < ny and 0 <= k < nz and attested[i, j, k]
+        i, j, k = _cell(attested.shape, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
+        att = i >= 0 and attested[i, j, k]
         for s in range(s0, n):
             t0 = tn[r] + s * step
             if t0 <= st:
                 continue
             t1 = min(tn[r] + (s + 1) * step, tf[r])
             tm = 0.5 * (t0 + t1)
-            i = int(math.floor((o[r, 0] + d[r, 0] * tm - lo[0]) / voxel))
-            j = int(math.floor((o[r, 1] + d[r, 1] * tm - lo[1]) / voxel))
-            k = int(math.floor((o[r, 2] + d[r, 2] * tm - lo[2]) / voxel))
-            if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
+            i, j, k = _cell(attested.shape, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
+            if i >= 0:
                 if att:
                     hid_att[i, j, k] = 1
                 else:

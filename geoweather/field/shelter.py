@@ -180,7 +180,7 @@ def camera_rays(cam, voxel: float, rays_per_cell: float, depth: float) -> tuple[
 
 def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Sequence, *, past: float,
                    config: ShelterConfig = ShelterConfig(), progress=None, reference: bool = False) -> Evidence:
-    """Steps 2-4 of the module docstring on a baked density (nx, ny, nz) per unit length, cells of
+    """Steps 2-5 of the module docstring on a baked density (nx, ny, nz) per unit length, cells of
     `voxel` from lo, for cameras in the grid's frame; past: the seen-past distance (grid units).
     reference: the numpy definitions instead of the kernels (tests)."""
     check_positive("evidence past", past, allow_zero=True)
@@ -192,7 +192,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     n_passed = np.zeros(sigma.size, np.uint16)
     fr = np.zeros(sigma.size, np.uint8)
     fp = np.zeros(sigma.size, np.uint8)
-    reach_tau = -math.log(config.reach_t) if config.reach_t > 0 else np.inf
+    reach_tau = -math.log(config.reach_t)  # reach_t > 0 (ShelterConfig)
     step = 0.5 * voxel
     n_rays = 0
     kept = []
@@ -280,13 +280,10 @@ def bake_density(bundle, cells: int) -> tuple[np.ndarray, np.ndarray, float]:
     """The field's density on `cells` cubic cells along its box's longest side (cell centres,
     `extract.density_grid`; the occupancy grid's empty cells read 0). -> (sigma (nx, ny, nz)
     float32 per unit length, lo (3,) the grid's corner, voxel)."""
-    import torch
-
     from .extract import density_grid
 
     occ = getattr(bundle, "occupancy", None)
-    with torch.no_grad():
-        g = density_grid(bundle.field.density, bundle.aabb.cpu().numpy(), max_resolution=int(cells),
-                         occupied=None if occ is None else occ.occupied)
+    g = density_grid(bundle.field.density, bundle.aabb.cpu().numpy(), max_resolution=int(cells),  # under no_grad itself
+                     occupied=None if occ is None else occ.occupied)
     v = np.nan_to_num(np.asarray(g.values, np.float32), nan=0.0, posinf=np.float32(np.finfo(np.float32).max), neginf=0.0)
     return np.maximum(v, 0.0), np.asarray(g.origin, np.float64) - 0.5 * g.voxel_m, float(g.voxel_m)

@@ -117,7 +117,6 @@ class FieldAppearance:
         """The cameras the field was trained from, in the field's frame: the sightlines whose
         evidence says which density is a roof (`shelter`); [] where the run lists none."""
         self._shelters: dict = {}
-        self._bakes: dict = {}
 
     def _to_field(self, origins: np.ndarray, dirs: np.ndarray, t: np.ndarray | None = None):
         """Scene-frame rays -> the field's frame: origins (N, 3), unit dirs (N, 3), distances (N,)."""
@@ -210,23 +209,20 @@ class FieldAppearance:
         key = (config, float(past_m))
         if key not in self._shelters:
             self._shelters[key] = Shelter.build(self, config, past_m, progress=progress)
-            self._bakes.pop(config.cells, None)  # the roof keeps what it needs; the bake would travel with a pickled scene (final read B7)
         return self._shelters[key]
 
     def baked_density(self, cells: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """The field's density on `cells` cubic cells along its box (`field.shelter.bake_density`),
-        baked once per resolution and kept: (sigma (nx, ny, nz) per field unit, the grid's corner
-        lo (3,), the cell, field units; the seconds the bake took). `shelter` drops it once its roof
-        is built."""
+        """The field's density on `cells` cubic cells along its box (`field.shelter.bake_density`):
+        (sigma (nx, ny, nz) per field unit, the grid's corner lo (3,), the cell, field units; the
+        seconds the bake took). Not kept: the roof `shelter` builds from it is (the bake would
+        travel with a pickled scene: final read B7)."""
         import time
 
         from ..field.shelter import bake_density
 
-        if cells not in self._bakes:
-            t0 = time.perf_counter()
-            sigma, lo, voxel = bake_density(self.bundle, cells)
-            self._bakes[cells] = (sigma, lo, voxel, time.perf_counter() - t0)
-        return self._bakes[cells]
+        t0 = time.perf_counter()
+        sigma, lo, voxel = bake_density(self.bundle, cells)
+        return sigma, lo, voxel, time.perf_counter() - t0
 
     def smoothed_normals(self, points: np.ndarray, sigma_m: float) -> np.ndarray | None:
         """(N, 3) float32 unit normals at scene points (N, 3): -grad of the field's density blurred
