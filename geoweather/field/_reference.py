@@ -33,9 +33,10 @@ def hidden_reference(lo, voxel, attested, o, d, tn, tf, step, stop):
     return hid_att, hid_un
 
 
-def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past):
+def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, normal=None, cross_cos=0.0):
     """`_shelter_kernels.sightlines_kernel` in numpy (all steps of all rays at once): -> (reached, passed (nx, ny, nz)
-    uint8, stop (R,))."""
+    uint8, stop (R,)). normal (3, nx, ny, nz), cross_cos: a pass counts only where |d . n| >= cross_cos
+    or n is zero (every pass at cross_cos 0)."""
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)
     reached = np.zeros(sigma.shape, np.uint8)
@@ -70,6 +71,10 @@ def sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past):
     sel = ijk[mark]
     reached[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
     pm = mark & (t1 + past <= stop[:, None])
+    if cross_cos > 0:
+        c = np.where(inside[..., None], ijk, 0)
+        n = np.moveaxis(np.asarray(normal)[:, c[..., 0], c[..., 1], c[..., 2]], 0, -1)  # (R, S, 3)
+        pm &= (np.abs((n * d[:, None, :]).sum(-1)) >= cross_cos) | (n == 0).all(-1)
     sel = ijk[pm]
     passed[sel[:, 0], sel[:, 1], sel[:, 2]] = 1
     return reached, passed, stop

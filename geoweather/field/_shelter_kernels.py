@@ -30,11 +30,26 @@ class Rays(NamedTuple):
 
 
 class March(NamedTuple):
-    """The sightlines' step (half a cell), the optical depth they stop at, the seen-past distance."""
+    """The sightlines' step (half a cell), the optical depth they stop at, the seen-past distance,
+    and the least |d . n| at which a pass counts as seen past (0: every pass; `ShelterConfig.cross_cos`)."""
 
     step: float
     reach_tau: float
     past: float
+    cross_cos: float
+
+
+@njit(inline="always")
+def _crosses(normal, i, j, k, dx, dy, dz, cross_cos):
+    # whether a sightline in (dx, dy, dz) crosses cell (i, j, k)'s surface steeply enough for its
+    # pass to count: |d . n| >= cross_cos, n the cell's unit normal (3, nx, ny, nz); a zero normal
+    # (no gradient: no surface to graze) always counts, and so does every pass at cross_cos 0
+    if cross_cos <= 0.0:
+        return True
+    nx, ny, nz = normal[0, i, j, k], normal[1, i, j, k], normal[2, i, j, k]
+    if nx == 0.0 and ny == 0.0 and nz == 0.0:
+        return True
+    return abs(dx * nx + dy * ny + dz * nz) >= cross_cos
 
 
 @njit(inline="always")
@@ -58,16 +73,18 @@ def _cell_sigma(sigma, lo, voxel, x, y, z):
 
 
 @njit(parallel=True, cache=True)
-def sightlines_kernel(grid, rays, march, reached, passed, stop):
+def sightlines_kernel(grid, normal, rays, march, reached, passed, stop):
     """One camera's rays (R, 3) from tn to tf (R,): stop (R,) where each ray's optical depth
     first exceeds reach_tau (inf: it leaves the box first); reached / passed (nx, ny, nz) uint8
     set to 1 at the cells of the steps [t0, t1) (the cell of their midpoint) the ray enters with
     T >= reach_t (t0 <= stop: the step the ray stops in is reached, however dense) / whose far
-    end plus past it still has T >= reach_t (t1 + past <= stop). The outputs stay plain
-    arguments (numba's parallel loops lose writes into arrays held in a tuple: `_march_kernels`)."""
+    end plus past it still has T >= reach_t (t1 + past <= stop) and that the ray crosses, not
+    grazes (`_crosses`: normal (3, nx, ny, nz) float32 unit normals, read only where cross_cos
+    > 0). The outputs stay plain arguments (numba's parallel loops lose writes into arrays held
+    in a tuple: `_march_kernels`)."""
     sigma, lo, voxel = grid
     o, d, tn, tf = rays
-    step, reach_tau, past = march
+    step, reach_tau, past, cross_cos = march
     R = o.shape[0]
     for r in prange(R):
         st = np.inf
@@ -93,7 +110,7 @@ def sightlines_kernel(grid, rays, march, reached, passed, stop):
                 i, j, k, sg = _cell_sigma(sigma, lo, voxel, o[r, 0] + d[r, 0] * tm, o[r, 1] + d[r, 1] * tm, o[r, 2] + d[r, 2] * tm)
                 if i >= 0:
                     reached[i, j, k] = 1
-                    if t1 + past <= st:
+                    if t1 + past <= st and _crosses(normal, i, j, k, d[r, 0], d[r, 1], d[r, 2], cross_cos):
                         passed[i, j, k] = 1
         stop[r] = st
 

@@ -12,7 +12,11 @@ by matter, so the snow's fall test on a reconstructed field asks only the densit
    each ray stops where its transmittance first falls under `reach_t`;
 3. per cell, over cameras: reached = some ray of the camera had T >= reach_t at the cell;
    seen past = some ray of the camera still had T >= reach_t `past` further on (a surface's
-   depth: the ray saw through the cell to beyond it);
+   depth: the ray saw through the cell to beyond it) and crossed the cell's surface rather than
+   grazed it (|d . n| >= `cross_cos`, n the unit gradient of the bake blurred by `normal_blur`
+   cells: a sightline skimming a soft top within a cell sees through its upper part, while a
+   steeper one stops in the same cell; at cell resolution the skim says nothing about the
+   surface the steep one found);
 4. skin = reached by at least one camera and seen past by at most `share` of the cameras that
    reach it;
 5. (`enclosed`) a second pass over the same rays: past each ray's stop, the cells it does not
@@ -65,6 +69,21 @@ class ShelterConfig:
     share: float = 0.0
     """A reached cell is roof where at most this share of the cameras that reach it see past it;
     0: none does."""
+    cross_cos: float = 0.7
+    """A camera's pass through a cell counts as seen past only where its sightline crosses the
+    cell's surface: |d . n| >= this (n: `normal_blur`; a cell with no gradient has no surface to
+    graze, and every pass counts there); 0: every pass counts (session 16's rule). Measured
+    (/work/s17/shelter/v17.py, 256 cells, straight-up fall rays from up-facing recon-mesh hits,
+    one thread): 0 / 0.5 / 0.6 / 0.7 / 0.8: reconstructed box_under_roof truly sheltered open
+    0.469 / 0.130 / 0.059 / 0.031 / 0.024 (truly open 0.986 / 0.985 / 0.985 / 0.985 / 0.985); the
+    fox's head top (view 37) 0.611 / 0.553 / 0.527 / 0.499 / 0.475; the reconstructed street's
+    truly sheltered 0.216 / 0.198 / - / 0.196 / - (open 0.991 / 0.991 / - / 0.990 / -). The roof
+    box's soft top is skimmed by about half the cameras that reach it (session 16): their passes
+    unroofed it."""
+    normal_blur: float = 1.0
+    """The cells' normals for `cross_cos`: the gradient (central differences) of the bake blurred
+    by a Gaussian of this many cells (0: the raw bake's), unit length; zero where its length is
+    under 1e-6 of the grid's largest."""
     enclosed: bool = True
     """Whether the unreached cells hidden only behind attested skin count too
     (`Evidence.roof_mask`): a camera's sightline stops where T falls to `reach_t`, so the skin a
@@ -83,6 +102,8 @@ class ShelterConfig:
         if self.reach_t <= 0:  # T never falls under 0: no sightline stops, nothing is reached as a surface
             raise ConfigError(f"evidence reach_t: must be above 0, got {self.reach_t!r}")
         check_range("evidence share", self.share, 0.0, 1.0)
+        check_range("evidence cross_cos", self.cross_cos, 0.0, 1.0)
+        check_positive("evidence normal_blur", self.normal_blur, allow_zero=True)
 
 
 @dataclass
@@ -165,6 +186,34 @@ def fall_transmittance(grid: np.ndarray, lo: np.ndarray, voxel: float, origins: 
     return np.exp(-out)
 
 
+def cell_normals(sigma: np.ndarray, blur: float) -> np.ndarray:
+    """(3, nx, ny, nz) float32 unit normals of a baked density: the gradient (central differences,
+    one-sided at the grid's faces) of sigma blurred by a Gaussian of `blur` cells (0: sigma's
+    own; sigma scaled to [0, 1] first), normalised; zero where the gradient's length is under
+    1e-6 of its largest (nowhere a surface). The sign is not used (`cross_cos` asks |d . n|).
+    Memory: 12 bytes a cell (200 MB at 256 cells on a cube), freed once the sightlines ran."""
+    from scipy.ndimage import gaussian_filter
+
+    s = np.nan_to_num(np.asarray(sigma, np.float32), nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)
+    if s.size == 0 or min(s.shape) < 2:
+        return np.zeros((3,) + s.shape, np.float32)
+    top = float(s.max())
+    if not top > 0:
+        return np.zeros((3,) + s.shape, np.float32)
+    s = s / np.float32(top)  # in [0, 1]: a density near float32's largest keeps a finite gradient (the direction is unchanged)
+    sm = gaussian_filter(s, float(blur), mode="nearest") if blur > 0 else s
+    out = np.empty((3,) + s.shape, np.float32)
+    for a in range(3):
+        out[a] = np.gradient(sm, axis=a)
+    del sm
+    norm = np.sqrt((out * out).sum(axis=0))
+    big = float(norm.max()) if norm.size else 0.0
+    flat = ~(norm > 1e-6 * big) if big > 0 else np.ones(norm.shape, bool)
+    out /= np.where(flat, np.float32(1.0), norm)[None]
+    out[:, flat] = 0.0
+    return out
+
+
 def camera_rays(cam, voxel: float, rays_per_cell: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
     """A camera's sightlines at the stride that puts about `rays_per_cell` rays across a cell of
     `voxel` at `depth`: the camera resized so its focal length is depth x rays_per_cell / voxel
@@ -197,14 +246,18 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     n_rays = 0
     kept = []
     grid = Grid(sigma, lo, float(voxel))
+    cross = float(config.cross_cos)
+    t_n = time.perf_counter()
+    normal = cell_normals(sigma, config.normal_blur) if cross > 0 else np.zeros((3, 1, 1, 1), np.float32)
+    normals_s = time.perf_counter() - t_n
 
     def march(o, d):
         tn, tf = grid_span(lo, voxel, shape, o, d)
         if reference:
-            r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past)
+            r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, normal, cross)
             return r.reshape(-1), p.reshape(-1), st
         st = np.empty(len(o))
-        sightlines_kernel(grid, Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), March(step, float(reach_tau), float(past)),
+        sightlines_kernel(grid, normal, Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), March(step, float(reach_tau), float(past), cross),
                           fr.reshape(shape), fp.reshape(shape), st)
         return fr, fp, st
 
@@ -228,6 +281,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             add_flags_kernel(fr, fp, n_reached, n_passed)
         if progress is not None:
             progress.update(1)
+    del normal
     ev = Evidence(sigma, lo, float(voxel), n_reached.reshape(shape), n_passed.reshape(shape), float(past), config)
     # pass 2: behind whose surface each camera's unreached cells lie (attested by pass 1 or not)
     attested = ev.skin_mask()
@@ -250,7 +304,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     if progress is not None:
         progress.update(1)
     ev.stats = evidence_stats(ev)
-    ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0})
+    ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0, "normals_s": normals_s})
     return ev
 
 

@@ -344,7 +344,8 @@ class Shelter:
         stats = {**ev.stats, "bake_s": bake_s, "cell_m": voxel * fr.scale, "past_m": float(past_m),
                  "past_scale": f"assumed ({fr.scale_est.method}): {past_m:g} m is {past_m / fr.scale:.4g} field units only as far "
                                "as that guess of the metres holds" if assumed else fr.scale_est.method,
-                 "reach_t": config.reach_t, "share": config.share, "enclosed": config.enclosed, "rays_per_cell": config.rays_per_cell}
+                 "reach_t": config.reach_t, "share": config.share, "enclosed": config.enclosed, "rays_per_cell": config.rays_per_cell,
+                 "cross_cos": config.cross_cos, "normal_blur": config.normal_blur}
         return cls(appearance, ev, roof, stats)
 
     def transmittance(self, points: np.ndarray, dirs: np.ndarray, *, start_m: float, t_min: float = 0.0) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 from geoweather.cameras import Camera
 from geoweather.config import ConfigError
 from geoweather.field._reference import fall_tau_reference, sightlines_reference
-from geoweather.field.shelter import ShelterConfig, box_span, build_evidence, fall_transmittance, grid_span
+from geoweather.field.shelter import ShelterConfig, box_span, build_evidence, cell_normals, fall_transmittance, grid_span
 
 VOX = 0.05
 LO = np.array([-1.0, -1.0, 0.0])
@@ -137,9 +137,14 @@ def test_density_no_camera_reaches_does_not_shelter():
     ev = build_evidence(sig, LO, VOX, cams, past=0.1, config=ShelterConfig(rays_per_cell=3.0))
     assert (ev.reached[blob] == 0).all() and (ev.hidden_unattested[blob] > 0).all()
     assert not ev.roof_mask()[blob].any() and not ev.roof_mask()[away].any()
-    assert (ev.seen_past[curtain & (np.abs(x) < 0.2)] > 0).all()
+    # the side camera crosses the curtain's face (its passes count) above its lowest row, whose
+    # blurred normal is the underside's: skimmed along it, not seen past (`cross_cos`)
+    assert (ev.seen_past[curtain & (np.abs(x) < 0.2) & (z >= 0.65)] > 0).all()
     assert _up_T(sig, [(0.0, 0.0)], 0.1)[0] < 0.05  # the field as it is: e^-4
-    assert _up_T(ev.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] == 1.0
+    assert _up_T(ev.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] >= 0.5
+    every = build_evidence(sig, LO, VOX, cams, past=0.1, config=ShelterConfig(rays_per_cell=3.0, cross_cos=0.0))
+    assert (every.seen_past[curtain & (np.abs(x) < 0.2)] > 0).all()
+    assert _up_T(every.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] == 1.0
 
 
 def test_rays_parallel_to_the_grids_planes():
@@ -208,13 +213,17 @@ def test_kernels_agree_with_their_numpy_definitions_on_a_random_field():
     rng = np.random.default_rng(3)
     sig = (rng.random(SHAPE) ** 12 * 200).astype(np.float32)
     cams = _ring(n=5, size=(30, 24))
-    a = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0))
-    b = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0), reference=True)
-    np.testing.assert_array_equal(a.reached, b.reached)
-    np.testing.assert_array_equal(a.seen_past, b.seen_past)
-    np.testing.assert_array_equal(a.hidden_attested, b.hidden_attested)
-    np.testing.assert_array_equal(a.hidden_unattested, b.hidden_unattested)
-    assert 0 < a.roof_mask().sum() < (sig > 0).sum()
+    for cc in (0.0, 0.7):  # every pass, and only the passes that cross a cell's surface
+        a = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0, cross_cos=cc))
+        b = build_evidence(sig, LO, VOX, cams, past=0.12, config=ShelterConfig(rays_per_cell=2.0, cross_cos=cc), reference=True)
+        np.testing.assert_array_equal(a.reached, b.reached)
+        np.testing.assert_array_equal(a.seen_past, b.seen_past)
+        np.testing.assert_array_equal(a.hidden_attested, b.hidden_attested)
+        np.testing.assert_array_equal(a.hidden_unattested, b.hidden_unattested)
+        assert 0 < a.roof_mask().sum() < (sig > 0).sum()
+        if cc == 0.0:
+            every = a.seen_past
+    assert (a.seen_past <= every).all() and (a.seen_past < every).any()  # grazing passes dropped, none added
     o = rng.uniform(LO, LO + np.array(SHAPE) * VOX, (300, 3))
     d = rng.normal(size=(300, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -246,6 +255,10 @@ def test_bad_evidence_settings_are_one_line_errors():
         ShelterConfig(share=-0.1)
     with pytest.raises(ConfigError, match="evidence rays_per_cell"):
         ShelterConfig(rays_per_cell=0.0)
+    with pytest.raises(ConfigError, match="evidence cross_cos"):
+        ShelterConfig(cross_cos=1.5)
+    with pytest.raises(ConfigError, match="evidence normal_blur"):
+        ShelterConfig(normal_blur=-1.0)
     with pytest.raises(ConfigError, match="evidence past"):
         build_evidence(np.zeros(SHAPE, np.float32), LO, VOX, [], past=-1.0)
 
@@ -262,3 +275,39 @@ def test_a_soft_grounds_own_skin_does_not_roof_its_fall_ray():
     xy = [(0.0, 0.0), (0.35, -0.2)]
     assert (_up_T(ev.roof(), xy, zs, start=0.0) < 0.5).all()
     np.testing.assert_array_equal(_up_T(ev.roof(), xy, zs, start=2 * VOX) >= 0.5, True)
+
+
+def test_a_soft_roof_sheet_skimmed_by_low_cameras_still_shelters():
+    """A 10 cm roof sheet of optical depth 1 straight through (T 0.37: the field blocks the flake)
+    0.6 m square, 40 cm over the ground, seen from above and by a ring of low cameras 40 cm over
+    it: their shallow sightlines clip its edges and soft top and see 10 cm past cells the steep
+    ones stop in. Counted as seen past (cross_cos 0, session 16's rule: box_under_roof's leak),
+    0.31 of the ground under it falls open; counted only where a sightline crosses the cell's
+    surface (|d . n| >= 0.7, the default), none does."""
+    x, y, z = _centres()
+    sig = _ground()
+    sheet = (np.abs(x) < 0.3) & (np.abs(y) < 0.3) & (z >= 0.5) & (z < 0.6)
+    sig[sheet] = 10.0
+    cams = _ring(n=12, radius=2.5, height=0.9, target=(0.0, 0.0, 0.5)) + _ring(n=8, radius=2.5, height=2.0)
+    xs = np.linspace(-0.275, 0.275, 12)
+    xy = [(a, b) for a in xs for b in xs]
+    assert (_up_T(sig, xy, 0.1, start=0.1) < 0.5).all()
+    every = build_evidence(sig, LO, VOX, cams, past=0.1, config=ShelterConfig(cross_cos=0.0))
+    assert (_up_T(every.roof(), xy, 0.1, start=0.1) >= 0.5).mean() > 0.25  # the leak
+    ev = build_evidence(sig, LO, VOX, cams, past=0.1)
+    assert ev.config.cross_cos == 0.7
+    assert (_up_T(ev.roof(), xy, 0.1, start=0.1) < 0.5).all()
+    np.testing.assert_array_equal(_up_T(ev.roof(), [(0.7, 0.7), (-0.8, 0.2)], 0.1, start=0.1), 1.0)  # open ground stays open
+
+
+def test_cell_normals_of_a_slab_face_it_and_are_zero_in_empty_space():
+    """The normals `cross_cos` reads: across a slab's top face, along the vertical; far from any
+    density (no gradient), zero vectors, where every pass counts."""
+    x, y, z = _centres()
+    sig = np.where(z < 0.3, 100.0, 0.0).astype(np.float32)
+    n = cell_normals(sig, 1.0)
+    top = _cell(0.0, 0.0, 0.325)
+    np.testing.assert_allclose(np.abs(n[:, top[0], top[1], top[2]]), [0.0, 0.0, 1.0], atol=1e-5)
+    far = _cell(0.0, 0.0, 0.925)
+    np.testing.assert_array_equal(n[:, far[0], far[1], far[2]], 0.0)
+    assert cell_normals(np.zeros(SHAPE, np.float32), 1.0).any() == False  # noqa: E712

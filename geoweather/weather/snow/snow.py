@@ -368,6 +368,14 @@ class Snow(WeatherConfig):
     these keeps the synthetic roof; 0 keeps the fox's head."""
     evidence_enclosed: bool = True
     """Whether unreached density hidden only behind attested skin counts (`ShelterConfig.enclosed`)."""
+    evidence_cross_cos: float = 0.7
+    """A training sightline's pass through a cell counts as seen past only where it crosses the
+    cell's surface, |d . n| >= this (`ShelterConfig.cross_cos`, its measured sweep there); 0:
+    every pass (session 16's rule, which unroofed box_under_roof: 0.47 of its sheltered ground
+    open, 0.031 at 0.7)."""
+    evidence_normal_blur: float = 1.0
+    """The baked cells' normals for `evidence_cross_cos`: the bake's gradient blurred by this
+    many cells (`ShelterConfig.normal_blur`)."""
     evidence_start_voxels: float = 2.0
     """The roof test's fall rays start this many of the field's voxels (`field_voxel_m`: a hash
     field's extraction voxel) past the surface: the density the surface's own camera rays crossed
@@ -470,6 +478,9 @@ class Snow(WeatherConfig):
         check_range("snow.evidence_share", self.evidence_share, 0.0, 1.0)
         if not isinstance(self.evidence_enclosed, bool):
             raise ConfigError(f"snow.evidence_enclosed: must be true or false, got {self.evidence_enclosed!r}")
+        check_range("snow.evidence_cross_cos", self.evidence_cross_cos, 0.0, 1.0)
+        check_positive("snow.evidence_normal_blur", self.evidence_normal_blur, allow_zero=True)
+        check_finite("snow.evidence_normal_blur", self.evidence_normal_blur)
         check_positive("snow.evidence_start_voxels", self.evidence_start_voxels, allow_zero=True)
         check_finite("snow.evidence_start_voxels", self.evidence_start_voxels)
         if self.far_m is not None:

@@ -399,7 +399,8 @@ def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | No
         if not cfg.fall_evidence or not callable(getattr(app, "shelter", None)):
             return None
         shelter = app.shelter(cells=int(cfg.evidence_cells), rays_per_cell=cfg.evidence_rays_per_cell, reach_t=cfg.evidence_reach_t,
-                              share=cfg.evidence_share, enclosed=cfg.evidence_enclosed, past_m=cfg.evidence_past_m)
+                              share=cfg.evidence_share, enclosed=cfg.evidence_enclosed, cross_cos=cfg.evidence_cross_cos,
+                              normal_blur=cfg.evidence_normal_blur, past_m=cfg.evidence_past_m)
         if shelter is None:
             return None
         return EvidenceFall(shelter, cfg.evidence_start_voxels * voxel, cfg.field_transmittance_min)
