@@ -73,13 +73,15 @@ class ShelterConfig:
     """A camera's pass through a cell counts as seen past only where its sightline crosses the
     cell's surface: |d . n| >= this (n: `normal_blur`; a cell with no gradient has no surface to
     graze, and every pass counts there); 0: every pass counts (session 16's rule). Measured
-    (/work/s17/shelter/v17.py, 256 cells, straight-up fall rays from up-facing recon-mesh hits,
-    one thread): 0 / 0.5 / 0.6 / 0.7 / 0.8: reconstructed box_under_roof truly sheltered open
-    0.469 / 0.130 / 0.059 / 0.031 / 0.024 (truly open 0.986 / 0.985 / 0.985 / 0.985 / 0.985); the
-    fox's head top (view 37) 0.611 / 0.553 / 0.527 / 0.499 / 0.475; the reconstructed street's
-    truly sheltered 0.216 / 0.198 / - / 0.196 / - (open 0.991 / 0.991 / - / 0.990 / -). The roof
-    box's soft top is skimmed by about half the cameras that reach it (session 16): their passes
-    unroofed it."""
+    through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256 cells,
+    straight-up fall rays from the up-facing recon-mesh hits, one thread, quiet), 0 -> 0.7:
+    reconstructed box_under_roof truly sheltered open 0.469 -> 0.031 (truly open 0.986 -> 0.985);
+    the reconstructed street's truly sheltered 0.216 -> 0.196 (open 0.991 -> 0.990); the fox's
+    head top (view 37) 0.611 -> 0.499. The sweep 0.5 / 0.6 / 0.8 (a scratch twin of this
+    kernel, /work/s17/shelter/v17.py, which gives the same figures at 0 and 0.7): roof box 0.130
+    / 0.059 / 0.024, fox head 0.553 / 0.527 / 0.475, street at 0.5 0.198: 0.7 is the least of
+    them that keeps the roof box under 0.05. The roof box's soft top is skimmed by about half the
+    cameras that reach it (session 16): their passes unroofed it."""
     normal_blur: float = 1.0
     """The cells' normals for `cross_cos`: the gradient (central differences) of the bake blurred
     by a Gaussian of this many cells (0: the raw bake's), unit length; zero where its length is
@@ -191,7 +193,9 @@ def cell_normals(sigma: np.ndarray, blur: float) -> np.ndarray:
     one-sided at the grid's faces) of sigma blurred by a Gaussian of `blur` cells (0: sigma's
     own; sigma scaled to [0, 1] first), normalised; zero where the gradient's length is under
     1e-6 of its largest (nowhere a surface). The sign is not used (`cross_cos` asks |d . n|).
-    Memory: 12 bytes a cell (200 MB at 256 cells on a cube), freed once the sightlines ran."""
+    Memory: three times the bake (float32 x 3; 63 MB on the fox at 256 cells, about 0.5 GB at
+    512), with the blurred copy and the norm (each the bake's size) alive while it runs; freed
+    once the sightlines ran."""
     from scipy.ndimage import gaussian_filter
 
     s = np.nan_to_num(np.asarray(sigma, np.float32), nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)

@@ -519,6 +519,45 @@ def test_snow_on_a_hash_field_asks_the_density_its_photos_attest(box_run):
         Snow(fall_evidence="yes")
 
 
+def test_the_roof_tests_fall_rays_ask_the_mesh_within_a_skin_of_the_surface(box_run):
+    """The fox's wall: up-facing bumps of an extracted wall, whose fall rays the wall's own crumpled
+    sheets stop within a few cm, fell open through the coarser roof grid (3.1 / 3.9 % of the wall
+    with snow). `evidence_near_m` (None: `evidence_past_m`, the skin's depth) lets the mesh stop
+    a fall ray from `fall_clearance_m` to that distance; beyond it only the attested density
+    does. Here the roof grid is made to let everything through, so the mesh alone decides: its box
+    face 5 cm along the ray blocks, 30 cm along it does not, and with evidence_near_m 0 nothing does."""
+    from geoweather.weather.snow.snow import Snow
+    from geoweather.weather.snow.snow_cover import EvidenceFall, field_fall
+
+    sc = gw.load_scene(str(box_run[0]))
+    cfg = Snow(depth_m=0.05, metaball_size_m=0.2, evidence_cells=64, fall_evidence=True, fall_clearance_m=0.01)
+    ff = field_fall(sc, cfg)
+    assert ff.near_m == cfg.evidence_past_m == 0.1 and ff.clearance_m == 0.01 and ff.caster is sc.caster
+    assert ff.describe()["mesh_near_m"] == 0.1
+    lo, hi = np.asarray(sc.bounds, np.float64)
+    o = np.array([[hi[0] + 1.0, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])]], np.float32)
+    d = np.array([[-1.0, 0.0, 0.0]], np.float32)
+    h = sc.caster.intersect(o, d)
+    assert h.face[0] >= 0
+    face = h.point[0].astype(np.float64)
+    p = (face[None] + np.array([[0.05], [0.3]]) * np.array([1.0, 0.0, 0.0])).astype(np.float32)
+    dd = np.ascontiguousarray(np.broadcast_to(d, p.shape))
+
+    class Open:  # a roof grid that lets every ray through: only the mesh can block
+        stats = {}
+
+        def transmittance(self, o, d, *, start_m, t_min):
+            return np.ones(len(o))
+
+    near = EvidenceFall(Open(), ff.start_m, ff.t_min, caster=ff.caster, clearance_m=ff.clearance_m, near_m=ff.near_m)
+    np.testing.assert_array_equal(near.blocked(p, dd), [True, False])
+    none = field_fall(sc, replace(cfg, evidence_near_m=0.0))
+    assert none.caster is None and none.describe()["mesh_near_m"] == 0.0
+    np.testing.assert_array_equal(EvidenceFall(Open(), ff.start_m, ff.t_min).blocked(p, dd), [False, False])
+    with pytest.raises(ConfigError, match="snow.evidence_near_m"):
+        Snow(evidence_near_m=-0.1)
+
+
 def test_snow_on_a_hash_field_without_training_cameras_asks_the_mesh(box_run):
     """A run that lists no training cameras has no sightline that attests any density: the roof
     test does not apply, the mesh's is used, and the manifest's note says why."""

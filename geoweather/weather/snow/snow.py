@@ -373,6 +373,13 @@ class Snow(WeatherConfig):
     cell's surface, |d . n| >= this (`ShelterConfig.cross_cos`, its measured sweep there); 0:
     every pass (session 16's rule, which unroofed box_under_roof: 0.47 of its sheltered ground
     open, 0.031 at 0.7)."""
+    evidence_near_m: float | None = None
+    """Within this many metres of the surface (from `fall_clearance_m`'s start) the roof test's
+    fall rays also ask the scene's mesh: None, `evidence_past_m` (the skin's depth: density that
+    close in front of a surface is attested skin whatever the cameras, and the mesh, extracted at
+    half the bake's cell, resolves it finer: the wall's crumples that shelter their own up-facing
+    bumps); 0: the roof grid alone (session 16). The haze the mesh test wrongly stopped flakes at
+    lies 20-80 cm over the fox's head, beyond it."""
     evidence_normal_blur: float = 1.0
     """The baked cells' normals for `evidence_cross_cos`: the bake's gradient blurred by this
     many cells (`ShelterConfig.normal_blur`)."""
@@ -480,7 +487,8 @@ class Snow(WeatherConfig):
             raise ConfigError(f"snow.evidence_enclosed: must be true or false, got {self.evidence_enclosed!r}")
         check_range("snow.evidence_cross_cos", self.evidence_cross_cos, 0.0, 1.0)
         check_positive("snow.evidence_normal_blur", self.evidence_normal_blur, allow_zero=True)
-        check_finite("snow.evidence_normal_blur", self.evidence_normal_blur)
+        if self.evidence_near_m is not None:
+            check_positive("snow.evidence_near_m", self.evidence_near_m, allow_zero=True)
         check_positive("snow.evidence_start_voxels", self.evidence_start_voxels, allow_zero=True)
         check_finite("snow.evidence_start_voxels", self.evidence_start_voxels)
         if self.far_m is not None:

@@ -361,19 +361,30 @@ class FieldFall:
 class EvidenceFall:
     """The roof test (`Snow.fall_evidence`): a flake reaches a point along a ray when the density
     the training photos attest (`shelter`: the appearance's `Shelter`, `field.shelter`) lets at
-    least `t_min` through from `start_m` along the ray to the grid's box."""
+    least `t_min` through from `start_m` along the ray to the grid's box, and (`near_m` > 0) the
+    scene's mesh (`caster`) has nothing along it from `clearance_m` to `near_m`
+    (`Snow.evidence_near_m`: within a skin's depth of the surface the mesh is that skin at the
+    mesh's finer voxel)."""
 
     shelter: Any
     start_m: float
     t_min: float
+    caster: Any = None
+    clearance_m: float = 0.0
+    near_m: float = 0.0
     kind: str = "evidence"
 
     def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        """(N,) bool: rays (N, 3) along which the attested density stops the flake."""
-        return self.shelter.transmittance(origins, dirs, start_m=self.start_m, t_min=self.t_min) < self.t_min
+        """(N,) bool: rays (N, 3) along which the attested density, or the mesh within `near_m`, stops the flake."""
+        out = self.shelter.transmittance(origins, dirs, start_m=self.start_m, t_min=self.t_min) < self.t_min
+        if self.caster is not None and self.near_m > self.clearance_m and len(out):
+            o = np.asarray(origins, np.float32) + np.asarray(dirs, np.float32) * np.float32(self.clearance_m)
+            out |= self.caster.occluded(o, np.asarray(dirs, np.float32), tmax=float(self.near_m - self.clearance_m))
+        return out
 
     def describe(self) -> dict:
-        return {"start_m": self.start_m, "transmittance_min": self.t_min, **self.shelter.stats}
+        return {"start_m": self.start_m, "transmittance_min": self.t_min, "mesh_near_m": self.near_m if self.caster is not None else 0.0,
+                "mesh_near_from_m": self.clearance_m, **self.shelter.stats}
 
 
 def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | None:
@@ -403,7 +414,9 @@ def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | No
                               normal_blur=cfg.evidence_normal_blur, past_m=cfg.evidence_past_m)
         if shelter is None:
             return None
-        return EvidenceFall(shelter, cfg.evidence_start_voxels * voxel, cfg.field_transmittance_min)
+        near = cfg.evidence_past_m if cfg.evidence_near_m is None else float(cfg.evidence_near_m)
+        return EvidenceFall(shelter, cfg.evidence_start_voxels * voxel, cfg.field_transmittance_min,
+                            caster=scene.caster if near > 0 and scene.n_faces else None, clearance_m=fall_clearance(scene, cfg), near_m=near)
     return FieldFall(app, cfg.field_start_voxels * voxel, cfg.field_step_voxels * voxel, cfg.field_transmittance_min)
 
 
