@@ -326,27 +326,26 @@ class Snow(WeatherConfig):
     pass of its transmittance), the fall rays ask the density its training photos attest (the
     roof test, `field.shelter`) instead of the extracted mesh: a flake is stopped by matter, and
     the matter the photos attest is density a training sightline reached (T >= `evidence_reach_t`)
-    and none saw past by `evidence_past_m`, and (`evidence_enclosed`) what lies behind such skin
-    only; haze every sightline passes, or that hides only behind such haze, is the fit's guess.
-    Built once when snow prepares (bake + two passes of
-    sightlines: 30-90 s on the fox at one thread, against 6 s for the mesh test; its stats in the
-    manifest's `field_fall`). A run with no training
+    and none that crosses its surface (`evidence_cross_cos`) saw past by `evidence_past_m`, and
+    (`evidence_enclosed`) what lies behind such skin only; haze every sightline passes, or that
+    hides only behind such haze, is the fit's guess; within `evidence_near_m` of the surface the
+    mesh is asked too. Built once when snow prepares (bake, normals, two passes of sightlines:
+    15 s on the fox at one thread at load ~3, 30-90 s at load 7 in session 16, against 6 s for
+    the mesh test; its stats in the manifest's `field_fall`). A run with no training
     cameras has no evidence: the mesh test, said in the manifest.
-    Why opt-in (session 16, /work/s16/shelter/variants.py: straight-up fall rays from the recon
-    mesh's up-facing hits, start 2 voxels): on the fox (/work/s15/fox/run) the share that falls
-    open in views 0 / 21 / 37 / 39 goes 0.12 / 0.13 / 0.19 / 0.17 (mesh) -> 0.18 / 0.29 / 0.45 /
-    0.50, the head top of view 37 0.26 -> 0.61. Against ground truth, the up-facing pixels the
-    true geometry shelters (at the same training pixels): a 7-minute reconstruction of the
-    synthetic street (56 views) 0.216 (mesh) -> 0.216 (under the bus shelter 0.16 -> 0.06, the
-    balcony 0.32 -> 0.27, cars 0.47 -> 0.56, poles 0.70 -> 1.0), where the truth is open 0.986 ->
-    0.991; but synthetic:box_under_roof (14 minutes, 29 dB) 0.001 -> 0.47: the 4.4 m roof's top
-    skin lies at the field box's top face, soft, and the cameras' grazing rays see 10 cm past it
-    along their own direction (seen past by about half of those that reach it; `evidence_share`
-    0.75 re-thresholding the skin alone gives 0.29, and the fox's head top 0.49). And the fox's wall is
-    not bare: snow on 3.1 / 3.9 % of its pixels (within 3 cm of its plane) in views 37 / 39 against the
-    mesh test's 0.15 / 0.28 % (/work/s16/shelter/wall.py, the committed rule): up-facing
-    bumps of the wall's extracted mesh, whose fall rays the mesh's stacked sheets stopped. A
-    default may not make a capture worse.
+    Why opt-in (session 17, /work/s17/shelter/pub.py through `field_fall`: straight-up fall rays
+    from the recon mesh's up-facing hits, 256 cells; mesh test -> session 16's rule -> this one,
+    `evidence_cross_cos` 0.7 and `evidence_near_m` the skin's depth): against ground truth, the
+    up-facing pixels the true geometry shelters (at the same training pixels) that fall open: a
+    14-minute reconstruction of synthetic:box_under_roof (29 dB) 0.001 -> 0.469 -> 0.031 (truly
+    open 0.976 -> 0.986 -> 0.985); a 7-minute reconstruction of the synthetic street (56 views)
+    0.216 -> 0.216 -> 0.196 (truly open 0.986 -> 0.991 -> 0.990). On the fox (/work/s15/fox/run)
+    the head top of view 37 0.26 -> 0.61 -> 0.44 open (views 0 / 21 / 37 / 39: 0.12 / 0.13 / 0.19
+    / 0.17 -> 0.18 / 0.29 / 0.45 / 0.50 -> 0.09 / 0.12 / 0.26 / 0.27). The fox's wall is not bare:
+    in the frames (/work/s17/shelter/foxsnow17.py, /work/s16/shelter/wall.py: pixels within 3 cm
+    of its plane) snow on 0.15 / 0.28 % -> 3.1 / 3.9 % -> 1.55 / 2.04 % of it in views 37 / 39:
+    up-facing bumps of the wall's extracted mesh, whose cone of fall rays the mesh's crumpled
+    sheets stopped. A default may not make a capture worse.
     Voxel-grid fields keep their own field test (the evidence is not measured there)."""
     evidence_cells: int = 256
     """The roof test's baked cells along the field's box (`field.shelter.ShelterConfig.cells`)."""
