@@ -83,9 +83,9 @@ class ShelterConfig:
     them that keeps the roof box under 0.05. The roof box's soft top is skimmed by about half the
     cameras that reach it (session 16): their passes unroofed it."""
     normal_blur: float = 1.0
-    """The cells' normals for `cross_cos`: the gradient (central differences) of the bake blurred
-    by a Gaussian of this many cells (0: the raw bake's), unit length; zero where its length is
-    under 1e-6 of the grid's largest."""
+    """The cells' normals for `cross_cos` (`cell_normals`): the gradient of the bake's optical
+    depth per cell (clipped at `NORMAL_TAU_CLIP`) blurred by a Gaussian of this many cells (0:
+    not blurred), unit length; zero where it is under `NORMAL_FLAT_TAU` a cell."""
     enclosed: bool = True
     """Whether the unreached cells hidden only behind attested skin count too
     (`Evidence.roof_mask`): a camera's sightline stops where T falls to `reach_t`, so the skin a
@@ -188,31 +188,39 @@ def fall_transmittance(grid: np.ndarray, lo: np.ndarray, voxel: float, origins: 
     return np.exp(-out)
 
 
-def cell_normals(sigma: np.ndarray, blur: float) -> np.ndarray:
-    """(3, nx, ny, nz) float32 unit normals of a baked density: the gradient (central differences,
-    one-sided at the grid's faces) of sigma blurred by a Gaussian of `blur` cells (0: sigma's
-    own; sigma scaled to [0, 1] first), normalised; zero where the gradient's length is under
-    1e-6 of its largest (nowhere a surface). The sign is not used (`cross_cos` asks |d . n|).
-    Memory: three times the bake (float32 x 3; 63 MB on the fox at 256 cells, about 0.5 GB at
-    512), with the blurred copy and the norm (each the bake's size) alive while it runs; freed
-    once the sightlines ran."""
+NORMAL_TAU_CLIP = 30.0
+"""`cell_normals` reads the bake as optical depth per cell clipped here: a cell of optical depth
+30 lets e^-30 through, nothing any sightline can tell from more, so what lies beyond is the same
+wall to the normal (and one saturated cell, float32's largest, does not dwarf every other
+gradient: review shelter-4)."""
+NORMAL_FLAT_TAU = 1e-6
+"""...and a cell is flat (a zero normal: every pass counts there) where the blurred optical depth
+per cell changes by less than this per cell: an absolute threshold, not one relative to the grid's
+steepest cell."""
+
+
+def cell_normals(sigma: np.ndarray, blur: float, voxel: float = 1.0) -> np.ndarray:
+    """(3, nx, ny, nz) float32 unit normals of a baked density (per unit length, cells of
+    `voxel`): the gradient (central differences, one-sided at the grid's faces) of its optical
+    depth per cell, clipped at `NORMAL_TAU_CLIP`, blurred by a Gaussian of `blur` cells (0: not
+    blurred), normalised; zero where the gradient is under `NORMAL_FLAT_TAU` a cell (no surface).
+    The sign is not used (`cross_cos` asks |d . n|). Memory: three times the bake (float32 x 3;
+    63 MB on the fox at 256 cells, about 0.5 GB at 512), with the blurred copy and the norm (each
+    the bake's size) alive while it runs; freed once the sightlines ran."""
     from scipy.ndimage import gaussian_filter
 
     s = np.nan_to_num(np.asarray(sigma, np.float32), nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)
     if s.size == 0 or min(s.shape) < 2:
         return np.zeros((3,) + s.shape, np.float32)
-    top = float(s.max())
-    if not top > 0:
-        return np.zeros((3,) + s.shape, np.float32)
-    s = s / np.float32(top)  # in [0, 1]: a density near float32's largest keeps a finite gradient (the direction is unchanged)
-    sm = gaussian_filter(s, float(blur), mode="nearest") if blur > 0 else s
+    tau = np.minimum(np.maximum(s, 0.0) * np.float32(voxel), np.float32(NORMAL_TAU_CLIP))
+    sm = gaussian_filter(tau, float(blur), mode="nearest") if blur > 0 else tau
+    del tau
     out = np.empty((3,) + s.shape, np.float32)
     for a in range(3):
         out[a] = np.gradient(sm, axis=a)
     del sm
     norm = np.sqrt((out * out).sum(axis=0))
-    big = float(norm.max()) if norm.size else 0.0
-    flat = ~(norm > 1e-6 * big) if big > 0 else np.ones(norm.shape, bool)
+    flat = ~(norm >= NORMAL_FLAT_TAU)
     out /= np.where(flat, np.float32(1.0), norm)[None]
     out[:, flat] = 0.0
     return out
@@ -252,7 +260,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     grid = Grid(sigma, lo, float(voxel))
     cross = float(config.cross_cos)
     t_n = time.perf_counter()
-    normal = cell_normals(sigma, config.normal_blur) if cross > 0 else np.zeros((3, 1, 1, 1), np.float32)
+    normal = cell_normals(sigma, config.normal_blur, voxel) if cross > 0 else np.zeros((3, 1, 1, 1), np.float32)
     normals_s = time.perf_counter() - t_n
 
     def march(o, d):

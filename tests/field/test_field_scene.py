@@ -554,6 +554,9 @@ def test_the_roof_tests_fall_rays_ask_the_mesh_within_a_skin_of_the_surface(box_
     none = field_fall(sc, replace(cfg, evidence_near_m=0.0))
     assert none.caster is None and none.describe()["mesh_near_m"] == 0.0
     np.testing.assert_array_equal(EvidenceFall(Open(), ff.start_m, ff.t_min).blocked(p, dd), [False, False])
+    far = field_fall(sc, replace(cfg, fall_clearance_m=0.15))  # the street's clearance: past the 0.10 m
+    assert far.caster is not None and not far.asks_mesh
+    assert far.describe()["mesh_near_m"] == 0.0 and "not asked" in far.describe()["mesh_near_note"]
     with pytest.raises(ConfigError, match="snow.evidence_near_m"):
         Snow(evidence_near_m=-0.1)
 

@@ -305,9 +305,26 @@ def test_cell_normals_of_a_slab_face_it_and_are_zero_in_empty_space():
     density (no gradient), zero vectors, where every pass counts."""
     x, y, z = _centres()
     sig = np.where(z < 0.3, 100.0, 0.0).astype(np.float32)
-    n = cell_normals(sig, 1.0)
+    n = cell_normals(sig, 1.0, VOX)
     top = _cell(0.0, 0.0, 0.325)
     np.testing.assert_allclose(np.abs(n[:, top[0], top[1], top[2]]), [0.0, 0.0, 1.0], atol=1e-5)
     far = _cell(0.0, 0.0, 0.925)
     np.testing.assert_array_equal(n[:, far[0], far[1], far[2]], 0.0)
-    assert cell_normals(np.zeros(SHAPE, np.float32), 1.0).any() == False  # noqa: E712
+    assert not cell_normals(np.zeros(SHAPE, np.float32), 1.0, VOX).any()
+
+
+def test_a_saturated_cell_does_not_zero_the_other_cells_normals():
+    """A bake that saturated one cell (float32's largest, as `bake_density` maps +inf) or holds
+    one of 1e9: every other surface keeps its normal (review shelter-4: normalising by the
+    largest density zeroed them all, which silently turned `cross_cos` off)."""
+    x, y, z = _centres()
+    sig = np.where(z < 0.3, 100.0, 0.0).astype(np.float32)
+    ref = cell_normals(sig, 1.0, VOX)
+    top = _cell(0.0, 0.0, 0.325)
+    for hot in (np.finfo(np.float32).max, 1e9, np.inf):
+        s2 = sig.copy()
+        s2[_cell(0.8, 0.8, 0.9)] = hot
+        n = cell_normals(s2, 1.0, VOX)
+        assert np.isfinite(n).all()
+        np.testing.assert_allclose(n[:, top[0], top[1], top[2]], ref[:, top[0], top[1], top[2]], atol=1e-6)
+        assert (np.abs(n).sum(0) > 0).sum() >= (np.abs(ref).sum(0) > 0).sum()

@@ -655,7 +655,7 @@ class SnowLayer(WeatherLayer):
         """Why a hash field's scene asks the mesh (`snow_cover.evidence_note`), for the manifest."""
         self.clearance = 0.0 if self.field_fall is not None else fall_clearance(scene, config)
         """Metres the mesh test's fall-visibility rays start from the surface (`snow_cover.fall_clearance`)."""
-        if self.field_fall is not None and config.fall_clearance_m is not None:
+        if self.field_fall is not None and config.fall_clearance_m is not None and not getattr(self.field_fall, "asks_mesh", False):
             print(f"geoweather: snow: fall_clearance_m {config.fall_clearance_m:g} not used: fall_test 'auto' asks this "
                   f"scene's field (its start is {'evidence_start_voxels' if self.field_fall.kind == 'evidence' else 'field_start_voxels'}); "
                   "give fall_test 'mesh' to use it", file=sys.stderr, flush=True)

@@ -377,14 +377,24 @@ class EvidenceFall:
     def blocked(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(N,) bool: rays (N, 3) along which the attested density, or the mesh within `near_m`, stops the flake."""
         out = self.shelter.transmittance(origins, dirs, start_m=self.start_m, t_min=self.t_min) < self.t_min
-        if self.caster is not None and self.near_m > self.clearance_m and len(out):
+        if self.asks_mesh and len(out):
             o = np.asarray(origins, np.float32) + np.asarray(dirs, np.float32) * np.float32(self.clearance_m)
             out |= self.caster.occluded(o, np.asarray(dirs, np.float32), tmax=float(self.near_m - self.clearance_m))
         return out
 
+    @property
+    def asks_mesh(self) -> bool:
+        """Whether `blocked` asks the mesh at all: a caster, and `near_m` beyond `clearance_m`
+        (on the street the clearance, 0.15 m, is past the 0.10 m: review shelter-5)."""
+        return self.caster is not None and self.near_m > self.clearance_m
+
     def describe(self) -> dict:
-        return {"start_m": self.start_m, "transmittance_min": self.t_min, "mesh_near_m": self.near_m if self.caster is not None else 0.0,
-                "mesh_near_from_m": self.clearance_m, **self.shelter.stats}
+        out = {"start_m": self.start_m, "transmittance_min": self.t_min, "mesh_near_m": self.near_m if self.asks_mesh else 0.0,
+               "mesh_near_from_m": self.clearance_m}
+        if self.caster is not None and not self.asks_mesh:
+            out["mesh_near_note"] = (f"not asked: fall_clearance {self.clearance_m:.4g} m is at or past evidence_near_m "
+                                     f"{self.near_m:.4g} m")
+        return {**out, **self.shelter.stats}
 
 
 def field_fall(scene: "SceneView", cfg: "Snow") -> FieldFall | EvidenceFall | None:
