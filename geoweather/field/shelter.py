@@ -76,7 +76,7 @@ class ShelterConfig:
     through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256 cells,
     straight-up fall rays from the up-facing recon-mesh hits, one thread, quiet), 0 -> 0.7:
     reconstructed box_under_roof truly sheltered open 0.469 -> 0.031 (truly open 0.986 -> 0.985);
-    the reconstructed street's truly sheltered 0.216 -> 0.196 (open 0.991 -> 0.990); the fox's
+    the reconstructed street's truly sheltered 0.216 -> 0.196 (open 0.991 -> 0.991); the fox's
     head top (view 37) 0.611 -> 0.499. The sweep 0.5 / 0.6 / 0.8 (a scratch twin of this
     kernel, /work/s17/shelter/v17.py, which gives the same figures at 0 and 0.7): roof box 0.130
     / 0.059 / 0.024, fox head 0.553 / 0.527 / 0.475, street at 0.5 0.198: 0.7 is the least of

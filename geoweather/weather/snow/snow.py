@@ -339,7 +339,7 @@ class Snow(WeatherConfig):
     up-facing pixels the true geometry shelters (at the same training pixels) that fall open: a
     14-minute reconstruction of synthetic:box_under_roof (29 dB) 0.001 -> 0.469 -> 0.031 (truly
     open 0.976 -> 0.986 -> 0.985); a 7-minute reconstruction of the synthetic street (56 views)
-    0.216 -> 0.216 -> 0.196 (truly open 0.986 -> 0.991 -> 0.990). On the fox (/work/s15/fox/run)
+    0.216 -> 0.216 -> 0.196 (truly open 0.986 -> 0.991 -> 0.991). On the fox (/work/s15/fox/run)
     the head top of view 37 0.26 -> 0.61 -> 0.44 open (views 0 / 21 / 37 / 39: 0.12 / 0.13 / 0.19
     / 0.17 -> 0.18 / 0.29 / 0.45 / 0.50 -> 0.09 / 0.12 / 0.26 / 0.27). The fox's wall is not bare:
     in the frames (/work/s17/shelter/foxsnow17.py, /work/s16/shelter/wall.py: pixels within 3 cm
