@@ -12,11 +12,12 @@ by matter, so the snow's fall test on a reconstructed field asks only the densit
    each ray stops where its transmittance first falls under `reach_t`;
 3. per cell, over cameras: reached = some ray of the camera had T >= reach_t at the cell;
    seen past = some ray of the camera still had T >= reach_t `past` further on (a surface's
-   depth: the ray saw through the cell to beyond it) and crossed the cell's surface rather than
-   grazed it (|d . n| >= `cross_cos`, n the unit gradient of the bake blurred by `normal_blur`
-   cells: a sightline skimming a soft top within a cell sees through its upper part, while a
-   steeper one stops in the same cell; at cell resolution the skim says nothing about the
-   surface the steep one found);
+   depth: the ray saw through the cell to beyond it) where the ray crossed the cell's surface
+   (|d . n| >= `cross_cos`, n the unit gradient of the bake's optical depth blurred by
+   `normal_blur` cells); a pass edge-on to it is not counted as seeing past, while the same
+   sightline still counts as reaching the cell. So a cell seen only edge-on, even one every
+   sightline that reached it saw past, is skin: density seen only edge-on (haze included) counts
+   as roof. That is an empirical choice, measured, not a derivation (review shelter-8);
 4. skin = reached by at least one camera and seen past by at most `share` of the cameras that
    reach it;
 5. (`enclosed`) a second pass over the same rays: past each ray's stop, the cells it does not
@@ -72,16 +73,23 @@ class ShelterConfig:
     cross_cos: float = 0.7
     """A camera's pass through a cell counts as seen past only where its sightline crosses the
     cell's surface: |d . n| >= this (n: `normal_blur`; a cell with no gradient has no surface to
-    graze, and every pass counts there); 0: every pass counts (session 16's rule). Measured
-    through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256 cells,
-    straight-up fall rays from the up-facing recon-mesh hits, one thread, quiet), 0 -> 0.7:
+    graze, and every pass counts there); 0: every pass counts (session 16's rule). An edge-on
+    sightline is evidence of reaching a cell, not of seeing past it: a cell seen only edge-on is
+    skin even where every sightline that reached it saw past (the cost: such haze roofs too).
+    Measured through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256
+    cells, straight-up fall rays from the up-facing recon-mesh hits, one thread), 0 -> 0.7:
     reconstructed box_under_roof truly sheltered open 0.469 -> 0.031 (truly open 0.986 -> 0.985);
     the reconstructed street's truly sheltered 0.216 -> 0.196 (open 0.991 -> 0.991); the fox's
     head top (view 37) 0.611 -> 0.499. The sweep 0.5 / 0.6 / 0.8 (a scratch twin of this
     kernel, /work/s17/shelter/v17.py, which gives the same figures at 0 and 0.7): roof box 0.130
     / 0.059 / 0.024, fox head 0.553 / 0.527 / 0.475, street at 0.5 0.198: 0.7 is the least of
-    them that keeps the roof box under 0.05. The roof box's soft top is skimmed by about half the
-    cameras that reach it (session 16): their passes unroofed it."""
+    them that keeps the roof box under 0.05. Which part does it (the reviewer's scratch kernel,
+    /work/s17/reviews/shelter/crossreach.py, roof box / fox head 37): dropping edge-on passes only
+    where some crossing sightline reached the cell (the reading "a steep camera stopped in the
+    cell the skim passed") 0.460 / 0.570, nothing like the fix; requiring also that some reaching
+    camera did not see past 0.195 / 0.510; the rest of the fix (0.195 -> 0.031) rests on cells
+    that every camera reaching them saw past, all edge-on: 4,577 of 67,828 dense skin cells on
+    the roof box, 4,423 of 180,567 on the fox, 2,625 of 26,391 on the street."""
     normal_blur: float = 1.0
     """The cells' normals for `cross_cos` (`cell_normals`): the gradient of the bake's optical
     depth per cell (clipped at `NORMAL_TAU_CLIP`) blurred by a Gaussian of this many cells (0:

@@ -369,16 +369,20 @@ class Snow(WeatherConfig):
     """Whether unreached density hidden only behind attested skin counts (`ShelterConfig.enclosed`)."""
     evidence_cross_cos: float = 0.7
     """A training sightline's pass through a cell counts as seen past only where it crosses the
-    cell's surface, |d . n| >= this (`ShelterConfig.cross_cos`, its measured sweep there); 0:
-    every pass (session 16's rule, which unroofed box_under_roof: 0.47 of its sheltered ground
-    open, 0.031 at 0.7)."""
+    cell's surface, |d . n| >= this (`ShelterConfig.cross_cos`, its measured sweep there); an
+    edge-on sightline still counts as reaching it, so density seen only edge-on is roof (haze
+    included: the likely reason the fox's head top falls 0.61 -> 0.50 open). 0: every pass
+    (session 16's rule, which unroofed box_under_roof: 0.47 of its sheltered ground open, 0.031
+    at 0.7)."""
     evidence_near_m: float | None = None
     """Within this many metres of the surface (from `fall_clearance_m`'s start) the roof test's
     fall rays also ask the scene's mesh: None, `evidence_past_m` (the skin's depth: density that
     close in front of a surface is attested skin whatever the cameras, and the mesh, extracted at
     half the bake's cell, resolves it finer: the wall's crumples that shelter their own up-facing
     bumps); 0: the roof grid alone (session 16). The haze the mesh test wrongly stopped flakes at
-    lies 20-80 cm over the fox's head, beyond it."""
+    lies 20-80 cm over the fox's head, beyond it. Shown on the fox only: not asked on the
+    reconstructed street (its clearance, 0.15 m, is past 0.10 m; the manifest says so), no change
+    on the roof box (0.031 either way)."""
     evidence_normal_blur: float = 1.0
     """The baked cells' normals for `evidence_cross_cos`: the bake's gradient blurred by this
     many cells (`ShelterConfig.normal_blur`)."""
