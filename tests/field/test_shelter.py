@@ -280,10 +280,10 @@ def test_a_soft_grounds_own_skin_does_not_roof_its_fall_ray():
 def test_a_soft_roof_sheet_skimmed_by_low_cameras_still_shelters():
     """A 10 cm roof sheet of optical depth 1 straight through (T 0.37: the field blocks the flake)
     0.6 m square, 40 cm over the ground, seen from above and by a ring of low cameras 40 cm over
-    it: their shallow sightlines clip its edges and soft top and see 10 cm past cells the steep
-    ones stop in. Counted as seen past (cross_cos 0, session 16's rule: box_under_roof's leak),
-    0.31 of the ground under it falls open; counted only where a sightline crosses the cell's
-    surface (|d . n| >= 0.7, the default), none does."""
+    it: their shallow sightlines meet its cells edge-on and see 10 cm past some of them. Counted
+    as seen past (cross_cos 0, session 16's rule: box_under_roof's leak), 0.31 of the ground
+    under it falls open; counted only where a sightline crosses the cell's surface (|d . n| >=
+    0.7, the default: an edge-on sightline reaches a cell but does not see past it), none does."""
     x, y, z = _centres()
     sig = _ground()
     sheet = (np.abs(x) < 0.3) & (np.abs(y) < 0.3) & (z >= 0.5) & (z < 0.6)
