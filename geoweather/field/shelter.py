@@ -59,8 +59,11 @@ class ShelterConfig:
     `past`; 3.1 s to bake at 2 threads (the lead's measure), estimated ~25 s at 512 (8x the
     cells). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
     quick form was run (fox, loaded): 128 cells change 8.8 % of 800 up-facing points' fall answer
-    against 256, so 128 is not converged; 256 against 512 is not measured. 45 cm on the 116 m
-    street box, over four times `past`."""
+    against 256, so 128 is not converged. 256 against 512 (session 17, /work/s17/shelter/cells512.py:
+    the bench's 4,000 points, both at rays_per_cell 1, cross_cos 0.7, the roof grid alone; fox,
+    one thread, load ~4): 4.4 % of the fall answers differ (open 0.240 / 0.247), 21 s against
+    167 s (bake 7.9 / 38.3 s); the bench entry itself (a stride-1 reference) is not run. 45 cm on
+    the 116 m street box, over four times `past`."""
     rays_per_cell: float = 1.0
     """Rays a camera casts per baked cell's width at its median stop depth (the pixel stride:
     the camera is resized to fx' = depth x rays_per_cell / cell, never above its own pixels)."""
