@@ -56,13 +56,15 @@ class ShelterConfig:
     cells: int = 256
     """Baked cells along the box's longest side. 256: half the cpu preset's finest hash level
     (box / 512, `train.CPU_FINEST`), cells of 0.8 cm on the fox (0.72 m a unit), a twelfth of
-    `past`; 3.1 s to bake at 2 threads (the lead's measure), estimated ~25 s at 512 (8x the
-    cells). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
+    `past`; 3.1 s to bake at 2 threads (the lead's measure), 38 s at 512 at one thread loaded
+    (below). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
     quick form was run (fox, loaded): 128 cells change 8.8 % of 800 up-facing points' fall answer
     against 256, so 128 is not converged. 256 against 512 (session 17, /work/s17/shelter/cells512.py:
     the bench's 4,000 points, both at rays_per_cell 1, cross_cos 0.7, the roof grid alone; fox,
     one thread, load ~4): 4.4 % of the fall answers differ (open 0.240 / 0.247), 21 s against
-    167 s (bake 7.9 / 38.3 s); the bench entry itself (a stride-1 reference) is not run. 45 cm on
+    167 s (bake 7.9 / 38.3 s); `normal_blur` is in cells, so the 512 arm's normals are blurred
+    over half the metres too: the 4.4 % mixes the grid's resolution with the normals' scale
+    (review shelter-10). The bench entry itself (a stride-1 reference) is not run. 45 cm on
     the 116 m street box, over four times `past`."""
     rays_per_cell: float = 1.0
     """Rays a camera casts per baked cell's width at its median stop depth (the pixel stride:
@@ -215,7 +217,13 @@ def cell_normals(sigma: np.ndarray, blur: float, voxel: float = 1.0) -> np.ndarr
     `voxel`): the gradient (central differences, one-sided at the grid's faces) of its optical
     depth per cell, clipped at `NORMAL_TAU_CLIP`, blurred by a Gaussian of `blur` cells (0: not
     blurred), normalised; zero where the gradient is under `NORMAL_FLAT_TAU` a cell (no surface).
-    The sign is not used (`cross_cos` asks |d . n|). Memory: three times the bake (float32 x 3;
+    The sign is not used (`cross_cos` asks |d . n|). A known weak case (review shelter-9, not
+    handled): inside near-uniform density (a haze blob, a soft interior) the blurred gradient is
+    tiny but above the flat threshold, its direction noise, and about 70 % of the passes through
+    such a cell are dropped whatever the sightlines; the reviewer's sweep of a relative flat test
+    (|grad tau| >= f tau, /work/s17/reviews/shelter/localflat.py): f 0.3 gives the fox's head top
+    0.499 -> 0.548 at roof box 0.031 -> 0.036, but f 0.5 unroofs the roof box (0.337), so it is
+    not adopted without a finer sweep and the fox's frames. Memory: three times the bake (float32 x 3;
     63 MB on the fox at 256 cells, about 0.5 GB at 512), with the blurred copy and the norm (each
     the bake's size) alive while it runs; freed once the sightlines ran."""
     from scipy.ndimage import gaussian_filter
