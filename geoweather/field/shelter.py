@@ -12,7 +12,12 @@ by matter, so the snow's fall test on a reconstructed field asks only the densit
    each ray stops where its transmittance first falls under `reach_t`;
 3. per cell, over cameras: reached = some ray of the camera had T >= reach_t at the cell;
    seen past = some ray of the camera still had T >= reach_t `past` further on (a surface's
-   depth: the ray saw through the cell to beyond it);
+   depth: the ray saw through the cell to beyond it) where the ray crossed the cell's surface
+   (|d . n| >= `cross_cos`, n the unit gradient of the bake's optical depth blurred by
+   `normal_blur` cells); a pass edge-on to it is not counted as seeing past, while the same
+   sightline still counts as reaching the cell. So a cell seen only edge-on, even one every
+   sightline that reached it saw past, is skin: density seen only edge-on (haze included) counts
+   as roof. That is an empirical choice, measured, not a derivation (review shelter-8);
 4. skin = reached by at least one camera and seen past by at most `share` of the cameras that
    reach it;
 5. (`enclosed`) a second pass over the same rays: past each ray's stop, the cells it does not
@@ -51,11 +56,16 @@ class ShelterConfig:
     cells: int = 256
     """Baked cells along the box's longest side. 256: half the cpu preset's finest hash level
     (box / 512, `train.CPU_FINEST`), cells of 0.8 cm on the fox (0.72 m a unit), a twelfth of
-    `past`; 3.1 s to bake at 2 threads (the lead's measure), estimated ~25 s at 512 (8x the
-    cells). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
+    `past`; 3.1 s to bake at 2 threads (the lead's measure), 38 s at 512 at one thread loaded
+    (below). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
     quick form was run (fox, loaded): 128 cells change 8.8 % of 800 up-facing points' fall answer
-    against 256, so 128 is not converged; 256 against 512 is not measured. 45 cm on the 116 m
-    street box, over four times `past`."""
+    against 256, so 128 is not converged. 256 against 512 (session 17, /work/s17/shelter/cells512.py:
+    the bench's 4,000 points, both at rays_per_cell 1, cross_cos 0.7, the roof grid alone; fox,
+    one thread, load ~4): 4.4 % of the fall answers differ (open 0.240 / 0.247), 21 s against
+    167 s (bake 7.9 / 38.3 s); `normal_blur` is in cells, so the 512 arm's normals are blurred
+    over half the metres too: the 4.4 % mixes the grid's resolution with the normals' scale
+    (review shelter-10). The bench entry itself (a stride-1 reference) is not run. 45 cm on
+    the 116 m street box, over four times `past`."""
     rays_per_cell: float = 1.0
     """Rays a camera casts per baked cell's width at its median stop depth (the pixel stride:
     the camera is resized to fx' = depth x rays_per_cell / cell, never above its own pixels)."""
@@ -65,6 +75,30 @@ class ShelterConfig:
     share: float = 0.0
     """A reached cell is roof where at most this share of the cameras that reach it see past it;
     0: none does."""
+    cross_cos: float = 0.7
+    """A camera's pass through a cell counts as seen past only where its sightline crosses the
+    cell's surface: |d . n| >= this (n: `normal_blur`; a cell with no gradient has no surface to
+    graze, and every pass counts there); 0: every pass counts (session 16's rule). An edge-on
+    sightline is evidence of reaching a cell, not of seeing past it: a cell seen only edge-on is
+    skin even where every sightline that reached it saw past (the cost: such haze roofs too).
+    Measured through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256
+    cells, straight-up fall rays from the up-facing recon-mesh hits, one thread), 0 -> 0.7:
+    reconstructed box_under_roof truly sheltered open 0.469 -> 0.031 (truly open 0.986 -> 0.985);
+    the reconstructed street's truly sheltered 0.216 -> 0.196 (open 0.991 -> 0.991); the fox's
+    head top (view 37) 0.611 -> 0.499. The sweep 0.5 / 0.6 / 0.8 (a scratch twin of this
+    kernel, /work/s17/shelter/v17.py, which gives the same figures at 0 and 0.7): roof box 0.130
+    / 0.059 / 0.024, fox head 0.553 / 0.527 / 0.475, street at 0.5 0.198: 0.7 is the least of
+    them that keeps the roof box under 0.05. Which part does it (the reviewer's scratch kernel,
+    /work/s17/reviews/shelter/crossreach.py, roof box / fox head 37): dropping edge-on passes only
+    where some crossing sightline reached the cell (the reading "a steep camera stopped in the
+    cell the skim passed") 0.460 / 0.570, nothing like the fix; requiring also that some reaching
+    camera did not see past 0.195 / 0.510; the rest of the fix (0.195 -> 0.031) rests on cells
+    that every camera reaching them saw past, all edge-on: 4,577 of 67,828 dense skin cells on
+    the roof box, 4,423 of 180,567 on the fox, 2,625 of 26,391 on the street."""
+    normal_blur: float = 1.0
+    """The cells' normals for `cross_cos` (`cell_normals`): the gradient of the bake's optical
+    depth per cell (clipped at `NORMAL_TAU_CLIP`) blurred by a Gaussian of this many cells (0:
+    not blurred), unit length; zero where it is under `NORMAL_FLAT_TAU` a cell."""
     enclosed: bool = True
     """Whether the unreached cells hidden only behind attested skin count too
     (`Evidence.roof_mask`): a camera's sightline stops where T falls to `reach_t`, so the skin a
@@ -83,6 +117,8 @@ class ShelterConfig:
         if self.reach_t <= 0:  # T never falls under 0: no sightline stops, nothing is reached as a surface
             raise ConfigError(f"evidence reach_t: must be above 0, got {self.reach_t!r}")
         check_range("evidence share", self.share, 0.0, 1.0)
+        check_range("evidence cross_cos", self.cross_cos, 0.0, 1.0)
+        check_positive("evidence normal_blur", self.normal_blur, allow_zero=True)
 
 
 @dataclass
@@ -165,6 +201,50 @@ def fall_transmittance(grid: np.ndarray, lo: np.ndarray, voxel: float, origins: 
     return np.exp(-out)
 
 
+NORMAL_TAU_CLIP = 30.0
+"""`cell_normals` reads the bake as optical depth per cell clipped here: a cell of optical depth
+30 lets e^-30 through, nothing any sightline can tell from more, so what lies beyond is the same
+wall to the normal (and one saturated cell, float32's largest, does not dwarf every other
+gradient: review shelter-4)."""
+NORMAL_FLAT_TAU = 1e-6
+"""...and a cell is flat (a zero normal: every pass counts there) where the blurred optical depth
+per cell changes by less than this per cell: an absolute threshold, not one relative to the grid's
+steepest cell."""
+
+
+def cell_normals(sigma: np.ndarray, blur: float, voxel: float = 1.0) -> np.ndarray:
+    """(3, nx, ny, nz) float32 unit normals of a baked density (per unit length, cells of
+    `voxel`): the gradient (central differences, one-sided at the grid's faces) of its optical
+    depth per cell, clipped at `NORMAL_TAU_CLIP`, blurred by a Gaussian of `blur` cells (0: not
+    blurred), normalised; zero where the gradient is under `NORMAL_FLAT_TAU` a cell (no surface).
+    The sign is not used (`cross_cos` asks |d . n|). A known weak case (review shelter-9, not
+    handled): inside near-uniform density (a haze blob, a soft interior) the blurred gradient is
+    tiny but above the flat threshold, its direction noise, and about 70 % of the passes through
+    such a cell are dropped whatever the sightlines; the reviewer's sweep of a relative flat test
+    (|grad tau| >= f tau, /work/s17/reviews/shelter/localflat.py): f 0.3 gives the fox's head top
+    0.499 -> 0.548 at roof box 0.031 -> 0.036, but f 0.5 unroofs the roof box (0.337), so it is
+    not adopted without a finer sweep and the fox's frames. Memory: three times the bake (float32 x 3;
+    63 MB on the fox at 256 cells, about 0.5 GB at 512), with the blurred copy and the norm (each
+    the bake's size) alive while it runs; freed once the sightlines ran."""
+    from scipy.ndimage import gaussian_filter
+
+    s = np.nan_to_num(np.asarray(sigma, np.float32), nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)
+    if s.size == 0 or min(s.shape) < 2:
+        return np.zeros((3,) + s.shape, np.float32)
+    tau = np.minimum(np.maximum(s, 0.0) * np.float32(voxel), np.float32(NORMAL_TAU_CLIP))
+    sm = gaussian_filter(tau, float(blur), mode="nearest") if blur > 0 else tau
+    del tau
+    out = np.empty((3,) + s.shape, np.float32)
+    for a in range(3):
+        out[a] = np.gradient(sm, axis=a)
+    del sm
+    norm = np.sqrt((out * out).sum(axis=0))
+    flat = ~(norm >= NORMAL_FLAT_TAU)
+    out /= np.where(flat, np.float32(1.0), norm)[None]
+    out[:, flat] = 0.0
+    return out
+
+
 def camera_rays(cam, voxel: float, rays_per_cell: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
     """A camera's sightlines at the stride that puts about `rays_per_cell` rays across a cell of
     `voxel` at `depth`: the camera resized so its focal length is depth x rays_per_cell / voxel
@@ -197,14 +277,18 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     n_rays = 0
     kept = []
     grid = Grid(sigma, lo, float(voxel))
+    cross = float(config.cross_cos)
+    t_n = time.perf_counter()
+    normal = cell_normals(sigma, config.normal_blur, voxel) if cross > 0 else np.zeros((3, 1, 1, 1), np.float32)
+    normals_s = time.perf_counter() - t_n
 
     def march(o, d):
         tn, tf = grid_span(lo, voxel, shape, o, d)
         if reference:
-            r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past)
+            r, p, st = sightlines_reference(sigma, lo, voxel, o, d, tn, tf, step, reach_tau, past, normal, cross)
             return r.reshape(-1), p.reshape(-1), st
         st = np.empty(len(o))
-        sightlines_kernel(grid, Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), March(step, float(reach_tau), float(past)),
+        sightlines_kernel(grid, normal, Rays(np.ascontiguousarray(o), np.ascontiguousarray(d), tn, tf), March(step, float(reach_tau), float(past), cross),
                           fr.reshape(shape), fp.reshape(shape), st)
         return fr, fp, st
 
@@ -228,6 +312,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
             add_flags_kernel(fr, fp, n_reached, n_passed)
         if progress is not None:
             progress.update(1)
+    del normal
     ev = Evidence(sigma, lo, float(voxel), n_reached.reshape(shape), n_passed.reshape(shape), float(past), config)
     # pass 2: behind whose surface each camera's unreached cells lie (attested by pass 1 or not)
     attested = ev.skin_mask()
@@ -250,7 +335,7 @@ def build_evidence(sigma: np.ndarray, lo: np.ndarray, voxel: float, cameras: Seq
     if progress is not None:
         progress.update(1)
     ev.stats = evidence_stats(ev)
-    ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0})
+    ev.stats.update({"cameras": len(cameras), "rays": int(n_rays), "evidence_s": time.perf_counter() - t0, "normals_s": normals_s})
     return ev
 
 
