@@ -316,3 +316,86 @@ def nearest_point_depth(cameras: list[Camera], points: np.ndarray) -> float | No
         if zc.size:
             z.append(np.percentile(zc, 1.0))
     return float(min(z)) if z else None
+
+
+# --- the support as the scene frame takes it (field.json's "sfm_support") ------------------------
+SEEN_RECORD_POINTS = 4000
+"""field.json keeps at most this many of the capture's points (a seeded sample) with its support
+plane: what the scene frame measures the table's extent and kind from (`support_kind`'s cover and
+width adapt their gap to the points' density, so a uniform sample measures as the whole does).
+The bible has 699; 4000 points are ~150 kB of JSON."""
+SEEN_CAMERA_TOL = 1e-6
+"""A run's cameras are its dataset's (so the dataset's points3D can stand for a run recorded before
+field.json kept the support) where each camera's pose is one of the model's within this, relative
+to the cameras' extent."""
+
+
+def support_record(points: np.ndarray | None, c2w: np.ndarray, config: SparseConfig = SparseConfig()) -> dict:
+    """field.json's "sfm_support": the support `seen_support_box` finds in the capture's points
+    (N, 3) for the training cameras (M, 4, 4) (plane, inlier distance, counts, whether the object
+    stands on it, a sample of the points), or why there is none ({"found": False, "why": ...})."""
+    seen = seen_support_box(points, c2w, config)
+    if seen.plane is None:
+        return {"found": False, "why": seen.why}
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(p) > SEEN_RECORD_POINTS:
+        p = p[np.sort(np.random.default_rng(0).choice(len(p), SEEN_RECORD_POINTS, replace=False))]
+    return {"found": True, "why": seen.why, "normal": [float(x) for x in seen.plane.normal], "offset": float(seen.plane.offset),
+            "distance": float(seen.distance), "inliers": int(seen.inliers), "points": int(len(points)),
+            "stood_on": bool(seen.stood_on), "sample": np.round(p, 6).tolist()}
+
+
+def seen_plane(record, *, source: str = "field.json", where: str = "field.json: sfm_support"):
+    """The scene frame's `SeenPlane` of a `support_record` (None where it found none); a record
+    that is not one is a one-line ConfigError naming `where`."""
+    from ..config import ConfigError
+    from ..geometry.planes import Plane
+    from ..geometry.scene_frame import SeenPlane
+
+    if not isinstance(record, dict) or not isinstance(record.get("found"), bool):
+        raise ConfigError(f"{where}: must be an object with a boolean 'found'")
+    if not record["found"]:
+        return None
+    try:
+        normal = np.asarray(record["normal"], np.float64).reshape(3)
+        sample = np.asarray(record["sample"], np.float64).reshape(-1, 3)
+        offset, distance = float(record["offset"]), float(record["distance"])
+        inliers, total = int(record["inliers"]), int(record["points"])
+        stood_on = record["stood_on"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: {e.__class__.__name__}: {e} (normal, offset, distance, inliers, points, stood_on, sample)") from None
+    if not (np.isfinite(normal).all() and np.linalg.norm(normal) > 0 and np.isfinite(sample).all() and np.isfinite(offset)
+            and np.isfinite(distance) and distance > 0 and 0 <= inliers <= total and isinstance(stood_on, bool)):
+        raise ConfigError(f"{where}: a plane with a finite non-zero normal, a distance > 0, 0 <= inliers <= points, "
+                          "finite sample points and a boolean stood_on is needed")
+    return SeenPlane(Plane(normal, offset), sample, distance, inliers, total, stood_on, source)
+
+
+def dataset_support_record(dataset: str, cameras_c2w: np.ndarray, train_c2w: np.ndarray) -> tuple[dict | None, str]:
+    """For a run recorded before field.json kept its support: the `support_record` of its dataset
+    (a COLMAP folder) read now -> (record, "") or (None, why not): the dataset moved, or its poses are no longer the run's cameras (`SEEN_CAMERA_TOL`), so its points need not
+    be where the run's field is."""
+    from pathlib import Path
+
+    from ..config import ConfigError
+    from ..io import colmap
+
+    if not dataset or not Path(dataset).exists():
+        return None, f"its dataset {dataset or '(none recorded)'} is not there"
+    if colmap.find_model(Path(dataset)) is None:  # a transforms.json capture: no triangulated points
+        return {"found": False, "why": "the dataset is no COLMAP model: it has no triangulated points"}, ""
+    try:
+        model = colmap.read_model(Path(dataset))
+    except ConfigError as e:
+        return None, f"its dataset could not be read ({e})"
+    if model.points is None:
+        return {"found": False, "why": "the dataset has no triangulated points (a COLMAP model's points3D)"}, ""
+    run = np.asarray(cameras_c2w, np.float64)[:, :3, :]
+    ours = np.stack([c.c2w for c in model.cameras])[:, :3, :]
+    span = max(float(np.ptp(run[:, :, 3], axis=0).max()), 1e-12)
+    err = np.abs(run[:, None] - ours[None]).reshape(len(run), len(ours), -1)
+    err[..., 3::4] /= span  # translations relative to the cameras' extent, rotations as they are
+    worst = float(err.max(-1).min(1).max())
+    if worst > SEEN_CAMERA_TOL:
+        return None, f"its dataset's poses are not the run's cameras (off by {worst:.3g}): the dataset changed"
+    return support_record(model.points, train_c2w), ""

@@ -33,6 +33,7 @@ from .model import Background, FieldConfig, OccupancyConfig, OccupancyGrid, Radi
 from .outer import OuterConfig, OuterField
 from .pipeline import FieldBundle, camera_rays, median_depth, render_camera, render_rays
 from .render import MarchConfig, resolve_march
+from .sparse import support_record
 from .support import FrustumSupport, frustum_support
 from .voxel import GridAdam, VoxelConfig, VoxelField
 
@@ -1132,6 +1133,9 @@ def train(
             **alpha_record(ds),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
+            # The support the training cameras look down at in the capture's own points, which the
+            # scene frame takes for its ground (`field_scene.run_seen_support`), or why there is none.
+            "sfm_support": support_record(ds.points, np.stack([ds.cameras[i].c2w for i in train_idx])),
         }
     info["config"] = config_to_dict(config)  # `steps` or the budget may have changed
     if "alpha" not in info:

@@ -141,6 +141,73 @@ ASSUMED_SCALES = ("camera_height", "object_distance", "tabletop_distance", "assu
 `ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_TABLETOP_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or
 measured scale."""
 FRAME_SAMPLES = 20000
+# A support plane the capture's own triangulated points show (`SeenPlane`) is the frame's ground
+# only where it holds at least this many of them (`field.sparse.seen_support_box` asks as many)
+# and lies within SUPPORT_MAX_TILT_DEG of the cameras' up, as the mesh's support plane must.
+SEEN_MIN_POINTS = 30
+
+
+@dataclass(frozen=True)
+class SeenPlane:
+    """The support the cameras look down at in the capture's own triangulated points (a COLMAP
+    model's points3D; `field.sparse.seen_support_box`), in the source's frame: many views agree on
+    each of its points, where the mesh's up-facing faces are the reconstruction's guess (on the
+    bible its largest flat up-facing patch is the book's cover, not the table).
+
+    plane: normal toward the cameras; points: (N, 3) the capture's points (or a seeded sample of
+    them) it was found in, which measure the table's extent (`support_kind`); distance: RANSAC's
+    inlier distance (points' units); inliers, total: points on it, of all the capture's points;
+    stood_on: the cameras' look-at point lies above it (the object stands on it); source: where
+    the record came from (field.json, or the dataset's points3D read at load)."""
+
+    plane: Plane
+    points: np.ndarray
+    distance: float
+    inliers: int
+    total: int
+    stood_on: bool = True
+    source: str = ""
+
+
+def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> str:
+    """Why the frame does not take `seen` for its ground given the cameras' up0 and centres (M, 3),
+    or "" where it does: too few points on it, a plane the look-at point only lies on (it may be
+    the object's own top), one more than SUPPORT_MAX_TILT_DEG from the cameras' up (a wall, or
+    poses that disagree with the points), or one not below SUPPORT_BELOW_CAMERAS of them."""
+    if seen.inliers < SEEN_MIN_POINTS:
+        return f"only {seen.inliers} points on it (fewer than {SEEN_MIN_POINTS})"
+    if not seen.stood_on:
+        return "the cameras' look-at point lies on it, not above it (it may be the object's own top)"
+    tilt = seen.plane.angle_to(up0)
+    if tilt > SUPPORT_MAX_TILT_DEG:
+        return f"it is {tilt:.1f} deg from the cameras' up (more than {SUPPORT_MAX_TILT_DEG:g})"
+    below = float(np.mean(seen.plane.signed_distance(centres) > 0))
+    if below < SUPPORT_BELOW_CAMERAS:
+        return f"it lies below only {below:.0%} of the cameras (fewer than {SUPPORT_BELOW_CAMERAS:.0%})"
+    return ""
+
+
+def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: SeenPlane, plane: Plane) -> dict:
+    """How the mesh's up-facing samples (N, 3) over the SfM support's footprint (its inliers'
+    1st-99th percentile rectangle along `plane`) lie against `plane`: the shares within the
+    support's inlier distance of it, more than that under it, and above it (the objects on it
+    among them); {} without samples there."""
+    if points is None or not len(points):
+        return {}
+    e1, e2 = plane.frame()
+    q = seen.points[np.abs(plane.signed_distance(seen.points)) <= seen.distance]
+    if len(q) < 3:
+        return {}
+    lo, hi = np.percentile(np.stack([q @ e1, q @ e2], 1), [1, 99], axis=0)
+    p = np.asarray(points, np.float64)
+    inside = ((np.stack([p @ e1, p @ e2], 1) >= lo) & (np.stack([p @ e1, p @ e2], 1) <= hi)).all(1)
+    if normals is not None:
+        inside &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+    if not inside.any():
+        return {"samples": 0}
+    h = plane.signed_distance(p[inside])
+    return {"samples": int(inside.sum()), "on": round(float(np.mean(np.abs(h) <= seen.distance)), 4),
+            "under": round(float(np.mean(h < -seen.distance)), 4), "over": round(float(np.mean(h > seen.distance)), 4)}
 
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 
@@ -172,6 +239,9 @@ class SceneFrame:
     up: Estimate = Estimate("scene frame", 1.0)
     ground: Estimate = Estimate("scene frame", 1.0)
     scale_est: Estimate = Estimate("scene frame", 1.0)
+    seen_support: dict | None = None
+    """The capture's own support plane (`SeenPlane`) where it was offered: whether the ground was
+    taken from it, why not, and how the mesh lies against it (the manifest's ground "seen_support")."""
 
     @property
     def matrix(self) -> np.ndarray:
@@ -229,7 +299,7 @@ class SceneFrame:
                    "method": self.up.method, "confidence": round(float(self.up.confidence), 4), "note": self.up.note},
             "ground": {"source_normal": self.ground_source.normal.tolist(), "source_offset": self.ground_source.offset,
                        "scene_z_m": 0.0, "method": self.ground.method, "confidence": round(float(self.ground.confidence), 4),
-                       "note": self.ground.note},
+                       "note": self.ground.note, **({} if self.seen_support is None else {"seen_support": self.seen_support})},
             "scale": {"metres_per_unit": float(self.scale), "method": self.scale_est.method,
                       "confidence": round(float(self.scale_est.confidence), 4), "note": self.scale_est.note},
         }
@@ -708,6 +778,8 @@ class HeightsTo(Enum):
     """The support plane, where nothing lies straight below most cameras."""
     TABLE_BELOW = "the table top straight below them"
     """A raised table top straight below them (`raised_support`)."""
+    SEEN_PLANE = "the support plane of the capture's own triangulated points"
+    """The SfM support plane (`SeenPlane`), which lies below them by the frame's test."""
 
 
 def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, pts: np.ndarray,
@@ -763,7 +835,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
                          caster=None, up="auto", metres_per_unit: float | None = None,
                          depth_scale: tuple[float, Estimate] | None = None, where: str = "scene",
-                         unitless: bool = False, up_convention=None, seed: int = 0) -> SceneFrame:
+                         unitless: bool = False, up_convention=None, seen_support: SeenPlane | None = None,
+                         seed: int = 0) -> SceneFrame:
     """The SceneFrame of a source (see the module docstring).
 
     points: (N, 3) surface samples in the source's frame (uniform by area), normals: (N, 3) their
@@ -775,7 +848,11 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     and no metric depth its extent is taken as ASSUMED_SCENE_EXTENT_M instead of its unit as a metre;
     up_convention: (direction (3,), confidence, why) the source's format conventionally has for up
     (a 3DGS file: `SFM_UP`), taken without cameras where no plane passes the mesh-plane rule's own
-    tests (`planes_up`; still refined by a floor near it), or None.
+    tests (`planes_up`; still refined by a floor near it), or None;
+    seen_support: the support plane of the capture's own triangulated points (`SeenPlane`), or None.
+    With cameras and up "auto" it is the frame's up, z = 0 and table (its extent and kind from its
+    points, `support_kind`) unless `seen_plane_refusal` refuses it (said in the notes; the mesh's
+    fit is then used as without it); the manifest says how the mesh lies on it (`mesh_on_plane`).
     """
     given_up = parse_up(up)
     pts = None if points is None or len(points) == 0 else np.asarray(points, np.float64)
@@ -785,7 +862,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
 
     # up
-    support = None
+    support = seen = None
+    seen_record = None
     if given_up is not None:
         up_vec, up_est = given_up, Estimate("given", 1.0)
         if pts is not None:
@@ -793,10 +871,27 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     elif cams is not None:
         up0, up_est = up_from_cameras(cams, where=where)
         up_vec = up0
-        if pts is not None:
+        refused = None if seen_support is None else seen_plane_refusal(seen_support, up0, centres)
+        if seen_support is not None:
+            seen_record = {"used": not refused, "source": seen_support.source, "points_on_it": int(seen_support.inliers),
+                           "points": int(seen_support.total), "normal_source": np.round(seen_support.plane.normal, 6).tolist(),
+                           "offset_source": float(seen_support.plane.offset), "inlier_distance": float(seen_support.distance),
+                           "tilt_to_cameras_up_deg": round(float(seen_support.plane.angle_to(up0)), 3)}
+            if refused:
+                seen_record["why_not"] = refused
+        if refused == "":
+            seen = seen_support
+        elif pts is not None:
             support = support_plane(pts, normals, up0, cameras=centres, ground_mask=ground_mask, seed=seed)
         note_tail = f"; {up_est.note}" if up_est.note else ""
-        if support is not None:
+        if refused:
+            note_tail += f"; the support plane of the capture's own points is not used: {refused}"
+        if seen is not None:
+            up_vec = seen.plane.normal
+            up_est = Estimate(f"{up_est.method}+sfm_support", float(min(1.0, seen.inliers / seen.total / 0.2)) * up_est.confidence ** 0.25,
+                              f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total}), "
+                              f"{seen.plane.angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}" + note_tail)
+        elif support is not None:
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
             up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
@@ -848,7 +943,20 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
 
     # ground (z = 0)
     floor_h, floor_from = None, HeightsTo.FLOOR_BELOW
-    if support is not None and cams is not None:
+    kind = None
+    if seen is not None:
+        # Its points, not the mesh, say where the table is and how far it reaches (`support_kind`'s
+        # cover and width); the view rays stopped by the mesh before the plane are left out.
+        on = np.abs(seen.plane.signed_distance(seen.points)) <= seen.distance
+        offset = float(np.median(seen.points[on] @ up_vec))
+        ground = Plane(up_vec, offset)
+        floor_h = np.asarray(ground.signed_distance(centres), np.float64)
+        floor_h, floor_from = np.where(floor_h > 0, floor_h, np.nan), HeightsTo.SEEN_PLANE
+        kind = support_kind(cams, ground, seen.points, inlier_distance=seen.distance, caster=caster)
+        mesh = mesh_on_plane(pts, normals, seen, ground)
+        seen_record["mesh_up_facing_over_it"] = mesh
+        seen_record["kind"] = kind.kind
+    elif support is not None and cams is not None:
         h = heights_below(centres, up_vec, caster) if caster is not None else np.full(len(centres), np.nan)
         if np.isfinite(h).sum() >= max(1, len(h) // 4):
             floor_h = h
@@ -861,7 +969,16 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             floor_from = HeightsTo.SUPPORT_PLANE
             if not np.isfinite(floor_h).any():
                 floor_h = None
-    if support is not None:
+    if seen is not None:
+        agree = (f"the mesh's up-facing samples over it: {mesh['on']:.1%} on it, {mesh['under']:.1%} under it, "
+                 f"{mesh['over']:.1%} above it (what stands on it among them)" if mesh.get("samples")
+                 else "the mesh has no up-facing surface over it")
+        ground_est = Estimate("sfm_tabletop" if kind.kind == "tabletop" else "sfm_support",
+                              float(min(1.0, seen.inliers / seen.total / 0.2)),
+                              f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total} "
+                              f"on it, from {seen.source}), a {'table top' if kind.kind == 'tabletop' else 'floor'} "
+                              f"({kind.why}); {agree}" + ("; water levels are relative to it" if kind.kind == "tabletop" else ""))
+    elif support is not None:
         on = np.abs(support[0].signed_distance(pts)) <= RANSAC_REL_DISTANCE * extent(pts) / 4
         offset = float(np.median(pts[on] @ up_vec)) if on.any() else float(support[0].offset)
         ground_est = Estimate("support_plane", float(min(1.0, support[1] / 0.2)),
@@ -874,14 +991,13 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         offset = 0.0
         ground_est = Estimate("none", 0.0, "no geometry: z = 0 is the file's origin")
     ground = Plane(up_vec, offset)
-    kind = None
     if support is not None and cams is not None:
         kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster,
                             normals=normals)
     if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from is HeightsTo.FLOOR_BELOW:
         ground, kind, floor_h, floor_from = raised_support(cams, ground, kind, floor_h, pts, normals, up_vec, caster)
         offset = float(ground.offset)
-    if kind is not None and kind.kind == "tabletop":
+    if seen is None and kind is not None and kind.kind == "tabletop":
         ground_est = Estimate("tabletop", ground_est.confidence,
                               f"a table top below the cameras ({kind.why}); water levels are relative to it")
         top = object_top_doubt(cams, ground, kind, caster)
@@ -935,4 +1051,4 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
-    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est)
+    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record)

@@ -526,9 +526,32 @@ def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list,
     if metres_per_unit is None and caster is not None and info.get("dataset"):
         views = dataset_depth_views(info, n_cameras=len(cams))
         depth_scale = depth_scale_of(caster, views) if views else None
+    seen = run_seen_support(info, cams, where=path / "field.json") if cams else None
     return source_frame(v, faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
                         metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,
-                        caster=caster)
+                        caster=caster, seen_support=seen)
+
+
+def run_seen_support(info: dict, cams: list, *, where: Path | str = "field.json"):
+    """The support plane of the run's capture's own triangulated points (`geometry.scene_frame.SeenPlane`)
+    for its scene frame, or None where it has none: field.json's "sfm_support" (`sparse.support_record`,
+    written at reconstruct time); for a run recorded before it was, its dataset's points3D read now
+    (`sparse.dataset_support_record`) where the dataset is still there with the run's poses, said on
+    stderr when it is not."""
+    import sys
+
+    from ..field.sparse import dataset_support_record, seen_plane
+
+    record, source = info.get("sfm_support"), "field.json"
+    if record is None:
+        train = np.stack([c.c2w for c in training_cameras(info, cams)])
+        record, why = dataset_support_record(info.get("dataset") or "", np.stack([c.c2w for c in cams]), train)
+        if record is None:
+            print(f"{where}: no sfm_support (a run from before it was kept), and {why}: the scene frame's ground "
+                  "comes from the mesh", file=sys.stderr)
+            return None
+        source = f"the dataset's points3D ({info['dataset']}), read at load"
+    return seen_plane(record, source=source, where=f"{where}: sfm_support")
 
 
 def _extract_info(run: Path) -> dict:

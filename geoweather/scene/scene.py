@@ -68,10 +68,10 @@ class Scene:
     @property
     def ground_reference(self) -> str:
         """What z = 0 is: "floor" (a fitted or built ground), "tabletop" (a table top below the
-        cameras, `scene_frame.support_kind`), or "lowest_surface" where the scene has no ground
+        cameras, `scene_frame.support_kind`, from the mesh or from the capture's own points), or "lowest_surface" where the scene has no ground
         below its cameras (a flood's level is then relative to that surface)."""
         method = self.frame.ground.method
-        return method if method in ("lowest_surface", "tabletop") else "floor"
+        return {"lowest_surface": "lowest_surface", "tabletop": "tabletop", "sfm_tabletop": "tabletop"}.get(method, "floor")
 
     @property
     def scale_is_assumed(self) -> bool:
@@ -161,7 +161,7 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
                  cameras_c2w: np.ndarray | None = None, up="auto", metres_per_unit: float | None = None,
                  depth_scale=None, where: str = "scene", backend: str = "auto", seed: int = 0,
                  caster: RayCaster | None = None, report: bool = True, unitless: bool = False,
-                 up_convention=None) -> SceneFrame:
+                 up_convention=None, seen_support=None) -> SceneFrame:
     """The SceneFrame of a mesh source in its own coordinates (`geometry.scene_frame`).
 
     vertices (V, 3), faces (F, 3); face_labels (F,) uint8 where the file has labels (their
@@ -169,7 +169,8 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
     over this mesh in these coordinates (built here when there are cameras and none is given).
     Prints one line per estimated part to stderr (report=True), so an assumption is never silent.
     unitless: the source's unit means nothing; up_convention: the up its format conventionally
-    has, for want of cameras (both `estimate_scene_frame`).
+    has, for want of cameras; seen_support: the support plane of the capture's own triangulated
+    points (`scene_frame.SeenPlane`), or None (all `estimate_scene_frame`).
     """
     rng = np.random.default_rng([int(seed), 0x5CE4E])
     v = np.asarray(vertices, np.float64)
@@ -182,7 +183,7 @@ def source_frame(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarra
         caster = RayCaster(np.asarray(v, np.float32), f, backend=backend)
     frame = estimate_scene_frame(pts, normals, cameras_c2w=cameras_c2w, ground_mask=ground, caster=caster, up=up,
                                  metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=where,
-                                 unitless=unitless, up_convention=up_convention, seed=seed)
+                                 unitless=unitless, up_convention=up_convention, seen_support=seen_support, seed=seed)
     if report:
         for line in frame.summary():
             print(f"{where}: {line}", file=sys.stderr)

@@ -312,3 +312,73 @@ def test_the_field_box_grows_to_the_seen_support_and_the_log_says_so():
     bounded = field_box(replace(ds, aabb=stated), train, TrainConfig(support_box=True)).aabb
     np.testing.assert_array_equal(bounded[:, :2], stated[:, :2])  # a bound: the table goes on past it
     assert bounded[1, 2] == stated[1, 2] and bounded[0, 2] == pytest.approx(0.0, abs=1e-9)  # ends under it at the table
+
+
+# --- field.json's "sfm_support": the scene frame's ground from the capture's own points -------------
+def _colmap_of(tmp_path, c2w, points, name="model"):
+    """A COLMAP text model of cameras `c2w` (OpenCV) and `points` -> its folder."""
+    from geoweather.io.colmap import camera_to_colmap, write_model
+
+    entries = [camera_to_colmap(Camera(40.0, 40.0, 32.0, 24.0, 64, 48, m), k + 1, k + 1, f"{k:03d}.png")
+               for k, m in enumerate(c2w)]
+    folder = tmp_path / name
+    write_model(folder, [e[0] for e in entries], [e[1] for e in entries], binary=False, points=points)
+    return folder
+
+
+def test_the_support_record_round_trips_and_the_dataset_gives_the_same_plane(tmp_path):
+    """field.json's record (`support_record`) reads back (`seen_plane`) as the plane, counts and
+    points it was made of; a run recorded before it (no key) gets the same plane from its dataset's
+    points3D read at load (`dataset_support_record`), the poses checked to be the run's."""
+    from geoweather.field.sparse import dataset_support_record, seen_plane, seen_support_box, support_record
+
+    points, c2w = _book_on_table_points()
+    found = seen_support_box(points, c2w)
+    rec = support_record(points, c2w)
+    seen = seen_plane(rec)
+    assert rec["found"] and seen.stood_on and seen.inliers == found.inliers and seen.total == len(points)
+    np.testing.assert_allclose(seen.plane.normal, found.plane.normal, atol=1e-12)
+    np.testing.assert_allclose(seen.points, points, atol=1e-6)
+    again, why = dataset_support_record(str(_colmap_of(tmp_path, c2w, points)), c2w, c2w)
+    assert why == "" and again["normal"] == pytest.approx(rec["normal"], abs=1e-9)
+    assert again["offset"] == pytest.approx(rec["offset"], abs=1e-9) and again["inliers"] == rec["inliers"]
+
+
+def test_a_dataset_that_moved_or_changed_poses_gives_no_support_and_says_why(tmp_path):
+    from geoweather.field.sparse import dataset_support_record
+
+    points, c2w = _book_on_table_points()
+    rec, why = dataset_support_record(str(tmp_path / "gone"), c2w, c2w)
+    assert rec is None and "is not there" in why
+    moved = c2w.copy()
+    moved[:, :3, 3] += 0.01
+    rec, why = dataset_support_record(str(_colmap_of(tmp_path, moved, points)), c2w, c2w)
+    assert rec is None and "not the run's cameras" in why
+    folder = tmp_path / "ngp"
+    folder.mkdir()
+    rec, why = dataset_support_record(str(folder), c2w, c2w)  # no COLMAP model: no points, nothing to say
+    assert rec == {"found": False, "why": "the dataset is no COLMAP model: it has no triangulated points"} and why == ""
+
+
+def test_a_support_record_is_sampled_to_its_cap_and_none_found_says_why():
+    from geoweather.field import sparse
+
+    points, c2w = _book_on_table_points()
+    rng = np.random.default_rng(3)
+    many = np.concatenate([points] + [points + rng.normal(0, 1e-4, points.shape) for _ in range(7)])
+    rec = sparse.support_record(many, c2w)
+    assert rec["points"] == len(many) > sparse.SEEN_RECORD_POINTS == len(rec["sample"])
+    none = sparse.support_record(None, c2w)
+    assert none == {"found": False, "why": "the dataset has no triangulated points (a COLMAP model's points3D)"}
+    assert sparse.seen_plane(none) is None
+
+
+@pytest.mark.parametrize("record", [[], {"found": "yes"}, {"found": True, "normal": [0, 0, 1]},
+                                    {"found": True, "normal": [0, 0, 0], "offset": 0, "distance": 0.1, "inliers": 40,
+                                     "points": 50, "stood_on": True, "sample": [[0, 0, 0]]}])
+def test_a_bad_support_record_is_a_one_line_error_naming_it(record):
+    from geoweather.config import ConfigError
+    from geoweather.field.sparse import seen_plane
+
+    with pytest.raises(ConfigError, match=r"^run/field.json: sfm_support: [^\n]*$"):
+        seen_plane(record, where="run/field.json: sfm_support")

@@ -1,6 +1,7 @@
 """Scene-frame estimation: up, ground and scale from cameras and surfaces, on the street turned
 and scaled at random, on the fox's real poses (a head on a wall: no floor), and degenerate poses."""
 import json
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from geoweather.geometry.scene_frame import (
     up_from_cameras,
     up_from_level_cameras,
 )
+from geoweather.geometry.planes import Plane
 from geoweather.rays import RayCaster
 
 FOX = Path("/work/shared/realdata/fox/transforms.json")
@@ -597,9 +599,10 @@ def test_a_book_filling_a_reconstruction_cropped_to_it_is_taken_for_the_table_wi
     assert fr_wide.ground.method == "tabletop" and "flat top of the object" not in fr_wide.ground.note
 
 
-@pytest.mark.xfail(strict=True, reason="review scale-10 (open; table-3): with the default box (the book and a 2 cm "
-                   "margin of table), the book's cover is taken for the support; on the bible even --support-box's "
-                   "box (one support, carved under) gave the lowest surface at 200 tiny steps and the cover at 2000")
+@pytest.mark.xfail(strict=True, reason="review scale-10, from the mesh alone: with the default box (the book and a 2 cm "
+                   "margin of table) the book's cover is taken for the support. A run with the capture's own points "
+                   "takes the table from them instead (test_a_book_cropped_to_its_box_has_z_0_on_the_table_its_"
+                   "captures_own_points_show); a mesh with no such points still cannot tell the cover from a table")
 def test_a_book_filling_a_reconstruction_cropped_to_it_has_z_0_on_the_table():
     """What a fix of scale-10 must give by default: z = 0 on the table under the book, not on its cover."""
     v, f, c, pts, nrm = cropped_book()
@@ -640,6 +643,110 @@ def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
     assert fr.ground.method == "tabletop"
     assert abs(fr.points_to_scene(np.array([[0.2, 0.15, 0.0]]) @ turn.T)[0, 2]) < 0.005 * fr.scale  # the table
     assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] > 0.05 * fr.scale  # the cover above it
+
+
+def sfm_of_book_on_table(n=700, seed=0):
+    """The bible's case in miniature: a 0.24 x 0.18 x 0.06 m book on a 1.0 x 0.8 m table, the
+    cameras 0.42 m above it and 0.25 m out (`object_on_support`), and the capture's own points: up-
+    facing surface seen by at least 3 of the views (a phone's 55 x 33 deg), the table's and the
+    cover's -> (c2w, points (n, 3), turn), file up -y."""
+    v, f, c, turn = object_on_support((0.5, 0.4), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
+    pts, nrm = surface(v, f, n=40000)
+    up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
+    height = pts @ turn @ [0, 0, 1.0]
+    under = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(height) < 1e-6)
+    q = np.einsum("mij,mnj->mni", c[:, :3, :3].transpose(0, 2, 1), pts[None] - c[:, None, :3, 3])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen_by = ((q[..., 2] > 0) & (np.abs(q[..., 0] / q[..., 2]) < np.tan(np.radians(27.6)))
+                   & (np.abs(q[..., 1] / q[..., 2]) < np.tan(np.radians(16.4)))).sum(0)
+    sfm = pts[~under & up & (seen_by >= 3)]
+    return c, sfm[np.random.default_rng(seed).choice(len(sfm), n, replace=False)], turn
+
+
+def seen_of(points, c2w, **change):
+    """The scene frame's SeenPlane of the support `seen_support_box` finds in points for c2w, as
+    field.json records it (`sparse.support_record`), with fields replaced by `change`."""
+    from dataclasses import replace as dc_replace
+
+    from geoweather.field.sparse import seen_plane, support_record
+
+    seen = seen_plane(support_record(points, c2w), source="a test")
+    assert seen is not None
+    return dc_replace(seen, **change)
+
+
+def test_a_book_cropped_to_its_box_has_z_0_on_the_table_its_captures_own_points_show():
+    """Review scale-10 with the capture's own points: the mesh is the book and a 2 cm margin of
+    table (`cropped_book`: its cover is the largest up-facing plane), but the points the views
+    triangulated hold the table round it. The frame takes up, z = 0 and the table's kind from them:
+    z = 0 on the table's margin, the cover 6 cm (in the assumed scale's units) above it, a table top
+    (scale from the tabletop distance), and the manifest says where the mesh lies against it."""
+    v, f, c, pts, nrm = cropped_book()
+    c2, sfm, turn = sfm_of_book_on_table()
+    np.testing.assert_allclose(c2, c)
+    seen = seen_of(sfm, c)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f), seen_support=seen)
+    assert fr.ground.method == "sfm_tabletop" and fr.up.method.endswith("+sfm_support")
+    assert fr.scale_est.method == "tabletop_distance"
+    assert abs(fr.points_to_scene(np.array([[0.13, 0.0, 0.0]]))[0, 2]) < 1e-3 * fr.scale  # the table's margin
+    assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] == pytest.approx(0.06 * fr.scale, rel=0.02)  # the cover
+    d = fr.to_dict()["ground"]["seen_support"]
+    assert d["used"] and d["kind"] == "tabletop" and d["source"] == "a test"
+    assert d["mesh_up_facing_over_it"]["samples"] > 0 and d["mesh_up_facing_over_it"]["on"] > 0.1
+    without = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
+    assert without.ground.method == "tabletop" and without.seen_support is None  # the cover, as on base
+
+
+def test_a_seen_table_that_disagrees_with_the_cameras_up_falls_back_to_the_mesh():
+    """A support plane more than SUPPORT_MAX_TILT_DEG from the cameras' up (poses and points that
+    disagree, or a wall) is not the ground: the mesh's fit is used as without it, and the up's note
+    and the manifest say why."""
+    from geoweather.geometry.scene_frame import SUPPORT_MAX_TILT_DEG
+
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, _ = sfm_of_book_on_table()
+    seen = seen_of(sfm, c)
+    a = np.radians(SUPPORT_MAX_TILT_DEG + 5.0)
+    tilted = Plane(np.cos(a) * seen.plane.normal + np.sin(a) * np.array([1.0, 0.0, 0.0]), seen.plane.offset)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=replace(seen, plane=tilted))
+    base = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert fr.ground.method == base.ground.method == "tabletop"
+    np.testing.assert_allclose(fr.matrix, base.matrix, atol=1e-12)
+    assert not fr.seen_support["used"] and "deg from the cameras' up" in fr.seen_support["why_not"]
+    assert "is not used" in fr.up.note
+
+
+def test_a_seen_plane_with_too_few_points_or_only_lain_on_falls_back_to_the_mesh():
+    """Fewer than SEEN_MIN_POINTS points on the plane, or a plane the cameras' look-at point lies on
+    rather than above (it may be the object's own top: a flat book's cover): the mesh's frame."""
+    from geoweather.geometry.scene_frame import SEEN_MIN_POINTS
+
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, _ = sfm_of_book_on_table()
+    caster = RayCaster(v.astype(np.float32), f)
+    base = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    for change, why in (({"inliers": SEEN_MIN_POINTS - 1}, "fewer than"), ({"stood_on": False}, "object's own top")):
+        fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen_of(sfm, c, **change))
+        np.testing.assert_allclose(fr.matrix, base.matrix, atol=1e-12)
+        assert fr.ground.method == "tabletop" and why in fr.seen_support["why_not"]
+
+
+def test_a_seen_floor_under_the_cameras_feet_is_a_floor_not_a_table_top():
+    """Cameras 1.2 m over a 6 x 6 m floor, looking 50-60 deg down at a box on it: the capture's own
+    points hold the floor all round (the view rays crossing its level meet it, and it is wider than
+    twice their height), so z = 0 is the floor, its kind a floor's and the scale the eye height's
+    over it (1.6 m / 1.2), not the tabletop distance's; a table top is `sfm_tabletop` (above)."""
+    v, f, c, turn = object_on_support((3.0, 3.0), 1.2, 0.8, object_half=(0.2, 0.2, 0.2))
+    pts, nrm = surface(v, f, n=40000)
+    up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
+    sfm = pts[up][np.random.default_rng(1).choice(int(up.sum()), 1500, replace=False)]
+    seen = seen_of(sfm, c)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f), seen_support=seen)
+    assert fr.ground.method == "sfm_support" and fr.seen_support["kind"] == "floor"
+    assert fr.scale_est.method == "camera_height" and "triangulated points" in fr.scale_est.note
+    assert fr.scale == pytest.approx(ASSUMED_EYE_HEIGHT_M / 1.2, rel=0.01)
+    np.testing.assert_allclose(fr.points_to_scene(v[:4])[:, 2], 0.0, atol=1e-3)
 
 
 def test_cameras_over_a_wide_raised_platform_keep_their_height_above_it():
