@@ -171,7 +171,9 @@ class SceneView(Protocol):
     vertices (V, 3) float32 metres; faces (F, 3) int64; face_labels (F,) uint8; bounds (2, 3);
     up (3,) unit; caster answers ray queries over the scene mesh alone; ground_reference: what
     z = 0 is ("floor", "tabletop" where it is a table top below the cameras, or "lowest_surface"
-    where the scene has no ground below its cameras)."""
+    where the scene has no ground below its cameras). A scene may also have `seen_table`: (K, 3)
+    the outline at z = 0 of the table top its capture's own points show, or None (read with
+    getattr: a scene without it has none)."""
 
     name: str
     vertices: np.ndarray

@@ -242,6 +242,10 @@ class SceneFrame:
     seen_support: dict | None = None
     """The capture's own support plane (`SeenPlane`) where it was offered: whether the ground was
     taken from it, why not, and how the mesh lies against it (the manifest's ground "seen_support")."""
+    seen_table: np.ndarray | None = None
+    """(K, 3) float64 the outline (convex hull, counter-clockwise) in the scene frame, at z = 0, of
+    the table top the capture's own points show where the ground was taken from them and is a table
+    top (`SeenPlane`); None otherwise. How far the table reaches where the mesh holds no faces of it."""
 
     @property
     def matrix(self) -> np.ndarray:
@@ -947,8 +951,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     if seen is not None:
         # Its points, not the mesh, say where the table is and how far it reaches (`support_kind`'s
         # cover and width); the view rays stopped by the mesh before the plane are left out.
-        on = np.abs(seen.plane.signed_distance(seen.points)) <= seen.distance
-        offset = float(np.median(seen.points[on] @ up_vec))
+        seen_on = np.abs(seen.plane.signed_distance(seen.points)) <= seen.distance
+        offset = float(np.median(seen.points[seen_on] @ up_vec))
         ground = Plane(up_vec, offset)
         floor_h = np.asarray(ground.signed_distance(centres), np.float64)
         floor_h, floor_from = np.where(floor_h > 0, floor_h, np.nan), HeightsTo.SEEN_PLANE
@@ -1051,4 +1055,23 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
-    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record)
+    outline = None
+    if seen is not None and kind.kind == "tabletop":
+        outline = table_outline(s * (seen.points[seen_on] @ rot.T) + translation)
+        seen_record["outline_vertices"] = 0 if outline is None else len(outline)
+    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record, outline)
+
+
+def table_outline(points: np.ndarray) -> np.ndarray | None:
+    """(K, 3) the convex hull (counter-clockwise, z = 0) of scene points (N, 3) on a table top at
+    z = 0 across x, y; None for fewer than 3 points or points on a line."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = np.asarray(points, np.float64)[:, :2]
+    if len(xy) < 3:
+        return None
+    try:
+        hull = xy[ConvexHull(xy).vertices]  # counter-clockwise in 2-D
+    except QhullError:
+        return None
+    return np.c_[hull, np.zeros(len(hull))]

@@ -74,6 +74,13 @@ class Scene:
         return {"lowest_surface": "lowest_surface", "tabletop": "tabletop", "sfm_tabletop": "tabletop"}.get(method, "floor")
 
     @property
+    def seen_table(self) -> np.ndarray | None:
+        """(K, 3) the outline at z = 0 of the table top the capture's own triangulated points show
+        (`SceneFrame.seen_table`), or None: where a flood's water may stand on the table beyond the
+        faces the mesh holds of it."""
+        return self.frame.seen_table
+
+    @property
     def scale_is_assumed(self) -> bool:
         """Whether the metres of the scene frame rest on an assumption about the capture (a camera
         height, a distance to the subject, an extent: `SceneFrame.scale_est`), not on a given or

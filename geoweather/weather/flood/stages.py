@@ -194,41 +194,76 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
     the objects on it leave filled, within the scene's box; None where it has no faces. The water
     stands on the table, whatever its shape or its turn in the plane's frame, not out in the air
     past its edge. Coordinates along ground.frame() are those of any plane parallel to it.
-    faces: the table's `support_faces`, computed here where not given."""
+    faces: the table's `support_faces`, computed here where not given.
+    Where the scene knows the table's outline from the capture's own points (`seen_table`: a
+    reconstruction whose mesh holds little of a textureless table; the bible's holds 2 % of it)
+    and the ground is its z = 0, the cells inside that outline are wet too, and the grid spans it."""
     from scipy import ndimage
 
     from ...geometry.scene_frame import sample_surface
 
     sf = support_faces(scene, ground, support_tolerance(scene)) if faces is None else faces
     xy, wa, on = sf.xy, sf.areas, sf.on
-    if len(xy) < 3:
+    e1, e2 = ground.frame()
+    outline = seen_outline(scene, ground)
+    oxy = None if outline is None else np.stack([(outline - ground.origin) @ e1, (outline - ground.origin) @ e2], 1)
+    if len(xy) < 3 and oxy is None:
         return None
     box = plane_extent(ground, scene.bounds)
-    span = max(_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[1]) - _weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[0])
-               for k in (0, 1))
+    spans = [np.ptp(oxy, axis=0)] if oxy is not None else []
+    if len(xy) >= 3:
+        spans.append([_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[1]) - _weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES[0])
+                      for k in (0, 1)])
+    span = max(float(np.max(sp)) for sp in spans)
     if not span > 0:
         return None
     cell = float(span) / SUPPORT_CELLS  # sized by the table's bulk, a stray sheet aside
-    e1, e2 = ground.frame()
     corners = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces, np.int64)[on]].reshape(-1, 3) - ground.origin
     cxy = np.stack([corners @ e1, corners @ e2], 1)
+    if oxy is not None:  # the outline is where the table was seen, past the mesh's box too
+        cxy = np.concatenate([cxy, oxy])
+        box = np.stack([np.minimum(box[0], oxy.min(0)), np.maximum(box[1], oxy.max(0))])
     # the grid spans every face on it (a turned table's corners stick out of its percentiles)
     lo = np.maximum(cxy.min(0), box[0]) - cell
     hi = np.minimum(cxy.max(0), box[1]) + cell
     n = np.minimum(np.ceil((hi - lo) / cell).astype(np.int64), 4 * SUPPORT_CELLS)
-    rng = np.random.default_rng([int(seed), 0x7AB1E])
-    k = int(min(SUPPORT_MAX_SAMPLES, SUPPORT_SAMPLES_PER_CELL * wa.sum() / cell**2))
-    pts, _ = sample_surface(scene.vertices, np.asarray(scene.faces, np.int64)[on], k, rng)
-    rel = pts - ground.origin
-    ij = np.floor((np.stack([rel @ e1, rel @ e2], 1) - lo) / cell).astype(np.int64)
-    ij = ij[((ij >= 0) & (ij < n)).all(1)]
     counts = np.zeros(tuple(n), np.int64)
-    np.add.at(counts, (ij[:, 0], ij[:, 1]), 1)
-    per_cell = k * cell**2 / wa.sum()  # what a covered cell gets on average
-    wet = counts >= max(1.0, SUPPORT_MIN_COVER * per_cell)
-    wet = ndimage.binary_fill_holes(ndimage.binary_closing(wet, iterations=SUPPORT_CLOSE_CELLS) | wet)
+    wet = np.zeros(tuple(n), bool)
+    if len(xy) >= 3:
+        rng = np.random.default_rng([int(seed), 0x7AB1E])
+        k = int(min(SUPPORT_MAX_SAMPLES, SUPPORT_SAMPLES_PER_CELL * wa.sum() / cell**2))
+        pts, _ = sample_surface(scene.vertices, np.asarray(scene.faces, np.int64)[on], k, rng)
+        rel = pts - ground.origin
+        ij = np.floor((np.stack([rel @ e1, rel @ e2], 1) - lo) / cell).astype(np.int64)
+        ij = ij[((ij >= 0) & (ij < n)).all(1)]
+        np.add.at(counts, (ij[:, 0], ij[:, 1]), 1)
+        per_cell = k * cell**2 / wa.sum()  # what a covered cell gets on average
+        wet = counts >= max(1.0, SUPPORT_MIN_COVER * per_cell)
+        wet = ndimage.binary_fill_holes(ndimage.binary_closing(wet, iterations=SUPPORT_CLOSE_CELLS) | wet)
+    if oxy is not None:
+        gx, gy = np.meshgrid(lo[0] + (np.arange(n[0]) + 0.5) * cell, lo[1] + (np.arange(n[1]) + 0.5) * cell, indexing="ij")
+        wet |= inside_convex(np.stack([gx.ravel(), gy.ravel()], 1), oxy).reshape(wet.shape)
     wet_map = HeightMap(ground, float(lo[0]), float(lo[1]), cell, np.zeros(tuple(n)))
     return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet)
+
+
+def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
+    """The scene's `seen_table` outline (K, 3) where `ground` is its z = 0 (the scene frame's table
+    top, not a plane the flood was given), else None."""
+    outline = getattr(scene, "seen_table", None)
+    if outline is None or len(outline) < 3:
+        return None
+    up = np.asarray(scene.up, np.float64)
+    if ground.normal @ up < 1.0 - 1e-9 or abs(ground.offset) > 1e-9:
+        return None
+    return np.asarray(outline, np.float64)
+
+
+def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) bool: points q (N, 2) inside (or on) the convex polygon poly (K, 2), either winding."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (b[:, 0] - a[:, 0])[None] * (q[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[None] * (q[:, 0:1] - a[None, :, 0])
+    return (cross >= 0).all(1) | (cross <= 0).all(1)
 
 
 def support_tolerance(scene: SceneView) -> float:

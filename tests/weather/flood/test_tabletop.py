@@ -166,3 +166,35 @@ def test_the_table_faces_are_found_once_and_its_grid_only_where_the_water_stands
     assert calls == {"faces": 2, "grid": 1}
     gw.Flood(wave_amplitude_m=0.0, far_field="scene", level_m=0.01).prepare(scene, [], seed=0)
     assert calls == {"faces": 2, "grid": 1}
+
+
+def patchy_table_scene(seen_table):
+    """The bible's case: a reconstruction holding only a 0.1 x 0.1 patch of a 0.6 x 0.5 table (its
+    textureless wood is fuzz in the mesh), a box on it, and (seen_table) the outline of the table
+    its capture's own points show, in the scene frame (`SceneFrame.seen_table`)."""
+    patch = trimesh.Trimesh([[0.15, 0.1, 0], [0.25, 0.1, 0], [0.25, 0.2, 0], [0.15, 0.2, 0]], [[0, 1, 2], [0, 2, 3]])
+    box = trimesh.creation.box(extents=(0.2, 0.12, OBJECT_TOP_M))
+    box.apply_translation([0, 0, OBJECT_TOP_M / 2])
+    m = trimesh.util.concatenate([patch.subdivide().subdivide(), box])
+    f = np.asarray(m.faces, np.int64)
+    frame = SceneFrame(ground=Estimate("sfm_tabletop", 1.0), scale_est=Estimate("tabletop_distance", 0.3), seen_table=seen_table)
+    return Scene("patchy", np.asarray(m.vertices, np.float32), f, np.zeros(len(f), np.uint8),
+                 MeshAppearance(np.full((len(f), 3), 0.5, np.float32)), frame=frame)
+
+
+def test_water_stands_on_the_table_its_points_outline_where_the_mesh_holds_a_patch_of_it():
+    """With the outline the water stands over the whole table (the patch, round the box, to its
+    edges) and not past them; without it, on the patch alone; a flood given its own ground plane
+    ignores the outline (it is of the frame's z = 0)."""
+    outline = np.array([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], np.float64)
+    on = [(0.2, 0.15), (-0.26, -0.2), (0.26, -0.21), (-0.2, 0.2), (0.0, 0.0)]
+    off = [(0.36, 0.0), (0.0, 0.31), (-0.34, -0.29)]
+    h = 0.01
+    pts = np.array([[x, y, h] for x, y in on + off], np.float32)
+    seen = gw.Flood(level_m=0.02, wave_amplitude_m=0.0).prepare(patchy_table_scene(outline), [], seed=0)
+    np.testing.assert_array_equal(seen.submerged(pts, 0.0), [True] * len(on) + [False] * len(off))
+    bare = gw.Flood(level_m=0.02, wave_amplitude_m=0.0).prepare(patchy_table_scene(None), [], seed=0)
+    np.testing.assert_array_equal(bare.submerged(pts, 0.0), [True] + [False] * (len(on) + len(off) - 1))
+    scene = patchy_table_scene(outline)
+    assert stages.seen_outline(scene, Plane(np.array([0.0, 0.0, 1.0]), 0.0)) is not None
+    assert stages.seen_outline(scene, Plane(np.array([0.0, 0.0, 1.0]), 0.01)) is None
