@@ -543,3 +543,33 @@ def test_a_train_index_that_is_no_camera_is_a_one_line_error():
     for bad in ([0, 3], [1, -1], [0.5], [True]):
         with pytest.raises(ConfigError, match="field.json: train"):
             training_cameras({"train": bad}, cams)
+
+
+def test_a_run_without_sfm_support_gets_its_datasets_points_and_a_bad_one_is_a_one_line_error(tmp_path, capsys):
+    """field.json's sfm_support (written by train: a capture without points records why) is the
+    scene frame's SfM support; a run recorded before it gets its dataset's points3D at load, the
+    same plane; a dataset that moved gives none and says so; a record that is none is a one-line
+    error naming field.json's sfm_support."""
+    from geoweather.cameras import Camera
+    from geoweather.field.sparse import support_record
+    from geoweather.scene.field_scene import run_seen_support
+    from tests.field.test_sparse import _book_on_table_points, _colmap_of
+
+    points, c2w = _book_on_table_points()
+    cams = [Camera(40.0, 40.0, 32.0, 24.0, 64, 48, m) for m in c2w]
+    stored = run_seen_support({"sfm_support": support_record(points, c2w)}, cams)
+    again = run_seen_support({"dataset": str(_colmap_of(tmp_path, c2w, points))}, cams)
+    assert stored.source == "field.json" and "read at load" in again.source
+    np.testing.assert_allclose(again.plane.normal, stored.plane.normal, atol=1e-9)
+    assert again.plane.offset == pytest.approx(stored.plane.offset, abs=1e-9) and again.inliers == stored.inliers
+    assert run_seen_support({"dataset": str(tmp_path / "gone")}, cams) is None
+    assert "is not there" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match=r"^run/field.json: sfm_support: [^\n]*$"):
+        run_seen_support({"sfm_support": {"found": 1}}, cams, where="run/field.json")
+
+
+def test_train_records_why_a_capture_without_points_has_no_sfm_support(box_run):
+    import json
+
+    info = json.loads((box_run[0] / "field.json").read_text())
+    assert info["sfm_support"] == {"found": False, "why": "the dataset has no triangulated points (a COLMAP model's points3D)"}
