@@ -137,9 +137,10 @@ class TrainConfig:
     grown by at most `SparseConfig.support_max_growth` of the box): a table top's flood stands on
     its faces (review scale-10); setup carves the occupancy cells wholly under it (`carve.carve_under`).
     Opt-in (`reconstruct --support-box`): on the bible (tiny preset) the held-out PSNR rises (200
-    steps 20.36 -> 20.88 dB, 2000 steps 18.66 -> 20.25 dB, one view), but the scene frame takes no
-    table from its mesh (the lowest surface at 200 steps, the book's cover at 2000), so it does not
-    win there yet. The log says why where nothing grows. False: the box as `sparse_box` makes it."""
+    steps 20.36 -> 20.88 dB, 2000 steps 18.66 -> 20.25 dB, one view); the scene frame's table comes
+    from the same plane with or without it (field.json's `sfm_support`, `field_scene.run_seen_support`),
+    not from the mesh (which gave the lowest surface at 200 steps, the book's cover at 2000). The
+    log says why where nothing grows. False: the box as `sparse_box` makes it."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0

@@ -416,7 +416,7 @@ def blurred_density_normals_reference(sigma: np.ndarray, aabb: np.ndarray, point
 def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfig = BandConfig(), up="auto",
                      metres_per_unit: float | None = None, scene_frame: bool = True, background: str = "shell",
                      background_samples: int | None = None, background_depth_level: float = BACKGROUND_DEPTH_LEVEL,
-                     shell_mesh: bool = False) -> Scene:
+                     shell_mesh: bool = False, ground_from_points: bool = True) -> Scene:
     """The Scene of a reconstruct run folder (field.json, checkpoint.pt, mesh.ply), in the scene
     frame estimated from the run's cameras, mesh and its dataset's metric depth (`up`,
     `metres_per_unit` as `load_scene` takes them). scene_frame=False keeps the run's own
@@ -427,7 +427,10 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     those faces as geometry (rays hit them, snow lands on them, the flood's rays see them); False
     leaves them out of the scene (the shell is shown as `background` instead). Either way the
     scene frame (up, ground, scale) is estimated from the box's surface alone: the shell's coarse
-    sheets, up to several box sizes out, moved the fox's ground 0.2-0.5 units and its scale 2-3 %."""
+    sheets, up to several box sizes out, moved the fox's ground 0.2-0.5 units and its scale 2-3 %.
+    ground_from_points: take up, z = 0 and the table from the support plane of the capture's own
+    triangulated points where the run has one (`run_seen_support`; a COLMAP capture's points3D);
+    False: from the mesh alone, as before they were kept (the reference it is measured against)."""
     from ..io.ply import read_mesh
     from ..field.train import load_run, run_has_semantics
 
@@ -454,8 +457,8 @@ def load_field_scene(path: str | Path, *, backend: str = "auto", band: BandConfi
     box = box_faces(v, f, bundle.aabb.cpu().numpy(), extract_info)
     fv, ff = (v, f) if box is None else _compact(v, f[box])
     frame = _run_frame(path, fv, ff, labels if box is None else labels[box], src_cams, info, up=up,
-                       metres_per_unit=metres_per_unit,
-                       backend=backend) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
+                       metres_per_unit=metres_per_unit, backend=backend,
+                       seen=ground_from_points) if scene_frame else SceneFrame(up=_AS_IS, ground=_AS_IS, scale_est=_AS_IS)
     if box is not None and not shell_mesh:
         v, f, labels = fv, ff, labels[box]
     cams = [camera_to_scene(c, frame) for c in src_cams]
@@ -518,18 +521,19 @@ def dataset_depth_views(info: dict, *, n_cameras: int) -> list:
 
 
 def _run_frame(path: Path, v: np.ndarray, faces: np.ndarray, labels, cams: list, info: dict, *, up, metres_per_unit,
-               backend) -> SceneFrame:
-    """The run's scene frame: up from its cameras and the floor below them, scale from its
-    dataset's metric depth against the extracted mesh where the dataset has depth."""
+               backend, seen: bool = True) -> SceneFrame:
+    """The run's scene frame: up from its cameras and the floor below them (or, with `seen`, the
+    support plane of its capture's own points, `run_seen_support`), scale from its dataset's metric
+    depth against the extracted mesh where the dataset has depth."""
     caster = RayCaster(v, faces, backend=backend) if cams else None
     depth_scale = None
     if metres_per_unit is None and caster is not None and info.get("dataset"):
         views = dataset_depth_views(info, n_cameras=len(cams))
         depth_scale = depth_scale_of(caster, views) if views else None
-    seen = run_seen_support(info, cams, where=path / "field.json") if cams else None
+    support = run_seen_support(info, cams, where=path / "field.json") if cams and seen else None
     return source_frame(v, faces, labels, cameras_c2w=np.array([c.c2w for c in cams]) if cams else None, up=up,
                         metres_per_unit=metres_per_unit, depth_scale=depth_scale, where=str(path), backend=backend,
-                        caster=caster, seen_support=seen)
+                        caster=caster, seen_support=support)
 
 
 def run_seen_support(info: dict, cams: list, *, where: Path | str = "field.json"):
