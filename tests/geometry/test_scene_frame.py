@@ -620,19 +620,7 @@ def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
     it (with the book's box alone, the cover is taken for it: the water stood on the book)."""
     from geoweather.field.sparse import seen_support_box
 
-    v, f, c, turn = object_on_support((0.5, 0.4), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
-    pts, nrm = surface(v, f, n=40000)
-    up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
-    height = pts @ turn @ [0, 0, 1.0]
-    under = (np.abs(pts[:, 0]) < 0.12) & (np.abs(pts[:, 2]) < 0.09) & (np.abs(height) < 1e-6)
-    # SfM's points: up-facing surface in at least 3 of the views (a phone's 55 x 33 deg, the bible's)
-    q = np.einsum("mij,mnj->mni", c[:, :3, :3].transpose(0, 2, 1), pts[None] - c[:, None, :3, 3])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        seen_by = ((q[..., 2] > 0) & (np.abs(q[..., 0] / q[..., 2]) < np.tan(np.radians(27.6)))
-                   & (np.abs(q[..., 1] / q[..., 2]) < np.tan(np.radians(16.4)))).sum(0)
-    rng = np.random.default_rng(0)
-    sfm = pts[~under & up & (seen_by >= 3)]
-    sfm = sfm[rng.choice(len(sfm), 700, replace=False)]
+    v, f, c, turn, pts, nrm, under, sfm = book_on_table()
     book = np.array([[-0.14, -0.01, -0.11], [0.14, 0.07, 0.11]])  # file frame (up -y): the book, 2 cm of table round it
     book = np.sort(book @ np.diag([1.0, -1.0, 1.0]), axis=0)
     seen = seen_support_box(sfm, c).box
@@ -645,11 +633,12 @@ def test_the_grown_box_of_an_ideal_table_mesh_puts_z_0_on_the_table():
     assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] > 0.05 * fr.scale  # the cover above it
 
 
-def sfm_of_book_on_table(n=700, seed=0):
+def book_on_table(n=700, seed=0):
     """The bible's case in miniature: a 0.24 x 0.18 x 0.06 m book on a 1.0 x 0.8 m table, the
-    cameras 0.42 m above it and 0.25 m out (`object_on_support`), and the capture's own points: up-
-    facing surface seen by at least 3 of the views (a phone's 55 x 33 deg), the table's and the
-    cover's -> (c2w, points (n, 3), turn), file up -y."""
+    cameras 0.42 m above it and 0.25 m out (`object_on_support`), its surface samples, and the
+    capture's own points: up-facing surface seen by at least 3 of the views (a phone's 55 x 33 deg,
+    the bible's), the table's and the cover's -> (vertices, faces, c2w, turn, samples, normals,
+    the samples of the table under the book, points (n, 3)), file up +y."""
     v, f, c, turn = object_on_support((0.5, 0.4), 0.42, 0.25, object_half=(0.12, 0.09, 0.03))
     pts, nrm = surface(v, f, n=40000)
     up = np.abs(nrm @ turn @ [0, 0, 1.0]) > 0.99
@@ -660,7 +649,13 @@ def sfm_of_book_on_table(n=700, seed=0):
         seen_by = ((q[..., 2] > 0) & (np.abs(q[..., 0] / q[..., 2]) < np.tan(np.radians(27.6)))
                    & (np.abs(q[..., 1] / q[..., 2]) < np.tan(np.radians(16.4)))).sum(0)
     sfm = pts[~under & up & (seen_by >= 3)]
-    return c, sfm[np.random.default_rng(seed).choice(len(sfm), n, replace=False)], turn
+    return v, f, c, turn, pts, nrm, under, sfm[np.random.default_rng(seed).choice(len(sfm), n, replace=False)]
+
+
+def sfm_of_book_on_table():
+    """(c2w, the capture's own points, turn) of `book_on_table`."""
+    _, _, c, turn, _, _, _, sfm = book_on_table()
+    return c, sfm, turn
 
 
 def seen_of(points, c2w, **change):
