@@ -1093,7 +1093,10 @@ def metres_per_unit_of(vertices: np.ndarray, faces: np.ndarray, cameras, *, seed
     """The field's unit in metres as the scene frame estimates it from the run's cameras and a
     surface (`geometry.scene_frame.estimate_scene_frame`: camera height above the floor below
     them, else distance to what they look at), before its cleaning: what turns a floater area in
-    square metres into the field's units. -> (metres per unit, how, whether it is assumed:
+    square metres into the field's units. From the mesh alone: the load-time frame of a COLMAP run
+    takes its ground and kind from the capture's own points too (`field_scene.run_seen_support`), so
+    the scales can differ (the bible: 0.104 here, 0.052 at load); both are assumed there, and an
+    assumed scale leaves the area rule to the share alone (`floater_area`), so nothing changes. -> (metres per unit, how, whether it is assumed:
     `scene_frame.ASSUMED_SCALES`). 1 (assumed, and why) where the cameras cannot say (no
     surface, no cameras, poses that fix no up)."""
     from ..geometry.scene_frame import ASSUMED_SCALES, FRAME_SAMPLES, estimate_scene_frame, surface_samples

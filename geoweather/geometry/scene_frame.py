@@ -173,7 +173,10 @@ def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) ->
     """Why the frame does not take `seen` for its ground given the cameras' up0 and centres (M, 3),
     or "" where it does: too few points on it, a plane the look-at point only lies on (it may be
     the object's own top), one more than SUPPORT_MAX_TILT_DEG from the cameras' up (a wall, or
-    poses that disagree with the points), or one not below SUPPORT_BELOW_CAMERAS of them."""
+    poses that disagree with the points), or one not below SUPPORT_BELOW_CAMERAS of them.
+    `seen_support_box` already drops candidates past that angle from the training cameras' up, so
+    a record train writes meets this angle only where the run's cameras' up differs from theirs,
+    or where the record comes from elsewhere (review table-4); the bible's plane is 10.1 deg off."""
     if seen.inliers < SEEN_MIN_POINTS:
         return f"only {seen.inliers} points on it (fewer than {SEEN_MIN_POINTS})"
     if not seen.stood_on:
@@ -187,27 +190,53 @@ def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) ->
     return ""
 
 
-def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: SeenPlane, plane: Plane) -> dict:
-    """How the mesh's up-facing samples (N, 3) over the SfM support's footprint (its inliers'
-    1st-99th percentile rectangle along `plane`) lie against `plane`: the shares within the
-    support's inlier distance of it, more than that under it, and above it (the objects on it
-    among them); {} without samples there."""
+# The mesh's open table (its up-facing samples over the SfM table's footprint, away from what the
+# capture's points show standing on it) is taken to agree with the SfM plane where at least this
+# share of it lies within the inlier tolerance of the plane; else the ground's confidence is halved
+# and its note says how far the mesh's table lies from it (the field's fuzz, or the plane not the table).
+MESH_AGREE_SHARE = 0.5
+# What stands on the table: the mesh's samples within this many of the standing points' own median
+# spacing (nearest neighbour, across the plane) of one of them are left out of the open table.
+STANDING_SPACINGS = 3.0
+
+
+def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: SeenPlane, plane: Plane,
+                  tolerance: float) -> dict:
+    """How the mesh's open table lies against `plane`, the SfM table: its up-facing samples (N, 3)
+    over the support's footprint (its inliers' 1st-99th percentile rectangle along the plane) that
+    are not over what the capture's points show standing on it (the points above the plane, within
+    STANDING_SPACINGS of their spacing) -> {"samples", "within" (share within `tolerance` of the
+    plane), "under", "over", "median_height" (units, along its normal)}; {"samples": 0} where there
+    are none, {} without a mesh."""
+    from scipy.spatial import cKDTree
+
     if points is None or not len(points):
         return {}
     e1, e2 = plane.frame()
-    q = seen.points[np.abs(plane.signed_distance(seen.points)) <= seen.distance]
+    h_seen = plane.signed_distance(seen.points)
+    q = seen.points[np.abs(h_seen) <= seen.distance]
     if len(q) < 3:
         return {}
     lo, hi = np.percentile(np.stack([q @ e1, q @ e2], 1), [1, 99], axis=0)
     p = np.asarray(points, np.float64)
-    inside = ((np.stack([p @ e1, p @ e2], 1) >= lo) & (np.stack([p @ e1, p @ e2], 1) <= hi)).all(1)
+    p2 = np.stack([p @ e1, p @ e2], 1)
+    keep = ((p2 >= lo) & (p2 <= hi)).all(1)
     if normals is not None:
-        inside &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
-    if not inside.any():
+        keep &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+    standing = seen.points[h_seen > seen.distance]
+    s2 = np.stack([standing @ e1, standing @ e2], 1)
+    s2 = s2[((s2 >= lo) & (s2 <= hi)).all(1)]
+    if len(s2) >= 2:
+        tree = cKDTree(s2)
+        spacing = float(np.median(tree.query(s2, k=2)[0][:, 1]))
+        keep &= ~np.isfinite(tree.query(p2, distance_upper_bound=STANDING_SPACINGS * spacing)[0])
+    if not keep.any():
         return {"samples": 0}
-    h = plane.signed_distance(p[inside])
-    return {"samples": int(inside.sum()), "on": round(float(np.mean(np.abs(h) <= seen.distance)), 4),
-            "under": round(float(np.mean(h < -seen.distance)), 4), "over": round(float(np.mean(h > seen.distance)), 4)}
+    h = plane.signed_distance(p[keep])
+    return {"samples": int(keep.sum()), "within": round(float(np.mean(np.abs(h) <= tolerance)), 4),
+            "under": round(float(np.mean(h < -tolerance)), 4), "over": round(float(np.mean(h > tolerance)), 4),
+            "median_height": float(np.median(h))}
+
 
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 
@@ -870,6 +899,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     seen_record = None
     if given_up is not None:
         up_vec, up_est = given_up, Estimate("given", 1.0)
+        if seen_support is not None:  # review table-6: said, not silent
+            seen_record = {"used": False, "source": seen_support.source, "why_not": "the up direction is given"}
         if pts is not None:
             support = support_plane(pts, normals, up_vec, cameras=centres, ground_mask=ground_mask, seed=seed)
     elif cams is not None:
@@ -957,8 +988,9 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         floor_h = np.asarray(ground.signed_distance(centres), np.float64)
         floor_h, floor_from = np.where(floor_h > 0, floor_h, np.nan), HeightsTo.SEEN_PLANE
         kind = support_kind(cams, ground, seen.points, inlier_distance=seen.distance, caster=caster)
-        mesh = mesh_on_plane(pts, normals, seen, ground)
-        seen_record["mesh_up_facing_over_it"] = mesh
+        tol = max(seen.distance, RANSAC_REL_DISTANCE * extent(pts)) if pts is not None else seen.distance
+        mesh = mesh_on_plane(pts, normals, seen, ground, tol)
+        seen_record["mesh_open_table"] = {**mesh, "tolerance": tol} if mesh else mesh
         seen_record["kind"] = kind.kind
     elif support is not None and cams is not None:
         h = heights_below(centres, up_vec, caster) if caster is not None else np.full(len(centres), np.nan)
@@ -974,11 +1006,18 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             if not np.isfinite(floor_h).any():
                 floor_h = None
     if seen is not None:
-        agree = (f"the mesh's up-facing samples over it: {mesh['on']:.1%} on it, {mesh['under']:.1%} under it, "
-                 f"{mesh['over']:.1%} above it (what stands on it among them)" if mesh.get("samples")
-                 else "the mesh has no up-facing surface over it")
+        agrees = bool(mesh.get("samples")) and mesh["within"] >= MESH_AGREE_SHARE
+        if not mesh.get("samples"):
+            agree = "the mesh has no up-facing surface over it away from what stands on it (not checked)"
+        else:
+            agree = (f"of the mesh's up-facing samples over it away from what stands on it, {mesh['within']:.0%} lie within "
+                     f"{tol:.3g} units of it, {mesh['over']:.0%} above, {mesh['under']:.0%} under (median "
+                     f"{mesh['median_height']:+.3g} units)")
+            if not agrees:
+                agree += (f": under {MESH_AGREE_SHARE:.0%} agree, so the mesh's table is the field's fuzz or the plane is "
+                          "not the table (confidence halved)")
         ground_est = Estimate("sfm_tabletop" if kind.kind == "tabletop" else "sfm_support",
-                              float(min(1.0, seen.inliers / seen.total / 0.2)),
+                              float(min(1.0, seen.inliers / seen.total / 0.2)) * (1.0 if agrees or not mesh.get("samples") else 0.5),
                               f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total} "
                               f"on it, from {seen.source}), a {'table top' if kind.kind == 'tabletop' else 'floor'} "
                               f"({kind.why}); {agree}" + ("; water levels are relative to it" if kind.kind == "tabletop" else ""))
@@ -1056,6 +1095,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
 
     translation = np.array([0.0, 0.0, -s * offset])
     outline = None
+    if seen is not None and seen_record["mesh_open_table"].get("samples"):
+        seen_record["mesh_open_table"]["median_height_m"] = round(s * seen_record["mesh_open_table"]["median_height"], 5)
     if seen is not None and kind.kind == "tabletop":
         outline = table_outline(s * (seen.points[seen_on] @ rot.T) + translation)
         seen_record["outline_vertices"] = 0 if outline is None else len(outline)
@@ -1064,10 +1105,14 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
 
 def table_outline(points: np.ndarray) -> np.ndarray | None:
     """(K, 3) the convex hull (counter-clockwise, z = 0) of scene points (N, 3) on a table top at
-    z = 0 across x, y; None for fewer than 3 points or points on a line."""
+    z = 0 across x, y, those outside their 1st-99th percentile rectangle left out (a stray point
+    at the table's level, a reflection or a far floor's, would stretch the hull: review table-5);
+    None for fewer than 3 points or points on a line."""
     from scipy.spatial import ConvexHull, QhullError
 
     xy = np.asarray(points, np.float64)[:, :2]
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
     if len(xy) < 3:
         return None
     try:

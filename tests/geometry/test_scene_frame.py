@@ -687,9 +687,44 @@ def test_a_book_cropped_to_its_box_has_z_0_on_the_table_its_captures_own_points_
     assert fr.points_to_scene(np.array([[0.0, 0.0, 0.06]]) @ turn.T)[0, 2] == pytest.approx(0.06 * fr.scale, rel=0.02)  # the cover
     d = fr.to_dict()["ground"]["seen_support"]
     assert d["used"] and d["kind"] == "tabletop" and d["source"] == "a test"
-    assert d["mesh_up_facing_over_it"]["samples"] > 0 and d["mesh_up_facing_over_it"]["on"] > 0.1
+    assert d["mesh_open_table"]["samples"] > 0 and d["mesh_open_table"]["within"] > 0.8  # the margin, the book left out
+    assert fr.ground.confidence == 1.0
     without = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert without.ground.method == "tabletop" and without.seen_support is None  # the cover, as on base
+
+
+def test_a_mesh_whose_table_lies_off_the_seen_plane_halves_the_grounds_confidence_and_says_so():
+    """The SfM plane 1 cm over the mesh's table (a field's fuzz, or a plane that is not the table):
+    the ground is still the plane, but under MESH_AGREE_SHARE of the mesh's open table lies within
+    the tolerance of it, so its confidence is halved and the note says how far the mesh lies."""
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, _ = sfm_of_book_on_table()
+    seen = seen_of(sfm, c)
+    off = replace(seen, plane=seen.plane.shifted(0.01), points=seen.points + 0.01 * seen.plane.normal)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=off)
+    ok = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen)
+    mesh = fr.seen_support["mesh_open_table"]
+    assert mesh["under"] > 0.8 and mesh["median_height"] == pytest.approx(-0.01, abs=1e-3)
+    assert fr.ground.confidence == pytest.approx(0.5 * ok.ground.confidence) and "confidence halved" in fr.ground.note
+
+
+def test_a_given_up_ignores_the_seen_plane_and_says_so():
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, _ = sfm_of_book_on_table()
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f), up="+y",
+                              seen_support=seen_of(sfm, c))
+    assert fr.seen_support == {"used": False, "source": "a test", "why_not": "the up direction is given"}
+    assert fr.up.method == "given"
+
+
+def test_a_stray_point_at_the_tables_level_does_not_stretch_its_outline():
+    from geoweather.geometry.scene_frame import table_outline
+
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.3, 0.3, 300), rng.uniform(-0.25, 0.25, 300), np.zeros(300)]
+    outline = table_outline(np.concatenate([table, [[5.0, 4.0, 0.0]]]))
+    assert outline[:, 0].max() < 0.31 and outline[:, 1].max() < 0.26
 
 
 def test_a_seen_table_that_disagrees_with_the_cameras_up_falls_back_to_the_mesh():
