@@ -195,21 +195,16 @@ def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) ->
 # share of it lies within the inlier tolerance of the plane; else the ground's confidence is halved
 # and its note says how far the mesh's table lies from it (the field's fuzz, or the plane not the table).
 MESH_AGREE_SHARE = 0.5
-# What stands on the table: the mesh's samples within this many of the standing points' own median
-# spacing (nearest neighbour, across the plane) of one of them are left out of the open table.
-STANDING_SPACINGS = 3.0
 
 
 def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: SeenPlane, plane: Plane,
                   tolerance: float) -> dict:
     """How the mesh's open table lies against `plane`, the SfM table: its up-facing samples (N, 3)
-    over the support's footprint (its inliers' 1st-99th percentile rectangle along the plane) that
-    are not over what the capture's points show standing on it (the points above the plane, within
-    STANDING_SPACINGS of their spacing) -> {"samples", "within" (share within `tolerance` of the
+    over the support's footprint (its inliers' 1st-99th percentile rectangle along the plane) lower
+    than half the median height of the capture's points standing on it (what stands on it, a
+    book's cover, is left out; its lower half stays in, a small share) -> {"samples", "within" (share within `tolerance` of the
     plane), "under", "over", "median_height" (units, along its normal)}; {"samples": 0} where there
     are none, {} without a mesh."""
-    from scipy.spatial import cKDTree
-
     if points is None or not len(points):
         return {}
     e1, e2 = plane.frame()
@@ -225,11 +220,9 @@ def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: S
         keep &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
     standing = seen.points[h_seen > seen.distance]
     s2 = np.stack([standing @ e1, standing @ e2], 1)
-    s2 = s2[((s2 >= lo) & (s2 <= hi)).all(1)]
-    if len(s2) >= 2:
-        tree = cKDTree(s2)
-        spacing = float(np.median(tree.query(s2, k=2)[0][:, 1]))
-        keep &= ~np.isfinite(tree.query(p2, distance_upper_bound=STANDING_SPACINGS * spacing)[0])
+    standing = standing[((s2 >= lo) & (s2 <= hi)).all(1)]
+    if len(standing):
+        keep &= plane.signed_distance(p) < 0.5 * float(np.median(plane.signed_distance(standing)))
     if not keep.any():
         return {"samples": 0}
     h = plane.signed_distance(p[keep])
@@ -1008,9 +1001,9 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     if seen is not None:
         agrees = bool(mesh.get("samples")) and mesh["within"] >= MESH_AGREE_SHARE
         if not mesh.get("samples"):
-            agree = "the mesh has no up-facing surface over it away from what stands on it (not checked)"
+            agree = "the mesh has no up-facing surface over it lower than half what stands on it (not checked)"
         else:
-            agree = (f"of the mesh's up-facing samples over it away from what stands on it, {mesh['within']:.0%} lie within "
+            agree = (f"of the mesh's up-facing samples over it lower than half what stands on it, {mesh['within']:.0%} lie within "
                      f"{tol:.3g} units of it, {mesh['over']:.0%} above, {mesh['under']:.0%} under (median "
                      f"{mesh['median_height']:+.3g} units)")
             if not agrees:
