@@ -394,4 +394,7 @@ class FloodLayer(WeatherLayer):
             out["fit_points"] = self.fit.n_points
         if s.wet is not None:
             out["wet_fraction"] = float(s.wet.mean())
+        if s.outline is not None:  # the wet cells are the mesh's; water stands inside this outline too
+            out["table_outline"] = (f"water also stands inside the table's outline from its capture's own points "
+                                    f"({len(s.outline)} vertices, plane coordinates): {np.round(s.outline, 3).tolist()}")
         return out

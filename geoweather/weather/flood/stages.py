@@ -185,6 +185,9 @@ class SupportWater(NamedTuple):
     extent: np.ndarray
     wet_map: HeightMap
     wet: np.ndarray
+    outline: np.ndarray | None = None
+    """(K, 2) the table's outline from its capture's own points in the plane's coordinates
+    (`seen_outline`), where water stands too, tested exactly; None without one."""
 
 
 def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: SupportFaces | None = None) -> SupportWater | None:
@@ -197,7 +200,9 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
     faces: the table's `support_faces`, computed here where not given.
     Where the scene knows the table's outline from the capture's own points (`seen_table`: a
     reconstruction whose mesh holds little of a textureless table; the bible's holds 2 % of it)
-    and the ground is its z = 0, the cells inside that outline are wet too, and the grid spans it."""
+    and the ground is its z = 0, water stands inside that outline too (`SupportWater.outline`,
+    tested exactly where the water is asked: no staircase of cells at its rim), and the grid and
+    the extent span it."""
     from scipy import ndimage
 
     from ...geometry.scene_frame import sample_surface
@@ -240,11 +245,8 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
         per_cell = k * cell**2 / wa.sum()  # what a covered cell gets on average
         wet = counts >= max(1.0, SUPPORT_MIN_COVER * per_cell)
         wet = ndimage.binary_fill_holes(ndimage.binary_closing(wet, iterations=SUPPORT_CLOSE_CELLS) | wet)
-    if oxy is not None:
-        gx, gy = np.meshgrid(lo[0] + (np.arange(n[0]) + 0.5) * cell, lo[1] + (np.arange(n[1]) + 0.5) * cell, indexing="ij")
-        wet |= inside_convex(np.stack([gx.ravel(), gy.ravel()], 1), oxy).reshape(wet.shape)
     wet_map = HeightMap(ground, float(lo[0]), float(lo[1]), cell, np.zeros(tuple(n)))
-    return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet)
+    return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet, oxy)
 
 
 def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
@@ -259,11 +261,6 @@ def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
     return np.asarray(outline, np.float64)
 
 
-def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(N,) bool: points q (N, 2) inside (or on) the convex polygon poly (K, 2), either winding."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    cross = (b[:, 0] - a[:, 0])[None] * (q[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[None] * (q[:, 0:1] - a[None, :, 0])
-    return (cross >= 0).all(1) | (cross <= 0).all(1)
 
 
 def support_tolerance(scene: SceneView) -> float:
@@ -385,12 +382,13 @@ def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np
     basin mode the basin's wet cells stand, within the table's rectangle."""
     far = cfg.far_field if cfg.far_field is not None else (
         "support" if support is not None else "scene" if has_ground else "infinite")
-    extent, extent_from = None, "the scene's box"
+    extent, extent_from, outline = None, "the scene's box", None
     if far == "support" and support is not None:
         extent, extent_from = support.extent, "the table top (its cells, within this rectangle)"
         if wet is None:
-            wet, wet_map = support.wet, support.wet_map
+            wet, wet_map, outline = support.wet, support.wet_map, support.outline
     elif far in ("scene", "support"):
         extent = plane_extent(level_plane, bounds)
     return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,
-                        wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent, extent_from=extent_from)
+                        wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent, extent_from=extent_from,
+                        outline=outline)

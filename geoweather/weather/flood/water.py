@@ -71,6 +71,13 @@ class WaterOptics:
         return optics.lobe_rule(self.lobe_sharpness, points=self.lobe_points, rule=self.lobe_rule)
 
 
+def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) bool: points q (N, 2) inside (or on) the convex polygon poly (K, 2), either winding."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (b[:, 0] - a[:, 0])[None] * (q[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[None] * (q[:, 0:1] - a[None, :, 0])
+    return (cross >= 0).all(1) | (cross <= 0).all(1)
+
+
 @dataclass(frozen=True)
 class WaterSurface:
     """Water at height `level_plane` (the mean surface, normal toward the air) with `field`'s
@@ -84,6 +91,10 @@ class WaterSurface:
     wet_outside: bool = False  # whether water stands outside the map (a flood from the border)
     extent: np.ndarray | None = None  # (2, 2) plane-coordinate min/max corners where water may stand; None: unbounded
     extent_from: str = "the scene's box"  # what `extent` is, for describe()
+    outline: np.ndarray | None = None
+    """(K, 2) plane coordinates of a convex polygon where water stands too, tested exactly at each
+    point (a table top's outline from its capture's own points, `stages.seen_outline`): its rim is
+    the polygon's side, not a staircase of `wet`'s cells (review table-8)."""
 
     @property
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -126,7 +137,15 @@ class WaterSurface:
         if self.wet is None:
             return out
         i, j, inside = self.wet_map.cell_of(self.wet_map.plane_coords(points))
-        return out & np.where(inside, self.wet[i, j], self.wet_outside)
+        return out & (np.where(inside, self.wet[i, j], self.wet_outside) | self._in_outline(points))
+
+    def _in_outline(self, points: np.ndarray) -> np.ndarray | bool:
+        """(N,) bool: points (N, 3) inside `outline` along the plane (False where there is none)."""
+        if self.outline is None:
+            return False
+        e1, e2, _ = self.frame
+        rel = np.asarray(points, np.float64) - self.level_plane.origin
+        return inside_convex(np.stack([rel @ e1, rel @ e2], 1), self.outline)
 
     def wet_rows(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """`is_wet(points[rows])` (J,) bool for rows (J,) of points (N, 3) float32: the extent
@@ -146,7 +165,7 @@ class WaterSurface:
             return out
         k = np.flatnonzero(out)
         i, j, on_map = self.wet_map.cell_of(self.wet_map.plane_coords(points[rows[k]]))
-        out[k] = np.where(on_map, self.wet[i, j], self.wet_outside)
+        out[k] = np.where(on_map, self.wet[i, j], self.wet_outside) | self._in_outline(points[rows[k]])
         return out
 
     def crossings(self, origins: np.ndarray, dirs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -198,3 +198,15 @@ def test_water_stands_on_the_table_its_points_outline_where_the_mesh_holds_a_pat
     scene = patchy_table_scene(outline)
     assert stages.seen_outline(scene, Plane(np.array([0.0, 0.0, 1.0]), 0.0)) is not None
     assert stages.seen_outline(scene, Plane(np.array([0.0, 0.0, 1.0]), 0.01)) is None
+
+
+def test_the_water_rim_on_a_turned_outline_is_its_side_not_a_staircase_of_cells():
+    """The outline is tested exactly where the water is asked (review table-8): 2 mm inside a
+    turned table's side (a cell is ~8 mm) the water stands, 2 mm outside it does not."""
+    turn = yaw(30.0)[:2, :2]
+    corners = np.array([[-0.3, -0.25], [0.3, -0.25], [0.3, 0.25], [-0.3, 0.25]]) @ turn.T
+    layer = gw.Flood(level_m=0.02, wave_amplitude_m=0.0).prepare(patchy_table_scene(np.c_[corners, np.zeros(4)]), [], seed=0)
+    along = np.linspace(-0.2, 0.2, 9)
+    side = lambda off: np.c_[np.c_[along, np.full(9, 0.25 + off)] @ turn.T, np.full(9, 0.01)].astype(np.float32)  # noqa: E731
+    assert layer.submerged(side(-0.002), 0.0).all() and not layer.submerged(side(0.002), 0.0).any()
+    assert "table_outline" in layer.describe()
