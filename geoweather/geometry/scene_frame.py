@@ -202,7 +202,8 @@ def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: S
     """How the mesh's open table lies against `plane`, the SfM table: its up-facing samples (N, 3)
     over the support's footprint (its inliers' 1st-99th percentile rectangle along the plane) lower
     than half the median height of the capture's points standing on it (what stands on it, a
-    book's cover, is left out; its lower half stays in, a small share) -> {"samples", "within" (share within `tolerance` of the
+    book's cover, is left out; its lower half stays in, a small share) -> {"samples",
+    "samples_over_it" (before the height cut: the share it keeps is said), "within" (share within `tolerance` of the
     plane), "under", "over", "median_height" (units, along its normal)}; {"samples": 0} where there
     are none, {} without a mesh."""
     if points is None or not len(points):
@@ -218,15 +219,16 @@ def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: S
     keep = ((p2 >= lo) & (p2 <= hi)).all(1)
     if normals is not None:
         keep &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+    over_it = int(keep.sum())
     standing = seen.points[h_seen > seen.distance]
     s2 = np.stack([standing @ e1, standing @ e2], 1)
     standing = standing[((s2 >= lo) & (s2 <= hi)).all(1)]
     if len(standing):
         keep &= plane.signed_distance(p) < 0.5 * float(np.median(plane.signed_distance(standing)))
     if not keep.any():
-        return {"samples": 0}
+        return {"samples": 0, "samples_over_it": over_it}
     h = plane.signed_distance(p[keep])
-    return {"samples": int(keep.sum()), "within": round(float(np.mean(np.abs(h) <= tolerance)), 4),
+    return {"samples": int(keep.sum()), "samples_over_it": over_it, "within": round(float(np.mean(np.abs(h) <= tolerance)), 4),
             "under": round(float(np.mean(h < -tolerance)), 4), "over": round(float(np.mean(h > tolerance)), 4),
             "median_height": float(np.median(h))}
 
@@ -1000,17 +1002,21 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                 floor_h = None
     if seen is not None:
         agrees = bool(mesh.get("samples")) and mesh["within"] >= MESH_AGREE_SHARE
-        if not mesh.get("samples"):
-            agree = "the mesh has no up-facing surface over it lower than half what stands on it (not checked)"
+        if not mesh.get("samples_over_it"):
+            agree = "the mesh has no up-facing surface over it (not checked)"
+        elif not mesh.get("samples"):
+            agree = (f"none of the mesh's {mesh['samples_over_it']} up-facing samples over it lies lower than half what stands "
+                     "on it: its table floats at the objects' height, or the plane is not the table (confidence halved)")
         else:
-            agree = (f"of the mesh's up-facing samples over it lower than half what stands on it, {mesh['within']:.0%} lie within "
+            agree = (f"of the mesh's {mesh['samples_over_it']} up-facing samples over it, the {mesh['samples']} lower than half "
+                     f"what stands on it: {mesh['within']:.0%} lie within "
                      f"{tol:.3g} units of it, {mesh['over']:.0%} above, {mesh['under']:.0%} under (median "
                      f"{mesh['median_height']:+.3g} units)")
             if not agrees:
                 agree += (f": under {MESH_AGREE_SHARE:.0%} agree, so the mesh's table is the field's fuzz or the plane is "
                           "not the table (confidence halved)")
         ground_est = Estimate("sfm_tabletop" if kind.kind == "tabletop" else "sfm_support",
-                              float(min(1.0, seen.inliers / seen.total / 0.2)) * (1.0 if agrees or not mesh.get("samples") else 0.5),
+                              float(min(1.0, seen.inliers / seen.total / 0.2)) * (1.0 if agrees or not mesh.get("samples_over_it") else 0.5),
                               f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total} "
                               f"on it, from {seen.source}), a {'table top' if kind.kind == 'tabletop' else 'floor'} "
                               f"({kind.why}); {agree}" + ("; water levels are relative to it" if kind.kind == "tabletop" else ""))
