@@ -709,6 +709,22 @@ def test_a_mesh_whose_table_lies_off_the_seen_plane_halves_the_grounds_confidenc
     assert fr.ground.confidence == pytest.approx(0.5 * ok.ground.confidence) and "confidence halved" in fr.ground.note
 
 
+def test_a_mesh_table_floating_at_the_objects_height_halves_the_confidence_too():
+    """The SfM plane 8 cm under the mesh's table (the book 6 cm): every up-facing sample over it lies
+    above half the standing points' height, so none is left to check; that is a disagreement (the
+    mesh's table floats at the objects' height), not a pass: confidence halved, said."""
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, _ = sfm_of_book_on_table()
+    seen = seen_of(sfm, c)
+    low = replace(seen, plane=seen.plane.shifted(-0.08), points=seen.points - 0.08 * seen.plane.normal)
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=low)
+    ok = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen)
+    mesh = fr.seen_support["mesh_open_table"]
+    assert mesh["samples"] == 0 < mesh["samples_over_it"]
+    assert fr.ground.confidence == pytest.approx(0.5 * ok.ground.confidence) and "objects' height" in fr.ground.note
+
+
 def test_a_given_up_ignores_the_seen_plane_and_says_so():
     v, f, c, pts, nrm = cropped_book()
     _, sfm, _ = sfm_of_book_on_table()
