@@ -17,7 +17,7 @@ LOADERS: dict[str, Callable] = {}
 
 def _field_run(path: Path, *, backend: str = "auto", up="auto", metres_per_unit=None, **run_opts):
     """A `geoweather reconstruct` run (imported here, lazily: it needs torch); run_opts: its
-    background, background_samples, shell_mesh (`load_field_scene`)."""
+    background, background_samples, shell_mesh, ground_from_points (`load_field_scene`)."""
     from .field_scene import load_field_scene
 
     return load_field_scene(path, backend=backend, up=up, metres_per_unit=metres_per_unit, **run_opts)

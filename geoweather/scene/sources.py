@@ -30,7 +30,8 @@ SYNTHETIC = ("street", "plane", "box_under_roof", "empty")
 
 def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_per_unit: float | None = None,
                background: str | None = None, background_samples: int | None = None,
-               background_depth_level: float | None = None, shell_mesh: bool | None = None) -> Scene:
+               background_depth_level: float | None = None, shell_mesh: bool | None = None,
+               ground_from_points: bool | None = None) -> Scene:
     """Build a Scene, in the scene frame, through the first registered source (`scene.registry`)
     that claims it.
 
@@ -45,7 +46,9 @@ def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_p
     background, background_samples, background_depth_level, shell_mesh: a reconstruction run's
     options (`field_scene.load_field_scene`): what rays that miss its mesh show ("shell": its
     outer shell, the run's default where it has one; "sky"), the samples they take through the
-    shell, the shell's transmittance at which their depth is read (0.5: its median), and whether the shell's extracted faces (`reconstruct --extract-outer`) are geometry. None:
+    shell, the shell's transmittance at which their depth is read (0.5: its median), and whether the shell's extracted faces (`reconstruct --extract-outer`) are geometry;
+    ground_from_points: False takes the scene frame's ground from the mesh alone, not from the
+    support plane of a COLMAP capture's own points (`field_scene.run_seen_support`). None:
     the run's default; given for any other source, an error.
     """
     from ..rays.caster import BACKENDS
@@ -54,7 +57,7 @@ def load_scene(source: str | Path, *, backend: str = "auto", up="auto", metres_p
         raise ConfigError(f"backend: one of auto, {', '.join(BACKENDS)}, got {backend!r}")
     s = str(source)
     frame_opts = frame_options(up, metres_per_unit)
-    run_opts = run_options(background, background_samples, shell_mesh, background_depth_level)
+    run_opts = run_options(background, background_samples, shell_mesh, background_depth_level, ground_from_points)
     for src in SOURCES:
         spec = Spec(s)
         if src.sniff(spec):
@@ -86,7 +89,8 @@ def frame_options(up="auto", metres_per_unit: float | None = None) -> dict:
 
 
 def run_options(background: str | None = None, background_samples: int | None = None,
-                shell_mesh: bool | None = None, background_depth_level: float | None = None) -> dict:
+                shell_mesh: bool | None = None, background_depth_level: float | None = None,
+                ground_from_points: bool | None = None) -> dict:
     """A run folder loader's keywords for the options given (None: the run's default, left out),
     checked here, before anything is read (one line naming the option;
     `field.background.check_background_options`)."""
@@ -95,6 +99,10 @@ def run_options(background: str | None = None, background_samples: int | None = 
         if not isinstance(shell_mesh, (bool, np.bool_)):
             raise ConfigError(f"shell_mesh: true or false, got {shell_mesh!r}")
         opts["shell_mesh"] = bool(shell_mesh)
+    if ground_from_points is not None:
+        if not isinstance(ground_from_points, (bool, np.bool_)):
+            raise ConfigError(f"ground_from_points: true or false, got {ground_from_points!r}")
+        opts["ground_from_points"] = bool(ground_from_points)
     return opts
 
 

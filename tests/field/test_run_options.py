@@ -40,6 +40,9 @@ def test_load_scene_passes_shell_mesh_through(box_run, tmp_path):
     assert kept.n_faces == n_box + 2 and kept.appearance.describe()["shell_mesh"] is True
     # a run without shell faces has nothing to keep: stated as False
     assert gw.load_scene(str(box_run[0]), shell_mesh=True).appearance.describe()["shell_mesh"] is False
+    # the mesh-only frame reaches the run's loader (a run without points: the same frame either way)
+    mesh_only = gw.load_scene(str(box_run[0]), ground_from_points=False)
+    np.testing.assert_array_equal(mesh_only.frame.matrix, gw.load_scene(str(box_run[0])).frame.matrix)
 
 
 @pytest.mark.parametrize("kw, names", [
@@ -48,6 +51,7 @@ def test_load_scene_passes_shell_mesh_through(box_run, tmp_path):
     ({"background_samples": 2.5}, "background_samples: an integer >= 1"),
     ({"background_samples": True}, "background_samples: an integer >= 1"),
     ({"shell_mesh": "yes"}, "shell_mesh: true or false"),
+    ({"ground_from_points": "no"}, "ground_from_points: true or false"),
 ])
 def test_a_bad_run_option_is_a_one_line_error_before_anything_is_read(kw, names, tmp_path):
     with pytest.raises(ConfigError) as e:
