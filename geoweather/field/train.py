@@ -33,6 +33,7 @@ from .model import Background, FieldConfig, OccupancyConfig, OccupancyGrid, Radi
 from .outer import OuterConfig, OuterField
 from .pipeline import FieldBundle, camera_rays, median_depth, render_camera, render_rays
 from .render import MarchConfig, resolve_march
+from .sparse import support_record
 from .support import FrustumSupport, frustum_support
 from .voxel import GridAdam, VoxelConfig, VoxelField
 
@@ -136,9 +137,10 @@ class TrainConfig:
     grown by at most `SparseConfig.support_max_growth` of the box): a table top's flood stands on
     its faces (review scale-10); setup carves the occupancy cells wholly under it (`carve.carve_under`).
     Opt-in (`reconstruct --support-box`): on the bible (tiny preset) the held-out PSNR rises (200
-    steps 20.36 -> 20.88 dB, 2000 steps 18.66 -> 20.25 dB, one view), but the scene frame takes no
-    table from its mesh (the lowest surface at 200 steps, the book's cover at 2000), so it does not
-    win there yet. The log says why where nothing grows. False: the box as `sparse_box` makes it."""
+    steps 20.36 -> 20.88 dB, 2000 steps 18.66 -> 20.25 dB, one view); the scene frame's table comes
+    from the same plane with or without it (field.json's `sfm_support`, `field_scene.run_seen_support`),
+    not from the mesh (which gave the lowest surface at 200 steps, the book's cover at 2000). The
+    log says why where nothing grows. False: the box as `sparse_box` makes it."""
     color_space: str = "srgb"
     """Space of the colour MSE: 'srgb' (errors as the images show them) or 'linear'."""
     seed: int = 0
@@ -1132,6 +1134,9 @@ def train(
             **alpha_record(ds),
             "config": config_to_dict(config),
             "labels": {k: v for k, v in LABELS.items() if v < FIELD_CLASSES},  # the head's classes
+            # The support the training cameras look down at in the capture's own points, which the
+            # scene frame takes for its ground (`field_scene.run_seen_support`), or why there is none.
+            "sfm_support": support_record(ds.points, np.stack([ds.cameras[i].c2w for i in train_idx])),
         }
     info["config"] = config_to_dict(config)  # `steps` or the budget may have changed
     if "alpha" not in info:

@@ -141,6 +141,97 @@ ASSUMED_SCALES = ("camera_height", "object_distance", "tabletop_distance", "assu
 `ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_TABLETOP_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or
 measured scale."""
 FRAME_SAMPLES = 20000
+# A support plane the capture's own triangulated points show (`SeenPlane`) is the frame's ground
+# only where it holds at least this many of them (`field.sparse.seen_support_box` asks as many)
+# and lies within SUPPORT_MAX_TILT_DEG of the cameras' up, as the mesh's support plane must.
+SEEN_MIN_POINTS = 30
+
+
+@dataclass(frozen=True)
+class SeenPlane:
+    """The support the cameras look down at in the capture's own triangulated points (a COLMAP
+    model's points3D; `field.sparse.seen_support_box`), in the source's frame: many views agree on
+    each of its points, where the mesh's up-facing faces are the reconstruction's guess (on the
+    bible its largest flat up-facing patch is the book's cover, not the table).
+
+    plane: normal toward the cameras; points: (N, 3) the capture's points (or a seeded sample of
+    them) it was found in, which measure the table's extent (`support_kind`); distance: RANSAC's
+    inlier distance (points' units); inliers, total: points on it, of all the capture's points;
+    stood_on: the cameras' look-at point lies above it (the object stands on it); source: where
+    the record came from (field.json, or the dataset's points3D read at load)."""
+
+    plane: Plane
+    points: np.ndarray
+    distance: float
+    inliers: int
+    total: int
+    stood_on: bool = True
+    source: str = ""
+
+
+def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> str:
+    """Why the frame does not take `seen` for its ground given the cameras' up0 and centres (M, 3),
+    or "" where it does: too few points on it, a plane the look-at point only lies on (it may be
+    the object's own top), one more than SUPPORT_MAX_TILT_DEG from the cameras' up (a wall, or
+    poses that disagree with the points), or one not below SUPPORT_BELOW_CAMERAS of them.
+    `seen_support_box` already drops candidates past that angle from the training cameras' up, so
+    a record train writes meets this angle only where the run's cameras' up differs from theirs,
+    or where the record comes from elsewhere (review table-4); the bible's plane is 10.1 deg off."""
+    if seen.inliers < SEEN_MIN_POINTS:
+        return f"only {seen.inliers} points on it (fewer than {SEEN_MIN_POINTS})"
+    if not seen.stood_on:
+        return "the cameras' look-at point lies on it, not above it (it may be the object's own top)"
+    tilt = seen.plane.angle_to(up0)
+    if tilt > SUPPORT_MAX_TILT_DEG:
+        return f"it is {tilt:.1f} deg from the cameras' up (more than {SUPPORT_MAX_TILT_DEG:g})"
+    below = float(np.mean(seen.plane.signed_distance(centres) > 0))
+    if below < SUPPORT_BELOW_CAMERAS:
+        return f"it lies below only {below:.0%} of the cameras (fewer than {SUPPORT_BELOW_CAMERAS:.0%})"
+    return ""
+
+
+# The mesh's open table (its up-facing samples over the SfM table's footprint, away from what the
+# capture's points show standing on it) is taken to agree with the SfM plane where at least this
+# share of it lies within the inlier tolerance of the plane; else the ground's confidence is halved
+# and its note says how far the mesh's table lies from it (the field's fuzz, or the plane not the table).
+MESH_AGREE_SHARE = 0.5
+
+
+def mesh_on_plane(points: np.ndarray | None, normals: np.ndarray | None, seen: SeenPlane, plane: Plane,
+                  tolerance: float) -> dict:
+    """How the mesh's open table lies against `plane`, the SfM table: its up-facing samples (N, 3)
+    over the support's footprint (its inliers' 1st-99th percentile rectangle along the plane) lower
+    than half the median height of the capture's points standing on it (what stands on it, a
+    book's cover, is left out; its lower half stays in, a small share) -> {"samples",
+    "samples_over_it" (before the height cut: the share it keeps is said), "within" (share within `tolerance` of the
+    plane), "under", "over", "median_height" (units, along its normal)}; {"samples": 0} where there
+    are none, {} without a mesh."""
+    if points is None or not len(points):
+        return {}
+    e1, e2 = plane.frame()
+    h_seen = plane.signed_distance(seen.points)
+    q = seen.points[np.abs(h_seen) <= seen.distance]
+    if len(q) < 3:
+        return {}
+    lo, hi = np.percentile(np.stack([q @ e1, q @ e2], 1), [1, 99], axis=0)
+    p = np.asarray(points, np.float64)
+    p2 = np.stack([p @ e1, p @ e2], 1)
+    keep = ((p2 >= lo) & (p2 <= hi)).all(1)
+    if normals is not None:
+        keep &= np.abs(np.asarray(normals, np.float64) @ plane.normal) >= np.cos(np.radians(FLOOR_NORMAL_DEG))
+    over_it = int(keep.sum())
+    standing = seen.points[h_seen > seen.distance]
+    s2 = np.stack([standing @ e1, standing @ e2], 1)
+    standing = standing[((s2 >= lo) & (s2 <= hi)).all(1)]
+    if len(standing):
+        keep &= plane.signed_distance(p) < 0.5 * float(np.median(plane.signed_distance(standing)))
+    if not keep.any():
+        return {"samples": 0, "samples_over_it": over_it}
+    h = plane.signed_distance(p[keep])
+    return {"samples": int(keep.sum()), "samples_over_it": over_it, "within": round(float(np.mean(np.abs(h) <= tolerance)), 4),
+            "under": round(float(np.mean(h < -tolerance)), 4), "over": round(float(np.mean(h > tolerance)), 4),
+            "median_height": float(np.median(h))}
+
 
 AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 
@@ -172,6 +263,13 @@ class SceneFrame:
     up: Estimate = Estimate("scene frame", 1.0)
     ground: Estimate = Estimate("scene frame", 1.0)
     scale_est: Estimate = Estimate("scene frame", 1.0)
+    seen_support: dict | None = None
+    """The capture's own support plane (`SeenPlane`) where it was offered: whether the ground was
+    taken from it, why not, and how the mesh lies against it (the manifest's ground "seen_support")."""
+    seen_table: np.ndarray | None = None
+    """(K, 3) float64 the outline (convex hull, counter-clockwise) in the scene frame, at z = 0, of
+    the table top the capture's own points show where the ground was taken from them and is a table
+    top (`SeenPlane`); None otherwise. How far the table reaches where the mesh holds no faces of it."""
 
     @property
     def matrix(self) -> np.ndarray:
@@ -229,7 +327,7 @@ class SceneFrame:
                    "method": self.up.method, "confidence": round(float(self.up.confidence), 4), "note": self.up.note},
             "ground": {"source_normal": self.ground_source.normal.tolist(), "source_offset": self.ground_source.offset,
                        "scene_z_m": 0.0, "method": self.ground.method, "confidence": round(float(self.ground.confidence), 4),
-                       "note": self.ground.note},
+                       "note": self.ground.note, **({} if self.seen_support is None else {"seen_support": self.seen_support})},
             "scale": {"metres_per_unit": float(self.scale), "method": self.scale_est.method,
                       "confidence": round(float(self.scale_est.confidence), 4), "note": self.scale_est.note},
         }
@@ -708,6 +806,8 @@ class HeightsTo(Enum):
     """The support plane, where nothing lies straight below most cameras."""
     TABLE_BELOW = "the table top straight below them"
     """A raised table top straight below them (`raised_support`)."""
+    SEEN_PLANE = "the support plane of the capture's own triangulated points"
+    """The SfM support plane (`SeenPlane`), which lies below them by the frame's test."""
 
 
 def raised_support(cams: np.ndarray, ground: Plane, kind, floor_h: np.ndarray, pts: np.ndarray,
@@ -763,7 +863,8 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
                          cameras_c2w: np.ndarray | None = None, ground_mask: np.ndarray | None = None,
                          caster=None, up="auto", metres_per_unit: float | None = None,
                          depth_scale: tuple[float, Estimate] | None = None, where: str = "scene",
-                         unitless: bool = False, up_convention=None, seed: int = 0) -> SceneFrame:
+                         unitless: bool = False, up_convention=None, seen_support: SeenPlane | None = None,
+                         seed: int = 0) -> SceneFrame:
     """The SceneFrame of a source (see the module docstring).
 
     points: (N, 3) surface samples in the source's frame (uniform by area), normals: (N, 3) their
@@ -775,7 +876,11 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
     and no metric depth its extent is taken as ASSUMED_SCENE_EXTENT_M instead of its unit as a metre;
     up_convention: (direction (3,), confidence, why) the source's format conventionally has for up
     (a 3DGS file: `SFM_UP`), taken without cameras where no plane passes the mesh-plane rule's own
-    tests (`planes_up`; still refined by a floor near it), or None.
+    tests (`planes_up`; still refined by a floor near it), or None;
+    seen_support: the support plane of the capture's own triangulated points (`SeenPlane`), or None.
+    With cameras and up "auto" it is the frame's up, z = 0 and table (its extent and kind from its
+    points, `support_kind`) unless `seen_plane_refusal` refuses it (said in the notes; the mesh's
+    fit is then used as without it); the manifest says how the mesh lies on it (`mesh_on_plane`).
     """
     given_up = parse_up(up)
     pts = None if points is None or len(points) == 0 else np.asarray(points, np.float64)
@@ -785,18 +890,38 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         raise ConfigError(f"metres_per_unit: must be a finite number > 0, got {metres_per_unit!r}")
 
     # up
-    support = None
+    support = seen = None
+    seen_record = None
     if given_up is not None:
         up_vec, up_est = given_up, Estimate("given", 1.0)
+        if seen_support is not None:  # review table-6: said, not silent
+            seen_record = {"used": False, "source": seen_support.source, "why_not": "the up direction is given"}
         if pts is not None:
             support = support_plane(pts, normals, up_vec, cameras=centres, ground_mask=ground_mask, seed=seed)
     elif cams is not None:
         up0, up_est = up_from_cameras(cams, where=where)
         up_vec = up0
-        if pts is not None:
+        refused = None if seen_support is None else seen_plane_refusal(seen_support, up0, centres)
+        if seen_support is not None:
+            seen_record = {"used": not refused, "source": seen_support.source, "points_on_it": int(seen_support.inliers),
+                           "points": int(seen_support.total), "normal_source": np.round(seen_support.plane.normal, 6).tolist(),
+                           "offset_source": float(seen_support.plane.offset), "inlier_distance": float(seen_support.distance),
+                           "tilt_to_cameras_up_deg": round(float(seen_support.plane.angle_to(up0)), 3)}
+            if refused:
+                seen_record["why_not"] = refused
+        if refused == "":
+            seen = seen_support
+        elif pts is not None:
             support = support_plane(pts, normals, up0, cameras=centres, ground_mask=ground_mask, seed=seed)
         note_tail = f"; {up_est.note}" if up_est.note else ""
-        if support is not None:
+        if refused:
+            note_tail += f"; the support plane of the capture's own points is not used: {refused}"
+        if seen is not None:
+            up_vec = seen.plane.normal
+            up_est = Estimate(f"{up_est.method}+sfm_support", float(min(1.0, seen.inliers / seen.total / 0.2)) * up_est.confidence ** 0.25,
+                              f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total}), "
+                              f"{seen.plane.angle_to(up0):.1f} deg from their {CAMERA_UP_NAMES[up_est.method]}" + note_tail)
+        elif support is not None:
             up_vec = support[0].normal
             tilt = support[0].angle_to(up0)
             up_est = Estimate(f"{up_est.method}+support_plane", float(min(1.0, support[1] / 0.2)) * up_est.confidence ** 0.25,
@@ -848,7 +973,21 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
 
     # ground (z = 0)
     floor_h, floor_from = None, HeightsTo.FLOOR_BELOW
-    if support is not None and cams is not None:
+    kind = None
+    if seen is not None:
+        # Its points, not the mesh, say where the table is and how far it reaches (`support_kind`'s
+        # cover and width); the view rays stopped by the mesh before the plane are left out.
+        seen_on = np.abs(seen.plane.signed_distance(seen.points)) <= seen.distance
+        offset = float(np.median(seen.points[seen_on] @ up_vec))
+        ground = Plane(up_vec, offset)
+        floor_h = np.asarray(ground.signed_distance(centres), np.float64)
+        floor_h, floor_from = np.where(floor_h > 0, floor_h, np.nan), HeightsTo.SEEN_PLANE
+        kind = support_kind(cams, ground, seen.points, inlier_distance=seen.distance, caster=caster)
+        tol = max(seen.distance, RANSAC_REL_DISTANCE * extent(pts)) if pts is not None else seen.distance
+        mesh = mesh_on_plane(pts, normals, seen, ground, tol)
+        seen_record["mesh_open_table"] = {**mesh, "tolerance": tol} if mesh else mesh
+        seen_record["kind"] = kind.kind
+    elif support is not None and cams is not None:
         h = heights_below(centres, up_vec, caster) if caster is not None else np.full(len(centres), np.nan)
         if np.isfinite(h).sum() >= max(1, len(h) // 4):
             floor_h = h
@@ -861,7 +1000,27 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
             floor_from = HeightsTo.SUPPORT_PLANE
             if not np.isfinite(floor_h).any():
                 floor_h = None
-    if support is not None:
+    if seen is not None:
+        agrees = bool(mesh.get("samples")) and mesh["within"] >= MESH_AGREE_SHARE
+        if not mesh.get("samples_over_it"):
+            agree = "the mesh has no up-facing surface over it (not checked)"
+        elif not mesh.get("samples"):
+            agree = (f"none of the mesh's {mesh['samples_over_it']} up-facing samples over it lies lower than half what stands "
+                     "on it: its table floats at the objects' height, or the plane is not the table (confidence halved)")
+        else:
+            agree = (f"of the mesh's {mesh['samples_over_it']} up-facing samples over it, the {mesh['samples']} lower than half "
+                     f"what stands on it: {mesh['within']:.0%} lie within "
+                     f"{tol:.3g} units of it, {mesh['over']:.0%} above, {mesh['under']:.0%} under (median "
+                     f"{mesh['median_height']:+.3g} units)")
+            if not agrees:
+                agree += (f": under {MESH_AGREE_SHARE:.0%} agree, so the mesh's table is the field's fuzz or the plane is "
+                          "not the table (confidence halved)")
+        ground_est = Estimate("sfm_tabletop" if kind.kind == "tabletop" else "sfm_support",
+                              float(min(1.0, seen.inliers / seen.total / 0.2)) * (1.0 if agrees or not mesh.get("samples_over_it") else 0.5),
+                              f"the support plane of the capture's own triangulated points ({seen.inliers} of {seen.total} "
+                              f"on it, from {seen.source}), a {'table top' if kind.kind == 'tabletop' else 'floor'} "
+                              f"({kind.why}); {agree}" + ("; water levels are relative to it" if kind.kind == "tabletop" else ""))
+    elif support is not None:
         on = np.abs(support[0].signed_distance(pts)) <= RANSAC_REL_DISTANCE * extent(pts) / 4
         offset = float(np.median(pts[on] @ up_vec)) if on.any() else float(support[0].offset)
         ground_est = Estimate("support_plane", float(min(1.0, support[1] / 0.2)),
@@ -874,14 +1033,13 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         offset = 0.0
         ground_est = Estimate("none", 0.0, "no geometry: z = 0 is the file's origin")
     ground = Plane(up_vec, offset)
-    kind = None
     if support is not None and cams is not None:
         kind = support_kind(cams, ground, pts, inlier_distance=RANSAC_REL_DISTANCE * extent(pts), caster=caster,
                             normals=normals)
     if kind is not None and kind.kind == "floor" and floor_h is not None and floor_from is HeightsTo.FLOOR_BELOW:
         ground, kind, floor_h, floor_from = raised_support(cams, ground, kind, floor_h, pts, normals, up_vec, caster)
         offset = float(ground.offset)
-    if kind is not None and kind.kind == "tabletop":
+    if seen is None and kind is not None and kind.kind == "tabletop":
         ground_est = Estimate("tabletop", ground_est.confidence,
                               f"a table top below the cameras ({kind.why}); water levels are relative to it")
         top = object_top_doubt(cams, ground, kind, caster)
@@ -935,4 +1093,29 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
-    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est)
+    outline = None
+    if seen is not None and seen_record["mesh_open_table"].get("samples"):
+        seen_record["mesh_open_table"]["median_height_m"] = round(s * seen_record["mesh_open_table"]["median_height"], 5)
+    if seen is not None and kind.kind == "tabletop":
+        outline = table_outline(s * (seen.points[seen_on] @ rot.T) + translation)
+        seen_record["outline_vertices"] = 0 if outline is None else len(outline)
+    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record, outline)
+
+
+def table_outline(points: np.ndarray) -> np.ndarray | None:
+    """(K, 3) the convex hull (counter-clockwise, z = 0) of scene points (N, 3) on a table top at
+    z = 0 across x, y, those outside their 1st-99th percentile rectangle left out (a stray point
+    at the table's level, a reflection or a far floor's, would stretch the hull: review table-5);
+    None for fewer than 3 points or points on a line."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = np.asarray(points, np.float64)[:, :2]
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
+    if len(xy) < 3:
+        return None
+    try:
+        hull = xy[ConvexHull(xy).vertices]  # counter-clockwise in 2-D
+    except QhullError:
+        return None
+    return np.c_[hull, np.zeros(len(hull))]
