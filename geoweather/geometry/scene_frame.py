@@ -173,7 +173,8 @@ def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) ->
     """Why the frame does not take `seen` for its ground given the cameras' up0 and centres (M, 3),
     or "" where it does: too few points on it, a plane the look-at point only lies on (it may be
     the object's own top), one more than SUPPORT_MAX_TILT_DEG from the cameras' up (a wall, or
-    poses that disagree with the points), or one not below SUPPORT_BELOW_CAMERAS of them.
+    poses that disagree with the points), one not below SUPPORT_BELOW_CAMERAS of them, or one with a
+    floor the points show under it (`floor_under_seen`).
     `seen_support_box` already drops candidates past that angle from the training cameras' up, so
     a record train writes meets this angle only where the run's cameras' up differs from theirs,
     or where the record comes from elsewhere (review table-4); the bible's plane is 10.1 deg off."""
@@ -187,6 +188,33 @@ def seen_plane_refusal(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) ->
     below = float(np.mean(seen.plane.signed_distance(centres) > 0))
     if below < SUPPORT_BELOW_CAMERAS:
         return f"it lies below only {below:.0%} of the cameras (fewer than {SUPPORT_BELOW_CAMERAS:.0%})"
+    floor = floor_under_seen(seen, up0, centres)
+    if floor:
+        return floor
+    return ""
+
+
+def floor_under_seen(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> str:
+    """Why a plane the cameras look at is not what water levels are relative to: the capture's own
+    points show a floor under it (a plane of at least SEEN_MIN_POINTS and SUPPORT_MIN_SHARE of them,
+    more than 2 inlier distances under it, within SUPPORT_MAX_TILT_DEG of up0 and below
+    SUPPORT_BELOW_CAMERAS of the cameras): a table seen over a floor (a garden table on its lawn, the
+    cameras standing round it), where `raised_support`'s rule keeps the floor, so the mesh's fit
+    decides as before (review lead-1 of session 17). "" where there is none (the bible: 7 of its
+    699 points lie that far under its table, and no plane of them)."""
+    h = seen.plane.signed_distance(seen.points)
+    under = seen.points[h < -2.0 * seen.distance]
+    need = max(float(SEEN_MIN_POINTS), SUPPORT_MIN_SHARE * len(seen.points))
+    if len(under) < need:
+        return ""
+    for plane, _, inl in sequential_planes(under, seen.distance, need):
+        if plane.normal @ up0 < 0:
+            plane = Plane(-plane.normal, -plane.offset)
+        if plane.angle_to(up0) > SUPPORT_MAX_TILT_DEG or np.mean(plane.signed_distance(centres) > 0) < SUPPORT_BELOW_CAMERAS:
+            continue
+        depth = float(np.median(seen.plane.signed_distance(under[inl]))) * -1.0
+        return (f"the capture's points show a floor {depth:.4g} units under it ({int(inl.sum())} points): a table seen "
+                "over a floor is not what water levels are relative to")
     return ""
 
 

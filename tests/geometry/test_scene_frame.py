@@ -763,6 +763,30 @@ def test_a_seen_table_that_disagrees_with_the_cameras_up_falls_back_to_the_mesh(
     assert "is not used" in fr.up.note
 
 
+def test_a_seen_table_over_a_seen_floor_falls_back_to_the_mesh():
+    """A table the cameras look at with a floor its capture's points also show 0.75 m under it (a
+    garden table on its lawn, review lead-1): the table is not what water levels are relative to
+    (`raised_support`'s rule), so the frame is the mesh's fit, as without the points, and says why."""
+    v, f, c, pts, nrm = cropped_book()
+    _, sfm, turn = sfm_of_book_on_table()
+    rng = np.random.default_rng(3)
+    up = turn @ np.array([0.0, 0.0, 1.0])
+    e1, e2 = turn @ np.array([1.0, 0.0, 0.0]), turn @ np.array([0.0, 1.0, 0.0])
+    a, b = rng.uniform(-2.5, 2.5, (2, 400))
+    keep = (np.abs(a) > 0.5) | (np.abs(b) > 0.4)  # the table hides the floor under it
+    floor = a[keep, None] * e1 + b[keep, None] * e2 - 0.75 * up
+    seen = seen_of(np.concatenate([sfm, floor]), c)
+    assert abs(seen.plane.signed_distance(sfm[:1] * 0.0)[0]) < 0.01  # the support is still the table
+    caster = RayCaster(v.astype(np.float32), f)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen)
+    base = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
+    assert fr.ground.method == base.ground.method
+    np.testing.assert_allclose(fr.matrix, base.matrix, atol=1e-12)
+    assert not fr.seen_support["used"] and "show a floor" in fr.seen_support["why_not"]
+    alone = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen_of(sfm, c))
+    assert alone.ground.method == "sfm_tabletop"  # without the floor the table is taken
+
+
 def test_a_seen_plane_with_too_few_points_or_only_lain_on_falls_back_to_the_mesh():
     """Fewer than SEEN_MIN_POINTS points on the plane, or a plane the cameras' look-at point lies on
     rather than above (it may be the object's own top: a flat book's cover): the mesh's frame."""
