@@ -350,7 +350,7 @@ def seen_plane(record, *, source: str = "field.json", where: str = "field.json: 
     that is not one is a one-line ConfigError naming `where`."""
     from ..config import ConfigError
     from ..geometry.planes import Plane
-    from ..geometry.scene_frame import SeenPlane
+    from ..geometry.scene_frame import SEEN_MIN_POINTS, SeenPlane
 
     if not isinstance(record, dict) or not isinstance(record.get("found"), bool):
         raise ConfigError(f"{where}: must be an object with a boolean 'found'")
@@ -368,7 +368,12 @@ def seen_plane(record, *, source: str = "field.json", where: str = "field.json: 
             and np.isfinite(distance) and distance > 0 and 0 <= inliers <= total and isinstance(stood_on, bool)):
         raise ConfigError(f"{where}: a plane with a finite non-zero normal, a distance > 0, 0 <= inliers <= points, "
                           "finite sample points and a boolean stood_on is needed")
-    return SeenPlane(Plane(normal, offset), sample, distance, inliers, total, stood_on, source)
+    plane = Plane(normal, offset)
+    on = int((np.abs(plane.signed_distance(sample)) <= distance).sum())
+    if on < min(SEEN_MIN_POINTS, inliers):  # its z = 0 would be the median of no points (review table-12)
+        raise ConfigError(f"{where}: its sample holds {on} points within its distance of its plane ({inliers} "
+                          "recorded on it): it is not that plane's record")
+    return SeenPlane(plane, sample, distance, inliers, total, stood_on, source)
 
 
 def dataset_support_record(dataset: str, cameras_c2w: np.ndarray, train_c2w: np.ndarray) -> tuple[dict | None, str]:

@@ -40,9 +40,22 @@ def test_load_scene_passes_shell_mesh_through(box_run, tmp_path):
     assert kept.n_faces == n_box + 2 and kept.appearance.describe()["shell_mesh"] is True
     # a run without shell faces has nothing to keep: stated as False
     assert gw.load_scene(str(box_run[0]), shell_mesh=True).appearance.describe()["shell_mesh"] is False
-    # the mesh-only frame reaches the run's loader (a run without points: the same frame either way)
+
+
+def test_ground_from_points_false_never_asks_for_the_captures_support(box_run, monkeypatch):
+    """`load_scene(run, ground_from_points=False)` reaches the run's loader: the support of the
+    capture's own points is asked for by default and never with the option off (review table-11:
+    the box run has no points, so comparing its two frames could not fail)."""
+    from geoweather.scene import field_scene
+
+    asked = []
+    real = field_scene.run_seen_support
+    monkeypatch.setattr(field_scene, "run_seen_support", lambda *a, **k: asked.append(1) or real(*a, **k))
+    default = gw.load_scene(str(box_run[0]))
+    assert len(asked) == 1
     mesh_only = gw.load_scene(str(box_run[0]), ground_from_points=False)
-    np.testing.assert_array_equal(mesh_only.frame.matrix, gw.load_scene(str(box_run[0])).frame.matrix)
+    assert len(asked) == 1 and mesh_only.frame.seen_support is None
+    np.testing.assert_array_equal(mesh_only.frame.matrix, default.frame.matrix)  # no points: the same frame
 
 
 @pytest.mark.parametrize("kw, names", [

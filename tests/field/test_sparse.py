@@ -375,7 +375,10 @@ def test_a_support_record_is_sampled_to_its_cap_and_none_found_says_why():
 
 @pytest.mark.parametrize("record", [[], {"found": "yes"}, {"found": True, "normal": [0, 0, 1]},
                                     {"found": True, "normal": [0, 0, 0], "offset": 0, "distance": 0.1, "inliers": 40,
-                                     "points": 50, "stood_on": True, "sample": [[0, 0, 0]]}])
+                                     "points": 50, "stood_on": True, "sample": [[0, 0, 0]]},
+                                    # its sample holds no point on its plane (review table-12: a NaN frame before)
+                                    {"found": True, "normal": [0, 0, 1], "offset": 0, "distance": 0.1, "inliers": 40,
+                                     "points": 50, "stood_on": True, "sample": [[0, 0, 5.0]] * 50}])
 def test_a_bad_support_record_is_a_one_line_error_naming_it(record):
     from geoweather.config import ConfigError
     from geoweather.field.sparse import seen_plane
