@@ -170,7 +170,9 @@ def bench_snow_evidence(ctx: BenchContext) -> list[BenchResult]:
     points on the mesh's up-facing faces (slope weight > 0.5, area-weighted; 4,000, 800 quick),
     time against the share whose open / blocked answer differs from the reference's
     (`EVIDENCE_REFERENCE_CELLS`, stride 1; quick: 128 cells against 256, without the stride rows);
-    every arm starts its fall rays at the same `Snow.evidence_start_voxels` of the field."""
+    every arm starts its fall rays at the same `Snow.evidence_start_voxels` of the field. The grid is
+    `ShelterConfig`'s rule (cross_cos 0.7 since session 17), the roof grid alone: without
+    `EvidenceFall`'s mesh check within `Snow.evidence_near_m`."""
     import os
     from pathlib import Path
 

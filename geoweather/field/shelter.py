@@ -58,7 +58,7 @@ class ShelterConfig:
     (box / 512, `train.CPU_FINEST`), cells of 0.8 cm on the fox (0.72 m a unit), a twelfth of
     `past`; 3.1 s to bake at 2 threads (the lead's measure), 38 s at 512 at one thread loaded
     (below). The bench entry `snow-evidence` measures it against 512 cells at stride 1; only its
-    quick form was run (fox, loaded): 128 cells change 8.8 % of 800 up-facing points' fall answer
+    quick form was run (fox, loaded; session 16's rule, cross_cos 0): 128 cells change 8.8 % of 800 up-facing points' fall answer
     against 256, so 128 is not converged. 256 against 512 (session 17, /work/s17/shelter/cells512.py:
     the bench's 4,000 points, both at rays_per_cell 1, cross_cos 0.7, the roof grid alone; fox,
     one thread, load ~4): 4.4 % of the fall answers differ (open 0.240 / 0.247), 21 s against
@@ -80,7 +80,11 @@ class ShelterConfig:
     cell's surface: |d . n| >= this (n: `normal_blur`; a cell with no gradient has no surface to
     graze, and every pass counts there); 0: every pass counts (session 16's rule). An edge-on
     sightline is evidence of reaching a cell, not of seeing past it: a cell seen only edge-on is
-    skin even where every sightline that reached it saw past (the cost: such haze roofs too).
+    skin even where every sightline that reached it saw past (the cost: such haze roofs too). A
+    second cost (final read B1 of session 17, a strict xfail in tests/field/test_shelter.py): in a
+    one-cell-thick sheet the gradient across it is zero by symmetry, so the normal lies in its plane
+    and face-on passes count as edge-on: 0.08 of a thin haze sheet every camera sees through is roof
+    (0.22-0.26 with 10 % noise); not measured on the fox; a further reason the test is opt-in.
     Measured through the public path (`snow_cover.field_fall`, /work/s17/shelter/pub.py, 256
     cells, straight-up fall rays from the up-facing recon-mesh hits, one thread), 0 -> 0.7:
     reconstructed box_under_roof truly sheltered open 0.469 -> 0.031 (truly open 0.986 -> 0.985);

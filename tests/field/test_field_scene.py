@@ -559,6 +559,12 @@ def test_the_roof_tests_fall_rays_ask_the_mesh_within_a_skin_of_the_surface(box_
     assert far.describe()["mesh_near_m"] == 0.0 and "not asked" in far.describe()["mesh_near_note"]
     with pytest.raises(ConfigError, match="snow.evidence_near_m"):
         Snow(evidence_near_m=-0.1)
+    # the crossing rule's knobs reach the shelter (final read B2: their defaults are ShelterConfig's)
+    other = field_fall(sc, replace(cfg, evidence_cross_cos=0.0, evidence_normal_blur=0.5)).describe()
+    assert other["cross_cos"] == 0.0 and other["normal_blur"] == 0.5
+    for bad in ({"evidence_cross_cos": 1.5}, {"evidence_normal_blur": -1.0}):
+        with pytest.raises(ConfigError, match=f"snow.{next(iter(bad))}"):
+            Snow(**bad)
 
 
 def test_snow_on_a_hash_field_without_training_cameras_asks_the_mesh(box_run):

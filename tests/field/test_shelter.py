@@ -147,6 +147,21 @@ def test_density_no_camera_reaches_does_not_shelter():
     assert _up_T(every.roof(), [(0.0, 0.0)], 0.1, start=0.05)[0] == 1.0
 
 
+@pytest.mark.xfail(strict=True, reason="final read B1 of session 17: in a one-cell-thick sheet the gradient across it "
+                   "is zero by symmetry, so the cell's normal lies in the sheet's plane, face-on passes count as "
+                   "edge-on (`cross_cos`) and haze every camera sees through becomes roof (0.08 of the sheet, "
+                   "0.22-0.26 with 10 % noise); structure-tensor normals clear it but break the skimmed-roof case")
+def test_a_thin_haze_sheet_every_camera_sees_through_face_on_is_no_roof():
+    x, y, z = _centres()
+    sig = _ground()
+    sheet = (np.abs(z - 0.525) < 0.5 * VOX) & (np.abs(x) < 0.3) & (np.abs(y) < 0.3)
+    sig[sheet] = 0.4 / VOX
+    ev = build_evidence(sig, LO, VOX, _ring(n=12, radius=2.5, height=2.0), past=0.1,
+                        config=ShelterConfig(rays_per_cell=2.0, cross_cos=0.7))
+    assert (ev.reached[sheet] > 0).mean() > 0.9  # the cameras do reach it
+    assert not ev.roof_mask()[sheet].any()
+
+
 def test_rays_parallel_to_the_grids_planes():
     """Rays with direction components exactly 0, on and between cell faces: the slab test keeps
     them inside between a pair of planes or misses, the kernels agree with their definitions and

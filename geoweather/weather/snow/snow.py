@@ -330,8 +330,8 @@ class Snow(WeatherConfig):
     (`evidence_enclosed`) what lies behind such skin only; haze every sightline passes, or that
     hides only behind such haze, is the fit's guess; within `evidence_near_m` of the surface the
     mesh is asked too. Built once when snow prepares (bake, normals, two passes of sightlines:
-    15 s on the fox at one thread at load ~3, 30-90 s at load 7 in session 16, against 6 s for
-    the mesh test; its stats in the manifest's `field_fall`). A run with no training
+    15 s on the fox at one thread at load ~3, 30-90 s at load 7 in session 16, on top of the
+    cover; the mesh test's whole prepare: 6 s; its stats in the manifest's `field_fall`). A run with no training
     cameras has no evidence: the mesh test, said in the manifest.
     Why opt-in (session 17, /work/s17/shelter/pub.py through `field_fall`: straight-up fall rays
     from the recon mesh's up-facing hits, 256 cells; mesh test -> session 16's rule -> this one,
@@ -854,7 +854,9 @@ class SnowLayer(WeatherLayer):
             return {"snow": self.note}
         out = {"snow": self.note or "cover", **self.cover.stats, "depth_m": self.config.depth_m,
                "metaball_size_m": self.config.metaball_size_m, "sizes": self.sizes,
-               "fall_clearance_m": self.clearance if self.field_fall is None else None,  # None: not used (the field test)
+               # None: not used (the field test); the roof test's mesh check starts there (final read B4)
+               "fall_clearance_m": self.clearance if self.field_fall is None else
+               (self.field_fall.clearance_m if getattr(self.field_fall, "asks_mesh", False) else None),
                "fall_test": "mesh" if self.field_fall is None else self.field_fall.kind}
         if self.field_fall is not None:
             out["field_fall"] = self.field_fall.describe()
