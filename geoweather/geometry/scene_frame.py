@@ -198,23 +198,45 @@ def floor_under_seen(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> s
     """Why a plane the cameras look at is not what water levels are relative to: the capture's own
     points show a floor under it (a plane of at least SEEN_MIN_POINTS and SUPPORT_MIN_SHARE of them,
     more than 2 inlier distances under it, within SUPPORT_MAX_TILT_DEG of up0 and below
-    SUPPORT_BELOW_CAMERAS of the cameras): a table seen over a floor (a garden table on its lawn, the
-    cameras standing round it), where `raised_support`'s rule keeps the floor, so the mesh's fit
-    decides as before (review lead-1 of session 17). "" where there is none (the bible: 7 of its
-    699 points lie that far under its table, and no plane of them)."""
+    SUPPORT_BELOW_CAMERAS of the cameras) and most cameras do not stand over it (their centres,
+    along its normal, outside the outline of its inliers): a table seen over a floor from round it
+    (a garden table on its lawn), where `raised_support`'s rule keeps the floor, so the mesh's fit
+    decides as before (review lead-1 of session 17). Cameras over the table (a desk they lean
+    over) keep it, as `raised_support` does; so does a table with no floor in view (the bible: 7
+    of its 699 points lie that far under it, and only 2 of its 6 training cameras stand over it).
+    -> "" where it is what water levels are relative to."""
+    from scipy.spatial import ConvexHull, QhullError
+
     h = seen.plane.signed_distance(seen.points)
     under = seen.points[h < -2.0 * seen.distance]
     need = max(float(SEEN_MIN_POINTS), SUPPORT_MIN_SHARE * len(seen.points))
     if len(under) < need:
         return ""
-    for plane, _, inl in sequential_planes(under, seen.distance, need):
+    e1, e2 = seen.plane.frame()
+    on = seen.points[np.abs(h) <= seen.distance]
+    xy = np.stack([on @ e1, on @ e2], 1)
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
+    try:
+        eq = ConvexHull(xy).equations
+    except (QhullError, ValueError):  # too few or collinear inliers: no footprint to stand over
+        eq = None
+    if eq is not None:
+        c = np.stack([centres @ e1, centres @ e2], 1)
+        over = float(np.mean((c @ eq[:, :2].T + eq[:, 2] <= 1e-9).all(1)))
+        if over >= 0.5:
+            return ""
+    else:
+        over = 0.0
+    for plane, idx, inl in sequential_planes(under, seen.distance, need):
         if plane.normal @ up0 < 0:
             plane = Plane(-plane.normal, -plane.offset)
         if plane.angle_to(up0) > SUPPORT_MAX_TILT_DEG or np.mean(plane.signed_distance(centres) > 0) < SUPPORT_BELOW_CAMERAS:
-            continue
-        depth = float(np.median(seen.plane.signed_distance(under[inl]))) * -1.0
-        return (f"the capture's points show a floor {depth:.4g} units under it ({int(inl.sum())} points): a table seen "
-                "over a floor is not what water levels are relative to")
+            continue  # a wall under the table, or a plane above some cameras
+        depth = -float(np.median(seen.plane.signed_distance(under[idx[inl]])))
+        return (f"the capture's points show a floor {depth:.4g} units under it ({int(inl.sum())} points) and "
+                f"{over:.0%} of the cameras stand over it: a table seen over a floor from round it is not what "
+                "water levels are relative to")
     return ""
 
 

@@ -763,10 +763,10 @@ def test_a_seen_table_that_disagrees_with_the_cameras_up_falls_back_to_the_mesh(
     assert "is not used" in fr.up.note
 
 
-def test_a_seen_table_over_a_seen_floor_falls_back_to_the_mesh():
-    """A table the cameras look at with a floor its capture's points also show 0.75 m under it (a
-    garden table on its lawn, review lead-1): the table is not what water levels are relative to
-    (`raised_support`'s rule), so the frame is the mesh's fit, as without the points, and says why."""
+def test_a_seen_table_over_a_seen_floor_is_kept_where_the_cameras_stand_over_it():
+    """The book-on-table capture with a floor its points also show 0.75 m under the table: the
+    cameras stand over the table (a desk they lean over), so it is still what water levels are
+    relative to (`floor_under_seen`, as `raised_support` keeps a table the cameras stand over)."""
     v, f, c, pts, nrm = cropped_book()
     _, sfm, turn = sfm_of_book_on_table()
     rng = np.random.default_rng(3)
@@ -776,15 +776,45 @@ def test_a_seen_table_over_a_seen_floor_falls_back_to_the_mesh():
     keep = (np.abs(a) > 0.5) | (np.abs(b) > 0.4)  # the table hides the floor under it
     floor = a[keep, None] * e1 + b[keep, None] * e2 - 0.75 * up
     seen = seen_of(np.concatenate([sfm, floor]), c)
-    assert abs(seen.plane.signed_distance(sfm[:1] * 0.0)[0]) < 0.01  # the support is still the table
-    caster = RayCaster(v.astype(np.float32), f)
-    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen)
-    base = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster)
-    assert fr.ground.method == base.ground.method
-    np.testing.assert_allclose(fr.matrix, base.matrix, atol=1e-12)
-    assert not fr.seen_support["used"] and "show a floor" in fr.seen_support["why_not"]
-    alone = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=caster, seen_support=seen_of(sfm, c))
-    assert alone.ground.method == "sfm_tabletop"  # without the floor the table is taken
+    assert abs(seen.plane.offset) < 0.01  # the support is still the table (through the origin)
+    fr = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f), seen_support=seen)
+    assert fr.ground.method == "sfm_tabletop" and fr.seen_support["used"]
+
+
+def _garden(cameras_over: bool, floor: bool = True, wall: bool = True):
+    """A 0.6 x 0.6 m table (z = 0) with what its capture's points show: its top, a floor 0.75 m
+    under it seen all round, a wall under it with more points than the floor; cameras 1.6 m over
+    the floor, ringed 1.5 m out (a garden table on its lawn) or 0.1 m round its middle."""
+    from geoweather.geometry.scene_frame import SeenPlane
+
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.3, 0.3, (200, 2)), np.zeros(200)]
+    parts = [table]
+    if floor:
+        xy = rng.uniform(-2.5, 2.5, (600, 2))
+        parts.append(np.c_[xy[(np.abs(xy) > 0.3).any(1)][:300], np.full(300, -0.75)])
+    if wall:
+        parts.append(np.c_[np.full(900, 0.5), rng.uniform(-2.0, 2.0, 900), rng.uniform(-0.7, -0.1, 900)])
+    points = np.concatenate(parts)
+    az = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    r = 0.1 if cameras_over else 1.5
+    centres = np.c_[r * np.cos(az), r * np.sin(az), np.full(12, 0.85)]
+    return SeenPlane(Plane(np.array([0.0, 0.0, 1.0]), 0.0), points, 0.01, 200, len(points)), centres
+
+
+def test_a_table_seen_over_a_floor_from_round_it_is_not_the_ground_a_wall_under_it_is_skipped():
+    """Review lead-1 (Mip-NeRF 360's garden): the cameras ring a small table, the floor straight
+    below them; its points show the floor under the table (and a wall under it with more points,
+    final read A1: it is skipped, not an index error), so the table is refused and the mesh's fit
+    decides. Cameras over the table, or no floor in view (the bible), keep it."""
+    from geoweather.geometry.scene_frame import floor_under_seen, seen_plane_refusal
+
+    up = np.array([0.0, 0.0, 1.0])
+    seen, ring = _garden(cameras_over=False)
+    why = seen_plane_refusal(seen, up, ring)
+    assert "show a floor 0.75 units under it" in why and "0% of the cameras stand over it" in why
+    for kept in (_garden(cameras_over=True), _garden(cameras_over=False, floor=False)):
+        assert floor_under_seen(kept[0], up, kept[1]) == ""
 
 
 def test_a_seen_plane_with_too_few_points_or_only_lain_on_falls_back_to_the_mesh():

@@ -163,16 +163,28 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     px, py = rel @ e1, rel @ e2
     # no faces on the table top (a coarse fused mesh): the size of the whole scene along it
     size = float(np.hypot(np.ptp(px), np.ptp(py)))
-    if len(xy) >= 3:
+    outline = seen_outline(scene, ground)
+    if outline is not None:
+        # the table its capture's points outline, not only the patches of it the mesh holds (final read A4)
+        from .water import inside_convex
+
+        orel = outline - ground.origin
+        oxy = np.stack([orel @ e1, orel @ e2], 1)
+        over = inside_convex(np.stack([px, py], 1), oxy) & ~on & (h > 0) & (a > 0)
+        size = float(np.hypot(*np.ptp(oxy, axis=0)))
+    elif len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
         over = (px >= xr[0]) & (px <= xr[1]) & (py >= yr[0]) & (py <= yr[1]) & ~on & (h > 0) & (a > 0)
+        size = float(np.hypot(xr[1] - xr[0], yr[1] - yr[0]))
+    else:
+        over = None
+    if over is not None:
         over &= sf.low <= standing_reach(sf.low[over], sf.high[over], tol)
         if over.sum() >= 3:
             top = float(_weighted_percentile(h[over], a[over], TABLETOP_TOP_PERCENTILE))
             return (TABLETOP_LEVEL_SHARE * top,
                     f"default on a table top: {TABLETOP_LEVEL_SHARE:g} of the height of what stands on it "
                     f"({top:.3g} m, its {TABLETOP_TOP_PERCENTILE:g}th percentile by area)")
-        size = float(np.hypot(xr[1] - xr[0], yr[1] - yr[0]))
     return (TABLETOP_LEVEL_SHARE * 0.1 * size,
             f"default on a table top with nothing standing on it: {TABLETOP_LEVEL_SHARE * 0.1:g} of its size ({size:.3g} m)")
 
@@ -259,8 +271,6 @@ def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
     if ground.normal @ up < 1.0 - 1e-9 or abs(ground.offset) > 1e-9:
         return None
     return np.asarray(outline, np.float64)
-
-
 
 
 def support_tolerance(scene: SceneView) -> float:

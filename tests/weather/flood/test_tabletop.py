@@ -200,6 +200,18 @@ def test_water_stands_on_the_table_its_points_outline_where_the_mesh_holds_a_pat
     assert stages.seen_outline(scene, Plane(np.array([0.0, 0.0, 1.0]), 0.01)) is None
 
 
+def test_the_default_level_on_an_outlined_table_is_of_what_stands_on_it_not_of_the_meshs_patch():
+    """Final read A4: the mesh holds a patch of the table beside the box, not under it; the default
+    level reads what stands on the table its points outline (the box, 0.24 m), not "nothing standing"
+    over the patch's rectangle."""
+    outline = np.array([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], np.float64)
+    seen = gw.Flood(wave_amplitude_m=0.0).prepare(patchy_table_scene(outline), [], seed=0).describe()
+    assert seen["level_m"] == pytest.approx(stages.TABLETOP_LEVEL_SHARE * OBJECT_TOP_M, rel=0.02)
+    assert "what stands on it" in seen["level_from"]
+    bare = gw.Flood(wave_amplitude_m=0.0).prepare(patchy_table_scene(None), [], seed=0).describe()
+    assert "nothing standing on it" in bare["level_from"]  # the patch alone, as before
+
+
 def test_the_water_rim_on_a_turned_outline_is_its_side_not_a_staircase_of_cells():
     """The outline is tested exactly where the water is asked (review table-8): 2 mm inside a
     turned table's side (a cell is ~8 mm) the water stands, 2 mm outside it does not."""
