@@ -616,16 +616,14 @@ def extent(points: np.ndarray) -> float:
 
 
 def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple[Plane, np.ndarray]:
-    """Dominant plane of (N >= 3, 3) points (`planes.ransac_plane_model`, RANSAC_ITERATIONS triples
-    drawn from a generator seeded `seed`) -> (plane, inlier mask). Not Open3D's `segment_plane`:
-    even after `o3d.utility.random.seed` its threads make it give another plane from call to call
-    (20 calls on one 25 k-point cloud gave 2 planes 0.002 rad apart; final read A3 of session 17:
-    a run's z = 0 moved 6e-5 units between two loads), so a scene's frame was not the same at
-    every load; this is a function of (points, distance, seed)."""
-    from .planes import ransac_plane_model
+    """Dominant plane of (N >= 3, 3) points (Open3D segment_plane) -> (plane, inlier mask)."""
+    import open3d as o3d
 
     p = np.asarray(points, np.float64)
-    plane = ransac_plane_model(p, np.random.default_rng(int(seed)), distance_m=float(distance), iterations=RANSAC_ITERATIONS)
+    o3d.utility.random.seed(int(seed))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    model, _ = pc.segment_plane(distance_threshold=float(distance), ransac_n=3, num_iterations=RANSAC_ITERATIONS)
+    plane = Plane(np.asarray(model[:3]), -float(model[3]))
     return plane, np.abs(plane.signed_distance(p)) <= distance
 
 
