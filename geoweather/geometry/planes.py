@@ -115,6 +115,13 @@ def sample_faces(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
+def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) bool: points q (N, 2) inside (or on) the convex polygon poly (K, 2), either winding."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (b[:, 0] - a[:, 0])[None] * (q[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[None] * (q[:, 0:1] - a[None, :, 0])
+    return (cross >= 0).all(1) | (cross <= 0).all(1)
+
+
 def fit_plane_lstsq(points: np.ndarray, *, up=(0.0, 0.0, 1.0)) -> Plane:
     """Total least-squares plane of (N >= 3, 3) points (SVD of the centred points): the
     reference. The normal is oriented toward `up`."""

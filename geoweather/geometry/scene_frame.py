@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import ConfigError
-from .planes import Plane, fit_plane_lstsq
+from .planes import Plane, fit_plane_lstsq, inside_convex
 from .support_kind import FLOOR_SURE_COVER, TABLETOP_MAX_COVER, TABLETOP_MAX_WIDTH_HEIGHTS, support_kind
 
 # An estimated up within this angle of one of the file's axes is that axis: meshes written by
@@ -205,8 +205,6 @@ def floor_under_seen(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> s
     over) keep it, as `raised_support` does; so does a table with no floor in view (the bible: 7
     of its 699 points lie that far under it, and only 2 of its 6 training cameras stand over it).
     -> "" where it is what water levels are relative to."""
-    from scipy.spatial import ConvexHull, QhullError
-
     h = seen.plane.signed_distance(seen.points)
     under = seen.points[h < -2.0 * seen.distance]
     need = max(float(SEEN_MIN_POINTS), SUPPORT_MIN_SHARE * len(seen.points))
@@ -214,20 +212,10 @@ def floor_under_seen(seen: SeenPlane, up0: np.ndarray, centres: np.ndarray) -> s
         return ""
     e1, e2 = seen.plane.frame()
     on = seen.points[np.abs(h) <= seen.distance]
-    xy = np.stack([on @ e1, on @ e2], 1)
-    lo, hi = np.percentile(xy, [1, 99], axis=0)
-    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
-    try:
-        eq = ConvexHull(xy).equations
-    except (QhullError, ValueError):  # too few or collinear inliers: no footprint to stand over
-        eq = None
-    if eq is not None:
-        c = np.stack([centres @ e1, centres @ e2], 1)
-        over = float(np.mean((c @ eq[:, :2].T + eq[:, 2] <= 1e-9).all(1)))
-        if over >= 0.5:
-            return ""
-    else:
-        over = 0.0
+    hull = table_outline(np.stack([on @ e1, on @ e2, np.zeros(len(on))], 1))  # None: no footprint to stand over
+    over = 0.0 if hull is None else float(np.mean(inside_convex(np.stack([centres @ e1, centres @ e2], 1), hull[:, :2])))
+    if over >= 0.5:
+        return ""
     for plane, idx, inl in sequential_planes(under, seen.distance, need):
         if plane.normal @ up0 < 0:
             plane = Plane(-plane.normal, -plane.offset)

@@ -24,7 +24,7 @@ from ...config import ConfigError, check_fits
 from ...contracts import Intersector, SceneView
 from ...conventions import GROUND_LABELS, LABELS
 from ...geometry.basin import BYTES_PER_CELL, MAX_PEEL_LAYERS, NO_GROUND, UPWARD_COS, HeightMap, flood_fill
-from ...geometry.planes import Plane, PlaneFit, fit_ground_plane
+from ...geometry.planes import Plane, PlaneFit, fit_ground_plane, inside_convex
 from ...physics.waves import WaveField, WaveSpec, make_wave_field
 from ...rays import spawn_ray
 from .water import WaterOptics, WaterSurface, plane_extent
@@ -163,13 +163,9 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     px, py = rel @ e1, rel @ e2
     # no faces on the table top (a coarse fused mesh): the size of the whole scene along it
     size = float(np.hypot(np.ptp(px), np.ptp(py)))
-    outline = seen_outline(scene, ground)
-    if outline is not None:
+    oxy = seen_outline(scene, ground)
+    if oxy is not None:
         # the table its capture's points outline, not only the patches of it the mesh holds (final read A4)
-        from .water import inside_convex
-
-        orel = outline - ground.origin
-        oxy = np.stack([orel @ e1, orel @ e2], 1)
         over = inside_convex(np.stack([px, py], 1), oxy) & ~on & (h > 0) & (a > 0)
         size = float(np.hypot(*np.ptp(oxy, axis=0)))
     elif len(xy) >= 3:
@@ -222,8 +218,7 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
     sf = support_faces(scene, ground, support_tolerance(scene)) if faces is None else faces
     xy, wa, on = sf.xy, sf.areas, sf.on
     e1, e2 = ground.frame()
-    outline = seen_outline(scene, ground)
-    oxy = None if outline is None else np.stack([(outline - ground.origin) @ e1, (outline - ground.origin) @ e2], 1)
+    oxy = seen_outline(scene, ground)
     if len(xy) < 3 and oxy is None:
         return None
     box = plane_extent(ground, scene.bounds)
@@ -262,15 +257,17 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
 
 
 def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
-    """The scene's `seen_table` outline (K, 3) where `ground` is its z = 0 (the scene frame's table
-    top, not a plane the flood was given), else None."""
+    """The scene's `seen_table` outline in `ground`'s plane coordinates (K, 2; `Plane.frame`) where
+    `ground` is its z = 0 (the scene frame's table top, not a plane the flood was given), else None."""
     outline = getattr(scene, "seen_table", None)
     if outline is None or len(outline) < 3:
         return None
     up = np.asarray(scene.up, np.float64)
     if ground.normal @ up < 1.0 - 1e-9 or abs(ground.offset) > 1e-9:
         return None
-    return np.asarray(outline, np.float64)
+    e1, e2 = ground.frame()
+    rel = np.asarray(outline, np.float64) - ground.origin
+    return np.stack([rel @ e1, rel @ e2], 1)
 
 
 def support_tolerance(scene: SceneView) -> float:

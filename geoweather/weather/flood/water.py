@@ -38,7 +38,7 @@ import numpy as np
 
 from ...contracts import RayQueries
 from ...conventions import LABELS, RAY_OFFSET_FACTOR, linear_to_srgb
-from ...geometry.planes import Plane
+from ...geometry.planes import Plane, inside_convex
 from ...physics import optics, waves
 from ...rays import Hits, spawn_ray
 from ..base import shade_seen
@@ -69,13 +69,6 @@ class WaterOptics:
     def rule(self) -> optics.LobeRule:
         """The quadrature of the reflection lobe (`optics.lobe_rule`)."""
         return optics.lobe_rule(self.lobe_sharpness, points=self.lobe_points, rule=self.lobe_rule)
-
-
-def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(N,) bool: points q (N, 2) inside (or on) the convex polygon poly (K, 2), either winding."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    cross = (b[:, 0] - a[:, 0])[None] * (q[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[None] * (q[:, 0:1] - a[None, :, 0])
-    return (cross >= 0).all(1) | (cross <= 0).all(1)
 
 
 @dataclass(frozen=True)
