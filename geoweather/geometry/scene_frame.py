@@ -4,7 +4,7 @@ Every source is brought into the scene frame (DESIGN.md: +Z up, metres, ground a
 similarity transform x_scene = s R x_source + t, estimated here from what the source has:
 
 - up: from camera poses (the mean of their up vectors, nerfstudio's `orientation_method=up`),
-  refined by the dominant support plane below the cameras (Open3D RANSAC on surface points); from
+  refined by the dominant support plane below the cameras (seeded RANSAC on surface points); from
   the mesh alone where there are no cameras (the largest plane that supports the rest of the
   scene and whose normal is consistent with the other large planes being walls or parallel to
   it), or the up a source's format conventionally has where no plane passes that rule's own tests
@@ -604,14 +604,20 @@ def extent(points: np.ndarray) -> float:
 
 
 def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple[Plane, np.ndarray]:
-    """Dominant plane of (N >= 3, 3) points (Open3D segment_plane) -> (plane, inlier mask)."""
-    import open3d as o3d
+    """Dominant plane of (N >= 3, 3) points -> (plane, inlier mask): `planes.ransac_plane_model`
+    (RANSAC_ITERATIONS triples drawn from a generator seeded `seed`, the most points within
+    `distance`, the first drawn of equals), then total least squares on its inliers (the last step
+    of Open3D's `segment_plane`, which this replaced). A function of (points, distance, seed): the
+    same plane at every call and in every process. Open3D's was not: its threads share one sampler
+    and stop early by its probability, so with two threads one 25 k-point cloud with a 76 % plane
+    gave 2 planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4 between loads
+    (final read A3 of session 17)."""
+    from .planes import ransac_plane_model
 
     p = np.asarray(points, np.float64)
-    o3d.utility.random.seed(int(seed))
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    model, _ = pc.segment_plane(distance_threshold=float(distance), ransac_n=3, num_iterations=RANSAC_ITERATIONS)
-    plane = Plane(np.asarray(model[:3]), -float(model[3]))
+    model = ransac_plane_model(p, np.random.default_rng(int(seed)), distance_m=float(distance), iterations=RANSAC_ITERATIONS)
+    inl = np.abs(model.signed_distance(p)) <= distance
+    plane = fit_plane_lstsq(p[inl], up=model.normal) if inl.sum() >= 3 else model
     return plane, np.abs(plane.signed_distance(p)) <= distance
 
 

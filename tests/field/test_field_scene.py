@@ -434,6 +434,23 @@ def _with_shell_sheet(box_run, tmp_path):
     return run, len(mesh.faces)
 
 
+def test_two_loads_of_one_run_give_the_same_frame_bit_for_bit_here_and_in_another_process(box_run):
+    """Final read A3 of session 17: two loads of one run gave frames 6e-5 units apart (Open3D's
+    threaded RANSAC); a load in this process, another after it, and one in a fresh process with two
+    threads give the same scene-from-source matrix, to the last bit."""
+    import os
+    import subprocess
+    import sys
+
+    a, b = load_field_scene(box_run[0]), load_field_scene(box_run[0])
+    assert np.array_equal(a.frame.matrix, b.frame.matrix)
+    code = ("from geoweather.scene.field_scene import load_field_scene; "
+            f"print(repr(load_field_scene({str(box_run[0])!r}).frame.matrix.tolist()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "2"}).stdout.strip()
+    assert out == repr(a.frame.matrix.tolist())
+
+
 def test_the_scene_frame_is_the_same_with_and_without_the_shell_s_surface(box_run, tmp_path):
     """Review H1: the shell's coarse surface (reconstruct --extract-outer) took part in the
     ground, up and scale estimates and moved the fox's ground 0.2-0.5 units: the frame comes
@@ -442,14 +459,12 @@ def test_the_scene_frame_is_the_same_with_and_without_the_shell_s_surface(box_ru
     base = load_field_scene(box_run[0])
     for keep in (False, True):
         s = load_field_scene(run, shell_mesh=keep)
-        # Open3D's RANSAC (segment_plane, threaded) is not repeatable to the last digit: the same
-        # run loaded twice in one process put its floor 9e-5 apart; the shell's sheet moved it
-        # 2e-4 and took the floor's confidence from 1.0 to 0.39 (below)
-        np.testing.assert_allclose(s.frame.rotation, base.frame.rotation, atol=1e-6)
-        assert abs(s.frame.translation[2] - base.frame.translation[2]) < 1.5e-4
-        assert s.frame.scale == pytest.approx(base.frame.scale, rel=1e-6)
+        # the same frame bit for bit (while the scene frame's RANSAC was Open3D's threaded
+        # segment_plane, the same run loaded twice put its floor 9e-5 apart); counted, the shell's
+        # sheet moved it 2e-4 and took the floor's confidence from 1.0 to 0.39 (below)
+        assert np.array_equal(s.frame.matrix, base.frame.matrix)
         assert s.frame.ground.method == base.frame.ground.method
-        assert s.frame.ground.confidence == pytest.approx(base.frame.ground.confidence, abs=0.05)
+        assert s.frame.ground.confidence == base.frame.ground.confidence
         assert s.n_faces == n_box + (2 if keep else 0)
     # counted, the sheet takes part in the floor's fit (on the box, whose road holds the support
     # plane, it lowers the ground's confidence from 1.0 to 0.39)

@@ -55,9 +55,9 @@ def test_ground_from_points_false_never_asks_for_the_captures_support(box_run, m
     assert len(asked) == 1
     mesh_only = gw.load_scene(str(box_run[0]), ground_from_points=False)
     assert len(asked) == 1 and mesh_only.frame.seen_support is None
-    # no points: the same frame, to the 6e-5 units two loads of this run differ by after other tests
-    # (final read A3, its source not found)
-    np.testing.assert_allclose(mesh_only.frame.matrix, default.frame.matrix, atol=1e-3)
+    # no points: the same frame, bit for bit (final read A3 of session 17: 6e-5 units apart while the
+    # scene frame's RANSAC was Open3D's threaded segment_plane; it is seeded now)
+    assert np.array_equal(mesh_only.frame.matrix, default.frame.matrix)
 
 
 @pytest.mark.parametrize("kw, names", [

@@ -981,3 +981,33 @@ def test_a_camera_less_source_with_no_plane_at_all_takes_its_convention_not_an_e
     assert fr.up.method.startswith("convention") and "no plane" in fr.up.note
     with pytest.raises(ConfigError, match="--up"):
         estimate_scene_frame(pts, None, unitless=True)
+
+
+# --- the same frame at every load: the scene frame's RANSAC is seeded -----------------------------
+_DOMINANT_PLANE_CLOUD = (
+    "import numpy as np; from geoweather.geometry import scene_frame as sf; "
+    "rng = np.random.default_rng(0); n, k = 25000, 19000; "
+    "p = np.r_[np.c_[rng.uniform(-1, 1, (k, 2)), rng.normal(0, 0.004, k)], rng.uniform(-1, 1, (n - k, 3))]; "
+    "d = sf.RANSAC_REL_DISTANCE * sf.extent(p)")
+
+
+def test_ransac_plane_of_a_cloud_with_a_dominant_plane_is_the_same_at_every_call_and_in_another_process():
+    """Final read A3 of session 17: two loads of one run gave frames 6e-5 units apart. The cause
+    was Open3D's `segment_plane`: its threads share one sampler and stop early by its probability,
+    so on this cloud (25 k points, 76 % on a noisy plane) it gave 2 planes in 20 seeded calls with
+    two threads (1 with one). The scene frame's RANSAC is a function of (points, distance, seed):
+    20 calls in a process with two threads, and a call here, give one plane, bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    code = (_DOMINANT_PLANE_CLOUD + "; planes = {repr((*sf.ransac_plane(p, d, seed=3)[0].normal.tolist(), "
+            "sf.ransac_plane(p, d, seed=3)[0].offset)) for _ in range(20)}; print(len(planes)); print(*planes)")
+    env = {**os.environ, "OMP_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split("\n")
+    scope: dict = {}
+    exec(_DOMINANT_PLANE_CLOUD, scope)
+    here, inliers = scope["sf"].ransac_plane(scope["p"], scope["d"], seed=3)
+    assert out[0] == "1", f"{out[0]} planes from 20 calls"
+    assert out[1] == repr((*here.normal.tolist(), here.offset))
+    assert here.angle_to([0, 0, 1]) < 0.05 and inliers.sum() >= 18500
