@@ -172,8 +172,8 @@ class SceneView(Protocol):
     up (3,) unit; caster answers ray queries over the scene mesh alone; ground_reference: what
     z = 0 is ("floor", "tabletop" where it is a table top below the cameras, or "lowest_surface"
     where the scene has no ground below its cameras). A scene may also have `seen_table`: (K, 3)
-    the outline at z = 0 of the table top its capture's own points show, or None (read with
-    getattr: a scene without it has none)."""
+    the outline at z = 0 of the table top its capture's own points show (convex), or None, and
+    `seen_table_points`: (N, 3) those points (read both with getattr: a scene without them has none)."""
 
     name: str
     vertices: np.ndarray

@@ -122,6 +122,24 @@ def inside_convex(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return (cross >= 0).all(1) | (cross <= 0).all(1)
 
 
+def inside_polygon(q: np.ndarray, poly: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
+    """(N,) bool: points q (N, 2) inside the simple polygon poly (K, 2), convex or not, either
+    winding (the even-odd crossing rule; a point on a side may fall either way, where
+    `inside_convex` counts it in). Chunked: memory ~ chunk x K."""
+    q = np.asarray(q, np.float64).reshape(-1, 2)
+    a = np.asarray(poly, np.float64)
+    b = np.roll(a, -1, axis=0)
+    dy = b[:, 1] - a[:, 1]
+    slope = np.divide(b[:, 0] - a[:, 0], dy, out=np.zeros_like(dy), where=dy != 0)
+    out = np.zeros(len(q), bool)
+    for i in range(0, len(q), chunk):
+        x, y = q[i:i + chunk, 0:1], q[i:i + chunk, 1:2]
+        spans = (a[None, :, 1] > y) != (b[None, :, 1] > y)  # the side crosses the point's row (never a level side)
+        xint = a[None, :, 0] + (y - a[None, :, 1]) * slope[None]
+        out[i:i + chunk] = (np.count_nonzero(spans & (x < xint), axis=1) % 2) == 1
+    return out
+
+
 def fit_plane_lstsq(points: np.ndarray, *, up=(0.0, 0.0, 1.0)) -> Plane:
     """Total least-squares plane of (N >= 3, 3) points (SVD of the centred points): the
     reference. The normal is oriented toward `up`."""

@@ -136,6 +136,13 @@ COLLINEAR_REL = 1e-3
 
 # Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
 # a floor holding 5% of the area, few enough to take ~0.1 s.
+# A table outline from the cells its points cover (`covered_outline`, opt-in: a flood's
+# table_outline="covered"): gaps narrower than about twice TABLE_CLOSE_SPACINGS spacings (the
+# spacing the points would have spread evenly over their hull) are table, wider bays are not (an
+# L-shaped desk's notch). On a grid of TABLE_CELLS_PER_SPACING cells a spacing (the outline's
+# resolution; its reference is a finer grid).
+TABLE_CLOSE_SPACINGS = 5.0
+TABLE_CELLS_PER_SPACING = 4
 ASSUMED_SCALES = ("camera_height", "object_distance", "tabletop_distance", "assumed_extent")
 """`SceneFrame.scale_est` methods whose metres rest on an assumption (`ASSUMED_EYE_HEIGHT_M`,
 `ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_TABLETOP_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or
@@ -308,6 +315,10 @@ class SceneFrame:
     """(K, 3) float64 the outline (convex hull, counter-clockwise) in the scene frame, at z = 0, of
     the table top the capture's own points show where the ground was taken from them and is a table
     top (`SeenPlane`); None otherwise. How far the table reaches where the mesh holds no faces of it."""
+    seen_table_points: np.ndarray | None = None
+    """(N, 3) float64 the points of that table top in the scene frame (near z = 0), those its outline
+    was drawn round, where `seen_table` is set: a flood may outline them otherwise
+    (`covered_outline`); None otherwise."""
 
     @property
     def matrix(self) -> np.ndarray:
@@ -1137,13 +1148,16 @@ def estimate_scene_frame(points: np.ndarray | None, normals: np.ndarray | None =
         s, scale_est = 1.0, Estimate("assumed_metres", 0.0, unit_assumed_note(None if pts is None else extent(pts)))
 
     translation = np.array([0.0, 0.0, -s * offset])
-    outline = None
+    outline = on_table = None
     if seen is not None and seen_record["mesh_open_table"].get("samples"):
         seen_record["mesh_open_table"]["median_height_m"] = round(s * seen_record["mesh_open_table"]["median_height"], 5)
     if seen is not None and kind.kind == "tabletop":
-        outline = table_outline(s * (seen.points[seen_on] @ rot.T) + translation)
+        on_table = s * (seen.points[seen_on] @ rot.T) + translation
+        outline = table_outline(on_table)
         seen_record["outline_vertices"] = 0 if outline is None else len(outline)
-    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record, outline)
+        if outline is None:
+            on_table = None
+    return SceneFrame(rot, s, translation, up_vec, ground, up_est, ground_est, scale_est, seen_record, outline, on_table)
 
 
 def table_outline(points: np.ndarray) -> np.ndarray | None:
@@ -1163,3 +1177,52 @@ def table_outline(points: np.ndarray) -> np.ndarray | None:
     except QhullError:
         return None
     return np.c_[hull, np.zeros(len(hull))]
+
+
+def covered_outline(xy: np.ndarray, *, close_spacings: float = TABLE_CLOSE_SPACINGS,
+                    cells_per_spacing: int = TABLE_CELLS_PER_SPACING) -> np.ndarray | None:
+    """(K, 2) a simple polygon (counter-clockwise, convex or not) round the cells points xy (N, 2)
+    on a table top cover: those outside their 1st-99th percentile rectangle left out (as
+    `table_outline`); the cells holding a point, closed by a disc of close_spacings spacings (the
+    spacing the points would have if spread evenly over their hull: sparse points are not holes),
+    holes filled (what stands on the table hides it), the largest piece kept, its boundary traced
+    (marching squares) and simplified to within a cell. A notch wider than about twice the disc's
+    radius stays out of it (an L-shaped desk's), the convex hull's straight side would cross it.
+    None for fewer than 3 points or points on a line."""
+    from scipy import ndimage
+    from scipy.spatial import ConvexHull, QhullError
+    from skimage import measure
+
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if len(xy) < 3:
+        return None
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
+    try:
+        area = ConvexHull(xy).volume
+    except (QhullError, ValueError):
+        return None
+    if len(xy) < 3 or not area > 0:
+        return None
+    spacing = float(np.sqrt(area / len(xy)))
+    r, cell = close_spacings * spacing, spacing / int(cells_per_spacing)
+    pad = r + 2 * cell
+    origin = xy.min(0) - pad
+    n = np.ceil((xy.max(0) + pad - origin) / cell).astype(np.int64) + 1
+    occ = np.zeros(tuple(n), bool)
+    ij = np.floor((xy - origin) / cell).astype(np.int64)
+    occ[ij[:, 0], ij[:, 1]] = True
+    grown = ndimage.distance_transform_edt(~occ) * cell <= r  # the cells within r of a point
+    closed = ndimage.binary_fill_holes((ndimage.distance_transform_edt(grown) * cell > r) | occ)  # shrunk back by r
+    lab, pieces = ndimage.label(closed)
+    if pieces > 1:
+        closed = lab == 1 + int(np.argmax(ndimage.sum(closed, lab, range(1, pieces + 1))))
+    contours = measure.find_contours(np.pad(closed, 1).astype(np.float64), 0.5)
+    if not contours:
+        return None
+    c = measure.approximate_polygon(max(contours, key=len) - 1.0, tolerance=1.0)[:-1]
+    if len(c) < 3:
+        return None
+    poly = origin + (c + 0.5) * cell  # cell centres
+    twice_area = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    return poly if twice_area > 0 else poly[::-1]

@@ -81,6 +81,11 @@ class Scene:
         return self.frame.seen_table
 
     @property
+    def seen_table_points(self) -> np.ndarray | None:
+        """(N, 3) the points of that table top (`SceneFrame.seen_table_points`), or None."""
+        return self.frame.seen_table_points
+
+    @property
     def scale_is_assumed(self) -> bool:
         """Whether the metres of the scene frame rest on an assumption about the capture (a camera
         height, a distance to the subject, an extent: `SceneFrame.scale_est`), not on a given or

@@ -19,6 +19,7 @@ import numpy as np
 
 from ...config import ConfigError, check_color, check_finite, check_positive, check_range, check_vector, set_frozen
 from ...geometry.planes import Plane
+from ...geometry.scene_frame import TABLE_CLOSE_SPACINGS
 from ...physics.optics import LOBE_RULES
 from ...physics.waves import height
 from ...cameras import Camera
@@ -30,6 +31,7 @@ from .water_aa import MIN_CONTRAST, aa_scores
 
 MODES = ("plane", "basin")
 FAR_FIELDS = ("scene", "infinite", "support")
+TABLE_OUTLINES = ("convex", "covered")
 MAX_WAVE_FREQUENCY_PER_M = 100.0
 """Wavelengths of water waves are >= ~1 cm (capillary ripples; shorter ones are damped by
 viscosity within a period): 100 /m bounds the dominant wave's spatial frequency."""
@@ -90,6 +92,15 @@ class Flood(WeatherConfig):
     (`stages.water_surface`), "scene" where the scene has a floor, "support" on a table top and
     "infinite" where it has none (its level relative to its lowest surface: the box is then the
     subject's, not the ground's). A value given is honoured on any scene."""
+    table_outline: str = "convex"
+    """On a table top whose capture's own points outline it (`Scene.seen_table`): water stands
+    inside "convex", their convex hull (the table reaches at least that far; a non-convex table,
+    an L-shaped desk, is wetted in its notch), or "covered", the cells they cover closed by
+    table_outline_close spacings (`scene_frame.covered_outline`: the notch stays dry; opt-in, it
+    cuts the bible's sparse table by 23 % of its hull, where the table runs on past its points)."""
+    table_outline_close: float = TABLE_CLOSE_SPACINGS
+    """table_outline "covered": the closing disc's radius, in spacings of the points (gaps up to
+    about twice it are table); larger tends to the convex hull."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
@@ -181,6 +192,9 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.far_field is not None and self.far_field not in FAR_FIELDS:
             raise ConfigError(f"flood.far_field: must be one of {', '.join(FAR_FIELDS)} or None, got {self.far_field!r}")
+        if self.table_outline not in TABLE_OUTLINES:
+            raise ConfigError(f"flood.table_outline: must be one of {', '.join(TABLE_OUTLINES)}, got {self.table_outline!r}")
+        check_positive("flood.table_outline_close", self.table_outline_close)
         if self.sources_xy is not None:
             src = check_vector("flood.sources_xy", self.sources_xy, len(tuple(self.sources_xy)))
             if len(src) == 0 or len(src) % 2:
@@ -218,7 +232,8 @@ class Flood(WeatherConfig):
         if self.mode == "basin":
             wet_map = stages.basin_height_map(scene.caster, scene.face_labels, ground, scene.bounds, cell_m=self.basin_cell_m)
             wet = stages.basin_wet(wet_map, level, stages.basin_sources(self.sources_xy, wet_map))
-        support = stages.support_water(scene, ground, seed=seed, faces=faces) if on_table else None
+        support = stages.support_water(scene, ground, seed=seed, faces=faces, outline=self.table_outline,
+                                       close=self.table_outline_close) if on_table else None
         surface = stages.water_surface(cfg, level_plane, field, scene.bounds, wet=wet, wet_map=wet_map,
                                        has_ground=ground_from is None, support=support)
         return FloodLayer(cfg, surface, ground=ground, fit=fit, ground_from=ground_from, level_from=level_from)
@@ -395,6 +410,7 @@ class FloodLayer(WeatherLayer):
         if s.wet is not None:
             out["wet_fraction"] = float(s.wet.mean())
         if s.outline is not None:  # the wet cells are the mesh's; water stands inside this outline too
-            out["table_outline"] = (f"water also stands inside the table's outline from its capture's own points "
+            out["table_outline"] = (f"water also stands inside the table's {'convex' if s.outline_convex else 'covered'} "
+                                    f"outline from its capture's own points "
                                     f"({len(s.outline)} vertices, plane coordinates): {np.round(s.outline, 3).tolist()}")
         return out

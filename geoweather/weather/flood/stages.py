@@ -24,7 +24,8 @@ from ...config import ConfigError, check_fits
 from ...contracts import Intersector, SceneView
 from ...conventions import GROUND_LABELS, LABELS
 from ...geometry.basin import BYTES_PER_CELL, MAX_PEEL_LAYERS, NO_GROUND, UPWARD_COS, HeightMap, flood_fill
-from ...geometry.planes import Plane, PlaneFit, fit_ground_plane, inside_convex
+from ...geometry.planes import Plane, PlaneFit, fit_ground_plane, inside_convex, inside_polygon
+from ...geometry.scene_frame import TABLE_CLOSE_SPACINGS, covered_outline
 from ...physics.waves import WaveField, WaveSpec, make_wave_field
 from ...rays import spawn_ray
 from .water import WaterOptics, WaterSurface, plane_extent
@@ -163,10 +164,10 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     px, py = rel @ e1, rel @ e2
     # no faces on the table top (a coarse fused mesh): the size of the whole scene along it
     size = float(np.hypot(np.ptp(px), np.ptp(py)))
-    oxy = seen_outline(scene, ground)
+    oxy = seen_outline(scene, ground, cfg.table_outline, cfg.table_outline_close)
     if oxy is not None:
         # the table its capture's points outline, not only the patches of it the mesh holds (final read A4)
-        over = inside_convex(np.stack([px, py], 1), oxy) & ~on & (h > 0) & (a > 0)
+        over = in_outline(np.stack([px, py], 1), oxy, cfg.table_outline) & ~on & (h > 0) & (a > 0)
         size = float(np.hypot(*np.ptp(oxy, axis=0)))
     elif len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))
@@ -196,9 +197,12 @@ class SupportWater(NamedTuple):
     outline: np.ndarray | None = None
     """(K, 2) the table's outline from its capture's own points in the plane's coordinates
     (`seen_outline`), where water stands too, tested exactly; None without one."""
+    outline_convex: bool = True
+    """Whether `outline` is convex (`inside_convex` tests it) or not (`inside_polygon`)."""
 
 
-def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: SupportFaces | None = None) -> SupportWater | None:
+def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: SupportFaces | None = None,
+                  outline: str = "convex", close: float = TABLE_CLOSE_SPACINGS) -> SupportWater | None:
     """On a table top: the cells of a grid over it (SUPPORT_CELLS along its longer side) that its
     faces cover (at least SUPPORT_MIN_COVER of the area-uniform samples a covered cell gets, at
     SUPPORT_SAMPLES_PER_CELL a cell), closed over gaps of SUPPORT_CLOSE_CELLS and with the holes
@@ -210,7 +214,7 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
     reconstruction whose mesh holds little of a textureless table; the bible's holds 2 % of it)
     and the ground is its z = 0, water stands inside that outline too (`SupportWater.outline`,
     tested exactly where the water is asked: no staircase of cells at its rim), and the grid and
-    the extent span it."""
+    the extent span it. outline, close: which outline (`seen_outline`)."""
     from scipy import ndimage
 
     from ...geometry.scene_frame import sample_surface
@@ -218,7 +222,7 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
     sf = support_faces(scene, ground, support_tolerance(scene)) if faces is None else faces
     xy, wa, on = sf.xy, sf.areas, sf.on
     e1, e2 = ground.frame()
-    oxy = seen_outline(scene, ground)
+    oxy = seen_outline(scene, ground, outline, close)
     if len(xy) < 3 and oxy is None:
         return None
     box = plane_extent(ground, scene.bounds)
@@ -253,12 +257,14 @@ def support_water(scene: SceneView, ground: Plane, *, seed: int = 0, faces: Supp
         wet = counts >= max(1.0, SUPPORT_MIN_COVER * per_cell)
         wet = ndimage.binary_fill_holes(ndimage.binary_closing(wet, iterations=SUPPORT_CLOSE_CELLS) | wet)
     wet_map = HeightMap(ground, float(lo[0]), float(lo[1]), cell, np.zeros(tuple(n)))
-    return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet, oxy)
+    return SupportWater(np.stack([lo, lo + n * cell]), wet_map, wet, oxy, outline == "convex")
 
 
-def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
-    """The scene's `seen_table` outline in `ground`'s plane coordinates (K, 2; `Plane.frame`) where
-    `ground` is its z = 0 (the scene frame's table top, not a plane the flood was given), else None."""
+def seen_outline(scene: SceneView, ground: Plane, shape: str = "convex", close: float = TABLE_CLOSE_SPACINGS) -> np.ndarray | None:
+    """The scene's table outline in `ground`'s plane coordinates (K, 2; `Plane.frame`) where
+    `ground` is its z = 0 (the scene frame's table top, not a plane the flood was given), else None:
+    shape "convex", its `seen_table` (the convex hull of the table's points); "covered", the cells
+    those points (`seen_table_points`) cover, closed by `close` spacings (`covered_outline`)."""
     outline = getattr(scene, "seen_table", None)
     if outline is None or len(outline) < 3:
         return None
@@ -266,8 +272,20 @@ def seen_outline(scene: SceneView, ground: Plane) -> np.ndarray | None:
     if ground.normal @ up < 1.0 - 1e-9 or abs(ground.offset) > 1e-9:
         return None
     e1, e2 = ground.frame()
+    if shape == "covered":
+        pts = getattr(scene, "seen_table_points", None)
+        if pts is None or len(pts) < 3:
+            raise ConfigError("flood.table_outline: 'covered' needs the table's points (Scene.seen_table_points); "
+                              "this scene has only their convex outline")
+        rel = np.asarray(pts, np.float64) - ground.origin
+        return covered_outline(np.stack([rel @ e1, rel @ e2], 1), close_spacings=float(close))
     rel = np.asarray(outline, np.float64) - ground.origin
     return np.stack([rel @ e1, rel @ e2], 1)
+
+
+def in_outline(q: np.ndarray, poly: np.ndarray, shape: str) -> np.ndarray:
+    """(N,) bool: plane points q (N, 2) inside the outline poly (K, 2) `seen_outline` gave for shape."""
+    return inside_convex(q, poly) if shape == "convex" else inside_polygon(q, poly)
 
 
 def support_tolerance(scene: SceneView) -> float:
@@ -389,13 +407,13 @@ def water_surface(cfg: "Flood", level_plane: Plane, field: WaveField, bounds: np
     basin mode the basin's wet cells stand, within the table's rectangle."""
     far = cfg.far_field if cfg.far_field is not None else (
         "support" if support is not None else "scene" if has_ground else "infinite")
-    extent, extent_from, outline = None, "the scene's box", None
+    extent, extent_from, outline, outline_convex = None, "the scene's box", None, True
     if far == "support" and support is not None:
         extent, extent_from = support.extent, "the table top (its cells, within this rectangle)"
         if wet is None:
-            wet, wet_map, outline = support.wet, support.wet_map, support.outline
+            wet, wet_map, outline, outline_convex = support.wet, support.wet_map, support.outline, support.outline_convex
     elif far in ("scene", "support"):
         extent = plane_extent(level_plane, bounds)
     return WaterSurface(level_plane, field, water_optics(cfg), wet=wet, wet_map=wet_map,
                         wet_outside=cfg.mode == "basin" and cfg.sources_xy is None, extent=extent, extent_from=extent_from,
-                        outline=outline)
+                        outline=outline, outline_convex=outline_convex)

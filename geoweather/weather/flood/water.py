@@ -38,7 +38,7 @@ import numpy as np
 
 from ...contracts import RayQueries
 from ...conventions import LABELS, RAY_OFFSET_FACTOR, linear_to_srgb
-from ...geometry.planes import Plane, inside_convex
+from ...geometry.planes import Plane, inside_convex, inside_polygon
 from ...physics import optics, waves
 from ...rays import Hits, spawn_ray
 from ..base import shade_seen
@@ -85,9 +85,11 @@ class WaterSurface:
     extent: np.ndarray | None = None  # (2, 2) plane-coordinate min/max corners where water may stand; None: unbounded
     extent_from: str = "the scene's box"  # what `extent` is, for describe()
     outline: np.ndarray | None = None
-    """(K, 2) plane coordinates of a convex polygon where water stands too, tested exactly at each
+    """(K, 2) plane coordinates of a polygon (convex unless outline_convex is False) where water stands too, tested exactly at each
     point (a table top's outline from its capture's own points, `stages.seen_outline`): its rim is
     the polygon's side, not a staircase of `wet`'s cells (review table-8)."""
+    outline_convex: bool = True
+    """Whether `outline` is convex (`inside_convex`) or any simple polygon (`inside_polygon`)."""
 
     @property
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,7 +140,8 @@ class WaterSurface:
             return False
         e1, e2, _ = self.frame
         rel = np.asarray(points, np.float64) - self.level_plane.origin
-        return inside_convex(np.stack([rel @ e1, rel @ e2], 1), self.outline)
+        q = np.stack([rel @ e1, rel @ e2], 1)
+        return inside_convex(q, self.outline) if self.outline_convex else inside_polygon(q, self.outline)
 
     def wet_rows(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """`is_wet(points[rows])` (J,) bool for rows (J,) of points (N, 3) float32: the extent

@@ -168,7 +168,7 @@ def test_the_table_faces_are_found_once_and_its_grid_only_where_the_water_stands
     assert calls == {"faces": 2, "grid": 1}
 
 
-def patchy_table_scene(seen_table):
+def patchy_table_scene(seen_table, seen_points=None):
     """The bible's case: a reconstruction holding only a 0.1 x 0.1 patch of a 0.6 x 0.5 table (its
     textureless wood is fuzz in the mesh), a box on it, and (seen_table) the outline of the table
     its capture's own points show, in the scene frame (`SceneFrame.seen_table`)."""
@@ -177,7 +177,8 @@ def patchy_table_scene(seen_table):
     box.apply_translation([0, 0, OBJECT_TOP_M / 2])
     m = trimesh.util.concatenate([patch.subdivide().subdivide(), box])
     f = np.asarray(m.faces, np.int64)
-    frame = SceneFrame(ground=Estimate("sfm_tabletop", 1.0), scale_est=Estimate("tabletop_distance", 0.3), seen_table=seen_table)
+    frame = SceneFrame(ground=Estimate("sfm_tabletop", 1.0), scale_est=Estimate("tabletop_distance", 0.3), seen_table=seen_table,
+                       seen_table_points=seen_points)
     return Scene("patchy", np.asarray(m.vertices, np.float32), f, np.zeros(len(f), np.uint8),
                  MeshAppearance(np.full((len(f), 3), 0.5, np.float32)), frame=frame)
 
@@ -222,3 +223,60 @@ def test_the_water_rim_on_a_turned_outline_is_its_side_not_a_staircase_of_cells(
     side = lambda off: np.c_[np.c_[along, np.full(9, 0.25 + off)] @ turn.T, np.full(9, 0.01)].astype(np.float32)  # noqa: E731
     assert layer.submerged(side(-0.002), 0.0).all() and not layer.submerged(side(0.002), 0.0).any()
     assert "table_outline" in layer.describe()
+
+
+def l_shaped_table_points(n=320, seed=0):
+    """n points spread over an L-shaped desk at z = 0 (the bible's table holds ~320 of its points):
+    0.6 x 0.5 m with its 0.3 x 0.25 m corner (-x, +y) cut out; the patchy scene's mesh patch lies on
+    its (+x, +y) arm, its box at the notch's inner corner."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform([-0.3, -0.25], [0.3, 0.25], (4 * n, 2))
+    q = q[~((q[:, 0] < 0.0) & (q[:, 1] > 0.0))][:n]
+    return np.c_[q, np.zeros(len(q))]
+
+
+@pytest.mark.parametrize("n", [320, 2000])
+def test_an_l_shaped_table_is_dry_in_its_notch_with_the_covered_outline_and_wet_on_both_arms(n):
+    """Session 17's review table-10: water stood inside the convex hull of the table's points, so an
+    L-shaped desk was wetted in its notch. The covered outline (table_outline="covered") leaves the
+    notch dry and both arms wet, at the bible's density (320 points) and at 2000; the convex hull
+    (the default) wets the notch's middle."""
+    from scipy.spatial import ConvexHull
+
+    pts = l_shaped_table_points(n)
+    hull = pts[ConvexHull(pts[:, :2]).vertices]
+    scene = patchy_table_scene(hull, pts)
+    notch = [(-0.08, 0.1), (-0.12, 0.08), (-0.15, 0.12), (-0.22, 0.18), (-0.12, 0.2), (-0.2, 0.08)]
+    arms = [(0.2, 0.15), (-0.22, -0.2), (0.2, -0.18), (0.12, 0.2), (-0.15, -0.12), (0.26, 0.0), (0.0, -0.22)]
+    q = np.array([[x, y, 0.01] for x, y in notch + arms], np.float32)
+    covered = gw.Flood(level_m=0.02, wave_amplitude_m=0.0, table_outline="covered").prepare(scene, [], seed=0)
+    np.testing.assert_array_equal(covered.submerged(q, 0.0), [False] * len(notch) + [True] * len(arms))
+    assert "covered outline" in covered.describe()["table_outline"]
+    convex = gw.Flood(level_m=0.02, wave_amplitude_m=0.0).prepare(scene, [], seed=0)
+    assert convex.submerged(q[:2], 0.0).all()  # the hull's side crosses the notch
+
+
+def test_the_covered_outline_knob_tends_to_the_hull_and_its_cells_converge():
+    """table_outline_close is the closing disc in spacings: at 40 the outline is the points' hull
+    (within 5 % of its area: the traced rim runs through the rim cells' centres); the outline's area
+    on 4 cells a spacing is within 2 % of 16 cells' (the reference)."""
+    from scipy.spatial import ConvexHull
+
+    from geoweather.geometry.scene_frame import covered_outline
+
+    xy = l_shaped_table_points(320)[:, :2]
+    area = lambda p: 0.5 * abs(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))  # noqa: E731
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    hull = ConvexHull(xy[((xy >= lo) & (xy <= hi)).all(1)]).volume
+    assert area(covered_outline(xy, close_spacings=40.0)) == pytest.approx(hull, rel=0.05)
+    fine = area(covered_outline(xy, cells_per_spacing=16))
+    assert area(covered_outline(xy)) == pytest.approx(fine, rel=0.02)
+    assert fine < 0.9 * hull  # the notch is out
+
+
+def test_a_covered_outline_without_the_tables_points_is_a_one_line_error():
+    outline = np.array([[-0.3, -0.25, 0], [0.3, -0.25, 0], [0.3, 0.25, 0], [-0.3, 0.25, 0]], np.float64)
+    with pytest.raises(gw.ConfigError, match="flood.table_outline"):
+        gw.Flood(level_m=0.02, table_outline="covered").prepare(patchy_table_scene(outline), [], seed=0)
+    with pytest.raises(gw.ConfigError, match="flood.table_outline"):
+        gw.Flood(table_outline="alpha")
