@@ -73,7 +73,15 @@ SUPPORT_MIN_SHARE = 0.05
 SUPPORT_BELOW_CAMERAS = 0.9
 # RANSAC inlier distance, as a fraction of the candidate points' extent (the unit is unknown).
 RANSAC_REL_DISTANCE = 0.003
+# Triples RANSAC draws (`ransac_plane`): batches of RANSAC_ITERATIONS, until the chance that none of
+# them was all inliers of the best plane so far is under 1 - RANSAC_CONFIDENCE (the usual stop,
+# log(1 - p) / log(1 - w^3) at inlier share w), at most RANSAC_MAX_TRIPLES. A floor holding 30 %
+# of the points stops after the first batch; a wall holding 5 % (the fox's) needs 3.7e4, so it
+# takes the most: 500 triples left the fox's wall to the seed (3 of 10 seeds found none over its
+# WALL_MIN_SHARE bar; review frame-1).
 RANSAC_ITERATIONS = 500
+RANSAC_CONFIDENCE = 0.99
+RANSAC_MAX_TRIPLES = 10000
 # Planes the mesh-only estimate extracts, and the angle within which two are parallel/perpendicular.
 MESH_PLANES = 6
 AXIS_TOL_DEG = 10.0
@@ -615,20 +623,44 @@ def extent(points: np.ndarray) -> float:
 
 
 def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple[Plane, np.ndarray]:
-    """Dominant plane of (N >= 3, 3) points -> (plane, inlier mask): `planes.ransac_plane_model`
-    (RANSAC_ITERATIONS triples drawn from a generator seeded `seed`, the most points within
-    `distance`, the first drawn of equals), then total least squares on its inliers (the last step
-    of Open3D's `segment_plane`, which this replaced). A function of (points, distance, seed): the
-    same plane at every call and in every process. Open3D's was not: its threads share one sampler
-    and stop early by its probability, so with two threads one 25 k-point cloud with a 76 % plane
-    gave 2 planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4 between loads
-    (final read A3 of session 17)."""
-    from .planes import ransac_plane_model
+    """Dominant plane of (N >= 3, 3) points -> (plane, inlier mask): RANSAC on batches of
+    RANSAC_ITERATIONS triples drawn from a generator seeded `seed` (each triple's plane scored by
+    its points within `distance`, `_plane_kernels.count_within`; the most, the first drawn of
+    equals; a collinear or repeated triple scores nothing) until RANSAC_CONFIDENCE or
+    RANSAC_MAX_TRIPLES, then total least squares on its inliers (the last step of Open3D's
+    `segment_plane`, which this replaced). A function of (points, distance, seed): the same plane
+    at every call and in every process. Open3D's was not: its threads share one sampler and stop
+    early by its probability, so with two threads one 25 k-point cloud with a 76 % plane gave 2-7
+    planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4 between loads (final
+    read A3 of session 17)."""
+    from ._plane_kernels import count_within
 
-    p = np.asarray(points, np.float64)
-    model = ransac_plane_model(p, np.random.default_rng(int(seed)), distance_m=float(distance), iterations=RANSAC_ITERATIONS)
-    inl = np.abs(model.signed_distance(p)) <= distance
-    plane = fit_plane_lstsq(p[inl], up=model.normal) if inl.sum() >= 3 else model
+    p = np.ascontiguousarray(points, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
+        raise ValueError(f"ransac_plane: need (N >= 3, 3) points, got shape {p.shape}")
+    rng = np.random.default_rng(int(seed))
+    best, best_n, drawn = None, 0, 0
+    score = np.zeros(RANSAC_ITERATIONS, np.int64)
+    while True:
+        tri = p[rng.integers(0, len(p), (RANSAC_ITERATIONS, 3))]
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        length = np.linalg.norm(nrm, axis=1)
+        ok = np.isfinite(length) & (length > 0)
+        nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
+        off = np.einsum("ij,ij->i", nrm, tri[:, 0])
+        count_within(p, nrm, off, float(distance), score)
+        score[~ok] = 0
+        k = int(np.argmax(score))
+        if score[k] > best_n:
+            best, best_n = Plane(nrm[k], float(off[k])), int(score[k])
+        drawn += RANSAC_ITERATIONS
+        w3 = (best_n / len(p)) ** 3
+        if drawn >= RANSAC_MAX_TRIPLES or w3 >= 1.0 or drawn * -np.log1p(-w3) >= -np.log1p(-RANSAC_CONFIDENCE):
+            break
+    if best is None:
+        raise ValueError(f"ransac_plane: the {len(p)} points span no plane (all collinear or repeated)")
+    inl = np.abs(best.signed_distance(p)) <= distance
+    plane = fit_plane_lstsq(p[inl], up=best.normal) if inl.sum() >= 3 else best
     return plane, np.abs(plane.signed_distance(p)) <= distance
 
 

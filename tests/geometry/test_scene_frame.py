@@ -1001,8 +1001,8 @@ def test_ransac_plane_of_a_cloud_with_a_dominant_plane_is_the_same_at_every_call
     import subprocess
     import sys
 
-    code = (_DOMINANT_PLANE_CLOUD + "; planes = {repr((*sf.ransac_plane(p, d, seed=3)[0].normal.tolist(), "
-            "sf.ransac_plane(p, d, seed=3)[0].offset)) for _ in range(20)}; print(len(planes)); print(*planes)")
+    code = (_DOMINANT_PLANE_CLOUD + "; planes = {repr((*pl.normal.tolist(), pl.offset)) "
+            "for pl in (sf.ransac_plane(p, d, seed=3)[0] for _ in range(20))}; print(len(planes)); print(*planes)")
     env = {**os.environ, "OMP_NUM_THREADS": "2"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split("\n")
     scope: dict = {}
@@ -1011,3 +1011,39 @@ def test_ransac_plane_of_a_cloud_with_a_dominant_plane_is_the_same_at_every_call
     assert out[0] == "1", f"{out[0]} planes from 20 calls"
     assert out[1] == repr((*here.normal.tolist(), here.offset))
     assert here.angle_to([0, 0, 1]) < 0.05 and inliers.sum() >= 18500
+
+
+def test_ransac_plane_finds_a_wall_holding_5_percent_of_the_points_at_every_seed():
+    """Review frame-1: the fox's wall holds ~5 % of its 20 000 frame samples (WALL_MIN_SHARE's bar),
+    and 500 triples found it over the bar at 7 of 10 seeds (1 in 8000 triples is all inliers). Drawn
+    until RANSAC_CONFIDENCE (at most RANSAC_MAX_TRIPLES), a 6 %-share plane in a cloud of clutter is
+    found at every seed, holding its points."""
+    from geoweather.geometry.scene_frame import ransac_plane
+
+    rng = np.random.default_rng(0)
+    n, k = 20000, 1200
+    wall = np.c_[rng.normal(0, 0.002, k), rng.uniform(-1, 1, (k, 2))]
+    p = np.r_[wall, rng.uniform(-1, 1, (n - k, 3))]
+    d = RANSAC_REL_DISTANCE * extent(p)
+    for seed in range(3):  # at 500 triples every one of them misses it (4.6-55 deg off, 2-41 % of it)
+        pl, inl = ransac_plane(p, d, seed=seed)
+        assert pl.angle_to([1, 0, 0]) < 1.0 or pl.angle_to([-1, 0, 0]) < 1.0
+        assert inl[:k].mean() > 0.95
+
+
+def test_the_ransac_count_kernel_equals_its_numpy_twin_at_the_threshold():
+    """`_plane_kernels.count_within` (numba, threads over planes) against `count_within_reference`,
+    on points placed at exactly the inlier distance from some planes (the boundary counts in)."""
+    from geoweather.geometry._plane_kernels import count_within, count_within_reference
+
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-1, 1, (3000, 3))
+    nrm = rng.normal(size=(64, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    off = rng.uniform(-0.5, 0.5, 64)
+    p[:10] = np.array([0.0, 0.0, 0.25])  # at 0.25 from the plane z = 0: the inlier distance
+    nrm[0], off[0] = [0.0, 0.0, 1.0], 0.0
+    out = np.zeros(64, np.int64)
+    count_within(p, nrm, off, 0.25, out)
+    np.testing.assert_array_equal(out, count_within_reference(p, nrm, off, 0.25))
+    assert out[0] >= 10
