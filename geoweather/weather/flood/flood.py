@@ -97,10 +97,13 @@ class Flood(WeatherConfig):
     inside "convex", their convex hull (the table reaches at least that far; a non-convex table,
     an L-shaped desk, is wetted in its notch), or "covered", the cells they cover closed by
     table_outline_close spacings (`scene_frame.covered_outline`: the notch stays dry; opt-in, it
-    cuts the bible's sparse table by 23 % of its hull, where the table runs on past its points)."""
+    cuts the bible's sparse table by 8 % of its hull, where the table runs on past its points)."""
     table_outline_close: float = TABLE_CLOSE_SPACINGS
     """table_outline "covered": the closing disc's radius, in spacings of the points (gaps up to
-    about twice it are table); larger tends to the convex hull."""
+    about twice it are table); larger tends to the convex hull. The bible needs 5: its table's
+    points lie in two clusters either side of the book, which join between 4.5 and 5 spacings
+    (below, the outline keeps the larger, 35-37 % of the hull; review frame-5), so a capture whose
+    object hides a wider band of its table needs more."""
     sources_xy: tuple[float, ...] | None = None
     """Basin mode: world (x, y) points the water comes from, as x1,y1,x2,y2,...; None: the scene's border."""
     ground_plane: tuple[float, ...] | None = None
