@@ -82,6 +82,8 @@ RANSAC_REL_DISTANCE = 0.003
 RANSAC_ITERATIONS = 500
 RANSAC_CONFIDENCE = 0.99
 RANSAC_MAX_TRIPLES = 10000
+# (at the cap the fox's 5-6 % wall comes out 3.2-4.6 deg from the cameras' up by seed, 0-9: the
+# sampler's precision on a plane that share, where the stop would need 3.7e4 triples)
 # Planes the mesh-only estimate extracts, and the angle within which two are parallel/perpendicular.
 MESH_PLANES = 6
 AXIS_TOL_DEG = 10.0
