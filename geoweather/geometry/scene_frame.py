@@ -76,14 +76,17 @@ RANSAC_REL_DISTANCE = 0.003
 # Triples RANSAC draws (`ransac_plane`): batches of RANSAC_ITERATIONS, until the chance that none of
 # them was all inliers of the best plane so far is under 1 - RANSAC_CONFIDENCE (the usual stop,
 # log(1 - p) / log(1 - w^3) at inlier share w), at most RANSAC_MAX_TRIPLES. A floor holding 30 %
-# of the points stops after the first batch; a wall holding 5 % (the fox's) needs 3.7e4, so it
-# takes the most: 500 triples left the fox's wall to the seed (3 of 10 seeds found none over its
-# WALL_MIN_SHARE bar; review frame-1).
+# of the points stops after the first batch; a wall holding 6 % (the fox's) after ~3.7e4. 500
+# triples left the fox's wall to the seed (3 of 10 seeds found none over its WALL_MIN_SHARE bar;
+# review frame-1); 10 000 found it at all 10, 3.2-4.6 deg from the cameras' up; these 3.3-3.9
+# (1207-1270 inliers: its mesh holds no crisper wall; the densest slab of 60 k samples: 3.5-4.0).
 RANSAC_ITERATIONS = 500
-RANSAC_CONFIDENCE = 0.99
-RANSAC_MAX_TRIPLES = 10000
-# (at the cap the fox's 5-6 % wall comes out 3.2-4.6 deg from the cameras' up by seed, 0-9: the
-# sampler's precision on a plane that share, where the stop would need 3.7e4 triples)
+RANSAC_CONFIDENCE = 0.9999
+RANSAC_MAX_TRIPLES = 40000
+# Triples are scored on a seeded sample of at most RANSAC_SCORE_POINTS of the points (a 5 % plane's
+# share within ~6 %), and the RANSAC_FINALISTS best of them on all the points.
+RANSAC_SCORE_POINTS = 5000
+RANSAC_FINALISTS = 32
 # Planes the mesh-only estimate extracts, and the angle within which two are parallel/perpendicular.
 MESH_PLANES = 6
 AXIS_TOL_DEG = 10.0
@@ -626,23 +629,28 @@ def extent(points: np.ndarray) -> float:
 
 def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple[Plane, np.ndarray]:
     """Dominant plane of (N >= 3, 3) points -> (plane, inlier mask): RANSAC on batches of
-    RANSAC_ITERATIONS triples drawn from a generator seeded `seed` (each triple's plane scored by
-    its points within `distance`, `_plane_kernels.count_within`; the most, the first drawn of
-    equals; a collinear or repeated triple scores nothing) until RANSAC_CONFIDENCE or
-    RANSAC_MAX_TRIPLES, then total least squares on its inliers (the last step of Open3D's
-    `segment_plane`, which this replaced). A function of (points, distance, seed): the same plane
-    at every call and in every process. Open3D's was not: its threads share one sampler and stop
-    early by its probability, so with two threads one 25 k-point cloud with a 76 % plane gave 2-7
-    planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4 between loads (final
-    read A3 of session 17)."""
+    RANSAC_ITERATIONS triples drawn from a generator seeded `seed`, each triple's plane scored by
+    the points within `distance` (`_plane_kernels.count_within`) of a seeded sample of at most
+    RANSAC_SCORE_POINTS of them, until RANSAC_CONFIDENCE or RANSAC_MAX_TRIPLES; the
+    RANSAC_FINALISTS best are scored on all the points, the most taken (the first drawn of equals;
+    a collinear or repeated triple scores nothing), then total least squares on its inliers (the
+    last step of Open3D's `segment_plane`, which this replaced). A function of (points, distance,
+    seed): the same plane at every call and in every process. Open3D's was not: its threads share
+    one sampler and stop early by its probability, so with two threads one 25 k-point cloud with a
+    76 % plane gave 2-7 planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4
+    between loads (final read A3 of session 17)."""
     from ._plane_kernels import count_within
 
     p = np.ascontiguousarray(points, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
         raise ValueError(f"ransac_plane: need (N >= 3, 3) points, got shape {p.shape}")
     rng = np.random.default_rng(int(seed))
-    best, best_n, drawn = None, 0, 0
+    sub = p if len(p) <= RANSAC_SCORE_POINTS else np.ascontiguousarray(
+        p[np.sort(np.random.default_rng([int(seed), 1]).choice(len(p), RANSAC_SCORE_POINTS, replace=False))])
+    keep_n = np.zeros(0, np.int64)  # the finalists: their sample scores, draw order, planes
+    keep_i, keep_nrm, keep_off = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
     score = np.zeros(RANSAC_ITERATIONS, np.int64)
+    drawn = 0
     while True:
         tri = p[rng.integers(0, len(p), (RANSAC_ITERATIONS, 3))]
         nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -650,17 +658,24 @@ def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple
         ok = np.isfinite(length) & (length > 0)
         nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
         off = np.einsum("ij,ij->i", nrm, tri[:, 0])
-        count_within(p, nrm, off, float(distance), score)
-        score[~ok] = 0
-        k = int(np.argmax(score))
-        if score[k] > best_n:
-            best, best_n = Plane(nrm[k], float(off[k])), int(score[k])
+        count_within(sub, nrm, off, float(distance), score)
+        score[~ok] = -1
+        keep_n, keep_i = np.r_[keep_n, score], np.r_[keep_i, drawn + np.arange(RANSAC_ITERATIONS)]
+        keep_nrm, keep_off = np.r_[keep_nrm, nrm], np.r_[keep_off, off]
+        top = np.lexsort((keep_i, -keep_n))[:RANSAC_FINALISTS]  # most first, then first drawn
+        keep_n, keep_i, keep_nrm, keep_off = keep_n[top], keep_i[top], keep_nrm[top], keep_off[top]
         drawn += RANSAC_ITERATIONS
-        w3 = (best_n / len(p)) ** 3
+        w3 = (max(int(keep_n[0]), 0) / len(sub)) ** 3
         if drawn >= RANSAC_MAX_TRIPLES or w3 >= 1.0 or drawn * -np.log1p(-w3) >= -np.log1p(-RANSAC_CONFIDENCE):
             break
-    if best is None:
+    live = keep_n >= 0
+    if not live.any():
         raise ValueError(f"ransac_plane: the {len(p)} points span no plane (all collinear or repeated)")
+    keep_i, keep_nrm, keep_off = keep_i[live], keep_nrm[live], keep_off[live]
+    full = np.zeros(len(keep_i), np.int64)
+    count_within(p, keep_nrm, keep_off, float(distance), full)
+    k = int(np.lexsort((keep_i, -full))[0])
+    best = Plane(keep_nrm[k], float(keep_off[k]))
     inl = np.abs(best.signed_distance(p)) <= distance
     plane = fit_plane_lstsq(p[inl], up=best.normal) if inl.sum() >= 3 else best
     return plane, np.abs(plane.signed_distance(p)) <= distance
