@@ -30,6 +30,9 @@ FALLBACK_BIN_M = 0.1
 FALLBACK_MIN_SHARE = 0.1
 # RANSAC inlier distance: a road's camber and float noise, well below a curb's 0.15 m.
 RANSAC_DISTANCE_M = 0.03
+# A fixed count, not the scene frame's stop rule (`scene_frame.ransac_plane`): the flood's ground is
+# fitted to ground-labelled faces or to the lowest band of flat ones, which hold most of its points
+# (1 in 8 triples is all inliers at a half share), and the refit below reaches the same fixed point.
 RANSAC_ITERATIONS = 300
 # Least-squares refits of the RANSAC plane on its inliers: repeated until the inlier set stops
 # changing (a fixed point, which on a nearly planar ground several RANSAC candidates reach alike:
@@ -152,6 +155,18 @@ def fit_plane_lstsq(points: np.ndarray, *, up=(0.0, 0.0, 1.0)) -> Plane:
     return Plane.from_point_normal(c, n)
 
 
+def triple_planes(points: np.ndarray, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The planes through n triples of (N, 3) float64 points drawn from `rng` (RANSAC's candidates,
+    `ransac_plane_model` and `scene_frame.ransac_plane`) -> unit normals (n, 3), offsets (n,), and
+    (n,) bool whether the triple spans a plane (a repeated or collinear one does not: zero normal)."""
+    tri = points[rng.integers(0, len(points), (n, 3))]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    ok = np.isfinite(length) & (length > 0)
+    nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
+    return nrm, np.einsum("ij,ij->i", nrm, tri[:, 0]), ok
+
+
 def ransac_plane_model(points: np.ndarray, rng: np.random.Generator, *, distance_m: float = RANSAC_DISTANCE_M,
                        iterations: int = RANSAC_ITERATIONS) -> Plane:
     """The RANSAC plane of (N >= 3, 3) points: `iterations` planes through three points drawn from
@@ -163,12 +178,7 @@ def ransac_plane_model(points: np.ndarray, rng: np.random.Generator, *, distance
         raise ValueError(f"ransac_plane_model: need (N >= 3, 3) points, got shape {p.shape}")
     if int(iterations) < 1:
         raise ValueError(f"ransac_plane_model: iterations must be >= 1, got {iterations}")
-    tri = p[rng.integers(0, len(p), (int(iterations), 3))]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(nrm, axis=1)
-    ok = np.isfinite(length) & (length > 0)
-    nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
-    off = np.einsum("ij,ij->i", nrm, tri[:, 0])
+    nrm, off, ok = triple_planes(p, rng, int(iterations))
     score = np.full(len(nrm), -1, np.int64)
     for a in range(0, len(nrm), RANSAC_CHUNK):
         b = a + RANSAC_CHUNK

@@ -640,6 +640,7 @@ def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple
     76 % plane gave 2-7 planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4
     between loads (final read A3 of session 17)."""
     from ._plane_kernels import count_within
+    from .planes import triple_planes
 
     p = np.ascontiguousarray(points, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
@@ -652,12 +653,7 @@ def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple
     score = np.zeros(RANSAC_ITERATIONS, np.int64)
     drawn = 0
     while True:
-        tri = p[rng.integers(0, len(p), (RANSAC_ITERATIONS, 3))]
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(nrm, axis=1)
-        ok = np.isfinite(length) & (length > 0)
-        nrm = np.divide(nrm, length[:, None], out=np.zeros_like(nrm), where=ok[:, None])
-        off = np.einsum("ij,ij->i", nrm, tri[:, 0])
+        nrm, off, ok = triple_planes(p, rng, RANSAC_ITERATIONS)
         count_within(sub, nrm, off, float(distance), score)
         score[~ok] = -1
         keep_n, keep_i = np.r_[keep_n, score], np.r_[keep_i, drawn + np.arange(RANSAC_ITERATIONS)]

@@ -1047,3 +1047,21 @@ def test_the_ransac_count_kernel_equals_its_numpy_twin_at_the_threshold():
     count_within(p, nrm, off, 0.25, out)
     np.testing.assert_array_equal(out, count_within_reference(p, nrm, off, 0.25))
     assert out[0] >= 10
+
+
+def test_ransac_plane_s_sampled_scoring_picks_what_scoring_on_every_point_picks(monkeypatch):
+    """Review frame-13: triples are scored on a seeded sample of RANSAC_SCORE_POINTS points and the
+    RANSAC_FINALISTS best rescored on all (the reference: every triple scored on every point). On the
+    6 %-share wall in clutter, at the same triples, the plane it picks holds within 1 % of the
+    reference's inliers and lies within 0.5 deg of it."""
+    from geoweather.geometry import scene_frame as sf
+
+    rng = np.random.default_rng(0)
+    n, k = 20000, 1200
+    p = np.r_[np.c_[rng.normal(0, 0.002, k), rng.uniform(-1, 1, (k, 2))], rng.uniform(-1, 1, (n - k, 3))]
+    d = RANSAC_REL_DISTANCE * extent(p)
+    sampled, si = sf.ransac_plane(p, d, seed=1)
+    monkeypatch.setattr(sf, "RANSAC_SCORE_POINTS", n)
+    full, fi = sf.ransac_plane(p, d, seed=1)
+    assert abs(int(si.sum()) - int(fi.sum())) <= 0.01 * fi.sum()
+    assert min(sampled.angle_to(full.normal), sampled.angle_to(-full.normal)) < 0.5
