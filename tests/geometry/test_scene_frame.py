@@ -1049,19 +1049,33 @@ def test_the_ransac_count_kernel_equals_its_numpy_twin_at_the_threshold():
     assert out[0] >= 10
 
 
-def test_ransac_plane_s_sampled_scoring_picks_what_scoring_on_every_point_picks(monkeypatch):
-    """Review frame-13: triples are scored on a seeded sample of RANSAC_SCORE_POINTS points and the
-    RANSAC_FINALISTS best rescored on all (the reference: every triple scored on every point). On the
-    6 %-share wall in clutter, at the same triples, the plane it picks holds within 1 % of the
-    reference's inliers and lies within 0.5 deg of it."""
+def _two_fuzzy_walls():
+    """The fox's hard case (review frame-14): two fuzzy walls 8 deg apart (noise 0.6 of the inlier
+    distance) holding 6 % and 5.75 % of 20 000 points, the rest clutter -> (points, the first's count)."""
+    rng = np.random.default_rng(0)
+    n, k1, k2 = 20000, 1200, 1150
+    a = np.c_[rng.normal(0, 0.0064, k1), rng.uniform(-1, 1, (k1, 2))]
+    t = np.radians(8.0)
+    turn = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+    b = np.c_[rng.normal(0, 0.0064, k2), rng.uniform(-1, 1, (k2, 2))] @ turn.T
+    return np.r_[a, b, rng.uniform(-1, 1, (n - k1 - k2, 3))], k1
+
+
+def test_ransac_plane_s_sampled_scoring_finds_the_larger_of_two_fuzzy_walls_at_every_seed(monkeypatch):
+    """Review frame-13/14: triples are scored on a seeded sample of RANSAC_SCORE_POINTS points and
+    the RANSAC_FINALISTS best rescored on all. Of two fuzzy walls 8 deg apart holding 6 % and
+    5.75 %, it takes the larger at seeds 0-5 (within 1 deg), as scoring every triple on every point
+    does; with one finalist on a 300-point sample it takes the other at seed 4."""
+    from geoweather.geometry.scene_frame import ransac_plane
+
+    p, _ = _two_fuzzy_walls()
+    d = RANSAC_REL_DISTANCE * extent(p)
+    for seed in range(6):
+        pl, _ = ransac_plane(p, d, seed=seed)
+        assert min(pl.angle_to([1, 0, 0]), pl.angle_to([-1, 0, 0])) < 1.0, seed
     from geoweather.geometry import scene_frame as sf
 
-    rng = np.random.default_rng(0)
-    n, k = 20000, 1200
-    p = np.r_[np.c_[rng.normal(0, 0.002, k), rng.uniform(-1, 1, (k, 2))], rng.uniform(-1, 1, (n - k, 3))]
-    d = RANSAC_REL_DISTANCE * extent(p)
-    sampled, si = sf.ransac_plane(p, d, seed=1)
-    monkeypatch.setattr(sf, "RANSAC_SCORE_POINTS", n)
-    full, fi = sf.ransac_plane(p, d, seed=1)
-    assert abs(int(si.sum()) - int(fi.sum())) <= 0.01 * fi.sum()
-    assert min(sampled.angle_to(full.normal), sampled.angle_to(-full.normal)) < 0.5
+    monkeypatch.setattr(sf, "RANSAC_SCORE_POINTS", len(p))  # the reference: every point scores
+    for seed in (0, 4):
+        pl, _ = ransac_plane(p, d, seed=seed)
+        assert min(pl.angle_to([1, 0, 0]), pl.angle_to([-1, 0, 0])) < 1.0, seed
