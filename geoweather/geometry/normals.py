@@ -44,6 +44,97 @@ def smooth_face_normals(vertices: np.ndarray, faces: np.ndarray, passes: int) ->
     return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
 
 
+METRIC_CELL_PER_SIGMA = 1.0
+"""`metric_face_normals`'s cells per Gaussian sigma: the faces' area-weighted normals are summed
+into cubic cells of sigma / this, each cell standing at its faces' area centroid. The converged
+reference is `metric_face_normals_reference` (every face at its own centroid)."""
+METRIC_TRUNCATE = 2.0
+"""`metric_face_normals`' Gaussian is cut at this many sigmas (the reference cuts it there too)."""
+
+
+def metric_face_normals(vertices: np.ndarray, faces: np.ndarray, sigma_m: float, *,
+                        cell_per_sigma: float = METRIC_CELL_PER_SIGMA, truncate: float = METRIC_TRUNCATE) -> np.ndarray:
+    """(F, 3) float32 unit normals of each face from the surface around it in space, not along the
+    mesh: sum_g a_g n_g exp(-|c_f - c_g|^2 / (2 sigma_m^2)) over every face g within `truncate`
+    sigmas of f's centroid c_f (a_g n_g its area-weighted normal, winding order), renormalised.
+    A crumpled layer on a wall (a reconstruction's fuzz, bumps smaller than sigma) sums with the
+    wall behind it and reads as the wall: what a layer of snow whose balls are ~sigma wide rests
+    on. A ring average (`smooth_face_normals`) follows the crumple's own sheet and keeps its tops
+    facing up. A zero row where the sum cancels (a sheet's two sides within reach).
+    Fast path: the faces summed per cubic cell of sigma / `cell_per_sigma` (the cell at its faces'
+    area centroid), each face asks the cells within reach; the converged reference is
+    `metric_face_normals_reference`."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    out = np.zeros((len(f), 3), np.float32)
+    if len(f) == 0:
+        return out
+    sigma = float(sigma_m)
+    tri = v[f]
+    an = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |an| = area
+    area = np.linalg.norm(an, axis=1)
+    c = tri.mean(axis=1)
+    h = sigma / float(cell_per_sigma)
+    ijk = np.floor((c - c.min(axis=0)) / h).astype(np.int64)
+    span = ijk.max(axis=0) + 2 * int(np.ceil(truncate * cell_per_sigma)) + 3
+    base = ijk + int(np.ceil(truncate * cell_per_sigma)) + 1  # room for every offset asked below
+    key = (base[:, 0] * span[1] + base[:, 1]) * span[2] + base[:, 2]
+    cells, inv = np.unique(key, return_inverse=True)
+    n_cells = len(cells)
+    s_n = np.stack([np.bincount(inv, an[:, k], n_cells) for k in range(3)], axis=1)
+    a_sum = np.bincount(inv, area, n_cells)
+    cen = np.stack([np.bincount(inv, area * c[:, k], n_cells) for k in range(3)], axis=1) / np.maximum(a_sum, 1e-300)[:, None]
+    reach = int(np.ceil(truncate * cell_per_sigma))
+    r2 = (truncate * sigma) ** 2
+    acc = np.zeros((len(f), 3))
+    rng = np.arange(-reach, reach + 1)
+    for dx in rng:
+        for dy in rng:
+            for dz in rng:
+                gap = h * np.sqrt(sum(max(0, abs(int(d)) - 1) ** 2 for d in (dx, dy, dz)))
+                if gap * gap > r2:  # no point of that cell is within reach of any point of this one
+                    continue
+                k2 = key + (dx * span[1] + dy) * span[2] + dz
+                pos = np.minimum(np.searchsorted(cells, k2), n_cells - 1)
+                hit = np.flatnonzero(cells[pos] == k2)
+                if len(hit) == 0:
+                    continue
+                q = pos[hit]
+                d2 = np.sum((c[hit] - cen[q]) ** 2, axis=1)
+                w = np.where(d2 <= r2, np.exp(-0.5 * d2 / (sigma * sigma)), 0.0)
+                acc[hit] += w[:, None] * s_n[q]
+    norm = np.linalg.norm(acc, axis=1, keepdims=True)
+    ok = norm[:, 0] > 1e-12 * max(float(area.max()), 1e-300)
+    out[ok] = (acc[ok] / norm[ok]).astype(np.float32)
+    return out
+
+
+def metric_face_normals_reference(vertices: np.ndarray, faces: np.ndarray, sigma_m: float, *,
+                                  truncate: float = METRIC_TRUNCATE, which: np.ndarray | None = None) -> np.ndarray:
+    """The converged reference of `metric_face_normals`: the same Gaussian sum with every face at
+    its own centroid (no cells), for the faces `which` (default all; (len(which), 3))."""
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    which = np.arange(len(f)) if which is None else np.asarray(which, np.int64)
+    out = np.zeros((len(which), 3), np.float32)
+    if len(f) == 0:
+        return out
+    tri = v[f]
+    an = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    c = tri.mean(axis=1)
+    tree = cKDTree(c)
+    for j, nb in enumerate(tree.query_ball_point(c[which], truncate * float(sigma_m))):
+        nb = np.asarray(nb, np.int64)
+        d2 = np.sum((c[nb] - c[which[j]]) ** 2, axis=1)
+        s = (np.exp(-0.5 * d2 / float(sigma_m) ** 2)[:, None] * an[nb]).sum(axis=0)
+        n = np.linalg.norm(s)
+        if n > 1e-12 * max(float(np.linalg.norm(an, axis=1).max()), 1e-300):
+            out[j] = s / n
+    return out
+
+
 DEPTH_EDGE_REL = 0.2
 """A neighbour whose depth differs from the pixel's by more than this fraction of it is another
 surface (across a depth edge) and is left out of the pixel's normal, both of its own differences

@@ -108,6 +108,16 @@ class Snow(WeatherConfig):
     `extracted_surface`: its facets turn at the voxel scale, so faces of a vertical wall face up),
     0 on an authored mesh (the built-in street: each face's own normal, as before). 0: each face's
     own normal."""
+    exposure_sigma_radii: float | None = None
+    """Where set, the mesh's normals that decide where snow lies are summed over space, not along
+    the mesh: each face's from the area-weighted normals of every face within reach, weighted by a
+    Gaussian of this many largest-metaball radii (`geometry.normals.metric_face_normals`), in
+    place of `exposure_smoothing`'s rings (give one of the two). The snow's own scale: a ball of
+    the cover rests on what lies within its radius, so a crumpled layer a few cm deep on a wall (a
+    reconstruction's fuzz) reads as the wall it lies on, where the rings follow the crumple's own
+    sheet and keep its bumps' tops facing up (the fox's wall snow came from such tops: 5 cm in front
+    of the wall, on the wall's own sheet, seen by a median 16-27 of its 50 cameras; /work/s18/snow/
+    wallballs.py). None: the rings."""
     exposure_from: str = "auto"
     """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
     the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
@@ -425,6 +435,12 @@ class Snow(WeatherConfig):
             if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
                 raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
             set_frozen(self, "exposure_smoothing", int(k))
+        if self.exposure_sigma_radii is not None:
+            check_positive("snow.exposure_sigma_radii", self.exposure_sigma_radii)
+            check_finite("snow.exposure_sigma_radii", self.exposure_sigma_radii)
+            if self.exposure_smoothing is not None:
+                raise ConfigError("snow.exposure_sigma_radii: give it or exposure_smoothing, not both "
+                                  "(the Gaussian over space replaces the rings)")
         if self.exposure_from not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.exposure_from: must be 'auto', 'field' or 'mesh', got {self.exposure_from!r}")
         check_positive("snow.field_normal_radii", self.field_normal_radii)

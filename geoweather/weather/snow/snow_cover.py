@@ -455,8 +455,9 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     """(F, 3) float32 normals by which snow lies on each face of the scene (slope weight, fall
     visibility, painting): its own (`caster.face_normals`) with `exposure_smoothing` 0, else
     `smooth_face_normals` over that many rings (None: `EXTRACTED_EXPOSURE_PASSES` where the
-    scene's appearance is an `extracted_surface`, else 0)."""
-    from ...geometry.normals import smooth_face_normals
+    scene's appearance is an `extracted_surface`, else 0); with `exposure_sigma_radii` the
+    Gaussian over space (`metric_face_normals`) instead, the rings' where its sum cancels."""
+    from ...geometry.normals import metric_face_normals, smooth_face_normals
 
     passes = cfg.exposure_smoothing
     if passes is None:
@@ -465,6 +466,16 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
         mesh = scene.caster.face_normals
     else:
         mesh = smooth_face_normals(scene.vertices, scene.faces, passes)
+    if cfg.exposure_sigma_radii is not None and scene.n_faces:
+        from ...config import ConfigError
+
+        if cfg.metaball_size_m is None:
+            raise ConfigError("snow.exposure_sigma_radii: needs the metaball size, chosen for the scene first "
+                              "(Snow.scene_sizes; SnowLayer does)")
+        metric = metric_face_normals(scene.vertices, scene.faces, cfg.exposure_sigma_radii * cfg.metaball_size_m)
+        flat = ~np.any(metric != 0, axis=1)  # the sum cancelled (a thin sheet's two sides): the rings'
+        metric[flat] = mesh[flat]
+        mesh = metric
     field = field_exposure_normals(scene, cfg)
     if field is None:
         return mesh

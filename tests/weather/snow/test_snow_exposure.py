@@ -684,3 +684,103 @@ def test_paint_inside_the_region_is_dithered_along_a_shelter_s_edge_not_stepped_
     a = layer.far_coverage(scene.caster, h)
     painted = a >= 0.5
     assert np.count_nonzero(painted[1:] != painted[:-1]) >= 3
+
+
+def crumpled_wall(*, size: float = 0.3, step: float = 0.003, amp: float = 0.015, scale: float = 0.01, seed: int = 0,
+                  shelf_m: float = 0.0) -> Scene:
+    """A `size` m square vertical wall (the x-z plane, facing -y) on a lattice of `step`, crumpled
+    by a smooth random height field of `scale` m bumps and `amp` m rms out of it (a
+    reconstruction's fuzz: ~1 in 5 facets faces up); with `shelf_m`, a ledge that deep out of the
+    wall along its middle height (a real shelf: flat top 2 cm thick)."""
+    n = int(round(size / step)) + 1
+    x, z = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n), indexing="ij")
+    rng = np.random.default_rng(seed)
+    y = np.zeros_like(x)
+    for _ in range(int((size / scale) ** 2)):
+        cx, cz, a = rng.random() * size, rng.random() * size, rng.normal()
+        y += a * np.exp(-((x - cx) ** 2 + (z - cz) ** 2) / (2 * (0.5 * scale) ** 2))
+    y = amp * y / y.std()
+    if shelf_m:
+        y = np.where((z >= 0.5 * size - 0.02) & (z <= 0.5 * size), shelf_m, 0.0)
+    v = np.stack([x, -y, z], -1).reshape(-1, 3)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    f = np.concatenate([np.stack([i, i + n + 1, i + 1], -1).reshape(-1, 3), np.stack([i, i + n, i + n + 1], -1).reshape(-1, 3)])
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    app.extracted_surface = True
+    return Scene("wall", v, f, np.full(len(f), 3, np.uint8), app)
+
+
+def _inner(scene: Scene, margin: float = 0.06) -> np.ndarray:
+    c = scene.vertices[scene.faces].mean(axis=1)
+    hi = scene.vertices.max(axis=0)
+    return (c[:, 0] > margin) & (c[:, 0] < hi[0] - margin) & (c[:, 2] > margin) & (c[:, 2] < hi[2] - margin)
+
+
+SNOW_5CM = dict(metaball_size_m=0.05, depth_m=0.01)
+
+
+def test_a_crumpled_layer_on_a_wall_reads_as_the_wall_at_the_snows_scale():
+    """The fox's wall case (/work/s18/snow/wallballs.py): its wall snow came from balls on the wall's
+    own crumpled sheet 2-6 cm in front of it, whose ring-smoothed normals faced up. Summed over
+    space at half a ball's radius the crumple reads as the vertical wall: no face lets snow lie."""
+    wall = crumpled_wall()
+    inner = _inner(wall)
+    assert facing_up(wall.caster.face_normals[inner]) > 0.15  # the facets
+    assert facing_up(exposure_normals(wall, Snow(**SNOW_5CM))[inner]) > 0.03  # today's 8 rings: bump tops still up
+    n = exposure_normals(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
+    assert facing_up(n[inner]) == 0.0
+    assert float(np.percentile(np.abs(n[inner, 2]), 99)) < 0.4
+
+
+def test_a_shelf_as_deep_as_the_snows_balls_still_faces_up():
+    """What the Gaussian over space must keep: a ledge 10 cm deep (two of its balls' radii, the
+    fox plaque's upper edge is of that kind) still faces up on its top, away from its edges."""
+    wall = crumpled_wall(shelf_m=0.10)
+    n = exposure_normals(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
+    c = wall.vertices[wall.faces].mean(axis=1)
+    own_up = wall.caster.face_normals[:, 2] > 0.99
+    top = own_up & _inner(wall) & (c[:, 1] < -0.03) & (c[:, 1] > -0.07)  # the top's middle, 3-7 cm out
+    assert top.sum() > 50
+    assert facing_up(n[top]) == 1.0
+
+
+def test_metric_face_normals_converge_to_their_reference_with_finer_cells():
+    from geoweather.geometry.normals import metric_face_normals, metric_face_normals_reference
+
+    wall = crumpled_wall(size=0.2, step=0.004)
+    which = np.random.default_rng(1).choice(len(wall.faces), 400, replace=False)
+    ref = metric_face_normals_reference(wall.vertices, wall.faces, 0.025, which=which)
+    err = {}
+    for cps in (1.0, 2.0):
+        n = metric_face_normals(wall.vertices, wall.faces, 0.025, cell_per_sigma=cps)[which]
+        err[cps] = float(np.percentile(np.degrees(np.arccos(np.clip(np.sum(n * ref, axis=1), -1, 1))), 90))
+    assert err[1.0] < 10.0 and err[2.0] < 0.6 * err[1.0]  # the fox's faces: p90 7.2 -> 2.9 deg (mconv.py)
+    flat = wall.vertices.copy()
+    flat[:, 1] = 0.0
+    n = metric_face_normals(flat, wall.faces, 0.025)
+    np.testing.assert_allclose(n[:, 1], -1.0, atol=1e-6)
+    assert metric_face_normals(flat, np.zeros((0, 3), np.int64), 0.025).shape == (0, 3)
+
+
+def test_metric_face_normals_of_a_thin_sheets_two_sides_cancel_to_the_rings():
+    """Two coincident sheets of opposite winding (a thin piece's two sides within reach) sum to
+    nothing: exposure_normals keeps the rings' there, never a zero normal."""
+    wall = jagged_wall(extracted=True)
+    v = np.concatenate([wall.vertices, wall.vertices])
+    f = np.concatenate([wall.faces, wall.faces[:, ::-1] + len(wall.vertices)])
+    app = MeshAppearance(np.full((len(f), 3), 0.5, np.float32))
+    app.extracted_surface = True
+    two = Scene("two", v, f, np.full(len(f), 3, np.uint8), app)
+    n = exposure_normals(two, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.5, float("nan")])
+def test_a_bad_exposure_sigma_radii_is_refused(bad):
+    with pytest.raises(ConfigError, match="snow.exposure_sigma_radii"):
+        Snow(exposure_sigma_radii=bad)
+
+
+def test_exposure_sigma_radii_and_exposure_smoothing_are_not_both_given():
+    with pytest.raises(ConfigError, match="not both"):
+        Snow(exposure_sigma_radii=0.5, exposure_smoothing=8)
