@@ -46,7 +46,7 @@ from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
 from .snow_cover import (SnowCover, build_cover, cell_phase, exposure_normals, fall_clearance, fall_direction, fall_visibility,
-                         evidence_note, field_fall, sky_tint, surface_roughness)
+                         evidence_note, exposure_record, field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -879,6 +879,7 @@ class SnowLayer(WeatherLayer):
         if self.fall_note:
             out["fall_evidence"] = self.fall_note
         out["w_cover"] = self.w_cover
+        out["exposure"] = exposure_record(self.scene, self.config)
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
                             "strength": self.restyle.strength}

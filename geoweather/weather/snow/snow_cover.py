@@ -488,6 +488,25 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     return field
 
 
+def exposure_record(scene: "SceneView", cfg: "Snow") -> dict:
+    """What `exposure_normals` used, for the manifest: the mesh's normals ("own", "rings" with their
+    count, or "space": the Gaussian over space with its sigma in metres and the fast path's cells per
+    sigma), and whether the field's replace them where they can (`exposure_from`)."""
+    from ...geometry.normals import METRIC_CELL_PER_SIGMA, METRIC_TRUNCATE
+
+    passes = cfg.exposure_smoothing
+    if passes is None:
+        passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
+    if cfg.exposure_sigma_radii is not None and cfg.metaball_size_m is not None:
+        out = {"mesh_normals": "space", "sigma_m": float(cfg.exposure_sigma_radii * cfg.metaball_size_m),
+               "sigma_radii": float(cfg.exposure_sigma_radii), "cell_per_sigma": METRIC_CELL_PER_SIGMA,
+               "truncate_sigmas": METRIC_TRUNCATE, "where_cancelled": f"rings ({passes})"}
+    else:
+        out = {"mesh_normals": "rings" if passes else "own", "rings": int(passes)}
+    out["exposure_from"] = cfg.exposure_from
+    return out
+
+
 def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:
     """(F, 3) float32 normals of `Snow.exposure_from` "field" at the scene's face centroids (zero
     rows where the blurred field is flat), or None where the mesh's are to be used ("mesh", or

@@ -784,3 +784,14 @@ def test_a_bad_exposure_sigma_radii_is_refused(bad):
 def test_exposure_sigma_radii_and_exposure_smoothing_are_not_both_given():
     with pytest.raises(ConfigError, match="not both"):
         Snow(exposure_sigma_radii=0.5, exposure_smoothing=8)
+
+
+def test_the_manifest_says_which_normals_snow_lay_by():
+    from geoweather.weather.snow.snow_cover import exposure_record
+
+    wall = crumpled_wall(size=0.1)
+    assert exposure_record(wall, Snow(**SNOW_5CM))["mesh_normals"] == "rings"
+    rec = exposure_record(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
+    assert rec["mesh_normals"] == "space" and rec["sigma_m"] == pytest.approx(0.025)
+    authored = jagged_wall(extracted=False)
+    assert exposure_record(authored, Snow(**SNOW_5CM)) == {"mesh_normals": "own", "rings": 0, "exposure_from": "auto"}
