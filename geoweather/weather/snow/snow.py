@@ -117,7 +117,12 @@ class Snow(WeatherConfig):
     reconstruction's fuzz) reads as the wall it lies on, where the rings follow the crumple's own
     sheet and keep its bumps' tops facing up (the fox's wall snow came from such tops: 5 cm in front
     of the wall, on the wall's own sheet, seen by a median 16-27 of its 50 cameras; /work/s18/snow/
-    wallballs.py). None: the rings."""
+    wallballs.py). None: the rings. Measured with the roof test (`fall_evidence`) on the fox, frames
+    at 135 x 240, seeds 0 / 1 / 2 (/work/s18/snow/foxsnow18.py, wall18.py): wall pixels with snow
+    in views 37 / 39 1.2-1.8 / 1.6-2.4 % with the rings, 0.05-0.19 / 0.64-1.25 % at 0.5, 0.00-0.14 /
+    0.16-0.36 % at 1.0; head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %. The street's and
+    the roof box's straight-up harness (/work/s18/snow/expo.py) keep their bars at both. Opt-in:
+    the fox's view 0 shows no head-top snow with any of them. Costs 6-14 s a prepare (300 k faces)."""
     exposure_from: str = "auto"
     """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
     the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
