@@ -112,17 +112,36 @@ class Snow(WeatherConfig):
     """Where set, the mesh's normals that decide where snow lies are summed over space, not along
     the mesh: each face's from the area-weighted normals of every face within reach, weighted by a
     Gaussian of this many largest-metaball radii (`geometry.normals.metric_face_normals`), in
-    place of `exposure_smoothing`'s rings (give one of the two). The snow's own scale: a ball of
-    the cover rests on what lies within its radius, so a crumpled layer a few cm deep on a wall (a
-    reconstruction's fuzz) reads as the wall it lies on, where the rings follow the crumple's own
-    sheet and keep its bumps' tops facing up (the fox's wall snow came from such tops: 5 cm in front
-    of the wall, on the wall's own sheet, seen by a median 16-27 of its 50 cameras; /work/s18/snow/
-    wallballs.py). None: the rings. Measured with the roof test (`fall_evidence`) on the fox, frames
-    at 135 x 240, seeds 0 / 1 / 2 (/work/s18/snow/foxsnow18.py, wall18.py): wall pixels with snow
-    in views 37 / 39 1.2-1.8 / 1.6-2.4 % with the rings, 0.05-0.19 / 0.64-1.25 % at 0.5, 0.00-0.14 /
-    0.16-0.36 % at 1.0; head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %. The street's and
-    the roof box's straight-up harness (/work/s18/snow/expo.py) keep their bars at both. Opt-in:
-    the fox's view 0 shows no head-top snow with any of them. Costs 6-14 s a prepare (300 k faces)."""
+    place of `exposure_smoothing`'s rings (give one of the two). What it answers: the fox's wall
+    snow (roof test) came from balls on thin flaps of its extracted mesh standing 2-6 cm off the
+    wall with air behind them, fused to it at their edges (/work/s18/snow/wallballs.py; the review's
+    /work/s18/reviews/snow/sheet.py), whose ring-smoothed tops face up; summed over space the wall
+    behind and the flap's back face outvote its top. This is not "what lies under a ball": the
+    sum also counts surfaces that hold no snow, so it has costs, each a test:
+    - a ledge about one ball deep loses its top (the wall above it and its underside outvote it):
+      the share of a 5 cm ledge's top facing up (balls 5.46 cm, review snow-6) is 0.85 / 0.80 at
+      0.5 when 6 / 15 cm thick, 0.00 at 0.75 and 1.0; a 2 cm thick one 0.00 at every value; a 10
+      cm ledge 0.28 (2 cm) / 1.00 (6 cm) at 0.5, 0.00 / 0.59 at 1.0 (strict xfail
+      `test_a_ledge_one_ball_deep_keeps_its_top_facing_up`; the plaque's upper edge is of that
+      kind, not measured in frames);
+    - a thin upright piece (a fin 0.5-4 cm thick, an ear) turns 12-25 % of its vertical sides up
+      at 0.5, 19-20 % at 1.0 (its two sides cancel, its rim wins; review snow-3);
+    - the flap itself is borderline at 0.5 (0.06-0.62 of its top up with the ball size and the
+      fast path's cells), none at 0.75 or 1.0 (`test_a_flap_standing_off_a_wall...`).
+    So no value both clears the fox's wall and keeps ledges: opt-in, no value recommended.
+    Measured with the roof test (`fall_evidence`) on the fox, frames at 135 x 240, seeds 0 / 1 / 2
+    (/work/s18/snow/foxsnow18.py, wall18.py): wall pixels (clear hit within 3 cm of its plane) with
+    snow in views 37 / 39 1.2-1.8 / 1.6-2.4 % with the rings, 0.05-0.19 / 0.64-1.25 % at 0.5,
+    0.00-0.14 / 0.16-0.36 % at 1.0; head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %
+    (mesh test 9.9 / 0.0, at 1.0 4.3 / 0.0). The street's and the roof box's straight-up harness
+    (/work/s18/snow/expo.py) keep their bars; their roofs' front edges get whiter in frames.
+    Costs 6-14 s a prepare on 300 k faces at `exposure_cells_per_sigma` 1. None: the rings."""
+    exposure_cells_per_sigma: float = 1.0
+    """The fast path's cells per Gaussian sigma of `exposure_sigma_radii`
+    (`metric_face_normals`' cell_per_sigma; its converged reference sums every face at its own
+    centroid). On the fox's faces at 0.5 radii the angle to the reference is p50 / p90 2.9 / 7.4
+    deg at 1 and 1.1 / 2.9 at 2, and 0.93 / 0.27 % of faces flip their slope test, at 12 / 71 s
+    (review snow-4, loaded)."""
     exposure_from: str = "auto"
     """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
     the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
@@ -443,6 +462,7 @@ class Snow(WeatherConfig):
         if self.exposure_sigma_radii is not None:
             check_positive("snow.exposure_sigma_radii", self.exposure_sigma_radii)
             check_finite("snow.exposure_sigma_radii", self.exposure_sigma_radii)
+            check_range("snow.exposure_cells_per_sigma", self.exposure_cells_per_sigma, 0.25, 8.0)
             if self.exposure_smoothing is not None:
                 raise ConfigError("snow.exposure_sigma_radii: give it or exposure_smoothing, not both "
                                   "(the Gaussian over space replaces the rings)")

@@ -472,7 +472,8 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
         if cfg.metaball_size_m is None:
             raise ConfigError("snow.exposure_sigma_radii: needs the metaball size, chosen for the scene first "
                               "(Snow.scene_sizes; SnowLayer does)")
-        metric = metric_face_normals(scene.vertices, scene.faces, cfg.exposure_sigma_radii * cfg.metaball_size_m)
+        metric = metric_face_normals(scene.vertices, scene.faces, cfg.exposure_sigma_radii * cfg.metaball_size_m,
+                                     cell_per_sigma=cfg.exposure_cells_per_sigma)
         flat = ~np.any(metric != 0, axis=1)  # the sum cancelled (a thin sheet's two sides): the rings'
         metric[flat] = mesh[flat]
         mesh = metric
@@ -492,14 +493,14 @@ def exposure_record(scene: "SceneView", cfg: "Snow") -> dict:
     """What `exposure_normals` used, for the manifest: the mesh's normals ("own", "rings" with their
     count, or "space": the Gaussian over space with its sigma in metres and the fast path's cells per
     sigma), and whether the field's replace them where they can (`exposure_from`)."""
-    from ...geometry.normals import METRIC_CELL_PER_SIGMA, METRIC_TRUNCATE
+    from ...geometry.normals import METRIC_TRUNCATE
 
     passes = cfg.exposure_smoothing
     if passes is None:
         passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
     if cfg.exposure_sigma_radii is not None and cfg.metaball_size_m is not None:
         out = {"mesh_normals": "space", "sigma_m": float(cfg.exposure_sigma_radii * cfg.metaball_size_m),
-               "sigma_radii": float(cfg.exposure_sigma_radii), "cell_per_sigma": METRIC_CELL_PER_SIGMA,
+               "sigma_radii": float(cfg.exposure_sigma_radii), "cell_per_sigma": float(cfg.exposure_cells_per_sigma),
                "truncate_sigmas": METRIC_TRUNCATE, "where_cancelled": f"rings ({passes})"}
     else:
         out = {"mesh_normals": "rings" if passes else "own", "rings": int(passes)}

@@ -701,7 +701,7 @@ def crumpled_wall(*, size: float = 0.3, step: float = 0.003, amp: float = 0.015,
         y += a * np.exp(-((x - cx) ** 2 + (z - cz) ** 2) / (2 * (0.5 * scale) ** 2))
     y = amp * y / y.std()
     if shelf_m:
-        y = np.where((z >= 0.5 * size - 0.02) & (z <= 0.5 * size), shelf_m, 0.0)
+        y = np.where((z >= 0.5 * size - 0.02) & (z <= 0.5 * size), shelf_m, y)  # the ledge amid the crumple
     v = np.stack([x, -y, z], -1).reshape(-1, 3)
     i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
     f = np.concatenate([np.stack([i, i + n + 1, i + 1], -1).reshape(-1, 3), np.stack([i, i + n, i + n + 1], -1).reshape(-1, 3)])
@@ -720,9 +720,9 @@ SNOW_5CM = dict(metaball_size_m=0.05, depth_m=0.01)
 
 
 def test_a_crumpled_layer_on_a_wall_reads_as_the_wall_at_the_snows_scale():
-    """The fox's wall case (/work/s18/snow/wallballs.py): its wall snow came from balls on the wall's
-    own crumpled sheet 2-6 cm in front of it, whose ring-smoothed normals faced up. Summed over
-    space at half a ball's radius the crumple reads as the vertical wall: no face lets snow lie."""
+    """A height-field crumple of a wall (bumps smaller than the balls, no air behind them), whose
+    ring-smoothed bump tops face up: summed over space at half a ball's radius it reads as the
+    vertical wall, no face lets snow lie. (The fox's own case is the flap below.)"""
     wall = crumpled_wall()
     inner = _inner(wall)
     assert facing_up(wall.caster.face_normals[inner]) > 0.15  # the facets
@@ -733,8 +733,9 @@ def test_a_crumpled_layer_on_a_wall_reads_as_the_wall_at_the_snows_scale():
 
 
 def test_a_shelf_as_deep_as_the_snows_balls_still_faces_up():
-    """What the Gaussian over space must keep: a ledge 10 cm deep (two of its balls' radii, the
-    fox plaque's upper edge is of that kind) still faces up on its top, away from its edges."""
+    """What the Gaussian over space must keep: a ledge 10 cm deep and 2 cm thick amid the crumple
+    (two of its balls' radii) still faces up on its top's middle at sigma 0.5 radii. Shallower or
+    thinner ledges do not (the strict xfail below and `Snow.exposure_sigma_radii`)."""
     wall = crumpled_wall(shelf_m=0.10)
     n = exposure_normals(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
     c = wall.vertices[wall.faces].mean(axis=1)
@@ -795,3 +796,72 @@ def test_the_manifest_says_which_normals_snow_lay_by():
     assert rec["mesh_normals"] == "space" and rec["sigma_m"] == pytest.approx(0.025)
     authored = jagged_wall(extracted=False)
     assert exposure_record(authored, Snow(**SNOW_5CM)) == {"mesh_normals": "own", "rings": 0, "exposure_from": "auto"}
+
+
+def _boxes(*boxes) -> Scene:
+    """Closed boxes ((extents, centre, subdivisions), ...) as one extracted scene (the review's
+    fixtures, /work/s18/reviews/snow/flap.py, ledge.py)."""
+    import trimesh
+
+    parts = []
+    for ext, centre, k in boxes:
+        m = trimesh.creation.box(ext)
+        for _ in range(k):
+            m = m.subdivide()
+        m.apply_translation(centre)
+        parts.append(m)
+    m = trimesh.util.concatenate(parts)
+    app = MeshAppearance(np.full((len(m.faces), 3), 0.5, np.float32))
+    app.extracted_surface = True
+    return Scene("boxes", np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int64), np.full(len(m.faces), 3, np.uint8), app)
+
+
+WALL_SLAB = ((0.4, 0.05, 0.4), (0.0, 0.025, 0.0), 6)  # a closed wall slab, its face at y = 0 facing -y
+
+
+def _top_middle(scene: Scene, x: float, y0: float, y1: float, z: float) -> np.ndarray:
+    c = scene.vertices[scene.faces].mean(axis=1)
+    return (scene.caster.face_normals[:, 2] > 0.99) & (np.abs(c[:, 0]) < x) & (c[:, 1] > y0) & (c[:, 1] < y1) & (np.abs(c[:, 2] - z) < 1e-3)
+
+
+def test_a_flap_standing_off_a_wall_with_air_behind_it_does_not_face_up():
+    """The fox's wall case as the review measured it (/work/s18/reviews/snow/sheet.py): the balls
+    that snowed its wall sat on thin flaps 2-6 cm in front of the wall with air behind them. A flap
+    6 cm wide, 1 cm thick and 4 cm tall, 4 cm in front of a wall: the rings keep its top facing up,
+    the Gaussian over space at one ball's radius sums the wall behind and the flap's back face with
+    it and does not (at half a radius it is borderline: 0.62 of its top up by the reference sum,
+    0.29 by the fast path at 5 cm balls, 0.06 at the fox's 5.46 cm)."""
+    scene = _boxes(WALL_SLAB, ((0.06, 0.01, 0.04), (0.0, -0.045, 0.0), 5))
+    top = _top_middle(scene, 0.025, -0.05, -0.04, 0.02)
+    assert top.sum() >= 4
+    assert facing_up(exposure_normals(scene, Snow(**SNOW_5CM))[top]) >= 0.9
+    assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=1.0, **SNOW_5CM))[top]) <= 0.05
+
+
+def test_a_thick_ledge_two_balls_deep_keeps_its_top_facing_up_at_half_a_radius():
+    scene = _boxes(WALL_SLAB, ((0.2, 0.10, 0.06), (0.0, -0.05, 0.0), 5))
+    top = _top_middle(scene, 0.08, -0.09, -0.01, 0.03)
+    assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))[top]) >= 0.95
+
+
+@pytest.mark.xfail(strict=True, reason="the Gaussian over space's cost: a ledge about one ball deep (5 cm, balls 5 cm) sums "
+                                       "with the wall above it and its own underside and loses its top's up (review snow-6: "
+                                       "0.00 of its top at sigma 1.0, at 0.5 too when 2 cm thick); the rings keep it")
+@pytest.mark.parametrize("sigma_radii, thick", [(1.0, 0.06), (0.5, 0.02)])
+def test_a_ledge_one_ball_deep_keeps_its_top_facing_up(sigma_radii, thick):
+    scene = _boxes(WALL_SLAB, ((0.2, 0.05, thick), (0.0, -0.025, 0.0), 5))
+    top = _top_middle(scene, 0.08, -0.04, -0.01, thick / 2)
+    assert top.sum() >= 4
+    assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=sigma_radii, **SNOW_5CM))[top]) >= 0.9
+
+
+def test_exposure_cells_per_sigma_reaches_the_fast_path_and_is_checked():
+    wall = crumpled_wall(size=0.15, step=0.004)
+    a = exposure_normals(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
+    b = exposure_normals(wall, Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=2.0, **SNOW_5CM))
+    assert not np.allclose(a, b)
+    from geoweather.weather.snow.snow_cover import exposure_record
+
+    assert exposure_record(wall, Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=2.0, **SNOW_5CM))["cell_per_sigma"] == 2.0
+    with pytest.raises(ConfigError, match="snow.exposure_cells_per_sigma"):
+        Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=0.0)
