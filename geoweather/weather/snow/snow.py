@@ -125,7 +125,9 @@ class Snow(WeatherConfig):
       `test_a_ledge_one_ball_deep_keeps_its_top_facing_up`; the plaque's upper edge is of that
       kind, not measured in frames);
     - a thin upright piece (a fin 0.5-4 cm thick, an ear) turns 12-25 % of its vertical sides up
-      at 0.5, 19-20 % at 1.0 (its two sides cancel, its rim wins; review snow-3);
+      at 0.5, 19-20 % at 1.0 (its two sides cancel, its rim wins; review snow-3; strict xfail
+      `test_a_thin_upright_fins_vertical_sides_stay_vertical`: 27 / 28 % of a 1 cm fin's sides); on
+      the roof box's frames the roof slab's vertical front edge takes snow at 1.0, truth included;
     - the flap itself is borderline at 0.5 (0.06-0.62 of its top up with the ball size and the
       fast path's cells), none at 0.75 or 1.0 (`test_a_flap_standing_off_a_wall...`).
     So no value both clears the fox's wall and keeps ledges: opt-in, no value recommended.

@@ -865,3 +865,14 @@ def test_exposure_cells_per_sigma_reaches_the_fast_path_and_is_checked():
     assert exposure_record(wall, Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=2.0, **SNOW_5CM))["cell_per_sigma"] == 2.0
     with pytest.raises(ConfigError, match="snow.exposure_cells_per_sigma"):
         Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=0.0)
+
+
+@pytest.mark.xfail(strict=True, reason="the Gaussian over space's cost: near a thin upright piece's top its two sides cancel and "
+                                       "the rim's up wins, so part of its vertical sides faces up (review snow-3: 12-25 % at 0.5 "
+                                       "radii, 19-20 % at 1.0); the rings keep them vertical")
+@pytest.mark.parametrize("sigma_radii", [0.5, 1.0])
+def test_a_thin_upright_fins_vertical_sides_stay_vertical(sigma_radii):
+    scene = _boxes(((0.01, 0.06, 0.08), (0.0, 0.0, 0.04), 5))  # an ear-like fin, 1 cm thick
+    side = np.abs(scene.caster.face_normals[:, 0]) > 0.99
+    assert facing_up(exposure_normals(scene, Snow(**SNOW_5CM))[side]) == 0.0  # the rings
+    assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=sigma_radii, **SNOW_5CM))[side]) <= 0.02
