@@ -130,13 +130,18 @@ class Snow(WeatherConfig):
       the roof box's frames the roof slab's vertical front edge takes snow at 1.0, truth included;
     - the flap itself is borderline at 0.5 (0.06-0.62 of its top up with the ball size and the
       fast path's cells), none at 0.75 or 1.0 (`test_a_flap_standing_off_a_wall...`).
-    So no value both clears the fox's wall and keeps ledges: opt-in, no value recommended.
+    - on the fox it strips the ear that points right from the head top in views 37 / 39 (review
+      snow-7; snow pixels in y 150-280, x >= 210 of 270 x 480: mesh test 914 / 571, roof test 749 /
+      552, roof test + 1.0 **0 / 0**; at 135 x 240 over three seeds 0 at 1.0, 84-101 / 50-86 at 0.5,
+      against 175-214 / 88-139): the head-top rectangle's figures below leave that ear out.
+    So no value both clears the fox's wall and keeps ledges and ears: opt-in, no value recommended.
     Measured with the roof test (`fall_evidence`) on the fox, frames at 135 x 240, seeds 0 / 1 / 2
     (/work/s18/snow/foxsnow18.py, wall18.py): wall pixels (clear hit within 3 cm of its plane) with
     snow in views 37 / 39 1.2-1.8 / 1.6-2.4 % with the rings, 0.05-0.19 / 0.64-1.25 % at 0.5,
     0.00-0.14 / 0.16-0.36 % at 1.0 (the 3-10 cm band, where the flaps' own hits lie, with the plaque
     and the picture frame in it unmasked: 2.8-3.9 / 2.8-3.8, 0.7-1.3 / 1.2-1.7, 0.4-0.9 / 0.8-1.2 %;
-    at 270 x 480, seed 0, 1.0: wall 0.02 / 0.42 %, band 0.85 / 1.09 %); head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %
+    at 270 x 480, seed 0, 1.0: wall 0.02 / 0.42 %, band 0.85 / 1.09 %, 2-4x the mesh test's band
+    0.41 / 0.28 %, the roof test's 2.95 / 3.08 %); head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %
     (mesh test 9.9 / 0.0, at 1.0 4.3 / 0.0). The street's and the roof box's straight-up harness
     (/work/s18/snow/expo.py) keep their bars; their roofs' front edges get whiter in frames.
     Costs 6-14 s a prepare on 300 k faces at `exposure_cells_per_sigma` 1. None: the rings."""
