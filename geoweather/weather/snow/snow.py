@@ -46,7 +46,7 @@ from ...contracts import RayQueries, SceneView
 from ..base import NO_SURFACE_TO_SIZE, ExtraGeometry, FrameContext, WeatherConfig, WeatherLayer, assumed_view_distance, register
 from ._snow_kernels import interpolate_corners_kernel, scale_rows_by_face
 from .snow_cover import (SnowCover, build_cover, cell_phase, exposure_normals, fall_clearance, fall_direction, fall_visibility,
-                         evidence_note, field_fall, sky_tint, surface_roughness)
+                         evidence_note, exposure_record, field_fall, sky_tint, surface_roughness)
 
 SNOW = LABELS["snow"]
 NOT_RESTYLED = (LABELS["snow"], LABELS["water"], LABELS["sky"])
@@ -108,6 +108,49 @@ class Snow(WeatherConfig):
     `extracted_surface`: its facets turn at the voxel scale, so faces of a vertical wall face up),
     0 on an authored mesh (the built-in street: each face's own normal, as before). 0: each face's
     own normal."""
+    exposure_sigma_radii: float | None = None
+    """Where set, the mesh's normals that decide where snow lies are summed over space, not along
+    the mesh: each face's from the area-weighted normals of every face within reach, weighted by a
+    Gaussian of this many largest-metaball radii (`geometry.normals.metric_face_normals`), in
+    place of `exposure_smoothing`'s rings (give one of the two). What it answers: the fox's wall
+    snow (roof test) came from balls on thin flaps of its extracted mesh standing 2-6 cm off the
+    wall with air behind them, fused to it at their edges (/work/s18/snow/wallballs.py; the review's
+    /work/s18/reviews/snow/sheet.py), whose ring-smoothed tops face up; summed over space the wall
+    behind and the flap's back face outvote its top. This is not "what lies under a ball": the
+    sum also counts surfaces that hold no snow, so it has costs, each a test:
+    - a ledge about one ball deep loses its top (the wall above it and its underside outvote it):
+      the share of a 5 cm ledge's top facing up (balls 5.46 cm, review snow-6) is 0.85 / 0.80 at
+      0.5 when 6 / 15 cm thick, 0.00 at 0.75 and 1.0; a 2 cm thick one 0.00 at every value; a 10
+      cm ledge 0.28 (2 cm) / 1.00 (6 cm) at 0.5, 0.00 / 0.59 at 1.0 (strict xfail
+      `test_a_ledge_one_ball_deep_keeps_its_top_facing_up`; the plaque's upper edge is of that
+      kind, not measured in frames);
+    - a thin upright piece (a fin 0.5-4 cm thick, an ear) turns 12-25 % of its vertical sides up
+      at 0.5, 19-20 % at 1.0 (its two sides cancel, its rim wins; review snow-3; strict xfail
+      `test_a_thin_upright_fins_vertical_sides_stay_vertical`: 27 / 28 % of a 1 cm fin's sides); on
+      the roof box's frames the roof slab's vertical front edge takes snow at 1.0, truth included;
+    - the flap itself is borderline at 0.5 (0.06-0.62 of its top up with the ball size and the
+      fast path's cells), none at 0.75 or 1.0 (`test_a_flap_standing_off_a_wall...`).
+    - on the fox it strips the ear that points right from the head top in views 37 / 39 (review
+      snow-7; snow pixels in y 150-280, x >= 210 of 270 x 480: mesh test 914 / 571, roof test 749 /
+      552, roof test + 1.0 **0 / 0**; at 135 x 240 over three seeds 0 at 1.0, 84-101 / 50-86 at 0.5,
+      against 175-214 / 88-139): the head-top rectangle's figures below leave that ear out.
+    So no value both clears the fox's wall and keeps ledges and ears: opt-in, no value recommended.
+    Measured with the roof test (`fall_evidence`) on the fox, frames at 135 x 240, seeds 0 / 1 / 2
+    (/work/s18/snow/foxsnow18.py, wall18.py): wall pixels (clear hit within 3 cm of its plane) with
+    snow in views 37 / 39 1.2-1.8 / 1.6-2.4 % with the rings, 0.05-0.19 / 0.64-1.25 % at 0.5,
+    0.00-0.14 / 0.16-0.36 % at 1.0 (the 3-10 cm band, where the flaps' own hits lie, with the plaque
+    and the picture frame in it unmasked: 2.8-3.9 / 2.8-3.8, 0.7-1.3 / 1.2-1.7, 0.4-0.9 / 0.8-1.2 %;
+    at 270 x 480, seed 0, 1.0: wall 0.02 / 0.42 %, band 0.85 / 1.09 %, 2-4x the mesh test's band
+    0.41 / 0.28 %, the roof test's 2.95 / 3.08 %); head-top rectangle 14-15 / 3.5, 12-16 / 4-6, 9-11 / 5-7 %
+    (mesh test 9.9 / 0.0, at 1.0 4.3 / 0.0). The street's and the roof box's straight-up harness
+    (/work/s18/snow/expo.py) keep their bars; their roofs' front edges get whiter in frames.
+    Costs 6-14 s a prepare on 300 k faces at `exposure_cells_per_sigma` 1. None: the rings."""
+    exposure_cells_per_sigma: float = 1.0
+    """The fast path's cells per Gaussian sigma of `exposure_sigma_radii`
+    (`metric_face_normals`' cell_per_sigma; its converged reference sums every face at its own
+    centroid). On the fox's faces at 0.5 radii the angle to the reference is p50 / p90 2.9 / 7.4
+    deg at 1 and 1.1 / 2.9 at 2, and 0.93 / 0.27 % of faces flip their slope test, at 12 / 71 s
+    (review snow-4, loaded)."""
     exposure_from: str = "auto"
     """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
     the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
@@ -425,6 +468,13 @@ class Snow(WeatherConfig):
             if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
                 raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
             set_frozen(self, "exposure_smoothing", int(k))
+        if self.exposure_sigma_radii is not None:
+            check_positive("snow.exposure_sigma_radii", self.exposure_sigma_radii)
+            check_finite("snow.exposure_sigma_radii", self.exposure_sigma_radii)
+            check_range("snow.exposure_cells_per_sigma", self.exposure_cells_per_sigma, 0.25, 8.0)
+            if self.exposure_smoothing is not None:
+                raise ConfigError("snow.exposure_sigma_radii: give it or exposure_smoothing, not both "
+                                  "(the Gaussian over space replaces the rings)")
         if self.exposure_from not in ("auto", "field", "mesh"):
             raise ConfigError(f"snow.exposure_from: must be 'auto', 'field' or 'mesh', got {self.exposure_from!r}")
         check_positive("snow.field_normal_radii", self.field_normal_radii)
@@ -863,6 +913,7 @@ class SnowLayer(WeatherLayer):
         if self.fall_note:
             out["fall_evidence"] = self.fall_note
         out["w_cover"] = self.w_cover
+        out["exposure"] = exposure_record(self.scene, self.config)
         if self.restyle is not None:
             out["style"] = {"source": self.restyle.src.__dict__, "target": self.restyle.dst.__dict__,
                             "strength": self.restyle.strength}
