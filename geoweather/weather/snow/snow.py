@@ -121,7 +121,7 @@ class Snow(WeatherConfig):
     - a ledge about one ball deep loses its top (the wall above it and its underside outvote it):
       the share of a 5 cm ledge's top facing up (balls 5.46 cm, review snow-6) is 0.85 / 0.80 at
       0.5 when 6 / 15 cm thick, 0.00 at 0.75 and 1.0; a 2 cm thick one 0.00 at every value; a 10
-      cm ledge 0.28 (2 cm) / 1.00 (6 cm) at 0.5, 0.00 / 0.59 at 1.0 (strict xfail
+      cm ledge 0.28 (2 cm) / 1.00 (6 cm) at 0.5, 0.00 (2 and 6 cm) / 0.59 (15 cm) at 1.0 (strict xfail
       `test_a_ledge_one_ball_deep_keeps_its_top_facing_up`; the plaque's upper edge is of that
       kind, not measured in frames);
     - a thin upright piece (a fin 0.5-4 cm thick, an ear) turns 12-25 % of its vertical sides up
@@ -150,7 +150,11 @@ class Snow(WeatherConfig):
     (`metric_face_normals`' cell_per_sigma; its converged reference sums every face at its own
     centroid). On the fox's faces at 0.5 radii the angle to the reference is p50 / p90 2.9 / 7.4
     deg at 1 and 1.1 / 2.9 at 2, and 0.93 / 0.27 % of faces flip their slope test, at 12 / 71 s
-    (review snow-4, loaded)."""
+    (review snow-4, loaded). 0.5..4: under 0.5 cells miss faces and fall back to the rings (a
+    quarter of a crumpled wall's at 0.25), and the time grows about as its cube (9.9 s at 4 on
+    11 k faces; final read B4). On a voxel-grid field under `exposure_from` "auto" the field's
+    normals win wherever they lie in these normals' hemisphere, so the Gaussian only fills in where
+    the field is flat or turned (the manifest's `exposure.field_normals`; final read B3)."""
     exposure_from: str = "auto"
     """Which way the surfaces face where snow decides to lie (slope weight, the balls' normals,
     the painting). "auto": on a scene reconstructed as a voxel-grid field, the field ("field"),
@@ -468,10 +472,10 @@ class Snow(WeatherConfig):
             if isinstance(k, bool) or not isinstance(k, (int, float)) or int(k) != k or not 0 <= int(k) <= 256:
                 raise ConfigError(f"snow.exposure_smoothing: must be none or an integer in 0..256, got {k!r}")
             set_frozen(self, "exposure_smoothing", int(k))
+        check_range("snow.exposure_cells_per_sigma", self.exposure_cells_per_sigma, 0.5, 4.0)
         if self.exposure_sigma_radii is not None:
             check_positive("snow.exposure_sigma_radii", self.exposure_sigma_radii)
             check_finite("snow.exposure_sigma_radii", self.exposure_sigma_radii)
-            check_range("snow.exposure_cells_per_sigma", self.exposure_cells_per_sigma, 0.25, 8.0)
             if self.exposure_smoothing is not None:
                 raise ConfigError("snow.exposure_sigma_radii: give it or exposure_smoothing, not both "
                                   "(the Gaussian over space replaces the rings)")

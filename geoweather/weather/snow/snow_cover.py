@@ -459,9 +459,7 @@ def exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray:
     Gaussian over space (`metric_face_normals`) instead, the rings' where its sum cancels."""
     from ...geometry.normals import metric_face_normals, smooth_face_normals
 
-    passes = cfg.exposure_smoothing
-    if passes is None:
-        passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
+    passes = exposure_rings(scene, cfg)
     if passes == 0 or scene.n_faces == 0:
         mesh = scene.caster.face_normals
     else:
@@ -495,9 +493,7 @@ def exposure_record(scene: "SceneView", cfg: "Snow") -> dict:
     sigma), and whether the field's replace them where they can (`exposure_from`)."""
     from ...geometry.normals import METRIC_TRUNCATE
 
-    passes = cfg.exposure_smoothing
-    if passes is None:
-        passes = EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
+    passes = exposure_rings(scene, cfg)
     if cfg.exposure_sigma_radii is not None and cfg.metaball_size_m is not None:
         out = {"mesh_normals": "space", "sigma_m": float(cfg.exposure_sigma_radii * cfg.metaball_size_m),
                "sigma_radii": float(cfg.exposure_sigma_radii), "cell_per_sigma": float(cfg.exposure_cells_per_sigma),
@@ -505,7 +501,18 @@ def exposure_record(scene: "SceneView", cfg: "Snow") -> dict:
     else:
         out = {"mesh_normals": "rings" if passes else "own", "rings": int(passes)}
     out["exposure_from"] = cfg.exposure_from
+    # "auto" on a voxel-grid field (`smoothed_normals`): the field's normals win wherever they lie in
+    # the mesh normals' hemisphere, so those (rings or space) only fill in where it is flat or turned
+    out["field_normals"] = bool(cfg.exposure_from != "mesh" and callable(getattr(scene.appearance, "smoothed_normals", None)))
     return out
+
+
+def exposure_rings(scene: "SceneView", cfg: "Snow") -> int:
+    """The ring count `exposure_normals` smooths the mesh's normals over: `exposure_smoothing`, or
+    where None `EXTRACTED_EXPOSURE_PASSES` on an `extracted_surface` and 0 on an authored mesh."""
+    if cfg.exposure_smoothing is not None:
+        return int(cfg.exposure_smoothing)
+    return EXTRACTED_EXPOSURE_PASSES if getattr(scene.appearance, "extracted_surface", False) else 0
 
 
 def field_exposure_normals(scene: "SceneView", cfg: "Snow") -> np.ndarray | None:

@@ -795,7 +795,19 @@ def test_the_manifest_says_which_normals_snow_lay_by():
     rec = exposure_record(wall, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))
     assert rec["mesh_normals"] == "space" and rec["sigma_m"] == pytest.approx(0.025)
     authored = jagged_wall(extracted=False)
-    assert exposure_record(authored, Snow(**SNOW_5CM)) == {"mesh_normals": "own", "rings": 0, "exposure_from": "auto"}
+    assert exposure_record(authored, Snow(**SNOW_5CM)) == {"mesh_normals": "own", "rings": 0, "exposure_from": "auto",
+                                                           "field_normals": False}
+
+
+def test_exposure_sigma_radii_without_a_metaball_size_is_a_one_line_error():
+    with pytest.raises(ConfigError, match="snow.exposure_sigma_radii: needs the metaball size"):
+        exposure_normals(crumpled_wall(size=0.1), Snow(exposure_sigma_radii=0.5))
+
+
+@pytest.mark.parametrize("bad", [0.0, 0.25, 8.0])
+def test_exposure_cells_per_sigma_is_checked_without_the_sigma_too(bad):
+    with pytest.raises(ConfigError, match="snow.exposure_cells_per_sigma"):
+        Snow(exposure_cells_per_sigma=bad)
 
 
 def _boxes(*boxes) -> Scene:
@@ -844,7 +856,7 @@ def test_a_thick_ledge_two_balls_deep_keeps_its_top_facing_up_at_half_a_radius()
     assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=0.5, **SNOW_5CM))[top]) >= 0.95
 
 
-@pytest.mark.xfail(strict=True, reason="the Gaussian over space's cost: a ledge about one ball deep (5 cm, balls 5 cm) sums "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the Gaussian over space's cost: a ledge about one ball deep (5 cm, balls 5 cm) sums "
                                        "with the wall above it and its own underside and loses its top's up (review snow-6: "
                                        "0.00 of its top at sigma 1.0, at 0.5 too when 2 cm thick); the rings keep it")
 @pytest.mark.parametrize("sigma_radii, thick", [(1.0, 0.06), (0.5, 0.02)])
@@ -867,12 +879,20 @@ def test_exposure_cells_per_sigma_reaches_the_fast_path_and_is_checked():
         Snow(exposure_sigma_radii=0.5, exposure_cells_per_sigma=0.0)
 
 
-@pytest.mark.xfail(strict=True, reason="the Gaussian over space's cost: near a thin upright piece's top its two sides cancel and "
+FIN_1CM = ((0.01, 0.06, 0.08), (0.0, 0.0, 0.04), 5)  # an ear-like fin, 1 cm thick
+
+
+def test_the_rings_keep_a_thin_upright_fins_vertical_sides_vertical():
+    scene = _boxes(FIN_1CM)
+    side = np.abs(scene.caster.face_normals[:, 0]) > 0.99
+    assert side.sum() > 0 and facing_up(exposure_normals(scene, Snow(**SNOW_5CM))[side]) == 0.0
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the Gaussian over space's cost: near a thin upright piece's top its two sides cancel and "
                                        "the rim's up wins, so part of its vertical sides faces up (review snow-3: 12-25 % at 0.5 "
                                        "radii, 19-20 % at 1.0); the rings keep them vertical")
 @pytest.mark.parametrize("sigma_radii", [0.5, 1.0])
 def test_a_thin_upright_fins_vertical_sides_stay_vertical(sigma_radii):
-    scene = _boxes(((0.01, 0.06, 0.08), (0.0, 0.0, 0.04), 5))  # an ear-like fin, 1 cm thick
+    scene = _boxes(FIN_1CM)
     side = np.abs(scene.caster.face_normals[:, 0]) > 0.99
-    assert facing_up(exposure_normals(scene, Snow(**SNOW_5CM))[side]) == 0.0  # the rings
     assert facing_up(exposure_normals(scene, Snow(exposure_sigma_radii=sigma_radii, **SNOW_5CM))[side]) <= 0.02
