@@ -76,7 +76,8 @@ RANSAC_REL_DISTANCE = 0.003
 # Triples RANSAC draws (`ransac_plane`): batches of RANSAC_ITERATIONS, until the chance that none of
 # them was all inliers of the best plane so far is under 1 - RANSAC_CONFIDENCE (the usual stop,
 # log(1 - p) / log(1 - w^3) at inlier share w), at most RANSAC_MAX_TRIPLES. A floor holding 30 %
-# of the points stops after the first batch; a wall holding 6 % (the fox's) after ~3.7e4. 500
+# of the points stops after the first batch; a wall holding 6 % would need ~4.3e4 and one of 5 % ~7.1e4, so the
+# fox's wall searches end at the cap (final read A5). 500
 # triples left the fox's wall to the seed (3 of 10 seeds found none over its WALL_MIN_SHARE bar;
 # review frame-1); 10 000 found it at all 10, 3.2-4.6 deg from the cameras' up; these 3.3-3.9
 # (1207-1270 inliers: its mesh holds no crisper wall; the densest slab of 60 k samples: 3.5-4.0).

@@ -447,7 +447,7 @@ def test_two_loads_of_one_run_give_the_same_frame_bit_for_bit_here_and_in_anothe
     code = ("from geoweather.scene.field_scene import load_field_scene; "
             f"print(repr(load_field_scene({str(box_run[0])!r}).frame.matrix.tolist()))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "OMP_NUM_THREADS": "2"}).stdout.strip()
+                         env={**os.environ, "OMP_NUM_THREADS": "2", "NUMBA_NUM_THREADS": "2"}).stdout.strip()
     assert out == repr(a.frame.matrix.tolist())
 
 

@@ -689,6 +689,10 @@ def test_a_book_cropped_to_its_box_has_z_0_on_the_table_its_captures_own_points_
     assert d["used"] and d["kind"] == "tabletop" and d["source"] == "a test"
     assert d["mesh_open_table"]["samples"] > 0 and d["mesh_open_table"]["within"] > 0.8  # the margin, the book left out
     assert fr.ground.confidence == 1.0
+    # the table's points the covered outline reads (final read A7), on z = 0, inside their own hull
+    tp = fr.seen_table_points
+    assert tp is not None and len(tp) >= 30 and np.abs(tp[:, 2]).max() < 1e-6 * fr.scale
+    assert fr.seen_table is not None and np.isin(fr.seen_table, tp).all(axis=1).all()
     without = estimate_scene_frame(pts, nrm, cameras_c2w=c, caster=RayCaster(v.astype(np.float32), f))
     assert without.ground.method == "tabletop" and without.seen_support is None  # the cover, as on base
 
@@ -1003,7 +1007,7 @@ def test_ransac_plane_of_a_cloud_with_a_dominant_plane_is_the_same_at_every_call
 
     code = (_DOMINANT_PLANE_CLOUD + "; planes = {repr((*pl.normal.tolist(), pl.offset)) "
             "for pl in (sf.ransac_plane(p, d, seed=3)[0] for _ in range(20))}; print(len(planes)); print(*planes)")
-    env = {**os.environ, "OMP_NUM_THREADS": "2"}
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "NUMBA_NUM_THREADS": "2"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split("\n")
     scope: dict = {}
     exec(_DOMINANT_PLANE_CLOUD, scope)

@@ -1,7 +1,7 @@
 """Flood: a gravity-aligned water surface with waves, Fresnel, glossy reflection and refraction.
 
 ClimateNeRF's flood (supp. §1.1, Eqs. 12-16) with exact ray queries: the water plane is the
-scene's fitted ground (Open3D RANSAC, `geometry.planes`) raised by `level_m`; waves are a seeded,
+scene's fitted ground (seeded RANSAC, `geometry.planes`) raised by `level_m`; waves are a seeded,
 time-animated height field (`physics.waves`); primary rays meet it in closed form or by a few
 safeguarded Newton steps; reflection and refraction rays are Embree rays shaded like primary ones
 (`weather.water`). In basin mode the water stands only where the ground below the level is
@@ -197,7 +197,7 @@ class Flood(WeatherConfig):
             raise ConfigError(f"flood.far_field: must be one of {', '.join(FAR_FIELDS)} or None, got {self.far_field!r}")
         if self.table_outline not in TABLE_OUTLINES:
             raise ConfigError(f"flood.table_outline: must be one of {', '.join(TABLE_OUTLINES)}, got {self.table_outline!r}")
-        check_positive("flood.table_outline_close", self.table_outline_close)
+        check_range("flood.table_outline_close", self.table_outline_close, 0.5, 100.0)  # its grid grows as the square (A4)
         if self.sources_xy is not None:
             src = check_vector("flood.sources_xy", self.sources_xy, len(tuple(self.sources_xy)))
             if len(src) == 0 or len(src) % 2:

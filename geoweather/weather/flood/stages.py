@@ -164,10 +164,14 @@ def water_level(cfg: "Flood", scene: SceneView, ground: Plane, reference: str,
     px, py = rel @ e1, rel @ e2
     # no faces on the table top (a coarse fused mesh): the size of the whole scene along it
     size = float(np.hypot(np.ptp(px), np.ptp(py)))
-    oxy = seen_outline(scene, ground, cfg.table_outline, cfg.table_outline_close)
+    # what stands on the table is read inside the convex outline whatever `table_outline` the water
+    # keeps to: "covered" drops a cluster of the table's points at a small closing radius, and what
+    # stands between the clusters (the bible's book) would no longer count (session 18 final read A1:
+    # the bible's level 0.0171 m convex, 0.0035 m covered at 4 spacings)
+    oxy = seen_outline(scene, ground)
     if oxy is not None:
         # the table its capture's points outline, not only the patches of it the mesh holds (final read A4)
-        over = in_outline(np.stack([px, py], 1), oxy, cfg.table_outline) & ~on & (h > 0) & (a > 0)
+        over = inside_convex(np.stack([px, py], 1), oxy) & ~on & (h > 0) & (a > 0)
         size = float(np.hypot(*np.ptp(oxy, axis=0)))
     elif len(xy) >= 3:
         xr, yr = (_weighted_percentile(xy[:, k], wa, SUPPORT_PERCENTILES) for k in (0, 1))

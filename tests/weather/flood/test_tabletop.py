@@ -256,6 +256,20 @@ def test_an_l_shaped_table_is_dry_in_its_notch_with_the_covered_outline_and_wet_
     assert convex.submerged(q[:2], 0.0).all()  # the hull's side crosses the notch
 
 
+def test_the_covered_outline_leaves_the_default_level_to_what_stands_inside_the_hull():
+    """Session 18's final read A1: the default level read what stands inside the outline the water
+    keeps to, so "covered" at a small closing radius, dropping part of the table, dropped what stands
+    there (the bible 0.0171 -> 0.0035 m, this desk's box at the notch's corner 0.06 -> 0.04 m); now it
+    is read inside the convex outline whatever the water's."""
+    pts = l_shaped_table_points(2000)
+    from scipy.spatial import ConvexHull
+
+    scene = patchy_table_scene(pts[ConvexHull(pts[:, :2]).vertices], pts)
+    levels = [gw.Flood(wave_amplitude_m=0.0, table_outline=shape, table_outline_close=close).prepare(scene, [], seed=0).config.level_m
+              for shape, close in (("convex", 5.0), ("covered", 5.0), ("covered", 3.0))]
+    assert levels[0] > 0.0 and levels == pytest.approx([levels[0]] * 3, rel=1e-9)
+
+
 def test_the_covered_outline_knob_tends_to_the_hull_and_its_cells_converge():
     """table_outline_close is the closing disc in spacings: at 40 the outline is the points' hull
     (within 5 % of its area: the traced rim runs through the rim cells' centres); the outline's area
@@ -280,3 +294,6 @@ def test_a_covered_outline_without_the_tables_points_is_a_one_line_error():
         gw.Flood(level_m=0.02, table_outline="covered").prepare(patchy_table_scene(outline), [], seed=0)
     with pytest.raises(gw.ConfigError, match="flood.table_outline"):
         gw.Flood(table_outline="alpha")
+    for bad in (0.0, 1e4, float("nan")):
+        with pytest.raises(gw.ConfigError, match="flood.table_outline_close"):
+            gw.Flood(table_outline="covered", table_outline_close=bad)
