@@ -635,7 +635,8 @@ def ransac_plane(points: np.ndarray, distance: float, *, seed: int = 0) -> tuple
     RANSAC_FINALISTS best are scored on all the points, the most taken (the first drawn of equals;
     a collinear or repeated triple scores nothing), then total least squares on its inliers (the
     last step of Open3D's `segment_plane`, which this replaced). A function of (points, distance,
-    seed): the same plane at every call and in every process. Open3D's was not: its threads share
+    seed): the same plane at every call and in every process on one machine (another CPU's numpy
+    float paths may differ by ulps, tests/pins.py, and flip a count at the threshold). Open3D's was not: its threads share
     one sampler and stop early by its probability, so with two threads one 25 k-point cloud with a
     76 % plane gave 2-7 planes over 20 calls (1 with one thread), and a run's frame moved ~1e-4
     between loads (final read A3 of session 17)."""
