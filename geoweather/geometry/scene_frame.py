@@ -729,7 +729,10 @@ def support_plane(points: np.ndarray, normals: np.ndarray | None, up0: np.ndarra
     if cand.sum() < 30:
         return None
     dist = RANSAC_REL_DISTANCE * extent(p)
-    plane, _ = ransac_plane(p[cand], dist, seed=seed)
+    try:
+        plane, _ = ransac_plane(p[cand], dist, seed=seed)
+    except ValueError:
+        return None  # the candidates span no plane (all on one line or point): no floor
     if plane.normal @ up0 < 0:
         plane = Plane(-plane.normal, -plane.offset)
     if plane.angle_to(up0) > SUPPORT_MAX_TILT_DEG:
@@ -772,7 +775,10 @@ def sequential_planes(p: np.ndarray, dist: float, min_points: float, *, seed: in
         idx = np.flatnonzero(left)
         if len(idx) < min_points:
             return
-        pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
+        try:
+            pl, inl = ransac_plane(p[idx], dist, seed=seed + k)
+        except ValueError:
+            return  # what is left spans no plane (on one line or point): no more planes
         if inl.sum() < min_points:
             return
         left[idx[inl]] = False

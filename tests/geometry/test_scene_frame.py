@@ -1083,3 +1083,18 @@ def test_ransac_plane_s_sampled_scoring_finds_the_larger_of_two_fuzzy_walls_at_e
     for seed in (0, 4):
         pl, _ = ransac_plane(p, d, seed=seed)
         assert min(pl.angle_to([1, 0, 0]), pl.angle_to([-1, 0, 0])) < 1.0, seed
+
+
+def test_points_on_one_line_hold_no_support_plane_and_no_walls():
+    """Session 18's final read A7: the seeded RANSAC raises where every triple is collinear (Open3D's
+    never did), so the scene frame's callers must read that as "no plane", not crash a load: 200
+    points along one line (a pole's sparse points, a capture's track) give no floor, no walls and no
+    sequential plane."""
+    t = np.linspace(0.0, 1.0, 200)
+    line = np.c_[t, 0.5 * t, 0.2 + 0.0 * t]
+    up = np.array([0.0, 0.0, 1.0])
+    from geoweather.geometry import scene_frame as sf
+
+    assert sf.support_plane(line, None, up) is None
+    assert sf.wall_normals(line, up) == []
+    assert list(sf.sequential_planes(line, 0.01, 30)) == []
