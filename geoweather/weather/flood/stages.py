@@ -24,7 +24,7 @@ from ...config import ConfigError, check_fits
 from ...contracts import Intersector, SceneView
 from ...conventions import GROUND_LABELS, LABELS
 from ...geometry.basin import BYTES_PER_CELL, MAX_PEEL_LAYERS, NO_GROUND, UPWARD_COS, HeightMap, flood_fill
-from ...geometry.planes import Plane, PlaneFit, fit_ground_plane, inside_convex, inside_polygon
+from ...geometry.planes import Plane, PlaneFit, fit_ground_plane, inside_convex
 from ...geometry.scene_frame import TABLE_CLOSE_SPACINGS, covered_outline
 from ...physics.waves import WaveField, WaveSpec, make_wave_field
 from ...rays import spawn_ray
@@ -285,11 +285,6 @@ def seen_outline(scene: SceneView, ground: Plane, shape: str = "convex", close: 
         return covered_outline(np.stack([rel @ e1, rel @ e2], 1), close_spacings=float(close))
     rel = np.asarray(outline, np.float64) - ground.origin
     return np.stack([rel @ e1, rel @ e2], 1)
-
-
-def in_outline(q: np.ndarray, poly: np.ndarray, shape: str) -> np.ndarray:
-    """(N,) bool: plane points q (N, 2) inside the outline poly (K, 2) `seen_outline` gave for shape."""
-    return inside_convex(q, poly) if shape == "convex" else inside_polygon(q, poly)
 
 
 def support_tolerance(scene: SceneView) -> float:
