@@ -148,8 +148,6 @@ SAME_ROTATION_DEG = 0.05
 # Centres this close to a line (second singular value over the first) count as collinear.
 COLLINEAR_REL = 1e-3
 
-# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
-# a floor holding 5% of the area, few enough to take ~0.1 s.
 # A table outline from the cells its points cover (`covered_outline`, opt-in: a flood's
 # table_outline="covered"): gaps narrower than about twice TABLE_CLOSE_SPACINGS spacings (the
 # spacing the points would have spread evenly over their hull) are table, wider bays are not (an
@@ -161,6 +159,8 @@ ASSUMED_SCALES = ("camera_height", "object_distance", "tabletop_distance", "assu
 """`SceneFrame.scale_est` methods whose metres rest on an assumption (`ASSUMED_EYE_HEIGHT_M`,
 `ASSUMED_OBJECT_DISTANCE_M`, `ASSUMED_TABLETOP_DISTANCE_M`, `ASSUMED_SCENE_EXTENT_M`), not on a given or
 measured scale."""
+# Surface samples the scene-frame estimate looks at (uniform by area): enough for RANSAC to find
+# a floor holding 5% of the area, few enough to take ~0.1 s.
 FRAME_SAMPLES = 20000
 # A support plane the capture's own triangulated points show (`SeenPlane`) is the frame's ground
 # only where it holds at least this many of them (`field.sparse.seen_support_box` asks as many)
@@ -1220,9 +1220,7 @@ def table_outline(points: np.ndarray) -> np.ndarray | None:
     None for fewer than 3 points or points on a line."""
     from scipy.spatial import ConvexHull, QhullError
 
-    xy = np.asarray(points, np.float64)[:, :2]
-    lo, hi = np.percentile(xy, [1, 99], axis=0)
-    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
+    xy = within_percentiles(np.asarray(points, np.float64)[:, :2])
     if len(xy) < 3:
         return None
     try:
@@ -1230,6 +1228,13 @@ def table_outline(points: np.ndarray) -> np.ndarray | None:
     except QhullError:
         return None
     return np.c_[hull, np.zeros(len(hull))]
+
+
+def within_percentiles(xy: np.ndarray) -> np.ndarray:
+    """The rows of (N, 2) plane points inside their 1st-99th percentile rectangle (a stray point at
+    the table's level stretches neither outline: review table-5)."""
+    lo, hi = np.percentile(xy, [1, 99], axis=0)
+    return xy[((xy >= lo) & (xy <= hi)).all(1)]
 
 
 def covered_outline(xy: np.ndarray, *, close_spacings: float = TABLE_CLOSE_SPACINGS,
@@ -1249,8 +1254,7 @@ def covered_outline(xy: np.ndarray, *, close_spacings: float = TABLE_CLOSE_SPACI
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
     if len(xy) < 3:
         return None
-    lo, hi = np.percentile(xy, [1, 99], axis=0)
-    xy = xy[((xy >= lo) & (xy <= hi)).all(1)]
+    xy = within_percentiles(xy)
     try:
         area = ConvexHull(xy).volume
     except (QhullError, ValueError):
